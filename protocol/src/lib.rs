@@ -1,0 +1,1 @@
+//! The covis protocol (in progress).
