@@ -1,1 +1,5 @@
-//! The covis protocol (in progress).
+//! The covis protocol as a pure state machine (in progress).
+
+pub mod time;
+
+pub use time::Instant;
