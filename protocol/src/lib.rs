@@ -1,5 +1,34 @@
-//! The covis protocol as a pure state machine (in progress).
+//! The covis protocol as a pure state machine.
+//!
+//! Every robot broadcasts its latest image embedding (for CoViS-Net, 128 x 24 f16) to its
+//! team. This crate is everything between the embedding and the UDP payloads: the wire
+//! codec ([`wire`], [`message`]), fragmentation with Reed-Solomon parity ([`fragment`]),
+//! sealing with the swarm key ([`auth`]), replay protection and the peer table,
+//! reassembly, and the sans-IO [`Endpoint`] that ties them together behind a small
+//! scheduler interface.
+//!
+//! The crate never reads a clock, spawns a thread or touches a socket: time is passed in
+//! as an [`Instant`], datagrams are passed in and pulled out as bytes. The byte-exact
+//! format is in `docs/protocol.md`.
 
+pub mod auth;
+pub mod endpoint;
+pub mod fragment;
+pub mod message;
+mod peer;
+mod reassembly;
+mod scheduler;
+pub mod stats;
 pub mod time;
+pub mod wire;
 
+pub use auth::{Auth, KeyFileError, SwarmKey};
+pub use endpoint::{
+    ConfigError, Endpoint, EndpointConfig, Event, Identity, NodeId, PeerInfo, ReceivedEmbedding,
+};
+pub use message::{Dtype, Embedding, EmbeddingError, ModelId, Quantization};
+pub use peer::{REPLAY_WINDOW, RETIRED_EPOCHS};
+pub use reassembly::ReassemblyLimits;
+pub use scheduler::SchedulerKind;
+pub use stats::{DropCounts, DropReason, EndpointStats};
 pub use time::Instant;

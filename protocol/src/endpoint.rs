@@ -1,0 +1,587 @@
+//! The sans-IO endpoint: one robot's side of the protocol.
+//!
+//! The driver (daemon, simulator, test) owns the socket and the clock and calls:
+//!
+//! - [`Endpoint::publish`] when the camera pipeline has a new embedding;
+//! - [`Endpoint::handle_datagram`] for every datagram received;
+//! - [`Endpoint::poll_transmit`] after any of the calls here, repeatedly until it returns
+//!   `None`, sending each datagram it writes;
+//! - [`Endpoint::handle_timeout`] once [`Endpoint::poll_timeout`]'s deadline has passed;
+//! - [`Endpoint::poll_event`] until `None`, to collect what happened.
+//!
+//! Invariants: no input makes a method panic; every datagram handed in is either accepted
+//! or counted under one [`DropReason`]; memory is bounded by the configuration (peers,
+//! reassembly bytes, queued events); an embedding is delivered at most once, complete and
+//! verified, and never after a newer one from the same sender.
+
+use core::fmt;
+use core::time::Duration;
+use std::collections::VecDeque;
+
+use crate::auth::{Auth, Sealer};
+use crate::fragment::{layout, Outgoing};
+use crate::message::{self, Embedding, MAX_MESSAGE_LEN};
+use crate::peer::{EpochStatus, Lookup, PeerTable};
+use crate::reassembly::{Insert, Reassembler, ReassemblyLimits};
+use crate::scheduler::{self, Scheduler, SchedulerKind};
+use crate::stats::{bump, EndpointStats};
+use crate::wire::{Header, Kind, ScheduleBlock, HEADER_LEN, MAX_TOTAL_FRAGMENTS, TAG_LEN};
+use crate::{DropReason, Instant};
+
+/// The largest UDP payload over IPv4.
+pub const MAX_UDP_PAYLOAD: usize = 65_507;
+
+/// A robot's node id, unique within its team.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct NodeId(pub u32);
+
+impl fmt::Display for NodeId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}", self.0)
+    }
+}
+
+/// Who this endpoint is.
+#[derive(Clone, Debug)]
+pub struct Identity {
+    /// The node id, unique within the team.
+    pub node_id: NodeId,
+    /// The boot epoch: fresh randomness from the operating system at every start (never a
+    /// constant, never derived from the node id), so that datagram nonces never repeat
+    /// across restarts.
+    pub boot_epoch: u64,
+    /// How datagrams are protected.
+    pub auth: Auth,
+}
+
+/// Configuration of an endpoint. `Default` gives values that need no tuning.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct EndpointConfig {
+    /// The largest UDP payload of a datagram, sent or accepted (default 1400, so a
+    /// datagram never needs IP fragmentation on a 1500-byte MTU). Every node of a team
+    /// should use the same value: larger datagrams are dropped as oversized.
+    pub max_datagram_payload: usize,
+    /// Parity fragments per embedding message (m); any k of the k + m fragments recover it.
+    pub parity_fragments: u8,
+    /// Limits on incomplete messages.
+    pub reassembly: ReassemblyLimits,
+    /// A peer not heard from for this long is reported lost.
+    pub peer_timeout: Duration,
+    /// Most peers remembered.
+    pub max_peers: usize,
+    /// Most events queued for the caller; past it the oldest are discarded and counted.
+    pub max_events: usize,
+    /// The transmit scheduler.
+    pub scheduler: SchedulerKind,
+}
+
+impl Default for EndpointConfig {
+    fn default() -> Self {
+        EndpointConfig {
+            max_datagram_payload: 1400,
+            parity_fragments: 0,
+            reassembly: ReassemblyLimits::default(),
+            peer_timeout: Duration::from_secs(1),
+            max_peers: 256,
+            max_events: 1024,
+            scheduler: SchedulerKind::Naive,
+        }
+    }
+}
+
+/// Why a configuration was refused.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ConfigError(String);
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+impl EndpointConfig {
+    /// Shard bytes each datagram has room for, given the trailer and schedule budget.
+    fn room(&self, trailer_len: usize, schedule_budget: usize) -> usize {
+        self.max_datagram_payload
+            .saturating_sub(HEADER_LEN + trailer_len + schedule_budget)
+    }
+
+    /// Checks that the largest valid embedding can be sent and the limits are usable.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let err = |s: String| Err(ConfigError(s));
+        if self.max_datagram_payload > MAX_UDP_PAYLOAD {
+            return err(format!(
+                "max_datagram_payload {} exceeds the largest UDP payload {MAX_UDP_PAYLOAD}",
+                self.max_datagram_payload
+            ));
+        }
+        let budget = scheduler::build(self.scheduler, 0, Instant::ZERO).schedule_budget();
+        if layout(
+            MAX_MESSAGE_LEN,
+            self.room(TAG_LEN, budget),
+            self.parity_fragments,
+        )
+        .is_none()
+        {
+            return err(format!(
+                "max_datagram_payload {} with {} parity fragments cannot carry the largest \
+                 embedding (S=256, F=96, f32) in {MAX_TOTAL_FRAGMENTS} fragments; raise it",
+                self.max_datagram_payload, self.parity_fragments
+            ));
+        }
+        let r = &self.reassembly;
+        if self.max_peers == 0
+            || self.max_events == 0
+            || r.max_partials == 0
+            || r.max_partials_per_peer == 0
+        {
+            return err("max_peers, max_events and the reassembly counts must be at least 1".into());
+        }
+        if r.max_bytes < usize::from(MAX_TOTAL_FRAGMENTS) * self.max_datagram_payload {
+            return err(format!(
+                "reassembly max_bytes {} is below one largest message ({} fragments of {} bytes)",
+                r.max_bytes, MAX_TOTAL_FRAGMENTS, self.max_datagram_payload
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// A complete, verified embedding from a peer.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ReceivedEmbedding {
+    /// The sender.
+    pub peer: NodeId,
+    /// The sender's message sequence number (within its boot epoch).
+    pub sequence: u32,
+    /// When its last needed fragment arrived, on this endpoint's clock.
+    pub received_at: Instant,
+    /// The embedding; its capture time is in the sender's network time.
+    pub embedding: Embedding,
+}
+
+/// Something the caller should know about, from [`Endpoint::poll_event`].
+#[derive(Clone, Debug, PartialEq)]
+pub enum Event {
+    /// A sender was heard for the first time, or again after being lost.
+    PeerJoined {
+        /// The peer.
+        peer: NodeId,
+    },
+    /// A known peer was heard with a new boot epoch: it restarted.
+    PeerRestarted {
+        /// The peer.
+        peer: NodeId,
+    },
+    /// A peer has not been heard for the peer timeout.
+    PeerLost {
+        /// The peer.
+        peer: NodeId,
+    },
+    /// A peer's embedding arrived complete.
+    EmbeddingReceived(ReceivedEmbedding),
+}
+
+/// What an endpoint knows of one peer, from [`Endpoint::peers`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct PeerInfo {
+    /// The peer's node id.
+    pub node_id: NodeId,
+    /// Its current boot epoch.
+    pub boot_epoch: u64,
+    /// When it was last heard, on this endpoint's clock.
+    pub last_heard: Instant,
+    /// Whether it is currently reported lost.
+    pub lost: bool,
+    /// Datagrams accepted from it (this epoch and earlier).
+    pub datagrams_accepted: u64,
+    /// Embeddings delivered from it.
+    pub embeddings_received: u64,
+    /// The schedule block of its latest datagram that carried one.
+    pub schedule: Option<ScheduleBlock>,
+}
+
+/// One robot's protocol state. See the module documentation for the calling discipline.
+pub struct Endpoint {
+    config: EndpointConfig,
+    node_id: NodeId,
+    boot_epoch: u64,
+    sealer: Sealer,
+    scheduler: Box<dyn Scheduler>,
+    room: usize,
+    next_counter: u64,
+    next_sequence: u32,
+    pending: Option<Embedding>,
+    outgoing: Outgoing,
+    peers: PeerTable,
+    reassembler: Reassembler,
+    events: VecDeque<Event>,
+    stats: EndpointStats,
+    scratch: Vec<u8>,
+    schedule_in: ScheduleBlock,
+    schedule_out: ScheduleBlock,
+}
+
+impl Endpoint {
+    /// Creates an endpoint. `seed` feeds the scheduler's random choices (use fresh
+    /// randomness in production and a fixed value in tests); `now` is the current time.
+    pub fn new(
+        config: EndpointConfig,
+        identity: Identity,
+        seed: u64,
+        now: Instant,
+    ) -> Result<Endpoint, ConfigError> {
+        config.validate()?;
+        let sealer = Sealer::new(&identity.auth);
+        let scheduler = scheduler::build(config.scheduler, seed, now);
+        let room = config.room(sealer.trailer_len(), scheduler.schedule_budget());
+        Ok(Endpoint {
+            node_id: identity.node_id,
+            boot_epoch: identity.boot_epoch,
+            sealer,
+            scheduler,
+            room,
+            next_counter: 0,
+            next_sequence: 0,
+            pending: None,
+            outgoing: Outgoing::default(),
+            peers: PeerTable::new(config.max_peers),
+            reassembler: Reassembler::new(config.reassembly.clone()),
+            events: VecDeque::with_capacity(config.max_events.min(1024)),
+            stats: EndpointStats::default(),
+            scratch: vec![0; config.max_datagram_payload],
+            schedule_in: ScheduleBlock::default(),
+            schedule_out: ScheduleBlock::default(),
+            config,
+        })
+    }
+
+    /// This endpoint's node id.
+    pub fn node_id(&self) -> NodeId {
+        self.node_id
+    }
+
+    /// This endpoint's boot epoch.
+    pub fn boot_epoch(&self) -> u64 {
+        self.boot_epoch
+    }
+
+    /// True when running without authentication or encryption ([`Auth::Insecure`]).
+    /// Drivers must say so loudly wherever they report status.
+    pub fn is_insecure(&self) -> bool {
+        !self.sealer.seals()
+    }
+
+    /// The configuration in force.
+    pub fn config(&self) -> &EndpointConfig {
+        &self.config
+    }
+
+    /// Counters.
+    pub fn stats(&self) -> &EndpointStats {
+        &self.stats
+    }
+
+    /// Bytes of shard storage held by incomplete messages (at most
+    /// `config.reassembly.max_bytes`).
+    pub fn reassembly_bytes(&self) -> usize {
+        self.reassembler.bytes_held()
+    }
+
+    /// Bytes held by incomplete messages and the spare buffers kept for reuse together (at
+    /// most twice `config.reassembly.max_bytes`).
+    pub fn reassembly_reserved_bytes(&self) -> usize {
+        self.reassembler.bytes_reserved()
+    }
+
+    /// Incomplete messages held.
+    pub fn reassembly_partials(&self) -> usize {
+        self.reassembler.partial_count()
+    }
+
+    /// Events waiting for [`Endpoint::poll_event`].
+    pub fn queued_events(&self) -> usize {
+        self.events.len()
+    }
+
+    /// Every peer remembered, in node id order.
+    pub fn peers(&self) -> Vec<PeerInfo> {
+        self.peers
+            .iter()
+            .map(|(node_id, p)| PeerInfo {
+                node_id,
+                boot_epoch: p.boot_epoch,
+                last_heard: p.last_heard,
+                lost: p.lost,
+                datagrams_accepted: p.datagrams_accepted,
+                embeddings_received: p.embeddings_received,
+                schedule: p.schedule.clone(),
+            })
+            .collect()
+    }
+
+    /// Hands in a new embedding to broadcast. Only the latest is kept: an earlier one not
+    /// yet completely sent is abandoned and counted as superseded, since a stale
+    /// embedding is worth less than a fresh one. Call [`Endpoint::poll_transmit`] next.
+    pub fn publish(&mut self, now: Instant, embedding: Embedding) {
+        if self.pending.is_some() || self.outgoing.in_progress() {
+            bump(&mut self.stats.embeddings_superseded);
+            self.outgoing.abandon();
+        }
+        self.pending = Some(embedding);
+        self.scheduler.on_publish(now);
+    }
+
+    /// Writes the next datagram to send at `now` into `buf` and returns its length, or
+    /// `None` when nothing is to be sent now. `buf` must hold at least
+    /// `config.max_datagram_payload` bytes; a shorter one gets `None`. Call it until it
+    /// returns `None` after every other call.
+    pub fn poll_transmit(&mut self, now: Instant, buf: &mut [u8]) -> Option<usize> {
+        let buf = buf.get_mut(..self.config.max_datagram_payload)?;
+        if !self.outgoing.in_progress() && self.pending.is_none() {
+            return None;
+        }
+        if !self.scheduler.transmit_permitted(now) {
+            return None;
+        }
+        if !self.outgoing.in_progress() {
+            let embedding = self.pending.take()?;
+            // Refusing to send beats reusing a sequence number: 2^32 messages are nine
+            // years at 15 Hz, and a restart starts a new boot epoch.
+            let sequence = self.next_sequence;
+            self.next_sequence = sequence.checked_add(1)?;
+            if !self.outgoing.load(
+                &embedding,
+                sequence,
+                self.room,
+                self.config.parity_fragments,
+            ) {
+                return None; // Unreachable: validate() proved every embedding fits.
+            }
+        }
+        let index = self.outgoing.next;
+        let counter = self.next_counter;
+        // A nonce must never repeat: stop rather than wrap (2^64 datagrams never happen).
+        self.next_counter = counter.checked_add(1)?;
+        let has_schedule = self.scheduler.fill_schedule(now, &mut self.schedule_out);
+        let header = Header {
+            kind: Kind::EmbeddingFragment,
+            sealed: self.sealer.seals(),
+            has_schedule,
+            fragment_index: index,
+            data_fragments: self.outgoing.data_fragments,
+            total_fragments: self.outgoing.total_fragments,
+            node_id: self.node_id.0,
+            boot_epoch: self.boot_epoch,
+            counter,
+            sequence: self.outgoing.sequence,
+        };
+        header.emit(buf)?;
+        let mut body_len = 0;
+        if has_schedule {
+            body_len = self.schedule_out.emit(&mut buf[HEADER_LEN..])?;
+        }
+        let shard = self.outgoing.shard(index);
+        let at = HEADER_LEN + body_len;
+        buf.get_mut(at..at + shard.len())?.copy_from_slice(shard);
+        body_len += shard.len();
+        let len = self.sealer.seal(buf, body_len)?;
+        self.outgoing.next += 1;
+        bump(&mut self.stats.datagrams_sent);
+        if !self.outgoing.in_progress() {
+            bump(&mut self.stats.embeddings_sent);
+        }
+        Some(len)
+    }
+
+    /// Processes one received datagram (its UDP payload) that arrived at `now`.
+    ///
+    /// Never panics. A datagram that fails any check is counted under its
+    /// [`DropReason`] in [`Endpoint::stats`] and otherwise ignored.
+    pub fn handle_datagram(&mut self, now: Instant, datagram: &[u8]) {
+        bump(&mut self.stats.datagrams_received);
+        if let Err(reason) = self.receive(now, datagram) {
+            self.stats.drops.add(reason);
+        }
+    }
+
+    fn receive(&mut self, now: Instant, datagram: &[u8]) -> Result<(), DropReason> {
+        if datagram.len() > self.config.max_datagram_payload {
+            return Err(DropReason::Oversized);
+        }
+        let header = Header::parse(datagram)?;
+        let node = NodeId(header.node_id);
+        if node == self.node_id {
+            return Err(DropReason::OwnDatagram);
+        }
+        // Cheap checks against what we know before paying for authentication.
+        let epoch_status = match self.peers.lookup(node) {
+            Lookup::Known(peer) => match peer.epoch_status(header.boot_epoch) {
+                EpochStatus::Retired => return Err(DropReason::StaleEpoch),
+                EpochStatus::Current if !peer.window.is_fresh(header.counter) => {
+                    return Err(DropReason::Replayed)
+                }
+                status => Some(status),
+            },
+            Lookup::Vacant => None,
+            Lookup::Full => return Err(DropReason::PeerTableFull),
+        };
+        let body = self.sealer.open(&header, datagram, &mut self.scratch)?;
+        let mut shard = body;
+        let mut has_schedule = false;
+        if header.has_schedule {
+            let len = ScheduleBlock::parse_into(body, &mut self.schedule_in)?;
+            shard = &body[len..];
+            has_schedule = true;
+        }
+        let shard_ok = match header.kind {
+            Kind::Beacon => shard.is_empty(),
+            Kind::EmbeddingFragment => !shard.is_empty() && shard.len() % 2 == 0,
+        };
+        if !shard_ok {
+            return Err(DropReason::BadFragmentFields);
+        }
+        // Authentic, fresh and well-formed: the sender is alive.
+        let events = &mut self.events;
+        let stats = &mut self.stats;
+        let max_events = self.config.max_events;
+        let mut push = |e: Event| push_event(events, max_events, stats, e);
+        let peer = match epoch_status {
+            None => {
+                push(Event::PeerJoined { peer: node });
+                self.peers.insert(node, header.boot_epoch, now)
+            }
+            Some(status) => {
+                let peer = self.peers.get_mut(node).ok_or(DropReason::PeerTableFull)?;
+                if status == EpochStatus::New {
+                    peer.restart(header.boot_epoch);
+                    self.reassembler.drop_other_epochs(node, header.boot_epoch);
+                    push(Event::PeerRestarted { peer: node });
+                }
+                if peer.lost {
+                    peer.lost = false;
+                    push(Event::PeerJoined { peer: node });
+                }
+                peer
+            }
+        };
+        peer.window.mark(header.counter);
+        peer.last_heard = now;
+        bump(&mut peer.datagrams_accepted);
+        if has_schedule {
+            match &mut peer.schedule {
+                Some(kept) => kept.copy_from(&self.schedule_in),
+                none => *none = Some(self.schedule_in.clone()),
+            }
+        }
+        let done = peer.done;
+        bump(&mut self.stats.datagrams_accepted);
+        self.scheduler.on_datagram(
+            now,
+            node,
+            &header,
+            has_schedule.then_some(&self.schedule_in),
+        );
+        if header.kind == Kind::Beacon {
+            return Ok(());
+        }
+        match done {
+            Some(d) if d == header.sequence => return Err(DropReason::Redundant),
+            Some(d) if d > header.sequence => return Err(DropReason::Stale),
+            _ => {}
+        }
+        let inserted = self
+            .reassembler
+            .insert(now, &header, shard, &mut self.stats);
+        self.apply_given_up();
+        let Insert::Complete {
+            data,
+            data_len,
+            recovered,
+        } = inserted?
+        else {
+            return Ok(());
+        };
+        let superseded = self
+            .reassembler
+            .supersede(node, header.boot_epoch, header.sequence);
+        self.stats.reassembly_superseded = self.stats.reassembly_superseded.saturating_add(superseded);
+        let decoded = message::decode(&data[..data_len]);
+        self.reassembler.recycle(data);
+        self.peers.mark_done(node, header.boot_epoch, header.sequence);
+        let embedding = decoded?;
+        if let Some(peer) = self.peers.get_mut(node) {
+            bump(&mut peer.embeddings_received);
+        }
+        bump(&mut self.stats.embeddings_received);
+        if recovered {
+            bump(&mut self.stats.embeddings_recovered);
+        }
+        push_event(
+            &mut self.events,
+            self.config.max_events,
+            &mut self.stats,
+            Event::EmbeddingReceived(ReceivedEmbedding {
+                peer: node,
+                sequence: header.sequence,
+                received_at: now,
+                embedding,
+            }),
+        );
+        Ok(())
+    }
+
+    /// When [`Endpoint::handle_timeout`] should next be called, if ever.
+    pub fn poll_timeout(&self) -> Option<Instant> {
+        [
+            self.peers.next_loss(self.config.peer_timeout),
+            self.reassembler.next_expiry(),
+            self.scheduler.poll_timeout(),
+        ]
+        .into_iter()
+        .flatten()
+        .min()
+    }
+
+    /// Runs whatever is due at `now`: reports silent peers lost, gives up stale partial
+    /// messages, advances the scheduler. Calling it early is harmless.
+    pub fn handle_timeout(&mut self, now: Instant) {
+        let mut lost = Vec::new();
+        self.peers
+            .expire(now, self.config.peer_timeout, |id, _| lost.push(id));
+        for peer in lost {
+            self.push(Event::PeerLost { peer });
+        }
+        let expired = self.reassembler.expire(now);
+        self.stats.reassembly_expired = self.stats.reassembly_expired.saturating_add(expired);
+        self.apply_given_up();
+        self.scheduler.handle_timeout(now);
+    }
+
+    /// Marks messages the reassembler gave up as done, so their late fragments are stale.
+    fn apply_given_up(&mut self) {
+        for key in self.reassembler.take_given_up() {
+            self.peers.mark_done(key.node, key.epoch, key.sequence);
+        }
+    }
+
+    /// The next event, if any.
+    pub fn poll_event(&mut self) -> Option<Event> {
+        self.events.pop_front()
+    }
+
+    fn push(&mut self, event: Event) {
+        push_event(&mut self.events, self.config.max_events, &mut self.stats, event);
+    }
+}
+
+/// Queues an event, discarding (and counting) the oldest if the queue is full.
+fn push_event(events: &mut VecDeque<Event>, max: usize, stats: &mut EndpointStats, event: Event) {
+    if events.len() >= max {
+        events.pop_front();
+        bump(&mut stats.events_dropped);
+    }
+    events.push_back(event);
+}

@@ -1,0 +1,513 @@
+//! The embedding message that the fragments of one sequence number carry.
+//!
+//! Layout (integers big-endian, floats IEEE 754 little-endian like the tensor):
+//!
+//! ```text
+//! offset size      field
+//!  0     4         message length M in bytes, this field included
+//!  4     2         stream id
+//!  6     8         capture time, microseconds of the sender's network time
+//! 14     1         dtype: 1 = f16, 2 = f32, 3 = u8 with per-feature scale and offset
+//! 15     2         S (rows), 1..=256
+//! 17     2         F (features), 1..=96
+//! 19     1         model id length L, 1..=32
+//! 20     L         model id, printable ASCII (0x21..=0x7e)
+//! 20+L   8F        u8 only: per feature, scale (f32) then offset (f32)
+//! ...    S*F*size  tensor, row-major, little-endian
+//! M      ...       zero padding up to k * shard length
+//! ```
+//!
+//! Invariant: an [`Embedding`] always satisfies every rule above (it can only be built
+//! through [`Embedding::new`] or [`decode`]), so [`encode`] cannot fail for lack of
+//! validity, only for lack of room.
+
+use core::fmt;
+
+use crate::wire::{be_u16, be_u32, be_u64};
+use crate::DropReason;
+
+/// The largest S (rows) an embedding may have.
+pub const MAX_ROWS: u16 = 256;
+/// The largest F (features) an embedding may have.
+pub const MAX_FEATURES: u16 = 96;
+/// The longest model id in bytes.
+pub const MAX_MODEL_ID_LEN: usize = 32;
+/// Length of the message fields before the model id.
+pub const MESSAGE_FIXED_LEN: usize = 20;
+/// The longest possible encoded message (f32, S = 256, F = 96, longest model id).
+pub const MAX_MESSAGE_LEN: usize = MESSAGE_FIXED_LEN
+    + MAX_MODEL_ID_LEN
+    + MAX_ROWS as usize * MAX_FEATURES as usize * 4;
+
+/// The element type of an embedding tensor.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Dtype {
+    /// IEEE 754 half precision, 2 bytes.
+    F16,
+    /// IEEE 754 single precision, 4 bytes.
+    F32,
+    /// Unsigned bytes; value = scale\[f\] * byte + offset\[f\] for feature f.
+    U8,
+}
+
+impl Dtype {
+    /// Bytes per element.
+    pub fn size(self) -> usize {
+        match self {
+            Dtype::F16 => 2,
+            Dtype::F32 => 4,
+            Dtype::U8 => 1,
+        }
+    }
+
+    /// The dtype's code on the wire.
+    pub fn code(self) -> u8 {
+        match self {
+            Dtype::F16 => 1,
+            Dtype::F32 => 2,
+            Dtype::U8 => 3,
+        }
+    }
+
+    /// The dtype for a wire code.
+    pub fn from_code(code: u8) -> Option<Dtype> {
+        match code {
+            1 => Some(Dtype::F16),
+            2 => Some(Dtype::F32),
+            3 => Some(Dtype::U8),
+            _ => None,
+        }
+    }
+}
+
+/// A model identifier such as `oyu1brtpe18`: 1 to 32 printable ASCII bytes, no spaces.
+#[derive(Clone, Copy, PartialEq, Eq, Hash)]
+pub struct ModelId {
+    len: u8,
+    bytes: [u8; MAX_MODEL_ID_LEN],
+}
+
+impl ModelId {
+    /// Checks and wraps a model id.
+    pub fn new(id: &str) -> Result<ModelId, EmbeddingError> {
+        Self::from_bytes(id.as_bytes()).ok_or(EmbeddingError::BadModelId)
+    }
+
+    fn from_bytes(id: &[u8]) -> Option<ModelId> {
+        if id.is_empty() || id.len() > MAX_MODEL_ID_LEN || !id.iter().all(u8::is_ascii_graphic) {
+            return None;
+        }
+        let mut bytes = [0u8; MAX_MODEL_ID_LEN];
+        bytes[..id.len()].copy_from_slice(id);
+        Some(ModelId {
+            len: id.len() as u8,
+            bytes,
+        })
+    }
+
+    /// The id as a string.
+    pub fn as_str(&self) -> &str {
+        // Only ASCII is ever stored, so this cannot fail.
+        core::str::from_utf8(&self.bytes[..usize::from(self.len)]).unwrap_or("")
+    }
+}
+
+impl fmt::Debug for ModelId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{:?}", self.as_str())
+    }
+}
+
+impl fmt::Display for ModelId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// Per-feature dequantisation of a u8 tensor: value = scale * byte + offset.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Quantization {
+    /// Multiplier.
+    pub scale: f32,
+    /// Additive offset.
+    pub offset: f32,
+}
+
+/// Why an embedding could not be built.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum EmbeddingError {
+    /// The model id is empty, longer than 32 bytes or not printable ASCII.
+    BadModelId,
+    /// S is 0 or above 256, or F is 0 or above 96.
+    BadShape,
+    /// The tensor's byte count is not S x F x the dtype's size.
+    TensorSizeMismatch {
+        /// S x F x size.
+        expected: usize,
+        /// What was given.
+        actual: usize,
+    },
+    /// u8 needs exactly F finite (scale, offset) pairs; other dtypes need none.
+    BadQuantization,
+}
+
+impl fmt::Display for EmbeddingError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            EmbeddingError::BadModelId => {
+                f.write_str("model id must be 1 to 32 printable ASCII bytes without spaces")
+            }
+            EmbeddingError::BadShape => write!(
+                f,
+                "shape must be S in 1..={MAX_ROWS} rows and F in 1..={MAX_FEATURES} features"
+            ),
+            EmbeddingError::TensorSizeMismatch { expected, actual } => write!(
+                f,
+                "tensor has {actual} bytes but S x F x dtype size is {expected}"
+            ),
+            EmbeddingError::BadQuantization => f.write_str(
+                "a u8 tensor needs one finite (scale, offset) pair per feature; f16 and f32 need none",
+            ),
+        }
+    }
+}
+
+impl std::error::Error for EmbeddingError {}
+
+/// One image embedding with its metadata, always valid (see the module invariant).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Embedding {
+    stream: u16,
+    capture_time_us: u64,
+    model_id: ModelId,
+    dtype: Dtype,
+    rows: u16,
+    features: u16,
+    quantization: Vec<Quantization>,
+    tensor: Vec<u8>,
+}
+
+impl Embedding {
+    /// Builds an embedding after checking shape, tensor size and quantisation.
+    ///
+    /// `capture_time_us` is in the sender's network time; `quantization` must hold one pair
+    /// per feature for [`Dtype::U8`] and be empty otherwise.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        stream: u16,
+        capture_time_us: u64,
+        model_id: ModelId,
+        dtype: Dtype,
+        rows: u16,
+        features: u16,
+        quantization: Vec<Quantization>,
+        tensor: Vec<u8>,
+    ) -> Result<Embedding, EmbeddingError> {
+        if rows == 0 || rows > MAX_ROWS || features == 0 || features > MAX_FEATURES {
+            return Err(EmbeddingError::BadShape);
+        }
+        let expected = usize::from(rows) * usize::from(features) * dtype.size();
+        if tensor.len() != expected {
+            return Err(EmbeddingError::TensorSizeMismatch {
+                expected,
+                actual: tensor.len(),
+            });
+        }
+        let quantization_ok = match dtype {
+            Dtype::U8 => {
+                quantization.len() == usize::from(features)
+                    && quantization
+                        .iter()
+                        .all(|q| q.scale.is_finite() && q.offset.is_finite())
+            }
+            Dtype::F16 | Dtype::F32 => quantization.is_empty(),
+        };
+        if !quantization_ok {
+            return Err(EmbeddingError::BadQuantization);
+        }
+        Ok(Embedding {
+            stream,
+            capture_time_us,
+            model_id,
+            dtype,
+            rows,
+            features,
+            quantization,
+            tensor,
+        })
+    }
+
+    /// The stream id (a robot may publish several streams, e.g. one per camera).
+    pub fn stream(&self) -> u16 {
+        self.stream
+    }
+    /// Capture time in microseconds of the sender's network time.
+    pub fn capture_time_us(&self) -> u64 {
+        self.capture_time_us
+    }
+    /// The model that produced the embedding.
+    pub fn model_id(&self) -> ModelId {
+        self.model_id
+    }
+    /// The element type.
+    pub fn dtype(&self) -> Dtype {
+        self.dtype
+    }
+    /// S, the number of rows.
+    pub fn rows(&self) -> u16 {
+        self.rows
+    }
+    /// F, the number of features per row.
+    pub fn features(&self) -> u16 {
+        self.features
+    }
+    /// Per-feature dequantisation (u8 only; empty otherwise).
+    pub fn quantization(&self) -> &[Quantization] {
+        &self.quantization
+    }
+    /// The tensor bytes, row-major, little-endian.
+    pub fn tensor(&self) -> &[u8] {
+        &self.tensor
+    }
+    /// Consumes the embedding, returning the tensor bytes.
+    pub fn into_tensor(self) -> Vec<u8> {
+        self.tensor
+    }
+
+    /// Length of the encoded message.
+    pub fn encoded_len(&self) -> usize {
+        MESSAGE_FIXED_LEN
+            + usize::from(self.model_id.len)
+            + 8 * self.quantization.len()
+            + self.tensor.len()
+    }
+}
+
+/// Writes `embedding` as a message at the start of `out`, returning its length, or `None`
+/// if `out` is shorter than [`Embedding::encoded_len`].
+pub fn encode(embedding: &Embedding, out: &mut [u8]) -> Option<usize> {
+    let len = embedding.encoded_len();
+    let b = out.get_mut(..len)?;
+    let id_len = usize::from(embedding.model_id.len);
+    b[0..4].copy_from_slice(&(len as u32).to_be_bytes()); // len <= MAX_MESSAGE_LEN
+    b[4..6].copy_from_slice(&embedding.stream.to_be_bytes());
+    b[6..14].copy_from_slice(&embedding.capture_time_us.to_be_bytes());
+    b[14] = embedding.dtype.code();
+    b[15..17].copy_from_slice(&embedding.rows.to_be_bytes());
+    b[17..19].copy_from_slice(&embedding.features.to_be_bytes());
+    b[19] = embedding.model_id.len;
+    b[20..20 + id_len].copy_from_slice(&embedding.model_id.bytes[..id_len]);
+    let mut at = 20 + id_len;
+    for q in &embedding.quantization {
+        b[at..at + 4].copy_from_slice(&q.scale.to_le_bytes());
+        b[at + 4..at + 8].copy_from_slice(&q.offset.to_le_bytes());
+        at += 8;
+    }
+    b[at..].copy_from_slice(&embedding.tensor);
+    Some(len)
+}
+
+/// Decodes a reassembled message (`bytes` is the whole data area, padding included).
+///
+/// Everything is checked: the length field against the data area, the padding is zero,
+/// dtype, shape, model id, quantisation, and the tensor byte count against S x F x dtype
+/// ([`DropReason::TensorSizeMismatch`]); any other fault is [`DropReason::MalformedMessage`].
+pub fn decode(bytes: &[u8]) -> Result<Embedding, DropReason> {
+    use DropReason::MalformedMessage as Bad;
+    let fixed = bytes.get(..MESSAGE_FIXED_LEN).ok_or(Bad)?;
+    let len = usize::try_from(be_u32(&fixed[0..4])).map_err(|_| Bad)?;
+    if len < MESSAGE_FIXED_LEN || len > bytes.len() || bytes[len..].iter().any(|&b| b != 0) {
+        return Err(Bad);
+    }
+    let stream = be_u16(&fixed[4..6]);
+    let capture_time_us = be_u64(&fixed[6..14]);
+    let dtype = Dtype::from_code(fixed[14]).ok_or(Bad)?;
+    let rows = be_u16(&fixed[15..17]);
+    let features = be_u16(&fixed[17..19]);
+    if rows == 0 || rows > MAX_ROWS || features == 0 || features > MAX_FEATURES {
+        return Err(Bad);
+    }
+    let id_len = usize::from(fixed[19]);
+    let msg = &bytes[..len];
+    let model_id = msg
+        .get(20..20 + id_len)
+        .and_then(ModelId::from_bytes)
+        .ok_or(Bad)?;
+    let mut at = 20 + id_len;
+    let mut quantization = Vec::new();
+    if dtype == Dtype::U8 {
+        let q = msg.get(at..at + 8 * usize::from(features)).ok_or(Bad)?;
+        quantization.extend(q.chunks_exact(8).map(|c| Quantization {
+            scale: f32::from_le_bytes([c[0], c[1], c[2], c[3]]),
+            offset: f32::from_le_bytes([c[4], c[5], c[6], c[7]]),
+        }));
+        at += q.len();
+    }
+    let tensor = msg.get(at..).ok_or(Bad)?.to_vec();
+    Embedding::new(
+        stream,
+        capture_time_us,
+        model_id,
+        dtype,
+        rows,
+        features,
+        quantization,
+        tensor,
+    )
+    .map_err(|e| match e {
+        EmbeddingError::TensorSizeMismatch { .. } => DropReason::TensorSizeMismatch,
+        _ => Bad,
+    })
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+
+    /// A 128 x 24 f16 embedding like the deployed CoViS-Net model's, with a recognisable
+    /// byte pattern.
+    pub(crate) fn covis_embedding(capture_time_us: u64) -> Embedding {
+        let tensor = (0..128 * 24 * 2).map(|i| (i * 7 + 3) as u8).collect();
+        Embedding::new(
+            3,
+            capture_time_us,
+            ModelId::new("oyu1brtpe18").unwrap(),
+            Dtype::F16,
+            128,
+            24,
+            Vec::new(),
+            tensor,
+        )
+        .unwrap()
+    }
+
+    fn u8_embedding() -> Embedding {
+        let q = (0..4)
+            .map(|f| Quantization {
+                scale: 0.5 + f as f32,
+                offset: -1.0,
+            })
+            .collect();
+        Embedding::new(
+            1,
+            9,
+            ModelId::new("q").unwrap(),
+            Dtype::U8,
+            2,
+            4,
+            q,
+            vec![1, 2, 3, 4, 5, 6, 7, 8],
+        )
+        .unwrap()
+    }
+
+    fn round_trip(e: &Embedding, padding: usize) -> Result<Embedding, DropReason> {
+        let mut buf = vec![0u8; e.encoded_len() + padding];
+        assert_eq!(encode(e, &mut buf), Some(e.encoded_len()));
+        decode(&buf)
+    }
+
+    #[test]
+    fn layout_of_each_field() {
+        let e = u8_embedding();
+        let mut buf = vec![0u8; e.encoded_len()];
+        encode(&e, &mut buf).unwrap();
+        assert_eq!(&buf[0..4], &(e.encoded_len() as u32).to_be_bytes());
+        assert_eq!(&buf[4..6], &[0, 1]);
+        assert_eq!(&buf[6..14], &9u64.to_be_bytes());
+        assert_eq!(buf[14], 3);
+        assert_eq!(&buf[15..17], &[0, 2]);
+        assert_eq!(&buf[17..19], &[0, 4]);
+        assert_eq!(buf[19], 1);
+        assert_eq!(buf[20], b'q');
+        assert_eq!(&buf[21..25], &0.5f32.to_le_bytes());
+        assert_eq!(&buf[25..29], &(-1.0f32).to_le_bytes());
+        assert_eq!(&buf[buf.len() - 8..], &[1, 2, 3, 4, 5, 6, 7, 8]);
+    }
+
+    #[test]
+    fn round_trips_with_and_without_padding() {
+        for e in [covis_embedding(123_456), u8_embedding()] {
+            assert_eq!(round_trip(&e, 0).as_ref(), Ok(&e));
+            assert_eq!(round_trip(&e, 17).as_ref(), Ok(&e));
+        }
+        assert_eq!(covis_embedding(0).encoded_len(), 20 + 11 + 6144);
+    }
+
+    #[test]
+    fn construction_checks() {
+        let id = ModelId::new("m").unwrap();
+        let mk = |dtype, rows, features, q: Vec<Quantization>, n| {
+            Embedding::new(0, 0, id, dtype, rows, features, q, vec![0; n])
+        };
+        assert_eq!(
+            mk(Dtype::F16, 0, 1, vec![], 0),
+            Err(EmbeddingError::BadShape)
+        );
+        assert_eq!(
+            mk(Dtype::F16, 257, 1, vec![], 514),
+            Err(EmbeddingError::BadShape)
+        );
+        assert_eq!(
+            mk(Dtype::F16, 1, 97, vec![], 194),
+            Err(EmbeddingError::BadShape)
+        );
+        assert_eq!(
+            mk(Dtype::F32, 2, 3, vec![], 23),
+            Err(EmbeddingError::TensorSizeMismatch {
+                expected: 24,
+                actual: 23
+            })
+        );
+        let q = Quantization {
+            scale: 1.0,
+            offset: 0.0,
+        };
+        assert_eq!(
+            mk(Dtype::U8, 1, 2, vec![q], 2),
+            Err(EmbeddingError::BadQuantization)
+        );
+        assert_eq!(
+            mk(Dtype::F16, 1, 1, vec![q], 2),
+            Err(EmbeddingError::BadQuantization)
+        );
+        let nan = Quantization {
+            scale: f32::NAN,
+            offset: 0.0,
+        };
+        assert_eq!(
+            mk(Dtype::U8, 1, 1, vec![nan], 1),
+            Err(EmbeddingError::BadQuantization)
+        );
+        assert!(mk(Dtype::F32, MAX_ROWS, MAX_FEATURES, vec![], MAX_ROWS as usize * 96 * 4).is_ok());
+        assert_eq!(ModelId::new(""), Err(EmbeddingError::BadModelId));
+        assert_eq!(ModelId::new("a b"), Err(EmbeddingError::BadModelId));
+        assert_eq!(
+            ModelId::new(&"x".repeat(33)),
+            Err(EmbeddingError::BadModelId)
+        );
+        assert_eq!(ModelId::new(&"x".repeat(32)).unwrap().as_str().len(), 32);
+    }
+
+    #[test]
+    fn decode_rejections() {
+        let e = covis_embedding(5);
+        let mut good = vec![0u8; e.encoded_len() + 4];
+        encode(&e, &mut good).unwrap();
+        let bad = |f: &dyn Fn(&mut Vec<u8>)| {
+            let mut b = good.clone();
+            f(&mut b);
+            decode(&b)
+        };
+        use DropReason::{MalformedMessage, TensorSizeMismatch};
+        assert_eq!(decode(&good[..10]), Err(MalformedMessage));
+        assert_eq!(bad(&|b| b[3] = b[3].wrapping_add(20)), Err(MalformedMessage)); // past the data
+        assert_eq!(bad(&|b| *b.last_mut().unwrap() = 1), Err(MalformedMessage)); // padding
+        assert_eq!(bad(&|b| b[14] = 7), Err(MalformedMessage)); // dtype
+        assert_eq!(bad(&|b| b[15..17].copy_from_slice(&[1, 1])), Err(MalformedMessage)); // S
+        assert_eq!(bad(&|b| b[17..19].copy_from_slice(&[0, 0])), Err(MalformedMessage)); // F
+        assert_eq!(bad(&|b| b[19] = 0), Err(MalformedMessage)); // model id length
+        assert_eq!(bad(&|b| b[20] = b' '), Err(MalformedMessage)); // model id byte
+        assert_eq!(bad(&|b| b[17..19].copy_from_slice(&[0, 23])), Err(TensorSizeMismatch));
+    }
+}

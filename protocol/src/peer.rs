@@ -1,0 +1,291 @@
+//! The peer table: per sender, its boot epoch, replay window and delivery state.
+//!
+//! Invariants:
+//! - A datagram counter is accepted at most once per (node id, boot epoch): the window
+//!   remembers the highest counter and which of the [`REPLAY_WINDOW`] counters below it
+//!   were seen; anything older is refused.
+//! - When an authenticated datagram shows a new boot epoch, the previous epoch is retired;
+//!   the last [`RETIRED_EPOCHS`] retired epochs of each peer are refused from then on.
+//! - The table holds at most the configured number of peers. A peer that falls silent is
+//!   reported lost but kept (so its retired epochs keep being refused) until its place is
+//!   needed for a new sender; live peers are never evicted.
+
+use std::collections::BTreeMap;
+
+use crate::wire::ScheduleBlock;
+use crate::{Instant, NodeId};
+
+/// How many counters below the highest one the replay window remembers.
+pub const REPLAY_WINDOW: u64 = 128;
+/// How many earlier boot epochs of each peer are remembered and refused.
+pub const RETIRED_EPOCHS: usize = 8;
+
+/// A sliding window over datagram counters.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct ReplayWindow {
+    /// Highest counter accepted plus one; zero when none was.
+    next: u64,
+    /// Bit i set: counter `next - 1 - i` was accepted.
+    seen: u128,
+}
+
+impl ReplayWindow {
+    /// Whether `counter` would be accepted.
+    pub(crate) fn is_fresh(&self, counter: u64) -> bool {
+        if counter >= self.next {
+            return true;
+        }
+        let age = self.next - 1 - counter;
+        age < REPLAY_WINDOW && self.seen & (1u128 << age) == 0
+    }
+
+    /// Marks `counter` as seen; call only after [`Self::is_fresh`] and authentication.
+    pub(crate) fn mark(&mut self, counter: u64) {
+        if counter >= self.next {
+            let shift = counter - self.next + 1;
+            self.seen = if shift >= REPLAY_WINDOW {
+                0
+            } else {
+                self.seen << shift
+            };
+            self.seen |= 1;
+            self.next = counter.saturating_add(1);
+        } else {
+            self.seen |= 1u128 << (self.next - 1 - counter);
+        }
+    }
+}
+
+/// How a datagram's boot epoch relates to what we know of its sender.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum EpochStatus {
+    /// The epoch we are tracking.
+    Current,
+    /// An epoch the sender has left behind.
+    Retired,
+    /// An epoch not seen before (a restart, or the first datagram).
+    New,
+}
+
+/// What the endpoint knows of one peer.
+#[derive(Clone, Debug)]
+pub(crate) struct Peer {
+    pub(crate) boot_epoch: u64,
+    pub(crate) window: ReplayWindow,
+    retired: [u64; RETIRED_EPOCHS],
+    retired_len: usize,
+    pub(crate) last_heard: Instant,
+    /// Reported lost and not heard since.
+    pub(crate) lost: bool,
+    /// The newest message sequence delivered or given up in the current epoch; fragments
+    /// of it or older messages are not reassembled again.
+    pub(crate) done: Option<u32>,
+    pub(crate) datagrams_accepted: u64,
+    pub(crate) embeddings_received: u64,
+    pub(crate) schedule: Option<ScheduleBlock>,
+}
+
+impl Peer {
+    fn new(boot_epoch: u64, now: Instant) -> Peer {
+        Peer {
+            boot_epoch,
+            window: ReplayWindow::default(),
+            retired: [0; RETIRED_EPOCHS],
+            retired_len: 0,
+            last_heard: now,
+            lost: false,
+            done: None,
+            datagrams_accepted: 0,
+            embeddings_received: 0,
+            schedule: None,
+        }
+    }
+
+    pub(crate) fn epoch_status(&self, epoch: u64) -> EpochStatus {
+        if epoch == self.boot_epoch {
+            EpochStatus::Current
+        } else if self.retired[..self.retired_len].contains(&epoch) {
+            EpochStatus::Retired
+        } else {
+            EpochStatus::New
+        }
+    }
+
+    /// Moves to a new boot epoch, retiring the current one (the oldest retired epoch is
+    /// forgotten when the list is full).
+    pub(crate) fn restart(&mut self, epoch: u64) {
+        if self.retired_len < RETIRED_EPOCHS {
+            self.retired_len += 1;
+        }
+        self.retired.copy_within(0..RETIRED_EPOCHS - 1, 1);
+        self.retired[0] = self.boot_epoch;
+        self.boot_epoch = epoch;
+        self.window = ReplayWindow::default();
+        self.done = None;
+        self.schedule = None;
+    }
+}
+
+/// The result of looking a sender up.
+pub(crate) enum Lookup<'a> {
+    /// Known sender.
+    Known(&'a mut Peer),
+    /// Unknown sender, and there is room (possibly by forgetting a lost peer).
+    Vacant,
+    /// Unknown sender and the table is full of live peers.
+    Full,
+}
+
+/// Peers by node id. A `BTreeMap` keeps iteration (and so event order) deterministic.
+#[derive(Debug, Default)]
+pub(crate) struct PeerTable {
+    peers: BTreeMap<NodeId, Peer>,
+    max_peers: usize,
+}
+
+impl PeerTable {
+    pub(crate) fn new(max_peers: usize) -> PeerTable {
+        PeerTable {
+            peers: BTreeMap::new(),
+            max_peers,
+        }
+    }
+
+    pub(crate) fn lookup(&mut self, node: NodeId) -> Lookup<'_> {
+        if self.peers.contains_key(&node) {
+            return match self.peers.get_mut(&node) {
+                Some(p) => Lookup::Known(p),
+                None => Lookup::Full,
+            };
+        }
+        if self.peers.len() < self.max_peers || self.peers.values().any(|p| p.lost) {
+            Lookup::Vacant
+        } else {
+            Lookup::Full
+        }
+    }
+
+    /// Inserts a new peer; call only after [`Self::lookup`] returned `Vacant`. Forgets the
+    /// longest-silent lost peer if the table is full.
+    pub(crate) fn insert(&mut self, node: NodeId, boot_epoch: u64, now: Instant) -> &mut Peer {
+        if self.peers.len() >= self.max_peers {
+            let victim = self
+                .peers
+                .iter()
+                .filter(|(_, p)| p.lost)
+                .min_by_key(|(_, p)| p.last_heard)
+                .map(|(&id, _)| id);
+            if let Some(id) = victim {
+                self.peers.remove(&id);
+            }
+        }
+        self.peers.entry(node).or_insert(Peer::new(boot_epoch, now))
+    }
+
+    #[cfg(test)]
+    pub(crate) fn get(&self, node: NodeId) -> Option<&Peer> {
+        self.peers.get(&node)
+    }
+
+    pub(crate) fn get_mut(&mut self, node: NodeId) -> Option<&mut Peer> {
+        self.peers.get_mut(&node)
+    }
+
+    /// Marks `sequence` of `epoch` done for `node`, if that is still its epoch.
+    pub(crate) fn mark_done(&mut self, node: NodeId, epoch: u64, sequence: u32) {
+        if let Some(p) = self.peers.get_mut(&node) {
+            if p.boot_epoch == epoch && p.done.is_none_or(|d| d < sequence) {
+                p.done = Some(sequence);
+            }
+        }
+    }
+
+    pub(crate) fn iter(&self) -> impl Iterator<Item = (NodeId, &Peer)> {
+        self.peers.iter().map(|(&id, p)| (id, p))
+    }
+
+    #[cfg(test)]
+    pub(crate) fn len(&self) -> usize {
+        self.peers.len()
+    }
+
+    /// When the next live peer will be due to be declared lost.
+    pub(crate) fn next_loss(&self, timeout: core::time::Duration) -> Option<Instant> {
+        self.peers
+            .values()
+            .filter(|p| !p.lost)
+            .map(|p| p.last_heard + timeout)
+            .min()
+    }
+
+    /// Marks peers silent for `timeout` as lost, calling `on_lost` for each.
+    pub(crate) fn expire(
+        &mut self,
+        now: Instant,
+        timeout: core::time::Duration,
+        mut on_lost: impl FnMut(NodeId, u64),
+    ) {
+        for (&id, p) in self.peers.iter_mut() {
+            if !p.lost && p.last_heard + timeout <= now {
+                p.lost = true;
+                on_lost(id, p.boot_epoch);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn window_accepts_each_counter_once_and_refuses_old_ones() {
+        let mut w = ReplayWindow::default();
+        for c in [0u64, 5, 3, 4, 200, 199, 73] {
+            assert!(w.is_fresh(c), "{c}");
+            w.mark(c);
+            assert!(!w.is_fresh(c), "{c} twice");
+        }
+        // 200 - 128 = 72 is the oldest the window still knows.
+        assert!(!w.is_fresh(71));
+        assert!(w.is_fresh(72));
+        assert!(!w.is_fresh(5));
+        assert!(w.is_fresh(201));
+        w.mark(u64::MAX);
+        assert!(!w.is_fresh(u64::MAX));
+    }
+
+    #[test]
+    fn restarts_retire_epochs_and_forget_the_oldest() {
+        let mut p = Peer::new(100, Instant::ZERO);
+        assert_eq!(p.epoch_status(100), EpochStatus::Current);
+        assert_eq!(p.epoch_status(101), EpochStatus::New);
+        for e in 101..=(101 + RETIRED_EPOCHS as u64) {
+            p.restart(e);
+        }
+        assert_eq!(p.epoch_status(101 + RETIRED_EPOCHS as u64), EpochStatus::Current);
+        for e in 101..(101 + RETIRED_EPOCHS as u64) {
+            assert_eq!(p.epoch_status(e), EpochStatus::Retired, "{e}");
+        }
+        assert_eq!(p.epoch_status(100), EpochStatus::New, "oldest forgotten");
+    }
+
+    #[test]
+    fn full_table_forgets_lost_peers_only() {
+        let mut t = PeerTable::new(2);
+        t.insert(NodeId(1), 1, Instant::ZERO);
+        t.insert(NodeId(2), 1, Instant::from_micros(5));
+        assert!(matches!(t.lookup(NodeId(3)), Lookup::Full));
+        let mut lost = Vec::new();
+        t.expire(
+            Instant::from_micros(1_000_002),
+            core::time::Duration::from_secs(1),
+            |id, _| lost.push(id),
+        );
+        assert_eq!(lost, vec![NodeId(1)]);
+        assert!(matches!(t.lookup(NodeId(3)), Lookup::Vacant));
+        t.insert(NodeId(3), 1, Instant::from_micros(1_000_002));
+        assert_eq!(t.len(), 2);
+        assert!(t.get(NodeId(1)).is_none());
+    }
+}

@@ -1,0 +1,205 @@
+//! Why datagrams and messages are dropped, and the counters an endpoint keeps.
+//!
+//! One [`DropReason`] name is used everywhere: in code, in `docs/protocol.md`, in the
+//! daemon's status output and in the simulator's reports (its [`DropReason::as_str`]).
+
+use core::fmt;
+
+/// Why an incoming datagram (or, for the message-level reasons, a reassembled message) was
+/// not delivered. Every drop is counted under exactly one reason.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum DropReason {
+    /// Shorter than the header plus trailer, or than its own fields claim.
+    Truncated,
+    /// Longer than the configured largest datagram payload.
+    Oversized,
+    /// Does not start with the covis magic.
+    BadMagic,
+    /// A wire version this endpoint does not speak.
+    UnsupportedVersion,
+    /// An unknown message kind.
+    UnknownKind,
+    /// Reserved flag bits set.
+    BadFlags,
+    /// Fragment index and counts inconsistent (count 0, count above the maximum, index past
+    /// count, data count above total, odd or empty shard), or a beacon with fragment fields.
+    BadFragmentFields,
+    /// A sealed datagram at an insecure endpoint, or an unsealed one at an authenticated
+    /// endpoint.
+    AuthModeMismatch,
+    /// The authentication tag does not verify: wrong key, forged or corrupted.
+    AuthFailed,
+    /// The CRC-32 of an unauthenticated datagram does not match: corrupted.
+    BadChecksum,
+    /// Our own datagram, looped back.
+    OwnDatagram,
+    /// A datagram counter already seen, or older than the replay window.
+    Replayed,
+    /// A boot epoch the sender has already left behind (a replay of its earlier life).
+    StaleEpoch,
+    /// A new sender while the peer table is full of live peers.
+    PeerTableFull,
+    /// A malformed schedule block.
+    BadSchedule,
+    /// A fragment whose message counts or shard length differ from earlier fragments of the
+    /// same message.
+    FragmentConflict,
+    /// A fragment of a message already delivered (normal when parity fragments trail).
+    Redundant,
+    /// A fragment of a message older than one already delivered, or given up on.
+    Stale,
+    /// A message too large for the configured reassembly memory.
+    MessageTooLarge,
+    /// A reassembled message whose fields are invalid.
+    MalformedMessage,
+    /// A reassembled message whose tensor byte count is not S x F x dtype size.
+    TensorSizeMismatch,
+}
+
+impl DropReason {
+    /// Every reason, in declaration order.
+    pub const ALL: [DropReason; 21] = [
+        DropReason::Truncated,
+        DropReason::Oversized,
+        DropReason::BadMagic,
+        DropReason::UnsupportedVersion,
+        DropReason::UnknownKind,
+        DropReason::BadFlags,
+        DropReason::BadFragmentFields,
+        DropReason::AuthModeMismatch,
+        DropReason::AuthFailed,
+        DropReason::BadChecksum,
+        DropReason::OwnDatagram,
+        DropReason::Replayed,
+        DropReason::StaleEpoch,
+        DropReason::PeerTableFull,
+        DropReason::BadSchedule,
+        DropReason::FragmentConflict,
+        DropReason::Redundant,
+        DropReason::Stale,
+        DropReason::MessageTooLarge,
+        DropReason::MalformedMessage,
+        DropReason::TensorSizeMismatch,
+    ];
+
+    /// The reason's name in reports and metrics (snake case).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            DropReason::Truncated => "truncated",
+            DropReason::Oversized => "oversized",
+            DropReason::BadMagic => "bad_magic",
+            DropReason::UnsupportedVersion => "unsupported_version",
+            DropReason::UnknownKind => "unknown_kind",
+            DropReason::BadFlags => "bad_flags",
+            DropReason::BadFragmentFields => "bad_fragment_fields",
+            DropReason::AuthModeMismatch => "auth_mode_mismatch",
+            DropReason::AuthFailed => "auth_failed",
+            DropReason::BadChecksum => "bad_checksum",
+            DropReason::OwnDatagram => "own_datagram",
+            DropReason::Replayed => "replayed",
+            DropReason::StaleEpoch => "stale_epoch",
+            DropReason::PeerTableFull => "peer_table_full",
+            DropReason::BadSchedule => "bad_schedule",
+            DropReason::FragmentConflict => "fragment_conflict",
+            DropReason::Redundant => "redundant",
+            DropReason::Stale => "stale",
+            DropReason::MessageTooLarge => "message_too_large",
+            DropReason::MalformedMessage => "malformed_message",
+            DropReason::TensorSizeMismatch => "tensor_size_mismatch",
+        }
+    }
+
+    fn index(self) -> usize {
+        self as usize
+    }
+}
+
+impl fmt::Display for DropReason {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// A counter per [`DropReason`].
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct DropCounts([u64; DropReason::ALL.len()]);
+
+impl DropCounts {
+    /// Counts one drop.
+    pub fn add(&mut self, reason: DropReason) {
+        let c = &mut self.0[reason.index()];
+        *c = c.saturating_add(1);
+    }
+
+    /// The count for one reason.
+    pub fn get(&self, reason: DropReason) -> u64 {
+        self.0[reason.index()]
+    }
+
+    /// All drops.
+    pub fn total(&self) -> u64 {
+        self.0.iter().fold(0, |a, &b| a.saturating_add(b))
+    }
+
+    /// Every reason with its count, zeros included, in declaration order.
+    pub fn iter(&self) -> impl Iterator<Item = (DropReason, u64)> + '_ {
+        DropReason::ALL.iter().map(|&r| (r, self.get(r)))
+    }
+}
+
+/// Counters of an endpoint. All counters saturate; none ever wraps.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct EndpointStats {
+    /// Datagrams written by `poll_transmit`.
+    pub datagrams_sent: u64,
+    /// Embedding messages whose every fragment was written.
+    pub embeddings_sent: u64,
+    /// Published embeddings replaced by a newer one before all their fragments went out.
+    pub embeddings_superseded: u64,
+    /// Datagrams passed to `handle_datagram`.
+    pub datagrams_received: u64,
+    /// Datagrams that passed every check (authenticated, fresh, well-formed).
+    pub datagrams_accepted: u64,
+    /// Embeddings delivered as `EmbeddingReceived`.
+    pub embeddings_received: u64,
+    /// Delivered embeddings that needed parity fragments to be recovered.
+    pub embeddings_recovered: u64,
+    /// Partial messages given up because they grew older than the reassembly age limit.
+    pub reassembly_expired: u64,
+    /// Partial messages evicted to stay within the reassembly count and byte limits.
+    pub reassembly_evicted: u64,
+    /// Partial messages abandoned because a newer message of the same sender completed.
+    pub reassembly_superseded: u64,
+    /// Events discarded because the caller did not poll them in time (oldest first).
+    pub events_dropped: u64,
+    /// Drops by reason.
+    pub drops: DropCounts,
+}
+
+/// Adds one to a counter, saturating.
+pub(crate) fn bump(counter: &mut u64) {
+    *counter = counter.saturating_add(1);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn names_are_unique_and_indices_match() {
+        let mut names: Vec<_> = DropReason::ALL.iter().map(|r| r.as_str()).collect();
+        names.sort_unstable();
+        names.dedup();
+        assert_eq!(names.len(), DropReason::ALL.len());
+        for (i, r) in DropReason::ALL.iter().enumerate() {
+            assert_eq!(r.index(), i);
+        }
+        let mut c = DropCounts::default();
+        c.add(DropReason::Stale);
+        c.add(DropReason::Stale);
+        c.add(DropReason::BadMagic);
+        assert_eq!(c.get(DropReason::Stale), 2);
+        assert_eq!(c.total(), 3);
+        assert_eq!(c.iter().count(), DropReason::ALL.len());
+    }
+}
