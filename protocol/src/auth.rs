@@ -169,9 +169,7 @@ impl Sealer {
         match &self.cipher {
             Some(cipher) => {
                 let body = &covered[HEADER_LEN..];
-                let out = scratch
-                    .get_mut(..body.len())
-                    .ok_or(DropReason::Oversized)?;
+                let out = scratch.get_mut(..body.len()).ok_or(DropReason::Oversized)?;
                 let tag = Tag::try_from(trailer).map_err(|_| DropReason::Truncated)?;
                 let buf = InOutBuf::new(body, out).map_err(|_| DropReason::Oversized)?;
                 cipher
@@ -218,7 +216,7 @@ mod tests {
 
     #[test]
     fn key_file_round_trip_and_errors() {
-        let key = SwarmKey::from_bytes(core::array::from_fn(|i| i as u8 * 9));
+        let key = SwarmKey::from_bytes(core::array::from_fn(|i| (i as u8).wrapping_mul(9)));
         let file = key.to_key_file();
         assert_eq!(file.len(), 65);
         assert_eq!(SwarmKey::parse_key_file(file.as_bytes()), Ok(key.clone()));

@@ -25,7 +25,7 @@ use crate::peer::{EpochStatus, Lookup, PeerTable};
 use crate::reassembly::{Insert, Reassembler, ReassemblyLimits};
 use crate::scheduler::{self, Scheduler, SchedulerKind};
 use crate::stats::{bump, EndpointStats};
-use crate::wire::{Header, Kind, ScheduleBlock, HEADER_LEN, MAX_TOTAL_FRAGMENTS, TAG_LEN};
+use crate::wire::{Header, Kind, ScheduleBlock, CRC_LEN, HEADER_LEN, MAX_TOTAL_FRAGMENTS, TAG_LEN};
 use crate::{DropReason, Instant};
 
 /// The largest UDP payload over IPv4.
@@ -118,18 +118,18 @@ impl EndpointConfig {
             ));
         }
         let budget = scheduler::build(self.scheduler, 0, Instant::ZERO).schedule_budget();
-        if layout(
-            MAX_MESSAGE_LEN,
-            self.room(TAG_LEN, budget),
-            self.parity_fragments,
-        )
-        .is_none()
-        {
-            return err(format!(
-                "max_datagram_payload {} with {} parity fragments cannot carry the largest \
-                 embedding (S=256, F=96, f32) in {MAX_TOTAL_FRAGMENTS} fragments; raise it",
-                self.max_datagram_payload, self.parity_fragments
-            ));
+        // The largest valid message, as cut in either auth mode (their trailers differ).
+        let mut largest = 0;
+        for trailer_len in [TAG_LEN, CRC_LEN] {
+            let room = self.room(trailer_len, budget);
+            let Some((k, shard_len)) = layout(MAX_MESSAGE_LEN, room, self.parity_fragments) else {
+                return err(format!(
+                    "max_datagram_payload {} with {} parity fragments cannot carry the largest \
+                     embedding (S=256, F=96, f32) in {MAX_TOTAL_FRAGMENTS} fragments; raise it",
+                    self.max_datagram_payload, self.parity_fragments
+                ));
+            };
+            largest = largest.max(usize::from(k + self.parity_fragments) * shard_len);
         }
         let r = &self.reassembly;
         if self.max_peers == 0
@@ -137,12 +137,15 @@ impl EndpointConfig {
             || r.max_partials == 0
             || r.max_partials_per_peer == 0
         {
-            return err("max_peers, max_events and the reassembly counts must be at least 1".into());
+            return err(
+                "max_peers, max_events and the reassembly counts must be at least 1".into(),
+            );
         }
-        if r.max_bytes < usize::from(MAX_TOTAL_FRAGMENTS) * self.max_datagram_payload {
+        if r.max_bytes < largest {
             return err(format!(
-                "reassembly max_bytes {} is below one largest message ({} fragments of {} bytes)",
-                r.max_bytes, MAX_TOTAL_FRAGMENTS, self.max_datagram_payload
+                "reassembly max_bytes {} cannot hold the largest valid embedding message \
+                 ({largest} bytes with parity)",
+                r.max_bytes
             ));
         }
         Ok(())
@@ -476,7 +479,7 @@ impl Endpoint {
                 none => *none = Some(self.schedule_in.clone()),
             }
         }
-        let done = peer.done;
+        let done = PeerTable::already_done(peer, header.sequence);
         bump(&mut self.stats.datagrams_accepted);
         self.scheduler.on_datagram(
             now,
@@ -487,10 +490,8 @@ impl Endpoint {
         if header.kind == Kind::Beacon {
             return Ok(());
         }
-        match done {
-            Some(d) if d == header.sequence => return Err(DropReason::Redundant),
-            Some(d) if d > header.sequence => return Err(DropReason::Stale),
-            _ => {}
+        if let Some(reason) = done {
+            return Err(reason);
         }
         let inserted = self
             .reassembler
@@ -507,10 +508,12 @@ impl Endpoint {
         let superseded = self
             .reassembler
             .supersede(node, header.boot_epoch, header.sequence);
-        self.stats.reassembly_superseded = self.stats.reassembly_superseded.saturating_add(superseded);
+        self.stats.reassembly_superseded =
+            self.stats.reassembly_superseded.saturating_add(superseded);
         let decoded = message::decode(&data[..data_len]);
         self.reassembler.recycle(data);
-        self.peers.mark_done(node, header.boot_epoch, header.sequence);
+        self.peers
+            .mark_done(node, header.boot_epoch, header.sequence, true);
         let embedding = decoded?;
         if let Some(peer) = self.peers.get_mut(node) {
             bump(&mut peer.embeddings_received);
@@ -563,7 +566,8 @@ impl Endpoint {
     /// Marks messages the reassembler gave up as done, so their late fragments are stale.
     fn apply_given_up(&mut self) {
         for key in self.reassembler.take_given_up() {
-            self.peers.mark_done(key.node, key.epoch, key.sequence);
+            self.peers
+                .mark_done(key.node, key.epoch, key.sequence, false);
         }
     }
 
@@ -573,7 +577,12 @@ impl Endpoint {
     }
 
     fn push(&mut self, event: Event) {
-        push_event(&mut self.events, self.config.max_events, &mut self.stats, event);
+        push_event(
+            &mut self.events,
+            self.config.max_events,
+            &mut self.stats,
+            event,
+        );
     }
 }
 

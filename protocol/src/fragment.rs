@@ -100,7 +100,10 @@ impl Outgoing {
         let Ok(result) = encoder.encode() else {
             return false;
         };
-        for (out, shard) in parity.chunks_exact_mut(shard_len).zip(result.recovery_iter()) {
+        for (out, shard) in parity
+            .chunks_exact_mut(shard_len)
+            .zip(result.recovery_iter())
+        {
             out.copy_from_slice(shard);
         }
         true

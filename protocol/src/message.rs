@@ -35,9 +35,8 @@ pub const MAX_MODEL_ID_LEN: usize = 32;
 /// Length of the message fields before the model id.
 pub const MESSAGE_FIXED_LEN: usize = 20;
 /// The longest possible encoded message (f32, S = 256, F = 96, longest model id).
-pub const MAX_MESSAGE_LEN: usize = MESSAGE_FIXED_LEN
-    + MAX_MODEL_ID_LEN
-    + MAX_ROWS as usize * MAX_FEATURES as usize * 4;
+pub const MAX_MESSAGE_LEN: usize =
+    MESSAGE_FIXED_LEN + MAX_MODEL_ID_LEN + MAX_ROWS as usize * MAX_FEATURES as usize * 4;
 
 /// The element type of an embedding tensor.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -479,7 +478,14 @@ pub(crate) mod tests {
             mk(Dtype::U8, 1, 1, vec![nan], 1),
             Err(EmbeddingError::BadQuantization)
         );
-        assert!(mk(Dtype::F32, MAX_ROWS, MAX_FEATURES, vec![], MAX_ROWS as usize * 96 * 4).is_ok());
+        assert!(mk(
+            Dtype::F32,
+            MAX_ROWS,
+            MAX_FEATURES,
+            vec![],
+            MAX_ROWS as usize * 96 * 4
+        )
+        .is_ok());
         assert_eq!(ModelId::new(""), Err(EmbeddingError::BadModelId));
         assert_eq!(ModelId::new("a b"), Err(EmbeddingError::BadModelId));
         assert_eq!(
@@ -501,13 +507,25 @@ pub(crate) mod tests {
         };
         use DropReason::{MalformedMessage, TensorSizeMismatch};
         assert_eq!(decode(&good[..10]), Err(MalformedMessage));
-        assert_eq!(bad(&|b| b[3] = b[3].wrapping_add(20)), Err(MalformedMessage)); // past the data
+        assert_eq!(
+            bad(&|b| b[3] = b[3].wrapping_add(20)),
+            Err(MalformedMessage)
+        ); // past the data
         assert_eq!(bad(&|b| *b.last_mut().unwrap() = 1), Err(MalformedMessage)); // padding
         assert_eq!(bad(&|b| b[14] = 7), Err(MalformedMessage)); // dtype
-        assert_eq!(bad(&|b| b[15..17].copy_from_slice(&[1, 1])), Err(MalformedMessage)); // S
-        assert_eq!(bad(&|b| b[17..19].copy_from_slice(&[0, 0])), Err(MalformedMessage)); // F
+        assert_eq!(
+            bad(&|b| b[15..17].copy_from_slice(&[1, 1])),
+            Err(MalformedMessage)
+        ); // S
+        assert_eq!(
+            bad(&|b| b[17..19].copy_from_slice(&[0, 0])),
+            Err(MalformedMessage)
+        ); // F
         assert_eq!(bad(&|b| b[19] = 0), Err(MalformedMessage)); // model id length
         assert_eq!(bad(&|b| b[20] = b' '), Err(MalformedMessage)); // model id byte
-        assert_eq!(bad(&|b| b[17..19].copy_from_slice(&[0, 23])), Err(TensorSizeMismatch));
+        assert_eq!(
+            bad(&|b| b[17..19].copy_from_slice(&[0, 23])),
+            Err(TensorSizeMismatch)
+        );
     }
 }

@@ -30,8 +30,11 @@ pub(crate) struct ReplayWindow {
 }
 
 impl ReplayWindow {
-    /// Whether `counter` would be accepted.
+    /// Whether `counter` would be accepted. `u64::MAX` never is: senders stop before it.
     pub(crate) fn is_fresh(&self, counter: u64) -> bool {
+        if counter == u64::MAX {
+            return false;
+        }
         if counter >= self.next {
             return true;
         }
@@ -77,9 +80,10 @@ pub(crate) struct Peer {
     pub(crate) last_heard: Instant,
     /// Reported lost and not heard since.
     pub(crate) lost: bool,
-    /// The newest message sequence delivered or given up in the current epoch; fragments
-    /// of it or older messages are not reassembled again.
-    pub(crate) done: Option<u32>,
+    /// The newest message sequence delivered in the current epoch.
+    pub(crate) delivered: Option<u32>,
+    /// The newest message sequence given up (expired or evicted) in the current epoch.
+    pub(crate) abandoned: Option<u32>,
     pub(crate) datagrams_accepted: u64,
     pub(crate) embeddings_received: u64,
     pub(crate) schedule: Option<ScheduleBlock>,
@@ -94,7 +98,8 @@ impl Peer {
             retired_len: 0,
             last_heard: now,
             lost: false,
-            done: None,
+            delivered: None,
+            abandoned: None,
             datagrams_accepted: 0,
             embeddings_received: 0,
             schedule: None,
@@ -121,7 +126,8 @@ impl Peer {
         self.retired[0] = self.boot_epoch;
         self.boot_epoch = epoch;
         self.window = ReplayWindow::default();
-        self.done = None;
+        self.delivered = None;
+        self.abandoned = None;
         self.schedule = None;
     }
 }
@@ -191,12 +197,31 @@ impl PeerTable {
         self.peers.get_mut(&node)
     }
 
-    /// Marks `sequence` of `epoch` done for `node`, if that is still its epoch.
-    pub(crate) fn mark_done(&mut self, node: NodeId, epoch: u64, sequence: u32) {
+    /// Records that message `sequence` of `node` in `epoch` was delivered (or, with
+    /// `delivered` false, given up), if that is still the node's epoch.
+    pub(crate) fn mark_done(&mut self, node: NodeId, epoch: u64, sequence: u32, delivered: bool) {
         if let Some(p) = self.peers.get_mut(&node) {
-            if p.boot_epoch == epoch && p.done.is_none_or(|d| d < sequence) {
-                p.done = Some(sequence);
+            if p.boot_epoch == epoch {
+                let newest = if delivered {
+                    &mut p.delivered
+                } else {
+                    &mut p.abandoned
+                };
+                if newest.is_none_or(|d| d < sequence) {
+                    *newest = Some(sequence);
+                }
             }
+        }
+    }
+
+    /// Why a fragment of message `sequence` from `peer` need not be reassembled, if so.
+    pub(crate) fn already_done(peer: &Peer, sequence: u32) -> Option<crate::DropReason> {
+        use crate::DropReason::{Redundant, Stale};
+        match (peer.delivered, peer.abandoned) {
+            (Some(d), _) if d == sequence => Some(Redundant),
+            (Some(d), _) if d > sequence => Some(Stale),
+            (_, Some(a)) if a >= sequence => Some(Stale),
+            _ => None,
         }
     }
 
@@ -246,13 +271,18 @@ mod tests {
             w.mark(c);
             assert!(!w.is_fresh(c), "{c} twice");
         }
-        // 200 - 128 = 72 is the oldest the window still knows.
-        assert!(!w.is_fresh(71));
-        assert!(w.is_fresh(72));
+        // The window covers 200 and the 127 counters below it: 73..=200.
+        assert!(!w.is_fresh(72));
+        assert!(w.is_fresh(74));
         assert!(!w.is_fresh(5));
         assert!(w.is_fresh(201));
-        w.mark(u64::MAX);
         assert!(!w.is_fresh(u64::MAX));
+        w.mark(u64::MAX - 1);
+        assert!(!w.is_fresh(u64::MAX - 1));
+        assert!(
+            !w.is_fresh(200),
+            "a jump past the window forgets everything below"
+        );
     }
 
     #[test]
@@ -263,7 +293,10 @@ mod tests {
         for e in 101..=(101 + RETIRED_EPOCHS as u64) {
             p.restart(e);
         }
-        assert_eq!(p.epoch_status(101 + RETIRED_EPOCHS as u64), EpochStatus::Current);
+        assert_eq!(
+            p.epoch_status(101 + RETIRED_EPOCHS as u64),
+            EpochStatus::Current
+        );
         for e in 101..(101 + RETIRED_EPOCHS as u64) {
             assert_eq!(p.epoch_status(e), EpochStatus::Retired, "{e}");
         }

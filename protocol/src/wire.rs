@@ -394,7 +394,10 @@ mod tests {
         assert_eq!(with(5, 6), Err(DropReason::BadFragmentFields)); // index past count
         assert_eq!(with(6, 7), Err(DropReason::BadFragmentFields)); // k > n
         assert!(with(7, MAX_TOTAL_FRAGMENTS).is_ok());
-        assert_eq!(with(7, MAX_TOTAL_FRAGMENTS + 1), Err(DropReason::BadFragmentFields));
+        assert_eq!(
+            with(7, MAX_TOTAL_FRAGMENTS + 1),
+            Err(DropReason::BadFragmentFields)
+        );
     }
 
     #[test]
@@ -415,12 +418,18 @@ mod tests {
             has_schedule: false,
             ..beacon
         });
-        assert_eq!(Header::parse(&no_schedule), Err(DropReason::BadFragmentFields));
+        assert_eq!(
+            Header::parse(&no_schedule),
+            Err(DropReason::BadFragmentFields)
+        );
         let with_fragment = emitted(&Header {
             total_fragments: 1,
             ..beacon
         });
-        assert_eq!(Header::parse(&with_fragment), Err(DropReason::BadFragmentFields));
+        assert_eq!(
+            Header::parse(&with_fragment),
+            Err(DropReason::BadFragmentFields)
+        );
     }
 
     fn block() -> ScheduleBlock {

@@ -1,0 +1,103 @@
+//! Helpers shared by the protocol's integration tests.
+#![allow(dead_code)] // Each test binary uses a different subset.
+
+use covis_protocol::{
+    Auth, Dtype, Embedding, Endpoint, EndpointConfig, Event, Identity, Instant, ModelId, NodeId,
+    Quantization, ReceivedEmbedding, SwarmKey,
+};
+
+pub fn key(byte: u8) -> Auth {
+    Auth::SwarmKey(SwarmKey::from_bytes([byte; 32]))
+}
+
+pub fn endpoint_with(node: u32, epoch: u64, auth: Auth, config: EndpointConfig) -> Endpoint {
+    let identity = Identity {
+        node_id: NodeId(node),
+        boot_epoch: epoch,
+        auth,
+    };
+    Endpoint::new(config, identity, u64::from(node), Instant::ZERO).expect("valid config")
+}
+
+pub fn endpoint(node: u32, epoch: u64) -> Endpoint {
+    endpoint_with(node, epoch, key(7), EndpointConfig::default())
+}
+
+pub fn at(ms: u64) -> Instant {
+    Instant::from_micros(ms * 1000)
+}
+
+/// Every datagram the endpoint has to send now.
+pub fn transmit_all(ep: &mut Endpoint, now: Instant) -> Vec<Vec<u8>> {
+    let mut out = Vec::new();
+    let mut buf = vec![0u8; ep.config().max_datagram_payload];
+    while let Some(len) = ep.poll_transmit(now, &mut buf) {
+        out.push(buf[..len].to_vec());
+    }
+    out
+}
+
+/// Publishes `e` and returns its datagrams.
+pub fn datagrams_of(ep: &mut Endpoint, now: Instant, e: Embedding) -> Vec<Vec<u8>> {
+    ep.publish(now, e);
+    transmit_all(ep, now)
+}
+
+pub fn deliver(ep: &mut Endpoint, now: Instant, datagrams: &[Vec<u8>]) {
+    for d in datagrams {
+        ep.handle_datagram(now, d);
+    }
+}
+
+pub fn events(ep: &mut Endpoint) -> Vec<Event> {
+    std::iter::from_fn(|| ep.poll_event()).collect()
+}
+
+pub fn received(ep: &mut Endpoint) -> Vec<ReceivedEmbedding> {
+    events(ep)
+        .into_iter()
+        .filter_map(|e| match e {
+            Event::EmbeddingReceived(r) => Some(r),
+            _ => None,
+        })
+        .collect()
+}
+
+/// A 128 x 24 f16 embedding (the deployed CoViS-Net shape) whose bytes depend on `seed`.
+pub fn covis_embedding(seed: u64) -> Embedding {
+    let tensor = (0..128 * 24 * 2)
+        .map(|i| (i as u64).wrapping_mul(31).wrapping_add(seed * 17) as u8)
+        .collect();
+    Embedding::new(
+        (seed % 3) as u16,
+        seed * 66_666,
+        ModelId::new("oyu1brtpe18").unwrap(),
+        Dtype::F16,
+        128,
+        24,
+        Vec::new(),
+        tensor,
+    )
+    .unwrap()
+}
+
+pub fn u8_embedding(rows: u16, features: u16) -> Embedding {
+    let q = (0..features)
+        .map(|f| Quantization {
+            scale: 0.01 * f32::from(f + 1),
+            offset: -0.5,
+        })
+        .collect();
+    let n = usize::from(rows) * usize::from(features);
+    Embedding::new(
+        9,
+        1,
+        ModelId::new("u8model").unwrap(),
+        Dtype::U8,
+        rows,
+        features,
+        q,
+        (0..n).map(|i| i as u8).collect(),
+    )
+    .unwrap()
+}
