@@ -1,0 +1,97 @@
+//! Loading ONNX Runtime: one shared library per process, loaded with [`ort::init_from`] from a
+//! path that is configured, taken from `ORT_DYLIB_PATH`, or defaults to the project's cache.
+
+use std::path::{Path, PathBuf};
+use std::sync::{Mutex, OnceLock};
+
+use ort::environment::Environment;
+
+use crate::error::{Error, Result};
+
+/// The ONNX Runtime version this crate is built for (ort 2.0.0-rc.15, feature `api-31`).
+pub const ORT_VERSION: &str = "1.31.1";
+
+/// The command that provisions ONNX Runtime and the test models.
+pub const PROVISION_COMMAND: &str = "bash tools/setup-inference.sh";
+
+/// The project's cache folder: `$COVIS_CACHE`, else `<workspace>/.cache` (what
+/// `tools/setup-inference.sh` fills).
+pub fn cache_dir() -> PathBuf {
+    match std::env::var_os("COVIS_CACHE") {
+        Some(dir) if !dir.is_empty() => PathBuf::from(dir),
+        _ => Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("..")
+            .join(".cache"),
+    }
+}
+
+/// Where `tools/setup-inference.sh` writes the generated test models.
+pub fn models_dir() -> PathBuf {
+    cache_dir().join("models")
+}
+
+/// The library loaded when none is configured: `$ORT_DYLIB_PATH` if set, else
+/// `<cache>/onnxruntime/<ORT_VERSION>/libonnxruntime.so`.
+pub fn default_dylib_path() -> PathBuf {
+    match std::env::var_os("ORT_DYLIB_PATH") {
+        Some(path) if !path.is_empty() => PathBuf::from(path),
+        _ => cache_dir()
+            .join("onnxruntime")
+            .join(ORT_VERSION)
+            .join("libonnxruntime.so"),
+    }
+}
+
+/// A loaded ONNX Runtime: the library and its process-wide environment.
+pub struct Runtime {
+    environment: Environment,
+    path: PathBuf,
+}
+
+impl Runtime {
+    /// Loads ONNX Runtime from `path` (or [`default_dylib_path`] when `None`) the first time
+    /// it is called in a process; later calls return the same runtime, and fail with
+    /// [`Error::RuntimeMismatch`] if they name a different library.
+    pub fn get(path: Option<&Path>) -> Result<&'static Runtime> {
+        static RUNTIME: OnceLock<Runtime> = OnceLock::new();
+        static INIT: Mutex<()> = Mutex::new(());
+        let requested = path.map_or_else(default_dylib_path, Path::to_path_buf);
+        let _guard = INIT.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        if let Some(runtime) = RUNTIME.get() {
+            return if path.is_some() && requested != runtime.path {
+                Err(Error::RuntimeMismatch {
+                    loaded: runtime.path.clone(),
+                    requested,
+                })
+            } else {
+                Ok(runtime)
+            };
+        }
+        let load_error = |reason: String| Error::RuntimeLoad {
+            path: requested.clone(),
+            reason,
+        };
+        if !requested.is_file() {
+            return Err(load_error("no such file".to_owned()));
+        }
+        let environment = ort::init_from(&requested)
+            .map_err(|e| load_error(e.to_string()))?
+            .with_name("covis-inference")
+            .with_telemetry(false)
+            .build()
+            .map_err(|e| load_error(e.to_string()))?;
+        Ok(RUNTIME.get_or_init(|| Runtime {
+            environment,
+            path: requested,
+        }))
+    }
+
+    /// The library this runtime was loaded from.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    pub(crate) fn environment(&self) -> &Environment {
+        &self.environment
+    }
+}
