@@ -181,7 +181,9 @@ def slow_extra(iterations):
         body_nodes = [
             oh.make_node("Identity", ["cond_in"], ["cond_out"]),
             oh.make_node("MatMul", ["v_in", "loop_w"], ["mm"]),
-            oh.make_node("Tanh", ["mm"], ["v_out"]),
+            # The bias keeps the state away from denormals, which would make the time erratic.
+            oh.make_node("Add", ["mm", "loop_b"], ["mmb"]),
+            oh.make_node("Tanh", ["mmb"], ["v_out"]),
         ]
         w = np.random.default_rng(7).normal(0.0, 1.0 / np.sqrt(128), (128, 128)).astype(np.float32)
         body = oh.make_graph(
@@ -196,7 +198,7 @@ def slow_extra(iterations):
                 oh.make_tensor_value_info("cond_out", TensorProto.BOOL, []),
                 oh.make_tensor_value_info("v_out", TensorProto.FLOAT, [128, 128]),
             ],
-            [nh.from_array(w, "loop_w")],
+            [nh.from_array(w, "loop_w"), nh.from_array(np.full(128, 0.5, np.float32), "loop_b")],
         )
         # The loop state depends on the input, so it cannot be folded away at load time.
         v0 = g.op("Add", [g.const(np.zeros((128, 128), np.float32)), g.op("ReduceMean", [xi], keepdims=0)])
@@ -324,7 +326,7 @@ def save(model, path, stamp_flops=False):
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", required=True, help="output folder (e.g. .cache/models)")
-    ap.add_argument("--slow-iterations", type=int, default=6000, help="Loop trip count of pose_slow.onnx")
+    ap.add_argument("--slow-iterations", type=int, default=8000, help="Loop trip count of pose_slow.onnx")
     ap.add_argument("--peak-size", type=int, default=1024, help="N of the NxNxN matmul_peak.onnx")
     args = ap.parse_args()
     os.makedirs(os.path.join(args.out, "contract"), exist_ok=True)

@@ -156,6 +156,8 @@ pub struct WorkerStats {
     pub own_submitted: u64,
     /// Own embeddings replaced by a newer one before the worker took them.
     pub own_superseded: u64,
+    /// Own embeddings the worker has taken up (one batch of pairs each).
+    pub jobs: u64,
     /// Peer embeddings accepted by [`Worker::submit_peer`].
     pub peer_submitted: u64,
     /// Peer embeddings replaced by a newer one before any run used them.
@@ -402,6 +404,7 @@ impl Runner {
                     ));
                 }
                 state.stats.pairs_stale += stale;
+                state.stats.jobs += 1;
                 peers.sort_by_key(|p| p.0);
                 return Some(Job { own, peers });
             }

@@ -1,0 +1,46 @@
+//! A missing or wrong ONNX Runtime library is an error that names the path tried and the
+//! provisioning command. Its own test binary: a process loads ONNX Runtime at most once.
+
+use std::path::Path;
+
+use covis_inference::{EmbeddingShape, Error, Model, ModelKind, ModelOptions, Runtime};
+
+#[test]
+fn missing_or_wrong_library_is_a_clear_error() {
+    let missing = Path::new("/nonexistent/covis/libonnxruntime.so");
+    let err = Runtime::get(Some(missing))
+        .err()
+        .expect("a missing library must not load");
+    assert!(matches!(err, Error::RuntimeLoad { .. }), "{err:?}");
+    let text = err.to_string();
+    assert!(
+        text.contains("/nonexistent/covis/libonnxruntime.so"),
+        "{text}"
+    );
+    assert!(text.contains("bash tools/setup-inference.sh"), "{text}");
+    assert!(text.contains("ORT_DYLIB_PATH"), "{text}");
+
+    // A file that exists but is no shared library: dlopen's reason, same path and command.
+    let not_a_library = Path::new(env!("CARGO_MANIFEST_DIR")).join("Cargo.toml");
+    let text = Runtime::get(Some(&not_a_library))
+        .err()
+        .expect("not a library")
+        .to_string();
+    assert!(text.contains(&*not_a_library.to_string_lossy()), "{text}");
+    assert!(text.contains("bash tools/setup-inference.sh"), "{text}");
+
+    // Loading a model through a bad runtime path fails the same way, before touching the model.
+    let options = ModelOptions {
+        runtime: Some(missing.to_path_buf()),
+        ..ModelOptions::default()
+    };
+    let err = Model::load(
+        ModelKind::Pose,
+        Path::new("unused.onnx"),
+        EmbeddingShape::DEPLOYED,
+        &options,
+    )
+    .err()
+    .expect("no runtime, no model");
+    assert!(matches!(err, Error::RuntimeLoad { .. }), "{err:?}");
+}
