@@ -40,7 +40,6 @@ fn missing_or_wrong_library_is_a_clear_error() {
         EmbeddingShape::DEPLOYED,
         &options,
     )
-    .err()
-    .expect("no runtime, no model");
+    .expect_err("no runtime, no model");
     assert!(matches!(err, Error::RuntimeLoad { .. }), "{err:?}");
 }
