@@ -1,0 +1,301 @@
+//! Property tests: round trips under reordering, duplication and loss; arbitrary input
+//! never panics and stays within bounds; reassembly agrees with a simple reference model.
+
+mod common;
+
+use std::collections::{BTreeMap, BTreeSet};
+
+use common::*;
+use covis_protocol::{
+    Dtype, Embedding, Endpoint, EndpointConfig, Event, ModelId, NodeId, Quantization,
+    ReassemblyLimits,
+};
+use proptest::prelude::*;
+
+/// Deterministic filler bytes.
+fn bytes(seed: u64, n: usize) -> Vec<u8> {
+    let mut x = seed | 1;
+    (0..n)
+        .map(|_| {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x as u8
+        })
+        .collect()
+}
+
+fn embedding_strategy() -> impl Strategy<Value = Embedding> {
+    (
+        prop_oneof![Just(Dtype::F16), Just(Dtype::F32), Just(Dtype::U8)],
+        1u16..=256,
+        1u16..=96,
+        "[!-~]{1,32}",
+        any::<u16>(),
+        any::<u64>(),
+        any::<u64>(),
+    )
+        .prop_map(|(dtype, rows, features, id, stream, time, seed)| {
+            let n = usize::from(rows) * usize::from(features) * dtype.size();
+            let q = if dtype == Dtype::U8 {
+                (0..features)
+                    .map(|f| Quantization {
+                        scale: f32::from(f) * 0.25 + 0.5,
+                        offset: -f32::from(f),
+                    })
+                    .collect()
+            } else {
+                Vec::new()
+            };
+            Embedding::new(
+                stream,
+                time,
+                ModelId::new(&id).unwrap(),
+                dtype,
+                rows,
+                features,
+                q,
+                bytes(seed, n),
+            )
+            .unwrap()
+        })
+}
+
+fn config(payload: usize, parity: u8) -> EndpointConfig {
+    EndpointConfig {
+        max_datagram_payload: payload,
+        parity_fragments: parity,
+        ..EndpointConfig::default()
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 96, ..ProptestConfig::default() })]
+
+    /// Any embedding, any order, any duplicates, up to m lost: delivered once, identical.
+    /// More than m lost: not delivered at all.
+    #[test]
+    fn survives_reordering_duplication_and_up_to_m_losses(
+        e in embedding_strategy(),
+        parity in 0u8..=3,
+        payload in 600usize..=1400,
+        order_seed in any::<u64>(),
+        extra_loss in any::<bool>(),
+    ) {
+        let cfg = config(payload, parity);
+        let mut tx = endpoint_with(1, 1, key(3), cfg.clone());
+        let mut rx = endpoint_with(2, 2, key(3), cfg);
+        let datagrams = datagrams_of(&mut tx, at(0), e.clone());
+        let n = datagrams.len();
+        prop_assert!(datagrams.iter().all(|d| d.len() <= payload));
+        // Derive order, duplicates and losses from one seed.
+        let noise = bytes(order_seed, 3 * n + 8);
+        let mut order: Vec<usize> = (0..n).collect();
+        order.sort_by_key(|&i| noise[i]);
+        let lost: usize = usize::from(noise[n]) % (usize::from(parity) + 1);
+        let lost = if extra_loss { usize::from(parity) + 1 } else { lost }.min(n);
+        let kept: Vec<usize> = order[lost..].to_vec();
+        let mut arrivals = Vec::new();
+        for (j, &i) in kept.iter().enumerate() {
+            arrivals.push(i);
+            if noise[n + 1 + j] % 3 == 0 {
+                arrivals.push(i);
+            }
+        }
+        for i in arrivals {
+            rx.handle_datagram(at(1), &datagrams[i]);
+        }
+        let got = received(&mut rx);
+        if lost <= usize::from(parity) {
+            prop_assert_eq!(got.len(), 1);
+            prop_assert_eq!(&got[0].embedding, &e);
+        } else {
+            prop_assert!(got.is_empty());
+        }
+    }
+
+    /// Random bytes and mutated datagrams never panic, never deliver anything, and never
+    /// take the endpoint past its memory bounds.
+    #[test]
+    fn arbitrary_input_is_dropped_within_bounds(
+        inputs in proptest::collection::vec(
+            (proptest::collection::vec(any::<u8>(), 0..1500), any::<u16>(), any::<u8>()),
+            1..64,
+        ),
+    ) {
+        let cfg = EndpointConfig {
+            max_peers: 4,
+            max_events: 8,
+            reassembly: ReassemblyLimits {
+                max_partials: 4,
+                max_partials_per_peer: 2,
+                max_bytes: 200_000,
+                ..ReassemblyLimits::default()
+            },
+            ..EndpointConfig::default()
+        };
+        let mut rx = endpoint_with(2, 2, key(3), cfg.clone());
+        let mut tx = endpoint(1, 1);
+        let valid = datagrams_of(&mut tx, at(0), covis_embedding(1));
+        for (t, (raw, pos, byte)) in inputs.iter().enumerate() {
+            let now = at(t as u64 * 10);
+            rx.handle_datagram(now, raw);
+            // A valid datagram with one byte changed, or a valid prefix.
+            let mut d = valid[t % valid.len()].clone();
+            let p = usize::from(*pos) % d.len();
+            if *byte == 0 {
+                d.truncate(p);
+            } else {
+                d[p] ^= byte;
+            }
+            rx.handle_datagram(now, &d);
+            rx.handle_timeout(now);
+            prop_assert!(rx.reassembly_bytes() <= cfg.reassembly.max_bytes);
+            prop_assert!(rx.reassembly_reserved_bytes() <= 2 * cfg.reassembly.max_bytes);
+            prop_assert!(rx.reassembly_partials() <= cfg.reassembly.max_partials);
+            prop_assert!(rx.peers().len() <= cfg.max_peers);
+            prop_assert!(rx.queued_events() <= cfg.max_events);
+        }
+        let s = rx.stats();
+        prop_assert_eq!(s.datagrams_received, 2 * inputs.len() as u64);
+        prop_assert_eq!(s.embeddings_received, 0);
+        prop_assert_eq!(s.datagrams_accepted + s.drops.total(), s.datagrams_received);
+        prop_assert!(received(&mut rx).is_empty());
+    }
+}
+
+/// The reference model of reassembly: what must be delivered, from first principles.
+#[derive(Default)]
+struct Model {
+    max_age_us: u64,
+    senders: BTreeMap<u32, ModelSender>,
+}
+
+#[derive(Default)]
+struct ModelSender {
+    delivered: Option<u32>,
+    abandoned: Option<u32>,
+    partial: BTreeMap<u32, (u64, BTreeSet<u8>)>,
+}
+
+impl Model {
+    fn advance(&mut self, now_us: u64) {
+        for s in self.senders.values_mut() {
+            let expired: Vec<u32> = s
+                .partial
+                .iter()
+                .filter(|(_, (first, _))| first + self.max_age_us <= now_us)
+                .map(|(&q, _)| q)
+                .collect();
+            for q in expired {
+                s.partial.remove(&q);
+                s.abandoned = s.abandoned.max(Some(q));
+            }
+        }
+    }
+
+    /// Returns true if this fragment completes the message.
+    fn fragment(&mut self, now_us: u64, sender: u32, seq: u32, index: u8, k: usize) -> bool {
+        let s = self.senders.entry(sender).or_default();
+        if s.delivered.is_some_and(|d| d >= seq) || s.abandoned.is_some_and(|a| a >= seq) {
+            return false;
+        }
+        let (_, have) = s.partial.entry(seq).or_insert((now_us, BTreeSet::new()));
+        have.insert(index);
+        if have.len() < k {
+            return false;
+        }
+        s.delivered = Some(seq);
+        s.partial.retain(|&q, _| q > seq);
+        true
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+
+    /// Interleaved senders, lost, duplicated and late fragments: the endpoint delivers
+    /// exactly what the reference model says, in the same order.
+    #[test]
+    fn reassembly_matches_the_reference_model(
+        messages in proptest::collection::vec((0u32..3, 1u16..=20), 1..12),
+        arrivals in proptest::collection::vec((any::<u16>(), 0u64..400, any::<bool>()), 1..120),
+    ) {
+        let payload = 600;
+        let mut senders: Vec<Endpoint> = (0..3)
+            .map(|n| {
+                let cfg = config(payload, 0);
+                endpoint_with(10 + n, u64::from(n), key(5), cfg)
+            })
+            .collect();
+        // Each message: (sender node id, index, datagrams, k, embedding).
+        let mut sent = Vec::new();
+        for (i, &(sender, rows)) in messages.iter().enumerate() {
+            let s = sender as usize;
+            let e = u8_embedding(rows * 10, 48);
+            let d = datagrams_of(&mut senders[s], at(i as u64), e.clone());
+            let k = d.len();
+            sent.push((10 + sender, i, d, k, e));
+        }
+        let rx_cfg = EndpointConfig {
+            max_datagram_payload: payload,
+            reassembly: ReassemblyLimits {
+                max_partials: 64,
+                max_partials_per_peer: 64,
+                ..ReassemblyLimits::default()
+            },
+            ..EndpointConfig::default()
+        };
+        let mut rx = endpoint_with(99, 99, key(5), rx_cfg.clone());
+        let mut model = Model {
+            max_age_us: 200_000,
+            ..Model::default()
+        };
+        // Sequence numbers per sender in send order.
+        let mut seq_of = vec![0u32; sent.len()];
+        let mut next = [0u32; 3];
+        for (i, m) in sent.iter().enumerate() {
+            let s = (m.0 - 10) as usize;
+            seq_of[i] = next[s];
+            next[s] += 1;
+        }
+        let mut schedule: Vec<(u64, usize, usize, bool)> = arrivals
+            .iter()
+            .map(|&(pick, t, dup)| {
+                let m = usize::from(pick) % sent.len();
+                let f = usize::from(pick >> 8) % sent[m].2.len();
+                (t * 1000, m, f, dup)
+            })
+            .collect();
+        schedule.sort_by_key(|a| a.0);
+        let mut expected = Vec::new();
+        let mut delivered = Vec::new();
+        for (t, m, f, dup) in schedule {
+            let now = covis_protocol::Instant::from_micros(t);
+            if rx.poll_timeout().is_some_and(|d| d <= now) {
+                rx.handle_timeout(now);
+            }
+            model.advance(t);
+            let (sender, _, ref d, k, _) = sent[m];
+            for _ in 0..(1 + usize::from(dup)) {
+                rx.handle_datagram(now, &d[f]);
+            }
+            if model.fragment(t, sender, seq_of[m], f as u8, k) {
+                expected.push((sender, seq_of[m]));
+            }
+            for ev in events(&mut rx) {
+                if let Event::EmbeddingReceived(r) = ev {
+                    let NodeId(id) = r.peer;
+                    let i = sent
+                        .iter()
+                        .position(|s| s.0 == id && seq_of[s.1] == r.sequence)
+                        .unwrap();
+                    prop_assert_eq!(&r.embedding, &sent[i].4);
+                    delivered.push((id, r.sequence));
+                }
+            }
+        }
+        prop_assert_eq!(delivered, expected);
+        prop_assert!(rx.reassembly_bytes() <= rx_cfg.reassembly.max_bytes);
+    }
+}
