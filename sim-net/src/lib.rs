@@ -1,1 +1,22 @@
-//! The 802.11 broadcast medium model and its drivers (issue 3; not yet built).
+//! The simulated 802.11 broadcast medium for covis, and its drivers.
+//!
+//! - [`medium`]: the pure medium model (queues, DCF, airtime, carrier sense, collisions and
+//!   capture, loss), driven by time passed in.
+//! - [`phy`], [`channel`], [`host`]: airtime and PER, received power and random loss, host
+//!   jitter and clock drift.
+//! - [`validate`]: the validation checks (`covis-sim validate`) with synthetic traffic.
+//!
+//! The model and every constant are documented in `docs/simulator.md`. Nothing here reads a
+//! clock.
+
+pub mod channel;
+pub mod host;
+pub mod medium;
+pub mod phy;
+pub mod rng;
+pub mod validate;
+
+pub use channel::{LossConfig, Position, Propagation};
+pub use host::{HostConfig, NodeClock};
+pub use medium::{Delivery, Medium, MediumConfig, StationId};
+pub use phy::{Band, Phy, Rate};
