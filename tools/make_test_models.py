@@ -339,7 +339,7 @@ def main():
         save(make_oracle(DTYPES[tag]), out(f"oracle_{tag}.onnx"))
     tiny = (UPSTREAM_WIDTHS[:1] + (32,), (2 * S, 8), 4)
     save(make_pose(TensorProto.FLOAT, *tiny, 2, "tiny f_pose"), out("pose_tiny.onnx"), stamp_flops=True)
-    save(make_pose(TensorProto.FLOAT16, *tiny, 2, "tiny f_pose, f16 inputs"), out("pose_tiny_f16.onnx"))
+    save(make_pose(TensorProto.FLOAT16, *tiny, 2, "tiny f_pose, f16 inputs"), out("pose_tiny_f16.onnx"), stamp_flops=True)
     save(make_pose(TensorProto.FLOAT, *tiny, 2, "tiny f_pose plus a slow Loop",
                    extra=slow_extra(args.slow_iterations)), out("pose_slow.onnx"))
     save(make_pose(TensorProto.FLOAT, *tiny, 2, f"tiny f_pose that fails when x_i[b,0,0] > {FAIL_THRESHOLD}",

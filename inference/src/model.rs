@@ -24,6 +24,32 @@ pub struct ModelOptions {
     pub spinning: bool,
 }
 
+/// An ONNX Runtime session for any model file, with `options` (runtime, threads, spinning) but
+/// no contract check: what [`Model::load`] starts from, and what benchmarks use for helper
+/// graphs such as a plain MatMul.
+pub fn open_session(path: &Path, options: &ModelOptions) -> Result<Session> {
+    let runtime = Runtime::get(options.runtime.as_deref())?;
+    let load_error = |reason: String| Error::ModelLoad {
+        model: path.to_path_buf(),
+        reason,
+    };
+    if !path.is_file() {
+        return Err(load_error("no such file".to_owned()));
+    }
+    let mut builder = Session::builder(runtime.environment())
+        .map_err(|e| load_error(e.to_string()))?
+        .with_intra_op_spinning(options.spinning)
+        .map_err(|e| load_error(e.to_string()))?;
+    if options.intra_threads > 0 {
+        builder = builder
+            .with_intra_threads(options.intra_threads)
+            .map_err(|e| load_error(e.to_string()))?;
+    }
+    builder
+        .commit_from_file(path)
+        .map_err(|e| load_error(e.to_string()))
+}
+
 /// A loaded model that passed its contract check.
 pub struct Model {
     session: Session,
@@ -49,26 +75,7 @@ impl Model {
         shape: EmbeddingShape,
         options: &ModelOptions,
     ) -> Result<Model> {
-        let runtime = Runtime::get(options.runtime.as_deref())?;
-        let load_error = |reason: String| Error::ModelLoad {
-            model: path.to_path_buf(),
-            reason,
-        };
-        if !path.is_file() {
-            return Err(load_error("no such file".to_owned()));
-        }
-        let mut builder = Session::builder(runtime.environment())
-            .map_err(|e| load_error(e.to_string()))?
-            .with_intra_op_spinning(options.spinning)
-            .map_err(|e| load_error(e.to_string()))?;
-        if options.intra_threads > 0 {
-            builder = builder
-                .with_intra_threads(options.intra_threads)
-                .map_err(|e| load_error(e.to_string()))?;
-        }
-        let session = builder
-            .commit_from_file(path)
-            .map_err(|e| load_error(e.to_string()))?;
+        let session = open_session(path, options)?;
         let contract = contract::check(kind, shape, session.inputs(), session.outputs()).map_err(
             |problem| Error::Contract {
                 model: path.to_path_buf(),

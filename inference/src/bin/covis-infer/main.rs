@@ -1,0 +1,168 @@
+//! `covis-infer`: check a model's contract, run f_pose on two embedding files, benchmark.
+//!
+//! ```text
+//! covis-infer check [--kind pose|bev|bevdec|enc] [--seq S] [--features F] MODEL
+//! covis-infer pose --model M [--dtype f16|f32] [--seq S] [--features F] [--json] SELF.bin PEER.bin
+//! covis-infer bench [--model-f32 M] [--model-f16 M] [--peak M] [--batches 1,4,8] [--runs N] [--json]
+//! ```
+//! Every subcommand takes `--runtime LIB` (default: `ORT_DYLIB_PATH`, else the project cache)
+//! and `--threads N` (intra-op threads; 0 = ONNX Runtime's choice).
+
+mod args;
+mod bench;
+mod json;
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use covis_inference::{decode, Dtype, Embedding, EmbeddingShape, Model, ModelKind, ModelOptions};
+
+use args::Args;
+use json::Json;
+
+const USAGE: &str = "usage:
+  covis-infer check [--kind pose|bev|bevdec|enc] [--seq S] [--features F] MODEL
+  covis-infer pose --model M [--dtype f16|f32] [--seq S] [--features F] [--json] SELF.bin PEER.bin
+  covis-infer bench [--model-f32 M] [--model-f16 M] [--peak M] [--batches 1,4,8] [--runs N] [--json]
+common options: --runtime LIB (libonnxruntime.so), --threads N (intra-op threads, 0 = default)";
+
+fn main() -> ExitCode {
+    let mut argv = std::env::args().skip(1);
+    let command = argv.next().unwrap_or_default();
+    let result = match command.as_str() {
+        "check" => Args::parse(argv, &["kind", "seq", "features"], &[]).and_then(|a| check(&a)),
+        "pose" => Args::parse(argv, &["model", "dtype", "seq", "features"], &["json"])
+            .and_then(|a| pose(&a)),
+        "bench" => Args::parse(
+            argv,
+            &["model-f32", "model-f16", "peak", "batches", "runs"],
+            &["json"],
+        )
+        .and_then(|a| bench::run(&a)),
+        "-h" | "--help" | "help" => {
+            println!("{USAGE}");
+            return ExitCode::SUCCESS;
+        }
+        other => Err(args::usage(format!("unknown command `{other}`"))),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("covis-infer: {}", e.message);
+            if e.usage {
+                eprintln!("{USAGE}");
+            }
+            ExitCode::from(if e.usage { 2 } else { 1 })
+        }
+    }
+}
+
+fn options(a: &Args) -> Result<ModelOptions, args::Error> {
+    Ok(ModelOptions {
+        runtime: a.opt("runtime").map(PathBuf::from),
+        intra_threads: a.parse_or("threads", 0)?,
+        spinning: false,
+    })
+}
+
+fn shape(a: &Args) -> Result<EmbeddingShape, args::Error> {
+    Ok(EmbeddingShape {
+        seq: a.parse_or("seq", EmbeddingShape::DEPLOYED.seq)?,
+        features: a.parse_or("features", EmbeddingShape::DEPLOYED.features)?,
+    })
+}
+
+fn check(a: &Args) -> Result<(), args::Error> {
+    let [model] = a.positional::<1>()?;
+    let kinds = match a.opt("kind") {
+        None => vec![
+            ModelKind::Pose,
+            ModelKind::Bev,
+            ModelKind::BevDec,
+            ModelKind::Enc,
+        ],
+        Some(k) => vec![[
+            ModelKind::Pose,
+            ModelKind::Bev,
+            ModelKind::BevDec,
+            ModelKind::Enc,
+        ]
+        .into_iter()
+        .find(|kind| kind.name() == k)
+        .ok_or_else(|| args::usage(format!("unknown model kind `{k}`")))?],
+    };
+    let (options, shape) = (options(a)?, shape(a)?);
+    let mut problems = Vec::new();
+    for kind in kinds {
+        match Model::load(kind, Path::new(model), shape, &options) {
+            Ok(m) => {
+                println!("{model}: {}", m.contract());
+                if let Some(flops) = m.metadata(bench::FLOPS_KEY) {
+                    println!(
+                        "matmul FLOPs per item (from the graph, {}): {flops}",
+                        bench::FLOPS_KEY
+                    );
+                }
+                return Ok(());
+            }
+            Err(
+                e @ (covis_inference::Error::RuntimeLoad { .. }
+                | covis_inference::Error::ModelLoad { .. }),
+            ) => return Err(e.into()),
+            Err(e) => problems.push(e.to_string()),
+        }
+    }
+    Err(args::Error::from(problems.join("\n")))
+}
+
+fn read_embedding(
+    path: &str,
+    shape: EmbeddingShape,
+    dtype: Dtype,
+) -> Result<Embedding, args::Error> {
+    let bytes = std::fs::read(path).map_err(|e| format!("cannot read `{path}`: {e}"))?;
+    Embedding::from_le_bytes(shape, dtype, &bytes).map_err(|e| format!("`{path}`: {e}").into())
+}
+
+fn pose(a: &Args) -> Result<(), args::Error> {
+    let [own, peer] = a.positional::<2>()?;
+    let model = a
+        .opt("model")
+        .ok_or_else(|| args::usage("pose needs --model".to_owned()))?;
+    let dtype: Dtype = a.parse_or("dtype", Dtype::F16)?;
+    let shape = shape(a)?;
+    let (x_i, x_j) = (
+        read_embedding(own, shape, dtype)?,
+        read_embedding(peer, shape, dtype)?,
+    );
+    let mut m = Model::load(ModelKind::Pose, Path::new(model), shape, &options(a)?)?;
+    let raw = m.pose(&[(&x_i, &x_j)])?.remove(0);
+    let p = decode(&raw)?;
+    if a.switch("json") {
+        let floats =
+            |v: &[f32]| Json::Array(v.iter().map(|x| Json::Float(f64::from(*x))).collect());
+        println!(
+            "{}",
+            Json::object(&[
+                ("raw", floats(&raw)),
+                ("position", floats(&p.position)),
+                ("position_var", floats(&p.position_var)),
+                ("rotation_xyzw", floats(&p.rotation)),
+                ("rotation_var", Json::Float(f64::from(p.rotation_var))),
+            ])
+        );
+    } else {
+        let row = |v: &[f32]| {
+            v.iter()
+                .map(|x| format!("{x:.6}"))
+                .collect::<Vec<_>>()
+                .join(" ")
+        };
+        println!("raw:                 {}", row(&raw));
+        println!("position (m):        {}", row(&p.position));
+        println!("position_var (m^2):  {}", row(&p.position_var));
+        println!("rotation (xyzw):     {}", row(&p.rotation));
+        println!("rotation_var:        {:.6}", p.rotation_var);
+    }
+    Ok(())
+}
