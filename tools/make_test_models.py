@@ -11,6 +11,8 @@ every run writes the same files. Models, all with a dynamic batch axis:
   pose_tiny.onnx        a 2-stage pyramid, same contract, for fast tests
   oracle_f16.onnx, oracle_f32.onnx
       exact relative pose from poses encoded in the embeddings (encoding below)
+  oracle_upstream.onnx, oracle_upstream_adapted.onnx
+      the oracle in upstream's training convention, raw and through the export adapter
   pose_slow.onnx        tiny pose plus a Loop of MatMuls: takes a few hundred ms per run
   pose_failing.onnx     tiny pose that fails at run time when x_i[b,0,0] > 100 for any b
   enc_tiny.onnx         image [B,3,224,224] -> [B,128,24]
@@ -41,6 +43,7 @@ import onnx
 from onnx import TensorProto, helper as oh, numpy_helper as nh
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import covis_convention  # noqa: E402
 import onnx_flops  # noqa: E402
 
 OPSET = 20
@@ -220,7 +223,15 @@ def failing_extra(g, xi, raw):
     return g.op("Gather", [raw, idx], axis=1)
 
 
-def make_oracle(dtype):
+def make_oracle(dtype, convention="covis"):
+    """The oracle in one of three conventions, from the same planar-pose primitives:
+    covis             pose(x_i, x_j) = (R_i^-1 (p_j - p_i), R_i^-1 R_j)
+    upstream          upstream's training labels for msg(x_i = sink a, x_j = source b):
+                      (R_b^-1 (p_b - p_a), R_b R_a^-1), written straight from train/train.py
+    upstream_adapted  covis inputs fed to the upstream-convention oracle through the adapter of
+                      tools/covis_convention.py (arguments swapped, raw multiplied by the sign
+                      vector), as tools/export_upstream_onnx.py wraps the real model
+    """
     g = Graph(0)
     xi, xj = pose_inputs(g, dtype)
 
@@ -229,17 +240,37 @@ def make_oracle(dtype):
         pose = g.op("ReduceSum", [g.op("Reshape", [enc, g.i64([-1, 3, 3])]), g.i64([2])], keepdims=0)
         return [g.op("Gather", [pose, g.const(np.array(k, dtype=np.int64))], axis=1) for k in range(3)]
 
-    (x1, z1, h1), (x2, z2, h2) = planar(xi), planar(xj)
+    first, second = planar(xi), planar(xj)
+    if convention == "covis":
+        frame, to, frm, plus, minus = first, second, first, second, first
+    elif convention == "upstream":
+        frame, to, frm, plus, minus = second, second, first, second, first
+    elif convention == "upstream_adapted":
+        # upstream(a = x_j, b = x_i): the sink is the peer, the source is the own robot.
+        a, b = second, first
+        frame, to, frm, plus, minus = b, b, a, b, a
+    else:
+        raise ValueError(convention)
+    raw = oracle_raw(g, frame, to, frm, plus, minus)
+    if convention == "upstream_adapted":
+        raw = g.op("Mul", [raw, g.const(np.array(covis_convention.UPSTREAM_TO_COVIS_RAW_SIGN, np.float32))])
+    raw_output(g, raw)
+    return g.model(f"oracle relative-pose model, {convention} convention; encoding in docs/models.md")
+
+
+def oracle_raw(g, frame, to, frm, plus, minus):
+    """17 raw outputs for position R_frame^-1 (p_to - p_from) and rotation about +Y by
+    heading_plus - heading_minus, with the documented uncertainty."""
     mul, add, sub = (lambda a, b: g.op("Mul", [a, b])), (lambda a, b: g.op("Add", [a, b])), \
         (lambda a, b: g.op("Sub", [a, b]))
-    dx, dz = sub(x2, x1), sub(z2, z1)
-    c, s = g.op("Cos", [h1]), g.op("Sin", [h1])
-    # R_y(h)^-1 (p_j - p_i), with R_y(h) = [[c, 0, s], [0, 1, 0], [-s, 0, c]].
+    dx, dz = sub(to[0], frm[0]), sub(to[1], frm[1])
+    c, s = g.op("Cos", [frame[2]]), g.op("Sin", [frame[2]])
+    # R_y(h)^-1 d, with R_y(h) = [[c, 0, s], [0, 1, 0], [-s, 0, c]].
     px = sub(mul(c, dx), mul(s, dz))
     pz = add(mul(s, dx), mul(c, dz))
     zero = mul(px, g.f(0.0))
     one = add(zero, g.f(1.0))
-    dh = sub(h2, h1)
+    dh = sub(plus[2], minus[2])
     cd, sd = g.op("Cos", [dh]), g.op("Sin", [dh])
     # q = (0, sin(dh/2), 0, cos(dh/2)); I - q q^T has (1+cos)/2 at [1,1], -sin/2 at [3,1], (1-cos)/2 at [3,3].
     a11 = mul(add(one, cd), g.f(0.5))
@@ -253,9 +284,7 @@ def make_oracle(dtype):
     log_pv = g.op("Log", [mul(mul(sig_p, sig_p), growth)])
     log_rv = g.op("Log", [mul(mul(sig_r, sig_r), growth)])
     cols = [px, zero, pz, log_pv, log_pv, log_pv, one, zero, zero, zero, a11, zero, a31, one, zero, a33, log_rv]
-    raw = g.op("Concat", [g.op("Unsqueeze", [col, g.i64([1])]) for col in cols], axis=1)
-    raw_output(g, raw)
-    return g.model("oracle relative-pose model; encoding in tools/make_test_models.py and docs/models.md")
+    return g.op("Concat", [g.op("Unsqueeze", [col, g.i64([1])]) for col in cols], axis=1)
 
 
 def make_enc():
@@ -337,6 +366,8 @@ def main():
                        f"f_pose, upstream architecture, seeded random weights, {tag} inputs"),
              out(f"pose_upstream_{tag}.onnx"), stamp_flops=True)
         save(make_oracle(DTYPES[tag]), out(f"oracle_{tag}.onnx"))
+    for convention in ("upstream", "upstream_adapted"):
+        save(make_oracle(TensorProto.FLOAT, convention), out(f"oracle_{convention}.onnx"))
     tiny = (UPSTREAM_WIDTHS[:1] + (32,), (2 * S, 8), 4)
     save(make_pose(TensorProto.FLOAT, *tiny, 2, "tiny f_pose"), out("pose_tiny.onnx"), stamp_flops=True)
     save(make_pose(TensorProto.FLOAT16, *tiny, 2, "tiny f_pose, f16 inputs"), out("pose_tiny_f16.onnx"), stamp_flops=True)

@@ -64,7 +64,7 @@ fi
 
 # 3. Test models (regenerated when the generator changes).
 gen="$ROOT/tools/make_test_models.py"
-gen_sum="$(cat "$gen" "$ROOT/tools/onnx_flops.py" | sha256sum | cut -d' ' -f1)"
+gen_sum="$(cat "$gen" "$ROOT/tools/onnx_flops.py" "$ROOT/tools/covis_convention.py" | sha256sum | cut -d' ' -f1)"
 if [[ ! -f "$MODELS/.generator-sha256" || "$(cat "$MODELS/.generator-sha256")" != "$gen_sum" ]]; then
     say "generating test models into $MODELS"
     rm -rf "$MODELS"

@@ -262,3 +262,49 @@ fn encoding_rejects_what_it_cannot_carry() {
     .unwrap();
     assert!((wrapped.heading - (7.0 - 2.0 * PI)).abs() < 1e-7);
 }
+
+/// Upstream's training labels for msg(a = sink, b = source), straight from train/train.py:
+/// pos = R_b^-1 (p_b - p_a), rot = R_b R_a^-1.
+fn upstream_label(a: PlanarPose, b: PlanarPose) -> ([f64; 3], f64) {
+    let (s, c) = b.heading.sin_cos();
+    let (dx, dz) = (b.x - a.x, b.z - a.z);
+    (
+        [c * dx - s * dz, 0.0, s * dx + c * dz],
+        b.heading - a.heading,
+    )
+}
+
+#[test]
+fn upstream_adapter_swaps_arguments_and_flips_signs() {
+    let pairs = overlapping_pairs(4, 100);
+    let raw_upstream = run_oracle("oracle_upstream.onnx", &pairs);
+    let adapted = run_oracle("oracle_upstream_adapted.onnx", &pairs);
+    let mut differs = 0;
+    for (((own, peer), up), ad) in pairs.iter().zip(&raw_upstream).zip(&adapted) {
+        // The upstream-convention oracle is what upstream's labels say for msg(own, peer) ...
+        let (pos, angle) = upstream_label(*own, *peer);
+        let up_pos = up.position.map(f64::from);
+        assert!(
+            (0..3).all(|k| (up_pos[k] - pos[k]).abs() < 1e-3),
+            "{up:?} vs {pos:?}"
+        );
+        assert!((heading_of(up.rotation) - angle).sin().abs() < 1e-6);
+        // ... which is not covis's convention,
+        let want = oracle::relative_pose(*own, *peer);
+        differs += usize::from(position_error(up.position, want.position) > 0.1);
+        // and through the adapter (swap, signs of tools/covis_convention.py) it is, exactly.
+        assert!(
+            position_error(ad.position, want.position) < 1e-3,
+            "{ad:?} vs {want:?}"
+        );
+        let angle = quaternion_angle(ad.rotation.map(f64::from), want.rotation.map(f64::from));
+        assert!(
+            angle.to_degrees() < 0.01,
+            "adapted rotation off by {angle} rad"
+        );
+    }
+    assert!(
+        differs > 90,
+        "the two conventions should differ for almost every pair ({differs})"
+    );
+}
