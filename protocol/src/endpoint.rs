@@ -309,6 +309,11 @@ impl Endpoint {
         self.events.len()
     }
 
+    /// Peers remembered, live or lost (at most `config.max_peers`).
+    pub fn peer_count(&self) -> usize {
+        self.peers.len()
+    }
+
     /// Every peer remembered, in node id order.
     pub fn peers(&self) -> Vec<PeerInfo> {
         self.peers

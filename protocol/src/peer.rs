@@ -229,7 +229,6 @@ impl PeerTable {
         self.peers.iter().map(|(&id, p)| (id, p))
     }
 
-    #[cfg(test)]
     pub(crate) fn len(&self) -> usize {
         self.peers.len()
     }

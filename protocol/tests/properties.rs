@@ -153,7 +153,7 @@ proptest! {
             prop_assert!(rx.reassembly_bytes() <= cfg.reassembly.max_bytes);
             prop_assert!(rx.reassembly_reserved_bytes() <= 2 * cfg.reassembly.max_bytes);
             prop_assert!(rx.reassembly_partials() <= cfg.reassembly.max_partials);
-            prop_assert!(rx.peers().len() <= cfg.max_peers);
+            prop_assert!(rx.peer_count() <= cfg.max_peers);
             prop_assert!(rx.queued_events() <= cfg.max_events);
         }
         let s = rx.stats();

@@ -1,0 +1,60 @@
+//! Writes the committed seed corpus: `cargo run --example write_seed_corpus -- corpus`.
+//! Seeds are real traffic (sealed and insecure datagrams of a 6 KiB embedding, with and
+//! without parity, a restart, a replay) so mutation starts from deep inside the protocol.
+
+use covis_fuzz::{frame, fuzz_config, fuzz_key};
+use covis_protocol::{Dtype, Embedding, Endpoint, Identity, Instant, ModelId, NodeId};
+
+fn traffic(epoch: u64, messages: u64) -> Vec<Vec<u8>> {
+    let identity = Identity {
+        node_id: NodeId(5),
+        boot_epoch: epoch,
+        auth: fuzz_key(),
+    };
+    let mut ep = Endpoint::new(fuzz_config(), identity, 0, Instant::ZERO).unwrap();
+    let mut buf = vec![0u8; 1400];
+    let mut out = Vec::new();
+    for m in 0..messages {
+        let e = Embedding::new(
+            1,
+            m,
+            ModelId::new("oyu1brtpe18").unwrap(),
+            Dtype::F16,
+            128,
+            24,
+            Vec::new(),
+            vec![m as u8; 128 * 24 * 2],
+        )
+        .unwrap();
+        ep.publish(Instant::ZERO, e);
+        while let Some(n) = ep.poll_transmit(Instant::ZERO, &mut buf) {
+            out.push(buf[..n].to_vec());
+        }
+    }
+    out
+}
+
+fn main() -> std::io::Result<()> {
+    let root = std::path::PathBuf::from(std::env::args().nth(1).unwrap_or("corpus".into()));
+    let write = |target: &str, name: &str, bytes: &[u8]| -> std::io::Result<()> {
+        let dir = root.join(target);
+        std::fs::create_dir_all(&dir)?;
+        std::fs::write(dir.join(name), bytes)
+    };
+    let first = traffic(1, 2);
+    let restarted = traffic(2, 1);
+    write("endpoint", "two-embeddings", &frame(&first))?;
+    let mut mixed = first.clone();
+    mixed.extend(restarted.iter().cloned());
+    mixed.extend(first.iter().cloned()); // replay of the old epoch
+    write("endpoint", "restart-and-replay", &frame(&mixed))?;
+    write("header", "fragment", &first[0])?;
+    write("header", "tail-fragment", &first[5])?;
+    // Records for crafted_fragments: node, seq, index, k, n, shard/2, time step, fill.
+    let records: Vec<u8> = (0..6u8)
+        .flat_map(|i| [1, 3, i, 5, 6, 40, 1, i])
+        .chain([2, 1, 0, 1, 1, 30, 0, 9])
+        .collect();
+    write("reassembly", "one-message-with-parity", &records)?;
+    Ok(())
+}

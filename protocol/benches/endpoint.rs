@@ -1,0 +1,102 @@
+//! Cost of one 6 KiB embedding (128 x 24 f16) through the endpoint, each way.
+//!
+//! `send`: publish, fragment (and parity), seal every datagram. `receive`: open, check and
+//! reassemble every datagram, decode the message, deliver the event.
+//! Run: `cargo bench -p covis-protocol --bench endpoint`.
+#![allow(missing_docs)] // criterion's macros generate undocumented items
+
+use criterion::{criterion_group, criterion_main, BatchSize, Criterion, Throughput};
+
+use covis_protocol::{
+    Auth, Dtype, Embedding, Endpoint, EndpointConfig, Identity, Instant, ModelId, NodeId, SwarmKey,
+};
+
+fn embedding(seed: u64) -> Embedding {
+    let tensor = (0..128 * 24 * 2)
+        .map(|i| (i as u64 ^ seed).wrapping_mul(0x9e37) as u8)
+        .collect();
+    Embedding::new(
+        0,
+        seed,
+        ModelId::new("oyu1brtpe18").unwrap(),
+        Dtype::F16,
+        128,
+        24,
+        Vec::new(),
+        tensor,
+    )
+    .unwrap()
+}
+
+fn endpoint(node: u32, parity: u8) -> Endpoint {
+    let config = EndpointConfig {
+        parity_fragments: parity,
+        ..EndpointConfig::default()
+    };
+    let identity = Identity {
+        node_id: NodeId(node),
+        boot_epoch: u64::from(node),
+        auth: Auth::SwarmKey(SwarmKey::from_bytes([9; 32])),
+    };
+    Endpoint::new(config, identity, 0, Instant::ZERO).unwrap()
+}
+
+fn send_all(ep: &mut Endpoint, now: Instant, buf: &mut [u8], out: &mut Vec<Vec<u8>>) {
+    out.clear();
+    while let Some(n) = ep.poll_transmit(now, buf) {
+        out.push(buf[..n].to_vec());
+    }
+}
+
+fn bench(c: &mut Criterion) {
+    let mut group = c.benchmark_group("embedding_6KiB");
+    group.throughput(Throughput::Elements(1));
+    for parity in [0u8, 1] {
+        let mut tx = endpoint(1, parity);
+        let mut buf = vec![0u8; 1400];
+        let e = embedding(1);
+        group.bench_function(format!("send_m{parity}"), |b| {
+            b.iter_batched(
+                || e.clone(),
+                |e| {
+                    tx.publish(Instant::ZERO, e);
+                    let mut n = 0;
+                    while let Some(len) = tx.poll_transmit(Instant::ZERO, &mut buf) {
+                        n += len;
+                    }
+                    n
+                },
+                BatchSize::SmallInput,
+            )
+        });
+
+        // Pre-sealed traffic: a long run of embeddings with increasing counters.
+        let mut sender = endpoint(2, parity);
+        let mut datagrams = Vec::new();
+        let mut one = Vec::new();
+        for i in 0..2_000u64 {
+            sender.publish(Instant::ZERO, embedding(i));
+            send_all(&mut sender, Instant::ZERO, &mut buf, &mut one);
+            datagrams.push(one.clone());
+        }
+        let mut rx = endpoint(3, parity);
+        let mut next = 0usize;
+        group.bench_function(format!("receive_m{parity}"), |b| {
+            b.iter(|| {
+                let now = Instant::from_micros(next as u64 * 66_000);
+                for d in &datagrams[next % datagrams.len()] {
+                    rx.handle_datagram(now, d);
+                }
+                next += 1;
+                if next % datagrams.len() == 0 {
+                    rx = endpoint(3, parity); // counters start over: a fresh receiver
+                }
+                rx.poll_event()
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
