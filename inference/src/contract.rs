@@ -182,23 +182,26 @@ impl fmt::Display for Contract {
     }
 }
 
+/// The tensor as declared, or (as the error) how it was found when it is not an f32 or f16
+/// tensor.
 fn found_tensor(outlet: &Outlet) -> Result<FoundTensor, String> {
-    let what = |shown: String| format!("`{}` is {shown}", outlet.name());
     let ValueType::Tensor { ty, shape, .. } = outlet.dtype() else {
-        return Err(what(format!(
-            "not a tensor ({:?}); expected an f32 or f16 tensor",
+        return Err(format!(
+            "`{}`, not a tensor ({:?})",
+            outlet.name(),
             outlet.dtype()
-        )));
+        ));
     };
     let dims: Vec<Option<usize>> = shape.iter().map(|&d| usize::try_from(d).ok()).collect();
     let dtype = match ty {
         TensorElementType::Float32 => Dtype::F32,
         TensorElementType::Float16 => Dtype::F16,
         other => {
-            return Err(what(format!(
-                "{other} {}; expected f32 or f16",
+            return Err(format!(
+                "`{}` {other} {}",
+                outlet.name(),
                 DimsDisplay(&dims)
-            )))
+            ))
         }
     };
     Ok(FoundTensor {
@@ -245,7 +248,8 @@ pub fn check(
             .iter()
             .find(|o| o.name() == spec.name)
             .ok_or_else(|| format!("missing {role} {spec} (found {role}s: {})", names(outlets)))?;
-        let found = found_tensor(outlet).map_err(|e| format!("{role} {e}; expected {spec}"))?;
+        let found = found_tensor(outlet)
+            .map_err(|found| format!("{role} `{}`: expected {spec}, found {found}", spec.name))?;
         let mismatch = || format!("{role} `{}`: expected {spec}, found {found}", spec.name);
         let (first, rest) = found.dims.split_first().ok_or_else(mismatch)?;
         if rest.len() != spec.dims.len()

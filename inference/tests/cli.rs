@@ -54,7 +54,7 @@ fn check_prints_the_contract_it_found() {
         &path("contract/wrong_dtype.onnx"),
     ]);
     assert_eq!(bad.status.code(), Some(1));
-    assert!(String::from_utf8_lossy(&bad.stderr).contains("expected f32 or f16"));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("found `x_i` f64 [?, 128, 24]"));
     assert_eq!(
         covis_infer(&["check"]).status.code(),
         Some(2),

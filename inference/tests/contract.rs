@@ -104,7 +104,9 @@ fn configured_shape_is_what_is_checked() {
 fn wrong_dtype_names_it() {
     let e = contract_error("wrong_dtype");
     assert!(
-        e.contains("input `x_i` is f64 [?, 128, 24]; expected f32 or f16"),
+        e.contains(
+            "input `x_i`: expected `x_i` f32|f16 [batch, 128, 24], found `x_i` f64 [?, 128, 24]"
+        ),
         "{e}"
     );
     assert!(e.contains("contract/wrong_dtype.onnx"), "{e}");
