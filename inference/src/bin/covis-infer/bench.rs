@@ -165,10 +165,11 @@ pub fn run(a: &Args) -> Result<(), Error> {
     } else {
         options.intra_threads.to_string()
     };
+    let spin = if options.spinning { "on" } else { "off" };
 
     if !a.switch("json") {
         println!(
-            "attainable: {attainable_gflop_s:.1} GFLOP/s ({} MatMul; {peak_before:.1} before, {peak_after:.1} after the sweep); intra-op threads: {threads}; median of {runs} runs",
+            "attainable: {attainable_gflop_s:.1} GFLOP/s ({} MatMul; {peak_before:.1} before, {peak_after:.1} after the sweep); intra-op threads: {threads}, spinning {spin}; median of {runs} runs",
             peak.display()
         );
         println!(
@@ -196,6 +197,7 @@ pub fn run(a: &Args) -> Result<(), Error> {
                     ("ms_per_run", Json::Float(r.ms_per_run)),
                     ("runs", Json::Int(runs as u64)),
                     ("threads", Json::Str(threads.clone())),
+                    ("spinning", Json::Str(spin.to_owned())),
                 ])
             );
         } else {

@@ -3,7 +3,7 @@
 //! ```text
 //! covis-infer check [--kind pose|bev|bevdec|enc] [--seq S] [--features F] MODEL
 //! covis-infer pose --model M [--dtype f16|f32] [--seq S] [--features F] [--json] SELF.bin PEER.bin
-//! covis-infer bench [--model-f32 M] [--model-f16 M] [--peak M] [--batches 1,4,8] [--runs N] [--json]
+//! covis-infer bench [--model-f32 M] [--model-f16 M] [--peak M] [--batches 1,4,8] [--runs N] [--spin] [--json]
 //! ```
 //! Every subcommand takes `--runtime LIB` (default: `ORT_DYLIB_PATH`, else the project cache)
 //! and `--threads N` (intra-op threads; 0 = ONNX Runtime's choice).
@@ -23,7 +23,8 @@ use json::Json;
 const USAGE: &str = "usage:
   covis-infer check [--kind pose|bev|bevdec|enc] [--seq S] [--features F] MODEL
   covis-infer pose --model M [--dtype f16|f32] [--seq S] [--features F] [--json] SELF.bin PEER.bin
-  covis-infer bench [--model-f32 M] [--model-f16 M] [--peak M] [--batches 1,4,8] [--runs N] [--json]
+  covis-infer bench [--model-f32 M] [--model-f16 M] [--peak M] [--batches 1,4,8] [--runs N] [--spin] [--json]
+    (--spin: idle intra-op threads spin; lower latency on an otherwise idle machine)
 common options: --runtime LIB (libonnxruntime.so), --threads N (intra-op threads, 0 = default)";
 
 fn main() -> ExitCode {
@@ -61,7 +62,7 @@ fn options(a: &Args) -> Result<ModelOptions, args::Error> {
     Ok(ModelOptions {
         runtime: a.opt("runtime").map(PathBuf::from),
         intra_threads: a.parse_or("threads", 0)?,
-        spinning: false,
+        spinning: a.switch("spin"),
     })
 }
 
