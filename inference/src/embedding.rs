@@ -125,7 +125,7 @@ impl Embedding {
     pub fn from_le_bytes(shape: EmbeddingShape, dtype: Dtype, bytes: &[u8]) -> Result<Embedding> {
         if bytes.len() != shape.len() * dtype.size() {
             return Err(Error::Input(format!(
-                "a {dtype} embedding of shape {shape} is {} bytes, got {}",
+                "an embedding of shape {shape} in {dtype} is {} bytes, got {}",
                 shape.len() * dtype.size(),
                 bytes.len()
             )));
@@ -163,5 +163,47 @@ impl Embedding {
     /// The S * F values, row-major.
     pub fn values(&self) -> &[f32] {
         &self.values
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SHAPE: EmbeddingShape = EmbeddingShape {
+        seq: 2,
+        features: 3,
+    };
+
+    #[test]
+    fn wire_bytes_round_trip_and_bad_input_is_an_error() {
+        let e = Embedding::from_values(SHAPE, vec![0.5, -1.0, 2.0, 0.0, 65504.0, -0.25]).unwrap();
+        for dtype in [Dtype::F16, Dtype::F32] {
+            let bytes = e.to_le_bytes(dtype);
+            assert_eq!(bytes.len(), 6 * dtype.size());
+            assert_eq!(Embedding::from_le_bytes(SHAPE, dtype, &bytes).unwrap(), e);
+        }
+        let err = Embedding::from_le_bytes(SHAPE, Dtype::F16, &[0; 11])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("an embedding of shape 2x3 in f16 is 12 bytes, got 11"),
+            "{err}"
+        );
+        let err = Embedding::from_values(SHAPE, vec![0.0; 5])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("needs 6 values, got 5"), "{err}");
+        let err = Embedding::from_values(SHAPE, vec![0.0, 0.0, 0.0, 0.0, f32::NAN, 0.0])
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("value 4 (token 1, feature 1) is NaN"), "{err}");
+        // f16 infinity (from an overflowing sender) is rejected too.
+        let inf = half::f16::INFINITY.to_le_bytes();
+        let mut bytes = e.to_le_bytes(Dtype::F16);
+        bytes[..2].copy_from_slice(&inf);
+        assert!(Embedding::from_le_bytes(SHAPE, Dtype::F16, &bytes).is_err());
+        assert_eq!("f16".parse::<Dtype>().unwrap(), Dtype::F16);
+        assert!("bf16".parse::<Dtype>().is_err());
     }
 }
