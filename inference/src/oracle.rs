@@ -45,6 +45,13 @@ pub struct PlanarPose {
     pub heading: f64,
 }
 
+impl PlanarPose {
+    /// A pose at (x, 0, z) with the given heading.
+    pub const fn new(x: f64, z: f64, heading: f64) -> PlanarPose {
+        PlanarPose { x, z, heading }
+    }
+}
+
 fn wrap_angle(a: f64) -> f64 {
     let w = (a + PI).rem_euclid(2.0 * PI) - PI;
     if w == -PI {

@@ -66,16 +66,8 @@ fn check_prints_the_contract_it_found() {
 fn pose_reads_wire_files_and_decodes() {
     let dir = std::env::temp_dir().join(format!("covis-infer-test-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let own = PlanarPose {
-        x: 1.0,
-        z: 2.0,
-        heading: 0.0,
-    };
-    let peer = PlanarPose {
-        x: 1.0,
-        z: -1.0,
-        heading: 0.25,
-    };
+    let own = PlanarPose::new(1.0, 2.0, 0.0);
+    let peer = PlanarPose::new(1.0, -1.0, 0.25);
     let write = |name: &str, p: PlanarPose| {
         let file = dir.join(name);
         let bytes = oracle::encode_pose(p, EmbeddingShape::DEPLOYED)

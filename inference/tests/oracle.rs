@@ -115,26 +115,10 @@ fn oracle_is_exact_for_overlapping_views_f16_and_f32() {
 #[test]
 fn frame_convention_peer_in_own_frame() {
     // Hand cases: heading 0 looks along world -Z; heading +90 degrees (about +Y) along -X.
-    let origin = PlanarPose {
-        x: 0.0,
-        z: 0.0,
-        heading: 0.0,
-    };
-    let ahead = PlanarPose {
-        x: 0.0,
-        z: -5.0,
-        heading: 0.0,
-    };
-    let turned = PlanarPose {
-        x: 0.0,
-        z: 0.0,
-        heading: PI / 2.0,
-    };
-    let ahead_of_turned = PlanarPose {
-        x: -5.0,
-        z: 0.0,
-        heading: PI / 2.0,
-    };
+    let origin = PlanarPose::new(0.0, 0.0, 0.0);
+    let ahead = PlanarPose::new(0.0, -5.0, 0.0);
+    let turned = PlanarPose::new(0.0, 0.0, PI / 2.0);
+    let ahead_of_turned = PlanarPose::new(-5.0, 0.0, PI / 2.0);
     let got = run_oracle(
         "oracle_f32.onnx",
         &[(origin, ahead), (turned, ahead_of_turned), (origin, turned)],
@@ -175,16 +159,8 @@ fn frame_convention_peer_in_own_frame() {
 
 #[test]
 fn uncertainty_grows_with_distance_and_without_overlap() {
-    let own = PlanarPose {
-        x: 1.0,
-        z: 2.0,
-        heading: 0.3,
-    };
-    let at = |d: f64, dh: f64| PlanarPose {
-        x: own.x + d,
-        z: own.z,
-        heading: own.heading + dh,
-    };
+    let own = PlanarPose::new(1.0, 2.0, 0.3);
+    let at = |d: f64, dh: f64| PlanarPose::new(own.x + d, own.z, own.heading + dh);
     let got = run_oracle(
         "oracle_f32.onnx",
         &[
@@ -232,11 +208,7 @@ fn encoding_survives_the_f16_wire_format() {
 
 #[test]
 fn encoding_rejects_what_it_cannot_carry() {
-    let ok = PlanarPose {
-        x: 0.0,
-        z: 0.0,
-        heading: 0.0,
-    };
+    let ok = PlanarPose::new(0.0, 0.0, 0.0);
     assert!(oracle::encode_pose(
         ok,
         EmbeddingShape {

@@ -51,11 +51,7 @@ fn oracle_through_the_worker_batches_all_fresh_peers() {
     let mut cfg = config("oracle_f16.onnx");
     cfg.max_batch = 4; // 6 peers: two runs
     let (worker, events) = Worker::spawn(cfg).expect("worker starts");
-    let own = PlanarPose {
-        x: 3.0,
-        z: -4.0,
-        heading: 0.5,
-    };
+    let own = PlanarPose::new(3.0, -4.0, 0.5);
     let mut rng = Rng::new(11);
     let mut peers = Vec::new();
     for id in [40u64, 7, 12, 3, 99, 5] {
@@ -262,22 +258,13 @@ fn bev_is_bevdec_of_the_sum_of_neighbour_and_self_terms() {
     assert_eq!(grid.logits.len(), 60 * 60);
 
     // The same computation by hand, with the models loaded separately.
-    let opts = ModelOptions::default();
-    let mut pose = Model::load(ModelKind::Pose, &cfg.pose, SHAPE, &opts).unwrap();
-    let mut bev = Model::load(
-        ModelKind::Bev,
-        &common::model("bev_tiny.onnx"),
-        SHAPE,
-        &opts,
-    )
-    .unwrap();
-    let mut bevdec = Model::load(
-        ModelKind::BevDec,
-        &common::model("bevdec_tiny.onnx"),
-        SHAPE,
-        &opts,
-    )
-    .unwrap();
+    let load = |kind, name: &str| {
+        Model::load(kind, &common::model(name), SHAPE, &ModelOptions::default())
+            .expect("model loads")
+    };
+    let mut pose = load(ModelKind::Pose, "pose_tiny.onnx");
+    let mut bev = load(ModelKind::Bev, "bev_tiny.onnx");
+    let mut bevdec = load(ModelKind::BevDec, "bevdec_tiny.onnx");
     let pairs: Vec<(&Embedding, &Embedding)> = peers.iter().map(|p| (&own, p)).collect();
     let raw = pose.pose(&pairs).unwrap();
     let zeros = [0.0f32; RAW_LEN];
