@@ -5,11 +5,15 @@
 //! - [`phy`], [`channel`], [`host`]: airtime and PER, received power and random loss, host
 //!   jitter and clock drift.
 //! - [`validate`]: the validation checks (`covis-sim validate`) with synthetic traffic.
+//! - [`air`]: the `covis-air` real-time hub: its envelope, its pure state and its loop.
+//! - [`cli`]: argument parsing shared by the binaries.
 //!
 //! The model and every constant are documented in `docs/simulator.md`. Nothing here reads a
-//! clock.
+//! clock except [`air::serve`], the real-time driver.
 
+pub mod air;
 pub mod channel;
+pub mod cli;
 pub mod host;
 pub mod medium;
 pub mod phy;

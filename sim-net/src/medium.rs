@@ -230,6 +230,7 @@ struct Station {
 struct ActiveTx {
     id: u64,
     sender: usize,
+    end: u64,
     payload: Arc<[u8]>,
     sensed_by: Vec<u32>,
     collided: bool,
@@ -466,6 +467,16 @@ impl Medium {
         self.events.peek().map(|e| Instant::from_micros(e.at))
     }
 
+    /// When the earliest frame now on the air ends: the next time a delivery can appear (a
+    /// frame not yet started ends later than the event that starts it).
+    pub fn next_frame_end(&self) -> Option<Instant> {
+        self.active
+            .iter()
+            .map(|t| t.end)
+            .min()
+            .map(Instant::from_micros)
+    }
+
     /// Runs every event due at or before `now`, then sets the clock to `now`.
     pub fn advance(&mut self, now: Instant) {
         let now = now.as_micros();
@@ -646,6 +657,7 @@ impl Medium {
         self.active.push(ActiveTx {
             id,
             sender: s,
+            end: now + airtime,
             payload,
             sensed_by: Vec::new(),
             collided: false,

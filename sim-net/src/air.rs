@@ -1,0 +1,703 @@
+//! `covis-air`: the real-time hub. Daemons on 127.0.0.1 send their datagrams to the hub in a
+//! small envelope naming the node; the hub runs the same [`Medium`] on the wall clock and
+//! delivers each surviving datagram to every receiver, stamped with its arrival time.
+//!
+//! # Envelope (UDP, all integers big-endian)
+//! Every envelope starts with the 4 magic bytes `CVA1` and a kind byte:
+//!
+//! | kind | direction | body after the kind byte |
+//! |---|---|---|
+//! | `0x01` DATA | daemon -> hub | node id u32, then the datagram (at most [`MAX_UDP_PAYLOAD`] bytes) |
+//! | `0x02` HELLO | daemon -> hub | node id u32 (registers the source address, sends nothing) |
+//! | `0x03` POSITION | controller -> hub | node id u32, x f64, y f64 (metres, IEEE 754) |
+//! | `0x04` STATS | anyone -> hub | nothing; the hub answers with STATS-REPLY |
+//! | `0x81` DELIVER | hub -> daemon | sender node id u32, arrival time u64 (microseconds on the hub's clock, since it started), then the datagram |
+//! | `0x84` STATS-REPLY | hub -> asker | UTF-8 text, one `key=value` a line |
+//!
+//! A node's receive address is the source address of its latest DATA or HELLO: a daemon sends
+//! from the socket it receives on. A node first named by POSITION exists (and can be moved)
+//! before its daemon starts. Envelopes naming a new node past the hub's maximum (default
+//! [`DEFAULT_MAX_NODES`]) are counted in `too_many_nodes` and dropped. Anything else (short, wrong magic, unknown kind, oversized, a
+//! non-finite position) is counted in `bad_envelopes` and dropped.
+//!
+//! # Invariants
+//! [`Hub`] is pure (time passed in, no IO), so it is tested like the medium; [`serve`] is the
+//! only code here that reads a clock or touches a socket. An envelope is handed to the model
+//! at the time the hub received it (never earlier than the model's clock). Lateness is the wall-clock time at
+//! which a DELIVER leaves the hub minus the arrival time the model gave it.
+
+use std::collections::HashMap;
+use std::io;
+use std::net::{SocketAddr, UdpSocket};
+use std::sync::atomic::{AtomicBool, Ordering as AtomicOrdering};
+use std::sync::{mpsc, Arc};
+use std::time::Duration;
+
+use covis_protocol::Instant;
+
+use crate::channel::Position;
+use crate::medium::{Medium, MediumConfig, StationId, MAX_UDP_PAYLOAD};
+
+/// The magic bytes every envelope starts with.
+pub const MAGIC: [u8; 4] = *b"CVA1";
+/// DATA: a daemon's datagram.
+pub const KIND_DATA: u8 = 0x01;
+/// HELLO: registers a node's address.
+pub const KIND_HELLO: u8 = 0x02;
+/// POSITION: moves a node.
+pub const KIND_POSITION: u8 = 0x03;
+/// STATS: asks for the hub's counters.
+pub const KIND_STATS: u8 = 0x04;
+/// DELIVER: a datagram that survived the medium, to one receiver.
+pub const KIND_DELIVER: u8 = 0x81;
+/// STATS-REPLY: the hub's counters as text.
+pub const KIND_STATS_REPLY: u8 = 0x84;
+/// Bytes before the datagram in a DATA envelope.
+pub const DATA_HEADER_LEN: usize = 9;
+/// Bytes before the datagram in a DELIVER envelope.
+pub const DELIVER_HEADER_LEN: usize = 17;
+
+/// A parsed envelope sent to the hub.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Envelope<'a> {
+    /// A daemon's datagram.
+    Data {
+        /// The sending node.
+        node: u32,
+        /// The datagram.
+        datagram: &'a [u8],
+    },
+    /// A node registers its address.
+    Hello {
+        /// The node.
+        node: u32,
+    },
+    /// A node moves.
+    Position {
+        /// The node.
+        node: u32,
+        /// Where to, metres.
+        position: Position,
+    },
+    /// A request for the hub's counters.
+    Stats,
+}
+
+fn be_u32(b: &[u8]) -> Option<u32> {
+    Some(u32::from_be_bytes(b.get(..4)?.try_into().ok()?))
+}
+
+fn be_f64(b: &[u8]) -> Option<f64> {
+    Some(f64::from_be_bytes(b.get(..8)?.try_into().ok()?))
+}
+
+impl<'a> Envelope<'a> {
+    /// Parses an envelope sent to the hub; None if it is not a valid one.
+    pub fn parse(bytes: &'a [u8]) -> Option<Envelope<'a>> {
+        if bytes.get(..4)? != MAGIC {
+            return None;
+        }
+        let kind = *bytes.get(4)?;
+        let body = bytes.get(5..)?;
+        match kind {
+            KIND_DATA => {
+                let datagram = body.get(4..)?;
+                (datagram.len() <= MAX_UDP_PAYLOAD).then_some(Envelope::Data {
+                    node: be_u32(body)?,
+                    datagram,
+                })
+            }
+            KIND_HELLO if body.len() == 4 => Some(Envelope::Hello {
+                node: be_u32(body)?,
+            }),
+            KIND_POSITION if body.len() == 20 => {
+                let (x, y) = (be_f64(&body[4..])?, be_f64(&body[12..])?);
+                (x.is_finite() && y.is_finite()).then_some(Envelope::Position {
+                    node: be_u32(body)?,
+                    position: Position::new(x, y),
+                })
+            }
+            KIND_STATS if body.is_empty() => Some(Envelope::Stats),
+            _ => None,
+        }
+    }
+
+    /// Writes the envelope's bytes (what a daemon or controller sends to the hub).
+    pub fn encode(&self) -> Vec<u8> {
+        let mut out = MAGIC.to_vec();
+        match self {
+            Envelope::Data { node, datagram } => {
+                out.push(KIND_DATA);
+                out.extend_from_slice(&node.to_be_bytes());
+                out.extend_from_slice(datagram);
+            }
+            Envelope::Hello { node } => {
+                out.push(KIND_HELLO);
+                out.extend_from_slice(&node.to_be_bytes());
+            }
+            Envelope::Position { node, position } => {
+                out.push(KIND_POSITION);
+                out.extend_from_slice(&node.to_be_bytes());
+                out.extend_from_slice(&position.x.to_be_bytes());
+                out.extend_from_slice(&position.y.to_be_bytes());
+            }
+            Envelope::Stats => out.push(KIND_STATS),
+        }
+        out
+    }
+}
+
+/// A DELIVER envelope as a daemon receives it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Deliver<'a> {
+    /// The sending node.
+    pub from: u32,
+    /// When the datagram's last bit arrived, microseconds on the hub's clock.
+    pub arrival_us: u64,
+    /// The datagram.
+    pub datagram: &'a [u8],
+}
+
+impl<'a> Deliver<'a> {
+    /// Parses a DELIVER envelope; None if it is not one.
+    pub fn parse(bytes: &'a [u8]) -> Option<Deliver<'a>> {
+        if bytes.get(..4)? != MAGIC || *bytes.get(4)? != KIND_DELIVER {
+            return None;
+        }
+        Some(Deliver {
+            from: be_u32(bytes.get(5..)?)?,
+            arrival_us: u64::from_be_bytes(bytes.get(9..17)?.try_into().ok()?),
+            datagram: bytes.get(DELIVER_HEADER_LEN..)?,
+        })
+    }
+
+    /// Writes the envelope into `out` (cleared first).
+    pub fn encode_into(&self, out: &mut Vec<u8>) {
+        out.clear();
+        out.extend_from_slice(&MAGIC);
+        out.push(KIND_DELIVER);
+        out.extend_from_slice(&self.from.to_be_bytes());
+        out.extend_from_slice(&self.arrival_us.to_be_bytes());
+        out.extend_from_slice(self.datagram);
+    }
+}
+
+/// A histogram of lateness in whole microseconds (1 us bins up to 1 s, one overflow bin).
+#[derive(Clone, Debug)]
+pub struct Lateness {
+    bins: Vec<u64>,
+    count: u64,
+    max_us: u64,
+}
+
+const LATENESS_BINS: usize = 1_000_000;
+
+impl Default for Lateness {
+    fn default() -> Self {
+        Lateness {
+            bins: vec![0; LATENESS_BINS + 1],
+            count: 0,
+            max_us: 0,
+        }
+    }
+}
+
+impl Lateness {
+    /// Records one sample.
+    pub fn record(&mut self, us: u64) {
+        let bin = (us as usize).min(LATENESS_BINS);
+        self.bins[bin] += 1;
+        self.count += 1;
+        self.max_us = self.max_us.max(us);
+    }
+
+    /// Samples recorded.
+    pub fn count(&self) -> u64 {
+        self.count
+    }
+
+    /// The smallest value at or above a fraction `q` of the samples (0 with no samples).
+    pub fn quantile(&self, q: f64) -> u64 {
+        let target = ((q.clamp(0.0, 1.0) * self.count as f64).ceil() as u64).max(1);
+        let mut seen = 0;
+        for (us, &n) in self.bins.iter().enumerate() {
+            seen += n;
+            if seen >= target {
+                return us as u64;
+            }
+        }
+        0
+    }
+
+    /// The largest sample.
+    pub fn max(&self) -> u64 {
+        self.max_us
+    }
+}
+
+/// The hub's counters.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct HubStats {
+    /// Envelopes received, valid or not.
+    pub envelopes: u64,
+    /// Envelopes counted and dropped as invalid.
+    pub bad_envelopes: u64,
+    /// DATA envelopes handed to the medium.
+    pub datagrams_in: u64,
+    /// DELIVER envelopes produced.
+    pub deliveries: u64,
+    /// Deliveries dropped because the receiver's address is not known yet.
+    pub no_address: u64,
+    /// DELIVER envelopes whose send failed.
+    pub send_errors: u64,
+    /// Envelopes naming a new node when the hub already has its maximum.
+    pub too_many_nodes: u64,
+}
+
+/// Default most nodes a hub accepts: the medium's link table grows with the square.
+pub const DEFAULT_MAX_NODES: usize = 256;
+
+struct HubNode {
+    station: StationId,
+    addr: Option<SocketAddr>,
+}
+
+/// The hub's state: the medium, the node registry and the counters. Pure; see [`serve`].
+pub struct Hub {
+    medium: Medium,
+    nodes: HashMap<u32, HubNode>,
+    /// Node id of each station, by station index.
+    node_of: Vec<u32>,
+    stats: HubStats,
+    lateness: Lateness,
+    max_nodes: usize,
+}
+
+/// One DELIVER to send: where to, the envelope, and when the model says it arrived.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Outgoing {
+    /// The receiver's address.
+    pub to: SocketAddr,
+    /// The model's arrival time (hub clock).
+    pub due: Instant,
+    /// The sending node.
+    pub from: u32,
+    /// The datagram.
+    pub datagram: Arc<[u8]>,
+}
+
+impl Hub {
+    /// A hub over a medium with `config` and `seed`, with no nodes yet, accepting at most
+    /// `max_nodes` nodes.
+    pub fn new(config: MediumConfig, seed: u64, max_nodes: usize) -> Hub {
+        Hub {
+            medium: Medium::new(config, seed),
+            nodes: HashMap::new(),
+            node_of: Vec::new(),
+            stats: HubStats::default(),
+            lateness: Lateness::default(),
+            max_nodes,
+        }
+    }
+
+    /// The node's entry, created if there is room; None (counted) if the hub is full.
+    fn node(&mut self, node: u32) -> Option<&mut HubNode> {
+        if !self.nodes.contains_key(&node) {
+            if self.nodes.len() >= self.max_nodes {
+                self.stats.too_many_nodes += 1;
+                return None;
+            }
+            self.node_of.push(node);
+            let station = self.medium.add_station(Position::default());
+            self.nodes.insert(
+                node,
+                HubNode {
+                    station,
+                    addr: None,
+                },
+            );
+        }
+        self.nodes.get_mut(&node)
+    }
+
+    /// Handles one envelope received at `now` from `from`. Returns a reply to send back, if
+    /// any (only for STATS).
+    pub fn handle(&mut self, now: Instant, from: SocketAddr, bytes: &[u8]) -> Option<Vec<u8>> {
+        self.medium.advance(now);
+        self.stats.envelopes += 1;
+        match Envelope::parse(bytes) {
+            None => self.stats.bad_envelopes += 1,
+            Some(Envelope::Data { node, datagram }) => {
+                if let Some(n) = self.node(node) {
+                    n.addr = Some(from);
+                    let station = n.station;
+                    self.stats.datagrams_in += 1;
+                    self.medium.submit(now, station, datagram);
+                }
+            }
+            Some(Envelope::Hello { node }) => {
+                if let Some(n) = self.node(node) {
+                    n.addr = Some(from);
+                }
+            }
+            Some(Envelope::Position { node, position }) => {
+                if let Some(station) = self.node(node).map(|n| n.station) {
+                    self.medium.set_position(station, position);
+                }
+            }
+            Some(Envelope::Stats) => {
+                let mut reply = MAGIC.to_vec();
+                reply.push(KIND_STATS_REPLY);
+                reply.extend_from_slice(self.report().as_bytes());
+                return Some(reply);
+            }
+        }
+        None
+    }
+
+    /// Runs the medium up to `now`.
+    pub fn advance(&mut self, now: Instant) {
+        self.medium.advance(now);
+    }
+
+    /// When the medium next needs [`Hub::advance`].
+    pub fn poll_timeout(&self) -> Option<Instant> {
+        self.medium.poll_timeout()
+    }
+
+    /// When the next DELIVER can become due (see [`Medium::next_frame_end`]).
+    pub fn next_frame_end(&self) -> Option<Instant> {
+        self.medium.next_frame_end()
+    }
+
+    /// The next DELIVER to send, one per (datagram, receiver) that survived the medium.
+    pub fn poll_outgoing(&mut self) -> Option<Outgoing> {
+        loop {
+            let d = self.medium.poll_delivery()?;
+            let receiver = self.node_of.get(d.to.0 as usize).copied();
+            let Some(to) = receiver
+                .and_then(|r| self.nodes.get(&r))
+                .and_then(|n| n.addr)
+            else {
+                self.stats.no_address += 1;
+                continue;
+            };
+            self.stats.deliveries += 1;
+            return Some(Outgoing {
+                to,
+                due: d.at,
+                from: self
+                    .node_of
+                    .get(d.from.0 as usize)
+                    .copied()
+                    .unwrap_or(u32::MAX),
+                datagram: d.payload,
+            });
+        }
+    }
+
+    /// Records that a DELIVER due at `due` left the hub at `sent`.
+    pub fn record_sent(&mut self, due: Instant, sent: Instant, ok: bool) {
+        self.lateness.record(duration_us(sent - due));
+        self.stats.send_errors += u64::from(!ok);
+    }
+
+    /// The counters.
+    pub fn stats(&self) -> &HubStats {
+        &self.stats
+    }
+
+    /// The lateness histogram.
+    pub fn lateness(&self) -> &Lateness {
+        &self.lateness
+    }
+
+    /// The medium (for its counters).
+    pub fn medium(&self) -> &Medium {
+        &self.medium
+    }
+
+    /// All counters as `key=value` lines.
+    pub fn report(&self) -> String {
+        let s = &self.stats;
+        let m = self.medium.stats();
+        let l = &self.lateness;
+        format!(
+            "nodes={}\nenvelopes={}\nbad_envelopes={}\ntoo_many_nodes={}\ndatagrams_in={}\n\
+             deliveries={}\nno_address={}\nsend_errors={}\ntransmissions={}\ncollided={}\n\
+             lateness_samples={}\nlateness_p50_us={}\nlateness_p99_us={}\nlateness_max_us={}\n",
+            self.nodes.len(),
+            s.envelopes,
+            s.bad_envelopes,
+            s.too_many_nodes,
+            s.datagrams_in,
+            s.deliveries,
+            s.no_address,
+            s.send_errors,
+            m.transmissions,
+            m.collided,
+            l.count(),
+            l.quantile(0.5),
+            l.quantile(0.99),
+            l.max(),
+        )
+    }
+}
+
+fn duration_us(d: Duration) -> u64 {
+    u64::try_from(d.as_micros()).unwrap_or(u64::MAX)
+}
+
+/// Default of [`serve`]'s `spin_us`: the loop sleeps on its inbox until this long before the
+/// next frame end, then polls, because waking from a futex wait on a loaded host is late by
+/// up to hundreds of microseconds. Events that deliver nothing (channel accesses) are slept
+/// to without polling: their lateness does not change the model's schedule.
+pub const DEFAULT_SPIN_US: u64 = 500;
+
+/// Runs the hub on `socket` on the wall clock until `until` has passed (forever if None).
+/// The hub's clock is microseconds since this call.
+///
+/// A reader thread blocks on the socket and stamps each envelope on arrival (socket timeouts
+/// are only jiffy-precise); this thread keeps the model's schedule and sends the DELIVERs.
+pub fn serve(
+    socket: &UdpSocket,
+    hub: &mut Hub,
+    until: Option<Duration>,
+    spin_us: u64,
+) -> io::Result<()> {
+    let start = std::time::Instant::now();
+    let clock = move || Instant::from_micros(duration_us(start.elapsed()));
+    let reader_socket = socket.try_clone()?;
+    reader_socket.set_read_timeout(Some(Duration::from_millis(100)))?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let (tx, inbox) = mpsc::channel::<(Instant, SocketAddr, Vec<u8>)>();
+    let reader = {
+        let stop = Arc::clone(&stop);
+        std::thread::spawn(move || -> io::Result<()> {
+            let mut buf = vec![0u8; 65_536];
+            while !stop.load(AtomicOrdering::Relaxed) {
+                match reader_socket.recv_from(&mut buf) {
+                    Ok((len, from)) => {
+                        if tx.send((clock(), from, buf[..len].to_vec())).is_err() {
+                            return Ok(());
+                        }
+                    }
+                    Err(e)
+                        if matches!(
+                            e.kind(),
+                            io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut
+                        ) => {}
+                    // ICMP port unreachable from an earlier send to a daemon that exited.
+                    Err(e) if e.kind() == io::ErrorKind::ConnectionRefused => {}
+                    Err(e) => return Err(e),
+                }
+            }
+            Ok(())
+        })
+    };
+    let result = relay(socket, hub, until, spin_us, clock, &inbox);
+    stop.store(true, AtomicOrdering::Relaxed);
+    drop(inbox);
+    let read = reader
+        .join()
+        .unwrap_or_else(|_| Err(io::Error::other("hub reader panicked")));
+    result.and(read)
+}
+
+fn relay(
+    socket: &UdpSocket,
+    hub: &mut Hub,
+    until: Option<Duration>,
+    spin_us: u64,
+    clock: impl Fn() -> Instant,
+    inbox: &mpsc::Receiver<(Instant, SocketAddr, Vec<u8>)>,
+) -> io::Result<()> {
+    let mut out = Vec::with_capacity(MAX_UDP_PAYLOAD + DELIVER_HEADER_LEN);
+    let end = until.map_or(u64::MAX, duration_us);
+    loop {
+        let now = clock();
+        if now.as_micros() >= end {
+            return Ok(());
+        }
+        hub.advance(now);
+        while let Some(o) = hub.poll_outgoing() {
+            Deliver {
+                from: o.from,
+                arrival_us: o.due.as_micros(),
+                datagram: &o.datagram,
+            }
+            .encode_into(&mut out);
+            let ok = socket.send_to(&out, o.to).is_ok();
+            hub.record_sent(o.due, clock(), ok);
+        }
+        let next = hub.poll_timeout().map_or(end, Instant::as_micros).min(end);
+        let delivers = hub.next_frame_end().map(Instant::as_micros) == Some(next);
+        let margin = if delivers { spin_us } else { 0 };
+        let wait = next.saturating_sub(clock().as_micros());
+        let got = if wait > margin {
+            match inbox.recv_timeout(Duration::from_micros((wait - margin).min(100_000))) {
+                Ok(m) => Some(m),
+                Err(mpsc::RecvTimeoutError::Timeout) => None,
+                Err(mpsc::RecvTimeoutError::Disconnected) => return Ok(()),
+            }
+        } else {
+            match inbox.try_recv() {
+                Ok(m) => Some(m),
+                Err(mpsc::TryRecvError::Empty) => {
+                    std::hint::spin_loop();
+                    None
+                }
+                Err(mpsc::TryRecvError::Disconnected) => return Ok(()),
+            }
+        };
+        if let Some((at, from, bytes)) = got {
+            if let Some(reply) = hub.handle(at, from, &bytes) {
+                // Best effort: a STATS asker that went away is no error of the hub's.
+                let _ = socket.send_to(&reply, from);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::host::HostConfig;
+
+    fn addr(port: u16) -> SocketAddr {
+        SocketAddr::from(([127, 0, 0, 1], port))
+    }
+
+    #[test]
+    fn envelopes_round_trip_and_bad_ones_are_refused() {
+        let cases = [
+            Envelope::Data {
+                node: 7,
+                datagram: &[1, 2, 3],
+            },
+            Envelope::Hello { node: 9 },
+            Envelope::Position {
+                node: 1,
+                position: Position::new(2.5, -3.0),
+            },
+            Envelope::Stats,
+        ];
+        for e in &cases {
+            let bytes = e.encode();
+            assert_eq!(Envelope::parse(&bytes).as_ref(), Some(e));
+            for cut in 0..bytes.len().min(DATA_HEADER_LEN) {
+                assert_eq!(Envelope::parse(&bytes[..cut]), None, "{e:?} cut at {cut}");
+            }
+        }
+        let nan = Envelope::Position {
+            node: 1,
+            position: Position::new(f64::NAN, 0.0),
+        };
+        assert_eq!(Envelope::parse(&nan.encode()), None);
+        let mut big = Envelope::Data {
+            node: 1,
+            datagram: &[],
+        }
+        .encode();
+        big.resize(DATA_HEADER_LEN + MAX_UDP_PAYLOAD + 1, 0);
+        assert_eq!(Envelope::parse(&big), None);
+        assert_eq!(Envelope::parse(b"CVA1\x7f"), None);
+        assert_eq!(Envelope::parse(b"XVA1\x02\0\0\0\x01"), None);
+        let mut out = Vec::new();
+        let d = Deliver {
+            from: 3,
+            arrival_us: 123_456,
+            datagram: b"hi",
+        };
+        d.encode_into(&mut out);
+        assert_eq!(Deliver::parse(&out), Some(d));
+        assert_eq!(Deliver::parse(&out[..10]), None);
+    }
+
+    #[test]
+    fn hub_relays_moves_and_counts() {
+        let config = MediumConfig {
+            host: HostConfig::ideal(),
+            propagation: crate::Propagation::indoor_5ghz(),
+            ..MediumConfig::default()
+        };
+        let mut hub = Hub::new(config, 1, 8);
+        let t = Instant::from_micros;
+        for node in [1u32, 2, 3] {
+            assert!(hub
+                .handle(
+                    t(0),
+                    addr(9000 + node as u16),
+                    &Envelope::Hello { node }.encode()
+                )
+                .is_none());
+        }
+        let far = Envelope::Position {
+            node: 3,
+            position: Position::new(1000.0, 0.0),
+        };
+        hub.handle(t(10), addr(1), &far.encode());
+        hub.handle(t(20), addr(1), b"garbage");
+        let data = Envelope::Data {
+            node: 1,
+            datagram: b"embedding",
+        };
+        hub.handle(t(100), addr(9001), &data.encode());
+        hub.advance(t(1_000_000));
+        let out: Vec<Outgoing> = std::iter::from_fn(|| hub.poll_outgoing()).collect();
+        assert_eq!(out.len(), 1, "node 3 is out of range");
+        assert_eq!(
+            (out[0].to, out[0].from, &*out[0].datagram),
+            (addr(9002), 1, &b"embedding"[..])
+        );
+        assert!(out[0].due > t(100));
+        hub.record_sent(out[0].due, out[0].due + Duration::from_micros(42), true);
+        let reply = hub
+            .handle(t(2_000_000), addr(5), &Envelope::Stats.encode())
+            .unwrap_or_default();
+        let text = String::from_utf8_lossy(&reply[5..]).to_string();
+        for line in [
+            "nodes=3",
+            "bad_envelopes=1",
+            "deliveries=1",
+            "lateness_p99_us=42",
+        ] {
+            assert!(text.contains(line), "{text}");
+        }
+    }
+
+    #[test]
+    fn random_bytes_never_panic() {
+        let mut rng = crate::rng::Rng::new(11);
+        let mut hub = Hub::new(MediumConfig::default(), 1, DEFAULT_MAX_NODES);
+        for k in 0..20_000u64 {
+            let len = rng.below_u64(40) as usize;
+            let mut bytes: Vec<u8> = (0..len).map(|_| rng.next_u64() as u8).collect();
+            if k % 2 == 0 && len >= 5 {
+                bytes[..4].copy_from_slice(&MAGIC);
+                bytes[4] = [KIND_DATA, KIND_HELLO, KIND_POSITION, KIND_STATS][k as usize / 2 % 4];
+            }
+            let _ = Deliver::parse(&bytes);
+            hub.handle(Instant::from_micros(k), addr(1), &bytes);
+        }
+        hub.advance(Instant::from_micros(10_000_000));
+        while hub.poll_outgoing().is_some() {}
+        assert!(hub.stats().bad_envelopes > 10_000);
+        assert!(hub.stats().too_many_nodes > 0);
+        assert_eq!(hub.medium().station_count(), DEFAULT_MAX_NODES);
+    }
+
+    #[test]
+    fn lateness_quantiles() {
+        let mut l = Lateness::default();
+        assert_eq!(l.quantile(0.99), 0);
+        for us in 1..=100 {
+            l.record(us);
+        }
+        l.record(5_000_000);
+        assert_eq!(
+            (l.quantile(0.5), l.quantile(0.99), l.max()),
+            (51, 100, 5_000_000)
+        );
+    }
+}
