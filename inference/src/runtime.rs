@@ -19,9 +19,10 @@ pub const PROVISION_COMMAND: &str = "bash tools/setup-inference.sh";
 pub fn cache_dir() -> PathBuf {
     match std::env::var_os("COVIS_CACHE") {
         Some(dir) if !dir.is_empty() => PathBuf::from(dir),
-        _ => Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("..")
-            .join(".cache"),
+        _ => {
+            let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
+            manifest.parent().unwrap_or(manifest).join(".cache")
+        }
     }
 }
 

@@ -3,9 +3,11 @@
 //! For each input dtype and batch size: warm-up runs, then `--runs` timed runs of the
 //! upstream-architecture pose model (input conversion included); the median run time gives
 //! ms per pair and pairs per second. FLOPs per pair come from the graph (stamped into the model
-//! by `tools/onnx_flops.py`). The attainable rate is a large MatMul (`matmul_peak.onnx`)
-//! through ONNX Runtime with the same threads, measured before and after the sweep; the higher
-//! of the two is used, so the efficiency is not flattered by a slow moment.
+//! by `tools/onnx_flops.py`); the fastest run is shown beside the median, as a sign of how
+//! much other load on the machine disturbed the figures. The attainable rate is a large MatMul
+//! (`matmul_peak.onnx`) through ONNX Runtime with the same threads, measured before and after
+//! the sweep; the higher of the two is used, so the efficiency is not flattered by a slow
+//! moment.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -35,13 +37,14 @@ fn flops_of(path: &Path, value: Option<String>) -> Result<f64, Error> {
         .map_err(|_| Error::from(format!("`{}`: bad {FLOPS_KEY} `{v}`", path.display())))
 }
 
-fn median(mut times: Vec<Duration>) -> Duration {
-    times.sort();
-    times[times.len() / 2]
+/// Median and fastest of some run times.
+struct Timing {
+    median: Duration,
+    best: Duration,
 }
 
-/// Times `runs` calls of `f` after the warm-up; returns the median.
-fn time_runs(runs: usize, mut f: impl FnMut() -> Result<(), Error>) -> Result<Duration, Error> {
+/// Times `runs` calls of `f` after the warm-up.
+fn time_runs(runs: usize, mut f: impl FnMut() -> Result<(), Error>) -> Result<Timing, Error> {
     for _ in 0..WARMUP_RUNS {
         f()?;
     }
@@ -51,7 +54,11 @@ fn time_runs(runs: usize, mut f: impl FnMut() -> Result<(), Error>) -> Result<Du
         f()?;
         times.push(start.elapsed());
     }
-    Ok(median(times))
+    times.sort();
+    Ok(Timing {
+        median: times[times.len() / 2],
+        best: times[0],
+    })
 }
 
 /// GFLOP/s of the large MatMul, median of `runs`.
@@ -80,7 +87,7 @@ fn attainable(path: &Path, options: &ModelOptions, runs: usize) -> Result<f64, E
             .map_err(|e| e.to_string())?;
         Ok(())
     })?;
-    Ok(flops / t.as_secs_f64() / 1e9)
+    Ok(flops / t.median.as_secs_f64() / 1e9)
 }
 
 fn embeddings(shape: EmbeddingShape, count: usize, seed: u64) -> Result<Vec<Embedding>, Error> {
@@ -105,6 +112,7 @@ struct Row {
     batch: usize,
     dtype: Dtype,
     ms_per_run: f64,
+    best_ms_per_run: f64,
     gflop_per_pair: f64,
 }
 
@@ -153,7 +161,8 @@ pub fn run(a: &Args) -> Result<(), Error> {
             rows.push(Row {
                 batch,
                 dtype: *dtype,
-                ms_per_run: t.as_secs_f64() * 1e3,
+                ms_per_run: t.median.as_secs_f64() * 1e3,
+                best_ms_per_run: t.best.as_secs_f64() * 1e3,
                 gflop_per_pair,
             });
         }
@@ -173,12 +182,20 @@ pub fn run(a: &Args) -> Result<(), Error> {
             peak.display()
         );
         println!(
-            "{:>5} {:>5} {:>11} {:>11} {:>12} {:>14} {:>10}",
-            "batch", "dtype", "ms/pair", "pairs/s", "GFLOP/pair", "achieved GF/s", "efficiency"
+            "{:>5} {:>5} {:>9} {:>13} {:>9} {:>11} {:>14} {:>10}",
+            "batch",
+            "dtype",
+            "ms/pair",
+            "(best ms/pair)",
+            "pairs/s",
+            "GFLOP/pair",
+            "achieved GF/s",
+            "efficiency"
         );
     }
     for r in &rows {
         let ms_per_pair = r.ms_per_run / r.batch as f64;
+        let best_ms_per_pair = r.best_ms_per_run / r.batch as f64;
         let pairs_per_s = 1e3 / ms_per_pair;
         let achieved = r.gflop_per_pair * pairs_per_s;
         let efficiency = achieved / attainable_gflop_s;
@@ -189,6 +206,7 @@ pub fn run(a: &Args) -> Result<(), Error> {
                     ("batch", Json::Int(r.batch as u64)),
                     ("dtype", Json::Str(r.dtype.name().to_owned())),
                     ("ms_per_pair", Json::Float(ms_per_pair)),
+                    ("best_ms_per_pair", Json::Float(best_ms_per_pair)),
                     ("pairs_per_s", Json::Float(pairs_per_s)),
                     ("gflop_per_pair", Json::Float(r.gflop_per_pair)),
                     ("achieved_gflop_s", Json::Float(achieved)),
@@ -202,7 +220,7 @@ pub fn run(a: &Args) -> Result<(), Error> {
             );
         } else {
             println!(
-                "{:>5} {:>5} {ms_per_pair:>11.2} {pairs_per_s:>11.1} {:>12.3} {achieved:>14.1} {efficiency:>10.2}",
+                "{:>5} {:>5} {ms_per_pair:>9.2} {best_ms_per_pair:>13.2} {pairs_per_s:>10.1} {:>11.3} {achieved:>14.1} {efficiency:>10.2}",
                 r.batch, r.dtype, r.gflop_per_pair
             );
         }
