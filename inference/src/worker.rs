@@ -281,7 +281,10 @@ impl Worker {
         ))
     }
 
-    fn check_shape(&self, embedding: &Embedding) -> Result<()> {
+    fn check_input(&self, embedding: &Embedding) -> Result<()> {
+        if self.thread.as_ref().is_none_or(JoinHandle::is_finished) {
+            return Err(Error::Run("the worker thread has stopped".to_owned()));
+        }
         if embedding.shape() == self.shape {
             Ok(())
         } else {
@@ -296,7 +299,7 @@ impl Worker {
     /// Hands over the robot's latest own embedding. Never waits for a run; an own embedding
     /// not yet taken by the worker is replaced (and counted as superseded).
     pub fn submit_own(&self, embedding: Embedding, capture_time: u64) -> Result<()> {
-        self.check_shape(&embedding)?;
+        self.check_input(&embedding)?;
         let mut state = self.shared.lock();
         let previous = state.own.replace(Timed {
             embedding: Arc::new(embedding),
@@ -313,7 +316,7 @@ impl Worker {
     /// the peer that no run used is replaced and counted. A new peer beyond
     /// [`WorkerConfig::max_peers`] is rejected with an error (and counted).
     pub fn submit_peer(&self, peer: PeerId, embedding: Embedding, capture_time: u64) -> Result<()> {
-        self.check_shape(&embedding)?;
+        self.check_input(&embedding)?;
         let mut state = self.shared.lock();
         if !state.peers.contains_key(&peer) && state.peers.len() >= self.max_peers {
             state.stats.peer_rejected += 1;
