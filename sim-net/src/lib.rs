@@ -18,6 +18,8 @@ pub mod host;
 pub mod medium;
 pub mod phy;
 pub mod rng;
+pub mod swarm;
+pub mod sweep;
 pub mod validate;
 
 pub use channel::{LossConfig, Position, Propagation};

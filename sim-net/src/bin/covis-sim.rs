@@ -1,47 +1,56 @@
-//! `covis-sim`: validation of the medium model (`covis-sim validate`) and simulator sweeps.
+//! `covis-sim`: validation of the medium model and swarm sweeps in virtual time.
 //!
-//! `covis-sim validate [--seed S]` prints every check (model figure, reference, tolerance) and
-//! exits with status 1 if any is out of tolerance.
+//! - `covis-sim validate [--seed S]` prints every check (model figure, reference,
+//!   tolerance) and exits with status 1 if any is out of tolerance.
+//! - `covis-sim sweep --schemes LIST --nodes LIST --duration SECONDS --seeds K
+//!   --rate-mbps R [--warmup SECONDS] [--layout clique|line:M|grid:M] [--parity M]
+//!   [--loss P] [--burst-loss P:BURST] [--band 5|2.4] [--queue N] [--json FILE]
+//!   [--plot FILE.svg]` runs every (scheme, N, seed), prints a table and the speed-up over
+//!   real time, and writes the JSON and the plot.
 
 use std::process::ExitCode;
 
+use covis_sim_net::cli::Args;
+use covis_sim_net::swarm::{run, scheme, Layout, SwarmConfig};
+use covis_sim_net::sweep;
 use covis_sim_net::validate::{checks, Scale};
 
-const USAGE: &str = "usage: covis-sim validate [--seed S]";
+const USAGE: &str = "usage: covis-sim validate [--seed S]\n       \
+    covis-sim sweep --schemes naive --nodes 2,4,8 --duration 60 --seeds 3 --rate-mbps 6 \
+    [--warmup 2] [--layout clique|line:M|grid:M] [--parity M] [--loss P] [--burst-loss P:BURST] \
+    [--band 5|2.4] [--queue N] [--json FILE] [--plot FILE.svg]";
 
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    match args.first().map(String::as_str) {
+    let result = match args.first().map(String::as_str) {
         Some("validate") => validate(&args[1..]),
-        _ => {
+        Some("sweep") => sweep_cmd(&args[1..]),
+        _ => Err(String::new()),
+    };
+    match result {
+        Ok(true) => ExitCode::SUCCESS,
+        Ok(false) => ExitCode::FAILURE,
+        Err(e) => {
+            if !e.is_empty() {
+                eprintln!("covis-sim: {e}");
+            }
             eprintln!("{USAGE}");
             ExitCode::from(2)
         }
     }
 }
 
-fn validate(args: &[String]) -> ExitCode {
-    let seed = match args {
-        [] => 1,
-        [flag, s] if flag == "--seed" => match s.parse() {
-            Ok(s) => s,
-            Err(_) => {
-                eprintln!("--seed wants an integer\n{USAGE}");
-                return ExitCode::from(2);
-            }
-        },
-        _ => {
-            eprintln!("{USAGE}");
-            return ExitCode::from(2);
-        }
-    };
+fn validate(args: &[String]) -> Result<bool, String> {
+    let mut a = Args::parse(args)?;
+    let seed = a.get("seed", 1u64)?;
+    a.finish()?;
     let scale = Scale::full();
     println!(
-        "covis-sim validate: seed {seed}, saturated runs {} s, periodic runs {} x {} s",
+        "covis-sim validate: seed {seed}, saturated runs {} s, periodic runs {} seeds x {} s",
         scale.saturated_s, scale.periodic_runs, scale.periodic_s
     );
     println!(
-        "{:<66} {:>10} {:>10}  {:<26} result",
+        "{:<66} {:>10} {:>10}  {:<28} result",
         "check", "model", "reference", "tolerance"
     );
     let all = checks(scale, seed);
@@ -50,7 +59,7 @@ fn validate(args: &[String]) -> ExitCode {
         let verdict = if c.passed() { "ok" } else { "FAIL" };
         failed += usize::from(!c.passed());
         println!(
-            "{:<66} {:>10.3} {:>10.3}  {:<26} {verdict}",
+            "{:<66} {:>10.3} {:>10.3}  {:<28} {verdict}",
             c.name,
             c.model,
             c.reference,
@@ -58,9 +67,69 @@ fn validate(args: &[String]) -> ExitCode {
         );
     }
     println!("{} checks, {failed} failed", all.len());
-    if failed == 0 {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::FAILURE
+    Ok(failed == 0)
+}
+
+fn sweep_cmd(args: &[String]) -> Result<bool, String> {
+    let mut a = Args::parse(args)?;
+    let schemes: Vec<String> = a.list("schemes", vec!["naive".to_string()])?;
+    let nodes: Vec<usize> = a.list("nodes", vec![2, 4, 6, 7, 8, 12, 16, 24, 32, 48, 64])?;
+    let duration: f64 = a.get("duration", 60.0)?;
+    let warmup: f64 = a.get("warmup", 2.0)?;
+    let seeds: u64 = a.get("seeds", 3)?;
+    let parity: u8 = a.get("parity", 0)?;
+    let layout_text = a.take("layout").unwrap_or_else(|| "clique".into());
+    let layout = Layout::parse(&layout_text)
+        .ok_or_else(|| format!("--layout {layout_text}: want clique, line:M or grid:M"))?;
+    let json_path = a.take("json");
+    let plot_path = a.take("plot");
+    let base = SwarmConfig::new(2, 0);
+    let medium = a.medium(base.medium)?;
+    a.finish()?;
+    let kinds = schemes
+        .iter()
+        .map(|s| scheme(s).ok_or_else(|| format!("unknown scheme `{s}`")))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut reports = Vec::new();
+    let (mut simulated, mut wall) = (0.0, 0.0);
+    for kind in &kinds {
+        for &n in &nodes {
+            for seed in 1..=seeds {
+                let mut config = SwarmConfig::new(n, seed);
+                config.medium = medium;
+                config.layout = layout;
+                config.warmup_s = warmup;
+                config.duration_s = duration;
+                config.endpoint.scheduler = *kind;
+                config.endpoint.parity_fragments = parity;
+                let r = run(&config).map_err(|e| e.to_string())?;
+                simulated += warmup + duration;
+                wall += r.wall_s;
+                eprintln!(
+                    "{} N={n} seed={seed}: E={:.3} AoI={:.1} ms ({:.1} s wall, {:.0}x real time)",
+                    r.scheme,
+                    r.efficiency,
+                    r.aoi_mean_ms,
+                    r.wall_s,
+                    (warmup + duration) / r.wall_s.max(1e-9)
+                );
+                reports.push(r);
+            }
+        }
     }
+    print!("{}", sweep::table(&reports));
+    println!(
+        "{} runs, {simulated:.0} simulated s in {wall:.1} wall s: {:.0}x real time",
+        reports.len(),
+        simulated / wall.max(1e-9)
+    );
+    let write = |path: &Option<String>, text: String| -> Result<(), String> {
+        match path {
+            Some(p) => std::fs::write(p, text).map_err(|e| format!("write {p}: {e}")),
+            None => Ok(()),
+        }
+    };
+    write(&json_path, sweep::json(&reports))?;
+    write(&plot_path, sweep::svg(&reports))?;
+    Ok(true)
 }

@@ -1,0 +1,662 @@
+//! The virtual-time driver: N `covis-protocol` endpoints over the [`Medium`], discrete-event,
+//! and the metrics of DESIGN.md ("How success is measured").
+//!
+//! Each node has its own drifting clock ([`crate::host::NodeClock`]); its endpoint only ever
+//! sees that clock. Its camera publishes a fresh embedding at `camera_hz` on that clock, from
+//! a random phase. Datagrams the endpoint writes go to the node's station (through the host
+//! jitter); every frame the medium delivers is handed to the receiver's endpoint stamped with
+//! the receiver's clock at the frame's last bit.
+//!
+//! # Invariants
+//! - Deterministic: one seed fixes the medium, the clocks, the phases, the keys and every
+//!   endpoint's seed; the loop visits simultaneous events in a fixed order (medium, then
+//!   endpoint timeouts, then cameras, each by node index). Same config and seed, same
+//!   [`Report`], byte for byte.
+//! - An endpoint is never called with a time earlier than one it has already seen, and never
+//!   woken before its own deadline on its own clock.
+//! - Metrics count only what happens in `[warmup, warmup + duration)` of true time, except
+//!   convergence, which is measured from the cold start.
+
+use covis_protocol::{
+    Auth, DropReason, Dtype, Embedding, Endpoint, EndpointConfig, Event, Identity, Instant,
+    ModelId, NodeId, SchedulerKind, SwarmKey,
+};
+
+use crate::channel::{Position, Propagation};
+use crate::host::NodeClock;
+use crate::medium::{Medium, MediumConfig, StationId};
+use crate::rng::{splitmix64, Rng};
+
+/// Where the nodes stand.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Layout {
+    /// One collision domain: every link at the same power (the medium's default propagation).
+    Clique,
+    /// On a line, `spacing` metres apart, with log-distance path loss (hidden terminals once
+    /// the line is longer than carrier-sense range, about 51 m).
+    Line {
+        /// Metres between neighbours.
+        spacing: f64,
+    },
+    /// On a square grid, `spacing` metres apart, with log-distance path loss.
+    Grid {
+        /// Metres between neighbours.
+        spacing: f64,
+    },
+}
+
+impl Layout {
+    /// Parses `clique`, `line:SPACING` or `grid:SPACING`.
+    pub fn parse(s: &str) -> Option<Layout> {
+        let spacing = |v: &str| v.parse::<f64>().ok().filter(|x| x.is_finite() && *x > 0.0);
+        match s.split_once(':') {
+            None if s == "clique" => Some(Layout::Clique),
+            Some(("line", v)) => spacing(v).map(|spacing| Layout::Line { spacing }),
+            Some(("grid", v)) => spacing(v).map(|spacing| Layout::Grid { spacing }),
+            _ => None,
+        }
+    }
+
+    fn position(&self, i: usize, n: usize) -> Position {
+        match *self {
+            Layout::Clique => Position::default(),
+            Layout::Line { spacing } => Position::new(i as f64 * spacing, 0.0),
+            Layout::Grid { spacing } => {
+                let side = (n as f64).sqrt().ceil().max(1.0) as usize;
+                Position::new((i % side) as f64 * spacing, (i / side) as f64 * spacing)
+            }
+        }
+    }
+}
+
+/// One simulated swarm run.
+#[derive(Clone, Debug)]
+pub struct SwarmConfig {
+    /// Number of robots.
+    pub nodes: usize,
+    /// The medium (PHY rate, queues, loss, host jitter and drift).
+    pub medium: MediumConfig,
+    /// Every node's endpoint configuration (scheduler included).
+    pub endpoint: EndpointConfig,
+    /// Where the nodes stand; anything but [`Layout::Clique`] uses log-distance propagation.
+    pub layout: Layout,
+    /// Camera rate, embeddings per second (15).
+    pub camera_hz: f64,
+    /// Seconds of true time before measuring.
+    pub warmup_s: f64,
+    /// Seconds of true time measured.
+    pub duration_s: f64,
+    /// The seed.
+    pub seed: u64,
+}
+
+impl SwarmConfig {
+    /// `nodes` robots with default medium and endpoint, 15 Hz, 2 s warm-up, 60 s measured.
+    pub fn new(nodes: usize, seed: u64) -> SwarmConfig {
+        SwarmConfig {
+            nodes,
+            medium: MediumConfig::default(),
+            endpoint: EndpointConfig::default(),
+            layout: Layout::Clique,
+            camera_hz: 15.0,
+            warmup_s: 2.0,
+            duration_s: 60.0,
+            seed,
+        }
+    }
+}
+
+/// What a run measured (the fields of `covis-sim sweep`'s JSON).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Report {
+    /// Scheduler name.
+    pub scheme: String,
+    /// Robots.
+    pub n: usize,
+    /// Seed.
+    pub seed: u64,
+    /// PHY rate, Mbit/s.
+    pub phy_rate_mbps: u32,
+    /// Datagrams per embedding as the endpoint cuts it.
+    pub datagrams_per_embedding: usize,
+    /// T_emb: airtime of one embedding's datagrams with DIFS and mean backoff each, seconds.
+    pub t_emb_s: f64,
+    /// C = 1 / T_emb, embeddings per second.
+    pub capacity_per_s: f64,
+    /// B(N) = min(camera_hz N, C).
+    pub bound_per_s: f64,
+    /// G: complete embeddings received per second, summed over ordered pairs, / (N - 1).
+    pub goodput_per_s: f64,
+    /// E = G / B(N).
+    pub efficiency: f64,
+    /// Mean age of information over pairs and time, ms.
+    pub aoi_mean_ms: f64,
+    /// 99th percentile of the age of information over pairs and time, ms.
+    pub aoi_p99_ms: f64,
+    /// Round-robin reference mean age for the achieved per-node rate r = G / N:
+    /// T_emb + 1 / (2 camera_hz) + 1 / (2 r), ms.
+    pub aoi_reference_ms: f64,
+    /// Jain's index over per-sender delivery rates.
+    pub jain: f64,
+    /// Frames that collided, per second.
+    pub collisions_per_s: f64,
+    /// Datagrams dropped at full transmit queues, per second (all nodes).
+    pub queue_drops_per_s: f64,
+    /// Seconds from the cold start until every later 1 s window is collision-free with every
+    /// sender's rate within 10 % of its rate over the last quarter of the run; None if never.
+    pub convergence_s: Option<f64>,
+    /// Datagram drops at the endpoints, by reason (only reasons that occurred).
+    pub drops: Vec<(DropReason, u64)>,
+    /// Frames put on the air, per second.
+    pub transmissions_per_s: f64,
+    /// Wall-clock seconds the run took.
+    pub wall_s: f64,
+}
+
+/// Why a run could not start.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct SwarmError(pub String);
+
+impl std::fmt::Display for SwarmError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for SwarmError {}
+
+/// Bins of the age histogram, ms.
+const AGE_BIN_MS: f64 = 0.25;
+/// Ages above this many bins share the last one.
+const AGE_BINS: usize = 400_000;
+/// Window for convergence, seconds.
+const WINDOW_S: f64 = 1.0;
+
+fn embedding(capture_local_us: u64) -> Result<Embedding, SwarmError> {
+    let model = ModelId::new("sim").map_err(|e| SwarmError(format!("{e:?}")))?;
+    // CoViS-Net's 128 x 24 f16; the content does not matter to the network.
+    Embedding::new(
+        0,
+        capture_local_us,
+        model,
+        Dtype::F16,
+        128,
+        24,
+        Vec::new(),
+        vec![0x3c; 128 * 24 * 2],
+    )
+    .map_err(|e| SwarmError(format!("{e:?}")))
+}
+
+/// The UDP payload sizes of one embedding as `config` cuts it.
+pub fn datagram_sizes(config: &EndpointConfig) -> Result<Vec<usize>, SwarmError> {
+    let identity = Identity {
+        node_id: NodeId(1),
+        boot_epoch: 1,
+        auth: Auth::SwarmKey(SwarmKey::from_bytes([7; 32])),
+    };
+    let mut ep = Endpoint::new(config.clone(), identity, 1, Instant::ZERO)
+        .map_err(|e| SwarmError(e.to_string()))?;
+    ep.publish(Instant::ZERO, embedding(0)?);
+    let mut buf = vec![0u8; config.max_datagram_payload];
+    let sizes: Vec<usize> =
+        std::iter::from_fn(|| ep.poll_transmit(Instant::ZERO, &mut buf)).collect();
+    if sizes.is_empty() {
+        return Err(SwarmError(
+            "the endpoint sent nothing for a published embedding".into(),
+        ));
+    }
+    Ok(sizes)
+}
+
+/// Per ordered pair (sender i, receiver j): the age-of-information sawtooth.
+#[derive(Clone, Copy)]
+struct Pair {
+    /// True capture time of the newest embedding of i that j holds (0 before any).
+    held_capture: u64,
+    /// Up to when the age has been accounted.
+    accounted: u64,
+}
+
+/// Time-weighted histogram of age, in [`AGE_BIN_MS`] bins. A ramp adds its partial end bins
+/// directly and its full bins as one range in a difference array, so each ramp costs O(1).
+struct AgeHistogram {
+    partial: Vec<f64>,
+    /// Full-bin coverage: bin i gets AGE_BIN_MS times the prefix sum up to i.
+    full_diff: Vec<i64>,
+    weighted_sum: f64,
+    total: f64,
+}
+
+impl AgeHistogram {
+    fn new() -> AgeHistogram {
+        AgeHistogram {
+            partial: vec![0.0; AGE_BINS + 1],
+            full_diff: vec![0; AGE_BINS + 2],
+            weighted_sum: 0.0,
+            total: 0.0,
+        }
+    }
+
+    /// The age grew linearly from `a0` to `a1` microseconds over as long a time.
+    fn add_ramp(&mut self, a0: u64, a1: u64) {
+        if a1 <= a0 {
+            return;
+        }
+        let (lo, hi) = (a0 as f64 / 1000.0, a1 as f64 / 1000.0);
+        self.total += hi - lo;
+        self.weighted_sum += (hi - lo) * (lo + hi) / 2.0;
+        let bin = |ms: f64| ((ms / AGE_BIN_MS) as usize).min(AGE_BINS);
+        let (b0, b1) = (bin(lo), bin(hi));
+        if b0 == b1 || b0 == AGE_BINS {
+            self.partial[b0] += hi - lo;
+            return;
+        }
+        self.partial[b0] += (b0 + 1) as f64 * AGE_BIN_MS - lo;
+        let tail_start = b1 as f64 * AGE_BIN_MS;
+        self.partial[b1] += hi - tail_start;
+        if b1 > b0 + 1 {
+            self.full_diff[b0 + 1] += 1;
+            self.full_diff[b1] -= 1;
+        }
+    }
+
+    fn mean(&self) -> f64 {
+        if self.total > 0.0 {
+            self.weighted_sum / self.total
+        } else {
+            0.0
+        }
+    }
+
+    fn quantile(&self, q: f64) -> f64 {
+        let target = q * self.total;
+        let (mut seen, mut full) = (0.0, 0i64);
+        for (i, p) in self.partial.iter().enumerate() {
+            full += self.full_diff[i];
+            let w = p + full as f64 * AGE_BIN_MS;
+            seen += w;
+            if seen >= target && w > 0.0 {
+                return (i + 1) as f64 * AGE_BIN_MS;
+            }
+        }
+        0.0
+    }
+}
+
+struct Node {
+    endpoint: Endpoint,
+    clock: NodeClock,
+    station: StationId,
+    /// Next camera frame, on the node's clock, and as true time.
+    first_frame_local: u64,
+    frames: u64,
+    next_frame: u64,
+    /// Next endpoint deadline as true time (u64::MAX for none).
+    wake: u64,
+    /// Latest local time handed to the endpoint.
+    last_local: Instant,
+}
+
+impl Node {
+    fn local(&mut self, t: u64) -> Instant {
+        let l = self
+            .clock
+            .local(Instant::from_micros(t))
+            .max(self.last_local);
+        self.last_local = l;
+        l
+    }
+
+    fn frame_time(&self, k: u64, period_us: f64) -> u64 {
+        let local = self.first_frame_local as f64 + k as f64 * period_us;
+        self.clock
+            .to_true(Instant::from_micros(local as u64))
+            .as_micros()
+    }
+
+    /// Sends whatever the endpoint has, then refreshes its deadline (no earlier than
+    /// `earliest`, so that a deadline already past cannot stall the loop).
+    fn flush(&mut self, t: u64, earliest: u64, medium: &mut Medium, buf: &mut [u8]) {
+        let now = self.local(t);
+        while let Some(len) = self.endpoint.poll_transmit(now, buf) {
+            medium.submit(Instant::from_micros(t), self.station, &buf[..len]);
+        }
+        self.wake = self.endpoint.poll_timeout().map_or(u64::MAX, |d| {
+            self.clock.to_true(d).as_micros().max(earliest)
+        });
+    }
+}
+
+/// Runs one swarm. Errors only for a configuration the endpoint refuses or an empty swarm.
+pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
+    let started = std::time::Instant::now();
+    let n = config.nodes;
+    if n < 2 {
+        return Err(SwarmError("a swarm needs at least 2 nodes".into()));
+    }
+    if !(config.camera_hz > 0.0 && config.duration_s > 0.0 && config.warmup_s >= 0.0) {
+        return Err(SwarmError(
+            "camera rate and duration must be positive".into(),
+        ));
+    }
+    let sizes = datagram_sizes(&config.endpoint)?;
+    let phy = config.medium.phy;
+    let t_emb_us: f64 = sizes
+        .iter()
+        .map(|&s| phy.udp_airtime_us(s) as f64 + phy.mean_access_us())
+        .sum();
+    let capacity = 1e6 / t_emb_us;
+    let bound = (config.camera_hz * n as f64).min(capacity);
+
+    let mut medium_config = config.medium;
+    if config.layout != Layout::Clique
+        && matches!(medium_config.propagation, Propagation::Uniform { .. })
+    {
+        medium_config.propagation = Propagation::indoor_5ghz();
+    }
+    let mut medium = Medium::new(medium_config, config.seed);
+    let mut rng = Rng::new(splitmix64(config.seed ^ 0xC0_715));
+    let key = SwarmKey::from_bytes(std::array::from_fn(|_| rng.next_u64() as u8));
+    let period_us = 1e6 / config.camera_hz;
+    let mut nodes = Vec::with_capacity(n);
+    for i in 0..n {
+        let station = medium.add_station(config.layout.position(i, n));
+        let clock = medium_config.host.draw_clock(&mut rng);
+        let identity = Identity {
+            node_id: NodeId(i as u32 + 1),
+            boot_epoch: rng.next_u64(),
+            auth: Auth::SwarmKey(key.clone()),
+        };
+        let endpoint = Endpoint::new(
+            config.endpoint.clone(),
+            identity,
+            rng.next_u64(),
+            clock.local(Instant::ZERO),
+        )
+        .map_err(|e| SwarmError(e.to_string()))?;
+        let first_frame_local =
+            clock.local(Instant::ZERO).as_micros() + (rng.f64() * period_us) as u64;
+        let mut node = Node {
+            endpoint,
+            clock,
+            station,
+            first_frame_local,
+            frames: 0,
+            next_frame: 0,
+            wake: u64::MAX,
+            last_local: Instant::ZERO,
+        };
+        node.next_frame = node.frame_time(0, period_us);
+        node.wake = node
+            .endpoint
+            .poll_timeout()
+            .map_or(u64::MAX, |d| clock.to_true(d).as_micros());
+        nodes.push(node);
+    }
+
+    let clocks: Vec<NodeClock> = nodes.iter().map(|x| x.clock).collect();
+    let warm = (config.warmup_s * 1e6) as u64;
+    let end = warm + (config.duration_s * 1e6) as u64;
+    let windows = (end as f64 / (WINDOW_S * 1e6)).ceil() as usize;
+    let window_of =
+        |t: u64| ((t as f64 / (WINDOW_S * 1e6)) as usize).min(windows.saturating_sub(1));
+    let mut window_rx = vec![0u64; windows * n];
+    let mut window_collisions = vec![0u64; windows];
+    let mut last_collided = 0u64;
+    let mut pairs = vec![
+        Pair {
+            held_capture: 0,
+            accounted: warm,
+        };
+        n * n
+    ];
+    let mut ages = AgeHistogram::new();
+    let mut received = vec![0u64; n];
+    let (mut stats_at_warm, mut queue_drops_at_warm) = (None, 0u64);
+    let mut buf = vec![0u8; config.endpoint.max_datagram_payload];
+
+    loop {
+        let t_medium = medium.poll_timeout().map_or(u64::MAX, Instant::as_micros);
+        let t_nodes = nodes
+            .iter()
+            .map(|x| x.wake.min(x.next_frame))
+            .min()
+            .unwrap_or(u64::MAX);
+        let t = t_medium.min(t_nodes);
+        if stats_at_warm.is_none() && t >= warm {
+            medium.advance(Instant::from_micros(warm));
+            stats_at_warm = Some(*medium.stats());
+            queue_drops_at_warm = (0..n)
+                .filter_map(|i| medium.station_stats(StationId(i as u32)))
+                .map(|s| s.queue_drops)
+                .sum();
+        }
+        if t >= end {
+            break;
+        }
+        medium.advance(Instant::from_micros(t));
+        let collided = medium.stats().collided;
+        window_collisions[window_of(t)] += collided - last_collided;
+        last_collided = collided;
+        while let Some(d) = medium.poll_delivery() {
+            let j = d.to.0 as usize;
+            let node = &mut nodes[j];
+            let local = node.local(d.at.as_micros());
+            node.endpoint.handle_datagram(local, &d.payload);
+            while let Some(ev) = node.endpoint.poll_event() {
+                let Event::EmbeddingReceived(r) = ev else {
+                    continue;
+                };
+                let Some(i) = (r.peer.0 as usize).checked_sub(1).filter(|&i| i < n) else {
+                    continue;
+                };
+                let capture = clocks[i]
+                    .to_true(Instant::from_micros(r.embedding.capture_time_us()))
+                    .as_micros();
+                let at = d.at.as_micros();
+                let pair = &mut pairs[i * n + j];
+                if at > pair.accounted {
+                    ages.add_ramp(
+                        pair.accounted.saturating_sub(pair.held_capture),
+                        at - pair.held_capture,
+                    );
+                    pair.accounted = at;
+                }
+                pair.held_capture = pair.held_capture.max(capture);
+                window_rx[window_of(at) * n + i] += 1;
+                if at >= warm {
+                    received[i] += 1;
+                }
+            }
+            nodes[j].flush(t, t, &mut medium, &mut buf);
+        }
+        for node in nodes.iter_mut() {
+            if node.wake <= t {
+                let local = node.local(t);
+                node.endpoint.handle_timeout(local);
+                while node.endpoint.poll_event().is_some() {}
+                node.flush(t, t + 1, &mut medium, &mut buf);
+            }
+            if node.next_frame <= t {
+                let local = node.local(t);
+                node.endpoint.publish(local, embedding(local.as_micros())?);
+                node.frames += 1;
+                node.next_frame = node.frame_time(node.frames, period_us).max(t + 1);
+                let earliest = node.wake.min(t + 1);
+                node.flush(t, earliest, &mut medium, &mut buf);
+            }
+        }
+    }
+    for (k, pair) in pairs.iter().enumerate() {
+        if k / n != k % n && end > pair.accounted {
+            ages.add_ramp(
+                pair.accounted.saturating_sub(pair.held_capture),
+                end - pair.held_capture,
+            );
+        }
+    }
+
+    let secs = config.duration_s;
+    let total: u64 = received.iter().sum();
+    let goodput = total as f64 / (n - 1) as f64 / secs;
+    let rates: Vec<f64> = received.iter().map(|&x| x as f64 / secs).collect();
+    let sum: f64 = rates.iter().sum();
+    let sq: f64 = rates.iter().map(|r| r * r).sum();
+    let jain = if sq > 0.0 {
+        sum * sum / (n as f64 * sq)
+    } else {
+        0.0
+    };
+    let r = goodput / n as f64;
+    let aoi_reference_ms = if r > 0.0 {
+        (t_emb_us / 1e6 + 0.5 / config.camera_hz + 0.5 / r) * 1e3
+    } else {
+        f64::INFINITY
+    };
+    let stats_warm = stats_at_warm.unwrap_or_default();
+    let stats_end = *medium.stats();
+    let queue_drops: u64 = (0..n)
+        .filter_map(|i| medium.station_stats(StationId(i as u32)))
+        .map(|s| s.queue_drops)
+        .sum();
+    let mut drops: Vec<(DropReason, u64)> =
+        DropReason::ALL.iter().map(|&reason| (reason, 0)).collect();
+    for node in &nodes {
+        for (slot, (_, count)) in drops.iter_mut().zip(node.endpoint.stats().drops.iter()) {
+            slot.1 += count;
+        }
+    }
+    drops.retain(|d| d.1 > 0);
+    Ok(Report {
+        scheme: config.endpoint.scheduler.as_str().to_string(),
+        n,
+        seed: config.seed,
+        phy_rate_mbps: phy.rate.mbps(),
+        datagrams_per_embedding: sizes.len(),
+        t_emb_s: t_emb_us / 1e6,
+        capacity_per_s: capacity,
+        bound_per_s: bound,
+        goodput_per_s: goodput,
+        efficiency: goodput / bound,
+        aoi_mean_ms: ages.mean(),
+        aoi_p99_ms: ages.quantile(0.99),
+        aoi_reference_ms,
+        jain,
+        collisions_per_s: (stats_end.collided - stats_warm.collided) as f64 / secs,
+        queue_drops_per_s: (queue_drops - queue_drops_at_warm) as f64 / secs,
+        convergence_s: convergence(&window_rx, &window_collisions, n),
+        drops,
+        transmissions_per_s: (stats_end.transmissions - stats_warm.transmissions) as f64 / secs,
+        wall_s: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// The start of the first window from which on every window is collision-free and every
+/// sender's delivered count is within 10 % of its mean over the last quarter of the windows.
+fn convergence(window_rx: &[u64], window_collisions: &[u64], n: usize) -> Option<f64> {
+    let windows = window_collisions.len();
+    let tail = (windows / 4).max(1);
+    let final_rate: Vec<f64> = (0..n)
+        .map(|i| {
+            (windows - tail..windows)
+                .map(|w| window_rx[w * n + i] as f64)
+                .sum::<f64>()
+                / tail as f64
+        })
+        .collect();
+    let settled = |w: usize| {
+        window_collisions[w] == 0
+            && (0..n)
+                .all(|i| (window_rx[w * n + i] as f64 - final_rate[i]).abs() <= 0.1 * final_rate[i])
+    };
+    let mut first = None;
+    for w in (0..windows).rev() {
+        if !settled(w) {
+            break;
+        }
+        first = Some(w);
+    }
+    first.map(|w| w as f64 * WINDOW_S)
+}
+
+/// The schedulers `covis-sim` knows, by name.
+pub fn scheme(name: &str) -> Option<SchedulerKind> {
+    [SchedulerKind::Naive]
+        .into_iter()
+        .find(|k| k.as_str() == name)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn short(n: usize, seed: u64) -> SwarmConfig {
+        SwarmConfig {
+            warmup_s: 1.0,
+            duration_s: 3.0,
+            ..SwarmConfig::new(n, seed)
+        }
+    }
+
+    #[test]
+    fn below_capacity_naive_delivers_most_embeddings_fresh() {
+        let r = run(&short(3, 1)).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(r.datagrams_per_embedding, 5);
+        assert!((r.t_emb_s - 0.0094).abs() < 0.0005, "{}", r.t_emb_s);
+        assert_eq!(r.bound_per_s, 45.0);
+        assert!(r.efficiency > 0.7 && r.efficiency <= 1.0, "{r:?}");
+        assert!(
+            r.aoi_mean_ms > 40.0 && r.aoi_mean_ms < 2.0 * r.aoi_reference_ms,
+            "{r:?}"
+        );
+        assert!(r.aoi_p99_ms >= r.aoi_mean_ms);
+        assert!(r.jain > 0.9, "{r:?}");
+        assert_eq!(r.queue_drops_per_s, 0.0);
+    }
+
+    #[test]
+    fn above_capacity_naive_collapses() {
+        let r = run(&short(12, 2)).unwrap_or_else(|e| panic!("{e}"));
+        assert!(r.efficiency < 0.5, "{r:?}");
+        assert!(r.collisions_per_s > 50.0, "{r:?}");
+        assert!(r.convergence_s.is_none());
+    }
+
+    #[test]
+    fn same_seed_same_report() {
+        let strip = |mut r: Report| {
+            r.wall_s = 0.0;
+            r
+        };
+        let a = run(&short(4, 7)).map(strip);
+        let b = run(&short(4, 7)).map(strip);
+        assert_eq!(a, b);
+        assert!(run(&short(1, 7)).is_err());
+        assert_eq!(scheme("naive"), Some(SchedulerKind::Naive));
+        assert_eq!(scheme("nope"), None);
+        assert_eq!(
+            Layout::parse("line:20"),
+            Some(Layout::Line { spacing: 20.0 })
+        );
+        assert_eq!(Layout::parse("grid:x"), None);
+    }
+
+    #[test]
+    fn age_histogram_of_a_ramp() {
+        let mut h = AgeHistogram::new();
+        h.add_ramp(0, 100_000);
+        assert!((h.mean() - 50.0).abs() < 1e-9);
+        assert!((h.quantile(0.99) - 99.0).abs() <= AGE_BIN_MS);
+        h.add_ramp(5, 5);
+        let mut far = AgeHistogram::new();
+        far.add_ramp(200_000_000, 200_001_000);
+        assert!(far.quantile(0.5) > 0.0);
+        let windows = [5u64, 5, 5, 5, 5, 5, 5, 5];
+        assert_eq!(
+            convergence(&windows, &[1, 0, 0, 0, 0, 0, 0, 0], 1),
+            Some(1.0)
+        );
+        assert_eq!(convergence(&windows, &[0, 0, 0, 0, 0, 0, 0, 1], 1), None);
+    }
+}
