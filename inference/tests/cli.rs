@@ -118,6 +118,7 @@ fn bench_json_has_the_promised_fields() {
         "1,2",
         "--threads",
         "1",
+        "--spin",
         "--model-f32",
         &path("pose_tiny.onnx"),
         "--model-f16",
@@ -141,6 +142,12 @@ fn bench_json_has_the_promised_fields() {
     }
     assert!(
         lines[3].starts_with("{\"batch\":2,\"dtype\":\"f16\""),
+        "{out}"
+    );
+    assert!(
+        lines
+            .iter()
+            .all(|l| l.contains("\"threads\":\"1\",\"spinning\":\"on\"")),
         "{out}"
     );
 }

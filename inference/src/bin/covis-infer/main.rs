@@ -37,7 +37,7 @@ fn main() -> ExitCode {
         "bench" => Args::parse(
             argv,
             &["model-f32", "model-f16", "peak", "batches", "runs"],
-            &["json"],
+            &["json", "spin"],
         )
         .and_then(|a| bench::run(&a)),
         "-h" | "--help" | "help" => {
