@@ -4,7 +4,8 @@
 use covis_protocol::auth::write_datagram;
 use covis_protocol::wire::{Header, Kind};
 use covis_protocol::{
-    Auth, Endpoint, EndpointConfig, Event, Identity, Instant, NodeId, ReassemblyLimits, SwarmKey,
+    Auth, Endpoint, EndpointConfig, Event, Identity, Instant, NodeId, ReassemblyLimits,
+    SchedulerKind, SwarmKey,
 };
 
 /// The key every keyed target and the seed corpus use.
@@ -24,6 +25,7 @@ pub fn fuzz_config() -> EndpointConfig {
             max_bytes: 200_000,
             ..ReassemblyLimits::default()
         },
+        scheduler: SchedulerKind::Naive,
         ..EndpointConfig::default()
     }
 }

@@ -8,7 +8,8 @@
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion, Throughput};
 
 use covis_protocol::{
-    Auth, Dtype, Embedding, Endpoint, EndpointConfig, Identity, Instant, ModelId, NodeId, SwarmKey,
+    Auth, Dtype, Embedding, Endpoint, EndpointConfig, Identity, Instant, ModelId, NodeId,
+    SchedulerKind, SwarmKey,
 };
 
 fn embedding(seed: u64) -> Embedding {
@@ -31,6 +32,7 @@ fn embedding(seed: u64) -> Embedding {
 fn endpoint(node: u32, parity: u8) -> Endpoint {
     let config = EndpointConfig {
         parity_fragments: parity,
+        scheduler: SchedulerKind::Naive,
         ..EndpointConfig::default()
     };
     let identity = Identity {

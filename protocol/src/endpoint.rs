@@ -18,12 +18,13 @@ use core::fmt;
 use core::time::Duration;
 use std::collections::VecDeque;
 
+use crate::airtime::Phy;
 use crate::auth::{Auth, Sealer};
 use crate::fragment::{layout, Outgoing};
 use crate::message::{self, Embedding, MAX_MESSAGE_LEN};
 use crate::peer::{EpochStatus, Lookup, PeerTable};
 use crate::reassembly::{Insert, Reassembler, ReassemblyLimits};
-use crate::scheduler::{self, Scheduler, SchedulerKind};
+use crate::scheduler::{self, Scheduler, SchedulerKind, SchedulerStatus, Setup, TdmaConfig};
 use crate::stats::{bump, EndpointStats};
 use crate::wire::{Header, Kind, ScheduleBlock, CRC_LEN, HEADER_LEN, MAX_TOTAL_FRAGMENTS, TAG_LEN};
 use crate::{DropReason, Instant};
@@ -71,9 +72,20 @@ pub struct EndpointConfig {
     pub max_peers: usize,
     /// Most events queued for the caller; past it the oldest are discarded and counted.
     pub max_events: usize,
-    /// The transmit scheduler.
+    /// The transmit scheduler (default `naive` until `tdma` is validated in the simulator).
     pub scheduler: SchedulerKind,
+    /// The PHY the team broadcasts with (default 5 GHz OFDM at 6 Mbit/s); schedulers size
+    /// slots and estimate load from it.
+    pub phy: Phy,
+    /// The TDMA scheduler's settings.
+    pub tdma: TdmaConfig,
+    /// The message length TDMA slots are sized for (default [`NOMINAL_MESSAGE_LEN`], a
+    /// 128 x 24 f16 CoViS-Net embedding). Longer messages are still sent, overrunning.
+    pub slot_message_len: usize,
 }
+
+/// Length of the message of a 128 x 24 f16 embedding with an 11-byte model id.
+pub const NOMINAL_MESSAGE_LEN: usize = 20 + 11 + 128 * 24 * 2;
 
 impl Default for EndpointConfig {
     fn default() -> Self {
@@ -84,7 +96,10 @@ impl Default for EndpointConfig {
             peer_timeout: Duration::from_secs(1),
             max_peers: 256,
             max_events: 1024,
-            scheduler: SchedulerKind::Naive,
+            scheduler: SchedulerKind::default(),
+            phy: Phy::default(),
+            tdma: TdmaConfig::default(),
+            slot_message_len: NOMINAL_MESSAGE_LEN,
         }
     }
 }
@@ -108,16 +123,35 @@ impl EndpointConfig {
             .saturating_sub(HEADER_LEN + trailer_len + schedule_budget)
     }
 
+    /// Datagram lengths of a message of `message_len` bytes, in send order, when the first
+    /// datagram carries a schedule block of `budget` bytes.
+    fn datagram_lens(&self, message_len: usize, trailer_len: usize, budget: usize) -> Vec<usize> {
+        let room = self.room(trailer_len, budget);
+        let Some((k, shard_len)) = layout(message_len, room, self.parity_fragments) else {
+            return Vec::new();
+        };
+        let n = usize::from(k + self.parity_fragments);
+        (0..n)
+            .map(|i| HEADER_LEN + shard_len + trailer_len + if i == 0 { budget } else { 0 })
+            .collect()
+    }
+
     /// Checks that the largest valid embedding can be sent and the limits are usable.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let err = |s: String| Err(ConfigError(s));
+        if self.tdma.camera_rate_hz == 0 || self.tdma.camera_rate_hz > 1000 {
+            return err(format!(
+                "camera rate {} Hz is outside 1..=1000",
+                self.tdma.camera_rate_hz
+            ));
+        }
         if self.max_datagram_payload > MAX_UDP_PAYLOAD {
             return err(format!(
                 "max_datagram_payload {} exceeds the largest UDP payload {MAX_UDP_PAYLOAD}",
                 self.max_datagram_payload
             ));
         }
-        let budget = scheduler::build(self.scheduler, 0, Instant::ZERO).schedule_budget();
+        let budget = scheduler::schedule_budget(self.scheduler);
         // The largest valid message, as cut in either auth mode (their trailers differ).
         let mut largest = 0;
         for trailer_len in [TAG_LEN, CRC_LEN] {
@@ -238,8 +272,21 @@ impl Endpoint {
     ) -> Result<Endpoint, ConfigError> {
         config.validate()?;
         let sealer = Sealer::new(&identity.auth);
-        let scheduler = scheduler::build(config.scheduler, seed, now);
-        let room = config.room(sealer.trailer_len(), scheduler.schedule_budget());
+        let budget = scheduler::schedule_budget(config.scheduler);
+        let setup = Setup {
+            node_id: identity.node_id,
+            phy: config.phy,
+            tdma: config.tdma.clone(),
+            nominal_datagrams: config.datagram_lens(
+                config.slot_message_len,
+                sealer.trailer_len(),
+                budget,
+            ),
+            seed,
+            now,
+        };
+        let scheduler = scheduler::build(config.scheduler, setup);
+        let room = config.room(sealer.trailer_len(), budget);
         Ok(Endpoint {
             node_id: identity.node_id,
             boot_epoch: identity.boot_epoch,
@@ -280,6 +327,17 @@ impl Endpoint {
     /// The configuration in force.
     pub fn config(&self) -> &EndpointConfig {
         &self.config
+    }
+
+    /// The network time at local time `now`, in microseconds: the team's shared clock
+    /// (the local clock for the naive scheduler). Capture times are given in it.
+    pub fn network_time(&self, now: Instant) -> u64 {
+        self.scheduler.network_time(now)
+    }
+
+    /// The scheduler's state: slot, cycle, rate, network offset, conflicts.
+    pub fn scheduler_status(&self, now: Instant) -> SchedulerStatus {
+        self.scheduler.status(now)
     }
 
     /// Counters.
@@ -349,7 +407,11 @@ impl Endpoint {
     pub fn poll_transmit(&mut self, now: Instant, buf: &mut [u8]) -> Option<usize> {
         let buf = buf.get_mut(..self.config.max_datagram_payload)?;
         if !self.outgoing.in_progress() && self.pending.is_none() {
-            return None;
+            return if self.scheduler.beacon_due(now) {
+                self.write_beacon(now, buf)
+            } else {
+                None
+            };
         }
         if !self.scheduler.transmit_permitted(now) {
             return None;
@@ -370,37 +432,65 @@ impl Endpoint {
             }
         }
         let index = self.outgoing.next;
-        let counter = self.next_counter;
-        // A nonce must never repeat: stop rather than wrap (2^64 datagrams never happen).
-        self.next_counter = counter.checked_add(1)?;
-        let has_schedule = self.scheduler.fill_schedule(now, &mut self.schedule_out);
         let header = Header {
             kind: Kind::EmbeddingFragment,
             sealed: self.sealer.seals(),
-            has_schedule,
+            has_schedule: false,
             fragment_index: index,
             data_fragments: self.outgoing.data_fragments,
             total_fragments: self.outgoing.total_fragments,
             node_id: self.node_id.0,
             boot_epoch: self.boot_epoch,
-            counter,
+            counter: 0,
             sequence: self.outgoing.sequence,
         };
-        header.emit(buf)?;
-        let mut body_len = 0;
-        if has_schedule {
-            body_len = self.schedule_out.emit(&mut buf[HEADER_LEN..])?;
-        }
         let shard = self.outgoing.shard(index);
-        let at = HEADER_LEN + body_len;
-        buf.get_mut(at..at + shard.len())?.copy_from_slice(shard);
-        body_len += shard.len();
-        let len = self.sealer.seal(buf, body_len)?;
+        let len = write_datagram(
+            &self.sealer,
+            &mut *self.scheduler,
+            &mut self.schedule_out,
+            &mut self.next_counter,
+            now,
+            header,
+            shard,
+            buf,
+        )?;
         self.outgoing.next += 1;
         bump(&mut self.stats.datagrams_sent);
-        if !self.outgoing.in_progress() {
+        let end = !self.outgoing.in_progress();
+        if end {
             bump(&mut self.stats.embeddings_sent);
         }
+        self.scheduler.on_transmit(now, len, end);
+        Some(len)
+    }
+
+    fn write_beacon(&mut self, now: Instant, buf: &mut [u8]) -> Option<usize> {
+        let header = Header {
+            kind: Kind::Beacon,
+            sealed: self.sealer.seals(),
+            has_schedule: true,
+            fragment_index: 0,
+            data_fragments: 0,
+            total_fragments: 0,
+            node_id: self.node_id.0,
+            boot_epoch: self.boot_epoch,
+            counter: 0,
+            sequence: 0,
+        };
+        let len = write_datagram(
+            &self.sealer,
+            &mut *self.scheduler,
+            &mut self.schedule_out,
+            &mut self.next_counter,
+            now,
+            header,
+            &[],
+            buf,
+        )?;
+        bump(&mut self.stats.datagrams_sent);
+        bump(&mut self.stats.beacons_sent);
+        self.scheduler.on_transmit(now, len, true);
         Some(len)
     }
 
@@ -490,6 +580,7 @@ impl Endpoint {
             now,
             node,
             &header,
+            datagram.len(),
             has_schedule.then_some(&self.schedule_in),
         );
         if header.kind == Kind::Beacon {
@@ -589,6 +680,35 @@ impl Endpoint {
             event,
         );
     }
+}
+
+/// Writes one datagram into `buf`: `header` with the next counter, the scheduler's schedule
+/// block for a first fragment or a beacon, then `shard`, sealed. Returns its length.
+#[allow(clippy::too_many_arguments)]
+fn write_datagram(
+    sealer: &Sealer,
+    scheduler: &mut dyn Scheduler,
+    block: &mut ScheduleBlock,
+    next_counter: &mut u64,
+    now: Instant,
+    mut header: Header,
+    shard: &[u8],
+    buf: &mut [u8],
+) -> Option<usize> {
+    header.counter = *next_counter;
+    let first = header.kind == Kind::Beacon || header.fragment_index == 0;
+    header.has_schedule = scheduler.fill_schedule(now, first, block) || header.kind == Kind::Beacon;
+    header.emit(buf)?;
+    let mut body_len = 0;
+    if header.has_schedule {
+        body_len = block.emit(&mut buf[HEADER_LEN..])?;
+    }
+    let at = HEADER_LEN + body_len;
+    buf.get_mut(at..at + shard.len())?.copy_from_slice(shard);
+    let len = sealer.seal(buf, body_len + shard.len())?;
+    // A nonce must never repeat: stop rather than wrap (2^64 datagrams never happen).
+    *next_counter = header.counter.checked_add(1)?;
+    Some(len)
 }
 
 /// Queues an event, discarding (and counting) the oldest if the queue is full.

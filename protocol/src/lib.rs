@@ -11,13 +11,15 @@
 //! as an [`Instant`], datagrams are passed in and pulled out as bytes. The byte-exact
 //! format is in `docs/protocol.md`.
 
+pub mod airtime;
 pub mod auth;
 pub mod endpoint;
 pub mod fragment;
 pub mod message;
 mod peer;
 mod reassembly;
-mod scheduler;
+pub mod rng;
+pub mod scheduler;
 pub mod stats;
 pub mod time;
 pub mod wire;
@@ -25,10 +27,11 @@ pub mod wire;
 pub use auth::{Auth, KeyFileError, SwarmKey};
 pub use endpoint::{
     ConfigError, Endpoint, EndpointConfig, Event, Identity, NodeId, PeerInfo, ReceivedEmbedding,
+    NOMINAL_MESSAGE_LEN,
 };
 pub use message::{Dtype, Embedding, EmbeddingError, ModelId, Quantization};
 pub use peer::{REPLAY_WINDOW, RETIRED_EPOCHS};
 pub use reassembly::ReassemblyLimits;
-pub use scheduler::SchedulerKind;
+pub use scheduler::{SchedulerKind, SchedulerStatus, TdmaConfig};
 pub use stats::{DropCounts, DropReason, EndpointStats};
 pub use time::Instant;

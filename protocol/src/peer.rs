@@ -15,8 +15,9 @@ use std::collections::BTreeMap;
 use crate::wire::ScheduleBlock;
 use crate::{Instant, NodeId};
 
-/// How many counters below the highest one the replay window remembers.
-pub const REPLAY_WINDOW: u64 = 128;
+/// How many counters, up to and including the highest, the replay window remembers: more
+/// than the most fragments of one message, so no reordering within a message is refused.
+pub const REPLAY_WINDOW: u64 = 256;
 /// How many earlier boot epochs of each peer are remembered and refused.
 pub const RETIRED_EPOCHS: usize = 8;
 
@@ -25,8 +26,10 @@ pub const RETIRED_EPOCHS: usize = 8;
 pub(crate) struct ReplayWindow {
     /// Highest counter accepted plus one; zero when none was.
     next: u64,
-    /// Bit i set: counter `next - 1 - i` was accepted.
-    seen: u128,
+    /// Bit i (of 256; `low` holds 0..128, `high` 128..256) set: counter `next - 1 - i` was
+    /// accepted.
+    low: u128,
+    high: u128,
 }
 
 impl ReplayWindow {
@@ -39,22 +42,38 @@ impl ReplayWindow {
             return true;
         }
         let age = self.next - 1 - counter;
-        age < REPLAY_WINDOW && self.seen & (1u128 << age) == 0
+        age < REPLAY_WINDOW && !self.bit(age)
+    }
+
+    fn bit(&self, age: u64) -> bool {
+        if age < 128 {
+            self.low & (1u128 << age) != 0
+        } else {
+            self.high & (1u128 << (age - 128)) != 0
+        }
     }
 
     /// Marks `counter` as seen; call only after [`Self::is_fresh`] and authentication.
     pub(crate) fn mark(&mut self, counter: u64) {
         if counter >= self.next {
             let shift = counter - self.next + 1;
-            self.seen = if shift >= REPLAY_WINDOW {
-                0
+            if shift >= REPLAY_WINDOW {
+                (self.low, self.high) = (0, 0);
+            } else if shift >= 128 {
+                (self.low, self.high) = (0, self.low << (shift - 128));
             } else {
-                self.seen << shift
-            };
-            self.seen |= 1;
+                self.high = (self.high << shift) | (self.low >> (128 - shift));
+                self.low <<= shift;
+            }
+            self.low |= 1;
             self.next = counter.saturating_add(1);
         } else {
-            self.seen |= 1u128 << (self.next - 1 - counter);
+            let age = self.next - 1 - counter;
+            if age < 128 {
+                self.low |= 1u128 << age;
+            } else {
+                self.high |= 1u128 << (age - 128);
+            }
         }
     }
 }
@@ -265,23 +284,29 @@ mod tests {
     #[test]
     fn window_accepts_each_counter_once_and_refuses_old_ones() {
         let mut w = ReplayWindow::default();
-        for c in [0u64, 5, 3, 4, 200, 199, 73] {
+        for c in [0u64, 5, 3, 4, 300, 299, 173, 45, 140, 150] {
             assert!(w.is_fresh(c), "{c}");
             w.mark(c);
             assert!(!w.is_fresh(c), "{c} twice");
         }
-        // The window covers 200 and the 127 counters below it: 73..=200.
-        assert!(!w.is_fresh(72));
-        assert!(w.is_fresh(74));
+        // The window covers 300 and the 255 counters below it: 45..=300.
+        assert!(!w.is_fresh(44));
+        assert!(w.is_fresh(46));
         assert!(!w.is_fresh(5));
-        assert!(w.is_fresh(201));
+        assert!(w.is_fresh(301));
+        // Bits survive shifts across the two halves.
+        w.mark(330);
+        for c in [140, 150, 173, 299, 300, 330] {
+            assert!(!w.is_fresh(c), "{c} after shift");
+        }
+        assert!(!w.is_fresh(74), "now below the window");
+        assert!(w.is_fresh(151) && w.is_fresh(329));
+        w.mark(330 + 200);
+        assert!(!w.is_fresh(330) && w.is_fresh(331) && !w.is_fresh(173));
         assert!(!w.is_fresh(u64::MAX));
         w.mark(u64::MAX - 1);
         assert!(!w.is_fresh(u64::MAX - 1));
-        assert!(
-            !w.is_fresh(200),
-            "a jump past the window forgets everything below"
-        );
+        assert!(!w.is_fresh(530), "a jump past the window forgets everything below");
     }
 
     #[test]

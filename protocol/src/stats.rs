@@ -152,6 +152,8 @@ impl DropCounts {
 pub struct EndpointStats {
     /// Datagrams written by `poll_transmit`.
     pub datagrams_sent: u64,
+    /// Beacons (schedule block only) written by `poll_transmit`.
+    pub beacons_sent: u64,
     /// Embedding messages whose every fragment was written.
     pub embeddings_sent: u64,
     /// Published embeddings replaced by a newer one before all their fragments went out.

@@ -34,7 +34,7 @@ fn receive_path_allocates_only_the_delivered_tensor() {
     for parity in [0u8, 1] {
         let config = EndpointConfig {
             parity_fragments: parity,
-            ..EndpointConfig::default()
+            ..naive()
         };
         let mut tx = endpoint_with(1, 1, key(1), config.clone());
         let mut rx = endpoint_with(2, 2, key(1), config);

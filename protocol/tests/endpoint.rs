@@ -68,7 +68,7 @@ fn u8_and_f32_embeddings_and_parity_round_trip() {
     for parity in [0u8, 1, 3] {
         let config = EndpointConfig {
             parity_fragments: parity,
-            ..EndpointConfig::default()
+            ..naive()
         };
         let mut tx = endpoint_with(1, 1, key(1), config.clone());
         let mut rx = endpoint_with(2, 2, key(1), config);
@@ -229,7 +229,7 @@ fn reassembly_stays_within_its_limits() {
             max_partials_per_peer: 2,
             ..ReassemblyLimits::default()
         },
-        ..EndpointConfig::default()
+        ..naive()
     };
     let mut rx = endpoint_with(100, 1, key(7), config);
     let mut senders: Vec<_> = (1..=3).map(|n| endpoint(n, u64::from(n))).collect();
@@ -250,7 +250,7 @@ fn reassembly_stays_within_its_limits() {
 fn event_queue_is_bounded() {
     let config = EndpointConfig {
         max_events: 2,
-        ..EndpointConfig::default()
+        ..naive()
     };
     let mut rx = endpoint_with(100, 1, key(7), config);
     let mut tx = endpoint(1, 1);
@@ -273,8 +273,8 @@ fn event_queue_is_bounded() {
 
 #[test]
 fn insecure_mode_round_trips_and_refuses_sealed_traffic() {
-    let mut tx = endpoint_with(1, 1, Auth::Insecure, EndpointConfig::default());
-    let mut rx = endpoint_with(2, 2, Auth::Insecure, EndpointConfig::default());
+    let mut tx = endpoint_with(1, 1, Auth::Insecure, naive());
+    let mut rx = endpoint_with(2, 2, Auth::Insecure, naive());
     assert!(tx.is_insecure());
     let d = datagrams_of(&mut tx, at(0), covis_embedding(5));
     // Unencrypted: the tensor is visible on the air.
@@ -348,7 +348,7 @@ fn every_header_fault_has_its_drop_reason() {
         d[i] ^= 0x10;
         assert_dropped_as(&mut rx, &d, DropReason::AuthFailed);
     }
-    let mut wrong_key = endpoint_with(3, 3, key(8), EndpointConfig::default());
+    let mut wrong_key = endpoint_with(3, 3, key(8), naive());
     let forged = datagrams_of(&mut wrong_key, at(0), covis_embedding(1));
     assert_dropped_as(&mut rx, &forged[0], DropReason::AuthFailed);
     assert_eq!(rx.stats().embeddings_received, 0);
@@ -367,8 +367,8 @@ fn own_replayed_and_checksum_faults_have_their_drop_reasons() {
     rx.handle_datagram(at(0), &d[0]);
     assert_dropped_as(&mut rx, &d[0], DropReason::Replayed);
 
-    let mut insecure_tx = endpoint_with(1, 1, Auth::Insecure, EndpointConfig::default());
-    let mut insecure_rx = endpoint_with(2, 2, Auth::Insecure, EndpointConfig::default());
+    let mut insecure_tx = endpoint_with(1, 1, Auth::Insecure, naive());
+    let mut insecure_rx = endpoint_with(2, 2, Auth::Insecure, naive());
     let mut d = datagrams_of(&mut insecure_tx, at(0), covis_embedding(1))[0].clone();
     d[100] ^= 1;
     assert_dropped_as(&mut insecure_rx, &d, DropReason::BadChecksum);
@@ -378,7 +378,7 @@ fn own_replayed_and_checksum_faults_have_their_drop_reasons() {
 fn peer_table_full_refuses_new_senders_only() {
     let config = EndpointConfig {
         max_peers: 2,
-        ..EndpointConfig::default()
+        ..naive()
     };
     let mut rx = endpoint_with(100, 1, key(7), config);
     for n in 1..=2 {
@@ -524,7 +524,7 @@ fn message_too_large_for_reassembly_memory() {
             max_bytes: 200_000,
             ..ReassemblyLimits::default()
         },
-        ..EndpointConfig::default()
+        ..naive()
     };
     let mut rx = endpoint_with(2, 2, key(7), config.clone());
     // Authentic but absurd: 192 shards of 1352 bytes, far beyond any valid embedding.
@@ -562,7 +562,7 @@ fn message_too_large_for_reassembly_memory() {
             max_bytes: 90_000,
             ..ReassemblyLimits::default()
         },
-        ..EndpointConfig::default()
+        ..naive()
     };
     assert!(too_small.validate().is_err());
 }
@@ -571,7 +571,7 @@ fn message_too_large_for_reassembly_memory() {
 fn redundant_parity_after_completion_is_counted_not_delivered_twice() {
     let config = EndpointConfig {
         parity_fragments: 2,
-        ..EndpointConfig::default()
+        ..naive()
     };
     let mut tx = endpoint_with(1, 1, key(7), config.clone());
     let mut rx = endpoint_with(2, 2, key(7), config);
@@ -586,19 +586,19 @@ fn redundant_parity_after_completion_is_counted_not_delivered_twice() {
 fn config_validation_names_the_problem() {
     let tiny = EndpointConfig {
         max_datagram_payload: 200,
-        ..EndpointConfig::default()
+        ..naive()
     };
     let err = tiny.validate().unwrap_err().to_string();
     assert!(err.contains("max_datagram_payload 200"), "{err}");
     let huge = EndpointConfig {
         max_datagram_payload: 70_000,
-        ..EndpointConfig::default()
+        ..naive()
     };
     assert!(huge.validate().unwrap_err().to_string().contains("65507"));
     let no_events = EndpointConfig {
         max_events: 0,
-        ..EndpointConfig::default()
+        ..naive()
     };
     assert!(no_events.validate().is_err());
-    assert!(EndpointConfig::default().validate().is_ok());
+    assert!(naive().validate().is_ok());
 }

@@ -61,16 +61,36 @@ fn embedding_strategy() -> impl Strategy<Value = Embedding> {
         })
 }
 
-fn config(payload: usize, parity: u8) -> EndpointConfig {
+/// Fixed seeds keep every run identical; `COVIS_PROPTEST_CASES` raises the case count for
+/// long local runs (with a random seed when `COVIS_PROPTEST_RANDOM` is set).
+fn config(cases: u32, seed: u64) -> ProptestConfig {
+    let cases = std::env::var("COVIS_PROPTEST_CASES")
+        .ok()
+        .and_then(|c| c.parse().ok())
+        .unwrap_or(cases);
+    let rng_seed = if std::env::var_os("COVIS_PROPTEST_RANDOM").is_some() {
+        proptest::test_runner::RngSeed::Random
+    } else {
+        proptest::test_runner::RngSeed::Fixed(seed)
+    };
+    ProptestConfig {
+        cases,
+        rng_seed,
+        failure_persistence: None,
+        ..ProptestConfig::default()
+    }
+}
+
+fn endpoint_config(payload: usize, parity: u8) -> EndpointConfig {
     EndpointConfig {
         max_datagram_payload: payload,
         parity_fragments: parity,
-        ..EndpointConfig::default()
+        ..naive()
     }
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 96, ..ProptestConfig::default() })]
+    #![proptest_config(config(96, 0xC0_715_0001))]
 
     /// Any embedding, any order, any duplicates, up to m lost: delivered once, identical.
     /// More than m lost: not delivered at all.
@@ -82,7 +102,7 @@ proptest! {
         order_seed in any::<u64>(),
         extra_loss in any::<bool>(),
     ) {
-        let cfg = config(payload, parity);
+        let cfg = endpoint_config(payload, parity);
         let mut tx = endpoint_with(1, 1, key(3), cfg.clone());
         let mut rx = endpoint_with(2, 2, key(3), cfg);
         let datagrams = datagrams_of(&mut tx, at(0), e.clone());
@@ -132,7 +152,7 @@ proptest! {
                 max_bytes: 200_000,
                 ..ReassemblyLimits::default()
             },
-            ..EndpointConfig::default()
+            ..naive()
         };
         let mut rx = endpoint_with(2, 2, key(3), cfg.clone());
         let mut tx = endpoint(1, 1);
@@ -212,7 +232,7 @@ impl Model {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+    #![proptest_config(config(64, 0xC0_715_0002))]
 
     /// Interleaved senders, lost, duplicated and late fragments: the endpoint delivers
     /// exactly what the reference model says, in the same order.
@@ -224,7 +244,7 @@ proptest! {
         let payload = 600;
         let mut senders: Vec<Endpoint> = (0..3)
             .map(|n| {
-                let cfg = config(payload, 0);
+                let cfg = endpoint_config(payload, 0);
                 endpoint_with(10 + n, u64::from(n), key(5), cfg)
             })
             .collect();
@@ -244,7 +264,7 @@ proptest! {
                 max_partials_per_peer: 64,
                 ..ReassemblyLimits::default()
             },
-            ..EndpointConfig::default()
+            ..naive()
         };
         let mut rx = endpoint_with(99, 99, key(5), rx_cfg.clone());
         let mut model = Model {

@@ -9,9 +9,7 @@ mod common;
 use common::*;
 use covis_protocol::auth::write_datagram;
 use covis_protocol::wire::{Header, Kind, ReceptionReport, ScheduleBlock, HEADER_LEN};
-use covis_protocol::{
-    message, Auth, Dtype, Embedding, EndpointConfig, Event, ModelId, Quantization, SwarmKey,
-};
+use covis_protocol::{message, Auth, Dtype, Embedding, Event, ModelId, Quantization, SwarmKey};
 
 fn hex(bytes: &[u8]) -> String {
     bytes
@@ -197,7 +195,7 @@ fn documented_datagrams_are_accepted_and_decoded() {
     let doc = document();
     let key = SwarmKey::from_bytes(field(&doc, 1, "key").try_into().unwrap());
     for (n, auth) in [(1, Auth::SwarmKey(key)), (2, Auth::Insecure)] {
-        let mut rx = endpoint_with(9, 9, auth, EndpointConfig::default());
+        let mut rx = endpoint_with(9, 9, auth, naive());
         rx.handle_datagram(at(0), &field(&doc, n, "datagram"));
         let got = received(&mut rx);
         assert_eq!(got.len(), 1, "vector {n}: {:?}", rx.stats().drops);

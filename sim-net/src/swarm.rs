@@ -195,8 +195,14 @@ pub fn datagram_sizes(config: &EndpointConfig) -> Result<Vec<usize>, SwarmError>
         boot_epoch: 1,
         auth: Auth::SwarmKey(SwarmKey::from_bytes([7; 32])),
     };
-    let mut ep = Endpoint::new(config.clone(), identity, 1, Instant::ZERO)
-        .map_err(|e| SwarmError(e.to_string()))?;
+    // The bound is the same for every scheme: the datagrams of one embedding as the
+    // naive scheduler sends them at once (a scheduled one would wait for its slot).
+    let naive = EndpointConfig {
+        scheduler: SchedulerKind::Naive,
+        ..config.clone()
+    };
+    let mut ep =
+        Endpoint::new(naive, identity, 1, Instant::ZERO).map_err(|e| SwarmError(e.to_string()))?;
     ep.publish(Instant::ZERO, embedding(0)?);
     let mut buf = vec![0u8; config.max_datagram_payload];
     let sizes: Vec<usize> =
@@ -582,9 +588,7 @@ fn convergence(window_rx: &[u64], window_collisions: &[u64], n: usize) -> Option
 
 /// The schedulers `covis-sim` knows, by name.
 pub fn scheme(name: &str) -> Option<SchedulerKind> {
-    [SchedulerKind::Naive]
-        .into_iter()
-        .find(|k| k.as_str() == name)
+    SchedulerKind::ALL.into_iter().find(|k| k.as_str() == name)
 }
 
 #[cfg(test)]

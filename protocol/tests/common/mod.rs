@@ -3,7 +3,7 @@
 
 use covis_protocol::{
     Auth, Dtype, Embedding, Endpoint, EndpointConfig, Event, Identity, Instant, ModelId, NodeId,
-    Quantization, ReceivedEmbedding, SwarmKey,
+    Quantization, ReceivedEmbedding, SchedulerKind, SwarmKey,
 };
 
 pub fn key(byte: u8) -> Auth {
@@ -19,8 +19,17 @@ pub fn endpoint_with(node: u32, epoch: u64, auth: Auth, config: EndpointConfig) 
     Endpoint::new(config, identity, u64::from(node), Instant::ZERO).expect("valid config")
 }
 
+/// The default configuration with the naive scheduler, which sends at once: for tests of
+/// the codec, reassembly and endpoint that do not test scheduling.
+pub fn naive() -> EndpointConfig {
+    EndpointConfig {
+        scheduler: SchedulerKind::Naive,
+        ..EndpointConfig::default()
+    }
+}
+
 pub fn endpoint(node: u32, epoch: u64) -> Endpoint {
-    endpoint_with(node, epoch, key(7), EndpointConfig::default())
+    endpoint_with(node, epoch, key(7), naive())
 }
 
 pub fn at(ms: u64) -> Instant {

@@ -1,0 +1,232 @@
+//! 802.11 timing: what one frame costs on the air (TXTIME, interframe spaces, backoff).
+//!
+//! The protocol needs this to size TDMA slots and to estimate channel load; the simulator
+//! uses the same functions for its medium. Airtime is the standard TXTIME formula in exact
+//! integer microseconds; the constants are those of `shared/reference/radio-numbers.md`.
+//! Invariant: every function here is total (no panics for any input).
+
+use core::fmt;
+
+/// MAC-layer bytes added to a UDP payload over IPv4: MAC header 24, LLC/SNAP 8, IPv4 20,
+/// UDP 8, FCS 4.
+pub const UDP_OVERHEAD_BYTES: usize = 64;
+
+/// The frequency band, which sets SIFS, the signal extension and thus DIFS and EIFS.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Band {
+    /// 5 GHz 802.11a timing (the default).
+    Ghz5,
+    /// 2.4 GHz ERP-OFDM (802.11g, short slot): SIFS 10 us, 6 us signal extension per frame.
+    Ghz2_4,
+}
+
+/// A PHY rate. Group-addressed frames go at one fixed rate (the multicast rate).
+///
+/// Only the standard rates can be built ([`Rate::from_mbps`], [`Rate::OFDM6`], ...).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Rate(RateKind);
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum RateKind {
+    /// Index into [`OFDM_RATES`].
+    Ofdm(usize),
+    Dsss1,
+}
+
+/// OFDM rates (Mbit/s) with their data bits per symbol (N_DBPS).
+const OFDM_RATES: [(u8, u32); 8] = [
+    (6, 24),
+    (9, 36),
+    (12, 48),
+    (18, 72),
+    (24, 96),
+    (36, 144),
+    (48, 192),
+    (54, 216),
+];
+
+impl Rate {
+    /// OFDM 6 Mbit/s, the lowest basic rate at 5 GHz (the default multicast rate).
+    pub const OFDM6: Rate = Rate(RateKind::Ofdm(0));
+    /// OFDM 24 Mbit/s.
+    pub const OFDM24: Rate = Rate(RateKind::Ofdm(4));
+    /// 802.11b DSSS 1 Mbit/s with the long preamble (2.4 GHz only).
+    pub const DSSS1: Rate = Rate(RateKind::Dsss1);
+
+    /// The rate for `mbps` Mbit/s, if it is a standard rate (1 means DSSS).
+    pub fn from_mbps(mbps: u32) -> Option<Rate> {
+        if mbps == 1 {
+            return Some(Rate::DSSS1);
+        }
+        OFDM_RATES
+            .iter()
+            .position(|r| u32::from(r.0) == mbps)
+            .map(|i| Rate(RateKind::Ofdm(i)))
+    }
+
+    /// Whether this is an OFDM rate (802.11a/g) rather than DSSS.
+    pub fn is_ofdm(self) -> bool {
+        matches!(self.0, RateKind::Ofdm(_))
+    }
+
+    /// The rate in Mbit/s.
+    pub fn mbps(self) -> u32 {
+        match self.0 {
+            RateKind::Ofdm(i) => u32::from(OFDM_RATES[i].0),
+            RateKind::Dsss1 => 1,
+        }
+    }
+
+    /// Index of an OFDM rate among the eight standard ones (6 Mbit/s is 0), if OFDM.
+    pub fn ofdm_index(self) -> Option<usize> {
+        match self.0 {
+            RateKind::Ofdm(i) => Some(i),
+            RateKind::Dsss1 => None,
+        }
+    }
+
+    fn n_dbps(self) -> Option<u32> {
+        self.ofdm_index().map(|i| OFDM_RATES[i].1)
+    }
+}
+
+impl fmt::Display for Rate {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.is_ofdm() {
+            write!(f, "OFDM {} Mbit/s", self.mbps())
+        } else {
+            f.write_str("DSSS 1 Mbit/s")
+        }
+    }
+}
+
+/// A band and a rate: everything that sets the airtime of a frame.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Phy {
+    /// The band.
+    pub band: Band,
+    /// The (multicast) rate.
+    pub rate: Rate,
+}
+
+impl Default for Phy {
+    fn default() -> Self {
+        Phy {
+            band: Band::Ghz5,
+            rate: Rate::OFDM6,
+        }
+    }
+}
+
+impl Phy {
+    /// The backoff slot time: 9 us for OFDM (short slot), 20 us for DSSS.
+    pub fn slot_us(&self) -> u64 {
+        if self.rate.is_ofdm() {
+            9
+        } else {
+            20
+        }
+    }
+
+    /// SIFS: 16 us for 5 GHz OFDM, 10 us otherwise.
+    pub fn sifs_us(&self) -> u64 {
+        if self.rate.is_ofdm() && self.band == Band::Ghz5 {
+            16
+        } else {
+            10
+        }
+    }
+
+    /// DIFS = SIFS + 2 slots.
+    pub fn difs_us(&self) -> u64 {
+        self.sifs_us() + 2 * self.slot_us()
+    }
+
+    /// EIFS = SIFS + DIFS + the airtime of an ACK (14 bytes) at the lowest rate of the
+    /// modulation family.
+    pub fn eifs_us(&self) -> u64 {
+        let lowest = if self.rate.is_ofdm() {
+            Rate::OFDM6
+        } else {
+            Rate::DSSS1
+        };
+        let ack = Phy {
+            band: self.band,
+            rate: lowest,
+        }
+        .txtime_us(14);
+        self.sifs_us() + self.difs_us() + ack
+    }
+
+    /// CWmin: 15 for OFDM, 31 for DSSS. Broadcast frames are never retried, so the
+    /// contention window stays at CWmin.
+    pub fn cw_min(&self) -> u32 {
+        if self.rate.is_ofdm() {
+            15
+        } else {
+            31
+        }
+    }
+
+    /// TXTIME of a MAC frame (MPDU) of `mac_bytes` bytes, in microseconds.
+    ///
+    /// OFDM: 20 + 4 * ceil((16 + 6 + 8 L) / N_DBPS), plus a 6 us signal extension at 2.4 GHz
+    /// (ns-3 `ofdm-phy.cc`, wmediumd `pkt_duration()`). DSSS long preamble: 192 + 8 L.
+    pub fn txtime_us(&self, mac_bytes: usize) -> u64 {
+        let bits = 8 * mac_bytes as u64;
+        match self.rate.n_dbps() {
+            None => 192 + bits,
+            Some(n_dbps) => {
+                let symbols = (22 + bits).div_ceil(u64::from(n_dbps));
+                let ext = if self.band == Band::Ghz2_4 { 6 } else { 0 };
+                20 + 4 * symbols + ext
+            }
+        }
+    }
+
+    /// Airtime of one UDP datagram with `udp_payload` bytes (see [`UDP_OVERHEAD_BYTES`]).
+    pub fn udp_airtime_us(&self, udp_payload: usize) -> u64 {
+        self.txtime_us(udp_payload + UDP_OVERHEAD_BYTES)
+    }
+
+    /// Mean channel access overhead before a frame: DIFS plus the mean backoff CWmin/2 slots.
+    pub fn mean_access_us(&self) -> f64 {
+        self.difs_us() as f64 + f64::from(self.cw_min()) / 2.0 * self.slot_us() as f64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn phy(band: Band, rate: Rate) -> Phy {
+        Phy { band, rate }
+    }
+
+    #[test]
+    fn txtime_matches_reference_table() {
+        let p6 = Phy::default();
+        let p24 = phy(Band::Ghz5, Rate::OFDM24);
+        let b1 = phy(Band::Ghz2_4, Rate::DSSS1);
+        assert_eq!(p6.udp_airtime_us(1400), 1976);
+        assert_eq!(p24.udp_airtime_us(1400), 512);
+        assert_eq!(p6.udp_airtime_us(544), 836);
+        assert_eq!(p24.udp_airtime_us(544), 224);
+        assert_eq!(b1.udp_airtime_us(1400), 11904);
+        assert_eq!(phy(Band::Ghz2_4, Rate::OFDM6).udp_airtime_us(1400), 1982);
+    }
+
+    #[test]
+    fn interframe_spaces() {
+        let p = Phy::default();
+        assert_eq!(
+            (p.slot_us(), p.sifs_us(), p.difs_us(), p.eifs_us()),
+            (9, 16, 34, 94)
+        );
+        let g = phy(Band::Ghz2_4, Rate::from_mbps(54).unwrap());
+        assert_eq!((g.difs_us(), g.eifs_us()), (28, 88));
+        let b = phy(Band::Ghz2_4, Rate::DSSS1);
+        assert_eq!((b.difs_us(), b.eifs_us(), b.cw_min()), (50, 364, 31));
+        assert_eq!(p.mean_access_us(), 101.5);
+    }
+}

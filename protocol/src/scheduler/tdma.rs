@@ -1,0 +1,557 @@
+//! Decentralised shared-slot TDMA: in-band time sync, slots reserved in-band, conflicts
+//! resolved by re-picking, shared cycles when the team outgrows the camera period, and
+//! adaptive backoff from reception reports. `docs/scheduling.md` describes the algorithm.
+//!
+//! Geometry. A cycle has F slots, F = max(S, live slotted peers + 1), where S is how many
+//! minimal slots fit in one camera period. While F <= S the cycle is exactly one camera
+//! period and each slot is P / F long (each robot sends every camera frame, with spare guard);
+//! beyond that slots have their minimal length and the cycle stretches to F slots, so every
+//! robot's rate falls evenly towards capacity / N. Cycle c starts at network time
+//! c * cycle length; slot k of it starts k slot lengths later.
+//!
+//! Invariants:
+//! - A node transmits only in its own slot, at most one message (or beacon) per slot
+//!   instance, starting in the first half of the slot.
+//! - Network time never goes backwards: a node only moves it forward, to the most advanced
+//!   peer's (max consensus over least-delay estimates, which never exceed the truth).
+//! - A node that has not listened for at least one cycle holds no slot.
+
+use core::time::Duration;
+use std::collections::BTreeMap;
+
+use super::{Scheduler, SchedulerKind, SchedulerStatus, Setup};
+use crate::airtime::Phy;
+use crate::rng::Rng;
+use crate::wire::{
+    Header, Kind, ReceptionReport, ScheduleBlock, NO_SLOT, RECEPTION_REPORT_LEN, SCHEDULE_FIXED_LEN,
+};
+use crate::{Instant, NodeId};
+
+/// Reception reports carried per message (rotating through all peers heard).
+pub(crate) const REPORTS_PER_BLOCK: usize = 16;
+/// Bytes reserved for the schedule block in the first datagram of each message.
+pub(crate) const SCHEDULE_BUDGET: usize =
+    SCHEDULE_FIXED_LEN + RECEPTION_REPORT_LEN * REPORTS_PER_BLOCK;
+
+/// Mean heard fraction (peers' reports on us) below which we send less: at most one in
+/// three datagrams lost means congestion or collisions, not the odd lost frame.
+const BACKOFF_BELOW: f64 = 0.67;
+/// Mean heard fraction at or above which we send more again.
+const RECOVER_ABOVE: f64 = 0.85;
+
+/// The adaptive backoff never sends in fewer than half of its own slots.
+const MIN_RATE_FRACTION: f64 = 0.5;
+
+/// Report flag bit 0: datagrams of that node were missed in its last slot.
+const FLAG_MISSED: u8 = 1;
+
+/// Configuration of the TDMA scheduler. `Default` needs no tuning.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct TdmaConfig {
+    /// The camera rate in hertz: the embedding rate each robot wants (default 15).
+    pub camera_rate_hz: u32,
+    /// Time added to each slot beyond the airtime of its datagrams with DIFS and the largest
+    /// backoff, to absorb transmit jitter and time sync error (default 300 us, the p99 slot
+    /// start error the daemon's transmit path is held to).
+    pub guard: Duration,
+    /// Quiet time before a node picks its first slot: at least this long, and at least one
+    /// cycle as heard from peers (default 1.5 camera periods; a random extra of up to one
+    /// period de-synchronises a cold start).
+    pub listen: Duration,
+}
+
+impl Default for TdmaConfig {
+    fn default() -> Self {
+        TdmaConfig {
+            camera_rate_hz: 15,
+            guard: Duration::from_micros(300),
+            listen: Duration::from_micros(100_000),
+        }
+    }
+}
+
+/// What this node knows of a peer's schedule and how well it hears it.
+#[derive(Clone, Debug)]
+struct PeerSchedule {
+    slot: u16,
+    next_slot: u16,
+    cycle_slots: u16,
+    last_heard: Instant,
+    /// Least-delay estimates of (peer's network time - ours), current and previous bucket.
+    offset_buckets: [i64; 2],
+    bucket_started: Instant,
+    /// Datagram counters for the reception report.
+    last_counter: Option<u64>,
+    expected: f64,
+    received: f64,
+    missed_recently: bool,
+    /// The peer's latest report on us: (heard fraction 0..=255, when).
+    reports_us: Option<(u8, Instant)>,
+}
+
+impl PeerSchedule {
+    fn heard(&self) -> u8 {
+        if self.expected <= 0.0 {
+            return 255;
+        }
+        ((self.received / self.expected).min(1.0) * 255.0).round() as u8
+    }
+}
+
+pub(crate) struct Tdma {
+    node_id: NodeId,
+    rng: Rng,
+    phy: Phy,
+    period_us: u64,
+    min_slot_us: u64,
+    slots_per_period: u16,
+    listen_until: Option<Instant>,
+    listen_started: Instant,
+    listen_min: Duration,
+    /// When `handle_timeout` is next needed; refreshed by every call that is given `now`.
+    wakeup: Option<Instant>,
+    /// Network time = local time + offset.
+    offset_us: i64,
+    slot: Option<u16>,
+    repick_at: Option<Instant>,
+    peers: BTreeMap<NodeId, PeerSchedule>,
+    report_cursor: NodeId,
+    /// Fraction of own slots used (adaptive backoff), and the credit that spends it.
+    rate_fraction: f64,
+    credit: f64,
+    /// Start (network time) of the slot instance already used or skipped.
+    done_instance: Option<u64>,
+    /// Start (network time) of the slot instance the current message started in.
+    sending_instance: Option<u64>,
+    last_evaluated_cycle: u64,
+    conflicts: u64,
+    slot_picks: u64,
+}
+
+impl Tdma {
+    pub(crate) fn new(setup: Setup) -> Tdma {
+        let phy = setup.phy;
+        let datagrams = &setup.nominal_datagrams;
+        let worst_backoff = u64::from(phy.cw_min()) * phy.slot_us();
+        let airtime: u64 = datagrams
+            .iter()
+            .map(|&len| phy.difs_us() + worst_backoff + phy.udp_airtime_us(len))
+            .sum();
+        let guard = crate::time::duration_micros(setup.tdma.guard);
+        let min_slot_us = (airtime + guard).max(1);
+        let period_us = 1_000_000 / u64::from(setup.tdma.camera_rate_hz.max(1));
+        let slots_per_period = (period_us / min_slot_us).clamp(1, u64::from(u16::MAX - 1)) as u16;
+        let mut rng = Rng::new(setup.seed ^ u64::from(setup.node_id.0).rotate_left(32));
+        let extra = rng.below_u64(period_us);
+        let listen = setup.now + setup.tdma.listen + Duration::from_micros(extra);
+        Tdma {
+            node_id: setup.node_id,
+            rng,
+            phy,
+            period_us,
+            min_slot_us,
+            slots_per_period,
+            listen_until: Some(listen),
+            listen_started: setup.now,
+            listen_min: setup.tdma.listen,
+            wakeup: Some(listen),
+            offset_us: 0,
+            slot: None,
+            repick_at: None,
+            peers: BTreeMap::new(),
+            report_cursor: NodeId(0),
+            rate_fraction: 1.0,
+            credit: 1.0,
+            done_instance: None,
+            sending_instance: None,
+            last_evaluated_cycle: 0,
+            conflicts: 0,
+            slot_picks: 0,
+        }
+    }
+
+    fn net(&self, now: Instant) -> u64 {
+        (now.as_micros() as i64)
+            .saturating_add(self.offset_us)
+            .max(0) as u64
+    }
+
+    fn local(&self, net: u64) -> Instant {
+        Instant::from_micros((net as i64).saturating_sub(self.offset_us).max(0) as u64)
+    }
+
+    /// A peer's reservation lapses after four cycles (and at least 250 ms) of silence; the
+    /// adaptive backoff never skips more than one slot in a row, so a live peer never lapses.
+    fn reservation_timeout_us(&self, cycle_slots: u16) -> u64 {
+        (4 * self.cycle_us(cycle_slots)).max(250_000)
+    }
+
+    fn live(&self, p: &PeerSchedule, now: Instant) -> bool {
+        p.slot != NO_SLOT
+            && now.saturating_duration_since(p.last_heard)
+                < Duration::from_micros(self.reservation_timeout_us(p.cycle_slots.max(1)))
+    }
+
+    fn cycle_slots(&self, now: Instant) -> u16 {
+        let live = self.peers.values().filter(|p| self.live(p, now)).count();
+        let wanted = u16::try_from(live + 1).unwrap_or(u16::MAX - 1);
+        wanted.max(self.slots_per_period)
+    }
+
+    fn slot_us(&self, cycle_slots: u16) -> u64 {
+        (self.period_us / u64::from(cycle_slots.max(1))).max(self.min_slot_us)
+    }
+
+    fn cycle_us(&self, cycle_slots: u16) -> u64 {
+        self.slot_us(cycle_slots) * u64::from(cycle_slots.max(1))
+    }
+
+    /// Start (network time) of this node's slot instance that is current or next at `net`:
+    /// the current one while inside its first half, else the next.
+    fn own_instance(&self, net: u64, cycle_slots: u16) -> Option<u64> {
+        let slot = self.slot?;
+        let slot_us = self.slot_us(cycle_slots);
+        let cycle_us = self.cycle_us(cycle_slots);
+        let start = (net / cycle_us) * cycle_us + u64::from(slot) * slot_us;
+        let instance = if start + slot_us / 2 <= net {
+            start + cycle_us
+        } else {
+            start
+        };
+        Some(if self.done_instance == Some(instance) {
+            instance + cycle_us
+        } else {
+            instance
+        })
+    }
+
+    /// Picks a slot at random among those no live peer announces (SOTDMA candidate set).
+    fn pick_slot(&mut self, now: Instant) {
+        let cycle_slots = self.cycle_slots(now);
+        let taken: Vec<u16> = self
+            .peers
+            .values()
+            .filter(|p| self.live(p, now))
+            .flat_map(|p| [p.slot, p.next_slot])
+            .collect();
+        let free: Vec<u16> = (0..cycle_slots).filter(|s| !taken.contains(s)).collect();
+        let slot = if free.is_empty() {
+            self.rng.below_u64(u64::from(cycle_slots)) as u16
+        } else {
+            free[self.rng.below_u64(free.len() as u64) as usize]
+        };
+        self.slot = Some(slot);
+        self.slot_picks += 1;
+        self.repick_at = None;
+    }
+
+    /// Records a conflict with `peer`; the node with the higher id yields after a random
+    /// delay of up to one cycle, so that two conflicting nodes do not both move.
+    fn conflict(&mut self, now: Instant, peer: NodeId) {
+        self.conflicts += 1;
+        if self.node_id > peer && self.repick_at.is_none() {
+            let cycle = self.cycle_us(self.cycle_slots(now));
+            self.repick_at = Some(now + Duration::from_micros(self.rng.below_u64(cycle)));
+        }
+    }
+
+    /// Once per cycle: adapt the rate fraction to how well peers say they hear us.
+    fn adapt_rate(&mut self, now: Instant) {
+        let cycle_slots = self.cycle_slots(now);
+        let cycle = self.net(now) / self.cycle_us(cycle_slots);
+        if cycle == self.last_evaluated_cycle {
+            return;
+        }
+        self.last_evaluated_cycle = cycle;
+        let fresh = Duration::from_micros(2 * self.cycle_us(cycle_slots));
+        let reports: Vec<f64> = self
+            .peers
+            .values()
+            .filter_map(|p| p.reports_us)
+            .filter(|&(_, at)| now.saturating_duration_since(at) < fresh)
+            .map(|(heard, _)| f64::from(heard) / 255.0)
+            .collect();
+        if reports.is_empty() {
+            return;
+        }
+        let mean = reports.iter().sum::<f64>() / reports.len() as f64;
+        if mean < BACKOFF_BELOW {
+            self.rate_fraction = (self.rate_fraction * 0.8).max(MIN_RATE_FRACTION);
+        } else if mean >= RECOVER_ABOVE {
+            self.rate_fraction = (self.rate_fraction + 0.1).min(1.0);
+        }
+    }
+
+    /// Recomputes when `handle_timeout` is next needed: the end of listening, the next own
+    /// slot instance, a pending re-pick, or the next reservation to lapse.
+    fn refresh_wakeup(&mut self, now: Instant) {
+        if let Some(listen) = self.listen_until {
+            self.wakeup = Some(listen);
+            return;
+        }
+        let cycle_slots = self.cycle_slots(now);
+        let next_slot = self
+            .own_instance(self.net(now), cycle_slots)
+            .map(|net| self.local(net).max(now));
+        let lapse = self
+            .peers
+            .values()
+            .filter(|p| self.live(p, now))
+            .map(|p| {
+                p.last_heard
+                    + Duration::from_micros(self.reservation_timeout_us(p.cycle_slots.max(1)))
+            })
+            .min();
+        self.wakeup = [next_slot, self.repick_at, lapse]
+            .into_iter()
+            .flatten()
+            .min();
+    }
+
+    fn time_sync(&mut self, now: Instant, peer: NodeId, len: usize, block: &ScheduleBlock) {
+        // Least delay from stamping to reception: DIFS and the frame's airtime.
+        let delay = (self.phy.difs_us() + self.phy.udp_airtime_us(len)) as i64;
+        let sample = (block.network_time_us as i64)
+            .saturating_add(delay)
+            .saturating_sub(self.net(now) as i64);
+        let Some(p) = self.peers.get_mut(&peer) else {
+            return;
+        };
+        if now.saturating_duration_since(p.bucket_started) >= Duration::from_millis(500) {
+            p.offset_buckets = [i64::MIN, p.offset_buckets[0]];
+            p.bucket_started = now;
+        }
+        p.offset_buckets[0] = p.offset_buckets[0].max(sample);
+        let estimate = p.offset_buckets[0].max(p.offset_buckets[1]);
+        if estimate > 0 {
+            self.offset_us = self.offset_us.saturating_add(estimate);
+            for q in self.peers.values_mut() {
+                for b in &mut q.offset_buckets {
+                    *b = b.saturating_sub(estimate);
+                }
+            }
+        }
+    }
+
+    /// Takes in a peer's schedule block: its reservation, its report on us, a time sync
+    /// sample, and a conflict check.
+    fn use_schedule(
+        &mut self,
+        now: Instant,
+        peer: NodeId,
+        header: &Header,
+        len: usize,
+        block: &ScheduleBlock,
+    ) {
+        let Some(entry) = self.peers.get_mut(&peer) else {
+            return;
+        };
+        entry.slot = block.slot;
+        entry.next_slot = block.next_slot;
+        entry.cycle_slots = block.cycle_slots;
+        if let Some(r) = block.reports.iter().find(|r| r.node_id == self.node_id.0) {
+            entry.reports_us = Some((r.heard, now));
+        }
+        self.time_sync(now, peer, len, block);
+        // Conflicts: a peer announcing our slot in the same cycle, or starting a message
+        // (its first fragment) inside our slot.
+        let Some(mine) = self.slot else {
+            return;
+        };
+        let cycle_slots = self.cycle_slots(now);
+        let announced =
+            (block.slot == mine || block.next_slot == mine) && block.cycle_slots == cycle_slots;
+        let net = self.net(now);
+        let slot_us = self.slot_us(cycle_slots);
+        let cycle_us = self.cycle_us(cycle_slots);
+        let my_start = (net / cycle_us) * cycle_us + u64::from(mine) * slot_us;
+        let starts_in_mine = header.kind == Kind::EmbeddingFragment
+            && header.fragment_index == 0
+            && net > my_start + self.phy.udp_airtime_us(len)
+            && net < my_start + slot_us / 2;
+        if announced || starts_in_mine {
+            self.conflict(now, peer);
+        }
+    }
+
+    fn track_reception(p: &mut PeerSchedule, counter: u64) {
+        let gap = match p.last_counter {
+            Some(last) if counter > last => counter - last,
+            Some(_) => return, // reordered: already counted as missed
+            None => 1,
+        };
+        // An exponentially weighted window of about 20 datagrams (four messages).
+        let decay = 0.95f64.powi(gap.min(1000) as i32);
+        p.expected = p.expected * decay + gap as f64;
+        p.received = p.received * decay + 1.0;
+        p.missed_recently = gap > 1;
+        p.last_counter = Some(counter);
+    }
+}
+
+impl Scheduler for Tdma {
+    fn on_publish(&mut self, _now: Instant) {}
+
+    fn transmit_permitted(&mut self, now: Instant) -> bool {
+        if self.listen_until.is_some() || self.slot.is_none() {
+            return false;
+        }
+        let net = self.net(now);
+        if let Some(instance) = self.sending_instance {
+            // The rest of a message started in this slot instance.
+            return net < instance + self.slot_us(self.cycle_slots(now));
+        }
+        let Some(instance) = self.own_instance(net, self.cycle_slots(now)) else {
+            return false;
+        };
+        if net < instance {
+            return false;
+        }
+        // Adaptive backoff: spend the rate fraction as credit, one message per unit.
+        self.credit = (self.credit + self.rate_fraction).min(2.0);
+        if self.credit < 1.0 {
+            self.done_instance = Some(instance);
+            self.refresh_wakeup(now);
+            return false;
+        }
+        self.credit -= 1.0;
+        self.sending_instance = Some(instance);
+        true
+    }
+
+    fn beacon_due(&mut self, now: Instant) -> bool {
+        if self.listen_until.is_some() || self.slot.is_none() {
+            return false;
+        }
+        let net = self.net(now);
+        match self.own_instance(net, self.cycle_slots(now)) {
+            Some(instance) if net >= instance => {
+                self.sending_instance = Some(instance);
+                true
+            }
+            _ => false,
+        }
+    }
+
+    fn on_transmit(&mut self, now: Instant, _len: usize, end: bool) {
+        if end {
+            self.done_instance = self.sending_instance.take().or(self.done_instance);
+            self.refresh_wakeup(now);
+        }
+    }
+
+    fn fill_schedule(&mut self, now: Instant, first: bool, block: &mut ScheduleBlock) -> bool {
+        if !first {
+            return false;
+        }
+        let cycle_slots = self.cycle_slots(now);
+        let slot = self.slot.unwrap_or(NO_SLOT);
+        block.network_time_us = self.net(now);
+        block.slot = slot;
+        block.next_slot = slot;
+        block.cycle_slots = cycle_slots;
+        let rate = self.rate_fraction * 1e6 / self.cycle_us(cycle_slots) as f64;
+        block.rate_centihertz = (rate * 100.0).round().min(f64::from(u16::MAX)) as u16;
+        block.reports.clear();
+        // Rotate through the peers heard, REPORTS_PER_BLOCK at a time.
+        let after: Vec<NodeId> = self
+            .peers
+            .range(self.report_cursor..)
+            .chain(self.peers.range(..self.report_cursor))
+            .filter(|(_, p)| p.last_counter.is_some())
+            .map(|(&id, _)| id)
+            .take(REPORTS_PER_BLOCK)
+            .collect();
+        for id in &after {
+            let p = &self.peers[id];
+            block.reports.push(ReceptionReport {
+                node_id: id.0,
+                heard: p.heard(),
+                flags: if p.missed_recently { FLAG_MISSED } else { 0 },
+            });
+        }
+        if let Some(last) = after.last() {
+            self.report_cursor = NodeId(last.0.wrapping_add(1));
+        }
+        true
+    }
+
+    fn on_datagram(
+        &mut self,
+        now: Instant,
+        peer: NodeId,
+        header: &Header,
+        len: usize,
+        schedule: Option<&ScheduleBlock>,
+    ) {
+        let entry = self.peers.entry(peer).or_insert_with(|| PeerSchedule {
+            slot: NO_SLOT,
+            next_slot: NO_SLOT,
+            cycle_slots: 0,
+            last_heard: now,
+            offset_buckets: [i64::MIN; 2],
+            bucket_started: now,
+            last_counter: None,
+            expected: 0.0,
+            received: 0.0,
+            missed_recently: false,
+            reports_us: None,
+        });
+        entry.last_heard = now;
+        Self::track_reception(entry, header.counter);
+        if let Some(block) = schedule {
+            self.use_schedule(now, peer, header, len, block);
+        }
+        self.refresh_wakeup(now);
+    }
+
+    fn network_time(&self, now: Instant) -> u64 {
+        self.net(now)
+    }
+
+    fn poll_timeout(&self) -> Option<Instant> {
+        self.wakeup
+    }
+
+    fn handle_timeout(&mut self, now: Instant) {
+        if self.listen_until.is_some_and(|t| t <= now) {
+            // Listen at least one whole cycle of what has been heard before joining.
+            let cycle = Duration::from_micros(self.cycle_us(self.cycle_slots(now)));
+            let needed = self.listen_started + self.listen_min.max(cycle);
+            if needed > now {
+                self.listen_until = Some(needed);
+            } else {
+                self.listen_until = None;
+                self.pick_slot(now);
+            }
+        }
+        if self.repick_at.is_some_and(|t| t <= now) {
+            self.pick_slot(now);
+        }
+        if self.slot.is_some_and(|s| s >= self.cycle_slots(now)) {
+            // The cycle shrank (a peer left): move into a free slot.
+            self.pick_slot(now);
+        }
+        self.adapt_rate(now);
+        self.refresh_wakeup(now);
+    }
+
+    fn status(&self, now: Instant) -> SchedulerStatus {
+        let cycle_slots = self.cycle_slots(now);
+        SchedulerStatus {
+            kind: SchedulerKind::Tdma,
+            state: if self.listen_until.is_some() {
+                "listening"
+            } else {
+                "active"
+            },
+            slot: self.slot,
+            cycle_slots,
+            slot_us: self.slot_us(cycle_slots),
+            rate_hz: self.rate_fraction * 1e6 / self.cycle_us(cycle_slots) as f64,
+            network_offset_us: self.offset_us,
+            conflicts: self.conflicts,
+            slot_picks: self.slot_picks,
+        }
+    }
+}
