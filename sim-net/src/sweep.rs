@@ -262,8 +262,8 @@ pub fn svg(reports: &[Report]) -> String {
     }
     let _ = writeln!(
         s,
-        "<text x=\"{}\" y=\"{}\" fill=\"#555\">dashed: round-robin reference</text>\n</svg>",
-        2.0 * w - 2.9 * pad,
+        "<text x=\"{}\" y=\"{}\" fill=\"#555\" text-anchor=\"end\">dashed: round-robin reference</text>\n</svg>",
+        2.0 * w - pad / 2.0,
         0.9 * pad
     );
     s
