@@ -306,7 +306,10 @@ mod tests {
         assert!(!w.is_fresh(u64::MAX));
         w.mark(u64::MAX - 1);
         assert!(!w.is_fresh(u64::MAX - 1));
-        assert!(!w.is_fresh(530), "a jump past the window forgets everything below");
+        assert!(
+            !w.is_fresh(530),
+            "a jump past the window forgets everything below"
+        );
     }
 
     #[test]

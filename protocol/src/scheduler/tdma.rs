@@ -108,11 +108,16 @@ pub(crate) struct Tdma {
     listen_until: Option<Instant>,
     listen_started: Instant,
     listen_min: Duration,
+    /// While listening: when to announce our presence with a beacon (no slot), so that the
+    /// team makes room for us before we pick.
+    presence_at: Option<Instant>,
     /// When `handle_timeout` is next needed; refreshed by every call that is given `now`.
     wakeup: Option<Instant>,
     /// Network time = local time + offset.
     offset_us: i64,
     slot: Option<u16>,
+    /// The slot announced as our next reservation, taken after one announcement.
+    next_slot: Option<u16>,
     repick_at: Option<Instant>,
     peers: BTreeMap<NodeId, PeerSchedule>,
     report_cursor: NodeId,
@@ -143,6 +148,7 @@ impl Tdma {
         let slots_per_period = (period_us / min_slot_us).clamp(1, u64::from(u16::MAX - 1)) as u16;
         let mut rng = Rng::new(setup.seed ^ u64::from(setup.node_id.0).rotate_left(32));
         let extra = rng.below_u64(period_us);
+        let presence = rng.below_u64(crate::time::duration_micros(setup.tdma.listen) / 2 + 1);
         let listen = setup.now + setup.tdma.listen + Duration::from_micros(extra);
         Tdma {
             node_id: setup.node_id,
@@ -154,9 +160,11 @@ impl Tdma {
             listen_until: Some(listen),
             listen_started: setup.now,
             listen_min: setup.tdma.listen,
+            presence_at: Some(setup.now + Duration::from_micros(presence)),
             wakeup: Some(listen),
             offset_us: 0,
             slot: None,
+            next_slot: None,
             repick_at: None,
             peers: BTreeMap::new(),
             report_cursor: NodeId(0),
@@ -186,16 +194,27 @@ impl Tdma {
         (4 * self.cycle_us(cycle_slots)).max(250_000)
     }
 
+    /// Whether a peer counts: heard within its reservation timeout (listening peers, which
+    /// announce no slot yet, count too, so that the cycle has room for them when they join).
     fn live(&self, p: &PeerSchedule, now: Instant) -> bool {
-        p.slot != NO_SLOT
-            && now.saturating_duration_since(p.last_heard)
-                < Duration::from_micros(self.reservation_timeout_us(p.cycle_slots.max(1)))
+        now.saturating_duration_since(p.last_heard)
+            < Duration::from_micros(self.reservation_timeout_us(p.cycle_slots.max(1)))
     }
 
+    /// F: enough slots for every live slotted peer and us, at least S, and at least what any
+    /// live peer announces (so a growing team agrees within one cycle; when a node leaves,
+    /// every count drops after the same reservation timeout).
     fn cycle_slots(&self, now: Instant) -> u16 {
-        let live = self.peers.values().filter(|p| self.live(p, now)).count();
+        let mut live = 0usize;
+        let mut announced = 0u16;
+        for p in self.peers.values().filter(|p| self.live(p, now)) {
+            live += 1;
+            announced = announced.max(p.cycle_slots);
+        }
         let wanted = u16::try_from(live + 1).unwrap_or(u16::MAX - 1);
-        wanted.max(self.slots_per_period)
+        wanted
+            .max(self.slots_per_period)
+            .max(announced.min(u16::MAX - 1))
     }
 
     fn slot_us(&self, cycle_slots: u16) -> u64 {
@@ -225,7 +244,10 @@ impl Tdma {
         })
     }
 
-    /// Picks a slot at random among those no live peer announces (SOTDMA candidate set).
+    /// Picks a slot at random among those no live peer holds or announces (SOTDMA candidate
+    /// set). A joining node takes it at once; a node that already has a slot announces it
+    /// as its next reservation for one transmission first, so that two movers see each
+    /// other before they collide.
     fn pick_slot(&mut self, now: Instant) {
         let cycle_slots = self.cycle_slots(now);
         let taken: Vec<u16> = self
@@ -234,13 +256,21 @@ impl Tdma {
             .filter(|p| self.live(p, now))
             .flat_map(|p| [p.slot, p.next_slot])
             .collect();
-        let free: Vec<u16> = (0..cycle_slots).filter(|s| !taken.contains(s)).collect();
+        let free: Vec<u16> = (0..cycle_slots)
+            .filter(|s| !taken.contains(s) && Some(*s) != self.slot)
+            .collect();
         let slot = if free.is_empty() {
             self.rng.below_u64(u64::from(cycle_slots)) as u16
         } else {
             free[self.rng.below_u64(free.len() as u64) as usize]
         };
-        self.slot = Some(slot);
+        match self.slot {
+            Some(current) if current < cycle_slots => self.next_slot = Some(slot),
+            _ => {
+                self.slot = Some(slot);
+                self.next_slot = None;
+            }
+        }
         self.slot_picks += 1;
         self.repick_at = None;
     }
@@ -286,7 +316,7 @@ impl Tdma {
     /// slot instance, a pending re-pick, or the next reservation to lapse.
     fn refresh_wakeup(&mut self, now: Instant) {
         if let Some(listen) = self.listen_until {
-            self.wakeup = Some(listen);
+            self.wakeup = Some(self.presence_at.map_or(listen, |p| p.min(listen)));
             return;
         }
         let cycle_slots = self.cycle_slots(now);
@@ -359,8 +389,14 @@ impl Tdma {
             return;
         };
         let cycle_slots = self.cycle_slots(now);
-        let announced =
-            (block.slot == mine || block.next_slot == mine) && block.cycle_slots == cycle_slots;
+        let announced = block.slot == mine && block.cycle_slots == cycle_slots;
+        if let Some(target) = self.next_slot {
+            // Another node holds or is moving into the slot we announced: choose again
+            // (the lower id keeps a contested target).
+            if block.slot == target || (block.next_slot == target && peer < self.node_id) {
+                self.pick_slot(now);
+            }
+        }
         let net = self.net(now);
         let slot_us = self.slot_us(cycle_slots);
         let cycle_us = self.cycle_us(cycle_slots);
@@ -420,7 +456,14 @@ impl Scheduler for Tdma {
     }
 
     fn beacon_due(&mut self, now: Instant) -> bool {
-        if self.listen_until.is_some() || self.slot.is_none() {
+        if self.listen_until.is_some() {
+            if self.presence_at.is_some_and(|t| t <= now) {
+                self.presence_at = Some(now + Duration::from_micros(self.period_us));
+                return true;
+            }
+            return false;
+        }
+        if self.slot.is_none() {
             return false;
         }
         let net = self.net(now);
@@ -436,6 +479,11 @@ impl Scheduler for Tdma {
     fn on_transmit(&mut self, now: Instant, _len: usize, end: bool) {
         if end {
             self.done_instance = self.sending_instance.take().or(self.done_instance);
+            if let Some(next) = self.next_slot.take() {
+                // Announced once: move.
+                self.slot = Some(next);
+                self.done_instance = None;
+            }
             self.refresh_wakeup(now);
         }
     }
@@ -448,7 +496,7 @@ impl Scheduler for Tdma {
         let slot = self.slot.unwrap_or(NO_SLOT);
         block.network_time_us = self.net(now);
         block.slot = slot;
-        block.next_slot = slot;
+        block.next_slot = self.next_slot.unwrap_or(slot);
         block.cycle_slots = cycle_slots;
         let rate = self.rate_fraction * 1e6 / self.cycle_us(cycle_slots) as f64;
         block.rate_centihertz = (rate * 100.0).round().min(f64::from(u16::MAX)) as u16;
