@@ -90,7 +90,7 @@ fn endpoint_config(payload: usize, parity: u8) -> EndpointConfig {
 }
 
 proptest! {
-    #![proptest_config(config(96, 0x0C07_1500_01))]
+    #![proptest_config(config(96, 0x000C_0715_0001))]
 
     /// Any embedding, any order, any duplicates, up to m lost: delivered once, identical.
     /// More than m lost: not delivered at all.
@@ -232,7 +232,7 @@ impl Model {
 }
 
 proptest! {
-    #![proptest_config(config(64, 0x0C07_1500_02))]
+    #![proptest_config(config(64, 0x000C_0715_0002))]
 
     /// Interleaved senders, lost, duplicated and late fragments: the endpoint delivers
     /// exactly what the reference model says, in the same order.
