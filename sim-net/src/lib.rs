@@ -5,11 +5,14 @@
 //! - [`phy`], [`channel`], [`host`]: airtime and PER, received power and random loss, host
 //!   jitter and clock drift.
 //! - [`validate`]: the validation checks (`covis-sim validate`) with synthetic traffic.
+//! - [`swarm`]: the virtual-time driver: N `covis-protocol` endpoints over the medium, and the
+//!   metrics of DESIGN.md; [`sweep`] renders runs as a table, JSON and SVG (`covis-sim sweep`).
 //! - [`air`]: the `covis-air` real-time hub: its envelope, its pure state and its loop.
 //! - [`cli`]: argument parsing shared by the binaries.
 //!
 //! The model and every constant are documented in `docs/simulator.md`. Nothing here reads a
-//! clock except [`air::serve`], the real-time driver.
+//! clock except [`air::serve`], the real-time driver, and [`swarm::run`], which times itself
+//! for the speed-up it reports (the wall clock never enters the simulation).
 
 pub mod air;
 pub mod channel;

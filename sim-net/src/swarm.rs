@@ -69,6 +69,15 @@ impl Layout {
     }
 }
 
+/// When one node is part of the swarm (true time, seconds from the start).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Presence {
+    /// The node's daemon starts (a cold start) at this time.
+    pub join_s: f64,
+    /// The node's daemon stops at this time, if ever; frames already queued still go out.
+    pub leave_s: Option<f64>,
+}
+
 /// One simulated swarm run.
 #[derive(Clone, Debug)]
 pub struct SwarmConfig {
@@ -88,6 +97,9 @@ pub struct SwarmConfig {
     pub duration_s: f64,
     /// The seed.
     pub seed: u64,
+    /// When each node is present, by node index; nodes without an entry are present for the
+    /// whole run. A pair's age of information is measured only while both are present.
+    pub presence: Vec<Presence>,
 }
 
 impl SwarmConfig {
@@ -102,6 +114,7 @@ impl SwarmConfig {
             warmup_s: 2.0,
             duration_s: 60.0,
             seed,
+            presence: Vec::new(),
         }
     }
 }
@@ -224,6 +237,18 @@ struct Pair {
     accounted: u64,
 }
 
+impl Pair {
+    /// Adds the age ramp from the last accounted time up to `upto`, clipped to `span`.
+    fn account(&mut self, upto: u64, span: (u64, u64), ages: &mut AgeHistogram) {
+        let from = self.accounted.max(span.0).max(self.held_capture);
+        let to = upto.min(span.1);
+        if to > from {
+            ages.add_ramp(from - self.held_capture, to - self.held_capture);
+        }
+        self.accounted = self.accounted.max(upto);
+    }
+}
+
 /// Time-weighted histogram of age, in [`AGE_BIN_MS`] bins. A ramp adds its partial end bins
 /// directly and its full bins as one range in a difference array, so each ramp costs O(1).
 struct AgeHistogram {
@@ -302,6 +327,9 @@ struct Node {
     wake: u64,
     /// Latest local time handed to the endpoint.
     last_local: Instant,
+    /// Present from `join` until `leave` (true time).
+    join: u64,
+    leave: u64,
 }
 
 impl Node {
@@ -366,7 +394,11 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
     let key = SwarmKey::from_bytes(std::array::from_fn(|_| rng.next_u64() as u8));
     let period_us = 1e6 / config.camera_hz;
     let mut nodes = Vec::with_capacity(n);
+    let us = |s: f64| (s.max(0.0) * 1e6) as u64;
     for i in 0..n {
+        let presence = config.presence.get(i);
+        let join = presence.map_or(0, |p| us(p.join_s));
+        let leave = presence.and_then(|p| p.leave_s).map_or(u64::MAX, us);
         let station = medium.add_station(config.layout.position(i, n));
         let clock = medium_config.host.draw_clock(&mut rng);
         let identity = Identity {
@@ -378,11 +410,11 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
             config.endpoint.clone(),
             identity,
             rng.next_u64(),
-            clock.local(Instant::ZERO),
+            clock.local(Instant::from_micros(join)),
         )
         .map_err(|e| SwarmError(e.to_string()))?;
         let first_frame_local =
-            clock.local(Instant::ZERO).as_micros() + (rng.f64() * period_us) as u64;
+            clock.local(Instant::from_micros(join)).as_micros() + (rng.f64() * period_us) as u64;
         let mut node = Node {
             endpoint,
             clock,
@@ -392,31 +424,39 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
             next_frame: 0,
             wake: u64::MAX,
             last_local: Instant::ZERO,
+            join,
+            leave,
         };
         node.next_frame = node.frame_time(0, period_us);
         node.wake = node
             .endpoint
             .poll_timeout()
-            .map_or(u64::MAX, |d| clock.to_true(d).as_micros());
+            .map_or(u64::MAX, |d| clock.to_true(d).as_micros().max(join));
         nodes.push(node);
     }
 
     let clocks: Vec<NodeClock> = nodes.iter().map(|x| x.clock).collect();
-    let warm = (config.warmup_s * 1e6) as u64;
-    let end = warm + (config.duration_s * 1e6) as u64;
+    let warm = us(config.warmup_s);
+    let end = warm + us(config.duration_s);
+    // Each ordered pair's age is measured over [lo, hi): both present, after warm-up.
+    let span = |i: usize, j: usize| {
+        let lo = warm.max(nodes[i].join).max(nodes[j].join);
+        (lo, end.min(nodes[i].leave).min(nodes[j].leave))
+    };
+    let spans: Vec<(u64, u64)> = (0..n * n).map(|k| span(k / n, k % n)).collect();
     let windows = (end as f64 / (WINDOW_S * 1e6)).ceil() as usize;
     let window_of =
         |t: u64| ((t as f64 / (WINDOW_S * 1e6)) as usize).min(windows.saturating_sub(1));
     let mut window_rx = vec![0u64; windows * n];
     let mut window_collisions = vec![0u64; windows];
     let mut last_collided = 0u64;
-    let mut pairs = vec![
-        Pair {
-            held_capture: 0,
-            accounted: warm,
-        };
-        n * n
-    ];
+    // Before a pair's first embedding, its age counts from when both nodes were present.
+    let mut pairs: Vec<Pair> = (0..n * n)
+        .map(|k| Pair {
+            held_capture: nodes[k / n].join.max(nodes[k % n].join),
+            accounted: 0,
+        })
+        .collect();
     let mut ages = AgeHistogram::new();
     let mut received = vec![0u64; n];
     let (mut stats_at_warm, mut queue_drops_at_warm) = (None, 0u64);
@@ -448,6 +488,9 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
         while let Some(d) = medium.poll_delivery() {
             let j = d.to.0 as usize;
             let node = &mut nodes[j];
+            if d.at.as_micros() < node.join || d.at.as_micros() >= node.leave {
+                continue;
+            }
             let local = node.local(d.at.as_micros());
             node.endpoint.handle_datagram(local, &d.payload);
             while let Some(ev) = node.endpoint.poll_event() {
@@ -462,13 +505,7 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
                     .as_micros();
                 let at = d.at.as_micros();
                 let pair = &mut pairs[i * n + j];
-                if at > pair.accounted {
-                    ages.add_ramp(
-                        pair.accounted.saturating_sub(pair.held_capture),
-                        at - pair.held_capture,
-                    );
-                    pair.accounted = at;
-                }
+                pair.account(at, spans[i * n + j], &mut ages);
                 pair.held_capture = pair.held_capture.max(capture);
                 window_rx[window_of(at) * n + i] += 1;
                 if at >= warm {
@@ -478,6 +515,11 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
             nodes[j].flush(t, t, &mut medium, &mut buf);
         }
         for node in nodes.iter_mut() {
+            if t >= node.leave {
+                node.wake = u64::MAX;
+                node.next_frame = u64::MAX;
+                continue;
+            }
             if node.wake <= t {
                 let local = node.local(t);
                 node.endpoint.handle_timeout(local);
@@ -494,12 +536,9 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
             }
         }
     }
-    for (k, pair) in pairs.iter().enumerate() {
-        if k / n != k % n && end > pair.accounted {
-            ages.add_ramp(
-                pair.accounted.saturating_sub(pair.held_capture),
-                end - pair.held_capture,
-            );
+    for (k, pair) in pairs.iter_mut().enumerate() {
+        if k / n != k % n {
+            pair.account(end, spans[k], &mut ages);
         }
     }
 
@@ -625,6 +664,29 @@ mod tests {
         assert!(r.efficiency < 0.5, "{r:?}");
         assert!(r.collisions_per_s > 50.0, "{r:?}");
         assert!(r.convergence_s.is_none());
+    }
+
+    #[test]
+    fn a_late_joiner_and_a_leaver() {
+        let mut config = short(3, 4);
+        config.presence = vec![
+            Presence {
+                join_s: 0.0,
+                leave_s: Some(2.0),
+            },
+            Presence {
+                join_s: 2.5,
+                leave_s: None,
+            },
+        ];
+        let r = run(&config).unwrap_or_else(|e| panic!("{e}"));
+        // Over the window [1 s, 4 s): 0 -> 2 for 1 s, 1 -> 2 for 1.5 s, 2 -> 0 for 1 s and
+        // 2 -> 1 for 1.5 s: at most 15 x 5 = 75 embeddings, G <= 75 / 2 / 3 = 12.5.
+        assert!(r.goodput_per_s > 8.0 && r.goodput_per_s <= 12.5, "{r:?}");
+        assert!(r.jain < 0.95, "{r:?}");
+        // Ages are measured only while both ends are present: no 3 s gaps.
+        assert!(r.aoi_mean_ms < 200.0 && r.aoi_p99_ms < 1000.0, "{r:?}");
+        assert!(r.convergence_s.is_none_or(|c| c >= 2.0), "{r:?}");
     }
 
     #[test]

@@ -4,21 +4,23 @@
 //!   tolerance) and exits with status 1 if any is out of tolerance.
 //! - `covis-sim sweep --schemes LIST --nodes LIST --duration SECONDS --seeds K
 //!   --rate-mbps R [--warmup SECONDS] [--layout clique|line:M|grid:M] [--parity M]
-//!   [--loss P] [--burst-loss P:BURST] [--band 5|2.4] [--queue N] [--json FILE]
-//!   [--plot FILE.svg]` runs every (scheme, N, seed), prints a table and the speed-up over
-//!   real time, and writes the JSON and the plot.
+//!   [--loss P] [--burst-loss P:BURST] [--band 5|2.4] [--queue N] [--join K:S,...]
+//!   [--leave K:S,...] [--json FILE] [--plot FILE.svg]` runs every (scheme, N, seed), prints a
+//!   table and the speed-up over real time, and writes the JSON and the plot. `--join K:S`
+//!   starts node K (an index, or `last`) S seconds into the run instead of at 0; `--leave K:S`
+//!   stops it at S.
 
 use std::process::ExitCode;
 
 use covis_sim_net::cli::Args;
-use covis_sim_net::swarm::{run, scheme, Layout, SwarmConfig};
+use covis_sim_net::swarm::{run, scheme, Layout, Presence, SwarmConfig};
 use covis_sim_net::sweep;
 use covis_sim_net::validate::{checks, Scale};
 
 const USAGE: &str = "usage: covis-sim validate [--seed S]\n       \
     covis-sim sweep --schemes naive --nodes 2,4,8 --duration 60 --seeds 3 --rate-mbps 6 \
     [--warmup 2] [--layout clique|line:M|grid:M] [--parity M] [--loss P] [--burst-loss P:BURST] \
-    [--band 5|2.4] [--queue N] [--json FILE] [--plot FILE.svg]";
+    [--band 5|2.4] [--queue N] [--join K:S,...] [--leave K:S,...] [--json FILE] [--plot FILE.svg]";
 
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -81,6 +83,8 @@ fn sweep_cmd(args: &[String]) -> Result<bool, String> {
     let layout_text = a.take("layout").unwrap_or_else(|| "clique".into());
     let layout = Layout::parse(&layout_text)
         .ok_or_else(|| format!("--layout {layout_text}: want clique, line:M or grid:M"))?;
+    let joins: Vec<String> = a.list("join", Vec::new())?;
+    let leaves: Vec<String> = a.list("leave", Vec::new())?;
     let json_path = a.take("json");
     let plot_path = a.take("plot");
     let base = SwarmConfig::new(2, 0);
@@ -102,6 +106,7 @@ fn sweep_cmd(args: &[String]) -> Result<bool, String> {
                 config.duration_s = duration;
                 config.endpoint.scheduler = *kind;
                 config.endpoint.parity_fragments = parity;
+                config.presence = presence(n, &joins, &leaves)?;
                 let r = run(&config).map_err(|e| e.to_string())?;
                 simulated += warmup + duration;
                 wall += r.wall_s;
@@ -132,4 +137,40 @@ fn sweep_cmd(args: &[String]) -> Result<bool, String> {
     write(&json_path, sweep::json(&reports))?;
     write(&plot_path, sweep::svg(&reports))?;
     Ok(true)
+}
+
+/// Presence of each of `n` nodes from `--join` and `--leave` entries `K:SECONDS`.
+fn presence(n: usize, joins: &[String], leaves: &[String]) -> Result<Vec<Presence>, String> {
+    let mut out = vec![
+        Presence {
+            join_s: 0.0,
+            leave_s: None,
+        };
+        n
+    ];
+    let parse = |entry: &str| -> Result<(usize, f64), String> {
+        let (k, secs) = entry
+            .split_once(':')
+            .ok_or(format!("`{entry}`: want K:SECONDS"))?;
+        let k = match k {
+            "last" => n - 1,
+            k => k
+                .parse()
+                .map_err(|_| format!("`{entry}`: bad node index"))?,
+        };
+        let secs: f64 = secs.parse().map_err(|_| format!("`{entry}`: bad time"))?;
+        if k >= n || !(secs >= 0.0 && secs.is_finite()) {
+            return Err(format!("`{entry}`: no node {k} among {n}, or a bad time"));
+        }
+        Ok((k, secs))
+    };
+    for entry in joins {
+        let (k, secs) = parse(entry)?;
+        out[k].join_s = secs;
+    }
+    for entry in leaves {
+        let (k, secs) = parse(entry)?;
+        out[k].leave_s = Some(secs);
+    }
+    Ok(out)
 }
