@@ -1,0 +1,153 @@
+//! The TDMA scheduler's time sync and slot assignment over an ideal broadcast channel (every
+//! datagram reaches every other node after its airtime plus a random host delay; no
+//! collisions), with drifting clocks at arbitrary origins. The medium with contention is in
+//! `sim-net`; this checks the protocol's own invariants, deterministically.
+
+mod common;
+
+use std::collections::BTreeSet;
+
+use common::*;
+use covis_protocol::airtime::Phy;
+use covis_protocol::rng::Rng;
+use covis_protocol::{Endpoint, EndpointConfig, Instant, SchedulerKind};
+
+struct Node {
+    ep: Endpoint,
+    origin_us: f64,
+    drift: f64,
+}
+
+impl Node {
+    fn local(&self, t: u64) -> Instant {
+        Instant::from_micros((self.origin_us + t as f64 * (1.0 + self.drift)) as u64)
+    }
+}
+
+/// Runs `n` TDMA endpoints for `secs` of true time; node i runs once `active(t, i)` and hears
+/// node j while `linked(t, i, j)`. Returns the nodes and the largest network time
+/// disagreement seen over the last second.
+fn run(
+    n: usize,
+    secs: u64,
+    seed: u64,
+    active: impl Fn(u64, usize) -> bool,
+    linked: impl Fn(u64, usize, usize) -> bool,
+) -> (Vec<Node>, u64) {
+    let mut rng = Rng::new(seed);
+    let config = EndpointConfig {
+        scheduler: SchedulerKind::Tdma,
+        ..EndpointConfig::default()
+    };
+    let mut nodes: Vec<Node> = (0..n)
+        .map(|i| {
+            let origin_us = rng.below_u64(1_000_000_000) as f64;
+            let drift = (rng.f64() - 0.5) * 40e-6;
+            let ep = endpoint_with(i as u32 + 1, rng.next_u64(), key(2), config.clone());
+            Node {
+                ep,
+                origin_us,
+                drift,
+            }
+        })
+        .collect();
+    let phy = Phy::default();
+    let mut in_flight: Vec<(u64, usize, Vec<u8>)> = Vec::new();
+    let mut buf = vec![0u8; 1400];
+    let mut worst = 0u64;
+    let step = 100; // microseconds of true time per tick
+    let period = 66_667;
+    for tick in 0..(secs * 1_000_000 / step) {
+        let t = tick * step;
+        // Deliveries due now.
+        let (due, rest): (Vec<_>, Vec<_>) = in_flight.into_iter().partition(|d| d.0 <= t);
+        in_flight = rest;
+        for (_, to, d) in due {
+            let now = nodes[to].local(t);
+            nodes[to].ep.handle_datagram(now, &d);
+        }
+        for i in 0..n {
+            if !active(t, i) {
+                continue;
+            }
+            let now = nodes[i].local(t);
+            if t % period < step {
+                nodes[i].ep.publish(now, covis_embedding(t / period));
+            }
+            if nodes[i].ep.poll_timeout().is_some_and(|d| d <= now) {
+                nodes[i].ep.handle_timeout(now);
+            }
+            // Frames leave one after another: DIFS, airtime, and up to 300 us host delay.
+            let mut at = t + rng.below_u64(300);
+            while let Some(len) = nodes[i].ep.poll_transmit(now, &mut buf) {
+                at += phy.difs_us() + phy.udp_airtime_us(len);
+                for j in (0..n).filter(|&j| j != i && active(t, j) && linked(t, i, j)) {
+                    in_flight.push((at, j, buf[..len].to_vec()));
+                }
+            }
+            while nodes[i].ep.poll_event().is_some() {}
+        }
+        if t + 1_000_000 >= secs * 1_000_000 && tick % 100 == 0 {
+            let times: Vec<u64> = (0..n)
+                .filter(|&i| active(t, i))
+                .map(|i| nodes[i].ep.network_time(nodes[i].local(t)))
+                .collect();
+            let spread = times.iter().max().unwrap() - times.iter().min().unwrap();
+            worst = worst.max(spread);
+        }
+    }
+    (nodes, worst)
+}
+
+fn slots(nodes: &[Node], t: u64, members: impl Iterator<Item = usize>) -> Vec<Option<u16>> {
+    members
+        .map(|i| nodes[i].ep.scheduler_status(nodes[i].local(t)).slot)
+        .collect()
+}
+
+#[test]
+fn time_sync_agrees_within_300_us_despite_drift_jitter_and_origins() {
+    let (nodes, spread) = run(6, 4, 11, |_, _| true, |_, _, _| true);
+    eprintln!("time sync: network times of 6 nodes agree within {spread} us");
+    assert!(spread < 300, "network times disagree by {spread} us");
+    let s = slots(&nodes, 4_000_000, 0..6);
+    let unique: BTreeSet<_> = s.iter().flatten().collect();
+    assert_eq!(unique.len(), 6, "every node holds its own slot: {s:?}");
+}
+
+#[test]
+fn a_late_joiner_is_scheduled_and_two_groups_merge() {
+    // Nodes 0-3 run from the start; 4-7 start at 0.5 s and form their own group; the two
+    // groups hear each other from 2 s on (a partition that heals) and must become one.
+    let active = |t: u64, i: usize| i < 4 || t >= 500_000;
+    let linked = |t: u64, i: usize, j: usize| (i < 4) == (j < 4) || t >= 2_000_000;
+    let (nodes, spread) = run(8, 5, 12, active, linked);
+    eprintln!("time sync: merged groups agree within {spread} us");
+    assert!(spread < 300, "merged groups disagree by {spread} us");
+    let s = slots(&nodes, 5_000_000, 0..8);
+    let unique: BTreeSet<_> = s.iter().flatten().collect();
+    assert_eq!(unique.len(), 8, "{s:?}");
+    for n in &nodes {
+        let st = n.ep.scheduler_status(n.local(5_000_000));
+        assert_eq!(st.state, "active");
+        assert_eq!(st.cycle_slots, 8);
+    }
+}
+
+#[test]
+fn a_stale_embedding_is_never_sent() {
+    // Publish faster than the slots come: only the newest goes out, the rest are counted.
+    // 12 robots share a stretched cycle: each sends about every 125 ms but publishes
+    // every 67 ms, so about half of what is published must be superseded, never queued.
+    let (nodes, _) = run(12, 3, 13, |_, _| true, |_, _, _| true);
+    let published = 3_000_000u64.div_ceil(66_667);
+    for n in &nodes {
+        let s = n.ep.stats();
+        let accounted = s.embeddings_sent + s.embeddings_superseded;
+        assert!(
+            accounted == published || accounted + 1 == published,
+            "each publish is sent or superseded by a newer one (one may be pending): {s:?}"
+        );
+        assert!(s.embeddings_superseded > published / 3, "{s:?}");
+    }
+}
