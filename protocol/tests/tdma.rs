@@ -66,26 +66,26 @@ fn run(
             let now = nodes[to].local(t);
             nodes[to].ep.handle_datagram(now, &d);
         }
-        for i in 0..n {
+        for (i, node) in nodes.iter_mut().enumerate() {
             if !active(t, i) {
                 continue;
             }
-            let now = nodes[i].local(t);
+            let now = node.local(t);
             if t % period < step {
-                nodes[i].ep.publish(now, covis_embedding(t / period));
+                node.ep.publish(now, covis_embedding(t / period));
             }
-            if nodes[i].ep.poll_timeout().is_some_and(|d| d <= now) {
-                nodes[i].ep.handle_timeout(now);
+            if node.ep.poll_timeout().is_some_and(|d| d <= now) {
+                node.ep.handle_timeout(now);
             }
             // Frames leave one after another: DIFS, airtime, and up to 300 us host delay.
             let mut at = t + rng.below_u64(300);
-            while let Some(len) = nodes[i].ep.poll_transmit(now, &mut buf) {
+            while let Some(len) = node.ep.poll_transmit(now, &mut buf) {
                 at += phy.difs_us() + phy.udp_airtime_us(len);
                 for j in (0..n).filter(|&j| j != i && active(t, j) && linked(t, i, j)) {
                     in_flight.push((at, j, buf[..len].to_vec()));
                 }
             }
-            while nodes[i].ep.poll_event().is_some() {}
+            while node.ep.poll_event().is_some() {}
         }
         if t + 1_000_000 >= secs * 1_000_000 && tick % 100 == 0 {
             let times: Vec<u64> = (0..n)
