@@ -17,13 +17,13 @@ pub const IMAGE_SIZE: usize = 224;
 /// The kinds of model this crate runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum ModelKind {
-    /// f_pose: `x_i`, `x_j` [B,S,F] -> `raw` [B,17].
+    /// f_pose: `x_i`, `x_j` `[B,S,F]` -> `raw` `[B,17]`.
     Pose,
-    /// Per-neighbour BEV feature: `x_i`, `x_j` [B,S,F], `raw` [B,17] -> `bev` [B,384].
+    /// Per-neighbour BEV feature: `x_i`, `x_j` `[B,S,F]`, `raw` `[B,17]` -> `bev` `[B,384]`.
     Bev,
-    /// BEV decoder: `bev` [B,384] -> `logits` [B,1,60,60].
+    /// BEV decoder: `bev` `[B,384]` -> `logits` `[B,1,60,60]`.
     BevDec,
-    /// f_enc: `image` [B,3,224,224] in [0,1] -> `embedding` [B,S,F].
+    /// f_enc: `image` `[B,3,224,224]` in `[0,1]` -> `embedding` `[B,S,F]`.
     Enc,
 }
 

@@ -8,7 +8,7 @@
 //!   `tools/setup-inference.sh`).
 //! - [`contract`]: the inputs and outputs each model kind must have, checked on load.
 //! - [`model`]: one loaded model; batches of pairs in, raw outputs out.
-//! - [`decode`]: the 17 raw outputs to position, variance and quaternion.
+//! - [`decode`](mod@decode): the 17 raw outputs to position, variance and quaternion.
 //! - [`worker`]: latest-wins inputs, one batch per own embedding, counted drops and failures.
 //! - [`oracle`]: the encoding of true poses into embeddings for the oracle test model.
 //!

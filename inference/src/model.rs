@@ -152,7 +152,7 @@ impl Model {
         self.run_items(&items)
     }
 
-    /// `enc` on each image ([3, 224, 224] values in [0, 1], channel-major): one embedding each.
+    /// `enc` on each image (`[3, 224, 224]` values in `[0, 1]`, channel-major): one embedding each.
     pub fn encode(&mut self, images: &[&[f32]]) -> Result<Vec<Embedding>> {
         self.expect_kind(ModelKind::Enc)?;
         let items: Vec<Vec<&[f32]>> = images.iter().map(|im| vec![*im]).collect();

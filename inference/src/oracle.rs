@@ -5,7 +5,7 @@
 //! such embeddings and emit it as f_pose's 17 raw outputs, so the native decoding runs for real.
 //!
 //! Encoding: the pose (x, z, heading) in the world frame (Y up, camera along -Z, heading =
-//! rotation about +Y in radians, wrapped to [-pi, pi]) sits in token 0, features 0..9, each
+//! rotation about +Y in radians, wrapped to `[-pi, pi]`) sits in token 0, features 0..9, each
 //! value as the sum of three f16 terms (hi + mid + lo, each the f16 rounding of what the
 //! previous terms left), in the order x_hi x_mid x_lo z_hi z_mid z_lo h_hi h_mid h_lo. Each term
 //! is exactly an f16, so the encoding survives the f16 wire format; the sum reconstructs the

@@ -29,9 +29,9 @@ pub type Clock = Arc<dyn Fn() -> u64 + Send + Sync>;
 /// The optional BEV models.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct BevModels {
-    /// Per-neighbour `bev` model (x_i, x_j, raw -> [B, 384]).
+    /// Per-neighbour `bev` model (x_i, x_j, raw -> `[B, 384]`).
     pub bev: PathBuf,
-    /// `bevdec` model ([B, 384] -> [B, 1, 60, 60]).
+    /// `bevdec` model (`[B, 384]` -> `[B, 1, 60, 60]`).
     pub bevdec: PathBuf,
 }
 
