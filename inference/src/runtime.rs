@@ -57,6 +57,8 @@ impl Runtime {
         static RUNTIME: OnceLock<Runtime> = OnceLock::new();
         static INIT: Mutex<()> = Mutex::new(());
         let requested = path.map_or_else(default_dylib_path, Path::to_path_buf);
+        // Name the library by an absolute path in every message (relative: to the current dir).
+        let requested = std::path::absolute(&requested).unwrap_or(requested);
         let _guard = INIT.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
         if let Some(runtime) = RUNTIME.get() {
             return if path.is_some() && requested != runtime.path {

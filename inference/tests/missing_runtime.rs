@@ -43,3 +43,14 @@ fn missing_or_wrong_library_is_a_clear_error() {
     .expect_err("no runtime, no model");
     assert!(matches!(err, Error::RuntimeLoad { .. }), "{err:?}");
 }
+
+#[test]
+fn a_relative_library_path_is_named_absolute() {
+    let err = Runtime::get(Some(Path::new("no/such/libonnxruntime.so")))
+        .err()
+        .expect("missing library")
+        .to_string();
+    let cwd = std::env::current_dir().unwrap();
+    let want = cwd.join("no/such/libonnxruntime.so");
+    assert!(err.contains(&*want.to_string_lossy()), "{err}");
+}
