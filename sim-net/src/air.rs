@@ -454,6 +454,9 @@ fn duration_us(d: Duration) -> u64 {
 /// to without polling: their lateness does not change the model's schedule.
 pub const DEFAULT_SPIN_US: u64 = 500;
 
+/// Envelopes the reader thread may hold for the relay thread.
+const INBOX_CAPACITY: usize = 4096;
+
 /// Runs the hub on `socket` on the wall clock until `until` has passed (forever if None).
 /// The hub's clock is microseconds since this call.
 ///
@@ -470,7 +473,9 @@ pub fn serve(
     let reader_socket = socket.try_clone()?;
     reader_socket.set_read_timeout(Some(Duration::from_millis(100)))?;
     let stop = Arc::new(AtomicBool::new(false));
-    let (tx, inbox) = mpsc::channel::<(Instant, SocketAddr, Vec<u8>)>();
+    // Bounded: if the relay falls behind, the reader blocks and the kernel's socket buffer
+    // drops the excess, so a flood cannot grow the hub's memory.
+    let (tx, inbox) = mpsc::sync_channel::<(Instant, SocketAddr, Vec<u8>)>(INBOX_CAPACITY);
     let reader = {
         let stop = Arc::clone(&stop);
         std::thread::spawn(move || -> io::Result<()> {
