@@ -8,7 +8,8 @@ every run writes the same files. Models, all with a dynamic batch axis:
       f_pose with upstream's architecture (8-stage pyramid transformer, see
       shared/reference/upstream-covisnet.md), x_i/x_j [B,128,24] f32 or f16 -> raw [B,17] f32.
       The f16 variant takes f16 inputs (the wire format) and computes in f32.
-  pose_tiny.onnx        a 2-stage pyramid, same contract, for fast tests
+  pose_tiny.onnx        a 2-stage pyramid, same contract, for fast tests (also _f16: f16 inputs,
+                        and _batch2: the same weights with the batch axis fixed at 2)
   oracle_f16.onnx, oracle_f32.onnx
       exact relative pose from poses encoded in the embeddings (encoding below)
   oracle_upstream.onnx, oracle_upstream_adapted.onnx
@@ -122,9 +123,9 @@ class Graph:
         return model
 
 
-def pose_inputs(g, dtype, s=S, f=F):
-    xi = g.input("x_i", dtype, ["batch", s, f])
-    xj = g.input("x_j", dtype, ["batch", s, f])
+def pose_inputs(g, dtype, s=S, f=F, batch="batch"):
+    xi = g.input("x_i", dtype, [batch, s, f])
+    xj = g.input("x_j", dtype, [batch, s, f])
     return g.to_f32(xi, dtype), g.to_f32(xj, dtype)
 
 
@@ -163,17 +164,17 @@ def pyramid_pose(g, xi, xj, widths, tokens, heads, s=S, f=F):
     return g.linear(g.op("LeakyRelu", [t0], alpha=0.01), width, RAW)
 
 
-def raw_output(g, raw):
-    g.output(raw, "raw", TensorProto.FLOAT, ["batch", RAW])
+def raw_output(g, raw, batch="batch"):
+    g.output(raw, "raw", TensorProto.FLOAT, [batch, RAW])
 
 
-def make_pose(dtype, widths, tokens, heads, seed, doc, extra=None):
+def make_pose(dtype, widths, tokens, heads, seed, doc, extra=None, batch="batch"):
     g = Graph(seed)
-    xi, xj = pose_inputs(g, dtype)
+    xi, xj = pose_inputs(g, dtype, batch=batch)
     raw = pyramid_pose(g, xi, xj, widths, tokens, heads)
     if extra is not None:
         raw = extra(g, xi, raw)
-    raw_output(g, raw)
+    raw_output(g, raw, batch)
     return g.model(doc)
 
 
@@ -371,6 +372,8 @@ def main():
     tiny = (UPSTREAM_WIDTHS[:1] + (32,), (2 * S, 8), 4)
     save(make_pose(TensorProto.FLOAT, *tiny, 2, "tiny f_pose"), out("pose_tiny.onnx"), stamp_flops=True)
     save(make_pose(TensorProto.FLOAT16, *tiny, 2, "tiny f_pose, f16 inputs"), out("pose_tiny_f16.onnx"), stamp_flops=True)
+    save(make_pose(TensorProto.FLOAT, *tiny, 2, "tiny f_pose, batch axis fixed at 2", batch=2),
+         out("pose_tiny_batch2.onnx"))
     save(make_pose(TensorProto.FLOAT, *tiny, 2, "tiny f_pose plus a slow Loop",
                    extra=slow_extra(args.slow_iterations)), out("pose_slow.onnx"))
     save(make_pose(TensorProto.FLOAT, *tiny, 2, f"tiny f_pose that fails when x_i[b,0,0] > {FAIL_THRESHOLD}",

@@ -198,7 +198,7 @@ impl Model {
             let padded: Vec<&Vec<&[f32]>> = run
                 .iter()
                 .chain(std::iter::repeat(&run[run.len() - 1]))
-                .take(chunk.max(run.len()))
+                .take(chunk)
                 .collect();
             let rows = self.run_once(&specs, &out_spec, &padded)?;
             outputs.extend(rows.into_iter().take(run.len()));

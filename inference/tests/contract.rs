@@ -3,7 +3,7 @@
 mod common;
 
 use covis_inference::contract::BatchAxis;
-use covis_inference::{Dtype, EmbeddingShape, Error, Model, ModelKind, ModelOptions};
+use covis_inference::{Dtype, Embedding, EmbeddingShape, Error, Model, ModelKind, ModelOptions};
 
 fn load(kind: ModelKind, name: &str, shape: EmbeddingShape) -> Result<Model, Error> {
     Model::load(kind, &common::model(name), shape, &ModelOptions::default())
@@ -177,4 +177,35 @@ fn enc_runs_with_the_configured_shape() {
         .expect_err("short image")
         .to_string();
     assert!(e.contains("needs 150528 values per item, got 100"), "{e}");
+}
+
+#[test]
+fn a_fixed_batch_axis_is_split_and_padded() {
+    let shape = EmbeddingShape::DEPLOYED;
+    let mut fixed =
+        load(ModelKind::Pose, "pose_tiny_batch2.onnx", shape).expect("fixed-batch model");
+    assert_eq!(fixed.contract().batch, BatchAxis::Fixed(2));
+    let mut dynamic =
+        load(ModelKind::Pose, "pose_tiny.onnx", shape).expect("same weights, dynamic batch");
+    let embs: Vec<Embedding> = (0..4)
+        .map(|k| {
+            Embedding::from_values(
+                shape,
+                (0..shape.len())
+                    .map(|i| ((i * (k + 3)) % 17) as f32 / 17.0)
+                    .collect(),
+            )
+            .unwrap()
+        })
+        .collect();
+    // 3 pairs: one full run of 2 and one padded run.
+    let pairs: Vec<(&Embedding, &Embedding)> = (1..4).map(|k| (&embs[0], &embs[k])).collect();
+    let (a, b) = (fixed.pose(&pairs).unwrap(), dynamic.pose(&pairs).unwrap());
+    assert_eq!(a.len(), 3);
+    for (x, y) in a.iter().zip(&b) {
+        assert!(
+            x.iter().zip(y).all(|(p, q)| (p - q).abs() < 1e-5),
+            "{x:?} vs {y:?}"
+        );
+    }
 }
