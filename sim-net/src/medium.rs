@@ -1006,6 +1006,72 @@ mod tests {
     }
 
     #[test]
+    fn random_use_keeps_the_books_balanced() {
+        let mut rng = Rng::new(99);
+        for round in 0..20u64 {
+            let config = MediumConfig {
+                queue_capacity: 1 + rng.below_u64(20) as usize,
+                propagation: if round % 2 == 0 {
+                    Propagation::indoor_5ghz()
+                } else {
+                    Propagation::default()
+                },
+                loss: LossConfig {
+                    iid: rng.f64() * 0.2,
+                    bursts: Some(GilbertElliott::from_mean(
+                        rng.f64() * 0.2,
+                        1.0 + rng.f64() * 4.0,
+                    )),
+                },
+                eifs: round % 3 != 0,
+                ..MediumConfig::default()
+            };
+            let mut m = Medium::new(config, round);
+            let n = 2 + rng.below_u64(10) as u32;
+            for _ in 0..n {
+                m.add_station(Position::new(rng.f64() * 120.0, rng.f64() * 120.0));
+            }
+            let mut t = 0u64;
+            let mut last_at = Instant::ZERO;
+            for _ in 0..2000 {
+                t += rng.below_u64(3000);
+                match rng.below_u64(10) {
+                    0 => {
+                        let x = if rng.chance(0.1) {
+                            f64::NAN
+                        } else {
+                            rng.f64() * 200.0
+                        };
+                        m.set_position(StationId(rng.up_to(n)), Position::new(x, 5.0));
+                    }
+                    1 => m.advance(at(t.saturating_sub(50_000))),
+                    _ => {
+                        let len = rng.below_u64(MAX_UDP_PAYLOAD as u64 + 50) as usize;
+                        m.submit(at(t), StationId(rng.up_to(n)), &vec![0u8; len]);
+                    }
+                }
+                m.advance(at(t));
+                while let Some(d) = m.poll_delivery() {
+                    assert!(d.at >= last_at && d.from != d.to);
+                    last_at = d.at;
+                }
+            }
+            m.advance(at(t + 10_000_000));
+            let stations: Vec<StationStats> = (0..n)
+                .filter_map(|i| m.station_stats(StationId(i)).copied())
+                .collect();
+            let sent: u64 = stations.iter().map(|s| s.transmitted).sum();
+            assert_eq!(sent, m.stats().transmissions);
+            assert!(m.stats().collided <= sent);
+            for (i, s) in stations.iter().enumerate() {
+                assert_eq!(s.enqueued, s.transmitted, "station {i}: queue drained");
+                assert_eq!(m.queue_len(StationId(i as u32)), 0);
+            }
+            assert!(m.stats().bad_station > 0 && m.stats().oversized > 0);
+        }
+    }
+
+    #[test]
     fn same_seed_same_bytes() {
         let run = |seed| {
             let config = MediumConfig {
