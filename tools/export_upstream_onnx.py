@@ -146,8 +146,9 @@ def main():
         dec_out_channels=1,
     )
     state = torch.load(args.checkpoint, map_location="cpu")["state_dict"]
-    # Lightning keeps BEVGNNModel as TrainerModuleLocalize.model: strip that prefix.
-    model.load_state_dict({k.removeprefix("model."): v for k, v in state.items()})
+    # Lightning keeps BEVGNNModel as TrainerModuleLocalize.model: take those entries, strip the
+    # prefix, and load strictly so that any architecture mismatch is an error.
+    model.load_state_dict({k[len("model."):]: v for k, v in state.items() if k.startswith("model.")})
     model.eval()
 
     dtype = torch.float16 if args.input_dtype == "f16" else torch.float32
