@@ -72,7 +72,7 @@ pub struct EndpointConfig {
     pub max_peers: usize,
     /// Most events queued for the caller; past it the oldest are discarded and counted.
     pub max_events: usize,
-    /// The transmit scheduler (default `naive` until `tdma` is validated in the simulator).
+    /// The transmit scheduler (default `tdma`).
     pub scheduler: SchedulerKind,
     /// The PHY the team broadcasts with (default 5 GHz OFDM at 6 Mbit/s); schedulers size
     /// slots and estimate load from it.

@@ -43,7 +43,7 @@ use covis_protocol::Instant;
 
 use crate::channel::{dbm_to_mw, mw_to_dbm, LossConfig, Position, Propagation};
 use crate::host::HostConfig;
-use crate::phy::{Phy, NOISE_FLOOR_DBM, UDP_OVERHEAD_BYTES};
+use crate::phy::{FrameErrors, Phy, NOISE_FLOOR_DBM, UDP_OVERHEAD_BYTES};
 use crate::rng::Rng;
 
 /// Largest UDP payload a station accepts: the 2304-byte MSDU limit less LLC/SNAP, IPv4 and UDP.

@@ -638,6 +638,10 @@ mod tests {
         SwarmConfig {
             warmup_s: 1.0,
             duration_s: 3.0,
+            endpoint: EndpointConfig {
+                scheduler: SchedulerKind::Naive,
+                ..EndpointConfig::default()
+            },
             ..SwarmConfig::new(n, seed)
         }
     }

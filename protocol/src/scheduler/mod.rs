@@ -22,9 +22,9 @@ pub use tdma::TdmaConfig;
 pub enum SchedulerKind {
     /// Send every fragment of each published embedding at once and leave contention to the
     /// 802.11 MAC: what plain UDP broadcast or best-effort DDS does.
-    #[default]
     Naive,
     /// Decentralised shared-slot TDMA with in-band time sync and adaptive backoff.
+    #[default]
     Tdma,
 }
 
