@@ -431,30 +431,7 @@ impl Endpoint {
                 return None; // Unreachable: validate() proved every embedding fits.
             }
         }
-        let index = self.outgoing.next;
-        let header = Header {
-            kind: Kind::EmbeddingFragment,
-            sealed: self.sealer.seals(),
-            has_schedule: false,
-            fragment_index: index,
-            data_fragments: self.outgoing.data_fragments,
-            total_fragments: self.outgoing.total_fragments,
-            node_id: self.node_id.0,
-            boot_epoch: self.boot_epoch,
-            counter: 0,
-            sequence: self.outgoing.sequence,
-        };
-        let shard = self.outgoing.shard(index);
-        let len = write_datagram(
-            &self.sealer,
-            &mut *self.scheduler,
-            &mut self.schedule_out,
-            &mut self.next_counter,
-            now,
-            header,
-            shard,
-            buf,
-        )?;
+        let len = self.write_datagram(now, Kind::EmbeddingFragment, buf)?;
         self.outgoing.next += 1;
         bump(&mut self.stats.datagrams_sent);
         let end = !self.outgoing.in_progress();
@@ -465,29 +442,53 @@ impl Endpoint {
         Some(len)
     }
 
-    fn write_beacon(&mut self, now: Instant, buf: &mut [u8]) -> Option<usize> {
+    /// Writes the next datagram of `kind` into `buf`: the next fragment of the message in
+    /// hand, or a beacon; the scheduler's schedule block on a first fragment or a beacon;
+    /// sealed under the next counter. Returns its length.
+    fn write_datagram(&mut self, now: Instant, kind: Kind, buf: &mut [u8]) -> Option<usize> {
+        let o = &self.outgoing;
+        let (index, data, total, sequence, shard) = match kind {
+            Kind::EmbeddingFragment => (
+                o.next,
+                o.data_fragments,
+                o.total_fragments,
+                o.sequence,
+                o.shard(o.next),
+            ),
+            Kind::Beacon => (0, 0, 0, 0, &[][..]),
+        };
+        let first = kind == Kind::Beacon || index == 0;
+        let has_schedule = self
+            .scheduler
+            .fill_schedule(now, first, &mut self.schedule_out)
+            || kind == Kind::Beacon;
         let header = Header {
-            kind: Kind::Beacon,
+            kind,
             sealed: self.sealer.seals(),
-            has_schedule: true,
-            fragment_index: 0,
-            data_fragments: 0,
-            total_fragments: 0,
+            has_schedule,
+            fragment_index: index,
+            data_fragments: data,
+            total_fragments: total,
             node_id: self.node_id.0,
             boot_epoch: self.boot_epoch,
-            counter: 0,
-            sequence: 0,
+            counter: self.next_counter,
+            sequence,
         };
-        let len = write_datagram(
-            &self.sealer,
-            &mut *self.scheduler,
-            &mut self.schedule_out,
-            &mut self.next_counter,
-            now,
-            header,
-            &[],
-            buf,
-        )?;
+        header.emit(buf)?;
+        let mut body_len = 0;
+        if has_schedule {
+            body_len = self.schedule_out.emit(&mut buf[HEADER_LEN..])?;
+        }
+        let at = HEADER_LEN + body_len;
+        buf.get_mut(at..at + shard.len())?.copy_from_slice(shard);
+        let len = self.sealer.seal(buf, body_len + shard.len())?;
+        // A nonce must never repeat: stop rather than wrap (2^64 datagrams never happen).
+        self.next_counter = header.counter.checked_add(1)?;
+        Some(len)
+    }
+
+    fn write_beacon(&mut self, now: Instant, buf: &mut [u8]) -> Option<usize> {
+        let len = self.write_datagram(now, Kind::Beacon, buf)?;
         bump(&mut self.stats.datagrams_sent);
         bump(&mut self.stats.beacons_sent);
         self.scheduler.on_transmit(now, len, true);
@@ -680,35 +681,6 @@ impl Endpoint {
             event,
         );
     }
-}
-
-/// Writes one datagram into `buf`: `header` with the next counter, the scheduler's schedule
-/// block for a first fragment or a beacon, then `shard`, sealed. Returns its length.
-#[allow(clippy::too_many_arguments)]
-fn write_datagram(
-    sealer: &Sealer,
-    scheduler: &mut dyn Scheduler,
-    block: &mut ScheduleBlock,
-    next_counter: &mut u64,
-    now: Instant,
-    mut header: Header,
-    shard: &[u8],
-    buf: &mut [u8],
-) -> Option<usize> {
-    header.counter = *next_counter;
-    let first = header.kind == Kind::Beacon || header.fragment_index == 0;
-    header.has_schedule = scheduler.fill_schedule(now, first, block) || header.kind == Kind::Beacon;
-    header.emit(buf)?;
-    let mut body_len = 0;
-    if header.has_schedule {
-        body_len = block.emit(&mut buf[HEADER_LEN..])?;
-    }
-    let at = HEADER_LEN + body_len;
-    buf.get_mut(at..at + shard.len())?.copy_from_slice(shard);
-    let len = sealer.seal(buf, body_len + shard.len())?;
-    // A nonce must never repeat: stop rather than wrap (2^64 datagrams never happen).
-    *next_counter = header.counter.checked_add(1)?;
-    Some(len)
 }
 
 /// Queues an event, discarding (and counting) the oldest if the queue is full.
