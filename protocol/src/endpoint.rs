@@ -406,12 +406,11 @@ impl Endpoint {
     /// returns `None` after every other call.
     pub fn poll_transmit(&mut self, now: Instant, buf: &mut [u8]) -> Option<usize> {
         let buf = buf.get_mut(..self.config.max_datagram_payload)?;
-        if !self.outgoing.in_progress() && self.pending.is_none() {
-            return if self.scheduler.beacon_due(now) {
-                self.write_beacon(now, buf)
-            } else {
-                None
-            };
+        if !self.outgoing.in_progress() {
+            if self.scheduler.beacon_due(now, self.pending.is_some()) {
+                return self.write_beacon(now, buf);
+            }
+            self.pending.as_ref()?;
         }
         if !self.scheduler.transmit_permitted(now) {
             return None;

@@ -158,6 +158,9 @@ pub struct Report {
     /// Seconds from the cold start until every later 1 s window is collision-free with every
     /// sender's rate within 10 % of its rate over the last quarter of the run; None if never.
     pub convergence_s: Option<f64>,
+    /// For nodes that start after the others: the longest time from a node's start to its
+    /// first message sent (it listens, then picks a slot); `None` without late joiners.
+    pub join_scheduled_s: Option<f64>,
     /// Datagram drops at the endpoints, by reason (only reasons that occurred).
     pub drops: Vec<(DropReason, u64)>,
     /// Frames put on the air, per second.
@@ -330,6 +333,8 @@ struct Node {
     /// Present from `join` until `leave` (true time).
     join: u64,
     leave: u64,
+    /// True times at which each of its messages finished going to the medium.
+    sends: Vec<u64>,
 }
 
 impl Node {
@@ -353,8 +358,12 @@ impl Node {
     /// `earliest`, so that a deadline already past cannot stall the loop).
     fn flush(&mut self, t: u64, earliest: u64, medium: &mut Medium, buf: &mut [u8]) {
         let now = self.local(t);
+        let sent = self.endpoint.stats().embeddings_sent;
         while let Some(len) = self.endpoint.poll_transmit(now, buf) {
             medium.submit(Instant::from_micros(t), self.station, &buf[..len]);
+        }
+        if self.endpoint.stats().embeddings_sent > sent {
+            self.sends.push(t);
         }
         self.wake = self.endpoint.poll_timeout().map_or(u64::MAX, |d| {
             self.clock.to_true(d).as_micros().max(earliest)
@@ -426,6 +435,7 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
             last_local: Instant::ZERO,
             join,
             leave,
+            sends: Vec::new(),
         };
         node.next_frame = node.frame_time(0, period_us);
         node.wake = node
@@ -450,6 +460,7 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
     let mut window_rx = vec![0u64; windows * n];
     let mut window_collisions = vec![0u64; windows];
     let mut last_collided = 0u64;
+    let mut last_collision = None;
     // Before a pair's first embedding, its age counts from when both nodes were present.
     let mut pairs: Vec<Pair> = (0..n * n)
         .map(|k| Pair {
@@ -484,6 +495,9 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
         medium.advance(Instant::from_micros(t));
         let collided = medium.stats().collided;
         window_collisions[window_of(t)] += collided - last_collided;
+        if collided > last_collided {
+            last_collision = Some(t);
+        }
         last_collided = collided;
         while let Some(d) = medium.poll_delivery() {
             let j = d.to.0 as usize;
@@ -590,39 +604,55 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
         jain,
         collisions_per_s: (stats_end.collided - stats_warm.collided) as f64 / secs,
         queue_drops_per_s: (queue_drops - queue_drops_at_warm) as f64 / secs,
-        convergence_s: convergence(&window_rx, &window_collisions, n),
+        convergence_s: convergence(&nodes, last_collision, end),
+        join_scheduled_s: join_scheduled(&nodes),
         drops,
         transmissions_per_s: (stats_end.transmissions - stats_warm.transmissions) as f64 / secs,
         wall_s: started.elapsed().as_secs_f64(),
     })
 }
 
-/// The start of the first window from which on every window is collision-free and every
-/// sender's delivered count is within 10 % of its mean over the last quarter of the windows.
-fn convergence(window_rx: &[u64], window_collisions: &[u64], n: usize) -> Option<f64> {
-    let windows = window_collisions.len();
-    let tail = (windows / 4).max(1);
-    let final_rate: Vec<f64> = (0..n)
-        .map(|i| {
-            (windows - tail..windows)
-                .map(|w| window_rx[w * n + i] as f64)
-                .sum::<f64>()
-                / tail as f64
-        })
-        .collect();
-    let settled = |w: usize| {
-        window_collisions[w] == 0
-            && (0..n)
-                .all(|i| (window_rx[w * n + i] as f64 - final_rate[i]).abs() <= 0.1 * final_rate[i])
-    };
-    let mut first = None;
-    for w in (0..windows).rev() {
-        if !settled(w) {
-            break;
+/// Convergence, seconds from the start: the time after which the medium has no collision
+/// and every present sender sends steadily, each interval between its consecutive messages
+/// within 10 % of its median interval over the last quarter of the run. `None` when that does
+/// not hold over the last quarter (it never settled). Intervals, not per-window counts, so
+/// that it resolves the slow per-robot rates of a large team.
+fn convergence(nodes: &[Node], last_collision: Option<u64>, end: u64) -> Option<f64> {
+    let tail = end - end / 4;
+    let mut settled = last_collision.unwrap_or(0);
+    for node in nodes.iter().filter(|x| x.leave >= end) {
+        let mut tail_intervals: Vec<u64> = node
+            .sends
+            .windows(2)
+            .filter(|w| w[0] >= tail)
+            .map(|w| w[1] - w[0])
+            .collect();
+        if tail_intervals.len() < 2 {
+            return None;
         }
-        first = Some(w);
+        tail_intervals.sort_unstable();
+        let median = tail_intervals[tail_intervals.len() / 2] as f64;
+        for w in node.sends.windows(2) {
+            if ((w[1] - w[0]) as f64 - median).abs() > 0.1 * median {
+                settled = settled.max(w[1]);
+            }
+        }
+        settled = settled.max(node.sends.first().copied().unwrap_or(end));
     }
-    first.map(|w| w as f64 * WINDOW_S)
+    (settled < tail).then(|| settled as f64 / 1e6)
+}
+
+/// The longest start-to-first-send time among the nodes that start late.
+fn join_scheduled(nodes: &[Node]) -> Option<f64> {
+    nodes
+        .iter()
+        .filter(|x| x.join > 0)
+        .map(|x| {
+            x.sends
+                .first()
+                .map_or(f64::INFINITY, |&s| (s - x.join) as f64 / 1e6)
+        })
+        .reduce(f64::max)
 }
 
 /// The schedulers `covis-sim` knows, by name.
@@ -722,11 +752,5 @@ mod tests {
         let mut far = AgeHistogram::new();
         far.add_ramp(200_000_000, 200_001_000);
         assert!(far.quantile(0.5) > 0.0);
-        let windows = [5u64, 5, 5, 5, 5, 5, 5, 5];
-        assert_eq!(
-            convergence(&windows, &[1, 0, 0, 0, 0, 0, 0, 0], 1),
-            Some(1.0)
-        );
-        assert_eq!(convergence(&windows, &[0, 0, 0, 0, 0, 0, 0, 1], 1), None);
     }
 }

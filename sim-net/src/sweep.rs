@@ -32,6 +32,7 @@ pub fn json(reports: &[Report]) -> String {
              \"bound_per_s\": {}, \"goodput_per_s\": {}, \"efficiency\": {}, \"aoi_mean_ms\": {}, \
              \"aoi_p99_ms\": {}, \"aoi_reference_ms\": {}, \"jain\": {}, \"collisions_per_s\": {}, \
              \"queue_drops_per_s\": {}, \"transmissions_per_s\": {}, \"convergence_s\": {}, \
+             \"join_scheduled_s\": {}, \
              \"drops\": {{{}}}}}{}",
             r.scheme,
             r.n,
@@ -51,6 +52,7 @@ pub fn json(reports: &[Report]) -> String {
             num(r.queue_drops_per_s),
             num(r.transmissions_per_s),
             r.convergence_s.map_or("null".into(), num),
+            r.join_scheduled_s.map_or("null".into(), num),
             drops.join(", "),
             if k + 1 < reports.len() { "," } else { "" },
         );
@@ -81,7 +83,7 @@ pub fn table(reports: &[Report]) -> String {
             r.jain,
             r.collisions_per_s,
             r.queue_drops_per_s,
-            r.convergence_s.map_or("-".into(), |c| format!("{c:.0}")),
+            r.convergence_s.map_or("-".into(), |c| format!("{c:.1}")),
         );
     }
     out
@@ -293,6 +295,7 @@ mod tests {
             collisions_per_s: 0.0,
             queue_drops_per_s: 0.0,
             convergence_s: None,
+            join_scheduled_s: None,
             drops: vec![(DropReason::Replayed, 2)],
             transmissions_per_s: 150.0,
             wall_s: 0.5,

@@ -100,9 +100,9 @@ pub(crate) trait Scheduler: Send {
     /// before every datagram, and only when it has one to send.
     fn transmit_permitted(&mut self, now: Instant) -> bool;
 
-    /// Whether a beacon (a schedule block alone) should be written at `now`; asked only
-    /// when no message is in hand.
-    fn beacon_due(&mut self, now: Instant) -> bool;
+    /// Whether a beacon (a schedule block alone) should be written at `now`; asked between
+    /// messages, with `has_message` when an embedding is waiting to be sent.
+    fn beacon_due(&mut self, now: Instant, has_message: bool) -> bool;
 
     /// A datagram of `len` bytes was written at `now`; `end` when it ended its message (or
     /// was a beacon).

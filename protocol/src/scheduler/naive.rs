@@ -13,7 +13,7 @@ impl Scheduler for Naive {
     fn transmit_permitted(&mut self, _now: Instant) -> bool {
         true
     }
-    fn beacon_due(&mut self, _now: Instant) -> bool {
+    fn beacon_due(&mut self, _now: Instant, _has_message: bool) -> bool {
         false
     }
     fn on_transmit(&mut self, _now: Instant, _len: usize, _end: bool) {}

@@ -36,11 +36,16 @@ pub(crate) const SCHEDULE_BUDGET: usize =
 /// Mean heard fraction (peers' reports on us) below which we send less: at most one in
 /// three datagrams lost means congestion or collisions, not the odd lost frame.
 const BACKOFF_BELOW: f64 = 0.67;
+/// Consecutive poor cycles before the backoff acts.
+const BACKOFF_AFTER_CYCLES: u32 = 3;
 /// Mean heard fraction at or above which we send more again.
 const RECOVER_ABOVE: f64 = 0.85;
 
 /// The adaptive backoff never sends in fewer than half of its own slots.
 const MIN_RATE_FRACTION: f64 = 0.5;
+
+/// Longest random delay before a yielding node picks again.
+const REPICK_DELAY_MAX_US: u64 = 20_000;
 
 /// Report flag bit 0: datagrams of that node were missed in its last slot.
 const FLAG_MISSED: u8 = 1;
@@ -108,6 +113,8 @@ pub(crate) struct Tdma {
     listen_until: Option<Instant>,
     listen_started: Instant,
     listen_min: Duration,
+    /// A slot was just picked: announce it with a beacon at once.
+    claim_due: bool,
     /// While listening: when to announce our presence with a beacon (no slot), so that the
     /// team makes room for us before we pick.
     presence_at: Option<Instant>,
@@ -116,8 +123,6 @@ pub(crate) struct Tdma {
     /// Network time = local time + offset.
     offset_us: i64,
     slot: Option<u16>,
-    /// The slot announced as our next reservation, taken after one announcement.
-    next_slot: Option<u16>,
     repick_at: Option<Instant>,
     peers: BTreeMap<NodeId, PeerSchedule>,
     report_cursor: NodeId,
@@ -129,6 +134,8 @@ pub(crate) struct Tdma {
     /// Start (network time) of the slot instance the current message started in.
     sending_instance: Option<u64>,
     last_evaluated_cycle: u64,
+    /// Consecutive cycles with poor reports about us.
+    poor_cycles: u32,
     conflicts: u64,
     slot_picks: u64,
 }
@@ -160,11 +167,11 @@ impl Tdma {
             listen_until: Some(listen),
             listen_started: setup.now,
             listen_min: setup.tdma.listen,
+            claim_due: false,
             presence_at: Some(setup.now + Duration::from_micros(presence)),
             wakeup: Some(listen),
             offset_us: 0,
             slot: None,
-            next_slot: None,
             repick_at: None,
             peers: BTreeMap::new(),
             report_cursor: NodeId(0),
@@ -173,6 +180,7 @@ impl Tdma {
             done_instance: None,
             sending_instance: None,
             last_evaluated_cycle: 0,
+            poor_cycles: 0,
             conflicts: 0,
             slot_picks: 0,
         }
@@ -245,9 +253,8 @@ impl Tdma {
     }
 
     /// Picks a slot at random among those no live peer holds or announces (SOTDMA candidate
-    /// set). A joining node takes it at once; a node that already has a slot announces it
-    /// as its next reservation for one transmission first, so that two movers see each
-    /// other before they collide.
+    /// set) and announces it at once with a beacon (the claim), so that two nodes picking at
+    /// nearly the same time see each other within a millisecond, not a cycle.
     fn pick_slot(&mut self, now: Instant) {
         let cycle_slots = self.cycle_slots(now);
         let taken: Vec<u16> = self
@@ -264,13 +271,9 @@ impl Tdma {
         } else {
             free[self.rng.below_u64(free.len() as u64) as usize]
         };
-        match self.slot {
-            Some(current) if current < cycle_slots => self.next_slot = Some(slot),
-            _ => {
-                self.slot = Some(slot);
-                self.next_slot = None;
-            }
-        }
+        self.slot = Some(slot);
+        self.claim_due = true;
+        self.done_instance = None;
         self.slot_picks += 1;
         self.repick_at = None;
     }
@@ -280,8 +283,11 @@ impl Tdma {
     fn conflict(&mut self, now: Instant, peer: NodeId) {
         self.conflicts += 1;
         if self.node_id > peer && self.repick_at.is_none() {
+            // Claims make the new choice known at once, so a short random delay is enough
+            // to keep several yielding nodes from choosing in the same instant.
             let cycle = self.cycle_us(self.cycle_slots(now));
-            self.repick_at = Some(now + Duration::from_micros(self.rng.below_u64(cycle)));
+            let delay = self.rng.below_u64(cycle.min(REPICK_DELAY_MAX_US));
+            self.repick_at = Some(now + Duration::from_micros(delay));
         }
     }
 
@@ -306,9 +312,17 @@ impl Tdma {
         }
         let mean = reports.iter().sum::<f64>() / reports.len() as f64;
         if mean < BACKOFF_BELOW {
-            self.rate_fraction = (self.rate_fraction * 0.8).max(MIN_RATE_FRACTION);
-        } else if mean >= RECOVER_ABOVE {
-            self.rate_fraction = (self.rate_fraction + 0.1).min(1.0);
+            // Back off only when it persists: a slot conflict being resolved is not
+            // congestion, and backing off for it would slow convergence.
+            self.poor_cycles += 1;
+            if self.poor_cycles >= BACKOFF_AFTER_CYCLES {
+                self.rate_fraction = (self.rate_fraction * 0.8).max(MIN_RATE_FRACTION);
+            }
+        } else {
+            self.poor_cycles = 0;
+            if mean >= RECOVER_ABOVE {
+                self.rate_fraction = (self.rate_fraction + 0.25).min(1.0);
+            }
         }
     }
 
@@ -317,6 +331,10 @@ impl Tdma {
     fn refresh_wakeup(&mut self, now: Instant) {
         if let Some(listen) = self.listen_until {
             self.wakeup = Some(self.presence_at.map_or(listen, |p| p.min(listen)));
+            return;
+        }
+        if self.claim_due {
+            self.wakeup = Some(now);
             return;
         }
         let cycle_slots = self.cycle_slots(now);
@@ -390,13 +408,6 @@ impl Tdma {
         };
         let cycle_slots = self.cycle_slots(now);
         let announced = block.slot == mine && block.cycle_slots == cycle_slots;
-        if let Some(target) = self.next_slot {
-            // Another node holds or is moving into the slot we announced: choose again
-            // (the lower id keeps a contested target).
-            if block.slot == target || (block.next_slot == target && peer < self.node_id) {
-                self.pick_slot(now);
-            }
-        }
         let net = self.net(now);
         let slot_us = self.slot_us(cycle_slots);
         let cycle_us = self.cycle_us(cycle_slots);
@@ -455,7 +466,7 @@ impl Scheduler for Tdma {
         true
     }
 
-    fn beacon_due(&mut self, now: Instant) -> bool {
+    fn beacon_due(&mut self, now: Instant, has_message: bool) -> bool {
         if self.listen_until.is_some() {
             if self.presence_at.is_some_and(|t| t <= now) {
                 self.presence_at = Some(now + Duration::from_micros(self.period_us));
@@ -463,7 +474,13 @@ impl Scheduler for Tdma {
             }
             return false;
         }
-        if self.slot.is_none() {
+        if self.claim_due {
+            // A new slot is announced at once, not at its first use, so that nodes picking
+            // just after us see it.
+            self.claim_due = false;
+            return true;
+        }
+        if has_message || self.slot.is_none() {
             return false;
         }
         let net = self.net(now);
@@ -479,11 +496,6 @@ impl Scheduler for Tdma {
     fn on_transmit(&mut self, now: Instant, _len: usize, end: bool) {
         if end {
             self.done_instance = self.sending_instance.take().or(self.done_instance);
-            if let Some(next) = self.next_slot.take() {
-                // Announced once: move.
-                self.slot = Some(next);
-                self.done_instance = None;
-            }
             self.refresh_wakeup(now);
         }
     }
@@ -496,7 +508,7 @@ impl Scheduler for Tdma {
         let slot = self.slot.unwrap_or(NO_SLOT);
         block.network_time_us = self.net(now);
         block.slot = slot;
-        block.next_slot = self.next_slot.unwrap_or(slot);
+        block.next_slot = slot;
         block.cycle_slots = cycle_slots;
         let rate = self.rate_fraction * 1e6 / self.cycle_us(cycle_slots) as f64;
         block.rate_centihertz = (rate * 100.0).round().min(f64::from(u16::MAX)) as u16;
