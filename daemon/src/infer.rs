@@ -1,0 +1,178 @@
+//! The inference hookup: own and received embeddings go to one `covis-inference` worker
+//! (latest wins, never blocking the network thread); its pose estimates and failures go to
+//! subscribers as `pose` and `inference_failure` events.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+
+use covis_inference::{
+    Dtype, Embedding as InfEmbedding, EmbeddingShape, ModelOptions, Worker, WorkerConfig,
+    WorkerEvent,
+};
+use covis_protocol::Embedding;
+use serde_json::{json, Value};
+use tokio::sync::broadcast;
+use tracing::warn;
+
+use crate::config::InferenceOptions;
+use crate::frame;
+use crate::net::{ApiEvent, EventKind};
+use crate::sys;
+
+/// A running worker and the daemon's own counters around it.
+pub struct Inference {
+    worker: Worker,
+    shape: EmbeddingShape,
+    /// Embeddings not handed over (u8 dtype, wrong shape, non-finite values).
+    unusable: AtomicU64,
+    /// Set once the worker thread is found stopped.
+    dead: AtomicBool,
+}
+
+impl Inference {
+    /// Loads the models (errors name the model file) and starts the worker and the thread
+    /// that forwards its events to `events`.
+    pub fn start(
+        options: &InferenceOptions,
+        events: broadcast::Sender<Arc<ApiEvent>>,
+    ) -> Result<Arc<Inference>, String> {
+        let shape = EmbeddingShape {
+            seq: options.rows,
+            features: options.features,
+        };
+        let mut config = WorkerConfig::new(&options.pose_model);
+        config.shape = shape;
+        config.max_batch = options.max_batch;
+        config.max_peer_age_us = options.max_peer_age_ms.saturating_mul(1000);
+        config.options = ModelOptions {
+            runtime: options.runtime.clone(),
+            intra_threads: options.threads,
+            spinning: false,
+        };
+        config.clock = Some(Arc::new(sys::monotonic_us));
+        let (worker, receiver) = Worker::spawn(config).map_err(|e| e.to_string())?;
+        std::thread::Builder::new()
+            .name("covisd-poses".into())
+            .spawn(move || {
+                for event in receiver {
+                    if events.receiver_count() == 0 {
+                        continue;
+                    }
+                    let header = match event {
+                        WorkerEvent::Pose(p) => json!({
+                            "event": "pose",
+                            "peer": p.peer,
+                            "position": p.position,
+                            "position_var": p.position_var,
+                            "rotation": p.rotation,
+                            "rotation_var": p.rotation_var,
+                            "own_capture_time_us": p.own_capture_time,
+                            "peer_capture_time_us": p.peer_capture_time,
+                            "computed_at_us": p.computed_at,
+                        }),
+                        WorkerEvent::Failure(f) => json!({
+                            "event": "inference_failure",
+                            "peers": f.peers,
+                            "own_capture_time_us": f.own_capture_time,
+                            "error": f.error.to_string(),
+                        }),
+                        WorkerEvent::Bev(_) => continue,
+                    };
+                    let _ = events.send(Arc::new(ApiEvent {
+                        kind: EventKind::Pose,
+                        frame: frame::encode(&header, &[]),
+                    }));
+                }
+            })
+            .map_err(|e| format!("cannot start the pose forwarding thread: {e}"))?;
+        Ok(Arc::new(Inference {
+            worker,
+            shape,
+            unusable: AtomicU64::new(0),
+            dead: AtomicBool::new(false),
+        }))
+    }
+
+    fn convert(&self, e: &Embedding) -> Option<InfEmbedding> {
+        let dtype = match e.dtype() {
+            covis_protocol::Dtype::F16 => Dtype::F16,
+            covis_protocol::Dtype::F32 => Dtype::F32,
+            covis_protocol::Dtype::U8 => {
+                self.unusable.fetch_add(1, Ordering::Relaxed);
+                return None;
+            }
+        };
+        let shape = EmbeddingShape {
+            seq: usize::from(e.rows()),
+            features: usize::from(e.features()),
+        };
+        if shape != self.shape {
+            self.unusable.fetch_add(1, Ordering::Relaxed);
+            return None;
+        }
+        match InfEmbedding::from_le_bytes(shape, dtype, e.tensor()) {
+            Ok(x) => Some(x),
+            Err(_) => {
+                self.unusable.fetch_add(1, Ordering::Relaxed);
+                None
+            }
+        }
+    }
+
+    fn check(&self, result: covis_inference::Result<()>) {
+        if let Err(covis_inference::Error::Run(reason)) = result {
+            if !self.dead.swap(true, Ordering::SeqCst) {
+                warn!("inference worker: {reason}");
+            }
+        }
+    }
+
+    /// Hands over this robot's own embedding (capture time in network time).
+    pub fn submit_own(&self, e: &Embedding) {
+        if let Some(x) = self.convert(e) {
+            self.check(self.worker.submit_own(x, e.capture_time_us()));
+        }
+    }
+
+    /// Hands over a peer's embedding (rejections by a full peer table are counted by the
+    /// worker).
+    pub fn submit_peer(&self, peer: u32, e: &Embedding) {
+        if let Some(x) = self.convert(e) {
+            self.check(
+                self.worker
+                    .submit_peer(u64::from(peer), x, e.capture_time_us()),
+            );
+        }
+    }
+
+    /// Forgets a lost peer.
+    pub fn remove_peer(&self, peer: u32) {
+        self.worker.remove_peer(u64::from(peer));
+    }
+
+    /// Whether the worker thread is still running.
+    pub fn healthy(&self) -> bool {
+        !self.dead.load(Ordering::SeqCst)
+    }
+
+    /// The worker's counters as JSON.
+    pub fn status(&self) -> Value {
+        let s = self.worker.stats();
+        json!({
+            "healthy": self.healthy(),
+            "unusable_embeddings": self.unusable.load(Ordering::Relaxed),
+            "own_submitted": s.own_submitted,
+            "own_superseded": s.own_superseded,
+            "jobs": s.jobs,
+            "peer_submitted": s.peer_submitted,
+            "peer_superseded": s.peer_superseded,
+            "peer_rejected": s.peer_rejected,
+            "pairs_stale": s.pairs_stale,
+            "runs": s.runs,
+            "poses": s.poses,
+            "failed_runs": s.failed_runs,
+            "failed_decodes": s.failed_decodes,
+            "events_dropped": s.events_dropped,
+        })
+    }
+}

@@ -1,0 +1,18 @@
+//! `covisd`, the covis daemon on each robot: a thin driver around one `covis-protocol`
+//! endpoint (sockets, precise transmit timing), the local API on a Unix socket, the
+//! `covis-inference` worker, configuration and systemd integration.
+//!
+//! The binary's entry point is in `main.rs`; this library holds its parts so that the
+//! benchmarks and tests can use them.
+
+pub mod api;
+pub mod cli;
+pub mod config;
+pub mod frame;
+pub mod infer;
+pub mod logging;
+pub mod net;
+pub mod notify;
+pub mod run;
+pub mod sys;
+pub mod transport;

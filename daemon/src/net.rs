@@ -1,0 +1,659 @@
+//! The network thread: one [`Endpoint`], one transport socket, and the precise transmit
+//! timing path.
+//!
+//! The thread owns the endpoint (no lock). It waits with `ppoll` on the socket and an
+//! eventfd (commands from the local API), with a nanosecond timeout and a 1 ns timer slack,
+//! until `spin_us` before the endpoint's next deadline, then spins to the deadline, runs
+//! `handle_timeout` and sends what `poll_transmit` gives at once. The time from a deadline
+//! to the send of the datagram it released is the slot start error, kept in a histogram
+//! (`status`: `slot_timing`).
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, Sender};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use covis_protocol::{
+    DropReason, Embedding, Endpoint, Event, Instant, ModelId, Quantization, ReceivedEmbedding,
+};
+use serde_json::{json, Value};
+use tokio::sync::{broadcast, oneshot};
+use tracing::{info, warn};
+
+use crate::frame;
+use crate::infer::Inference;
+use crate::sys;
+use crate::transport::{describe, Transport};
+
+/// What an event is about, for subscription filters.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum EventKind {
+    /// A peer's embedding.
+    Embedding,
+    /// Peers joined, restarted, lost.
+    Peer,
+    /// Pose estimates and inference failures.
+    Pose,
+    /// Once a second: the status.
+    Stats,
+}
+
+impl EventKind {
+    /// Parses a subscription name.
+    pub fn parse(name: &str) -> Option<EventKind> {
+        Some(match name {
+            "embedding" | "embeddings" => EventKind::Embedding,
+            "peer" | "peers" => EventKind::Peer,
+            "pose" | "poses" => EventKind::Pose,
+            "stats" => EventKind::Stats,
+            _ => return None,
+        })
+    }
+}
+
+/// An event, framed once for every subscriber.
+#[derive(Debug)]
+pub struct ApiEvent {
+    /// What it is about.
+    pub kind: EventKind,
+    /// The encoded frame.
+    pub frame: Vec<u8>,
+}
+
+/// The embedding fields of a publish request.
+#[derive(Debug)]
+pub struct Publish {
+    /// Stream id.
+    pub stream: u16,
+    /// Capture time in network time; `None`: now.
+    pub capture_time_us: Option<u64>,
+    /// Model id.
+    pub model_id: String,
+    /// `f16`, `f32` or `u8`.
+    pub dtype: covis_protocol::Dtype,
+    /// S.
+    pub rows: u16,
+    /// F.
+    pub features: u16,
+    /// Per-feature (scale, offset), u8 only.
+    pub quantization: Vec<(f32, f32)>,
+    /// The tensor.
+    pub tensor: Vec<u8>,
+}
+
+/// A request to the network thread.
+#[derive(Debug)]
+pub enum Command {
+    /// Publish an embedding; the reply is the capture time used, or why it was refused.
+    Publish(Publish, oneshot::Sender<Result<u64, String>>),
+    /// The status as JSON.
+    Status(oneshot::Sender<Value>),
+    /// The peer table as JSON.
+    Peers(oneshot::Sender<Value>),
+    /// Stop the thread.
+    Stop,
+}
+
+/// State the network thread shares with the watchdog.
+#[derive(Debug, Default)]
+pub struct Health {
+    /// Monotonic microseconds of the network loop's latest iteration.
+    pub heartbeat_us: AtomicU64,
+    /// A one-line summary for systemd's STATUS=.
+    pub summary: Mutex<String>,
+    /// Set when the thread has ended.
+    pub stopped: AtomicBool,
+}
+
+/// The sending side of the network thread.
+#[derive(Clone)]
+pub struct NetHandle {
+    commands: Sender<Command>,
+    waker: Arc<sys::EventFd>,
+}
+
+impl NetHandle {
+    /// Sends a command and wakes the thread; false if the thread has ended.
+    pub fn send(&self, command: Command) -> bool {
+        let ok = self.commands.send(command).is_ok();
+        self.waker.wake();
+        ok
+    }
+}
+
+/// Latency histogram in microseconds (1 us bins to 100 ms, then one overflow bin).
+#[derive(Clone, Debug)]
+pub struct Histogram {
+    bins: Vec<u64>,
+    count: u64,
+    max: u64,
+}
+
+const HIST_BINS: usize = 100_000;
+
+impl Default for Histogram {
+    fn default() -> Self {
+        Histogram {
+            bins: vec![0; HIST_BINS + 1],
+            count: 0,
+            max: 0,
+        }
+    }
+}
+
+impl Histogram {
+    /// Records one sample.
+    pub fn record(&mut self, us: u64) {
+        self.bins[(us as usize).min(HIST_BINS)] += 1;
+        self.count += 1;
+        self.max = self.max.max(us);
+    }
+    /// Samples recorded.
+    pub fn count(&self) -> u64 {
+        self.count
+    }
+    /// The smallest value at or above a fraction `q` of the samples (0 when empty).
+    pub fn quantile(&self, q: f64) -> u64 {
+        let target = ((q.clamp(0.0, 1.0) * self.count as f64).ceil() as u64).max(1);
+        let mut seen = 0;
+        for (us, &n) in self.bins.iter().enumerate() {
+            seen += n;
+            if seen >= target {
+                return us as u64;
+            }
+        }
+        0
+    }
+    /// The largest sample.
+    pub fn max(&self) -> u64 {
+        self.max
+    }
+}
+
+/// Fixed facts about this daemon for status.
+#[derive(Clone, Debug)]
+pub struct Facts {
+    /// `broadcast`, `multicast` or `air`.
+    pub transport: String,
+    /// The interface, if any.
+    pub interface: Option<String>,
+    /// Spin margin of the transmit path.
+    pub spin_us: u64,
+    /// Warnings to repeat in status (insecure mode, SO_BINDTODEVICE refused).
+    pub warnings: Vec<String>,
+}
+
+#[derive(Default)]
+struct Counters {
+    send_errors: u64,
+    recv_errors: u64,
+    bad_envelopes: u64,
+    publish_refused: u64,
+    last_send_error: Option<String>,
+}
+
+/// Starts the network thread around `endpoint` on `transport`.
+pub fn spawn(
+    endpoint: Endpoint,
+    transport: Transport,
+    facts: Facts,
+    events: broadcast::Sender<Arc<ApiEvent>>,
+    inference: Option<Arc<Inference>>,
+    health: Arc<Health>,
+    realtime_priority: Option<u8>,
+) -> std::io::Result<(NetHandle, std::thread::JoinHandle<()>)> {
+    let waker = Arc::new(sys::EventFd::new()?);
+    let (tx, rx) = std::sync::mpsc::channel();
+    let handle = NetHandle {
+        commands: tx,
+        waker: Arc::clone(&waker),
+    };
+    let mut net = Net {
+        started_us: sys::monotonic_us(),
+        ep: endpoint,
+        transport,
+        facts,
+        events,
+        inference,
+        health,
+        waker,
+        commands: rx,
+        slot_error: Histogram::default(),
+        counters: Counters::default(),
+        interface_state: String::new(),
+        rate: RateMeter::default(),
+    };
+    net.interface_state = describe(net.transport.interface_addr);
+    let join = std::thread::Builder::new()
+        .name("covisd-net".into())
+        .spawn(move || {
+            sys::set_precise_timer_slack();
+            if let Some(p) = realtime_priority {
+                match sys::set_realtime(p) {
+                    Ok(()) => info!("network thread runs SCHED_FIFO {p}"),
+                    Err(e) => warn!("cannot make the network thread SCHED_FIFO {p}: {e}"),
+                }
+            }
+            net.run();
+            net.health.stopped.store(true, Ordering::SeqCst);
+        })?;
+    Ok((handle, join))
+}
+
+#[derive(Default)]
+struct RateMeter {
+    last_sent: u64,
+    last_received: u64,
+    send_hz: f64,
+    receive_hz: f64,
+}
+
+struct Net {
+    started_us: u64,
+    ep: Endpoint,
+    transport: Transport,
+    facts: Facts,
+    events: broadcast::Sender<Arc<ApiEvent>>,
+    inference: Option<Arc<Inference>>,
+    health: Arc<Health>,
+    waker: Arc<sys::EventFd>,
+    commands: Receiver<Command>,
+    slot_error: Histogram,
+    counters: Counters,
+    interface_state: String,
+    rate: RateMeter,
+}
+
+fn now() -> Instant {
+    Instant::from_micros(sys::monotonic_us())
+}
+
+/// Most datagrams read per loop iteration before timers get a look in.
+const RECV_BATCH: usize = 64;
+/// The loop wakes at least this often (heartbeat, periodic work).
+const MAX_WAIT_NS: u64 = 100_000_000;
+
+impl Net {
+    fn run(&mut self) {
+        let mut rbuf = vec![0u8; 70_000];
+        let mut tbuf = vec![0u8; self.ep.config().max_datagram_payload];
+        let mut next_periodic = sys::monotonic_us() + 1_000_000;
+        let spin_ns = self.facts.spin_us * 1000;
+        let mut released_by: Option<u64> = None;
+        loop {
+            self.health
+                .heartbeat_us
+                .store(sys::monotonic_us(), Ordering::Relaxed);
+            while let Ok(cmd) = self.commands.try_recv() {
+                if !self.command(cmd) {
+                    return;
+                }
+            }
+            for _ in 0..RECV_BATCH {
+                match self.transport.recv(&mut rbuf) {
+                    Ok(Some((a, b))) if a == b => self.counters.bad_envelopes += 1,
+                    Ok(Some((a, b))) => self.ep.handle_datagram(now(), &rbuf[a..b]),
+                    Ok(None) => break,
+                    Err(_) => {
+                        self.counters.recv_errors += 1;
+                        break;
+                    }
+                }
+            }
+            let t = now();
+            if self.ep.poll_timeout().is_some_and(|d| d <= t) {
+                self.ep.handle_timeout(t);
+            }
+            self.transmit(&mut tbuf, released_by.take());
+            self.drain_events();
+            let t_us = sys::monotonic_us();
+            if t_us >= next_periodic {
+                next_periodic = t_us + 1_000_000;
+                self.periodic();
+            }
+            // Wait for the socket, a command, or the next deadline.
+            let deadline = self.ep.poll_timeout().map(|d| d.as_micros());
+            let wake_us = deadline.map_or(next_periodic, |d| d.min(next_periodic));
+            let now_ns = sys::monotonic_ns();
+            let wake_ns = wake_us.saturating_mul(1000);
+            if wake_ns > now_ns + spin_ns {
+                let timeout = (wake_ns - now_ns - spin_ns).min(MAX_WAIT_NS);
+                let mask =
+                    sys::wait_readable(&[self.transport.raw_fd(), self.waker.raw()], timeout);
+                if mask & 2 != 0 {
+                    self.waker.drain();
+                }
+                if mask != 0 || sys::monotonic_ns() + spin_ns < wake_ns {
+                    continue;
+                }
+            }
+            if deadline == Some(wake_us) {
+                sys::spin_until(wake_ns);
+                released_by = Some(wake_ns);
+            }
+        }
+    }
+
+    /// Sends everything the endpoint has now. `released_by`: the deadline (ns) this
+    /// iteration woke for, whose first datagram's lateness is the slot start error.
+    fn transmit(&mut self, buf: &mut [u8], mut released_by: Option<u64>) {
+        while let Some(len) = self.ep.poll_transmit(now(), buf) {
+            let result = self.transport.send(&buf[..len]);
+            if let Some(deadline) = released_by.take() {
+                let late_ns = sys::monotonic_ns().saturating_sub(deadline);
+                self.slot_error.record(late_ns / 1000);
+            }
+            if let Err(e) = result {
+                self.counters.send_errors += 1;
+                let text = e.to_string();
+                if self.counters.last_send_error.as_deref() != Some(&text) {
+                    warn!("send to {}: {text}", self.transport.destination());
+                    self.counters.last_send_error = Some(text);
+                }
+            } else if self.counters.last_send_error.take().is_some() {
+                info!("sending to {} again", self.transport.destination());
+            }
+        }
+    }
+
+    fn command(&mut self, cmd: Command) -> bool {
+        match cmd {
+            Command::Stop => return false,
+            Command::Status(reply) => {
+                let _ = reply.send(self.status());
+            }
+            Command::Peers(reply) => {
+                let _ = reply.send(self.peers());
+            }
+            Command::Publish(p, reply) => {
+                let result = self.publish(p);
+                if result.is_err() {
+                    self.counters.publish_refused += 1;
+                }
+                let _ = reply.send(result);
+            }
+        }
+        true
+    }
+
+    fn publish(&mut self, p: Publish) -> Result<u64, String> {
+        let t = now();
+        let capture = p.capture_time_us.unwrap_or_else(|| self.ep.network_time(t));
+        let model_id = ModelId::new(&p.model_id).map_err(|e| format!("model_id: {e}"))?;
+        let quantization = p
+            .quantization
+            .iter()
+            .map(|&(scale, offset)| Quantization { scale, offset })
+            .collect();
+        let embedding = Embedding::new(
+            p.stream,
+            capture,
+            model_id,
+            p.dtype,
+            p.rows,
+            p.features,
+            quantization,
+            p.tensor,
+        )
+        .map_err(|e| e.to_string())?;
+        if let Some(inf) = &self.inference {
+            inf.submit_own(&embedding);
+        }
+        self.ep.publish(t, embedding);
+        Ok(capture)
+    }
+
+    fn drain_events(&mut self) {
+        while let Some(ev) = self.ep.poll_event() {
+            let (kind, header, payload): (EventKind, Value, &[u8]) = match &ev {
+                Event::PeerJoined { peer } => {
+                    info!("peer {peer} joined");
+                    (
+                        EventKind::Peer,
+                        json!({"event": "peer_joined", "peer": peer.0}),
+                        &[],
+                    )
+                }
+                Event::PeerRestarted { peer } => {
+                    info!("peer {peer} restarted");
+                    (
+                        EventKind::Peer,
+                        json!({"event": "peer_restarted", "peer": peer.0}),
+                        &[],
+                    )
+                }
+                Event::PeerLost { peer } => {
+                    info!("peer {peer} lost");
+                    if let Some(inf) = &self.inference {
+                        inf.remove_peer(peer.0);
+                    }
+                    (
+                        EventKind::Peer,
+                        json!({"event": "peer_lost", "peer": peer.0}),
+                        &[],
+                    )
+                }
+                Event::EmbeddingReceived(r) => {
+                    if let Some(inf) = &self.inference {
+                        inf.submit_peer(r.peer.0, &r.embedding);
+                    }
+                    if self.events.receiver_count() == 0 {
+                        continue;
+                    }
+                    let header = embedding_header(r, self.ep.network_time(now()));
+                    (EventKind::Embedding, header, r.embedding.tensor())
+                }
+            };
+            if self.events.receiver_count() > 0 {
+                let _ = self.events.send(Arc::new(ApiEvent {
+                    kind,
+                    frame: frame::encode(&header, payload),
+                }));
+            }
+        }
+    }
+
+    fn periodic(&mut self) {
+        if let Some(change) = self.transport.refresh_interface() {
+            warn!("{change}");
+        }
+        self.interface_state = describe(self.transport.interface_addr);
+        self.transport.hello();
+        let s = self.ep.stats();
+        self.rate.send_hz = (s.embeddings_sent - self.rate.last_sent) as f64;
+        self.rate.receive_hz = (s.embeddings_received - self.rate.last_received) as f64;
+        self.rate.last_sent = s.embeddings_sent;
+        self.rate.last_received = s.embeddings_received;
+        let live = self.ep.peers().iter().filter(|p| !p.lost).count();
+        let mut summary = format!(
+            "{live} peers, sending {:.0} Hz, receiving {:.0} Hz",
+            self.rate.send_hz, self.rate.receive_hz
+        );
+        if self.ep.is_insecure() {
+            summary.push_str(", INSECURE");
+        }
+        if let Ok(mut s) = self.health.summary.lock() {
+            *s = summary;
+        }
+        if self.events.receiver_count() > 0 {
+            let mut status = self.status();
+            if let Value::Object(m) = &mut status {
+                m.insert("event".into(), "stats".into());
+            }
+            let _ = self.events.send(Arc::new(ApiEvent {
+                kind: EventKind::Stats,
+                frame: frame::encode(&status, &[]),
+            }));
+        }
+    }
+
+    fn status(&self) -> Value {
+        let t = now();
+        let s = self.ep.stats();
+        let sched = self.ep.scheduler_status(t);
+        let drops: serde_json::Map<String, Value> = s
+            .drops
+            .iter()
+            .filter(|(_, n)| *n > 0)
+            .map(|(r, n)| (r.as_str().to_owned(), n.into()))
+            .collect();
+        let peers = self.ep.peers();
+        let mut warnings = self.facts.warnings.clone();
+        if self.counters.last_send_error.is_some() {
+            warnings.push(format!(
+                "sending fails: {}",
+                self.counters.last_send_error.as_deref().unwrap_or_default()
+            ));
+        }
+        json!({
+            "node_id": self.ep.node_id().0,
+            "boot_epoch": format!("{:016x}", self.ep.boot_epoch()),
+            "insecure": self.ep.is_insecure(),
+            "warnings": warnings,
+            "uptime_s": (sys::monotonic_us() - self.started_us) as f64 / 1e6,
+            "transport": self.facts.transport,
+            "interface": self.facts.interface,
+            "interface_state": self.interface_state,
+            "local_addr": self.transport.local_addr().map(|a| a.to_string()).unwrap_or_default(),
+            "destination": self.transport.destination().to_string(),
+            "network_time_us": self.ep.network_time(t),
+            "scheduler": {
+                "kind": sched.kind.as_str(),
+                "state": sched.state,
+                "slot": sched.slot,
+                "cycle_slots": sched.cycle_slots,
+                "slot_us": sched.slot_us,
+                "rate_hz": sched.rate_hz,
+                "network_offset_us": sched.network_offset_us,
+                "conflicts": sched.conflicts,
+                "slot_picks": sched.slot_picks,
+            },
+            "peers_live": peers.iter().filter(|p| !p.lost).count(),
+            "peers_known": peers.len(),
+            "send_rate_hz": self.rate.send_hz,
+            "receive_rate_hz": self.rate.receive_hz,
+            "stats": {
+                "datagrams_sent": s.datagrams_sent,
+                "beacons_sent": s.beacons_sent,
+                "embeddings_sent": s.embeddings_sent,
+                "embeddings_superseded": s.embeddings_superseded,
+                "datagrams_received": s.datagrams_received,
+                "datagrams_accepted": s.datagrams_accepted,
+                "embeddings_received": s.embeddings_received,
+                "embeddings_recovered": s.embeddings_recovered,
+                "reassembly_expired": s.reassembly_expired,
+                "reassembly_evicted": s.reassembly_evicted,
+                "events_dropped": s.events_dropped,
+                "auth_failed": s.drops.get(DropReason::AuthFailed),
+                "drops_total": s.drops.total(),
+                "drops": drops,
+            },
+            "transport_errors": {
+                "send": self.counters.send_errors,
+                "recv": self.counters.recv_errors,
+                "bad_envelopes": self.counters.bad_envelopes,
+            },
+            "publish_refused": self.counters.publish_refused,
+            "slot_timing": {
+                "spin_us": self.facts.spin_us,
+                "samples": self.slot_error.count(),
+                "p50_us": self.slot_error.quantile(0.5),
+                "p99_us": self.slot_error.quantile(0.99),
+                "max_us": self.slot_error.max(),
+            },
+            "inference": self.inference.as_ref().map(|i| i.status()),
+        })
+    }
+
+    fn peers(&self) -> Value {
+        let t = now();
+        let list: Vec<Value> = self
+            .ep
+            .peers()
+            .into_iter()
+            .map(|p| {
+                json!({
+                    "node_id": p.node_id.0,
+                    "boot_epoch": format!("{:016x}", p.boot_epoch),
+                    "lost": p.lost,
+                    "last_heard_ms": t.saturating_duration_since(p.last_heard).as_secs_f64() * 1e3,
+                    "datagrams_accepted": p.datagrams_accepted,
+                    "embeddings_received": p.embeddings_received,
+                    "slot": p.schedule.as_ref().map(|s| s.slot).filter(|&s| s != u16::MAX),
+                    "cycle_slots": p.schedule.as_ref().map(|s| s.cycle_slots),
+                    "rate_hz": p.schedule.as_ref().map(|s| f64::from(s.rate_centihertz) / 100.0),
+                })
+            })
+            .collect();
+        json!({ "peers": list })
+    }
+}
+
+/// The header of an embedding event.
+fn embedding_header(r: &ReceivedEmbedding, network_now: u64) -> Value {
+    let e = &r.embedding;
+    let quant: Vec<[f32; 2]> = e
+        .quantization()
+        .iter()
+        .map(|q| [q.scale, q.offset])
+        .collect();
+    json!({
+        "event": "embedding",
+        "peer": r.peer.0,
+        "sequence": r.sequence,
+        "stream": e.stream(),
+        "capture_time_us": e.capture_time_us(),
+        "age_us": network_now.saturating_sub(e.capture_time_us()),
+        "model_id": e.model_id().as_str(),
+        "dtype": dtype_name(e.dtype()),
+        "rows": e.rows(),
+        "features": e.features(),
+        "quantization": quant,
+    })
+}
+
+/// The API name of a dtype.
+pub fn dtype_name(d: covis_protocol::Dtype) -> &'static str {
+    match d {
+        covis_protocol::Dtype::F16 => "f16",
+        covis_protocol::Dtype::F32 => "f32",
+        covis_protocol::Dtype::U8 => "u8",
+    }
+}
+
+/// Parses an API dtype name.
+pub fn parse_dtype(name: &str) -> Option<covis_protocol::Dtype> {
+    Some(match name {
+        "f16" => covis_protocol::Dtype::F16,
+        "f32" => covis_protocol::Dtype::F32,
+        "u8" => covis_protocol::Dtype::U8,
+        _ => return None,
+    })
+}
+
+/// How long the watchdog tolerates a silent network loop.
+pub const HEARTBEAT_LIMIT: Duration = Duration::from_secs(2);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn histogram_quantiles() {
+        let mut h = Histogram::default();
+        assert_eq!(h.quantile(0.99), 0);
+        for us in 1..=100 {
+            h.record(us);
+        }
+        h.record(10_000_000);
+        assert_eq!(h.count(), 101);
+        assert_eq!(h.quantile(0.5), 51);
+        assert_eq!(h.quantile(0.99), 100);
+        assert_eq!(h.max(), 10_000_000);
+        assert_eq!(EventKind::parse("poses"), Some(EventKind::Pose));
+        assert_eq!(EventKind::parse("x"), None);
+        for d in ["f16", "f32", "u8"] {
+            assert_eq!(dtype_name(parse_dtype(d).unwrap()), d);
+        }
+    }
+}

@@ -1,0 +1,200 @@
+//! `covisd run`: starts everything, tells systemd, and stops cleanly on SIGTERM or SIGINT.
+//!
+//! Order: configuration and key, logging, inference models, transport socket, endpoint,
+//! network thread, local API socket; then READY=1. The watchdog is pinged only while the
+//! network loop has run within [`crate::net::HEARTBEAT_LIMIT`] and the inference worker
+//! (if any) is alive. On SIGTERM: STOPPING=1, stop the network thread, remove the socket,
+//! exit 0.
+
+use std::path::Path;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::Duration;
+
+use covis_protocol::{Endpoint, Identity, NodeId};
+use tokio::signal::unix::{signal, SignalKind};
+use tokio::sync::broadcast;
+use tracing::{error, info, warn};
+
+use crate::api::{self, ApiContext, SocketFile};
+use crate::config::{Config, Resolved, TransportKind};
+use crate::infer::Inference;
+use crate::net::{self, Command, Facts, Health, HEARTBEAT_LIMIT};
+use crate::notify::{self, Notifier};
+use crate::transport::Transport;
+use crate::{logging, sys};
+
+/// The loud warning of insecure mode.
+pub const INSECURE_WARNING: &str = "INSECURE: running without a swarm key: datagrams are \
+    neither authenticated nor encrypted; anyone in radio range can read and forge them";
+
+/// Loads and resolves a config file.
+pub fn load(path: &Path) -> Result<Resolved, String> {
+    Config::load(path)
+        .and_then(|c| c.resolve(path))
+        .map_err(|e| e.to_string())
+}
+
+/// The node id: configured, or from the interface's MAC address.
+pub fn node_id(r: &Resolved, file: &Path) -> Result<u32, String> {
+    if let Some(id) = r.config.node_id {
+        return Ok(id);
+    }
+    let iface = r.config.interface.as_deref().unwrap_or_default();
+    sys::node_id_from_mac(iface).ok_or_else(|| {
+        format!(
+            "{}: no `node_id` set and none can be derived from the MAC address of interface \
+             {iface:?}; set `node_id`",
+            file.display()
+        )
+    })
+}
+
+/// Runs the daemon until SIGTERM or SIGINT. Errors are one line for the caller to print.
+pub fn run(config_path: &Path) -> Result<(), String> {
+    let resolved = load(config_path)?;
+    let target = logging::init();
+    let node = node_id(&resolved, config_path)?;
+    let cfg = &resolved.config;
+    let notifier = Notifier::from_env().map_err(|e| format!("NOTIFY_SOCKET: {e}"))?;
+    let mut warnings = Vec::new();
+    if matches!(resolved.auth, covis_protocol::Auth::Insecure) {
+        warn!("{INSECURE_WARNING}");
+        warnings.push(INSECURE_WARNING.to_owned());
+    }
+    let (events, _) = broadcast::channel(cfg.api.client_queue);
+    let inference = match &cfg.inference {
+        Some(options) => {
+            let i = Inference::start(options, events.clone())
+                .map_err(|e| format!("{}: inference: {e}", config_path.display()))?;
+            info!("pose model {} loaded", options.pose_model.display());
+            Some(i)
+        }
+        None => {
+            info!("no models configured: relaying embeddings only");
+            None
+        }
+    };
+    let transport = Transport::open(cfg, node).map_err(|e| {
+        format!(
+            "{} transport{}: {e}",
+            transport_name(cfg.transport),
+            cfg.interface
+                .as_deref()
+                .map(|i| format!(" on {i}"))
+                .unwrap_or_default()
+        )
+    })?;
+    if let Some(w) = &transport.bind_warning {
+        warn!("{w}");
+        warnings.push(w.clone());
+    }
+    let identity = Identity {
+        node_id: NodeId(node),
+        boot_epoch: sys::random_u64().map_err(|e| format!("getrandom: {e}"))?,
+        auth: resolved.auth.clone(),
+    };
+    let seed = sys::random_u64().map_err(|e| format!("getrandom: {e}"))?;
+    let endpoint = Endpoint::new(
+        resolved.endpoint.clone(),
+        identity,
+        seed,
+        covis_protocol::Instant::from_micros(sys::monotonic_us()),
+    )
+    .map_err(|e| format!("{}: {e}", config_path.display()))?;
+    let facts = Facts {
+        transport: transport_name(cfg.transport).into(),
+        interface: cfg.interface.clone(),
+        spin_us: cfg.timing.spin_us,
+        warnings,
+    };
+    info!(
+        "node {node}: {} to {} from {}, scheduler {}, {}",
+        facts.transport,
+        transport.destination(),
+        transport
+            .local_addr()
+            .map(|a| a.to_string())
+            .unwrap_or_default(),
+        resolved.endpoint.scheduler,
+        if endpoint.is_insecure() {
+            "INSECURE"
+        } else {
+            "sealed with the swarm key"
+        }
+    );
+    let health = Arc::new(Health::default());
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| format!("tokio: {e}"))?;
+    let socket_path = cfg.api.socket.clone();
+    let listener = runtime
+        .block_on(async { api::bind(&socket_path, resolved.socket_mode) })
+        .map_err(|e| format!("local API socket {}: {e}", socket_path.display()))?;
+    let _socket_file = SocketFile(socket_path.clone());
+    let (net, join) = net::spawn(
+        endpoint,
+        transport,
+        facts,
+        events.clone(),
+        inference.clone(),
+        Arc::clone(&health),
+        cfg.timing.realtime_priority,
+    )
+    .map_err(|e| format!("network thread: {e}"))?;
+    info!(
+        "local API on {} (logging to {target:?})",
+        socket_path.display()
+    );
+    let ctx = Arc::new(ApiContext::new(net.clone(), events, cfg.api.max_clients));
+    let result = runtime.block_on(async {
+        let mut term = signal(SignalKind::terminate()).map_err(|e| e.to_string())?;
+        let mut int = signal(SignalKind::interrupt()).map_err(|e| e.to_string())?;
+        tokio::spawn(api::serve(listener, Arc::clone(&ctx)));
+        let _ = notifier.notify("READY=1\nSTATUS=started");
+        let watchdog = notify::watchdog_interval();
+        let tick = watchdog.map_or(Duration::from_secs(1), |w| {
+            (w / 2).min(Duration::from_secs(1))
+        });
+        let mut ticker = tokio::time::interval(tick);
+        loop {
+            tokio::select! {
+                _ = term.recv() => { info!("SIGTERM: stopping"); break; }
+                _ = int.recv() => { info!("SIGINT: stopping"); break; }
+                _ = ticker.tick() => {
+                    let beat = health.heartbeat_us.load(Ordering::Relaxed);
+                    let fresh = sys::monotonic_us().saturating_sub(beat)
+                        < HEARTBEAT_LIMIT.as_micros() as u64;
+                    let worker_ok = inference.as_ref().is_none_or(|i| i.healthy());
+                    let stopped = health.stopped.load(Ordering::SeqCst);
+                    if stopped {
+                        return Err("the network thread stopped".to_owned());
+                    }
+                    let summary = health.summary.lock().map(|s| s.clone()).unwrap_or_default();
+                    let mut msg = format!("STATUS={summary}");
+                    if fresh && worker_ok && watchdog.is_some() {
+                        msg.push_str("\nWATCHDOG=1");
+                    }
+                    let _ = notifier.notify(&msg);
+                }
+            }
+        }
+        Ok(())
+    });
+    let _ = notifier.notify("STOPPING=1");
+    net.send(Command::Stop);
+    if join.join().is_err() {
+        error!("the network thread panicked");
+    }
+    result
+}
+
+/// The configuration name of a transport.
+pub fn transport_name(t: TransportKind) -> &'static str {
+    match t {
+        TransportKind::Broadcast => "broadcast",
+        TransportKind::Multicast => "multicast",
+        TransportKind::Air => "air",
+    }
+}

@@ -1,0 +1,276 @@
+//! Thin wrappers over the Linux calls the daemon needs: the monotonic clock, randomness,
+//! precise waits (`ppoll` with nanosecond timeouts, a 1 ns timer slack, then a short spin),
+//! an eventfd to wake the network thread, and interface addresses.
+
+use std::io;
+use std::net::Ipv4Addr;
+use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
+
+/// Microseconds on CLOCK_MONOTONIC: the clock every protocol [`covis_protocol::Instant`] of
+/// the daemon is on.
+pub fn monotonic_us() -> u64 {
+    monotonic_ns() / 1000
+}
+
+/// Nanoseconds on CLOCK_MONOTONIC.
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    (ts.tv_sec as u64)
+        .saturating_mul(1_000_000_000)
+        .saturating_add(ts.tv_nsec as u64)
+}
+
+/// 64 random bits from the operating system's CSPRNG.
+pub fn random_u64() -> io::Result<u64> {
+    let mut b = [0u8; 8];
+    let mut filled = 0;
+    while filled < b.len() {
+        // SAFETY: the pointer and length describe the unfilled tail of `b`.
+        let n = unsafe { libc::getrandom(b[filled..].as_mut_ptr().cast(), b.len() - filled, 0) };
+        if n < 0 {
+            let e = io::Error::last_os_error();
+            if e.kind() == io::ErrorKind::Interrupted {
+                continue;
+            }
+            return Err(e);
+        }
+        filled += n as usize;
+    }
+    Ok(u64::from_ne_bytes(b))
+}
+
+/// Sets the calling thread's timer slack to 1 ns, so that its timed waits end on time
+/// (the default slack is 50 us).
+pub fn set_precise_timer_slack() {
+    // SAFETY: PR_SET_TIMERSLACK takes an unsigned long and affects only this thread.
+    unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong) };
+}
+
+/// Makes the calling thread SCHED_FIFO with `priority`.
+pub fn set_realtime(priority: u8) -> io::Result<()> {
+    let param = libc::sched_param {
+        sched_priority: i32::from(priority),
+    };
+    // SAFETY: `param` is valid; thread 0 means the calling thread.
+    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(io::Error::last_os_error())
+    }
+}
+
+/// Waits until `fds` are readable or `timeout_ns` have passed; returns the readable mask
+/// (bit i for `fds[i]`). Interruptions count as a timeout.
+pub fn wait_readable(fds: &[RawFd], timeout_ns: u64) -> u32 {
+    let mut pfds: Vec<libc::pollfd> = fds
+        .iter()
+        .map(|&fd| libc::pollfd {
+            fd,
+            events: libc::POLLIN,
+            revents: 0,
+        })
+        .collect();
+    let ts = libc::timespec {
+        tv_sec: (timeout_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (timeout_ns % 1_000_000_000) as libc::c_long,
+    };
+    // SAFETY: `pfds` is a valid array of `pfds.len()` pollfds; `ts` is valid; no signal mask.
+    let n = unsafe {
+        libc::ppoll(
+            pfds.as_mut_ptr(),
+            pfds.len() as libc::nfds_t,
+            &ts,
+            std::ptr::null(),
+        )
+    };
+    if n <= 0 {
+        return 0;
+    }
+    pfds.iter()
+        .enumerate()
+        .filter(|(_, p)| p.revents != 0)
+        .fold(0, |m, (i, _)| m | (1 << i))
+}
+
+/// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns`: a timed wait until `spin_ns` before
+/// it, then a busy wait. Returns the lateness in nanoseconds (0 if woken on time).
+/// This is the transmit path's timer; `benches/slot_timing.rs` measures it.
+pub fn sleep_until_precise(deadline_ns: u64, spin_ns: u64) -> u64 {
+    let now = monotonic_ns();
+    if deadline_ns > now + spin_ns {
+        let target = deadline_ns - spin_ns;
+        let ts = libc::timespec {
+            tv_sec: (target / 1_000_000_000) as libc::time_t,
+            tv_nsec: (target % 1_000_000_000) as libc::c_long,
+        };
+        // SAFETY: `ts` is valid; TIMER_ABSTIME with CLOCK_MONOTONIC; no remainder needed.
+        while unsafe {
+            libc::clock_nanosleep(
+                libc::CLOCK_MONOTONIC,
+                libc::TIMER_ABSTIME,
+                &ts,
+                std::ptr::null_mut(),
+            )
+        } == libc::EINTR
+        {}
+    }
+    spin_until(deadline_ns)
+}
+
+/// Busy-waits until `deadline_ns`; returns the lateness in nanoseconds.
+pub fn spin_until(deadline_ns: u64) -> u64 {
+    loop {
+        let now = monotonic_ns();
+        if now >= deadline_ns {
+            return now - deadline_ns;
+        }
+        std::hint::spin_loop();
+    }
+}
+
+/// An eventfd: written by any thread to wake the network thread out of its wait.
+#[derive(Debug)]
+pub struct EventFd(OwnedFd);
+
+impl EventFd {
+    /// A new non-blocking eventfd.
+    pub fn new() -> io::Result<EventFd> {
+        // SAFETY: plain syscall; a non-negative return is a fresh fd we own.
+        let fd = unsafe { libc::eventfd(0, libc::EFD_NONBLOCK | libc::EFD_CLOEXEC) };
+        if fd < 0 {
+            return Err(io::Error::last_os_error());
+        }
+        // SAFETY: `fd` was just returned by eventfd and is owned by nobody else.
+        Ok(EventFd(unsafe { OwnedFd::from_raw_fd(fd) }))
+    }
+
+    /// Wakes the waiter.
+    pub fn wake(&self) {
+        let one: u64 = 1;
+        // SAFETY: writes 8 bytes from a valid u64 to our fd; a full counter is harmless.
+        unsafe { libc::write(self.0.as_raw_fd(), (&one as *const u64).cast(), 8) };
+    }
+
+    /// Resets the counter after a wake.
+    pub fn drain(&self) {
+        let mut v: u64 = 0;
+        // SAFETY: reads 8 bytes into a valid u64; EAGAIN when not signalled is fine.
+        unsafe { libc::read(self.0.as_raw_fd(), (&mut v as *mut u64).cast(), 8) };
+    }
+
+    /// The fd, for polling.
+    pub fn raw(&self) -> RawFd {
+        self.0.as_raw_fd()
+    }
+}
+
+/// An interface's first IPv4 address and its broadcast address, if it has one and is up.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct InterfaceAddr {
+    /// The address.
+    pub addr: Ipv4Addr,
+    /// The broadcast address (the address itself for point-to-point links).
+    pub broadcast: Ipv4Addr,
+    /// IFF_UP and IFF_RUNNING.
+    pub running: bool,
+}
+
+/// Looks up `name`'s IPv4 address with getifaddrs.
+pub fn interface_addr(name: &str) -> io::Result<Option<InterfaceAddr>> {
+    let mut list: *mut libc::ifaddrs = std::ptr::null_mut();
+    // SAFETY: getifaddrs fills `list`, freed below with freeifaddrs.
+    if unsafe { libc::getifaddrs(&mut list) } != 0 {
+        return Err(io::Error::last_os_error());
+    }
+    let mut found = None;
+    let mut cur = list;
+    while !cur.is_null() {
+        // SAFETY: `cur` is a node of the list getifaddrs returned, valid until freed.
+        let ifa = unsafe { &*cur };
+        cur = ifa.ifa_next;
+        if ifa.ifa_addr.is_null() || ifa.ifa_name.is_null() {
+            continue;
+        }
+        // SAFETY: ifa_name is a NUL-terminated string owned by the list.
+        let ifname = unsafe { std::ffi::CStr::from_ptr(ifa.ifa_name) };
+        // SAFETY: ifa_addr is non-null and points to at least a sockaddr.
+        let family = unsafe { (*ifa.ifa_addr).sa_family };
+        if ifname.to_bytes() != name.as_bytes() || i32::from(family) != libc::AF_INET {
+            continue;
+        }
+        let v4 = |p: *const libc::sockaddr| -> Option<Ipv4Addr> {
+            if p.is_null() {
+                return None;
+            }
+            // SAFETY: an AF_INET entry's addresses are sockaddr_in.
+            let sin = unsafe { &*(p as *const libc::sockaddr_in) };
+            Some(Ipv4Addr::from(u32::from_be(sin.sin_addr.s_addr)))
+        };
+        let Some(addr) = v4(ifa.ifa_addr) else {
+            continue;
+        };
+        let flags = ifa.ifa_flags;
+        let broadcast = if flags & libc::IFF_BROADCAST as u32 != 0 {
+            v4(ifa.ifa_ifu).unwrap_or(Ipv4Addr::BROADCAST)
+        } else {
+            addr
+        };
+        let running = flags & (libc::IFF_UP | libc::IFF_RUNNING) as u32
+            == (libc::IFF_UP | libc::IFF_RUNNING) as u32;
+        found = Some(InterfaceAddr {
+            addr,
+            broadcast,
+            running,
+        });
+        break;
+    }
+    // SAFETY: `list` came from getifaddrs and is freed once.
+    unsafe { libc::freeifaddrs(list) };
+    Ok(found)
+}
+
+/// The last four bytes of the interface's MAC address, as a default node id.
+pub fn node_id_from_mac(name: &str) -> Option<u32> {
+    if name.contains('/') {
+        return None;
+    }
+    let text = std::fs::read_to_string(format!("/sys/class/net/{name}/address")).ok()?;
+    let bytes: Vec<u8> = text
+        .trim()
+        .split(':')
+        .map(|h| u8::from_str_radix(h, 16))
+        .collect::<Result<_, _>>()
+        .ok()?;
+    let tail: [u8; 4] = bytes.get(bytes.len().checked_sub(4)?..)?.try_into().ok()?;
+    let id = u32::from_be_bytes(tail);
+    (id != 0).then_some(id)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn clock_randomness_and_loopback() {
+        let a = monotonic_ns();
+        let late = sleep_until_precise(a + 2_000_000, 200_000);
+        assert!(monotonic_ns() >= a + 2_000_000);
+        assert!(late < 50_000_000, "woke {late} ns late");
+        assert_ne!(random_u64().unwrap(), random_u64().unwrap());
+        let lo = interface_addr("lo").unwrap().expect("lo has 127.0.0.1");
+        assert_eq!(lo.addr, Ipv4Addr::LOCALHOST);
+        assert!(interface_addr("no-such-if0").unwrap().is_none());
+        let e = EventFd::new().unwrap();
+        assert_eq!(wait_readable(&[e.raw()], 1_000_000), 0);
+        e.wake();
+        assert_eq!(wait_readable(&[e.raw()], 1_000_000), 1);
+        e.drain();
+        assert_eq!(wait_readable(&[e.raw()], 0), 0);
+    }
+}

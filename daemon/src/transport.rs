@@ -1,0 +1,222 @@
+//! Transports: UDP broadcast or multicast on a named interface, or the `covis-air` hub.
+//!
+//! Sockets are made with socket2: address reuse, SO_BROADCAST, SO_BINDTODEVICE where
+//! permitted (it needs CAP_NET_RAW; without it the socket stays unbound and a warning says
+//! so), buffer sizes, optional IP TOS and SO_PRIORITY, non-blocking. Own looped-back
+//! datagrams arrive like any other and are dropped by the endpoint (`own_datagram`).
+
+use std::io;
+use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4, UdpSocket};
+use std::os::fd::{AsRawFd, RawFd};
+
+use socket2::{Domain, Protocol, Socket, Type};
+
+use crate::config::{Config, TransportKind};
+use crate::sys;
+
+/// `covis-air` envelope magic.
+pub const AIR_MAGIC: [u8; 4] = *b"CVA1";
+/// `covis-air` DATA kind (daemon to hub).
+pub const AIR_DATA: u8 = 0x01;
+/// `covis-air` HELLO kind (registers our address).
+pub const AIR_HELLO: u8 = 0x02;
+/// `covis-air` DELIVER kind (hub to daemon).
+pub const AIR_DELIVER: u8 = 0x81;
+/// Bytes before the datagram in a DATA envelope.
+pub const AIR_DATA_HEADER: usize = 9;
+/// Bytes before the datagram in a DELIVER envelope.
+pub const AIR_DELIVER_HEADER: usize = 17;
+
+/// The socket and where datagrams go.
+pub struct Transport {
+    kind: TransportKind,
+    socket: UdpSocket,
+    dest: SocketAddr,
+    interface: Option<String>,
+    node_id: u32,
+    /// The interface's address as last seen (broadcast and multicast).
+    pub interface_addr: Option<sys::InterfaceAddr>,
+    /// Why SO_BINDTODEVICE was not applied, if it was not.
+    pub bind_warning: Option<String>,
+    out: Vec<u8>,
+}
+
+fn setup_socket(config: &Config) -> io::Result<(Socket, Option<String>)> {
+    let s = Socket::new(Domain::IPV4, Type::DGRAM, Some(Protocol::UDP))?;
+    s.set_reuse_address(true)?;
+    s.set_nonblocking(true)?;
+    let o = &config.socket;
+    // The kernel may clamp the sizes to net.core.{r,w}mem_max: not an error.
+    let _ = s.set_recv_buffer_size(o.recv_buffer);
+    let _ = s.set_send_buffer_size(o.send_buffer);
+    if let Some(tos) = o.tos {
+        s.set_tos_v4(u32::from(tos))?;
+    }
+    if let Some(prio) = o.priority {
+        s.set_priority(prio)?;
+    }
+    let mut warning = None;
+    if config.transport != TransportKind::Air && o.bind_to_device {
+        if let Some(name) = &config.interface {
+            if let Err(e) = s.bind_device(Some(name.as_bytes())) {
+                warning = Some(format!(
+                    "SO_BINDTODEVICE {name}: {e} (needs CAP_NET_RAW); receiving on all interfaces"
+                ));
+            }
+        }
+    }
+    Ok((s, warning))
+}
+
+impl Transport {
+    /// Opens the transport the configuration names; `node_id` tags air envelopes.
+    pub fn open(config: &Config, node_id: u32) -> io::Result<Transport> {
+        let (s, bind_warning) = setup_socket(config)?;
+        let mut interface_addr = None;
+        let dest = match config.transport {
+            TransportKind::Broadcast => {
+                s.set_broadcast(true)?;
+                s.bind(&SocketAddr::from((Ipv4Addr::UNSPECIFIED, config.port)).into())?;
+                let name = config.interface.as_deref().unwrap_or_default();
+                interface_addr = sys::interface_addr(name)?;
+                let bcast = interface_addr.map_or(Ipv4Addr::BROADCAST, |a| a.broadcast);
+                SocketAddr::from((bcast, config.port))
+            }
+            TransportKind::Multicast => {
+                s.set_multicast_ttl_v4(1)?;
+                s.set_multicast_loop_v4(true)?;
+                s.bind(&SocketAddr::from((Ipv4Addr::UNSPECIFIED, config.port)).into())?;
+                let name = config.interface.as_deref().unwrap_or_default();
+                interface_addr = sys::interface_addr(name)?;
+                let local = interface_addr.map_or(Ipv4Addr::UNSPECIFIED, |a| a.addr);
+                s.set_multicast_if_v4(&local)?;
+                s.join_multicast_v4(&config.multicast_group, &local)?;
+                SocketAddr::from((config.multicast_group, config.port))
+            }
+            TransportKind::Air => {
+                s.bind(&SocketAddr::from((Ipv4Addr::LOCALHOST, 0)).into())?;
+                config.air_hub
+            }
+        };
+        let t = Transport {
+            kind: config.transport,
+            socket: s.into(),
+            dest,
+            interface: config.interface.clone(),
+            node_id,
+            interface_addr,
+            bind_warning,
+            out: Vec::with_capacity(70_000),
+        };
+        if t.kind == TransportKind::Air {
+            t.hello();
+        }
+        Ok(t)
+    }
+
+    /// The socket's fd, for polling.
+    pub fn raw_fd(&self) -> RawFd {
+        self.socket.as_raw_fd()
+    }
+
+    /// The local address.
+    pub fn local_addr(&self) -> io::Result<SocketAddr> {
+        self.socket.local_addr()
+    }
+
+    /// Where datagrams go.
+    pub fn destination(&self) -> SocketAddr {
+        self.dest
+    }
+
+    /// Registers our address with the air hub (sent at start and periodically).
+    pub fn hello(&self) {
+        if self.kind == TransportKind::Air {
+            let mut env = AIR_MAGIC.to_vec();
+            env.push(AIR_HELLO);
+            env.extend_from_slice(&self.node_id.to_be_bytes());
+            let _ = self.socket.send_to(&env, self.dest);
+        }
+    }
+
+    /// Sends one datagram.
+    pub fn send(&mut self, datagram: &[u8]) -> io::Result<()> {
+        match self.kind {
+            TransportKind::Air => {
+                self.out.clear();
+                self.out.extend_from_slice(&AIR_MAGIC);
+                self.out.push(AIR_DATA);
+                self.out.extend_from_slice(&self.node_id.to_be_bytes());
+                self.out.extend_from_slice(datagram);
+                self.socket.send_to(&self.out, self.dest).map(drop)
+            }
+            _ => self.socket.send_to(datagram, self.dest).map(drop),
+        }
+    }
+
+    /// Receives one datagram into `buf`; returns the payload's range, `Ok(None)` when
+    /// nothing is waiting, or an error. An air envelope that is not a DELIVER is returned
+    /// as an empty range (counted by the caller as a bad envelope).
+    pub fn recv(&self, buf: &mut [u8]) -> io::Result<Option<(usize, usize)>> {
+        match self.socket.recv_from(buf) {
+            Ok((len, _)) => {
+                if self.kind != TransportKind::Air {
+                    return Ok(Some((0, len)));
+                }
+                let ok =
+                    len >= AIR_DELIVER_HEADER && buf[..4] == AIR_MAGIC && buf[4] == AIR_DELIVER;
+                Ok(Some(if ok {
+                    (AIR_DELIVER_HEADER, len)
+                } else {
+                    (0, 0)
+                }))
+            }
+            Err(e) if e.kind() == io::ErrorKind::WouldBlock => Ok(None),
+            Err(e) => Err(e),
+        }
+    }
+
+    /// Re-reads the interface's address; returns a description of any change. The
+    /// broadcast destination follows the address.
+    pub fn refresh_interface(&mut self) -> Option<String> {
+        let name = self.interface.as_deref()?;
+        if self.kind == TransportKind::Air {
+            return None;
+        }
+        let now = sys::interface_addr(name).ok().flatten();
+        if now == self.interface_addr {
+            return None;
+        }
+        let before = self.interface_addr;
+        self.interface_addr = now;
+        if self.kind == TransportKind::Broadcast {
+            if let Some(a) = now {
+                self.dest = SocketAddr::V4(SocketAddrV4::new(a.broadcast, self.dest.port()));
+            }
+        } else if let (TransportKind::Multicast, Some(a), SocketAddr::V4(group)) =
+            (self.kind, now, self.dest)
+        {
+            let s = socket2::SockRef::from(&self.socket);
+            let _ = s.set_multicast_if_v4(&a.addr);
+            let _ = s.join_multicast_v4(group.ip(), &a.addr);
+        }
+        Some(format!(
+            "interface {name}: {} -> {}",
+            describe(before),
+            describe(now)
+        ))
+    }
+}
+
+/// A short description of an interface's state for logs and status.
+pub fn describe(a: Option<sys::InterfaceAddr>) -> String {
+    match a {
+        None => "no IPv4 address".into(),
+        Some(a) => format!(
+            "{} (broadcast {}, {})",
+            a.addr,
+            a.broadcast,
+            if a.running { "up" } else { "down" }
+        ),
+    }
+}
