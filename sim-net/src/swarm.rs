@@ -161,6 +161,9 @@ pub struct Report {
     /// For nodes that start after the others: the longest time from a node's start to its
     /// first message sent (it listens, then picks a slot); `None` without late joiners.
     pub join_scheduled_s: Option<f64>,
+    /// With a node leaving early: seconds from its leave until the others' schedule last
+    /// changed (its slot reclaimed); `None` without leavers.
+    pub leave_reclaimed_s: Option<f64>,
     /// Datagram drops at the endpoints, by reason (only reasons that occurred).
     pub drops: Vec<(DropReason, u64)>,
     /// Frames put on the air, per second.
@@ -606,6 +609,7 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
         queue_drops_per_s: (queue_drops - queue_drops_at_warm) as f64 / secs,
         convergence_s: convergence(&nodes, last_collision, end),
         join_scheduled_s: join_scheduled(&nodes),
+        leave_reclaimed_s: leave_reclaimed(&nodes, end),
         drops,
         transmissions_per_s: (stats_end.transmissions - stats_warm.transmissions) as f64 / secs,
         wall_s: started.elapsed().as_secs_f64(),
@@ -618,8 +622,16 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
 /// not hold over the last quarter (it never settled). Intervals, not per-window counts, so
 /// that it resolves the slow per-robot rates of a large team.
 fn convergence(nodes: &[Node], last_collision: Option<u64>, end: u64) -> Option<f64> {
+    let settled = last_disturbance(nodes, end, 0.1)?.max(last_collision.unwrap_or(0));
+    (settled < end - end / 4).then(|| settled as f64 / 1e6)
+}
+
+/// The last time any sender present at the end sent after an interval off its median
+/// interval over the last quarter of the run by more than `tolerance` (or first sent).
+/// `None` when a sender sent too little in the last quarter to tell.
+fn last_disturbance(nodes: &[Node], end: u64, tolerance: f64) -> Option<u64> {
     let tail = end - end / 4;
-    let mut settled = last_collision.unwrap_or(0);
+    let mut last = 0;
     for node in nodes.iter().filter(|x| x.leave >= end) {
         let mut tail_intervals: Vec<u64> = node
             .sends
@@ -633,13 +645,22 @@ fn convergence(nodes: &[Node], last_collision: Option<u64>, end: u64) -> Option<
         tail_intervals.sort_unstable();
         let median = tail_intervals[tail_intervals.len() / 2] as f64;
         for w in node.sends.windows(2) {
-            if ((w[1] - w[0]) as f64 - median).abs() > 0.1 * median {
-                settled = settled.max(w[1]);
+            if ((w[1] - w[0]) as f64 - median).abs() > tolerance * median {
+                last = last.max(w[1]);
             }
         }
-        settled = settled.max(node.sends.first().copied().unwrap_or(end));
+        last = last.max(node.sends.first().copied().unwrap_or(end));
     }
-    (settled < tail).then(|| settled as f64 / 1e6)
+    Some(last)
+}
+
+/// For a node that leaves before the end: how long after the earliest leave the remaining
+/// senders' cycle was last disturbed (within 2 %: a shrinking cycle changes every interval
+/// by 1 / F), that is, when its slot was reclaimed and the cycle closed up.
+fn leave_reclaimed(nodes: &[Node], end: u64) -> Option<f64> {
+    let left = nodes.iter().map(|x| x.leave).filter(|&l| l < end).min()?;
+    let last = last_disturbance(nodes, end, 0.02)?;
+    Some(last.saturating_sub(left) as f64 / 1e6)
 }
 
 /// The longest start-to-first-send time among the nodes that start late.

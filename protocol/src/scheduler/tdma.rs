@@ -36,6 +36,9 @@ pub(crate) const SCHEDULE_BUDGET: usize =
 /// Mean heard fraction (peers' reports on us) below which we send less: at most one in
 /// three datagrams lost means congestion or collisions, not the odd lost frame.
 const BACKOFF_BELOW: f64 = 0.67;
+/// Cycles of a quiet schedule before reception reports are trusted (their window is about
+/// four messages long).
+const REPORT_LAG_CYCLES: u64 = 5;
 /// Consecutive poor cycles before the backoff acts.
 const BACKOFF_AFTER_CYCLES: u32 = 3;
 /// Mean heard fraction at or above which we send more again.
@@ -136,6 +139,9 @@ pub(crate) struct Tdma {
     last_evaluated_cycle: u64,
     /// Consecutive cycles with poor reports about us.
     poor_cycles: u32,
+    /// When we last picked a slot or saw a conflict: reports lag the schedule by a few
+    /// cycles, so the backoff ignores them until the schedule has been quiet that long.
+    last_schedule_change: Instant,
     conflicts: u64,
     slot_picks: u64,
 }
@@ -181,6 +187,7 @@ impl Tdma {
             sending_instance: None,
             last_evaluated_cycle: 0,
             poor_cycles: 0,
+            last_schedule_change: setup.now,
             conflicts: 0,
             slot_picks: 0,
         }
@@ -209,20 +216,26 @@ impl Tdma {
             < Duration::from_micros(self.reservation_timeout_us(p.cycle_slots.max(1)))
     }
 
-    /// F: enough slots for every live slotted peer and us, at least S, and at least what any
-    /// live peer announces (so a growing team agrees within one cycle; when a node leaves,
-    /// every count drops after the same reservation timeout).
-    fn cycle_slots(&self, now: Instant) -> u16 {
-        let mut live = 0usize;
-        let mut announced = 0u16;
-        for p in self.peers.values().filter(|p| self.live(p, now)) {
-            live += 1;
-            announced = announced.max(p.cycle_slots);
-        }
+    /// Our own count of the slots the team needs: every live peer and us, at least S. This
+    /// is what we announce.
+    fn counted_slots(&self, now: Instant) -> u16 {
+        let live = self.peers.values().filter(|p| self.live(p, now)).count();
         let wanted = u16::try_from(live + 1).unwrap_or(u16::MAX - 1);
-        wanted
-            .max(self.slots_per_period)
-            .max(announced.min(u16::MAX - 1))
+        wanted.max(self.slots_per_period)
+    }
+
+    /// F, the cycle in use: our count or the largest count a live peer announces, so that
+    /// a growing team agrees within one cycle, and a shrinking one as soon as every count
+    /// has dropped (all after the same reservation timeout).
+    fn cycle_slots(&self, now: Instant) -> u16 {
+        let announced = self
+            .peers
+            .values()
+            .filter(|p| self.live(p, now))
+            .map(|p| p.cycle_slots)
+            .max()
+            .unwrap_or(0);
+        self.counted_slots(now).max(announced.min(u16::MAX - 1))
     }
 
     fn slot_us(&self, cycle_slots: u16) -> u64 {
@@ -272,6 +285,7 @@ impl Tdma {
             free[self.rng.below_u64(free.len() as u64) as usize]
         };
         self.slot = Some(slot);
+        self.last_schedule_change = now;
         self.claim_due = true;
         self.done_instance = None;
         self.slot_picks += 1;
@@ -282,6 +296,7 @@ impl Tdma {
     /// delay of up to one cycle, so that two conflicting nodes do not both move.
     fn conflict(&mut self, now: Instant, peer: NodeId) {
         self.conflicts += 1;
+        self.last_schedule_change = now;
         if self.node_id > peer && self.repick_at.is_none() {
             // Claims make the new choice known at once, so a short random delay is enough
             // to keep several yielding nodes from choosing in the same instant.
@@ -299,6 +314,11 @@ impl Tdma {
             return;
         }
         self.last_evaluated_cycle = cycle;
+        let quiet = Duration::from_micros(REPORT_LAG_CYCLES * self.cycle_us(cycle_slots));
+        if now.saturating_duration_since(self.last_schedule_change) < quiet {
+            self.poor_cycles = 0;
+            return;
+        }
         let fresh = Duration::from_micros(2 * self.cycle_us(cycle_slots));
         let reports: Vec<f64> = self
             .peers
@@ -407,7 +427,7 @@ impl Tdma {
             return;
         };
         let cycle_slots = self.cycle_slots(now);
-        let announced = block.slot == mine && block.cycle_slots == cycle_slots;
+        let announced = block.slot == mine;
         let net = self.net(now);
         let slot_us = self.slot_us(cycle_slots);
         let cycle_us = self.cycle_us(cycle_slots);
@@ -509,7 +529,7 @@ impl Scheduler for Tdma {
         block.network_time_us = self.net(now);
         block.slot = slot;
         block.next_slot = slot;
-        block.cycle_slots = cycle_slots;
+        block.cycle_slots = self.counted_slots(now);
         let rate = self.rate_fraction * 1e6 / self.cycle_us(cycle_slots) as f64;
         block.rate_centihertz = (rate * 100.0).round().min(f64::from(u16::MAX)) as u16;
         block.reports.clear();
