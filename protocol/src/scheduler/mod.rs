@@ -5,6 +5,7 @@
 //! as passed in and draw randomness only from the seed they are built with, so runs are
 //! reproducible.
 
+mod limeric;
 mod naive;
 mod tdma;
 
@@ -26,17 +27,24 @@ pub enum SchedulerKind {
     /// Decentralised shared-slot TDMA with in-band time sync and adaptive backoff.
     #[default]
     Tdma,
+    /// CSMA with LIMERIC linear rate control towards a target channel busy ratio.
+    Limeric,
 }
 
 impl SchedulerKind {
     /// Every scheduler.
-    pub const ALL: [SchedulerKind; 2] = [SchedulerKind::Naive, SchedulerKind::Tdma];
+    pub const ALL: [SchedulerKind; 3] = [
+        SchedulerKind::Naive,
+        SchedulerKind::Tdma,
+        SchedulerKind::Limeric,
+    ];
 
     /// The scheduler's name in configuration files and reports.
     pub fn as_str(self) -> &'static str {
         match self {
             SchedulerKind::Naive => "naive",
             SchedulerKind::Tdma => "tdma",
+            SchedulerKind::Limeric => "limeric",
         }
     }
 }
@@ -53,7 +61,7 @@ impl FromStr for SchedulerKind {
         SchedulerKind::ALL
             .into_iter()
             .find(|k| k.as_str() == s)
-            .ok_or_else(|| format!("unknown scheduler {s:?}; expected one of naive, tdma"))
+            .ok_or_else(|| format!("unknown scheduler {s:?}; expected one of naive, tdma, limeric"))
     }
 }
 
@@ -62,7 +70,7 @@ impl FromStr for SchedulerKind {
 pub struct SchedulerStatus {
     /// Which scheduler.
     pub kind: SchedulerKind,
-    /// `listening`, `active` (TDMA), or `unscheduled` (naive).
+    /// `listening`, `active` (TDMA), `rate-controlled` (LIMERIC) or `unscheduled` (naive).
     pub state: &'static str,
     /// The slot this node transmits in, if any.
     pub slot: Option<u16>,
@@ -70,7 +78,7 @@ pub struct SchedulerStatus {
     pub cycle_slots: u16,
     /// Slot length in microseconds (0 when unscheduled).
     pub slot_us: u64,
-    /// The rate at which this node may send embeddings, in hertz.
+    /// The rate at which this node may send embeddings, in hertz (0 when unlimited).
     pub rate_hz: f64,
     /// Network time minus local time, in microseconds.
     pub network_offset_us: i64,
@@ -140,13 +148,14 @@ pub(crate) fn build(kind: SchedulerKind, setup: Setup) -> Box<dyn Scheduler> {
     match kind {
         SchedulerKind::Naive => Box::new(naive::Naive),
         SchedulerKind::Tdma => Box::new(tdma::Tdma::new(setup)),
+        SchedulerKind::Limeric => Box::new(limeric::Limeric::new(setup)),
     }
 }
 
 /// Budget of the schedule block every scheduler of `kind` needs.
 pub(crate) fn schedule_budget(kind: SchedulerKind) -> usize {
     match kind {
-        SchedulerKind::Naive => 0,
+        SchedulerKind::Naive | SchedulerKind::Limeric => 0,
         SchedulerKind::Tdma => tdma::SCHEDULE_BUDGET,
     }
 }
