@@ -2,10 +2,20 @@
 //! (The figures themselves come from `covis-sim sweep`; see docs/benchmarks.md.)
 
 use covis_protocol::{EndpointConfig, SchedulerKind};
-use covis_sim_net::swarm::{run, Report, SwarmConfig};
+use covis_sim_net::swarm::{run, Presence, Report, SwarmConfig};
 
 fn simulate(scheme: SchedulerKind, n: usize, warmup_s: f64, duration_s: f64, seed: u64) -> Report {
-    let config = SwarmConfig {
+    run(&config(scheme, n, warmup_s, duration_s, seed)).expect("simulation runs")
+}
+
+fn config(
+    scheme: SchedulerKind,
+    n: usize,
+    warmup_s: f64,
+    duration_s: f64,
+    seed: u64,
+) -> SwarmConfig {
+    SwarmConfig {
         endpoint: EndpointConfig {
             scheduler: scheme,
             ..EndpointConfig::default()
@@ -13,8 +23,7 @@ fn simulate(scheme: SchedulerKind, n: usize, warmup_s: f64, duration_s: f64, see
         warmup_s,
         duration_s,
         ..SwarmConfig::new(n, seed)
-    };
-    run(&config).expect("simulation runs")
+    }
 }
 
 #[test]
@@ -37,6 +46,46 @@ fn a_full_channel_is_shared_fairly_without_collisions() {
     assert_eq!(r.queue_drops_per_s, 0.0, "no queue builds up");
     assert!(r.jain > 0.98, "Jain = {}", r.jain);
     assert!(r.aoi_p99_ms < 2.0 * r.aoi_reference_ms, "{r:?}");
+    let settled = r.convergence_s.expect("converges");
+    assert!(settled < 2.0, "cold start settled after {settled} s");
+}
+
+#[test]
+fn a_joiner_is_scheduled_and_a_leavers_slot_reclaimed() {
+    let mut joining = config(SchedulerKind::Tdma, 9, 2.0, 4.0, 5);
+    joining.presence = (0..9)
+        .map(|i| Presence {
+            join_s: if i == 8 { 3.0 } else { 0.0 },
+            leave_s: None,
+        })
+        .collect();
+    let r = run(&joining).expect("runs");
+    let join = r.join_scheduled_s.expect("a joiner");
+    assert!(join < 1.0, "the joiner first sent {join} s after starting");
+    assert_eq!(r.collisions_per_s, 0.0, "{r:?}");
+
+    let mut leaving = config(SchedulerKind::Tdma, 9, 2.0, 5.0, 6);
+    leaving.presence = (0..9)
+        .map(|i| Presence {
+            join_s: 0.0,
+            leave_s: (i == 8).then_some(3.0),
+        })
+        .collect();
+    let r = run(&leaving).expect("runs");
+    let reclaimed = r.leave_reclaimed_s.expect("a leaver");
+    assert!(
+        reclaimed > 0.0 && reclaimed < 2.0,
+        "cycle closed {reclaimed} s after the leave"
+    );
+}
+
+#[test]
+fn limeric_controls_the_load_where_naive_collapses() {
+    let naive = simulate(SchedulerKind::Naive, 12, 2.0, 4.0, 7);
+    let limeric = simulate(SchedulerKind::Limeric, 12, 6.0, 4.0, 7);
+    assert!(naive.efficiency < 0.05, "{naive:?}");
+    assert!(limeric.efficiency > 0.25, "{limeric:?}");
+    assert!(limeric.jain > 0.95, "{limeric:?}");
 }
 
 #[test]
