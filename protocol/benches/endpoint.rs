@@ -90,7 +90,7 @@ fn bench(c: &mut Criterion) {
                     rx.handle_datagram(now, d);
                 }
                 next += 1;
-                if next % datagrams.len() == 0 {
+                if next.is_multiple_of(datagrams.len()) {
                     rx = endpoint(3, parity); // counters start over: a fresh receiver
                 }
                 rx.poll_event()

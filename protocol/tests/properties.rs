@@ -118,7 +118,7 @@ proptest! {
         let mut arrivals = Vec::new();
         for (j, &i) in kept.iter().enumerate() {
             arrivals.push(i);
-            if noise[n + 1 + j] % 3 == 0 {
+            if noise[n + 1 + j].is_multiple_of(3) {
                 arrivals.push(i);
             }
         }

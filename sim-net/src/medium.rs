@@ -920,7 +920,7 @@ mod tests {
             let start = got[0].at.as_micros() - air;
             let ifs = if eifs { 94 } else { 34 };
             assert!(
-                start >= air + ifs && (start - air - ifs) % 9 == 0,
+                start >= air + ifs && (start - air - ifs).is_multiple_of(9),
                 "{eifs} {start}"
             );
         }
