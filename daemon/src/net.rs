@@ -5,8 +5,8 @@
 //! eventfd (commands from the local API), with a nanosecond timeout and a 1 ns timer slack,
 //! until `spin_us` before the endpoint's next deadline, then spins to the deadline, runs
 //! `handle_timeout` and sends what `poll_transmit` gives at once. The time from a deadline
-//! to the send of the datagram it released is the slot start error, kept in a histogram
-//! (`status`: `slot_timing`).
+//! to the moment the datagram it released is handed to `send` is the slot start error,
+//! kept in a histogram (`status`: `slot_timing`), beside the duration of the send calls.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, Sender};
@@ -219,6 +219,7 @@ pub fn spawn(
         waker,
         commands: rx,
         slot_error: Histogram::default(),
+        send_time: Histogram::default(),
         counters: Counters::default(),
         interface_state: String::new(),
         rate: RateMeter::default(),
@@ -259,6 +260,7 @@ struct Net {
     waker: Arc<sys::EventFd>,
     commands: Receiver<Command>,
     slot_error: Histogram,
+    send_time: Histogram,
     counters: Counters,
     interface_state: String,
     rate: RateMeter,
@@ -338,11 +340,14 @@ impl Net {
     /// iteration woke for, whose first datagram's lateness is the slot start error.
     fn transmit(&mut self, buf: &mut [u8], mut released_by: Option<u64>) {
         while let Some(len) = self.ep.poll_transmit(now(), buf) {
-            let result = self.transport.send(&buf[..len]);
+            let before = sys::monotonic_ns();
             if let Some(deadline) = released_by.take() {
-                let late_ns = sys::monotonic_ns().saturating_sub(deadline);
-                self.slot_error.record(late_ns / 1000);
+                self.slot_error
+                    .record(before.saturating_sub(deadline) / 1000);
             }
+            let result = self.transport.send(&buf[..len]);
+            self.send_time
+                .record(sys::monotonic_ns().saturating_sub(before) / 1000);
             if let Err(e) = result {
                 self.counters.send_errors += 1;
                 let text = e.to_string();
@@ -560,6 +565,8 @@ impl Net {
                 "p50_us": self.slot_error.quantile(0.5),
                 "p99_us": self.slot_error.quantile(0.99),
                 "max_us": self.slot_error.max(),
+                "send_call_p50_us": self.send_time.quantile(0.5),
+                "send_call_p99_us": self.send_time.quantile(0.99),
             },
             "inference": self.inference.as_ref().map(|i| i.status()),
         })
