@@ -47,6 +47,9 @@ const RECOVER_ABOVE: f64 = 0.85;
 /// The adaptive backoff never sends in fewer than half of its own slots.
 const MIN_RATE_FRACTION: f64 = 0.5;
 
+/// A peer silent this long is forgotten by the scheduler.
+const FORGET_AFTER: Duration = Duration::from_secs(60);
+
 /// Longest random delay before a yielding node picks again.
 const REPICK_DELAY_MAX_US: u64 = 20_000;
 
@@ -163,6 +166,7 @@ impl Tdma {
         let extra = rng.below_u64(period_us);
         let presence = rng.below_u64(crate::time::duration_micros(setup.tdma.listen) / 2 + 1);
         let listen = setup.now + setup.tdma.listen + Duration::from_micros(extra);
+        let presence_at = setup.now + Duration::from_micros(presence);
         Tdma {
             node_id: setup.node_id,
             rng,
@@ -174,8 +178,8 @@ impl Tdma {
             listen_started: setup.now,
             listen_min: setup.tdma.listen,
             claim_due: false,
-            presence_at: Some(setup.now + Duration::from_micros(presence)),
-            wakeup: Some(listen),
+            presence_at: Some(presence_at),
+            wakeup: Some(presence_at.min(listen)),
             offset_us: 0,
             slot: None,
             repick_at: None,
@@ -314,6 +318,9 @@ impl Tdma {
             return;
         }
         self.last_evaluated_cycle = cycle;
+        // Forget peers silent for a minute: the map stays as small as the team.
+        self.peers
+            .retain(|_, p| now.saturating_duration_since(p.last_heard) < FORGET_AFTER);
         let quiet = Duration::from_micros(REPORT_LAG_CYCLES * self.cycle_us(cycle_slots));
         if now.saturating_duration_since(self.last_schedule_change) < quiet {
             self.poor_cycles = 0;
