@@ -75,7 +75,12 @@ impl Daemon {
     pub fn start_with(dir: &TempDir, name: &str, config: &str, env: &[(&str, &str)]) -> Daemon {
         let socket = dir.path(&format!("{name}.sock"));
         let config_path = dir.path(&format!("{name}.toml"));
-        let text = format!("{config}\n[api]\nsocket = \"{}\"\n", socket.display());
+        let line = format!("socket = \"{}\"\n", socket.display());
+        let text = if config.contains("[api]\n") {
+            config.replace("[api]\n", &format!("[api]\n{line}"))
+        } else {
+            format!("{config}\n[api]\n{line}")
+        };
         std::fs::write(&config_path, text).unwrap();
         let log = std::fs::File::create(dir.path(&format!("{name}.log"))).unwrap();
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_covisd"));
@@ -182,13 +187,9 @@ pub fn publish(client: &mut Client, tensor: &[u8]) -> Map<String, Value> {
 
 /// Reads `status[path...]` as u64.
 pub fn stat(s: &Map<String, Value>, path: &[&str]) -> u64 {
-    let mut v = &Value::Object(s.clone());
-    let owned;
-    for p in path {
-        v = &v[*p];
-    }
-    owned = v.as_u64().unwrap_or_else(|| panic!("{path:?} in {s:?}"));
-    owned
+    let root = Value::Object(s.clone());
+    let v = path.iter().fold(&root, |v, p| &v[*p]);
+    v.as_u64().unwrap_or_else(|| panic!("{path:?} in {s:?}"))
 }
 
 /// Waits up to `limit` for `f` to return Some.

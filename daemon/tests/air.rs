@@ -1,0 +1,296 @@
+//! Daemons as processes over an in-process `covis-air` hub on localhost: embeddings
+//! published through the local API arrive intact; a wrong key means no exchange and
+//! counted authentication failures; sd_notify against a fake NOTIFY_SOCKET; SIGTERM;
+//! hostile bytes; a slow subscriber; the Python client.
+
+mod common;
+
+use std::collections::HashSet;
+use std::net::UdpSocket;
+use std::os::unix::net::UnixDatagram;
+use std::time::{Duration, Instant};
+
+use common::*;
+use serde_json::json;
+
+/// Subscribes to embeddings at `d` in a thread; returns the payloads from `from` seen
+/// within `limit`, stopping once `want` match `published` (checked by the caller).
+fn collect_embeddings(
+    d: &Daemon,
+    from: u32,
+    limit: Duration,
+) -> std::thread::JoinHandle<Vec<Vec<u8>>> {
+    let mut c = d.client();
+    c.request(&json!({"op": "subscribe", "events": ["embedding"]}), &[])
+        .unwrap();
+    std::thread::spawn(move || {
+        let start = Instant::now();
+        let mut got = Vec::new();
+        while start.elapsed() < limit && got.len() < 5 {
+            match c.read() {
+                Ok(Some(f)) if f.header["event"] == "embedding" && f.header["peer"] == from => {
+                    assert_eq!(f.header["rows"], 128);
+                    assert_eq!(f.header["dtype"], "f16");
+                    assert_eq!(f.header["model_id"], "oyu1brtpe18");
+                    got.push(f.payload)
+                }
+                Ok(Some(_)) => {}
+                _ => break,
+            }
+        }
+        got
+    })
+}
+
+#[test]
+fn embeddings_arrive_intact_at_every_other_daemon() {
+    let dir = TempDir::new("relay");
+    let key = dir.path("swarm.key");
+    write_key(&key, 9);
+    let port = start_hub(60);
+    let daemons: Vec<Daemon> = (1..=3)
+        .map(|n| Daemon::start(&dir, &format!("d{n}"), &air_config(port, n, &key)))
+        .collect();
+    let subs: Vec<_> = daemons[1..]
+        .iter()
+        .map(|d| collect_embeddings(d, 1, Duration::from_secs(20)))
+        .collect();
+    let mut publisher = daemons[0].client();
+    let mut published = HashSet::new();
+    let start = Instant::now();
+    let mut counter = 0;
+    while start.elapsed() < Duration::from_secs(8) {
+        let t = tensor(1, counter);
+        publish(&mut publisher, &t);
+        published.insert(t);
+        counter += 1;
+        std::thread::sleep(Duration::from_millis(66));
+    }
+    for (i, s) in subs.into_iter().enumerate() {
+        let got = s.join().unwrap();
+        assert!(
+            got.len() >= 5,
+            "daemon {} got {} embeddings",
+            i + 2,
+            got.len()
+        );
+        for g in &got {
+            assert!(
+                published.contains(g),
+                "daemon {} got bytes never published",
+                i + 2
+            );
+        }
+    }
+    let s = daemons[1].status();
+    assert_eq!(stat(&s, &["peers_live"]), 2, "{s:?}");
+    assert_eq!(stat(&s, &["stats", "auth_failed"]), 0);
+    assert_eq!(s["insecure"], false);
+    let p = daemons[1]
+        .client()
+        .request(&json!({"op": "peers"}), &[])
+        .unwrap();
+    assert_eq!(p["peers"].as_array().unwrap().len(), 2, "{p:?}");
+}
+
+#[test]
+fn wrong_key_means_no_exchange_and_counted_auth_failures() {
+    let dir = TempDir::new("wrongkey");
+    let (k1, k2) = (dir.path("a.key"), dir.path("b.key"));
+    write_key(&k1, 1);
+    write_key(&k2, 2);
+    let port = start_hub(30);
+    let a = Daemon::start(&dir, "a", &air_config(port, 1, &k1));
+    let b = Daemon::start(&dir, "b", &air_config(port, 2, &k2));
+    let mut pa = a.client();
+    for i in 0..30 {
+        publish(&mut pa, &tensor(1, i));
+        std::thread::sleep(Duration::from_millis(66));
+    }
+    let s = b.status();
+    assert!(stat(&s, &["stats", "auth_failed"]) > 0, "{s:?}");
+    assert_eq!(stat(&s, &["stats", "embeddings_received"]), 0);
+    assert_eq!(stat(&s, &["peers_live"]), 0);
+    assert!(stat(&s, &["stats", "datagrams_received"]) > 0);
+}
+
+#[test]
+fn sd_notify_ready_watchdog_status_and_sigterm() {
+    let dir = TempDir::new("notify");
+    let key = dir.path("swarm.key");
+    write_key(&key, 5);
+    let notify = dir.path("notify.sock");
+    let listener = UnixDatagram::bind(&notify).unwrap();
+    listener
+        .set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    let port = start_hub(30);
+    let mut d = Daemon::start_with(
+        &dir,
+        "n",
+        &air_config(port, 4, &key),
+        &[
+            ("NOTIFY_SOCKET", notify.to_str().unwrap()),
+            ("WATCHDOG_USEC", "600000"),
+        ],
+    );
+    let mut seen = Vec::new();
+    let start = Instant::now();
+    let mut buf = [0u8; 4096];
+    while start.elapsed() < Duration::from_secs(10) {
+        if let Ok(n) = listener.recv(&mut buf) {
+            seen.push(String::from_utf8_lossy(&buf[..n]).into_owned());
+        }
+        let all = seen.join("\n");
+        if all.contains("READY=1") && all.contains("WATCHDOG=1") && all.contains("peers") {
+            break;
+        }
+    }
+    let all = seen.join("\n");
+    assert!(seen[0].contains("READY=1"), "{seen:?}");
+    assert!(all.contains("WATCHDOG=1"), "{seen:?}");
+    assert!(all.contains("STATUS=0 peers, sending"), "{seen:?}");
+    let (code, took) = d.terminate();
+    assert_eq!(code, Some(0));
+    assert!(took < Duration::from_secs(1), "SIGTERM took {took:?}");
+    let mut stopping = false;
+    while let Ok(n) = listener.recv(&mut buf) {
+        stopping |= String::from_utf8_lossy(&buf[..n]).contains("STOPPING=1");
+    }
+    assert!(stopping, "no STOPPING=1");
+    assert!(!d.socket.exists(), "socket file left behind");
+}
+
+#[test]
+fn hostile_bytes_are_counted_and_the_daemon_keeps_serving() {
+    let dir = TempDir::new("hostile");
+    let key = dir.path("swarm.key");
+    write_key(&key, 7);
+    // A broadcast daemon on the loopback interface: lo has no broadcast address, so it
+    // sends to 127.0.0.1 and hears only itself, and whatever the test throws at it.
+    let port = UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let d = Daemon::start(
+        &dir,
+        "h",
+        &format!(
+            "interface = \"lo\"\nnode_id = 3\nport = {port}\nkey_file = \"{}\"\n",
+            key.display()
+        ),
+    );
+    let s = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let mut x: u64 = 0x1234_5678_9abc_def1;
+    let mut rand = move || {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        x
+    };
+    let sent = 3000;
+    for i in 0..sent {
+        let len = (rand() % 1500) as usize;
+        let mut b: Vec<u8> = (0..len).map(|_| rand() as u8).collect();
+        if i % 2 == 0 && len >= 8 {
+            // A plausible header: magic, version 1, fragment kind, sealed.
+            b[..5].copy_from_slice(&[0x43, 0x56, 1, 1, 1]);
+        }
+        s.send_to(&b, ("127.0.0.1", port)).unwrap();
+        if i % 200 == 0 {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+    let st = eventually(Duration::from_secs(10), || {
+        let st = d.status();
+        (stat(&st, &["stats", "datagrams_received"]) >= sent).then_some(st)
+    })
+    .expect("datagrams not all received");
+    assert_eq!(stat(&st, &["stats", "embeddings_received"]), 0);
+    assert_eq!(stat(&st, &["peers_live"]), 0);
+    // Every datagram is counted under some drop reason (its own beacons as own_datagram).
+    assert_eq!(
+        stat(&st, &["stats", "drops_total"]),
+        stat(&st, &["stats", "datagrams_received"]),
+        "{st:?}"
+    );
+    assert!(stat(&st, &["stats", "drops", "own_datagram"]) > 0, "{st:?}");
+}
+
+#[test]
+fn slow_subscriber_loses_oldest_events_counted_without_stalling() {
+    let dir = TempDir::new("slow");
+    let key = dir.path("swarm.key");
+    write_key(&key, 8);
+    let port = start_hub(40);
+    let a = Daemon::start(&dir, "a", &air_config(port, 1, &key));
+    let b = Daemon::start(
+        &dir,
+        "b",
+        &format!("{}[api]\nclient_queue = 4\n", air_config(port, 2, &key)),
+    );
+    // A subscriber that reads nothing for a while.
+    let mut slow = b.client();
+    slow.request(&json!({"op": "subscribe", "events": ["embedding"]}), &[])
+        .unwrap();
+    let mut pa = a.client();
+    let start = Instant::now();
+    let mut i = 0;
+    while start.elapsed() < Duration::from_secs(6) {
+        publish(&mut pa, &tensor(1, i));
+        i += 1;
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // The daemon kept receiving meanwhile.
+    let st = b.status();
+    assert!(stat(&st, &["stats", "embeddings_received"]) > 20, "{st:?}");
+    // The slow client, reading at last, is told how much it lost (counted once its
+    // writer task sees the lag).
+    let mut lagged = false;
+    for _ in 0..2000 {
+        let f = slow.read().unwrap().unwrap();
+        if f.header["event"] == "lagged" {
+            assert!(f.header["lost"].as_u64().unwrap() > 0);
+            lagged = true;
+            break;
+        }
+    }
+    assert!(lagged);
+    let st = b.status();
+    assert!(stat(&st, &["api", "events_lost"]) > 0, "{st:?}");
+}
+
+#[test]
+fn python_client_against_running_daemons() {
+    let Ok(out) = std::process::Command::new("python3")
+        .arg("--version")
+        .output()
+    else {
+        panic!("python3 is needed for the Python client's test");
+    };
+    assert!(out.status.success());
+    let dir = TempDir::new("python");
+    let key = dir.path("swarm.key");
+    write_key(&key, 4);
+    let port = start_hub(60);
+    let a = Daemon::start(&dir, "a", &air_config(port, 1, &key));
+    let b = Daemon::start(&dir, "b", &air_config(port, 2, &key));
+    let script = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../clients/python/test_covisd_client.py"
+    );
+    let out = std::process::Command::new("python3")
+        .arg(script)
+        .env("COVISD_SOCKET", &a.socket)
+        .env("COVISD_PEER_SOCKET", &b.socket)
+        .env("COVISD_PEER_NODE", "2")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
