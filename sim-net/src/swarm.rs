@@ -158,6 +158,9 @@ pub struct Report {
     /// Seconds from the cold start until every later 1 s window is collision-free with every
     /// sender's rate within 10 % of its rate over the last quarter of the run; None if never.
     pub convergence_s: Option<f64>,
+    /// Complete embeddings received over embeddings sent times receivers, after the
+    /// warm-up: what fraction of what went on the air arrived whole.
+    pub complete_ratio: f64,
     /// For nodes that start after the others: the longest time from a node's start to its
     /// first message sent (it listens, then picks a slot); `None` without late joiners.
     pub join_scheduled_s: Option<f64>,
@@ -474,6 +477,7 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
     let mut ages = AgeHistogram::new();
     let mut received = vec![0u64; n];
     let (mut stats_at_warm, mut queue_drops_at_warm) = (None, 0u64);
+    let mut sent_at_warm = 0u64;
     let mut buf = vec![0u8; config.endpoint.max_datagram_payload];
 
     loop {
@@ -490,6 +494,10 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
             queue_drops_at_warm = (0..n)
                 .filter_map(|i| medium.station_stats(StationId(i as u32)))
                 .map(|s| s.queue_drops)
+                .sum();
+            sent_at_warm = nodes
+                .iter()
+                .map(|x| x.endpoint.stats().embeddings_sent)
                 .sum();
         }
         if t >= end {
@@ -608,6 +616,18 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
         collisions_per_s: (stats_end.collided - stats_warm.collided) as f64 / secs,
         queue_drops_per_s: (queue_drops - queue_drops_at_warm) as f64 / secs,
         convergence_s: convergence(&nodes, last_collision, end),
+        complete_ratio: {
+            let sent: u64 = nodes
+                .iter()
+                .map(|x| x.endpoint.stats().embeddings_sent)
+                .sum();
+            let copies = (sent - sent_at_warm) * (n as u64 - 1);
+            if copies > 0 {
+                total as f64 / copies as f64
+            } else {
+                0.0
+            }
+        },
         join_scheduled_s: join_scheduled(&nodes),
         leave_reclaimed_s: leave_reclaimed(&nodes, end),
         drops,

@@ -32,7 +32,7 @@ pub fn json(reports: &[Report]) -> String {
              \"bound_per_s\": {}, \"goodput_per_s\": {}, \"efficiency\": {}, \"aoi_mean_ms\": {}, \
              \"aoi_p99_ms\": {}, \"aoi_reference_ms\": {}, \"jain\": {}, \"collisions_per_s\": {}, \
              \"queue_drops_per_s\": {}, \"transmissions_per_s\": {}, \"convergence_s\": {}, \
-             \"join_scheduled_s\": {}, \"leave_reclaimed_s\": {}, \
+             \"complete_ratio\": {}, \"join_scheduled_s\": {}, \"leave_reclaimed_s\": {}, \
              \"drops\": {{{}}}}}{}",
             r.scheme,
             r.n,
@@ -52,6 +52,7 @@ pub fn json(reports: &[Report]) -> String {
             num(r.queue_drops_per_s),
             num(r.transmissions_per_s),
             r.convergence_s.map_or("null".into(), num),
+            num(r.complete_ratio),
             r.join_scheduled_s.map_or("null".into(), num),
             r.leave_reclaimed_s.map_or("null".into(), num),
             drops.join(", "),
@@ -296,6 +297,7 @@ mod tests {
             collisions_per_s: 0.0,
             queue_drops_per_s: 0.0,
             convergence_s: None,
+            complete_ratio: 1.0,
             join_scheduled_s: None,
             leave_reclaimed_s: None,
             drops: vec![(DropReason::Replayed, 2)],
