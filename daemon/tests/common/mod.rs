@@ -73,6 +73,18 @@ impl Daemon {
     }
 
     pub fn start_with(dir: &TempDir, name: &str, config: &str, env: &[(&str, &str)]) -> Daemon {
+        Daemon::start_in(dir, name, config, env, None)
+    }
+
+    /// Like [`Daemon::start_with`], inside network namespace `netns` if given
+    /// (`ip netns exec` execs the daemon, so the child is the daemon itself).
+    pub fn start_in(
+        dir: &TempDir,
+        name: &str,
+        config: &str,
+        env: &[(&str, &str)],
+        netns: Option<&str>,
+    ) -> Daemon {
         let socket = dir.path(&format!("{name}.sock"));
         let config_path = dir.path(&format!("{name}.toml"));
         let line = format!("socket = \"{}\"\n", socket.display());
@@ -83,7 +95,15 @@ impl Daemon {
         };
         std::fs::write(&config_path, text).unwrap();
         let log = std::fs::File::create(dir.path(&format!("{name}.log"))).unwrap();
-        let mut cmd = Command::new(env!("CARGO_BIN_EXE_covisd"));
+        let bin = env!("CARGO_BIN_EXE_covisd");
+        let mut cmd = match netns {
+            Some(ns) => {
+                let mut c = Command::new("ip");
+                c.args(["netns", "exec", ns, bin]);
+                c
+            }
+            None => Command::new(bin),
+        };
         cmd.args(["run", "--config"])
             .arg(&config_path)
             .stdin(Stdio::null())

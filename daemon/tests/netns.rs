@@ -1,0 +1,188 @@
+//! Three network namespaces on a bridge, a covisd in each over real UDP broadcast:
+//! embeddings published through the local API arrive intact at the other two; a link
+//! taken down and up again recovers. Needs root (CAP_NET_ADMIN) and iproute2; without
+//! root the test says so and does nothing.
+
+mod common;
+
+use std::collections::HashSet;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use common::*;
+use serde_json::json;
+
+/// Namespaces made by this test, deleted on drop (with their veths and bridge).
+struct Netns(Vec<String>);
+
+impl Drop for Netns {
+    fn drop(&mut self) {
+        for ns in &self.0 {
+            let _ = Command::new("ip").args(["netns", "del", ns]).status();
+        }
+    }
+}
+
+fn ip(args: &[&str]) {
+    let out = Command::new("ip")
+        .args(args)
+        .output()
+        .expect("iproute2 `ip`");
+    assert!(
+        out.status.success(),
+        "ip {}: {}",
+        args.join(" "),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// Builds `ns0` (a bridge) and `ns1..=n`, each with `eth0` on the bridge at 10.77.0.i/24.
+fn build(n: usize) -> Netns {
+    let tag = format!("cvd{}", std::process::id() % 100_000);
+    let names: Vec<String> = (0..=n).map(|i| format!("{tag}n{i}")).collect();
+    let guard = Netns(Vec::new());
+    let mut guard = guard;
+    for ns in &names {
+        ip(&["netns", "add", ns]);
+        guard.0.push(ns.clone());
+    }
+    let hub = &names[0];
+    ip(&["-n", hub, "link", "add", "br0", "type", "bridge"]);
+    ip(&["-n", hub, "link", "set", "br0", "up"]);
+    for (i, ns) in names.iter().enumerate().skip(1) {
+        let port = format!("p{i}");
+        ip(&[
+            "-n", ns, "link", "add", "eth0", "type", "veth", "peer", "name", &port, "netns", hub,
+        ]);
+        ip(&["-n", hub, "link", "set", &port, "master", "br0", "up"]);
+        ip(&[
+            "-n",
+            ns,
+            "addr",
+            "add",
+            &format!("10.77.0.{i}/24"),
+            "brd",
+            "+",
+            "dev",
+            "eth0",
+        ]);
+        ip(&["-n", ns, "link", "set", "eth0", "up"]);
+        ip(&["-n", ns, "link", "set", "lo", "up"]);
+    }
+    guard
+}
+
+fn is_root() -> bool {
+    // SAFETY: geteuid has no preconditions.
+    unsafe { libc::geteuid() == 0 }
+}
+
+#[test]
+fn three_namespaces_exchange_over_real_broadcast_and_recover_a_link() {
+    if !is_root() {
+        eprintln!("SKIPPED: network namespaces need root (CAP_NET_ADMIN)");
+        return;
+    }
+    let dir = TempDir::new("netns");
+    let key = dir.path("swarm.key");
+    write_key(&key, 0x42);
+    let netns = build(3);
+    // Node ids come from the veths' MAC addresses (the default).
+    let config = format!("interface = \"eth0\"\nkey_file = \"{}\"\n", key.display());
+    let daemons: Vec<Daemon> = (1..=3)
+        .map(|i| Daemon::start_in(&dir, &format!("d{i}"), &config, &[], Some(&netns.0[i])))
+        .collect();
+    let ids: Vec<u64> = daemons
+        .iter()
+        .map(|d| stat(&d.status(), &["node_id"]))
+        .collect();
+    // Every daemon subscribes, then every daemon publishes for a while.
+    let subs: Vec<_> = daemons
+        .iter()
+        .map(|d| {
+            let mut c = d.client();
+            c.request(&json!({"op": "subscribe", "events": ["embedding"]}), &[])
+                .unwrap();
+            std::thread::spawn(move || {
+                let mut got: Vec<(u64, Vec<u8>)> = Vec::new();
+                let start = Instant::now();
+                while start.elapsed() < Duration::from_secs(20) {
+                    let Ok(Some(f)) = c.read() else { break };
+                    if f.header["event"] == "embedding" {
+                        got.push((f.header["peer"].as_u64().unwrap(), f.payload));
+                        let from: HashSet<u64> = got.iter().map(|g| g.0).collect();
+                        if from.len() == 2 && got.len() >= 10 {
+                            break;
+                        }
+                    }
+                }
+                got
+            })
+        })
+        .collect();
+    let mut clients: Vec<_> = daemons.iter().map(|d| d.client()).collect();
+    let mut published: HashSet<(u64, Vec<u8>)> = HashSet::new();
+    let start = Instant::now();
+    let mut counter = 0;
+    while start.elapsed() < Duration::from_secs(6) {
+        for (i, c) in clients.iter_mut().enumerate() {
+            let t = tensor(i as u32 + 1, counter);
+            publish(c, &t);
+            published.insert((ids[i], t));
+        }
+        counter += 1;
+        std::thread::sleep(Duration::from_millis(66));
+    }
+    for (i, s) in subs.into_iter().enumerate() {
+        let got = s.join().unwrap();
+        let from: HashSet<u64> = got.iter().map(|g| g.0).collect();
+        let others: HashSet<u64> = ids.iter().copied().filter(|&id| id != ids[i]).collect();
+        assert_eq!(from, others, "daemon {} heard {from:?}", i + 1);
+        for g in &got {
+            assert!(
+                published.contains(g),
+                "daemon {} got bytes never published",
+                i + 1
+            );
+        }
+    }
+    let s = daemons[0].status();
+    assert_eq!(stat(&s, &["peers_live"]), 2, "{s:?}");
+    assert!(
+        stat(&s, &["stats", "drops", "own_datagram"]) > 0,
+        "own broadcasts looped back"
+    );
+
+    // Link down for 2 s, then up: daemon 3 keeps running and hears node 1 again.
+    ip(&["-n", &netns.0[3], "link", "set", "eth0", "down"]);
+    let down = Instant::now();
+    let before = stat(&daemons[2].status(), &["stats", "embeddings_received"]);
+    while down.elapsed() < Duration::from_secs(2) {
+        publish(&mut clients[0], &tensor(1, counter));
+        counter += 1;
+        std::thread::sleep(Duration::from_millis(66));
+    }
+    let s3 = daemons[2].status();
+    assert!(stat(&s3, &["stats", "embeddings_received"]) <= before + 2);
+    ip(&["-n", &netns.0[3], "link", "set", "eth0", "up"]);
+    let up = Instant::now();
+    let mut recovered = None;
+    while up.elapsed() < Duration::from_secs(10) {
+        publish(&mut clients[0], &tensor(1, counter));
+        counter += 1;
+        let s3 = daemons[2].status();
+        if stat(&s3, &["stats", "embeddings_received"]) > before + 5 {
+            recovered = Some(up.elapsed());
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(66));
+    }
+    let recovered = recovered.expect("no recovery within 10 s of the link coming back");
+    eprintln!("link recovery: {recovered:?} after the link came back up");
+    assert!(
+        recovered < Duration::from_secs(4),
+        "recovery took {recovered:?}"
+    );
+    drop(clients);
+    drop(daemons);
+}
