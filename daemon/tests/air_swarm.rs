@@ -1,0 +1,92 @@
+//! Eight daemons through `covis-air` (in-process hub, simulated 5 GHz channel at
+//! 6 Mbit/s), each fed 15 embeddings a second through its local API: goodput and
+//! efficiency E = G / B(N) in real time, as DESIGN.md defines them. The test asserts a
+//! loose bound (wall-clock, shared CPUs); `COVISD_SWARM_SECS` lengthens the measured
+//! window (default 10 s) for the figure in docs/benchmarks.md.
+
+mod common;
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use common::*;
+use covis_protocol::airtime::Phy;
+
+const N: u32 = 8;
+
+#[test]
+fn eight_daemons_share_the_air_efficiently() {
+    let secs: u64 = std::env::var("COVISD_SWARM_SECS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(10);
+    let warmup = Duration::from_secs(5);
+    let dir = TempDir::new("swarm");
+    let key = dir.path("swarm.key");
+    write_key(&key, 0x55);
+    let port = start_hub(secs + 40);
+    let daemons: Vec<Daemon> = (1..=N)
+        .map(|n| Daemon::start(&dir, &format!("d{n}"), &air_config(port, n, &key)))
+        .collect();
+    let stop = Arc::new(AtomicBool::new(false));
+    let feeders: Vec<_> = daemons
+        .iter()
+        .enumerate()
+        .map(|(i, d)| {
+            let mut c = d.client();
+            let stop = Arc::clone(&stop);
+            std::thread::spawn(move || {
+                let period = Duration::from_micros(66_667);
+                let mut next = Instant::now() + period.mul_f64(i as f64 / f64::from(N));
+                let mut k = 0;
+                while !stop.load(Ordering::Relaxed) {
+                    std::thread::sleep(next.saturating_duration_since(Instant::now()));
+                    publish(&mut c, &tensor(i as u32 + 1, k));
+                    k += 1;
+                    next += period;
+                }
+            })
+        })
+        .collect();
+    std::thread::sleep(warmup);
+    let received = |ds: &[Daemon]| -> u64 {
+        ds.iter()
+            .map(|d| stat(&d.status(), &["stats", "embeddings_received"]))
+            .sum()
+    };
+    let (r0, t0) = (received(&daemons), Instant::now());
+    std::thread::sleep(Duration::from_secs(secs));
+    let (r1, t1) = (received(&daemons), Instant::now());
+    stop.store(true, Ordering::Relaxed);
+    for f in feeders {
+        f.join().unwrap();
+    }
+    // T_emb: the five datagrams of a 128 x 24 f16 embedding as the endpoint cuts them
+    // under TDMA (1284 bytes each, the first with a schedule block of 19 + 6 x 7 bytes),
+    // each with DIFS and the mean backoff.
+    let phy = Phy::default();
+    let sizes = [1284 + 19 + 6 * 7, 1284, 1284, 1284, 1284];
+    let t_emb_us: f64 = sizes
+        .iter()
+        .map(|&s| phy.udp_airtime_us(s) as f64 + phy.mean_access_us())
+        .sum();
+    let capacity = 1e6 / t_emb_us;
+    let bound = (15.0 * f64::from(N)).min(capacity);
+    let goodput = (r1 - r0) as f64 / (t1 - t0).as_secs_f64() / f64::from(N - 1);
+    let efficiency = goodput / bound;
+    let mut slot_p99 = Vec::new();
+    let mut conflicts = 0;
+    for d in &daemons {
+        let s = d.status();
+        slot_p99.push(stat(&s, &["slot_timing", "p99_us"]));
+        conflicts += stat(&s, &["scheduler", "conflicts"]);
+    }
+    eprintln!(
+        "air swarm N={N}: {secs} s measured after {warmup:?} warm-up; T_emb {:.2} ms, C {capacity:.1}/s, \
+         B(N) {bound:.1}/s, G {goodput:.1}/s, E {efficiency:.3}; slot start p99 per daemon {slot_p99:?} us; \
+         conflicts {conflicts}",
+        t_emb_us / 1e3
+    );
+    assert!(efficiency > 0.5, "efficiency {efficiency:.3}");
+}
