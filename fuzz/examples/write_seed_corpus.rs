@@ -50,11 +50,18 @@ fn main() -> std::io::Result<()> {
     write("endpoint", "restart-and-replay", &frame(&mixed))?;
     write("header", "fragment", &first[0])?;
     write("header", "tail-fragment", &first[5])?;
-    // Records for crafted_fragments: node, seq, index, k, n, shard/2, time step, fill.
+    // Records for crafted_fragments: node, seq, index, k, n, shard/2, time step, fill; a
+    // fill with the top bit set adds a schedule block. The first byte picks the scheduler.
     let records: Vec<u8> = (0..6u8)
         .flat_map(|i| [1, 3, i, 5, 6, 40, 1, i])
         .chain([2, 1, 0, 1, 1, 30, 0, 9])
+        .chain([3, 2, 4, 0, 2, 3, 5, 0x85]) // a beacon
+        .chain([1, 4, 0, 1, 1, 20, 3, 0x81]) // a fragment with a schedule block
         .collect();
-    write("reassembly", "one-message-with-parity", &records)?;
+    for (scheduler, name) in ["naive", "tdma", "limeric"].iter().enumerate() {
+        let mut seed = vec![scheduler as u8];
+        seed.extend_from_slice(&records);
+        write("reassembly", &format!("parity-and-schedules-{name}"), &seed)?;
+    }
     Ok(())
 }

@@ -1,15 +1,33 @@
 #![no_main]
-//! The reassembler through an insecure endpoint, fed well-framed fragments with arbitrary
-//! fields, shard sizes, senders and timing: no panic, bounds hold, and whatever is
-//! delivered is a valid embedding.
+//! The reassembler and the schedulers through insecure endpoints, fed well-framed
+//! fragments and beacons with arbitrary fields, schedule blocks, shard sizes, senders and
+//! timing: no panic, bounds hold, and whatever is delivered is a valid embedding.
 
-use covis_fuzz::{crafted_fragments, receiver, step};
-use covis_protocol::{Auth, Event};
+use covis_fuzz::{crafted_fragments, receiver_with, step};
+use covis_protocol::{Auth, Dtype, Embedding, Event, ModelId, SchedulerKind};
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
-    let mut ep = receiver(Auth::Insecure);
-    for (now, d) in crafted_fragments(data) {
+    let Some((&which, data)) = data.split_first() else {
+        return;
+    };
+    let scheduler = SchedulerKind::ALL[usize::from(which) % SchedulerKind::ALL.len()];
+    let mut ep = receiver_with(Auth::Insecure, scheduler);
+    let own = Embedding::new(
+        0,
+        0,
+        ModelId::new("fuzz").unwrap(),
+        Dtype::F16,
+        4,
+        4,
+        Vec::new(),
+        vec![0; 32],
+    )
+    .unwrap();
+    for (i, (now, d)) in crafted_fragments(data).into_iter().enumerate() {
+        if i % 4 == 0 {
+            ep.publish(now, own.clone());
+        }
         for event in step(&mut ep, now, &d) {
             if let Event::EmbeddingReceived(r) = event {
                 let e = &r.embedding;

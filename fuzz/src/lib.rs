@@ -2,7 +2,7 @@
 //! invariants every target checks after each step.
 
 use covis_protocol::auth::write_datagram;
-use covis_protocol::wire::{Header, Kind};
+use covis_protocol::wire::{Header, Kind, ReceptionReport, ScheduleBlock};
 use covis_protocol::{
     Auth, Endpoint, EndpointConfig, Event, Identity, Instant, NodeId, ReassemblyLimits,
     SchedulerKind, SwarmKey,
@@ -32,12 +32,21 @@ pub fn fuzz_config() -> EndpointConfig {
 
 /// The receiving endpoint of every target.
 pub fn receiver(auth: Auth) -> Endpoint {
+    receiver_with(auth, SchedulerKind::Naive)
+}
+
+/// A receiving endpoint with the given scheduler.
+pub fn receiver_with(auth: Auth, scheduler: SchedulerKind) -> Endpoint {
     let identity = Identity {
         node_id: NodeId(1000),
         boot_epoch: 1,
         auth,
     };
-    Endpoint::new(fuzz_config(), identity, 0, Instant::ZERO).expect("valid fuzz config")
+    let config = EndpointConfig {
+        scheduler,
+        ..fuzz_config()
+    };
+    Endpoint::new(config, identity, 0, Instant::ZERO).expect("valid fuzz config")
 }
 
 /// Splits input into datagrams: each is a little-endian u16 length and that many bytes.
@@ -64,9 +73,10 @@ pub fn frame(datagrams: &[Vec<u8>]) -> Vec<u8> {
 }
 
 /// Fragments built from fuzz input, with valid framing and CRC (insecure mode), so that
-/// the input reaches the reassembler instead of stopping at the checksum. Each record is
-/// 8 bytes (node, sequence, index, k, n, shard length / 2, time step, fill) and the
-/// counters increase per node.
+/// the input reaches the reassembler and the scheduler instead of stopping at the
+/// checksum. Each record is 8 bytes (node, sequence, index, k, n, shard length / 2, time
+/// step, fill) and the counters increase per node. A fill byte with its top bit set adds a
+/// schedule block whose fields come from the record too (kind 2, a beacon, when k is 0).
 pub fn crafted_fragments(data: &[u8]) -> Vec<(Instant, Vec<u8>)> {
     let mut counters = [0u64; 4];
     let mut now = 0u64;
@@ -74,22 +84,50 @@ pub fn crafted_fragments(data: &[u8]) -> Vec<(Instant, Vec<u8>)> {
     for r in data.chunks_exact(8) {
         let node = usize::from(r[0] % 4);
         now += u64::from(r[6]) * 1000;
+        let has_schedule = r[7] & 0x80 != 0;
+        let beacon = has_schedule && r[3] % 8 == 0;
         let header = Header {
-            kind: Kind::EmbeddingFragment,
+            kind: if beacon {
+                Kind::Beacon
+            } else {
+                Kind::EmbeddingFragment
+            },
             sealed: false,
-            has_schedule: false,
-            fragment_index: r[2] % 8,
-            data_fragments: r[3] % 8,
-            total_fragments: r[4] % 10,
+            has_schedule,
+            fragment_index: if beacon { 0 } else { r[2] % 8 },
+            data_fragments: if beacon { 0 } else { r[3] % 8 },
+            total_fragments: if beacon { 0 } else { r[4] % 10 },
             node_id: node as u32,
             boot_epoch: u64::from(r[0] / 64),
             counter: counters[node],
-            sequence: u32::from(r[1] % 16),
+            sequence: if beacon { 0 } else { u32::from(r[1] % 16) },
         };
         counters[node] += 1;
-        let shard: Vec<u8> = (0..usize::from(r[5]) * 2).map(|i| r[7] ^ i as u8).collect();
-        let mut d = vec![0u8; 32 + shard.len() + 4];
-        if let Some(n) = write_datagram(&Auth::Insecure, &header, &shard, &mut d) {
+        let mut body = Vec::new();
+        if has_schedule {
+            let block = ScheduleBlock {
+                network_time_us: now.wrapping_mul(u64::from(r[1]) + 1),
+                slot: u16::from(r[2]) * 7,
+                next_slot: u16::from(r[4]),
+                cycle_slots: u16::from(r[5]) << (r[6] % 9),
+                rate_centihertz: u16::from(r[7]),
+                reports: (0..r[4] % 4)
+                    .map(|i| ReceptionReport {
+                        node_id: u32::from(r[i as usize] % 5) + 998,
+                        heard: r[5],
+                        flags: r[6] & 1,
+                    })
+                    .collect(),
+            };
+            let mut b = vec![0u8; block.wire_len()];
+            block.emit(&mut b);
+            body.extend_from_slice(&b);
+        }
+        if !beacon {
+            body.extend((0..usize::from(r[5]) * 2).map(|i| r[7] ^ i as u8));
+        }
+        let mut d = vec![0u8; 32 + body.len() + 4];
+        if let Some(n) = write_datagram(&Auth::Insecure, &header, &body, &mut d) {
             d.truncate(n);
             out.push((Instant::from_micros(now), d));
         }
@@ -97,11 +135,18 @@ pub fn crafted_fragments(data: &[u8]) -> Vec<(Instant, Vec<u8>)> {
     out
 }
 
-/// Feeds one datagram, runs due timeouts, drains events and checks the bounds.
+/// Feeds one datagram, runs due timeouts, lets the endpoint transmit, drains events and
+/// checks the bounds.
 pub fn step(ep: &mut Endpoint, now: Instant, datagram: &[u8]) -> Vec<Event> {
     ep.handle_datagram(now, datagram);
     if ep.poll_timeout().is_some_and(|t| t <= now) {
         ep.handle_timeout(now);
+    }
+    let mut buf = vec![0u8; ep.config().max_datagram_payload];
+    let mut sent = 0;
+    while ep.poll_transmit(now, &mut buf).is_some() {
+        sent += 1;
+        assert!(sent < 1000, "poll_transmit never returns None");
     }
     let config = ep.config().clone();
     assert!(ep.reassembly_bytes() <= config.reassembly.max_bytes);

@@ -47,6 +47,10 @@ const RECOVER_ABOVE: f64 = 0.85;
 /// The adaptive backoff never sends in fewer than half of its own slots.
 const MIN_RATE_FRACTION: f64 = 0.5;
 
+/// The most slots a cycle may have (a team of this many robots sends about once a
+/// second at 6 Mbit/s); larger announced values are ignored.
+const MAX_CYCLE_SLOTS: u16 = 1024;
+
 /// A peer silent this long is forgotten by the scheduler.
 const FORGET_AFTER: Duration = Duration::from_secs(60);
 
@@ -421,9 +425,18 @@ impl Tdma {
         let Some(entry) = self.peers.get_mut(&peer) else {
             return;
         };
-        entry.slot = block.slot;
-        entry.next_slot = block.next_slot;
-        entry.cycle_slots = block.cycle_slots;
+        // Values past the largest team a cycle is built for are a faulty peer's, not a
+        // schedule: they would stretch everybody's cycle to minutes.
+        let sane = |slot: u16| {
+            if slot < MAX_CYCLE_SLOTS {
+                slot
+            } else {
+                NO_SLOT
+            }
+        };
+        entry.slot = sane(block.slot);
+        entry.next_slot = sane(block.next_slot);
+        entry.cycle_slots = block.cycle_slots.min(MAX_CYCLE_SLOTS);
         if let Some(r) = block.reports.iter().find(|r| r.node_id == self.node_id.0) {
             entry.reports_us = Some((r.heard, now));
         }
