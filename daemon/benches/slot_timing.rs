@@ -71,8 +71,7 @@ fn main() {
         .expect("tokio runtime");
     measure("tokio::time::sleep", &g, |d| {
         let now = sys::monotonic_ns();
-        rt.block_on(tokio::time::sleep(Duration::from_nanos(
-            d.saturating_sub(now),
-        )));
+        let wait = Duration::from_nanos(d.saturating_sub(now));
+        rt.block_on(async { tokio::time::sleep(wait).await });
     });
 }

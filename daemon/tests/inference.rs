@@ -1,0 +1,142 @@
+//! The inference hookup with the oracle pose model: two daemons over `covis-air`, each
+//! publishing an embedding that encodes its robot's true pose; each reports the other's
+//! exact relative pose. And a slow model slows poses, not networking. Needs ONNX Runtime
+//! and the generated models (`bash tools/setup-inference.sh`); without them the test
+//! fails, saying so.
+
+mod common;
+
+use std::time::{Duration, Instant};
+
+use common::*;
+use covis_inference::oracle::{encode_pose, relative_pose, PlanarPose};
+use covis_inference::runtime::{default_dylib_path, models_dir, PROVISION_COMMAND};
+use covis_inference::{Dtype, EmbeddingShape};
+use serde_json::{json, Value};
+
+fn model(name: &str) -> std::path::PathBuf {
+    let p = models_dir().join(name);
+    assert!(
+        p.is_file() && default_dylib_path().is_file(),
+        "{} or {} is missing: run `{PROVISION_COMMAND}`",
+        p.display(),
+        default_dylib_path().display()
+    );
+    p
+}
+
+fn config(port: u16, node: u32, key: &std::path::Path, model: &std::path::Path) -> String {
+    format!(
+        "{}[inference]\npose_model = \"{}\"\nruntime = \"{}\"\n",
+        air_config(port, node, key),
+        model.display(),
+        default_dylib_path().display()
+    )
+}
+
+fn pose_bytes(p: PlanarPose) -> Vec<u8> {
+    encode_pose(p, EmbeddingShape::DEPLOYED)
+        .unwrap()
+        .to_le_bytes(Dtype::F16)
+}
+
+#[test]
+fn oracle_poses_are_exact_through_two_daemons() {
+    let oracle = model("oracle_f16.onnx");
+    let dir = TempDir::new("oracle");
+    let key = dir.path("swarm.key");
+    write_key(&key, 0x31);
+    let port = start_hub(60);
+    let poses = [
+        PlanarPose::new(1.0, 2.0, 0.3),
+        PlanarPose::new(4.0, -2.0, 0.8),
+    ];
+    let daemons: Vec<Daemon> = (0..2)
+        .map(|i| Daemon::start(&dir, &format!("o{i}"), &config(port, i + 1, &key, &oracle)))
+        .collect();
+    let subs: Vec<_> = daemons
+        .iter()
+        .map(|d| {
+            let mut c = d.client();
+            c.request(&json!({"op": "subscribe", "events": ["pose"]}), &[])
+                .unwrap();
+            std::thread::spawn(move || loop {
+                match c.read() {
+                    Ok(Some(f)) if f.header["event"] == "pose" => return Some(f.header),
+                    Ok(Some(_)) => {}
+                    _ => return None,
+                }
+            })
+        })
+        .collect();
+    let mut clients: Vec<_> = daemons.iter().map(|d| d.client()).collect();
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(6) && subs.iter().any(|s| !s.is_finished()) {
+        for (c, p) in clients.iter_mut().zip(poses) {
+            publish(c, &pose_bytes(p));
+        }
+        std::thread::sleep(Duration::from_millis(66));
+    }
+    for (i, s) in subs.into_iter().enumerate() {
+        assert!(s.is_finished(), "daemon {} reported no pose", i + 1);
+        let h = s.join().unwrap().expect("pose event");
+        let (own, peer) = (poses[i], poses[1 - i]);
+        assert_eq!(h["peer"], 2 - i as u64);
+        let want = relative_pose(own, peer);
+        let got: Vec<f64> = h["position"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        for (g, w) in got.iter().zip(want.position) {
+            assert!(
+                (g - f64::from(w)).abs() < 1e-3,
+                "{got:?} vs {:?}",
+                want.position
+            );
+        }
+        let q: Vec<f64> = h["rotation"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        for (g, w) in q.iter().zip(want.rotation) {
+            assert!(
+                (g - f64::from(w)).abs() < 1e-4,
+                "{q:?} vs {:?}",
+                want.rotation
+            );
+        }
+    }
+    let s = daemons[0].status();
+    assert!(s["inference"]["poses"].as_u64().unwrap() > 0, "{s:?}");
+    assert_eq!(s["inference"]["healthy"], Value::Bool(true));
+}
+
+#[test]
+fn a_slow_model_slows_poses_not_networking() {
+    let slow = model("pose_slow.onnx");
+    let dir = TempDir::new("slowmodel");
+    let key = dir.path("swarm.key");
+    write_key(&key, 0x32);
+    let port = start_hub(60);
+    let a = Daemon::start(&dir, "a", &config(port, 1, &key, &slow));
+    let b = Daemon::start(&dir, "b", &air_config(port, 2, &key));
+    let (mut ca, mut cb) = (a.client(), b.client());
+    let start = Instant::now();
+    let mut n = 0;
+    while start.elapsed() < Duration::from_secs(5) {
+        publish(&mut ca, &tensor(1, n));
+        publish(&mut cb, &tensor(2, n));
+        n += 1;
+        std::thread::sleep(Duration::from_millis(66));
+    }
+    let s = a.status();
+    // About 15 Hz for 4 s after joining: networking is not held up by the 0.3 s model.
+    let received = s["stats"]["embeddings_received"].as_u64().unwrap();
+    assert!(received > 30, "{s:?}");
+    let runs = s["inference"]["runs"].as_u64().unwrap();
+    assert!(runs < received, "runs {runs}, received {received}");
+}
