@@ -642,17 +642,23 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
 /// not hold over the last quarter (it never settled). Intervals, not per-window counts, so
 /// that it resolves the slow per-robot rates of a large team.
 fn convergence(nodes: &[Node], last_collision: Option<u64>, end: u64) -> Option<f64> {
-    let settled = last_disturbance(nodes, end, 0.1)?.max(last_collision.unwrap_or(0));
+    let settled = last_disturbance(nodes, end, 0.1, RATE_WINDOW)?.max(last_collision.unwrap_or(0));
     (settled < end - end / 4).then(|| settled as f64 / 1e6)
 }
 
-/// The last time any sender present at the end sent after an interval off its median
-/// interval over the last quarter of the run by more than `tolerance` (or first sent).
+/// Sends over which a sender's rate is averaged for convergence: enough that one camera
+/// frame falling into the next slot (one doubled interval) is not a change of rate.
+const RATE_WINDOW: usize = 20;
+
+/// The last time any sender present at the end had a rate off its final one: the start of
+/// the latest run of `window` consecutive send intervals whose mean is off the median
+/// interval of the last quarter of the run by more than `tolerance` (or its first send).
 /// `None` when a sender sent too little in the last quarter to tell.
-fn last_disturbance(nodes: &[Node], end: u64, tolerance: f64) -> Option<u64> {
+fn last_disturbance(nodes: &[Node], end: u64, tolerance: f64, window: usize) -> Option<u64> {
     let tail = end - end / 4;
     let mut last = 0;
     for node in nodes.iter().filter(|x| x.leave >= end) {
+        let intervals: Vec<u64> = node.sends.windows(2).map(|w| w[1] - w[0]).collect();
         let mut tail_intervals: Vec<u64> = node
             .sends
             .windows(2)
@@ -664,9 +670,11 @@ fn last_disturbance(nodes: &[Node], end: u64, tolerance: f64) -> Option<u64> {
         }
         tail_intervals.sort_unstable();
         let median = tail_intervals[tail_intervals.len() / 2] as f64;
-        for w in node.sends.windows(2) {
-            if ((w[1] - w[0]) as f64 - median).abs() > tolerance * median {
-                last = last.max(w[1]);
+        let window = window.min(intervals.len());
+        for (k, run) in intervals.windows(window).enumerate() {
+            let mean = run.iter().sum::<u64>() as f64 / window as f64;
+            if (mean - median).abs() > tolerance * median {
+                last = last.max(node.sends[k + 1]);
             }
         }
         last = last.max(node.sends.first().copied().unwrap_or(end));
@@ -679,7 +687,7 @@ fn last_disturbance(nodes: &[Node], end: u64, tolerance: f64) -> Option<u64> {
 /// by 1 / F), that is, when its slot was reclaimed and the cycle closed up.
 fn leave_reclaimed(nodes: &[Node], end: u64) -> Option<f64> {
     let left = nodes.iter().map(|x| x.leave).filter(|&l| l < end).min()?;
-    let last = last_disturbance(nodes, end, 0.02)?;
+    let last = last_disturbance(nodes, end, 0.02, 1)?;
     Some(last.saturating_sub(left) as f64 / 1e6)
 }
 
