@@ -2,7 +2,8 @@
 //! 6 Mbit/s), each fed 15 embeddings a second through its local API: goodput and
 //! efficiency E = G / B(N) in real time, as DESIGN.md defines them. The test asserts a
 //! loose bound (wall-clock, shared CPUs); `COVISD_SWARM_SECS` lengthens the measured
-//! window (default 10 s) for the figure in docs/benchmarks.md.
+//! window (default 10 s) for the figure in docs/benchmarks.md:
+//! `COVISD_SWARM_SECS=30 cargo test --release -p covisd --test air_swarm -- --nocapture`.
 
 mod common;
 
@@ -55,9 +56,15 @@ fn eight_daemons_share_the_air_efficiently() {
             .map(|d| stat(&d.status(), &["stats", "embeddings_received"]))
             .sum()
     };
-    let (r0, t0) = (received(&daemons), Instant::now());
+    let cpu = |ds: &[Daemon]| -> f64 { ds.iter().map(|d| cpu_seconds(d.child.id())).sum() };
+    let (r0, c0, t0) = (received(&daemons), cpu(&daemons), Instant::now());
     std::thread::sleep(Duration::from_secs(secs));
-    let (r1, t1) = (received(&daemons), Instant::now());
+    let (r1, c1, t1) = (received(&daemons), cpu(&daemons), Instant::now());
+    let rss_kib = daemons
+        .iter()
+        .map(|d| rss_kib(d.child.id()))
+        .max()
+        .unwrap_or(0);
     stop.store(true, Ordering::Relaxed);
     for f in feeders {
         f.join().unwrap();
@@ -85,8 +92,36 @@ fn eight_daemons_share_the_air_efficiently() {
     eprintln!(
         "air swarm N={N}: {secs} s measured after {warmup:?} warm-up; T_emb {:.2} ms, C {capacity:.1}/s, \
          B(N) {bound:.1}/s, G {goodput:.1}/s, E {efficiency:.3}; slot start p99 per daemon {slot_p99:?} us; \
-         conflicts {conflicts}",
-        t_emb_us / 1e3
+         conflicts {conflicts}; daemon CPU {:.1} us per received embedding (all work included), \
+         largest RSS {rss_kib} KiB",
+        t_emb_us / 1e3,
+        (c1 - c0) * 1e6 / (r1 - r0) as f64,
     );
-    assert!(efficiency > 0.5, "efficiency {efficiency:.3}");
+    // Loose: wall-clock on shared CPUs. A debug build (daemons and the in-process hub
+    // unoptimised) nearly fills two cores at N = 8; the release figure is in
+    // docs/benchmarks.md.
+    let floor = if cfg!(debug_assertions) { 0.3 } else { 0.6 };
+    assert!(efficiency > floor, "efficiency {efficiency:.3}");
+}
+
+/// User plus system CPU time of a process, seconds (/proc/PID/stat fields 14 and 15).
+fn cpu_seconds(pid: u32) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap();
+    // The command name may hold spaces: fields start after the closing parenthesis.
+    let rest = &stat[stat.rfind(')').unwrap() + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f[11].parse::<f64>().unwrap() + f[12].parse::<f64>().unwrap();
+    // SAFETY: sysconf has no preconditions.
+    ticks / unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64
+}
+
+/// Resident memory of a process in KiB (VmRSS).
+fn rss_kib(pid: u32) -> u64 {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0)
 }

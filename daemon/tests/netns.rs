@@ -37,8 +37,8 @@ fn ip(args: &[&str]) {
 }
 
 /// Builds `ns0` (a bridge) and `ns1..=n`, each with `eth0` on the bridge at 10.77.0.i/24.
-fn build(n: usize) -> Netns {
-    let tag = format!("cvd{}", std::process::id() % 100_000);
+fn build(n: usize, test: &str) -> Netns {
+    let tag = format!("cvd{}{test}", std::process::id() % 100_000);
     let names: Vec<String> = (0..=n).map(|i| format!("{tag}n{i}")).collect();
     let guard = Netns(Vec::new());
     let mut guard = guard;
@@ -86,7 +86,7 @@ fn three_namespaces_exchange_over_real_broadcast_and_recover_a_link() {
     let dir = TempDir::new("netns");
     let key = dir.path("swarm.key");
     write_key(&key, 0x42);
-    let netns = build(3);
+    let netns = build(3, "b");
     // Node ids come from the veths' MAC addresses (the default).
     let config = format!("interface = \"eth0\"\nkey_file = \"{}\"\n", key.display());
     let daemons: Vec<Daemon> = (1..=3)
@@ -190,5 +190,35 @@ fn three_namespaces_exchange_over_real_broadcast_and_recover_a_link() {
         "recovery took {recovered:?}"
     );
     drop(clients);
+    drop(daemons);
+}
+
+#[test]
+fn two_namespaces_exchange_over_multicast_with_wmm_options() {
+    if !is_root() {
+        eprintln!("SKIPPED: network namespaces need root (CAP_NET_ADMIN)");
+        return;
+    }
+    let dir = TempDir::new("mcast");
+    let key = dir.path("swarm.key");
+    write_key(&key, 0x43);
+    let netns = build(2, "m");
+    let config = format!(
+        "interface = \"eth0\"\ntransport = \"multicast\"\nkey_file = \"{}\"\n\
+         [socket]\ntos = 0xb8\npriority = 6\n",
+        key.display()
+    );
+    let daemons: Vec<Daemon> = (1..=2)
+        .map(|i| Daemon::start_in(&dir, &format!("m{i}"), &config, &[], Some(&netns.0[i])))
+        .collect();
+    let mut c1 = daemons[0].client();
+    let got = eventually(Duration::from_secs(10), || {
+        publish(&mut c1, &tensor(1, 0));
+        let s = daemons[1].status();
+        (stat(&s, &["stats", "embeddings_received"]) >= 3).then_some(s)
+    })
+    .expect("no embeddings over multicast");
+    assert_eq!(got["destination"], "239.255.76.67:7401");
+    assert_eq!(stat(&got, &["peers_live"]), 1);
     drop(daemons);
 }
