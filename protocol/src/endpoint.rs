@@ -62,7 +62,10 @@ pub struct EndpointConfig {
     /// datagram never needs IP fragmentation on a 1500-byte MTU). Every node of a team
     /// should use the same value: larger datagrams are dropped as oversized.
     pub max_datagram_payload: usize,
-    /// Parity fragments per embedding message (m); any k of the k + m fragments recover it.
+    /// Parity fragments per embedding message (m); any k of the k + m fragments recover it
+    /// (default 1: with 2 % loss plus bursts it lifts complete embeddings from 88 % to 98 %
+    /// and cuts the p99 age by a fifth, for one more datagram per message; see
+    /// docs/benchmarks.md).
     pub parity_fragments: u8,
     /// Limits on incomplete messages.
     pub reassembly: ReassemblyLimits,
@@ -91,7 +94,7 @@ impl Default for EndpointConfig {
     fn default() -> Self {
         EndpointConfig {
             max_datagram_payload: 1400,
-            parity_fragments: 0,
+            parity_fragments: 1,
             reassembly: ReassemblyLimits::default(),
             peer_timeout: Duration::from_secs(1),
             max_peers: 256,

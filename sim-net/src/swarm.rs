@@ -719,6 +719,7 @@ mod tests {
             duration_s: 3.0,
             endpoint: EndpointConfig {
                 scheduler: SchedulerKind::Naive,
+                parity_fragments: 0,
                 ..EndpointConfig::default()
             },
             ..SwarmConfig::new(n, seed)

@@ -125,6 +125,8 @@ pub(crate) struct Tdma {
     listen_min: Duration,
     /// A slot was just picked: announce it with a beacon at once.
     claim_due: bool,
+    /// Network time of the latest publish: the camera's phase, for picking slots.
+    last_publish_net: Option<u64>,
     /// While listening: when to announce our presence with a beacon (no slot), so that the
     /// team makes room for us before we pick.
     presence_at: Option<Instant>,
@@ -182,6 +184,7 @@ impl Tdma {
             listen_started: setup.now,
             listen_min: setup.tdma.listen,
             claim_due: false,
+            last_publish_net: None,
             presence_at: Some(presence_at),
             wakeup: Some(presence_at.min(listen)),
             offset_us: 0,
@@ -284,9 +287,25 @@ impl Tdma {
             .filter(|p| self.live(p, now))
             .flat_map(|p| [p.slot, p.next_slot])
             .collect();
-        let free: Vec<u16> = (0..cycle_slots)
+        let mut free: Vec<u16> = (0..cycle_slots)
             .filter(|s| !taken.contains(s) && Some(*s) != self.slot)
             .collect();
+        // Freshness: while the cycle is one camera period, prefer the slots that start
+        // soonest after our camera frames, so an embedding waits as little as possible;
+        // pick at random among the best third of the free slots, so that nodes with similar
+        // camera phases still spread out. (In a longer cycle every slot follows some
+        // frame closely, and uniform picks converge faster.)
+        let one_period = cycle_slots <= self.slots_per_period;
+        if let Some(capture) = self.last_publish_net.filter(|_| one_period) {
+            let slot_us = self.slot_us(cycle_slots);
+            let cycle_us = self.cycle_us(cycle_slots);
+            let wait = |s: &u16| {
+                let start = u64::from(*s) * slot_us;
+                (start + cycle_us - capture % cycle_us) % cycle_us
+            };
+            free.sort_by_key(wait);
+            free.truncate(free.len().div_ceil(3));
+        }
         let slot = if free.is_empty() {
             self.rng.below_u64(u64::from(cycle_slots)) as u16
         } else {
@@ -477,7 +496,9 @@ impl Tdma {
 }
 
 impl Scheduler for Tdma {
-    fn on_publish(&mut self, _now: Instant) {}
+    fn on_publish(&mut self, now: Instant) {
+        self.last_publish_net = Some(self.net(now));
+    }
 
     fn transmit_permitted(&mut self, now: Instant) -> bool {
         if self.listen_until.is_some() || self.slot.is_none() {

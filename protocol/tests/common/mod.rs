@@ -19,11 +19,12 @@ pub fn endpoint_with(node: u32, epoch: u64, auth: Auth, config: EndpointConfig) 
     Endpoint::new(config, identity, u64::from(node), Instant::ZERO).expect("valid config")
 }
 
-/// The default configuration with the naive scheduler, which sends at once: for tests of
-/// the codec, reassembly and endpoint that do not test scheduling.
+/// The default configuration with the naive scheduler, which sends at once, and no parity:
+/// for tests of the codec, reassembly and endpoint that test neither scheduling nor parity.
 pub fn naive() -> EndpointConfig {
     EndpointConfig {
         scheduler: SchedulerKind::Naive,
+        parity_fragments: 0,
         ..EndpointConfig::default()
     }
 }

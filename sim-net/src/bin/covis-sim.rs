@@ -3,7 +3,7 @@
 //! - `covis-sim validate [--seed S]` prints every check (model figure, reference,
 //!   tolerance) and exits with status 1 if any is out of tolerance.
 //! - `covis-sim sweep --schemes LIST --nodes LIST --duration SECONDS --seeds K
-//!   --rate-mbps R [--warmup SECONDS] [--layout clique|line:M|grid:M] [--parity M]
+//!   --rate-mbps R [--warmup SECONDS] [--layout clique|line:M|grid:M] [--parity M (default 1)]
 //!   [--loss P] [--burst-loss P:BURST] [--band 5|2.4] [--queue N] [--join K:S,...]
 //!   [--leave K:S,...] [--json FILE] [--plot FILE.svg]` runs every (scheme, N, seed), prints a
 //!   table and the speed-up over real time, and writes the JSON and the plot. `--join K:S`
@@ -12,6 +12,7 @@
 
 use std::process::ExitCode;
 
+use covis_protocol::EndpointConfig;
 use covis_sim_net::cli::Args;
 use covis_sim_net::swarm::{run, scheme, Layout, Presence, SwarmConfig};
 use covis_sim_net::sweep;
@@ -79,7 +80,7 @@ fn sweep_cmd(args: &[String]) -> Result<bool, String> {
     let duration: f64 = a.get("duration", 60.0)?;
     let warmup: f64 = a.get("warmup", 2.0)?;
     let seeds: u64 = a.get("seeds", 3)?;
-    let parity: u8 = a.get("parity", 0)?;
+    let parity: u8 = a.get("parity", EndpointConfig::default().parity_fragments)?;
     let layout_text = a.take("layout").unwrap_or_else(|| "clique".into());
     let layout = Layout::parse(&layout_text)
         .ok_or_else(|| format!("--layout {layout_text}: want clique, line:M or grid:M"))?;
