@@ -14,6 +14,10 @@ use covis_inference::runtime::{default_dylib_path, models_dir, PROVISION_COMMAND
 use covis_inference::{Dtype, EmbeddingShape};
 use serde_json::{json, Value};
 
+/// The two tests run one at a time: a busy model thread would starve the other's daemons
+/// on a two-core machine.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 fn model(name: &str) -> std::path::PathBuf {
     let p = models_dir().join(name);
     assert!(
@@ -42,6 +46,7 @@ fn pose_bytes(p: PlanarPose) -> Vec<u8> {
 
 #[test]
 fn oracle_poses_are_exact_through_two_daemons() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let oracle = model("oracle_f16.onnx");
     let dir = TempDir::new("oracle");
     let key = dir.path("swarm.key");
@@ -71,7 +76,7 @@ fn oracle_poses_are_exact_through_two_daemons() {
         .collect();
     let mut clients: Vec<_> = daemons.iter().map(|d| d.client()).collect();
     let start = Instant::now();
-    while start.elapsed() < Duration::from_secs(6) && subs.iter().any(|s| !s.is_finished()) {
+    while start.elapsed() < Duration::from_secs(20) && subs.iter().any(|s| !s.is_finished()) {
         for (c, p) in clients.iter_mut().zip(poses) {
             publish(c, &pose_bytes(p));
         }
@@ -117,6 +122,7 @@ fn oracle_poses_are_exact_through_two_daemons() {
 
 #[test]
 fn a_slow_model_slows_poses_not_networking() {
+    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let slow = model("pose_slow.onnx");
     let dir = TempDir::new("slowmodel");
     let key = dir.path("swarm.key");
@@ -134,9 +140,15 @@ fn a_slow_model_slows_poses_not_networking() {
         std::thread::sleep(Duration::from_millis(66));
     }
     let s = a.status();
-    // About 15 Hz for 4 s after joining: networking is not held up by the 0.3 s model.
+    let sb = b.status();
+    // The daemon with the 0.3 s model receives about as much as the one without.
     let received = s["stats"]["embeddings_received"].as_u64().unwrap();
-    assert!(received > 30, "{s:?}");
+    let received_b = sb["stats"]["embeddings_received"].as_u64().unwrap();
+    assert!(received_b > 10, "{sb:?}");
+    assert!(
+        received as f64 >= 0.7 * received_b as f64,
+        "with the slow model {received}, without {received_b}"
+    );
     let runs = s["inference"]["runs"].as_u64().unwrap();
     assert!(runs < received, "runs {runs}, received {received}");
 }
