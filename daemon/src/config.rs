@@ -489,6 +489,30 @@ mod tests {
     }
 
     #[test]
+    fn example_config_shows_the_defaults() {
+        let dir = std::env::temp_dir().join(format!("covisd-example-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let key = dir.join("swarm.key");
+        std::fs::write(&key, SwarmKey::from_bytes([1; 32]).to_key_file()).unwrap();
+        let text = include_str!("../../deploy/covisd.toml")
+            .replace("credential:swarm.key", key.to_str().unwrap());
+        let r = parse(&text).unwrap().resolve(Path::new("t")).unwrap();
+        assert_eq!(
+            r.endpoint,
+            EndpointConfig::default(),
+            "deploy/covisd.toml is stale"
+        );
+        let d = SocketOptions::default();
+        assert_eq!(r.config.socket.recv_buffer, d.recv_buffer);
+        assert_eq!(r.config.timing.spin_us, TimingOptions::default().spin_us);
+        assert_eq!(
+            r.config.api.client_queue,
+            ApiOptions::default().client_queue
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
     fn no_key_needs_explicit_insecure() {
         let e = parse("interface = \"x\"\n")
             .unwrap()

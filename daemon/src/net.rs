@@ -103,6 +103,9 @@ pub struct Health {
     pub summary: Mutex<String>,
     /// Set when the thread has ended.
     pub stopped: AtomicBool,
+    /// Set while an active TDMA schedule has sent nothing for a whole second (every cycle
+    /// carries a message or a beacon, so this is a stall): the watchdog is then not pinged.
+    pub transmit_stalled: AtomicBool,
 }
 
 /// The sending side of the network thread.
@@ -245,6 +248,7 @@ pub fn spawn(
 struct RateMeter {
     last_sent: u64,
     last_received: u64,
+    last_datagrams: u64,
     send_hz: f64,
     receive_hz: f64,
 }
@@ -338,8 +342,15 @@ impl Net {
 
     /// Sends everything the endpoint has now. `released_by`: the deadline (ns) this
     /// iteration woke for, whose first datagram's lateness is the slot start error.
+    ///
+    /// One timestamp serves the whole burst: the scheduler permitted the message at `t`,
+    /// and its remaining fragments belong to the same slot even if this thread is
+    /// preempted between them. (With a fresh time per fragment, a preemption longer than
+    /// the rest of the slot made TDMA refuse the remaining fragments and never send
+    /// again; see the report to the protocol's maintainers.)
     fn transmit(&mut self, buf: &mut [u8], mut released_by: Option<u64>) {
-        while let Some(len) = self.ep.poll_transmit(now(), buf) {
+        let t = now();
+        while let Some(len) = self.ep.poll_transmit(t, buf) {
             let before = sys::monotonic_ns();
             if let Some(deadline) = released_by.take() {
                 self.slot_error
@@ -469,6 +480,16 @@ impl Net {
         self.rate.receive_hz = (s.embeddings_received - self.rate.last_received) as f64;
         self.rate.last_sent = s.embeddings_sent;
         self.rate.last_received = s.embeddings_received;
+        let active = self.ep.scheduler_status(now()).state == "active";
+        let stalled = active && s.datagrams_sent == self.rate.last_datagrams;
+        self.rate.last_datagrams = s.datagrams_sent;
+        if stalled != self.health.transmit_stalled.swap(stalled, Ordering::SeqCst) {
+            if stalled {
+                warn!("the TDMA schedule is active but nothing was sent for 1 s");
+            } else {
+                info!("sending again");
+            }
+        }
         let live = self.ep.peers().iter().filter(|p| !p.lost).count();
         let mut summary = format!(
             "{live} peers, sending {:.0} Hz, receiving {:.0} Hz",
@@ -504,6 +525,9 @@ impl Net {
             .collect();
         let peers = self.ep.peers();
         let mut warnings = self.facts.warnings.clone();
+        if self.health.transmit_stalled.load(Ordering::SeqCst) {
+            warnings.push("transmit stalled: nothing sent for 1 s with an active schedule".into());
+        }
         if self.counters.last_send_error.is_some() {
             warnings.push(format!(
                 "sending fails: {}",

@@ -2,8 +2,8 @@
 //!
 //! Order: configuration and key, logging, inference models, transport socket, endpoint,
 //! network thread, local API socket; then READY=1. The watchdog is pinged only while the
-//! network loop has run within [`crate::net::HEARTBEAT_LIMIT`] and the inference worker
-//! (if any) is alive. On SIGTERM: STOPPING=1, stop the network thread, remove the socket,
+//! network loop has run within [`crate::net::HEARTBEAT_LIMIT`], its transmissions have not
+//! stalled, and the inference worker (if any) is alive. On SIGTERM: STOPPING=1, stop the network thread, remove the socket,
 //! exit 0.
 
 use std::path::Path;
@@ -173,7 +173,8 @@ pub fn run(config_path: &Path) -> Result<(), String> {
                     }
                     let summary = health.summary.lock().map(|s| s.clone()).unwrap_or_default();
                     let mut msg = format!("STATUS={summary}");
-                    if fresh && worker_ok && watchdog.is_some() {
+                    let sending = !health.transmit_stalled.load(Ordering::SeqCst);
+                    if fresh && worker_ok && sending && watchdog.is_some() {
                         msg.push_str("\nWATCHDOG=1");
                     }
                     let _ = notifier.notify(&msg);

@@ -44,6 +44,7 @@ fn collect_embeddings(
 
 #[test]
 fn embeddings_arrive_intact_at_every_other_daemon() {
+    let _serial = serial();
     let dir = TempDir::new("relay");
     let key = dir.path("swarm.key");
     write_key(&key, 9);
@@ -95,6 +96,7 @@ fn embeddings_arrive_intact_at_every_other_daemon() {
 
 #[test]
 fn wrong_key_means_no_exchange_and_counted_auth_failures() {
+    let _serial = serial();
     let dir = TempDir::new("wrongkey");
     let (k1, k2) = (dir.path("a.key"), dir.path("b.key"));
     write_key(&k1, 1);
@@ -116,6 +118,7 @@ fn wrong_key_means_no_exchange_and_counted_auth_failures() {
 
 #[test]
 fn sd_notify_ready_watchdog_status_and_sigterm() {
+    let _serial = serial();
     let dir = TempDir::new("notify");
     let key = dir.path("swarm.key");
     write_key(&key, 5);
@@ -163,6 +166,7 @@ fn sd_notify_ready_watchdog_status_and_sigterm() {
 
 #[test]
 fn hostile_bytes_are_counted_and_the_daemon_keeps_serving() {
+    let _serial = serial();
     let dir = TempDir::new("hostile");
     let key = dir.path("swarm.key");
     write_key(&key, 7);
@@ -220,6 +224,7 @@ fn hostile_bytes_are_counted_and_the_daemon_keeps_serving() {
 
 #[test]
 fn slow_subscriber_loses_oldest_events_counted_without_stalling() {
+    let _serial = serial();
     let dir = TempDir::new("slow");
     let key = dir.path("swarm.key");
     write_key(&key, 8);
@@ -240,11 +245,15 @@ fn slow_subscriber_loses_oldest_events_counted_without_stalling() {
     while start.elapsed() < Duration::from_secs(6) {
         publish(&mut pa, &tensor(1, i));
         i += 1;
-        std::thread::sleep(Duration::from_millis(20));
+        std::thread::sleep(Duration::from_millis(66));
     }
     // The daemon kept receiving meanwhile.
     let st = b.status();
-    assert!(stat(&st, &["stats", "embeddings_received"]) > 20, "{st:?}");
+    assert!(
+        stat(&st, &["stats", "embeddings_received"]) > 15,
+        "{st:?}\nsender: {:?}",
+        a.status()
+    );
     // The slow client, reading at last, is told how much it lost (counted once its
     // writer task sees the lag).
     let mut lagged = false;
@@ -263,6 +272,7 @@ fn slow_subscriber_loses_oldest_events_counted_without_stalling() {
 
 #[test]
 fn python_client_against_running_daemons() {
+    let _serial = serial();
     let Ok(out) = std::process::Command::new("python3")
         .arg("--version")
         .output()

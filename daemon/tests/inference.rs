@@ -14,10 +14,6 @@ use covis_inference::runtime::{default_dylib_path, models_dir, PROVISION_COMMAND
 use covis_inference::{Dtype, EmbeddingShape};
 use serde_json::{json, Value};
 
-/// The two tests run one at a time: a busy model thread would starve the other's daemons
-/// on a two-core machine.
-static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
 fn model(name: &str) -> std::path::PathBuf {
     let p = models_dir().join(name);
     assert!(
@@ -46,7 +42,7 @@ fn pose_bytes(p: PlanarPose) -> Vec<u8> {
 
 #[test]
 fn oracle_poses_are_exact_through_two_daemons() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _serial = serial();
     let oracle = model("oracle_f16.onnx");
     let dir = TempDir::new("oracle");
     let key = dir.path("swarm.key");
@@ -122,7 +118,7 @@ fn oracle_poses_are_exact_through_two_daemons() {
 
 #[test]
 fn a_slow_model_slows_poses_not_networking() {
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _serial = serial();
     let slow = model("pose_slow.onnx");
     let dir = TempDir::new("slowmodel");
     let key = dir.path("swarm.key");

@@ -79,6 +79,7 @@ fn is_root() -> bool {
 
 #[test]
 fn three_namespaces_exchange_over_real_broadcast_and_recover_a_link() {
+    let _serial = serial();
     if !is_root() {
         eprintln!("SKIPPED: network namespaces need root (CAP_NET_ADMIN)");
         return;
@@ -195,6 +196,7 @@ fn three_namespaces_exchange_over_real_broadcast_and_recover_a_link() {
 
 #[test]
 fn two_namespaces_exchange_over_multicast_with_wmm_options() {
+    let _serial = serial();
     if !is_root() {
         eprintln!("SKIPPED: network namespaces need root (CAP_NET_ADMIN)");
         return;

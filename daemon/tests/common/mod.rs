@@ -14,6 +14,14 @@ use covis_sim_net::{HostConfig, MediumConfig};
 use covisd::cli::Client;
 use serde_json::{json, Map, Value};
 
+/// Tests of one binary that run daemons take this lock, so that they run one at a time:
+/// a dozen daemons and several hubs at once would overload a two-core machine and make
+/// the wall-clock assertions flaky.
+pub fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// A fresh directory under the system temp dir, removed on drop.
 pub struct TempDir(pub PathBuf);
 
