@@ -304,3 +304,32 @@ fn python_client_against_running_daemons() {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+#[test]
+fn insecure_mode_is_loud_at_start_and_in_status() {
+    let _serial = serial();
+    let dir = TempDir::new("insecure");
+    let port = UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let d = Daemon::start(
+        &dir,
+        "i",
+        &format!("interface = \"lo\"\nnode_id = 5\nport = {port}\ninsecure = true\n"),
+    );
+    let s = d.status();
+    assert_eq!(s["insecure"], true);
+    assert!(
+        s["warnings"][0].as_str().unwrap().starts_with("INSECURE"),
+        "{s:?}"
+    );
+    let table = covisd::cli::format_status(&s);
+    assert!(table.starts_with("!!! INSECURE"), "{table}");
+    let log = std::fs::read_to_string(dir.path("i.log")).unwrap();
+    assert!(
+        log.contains("INSECURE: running without a swarm key"),
+        "{log}"
+    );
+}

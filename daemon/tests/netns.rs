@@ -171,6 +171,8 @@ fn three_namespaces_exchange_over_real_broadcast_and_recover_a_link() {
     }
     let s3 = daemons[2].status();
     assert!(stat(&s3, &["stats", "embeddings_received"]) <= before + 2);
+    let state = s3["interface_state"].as_str().unwrap().to_owned();
+    assert!(state.contains("down"), "status while down: {state}");
     ip(&["-n", &netns.0[3], "link", "set", "eth0", "up"]);
     let up = Instant::now();
     let mut recovered = None;
