@@ -150,9 +150,10 @@ fn three_namespaces_exchange_over_real_broadcast_and_recover_a_link() {
     let s = daemons[0].status();
     assert_eq!(stat(&s, &["peers_live"]), 2, "{s:?}");
     for d in &daemons {
+        let s = d.status();
         eprintln!(
-            "slot timing over real broadcast: {}",
-            d.status()["slot_timing"]
+            "slot timing over real broadcast: {}; scheduler {}",
+            s["slot_timing"], s["scheduler"]
         );
     }
     assert!(
