@@ -1,7 +1,6 @@
 """Tests of covisd_client against running daemons (run by daemon/tests/air.rs).
 
-Environment: COVISD_SOCKET (daemon A), COVISD_PEER_SOCKET (daemon B, same team),
-COVISD_PEER_NODE (A's node id as B sees it is not needed; B's node id).
+Environment: COVISD_SOCKET (daemon A) and COVISD_PEER_SOCKET (daemon B, same team).
 """
 
 import os

@@ -294,7 +294,6 @@ fn python_client_against_running_daemons() {
         .arg(script)
         .env("COVISD_SOCKET", &a.socket)
         .env("COVISD_PEER_SOCKET", &b.socket)
-        .env("COVISD_PEER_NODE", "2")
         .output()
         .unwrap();
     assert!(
