@@ -1,0 +1,175 @@
+//! Daemon CPU time per received embedding (inference off) and resident memory with many
+//! peers.
+//!
+//! `cargo bench -p covisd --bench receive_cpu [-- --peers 32 --rate 960 --secs 10]`
+//! starts `covisd` (UDP "broadcast" on the loopback interface, swarm key, TDMA, no
+//! models, no subscribers) and feeds it sealed 128 x 24 f16 embeddings from `--peers`
+//! in-process sender endpoints (naive scheduler, one embedding at a time, round robin) at
+//! `--rate` embeddings a second in all. Prints the daemon's CPU time (user + system)
+//! divided by the embeddings it received, its peers and its VmRSS.
+
+use std::net::UdpSocket;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant as WallInstant};
+
+use covis_protocol::{
+    Auth, Dtype, Embedding, Endpoint, EndpointConfig, Identity, Instant, ModelId, NodeId,
+    SchedulerKind, SwarmKey,
+};
+use covisd::cli::Client;
+use covisd::sys;
+use serde_json::{json, Value};
+
+fn arg(args: &[String], name: &str, default: u64) -> u64 {
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}
+
+fn cpu_seconds(pid: u32) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).expect("/proc stat");
+    let rest = &stat[stat.rfind(')').expect("comm") + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f[11].parse::<f64>().unwrap_or(0.0) + f[12].parse::<f64>().unwrap_or(0.0);
+    // SAFETY: sysconf has no preconditions.
+    ticks / unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64
+}
+
+fn rss_kib(pid: u32) -> u64 {
+    std::fs::read_to_string(format!("/proc/{pid}/status"))
+        .unwrap_or_default()
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0)
+}
+
+fn status(socket: &std::path::Path) -> Value {
+    let mut c = Client::connect(socket).expect("daemon socket");
+    Value::Object(c.request(&json!({"op": "status"}), &[]).expect("status"))
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let peers = arg(&args, "--peers", 32) as u32;
+    let rate = arg(&args, "--rate", 960);
+    let secs = arg(&args, "--secs", 10);
+    let dir = std::env::temp_dir().join(format!("covisd-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let key = SwarmKey::from_bytes([0x5a; 32]);
+    std::fs::write(dir.join("swarm.key"), key.to_key_file()).expect("key");
+    let port = UdpSocket::bind("127.0.0.1:0")
+        .and_then(|s| s.local_addr())
+        .expect("free port")
+        .port();
+    let socket = dir.join("covisd.sock");
+    let config = dir.join("covisd.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "interface = \"lo\"\nnode_id = 1\nport = {port}\nkey_file = \"{}\"\n[api]\nsocket = \"{}\"\n",
+            dir.join("swarm.key").display(),
+            socket.display()
+        ),
+    )
+    .expect("config");
+    let mut daemon = Command::new(env!("CARGO_BIN_EXE_covisd"))
+        .args(["run", "--config"])
+        .arg(&config)
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("covisd");
+    let start = WallInstant::now();
+    while Client::connect(&socket).is_err() {
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "covisd did not start"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let out = UdpSocket::bind("127.0.0.1:0").expect("sender socket");
+    let now = || Instant::from_micros(sys::monotonic_us());
+    let mut senders: Vec<Endpoint> = (0..peers)
+        .map(|i| {
+            let config = EndpointConfig {
+                scheduler: SchedulerKind::Naive,
+                ..EndpointConfig::default()
+            };
+            let id = Identity {
+                node_id: NodeId(100 + i),
+                boot_epoch: sys::random_u64().expect("random"),
+                auth: Auth::SwarmKey(key.clone()),
+            };
+            Endpoint::new(config, id, u64::from(i), now()).expect("endpoint")
+        })
+        .collect();
+    let model = ModelId::new("oyu1brtpe18").expect("model id");
+    let tensor: Vec<u8> = (0..128 * 24 * 2)
+        .map(|i| if i % 2 == 1 { 0x3c } else { i as u8 })
+        .collect();
+    let mut buf = vec![0u8; 1400];
+    let period = Duration::from_secs_f64(1.0 / rate as f64);
+    let mut feed = |until: Duration, k: &mut u64| {
+        let begin = WallInstant::now();
+        let mut next = begin;
+        while begin.elapsed() < until {
+            let ep = &mut senders[(*k % u64::from(peers)) as usize];
+            let t = now();
+            let e = Embedding::new(
+                0,
+                t.as_micros(),
+                model,
+                Dtype::F16,
+                128,
+                24,
+                vec![],
+                tensor.clone(),
+            )
+            .expect("embedding");
+            ep.publish(t, e);
+            while let Some(len) = ep.poll_transmit(t, &mut buf) {
+                let _ = out.send_to(&buf[..len], ("127.0.0.1", port));
+            }
+            *k += 1;
+            next += period;
+            std::thread::sleep(next.saturating_duration_since(WallInstant::now()));
+        }
+    };
+    let mut k = 0;
+    feed(Duration::from_secs(2), &mut k); // every peer known, buffers warm
+    let pid = daemon.id();
+    let (c0, r0) = (
+        cpu_seconds(pid),
+        status(&socket)["stats"]["embeddings_received"]
+            .as_u64()
+            .unwrap_or(0),
+    );
+    let t0 = WallInstant::now();
+    feed(Duration::from_secs(secs), &mut k);
+    let wall = t0.elapsed().as_secs_f64();
+    let s = status(&socket);
+    let (c1, r1) = (
+        cpu_seconds(pid),
+        s["stats"]["embeddings_received"].as_u64().unwrap_or(0),
+    );
+    let received = r1.saturating_sub(r0);
+    println!(
+        "peers {} (live {}), fed {rate}/s, received {received} in {wall:.1} s ({:.0}/s), drops {}",
+        peers,
+        s["peers_live"],
+        received as f64 / wall,
+        s["stats"]["drops"]
+    );
+    println!(
+        "daemon CPU {:.1} us per received embedding ({:.1} % of a core), VmRSS {} KiB",
+        (c1 - c0) * 1e6 / received.max(1) as f64,
+        (c1 - c0) / wall * 100.0,
+        rss_kib(pid)
+    );
+    let _ = daemon.kill();
+    let _ = daemon.wait();
+    let _ = std::fs::remove_dir_all(&dir);
+}
