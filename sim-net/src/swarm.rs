@@ -389,7 +389,12 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
             "camera rate and duration must be positive".into(),
         ));
     }
-    let sizes = datagram_sizes(&config.endpoint)?;
+    // The endpoints schedule for the PHY the medium runs: one rate, set in one place.
+    let endpoint_config = EndpointConfig {
+        phy: config.medium.phy,
+        ..config.endpoint.clone()
+    };
+    let sizes = datagram_sizes(&endpoint_config)?;
     let phy = config.medium.phy;
     let t_emb_us: f64 = sizes
         .iter()
@@ -422,7 +427,7 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
             auth: Auth::SwarmKey(key.clone()),
         };
         let endpoint = Endpoint::new(
-            config.endpoint.clone(),
+            endpoint_config.clone(),
             identity,
             rng.next_u64(),
             clock.local(Instant::from_micros(join)),
