@@ -131,6 +131,9 @@ pub struct ProtocolOptions {
     pub guard_us: u64,
     /// TDMA listen time before picking a slot, milliseconds.
     pub listen_ms: u64,
+    /// Whether the interface is a radio (time sync assumes frames take their airtime);
+    /// false on wired links (Ethernet, veth) used for testing.
+    pub radio_link: bool,
     /// A peer silent this long is reported lost, milliseconds.
     pub peer_timeout_ms: u64,
     /// Most peers remembered.
@@ -149,6 +152,7 @@ impl Default for ProtocolOptions {
             parity: e.parity_fragments,
             guard_us: e.tdma.guard.as_micros() as u64,
             listen_ms: e.tdma.listen.as_millis() as u64,
+            radio_link: e.tdma.radio_link,
             peer_timeout_ms: e.peer_timeout.as_millis() as u64,
             max_peers: e.max_peers,
         }
@@ -374,6 +378,7 @@ impl Config {
                 camera_rate_hz: p.camera_rate_hz,
                 guard: Duration::from_micros(p.guard_us),
                 listen: Duration::from_millis(p.listen_ms),
+                radio_link: p.radio_link,
             },
             ..EndpointConfig::default()
         };

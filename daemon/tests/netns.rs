@@ -89,7 +89,11 @@ fn three_namespaces_exchange_over_real_broadcast_and_recover_a_link() {
     write_key(&key, 0x42);
     let netns = build(3, "b");
     // Node ids come from the veths' MAC addresses (the default).
-    let config = format!("interface = \"eth0\"\nkey_file = \"{}\"\n", key.display());
+    // veth is a wire: frames take microseconds, not 6 Mbit/s airtime.
+    let config = format!(
+        "interface = \"eth0\"\nkey_file = \"{}\"\n[protocol]\nradio_link = false\n",
+        key.display()
+    );
     let daemons: Vec<Daemon> = (1..=3)
         .map(|i| Daemon::start_in(&dir, &format!("d{i}"), &config, &[], Some(&netns.0[i])))
         .collect();
@@ -210,7 +214,7 @@ fn two_namespaces_exchange_over_multicast_with_wmm_options() {
     let netns = build(2, "m");
     let config = format!(
         "interface = \"eth0\"\ntransport = \"multicast\"\nkey_file = \"{}\"\n\
-         [socket]\ntos = 0xb8\npriority = 6\n",
+         [socket]\ntos = 0xb8\npriority = 6\n[protocol]\nradio_link = false\n",
         key.display()
     );
     let daemons: Vec<Daemon> = (1..=2)

@@ -151,3 +151,45 @@ fn a_stale_embedding_is_never_sent() {
         assert!(s.embeddings_superseded > published / 3, "{s:?}");
     }
 }
+
+#[test]
+fn a_late_wakeup_in_the_middle_of_a_message_does_not_silence_a_node() {
+    // One node alone: after its first second it is preempted after the first datagram of a
+    // message, past the end of its slot. It must keep sending afterwards.
+    let mut ep = endpoint_with(
+        1,
+        1,
+        key(2),
+        EndpointConfig {
+            scheduler: SchedulerKind::Tdma,
+            ..EndpointConfig::default()
+        },
+    );
+    let mut buf = vec![0u8; 1400];
+    let mut preempted = false;
+    let mut t = 0u64;
+    let mut sent_after = None;
+    while t < 3_000_000 {
+        let now = Instant::from_micros(t);
+        if t % 66_667 < 100 {
+            ep.publish(now, covis_embedding(t / 66_667));
+        }
+        if ep.poll_timeout().is_some_and(|d| d <= now) {
+            ep.handle_timeout(now);
+        }
+        if !preempted && t > 1_000_000 && ep.poll_transmit(now, &mut buf).is_some() {
+            preempted = true;
+            sent_after = Some(ep.stats().embeddings_sent);
+            t += 40_000; // longer than a slot
+            continue;
+        }
+        while ep.poll_transmit(now, &mut buf).is_some() {}
+        t += 100;
+    }
+    let before = sent_after.expect("the node sent after its first second");
+    let after = ep.stats().embeddings_sent - before;
+    assert!(
+        after >= 20,
+        "only {after} embeddings in the 2 s after a late wakeup"
+    );
+}

@@ -70,9 +70,14 @@ pub struct TdmaConfig {
     /// start error the daemon's transmit path is held to).
     pub guard: Duration,
     /// Quiet time before a node picks its first slot: at least this long, and at least one
-    /// cycle as heard from peers (default 1.5 camera periods; a random extra of up to one
-    /// period de-synchronises a cold start).
+    /// cycle as heard from peers (default 100 ms; a random extra of up to one camera period
+    /// de-synchronises a cold start).
     pub listen: Duration,
+    /// Whether the link is a radio (default): time sync then takes DIFS plus the frame's
+    /// airtime at the configured PHY as the least delay from stamping to reception. On a
+    /// wired link (Ethernet, veth, loopback) that delay is microseconds, and assuming
+    /// airtime would make every peer look ahead and network time run fast; set false.
+    pub radio_link: bool,
 }
 
 impl Default for TdmaConfig {
@@ -81,6 +86,7 @@ impl Default for TdmaConfig {
             camera_rate_hz: 15,
             guard: Duration::from_micros(300),
             listen: Duration::from_micros(100_000),
+            radio_link: true,
         }
     }
 }
@@ -134,6 +140,8 @@ pub(crate) struct Tdma {
     wakeup: Option<Instant>,
     /// Network time = local time + offset.
     offset_us: i64,
+    /// See [`TdmaConfig::radio_link`].
+    radio_link: bool,
     slot: Option<u16>,
     repick_at: Option<Instant>,
     peers: BTreeMap<NodeId, PeerSchedule>,
@@ -188,6 +196,7 @@ impl Tdma {
             presence_at: Some(presence_at),
             wakeup: Some(presence_at.min(listen)),
             offset_us: 0,
+            radio_link: setup.tdma.radio_link,
             slot: None,
             repick_at: None,
             peers: BTreeMap::new(),
@@ -376,6 +385,22 @@ impl Tdma {
         }
     }
 
+    /// Whether a message started in a slot instance may go on at `now`. Once that instance
+    /// has ended (the caller was preempted past it between two fragments), it is closed so
+    /// that the next own slot opens normally: never a node silenced by one late wakeup.
+    fn finish_instance(&mut self, now: Instant) -> bool {
+        let Some(instance) = self.sending_instance else {
+            return false;
+        };
+        if self.net(now) < instance + self.slot_us(self.cycle_slots(now)) {
+            return true;
+        }
+        self.sending_instance = None;
+        self.done_instance = Some(instance);
+        self.refresh_wakeup(now);
+        false
+    }
+
     /// Recomputes when `handle_timeout` is next needed: the end of listening, the next own
     /// slot instance, a pending re-pick, or the next reservation to lapse.
     fn refresh_wakeup(&mut self, now: Instant) {
@@ -407,8 +432,13 @@ impl Tdma {
     }
 
     fn time_sync(&mut self, now: Instant, peer: NodeId, len: usize, block: &ScheduleBlock) {
-        // Least delay from stamping to reception: DIFS and the frame's airtime.
-        let delay = (self.phy.difs_us() + self.phy.udp_airtime_us(len)) as i64;
+        // Least delay from stamping to reception: DIFS and the frame's airtime on a radio,
+        // nothing worth counting on a wire.
+        let delay = if self.radio_link {
+            (self.phy.difs_us() + self.phy.udp_airtime_us(len)) as i64
+        } else {
+            0
+        };
         let sample = (block.network_time_us as i64)
             .saturating_add(delay)
             .saturating_sub(self.net(now) as i64);
@@ -505,9 +535,9 @@ impl Scheduler for Tdma {
             return false;
         }
         let net = self.net(now);
-        if let Some(instance) = self.sending_instance {
+        if self.finish_instance(now) {
             // The rest of a message started in this slot instance.
-            return net < instance + self.slot_us(self.cycle_slots(now));
+            return true;
         }
         let Some(instance) = self.own_instance(net, self.cycle_slots(now)) else {
             return false;
@@ -528,6 +558,8 @@ impl Scheduler for Tdma {
     }
 
     fn beacon_due(&mut self, now: Instant, has_message: bool) -> bool {
+        // A message cut short by the end of its slot (the caller was late) is over.
+        self.finish_instance(now);
         if self.listen_until.is_some() {
             if self.presence_at.is_some_and(|t| t <= now) {
                 self.presence_at = Some(now + Duration::from_micros(self.period_us));
