@@ -8,7 +8,8 @@
 
 use std::time::Duration;
 
-use covisd::net::Histogram;
+use covis_protocol::MicrosHistogram;
+use covisd::net::HISTOGRAM_CEILING_US;
 use covisd::sys;
 
 fn arg(args: &[String], name: &str, default: u64) -> u64 {
@@ -33,7 +34,7 @@ fn gaps(n: u64) -> Vec<u64> {
 }
 
 fn measure(name: &str, gaps: &[u64], mut wait: impl FnMut(u64)) {
-    let mut h = Histogram::default();
+    let mut h = MicrosHistogram::new(HISTOGRAM_CEILING_US);
     for &gap in gaps {
         let deadline = sys::monotonic_ns() + gap;
         wait(deadline);

@@ -14,7 +14,8 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use covis_protocol::{
-    DropReason, Embedding, Endpoint, Event, Instant, ModelId, Quantization, ReceivedEmbedding,
+    DropReason, Embedding, Endpoint, Event, Instant, MicrosHistogram, ModelId, Quantization,
+    ReceivedEmbedding,
 };
 use serde_json::{json, Value};
 use tokio::sync::{broadcast, oneshot};
@@ -124,54 +125,8 @@ impl NetHandle {
     }
 }
 
-/// Latency histogram in microseconds (1 us bins to 100 ms, then one overflow bin).
-#[derive(Clone, Debug)]
-pub struct Histogram {
-    bins: Vec<u64>,
-    count: u64,
-    max: u64,
-}
-
-const HIST_BINS: usize = 100_000;
-
-impl Default for Histogram {
-    fn default() -> Self {
-        Histogram {
-            bins: vec![0; HIST_BINS + 1],
-            count: 0,
-            max: 0,
-        }
-    }
-}
-
-impl Histogram {
-    /// Records one sample.
-    pub fn record(&mut self, us: u64) {
-        self.bins[(us as usize).min(HIST_BINS)] += 1;
-        self.count += 1;
-        self.max = self.max.max(us);
-    }
-    /// Samples recorded.
-    pub fn count(&self) -> u64 {
-        self.count
-    }
-    /// The smallest value at or above a fraction `q` of the samples (0 when empty).
-    pub fn quantile(&self, q: f64) -> u64 {
-        let target = ((q.clamp(0.0, 1.0) * self.count as f64).ceil() as u64).max(1);
-        let mut seen = 0;
-        for (us, &n) in self.bins.iter().enumerate() {
-            seen += n;
-            if seen >= target {
-                return us as u64;
-            }
-        }
-        0
-    }
-    /// The largest sample.
-    pub fn max(&self) -> u64 {
-        self.max
-    }
-}
+/// Latency histograms keep 1 us bins up to 100 ms.
+pub const HISTOGRAM_CEILING_US: usize = 100_000;
 
 /// Fixed facts about this daemon for status.
 #[derive(Clone, Debug)]
@@ -221,8 +176,8 @@ pub fn spawn(
         health,
         waker,
         commands: rx,
-        slot_error: Histogram::default(),
-        send_time: Histogram::default(),
+        slot_error: MicrosHistogram::new(HISTOGRAM_CEILING_US),
+        send_time: MicrosHistogram::new(HISTOGRAM_CEILING_US),
         counters: Counters::default(),
         interface_state: String::new(),
         rate: RateMeter::default(),
@@ -263,8 +218,8 @@ struct Net {
     health: Arc<Health>,
     waker: Arc<sys::EventFd>,
     commands: Receiver<Command>,
-    slot_error: Histogram,
-    send_time: Histogram,
+    slot_error: MicrosHistogram,
+    send_time: MicrosHistogram,
     counters: Counters,
     interface_state: String,
     rate: RateMeter,
@@ -670,17 +625,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn histogram_quantiles() {
-        let mut h = Histogram::default();
-        assert_eq!(h.quantile(0.99), 0);
-        for us in 1..=100 {
-            h.record(us);
-        }
-        h.record(10_000_000);
-        assert_eq!(h.count(), 101);
-        assert_eq!(h.quantile(0.5), 51);
-        assert_eq!(h.quantile(0.99), 100);
-        assert_eq!(h.max(), 10_000_000);
+    fn event_kinds_and_dtype_names_parse() {
         assert_eq!(EventKind::parse("poses"), Some(EventKind::Pose));
         assert_eq!(EventKind::parse("x"), None);
         for d in ["f16", "f32", "u8"] {

@@ -33,5 +33,5 @@ pub use message::{Dtype, Embedding, EmbeddingError, ModelId, Quantization};
 pub use peer::{REPLAY_WINDOW, RETIRED_EPOCHS};
 pub use reassembly::ReassemblyLimits;
 pub use scheduler::{SchedulerKind, SchedulerStatus, TdmaConfig};
-pub use stats::{DropCounts, DropReason, EndpointStats};
+pub use stats::{DropCounts, DropReason, EndpointStats, MicrosHistogram};
 pub use time::Instant;

@@ -178,6 +178,57 @@ pub struct EndpointStats {
     pub drops: DropCounts,
 }
 
+/// A histogram of durations in whole microseconds: 1 us bins up to a ceiling, then one
+/// overflow bin. For timing figures (slot start error, hub lateness) that drivers report.
+#[derive(Clone, Debug)]
+pub struct MicrosHistogram {
+    bins: Vec<u64>,
+    count: u64,
+    max_us: u64,
+}
+
+impl MicrosHistogram {
+    /// A histogram with 1 us bins up to `ceiling_us` (larger samples share the last bin).
+    pub fn new(ceiling_us: usize) -> MicrosHistogram {
+        MicrosHistogram {
+            bins: vec![0; ceiling_us + 1],
+            count: 0,
+            max_us: 0,
+        }
+    }
+
+    /// Records one sample.
+    pub fn record(&mut self, us: u64) {
+        let last = self.bins.len() - 1;
+        self.bins[(us as usize).min(last)] += 1;
+        self.count += 1;
+        self.max_us = self.max_us.max(us);
+    }
+
+    /// Samples recorded.
+    pub fn count(&self) -> u64 {
+        self.count
+    }
+
+    /// The smallest value at or above a fraction `q` of the samples (0 with no samples).
+    pub fn quantile(&self, q: f64) -> u64 {
+        let target = ((q.clamp(0.0, 1.0) * self.count as f64).ceil() as u64).max(1);
+        let mut seen = 0;
+        for (us, &n) in self.bins.iter().enumerate() {
+            seen += n;
+            if seen >= target {
+                return us as u64;
+            }
+        }
+        0
+    }
+
+    /// The largest sample.
+    pub fn max(&self) -> u64 {
+        self.max_us
+    }
+}
+
 /// Adds one to a counter, saturating.
 pub(crate) fn bump(counter: &mut u64) {
     *counter = counter.saturating_add(1);
@@ -203,5 +254,21 @@ mod tests {
         assert_eq!(c.get(DropReason::Stale), 2);
         assert_eq!(c.total(), 3);
         assert_eq!(c.iter().count(), DropReason::ALL.len());
+    }
+
+    #[test]
+    fn histogram_quantiles_and_overflow() {
+        let mut h = MicrosHistogram::new(1000);
+        assert_eq!(h.quantile(0.99), 0);
+        for us in 1..=100 {
+            h.record(us);
+        }
+        h.record(5_000_000);
+        assert_eq!(h.count(), 101);
+        assert_eq!(
+            (h.quantile(0.5), h.quantile(0.99), h.max()),
+            (51, 100, 5_000_000)
+        );
+        assert_eq!(h.quantile(1.0), 1000, "the overflow bin");
     }
 }

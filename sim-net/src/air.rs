@@ -33,7 +33,7 @@ use std::sync::atomic::{AtomicBool, Ordering as AtomicOrdering};
 use std::sync::{mpsc, Arc};
 use std::time::Duration;
 
-use covis_protocol::Instant;
+use covis_protocol::{Instant, MicrosHistogram};
 
 use crate::channel::Position;
 use crate::medium::{Medium, MediumConfig, StationId, MAX_UDP_PAYLOAD};
@@ -182,58 +182,8 @@ impl<'a> Deliver<'a> {
     }
 }
 
-/// A histogram of lateness in whole microseconds (1 us bins up to 1 s, one overflow bin).
-#[derive(Clone, Debug)]
-pub struct Lateness {
-    bins: Vec<u64>,
-    count: u64,
-    max_us: u64,
-}
-
-const LATENESS_BINS: usize = 1_000_000;
-
-impl Default for Lateness {
-    fn default() -> Self {
-        Lateness {
-            bins: vec![0; LATENESS_BINS + 1],
-            count: 0,
-            max_us: 0,
-        }
-    }
-}
-
-impl Lateness {
-    /// Records one sample.
-    pub fn record(&mut self, us: u64) {
-        let bin = (us as usize).min(LATENESS_BINS);
-        self.bins[bin] += 1;
-        self.count += 1;
-        self.max_us = self.max_us.max(us);
-    }
-
-    /// Samples recorded.
-    pub fn count(&self) -> u64 {
-        self.count
-    }
-
-    /// The smallest value at or above a fraction `q` of the samples (0 with no samples).
-    pub fn quantile(&self, q: f64) -> u64 {
-        let target = ((q.clamp(0.0, 1.0) * self.count as f64).ceil() as u64).max(1);
-        let mut seen = 0;
-        for (us, &n) in self.bins.iter().enumerate() {
-            seen += n;
-            if seen >= target {
-                return us as u64;
-            }
-        }
-        0
-    }
-
-    /// The largest sample.
-    pub fn max(&self) -> u64 {
-        self.max_us
-    }
-}
+/// Hub lateness is kept in 1 us bins up to 1 s.
+const LATENESS_CEILING_US: usize = 1_000_000;
 
 /// The hub's counters.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -269,7 +219,7 @@ pub struct Hub {
     /// Node id of each station, by station index.
     node_of: Vec<u32>,
     stats: HubStats,
-    lateness: Lateness,
+    lateness: MicrosHistogram,
     max_nodes: usize,
 }
 
@@ -295,7 +245,7 @@ impl Hub {
             nodes: HashMap::new(),
             node_of: Vec::new(),
             stats: HubStats::default(),
-            lateness: Lateness::default(),
+            lateness: MicrosHistogram::new(LATENESS_CEILING_US),
             max_nodes,
         }
     }
@@ -408,7 +358,7 @@ impl Hub {
     }
 
     /// The lateness histogram.
-    pub fn lateness(&self) -> &Lateness {
+    pub fn lateness(&self) -> &MicrosHistogram {
         &self.lateness
     }
 
@@ -690,19 +640,5 @@ mod tests {
         assert!(hub.stats().bad_envelopes > 10_000);
         assert!(hub.stats().too_many_nodes > 0);
         assert_eq!(hub.medium().station_count(), DEFAULT_MAX_NODES);
-    }
-
-    #[test]
-    fn lateness_quantiles() {
-        let mut l = Lateness::default();
-        assert_eq!(l.quantile(0.99), 0);
-        for us in 1..=100 {
-            l.record(us);
-        }
-        l.record(5_000_000);
-        assert_eq!(
-            (l.quantile(0.5), l.quantile(0.99), l.max()),
-            (51, 100, 5_000_000)
-        );
     }
 }
