@@ -8,6 +8,9 @@
 //! `--rate` embeddings a second in all. Prints the daemon's CPU time (user + system)
 //! divided by the embeddings it received, its peers and its VmRSS.
 
+mod common;
+use common::arg;
+
 use std::net::UdpSocket;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant as WallInstant};
@@ -19,14 +22,6 @@ use covis_protocol::{
 use covisd::cli::Client;
 use covisd::sys;
 use serde_json::{json, Value};
-
-fn arg(args: &[String], name: &str, default: u64) -> u64 {
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1))
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
-}
 
 fn cpu_seconds(pid: u32) -> f64 {
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).expect("/proc stat");

@@ -6,19 +6,14 @@
 //! uses (`covisd::sys::sleep_until_precise`: a 1 ns timer slack, `clock_nanosleep` to
 //! `spin_us` before the deadline, then a spin).
 
+mod common;
+use common::arg;
+
 use std::time::Duration;
 
 use covis_protocol::MicrosHistogram;
 use covisd::net::HISTOGRAM_CEILING_US;
 use covisd::sys;
-
-fn arg(args: &[String], name: &str, default: u64) -> u64 {
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1))
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
-}
 
 /// Deadlines 2-12 ms apart from a fixed-seed xorshift, so every method sees the same gaps.
 fn gaps(n: u64) -> Vec<u64> {

@@ -45,9 +45,7 @@ fn collect_embeddings(
 #[test]
 fn embeddings_arrive_intact_at_every_other_daemon() {
     let _serial = serial();
-    let dir = TempDir::new("relay");
-    let key = dir.path("swarm.key");
-    write_key(&key, 9);
+    let (dir, key) = keyed_dir("relay", 9);
     let port = start_hub(60);
     let daemons: Vec<Daemon> = (1..=3)
         .map(|n| Daemon::start(&dir, &format!("d{n}"), &air_config(port, n, &key)))
@@ -119,9 +117,7 @@ fn wrong_key_means_no_exchange_and_counted_auth_failures() {
 #[test]
 fn sd_notify_ready_watchdog_status_and_sigterm() {
     let _serial = serial();
-    let dir = TempDir::new("notify");
-    let key = dir.path("swarm.key");
-    write_key(&key, 5);
+    let (dir, key) = keyed_dir("notify", 5);
     let notify = dir.path("notify.sock");
     let listener = UnixDatagram::bind(&notify).unwrap();
     listener
@@ -167,9 +163,7 @@ fn sd_notify_ready_watchdog_status_and_sigterm() {
 #[test]
 fn hostile_bytes_are_counted_and_the_daemon_keeps_serving() {
     let _serial = serial();
-    let dir = TempDir::new("hostile");
-    let key = dir.path("swarm.key");
-    write_key(&key, 7);
+    let (dir, key) = keyed_dir("hostile", 7);
     // A broadcast daemon on the loopback interface: lo has no broadcast address, so it
     // sends to 127.0.0.1 and hears only itself, and whatever the test throws at it.
     let port = UdpSocket::bind("127.0.0.1:0")
@@ -225,9 +219,7 @@ fn hostile_bytes_are_counted_and_the_daemon_keeps_serving() {
 #[test]
 fn slow_subscriber_loses_oldest_events_counted_without_stalling() {
     let _serial = serial();
-    let dir = TempDir::new("slow");
-    let key = dir.path("swarm.key");
-    write_key(&key, 8);
+    let (dir, key) = keyed_dir("slow", 8);
     let port = start_hub(40);
     let a = Daemon::start(&dir, "a", &air_config(port, 1, &key));
     let b = Daemon::start(
@@ -280,9 +272,7 @@ fn python_client_against_running_daemons() {
         panic!("python3 is needed for the Python client's test");
     };
     assert!(out.status.success());
-    let dir = TempDir::new("python");
-    let key = dir.path("swarm.key");
-    write_key(&key, 4);
+    let (dir, key) = keyed_dir("python", 4);
     let port = start_hub(60);
     let a = Daemon::start(&dir, "a", &air_config(port, 1, &key));
     let b = Daemon::start(&dir, "b", &air_config(port, 2, &key));

@@ -48,9 +48,7 @@ fn daemons_share_the_air_efficiently() {
         .and_then(|s| s.parse().ok())
         .unwrap_or(10);
     let warmup = Duration::from_secs(5);
-    let dir = TempDir::new("swarm");
-    let key = dir.path("swarm.key");
-    write_key(&key, 0x55);
+    let (dir, key) = keyed_dir("swarm", 0x55);
     let port = start_hub(secs + 40);
     let daemons: Vec<Daemon> = (1..=n_nodes)
         .map(|n| Daemon::start(&dir, &format!("d{n}"), &air_config(port, n, &key)))

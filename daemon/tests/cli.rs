@@ -5,7 +5,7 @@ mod common;
 use std::os::unix::fs::PermissionsExt;
 use std::process::{Command, Output};
 
-use common::{write_key, TempDir};
+use common::{keyed_dir, TempDir};
 
 fn covisd(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_covisd"))
@@ -39,9 +39,7 @@ fn keygen_writes_a_private_key_once() {
 
 #[test]
 fn check_config_accepts_good_and_names_the_file_of_bad() {
-    let dir = TempDir::new("check");
-    let key = dir.path("swarm.key");
-    write_key(&key, 1);
+    let (dir, key) = keyed_dir("check", 1);
     let good = dir.path("good.toml");
     std::fs::write(
         &good,
@@ -87,9 +85,7 @@ fn check_config_accepts_good_and_names_the_file_of_bad() {
 
 #[test]
 fn example_config_is_valid() {
-    let dir = TempDir::new("example");
-    let key = dir.path("swarm.key");
-    write_key(&key, 3);
+    let (dir, key) = keyed_dir("example", 3);
     let example = std::fs::read_to_string(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/../deploy/covisd.toml"

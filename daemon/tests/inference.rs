@@ -44,9 +44,7 @@ fn pose_bytes(p: PlanarPose) -> Vec<u8> {
 fn oracle_poses_are_exact_through_two_daemons() {
     let _serial = serial();
     let oracle = model("oracle_f16.onnx");
-    let dir = TempDir::new("oracle");
-    let key = dir.path("swarm.key");
-    write_key(&key, 0x31);
+    let (dir, key) = keyed_dir("oracle", 0x31);
     let port = start_hub(60);
     let poses = [
         PlanarPose::new(1.0, 2.0, 0.3),
@@ -120,9 +118,7 @@ fn oracle_poses_are_exact_through_two_daemons() {
 fn a_slow_model_slows_poses_not_networking() {
     let _serial = serial();
     let slow = model("pose_slow.onnx");
-    let dir = TempDir::new("slowmodel");
-    let key = dir.path("swarm.key");
-    write_key(&key, 0x32);
+    let (dir, key) = keyed_dir("slowmodel", 0x32);
     let port = start_hub(60);
     let a = Daemon::start(&dir, "a", &config(port, 1, &key, &slow));
     let b = Daemon::start(&dir, "b", &air_config(port, 2, &key));

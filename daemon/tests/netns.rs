@@ -84,9 +84,7 @@ fn three_namespaces_exchange_over_real_broadcast_and_recover_a_link() {
         eprintln!("SKIPPED: network namespaces need root (CAP_NET_ADMIN)");
         return;
     }
-    let dir = TempDir::new("netns");
-    let key = dir.path("swarm.key");
-    write_key(&key, 0x42);
+    let (dir, key) = keyed_dir("netns", 0x42);
     let netns = build(3, "b");
     // Node ids come from the veths' MAC addresses (the default).
     // veth is a wire: frames take microseconds, not 6 Mbit/s airtime.
@@ -208,9 +206,7 @@ fn two_namespaces_exchange_over_multicast_with_wmm_options() {
         eprintln!("SKIPPED: network namespaces need root (CAP_NET_ADMIN)");
         return;
     }
-    let dir = TempDir::new("mcast");
-    let key = dir.path("swarm.key");
-    write_key(&key, 0x43);
+    let (dir, key) = keyed_dir("mcast", 0x43);
     let netns = build(2, "m");
     let config = format!(
         "interface = \"eth0\"\ntransport = \"multicast\"\nkey_file = \"{}\"\n\

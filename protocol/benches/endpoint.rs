@@ -7,40 +7,18 @@
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion, Throughput};
 
-use covis_protocol::{
-    Auth, Dtype, Embedding, Endpoint, EndpointConfig, Identity, Instant, ModelId, NodeId,
-    SchedulerKind, SwarmKey,
-};
+#[path = "../tests/common/mod.rs"]
+mod common;
 
-fn embedding(seed: u64) -> Embedding {
-    let tensor = (0..128 * 24 * 2)
-        .map(|i| (i as u64 ^ seed).wrapping_mul(0x9e37) as u8)
-        .collect();
-    Embedding::new(
-        0,
-        seed,
-        ModelId::new("oyu1brtpe18").unwrap(),
-        Dtype::F16,
-        128,
-        24,
-        Vec::new(),
-        tensor,
-    )
-    .unwrap()
-}
+use common::{covis_embedding as embedding, endpoint_with, key, naive};
+use covis_protocol::{Endpoint, EndpointConfig, Instant};
 
 fn endpoint(node: u32, parity: u8) -> Endpoint {
     let config = EndpointConfig {
         parity_fragments: parity,
-        scheduler: SchedulerKind::Naive,
-        ..EndpointConfig::default()
+        ..naive()
     };
-    let identity = Identity {
-        node_id: NodeId(node),
-        boot_epoch: u64::from(node),
-        auth: Auth::SwarmKey(SwarmKey::from_bytes([9; 32])),
-    };
-    Endpoint::new(config, identity, 0, Instant::ZERO).unwrap()
+    endpoint_with(node, u64::from(node), key(9), config)
 }
 
 fn send_all(ep: &mut Endpoint, now: Instant, buf: &mut [u8], out: &mut Vec<Vec<u8>>) {

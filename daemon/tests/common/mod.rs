@@ -47,6 +47,14 @@ impl Drop for TempDir {
 }
 
 /// Writes a key file with `byte` repeated.
+/// A fresh temporary folder holding a swarm key file `swarm.key` of `byte`s.
+pub fn keyed_dir(tag: &str, byte: u8) -> (TempDir, PathBuf) {
+    let dir = TempDir::new(tag);
+    let key = dir.path("swarm.key");
+    write_key(&key, byte);
+    (dir, key)
+}
+
 pub fn write_key(path: &Path, byte: u8) {
     std::fs::write(path, SwarmKey::from_bytes([byte; 32]).to_key_file()).unwrap();
 }
