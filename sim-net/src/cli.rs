@@ -7,6 +7,9 @@ use crate::channel::{LossConfig, Propagation};
 use crate::medium::MediumConfig;
 use crate::phy::{Band, Phy, Rate};
 
+/// The value stored for a given `--switch`.
+const SWITCH_ON: &str = "on";
+
 /// `--flag value` pairs, consumed by the getters; [`Args::finish`] refuses leftovers.
 #[derive(Debug)]
 pub struct Args {
@@ -16,16 +19,33 @@ pub struct Args {
 impl Args {
     /// Parses `--flag value` pairs.
     pub fn parse(args: &[String]) -> Result<Args, String> {
+        Args::parse_with_switches(args, &[])
+    }
+
+    /// Parses `--flag value` pairs and the value-less `--switch`es named in `switches`
+    /// (read back with [`Args::switch`]).
+    pub fn parse_with_switches(args: &[String], switches: &[&str]) -> Result<Args, String> {
         let mut pairs = Vec::new();
         let mut it = args.iter();
         while let Some(flag) = it.next() {
             let Some(name) = flag.strip_prefix("--") else {
                 return Err(format!("unexpected argument `{flag}`"));
             };
-            let value = it.next().ok_or_else(|| format!("--{name} needs a value"))?;
-            pairs.push((name.to_string(), value.clone()));
+            let value = if switches.contains(&name) {
+                SWITCH_ON.to_string()
+            } else {
+                it.next()
+                    .ok_or_else(|| format!("--{name} needs a value"))?
+                    .clone()
+            };
+            pairs.push((name.to_string(), value));
         }
         Ok(Args { pairs })
+    }
+
+    /// Whether the value-less `--name` was given.
+    pub fn switch(&mut self, name: &str) -> bool {
+        self.take(name).is_some()
     }
 
     /// The value of `--name`, if given (the last one wins).

@@ -237,6 +237,45 @@ pub fn datagram_sizes(config: &EndpointConfig) -> Result<Vec<usize>, SwarmError>
     Ok(sizes)
 }
 
+/// The physical bound on goodput that efficiency is measured against (DESIGN.md):
+/// T_emb is the airtime of one embedding's datagrams, each with DIFS and the mean backoff;
+/// C = 1 / T_emb; B(N) = min(camera rate x N, C).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DeliveryBound {
+    /// Datagrams per embedding.
+    pub datagrams: usize,
+    /// T_emb, microseconds.
+    pub t_emb_us: f64,
+    /// C, embeddings per second.
+    pub capacity: f64,
+    /// B(N), embeddings per second.
+    pub bound: f64,
+}
+
+impl DeliveryBound {
+    /// The bound for `nodes` endpoints configured as `config` (its PHY is the channel's)
+    /// with cameras at `camera_hz`.
+    pub fn new(
+        config: &EndpointConfig,
+        camera_hz: f64,
+        nodes: usize,
+    ) -> Result<DeliveryBound, SwarmError> {
+        let phy = config.phy;
+        let sizes = datagram_sizes(config)?;
+        let t_emb_us: f64 = sizes
+            .iter()
+            .map(|&s| phy.udp_airtime_us(s) as f64 + phy.mean_access_us())
+            .sum();
+        let capacity = 1e6 / t_emb_us;
+        Ok(DeliveryBound {
+            datagrams: sizes.len(),
+            t_emb_us,
+            capacity,
+            bound: (camera_hz * nodes as f64).min(capacity),
+        })
+    }
+}
+
 /// Per ordered pair (sender i, receiver j): the age-of-information sawtooth.
 #[derive(Clone, Copy)]
 struct Pair {
@@ -394,14 +433,13 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
         phy: config.medium.phy,
         ..config.endpoint.clone()
     };
-    let sizes = datagram_sizes(&endpoint_config)?;
+    let DeliveryBound {
+        datagrams,
+        t_emb_us,
+        capacity,
+        bound,
+    } = DeliveryBound::new(&endpoint_config, config.camera_hz, n)?;
     let phy = config.medium.phy;
-    let t_emb_us: f64 = sizes
-        .iter()
-        .map(|&s| phy.udp_airtime_us(s) as f64 + phy.mean_access_us())
-        .sum();
-    let capacity = 1e6 / t_emb_us;
-    let bound = (config.camera_hz * n as f64).min(capacity);
 
     let mut medium_config = config.medium;
     if config.layout != Layout::Clique
@@ -608,7 +646,7 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
         n,
         seed: config.seed,
         phy_rate_mbps: phy.rate.mbps(),
-        datagrams_per_embedding: sizes.len(),
+        datagrams_per_embedding: datagrams,
         t_emb_s: t_emb_us / 1e6,
         capacity_per_s: capacity,
         bound_per_s: bound,

@@ -1,0 +1,263 @@
+//! covis-swarm's command line.
+
+use std::path::PathBuf;
+
+use covis_protocol::SchedulerKind;
+use covis_sim_net::cli::Args;
+
+use crate::camera::ErrorModel;
+use crate::kinematics::{Formation, Trajectory};
+
+/// The usage text.
+pub const USAGE: &str = "\
+usage: covis-swarm [options]
+       covis-swarm inject --hub ADDR [--node ID] [--rate HZ] [--duration S] [--seed N] [--x M --y M]
+
+Starts covis-air and one covisd per robot on localhost (keys, configs and logs in a
+temporary folder), drives a leader along a reference trajectory and lets the followers hold
+their formation places from their daemons' visual pose estimates; prints a live table and a
+final report.
+
+options:
+  --robots N            robots, the leader included (default 8; 2..=64)
+  --duration S          seconds to run (default 60)
+  --rate-mbps R         802.11 rate of the simulated channel (default 6)
+  --scheme S            tdma | limeric | naive (default tdma)
+  --trajectory T        figure8 | rectangle | static (default figure8)
+  --formation F         wedge | line | column | x,z;x,z;... in the leader's frame,
+                        x right, z behind, metres (default wedge)
+  --seed N              seed for start poses, camera errors and the channel (default 1)
+  --noise K             scale of the injected estimate error (default 1; 0: exact)
+  --settle S            seconds before errors are counted (default 10)
+  --json FILE           write the report as JSON
+  --plot FILE.svg       draw trajectories and tracking error
+  --kill-at ROBOT:T[:DOWN]  SIGKILL robot ROBOT's daemon at T s, restart it DOWN s later
+                        (default 2)
+  --hostile             run an injector sending forged and replayed datagrams
+  --table-every S       live table period, seconds (default 5; 0: none)
+  --keep                keep the temporary folder (its path is printed)
+
+Binaries (covisd, covis-air) are looked for in $COVIS_BIN_DIR, then next to covis-swarm.
+The oracle model and ONNX Runtime come from `bash tools/setup-inference.sh`.";
+
+/// A daemon to kill and restart.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct KillAt {
+    /// The robot (1 = the leader).
+    pub robot: usize,
+    /// When, seconds since the start.
+    pub at_s: f64,
+    /// How long it stays down, seconds.
+    pub down_s: f64,
+}
+
+/// Everything the run is told.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Options {
+    /// Robots, the leader included.
+    pub robots: usize,
+    /// Run length, seconds.
+    pub duration_s: f64,
+    /// Channel rate, Mbit/s.
+    pub rate_mbps: u32,
+    /// Scheduler of every daemon.
+    pub scheme: SchedulerKind,
+    /// The leader's reference.
+    pub trajectory: Trajectory,
+    /// The followers' places.
+    pub formation: Formation,
+    /// Seed.
+    pub seed: u64,
+    /// The injected estimate error.
+    pub error_model: ErrorModel,
+    /// Errors are counted from this time on, seconds.
+    pub settle_s: f64,
+    /// Report file.
+    pub json: Option<PathBuf>,
+    /// Plot file.
+    pub plot: Option<PathBuf>,
+    /// Daemon to kill and restart.
+    pub kill_at: Option<KillAt>,
+    /// Run the injector.
+    pub hostile: bool,
+    /// Live table period, seconds (0: none).
+    pub table_every_s: f64,
+    /// Keep the temporary folder.
+    pub keep: bool,
+}
+
+impl Default for Options {
+    fn default() -> Options {
+        Options {
+            robots: 8,
+            duration_s: 60.0,
+            rate_mbps: 6,
+            scheme: SchedulerKind::Tdma,
+            trajectory: Trajectory::Figure8,
+            formation: Formation::Wedge,
+            seed: 1,
+            error_model: ErrorModel::default(),
+            settle_s: 10.0,
+            json: None,
+            plot: None,
+            kill_at: None,
+            hostile: false,
+            table_every_s: 5.0,
+            keep: false,
+        }
+    }
+}
+
+impl Options {
+    /// Parses the command line (without the program name).
+    pub fn parse(args: &[String]) -> Result<Options, String> {
+        let d = Options::default();
+        let mut a = Args::parse_with_switches(args, &["hostile", "keep"])?;
+        let robots: usize = a.get("robots", d.robots)?;
+        if !(2..=64).contains(&robots) {
+            return Err(format!("--robots {robots}: want 2..=64"));
+        }
+        let duration_s: f64 = a.get("duration", d.duration_s)?;
+        if !(duration_s.is_finite() && duration_s > 0.0) {
+            return Err("--duration must be a positive number of seconds".into());
+        }
+        let rate_mbps: u32 = a.get("rate-mbps", d.rate_mbps)?;
+        if covis_protocol::airtime::Rate::from_mbps(rate_mbps).is_none() {
+            return Err(format!("--rate-mbps {rate_mbps}: not an 802.11a/b/g rate"));
+        }
+        let scheme = match a.take("scheme") {
+            None => d.scheme,
+            Some(s) => s
+                .parse::<SchedulerKind>()
+                .map_err(|_| format!("--scheme {s}: want tdma, limeric or naive"))?,
+        };
+        let trajectory = match a.take("trajectory") {
+            None => d.trajectory,
+            Some(t) => Trajectory::parse(&t)
+                .ok_or_else(|| format!("--trajectory {t}: want figure8, rectangle or static"))?,
+        };
+        let formation = match a.take("formation") {
+            None => d.formation,
+            Some(f) => Formation::parse(&f)?,
+        };
+        formation.offsets(robots - 1)?;
+        let noise: f64 = a.get("noise", 1.0)?;
+        if !(noise.is_finite() && noise >= 0.0) {
+            return Err("--noise must be >= 0".into());
+        }
+        let settle_s: f64 = a.get("settle", d.settle_s)?;
+        if !(settle_s.is_finite() && settle_s >= 0.0 && settle_s < duration_s) {
+            return Err(format!(
+                "--settle {settle_s}: want 0 <= settle < duration ({duration_s})"
+            ));
+        }
+        let kill_at = match a.take("kill-at") {
+            None => None,
+            Some(k) => Some(parse_kill_at(&k, robots, duration_s)?),
+        };
+        let table_every_s: f64 = a.get("table-every", d.table_every_s)?;
+        if !(table_every_s.is_finite() && table_every_s >= 0.0) {
+            return Err("--table-every must be >= 0".into());
+        }
+        let options = Options {
+            robots,
+            duration_s,
+            rate_mbps,
+            scheme,
+            trajectory,
+            formation,
+            seed: a.get("seed", d.seed)?,
+            error_model: ErrorModel::default().scaled(noise),
+            settle_s,
+            json: a.take("json").map(PathBuf::from),
+            plot: a.take("plot").map(PathBuf::from),
+            kill_at,
+            hostile: a.switch("hostile"),
+            table_every_s,
+            keep: a.switch("keep"),
+        };
+        a.finish()?;
+        Ok(options)
+    }
+}
+
+fn parse_kill_at(text: &str, robots: usize, duration_s: f64) -> Result<KillAt, String> {
+    let bad = || format!("--kill-at {text}: want ROBOT:T or ROBOT:T:DOWN (seconds)");
+    let parts: Vec<&str> = text.split(':').collect();
+    if !(2..=3).contains(&parts.len()) {
+        return Err(bad());
+    }
+    let robot: usize = parts[0].parse().map_err(|_| bad())?;
+    let at_s: f64 = parts[1].parse().map_err(|_| bad())?;
+    let down_s: f64 = match parts.get(2) {
+        Some(d) => d.parse().map_err(|_| bad())?,
+        None => 2.0,
+    };
+    if !(1..=robots).contains(&robot) {
+        return Err(format!(
+            "--kill-at: robot {robot} is not one of 1..={robots}"
+        ));
+    }
+    if !(at_s.is_finite() && down_s.is_finite() && at_s > 0.0 && down_s > 0.0)
+        || at_s + down_s >= duration_s
+    {
+        return Err(format!(
+            "--kill-at {text}: the kill and the restart must both fall inside the run ({duration_s} s)"
+        ));
+    }
+    Ok(KillAt {
+        robot,
+        at_s,
+        down_s,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(s: &str) -> Result<Options, String> {
+        Options::parse(&s.split_whitespace().map(String::from).collect::<Vec<_>>())
+    }
+
+    #[test]
+    fn defaults_and_every_option() {
+        assert_eq!(parse("").unwrap(), Options::default());
+        let o = parse(
+            "--robots 3 --duration 20 --rate-mbps 24 --scheme limeric --trajectory static \
+             --formation -1,1;1,1 --seed 9 --noise 0 --settle 2 --json r.json --plot p.svg \
+             --kill-at 2:5:1.5 --hostile --table-every 0 --keep",
+        )
+        .unwrap();
+        assert_eq!(o.robots, 3);
+        assert_eq!(o.scheme, SchedulerKind::Limeric);
+        assert_eq!(o.error_model.position_sigma_m, 0.0);
+        assert_eq!(
+            o.kill_at,
+            Some(KillAt {
+                robot: 2,
+                at_s: 5.0,
+                down_s: 1.5
+            })
+        );
+        assert!(o.hostile && o.keep);
+    }
+
+    #[test]
+    fn bad_options_say_what_is_wrong() {
+        for (args, want) in [
+            ("--robots 1", "2..=64"),
+            ("--scheme csma", "want tdma"),
+            ("--rate-mbps 7", "not an 802.11"),
+            ("--kill-at 9:5", "not one of"),
+            ("--kill-at 2:59", "inside the run"),
+            ("--kill-at x", "ROBOT:T"),
+            ("--formation 1,1 --robots 4", "1 offsets for 3 followers"),
+            ("--frobnicate 1", "unknown flag"),
+            ("--settle 70", "settle"),
+        ] {
+            let e = parse(args).unwrap_err();
+            assert!(e.contains(want), "{args}: {e}");
+        }
+    }
+}

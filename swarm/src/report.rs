@@ -1,0 +1,421 @@
+//! The run's report: JSON (`--json`) and the text printed at the end, both from the same
+//! numbers.
+//!
+//! Definitions (the paper's table and DESIGN.md):
+//! - tracking error: distance from a follower's true position to its place (the leader's
+//!   true pose composed with its formation offset), and the absolute difference of its
+//!   heading from the leader's, sampled every tick after `--settle`;
+//! - estimate error: a leader pose estimate against the true relative pose at the two
+//!   capture times it was computed from (the model's error, not the embedding's age);
+//! - age: network time at arrival of a pose event minus the capture time of the peer's
+//!   embedding it was computed from;
+//! - goodput G = (1 / (N - 1)) x (embeddings received by all daemons per second), E = G / B(N);
+//!   per robot, its received rate against its share, B(N) (N - 1) / N;
+//! - drops: the daemons' counters by reason over the whole run (killed daemons included).
+
+use std::collections::BTreeMap;
+
+use covis_sim_net::swarm::DeliveryBound;
+use serde_json::{json, Map, Value};
+
+use crate::options::Options;
+use crate::stats::{mean, median, number, quantile};
+
+/// What was measured about one robot.
+#[derive(Clone, Debug, Default)]
+pub struct RobotMeasures {
+    /// Robot number (1 = leader) and node id.
+    pub number: usize,
+    /// True for the leader.
+    pub role_leader: bool,
+    /// Formation offset (x right, z behind) in the leader's frame; None for the leader.
+    pub offset: Option<(f64, f64)>,
+    /// Tracking position error samples, metres.
+    pub tracking_m: Vec<f64>,
+    /// Tracking heading error samples, degrees.
+    pub tracking_deg: Vec<f64>,
+    /// Estimate position errors, metres.
+    pub estimate_m: Vec<f64>,
+    /// Estimate heading errors, degrees.
+    pub estimate_deg: Vec<f64>,
+    /// Age of the leader's embedding behind each scored estimate, ms.
+    pub leader_age_ms: Vec<f64>,
+    /// Age of every peer embedding behind this robot's pose events, ms.
+    pub ages_ms: Vec<f64>,
+    /// Embeddings its daemon received per second in the window.
+    pub received_per_s: Option<f64>,
+    /// Embeddings its daemon sent per second in the window.
+    pub sent_per_s: Option<f64>,
+    /// Drops by reason.
+    pub drops: BTreeMap<String, u64>,
+    /// Controller ticks per mode after settling.
+    pub modes: Vec<(&'static str, u64)>,
+    /// Embeddings that could not be published.
+    pub publish_errors: u64,
+    /// Pose events whose own capture time was no longer in the history.
+    pub unmatched_poses: u64,
+    /// (events the daemon dropped for the swarm's reader, events that did not parse).
+    pub lost_events: (u64, u64),
+    /// `--kill-at`: when its daemon was killed, seconds.
+    pub killed_s: Option<f64>,
+    /// `--kill-at`: when it was restarted, seconds.
+    pub restarted_s: Option<f64>,
+    /// `--kill-at`: restart to scheduled, seconds.
+    pub scheduled_after_s: Option<f64>,
+    /// `--kill-at`: restart to pose estimates of the leader flowing again, seconds.
+    pub tracking_after_s: Option<f64>,
+    /// When its first scored estimate arrived.
+    pub estimates_scored_after_s: Option<f64>,
+}
+
+/// Everything the report is built from.
+pub struct Inputs<'a> {
+    /// The run's options.
+    pub options: &'a Options,
+    /// Per robot.
+    pub robots: &'a [RobotMeasures],
+    /// Length of the measured window, seconds.
+    pub window_s: f64,
+    /// The channel's bound.
+    pub bound: DeliveryBound,
+    /// Each daemon's final peer list (empty if it could not be read).
+    pub peer_lists: &'a [Vec<Value>],
+    /// Each daemon's final status.
+    pub finals: &'a [Option<Map<String, Value>>],
+    /// The injector's report, with `--hostile`.
+    pub injector: Option<Value>,
+    /// Stopped by a signal before the end.
+    pub interrupted: bool,
+    /// How long it ran, seconds.
+    pub duration_run_s: f64,
+}
+
+/// Inserts `median_<what>_<unit>` and `mean_<what>_<unit>`.
+fn errors(prefix: &str, unit: &str, v: &[f64], out: &mut Map<String, Value>) {
+    out.insert(format!("median_{prefix}_{unit}"), number(median(v), 3));
+    out.insert(format!("mean_{prefix}_{unit}"), number(mean(v), 3));
+}
+
+fn robot_json(r: &RobotMeasures, n: usize, bound: f64) -> Value {
+    let mut o = Map::new();
+    o.insert("robot".into(), json!(r.number));
+    o.insert(
+        "role".into(),
+        json!(if r.role_leader { "leader" } else { "follower" }),
+    );
+    o.insert(
+        "offset_m".into(),
+        r.offset.map_or(Value::Null, |(x, z)| json!([x, z])),
+    );
+    errors("tracking_error", "m", &r.tracking_m, &mut o);
+    errors("heading_error", "deg", &r.tracking_deg, &mut o);
+    errors("estimate_error", "m", &r.estimate_m, &mut o);
+    errors("estimate_heading_error", "deg", &r.estimate_deg, &mut o);
+    o.insert("estimates".into(), json!(r.estimate_m.len()));
+    o.insert(
+        "median_leader_age_ms".into(),
+        number(median(&r.leader_age_ms), 1),
+    );
+    o.insert("median_age_ms".into(), number(median(&r.ages_ms), 1));
+    o.insert("p99_age_ms".into(), number(quantile(&r.ages_ms, 0.99), 1));
+    o.insert(
+        "received_per_s".into(),
+        number(r.received_per_s.unwrap_or(f64::NAN), 2),
+    );
+    o.insert(
+        "sent_per_s".into(),
+        number(r.sent_per_s.unwrap_or(f64::NAN), 2),
+    );
+    let share = bound * (n - 1) as f64 / n as f64;
+    o.insert(
+        "efficiency".into(),
+        number(r.received_per_s.unwrap_or(f64::NAN) / share, 3),
+    );
+    o.insert("drops".into(), json!(r.drops));
+    let ticks: u64 = r.modes.iter().map(|m| m.1).sum();
+    if !r.role_leader {
+        let modes: Map<String, Value> = r
+            .modes
+            .iter()
+            .map(|(name, k)| (name.to_string(), number(*k as f64 / ticks.max(1) as f64, 3)))
+            .collect();
+        o.insert("mode_fractions".into(), Value::Object(modes));
+    }
+    o.insert("publish_errors".into(), json!(r.publish_errors));
+    o.insert("unmatched_poses".into(), json!(r.unmatched_poses));
+    o.insert(
+        "api_events_lost".into(),
+        json!(r.lost_events.0 + r.lost_events.1),
+    );
+    if r.killed_s.is_some() {
+        o.insert(
+            "restart".into(),
+            json!({
+                "killed_s": r.killed_s.map(|x| number(x, 2)),
+                "restarted_s": r.restarted_s.map(|x| number(x, 2)),
+                "scheduled_after_s": r.scheduled_after_s.map(|x| number(x, 3)),
+                "tracking_after_s": r.tracking_after_s.map(|x| number(x, 3)),
+            }),
+        );
+    }
+    Value::Object(o)
+}
+
+/// Checks what the daemons accepted against what the team sent: no peer outside the
+/// team, and no (receiver, sender) pair with more accepted datagrams than the sender sent
+/// (senders restarted during the run are not checked: their counters restarted).
+fn hostile_json(inputs: &Inputs, drops: &BTreeMap<String, u64>) -> Value {
+    let team: Vec<u64> = inputs.robots.iter().map(|r| r.number as u64).collect();
+    let sent: BTreeMap<u64, u64> = inputs
+        .robots
+        .iter()
+        .zip(inputs.finals)
+        .filter(|(r, _)| r.killed_s.is_none())
+        .filter_map(|(r, f)| {
+            let s = f.as_ref()?.get("stats")?.get("datagrams_sent")?.as_u64()?;
+            Some((r.number as u64, s))
+        })
+        .collect();
+    let mut foreign = Vec::new();
+    let mut over = Vec::new();
+    for (r, peers) in inputs.robots.iter().zip(inputs.peer_lists) {
+        for p in peers {
+            let id = p["node_id"].as_u64().unwrap_or(u64::MAX);
+            if !team.contains(&id) {
+                foreign.push(json!({"receiver": r.number, "peer": p["node_id"]}));
+                continue;
+            }
+            let accepted = p["datagrams_accepted"].as_u64().unwrap_or(0);
+            if let Some(&s) = sent.get(&id) {
+                if accepted > s {
+                    over.push(json!({"receiver": r.number, "sender": id, "accepted": accepted, "sent": s}));
+                }
+            }
+        }
+    }
+    let rejected: BTreeMap<&str, u64> = [
+        "auth_failed",
+        "replayed",
+        "stale_epoch",
+        "auth_mode_mismatch",
+        "bad_magic",
+        "truncated",
+        "unsupported_version",
+        "unknown_kind",
+        "bad_flags",
+        "bad_fragment_fields",
+        "oversized",
+    ]
+    .into_iter()
+    .map(|k| (k, drops.get(k).copied().unwrap_or(0)))
+    .collect();
+    json!({
+        "injector": inputs.injector.clone().unwrap_or(Value::Null),
+        "rejected_by_reason": rejected,
+        "rejected_total": rejected.values().sum::<u64>(),
+        "foreign_peers": foreign,
+        "over_accepted_pairs": over,
+        "forged_or_replayed_accepted": !(foreign.is_empty() && over.is_empty()),
+    })
+}
+
+/// Builds the JSON report.
+pub fn build(inputs: &Inputs) -> Value {
+    let o = inputs.options;
+    let n = o.robots;
+    let followers: Vec<&RobotMeasures> = inputs.robots.iter().filter(|r| !r.role_leader).collect();
+    let pooled = |f: fn(&RobotMeasures) -> &Vec<f64>| -> Vec<f64> {
+        followers
+            .iter()
+            .flat_map(|r| f(r).iter().copied())
+            .collect()
+    };
+    let all_ages: Vec<f64> = inputs
+        .robots
+        .iter()
+        .flat_map(|r| r.ages_ms.iter().copied())
+        .collect();
+    let received: Option<f64> = inputs.robots.iter().map(|r| r.received_per_s).sum();
+    let goodput = received.map_or(f64::NAN, |r| r / (n - 1) as f64);
+    let mut drops: BTreeMap<String, u64> = BTreeMap::new();
+    for r in inputs.robots {
+        for (k, v) in &r.drops {
+            *drops.entry(k.clone()).or_default() += v;
+        }
+    }
+    let mut top = Map::new();
+    let m = &o.error_model;
+    top.insert(
+        "config".into(),
+        json!({
+            "robots": n,
+            "duration_s": o.duration_s,
+            "settle_s": o.settle_s,
+            "rate_mbps": o.rate_mbps,
+            "scheme": o.scheme.as_str(),
+            "trajectory": o.trajectory.name(),
+            "formation": o.formation.name(),
+            "seed": o.seed,
+            "estimate_noise": {
+                "position_sigma_m": m.position_sigma_m,
+                "heading_sigma_deg": number(m.heading_sigma_rad.to_degrees(), 3),
+                "no_overlap_gain": m.no_overlap_gain,
+                "correlation_s": m.correlation_s,
+            },
+            "hostile": o.hostile,
+            "kill_at": o.kill_at.map(|k| json!({"robot": k.robot, "at_s": k.at_s, "down_s": k.down_s})),
+        }),
+    );
+    errors("tracking_error", "m", &pooled(|r| &r.tracking_m), &mut top);
+    errors(
+        "heading_error",
+        "deg",
+        &pooled(|r| &r.tracking_deg),
+        &mut top,
+    );
+    errors("estimate_error", "m", &pooled(|r| &r.estimate_m), &mut top);
+    errors(
+        "estimate_heading_error",
+        "deg",
+        &pooled(|r| &r.estimate_deg),
+        &mut top,
+    );
+    top.insert(
+        "median_leader_age_ms".into(),
+        number(median(&pooled(|r| &r.leader_age_ms)), 1),
+    );
+    top.insert("median_age_ms".into(), number(median(&all_ages), 1));
+    top.insert("p99_age_ms".into(), number(quantile(&all_ages, 0.99), 1));
+    top.insert("goodput_per_s".into(), number(goodput, 2));
+    top.insert("bound_per_s".into(), number(inputs.bound.bound, 2));
+    top.insert("capacity_per_s".into(), number(inputs.bound.capacity, 2));
+    top.insert("efficiency".into(), number(goodput / inputs.bound.bound, 3));
+    top.insert("measured_s".into(), number(inputs.window_s, 2));
+    top.insert("ran_s".into(), number(inputs.duration_run_s, 2));
+    top.insert("interrupted".into(), json!(inputs.interrupted));
+    top.insert("drops".into(), json!(drops));
+    if let Some(k) = o.kill_at {
+        let r = &inputs.robots[k.robot - 1];
+        top.insert(
+            "kill_at".into(),
+            json!({
+                "robot": k.robot,
+                "killed_s": r.killed_s.map(|x| number(x, 2)),
+                "restarted_s": r.restarted_s.map(|x| number(x, 2)),
+                "scheduled_after_s": r.scheduled_after_s.map(|x| number(x, 3)),
+                "tracking_after_s": r.tracking_after_s.map(|x| number(x, 3)),
+            }),
+        );
+    }
+    if o.hostile {
+        top.insert("hostile".into(), hostile_json(inputs, &drops));
+    }
+    top.insert(
+        "robots".into(),
+        Value::Array(
+            inputs
+                .robots
+                .iter()
+                .map(|r| robot_json(r, n, inputs.bound.bound))
+                .collect(),
+        ),
+    );
+    Value::Object(top)
+}
+
+fn cell(v: &Value, decimals: usize) -> String {
+    match v.as_f64() {
+        Some(x) => format!("{x:.decimals$}"),
+        None => "-".into(),
+    }
+}
+
+/// The text report printed at the end of a run.
+pub fn text(report: &Value) -> String {
+    let c = &report["config"];
+    let mut out = format!(
+        "covis-swarm report: {} robots, {} formation, {}, {} at {} Mbit/s, seed {}; measured {} s after {} s\n",
+        c["robots"], c["formation"].as_str().unwrap_or("?"), c["trajectory"].as_str().unwrap_or("?"),
+        c["scheme"].as_str().unwrap_or("?"), c["rate_mbps"], c["seed"],
+        cell(&report["measured_s"], 1), c["settle_s"],
+    );
+    out.push_str(&format!(
+        "{:<7} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>7} {:>6}  drops\n",
+        "robot",
+        "trk med",
+        "trk mean",
+        "hdg med",
+        "est med",
+        "est deg",
+        "age med",
+        "age p99",
+        "rx/s",
+        "E"
+    ));
+    let row = |name: String, r: &Value| {
+        let drops = r["drops"]
+            .as_object()
+            .map(|d| {
+                d.iter()
+                    .map(|(k, v)| format!("{k} {v}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            })
+            .unwrap_or_default();
+        format!(
+            "{:<7} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>7} {:>6}  {}\n",
+            name,
+            cell(&r["median_tracking_error_m"], 3),
+            cell(&r["mean_tracking_error_m"], 3),
+            cell(&r["median_heading_error_deg"], 1),
+            cell(&r["median_estimate_error_m"], 3),
+            cell(&r["median_estimate_heading_error_deg"], 1),
+            cell(&r["median_age_ms"], 0),
+            cell(&r["p99_age_ms"], 0),
+            cell(&r.get("received_per_s").cloned().unwrap_or(Value::Null), 1),
+            cell(&r["efficiency"], 3),
+            drops
+        )
+    };
+    for r in report["robots"].as_array().into_iter().flatten() {
+        let name = if r["role"] == "leader" {
+            format!("{}L", r["robot"])
+        } else {
+            r["robot"].to_string()
+        };
+        out.push_str(&row(name, r));
+    }
+    out.push_str(&row("all".into(), report));
+    out.push_str(&format!(
+        "goodput {} /s of B(N) {} /s (capacity {} /s): efficiency {}\n",
+        cell(&report["goodput_per_s"], 1),
+        cell(&report["bound_per_s"], 1),
+        cell(&report["capacity_per_s"], 1),
+        cell(&report["efficiency"], 3)
+    ));
+    if let Some(k) = report.get("kill_at") {
+        out.push_str(&format!(
+            "kill-at: robot {} killed at {} s, restarted at {} s; scheduled {} s and tracking {} s after the restart\n",
+            k["robot"], cell(&k["killed_s"], 1), cell(&k["restarted_s"], 1),
+            cell(&k["scheduled_after_s"], 2), cell(&k["tracking_after_s"], 2)
+        ));
+    }
+    if let Some(h) = report.get("hostile") {
+        out.push_str(&format!(
+            "hostile: injector sent {} datagrams; daemons rejected {} ({}); forged or replayed accepted: {}\n",
+            h["injector"]["sent"],
+            h["rejected_total"],
+            h["rejected_by_reason"]
+                .as_object()
+                .map(|d| d
+                    .iter()
+                    .filter(|(_, v)| v.as_u64() != Some(0))
+                    .map(|(k, v)| format!("{k} {v}"))
+                    .collect::<Vec<_>>()
+                    .join(", "))
+                .unwrap_or_default(),
+            if h["forged_or_replayed_accepted"] == true { "YES" } else { "none" }
+        ));
+    }
+    out
+}

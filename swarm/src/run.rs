@@ -1,0 +1,1061 @@
+//! One swarm run: provision, start the processes, run the robots in real time, collect the
+//! measurements, stop everything.
+//!
+//! Invariants: every child is stopped before [`run`] returns, on success, on error and on
+//! Ctrl-C (and by `PR_SET_PDEATHSIG` if covis-swarm itself dies); a child that exits on its
+//! own is an error naming it, its exit status and its log tail; the temporary folder is
+//! removed unless `--keep`. The followers' controllers receive nothing but their daemons'
+//! pose events; ground truth is used only to move the robots, to encode the cameras'
+//! embeddings and to score.
+
+use std::collections::{BTreeMap, HashMap, VecDeque};
+use std::net::{SocketAddr, UdpSocket};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use covis_inference::embedding::{Dtype, EmbeddingShape};
+use covis_inference::oracle::{encode_pose, relative_pose};
+use covis_protocol::rng::{splitmix64, Rng};
+use covis_protocol::EndpointConfig;
+use covis_sim_net::air::Envelope;
+use covis_sim_net::swarm::DeliveryBound;
+use covis_sim_net::Position;
+use covisd::sys::monotonic_us;
+use serde_json::{json, Map, Value};
+
+use crate::camera::Camera;
+use crate::children::{tail, Child};
+use crate::controller::{ControllerConfig, Estimate, Follower, Mode};
+use crate::kinematics::{offset_pose, wrap, Command, Limits, PlanarPose, Robot};
+use crate::link::{Link, PoseEvent};
+use crate::options::Options;
+
+/// Physics and control period, seconds.
+pub const TICK_S: f64 = 0.02;
+/// Camera rate, Hz.
+pub const CAMERA_HZ: f64 = 15.0;
+/// The leader's node id (robot 1).
+pub const LEADER: u32 = 1;
+/// Node id the injector uses on the hub (outside the team's ids).
+pub const INJECTOR_NODE: u32 = 4_000_000_000;
+/// Seconds a daemon gets to open its socket.
+const START_TIMEOUT_S: f64 = 20.0;
+/// Own capture history kept per robot (about 13 s at 15 Hz).
+const HISTORY: usize = 200;
+
+/// The binaries a run starts.
+#[derive(Clone, Debug)]
+pub struct Binaries {
+    /// `covisd`.
+    pub covisd: PathBuf,
+    /// `covis-air`.
+    pub covis_air: PathBuf,
+    /// `covis-swarm` itself (for the injector).
+    pub swarm: PathBuf,
+}
+
+impl Binaries {
+    /// Looks in `$COVIS_BIN_DIR`, then next to this executable (and one folder up, for
+    /// test executables in `target/*/deps`).
+    pub fn find() -> Result<Binaries, String> {
+        let swarm = std::env::current_exe().map_err(|e| format!("current_exe: {e}"))?;
+        let mut dirs = Vec::new();
+        if let Some(d) = std::env::var_os("COVIS_BIN_DIR") {
+            dirs.push(PathBuf::from(d));
+        }
+        if let Some(d) = swarm.parent() {
+            dirs.push(d.to_path_buf());
+            if let Some(up) = d.parent() {
+                dirs.push(up.to_path_buf());
+            }
+        }
+        let find = |name: &str| {
+            dirs.iter()
+                .map(|d| d.join(name))
+                .find(|p| p.is_file())
+                .ok_or_else(|| {
+                    format!(
+                        "{name} not found in {}: build it with `cargo build --release -p covisd -p covis-sim-net` \
+                         (or set COVIS_BIN_DIR)",
+                        dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ")
+                    )
+                })
+        };
+        Ok(Binaries {
+            covisd: find("covisd")?,
+            covis_air: find("covis-air")?,
+            swarm,
+        })
+    }
+}
+
+/// The run's temporary folder, removed on drop unless kept.
+struct Folder {
+    path: PathBuf,
+    keep: bool,
+}
+
+impl Folder {
+    fn new(keep: bool) -> Result<Folder, String> {
+        let n = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.subsec_nanos())
+            .unwrap_or(0);
+        let path = std::env::temp_dir().join(format!("covis-swarm-{}-{n:08x}", std::process::id()));
+        std::fs::create_dir_all(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+        Ok(Folder { path, keep })
+    }
+
+    fn file(&self, name: &str) -> PathBuf {
+        self.path.join(name)
+    }
+}
+
+impl Drop for Folder {
+    fn drop(&mut self) {
+        if self.keep {
+            eprintln!("covis-swarm: kept {}", self.path.display());
+        } else {
+            let _ = std::fs::remove_dir_all(&self.path);
+        }
+    }
+}
+
+/// A counter of a daemon's status that survives restarts: the sum over its lifetimes of
+/// what it counted inside the measured window.
+#[derive(Clone, Copy, Debug, Default)]
+struct WindowCounter {
+    done: u64,
+    base: u64,
+}
+
+impl WindowCounter {
+    /// The window opens with the daemon's counter at `value`.
+    fn open(&mut self, value: u64) {
+        *self = WindowCounter {
+            done: 0,
+            base: value,
+        };
+    }
+    /// The daemon is about to die with its counter at `value`; its successor starts at 0.
+    fn lifetime_ends(&mut self, value: u64) {
+        self.done += value.saturating_sub(self.base);
+        self.base = 0;
+    }
+    fn total(&self, value: u64) -> u64 {
+        self.done + value.saturating_sub(self.base)
+    }
+}
+
+/// Kill-and-restart bookkeeping for `--kill-at`.
+#[derive(Clone, Debug, Default)]
+struct Restart {
+    killed_s: Option<f64>,
+    restarted_s: Option<f64>,
+    /// Its scheduler active again (TDMA: holding a slot).
+    scheduled_after_s: Option<f64>,
+    /// Poses of the leader flowing again (at this follower, or at any follower when the
+    /// leader was restarted).
+    tracking_after_s: Option<f64>,
+}
+
+/// One estimate the follower received, scored.
+#[derive(Clone, Copy, Debug)]
+struct ScoredEstimate {
+    t_s: f64,
+    /// Against the true relative pose at the two capture times, metres and degrees.
+    error_m: f64,
+    error_deg: f64,
+    /// Age of the leader's embedding when the estimate arrived, ms.
+    age_ms: f64,
+}
+
+/// A robot and everything measured about it.
+struct RobotSim {
+    number: usize,
+    node: u32,
+    offset: Option<(f64, f64)>,
+    body: Robot,
+    camera: Camera,
+    follower: Option<Follower>,
+    next_capture_s: f64,
+    /// (capture time the daemon gave, true pose then), newest last.
+    history: VecDeque<(u64, PlanarPose)>,
+    config: PathBuf,
+    socket: PathBuf,
+    daemon: Option<Child>,
+    link: Option<Link>,
+    mode: Mode,
+    modes: HashMap<Mode, u64>,
+    /// (t, position error m, heading error deg), after settling.
+    tracking: Vec<(f64, f64, f64)>,
+    estimates: Vec<ScoredEstimate>,
+    /// Age of every peer embedding behind its pose events, after settling, ms.
+    ages_ms: Vec<f64>,
+    truth_trace: Vec<(f64, f64, f64)>,
+    desired_trace: Vec<(f64, f64, f64)>,
+    estimate_trace: Vec<(f64, f64, f64)>,
+    error_trace: Vec<(f64, f64)>,
+    received: WindowCounter,
+    sent: WindowCounter,
+    /// Drop counters of daemons that were killed, by reason.
+    earlier_drops: BTreeMap<String, u64>,
+    publish_errors: u64,
+    unmatched_poses: u64,
+    restart: Restart,
+    network_offset_us: i64,
+}
+
+impl RobotSim {
+    fn now_network_us(&self, now_us: u64) -> u64 {
+        now_us.saturating_add_signed(self.network_offset_us)
+    }
+
+    fn truth_at(&self, capture_us: u64) -> Option<PlanarPose> {
+        self.history
+            .iter()
+            .rev()
+            .find(|(t, _)| *t == capture_us)
+            .map(|(_, p)| *p)
+    }
+}
+
+/// Where a run stands, shared by its steps.
+struct Swarm<'a> {
+    options: &'a Options,
+    binaries: &'a Binaries,
+    folder: Folder,
+    robots: Vec<RobotSim>,
+    hub: Option<Child>,
+    hub_addr: SocketAddr,
+    injector: Option<Child>,
+    positions: UdpSocket,
+    start_us: u64,
+    limits: Limits,
+    bound: DeliveryBound,
+    window_opened_s: Option<f64>,
+    markers: Vec<(f64, String)>,
+}
+
+/// What a run measured (the report is built from it).
+pub struct Outcome {
+    /// The report as JSON (also the source of the text report).
+    pub report: Value,
+    /// The plot's data.
+    pub plot: crate::plot::PlotData,
+}
+
+/// Runs the swarm `options` describes.
+pub fn run(options: &Options) -> Result<Outcome, String> {
+    let binaries = Binaries::find()?;
+    let oracle = covis_inference::runtime::models_dir().join("oracle_f16.onnx");
+    let runtime = covis_inference::runtime::default_dylib_path();
+    for p in [&oracle, &runtime] {
+        if !p.is_file() {
+            return Err(format!(
+                "{} is missing: run `{}` first",
+                p.display(),
+                covis_inference::runtime::PROVISION_COMMAND
+            ));
+        }
+    }
+    let folder = Folder::new(options.keep)?;
+    let mut swarm = Swarm::start(options, &binaries, folder, &oracle, &runtime)?;
+    let result = swarm.drive();
+    let outcome = match result {
+        Ok(()) => swarm.finish(),
+        Err(e) => Err(e),
+    };
+    swarm.stop_all();
+    outcome
+}
+
+impl<'a> Swarm<'a> {
+    fn start(
+        options: &'a Options,
+        binaries: &'a Binaries,
+        folder: Folder,
+        oracle: &Path,
+        runtime: &Path,
+    ) -> Result<Swarm<'a>, String> {
+        let key = folder.file("swarm.key");
+        covisd::cli::keygen(&key)?;
+        let hub_log = folder.file("covis-air.log");
+        let hub = Child::spawn(
+            "covis-air",
+            &binaries.covis_air,
+            &[
+                "--listen".into(),
+                "127.0.0.1:0".into(),
+                "--rate-mbps".into(),
+                options.rate_mbps.to_string(),
+                "--propagation".into(),
+                "indoor".into(),
+                "--seed".into(),
+                options.seed.to_string(),
+                "--max-nodes".into(),
+                "300".into(),
+            ],
+            &hub_log,
+        )?;
+        let mut hub = Some(hub);
+        let hub_addr = wait_for_hub(hub.as_mut().expect("just started"), &hub_log)?;
+        let endpoint = EndpointConfig {
+            phy: covis_protocol::airtime::Phy {
+                band: covis_protocol::airtime::Band::Ghz5,
+                rate: covis_protocol::airtime::Rate::from_mbps(options.rate_mbps)
+                    .ok_or("bad rate")?,
+            },
+            ..EndpointConfig::default()
+        };
+        let bound =
+            DeliveryBound::new(&endpoint, CAMERA_HZ, options.robots).map_err(|e| e.to_string())?;
+        let offsets = options.formation.offsets(options.robots - 1)?;
+        let mut rng = Rng::new(splitmix64(options.seed ^ 0x5a5a));
+        let (leader_start, _) = options.trajectory.reference(0.0);
+        let mut robots = Vec::new();
+        for number in 1..=options.robots {
+            let node = number as u32;
+            let offset = (number > 1).then(|| offsets[number - 2]);
+            // Followers start near, not at, their places: the run shows them converge.
+            let pose = match offset {
+                None => leader_start,
+                Some(o) => {
+                    let place = offset_pose(leader_start, o);
+                    PlanarPose::new(
+                        place.x + 0.8 * (rng.f64() - 0.5),
+                        place.z + 0.8 * (rng.f64() - 0.5),
+                        wrap(place.heading + 0.5 * (rng.f64() - 0.5)),
+                    )
+                }
+            };
+            let socket = folder.file(&format!("robot{number}.sock"));
+            let config = folder.file(&format!("robot{number}.toml"));
+            let text = format!(
+                "# robot {number} of a covis-swarm run\ntransport = \"air\"\nnode_id = {node}\n\
+                 air_hub = \"{hub_addr}\"\nkey_file = \"{}\"\n\n[protocol]\nscheduler = \"{}\"\n\
+                 phy_rate_mbps = {}\n\n[api]\nsocket = \"{}\"\n\n[inference]\npose_model = \"{}\"\n\
+                 runtime = \"{}\"\n",
+                key.display(),
+                options.scheme.as_str(),
+                options.rate_mbps,
+                socket.display(),
+                oracle.display(),
+                runtime.display()
+            );
+            std::fs::write(&config, text).map_err(|e| format!("{}: {e}", config.display()))?;
+            robots.push(RobotSim {
+                number,
+                node,
+                offset,
+                body: Robot::at(pose),
+                camera: Camera::new(
+                    options.error_model,
+                    splitmix64(options.seed ^ u64::from(node)),
+                ),
+                follower: offset.map(|o| Follower::new(ControllerConfig::default(), o)),
+                // Cameras are not synchronised: a random phase each.
+                next_capture_s: rng.f64() / CAMERA_HZ,
+                history: VecDeque::with_capacity(HISTORY),
+                config,
+                socket,
+                daemon: None,
+                link: None,
+                mode: Mode::Holding,
+                modes: HashMap::new(),
+                tracking: Vec::new(),
+                estimates: Vec::new(),
+                ages_ms: Vec::new(),
+                truth_trace: Vec::new(),
+                desired_trace: Vec::new(),
+                estimate_trace: Vec::new(),
+                error_trace: Vec::new(),
+                received: WindowCounter::default(),
+                sent: WindowCounter::default(),
+                earlier_drops: BTreeMap::new(),
+                publish_errors: 0,
+                unmatched_poses: 0,
+                restart: Restart::default(),
+                network_offset_us: 0,
+            });
+        }
+        let positions = UdpSocket::bind("127.0.0.1:0").map_err(|e| format!("bind: {e}"))?;
+        let mut swarm = Swarm {
+            options,
+            binaries,
+            folder,
+            robots,
+            hub: hub.take(),
+            hub_addr,
+            injector: None,
+            positions,
+            start_us: 0,
+            limits: Limits::default(),
+            bound,
+            window_opened_s: None,
+            markers: Vec::new(),
+        };
+        swarm.send_positions();
+        for i in 0..swarm.robots.len() {
+            swarm.start_daemon(i)?;
+        }
+        for i in 0..swarm.robots.len() {
+            swarm.connect(i, START_TIMEOUT_S)?;
+        }
+        if options.hostile {
+            let log = swarm.folder.file("injector.log");
+            swarm.injector = Some(Child::spawn(
+                "the injector",
+                &binaries.swarm,
+                &[
+                    "inject".into(),
+                    "--hub".into(),
+                    hub_addr.to_string(),
+                    "--node".into(),
+                    INJECTOR_NODE.to_string(),
+                    "--seed".into(),
+                    options.seed.to_string(),
+                ],
+                &log,
+            )?);
+        }
+        swarm.start_us = monotonic_us();
+        Ok(swarm)
+    }
+
+    fn start_daemon(&mut self, i: usize) -> Result<(), String> {
+        let r = &mut self.robots[i];
+        let log = self.folder.file(&format!("robot{}.log", r.number));
+        r.daemon = Some(Child::spawn(
+            &format!("robot {}'s covisd", r.number),
+            &self.binaries.covisd,
+            &[
+                "run".into(),
+                "--config".into(),
+                r.config.display().to_string(),
+            ],
+            &log,
+        )?);
+        Ok(())
+    }
+
+    /// Waits up to `timeout_s` for robot `i`'s daemon to answer, then links to it.
+    fn connect(&mut self, i: usize, timeout_s: f64) -> Result<(), String> {
+        let deadline = monotonic_us() + (timeout_s * 1e6) as u64;
+        loop {
+            let r = &mut self.robots[i];
+            if let Some(d) = r.daemon.as_mut() {
+                if let Some(msg) = d.exited() {
+                    return Err(msg);
+                }
+            }
+            if let Ok(link) = Link::connect(&r.socket) {
+                r.link = Some(link);
+                return Ok(());
+            }
+            if monotonic_us() > deadline {
+                return Err(format!(
+                    "robot {}'s covisd did not open {} within {timeout_s} s",
+                    r.number,
+                    r.socket.display()
+                ));
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    fn t_s(&self, now_us: u64) -> f64 {
+        now_us.saturating_sub(self.start_us) as f64 / 1e6
+    }
+
+    fn send_positions(&self) {
+        for r in &self.robots {
+            let e = Envelope::Position {
+                node: r.node,
+                position: Position {
+                    x: r.body.pose.x,
+                    y: r.body.pose.z,
+                },
+            };
+            // Lost position updates only delay link changes by a tick.
+            let _ = self.positions.send_to(&e.encode(), self.hub_addr);
+        }
+    }
+
+    /// The real-time loop.
+    fn drive(&mut self) -> Result<(), String> {
+        let o = self.options;
+        let mut tick: u64 = 0;
+        let mut last_us = self.start_us;
+        let mut next_table_s = o.table_every_s;
+        loop {
+            let now_us = monotonic_us();
+            let t = self.t_s(now_us);
+            if t >= o.duration_s {
+                return Ok(());
+            }
+            if crate::signal::stop_requested() {
+                eprintln!("covis-swarm: interrupted at {t:.1} s; stopping");
+                return Ok(());
+            }
+            self.supervise()?;
+            self.kill_and_restart(t)?;
+            if self.window_opened_s.is_none() && t >= o.settle_s {
+                self.open_window(t);
+            }
+            self.take_estimates(now_us, t);
+            self.capture(t);
+            let dt = ((now_us - last_us) as f64 / 1e6).min(0.1);
+            last_us = now_us;
+            self.step(t, dt);
+            if tick.is_multiple_of(5) {
+                self.send_positions();
+            }
+            self.record(t);
+            if o.table_every_s > 0.0 && t >= next_table_s {
+                println!("{}", self.table(t));
+                next_table_s += o.table_every_s;
+            }
+            tick += 1;
+            let next_us = self.start_us + (tick as f64 * TICK_S * 1e6) as u64;
+            let wait = next_us.saturating_sub(monotonic_us());
+            std::thread::sleep(Duration::from_micros(wait));
+        }
+    }
+
+    /// Fails if a child died on its own.
+    fn supervise(&mut self) -> Result<(), String> {
+        if let Some(h) = self.hub.as_mut() {
+            if let Some(msg) = h.exited() {
+                return Err(msg);
+            }
+        }
+        if let Some(inj) = self.injector.as_mut() {
+            if let Some(msg) = inj.exited() {
+                return Err(msg);
+            }
+        }
+        for r in &mut self.robots {
+            if let Some(d) = r.daemon.as_mut() {
+                if let Some(msg) = d.exited() {
+                    return Err(msg);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn kill_and_restart(&mut self, t: f64) -> Result<(), String> {
+        let Some(k) = self.options.kill_at else {
+            return Ok(());
+        };
+        let i = k.robot - 1;
+        if self.robots[i].restart.killed_s.is_none() && t >= k.at_s {
+            let r = &mut self.robots[i];
+            // Final counters of the daemon about to die, so the window counts stay whole.
+            if let Some(link) = r.link.as_mut() {
+                if let Ok(s) = link.status() {
+                    r.received.lifetime_ends(counter(&s, "embeddings_received"));
+                    r.sent.lifetime_ends(counter(&s, "embeddings_sent"));
+                    merge_drops(&mut r.earlier_drops, &s);
+                }
+            }
+            if let Some(d) = r.daemon.take() {
+                d.kill();
+            }
+            r.link = None;
+            r.restart.killed_s = Some(t);
+            self.markers.push((t, format!("robot {} killed", k.robot)));
+        }
+        if self.robots[i].restart.restarted_s.is_none() && t >= k.at_s + k.down_s {
+            self.start_daemon(i)?;
+            self.connect(i, START_TIMEOUT_S)?;
+            let t = self.t_s(monotonic_us());
+            self.robots[i].restart.restarted_s = Some(t);
+            self.markers
+                .push((t, format!("robot {} restarted", k.robot)));
+        }
+        let r = &mut self.robots[i];
+        if let (Some(restarted), None) = (r.restart.restarted_s, r.restart.scheduled_after_s) {
+            if let Some(link) = r.link.as_mut() {
+                if let Ok(s) = link.status() {
+                    if scheduled(&s) {
+                        r.restart.scheduled_after_s = Some(t - restarted);
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn open_window(&mut self, t: f64) {
+        for r in &mut self.robots {
+            if let Some(link) = r.link.as_mut() {
+                if let Ok(s) = link.status() {
+                    r.received.open(counter(&s, "embeddings_received"));
+                    r.sent.open(counter(&s, "embeddings_sent"));
+                }
+            }
+        }
+        self.window_opened_s = Some(t);
+    }
+
+    /// Hands each follower its daemon's new estimates of the leader and scores them.
+    fn take_estimates(&mut self, now_us: u64, t: f64) {
+        let settled = t >= self.options.settle_s;
+        let leader_history: Vec<(u64, PlanarPose)> =
+            self.robots[0].history.iter().copied().collect();
+        let leader_restart = self.robots[0].restart.restarted_s;
+        let leader_tracking_found = self.robots[0].restart.tracking_after_s.is_some();
+        let mut leader_tracking_at = None;
+        for r in &mut self.robots {
+            let Some(link) = r.link.as_mut() else {
+                continue;
+            };
+            if let Some((_, s)) = link.latest_status() {
+                r.network_offset_us = s
+                    .get("scheduler")
+                    .and_then(|v| v.get("network_offset_us"))
+                    .and_then(Value::as_i64)
+                    .unwrap_or(0);
+            }
+            let poses = link.drain_poses();
+            let now_net = r.now_network_us(now_us);
+            for p in poses {
+                let age_ms = now_net.saturating_sub(p.peer_capture_us) as f64 / 1e3;
+                if settled {
+                    r.ages_ms.push(age_ms);
+                }
+                if p.peer != LEADER || r.follower.is_none() {
+                    continue;
+                }
+                let Some(own_then) = r.truth_at(p.own_capture_us) else {
+                    r.unmatched_poses += 1;
+                    continue;
+                };
+                let leader_then = leader_history
+                    .iter()
+                    .rev()
+                    .find(|(c, _)| *c == p.peer_capture_us)
+                    .map(|(_, pose)| *pose);
+                let estimate =
+                    to_estimate(&p, own_then, swarm_time_s(now_us, t, p.peer_capture_us));
+                if let Some(f) = r.follower.as_mut() {
+                    f.on_estimate(&estimate);
+                }
+                let seen = estimate.leader_in_world();
+                r.estimate_trace.push((t, seen.x, seen.z));
+                if let (Some(restarted), None) = (r.restart.restarted_s, r.restart.tracking_after_s)
+                {
+                    r.restart.tracking_after_s = Some(t - restarted);
+                }
+                if let (Some(restarted), false) = (leader_restart, leader_tracking_found) {
+                    let leader_capture_s = estimate.leader_capture_s;
+                    if leader_capture_s >= restarted && leader_tracking_at.is_none() {
+                        leader_tracking_at = Some(t - restarted);
+                    }
+                }
+                if let (Some(leader_then), true) = (leader_then, settled) {
+                    let truth = relative_pose(own_then, leader_then);
+                    let (ex, ez) = (
+                        estimate.position.0 - f64::from(truth.position[0]),
+                        estimate.position.1 - f64::from(truth.position[2]),
+                    );
+                    let true_heading = wrap(leader_then.heading - own_then.heading);
+                    r.estimates.push(ScoredEstimate {
+                        t_s: t,
+                        error_m: ex.hypot(ez),
+                        error_deg: wrap(estimate.relative_heading - true_heading)
+                            .abs()
+                            .to_degrees(),
+                        age_ms,
+                    });
+                }
+            }
+        }
+        if let Some(a) = leader_tracking_at {
+            self.robots[0].restart.tracking_after_s = Some(a);
+        }
+    }
+
+    /// Publishes every camera frame that is due.
+    fn capture(&mut self, t: f64) {
+        let leader_truth = self.robots[0].body.pose;
+        let shape = EmbeddingShape::DEPLOYED;
+        for r in &mut self.robots {
+            if t < r.next_capture_s {
+                continue;
+            }
+            while r.next_capture_s <= t {
+                r.next_capture_s += 1.0 / CAMERA_HZ;
+            }
+            let Some(link) = r.link.as_mut() else {
+                continue;
+            };
+            let seen = r.camera.capture(t, r.body.pose, leader_truth);
+            let tensor = match encode_pose(seen, shape) {
+                Ok(e) => e.to_le_bytes(Dtype::F16),
+                Err(_) => {
+                    r.publish_errors += 1;
+                    continue;
+                }
+            };
+            match link.publish(&tensor) {
+                Ok(capture_us) => {
+                    if r.history.len() == HISTORY {
+                        r.history.pop_front();
+                    }
+                    r.history.push_back((capture_us, r.body.pose));
+                }
+                Err(_) => r.publish_errors += 1,
+            }
+        }
+    }
+
+    /// Moves every robot by `dt`.
+    fn step(&mut self, t: f64, dt: f64) {
+        let (reference, feed) = self.options.trajectory.reference(t);
+        let limits = self.limits;
+        for r in &mut self.robots {
+            let (cmd, mode) = match &r.follower {
+                None => (leader_command(r.body.pose, reference, feed), Mode::Tracking),
+                Some(f) => f.command(t, r.body.pose),
+            };
+            r.mode = mode;
+            r.body.step(cmd, &limits, dt);
+        }
+    }
+
+    /// Samples tracking errors and traces.
+    fn record(&mut self, t: f64) {
+        let settled = t >= self.options.settle_s;
+        let leader = self.robots[0].body.pose;
+        for r in &mut self.robots {
+            r.truth_trace.push((t, r.body.pose.x, r.body.pose.z));
+            let Some(offset) = r.offset else {
+                continue;
+            };
+            let want = offset_pose(leader, offset);
+            let e = (want.x - r.body.pose.x).hypot(want.z - r.body.pose.z);
+            let h = wrap(leader.heading - r.body.pose.heading)
+                .abs()
+                .to_degrees();
+            r.desired_trace.push((t, want.x, want.z));
+            r.error_trace.push((t, e));
+            if settled {
+                r.tracking.push((t, e, h));
+                *r.modes.entry(r.mode).or_default() += 1;
+            }
+        }
+    }
+
+    fn table(&self, t: f64) -> String {
+        let mut out = format!(
+            "t {t:5.1} s   {:<6} {:>9} {:>8} {:>9} {:>8} {:>7} {:>9}\n",
+            "robot", "error m", "head deg", "mode", "age ms", "rx/s", "slot"
+        );
+        for r in &self.robots {
+            let recent = |v: &[(f64, f64, f64)]| -> (f64, f64) {
+                let last: Vec<&(f64, f64, f64)> = v.iter().rev().take(50).collect();
+                (
+                    crate::stats::mean(&last.iter().map(|x| x.1).collect::<Vec<_>>()),
+                    crate::stats::mean(&last.iter().map(|x| x.2).collect::<Vec<_>>()),
+                )
+            };
+            let (e, h) = if r.offset.is_some() {
+                let e = r.error_trace.last().map_or(f64::NAN, |x| x.1);
+                let (_, h) = recent(&r.tracking);
+                (e, h)
+            } else {
+                (f64::NAN, f64::NAN)
+            };
+            let age = crate::stats::median(
+                &r.ages_ms
+                    .iter()
+                    .rev()
+                    .take(200)
+                    .copied()
+                    .collect::<Vec<_>>(),
+            );
+            let (rx, slot) = match r.link.as_ref().and_then(Link::latest_status) {
+                Some((_, s)) => (
+                    s.get("receive_rate_hz")
+                        .and_then(Value::as_f64)
+                        .unwrap_or(f64::NAN),
+                    s.get("scheduler")
+                        .map(|v| format!("{}/{}", show(&v["slot"]), show(&v["cycle_slots"])))
+                        .unwrap_or_default(),
+                ),
+                None => (f64::NAN, "down".into()),
+            };
+            let role = if r.offset.is_none() { "L" } else { " " };
+            out.push_str(&format!(
+                "             {:<6} {:>9} {:>8} {:>9} {:>8} {:>7} {:>9}\n",
+                format!("{}{}", r.number, role),
+                fmt(e, 2),
+                fmt(h, 1),
+                if r.offset.is_some() {
+                    r.mode.name()
+                } else {
+                    "leader"
+                },
+                fmt(age, 0),
+                fmt(rx, 1),
+                slot
+            ));
+        }
+        out.pop();
+        out
+    }
+
+    /// Reads the final counters and builds the outcome.
+    fn finish(&mut self) -> Result<Outcome, String> {
+        let end_s = self.t_s(monotonic_us());
+        let opened = self.window_opened_s.unwrap_or(end_s);
+        let window_s = (end_s - opened).max(1e-9);
+        let mut finals: Vec<Option<Map<String, Value>>> = Vec::new();
+        let mut peer_lists: Vec<Vec<Value>> = Vec::new();
+        for r in &mut self.robots {
+            let (s, p) = match r.link.as_mut() {
+                Some(l) => (l.status().ok(), l.peers().unwrap_or_default()),
+                None => (None, Vec::new()),
+            };
+            finals.push(s);
+            peer_lists.push(p);
+        }
+        let injector = self.stop_injector();
+        let report = crate::report::build(&crate::report::Inputs {
+            options: self.options,
+            robots: &self.robots_view(&finals, window_s),
+            window_s,
+            bound: self.bound,
+            peer_lists: &peer_lists,
+            finals: &finals,
+            injector,
+            interrupted: crate::signal::stop_requested(),
+            duration_run_s: end_s,
+        });
+        Ok(Outcome {
+            report,
+            plot: self.plot_data(),
+        })
+    }
+
+    fn robots_view(
+        &self,
+        finals: &[Option<Map<String, Value>>],
+        window_s: f64,
+    ) -> Vec<crate::report::RobotMeasures> {
+        self.robots
+            .iter()
+            .zip(finals)
+            .map(|(r, fin)| {
+                let received = fin
+                    .as_ref()
+                    .map(|s| r.received.total(counter(s, "embeddings_received")));
+                let sent = fin
+                    .as_ref()
+                    .map(|s| r.sent.total(counter(s, "embeddings_sent")));
+                let mut drops = r.earlier_drops.clone();
+                if let Some(s) = fin {
+                    merge_drops(&mut drops, s);
+                }
+                crate::report::RobotMeasures {
+                    number: r.number,
+                    role_leader: r.offset.is_none(),
+                    offset: r.offset,
+                    tracking_m: r.tracking.iter().map(|x| x.1).collect(),
+                    tracking_deg: r.tracking.iter().map(|x| x.2).collect(),
+                    estimate_m: r.estimates.iter().map(|x| x.error_m).collect(),
+                    estimate_deg: r.estimates.iter().map(|x| x.error_deg).collect(),
+                    leader_age_ms: r.estimates.iter().map(|x| x.age_ms).collect(),
+                    ages_ms: r.ages_ms.clone(),
+                    received_per_s: received.map(|n| n as f64 / window_s),
+                    sent_per_s: sent.map(|n| n as f64 / window_s),
+                    drops,
+                    modes: Mode::ALL
+                        .iter()
+                        .map(|m| (m.name(), r.modes.get(m).copied().unwrap_or(0)))
+                        .collect(),
+                    publish_errors: r.publish_errors,
+                    unmatched_poses: r.unmatched_poses,
+                    lost_events: r.link.as_ref().map_or((0, 0), Link::lost_events),
+                    killed_s: r.restart.killed_s,
+                    restarted_s: r.restart.restarted_s,
+                    scheduled_after_s: r.restart.scheduled_after_s,
+                    tracking_after_s: r.restart.tracking_after_s,
+                    estimates_scored_after_s: r.estimates.first().map(|e| e.t_s),
+                }
+            })
+            .collect()
+    }
+
+    fn plot_data(&self) -> crate::plot::PlotData {
+        crate::plot::PlotData {
+            title: format!(
+                "covis-swarm: {} robots, {}, {} at {} Mbit/s, {} formation",
+                self.options.robots,
+                self.options.trajectory.name(),
+                self.options.scheme.as_str(),
+                self.options.rate_mbps,
+                self.options.formation.name()
+            ),
+            robots: self
+                .robots
+                .iter()
+                .map(|r| crate::plot::RobotTrace {
+                    name: if r.offset.is_none() {
+                        "leader (robot 1)".into()
+                    } else {
+                        format!("robot {}", r.number)
+                    },
+                    is_leader: r.offset.is_none(),
+                    truth: r.truth_trace.clone(),
+                    desired: r.desired_trace.clone(),
+                    estimated_leader: r.estimate_trace.clone(),
+                    tracking_error: r.error_trace.clone(),
+                })
+                .collect(),
+            markers: self
+                .markers
+                .iter()
+                .map(|(t, label)| crate::plot::Marker {
+                    t: *t,
+                    label: label.clone(),
+                })
+                .collect(),
+        }
+    }
+
+    /// Stops the injector and reads the report it printed.
+    fn stop_injector(&mut self) -> Option<Value> {
+        let inj = self.injector.take()?;
+        let log = inj.log.clone();
+        let _ = inj.stop(Duration::from_secs(5));
+        let text = std::fs::read_to_string(&log).unwrap_or_default();
+        text.lines()
+            .rev()
+            .find_map(|l| serde_json::from_str::<Value>(l).ok())
+            .or_else(|| {
+                Some(json!({"error": format!("no report in {}: {}", log.display(), tail(&log, 5))}))
+            })
+    }
+
+    /// Stops every child: daemons first (they may be mid-send), then the injector and hub.
+    fn stop_all(&mut self) {
+        for r in &mut self.robots {
+            r.link = None;
+            if let Some(d) = r.daemon.take() {
+                let _ = d.stop(Duration::from_secs(5));
+            }
+        }
+        if let Some(inj) = self.injector.take() {
+            let _ = inj.stop(Duration::from_secs(5));
+        }
+        if let Some(h) = self.hub.take() {
+            let _ = h.stop(Duration::from_secs(5));
+        }
+    }
+}
+
+/// The swarm clock (seconds since the start) of a network time: network time is
+/// CLOCK_MONOTONIC plus the team's sync offset (well under a millisecond here), which is
+/// neglected in this conversion.
+fn swarm_time_s(now_us: u64, now_s: f64, network_us: u64) -> f64 {
+    now_s - (now_us as f64 - network_us as f64) / 1e6
+}
+
+fn to_estimate(p: &PoseEvent, own_then: PlanarPose, leader_capture_s: f64) -> Estimate {
+    Estimate {
+        own_at_capture: own_then,
+        position: (p.position[0], p.position[2]),
+        relative_heading: p.relative_heading(),
+        position_var: 0.5 * (p.position_var[0] + p.position_var[2]),
+        leader_capture_s,
+    }
+}
+
+/// The leader's trajectory tracking: the reference's velocity and turn rate plus
+/// proportional feedback on the pose error. The leader knows its true pose, like the
+/// paper's, whose reference was driven with motion capture.
+fn leader_command(pose: PlanarPose, reference: PlanarPose, feed: Command) -> Command {
+    let h = reference.heading;
+    let v_ref = (-feed.forward * h.sin(), -feed.forward * h.cos());
+    Command::from_world(
+        pose.heading,
+        (
+            v_ref.0 + 1.5 * (reference.x - pose.x),
+            v_ref.1 + 1.5 * (reference.z - pose.z),
+        ),
+        feed.turn_rate + 2.0 * wrap(h - pose.heading),
+    )
+}
+
+/// Waits for covis-air's `listening on ADDR` line.
+fn wait_for_hub(hub: &mut Child, log: &Path) -> Result<SocketAddr, String> {
+    let deadline = monotonic_us() + 10_000_000;
+    loop {
+        if let Some(msg) = hub.exited() {
+            return Err(msg);
+        }
+        let text = std::fs::read_to_string(log).unwrap_or_default();
+        if let Some(addr) = text
+            .lines()
+            .find_map(|l| l.strip_prefix("listening on "))
+            .and_then(|a| a.trim().parse().ok())
+        {
+            return Ok(addr);
+        }
+        if monotonic_us() > deadline {
+            return Err(format!("covis-air did not start: {}", tail(log, 5)));
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// `stats.<name>` of a status object (0 when absent).
+fn counter(status: &Map<String, Value>, name: &str) -> u64 {
+    status
+        .get("stats")
+        .and_then(|s| s.get(name))
+        .and_then(Value::as_u64)
+        .unwrap_or(0)
+}
+
+fn merge_drops(into: &mut BTreeMap<String, u64>, status: &Map<String, Value>) {
+    if let Some(drops) = status
+        .get("stats")
+        .and_then(|s| s.get("drops"))
+        .and_then(Value::as_object)
+    {
+        for (k, v) in drops {
+            *into.entry(k.clone()).or_default() += v.as_u64().unwrap_or(0);
+        }
+    }
+}
+
+/// Whether a daemon's scheduler has it sending again: TDMA holding a slot, LIMERIC rate
+/// controlled, naive always.
+fn scheduled(status: &Map<String, Value>) -> bool {
+    let s = &status["scheduler"];
+    match s["kind"].as_str() {
+        Some("tdma") => s["state"] == "active" && s["slot"].is_u64(),
+        Some(_) => s["state"] != "listening",
+        None => false,
+    }
+}
+
+fn fmt(x: f64, decimals: usize) -> String {
+    if x.is_finite() {
+        format!("{x:.decimals$}")
+    } else {
+        "-".into()
+    }
+}
+
+fn show(v: &Value) -> String {
+    match v {
+        Value::Null => "-".into(),
+        other => other.to_string(),
+    }
+}
