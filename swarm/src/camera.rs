@@ -34,8 +34,8 @@ pub struct ErrorModel {
 impl Default for ErrorModel {
     fn default() -> ErrorModel {
         ErrorModel {
-            position_sigma_m: 0.12,
-            heading_sigma_rad: 0.075,
+            position_sigma_m: 0.15,
+            heading_sigma_rad: 0.11,
             no_overlap_gain: 2.0,
             correlation_s: 0.5,
         }

@@ -482,11 +482,14 @@ impl<'a> Swarm<'a> {
         }
     }
 
-    /// The real-time loop.
+    /// The real-time loop: a physics and control tick every [`TICK_S`], and each camera
+    /// frame published at its own time in between (a 20 ms grid would jitter frames against
+    /// the TDMA slots that follow them).
     fn drive(&mut self) -> Result<(), String> {
         let o = self.options;
         let mut tick: u64 = 0;
-        let mut last_us = self.start_us;
+        let mut next_tick_us = self.start_us;
+        let mut last_step_us = self.start_us;
         let mut next_table_s = o.table_every_s;
         loop {
             let now_us = monotonic_us();
@@ -498,28 +501,36 @@ impl<'a> Swarm<'a> {
                 eprintln!("covis-swarm: interrupted at {t:.1} s; stopping");
                 return Ok(());
             }
-            self.supervise()?;
-            self.kill_and_restart(t)?;
-            if self.window_opened_s.is_none() && t >= o.settle_s {
-                self.open_window(t);
+            self.capture(t, (now_us - last_step_us) as f64 / 1e6);
+            if now_us >= next_tick_us {
+                self.supervise()?;
+                self.kill_and_restart(t)?;
+                if self.window_opened_s.is_none() && t >= o.settle_s {
+                    self.open_window(t);
+                }
+                self.take_estimates(now_us, t);
+                let dt = ((now_us - last_step_us) as f64 / 1e6).min(0.1);
+                last_step_us = now_us;
+                self.step(t, dt);
+                if tick.is_multiple_of(5) {
+                    self.send_positions();
+                }
+                self.record(t);
+                if o.table_every_s > 0.0 && t >= next_table_s {
+                    println!("{}", self.table(t));
+                    next_table_s += o.table_every_s;
+                }
+                tick += 1;
+                next_tick_us = self.start_us + (tick as f64 * TICK_S * 1e6) as u64;
             }
-            self.take_estimates(now_us, t);
-            self.capture(t);
-            let dt = ((now_us - last_us) as f64 / 1e6).min(0.1);
-            last_us = now_us;
-            self.step(t, dt);
-            if tick.is_multiple_of(5) {
-                self.send_positions();
-            }
-            self.record(t);
-            if o.table_every_s > 0.0 && t >= next_table_s {
-                println!("{}", self.table(t));
-                next_table_s += o.table_every_s;
-            }
-            tick += 1;
-            let next_us = self.start_us + (tick as f64 * TICK_S * 1e6) as u64;
-            let wait = next_us.saturating_sub(monotonic_us());
-            std::thread::sleep(Duration::from_micros(wait));
+            let next_capture_s = self
+                .robots
+                .iter()
+                .map(|r| r.next_capture_s)
+                .fold(f64::INFINITY, f64::min);
+            let next_capture_us = self.start_us + (next_capture_s * 1e6) as u64;
+            let wake = next_tick_us.min(next_capture_us);
+            std::thread::sleep(Duration::from_micros(wake.saturating_sub(monotonic_us())));
         }
     }
 
@@ -678,9 +689,18 @@ impl<'a> Swarm<'a> {
         }
     }
 
-    /// Publishes every camera frame that is due.
-    fn capture(&mut self, t: f64) {
-        let leader_truth = self.robots[0].body.pose;
+    /// Publishes every camera frame that is due; `since_step_s` is the time since the last
+    /// physics step (the pose is extrapolated by it).
+    fn capture(&mut self, t: f64, since_step_s: f64) {
+        let at = |body: &Robot| {
+            let p = body.pose;
+            PlanarPose::new(
+                p.x + body.velocity.0 * since_step_s,
+                p.z + body.velocity.1 * since_step_s,
+                wrap(p.heading + body.turn_rate * since_step_s),
+            )
+        };
+        let leader_truth = at(&self.robots[0].body);
         let shape = EmbeddingShape::DEPLOYED;
         for r in &mut self.robots {
             if t < r.next_capture_s {
@@ -689,10 +709,11 @@ impl<'a> Swarm<'a> {
             while r.next_capture_s <= t {
                 r.next_capture_s += 1.0 / CAMERA_HZ;
             }
+            let truth = at(&r.body);
             let Some(link) = r.link.as_mut() else {
                 continue;
             };
-            let seen = r.camera.capture(t, r.body.pose, leader_truth);
+            let seen = r.camera.capture(t, truth, leader_truth);
             let tensor = match encode_pose(seen, shape) {
                 Ok(e) => e.to_le_bytes(Dtype::F16),
                 Err(_) => {
@@ -705,7 +726,7 @@ impl<'a> Swarm<'a> {
                     if r.history.len() == HISTORY {
                         r.history.pop_front();
                     }
-                    r.history.push_back((capture_us, r.body.pose));
+                    r.history.push_back((capture_us, truth));
                 }
                 Err(_) => r.publish_errors += 1,
             }

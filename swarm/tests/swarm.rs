@@ -1,0 +1,235 @@
+//! covis-swarm end to end: the real binaries (covis-swarm, covisd, covis-air) on localhost.
+//! Short runs of 3 robots; each test takes a lock so that only one swarm runs at a time
+//! (several would overload a two-core machine and make the timing claims meaningless).
+//! The assertions are loose where wall-clock timing on shared CPUs enters.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn bin() -> &'static str {
+    env!("CARGO_BIN_EXE_covis-swarm")
+}
+
+fn scratch(tag: &str) -> PathBuf {
+    let p = std::env::temp_dir().join(format!("covis-swarm-test-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&p).unwrap();
+    p
+}
+
+/// Runs covis-swarm with `args` plus `--json`; returns the report.
+fn run(tag: &str, args: &[&str]) -> Value {
+    let dir = scratch(tag);
+    let json = dir.join("report.json");
+    let out = Command::new(bin())
+        .args(args)
+        .args(["--table-every", "0", "--json"])
+        .arg(&json)
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "covis-swarm {args:?} failed:\n{text}");
+    eprintln!("{text}");
+    let report: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+    report
+}
+
+fn f(v: &Value) -> f64 {
+    v.as_f64().unwrap_or(f64::NAN)
+}
+
+#[test]
+fn three_robots_hold_the_formation_and_every_daemon_delivers() {
+    let _serial = serial();
+    // Exact estimates (--noise 0): what remains is the controller's lag and the embeddings'
+    // age, so the followers must close in on their places.
+    let r = run(
+        "converge",
+        &["--robots", "3", "--duration", "12", "--settle", "6", "--noise", "0"],
+    );
+    let robots = r["robots"].as_array().unwrap();
+    assert_eq!(robots.len(), 3);
+    for robot in robots {
+        // Every daemon sent and received embeddings: 15 Hz from each of 2 peers is 30/s.
+        assert!(f(&robot["received_per_s"]) > 20.0, "{robot}");
+        assert!(f(&robot["sent_per_s"]) > 12.0, "{robot}");
+        if robot["role"] == "follower" {
+            // Started up to 0.57 m and 14 degrees off their places.
+            assert!(f(&robot["median_tracking_error_m"]) < 0.25, "{robot}");
+            assert!(f(&robot["median_heading_error_deg"]) < 5.0, "{robot}");
+            assert!(robot["estimates"].as_u64().unwrap() > 30, "{robot}");
+            // Exact up to the f16 encoding and the oracle's float32 arithmetic.
+            assert!(f(&robot["median_estimate_error_m"]) < 0.01, "{robot}");
+        }
+    }
+    assert!(f(&r["efficiency"]) > 0.8, "{r}");
+    assert!(r["drops"].get("auth_failed").is_none(), "{r}");
+}
+
+/// The children of `pid` (from /proc), recursively.
+fn descendants(pid: u32) -> Vec<u32> {
+    let mut out = Vec::new();
+    let tasks = std::fs::read_dir(format!("/proc/{pid}/task")).into_iter().flatten();
+    for task in tasks.flatten() {
+        let children = std::fs::read_to_string(task.path().join("children")).unwrap_or_default();
+        for c in children.split_whitespace().filter_map(|c| c.parse().ok()) {
+            out.push(c);
+            out.extend(descendants(c));
+        }
+    }
+    out
+}
+
+fn alive(pid: u32) -> bool {
+    // A zombie is dead for this purpose, but only its parent can reap it.
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Ok(s) => !s
+            .rsplit_once(") ")
+            .is_some_and(|(_, rest)| rest.starts_with('Z')),
+        Err(_) => false,
+    }
+}
+
+/// Starts covis-swarm and waits until it has its hub and three daemons running.
+fn start_swarm() -> (std::process::Child, Vec<u32>) {
+    let child = Command::new(bin())
+        .args(["--robots", "3", "--duration", "120", "--table-every", "1"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        let kids = descendants(child.id());
+        // covis-air and three covisd.
+        if kids.len() >= 4 {
+            return (child, kids);
+        }
+        assert!(Instant::now() < deadline, "swarm did not start its children");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+fn wait_gone(pids: &[u32], limit: Duration) {
+    let deadline = Instant::now() + limit;
+    while pids.iter().any(|p| alive(*p)) {
+        assert!(
+            Instant::now() < deadline,
+            "still running: {:?}",
+            pids.iter().filter(|p| alive(**p)).collect::<Vec<_>>()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn temp_folders_of(pid: u32) -> Vec<PathBuf> {
+    std::fs::read_dir(std::env::temp_dir())
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with(&format!("covis-swarm-{pid}-")))
+        })
+        .collect()
+}
+
+#[test]
+fn ctrl_c_or_sigkill_leaves_no_orphans_and_no_files() {
+    let _serial = serial();
+    // Ctrl-C: covis-swarm stops its children itself, reports, removes its folder.
+    let (mut swarm, kids) = start_swarm();
+    assert_eq!(temp_folders_of(swarm.id()).len(), 1);
+    std::thread::sleep(Duration::from_secs(3));
+    // SAFETY: kill(2) on our own child.
+    unsafe { libc::kill(swarm.id() as i32, libc::SIGINT) };
+    let status = swarm.wait().unwrap();
+    assert!(!status.success(), "an interrupted run exits non-zero");
+    wait_gone(&kids, Duration::from_secs(5));
+    assert!(temp_folders_of(swarm.id()).is_empty());
+    let mut err = String::new();
+    std::io::Read::read_to_string(swarm.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert!(err.contains("interrupted"), "{err}");
+
+    // SIGKILL: nothing runs on in covis-swarm, so the children go by PR_SET_PDEATHSIG.
+    let (mut swarm, kids) = start_swarm();
+    swarm.kill().unwrap();
+    swarm.wait().unwrap();
+    wait_gone(&kids, Duration::from_secs(5));
+    // (Its folder stays: nothing is left to remove it. Clean up after the test.)
+    for d in temp_folders_of(swarm.id()) {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
+#[test]
+fn a_killed_daemon_is_back_in_the_schedule_within_two_seconds() {
+    let _serial = serial();
+    let r = run(
+        "kill",
+        &[
+            "--robots", "3", "--duration", "14", "--settle", "3", "--kill-at", "2:5:2",
+        ],
+    );
+    let k = &r["kill_at"];
+    assert_eq!(k["robot"], 2);
+    let scheduled = f(&k["scheduled_after_s"]);
+    let tracking = f(&k["tracking_after_s"]);
+    assert!(scheduled < 2.0, "{k}");
+    assert!(tracking < 3.0, "{k}");
+    // Its peers saw it restart (a new boot epoch), not a replay.
+    assert!(r["drops"].get("auth_failed").is_none(), "{r}");
+}
+
+#[test]
+fn hostile_datagrams_are_all_refused_and_tracking_goes_on() {
+    let _serial = serial();
+    let r = run(
+        "hostile",
+        &["--robots", "3", "--duration", "12", "--settle", "6", "--hostile"],
+    );
+    let h = &r["hostile"];
+    assert_eq!(h["forged_or_replayed_accepted"], false, "{h}");
+    let sent = h["injector"]["sent"].as_u64().unwrap();
+    assert!(sent > 100, "{h}");
+    // Each hostile datagram reaches up to three daemons; all are refused and counted.
+    let rejected = h["rejected_total"].as_u64().unwrap();
+    assert!(rejected >= sent, "{h}");
+    for reason in ["auth_failed", "replayed", "auth_mode_mismatch"] {
+        assert!(h["rejected_by_reason"][reason].as_u64().unwrap() > 0, "{reason}: {h}");
+    }
+    // With the default estimate error (median about 0.33 m) tracking error is of that size.
+    assert!(f(&r["median_tracking_error_m"]) < 0.7, "{r}");
+}
+
+#[test]
+fn bad_options_and_missing_binaries_fail_clearly() {
+    let out = Command::new(bin()).args(["--robots", "1"]).output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--robots 1: want 2..=64"));
+    let empty = scratch("nobin");
+    // A copy of covis-swarm alone in a folder finds no covisd next to it.
+    let lonely = empty.join("covis-swarm");
+    std::fs::copy(bin(), &lonely).unwrap();
+    let out = Command::new(&lonely)
+        .args(["--robots", "2", "--duration", "1", "--settle", "0"])
+        .env_remove("COVIS_BIN_DIR")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("covisd not found"), "{err}");
+    let _ = std::fs::remove_dir_all(Path::new(&empty));
+}
