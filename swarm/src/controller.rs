@@ -226,7 +226,7 @@ mod tests {
     fn run(traj: Trajectory, var: f64, secs: f64) -> (f64, f64, f64, Vec<Mode>) {
         let limits = Limits::default();
         let offset = (-1.2, 1.0);
-        let mut leader = Robot::at(traj.reference(0.0).0);
+        let mut leader = Robot::at(traj.reference(0.0, 1.0).0);
         let start = offset_pose(leader.pose, offset);
         let mut follower = Robot::at(PlanarPose::new(start.x + 0.6, start.z - 0.4, 0.3));
         let mut ctl = Follower::new(ControllerConfig::default(), offset);
@@ -236,7 +236,7 @@ mod tests {
         let (mut sum, mut hsum, mut count) = (0.0, 0.0, 0.0);
         for k in 0..(secs / dt) as usize {
             let t = k as f64 * dt;
-            let (r, _) = traj.reference(t);
+            let (r, _) = traj.reference(t, 1.0);
             leader.pose = r;
             if k % 3 == 0 {
                 ctl.on_estimate(&exact(follower.pose, leader.pose, t, var));

@@ -176,7 +176,7 @@ impl Trajectory {
         }
     }
 
-    /// The reference position at time `t` seconds.
+    /// The reference position at time `t` seconds, at the paper's size.
     fn position(self, t: f64) -> (f64, f64) {
         match self {
             Trajectory::Figure8 => {
@@ -191,18 +191,23 @@ impl Trajectory {
     }
 
     /// The reference pose and its speed and turn rate at time `t` seconds, from central
-    /// differences of the position (heading along the velocity).
-    pub fn reference(self, t: f64) -> (PlanarPose, Command) {
+    /// differences of the position (heading along the velocity), with the path `scale`
+    /// times as large and as long in time: the same speeds, turn rates divided by `scale`.
+    pub fn reference(self, t: f64, scale: f64) -> (PlanarPose, Command) {
         const H: f64 = 1e-3;
-        let (x, z) = self.position(t);
+        let scaled = |t: f64| {
+            let (x, z) = self.position(t / scale);
+            (x * scale, z * scale)
+        };
+        let (x, z) = scaled(t);
         if self == Trajectory::Static {
             return (PlanarPose::new(x, z, 0.0), Command::default());
         }
-        let (xa, za) = self.position(t - H);
-        let (xb, zb) = self.position(t + H);
+        let (xa, za) = scaled(t - H);
+        let (xb, zb) = scaled(t + H);
         let heading_at = |t: f64| {
-            let (xa, za) = self.position(t - H);
-            let (xb, zb) = self.position(t + H);
+            let (xa, za) = scaled(t - H);
+            let (xb, zb) = scaled(t + H);
             heading_of(xb - xa, zb - za)
         };
         let speed = (xb - xa).hypot(zb - za) / (2.0 * H);
@@ -266,17 +271,31 @@ pub enum Formation {
     Line,
     /// One behind the other, 1.2 m apart.
     Column,
+    /// Rows of up to four behind the leader, 1.2 m apart across and 1 m between rows:
+    /// compact for large teams.
+    Grid,
     /// Explicit offsets `x,z;x,z;...`.
     Custom(Vec<(f64, f64)>),
 }
 
 impl Formation {
-    /// Parses `wedge`, `line`, `column` or `x,z;x,z;...`.
+    /// The default for a team of `robots`: the paper's wedge for small teams, the compact
+    /// grid beyond five robots.
+    pub fn default_for(robots: usize) -> Formation {
+        if robots <= 5 {
+            Formation::Wedge
+        } else {
+            Formation::Grid
+        }
+    }
+
+    /// Parses `wedge`, `line`, `column`, `grid` or `x,z;x,z;...`.
     pub fn parse(text: &str) -> Result<Formation, String> {
         match text {
             "wedge" => return Ok(Formation::Wedge),
             "line" => return Ok(Formation::Line),
             "column" => return Ok(Formation::Column),
+            "grid" => return Ok(Formation::Grid),
             _ => {}
         }
         let offsets = text
@@ -304,6 +323,7 @@ impl Formation {
             Formation::Wedge => "wedge".into(),
             Formation::Line => "line".into(),
             Formation::Column => "column".into(),
+            Formation::Grid => "grid".into(),
             Formation::Custom(o) => o
                 .iter()
                 .map(|(x, z)| format!("{x},{z}"))
@@ -328,6 +348,14 @@ impl Formation {
             Formation::Column => (0..followers)
                 .map(|k| (0.0, 1.2 * (k + 1) as f64))
                 .collect(),
+            Formation::Grid => (0..followers)
+                .map(|k| {
+                    let (row, col) = (k / 4, k % 4);
+                    let in_row = (followers - 4 * row).min(4);
+                    let x = 1.2 * (col as f64 - (in_row as f64 - 1.0) / 2.0);
+                    (x, 1.0 * (row + 1) as f64)
+                })
+                .collect(),
             Formation::Custom(o) => {
                 if o.len() != followers {
                     return Err(format!(
@@ -339,6 +367,19 @@ impl Formation {
             }
         })
     }
+}
+
+/// Radius of the paper's formation (two followers 1.2 m to the sides and 1 m behind), the
+/// size the trajectories are drawn for.
+pub const PAPER_FORMATION_RADIUS_M: f64 = 1.56;
+
+/// How much to scale the reference for `offsets`: 1 up to the paper's formation radius,
+/// beyond it in proportion, so that the fastest place moves no faster than in the paper's
+/// setup (a rigid formation's outer places move at the leader's speed plus turn rate x
+/// radius, and the robots top out at 0.8 m/s).
+pub fn trajectory_scale(offsets: &[(f64, f64)]) -> f64 {
+    let radius = offsets.iter().map(|(x, z)| x.hypot(*z)).fold(0.0, f64::max);
+    (radius / PAPER_FORMATION_RADIUS_M).max(1.0)
 }
 
 #[cfg(test)]
@@ -406,11 +447,11 @@ mod tests {
     fn trajectories_stay_within_the_robots_limits_and_are_continuous() {
         let limits = Limits::default();
         for traj in [Trajectory::Figure8, Trajectory::Rectangle] {
-            let mut last = traj.reference(0.0).0;
+            let mut last = traj.reference(0.0, 1.0).0;
             let mut t = 0.0;
             while t < 120.0 {
                 t += 0.02;
-                let (pose, cmd) = traj.reference(t);
+                let (pose, cmd) = traj.reference(t, 1.0);
                 assert!(cmd.forward <= 0.6, "{traj:?} speed {} at {t}", cmd.forward);
                 assert!(
                     cmd.turn_rate.abs() <= limits.max_turn_rate,
@@ -429,7 +470,12 @@ mod tests {
 
     #[test]
     fn formations_give_distinct_offsets_and_custom_is_checked() {
-        for f in [Formation::Wedge, Formation::Line, Formation::Column] {
+        for f in [
+            Formation::Wedge,
+            Formation::Line,
+            Formation::Column,
+            Formation::Grid,
+        ] {
             let o = f.offsets(15).unwrap();
             for (i, a) in o.iter().enumerate() {
                 assert!(

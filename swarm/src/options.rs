@@ -24,8 +24,10 @@ options:
   --rate-mbps R         802.11 rate of the simulated channel (default 6)
   --scheme S            tdma | limeric | naive (default tdma)
   --trajectory T        figure8 | rectangle | static (default figure8)
-  --formation F         wedge | line | column | x,z;x,z;... in the leader's frame,
-                        x right, z behind, metres (default wedge)
+  --formation F         wedge | line | column | grid | x,z;x,z;... in the leader's
+                        frame, x right, z behind, metres (default: wedge up to 5 robots,
+                        grid beyond); the trajectory is scaled up for formations wider than
+                        the paper's (1.56 m) so no place has to move faster than there
   --seed N              seed for start poses, camera errors and the channel (default 1)
   --noise K             scale of the injected estimate error (default 1; 0: exact)
   --settle S            seconds before errors are counted (default 10)
@@ -94,7 +96,7 @@ impl Default for Options {
             rate_mbps: 6,
             scheme: SchedulerKind::Tdma,
             trajectory: Trajectory::Figure8,
-            formation: Formation::Wedge,
+            formation: Formation::default_for(8),
             seed: 1,
             error_model: ErrorModel::default(),
             settle_s: 10.0,
@@ -137,7 +139,7 @@ impl Options {
                 .ok_or_else(|| format!("--trajectory {t}: want figure8, rectangle or static"))?,
         };
         let formation = match a.take("formation") {
-            None => d.formation,
+            None => Formation::default_for(robots),
             Some(f) => Formation::parse(&f)?,
         };
         formation.offsets(robots - 1)?;
@@ -222,7 +224,8 @@ mod tests {
 
     #[test]
     fn defaults_and_every_option() {
-        assert_eq!(parse("").unwrap(), Options::default());
+        assert_eq!(parse("").unwrap().formation, Formation::Grid);
+        assert_eq!(parse("--robots 3").unwrap().formation, Formation::Wedge);
         let o = parse(
             "--robots 3 --duration 20 --rate-mbps 24 --scheme limeric --trajectory static \
              --formation -1,1;1,1 --seed 9 --noise 0 --settle 2 --json r.json --plot p.svg \

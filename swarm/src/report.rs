@@ -76,6 +76,8 @@ pub struct Inputs<'a> {
     pub robots: &'a [RobotMeasures],
     /// Length of the measured window, seconds.
     pub window_s: f64,
+    /// How much larger than the paper's the reference trajectory was drawn.
+    pub trajectory_scale: f64,
     /// The channel's bound.
     pub bound: DeliveryBound,
     /// Each daemon's final peer list (empty if it could not be read).
@@ -254,6 +256,7 @@ pub fn build(inputs: &Inputs) -> Value {
             "rate_mbps": o.rate_mbps,
             "scheme": o.scheme.as_str(),
             "trajectory": o.trajectory.name(),
+            "trajectory_scale": number(inputs.trajectory_scale, 3),
             "formation": o.formation.name(),
             "seed": o.seed,
             "estimate_noise": {

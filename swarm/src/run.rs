@@ -26,7 +26,7 @@ use serde_json::{json, Map, Value};
 use crate::camera::Camera;
 use crate::children::{tail, Child};
 use crate::controller::{ControllerConfig, Estimate, Follower, Mode};
-use crate::kinematics::{offset_pose, wrap, Command, Limits, PlanarPose, Robot};
+use crate::kinematics::{offset_pose, trajectory_scale, wrap, Command, Limits, PlanarPose, Robot};
 use crate::link::{Link, PoseEvent};
 use crate::options::Options;
 
@@ -232,6 +232,8 @@ struct Swarm<'a> {
     positions: UdpSocket,
     start_us: u64,
     limits: Limits,
+    /// The reference trajectory's scale for this formation.
+    scale: f64,
     bound: DeliveryBound,
     window_opened_s: Option<f64>,
     markers: Vec<(f64, String)>,
@@ -312,7 +314,8 @@ impl<'a> Swarm<'a> {
             DeliveryBound::new(&endpoint, CAMERA_HZ, options.robots).map_err(|e| e.to_string())?;
         let offsets = options.formation.offsets(options.robots - 1)?;
         let mut rng = Rng::new(splitmix64(options.seed ^ 0x5a5a));
-        let (leader_start, _) = options.trajectory.reference(0.0);
+        let scale = trajectory_scale(&offsets);
+        let (leader_start, _) = options.trajectory.reference(0.0, scale);
         let mut robots = Vec::new();
         for number in 1..=options.robots {
             let node = number as u32;
@@ -391,6 +394,7 @@ impl<'a> Swarm<'a> {
             positions,
             start_us: 0,
             limits: Limits::default(),
+            scale,
             bound,
             window_opened_s: None,
             markers: Vec::new(),
@@ -735,7 +739,7 @@ impl<'a> Swarm<'a> {
 
     /// Moves every robot by `dt`.
     fn step(&mut self, t: f64, dt: f64) {
-        let (reference, feed) = self.options.trajectory.reference(t);
+        let (reference, feed) = self.options.trajectory.reference(t, self.scale);
         let limits = self.limits;
         for r in &mut self.robots {
             let (cmd, mode) = match &r.follower {
@@ -849,6 +853,7 @@ impl<'a> Swarm<'a> {
             options: self.options,
             robots: &self.robots_view(&finals, window_s),
             window_s,
+            trajectory_scale: self.scale,
             bound: self.bound,
             peer_lists: &peer_lists,
             finals: &finals,

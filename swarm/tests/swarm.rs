@@ -57,7 +57,16 @@ fn three_robots_hold_the_formation_and_every_daemon_delivers() {
     // age, so the followers must close in on their places.
     let r = run(
         "converge",
-        &["--robots", "3", "--duration", "12", "--settle", "6", "--noise", "0"],
+        &[
+            "--robots",
+            "3",
+            "--duration",
+            "12",
+            "--settle",
+            "6",
+            "--noise",
+            "0",
+        ],
     );
     let robots = r["robots"].as_array().unwrap();
     assert_eq!(robots.len(), 3);
@@ -81,7 +90,9 @@ fn three_robots_hold_the_formation_and_every_daemon_delivers() {
 /// The children of `pid` (from /proc), recursively.
 fn descendants(pid: u32) -> Vec<u32> {
     let mut out = Vec::new();
-    let tasks = std::fs::read_dir(format!("/proc/{pid}/task")).into_iter().flatten();
+    let tasks = std::fs::read_dir(format!("/proc/{pid}/task"))
+        .into_iter()
+        .flatten();
     for task in tasks.flatten() {
         let children = std::fs::read_to_string(task.path().join("children")).unwrap_or_default();
         for c in children.split_whitespace().filter_map(|c| c.parse().ok()) {
@@ -117,7 +128,10 @@ fn start_swarm() -> (std::process::Child, Vec<u32>) {
         if kids.len() >= 4 {
             return (child, kids);
         }
-        assert!(Instant::now() < deadline, "swarm did not start its children");
+        assert!(
+            Instant::now() < deadline,
+            "swarm did not start its children"
+        );
         std::thread::sleep(Duration::from_millis(100));
     }
 }
@@ -181,7 +195,14 @@ fn a_killed_daemon_is_back_in_the_schedule_within_two_seconds() {
     let r = run(
         "kill",
         &[
-            "--robots", "3", "--duration", "14", "--settle", "3", "--kill-at", "2:5:2",
+            "--robots",
+            "3",
+            "--duration",
+            "14",
+            "--settle",
+            "3",
+            "--kill-at",
+            "2:5:2",
         ],
     );
     let k = &r["kill_at"];
@@ -199,7 +220,15 @@ fn hostile_datagrams_are_all_refused_and_tracking_goes_on() {
     let _serial = serial();
     let r = run(
         "hostile",
-        &["--robots", "3", "--duration", "12", "--settle", "6", "--hostile"],
+        &[
+            "--robots",
+            "3",
+            "--duration",
+            "12",
+            "--settle",
+            "6",
+            "--hostile",
+        ],
     );
     let h = &r["hostile"];
     assert_eq!(h["forged_or_replayed_accepted"], false, "{h}");
@@ -209,7 +238,10 @@ fn hostile_datagrams_are_all_refused_and_tracking_goes_on() {
     let rejected = h["rejected_total"].as_u64().unwrap();
     assert!(rejected >= sent, "{h}");
     for reason in ["auth_failed", "replayed", "auth_mode_mismatch"] {
-        assert!(h["rejected_by_reason"][reason].as_u64().unwrap() > 0, "{reason}: {h}");
+        assert!(
+            h["rejected_by_reason"][reason].as_u64().unwrap() > 0,
+            "{reason}: {h}"
+        );
     }
     // With the default estimate error (median about 0.33 m) tracking error is of that size.
     assert!(f(&r["median_tracking_error_m"]) < 0.7, "{r}");
@@ -217,7 +249,10 @@ fn hostile_datagrams_are_all_refused_and_tracking_goes_on() {
 
 #[test]
 fn bad_options_and_missing_binaries_fail_clearly() {
-    let out = Command::new(bin()).args(["--robots", "1"]).output().unwrap();
+    let out = Command::new(bin())
+        .args(["--robots", "1"])
+        .output()
+        .unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--robots 1: want 2..=64"));
     let empty = scratch("nobin");
@@ -230,6 +265,9 @@ fn bad_options_and_missing_binaries_fail_clearly() {
         .output()
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success() && err.contains("covisd not found"), "{err}");
+    assert!(
+        !out.status.success() && err.contains("covisd not found"),
+        "{err}"
+    );
     let _ = std::fs::remove_dir_all(Path::new(&empty));
 }
