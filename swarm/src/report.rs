@@ -207,6 +207,8 @@ fn hostile_json(inputs: &Inputs, drops: &BTreeMap<String, u64>) -> Value {
         "bad_flags",
         "bad_fragment_fields",
         "oversized",
+        // The injector replays a daemon's own datagrams back to it too.
+        "own_datagram",
     ]
     .into_iter()
     .map(|k| (k, drops.get(k).copied().unwrap_or(0)))

@@ -114,10 +114,12 @@ fn alive(pid: u32) -> bool {
 }
 
 /// Starts covis-swarm and waits until it has its hub and three daemons running.
+// The running child is handed to the caller, which waits for it.
+#[allow(clippy::zombie_processes)]
 fn start_swarm() -> (std::process::Child, Vec<u32>) {
-    let child = Command::new(bin())
+    let mut child = Command::new(bin())
         .args(["--robots", "3", "--duration", "120", "--table-every", "1"])
-        .stdout(Stdio::piped())
+        .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
@@ -128,10 +130,11 @@ fn start_swarm() -> (std::process::Child, Vec<u32>) {
         if kids.len() >= 4 {
             return (child, kids);
         }
-        assert!(
-            Instant::now() < deadline,
-            "swarm did not start its children"
-        );
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("swarm did not start its children");
+        }
         std::thread::sleep(Duration::from_millis(100));
     }
 }
