@@ -284,6 +284,27 @@ fn min_max(v: &[(f64, f64)], cap: usize) -> Vec<(f64, f64)> {
     out
 }
 
+/// A vertical grid line from `top` to `bottom` at `x`, labelled below.
+fn vertical_grid_line(s: &mut String, x: f64, top: f64, bottom: f64, label: &str) {
+    let _ = writeln!(
+        s,
+        "<line x1=\"{x:.1}\" y1=\"{top:.1}\" x2=\"{x:.1}\" y2=\"{bottom:.1}\" stroke=\"#ddd\"/>\n\
+         <text x=\"{x:.1}\" y=\"{:.1}\" text-anchor=\"middle\">{label}</text>",
+        bottom + 15.0,
+    );
+}
+
+/// A horizontal grid line from the panels' left edge to `right` at `y`, labelled left.
+fn horizontal_grid_line(s: &mut String, y: f64, right: f64, label: &str) {
+    let _ = writeln!(
+        s,
+        "<line x1=\"{LEFT}\" y1=\"{y:.1}\" x2=\"{right:.1}\" y2=\"{y:.1}\" stroke=\"#ddd\"/>\n\
+         <text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"end\">{label}</text>",
+        LEFT - 5.0,
+        y + 4.0,
+    );
+}
+
 /// Writes `pts` as an SVG `points` list, one decimal.
 fn push_points(s: &mut String, pts: &[(f64, f64)]) {
     for (i, (x, y)) in pts.iter().enumerate() {
@@ -499,25 +520,11 @@ pub fn render(data: &PlotData) -> String {
     let (z_lo, z_hi) = (frame.z0, frame.z0 + frame.h / frame.scale);
     for x in ticks(x_lo, x_hi, step) {
         let px = frame.map((x, z_lo)).0;
-        let _ = writeln!(
-            s,
-            "<line x1=\"{px:.1}\" y1=\"{TRAJ_TOP}\" x2=\"{px:.1}\" y2=\"{traj_bottom:.1}\" stroke=\"#ddd\"/>\n\
-             <text x=\"{px:.1}\" y=\"{:.1}\" text-anchor=\"middle\">{}</text>",
-            traj_bottom + 15.0,
-            tick_label(x, step)
-        );
+        vertical_grid_line(&mut s, px, TRAJ_TOP, traj_bottom, &tick_label(x, step));
     }
     for z in ticks(z_lo, z_hi, step) {
         let py = frame.map((x_lo, z)).1;
-        let _ = writeln!(
-            s,
-            "<line x1=\"{LEFT}\" y1=\"{py:.1}\" x2=\"{:.1}\" y2=\"{py:.1}\" stroke=\"#ddd\"/>\n\
-             <text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"end\">{}</text>",
-            LEFT + TRAJ_W,
-            LEFT - 5.0,
-            py + 4.0,
-            tick_label(z, step)
-        );
+        horizontal_grid_line(&mut s, py, LEFT + TRAJ_W, &tick_label(z, step));
     }
     let _ = writeln!(
         s,
@@ -732,26 +739,12 @@ pub fn render(data: &PlotData) -> String {
     let t_step = nice_step((t1 - t0) / (ERR_W / 70.0));
     for t in ticks(t0, t1, t_step) {
         let x = tx_of(t);
-        let _ = writeln!(
-            s,
-            "<line x1=\"{x:.1}\" y1=\"{err_top:.1}\" x2=\"{x:.1}\" y2=\"{err_bottom:.1}\" stroke=\"#ddd\"/>\n\
-             <text x=\"{x:.1}\" y=\"{:.1}\" text-anchor=\"middle\">{}</text>",
-            err_bottom + 15.0,
-            tick_label(t, t_step)
-        );
+        vertical_grid_line(&mut s, x, err_top, err_bottom, &tick_label(t, t_step));
     }
     let e_step = nice_step((e_hi - e_lo) / (ERR_H / 40.0));
     for e in ticks(e_lo, e_hi, e_step) {
         let y = ey_of(e);
-        let _ = writeln!(
-            s,
-            "<line x1=\"{LEFT}\" y1=\"{y:.1}\" x2=\"{:.1}\" y2=\"{y:.1}\" stroke=\"#ddd\"/>\n\
-             <text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"end\">{}</text>",
-            LEFT + ERR_W,
-            LEFT - 5.0,
-            y + 4.0,
-            tick_label(e, e_step)
-        );
+        horizontal_grid_line(&mut s, y, LEFT + ERR_W, &tick_label(e, e_step));
     }
     let _ = writeln!(
         s,

@@ -274,3 +274,30 @@ fn bad_options_and_missing_binaries_fail_clearly() {
     );
     let _ = std::fs::remove_dir_all(Path::new(&empty));
 }
+
+#[test]
+fn a_daemon_dying_on_its_own_ends_the_run_with_its_status_and_log() {
+    let _serial = serial();
+    let (mut swarm, kids) = start_swarm();
+    std::thread::sleep(Duration::from_secs(2));
+    let daemon = *kids
+        .iter()
+        .find(|p| {
+            std::fs::read_to_string(format!("/proc/{p}/comm")).is_ok_and(|c| c.trim() == "covisd")
+        })
+        .expect("a covisd child");
+    // SAFETY: kill(2) on a process this test's child started.
+    unsafe { libc::kill(daemon as i32, libc::SIGKILL) };
+    let status = swarm.wait().unwrap();
+    let mut err = String::new();
+    std::io::Read::read_to_string(swarm.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert!(!status.success());
+    assert!(
+        err.contains("covisd") && err.contains("ended unexpectedly: killed by signal 9"),
+        "{err}"
+    );
+    // The tail of its log: the daemon logged its start.
+    assert!(err.contains("last lines of"), "{err}");
+    wait_gone(&kids, Duration::from_secs(10));
+    assert!(temp_folders_of(swarm.id()).is_empty());
+}
