@@ -4,6 +4,8 @@
 
 use covis_fuzz::{frame, fuzz_config, fuzz_key};
 use covis_protocol::{Dtype, Embedding, Endpoint, Identity, Instant, ModelId, NodeId};
+use covis_sim_net::air::Envelope;
+use covis_sim_net::Position;
 
 fn traffic(epoch: u64, messages: u64) -> Vec<Vec<u8>> {
     let identity = Identity {
@@ -63,5 +65,35 @@ fn main() -> std::io::Result<()> {
         seed.extend_from_slice(&records);
         write("reassembly", &format!("parity-and-schedules-{name}"), &seed)?;
     }
+    // Records for air: length, sender, time step, envelope. Two nodes register, one moves,
+    // one sends a real embedding's datagrams, someone asks for the counters.
+    let mut envelopes = vec![
+        (1, 0, Envelope::Hello { node: 1 }.encode()),
+        (2, 0, Envelope::Hello { node: 2 }.encode()),
+        (
+            3,
+            1,
+            Envelope::Position {
+                node: 2,
+                position: Position { x: 3.0, y: -1.5 },
+            }
+            .encode(),
+        ),
+    ];
+    for d in &first[..6] {
+        let data = Envelope::Data {
+            node: 1,
+            datagram: d,
+        };
+        envelopes.push((1, 20, data.encode()));
+    }
+    envelopes.push((4, 200, Envelope::Stats.encode()));
+    let mut air = Vec::new();
+    for (sender, step, bytes) in envelopes {
+        air.extend_from_slice(&(bytes.len() as u16).to_be_bytes());
+        air.extend_from_slice(&[sender, step]);
+        air.extend_from_slice(&bytes);
+    }
+    write("air", "two-nodes-one-embedding", &air)?;
     Ok(())
 }
