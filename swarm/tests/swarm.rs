@@ -24,12 +24,13 @@ fn scratch(tag: &str) -> PathBuf {
     p
 }
 
-/// Runs covis-swarm with `args` plus `--json`; returns the report.
-fn run(tag: &str, args: &[&str]) -> Value {
+/// Runs covis-swarm with `args` (split at spaces) plus `--json`; returns the report.
+fn run(tag: &str, args: &str) -> Value {
+    let args: Vec<&str> = args.split_whitespace().collect();
     let dir = scratch(tag);
     let json = dir.join("report.json");
     let out = Command::new(bin())
-        .args(args)
+        .args(&args)
         .args(["--table-every", "0", "--json"])
         .arg(&json)
         .output()
@@ -55,19 +56,7 @@ fn three_robots_hold_the_formation_and_every_daemon_delivers() {
     let _serial = serial();
     // Exact estimates (--noise 0): what remains is the controller's lag and the embeddings'
     // age, so the followers must close in on their places.
-    let r = run(
-        "converge",
-        &[
-            "--robots",
-            "3",
-            "--duration",
-            "12",
-            "--settle",
-            "6",
-            "--noise",
-            "0",
-        ],
-    );
+    let r = run("converge", "--robots 3 --duration 12 --settle 6 --noise 0");
     let robots = r["robots"].as_array().unwrap();
     assert_eq!(robots.len(), 3);
     for robot in robots {
@@ -197,16 +186,7 @@ fn a_killed_daemon_is_back_in_the_schedule_within_two_seconds() {
     let _serial = serial();
     let r = run(
         "kill",
-        &[
-            "--robots",
-            "3",
-            "--duration",
-            "14",
-            "--settle",
-            "3",
-            "--kill-at",
-            "2:5:2",
-        ],
+        "--robots 3 --duration 14 --settle 3 --kill-at 2:5:2",
     );
     let k = &r["kill_at"];
     assert_eq!(k["robot"], 2);
@@ -221,18 +201,7 @@ fn a_killed_daemon_is_back_in_the_schedule_within_two_seconds() {
 #[test]
 fn hostile_datagrams_are_all_refused_and_tracking_goes_on() {
     let _serial = serial();
-    let r = run(
-        "hostile",
-        &[
-            "--robots",
-            "3",
-            "--duration",
-            "12",
-            "--settle",
-            "6",
-            "--hostile",
-        ],
-    );
+    let r = run("hostile", "--robots 3 --duration 12 --settle 6 --hostile");
     let h = &r["hostile"];
     assert_eq!(h["forged_or_replayed_accepted"], false, "{h}");
     let sent = h["injector"]["sent"].as_u64().unwrap();
