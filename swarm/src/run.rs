@@ -495,6 +495,10 @@ impl<'a> Swarm<'a> {
         let mut next_tick_us = self.start_us;
         let mut last_step_us = self.start_us;
         let mut next_table_s = o.table_every_s;
+        // On a terminal the table is redrawn in place; into a file or pipe, appended.
+        // SAFETY: isatty has no preconditions.
+        let terminal = unsafe { libc::isatty(1) } == 1;
+        let mut drawn_lines = 0;
         loop {
             let now_us = monotonic_us();
             let t = self.t_s(now_us);
@@ -521,7 +525,13 @@ impl<'a> Swarm<'a> {
                 }
                 self.record(t);
                 if o.table_every_s > 0.0 && t >= next_table_s {
-                    println!("{}", self.table(t));
+                    let table = self.table(t);
+                    if terminal && drawn_lines > 0 {
+                        // Cursor up over the last table, clear to the end of the screen.
+                        print!("\x1b[{drawn_lines}A\x1b[J");
+                    }
+                    println!("{table}");
+                    drawn_lines = table.lines().count();
                     next_table_s += o.table_every_s;
                 }
                 tick += 1;
