@@ -122,6 +122,16 @@ impl Client {
         }
         Ok(f.header)
     }
+
+    /// Subscribes to `events` (a list of event kinds) and clears the read timeout a request
+    /// sets: events may be seconds apart. Read them with [`Client::read`].
+    pub fn subscribe(&mut self, events: &Value) -> Result<Map<String, Value>, String> {
+        let reply = self.request(&json!({"op": "subscribe", "events": events}), &[])?;
+        self.stream
+            .set_read_timeout(None)
+            .map_err(|e| e.to_string())?;
+        Ok(reply)
+    }
 }
 
 /// The socket path from `--socket`, `$COVISD_SOCKET` or the default.
@@ -298,8 +308,7 @@ pub fn client_command(cmd: &str, args: &[String]) -> Result<(), String> {
             }
         }
         _ => {
-            c.request(&json!({"op": "subscribe", "events": events}), &[])?;
-            c.stream.set_read_timeout(None).map_err(|e| e.to_string())?;
+            c.subscribe(&json!(events))?;
             while let Some(f) = c.read()? {
                 if json_out {
                     let mut h = f.header;

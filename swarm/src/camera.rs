@@ -132,10 +132,18 @@ mod tests {
         let m = ErrorModel::default();
         let mut cam = Camera::new(m, 5);
         let truth = PlanarPose::new(0.0, 0.0, 0.0);
-        let a = cam.capture(0.0, truth, truth);
-        let b = cam.capture(1.0 / 15.0, truth, truth);
-        // Over 1/15 s the unit state keeps exp(-0.133) = 0.875 of itself.
-        assert!((a.x - b.x).abs() < 0.7 * m.position_sigma_m + (a.x - truth.x).abs() * 0.2);
+        let errors: Vec<f64> = (0..20_000)
+            .map(|k| cam.capture(f64::from(k) / 15.0, truth, truth).x)
+            .collect();
+        // Lag-1 autocorrelation of the Gauss-Markov process at 15 Hz: exp(-(1/15) / 0.5).
+        let mean = errors.iter().sum::<f64>() / errors.len() as f64;
+        let var: f64 = errors.iter().map(|e| (e - mean).powi(2)).sum();
+        let lag1: f64 = errors
+            .windows(2)
+            .map(|w| (w[0] - mean) * (w[1] - mean))
+            .sum();
+        let want = (-1.0f64 / 15.0 / m.correlation_s).exp();
+        assert!((lag1 / var - want).abs() < 0.02, "{} vs {want}", lag1 / var);
         let mut exact = Camera::new(m.scaled(0.0), 5);
         assert_eq!(exact.capture(0.0, truth, truth), truth);
     }

@@ -43,9 +43,14 @@ pub fn tail(path: &Path, lines: usize) -> String {
 }
 
 impl Child {
-    /// Starts `program args...` with its output in `log`.
+    /// Starts `program args...` with its output appended to `log`.
     pub fn spawn(name: &str, program: &Path, args: &[String], log: &Path) -> Result<Child, String> {
-        let out = File::create(log).map_err(|e| format!("{}: {e}", log.display()))?;
+        // Appended: a restarted child keeps its earlier lives' logs.
+        let out = File::options()
+            .create(true)
+            .append(true)
+            .open(log)
+            .map_err(|e| format!("{}: {e}", log.display()))?;
         let err = out
             .try_clone()
             .map_err(|e| format!("{}: {e}", log.display()))?;
@@ -55,7 +60,9 @@ impl Child {
             .stdout(out)
             .stderr(err)
             .env_remove("NOTIFY_SOCKET")
-            .env_remove("LISTEN_FDS");
+            .env_remove("LISTEN_FDS")
+            // Logs go to the run's files even when covis-swarm runs under systemd.
+            .env_remove("JOURNAL_STREAM");
         // SAFETY: between fork and exec only async-signal-safe calls (setpgid, prctl, getppid).
         unsafe {
             cmd.pre_exec(|| {

@@ -1,12 +1,15 @@
 //! One robot's connections to its own daemon's local API (`docs/local-api.md`): a request
 //! connection (publishing its camera's embeddings, status) and a subscription read by a
-//! thread (pose estimates and the once-a-second status), nothing else: the controller sees
-//! only what any local client of covisd would.
+//! thread (pose estimates, peer events and the once-a-second status), nothing else: the
+//! controller sees only what any local client of covisd would.
 //!
-//! Invariant: the reader thread never blocks the caller; it ends when the daemon closes the
-//! connection (the daemon stopped or was killed), which [`Link::closed`] then reports.
+//! Invariants: the reader thread never blocks the caller; it ends when the daemon closes the
+//! connection (the daemon stopped or was killed), which [`Link::closed`] then reports. A
+//! request that fails (a timeout included) drops the request connection, and the next
+//! request opens a new one, so a late reply is never taken for the answer to another.
 
-use std::path::Path;
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 use covisd::cli::Client;
@@ -73,12 +76,15 @@ struct Inbox {
     status: Option<(u64, Map<String, Value>)>,
     lagged: u64,
     bad_events: u64,
+    /// Every peer a `peer_joined` or `peer_restarted` event named.
+    peers_seen: BTreeSet<u32>,
     closed: bool,
 }
 
 /// A robot's link to its daemon.
 pub struct Link {
-    requests: Client,
+    socket: PathBuf,
+    requests: Option<Client>,
     inbox: Arc<Mutex<Inbox>>,
 }
 
@@ -99,12 +105,29 @@ impl Link {
             .name("covis-swarm-link".into())
             .spawn(move || read_events(events, &shared))
             .map_err(|e| e.to_string())?;
-        Ok(Link { requests, inbox })
+        Ok(Link {
+            socket: socket.to_path_buf(),
+            requests: Some(requests),
+            inbox,
+        })
+    }
+
+    /// Sends a request on the request connection (reopened if an earlier one failed).
+    fn request(&mut self, header: &Value, payload: &[u8]) -> Result<Map<String, Value>, String> {
+        let client = match self.requests.as_mut() {
+            Some(c) => c,
+            None => self.requests.insert(Client::connect(&self.socket)?),
+        };
+        let reply = client.request(header, payload);
+        if reply.is_err() {
+            self.requests = None;
+        }
+        reply
     }
 
     /// Publishes a 128 x 24 f16 embedding; returns the capture time the daemon gave it.
     pub fn publish(&mut self, tensor: &[u8]) -> Result<u64, String> {
-        let reply = self.requests.request(
+        let reply = self.request(
             &json!({"op": "publish", "model_id": MODEL_ID, "dtype": "f16",
                     "rows": 128, "features": 24}),
             tensor,
@@ -117,12 +140,12 @@ impl Link {
 
     /// Asks for the status object now.
     pub fn status(&mut self) -> Result<Map<String, Value>, String> {
-        self.requests.request(&json!({"op": "status"}), &[])
+        self.request(&json!({"op": "status"}), &[])
     }
 
     /// Asks for the peer list now.
     pub fn peers(&mut self) -> Result<Vec<Value>, String> {
-        let reply = self.requests.request(&json!({"op": "peers"}), &[])?;
+        let reply = self.request(&json!({"op": "peers"}), &[])?;
         Ok(reply
             .get("peers")
             .and_then(Value::as_array)
@@ -146,6 +169,11 @@ impl Link {
         (inbox.lagged, inbox.bad_events)
     }
 
+    /// Every peer its daemon reported joining or restarting.
+    pub fn peers_seen(&self) -> BTreeSet<u32> {
+        self.lock().peers_seen.clone()
+    }
+
     /// True once the daemon closed the event connection.
     pub fn closed(&self) -> bool {
         self.lock().closed
@@ -166,6 +194,16 @@ fn read_events(mut events: Client, inbox: &Mutex<Inbox>) {
                 None => inbox.bad_events += 1,
             },
             Some("stats") => inbox.status = Some((now, frame.header)),
+            Some("peer_joined" | "peer_restarted") => {
+                match frame.header.get("peer").and_then(Value::as_u64) {
+                    Some(p) => {
+                        inbox
+                            .peers_seen
+                            .insert(u32::try_from(p).unwrap_or(u32::MAX));
+                    }
+                    None => inbox.bad_events += 1,
+                }
+            }
             Some("lagged") => {
                 inbox.lagged += frame
                     .header

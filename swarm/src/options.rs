@@ -124,8 +124,11 @@ impl Options {
             return Err("--duration must be a positive number of seconds".into());
         }
         let rate_mbps: u32 = a.get("rate-mbps", d.rate_mbps)?;
-        if covis_protocol::airtime::Rate::from_mbps(rate_mbps).is_none() {
-            return Err(format!("--rate-mbps {rate_mbps}: not an 802.11a/b/g rate"));
+        // The daemons run at 5 GHz: OFDM rates only.
+        if !covis_protocol::airtime::Rate::from_mbps(rate_mbps).is_some_and(|r| r.is_ofdm()) {
+            return Err(format!(
+                "--rate-mbps {rate_mbps}: not an 802.11a rate (6, 9, 12, 18, 24, 36, 48, 54)"
+            ));
         }
         let scheme = match a.take("scheme") {
             None => d.scheme,
@@ -251,7 +254,8 @@ mod tests {
         for (args, want) in [
             ("--robots 1", "2..=64"),
             ("--scheme csma", "want tdma"),
-            ("--rate-mbps 7", "not an 802.11"),
+            ("--rate-mbps 7", "not an 802.11a rate"),
+            ("--rate-mbps 1", "not an 802.11a rate"),
             ("--kill-at 9:5", "not one of"),
             ("--kill-at 2:59", "inside the run"),
             ("--kill-at x", "ROBOT:T"),

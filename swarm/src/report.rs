@@ -19,7 +19,7 @@ use covis_sim_net::swarm::DeliveryBound;
 use serde_json::{json, Map, Value};
 
 use crate::options::Options;
-use crate::stats::{mean, median, number, quantile};
+use crate::stats::{fixed, mean, median, number, quantile};
 
 /// What was measured about one robot.
 #[derive(Clone, Debug, Default)]
@@ -64,8 +64,6 @@ pub struct RobotMeasures {
     pub scheduled_after_s: Option<f64>,
     /// `--kill-at`: restart to pose estimates of the leader flowing again, seconds.
     pub tracking_after_s: Option<f64>,
-    /// When its first scored estimate arrived.
-    pub estimates_scored_after_s: Option<f64>,
 }
 
 /// Everything the report is built from.
@@ -82,6 +80,8 @@ pub struct Inputs<'a> {
     pub bound: DeliveryBound,
     /// Each daemon's final peer list (empty if it could not be read).
     pub peer_lists: &'a [Vec<Value>],
+    /// Every peer each daemon reported joining or restarting during the run.
+    pub peers_seen: &'a [std::collections::BTreeSet<u32>],
     /// Each daemon's final status.
     pub finals: &'a [Option<Map<String, Value>>],
     /// The injector's report, with `--hostile`.
@@ -96,6 +96,16 @@ pub struct Inputs<'a> {
 fn errors(prefix: &str, unit: &str, v: &[f64], out: &mut Map<String, Value>) {
     out.insert(format!("median_{prefix}_{unit}"), number(median(v), 3));
     out.insert(format!("mean_{prefix}_{unit}"), number(mean(v), 3));
+}
+
+/// When a robot's daemon was killed and restarted, and how long it took to come back.
+fn restart_json(r: &RobotMeasures) -> Value {
+    json!({
+        "killed_s": r.killed_s.map(|x| number(x, 2)),
+        "restarted_s": r.restarted_s.map(|x| number(x, 2)),
+        "scheduled_after_s": r.scheduled_after_s.map(|x| number(x, 3)),
+        "tracking_after_s": r.tracking_after_s.map(|x| number(x, 3)),
+    })
 }
 
 fn robot_json(r: &RobotMeasures, n: usize, bound: f64) -> Value {
@@ -150,21 +160,13 @@ fn robot_json(r: &RobotMeasures, n: usize, bound: f64) -> Value {
         json!(r.lost_events.0 + r.lost_events.1),
     );
     if r.killed_s.is_some() {
-        o.insert(
-            "restart".into(),
-            json!({
-                "killed_s": r.killed_s.map(|x| number(x, 2)),
-                "restarted_s": r.restarted_s.map(|x| number(x, 2)),
-                "scheduled_after_s": r.scheduled_after_s.map(|x| number(x, 3)),
-                "tracking_after_s": r.tracking_after_s.map(|x| number(x, 3)),
-            }),
-        );
+        o.insert("restart".into(), restart_json(r));
     }
     Value::Object(o)
 }
 
-/// Checks what the daemons accepted against what the team sent: no peer outside the
-/// team, and no (receiver, sender) pair with more accepted datagrams than the sender sent
+/// Checks what the daemons accepted against what the team sent: no peer outside the team
+/// (in any daemon's peer events during the run or its final table), and no (receiver, sender) pair with more accepted datagrams than the sender sent
 /// (senders restarted during the run are not checked: their counters restarted).
 fn hostile_json(inputs: &Inputs, drops: &BTreeMap<String, u64>) -> Value {
     let team: Vec<u64> = inputs.robots.iter().map(|r| r.number as u64).collect();
@@ -180,11 +182,20 @@ fn hostile_json(inputs: &Inputs, drops: &BTreeMap<String, u64>) -> Value {
         .collect();
     let mut foreign = Vec::new();
     let mut over = Vec::new();
+    for (r, seen) in inputs.robots.iter().zip(inputs.peers_seen) {
+        for id in seen.iter().filter(|id| !team.contains(&u64::from(**id))) {
+            foreign.push(json!({"receiver": r.number, "peer": id}));
+        }
+    }
     for (r, peers) in inputs.robots.iter().zip(inputs.peer_lists) {
         for p in peers {
             let id = p["node_id"].as_u64().unwrap_or(u64::MAX);
             if !team.contains(&id) {
-                foreign.push(json!({"receiver": r.number, "peer": p["node_id"]}));
+                // Already listed if it joined while the subscription was open.
+                let entry = json!({"receiver": r.number, "peer": p["node_id"]});
+                if !foreign.contains(&entry) {
+                    foreign.push(entry);
+                }
                 continue;
             }
             let accepted = p["datagrams_accepted"].as_u64().unwrap_or(0);
@@ -300,17 +311,9 @@ pub fn build(inputs: &Inputs) -> Value {
     top.insert("interrupted".into(), json!(inputs.interrupted));
     top.insert("drops".into(), json!(drops));
     if let Some(k) = o.kill_at {
-        let r = &inputs.robots[k.robot - 1];
-        top.insert(
-            "kill_at".into(),
-            json!({
-                "robot": k.robot,
-                "killed_s": r.killed_s.map(|x| number(x, 2)),
-                "restarted_s": r.restarted_s.map(|x| number(x, 2)),
-                "scheduled_after_s": r.scheduled_after_s.map(|x| number(x, 3)),
-                "tracking_after_s": r.tracking_after_s.map(|x| number(x, 3)),
-            }),
-        );
+        let mut restart = restart_json(&inputs.robots[k.robot - 1]);
+        restart["robot"] = json!(k.robot);
+        top.insert("kill_at".into(), restart);
     }
     if o.hostile {
         top.insert("hostile".into(), hostile_json(inputs, &drops));
@@ -329,10 +332,7 @@ pub fn build(inputs: &Inputs) -> Value {
 }
 
 fn cell(v: &Value, decimals: usize) -> String {
-    match v.as_f64() {
-        Some(x) => format!("{x:.decimals$}"),
-        None => "-".into(),
-    }
+    fixed(v.as_f64().unwrap_or(f64::NAN), decimals)
 }
 
 /// The text report printed at the end of a run.

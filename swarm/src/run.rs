@@ -10,6 +10,7 @@
 
 use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::net::{SocketAddr, UdpSocket};
+use std::os::unix::fs::DirBuilderExt;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -29,6 +30,7 @@ use crate::controller::{ControllerConfig, Estimate, Follower, Mode};
 use crate::kinematics::{offset_pose, trajectory_scale, wrap, Command, Limits, PlanarPose, Robot};
 use crate::link::{Link, PoseEvent};
 use crate::options::Options;
+use crate::stats::fixed;
 
 /// Physics and control period, seconds.
 pub const TICK_S: f64 = 0.02;
@@ -36,12 +38,12 @@ pub const TICK_S: f64 = 0.02;
 pub const CAMERA_HZ: f64 = 15.0;
 /// The leader's node id (robot 1).
 pub const LEADER: u32 = 1;
-/// Node id the injector uses on the hub (outside the team's ids).
-pub const INJECTOR_NODE: u32 = 4_000_000_000;
 /// Seconds a daemon gets to open its socket.
 const START_TIMEOUT_S: f64 = 20.0;
 /// Own capture history kept per robot (about 13 s at 15 Hz).
 const HISTORY: usize = 200;
+/// Pose-event ages the live table takes its median over.
+const RECENT_AGES: usize = 200;
 
 /// The binaries a run starts.
 #[derive(Clone, Debug)]
@@ -102,7 +104,11 @@ impl Folder {
             .map(|d| d.subsec_nanos())
             .unwrap_or(0);
         let path = std::env::temp_dir().join(format!("covis-swarm-{}-{n:08x}", std::process::id()));
-        std::fs::create_dir_all(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+        // Fresh and private (it holds the swarm key): never an existing folder.
+        std::fs::DirBuilder::new()
+            .mode(0o700)
+            .create(&path)
+            .map_err(|e| format!("{}: {e}", path.display()))?;
         Ok(Folder { path, keep })
     }
 
@@ -130,16 +136,18 @@ struct WindowCounter {
 }
 
 impl WindowCounter {
-    /// The window opens with the daemon's counter at `value`.
+    /// The window opens with the daemon's counter at `value` (0 for a daemon that is down:
+    /// its successor starts from 0).
     fn open(&mut self, value: u64) {
         *self = WindowCounter {
             done: 0,
             base: value,
         };
     }
-    /// The daemon is about to die with its counter at `value`; its successor starts at 0.
-    fn lifetime_ends(&mut self, value: u64) {
-        self.done += value.saturating_sub(self.base);
+    /// The daemon dies with its counter at `value` (None: unknown, its count is lost); its
+    /// successor starts at 0.
+    fn lifetime_ends(&mut self, value: Option<u64>) {
+        self.done += value.map_or(0, |v| v.saturating_sub(self.base));
         self.base = 0;
     }
     fn total(&self, value: u64) -> u64 {
@@ -162,7 +170,6 @@ struct Restart {
 /// One estimate the follower received, scored.
 #[derive(Clone, Copy, Debug)]
 struct ScoredEstimate {
-    t_s: f64,
     /// Against the true relative pose at the two capture times, metres and degrees.
     error_m: f64,
     error_deg: f64,
@@ -192,6 +199,8 @@ struct RobotSim {
     estimates: Vec<ScoredEstimate>,
     /// Age of every peer embedding behind its pose events, after settling, ms.
     ages_ms: Vec<f64>,
+    /// The latest [`RECENT_AGES`] of them, settled or not, for the live table.
+    recent_ages_ms: VecDeque<f64>,
     truth_trace: Vec<(f64, f64, f64)>,
     desired_trace: Vec<(f64, f64, f64)>,
     estimate_trace: Vec<(f64, f64, f64)>,
@@ -207,8 +216,14 @@ struct RobotSim {
 }
 
 impl RobotSim {
-    fn now_network_us(&self, now_us: u64) -> u64 {
-        now_us.saturating_add_signed(self.network_offset_us)
+    /// Network time at CLOCK_MONOTONIC `local_us`, by this robot's daemon's sync offset.
+    fn now_network_us(&self, local_us: u64) -> u64 {
+        local_us.saturating_add_signed(self.network_offset_us)
+    }
+
+    /// CLOCK_MONOTONIC at network time `network_us`.
+    fn local_us(&self, network_us: u64) -> u64 {
+        network_us.saturating_add_signed(-self.network_offset_us)
     }
 
     fn truth_at(&self, capture_us: u64) -> Option<PlanarPose> {
@@ -224,7 +239,6 @@ impl RobotSim {
 struct Swarm<'a> {
     options: &'a Options,
     binaries: &'a Binaries,
-    folder: Folder,
     robots: Vec<RobotSim>,
     hub: Option<Child>,
     hub_addr: SocketAddr,
@@ -237,6 +251,9 @@ struct Swarm<'a> {
     bound: DeliveryBound,
     window_opened_s: Option<f64>,
     markers: Vec<(f64, String)>,
+    /// Last: dropped after every child (fields drop in order), so no child writes into
+    /// it while it is removed.
+    folder: Folder,
 }
 
 /// What a run measured (the report is built from it).
@@ -369,6 +386,7 @@ impl<'a> Swarm<'a> {
                 tracking: Vec::new(),
                 estimates: Vec::new(),
                 ages_ms: Vec::new(),
+                recent_ages_ms: VecDeque::with_capacity(RECENT_AGES),
                 truth_trace: Vec::new(),
                 desired_trace: Vec::new(),
                 estimate_trace: Vec::new(),
@@ -416,7 +434,7 @@ impl<'a> Swarm<'a> {
                     "--hub".into(),
                     hub_addr.to_string(),
                     "--node".into(),
-                    INJECTOR_NODE.to_string(),
+                    crate::inject::DEFAULT_NODE.to_string(),
                     "--seed".into(),
                     options.seed.to_string(),
                 ],
@@ -456,6 +474,9 @@ impl<'a> Swarm<'a> {
             if let Ok(link) = Link::connect(&r.socket) {
                 r.link = Some(link);
                 return Ok(());
+            }
+            if crate::signal::stop_requested() {
+                return Err("interrupted while starting the daemons".into());
             }
             if monotonic_us() > deadline {
                 return Err(format!(
@@ -516,7 +537,7 @@ impl<'a> Swarm<'a> {
                 if self.window_opened_s.is_none() && t >= o.settle_s {
                     self.open_window(t);
                 }
-                self.take_estimates(now_us, t);
+                self.take_estimates(t);
                 let dt = ((now_us - last_step_us) as f64 / 1e6).min(0.1);
                 last_step_us = now_us;
                 self.step(t, dt);
@@ -566,10 +587,18 @@ impl<'a> Swarm<'a> {
                     return Err(msg);
                 }
             }
+            if r.link.as_ref().is_some_and(Link::closed) {
+                return Err(format!(
+                    "robot {}'s covisd closed its event connection while running",
+                    r.number
+                ));
+            }
         }
         Ok(())
     }
 
+    /// `--kill-at`: kills the daemon, restarts it later without stalling the loop (its
+    /// link is made once its socket answers), and times its return.
     fn kill_and_restart(&mut self, t: f64) -> Result<(), String> {
         let Some(k) = self.options.kill_at else {
             return Ok(());
@@ -578,12 +607,13 @@ impl<'a> Swarm<'a> {
         if self.robots[i].restart.killed_s.is_none() && t >= k.at_s {
             let r = &mut self.robots[i];
             // Final counters of the daemon about to die, so the window counts stay whole.
-            if let Some(link) = r.link.as_mut() {
-                if let Ok(s) = link.status() {
-                    r.received.lifetime_ends(counter(&s, "embeddings_received"));
-                    r.sent.lifetime_ends(counter(&s, "embeddings_sent"));
-                    merge_drops(&mut r.earlier_drops, &s);
-                }
+            let last = r.link.as_mut().and_then(|l| l.status().ok());
+            r.received
+                .lifetime_ends(last.as_ref().map(|s| counter(s, "embeddings_received")));
+            r.sent
+                .lifetime_ends(last.as_ref().map(|s| counter(s, "embeddings_sent")));
+            if let Some(s) = &last {
+                merge_drops(&mut r.earlier_drops, s);
             }
             if let Some(d) = r.daemon.take() {
                 d.kill();
@@ -594,19 +624,30 @@ impl<'a> Swarm<'a> {
         }
         if self.robots[i].restart.restarted_s.is_none() && t >= k.at_s + k.down_s {
             self.start_daemon(i)?;
-            self.connect(i, START_TIMEOUT_S)?;
-            let t = self.t_s(monotonic_us());
             self.robots[i].restart.restarted_s = Some(t);
             self.markers
                 .push((t, format!("robot {} restarted", k.robot)));
         }
         let r = &mut self.robots[i];
-        if let (Some(restarted), None) = (r.restart.restarted_s, r.restart.scheduled_after_s) {
-            if let Some(link) = r.link.as_mut() {
-                if let Ok(s) = link.status() {
-                    if scheduled(&s) {
-                        r.restart.scheduled_after_s = Some(t - restarted);
-                    }
+        let Some(restarted) = r.restart.restarted_s else {
+            return Ok(());
+        };
+        if r.link.is_none() {
+            if t - restarted > START_TIMEOUT_S {
+                return Err(format!(
+                    "robot {}'s restarted covisd did not open {} within {START_TIMEOUT_S} s",
+                    r.number,
+                    r.socket.display()
+                ));
+            }
+            r.link = Link::connect(&r.socket).ok();
+        }
+        if r.restart.scheduled_after_s.is_none() {
+            if let Some(s) = r.link.as_mut().and_then(|l| l.status().ok()) {
+                if scheduled(&s) {
+                    let now = self.start_us;
+                    let now_s = monotonic_us().saturating_sub(now) as f64 / 1e6;
+                    r.restart.scheduled_after_s = Some(now_s - restarted);
                 }
             }
         }
@@ -615,18 +656,19 @@ impl<'a> Swarm<'a> {
 
     fn open_window(&mut self, t: f64) {
         for r in &mut self.robots {
-            if let Some(link) = r.link.as_mut() {
-                if let Ok(s) = link.status() {
-                    r.received.open(counter(&s, "embeddings_received"));
-                    r.sent.open(counter(&s, "embeddings_sent"));
-                }
-            }
+            let now = r.link.as_mut().and_then(|l| l.status().ok());
+            r.received.open(
+                now.as_ref()
+                    .map_or(0, |s| counter(s, "embeddings_received")),
+            );
+            r.sent
+                .open(now.as_ref().map_or(0, |s| counter(s, "embeddings_sent")));
         }
         self.window_opened_s = Some(t);
     }
 
     /// Hands each follower its daemon's new estimates of the leader and scores them.
-    fn take_estimates(&mut self, now_us: u64, t: f64) {
+    fn take_estimates(&mut self, t: f64) {
         let settled = t >= self.options.settle_s;
         let leader_history: Vec<(u64, PlanarPose)> =
             self.robots[0].history.iter().copied().collect();
@@ -645,12 +687,17 @@ impl<'a> Swarm<'a> {
                     .unwrap_or(0);
             }
             let poses = link.drain_poses();
-            let now_net = r.now_network_us(now_us);
             for p in poses {
-                let age_ms = now_net.saturating_sub(p.peer_capture_us) as f64 / 1e3;
+                // Network time when the event arrived, not when this tick read it.
+                let arrived_net = r.now_network_us(p.received_us);
+                let age_ms = arrived_net.saturating_sub(p.peer_capture_us) as f64 / 1e3;
                 if settled {
                     r.ages_ms.push(age_ms);
                 }
+                if r.recent_ages_ms.len() == RECENT_AGES {
+                    r.recent_ages_ms.pop_front();
+                }
+                r.recent_ages_ms.push_back(age_ms);
                 if p.peer != LEADER || r.follower.is_none() {
                     continue;
                 }
@@ -663,8 +710,9 @@ impl<'a> Swarm<'a> {
                     .rev()
                     .find(|(c, _)| *c == p.peer_capture_us)
                     .map(|(_, pose)| *pose);
-                let estimate =
-                    to_estimate(&p, own_then, swarm_time_s(now_us, t, p.peer_capture_us));
+                let leader_capture_s =
+                    (r.local_us(p.peer_capture_us) as f64 - self.start_us as f64) / 1e6;
+                let estimate = to_estimate(&p, own_then, leader_capture_s);
                 if let Some(f) = r.follower.as_mut() {
                     f.on_estimate(&estimate);
                 }
@@ -688,7 +736,6 @@ impl<'a> Swarm<'a> {
                     );
                     let true_heading = wrap(leader_then.heading - own_then.heading);
                     r.estimates.push(ScoredEstimate {
-                        t_s: t,
                         error_m: ex.hypot(ez),
                         error_deg: wrap(estimate.relative_heading - true_heading)
                             .abs()
@@ -789,29 +836,22 @@ impl<'a> Swarm<'a> {
             "t {t:5.1} s   {:<6} {:>9} {:>8} {:>9} {:>8} {:>7} {:>9}\n",
             "robot", "error m", "head deg", "mode", "age ms", "rx/s", "slot"
         );
+        let leader = self.robots[0].body.pose;
         for r in &self.robots {
-            let recent = |v: &[(f64, f64, f64)]| -> (f64, f64) {
-                let last: Vec<&(f64, f64, f64)> = v.iter().rev().take(50).collect();
-                (
-                    crate::stats::mean(&last.iter().map(|x| x.1).collect::<Vec<_>>()),
-                    crate::stats::mean(&last.iter().map(|x| x.2).collect::<Vec<_>>()),
-                )
+            // Now, from the true poses: the place's distance and the heading difference.
+            let (e, h) = match r.offset {
+                Some(o) => {
+                    let want = offset_pose(leader, o);
+                    (
+                        (want.x - r.body.pose.x).hypot(want.z - r.body.pose.z),
+                        wrap(leader.heading - r.body.pose.heading)
+                            .abs()
+                            .to_degrees(),
+                    )
+                }
+                None => (f64::NAN, f64::NAN),
             };
-            let (e, h) = if r.offset.is_some() {
-                let e = r.error_trace.last().map_or(f64::NAN, |x| x.1);
-                let (_, h) = recent(&r.tracking);
-                (e, h)
-            } else {
-                (f64::NAN, f64::NAN)
-            };
-            let age = crate::stats::median(
-                &r.ages_ms
-                    .iter()
-                    .rev()
-                    .take(200)
-                    .copied()
-                    .collect::<Vec<_>>(),
-            );
+            let age = crate::stats::median(&r.recent_ages_ms.iter().copied().collect::<Vec<_>>());
             let (rx, slot) = match r.link.as_ref().and_then(Link::latest_status) {
                 Some((_, s)) => (
                     s.get("receive_rate_hz")
@@ -827,15 +867,15 @@ impl<'a> Swarm<'a> {
             out.push_str(&format!(
                 "             {:<6} {:>9} {:>8} {:>9} {:>8} {:>7} {:>9}\n",
                 format!("{}{}", r.number, role),
-                fmt(e, 2),
-                fmt(h, 1),
+                fixed(e, 2),
+                fixed(h, 1),
                 if r.offset.is_some() {
                     r.mode.name()
                 } else {
                     "leader"
                 },
-                fmt(age, 0),
-                fmt(rx, 1),
+                fixed(age, 0),
+                fixed(rx, 1),
                 slot
             ));
         }
@@ -846,10 +886,11 @@ impl<'a> Swarm<'a> {
     /// Reads the final counters and builds the outcome.
     fn finish(&mut self) -> Result<Outcome, String> {
         let end_s = self.t_s(monotonic_us());
-        let opened = self.window_opened_s.unwrap_or(end_s);
-        let window_s = (end_s - opened).max(1e-9);
+        // A run stopped before the window opened measured no rates.
+        let window_s = self.window_opened_s.map(|opened| end_s - opened);
         let mut finals: Vec<Option<Map<String, Value>>> = Vec::new();
         let mut peer_lists: Vec<Vec<Value>> = Vec::new();
+        let mut peers_seen = Vec::new();
         for r in &mut self.robots {
             let (s, p) = match r.link.as_mut() {
                 Some(l) => (l.status().ok(), l.peers().unwrap_or_default()),
@@ -857,15 +898,17 @@ impl<'a> Swarm<'a> {
             };
             finals.push(s);
             peer_lists.push(p);
+            peers_seen.push(r.link.as_ref().map(Link::peers_seen).unwrap_or_default());
         }
         let injector = self.stop_injector();
         let report = crate::report::build(&crate::report::Inputs {
             options: self.options,
             robots: &self.robots_view(&finals, window_s),
-            window_s,
+            window_s: window_s.unwrap_or(0.0),
             trajectory_scale: self.scale,
             bound: self.bound,
             peer_lists: &peer_lists,
+            peers_seen: &peers_seen,
             finals: &finals,
             injector,
             interrupted: crate::signal::stop_requested(),
@@ -880,18 +923,16 @@ impl<'a> Swarm<'a> {
     fn robots_view(
         &self,
         finals: &[Option<Map<String, Value>>],
-        window_s: f64,
+        window_s: Option<f64>,
     ) -> Vec<crate::report::RobotMeasures> {
         self.robots
             .iter()
             .zip(finals)
             .map(|(r, fin)| {
-                let received = fin
-                    .as_ref()
-                    .map(|s| r.received.total(counter(s, "embeddings_received")));
-                let sent = fin
-                    .as_ref()
-                    .map(|s| r.sent.total(counter(s, "embeddings_sent")));
+                let rate = |c: &WindowCounter, name: &str| {
+                    let s = fin.as_ref()?;
+                    Some(c.total(counter(s, name)) as f64 / window_s?)
+                };
                 let mut drops = r.earlier_drops.clone();
                 if let Some(s) = fin {
                     merge_drops(&mut drops, s);
@@ -906,8 +947,8 @@ impl<'a> Swarm<'a> {
                     estimate_deg: r.estimates.iter().map(|x| x.error_deg).collect(),
                     leader_age_ms: r.estimates.iter().map(|x| x.age_ms).collect(),
                     ages_ms: r.ages_ms.clone(),
-                    received_per_s: received.map(|n| n as f64 / window_s),
-                    sent_per_s: sent.map(|n| n as f64 / window_s),
+                    received_per_s: rate(&r.received, "embeddings_received"),
+                    sent_per_s: rate(&r.sent, "embeddings_sent"),
                     drops,
                     modes: Mode::ALL
                         .iter()
@@ -920,7 +961,6 @@ impl<'a> Swarm<'a> {
                     restarted_s: r.restart.restarted_s,
                     scheduled_after_s: r.restart.scheduled_after_s,
                     tracking_after_s: r.restart.tracking_after_s,
-                    estimates_scored_after_s: r.estimates.first().map(|e| e.t_s),
                 }
             })
             .collect()
@@ -992,13 +1032,6 @@ impl<'a> Swarm<'a> {
             let _ = h.stop(Duration::from_secs(5));
         }
     }
-}
-
-/// The swarm clock (seconds since the start) of a network time: network time is
-/// CLOCK_MONOTONIC plus the team's sync offset (well under a millisecond here), which is
-/// neglected in this conversion.
-fn swarm_time_s(now_us: u64, now_s: f64, network_us: u64) -> f64 {
-    now_s - (now_us as f64 - network_us as f64) / 1e6
 }
 
 fn to_estimate(p: &PoseEvent, own_then: PlanarPose, leader_capture_s: f64) -> Estimate {
@@ -1078,14 +1111,6 @@ fn scheduled(status: &Map<String, Value>) -> bool {
         Some("tdma") => s["state"] == "active" && s["slot"].is_u64(),
         Some(_) => s["state"] != "listening",
         None => false,
-    }
-}
-
-fn fmt(x: f64, decimals: usize) -> String {
-    if x.is_finite() {
-        format!("{x:.decimals$}")
-    } else {
-        "-".into()
     }
 }
 

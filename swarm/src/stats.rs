@@ -40,6 +40,15 @@ pub fn number(x: f64, decimals: i32) -> serde_json::Value {
     }
 }
 
+/// `x` with `decimals` decimals, or `-` when it is not finite (tables).
+pub fn fixed(x: f64, decimals: usize) -> String {
+    if x.is_finite() {
+        format!("{x:.decimals$}")
+    } else {
+        "-".into()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

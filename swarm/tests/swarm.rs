@@ -24,17 +24,22 @@ fn scratch(tag: &str) -> PathBuf {
     p
 }
 
-/// Runs covis-swarm with `args` (split at spaces) plus `--json`; returns the report.
+/// Runs covis-swarm with `args` (split at spaces) plus `--json`; returns the report. Also
+/// checks that it left no temporary folder behind.
 fn run(tag: &str, args: &str) -> Value {
     let args: Vec<&str> = args.split_whitespace().collect();
     let dir = scratch(tag);
     let json = dir.join("report.json");
-    let out = Command::new(bin())
+    let child = Command::new(bin())
         .args(&args)
         .args(["--table-every", "0", "--json"])
         .arg(&json)
-        .output()
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
         .unwrap();
+    let pid = child.id();
+    let out = child.wait_with_output().unwrap();
     let text = format!(
         "{}{}",
         String::from_utf8_lossy(&out.stdout),
@@ -42,6 +47,10 @@ fn run(tag: &str, args: &str) -> Value {
     );
     assert!(out.status.success(), "covis-swarm {args:?} failed:\n{text}");
     eprintln!("{text}");
+    assert!(
+        temp_folders_of(pid).is_empty(),
+        "covis-swarm left its folder"
+    );
     let report: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let _ = std::fs::remove_dir_all(&dir);
     report
@@ -105,9 +114,10 @@ fn alive(pid: u32) -> bool {
 /// Starts covis-swarm and waits until it has its hub and three daemons running.
 // The running child is handed to the caller, which waits for it.
 #[allow(clippy::zombie_processes)]
-fn start_swarm() -> (std::process::Child, Vec<u32>) {
+fn start_swarm(extra: &[&str]) -> (std::process::Child, Vec<u32>) {
     let mut child = Command::new(bin())
         .args(["--robots", "3", "--duration", "120", "--table-every", "1"])
+        .args(extra)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
@@ -156,22 +166,48 @@ fn temp_folders_of(pid: u32) -> Vec<PathBuf> {
 #[test]
 fn ctrl_c_or_sigkill_leaves_no_orphans_and_no_files() {
     let _serial = serial();
-    // Ctrl-C: covis-swarm stops its children itself, reports, removes its folder.
-    let (mut swarm, kids) = start_swarm();
+    // Ctrl-C: covis-swarm stops its children itself (SIGTERM: the daemons log it), reports
+    // what it measured, removes its folder.
+    let dir = scratch("ctrl-c");
+    let json = dir.join("report.json");
+    let json_arg = json.display().to_string();
+    let (mut swarm, kids) = start_swarm(&["--settle", "1", "--json", &json_arg]);
     assert_eq!(temp_folders_of(swarm.id()).len(), 1);
-    std::thread::sleep(Duration::from_secs(3));
+    std::thread::sleep(Duration::from_secs(4));
+    let logs: Vec<PathBuf> = (1..=3)
+        .map(|n| temp_folders_of(swarm.id())[0].join(format!("robot{n}.log")))
+        .collect();
     // SAFETY: kill(2) on our own child.
     unsafe { libc::kill(swarm.id() as i32, libc::SIGINT) };
+    // Read the daemons' logs before covis-swarm removes them: poll until each says it was
+    // told to stop, which only covis-swarm's SIGTERM does (PR_SET_PDEATHSIG is SIGKILL).
+    let mut stopped = [false; 3];
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while !stopped.iter().all(|s| *s) && Instant::now() < deadline {
+        for (s, log) in stopped.iter_mut().zip(&logs) {
+            *s |= std::fs::read_to_string(log).is_ok_and(|t| t.contains("SIGTERM"));
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
     let status = swarm.wait().unwrap();
     assert!(!status.success(), "an interrupted run exits non-zero");
+    assert!(
+        stopped.iter().all(|s| *s),
+        "daemons stopped by SIGTERM: {stopped:?}"
+    );
     wait_gone(&kids, Duration::from_secs(5));
     assert!(temp_folders_of(swarm.id()).is_empty());
     let mut err = String::new();
     std::io::Read::read_to_string(swarm.stderr.as_mut().unwrap(), &mut err).unwrap();
     assert!(err.contains("interrupted"), "{err}");
+    let r: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(r["interrupted"], true);
+    let e = f(&r["efficiency"]);
+    assert!(e > 0.3 && e <= 1.05, "{r}");
+    let _ = std::fs::remove_dir_all(&dir);
 
     // SIGKILL: nothing runs on in covis-swarm, so the children go by PR_SET_PDEATHSIG.
-    let (mut swarm, kids) = start_swarm();
+    let (mut swarm, kids) = start_swarm(&[]);
     swarm.kill().unwrap();
     swarm.wait().unwrap();
     wait_gone(&kids, Duration::from_secs(5));
@@ -184,6 +220,8 @@ fn ctrl_c_or_sigkill_leaves_no_orphans_and_no_files() {
 #[test]
 fn a_killed_daemon_is_back_in_the_schedule_within_two_seconds() {
     let _serial = serial();
+    // The window opens (3 s) before the kill (5 s): the restarted daemon's counters must
+    // join the killed one's.
     let r = run(
         "kill",
         "--robots 3 --duration 14 --settle 3 --kill-at 2:5:2",
@@ -192,10 +230,17 @@ fn a_killed_daemon_is_back_in_the_schedule_within_two_seconds() {
     assert_eq!(k["robot"], 2);
     let scheduled = f(&k["scheduled_after_s"]);
     let tracking = f(&k["tracking_after_s"]);
-    assert!(scheduled < 2.0, "{k}");
-    assert!(tracking < 3.0, "{k}");
-    // Its peers saw it restart (a new boot epoch), not a replay.
-    assert!(r["drops"].get("auth_failed").is_none(), "{r}");
+    // Both from the moment the daemon was started again.
+    assert!((0.0..2.0).contains(&scheduled), "{k}");
+    assert!((0.0..3.0).contains(&tracking), "{k}");
+    // Two peers at 15 Hz at most, less the 2 s it was down out of the 11 s measured.
+    let robot2 = &r["robots"][1];
+    let rx = f(&robot2["received_per_s"]);
+    assert!((15.0..=30.5).contains(&rx), "{robot2}");
+    // Its peers saw it restart with a new boot epoch: nothing refused as a replay.
+    for reason in ["auth_failed", "replayed", "stale_epoch"] {
+        assert!(r["drops"].get(reason).is_none(), "{reason}: {r}");
+    }
 }
 
 #[test]
@@ -247,7 +292,7 @@ fn bad_options_and_missing_binaries_fail_clearly() {
 #[test]
 fn a_daemon_dying_on_its_own_ends_the_run_with_its_status_and_log() {
     let _serial = serial();
-    let (mut swarm, kids) = start_swarm();
+    let (mut swarm, kids) = start_swarm(&[]);
     std::thread::sleep(Duration::from_secs(2));
     let daemon = *kids
         .iter()
