@@ -1,7 +1,7 @@
 //! The run's report: JSON (`--json`) and the text printed at the end, both from the same
 //! numbers.
 //!
-//! Definitions (the paper's table and DESIGN.md):
+//! Definitions (the paper's table, and the metrics of `docs/simulator.md`):
 //! - tracking error: distance from a follower's true position to its place (the leader's
 //!   true pose composed with its formation offset), and the absolute difference of its
 //!   heading from the leader's, sampled every tick after `--settle`;
