@@ -1018,12 +1018,21 @@ impl<'a> Swarm<'a> {
     }
 
     /// Stops every child: daemons first (they may be mid-send), then the injector and hub.
+    /// The daemons are all told at once, so stopping takes one grace period, not one each.
     fn stop_all(&mut self) {
-        for r in &mut self.robots {
-            r.link = None;
-            if let Some(d) = r.daemon.take() {
-                let _ = d.stop(Duration::from_secs(5));
-            }
+        let daemons: Vec<Child> = self
+            .robots
+            .iter_mut()
+            .filter_map(|r| {
+                r.link = None;
+                r.daemon.take()
+            })
+            .collect();
+        for d in &daemons {
+            d.signal(libc::SIGTERM);
+        }
+        for d in daemons {
+            let _ = d.stop(Duration::from_secs(5));
         }
         if let Some(inj) = self.injector.take() {
             let _ = inj.stop(Duration::from_secs(5));
