@@ -166,11 +166,7 @@ fn hostile_bytes_are_counted_and_the_daemon_keeps_serving() {
     let (dir, key) = keyed_dir("hostile", 7);
     // A broadcast daemon on the loopback interface: lo has no broadcast address, so it
     // sends to 127.0.0.1 and hears only itself, and whatever the test throws at it.
-    let port = UdpSocket::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
+    let port = free_udp_port();
     let d = Daemon::start(
         &dir,
         "h",
@@ -298,11 +294,7 @@ fn python_client_against_running_daemons() {
 fn insecure_mode_is_loud_at_start_and_in_status() {
     let _serial = serial();
     let dir = TempDir::new("insecure");
-    let port = UdpSocket::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
+    let port = free_udp_port();
     let d = Daemon::start(
         &dir,
         "i",

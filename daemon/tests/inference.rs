@@ -40,6 +40,20 @@ fn pose_bytes(p: PlanarPose) -> Vec<u8> {
         .to_le_bytes(Dtype::F16)
 }
 
+/// Asserts that the JSON array `got` equals `want` within `tolerance` everywhere.
+fn assert_close(got: &serde_json::Value, want: &[f32], tolerance: f64) {
+    let got: Vec<f64> = got
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_eq!(got.len(), want.len(), "{got:?} vs {want:?}");
+    for (g, w) in got.iter().zip(want) {
+        assert!((g - f64::from(*w)).abs() < tolerance, "{got:?} vs {want:?}");
+    }
+}
+
 #[test]
 fn oracle_poses_are_exact_through_two_daemons() {
     let _serial = serial();
@@ -82,32 +96,8 @@ fn oracle_poses_are_exact_through_two_daemons() {
         let (own, peer) = (poses[i], poses[1 - i]);
         assert_eq!(h["peer"], 2 - i as u64);
         let want = relative_pose(own, peer);
-        let got: Vec<f64> = h["position"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_f64().unwrap())
-            .collect();
-        for (g, w) in got.iter().zip(want.position) {
-            assert!(
-                (g - f64::from(w)).abs() < 1e-3,
-                "{got:?} vs {:?}",
-                want.position
-            );
-        }
-        let q: Vec<f64> = h["rotation"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|v| v.as_f64().unwrap())
-            .collect();
-        for (g, w) in q.iter().zip(want.rotation) {
-            assert!(
-                (g - f64::from(w)).abs() < 1e-4,
-                "{q:?} vs {:?}",
-                want.rotation
-            );
-        }
+        assert_close(&h["position"], &want.position, 1e-3);
+        assert_close(&h["rotation"], &want.rotation, 1e-4);
     }
     let s = daemons[0].status();
     assert!(s["inference"]["poses"].as_u64().unwrap() > 0, "{s:?}");

@@ -226,6 +226,41 @@ impl RobotSim {
         network_us.saturating_add_signed(-self.network_offset_us)
     }
 
+    /// Age of the peer embedding behind `p` when the event arrived, ms (network time then,
+    /// not when a tick read it).
+    fn age_ms(&self, p: &PoseEvent) -> f64 {
+        self.now_network_us(p.received_us)
+            .saturating_sub(p.peer_capture_us) as f64
+            / 1e3
+    }
+
+    /// The pose events that arrived since the last call, their ages recorded; also takes
+    /// the daemon's sync offset from its latest status.
+    fn drain_poses(&mut self, settled: bool) -> Vec<PoseEvent> {
+        let Some(link) = self.link.as_mut() else {
+            return Vec::new();
+        };
+        if let Some((_, s)) = link.latest_status() {
+            self.network_offset_us = s
+                .get("scheduler")
+                .and_then(|v| v.get("network_offset_us"))
+                .and_then(Value::as_i64)
+                .unwrap_or(0);
+        }
+        let poses = link.drain_poses();
+        for p in &poses {
+            let age = self.age_ms(p);
+            if settled {
+                self.ages_ms.push(age);
+            }
+            if self.recent_ages_ms.len() == RECENT_AGES {
+                self.recent_ages_ms.pop_front();
+            }
+            self.recent_ages_ms.push_back(age);
+        }
+        poses
+    }
+
     fn truth_at(&self, capture_us: u64) -> Option<PlanarPose> {
         self.history
             .iter()
@@ -628,6 +663,7 @@ impl<'a> Swarm<'a> {
             self.markers
                 .push((t, format!("robot {} restarted", k.robot)));
         }
+        let now_s = self.t_s(monotonic_us());
         let r = &mut self.robots[i];
         let Some(restarted) = r.restart.restarted_s else {
             return Ok(());
@@ -645,8 +681,6 @@ impl<'a> Swarm<'a> {
         if r.restart.scheduled_after_s.is_none() {
             if let Some(s) = r.link.as_mut().and_then(|l| l.status().ok()) {
                 if scheduled(&s) {
-                    let now = self.start_us;
-                    let now_s = monotonic_us().saturating_sub(now) as f64 / 1e6;
                     r.restart.scheduled_after_s = Some(now_s - restarted);
                 }
             }
@@ -670,48 +704,23 @@ impl<'a> Swarm<'a> {
     /// Hands each follower its daemon's new estimates of the leader and scores them.
     fn take_estimates(&mut self, t: f64) {
         let settled = t >= self.options.settle_s;
-        let leader_history: Vec<(u64, PlanarPose)> =
-            self.robots[0].history.iter().copied().collect();
-        let leader_restart = self.robots[0].restart.restarted_s;
-        let leader_tracking_found = self.robots[0].restart.tracking_after_s.is_some();
+        let start_us = self.start_us;
+        let (head, followers) = self.robots.split_at_mut(1);
+        let leader = &mut head[0];
+        // The leader's own pose events (of its followers) count only towards ages.
+        leader.drain_poses(settled);
         let mut leader_tracking_at = None;
-        for r in &mut self.robots {
-            let Some(link) = r.link.as_mut() else {
-                continue;
-            };
-            if let Some((_, s)) = link.latest_status() {
-                r.network_offset_us = s
-                    .get("scheduler")
-                    .and_then(|v| v.get("network_offset_us"))
-                    .and_then(Value::as_i64)
-                    .unwrap_or(0);
-            }
-            let poses = link.drain_poses();
-            for p in poses {
-                // Network time when the event arrived, not when this tick read it.
-                let arrived_net = r.now_network_us(p.received_us);
-                let age_ms = arrived_net.saturating_sub(p.peer_capture_us) as f64 / 1e3;
-                if settled {
-                    r.ages_ms.push(age_ms);
-                }
-                if r.recent_ages_ms.len() == RECENT_AGES {
-                    r.recent_ages_ms.pop_front();
-                }
-                r.recent_ages_ms.push_back(age_ms);
-                if p.peer != LEADER || r.follower.is_none() {
+        for r in followers {
+            for p in r.drain_poses(settled) {
+                if p.peer != LEADER {
                     continue;
                 }
                 let Some(own_then) = r.truth_at(p.own_capture_us) else {
                     r.unmatched_poses += 1;
                     continue;
                 };
-                let leader_then = leader_history
-                    .iter()
-                    .rev()
-                    .find(|(c, _)| *c == p.peer_capture_us)
-                    .map(|(_, pose)| *pose);
                 let leader_capture_s =
-                    (r.local_us(p.peer_capture_us) as f64 - self.start_us as f64) / 1e6;
+                    (r.local_us(p.peer_capture_us) as f64 - start_us as f64) / 1e6;
                 let estimate = to_estimate(&p, own_then, leader_capture_s);
                 if let Some(f) = r.follower.as_mut() {
                     f.on_estimate(&estimate);
@@ -722,12 +731,14 @@ impl<'a> Swarm<'a> {
                 {
                     r.restart.tracking_after_s = Some(t - restarted);
                 }
-                if let (Some(restarted), false) = (leader_restart, leader_tracking_found) {
-                    let leader_capture_s = estimate.leader_capture_s;
+                if let (Some(restarted), None) =
+                    (leader.restart.restarted_s, leader.restart.tracking_after_s)
+                {
                     if leader_capture_s >= restarted && leader_tracking_at.is_none() {
                         leader_tracking_at = Some(t - restarted);
                     }
                 }
+                let leader_then = leader.truth_at(p.peer_capture_us);
                 if let (Some(leader_then), true) = (leader_then, settled) {
                     let truth = relative_pose(own_then, leader_then);
                     let (ex, ez) = (
@@ -740,13 +751,13 @@ impl<'a> Swarm<'a> {
                         error_deg: wrap(estimate.relative_heading - true_heading)
                             .abs()
                             .to_degrees(),
-                        age_ms,
+                        age_ms: r.age_ms(&p),
                     });
                 }
             }
         }
         if let Some(a) = leader_tracking_at {
-            self.robots[0].restart.tracking_after_s = Some(a);
+            leader.restart.tracking_after_s = Some(a);
         }
     }
 

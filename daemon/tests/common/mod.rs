@@ -59,6 +59,15 @@ pub fn write_key(path: &Path, byte: u8) {
     std::fs::write(path, SwarmKey::from_bytes([byte; 32]).to_key_file()).unwrap();
 }
 
+/// A UDP port on 127.0.0.1 that was free a moment ago.
+pub fn free_udp_port() -> u16 {
+    UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
 /// Starts an in-process hub for `secs` seconds; returns its port.
 pub fn start_hub(secs: u64) -> u16 {
     let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
