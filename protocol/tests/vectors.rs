@@ -1,15 +1,23 @@
 //! The test vectors in `docs/protocol.md` are what this code writes and reads.
 //!
 //! The vectors are rendered here from their inputs and must appear verbatim between the
-//! `<!-- vectors:begin -->` and `<!-- vectors:end -->` markers of the document; then each
-//! datagram from the document is fed to an endpoint, which must deliver the embedding.
+//! `<!-- vectors:begin -->` and `<!-- vectors:end -->` markers of the document (code to
+//! text); then the bytes are read back from the document and must be what the code sends,
+//! be accepted and deliver the embedding (text to code). Vector 4 is what an endpoint at the
+//! defaults sends; vectors 4 and 5 carry parity that the crate's other rate would not give.
 
 mod common;
 
 use common::*;
 use covis_protocol::auth::write_datagram;
 use covis_protocol::wire::{Header, Kind, ReceptionReport, ScheduleBlock, HEADER_LEN};
-use covis_protocol::{message, Auth, Dtype, Embedding, Event, ModelId, Quantization, SwarmKey};
+use covis_protocol::{
+    message, Auth, Dtype, Embedding, EndpointConfig, Event, Instant, ModelId, Quantization,
+    SwarmKey,
+};
+use reed_solomon_simd::engine::DefaultEngine;
+use reed_solomon_simd::rate::{HighRateEncoder, LowRateEncoder, RateEncoder};
+use sha2::{Digest, Sha256};
 
 fn hex(bytes: &[u8]) -> String {
     bytes
@@ -91,6 +99,153 @@ fn build(auth: &Auth, header: &Header, schedule: Option<&ScheduleBlock>) -> (Vec
     (body, datagram)
 }
 
+/// The embedding of vector 4: 128 x 24 f16, tensor byte i = i mod 251.
+fn defaults_embedding() -> Embedding {
+    Embedding::new(
+        0,
+        1_000_000,
+        ModelId::new("oyu1brtpe18").unwrap(),
+        Dtype::F16,
+        128,
+        24,
+        Vec::new(),
+        (0..128 * 24 * 2).map(|i| (i % 251) as u8).collect(),
+    )
+    .unwrap()
+}
+
+/// The datagrams of the first embedding message a lone endpoint at the defaults (sealed
+/// under the vector key, tdma, one parity fragment, 1400 bytes) sends, node id 42 and boot
+/// epoch 0x0123456789abcdef, with a new embedding every camera period from time 0.
+fn defaults_datagrams() -> Vec<Vec<u8>> {
+    let config = EndpointConfig::default();
+    let period_us = 1_000_000 / u64::from(config.tdma.camera_rate_hz);
+    let mut tx = endpoint_with(
+        42,
+        0x0123_4567_89ab_cdef,
+        Auth::SwarmKey(vector_key()),
+        config,
+    );
+    let mut buf = vec![0u8; 1400];
+    let mut fragments = Vec::new();
+    for t in 0..2_000_000u64 {
+        let now = Instant::from_micros(t);
+        if t % period_us == 0 {
+            tx.publish(now, defaults_embedding());
+        }
+        if tx.poll_timeout().is_some_and(|d| d <= now) {
+            tx.handle_timeout(now);
+        }
+        while let Some(n) = tx.poll_transmit(now, &mut buf) {
+            if Header::parse(&buf[..n]).unwrap().kind == Kind::EmbeddingFragment {
+                fragments.push(buf[..n].to_vec());
+            }
+        }
+        if fragments.len() == 6 {
+            return fragments;
+        }
+    }
+    panic!("a lone tdma endpoint sends within 2 s");
+}
+
+/// The body of a sealed datagram, opened with the vector key.
+fn opened(datagram: &[u8]) -> Vec<u8> {
+    use chacha20poly1305::{AeadInOut, KeyInit, Tag, XChaCha20Poly1305};
+    let cipher = XChaCha20Poly1305::new(&(*vector_key().as_bytes()).into());
+    let mut nonce = [0u8; 24];
+    nonce[..20].copy_from_slice(&datagram[8..28]);
+    let (covered, tag) = datagram.split_at(datagram.len() - 16);
+    let mut body = covered[HEADER_LEN..].to_vec();
+    let tag = Tag::try_from(tag).unwrap();
+    cipher
+        .decrypt_inout_detached(
+            &nonce.into(),
+            &covered[..HEADER_LEN],
+            body.as_mut_slice().into(),
+            &tag,
+        )
+        .unwrap();
+    body
+}
+
+/// The original shards of vector 5: k = 3 shards of 40 bytes, bytes 0..120.
+fn rate_vector_originals() -> Vec<Vec<u8>> {
+    (0..3u8).map(|j| (40 * j..40 * (j + 1)).collect()).collect()
+}
+
+/// Recovery shards from one rate of the crate alone.
+fn encode_with_rate(originals: &[Vec<u8>], m: usize, high: bool) -> Vec<Vec<u8>> {
+    fn run<E: RateEncoder<DefaultEngine>>(mut e: E, originals: &[Vec<u8>]) -> Vec<Vec<u8>> {
+        for o in originals {
+            e.add_original_shard(o).unwrap();
+        }
+        let result = e.encode().unwrap();
+        result.recovery_iter().map(<[u8]>::to_vec).collect()
+    }
+    let (k, len, engine) = (originals.len(), originals[0].len(), DefaultEngine::new());
+    if high {
+        run(
+            HighRateEncoder::new(k, m, len, engine, None).unwrap(),
+            originals,
+        )
+    } else {
+        run(
+            LowRateEncoder::new(k, m, len, engine, None).unwrap(),
+            originals,
+        )
+    }
+}
+
+fn render_defaults() -> String {
+    let d = defaults_datagrams();
+    let body = opened(&d[0]);
+    let block_len = usize::from(body[1]);
+    let e = defaults_embedding();
+    let mut head = vec![0u8; e.encoded_len()];
+    message::encode(&e, &mut head).unwrap();
+    let digests: Vec<u8> = d.iter().flat_map(|x| Sha256::digest(x).to_vec()).collect();
+    let lengths: Vec<String> = d.iter().map(|x| x.len().to_string()).collect();
+    format!(
+        "```text\n\
+         Vector 4: the defaults: tdma, m = 1, 1400 bytes, sealed; k = 5, shard 1236 bytes\n\
+         message    {}\n\
+         schedule   {}\n\
+         parity     {}\n\
+         datagram0  {}\n\
+         sha256     {}\n\
+         lengths    {}\n\
+         ```\n",
+        hex(&head[..31]),
+        hex(&body[..block_len]),
+        hex(&opened(&d[5])),
+        hex(&d[0]),
+        hex(&digests),
+        lengths.join(" "),
+    )
+}
+
+fn render_rates() -> String {
+    let originals = rate_vector_originals();
+    let recovery = reed_solomon_simd::encode(3, 5, &originals).unwrap();
+    let lines: Vec<String> = originals
+        .iter()
+        .enumerate()
+        .map(|(j, o)| format!("original{j}  {}\n", hex(o)))
+        .chain(
+            recovery
+                .iter()
+                .enumerate()
+                .map(|(j, r)| format!("recovery{j}  {}\n", hex(r))),
+        )
+        .collect();
+    format!(
+        "```text\n\
+         Vector 5: Reed-Solomon parity, k = 3, m = 5, 40-byte shards (low rate)\n\
+         {}```\n",
+        lines.concat()
+    )
+}
+
 fn render() -> String {
     let key = vector_key();
     let sealed_header = vector_header(true, true);
@@ -128,7 +283,9 @@ fn render() -> String {
          original1  {}\n\
          recovery0  {}\n\
          recovery1  {}\n\
-         ```\n",
+         ```\n\n\
+         {}\n\
+         {}",
         hex(key.as_bytes()),
         hex(&sealed[..HEADER_LEN]),
         hex(&nonce),
@@ -142,6 +299,8 @@ fn render() -> String {
         hex(&originals[1]),
         hex(&recovery[0]),
         hex(&recovery[1]),
+        render_defaults(),
+        render_rates(),
     )
 }
 
@@ -208,4 +367,109 @@ fn documented_datagrams_are_accepted_and_decoded() {
             .iter()
             .all(|e| !matches!(e, Event::PeerLost { .. })));
     }
+}
+
+#[test]
+fn documented_defaults_vector_is_what_the_endpoint_sends() {
+    let doc = document();
+    let sent = defaults_datagrams();
+    assert_eq!(sent.len(), 6);
+    assert_eq!(field(&doc, 4, "datagram0"), sent[0]);
+    assert_eq!(field(&doc, 4, "parity"), opened(&sent[5]));
+    let digests = field(&doc, 4, "sha256");
+    for (i, d) in sent.iter().enumerate() {
+        assert_eq!(
+            &digests[32 * i..32 * (i + 1)],
+            &Sha256::digest(d)[..],
+            "{i}"
+        );
+    }
+    // The documented first datagram with the other five: a receiver at the defaults
+    // delivers the embedding and exposes the schedule block.
+    let mut rx = endpoint_with(
+        9,
+        9,
+        Auth::SwarmKey(vector_key()),
+        EndpointConfig::default(),
+    );
+    rx.handle_datagram(at(0), &field(&doc, 4, "datagram0"));
+    deliver(&mut rx, at(0), &sent[1..]);
+    assert_eq!(
+        rx.stats().drops.get(covis_protocol::DropReason::Redundant),
+        1
+    );
+    assert_eq!(
+        rx.stats().drops.total(),
+        1,
+        "only the trailing parity is redundant"
+    );
+    let got = received(&mut rx);
+    assert_eq!(got.len(), 1);
+    assert_eq!(got[0].embedding, defaults_embedding());
+    let mut block = ScheduleBlock::default();
+    ScheduleBlock::parse_into(&field(&doc, 4, "schedule"), &mut block).unwrap();
+    assert_eq!(rx.peers()[0].schedule, Some(block));
+    // Lose any one data fragment: the documented parity restores it.
+    for lost in 0..5 {
+        let mut rx = endpoint_with(
+            9,
+            9,
+            Auth::SwarmKey(vector_key()),
+            EndpointConfig::default(),
+        );
+        for (_, d) in sent.iter().enumerate().filter(|&(i, _)| i != lost) {
+            rx.handle_datagram(at(0), d);
+        }
+        assert_eq!(received(&mut rx)[0].embedding, defaults_embedding());
+        assert_eq!(rx.stats().embeddings_recovered, 1);
+    }
+}
+
+#[test]
+fn the_vectors_tell_the_two_reed_solomon_rates_apart() {
+    let doc = document();
+    let originals = rate_vector_originals();
+    let recovery: Vec<Vec<u8>> = (0..5)
+        .map(|j| field(&doc, 5, &format!("recovery{j}")))
+        .collect();
+    assert_eq!(field(&doc, 5, "original0"), originals[0]);
+    assert_eq!(
+        recovery,
+        encode_with_rate(&originals, 5, false),
+        "k = 3, m = 5: low rate"
+    );
+    assert_ne!(recovery, encode_with_rate(&originals, 5, true));
+    // From any three documented shards the crate's decoder restores the originals.
+    let restored = reed_solomon_simd::decode(
+        3,
+        5,
+        [(1, &originals[1])],
+        recovery.iter().enumerate().skip(3),
+    )
+    .unwrap();
+    assert_eq!(restored[&0], originals[0]);
+    assert_eq!(restored[&2], originals[2]);
+    // Vector 4's parity (k = 5, m = 1) is the high rate's.
+    let sent = defaults_datagrams();
+    let data = opened_data_shards(&sent);
+    let parity = field(&doc, 4, "parity");
+    assert_eq!(vec![parity.clone()], encode_with_rate(&data, 1, true));
+    assert_ne!(vec![parity], encode_with_rate(&data, 1, false));
+}
+
+/// The five data shards of vector 4, the schedule block cut off the first.
+fn opened_data_shards(sent: &[Vec<u8>]) -> Vec<Vec<u8>> {
+    sent[..5]
+        .iter()
+        .map(|d| {
+            let body = opened(d);
+            let has_schedule = d[4] & 2 != 0;
+            let skip = if has_schedule {
+                usize::from(body[1])
+            } else {
+                0
+            };
+            body[skip..].to_vec()
+        })
+        .collect()
 }
