@@ -14,7 +14,7 @@ use core::fmt;
 use chacha20poly1305::aead::inout::InOutBuf;
 use chacha20poly1305::{AeadInOut, KeyInit, Tag, XChaCha20Poly1305, XNonce};
 
-use crate::wire::{Header, CRC_LEN, HEADER_LEN, TAG_LEN};
+use crate::wire::{be_u32, field, Header, CRC_LEN, HEADER_LEN, TAG_LEN};
 use crate::DropReason;
 
 /// Length of a swarm key in bytes.
@@ -178,7 +178,7 @@ impl Sealer {
                 Ok(&scratch[..body.len()])
             }
             None => {
-                let expected = u32::from_be_bytes([trailer[0], trailer[1], trailer[2], trailer[3]]);
+                let expected = be_u32(trailer);
                 if crc32fast::hash(covered) != expected {
                     return Err(DropReason::BadChecksum);
                 }
@@ -203,10 +203,11 @@ pub fn write_datagram(auth: &Auth, header: &Header, body: &[u8], out: &mut [u8])
     sealer.seal(out, body.len())
 }
 
-/// The nonce for the datagram whose header starts `header`: bytes 8..28, then four zeros.
+/// The nonce for the datagram whose header starts `header`: node id, boot epoch and
+/// counter (bytes 8..28), then four zeros.
 fn nonce(header: &[u8]) -> XNonce {
     let mut n = [0u8; 24];
-    n[..20].copy_from_slice(&header[8..28]);
+    n[..field::NONCE.len()].copy_from_slice(&header[field::NONCE]);
     XNonce::from(n)
 }
 

@@ -26,6 +26,23 @@ use core::fmt;
 use crate::wire::{be_u16, be_u32, be_u64};
 use crate::DropReason;
 
+/// Byte offsets of the message's fixed fields (the table above).
+mod field {
+    use core::ops::Range;
+
+    pub(crate) const LENGTH: Range<usize> = 0..4;
+    pub(crate) const STREAM: Range<usize> = 4..6;
+    pub(crate) const CAPTURE_TIME: Range<usize> = 6..14;
+    pub(crate) const DTYPE: usize = 14;
+    pub(crate) const ROWS: Range<usize> = 15..17;
+    pub(crate) const FEATURES: Range<usize> = 17..19;
+    pub(crate) const MODEL_ID_LEN: usize = 19;
+    /// The model id starts here; quantisation and tensor follow it.
+    pub(crate) const MODEL_ID: usize = 20;
+    /// Length of one feature's quantisation: scale then offset, f32 each.
+    pub(crate) const QUANTIZATION_LEN: usize = 8;
+}
+
 /// The largest S (rows) an embedding may have.
 pub const MAX_ROWS: u16 = 256;
 /// The largest F (features) an embedding may have.
@@ -33,7 +50,7 @@ pub const MAX_FEATURES: u16 = 96;
 /// The longest model id in bytes.
 pub const MAX_MODEL_ID_LEN: usize = 32;
 /// Length of the message fields before the model id.
-pub const MESSAGE_FIXED_LEN: usize = 20;
+pub const MESSAGE_FIXED_LEN: usize = field::MODEL_ID;
 /// The longest possible encoded message (f32, S = 256, F = 96, longest model id).
 pub const MAX_MESSAGE_LEN: usize =
     MESSAGE_FIXED_LEN + MAX_MODEL_ID_LEN + MAX_ROWS as usize * MAX_FEATURES as usize * 4;
@@ -277,7 +294,7 @@ impl Embedding {
     pub fn encoded_len(&self) -> usize {
         MESSAGE_FIXED_LEN
             + usize::from(self.model_id.len)
-            + 8 * self.quantization.len()
+            + field::QUANTIZATION_LEN * self.quantization.len()
             + self.tensor.len()
     }
 }
@@ -288,20 +305,25 @@ pub fn encode(embedding: &Embedding, out: &mut [u8]) -> Option<usize> {
     let len = embedding.encoded_len();
     let b = out.get_mut(..len)?;
     let id_len = usize::from(embedding.model_id.len);
-    b[0..4].copy_from_slice(&(len as u32).to_be_bytes()); // len <= MAX_MESSAGE_LEN
-    b[4..6].copy_from_slice(&embedding.stream.to_be_bytes());
-    b[6..14].copy_from_slice(&embedding.capture_time_us.to_be_bytes());
-    b[14] = embedding.dtype.code();
-    b[15..17].copy_from_slice(&embedding.rows.to_be_bytes());
-    b[17..19].copy_from_slice(&embedding.features.to_be_bytes());
-    b[19] = embedding.model_id.len;
-    b[20..20 + id_len].copy_from_slice(&embedding.model_id.bytes[..id_len]);
-    let mut at = 20 + id_len;
-    for q in &embedding.quantization {
-        b[at..at + 4].copy_from_slice(&q.scale.to_le_bytes());
-        b[at + 4..at + 8].copy_from_slice(&q.offset.to_le_bytes());
-        at += 8;
+    b[field::LENGTH].copy_from_slice(&(len as u32).to_be_bytes()); // len <= MAX_MESSAGE_LEN
+    b[field::STREAM].copy_from_slice(&embedding.stream.to_be_bytes());
+    b[field::CAPTURE_TIME].copy_from_slice(&embedding.capture_time_us.to_be_bytes());
+    b[field::DTYPE] = embedding.dtype.code();
+    b[field::ROWS].copy_from_slice(&embedding.rows.to_be_bytes());
+    b[field::FEATURES].copy_from_slice(&embedding.features.to_be_bytes());
+    b[field::MODEL_ID_LEN] = embedding.model_id.len;
+    let mut at = field::MODEL_ID + id_len;
+    b[field::MODEL_ID..at].copy_from_slice(&embedding.model_id.bytes[..id_len]);
+    for (q, out) in embedding
+        .quantization
+        .iter()
+        .zip(b[at..].chunks_exact_mut(field::QUANTIZATION_LEN))
+    {
+        let (scale, offset) = out.split_at_mut(4);
+        scale.copy_from_slice(&q.scale.to_le_bytes());
+        offset.copy_from_slice(&q.offset.to_le_bytes());
     }
+    at += field::QUANTIZATION_LEN * embedding.quantization.len();
     b[at..].copy_from_slice(&embedding.tensor);
     Some(len)
 }
@@ -314,32 +336,36 @@ pub fn encode(embedding: &Embedding, out: &mut [u8]) -> Option<usize> {
 pub fn decode(bytes: &[u8]) -> Result<Embedding, DropReason> {
     use DropReason::MalformedMessage as Bad;
     let fixed = bytes.get(..MESSAGE_FIXED_LEN).ok_or(Bad)?;
-    let len = usize::try_from(be_u32(&fixed[0..4])).map_err(|_| Bad)?;
+    let len = usize::try_from(be_u32(&fixed[field::LENGTH])).map_err(|_| Bad)?;
     if len < MESSAGE_FIXED_LEN || len > bytes.len() || bytes[len..].iter().any(|&b| b != 0) {
         return Err(Bad);
     }
-    let stream = be_u16(&fixed[4..6]);
-    let capture_time_us = be_u64(&fixed[6..14]);
-    let dtype = Dtype::from_code(fixed[14]).ok_or(Bad)?;
-    let rows = be_u16(&fixed[15..17]);
-    let features = be_u16(&fixed[17..19]);
+    let stream = be_u16(&fixed[field::STREAM]);
+    let capture_time_us = be_u64(&fixed[field::CAPTURE_TIME]);
+    let dtype = Dtype::from_code(fixed[field::DTYPE]).ok_or(Bad)?;
+    let rows = be_u16(&fixed[field::ROWS]);
+    let features = be_u16(&fixed[field::FEATURES]);
     if rows == 0 || rows > MAX_ROWS || features == 0 || features > MAX_FEATURES {
         return Err(Bad);
     }
-    let id_len = usize::from(fixed[19]);
+    let id_len = usize::from(fixed[field::MODEL_ID_LEN]);
     let msg = &bytes[..len];
+    let mut at = field::MODEL_ID + id_len;
     let model_id = msg
-        .get(20..20 + id_len)
+        .get(field::MODEL_ID..at)
         .and_then(ModelId::from_bytes)
         .ok_or(Bad)?;
-    let mut at = 20 + id_len;
     let mut quantization = Vec::new();
     if dtype == Dtype::U8 {
-        let q = msg.get(at..at + 8 * usize::from(features)).ok_or(Bad)?;
-        quantization.extend(q.chunks_exact(8).map(|c| Quantization {
-            scale: f32::from_le_bytes([c[0], c[1], c[2], c[3]]),
-            offset: f32::from_le_bytes([c[4], c[5], c[6], c[7]]),
-        }));
+        let q_len = field::QUANTIZATION_LEN * usize::from(features);
+        let q = msg.get(at..at + q_len).ok_or(Bad)?;
+        quantization.extend(
+            q.chunks_exact(field::QUANTIZATION_LEN)
+                .map(|c| Quantization {
+                    scale: f32::from_le_bytes([c[0], c[1], c[2], c[3]]),
+                    offset: f32::from_le_bytes([c[4], c[5], c[6], c[7]]),
+                }),
+        );
         at += q.len();
     }
     let tensor = msg.get(at..).ok_or(Bad)?.to_vec();

@@ -26,12 +26,52 @@
 
 use crate::DropReason;
 
+/// Byte offsets of the header's fields (the table above).
+pub(crate) mod field {
+    use core::ops::Range;
+
+    /// A multi-byte field: its byte range.
+    pub(crate) type Field = Range<usize>;
+
+    pub(crate) const MAGIC: Field = 0..2;
+    pub(crate) const VERSION: usize = 2;
+    pub(crate) const KIND: usize = 3;
+    pub(crate) const FLAGS: usize = 4;
+    pub(crate) const FRAGMENT_INDEX: usize = 5;
+    pub(crate) const DATA_FRAGMENTS: usize = 6;
+    pub(crate) const TOTAL_FRAGMENTS: usize = 7;
+    pub(crate) const NODE_ID: Field = 8..12;
+    pub(crate) const BOOT_EPOCH: Field = 12..20;
+    pub(crate) const COUNTER: Field = 20..28;
+    pub(crate) const SEQUENCE: Field = 28..32;
+    /// The bytes that start the sealing nonce: node id, boot epoch and counter.
+    pub(crate) const NONCE: Field = NODE_ID.start..COUNTER.end;
+}
+
+/// Byte offsets of the schedule block's fields and of one reception report's.
+mod schedule_field {
+    use super::field::Field;
+
+    pub(crate) const VERSION: usize = 0;
+    pub(crate) const LENGTH: usize = 1;
+    pub(crate) const NETWORK_TIME: Field = 2..10;
+    pub(crate) const SLOT: Field = 10..12;
+    pub(crate) const NEXT_SLOT: Field = 12..14;
+    pub(crate) const CYCLE_SLOTS: Field = 14..16;
+    pub(crate) const RATE: Field = 16..18;
+    pub(crate) const REPORT_COUNT: usize = 18;
+    /// The reports follow; offsets within one report:
+    pub(crate) const REPORT_NODE_ID: Field = 0..4;
+    pub(crate) const REPORT_HEARD: usize = 4;
+    pub(crate) const REPORT_FLAGS: usize = 5;
+}
+
 /// The first two bytes of every covis datagram.
 pub const MAGIC: [u8; 2] = *b"CV";
 /// The wire version this crate speaks.
 pub const VERSION: u8 = 1;
 /// Length of the fixed header in bytes.
-pub const HEADER_LEN: usize = 32;
+pub const HEADER_LEN: usize = field::SEQUENCE.end;
 /// Length of the trailer of a sealed datagram (the Poly1305 tag).
 pub const TAG_LEN: usize = 16;
 /// Length of the trailer of an unauthenticated datagram (CRC-32).
@@ -59,6 +99,14 @@ impl Kind {
         match self {
             Kind::EmbeddingFragment => 1,
             Kind::Beacon => 2,
+        }
+    }
+
+    fn from_byte(byte: u8) -> Option<Kind> {
+        match byte {
+            1 => Some(Kind::EmbeddingFragment),
+            2 => Some(Kind::Beacon),
+            _ => None,
         }
     }
 }
@@ -98,18 +146,14 @@ impl Header {
         let Some(b) = datagram.get(..HEADER_LEN) else {
             return Err(DropReason::Truncated);
         };
-        if b[0..2] != MAGIC {
+        if b[field::MAGIC] != MAGIC {
             return Err(DropReason::BadMagic);
         }
-        if b[2] != VERSION {
+        if b[field::VERSION] != VERSION {
             return Err(DropReason::UnsupportedVersion);
         }
-        let kind = match b[3] {
-            1 => Kind::EmbeddingFragment,
-            2 => Kind::Beacon,
-            _ => return Err(DropReason::UnknownKind),
-        };
-        let flags = b[4];
+        let kind = Kind::from_byte(b[field::KIND]).ok_or(DropReason::UnknownKind)?;
+        let flags = b[field::FLAGS];
         if flags & !KNOWN_FLAGS != 0 {
             return Err(DropReason::BadFlags);
         }
@@ -117,13 +161,13 @@ impl Header {
             kind,
             sealed: flags & FLAG_SEALED != 0,
             has_schedule: flags & FLAG_SCHEDULE != 0,
-            fragment_index: b[5],
-            data_fragments: b[6],
-            total_fragments: b[7],
-            node_id: be_u32(&b[8..12]),
-            boot_epoch: be_u64(&b[12..20]),
-            counter: be_u64(&b[20..28]),
-            sequence: be_u32(&b[28..32]),
+            fragment_index: b[field::FRAGMENT_INDEX],
+            data_fragments: b[field::DATA_FRAGMENTS],
+            total_fragments: b[field::TOTAL_FRAGMENTS],
+            node_id: be_u32(&b[field::NODE_ID]),
+            boot_epoch: be_u64(&b[field::BOOT_EPOCH]),
+            counter: be_u64(&b[field::COUNTER]),
+            sequence: be_u32(&b[field::SEQUENCE]),
         };
         if !header.fragment_fields_valid() {
             return Err(DropReason::BadFragmentFields);
@@ -156,18 +200,18 @@ impl Header {
     /// Returns `None` if `out` is too short.
     pub fn emit(&self, out: &mut [u8]) -> Option<()> {
         let b = out.get_mut(..HEADER_LEN)?;
-        b[0..2].copy_from_slice(&MAGIC);
-        b[2] = VERSION;
-        b[3] = self.kind.to_byte();
-        b[4] = if self.sealed { FLAG_SEALED } else { 0 }
+        b[field::MAGIC].copy_from_slice(&MAGIC);
+        b[field::VERSION] = VERSION;
+        b[field::KIND] = self.kind.to_byte();
+        b[field::FLAGS] = if self.sealed { FLAG_SEALED } else { 0 }
             | if self.has_schedule { FLAG_SCHEDULE } else { 0 };
-        b[5] = self.fragment_index;
-        b[6] = self.data_fragments;
-        b[7] = self.total_fragments;
-        b[8..12].copy_from_slice(&self.node_id.to_be_bytes());
-        b[12..20].copy_from_slice(&self.boot_epoch.to_be_bytes());
-        b[20..28].copy_from_slice(&self.counter.to_be_bytes());
-        b[28..32].copy_from_slice(&self.sequence.to_be_bytes());
+        b[field::FRAGMENT_INDEX] = self.fragment_index;
+        b[field::DATA_FRAGMENTS] = self.data_fragments;
+        b[field::TOTAL_FRAGMENTS] = self.total_fragments;
+        b[field::NODE_ID].copy_from_slice(&self.node_id.to_be_bytes());
+        b[field::BOOT_EPOCH].copy_from_slice(&self.boot_epoch.to_be_bytes());
+        b[field::COUNTER].copy_from_slice(&self.counter.to_be_bytes());
+        b[field::SEQUENCE].copy_from_slice(&self.sequence.to_be_bytes());
         Some(())
     }
 
@@ -184,9 +228,9 @@ impl Header {
 /// Schedule block version 1 (the only one defined).
 pub const SCHEDULE_VERSION: u8 = 1;
 /// Length of the fixed part of a version 1 schedule block.
-pub const SCHEDULE_FIXED_LEN: usize = 19;
+pub const SCHEDULE_FIXED_LEN: usize = schedule_field::REPORT_COUNT + 1;
 /// Length of one reception report in a schedule block.
-pub const RECEPTION_REPORT_LEN: usize = 6;
+pub const RECEPTION_REPORT_LEN: usize = schedule_field::REPORT_FLAGS + 1;
 /// The most reception reports one schedule block can carry (its length is one byte).
 pub const MAX_RECEPTION_REPORTS: usize = (255 - SCHEDULE_FIXED_LEN) / RECEPTION_REPORT_LEN;
 /// Slot value meaning "no slot".
@@ -244,7 +288,8 @@ impl ScheduleBlock {
     ///
     /// Reuses `reports` storage of `into` so a warm receive path does not allocate.
     pub fn parse_into(body: &[u8], into: &mut ScheduleBlock) -> Result<usize, DropReason> {
-        let (Some(&version), Some(&len)) = (body.first(), body.get(1)) else {
+        use schedule_field as f;
+        let (Some(&version), Some(&len)) = (body.get(f::VERSION), body.get(f::LENGTH)) else {
             return Err(DropReason::BadSchedule);
         };
         if version != SCHEDULE_VERSION {
@@ -257,21 +302,21 @@ impl ScheduleBlock {
         if len < SCHEDULE_FIXED_LEN {
             return Err(DropReason::BadSchedule);
         }
-        let count = usize::from(b[18]);
+        let count = usize::from(b[f::REPORT_COUNT]);
         if len != SCHEDULE_FIXED_LEN + RECEPTION_REPORT_LEN * count {
             return Err(DropReason::BadSchedule);
         }
-        into.network_time_us = be_u64(&b[2..10]);
-        into.slot = be_u16(&b[10..12]);
-        into.next_slot = be_u16(&b[12..14]);
-        into.cycle_slots = be_u16(&b[14..16]);
-        into.rate_centihertz = be_u16(&b[16..18]);
+        into.network_time_us = be_u64(&b[f::NETWORK_TIME]);
+        into.slot = be_u16(&b[f::SLOT]);
+        into.next_slot = be_u16(&b[f::NEXT_SLOT]);
+        into.cycle_slots = be_u16(&b[f::CYCLE_SLOTS]);
+        into.rate_centihertz = be_u16(&b[f::RATE]);
         into.reports.clear();
         for r in b[SCHEDULE_FIXED_LEN..].chunks_exact(RECEPTION_REPORT_LEN) {
             into.reports.push(ReceptionReport {
-                node_id: be_u32(&r[0..4]),
-                heard: r[4],
-                flags: r[5],
+                node_id: be_u32(&r[f::REPORT_NODE_ID]),
+                heard: r[f::REPORT_HEARD],
+                flags: r[f::REPORT_FLAGS],
             });
         }
         Ok(len)
@@ -282,22 +327,23 @@ impl ScheduleBlock {
     pub fn emit(&self, out: &mut [u8]) -> Option<usize> {
         let len = self.wire_len();
         let b = out.get_mut(..len)?;
+        use schedule_field as f;
         let count = self.reports.len().min(MAX_RECEPTION_REPORTS);
-        b[0] = SCHEDULE_VERSION;
-        b[1] = len as u8; // wire_len() <= 255 by MAX_RECEPTION_REPORTS
-        b[2..10].copy_from_slice(&self.network_time_us.to_be_bytes());
-        b[10..12].copy_from_slice(&self.slot.to_be_bytes());
-        b[12..14].copy_from_slice(&self.next_slot.to_be_bytes());
-        b[14..16].copy_from_slice(&self.cycle_slots.to_be_bytes());
-        b[16..18].copy_from_slice(&self.rate_centihertz.to_be_bytes());
-        b[18] = count as u8;
+        b[f::VERSION] = SCHEDULE_VERSION;
+        b[f::LENGTH] = len as u8; // wire_len() <= 255 by MAX_RECEPTION_REPORTS
+        b[f::NETWORK_TIME].copy_from_slice(&self.network_time_us.to_be_bytes());
+        b[f::SLOT].copy_from_slice(&self.slot.to_be_bytes());
+        b[f::NEXT_SLOT].copy_from_slice(&self.next_slot.to_be_bytes());
+        b[f::CYCLE_SLOTS].copy_from_slice(&self.cycle_slots.to_be_bytes());
+        b[f::RATE].copy_from_slice(&self.rate_centihertz.to_be_bytes());
+        b[f::REPORT_COUNT] = count as u8;
         for (r, out) in self.reports[..count]
             .iter()
             .zip(b[SCHEDULE_FIXED_LEN..].chunks_exact_mut(RECEPTION_REPORT_LEN))
         {
-            out[0..4].copy_from_slice(&r.node_id.to_be_bytes());
-            out[4] = r.heard;
-            out[5] = r.flags;
+            out[f::REPORT_NODE_ID].copy_from_slice(&r.node_id.to_be_bytes());
+            out[f::REPORT_HEARD] = r.heard;
+            out[f::REPORT_FLAGS] = r.flags;
         }
         Some(len)
     }
