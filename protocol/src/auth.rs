@@ -192,6 +192,7 @@ impl Sealer {
 /// seals), then `body` protected under `auth`. Returns its length, or `None` if `out` is
 /// too short or the flag disagrees. The endpoint writes its datagrams the same way; this is
 /// for tools that craft them (test vectors, fuzz corpora, fault injectors).
+#[must_use]
 pub fn write_datagram(auth: &Auth, header: &Header, body: &[u8], out: &mut [u8]) -> Option<usize> {
     let sealer = Sealer::new(auth);
     if header.sealed != sealer.seals() {

@@ -109,11 +109,56 @@ impl Default for EndpointConfig {
 
 /// Why a configuration was refused.
 #[derive(Clone, Debug, PartialEq, Eq)]
-pub struct ConfigError(String);
+pub enum ConfigError {
+    /// The camera rate (Hz) is outside 1..=1000.
+    CameraRate(u32),
+    /// `max_datagram_payload` exceeds [`MAX_UDP_PAYLOAD`].
+    PayloadAboveUdp(usize),
+    /// `max_datagram_payload` with this many parity fragments cannot carry the largest
+    /// valid embedding in [`MAX_TOTAL_FRAGMENTS`] fragments.
+    PayloadTooSmall {
+        /// The configured largest datagram payload.
+        max_datagram_payload: usize,
+        /// The configured parity fragments.
+        parity_fragments: u8,
+    },
+    /// `max_peers`, `max_events` or a reassembly count is zero.
+    ZeroLimit,
+    /// The reassembly byte limit cannot hold the largest valid embedding message.
+    ReassemblyTooSmall {
+        /// The configured limit.
+        max_bytes: usize,
+        /// The largest valid message with its parity, as cut.
+        needed: usize,
+    },
+}
 
 impl fmt::Display for ConfigError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(&self.0)
+        match self {
+            ConfigError::CameraRate(hz) => write!(f, "camera rate {hz} Hz is outside 1..=1000"),
+            ConfigError::PayloadAboveUdp(payload) => write!(
+                f,
+                "max_datagram_payload {payload} exceeds the largest UDP payload {MAX_UDP_PAYLOAD}"
+            ),
+            ConfigError::PayloadTooSmall {
+                max_datagram_payload,
+                parity_fragments,
+            } => write!(
+                f,
+                "max_datagram_payload {max_datagram_payload} with {parity_fragments} parity \
+                 fragments cannot carry the largest embedding (S=256, F=96, f32) in \
+                 {MAX_TOTAL_FRAGMENTS} fragments; raise it"
+            ),
+            ConfigError::ZeroLimit => {
+                f.write_str("max_peers, max_events and the reassembly counts must be at least 1")
+            }
+            ConfigError::ReassemblyTooSmall { max_bytes, needed } => write!(
+                f,
+                "reassembly max_bytes {max_bytes} cannot hold the largest valid embedding \
+                 message ({needed} bytes with parity)"
+            ),
+        }
     }
 }
 
@@ -141,18 +186,11 @@ impl EndpointConfig {
 
     /// Checks that the largest valid embedding can be sent and the limits are usable.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let err = |s: String| Err(ConfigError(s));
         if self.tdma.camera_rate_hz == 0 || self.tdma.camera_rate_hz > 1000 {
-            return err(format!(
-                "camera rate {} Hz is outside 1..=1000",
-                self.tdma.camera_rate_hz
-            ));
+            return Err(ConfigError::CameraRate(self.tdma.camera_rate_hz));
         }
         if self.max_datagram_payload > MAX_UDP_PAYLOAD {
-            return err(format!(
-                "max_datagram_payload {} exceeds the largest UDP payload {MAX_UDP_PAYLOAD}",
-                self.max_datagram_payload
-            ));
+            return Err(ConfigError::PayloadAboveUdp(self.max_datagram_payload));
         }
         let budget = scheduler::schedule_budget(self.scheduler);
         // The largest valid message, as cut in either auth mode (their trailers differ).
@@ -160,11 +198,10 @@ impl EndpointConfig {
         for trailer_len in [TAG_LEN, CRC_LEN] {
             let room = self.room(trailer_len, budget);
             let Some((k, shard_len)) = layout(MAX_MESSAGE_LEN, room, self.parity_fragments) else {
-                return err(format!(
-                    "max_datagram_payload {} with {} parity fragments cannot carry the largest \
-                     embedding (S=256, F=96, f32) in {MAX_TOTAL_FRAGMENTS} fragments; raise it",
-                    self.max_datagram_payload, self.parity_fragments
-                ));
+                return Err(ConfigError::PayloadTooSmall {
+                    max_datagram_payload: self.max_datagram_payload,
+                    parity_fragments: self.parity_fragments,
+                });
             };
             largest = largest.max(usize::from(k + self.parity_fragments) * shard_len);
         }
@@ -174,16 +211,13 @@ impl EndpointConfig {
             || r.max_partials == 0
             || r.max_partials_per_peer == 0
         {
-            return err(
-                "max_peers, max_events and the reassembly counts must be at least 1".into(),
-            );
+            return Err(ConfigError::ZeroLimit);
         }
         if r.max_bytes < largest {
-            return err(format!(
-                "reassembly max_bytes {} cannot hold the largest valid embedding message \
-                 ({largest} bytes with parity)",
-                r.max_bytes
-            ));
+            return Err(ConfigError::ReassemblyTooSmall {
+                max_bytes: r.max_bytes,
+                needed: largest,
+            });
         }
         Ok(())
     }
@@ -407,6 +441,7 @@ impl Endpoint {
     /// `None` when nothing is to be sent now. `buf` must hold at least
     /// `config.max_datagram_payload` bytes; a shorter one gets `None`. Call it until it
     /// returns `None` after every other call.
+    #[must_use]
     pub fn poll_transmit(&mut self, now: Instant, buf: &mut [u8]) -> Option<usize> {
         let buf = buf.get_mut(..self.config.max_datagram_payload)?;
         if !self.outgoing.in_progress() {
@@ -636,6 +671,7 @@ impl Endpoint {
     }
 
     /// When [`Endpoint::handle_timeout`] should next be called, if ever.
+    #[must_use]
     pub fn poll_timeout(&self) -> Option<Instant> {
         [
             self.peers.next_loss(self.config.peer_timeout),
@@ -671,6 +707,7 @@ impl Endpoint {
     }
 
     /// The next event, if any.
+    #[must_use]
     pub fn poll_event(&mut self) -> Option<Event> {
         self.events.pop_front()
     }

@@ -13,6 +13,7 @@ use crate::wire::MAX_TOTAL_FRAGMENTS;
 /// How a message of `message_len` bytes is cut when each datagram has room for `room`
 /// shard bytes: (data fragment count k, shard length). `None` if it needs more than
 /// `MAX_TOTAL_FRAGMENTS - parity` data fragments or `room` is below 2.
+#[must_use]
 pub fn layout(message_len: usize, room: usize, parity: u8) -> Option<(u8, usize)> {
     let room = room & !1;
     if room == 0 || message_len == 0 {

@@ -301,6 +301,7 @@ impl Embedding {
 
 /// Writes `embedding` as a message at the start of `out`, returning its length, or `None`
 /// if `out` is shorter than [`Embedding::encoded_len`].
+#[must_use]
 pub fn encode(embedding: &Embedding, out: &mut [u8]) -> Option<usize> {
     let len = embedding.encoded_len();
     let b = out.get_mut(..len)?;

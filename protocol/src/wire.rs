@@ -198,6 +198,7 @@ impl Header {
     /// Writes the header into the first [`HEADER_LEN`] bytes of `out`.
     ///
     /// Returns `None` if `out` is too short.
+    #[must_use]
     pub fn emit(&self, out: &mut [u8]) -> Option<()> {
         let b = out.get_mut(..HEADER_LEN)?;
         b[field::MAGIC].copy_from_slice(&MAGIC);
@@ -324,6 +325,7 @@ impl ScheduleBlock {
 
     /// Writes the block at the start of `out`, returning its length, or `None` if `out` is
     /// too short. Reports past [`MAX_RECEPTION_REPORTS`] are not written.
+    #[must_use]
     pub fn emit(&self, out: &mut [u8]) -> Option<usize> {
         let len = self.wire_len();
         let b = out.get_mut(..len)?;

@@ -7,7 +7,8 @@ use common::*;
 use covis_protocol::auth::write_datagram;
 use covis_protocol::wire::{Header, Kind, ScheduleBlock, HEADER_LEN};
 use covis_protocol::{
-    message, Auth, DropReason, Embedding, EndpointConfig, Event, NodeId, ReassemblyLimits,
+    message, Auth, ConfigError, DropReason, Embedding, EndpointConfig, Event, NodeId,
+    ReassemblyLimits,
 };
 
 fn drops(ep: &covis_protocol::Endpoint, reason: DropReason) -> u64 {
@@ -564,7 +565,13 @@ fn message_too_large_for_reassembly_memory() {
         },
         ..naive()
     };
-    assert!(too_small.validate().is_err());
+    assert!(matches!(
+        too_small.validate(),
+        Err(ConfigError::ReassemblyTooSmall {
+            max_bytes: 90_000,
+            ..
+        })
+    ));
 }
 
 #[test]
@@ -588,18 +595,37 @@ fn config_validation_names_the_problem() {
         max_datagram_payload: 200,
         ..naive()
     };
-    let err = tiny.validate().unwrap_err().to_string();
-    assert!(err.contains("max_datagram_payload 200"), "{err}");
+    let err = tiny.validate().unwrap_err();
+    assert_eq!(
+        err,
+        ConfigError::PayloadTooSmall {
+            max_datagram_payload: 200,
+            parity_fragments: 0
+        }
+    );
+    assert!(
+        err.to_string().contains("max_datagram_payload 200"),
+        "{err}"
+    );
     let huge = EndpointConfig {
         max_datagram_payload: 70_000,
         ..naive()
     };
+    assert_eq!(huge.validate(), Err(ConfigError::PayloadAboveUdp(70_000)));
     assert!(huge.validate().unwrap_err().to_string().contains("65507"));
     let no_events = EndpointConfig {
         max_events: 0,
         ..naive()
     };
-    assert!(no_events.validate().is_err());
+    assert_eq!(no_events.validate(), Err(ConfigError::ZeroLimit));
+    let no_camera = EndpointConfig {
+        tdma: covis_protocol::TdmaConfig {
+            camera_rate_hz: 0,
+            ..covis_protocol::TdmaConfig::default()
+        },
+        ..naive()
+    };
+    assert_eq!(no_camera.validate(), Err(ConfigError::CameraRate(0)));
     assert!(naive().validate().is_ok());
 }
 
