@@ -120,7 +120,7 @@ pub fn crafted_fragments(data: &[u8]) -> Vec<(Instant, Vec<u8>)> {
                     .collect(),
             };
             let mut b = vec![0u8; block.wire_len()];
-            block.emit(&mut b);
+            block.emit(&mut b).expect("the buffer is the block's length");
             body.extend_from_slice(&b);
         }
         if !beacon {

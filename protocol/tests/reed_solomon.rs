@@ -50,16 +50,13 @@ impl Field {
             poly_log[usize::from(v)] = i as u16;
             v = poly_mul(v, 2);
         }
-        let mut log = vec![0u16; 65536];
+        let log: Vec<u16> = (0..65536)
+            .map(|x| match to_poly(x) {
+                0 => 65535,
+                p => poly_log[usize::from(p)],
+            })
+            .collect();
         let mut exp = vec![0u16; 65536];
-        for x in 0..65536 {
-            let p = to_poly(x);
-            log[x] = if p == 0 {
-                65535
-            } else {
-                poly_log[usize::from(p)]
-            };
-        }
         for x in 1..65536 {
             exp[usize::from(log[x])] = x as u16;
         }
@@ -93,11 +90,11 @@ impl Field {
         for m in 0..15 {
             let step = 1usize << (m + 1);
             skew[(1 << m) - 1] = 0;
-            for i in m..15 {
+            for (i, &t) in temp.iter().enumerate().skip(m) {
                 let s = 1usize << (i + 1);
                 let mut j = (1usize << m) - 1;
                 while j < s {
-                    skew[j + s] = skew[j] ^ temp[i];
+                    skew[j + s] = skew[j] ^ t;
                     j += step;
                 }
             }
