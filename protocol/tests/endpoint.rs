@@ -629,28 +629,6 @@ fn config_validation_names_the_problem() {
     assert!(naive().validate().is_ok());
 }
 
-/// `datagram` (sealed under `key(7)`) with its plaintext body changed by `change`, sealed
-/// again under the same header: what a sender with a faulty encoder would send.
-fn resealed(datagram: &[u8], change: impl Fn(&mut [u8])) -> Vec<u8> {
-    use chacha20poly1305::{AeadInOut, KeyInit, Tag, XChaCha20Poly1305};
-    let header = Header::parse(datagram).unwrap();
-    let cipher = XChaCha20Poly1305::new(&[7u8; 32].into());
-    let mut nonce = [0u8; 24];
-    nonce[..20].copy_from_slice(&datagram[8..28]);
-    let (covered, tag) = datagram.split_at(datagram.len() - 16);
-    let mut body = covered[HEADER_LEN..].to_vec();
-    cipher
-        .decrypt_inout_detached(
-            &nonce.into(),
-            &covered[..HEADER_LEN],
-            body.as_mut_slice().into(),
-            &Tag::try_from(tag).unwrap(),
-        )
-        .unwrap();
-    change(&mut body);
-    crafted(header, &body)
-}
-
 #[test]
 fn a_malformed_message_does_not_hold_back_the_senders_next_ones() {
     let config = EndpointConfig {
@@ -662,7 +640,7 @@ fn a_malformed_message_does_not_hold_back_the_senders_next_ones() {
     for seq in 0..16u64 {
         let mut d = datagrams_of(&mut tx, at(seq * 66), covis_embedding(seq));
         if seq == 1 {
-            d[0] = resealed(&d[0], |body| body[14] = 9); // an unknown dtype
+            d[0] = resealed(&d[0], 7, |body| body[14] = 9); // an unknown dtype
         }
         deliver(&mut rx, at(seq * 66 + 1), &d);
         rx.handle_timeout(at(seq * 66 + 1));

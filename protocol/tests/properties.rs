@@ -234,11 +234,12 @@ impl Model {
 proptest! {
     #![proptest_config(config(64, 0x000C_0715_0002))]
 
-    /// Interleaved senders, lost, duplicated and late fragments: the endpoint delivers
-    /// exactly what the reference model says, in the same order.
+    /// Interleaved senders, lost, duplicated and late fragments, and now and then a message
+    /// that fails decoding: the endpoint delivers exactly what the reference model says, in
+    /// the same order (a message that fails decoding is done, like a delivered one).
     #[test]
     fn reassembly_matches_the_reference_model(
-        messages in proptest::collection::vec((0u32..3, 1u16..=20), 1..12),
+        messages in proptest::collection::vec((0u32..3, 1u16..=20, 0u8..4), 1..12),
         arrivals in proptest::collection::vec((any::<u16>(), 0u64..400, any::<bool>()), 1..120),
     ) {
         let payload = 600;
@@ -250,12 +251,16 @@ proptest! {
             .collect();
         // Each message: (sender node id, index, datagrams, k, embedding).
         let mut sent = Vec::new();
-        for (i, &(sender, rows)) in messages.iter().enumerate() {
+        for (i, &(sender, rows, fault)) in messages.iter().enumerate() {
             let s = sender as usize;
             let e = u8_embedding(rows * 10, 48);
-            let d = datagrams_of(&mut senders[s], at(i as u64), e.clone());
+            let mut d = datagrams_of(&mut senders[s], at(i as u64), e.clone());
             let k = d.len();
-            sent.push((10 + sender, i, d, k, e));
+            let malformed = fault == 0;
+            if malformed {
+                d[0] = resealed(&d[0], 5, |body| body[14] = 9); // an unknown dtype
+            }
+            sent.push((10 + sender, i, d, k, e, malformed));
         }
         let rx_cfg = EndpointConfig {
             max_datagram_payload: payload,
@@ -289,6 +294,7 @@ proptest! {
             .collect();
         schedule.sort_by_key(|a| a.0);
         let mut expected = Vec::new();
+        let mut expected_malformed = 0;
         let mut delivered = Vec::new();
         for (t, m, f, dup) in schedule {
             let now = covis_protocol::Instant::from_micros(t);
@@ -296,12 +302,16 @@ proptest! {
                 rx.handle_timeout(now);
             }
             model.advance(t);
-            let (sender, _, ref d, k, _) = sent[m];
+            let (sender, _, ref d, k, _, malformed) = sent[m];
             for _ in 0..(1 + usize::from(dup)) {
                 rx.handle_datagram(now, &d[f]);
             }
             if model.fragment(t, sender, seq_of[m], f as u8, k) {
-                expected.push((sender, seq_of[m]));
+                if malformed {
+                    expected_malformed += 1;
+                } else {
+                    expected.push((sender, seq_of[m]));
+                }
             }
             for ev in events(&mut rx) {
                 if let Event::EmbeddingReceived(r) = ev {
@@ -316,6 +326,10 @@ proptest! {
             }
         }
         prop_assert_eq!(delivered, expected);
+        prop_assert_eq!(
+            rx.stats().drops.get(covis_protocol::DropReason::MalformedMessage),
+            expected_malformed
+        );
         prop_assert!(rx.reassembly_bytes() <= rx_cfg.reassembly.max_bytes);
     }
 }

@@ -111,3 +111,31 @@ pub fn u8_embedding(rows: u16, features: u16) -> Embedding {
     )
     .unwrap()
 }
+
+/// `datagram`, sealed under `key(key_byte)`, with its plaintext body changed by `change` and
+/// sealed again under the same header: what a sender with a faulty encoder would send.
+pub fn resealed(datagram: &[u8], key_byte: u8, change: impl Fn(&mut [u8])) -> Vec<u8> {
+    use chacha20poly1305::{AeadInOut, KeyInit, Tag, XChaCha20Poly1305};
+    use covis_protocol::wire::{Header, HEADER_LEN, TAG_LEN};
+    let header = Header::parse(datagram).expect("a valid header");
+    let cipher = XChaCha20Poly1305::new(&[key_byte; 32].into());
+    let mut nonce = [0u8; 24];
+    nonce[..20].copy_from_slice(&datagram[8..28]);
+    let (covered, tag) = datagram.split_at(datagram.len() - TAG_LEN);
+    let mut body = covered[HEADER_LEN..].to_vec();
+    let tag = Tag::try_from(tag).expect("a 16-byte tag");
+    cipher
+        .decrypt_inout_detached(
+            &nonce.into(),
+            &covered[..HEADER_LEN],
+            body.as_mut_slice().into(),
+            &tag,
+        )
+        .expect("sealed under that key");
+    change(&mut body);
+    let mut out = vec![0u8; datagram.len()];
+    let len = covis_protocol::auth::write_datagram(&key(key_byte), &header, &body, &mut out)
+        .expect("room for the datagram");
+    out.truncate(len);
+    out
+}
