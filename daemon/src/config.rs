@@ -115,7 +115,8 @@ impl Default for SocketOptions {
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ProtocolOptions {
-    /// `tdma` or `naive`.
+    /// The transmit scheduler: one of the registered names ([`SchedulerKind::ALL`]:
+    /// `naive`, `tdma`, `limeric`; default `tdma`).
     pub scheduler: String,
     /// `5` or `2.4` (GHz).
     pub band: String,
@@ -144,10 +145,10 @@ impl Default for ProtocolOptions {
     fn default() -> Self {
         let e = EndpointConfig::default();
         ProtocolOptions {
-            scheduler: "tdma".into(),
+            scheduler: e.scheduler.as_str().into(),
             band: "5".into(),
             phy_rate_mbps: e.phy.rate.mbps(),
-            camera_rate_hz: e.tdma.camera_rate_hz,
+            camera_rate_hz: e.camera_rate_hz,
             max_datagram_payload: e.max_datagram_payload,
             parity: e.parity_fragments,
             guard_us: e.tdma.guard.as_micros() as u64,
@@ -346,7 +347,10 @@ impl Config {
             }
         };
         let p = &self.protocol;
-        let scheduler: SchedulerKind = p.scheduler.parse().map_err(|e: String| err(e))?;
+        let scheduler: SchedulerKind = p
+            .scheduler
+            .parse()
+            .map_err(|e| err(format!("protocol.scheduler: {e}")))?;
         let band = match p.band.as_str() {
             "5" => Band::Ghz5,
             "2.4" => Band::Ghz2_4,
@@ -368,6 +372,7 @@ impl Config {
             ));
         }
         let endpoint = EndpointConfig {
+            camera_rate_hz: p.camera_rate_hz,
             max_datagram_payload: p.max_datagram_payload,
             parity_fragments: p.parity,
             peer_timeout: Duration::from_millis(p.peer_timeout_ms),
@@ -375,7 +380,6 @@ impl Config {
             scheduler,
             phy: Phy { band, rate },
             tdma: TdmaConfig {
-                camera_rate_hz: p.camera_rate_hz,
                 guard: Duration::from_micros(p.guard_us),
                 listen: Duration::from_millis(p.listen_ms),
                 radio_link: p.radio_link,

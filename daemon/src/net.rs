@@ -15,7 +15,7 @@ use std::time::Duration;
 
 use covis_protocol::{
     DropReason, Embedding, Endpoint, Event, Instant, MicrosHistogram, ModelId, Quantization,
-    ReceivedEmbedding,
+    ReceivedEmbedding, SchedulerState,
 };
 use serde_json::{json, Value};
 use tokio::sync::{broadcast, oneshot};
@@ -435,7 +435,7 @@ impl Net {
         self.rate.receive_hz = (s.embeddings_received - self.rate.last_received) as f64;
         self.rate.last_sent = s.embeddings_sent;
         self.rate.last_received = s.embeddings_received;
-        let active = self.ep.scheduler_status(now()).state == "active";
+        let active = self.ep.scheduler_status(now()).state == SchedulerState::Active;
         let stalled = active && s.datagrams_sent == self.rate.last_datagrams;
         self.rate.last_datagrams = s.datagrams_sent;
         if stalled != self.health.transmit_stalled.swap(stalled, Ordering::SeqCst) {
@@ -503,7 +503,7 @@ impl Net {
             "network_time_us": self.ep.network_time(t),
             "scheduler": {
                 "kind": sched.kind.as_str(),
-                "state": sched.state,
+                "state": sched.state.as_str(),
                 "slot": sched.slot,
                 "cycle_slots": sched.cycle_slots,
                 "slot_us": sched.slot_us,

@@ -3,7 +3,9 @@
 //! without parity, a restart, a replay) so mutation starts from deep inside the protocol.
 
 use covis_fuzz::{frame, fuzz_config, fuzz_key};
-use covis_protocol::{Dtype, Embedding, Endpoint, Identity, Instant, ModelId, NodeId};
+use covis_protocol::{
+    Dtype, Embedding, Endpoint, Identity, Instant, ModelId, NodeId, SchedulerKind,
+};
 use covis_sim_net::air::Envelope;
 use covis_sim_net::Position;
 
@@ -60,10 +62,10 @@ fn main() -> std::io::Result<()> {
         .chain([3, 2, 4, 0, 2, 3, 5, 0x85]) // a beacon
         .chain([1, 4, 0, 1, 1, 20, 3, 0x81]) // a fragment with a schedule block
         .collect();
-    for (scheduler, name) in ["naive", "tdma", "limeric"].iter().enumerate() {
-        let mut seed = vec![scheduler as u8];
+    for (index, scheduler) in SchedulerKind::ALL.iter().enumerate() {
+        let mut seed = vec![index as u8];
         seed.extend_from_slice(&records);
-        write("reassembly", &format!("parity-and-schedules-{name}"), &seed)?;
+        write("reassembly", &format!("parity-and-schedules-{scheduler}"), &seed)?;
     }
     // Records for air: length, sender, time step, envelope. Two nodes register, one moves,
     // one sends a real embedding's datagrams, someone asks for the counters.

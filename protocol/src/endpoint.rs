@@ -75,6 +75,10 @@ pub struct EndpointConfig {
     pub max_peers: usize,
     /// Most events queued for the caller; past it the oldest are discarded and counted.
     pub max_events: usize,
+    /// The camera rate in hertz: the embedding rate each robot wants (default
+    /// [`DEFAULT_CAMERA_RATE_HZ`]). The one owner of that rate: every scheduler and the
+    /// simulator's cameras read it here.
+    pub camera_rate_hz: u32,
     /// The transmit scheduler (default `tdma`).
     pub scheduler: SchedulerKind,
     /// The PHY the team broadcasts with (default 5 GHz OFDM at 6 Mbit/s); schedulers size
@@ -86,6 +90,9 @@ pub struct EndpointConfig {
     /// 128 x 24 f16 CoViS-Net embedding). Longer messages are still sent, overrunning.
     pub slot_message_len: usize,
 }
+
+/// The camera rate a robot runs at unless configured otherwise, in hertz.
+pub const DEFAULT_CAMERA_RATE_HZ: u32 = 15;
 
 /// Length of the message of a 128 x 24 f16 embedding with an 11-byte model id.
 pub const NOMINAL_MESSAGE_LEN: usize = 20 + 11 + 128 * 24 * 2;
@@ -99,6 +106,7 @@ impl Default for EndpointConfig {
             peer_timeout: Duration::from_secs(1),
             max_peers: 256,
             max_events: 1024,
+            camera_rate_hz: DEFAULT_CAMERA_RATE_HZ,
             scheduler: SchedulerKind::default(),
             phy: Phy::default(),
             tdma: TdmaConfig::default(),
@@ -142,10 +150,10 @@ impl EndpointConfig {
     /// Checks that the largest valid embedding can be sent and the limits are usable.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let err = |s: String| Err(ConfigError(s));
-        if self.tdma.camera_rate_hz == 0 || self.tdma.camera_rate_hz > 1000 {
+        if self.camera_rate_hz == 0 || self.camera_rate_hz > 1000 {
             return err(format!(
                 "camera rate {} Hz is outside 1..=1000",
-                self.tdma.camera_rate_hz
+                self.camera_rate_hz
             ));
         }
         if self.max_datagram_payload > MAX_UDP_PAYLOAD {
@@ -279,6 +287,7 @@ impl Endpoint {
         let setup = Setup {
             node_id: identity.node_id,
             phy: config.phy,
+            camera_rate_hz: config.camera_rate_hz,
             tdma: config.tdma.clone(),
             nominal_datagrams: config.datagram_lens(
                 config.slot_message_len,

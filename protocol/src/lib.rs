@@ -27,11 +27,11 @@ pub mod wire;
 pub use auth::{Auth, KeyFileError, SwarmKey};
 pub use endpoint::{
     ConfigError, Endpoint, EndpointConfig, Event, Identity, NodeId, PeerInfo, ReceivedEmbedding,
-    NOMINAL_MESSAGE_LEN,
+    DEFAULT_CAMERA_RATE_HZ, NOMINAL_MESSAGE_LEN,
 };
 pub use message::{Dtype, Embedding, EmbeddingError, ModelId, Quantization};
 pub use peer::{REPLAY_WINDOW, RETIRED_EPOCHS};
 pub use reassembly::ReassemblyLimits;
-pub use scheduler::{SchedulerKind, SchedulerStatus, TdmaConfig};
+pub use scheduler::{SchedulerKind, SchedulerState, SchedulerStatus, TdmaConfig, UnknownScheduler};
 pub use stats::{DropCounts, DropReason, EndpointStats, MicrosHistogram};
 pub use time::Instant;

@@ -5,12 +5,13 @@
 
 mod common;
 
+use core::time::Duration;
 use std::collections::BTreeSet;
 
 use common::*;
 use covis_protocol::airtime::Phy;
 use covis_protocol::rng::Rng;
-use covis_protocol::{Endpoint, EndpointConfig, Instant, SchedulerKind};
+use covis_protocol::{Endpoint, EndpointConfig, Instant, SchedulerKind, SchedulerState};
 
 struct Node {
     ep: Endpoint,
@@ -129,7 +130,7 @@ fn a_late_joiner_is_scheduled_and_two_groups_merge() {
     assert_eq!(unique.len(), 8, "{s:?}");
     for n in &nodes {
         let st = n.ep.scheduler_status(n.local(5_000_000));
-        assert_eq!(st.state, "active");
+        assert_eq!(st.state, SchedulerState::Active);
         assert_eq!(st.cycle_slots, 8);
     }
 }
@@ -192,4 +193,66 @@ fn a_late_wakeup_in_the_middle_of_a_message_does_not_silence_a_node() {
         after >= 20,
         "only {after} embeddings in the 2 s after a late wakeup"
     );
+}
+
+/// Runs a lone endpoint's timeouts and transmissions up to `until`.
+fn run_alone(ep: &mut Endpoint, until: Instant) {
+    let mut now = Instant::ZERO;
+    while now < until {
+        ep.handle_timeout(now);
+        transmit_all(ep, now);
+        now = ep
+            .poll_timeout()
+            .map_or(until, |t| t.max(now + Duration::from_micros(1)).min(until));
+    }
+}
+
+#[test]
+fn a_lone_node_listens_then_holds_a_slot_of_the_camera_period() {
+    for camera_rate_hz in [15, 10] {
+        let config = EndpointConfig {
+            scheduler: SchedulerKind::Tdma,
+            camera_rate_hz,
+            ..EndpointConfig::default()
+        };
+        let mut ep = endpoint_with(1, 1, key(2), config);
+        let st = ep.scheduler_status(Instant::ZERO);
+        assert_eq!((st.state, st.slot), (SchedulerState::Listening, None));
+        assert_eq!(st.state.as_str(), "listening");
+        // Listening lasts 100 ms plus up to one camera period.
+        run_alone(&mut ep, at(300));
+        let st = ep.scheduler_status(at(300));
+        assert_eq!(st.state, SchedulerState::Active);
+        assert_eq!(st.state.as_str(), "active");
+        assert!(st.slot.is_some_and(|s| s < st.cycle_slots), "{st:?}");
+        assert_eq!(st.slot_picks, 1);
+        // One cycle is one camera period: the camera rate set in the endpoint config.
+        let cycle_us = st.slot_us * u64::from(st.cycle_slots);
+        assert!(
+            cycle_us.abs_diff(1_000_000 / u64::from(camera_rate_hz)) < 20,
+            "{st:?}"
+        );
+        assert!(
+            (st.rate_hz - f64::from(camera_rate_hz)).abs() < 0.01,
+            "{st:?}"
+        );
+    }
+}
+
+#[test]
+fn limeric_starts_at_half_the_camera_rate() {
+    for camera_rate_hz in [15, 10] {
+        let config = EndpointConfig {
+            scheduler: SchedulerKind::Limeric,
+            camera_rate_hz,
+            ..EndpointConfig::default()
+        };
+        let ep = endpoint_with(1, 1, key(2), config);
+        let st = ep.scheduler_status(Instant::ZERO);
+        assert_eq!(st.state, SchedulerState::RateControlled);
+        assert!(
+            (st.rate_hz - f64::from(camera_rate_hz) / 2.0).abs() < 1e-9,
+            "{st:?}"
+        );
+    }
 }

@@ -63,21 +63,25 @@ impl Args {
     }
 
     /// The value of `--name` parsed, or `default`.
-    pub fn get<T: std::str::FromStr>(&mut self, name: &str, default: T) -> Result<T, String> {
+    pub fn get<T>(&mut self, name: &str, default: T) -> Result<T, String>
+    where
+        T: std::str::FromStr,
+        T::Err: std::fmt::Display,
+    {
         match self.take(name) {
             None => Ok(default),
             Some(v) => v
                 .parse()
-                .map_err(|_| format!("--{name}: cannot parse `{v}`")),
+                .map_err(|e| format!("--{name}: cannot parse `{v}`: {e}")),
         }
     }
 
     /// A comma-separated list for `--name`, or `default`.
-    pub fn list<T: std::str::FromStr>(
-        &mut self,
-        name: &str,
-        default: Vec<T>,
-    ) -> Result<Vec<T>, String> {
+    pub fn list<T>(&mut self, name: &str, default: Vec<T>) -> Result<Vec<T>, String>
+    where
+        T: std::str::FromStr,
+        T::Err: std::fmt::Display,
+    {
         match self.take(name) {
             None => Ok(default),
             Some(v) => v
@@ -85,7 +89,7 @@ impl Args {
                 .map(|x| {
                     x.trim()
                         .parse()
-                        .map_err(|_| format!("--{name}: cannot parse `{x}`"))
+                        .map_err(|e| format!("--{name}: cannot parse `{x}`: {e}"))
                 })
                 .collect(),
         }

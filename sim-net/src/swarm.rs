@@ -2,7 +2,7 @@
 //! and the metrics of DESIGN.md ("How success is measured").
 //!
 //! Each node has its own drifting clock ([`crate::host::NodeClock`]); its endpoint only ever
-//! sees that clock. Its camera publishes a fresh embedding at `camera_hz` on that clock, from
+//! sees that clock. Its camera publishes a fresh embedding at the endpoint's `camera_rate_hz` on that clock, from
 //! a random phase. Datagrams the endpoint writes go to the node's station (through the host
 //! jitter); every frame the medium delivers is handed to the receiver's endpoint stamped with
 //! the receiver's clock at the frame's last bit.
@@ -89,8 +89,6 @@ pub struct SwarmConfig {
     pub endpoint: EndpointConfig,
     /// Where the nodes stand; anything but [`Layout::Clique`] uses log-distance propagation.
     pub layout: Layout,
-    /// Camera rate, embeddings per second (15).
-    pub camera_hz: f64,
     /// Seconds of true time before measuring.
     pub warmup_s: f64,
     /// Seconds of true time measured.
@@ -110,7 +108,6 @@ impl SwarmConfig {
             medium: MediumConfig::default(),
             endpoint: EndpointConfig::default(),
             layout: Layout::Clique,
-            camera_hz: 15.0,
             warmup_s: 2.0,
             duration_s: 60.0,
             seed,
@@ -123,7 +120,7 @@ impl SwarmConfig {
 #[derive(Clone, Debug, PartialEq)]
 pub struct Report {
     /// Scheduler name.
-    pub scheme: String,
+    pub scheduler: String,
     /// Robots.
     pub n: usize,
     /// Seed.
@@ -136,7 +133,7 @@ pub struct Report {
     pub t_emb_s: f64,
     /// C = 1 / T_emb, embeddings per second.
     pub capacity_per_s: f64,
-    /// B(N) = min(camera_hz N, C).
+    /// B(N) = min(camera rate x N, C).
     pub bound_per_s: f64,
     /// G: complete embeddings received per second, summed over ordered pairs, / (N - 1).
     pub goodput_per_s: f64,
@@ -147,7 +144,7 @@ pub struct Report {
     /// 99th percentile of the age of information over pairs and time, ms.
     pub aoi_p99_ms: f64,
     /// Round-robin reference mean age for the achieved per-node rate r = G / N:
-    /// T_emb + 1 / (2 camera_hz) + 1 / (2 r), ms.
+    /// T_emb + 1 / (2 camera rate) + 1 / (2 r), ms.
     pub aoi_reference_ms: f64,
     /// Jain's index over per-sender delivery rates.
     pub jain: f64,
@@ -217,7 +214,7 @@ pub fn datagram_sizes(config: &EndpointConfig) -> Result<Vec<usize>, SwarmError>
         boot_epoch: 1,
         auth: Auth::SwarmKey(SwarmKey::from_bytes([7; 32])),
     };
-    // The bound is the same for every scheme: the datagrams of one embedding as the
+    // The bound is the same for every scheduler: the datagrams of one embedding as the
     // naive scheduler sends them at once (a scheduled one would wait for its slot).
     let naive = EndpointConfig {
         scheduler: SchedulerKind::Naive,
@@ -253,13 +250,10 @@ pub struct DeliveryBound {
 }
 
 impl DeliveryBound {
-    /// The bound for `nodes` endpoints configured as `config` (its PHY is the channel's)
-    /// with cameras at `camera_hz`.
-    pub fn new(
-        config: &EndpointConfig,
-        camera_hz: f64,
-        nodes: usize,
-    ) -> Result<DeliveryBound, SwarmError> {
+    /// The bound for `nodes` endpoints configured as `config` (its PHY is the channel's,
+    /// its camera rate the cameras').
+    pub fn new(config: &EndpointConfig, nodes: usize) -> Result<DeliveryBound, SwarmError> {
+        let camera_hz = f64::from(config.camera_rate_hz);
         let phy = config.phy;
         let sizes = datagram_sizes(config)?;
         let t_emb_us: f64 = sizes
@@ -423,7 +417,8 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
     if n < 2 {
         return Err(SwarmError("a swarm needs at least 2 nodes".into()));
     }
-    if !(config.camera_hz > 0.0 && config.duration_s > 0.0 && config.warmup_s >= 0.0) {
+    let camera_hz = f64::from(config.endpoint.camera_rate_hz);
+    if !(camera_hz > 0.0 && config.duration_s > 0.0 && config.warmup_s >= 0.0) {
         return Err(SwarmError(
             "camera rate and duration must be positive".into(),
         ));
@@ -438,7 +433,7 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
         t_emb_us,
         capacity,
         bound,
-    } = DeliveryBound::new(&endpoint_config, config.camera_hz, n)?;
+    } = DeliveryBound::new(&endpoint_config, n)?;
     let phy = config.medium.phy;
 
     let mut medium_config = config.medium;
@@ -450,7 +445,7 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
     let mut medium = Medium::new(medium_config, config.seed);
     let mut rng = Rng::new(splitmix64(config.seed ^ 0xC0_715));
     let key = SwarmKey::from_bytes(std::array::from_fn(|_| rng.next_u64() as u8));
-    let period_us = 1e6 / config.camera_hz;
+    let period_us = 1e6 / camera_hz;
     let mut nodes = Vec::with_capacity(n);
     let us = |s: f64| (s.max(0.0) * 1e6) as u64;
     for i in 0..n {
@@ -623,7 +618,7 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
     };
     let r = goodput / n as f64;
     let aoi_reference_ms = if r > 0.0 {
-        (t_emb_us / 1e6 + 0.5 / config.camera_hz + 0.5 / r) * 1e3
+        (t_emb_us / 1e6 + 0.5 / camera_hz + 0.5 / r) * 1e3
     } else {
         f64::INFINITY
     };
@@ -642,7 +637,7 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
     }
     drops.retain(|d| d.1 > 0);
     Ok(Report {
-        scheme: config.endpoint.scheduler.as_str().to_string(),
+        scheduler: config.endpoint.scheduler.as_str().to_string(),
         n,
         seed: config.seed,
         phy_rate_mbps: phy.rate.mbps(),
@@ -747,11 +742,6 @@ fn join_scheduled(nodes: &[Node]) -> Option<f64> {
         .reduce(f64::max)
 }
 
-/// The schedulers `covis-sim` knows, by name.
-pub fn scheme(name: &str) -> Option<SchedulerKind> {
-    SchedulerKind::ALL.into_iter().find(|k| k.as_str() == name)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -826,8 +816,6 @@ mod tests {
         let b = run(&short(4, 7)).map(strip);
         assert_eq!(a, b);
         assert!(run(&short(1, 7)).is_err());
-        assert_eq!(scheme("naive"), Some(SchedulerKind::Naive));
-        assert_eq!(scheme("nope"), None);
         assert_eq!(
             Layout::parse("line:20"),
             Some(Layout::Line { spacing: 20.0 })

@@ -1,4 +1,4 @@
-//! `covis-sim sweep`: runs every (scheme, N, seed), and renders the reports as a table, as
+//! `covis-sim sweep`: runs every (scheduler, N, seed), and renders the reports as a table, as
 //! JSON and as an SVG plot of efficiency and mean age against N.
 //!
 //! Invariant: the JSON and the SVG depend only on the reports' simulated figures (never on
@@ -27,14 +27,14 @@ pub fn json(reports: &[Report]) -> String {
             .collect();
         let _ = writeln!(
             out,
-            "  {{\"scheme\": \"{}\", \"n\": {}, \"seed\": {}, \"phy_rate_mbps\": {}, \
+            "  {{\"scheduler\": \"{}\", \"n\": {}, \"seed\": {}, \"phy_rate_mbps\": {}, \
              \"datagrams_per_embedding\": {}, \"t_emb_ms\": {}, \"capacity_per_s\": {}, \
              \"bound_per_s\": {}, \"goodput_per_s\": {}, \"efficiency\": {}, \"aoi_mean_ms\": {}, \
              \"aoi_p99_ms\": {}, \"aoi_reference_ms\": {}, \"jain\": {}, \"collisions_per_s\": {}, \
              \"queue_drops_per_s\": {}, \"transmissions_per_s\": {}, \"convergence_s\": {}, \
              \"complete_ratio\": {}, \"join_scheduled_s\": {}, \"leave_reclaimed_s\": {}, \
              \"drops\": {{{}}}}}{}",
-            r.scheme,
+            r.scheduler,
             r.n,
             r.seed,
             r.phy_rate_mbps,
@@ -66,14 +66,14 @@ pub fn json(reports: &[Report]) -> String {
 /// One row per run, aligned for a terminal (and valid Markdown).
 pub fn table(reports: &[Report]) -> String {
     let mut out = String::from(
-        "| scheme | N | seed | B(N)/s | G/s | E | AoI mean ms | AoI p99 ms | AoI ref ms | Jain | coll/s | qdrop/s | conv s |\n\
+        "| scheduler | N | seed | B(N)/s | G/s | E | AoI mean ms | AoI p99 ms | AoI ref ms | Jain | coll/s | qdrop/s | conv s |\n\
          |---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in reports {
         let _ = writeln!(
             out,
             "| {} | {} | {} | {:.1} | {:.1} | {:.3} | {:.1} | {:.1} | {:.1} | {:.3} | {:.1} | {:.1} | {} |",
-            r.scheme,
+            r.scheduler,
             r.n,
             r.seed,
             r.bound_per_s,
@@ -91,16 +91,16 @@ pub fn table(reports: &[Report]) -> String {
     out
 }
 
-/// Mean over seeds of `f`, per scheme and N, in order of first appearance.
+/// Mean over seeds of `f`, per scheduler and N, in order of first appearance.
 fn series(reports: &[Report], f: impl Fn(&Report) -> f64) -> Vec<(String, Vec<(usize, f64)>)> {
-    /// Per scheme: (N, sum, count) points.
+    /// Per scheduler: (N, sum, count) points.
     type Sums = Vec<(String, Vec<(usize, f64, usize)>)>;
     let mut out: Sums = Vec::new();
     for r in reports {
-        let idx = match out.iter().position(|(s, _)| *s == r.scheme) {
+        let idx = match out.iter().position(|(s, _)| *s == r.scheduler) {
             Some(i) => i,
             None => {
-                out.push((r.scheme.clone(), Vec::new()));
+                out.push((r.scheduler.clone(), Vec::new()));
                 out.len() - 1
             }
         };
@@ -131,7 +131,7 @@ const COLOURS: [&str; 6] = [
 ];
 
 /// An SVG with two panels against N: efficiency E (linear, 0 to 1.1) and mean age of
-/// information (log scale, ms) with each scheme's round-robin reference dashed. Points are
+/// information (log scale, ms) with each scheduler's round-robin reference dashed. Points are
 /// means over seeds.
 pub fn svg(reports: &[Report]) -> String {
     let (w, h, pad) = (440.0, 300.0, 55.0);
@@ -227,7 +227,7 @@ pub fn svg(reports: &[Report]) -> String {
         (series(reports, |r| r.aoi_reference_ms), w, true),
     ];
     for (data, panel, dashed) in lines {
-        for (k, (scheme, pts)) in data.iter().enumerate() {
+        for (k, (scheduler, pts)) in data.iter().enumerate() {
             let colour = COLOURS[k % COLOURS.len()];
             let y = |v: f64| if panel == 0.0 { y_eff(v) } else { y_age(v) };
             let path: Vec<String> = pts
@@ -256,7 +256,7 @@ pub fn svg(reports: &[Report]) -> String {
                 if panel == 0.0 {
                     let _ = writeln!(
                         s,
-                        "<text x=\"{}\" y=\"{}\" fill=\"{colour}\">{scheme}</text>",
+                        "<text x=\"{}\" y=\"{}\" fill=\"{colour}\">{scheduler}</text>",
                         w - 1.6 * pad,
                         0.9 * pad + 14.0 * k as f64
                     );
@@ -278,9 +278,9 @@ mod tests {
     use super::*;
     use covis_protocol::DropReason;
 
-    fn report(scheme: &str, n: usize, e: f64) -> Report {
+    fn report(scheduler: &str, n: usize, e: f64) -> Report {
         Report {
-            scheme: scheme.into(),
+            scheduler: scheduler.into(),
             n,
             seed: 1,
             phy_rate_mbps: 6,
@@ -314,10 +314,10 @@ mod tests {
             report("naive", 8, 0.5),
         ];
         let j = json(&rs);
-        assert!(j.starts_with("[\n  {\"scheme\": \"naive\", \"n\": 2,"));
+        assert!(j.starts_with("[\n  {\"scheduler\": \"naive\", \"n\": 2,"));
         assert!(j.contains("\"aoi_reference_ms\": null") && j.contains("\"convergence_s\": null"));
         assert!(j.contains("\"drops\": {\"replayed\": 2}}"));
-        assert_eq!(j.matches("\"scheme\"").count(), 3);
+        assert_eq!(j.matches("\"scheduler\"").count(), 3);
         assert_eq!(table(&rs).lines().count(), 5);
         let s = svg(&rs);
         assert!(s.starts_with("<svg") && s.trim_end().ends_with("</svg>"));

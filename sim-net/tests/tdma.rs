@@ -4,12 +4,18 @@
 use covis_protocol::{EndpointConfig, SchedulerKind};
 use covis_sim_net::swarm::{run, Presence, Report, SwarmConfig};
 
-fn simulate(scheme: SchedulerKind, n: usize, warmup_s: f64, duration_s: f64, seed: u64) -> Report {
-    run(&config(scheme, n, warmup_s, duration_s, seed)).expect("simulation runs")
+fn simulate(
+    scheduler: SchedulerKind,
+    n: usize,
+    warmup_s: f64,
+    duration_s: f64,
+    seed: u64,
+) -> Report {
+    run(&config(scheduler, n, warmup_s, duration_s, seed)).expect("simulation runs")
 }
 
 fn config(
-    scheme: SchedulerKind,
+    scheduler: SchedulerKind,
     n: usize,
     warmup_s: f64,
     duration_s: f64,
@@ -17,7 +23,7 @@ fn config(
 ) -> SwarmConfig {
     SwarmConfig {
         endpoint: EndpointConfig {
-            scheduler: scheme,
+            scheduler,
             ..EndpointConfig::default()
         },
         warmup_s,

@@ -2,14 +2,14 @@
 
 use std::process::ExitCode;
 
-use covis_swarm::options::{Options, USAGE};
+use covis_swarm::options::{usage, Options};
 use covis_swarm::{inject, plot, report, run, signal};
 
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let result = match args.first().map(String::as_str) {
         Some("--help" | "-h" | "help") => {
-            println!("{USAGE}");
+            println!("{}", usage());
             Ok(())
         }
         Some("inject") => inject::main(&args[1..]),
@@ -25,7 +25,7 @@ fn main() -> ExitCode {
 }
 
 fn swarm(args: &[String]) -> Result<(), String> {
-    let options = Options::parse(args).map_err(|e| format!("{e}\n\n{USAGE}"))?;
+    let options = Options::parse(args).map_err(|e| format!("{e}\n\n{}", usage()))?;
     signal::install()?;
     let outcome = run::run(&options)?;
     print!("{}", report::text(&outcome.report));

@@ -8,8 +8,10 @@ use covis_sim_net::cli::Args;
 use crate::camera::ErrorModel;
 use crate::kinematics::{Formation, Trajectory};
 
-/// The usage text.
-pub const USAGE: &str = "\
+/// The usage text (the scheduler names from the registry).
+pub fn usage() -> String {
+    format!(
+        "\
 usage: covis-swarm [options]
        covis-swarm inject --hub ADDR [--node ID] [--rate HZ] [--duration S] [--seed N] [--x M --y M]
 
@@ -22,7 +24,7 @@ options:
   --robots N            robots, the leader included (default 8; 2..=64)
   --duration S          seconds to run (default 60)
   --rate-mbps R         802.11 rate of the simulated channel (default 6)
-  --scheme S            tdma | limeric | naive (default tdma)
+  --scheduler S         {} (default {})
   --trajectory T        figure8 | rectangle | static (default figure8)
   --formation F         wedge | line | column | grid | x,z;x,z;... in the leader's
                         frame, x right, z behind, metres (default: wedge up to 5 robots,
@@ -40,7 +42,11 @@ options:
   --keep                keep the temporary folder (its path is printed)
 
 Binaries (covisd, covis-air) are looked for in $COVIS_BIN_DIR, then next to covis-swarm.
-The oracle model and ONNX Runtime come from `bash tools/setup-inference.sh`.";
+The oracle model and ONNX Runtime come from `bash tools/setup-inference.sh`.",
+        SchedulerKind::names(" | "),
+        SchedulerKind::default()
+    )
+}
 
 /// A daemon to kill and restart.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -63,7 +69,7 @@ pub struct Options {
     /// Channel rate, Mbit/s.
     pub rate_mbps: u32,
     /// Scheduler of every daemon.
-    pub scheme: SchedulerKind,
+    pub scheduler: SchedulerKind,
     /// The leader's reference.
     pub trajectory: Trajectory,
     /// The followers' places.
@@ -94,7 +100,7 @@ impl Default for Options {
             robots: 8,
             duration_s: 60.0,
             rate_mbps: 6,
-            scheme: SchedulerKind::Tdma,
+            scheduler: SchedulerKind::default(),
             trajectory: Trajectory::Figure8,
             formation: Formation::default_for(8),
             seed: 1,
@@ -130,11 +136,11 @@ impl Options {
                 "--rate-mbps {rate_mbps}: not an 802.11a rate (6, 9, 12, 18, 24, 36, 48, 54)"
             ));
         }
-        let scheme = match a.take("scheme") {
-            None => d.scheme,
+        let scheduler = match a.take("scheduler") {
+            None => d.scheduler,
             Some(s) => s
                 .parse::<SchedulerKind>()
-                .map_err(|_| format!("--scheme {s}: want tdma, limeric or naive"))?,
+                .map_err(|e| format!("--scheduler: {e}"))?,
         };
         let trajectory = match a.take("trajectory") {
             None => d.trajectory,
@@ -168,7 +174,7 @@ impl Options {
             robots,
             duration_s,
             rate_mbps,
-            scheme,
+            scheduler,
             trajectory,
             formation,
             seed: a.get("seed", d.seed)?,
@@ -230,13 +236,13 @@ mod tests {
         assert_eq!(parse("").unwrap().formation, Formation::Grid);
         assert_eq!(parse("--robots 3").unwrap().formation, Formation::Wedge);
         let o = parse(
-            "--robots 3 --duration 20 --rate-mbps 24 --scheme limeric --trajectory static \
+            "--robots 3 --duration 20 --rate-mbps 24 --scheduler limeric --trajectory static \
              --formation -1,1;1,1 --seed 9 --noise 0 --settle 2 --json r.json --plot p.svg \
              --kill-at 2:5:1.5 --hostile --table-every 0 --keep",
         )
         .unwrap();
         assert_eq!(o.robots, 3);
-        assert_eq!(o.scheme, SchedulerKind::Limeric);
+        assert_eq!(o.scheduler, SchedulerKind::Limeric);
         assert_eq!(o.error_model.position_sigma_m, 0.0);
         assert_eq!(
             o.kill_at,
@@ -253,7 +259,7 @@ mod tests {
     fn bad_options_say_what_is_wrong() {
         for (args, want) in [
             ("--robots 1", "2..=64"),
-            ("--scheme csma", "want tdma"),
+            ("--scheduler csma", "expected one of naive, tdma, limeric"),
             ("--rate-mbps 7", "not an 802.11a rate"),
             ("--rate-mbps 1", "not an 802.11a rate"),
             ("--kill-at 9:5", "not one of"),

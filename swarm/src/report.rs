@@ -267,7 +267,7 @@ pub fn build(inputs: &Inputs) -> Value {
             "duration_s": o.duration_s,
             "settle_s": o.settle_s,
             "rate_mbps": o.rate_mbps,
-            "scheme": o.scheme.as_str(),
+            "scheduler": o.scheduler.as_str(),
             "trajectory": o.trajectory.name(),
             "trajectory_scale": number(inputs.trajectory_scale, 3),
             "formation": o.formation.name(),
@@ -341,7 +341,7 @@ pub fn text(report: &Value) -> String {
     let mut out = format!(
         "covis-swarm report: {} robots, {} formation, {}, {} at {} Mbit/s, seed {}; measured {} s after {} s\n",
         c["robots"], c["formation"].as_str().unwrap_or("?"), c["trajectory"].as_str().unwrap_or("?"),
-        c["scheme"].as_str().unwrap_or("?"), c["rate_mbps"], c["seed"],
+        c["scheduler"].as_str().unwrap_or("?"), c["rate_mbps"], c["seed"],
         cell(&report["measured_s"], 1), c["settle_s"],
     );
     out.push_str(&format!(

@@ -34,8 +34,8 @@ use crate::stats::fixed;
 
 /// Physics and control period, seconds.
 pub const TICK_S: f64 = 0.02;
-/// Camera rate, Hz.
-pub const CAMERA_HZ: f64 = 15.0;
+/// Camera rate, Hz: the daemons' own (their configs leave `camera_rate_hz` at its default).
+pub const CAMERA_HZ: f64 = covis_protocol::DEFAULT_CAMERA_RATE_HZ as f64;
 /// The leader's node id (robot 1).
 pub const LEADER: u32 = 1;
 /// Seconds a daemon gets to open its socket.
@@ -362,8 +362,7 @@ impl<'a> Swarm<'a> {
             },
             ..EndpointConfig::default()
         };
-        let bound =
-            DeliveryBound::new(&endpoint, CAMERA_HZ, options.robots).map_err(|e| e.to_string())?;
+        let bound = DeliveryBound::new(&endpoint, options.robots).map_err(|e| e.to_string())?;
         let offsets = options.formation.offsets(options.robots - 1)?;
         let mut rng = Rng::new(splitmix64(options.seed ^ 0x5a5a));
         let scale = trajectory_scale(&offsets);
@@ -392,7 +391,7 @@ impl<'a> Swarm<'a> {
                  phy_rate_mbps = {}\n\n[api]\nsocket = \"{}\"\n\n[inference]\npose_model = \"{}\"\n\
                  runtime = \"{}\"\n",
                 key.display(),
-                options.scheme.as_str(),
+                options.scheduler.as_str(),
                 options.rate_mbps,
                 socket.display(),
                 oracle.display(),
@@ -983,7 +982,7 @@ impl<'a> Swarm<'a> {
                 "covis-swarm: {} robots, {}, {} at {} Mbit/s, {} formation",
                 self.options.robots,
                 self.options.trajectory.name(),
-                self.options.scheme.as_str(),
+                self.options.scheduler.as_str(),
                 self.options.rate_mbps,
                 self.options.formation.name()
             ),

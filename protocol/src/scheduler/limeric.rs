@@ -12,7 +12,7 @@
 use core::time::Duration;
 use std::collections::BTreeMap;
 
-use super::{Scheduler, SchedulerKind, SchedulerStatus, Setup};
+use super::{Register, Scheduler, SchedulerKind, SchedulerState, SchedulerStatus, Setup};
 use crate::airtime::Phy;
 use crate::rng::Rng;
 use crate::wire::{Header, ScheduleBlock};
@@ -60,8 +60,10 @@ pub(crate) struct Limeric {
     cbr: f64,
 }
 
-impl Limeric {
-    pub(crate) fn new(setup: Setup) -> Limeric {
+impl Register for Limeric {
+    const SCHEDULE_BUDGET: usize = 0;
+
+    fn new(setup: Setup) -> Limeric {
         let phy = setup.phy;
         let message_us: f64 = setup
             .nominal_datagrams
@@ -69,7 +71,7 @@ impl Limeric {
             .map(|&len| phy.mean_access_us() + phy.udp_airtime_us(len) as f64)
             .sum::<f64>()
             .max(1.0);
-        let camera_hz = f64::from(setup.tdma.camera_rate_hz.max(1));
+        let camera_hz = f64::from(setup.camera_rate_hz.max(1));
         let max_share = (camera_hz * message_us / 1e6).min(1.0);
         Limeric {
             phy,
@@ -88,7 +90,9 @@ impl Limeric {
             cbr: 0.0,
         }
     }
+}
 
+impl Limeric {
     fn airtime_us(&self, len: usize) -> f64 {
         (self.phy.difs_us() + self.phy.udp_airtime_us(len)) as f64
     }
@@ -178,15 +182,8 @@ impl Scheduler for Limeric {
 
     fn status(&self, _now: Instant) -> SchedulerStatus {
         SchedulerStatus {
-            kind: SchedulerKind::Limeric,
-            state: "rate-controlled",
-            slot: None,
-            cycle_slots: 0,
-            slot_us: 0,
             rate_hz: self.rate_hz(),
-            network_offset_us: 0,
-            conflicts: 0,
-            slot_picks: 0,
+            ..SchedulerStatus::unslotted(SchedulerKind::Limeric, SchedulerState::RateControlled)
         }
     }
 }

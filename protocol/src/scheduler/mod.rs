@@ -1,9 +1,17 @@
-//! When datagrams may leave: the interface between the endpoint and its schedulers.
+//! When datagrams may leave: the interface between the endpoint and its schedulers, and the
+//! registry of schedulers by name.
 //!
 //! The endpoint owns the message (what to send); a scheduler owns the timing (when), the
 //! network time, and the scheduling fields each datagram carries. Schedulers see time only
 //! as passed in and draw randomness only from the seed they are built with, so runs are
 //! reproducible.
+//!
+//! Every scheduler is one file here and one line in the `registry!` call below, which
+//! gives it its [`SchedulerKind`] variant and its name. The name is the scheduler's only
+//! spelling in configuration files, on command lines, in status and in reports; everything
+//! that lists or parses schedulers goes through [`SchedulerKind::ALL`] and
+//! [`SchedulerKind::from_str`](core::str::FromStr), so a new scheduler needs no other edit.
+//! `docs/scheduling.md` shows the steps.
 
 mod limeric;
 mod naive;
@@ -18,34 +26,64 @@ use crate::{Instant, NodeId};
 
 pub use tdma::TdmaConfig;
 
-/// Which scheduler an endpoint runs.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
-pub enum SchedulerKind {
+/// Declares the registered schedulers: `Variant = "name" => Type,` each, with its doc
+/// comment. `Type` implements `Register`. Generates `SchedulerKind`, its names, and the two
+/// dispatches the endpoint needs (`build` and `schedule_budget`).
+macro_rules! registry {
+    ($($(#[$attr:meta])* $variant:ident = $name:literal => $scheduler:ty,)+) => {
+        /// Which scheduler an endpoint runs: one variant per registered scheduler.
+        #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+        pub enum SchedulerKind {
+            $($(#[$attr])* $variant,)+
+        }
+
+        impl SchedulerKind {
+            /// Every registered scheduler, in registration order.
+            pub const ALL: &'static [SchedulerKind] = &[$(SchedulerKind::$variant),+];
+
+            /// The scheduler's name: its one spelling in configuration files, on command
+            /// lines, in status and in reports (stable: peers and tools compare it).
+            pub const fn as_str(self) -> &'static str {
+                match self {
+                    $(SchedulerKind::$variant => $name,)+
+                }
+            }
+        }
+
+        /// Builds the scheduler for `kind`.
+        pub(crate) fn build(kind: SchedulerKind, setup: Setup) -> Box<dyn Scheduler> {
+            match kind {
+                $(SchedulerKind::$variant => Box::new(<$scheduler as Register>::new(setup)),)+
+            }
+        }
+
+        /// Bytes of the schedule block the scheduler of `kind` puts in the first datagram
+        /// of each message (0: none).
+        pub(crate) const fn schedule_budget(kind: SchedulerKind) -> usize {
+            match kind {
+                $(SchedulerKind::$variant => <$scheduler as Register>::SCHEDULE_BUDGET,)+
+            }
+        }
+    };
+}
+
+registry! {
     /// Send every fragment of each published embedding at once and leave contention to the
     /// 802.11 MAC: what plain UDP broadcast or best-effort DDS does.
-    Naive,
+    Naive = "naive" => naive::Naive,
     /// Decentralised shared-slot TDMA with in-band time sync and adaptive backoff.
     #[default]
-    Tdma,
+    Tdma = "tdma" => tdma::Tdma,
     /// CSMA with LIMERIC linear rate control towards a target channel busy ratio.
-    Limeric,
+    Limeric = "limeric" => limeric::Limeric,
 }
 
 impl SchedulerKind {
-    /// Every scheduler.
-    pub const ALL: [SchedulerKind; 3] = [
-        SchedulerKind::Naive,
-        SchedulerKind::Tdma,
-        SchedulerKind::Limeric,
-    ];
-
-    /// The scheduler's name in configuration files and reports.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            SchedulerKind::Naive => "naive",
-            SchedulerKind::Tdma => "tdma",
-            SchedulerKind::Limeric => "limeric",
-        }
+    /// The registered names, in registration order, joined by `separator` (for help texts
+    /// and error messages).
+    pub fn names(separator: &str) -> String {
+        let names: Vec<&str> = SchedulerKind::ALL.iter().map(|k| k.as_str()).collect();
+        names.join(separator)
     }
 }
 
@@ -55,13 +93,63 @@ impl fmt::Display for SchedulerKind {
     }
 }
 
+/// A scheduler name that is not registered.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct UnknownScheduler(pub String);
+
+impl fmt::Display for UnknownScheduler {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "unknown scheduler {:?}; expected one of {}",
+            self.0,
+            SchedulerKind::names(", ")
+        )
+    }
+}
+
+impl std::error::Error for UnknownScheduler {}
+
 impl FromStr for SchedulerKind {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = UnknownScheduler;
+    fn from_str(s: &str) -> Result<Self, UnknownScheduler> {
         SchedulerKind::ALL
-            .into_iter()
+            .iter()
+            .copied()
             .find(|k| k.as_str() == s)
-            .ok_or_else(|| format!("unknown scheduler {s:?}; expected one of naive, tdma, limeric"))
+            .ok_or_else(|| UnknownScheduler(s.to_owned()))
+    }
+}
+
+/// What a scheduler is doing, for status reports. Its string form ([`SchedulerState::as_str`])
+/// is what status JSON and docs show.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum SchedulerState {
+    /// TDMA: listening to the channel before picking a first slot; sends no embeddings.
+    Listening,
+    /// TDMA: holding a slot and sending in it.
+    Active,
+    /// LIMERIC: sending at the rate its controller sets.
+    RateControlled,
+    /// Naive: sending everything at once, no schedule.
+    Unscheduled,
+}
+
+impl SchedulerState {
+    /// The state's stable name: `listening`, `active`, `rate-controlled` or `unscheduled`.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            SchedulerState::Listening => "listening",
+            SchedulerState::Active => "active",
+            SchedulerState::RateControlled => "rate-controlled",
+            SchedulerState::Unscheduled => "unscheduled",
+        }
+    }
+}
+
+impl fmt::Display for SchedulerState {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
     }
 }
 
@@ -70,8 +158,8 @@ impl FromStr for SchedulerKind {
 pub struct SchedulerStatus {
     /// Which scheduler.
     pub kind: SchedulerKind,
-    /// `listening`, `active` (TDMA), `rate-controlled` (LIMERIC) or `unscheduled` (naive).
-    pub state: &'static str,
+    /// What it is doing.
+    pub state: SchedulerState,
     /// The slot this node transmits in, if any.
     pub slot: Option<u16>,
     /// Slots per cycle.
@@ -88,15 +176,44 @@ pub struct SchedulerStatus {
     pub slot_picks: u64,
 }
 
+impl SchedulerStatus {
+    /// The status of a scheduler without slots or network time of its own: `rate_hz` 0
+    /// (unlimited) and every slot field empty, to be overridden where it has them.
+    pub(crate) fn unslotted(kind: SchedulerKind, state: SchedulerState) -> SchedulerStatus {
+        SchedulerStatus {
+            kind,
+            state,
+            slot: None,
+            cycle_slots: 0,
+            slot_us: 0,
+            rate_hz: 0.0,
+            network_offset_us: 0,
+            conflicts: 0,
+            slot_picks: 0,
+        }
+    }
+}
+
 /// What every scheduler is built from.
 pub(crate) struct Setup {
     pub(crate) node_id: NodeId,
     pub(crate) phy: Phy,
+    /// The camera rate in hertz: the embedding rate each robot wants.
+    pub(crate) camera_rate_hz: u32,
     pub(crate) tdma: TdmaConfig,
     /// Bytes of each datagram of a nominal message, in send order.
     pub(crate) nominal_datagrams: Vec<usize>,
     pub(crate) seed: u64,
     pub(crate) now: Instant,
+}
+
+/// How the registry builds a scheduler; every registered type implements it.
+pub(crate) trait Register: Scheduler + Sized + 'static {
+    /// Bytes of the schedule block in the first datagram of each message (0: none).
+    const SCHEDULE_BUDGET: usize;
+
+    /// The scheduler for `setup`.
+    fn new(setup: Setup) -> Self;
 }
 
 /// The timing policy behind an endpoint.
@@ -143,19 +260,46 @@ pub(crate) trait Scheduler: Send {
     fn status(&self, now: Instant) -> SchedulerStatus;
 }
 
-/// Builds the scheduler for `kind`.
-pub(crate) fn build(kind: SchedulerKind, setup: Setup) -> Box<dyn Scheduler> {
-    match kind {
-        SchedulerKind::Naive => Box::new(naive::Naive),
-        SchedulerKind::Tdma => Box::new(tdma::Tdma::new(setup)),
-        SchedulerKind::Limeric => Box::new(limeric::Limeric::new(setup)),
-    }
-}
+#[cfg(test)]
+mod tests {
+    use super::*;
 
-/// Budget of the schedule block every scheduler of `kind` needs.
-pub(crate) fn schedule_budget(kind: SchedulerKind) -> usize {
-    match kind {
-        SchedulerKind::Naive | SchedulerKind::Limeric => 0,
-        SchedulerKind::Tdma => tdma::SCHEDULE_BUDGET,
+    #[test]
+    fn every_registered_name_parses_back_and_no_other_does() {
+        assert_eq!(SchedulerKind::names(", "), "naive, tdma, limeric");
+        for &kind in SchedulerKind::ALL {
+            assert_eq!(kind.as_str().parse::<SchedulerKind>(), Ok(kind));
+            assert_eq!(kind.to_string(), kind.as_str());
+        }
+        assert_eq!(SchedulerKind::default(), SchedulerKind::Tdma);
+        let e = "csma".parse::<SchedulerKind>().unwrap_err();
+        assert_eq!(e, UnknownScheduler("csma".into()));
+        assert_eq!(
+            e.to_string(),
+            "unknown scheduler \"csma\"; expected one of naive, tdma, limeric"
+        );
+        assert!("TDMA".parse::<SchedulerKind>().is_err());
+    }
+
+    #[test]
+    fn budgets_match_the_schedule_blocks_sent() {
+        assert_eq!(schedule_budget(SchedulerKind::Tdma), tdma::SCHEDULE_BUDGET);
+        assert_eq!(schedule_budget(SchedulerKind::Naive), 0);
+        assert_eq!(schedule_budget(SchedulerKind::Limeric), 0);
+    }
+
+    #[test]
+    fn state_names_are_the_documented_ones() {
+        let names = [
+            SchedulerState::Listening,
+            SchedulerState::Active,
+            SchedulerState::RateControlled,
+            SchedulerState::Unscheduled,
+        ]
+        .map(SchedulerState::as_str);
+        assert_eq!(
+            names,
+            ["listening", "active", "rate-controlled", "unscheduled"]
+        );
     }
 }

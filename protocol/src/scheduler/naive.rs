@@ -1,12 +1,19 @@
 //! The plain-broadcast baseline: no timing of its own, no schedule block, no network time
 //! beyond the local clock.
 
-use super::{Scheduler, SchedulerKind, SchedulerStatus};
+use super::{Register, Scheduler, SchedulerKind, SchedulerState, SchedulerStatus, Setup};
 use crate::wire::{Header, ScheduleBlock};
 use crate::{Instant, NodeId};
 
 /// Sends every datagram as soon as it exists.
 pub(crate) struct Naive;
+
+impl Register for Naive {
+    const SCHEDULE_BUDGET: usize = 0;
+    fn new(_setup: Setup) -> Naive {
+        Naive
+    }
+}
 
 impl Scheduler for Naive {
     fn on_publish(&mut self, _now: Instant) {}
@@ -37,16 +44,6 @@ impl Scheduler for Naive {
     }
     fn handle_timeout(&mut self, _now: Instant) {}
     fn status(&self, _now: Instant) -> SchedulerStatus {
-        SchedulerStatus {
-            kind: SchedulerKind::Naive,
-            state: "unscheduled",
-            slot: None,
-            cycle_slots: 0,
-            slot_us: 0,
-            rate_hz: 0.0,
-            network_offset_us: 0,
-            conflicts: 0,
-            slot_picks: 0,
-        }
+        SchedulerStatus::unslotted(SchedulerKind::Naive, SchedulerState::Unscheduled)
     }
 }

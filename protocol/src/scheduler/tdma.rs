@@ -19,7 +19,7 @@
 use core::time::Duration;
 use std::collections::BTreeMap;
 
-use super::{Scheduler, SchedulerKind, SchedulerStatus, Setup};
+use super::{Register, Scheduler, SchedulerKind, SchedulerState, SchedulerStatus, Setup};
 use crate::airtime::Phy;
 use crate::rng::Rng;
 use crate::wire::{
@@ -60,11 +60,10 @@ const REPICK_DELAY_MAX_US: u64 = 20_000;
 /// Report flag bit 0: datagrams of that node were missed in its last slot.
 const FLAG_MISSED: u8 = 1;
 
-/// Configuration of the TDMA scheduler. `Default` needs no tuning.
+/// Configuration of the TDMA scheduler. `Default` needs no tuning. (The camera rate, which
+/// sets the cycle, is [`crate::EndpointConfig::camera_rate_hz`]: every scheduler reads it.)
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct TdmaConfig {
-    /// The camera rate in hertz: the embedding rate each robot wants (default 15).
-    pub camera_rate_hz: u32,
     /// Time added to each slot beyond the airtime of its datagrams with DIFS and the largest
     /// backoff, to absorb transmit jitter and time sync error (default 300 us, the p99 slot
     /// start error the daemon's transmit path is held to).
@@ -83,7 +82,6 @@ pub struct TdmaConfig {
 impl Default for TdmaConfig {
     fn default() -> Self {
         TdmaConfig {
-            camera_rate_hz: 15,
             guard: Duration::from_micros(300),
             listen: Duration::from_micros(100_000),
             radio_link: true,
@@ -119,6 +117,36 @@ impl PeerSchedule {
     }
 }
 
+/// Where a node is in its life: listening before its first pick, then holding a slot for
+/// good (a conflict or a cycle change moves it to another slot, never back to listening).
+#[derive(Clone, Debug, PartialEq)]
+enum Phase {
+    /// Listening before the first pick: sends presence beacons only.
+    Listening {
+        /// When listening may end (extended until one whole cycle has been heard).
+        until: Instant,
+        /// When to announce our presence with a beacon (no slot), so that the team makes
+        /// room for us before we pick.
+        presence_at: Instant,
+    },
+    /// Holding a slot.
+    Holding(Holding),
+}
+
+/// A held slot and its use.
+#[derive(Clone, Debug, PartialEq)]
+struct Holding {
+    slot: u16,
+    /// The slot was just picked: announce it with a beacon at once.
+    claim_due: bool,
+    /// When to pick another slot after yielding in a conflict.
+    repick_at: Option<Instant>,
+    /// Start (network time) of the slot instance already used or skipped.
+    done_instance: Option<u64>,
+    /// Start (network time) of the slot instance the current message started in.
+    sending_instance: Option<u64>,
+}
+
 pub(crate) struct Tdma {
     node_id: NodeId,
     rng: Rng,
@@ -126,33 +154,22 @@ pub(crate) struct Tdma {
     period_us: u64,
     min_slot_us: u64,
     slots_per_period: u16,
-    listen_until: Option<Instant>,
+    phase: Phase,
     listen_started: Instant,
     listen_min: Duration,
-    /// A slot was just picked: announce it with a beacon at once.
-    claim_due: bool,
     /// Network time of the latest publish: the camera's phase, for picking slots.
     last_publish_net: Option<u64>,
-    /// While listening: when to announce our presence with a beacon (no slot), so that the
-    /// team makes room for us before we pick.
-    presence_at: Option<Instant>,
     /// When `handle_timeout` is next needed; refreshed by every call that is given `now`.
     wakeup: Option<Instant>,
     /// Network time = local time + offset.
     offset_us: i64,
     /// See [`TdmaConfig::radio_link`].
     radio_link: bool,
-    slot: Option<u16>,
-    repick_at: Option<Instant>,
     peers: BTreeMap<NodeId, PeerSchedule>,
     report_cursor: NodeId,
     /// Fraction of own slots used (adaptive backoff), and the credit that spends it.
     rate_fraction: f64,
     credit: f64,
-    /// Start (network time) of the slot instance already used or skipped.
-    done_instance: Option<u64>,
-    /// Start (network time) of the slot instance the current message started in.
-    sending_instance: Option<u64>,
     last_evaluated_cycle: u64,
     /// Consecutive cycles with poor reports about us.
     poor_cycles: u32,
@@ -163,8 +180,10 @@ pub(crate) struct Tdma {
     slot_picks: u64,
 }
 
-impl Tdma {
-    pub(crate) fn new(setup: Setup) -> Tdma {
+impl Register for Tdma {
+    const SCHEDULE_BUDGET: usize = SCHEDULE_BUDGET;
+
+    fn new(setup: Setup) -> Tdma {
         let phy = setup.phy;
         let datagrams = &setup.nominal_datagrams;
         let worst_backoff = u64::from(phy.cw_min()) * phy.slot_us();
@@ -174,7 +193,7 @@ impl Tdma {
             .sum();
         let guard = crate::time::duration_micros(setup.tdma.guard);
         let min_slot_us = (airtime + guard).max(1);
-        let period_us = 1_000_000 / u64::from(setup.tdma.camera_rate_hz.max(1));
+        let period_us = 1_000_000 / u64::from(setup.camera_rate_hz.max(1));
         let slots_per_period = (period_us / min_slot_us).clamp(1, u64::from(u16::MAX - 1)) as u16;
         let mut rng = Rng::new(setup.seed ^ u64::from(setup.node_id.0).rotate_left(32));
         let extra = rng.below_u64(period_us);
@@ -188,29 +207,47 @@ impl Tdma {
             period_us,
             min_slot_us,
             slots_per_period,
-            listen_until: Some(listen),
+            phase: Phase::Listening {
+                until: listen,
+                presence_at,
+            },
             listen_started: setup.now,
             listen_min: setup.tdma.listen,
-            claim_due: false,
             last_publish_net: None,
-            presence_at: Some(presence_at),
             wakeup: Some(presence_at.min(listen)),
             offset_us: 0,
             radio_link: setup.tdma.radio_link,
-            slot: None,
-            repick_at: None,
             peers: BTreeMap::new(),
             report_cursor: NodeId(0),
             rate_fraction: 1.0,
             credit: 1.0,
-            done_instance: None,
-            sending_instance: None,
             last_evaluated_cycle: 0,
             poor_cycles: 0,
             last_schedule_change: setup.now,
             conflicts: 0,
             slot_picks: 0,
         }
+    }
+}
+
+impl Tdma {
+    /// The held slot, once listening is over.
+    fn holding(&self) -> Option<&Holding> {
+        match &self.phase {
+            Phase::Listening { .. } => None,
+            Phase::Holding(h) => Some(h),
+        }
+    }
+
+    fn holding_mut(&mut self) -> Option<&mut Holding> {
+        match &mut self.phase {
+            Phase::Listening { .. } => None,
+            Phase::Holding(h) => Some(h),
+        }
+    }
+
+    fn slot(&self) -> Option<u16> {
+        self.holding().map(|h| h.slot)
     }
 
     fn net(&self, now: Instant) -> u64 {
@@ -269,7 +306,8 @@ impl Tdma {
     /// Start (network time) of this node's slot instance that is current or next at `net`:
     /// the current one while inside its first half, else the next.
     fn own_instance(&self, net: u64, cycle_slots: u16) -> Option<u64> {
-        let slot = self.slot?;
+        let holding = self.holding()?;
+        let slot = holding.slot;
         let slot_us = self.slot_us(cycle_slots);
         let cycle_us = self.cycle_us(cycle_slots);
         let start = (net / cycle_us) * cycle_us + u64::from(slot) * slot_us;
@@ -278,7 +316,7 @@ impl Tdma {
         } else {
             start
         };
-        Some(if self.done_instance == Some(instance) {
+        Some(if holding.done_instance == Some(instance) {
             instance + cycle_us
         } else {
             instance
@@ -297,7 +335,7 @@ impl Tdma {
             .flat_map(|p| [p.slot, p.next_slot])
             .collect();
         let mut free: Vec<u16> = (0..cycle_slots)
-            .filter(|s| !taken.contains(s) && Some(*s) != self.slot)
+            .filter(|s| !taken.contains(s) && Some(*s) != self.slot())
             .collect();
         // Freshness: while the cycle is one camera period, prefer the slots that start
         // soonest after our camera frames, so an embedding waits as little as possible;
@@ -320,12 +358,17 @@ impl Tdma {
         } else {
             free[self.rng.below_u64(free.len() as u64) as usize]
         };
-        self.slot = Some(slot);
+        // A message under way keeps its instance (it ends when that instance does).
+        let sending_instance = self.holding().and_then(|h| h.sending_instance);
+        self.phase = Phase::Holding(Holding {
+            slot,
+            claim_due: true,
+            repick_at: None,
+            done_instance: None,
+            sending_instance,
+        });
         self.last_schedule_change = now;
-        self.claim_due = true;
-        self.done_instance = None;
         self.slot_picks += 1;
-        self.repick_at = None;
     }
 
     /// Records a conflict with `peer`; the node with the higher id yields after a random
@@ -333,12 +376,15 @@ impl Tdma {
     fn conflict(&mut self, now: Instant, peer: NodeId) {
         self.conflicts += 1;
         self.last_schedule_change = now;
-        if self.node_id > peer && self.repick_at.is_none() {
+        let yields = self.node_id > peer && self.holding().is_some_and(|h| h.repick_at.is_none());
+        if yields {
             // Claims make the new choice known at once, so a short random delay is enough
             // to keep several yielding nodes from choosing in the same instant.
             let cycle = self.cycle_us(self.cycle_slots(now));
             let delay = self.rng.below_u64(cycle.min(REPICK_DELAY_MAX_US));
-            self.repick_at = Some(now + Duration::from_micros(delay));
+            if let Some(h) = self.holding_mut() {
+                h.repick_at = Some(now + Duration::from_micros(delay));
+            }
         }
     }
 
@@ -389,14 +435,16 @@ impl Tdma {
     /// has ended (the caller was preempted past it between two fragments), it is closed so
     /// that the next own slot opens normally: never a node silenced by one late wakeup.
     fn finish_instance(&mut self, now: Instant) -> bool {
-        let Some(instance) = self.sending_instance else {
+        let Some(instance) = self.holding().and_then(|h| h.sending_instance) else {
             return false;
         };
         if self.net(now) < instance + self.slot_us(self.cycle_slots(now)) {
             return true;
         }
-        self.sending_instance = None;
-        self.done_instance = Some(instance);
+        if let Some(h) = self.holding_mut() {
+            h.sending_instance = None;
+            h.done_instance = Some(instance);
+        }
         self.refresh_wakeup(now);
         false
     }
@@ -404,14 +452,17 @@ impl Tdma {
     /// Recomputes when `handle_timeout` is next needed: the end of listening, the next own
     /// slot instance, a pending re-pick, or the next reservation to lapse.
     fn refresh_wakeup(&mut self, now: Instant) {
-        if let Some(listen) = self.listen_until {
-            self.wakeup = Some(self.presence_at.map_or(listen, |p| p.min(listen)));
-            return;
-        }
-        if self.claim_due {
-            self.wakeup = Some(now);
-            return;
-        }
+        let repick_at = match &self.phase {
+            Phase::Listening { until, presence_at } => {
+                self.wakeup = Some((*presence_at).min(*until));
+                return;
+            }
+            Phase::Holding(h) if h.claim_due => {
+                self.wakeup = Some(now);
+                return;
+            }
+            Phase::Holding(h) => h.repick_at,
+        };
         let cycle_slots = self.cycle_slots(now);
         let next_slot = self
             .own_instance(self.net(now), cycle_slots)
@@ -425,10 +476,7 @@ impl Tdma {
                     + Duration::from_micros(self.reservation_timeout_us(p.cycle_slots.max(1)))
             })
             .min();
-        self.wakeup = [next_slot, self.repick_at, lapse]
-            .into_iter()
-            .flatten()
-            .min();
+        self.wakeup = [next_slot, repick_at, lapse].into_iter().flatten().min();
     }
 
     fn time_sync(&mut self, now: Instant, peer: NodeId, len: usize, block: &ScheduleBlock) {
@@ -492,7 +540,7 @@ impl Tdma {
         self.time_sync(now, peer, len, block);
         // Conflicts: a peer announcing our slot in the same cycle, or starting a message
         // (its first fragment) inside our slot.
-        let Some(mine) = self.slot else {
+        let Some(mine) = self.slot() else {
             return;
         };
         let cycle_slots = self.cycle_slots(now);
@@ -531,7 +579,7 @@ impl Scheduler for Tdma {
     }
 
     fn transmit_permitted(&mut self, now: Instant) -> bool {
-        if self.listen_until.is_some() || self.slot.is_none() {
+        if self.holding().is_none() {
             return false;
         }
         let net = self.net(now);
@@ -547,48 +595,58 @@ impl Scheduler for Tdma {
         }
         // Adaptive backoff: spend the rate fraction as credit, one message per unit.
         self.credit = (self.credit + self.rate_fraction).min(2.0);
+        let Phase::Holding(h) = &mut self.phase else {
+            return false;
+        };
         if self.credit < 1.0 {
-            self.done_instance = Some(instance);
+            h.done_instance = Some(instance);
             self.refresh_wakeup(now);
             return false;
         }
+        h.sending_instance = Some(instance);
         self.credit -= 1.0;
-        self.sending_instance = Some(instance);
         true
     }
 
     fn beacon_due(&mut self, now: Instant, has_message: bool) -> bool {
         // A message cut short by the end of its slot (the caller was late) is over.
         self.finish_instance(now);
-        if self.listen_until.is_some() {
-            if self.presence_at.is_some_and(|t| t <= now) {
-                self.presence_at = Some(now + Duration::from_micros(self.period_us));
+        let period = Duration::from_micros(self.period_us);
+        match &mut self.phase {
+            Phase::Listening { presence_at, .. } => {
+                if *presence_at <= now {
+                    *presence_at = now + period;
+                    return true;
+                }
+                return false;
+            }
+            Phase::Holding(h) if h.claim_due => {
+                // A new slot is announced at once, not at its first use, so that nodes
+                // picking just after us see it.
+                h.claim_due = false;
                 return true;
             }
-            return false;
-        }
-        if self.claim_due {
-            // A new slot is announced at once, not at its first use, so that nodes picking
-            // just after us see it.
-            self.claim_due = false;
-            return true;
-        }
-        if has_message || self.slot.is_none() {
-            return false;
+            Phase::Holding(_) if has_message => return false,
+            Phase::Holding(_) => {}
         }
         let net = self.net(now);
-        match self.own_instance(net, self.cycle_slots(now)) {
-            Some(instance) if net >= instance => {
-                self.sending_instance = Some(instance);
-                true
-            }
-            _ => false,
+        let Some(instance) = self
+            .own_instance(net, self.cycle_slots(now))
+            .filter(|&instance| net >= instance)
+        else {
+            return false;
+        };
+        if let Some(h) = self.holding_mut() {
+            h.sending_instance = Some(instance);
         }
+        true
     }
 
     fn on_transmit(&mut self, now: Instant, _len: usize, end: bool) {
         if end {
-            self.done_instance = self.sending_instance.take().or(self.done_instance);
+            if let Some(h) = self.holding_mut() {
+                h.done_instance = h.sending_instance.take().or(h.done_instance);
+            }
             self.refresh_wakeup(now);
         }
     }
@@ -598,7 +656,7 @@ impl Scheduler for Tdma {
             return false;
         }
         let cycle_slots = self.cycle_slots(now);
-        let slot = self.slot.unwrap_or(NO_SLOT);
+        let slot = self.slot().unwrap_or(NO_SLOT);
         block.network_time_us = self.net(now);
         block.slot = slot;
         block.next_slot = slot;
@@ -667,21 +725,28 @@ impl Scheduler for Tdma {
     }
 
     fn handle_timeout(&mut self, now: Instant) {
-        if self.listen_until.is_some_and(|t| t <= now) {
-            // Listen at least one whole cycle of what has been heard before joining.
-            let cycle = Duration::from_micros(self.cycle_us(self.cycle_slots(now)));
-            let needed = self.listen_started + self.listen_min.max(cycle);
-            if needed > now {
-                self.listen_until = Some(needed);
-            } else {
-                self.listen_until = None;
-                self.pick_slot(now);
+        if let Phase::Listening { until, .. } = self.phase {
+            if until <= now {
+                // Listen at least one whole cycle of what has been heard before joining.
+                let cycle = Duration::from_micros(self.cycle_us(self.cycle_slots(now)));
+                let needed = self.listen_started + self.listen_min.max(cycle);
+                if needed > now {
+                    if let Phase::Listening { until, .. } = &mut self.phase {
+                        *until = needed;
+                    }
+                } else {
+                    self.pick_slot(now);
+                }
             }
         }
-        if self.repick_at.is_some_and(|t| t <= now) {
+        if self
+            .holding()
+            .and_then(|h| h.repick_at)
+            .is_some_and(|t| t <= now)
+        {
             self.pick_slot(now);
         }
-        if self.slot.is_some_and(|s| s >= self.cycle_slots(now)) {
+        if self.slot().is_some_and(|s| s >= self.cycle_slots(now)) {
             // The cycle shrank (a peer left): move into a free slot.
             self.pick_slot(now);
         }
@@ -693,12 +758,11 @@ impl Scheduler for Tdma {
         let cycle_slots = self.cycle_slots(now);
         SchedulerStatus {
             kind: SchedulerKind::Tdma,
-            state: if self.listen_until.is_some() {
-                "listening"
-            } else {
-                "active"
+            state: match self.phase {
+                Phase::Listening { .. } => SchedulerState::Listening,
+                Phase::Holding(_) => SchedulerState::Active,
             },
-            slot: self.slot,
+            slot: self.slot(),
             cycle_slots,
             slot_us: self.slot_us(cycle_slots),
             rate_hz: self.rate_fraction * 1e6 / self.cycle_us(cycle_slots) as f64,

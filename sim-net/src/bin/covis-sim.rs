@@ -2,24 +2,24 @@
 //!
 //! - `covis-sim validate [--seed S]` prints every check (model figure, reference,
 //!   tolerance) and exits with status 1 if any is out of tolerance.
-//! - `covis-sim sweep --schemes LIST --nodes LIST --duration SECONDS --seeds K
+//! - `covis-sim sweep --schedulers LIST --nodes LIST --duration SECONDS --seeds K
 //!   --rate-mbps R [--warmup SECONDS] [--layout clique|line:M|grid:M] [--parity M (default 1)]
 //!   [--loss P] [--burst-loss P:BURST] [--band 5|2.4] [--queue N] [--join K:S,...]
-//!   [--leave K:S,...] [--json FILE] [--plot FILE.svg]` runs every (scheme, N, seed), prints a
+//!   [--leave K:S,...] [--json FILE] [--plot FILE.svg]` runs every (scheduler, N, seed), prints a
 //!   table and the speed-up over real time, and writes the JSON and the plot. `--join K:S`
 //!   starts node K (an index, or `last`) S seconds into the run instead of at 0; `--leave K:S`
 //!   stops it at S.
 
 use std::process::ExitCode;
 
-use covis_protocol::EndpointConfig;
+use covis_protocol::{EndpointConfig, SchedulerKind};
 use covis_sim_net::cli::Args;
-use covis_sim_net::swarm::{run, scheme, Layout, Presence, SwarmConfig};
+use covis_sim_net::swarm::{run, Layout, Presence, SwarmConfig};
 use covis_sim_net::sweep;
 use covis_sim_net::validate::{checks, Scale};
 
 const USAGE: &str = "usage: covis-sim validate [--seed S]\n       \
-    covis-sim sweep --schemes naive --nodes 2,4,8 --duration 60 --seeds 3 --rate-mbps 6 \
+    covis-sim sweep --schedulers naive --nodes 2,4,8 --duration 60 --seeds 3 --rate-mbps 6 \
     [--warmup 2] [--layout clique|line:M|grid:M] [--parity M] [--loss P] [--burst-loss P:BURST] \
     [--band 5|2.4] [--queue N] [--join K:S,...] [--leave K:S,...] [--json FILE] [--plot FILE.svg]";
 
@@ -37,7 +37,7 @@ fn main() -> ExitCode {
             if !e.is_empty() {
                 eprintln!("covis-sim: {e}");
             }
-            eprintln!("{USAGE}");
+            eprintln!("{USAGE}\nschedulers: {}", SchedulerKind::names(", "));
             ExitCode::from(2)
         }
     }
@@ -75,7 +75,7 @@ fn validate(args: &[String]) -> Result<bool, String> {
 
 fn sweep_cmd(args: &[String]) -> Result<bool, String> {
     let mut a = Args::parse(args)?;
-    let schemes: Vec<String> = a.list("schemes", vec!["naive".to_string()])?;
+    let kinds: Vec<SchedulerKind> = a.list("schedulers", vec![SchedulerKind::Naive])?;
     let nodes: Vec<usize> = a.list("nodes", vec![2, 4, 6, 7, 8, 12, 16, 24, 32, 48, 64])?;
     let duration: f64 = a.get("duration", 60.0)?;
     let warmup: f64 = a.get("warmup", 2.0)?;
@@ -91,10 +91,6 @@ fn sweep_cmd(args: &[String]) -> Result<bool, String> {
     let base = SwarmConfig::new(2, 0);
     let medium = a.medium(base.medium)?;
     a.finish()?;
-    let kinds = schemes
-        .iter()
-        .map(|s| scheme(s).ok_or_else(|| format!("unknown scheme `{s}`")))
-        .collect::<Result<Vec<_>, _>>()?;
     let mut reports = Vec::new();
     let (mut simulated, mut wall) = (0.0, 0.0);
     for kind in &kinds {
@@ -113,7 +109,7 @@ fn sweep_cmd(args: &[String]) -> Result<bool, String> {
                 wall += r.wall_s;
                 eprintln!(
                     "{} N={n} seed={seed}: E={:.3} AoI={:.1} ms ({:.1} s wall, {:.0}x real time)",
-                    r.scheme,
+                    r.scheduler,
                     r.efficiency,
                     r.aoi_mean_ms,
                     r.wall_s,
