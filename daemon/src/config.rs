@@ -115,8 +115,8 @@ impl Default for SocketOptions {
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ProtocolOptions {
-    /// The transmit scheduler: one of the registered names ([`SchedulerKind::ALL`]:
-    /// `naive`, `tdma`, `limeric`; default `tdma`).
+    /// The transmit scheduler, by its registered name ([`SchedulerKind::ALL`], listed in
+    /// docs/scheduling.md; default `tdma`).
     pub scheduler: String,
     /// `5` or `2.4` (GHz).
     pub band: String,

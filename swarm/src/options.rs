@@ -259,7 +259,10 @@ mod tests {
     fn bad_options_say_what_is_wrong() {
         for (args, want) in [
             ("--robots 1", "2..=64"),
-            ("--scheduler csma", "expected one of naive, tdma, limeric"),
+            (
+                "--scheduler csma",
+                "unknown scheduler \"csma\"; expected one of naive",
+            ),
             ("--rate-mbps 7", "not an 802.11a rate"),
             ("--rate-mbps 1", "not an 802.11a rate"),
             ("--kill-at 9:5", "not one of"),

@@ -266,7 +266,9 @@ mod tests {
 
     #[test]
     fn every_registered_name_parses_back_and_no_other_does() {
-        assert_eq!(SchedulerKind::names(", "), "naive, tdma, limeric");
+        // Registration order, and the names never change (configs and reports hold them).
+        let names = SchedulerKind::names(", ");
+        assert!(names.starts_with("naive, tdma, limeric"), "{names}");
         for &kind in SchedulerKind::ALL {
             assert_eq!(kind.as_str().parse::<SchedulerKind>(), Ok(kind));
             assert_eq!(kind.to_string(), kind.as_str());
@@ -276,7 +278,7 @@ mod tests {
         assert_eq!(e, UnknownScheduler("csma".into()));
         assert_eq!(
             e.to_string(),
-            "unknown scheduler \"csma\"; expected one of naive, tdma, limeric"
+            format!("unknown scheduler \"csma\"; expected one of {names}")
         );
         assert!("TDMA".parse::<SchedulerKind>().is_err());
     }

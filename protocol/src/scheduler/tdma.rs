@@ -14,7 +14,9 @@
 //!   instance, starting in the first half of the slot.
 //! - Network time never goes backwards: a node only moves it forward, to the most advanced
 //!   peer's (max consensus over least-delay estimates, which never exceed the truth).
-//! - A node that has not listened for at least one cycle holds no slot.
+//! - A node that has not listened for at least one cycle holds no slot. Its [`Phase`] is
+//!   `Listening` (no slot, presence beacons only) until its first pick and `Holding` a slot
+//!   from then on; a conflict or a shrunken cycle changes the slot, never the phase.
 
 use core::time::Duration;
 use std::collections::BTreeMap;
@@ -123,6 +125,8 @@ impl PeerSchedule {
 enum Phase {
     /// Listening before the first pick: sends presence beacons only.
     Listening {
+        /// When listening began.
+        started: Instant,
         /// When listening may end (extended until one whole cycle has been heard).
         until: Instant,
         /// When to announce our presence with a beacon (no slot), so that the team makes
@@ -155,7 +159,7 @@ pub(crate) struct Tdma {
     min_slot_us: u64,
     slots_per_period: u16,
     phase: Phase,
-    listen_started: Instant,
+    /// The least time spent listening ([`TdmaConfig::listen`]).
     listen_min: Duration,
     /// Network time of the latest publish: the camera's phase, for picking slots.
     last_publish_net: Option<u64>,
@@ -208,10 +212,10 @@ impl Register for Tdma {
             min_slot_us,
             slots_per_period,
             phase: Phase::Listening {
+                started: setup.now,
                 until: listen,
                 presence_at,
             },
-            listen_started: setup.now,
             listen_min: setup.tdma.listen,
             last_publish_net: None,
             wakeup: Some(presence_at.min(listen)),
@@ -449,11 +453,40 @@ impl Tdma {
         false
     }
 
+    /// Ends listening with a first pick once its time is up and at least one whole cycle of
+    /// what has been heard has been listened to; else listens on until then.
+    fn finish_listening(&mut self, now: Instant) {
+        let Phase::Listening {
+            started,
+            until,
+            presence_at,
+        } = self.phase
+        else {
+            return;
+        };
+        if until > now {
+            return;
+        }
+        let cycle = Duration::from_micros(self.cycle_us(self.cycle_slots(now)));
+        let needed = started + self.listen_min.max(cycle);
+        if needed > now {
+            self.phase = Phase::Listening {
+                started,
+                until: needed,
+                presence_at,
+            };
+        } else {
+            self.pick_slot(now);
+        }
+    }
+
     /// Recomputes when `handle_timeout` is next needed: the end of listening, the next own
     /// slot instance, a pending re-pick, or the next reservation to lapse.
     fn refresh_wakeup(&mut self, now: Instant) {
         let repick_at = match &self.phase {
-            Phase::Listening { until, presence_at } => {
+            Phase::Listening {
+                until, presence_at, ..
+            } => {
                 self.wakeup = Some((*presence_at).min(*until));
                 return;
             }
@@ -725,20 +758,7 @@ impl Scheduler for Tdma {
     }
 
     fn handle_timeout(&mut self, now: Instant) {
-        if let Phase::Listening { until, .. } = self.phase {
-            if until <= now {
-                // Listen at least one whole cycle of what has been heard before joining.
-                let cycle = Duration::from_micros(self.cycle_us(self.cycle_slots(now)));
-                let needed = self.listen_started + self.listen_min.max(cycle);
-                if needed > now {
-                    if let Phase::Listening { until, .. } = &mut self.phase {
-                        *until = needed;
-                    }
-                } else {
-                    self.pick_slot(now);
-                }
-            }
-        }
+        self.finish_listening(now);
         if self
             .holding()
             .and_then(|h| h.repick_at)
