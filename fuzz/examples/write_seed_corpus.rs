@@ -65,7 +65,11 @@ fn main() -> std::io::Result<()> {
     for (index, scheduler) in SchedulerKind::ALL.iter().enumerate() {
         let mut seed = vec![index as u8];
         seed.extend_from_slice(&records);
-        write("reassembly", &format!("parity-and-schedules-{scheduler}"), &seed)?;
+        write(
+            "reassembly",
+            &format!("parity-and-schedules-{scheduler}"),
+            &seed,
+        )?;
     }
     // Records for air: length, sender, time step, envelope. Two nodes register, one moves,
     // one sends a real embedding's datagrams, someone asks for the counters.
