@@ -6,8 +6,8 @@
 //! as passed in and draw randomness only from the seed they are built with, so runs are
 //! reproducible.
 //!
-//! Every scheduler is one file here and one line in the `registry!` call below, which
-//! gives it its [`SchedulerKind`] variant and its name. The name is the scheduler's only
+//! Every scheduler is one file here (with its `mod` line) and one line in the `registry!`
+//! call below, which gives it its [`SchedulerKind`] variant and its name. The name is the scheduler's only
 //! spelling in configuration files, on command lines, in status and in reports; everything
 //! that lists or parses schedulers goes through [`SchedulerKind::ALL`] and
 //! [`SchedulerKind::from_str`](core::str::FromStr), so a new scheduler needs no other edit.
@@ -42,7 +42,7 @@ macro_rules! registry {
             pub const ALL: &'static [SchedulerKind] = &[$(SchedulerKind::$variant),+];
 
             /// The scheduler's name: its one spelling in configuration files, on command
-            /// lines, in status and in reports (stable: peers and tools compare it).
+            /// lines, in status and in reports (stable: configuration files and tools hold it).
             pub const fn as_str(self) -> &'static str {
                 match self {
                     $(SchedulerKind::$variant => $name,)+
