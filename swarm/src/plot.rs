@@ -467,21 +467,10 @@ fn no_estimate_spans(r: &RobotTrace, merge_s: f64) -> Vec<(f64, f64)> {
 pub fn render(data: &PlotData) -> String {
     let title = escape(&data.title);
     if data.robots.is_empty() {
-        return format!(
-            "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"480\" height=\"90\" viewBox=\"0 0 480 90\" font-family=\"sans-serif\" font-size=\"11\">\n\
-             <title>{title}</title>\n\
-             <rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n\
-             <text x=\"20\" y=\"24\" font-size=\"14\" font-weight=\"bold\">{title}</text>\n\
-             <text x=\"20\" y=\"56\" fill=\"#555\">no robots to plot</text>\n\
-             </svg>\n"
-        );
+        return empty_document(&title);
     }
     let robots = &data.robots;
     let colours = colours(robots);
-    let listed = robots.len().min(MAX_LEGEND);
-    let legend_rows = listed + usize::from(robots.len() > MAX_LEGEND) + 1 + KEY_ROWS;
-    let min_h = TRAJ_H_MIN.max(legend_rows as f64 * LEGEND_ROW + 8.0);
-
     let bounds = trajectory_bounds(robots);
     let frame = Frame::fit(
         if bounds.is_empty() {
@@ -494,328 +483,451 @@ pub fn render(data: &PlotData) -> String {
         } else {
             bounds
         },
-        min_h,
+        TRAJ_H_MIN.max(legend_rows(robots.len()) as f64 * LEGEND_ROW + 8.0),
     );
-    let traj_bottom = TRAJ_TOP + frame.h;
-    let err_top = traj_bottom + 72.0;
-    let err_bottom = err_top + ERR_H;
-    let height = err_bottom + 62.0;
+    let axes = ErrorAxes::fit(data, TRAJ_TOP + frame.h + 72.0);
+    let mut doc = Document::new(&title, axes.bottom + 62.0);
+    doc.trajectory_grid(&frame, bounds.is_empty());
+    doc.estimate_dots(robots, &colours, &frame);
+    doc.paths(robots, &colours, &frame);
+    doc.legend(robots, &colours);
+    doc.error_grid(robots, &colours, &axes);
+    doc.error_lines(robots, &colours, &axes);
+    doc.markers(&data.markers, &axes);
+    doc.finish(&axes)
+}
 
-    let mut s = String::with_capacity(64 * 1024);
-    let _ = writeln!(
-        s,
-        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{WIDTH}\" height=\"{height:.0}\" viewBox=\"0 0 {WIDTH} {height:.0}\" font-family=\"sans-serif\" font-size=\"11\">\n\
+/// The document for a figure without robots: the title and a note.
+fn empty_document(title: &str) -> String {
+    format!(
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"480\" height=\"90\" viewBox=\"0 0 480 90\" font-family=\"sans-serif\" font-size=\"11\">\n\
          <title>{title}</title>\n\
          <rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n\
-         <text x=\"{LEFT}\" y=\"20\" font-size=\"14\" font-weight=\"bold\">{title}</text>\n\
-         <text x=\"{LEFT}\" y=\"{:.0}\" font-size=\"13\">top-down trajectories (view from above: x right, z down the page), metres</text>",
-        TRAJ_TOP - 10.0
-    );
-    let mut notes: Vec<String> = Vec::new();
-    let mut decimated = false;
+         <text x=\"20\" y=\"24\" font-size=\"14\" font-weight=\"bold\">{title}</text>\n\
+         <text x=\"20\" y=\"56\" fill=\"#555\">no robots to plot</text>\n\
+         </svg>\n"
+    )
+}
 
-    // Trajectory panel: grid and ticks (one step for both axes: the scale is the same).
-    let step = nice_step(50.0 / frame.scale);
-    let (x_lo, x_hi) = (frame.x0, frame.x0 + TRAJ_W / frame.scale);
-    let (z_lo, z_hi) = (frame.z0, frame.z0 + frame.h / frame.scale);
-    for x in ticks(x_lo, x_hi, step) {
-        let px = frame.map((x, z_lo)).0;
-        vertical_grid_line(&mut s, px, TRAJ_TOP, traj_bottom, &tick_label(x, step));
-    }
-    for z in ticks(z_lo, z_hi, step) {
-        let py = frame.map((x_lo, z)).1;
-        horizontal_grid_line(&mut s, py, LEFT + TRAJ_W, &tick_label(z, step));
-    }
-    let _ = writeln!(
-        s,
-        "<rect x=\"{LEFT}\" y=\"{TRAJ_TOP}\" width=\"{TRAJ_W}\" height=\"{:.1}\" fill=\"none\" stroke=\"black\"/>\n\
-         <text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\">world x, m</text>\n\
-         <text x=\"16\" y=\"{:.1}\" text-anchor=\"middle\" transform=\"rotate(-90 16 {:.1})\">world z, m</text>",
-        frame.h,
-        LEFT + TRAJ_W / 2.0,
-        traj_bottom + 32.0,
-        TRAJ_TOP + frame.h / 2.0,
-        TRAJ_TOP + frame.h / 2.0,
-    );
-    if bounds.is_empty() {
-        let _ = writeln!(
-            s,
-            "<text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\" fill=\"#555\">no position data</text>",
-            LEFT + TRAJ_W / 2.0,
-            TRAJ_TOP + frame.h / 2.0
-        );
-    }
+/// Rows the legend takes for `robots` robots: the listed ones, the "+ k more" line, a blank
+/// row and the style key.
+fn legend_rows(robots: usize) -> usize {
+    robots.min(MAX_LEGEND) + usize::from(robots > MAX_LEGEND) + 1 + KEY_ROWS
+}
 
-    // Estimate dots first (underneath), as zero-length round-capped subpaths: a dot each.
-    let mut outside = 0usize;
-    for (r, colour) in robots.iter().zip(&colours) {
-        let mut dots: Vec<(f64, f64)> = Vec::new();
-        for p in finite_xz(&r.estimated_leader).map(|p| frame.map(p)) {
-            if frame.contains(p) {
-                dots.push(p);
-            } else {
-                outside += 1;
-            }
-        }
-        if dots.is_empty() {
-            continue;
-        }
-        decimated |= dots.len() > MAX_ESTIMATE_DOTS;
-        let _ = write!(
-            s,
-            "<path fill=\"none\" stroke=\"{colour}\" stroke-width=\"3\" stroke-linecap=\"round\" opacity=\"0.3\" d=\""
-        );
-        for (x, y) in stride(&dots, MAX_ESTIMATE_DOTS) {
-            let _ = write!(s, "M{x:.1} {y:.1}h0");
-        }
-        s.push_str("\"/>\n");
-    }
-    if outside > 0 {
-        notes.push(format!(
-            "{outside} leader estimate(s) outside the trajectory view not drawn"
-        ));
-    }
-    // Desired paths (thin, dashed), then true paths: followers first, leaders on top.
-    let mut path = |s: &mut String, v: &[(f64, f64, f64)], attrs: &str| -> Option<(f64, f64)> {
-        let px: Vec<(f64, f64)> = finite_xz(v).map(|p| frame.map(p)).collect();
-        let first = *px.first()?;
-        let merged = merge_close(&px);
-        decimated |= merged.len() > MAX_LINE_POINTS;
-        let pts = stride(&merged, MAX_LINE_POINTS);
-        let _ = write!(
-            s,
-            "<polyline fill=\"none\" stroke-linejoin=\"round\" {attrs} points=\""
-        );
-        push_points(s, &pts);
-        s.push_str("\"/>\n");
-        Some(first)
-    };
-    for (r, colour) in robots.iter().zip(&colours) {
-        path(
-            &mut s,
-            &r.desired,
-            &format!("stroke=\"{colour}\" stroke-width=\"1\" stroke-dasharray=\"5,4\""),
-        );
-    }
-    let mut starts = Vec::new();
-    for leaders in [false, true] {
-        for (r, colour) in robots.iter().zip(&colours) {
-            if r.is_leader != leaders {
-                continue;
-            }
-            let width = if r.is_leader { 2.0 } else { 1.5 };
-            let attrs = format!("stroke=\"{colour}\" stroke-width=\"{width}\"");
-            if let Some(p) = path(&mut s, &r.truth, &attrs) {
-                starts.push((p, *colour));
-            }
-        }
-    }
-    for ((x, y), colour) in starts {
-        let _ = writeln!(
-            s,
-            "<circle cx=\"{x:.1}\" cy=\"{y:.1}\" r=\"3\" fill=\"white\" stroke=\"{colour}\" stroke-width=\"1.5\"/>"
-        );
-    }
+/// The error panel's mapping from (seconds, metres) to px.
+#[derive(Debug, Clone, Copy)]
+struct ErrorAxes {
+    /// Time range, seconds (starts at 0 or earlier).
+    t0: f64,
+    t1: f64,
+    /// Error range, metres (with 8 % headroom above the largest error).
+    e_lo: f64,
+    e_hi: f64,
+    /// The panel's top and bottom edges, px.
+    top: f64,
+    bottom: f64,
+    /// Whether any follower has a finite tracking error sample.
+    has_errors: bool,
+}
 
-    // Legend: robots, then the style key.
-    let mut row_y = TRAJ_TOP + 10.0;
-    let (lx, tx) = (LEGEND_X, LEGEND_X + 28.0);
-    for (r, colour) in robots.iter().zip(&colours).take(listed) {
-        let has_data = finite_xz(&r.truth).next().is_some()
-            || finite_xz(&r.desired).next().is_some()
-            || finite_xz(&r.estimated_leader).next().is_some()
-            || finite_te(&r.tracking_error).next().is_some();
-        let _ = writeln!(
-            s,
-            "<line x1=\"{lx}\" y1=\"{row_y:.1}\" x2=\"{:.1}\" y2=\"{row_y:.1}\" stroke=\"{colour}\" stroke-width=\"2\"/>\n\
-             <text x=\"{tx}\" y=\"{:.1}\">{}{}</text>",
-            lx + 22.0,
-            row_y + 4.0,
-            legend_name(&r.name),
-            if has_data { "" } else { " (no data)" }
-        );
-        row_y += LEGEND_ROW;
-    }
-    if robots.len() > MAX_LEGEND {
-        let _ = writeln!(
-            s,
-            "<text x=\"{tx}\" y=\"{:.1}\" fill=\"#555\">+ {} more (not listed)</text>",
-            row_y + 4.0,
-            robots.len() - MAX_LEGEND
-        );
-        row_y += LEGEND_ROW;
-    }
-    row_y += LEGEND_ROW;
-    let key = |y: f64| (y, y + 4.0, lx + 22.0);
-    let (y, ty, x2) = key(row_y);
-    let _ = writeln!(
-        s,
-        "<line x1=\"{lx}\" y1=\"{y:.1}\" x2=\"{x2:.1}\" y2=\"{y:.1}\" stroke=\"#555\" stroke-width=\"1.5\"/>\n\
-         <text x=\"{tx}\" y=\"{ty:.1}\" fill=\"#555\">true path</text>"
-    );
-    let (y, ty, x2) = key(row_y + LEGEND_ROW);
-    let _ = writeln!(
-        s,
-        "<line x1=\"{lx}\" y1=\"{y:.1}\" x2=\"{x2:.1}\" y2=\"{y:.1}\" stroke=\"#555\" stroke-width=\"1\" stroke-dasharray=\"5,4\"/>\n\
-         <text x=\"{tx}\" y=\"{ty:.1}\" fill=\"#555\">desired path (formation slot)</text>"
-    );
-    let (y, ty, _) = key(row_y + 2.0 * LEGEND_ROW);
-    let _ = writeln!(
-        s,
-        "<path fill=\"none\" stroke=\"#555\" stroke-width=\"3\" stroke-linecap=\"round\" opacity=\"0.5\" d=\"M{:.1} {y:.1}h0M{:.1} {y:.1}h0M{:.1} {y:.1}h0\"/>\n\
-         <text x=\"{tx}\" y=\"{ty:.1}\" fill=\"#555\">leader as the follower estimated it</text>",
-        lx + 3.0,
-        lx + 11.0,
-        lx + 19.0
-    );
-    let (y, ty, _) = key(row_y + 3.0 * LEGEND_ROW);
-    let _ = writeln!(
-        s,
-        "<circle cx=\"{:.1}\" cy=\"{y:.1}\" r=\"3\" fill=\"white\" stroke=\"#555\" stroke-width=\"1.5\"/>\n\
-         <text x=\"{tx}\" y=\"{ty:.1}\" fill=\"#555\">start</text>",
-        lx + 11.0
-    );
-    let (y, ty, _) = key(row_y + 4.0 * LEGEND_ROW);
-    let _ = writeln!(
-        s,
-        "<rect x=\"{lx}\" y=\"{:.1}\" width=\"22\" height=\"10\" fill=\"#555\" opacity=\"0.15\"/>\n\
-         <text x=\"{tx}\" y=\"{ty:.1}\" fill=\"#555\">below: no estimate for &gt; {NO_ESTIMATE_GAP_S} s</text>",
-        y - 5.0
-    );
-
-    // Error panel: time range from the errors and markers (else the true paths).
-    let (mut t0, mut t1) = (f64::INFINITY, f64::NEG_INFINITY);
-    let (mut e_lo, mut e_hi) = (0.0f64, f64::NEG_INFINITY);
-    for r in robots {
-        for (t, e) in finite_te(&r.tracking_error) {
-            (t0, t1) = (t0.min(t), t1.max(t));
-            (e_lo, e_hi) = (e_lo.min(e), e_hi.max(e));
-        }
-    }
-    let has_errors = e_hi.is_finite();
-    for m in data.markers.iter().filter(|m| m.t.is_finite()) {
-        (t0, t1) = (t0.min(m.t), t1.max(m.t));
-    }
-    if t0 > t1 {
+impl ErrorAxes {
+    /// The axes for `data`, the panel's top edge at `top`: time range from the errors and
+    /// markers (else the true paths, else 0 to 1 s).
+    fn fit(data: &PlotData, top: f64) -> Self {
+        let robots = &data.robots;
+        let (mut t0, mut t1) = (f64::INFINITY, f64::NEG_INFINITY);
+        let (mut e_lo, mut e_hi) = (0.0f64, f64::NEG_INFINITY);
         for r in robots {
-            for t in r.truth.iter().map(|p| p.0).filter(|t| t.is_finite()) {
+            for (t, e) in finite_te(&r.tracking_error) {
                 (t0, t1) = (t0.min(t), t1.max(t));
+                (e_lo, e_hi) = (e_lo.min(e), e_hi.max(e));
             }
         }
-    }
-    if t0 > t1 {
-        (t0, t1) = (0.0, 1.0);
-    }
-    t0 = t0.min(0.0);
-    if t1 - t0 < 1e-9 {
-        t1 = t0 + 1.0;
-    }
-    if !has_errors || e_hi - e_lo < 1e-9 {
-        e_hi = e_lo + if has_errors { e_lo.abs().max(0.1) } else { 1.0 };
-    }
-    e_hi = e_lo + (e_hi - e_lo) * 1.08;
-    let tx_of = |t: f64| LEFT + (t - t0) / (t1 - t0) * ERR_W;
-    let ey_of = |e: f64| err_bottom - (e - e_lo) / (e_hi - e_lo) * ERR_H;
-    let _ = writeln!(
-        s,
-        "<text x=\"{LEFT}\" y=\"{:.1}\" font-size=\"13\">position tracking error per follower, metres</text>",
-        err_top - 10.0
-    );
-    // Bands where a follower had no usable estimate (drawn first, underneath).
-    let merge_s = (t1 - t0) / 400.0;
-    for (r, colour) in robots.iter().zip(&colours) {
-        if r.is_leader {
-            continue;
+        let has_errors = e_hi.is_finite();
+        for m in data.markers.iter().filter(|m| m.t.is_finite()) {
+            (t0, t1) = (t0.min(m.t), t1.max(m.t));
         }
-        for (a, b) in no_estimate_spans(r, merge_s) {
-            let (xa, xb) = (tx_of(a), tx_of(b));
+        if t0 > t1 {
+            for r in robots {
+                for t in r.truth.iter().map(|p| p.0).filter(|t| t.is_finite()) {
+                    (t0, t1) = (t0.min(t), t1.max(t));
+                }
+            }
+        }
+        if t0 > t1 {
+            (t0, t1) = (0.0, 1.0);
+        }
+        t0 = t0.min(0.0);
+        if t1 - t0 < 1e-9 {
+            t1 = t0 + 1.0;
+        }
+        if !has_errors || e_hi - e_lo < 1e-9 {
+            e_hi = e_lo + if has_errors { e_lo.abs().max(0.1) } else { 1.0 };
+        }
+        e_hi = e_lo + (e_hi - e_lo) * 1.08;
+        ErrorAxes {
+            t0,
+            t1,
+            e_lo,
+            e_hi,
+            top,
+            bottom: top + ERR_H,
+            has_errors,
+        }
+    }
+
+    /// Seconds to px.
+    fn x(&self, t: f64) -> f64 {
+        LEFT + (t - self.t0) / (self.t1 - self.t0) * ERR_W
+    }
+
+    /// Metres to px.
+    fn y(&self, e: f64) -> f64 {
+        self.bottom - (e - self.e_lo) / (self.e_hi - self.e_lo) * ERR_H
+    }
+}
+
+/// The SVG being written, top to bottom, and what its closing notes must say.
+struct Document {
+    s: String,
+    /// Leader estimates that fell outside the trajectory view.
+    outside: usize,
+    /// Whether some line or dot set lost points to the size caps.
+    decimated: bool,
+}
+
+impl Document {
+    /// The opening tag `height` px high, the background, the title and the first panel's.
+    fn new(title: &str, height: f64) -> Self {
+        let mut s = String::with_capacity(64 * 1024);
+        let _ = writeln!(
+            s,
+            "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{WIDTH}\" height=\"{height:.0}\" viewBox=\"0 0 {WIDTH} {height:.0}\" font-family=\"sans-serif\" font-size=\"11\">\n\
+             <title>{title}</title>\n\
+             <rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n\
+             <text x=\"{LEFT}\" y=\"20\" font-size=\"14\" font-weight=\"bold\">{title}</text>\n\
+             <text x=\"{LEFT}\" y=\"{:.0}\" font-size=\"13\">top-down trajectories (view from above: x right, z down the page), metres</text>",
+            TRAJ_TOP - 10.0
+        );
+        Document {
+            s,
+            outside: 0,
+            decimated: false,
+        }
+    }
+
+    /// The trajectory panel's grid, ticks (one step for both axes: the scale is the same),
+    /// frame and axis labels; a note when there is no position at all.
+    fn trajectory_grid(&mut self, frame: &Frame, no_data: bool) {
+        let s = &mut self.s;
+        let bottom = TRAJ_TOP + frame.h;
+        let step = nice_step(50.0 / frame.scale);
+        let (x_lo, x_hi) = (frame.x0, frame.x0 + TRAJ_W / frame.scale);
+        let (z_lo, z_hi) = (frame.z0, frame.z0 + frame.h / frame.scale);
+        for x in ticks(x_lo, x_hi, step) {
+            let px = frame.map((x, z_lo)).0;
+            vertical_grid_line(s, px, TRAJ_TOP, bottom, &tick_label(x, step));
+        }
+        for z in ticks(z_lo, z_hi, step) {
+            let py = frame.map((x_lo, z)).1;
+            horizontal_grid_line(s, py, LEFT + TRAJ_W, &tick_label(z, step));
+        }
+        let _ = writeln!(
+            s,
+            "<rect x=\"{LEFT}\" y=\"{TRAJ_TOP}\" width=\"{TRAJ_W}\" height=\"{:.1}\" fill=\"none\" stroke=\"black\"/>\n\
+             <text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\">world x, m</text>\n\
+             <text x=\"16\" y=\"{:.1}\" text-anchor=\"middle\" transform=\"rotate(-90 16 {:.1})\">world z, m</text>",
+            frame.h,
+            LEFT + TRAJ_W / 2.0,
+            bottom + 32.0,
+            TRAJ_TOP + frame.h / 2.0,
+            TRAJ_TOP + frame.h / 2.0,
+        );
+        if no_data {
             let _ = writeln!(
                 s,
-                "<rect x=\"{xa:.1}\" y=\"{err_top:.1}\" width=\"{:.1}\" height=\"{ERR_H}\" fill=\"{colour}\" opacity=\"0.12\"/>",
-                (xb - xa).max(0.5)
+                "<text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\" fill=\"#555\">no position data</text>",
+                LEFT + TRAJ_W / 2.0,
+                TRAJ_TOP + frame.h / 2.0
             );
         }
     }
-    let t_step = nice_step((t1 - t0) / (ERR_W / 70.0));
-    for t in ticks(t0, t1, t_step) {
-        let x = tx_of(t);
-        vertical_grid_line(&mut s, x, err_top, err_bottom, &tick_label(t, t_step));
-    }
-    let e_step = nice_step((e_hi - e_lo) / (ERR_H / 40.0));
-    for e in ticks(e_lo, e_hi, e_step) {
-        let y = ey_of(e);
-        horizontal_grid_line(&mut s, y, LEFT + ERR_W, &tick_label(e, e_step));
-    }
-    let _ = writeln!(
-        s,
-        "<rect x=\"{LEFT}\" y=\"{err_top:.1}\" width=\"{ERR_W}\" height=\"{ERR_H}\" fill=\"none\" stroke=\"black\"/>\n\
-         <text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\">time since start, s</text>\n\
-         <text x=\"16\" y=\"{:.1}\" text-anchor=\"middle\" transform=\"rotate(-90 16 {:.1})\">error, m</text>",
-        LEFT + ERR_W / 2.0,
-        err_bottom + 32.0,
-        err_top + ERR_H / 2.0,
-        err_top + ERR_H / 2.0,
-    );
-    if !has_errors {
-        let _ = writeln!(
-            s,
-            "<text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\" fill=\"#555\">no tracking error data</text>",
-            LEFT + ERR_W / 2.0,
-            err_top + ERR_H / 2.0
-        );
-    }
-    for (r, colour) in robots.iter().zip(&colours) {
-        let px: Vec<(f64, f64)> = finite_te(&r.tracking_error)
-            .map(|(t, e)| (tx_of(t), ey_of(e)))
-            .collect();
-        if px.is_empty() {
-            continue;
+
+    /// The leader estimates inside the view, as zero-length round-capped subpaths (a dot
+    /// each), drawn first so that they lie underneath; those outside are counted.
+    fn estimate_dots(&mut self, robots: &[RobotTrace], colours: &[&str], frame: &Frame) {
+        for (r, colour) in robots.iter().zip(colours) {
+            let mut dots: Vec<(f64, f64)> = Vec::new();
+            for p in finite_xz(&r.estimated_leader).map(|p| frame.map(p)) {
+                if frame.contains(p) {
+                    dots.push(p);
+                } else {
+                    self.outside += 1;
+                }
+            }
+            if dots.is_empty() {
+                continue;
+            }
+            self.decimated |= dots.len() > MAX_ESTIMATE_DOTS;
+            let _ = write!(
+                self.s,
+                "<path fill=\"none\" stroke=\"{colour}\" stroke-width=\"3\" stroke-linecap=\"round\" opacity=\"0.3\" d=\""
+            );
+            for (x, y) in stride(&dots, MAX_ESTIMATE_DOTS) {
+                let _ = write!(self.s, "M{x:.1} {y:.1}h0");
+            }
+            self.s.push_str("\"/>\n");
         }
-        let merged = merge_close(&px);
-        decimated |= merged.len() > MAX_LINE_POINTS;
-        let pts = min_max(&merged, MAX_LINE_POINTS);
-        let _ = write!(
-            s,
-            "<polyline fill=\"none\" stroke-linejoin=\"round\" stroke=\"{colour}\" stroke-width=\"1.2\" points=\""
-        );
-        push_points(&mut s, &pts);
-        s.push_str("\"/>\n");
-    }
-    // Event markers, labels staggered over three rows so that close events stay legible.
-    let mut markers: Vec<&Marker> = data.markers.iter().filter(|m| m.t.is_finite()).collect();
-    markers.sort_by(|a, b| a.t.total_cmp(&b.t));
-    for (k, m) in markers.into_iter().enumerate() {
-        let x = tx_of(m.t);
-        let (lx, anchor) = if x > LEFT + 0.8 * ERR_W {
-            (x - 3.0, "end")
-        } else {
-            (x + 3.0, "start")
-        };
-        let _ = writeln!(
-            s,
-            "<line x1=\"{x:.1}\" y1=\"{err_top:.1}\" x2=\"{x:.1}\" y2=\"{err_bottom:.1}\" stroke=\"#555\" stroke-dasharray=\"3,3\"/>\n\
-             <text x=\"{lx:.1}\" y=\"{:.1}\" font-size=\"10\" fill=\"#333\" text-anchor=\"{anchor}\">{}</text>",
-            err_top + 11.0 + 11.0 * (k % 3) as f64,
-            escape(&m.label)
-        );
     }
 
-    if decimated {
-        notes.push(format!(
-            "decimated for size: at most {MAX_LINE_POINTS} points per line, {MAX_ESTIMATE_DOTS} estimate dots per robot"
-        ));
+    /// A polyline through `px` with `attrs`: close points merged, then at most
+    /// [`MAX_LINE_POINTS`] kept by `decimate`. Nothing for no points.
+    fn polyline(
+        &mut self,
+        px: &[(f64, f64)],
+        attrs: &str,
+        decimate: fn(&[(f64, f64)], usize) -> Vec<(f64, f64)>,
+    ) {
+        if px.is_empty() {
+            return;
+        }
+        let merged = merge_close(px);
+        self.decimated |= merged.len() > MAX_LINE_POINTS;
+        let pts = decimate(&merged, MAX_LINE_POINTS);
+        let _ = write!(
+            self.s,
+            "<polyline fill=\"none\" stroke-linejoin=\"round\" {attrs} points=\""
+        );
+        push_points(&mut self.s, &pts);
+        self.s.push_str("\"/>\n");
     }
-    for (k, note) in notes.iter().enumerate() {
+
+    /// Desired paths (thin, dashed), then true paths (followers first, leaders on top), then
+    /// a hollow circle at each true path's start.
+    fn paths(&mut self, robots: &[RobotTrace], colours: &[&'static str], frame: &Frame) {
+        let px = |v: &[(f64, f64, f64)]| -> Vec<(f64, f64)> {
+            finite_xz(v).map(|p| frame.map(p)).collect()
+        };
+        for (r, colour) in robots.iter().zip(colours) {
+            let attrs = format!("stroke=\"{colour}\" stroke-width=\"1\" stroke-dasharray=\"5,4\"");
+            self.polyline(&px(&r.desired), &attrs, stride);
+        }
+        let mut starts = Vec::new();
+        for leaders in [false, true] {
+            for (r, colour) in robots.iter().zip(colours) {
+                if r.is_leader != leaders {
+                    continue;
+                }
+                let width = if r.is_leader { 2.0 } else { 1.5 };
+                let attrs = format!("stroke=\"{colour}\" stroke-width=\"{width}\"");
+                let truth = px(&r.truth);
+                self.polyline(&truth, &attrs, stride);
+                if let Some(&p) = truth.first() {
+                    starts.push((p, *colour));
+                }
+            }
+        }
+        for ((x, y), colour) in starts {
+            let _ = writeln!(
+                self.s,
+                "<circle cx=\"{x:.1}\" cy=\"{y:.1}\" r=\"3\" fill=\"white\" stroke=\"{colour}\" stroke-width=\"1.5\"/>"
+            );
+        }
+    }
+
+    /// The legend right of the trajectories: the first [`MAX_LEGEND`] robots (marked when
+    /// they have no data), how many more there are, then the style key.
+    fn legend(&mut self, robots: &[RobotTrace], colours: &[&str]) {
+        let s = &mut self.s;
+        let mut row_y = TRAJ_TOP + 10.0;
+        let (lx, tx) = (LEGEND_X, LEGEND_X + 28.0);
+        for (r, colour) in robots.iter().zip(colours).take(MAX_LEGEND) {
+            let has_data = finite_xz(&r.truth).next().is_some()
+                || finite_xz(&r.desired).next().is_some()
+                || finite_xz(&r.estimated_leader).next().is_some()
+                || finite_te(&r.tracking_error).next().is_some();
+            let _ = writeln!(
+                s,
+                "<line x1=\"{lx}\" y1=\"{row_y:.1}\" x2=\"{:.1}\" y2=\"{row_y:.1}\" stroke=\"{colour}\" stroke-width=\"2\"/>\n\
+                 <text x=\"{tx}\" y=\"{:.1}\">{}{}</text>",
+                lx + 22.0,
+                row_y + 4.0,
+                legend_name(&r.name),
+                if has_data { "" } else { " (no data)" }
+            );
+            row_y += LEGEND_ROW;
+        }
+        if robots.len() > MAX_LEGEND {
+            let _ = writeln!(
+                s,
+                "<text x=\"{tx}\" y=\"{:.1}\" fill=\"#555\">+ {} more (not listed)</text>",
+                row_y + 4.0,
+                robots.len() - MAX_LEGEND
+            );
+            row_y += LEGEND_ROW;
+        }
+        style_key(s, row_y + LEGEND_ROW);
+    }
+
+    /// The error panel's title, the no-estimate bands (underneath everything else), grid,
+    /// ticks, frame and axis labels; a note when there is no tracking error at all.
+    fn error_grid(&mut self, robots: &[RobotTrace], colours: &[&str], axes: &ErrorAxes) {
+        let s = &mut self.s;
+        let (top, bottom) = (axes.top, axes.bottom);
         let _ = writeln!(
             s,
-            "<text x=\"{:.1}\" y=\"{:.1}\" font-size=\"10\" fill=\"#555\" text-anchor=\"end\">{}</text>",
-            LEFT + ERR_W,
-            err_bottom + 46.0 + 11.0 * k as f64,
-            escape(note)
+            "<text x=\"{LEFT}\" y=\"{:.1}\" font-size=\"13\">position tracking error per follower, metres</text>",
+            top - 10.0
         );
+        let merge_s = (axes.t1 - axes.t0) / 400.0;
+        for (r, colour) in robots.iter().zip(colours) {
+            if r.is_leader {
+                continue;
+            }
+            for (a, b) in no_estimate_spans(r, merge_s) {
+                let (xa, xb) = (axes.x(a), axes.x(b));
+                let _ = writeln!(
+                    s,
+                    "<rect x=\"{xa:.1}\" y=\"{top:.1}\" width=\"{:.1}\" height=\"{ERR_H}\" fill=\"{colour}\" opacity=\"0.12\"/>",
+                    (xb - xa).max(0.5)
+                );
+            }
+        }
+        let t_step = nice_step((axes.t1 - axes.t0) / (ERR_W / 70.0));
+        for t in ticks(axes.t0, axes.t1, t_step) {
+            vertical_grid_line(s, axes.x(t), top, bottom, &tick_label(t, t_step));
+        }
+        let e_step = nice_step((axes.e_hi - axes.e_lo) / (ERR_H / 40.0));
+        for e in ticks(axes.e_lo, axes.e_hi, e_step) {
+            horizontal_grid_line(s, axes.y(e), LEFT + ERR_W, &tick_label(e, e_step));
+        }
+        let _ = writeln!(
+            s,
+            "<rect x=\"{LEFT}\" y=\"{top:.1}\" width=\"{ERR_W}\" height=\"{ERR_H}\" fill=\"none\" stroke=\"black\"/>\n\
+             <text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\">time since start, s</text>\n\
+             <text x=\"16\" y=\"{:.1}\" text-anchor=\"middle\" transform=\"rotate(-90 16 {:.1})\">error, m</text>",
+            LEFT + ERR_W / 2.0,
+            bottom + 32.0,
+            top + ERR_H / 2.0,
+            top + ERR_H / 2.0,
+        );
+        if !axes.has_errors {
+            let _ = writeln!(
+                s,
+                "<text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\" fill=\"#555\">no tracking error data</text>",
+                LEFT + ERR_W / 2.0,
+                top + ERR_H / 2.0
+            );
+        }
     }
-    s.push_str("</svg>\n");
-    s
+
+    /// One tracking-error line per robot that has one, decimated min/max so spikes survive.
+    fn error_lines(&mut self, robots: &[RobotTrace], colours: &[&str], axes: &ErrorAxes) {
+        for (r, colour) in robots.iter().zip(colours) {
+            let px: Vec<(f64, f64)> = finite_te(&r.tracking_error)
+                .map(|(t, e)| (axes.x(t), axes.y(e)))
+                .collect();
+            let attrs = format!("stroke=\"{colour}\" stroke-width=\"1.2\"");
+            self.polyline(&px, &attrs, min_max);
+        }
+    }
+
+    /// Event markers in time order, labels staggered over three rows so that close events
+    /// stay legible.
+    fn markers(&mut self, markers: &[Marker], axes: &ErrorAxes) {
+        let mut markers: Vec<&Marker> = markers.iter().filter(|m| m.t.is_finite()).collect();
+        markers.sort_by(|a, b| a.t.total_cmp(&b.t));
+        for (k, m) in markers.into_iter().enumerate() {
+            let x = axes.x(m.t);
+            let (lx, anchor) = if x > LEFT + 0.8 * ERR_W {
+                (x - 3.0, "end")
+            } else {
+                (x + 3.0, "start")
+            };
+            let _ = writeln!(
+                self.s,
+                "<line x1=\"{x:.1}\" y1=\"{:.1}\" x2=\"{x:.1}\" y2=\"{:.1}\" stroke=\"#555\" stroke-dasharray=\"3,3\"/>\n\
+                 <text x=\"{lx:.1}\" y=\"{:.1}\" font-size=\"10\" fill=\"#333\" text-anchor=\"{anchor}\">{}</text>",
+                axes.top,
+                axes.bottom,
+                axes.top + 11.0 + 11.0 * (k % 3) as f64,
+                escape(&m.label)
+            );
+        }
+    }
+
+    /// The notes below the error panel (estimates left out, decimation) and the closing tag.
+    fn finish(mut self, axes: &ErrorAxes) -> String {
+        let mut notes: Vec<String> = Vec::new();
+        if self.outside > 0 {
+            notes.push(format!(
+                "{} leader estimate(s) outside the trajectory view not drawn",
+                self.outside
+            ));
+        }
+        if self.decimated {
+            notes.push(format!(
+                "decimated for size: at most {MAX_LINE_POINTS} points per line, {MAX_ESTIMATE_DOTS} estimate dots per robot"
+            ));
+        }
+        for (k, note) in notes.iter().enumerate() {
+            let _ = writeln!(
+                self.s,
+                "<text x=\"{:.1}\" y=\"{:.1}\" font-size=\"10\" fill=\"#555\" text-anchor=\"end\">{}</text>",
+                LEFT + ERR_W,
+                axes.bottom + 46.0 + 11.0 * k as f64,
+                escape(note)
+            );
+        }
+        self.s.push_str("</svg>\n");
+        self.s
+    }
+}
+
+/// The legend's style key from row `y` down: true path, desired path, estimates, start and
+/// the no-estimate band.
+fn style_key(s: &mut String, y: f64) {
+    let (lx, tx, x2) = (LEGEND_X, LEGEND_X + 28.0, LEGEND_X + 22.0);
+    let _ = writeln!(
+        s,
+        "<line x1=\"{lx}\" y1=\"{y:.1}\" x2=\"{x2:.1}\" y2=\"{y:.1}\" stroke=\"#555\" stroke-width=\"1.5\"/>\n\
+         <text x=\"{tx}\" y=\"{:.1}\" fill=\"#555\">true path</text>",
+        y + 4.0
+    );
+    let y = y + LEGEND_ROW;
+    let _ = writeln!(
+        s,
+        "<line x1=\"{lx}\" y1=\"{y:.1}\" x2=\"{x2:.1}\" y2=\"{y:.1}\" stroke=\"#555\" stroke-width=\"1\" stroke-dasharray=\"5,4\"/>\n\
+         <text x=\"{tx}\" y=\"{:.1}\" fill=\"#555\">desired path (formation slot)</text>",
+        y + 4.0
+    );
+    let y = y + LEGEND_ROW;
+    let _ = writeln!(
+        s,
+        "<path fill=\"none\" stroke=\"#555\" stroke-width=\"3\" stroke-linecap=\"round\" opacity=\"0.5\" d=\"M{:.1} {y:.1}h0M{:.1} {y:.1}h0M{:.1} {y:.1}h0\"/>\n\
+         <text x=\"{tx}\" y=\"{:.1}\" fill=\"#555\">leader as the follower estimated it</text>",
+        lx + 3.0,
+        lx + 11.0,
+        lx + 19.0,
+        y + 4.0
+    );
+    let y = y + LEGEND_ROW;
+    let _ = writeln!(
+        s,
+        "<circle cx=\"{:.1}\" cy=\"{y:.1}\" r=\"3\" fill=\"white\" stroke=\"#555\" stroke-width=\"1.5\"/>\n\
+         <text x=\"{tx}\" y=\"{:.1}\" fill=\"#555\">start</text>",
+        lx + 11.0,
+        y + 4.0
+    );
+    let y = y + LEGEND_ROW;
+    let _ = writeln!(
+        s,
+        "<rect x=\"{lx}\" y=\"{:.1}\" width=\"22\" height=\"10\" fill=\"#555\" opacity=\"0.15\"/>\n\
+         <text x=\"{tx}\" y=\"{:.1}\" fill=\"#555\">below: no estimate for &gt; {NO_ESTIMATE_GAP_S} s</text>",
+        y - 5.0,
+        y + 4.0
+    );
 }
 
 #[cfg(test)]
