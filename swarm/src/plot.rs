@@ -588,6 +588,9 @@ impl ErrorAxes {
     }
 }
 
+/// Keeps at most so many of a line's px points ([`stride`] or [`min_max`]).
+type Decimate = fn(&[(f64, f64)], usize) -> Vec<(f64, f64)>;
+
 /// The SVG being written, top to bottom, and what its closing notes must say.
 struct Document {
     s: String,
@@ -687,7 +690,7 @@ impl Document {
         &mut self,
         px: &[(f64, f64)],
         attrs: &str,
-        decimate: fn(&[(f64, f64)], usize) -> Vec<(f64, f64)>,
+        decimate: Decimate,
     ) {
         if px.is_empty() {
             return;
