@@ -5,62 +5,131 @@
 //! wall-clock time), so the same sweep gives the same files byte for byte.
 
 use std::fmt::Write as _;
+use std::io;
+
+use covis_protocol::DropReason;
+use serde::{Serialize, Serializer};
 
 use crate::swarm::Report;
 
-fn num(x: f64) -> String {
-    if x.is_finite() {
-        format!("{x}")
-    } else {
-        "null".into()
+/// One run as a JSON object: the fields in this order, non-finite numbers as `null`.
+#[derive(Serialize)]
+struct Record<'a> {
+    scheme: &'a str,
+    n: usize,
+    seed: u64,
+    phy_rate_mbps: u32,
+    datagrams_per_embedding: usize,
+    t_emb_ms: f64,
+    capacity_per_s: f64,
+    bound_per_s: f64,
+    goodput_per_s: f64,
+    efficiency: f64,
+    aoi_mean_ms: f64,
+    aoi_p99_ms: f64,
+    aoi_reference_ms: f64,
+    jain: f64,
+    collisions_per_s: f64,
+    queue_drops_per_s: f64,
+    transmissions_per_s: f64,
+    convergence_s: Option<f64>,
+    complete_ratio: f64,
+    join_scheduled_s: Option<f64>,
+    leave_reclaimed_s: Option<f64>,
+    drops: Drops<'a>,
+}
+
+impl<'a> Record<'a> {
+    fn new(r: &'a Report) -> Self {
+        Record {
+            scheme: &r.scheme,
+            n: r.n,
+            seed: r.seed,
+            phy_rate_mbps: r.phy_rate_mbps,
+            datagrams_per_embedding: r.datagrams_per_embedding,
+            t_emb_ms: r.t_emb_s * 1e3,
+            capacity_per_s: r.capacity_per_s,
+            bound_per_s: r.bound_per_s,
+            goodput_per_s: r.goodput_per_s,
+            efficiency: r.efficiency,
+            aoi_mean_ms: r.aoi_mean_ms,
+            aoi_p99_ms: r.aoi_p99_ms,
+            aoi_reference_ms: r.aoi_reference_ms,
+            jain: r.jain,
+            collisions_per_s: r.collisions_per_s,
+            queue_drops_per_s: r.queue_drops_per_s,
+            transmissions_per_s: r.transmissions_per_s,
+            convergence_s: r.convergence_s,
+            complete_ratio: r.complete_ratio,
+            join_scheduled_s: r.join_scheduled_s,
+            leave_reclaimed_s: r.leave_reclaimed_s,
+            drops: Drops(&r.drops),
+        }
     }
 }
 
-/// The reports as a JSON array of objects, one per run.
-pub fn json(reports: &[Report]) -> String {
-    let mut out = String::from("[\n");
-    for (k, r) in reports.iter().enumerate() {
-        let drops: Vec<String> = r
-            .drops
-            .iter()
-            .map(|(reason, c)| format!("\"{}\": {c}", reason.as_str()))
-            .collect();
-        let _ = writeln!(
-            out,
-            "  {{\"scheme\": \"{}\", \"n\": {}, \"seed\": {}, \"phy_rate_mbps\": {}, \
-             \"datagrams_per_embedding\": {}, \"t_emb_ms\": {}, \"capacity_per_s\": {}, \
-             \"bound_per_s\": {}, \"goodput_per_s\": {}, \"efficiency\": {}, \"aoi_mean_ms\": {}, \
-             \"aoi_p99_ms\": {}, \"aoi_reference_ms\": {}, \"jain\": {}, \"collisions_per_s\": {}, \
-             \"queue_drops_per_s\": {}, \"transmissions_per_s\": {}, \"convergence_s\": {}, \
-             \"complete_ratio\": {}, \"join_scheduled_s\": {}, \"leave_reclaimed_s\": {}, \
-             \"drops\": {{{}}}}}{}",
-            r.scheme,
-            r.n,
-            r.seed,
-            r.phy_rate_mbps,
-            r.datagrams_per_embedding,
-            num(r.t_emb_s * 1e3),
-            num(r.capacity_per_s),
-            num(r.bound_per_s),
-            num(r.goodput_per_s),
-            num(r.efficiency),
-            num(r.aoi_mean_ms),
-            num(r.aoi_p99_ms),
-            num(r.aoi_reference_ms),
-            num(r.jain),
-            num(r.collisions_per_s),
-            num(r.queue_drops_per_s),
-            num(r.transmissions_per_s),
-            r.convergence_s.map_or("null".into(), num),
-            num(r.complete_ratio),
-            r.join_scheduled_s.map_or("null".into(), num),
-            r.leave_reclaimed_s.map_or("null".into(), num),
-            drops.join(", "),
-            if k + 1 < reports.len() { "," } else { "" },
-        );
+/// Drop counts as an object keyed by reason name, in the report's order.
+struct Drops<'a>(&'a [(DropReason, u64)]);
+
+impl Serialize for Drops<'_> {
+    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        serializer.collect_map(
+            self.0
+                .iter()
+                .map(|(reason, count)| (reason.as_str(), count)),
+        )
     }
-    out.push_str("]\n");
-    out
+}
+
+/// serde_json's layout for the sweep file: the array one run per line, `": "` and `", "`
+/// inside a run, and numbers as Rust prints them (`1`, not `1.0`), so that the files in
+/// `sim-net/bench/` read, and diff, line by line.
+struct RunPerLine;
+
+impl serde_json::ser::Formatter for RunPerLine {
+    fn begin_array_value<W: ?Sized + io::Write>(
+        &mut self,
+        w: &mut W,
+        first: bool,
+    ) -> io::Result<()> {
+        w.write_all(if first { b"\n  " } else { b",\n  " })
+    }
+
+    fn end_array<W: ?Sized + io::Write>(&mut self, w: &mut W) -> io::Result<()> {
+        w.write_all(b"\n]")
+    }
+
+    fn begin_object_key<W: ?Sized + io::Write>(
+        &mut self,
+        w: &mut W,
+        first: bool,
+    ) -> io::Result<()> {
+        if first {
+            Ok(())
+        } else {
+            w.write_all(b", ")
+        }
+    }
+
+    fn begin_object_value<W: ?Sized + io::Write>(&mut self, w: &mut W) -> io::Result<()> {
+        w.write_all(b": ")
+    }
+
+    fn write_f64<W: ?Sized + io::Write>(&mut self, w: &mut W, value: f64) -> io::Result<()> {
+        write!(w, "{value}")
+    }
+}
+
+/// The reports as a JSON array of objects, one per run (one per line).
+pub fn json(reports: &[Report]) -> Result<String, serde_json::Error> {
+    let records: Vec<Record<'_>> = reports.iter().map(Record::new).collect();
+    let mut out = Vec::new();
+    records.serialize(&mut serde_json::Serializer::with_formatter(
+        &mut out, RunPerLine,
+    ))?;
+    out.push(b'\n');
+    // serde_json writes only UTF-8.
+    Ok(String::from_utf8_lossy(&out).into_owned())
 }
 
 /// One row per run, aligned for a terminal (and valid Markdown).
@@ -276,7 +345,6 @@ pub fn svg(reports: &[Report]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use covis_protocol::DropReason;
 
     fn report(scheme: &str, n: usize, e: f64) -> Report {
         Report {
@@ -313,11 +381,20 @@ mod tests {
             report("naive", 2, 0.25),
             report("naive", 8, 0.5),
         ];
-        let j = json(&rs);
+        let j = json(&rs).unwrap_or_else(|e| panic!("{e}"));
         assert!(j.starts_with("[\n  {\"scheme\": \"naive\", \"n\": 2,"));
         assert!(j.contains("\"aoi_reference_ms\": null") && j.contains("\"convergence_s\": null"));
         assert!(j.contains("\"drops\": {\"replayed\": 2}}"));
         assert_eq!(j.matches("\"scheme\"").count(), 3);
+        assert_eq!(j.lines().count(), 5, "one run per line");
+        assert_eq!(json(&[]).ok().as_deref(), Some("[\n]\n"));
+        let mut odd = report("a\"b\\", 2, 1.0);
+        odd.convergence_s = Some(f64::NAN);
+        let parsed: serde_json::Value = serde_json::from_str(&json(&[odd]).unwrap_or_default())
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(parsed[0]["scheme"], "a\"b\\");
+        assert_eq!(parsed[0]["efficiency"], 1.0);
+        assert!(parsed[0]["convergence_s"].is_null());
         assert_eq!(table(&rs).lines().count(), 5);
         let s = svg(&rs);
         assert!(s.starts_with("<svg") && s.trim_end().ends_with("</svg>"));

@@ -135,7 +135,10 @@ fn sweep_cmd(args: &[String]) -> Result<bool, String> {
             None => Ok(()),
         }
     };
-    write(&json_path, sweep::json(&reports))?;
+    write(
+        &json_path,
+        sweep::json(&reports).map_err(|e| e.to_string())?,
+    )?;
     write(&plot_path, sweep::svg(&reports))?;
     Ok(true)
 }
