@@ -1,5 +1,5 @@
 //! The virtual-time driver: N `covis-protocol` endpoints over the [`Medium`], discrete-event,
-//! and the metrics of DESIGN.md ("How success is measured").
+//! and the metrics defined in `docs/simulator.md`, section "Metrics".
 //!
 //! Each node has its own drifting clock ([`crate::host::NodeClock`]); its endpoint only ever
 //! sees that clock. Its camera publishes a fresh embedding at `camera_hz` on that clock, from
@@ -18,13 +18,13 @@
 //!   convergence, which is measured from the cold start.
 
 use covis_protocol::{
-    Auth, DropReason, Dtype, Embedding, Endpoint, EndpointConfig, Event, Identity, Instant,
-    ModelId, NodeId, SchedulerKind, SwarmKey,
+    Auth, ConfigError, DropReason, Dtype, Embedding, EmbeddingError, Endpoint, EndpointConfig,
+    Event, Identity, Instant, ModelId, NodeId, SchedulerKind, SwarmKey,
 };
 
 use crate::channel::{Position, Propagation};
 use crate::host::NodeClock;
-use crate::medium::{Medium, MediumConfig, StationId};
+use crate::medium::{Medium, MediumConfig, MediumStats, StationId};
 use crate::rng::{splitmix64, Rng};
 
 /// Where the nodes stand.
@@ -155,8 +155,9 @@ pub struct Report {
     pub collisions_per_s: f64,
     /// Datagrams dropped at full transmit queues, per second (all nodes).
     pub queue_drops_per_s: f64,
-    /// Seconds from the cold start until every later 1 s window is collision-free with every
-    /// sender's rate within 10 % of its rate over the last quarter of the run; None if never.
+    /// Seconds from the cold start after which no frame collided and every sender present at
+    /// the end sent at a steady interval (within 10 % of its median over the last quarter of
+    /// the run, averaged over 20 sends); None if that did not hold over the last quarter.
     pub convergence_s: Option<f64>,
     /// Complete embeddings received over embeddings sent times receivers, after the
     /// warm-up: what fraction of what went on the air arrived whole.
@@ -177,25 +178,50 @@ pub struct Report {
 
 /// Why a run could not start.
 #[derive(Clone, Debug, PartialEq, Eq)]
-pub struct SwarmError(pub String);
+pub enum SwarmError {
+    /// Fewer than 2 nodes (the number given).
+    TooFewNodes(usize),
+    /// The camera rate or the measured duration is not positive, or the warm-up is negative.
+    BadTiming,
+    /// The endpoint refused the configuration.
+    Endpoint(ConfigError),
+    /// The simulated embedding could not be built.
+    Embedding(EmbeddingError),
+    /// The endpoint sent nothing for a published embedding (so there is no bound).
+    NothingSent,
+}
 
 impl std::fmt::Display for SwarmError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
+        match self {
+            SwarmError::TooFewNodes(n) => write!(f, "a swarm needs at least 2 nodes, not {n}"),
+            SwarmError::BadTiming => f.write_str("camera rate and duration must be positive"),
+            SwarmError::Endpoint(e) => write!(f, "endpoint configuration: {e}"),
+            SwarmError::Embedding(e) => write!(f, "simulated embedding: {e}"),
+            SwarmError::NothingSent => {
+                f.write_str("the endpoint sent nothing for a published embedding")
+            }
+        }
     }
 }
 
-impl std::error::Error for SwarmError {}
+impl std::error::Error for SwarmError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            SwarmError::Endpoint(e) => Some(e),
+            SwarmError::Embedding(e) => Some(e),
+            _ => None,
+        }
+    }
+}
 
 /// Bins of the age histogram, ms.
 const AGE_BIN_MS: f64 = 0.25;
 /// Ages above this many bins share the last one.
 const AGE_BINS: usize = 400_000;
-/// Window for convergence, seconds.
-const WINDOW_S: f64 = 1.0;
 
 fn embedding(capture_local_us: u64) -> Result<Embedding, SwarmError> {
-    let model = ModelId::new("sim").map_err(|e| SwarmError(format!("{e:?}")))?;
+    let model = ModelId::new("sim").map_err(SwarmError::Embedding)?;
     // CoViS-Net's 128 x 24 f16; the content does not matter to the network.
     Embedding::new(
         0,
@@ -207,7 +233,7 @@ fn embedding(capture_local_us: u64) -> Result<Embedding, SwarmError> {
         Vec::new(),
         vec![0x3c; 128 * 24 * 2],
     )
-    .map_err(|e| SwarmError(format!("{e:?}")))
+    .map_err(SwarmError::Embedding)
 }
 
 /// The UDP payload sizes of one embedding as `config` cuts it.
@@ -223,21 +249,19 @@ pub fn datagram_sizes(config: &EndpointConfig) -> Result<Vec<usize>, SwarmError>
         scheduler: SchedulerKind::Naive,
         ..config.clone()
     };
-    let mut ep =
-        Endpoint::new(naive, identity, 1, Instant::ZERO).map_err(|e| SwarmError(e.to_string()))?;
+    let mut ep = Endpoint::new(naive, identity, 1, Instant::ZERO).map_err(SwarmError::Endpoint)?;
     ep.publish(Instant::ZERO, embedding(0)?);
     let mut buf = vec![0u8; config.max_datagram_payload];
     let sizes: Vec<usize> =
         std::iter::from_fn(|| ep.poll_transmit(Instant::ZERO, &mut buf)).collect();
     if sizes.is_empty() {
-        return Err(SwarmError(
-            "the endpoint sent nothing for a published embedding".into(),
-        ));
+        return Err(SwarmError::NothingSent);
     }
     Ok(sizes)
 }
 
-/// The physical bound on goodput that efficiency is measured against (DESIGN.md):
+/// The physical bound on goodput that efficiency is measured against (`docs/simulator.md`,
+/// "Metrics"):
 /// T_emb is the airtime of one embedding's datagrams, each with DIFS and the mean backoff;
 /// C = 1 / T_emb; B(N) = min(camera rate x N, C).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -383,6 +407,37 @@ struct Node {
 }
 
 impl Node {
+    /// A node whose daemon runs over true time `[join, leave)`, its first frame at
+    /// `first_frame_local` on its clock.
+    fn new(
+        endpoint: Endpoint,
+        clock: NodeClock,
+        station: StationId,
+        first_frame_local: u64,
+        (join, leave): (u64, u64),
+        period_us: f64,
+    ) -> Node {
+        let mut node = Node {
+            endpoint,
+            clock,
+            station,
+            first_frame_local,
+            frames: 0,
+            next_frame: 0,
+            wake: u64::MAX,
+            last_local: Instant::ZERO,
+            join,
+            leave,
+            sends: Vec::new(),
+        };
+        node.next_frame = node.frame_time(0, period_us);
+        node.wake = node
+            .endpoint
+            .poll_timeout()
+            .map_or(u64::MAX, |d| clock.to_true(d).as_micros().max(join));
+        node
+    }
+
     fn local(&mut self, t: u64) -> Instant {
         let l = self
             .clock
@@ -419,147 +474,210 @@ impl Node {
 /// Runs one swarm. Errors only for a configuration the endpoint refuses or an empty swarm.
 pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
     let started = std::time::Instant::now();
-    let n = config.nodes;
-    if n < 2 {
-        return Err(SwarmError("a swarm needs at least 2 nodes".into()));
+    if config.nodes < 2 {
+        return Err(SwarmError::TooFewNodes(config.nodes));
     }
     if !(config.camera_hz > 0.0 && config.duration_s > 0.0 && config.warmup_s >= 0.0) {
-        return Err(SwarmError(
-            "camera rate and duration must be positive".into(),
-        ));
+        return Err(SwarmError::BadTiming);
     }
     // The endpoints schedule for the PHY the medium runs: one rate, set in one place.
     let endpoint_config = EndpointConfig {
         phy: config.medium.phy,
         ..config.endpoint.clone()
     };
-    let DeliveryBound {
-        datagrams,
-        t_emb_us,
-        capacity,
-        bound,
-    } = DeliveryBound::new(&endpoint_config, config.camera_hz, n)?;
-    let phy = config.medium.phy;
+    let bound = DeliveryBound::new(&endpoint_config, config.camera_hz, config.nodes)?;
+    let mut sim = Sim::new(config, &endpoint_config)?;
+    sim.run()?;
+    Ok(sim.report(config, &bound, started))
+}
 
-    let mut medium_config = config.medium;
-    if config.layout != Layout::Clique
-        && matches!(medium_config.propagation, Propagation::Uniform { .. })
-    {
-        medium_config.propagation = Propagation::indoor_5ghz();
-    }
-    let mut medium = Medium::new(medium_config, config.seed);
-    let mut rng = Rng::new(splitmix64(config.seed ^ 0xC0_715));
-    let key = SwarmKey::from_bytes(std::array::from_fn(|_| rng.next_u64() as u8));
-    let period_us = 1e6 / config.camera_hz;
-    let mut nodes = Vec::with_capacity(n);
-    let us = |s: f64| (s.max(0.0) * 1e6) as u64;
-    for i in 0..n {
-        let presence = config.presence.get(i);
-        let join = presence.map_or(0, |p| us(p.join_s));
-        let leave = presence.and_then(|p| p.leave_s).map_or(u64::MAX, us);
-        let station = medium.add_station(config.layout.position(i, n));
-        let clock = medium_config.host.draw_clock(&mut rng);
-        let identity = Identity {
-            node_id: NodeId(i as u32 + 1),
-            boot_epoch: rng.next_u64(),
-            auth: Auth::SwarmKey(key.clone()),
-        };
-        let endpoint = Endpoint::new(
-            endpoint_config.clone(),
-            identity,
-            rng.next_u64(),
-            clock.local(Instant::from_micros(join)),
-        )
-        .map_err(|e| SwarmError(e.to_string()))?;
-        let first_frame_local =
-            clock.local(Instant::from_micros(join)).as_micros() + (rng.f64() * period_us) as u64;
-        let mut node = Node {
-            endpoint,
-            clock,
-            station,
-            first_frame_local,
-            frames: 0,
-            next_frame: 0,
-            wake: u64::MAX,
-            last_local: Instant::ZERO,
-            join,
-            leave,
-            sends: Vec::new(),
-        };
-        node.next_frame = node.frame_time(0, period_us);
-        node.wake = node
-            .endpoint
-            .poll_timeout()
-            .map_or(u64::MAX, |d| clock.to_true(d).as_micros().max(join));
-        nodes.push(node);
-    }
+/// Seconds as whole microseconds (negative as 0).
+fn micros(s: f64) -> u64 {
+    (s.max(0.0) * 1e6) as u64
+}
 
-    let clocks: Vec<NodeClock> = nodes.iter().map(|x| x.clock).collect();
-    let warm = us(config.warmup_s);
-    let end = warm + us(config.duration_s);
-    // Each ordered pair's age is measured over [lo, hi): both present, after warm-up.
-    let span = |i: usize, j: usize| {
-        let lo = warm.max(nodes[i].join).max(nodes[j].join);
-        (lo, end.min(nodes[i].leave).min(nodes[j].leave))
-    };
-    let spans: Vec<(u64, u64)> = (0..n * n).map(|k| span(k / n, k % n)).collect();
-    let windows = (end as f64 / (WINDOW_S * 1e6)).ceil() as usize;
-    let window_of =
-        |t: u64| ((t as f64 / (WINDOW_S * 1e6)) as usize).min(windows.saturating_sub(1));
-    let mut window_rx = vec![0u64; windows * n];
-    let mut window_collisions = vec![0u64; windows];
-    let mut last_collided = 0u64;
-    let mut last_collision = None;
-    // Before a pair's first embedding, its age counts from when both nodes were present.
-    let mut pairs: Vec<Pair> = (0..n * n)
-        .map(|k| Pair {
-            held_capture: nodes[k / n].join.max(nodes[k % n].join),
-            accounted: 0,
+/// The medium's and the endpoints' counters when measuring starts (at the warm-up's end).
+struct AtWarm {
+    medium: MediumStats,
+    queue_drops: u64,
+    embeddings_sent: u64,
+}
+
+/// One run in progress: the medium, the nodes and what is measured so far. Times are true
+/// time, microseconds from the start.
+struct Sim {
+    medium: Medium,
+    nodes: Vec<Node>,
+    /// Every node's clock, by index (to map capture times back to true time).
+    clocks: Vec<NodeClock>,
+    /// Camera period, microseconds on the node's clock.
+    period_us: f64,
+    /// Measuring runs over `[warm, end)`.
+    warm: u64,
+    end: u64,
+    /// Per ordered pair (i * n + j): the age sawtooth, and the span it is measured over.
+    pairs: Vec<Pair>,
+    spans: Vec<(u64, u64)>,
+    ages: AgeHistogram,
+    /// Complete embeddings received after the warm-up, by sender, summed over receivers.
+    received: Vec<u64>,
+    /// The medium's collision count at the last step, and when it last grew.
+    last_collided: u64,
+    last_collision: Option<u64>,
+    at_warm: Option<AtWarm>,
+    buf: Vec<u8>,
+}
+
+impl Sim {
+    /// The medium, and every node started (cold) at its join time.
+    fn new(config: &SwarmConfig, endpoint_config: &EndpointConfig) -> Result<Sim, SwarmError> {
+        let n = config.nodes;
+        let mut medium_config = config.medium;
+        if config.layout != Layout::Clique
+            && matches!(medium_config.propagation, Propagation::Uniform { .. })
+        {
+            medium_config.propagation = Propagation::indoor_5ghz();
+        }
+        let mut medium = Medium::new(medium_config, config.seed);
+        let mut rng = Rng::new(splitmix64(config.seed ^ 0xC0_715));
+        let key = SwarmKey::from_bytes(std::array::from_fn(|_| rng.next_u64() as u8));
+        let period_us = 1e6 / config.camera_hz;
+        let mut nodes = Vec::with_capacity(n);
+        for i in 0..n {
+            let presence = config.presence.get(i);
+            let join = presence.map_or(0, |p| micros(p.join_s));
+            let leave = presence.and_then(|p| p.leave_s).map_or(u64::MAX, micros);
+            let station = medium.add_station(config.layout.position(i, n));
+            let clock = medium_config.host.draw_clock(&mut rng);
+            let identity = Identity {
+                node_id: NodeId(i as u32 + 1),
+                boot_epoch: rng.next_u64(),
+                auth: Auth::SwarmKey(key.clone()),
+            };
+            let start = clock.local(Instant::from_micros(join));
+            let endpoint = Endpoint::new(endpoint_config.clone(), identity, rng.next_u64(), start)
+                .map_err(SwarmError::Endpoint)?;
+            let first_frame_local = start.as_micros() + (rng.f64() * period_us) as u64;
+            nodes.push(Node::new(
+                endpoint,
+                clock,
+                station,
+                first_frame_local,
+                (join, leave),
+                period_us,
+            ));
+        }
+        let warm = micros(config.warmup_s);
+        let end = warm + micros(config.duration_s);
+        // Each ordered pair's age is measured over [lo, hi): both present, after warm-up.
+        let span = |i: usize, j: usize| {
+            let lo = warm.max(nodes[i].join).max(nodes[j].join);
+            (lo, end.min(nodes[i].leave).min(nodes[j].leave))
+        };
+        let spans = (0..n * n).map(|k| span(k / n, k % n)).collect();
+        // Before a pair's first embedding, its age counts from when both nodes were present.
+        let pairs = (0..n * n)
+            .map(|k| Pair {
+                held_capture: nodes[k / n].join.max(nodes[k % n].join),
+                accounted: 0,
+            })
+            .collect();
+        Ok(Sim {
+            medium,
+            clocks: nodes.iter().map(|x| x.clock).collect(),
+            nodes,
+            period_us,
+            warm,
+            end,
+            pairs,
+            spans,
+            ages: AgeHistogram::new(),
+            received: vec![0; n],
+            last_collided: 0,
+            last_collision: None,
+            at_warm: None,
+            buf: vec![0u8; config.endpoint.max_datagram_payload],
         })
-        .collect();
-    let mut ages = AgeHistogram::new();
-    let mut received = vec![0u64; n];
-    let (mut stats_at_warm, mut queue_drops_at_warm) = (None, 0u64);
-    let mut sent_at_warm = 0u64;
-    let mut buf = vec![0u8; config.endpoint.max_datagram_payload];
+    }
 
-    loop {
-        let t_medium = medium.poll_timeout().map_or(u64::MAX, Instant::as_micros);
-        let t_nodes = nodes
-            .iter()
-            .map(|x| x.wake.min(x.next_frame))
-            .min()
-            .unwrap_or(u64::MAX);
-        let t = t_medium.min(t_nodes);
-        if stats_at_warm.is_none() && t >= warm {
-            medium.advance(Instant::from_micros(warm));
-            stats_at_warm = Some(*medium.stats());
-            queue_drops_at_warm = (0..n)
-                .filter_map(|i| medium.station_stats(StationId(i as u32)))
-                .map(|s| s.queue_drops)
-                .sum();
-            sent_at_warm = nodes
+    /// The discrete-event loop up to the end, then every pair's age accounted up to it.
+    /// Each step visits the medium, then endpoint timeouts, then cameras.
+    fn run(&mut self) -> Result<(), SwarmError> {
+        loop {
+            let t_medium = self
+                .medium
+                .poll_timeout()
+                .map_or(u64::MAX, Instant::as_micros);
+            let t_nodes = self
+                .nodes
                 .iter()
-                .map(|x| x.endpoint.stats().embeddings_sent)
-                .sum();
+                .map(|x| x.wake.min(x.next_frame))
+                .min()
+                .unwrap_or(u64::MAX);
+            let t = t_medium.min(t_nodes);
+            if self.at_warm.is_none() && t >= self.warm {
+                self.medium.advance(Instant::from_micros(self.warm));
+                self.at_warm = Some(self.counters());
+            }
+            if t >= self.end {
+                break;
+            }
+            self.medium.advance(Instant::from_micros(t));
+            let collided = self.medium.stats().collided;
+            if collided > self.last_collided {
+                self.last_collision = Some(t);
+            }
+            self.last_collided = collided;
+            self.deliver(t);
+            self.serve_nodes(t)?;
         }
-        if t >= end {
-            break;
+        let n = self.nodes.len();
+        for (k, pair) in self.pairs.iter_mut().enumerate() {
+            if k / n != k % n {
+                pair.account(self.end, self.spans[k], &mut self.ages);
+            }
         }
-        medium.advance(Instant::from_micros(t));
-        let collided = medium.stats().collided;
-        window_collisions[window_of(t)] += collided - last_collided;
-        if collided > last_collided {
-            last_collision = Some(t);
+        Ok(())
+    }
+
+    /// The counters [`AtWarm`] keeps, now.
+    fn counters(&self) -> AtWarm {
+        AtWarm {
+            medium: *self.medium.stats(),
+            queue_drops: self.queue_drops(),
+            embeddings_sent: self.embeddings_sent(),
         }
-        last_collided = collided;
-        while let Some(d) = medium.poll_delivery() {
+    }
+
+    /// Datagrams dropped at full transmit queues so far, all stations.
+    fn queue_drops(&self) -> u64 {
+        (0..self.nodes.len())
+            .filter_map(|i| self.medium.station_stats(StationId(i as u32)))
+            .map(|s| s.queue_drops)
+            .sum()
+    }
+
+    /// Embeddings the endpoints have sent so far, all nodes.
+    fn embeddings_sent(&self) -> u64 {
+        self.nodes
+            .iter()
+            .map(|x| x.endpoint.stats().embeddings_sent)
+            .sum()
+    }
+
+    /// Hands every frame the medium delivers at `t` to its receiver, if present, and
+    /// accounts the age of each complete embedding that comes out; then lets the receiver
+    /// send what it has.
+    fn deliver(&mut self, t: u64) {
+        let n = self.nodes.len();
+        while let Some(d) = self.medium.poll_delivery() {
             let j = d.to.0 as usize;
-            let node = &mut nodes[j];
-            if d.at.as_micros() < node.join || d.at.as_micros() >= node.leave {
+            let at = d.at.as_micros();
+            let node = &mut self.nodes[j];
+            if at < node.join || at >= node.leave {
                 continue;
             }
-            let local = node.local(d.at.as_micros());
+            let local = node.local(at);
             node.endpoint.handle_datagram(local, &d.payload);
             while let Some(ev) = node.endpoint.poll_event() {
                 let Event::EmbeddingReceived(r) = ev else {
@@ -568,21 +686,24 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
                 let Some(i) = (r.peer.0 as usize).checked_sub(1).filter(|&i| i < n) else {
                     continue;
                 };
-                let capture = clocks[i]
+                let capture = self.clocks[i]
                     .to_true(Instant::from_micros(r.embedding.capture_time_us()))
                     .as_micros();
-                let at = d.at.as_micros();
-                let pair = &mut pairs[i * n + j];
-                pair.account(at, spans[i * n + j], &mut ages);
+                let pair = &mut self.pairs[i * n + j];
+                pair.account(at, self.spans[i * n + j], &mut self.ages);
                 pair.held_capture = pair.held_capture.max(capture);
-                window_rx[window_of(at) * n + i] += 1;
-                if at >= warm {
-                    received[i] += 1;
+                if at >= self.warm {
+                    self.received[i] += 1;
                 }
             }
-            nodes[j].flush(t, t, &mut medium, &mut buf);
+            self.nodes[j].flush(t, t, &mut self.medium, &mut self.buf);
         }
-        for node in nodes.iter_mut() {
+    }
+
+    /// For each present node, by index: its endpoint's timeout if due, then its camera's
+    /// frame if due. A node past its leave time is silenced for good.
+    fn serve_nodes(&mut self, t: u64) -> Result<(), SwarmError> {
+        for node in self.nodes.iter_mut() {
             if t >= node.leave {
                 node.wake = u64::MAX;
                 node.next_frame = u64::MAX;
@@ -592,91 +713,98 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
                 let local = node.local(t);
                 node.endpoint.handle_timeout(local);
                 while node.endpoint.poll_event().is_some() {}
-                node.flush(t, t + 1, &mut medium, &mut buf);
+                node.flush(t, t + 1, &mut self.medium, &mut self.buf);
             }
             if node.next_frame <= t {
                 let local = node.local(t);
                 node.endpoint.publish(local, embedding(local.as_micros())?);
                 node.frames += 1;
-                node.next_frame = node.frame_time(node.frames, period_us).max(t + 1);
+                node.next_frame = node.frame_time(node.frames, self.period_us).max(t + 1);
                 let earliest = node.wake.min(t + 1);
-                node.flush(t, earliest, &mut medium, &mut buf);
+                node.flush(t, earliest, &mut self.medium, &mut self.buf);
             }
         }
-    }
-    for (k, pair) in pairs.iter_mut().enumerate() {
-        if k / n != k % n {
-            pair.account(end, spans[k], &mut ages);
-        }
+        Ok(())
     }
 
-    let secs = config.duration_s;
-    let total: u64 = received.iter().sum();
-    let goodput = total as f64 / (n - 1) as f64 / secs;
-    let rates: Vec<f64> = received.iter().map(|&x| x as f64 / secs).collect();
+    /// The metrics of the finished run (see `docs/simulator.md`, "Metrics").
+    fn report(
+        &self,
+        config: &SwarmConfig,
+        bound: &DeliveryBound,
+        started: std::time::Instant,
+    ) -> Report {
+        let n = self.nodes.len();
+        let secs = config.duration_s;
+        let total: u64 = self.received.iter().sum();
+        let goodput = total as f64 / (n - 1) as f64 / secs;
+        let rates: Vec<f64> = self.received.iter().map(|&x| x as f64 / secs).collect();
+        let r = goodput / n as f64;
+        let aoi_reference_ms = if r > 0.0 {
+            (bound.t_emb_us / 1e6 + 0.5 / config.camera_hz + 0.5 / r) * 1e3
+        } else {
+            f64::INFINITY
+        };
+        let at_warm = self.at_warm.as_ref();
+        let stats_warm = at_warm.map(|w| w.medium).unwrap_or_default();
+        let stats_end = *self.medium.stats();
+        let copies =
+            (self.embeddings_sent() - at_warm.map_or(0, |w| w.embeddings_sent)) * (n as u64 - 1);
+        Report {
+            scheme: config.endpoint.scheduler.as_str().to_string(),
+            n,
+            seed: config.seed,
+            phy_rate_mbps: config.medium.phy.rate.mbps(),
+            datagrams_per_embedding: bound.datagrams,
+            t_emb_s: bound.t_emb_us / 1e6,
+            capacity_per_s: bound.capacity,
+            bound_per_s: bound.bound,
+            goodput_per_s: goodput,
+            efficiency: goodput / bound.bound,
+            aoi_mean_ms: self.ages.mean(),
+            aoi_p99_ms: self.ages.quantile(0.99),
+            aoi_reference_ms,
+            jain: jain(&rates),
+            collisions_per_s: (stats_end.collided - stats_warm.collided) as f64 / secs,
+            queue_drops_per_s: (self.queue_drops() - at_warm.map_or(0, |w| w.queue_drops)) as f64
+                / secs,
+            convergence_s: convergence(&self.nodes, self.last_collision, self.end),
+            complete_ratio: if copies > 0 {
+                total as f64 / copies as f64
+            } else {
+                0.0
+            },
+            join_scheduled_s: join_scheduled(&self.nodes),
+            leave_reclaimed_s: leave_reclaimed(&self.nodes, self.end),
+            drops: drops(&self.nodes),
+            transmissions_per_s: (stats_end.transmissions - stats_warm.transmissions) as f64 / secs,
+            wall_s: started.elapsed().as_secs_f64(),
+        }
+    }
+}
+
+/// Jain's fairness index of `rates`: (sum x)^2 / (n sum x^2), 0 when all are 0.
+fn jain(rates: &[f64]) -> f64 {
     let sum: f64 = rates.iter().sum();
     let sq: f64 = rates.iter().map(|r| r * r).sum();
-    let jain = if sq > 0.0 {
-        sum * sum / (n as f64 * sq)
+    if sq > 0.0 {
+        sum * sum / (rates.len() as f64 * sq)
     } else {
         0.0
-    };
-    let r = goodput / n as f64;
-    let aoi_reference_ms = if r > 0.0 {
-        (t_emb_us / 1e6 + 0.5 / config.camera_hz + 0.5 / r) * 1e3
-    } else {
-        f64::INFINITY
-    };
-    let stats_warm = stats_at_warm.unwrap_or_default();
-    let stats_end = *medium.stats();
-    let queue_drops: u64 = (0..n)
-        .filter_map(|i| medium.station_stats(StationId(i as u32)))
-        .map(|s| s.queue_drops)
-        .sum();
+    }
+}
+
+/// Datagram drops summed over the endpoints, by reason, only reasons that occurred.
+fn drops(nodes: &[Node]) -> Vec<(DropReason, u64)> {
     let mut drops: Vec<(DropReason, u64)> =
         DropReason::ALL.iter().map(|&reason| (reason, 0)).collect();
-    for node in &nodes {
+    for node in nodes {
         for (slot, (_, count)) in drops.iter_mut().zip(node.endpoint.stats().drops.iter()) {
             slot.1 += count;
         }
     }
     drops.retain(|d| d.1 > 0);
-    Ok(Report {
-        scheme: config.endpoint.scheduler.as_str().to_string(),
-        n,
-        seed: config.seed,
-        phy_rate_mbps: phy.rate.mbps(),
-        datagrams_per_embedding: datagrams,
-        t_emb_s: t_emb_us / 1e6,
-        capacity_per_s: capacity,
-        bound_per_s: bound,
-        goodput_per_s: goodput,
-        efficiency: goodput / bound,
-        aoi_mean_ms: ages.mean(),
-        aoi_p99_ms: ages.quantile(0.99),
-        aoi_reference_ms,
-        jain,
-        collisions_per_s: (stats_end.collided - stats_warm.collided) as f64 / secs,
-        queue_drops_per_s: (queue_drops - queue_drops_at_warm) as f64 / secs,
-        convergence_s: convergence(&nodes, last_collision, end),
-        complete_ratio: {
-            let sent: u64 = nodes
-                .iter()
-                .map(|x| x.endpoint.stats().embeddings_sent)
-                .sum();
-            let copies = (sent - sent_at_warm) * (n as u64 - 1);
-            if copies > 0 {
-                total as f64 / copies as f64
-            } else {
-                0.0
-            }
-        },
-        join_scheduled_s: join_scheduled(&nodes),
-        leave_reclaimed_s: leave_reclaimed(&nodes, end),
-        drops,
-        transmissions_per_s: (stats_end.transmissions - stats_warm.transmissions) as f64 / secs,
-        wall_s: started.elapsed().as_secs_f64(),
-    })
+    drops
 }
 
 /// Convergence, seconds from the start: the time after which the medium has no collision
