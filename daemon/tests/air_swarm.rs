@@ -1,6 +1,6 @@
 //! Eight daemons (four in a debug build) through `covis-air` (in-process hub, simulated 5 GHz channel at
 //! 6 Mbit/s), each fed 15 embeddings a second through its local API: goodput and
-//! efficiency E = G / B(N) in real time, as DESIGN.md defines them. The test asserts a
+//! efficiency E = G / B(N) in real time, as docs/simulator.md ("Metrics") defines them. The test asserts a
 //! loose bound (wall-clock, shared CPUs); `COVISD_SWARM_SECS` lengthens the measured
 //! window (default 10 s) for the figure in docs/benchmarks.md:
 //! `COVISD_SWARM_SECS=30 cargo test --release -p covisd --test air_swarm -- --nocapture`.

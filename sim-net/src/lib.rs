@@ -6,7 +6,8 @@
 //!   jitter and clock drift.
 //! - [`validate`]: the validation checks (`covis-sim validate`) with synthetic traffic.
 //! - [`swarm`]: the virtual-time driver: N `covis-protocol` endpoints over the medium, and the
-//!   metrics of DESIGN.md; [`sweep`] renders runs as a table, JSON and SVG (`covis-sim sweep`).
+//!   metrics defined in `docs/simulator.md` ("Metrics"); [`sweep`] renders runs as a table,
+//!   JSON and SVG (`covis-sim sweep`).
 //! - [`air`]: the `covis-air` real-time hub: its envelope, its pure state and its loop.
 //! - [`cli`]: argument parsing shared by the binaries.
 //!

@@ -49,7 +49,7 @@ use crate::rng::Rng;
 /// Largest UDP payload a station accepts: the 2304-byte MSDU limit less LLC/SNAP, IPv4 and UDP.
 pub const MAX_UDP_PAYLOAD: usize = 2304 - 8 - 20 - 8;
 
-/// Receiver thresholds (defaults from `shared/reference/radio-numbers.md`, after ns-3).
+/// Receiver thresholds (defaults after ns-3; `docs/simulator.md`, "Propagation and reception").
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Receiver {
     /// Preamble detection: minimum received power, dBm.

@@ -4,7 +4,7 @@
 //! suite runs the same experiments, shorter, with margins.
 //!
 //! Invariant: every figure is measured by running the [`Medium`]; only the references are
-//! constants (from `shared/reference/radio-numbers.md`).
+//! constants (listed with their sources in `docs/simulator.md`, "Validation").
 
 use covis_protocol::Instant;
 
