@@ -686,12 +686,7 @@ impl Document {
 
     /// A polyline through `px` with `attrs`: close points merged, then at most
     /// [`MAX_LINE_POINTS`] kept by `decimate`. Nothing for no points.
-    fn polyline(
-        &mut self,
-        px: &[(f64, f64)],
-        attrs: &str,
-        decimate: Decimate,
-    ) {
+    fn polyline(&mut self, px: &[(f64, f64)], attrs: &str, decimate: Decimate) {
         if px.is_empty() {
             return;
         }
