@@ -44,7 +44,7 @@ sys.path.insert(0, TOOLS)
 import covis_convention  # noqa: E402
 
 
-def build_modules(torch, upstream_model, seq, dtype):
+def build_modules(torch, upstream_model, rows, dtype):
     nn = torch.nn
     m = upstream_model
 
@@ -113,7 +113,7 @@ def build_modules(torch, upstream_model, seq, dtype):
             for blk in self.dino.blocks:
                 x = blk(x)
             x = self.dino.norm(x)[:, 1:]
-            return self.post(x)[:, :seq].to(dtype)
+            return self.post(x)[:, :rows].to(dtype)
 
     return {"pose": pose.eval(), "bev": Bev().eval(), "bevdec": BevDec().eval(), "enc": Enc().eval()}
 
@@ -123,7 +123,7 @@ def main():
     ap.add_argument("--upstream", required=True, help="checkout of proroklab/CoViS-Net")
     ap.add_argument("--checkpoint", required=True, help="Lightning checkpoint (.ckpt) of BEVGNNModel")
     ap.add_argument("--out", required=True)
-    ap.add_argument("--seq", type=int, default=128, help="S (gnn_in_seq_len)")
+    ap.add_argument("--rows", type=int, default=128, help="S, rows (upstream: gnn_in_seq_len)")
     ap.add_argument("--features", type=int, default=24, help="F (gnn_in_channels)")
     ap.add_argument("--width", type=int, default=384, help="pose/bev GNN output channels")
     ap.add_argument("--input-dtype", choices=["f16", "f32"], default="f16")
@@ -140,7 +140,7 @@ def main():
     model = BEVGNNModel(
         comm_range=1000.0,
         gnn_in_channels=args.features,
-        gnn_in_seq_len=args.seq,
+        gnn_in_seq_len=args.rows,
         pose_gnn_out_channels=args.width,
         bev_gnn_out_channels=args.width,
         dec_out_channels=1,
@@ -152,9 +152,9 @@ def main():
     model.eval()
 
     dtype = torch.float16 if args.input_dtype == "f16" else torch.float32
-    mods = build_modules(torch, model, args.seq, dtype)
+    mods = build_modules(torch, model, args.rows, dtype)
     gen = torch.Generator().manual_seed(0)
-    emb = lambda b: torch.randn(b, args.seq, args.features, generator=gen).to(dtype)  # noqa: E731
+    emb = lambda b: torch.randn(b, args.rows, args.features, generator=gen).to(dtype)  # noqa: E731
     with torch.no_grad():
         x_i, x_j = emb(2), emb(2)
         raw = mods["pose"](x_i, x_j)
@@ -191,7 +191,7 @@ def main():
         if args.check:
             check_onnx(torch, mods[name], inputs, in_names, path)
     if args.check:
-        check_against_full_model(torch, model, mods["pose"], args.seq, dtype)
+        check_against_full_model(torch, model, mods["pose"], args.rows, dtype)
     return 0
 
 
@@ -210,7 +210,7 @@ def check_onnx(torch, module, inputs, in_names, path):
         raise SystemExit(f"{path}: ONNX Runtime disagrees with torch")
 
 
-def check_against_full_model(torch, model, pose, seq, dtype):
+def check_against_full_model(torch, model, pose, rows, dtype):
     """Upstream's own forward pass on a 2-robot graph predicts, for the edge source -> sink,
     msg(sink, source); covis's pose(own = source, peer = sink) must equal it adapted."""
     gen = torch.Generator().manual_seed(1)
@@ -221,7 +221,7 @@ def check_against_full_model(torch, model, pose, seq, dtype):
     }
     with torch.no_grad():
         x = model.enc_post(model.encoder.forward_features(data["img_norm"].flatten(0, 1))["x_norm_patchtokens"])
-        x = x[:, :seq]
+        x = x[:, :rows]
         (edge_preds, _), (edge_index, _) = model(data)
         sign = torch.tensor(covis_convention.UPSTREAM_TO_COVIS_RAW_SIGN)
         for e in range(edge_index.shape[1]):

@@ -37,7 +37,7 @@ impl Inference {
         events: broadcast::Sender<Arc<ApiEvent>>,
     ) -> Result<Arc<Inference>, String> {
         let shape = EmbeddingShape {
-            seq: options.rows,
+            rows: options.rows,
             features: options.features,
         };
         let mut config = WorkerConfig::new(&options.pose_model);
@@ -103,7 +103,7 @@ impl Inference {
             }
         };
         let shape = EmbeddingShape {
-            seq: usize::from(e.rows()),
+            rows: usize::from(e.rows()),
             features: usize::from(e.features()),
         };
         if shape != self.shape {

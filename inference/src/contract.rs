@@ -41,7 +41,7 @@ impl ModelKind {
     /// The kind's inputs and output, for embeddings of `shape`. Every tensor's first axis is
     /// the batch axis.
     pub fn spec(self, shape: EmbeddingShape) -> (Vec<TensorSpec>, TensorSpec) {
-        let emb = |name| TensorSpec::new(name, &[shape.seq, shape.features]);
+        let emb = |name| TensorSpec::new(name, &[shape.rows, shape.features]);
         match self {
             ModelKind::Pose => (
                 vec![emb("x_i"), emb("x_j")],
@@ -182,8 +182,8 @@ impl fmt::Display for Contract {
     }
 }
 
-/// The tensor as declared, or (as the error) how it was found when it is not an f32 or f16
-/// tensor.
+/// The tensor as declared, or (as the error) a description of it when it is not an f32 or
+/// f16 tensor.
 fn found_tensor(outlet: &Outlet) -> Result<FoundTensor, String> {
     let ValueType::Tensor { ty, shape, .. } = outlet.dtype() else {
         return Err(format!(
@@ -211,47 +211,154 @@ fn found_tensor(outlet: &Outlet) -> Result<FoundTensor, String> {
     })
 }
 
+/// Whether a tensor is one of a model's inputs or one of its outputs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    /// A model input.
+    Input,
+    /// A model output.
+    Output,
+}
+
+impl fmt::Display for Role {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Role::Input => "input",
+            Role::Output => "output",
+        })
+    }
+}
+
+/// How a model's declared inputs and outputs break its kind's contract. The message says
+/// what was expected and what was found.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ContractError {
+    /// The model has an input its kind does not take.
+    UnexpectedInput {
+        /// The kind checked against.
+        kind: ModelKind,
+        /// The input's name.
+        name: String,
+        /// The inputs the kind takes.
+        expected: Vec<&'static str>,
+        /// The model's inputs.
+        found: Vec<String>,
+    },
+    /// A tensor the kind requires is missing.
+    Missing {
+        /// Input or output.
+        role: Role,
+        /// The tensor required.
+        spec: TensorSpec,
+        /// The model's tensors of that role.
+        found: Vec<String>,
+    },
+    /// A tensor has another element type, rank or dimension, or a batch axis of 0.
+    Mismatch {
+        /// Input or output.
+        role: Role,
+        /// The tensor required.
+        spec: TensorSpec,
+        /// The tensor as the model declares it.
+        found: String,
+    },
+    /// Two tensors declare different fixed batch sizes.
+    BatchMismatch {
+        /// Input or output.
+        role: Role,
+        /// The tensor found with `batch`.
+        name: &'static str,
+        /// Its batch size.
+        batch: usize,
+        /// The batch size of a tensor checked before it.
+        other: usize,
+    },
+}
+
+impl fmt::Display for ContractError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let quoted = |names: &[&str]| {
+            names
+                .iter()
+                .map(|n| format!("`{n}`"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        let owned =
+            |names: &[String]| quoted(&names.iter().map(String::as_str).collect::<Vec<_>>());
+        match self {
+            ContractError::UnexpectedInput {
+                kind,
+                name,
+                expected,
+                found,
+            } => write!(
+                f,
+                "unexpected input `{name}`; a {kind} model takes exactly {} (found inputs: {})",
+                quoted(expected),
+                owned(found)
+            ),
+            ContractError::Missing { role, spec, found } => {
+                write!(f, "missing {role} {spec} (found {role}s: {})", owned(found))
+            }
+            ContractError::Mismatch { role, spec, found } => {
+                write!(f, "{role} `{}`: expected {spec}, found {found}", spec.name)
+            }
+            ContractError::BatchMismatch {
+                role,
+                name,
+                batch,
+                other,
+            } => write!(
+                f,
+                "{role} `{name}` has batch {batch} but another tensor has batch {other}"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for ContractError {}
+
 /// Checks declared inputs and outputs against `kind`'s contract for embeddings of `shape`.
-/// On a mismatch the message says what was expected and what was found.
 pub fn check(
     kind: ModelKind,
     shape: EmbeddingShape,
     inputs: &[Outlet],
     outputs: &[Outlet],
-) -> Result<Contract, String> {
+) -> Result<Contract, ContractError> {
     let (want_inputs, want_output) = kind.spec(shape);
-    let names = |outlets: &[Outlet]| {
-        outlets
-            .iter()
-            .map(|o| format!("`{}`", o.name()))
-            .collect::<Vec<_>>()
-            .join(", ")
-    };
+    let names = |outlets: &[Outlet]| outlets.iter().map(|o| o.name().to_owned()).collect();
     if let Some(extra) = inputs
         .iter()
         .find(|o| !want_inputs.iter().any(|w| w.name == o.name()))
     {
-        return Err(format!(
-            "unexpected input `{}`; a {kind} model takes exactly {} (found inputs: {})",
-            extra.name(),
-            want_inputs
-                .iter()
-                .map(|w| format!("`{}`", w.name))
-                .collect::<Vec<_>>()
-                .join(", "),
-            names(inputs)
-        ));
+        return Err(ContractError::UnexpectedInput {
+            kind,
+            name: extra.name().to_owned(),
+            expected: want_inputs.iter().map(|w| w.name).collect(),
+            found: names(inputs),
+        });
     }
     let mut batch = BatchAxis::Dynamic;
-    let mut take = |spec: &TensorSpec, outlets: &[Outlet], role: &str| {
+    let mut take = |spec: &TensorSpec, outlets: &[Outlet], role: Role| {
         let outlet = outlets
             .iter()
             .find(|o| o.name() == spec.name)
-            .ok_or_else(|| format!("missing {role} {spec} (found {role}s: {})", names(outlets)))?;
-        let found = found_tensor(outlet)
-            .map_err(|found| format!("{role} `{}`: expected {spec}, found {found}", spec.name))?;
-        let mismatch = || format!("{role} `{}`: expected {spec}, found {found}", spec.name);
-        let (first, rest) = found.dims.split_first().ok_or_else(mismatch)?;
+            .ok_or_else(|| ContractError::Missing {
+                role,
+                spec: spec.clone(),
+                found: names(outlets),
+            })?;
+        let mismatch = |found: String| ContractError::Mismatch {
+            role,
+            spec: spec.clone(),
+            found,
+        };
+        let found = found_tensor(outlet).map_err(mismatch)?;
+        let (first, rest) = found
+            .dims
+            .split_first()
+            .ok_or_else(|| mismatch(found.to_string()))?;
         if rest.len() != spec.dims.len()
             || rest
                 .iter()
@@ -259,16 +366,18 @@ pub fn check(
                 .any(|(f, w)| f.is_some_and(|f| f != *w))
             || *first == Some(0)
         {
-            return Err(mismatch());
+            return Err(mismatch(found.to_string()));
         }
         if let Some(n) = *first {
             match batch {
                 BatchAxis::Dynamic => batch = BatchAxis::Fixed(n),
                 BatchAxis::Fixed(m) if m != n => {
-                    return Err(format!(
-                        "{role} `{}` has batch {n} but another tensor has batch {m}",
-                        spec.name
-                    ))
+                    return Err(ContractError::BatchMismatch {
+                        role,
+                        name: spec.name,
+                        batch: n,
+                        other: m,
+                    })
                 }
                 BatchAxis::Fixed(_) => {}
             }
@@ -277,9 +386,9 @@ pub fn check(
     };
     let found_inputs = want_inputs
         .iter()
-        .map(|spec| take(spec, inputs, "input"))
-        .collect::<Result<Vec<_>, String>>()?;
-    let output = take(&want_output, outputs, "output")?;
+        .map(|spec| take(spec, inputs, Role::Input))
+        .collect::<Result<Vec<_>, _>>()?;
+    let output = take(&want_output, outputs, Role::Output)?;
     Ok(Contract {
         kind,
         inputs: found_inputs,

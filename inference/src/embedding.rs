@@ -1,4 +1,5 @@
-//! Embeddings: S x F tensors, row-major, as they travel (f16 or f32, little-endian).
+//! Embeddings: S x F tensors (S rows of F features), row-major, as they travel (f16 or f32,
+//! little-endian). The protocol names the two dimensions the same way.
 
 use std::fmt;
 use std::str::FromStr;
@@ -53,25 +54,25 @@ impl FromStr for Dtype {
     }
 }
 
-/// The shape of one embedding: `seq` tokens (S) of `features` values (F).
+/// The shape of one embedding: `rows` rows (S) of `features` values (F).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct EmbeddingShape {
-    /// Tokens per embedding (S).
-    pub seq: usize,
-    /// Features per token (F).
+    /// Rows per embedding (S; the model's tokens).
+    pub rows: usize,
+    /// Features per row (F).
     pub features: usize,
 }
 
 impl EmbeddingShape {
     /// The deployed CoViS-Net model's shape, 128 x 24.
     pub const DEPLOYED: EmbeddingShape = EmbeddingShape {
-        seq: 128,
+        rows: 128,
         features: 24,
     };
 
     /// Values per embedding (S * F).
     pub fn len(self) -> usize {
-        self.seq * self.features
+        self.rows * self.features
     }
 
     /// True when S or F is zero.
@@ -88,7 +89,7 @@ impl Default for EmbeddingShape {
 
 impl fmt::Display for EmbeddingShape {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "{}x{}", self.seq, self.features)
+        write!(f, "{}x{}", self.rows, self.features)
     }
 }
 
@@ -112,7 +113,7 @@ impl Embedding {
         }
         if let Some(i) = values.iter().position(|v| !v.is_finite()) {
             return Err(Error::Input(format!(
-                "embedding value {i} (token {}, feature {}) is {}",
+                "embedding value {i} (row {}, feature {}) is {}",
                 i / shape.features,
                 i % shape.features,
                 values[i]
@@ -171,7 +172,7 @@ mod tests {
     use super::*;
 
     const SHAPE: EmbeddingShape = EmbeddingShape {
-        seq: 2,
+        rows: 2,
         features: 3,
     };
 
@@ -197,7 +198,7 @@ mod tests {
         let err = Embedding::from_values(SHAPE, vec![0.0, 0.0, 0.0, 0.0, f32::NAN, 0.0])
             .unwrap_err()
             .to_string();
-        assert!(err.contains("value 4 (token 1, feature 1) is NaN"), "{err}");
+        assert!(err.contains("value 4 (row 1, feature 1) is NaN"), "{err}");
         // f16 infinity (from an overflowing sender) is rejected too.
         let inf = half::f16::INFINITY.to_le_bytes();
         let mut bytes = e.to_le_bytes(Dtype::F16);

@@ -3,7 +3,7 @@
 use std::fmt;
 use std::path::PathBuf;
 
-use crate::runtime::PROVISION_COMMAND;
+use crate::provision::{ORT_VERSION, PROVISION_COMMAND};
 
 /// Everything that can go wrong in this crate. Every variant's message says what was expected
 /// and what was found, or which file and which command are involved.
@@ -53,9 +53,8 @@ impl fmt::Display for Error {
             Error::RuntimeLoad { path, reason } => write!(
                 f,
                 "cannot load ONNX Runtime from `{}`: {reason}; provision it with `{PROVISION_COMMAND}` \
-                 (or point ORT_DYLIB_PATH at a libonnxruntime.so of version {})",
+                 (or point ORT_DYLIB_PATH at a libonnxruntime.so of version {ORT_VERSION})",
                 path.display(),
-                crate::runtime::ORT_VERSION
             ),
             Error::RuntimeMismatch { loaded, requested } => write!(
                 f,

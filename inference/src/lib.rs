@@ -4,8 +4,8 @@
 //! This crate knows nothing of the network: embeddings go in ([`Embedding`]), relative poses
 //! ([`PoseEstimate`]) and optionally a bird's-eye-view grid ([`BevGrid`]) come out.
 //!
-//! - [`runtime`]: loads `libonnxruntime.so` with `ort::init_from` (provisioned by
-//!   `tools/setup-inference.sh`).
+//! - [`runtime`]: loads `libonnxruntime.so` with `ort::init_from`; [`provision`]: where
+//!   `tools/setup-inference.sh` puts it and the test models.
 //! - [`contract`]: the inputs and outputs each model kind must have, checked on load.
 //! - [`model`]: one loaded model; batches of pairs in, raw outputs out.
 //! - [`decode`](mod@decode): the 17 raw outputs to position, variance and quaternion.
@@ -21,6 +21,7 @@ pub mod embedding;
 pub mod error;
 pub mod model;
 pub mod oracle;
+pub mod provision;
 pub mod runtime;
 pub mod worker;
 

@@ -79,7 +79,7 @@ impl Model {
         let contract = contract::check(kind, shape, session.inputs(), session.outputs()).map_err(
             |problem| Error::Contract {
                 model: path.to_path_buf(),
-                problem,
+                problem: problem.to_string(),
             },
         )?;
         Ok(Model {

@@ -5,7 +5,7 @@
 //! such embeddings and emit it as f_pose's 17 raw outputs, so the native decoding runs for real.
 //!
 //! Encoding: the pose (x, z, heading) in the world frame (Y up, camera along -Z, heading =
-//! rotation about +Y in radians, wrapped to `[-pi, pi]`) sits in token 0, features 0..9, each
+//! rotation about +Y in radians, wrapped to `[-pi, pi]`) sits in row 0, features 0..9, each
 //! value as the sum of three f16 terms (hi + mid + lo, each the f16 rounding of what the
 //! previous terms left), in the order x_hi x_mid x_lo z_hi z_mid z_lo h_hi h_mid h_lo. Each term
 //! is exactly an f16, so the encoding survives the f16 wire format; the sum reconstructs the
@@ -24,7 +24,7 @@ use crate::decode::{canonical_sign, RelativePose};
 use crate::embedding::{Embedding, EmbeddingShape};
 use crate::error::{Error, Result};
 
-/// Features of token 0 that carry the pose.
+/// Features of row 0 that carry the pose.
 pub const POSE_FEATURES: usize = 9;
 
 /// Largest |x| or |z| the encoding takes, metres (f16's range is 65504).
@@ -72,9 +72,9 @@ fn split_f16(value: f64) -> [f32; 3] {
 
 /// Puts `pose` into an otherwise zero embedding of `shape` (which needs F >= 9).
 pub fn encode_pose(pose: PlanarPose, shape: EmbeddingShape) -> Result<Embedding> {
-    if shape.seq < 1 || shape.features < POSE_FEATURES {
+    if shape.rows < 1 || shape.features < POSE_FEATURES {
         return Err(Error::Input(format!(
-            "the oracle encoding needs at least 1 token of {POSE_FEATURES} features, shape is {shape}"
+            "the oracle encoding needs at least 1 row of {POSE_FEATURES} features, shape is {shape}"
         )));
     }
     for (name, v) in [("x", pose.x), ("z", pose.z)] {

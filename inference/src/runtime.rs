@@ -1,5 +1,6 @@
 //! Loading ONNX Runtime: one shared library per process, loaded with [`ort::init_from`] from a
-//! path that is configured, taken from `ORT_DYLIB_PATH`, or defaults to the project's cache.
+//! path that is configured, taken from `ORT_DYLIB_PATH`, or defaults to the project's cache
+//! (where [`crate::provision`] says).
 
 use std::path::{Path, PathBuf};
 use std::sync::{Mutex, OnceLock};
@@ -7,41 +8,9 @@ use std::sync::{Mutex, OnceLock};
 use ort::environment::Environment;
 
 use crate::error::{Error, Result};
-
-/// The ONNX Runtime version this crate is built for (ort 2.0.0-rc.15, feature `api-31`).
-pub const ORT_VERSION: &str = "1.31.1";
-
-/// The command that provisions ONNX Runtime and the test models.
-pub const PROVISION_COMMAND: &str = "bash tools/setup-inference.sh";
-
-/// The project's cache folder: `$COVIS_CACHE`, else `<workspace>/.cache` (what
-/// `tools/setup-inference.sh` fills).
-pub fn cache_dir() -> PathBuf {
-    match std::env::var_os("COVIS_CACHE") {
-        Some(dir) if !dir.is_empty() => PathBuf::from(dir),
-        _ => {
-            let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
-            manifest.parent().unwrap_or(manifest).join(".cache")
-        }
-    }
-}
-
-/// Where `tools/setup-inference.sh` writes the generated test models.
-pub fn models_dir() -> PathBuf {
-    cache_dir().join("models")
-}
-
-/// The library loaded when none is configured: `$ORT_DYLIB_PATH` if set, else
-/// `<cache>/onnxruntime/<ORT_VERSION>/libonnxruntime.so`.
-pub fn default_dylib_path() -> PathBuf {
-    match std::env::var_os("ORT_DYLIB_PATH") {
-        Some(path) if !path.is_empty() => PathBuf::from(path),
-        _ => cache_dir()
-            .join("onnxruntime")
-            .join(ORT_VERSION)
-            .join("libonnxruntime.so"),
-    }
-}
+pub use crate::provision::{
+    cache_dir, default_dylib_path, models_dir, ORT_VERSION, PROVISION_COMMAND,
+};
 
 /// A loaded ONNX Runtime: the library and its process-wide environment.
 pub struct Runtime {

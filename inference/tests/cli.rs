@@ -91,7 +91,7 @@ fn pose_reads_wire_files_and_decodes() {
         &b,
     ]);
     assert!(
-        json.starts_with("{\"raw\":[") && json.contains("\"rotation_xyzw\":[0,0.12467"),
+        json.starts_with("{\"raw\":[") && json.contains("\"rotation_xyzw\":[0.0,0.12467"),
         "{json}"
     );
     let short = covis_infer(&[

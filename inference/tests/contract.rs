@@ -79,7 +79,7 @@ fn configured_shape_is_what_is_checked() {
         ModelKind::Pose,
         "contract/wrong_features.onnx",
         EmbeddingShape {
-            seq: 128,
+            rows: 128,
             features: 48,
         },
     )
@@ -88,7 +88,7 @@ fn configured_shape_is_what_is_checked() {
         ModelKind::Pose,
         "contract/ok.onnx",
         EmbeddingShape {
-            seq: 64,
+            rows: 64,
             features: 24,
         },
     )

@@ -212,7 +212,7 @@ fn encoding_rejects_what_it_cannot_carry() {
     assert!(oracle::encode_pose(
         ok,
         EmbeddingShape {
-            seq: 1,
+            rows: 1,
             features: 8
         }
     )

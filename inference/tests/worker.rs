@@ -165,7 +165,7 @@ fn latest_wins_and_drops_are_counted() {
     assert!(err.contains("peer table full (3 peers)"), "{err}");
     let wrong = Embedding::from_values(
         EmbeddingShape {
-            seq: 64,
+            rows: 64,
             features: 24,
         },
         vec![0.0; 64 * 24],

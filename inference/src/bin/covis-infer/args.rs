@@ -17,6 +17,12 @@ impl From<String> for Error {
     }
 }
 
+impl From<serde_json::Error> for Error {
+    fn from(e: serde_json::Error) -> Error {
+        Error::from(format!("cannot write JSON: {e}"))
+    }
+}
+
 impl From<covis_inference::Error> for Error {
     fn from(e: covis_inference::Error) -> Error {
         Error::from(e.to_string())

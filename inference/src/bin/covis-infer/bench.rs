@@ -16,9 +16,9 @@ use covis_inference::model::open_session;
 use covis_inference::runtime::models_dir;
 use covis_inference::{Dtype, Embedding, EmbeddingShape, Model, ModelKind, ModelOptions};
 use ort::value::Tensor;
+use serde::Serialize;
 
 use crate::args::{self, Args, Error};
-use crate::json::Json;
 
 /// Metadata key holding the graph's MatMul FLOPs per batch item.
 pub const FLOPS_KEY: &str = "covis.matmul_flops_per_item";
@@ -35,6 +35,24 @@ fn flops_of(path: &Path, value: Option<String>) -> Result<f64, Error> {
     })?;
     v.parse::<f64>()
         .map_err(|_| Error::from(format!("`{}`: bad {FLOPS_KEY} `{v}`", path.display())))
+}
+
+/// One `--json` line: a (batch, dtype) row, fields in this order.
+#[derive(Serialize)]
+struct BenchJson<'a> {
+    batch: usize,
+    dtype: &'a str,
+    ms_per_pair: f64,
+    best_ms_per_pair: f64,
+    pairs_per_s: f64,
+    gflop_per_pair: f64,
+    achieved_gflop_s: f64,
+    attainable_gflop_s: f64,
+    efficiency: f64,
+    ms_per_run: f64,
+    runs: usize,
+    threads: &'a str,
+    spinning: &'a str,
 }
 
 /// Median and fastest of some run times.
@@ -200,24 +218,22 @@ pub fn run(a: &Args) -> Result<(), Error> {
         let achieved = r.gflop_per_pair * pairs_per_s;
         let efficiency = achieved / attainable_gflop_s;
         if a.switch("json") {
-            println!(
-                "{}",
-                Json::object(&[
-                    ("batch", Json::Int(r.batch as u64)),
-                    ("dtype", Json::Str(r.dtype.name().to_owned())),
-                    ("ms_per_pair", Json::Float(ms_per_pair)),
-                    ("best_ms_per_pair", Json::Float(best_ms_per_pair)),
-                    ("pairs_per_s", Json::Float(pairs_per_s)),
-                    ("gflop_per_pair", Json::Float(r.gflop_per_pair)),
-                    ("achieved_gflop_s", Json::Float(achieved)),
-                    ("attainable_gflop_s", Json::Float(attainable_gflop_s)),
-                    ("efficiency", Json::Float(efficiency)),
-                    ("ms_per_run", Json::Float(r.ms_per_run)),
-                    ("runs", Json::Int(runs as u64)),
-                    ("threads", Json::Str(threads.clone())),
-                    ("spinning", Json::Str(spin.to_owned())),
-                ])
-            );
+            let json = BenchJson {
+                batch: r.batch,
+                dtype: r.dtype.name(),
+                ms_per_pair,
+                best_ms_per_pair,
+                pairs_per_s,
+                gflop_per_pair: r.gflop_per_pair,
+                achieved_gflop_s: achieved,
+                attainable_gflop_s,
+                efficiency,
+                ms_per_run: r.ms_per_run,
+                runs,
+                threads: &threads,
+                spinning: spin,
+            };
+            println!("{}", serde_json::to_string(&json)?);
         } else {
             println!(
                 "{:>5} {:>5} {ms_per_pair:>9.2} {best_ms_per_pair:>13.2} {pairs_per_s:>10.1} {:>11.3} {achieved:>14.1} {efficiency:>10.2}",

@@ -1,8 +1,8 @@
 //! `covis-infer`: check a model's contract, run f_pose on two embedding files, benchmark.
 //!
 //! ```text
-//! covis-infer check [--kind pose|bev|bevdec|enc] [--seq S] [--features F] MODEL
-//! covis-infer pose --model M [--dtype f16|f32] [--seq S] [--features F] [--json] SELF.bin PEER.bin
+//! covis-infer check [--kind pose|bev|bevdec|enc] [--rows S] [--features F] MODEL
+//! covis-infer pose --model M [--dtype f16|f32] [--rows S] [--features F] [--json] SELF.bin PEER.bin
 //! covis-infer bench [--model-f32 M] [--model-f16 M] [--peak M] [--batches 1,4,8] [--runs N] [--spin] [--json]
 //! ```
 //! Every subcommand takes `--runtime LIB` (default: `ORT_DYLIB_PATH`, else the project cache)
@@ -10,7 +10,6 @@
 
 mod args;
 mod bench;
-mod json;
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -18,11 +17,11 @@ use std::process::ExitCode;
 use covis_inference::{decode, Dtype, Embedding, EmbeddingShape, Model, ModelKind, ModelOptions};
 
 use args::Args;
-use json::Json;
+use serde::Serialize;
 
 const USAGE: &str = "usage:
-  covis-infer check [--kind pose|bev|bevdec|enc] [--seq S] [--features F] MODEL
-  covis-infer pose --model M [--dtype f16|f32] [--seq S] [--features F] [--json] SELF.bin PEER.bin
+  covis-infer check [--kind pose|bev|bevdec|enc] [--rows S] [--features F] MODEL
+  covis-infer pose --model M [--dtype f16|f32] [--rows S] [--features F] [--json] SELF.bin PEER.bin
   covis-infer bench [--model-f32 M] [--model-f16 M] [--peak M] [--batches 1,4,8] [--runs N] [--spin] [--json]
     (--spin: idle intra-op threads spin; lower latency on an otherwise idle machine)
 common options: --runtime LIB (libonnxruntime.so), --threads N (intra-op threads, 0 = default)";
@@ -31,8 +30,8 @@ fn main() -> ExitCode {
     let mut argv = std::env::args().skip(1);
     let command = argv.next().unwrap_or_default();
     let result = match command.as_str() {
-        "check" => Args::parse(argv, &["kind", "seq", "features"], &[]).and_then(|a| check(&a)),
-        "pose" => Args::parse(argv, &["model", "dtype", "seq", "features"], &["json"])
+        "check" => Args::parse(argv, &["kind", "rows", "features"], &[]).and_then(|a| check(&a)),
+        "pose" => Args::parse(argv, &["model", "dtype", "rows", "features"], &["json"])
             .and_then(|a| pose(&a)),
         "bench" => Args::parse(
             argv,
@@ -68,7 +67,7 @@ fn options(a: &Args) -> Result<ModelOptions, args::Error> {
 
 fn shape(a: &Args) -> Result<EmbeddingShape, args::Error> {
     Ok(EmbeddingShape {
-        seq: a.parse_or("seq", EmbeddingShape::DEPLOYED.seq)?,
+        rows: a.parse_or("rows", EmbeddingShape::DEPLOYED.rows)?,
         features: a.parse_or("features", EmbeddingShape::DEPLOYED.features)?,
     })
 }
@@ -125,6 +124,16 @@ fn read_embedding(
     Embedding::from_le_bytes(shape, dtype, &bytes).map_err(|e| format!("`{path}`: {e}").into())
 }
 
+/// `covis-infer pose --json`: one object, fields in this order (non-finite values `null`).
+#[derive(Serialize)]
+struct PoseJson {
+    raw: Vec<f64>,
+    position: Vec<f64>,
+    position_var: Vec<f64>,
+    rotation_xyzw: Vec<f64>,
+    rotation_var: f64,
+}
+
 fn pose(a: &Args) -> Result<(), args::Error> {
     let [own, peer] = a.positional::<2>()?;
     let model = a
@@ -140,18 +149,16 @@ fn pose(a: &Args) -> Result<(), args::Error> {
     let raw = m.pose(&[(&x_i, &x_j)])?.remove(0);
     let p = decode(&raw)?;
     if a.switch("json") {
-        let floats =
-            |v: &[f32]| Json::Array(v.iter().map(|x| Json::Float(f64::from(*x))).collect());
-        println!(
-            "{}",
-            Json::object(&[
-                ("raw", floats(&raw)),
-                ("position", floats(&p.position)),
-                ("position_var", floats(&p.position_var)),
-                ("rotation_xyzw", floats(&p.rotation)),
-                ("rotation_var", Json::Float(f64::from(p.rotation_var))),
-            ])
-        );
+        // As f64, so that the numbers are the f32 values exactly (not their shortest f32 text).
+        let floats = |v: &[f32]| v.iter().map(|&x| f64::from(x)).collect();
+        let json = PoseJson {
+            raw: floats(&raw),
+            position: floats(&p.position),
+            position_var: floats(&p.position_var),
+            rotation_xyzw: floats(&p.rotation),
+            rotation_var: f64::from(p.rotation_var),
+        };
+        println!("{}", serde_json::to_string(&json)?);
     } else {
         let row = |v: &[f32]| {
             v.iter()
