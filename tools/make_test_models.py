@@ -5,8 +5,8 @@ Uses only onnx and numpy (pinned by tools/setup-inference.sh); weights are seede
 every run writes the same files. Models, all with a dynamic batch axis:
 
   pose_upstream_f32.onnx, pose_upstream_f16.onnx
-      f_pose with upstream's architecture (8-stage pyramid transformer, see
-      shared/reference/upstream-covisnet.md), x_i/x_j [B,128,24] f32 or f16 -> raw [B,17] f32.
+      f_pose with upstream's architecture (8-stage pyramid transformer, described in
+      docs/models.md), x_i/x_j [B,128,24] f32 or f16 -> raw [B,17] f32.
       The f16 variant takes f16 inputs (the wire format) and computes in f32.
   pose_tiny.onnx        a 2-stage pyramid, same contract, for fast tests (also _f16: f16 inputs,
                         and _batch2: the same weights with the batch axis fixed at 2)

@@ -199,42 +199,99 @@ const COLOURS: [&str; 6] = [
     "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b",
 ];
 
+/// Width of one panel, px.
+const PANEL_W: f64 = 440.0;
+/// Height of the figure, px.
+const PANEL_H: f64 = 300.0;
+/// Padding around each plot area, px.
+const PAD: f64 = 55.0;
+
+/// The plot's scales: N on both panels, E linear from 0 to 1.1, age in ms on a log scale
+/// from 10^lo to 10^hi (whole decades covering every finite age, at least 1 ms to 10 ms).
+struct Scales {
+    max_n: f64,
+    lo: f64,
+    hi: f64,
+}
+
+impl Scales {
+    fn new(reports: &[Report]) -> Scales {
+        let max_n = reports.iter().map(|r| r.n).max().unwrap_or(2).max(2) as f64;
+        let ages: Vec<f64> = reports
+            .iter()
+            .flat_map(|r| [r.aoi_mean_ms, r.aoi_reference_ms])
+            .filter(|a| a.is_finite() && *a > 0.0)
+            .collect();
+        let (lo, hi) = (
+            ages.iter()
+                .copied()
+                .fold(f64::INFINITY, f64::min)
+                .max(1.0)
+                .log10()
+                .floor(),
+            ages.iter()
+                .copied()
+                .fold(1.0, f64::max)
+                .log10()
+                .ceil()
+                .max(1.0),
+        );
+        let hi = if hi <= lo { lo + 1.0 } else { hi };
+        Scales { max_n, lo, hi }
+    }
+
+    /// N to px in the panel whose left edge is `x0`.
+    fn x(&self, n: f64, x0: f64) -> f64 {
+        x0 + PAD + (n / self.max_n) * (PANEL_W - 1.5 * PAD)
+    }
+
+    /// Efficiency to px.
+    fn y_eff(&self, e: f64) -> f64 {
+        PANEL_H - PAD - (e.clamp(0.0, 1.1) / 1.1) * (PANEL_H - 1.7 * PAD)
+    }
+
+    /// Age (ms) to px.
+    fn y_age(&self, a: f64) -> f64 {
+        PANEL_H
+            - PAD
+            - ((a.max(1e-9).log10() - self.lo) / (self.hi - self.lo)).clamp(0.0, 1.0)
+                * (PANEL_H - 1.7 * PAD)
+    }
+}
+
 /// An SVG with two panels against N: efficiency E (linear, 0 to 1.1) and mean age of
 /// information (log scale, ms) with each scheme's round-robin reference dashed. Points are
 /// means over seeds.
 pub fn svg(reports: &[Report]) -> String {
-    let (w, h, pad) = (440.0, 300.0, 55.0);
-    let max_n = reports.iter().map(|r| r.n).max().unwrap_or(2).max(2) as f64;
-    let x = |n: f64, x0: f64| x0 + pad + (n / max_n) * (w - 1.5 * pad);
-    let ages: Vec<f64> = reports
-        .iter()
-        .flat_map(|r| [r.aoi_mean_ms, r.aoi_reference_ms])
-        .filter(|a| a.is_finite() && *a > 0.0)
-        .collect();
-    let (lo, hi) = (
-        ages.iter()
-            .copied()
-            .fold(f64::INFINITY, f64::min)
-            .max(1.0)
-            .log10()
-            .floor(),
-        ages.iter()
-            .copied()
-            .fold(1.0, f64::max)
-            .log10()
-            .ceil()
-            .max(1.0),
-    );
-    let hi = if hi <= lo { lo + 1.0 } else { hi };
-    let y_eff = |e: f64| h - pad - (e.clamp(0.0, 1.1) / 1.1) * (h - 1.7 * pad);
-    let y_age = |a: f64| {
-        h - pad - ((a.max(1e-9).log10() - lo) / (hi - lo)).clamp(0.0, 1.0) * (h - 1.7 * pad)
-    };
+    let scales = Scales::new(reports);
     let mut s = format!(
-        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{}\" height=\"{h}\" font-family=\"sans-serif\" font-size=\"11\">\n\
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{}\" height=\"{PANEL_H}\" font-family=\"sans-serif\" font-size=\"11\">\n\
          <rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n",
-        2.0 * w
+        2.0 * PANEL_W
     );
+    panels(&mut s, &scales);
+    let lines = [
+        (series(reports, |r| r.efficiency), 0.0, false),
+        (series(reports, |r| r.aoi_mean_ms), PANEL_W, false),
+        (series(reports, |r| r.aoi_reference_ms), PANEL_W, true),
+    ];
+    for (data, panel, dashed) in lines {
+        for (k, (scheme, pts)) in data.iter().enumerate() {
+            line(&mut s, &scales, (k, scheme), pts, panel, dashed);
+        }
+    }
+    let _ = writeln!(
+        s,
+        "<text x=\"{}\" y=\"{}\" fill=\"#555\" text-anchor=\"end\">dashed: round-robin reference</text>\n</svg>",
+        2.0 * PANEL_W - PAD / 2.0,
+        0.9 * PAD
+    );
+    s
+}
+
+/// Both panels' titles, axes and N ticks, the efficiency grid and the age decades.
+fn panels(s: &mut String, scales: &Scales) {
+    let (w, h, pad) = (PANEL_W, PANEL_H, PAD);
     for (panel, title) in [
         (0.0, "efficiency E = G / B(N)"),
         (w, "mean age of information, ms (log)"),
@@ -254,13 +311,13 @@ pub fn svg(reports: &[Report]) -> String {
             yt = 0.7 * pad,
         );
         let ticks: Vec<f64> = (0..=4)
-            .map(|k| (max_n * f64::from(k) / 4.0).round())
+            .map(|k| (scales.max_n * f64::from(k) / 4.0).round())
             .collect();
         for n in ticks {
             let _ = writeln!(
                 s,
                 "<text x=\"{:.1}\" y=\"{}\" text-anchor=\"middle\">{n}</text>",
-                x(n, panel),
+                scales.x(n, panel),
                 h - pad + 15.0
             );
         }
@@ -271,75 +328,79 @@ pub fn svg(reports: &[Report]) -> String {
             "<text x=\"{}\" y=\"{:.1}\" text-anchor=\"end\">{e}</text>\n\
              <line x1=\"{}\" y1=\"{y:.1}\" x2=\"{}\" y2=\"{y:.1}\" stroke=\"#ddd\"/>",
             pad - 5.0,
-            y_eff(e) + 4.0,
+            scales.y_eff(e) + 4.0,
             pad,
             w - pad / 2.0,
-            y = y_eff(e),
+            y = scales.y_eff(e),
         );
     }
-    for p in (lo as i32)..=(hi as i32) {
+    for p in (scales.lo as i32)..=(scales.hi as i32) {
         let a = 10f64.powi(p);
         let _ = writeln!(
             s,
             "<text x=\"{}\" y=\"{:.1}\" text-anchor=\"end\">{a}</text>\n\
              <line x1=\"{}\" y1=\"{y:.1}\" x2=\"{}\" y2=\"{y:.1}\" stroke=\"#ddd\"/>",
             w + pad - 5.0,
-            y_age(a) + 4.0,
+            scales.y_age(a) + 4.0,
             w + pad,
             2.0 * w - pad / 2.0,
-            y = y_age(a),
+            y = scales.y_age(a),
         );
     }
-    let lines = [
-        (series(reports, |r| r.efficiency), 0.0, false),
-        (series(reports, |r| r.aoi_mean_ms), w, false),
-        (series(reports, |r| r.aoi_reference_ms), w, true),
-    ];
-    for (data, panel, dashed) in lines {
-        for (k, (scheme, pts)) in data.iter().enumerate() {
-            let colour = COLOURS[k % COLOURS.len()];
-            let y = |v: f64| if panel == 0.0 { y_eff(v) } else { y_age(v) };
-            let path: Vec<String> = pts
-                .iter()
-                .filter(|p| p.1.is_finite())
-                .map(|&(n, v)| format!("{:.1},{:.1}", x(n as f64, panel), y(v)))
-                .collect();
-            let dash = if dashed {
-                " stroke-dasharray=\"5,4\""
-            } else {
-                ""
-            };
-            let _ = writeln!(
-                s,
-                "<polyline fill=\"none\" stroke=\"{colour}\" stroke-width=\"2\"{dash} points=\"{}\"/>",
-                path.join(" ")
-            );
-            if !dashed {
-                for p in &path {
-                    let (cx, cy) = p.split_once(',').unwrap_or(("0", "0"));
-                    let _ = writeln!(
-                        s,
-                        "<circle cx=\"{cx}\" cy=\"{cy}\" r=\"3\" fill=\"{colour}\"/>"
-                    );
-                }
-                if panel == 0.0 {
-                    let _ = writeln!(
-                        s,
-                        "<text x=\"{}\" y=\"{}\" fill=\"{colour}\">{scheme}</text>",
-                        w - 1.6 * pad,
-                        0.9 * pad + 14.0 * k as f64
-                    );
-                }
-            }
+}
+
+/// One scheme's line (the `k`-th scheme, in its colour) in the panel at `panel`: dashed for
+/// the reference; solid lines get a dot per point and, on the efficiency panel, the legend
+/// entry. Scheme names come from the scheduler registry (no characters to escape).
+fn line(
+    s: &mut String,
+    scales: &Scales,
+    (k, scheme): (usize, &str),
+    pts: &[(usize, f64)],
+    panel: f64,
+    dashed: bool,
+) {
+    let colour = COLOURS[k % COLOURS.len()];
+    let y = |v: f64| {
+        if panel == 0.0 {
+            scales.y_eff(v)
+        } else {
+            scales.y_age(v)
         }
-    }
+    };
+    let path: Vec<String> = pts
+        .iter()
+        .filter(|p| p.1.is_finite())
+        .map(|&(n, v)| format!("{:.1},{:.1}", scales.x(n as f64, panel), y(v)))
+        .collect();
+    let dash = if dashed {
+        " stroke-dasharray=\"5,4\""
+    } else {
+        ""
+    };
     let _ = writeln!(
         s,
-        "<text x=\"{}\" y=\"{}\" fill=\"#555\" text-anchor=\"end\">dashed: round-robin reference</text>\n</svg>",
-        2.0 * w - pad / 2.0,
-        0.9 * pad
+        "<polyline fill=\"none\" stroke=\"{colour}\" stroke-width=\"2\"{dash} points=\"{}\"/>",
+        path.join(" ")
     );
-    s
+    if dashed {
+        return;
+    }
+    for p in &path {
+        let (cx, cy) = p.split_once(',').unwrap_or(("0", "0"));
+        let _ = writeln!(
+            s,
+            "<circle cx=\"{cx}\" cy=\"{cy}\" r=\"3\" fill=\"{colour}\"/>"
+        );
+    }
+    if panel == 0.0 {
+        let _ = writeln!(
+            s,
+            "<text x=\"{}\" y=\"{}\" fill=\"{colour}\">{scheme}</text>",
+            PANEL_W - 1.6 * PAD,
+            0.9 * PAD + 14.0 * k as f64
+        );
+    }
 }
 
 #[cfg(test)]
