@@ -619,10 +619,7 @@ fn config_validation_names_the_problem() {
     };
     assert_eq!(no_events.validate(), Err(ConfigError::ZeroLimit));
     let no_camera = EndpointConfig {
-        tdma: covis_protocol::TdmaConfig {
-            camera_rate_hz: 0,
-            ..covis_protocol::TdmaConfig::default()
-        },
+        camera_rate_hz: 0,
         ..naive()
     };
     assert_eq!(no_camera.validate(), Err(ConfigError::CameraRate(0)));

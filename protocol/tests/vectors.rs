@@ -119,7 +119,7 @@ fn defaults_embedding() -> Embedding {
 /// epoch 0x0123456789abcdef, with a new embedding every camera period from time 0.
 fn defaults_datagrams() -> Vec<Vec<u8>> {
     let config = EndpointConfig::default();
-    let period_us = 1_000_000 / u64::from(config.tdma.camera_rate_hz);
+    let period_us = 1_000_000 / u64::from(config.camera_rate_hz);
     let mut tx = endpoint_with(
         42,
         0x0123_4567_89ab_cdef,

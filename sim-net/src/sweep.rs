@@ -5,62 +5,131 @@
 //! wall-clock time), so the same sweep gives the same files byte for byte.
 
 use std::fmt::Write as _;
+use std::io;
+
+use covis_protocol::DropReason;
+use serde::{Serialize, Serializer};
 
 use crate::swarm::Report;
 
-fn num(x: f64) -> String {
-    if x.is_finite() {
-        format!("{x}")
-    } else {
-        "null".into()
+/// One run as a JSON object: the fields in this order, non-finite numbers as `null`.
+#[derive(Serialize)]
+struct Record<'a> {
+    scheduler: &'a str,
+    n: usize,
+    seed: u64,
+    phy_rate_mbps: u32,
+    datagrams_per_embedding: usize,
+    t_emb_ms: f64,
+    capacity_per_s: f64,
+    bound_per_s: f64,
+    goodput_per_s: f64,
+    efficiency: f64,
+    aoi_mean_ms: f64,
+    aoi_p99_ms: f64,
+    aoi_reference_ms: f64,
+    jain: f64,
+    collisions_per_s: f64,
+    queue_drops_per_s: f64,
+    transmissions_per_s: f64,
+    convergence_s: Option<f64>,
+    complete_ratio: f64,
+    join_scheduled_s: Option<f64>,
+    leave_reclaimed_s: Option<f64>,
+    drops: Drops<'a>,
+}
+
+impl<'a> Record<'a> {
+    fn new(r: &'a Report) -> Self {
+        Record {
+            scheduler: &r.scheduler,
+            n: r.n,
+            seed: r.seed,
+            phy_rate_mbps: r.phy_rate_mbps,
+            datagrams_per_embedding: r.datagrams_per_embedding,
+            t_emb_ms: r.t_emb_s * 1e3,
+            capacity_per_s: r.capacity_per_s,
+            bound_per_s: r.bound_per_s,
+            goodput_per_s: r.goodput_per_s,
+            efficiency: r.efficiency,
+            aoi_mean_ms: r.aoi_mean_ms,
+            aoi_p99_ms: r.aoi_p99_ms,
+            aoi_reference_ms: r.aoi_reference_ms,
+            jain: r.jain,
+            collisions_per_s: r.collisions_per_s,
+            queue_drops_per_s: r.queue_drops_per_s,
+            transmissions_per_s: r.transmissions_per_s,
+            convergence_s: r.convergence_s,
+            complete_ratio: r.complete_ratio,
+            join_scheduled_s: r.join_scheduled_s,
+            leave_reclaimed_s: r.leave_reclaimed_s,
+            drops: Drops(&r.drops),
+        }
     }
 }
 
-/// The reports as a JSON array of objects, one per run.
-pub fn json(reports: &[Report]) -> String {
-    let mut out = String::from("[\n");
-    for (k, r) in reports.iter().enumerate() {
-        let drops: Vec<String> = r
-            .drops
-            .iter()
-            .map(|(reason, c)| format!("\"{}\": {c}", reason.as_str()))
-            .collect();
-        let _ = writeln!(
-            out,
-            "  {{\"scheduler\": \"{}\", \"n\": {}, \"seed\": {}, \"phy_rate_mbps\": {}, \
-             \"datagrams_per_embedding\": {}, \"t_emb_ms\": {}, \"capacity_per_s\": {}, \
-             \"bound_per_s\": {}, \"goodput_per_s\": {}, \"efficiency\": {}, \"aoi_mean_ms\": {}, \
-             \"aoi_p99_ms\": {}, \"aoi_reference_ms\": {}, \"jain\": {}, \"collisions_per_s\": {}, \
-             \"queue_drops_per_s\": {}, \"transmissions_per_s\": {}, \"convergence_s\": {}, \
-             \"complete_ratio\": {}, \"join_scheduled_s\": {}, \"leave_reclaimed_s\": {}, \
-             \"drops\": {{{}}}}}{}",
-            r.scheduler,
-            r.n,
-            r.seed,
-            r.phy_rate_mbps,
-            r.datagrams_per_embedding,
-            num(r.t_emb_s * 1e3),
-            num(r.capacity_per_s),
-            num(r.bound_per_s),
-            num(r.goodput_per_s),
-            num(r.efficiency),
-            num(r.aoi_mean_ms),
-            num(r.aoi_p99_ms),
-            num(r.aoi_reference_ms),
-            num(r.jain),
-            num(r.collisions_per_s),
-            num(r.queue_drops_per_s),
-            num(r.transmissions_per_s),
-            r.convergence_s.map_or("null".into(), num),
-            num(r.complete_ratio),
-            r.join_scheduled_s.map_or("null".into(), num),
-            r.leave_reclaimed_s.map_or("null".into(), num),
-            drops.join(", "),
-            if k + 1 < reports.len() { "," } else { "" },
-        );
+/// Drop counts as an object keyed by reason name, in the report's order.
+struct Drops<'a>(&'a [(DropReason, u64)]);
+
+impl Serialize for Drops<'_> {
+    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        serializer.collect_map(
+            self.0
+                .iter()
+                .map(|(reason, count)| (reason.as_str(), count)),
+        )
     }
-    out.push_str("]\n");
-    out
+}
+
+/// serde_json's layout for the sweep file: the array one run per line, `": "` and `", "`
+/// inside a run, and numbers as Rust prints them (`1`, not `1.0`), so that the files in
+/// `sim-net/bench/` read, and diff, line by line.
+struct RunPerLine;
+
+impl serde_json::ser::Formatter for RunPerLine {
+    fn begin_array_value<W: ?Sized + io::Write>(
+        &mut self,
+        w: &mut W,
+        first: bool,
+    ) -> io::Result<()> {
+        w.write_all(if first { b"\n  " } else { b",\n  " })
+    }
+
+    fn end_array<W: ?Sized + io::Write>(&mut self, w: &mut W) -> io::Result<()> {
+        w.write_all(b"\n]")
+    }
+
+    fn begin_object_key<W: ?Sized + io::Write>(
+        &mut self,
+        w: &mut W,
+        first: bool,
+    ) -> io::Result<()> {
+        if first {
+            Ok(())
+        } else {
+            w.write_all(b", ")
+        }
+    }
+
+    fn begin_object_value<W: ?Sized + io::Write>(&mut self, w: &mut W) -> io::Result<()> {
+        w.write_all(b": ")
+    }
+
+    fn write_f64<W: ?Sized + io::Write>(&mut self, w: &mut W, value: f64) -> io::Result<()> {
+        write!(w, "{value}")
+    }
+}
+
+/// The reports as a JSON array of objects, one per run (one per line).
+pub fn json(reports: &[Report]) -> Result<String, serde_json::Error> {
+    let records: Vec<Record<'_>> = reports.iter().map(Record::new).collect();
+    let mut out = Vec::new();
+    records.serialize(&mut serde_json::Serializer::with_formatter(
+        &mut out, RunPerLine,
+    ))?;
+    out.push(b'\n');
+    // serde_json writes only UTF-8.
+    Ok(String::from_utf8_lossy(&out).into_owned())
 }
 
 /// One row per run, aligned for a terminal (and valid Markdown).
@@ -130,42 +199,99 @@ const COLOURS: [&str; 6] = [
     "#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b",
 ];
 
+/// Width of one panel, px.
+const PANEL_W: f64 = 440.0;
+/// Height of the figure, px.
+const PANEL_H: f64 = 300.0;
+/// Padding around each plot area, px.
+const PAD: f64 = 55.0;
+
+/// The plot's scales: N on both panels, E linear from 0 to 1.1, age in ms on a log scale
+/// from 10^lo to 10^hi (whole decades covering every finite age, at least 1 ms to 10 ms).
+struct Scales {
+    max_n: f64,
+    lo: f64,
+    hi: f64,
+}
+
+impl Scales {
+    fn new(reports: &[Report]) -> Scales {
+        let max_n = reports.iter().map(|r| r.n).max().unwrap_or(2).max(2) as f64;
+        let ages: Vec<f64> = reports
+            .iter()
+            .flat_map(|r| [r.aoi_mean_ms, r.aoi_reference_ms])
+            .filter(|a| a.is_finite() && *a > 0.0)
+            .collect();
+        let (lo, hi) = (
+            ages.iter()
+                .copied()
+                .fold(f64::INFINITY, f64::min)
+                .max(1.0)
+                .log10()
+                .floor(),
+            ages.iter()
+                .copied()
+                .fold(1.0, f64::max)
+                .log10()
+                .ceil()
+                .max(1.0),
+        );
+        let hi = if hi <= lo { lo + 1.0 } else { hi };
+        Scales { max_n, lo, hi }
+    }
+
+    /// N to px in the panel whose left edge is `x0`.
+    fn x(&self, n: f64, x0: f64) -> f64 {
+        x0 + PAD + (n / self.max_n) * (PANEL_W - 1.5 * PAD)
+    }
+
+    /// Efficiency to px.
+    fn y_eff(&self, e: f64) -> f64 {
+        PANEL_H - PAD - (e.clamp(0.0, 1.1) / 1.1) * (PANEL_H - 1.7 * PAD)
+    }
+
+    /// Age (ms) to px.
+    fn y_age(&self, a: f64) -> f64 {
+        PANEL_H
+            - PAD
+            - ((a.max(1e-9).log10() - self.lo) / (self.hi - self.lo)).clamp(0.0, 1.0)
+                * (PANEL_H - 1.7 * PAD)
+    }
+}
+
 /// An SVG with two panels against N: efficiency E (linear, 0 to 1.1) and mean age of
 /// information (log scale, ms) with each scheduler's round-robin reference dashed. Points are
 /// means over seeds.
 pub fn svg(reports: &[Report]) -> String {
-    let (w, h, pad) = (440.0, 300.0, 55.0);
-    let max_n = reports.iter().map(|r| r.n).max().unwrap_or(2).max(2) as f64;
-    let x = |n: f64, x0: f64| x0 + pad + (n / max_n) * (w - 1.5 * pad);
-    let ages: Vec<f64> = reports
-        .iter()
-        .flat_map(|r| [r.aoi_mean_ms, r.aoi_reference_ms])
-        .filter(|a| a.is_finite() && *a > 0.0)
-        .collect();
-    let (lo, hi) = (
-        ages.iter()
-            .copied()
-            .fold(f64::INFINITY, f64::min)
-            .max(1.0)
-            .log10()
-            .floor(),
-        ages.iter()
-            .copied()
-            .fold(1.0, f64::max)
-            .log10()
-            .ceil()
-            .max(1.0),
-    );
-    let hi = if hi <= lo { lo + 1.0 } else { hi };
-    let y_eff = |e: f64| h - pad - (e.clamp(0.0, 1.1) / 1.1) * (h - 1.7 * pad);
-    let y_age = |a: f64| {
-        h - pad - ((a.max(1e-9).log10() - lo) / (hi - lo)).clamp(0.0, 1.0) * (h - 1.7 * pad)
-    };
+    let scales = Scales::new(reports);
     let mut s = format!(
-        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{}\" height=\"{h}\" font-family=\"sans-serif\" font-size=\"11\">\n\
+        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{}\" height=\"{PANEL_H}\" font-family=\"sans-serif\" font-size=\"11\">\n\
          <rect width=\"100%\" height=\"100%\" fill=\"white\"/>\n",
-        2.0 * w
+        2.0 * PANEL_W
     );
+    panels(&mut s, &scales);
+    let lines = [
+        (series(reports, |r| r.efficiency), 0.0, false),
+        (series(reports, |r| r.aoi_mean_ms), PANEL_W, false),
+        (series(reports, |r| r.aoi_reference_ms), PANEL_W, true),
+    ];
+    for (data, panel, dashed) in lines {
+        for (k, (scheduler, pts)) in data.iter().enumerate() {
+            line(&mut s, &scales, (k, scheduler), pts, panel, dashed);
+        }
+    }
+    let _ = writeln!(
+        s,
+        "<text x=\"{}\" y=\"{}\" fill=\"#555\" text-anchor=\"end\">dashed: round-robin reference</text>\n</svg>",
+        2.0 * PANEL_W - PAD / 2.0,
+        0.9 * PAD
+    );
+    s
+}
+
+/// Both panels' titles, axes and N ticks, the efficiency grid and the age decades.
+fn panels(s: &mut String, scales: &Scales) {
+    let (w, h, pad) = (PANEL_W, PANEL_H, PAD);
     for (panel, title) in [
         (0.0, "efficiency E = G / B(N)"),
         (w, "mean age of information, ms (log)"),
@@ -185,13 +311,13 @@ pub fn svg(reports: &[Report]) -> String {
             yt = 0.7 * pad,
         );
         let ticks: Vec<f64> = (0..=4)
-            .map(|k| (max_n * f64::from(k) / 4.0).round())
+            .map(|k| (scales.max_n * f64::from(k) / 4.0).round())
             .collect();
         for n in ticks {
             let _ = writeln!(
                 s,
                 "<text x=\"{:.1}\" y=\"{}\" text-anchor=\"middle\">{n}</text>",
-                x(n, panel),
+                scales.x(n, panel),
                 h - pad + 15.0
             );
         }
@@ -202,81 +328,84 @@ pub fn svg(reports: &[Report]) -> String {
             "<text x=\"{}\" y=\"{:.1}\" text-anchor=\"end\">{e}</text>\n\
              <line x1=\"{}\" y1=\"{y:.1}\" x2=\"{}\" y2=\"{y:.1}\" stroke=\"#ddd\"/>",
             pad - 5.0,
-            y_eff(e) + 4.0,
+            scales.y_eff(e) + 4.0,
             pad,
             w - pad / 2.0,
-            y = y_eff(e),
+            y = scales.y_eff(e),
         );
     }
-    for p in (lo as i32)..=(hi as i32) {
+    for p in (scales.lo as i32)..=(scales.hi as i32) {
         let a = 10f64.powi(p);
         let _ = writeln!(
             s,
             "<text x=\"{}\" y=\"{:.1}\" text-anchor=\"end\">{a}</text>\n\
              <line x1=\"{}\" y1=\"{y:.1}\" x2=\"{}\" y2=\"{y:.1}\" stroke=\"#ddd\"/>",
             w + pad - 5.0,
-            y_age(a) + 4.0,
+            scales.y_age(a) + 4.0,
             w + pad,
             2.0 * w - pad / 2.0,
-            y = y_age(a),
+            y = scales.y_age(a),
         );
     }
-    let lines = [
-        (series(reports, |r| r.efficiency), 0.0, false),
-        (series(reports, |r| r.aoi_mean_ms), w, false),
-        (series(reports, |r| r.aoi_reference_ms), w, true),
-    ];
-    for (data, panel, dashed) in lines {
-        for (k, (scheduler, pts)) in data.iter().enumerate() {
-            let colour = COLOURS[k % COLOURS.len()];
-            let y = |v: f64| if panel == 0.0 { y_eff(v) } else { y_age(v) };
-            let path: Vec<String> = pts
-                .iter()
-                .filter(|p| p.1.is_finite())
-                .map(|&(n, v)| format!("{:.1},{:.1}", x(n as f64, panel), y(v)))
-                .collect();
-            let dash = if dashed {
-                " stroke-dasharray=\"5,4\""
-            } else {
-                ""
-            };
-            let _ = writeln!(
-                s,
-                "<polyline fill=\"none\" stroke=\"{colour}\" stroke-width=\"2\"{dash} points=\"{}\"/>",
-                path.join(" ")
-            );
-            if !dashed {
-                for p in &path {
-                    let (cx, cy) = p.split_once(',').unwrap_or(("0", "0"));
-                    let _ = writeln!(
-                        s,
-                        "<circle cx=\"{cx}\" cy=\"{cy}\" r=\"3\" fill=\"{colour}\"/>"
-                    );
-                }
-                if panel == 0.0 {
-                    let _ = writeln!(
-                        s,
-                        "<text x=\"{}\" y=\"{}\" fill=\"{colour}\">{scheduler}</text>",
-                        w - 1.6 * pad,
-                        0.9 * pad + 14.0 * k as f64
-                    );
-                }
-            }
+}
+
+/// One scheduler's line (the `k`-th scheduler, in its colour) in the panel at `panel`: dashed for
+/// the reference; solid lines get a dot per point and, on the efficiency panel, the legend
+/// entry. Scheme names come from the scheduler registry (no characters to escape).
+fn line(
+    s: &mut String,
+    scales: &Scales,
+    (k, scheduler): (usize, &str),
+    pts: &[(usize, f64)],
+    panel: f64,
+    dashed: bool,
+) {
+    let colour = COLOURS[k % COLOURS.len()];
+    let y = |v: f64| {
+        if panel == 0.0 {
+            scales.y_eff(v)
+        } else {
+            scales.y_age(v)
         }
-    }
+    };
+    let path: Vec<String> = pts
+        .iter()
+        .filter(|p| p.1.is_finite())
+        .map(|&(n, v)| format!("{:.1},{:.1}", scales.x(n as f64, panel), y(v)))
+        .collect();
+    let dash = if dashed {
+        " stroke-dasharray=\"5,4\""
+    } else {
+        ""
+    };
     let _ = writeln!(
         s,
-        "<text x=\"{}\" y=\"{}\" fill=\"#555\" text-anchor=\"end\">dashed: round-robin reference</text>\n</svg>",
-        2.0 * w - pad / 2.0,
-        0.9 * pad
+        "<polyline fill=\"none\" stroke=\"{colour}\" stroke-width=\"2\"{dash} points=\"{}\"/>",
+        path.join(" ")
     );
-    s
+    if dashed {
+        return;
+    }
+    for p in &path {
+        let (cx, cy) = p.split_once(',').unwrap_or(("0", "0"));
+        let _ = writeln!(
+            s,
+            "<circle cx=\"{cx}\" cy=\"{cy}\" r=\"3\" fill=\"{colour}\"/>"
+        );
+    }
+    if panel == 0.0 {
+        let _ = writeln!(
+            s,
+            "<text x=\"{}\" y=\"{}\" fill=\"{colour}\">{scheduler}</text>",
+            PANEL_W - 1.6 * PAD,
+            0.9 * PAD + 14.0 * k as f64
+        );
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use covis_protocol::DropReason;
 
     fn report(scheduler: &str, n: usize, e: f64) -> Report {
         Report {
@@ -313,11 +442,20 @@ mod tests {
             report("naive", 2, 0.25),
             report("naive", 8, 0.5),
         ];
-        let j = json(&rs);
+        let j = json(&rs).unwrap_or_else(|e| panic!("{e}"));
         assert!(j.starts_with("[\n  {\"scheduler\": \"naive\", \"n\": 2,"));
         assert!(j.contains("\"aoi_reference_ms\": null") && j.contains("\"convergence_s\": null"));
         assert!(j.contains("\"drops\": {\"replayed\": 2}}"));
         assert_eq!(j.matches("\"scheduler\"").count(), 3);
+        assert_eq!(j.lines().count(), 5, "one run per line");
+        assert_eq!(json(&[]).ok().as_deref(), Some("[\n]\n"));
+        let mut odd = report("a\"b\\", 2, 1.0);
+        odd.convergence_s = Some(f64::NAN);
+        let parsed: serde_json::Value = serde_json::from_str(&json(&[odd]).unwrap_or_default())
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(parsed[0]["scheduler"], "a\"b\\");
+        assert_eq!(parsed[0]["efficiency"], 1.0);
+        assert!(parsed[0]["convergence_s"].is_null());
         assert_eq!(table(&rs).lines().count(), 5);
         let s = svg(&rs);
         assert!(s.starts_with("<svg") && s.trim_end().ends_with("</svg>"));
