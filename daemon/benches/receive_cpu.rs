@@ -15,11 +15,11 @@ use std::net::UdpSocket;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant as WallInstant};
 
+use covis_contract::Client;
 use covis_protocol::{
     Auth, Dtype, Embedding, Endpoint, EndpointConfig, Identity, Instant, ModelId, NodeId,
     SchedulerKind, SwarmKey,
 };
-use covisd::cli::Client;
 use covisd::sys;
 use serde_json::{json, Value};
 

@@ -13,14 +13,19 @@ use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use serde_json::{json, Map, Value};
+use covis_contract::api::{
+    ApiStatus, ErrorReply, Event, EventKind, PeerList, Published, Reply, Request, Status,
+    Subscribed,
+};
+use covis_contract::frame::{self, Frame, FrameError};
+use serde::Serialize;
 use tokio::io::AsyncWriteExt;
 use tokio::net::{UnixListener, UnixStream};
 use tokio::sync::{broadcast, mpsc, oneshot};
 use tracing::{debug, info, warn};
 
-use crate::frame::{self, Frame};
-use crate::net::{parse_dtype, ApiEvent, Command, EventKind, NetHandle, Publish};
+use crate::events::ApiEvent;
+use crate::net::{Command, NetHandle};
 
 /// A client whose socket takes nothing for this long is disconnected.
 pub const WRITE_TIMEOUT: Duration = Duration::from_secs(5);
@@ -58,17 +63,17 @@ impl ApiContext {
     }
 
     /// The API's own counters.
-    pub fn status(&self) -> Value {
-        json!({
-            "clients": self.clients.load(Ordering::Relaxed),
-            "events_lost": self.events_lost.load(Ordering::Relaxed),
-            "slow_disconnected": self.slow_disconnected.load(Ordering::Relaxed),
-            "refused": self.refused.load(Ordering::Relaxed),
-        })
+    pub fn status(&self) -> ApiStatus {
+        ApiStatus {
+            clients: self.clients.load(Ordering::Relaxed) as u64,
+            events_lost: self.events_lost.load(Ordering::Relaxed),
+            slow_disconnected: self.slow_disconnected.load(Ordering::Relaxed),
+            refused: self.refused.load(Ordering::Relaxed),
+        }
     }
 
     /// Asks the network thread; `None` if it has stopped.
-    pub async fn ask(&self, make: impl FnOnce(oneshot::Sender<Value>) -> Command) -> Option<Value> {
+    pub async fn ask<T>(&self, make: impl FnOnce(oneshot::Sender<T>) -> Command) -> Option<T> {
         let (tx, rx) = oneshot::channel();
         if !self.net.send(make(tx)) {
             return None;
@@ -77,11 +82,9 @@ impl ApiContext {
     }
 
     /// The full status: the network thread's plus the API's.
-    pub async fn full_status(&self) -> Option<Value> {
+    pub async fn full_status(&self) -> Option<Status> {
         let mut s = self.ask(Command::Status).await?;
-        if let Value::Object(m) = &mut s {
-            m.insert("api".into(), self.status());
-        }
+        s.api = Some(self.status());
         Some(s)
     }
 }
@@ -147,8 +150,12 @@ async fn write(stream: &mut tokio::net::unix::OwnedWriteHalf, bytes: &[u8]) -> i
     }
 }
 
-fn error_frame(reply: &str, message: &str) -> Vec<u8> {
-    frame::encode(&json!({"reply": reply, "ok": false, "error": message}), &[])
+fn error_frame(reply: &str, message: impl std::fmt::Display) -> Vec<u8> {
+    frame::encode(&ErrorReply::new(reply, message), &[])
+}
+
+fn ok_frame<T: Serialize>(op: &str, body: T) -> Vec<u8> {
+    frame::encode(&Reply::new(op, body), &[])
 }
 
 async fn client(stream: UnixStream, ctx: Arc<ApiContext>) {
@@ -160,7 +167,7 @@ async fn client(stream: UnixStream, ctx: Arc<ApiContext>) {
         return;
     }
     debug!("local API client connected");
-    let (requests_tx, mut requests) = mpsc::channel::<io::Result<Frame>>(16);
+    let (requests_tx, mut requests) = mpsc::channel::<Result<Frame, FrameError>>(16);
     let read_task = tokio::spawn(async move {
         loop {
             let r = frame::read_async(&mut reader).await;
@@ -181,7 +188,7 @@ async fn client(stream: UnixStream, ctx: Arc<ApiContext>) {
             req = requests.recv() => match req {
                 None => break,
                 Some(Err(e)) => {
-                    let _ = write(&mut writer, &error_frame("error", &e.to_string())).await;
+                    let _ = write(&mut writer, &error_frame("error", e)).await;
                     break;
                 }
                 Some(Ok(f)) => {
@@ -207,7 +214,7 @@ async fn client(stream: UnixStream, ctx: Arc<ApiContext>) {
                 }
                 Err(broadcast::error::RecvError::Lagged(n)) => {
                     ctx.events_lost.fetch_add(n, Ordering::Relaxed);
-                    frame::encode(&json!({"event": "lagged", "lost": n}), &[])
+                    frame::encode(&Event::Lagged { lost: n }, &[])
                 }
                 Err(broadcast::error::RecvError::Closed) => break,
             },
@@ -227,133 +234,36 @@ async fn client(stream: UnixStream, ctx: Arc<ApiContext>) {
 
 type Subscription = (broadcast::Receiver<Arc<ApiEvent>>, Vec<EventKind>);
 
-fn field<'a>(h: &'a Map<String, Value>, name: &str) -> Option<&'a Value> {
-    h.get(name).filter(|v| !v.is_null())
-}
-
-fn uint<T: TryFrom<u64>>(h: &Map<String, Value>, name: &str) -> Result<Option<T>, String> {
-    match field(h, name) {
-        None => Ok(None),
-        Some(v) => v
-            .as_u64()
-            .and_then(|n| T::try_from(n).ok())
-            .map(Some)
-            .ok_or_else(|| format!("`{name}` must be an unsigned integer in range")),
-    }
-}
-
-fn publish_fields(h: &Map<String, Value>, payload: Vec<u8>) -> Result<Publish, String> {
-    let need = |name: &str| format!("publish needs `{name}`");
-    let dtype_name = field(h, "dtype")
-        .and_then(Value::as_str)
-        .ok_or_else(|| need("dtype"))?;
-    let quantization = match field(h, "quantization") {
-        None => Vec::new(),
-        Some(Value::Array(pairs)) => pairs
-            .iter()
-            .map(|p| match p.as_array().map(Vec::as_slice) {
-                Some([s, o]) => Some((s.as_f64()? as f32, o.as_f64()? as f32)),
-                _ => None,
-            })
-            .collect::<Option<Vec<_>>>()
-            .ok_or("`quantization` must be a list of [scale, offset] pairs")?,
-        Some(_) => return Err("`quantization` must be a list of [scale, offset] pairs".into()),
-    };
-    Ok(Publish {
-        stream: uint(h, "stream")?.unwrap_or(0),
-        capture_time_us: uint(h, "capture_time_us")?,
-        model_id: field(h, "model_id")
-            .and_then(Value::as_str)
-            .ok_or_else(|| need("model_id"))?
-            .to_owned(),
-        dtype: parse_dtype(dtype_name)
-            .ok_or_else(|| format!("unknown dtype {dtype_name:?}; expected f16, f32 or u8"))?,
-        rows: uint(h, "rows")?.ok_or_else(|| need("rows"))?,
-        features: uint(h, "features")?.ok_or_else(|| need("features"))?,
-        quantization,
-        tensor: payload,
-    })
-}
-
 async fn request(ctx: &ApiContext, f: Frame) -> (Vec<u8>, Option<Subscription>) {
-    let op = f
-        .header
-        .get("op")
-        .and_then(Value::as_str)
-        .unwrap_or_default()
-        .to_owned();
+    let op = Request::op_name(&f.header).to_owned();
     let gone = || error_frame(&op, "the network thread has stopped");
-    let ok = |mut v: Value| {
-        if let Value::Object(m) = &mut v {
-            m.insert("reply".into(), op.clone().into());
-            m.insert("ok".into(), true.into());
-        }
-        frame::encode(&v, &[])
+    let request = match Request::decode(&f.header) {
+        Ok(r) => r,
+        Err(e) => return (error_frame(&op, e), None),
     };
-    match op.as_str() {
-        "status" => match ctx.full_status().await {
-            Some(s) => (ok(s), None),
+    match request {
+        Request::Status => match ctx.full_status().await {
+            Some(s) => (ok_frame(&op, s), None),
             None => (gone(), None),
         },
-        "peers" => match ctx.ask(Command::Peers).await {
-            Some(p) => (ok(p), None),
+        Request::Peers => match ctx.ask(Command::Peers).await {
+            Some(peers) => (ok_frame(&op, PeerList { peers }), None),
             None => (gone(), None),
         },
-        "publish" => {
-            let p = match publish_fields(&f.header, f.payload) {
-                Ok(p) => p,
-                Err(e) => return (error_frame(&op, &e), None),
-            };
+        Request::Publish(p) => {
             let (tx, rx) = oneshot::channel();
-            if !ctx.net.send(Command::Publish(p, tx)) {
+            if !ctx.net.send(Command::Publish(p, f.payload, tx)) {
                 return (gone(), None);
             }
             match rx.await {
-                Ok(Ok(capture)) => (ok(json!({"capture_time_us": capture})), None),
-                Ok(Err(e)) => (error_frame(&op, &e), None),
+                Ok(Ok(capture_time_us)) => (ok_frame(&op, Published { capture_time_us }), None),
+                Ok(Err(e)) => (error_frame(&op, e), None),
                 Err(_) => (gone(), None),
             }
         }
-        "subscribe" => {
-            let names: Vec<String> = match f.header.get("events") {
-                None | Some(Value::Null) => ["embedding", "peer", "pose", "stats"]
-                    .map(String::from)
-                    .to_vec(),
-                Some(Value::Array(a)) => a
-                    .iter()
-                    .map(|v| v.as_str().unwrap_or("?").to_owned())
-                    .collect(),
-                Some(_) => return (error_frame(&op, "`events` must be a list"), None),
-            };
-            let mut kinds = Vec::new();
-            for n in &names {
-                match EventKind::parse(n) {
-                    Some(k) => kinds.push(k),
-                    None => {
-                        return (
-                            error_frame(
-                                &op,
-                                &format!(
-                                "unknown event kind {n:?}; expected embedding, peer, pose, stats"
-                            ),
-                            ),
-                            None,
-                        )
-                    }
-                }
-            }
-            (
-                ok(json!({"events": names})),
-                Some((ctx.events.subscribe(), kinds)),
-            )
-        }
-        "" => (error_frame("error", "request without `op`"), None),
-        other => (
-            error_frame(
-                other,
-                &format!("unknown op {other:?}; expected status, peers, publish, subscribe"),
-            ),
-            None,
+        Request::Subscribe(s) => (
+            ok_frame(&op, Subscribed { events: s.names() }),
+            Some((ctx.events.subscribe(), s.kinds())),
         ),
     }
 }

@@ -5,18 +5,17 @@
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 
+use covis_contract::api::{self, EventKind, InferenceStatus, PoseEvent};
 use covis_inference::{
     Dtype, Embedding as InfEmbedding, EmbeddingShape, ModelOptions, Worker, WorkerConfig,
     WorkerEvent,
 };
 use covis_protocol::Embedding;
-use serde_json::{json, Value};
 use tokio::sync::broadcast;
 use tracing::warn;
 
 use crate::config::InferenceOptions;
-use crate::frame;
-use crate::net::{ApiEvent, EventKind};
+use crate::events::ApiEvent;
 use crate::sys;
 
 /// A running worker and the daemon's own counters around it.
@@ -58,30 +57,27 @@ impl Inference {
                     if events.receiver_count() == 0 {
                         continue;
                     }
-                    let header = match event {
-                        WorkerEvent::Pose(p) => json!({
-                            "event": "pose",
-                            "peer": p.peer,
-                            "position": p.position,
-                            "position_var": p.position_var,
-                            "rotation": p.rotation,
-                            "rotation_var": p.rotation_var,
-                            "own_capture_time_us": p.own_capture_time,
-                            "peer_capture_time_us": p.peer_capture_time,
-                            "computed_at_us": p.computed_at,
+                    let event = match event {
+                        WorkerEvent::Pose(p) => api::Event::Pose(PoseEvent {
+                            peer: p.peer,
+                            position: p.position,
+                            position_var: p.position_var,
+                            rotation: p.rotation,
+                            rotation_var: p.rotation_var,
+                            own_capture_time_us: p.own_capture_time,
+                            peer_capture_time_us: p.peer_capture_time,
+                            computed_at_us: p.computed_at,
                         }),
-                        WorkerEvent::Failure(f) => json!({
-                            "event": "inference_failure",
-                            "peers": f.peers,
-                            "own_capture_time_us": f.own_capture_time,
-                            "error": f.error.to_string(),
-                        }),
+                        WorkerEvent::Failure(f) => {
+                            api::Event::InferenceFailure(api::InferenceFailure {
+                                peers: f.peers,
+                                own_capture_time_us: f.own_capture_time,
+                                error: f.error.to_string(),
+                            })
+                        }
                         WorkerEvent::Bev(_) => continue,
                     };
-                    let _ = events.send(Arc::new(ApiEvent {
-                        kind: EventKind::Pose,
-                        frame: frame::encode(&header, &[]),
-                    }));
+                    let _ = events.send(Arc::new(ApiEvent::new(EventKind::Pose, &event, &[])));
                 }
             })
             .map_err(|e| format!("cannot start the pose forwarding thread: {e}"))?;
@@ -155,24 +151,24 @@ impl Inference {
         !self.dead.load(Ordering::SeqCst)
     }
 
-    /// The worker's counters as JSON.
-    pub fn status(&self) -> Value {
+    /// The worker's counters for status.
+    pub fn status(&self) -> InferenceStatus {
         let s = self.worker.stats();
-        json!({
-            "healthy": self.healthy(),
-            "unusable_embeddings": self.unusable.load(Ordering::Relaxed),
-            "own_submitted": s.own_submitted,
-            "own_superseded": s.own_superseded,
-            "jobs": s.jobs,
-            "peer_submitted": s.peer_submitted,
-            "peer_superseded": s.peer_superseded,
-            "peer_rejected": s.peer_rejected,
-            "pairs_stale": s.pairs_stale,
-            "runs": s.runs,
-            "poses": s.poses,
-            "failed_runs": s.failed_runs,
-            "failed_decodes": s.failed_decodes,
-            "events_dropped": s.events_dropped,
-        })
+        InferenceStatus {
+            healthy: self.healthy(),
+            unusable_embeddings: self.unusable.load(Ordering::Relaxed),
+            own_submitted: s.own_submitted,
+            own_superseded: s.own_superseded,
+            jobs: s.jobs,
+            peer_submitted: s.peer_submitted,
+            peer_superseded: s.peer_superseded,
+            peer_rejected: s.peer_rejected,
+            pairs_stale: s.pairs_stale,
+            runs: s.runs,
+            poses: s.poses,
+            failed_runs: s.failed_runs,
+            failed_decodes: s.failed_decodes,
+            events_dropped: s.events_dropped,
+        }
     }
 }

@@ -8,7 +8,7 @@
 pub mod api;
 pub mod cli;
 pub mod config;
-pub mod frame;
+pub mod events;
 pub mod infer;
 pub mod logging;
 pub mod net;

@@ -13,84 +13,33 @@ use std::sync::mpsc::{Receiver, Sender};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+use covis_contract::api::{
+    self, EmbeddingEvent, EndpointCounters, EventKind, Peer, Publish, SchedulerReport,
+    SchedulerState, SlotTiming, Status, TransportErrors,
+};
+use covis_protocol::wire::NO_SLOT;
 use covis_protocol::{
     DropReason, Embedding, Endpoint, Event, Instant, MicrosHistogram, ModelId, Quantization,
     ReceivedEmbedding,
 };
-use serde_json::{json, Value};
 use tokio::sync::{broadcast, oneshot};
 use tracing::{info, warn};
 
-use crate::frame;
+use crate::events::ApiEvent;
 use crate::infer::Inference;
 use crate::sys;
-use crate::transport::{describe, Transport};
-
-/// What an event is about, for subscription filters.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum EventKind {
-    /// A peer's embedding.
-    Embedding,
-    /// Peers joined, restarted, lost.
-    Peer,
-    /// Pose estimates and inference failures.
-    Pose,
-    /// Once a second: the status.
-    Stats,
-}
-
-impl EventKind {
-    /// Parses a subscription name.
-    pub fn parse(name: &str) -> Option<EventKind> {
-        Some(match name {
-            "embedding" | "embeddings" => EventKind::Embedding,
-            "peer" | "peers" => EventKind::Peer,
-            "pose" | "poses" => EventKind::Pose,
-            "stats" => EventKind::Stats,
-            _ => return None,
-        })
-    }
-}
-
-/// An event, framed once for every subscriber.
-#[derive(Debug)]
-pub struct ApiEvent {
-    /// What it is about.
-    pub kind: EventKind,
-    /// The encoded frame.
-    pub frame: Vec<u8>,
-}
-
-/// The embedding fields of a publish request.
-#[derive(Debug)]
-pub struct Publish {
-    /// Stream id.
-    pub stream: u16,
-    /// Capture time in network time; `None`: now.
-    pub capture_time_us: Option<u64>,
-    /// Model id.
-    pub model_id: String,
-    /// `f16`, `f32` or `u8`.
-    pub dtype: covis_protocol::Dtype,
-    /// S.
-    pub rows: u16,
-    /// F.
-    pub features: u16,
-    /// Per-feature (scale, offset), u8 only.
-    pub quantization: Vec<(f32, f32)>,
-    /// The tensor.
-    pub tensor: Vec<u8>,
-}
+use crate::transport::{describe, Received, Transport};
 
 /// A request to the network thread.
 #[derive(Debug)]
 pub enum Command {
-    /// Publish an embedding; the reply is the capture time used, or why it was refused.
-    Publish(Publish, oneshot::Sender<Result<u64, String>>),
-    /// The status as JSON.
-    Status(oneshot::Sender<Value>),
-    /// The peer table as JSON.
-    Peers(oneshot::Sender<Value>),
+    /// Publish an embedding (its fields and tensor); the reply is the capture time used, or
+    /// why it was refused.
+    Publish(Publish, Vec<u8>, oneshot::Sender<Result<u64, String>>),
+    /// The status (without the local API's counters, which the API adds).
+    Status(oneshot::Sender<Status>),
+    /// The peer table.
+    Peers(oneshot::Sender<Vec<Peer>>),
     /// Stop the thread.
     Stop,
 }
@@ -252,9 +201,9 @@ impl Net {
             }
             for _ in 0..RECV_BATCH {
                 match self.transport.recv(&mut rbuf) {
-                    Ok(Some((a, b))) if a == b => self.counters.bad_envelopes += 1,
-                    Ok(Some((a, b))) => self.ep.handle_datagram(now(), &rbuf[a..b]),
-                    Ok(None) => break,
+                    Ok(Received::Datagram(range)) => self.ep.handle_datagram(now(), &rbuf[range]),
+                    Ok(Received::BadEnvelope) => self.counters.bad_envelopes += 1,
+                    Ok(Received::Nothing) => break,
                     Err(_) => {
                         self.counters.recv_errors += 1;
                         break;
@@ -336,8 +285,8 @@ impl Net {
             Command::Peers(reply) => {
                 let _ = reply.send(self.peers());
             }
-            Command::Publish(p, reply) => {
-                let result = self.publish(p);
+            Command::Publish(p, tensor, reply) => {
+                let result = self.publish(p, tensor);
                 if result.is_err() {
                     self.counters.publish_refused += 1;
                 }
@@ -347,24 +296,25 @@ impl Net {
         true
     }
 
-    fn publish(&mut self, p: Publish) -> Result<u64, String> {
+    fn publish(&mut self, p: Publish, tensor: Vec<u8>) -> Result<u64, String> {
         let t = now();
         let capture = p.capture_time_us.unwrap_or_else(|| self.ep.network_time(t));
         let model_id = ModelId::new(&p.model_id).map_err(|e| format!("model_id: {e}"))?;
         let quantization = p
             .quantization
             .iter()
-            .map(|&(scale, offset)| Quantization { scale, offset })
+            .flatten()
+            .map(|&[scale, offset]| Quantization { scale, offset })
             .collect();
         let embedding = Embedding::new(
-            p.stream,
+            p.stream.unwrap_or(0),
             capture,
             model_id,
-            p.dtype,
+            p.dtype.into(),
             p.rows,
             p.features,
             quantization,
-            p.tensor,
+            tensor,
         )
         .map_err(|e| e.to_string())?;
         if let Some(inf) = &self.inference {
@@ -376,12 +326,12 @@ impl Net {
 
     fn drain_events(&mut self) {
         while let Some(ev) = self.ep.poll_event() {
-            let (kind, header, payload): (EventKind, Value, &[u8]) = match &ev {
+            let (kind, event, payload): (EventKind, api::Event, &[u8]) = match &ev {
                 Event::PeerJoined { peer } => {
                     info!("peer {peer} joined");
                     (
                         EventKind::Peer,
-                        json!({"event": "peer_joined", "peer": peer.0}),
+                        api::Event::PeerJoined { peer: peer.0 },
                         &[],
                     )
                 }
@@ -389,7 +339,7 @@ impl Net {
                     info!("peer {peer} restarted");
                     (
                         EventKind::Peer,
-                        json!({"event": "peer_restarted", "peer": peer.0}),
+                        api::Event::PeerRestarted { peer: peer.0 },
                         &[],
                     )
                 }
@@ -398,11 +348,7 @@ impl Net {
                     if let Some(inf) = &self.inference {
                         inf.remove_peer(peer.0);
                     }
-                    (
-                        EventKind::Peer,
-                        json!({"event": "peer_lost", "peer": peer.0}),
-                        &[],
-                    )
+                    (EventKind::Peer, api::Event::PeerLost { peer: peer.0 }, &[])
                 }
                 Event::EmbeddingReceived(r) => {
                     if let Some(inf) = &self.inference {
@@ -411,15 +357,14 @@ impl Net {
                     if self.events.receiver_count() == 0 {
                         continue;
                     }
-                    let header = embedding_header(r, self.ep.network_time(now()));
-                    (EventKind::Embedding, header, r.embedding.tensor())
+                    let event = embedding_event(r, self.ep.network_time(now()));
+                    (EventKind::Embedding, event, r.embedding.tensor())
                 }
             };
             if self.events.receiver_count() > 0 {
-                let _ = self.events.send(Arc::new(ApiEvent {
-                    kind,
-                    frame: frame::encode(&header, payload),
-                }));
+                let _ = self
+                    .events
+                    .send(Arc::new(ApiEvent::new(kind, &event, payload)));
             }
         }
     }
@@ -435,7 +380,8 @@ impl Net {
         self.rate.receive_hz = (s.embeddings_received - self.rate.last_received) as f64;
         self.rate.last_sent = s.embeddings_sent;
         self.rate.last_received = s.embeddings_received;
-        let active = self.ep.scheduler_status(now()).state == "active";
+        let active =
+            scheduler_state(self.ep.scheduler_status(now()).state) == SchedulerState::Active;
         let stalled = active && s.datagrams_sent == self.rate.last_datagrams;
         self.rate.last_datagrams = s.datagrams_sent;
         if stalled != self.health.transmit_stalled.swap(stalled, Ordering::SeqCst) {
@@ -457,179 +403,159 @@ impl Net {
             *s = summary;
         }
         if self.events.receiver_count() > 0 {
-            let mut status = self.status();
-            if let Value::Object(m) = &mut status {
-                m.insert("event".into(), "stats".into());
-            }
-            let _ = self.events.send(Arc::new(ApiEvent {
-                kind: EventKind::Stats,
-                frame: frame::encode(&status, &[]),
-            }));
+            let event = api::Event::Stats(Box::new(self.status()));
+            let _ = self
+                .events
+                .send(Arc::new(ApiEvent::new(EventKind::Stats, &event, &[])));
         }
     }
 
-    fn status(&self) -> Value {
+    fn status(&self) -> Status {
         let t = now();
-        let s = self.ep.stats();
-        let sched = self.ep.scheduler_status(t);
-        let drops: serde_json::Map<String, Value> = s
-            .drops
-            .iter()
-            .filter(|(_, n)| *n > 0)
-            .map(|(r, n)| (r.as_str().to_owned(), n.into()))
-            .collect();
         let peers = self.ep.peers();
         let mut warnings = self.facts.warnings.clone();
         if self.health.transmit_stalled.load(Ordering::SeqCst) {
             warnings.push("transmit stalled: nothing sent for 1 s with an active schedule".into());
         }
-        if self.counters.last_send_error.is_some() {
-            warnings.push(format!(
-                "sending fails: {}",
-                self.counters.last_send_error.as_deref().unwrap_or_default()
-            ));
+        if let Some(e) = &self.counters.last_send_error {
+            warnings.push(format!("sending fails: {e}"));
         }
-        json!({
-            "node_id": self.ep.node_id().0,
-            "boot_epoch": format!("{:016x}", self.ep.boot_epoch()),
-            "insecure": self.ep.is_insecure(),
-            "warnings": warnings,
-            "uptime_s": (sys::monotonic_us() - self.started_us) as f64 / 1e6,
-            "transport": self.facts.transport,
-            "interface": self.facts.interface,
-            "interface_state": self.interface_state,
-            "local_addr": self.transport.local_addr().map(|a| a.to_string()).unwrap_or_default(),
-            "destination": self.transport.destination().to_string(),
-            "network_time_us": self.ep.network_time(t),
-            "scheduler": {
-                "kind": sched.kind.as_str(),
-                "state": sched.state,
-                "slot": sched.slot,
-                "cycle_slots": sched.cycle_slots,
-                "slot_us": sched.slot_us,
-                "rate_hz": sched.rate_hz,
-                "network_offset_us": sched.network_offset_us,
-                "conflicts": sched.conflicts,
-                "slot_picks": sched.slot_picks,
+        Status {
+            node_id: self.ep.node_id().0,
+            boot_epoch: format!("{:016x}", self.ep.boot_epoch()),
+            insecure: self.ep.is_insecure(),
+            warnings,
+            uptime_s: (sys::monotonic_us() - self.started_us) as f64 / 1e6,
+            transport: self.facts.transport.clone(),
+            interface: self.facts.interface.clone(),
+            interface_state: self.interface_state.clone(),
+            local_addr: self
+                .transport
+                .local_addr()
+                .map(|a| a.to_string())
+                .unwrap_or_default(),
+            destination: self.transport.destination().to_string(),
+            network_time_us: self.ep.network_time(t),
+            scheduler: self.scheduler_report(t),
+            peers_live: peers.iter().filter(|p| !p.lost).count() as u64,
+            peers_known: peers.len() as u64,
+            send_rate_hz: self.rate.send_hz,
+            receive_rate_hz: self.rate.receive_hz,
+            stats: self.endpoint_counters(),
+            transport_errors: TransportErrors {
+                send: self.counters.send_errors,
+                recv: self.counters.recv_errors,
+                bad_envelopes: self.counters.bad_envelopes,
             },
-            "peers_live": peers.iter().filter(|p| !p.lost).count(),
-            "peers_known": peers.len(),
-            "send_rate_hz": self.rate.send_hz,
-            "receive_rate_hz": self.rate.receive_hz,
-            "stats": {
-                "datagrams_sent": s.datagrams_sent,
-                "beacons_sent": s.beacons_sent,
-                "embeddings_sent": s.embeddings_sent,
-                "embeddings_superseded": s.embeddings_superseded,
-                "datagrams_received": s.datagrams_received,
-                "datagrams_accepted": s.datagrams_accepted,
-                "embeddings_received": s.embeddings_received,
-                "embeddings_recovered": s.embeddings_recovered,
-                "reassembly_expired": s.reassembly_expired,
-                "reassembly_evicted": s.reassembly_evicted,
-                "events_dropped": s.events_dropped,
-                "auth_failed": s.drops.get(DropReason::AuthFailed),
-                "drops_total": s.drops.total(),
-                "drops": drops,
+            publish_refused: self.counters.publish_refused,
+            slot_timing: SlotTiming {
+                spin_us: self.facts.spin_us,
+                samples: self.slot_error.count(),
+                p50_us: self.slot_error.quantile(0.5),
+                p99_us: self.slot_error.quantile(0.99),
+                max_us: self.slot_error.max(),
+                send_call_p50_us: self.send_time.quantile(0.5),
+                send_call_p99_us: self.send_time.quantile(0.99),
             },
-            "transport_errors": {
-                "send": self.counters.send_errors,
-                "recv": self.counters.recv_errors,
-                "bad_envelopes": self.counters.bad_envelopes,
-            },
-            "publish_refused": self.counters.publish_refused,
-            "slot_timing": {
-                "spin_us": self.facts.spin_us,
-                "samples": self.slot_error.count(),
-                "p50_us": self.slot_error.quantile(0.5),
-                "p99_us": self.slot_error.quantile(0.99),
-                "max_us": self.slot_error.max(),
-                "send_call_p50_us": self.send_time.quantile(0.5),
-                "send_call_p99_us": self.send_time.quantile(0.99),
-            },
-            "inference": self.inference.as_ref().map(|i| i.status()),
-        })
+            inference: self.inference.as_ref().map(|i| i.status()),
+            api: None,
+        }
     }
 
-    fn peers(&self) -> Value {
+    fn scheduler_report(&self, t: Instant) -> SchedulerReport {
+        let sched = self.ep.scheduler_status(t);
+        SchedulerReport {
+            kind: sched.kind.as_str().to_owned(),
+            state: scheduler_state(sched.state),
+            slot: sched.slot,
+            cycle_slots: sched.cycle_slots,
+            slot_us: sched.slot_us,
+            rate_hz: sched.rate_hz,
+            network_offset_us: sched.network_offset_us,
+            conflicts: sched.conflicts,
+            slot_picks: sched.slot_picks,
+        }
+    }
+
+    fn endpoint_counters(&self) -> EndpointCounters {
+        let s = self.ep.stats();
+        EndpointCounters {
+            datagrams_sent: s.datagrams_sent,
+            beacons_sent: s.beacons_sent,
+            embeddings_sent: s.embeddings_sent,
+            embeddings_superseded: s.embeddings_superseded,
+            datagrams_received: s.datagrams_received,
+            datagrams_accepted: s.datagrams_accepted,
+            embeddings_received: s.embeddings_received,
+            embeddings_recovered: s.embeddings_recovered,
+            reassembly_expired: s.reassembly_expired,
+            reassembly_evicted: s.reassembly_evicted,
+            events_dropped: s.events_dropped,
+            auth_failed: s.drops.get(DropReason::AuthFailed),
+            drops_total: s.drops.total(),
+            drops: s
+                .drops
+                .iter()
+                .filter(|(_, n)| *n > 0)
+                .map(|(r, n)| (r.as_str().to_owned(), n))
+                .collect(),
+        }
+    }
+
+    fn peers(&self) -> Vec<Peer> {
         let t = now();
-        let list: Vec<Value> = self
-            .ep
+        self.ep
             .peers()
             .into_iter()
-            .map(|p| {
-                json!({
-                    "node_id": p.node_id.0,
-                    "boot_epoch": format!("{:016x}", p.boot_epoch),
-                    "lost": p.lost,
-                    "last_heard_ms": t.saturating_duration_since(p.last_heard).as_secs_f64() * 1e3,
-                    "datagrams_accepted": p.datagrams_accepted,
-                    "embeddings_received": p.embeddings_received,
-                    "slot": p.schedule.as_ref().map(|s| s.slot).filter(|&s| s != u16::MAX),
-                    "cycle_slots": p.schedule.as_ref().map(|s| s.cycle_slots),
-                    "rate_hz": p.schedule.as_ref().map(|s| f64::from(s.rate_centihertz) / 100.0),
-                })
+            .map(|p| Peer {
+                node_id: p.node_id.0,
+                boot_epoch: format!("{:016x}", p.boot_epoch),
+                lost: p.lost,
+                last_heard_ms: t.saturating_duration_since(p.last_heard).as_secs_f64() * 1e3,
+                datagrams_accepted: p.datagrams_accepted,
+                embeddings_received: p.embeddings_received,
+                slot: p
+                    .schedule
+                    .as_ref()
+                    .map(|s| s.slot)
+                    .filter(|&s| s != NO_SLOT),
+                cycle_slots: p.schedule.as_ref().map(|s| s.cycle_slots),
+                rate_hz: p
+                    .schedule
+                    .as_ref()
+                    .map(|s| f64::from(s.rate_centihertz) / 100.0),
             })
-            .collect();
-        json!({ "peers": list })
+            .collect()
     }
 }
 
-/// The header of an embedding event.
-fn embedding_header(r: &ReceivedEmbedding, network_now: u64) -> Value {
+/// The contract's name for the protocol scheduler's state. The protocol's schedulers have
+/// exactly these four states; a new one must be added to `covis_contract::api` first.
+fn scheduler_state(name: &str) -> SchedulerState {
+    SchedulerState::from_name(name)
+        .unwrap_or_else(|| unreachable!("scheduler state {name:?} is not in the contract"))
+}
+
+/// The `embedding` event of a received embedding.
+fn embedding_event(r: &ReceivedEmbedding, network_now: u64) -> api::Event {
     let e = &r.embedding;
-    let quant: Vec<[f32; 2]> = e
-        .quantization()
-        .iter()
-        .map(|q| [q.scale, q.offset])
-        .collect();
-    json!({
-        "event": "embedding",
-        "peer": r.peer.0,
-        "sequence": r.sequence,
-        "stream": e.stream(),
-        "capture_time_us": e.capture_time_us(),
-        "age_us": network_now.saturating_sub(e.capture_time_us()),
-        "model_id": e.model_id().as_str(),
-        "dtype": dtype_name(e.dtype()),
-        "rows": e.rows(),
-        "features": e.features(),
-        "quantization": quant,
-    })
-}
-
-/// The API name of a dtype.
-pub fn dtype_name(d: covis_protocol::Dtype) -> &'static str {
-    match d {
-        covis_protocol::Dtype::F16 => "f16",
-        covis_protocol::Dtype::F32 => "f32",
-        covis_protocol::Dtype::U8 => "u8",
-    }
-}
-
-/// Parses an API dtype name.
-pub fn parse_dtype(name: &str) -> Option<covis_protocol::Dtype> {
-    Some(match name {
-        "f16" => covis_protocol::Dtype::F16,
-        "f32" => covis_protocol::Dtype::F32,
-        "u8" => covis_protocol::Dtype::U8,
-        _ => return None,
+    api::Event::Embedding(EmbeddingEvent {
+        peer: r.peer.0,
+        sequence: r.sequence,
+        stream: e.stream(),
+        capture_time_us: e.capture_time_us(),
+        age_us: network_now.saturating_sub(e.capture_time_us()),
+        model_id: e.model_id().as_str().to_owned(),
+        dtype: e.dtype().into(),
+        rows: e.rows(),
+        features: e.features(),
+        quantization: e
+            .quantization()
+            .iter()
+            .map(|q| [q.scale, q.offset])
+            .collect(),
     })
 }
 
 /// How long the watchdog tolerates a silent network loop.
 pub const HEARTBEAT_LIMIT: Duration = Duration::from_secs(2);
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn event_kinds_and_dtype_names_parse() {
-        assert_eq!(EventKind::parse("poses"), Some(EventKind::Pose));
-        assert_eq!(EventKind::parse("x"), None);
-        for d in ["f16", "f32", "u8"] {
-            assert_eq!(dtype_name(parse_dtype(d).unwrap()), d);
-        }
-    }
-}

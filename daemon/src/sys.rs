@@ -6,43 +6,11 @@ use std::io;
 use std::net::Ipv4Addr;
 use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
 
-/// Microseconds on CLOCK_MONOTONIC: the clock every protocol [`covis_protocol::Instant`] of
-/// the daemon is on.
-pub fn monotonic_us() -> u64 {
-    monotonic_ns() / 1000
-}
-
-/// Nanoseconds on CLOCK_MONOTONIC.
-pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    (ts.tv_sec as u64)
-        .saturating_mul(1_000_000_000)
-        .saturating_add(ts.tv_nsec as u64)
-}
-
-/// 64 random bits from the operating system's CSPRNG.
-pub fn random_u64() -> io::Result<u64> {
-    let mut b = [0u8; 8];
-    let mut filled = 0;
-    while filled < b.len() {
-        // SAFETY: the pointer and length describe the unfilled tail of `b`.
-        let n = unsafe { libc::getrandom(b[filled..].as_mut_ptr().cast(), b.len() - filled, 0) };
-        if n < 0 {
-            let e = io::Error::last_os_error();
-            if e.kind() == io::ErrorKind::Interrupted {
-                continue;
-            }
-            return Err(e);
-        }
-        filled += n as usize;
-    }
-    Ok(u64::from_ne_bytes(b))
-}
+/// CLOCK_MONOTONIC: the clock every protocol [`covis_protocol::Instant`] of the daemon, and
+/// every `*_at_us` time of the local API, is on (the contract owns it).
+pub use covis_contract::clock::{monotonic_ns, monotonic_us};
+/// The operating system's CSPRNG (boot epochs, seeds, keys).
+pub use covis_contract::keyfile::random_u64;
 
 /// Sets the calling thread's timer slack to 1 ns, so that its timed waits end on time
 /// (the default slack is 50 us).

@@ -9,23 +9,25 @@ use std::io;
 use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4, UdpSocket};
 use std::os::fd::{AsRawFd, RawFd};
 
+use std::ops::Range;
+
+use covis_contract::air::{Deliver, Envelope, DELIVER_HEADER_LEN};
 use socket2::{Domain, Protocol, Socket, Type};
 
 use crate::config::{Config, TransportKind};
 use crate::sys;
 
-/// `covis-air` envelope magic.
-pub const AIR_MAGIC: [u8; 4] = *b"CVA1";
-/// `covis-air` DATA kind (daemon to hub).
-pub const AIR_DATA: u8 = 0x01;
-/// `covis-air` HELLO kind (registers our address).
-pub const AIR_HELLO: u8 = 0x02;
-/// `covis-air` DELIVER kind (hub to daemon).
-pub const AIR_DELIVER: u8 = 0x81;
-/// Bytes before the datagram in a DATA envelope.
-pub const AIR_DATA_HEADER: usize = 9;
-/// Bytes before the datagram in a DELIVER envelope.
-pub const AIR_DELIVER_HEADER: usize = 17;
+/// What one [`Transport::recv`] found.
+#[derive(Clone, Debug, PartialEq, Eq)]
+#[must_use]
+pub enum Received {
+    /// A datagram, at this range of the buffer.
+    Datagram(Range<usize>),
+    /// An air envelope that is not a DELIVER (counted by the caller as `bad_envelopes`).
+    BadEnvelope,
+    /// Nothing waiting.
+    Nothing,
+}
 
 /// The socket and where datagrams go.
 pub struct Transport {
@@ -132,10 +134,8 @@ impl Transport {
     /// Registers our address with the air hub (sent at start and periodically).
     pub fn hello(&self) {
         if self.kind == TransportKind::Air {
-            let mut env = AIR_MAGIC.to_vec();
-            env.push(AIR_HELLO);
-            env.extend_from_slice(&self.node_id.to_be_bytes());
-            let _ = self.socket.send_to(&env, self.dest);
+            let hello = Envelope::Hello { node: self.node_id }.encode();
+            let _ = self.socket.send_to(&hello, self.dest);
         }
     }
 
@@ -143,35 +143,27 @@ impl Transport {
     pub fn send(&mut self, datagram: &[u8]) -> io::Result<()> {
         match self.kind {
             TransportKind::Air => {
-                self.out.clear();
-                self.out.extend_from_slice(&AIR_MAGIC);
-                self.out.push(AIR_DATA);
-                self.out.extend_from_slice(&self.node_id.to_be_bytes());
-                self.out.extend_from_slice(datagram);
+                Envelope::Data {
+                    node: self.node_id,
+                    datagram,
+                }
+                .encode_into(&mut self.out);
                 self.socket.send_to(&self.out, self.dest).map(drop)
             }
             _ => self.socket.send_to(datagram, self.dest).map(drop),
         }
     }
 
-    /// Receives one datagram into `buf`; returns the payload's range, `Ok(None)` when
-    /// nothing is waiting, or an error. An air envelope that is not a DELIVER is returned
-    /// as an empty range (counted by the caller as a bad envelope).
-    pub fn recv(&self, buf: &mut [u8]) -> io::Result<Option<(usize, usize)>> {
+    /// Receives one datagram into `buf`: where it lies in `buf`, a bad air envelope, or
+    /// nothing waiting; or the socket's error.
+    pub fn recv(&self, buf: &mut [u8]) -> io::Result<Received> {
         match self.socket.recv_from(buf) {
-            Ok((len, _)) => {
-                if self.kind != TransportKind::Air {
-                    return Ok(Some((0, len)));
-                }
-                let ok =
-                    len >= AIR_DELIVER_HEADER && buf[..4] == AIR_MAGIC && buf[4] == AIR_DELIVER;
-                Ok(Some(if ok {
-                    (AIR_DELIVER_HEADER, len)
-                } else {
-                    (0, 0)
-                }))
-            }
-            Err(e) if e.kind() == io::ErrorKind::WouldBlock => Ok(None),
+            Ok((len, _)) if self.kind != TransportKind::Air => Ok(Received::Datagram(0..len)),
+            Ok((len, _)) => Ok(match Deliver::parse(&buf[..len]) {
+                Some(_) => Received::Datagram(DELIVER_HEADER_LEN..len),
+                None => Received::BadEnvelope,
+            }),
+            Err(e) if e.kind() == io::ErrorKind::WouldBlock => Ok(Received::Nothing),
             Err(e) => Err(e),
         }
     }

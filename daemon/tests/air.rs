@@ -306,7 +306,9 @@ fn insecure_mode_is_loud_at_start_and_in_status() {
         s["warnings"][0].as_str().unwrap().starts_with("INSECURE"),
         "{s:?}"
     );
-    let table = covisd::cli::format_status(&s);
+    let typed: covis_contract::api::Status =
+        serde_json::from_value(serde_json::Value::Object(s.clone())).unwrap();
+    let table = covisd::cli::format_status(&typed);
     assert!(table.starts_with("!!! INSECURE"), "{table}");
     let log = std::fs::read_to_string(dir.path("i.log")).unwrap();
     assert!(

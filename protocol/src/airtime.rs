@@ -11,6 +11,11 @@ use core::fmt;
 /// UDP 8, FCS 4.
 pub const UDP_OVERHEAD_BYTES: usize = 64;
 
+/// Largest UDP payload one 802.11 frame carries: the 2304-byte MSDU limit less LLC/SNAP 8,
+/// IPv4 20 and UDP 8. The simulated medium and the `covis-air` hub refuse larger ones.
+/// (Not [`crate::endpoint::MAX_IPV4_UDP_PAYLOAD`], the largest any UDP datagram can carry.)
+pub const MAX_MSDU_UDP_PAYLOAD: usize = 2304 - 8 - 20 - 8;
+
 /// The frequency band, which sets SIFS, the signal extension and thus DIFS and EIFS.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Band {

@@ -29,8 +29,10 @@ use crate::stats::{bump, EndpointStats};
 use crate::wire::{Header, Kind, ScheduleBlock, CRC_LEN, HEADER_LEN, MAX_TOTAL_FRAGMENTS, TAG_LEN};
 use crate::{DropReason, Instant};
 
-/// The largest UDP payload over IPv4.
-pub const MAX_UDP_PAYLOAD: usize = 65_507;
+/// The largest UDP payload over IPv4 (65 535 less the IPv4 and UDP headers): the bound on
+/// `max_datagram_payload`. One 802.11 frame carries less:
+/// [`crate::airtime::MAX_MSDU_UDP_PAYLOAD`].
+pub const MAX_IPV4_UDP_PAYLOAD: usize = 65_507;
 
 /// A robot's node id, unique within its team.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
@@ -148,9 +150,9 @@ impl EndpointConfig {
                 self.tdma.camera_rate_hz
             ));
         }
-        if self.max_datagram_payload > MAX_UDP_PAYLOAD {
+        if self.max_datagram_payload > MAX_IPV4_UDP_PAYLOAD {
             return err(format!(
-                "max_datagram_payload {} exceeds the largest UDP payload {MAX_UDP_PAYLOAD}",
+                "max_datagram_payload {} exceeds the largest UDP payload {MAX_IPV4_UDP_PAYLOAD}",
                 self.max_datagram_payload
             ));
         }

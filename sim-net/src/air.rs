@@ -2,23 +2,12 @@
 //! small envelope naming the node; the hub runs the same [`Medium`] on the wall clock and
 //! delivers each surviving datagram to every receiver, stamped with its arrival time.
 //!
-//! # Envelope (UDP, all integers big-endian)
-//! Every envelope starts with the 4 magic bytes `CVA1` and a kind byte:
-//!
-//! | kind | direction | body after the kind byte |
-//! |---|---|---|
-//! | `0x01` DATA | daemon -> hub | node id u32, then the datagram (at most [`MAX_UDP_PAYLOAD`] bytes) |
-//! | `0x02` HELLO | daemon -> hub | node id u32 (registers the source address, sends nothing) |
-//! | `0x03` POSITION | controller -> hub | node id u32, x f64, y f64 (metres, IEEE 754) |
-//! | `0x04` STATS | anyone -> hub | nothing; the hub answers with STATS-REPLY |
-//! | `0x81` DELIVER | hub -> daemon | sender node id u32, arrival time u64 (microseconds on the hub's clock, since it started), then the datagram |
-//! | `0x84` STATS-REPLY | hub -> asker | UTF-8 text, one `key=value` a line |
-//!
-//! A node's receive address is the source address of its latest DATA or HELLO: a daemon sends
+//! The envelope (`covis_contract::air`) is the contract's; this module is the hub behind
+//! it. A node's receive address is the source address of its latest DATA or HELLO: a daemon sends
 //! from the socket it receives on. A node first named by POSITION exists (and can be moved)
 //! before its daemon starts. Envelopes naming a new node past the hub's maximum (default
-//! [`DEFAULT_MAX_NODES`]) are counted in `too_many_nodes` and dropped. Anything else (short, wrong magic, unknown kind, oversized, a
-//! non-finite position) is counted in `bad_envelopes` and dropped.
+//! [`DEFAULT_MAX_NODES`]) are counted in `too_many_nodes` and dropped. Anything else that is
+//! not a valid envelope is counted in `bad_envelopes` and dropped.
 //!
 //! # Invariants
 //! [`Hub`] is pure (time passed in, no IO), so it is tested like the medium; [`serve`] is the
@@ -36,151 +25,10 @@ use std::time::Duration;
 use covis_protocol::{Instant, MicrosHistogram};
 
 use crate::channel::Position;
-use crate::medium::{Medium, MediumConfig, StationId, MAX_UDP_PAYLOAD};
+use covis_contract::air::{encode_stats_reply, Deliver, Envelope, DELIVER_HEADER_LEN};
+use covis_protocol::airtime::MAX_MSDU_UDP_PAYLOAD;
 
-/// The magic bytes every envelope starts with.
-pub const MAGIC: [u8; 4] = *b"CVA1";
-/// DATA: a daemon's datagram.
-pub const KIND_DATA: u8 = 0x01;
-/// HELLO: registers a node's address.
-pub const KIND_HELLO: u8 = 0x02;
-/// POSITION: moves a node.
-pub const KIND_POSITION: u8 = 0x03;
-/// STATS: asks for the hub's counters.
-pub const KIND_STATS: u8 = 0x04;
-/// DELIVER: a datagram that survived the medium, to one receiver.
-pub const KIND_DELIVER: u8 = 0x81;
-/// STATS-REPLY: the hub's counters as text.
-pub const KIND_STATS_REPLY: u8 = 0x84;
-/// Bytes before the datagram in a DATA envelope.
-pub const DATA_HEADER_LEN: usize = 9;
-/// Bytes before the datagram in a DELIVER envelope.
-pub const DELIVER_HEADER_LEN: usize = 17;
-
-/// A parsed envelope sent to the hub.
-#[derive(Clone, Debug, PartialEq)]
-pub enum Envelope<'a> {
-    /// A daemon's datagram.
-    Data {
-        /// The sending node.
-        node: u32,
-        /// The datagram.
-        datagram: &'a [u8],
-    },
-    /// A node registers its address.
-    Hello {
-        /// The node.
-        node: u32,
-    },
-    /// A node moves.
-    Position {
-        /// The node.
-        node: u32,
-        /// Where to, metres.
-        position: Position,
-    },
-    /// A request for the hub's counters.
-    Stats,
-}
-
-fn be_u32(b: &[u8]) -> Option<u32> {
-    Some(u32::from_be_bytes(b.get(..4)?.try_into().ok()?))
-}
-
-fn be_f64(b: &[u8]) -> Option<f64> {
-    Some(f64::from_be_bytes(b.get(..8)?.try_into().ok()?))
-}
-
-impl<'a> Envelope<'a> {
-    /// Parses an envelope sent to the hub; None if it is not a valid one.
-    pub fn parse(bytes: &'a [u8]) -> Option<Envelope<'a>> {
-        if bytes.get(..4)? != MAGIC {
-            return None;
-        }
-        let kind = *bytes.get(4)?;
-        let body = bytes.get(5..)?;
-        match kind {
-            KIND_DATA => {
-                let datagram = body.get(4..)?;
-                (datagram.len() <= MAX_UDP_PAYLOAD).then_some(Envelope::Data {
-                    node: be_u32(body)?,
-                    datagram,
-                })
-            }
-            KIND_HELLO if body.len() == 4 => Some(Envelope::Hello {
-                node: be_u32(body)?,
-            }),
-            KIND_POSITION if body.len() == 20 => {
-                let (x, y) = (be_f64(&body[4..])?, be_f64(&body[12..])?);
-                (x.is_finite() && y.is_finite()).then_some(Envelope::Position {
-                    node: be_u32(body)?,
-                    position: Position::new(x, y),
-                })
-            }
-            KIND_STATS if body.is_empty() => Some(Envelope::Stats),
-            _ => None,
-        }
-    }
-
-    /// Writes the envelope's bytes (what a daemon or controller sends to the hub).
-    pub fn encode(&self) -> Vec<u8> {
-        let mut out = MAGIC.to_vec();
-        match self {
-            Envelope::Data { node, datagram } => {
-                out.push(KIND_DATA);
-                out.extend_from_slice(&node.to_be_bytes());
-                out.extend_from_slice(datagram);
-            }
-            Envelope::Hello { node } => {
-                out.push(KIND_HELLO);
-                out.extend_from_slice(&node.to_be_bytes());
-            }
-            Envelope::Position { node, position } => {
-                out.push(KIND_POSITION);
-                out.extend_from_slice(&node.to_be_bytes());
-                out.extend_from_slice(&position.x.to_be_bytes());
-                out.extend_from_slice(&position.y.to_be_bytes());
-            }
-            Envelope::Stats => out.push(KIND_STATS),
-        }
-        out
-    }
-}
-
-/// A DELIVER envelope as a daemon receives it.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Deliver<'a> {
-    /// The sending node.
-    pub from: u32,
-    /// When the datagram's last bit arrived, microseconds on the hub's clock.
-    pub arrival_us: u64,
-    /// The datagram.
-    pub datagram: &'a [u8],
-}
-
-impl<'a> Deliver<'a> {
-    /// Parses a DELIVER envelope; None if it is not one.
-    pub fn parse(bytes: &'a [u8]) -> Option<Deliver<'a>> {
-        if bytes.get(..4)? != MAGIC || *bytes.get(4)? != KIND_DELIVER {
-            return None;
-        }
-        Some(Deliver {
-            from: be_u32(bytes.get(5..)?)?,
-            arrival_us: u64::from_be_bytes(bytes.get(9..17)?.try_into().ok()?),
-            datagram: bytes.get(DELIVER_HEADER_LEN..)?,
-        })
-    }
-
-    /// Writes the envelope into `out` (cleared first).
-    pub fn encode_into(&self, out: &mut Vec<u8>) {
-        out.clear();
-        out.extend_from_slice(&MAGIC);
-        out.push(KIND_DELIVER);
-        out.extend_from_slice(&self.from.to_be_bytes());
-        out.extend_from_slice(&self.arrival_us.to_be_bytes());
-        out.extend_from_slice(self.datagram);
-    }
-}
+use crate::medium::{Medium, MediumConfig, StationId};
 
 /// Hub lateness is kept in 1 us bins up to 1 s.
 const LATENESS_CEILING_US: usize = 1_000_000;
@@ -290,16 +138,13 @@ impl Hub {
                     n.addr = Some(from);
                 }
             }
-            Some(Envelope::Position { node, position }) => {
+            Some(Envelope::Position { node, x, y }) => {
                 if let Some(station) = self.node(node).map(|n| n.station) {
-                    self.medium.set_position(station, position);
+                    self.medium.set_position(station, Position::new(x, y));
                 }
             }
             Some(Envelope::Stats) => {
-                let mut reply = MAGIC.to_vec();
-                reply.push(KIND_STATS_REPLY);
-                reply.extend_from_slice(self.report().as_bytes());
-                return Some(reply);
+                return Some(encode_stats_reply(&self.report()));
             }
         }
         None
@@ -467,7 +312,7 @@ fn relay(
     clock: impl Fn() -> Instant,
     inbox: &mpsc::Receiver<(Instant, SocketAddr, Vec<u8>)>,
 ) -> io::Result<()> {
-    let mut out = Vec::with_capacity(MAX_UDP_PAYLOAD + DELIVER_HEADER_LEN);
+    let mut out = Vec::with_capacity(MAX_MSDU_UDP_PAYLOAD + DELIVER_HEADER_LEN);
     let end = until.map_or(u64::MAX, duration_us);
     loop {
         let now = clock();
@@ -518,55 +363,10 @@ fn relay(
 mod tests {
     use super::*;
     use crate::host::HostConfig;
+    use covis_contract::air::{KIND_DATA, KIND_HELLO, KIND_POSITION, KIND_STATS, MAGIC};
 
     fn addr(port: u16) -> SocketAddr {
         SocketAddr::from(([127, 0, 0, 1], port))
-    }
-
-    #[test]
-    fn envelopes_round_trip_and_bad_ones_are_refused() {
-        let cases = [
-            Envelope::Data {
-                node: 7,
-                datagram: &[1, 2, 3],
-            },
-            Envelope::Hello { node: 9 },
-            Envelope::Position {
-                node: 1,
-                position: Position::new(2.5, -3.0),
-            },
-            Envelope::Stats,
-        ];
-        for e in &cases {
-            let bytes = e.encode();
-            assert_eq!(Envelope::parse(&bytes).as_ref(), Some(e));
-            for cut in 0..bytes.len().min(DATA_HEADER_LEN) {
-                assert_eq!(Envelope::parse(&bytes[..cut]), None, "{e:?} cut at {cut}");
-            }
-        }
-        let nan = Envelope::Position {
-            node: 1,
-            position: Position::new(f64::NAN, 0.0),
-        };
-        assert_eq!(Envelope::parse(&nan.encode()), None);
-        let mut big = Envelope::Data {
-            node: 1,
-            datagram: &[],
-        }
-        .encode();
-        big.resize(DATA_HEADER_LEN + MAX_UDP_PAYLOAD + 1, 0);
-        assert_eq!(Envelope::parse(&big), None);
-        assert_eq!(Envelope::parse(b"CVA1\x7f"), None);
-        assert_eq!(Envelope::parse(b"XVA1\x02\0\0\0\x01"), None);
-        let mut out = Vec::new();
-        let d = Deliver {
-            from: 3,
-            arrival_us: 123_456,
-            datagram: b"hi",
-        };
-        d.encode_into(&mut out);
-        assert_eq!(Deliver::parse(&out), Some(d));
-        assert_eq!(Deliver::parse(&out[..10]), None);
     }
 
     #[test]
@@ -589,7 +389,8 @@ mod tests {
         }
         let far = Envelope::Position {
             node: 3,
-            position: Position::new(1000.0, 0.0),
+            x: 1000.0,
+            y: 0.0,
         };
         hub.handle(t(10), addr(1), &far.encode());
         hub.handle(t(20), addr(1), b"garbage");

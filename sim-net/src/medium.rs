@@ -39,15 +39,13 @@ use std::cmp::Ordering;
 use std::collections::{BinaryHeap, VecDeque};
 use std::sync::Arc;
 
+use covis_protocol::airtime::MAX_MSDU_UDP_PAYLOAD;
 use covis_protocol::Instant;
 
 use crate::channel::{dbm_to_mw, mw_to_dbm, LossConfig, Position, Propagation};
 use crate::host::HostConfig;
 use crate::phy::{FrameErrors, Phy, NOISE_FLOOR_DBM, UDP_OVERHEAD_BYTES};
 use crate::rng::Rng;
-
-/// Largest UDP payload a station accepts: the 2304-byte MSDU limit less LLC/SNAP, IPv4 and UDP.
-pub const MAX_UDP_PAYLOAD: usize = 2304 - 8 - 20 - 8;
 
 /// Receiver thresholds (defaults from `shared/reference/radio-numbers.md`, after ns-3).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -180,7 +178,7 @@ pub struct MediumStats {
     pub busy_us: u64,
     /// Submissions refused: unknown station.
     pub bad_station: u64,
-    /// Submissions refused: payload over [`MAX_UDP_PAYLOAD`].
+    /// Submissions refused: payload over [`MAX_MSDU_UDP_PAYLOAD`].
     pub oversized: u64,
 }
 
@@ -437,14 +435,14 @@ impl Medium {
     /// A node hands a datagram (the UDP payload) to its network stack at `now`; it reaches the
     /// station's queue after the host's transmit jitter (drawn once per distinct `now`, so a
     /// burst sent in one wakeup stays together and in order). Returns false, and counts it, if
-    /// the station is unknown or the payload is over [`MAX_UDP_PAYLOAD`].
+    /// the station is unknown or the payload is over [`MAX_MSDU_UDP_PAYLOAD`].
     pub fn submit(&mut self, now: Instant, station: StationId, payload: &[u8]) -> bool {
         let i = station.idx();
         if i >= self.stations.len() {
             self.stats.bad_station += 1;
             return false;
         }
-        if payload.len() > MAX_UDP_PAYLOAD {
+        if payload.len() > MAX_MSDU_UDP_PAYLOAD {
             self.stats.oversized += 1;
             return false;
         }
@@ -873,7 +871,7 @@ mod tests {
             m.submit(at(0), a, &[0u8; 100]);
         }
         assert!(!m.submit(at(0), StationId(9), &[0u8; 10]));
-        assert!(!m.submit(at(0), a, &vec![0u8; MAX_UDP_PAYLOAD + 1]));
+        assert!(!m.submit(at(0), a, &vec![0u8; MAX_MSDU_UDP_PAYLOAD + 1]));
         assert!(!m.set_position(StationId(9), Position::default()));
         assert!(m.set_position(b, Position::new(f64::NAN, f64::INFINITY)));
         assert_eq!(drain(&mut m).len(), 3);
@@ -1046,7 +1044,7 @@ mod tests {
                     }
                     1 => m.advance(at(t.saturating_sub(50_000))),
                     _ => {
-                        let len = rng.below_u64(MAX_UDP_PAYLOAD as u64 + 50) as usize;
+                        let len = rng.below_u64(MAX_MSDU_UDP_PAYLOAD as u64 + 50) as usize;
                         m.submit(at(t), StationId(rng.up_to(n)), &vec![0u8; len]);
                     }
                 }

@@ -7,8 +7,7 @@ use std::net::UdpSocket;
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
-use covis_sim_net::air::{Deliver, Envelope, KIND_STATS_REPLY};
-use covis_sim_net::Position;
+use covis_contract::air::{parse_stats_reply, Deliver, Envelope};
 
 struct Hub(Child);
 
@@ -26,8 +25,8 @@ fn stats(socket: &UdpSocket, hub: &str) -> String {
     let mut buf = [0u8; 4096];
     loop {
         let (len, _) = socket.recv_from(&mut buf).expect("STATS reply");
-        if buf.get(4) == Some(&KIND_STATS_REPLY) {
-            return String::from_utf8_lossy(&buf[5..len]).into_owned();
+        if let Some(text) = parse_stats_reply(&buf[..len]) {
+            return String::from_utf8_lossy(text).into_owned();
         }
     }
 }
@@ -73,7 +72,8 @@ fn hub_relays_between_processes() {
         .expect("timeout");
     let far = Envelope::Position {
         node: 2,
-        position: Position::new(500.0, 0.0),
+        x: 500.0,
+        y: 0.0,
     };
     controller.send_to(&far.encode(), &addr).expect("position");
     controller

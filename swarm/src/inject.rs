@@ -36,6 +36,7 @@ use std::io::ErrorKind;
 use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
 use std::time::Duration;
 
+use covis_contract::air::{Deliver, Envelope, MAX_MSDU_UDP_PAYLOAD};
 use covis_protocol::auth::{write_datagram, KEY_LEN};
 use covis_protocol::fragment::layout;
 use covis_protocol::message;
@@ -43,9 +44,7 @@ use covis_protocol::rng::Rng;
 use covis_protocol::time::duration_micros;
 use covis_protocol::wire::{Header, Kind, CRC_LEN, HEADER_LEN, MAGIC, TAG_LEN, VERSION};
 use covis_protocol::{Auth, DropReason, Dtype, Embedding, ModelId, SwarmKey, NOMINAL_MESSAGE_LEN};
-use covis_sim_net::air::{Deliver, Envelope};
 use covis_sim_net::cli::Args;
-use covis_sim_net::medium::MAX_UDP_PAYLOAD;
 use covis_sim_net::Position;
 use serde_json::json;
 
@@ -69,7 +68,7 @@ pub const ARCHIVE_INTERVAL_US: u64 = 5_000;
 /// Archived captures older than this are forgotten, microseconds.
 pub const ARCHIVE_MAX_AGE_US: u64 = 10_000_000;
 /// Longest datagram captured: the most the air carries. Longer ones are ignored.
-pub const MAX_CAPTURE_LEN: usize = MAX_UDP_PAYLOAD;
+pub const MAX_CAPTURE_LEN: usize = MAX_MSDU_UDP_PAYLOAD;
 /// Most senders whose node id, epoch and counters are remembered for forging.
 pub const MAX_TRACKED_NODES: usize = 256;
 /// Longest `garbage` datagram: the protocol's default largest datagram payload.
@@ -639,7 +638,8 @@ fn run(options: &Options, stop: impl Fn() -> bool) -> Result<InjectReport, Strin
     let hello = Envelope::Hello { node: options.node }.encode();
     let position = Envelope::Position {
         node: options.node,
-        position: options.position,
+        x: options.position.x,
+        y: options.position.y,
     }
     .encode();
     for envelope in [&hello, &position] {
@@ -1067,8 +1067,8 @@ mod tests {
         while let Ok((len, from)) = hub.recv_from(&mut buf) {
             match Envelope::parse(&buf[..len]) {
                 Some(Envelope::Hello { node: 77 }) => hellos += 1,
-                Some(Envelope::Position { node: 77, position }) => {
-                    assert_eq!((position.x, position.y), (3.0, 4.0));
+                Some(Envelope::Position { node: 77, x, y }) => {
+                    assert_eq!((x, y), (3.0, 4.0));
                     positions += 1;
                 }
                 Some(Envelope::Data { node: 77, .. }) => data += 1,

@@ -12,8 +12,9 @@ use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
-use covisd::cli::Client;
-use serde_json::{json, Map, Value};
+use covis_contract::api::{self, Dtype, Event, EventKind, Publish, Status};
+use covis_contract::clock::monotonic_us;
+use covis_contract::{Client, ClientError};
 
 /// The model id the swarm's embeddings carry (the oracle's).
 pub const MODEL_ID: &str = "covis-oracle";
@@ -38,25 +39,14 @@ pub struct PoseEvent {
 }
 
 impl PoseEvent {
-    fn parse(h: &Map<String, Value>, received_us: u64) -> Option<PoseEvent> {
-        fn floats<const N: usize>(v: Option<&Value>) -> Option<[f64; N]> {
-            let a = v?.as_array()?;
-            let mut out = [0.0; N];
-            if a.len() != N {
-                return None;
-            }
-            for (o, x) in out.iter_mut().zip(a) {
-                *o = x.as_f64()?;
-            }
-            Some(out)
-        }
+    fn new(p: &api::PoseEvent, received_us: u64) -> Option<PoseEvent> {
         Some(PoseEvent {
-            peer: u32::try_from(h.get("peer")?.as_u64()?).ok()?,
-            position: floats(h.get("position"))?,
-            position_var: floats(h.get("position_var"))?,
-            rotation: floats(h.get("rotation"))?,
-            own_capture_us: h.get("own_capture_time_us")?.as_u64()?,
-            peer_capture_us: h.get("peer_capture_time_us")?.as_u64()?,
+            peer: u32::try_from(p.peer).ok()?,
+            position: p.position.map(f64::from),
+            position_var: p.position_var.map(f64::from),
+            rotation: p.rotation.map(f64::from),
+            own_capture_us: p.own_capture_time_us,
+            peer_capture_us: p.peer_capture_time_us,
             received_us,
         })
     }
@@ -73,7 +63,7 @@ impl PoseEvent {
 #[derive(Debug, Default)]
 struct Inbox {
     poses: Vec<PoseEvent>,
-    status: Option<(u64, Map<String, Value>)>,
+    status: Option<(u64, Status)>,
     lagged: u64,
     bad_events: u64,
     /// Every peer a `peer_joined` or `peer_restarted` event named.
@@ -91,20 +81,21 @@ pub struct Link {
 impl Link {
     /// Connects both connections to the daemon's socket and subscribes to pose and stats
     /// events.
-    pub fn connect(socket: &Path) -> Result<Link, String> {
+    pub fn connect(socket: &Path) -> Result<Link, ClientError> {
         let requests = Client::connect(socket)?;
         let mut events = Client::connect(socket)?;
-        events.request(
-            &json!({"op": "subscribe", "events": ["pose", "stats"]}),
-            &[],
-        )?;
+        events.subscribe(Some(
+            [EventKind::Pose, EventKind::Stats]
+                .map(|k| k.as_str().to_owned())
+                .to_vec(),
+        ))?;
         let inbox = Arc::new(Mutex::new(Inbox::default()));
         let shared = Arc::clone(&inbox);
         // Detached: it ends when the daemon closes the connection.
         std::thread::Builder::new()
             .name("covis-swarm-link".into())
             .spawn(move || read_events(events, &shared))
-            .map_err(|e| e.to_string())?;
+            .map_err(ClientError::Send)?;
         Ok(Link {
             socket: socket.to_path_buf(),
             requests: Some(requests),
@@ -112,13 +103,16 @@ impl Link {
         })
     }
 
-    /// Sends a request on the request connection (reopened if an earlier one failed).
-    fn request(&mut self, header: &Value, payload: &[u8]) -> Result<Map<String, Value>, String> {
+    /// Runs `call` on the request connection (reopened if an earlier one failed).
+    fn request<T>(
+        &mut self,
+        call: impl FnOnce(&mut Client) -> Result<T, ClientError>,
+    ) -> Result<T, ClientError> {
         let client = match self.requests.as_mut() {
             Some(c) => c,
             None => self.requests.insert(Client::connect(&self.socket)?),
         };
-        let reply = client.request(header, payload);
+        let reply = call(client);
         if reply.is_err() {
             self.requests = None;
         }
@@ -126,31 +120,27 @@ impl Link {
     }
 
     /// Publishes a 128 x 24 f16 embedding; returns the capture time the daemon gave it.
-    pub fn publish(&mut self, tensor: &[u8]) -> Result<u64, String> {
-        let reply = self.request(
-            &json!({"op": "publish", "model_id": MODEL_ID, "dtype": "f16",
-                    "rows": 128, "features": 24}),
-            tensor,
-        )?;
-        reply
-            .get("capture_time_us")
-            .and_then(Value::as_u64)
-            .ok_or_else(|| "publish reply without capture_time_us".to_string())
+    pub fn publish(&mut self, tensor: &[u8]) -> Result<u64, ClientError> {
+        let fields = Publish {
+            stream: None,
+            capture_time_us: None,
+            model_id: MODEL_ID.to_owned(),
+            dtype: Dtype::F16,
+            rows: 128,
+            features: 24,
+            quantization: None,
+        };
+        self.request(|c| c.publish(fields, tensor))
     }
 
     /// Asks for the status object now.
-    pub fn status(&mut self) -> Result<Map<String, Value>, String> {
-        self.request(&json!({"op": "status"}), &[])
+    pub fn status(&mut self) -> Result<Status, ClientError> {
+        self.request(Client::status)
     }
 
     /// Asks for the peer list now.
-    pub fn peers(&mut self) -> Result<Vec<Value>, String> {
-        let reply = self.request(&json!({"op": "peers"}), &[])?;
-        Ok(reply
-            .get("peers")
-            .and_then(Value::as_array)
-            .cloned()
-            .unwrap_or_default())
+    pub fn peers(&mut self) -> Result<Vec<api::Peer>, ClientError> {
+        self.request(Client::peers)
     }
 
     /// The pose events that arrived since the last call.
@@ -159,7 +149,7 @@ impl Link {
     }
 
     /// The latest once-a-second status event and when it arrived (CLOCK_MONOTONIC µs).
-    pub fn latest_status(&self) -> Option<(u64, Map<String, Value>)> {
+    pub fn latest_status(&self) -> Option<(u64, Status)> {
         self.lock().status.clone()
     }
 
@@ -185,33 +175,25 @@ impl Link {
 }
 
 fn read_events(mut events: Client, inbox: &Mutex<Inbox>) {
-    while let Ok(Some(frame)) = events.read() {
-        let now = covisd::sys::monotonic_us();
+    loop {
+        let next = events.next_event();
+        let now = monotonic_us();
         let mut inbox = inbox.lock().unwrap_or_else(|e| e.into_inner());
-        match frame.header.get("event").and_then(Value::as_str) {
-            Some("pose") => match PoseEvent::parse(&frame.header, now) {
-                Some(p) => inbox.poses.push(p),
-                None => inbox.bad_events += 1,
-            },
-            Some("stats") => inbox.status = Some((now, frame.header)),
-            Some("peer_joined" | "peer_restarted") => {
-                match frame.header.get("peer").and_then(Value::as_u64) {
-                    Some(p) => {
-                        inbox
-                            .peers_seen
-                            .insert(u32::try_from(p).unwrap_or(u32::MAX));
-                    }
+        match next {
+            Ok(None) | Err(ClientError::Frame(_)) => break,
+            Err(_) => inbox.bad_events += 1,
+            Ok(Some((event, _))) => match event {
+                Event::Pose(p) => match PoseEvent::new(&p, now) {
+                    Some(p) => inbox.poses.push(p),
                     None => inbox.bad_events += 1,
+                },
+                Event::Stats(s) => inbox.status = Some((now, *s)),
+                Event::PeerJoined { peer } | Event::PeerRestarted { peer } => {
+                    inbox.peers_seen.insert(peer);
                 }
-            }
-            Some("lagged") => {
-                inbox.lagged += frame
-                    .header
-                    .get("lost")
-                    .and_then(Value::as_u64)
-                    .unwrap_or(0)
-            }
-            _ => {}
+                Event::Lagged { lost } => inbox.lagged += lost,
+                _ => {}
+            },
         }
     }
     inbox.lock().unwrap_or_else(|e| e.into_inner()).closed = true;
@@ -222,16 +204,26 @@ mod tests {
     use super::*;
 
     #[test]
-    fn pose_events_parse_and_yaw_is_read_from_the_quaternion() {
-        let h = 0.6f64;
-        let header = json!({"event": "pose", "peer": 2, "position": [1.0, 0.0, -2.0],
-            "position_var": [0.01, 0.01, 0.01], "rotation": [0.0, (h / 2.0).sin(), 0.0, (h / 2.0).cos()],
-            "rotation_var": 0.001, "own_capture_time_us": 10, "peer_capture_time_us": 20});
-        let p = PoseEvent::parse(header.as_object().unwrap(), 5).unwrap();
+    fn pose_events_convert_and_yaw_is_read_from_the_quaternion() {
+        let h = 0.6f32;
+        let event = api::PoseEvent {
+            peer: 2,
+            position: [1.0, 0.0, -2.0],
+            position_var: [0.01; 3],
+            rotation: [0.0, (h / 2.0).sin(), 0.0, (h / 2.0).cos()],
+            rotation_var: 0.001,
+            own_capture_time_us: 10,
+            peer_capture_time_us: 20,
+            computed_at_us: 0,
+        };
+        let p = PoseEvent::new(&event, 5).unwrap();
         assert_eq!((p.peer, p.own_capture_us, p.peer_capture_us), (2, 10, 20));
-        assert!((p.relative_heading() - h).abs() < 1e-12);
-        let mut bad = header.as_object().unwrap().clone();
-        bad.insert("position".into(), json!([1.0, 2.0]));
-        assert!(PoseEvent::parse(&bad, 5).is_none());
+        assert_eq!(p.position, [1.0, 0.0, -2.0]);
+        assert!((p.relative_heading() - f64::from(h)).abs() < 1e-6);
+        let foreign = api::PoseEvent {
+            peer: u64::from(u32::MAX) + 1,
+            ..event
+        };
+        assert!(PoseEvent::new(&foreign, 5).is_none());
     }
 }

@@ -15,6 +15,7 @@
 
 use std::collections::BTreeMap;
 
+use covis_contract::api::{Peer, Status};
 use covis_sim_net::swarm::DeliveryBound;
 use serde_json::{json, Map, Value};
 
@@ -79,11 +80,11 @@ pub struct Inputs<'a> {
     /// The channel's bound.
     pub bound: DeliveryBound,
     /// Each daemon's final peer list (empty if it could not be read).
-    pub peer_lists: &'a [Vec<Value>],
+    pub peer_lists: &'a [Vec<Peer>],
     /// Every peer each daemon reported joining or restarting during the run.
     pub peers_seen: &'a [std::collections::BTreeSet<u32>],
     /// Each daemon's final status.
-    pub finals: &'a [Option<Map<String, Value>>],
+    pub finals: &'a [Option<Status>],
     /// The injector's report, with `--hostile`.
     pub injector: Option<Value>,
     /// Stopped by a signal before the end.
@@ -175,10 +176,7 @@ fn hostile_json(inputs: &Inputs, drops: &BTreeMap<String, u64>) -> Value {
         .iter()
         .zip(inputs.finals)
         .filter(|(r, _)| r.killed_s.is_none())
-        .filter_map(|(r, f)| {
-            let s = f.as_ref()?.get("stats")?.get("datagrams_sent")?.as_u64()?;
-            Some((r.number as u64, s))
-        })
+        .filter_map(|(r, f)| Some((r.number as u64, f.as_ref()?.stats.datagrams_sent)))
         .collect();
     let mut foreign = Vec::new();
     let mut over = Vec::new();
@@ -189,16 +187,16 @@ fn hostile_json(inputs: &Inputs, drops: &BTreeMap<String, u64>) -> Value {
     }
     for (r, peers) in inputs.robots.iter().zip(inputs.peer_lists) {
         for p in peers {
-            let id = p["node_id"].as_u64().unwrap_or(u64::MAX);
+            let id = u64::from(p.node_id);
             if !team.contains(&id) {
                 // Already listed if it joined while the subscription was open.
-                let entry = json!({"receiver": r.number, "peer": p["node_id"]});
+                let entry = json!({"receiver": r.number, "peer": p.node_id});
                 if !foreign.contains(&entry) {
                     foreign.push(entry);
                 }
                 continue;
             }
-            let accepted = p["datagrams_accepted"].as_u64().unwrap_or(0);
+            let accepted = p.datagrams_accepted;
             if let Some(&s) = sent.get(&id) {
                 if accepted > s {
                     over.push(json!({"receiver": r.number, "sender": id, "accepted": accepted, "sent": s}));

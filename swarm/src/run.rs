@@ -14,15 +14,16 @@ use std::os::unix::fs::DirBuilderExt;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
+use covis_contract::air::Envelope;
+use covis_contract::api::{Peer, Status};
+use covis_contract::clock::monotonic_us;
+use covis_contract::keyfile;
 use covis_inference::embedding::{Dtype, EmbeddingShape};
 use covis_inference::oracle::{encode_pose, relative_pose};
 use covis_protocol::rng::{splitmix64, Rng};
 use covis_protocol::EndpointConfig;
-use covis_sim_net::air::Envelope;
 use covis_sim_net::swarm::DeliveryBound;
-use covis_sim_net::Position;
-use covisd::sys::monotonic_us;
-use serde_json::{json, Map, Value};
+use serde_json::{json, Value};
 
 use crate::camera::Camera;
 use crate::children::{tail, Child};
@@ -241,11 +242,7 @@ impl RobotSim {
             return Vec::new();
         };
         if let Some((_, s)) = link.latest_status() {
-            self.network_offset_us = s
-                .get("scheduler")
-                .and_then(|v| v.get("network_offset_us"))
-                .and_then(Value::as_i64)
-                .unwrap_or(0);
+            self.network_offset_us = s.scheduler.network_offset_us;
         }
         let poses = link.drain_poses();
         for p in &poses {
@@ -333,7 +330,7 @@ impl<'a> Swarm<'a> {
         runtime: &Path,
     ) -> Result<Swarm<'a>, String> {
         let key = folder.file("swarm.key");
-        covisd::cli::keygen(&key)?;
+        keyfile::generate(&key).map_err(|e| e.to_string())?;
         let hub_log = folder.file("covis-air.log");
         let hub = Child::spawn(
             "covis-air",
@@ -532,10 +529,8 @@ impl<'a> Swarm<'a> {
         for r in &self.robots {
             let e = Envelope::Position {
                 node: r.node,
-                position: Position {
-                    x: r.body.pose.x,
-                    y: r.body.pose.z,
-                },
+                x: r.body.pose.x,
+                y: r.body.pose.z,
             };
             // Lost position updates only delay link changes by a tick.
             let _ = self.positions.send_to(&e.encode(), self.hub_addr);
@@ -644,9 +639,9 @@ impl<'a> Swarm<'a> {
             // Final counters of the daemon about to die, so the window counts stay whole.
             let last = r.link.as_mut().and_then(|l| l.status().ok());
             r.received
-                .lifetime_ends(last.as_ref().map(|s| counter(s, "embeddings_received")));
+                .lifetime_ends(last.as_ref().map(|s| s.stats.embeddings_received));
             r.sent
-                .lifetime_ends(last.as_ref().map(|s| counter(s, "embeddings_sent")));
+                .lifetime_ends(last.as_ref().map(|s| s.stats.embeddings_sent));
             if let Some(s) = &last {
                 merge_drops(&mut r.earlier_drops, s);
             }
@@ -680,7 +675,7 @@ impl<'a> Swarm<'a> {
         }
         if r.restart.scheduled_after_s.is_none() {
             if let Some(s) = r.link.as_mut().and_then(|l| l.status().ok()) {
-                if scheduled(&s) {
+                if s.scheduler.state.is_sending(s.scheduler.slot) {
                     r.restart.scheduled_after_s = Some(now_s - restarted);
                 }
             }
@@ -691,12 +686,10 @@ impl<'a> Swarm<'a> {
     fn open_window(&mut self, t: f64) {
         for r in &mut self.robots {
             let now = r.link.as_mut().and_then(|l| l.status().ok());
-            r.received.open(
-                now.as_ref()
-                    .map_or(0, |s| counter(s, "embeddings_received")),
-            );
+            r.received
+                .open(now.as_ref().map_or(0, |s| s.stats.embeddings_received));
             r.sent
-                .open(now.as_ref().map_or(0, |s| counter(s, "embeddings_sent")));
+                .open(now.as_ref().map_or(0, |s| s.stats.embeddings_sent));
         }
         self.window_opened_s = Some(t);
     }
@@ -865,12 +858,12 @@ impl<'a> Swarm<'a> {
             let age = crate::stats::median(&r.recent_ages_ms.iter().copied().collect::<Vec<_>>());
             let (rx, slot) = match r.link.as_ref().and_then(Link::latest_status) {
                 Some((_, s)) => (
-                    s.get("receive_rate_hz")
-                        .and_then(Value::as_f64)
-                        .unwrap_or(f64::NAN),
-                    s.get("scheduler")
-                        .map(|v| format!("{}/{}", show(&v["slot"]), show(&v["cycle_slots"])))
-                        .unwrap_or_default(),
+                    s.receive_rate_hz,
+                    format!(
+                        "{}/{}",
+                        s.scheduler.slot.map_or("-".into(), |x| x.to_string()),
+                        s.scheduler.cycle_slots
+                    ),
                 ),
                 None => (f64::NAN, "down".into()),
             };
@@ -899,8 +892,8 @@ impl<'a> Swarm<'a> {
         let end_s = self.t_s(monotonic_us());
         // A run stopped before the window opened measured no rates.
         let window_s = self.window_opened_s.map(|opened| end_s - opened);
-        let mut finals: Vec<Option<Map<String, Value>>> = Vec::new();
-        let mut peer_lists: Vec<Vec<Value>> = Vec::new();
+        let mut finals: Vec<Option<Status>> = Vec::new();
+        let mut peer_lists: Vec<Vec<Peer>> = Vec::new();
         let mut peers_seen = Vec::new();
         for r in &mut self.robots {
             let (s, p) = match r.link.as_mut() {
@@ -933,16 +926,16 @@ impl<'a> Swarm<'a> {
 
     fn robots_view(
         &self,
-        finals: &[Option<Map<String, Value>>],
+        finals: &[Option<Status>],
         window_s: Option<f64>,
     ) -> Vec<crate::report::RobotMeasures> {
         self.robots
             .iter()
             .zip(finals)
             .map(|(r, fin)| {
-                let rate = |c: &WindowCounter, name: &str| {
+                let rate = |c: &WindowCounter, count: fn(&Status) -> u64| {
                     let s = fin.as_ref()?;
-                    Some(c.total(counter(s, name)) as f64 / window_s?)
+                    Some(c.total(count(s)) as f64 / window_s?)
                 };
                 let mut drops = r.earlier_drops.clone();
                 if let Some(s) = fin {
@@ -958,8 +951,8 @@ impl<'a> Swarm<'a> {
                     estimate_deg: r.estimates.iter().map(|x| x.error_deg).collect(),
                     leader_age_ms: r.estimates.iter().map(|x| x.age_ms).collect(),
                     ages_ms: r.ages_ms.clone(),
-                    received_per_s: rate(&r.received, "embeddings_received"),
-                    sent_per_s: rate(&r.sent, "embeddings_sent"),
+                    received_per_s: rate(&r.received, |s| s.stats.embeddings_received),
+                    sent_per_s: rate(&r.sent, |s| s.stats.embeddings_sent),
                     drops,
                     modes: Mode::ALL
                         .iter()
@@ -1102,41 +1095,9 @@ fn wait_for_hub(hub: &mut Child, log: &Path) -> Result<SocketAddr, String> {
     }
 }
 
-/// `stats.<name>` of a status object (0 when absent).
-fn counter(status: &Map<String, Value>, name: &str) -> u64 {
-    status
-        .get("stats")
-        .and_then(|s| s.get(name))
-        .and_then(Value::as_u64)
-        .unwrap_or(0)
-}
-
-fn merge_drops(into: &mut BTreeMap<String, u64>, status: &Map<String, Value>) {
-    if let Some(drops) = status
-        .get("stats")
-        .and_then(|s| s.get("drops"))
-        .and_then(Value::as_object)
-    {
-        for (k, v) in drops {
-            *into.entry(k.clone()).or_default() += v.as_u64().unwrap_or(0);
-        }
-    }
-}
-
-/// Whether a daemon's scheduler has it sending again: TDMA holding a slot, LIMERIC rate
-/// controlled, naive always.
-fn scheduled(status: &Map<String, Value>) -> bool {
-    let s = &status["scheduler"];
-    match s["kind"].as_str() {
-        Some("tdma") => s["state"] == "active" && s["slot"].is_u64(),
-        Some(_) => s["state"] != "listening",
-        None => false,
-    }
-}
-
-fn show(v: &Value) -> String {
-    match v {
-        Value::Null => "-".into(),
-        other => other.to_string(),
+/// Adds a status's drop counts to `into`.
+fn merge_drops(into: &mut BTreeMap<String, u64>, status: &Status) {
+    for (k, v) in &status.stats.drops {
+        *into.entry(k.clone()).or_default() += v;
     }
 }

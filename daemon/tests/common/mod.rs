@@ -8,10 +8,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use covis_contract::Client;
 use covis_protocol::SwarmKey;
 use covis_sim_net::air::{serve, Hub};
 use covis_sim_net::{HostConfig, MediumConfig};
-use covisd::cli::Client;
 use serde_json::{json, Map, Value};
 
 /// Tests of one binary that run daemons take this lock, so that they run one at a time:

@@ -15,9 +15,8 @@ use std::net::UdpSocket;
 use std::process::ExitCode;
 use std::time::{Duration, Instant as WallInstant};
 
-use covis_sim_net::air::{
-    serve, Deliver, Envelope, Hub, DEFAULT_MAX_NODES, DEFAULT_SPIN_US, KIND_STATS_REPLY, MAGIC,
-};
+use covis_contract::air::{parse_stats_reply, Deliver, Envelope};
+use covis_sim_net::air::{serve, Hub, DEFAULT_MAX_NODES, DEFAULT_SPIN_US};
 use covis_sim_net::cli::Args;
 use covis_sim_net::host::HostConfig;
 use covis_sim_net::medium::MediumConfig;
@@ -128,8 +127,8 @@ fn load(args: &[String]) -> Result<(), String> {
         let (len, _) = asker
             .recv_from(&mut buf)
             .map_err(|e| format!("no STATS reply: {e}"))?;
-        if buf[..len].starts_with(&MAGIC) && buf.get(4) == Some(&KIND_STATS_REPLY) {
-            print!("{}", String::from_utf8_lossy(&buf[5..len]));
+        if let Some(text) = parse_stats_reply(&buf[..len]) {
+            print!("{}", String::from_utf8_lossy(text));
             return Ok(());
         }
     }

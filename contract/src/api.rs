@@ -1,0 +1,796 @@
+//! The local API's messages (`docs/local-api.md`) as serde types. Their JSON is the wire
+//! form: a field added or renamed here is a change to the API.
+//!
+//! A request header names its `op`; a reply is `{"reply": op, "ok": true, ...}` with the
+//! op's fields ([`Reply`]), or `{"reply": op, "ok": false, "error": text}`
+//! ([`ErrorReply`]). Events carry `event` ([`Event`]). Fields that may be `null` are
+//! `Option`s; a request field given as `null` counts as absent.
+
+use std::collections::BTreeMap;
+use std::fmt;
+
+use serde::{Deserialize, Serialize};
+use serde_json::{Map, Value};
+
+/// A tensor element type, by its API name.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Dtype {
+    /// IEEE 754 half precision.
+    F16,
+    /// IEEE 754 single precision.
+    F32,
+    /// Unsigned bytes with per-feature `quantization`.
+    U8,
+}
+
+impl From<covis_protocol::Dtype> for Dtype {
+    fn from(d: covis_protocol::Dtype) -> Dtype {
+        match d {
+            covis_protocol::Dtype::F16 => Dtype::F16,
+            covis_protocol::Dtype::F32 => Dtype::F32,
+            covis_protocol::Dtype::U8 => Dtype::U8,
+        }
+    }
+}
+
+impl From<Dtype> for covis_protocol::Dtype {
+    fn from(d: Dtype) -> covis_protocol::Dtype {
+        match d {
+            Dtype::F16 => covis_protocol::Dtype::F16,
+            Dtype::F32 => covis_protocol::Dtype::F32,
+            Dtype::U8 => covis_protocol::Dtype::U8,
+        }
+    }
+}
+
+/// What an event is about, for subscription filters.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EventKind {
+    /// A peer's embedding.
+    Embedding,
+    /// Peers joined, restarted, lost.
+    Peer,
+    /// Pose estimates and inference failures.
+    Pose,
+    /// Once a second: the status.
+    Stats,
+}
+
+impl EventKind {
+    /// Every kind: what a subscription without `events` gets.
+    pub const ALL: [EventKind; 4] = [
+        EventKind::Embedding,
+        EventKind::Peer,
+        EventKind::Pose,
+        EventKind::Stats,
+    ];
+
+    /// Parses a subscription name (the plural is accepted too).
+    pub fn parse(name: &str) -> Option<EventKind> {
+        Some(match name {
+            "embedding" | "embeddings" => EventKind::Embedding,
+            "peer" | "peers" => EventKind::Peer,
+            "pose" | "poses" => EventKind::Pose,
+            "stats" => EventKind::Stats,
+            _ => return None,
+        })
+    }
+
+    /// The subscription name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            EventKind::Embedding => "embedding",
+            EventKind::Peer => "peer",
+            EventKind::Pose => "pose",
+            EventKind::Stats => "stats",
+        }
+    }
+}
+
+/// A request, as a client sends it (`op` and its fields).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[serde(tag = "op", rename_all = "lowercase")]
+pub enum Request {
+    /// The status object.
+    Status,
+    /// The peer table.
+    Peers,
+    /// Publish an embedding (the tensor is the payload).
+    Publish(Publish),
+    /// Receive events.
+    Subscribe(Subscribe),
+}
+
+/// The fields of a `publish` request.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Publish {
+    /// Stream id; absent: 0.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stream: Option<u16>,
+    /// Capture time in network time; absent: now.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub capture_time_us: Option<u64>,
+    /// Model id (1-32 printable ASCII).
+    pub model_id: String,
+    /// Element type.
+    pub dtype: Dtype,
+    /// The tensor's rows (S).
+    pub rows: u16,
+    /// The tensor's features (F).
+    pub features: u16,
+    /// Per-feature `[scale, offset]`, u8 only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub quantization: Option<Vec<[f32; 2]>>,
+}
+
+/// The fields of a `subscribe` request.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Subscribe {
+    /// Event kinds by name ([`EventKind::parse`]); absent: all.
+    #[serde(default)]
+    pub events: Option<Vec<String>>,
+}
+
+/// Why a request header is not a valid request. Its text is the error reply's.
+#[derive(Debug)]
+pub enum RequestError {
+    /// No `op`.
+    NoOp,
+    /// An `op` that is not one of the four.
+    UnknownOp(String),
+    /// A `subscribe` naming an unknown event kind.
+    UnknownEventKind(String),
+    /// The op's fields do not decode.
+    Fields(serde_json::Error),
+}
+
+impl fmt::Display for RequestError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            RequestError::NoOp => f.write_str("request without `op`"),
+            RequestError::UnknownOp(op) => write!(
+                f,
+                "unknown op {op:?}; expected status, peers, publish, subscribe"
+            ),
+            RequestError::UnknownEventKind(n) => write!(
+                f,
+                "unknown event kind {n:?}; expected embedding, peer, pose, stats"
+            ),
+            RequestError::Fields(e) => write!(f, "{e}"),
+        }
+    }
+}
+
+impl std::error::Error for RequestError {}
+
+/// Removes `null` fields: a field given as `null` counts as absent.
+fn without_nulls(header: &Map<String, Value>) -> Value {
+    Value::Object(
+        header
+            .iter()
+            .filter(|(_, v)| !v.is_null())
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect(),
+    )
+}
+
+impl Request {
+    /// The request's op name, for its reply (`error` when there is none).
+    pub fn op_name(header: &Map<String, Value>) -> &str {
+        match header.get("op").and_then(Value::as_str) {
+            Some(op) if !op.is_empty() => op,
+            _ => "error",
+        }
+    }
+
+    /// Decodes a request header (a server's view).
+    pub fn decode(header: &Map<String, Value>) -> Result<Request, RequestError> {
+        let fields = || without_nulls(header);
+        match header.get("op").and_then(Value::as_str).unwrap_or_default() {
+            "status" => Ok(Request::Status),
+            "peers" => Ok(Request::Peers),
+            "publish" => Publish::deserialize(&fields())
+                .map(Request::Publish)
+                .map_err(RequestError::Fields),
+            "subscribe" => {
+                let s = Subscribe::deserialize(&fields()).map_err(RequestError::Fields)?;
+                if let Some(bad) = s
+                    .events
+                    .iter()
+                    .flatten()
+                    .find(|n| EventKind::parse(n).is_none())
+                {
+                    return Err(RequestError::UnknownEventKind(bad.clone()));
+                }
+                Ok(Request::Subscribe(s))
+            }
+            "" => Err(RequestError::NoOp),
+            other => Err(RequestError::UnknownOp(other.to_owned())),
+        }
+    }
+}
+
+impl Subscribe {
+    /// The names subscribed to, as the reply echoes them (all kinds when none are given).
+    pub fn names(&self) -> Vec<String> {
+        match &self.events {
+            Some(names) => names.clone(),
+            None => EventKind::ALL.map(|k| k.as_str().to_owned()).to_vec(),
+        }
+    }
+
+    /// The kinds subscribed to (names [`Request::decode`] has checked).
+    pub fn kinds(&self) -> Vec<EventKind> {
+        self.names()
+            .iter()
+            .filter_map(|n| EventKind::parse(n))
+            .collect()
+    }
+}
+
+/// A successful reply: `reply` names the op, `ok` is true, then the op's fields.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Reply<T> {
+    /// The op replied to.
+    pub reply: String,
+    /// Always true.
+    pub ok: bool,
+    /// The op's fields.
+    #[serde(flatten)]
+    pub body: T,
+}
+
+impl<T> Reply<T> {
+    /// A successful reply to `op`.
+    pub fn new(op: &str, body: T) -> Reply<T> {
+        Reply {
+            reply: op.to_owned(),
+            ok: true,
+            body,
+        }
+    }
+}
+
+/// A failed reply.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ErrorReply {
+    /// The op replied to (`error` for a frame that is not a request, `hello` for a
+    /// connection refused).
+    pub reply: String,
+    /// Always false.
+    pub ok: bool,
+    /// Why.
+    pub error: String,
+}
+
+impl ErrorReply {
+    /// A failed reply to `op`.
+    pub fn new(op: &str, error: impl fmt::Display) -> ErrorReply {
+        ErrorReply {
+            reply: op.to_owned(),
+            ok: false,
+            error: error.to_string(),
+        }
+    }
+}
+
+/// The fields of the `peers` reply.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PeerList {
+    /// Every known peer.
+    pub peers: Vec<Peer>,
+}
+
+/// The fields of the `publish` reply.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Published {
+    /// The capture time used (network time).
+    pub capture_time_us: u64,
+}
+
+/// The fields of the `subscribe` reply.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Subscribed {
+    /// The names subscribed to.
+    pub events: Vec<String>,
+}
+
+/// A scheduler's state, by its name in status.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SchedulerState {
+    /// TDMA: listening before picking a slot.
+    Listening,
+    /// TDMA: transmitting in its slot.
+    Active,
+    /// LIMERIC: sending at its adapted rate.
+    RateControlled,
+    /// Naive: sending whenever it has something.
+    Unscheduled,
+}
+
+impl SchedulerState {
+    /// The state named `name` in the protocol's scheduler status, if it is one.
+    pub fn from_name(name: &str) -> Option<SchedulerState> {
+        Some(match name {
+            "listening" => SchedulerState::Listening,
+            "active" => SchedulerState::Active,
+            "rate-controlled" => SchedulerState::RateControlled,
+            "unscheduled" => SchedulerState::Unscheduled,
+            _ => return None,
+        })
+    }
+
+    /// Whether a node in this state transmits on a schedule it has settled (TDMA: active
+    /// and holding a slot; every other scheduler: at once).
+    pub fn is_sending(self, slot: Option<u16>) -> bool {
+        match self {
+            SchedulerState::Listening => false,
+            SchedulerState::Active => slot.is_some(),
+            SchedulerState::RateControlled | SchedulerState::Unscheduled => true,
+        }
+    }
+}
+
+/// The status object (`status` reply fields; the `stats` event's body).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Status {
+    /// This node's id.
+    pub node_id: u32,
+    /// This run's boot epoch, 16 hexadecimal digits.
+    pub boot_epoch: String,
+    /// No swarm key: traffic is neither authenticated nor encrypted.
+    pub insecure: bool,
+    /// Warnings to show (insecure mode, refused socket options, stalls, send failures).
+    pub warnings: Vec<String>,
+    /// Seconds since the network thread started.
+    pub uptime_s: f64,
+    /// `broadcast`, `multicast` or `air`.
+    pub transport: String,
+    /// The interface, if any.
+    pub interface: Option<String>,
+    /// The interface's address, broadcast address and up/down, or "no IPv4 address".
+    pub interface_state: String,
+    /// The socket's local address.
+    pub local_addr: String,
+    /// Where datagrams go.
+    pub destination: String,
+    /// The team's network time now, microseconds.
+    pub network_time_us: u64,
+    /// The scheduler.
+    pub scheduler: SchedulerReport,
+    /// Peers not lost.
+    pub peers_live: u64,
+    /// Peers in the table.
+    pub peers_known: u64,
+    /// Embeddings sent in the last second.
+    pub send_rate_hz: f64,
+    /// Embeddings received in the last second.
+    pub receive_rate_hz: f64,
+    /// The endpoint's counters.
+    pub stats: EndpointCounters,
+    /// Socket errors.
+    pub transport_errors: TransportErrors,
+    /// `publish` requests refused.
+    pub publish_refused: u64,
+    /// The transmit path's timing.
+    pub slot_timing: SlotTiming,
+    /// The inference worker's counters; `None` without models.
+    pub inference: Option<InferenceStatus>,
+    /// The local API's counters (in the `status` reply; absent in the `stats` event).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub api: Option<ApiStatus>,
+}
+
+/// The scheduler part of [`Status`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SchedulerReport {
+    /// The scheduler's name (`tdma`, `limeric`, `naive`).
+    pub kind: String,
+    /// Its state.
+    pub state: SchedulerState,
+    /// The slot this node transmits in, if any.
+    pub slot: Option<u16>,
+    /// Slots per cycle.
+    pub cycle_slots: u16,
+    /// Slot length, microseconds (0 when unscheduled).
+    pub slot_us: u64,
+    /// The rate this node may send embeddings at, hertz (0 when unlimited).
+    pub rate_hz: f64,
+    /// Network time minus local time, microseconds.
+    pub network_offset_us: i64,
+    /// Slot conflicts detected.
+    pub conflicts: u64,
+    /// Times a new slot was picked.
+    pub slot_picks: u64,
+}
+
+/// The endpoint's counters in [`Status`] (`docs/protocol.md` defines them).
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[allow(missing_docs)] // The endpoint's counters of the same names.
+pub struct EndpointCounters {
+    pub datagrams_sent: u64,
+    pub beacons_sent: u64,
+    pub embeddings_sent: u64,
+    pub embeddings_superseded: u64,
+    pub datagrams_received: u64,
+    pub datagrams_accepted: u64,
+    pub embeddings_received: u64,
+    pub embeddings_recovered: u64,
+    pub reassembly_expired: u64,
+    pub reassembly_evicted: u64,
+    pub events_dropped: u64,
+    /// Drops as `auth_failed` (also in `drops`).
+    pub auth_failed: u64,
+    /// Every drop.
+    pub drops_total: u64,
+    /// Every non-zero drop reason by name.
+    pub drops: BTreeMap<String, u64>,
+}
+
+/// Socket errors in [`Status`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TransportErrors {
+    /// Failed sends.
+    pub send: u64,
+    /// Failed receives.
+    pub recv: u64,
+    /// Air envelopes received that are not a DELIVER.
+    pub bad_envelopes: u64,
+}
+
+/// The transmit path's timing in [`Status`], microseconds.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SlotTiming {
+    /// The spin margin before each deadline.
+    pub spin_us: u64,
+    /// Slot start errors recorded.
+    pub samples: u64,
+    /// Median slot start error.
+    pub p50_us: u64,
+    /// 99th percentile slot start error.
+    pub p99_us: u64,
+    /// Largest slot start error.
+    pub max_us: u64,
+    /// Median duration of a send call.
+    pub send_call_p50_us: u64,
+    /// 99th percentile duration of a send call.
+    pub send_call_p99_us: u64,
+}
+
+/// The inference worker's counters in [`Status`] (`docs/models.md` defines them).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[allow(missing_docs)] // The worker's counters of the same names.
+pub struct InferenceStatus {
+    /// Whether the worker thread runs.
+    pub healthy: bool,
+    /// Embeddings not handed over (u8 dtype, wrong shape, non-finite values).
+    pub unusable_embeddings: u64,
+    pub own_submitted: u64,
+    pub own_superseded: u64,
+    pub jobs: u64,
+    pub peer_submitted: u64,
+    pub peer_superseded: u64,
+    pub peer_rejected: u64,
+    pub pairs_stale: u64,
+    pub runs: u64,
+    pub poses: u64,
+    pub failed_runs: u64,
+    pub failed_decodes: u64,
+    pub events_dropped: u64,
+}
+
+/// The local API's counters in [`Status`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ApiStatus {
+    /// Clients connected.
+    pub clients: u64,
+    /// Events subscribers lost by reading too slowly.
+    pub events_lost: u64,
+    /// Clients disconnected for reading nothing for 5 s.
+    pub slow_disconnected: u64,
+    /// Connections refused (too many clients).
+    pub refused: u64,
+}
+
+/// One peer in the `peers` reply.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Peer {
+    /// Its node id.
+    pub node_id: u32,
+    /// Its boot epoch, 16 hexadecimal digits.
+    pub boot_epoch: String,
+    /// Lost: silent for longer than the peer timeout.
+    pub lost: bool,
+    /// Milliseconds since its latest accepted datagram.
+    pub last_heard_ms: f64,
+    /// Its datagrams accepted.
+    pub datagrams_accepted: u64,
+    /// Its embeddings delivered.
+    pub embeddings_received: u64,
+    /// From its latest schedule block: its slot (`None`: none, or no block).
+    pub slot: Option<u16>,
+    /// From its latest schedule block: slots per cycle.
+    pub cycle_slots: Option<u16>,
+    /// From its latest schedule block: its rate, hertz.
+    pub rate_hz: Option<f64>,
+}
+
+/// An event frame's header.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "event", rename_all = "snake_case")]
+pub enum Event {
+    /// A peer's embedding (the tensor is the payload).
+    Embedding(EmbeddingEvent),
+    /// A new peer.
+    PeerJoined {
+        /// Its node id.
+        peer: u32,
+    },
+    /// A peer with a new boot epoch.
+    PeerRestarted {
+        /// Its node id.
+        peer: u32,
+    },
+    /// A peer silent past the timeout.
+    PeerLost {
+        /// Its node id.
+        peer: u32,
+    },
+    /// A pose estimate.
+    Pose(PoseEvent),
+    /// An inference run that failed.
+    InferenceFailure(InferenceFailure),
+    /// Once a second: the status.
+    Stats(Box<Status>),
+    /// This client lost events by reading too slowly.
+    Lagged {
+        /// Events lost since its previous event.
+        lost: u64,
+    },
+}
+
+impl Event {
+    /// The subscription kind the event belongs to (`None`: `lagged`, sent to everyone).
+    pub fn kind(&self) -> Option<EventKind> {
+        Some(match self {
+            Event::Embedding(_) => EventKind::Embedding,
+            Event::PeerJoined { .. } | Event::PeerRestarted { .. } | Event::PeerLost { .. } => {
+                EventKind::Peer
+            }
+            Event::Pose(_) | Event::InferenceFailure(_) => EventKind::Pose,
+            Event::Stats(_) => EventKind::Stats,
+            Event::Lagged { .. } => return None,
+        })
+    }
+}
+
+/// The fields of an `embedding` event.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EmbeddingEvent {
+    /// The sender's node id.
+    pub peer: u32,
+    /// The sender's message sequence number.
+    pub sequence: u32,
+    /// Stream id.
+    pub stream: u16,
+    /// Capture time, the sender's network time.
+    pub capture_time_us: u64,
+    /// Network time now minus the capture time.
+    pub age_us: u64,
+    /// Model id.
+    pub model_id: String,
+    /// Element type.
+    pub dtype: Dtype,
+    /// Rows (S).
+    pub rows: u16,
+    /// Features (F).
+    pub features: u16,
+    /// Per-feature `[scale, offset]` (u8 only; else empty).
+    pub quantization: Vec<[f32; 2]>,
+}
+
+/// The fields of a `pose` event: peer j's pose in this robot's frame (`docs/models.md`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PoseEvent {
+    /// The peer's node id.
+    pub peer: u64,
+    /// Position `[x, y, z]`, metres.
+    pub position: [f32; 3],
+    /// Position variance, m^2.
+    pub position_var: [f32; 3],
+    /// Rotation quaternion XYZW (R_ij).
+    pub rotation: [f32; 4],
+    /// Rotation variance.
+    pub rotation_var: f32,
+    /// This robot's embedding's capture time (network time).
+    pub own_capture_time_us: u64,
+    /// The peer's embedding's capture time (network time).
+    pub peer_capture_time_us: u64,
+    /// When it was computed, on the daemon's monotonic clock ([`crate::clock`]).
+    pub computed_at_us: u64,
+}
+
+/// The fields of an `inference_failure` event.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct InferenceFailure {
+    /// The peers of the failed run.
+    pub peers: Vec<u64>,
+    /// This robot's embedding's capture time (network time).
+    pub own_capture_time_us: u64,
+    /// Why it failed.
+    pub error: String,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    fn header(v: Value) -> Map<String, Value> {
+        match v {
+            Value::Object(m) => m,
+            _ => unreachable!(),
+        }
+    }
+
+    #[test]
+    fn requests_decode_as_documented() {
+        let p = json!({"op": "publish", "model_id": "m", "dtype": "f16", "rows": 2,
+                       "features": 3, "stream": null, "quantization": [[0.5, 1.0]]});
+        let Request::Publish(p) = Request::decode(&header(p)).unwrap() else {
+            panic!("not a publish");
+        };
+        assert_eq!((p.stream, p.dtype, p.rows), (None, Dtype::F16, 2));
+        assert_eq!(p.quantization, Some(vec![[0.5, 1.0]]));
+        let bad =
+            json!({"op": "publish", "model_id": "m", "dtype": "f64", "rows": 2, "features": 3});
+        assert!(Request::decode(&header(bad))
+            .unwrap_err()
+            .to_string()
+            .contains("f64"));
+        let missing = json!({"op": "publish", "dtype": "f16", "rows": 2, "features": 3});
+        assert!(Request::decode(&header(missing))
+            .unwrap_err()
+            .to_string()
+            .contains("model_id"));
+        let range =
+            json!({"op": "publish", "model_id": "m", "dtype": "u8", "rows": 70000, "features": 3});
+        assert!(matches!(
+            Request::decode(&header(range)),
+            Err(RequestError::Fields(_))
+        ));
+        let s = json!({"op": "subscribe", "events": ["poses", "stats"]});
+        let Request::Subscribe(s) = Request::decode(&header(s)).unwrap() else {
+            panic!("not a subscribe");
+        };
+        assert_eq!(s.kinds(), vec![EventKind::Pose, EventKind::Stats]);
+        assert_eq!(s.names(), vec!["poses", "stats"]);
+        let all = Subscribe { events: None };
+        assert_eq!(all.kinds(), EventKind::ALL.to_vec());
+        let unknown = json!({"op": "subscribe", "events": ["x"]});
+        assert!(matches!(
+            Request::decode(&header(unknown)),
+            Err(RequestError::UnknownEventKind(n)) if n == "x"
+        ));
+        assert!(matches!(
+            Request::decode(&header(json!({}))),
+            Err(RequestError::NoOp)
+        ));
+        assert_eq!(Request::op_name(&header(json!({}))), "error");
+        let frob = header(json!({"op": "frobnicate"}));
+        assert!(matches!(
+            Request::decode(&frob),
+            Err(RequestError::UnknownOp(_))
+        ));
+        assert_eq!(Request::op_name(&frob), "frobnicate");
+        assert_eq!(
+            serde_json::to_value(Request::Subscribe(Subscribe { events: None })).unwrap(),
+            json!({"op": "subscribe", "events": null})
+        );
+        assert_eq!(
+            serde_json::to_value(Request::Status).unwrap(),
+            json!({"op": "status"})
+        );
+    }
+
+    fn status() -> Status {
+        Status {
+            node_id: 7,
+            boot_epoch: "00000000000000ab".into(),
+            insecure: false,
+            warnings: vec![],
+            uptime_s: 1.5,
+            transport: "air".into(),
+            interface: None,
+            interface_state: "no IPv4 address".into(),
+            local_addr: "127.0.0.1:5000".into(),
+            destination: "127.0.0.1:7000".into(),
+            network_time_us: 42,
+            scheduler: SchedulerReport {
+                kind: "tdma".into(),
+                state: SchedulerState::RateControlled,
+                slot: None,
+                cycle_slots: 16,
+                slot_us: 4000,
+                rate_hz: 15.0,
+                network_offset_us: -3,
+                conflicts: 0,
+                slot_picks: 1,
+            },
+            peers_live: 1,
+            peers_known: 2,
+            send_rate_hz: 15.0,
+            receive_rate_hz: 14.0,
+            stats: EndpointCounters {
+                drops: [("own_datagram".to_owned(), 3)].into(),
+                ..EndpointCounters::default()
+            },
+            transport_errors: TransportErrors::default(),
+            publish_refused: 0,
+            slot_timing: SlotTiming::default(),
+            inference: None,
+            api: Some(ApiStatus::default()),
+        }
+    }
+
+    #[test]
+    fn status_reply_and_stats_event_have_the_documented_fields() {
+        let reply = serde_json::to_value(Reply::new("status", status())).unwrap();
+        assert_eq!(reply["reply"], "status");
+        assert_eq!(reply["ok"], true);
+        assert_eq!(reply["scheduler"]["state"], "rate-controlled");
+        assert_eq!(reply["scheduler"]["slot"], Value::Null);
+        assert_eq!(reply["inference"], Value::Null);
+        assert_eq!(reply["api"]["events_lost"], 0);
+        assert_eq!(reply["stats"]["drops"]["own_datagram"], 3);
+        let back: Reply<Status> = serde_json::from_value(reply).unwrap();
+        assert_eq!(back.body, status());
+        let event = Event::Stats(Box::new(Status {
+            api: None,
+            ..status()
+        }));
+        let v = serde_json::to_value(&event).unwrap();
+        assert_eq!(v["event"], "stats");
+        assert!(v.get("api").is_none());
+        assert_eq!(serde_json::from_value::<Event>(v).unwrap(), event);
+    }
+
+    #[test]
+    fn events_carry_their_names() {
+        let cases = [
+            (
+                Event::PeerJoined { peer: 3 },
+                json!({"event": "peer_joined", "peer": 3}),
+            ),
+            (
+                Event::PeerLost { peer: 3 },
+                json!({"event": "peer_lost", "peer": 3}),
+            ),
+            (
+                Event::Lagged { lost: 9 },
+                json!({"event": "lagged", "lost": 9}),
+            ),
+        ];
+        for (e, want) in cases {
+            assert_eq!(serde_json::to_value(&e).unwrap(), want);
+            assert_eq!(serde_json::from_value::<Event>(want).unwrap(), e);
+        }
+        assert_eq!(Event::Lagged { lost: 1 }.kind(), None);
+        assert_eq!(
+            Event::PeerRestarted { peer: 1 }.kind(),
+            Some(EventKind::Peer)
+        );
+        for name in ["listening", "active", "rate-controlled", "unscheduled"] {
+            let s = SchedulerState::from_name(name).unwrap();
+            assert_eq!(serde_json::to_value(s).unwrap(), name);
+        }
+        assert!(SchedulerState::from_name("on").is_none());
+        assert!(SchedulerState::Active.is_sending(Some(2)));
+        assert!(!SchedulerState::Active.is_sending(None));
+        assert!(!SchedulerState::Listening.is_sending(Some(2)));
+        assert!(SchedulerState::Unscheduled.is_sending(None));
+    }
+}
