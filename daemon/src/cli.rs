@@ -4,7 +4,7 @@
 use std::io::{self, Write};
 use std::path::{Path, PathBuf};
 
-use covis_contract::api::{Event, Peer, Status};
+use covis_contract::api::{Event, Peer, Request, Status};
 use covis_contract::{keyfile, Client};
 use serde_json::Value;
 

@@ -3,7 +3,9 @@
 //! `covis-inference` worker, configuration and systemd integration.
 //!
 //! The binary's entry point is in `main.rs`; this library holds its parts so that the
-//! benchmarks and tests can use them.
+//! benchmarks and tests can use them. What the daemon exchanges with other processes (the
+//! local API's messages and client, the covis-air envelope, the key file) is defined in
+//! `covis-contract`.
 
 pub mod api;
 pub mod cli;

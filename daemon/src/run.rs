@@ -18,6 +18,7 @@ use tracing::{error, info, warn};
 
 use crate::api::{self, ApiContext, SocketFile};
 use crate::config::{Config, Resolved, TransportKind};
+use crate::events::ApiEvent;
 use crate::infer::Inference;
 use crate::net::{self, Command, Facts, Health, HEARTBEAT_LIMIT};
 use crate::notify::{self, Notifier};
@@ -63,66 +64,20 @@ pub fn run(config_path: &Path) -> Result<(), String> {
         warnings.push(INSECURE_WARNING.to_owned());
     }
     let (events, _) = broadcast::channel(cfg.api.client_queue);
-    let inference = match &cfg.inference {
-        Some(options) => {
-            let i = Inference::start(options, events.clone())
-                .map_err(|e| format!("{}: inference: {e}", config_path.display()))?;
-            info!("pose model {} loaded", options.pose_model.display());
-            Some(i)
-        }
-        None => {
-            info!("no models configured: relaying embeddings only");
-            None
-        }
-    };
-    let transport = Transport::open(cfg, node).map_err(|e| {
-        format!(
-            "{} transport{}: {e}",
-            transport_name(cfg.transport),
-            cfg.interface
-                .as_deref()
-                .map(|i| format!(" on {i}"))
-                .unwrap_or_default()
-        )
-    })?;
+    let inference = start_inference(cfg, &events, config_path)?;
+    let transport = open_transport(cfg, node)?;
     if let Some(w) = &transport.bind_warning {
         warn!("{w}");
         warnings.push(w.clone());
     }
-    let identity = Identity {
-        node_id: NodeId(node),
-        boot_epoch: sys::random_u64().map_err(|e| format!("getrandom: {e}"))?,
-        auth: resolved.auth.clone(),
-    };
-    let seed = sys::random_u64().map_err(|e| format!("getrandom: {e}"))?;
-    let endpoint = Endpoint::new(
-        resolved.endpoint.clone(),
-        identity,
-        seed,
-        covis_protocol::Instant::from_micros(sys::monotonic_us()),
-    )
-    .map_err(|e| format!("{}: {e}", config_path.display()))?;
+    let endpoint = make_endpoint(&resolved, node, config_path)?;
     let facts = Facts {
         transport: transport_name(cfg.transport).into(),
         interface: cfg.interface.clone(),
         spin_us: cfg.timing.spin_us,
         warnings,
     };
-    info!(
-        "node {node}: {} to {} from {}, scheduler {}, {}",
-        facts.transport,
-        transport.destination(),
-        transport
-            .local_addr()
-            .map(|a| a.to_string())
-            .unwrap_or_default(),
-        resolved.endpoint.scheduler,
-        if endpoint.is_insecure() {
-            "INSECURE"
-        } else {
-            "sealed with the swarm key"
-        }
-    );
+    log_start(node, &facts, &transport, &resolved, &endpoint);
     let health = Arc::new(Health::default());
     let runtime = tokio::runtime::Builder::new_current_thread()
         .enable_all()
@@ -149,39 +104,8 @@ pub fn run(config_path: &Path) -> Result<(), String> {
     );
     let ctx = Arc::new(ApiContext::new(net.clone(), events, cfg.api.max_clients));
     let result = runtime.block_on(async {
-        let mut term = signal(SignalKind::terminate()).map_err(|e| e.to_string())?;
-        let mut int = signal(SignalKind::interrupt()).map_err(|e| e.to_string())?;
         tokio::spawn(api::serve(listener, Arc::clone(&ctx)));
-        let _ = notifier.notify("READY=1\nSTATUS=started");
-        let watchdog = notify::watchdog_interval();
-        let tick = watchdog.map_or(Duration::from_secs(1), |w| {
-            (w / 2).min(Duration::from_secs(1))
-        });
-        let mut ticker = tokio::time::interval(tick);
-        loop {
-            tokio::select! {
-                _ = term.recv() => { info!("SIGTERM: stopping"); break; }
-                _ = int.recv() => { info!("SIGINT: stopping"); break; }
-                _ = ticker.tick() => {
-                    let beat = health.heartbeat_us.load(Ordering::Relaxed);
-                    let fresh = sys::monotonic_us().saturating_sub(beat)
-                        < HEARTBEAT_LIMIT.as_micros() as u64;
-                    let worker_ok = inference.as_ref().is_none_or(|i| i.healthy());
-                    let stopped = health.stopped.load(Ordering::SeqCst);
-                    if stopped {
-                        return Err("the network thread stopped".to_owned());
-                    }
-                    let summary = health.summary.lock().map(|s| s.clone()).unwrap_or_default();
-                    let mut msg = format!("STATUS={summary}");
-                    let sending = !health.transmit_stalled.load(Ordering::SeqCst);
-                    if fresh && worker_ok && sending && watchdog.is_some() {
-                        msg.push_str("\nWATCHDOG=1");
-                    }
-                    let _ = notifier.notify(&msg);
-                }
-            }
-        }
-        Ok(())
+        supervise(&notifier, &health, inference.as_deref()).await
     });
     let _ = notifier.notify("STOPPING=1");
     net.send(Command::Stop);
@@ -189,6 +113,121 @@ pub fn run(config_path: &Path) -> Result<(), String> {
         error!("the network thread panicked");
     }
     result
+}
+
+/// Loads the models, if any are configured, and starts the worker.
+fn start_inference(
+    cfg: &Config,
+    events: &broadcast::Sender<Arc<ApiEvent>>,
+    config_path: &Path,
+) -> Result<Option<Arc<Inference>>, String> {
+    let Some(options) = &cfg.inference else {
+        info!("no models configured: relaying embeddings only");
+        return Ok(None);
+    };
+    let i = Inference::start(options, events.clone())
+        .map_err(|e| format!("{}: inference: {e}", config_path.display()))?;
+    info!("pose model {} loaded", options.pose_model.display());
+    Ok(Some(i))
+}
+
+/// Opens the configured transport; the error names it and its interface.
+fn open_transport(cfg: &Config, node: u32) -> Result<Transport, String> {
+    Transport::open(cfg, node).map_err(|e| {
+        format!(
+            "{} transport{}: {e}",
+            transport_name(cfg.transport),
+            cfg.interface
+                .as_deref()
+                .map(|i| format!(" on {i}"))
+                .unwrap_or_default()
+        )
+    })
+}
+
+/// The endpoint, with a fresh boot epoch and seed.
+fn make_endpoint(resolved: &Resolved, node: u32, config_path: &Path) -> Result<Endpoint, String> {
+    let random = || sys::random_u64().map_err(|e| format!("getrandom: {e}"));
+    let identity = Identity {
+        node_id: NodeId(node),
+        boot_epoch: random()?,
+        auth: resolved.auth.clone(),
+    };
+    Endpoint::new(
+        resolved.endpoint.clone(),
+        identity,
+        random()?,
+        covis_protocol::Instant::from_micros(sys::monotonic_us()),
+    )
+    .map_err(|e| format!("{}: {e}", config_path.display()))
+}
+
+fn log_start(
+    node: u32,
+    facts: &Facts,
+    transport: &Transport,
+    resolved: &Resolved,
+    endpoint: &Endpoint,
+) {
+    info!(
+        "node {node}: {} to {} from {}, scheduler {}, {}",
+        facts.transport,
+        transport.destination(),
+        transport
+            .local_addr()
+            .map(|a| a.to_string())
+            .unwrap_or_default(),
+        resolved.endpoint.scheduler,
+        if endpoint.is_insecure() {
+            "INSECURE"
+        } else {
+            "sealed with the swarm key"
+        }
+    );
+}
+
+/// Tells systemd READY=1, then its status once a second (and pings its watchdog while
+/// healthy) until SIGTERM or SIGINT; an error if the network thread stops first.
+async fn supervise(
+    notifier: &Notifier,
+    health: &Health,
+    inference: Option<&Inference>,
+) -> Result<(), String> {
+    let mut term = signal(SignalKind::terminate()).map_err(|e| e.to_string())?;
+    let mut int = signal(SignalKind::interrupt()).map_err(|e| e.to_string())?;
+    let _ = notifier.notify("READY=1\nSTATUS=started");
+    let watchdog = notify::watchdog_interval();
+    let tick = watchdog.map_or(Duration::from_secs(1), |w| {
+        (w / 2).min(Duration::from_secs(1))
+    });
+    let mut ticker = tokio::time::interval(tick);
+    loop {
+        tokio::select! {
+            _ = term.recv() => { info!("SIGTERM: stopping"); return Ok(()); }
+            _ = int.recv() => { info!("SIGINT: stopping"); return Ok(()); }
+            _ = ticker.tick() => {
+                if health.stopped.load(Ordering::SeqCst) {
+                    return Err("the network thread stopped".to_owned());
+                }
+                let _ = notifier.notify(&systemd_status(health, inference, watchdog.is_some()));
+            }
+        }
+    }
+}
+
+/// The periodic message to systemd: the summary, and WATCHDOG=1 when the network loop ran
+/// within [`HEARTBEAT_LIMIT`], transmissions have not stalled and the worker (if any) lives.
+fn systemd_status(health: &Health, inference: Option<&Inference>, watchdog: bool) -> String {
+    let beat = health.heartbeat_us.load(Ordering::Relaxed);
+    let fresh = sys::monotonic_us().saturating_sub(beat) < HEARTBEAT_LIMIT.as_micros() as u64;
+    let worker_ok = inference.is_none_or(Inference::healthy);
+    let sending = !health.transmit_stalled.load(Ordering::SeqCst);
+    let summary = health.summary.lock().map(|s| s.clone()).unwrap_or_default();
+    let mut msg = format!("STATUS={summary}");
+    if fresh && worker_ok && sending && watchdog {
+        msg.push_str("\nWATCHDOG=1");
+    }
+    msg
 }
 
 /// The configuration name of a transport.

@@ -5,12 +5,15 @@
 //! that sees only the pose estimates its own daemon reports. See `docs/swarm.md`.
 //!
 //! Dependencies point one way: this crate drives `covisd` and `covis-air` as processes and
-//! uses the protocol, sim-net and inference crates only for shared definitions (the bound
-//! B(N), the hub's envelope, the oracle's encoding).
+//! talks to them only through `covis-contract` (the local API, the hub's envelope, the key
+//! file, the daemon's clock); it uses sim-net and inference for shared definitions (the
+//! bound B(N), the oracle's encoding). The hostile injector ([`inject`]) alone also uses
+//! the protocol's wire codec, to forge datagrams.
 
 pub mod camera;
 pub mod children;
 pub mod controller;
+pub mod daemon_config;
 pub mod inject;
 pub mod kinematics;
 pub mod link;

@@ -28,6 +28,7 @@ use serde_json::{json, Value};
 use crate::camera::Camera;
 use crate::children::{tail, Child};
 use crate::controller::{ControllerConfig, Estimate, Follower, Mode};
+use crate::daemon_config::{ApiSection, DaemonConfig, InferenceSection, ProtocolSection};
 use crate::kinematics::{offset_pose, trajectory_scale, wrap, Command, Limits, PlanarPose, Robot};
 use crate::link::{Link, PoseEvent};
 use crate::options::Options;
@@ -383,18 +384,23 @@ impl<'a> Swarm<'a> {
             };
             let socket = folder.file(&format!("robot{number}.sock"));
             let config = folder.file(&format!("robot{number}.toml"));
-            let text = format!(
-                "# robot {number} of a covis-swarm run\ntransport = \"air\"\nnode_id = {node}\n\
-                 air_hub = \"{hub_addr}\"\nkey_file = \"{}\"\n\n[protocol]\nscheduler = \"{}\"\n\
-                 phy_rate_mbps = {}\n\n[api]\nsocket = \"{}\"\n\n[inference]\npose_model = \"{}\"\n\
-                 runtime = \"{}\"\n",
-                key.display(),
-                options.scheme.as_str(),
-                options.rate_mbps,
-                socket.display(),
-                oracle.display(),
-                runtime.display()
-            );
+            let text = DaemonConfig {
+                transport: "air",
+                node_id: node,
+                air_hub: hub_addr,
+                key_file: &key,
+                protocol: ProtocolSection {
+                    scheduler: options.scheme.as_str(),
+                    phy_rate_mbps: options.rate_mbps,
+                },
+                api: ApiSection { socket: &socket },
+                inference: InferenceSection {
+                    pose_model: oracle,
+                    runtime,
+                },
+            }
+            .to_toml(number)
+            .map_err(|e| format!("{}: {e}", config.display()))?;
             std::fs::write(&config, text).map_err(|e| format!("{}: {e}", config.display()))?;
             robots.push(RobotSim {
                 number,

@@ -315,3 +315,52 @@ fn a_daemon_dying_on_its_own_ends_the_run_with_its_status_and_log() {
     wait_gone(&kids, Duration::from_secs(10));
     assert!(temp_folders_of(swarm.id()).is_empty());
 }
+
+#[test]
+fn covisd_accepts_the_config_the_swarm_writes() {
+    use covis_swarm::daemon_config::{ApiSection, DaemonConfig, InferenceSection, ProtocolSection};
+    let dir = scratch("config");
+    let key = dir.join("swarm key \"1\".key");
+    covis_contract::keyfile::generate(&key).unwrap();
+    let socket = dir.join("robot 1.sock");
+    let config = DaemonConfig {
+        transport: "air",
+        node_id: 1,
+        air_hub: "127.0.0.1:7400".parse().unwrap(),
+        key_file: &key,
+        protocol: ProtocolSection {
+            scheduler: "limeric",
+            phy_rate_mbps: 12,
+        },
+        api: ApiSection { socket: &socket },
+        inference: InferenceSection {
+            pose_model: &dir.join("oracle.onnx"),
+            runtime: &dir.join("libonnxruntime.so"),
+        },
+    };
+    let file = dir.join("robot1.toml");
+    std::fs::write(&file, config.to_toml(1).unwrap()).unwrap();
+    let covisd = Path::new(bin()).with_file_name("covisd");
+    let out = Command::new(&covisd)
+        .arg("check-config")
+        .arg(&file)
+        .output()
+        .unwrap_or_else(|e| panic!("{}: {e}", covisd.display()));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for part in [
+        "transport air",
+        "node id 1",
+        "scheduler limeric",
+        "12 Mbit/s",
+        "inference on",
+    ] {
+        assert!(text.contains(part), "{part}: {text}");
+    }
+    assert!(text.contains(&*socket.to_string_lossy()), "{text}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
