@@ -215,7 +215,12 @@ pub fn client_command(cmd: &str, args: &[String]) -> Result<(), String> {
     let e = |e: covis_contract::ClientError| e.to_string();
     match (cmd, json_out) {
         ("status" | "peers", true) => {
-            let reply = c.request(&serde_json::json!({"op": cmd}), &[]).map_err(e)?;
+            let request = if cmd == "status" {
+                Request::Status
+            } else {
+                Request::Peers
+            };
+            let reply = c.request(&request, &[]).map_err(e)?;
             print(Value::Object(reply).to_string())
         }
         ("status", false) => print(format_status(&c.status().map_err(e)?).trim_end().to_owned()),
