@@ -4,8 +4,7 @@
 
 use covis_fuzz::{frame, fuzz_config, fuzz_key};
 use covis_protocol::{Dtype, Embedding, Endpoint, Identity, Instant, ModelId, NodeId};
-use covis_sim_net::air::Envelope;
-use covis_sim_net::Position;
+use covis_contract::air::Envelope;
 
 fn traffic(epoch: u64, messages: u64) -> Vec<Vec<u8>> {
     let identity = Identity {
@@ -75,7 +74,8 @@ fn main() -> std::io::Result<()> {
             1,
             Envelope::Position {
                 node: 2,
-                position: Position { x: 3.0, y: -1.5 },
+                x: 3.0,
+                y: -1.5,
             }
             .encode(),
         ),

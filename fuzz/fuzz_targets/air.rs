@@ -10,8 +10,9 @@
 
 use std::net::SocketAddr;
 
+use covis_contract::air::{Deliver, Envelope};
 use covis_protocol::Instant;
-use covis_sim_net::air::{Deliver, Envelope, Hub};
+use covis_sim_net::air::Hub;
 use covis_sim_net::medium::MediumConfig;
 use libfuzzer_sys::fuzz_target;
 
