@@ -793,4 +793,59 @@ mod tests {
         assert!(!SchedulerState::Listening.is_sending(Some(2)));
         assert!(SchedulerState::Unscheduled.is_sending(None));
     }
+
+    /// The paragraph of `docs/local-api.md` that starts with `start`.
+    fn doc_paragraph(start: &str) -> &'static str {
+        let doc = include_str!("../../docs/local-api.md");
+        let at = doc
+            .find(start)
+            .unwrap_or_else(|| panic!("{start:?} not in the doc"));
+        doc[at..].split("\n\n").next().unwrap_or_default()
+    }
+
+    /// Every field name in `v`, nested objects' included (not the drop reasons' names).
+    fn field_names(v: &Value, out: &mut Vec<String>) {
+        if let Value::Object(m) = v {
+            for (k, v) in m {
+                out.push(k.clone());
+                if k != "drops" {
+                    field_names(v, out);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn every_status_and_peer_field_is_documented() {
+        // The worker's counters (under `inference`) are `docs/models.md`'s.
+        let mut names = Vec::new();
+        field_names(&serde_json::to_value(status()).unwrap(), &mut names);
+        let doc = doc_paragraph("`covisd status --json` prints it.");
+        for n in &names {
+            assert!(
+                doc.contains(&format!("`{n}`")),
+                "status field {n} is not in docs/local-api.md"
+            );
+        }
+        let peer = Peer {
+            node_id: 1,
+            boot_epoch: String::new(),
+            lost: false,
+            last_heard_ms: 0.0,
+            datagrams_accepted: 0,
+            embeddings_received: 0,
+            slot: None,
+            cycle_slots: None,
+            rate_hz: None,
+        };
+        let mut names = Vec::new();
+        field_names(&serde_json::to_value(&peer).unwrap(), &mut names);
+        let doc = doc_paragraph("A peer object:");
+        for n in &names {
+            assert!(
+                doc.contains(&format!("`{n}`")),
+                "peer field {n} is not in docs/local-api.md"
+            );
+        }
+    }
 }
