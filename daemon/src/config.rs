@@ -14,6 +14,7 @@ use std::net::{Ipv4Addr, SocketAddr};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
+use covis_contract::keyfile::{self, KeyFileIoError};
 use covis_protocol::airtime::{Band, Phy, Rate};
 use covis_protocol::{Auth, EndpointConfig, SchedulerKind, SwarmKey, TdmaConfig};
 use serde::Deserialize;
@@ -441,12 +442,14 @@ fn key_path(value: &str) -> Result<PathBuf, String> {
 
 /// Reads a swarm key file; errors name the key file.
 pub fn read_key(path: &Path) -> Result<SwarmKey, ConfigError> {
-    let err = |problem: String| ConfigError {
+    keyfile::read(path).map_err(|e| ConfigError {
         file: path.to_path_buf(),
-        problem,
-    };
-    let bytes = std::fs::read(path).map_err(|e| err(format!("cannot read the key file: {e}")))?;
-    SwarmKey::parse_key_file(&bytes).map_err(|e| err(e.to_string()))
+        problem: match e {
+            KeyFileIoError::File { source, .. } => format!("cannot read the key file: {source}"),
+            KeyFileIoError::Contents { source, .. } => source.to_string(),
+            KeyFileIoError::Random(e) => e.to_string(),
+        },
+    })
 }
 
 #[cfg(test)]
