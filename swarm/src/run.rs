@@ -218,6 +218,54 @@ struct RobotSim {
 }
 
 impl RobotSim {
+    /// Robot `number` (its node id) at `pose`, its daemon not started yet.
+    fn new(
+        number: usize,
+        offset: Option<(f64, f64)>,
+        pose: PlanarPose,
+        options: &Options,
+        first_capture_s: f64,
+        config: PathBuf,
+        socket: PathBuf,
+    ) -> RobotSim {
+        let node = number as u32;
+        RobotSim {
+            number,
+            node,
+            offset,
+            body: Robot::at(pose),
+            camera: Camera::new(
+                options.error_model,
+                splitmix64(options.seed ^ u64::from(node)),
+            ),
+            follower: offset.map(|o| Follower::new(ControllerConfig::default(), o)),
+            // Cameras are not synchronised: a random phase each.
+            next_capture_s: first_capture_s,
+            history: VecDeque::with_capacity(HISTORY),
+            config,
+            socket,
+            daemon: None,
+            link: None,
+            mode: Mode::Holding,
+            modes: HashMap::new(),
+            tracking: Vec::new(),
+            estimates: Vec::new(),
+            ages_ms: Vec::new(),
+            recent_ages_ms: VecDeque::with_capacity(RECENT_AGES),
+            truth_trace: Vec::new(),
+            desired_trace: Vec::new(),
+            estimate_trace: Vec::new(),
+            error_trace: Vec::new(),
+            received: WindowCounter::default(),
+            sent: WindowCounter::default(),
+            earlier_drops: BTreeMap::new(),
+            publish_errors: 0,
+            unmatched_poses: 0,
+            restart: Restart::default(),
+            network_offset_us: 0,
+        }
+    }
+
     /// Network time at CLOCK_MONOTONIC `local_us`, by this robot's daemon's sync offset.
     fn now_network_us(&self, local_us: u64) -> u64 {
         local_us.saturating_add_signed(self.network_offset_us)
@@ -332,26 +380,7 @@ impl<'a> Swarm<'a> {
     ) -> Result<Swarm<'a>, String> {
         let key = folder.file("swarm.key");
         keyfile::generate(&key).map_err(|e| e.to_string())?;
-        let hub_log = folder.file("covis-air.log");
-        let hub = Child::spawn(
-            "covis-air",
-            &binaries.covis_air,
-            &[
-                "--listen".into(),
-                "127.0.0.1:0".into(),
-                "--rate-mbps".into(),
-                options.rate_mbps.to_string(),
-                "--propagation".into(),
-                "indoor".into(),
-                "--seed".into(),
-                options.seed.to_string(),
-                "--max-nodes".into(),
-                "300".into(),
-            ],
-            &hub_log,
-        )?;
-        let mut hub = Some(hub);
-        let hub_addr = wait_for_hub(hub.as_mut().expect("just started"), &hub_log)?;
+        let (hub, hub_addr) = start_hub(options, binaries, &folder)?;
         let endpoint = EndpointConfig {
             phy: covis_protocol::airtime::Phy {
                 band: covis_protocol::airtime::Band::Ghz5,
@@ -370,73 +399,37 @@ impl<'a> Swarm<'a> {
         for number in 1..=options.robots {
             let node = number as u32;
             let offset = (number > 1).then(|| offsets[number - 2]);
-            // Followers start near, not at, their places: the run shows them converge.
-            let pose = match offset {
-                None => leader_start,
-                Some(o) => {
-                    let place = offset_pose(leader_start, o);
-                    PlanarPose::new(
-                        place.x + 0.8 * (rng.f64() - 0.5),
-                        place.z + 0.8 * (rng.f64() - 0.5),
-                        wrap(place.heading + 0.5 * (rng.f64() - 0.5)),
-                    )
-                }
-            };
+            let pose = start_pose(leader_start, offset, &mut rng);
             let socket = folder.file(&format!("robot{number}.sock"));
             let config = folder.file(&format!("robot{number}.toml"));
-            let text = DaemonConfig {
-                transport: "air",
-                node_id: node,
-                air_hub: hub_addr,
-                key_file: &key,
-                protocol: ProtocolSection {
-                    scheduler: options.scheme.as_str(),
-                    phy_rate_mbps: options.rate_mbps,
+            write_daemon_config(
+                &config,
+                DaemonConfig {
+                    transport: "air",
+                    node_id: node,
+                    air_hub: hub_addr,
+                    key_file: &key,
+                    protocol: ProtocolSection {
+                        scheduler: options.scheme.as_str(),
+                        phy_rate_mbps: options.rate_mbps,
+                    },
+                    api: ApiSection { socket: &socket },
+                    inference: InferenceSection {
+                        pose_model: oracle,
+                        runtime,
+                    },
                 },
-                api: ApiSection { socket: &socket },
-                inference: InferenceSection {
-                    pose_model: oracle,
-                    runtime,
-                },
-            }
-            .to_toml(number)
-            .map_err(|e| format!("{}: {e}", config.display()))?;
-            std::fs::write(&config, text).map_err(|e| format!("{}: {e}", config.display()))?;
-            robots.push(RobotSim {
                 number,
-                node,
+            )?;
+            robots.push(RobotSim::new(
+                number,
                 offset,
-                body: Robot::at(pose),
-                camera: Camera::new(
-                    options.error_model,
-                    splitmix64(options.seed ^ u64::from(node)),
-                ),
-                follower: offset.map(|o| Follower::new(ControllerConfig::default(), o)),
-                // Cameras are not synchronised: a random phase each.
-                next_capture_s: rng.f64() / CAMERA_HZ,
-                history: VecDeque::with_capacity(HISTORY),
+                pose,
+                options,
+                rng.f64() / CAMERA_HZ,
                 config,
                 socket,
-                daemon: None,
-                link: None,
-                mode: Mode::Holding,
-                modes: HashMap::new(),
-                tracking: Vec::new(),
-                estimates: Vec::new(),
-                ages_ms: Vec::new(),
-                recent_ages_ms: VecDeque::with_capacity(RECENT_AGES),
-                truth_trace: Vec::new(),
-                desired_trace: Vec::new(),
-                estimate_trace: Vec::new(),
-                error_trace: Vec::new(),
-                received: WindowCounter::default(),
-                sent: WindowCounter::default(),
-                earlier_drops: BTreeMap::new(),
-                publish_errors: 0,
-                unmatched_poses: 0,
-                restart: Restart::default(),
-                network_offset_us: 0,
-            });
+            ));
         }
         let positions = UdpSocket::bind("127.0.0.1:0").map_err(|e| format!("bind: {e}"))?;
         let mut swarm = Swarm {
@@ -444,7 +437,7 @@ impl<'a> Swarm<'a> {
             binaries,
             folder,
             robots,
-            hub: hub.take(),
+            hub: Some(hub),
             hub_addr,
             injector: None,
             positions,
@@ -463,24 +456,30 @@ impl<'a> Swarm<'a> {
             swarm.connect(i, START_TIMEOUT_S)?;
         }
         if options.hostile {
-            let log = swarm.folder.file("injector.log");
-            swarm.injector = Some(Child::spawn(
-                "the injector",
-                &binaries.swarm,
-                &[
-                    "inject".into(),
-                    "--hub".into(),
-                    hub_addr.to_string(),
-                    "--node".into(),
-                    crate::inject::DEFAULT_NODE.to_string(),
-                    "--seed".into(),
-                    options.seed.to_string(),
-                ],
-                &log,
-            )?);
+            swarm.start_injector()?;
         }
         swarm.start_us = monotonic_us();
         Ok(swarm)
+    }
+
+    /// Starts the hostile injector (`--hostile`) as a node of the hub.
+    fn start_injector(&mut self) -> Result<(), String> {
+        let log = self.folder.file("injector.log");
+        self.injector = Some(Child::spawn(
+            "the injector",
+            &self.binaries.swarm,
+            &[
+                "inject".into(),
+                "--hub".into(),
+                self.hub_addr.to_string(),
+                "--node".into(),
+                crate::inject::DEFAULT_NODE.to_string(),
+                "--seed".into(),
+                self.options.seed.to_string(),
+            ],
+            &log,
+        )?);
+        Ok(())
     }
 
     fn start_daemon(&mut self, i: usize) -> Result<(), String> {
@@ -1077,6 +1076,56 @@ fn leader_command(pose: PlanarPose, reference: PlanarPose, feed: Command) -> Com
         ),
         feed.turn_rate + 2.0 * wrap(h - pose.heading),
     )
+}
+
+/// Where a robot starts: the leader at the reference's start; followers near, not at, their
+/// places, so the run shows them converge.
+fn start_pose(leader_start: PlanarPose, offset: Option<(f64, f64)>, rng: &mut Rng) -> PlanarPose {
+    let Some(o) = offset else {
+        return leader_start;
+    };
+    let place = offset_pose(leader_start, o);
+    PlanarPose::new(
+        place.x + 0.8 * (rng.f64() - 0.5),
+        place.z + 0.8 * (rng.f64() - 0.5),
+        wrap(place.heading + 0.5 * (rng.f64() - 0.5)),
+    )
+}
+
+/// Starts covis-air and waits for its address.
+fn start_hub(
+    options: &Options,
+    binaries: &Binaries,
+    folder: &Folder,
+) -> Result<(Child, SocketAddr), String> {
+    let hub_log = folder.file("covis-air.log");
+    let mut hub = Child::spawn(
+        "covis-air",
+        &binaries.covis_air,
+        &[
+            "--listen".into(),
+            "127.0.0.1:0".into(),
+            "--rate-mbps".into(),
+            options.rate_mbps.to_string(),
+            "--propagation".into(),
+            "indoor".into(),
+            "--seed".into(),
+            options.seed.to_string(),
+            "--max-nodes".into(),
+            "300".into(),
+        ],
+        &hub_log,
+    )?;
+    let hub_addr = wait_for_hub(&mut hub, &hub_log)?;
+    Ok((hub, hub_addr))
+}
+
+/// Writes one robot's covisd configuration file.
+fn write_daemon_config(path: &Path, config: DaemonConfig, robot: usize) -> Result<(), String> {
+    let text = config
+        .to_toml(robot)
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    std::fs::write(path, text).map_err(|e| format!("{}: {e}", path.display()))
 }
 
 /// Waits for covis-air's `listening on ADDR` line.
