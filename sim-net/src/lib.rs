@@ -7,7 +7,8 @@
 //! - [`validate`]: the validation checks (`covis-sim validate`) with synthetic traffic.
 //! - [`swarm`]: the virtual-time driver: N `covis-protocol` endpoints over the medium, and the
 //!   metrics of DESIGN.md; [`sweep`] renders runs as a table, JSON and SVG (`covis-sim sweep`).
-//! - [`air`]: the `covis-air` real-time hub: its envelope, its pure state and its loop.
+//! - [`air`]: the `covis-air` real-time hub: its pure state and its loop (the envelope is
+//!   `covis_contract::air`'s).
 //! - [`cli`]: argument parsing shared by the binaries.
 //!
 //! The model and every constant are documented in `docs/simulator.md`. Nothing here reads a
