@@ -2,12 +2,11 @@
 //! Seeds are real traffic (sealed and insecure datagrams of a 6 KiB embedding, with and
 //! without parity, a restart, a replay) so mutation starts from deep inside the protocol.
 
+use covis_contract::air::Envelope;
 use covis_fuzz::{frame, fuzz_config, fuzz_key};
 use covis_protocol::{
     Dtype, Embedding, Endpoint, Identity, Instant, ModelId, NodeId, SchedulerKind,
 };
-use covis_sim_net::air::Envelope;
-use covis_sim_net::Position;
 
 fn traffic(epoch: u64, messages: u64) -> Vec<Vec<u8>> {
     let identity = Identity {
@@ -81,7 +80,8 @@ fn main() -> std::io::Result<()> {
             1,
             Envelope::Position {
                 node: 2,
-                position: Position { x: 3.0, y: -1.5 },
+                x: 3.0,
+                y: -1.5,
             }
             .encode(),
         ),

@@ -29,8 +29,10 @@ use crate::stats::{bump, EndpointStats};
 use crate::wire::{Header, Kind, ScheduleBlock, CRC_LEN, HEADER_LEN, MAX_TOTAL_FRAGMENTS, TAG_LEN};
 use crate::{DropReason, Instant};
 
-/// The largest UDP payload over IPv4.
-pub const MAX_UDP_PAYLOAD: usize = 65_507;
+/// The largest UDP payload over IPv4 (65 535 less the IPv4 and UDP headers): the bound on
+/// `max_datagram_payload`. One 802.11 frame carries less:
+/// [`crate::airtime::MAX_MSDU_UDP_PAYLOAD`].
+pub const MAX_IPV4_UDP_PAYLOAD: usize = 65_507;
 
 /// A robot's node id, unique within its team.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
@@ -120,7 +122,7 @@ impl Default for EndpointConfig {
 pub enum ConfigError {
     /// The camera rate (Hz) is outside 1..=1000.
     CameraRate(u32),
-    /// `max_datagram_payload` exceeds [`MAX_UDP_PAYLOAD`].
+    /// `max_datagram_payload` exceeds [`MAX_IPV4_UDP_PAYLOAD`].
     PayloadAboveUdp(usize),
     /// `max_datagram_payload` with this many parity fragments cannot carry the largest
     /// valid embedding in [`MAX_TOTAL_FRAGMENTS`] fragments.
@@ -147,7 +149,7 @@ impl fmt::Display for ConfigError {
             ConfigError::CameraRate(hz) => write!(f, "camera rate {hz} Hz is outside 1..=1000"),
             ConfigError::PayloadAboveUdp(payload) => write!(
                 f,
-                "max_datagram_payload {payload} exceeds the largest UDP payload {MAX_UDP_PAYLOAD}"
+                "max_datagram_payload {payload} exceeds the largest UDP payload {MAX_IPV4_UDP_PAYLOAD}"
             ),
             ConfigError::PayloadTooSmall {
                 max_datagram_payload,
@@ -197,7 +199,7 @@ impl EndpointConfig {
         if self.camera_rate_hz == 0 || self.camera_rate_hz > 1000 {
             return Err(ConfigError::CameraRate(self.camera_rate_hz));
         }
-        if self.max_datagram_payload > MAX_UDP_PAYLOAD {
+        if self.max_datagram_payload > MAX_IPV4_UDP_PAYLOAD {
             return Err(ConfigError::PayloadAboveUdp(self.max_datagram_payload));
         }
         let budget = scheduler::schedule_budget(self.scheduler);

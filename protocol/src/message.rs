@@ -57,6 +57,8 @@ pub const MAX_MESSAGE_LEN: usize =
 
 /// The element type of an embedding tensor.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(rename_all = "lowercase"))]
 pub enum Dtype {
     /// IEEE 754 half precision, 2 bytes.
     F16,

@@ -14,19 +14,21 @@ use std::os::unix::fs::DirBuilderExt;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
+use covis_contract::air::Envelope;
+use covis_contract::api::{Peer, Status};
+use covis_contract::clock::monotonic_us;
+use covis_contract::keyfile;
 use covis_inference::embedding::{Dtype, EmbeddingShape};
 use covis_inference::oracle::{encode_pose, relative_pose};
 use covis_protocol::rng::{splitmix64, Rng};
 use covis_protocol::EndpointConfig;
-use covis_sim_net::air::Envelope;
 use covis_sim_net::swarm::DeliveryBound;
-use covis_sim_net::Position;
-use covisd::sys::monotonic_us;
-use serde_json::{json, Map, Value};
+use serde_json::{json, Value};
 
 use crate::camera::Camera;
 use crate::children::{tail, Child};
 use crate::controller::{ControllerConfig, Estimate, Follower, Mode};
+use crate::daemon_config::{ApiSection, DaemonConfig, InferenceSection, ProtocolSection};
 use crate::kinematics::{offset_pose, trajectory_scale, wrap, Command, Limits, PlanarPose, Robot};
 use crate::link::{Link, PoseEvent};
 use crate::options::Options;
@@ -216,6 +218,54 @@ struct RobotSim {
 }
 
 impl RobotSim {
+    /// Robot `number` (its node id) at `pose`, its daemon not started yet.
+    fn new(
+        number: usize,
+        offset: Option<(f64, f64)>,
+        pose: PlanarPose,
+        options: &Options,
+        first_capture_s: f64,
+        config: PathBuf,
+        socket: PathBuf,
+    ) -> RobotSim {
+        let node = number as u32;
+        RobotSim {
+            number,
+            node,
+            offset,
+            body: Robot::at(pose),
+            camera: Camera::new(
+                options.error_model,
+                splitmix64(options.seed ^ u64::from(node)),
+            ),
+            follower: offset.map(|o| Follower::new(ControllerConfig::default(), o)),
+            // Cameras are not synchronised: a random phase each.
+            next_capture_s: first_capture_s,
+            history: VecDeque::with_capacity(HISTORY),
+            config,
+            socket,
+            daemon: None,
+            link: None,
+            mode: Mode::Holding,
+            modes: HashMap::new(),
+            tracking: Vec::new(),
+            estimates: Vec::new(),
+            ages_ms: Vec::new(),
+            recent_ages_ms: VecDeque::with_capacity(RECENT_AGES),
+            truth_trace: Vec::new(),
+            desired_trace: Vec::new(),
+            estimate_trace: Vec::new(),
+            error_trace: Vec::new(),
+            received: WindowCounter::default(),
+            sent: WindowCounter::default(),
+            earlier_drops: BTreeMap::new(),
+            publish_errors: 0,
+            unmatched_poses: 0,
+            restart: Restart::default(),
+            network_offset_us: 0,
+        }
+    }
+
     /// Network time at CLOCK_MONOTONIC `local_us`, by this robot's daemon's sync offset.
     fn now_network_us(&self, local_us: u64) -> u64 {
         local_us.saturating_add_signed(self.network_offset_us)
@@ -241,11 +291,7 @@ impl RobotSim {
             return Vec::new();
         };
         if let Some((_, s)) = link.latest_status() {
-            self.network_offset_us = s
-                .get("scheduler")
-                .and_then(|v| v.get("network_offset_us"))
-                .and_then(Value::as_i64)
-                .unwrap_or(0);
+            self.network_offset_us = s.scheduler.network_offset_us;
         }
         let poses = link.drain_poses();
         for p in &poses {
@@ -333,27 +379,8 @@ impl<'a> Swarm<'a> {
         runtime: &Path,
     ) -> Result<Swarm<'a>, String> {
         let key = folder.file("swarm.key");
-        covisd::cli::keygen(&key)?;
-        let hub_log = folder.file("covis-air.log");
-        let hub = Child::spawn(
-            "covis-air",
-            &binaries.covis_air,
-            &[
-                "--listen".into(),
-                "127.0.0.1:0".into(),
-                "--rate-mbps".into(),
-                options.rate_mbps.to_string(),
-                "--propagation".into(),
-                "indoor".into(),
-                "--seed".into(),
-                options.seed.to_string(),
-                "--max-nodes".into(),
-                "300".into(),
-            ],
-            &hub_log,
-        )?;
-        let mut hub = Some(hub);
-        let hub_addr = wait_for_hub(hub.as_mut().expect("just started"), &hub_log)?;
+        keyfile::generate(&key).map_err(|e| e.to_string())?;
+        let (hub, hub_addr) = start_hub(options, binaries, &folder)?;
         let endpoint = EndpointConfig {
             phy: covis_protocol::airtime::Phy {
                 band: covis_protocol::airtime::Band::Ghz5,
@@ -371,68 +398,37 @@ impl<'a> Swarm<'a> {
         for number in 1..=options.robots {
             let node = number as u32;
             let offset = (number > 1).then(|| offsets[number - 2]);
-            // Followers start near, not at, their places: the run shows them converge.
-            let pose = match offset {
-                None => leader_start,
-                Some(o) => {
-                    let place = offset_pose(leader_start, o);
-                    PlanarPose::new(
-                        place.x + 0.8 * (rng.f64() - 0.5),
-                        place.z + 0.8 * (rng.f64() - 0.5),
-                        wrap(place.heading + 0.5 * (rng.f64() - 0.5)),
-                    )
-                }
-            };
+            let pose = start_pose(leader_start, offset, &mut rng);
             let socket = folder.file(&format!("robot{number}.sock"));
             let config = folder.file(&format!("robot{number}.toml"));
-            let text = format!(
-                "# robot {number} of a covis-swarm run\ntransport = \"air\"\nnode_id = {node}\n\
-                 air_hub = \"{hub_addr}\"\nkey_file = \"{}\"\n\n[protocol]\nscheduler = \"{}\"\n\
-                 phy_rate_mbps = {}\n\n[api]\nsocket = \"{}\"\n\n[inference]\npose_model = \"{}\"\n\
-                 runtime = \"{}\"\n",
-                key.display(),
-                options.scheduler.as_str(),
-                options.rate_mbps,
-                socket.display(),
-                oracle.display(),
-                runtime.display()
-            );
-            std::fs::write(&config, text).map_err(|e| format!("{}: {e}", config.display()))?;
-            robots.push(RobotSim {
+            write_daemon_config(
+                &config,
+                DaemonConfig {
+                    transport: "air",
+                    node_id: node,
+                    air_hub: hub_addr,
+                    key_file: &key,
+                    protocol: ProtocolSection {
+                        scheduler: options.scheduler.as_str(),
+                        phy_rate_mbps: options.rate_mbps,
+                    },
+                    api: ApiSection { socket: &socket },
+                    inference: InferenceSection {
+                        pose_model: oracle,
+                        runtime,
+                    },
+                },
                 number,
-                node,
+            )?;
+            robots.push(RobotSim::new(
+                number,
                 offset,
-                body: Robot::at(pose),
-                camera: Camera::new(
-                    options.error_model,
-                    splitmix64(options.seed ^ u64::from(node)),
-                ),
-                follower: offset.map(|o| Follower::new(ControllerConfig::default(), o)),
-                // Cameras are not synchronised: a random phase each.
-                next_capture_s: rng.f64() / CAMERA_HZ,
-                history: VecDeque::with_capacity(HISTORY),
+                pose,
+                options,
+                rng.f64() / CAMERA_HZ,
                 config,
                 socket,
-                daemon: None,
-                link: None,
-                mode: Mode::Holding,
-                modes: HashMap::new(),
-                tracking: Vec::new(),
-                estimates: Vec::new(),
-                ages_ms: Vec::new(),
-                recent_ages_ms: VecDeque::with_capacity(RECENT_AGES),
-                truth_trace: Vec::new(),
-                desired_trace: Vec::new(),
-                estimate_trace: Vec::new(),
-                error_trace: Vec::new(),
-                received: WindowCounter::default(),
-                sent: WindowCounter::default(),
-                earlier_drops: BTreeMap::new(),
-                publish_errors: 0,
-                unmatched_poses: 0,
-                restart: Restart::default(),
-                network_offset_us: 0,
-            });
+            ));
         }
         let positions = UdpSocket::bind("127.0.0.1:0").map_err(|e| format!("bind: {e}"))?;
         let mut swarm = Swarm {
@@ -440,7 +436,7 @@ impl<'a> Swarm<'a> {
             binaries,
             folder,
             robots,
-            hub: hub.take(),
+            hub: Some(hub),
             hub_addr,
             injector: None,
             positions,
@@ -459,24 +455,30 @@ impl<'a> Swarm<'a> {
             swarm.connect(i, START_TIMEOUT_S)?;
         }
         if options.hostile {
-            let log = swarm.folder.file("injector.log");
-            swarm.injector = Some(Child::spawn(
-                "the injector",
-                &binaries.swarm,
-                &[
-                    "inject".into(),
-                    "--hub".into(),
-                    hub_addr.to_string(),
-                    "--node".into(),
-                    crate::inject::DEFAULT_NODE.to_string(),
-                    "--seed".into(),
-                    options.seed.to_string(),
-                ],
-                &log,
-            )?);
+            swarm.start_injector()?;
         }
         swarm.start_us = monotonic_us();
         Ok(swarm)
+    }
+
+    /// Starts the hostile injector (`--hostile`) as a node of the hub.
+    fn start_injector(&mut self) -> Result<(), String> {
+        let log = self.folder.file("injector.log");
+        self.injector = Some(Child::spawn(
+            "the injector",
+            &self.binaries.swarm,
+            &[
+                "inject".into(),
+                "--hub".into(),
+                self.hub_addr.to_string(),
+                "--node".into(),
+                crate::inject::DEFAULT_NODE.to_string(),
+                "--seed".into(),
+                self.options.seed.to_string(),
+            ],
+            &log,
+        )?);
+        Ok(())
     }
 
     fn start_daemon(&mut self, i: usize) -> Result<(), String> {
@@ -531,10 +533,8 @@ impl<'a> Swarm<'a> {
         for r in &self.robots {
             let e = Envelope::Position {
                 node: r.node,
-                position: Position {
-                    x: r.body.pose.x,
-                    y: r.body.pose.z,
-                },
+                x: r.body.pose.x,
+                y: r.body.pose.z,
             };
             // Lost position updates only delay link changes by a tick.
             let _ = self.positions.send_to(&e.encode(), self.hub_addr);
@@ -643,9 +643,9 @@ impl<'a> Swarm<'a> {
             // Final counters of the daemon about to die, so the window counts stay whole.
             let last = r.link.as_mut().and_then(|l| l.status().ok());
             r.received
-                .lifetime_ends(last.as_ref().map(|s| counter(s, "embeddings_received")));
+                .lifetime_ends(last.as_ref().map(|s| s.stats.embeddings_received));
             r.sent
-                .lifetime_ends(last.as_ref().map(|s| counter(s, "embeddings_sent")));
+                .lifetime_ends(last.as_ref().map(|s| s.stats.embeddings_sent));
             if let Some(s) = &last {
                 merge_drops(&mut r.earlier_drops, s);
             }
@@ -679,7 +679,7 @@ impl<'a> Swarm<'a> {
         }
         if r.restart.scheduled_after_s.is_none() {
             if let Some(s) = r.link.as_mut().and_then(|l| l.status().ok()) {
-                if scheduled(&s) {
+                if s.scheduler.state.is_sending(s.scheduler.slot) {
                     r.restart.scheduled_after_s = Some(now_s - restarted);
                 }
             }
@@ -690,12 +690,10 @@ impl<'a> Swarm<'a> {
     fn open_window(&mut self, t: f64) {
         for r in &mut self.robots {
             let now = r.link.as_mut().and_then(|l| l.status().ok());
-            r.received.open(
-                now.as_ref()
-                    .map_or(0, |s| counter(s, "embeddings_received")),
-            );
+            r.received
+                .open(now.as_ref().map_or(0, |s| s.stats.embeddings_received));
             r.sent
-                .open(now.as_ref().map_or(0, |s| counter(s, "embeddings_sent")));
+                .open(now.as_ref().map_or(0, |s| s.stats.embeddings_sent));
         }
         self.window_opened_s = Some(t);
     }
@@ -864,12 +862,12 @@ impl<'a> Swarm<'a> {
             let age = crate::stats::median(&r.recent_ages_ms.iter().copied().collect::<Vec<_>>());
             let (rx, slot) = match r.link.as_ref().and_then(Link::latest_status) {
                 Some((_, s)) => (
-                    s.get("receive_rate_hz")
-                        .and_then(Value::as_f64)
-                        .unwrap_or(f64::NAN),
-                    s.get("scheduler")
-                        .map(|v| format!("{}/{}", show(&v["slot"]), show(&v["cycle_slots"])))
-                        .unwrap_or_default(),
+                    s.receive_rate_hz,
+                    format!(
+                        "{}/{}",
+                        s.scheduler.slot.map_or("-".into(), |x| x.to_string()),
+                        s.scheduler.cycle_slots
+                    ),
                 ),
                 None => (f64::NAN, "down".into()),
             };
@@ -898,8 +896,8 @@ impl<'a> Swarm<'a> {
         let end_s = self.t_s(monotonic_us());
         // A run stopped before the window opened measured no rates.
         let window_s = self.window_opened_s.map(|opened| end_s - opened);
-        let mut finals: Vec<Option<Map<String, Value>>> = Vec::new();
-        let mut peer_lists: Vec<Vec<Value>> = Vec::new();
+        let mut finals: Vec<Option<Status>> = Vec::new();
+        let mut peer_lists: Vec<Vec<Peer>> = Vec::new();
         let mut peers_seen = Vec::new();
         for r in &mut self.robots {
             let (s, p) = match r.link.as_mut() {
@@ -932,16 +930,16 @@ impl<'a> Swarm<'a> {
 
     fn robots_view(
         &self,
-        finals: &[Option<Map<String, Value>>],
+        finals: &[Option<Status>],
         window_s: Option<f64>,
     ) -> Vec<crate::report::RobotMeasures> {
         self.robots
             .iter()
             .zip(finals)
             .map(|(r, fin)| {
-                let rate = |c: &WindowCounter, name: &str| {
+                let rate = |c: &WindowCounter, count: fn(&Status) -> u64| {
                     let s = fin.as_ref()?;
-                    Some(c.total(counter(s, name)) as f64 / window_s?)
+                    Some(c.total(count(s)) as f64 / window_s?)
                 };
                 let mut drops = r.earlier_drops.clone();
                 if let Some(s) = fin {
@@ -957,8 +955,8 @@ impl<'a> Swarm<'a> {
                     estimate_deg: r.estimates.iter().map(|x| x.error_deg).collect(),
                     leader_age_ms: r.estimates.iter().map(|x| x.age_ms).collect(),
                     ages_ms: r.ages_ms.clone(),
-                    received_per_s: rate(&r.received, "embeddings_received"),
-                    sent_per_s: rate(&r.sent, "embeddings_sent"),
+                    received_per_s: rate(&r.received, |s| s.stats.embeddings_received),
+                    sent_per_s: rate(&r.sent, |s| s.stats.embeddings_sent),
                     drops,
                     modes: Mode::ALL
                         .iter()
@@ -1079,6 +1077,56 @@ fn leader_command(pose: PlanarPose, reference: PlanarPose, feed: Command) -> Com
     )
 }
 
+/// Where a robot starts: the leader at the reference's start; followers near, not at, their
+/// places, so the run shows them converge.
+fn start_pose(leader_start: PlanarPose, offset: Option<(f64, f64)>, rng: &mut Rng) -> PlanarPose {
+    let Some(o) = offset else {
+        return leader_start;
+    };
+    let place = offset_pose(leader_start, o);
+    PlanarPose::new(
+        place.x + 0.8 * (rng.f64() - 0.5),
+        place.z + 0.8 * (rng.f64() - 0.5),
+        wrap(place.heading + 0.5 * (rng.f64() - 0.5)),
+    )
+}
+
+/// Starts covis-air and waits for its address.
+fn start_hub(
+    options: &Options,
+    binaries: &Binaries,
+    folder: &Folder,
+) -> Result<(Child, SocketAddr), String> {
+    let hub_log = folder.file("covis-air.log");
+    let mut hub = Child::spawn(
+        "covis-air",
+        &binaries.covis_air,
+        &[
+            "--listen".into(),
+            "127.0.0.1:0".into(),
+            "--rate-mbps".into(),
+            options.rate_mbps.to_string(),
+            "--propagation".into(),
+            "indoor".into(),
+            "--seed".into(),
+            options.seed.to_string(),
+            "--max-nodes".into(),
+            "300".into(),
+        ],
+        &hub_log,
+    )?;
+    let hub_addr = wait_for_hub(&mut hub, &hub_log)?;
+    Ok((hub, hub_addr))
+}
+
+/// Writes one robot's covisd configuration file.
+fn write_daemon_config(path: &Path, config: DaemonConfig, robot: usize) -> Result<(), String> {
+    let text = config
+        .to_toml(robot)
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    std::fs::write(path, text).map_err(|e| format!("{}: {e}", path.display()))
+}
+
 /// Waits for covis-air's `listening on ADDR` line.
 fn wait_for_hub(hub: &mut Child, log: &Path) -> Result<SocketAddr, String> {
     let deadline = monotonic_us() + 10_000_000;
@@ -1101,41 +1149,9 @@ fn wait_for_hub(hub: &mut Child, log: &Path) -> Result<SocketAddr, String> {
     }
 }
 
-/// `stats.<name>` of a status object (0 when absent).
-fn counter(status: &Map<String, Value>, name: &str) -> u64 {
-    status
-        .get("stats")
-        .and_then(|s| s.get(name))
-        .and_then(Value::as_u64)
-        .unwrap_or(0)
-}
-
-fn merge_drops(into: &mut BTreeMap<String, u64>, status: &Map<String, Value>) {
-    if let Some(drops) = status
-        .get("stats")
-        .and_then(|s| s.get("drops"))
-        .and_then(Value::as_object)
-    {
-        for (k, v) in drops {
-            *into.entry(k.clone()).or_default() += v.as_u64().unwrap_or(0);
-        }
-    }
-}
-
-/// Whether a daemon's scheduler has it sending again: TDMA holding a slot, LIMERIC rate
-/// controlled, naive always.
-fn scheduled(status: &Map<String, Value>) -> bool {
-    let s = &status["scheduler"];
-    match s["kind"].as_str() {
-        Some("tdma") => s["state"] == "active" && s["slot"].is_u64(),
-        Some(_) => s["state"] != "listening",
-        None => false,
-    }
-}
-
-fn show(v: &Value) -> String {
-    match v {
-        Value::Null => "-".into(),
-        other => other.to_string(),
+/// Adds a status's drop counts to `into`.
+fn merge_drops(into: &mut BTreeMap<String, u64>, status: &Status) {
+    for (k, v) in &status.stats.drops {
+        *into.entry(k.clone()).or_default() += v;
     }
 }

@@ -33,6 +33,8 @@ macro_rules! registry {
     ($($(#[$attr:meta])* $variant:ident = $name:literal => $scheduler:ty,)+) => {
         /// Which scheduler an endpoint runs: one variant per registered scheduler.
         #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+        #[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+        #[cfg_attr(feature = "serde", serde(rename_all = "lowercase"))]
         pub enum SchedulerKind {
             $($(#[$attr])* $variant,)+
         }
@@ -124,6 +126,8 @@ impl FromStr for SchedulerKind {
 /// What a scheduler is doing, for status reports. Its string form ([`SchedulerState::as_str`])
 /// is what status JSON and docs show.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(rename_all = "kebab-case"))]
 pub enum SchedulerState {
     /// TDMA: listening to the channel before picking a first slot; sends no embeddings.
     Listening,
@@ -143,6 +147,16 @@ impl SchedulerState {
             SchedulerState::Active => "active",
             SchedulerState::RateControlled => "rate-controlled",
             SchedulerState::Unscheduled => "unscheduled",
+        }
+    }
+
+    /// Whether a node in this state sends on a schedule it has settled (TDMA: active and
+    /// holding a slot; every other scheduler: at once).
+    pub const fn is_sending(self, slot: Option<u16>) -> bool {
+        match self {
+            SchedulerState::Listening => false,
+            SchedulerState::Active => slot.is_some(),
+            SchedulerState::RateControlled | SchedulerState::Unscheduled => true,
         }
     }
 }
