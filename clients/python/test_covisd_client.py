@@ -1,4 +1,4 @@
-"""Tests of covisd_client against running daemons (run by daemon/tests/air.rs).
+"""Tests of covisd_client against running daemons (run by tests/tests/air.rs).
 
 Environment: COVISD_SOCKET (daemon A) and COVISD_PEER_SOCKET (daemon B, same team).
 """

@@ -1,11 +1,9 @@
 //! The command line: keygen, check-config, and one-line errors for bad configs and keys.
 
-mod common;
-
 use std::os::unix::fs::PermissionsExt;
 use std::process::{Command, Output};
 
-use common::{keyed_dir, TempDir};
+use covis_tests::{keyed_dir, TempDir};
 
 fn covisd(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_covisd"))

@@ -4,14 +4,12 @@
 //! and the generated models (`bash tools/setup-inference.sh`); without them the test
 //! fails, saying so.
 
-mod common;
-
 use std::time::{Duration, Instant};
 
-use common::*;
 use covis_inference::oracle::{encode_pose, relative_pose, PlanarPose};
 use covis_inference::runtime::{default_dylib_path, models_dir, PROVISION_COMMAND};
 use covis_inference::{Dtype, EmbeddingShape};
+use covis_tests::*;
 use serde_json::{json, Value};
 
 fn model(name: &str) -> std::path::PathBuf {

@@ -4,8 +4,6 @@
 
 use std::process::Command;
 
-mod common;
-
 fn analyze(args: &[&str]) -> std::process::Output {
     Command::new("systemd-analyze")
         .args(args)
@@ -15,7 +13,7 @@ fn analyze(args: &[&str]) -> std::process::Output {
 
 #[test]
 fn unit_verifies_and_is_hardened() {
-    let dir = common::TempDir::new("unit");
+    let dir = covis_tests::TempDir::new("unit");
     let unit = std::fs::read_to_string(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/../deploy/covisd.service"

@@ -5,15 +5,13 @@
 //! window (default 10 s) for the figure in docs/benchmarks.md:
 //! `COVISD_SWARM_SECS=30 cargo test --release -p covisd --test air_swarm -- --nocapture`.
 
-mod common;
-
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use common::*;
 use covis_protocol::airtime::Phy;
 use covis_protocol::{EndpointConfig, NOMINAL_MESSAGE_LEN};
+use covis_tests::*;
 
 /// Daemons in the swarm: 8, or 4 in a debug build (eight unoptimised daemons and the
 /// unoptimised in-process hub overload two shared cores); `COVISD_SWARM_NODES` overrides.

@@ -14,8 +14,8 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
     SERIAL.lock().unwrap_or_else(|e| e.into_inner())
 }
 
-fn bin() -> &'static str {
-    env!("CARGO_BIN_EXE_covis-swarm")
+fn bin() -> PathBuf {
+    covis_tests::bin("covis-swarm")
 }
 
 fn scratch(tag: &str) -> PathBuf {
@@ -340,7 +340,7 @@ fn covisd_accepts_the_config_the_swarm_writes() {
     };
     let file = dir.join("robot1.toml");
     std::fs::write(&file, config.to_toml(1).unwrap()).unwrap();
-    let covisd = Path::new(bin()).with_file_name("covisd");
+    let covisd = bin().with_file_name("covisd");
     let out = Command::new(&covisd)
         .arg("check-config")
         .arg(&file)

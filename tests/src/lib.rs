@@ -1,18 +1,75 @@
-//! Helpers for the daemon's integration tests: a `covis-air` hub in a thread, daemons as
-//! child processes (killed on drop), local API clients, embeddings with recognisable bytes.
-
-#![allow(dead_code)] // Each test binary uses a different subset.
+//! `covis-tests`: the workspace's cross-crate end-to-end tests live in this package's
+//! `tests/` (daemons over covis-air, daemons in network namespaces, the swarm), and this
+//! library holds what every program-level test shares: the workspace's binaries, built on
+//! demand ([`bin`]), a `covis-air` hub in a thread, daemons as child processes (killed on
+//! drop), local API clients, embeddings with recognisable bytes.
+//!
+//! Invariant: a test never runs a stale binary. [`bin`] runs `cargo build` for the
+//! programs once per test process, in the profile the test itself was built in, because a
+//! package's integration tests can only name the binaries of their own package.
 
 use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
+use std::sync::OnceLock;
+
 use covis_contract::Client;
 use covis_protocol::SwarmKey;
 use covis_sim_net::air::{serve, Hub};
 use covis_sim_net::{HostConfig, MediumConfig};
 use serde_json::{json, Map, Value};
+
+/// The packages whose binaries the end-to-end tests run.
+const PROGRAM_PACKAGES: [&str; 3] = ["covisd", "covis-sim-net", "covis-swarm"];
+
+/// The path of the workspace binary `name` (`covisd`, `covis-air`, `covis-sim`,
+/// `covis-swarm`), built up to date in this test's profile. Panics with cargo's output if the
+/// build fails.
+pub fn bin(name: &str) -> PathBuf {
+    static BUILT: OnceLock<PathBuf> = OnceLock::new();
+    let dir = BUILT.get_or_init(|| {
+        // Test executables live in <target>/<profile>/deps/.
+        let exe = std::env::current_exe().expect("the test's own path");
+        let profile_dir = exe
+            .parent()
+            .and_then(Path::parent)
+            .expect("a test executable under <target>/<profile>/deps")
+            .to_path_buf();
+        let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+        let mut build = Command::new(cargo);
+        build
+            .arg("build")
+            .arg("--bins")
+            .arg("--manifest-path")
+            .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("../Cargo.toml"));
+        for package in PROGRAM_PACKAGES {
+            build.args(["-p", package]);
+        }
+        if profile_dir.file_name().is_some_and(|p| p == "release") {
+            build.arg("--release");
+        }
+        let out = build.output().expect("cargo runs");
+        assert!(
+            out.status.success(),
+            "building the programs failed:\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        profile_dir
+    });
+    let path = dir.join(name);
+    assert!(path.exists(), "{} was not built", path.display());
+    path
+}
+
+/// The repository's root folder (for its docs, clients and deploy files).
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests/ sits in the repository")
+        .to_path_buf()
+}
 
 /// Tests of one binary that run daemons take this lock, so that they run one at a time:
 /// a dozen daemons and several hubs at once would overload a two-core machine and make
@@ -26,6 +83,7 @@ pub fn serial() -> std::sync::MutexGuard<'static, ()> {
 pub struct TempDir(pub PathBuf);
 
 impl TempDir {
+    /// Creates the folder, named after `tag`, this process and the clock.
     pub fn new(tag: &str) -> TempDir {
         let n = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
@@ -35,6 +93,7 @@ impl TempDir {
         std::fs::create_dir_all(&p).unwrap();
         TempDir(p)
     }
+    /// The path of `name` inside the folder.
     pub fn path(&self, name: &str) -> PathBuf {
         self.0.join(name)
     }
@@ -46,7 +105,6 @@ impl Drop for TempDir {
     }
 }
 
-/// Writes a key file with `byte` repeated.
 /// A fresh temporary folder holding a swarm key file `swarm.key` of `byte`s.
 pub fn keyed_dir(tag: &str, byte: u8) -> (TempDir, PathBuf) {
     let dir = TempDir::new(tag);
@@ -55,6 +113,7 @@ pub fn keyed_dir(tag: &str, byte: u8) -> (TempDir, PathBuf) {
     (dir, key)
 }
 
+/// Writes a swarm key file at `path` whose 32 key bytes are all `byte`.
 pub fn write_key(path: &Path, byte: u8) {
     std::fs::write(path, SwarmKey::from_bytes([byte; 32]).to_key_file()).unwrap();
 }
@@ -85,8 +144,11 @@ pub fn start_hub(secs: u64) -> u16 {
 
 /// A running daemon.
 pub struct Daemon {
+    /// The `covisd` process (or `ip netns exec`, which execs it).
     pub child: Child,
+    /// Its local API socket.
     pub socket: PathBuf,
+    /// Its configuration file.
     pub config: PathBuf,
 }
 
@@ -97,6 +159,7 @@ impl Daemon {
         Daemon::start_with(dir, name, config, &[])
     }
 
+    /// Like [`Daemon::start`], with extra environment variables.
     pub fn start_with(dir: &TempDir, name: &str, config: &str, env: &[(&str, &str)]) -> Daemon {
         Daemon::start_in(dir, name, config, env, None)
     }
@@ -120,14 +183,14 @@ impl Daemon {
         };
         std::fs::write(&config_path, text).unwrap();
         let log = std::fs::File::create(dir.path(&format!("{name}.log"))).unwrap();
-        let bin = env!("CARGO_BIN_EXE_covisd");
+        let bin = bin("covisd");
         let mut cmd = match netns {
             Some(ns) => {
                 let mut c = Command::new("ip");
-                c.args(["netns", "exec", ns, bin]);
+                c.args(["netns", "exec", ns]).arg(&bin);
                 c
             }
-            None => Command::new(bin),
+            None => Command::new(&bin),
         };
         cmd.args(["run", "--config"])
             .arg(&config_path)
@@ -164,10 +227,12 @@ impl Daemon {
         panic!("daemon {name} did not open its socket");
     }
 
+    /// A new local API client of this daemon.
     pub fn client(&self) -> Client {
         Client::connect(&self.socket).unwrap()
     }
 
+    /// The daemon's `status` reply, as JSON (tests check the JSON itself).
     pub fn status(&self) -> Map<String, Value> {
         self.client()
             .request(&json!({"op": "status"}), &[])

@@ -3,14 +3,12 @@
 //! counted authentication failures; sd_notify against a fake NOTIFY_SOCKET; SIGTERM;
 //! hostile bytes; a slow subscriber; the Python client.
 
-mod common;
-
 use std::collections::HashSet;
 use std::net::UdpSocket;
 use std::os::unix::net::UnixDatagram;
 use std::time::{Duration, Instant};
 
-use common::*;
+use covis_tests::*;
 use serde_json::json;
 
 /// Subscribes to embeddings at `d` in a thread; returns the payloads from `from` seen
@@ -272,10 +270,7 @@ fn python_client_against_running_daemons() {
     let port = start_hub(60);
     let a = Daemon::start(&dir, "a", &air_config(port, 1, &key));
     let b = Daemon::start(&dir, "b", &air_config(port, 2, &key));
-    let script = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../clients/python/test_covisd_client.py"
-    );
+    let script = repo_root().join("clients/python/test_covisd_client.py");
     let out = std::process::Command::new("python3")
         .arg(script)
         .env("COVISD_SOCKET", &a.socket)
@@ -306,10 +301,17 @@ fn insecure_mode_is_loud_at_start_and_in_status() {
         s["warnings"][0].as_str().unwrap().starts_with("INSECURE"),
         "{s:?}"
     );
-    let typed: covis_contract::api::Status =
-        serde_json::from_value(serde_json::Value::Object(s.clone())).unwrap();
-    let table = covisd::cli::format_status(&typed);
-    assert!(table.starts_with("!!! INSECURE"), "{table}");
+    let out = std::process::Command::new(bin("covisd"))
+        .arg("status")
+        .arg("--socket")
+        .arg(&d.socket)
+        .output()
+        .unwrap();
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success() && table.starts_with("!!! INSECURE"),
+        "{table}"
+    );
     let log = std::fs::read_to_string(dir.path("i.log")).unwrap();
     assert!(
         log.contains("INSECURE: running without a swarm key"),

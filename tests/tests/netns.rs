@@ -3,13 +3,11 @@
 //! taken down and up again recovers. Needs root (CAP_NET_ADMIN) and iproute2; without
 //! root the test says so and does nothing.
 
-mod common;
-
 use std::collections::HashSet;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use common::*;
+use covis_tests::*;
 use serde_json::json;
 
 /// Namespaces made by this test, deleted on drop (with their veths and bridge).
