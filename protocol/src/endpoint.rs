@@ -22,8 +22,8 @@ use crate::airtime::Phy;
 use crate::auth::{Auth, Sealer};
 use crate::fragment::{layout, Outgoing};
 use crate::message::{self, Embedding, MAX_MESSAGE_LEN};
-use crate::peer::{EpochStatus, Lookup, PeerTable};
-use crate::reassembly::{Insert, Reassembler, ReassemblyLimits};
+use crate::peer::{EpochStatus, Finished, Lookup, PeerTable};
+use crate::reassembly::{Insert, MessageKey, Reassembler, ReassemblyLimits};
 use crate::scheduler::{self, Scheduler, SchedulerKind, SchedulerStatus, Setup, TdmaConfig};
 use crate::stats::{bump, EndpointStats};
 use crate::wire::{Header, Kind, ScheduleBlock, CRC_LEN, HEADER_LEN, MAX_TOTAL_FRAGMENTS, TAG_LEN};
@@ -639,16 +639,44 @@ impl Endpoint {
         else {
             return Ok(());
         };
-        let superseded = self
-            .reassembler
-            .supersede(node, header.boot_epoch, header.sequence);
-        self.stats.reassembly_superseded =
-            self.stats.reassembly_superseded.saturating_add(superseded);
         let decoded = message::decode(&data[..data_len]);
         self.reassembler.recycle(data);
+        let key = MessageKey {
+            node,
+            epoch: header.boot_epoch,
+            sequence: header.sequence,
+        };
+        self.finish(now, key, decoded, recovered)
+    }
+
+    /// Delivers the just completed message `key`, or records that it failed decoding.
+    fn finish(
+        &mut self,
+        now: Instant,
+        key: MessageKey,
+        decoded: Result<Embedding, DropReason>,
+        recovered: bool,
+    ) -> Result<(), DropReason> {
+        let MessageKey {
+            node,
+            epoch,
+            sequence,
+        } = key;
+        let embedding = match decoded {
+            Ok(embedding) => embedding,
+            Err(reason) => {
+                // Nothing was delivered, so nothing is out of order: the sender's other
+                // messages go on as if this one had been lost.
+                self.peers
+                    .mark_done(node, epoch, sequence, Finished::FailedDecoding);
+                return Err(reason);
+            }
+        };
+        let superseded = self.reassembler.supersede(node, epoch, sequence);
+        self.stats.reassembly_superseded =
+            self.stats.reassembly_superseded.saturating_add(superseded);
         self.peers
-            .mark_done(node, header.boot_epoch, header.sequence, true);
-        let embedding = decoded?;
+            .mark_done(node, epoch, sequence, Finished::Delivered);
         if let Some(peer) = self.peers.get_mut(node) {
             bump(&mut peer.embeddings_received);
         }
@@ -656,17 +684,12 @@ impl Endpoint {
         if recovered {
             bump(&mut self.stats.embeddings_recovered);
         }
-        push_event(
-            &mut self.events,
-            self.config.max_events,
-            &mut self.stats,
-            Event::EmbeddingReceived(ReceivedEmbedding {
-                peer: node,
-                sequence: header.sequence,
-                received_at: now,
-                embedding,
-            }),
-        );
+        self.push(Event::EmbeddingReceived(ReceivedEmbedding {
+            peer: node,
+            sequence,
+            received_at: now,
+            embedding,
+        }));
         Ok(())
     }
 
@@ -702,7 +725,7 @@ impl Endpoint {
     fn apply_given_up(&mut self) {
         for key in self.reassembler.take_given_up() {
             self.peers
-                .mark_done(key.node, key.epoch, key.sequence, false);
+                .mark_done(key.node, key.epoch, key.sequence, Finished::GivenUp);
         }
     }
 

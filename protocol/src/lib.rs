@@ -30,7 +30,7 @@ pub use endpoint::{
     NOMINAL_MESSAGE_LEN,
 };
 pub use message::{Dtype, Embedding, EmbeddingError, ModelId, Quantization};
-pub use peer::{REPLAY_WINDOW, RETIRED_EPOCHS};
+pub use peer::{REMEMBERED_UNDELIVERED, REPLAY_WINDOW, RETIRED_EPOCHS};
 pub use reassembly::ReassemblyLimits;
 pub use scheduler::{SchedulerKind, SchedulerStatus, TdmaConfig};
 pub use stats::{DropCounts, DropReason, EndpointStats, MicrosHistogram};

@@ -6,6 +6,10 @@
 //!   were seen; anything older is refused.
 //! - When an authenticated datagram shows a new boot epoch, the previous epoch is retired;
 //!   the last [`RETIRED_EPOCHS`] retired epochs of each peer are refused from then on.
+//! - Only a delivered message orders a peer's messages: a fragment of a message older than
+//!   the newest one delivered is stale. A message that finished without delivery (given up,
+//!   or failed decoding) holds back nothing; the [`REMEMBERED_UNDELIVERED`] highest of them
+//!   are remembered, so that their own late fragments are dropped, not reassembled again.
 //! - The table holds at most the configured number of peers. A peer that falls silent is
 //!   reported lost but kept (so its retired epochs keep being refused) until its place is
 //!   needed for a new sender; live peers are never evicted.
@@ -13,13 +17,17 @@
 use std::collections::BTreeMap;
 
 use crate::wire::ScheduleBlock;
-use crate::{Instant, NodeId};
+use crate::{DropReason, Instant, NodeId};
 
 /// How many counters, up to and including the highest, the replay window remembers: more
 /// than the most fragments of one message, so no reordering within a message is refused.
 pub const REPLAY_WINDOW: u64 = 256;
 /// How many earlier boot epochs of each peer are remembered and refused.
 pub const RETIRED_EPOCHS: usize = 8;
+/// How many messages of each peer that finished without delivery (given up, or failed
+/// decoding) are remembered, those with the highest sequence numbers: at 15 Hz eight
+/// messages span half a second, more than a partial message is kept.
+pub const REMEMBERED_UNDELIVERED: usize = 8;
 
 /// A sliding window over datagram counters.
 #[derive(Clone, Debug, Default)]
@@ -101,8 +109,9 @@ pub(crate) struct Peer {
     pub(crate) lost: bool,
     /// The newest message sequence delivered in the current epoch.
     pub(crate) delivered: Option<u32>,
-    /// The newest message sequence given up (expired or evicted) in the current epoch.
-    pub(crate) abandoned: Option<u32>,
+    /// Messages of the current epoch that finished without delivery, with the reason their
+    /// late fragments are dropped for: the [`REMEMBERED_UNDELIVERED`] highest sequences.
+    undelivered: [Option<(u32, DropReason)>; REMEMBERED_UNDELIVERED],
     pub(crate) datagrams_accepted: u64,
     pub(crate) embeddings_received: u64,
     pub(crate) schedule: Option<ScheduleBlock>,
@@ -118,7 +127,7 @@ impl Peer {
             last_heard: now,
             lost: false,
             delivered: None,
-            abandoned: None,
+            undelivered: [None; REMEMBERED_UNDELIVERED],
             datagrams_accepted: 0,
             embeddings_received: 0,
             schedule: None,
@@ -146,9 +155,20 @@ impl Peer {
         self.boot_epoch = epoch;
         self.window = ReplayWindow::default();
         self.delivered = None;
-        self.abandoned = None;
+        self.undelivered = [None; REMEMBERED_UNDELIVERED];
         self.schedule = None;
     }
+}
+
+/// How a message finished, for [`PeerTable::mark_done`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Finished {
+    /// Delivered: older messages of the sender are stale from now on.
+    Delivered,
+    /// Reassembled but failed decoding: its late fragments are redundant.
+    FailedDecoding,
+    /// Given up (expired or evicted) before it completed: its late fragments are stale.
+    GivenUp,
 }
 
 /// The result of looking a sender up.
@@ -216,32 +236,45 @@ impl PeerTable {
         self.peers.get_mut(&node)
     }
 
-    /// Records that message `sequence` of `node` in `epoch` was delivered (or, with
-    /// `delivered` false, given up), if that is still the node's epoch.
-    pub(crate) fn mark_done(&mut self, node: NodeId, epoch: u64, sequence: u32, delivered: bool) {
-        if let Some(p) = self.peers.get_mut(&node) {
-            if p.boot_epoch == epoch {
-                let newest = if delivered {
-                    &mut p.delivered
-                } else {
-                    &mut p.abandoned
-                };
-                if newest.is_none_or(|d| d < sequence) {
-                    *newest = Some(sequence);
+    /// Records how message `sequence` of `node` in `epoch` finished, if that is still the
+    /// node's epoch.
+    pub(crate) fn mark_done(&mut self, node: NodeId, epoch: u64, sequence: u32, how: Finished) {
+        let Some(p) = self.peers.get_mut(&node).filter(|p| p.boot_epoch == epoch) else {
+            return;
+        };
+        let late = match how {
+            Finished::Delivered => {
+                if p.delivered.is_none_or(|d| d < sequence) {
+                    p.delivered = Some(sequence);
                 }
+                return;
+            }
+            Finished::FailedDecoding => DropReason::Redundant,
+            Finished::GivenUp => DropReason::Stale,
+        };
+        if p.undelivered.iter().flatten().any(|&(q, _)| q == sequence) {
+            return;
+        }
+        // An empty entry if there is one (`None` sorts first), else the lowest sequence.
+        if let Some(entry) = p.undelivered.iter_mut().min_by_key(|e| e.map(|(q, _)| q)) {
+            if entry.is_none_or(|(q, _)| q < sequence) {
+                *entry = Some((sequence, late));
             }
         }
     }
 
     /// Why a fragment of message `sequence` from `peer` need not be reassembled, if so.
-    pub(crate) fn already_done(peer: &Peer, sequence: u32) -> Option<crate::DropReason> {
-        use crate::DropReason::{Redundant, Stale};
-        match (peer.delivered, peer.abandoned) {
-            (Some(d), _) if d == sequence => Some(Redundant),
-            (Some(d), _) if d > sequence => Some(Stale),
-            (_, Some(a)) if a >= sequence => Some(Stale),
-            _ => None,
+    pub(crate) fn already_done(peer: &Peer, sequence: u32) -> Option<DropReason> {
+        match peer.delivered {
+            Some(d) if d == sequence => return Some(DropReason::Redundant),
+            Some(d) if d > sequence => return Some(DropReason::Stale),
+            _ => {}
         }
+        peer.undelivered
+            .iter()
+            .flatten()
+            .find(|&&(q, _)| q == sequence)
+            .map(|&(_, late)| late)
     }
 
     pub(crate) fn iter(&self) -> impl Iterator<Item = (NodeId, &Peer)> {
@@ -328,6 +361,36 @@ mod tests {
             assert_eq!(p.epoch_status(e), EpochStatus::Retired, "{e}");
         }
         assert_eq!(p.epoch_status(100), EpochStatus::New, "oldest forgotten");
+    }
+
+    #[test]
+    fn only_delivery_orders_and_the_highest_undelivered_are_remembered() {
+        use DropReason::{Redundant, Stale};
+        let mut t = PeerTable::new(1);
+        let node = NodeId(1);
+        t.insert(node, 7, Instant::ZERO);
+        let done = |t: &PeerTable, q| PeerTable::already_done(t.get(node).unwrap(), q);
+        t.mark_done(node, 7, 1000, Finished::FailedDecoding);
+        t.mark_done(node, 7, 900, Finished::GivenUp);
+        assert_eq!(done(&t, 1000), Some(Redundant));
+        assert_eq!(done(&t, 900), Some(Stale));
+        assert_eq!(done(&t, 5), None, "nothing delivered holds back nothing");
+        // Given up in any order: the highest REMEMBERED_UNDELIVERED of all are kept.
+        for q in [13, 4, 11, 2, 9, 12, 3, 10] {
+            t.mark_done(node, 7, q, Finished::GivenUp);
+        }
+        for q in [1000, 900, 13, 12, 11, 10, 9, 4] {
+            assert!(done(&t, q).is_some(), "{q} remembered");
+        }
+        assert_eq!(done(&t, 3), None, "forgotten: lower than eight others");
+        t.mark_done(node, 7, 8, Finished::Delivered);
+        t.mark_done(node, 6, 20, Finished::Delivered); // another epoch: ignored
+        assert_eq!(
+            (done(&t, 8), done(&t, 3), done(&t, 14)),
+            (Some(Redundant), Some(Stale), None)
+        );
+        t.get_mut(node).unwrap().restart(8);
+        assert_eq!((done(&t, 8), done(&t, 1000)), (None, None));
     }
 
     #[test]

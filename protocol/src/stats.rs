@@ -44,7 +44,8 @@ pub enum DropReason {
     /// A fragment whose message counts or shard length differ from earlier fragments of the
     /// same message.
     FragmentConflict,
-    /// A fragment of a message already delivered (normal when parity fragments trail).
+    /// A fragment of a message already delivered (normal when parity fragments trail), or
+    /// of one that failed decoding.
     Redundant,
     /// A fragment of a message older than one already delivered, or given up on.
     Stale,

@@ -656,3 +656,98 @@ fn a_malformed_message_does_not_hold_back_the_senders_next_ones() {
         "each message's trailing parity"
     );
 }
+
+/// Sends 16 messages of sender 9 (m = 1) to a fresh receiver, one every 66 ms, message 1's
+/// datagrams through `fault`; returns the receiver and the sequence numbers it delivered.
+fn sixteen_messages_one_faulty(
+    fault: impl Fn(Vec<Vec<u8>>) -> Vec<Vec<u8>>,
+) -> (covis_protocol::Endpoint, Vec<u32>) {
+    let config = EndpointConfig {
+        parity_fragments: 1,
+        ..naive()
+    };
+    let mut tx = endpoint_with(9, 9, key(7), config.clone());
+    let mut rx = endpoint_with(2, 2, key(7), config);
+    for seq in 0..16u64 {
+        let mut d = datagrams_of(&mut tx, at(seq * 66), covis_embedding(seq));
+        if seq == 1 {
+            d = fault(d);
+        }
+        deliver(&mut rx, at(seq * 66 + 1), &d);
+        rx.handle_timeout(at(seq * 66 + 1));
+    }
+    let got = received(&mut rx).iter().map(|r| r.sequence).collect();
+    (rx, got)
+}
+
+#[test]
+fn a_malformed_message_numbered_ahead_does_not_make_the_senders_next_ones_stale() {
+    // A faulty sender numbers one message far ahead, and the message fails decoding: it was
+    // never delivered, so it orders nothing (this made the next 14 messages `stale`).
+    let (rx, got) = sixteen_messages_one_faulty(|d| {
+        let mut d: Vec<_> = d
+            .iter()
+            .map(|f| reheadered(f, 7, |h| h.sequence = 1000))
+            .collect();
+        d[0] = resealed(&d[0], 7, |body| body[14] = 9); // an unknown dtype
+        d
+    });
+    let expected: Vec<u32> = (0..16).filter(|&s| s != 1).collect();
+    assert_eq!(got, expected, "{:?}", rx.stats().drops);
+    assert_eq!(drops(&rx, DropReason::MalformedMessage), 1);
+    assert_eq!(drops(&rx, DropReason::Stale), 0);
+}
+
+#[test]
+fn a_given_up_fragment_numbered_ahead_does_not_make_the_senders_next_ones_stale() {
+    // One fragment of message 1 claims a sequence far ahead: its message never completes
+    // and is given up after 200 ms, which must not hold back the messages after message 1.
+    let (rx, got) = sixteen_messages_one_faulty(|mut d| {
+        d[2] = reheadered(&d[2], 7, |h| h.sequence = 1000);
+        d
+    });
+    assert_eq!(got, (0..16).collect::<Vec<u32>>(), "{:?}", rx.stats().drops);
+    assert_eq!(rx.stats().reassembly_expired, 1);
+    assert_eq!(drops(&rx, DropReason::Stale), 0);
+    assert_eq!(
+        rx.stats().embeddings_recovered,
+        1,
+        "message 1 from its parity"
+    );
+}
+
+#[test]
+fn late_fragments_of_every_recently_given_up_message_are_stale() {
+    let mut tx = endpoint(1, 1);
+    let mut rx = endpoint(2, 2);
+    let first = datagrams_of(&mut tx, at(0), covis_embedding(1));
+    let second = datagrams_of(&mut tx, at(66), covis_embedding(2));
+    deliver(&mut rx, at(0), &first[..3]);
+    deliver(&mut rx, at(66), &second[..3]);
+    rx.handle_timeout(at(266));
+    assert_eq!(rx.stats().reassembly_expired, 2);
+    // The older one's late fragments too, although a newer message was given up since.
+    deliver(&mut rx, at(270), &first[3..]);
+    deliver(&mut rx, at(270), &second[3..]);
+    assert_eq!(drops(&rx, DropReason::Stale), 4);
+    assert_eq!(rx.reassembly_partials(), 0);
+    assert!(received(&mut rx).is_empty());
+}
+
+#[test]
+fn an_older_message_still_completes_after_a_newer_one_was_given_up() {
+    let mut tx = endpoint(1, 1);
+    let mut rx = endpoint(2, 2);
+    let first = datagrams_of(&mut tx, at(0), covis_embedding(1));
+    let second = datagrams_of(&mut tx, at(66), covis_embedding(2));
+    // Reordered on the way: the newer message starts first and is given up first.
+    deliver(&mut rx, at(0), &second[..1]);
+    deliver(&mut rx, at(150), &first[..3]);
+    rx.handle_timeout(at(200));
+    assert_eq!(rx.stats().reassembly_expired, 1);
+    deliver(&mut rx, at(210), &first[3..]);
+    let got = received(&mut rx);
+    assert_eq!(got.len(), 1, "{:?}", rx.stats().drops);
+    assert_eq!(got[0].sequence, 0);
+    assert_eq!(drops(&rx, DropReason::Stale), 0);
+}

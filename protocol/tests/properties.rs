@@ -194,8 +194,18 @@ struct Model {
 #[derive(Default)]
 struct ModelSender {
     delivered: Option<u32>,
-    abandoned: Option<u32>,
+    /// Messages given up or failed decoding: only the highest few are remembered.
+    undelivered: BTreeSet<u32>,
     partial: BTreeMap<u32, (u64, BTreeSet<u8>)>,
+}
+
+impl ModelSender {
+    fn undelivered(&mut self, seq: u32) {
+        self.undelivered.insert(seq);
+        while self.undelivered.len() > covis_protocol::REMEMBERED_UNDELIVERED {
+            self.undelivered.pop_first();
+        }
+    }
 }
 
 impl Model {
@@ -209,15 +219,24 @@ impl Model {
                 .collect();
             for q in expired {
                 s.partial.remove(&q);
-                s.abandoned = s.abandoned.max(Some(q));
+                s.undelivered(q);
             }
         }
     }
 
-    /// Returns true if this fragment completes the message.
-    fn fragment(&mut self, now_us: u64, sender: u32, seq: u32, index: u8, k: usize) -> bool {
+    /// Returns true if this fragment completes the message. Only a delivered message orders
+    /// the sender's messages; one that fails decoding (`malformed`) holds back nothing.
+    fn fragment(
+        &mut self,
+        now_us: u64,
+        sender: u32,
+        frag: (u32, u8),
+        k: usize,
+        malformed: bool,
+    ) -> bool {
+        let (seq, index) = frag;
         let s = self.senders.entry(sender).or_default();
-        if s.delivered.is_some_and(|d| d >= seq) || s.abandoned.is_some_and(|a| a >= seq) {
+        if s.delivered.is_some_and(|d| d >= seq) || s.undelivered.contains(&seq) {
             return false;
         }
         let (_, have) = s.partial.entry(seq).or_insert((now_us, BTreeSet::new()));
@@ -225,8 +244,13 @@ impl Model {
         if have.len() < k {
             return false;
         }
-        s.delivered = Some(seq);
-        s.partial.retain(|&q, _| q > seq);
+        if malformed {
+            s.partial.remove(&seq);
+            s.undelivered(seq);
+        } else {
+            s.delivered = Some(seq);
+            s.partial.retain(|&q, _| q > seq);
+        }
         true
     }
 }
@@ -306,7 +330,7 @@ proptest! {
             for _ in 0..(1 + usize::from(dup)) {
                 rx.handle_datagram(now, &d[f]);
             }
-            if model.fragment(t, sender, seq_of[m], f as u8, k) {
+            if model.fragment(t, sender, (seq_of[m], f as u8), k, malformed) {
                 if malformed {
                     expected_malformed += 1;
                 } else {

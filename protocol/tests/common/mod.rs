@@ -112,9 +112,8 @@ pub fn u8_embedding(rows: u16, features: u16) -> Embedding {
     .unwrap()
 }
 
-/// `datagram`, sealed under `key(key_byte)`, with its plaintext body changed by `change` and
-/// sealed again under the same header: what a sender with a faulty encoder would send.
-pub fn resealed(datagram: &[u8], key_byte: u8, change: impl Fn(&mut [u8])) -> Vec<u8> {
+/// The header and plaintext body of `datagram`, sealed under `key(key_byte)`.
+fn opened(datagram: &[u8], key_byte: u8) -> (covis_protocol::wire::Header, Vec<u8>) {
     use chacha20poly1305::{AeadInOut, KeyInit, Tag, XChaCha20Poly1305};
     use covis_protocol::wire::{Header, HEADER_LEN, TAG_LEN};
     let header = Header::parse(datagram).expect("a valid header");
@@ -132,10 +131,33 @@ pub fn resealed(datagram: &[u8], key_byte: u8, change: impl Fn(&mut [u8])) -> Ve
             &tag,
         )
         .expect("sealed under that key");
-    change(&mut body);
-    let mut out = vec![0u8; datagram.len()];
-    let len = covis_protocol::auth::write_datagram(&key(key_byte), &header, &body, &mut out)
+    (header, body)
+}
+
+fn sealed(key_byte: u8, header: &covis_protocol::wire::Header, body: &[u8]) -> Vec<u8> {
+    let mut out = vec![0u8; covis_protocol::wire::HEADER_LEN + body.len() + 16];
+    let len = covis_protocol::auth::write_datagram(&key(key_byte), header, body, &mut out)
         .expect("room for the datagram");
     out.truncate(len);
     out
+}
+
+/// `datagram`, sealed under `key(key_byte)`, with its plaintext body changed by `change` and
+/// sealed again under the same header: what a sender with a faulty encoder would send.
+pub fn resealed(datagram: &[u8], key_byte: u8, change: impl Fn(&mut [u8])) -> Vec<u8> {
+    let (header, mut body) = opened(datagram, key_byte);
+    change(&mut body);
+    sealed(key_byte, &header, &body)
+}
+
+/// `datagram`, sealed under `key(key_byte)`, with its header changed by `change` and sealed
+/// again with the same body: what a sender with faulty header fields would send.
+pub fn reheadered(
+    datagram: &[u8],
+    key_byte: u8,
+    change: impl Fn(&mut covis_protocol::wire::Header),
+) -> Vec<u8> {
+    let (mut header, body) = opened(datagram, key_byte);
+    change(&mut header);
+    sealed(key_byte, &header, &body)
 }
