@@ -7,8 +7,7 @@ use std::sync::Arc;
 
 use covis_contract::api::{self, EventKind, InferenceStatus, PoseEvent};
 use covis_inference::{
-    Dtype, Embedding as InfEmbedding, EmbeddingShape, ModelOptions, Worker, WorkerConfig,
-    WorkerEvent,
+    Embedding as InfEmbedding, EmbeddingShape, ModelOptions, Worker, WorkerConfig, WorkerEvent,
 };
 use covis_protocol::Embedding;
 use tokio::sync::broadcast;
@@ -90,14 +89,6 @@ impl Inference {
     }
 
     fn convert(&self, e: &Embedding) -> Option<InfEmbedding> {
-        let dtype = match e.dtype() {
-            covis_protocol::Dtype::F16 => Dtype::F16,
-            covis_protocol::Dtype::F32 => Dtype::F32,
-            covis_protocol::Dtype::U8 => {
-                self.unusable.fetch_add(1, Ordering::Relaxed);
-                return None;
-            }
-        };
         let shape = EmbeddingShape {
             rows: usize::from(e.rows()),
             features: usize::from(e.features()),
@@ -106,7 +97,8 @@ impl Inference {
             self.unusable.fetch_add(1, Ordering::Relaxed);
             return None;
         }
-        match InfEmbedding::from_le_bytes(shape, dtype, e.tensor()) {
+        // A u8 tensor is refused here too (its quantization is not applied): unusable.
+        match InfEmbedding::from_le_bytes(shape, e.dtype(), e.tensor()) {
             Ok(x) => Some(x),
             Err(_) => {
                 self.unusable.fetch_add(1, Ordering::Relaxed);

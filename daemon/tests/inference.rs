@@ -36,6 +36,7 @@ fn pose_bytes(p: PlanarPose) -> Vec<u8> {
     encode_pose(p, EmbeddingShape::DEPLOYED)
         .unwrap()
         .to_le_bytes(Dtype::F16)
+        .unwrap()
 }
 
 /// Asserts that the JSON array `got` equals `want` within `tolerance` everywhere.

@@ -219,6 +219,8 @@ impl Model {
             shape.extend(&spec.dims);
             let data = items.iter().flat_map(|item| item[k].iter().copied());
             let value: SessionInputValue<'static> = match found.dtype {
+                // The contract admits only f32 and f16 tensors (`contract::found_tensor`).
+                Dtype::U8 => return Err(Error::Run(format!("input `{}` is u8", spec.name))),
                 Dtype::F32 => {
                     Tensor::from_array((shape, data.collect::<Vec<f32>>())).map(Into::into)
                 }
@@ -252,6 +254,8 @@ impl Model {
 fn extract_f32(value: &DynValue, dtype: Dtype) -> Result<(Vec<i64>, Vec<f32>)> {
     let err = |e: ort::Error| Error::Run(format!("cannot read output: {e}"));
     Ok(match dtype {
+        // The contract admits only f32 and f16 tensors (`contract::found_tensor`).
+        Dtype::U8 => return Err(Error::Run("output is u8".into())),
         Dtype::F32 => {
             let (shape, data) = value.try_extract_tensor::<f32>().map_err(err)?;
             (shape.to_vec(), data.to_vec())

@@ -72,7 +72,8 @@ fn pose_reads_wire_files_and_decodes() {
         let file = dir.join(name);
         let bytes = oracle::encode_pose(p, EmbeddingShape::DEPLOYED)
             .unwrap()
-            .to_le_bytes(Dtype::F16);
+            .to_le_bytes(Dtype::F16)
+            .unwrap();
         std::fs::write(&file, bytes).unwrap();
         file.to_string_lossy().into_owned()
     };

@@ -190,7 +190,7 @@ fn encoding_survives_the_f16_wire_format() {
             heading: rng.uniform(-PI, PI),
         };
         let emb = oracle::encode_pose(pose, SHAPE).unwrap();
-        let wire = emb.to_le_bytes(Dtype::F16);
+        let wire = emb.to_le_bytes(Dtype::F16).unwrap();
         assert_eq!(wire.len(), 6144);
         let back =
             oracle::decode_pose(&Embedding::from_le_bytes(SHAPE, Dtype::F16, &wire).unwrap())

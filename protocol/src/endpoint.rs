@@ -21,12 +21,13 @@ use std::collections::VecDeque;
 use crate::airtime::Phy;
 use crate::auth::{Auth, Sealer};
 use crate::fragment::{layout, Outgoing};
-use crate::message::{self, Embedding, MAX_MESSAGE_LEN};
+use crate::message::{self, Dtype, Embedding, MAX_MESSAGE_LEN};
 use crate::peer::{EpochStatus, Finished, Lookup, PeerTable};
 use crate::reassembly::{Insert, MessageKey, Reassembler, ReassemblyLimits};
 use crate::scheduler::{self, Scheduler, SchedulerKind, SchedulerStatus, Setup, TdmaConfig};
 use crate::stats::{bump, EndpointStats};
 use crate::wire::{Header, Kind, ScheduleBlock, CRC_LEN, HEADER_LEN, MAX_TOTAL_FRAGMENTS, TAG_LEN};
+use crate::EmbeddingShape;
 use crate::{DropReason, Instant};
 
 /// The largest UDP payload over IPv4 (65 535 less the IPv4 and UDP headers): the bound on
@@ -96,8 +97,9 @@ pub struct EndpointConfig {
 /// The camera rate a robot runs at unless configured otherwise, in hertz.
 pub const DEFAULT_CAMERA_RATE_HZ: u32 = 15;
 
-/// Length of the message of a 128 x 24 f16 embedding with an 11-byte model id.
-pub const NOMINAL_MESSAGE_LEN: usize = 20 + 11 + 128 * 24 * 2;
+/// Length of the message of the deployed 128 x 24 f16 embedding with an 11-byte model id.
+pub const NOMINAL_MESSAGE_LEN: usize =
+    crate::message::MESSAGE_FIXED_LEN + 11 + EmbeddingShape::DEPLOYED.byte_len(Dtype::F16);
 
 impl Default for EndpointConfig {
     fn default() -> Self {

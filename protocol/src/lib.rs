@@ -25,6 +25,7 @@ pub mod time;
 pub mod wire;
 
 pub use auth::{Auth, KeyFileError, SwarmKey};
+pub use covis_tensor::EmbeddingShape;
 pub use endpoint::{
     ConfigError, Endpoint, EndpointConfig, Event, Identity, NodeId, PeerInfo, ReceivedEmbedding,
     DEFAULT_CAMERA_RATE_HZ, NOMINAL_MESSAGE_LEN,

@@ -55,47 +55,20 @@ pub const MESSAGE_FIXED_LEN: usize = field::MODEL_ID;
 pub const MAX_MESSAGE_LEN: usize =
     MESSAGE_FIXED_LEN + MAX_MODEL_ID_LEN + MAX_ROWS as usize * MAX_FEATURES as usize * 4;
 
-/// The element type of an embedding tensor.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
-#[cfg_attr(feature = "serde", serde(rename_all = "lowercase"))]
-pub enum Dtype {
-    /// IEEE 754 half precision, 2 bytes.
-    F16,
-    /// IEEE 754 single precision, 4 bytes.
-    F32,
-    /// Unsigned bytes; value = scale\[f\] * byte + offset\[f\] for feature f.
-    U8,
+pub use covis_tensor::Dtype;
+
+/// A dtype's code on the wire (the message's dtype byte).
+fn dtype_code(dtype: Dtype) -> u8 {
+    match dtype {
+        Dtype::F16 => 1,
+        Dtype::F32 => 2,
+        Dtype::U8 => 3,
+    }
 }
 
-impl Dtype {
-    /// Bytes per element.
-    pub fn size(self) -> usize {
-        match self {
-            Dtype::F16 => 2,
-            Dtype::F32 => 4,
-            Dtype::U8 => 1,
-        }
-    }
-
-    /// The dtype's code on the wire.
-    pub fn code(self) -> u8 {
-        match self {
-            Dtype::F16 => 1,
-            Dtype::F32 => 2,
-            Dtype::U8 => 3,
-        }
-    }
-
-    /// The dtype for a wire code.
-    pub fn from_code(code: u8) -> Option<Dtype> {
-        match code {
-            1 => Some(Dtype::F16),
-            2 => Some(Dtype::F32),
-            3 => Some(Dtype::U8),
-            _ => None,
-        }
-    }
+/// The dtype for a wire code.
+fn dtype_from_code(code: u8) -> Option<Dtype> {
+    Dtype::ALL.into_iter().find(|&d| dtype_code(d) == code)
 }
 
 /// A model identifier such as `oyu1brtpe18`: 1 to 32 printable ASCII bytes, no spaces.
@@ -311,7 +284,7 @@ pub fn encode(embedding: &Embedding, out: &mut [u8]) -> Option<usize> {
     b[field::LENGTH].copy_from_slice(&(len as u32).to_be_bytes()); // len <= MAX_MESSAGE_LEN
     b[field::STREAM].copy_from_slice(&embedding.stream.to_be_bytes());
     b[field::CAPTURE_TIME].copy_from_slice(&embedding.capture_time_us.to_be_bytes());
-    b[field::DTYPE] = embedding.dtype.code();
+    b[field::DTYPE] = dtype_code(embedding.dtype);
     b[field::ROWS].copy_from_slice(&embedding.rows.to_be_bytes());
     b[field::FEATURES].copy_from_slice(&embedding.features.to_be_bytes());
     b[field::MODEL_ID_LEN] = embedding.model_id.len;
@@ -345,7 +318,7 @@ pub fn decode(bytes: &[u8]) -> Result<Embedding, DropReason> {
     }
     let stream = be_u16(&fixed[field::STREAM]);
     let capture_time_us = be_u64(&fixed[field::CAPTURE_TIME]);
-    let dtype = Dtype::from_code(fixed[field::DTYPE]).ok_or(Bad)?;
+    let dtype = dtype_from_code(fixed[field::DTYPE]).ok_or(Bad)?;
     let rows = be_u16(&fixed[field::ROWS]);
     let features = be_u16(&fixed[field::FEATURES]);
     if rows == 0 || rows > MAX_ROWS || features == 0 || features > MAX_FEATURES {

@@ -783,8 +783,8 @@ impl<'a> Swarm<'a> {
                 continue;
             };
             let seen = r.camera.capture(t, truth, leader_truth);
-            let tensor = match encode_pose(seen, shape) {
-                Ok(e) => e.to_le_bytes(Dtype::F16),
+            let tensor = match encode_pose(seen, shape).and_then(|e| e.to_le_bytes(Dtype::F16)) {
+                Ok(bytes) => bytes,
                 Err(_) => {
                     r.publish_errors += 1;
                     continue;
