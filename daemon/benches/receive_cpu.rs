@@ -55,7 +55,7 @@ fn main() {
     let dir = std::env::temp_dir().join(format!("covisd-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
     let key = SwarmKey::from_bytes([0x5a; 32]);
-    std::fs::write(dir.join("swarm.key"), key.to_key_file()).expect("key");
+    covis_contract::keyfile::write(&dir.join("swarm.key"), &key).expect("key");
     let port = UdpSocket::bind("127.0.0.1:0")
         .and_then(|s| s.local_addr())
         .expect("free port")

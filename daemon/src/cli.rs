@@ -25,15 +25,30 @@ pub fn keygen(path: &Path) -> Result<(), String> {
     keyfile::generate(path).map(drop).map_err(|e| e.to_string())
 }
 
-/// Checks a configuration file; returns a one-line summary.
+/// Checks a configuration file; returns a one-line summary (then a line per warning).
 pub fn check_config(path: &Path) -> Result<String, String> {
     let r = crate::run::load(path)?;
+    let absent = match crate::run::missing_interface(&r.config) {
+        Some(name) if r.config.wait_for_interface == 0 => {
+            return Err(crate::run::missing_interface_error(name, path, 0))
+        }
+        Some(name) => format!(
+            ", interface {name} absent now (run waits up to {} s)",
+            r.config.wait_for_interface
+        ),
+        None => String::new(),
+    };
     let node = crate::run::node_id(&r, path)
         .map(|n| n.to_string())
         .unwrap_or_else(|_| "from the interface MAC (not available here)".into());
     let c = &r.config;
+    let warnings: String = r
+        .warnings
+        .iter()
+        .map(|w| format!("\nwarning: {w}"))
+        .collect();
     Ok(format!(
-        "{}: ok: transport {}{}, node id {node}, scheduler {}, {} Mbit/s, {}, API {}{}",
+        "{}: ok: transport {}{}{absent}, node id {node}, scheduler {}, {} Mbit/s, {}, API {}{}{warnings}",
         path.display(),
         crate::run::transport_name(c.transport),
         c.interface

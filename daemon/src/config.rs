@@ -8,15 +8,21 @@
 //! ```
 //!
 //! `deploy/covisd.toml` documents every option. Every error is one line naming the file.
+//!
+//! Invariants: every numeric option has an inclusive range ([`NumericRange`], all listed in
+//! [`NUMERIC_RANGES`] and documented in deploy/covisd.toml and docs/deployment.md) that
+//! [`Config::resolve`] checks before anything is allocated from it; a key file that group or
+//! others may access is refused unless `allow_insecure_key_permissions` says otherwise; a
+//! configured model or runtime file must exist.
 
 use std::fmt;
 use std::net::{Ipv4Addr, SocketAddr};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use covis_contract::keyfile::{self, KeyFileIoError};
+use covis_contract::keyfile::{self, KeyAccess, KeyFileIoError};
 use covis_protocol::airtime::{Band, Phy, Rate};
-use covis_protocol::{Auth, EndpointConfig, SchedulerKind, SwarmKey, TdmaConfig};
+use covis_protocol::{Auth, EndpointConfig, SchedulerKind, TdmaConfig};
 use serde::Deserialize;
 
 /// The default UDP port of the broadcast and multicast transports.
@@ -54,6 +60,13 @@ pub struct Config {
     /// Run without authentication or encryption; needs no key file. Loudly warned.
     #[serde(default)]
     pub insecure: bool,
+    /// Accept a key file that group or others may access (warned); refused by default.
+    #[serde(default)]
+    pub allow_insecure_key_permissions: bool,
+    /// How long `run` waits for a missing interface to appear (boot ordering), seconds;
+    /// 0: a missing interface is an error at once.
+    #[serde(default)]
+    pub wait_for_interface: u64,
     /// This robot's node id; default: the last four bytes of the interface's MAC address.
     pub node_id: Option<u32>,
     /// `broadcast`, `multicast` or `air`.
@@ -285,6 +298,128 @@ pub struct Resolved {
     pub key_path: Option<PathBuf>,
     /// Permission bits of the API socket.
     pub socket_mode: u32,
+    /// Warnings for the log and `status` (a key file open to group or others, allowed).
+    pub warnings: Vec<String>,
+}
+
+/// The inclusive range of values a numeric option accepts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct NumericRange {
+    /// The option as written in the file (`section.key`).
+    pub option: &'static str,
+    /// The least value accepted.
+    pub min: u64,
+    /// The greatest value accepted.
+    pub max: u64,
+}
+
+impl NumericRange {
+    const fn new(option: &'static str, min: u64, max: u64) -> NumericRange {
+        NumericRange { option, min, max }
+    }
+
+    /// `value`, or why it is refused: one line naming the option and the range.
+    pub fn check(&self, value: u64) -> Result<(), String> {
+        if (self.min..=self.max).contains(&value) {
+            return Ok(());
+        }
+        Err(format!(
+            "{} = {value} is out of range: expected {}..={}",
+            self.option, self.min, self.max
+        ))
+    }
+}
+
+/// The ranges of the numeric options (a few values too large to make sense, or so large they
+/// would exhaust memory, lie far below their types' limits).
+pub mod range {
+    use super::NumericRange;
+
+    /// `wait_for_interface`, seconds (at most ten minutes).
+    pub const WAIT_FOR_INTERFACE: NumericRange = NumericRange::new("wait_for_interface", 0, 600);
+    /// `node_id` (0 is never a node).
+    pub const NODE_ID: NumericRange = NumericRange::new("node_id", 1, u32::MAX as u64);
+    /// `port`.
+    pub const PORT: NumericRange = NumericRange::new("port", 1, 65_535);
+    /// `socket.recv_buffer`, bytes.
+    pub const RECV_BUFFER: NumericRange = NumericRange::new("socket.recv_buffer", 4096, 64 << 20);
+    /// `socket.send_buffer`, bytes.
+    pub const SEND_BUFFER: NumericRange = NumericRange::new("socket.send_buffer", 4096, 64 << 20);
+    /// `socket.tos` (the whole byte).
+    pub const TOS: NumericRange = NumericRange::new("socket.tos", 0, 255);
+    /// `socket.priority` (the eight 802.1d priorities WMM maps).
+    pub const PRIORITY: NumericRange = NumericRange::new("socket.priority", 0, 7);
+    /// `protocol.phy_rate_mbps` (and then one of the rates listed).
+    pub const PHY_RATE_MBPS: NumericRange = NumericRange::new("protocol.phy_rate_mbps", 1, 54);
+    /// `protocol.camera_rate_hz`.
+    pub const CAMERA_RATE_HZ: NumericRange = NumericRange::new("protocol.camera_rate_hz", 1, 120);
+    /// `protocol.max_datagram_payload`, bytes (the largest IPv4 UDP payload at most).
+    pub const MAX_DATAGRAM_PAYLOAD: NumericRange =
+        NumericRange::new("protocol.max_datagram_payload", 1024, 65_507);
+    /// `protocol.parity`, datagrams.
+    pub const PARITY: NumericRange = NumericRange::new("protocol.parity", 0, 8);
+    /// `protocol.guard_us`.
+    pub const GUARD_US: NumericRange = NumericRange::new("protocol.guard_us", 0, 10_000);
+    /// `protocol.listen_ms`.
+    pub const LISTEN_MS: NumericRange = NumericRange::new("protocol.listen_ms", 0, 10_000);
+    /// `protocol.peer_timeout_ms`.
+    pub const PEER_TIMEOUT_MS: NumericRange =
+        NumericRange::new("protocol.peer_timeout_ms", 100, 60_000);
+    /// `protocol.max_peers`.
+    pub const MAX_PEERS: NumericRange = NumericRange::new("protocol.max_peers", 1, 1024);
+    /// `timing.spin_us`.
+    pub const SPIN_US: NumericRange = NumericRange::new("timing.spin_us", 0, 5_000);
+    /// `timing.realtime_priority` (SCHED_FIFO's priorities).
+    pub const REALTIME_PRIORITY: NumericRange =
+        NumericRange::new("timing.realtime_priority", 1, 99);
+    /// `api.max_clients`.
+    pub const MAX_CLIENTS: NumericRange = NumericRange::new("api.max_clients", 1, 1024);
+    /// `api.client_queue`, events (the queue is shared: each slot may hold an embedding).
+    pub const CLIENT_QUEUE: NumericRange = NumericRange::new("api.client_queue", 1, 4096);
+    /// `inference.rows` (the protocol's largest S).
+    pub const ROWS: NumericRange = NumericRange::new("inference.rows", 1, 256);
+    /// `inference.features` (the protocol's largest F).
+    pub const FEATURES: NumericRange = NumericRange::new("inference.features", 1, 96);
+    /// `inference.threads` (0: ONNX Runtime's choice).
+    pub const THREADS: NumericRange = NumericRange::new("inference.threads", 0, 64);
+    /// `inference.max_batch`, pairs.
+    pub const MAX_BATCH: NumericRange = NumericRange::new("inference.max_batch", 1, 256);
+    /// `inference.max_peer_age_ms`.
+    pub const MAX_PEER_AGE_MS: NumericRange =
+        NumericRange::new("inference.max_peer_age_ms", 1, 60_000);
+}
+
+/// Every numeric option's range.
+pub const NUMERIC_RANGES: [NumericRange; 24] = [
+    range::WAIT_FOR_INTERFACE,
+    range::NODE_ID,
+    range::PORT,
+    range::RECV_BUFFER,
+    range::SEND_BUFFER,
+    range::TOS,
+    range::PRIORITY,
+    range::PHY_RATE_MBPS,
+    range::CAMERA_RATE_HZ,
+    range::MAX_DATAGRAM_PAYLOAD,
+    range::PARITY,
+    range::GUARD_US,
+    range::LISTEN_MS,
+    range::PEER_TIMEOUT_MS,
+    range::MAX_PEERS,
+    range::SPIN_US,
+    range::REALTIME_PRIORITY,
+    range::MAX_CLIENTS,
+    range::CLIENT_QUEUE,
+    range::ROWS,
+    range::FEATURES,
+    range::THREADS,
+    range::MAX_BATCH,
+    range::MAX_PEER_AGE_MS,
+];
+
+/// A `usize` option as `u64` (saturating: far beyond every range anyway).
+fn wide(v: usize) -> u64 {
+    u64::try_from(v).unwrap_or(u64::MAX)
 }
 
 impl Config {
@@ -314,12 +449,62 @@ impl Config {
         Config::parse(&text, file)
     }
 
+    /// The numeric options that are set, each with its range.
+    pub fn numeric_values(&self) -> Vec<(NumericRange, u64)> {
+        let (s, p, a) = (&self.socket, &self.protocol, &self.api);
+        let mut v = vec![
+            (range::WAIT_FOR_INTERFACE, self.wait_for_interface),
+            (range::PORT, u64::from(self.port)),
+            (range::RECV_BUFFER, wide(s.recv_buffer)),
+            (range::SEND_BUFFER, wide(s.send_buffer)),
+            (range::PHY_RATE_MBPS, u64::from(p.phy_rate_mbps)),
+            (range::CAMERA_RATE_HZ, u64::from(p.camera_rate_hz)),
+            (range::MAX_DATAGRAM_PAYLOAD, wide(p.max_datagram_payload)),
+            (range::PARITY, u64::from(p.parity)),
+            (range::GUARD_US, p.guard_us),
+            (range::LISTEN_MS, p.listen_ms),
+            (range::PEER_TIMEOUT_MS, p.peer_timeout_ms),
+            (range::MAX_PEERS, wide(p.max_peers)),
+            (range::SPIN_US, self.timing.spin_us),
+            (range::MAX_CLIENTS, wide(a.max_clients)),
+            (range::CLIENT_QUEUE, wide(a.client_queue)),
+        ];
+        let optional = [
+            (range::NODE_ID, self.node_id.map(u64::from)),
+            (range::TOS, s.tos.map(u64::from)),
+            (range::PRIORITY, s.priority.map(u64::from)),
+            (
+                range::REALTIME_PRIORITY,
+                self.timing.realtime_priority.map(u64::from),
+            ),
+        ];
+        v.extend(optional.into_iter().filter_map(|(r, x)| Some((r, x?))));
+        if let Some(i) = &self.inference {
+            v.extend([
+                (range::ROWS, wide(i.rows)),
+                (range::FEATURES, wide(i.features)),
+                (range::THREADS, wide(i.threads)),
+                (range::MAX_BATCH, wide(i.max_batch)),
+                (range::MAX_PEER_AGE_MS, i.max_peer_age_ms),
+            ]);
+        }
+        v
+    }
+
+    /// Checks every numeric option against its range; the error names the first outside.
+    pub fn check_ranges(&self) -> Result<(), String> {
+        self.numeric_values()
+            .into_iter()
+            .try_for_each(|(r, value)| r.check(value))
+    }
+
     /// Checks the options against each other, reads the key, builds the endpoint config.
     pub fn resolve(self, file: &Path) -> Result<Resolved, ConfigError> {
         let err = |problem: String| ConfigError {
             file: file.to_path_buf(),
             problem,
         };
+        self.check_ranges().map_err(err)?;
         if self.transport != TransportKind::Air && self.interface.is_none() {
             return Err(err(
                 "`interface` is required for the broadcast and multicast transports".into(),
@@ -328,6 +513,7 @@ impl Config {
         if self.transport == TransportKind::Air && self.node_id.is_none() {
             return Err(err("`node_id` is required for the air transport".into()));
         }
+        let mut warnings = Vec::new();
         let (auth, key_path) = match (&self.key_file, self.insecure) {
             (Some(_), true) => {
                 return Err(err(
@@ -344,7 +530,15 @@ impl Config {
             (None, true) => (Auth::Insecure, None),
             (Some(k), false) => {
                 let path = key_path(k).map_err(err)?;
-                (Auth::SwarmKey(read_key(&path)?), Some(path))
+                let key = read_key(&path, self.key_access(k))?;
+                if let Some(mode) = key.exposed_mode {
+                    warnings.push(format!(
+                        "the swarm key file {} has mode {mode:04o}: group or others can read \
+                         it (allowed by allow_insecure_key_permissions = true); run `chmod 600`",
+                        path.display()
+                    ));
+                }
+                (Auth::SwarmKey(key.key), Some(path))
             }
         };
         let p = &self.protocol;
@@ -399,24 +593,8 @@ impl Config {
                     self.api.socket_mode
                 ))
             })?;
-        if self.api.max_clients == 0 || self.api.client_queue == 0 {
-            return Err(err(
-                "api.max_clients and api.client_queue must be at least 1".into(),
-            ));
-        }
-        if let Some(prio) = self.timing.realtime_priority {
-            if !(1..=99).contains(&prio) {
-                return Err(err(format!(
-                    "timing.realtime_priority {prio}: expected 1..=99"
-                )));
-            }
-        }
         if let Some(inf) = &self.inference {
-            if inf.rows == 0 || inf.features == 0 || inf.max_batch == 0 {
-                return Err(err(
-                    "inference.rows, features and max_batch must be at least 1".into(),
-                ));
-            }
+            inf.check_files().map_err(err)?;
         }
         Ok(Resolved {
             config: self,
@@ -424,7 +602,36 @@ impl Config {
             auth,
             key_path,
             socket_mode,
+            warnings,
         })
+    }
+
+    /// Which key file modes are accepted: a systemd credential is exempt (its directory is
+    /// private to the service, and systemd may show the group bits of the ACL that lets a
+    /// `DynamicUser` read it); a plain file only where the config says so explicitly.
+    fn key_access(&self, key_file: &str) -> KeyAccess {
+        if key_file.starts_with(CREDENTIAL_PREFIX) || self.allow_insecure_key_permissions {
+            KeyAccess::AnyMode
+        } else {
+            KeyAccess::OwnerOnly
+        }
+    }
+}
+
+impl InferenceOptions {
+    /// The model file, and the runtime library where one is configured, must be files.
+    fn check_files(&self) -> Result<(), String> {
+        let named = [("inference.pose_model", Some(&self.pose_model))];
+        let runtime = [("inference.runtime", self.runtime.as_ref())];
+        for (option, path) in named.into_iter().chain(runtime) {
+            let Some(path) = path else { continue };
+            match std::fs::metadata(path) {
+                Ok(m) if m.is_file() => {}
+                Ok(_) => return Err(format!("{option} {}: not a file", path.display())),
+                Err(e) => return Err(format!("{option} {}: {e}", path.display())),
+            }
+        }
+        Ok(())
     }
 }
 
@@ -445,11 +652,16 @@ fn key_path(value: &str) -> Result<PathBuf, String> {
 }
 
 /// Reads a swarm key file; errors name the key file.
-pub fn read_key(path: &Path) -> Result<SwarmKey, ConfigError> {
-    keyfile::read(path).map_err(|e| ConfigError {
+pub fn read_key(path: &Path, access: KeyAccess) -> Result<keyfile::ReadKey, ConfigError> {
+    keyfile::read(path, access).map_err(|e| ConfigError {
         file: path.to_path_buf(),
         problem: match e {
             KeyFileIoError::File { source, .. } => format!("cannot read the key file: {source}"),
+            KeyFileIoError::Permissions { mode, .. } => format!(
+                "mode {mode:04o} lets group or others read the swarm key: run `chmod 600 {}` \
+                 (or set allow_insecure_key_permissions = true)",
+                path.display()
+            ),
             KeyFileIoError::Contents { source, .. } => source.to_string(),
             KeyFileIoError::Random(e) => e.to_string(),
         },
@@ -459,6 +671,7 @@ pub fn read_key(path: &Path) -> Result<SwarmKey, ConfigError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use covis_protocol::SwarmKey;
 
     fn parse(text: &str) -> Result<Config, ConfigError> {
         Config::parse(text, Path::new("test.toml"))
@@ -481,7 +694,7 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("covisd-cfg-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let key = dir.join("swarm.key");
-        std::fs::write(&key, SwarmKey::from_bytes([7; 32]).to_key_file()).unwrap();
+        keyfile::write(&key, &SwarmKey::from_bytes([7; 32])).unwrap();
         let text = format!("interface = \"wlan0\"\nkey_file = \"{}\"\n", key.display());
         let r = parse(&text)
             .unwrap()
@@ -505,7 +718,7 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("covisd-example-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let key = dir.join("swarm.key");
-        std::fs::write(&key, SwarmKey::from_bytes([1; 32]).to_key_file()).unwrap();
+        keyfile::write(&key, &SwarmKey::from_bytes([1; 32])).unwrap();
         let text = include_str!("../../deploy/covisd.toml")
             .replace("credential:swarm.key", key.to_str().unwrap());
         let r = parse(&text).unwrap().resolve(Path::new("t")).unwrap();
@@ -548,5 +761,192 @@ mod tests {
                 "{bad}"
             );
         }
+    }
+
+    /// A fresh folder for one test, named after it.
+    fn temp_dir(tag: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("covisd-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    /// An insecure config with inference on (its model an empty file in `dir`), and `extra`
+    /// (`key = value`) in `section` ("" for the top level).
+    fn config_with(dir: &Path, section: &str, extra: &str) -> String {
+        let model = dir.join("pose.onnx");
+        std::fs::write(&model, b"").unwrap();
+        let mut top = "interface = \"x\"\ninsecure = true\n".to_owned();
+        let mut sections = vec![
+            ("socket", String::new()),
+            ("protocol", String::new()),
+            ("timing", String::new()),
+            ("api", String::new()),
+            (
+                "inference",
+                format!("pose_model = \"{}\"\n", model.display()),
+            ),
+        ];
+        match sections.iter_mut().find(|(s, _)| *s == section) {
+            Some((_, body)) => body.push_str(&format!("{extra}\n")),
+            None => top.push_str(&format!("{extra}\n")),
+        }
+        // DSSS (1 Mbit/s) exists only at 2.4 GHz.
+        if extra == "phy_rate_mbps = 1" {
+            sections[1].1.push_str("band = \"2.4\"\n");
+        }
+        sections
+            .iter()
+            .fold(top, |t, (s, body)| format!("{t}[{s}]\n{body}"))
+    }
+
+    fn resolve_with(dir: &Path, option: &str, value: u64) -> Result<Resolved, ConfigError> {
+        let (section, key) = option.split_once('.').unwrap_or(("", option));
+        parse(&config_with(dir, section, &format!("{key} = {value}")))
+            .and_then(|c| c.resolve(Path::new("t")))
+    }
+
+    #[test]
+    fn every_numeric_option_is_checked_at_its_bounds() {
+        let dir = temp_dir("ranges");
+        let all = parse(&config_with(&dir, "", "node_id = 1"))
+            .unwrap()
+            .numeric_values();
+        let mut listed: Vec<_> = all.iter().map(|(r, _)| r.option).collect();
+        listed.extend(["socket.tos", "socket.priority", "timing.realtime_priority"]);
+        listed.sort_unstable();
+        let mut ranges: Vec<_> = NUMERIC_RANGES.iter().map(|r| r.option).collect();
+        ranges.sort_unstable();
+        assert_eq!(listed, ranges, "numeric_values and NUMERIC_RANGES disagree");
+        for r in NUMERIC_RANGES {
+            for inside in [r.min, r.max] {
+                if let Err(e) = resolve_with(&dir, r.option, inside) {
+                    panic!("{} = {inside} refused: {e}", r.option);
+                }
+            }
+            let type_limits = [u64::from(u8::MAX), u64::from(u16::MAX), u64::from(u32::MAX)];
+            let outside = r.min.checked_sub(1).into_iter().chain([r.max + 1]);
+            for value in outside {
+                match resolve_with(&dir, r.option, value) {
+                    Ok(_) => panic!("{} = {value} accepted", r.option),
+                    // Beyond the type itself: serde refuses it, naming the line.
+                    Err(e) if value > r.max && type_limits.contains(&r.max) => {
+                        assert!(e.problem.starts_with("line "), "{e}")
+                    }
+                    Err(e) => {
+                        let range = format!("{}..={}", r.min, r.max);
+                        let line =
+                            format!("{} = {value} is out of range: expected {range}", r.option);
+                        assert_eq!(e.problem, line);
+                    }
+                }
+            }
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_huge_client_queue_is_refused_before_anything_is_allocated() {
+        let dir = temp_dir("queue");
+        let e = resolve_with(&dir, "api.client_queue", 1_000_000_000).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "t: api.client_queue = 1000000000 is out of range: expected 1..=4096"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn every_range_is_documented() {
+        let example = include_str!("../../deploy/covisd.toml");
+        let guide = include_str!("../../docs/deployment.md");
+        let lines: Vec<&str> = example.lines().collect();
+        for r in NUMERIC_RANGES {
+            let range = format!("{}..={}", r.min, r.max);
+            let key = r.option.rsplit('.').next().unwrap();
+            let at = lines
+                .iter()
+                .position(|l| l.trim_start_matches("# ").starts_with(&format!("{key} =")))
+                .unwrap_or_else(|| panic!("{} missing in deploy/covisd.toml", r.option));
+            // The key's line and the comment block right above it.
+            let block = lines[..at]
+                .iter()
+                .rev()
+                .take_while(|l| l.starts_with('#'))
+                .count();
+            let near = lines[at - block..=at].join(" ");
+            assert!(
+                near.contains(&range),
+                "deploy/covisd.toml: {} lacks {range}",
+                r.option
+            );
+            let row = format!("| `{}` | {range} |", r.option);
+            assert!(guide.contains(&row), "docs/deployment.md lacks {row:?}");
+        }
+    }
+
+    #[test]
+    fn a_key_open_to_group_or_others_is_refused_unless_allowed() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = temp_dir("keymode");
+        let key = dir.join("swarm.key");
+        keyfile::write(&key, &SwarmKey::from_bytes([3; 32])).unwrap();
+        std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o644)).unwrap();
+        let text = format!("interface = \"x\"\nkey_file = \"{}\"\n", key.display());
+        let e = parse(&text).unwrap().resolve(Path::new("t")).unwrap_err();
+        assert_eq!(e.file, key);
+        assert!(
+            e.problem.starts_with("mode 0644 lets group or others read"),
+            "{e}"
+        );
+        assert!(
+            e.problem.contains(&format!("chmod 600 {}", key.display())),
+            "{e}"
+        );
+        let allowed = format!("{text}allow_insecure_key_permissions = true\n");
+        let r = parse(&allowed).unwrap().resolve(Path::new("t")).unwrap();
+        assert!(matches!(r.auth, Auth::SwarmKey(_)));
+        assert_eq!(r.warnings.len(), 1);
+        assert!(r.warnings[0].contains("mode 0644"), "{:?}", r.warnings);
+        std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();
+        let r = parse(&allowed).unwrap().resolve(Path::new("t")).unwrap();
+        assert!(
+            r.warnings.is_empty(),
+            "nothing to warn of: {:?}",
+            r.warnings
+        );
+        // A systemd credential's directory is private to the service: its mode is systemd's.
+        let c = parse("interface = \"x\"\ninsecure = true\n").unwrap();
+        assert_eq!(c.key_access("credential:swarm.key"), KeyAccess::AnyMode);
+        assert_eq!(c.key_access("/etc/covisd/swarm.key"), KeyAccess::OwnerOnly);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_missing_model_or_runtime_is_refused() {
+        let dir = temp_dir("model");
+        let text = config_with(&dir, "", "");
+        assert!(parse(&text).unwrap().resolve(Path::new("t")).is_ok());
+        let missing = dir.join("missing.onnx");
+        let gone = text.replace("pose.onnx", "missing.onnx");
+        let e = parse(&gone).unwrap().resolve(Path::new("t")).unwrap_err();
+        assert!(
+            e.problem
+                .starts_with(&format!("inference.pose_model {}: ", missing.display())),
+            "{e}"
+        );
+        let runtime = text.replace(
+            "[inference]\n",
+            &format!("[inference]\nruntime = \"{}\"\n", dir.display()),
+        );
+        let e = parse(&runtime)
+            .unwrap()
+            .resolve(Path::new("t"))
+            .unwrap_err();
+        assert_eq!(
+            e.problem,
+            format!("inference.runtime {}: not a file", dir.display())
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -9,7 +9,7 @@
 use std::path::Path;
 use std::sync::atomic::Ordering;
 use std::sync::Arc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use covis_protocol::{Endpoint, Identity, NodeId};
 use tokio::signal::unix::{signal, SignalKind};
@@ -51,17 +51,77 @@ pub fn node_id(r: &Resolved, file: &Path) -> Result<u32, String> {
     })
 }
 
+/// The interface the transport needs, if the kernel does not know it (now).
+pub fn missing_interface(cfg: &Config) -> Option<&str> {
+    let name = cfg.interface.as_deref()?;
+    (cfg.transport != TransportKind::Air && !sys::interface_exists(name)).then_some(name)
+}
+
+/// The one-line error for a missing interface.
+pub fn missing_interface_error(name: &str, file: &Path, waited_s: u64) -> String {
+    let waited = if waited_s == 0 {
+        "; if it appears later at boot, set `wait_for_interface`".to_owned()
+    } else {
+        format!(" after waiting {waited_s} s (wait_for_interface)")
+    };
+    format!(
+        "{}: interface {name:?} does not exist{waited} (`ip link` lists the interfaces)",
+        file.display()
+    )
+}
+
+/// Waits up to `wait_for_interface` seconds for a missing interface (telling systemd, so that
+/// its start timeout is extended); an error if it is still missing then.
+fn await_interface(cfg: &Config, file: &Path, notifier: &Notifier) -> Result<(), String> {
+    let Some(name) = missing_interface(cfg) else {
+        return Ok(());
+    };
+    let limit = Duration::from_secs(cfg.wait_for_interface);
+    if limit.is_zero() {
+        return Err(missing_interface_error(name, file, 0));
+    }
+    info!("waiting up to {} s for interface {name}", limit.as_secs());
+    let _ = notifier.notify(&format!(
+        "STATUS=waiting for interface {name}\nEXTEND_TIMEOUT_USEC={}",
+        (limit + Duration::from_secs(5)).as_micros()
+    ));
+    let start = Instant::now();
+    while start.elapsed() < limit {
+        std::thread::sleep(INTERFACE_POLL);
+        if missing_interface(cfg).is_none() {
+            info!(
+                "interface {name} appeared after {:.1} s",
+                start.elapsed().as_secs_f64()
+            );
+            return Ok(());
+        }
+    }
+    Err(missing_interface_error(name, file, limit.as_secs()))
+}
+
+/// How often a missing interface is looked for.
+const INTERFACE_POLL: Duration = Duration::from_millis(100);
+
+/// How long the exit waits for the inference worker to end a model run in progress: the
+/// rest of the second that systemd and docs/deployment.md allow for stopping is then left.
+const INFERENCE_STOP_WAIT: Duration = Duration::from_millis(200);
+
 /// Runs the daemon until SIGTERM or SIGINT. Errors are one line for the caller to print.
 pub fn run(config_path: &Path) -> Result<(), String> {
     let resolved = load(config_path)?;
     let target = logging::init();
-    let node = node_id(&resolved, config_path)?;
     let cfg = &resolved.config;
     let notifier = Notifier::from_env().map_err(|e| format!("NOTIFY_SOCKET: {e}"))?;
+    await_interface(cfg, config_path, &notifier)?;
+    let node = node_id(&resolved, config_path)?;
     let mut warnings = Vec::new();
     if matches!(resolved.auth, covis_protocol::Auth::Insecure) {
         warn!("{INSECURE_WARNING}");
         warnings.push(INSECURE_WARNING.to_owned());
+    }
+    for w in &resolved.warnings {
+        warn!("{w}");
+        warnings.push(w.clone());
     }
     let (events, _) = broadcast::channel(cfg.api.client_queue);
     let inference = start_inference(cfg, &events, config_path)?;
@@ -112,7 +172,26 @@ pub fn run(config_path: &Path) -> Result<(), String> {
     if join.join().is_err() {
         error!("the network thread panicked");
     }
+    if let Some(i) = inference {
+        stop_inference(i);
+    }
     result
+}
+
+/// Ends the inference worker, but waits no longer than [`INFERENCE_STOP_WAIT`] for a model
+/// run in progress (a slow model takes seconds): the process then exits without it, which
+/// is safe because the worker holds nothing that needs writing out.
+fn stop_inference(inference: Arc<Inference>) {
+    let (done, finished) = std::sync::mpsc::channel();
+    let spawned = std::thread::Builder::new()
+        .name("covisd-stop".into())
+        .spawn(move || {
+            drop(inference);
+            let _ = done.send(());
+        });
+    if spawned.is_ok() && finished.recv_timeout(INFERENCE_STOP_WAIT).is_err() {
+        warn!("the inference worker is still in a model run: exiting without waiting for it");
+    }
 }
 
 /// Loads the models, if any are configured, and starts the worker.

@@ -203,6 +203,15 @@ pub fn interface_addr(name: &str) -> io::Result<Option<InterfaceAddr>> {
     Ok(found)
 }
 
+/// Whether the kernel knows a network interface called `name` (up or not).
+pub fn interface_exists(name: &str) -> bool {
+    let Ok(c) = std::ffi::CString::new(name) else {
+        return false;
+    };
+    // SAFETY: `c` is a valid NUL-terminated string for the duration of the call.
+    unsafe { libc::if_nametoindex(c.as_ptr()) != 0 }
+}
+
 /// The last four bytes of the interface's MAC address, as a default node id.
 pub fn node_id_from_mac(name: &str) -> Option<u32> {
     if name.contains('/') {
@@ -234,6 +243,9 @@ mod tests {
         let lo = interface_addr("lo").unwrap().expect("lo has 127.0.0.1");
         assert_eq!(lo.addr, Ipv4Addr::LOCALHOST);
         assert!(interface_addr("no-such-if0").unwrap().is_none());
+        assert!(interface_exists("lo"));
+        assert!(!interface_exists("no-such-if0"));
+        assert!(!interface_exists("l\0o"));
         let e = EventFd::new().unwrap();
         assert_eq!(wait_readable(&[e.raw()], 1_000_000), 0);
         e.wake();

@@ -113,9 +113,9 @@ pub fn keyed_dir(tag: &str, byte: u8) -> (TempDir, PathBuf) {
     (dir, key)
 }
 
-/// Writes a swarm key file at `path` whose 32 key bytes are all `byte`.
+/// Writes a new swarm key file (mode 0600) at `path` whose 32 key bytes are all `byte`.
 pub fn write_key(path: &Path, byte: u8) {
-    std::fs::write(path, SwarmKey::from_bytes([byte; 32]).to_key_file()).unwrap();
+    covis_contract::keyfile::write(path, &SwarmKey::from_bytes([byte; 32])).unwrap();
 }
 
 /// A UDP port on 127.0.0.1 that was free a moment ago.
