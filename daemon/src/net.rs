@@ -19,7 +19,7 @@ use covis_contract::api::{
 };
 use covis_protocol::wire::NO_SLOT;
 use covis_protocol::{
-    DropReason, Embedding, Endpoint, Event, Instant, MicrosHistogram, ModelId, Quantization,
+    DropReason, Dtype, Embedding, Endpoint, Event, Instant, MicrosHistogram, ModelId, Quantization,
     ReceivedEmbedding,
 };
 use tokio::sync::{broadcast, oneshot};
@@ -298,7 +298,10 @@ impl Net {
 
     fn publish(&mut self, p: Publish, tensor: Vec<u8>) -> Result<u64, String> {
         let t = now();
-        let capture = p.capture_time_us.unwrap_or_else(|| self.ep.network_time(t));
+        let network_now = self.ep.network_time(t);
+        let capture = p.capture_time_us.unwrap_or(network_now);
+        check_capture_time(capture, network_now)?;
+        check_finite(&p, &tensor)?;
         let model_id = ModelId::new(&p.model_id).map_err(|e| format!("model_id: {e}"))?;
         let quantization = p
             .quantization
@@ -528,6 +531,61 @@ impl Net {
     }
 }
 
+/// How far ahead of network time a published capture time may lie (a client clock a little
+/// ahead); beyond it the time is absurd, e.g. `2^64 - 1`.
+pub const PUBLISH_MAX_LEAD: Duration = Duration::from_secs(2);
+/// How old a published capture time may be by network time: receivers drop embeddings
+/// older than this anyway (the freshness age of docs/protocol.md).
+pub const PUBLISH_MAX_AGE: Duration = Duration::from_secs(1);
+
+/// Refuses a capture time more than [`PUBLISH_MAX_LEAD`] ahead of `network_now` or more than
+/// [`PUBLISH_MAX_AGE`] behind it.
+fn check_capture_time(capture: u64, network_now: u64) -> Result<(), String> {
+    let lead = PUBLISH_MAX_LEAD.as_micros() as u64;
+    let age = PUBLISH_MAX_AGE.as_micros() as u64;
+    if capture > network_now.saturating_add(lead) {
+        return Err(format!(
+            "capture_time_us {capture} is more than {} s ahead of network time {network_now}",
+            PUBLISH_MAX_LEAD.as_secs()
+        ));
+    }
+    if capture < network_now.saturating_sub(age) {
+        return Err(format!(
+            "capture_time_us {capture} is more than {} s older than network time {network_now}",
+            PUBLISH_MAX_AGE.as_secs()
+        ));
+    }
+    Ok(())
+}
+
+/// Refuses NaN or infinite values: tensor elements (f16, f32; little-endian) and u8
+/// quantization parameters. Only finite embeddings are published.
+fn check_finite(p: &Publish, tensor: &[u8]) -> Result<(), String> {
+    let bad = match p.dtype {
+        Dtype::F16 => tensor
+            .chunks_exact(2)
+            .position(|b| u16::from_le_bytes([b[0], b[1]]) & 0x7c00 == 0x7c00),
+        Dtype::F32 => tensor
+            .chunks_exact(4)
+            .position(|b| !f32::from_le_bytes([b[0], b[1], b[2], b[3]]).is_finite()),
+        Dtype::U8 => None,
+    };
+    if let Some(i) = bad {
+        return Err(format!(
+            "tensor element {i} is NaN or infinite: only finite values can be published"
+        ));
+    }
+    if p.quantization
+        .iter()
+        .flatten()
+        .flatten()
+        .any(|v| !v.is_finite())
+    {
+        return Err("quantization holds a NaN or infinite value".to_owned());
+    }
+    Ok(())
+}
+
 /// The `embedding` event of a received embedding.
 fn embedding_event(r: &ReceivedEmbedding, network_now: u64) -> api::Event {
     let e = &r.embedding;
@@ -551,3 +609,53 @@ fn embedding_event(r: &ReceivedEmbedding, network_now: u64) -> api::Event {
 
 /// How long the watchdog tolerates a silent network loop.
 pub const HEARTBEAT_LIMIT: Duration = Duration::from_secs(2);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn publish(dtype: Dtype) -> Publish {
+        serde_json::from_value(serde_json::json!({
+            "model_id": "m", "dtype": dtype, "rows": 1, "features": 2
+        }))
+        .unwrap()
+    }
+
+    #[test]
+    fn non_finite_tensors_are_refused() {
+        let finite16 = [0x00, 0x3c, 0xff, 0x7b]; // 1.0, 65504 (the largest f16)
+        assert_eq!(check_finite(&publish(Dtype::F16), &finite16), Ok(()));
+        for bad in [[0x00, 0x7c], [0x00, 0xfc], [0x01, 0x7e]] {
+            let tensor = [0x00, 0x3c, bad[0], bad[1]];
+            let e = check_finite(&publish(Dtype::F16), &tensor).unwrap_err();
+            assert!(e.starts_with("tensor element 1 is NaN or infinite"), "{e}");
+        }
+        let mut t32: Vec<u8> = [1.5f32, f32::MAX]
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        assert_eq!(check_finite(&publish(Dtype::F32), &t32), Ok(()));
+        t32[..4].copy_from_slice(&f32::NAN.to_le_bytes());
+        assert!(check_finite(&publish(Dtype::F32), &t32).is_err());
+        // u8 bytes are always finite; their quantization need not be.
+        let mut q = publish(Dtype::U8);
+        assert_eq!(check_finite(&q, &[0xff, 0x7c]), Ok(()));
+        q.quantization = Some(vec![[1.0, 0.0], [f32::INFINITY, 0.0]]);
+        assert!(check_finite(&q, &[0, 0]).is_err());
+    }
+
+    #[test]
+    fn absurd_capture_times_are_refused() {
+        let now = 10_000_000;
+        assert_eq!(check_capture_time(now, now), Ok(()));
+        assert_eq!(check_capture_time(now + 2_000_000, now), Ok(()));
+        assert_eq!(check_capture_time(now - 1_000_000, now), Ok(()));
+        let e = check_capture_time(u64::MAX, now).unwrap_err();
+        assert!(e.contains("more than 2 s ahead"), "{e}");
+        assert!(check_capture_time(now + 2_000_001, now).is_err());
+        let e = check_capture_time(now - 1_000_001, now).unwrap_err();
+        assert!(e.contains("more than 1 s older"), "{e}");
+        // Early after boot network time is small: nothing is older than zero.
+        assert_eq!(check_capture_time(0, 500_000), Ok(()));
+    }
+}
