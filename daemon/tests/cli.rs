@@ -92,8 +92,96 @@ fn example_config_is_valid() {
     // The example names the systemd credential; point it at a file for the check.
     let text = example.replace("credential:swarm.key", key.to_str().unwrap());
     assert_ne!(text, example, "the example should use the credential form");
+    // ... and an interface this machine need not have.
+    let text = text.replace("interface = \"wlan0\"", "interface = \"lo\"");
     let file = dir.path("covisd.toml");
     std::fs::write(&file, text).unwrap();
     let out = covisd(&["check-config", file.to_str().unwrap()]);
     assert!(out.status.success(), "{out:?}");
+}
+
+#[test]
+fn check_config_and_run_refuse_what_would_fail_later_with_one_line() {
+    let (dir, key) = keyed_dir("refuse", 2);
+    let bad = dir.path("bad.toml");
+    let b = bad.to_str().unwrap();
+    let k = key.display();
+
+    // A missing interface: refused at once, or after `wait_for_interface` seconds by run.
+    let missing = format!("interface = \"nosuch9\"\nkey_file = \"{k}\"\n");
+    std::fs::write(&bad, &missing).unwrap();
+    let needles = [
+        b,
+        "interface \"nosuch9\" does not exist",
+        "wait_for_interface",
+    ];
+    one_line_error(&covisd(&["check-config", b]), &needles);
+    one_line_error(&covisd(&["run", "--config", b]), &needles);
+    std::fs::write(&bad, format!("{missing}wait_for_interface = 1\n")).unwrap();
+    let out = covisd(&["check-config", b]);
+    assert!(out.status.success(), "{out:?}");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("interface nosuch9 absent now (run waits up to 1 s)"),
+        "{text}"
+    );
+    let start = std::time::Instant::now();
+    let out = covisd(&["run", "--config", b]);
+    let waited = start.elapsed();
+    assert!(!out.status.success(), "{out:?}");
+    // The log said it waits; the error is the last line.
+    let err = String::from_utf8_lossy(&out.stderr);
+    let last = err.trim_end().lines().last().unwrap_or_default();
+    assert!(last.starts_with(&format!("covisd: {b}: ")), "{err}");
+    assert!(last.contains("does not exist after waiting 1 s"), "{err}");
+    assert!(waited >= std::time::Duration::from_secs(1), "{waited:?}");
+
+    // A key file that others can read: refused like ssh does, unless explicitly allowed.
+    let good = format!("interface = \"lo\"\nkey_file = \"{k}\"\n");
+    std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o644)).unwrap();
+    std::fs::write(&bad, &good).unwrap();
+    let chmod = format!("chmod 600 {k}");
+    let needles = [key.to_str().unwrap(), "mode 0644", chmod.as_str()];
+    one_line_error(&covisd(&["check-config", b]), &needles);
+    one_line_error(&covisd(&["run", "--config", b]), &needles);
+    std::fs::write(
+        &bad,
+        format!("{good}allow_insecure_key_permissions = true\n"),
+    )
+    .unwrap();
+    let out = covisd(&["check-config", b]);
+    assert!(out.status.success(), "{out:?}");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("\nwarning: the swarm key file"), "{text}");
+    std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).unwrap();
+
+    // A queue that would exhaust memory, and a value below a range.
+    std::fs::write(&bad, format!("{good}[api]\nclient_queue = 1000000000\n")).unwrap();
+    let needles = [
+        b,
+        "api.client_queue = 1000000000 is out of range: expected 1..=4096",
+    ];
+    one_line_error(&covisd(&["check-config", b]), &needles);
+    one_line_error(&covisd(&["run", "--config", b]), &needles);
+    std::fs::write(&bad, format!("{good}[protocol]\npeer_timeout_ms = 0\n")).unwrap();
+    let needles = [
+        b,
+        "protocol.peer_timeout_ms = 0 is out of range: expected 100..=60000",
+    ];
+    one_line_error(&covisd(&["check-config", b]), &needles);
+
+    // Inference on, its model missing (and a runtime that is not there).
+    let model = dir.path("missing.onnx");
+    let m = model.display();
+    std::fs::write(&bad, format!("{good}[inference]\npose_model = \"{m}\"\n")).unwrap();
+    let pose_model = format!("inference.pose_model {m}: ");
+    one_line_error(&covisd(&["check-config", b]), &[b, &pose_model]);
+    one_line_error(&covisd(&["run", "--config", b]), &[b, &pose_model]);
+    std::fs::write(&model, b"").unwrap();
+    let runtime = dir.path("libonnxruntime.so");
+    let r = runtime.display();
+    let text = format!("{good}[inference]\npose_model = \"{m}\"\nruntime = \"{r}\"\n");
+    std::fs::write(&bad, text).unwrap();
+    let needle = format!("inference.runtime {r}: ");
+    one_line_error(&covisd(&["check-config", b]), &[b, &needle]);
 }
