@@ -132,3 +132,37 @@ fn a_slow_model_slows_poses_not_networking() {
     let runs = s["inference"]["runs"].as_u64().unwrap();
     assert!(runs < received, "runs {runs}, received {received}");
 }
+
+/// SIGTERM with inference on: the daemon exits within a second, even while its worker is
+/// inside a run of the slow model (a few hundred ms per run), which it no longer waits for.
+#[test]
+fn sigterm_exits_within_a_second_with_inference_on() {
+    let _serial = serial();
+    let (dir, key) = keyed_dir("sigterm-inference", 0x33);
+    let port = start_hub(60);
+    for name in ["oracle_f16.onnx", "pose_slow.onnx"] {
+        let m = model(name);
+        let mut a = Daemon::start(&dir, "a", &config(port, 1, &key, &m));
+        let b = Daemon::start(&dir, "b", &air_config(port, 2, &key));
+        let (mut ca, mut cb) = (a.client(), b.client());
+        let start = Instant::now();
+        let mut n = 0;
+        // Until the worker has run the model, then on into a run in progress.
+        while start.elapsed() < Duration::from_secs(10)
+            && (n < 30 || a.status()["inference"]["runs"].as_u64() == Some(0))
+        {
+            publish(&mut ca, &tensor(1, n));
+            publish(&mut cb, &tensor(2, n));
+            n += 1;
+            std::thread::sleep(Duration::from_millis(66));
+        }
+        assert!(a.status()["inference"]["runs"].as_u64().unwrap() > 0);
+        let (code, took) = a.terminate();
+        eprintln!("SIGTERM with inference on ({name}): exited in {took:?}");
+        assert_eq!(code, Some(0), "{name}");
+        assert!(
+            took < Duration::from_secs(1),
+            "{name}: SIGTERM took {took:?}"
+        );
+    }
+}

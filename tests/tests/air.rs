@@ -8,8 +8,9 @@ use std::net::UdpSocket;
 use std::os::unix::net::UnixDatagram;
 use std::time::{Duration, Instant};
 
+use covis_contract::ClientError;
 use covis_tests::*;
-use serde_json::json;
+use serde_json::{json, Value};
 
 /// Subscribes to embeddings at `d` in a thread; returns the payloads from `from` seen
 /// within `limit`, stopping once `want` match `published` (checked by the caller).
@@ -148,6 +149,7 @@ fn sd_notify_ready_watchdog_status_and_sigterm() {
     assert!(all.contains("WATCHDOG=1"), "{seen:?}");
     assert!(all.contains("STATUS=0 peers, sending"), "{seen:?}");
     let (code, took) = d.terminate();
+    eprintln!("SIGTERM: exited in {took:?}");
     assert_eq!(code, Some(0));
     assert!(took < Duration::from_secs(1), "SIGTERM took {took:?}");
     let mut stopping = false;
@@ -317,4 +319,58 @@ fn insecure_mode_is_loud_at_start_and_in_status() {
         log.contains("INSECURE: running without a swarm key"),
         "{log}"
     );
+}
+
+#[test]
+fn publish_refuses_non_finite_tensors_and_absurd_capture_times() {
+    let _serial = serial();
+    let (dir, key) = keyed_dir("refuse", 6);
+    let port = start_hub(30);
+    let d = Daemon::start(&dir, "r", &air_config(port, 6, &key));
+    let mut c = d.client();
+    let header = |capture: Option<u64>| {
+        let mut h = json!({"op": "publish", "model_id": "oyu1brtpe18", "dtype": "f16",
+                           "rows": 128, "features": 24});
+        if let Some(t) = capture {
+            h["capture_time_us"] = t.into();
+        }
+        h
+    };
+    let refused = |c: &mut covis_contract::Client, h: &Value, t: &[u8]| match c.request(h, t) {
+        Err(ClientError::Refused(e)) => e,
+        other => panic!("accepted: {other:?}"),
+    };
+    let mut refusals = 0;
+    // NaN (0x7e01) and +infinity (0x7c00) as element 5 of an otherwise finite tensor.
+    for bits in [0x7e01u16, 0x7c00, 0xfc00] {
+        let mut t = tensor(6, 0);
+        t[10..12].copy_from_slice(&bits.to_le_bytes());
+        let e = refused(&mut c, &header(None), &t);
+        assert!(e.starts_with("tensor element 5 is NaN or infinite"), "{e}");
+        refusals += 1;
+    }
+    let now = stat(&d.status(), &["network_time_us"]);
+    for (capture, why) in [
+        (u64::MAX, "more than 2 s ahead of network time"),
+        (now + 10_000_000, "more than 2 s ahead of network time"),
+        (
+            now.saturating_sub(5_000_000),
+            "more than 1 s older than network time",
+        ),
+    ] {
+        if capture == 0 {
+            continue; // network time below 5 s: nothing is that old yet
+        }
+        let e = refused(&mut c, &header(Some(capture)), &tensor(6, 0));
+        assert!(e.contains(why), "{capture}: {e}");
+        refusals += 1;
+    }
+    // The connection stays usable, and a sane capture time is accepted as given.
+    let r = c
+        .request(&header(Some(now + 500_000)), &tensor(6, 1))
+        .unwrap();
+    assert_eq!(r["capture_time_us"], now + 500_000);
+    publish(&mut c, &tensor(6, 2));
+    let s = d.status();
+    assert_eq!(stat(&s, &["publish_refused"]), refusals, "{s:?}");
 }
