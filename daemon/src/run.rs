@@ -1,10 +1,12 @@
 //! `covisd run`: starts everything, tells systemd, and stops cleanly on SIGTERM or SIGINT.
 //!
-//! Order: configuration and key, logging, inference models, transport socket, endpoint,
-//! network thread, local API socket; then READY=1. The watchdog is pinged only while the
-//! network loop has run within [`crate::net::HEARTBEAT_LIMIT`], its transmissions have not
-//! stalled, and the inference worker (if any) is alive. On SIGTERM: STOPPING=1, stop the network thread, remove the socket,
-//! exit 0.
+//! Order: configuration and key, logging, the interface (waiting up to
+//! `wait_for_interface` for it), inference models, transport socket, endpoint, network
+//! thread, local API socket; then READY=1. The watchdog is pinged only while the network
+//! loop has run within [`crate::net::HEARTBEAT_LIMIT`], its transmissions have not stalled,
+//! and the inference worker (if any) is alive. On SIGTERM: STOPPING=1, stop the network
+//! thread, remove the socket, give a model run in progress at most
+//! [`INFERENCE_STOP_WAIT`], exit 0: within a second.
 
 use std::path::Path;
 use std::sync::atomic::Ordering;

@@ -374,3 +374,25 @@ fn publish_refuses_non_finite_tensors_and_absurd_capture_times() {
     let s = d.status();
     assert_eq!(stat(&s, &["publish_refused"]), refusals, "{s:?}");
 }
+
+#[test]
+fn an_allowed_open_key_file_is_warned_in_status() {
+    use std::os::unix::fs::PermissionsExt;
+    let _serial = serial();
+    let (dir, key) = keyed_dir("openkey", 7);
+    std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o640)).unwrap();
+    let port = start_hub(30);
+    let config = format!(
+        "{}allow_insecure_key_permissions = true\n",
+        air_config(port, 7, &key)
+    );
+    let d = Daemon::start(&dir, "k", &config);
+    let s = d.status();
+    let warnings = s["warnings"].as_array().unwrap();
+    assert!(
+        warnings
+            .iter()
+            .any(|w| w.as_str().unwrap().contains("mode 0640")),
+        "{warnings:?}"
+    );
+}
