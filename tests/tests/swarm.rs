@@ -323,6 +323,10 @@ fn covisd_accepts_the_config_the_swarm_writes() {
     let key = dir.join("swarm key \"1\".key");
     covis_contract::keyfile::generate(&key).unwrap();
     let socket = dir.join("robot 1.sock");
+    // check-config wants the model and the runtime to exist (their contents are run's).
+    for file in ["oracle.onnx", "libonnxruntime.so"] {
+        std::fs::write(dir.join(file), b"").unwrap();
+    }
     let config = DaemonConfig {
         transport: "air",
         node_id: 1,
