@@ -777,7 +777,7 @@ mod tests {
         let model = dir.join("pose.onnx");
         std::fs::write(&model, b"").unwrap();
         let mut top = "interface = \"x\"\ninsecure = true\n".to_owned();
-        let mut sections = vec![
+        let mut sections = [
             ("socket", String::new()),
             ("protocol", String::new()),
             ("timing", String::new()),
