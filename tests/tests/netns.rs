@@ -225,3 +225,42 @@ fn two_namespaces_exchange_over_multicast_with_wmm_options() {
     assert_eq!(stat(&got, &["peers_live"]), 1);
     drop(daemons);
 }
+
+#[test]
+fn run_waits_for_a_late_interface_when_told_to() {
+    let _serial = serial();
+    if !is_root() {
+        eprintln!("SKIPPED: network namespaces need root (CAP_NET_ADMIN)");
+        return;
+    }
+    let ns = format!("cvd{}late", std::process::id() % 100_000);
+    ip(&["netns", "add", &ns]);
+    let _guard = Netns(vec![ns.clone()]);
+    ip(&["-n", &ns, "link", "set", "lo", "up"]);
+    let (dir, key) = keyed_dir("late", 0x44);
+    let config = format!(
+        "interface = \"eth0\"\nnode_id = 9\nwait_for_interface = 10\nkey_file = \"{}\"\n",
+        key.display()
+    );
+    // The interface appears a second after the daemon starts, as a late driver's would.
+    let late = ns.clone();
+    let appear = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_secs(1));
+        ip(&[
+            "-n", &late, "link", "add", "eth0", "type", "veth", "peer", "name", "eth1",
+        ]);
+        ip(&["-n", &late, "link", "set", "eth0", "up"]);
+    });
+    let start = Instant::now();
+    let d = Daemon::start_in(&dir, "late", &config, &[], Some(&ns));
+    let ready = start.elapsed();
+    appear.join().unwrap();
+    assert!(ready >= Duration::from_secs(1), "ready after {ready:?}");
+    let log = std::fs::read_to_string(dir.path("late.log")).unwrap();
+    assert!(
+        log.contains("waiting up to 10 s for interface eth0"),
+        "{log}"
+    );
+    assert!(log.contains("interface eth0 appeared after"), "{log}");
+    assert_eq!(d.status()["interface"], "eth0");
+}
