@@ -1,7 +1,8 @@
 //! Three network namespaces on a bridge, a covisd in each over real UDP broadcast:
 //! embeddings published through the local API arrive intact at the other two; a link
-//! taken down and up again recovers. Needs root (CAP_NET_ADMIN) and iproute2; without
-//! root the test says so and does nothing.
+//! taken down and up again recovers; a daemon told to (`wait_for_interface`) waits for an
+//! interface that appears late. Needs root (CAP_NET_ADMIN) and iproute2; without root the
+//! tests say so and do nothing.
 
 use std::collections::HashSet;
 use std::process::Command;
