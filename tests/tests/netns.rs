@@ -1,7 +1,8 @@
 //! Three network namespaces on a bridge, a covisd in each over real UDP broadcast:
 //! embeddings published through the local API arrive intact at the other two; a link
-//! taken down and up again recovers. Needs root (CAP_NET_ADMIN) and iproute2; without
-//! root the test says so and does nothing.
+//! taken down and up again recovers; a daemon told to (`wait_for_interface`) waits for an
+//! interface that appears late. Needs root (CAP_NET_ADMIN) and iproute2; without root the
+//! tests say so and do nothing.
 
 use std::collections::HashSet;
 use std::process::Command;
@@ -224,4 +225,43 @@ fn two_namespaces_exchange_over_multicast_with_wmm_options() {
     assert_eq!(got["destination"], "239.255.76.67:7401");
     assert_eq!(stat(&got, &["peers_live"]), 1);
     drop(daemons);
+}
+
+#[test]
+fn run_waits_for_a_late_interface_when_told_to() {
+    let _serial = serial();
+    if !is_root() {
+        eprintln!("SKIPPED: network namespaces need root (CAP_NET_ADMIN)");
+        return;
+    }
+    let ns = format!("cvd{}late", std::process::id() % 100_000);
+    ip(&["netns", "add", &ns]);
+    let _guard = Netns(vec![ns.clone()]);
+    ip(&["-n", &ns, "link", "set", "lo", "up"]);
+    let (dir, key) = keyed_dir("late", 0x44);
+    let config = format!(
+        "interface = \"eth0\"\nnode_id = 9\nwait_for_interface = 10\nkey_file = \"{}\"\n",
+        key.display()
+    );
+    // The interface appears a second after the daemon starts, as a late driver's would.
+    let late = ns.clone();
+    let appear = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_secs(1));
+        ip(&[
+            "-n", &late, "link", "add", "eth0", "type", "veth", "peer", "name", "eth1",
+        ]);
+        ip(&["-n", &late, "link", "set", "eth0", "up"]);
+    });
+    let start = Instant::now();
+    let d = Daemon::start_in(&dir, "late", &config, &[], Some(&ns));
+    let ready = start.elapsed();
+    appear.join().unwrap();
+    assert!(ready >= Duration::from_secs(1), "ready after {ready:?}");
+    let log = std::fs::read_to_string(dir.path("late.log")).unwrap();
+    assert!(
+        log.contains("waiting up to 10 s for interface eth0"),
+        "{log}"
+    );
+    assert!(log.contains("interface eth0 appeared after"), "{log}");
+    assert_eq!(d.status()["interface"], "eth0");
 }
