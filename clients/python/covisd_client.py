@@ -19,7 +19,7 @@ import struct
 
 DEFAULT_SOCKET = "/run/covisd/covisd.sock"
 MAX_HEADER = 64 * 1024
-MAX_PAYLOAD = 1 << 20
+MAX_PAYLOAD = 256 * 96 * 4  # the largest tensor, 256 x 96 f32
 
 
 class CovisdError(Exception):

@@ -424,8 +424,26 @@ pub struct ApiStatus {
     pub events_lost: u64,
     /// Clients disconnected for reading nothing for 5 s.
     pub slow_disconnected: u64,
-    /// Connections refused (too many clients).
+    /// Connections refused (too many clients, and every one subscribed).
     pub refused: u64,
+    /// Idle connections closed to admit a new one (the limit was reached).
+    #[serde(default)]
+    pub evicted: u64,
+    /// Connections closed for completing no request within 10 s of connecting.
+    #[serde(default)]
+    pub idle_timeouts: u64,
+    /// Connections closed because a request frame was not complete 5 s after its first byte.
+    #[serde(default)]
+    pub request_timeouts: u64,
+    /// Connections closed for a frame over the limits or whose header is not a JSON object.
+    #[serde(default)]
+    pub bad_frames: u64,
+    /// Bytes of request frames held now, all clients together (at most 8 MiB).
+    #[serde(default)]
+    pub request_bytes: u64,
+    /// Request frames that waited because all clients together held 8 MiB.
+    #[serde(default)]
+    pub request_budget_waits: u64,
 }
 
 /// One peer in the `peers` reply.
@@ -678,6 +696,13 @@ mod tests {
         assert_eq!(reply["scheduler"]["slot"], Value::Null);
         assert_eq!(reply["inference"], Value::Null);
         assert_eq!(reply["api"]["events_lost"], 0);
+        assert_eq!(reply["api"]["evicted"], 0);
+        // A daemon from before the API's limits sent only the first four counters.
+        let old: ApiStatus = serde_json::from_value(serde_json::json!(
+            {"clients": 1, "events_lost": 2, "slow_disconnected": 3, "refused": 4}
+        ))
+        .unwrap();
+        assert_eq!((old.refused, old.bad_frames), (4, 0));
         assert_eq!(reply["stats"]["drops"]["own_datagram"], 3);
         let back: Reply<Status> = serde_json::from_value(reply).unwrap();
         assert_eq!(back.body, status());

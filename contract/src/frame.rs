@@ -11,14 +11,16 @@
 use std::fmt;
 use std::io::{self, Read};
 
+use covis_protocol::message::{MAX_FEATURES, MAX_ROWS};
 use serde::de::DeserializeOwned;
 use serde::Serialize;
 use serde_json::{Map, Value};
 
 /// Largest header accepted.
 pub const MAX_HEADER: usize = 64 * 1024;
-/// Largest payload accepted (the largest embedding, 256 x 96 f32, is 96 KiB).
-pub const MAX_PAYLOAD: usize = 1 << 20;
+/// Largest payload accepted: the largest tensor, 256 x 96 f32 (96 KiB). A server holds no
+/// more than one frame of a client's at a time, so this bounds its read buffers.
+pub const MAX_PAYLOAD: usize = MAX_ROWS as usize * MAX_FEATURES as usize * 4;
 /// Bytes of the two length fields before the header.
 pub const PREFIX_LEN: usize = 8;
 
