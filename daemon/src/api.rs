@@ -201,9 +201,9 @@ impl ApiContext {
     }
 }
 
-/// Binds the socket at `path` with `mode`, replacing a stale socket file (one nobody
-/// listens on) but never a live one or anything else.
-pub fn bind(path: &Path, mode: u32) -> io::Result<UnixListener> {
+/// Binds the socket at `path` with `mode` and, if given, group `gid`, replacing a stale
+/// socket file (one nobody listens on) but never a live one or anything else.
+pub fn bind(path: &Path, mode: u32, gid: Option<u32>) -> io::Result<UnixListener> {
     if let Some(dir) = path.parent() {
         if !dir.as_os_str().is_empty() {
             std::fs::create_dir_all(dir)?;
@@ -226,6 +226,14 @@ pub fn bind(path: &Path, mode: u32) -> io::Result<UnixListener> {
         std::fs::remove_file(path)?;
     }
     let listener = UnixListener::bind(path)?;
+    if let Some(gid) = gid {
+        std::os::unix::fs::chown(path, None, Some(gid)).map_err(|e| {
+            io::Error::new(
+                e.kind(),
+                format!("cannot give the socket group {gid} (api.group): {e}"),
+            )
+        })?;
+    }
     std::fs::set_permissions(path, std::fs::Permissions::from_mode(mode))?;
     Ok(listener)
 }

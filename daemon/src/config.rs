@@ -192,6 +192,25 @@ pub struct ApiOptions {
     pub max_clients: usize,
     /// Events buffered per subscriber; a slower client loses its oldest (counted).
     pub client_queue: usize,
+    /// The group the socket is given at bind (its members may connect, with `socket_mode`
+    /// 0660); none: the daemon's own group.
+    pub group: Option<String>,
+}
+
+impl ApiOptions {
+    /// The id of [`ApiOptions::group`], if one is set; an error if no such group exists.
+    pub fn socket_group(&self) -> Result<Option<u32>, String> {
+        let Some(name) = &self.group else {
+            return Ok(None);
+        };
+        match crate::sys::group_id(name) {
+            Ok(Some(gid)) => Ok(Some(gid)),
+            Ok(None) => Err(format!(
+                "api.group {name:?}: no such group (create it with `groupadd --system {name}`)"
+            )),
+            Err(e) => Err(format!("api.group {name:?}: cannot look it up: {e}")),
+        }
+    }
 }
 
 impl Default for ApiOptions {
@@ -201,6 +220,7 @@ impl Default for ApiOptions {
             socket_mode: "0660".into(),
             max_clients: 64,
             client_queue: 256,
+            group: None,
         }
     }
 }
@@ -285,6 +305,8 @@ pub struct Resolved {
     pub key_path: Option<PathBuf>,
     /// Permission bits of the API socket.
     pub socket_mode: u32,
+    /// The API socket's group id (`api.group`), if one is set.
+    pub socket_group: Option<u32>,
 }
 
 impl Config {
@@ -399,6 +421,7 @@ impl Config {
                     self.api.socket_mode
                 ))
             })?;
+        let socket_group = self.api.socket_group().map_err(err)?;
         if self.api.max_clients == 0 || self.api.client_queue == 0 {
             return Err(err(
                 "api.max_clients and api.client_queue must be at least 1".into(),
@@ -424,6 +447,7 @@ impl Config {
             auth,
             key_path,
             socket_mode,
+            socket_group,
         })
     }
 }
@@ -548,5 +572,25 @@ mod tests {
                 "{bad}"
             );
         }
+    }
+
+    #[test]
+    fn api_group_names_an_existing_group() {
+        let with = |group: &str| {
+            parse(&format!(
+                "interface = \"x\"\ninsecure = true\n[api]\ngroup = \"{group}\"\n"
+            ))
+            .unwrap()
+            .resolve(Path::new("t"))
+        };
+        // Group 0 exists on every Linux system, named root.
+        assert_eq!(with("root").unwrap().socket_group, Some(0));
+        let e = with("no-such-group-covis").unwrap_err();
+        assert!(
+            e.problem.contains("api.group") && e.problem.contains("no such group"),
+            "{e}"
+        );
+        let none = parse("interface = \"x\"\ninsecure = true\n").unwrap();
+        assert_eq!(none.resolve(Path::new("t")).unwrap().socket_group, None);
     }
 }

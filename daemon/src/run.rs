@@ -85,7 +85,7 @@ pub fn run(config_path: &Path) -> Result<(), String> {
         .map_err(|e| format!("tokio: {e}"))?;
     let socket_path = cfg.api.socket.clone();
     let listener = runtime
-        .block_on(async { api::bind(&socket_path, resolved.socket_mode) })
+        .block_on(async { api::bind(&socket_path, resolved.socket_mode, resolved.socket_group) })
         .map_err(|e| format!("local API socket {}: {e}", socket_path.display()))?;
     let _socket_file = SocketFile(socket_path.clone());
     let (net, join) = net::spawn(

@@ -242,3 +242,36 @@ mod tests {
         assert_eq!(wait_readable(&[e.raw()], 0), 0);
     }
 }
+
+/// The id of the group named `name` (`getgrnam_r`: /etc/group or whatever NSS consults);
+/// `Ok(None)` if there is no such group.
+pub fn group_id(name: &str) -> io::Result<Option<u32>> {
+    let Ok(c_name) = std::ffi::CString::new(name) else {
+        return Ok(None);
+    };
+    let mut buf = vec![0u8; 4096];
+    loop {
+        // SAFETY: all-zero is a valid `group` (null pointers, zero id).
+        let mut group: libc::group = unsafe { std::mem::zeroed() };
+        let mut found: *mut libc::group = std::ptr::null_mut();
+        // SAFETY: `c_name` is NUL-terminated; `group`, `buf` (of `buf.len()` bytes) and
+        // `found` are valid for the call; the strings it points into `buf` are not used.
+        let rc = unsafe {
+            libc::getgrnam_r(
+                c_name.as_ptr(),
+                &mut group,
+                buf.as_mut_ptr().cast(),
+                buf.len(),
+                &mut found,
+            )
+        };
+        match rc {
+            0 if found.is_null() => return Ok(None),
+            0 => return Ok(Some(group.gr_gid)),
+            libc::ERANGE if buf.len() < 1 << 20 => buf.resize(buf.len() * 4, 0),
+            // Some NSS modules report "not found" as ENOENT rather than a null result.
+            libc::ENOENT | libc::ESRCH => return Ok(None),
+            e => return Err(io::Error::from_raw_os_error(e)),
+        }
+    }
+}
