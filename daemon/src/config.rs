@@ -530,8 +530,12 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let key = dir.join("swarm.key");
         std::fs::write(&key, SwarmKey::from_bytes([1; 32]).to_key_file()).unwrap();
-        let text = include_str!("../../deploy/covisd.toml")
-            .replace("credential:swarm.key", key.to_str().unwrap());
+        let example = include_str!("../../deploy/covisd.toml");
+        assert!(example.contains("\ngroup = \"covis\"\n"), "the unit's group");
+        // Group covis exists on a robot, not necessarily here; root exists everywhere.
+        let text = example
+            .replace("credential:swarm.key", key.to_str().unwrap())
+            .replace("group = \"covis\"", "group = \"root\"");
         let r = parse(&text).unwrap().resolve(Path::new("t")).unwrap();
         assert_eq!(
             r.endpoint,
