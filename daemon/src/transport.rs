@@ -3,7 +3,8 @@
 //! Sockets are made with socket2: address reuse, SO_BROADCAST, SO_BINDTODEVICE where
 //! permitted (it needs CAP_NET_RAW; without it the socket stays unbound and a warning says
 //! so), buffer sizes, optional IP TOS and SO_PRIORITY, non-blocking. Own looped-back
-//! datagrams arrive like any other and are dropped by the endpoint (`own_datagram`).
+//! datagrams arrive like any other and are dropped by the endpoint (`own_datagram`). On the
+//! air transport only DELIVERs from the hub's address (`air_hub`) are datagrams.
 
 use std::io;
 use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4, UdpSocket};
@@ -23,7 +24,9 @@ use crate::sys;
 pub enum Received {
     /// A datagram, at this range of the buffer.
     Datagram(Range<usize>),
-    /// An air envelope that is not a DELIVER (counted by the caller as `bad_envelopes`).
+    /// On the air transport, anything but a DELIVER from the hub's address: another
+    /// envelope, or any bytes from another socket (counted by the caller as
+    /// `bad_envelopes`).
     BadEnvelope,
     /// Nothing waiting.
     Nothing,
@@ -159,6 +162,8 @@ impl Transport {
     pub fn recv(&self, buf: &mut [u8]) -> io::Result<Received> {
         match self.socket.recv_from(buf) {
             Ok((len, _)) if self.kind != TransportKind::Air => Ok(Received::Datagram(0..len)),
+            // Only the hub delivers: any other local socket is a stranger.
+            Ok((_, from)) if from != self.dest => Ok(Received::BadEnvelope),
             Ok((len, _)) => Ok(match Deliver::parse(&buf[..len]) {
                 Some(_) => Received::Datagram(DELIVER_HEADER_LEN..len),
                 None => Received::BadEnvelope,

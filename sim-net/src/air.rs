@@ -3,9 +3,15 @@
 //! delivers each surviving datagram to every receiver, stamped with its arrival time.
 //!
 //! The envelope (`covis_contract::air`) is the contract's; this module is the hub behind
-//! it. A node's receive address is the source address of its latest DATA or HELLO: a daemon sends
-//! from the socket it receives on. A node first named by POSITION exists (and can be moved)
-//! before its daemon starts. Envelopes naming a new node past the hub's maximum (default
+//! it. A node's receive address is the source address that registered it (its first DATA or
+//! HELLO): a daemon sends from the socket it receives on. While that address is live (heard
+//! within [`BINDING_TTL`]) DATA or HELLO naming the node from any other address is refused
+//! and counted in `address_refused`, so that another local process cannot take over its
+//! deliveries; once it has been silent that long (its daemon exited), the next address to
+//! speak for the node takes it over (a restarted daemon). A node first named by POSITION
+//! exists (and can be moved) before its daemon starts, with no address yet. The hub is an
+//! emulator, not a security boundary: any local process can still send POSITION or claim a
+//! node id nobody holds. Envelopes naming a new node past the hub's maximum (default
 //! [`DEFAULT_MAX_NODES`]) are counted in `too_many_nodes` and dropped. Anything else that is
 //! not a valid envelope is counted in `bad_envelopes` and dropped.
 //!
@@ -50,14 +56,21 @@ pub struct HubStats {
     pub send_errors: u64,
     /// Envelopes naming a new node when the hub already has its maximum.
     pub too_many_nodes: u64,
+    /// DATA and HELLO refused: they name a node bound to another, live address.
+    pub address_refused: u64,
 }
+
+/// A node's address binding lasts while the address is heard at least this often: a live
+/// daemon sends HELLO every second and DATA at its rate, so twice the HELLO period.
+pub const BINDING_TTL: Duration = Duration::from_secs(2);
 
 /// Default most nodes a hub accepts: the medium's link table grows with the square.
 pub const DEFAULT_MAX_NODES: usize = 256;
 
 struct HubNode {
     station: StationId,
-    addr: Option<SocketAddr>,
+    /// The address bound to the node, and when it was last heard.
+    addr: Option<(SocketAddr, Instant)>,
 }
 
 /// The hub's state: the medium, the node registry and the counters. Pure; see [`serve`].
@@ -118,6 +131,24 @@ impl Hub {
         self.nodes.get_mut(&node)
     }
 
+    /// The node's station, with `from` bound as its address (or the binding refreshed);
+    /// `None` (counted) if the hub is full or the node is bound to another live address.
+    fn bind(&mut self, now: Instant, node: u32, from: SocketAddr) -> Option<StationId> {
+        let n = self.node(node)?;
+        match n.addr {
+            Some((bound, heard))
+                if bound != from && now.saturating_duration_since(heard) < BINDING_TTL =>
+            {
+                self.stats.address_refused += 1;
+                None
+            }
+            _ => {
+                n.addr = Some((from, now));
+                Some(n.station)
+            }
+        }
+    }
+
     /// Handles one envelope received at `now` from `from`. Returns a reply to send back, if
     /// any (only for STATS).
     pub fn handle(&mut self, now: Instant, from: SocketAddr, bytes: &[u8]) -> Option<Vec<u8>> {
@@ -126,17 +157,13 @@ impl Hub {
         match Envelope::parse(bytes) {
             None => self.stats.bad_envelopes += 1,
             Some(Envelope::Data { node, datagram }) => {
-                if let Some(n) = self.node(node) {
-                    n.addr = Some(from);
-                    let station = n.station;
+                if let Some(station) = self.bind(now, node, from) {
                     self.stats.datagrams_in += 1;
                     self.medium.submit(now, station, datagram);
                 }
             }
             Some(Envelope::Hello { node }) => {
-                if let Some(n) = self.node(node) {
-                    n.addr = Some(from);
-                }
+                let _ = self.bind(now, node, from);
             }
             Some(Envelope::Position { node, x, y }) => {
                 if let Some(station) = self.node(node).map(|n| n.station) {
@@ -172,7 +199,7 @@ impl Hub {
             let receiver = self.node_of.get(d.to.0 as usize).copied();
             let Some(to) = receiver
                 .and_then(|r| self.nodes.get(&r))
-                .and_then(|n| n.addr)
+                .and_then(|n| n.addr.map(|(addr, _)| addr))
             else {
                 self.stats.no_address += 1;
                 continue;
@@ -218,13 +245,15 @@ impl Hub {
         let m = self.medium.stats();
         let l = &self.lateness;
         format!(
-            "nodes={}\nenvelopes={}\nbad_envelopes={}\ntoo_many_nodes={}\ndatagrams_in={}\n\
-             deliveries={}\nno_address={}\nsend_errors={}\ntransmissions={}\ncollided={}\n\
+            "nodes={}\nenvelopes={}\nbad_envelopes={}\ntoo_many_nodes={}\naddress_refused={}\n\
+             datagrams_in={}\ndeliveries={}\nno_address={}\nsend_errors={}\ntransmissions={}\n\
+             collided={}\n\
              lateness_samples={}\nlateness_p50_us={}\nlateness_p99_us={}\nlateness_max_us={}\n",
             self.nodes.len(),
             s.envelopes,
             s.bad_envelopes,
             s.too_many_nodes,
+            s.address_refused,
             s.datagrams_in,
             s.deliveries,
             s.no_address,
@@ -420,6 +449,59 @@ mod tests {
         ] {
             assert!(text.contains(line), "{text}");
         }
+    }
+
+    #[test]
+    fn a_node_stays_bound_to_its_first_address_while_it_is_heard() {
+        let config = MediumConfig {
+            host: HostConfig::ideal(),
+            ..MediumConfig::default()
+        };
+        let mut hub = Hub::new(config, 1, 8);
+        let t = Instant::from_micros;
+        let (owner, thief, other) = (addr(9001), addr(6666), addr(9002));
+        hub.handle(t(0), owner, &Envelope::Hello { node: 1 }.encode());
+        hub.handle(t(0), other, &Envelope::Hello { node: 2 }.encode());
+        // Another socket claims node 1 by HELLO and by DATA: both refused.
+        hub.handle(t(1_000), thief, &Envelope::Hello { node: 1 }.encode());
+        let forged = Envelope::Data {
+            node: 1,
+            datagram: b"forged",
+        };
+        hub.handle(t(2_000), thief, &forged.encode());
+        assert_eq!(hub.stats().address_refused, 2);
+        assert_eq!(hub.stats().datagrams_in, 0);
+        // Node 2's datagram still reaches node 1 at its own address.
+        let data = Envelope::Data {
+            node: 2,
+            datagram: b"real",
+        };
+        hub.handle(t(3_000), other, &data.encode());
+        hub.advance(t(500_000));
+        let out: Vec<Outgoing> = std::iter::from_fn(|| hub.poll_outgoing()).collect();
+        assert_eq!(out.len(), 1);
+        assert_eq!((out[0].to, &*out[0].datagram), (owner, &b"real"[..]));
+        // The owner keeps its binding alive by speaking (here, 1.9 s later, within the TTL
+        // of its last HELLO): the thief is still refused just under 2 s after that.
+        hub.handle(t(1_900_000), owner, &Envelope::Hello { node: 1 }.encode());
+        hub.handle(t(3_899_000), thief, &Envelope::Hello { node: 1 }.encode());
+        assert_eq!(hub.stats().address_refused, 3);
+        // Silent for BINDING_TTL (its daemon exited): a new address (a restart) takes over.
+        let restarted = addr(9003);
+        hub.handle(
+            t(3_900_000),
+            restarted,
+            &Envelope::Hello { node: 1 }.encode(),
+        );
+        assert_eq!(hub.stats().address_refused, 3);
+        hub.handle(t(3_901_000), other, &data.encode());
+        hub.advance(t(4_500_000));
+        let out: Vec<Outgoing> = std::iter::from_fn(|| hub.poll_outgoing()).collect();
+        assert_eq!(out.iter().map(|o| o.to).collect::<Vec<_>>(), [restarted]);
+        // And now the old address is the stranger.
+        hub.handle(t(4_600_000), owner, &Envelope::Hello { node: 1 }.encode());
+        assert_eq!(hub.stats().address_refused, 4);
+        assert!(hub.report().contains("address_refused=4\n"));
     }
 
     #[test]
