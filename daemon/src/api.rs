@@ -52,6 +52,10 @@ pub const IDLE_TIMEOUT: Duration = Duration::from_secs(10);
 pub const REQUEST_DEADLINE: Duration = Duration::from_secs(5);
 /// Bytes of request frames all clients together may hold (being read or awaiting a reply).
 pub const REQUEST_BUDGET: usize = 8 << 20;
+/// When the last client leaves after request frames held more than this at once, the
+/// freed heap is handed back to the system (`malloc_trim`): the allocator keeps freed
+/// memory otherwise, and resident memory would stay at the burst's level.
+const TRIM_AFTER: u64 = 1 << 20;
 
 /// What every client task shares.
 pub struct ApiContext {
@@ -63,6 +67,8 @@ pub struct ApiContext {
     pub max_clients: usize,
     connections: Mutex<Connections>,
     budget: Arc<Semaphore>,
+    /// Most request bytes held at once since the heap was last trimmed.
+    request_bytes_peak: AtomicU64,
     counters: Counters,
 }
 
@@ -111,6 +117,7 @@ impl ApiContext {
             max_clients,
             connections: Mutex::default(),
             budget: Arc::new(Semaphore::new(REQUEST_BUDGET)),
+            request_bytes_peak: AtomicU64::new(0),
             counters: Counters::default(),
         }
     }
@@ -132,7 +139,7 @@ impl ApiContext {
             idle_timeouts: load(&c.idle_timeouts),
             request_timeouts: load(&c.request_timeouts),
             bad_frames: load(&c.bad_frames),
-            request_bytes: (REQUEST_BUDGET - self.budget.available_permits()) as u64,
+            request_bytes: self.request_bytes(),
             request_budget_waits: load(&c.request_budget_waits),
         }
     }
@@ -196,8 +203,25 @@ impl ApiContext {
         }
     }
 
+    fn request_bytes(&self) -> u64 {
+        (REQUEST_BUDGET - self.budget.available_permits()) as u64
+    }
+
     fn leave(&self, id: u64) {
-        self.connections().live.remove(&id);
+        let mut c = self.connections();
+        c.live.remove(&id);
+        if c.live.is_empty() && self.request_bytes_peak.swap(0, Ordering::Relaxed) > TRIM_AFTER {
+            trim_heap();
+        }
+    }
+}
+
+/// Returns the allocator's free memory to the system (glibc; elsewhere nothing).
+fn trim_heap() {
+    #[cfg(target_env = "gnu")]
+    // SAFETY: malloc_trim only releases free memory; it has no preconditions.
+    unsafe {
+        libc::malloc_trim(0);
     }
 }
 
@@ -342,6 +366,8 @@ async fn read_request(
                     .expect("the budget is never closed")
             }
         };
+        ctx.request_bytes_peak
+            .fetch_max(ctx.request_bytes(), Ordering::Relaxed);
         let mut bytes = vec![0u8; h + p];
         reader.read_exact(&mut bytes).await?;
         let payload = bytes.split_off(h);

@@ -531,7 +531,10 @@ mod tests {
         let key = dir.join("swarm.key");
         std::fs::write(&key, SwarmKey::from_bytes([1; 32]).to_key_file()).unwrap();
         let example = include_str!("../../deploy/covisd.toml");
-        assert!(example.contains("\ngroup = \"covis\"\n"), "the unit's group");
+        assert!(
+            example.contains("\ngroup = \"covis\"\n"),
+            "the unit's group"
+        );
         // Group covis exists on a robot, not necessarily here; root exists everywhere.
         let text = example
             .replace("credential:swarm.key", key.to_str().unwrap())

@@ -220,29 +220,6 @@ pub fn node_id_from_mac(name: &str) -> Option<u32> {
     (id != 0).then_some(id)
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn clock_randomness_and_loopback() {
-        let a = monotonic_ns();
-        let late = sleep_until_precise(a + 2_000_000, 200_000);
-        assert!(monotonic_ns() >= a + 2_000_000);
-        assert!(late < 50_000_000, "woke {late} ns late");
-        assert_ne!(random_u64().unwrap(), random_u64().unwrap());
-        let lo = interface_addr("lo").unwrap().expect("lo has 127.0.0.1");
-        assert_eq!(lo.addr, Ipv4Addr::LOCALHOST);
-        assert!(interface_addr("no-such-if0").unwrap().is_none());
-        let e = EventFd::new().unwrap();
-        assert_eq!(wait_readable(&[e.raw()], 1_000_000), 0);
-        e.wake();
-        assert_eq!(wait_readable(&[e.raw()], 1_000_000), 1);
-        e.drain();
-        assert_eq!(wait_readable(&[e.raw()], 0), 0);
-    }
-}
-
 /// The id of the group named `name` (`getgrnam_r`: /etc/group or whatever NSS consults);
 /// `Ok(None)` if there is no such group.
 pub fn group_id(name: &str) -> io::Result<Option<u32>> {
@@ -273,5 +250,28 @@ pub fn group_id(name: &str) -> io::Result<Option<u32>> {
             libc::ENOENT | libc::ESRCH => return Ok(None),
             e => return Err(io::Error::from_raw_os_error(e)),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn clock_randomness_and_loopback() {
+        let a = monotonic_ns();
+        let late = sleep_until_precise(a + 2_000_000, 200_000);
+        assert!(monotonic_ns() >= a + 2_000_000);
+        assert!(late < 50_000_000, "woke {late} ns late");
+        assert_ne!(random_u64().unwrap(), random_u64().unwrap());
+        let lo = interface_addr("lo").unwrap().expect("lo has 127.0.0.1");
+        assert_eq!(lo.addr, Ipv4Addr::LOCALHOST);
+        assert!(interface_addr("no-such-if0").unwrap().is_none());
+        let e = EventFd::new().unwrap();
+        assert_eq!(wait_readable(&[e.raw()], 1_000_000), 0);
+        e.wake();
+        assert_eq!(wait_readable(&[e.raw()], 1_000_000), 1);
+        e.drain();
+        assert_eq!(wait_readable(&[e.raw()], 0), 0);
     }
 }

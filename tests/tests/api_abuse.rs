@@ -41,10 +41,12 @@ fn rss_mib(pid: u32) -> f64 {
 }
 
 /// One flooding client until `stop`: connects, subscribes, then sends `status` requests
-/// carrying `payload` bytes and never reads; reconnects when the daemon closes it.
+/// with a 60 KiB header (an unknown field: each gets an error reply) carrying `payload`
+/// bytes, and never reads; reconnects when the daemon closes it.
 fn flood(socket: std::path::PathBuf, payload: usize, stop: Arc<AtomicBool>) {
     let subscribe = frame::encode(&json!({"op": "subscribe"}), &[]);
-    let mut request = frame::encode(&json!({"op": "status"}), &[]);
+    let padding = "x".repeat(60 << 10);
+    let mut request = frame::encode(&json!({"op": "status", "padding": padding}), &[]);
     // The prefix claims `payload` bytes; they follow as zeros.
     request[4..8].copy_from_slice(&(payload as u32).to_be_bytes());
     request.resize(request.len() + payload, 0);
@@ -53,7 +55,8 @@ fn flood(socket: std::path::PathBuf, payload: usize, stop: Arc<AtomicBool>) {
             std::thread::sleep(Duration::from_millis(20));
             continue;
         };
-        s.set_write_timeout(Some(Duration::from_millis(200))).unwrap();
+        s.set_write_timeout(Some(Duration::from_millis(200)))
+            .unwrap();
         if s.write_all(&subscribe).is_err() {
             continue;
         }
@@ -76,7 +79,8 @@ fn sixty_flooding_clients_keep_resident_memory_bounded() {
     std::thread::sleep(Duration::from_millis(500));
     let baseline = rss_mib(pid);
     let stop = Arc::new(AtomicBool::new(false));
-    // Half send the largest frame allowed, half 1 MiB frames (refused and reconnecting).
+    // Half send frames near the largest allowed (60 KiB header, 96 KiB payload: together
+    // more than the 8 MiB budget), half 1 MiB payloads (refused; they reconnect).
     let clients: Vec<_> = (0..60)
         .map(|i| {
             let (socket, stop) = (d.socket.clone(), Arc::clone(&stop));
@@ -105,17 +109,21 @@ fn sixty_flooding_clients_keep_resident_memory_bounded() {
     std::thread::sleep(Duration::from_secs(1));
     let settled = rss_mib(pid);
     println!(
-        "api flood, 60 clients x {{96 KiB, 1 MiB}} frames for 6 s, never reading: VmRSS \
+        "api flood, 60 clients x {{156 KiB, 1 MiB}} frames for 6 s, never reading: VmRSS \
          baseline {baseline:.1} MiB, peak {peak:.1} MiB, 1 s after they left {settled:.1} MiB; \
          api {}",
         serde_json::Value::Object(after["api"].as_object().unwrap().clone())
     );
     assert!(peak < 64.0, "peak resident memory {peak:.1} MiB");
     assert!(
-        settled < baseline + 16.0,
+        settled < baseline + 4.0,
         "resident memory {settled:.1} MiB after the clients left, baseline {baseline:.1} MiB"
     );
     assert!(stat(&after, &["api", "bad_frames"]) > 0, "{after:?}");
+    assert!(
+        stat(&after, &["api", "request_budget_waits"]) > 0,
+        "{after:?}"
+    );
     // Only the asking client's own `status` request (15 bytes) is held.
     assert!(stat(&after, &["api", "request_bytes"]) < 64, "{after:?}");
     assert!(stat(&during, &["api", "clients"]) > 30, "{during:?}");
@@ -179,7 +187,10 @@ fn silent_and_trickling_connections_are_closed() {
         assert!(String::from_utf8_lossy(&bytes).contains("not complete within"));
     }
     println!("silent connection closed after {silent_after:?}");
-    assert!((9..12).contains(&silent_after.as_secs()), "{silent_after:?}");
+    assert!(
+        (9..12).contains(&silent_after.as_secs()),
+        "{silent_after:?}"
+    );
     assert!(String::from_utf8_lossy(&silent_bytes).contains("no request within"));
     let st = d.status();
     assert_eq!(stat(&st, &["api", "request_timeouts"]), 2, "{st:?}");

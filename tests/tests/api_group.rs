@@ -66,7 +66,7 @@ fn members_of_the_api_group_may_connect_and_others_may_not() {
         GROUP,
         Command::new("groupadd").args(["--system", GROUP]),
     );
-    let mut user = |name: &str| {
+    let user = |name: &str| {
         let args = [
             "--system",
             "--no-create-home",
