@@ -101,5 +101,20 @@ fn main() -> std::io::Result<()> {
         air.extend_from_slice(&bytes);
     }
     write("air", "two-nodes-one-embedding", &air)?;
+    // Local API frames: a status request, then a publish with a small tensor.
+    let mut frames = Vec::new();
+    for (header, payload) in [
+        (&br#"{"op":"status"}"#[..], &[][..]),
+        (
+            &br#"{"op":"publish","model_id":"m","dtype":"u8","rows":1,"features":2,"quantization":[[1.0,0.0],[0.5,1e5]]}"#[..],
+            &[7u8, 9][..],
+        ),
+    ] {
+        frames.extend_from_slice(&(header.len() as u32).to_be_bytes());
+        frames.extend_from_slice(&(payload.len() as u32).to_be_bytes());
+        frames.extend_from_slice(header);
+        frames.extend_from_slice(payload);
+    }
+    write("frame", "status-and-publish", &frames)?;
     Ok(())
 }
