@@ -63,15 +63,23 @@ fn hub_relays_between_processes() {
     for (node, s) in daemons.iter().enumerate() {
         s.set_read_timeout(Some(Duration::from_secs(2)))
             .expect("timeout");
-        s.send_to(&Envelope::Hello { node: node as u32 }.encode(), &addr)
-            .expect("hello");
+        // Nodes 10..=12: `covis-air load` below plays nodes 0..4 from its own sockets,
+        // and ids stay bound to these sockets while they are live.
+        s.send_to(
+            &Envelope::Hello {
+                node: node as u32 + 10,
+            }
+            .encode(),
+            &addr,
+        )
+        .expect("hello");
     }
     let controller = UdpSocket::bind("127.0.0.1:0").expect("bind");
     controller
         .set_read_timeout(Some(Duration::from_secs(2)))
         .expect("timeout");
     let far = Envelope::Position {
-        node: 2,
+        node: 12,
         x: 500.0,
         y: 0.0,
     };
@@ -81,7 +89,7 @@ fn hub_relays_between_processes() {
         .expect("garbage");
     std::thread::sleep(Duration::from_millis(50));
     let data = Envelope::Data {
-        node: 0,
+        node: 10,
         datagram: b"an embedding fragment",
     };
     daemons[0].send_to(&data.encode(), &addr).expect("data");
@@ -89,14 +97,14 @@ fn hub_relays_between_processes() {
     let mut buf = [0u8; 2048];
     let (len, _) = daemons[1].recv_from(&mut buf).expect("node 1 receives");
     let d = Deliver::parse(&buf[..len]).expect("a DELIVER envelope");
-    assert_eq!((d.from, d.datagram), (0, &b"an embedding fragment"[..]));
+    assert_eq!((d.from, d.datagram), (10, &b"an embedding fragment"[..]));
     assert!(d.arrival_us > 0);
     daemons[2]
         .set_read_timeout(Some(Duration::from_millis(300)))
         .expect("timeout");
     assert!(
         daemons[2].recv_from(&mut buf).is_err(),
-        "node 2 is 500 m away"
+        "node 12 is 500 m away"
     );
     let text = stats(&controller, &addr);
     for want in [
