@@ -92,6 +92,9 @@ fn example_config_is_valid() {
     // The example names the systemd credential; point it at a file for the check.
     let text = example.replace("credential:swarm.key", key.to_str().unwrap());
     assert_ne!(text, example, "the example should use the credential form");
+    // It names group covis, which exists on a robot (docs/deployment.md), not necessarily
+    // here: root exists everywhere.
+    let text = text.replace("group = \"covis\"", "group = \"root\"");
     let file = dir.path("covisd.toml");
     std::fs::write(&file, text).unwrap();
     let out = covisd(&["check-config", file.to_str().unwrap()]);
