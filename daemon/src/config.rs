@@ -205,6 +205,25 @@ pub struct ApiOptions {
     pub max_clients: usize,
     /// Events buffered per subscriber; a slower client loses its oldest (counted).
     pub client_queue: usize,
+    /// The group the socket is given at bind (its members may connect, with `socket_mode`
+    /// 0660); none: the daemon's own group.
+    pub group: Option<String>,
+}
+
+impl ApiOptions {
+    /// The id of [`ApiOptions::group`], if one is set; an error if no such group exists.
+    pub fn socket_group(&self) -> Result<Option<u32>, String> {
+        let Some(name) = &self.group else {
+            return Ok(None);
+        };
+        match crate::sys::group_id(name) {
+            Ok(Some(gid)) => Ok(Some(gid)),
+            Ok(None) => Err(format!(
+                "api.group {name:?}: no such group (create it with `groupadd --system {name}`)"
+            )),
+            Err(e) => Err(format!("api.group {name:?}: cannot look it up: {e}")),
+        }
+    }
 }
 
 impl Default for ApiOptions {
@@ -214,6 +233,7 @@ impl Default for ApiOptions {
             socket_mode: "0660".into(),
             max_clients: 64,
             client_queue: 256,
+            group: None,
         }
     }
 }
@@ -300,6 +320,8 @@ pub struct Resolved {
     pub socket_mode: u32,
     /// Warnings for the log and `status` (a key file open to group or others, allowed).
     pub warnings: Vec<String>,
+    /// The API socket's group id (`api.group`), if one is set.
+    pub socket_group: Option<u32>,
 }
 
 /// The inclusive range of values a numeric option accepts.
@@ -593,6 +615,7 @@ impl Config {
                     self.api.socket_mode
                 ))
             })?;
+        let socket_group = self.api.socket_group().map_err(err)?;
         if let Some(inf) = &self.inference {
             inf.check_files().map_err(err)?;
         }
@@ -603,6 +626,7 @@ impl Config {
             key_path,
             socket_mode,
             warnings,
+            socket_group,
         })
     }
 
@@ -719,8 +743,15 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let key = dir.join("swarm.key");
         keyfile::write(&key, &SwarmKey::from_bytes([1; 32])).unwrap();
-        let text = include_str!("../../deploy/covisd.toml")
-            .replace("credential:swarm.key", key.to_str().unwrap());
+        let example = include_str!("../../deploy/covisd.toml");
+        assert!(
+            example.contains("\ngroup = \"covis\"\n"),
+            "the unit's group"
+        );
+        // Group covis exists on a robot, not necessarily here; root exists everywhere.
+        let text = example
+            .replace("credential:swarm.key", key.to_str().unwrap())
+            .replace("group = \"covis\"", "group = \"root\"");
         let r = parse(&text).unwrap().resolve(Path::new("t")).unwrap();
         assert_eq!(
             r.endpoint,
@@ -948,5 +979,25 @@ mod tests {
             format!("inference.runtime {}: not a file", dir.display())
         );
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn api_group_names_an_existing_group() {
+        let with = |group: &str| {
+            parse(&format!(
+                "interface = \"x\"\ninsecure = true\n[api]\ngroup = \"{group}\"\n"
+            ))
+            .unwrap()
+            .resolve(Path::new("t"))
+        };
+        // Group 0 exists on every Linux system, named root.
+        assert_eq!(with("root").unwrap().socket_group, Some(0));
+        let e = with("no-such-group-covis").unwrap_err();
+        assert!(
+            e.problem.contains("api.group") && e.problem.contains("no such group"),
+            "{e}"
+        );
+        let none = parse("interface = \"x\"\ninsecure = true\n").unwrap();
+        assert_eq!(none.resolve(Path::new("t")).unwrap().socket_group, None);
     }
 }

@@ -94,6 +94,9 @@ fn example_config_is_valid() {
     assert_ne!(text, example, "the example should use the credential form");
     // ... and an interface this machine need not have.
     let text = text.replace("interface = \"wlan0\"", "interface = \"lo\"");
+    // It names group covis, which exists on a robot (docs/deployment.md), not necessarily
+    // here: root exists everywhere.
+    let text = text.replace("group = \"covis\"", "group = \"root\"");
     let file = dir.path("covisd.toml");
     std::fs::write(&file, text).unwrap();
     let out = covisd(&["check-config", file.to_str().unwrap()]);

@@ -2,7 +2,7 @@
 //!
 //! The protocol needs this to size TDMA slots and to estimate channel load; the simulator
 //! uses the same functions for its medium. Airtime is the standard TXTIME formula in exact
-//! integer microseconds; the constants are those of `shared/reference/radio-numbers.md`.
+//! integer microseconds; the constants are IEEE 802.11-2020's (tabled in `docs/simulator.md`, "Airtime").
 //! Invariant: every function here is total (no panics for any input).
 
 use core::fmt;
