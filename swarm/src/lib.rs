@@ -10,16 +10,24 @@
 //! bound B(N), the oracle's encoding). The hostile injector ([`inject`]) alone also uses
 //! the protocol's wire codec, to forge datagrams.
 
+mod body;
 pub mod camera;
+mod capture;
 pub mod children;
 pub mod controller;
+mod counters;
 pub mod daemon_config;
+mod estimates;
+#[cfg(test)]
+mod fixtures;
 pub mod inject;
 pub mod kinematics;
 pub mod link;
 pub mod options;
 pub mod plot;
 pub mod report;
+mod robot;
 pub mod run;
 pub mod signal;
 pub mod stats;
+mod table;

@@ -8,7 +8,6 @@
 //! pose events; ground truth is used only to move the robots, to encode the cameras'
 //! embeddings and to score.
 
-use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::net::{SocketAddr, UdpSocket};
 use std::os::unix::fs::DirBuilderExt;
 use std::path::{Path, PathBuf};
@@ -18,21 +17,21 @@ use covis_contract::air::Envelope;
 use covis_contract::api::{Peer, Status};
 use covis_contract::clock::monotonic_us;
 use covis_contract::keyfile;
-use covis_inference::embedding::{Dtype, EmbeddingShape};
-use covis_inference::oracle::{encode_pose, relative_pose};
 use covis_protocol::rng::{splitmix64, Rng};
 use covis_protocol::EndpointConfig;
 use covis_sim_net::swarm::DeliveryBound;
 use serde_json::{json, Value};
 
-use crate::camera::Camera;
 use crate::children::{tail, Child};
-use crate::controller::{ControllerConfig, Estimate, Follower, Mode};
+use crate::controller::Mode;
+use crate::counters::{merge_drops, WindowCounter};
 use crate::daemon_config::{ApiSection, DaemonConfig, InferenceSection, ProtocolSection};
-use crate::kinematics::{offset_pose, trajectory_scale, wrap, Command, Limits, PlanarPose, Robot};
-use crate::link::{Link, PoseEvent};
+use crate::kinematics::{offset_pose, trajectory_scale, wrap, Limits, PlanarPose};
+use crate::link::Link;
 use crate::options::Options;
-use crate::stats::fixed;
+use crate::report::RobotMeasures;
+use crate::robot::RobotSim;
+use crate::table::Row;
 
 /// Physics and control period, seconds.
 pub const TICK_S: f64 = 0.02;
@@ -42,10 +41,6 @@ pub const CAMERA_HZ: f64 = covis_protocol::DEFAULT_CAMERA_RATE_HZ as f64;
 pub const LEADER: u32 = 1;
 /// Seconds a daemon gets to open its socket.
 const START_TIMEOUT_S: f64 = 20.0;
-/// Own capture history kept per robot (about 13 s at 15 Hz).
-const HISTORY: usize = 200;
-/// Pose-event ages the live table takes its median over.
-const RECENT_AGES: usize = 200;
 
 /// The binaries a run starts.
 #[derive(Clone, Debug)]
@@ -129,37 +124,9 @@ impl Drop for Folder {
     }
 }
 
-/// A counter of a daemon's status that survives restarts: the sum over its lifetimes of
-/// what it counted inside the measured window.
-#[derive(Clone, Copy, Debug, Default)]
-struct WindowCounter {
-    done: u64,
-    base: u64,
-}
-
-impl WindowCounter {
-    /// The window opens with the daemon's counter at `value` (0 for a daemon that is down:
-    /// its successor starts from 0).
-    fn open(&mut self, value: u64) {
-        *self = WindowCounter {
-            done: 0,
-            base: value,
-        };
-    }
-    /// The daemon dies with its counter at `value` (None: unknown, its count is lost); its
-    /// successor starts at 0.
-    fn lifetime_ends(&mut self, value: Option<u64>) {
-        self.done += value.map_or(0, |v| v.saturating_sub(self.base));
-        self.base = 0;
-    }
-    fn total(&self, value: u64) -> u64 {
-        self.done + value.saturating_sub(self.base)
-    }
-}
-
 /// Kill-and-restart bookkeeping for `--kill-at`.
 #[derive(Clone, Debug, Default)]
-struct Restart {
+pub(crate) struct Restart {
     killed_s: Option<f64>,
     restarted_s: Option<f64>,
     /// Its scheduler active again (TDMA: holding a slot).
@@ -167,153 +134,6 @@ struct Restart {
     /// Poses of the leader flowing again (at this follower, or at any follower when the
     /// leader was restarted).
     tracking_after_s: Option<f64>,
-}
-
-/// One estimate the follower received, scored.
-#[derive(Clone, Copy, Debug)]
-struct ScoredEstimate {
-    /// Against the true relative pose at the two capture times, metres and degrees.
-    error_m: f64,
-    error_deg: f64,
-    /// Age of the leader's embedding when the estimate arrived, ms.
-    age_ms: f64,
-}
-
-/// A robot and everything measured about it.
-struct RobotSim {
-    number: usize,
-    node: u32,
-    offset: Option<(f64, f64)>,
-    body: Robot,
-    camera: Camera,
-    follower: Option<Follower>,
-    next_capture_s: f64,
-    /// (capture time the daemon gave, true pose then), newest last.
-    history: VecDeque<(u64, PlanarPose)>,
-    config: PathBuf,
-    socket: PathBuf,
-    daemon: Option<Child>,
-    link: Option<Link>,
-    mode: Mode,
-    modes: HashMap<Mode, u64>,
-    /// (t, position error m, heading error deg), after settling.
-    tracking: Vec<(f64, f64, f64)>,
-    estimates: Vec<ScoredEstimate>,
-    /// Age of every peer embedding behind its pose events, after settling, ms.
-    ages_ms: Vec<f64>,
-    /// The latest [`RECENT_AGES`] of them, settled or not, for the live table.
-    recent_ages_ms: VecDeque<f64>,
-    truth_trace: Vec<(f64, f64, f64)>,
-    desired_trace: Vec<(f64, f64, f64)>,
-    estimate_trace: Vec<(f64, f64, f64)>,
-    error_trace: Vec<(f64, f64)>,
-    received: WindowCounter,
-    sent: WindowCounter,
-    /// Drop counters of daemons that were killed, by reason.
-    earlier_drops: BTreeMap<String, u64>,
-    publish_errors: u64,
-    unmatched_poses: u64,
-    restart: Restart,
-    network_offset_us: i64,
-}
-
-impl RobotSim {
-    /// Robot `number` (its node id) at `pose`, its daemon not started yet.
-    fn new(
-        number: usize,
-        offset: Option<(f64, f64)>,
-        pose: PlanarPose,
-        options: &Options,
-        first_capture_s: f64,
-        config: PathBuf,
-        socket: PathBuf,
-    ) -> RobotSim {
-        let node = number as u32;
-        RobotSim {
-            number,
-            node,
-            offset,
-            body: Robot::at(pose),
-            camera: Camera::new(
-                options.error_model,
-                splitmix64(options.seed ^ u64::from(node)),
-            ),
-            follower: offset.map(|o| Follower::new(ControllerConfig::default(), o)),
-            // Cameras are not synchronised: a random phase each.
-            next_capture_s: first_capture_s,
-            history: VecDeque::with_capacity(HISTORY),
-            config,
-            socket,
-            daemon: None,
-            link: None,
-            mode: Mode::Holding,
-            modes: HashMap::new(),
-            tracking: Vec::new(),
-            estimates: Vec::new(),
-            ages_ms: Vec::new(),
-            recent_ages_ms: VecDeque::with_capacity(RECENT_AGES),
-            truth_trace: Vec::new(),
-            desired_trace: Vec::new(),
-            estimate_trace: Vec::new(),
-            error_trace: Vec::new(),
-            received: WindowCounter::default(),
-            sent: WindowCounter::default(),
-            earlier_drops: BTreeMap::new(),
-            publish_errors: 0,
-            unmatched_poses: 0,
-            restart: Restart::default(),
-            network_offset_us: 0,
-        }
-    }
-
-    /// Network time at CLOCK_MONOTONIC `local_us`, by this robot's daemon's sync offset.
-    fn now_network_us(&self, local_us: u64) -> u64 {
-        local_us.saturating_add_signed(self.network_offset_us)
-    }
-
-    /// CLOCK_MONOTONIC at network time `network_us`.
-    fn local_us(&self, network_us: u64) -> u64 {
-        network_us.saturating_add_signed(-self.network_offset_us)
-    }
-
-    /// Age of the peer embedding behind `p` when the event arrived, ms (network time then,
-    /// not when a tick read it).
-    fn age_ms(&self, p: &PoseEvent) -> f64 {
-        self.now_network_us(p.received_us)
-            .saturating_sub(p.peer_capture_us) as f64
-            / 1e3
-    }
-
-    /// The pose events that arrived since the last call, their ages recorded; also takes
-    /// the daemon's sync offset from its latest status.
-    fn drain_poses(&mut self, settled: bool) -> Vec<PoseEvent> {
-        let Some(link) = self.link.as_mut() else {
-            return Vec::new();
-        };
-        if let Some((_, s)) = link.latest_status() {
-            self.network_offset_us = s.scheduler.network_offset_us;
-        }
-        let poses = link.drain_poses();
-        for p in &poses {
-            let age = self.age_ms(p);
-            if settled {
-                self.ages_ms.push(age);
-            }
-            if self.recent_ages_ms.len() == RECENT_AGES {
-                self.recent_ages_ms.pop_front();
-            }
-            self.recent_ages_ms.push_back(age);
-        }
-        poses
-    }
-
-    fn truth_at(&self, capture_us: u64) -> Option<PlanarPose> {
-        self.history
-            .iter()
-            .rev()
-            .find(|(t, _)| *t == capture_us)
-            .map(|(_, p)| *p)
-    }
 }
 
 /// Where a run stands, shared by its steps.
@@ -381,55 +201,17 @@ impl<'a> Swarm<'a> {
         let key = folder.file("swarm.key");
         keyfile::generate(&key).map_err(|e| e.to_string())?;
         let (hub, hub_addr) = start_hub(options, binaries, &folder)?;
-        let endpoint = EndpointConfig {
-            phy: covis_protocol::airtime::Phy {
-                band: covis_protocol::airtime::Band::Ghz5,
-                rate: covis_protocol::airtime::Rate::from_mbps(options.rate_mbps)
-                    .ok_or("bad rate")?,
-            },
-            ..EndpointConfig::default()
-        };
-        let bound = DeliveryBound::new(&endpoint, options.robots).map_err(|e| e.to_string())?;
+        let bound = delivery_bound(options)?;
         let offsets = options.formation.offsets(options.robots - 1)?;
-        let mut rng = Rng::new(splitmix64(options.seed ^ 0x5a5a));
         let scale = trajectory_scale(&offsets);
-        let (leader_start, _) = options.trajectory.reference(0.0, scale);
-        let mut robots = Vec::new();
-        for number in 1..=options.robots {
-            let node = number as u32;
-            let offset = (number > 1).then(|| offsets[number - 2]);
-            let pose = start_pose(leader_start, offset, &mut rng);
-            let socket = folder.file(&format!("robot{number}.sock"));
-            let config = folder.file(&format!("robot{number}.toml"));
-            write_daemon_config(
-                &config,
-                DaemonConfig {
-                    transport: "air",
-                    node_id: node,
-                    air_hub: hub_addr,
-                    key_file: &key,
-                    protocol: ProtocolSection {
-                        scheduler: options.scheduler.as_str(),
-                        phy_rate_mbps: options.rate_mbps,
-                    },
-                    api: ApiSection { socket: &socket },
-                    inference: InferenceSection {
-                        pose_model: oracle,
-                        runtime,
-                    },
-                },
-                number,
-            )?;
-            robots.push(RobotSim::new(
-                number,
-                offset,
-                pose,
-                options,
-                rng.f64() / CAMERA_HZ,
-                config,
-                socket,
-            ));
-        }
+        let daemons = DaemonFiles {
+            folder: &folder,
+            hub_addr,
+            key: &key,
+            oracle,
+            runtime,
+        };
+        let robots = provision(options, &offsets, scale, &daemons)?;
         let positions = UdpSocket::bind("127.0.0.1:0").map_err(|e| format!("bind: {e}"))?;
         let mut swarm = Swarm {
             options,
@@ -533,8 +315,8 @@ impl<'a> Swarm<'a> {
         for r in &self.robots {
             let e = Envelope::Position {
                 node: r.node,
-                x: r.body.pose.x,
-                y: r.body.pose.z,
+                x: r.body.pose().x,
+                y: r.body.pose().z,
             };
             // Lost position updates only delay link changes by a tick.
             let _ = self.positions.send_to(&e.encode(), self.hub_addr);
@@ -595,7 +377,7 @@ impl<'a> Swarm<'a> {
             let next_capture_s = self
                 .robots
                 .iter()
-                .map(|r| r.next_capture_s)
+                .map(|r| r.camera.next_capture_s())
                 .fold(f64::INFINITY, f64::min);
             let next_capture_us = self.start_us + (next_capture_s * 1e6) as u64;
             let wake = next_tick_us.min(next_capture_us);
@@ -679,7 +461,7 @@ impl<'a> Swarm<'a> {
         }
         if r.restart.scheduled_after_s.is_none() {
             if let Some(s) = r.link.as_mut().and_then(|l| l.status().ok()) {
-                if s.scheduler.state.is_sending(s.scheduler.slot) {
+                if scheduled(&s) {
                     r.restart.scheduled_after_s = Some(now_s - restarted);
                 }
             }
@@ -712,18 +494,11 @@ impl<'a> Swarm<'a> {
                 if p.peer != LEADER {
                     continue;
                 }
-                let Some(own_then) = r.truth_at(p.own_capture_us) else {
-                    r.unmatched_poses += 1;
+                let Some(leader_capture_s) =
+                    r.take_estimate(&p, &leader.camera, t, settled, start_us)
+                else {
                     continue;
                 };
-                let leader_capture_s =
-                    (r.local_us(p.peer_capture_us) as f64 - start_us as f64) / 1e6;
-                let estimate = to_estimate(&p, own_then, leader_capture_s);
-                if let Some(f) = r.follower.as_mut() {
-                    f.on_estimate(&estimate);
-                }
-                let seen = estimate.leader_in_world();
-                r.estimate_trace.push((t, seen.x, seen.z));
                 if let (Some(restarted), None) = (r.restart.restarted_s, r.restart.tracking_after_s)
                 {
                     r.restart.tracking_after_s = Some(t - restarted);
@@ -735,22 +510,6 @@ impl<'a> Swarm<'a> {
                         leader_tracking_at = Some(t - restarted);
                     }
                 }
-                let leader_then = leader.truth_at(p.peer_capture_us);
-                if let (Some(leader_then), true) = (leader_then, settled) {
-                    let truth = relative_pose(own_then, leader_then);
-                    let (ex, ez) = (
-                        estimate.position.0 - f64::from(truth.position[0]),
-                        estimate.position.1 - f64::from(truth.position[2]),
-                    );
-                    let true_heading = wrap(leader_then.heading - own_then.heading);
-                    r.estimates.push(ScoredEstimate {
-                        error_m: ex.hypot(ez),
-                        error_deg: wrap(estimate.relative_heading - true_heading)
-                            .abs()
-                            .to_degrees(),
-                        age_ms: r.age_ms(&p),
-                    });
-                }
             }
         }
         if let Some(a) = leader_tracking_at {
@@ -761,134 +520,47 @@ impl<'a> Swarm<'a> {
     /// Publishes every camera frame that is due; `since_step_s` is the time since the last
     /// physics step (the pose is extrapolated by it).
     fn capture(&mut self, t: f64, since_step_s: f64) {
-        let at = |body: &Robot| {
-            let p = body.pose;
-            PlanarPose::new(
-                p.x + body.velocity.0 * since_step_s,
-                p.z + body.velocity.1 * since_step_s,
-                wrap(p.heading + body.turn_rate * since_step_s),
-            )
-        };
-        let leader_truth = at(&self.robots[0].body);
-        let shape = EmbeddingShape::DEPLOYED;
+        let leader_truth = self.robots[0].body.pose_after(since_step_s);
         for r in &mut self.robots {
-            if t < r.next_capture_s {
+            if !r.camera.due(t) {
                 continue;
             }
-            while r.next_capture_s <= t {
-                r.next_capture_s += 1.0 / CAMERA_HZ;
-            }
-            let truth = at(&r.body);
+            let truth = r.body.pose_after(since_step_s);
             let Some(link) = r.link.as_mut() else {
                 continue;
             };
-            let seen = r.camera.capture(t, truth, leader_truth);
-            let tensor = match encode_pose(seen, shape).and_then(|e| e.to_le_bytes(Dtype::F16)) {
-                Ok(bytes) => bytes,
-                Err(_) => {
-                    r.publish_errors += 1;
-                    continue;
-                }
+            let Some(tensor) = r.camera.frame(t, truth, leader_truth) else {
+                continue;
             };
             match link.publish(&tensor) {
-                Ok(capture_us) => {
-                    if r.history.len() == HISTORY {
-                        r.history.pop_front();
-                    }
-                    r.history.push_back((capture_us, truth));
-                }
-                Err(_) => r.publish_errors += 1,
+                Ok(capture_us) => r.camera.published(capture_us, truth),
+                Err(_) => r.camera.publish_errors += 1,
             }
         }
     }
 
     /// Moves every robot by `dt`.
     fn step(&mut self, t: f64, dt: f64) {
-        let (reference, feed) = self.options.trajectory.reference(t, self.scale);
-        let limits = self.limits;
+        let reference = self.options.trajectory.reference(t, self.scale);
         for r in &mut self.robots {
-            let (cmd, mode) = match &r.follower {
-                None => (leader_command(r.body.pose, reference, feed), Mode::Tracking),
-                Some(f) => f.command(t, r.body.pose),
-            };
-            r.mode = mode;
-            r.body.step(cmd, &limits, dt);
+            r.body.step(t, reference, &self.limits, dt);
         }
     }
 
     /// Samples tracking errors and traces.
     fn record(&mut self, t: f64) {
         let settled = t >= self.options.settle_s;
-        let leader = self.robots[0].body.pose;
+        let leader = self.robots[0].body.pose();
         for r in &mut self.robots {
-            r.truth_trace.push((t, r.body.pose.x, r.body.pose.z));
-            let Some(offset) = r.offset else {
-                continue;
-            };
-            let want = offset_pose(leader, offset);
-            let e = (want.x - r.body.pose.x).hypot(want.z - r.body.pose.z);
-            let h = wrap(leader.heading - r.body.pose.heading)
-                .abs()
-                .to_degrees();
-            r.desired_trace.push((t, want.x, want.z));
-            r.error_trace.push((t, e));
-            if settled {
-                r.tracking.push((t, e, h));
-                *r.modes.entry(r.mode).or_default() += 1;
-            }
+            r.trace.record(t, &r.body, r.offset, leader, settled);
         }
     }
 
+    /// The live table now.
     fn table(&self, t: f64) -> String {
-        let mut out = format!(
-            "t {t:5.1} s   {:<6} {:>9} {:>8} {:>9} {:>8} {:>7} {:>9}\n",
-            "robot", "error m", "head deg", "mode", "age ms", "rx/s", "slot"
-        );
-        let leader = self.robots[0].body.pose;
-        for r in &self.robots {
-            // Now, from the true poses: the place's distance and the heading difference.
-            let (e, h) = match r.offset {
-                Some(o) => {
-                    let want = offset_pose(leader, o);
-                    (
-                        (want.x - r.body.pose.x).hypot(want.z - r.body.pose.z),
-                        wrap(leader.heading - r.body.pose.heading)
-                            .abs()
-                            .to_degrees(),
-                    )
-                }
-                None => (f64::NAN, f64::NAN),
-            };
-            let age = crate::stats::median(&r.recent_ages_ms.iter().copied().collect::<Vec<_>>());
-            let (rx, slot) = match r.link.as_ref().and_then(Link::latest_status) {
-                Some((_, s)) => (
-                    s.receive_rate_hz,
-                    format!(
-                        "{}/{}",
-                        s.scheduler.slot.map_or("-".into(), |x| x.to_string()),
-                        s.scheduler.cycle_slots
-                    ),
-                ),
-                None => (f64::NAN, "down".into()),
-            };
-            let role = if r.offset.is_none() { "L" } else { " " };
-            out.push_str(&format!(
-                "             {:<6} {:>9} {:>8} {:>9} {:>8} {:>7} {:>9}\n",
-                format!("{}{}", r.number, role),
-                fixed(e, 2),
-                fixed(h, 1),
-                if r.offset.is_some() {
-                    r.mode.name()
-                } else {
-                    "leader"
-                },
-                fixed(age, 0),
-                fixed(rx, 1),
-                slot
-            ));
-        }
-        out.pop();
-        out
+        let leader = self.robots[0].body.pose();
+        let rows: Vec<Row> = self.robots.iter().map(|r| r.table_row(leader)).collect();
+        crate::table::render(t, &rows)
     }
 
     /// Reads the final counters and builds the outcome.
@@ -928,49 +600,11 @@ impl<'a> Swarm<'a> {
         })
     }
 
-    fn robots_view(
-        &self,
-        finals: &[Option<Status>],
-        window_s: Option<f64>,
-    ) -> Vec<crate::report::RobotMeasures> {
+    fn robots_view(&self, finals: &[Option<Status>], window_s: Option<f64>) -> Vec<RobotMeasures> {
         self.robots
             .iter()
             .zip(finals)
-            .map(|(r, fin)| {
-                let rate = |c: &WindowCounter, count: fn(&Status) -> u64| {
-                    let s = fin.as_ref()?;
-                    Some(c.total(count(s)) as f64 / window_s?)
-                };
-                let mut drops = r.earlier_drops.clone();
-                if let Some(s) = fin {
-                    merge_drops(&mut drops, s);
-                }
-                crate::report::RobotMeasures {
-                    number: r.number,
-                    role_leader: r.offset.is_none(),
-                    offset: r.offset,
-                    tracking_m: r.tracking.iter().map(|x| x.1).collect(),
-                    tracking_deg: r.tracking.iter().map(|x| x.2).collect(),
-                    estimate_m: r.estimates.iter().map(|x| x.error_m).collect(),
-                    estimate_deg: r.estimates.iter().map(|x| x.error_deg).collect(),
-                    leader_age_ms: r.estimates.iter().map(|x| x.age_ms).collect(),
-                    ages_ms: r.ages_ms.clone(),
-                    received_per_s: rate(&r.received, |s| s.stats.embeddings_received),
-                    sent_per_s: rate(&r.sent, |s| s.stats.embeddings_sent),
-                    drops,
-                    modes: Mode::ALL
-                        .iter()
-                        .map(|m| (m.name(), r.modes.get(m).copied().unwrap_or(0)))
-                        .collect(),
-                    publish_errors: r.publish_errors,
-                    unmatched_poses: r.unmatched_poses,
-                    lost_events: r.link.as_ref().map_or((0, 0), Link::lost_events),
-                    killed_s: r.restart.killed_s,
-                    restarted_s: r.restart.restarted_s,
-                    scheduled_after_s: r.restart.scheduled_after_s,
-                    tracking_after_s: r.restart.tracking_after_s,
-                }
-            })
+            .map(|(r, fin)| measures(r, fin.as_ref(), window_s))
             .collect()
     }
 
@@ -994,10 +628,10 @@ impl<'a> Swarm<'a> {
                         format!("robot {}", r.number)
                     },
                     is_leader: r.offset.is_none(),
-                    truth: r.truth_trace.clone(),
-                    desired: r.desired_trace.clone(),
-                    estimated_leader: r.estimate_trace.clone(),
-                    tracking_error: r.error_trace.clone(),
+                    truth: r.trace.truth.clone(),
+                    desired: r.trace.desired.clone(),
+                    estimated_leader: r.estimates.trace.clone(),
+                    tracking_error: r.trace.error.clone(),
                 })
                 .collect(),
             markers: self
@@ -1051,30 +685,119 @@ impl<'a> Swarm<'a> {
     }
 }
 
-fn to_estimate(p: &PoseEvent, own_then: PlanarPose, leader_capture_s: f64) -> Estimate {
-    Estimate {
-        own_at_capture: own_then,
-        position: (p.position[0], p.position[2]),
-        relative_heading: p.relative_heading(),
-        position_var: 0.5 * (p.position_var[0] + p.position_var[2]),
-        leader_capture_s,
-    }
+/// The files every robot's daemon is started with.
+struct DaemonFiles<'f> {
+    folder: &'f Folder,
+    hub_addr: SocketAddr,
+    key: &'f Path,
+    oracle: &'f Path,
+    runtime: &'f Path,
 }
 
-/// The leader's trajectory tracking: the reference's velocity and turn rate plus
-/// proportional feedback on the pose error. The leader knows its true pose, like the
-/// paper's, whose reference was driven with motion capture.
-fn leader_command(pose: PlanarPose, reference: PlanarPose, feed: Command) -> Command {
-    let h = reference.heading;
-    let v_ref = (-feed.forward * h.sin(), -feed.forward * h.cos());
-    Command::from_world(
-        pose.heading,
-        (
-            v_ref.0 + 1.5 * (reference.x - pose.x),
-            v_ref.1 + 1.5 * (reference.z - pose.z),
-        ),
-        feed.turn_rate + 2.0 * wrap(h - pose.heading),
-    )
+/// The channel's bound B(N) at the run's rate and size.
+fn delivery_bound(options: &Options) -> Result<DeliveryBound, String> {
+    let endpoint = EndpointConfig {
+        phy: covis_protocol::airtime::Phy {
+            band: covis_protocol::airtime::Band::Ghz5,
+            rate: covis_protocol::airtime::Rate::from_mbps(options.rate_mbps).ok_or("bad rate")?,
+        },
+        ..EndpointConfig::default()
+    };
+    DeliveryBound::new(&endpoint, options.robots).map_err(|e| e.to_string())
+}
+
+/// The robots at their start poses, each with its daemon's configuration written (the
+/// followers at `offsets`, the reference drawn at `scale`).
+fn provision(
+    options: &Options,
+    offsets: &[(f64, f64)],
+    scale: f64,
+    daemons: &DaemonFiles,
+) -> Result<Vec<RobotSim>, String> {
+    let mut rng = Rng::new(splitmix64(options.seed ^ 0x5a5a));
+    let (leader_start, _) = options.trajectory.reference(0.0, scale);
+    let mut robots = Vec::new();
+    for number in 1..=options.robots {
+        let node = number as u32;
+        let offset = (number > 1).then(|| offsets[number - 2]);
+        let pose = start_pose(leader_start, offset, &mut rng);
+        let socket = daemons.folder.file(&format!("robot{number}.sock"));
+        let config = daemons.folder.file(&format!("robot{number}.toml"));
+        write_daemon_config(
+            &config,
+            DaemonConfig {
+                transport: "air",
+                node_id: node,
+                air_hub: daemons.hub_addr,
+                key_file: daemons.key,
+                protocol: ProtocolSection {
+                    scheduler: options.scheduler.as_str(),
+                    phy_rate_mbps: options.rate_mbps,
+                },
+                api: ApiSection { socket: &socket },
+                inference: InferenceSection {
+                    pose_model: daemons.oracle,
+                    runtime: daemons.runtime,
+                },
+            },
+            number,
+        )?;
+        robots.push(RobotSim::new(
+            number,
+            offset,
+            pose,
+            options,
+            rng.f64() / CAMERA_HZ,
+            config,
+            socket,
+        ));
+    }
+    Ok(robots)
+}
+
+/// Whether a daemon whose status is `status` sends on a settled schedule (TDMA: it holds
+/// a slot).
+fn scheduled(status: &Status) -> bool {
+    status.scheduler.state.is_sending(status.scheduler.slot)
+}
+
+/// What the report takes of robot `r`, its daemon's final status `fin` (None: down or not
+/// answering), the measured window `window_s` long (None: it never opened).
+fn measures(r: &RobotSim, fin: Option<&Status>, window_s: Option<f64>) -> RobotMeasures {
+    let rate = |c: &WindowCounter, count: fn(&Status) -> u64| {
+        let s = fin?;
+        Some(c.total(count(s)) as f64 / window_s?)
+    };
+    let mut drops = r.earlier_drops.clone();
+    if let Some(s) = fin {
+        merge_drops(&mut drops, s);
+    }
+    let scored = &r.estimates.scored;
+    RobotMeasures {
+        number: r.number,
+        role_leader: r.is_leader(),
+        offset: r.offset,
+        tracking_m: r.trace.tracking.iter().map(|x| x.1).collect(),
+        tracking_deg: r.trace.tracking.iter().map(|x| x.2).collect(),
+        estimate_m: scored.iter().map(|x| x.error_m).collect(),
+        estimate_deg: scored.iter().map(|x| x.error_deg).collect(),
+        leader_age_ms: scored.iter().map(|x| x.age_ms).collect(),
+        ages_ms: r.estimates.ages_ms.clone(),
+        received_per_s: rate(&r.received, |s| s.stats.embeddings_received),
+        sent_per_s: rate(&r.sent, |s| s.stats.embeddings_sent),
+        drops,
+        modes: Mode::ALL
+            .iter()
+            .map(|&m| (m.name(), r.trace.ticks_in(m)))
+            .collect(),
+        publish_errors: r.camera.publish_errors,
+        unmatched_poses: r.estimates.unmatched,
+        lost_events: r.link.as_ref().map_or((0, 0), Link::lost_events),
+        killed_s: r.restart.killed_s,
+        restarted_s: r.restart.restarted_s,
+        scheduled_after_s: r.restart.scheduled_after_s,
+        tracking_after_s: r.restart.tracking_after_s,
+    }
 }
 
 /// Where a robot starts: the leader at the reference's start; followers near, not at, their
@@ -1149,9 +872,96 @@ fn wait_for_hub(hub: &mut Child, log: &Path) -> Result<SocketAddr, String> {
     }
 }
 
-/// Adds a status's drop counts to `into`.
-fn merge_drops(into: &mut BTreeMap<String, u64>, status: &Status) {
-    for (k, v) in &status.stats.drops {
-        *into.entry(k.clone()).or_default() += v;
+#[cfg(test)]
+mod tests {
+    use covis_contract::api::{SchedulerKind, SchedulerState};
+
+    use super::*;
+    use crate::fixtures::status;
+
+    #[test]
+    fn a_daemon_is_scheduled_once_it_sends_on_its_schedule() {
+        let mut s = status();
+        assert!(scheduled(&s));
+        // TDMA active but still without a slot, or listening: not yet.
+        s.scheduler.slot = None;
+        assert!(!scheduled(&s));
+        s.scheduler.state = SchedulerState::Listening;
+        s.scheduler.slot = Some(2);
+        assert!(!scheduled(&s));
+        // The slotless schedulers send at once.
+        s.scheduler.kind = SchedulerKind::Limeric;
+        s.scheduler.state = SchedulerState::RateControlled;
+        s.scheduler.slot = None;
+        assert!(scheduled(&s));
+    }
+
+    fn follower() -> RobotSim {
+        let options = Options::default();
+        let pose = PlanarPose::new(0.0, 0.0, 0.0);
+        RobotSim::new(
+            2,
+            Some((1.0, 1.0)),
+            pose,
+            &options,
+            0.0,
+            "c".into(),
+            "s".into(),
+        )
+    }
+
+    #[test]
+    fn the_report_takes_rates_over_the_window_and_drops_over_every_lifetime() {
+        let mut r = follower();
+        // The window opened with the first daemon at 100 received, 50 sent; it was killed
+        // at 400 and 350 with 2 stale drops; its successor ends at 150 and 140.
+        r.received.open(100);
+        r.sent.open(50);
+        let mut killed = status();
+        killed.stats.embeddings_received = 400;
+        killed.stats.embeddings_sent = 350;
+        killed.stats.drops = [("stale".into(), 2)].into();
+        r.received
+            .lifetime_ends(Some(killed.stats.embeddings_received));
+        r.sent.lifetime_ends(Some(killed.stats.embeddings_sent));
+        merge_drops(&mut r.earlier_drops, &killed);
+        let mut last = status();
+        last.stats.embeddings_received = 150;
+        last.stats.embeddings_sent = 140;
+        last.stats.drops = [("stale".into(), 1), ("redundant".into(), 7)].into();
+        r.trace.tracking = vec![(10.0, 0.5, 3.0), (10.02, 0.25, 4.0)];
+        r.trace.modes = [(Mode::Tracking, 2), (Mode::Turning, 1)].into();
+        r.camera.publish_errors = 3;
+        r.estimates.unmatched = 4;
+        let m = measures(&r, Some(&last), Some(10.0));
+        assert_eq!(
+            (m.number, m.role_leader, m.offset),
+            (2, false, Some((1.0, 1.0)))
+        );
+        assert_eq!(m.received_per_s, Some(45.0));
+        assert_eq!(m.sent_per_s, Some(44.0));
+        let drops: Vec<(&str, u64)> = m.drops.iter().map(|(k, v)| (k.as_str(), *v)).collect();
+        assert_eq!(drops, [("redundant", 7), ("stale", 3)]);
+        assert_eq!(
+            (m.tracking_m, m.tracking_deg),
+            (vec![0.5, 0.25], vec![3.0, 4.0])
+        );
+        assert_eq!(
+            m.modes,
+            [
+                ("tracking", 2),
+                ("cautious", 0),
+                ("turning", 1),
+                ("holding", 0)
+            ]
+        );
+        assert_eq!((m.publish_errors, m.unmatched_poses), (3, 4));
+        assert_eq!((m.killed_s, m.lost_events), (None, (0, 0)));
+        // Its daemon not answering at the end: no rates, the killed lifetimes' drops only.
+        let down = measures(&r, None, Some(10.0));
+        assert_eq!((down.received_per_s, down.sent_per_s), (None, None));
+        assert_eq!(down.drops, r.earlier_drops);
+        // The window never opened: no rates either.
+        assert_eq!(measures(&r, Some(&last), None).received_per_s, None);
     }
 }
