@@ -32,9 +32,13 @@ pub(crate) struct RobotSim {
     /// Its place in the formation (x right, z behind, in the leader's frame); None for the
     /// leader.
     pub(crate) offset: Option<(f64, f64)>,
+    /// Where it truly is, and how it steers.
     pub(crate) body: Body,
+    /// Its camera, and what its daemon took of it.
     pub(crate) camera: CameraFeed,
+    /// Its daemon's pose events: ages, and estimates of the leader scored.
     pub(crate) estimates: Estimates,
+    /// How it moved.
     pub(crate) trace: Trace,
     /// Its daemon's configuration file and local API socket.
     pub(crate) config: PathBuf,
@@ -186,7 +190,8 @@ mod tests {
         )
     }
 
-    /// A pose event of robot 1 at `follower`, its true position relative to it.
+    /// An estimate of the leader (robot 1) at `position`, heading 0, received 30 ms after
+    /// the leader's capture.
     fn event_of_leader(own_capture_us: u64, peer_capture_us: u64, position: [f64; 3]) -> PoseEvent {
         PoseEvent {
             peer: 1,

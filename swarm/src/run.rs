@@ -7,6 +7,11 @@
 //! removed unless `--keep`. The followers' controllers receive nothing but their daemons'
 //! pose events; ground truth is used only to move the robots, to encode the cameras'
 //! embeddings and to score.
+//!
+//! This module is the orchestration: it starts the processes, drives the robots' parts
+//! (`robot.rs`: the body and controller, the camera feed, the estimate bookkeeping, the
+//! counters that outlive a daemon) from one real-time loop, supervises the children, kills
+//! and restarts a daemon for `--kill-at`, and assembles the report.
 
 use std::net::{SocketAddr, UdpSocket};
 use std::os::unix::fs::DirBuilderExt;
