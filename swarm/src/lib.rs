@@ -22,6 +22,7 @@ mod estimates;
 mod fixtures;
 pub mod inject;
 pub mod kinematics;
+mod launch;
 pub mod link;
 pub mod options;
 pub mod plot;

@@ -8,14 +8,14 @@
 //! pose events; ground truth is used only to move the robots, to encode the cameras'
 //! embeddings and to score.
 //!
-//! This module is the orchestration: it starts the processes, drives the robots' parts
-//! (`robot.rs`: the body and controller, the camera feed, the estimate bookkeeping, the
-//! counters that outlive a daemon) from one real-time loop, supervises the children, kills
-//! and restarts a daemon for `--kill-at`, and assembles the report.
+//! This module is the orchestration: it starts the processes (`launch.rs`: the programs,
+//! the folder, the configs, the hub), drives the robots' parts (`robot.rs`: the body and
+//! controller, the camera feed, the estimate bookkeeping, the counters that outlive a
+//! daemon) from one real-time loop, supervises the children, kills and restarts a daemon
+//! for `--kill-at`, and assembles the report.
 
 use std::net::{SocketAddr, UdpSocket};
-use std::os::unix::fs::DirBuilderExt;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Duration;
 
 use covis_contract::air::Envelope;
@@ -32,6 +32,7 @@ use crate::controller::Mode;
 use crate::counters::{merge_drops, WindowCounter};
 use crate::daemon_config::{ApiSection, DaemonConfig, InferenceSection, ProtocolSection};
 use crate::kinematics::{offset_pose, trajectory_scale, wrap, Limits, PlanarPose};
+use crate::launch::{start_hub, write_daemon_config, Binaries, Folder};
 use crate::link::Link;
 use crate::options::Options;
 use crate::report::RobotMeasures;
@@ -46,88 +47,6 @@ pub const CAMERA_HZ: f64 = covis_protocol::DEFAULT_CAMERA_RATE_HZ as f64;
 pub const LEADER: u32 = 1;
 /// Seconds a daemon gets to open its socket.
 const START_TIMEOUT_S: f64 = 20.0;
-
-/// The binaries a run starts.
-#[derive(Clone, Debug)]
-pub struct Binaries {
-    /// `covisd`.
-    pub covisd: PathBuf,
-    /// `covis-air`.
-    pub covis_air: PathBuf,
-    /// `covis-swarm` itself (for the injector).
-    pub swarm: PathBuf,
-}
-
-impl Binaries {
-    /// Looks in `$COVIS_BIN_DIR`, then next to this executable (and one folder up, for
-    /// test executables in `target/*/deps`).
-    pub fn find() -> Result<Binaries, String> {
-        let swarm = std::env::current_exe().map_err(|e| format!("current_exe: {e}"))?;
-        let mut dirs = Vec::new();
-        if let Some(d) = std::env::var_os("COVIS_BIN_DIR") {
-            dirs.push(PathBuf::from(d));
-        }
-        if let Some(d) = swarm.parent() {
-            dirs.push(d.to_path_buf());
-            if let Some(up) = d.parent() {
-                dirs.push(up.to_path_buf());
-            }
-        }
-        let find = |name: &str| {
-            dirs.iter()
-                .map(|d| d.join(name))
-                .find(|p| p.is_file())
-                .ok_or_else(|| {
-                    format!(
-                        "{name} not found in {}: build it with `cargo build --release -p covisd -p covis-sim-net` \
-                         (or set COVIS_BIN_DIR)",
-                        dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ")
-                    )
-                })
-        };
-        Ok(Binaries {
-            covisd: find("covisd")?,
-            covis_air: find("covis-air")?,
-            swarm,
-        })
-    }
-}
-
-/// The run's temporary folder, removed on drop unless kept.
-struct Folder {
-    path: PathBuf,
-    keep: bool,
-}
-
-impl Folder {
-    fn new(keep: bool) -> Result<Folder, String> {
-        let n = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.subsec_nanos())
-            .unwrap_or(0);
-        let path = std::env::temp_dir().join(format!("covis-swarm-{}-{n:08x}", std::process::id()));
-        // Fresh and private (it holds the swarm key): never an existing folder.
-        std::fs::DirBuilder::new()
-            .mode(0o700)
-            .create(&path)
-            .map_err(|e| format!("{}: {e}", path.display()))?;
-        Ok(Folder { path, keep })
-    }
-
-    fn file(&self, name: &str) -> PathBuf {
-        self.path.join(name)
-    }
-}
-
-impl Drop for Folder {
-    fn drop(&mut self) {
-        if self.keep {
-            eprintln!("covis-swarm: kept {}", self.path.display());
-        } else {
-            let _ = std::fs::remove_dir_all(&self.path);
-        }
-    }
-}
 
 /// Kill-and-restart bookkeeping for `--kill-at`.
 #[derive(Clone, Debug, Default)]
@@ -817,64 +736,6 @@ fn start_pose(leader_start: PlanarPose, offset: Option<(f64, f64)>, rng: &mut Rn
         place.z + 0.8 * (rng.f64() - 0.5),
         wrap(place.heading + 0.5 * (rng.f64() - 0.5)),
     )
-}
-
-/// Starts covis-air and waits for its address.
-fn start_hub(
-    options: &Options,
-    binaries: &Binaries,
-    folder: &Folder,
-) -> Result<(Child, SocketAddr), String> {
-    let hub_log = folder.file("covis-air.log");
-    let mut hub = Child::spawn(
-        "covis-air",
-        &binaries.covis_air,
-        &[
-            "--listen".into(),
-            "127.0.0.1:0".into(),
-            "--rate-mbps".into(),
-            options.rate_mbps.to_string(),
-            "--propagation".into(),
-            "indoor".into(),
-            "--seed".into(),
-            options.seed.to_string(),
-            "--max-nodes".into(),
-            "300".into(),
-        ],
-        &hub_log,
-    )?;
-    let hub_addr = wait_for_hub(&mut hub, &hub_log)?;
-    Ok((hub, hub_addr))
-}
-
-/// Writes one robot's covisd configuration file.
-fn write_daemon_config(path: &Path, config: DaemonConfig, robot: usize) -> Result<(), String> {
-    let text = config
-        .to_toml(robot)
-        .map_err(|e| format!("{}: {e}", path.display()))?;
-    std::fs::write(path, text).map_err(|e| format!("{}: {e}", path.display()))
-}
-
-/// Waits for covis-air's `listening on ADDR` line.
-fn wait_for_hub(hub: &mut Child, log: &Path) -> Result<SocketAddr, String> {
-    let deadline = monotonic_us() + 10_000_000;
-    loop {
-        if let Some(msg) = hub.exited() {
-            return Err(msg);
-        }
-        let text = std::fs::read_to_string(log).unwrap_or_default();
-        if let Some(addr) = text
-            .lines()
-            .find_map(|l| l.strip_prefix("listening on "))
-            .and_then(|a| a.trim().parse().ok())
-        {
-            return Ok(addr);
-        }
-        if monotonic_us() > deadline {
-            return Err(format!("covis-air did not start: {}", tail(log, 5)));
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
 }
 
 #[cfg(test)]

@@ -1,0 +1,162 @@
+//! What a run launches from: the programs (found next to covis-swarm), its private
+//! temporary folder, each daemon's configuration file, and the covis-air hub.
+//!
+//! Invariant: the folder is new and private (mode 0700: it holds the swarm key) and is
+//! removed when dropped, unless kept.
+
+use std::net::SocketAddr;
+use std::os::unix::fs::DirBuilderExt;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use covis_contract::clock::monotonic_us;
+
+use crate::children::{tail, Child};
+use crate::daemon_config::DaemonConfig;
+use crate::options::Options;
+
+/// The binaries a run starts.
+#[derive(Clone, Debug)]
+pub(crate) struct Binaries {
+    /// `covisd`.
+    pub covisd: PathBuf,
+    /// `covis-air`.
+    pub covis_air: PathBuf,
+    /// `covis-swarm` itself (for the injector).
+    pub swarm: PathBuf,
+}
+
+impl Binaries {
+    /// Looks in `$COVIS_BIN_DIR`, then next to this executable (and one folder up, for
+    /// test executables in `target/*/deps`).
+    pub(crate) fn find() -> Result<Binaries, String> {
+        let swarm = std::env::current_exe().map_err(|e| format!("current_exe: {e}"))?;
+        let mut dirs = Vec::new();
+        if let Some(d) = std::env::var_os("COVIS_BIN_DIR") {
+            dirs.push(PathBuf::from(d));
+        }
+        if let Some(d) = swarm.parent() {
+            dirs.push(d.to_path_buf());
+            if let Some(up) = d.parent() {
+                dirs.push(up.to_path_buf());
+            }
+        }
+        let find = |name: &str| {
+            dirs.iter()
+                .map(|d| d.join(name))
+                .find(|p| p.is_file())
+                .ok_or_else(|| {
+                    format!(
+                        "{name} not found in {}: build it with `cargo build --release -p covisd -p covis-sim-net` \
+                         (or set COVIS_BIN_DIR)",
+                        dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ")
+                    )
+                })
+        };
+        Ok(Binaries {
+            covisd: find("covisd")?,
+            covis_air: find("covis-air")?,
+            swarm,
+        })
+    }
+}
+
+/// The run's temporary folder, removed on drop unless kept.
+pub(crate) struct Folder {
+    path: PathBuf,
+    keep: bool,
+}
+
+impl Folder {
+    /// A fresh, private folder (kept at the end if `keep`).
+    pub(crate) fn new(keep: bool) -> Result<Folder, String> {
+        let n = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.subsec_nanos())
+            .unwrap_or(0);
+        let path = std::env::temp_dir().join(format!("covis-swarm-{}-{n:08x}", std::process::id()));
+        // Fresh and private (it holds the swarm key): never an existing folder.
+        std::fs::DirBuilder::new()
+            .mode(0o700)
+            .create(&path)
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+        Ok(Folder { path, keep })
+    }
+
+    /// The path of file `name` in it.
+    pub(crate) fn file(&self, name: &str) -> PathBuf {
+        self.path.join(name)
+    }
+}
+
+impl Drop for Folder {
+    fn drop(&mut self) {
+        if self.keep {
+            eprintln!("covis-swarm: kept {}", self.path.display());
+        } else {
+            let _ = std::fs::remove_dir_all(&self.path);
+        }
+    }
+}
+
+/// Starts covis-air and waits for its address.
+pub(crate) fn start_hub(
+    options: &Options,
+    binaries: &Binaries,
+    folder: &Folder,
+) -> Result<(Child, SocketAddr), String> {
+    let hub_log = folder.file("covis-air.log");
+    let mut hub = Child::spawn(
+        "covis-air",
+        &binaries.covis_air,
+        &[
+            "--listen".into(),
+            "127.0.0.1:0".into(),
+            "--rate-mbps".into(),
+            options.rate_mbps.to_string(),
+            "--propagation".into(),
+            "indoor".into(),
+            "--seed".into(),
+            options.seed.to_string(),
+            "--max-nodes".into(),
+            "300".into(),
+        ],
+        &hub_log,
+    )?;
+    let hub_addr = wait_for_hub(&mut hub, &hub_log)?;
+    Ok((hub, hub_addr))
+}
+
+/// Writes one robot's covisd configuration file.
+pub(crate) fn write_daemon_config(
+    path: &Path,
+    config: DaemonConfig,
+    robot: usize,
+) -> Result<(), String> {
+    let text = config
+        .to_toml(robot)
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    std::fs::write(path, text).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+/// Waits for covis-air's `listening on ADDR` line.
+fn wait_for_hub(hub: &mut Child, log: &Path) -> Result<SocketAddr, String> {
+    let deadline = monotonic_us() + 10_000_000;
+    loop {
+        if let Some(msg) = hub.exited() {
+            return Err(msg);
+        }
+        let text = std::fs::read_to_string(log).unwrap_or_default();
+        if let Some(addr) = text
+            .lines()
+            .find_map(|l| l.strip_prefix("listening on "))
+            .and_then(|a| a.trim().parse().ok())
+        {
+            return Ok(addr);
+        }
+        if monotonic_us() > deadline {
+            return Err(format!("covis-air did not start: {}", tail(log, 5)));
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
