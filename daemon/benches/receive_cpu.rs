@@ -124,7 +124,7 @@ fn main() {
                 tensor.clone(),
             )
             .expect("embedding");
-            ep.publish(t, e);
+            ep.publish(t, e).expect("publish");
             while let Some(len) = ep.poll_transmit(t, &mut buf) {
                 let _ = out.send_to(&buf[..len], ("127.0.0.1", port));
             }

@@ -320,7 +320,7 @@ impl Net {
         if let Some(inf) = &self.inference {
             inf.submit_own(&embedding);
         }
-        self.ep.publish(t, embedding);
+        self.ep.publish(t, embedding).map_err(|e| e.to_string())?;
         Ok(capture)
     }
 

@@ -26,10 +26,10 @@ fn traffic(epoch: u64, messages: u64) -> Vec<Vec<u8>> {
             128,
             24,
             Vec::new(),
-            vec![m as u8; 128 * 24 * 2],
+            vec![(m % 0x3c) as u8; 128 * 24 * 2],
         )
         .unwrap();
-        ep.publish(Instant::ZERO, e);
+        ep.publish(Instant::ZERO, e).unwrap();
         while let Some(n) = ep.poll_transmit(Instant::ZERO, &mut buf) {
             out.push(buf[..n].to_vec());
         }

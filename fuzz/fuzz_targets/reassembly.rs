@@ -26,7 +26,8 @@ fuzz_target!(|data: &[u8]| {
     .unwrap();
     for (i, (now, d)) in crafted_fragments(data).into_iter().enumerate() {
         if i % 4 == 0 {
-            ep.publish(now, own.clone());
+            // A crafted `now` may put the capture time out of range: refused, never a panic.
+            let _ = ep.publish(now, own.clone());
         }
         for event in step(&mut ep, now, &d) {
             if let Event::EmbeddingReceived(r) = event {

@@ -39,7 +39,7 @@ fn bench(c: &mut Criterion) {
             b.iter_batched(
                 || e.clone(),
                 |e| {
-                    tx.publish(Instant::ZERO, e);
+                    tx.publish(Instant::ZERO, e).expect("publish");
                     let mut n = 0;
                     while let Some(len) = tx.poll_transmit(Instant::ZERO, &mut buf) {
                         n += len;
@@ -55,8 +55,10 @@ fn bench(c: &mut Criterion) {
         let mut datagrams = Vec::new();
         let mut one = Vec::new();
         for i in 0..2_000u64 {
-            sender.publish(Instant::ZERO, embedding(i));
-            send_all(&mut sender, Instant::ZERO, &mut buf, &mut one);
+            // Capture times are i x 66 666 us: publish when they are taken.
+            let at = Instant::from_micros(i * 66_666);
+            sender.publish(at, embedding(i)).expect("publish");
+            send_all(&mut sender, at, &mut buf, &mut one);
             datagrams.push(one.clone());
         }
         let mut rx = endpoint(3, parity);

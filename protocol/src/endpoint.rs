@@ -22,10 +22,11 @@ use crate::airtime::Phy;
 use crate::auth::{Auth, Sealer};
 use crate::fragment::{layout, Outgoing};
 use crate::message::{self, Embedding, MAX_MESSAGE_LEN};
-use crate::peer::{EpochStatus, Lookup, PeerTable};
+use crate::peer::{EpochStatus, Lookup, Peer, PeerTable};
 use crate::reassembly::{Insert, Reassembler, ReassemblyLimits};
 use crate::scheduler::{self, Scheduler, SchedulerKind, SchedulerStatus, Setup, TdmaConfig};
 use crate::stats::{bump, EndpointStats};
+use crate::time::duration_micros;
 use crate::wire::{Header, Kind, ScheduleBlock, CRC_LEN, HEADER_LEN, MAX_TOTAL_FRAGMENTS, TAG_LEN};
 use crate::{DropReason, Instant};
 
@@ -91,6 +92,13 @@ pub struct EndpointConfig {
     /// The message length TDMA slots are sized for (default [`NOMINAL_MESSAGE_LEN`], a
     /// 128 x 24 f16 CoViS-Net embedding). Longer messages are still sent, overrunning.
     pub slot_message_len: usize,
+    /// The oldest capture time, behind network time, an embedding may have (default 1 s):
+    /// older ones are not delivered (`capture_too_old`) nor published. Also how old a
+    /// network-time stamp proving a new boot epoch may be.
+    pub max_embedding_age: Duration,
+    /// How far ahead of network time a capture time may be (default 1 s): further ones are
+    /// not delivered (`capture_in_future`) nor published.
+    pub max_capture_lead: Duration,
 }
 
 /// The camera rate a robot runs at unless configured otherwise, in hertz.
@@ -113,6 +121,8 @@ impl Default for EndpointConfig {
             phy: Phy::default(),
             tdma: TdmaConfig::default(),
             slot_message_len: NOMINAL_MESSAGE_LEN,
+            max_embedding_age: Duration::from_secs(1),
+            max_capture_lead: Duration::from_secs(1),
         }
     }
 }
@@ -173,6 +183,54 @@ impl fmt::Display for ConfigError {
 }
 
 impl std::error::Error for ConfigError {}
+
+/// Why [`Endpoint::publish`] refused an embedding.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum PublishError {
+    /// An f16 or f32 tensor value is NaN or infinite.
+    NonFiniteTensor,
+    /// The capture time is older than `max_embedding_age` or further ahead than
+    /// `max_capture_lead` by this endpoint's network time: every receiver would drop it.
+    CaptureTimeOutOfRange {
+        /// The capture time given, microseconds of network time.
+        capture_time_us: u64,
+        /// This endpoint's network time when it was published.
+        network_time_us: u64,
+    },
+}
+
+impl fmt::Display for PublishError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            PublishError::NonFiniteTensor => f.write_str("the tensor has a NaN or infinite value"),
+            PublishError::CaptureTimeOutOfRange {
+                capture_time_us,
+                network_time_us,
+            } => write!(
+                f,
+                "capture time {capture_time_us} us is too far from network time \
+                 {network_time_us} us"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for PublishError {}
+
+/// Where a capture time lies against network time `network_us`, by `config`'s bounds.
+fn capture_check(
+    config: &EndpointConfig,
+    capture_us: u64,
+    network_us: u64,
+) -> Result<(), DropReason> {
+    if capture_us < network_us.saturating_sub(duration_micros(config.max_embedding_age)) {
+        Err(DropReason::CaptureTooOld)
+    } else if capture_us > network_us.saturating_add(duration_micros(config.max_capture_lead)) {
+        Err(DropReason::CaptureInFuture)
+    } else {
+        Ok(())
+    }
+}
 
 impl EndpointConfig {
     /// Shard bytes each datagram has room for, given the trailer and schedule budget.
@@ -306,6 +364,10 @@ pub struct Endpoint {
     scratch: Vec<u8>,
     schedule_in: ScheduleBlock,
     schedule_out: ScheduleBlock,
+    /// Whether the scheduler keeps a team network time and stamps it (a schedule block in
+    /// first fragments and beacons): only then are epochs proved by stamps and capture
+    /// times checked on receipt (`naive` and `limeric` run on each node's own clock).
+    synced_clock: bool,
 }
 
 impl Endpoint {
@@ -345,7 +407,8 @@ impl Endpoint {
             next_sequence: 0,
             pending: None,
             outgoing: Outgoing::default(),
-            peers: PeerTable::new(config.max_peers),
+            peers: PeerTable::new(config.max_peers, now),
+            synced_clock: budget > 0,
             reassembler: Reassembler::new(config.reassembly.clone()),
             events: VecDeque::with_capacity(config.max_events.min(1024)),
             stats: EndpointStats::default(),
@@ -439,13 +502,30 @@ impl Endpoint {
     /// Hands in a new embedding to broadcast. Only the latest is kept: an earlier one not
     /// yet completely sent is abandoned and counted as superseded, since a stale
     /// embedding is worth less than a fresh one. Call [`Endpoint::poll_transmit`] next.
-    pub fn publish(&mut self, now: Instant, embedding: Embedding) {
+    ///
+    /// Refuses (and keeps nothing of) an embedding with a non-finite f16 or f32 value, or
+    /// whose capture time lies outside `max_embedding_age` behind to `max_capture_lead`
+    /// ahead of [`Endpoint::network_time`]: receivers would drop it.
+    #[must_use = "a refused embedding is not sent"]
+    pub fn publish(&mut self, now: Instant, embedding: Embedding) -> Result<(), PublishError> {
+        if !embedding.is_finite() {
+            return Err(PublishError::NonFiniteTensor);
+        }
+        let network_time_us = self.network_time(now);
+        let capture_time_us = embedding.capture_time_us();
+        if capture_check(&self.config, capture_time_us, network_time_us).is_err() {
+            return Err(PublishError::CaptureTimeOutOfRange {
+                capture_time_us,
+                network_time_us,
+            });
+        }
         if self.pending.is_some() || self.outgoing.in_progress() {
             bump(&mut self.stats.embeddings_superseded);
             self.outgoing.abandon();
         }
         self.pending = Some(embedding);
         self.scheduler.on_publish(now);
+        Ok(())
     }
 
     /// Writes the next datagram to send at `now` into `buf` and returns its length, or
@@ -564,17 +644,8 @@ impl Endpoint {
             return Err(DropReason::OwnDatagram);
         }
         // Cheap checks against what we know before paying for authentication.
-        let epoch_status = match self.peers.lookup(node) {
-            Lookup::Known(peer) => match peer.epoch_status(header.boot_epoch) {
-                EpochStatus::Retired => return Err(DropReason::StaleEpoch),
-                EpochStatus::Current if !peer.window.is_fresh(header.counter) => {
-                    return Err(DropReason::Replayed)
-                }
-                status => Some(status),
-            },
-            Lookup::Vacant => None,
-            Lookup::Full => return Err(DropReason::PeerTableFull),
-        };
+        let epoch_status = self.precheck(now, node, &header)?;
+        let network_us = self.network_time(now);
         let body = self.sealer.open(&header, datagram, &mut self.scratch)?;
         let mut shard = body;
         let mut has_schedule = false;
@@ -589,6 +660,18 @@ impl Endpoint {
         };
         if !shard_ok {
             return Err(DropReason::BadFragmentFields);
+        }
+        let stamp = has_schedule.then_some(self.schedule_in.network_time_us);
+        let current = self.peers.get(node);
+        if !epoch_proven(
+            &self.config,
+            self.synced_clock,
+            current,
+            (now, network_us),
+            epoch_status,
+            stamp,
+        ) {
+            return Err(DropReason::UnprovenEpoch);
         }
         // Authentic, fresh and well-formed: the sender is alive.
         let events = &mut self.events;
@@ -615,6 +698,9 @@ impl Endpoint {
             }
         };
         peer.window.mark(header.counter);
+        if let Some(stamp) = stamp {
+            peer.note_stamp(stamp);
+        }
         peer.last_heard = now;
         bump(&mut peer.datagrams_accepted);
         if has_schedule {
@@ -660,6 +746,13 @@ impl Endpoint {
         self.peers
             .mark_done(node, header.boot_epoch, header.sequence, true);
         let embedding = decoded?;
+        if !embedding.is_finite() {
+            return Err(DropReason::NonFiniteTensor);
+        }
+        if self.synced_clock {
+            let network_us = self.network_time(now);
+            capture_check(&self.config, embedding.capture_time_us(), network_us)?;
+        }
         if let Some(peer) = self.peers.get_mut(node) {
             bump(&mut peer.embeddings_received);
         }
@@ -679,6 +772,36 @@ impl Endpoint {
             }),
         );
         Ok(())
+    }
+
+    /// The checks against what is known of the sender, before authentication (receive
+    /// check 5): the sender's epoch status, `None` for a sender to admit.
+    fn precheck(
+        &mut self,
+        now: Instant,
+        node: NodeId,
+        header: &Header,
+    ) -> Result<Option<EpochStatus>, DropReason> {
+        match self.peers.lookup(node, now) {
+            Lookup::Known(peer) => match peer.epoch_status(header.boot_epoch) {
+                EpochStatus::Retired => Err(DropReason::StaleEpoch),
+                EpochStatus::Current if !peer.window.is_fresh(header.counter) => {
+                    Err(DropReason::Replayed)
+                }
+                EpochStatus::Current
+                    if !peer.window.is_plausible(
+                        header.counter,
+                        now.saturating_duration_since(peer.last_heard),
+                    ) =>
+                {
+                    Err(DropReason::CounterJump)
+                }
+                status => Ok(Some(status)),
+            },
+            Lookup::Vacant => Ok(None),
+            Lookup::Full => Err(DropReason::PeerTableFull),
+            Lookup::Limited => Err(DropReason::AdmissionLimited),
+        }
     }
 
     /// When [`Endpoint::handle_timeout`] should next be called, if ever.
@@ -731,6 +854,37 @@ impl Endpoint {
             event,
         );
     }
+}
+
+/// Whether an authenticated datagram with network-time `stamp` (its schedule block's) may
+/// make its boot epoch the sender's current one, given the sender's `current` record and
+/// the local and network time `at` (receive check 9; the rule and its argument are in
+/// `docs/protocol.md`, "Boot epochs"). A first sender is taken as it comes. With a synced
+/// clock a new epoch replaces a known one only from a stamp that is recent (within
+/// `max_embedding_age` of network time) and later than every stamp of the current epoch
+/// (one without a stamp yet proves nothing), or once the current epoch has been silent
+/// for the peer timeout. Without one (`naive`, `limeric`), only that silence lets it in.
+fn epoch_proven(
+    config: &EndpointConfig,
+    synced_clock: bool,
+    current: Option<&Peer>,
+    (now, network_us): (Instant, u64),
+    status: Option<EpochStatus>,
+    stamp: Option<u64>,
+) -> bool {
+    let current = match (status, current) {
+        (Some(EpochStatus::Current), _) => return true,
+        (_, None) => return true,
+        (_, Some(current)) => current,
+    };
+    let silent = current.last_heard + config.peer_timeout <= now;
+    if !synced_clock {
+        return silent;
+    }
+    let oldest = network_us.saturating_sub(duration_micros(config.max_embedding_age));
+    stamp.is_some_and(|s| {
+        s >= oldest && (silent || current.newest_stamp.is_some_and(|newest| s > newest))
+    })
 }
 
 /// Queues an event, discarding (and counting) the oldest if the queue is full.

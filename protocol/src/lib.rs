@@ -26,11 +26,14 @@ pub mod wire;
 
 pub use auth::{Auth, KeyFileError, SwarmKey};
 pub use endpoint::{
-    ConfigError, Endpoint, EndpointConfig, Event, Identity, NodeId, PeerInfo, ReceivedEmbedding,
-    DEFAULT_CAMERA_RATE_HZ, NOMINAL_MESSAGE_LEN,
+    ConfigError, Endpoint, EndpointConfig, Event, Identity, NodeId, PeerInfo, PublishError,
+    ReceivedEmbedding, DEFAULT_CAMERA_RATE_HZ, NOMINAL_MESSAGE_LEN,
 };
 pub use message::{Dtype, Embedding, EmbeddingError, ModelId, Quantization};
-pub use peer::{REPLAY_WINDOW, RETIRED_EPOCHS};
+pub use peer::{
+    ADMISSIONS_PER_SECOND, ADMISSION_BURST, COUNTER_JUMP_BASE, MAX_DATAGRAM_RATE_HZ, REPLAY_WINDOW,
+    RETIRED_EPOCHS,
+};
 pub use reassembly::ReassemblyLimits;
 pub use scheduler::{SchedulerKind, SchedulerState, SchedulerStatus, TdmaConfig, UnknownScheduler};
 pub use stats::{DropCounts, DropReason, EndpointStats, MicrosHistogram};

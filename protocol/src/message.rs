@@ -292,6 +292,22 @@ impl Embedding {
         self.tensor
     }
 
+    /// Whether every tensor value is finite: no f16 or f32 NaN or infinity (an exponent of
+    /// all ones). A u8 tensor always is: its quantisation is checked finite when built.
+    pub fn is_finite(&self) -> bool {
+        match self.dtype {
+            Dtype::F16 => self
+                .tensor
+                .chunks_exact(2)
+                .all(|v| u16::from_le_bytes([v[0], v[1]]) & 0x7c00 != 0x7c00),
+            Dtype::F32 => self
+                .tensor
+                .chunks_exact(4)
+                .all(|v| u32::from_le_bytes([v[0], v[1], v[2], v[3]]) & 0x7f80_0000 != 0x7f80_0000),
+            Dtype::U8 => true,
+        }
+    }
+
     /// Length of the encoded message.
     pub fn encoded_len(&self) -> usize {
         MESSAGE_FIXED_LEN

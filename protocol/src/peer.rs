@@ -6,12 +6,21 @@
 //!   were seen; anything older is refused.
 //! - When an authenticated datagram shows a new boot epoch, the previous epoch is retired;
 //!   the last [`RETIRED_EPOCHS`] retired epochs of each peer are refused from then on.
+//! - A new boot epoch replaces a known sender's current one only when it is shown newer
+//!   (the endpoint decides, see `docs/protocol.md`); each peer keeps the newest network-time
+//!   stamp its current epoch carried for that.
+//! - A counter is accepted only up to [`COUNTER_JUMP_BASE`] plus what
+//!   [`MAX_DATAGRAM_RATE_HZ`] allows since the sender was last heard beyond the window's
+//!   highest: a counter from far ahead never moves the window.
 //! - The table holds at most the configured number of peers. A peer that falls silent is
 //!   reported lost but kept (so its retired epochs keep being refused) until its place is
-//!   needed for a new sender; live peers are never evicted.
+//!   needed for a new sender; live peers are never evicted. New senders are admitted at
+//!   most [`ADMISSION_BURST`] at once and [`ADMISSIONS_PER_SECOND`] after that.
 
+use core::time::Duration;
 use std::collections::BTreeMap;
 
+use crate::time::duration_micros;
 use crate::wire::ScheduleBlock;
 use crate::{Instant, NodeId};
 
@@ -20,6 +29,18 @@ use crate::{Instant, NodeId};
 pub const REPLAY_WINDOW: u64 = 256;
 /// How many earlier boot epochs of each peer are remembered and refused.
 pub const RETIRED_EPOCHS: usize = 8;
+/// How far past the window's highest counter a datagram may always jump: far more than a
+/// burst of lost datagrams (a cycle of the largest messages is a few hundred).
+pub const COUNTER_JUMP_BASE: u64 = 4096;
+/// The most datagrams per second any sender is assumed able to send (a 1 Gbit/s link
+/// carries about 90 000 of 1400 bytes): beyond [`COUNTER_JUMP_BASE`], a counter may jump
+/// by this rate times the time since the sender was last heard.
+pub const MAX_DATAGRAM_RATE_HZ: u64 = 100_000;
+/// New senders admitted at once: a whole team starting together is let in at the first
+/// datagrams it sends.
+pub const ADMISSION_BURST: u32 = 64;
+/// New senders admitted per second once the burst is spent.
+pub const ADMISSIONS_PER_SECOND: u32 = 4;
 
 /// A sliding window over datagram counters.
 #[derive(Clone, Debug, Default)]
@@ -43,6 +64,19 @@ impl ReplayWindow {
         }
         let age = self.next - 1 - counter;
         age < REPLAY_WINDOW && !self.bit(age)
+    }
+
+    /// Whether `counter` lies no further ahead of the highest accepted than the sender can
+    /// have counted in `silence` (see [`COUNTER_JUMP_BASE`]). An empty window (a first
+    /// datagram) takes any counter.
+    pub(crate) fn is_plausible(&self, counter: u64, silence: Duration) -> bool {
+        if self.next == 0 {
+            return true;
+        }
+        let allowed = COUNTER_JUMP_BASE.saturating_add(
+            duration_micros(silence).saturating_mul(MAX_DATAGRAM_RATE_HZ) / 1_000_000,
+        );
+        counter.saturating_sub(self.next) <= allowed
     }
 
     fn bit(&self, age: u64) -> bool {
@@ -106,11 +140,14 @@ pub(crate) struct Peer {
     pub(crate) datagrams_accepted: u64,
     pub(crate) embeddings_received: u64,
     pub(crate) schedule: Option<ScheduleBlock>,
+    /// The latest network-time stamp (schedule block) of the current epoch, if any.
+    pub(crate) newest_stamp: Option<u64>,
 }
 
 impl Peer {
     fn new(boot_epoch: u64, now: Instant) -> Peer {
         Peer {
+            newest_stamp: None,
             boot_epoch,
             window: ReplayWindow::default(),
             retired: [0; RETIRED_EPOCHS],
@@ -148,6 +185,34 @@ impl Peer {
         self.delivered = None;
         self.abandoned = None;
         self.schedule = None;
+        self.newest_stamp = None;
+    }
+
+    /// Records an accepted stamp of the current epoch.
+    pub(crate) fn note_stamp(&mut self, stamp: u64) {
+        self.newest_stamp = Some(self.newest_stamp.map_or(stamp, |s| s.max(stamp)));
+    }
+}
+
+/// A token bucket over admissions of new senders: [`ADMISSION_BURST`] tokens, refilled
+/// at [`ADMISSIONS_PER_SECOND`].
+#[derive(Debug)]
+struct Admission {
+    /// Tokens, in millionths (one token = 1 000 000).
+    micro_tokens: u64,
+    refilled: Instant,
+}
+
+impl Admission {
+    const FULL: u64 = ADMISSION_BURST as u64 * 1_000_000;
+
+    fn refill(&mut self, now: Instant) {
+        let elapsed = duration_micros(now.saturating_duration_since(self.refilled));
+        self.micro_tokens = self
+            .micro_tokens
+            .saturating_add(elapsed.saturating_mul(u64::from(ADMISSIONS_PER_SECOND)))
+            .min(Self::FULL);
+        self.refilled = self.refilled.max(now);
     }
 }
 
@@ -159,40 +224,55 @@ pub(crate) enum Lookup<'a> {
     Vacant,
     /// Unknown sender and the table is full of live peers.
     Full,
+    /// Unknown sender and the admission rate is spent.
+    Limited,
 }
 
 /// Peers by node id. A `BTreeMap` keeps iteration (and so event order) deterministic.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub(crate) struct PeerTable {
     peers: BTreeMap<NodeId, Peer>,
     max_peers: usize,
+    admission: Admission,
 }
 
 impl PeerTable {
-    pub(crate) fn new(max_peers: usize) -> PeerTable {
+    pub(crate) fn new(max_peers: usize, now: Instant) -> PeerTable {
         PeerTable {
             peers: BTreeMap::new(),
             max_peers,
+            admission: Admission {
+                micro_tokens: Admission::FULL,
+                refilled: now,
+            },
         }
     }
 
-    pub(crate) fn lookup(&mut self, node: NodeId) -> Lookup<'_> {
+    /// Looks `node` up at `now`; an unknown sender is `Limited` when no admission token
+    /// is left (none is taken here: only [`Self::insert`], after authentication, takes
+    /// one, so forgeries cannot spend them).
+    pub(crate) fn lookup(&mut self, node: NodeId, now: Instant) -> Lookup<'_> {
         if self.peers.contains_key(&node) {
             return match self.peers.get_mut(&node) {
                 Some(p) => Lookup::Known(p),
                 None => Lookup::Full,
             };
         }
-        if self.peers.len() < self.max_peers || self.peers.values().any(|p| p.lost) {
-            Lookup::Vacant
+        if self.peers.len() >= self.max_peers && !self.peers.values().any(|p| p.lost) {
+            return Lookup::Full;
+        }
+        self.admission.refill(now);
+        if self.admission.micro_tokens < 1_000_000 {
+            Lookup::Limited
         } else {
-            Lookup::Full
+            Lookup::Vacant
         }
     }
 
     /// Inserts a new peer; call only after [`Self::lookup`] returned `Vacant`. Forgets the
     /// longest-silent lost peer if the table is full.
     pub(crate) fn insert(&mut self, node: NodeId, boot_epoch: u64, now: Instant) -> &mut Peer {
+        self.admission.micro_tokens = self.admission.micro_tokens.saturating_sub(1_000_000);
         if self.peers.len() >= self.max_peers {
             let victim = self
                 .peers
@@ -207,7 +287,6 @@ impl PeerTable {
         self.peers.entry(node).or_insert(Peer::new(boot_epoch, now))
     }
 
-    #[cfg(test)]
     pub(crate) fn get(&self, node: NodeId) -> Option<&Peer> {
         self.peers.get(&node)
     }
@@ -332,10 +411,10 @@ mod tests {
 
     #[test]
     fn full_table_forgets_lost_peers_only() {
-        let mut t = PeerTable::new(2);
+        let mut t = PeerTable::new(2, Instant::ZERO);
         t.insert(NodeId(1), 1, Instant::ZERO);
         t.insert(NodeId(2), 1, Instant::from_micros(5));
-        assert!(matches!(t.lookup(NodeId(3)), Lookup::Full));
+        assert!(matches!(t.lookup(NodeId(3), Instant::ZERO), Lookup::Full));
         let mut lost = Vec::new();
         t.expire(
             Instant::from_micros(1_000_002),
@@ -343,7 +422,7 @@ mod tests {
             |id, _| lost.push(id),
         );
         assert_eq!(lost, vec![NodeId(1)]);
-        assert!(matches!(t.lookup(NodeId(3)), Lookup::Vacant));
+        assert!(matches!(t.lookup(NodeId(3), Instant::ZERO), Lookup::Vacant));
         t.insert(NodeId(3), 1, Instant::from_micros(1_000_002));
         assert_eq!(t.len(), 2);
         assert!(t.get(NodeId(1)).is_none());

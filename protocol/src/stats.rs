@@ -39,6 +39,15 @@ pub enum DropReason {
     StaleEpoch,
     /// A new sender while the peer table is full of live peers.
     PeerTableFull,
+    /// A counter further ahead of the sender's replay window than the sender could have
+    /// sent since it was last heard (see [`crate::MAX_DATAGRAM_RATE_HZ`]).
+    CounterJump,
+    /// A new sender beyond the admission rate (see [`crate::ADMISSION_BURST`]).
+    AdmissionLimited,
+    /// A boot epoch not shown to be newer than the sender's current one: no network-time
+    /// stamp later than the current epoch's newest (and recent), while the current epoch is
+    /// still live.
+    UnprovenEpoch,
     /// A malformed schedule block.
     BadSchedule,
     /// A fragment whose message counts or shard length differ from earlier fragments of the
@@ -54,11 +63,19 @@ pub enum DropReason {
     MalformedMessage,
     /// A reassembled message whose tensor byte count is not S x F x dtype size.
     TensorSizeMismatch,
+    /// A reassembled f16 or f32 message with a NaN or infinite tensor value.
+    NonFiniteTensor,
+    /// A reassembled message whose capture time is older than the configured
+    /// `max_embedding_age` by the receiver's network time.
+    CaptureTooOld,
+    /// A reassembled message whose capture time is more than the configured
+    /// `max_capture_lead` ahead of the receiver's network time.
+    CaptureInFuture,
 }
 
 impl DropReason {
     /// Every reason, in declaration order.
-    pub const ALL: [DropReason; 21] = [
+    pub const ALL: [DropReason; 27] = [
         DropReason::Truncated,
         DropReason::Oversized,
         DropReason::BadMagic,
@@ -73,6 +90,9 @@ impl DropReason {
         DropReason::Replayed,
         DropReason::StaleEpoch,
         DropReason::PeerTableFull,
+        DropReason::CounterJump,
+        DropReason::AdmissionLimited,
+        DropReason::UnprovenEpoch,
         DropReason::BadSchedule,
         DropReason::FragmentConflict,
         DropReason::Redundant,
@@ -80,6 +100,9 @@ impl DropReason {
         DropReason::MessageTooLarge,
         DropReason::MalformedMessage,
         DropReason::TensorSizeMismatch,
+        DropReason::NonFiniteTensor,
+        DropReason::CaptureTooOld,
+        DropReason::CaptureInFuture,
     ];
 
     /// The reason's name in reports and metrics (snake case).
@@ -99,6 +122,9 @@ impl DropReason {
             DropReason::Replayed => "replayed",
             DropReason::StaleEpoch => "stale_epoch",
             DropReason::PeerTableFull => "peer_table_full",
+            DropReason::CounterJump => "counter_jump",
+            DropReason::AdmissionLimited => "admission_limited",
+            DropReason::UnprovenEpoch => "unproven_epoch",
             DropReason::BadSchedule => "bad_schedule",
             DropReason::FragmentConflict => "fragment_conflict",
             DropReason::Redundant => "redundant",
@@ -106,6 +132,9 @@ impl DropReason {
             DropReason::MessageTooLarge => "message_too_large",
             DropReason::MalformedMessage => "malformed_message",
             DropReason::TensorSizeMismatch => "tensor_size_mismatch",
+            DropReason::NonFiniteTensor => "non_finite_tensor",
+            DropReason::CaptureTooOld => "capture_too_old",
+            DropReason::CaptureInFuture => "capture_in_future",
         }
     }
 

@@ -104,8 +104,8 @@ fn u8_and_f32_embeddings_and_parity_round_trip() {
 fn publish_keeps_only_the_latest() {
     let mut tx = endpoint(1, 1);
     let mut rx = endpoint(2, 2);
-    tx.publish(at(0), covis_embedding(1));
-    tx.publish(at(1), covis_embedding(2));
+    tx.publish(at(0), covis_embedding(1)).expect("publish");
+    tx.publish(at(1), covis_embedding(2)).expect("publish");
     let d = transmit_all(&mut tx, at(1));
     assert_eq!(tx.stats().embeddings_superseded, 1);
     deliver(&mut rx, at(2), &d);
@@ -115,10 +115,10 @@ fn publish_keeps_only_the_latest() {
 
     // A message half sent is abandoned when a newer one is published.
     let mut buf = vec![0u8; 1400];
-    tx.publish(at(3), covis_embedding(3));
+    tx.publish(at(3), covis_embedding(3)).expect("publish");
     let first = tx.poll_transmit(at(3), &mut buf).unwrap();
     let half = buf[..first].to_vec();
-    tx.publish(at(4), covis_embedding(4));
+    tx.publish(at(4), covis_embedding(4)).expect("publish");
     let rest = transmit_all(&mut tx, at(4));
     assert_eq!(rest.len(), 5);
     assert_eq!(tx.stats().embeddings_superseded, 2);
@@ -133,7 +133,7 @@ fn publish_keeps_only_the_latest() {
 #[test]
 fn short_transmit_buffer_gets_nothing() {
     let mut tx = endpoint(1, 1);
-    tx.publish(at(0), covis_embedding(1));
+    tx.publish(at(0), covis_embedding(1)).expect("publish");
     let mut small = vec![0u8; 1399];
     assert_eq!(tx.poll_transmit(at(0), &mut small), None);
     assert_eq!(transmit_all(&mut tx, at(0)).len(), 5);
@@ -147,17 +147,21 @@ fn restart_with_new_epoch_is_accepted_and_old_epoch_refused() {
     deliver(&mut rx, at(0), &old_datagrams);
     assert_eq!(received(&mut rx).len(), 1);
 
+    // Without a synced clock (naive) a new epoch is taken once the old one has been
+    // silent for the peer timeout (1 s); before that it is unproven.
     let mut new = endpoint(1, 200);
-    let new_datagrams = datagrams_of(&mut new, at(10), covis_embedding(2));
-    deliver(&mut rx, at(10), &new_datagrams);
+    let new_datagrams = datagrams_of(&mut new, at(999), covis_embedding(2));
+    deliver(&mut rx, at(999), &new_datagrams);
+    assert_eq!(drops(&rx, DropReason::UnprovenEpoch), 5);
+    deliver(&mut rx, at(1000), &new_datagrams);
     let evs = events(&mut rx);
     assert_eq!(evs[0], Event::PeerRestarted { peer: NodeId(1) });
     assert!(matches!(&evs[1], Event::EmbeddingReceived(r) if r.embedding == covis_embedding(2)));
 
     // The old life's datagrams (even ones never seen) are refused now.
-    let later_old = datagrams_of(&mut old, at(20), covis_embedding(3));
-    deliver(&mut rx, at(20), &later_old);
-    deliver(&mut rx, at(20), &old_datagrams);
+    let later_old = datagrams_of(&mut old, at(1020), covis_embedding(3));
+    deliver(&mut rx, at(1020), &later_old);
+    deliver(&mut rx, at(1020), &old_datagrams);
     assert_eq!(drops(&rx, DropReason::StaleEpoch), 10);
     assert!(received(&mut rx).is_empty());
 }
@@ -182,7 +186,7 @@ fn peers_are_lost_after_the_timeout_and_rejoin() {
     deliver(
         &mut rx,
         at(1500),
-        &datagrams_of(&mut tx, at(1500), covis_embedding(2)),
+        &datagrams_of(&mut tx, at(1500), covis_embedding(22)),
     );
     let evs = events(&mut rx);
     assert_eq!(evs[0], Event::PeerJoined { peer: NodeId(1) });

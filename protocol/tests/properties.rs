@@ -4,10 +4,11 @@
 mod common;
 
 use std::collections::{BTreeMap, BTreeSet};
+use std::time::Duration;
 
 use common::*;
 use covis_protocol::{
-    Dtype, Embedding, Endpoint, EndpointConfig, Event, ModelId, NodeId, Quantization,
+    Dtype, Embedding, Endpoint, EndpointConfig, Event, Instant, ModelId, NodeId, Quantization,
     ReassemblyLimits,
 };
 use proptest::prelude::*;
@@ -23,6 +24,18 @@ fn bytes(seed: u64, n: usize) -> Vec<u8> {
             x as u8
         })
         .collect()
+}
+
+/// `tensor` with the top exponent bit of every f16 or f32 value cleared: all finite, as
+/// `publish` requires.
+fn finite(dtype: Dtype, mut tensor: Vec<u8>) -> Vec<u8> {
+    let size = dtype.size();
+    if size > 1 {
+        for value in tensor.chunks_exact_mut(size) {
+            value[size - 1] &= 0xbf;
+        }
+    }
+    tensor
 }
 
 fn embedding_strategy() -> impl Strategy<Value = Embedding> {
@@ -55,7 +68,7 @@ fn embedding_strategy() -> impl Strategy<Value = Embedding> {
                 rows,
                 features,
                 q,
-                bytes(seed, n),
+                finite(dtype, bytes(seed, n)),
             )
             .unwrap()
         })
@@ -105,7 +118,9 @@ proptest! {
         let cfg = endpoint_config(payload, parity);
         let mut tx = endpoint_with(1, 1, key(3), cfg.clone());
         let mut rx = endpoint_with(2, 2, key(3), cfg);
-        let datagrams = datagrams_of(&mut tx, at(0), e.clone());
+        // Published when captured (network time starts as the local clock).
+        let captured = Instant::from_micros(e.capture_time_us());
+        let datagrams = datagrams_of(&mut tx, captured, e.clone());
         let n = datagrams.len();
         prop_assert!(datagrams.iter().all(|d| d.len() <= payload));
         // Derive order, duplicates and losses from one seed.
@@ -123,7 +138,7 @@ proptest! {
             }
         }
         for i in arrivals {
-            rx.handle_datagram(at(1), &datagrams[i]);
+            rx.handle_datagram(captured + Duration::from_millis(1), &datagrams[i]);
         }
         let got = received(&mut rx);
         if lost <= usize::from(parity) {

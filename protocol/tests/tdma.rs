@@ -73,7 +73,10 @@ fn run(
             }
             let now = node.local(t);
             if t % period < step {
-                node.ep.publish(now, covis_embedding(t / period));
+                let capture = node.ep.network_time(now);
+                node.ep
+                    .publish(now, covis_embedding_at(t / period, capture))
+                    .expect("publish");
             }
             if node.ep.poll_timeout().is_some_and(|d| d <= now) {
                 node.ep.handle_timeout(now);
@@ -173,7 +176,8 @@ fn a_late_wakeup_in_the_middle_of_a_message_does_not_silence_a_node() {
     while t < 3_000_000 {
         let now = Instant::from_micros(t);
         if t % 66_667 < 100 {
-            ep.publish(now, covis_embedding(t / 66_667));
+            ep.publish(now, covis_embedding(t / 66_667))
+                .expect("publish");
         }
         if ep.poll_timeout().is_some_and(|d| d <= now) {
             ep.handle_timeout(now);

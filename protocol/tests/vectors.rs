@@ -99,7 +99,7 @@ fn build(auth: &Auth, header: &Header, schedule: Option<&ScheduleBlock>) -> (Vec
     (body, datagram)
 }
 
-/// The embedding of vector 4: 128 x 24 f16, tensor byte i = i mod 251.
+/// The embedding of vector 4: 128 x 24 f16, tensor byte i = i mod 123 (every value finite).
 fn defaults_embedding() -> Embedding {
     Embedding::new(
         0,
@@ -109,7 +109,7 @@ fn defaults_embedding() -> Embedding {
         128,
         24,
         Vec::new(),
-        (0..128 * 24 * 2).map(|i| (i % 251) as u8).collect(),
+        (0..128 * 24 * 2).map(|i| (i % 123) as u8).collect(),
     )
     .unwrap()
 }
@@ -131,7 +131,7 @@ fn defaults_datagrams() -> Vec<Vec<u8>> {
     for t in 0..2_000_000u64 {
         let now = Instant::from_micros(t);
         if t % period_us == 0 {
-            tx.publish(now, defaults_embedding());
+            tx.publish(now, defaults_embedding()).expect("publish");
         }
         if tx.poll_timeout().is_some_and(|d| d <= now) {
             tx.handle_timeout(now);

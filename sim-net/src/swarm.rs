@@ -17,9 +17,11 @@
 //! - Metrics count only what happens in `[warmup, warmup + duration)` of true time, except
 //!   convergence, which is measured from the cold start.
 
+use std::collections::VecDeque;
+
 use covis_protocol::{
     Auth, ConfigError, DropReason, Dtype, Embedding, EmbeddingError, Endpoint, EndpointConfig,
-    Event, Identity, Instant, ModelId, NodeId, SchedulerKind, SwarmKey,
+    Event, Identity, Instant, ModelId, NodeId, PublishError, SchedulerKind, SwarmKey,
 };
 
 use crate::channel::{Position, Propagation};
@@ -186,6 +188,8 @@ pub enum SwarmError {
     Embedding(EmbeddingError),
     /// The endpoint sent nothing for a published embedding (so there is no bound).
     NothingSent,
+    /// The endpoint refused a simulated embedding.
+    Publish(PublishError),
 }
 
 impl std::fmt::Display for SwarmError {
@@ -195,6 +199,7 @@ impl std::fmt::Display for SwarmError {
             SwarmError::BadTiming => f.write_str("camera rate and duration must be positive"),
             SwarmError::Endpoint(e) => write!(f, "endpoint configuration: {e}"),
             SwarmError::Embedding(e) => write!(f, "simulated embedding: {e}"),
+            SwarmError::Publish(e) => write!(f, "simulated embedding refused: {e}"),
             SwarmError::NothingSent => {
                 f.write_str("the endpoint sent nothing for a published embedding")
             }
@@ -212,6 +217,9 @@ impl std::error::Error for SwarmError {
     }
 }
 
+/// Capture times kept per node to map received ones back to true time: about a minute of
+/// frames, far more than any delivery takes.
+const CAPTURES_KEPT: usize = 1024;
 /// Bins of the age histogram, ms.
 const AGE_BIN_MS: f64 = 0.25;
 /// Ages above this many bins share the last one.
@@ -247,7 +255,8 @@ pub fn datagram_sizes(config: &EndpointConfig) -> Result<Vec<usize>, SwarmError>
         ..config.clone()
     };
     let mut ep = Endpoint::new(naive, identity, 1, Instant::ZERO).map_err(SwarmError::Endpoint)?;
-    ep.publish(Instant::ZERO, embedding(0)?);
+    ep.publish(Instant::ZERO, embedding(0)?)
+        .map_err(SwarmError::Publish)?;
     let mut buf = vec![0u8; config.max_datagram_payload];
     let sizes: Vec<usize> =
         std::iter::from_fn(|| ep.poll_transmit(Instant::ZERO, &mut buf)).collect();
@@ -502,8 +511,9 @@ struct AtWarm {
 struct Sim {
     medium: Medium,
     nodes: Vec<Node>,
-    /// Every node's clock, by index (to map capture times back to true time).
-    clocks: Vec<NodeClock>,
+    /// Per node, by index: the capture times (network time) of its latest embeddings with
+    /// the true times they were taken at, newest last (to map capture times back).
+    captures: Vec<VecDeque<(u64, u64)>>,
     /// Camera period, microseconds on the node's clock.
     period_us: f64,
     /// Measuring runs over `[warm, end)`.
@@ -578,7 +588,7 @@ impl Sim {
             .collect();
         Ok(Sim {
             medium,
-            clocks: nodes.iter().map(|x| x.clock).collect(),
+            captures: vec![VecDeque::with_capacity(CAPTURES_KEPT); n],
             nodes,
             period_us,
             warm,
@@ -680,9 +690,11 @@ impl Sim {
                 let Some(i) = (r.peer.0 as usize).checked_sub(1).filter(|&i| i < n) else {
                     continue;
                 };
-                let capture = self.clocks[i]
-                    .to_true(Instant::from_micros(r.embedding.capture_time_us()))
-                    .as_micros();
+                let wanted = r.embedding.capture_time_us();
+                let Some(&(_, capture)) = self.captures[i].iter().rev().find(|c| c.0 == wanted)
+                else {
+                    continue;
+                };
                 let pair = &mut self.pairs[i * n + j];
                 pair.account(at, self.spans[i * n + j], &mut self.ages);
                 pair.held_capture = pair.held_capture.max(capture);
@@ -697,7 +709,7 @@ impl Sim {
     /// For each present node, by index: its endpoint's timeout if due, then its camera's
     /// frame if due. A node past its leave time is silenced for good.
     fn serve_nodes(&mut self, t: u64) -> Result<(), SwarmError> {
-        for node in self.nodes.iter_mut() {
+        for (node, captures) in self.nodes.iter_mut().zip(&mut self.captures) {
             if t >= node.leave {
                 node.wake = u64::MAX;
                 node.next_frame = u64::MAX;
@@ -711,7 +723,15 @@ impl Sim {
             }
             if node.next_frame <= t {
                 let local = node.local(t);
-                node.endpoint.publish(local, embedding(local.as_micros())?);
+                // Capture times are network time (`docs/protocol.md`), as the daemon stamps.
+                let capture = node.endpoint.network_time(local);
+                node.endpoint
+                    .publish(local, embedding(capture)?)
+                    .map_err(SwarmError::Publish)?;
+                if captures.len() == CAPTURES_KEPT {
+                    captures.pop_front();
+                }
+                captures.push_back((capture, t));
                 node.frames += 1;
                 node.next_frame = node.frame_time(node.frames, self.period_us).max(t + 1);
                 let earliest = node.wake.min(t + 1);

@@ -744,12 +744,17 @@ mod tests {
 
     fn covis_embedding(n: u64) -> Embedding {
         let tensor = (0..128 * 24 * 2)
-            .map(|i| (i as u64).wrapping_mul(31).wrapping_add(n * 17) as u8)
+            // The top exponent bit of each f16 clear: finite, as `publish` requires.
+            .map(|i| {
+                (i as u64).wrapping_mul(31).wrapping_add(n * 17) as u8
+                    & if i % 2 == 1 { 0xbf } else { 0xff }
+            })
             .collect();
         let model = ModelId::new("oyu1brtpe18").unwrap_or_else(|e| panic!("{e}"));
         Embedding::new(
             0,
-            n * 66_666,
+            // Step n is at n x 10 ms: captured when published.
+            n * 10_000,
             model,
             Dtype::F16,
             128,
@@ -800,7 +805,8 @@ mod tests {
                 tx = team_endpoint(SENDER, 0x3333);
             }
             if step % 7 == 0 {
-                tx.publish(now, covis_embedding(step));
+                tx.publish(now, covis_embedding(step))
+                    .unwrap_or_else(|e| panic!("{e}"));
             }
             for d in transmit_all(&mut tx, now) {
                 forger.capture(now_us, &d);
@@ -882,7 +888,8 @@ mod tests {
             assert_eq!(forger.next(t).map(|(a, _)| a), Some(Attack::Garbage));
         }
         let mut tx = team_endpoint(SENDER, 9);
-        tx.publish(Instant::ZERO, covis_embedding(1));
+        tx.publish(Instant::ZERO, covis_embedding(1))
+            .unwrap_or_else(|e| panic!("{e}"));
         for d in transmit_all(&mut tx, Instant::ZERO) {
             forger.capture(0, &d);
         }
@@ -914,7 +921,8 @@ mod tests {
             for step in 0..300u64 {
                 let now = Instant::from_micros(step * 10_000);
                 if step % 7 == 0 {
-                    tx.publish(now, covis_embedding(step));
+                    tx.publish(now, covis_embedding(step))
+                        .unwrap_or_else(|e| panic!("{e}"));
                 }
                 for d in transmit_all(&mut tx, now) {
                     forger.capture(now.as_micros(), &d);
@@ -1056,7 +1064,8 @@ mod tests {
         .unwrap_or_else(|e| panic!("{e}"));
         let injector = std::thread::spawn(move || run(&options, || false));
         let mut tx = team_endpoint(SENDER, 5);
-        tx.publish(Instant::ZERO, covis_embedding(1));
+        tx.publish(Instant::ZERO, covis_embedding(1))
+            .unwrap_or_else(|e| panic!("{e}"));
         let real = transmit_all(&mut tx, Instant::ZERO);
         hub.set_read_timeout(Some(Duration::from_secs(5)))
             .unwrap_or_else(|e| panic!("{e}"));

@@ -49,7 +49,7 @@ pub fn transmit_all(ep: &mut Endpoint, now: Instant) -> Vec<Vec<u8>> {
 
 /// Publishes `e` and returns its datagrams.
 pub fn datagrams_of(ep: &mut Endpoint, now: Instant, e: Embedding) -> Vec<Vec<u8>> {
-    ep.publish(now, e);
+    ep.publish(now, e).expect("publish accepts it");
     transmit_all(ep, now)
 }
 
@@ -73,14 +73,28 @@ pub fn received(ep: &mut Endpoint) -> Vec<ReceivedEmbedding> {
         .collect()
 }
 
-/// A 128 x 24 f16 embedding (the deployed CoViS-Net shape) whose bytes depend on `seed`.
+/// A 128 x 24 f16 embedding (the deployed CoViS-Net shape) whose bytes depend on `seed`,
+/// captured at `seed` x 66 666 us.
 pub fn covis_embedding(seed: u64) -> Embedding {
+    covis_embedding_at(seed, seed * 66_666)
+}
+
+/// [`covis_embedding`] captured at network time `capture_us`.
+pub fn covis_embedding_at(seed: u64, capture_us: u64) -> Embedding {
     let tensor = (0..128 * 24 * 2)
-        .map(|i| (i as u64).wrapping_mul(31).wrapping_add(seed * 17) as u8)
+        .map(|i| {
+            let b = (i as u64).wrapping_mul(31).wrapping_add(seed * 17) as u8;
+            // A clear top exponent bit in each value's high byte: every f16 finite.
+            if i % 2 == 1 {
+                b & 0xbf
+            } else {
+                b
+            }
+        })
         .collect();
     Embedding::new(
         (seed % 3) as u16,
-        seed * 66_666,
+        capture_us,
         ModelId::new("oyu1brtpe18").unwrap(),
         Dtype::F16,
         128,
