@@ -29,13 +29,14 @@ use crate::{Instant, NodeId};
 pub const REPLAY_WINDOW: u64 = 256;
 /// How many earlier boot epochs of each peer are remembered and refused.
 pub const RETIRED_EPOCHS: usize = 8;
-/// How far past the window's highest counter a datagram may always jump: far more than a
-/// burst of lost datagrams (a cycle of the largest messages is a few hundred).
-pub const COUNTER_JUMP_BASE: u64 = 4096;
-/// The most datagrams per second any sender is assumed able to send (a 1 Gbit/s link
-/// carries about 90 000 of 1400 bytes): beyond [`COUNTER_JUMP_BASE`], a counter may jump
-/// by this rate times the time since the sender was last heard.
-pub const MAX_DATAGRAM_RATE_HZ: u64 = 100_000;
+/// How far past the window's highest counter a datagram may always jump: more than the
+/// datagrams of five of the largest messages (192 each) lost in a row.
+pub const COUNTER_JUMP_BASE: u64 = 1024;
+/// The most datagrams per second any sender is assumed to send (a node sends about 100 at
+/// the defaults; 802.11 at 54 Mbit/s carries under 5 000 of 1400 bytes): beyond
+/// [`COUNTER_JUMP_BASE`], a counter may jump by this rate times the time since the sender
+/// was last heard.
+pub const MAX_DATAGRAM_RATE_HZ: u64 = 10_000;
 /// New senders admitted at once: a whole team starting together is let in at the first
 /// datagrams it sends.
 pub const ADMISSION_BURST: u32 = 64;
@@ -389,6 +390,52 @@ mod tests {
             !w.is_fresh(530),
             "a jump past the window forgets everything below"
         );
+    }
+
+    #[test]
+    fn counters_may_jump_by_the_base_plus_the_rate_times_the_silence() {
+        let mut w = ReplayWindow::default();
+        assert!(
+            w.is_plausible(u64::MAX - 1, Duration::ZERO),
+            "a first counter"
+        );
+        w.mark(99);
+        let now = Duration::ZERO;
+        assert!(w.is_plausible(100 + COUNTER_JUMP_BASE, now));
+        assert!(!w.is_plausible(101 + COUNTER_JUMP_BASE, now));
+        let second = Duration::from_secs(1);
+        assert!(w.is_plausible(100 + COUNTER_JUMP_BASE + MAX_DATAGRAM_RATE_HZ, second));
+        assert!(!w.is_plausible(101 + COUNTER_JUMP_BASE + MAX_DATAGRAM_RATE_HZ, second));
+        assert!(
+            !w.is_plausible(1 << 62, Duration::MAX),
+            "saturates, never overflows"
+        );
+        assert!(
+            w.is_plausible(5, now),
+            "below the window is the window's business"
+        );
+    }
+
+    #[test]
+    fn new_senders_are_admitted_in_a_burst_then_at_the_rate() {
+        let mut t = PeerTable::new(1000, Instant::ZERO);
+        let mut admitted = 0u32;
+        for id in 0..200 {
+            if matches!(t.lookup(NodeId(id), Instant::ZERO), Lookup::Vacant) {
+                t.insert(NodeId(id), 1, Instant::ZERO);
+                admitted += 1;
+            }
+        }
+        assert_eq!(admitted, ADMISSION_BURST);
+        let later = Instant::from_micros(1_000_000);
+        for id in 200..400 {
+            if matches!(t.lookup(NodeId(id), later), Lookup::Vacant) {
+                t.insert(NodeId(id), 1, later);
+                admitted += 1;
+            }
+        }
+        assert_eq!(admitted, ADMISSION_BURST + ADMISSIONS_PER_SECOND);
+        assert!(matches!(t.lookup(NodeId(0), later), Lookup::Known(_)));
     }
 
     #[test]

@@ -129,9 +129,20 @@ pub fn u8_embedding(rows: u16, features: u16) -> Embedding {
 /// `datagram`, sealed under `key(key_byte)`, with its plaintext body changed by `change` and
 /// sealed again under the same header: what a sender with a faulty encoder would send.
 pub fn resealed(datagram: &[u8], key_byte: u8, change: impl Fn(&mut [u8])) -> Vec<u8> {
+    forged(datagram, key_byte, |_| {}, change)
+}
+
+/// `datagram`, sealed under `key(key_byte)`, with its header changed by `header_change` and
+/// its plaintext body by `change`, sealed again: what a key holder can forge.
+pub fn forged(
+    datagram: &[u8],
+    key_byte: u8,
+    header_change: impl Fn(&mut covis_protocol::wire::Header),
+    change: impl Fn(&mut [u8]),
+) -> Vec<u8> {
     use chacha20poly1305::{AeadInOut, KeyInit, Tag, XChaCha20Poly1305};
     use covis_protocol::wire::{Header, HEADER_LEN, TAG_LEN};
-    let header = Header::parse(datagram).expect("a valid header");
+    let mut header = Header::parse(datagram).expect("a valid header");
     let cipher = XChaCha20Poly1305::new(&[key_byte; 32].into());
     let mut nonce = [0u8; 24];
     nonce[..20].copy_from_slice(&datagram[8..28]);
@@ -147,6 +158,7 @@ pub fn resealed(datagram: &[u8], key_byte: u8, change: impl Fn(&mut [u8])) -> Ve
         )
         .expect("sealed under that key");
     change(&mut body);
+    header_change(&mut header);
     let mut out = vec![0u8; datagram.len()];
     let len = covis_protocol::auth::write_datagram(&key(key_byte), &header, &body, &mut out)
         .expect("room for the datagram");
