@@ -3,9 +3,10 @@
 
 use covis_protocol::auth::write_datagram;
 use covis_protocol::wire::{Header, Kind, ReceptionReport, ScheduleBlock};
+use covis_protocol::message;
 use covis_protocol::{
-    Auth, Endpoint, EndpointConfig, Event, Identity, Instant, NodeId, ReassemblyLimits,
-    SchedulerKind, SwarmKey,
+    Auth, Dtype, Embedding, Endpoint, EndpointConfig, Event, Identity, Instant, ModelId, NodeId,
+    ReassemblyLimits, SchedulerKind, SwarmKey,
 };
 
 /// The key every keyed target and the seed corpus use.
@@ -72,11 +73,38 @@ pub fn frame(datagrams: &[Vec<u8>]) -> Vec<u8> {
     out
 }
 
+/// Extreme values for announced times and counters: the bounds' edges.
+const EDGES: [u64; 6] = [0, 1, 1 << 62, i64::MAX as u64, u64::MAX - 1, u64::MAX];
+
+/// A one-fragment message that decodes: a 2 x 2 f16 embedding captured at `capture_us`
+/// whose values are all `fill` twice (NaN or infinite for some fills).
+fn decodable_message(capture_us: u64, fill: u8) -> Vec<u8> {
+    let embedding = Embedding::new(
+        0,
+        capture_us,
+        ModelId::new("fuzz").expect("a valid model id"),
+        Dtype::F16,
+        2,
+        2,
+        Vec::new(),
+        vec![fill; 8],
+    )
+    .expect("a valid embedding");
+    let mut out = vec![0u8; embedding.encoded_len()];
+    message::encode(&embedding, &mut out).expect("the buffer is the message's length");
+    out
+}
+
 /// Fragments built from fuzz input, with valid framing and CRC (insecure mode), so that
 /// the input reaches the reassembler and the scheduler instead of stopping at the
 /// checksum. Each record is 8 bytes (node, sequence, index, k, n, shard length / 2, time
-/// step, fill) and the counters increase per node. A fill byte with its top bit set adds a
-/// schedule block whose fields come from the record too (kind 2, a beacon, when k is 0).
+/// step, fill) and the counters increase per node, by one or (sequence byte's top bits) a
+/// jump, up to `u64::MAX`. A fill byte with its top bit set adds a schedule block whose
+/// fields come from the record too (kind 2, a beacon, when k is 0), its network time
+/// sometimes at an extreme. A fill byte with bit 6 set (and not a beacon) makes the
+/// fragment a whole decodable message whose capture time is near the step's time or at
+/// an extreme, and whose values may be non-finite: so announced times, counters and
+/// capture times reach the epoch, freshness and counter bounds.
 pub fn crafted_fragments(data: &[u8]) -> Vec<(Instant, Vec<u8>)> {
     let mut counters = [0u64; 4];
     let mut now = 0u64;
@@ -86,6 +114,8 @@ pub fn crafted_fragments(data: &[u8]) -> Vec<(Instant, Vec<u8>)> {
         now += u64::from(r[6]) * 1000;
         let has_schedule = r[7] & 0x80 != 0;
         let beacon = has_schedule && r[3] % 8 == 0;
+        let whole = !beacon && r[7] & 0x40 != 0;
+        let edge = EDGES[usize::from(r[5]) % EDGES.len()];
         let header = Header {
             kind: if beacon {
                 Kind::Beacon
@@ -94,19 +124,27 @@ pub fn crafted_fragments(data: &[u8]) -> Vec<(Instant, Vec<u8>)> {
             },
             sealed: false,
             has_schedule,
-            fragment_index: if beacon { 0 } else { r[2] % 8 },
-            data_fragments: if beacon { 0 } else { r[3] % 8 },
-            total_fragments: if beacon { 0 } else { r[4] % 10 },
+            fragment_index: if beacon || whole { 0 } else { r[2] % 8 },
+            data_fragments: if beacon { 0 } else if whole { 1 } else { r[3] % 8 },
+            total_fragments: if beacon { 0 } else if whole { 1 } else { r[4] % 10 },
             node_id: node as u32,
             boot_epoch: u64::from(r[0] / 64),
             counter: counters[node],
             sequence: if beacon { 0 } else { u32::from(r[1] % 16) },
         };
-        counters[node] += 1;
+        counters[node] = counters[node].saturating_add(match r[1] >> 6 {
+            3 => edge,
+            2 => u64::from(r[5]) << 10,
+            _ => 1,
+        });
         let mut body = Vec::new();
         if has_schedule {
             let block = ScheduleBlock {
-                network_time_us: now.wrapping_mul(u64::from(r[1]) + 1),
+                network_time_us: if r[2] & 0x80 != 0 {
+                    edge
+                } else {
+                    now.wrapping_mul(u64::from(r[1]) + 1)
+                },
                 slot: u16::from(r[2]) * 7,
                 next_slot: u16::from(r[4]),
                 cycle_slots: u16::from(r[5]) << (r[6] % 9),
@@ -125,7 +163,14 @@ pub fn crafted_fragments(data: &[u8]) -> Vec<(Instant, Vec<u8>)> {
                 .expect("the buffer is the block's length");
             body.extend_from_slice(&b);
         }
-        if !beacon {
+        if whole {
+            let capture = match r[4] % 3 {
+                0 => edge,
+                1 => now.saturating_sub(u64::from(r[2]) << 14),
+                _ => now.saturating_add(u64::from(r[2]) << 14),
+            };
+            body.extend(decodable_message(capture, r[3]));
+        } else if !beacon {
             body.extend((0..usize::from(r[5]) * 2).map(|i| r[7] ^ i as u8));
         }
         let mut d = vec![0u8; 32 + body.len() + 4];

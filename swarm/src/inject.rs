@@ -9,7 +9,7 @@
 //! | `replay_fresh` | a datagram captured in the last 50 ms, verbatim | `replayed` |
 //! | `replay_old` | a datagram captured at least 2 s ago, verbatim | `replayed`, or `stale_epoch` once its sender restarted |
 //! | `tampered` | a capture of a sender's current epoch, moved to a fresh counter, one body or tag byte flipped | `auth_failed` |
-//! | `forged_wrong_key` | a new embedding fragment claiming a captured node id and epoch, counter far ahead, sealed under a random key | `auth_failed` |
+//! | `forged_wrong_key` | a new embedding fragment claiming a captured node id and epoch, counter ahead, sealed under a random key | `auth_failed` |
 //! | `forged_insecure` | the same, in the insecure CRC-32 mode | `auth_mode_mismatch` |
 //! | `garbage` | 0..=1400 random bytes, half of them behind the covis magic and version | `truncated`, `bad_magic`, `unknown_kind`, ... |
 //!
@@ -73,9 +73,10 @@ pub const MAX_CAPTURE_LEN: usize = MAX_MSDU_UDP_PAYLOAD;
 pub const MAX_TRACKED_NODES: usize = 256;
 /// Longest `garbage` datagram: the protocol's default largest datagram payload.
 pub const MAX_GARBAGE_LEN: usize = 1400;
-/// How far ahead of the highest captured counter a forged counter starts: hours of traffic,
-/// so it is fresh to every receiver's replay window.
-pub const FORGED_COUNTER_LEAD: u64 = 1 << 24;
+/// How far ahead of the highest captured counter forged counters reach: ahead of every
+/// receiver's replay window, and within the protocol's counter-jump bound
+/// ([`covis_protocol::COUNTER_JUMP_BASE`]), so that receivers try the tag.
+pub const FORGED_COUNTER_LEAD: u64 = 512;
 
 /// One kind of hostile datagram.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
@@ -385,8 +386,7 @@ impl Forger {
         // u64::MAX is never a valid counter; a receiver would call it replayed.
         Some(
             node.highest_counter
-                .saturating_add(FORGED_COUNTER_LEAD)
-                .saturating_add(node.forged)
+                .saturating_add(1 + node.forged % FORGED_COUNTER_LEAD)
                 .min(u64::MAX - 1),
         )
     }
@@ -804,7 +804,9 @@ mod tests {
             if step == 300 {
                 tx = team_endpoint(SENDER, 0x3333);
             }
-            if step % 7 == 0 {
+            // The restarted sender is down for the peer timeout (1 s), as a restart takes:
+            // without a team clock (naive) its new epoch is taken only after that silence.
+            if step % 7 == 0 && !(300..400).contains(&step) {
                 tx.publish(now, covis_embedding(step))
                     .unwrap_or_else(|e| panic!("{e}"));
             }
@@ -851,7 +853,7 @@ mod tests {
             }
         }
         assert!(
-            real_embeddings >= 80,
+            real_embeddings >= 70, // 72 published, one second off for the restart
             "real traffic flowed: {real_embeddings}"
         );
         let count = |a: Attack, r: DropReason| seen.get(&a).and_then(|m| m.get(&r)).copied();
