@@ -1,7 +1,9 @@
 #![no_main]
 //! The reassembler and the schedulers through insecure endpoints, fed well-framed
 //! fragments and beacons with arbitrary fields, schedule blocks, shard sizes, senders and
-//! timing: no panic, bounds hold, and whatever is delivered is a valid embedding.
+//! timing (announced times, counters and capture times up to `u64::MAX`): no panic, bounds
+//! hold, and whatever is delivered is a valid, finite embedding, captured within the
+//! freshness bounds where the scheduler keeps a team clock.
 
 use covis_fuzz::{crafted_fragments, receiver_with, step};
 use covis_protocol::{Auth, Dtype, Embedding, Event, ModelId, SchedulerKind};
@@ -34,6 +36,12 @@ fuzz_target!(|data: &[u8]| {
                 let e = &r.embedding;
                 let n = usize::from(e.rows()) * usize::from(e.features()) * e.dtype().size();
                 assert_eq!(e.tensor().len(), n);
+                assert!(e.is_finite(), "a non-finite tensor delivered");
+                if scheduler == SchedulerKind::Tdma {
+                    let network = ep.network_time(now);
+                    let age = network.abs_diff(e.capture_time_us());
+                    assert!(age <= 1_000_000, "capture time outside the bounds delivered");
+                }
             }
         }
     }

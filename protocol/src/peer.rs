@@ -91,7 +91,7 @@ impl ReplayWindow {
     /// Marks `counter` as seen; call only after [`Self::is_fresh`] and authentication.
     pub(crate) fn mark(&mut self, counter: u64) {
         if counter >= self.next {
-            let shift = counter - self.next + 1;
+            let shift = (counter - self.next).saturating_add(1);
             if shift >= REPLAY_WINDOW {
                 (self.low, self.high) = (0, 0);
             } else if shift >= 128 {
@@ -414,6 +414,11 @@ mod tests {
             w.is_plausible(5, now),
             "below the window is the window's business"
         );
+        // A first counter of 2^64 - 1 (a new epoch's window is not consulted) is marked
+        // without overflow, and nothing is fresh after it.
+        let mut w = ReplayWindow::default();
+        w.mark(u64::MAX);
+        assert!(!w.is_fresh(u64::MAX) && !w.is_fresh(u64::MAX - 1));
     }
 
     #[test]

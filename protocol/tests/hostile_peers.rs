@@ -240,7 +240,6 @@ fn three_hundred_fake_node_ids_neither_evict_nor_silence_real_peers() {
     let mut senders = [naive_node(A, 11, 0), naive_node(4, 41, 0)];
     let frames = 45u64;
     let template = publish_at(&mut senders[0], 0, 0);
-    let mut round = 0u64;
     for k in 0..frames {
         let t = k * PERIOD_US;
         let now = Instant::from_micros(t);
@@ -251,14 +250,13 @@ fn three_hundred_fake_node_ids_neither_evict_nor_silence_real_peers() {
             }
         }
         // A Sybil burst every camera period: 300 node ids, each with a fresh counter.
-        round += 1;
         for fake in 0..300u32 {
             let d = forged(
                 &template[0],
                 7,
                 |h| {
                     h.node_id = 1000 + fake;
-                    h.counter = round;
+                    h.counter = k + 1;
                 },
                 |_| {},
             );
