@@ -10,12 +10,21 @@
 //!   the newest one delivered is stale. A message that finished without delivery (given up,
 //!   or failed decoding) holds back nothing; the [`REMEMBERED_UNDELIVERED`] highest of them
 //!   are remembered, so that their own late fragments are dropped, not reassembled again.
+//! - A new boot epoch replaces a known sender's current one only when it is shown newer
+//!   (the endpoint decides, see `docs/protocol.md`); each peer keeps the newest network-time
+//!   stamp its current epoch carried for that.
+//! - A counter is accepted only up to [`COUNTER_JUMP_BASE`] plus what
+//!   [`MAX_DATAGRAM_RATE_HZ`] allows since the sender was last heard beyond the window's
+//!   highest: a counter from far ahead never moves the window.
 //! - The table holds at most the configured number of peers. A peer that falls silent is
 //!   reported lost but kept (so its retired epochs keep being refused) until its place is
-//!   needed for a new sender; live peers are never evicted.
+//!   needed for a new sender; live peers are never evicted. New senders are admitted at
+//!   most [`ADMISSION_BURST`] at once and [`ADMISSIONS_PER_SECOND`] after that.
 
+use core::time::Duration;
 use std::collections::BTreeMap;
 
+use crate::time::duration_micros;
 use crate::wire::ScheduleBlock;
 use crate::{DropReason, Instant, NodeId};
 
@@ -28,6 +37,19 @@ pub const RETIRED_EPOCHS: usize = 8;
 /// decoding) are remembered, those with the highest sequence numbers: at 15 Hz eight
 /// messages span half a second, more than a partial message is kept.
 pub const REMEMBERED_UNDELIVERED: usize = 8;
+/// How far past the window's highest counter a datagram may always jump: more than the
+/// datagrams of five of the largest messages (192 each) lost in a row.
+pub const COUNTER_JUMP_BASE: u64 = 1024;
+/// The most datagrams per second any sender is assumed to send (a node sends about 100 at
+/// the defaults; 802.11 at 54 Mbit/s carries under 5 000 of 1400 bytes): beyond
+/// [`COUNTER_JUMP_BASE`], a counter may jump by this rate times the time since the sender
+/// was last heard.
+pub const MAX_DATAGRAM_RATE_HZ: u64 = 10_000;
+/// New senders admitted at once: a whole team starting together is let in at the first
+/// datagrams it sends.
+pub const ADMISSION_BURST: u32 = 64;
+/// New senders admitted per second once the burst is spent.
+pub const ADMISSIONS_PER_SECOND: u32 = 4;
 
 /// A sliding window over datagram counters.
 #[derive(Clone, Debug, Default)]
@@ -53,6 +75,19 @@ impl ReplayWindow {
         age < REPLAY_WINDOW && !self.bit(age)
     }
 
+    /// Whether `counter` lies no further ahead of the highest accepted than the sender can
+    /// have counted in `silence` (see [`COUNTER_JUMP_BASE`]). An empty window (a first
+    /// datagram) takes any counter.
+    pub(crate) fn is_plausible(&self, counter: u64, silence: Duration) -> bool {
+        if self.next == 0 {
+            return true;
+        }
+        let allowed = COUNTER_JUMP_BASE.saturating_add(
+            duration_micros(silence).saturating_mul(MAX_DATAGRAM_RATE_HZ) / 1_000_000,
+        );
+        counter.saturating_sub(self.next) <= allowed
+    }
+
     fn bit(&self, age: u64) -> bool {
         if age < 128 {
             self.low & (1u128 << age) != 0
@@ -64,7 +99,7 @@ impl ReplayWindow {
     /// Marks `counter` as seen; call only after [`Self::is_fresh`] and authentication.
     pub(crate) fn mark(&mut self, counter: u64) {
         if counter >= self.next {
-            let shift = counter - self.next + 1;
+            let shift = (counter - self.next).saturating_add(1);
             if shift >= REPLAY_WINDOW {
                 (self.low, self.high) = (0, 0);
             } else if shift >= 128 {
@@ -115,11 +150,14 @@ pub(crate) struct Peer {
     pub(crate) datagrams_accepted: u64,
     pub(crate) embeddings_received: u64,
     pub(crate) schedule: Option<ScheduleBlock>,
+    /// The latest network-time stamp (schedule block) of the current epoch, if any.
+    pub(crate) newest_stamp: Option<u64>,
 }
 
 impl Peer {
     fn new(boot_epoch: u64, now: Instant) -> Peer {
         Peer {
+            newest_stamp: None,
             boot_epoch,
             window: ReplayWindow::default(),
             retired: [0; RETIRED_EPOCHS],
@@ -157,6 +195,34 @@ impl Peer {
         self.delivered = None;
         self.undelivered = [None; REMEMBERED_UNDELIVERED];
         self.schedule = None;
+        self.newest_stamp = None;
+    }
+
+    /// Records an accepted stamp of the current epoch.
+    pub(crate) fn note_stamp(&mut self, stamp: u64) {
+        self.newest_stamp = Some(self.newest_stamp.map_or(stamp, |s| s.max(stamp)));
+    }
+}
+
+/// A token bucket over admissions of new senders: [`ADMISSION_BURST`] tokens, refilled
+/// at [`ADMISSIONS_PER_SECOND`].
+#[derive(Debug)]
+struct Admission {
+    /// Tokens, in millionths (one token = 1 000 000).
+    micro_tokens: u64,
+    refilled: Instant,
+}
+
+impl Admission {
+    const FULL: u64 = ADMISSION_BURST as u64 * 1_000_000;
+
+    fn refill(&mut self, now: Instant) {
+        let elapsed = duration_micros(now.saturating_duration_since(self.refilled));
+        self.micro_tokens = self
+            .micro_tokens
+            .saturating_add(elapsed.saturating_mul(u64::from(ADMISSIONS_PER_SECOND)))
+            .min(Self::FULL);
+        self.refilled = self.refilled.max(now);
     }
 }
 
@@ -179,40 +245,55 @@ pub(crate) enum Lookup<'a> {
     Vacant,
     /// Unknown sender and the table is full of live peers.
     Full,
+    /// Unknown sender and the admission rate is spent.
+    Limited,
 }
 
 /// Peers by node id. A `BTreeMap` keeps iteration (and so event order) deterministic.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub(crate) struct PeerTable {
     peers: BTreeMap<NodeId, Peer>,
     max_peers: usize,
+    admission: Admission,
 }
 
 impl PeerTable {
-    pub(crate) fn new(max_peers: usize) -> PeerTable {
+    pub(crate) fn new(max_peers: usize, now: Instant) -> PeerTable {
         PeerTable {
             peers: BTreeMap::new(),
             max_peers,
+            admission: Admission {
+                micro_tokens: Admission::FULL,
+                refilled: now,
+            },
         }
     }
 
-    pub(crate) fn lookup(&mut self, node: NodeId) -> Lookup<'_> {
+    /// Looks `node` up at `now`; an unknown sender is `Limited` when no admission token
+    /// is left (none is taken here: only [`Self::insert`], after authentication, takes
+    /// one, so forgeries cannot spend them).
+    pub(crate) fn lookup(&mut self, node: NodeId, now: Instant) -> Lookup<'_> {
         if self.peers.contains_key(&node) {
             return match self.peers.get_mut(&node) {
                 Some(p) => Lookup::Known(p),
                 None => Lookup::Full,
             };
         }
-        if self.peers.len() < self.max_peers || self.peers.values().any(|p| p.lost) {
-            Lookup::Vacant
+        if self.peers.len() >= self.max_peers && !self.peers.values().any(|p| p.lost) {
+            return Lookup::Full;
+        }
+        self.admission.refill(now);
+        if self.admission.micro_tokens < 1_000_000 {
+            Lookup::Limited
         } else {
-            Lookup::Full
+            Lookup::Vacant
         }
     }
 
     /// Inserts a new peer; call only after [`Self::lookup`] returned `Vacant`. Forgets the
     /// longest-silent lost peer if the table is full.
     pub(crate) fn insert(&mut self, node: NodeId, boot_epoch: u64, now: Instant) -> &mut Peer {
+        self.admission.micro_tokens = self.admission.micro_tokens.saturating_sub(1_000_000);
         if self.peers.len() >= self.max_peers {
             let victim = self
                 .peers
@@ -227,7 +308,6 @@ impl PeerTable {
         self.peers.entry(node).or_insert(Peer::new(boot_epoch, now))
     }
 
-    #[cfg(test)]
     pub(crate) fn get(&self, node: NodeId) -> Option<&Peer> {
         self.peers.get(&node)
     }
@@ -346,6 +426,57 @@ mod tests {
     }
 
     #[test]
+    fn counters_may_jump_by_the_base_plus_the_rate_times_the_silence() {
+        let mut w = ReplayWindow::default();
+        assert!(
+            w.is_plausible(u64::MAX - 1, Duration::ZERO),
+            "a first counter"
+        );
+        w.mark(99);
+        let now = Duration::ZERO;
+        assert!(w.is_plausible(100 + COUNTER_JUMP_BASE, now));
+        assert!(!w.is_plausible(101 + COUNTER_JUMP_BASE, now));
+        let second = Duration::from_secs(1);
+        assert!(w.is_plausible(100 + COUNTER_JUMP_BASE + MAX_DATAGRAM_RATE_HZ, second));
+        assert!(!w.is_plausible(101 + COUNTER_JUMP_BASE + MAX_DATAGRAM_RATE_HZ, second));
+        assert!(
+            !w.is_plausible(1 << 62, Duration::MAX),
+            "saturates, never overflows"
+        );
+        assert!(
+            w.is_plausible(5, now),
+            "below the window is the window's business"
+        );
+        // A first counter of 2^64 - 1 (a new epoch's window is not consulted) is marked
+        // without overflow, and nothing is fresh after it.
+        let mut w = ReplayWindow::default();
+        w.mark(u64::MAX);
+        assert!(!w.is_fresh(u64::MAX) && !w.is_fresh(u64::MAX - 1));
+    }
+
+    #[test]
+    fn new_senders_are_admitted_in_a_burst_then_at_the_rate() {
+        let mut t = PeerTable::new(1000, Instant::ZERO);
+        let mut admitted = 0u32;
+        for id in 0..200 {
+            if matches!(t.lookup(NodeId(id), Instant::ZERO), Lookup::Vacant) {
+                t.insert(NodeId(id), 1, Instant::ZERO);
+                admitted += 1;
+            }
+        }
+        assert_eq!(admitted, ADMISSION_BURST);
+        let later = Instant::from_micros(1_000_000);
+        for id in 200..400 {
+            if matches!(t.lookup(NodeId(id), later), Lookup::Vacant) {
+                t.insert(NodeId(id), 1, later);
+                admitted += 1;
+            }
+        }
+        assert_eq!(admitted, ADMISSION_BURST + ADMISSIONS_PER_SECOND);
+        assert!(matches!(t.lookup(NodeId(0), later), Lookup::Known(_)));
+    }
+
+    #[test]
     fn restarts_retire_epochs_and_forget_the_oldest() {
         let mut p = Peer::new(100, Instant::ZERO);
         assert_eq!(p.epoch_status(100), EpochStatus::Current);
@@ -366,7 +497,7 @@ mod tests {
     #[test]
     fn only_delivery_orders_and_the_highest_undelivered_are_remembered() {
         use DropReason::{Redundant, Stale};
-        let mut t = PeerTable::new(1);
+        let mut t = PeerTable::new(1, Instant::ZERO);
         let node = NodeId(1);
         t.insert(node, 7, Instant::ZERO);
         let done = |t: &PeerTable, q| PeerTable::already_done(t.get(node).unwrap(), q);
@@ -395,10 +526,10 @@ mod tests {
 
     #[test]
     fn full_table_forgets_lost_peers_only() {
-        let mut t = PeerTable::new(2);
+        let mut t = PeerTable::new(2, Instant::ZERO);
         t.insert(NodeId(1), 1, Instant::ZERO);
         t.insert(NodeId(2), 1, Instant::from_micros(5));
-        assert!(matches!(t.lookup(NodeId(3)), Lookup::Full));
+        assert!(matches!(t.lookup(NodeId(3), Instant::ZERO), Lookup::Full));
         let mut lost = Vec::new();
         t.expire(
             Instant::from_micros(1_000_002),
@@ -406,7 +537,7 @@ mod tests {
             |id, _| lost.push(id),
         );
         assert_eq!(lost, vec![NodeId(1)]);
-        assert!(matches!(t.lookup(NodeId(3)), Lookup::Vacant));
+        assert!(matches!(t.lookup(NodeId(3), Instant::ZERO), Lookup::Vacant));
         t.insert(NodeId(3), 1, Instant::from_micros(1_000_002));
         assert_eq!(t.len(), 2);
         assert!(t.get(NodeId(1)).is_none());
