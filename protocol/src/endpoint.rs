@@ -71,7 +71,8 @@ pub struct EndpointConfig {
     pub parity_fragments: u8,
     /// Limits on incomplete messages.
     pub reassembly: ReassemblyLimits,
-    /// A peer not heard from for this long is reported lost.
+    /// A peer not heard from for this long is reported lost (TDMA: at least four cycles,
+    /// so that a long cycle loses no live peer).
     pub peer_timeout: Duration,
     /// Most peers remembered.
     pub max_peers: usize,
@@ -685,7 +686,7 @@ impl Endpoint {
     #[must_use]
     pub fn poll_timeout(&self) -> Option<Instant> {
         [
-            self.peers.next_loss(self.config.peer_timeout),
+            self.peers.next_loss(self.peer_timeout()),
             self.reassembler.next_expiry(),
             self.scheduler.poll_timeout(),
         ]
@@ -694,12 +695,20 @@ impl Endpoint {
         .min()
     }
 
+    /// The silence after which a peer is reported lost: the configured peer timeout, or the
+    /// scheduler's longer allowance (four TDMA cycles), so a long cycle loses no live peer.
+    fn peer_timeout(&self) -> Duration {
+        self.config
+            .peer_timeout
+            .max(self.scheduler.max_peer_silence())
+    }
+
     /// Runs whatever is due at `now`: reports silent peers lost, gives up stale partial
     /// messages, advances the scheduler. Calling it early is harmless.
     pub fn handle_timeout(&mut self, now: Instant) {
         let mut lost = Vec::new();
-        self.peers
-            .expire(now, self.config.peer_timeout, |id, _| lost.push(id));
+        let timeout = self.peer_timeout();
+        self.peers.expire(now, timeout, |id, _| lost.push(id));
         for peer in lost {
             self.push(Event::PeerLost { peer });
         }

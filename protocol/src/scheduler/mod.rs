@@ -19,6 +19,7 @@ mod tdma;
 
 use core::fmt;
 use core::str::FromStr;
+use core::time::Duration;
 
 use crate::airtime::Phy;
 use crate::wire::{Header, ScheduleBlock};
@@ -188,6 +189,10 @@ pub struct SchedulerStatus {
     pub conflicts: u64,
     /// Times a new slot was picked (first pick, conflicts, cycle changes).
     pub slot_picks: u64,
+    /// Network time has run away from local time for two drift windows in a row (TDMA:
+    /// its offset grew faster than 500 ppm, far beyond honest clocks): a peer pushes the
+    /// team's time, or a mixed `radio_link` setting makes every node see the others ahead.
+    pub network_time_drifting: bool,
 }
 
 impl SchedulerStatus {
@@ -204,6 +209,7 @@ impl SchedulerStatus {
             network_offset_us: 0,
             conflicts: 0,
             slot_picks: 0,
+            network_time_drifting: false,
         }
     }
 }
@@ -272,6 +278,12 @@ pub(crate) trait Scheduler: Send {
 
     /// The scheduler's state for status reports.
     fn status(&self, now: Instant) -> SchedulerStatus;
+
+    /// The least silence after which a peer may be reported lost (TDMA: its reservation
+    /// timeout, four cycles), so that a long but legitimate cycle never loses a live peer.
+    fn max_peer_silence(&self) -> Duration {
+        Duration::ZERO
+    }
 }
 
 #[cfg(test)]

@@ -12,8 +12,17 @@
 //! Invariants:
 //! - A node transmits only in its own slot, at most one message (or beacon) per slot
 //!   instance, starting in the first half of the slot.
-//! - Network time never goes backwards: a node only moves it forward, to the most advanced
-//!   peer's (max consensus over least-delay estimates, which never exceed the truth).
+//! - No single peer moves a node's network time by more than a bound: a node jumps forward
+//!   only to the second most advanced estimate of itself and its live peers (corroborated:
+//!   least-delay estimates, which never exceed the truth), slews beyond that towards the
+//!   most advanced at most [`SLEW_PPM`], and steps back only when it is itself more than
+//!   [`STEP_BACK_US`] ahead of the second most advanced (it is the odd one out). With one
+//!   peer there is nothing to corroborate: the two follow the more advanced, forward only.
+//! - Announced network times beyond [`MAX_NETWORK_TIME_US`] are ignored, so network time
+//!   never saturates and every slot computation stays far from overflow.
+//! - The cycle counts a peer once it announces a slot; listening peers and counts announced
+//!   by peers add at most [`cycle_margin`] slots to it, so no number of node ids or announced
+//!   count stretches the cycle beyond the slot holders it hears plus that margin.
 //! - A node that has not listened for at least one cycle holds no slot. Its [`Phase`] is
 //!   `Listening` (no slot, presence beacons only) until its first pick and `Holding` a slot
 //!   from then on; a conflict or a shrunken cycle changes the slot, never the phase.
@@ -52,6 +61,42 @@ const MIN_RATE_FRACTION: f64 = 0.5;
 /// The most slots a cycle may have (a team of this many robots sends about once a
 /// second at 6 Mbit/s); larger announced values are ignored.
 const MAX_CYCLE_SLOTS: u16 = 1024;
+
+/// Announced network times beyond this (2^62 us, about 146,000 years) are no clock's: they
+/// are ignored, so that network time can never come near saturation.
+pub(crate) const MAX_NETWORK_TIME_US: u64 = 1 << 62;
+
+/// The most a node's network time moves towards an uncorroborated, more advanced peer, in
+/// microseconds per second (1 ms/s: fifty times the worst relative drift of two +-20 ppm
+/// clocks, so an honest fastest clock is tracked to within microseconds).
+pub(crate) const SLEW_PPM: u64 = 1000;
+
+/// A node more than this ahead of the second most advanced estimate steps back to it.
+pub(crate) const STEP_BACK_US: i64 = 10_000;
+
+/// How far network time slews after a silence: at most one second's worth.
+const SLEW_ELAPSED_MAX_US: u64 = 1_000_000;
+
+/// The window over which a node measures how fast its own offset to local time grows.
+const DRIFT_WINDOW: Duration = Duration::from_secs(5);
+
+/// Offset growth beyond this rate for two windows in a row is reported as drifting: far
+/// above honest clocks (40 ppm between two) and below the slew limit, which a runaway team
+/// time (a mixed `radio_link` setting, a peer pushing time) then runs at.
+pub(crate) const DRIFT_WARN_PPM: i64 = 500;
+
+/// Slots the cycle may have beyond the slot holders a node hears (`held` of them, this node
+/// included): room for listening peers about to pick, and for counts peers announce (they
+/// may hear a few holders this node does not).
+pub(crate) fn cycle_margin(held: u16) -> u16 {
+    (held / 4).max(4)
+}
+
+/// A peer's reservation lapses after four cycles (and at least 250 ms) of silence; the
+/// adaptive backoff never skips more than one slot in a row, so a live peer never lapses.
+fn reservation_timeout_us(cycle_us: u64) -> u64 {
+    cycle_us.saturating_mul(4).max(250_000)
+}
 
 /// A peer silent this long is forgotten by the scheduler.
 const FORGET_AFTER: Duration = Duration::from_secs(60);
@@ -161,12 +206,20 @@ pub(crate) struct Tdma {
     phase: Phase,
     /// The least time spent listening ([`TdmaConfig::listen`]).
     listen_min: Duration,
-    /// Network time of the latest publish: the camera's phase, for picking slots.
-    last_publish_net: Option<u64>,
+    /// Local time of the latest publish: the camera's phase, for picking slots.
+    last_publish: Option<Instant>,
     /// When `handle_timeout` is next needed; refreshed by every call that is given `now`.
     wakeup: Option<Instant>,
     /// Network time = local time + offset.
     offset_us: i64,
+    /// When network time was last adjusted: the slew limit counts from there.
+    last_adjusted: Instant,
+    /// Start of the current drift window and the offset then.
+    drift_window: (Instant, i64),
+    /// Consecutive drift windows whose offset grew faster than [`DRIFT_WARN_PPM`].
+    drifting_windows: u32,
+    /// The cycle length in use at the latest call given `now`, in microseconds.
+    last_cycle_us: u64,
     /// See [`TdmaConfig::radio_link`].
     radio_link: bool,
     peers: BTreeMap<NodeId, PeerSchedule>,
@@ -217,9 +270,13 @@ impl Register for Tdma {
                 presence_at,
             },
             listen_min: setup.tdma.listen,
-            last_publish_net: None,
+            last_publish: None,
             wakeup: Some(presence_at.min(listen)),
             offset_us: 0,
+            last_adjusted: setup.now,
+            drift_window: (setup.now, 0),
+            drifting_windows: 0,
+            last_cycle_us: period_us,
             radio_link: setup.tdma.radio_link,
             peers: BTreeMap::new(),
             report_cursor: NodeId(0),
@@ -264,10 +321,9 @@ impl Tdma {
         Instant::from_micros((net as i64).saturating_sub(self.offset_us).max(0) as u64)
     }
 
-    /// A peer's reservation lapses after four cycles (and at least 250 ms) of silence; the
-    /// adaptive backoff never skips more than one slot in a row, so a live peer never lapses.
+    /// See [`reservation_timeout_us`].
     fn reservation_timeout_us(&self, cycle_slots: u16) -> u64 {
-        (4 * self.cycle_us(cycle_slots)).max(250_000)
+        reservation_timeout_us(self.cycle_us(cycle_slots))
     }
 
     /// Whether a peer counts: heard within its reservation timeout (listening peers, which
@@ -277,18 +333,30 @@ impl Tdma {
             < Duration::from_micros(self.reservation_timeout_us(p.cycle_slots.max(1)))
     }
 
-    /// Our own count of the slots the team needs: every live peer and us, at least S. This
-    /// is what we announce.
+    /// Our own count of the slots the team needs, at least S: every live peer announcing a
+    /// slot and us, plus the listening peers about to pick, at most [`cycle_margin`] of
+    /// them (so that node ids which never hold a slot cannot stretch the cycle). This is
+    /// what we announce.
     fn counted_slots(&self, now: Instant) -> u16 {
-        let live = self.peers.values().filter(|p| self.live(p, now)).count();
-        let wanted = u16::try_from(live + 1).unwrap_or(u16::MAX - 1);
-        wanted.max(self.slots_per_period)
+        let (mut held, mut listening) = (1u16, 0u16);
+        for p in self.peers.values().filter(|p| self.live(p, now)) {
+            if p.slot == NO_SLOT {
+                listening = listening.saturating_add(1);
+            } else {
+                held = held.saturating_add(1);
+            }
+        }
+        let wanted = held.saturating_add(listening.min(cycle_margin(held)));
+        wanted.clamp(self.slots_per_period, MAX_CYCLE_SLOTS)
     }
 
     /// F, the cycle in use: our count or the largest count a live peer announces, so that
     /// a growing team agrees within one cycle, and a shrinking one as soon as every count
-    /// has dropped (all after the same reservation timeout).
+    /// has dropped (all after the same reservation timeout). An announced count is taken
+    /// only up to our count plus [`cycle_margin`]: a peer may hear a few holders we do not,
+    /// never many more.
     fn cycle_slots(&self, now: Instant) -> u16 {
+        let counted = self.counted_slots(now);
         let announced = self
             .peers
             .values()
@@ -296,7 +364,7 @@ impl Tdma {
             .map(|p| p.cycle_slots)
             .max()
             .unwrap_or(0);
-        self.counted_slots(now).max(announced.min(u16::MAX - 1))
+        counted.max(announced.min(counted.saturating_add(cycle_margin(counted))))
     }
 
     fn slot_us(&self, cycle_slots: u16) -> u64 {
@@ -347,7 +415,8 @@ impl Tdma {
         // camera phases still spread out. (In a longer cycle every slot follows some
         // frame closely, and uniform picks converge faster.)
         let one_period = cycle_slots <= self.slots_per_period;
-        if let Some(capture) = self.last_publish_net.filter(|_| one_period) {
+        let capture = self.last_publish.map(|at| self.net(at));
+        if let Some(capture) = capture.filter(|_| one_period) {
             let slot_us = self.slot_us(cycle_slots);
             let cycle_us = self.cycle_us(cycle_slots);
             let wait = |s: &u16| {
@@ -497,6 +566,7 @@ impl Tdma {
             Phase::Holding(h) => h.repick_at,
         };
         let cycle_slots = self.cycle_slots(now);
+        self.last_cycle_us = self.cycle_us(cycle_slots);
         let next_slot = self
             .own_instance(self.net(now), cycle_slots)
             .map(|net| self.local(net).max(now));
@@ -520,6 +590,10 @@ impl Tdma {
         } else {
             0
         };
+        if block.network_time_us > MAX_NETWORK_TIME_US {
+            return;
+        }
+        // Both times are below 2^63: the difference cannot overflow.
         let sample = (block.network_time_us as i64)
             .saturating_add(delay)
             .saturating_sub(self.net(now) as i64);
@@ -531,15 +605,71 @@ impl Tdma {
             p.bucket_started = now;
         }
         p.offset_buckets[0] = p.offset_buckets[0].max(sample);
-        let estimate = p.offset_buckets[0].max(p.offset_buckets[1]);
-        if estimate > 0 {
-            self.offset_us = self.offset_us.saturating_add(estimate);
-            for q in self.peers.values_mut() {
-                for b in &mut q.offset_buckets {
-                    *b = b.saturating_sub(estimate);
-                }
+        self.adjust_time(now);
+    }
+
+    /// Moves network time by the corroborated estimate (see the module invariants): the
+    /// second most advanced of 0 (this node) and every live peer's least-delay estimate, or
+    /// the most advanced when only one peer is heard, then a slew towards the most advanced.
+    fn adjust_time(&mut self, now: Instant) {
+        let mut estimates: Vec<i64> = self
+            .peers
+            .values()
+            .filter(|p| self.live(p, now))
+            .map(|p| p.offset_buckets[0].max(p.offset_buckets[1]))
+            .filter(|&e| e != i64::MIN)
+            .collect();
+        estimates.push(0);
+        estimates.sort_unstable_by(|a, b| b.cmp(a));
+        let most_advanced = estimates[0];
+        let corroborated = estimates[usize::from(estimates.len() >= 3)];
+        let elapsed = now
+            .as_micros()
+            .saturating_sub(self.last_adjusted.as_micros())
+            .min(SLEW_ELAPSED_MAX_US);
+        self.last_adjusted = now;
+        let slew = (elapsed * SLEW_PPM / 1_000_000) as i64;
+        let step = if corroborated < -STEP_BACK_US {
+            corroborated
+        } else {
+            corroborated.max(most_advanced.min(slew)).max(0)
+        };
+        if step == 0 {
+            return;
+        }
+        self.offset_us = self.offset_us.saturating_add(step);
+        for q in self.peers.values_mut() {
+            for b in q.offset_buckets.iter_mut().filter(|b| **b != i64::MIN) {
+                *b = b.saturating_sub(step);
             }
         }
+        if step < 0 {
+            // Slot instances already used now lie ahead: forget them, so that neither a
+            // message in hand nor a used instance outlives the step.
+            if let Some(h) = self.holding_mut() {
+                h.sending_instance = None;
+                h.done_instance = None;
+            }
+        }
+    }
+
+    /// Once per drift window: whether this node's offset to local time grew faster than
+    /// [`DRIFT_WARN_PPM`], and for how many windows in a row.
+    fn watch_drift(&mut self, now: Instant) {
+        let (started, offset) = self.drift_window;
+        let elapsed = now.saturating_duration_since(started);
+        if elapsed < DRIFT_WINDOW {
+            return;
+        }
+        let elapsed_us = i64::try_from(crate::time::duration_micros(elapsed)).unwrap_or(i64::MAX);
+        let grown = self.offset_us.saturating_sub(offset);
+        let fast = grown > elapsed_us.saturating_mul(DRIFT_WARN_PPM) / 1_000_000;
+        self.drifting_windows = if fast {
+            self.drifting_windows.saturating_add(1)
+        } else {
+            0
+        };
+        self.drift_window = (now, self.offset_us);
     }
 
     /// Takes in a peer's schedule block: its reservation, its report on us, a time sync
@@ -608,7 +738,7 @@ impl Tdma {
 
 impl Scheduler for Tdma {
     fn on_publish(&mut self, now: Instant) {
-        self.last_publish_net = Some(self.net(now));
+        self.last_publish = Some(now);
     }
 
     fn transmit_permitted(&mut self, now: Instant) -> bool {
@@ -771,6 +901,7 @@ impl Scheduler for Tdma {
             self.pick_slot(now);
         }
         self.adapt_rate(now);
+        self.watch_drift(now);
         self.refresh_wakeup(now);
     }
 
@@ -789,6 +920,12 @@ impl Scheduler for Tdma {
             network_offset_us: self.offset_us,
             conflicts: self.conflicts,
             slot_picks: self.slot_picks,
+            network_time_drifting: self.drifting_windows >= 2,
         }
+    }
+
+    fn max_peer_silence(&self) -> Duration {
+        // The reservation timeout: a live peer is never lost while its slot is reserved.
+        Duration::from_micros(reservation_timeout_us(self.last_cycle_us))
     }
 }
