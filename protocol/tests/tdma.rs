@@ -8,22 +8,9 @@ mod common;
 use core::time::Duration;
 use std::collections::BTreeSet;
 
+use common::team::{tdma, Node, Team};
 use common::*;
-use covis_protocol::airtime::Phy;
-use covis_protocol::rng::Rng;
 use covis_protocol::{Endpoint, EndpointConfig, Instant, SchedulerKind, SchedulerState};
-
-struct Node {
-    ep: Endpoint,
-    origin_us: f64,
-    drift: f64,
-}
-
-impl Node {
-    fn local(&self, t: u64) -> Instant {
-        Instant::from_micros((self.origin_us + t as f64 * (1.0 + self.drift)) as u64)
-    }
-}
 
 /// Runs `n` TDMA endpoints for `secs` of true time; node i runs once `active(t, i)` and hears
 /// node j while `linked(t, i, j)`. Returns the nodes and the largest network time
@@ -32,72 +19,24 @@ fn run(
     n: usize,
     secs: u64,
     seed: u64,
-    active: impl Fn(u64, usize) -> bool,
+    active: impl Fn(u64, usize) -> bool + Copy,
     linked: impl Fn(u64, usize, usize) -> bool,
 ) -> (Vec<Node>, u64) {
-    let mut rng = Rng::new(seed);
-    let config = EndpointConfig {
-        scheduler: SchedulerKind::Tdma,
-        ..EndpointConfig::default()
-    };
-    let mut nodes: Vec<Node> = (0..n)
-        .map(|i| {
-            let origin_us = rng.below_u64(1_000_000_000) as f64;
-            let drift = (rng.f64() - 0.5) * 40e-6;
-            let ep = endpoint_with(i as u32 + 1, rng.next_u64(), key(2), config.clone());
-            Node {
-                ep,
-                origin_us,
-                drift,
-            }
-        })
-        .collect();
-    let phy = Phy::default();
-    let mut in_flight: Vec<(u64, usize, Vec<u8>)> = Vec::new();
-    let mut buf = vec![0u8; 1400];
+    let mut team = Team::new(n, seed, |_| tdma());
     let mut worst = 0u64;
-    let step = 100; // microseconds of true time per tick
-    let period = 66_667;
-    for tick in 0..(secs * 1_000_000 / step) {
-        let t = tick * step;
-        // Deliveries due now.
-        let (due, rest): (Vec<_>, Vec<_>) = in_flight.into_iter().partition(|d| d.0 <= t);
-        in_flight = rest;
-        for (_, to, d) in due {
-            let now = nodes[to].local(t);
-            nodes[to].ep.handle_datagram(now, &d);
-        }
-        for (i, node) in nodes.iter_mut().enumerate() {
-            if !active(t, i) {
-                continue;
-            }
-            let now = node.local(t);
-            if t % period < step {
-                node.ep.publish(now, covis_embedding(t / period));
-            }
-            if node.ep.poll_timeout().is_some_and(|d| d <= now) {
-                node.ep.handle_timeout(now);
-            }
-            // Frames leave one after another: DIFS, airtime, and up to 300 us host delay.
-            let mut at = t + rng.below_u64(300);
-            while let Some(len) = node.ep.poll_transmit(now, &mut buf) {
-                at += phy.difs_us() + phy.udp_airtime_us(len);
-                for j in (0..n).filter(|&j| j != i && active(t, j) && linked(t, i, j)) {
-                    in_flight.push((at, j, buf[..len].to_vec()));
-                }
-            }
-            while node.ep.poll_event().is_some() {}
-        }
-        if t + 1_000_000 >= secs * 1_000_000 && tick % 100 == 0 {
+    let end = secs * 1_000_000;
+    team.run(end, active, linked, |team| {
+        let t = team.t;
+        if t + 1_000_000 >= end && t % 10_000 == 0 {
             let times: Vec<u64> = (0..n)
                 .filter(|&i| active(t, i))
-                .map(|i| nodes[i].ep.network_time(nodes[i].local(t)))
+                .map(|i| team.nodes[i].network_time(t))
                 .collect();
             let spread = times.iter().max().unwrap() - times.iter().min().unwrap();
             worst = worst.max(spread);
         }
-    }
-    (nodes, worst)
+    });
+    (team.nodes, worst)
 }
 
 fn slots(nodes: &[Node], t: u64, members: impl Iterator<Item = usize>) -> Vec<Option<u16>> {

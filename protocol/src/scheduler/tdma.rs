@@ -18,11 +18,13 @@
 //!   most advanced at most [`SLEW_PPM`], and steps back only when it is itself more than
 //!   [`STEP_BACK_US`] ahead of the second most advanced (it is the odd one out). With one
 //!   peer there is nothing to corroborate: the two follow the more advanced, forward only.
+//!   A node holding a slot takes no time from listening peers (they adopt the team's).
 //! - Announced network times beyond [`MAX_NETWORK_TIME_US`] are ignored, so network time
 //!   never saturates and every slot computation stays far from overflow.
-//! - The cycle counts a peer once it announces a slot; listening peers and counts announced
-//!   by peers add at most [`cycle_margin`] slots to it, so no number of node ids or announced
-//!   count stretches the cycle beyond the slot holders it hears plus that margin.
+//! - The cycle counts a peer once it announces a slot. Listening peers add at most
+//!   [`listening_room`] slots, and only while they are about to pick; counts announced by
+//!   slot holders add at most [`announced_margin`]. So no number of node ids and no announced
+//!   count stretches the cycle beyond the slot holders a node hears plus those margins.
 //! - A node that has not listened for at least one cycle holds no slot. Its [`Phase`] is
 //!   `Listening` (no slot, presence beacons only) until its first pick and `Holding` a slot
 //!   from then on; a conflict or a shrunken cycle changes the slot, never the phase.
@@ -85,12 +87,23 @@ const DRIFT_WINDOW: Duration = Duration::from_secs(5);
 /// time (a mixed `radio_link` setting, a peer pushing time) then runs at.
 pub(crate) const DRIFT_WARN_PPM: i64 = 500;
 
-/// Slots the cycle may have beyond the slot holders a node hears (`held` of them, this node
-/// included): room for listening peers about to pick, and for counts peers announce (they
-/// may hear a few holders this node does not).
-pub(crate) fn cycle_margin(held: u16) -> u16 {
-    (held / 4).max(4)
+/// Slots the cycle keeps beyond the slot holders a node hears (`held` of them, this node
+/// included) for listening peers about to pick: a cold start of many nodes then picks
+/// without conflicts, and node ids that never pick add this much at most.
+pub(crate) fn listening_room(held: u16) -> u16 {
+    (held / 4).max(8)
 }
+
+/// How many slots beyond its own count a node takes from the counts slot holders announce
+/// (they may hear a holder or two this node does not).
+pub(crate) fn announced_margin(counted: u16) -> u16 {
+    (counted / 16).max(1)
+}
+
+/// A listening peer is about to pick for this long after it was first heard (listening
+/// lasts 100 ms, one camera period and one cycle at most), or two cycles if longer; one
+/// that listens on is not counted in the cycle.
+const LISTENING_COUNTS_FOR: Duration = Duration::from_secs(1);
 
 /// A peer's reservation lapses after four cycles (and at least 250 ms) of silence; the
 /// adaptive backoff never skips more than one slot in a row, so a live peer never lapses.
@@ -142,6 +155,7 @@ struct PeerSchedule {
     slot: u16,
     next_slot: u16,
     cycle_slots: u16,
+    first_heard: Instant,
     last_heard: Instant,
     /// Least-delay estimates of (peer's network time - ours), current and previous bucket.
     offset_buckets: [i64; 2],
@@ -334,37 +348,38 @@ impl Tdma {
     }
 
     /// Our own count of the slots the team needs, at least S: every live peer announcing a
-    /// slot and us, plus the listening peers about to pick, at most [`cycle_margin`] of
+    /// slot and us, plus the listening peers about to pick, at most [`listening_room`] of
     /// them (so that node ids which never hold a slot cannot stretch the cycle). This is
     /// what we announce.
     fn counted_slots(&self, now: Instant) -> u16 {
+        let about_to_pick = LISTENING_COUNTS_FOR.max(Duration::from_micros(2 * self.last_cycle_us));
         let (mut held, mut listening) = (1u16, 0u16);
         for p in self.peers.values().filter(|p| self.live(p, now)) {
-            if p.slot == NO_SLOT {
-                listening = listening.saturating_add(1);
-            } else {
+            if p.slot != NO_SLOT {
                 held = held.saturating_add(1);
+            } else if now.saturating_duration_since(p.first_heard) < about_to_pick {
+                listening = listening.saturating_add(1);
             }
         }
-        let wanted = held.saturating_add(listening.min(cycle_margin(held)));
+        let wanted = held.saturating_add(listening.min(listening_room(held)));
         wanted.clamp(self.slots_per_period, MAX_CYCLE_SLOTS)
     }
 
-    /// F, the cycle in use: our count or the largest count a live peer announces, so that
-    /// a growing team agrees within one cycle, and a shrinking one as soon as every count
-    /// has dropped (all after the same reservation timeout). An announced count is taken
-    /// only up to our count plus [`cycle_margin`]: a peer may hear a few holders we do not,
-    /// never many more.
+    /// F, the cycle in use: our count or the largest count a live slot holder announces,
+    /// so that a growing team agrees within one cycle, and a shrinking one as soon as every
+    /// count has dropped (all after the same reservation timeout). An announced count is
+    /// taken only up to our count plus [`announced_margin`]: a peer may hear a holder or two
+    /// we do not, never many more.
     fn cycle_slots(&self, now: Instant) -> u16 {
         let counted = self.counted_slots(now);
         let announced = self
             .peers
             .values()
-            .filter(|p| self.live(p, now))
+            .filter(|p| p.slot != NO_SLOT && self.live(p, now))
             .map(|p| p.cycle_slots)
             .max()
             .unwrap_or(0);
-        counted.max(announced.min(counted.saturating_add(cycle_margin(counted))))
+        counted.max(announced.min(counted.saturating_add(announced_margin(counted))))
     }
 
     fn slot_us(&self, cycle_slots: u16) -> u64 {
@@ -611,11 +626,15 @@ impl Tdma {
     /// Moves network time by the corroborated estimate (see the module invariants): the
     /// second most advanced of 0 (this node) and every live peer's least-delay estimate, or
     /// the most advanced when only one peer is heard, then a slew towards the most advanced.
+    /// Once this node holds a slot, listening peers' estimates are not counted.
     fn adjust_time(&mut self, now: Instant) {
+        // A node holding a slot follows only peers holding one: a listening peer has yet to
+        // adopt the team's time, and must not drag a settled schedule towards its own.
+        let settled = self.slot().is_some();
         let mut estimates: Vec<i64> = self
             .peers
             .values()
-            .filter(|p| self.live(p, now))
+            .filter(|p| self.live(p, now) && !(settled && p.slot == NO_SLOT))
             .map(|p| p.offset_buckets[0].max(p.offset_buckets[1]))
             .filter(|&e| e != i64::MIN)
             .collect();
@@ -862,6 +881,7 @@ impl Scheduler for Tdma {
             slot: NO_SLOT,
             next_slot: NO_SLOT,
             cycle_slots: 0,
+            first_heard: now,
             last_heard: now,
             offset_buckets: [i64::MIN; 2],
             bucket_started: now,

@@ -1,6 +1,8 @@
 //! Helpers shared by the protocol's integration tests.
 #![allow(dead_code)] // Each test binary uses a different subset.
 
+pub mod team;
+
 use covis_protocol::{
     Auth, Dtype, Embedding, Endpoint, EndpointConfig, Event, Identity, Instant, ModelId, NodeId,
     Quantization, ReceivedEmbedding, SchedulerKind, SwarmKey,

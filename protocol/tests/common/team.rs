@@ -1,0 +1,177 @@
+//! A team of endpoints on an ideal broadcast channel (every datagram reaches every other
+//! linked node after its airtime plus a random host delay; no collisions), with drifting
+//! clocks at arbitrary origins, in virtual time: for tests of time sync and scheduling.
+
+use covis_protocol::airtime::Phy;
+use covis_protocol::rng::Rng;
+use covis_protocol::wire::{Header, Kind, ScheduleBlock};
+use covis_protocol::{Endpoint, EndpointConfig, Event, Instant, SchedulerKind};
+
+use super::{covis_embedding, endpoint_with, key};
+
+/// The key every team member holds.
+pub const TEAM_KEY: u8 = 2;
+
+/// Microseconds of true time per tick.
+pub const STEP_US: u64 = 100;
+
+/// The camera period (15 Hz) in microseconds.
+pub const PERIOD_US: u64 = 66_667;
+
+/// One endpoint and its clock.
+pub struct Node {
+    /// The endpoint.
+    pub ep: Endpoint,
+    /// Local time at true time 0, in microseconds.
+    pub origin_us: f64,
+    /// Clock rate error (1e-6 is 1 ppm fast).
+    pub drift: f64,
+    /// `PeerLost` events seen.
+    pub peers_lost: u64,
+}
+
+impl Node {
+    /// The node's local time at true time `t`.
+    pub fn local(&self, t: u64) -> Instant {
+        Instant::from_micros((self.origin_us + t as f64 * (1.0 + self.drift)) as u64)
+    }
+
+    /// The node's network time at true time `t`.
+    pub fn network_time(&self, t: u64) -> u64 {
+        self.ep.network_time(self.local(t))
+    }
+}
+
+/// The default configuration with the TDMA scheduler.
+pub fn tdma() -> EndpointConfig {
+    EndpointConfig {
+        scheduler: SchedulerKind::Tdma,
+        ..EndpointConfig::default()
+    }
+}
+
+/// `n` nodes with the configuration `config(i)` each, and the channel between them.
+pub struct Team {
+    /// The members, node id i + 1 each.
+    pub nodes: Vec<Node>,
+    /// Whether the link is a wire: no airtime between stamping and reception.
+    pub wired: bool,
+    rng: Rng,
+    in_flight: Vec<(u64, usize, Vec<u8>)>,
+    /// True time in microseconds.
+    pub t: u64,
+}
+
+impl Team {
+    /// `n` nodes with random clock origins (up to 1000 s) and drifts (+-20 ppm).
+    pub fn new(n: usize, seed: u64, config: impl Fn(usize) -> EndpointConfig) -> Team {
+        let mut rng = Rng::new(seed);
+        let nodes = (0..n)
+            .map(|i| {
+                let origin_us = rng.below_u64(1_000_000_000) as f64;
+                let drift = (rng.f64() - 0.5) * 40e-6;
+                let ep = endpoint_with(i as u32 + 1, rng.next_u64(), key(TEAM_KEY), config(i));
+                Node {
+                    ep,
+                    origin_us,
+                    drift,
+                    peers_lost: 0,
+                }
+            })
+            .collect();
+        Team {
+            nodes,
+            wired: false,
+            rng,
+            in_flight: Vec::new(),
+            t: 0,
+        }
+    }
+
+    /// Delivers `datagram` to every active node at true time `at`.
+    pub fn broadcast(&mut self, at: u64, datagram: &[u8]) {
+        for j in 0..self.nodes.len() {
+            self.in_flight.push((at, j, datagram.to_vec()));
+        }
+    }
+
+    /// Runs until true time `until`: node i runs once `active(t, i)` and hears node j while
+    /// `linked(t, i, j)`; every node publishes at 15 Hz. `each_ms` runs once a millisecond.
+    pub fn run(
+        &mut self,
+        until: u64,
+        active: impl Fn(u64, usize) -> bool,
+        linked: impl Fn(u64, usize, usize) -> bool,
+        mut each_ms: impl FnMut(&mut Team),
+    ) {
+        let phy = Phy::default();
+        let mut buf = vec![0u8; 1400];
+        let n = self.nodes.len();
+        while self.t < until {
+            let t = self.t;
+            let (due, rest): (Vec<_>, Vec<_>) = std::mem::take(&mut self.in_flight)
+                .into_iter()
+                .partition(|d| d.0 <= t);
+            self.in_flight = rest;
+            for (_, to, d) in due.into_iter().filter(|d| active(t, d.1)) {
+                let now = self.nodes[to].local(t);
+                self.nodes[to].ep.handle_datagram(now, &d);
+            }
+            for i in (0..n).filter(|&i| active(t, i)) {
+                let node = &mut self.nodes[i];
+                let now = node.local(t);
+                if t % PERIOD_US < STEP_US {
+                    node.ep.publish(now, covis_embedding(t / PERIOD_US));
+                }
+                if node.ep.poll_timeout().is_some_and(|d| d <= now) {
+                    node.ep.handle_timeout(now);
+                }
+                // Frames leave one after another: DIFS, airtime, and up to 300 us host delay.
+                let mut at = t + self.rng.below_u64(300);
+                while let Some(len) = node.ep.poll_transmit(now, &mut buf) {
+                    if !self.wired {
+                        at += phy.difs_us() + phy.udp_airtime_us(len);
+                    }
+                    for j in (0..n).filter(|&j| j != i && active(t, j) && linked(t, i, j)) {
+                        self.in_flight.push((at, j, buf[..len].to_vec()));
+                    }
+                }
+                while let Some(e) = node.ep.poll_event() {
+                    if matches!(e, Event::PeerLost { .. }) {
+                        node.peers_lost += 1;
+                    }
+                }
+            }
+            if t % 1000 == 0 {
+                each_ms(self);
+            }
+            self.t += STEP_US;
+        }
+    }
+}
+
+/// A beacon from `node_id` (boot epoch 1, datagram `counter`) carrying `block`, sealed under
+/// the team's key: what a key holder can send.
+pub fn beacon(node_id: u32, counter: u64, block: &ScheduleBlock) -> Vec<u8> {
+    let header = Header {
+        kind: Kind::Beacon,
+        sealed: true,
+        has_schedule: true,
+        fragment_index: 0,
+        data_fragments: 0,
+        total_fragments: 0,
+        node_id,
+        boot_epoch: 1,
+        counter,
+        sequence: 0,
+    };
+    let mut body = vec![0u8; block.wire_len()];
+    block
+        .emit(&mut body)
+        .expect("the buffer is the block's length");
+    let mut out = vec![0u8; 1400];
+    let len = covis_protocol::auth::write_datagram(&key(TEAM_KEY), &header, &body, &mut out)
+        .expect("room for the beacon");
+    out.truncate(len);
+    out
+}
