@@ -615,7 +615,13 @@ impl Tdma {
         let Some(p) = self.peers.get_mut(&peer) else {
             return;
         };
-        if now.saturating_duration_since(p.bucket_started) >= Duration::from_millis(500) {
+        let estimate = p.offset_buckets[0].max(p.offset_buckets[1]);
+        if sample < estimate.saturating_sub(STEP_BACK_US) {
+            // The peer stepped back (it was the odd one out): its older, more advanced
+            // samples no longer hold, and must not corroborate anyone else's.
+            p.offset_buckets = [i64::MIN; 2];
+            p.bucket_started = now;
+        } else if now.saturating_duration_since(p.bucket_started) >= Duration::from_millis(500) {
             p.offset_buckets = [i64::MIN, p.offset_buckets[0]];
             p.bucket_started = now;
         }

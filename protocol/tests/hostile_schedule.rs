@@ -1,0 +1,320 @@
+//! A key holder announcing hostile schedule fields (issue 11): extreme network times, time
+//! pushes, stretched cycles, node ids that never hold a slot, and a mixed `radio_link`
+//! setting. Each test reproduces the attack on a team of TDMA endpoints in virtual time
+//! and asserts that the team keeps sending, its time moves at most at the slew limit, and
+//! its cycle stays as long as the slot holders justify.
+
+mod common;
+
+use core::time::Duration;
+
+use common::team::{beacon, tdma, Team};
+use covis_protocol::wire::{ScheduleBlock, NO_SLOT};
+use covis_protocol::{EndpointConfig, TdmaConfig};
+
+/// The attacker's node id; it announces a slot beyond every cycle (it holds one, so its
+/// fields are taken in, and it collides with no one).
+const ATTACKER: u32 = 99;
+const ATTACKER_SLOT: u16 = 1000;
+
+/// One second of true time.
+const S: u64 = 1_000_000;
+
+/// Every 50 ms from `from`, the attacker broadcasts a beacon with the block `block(team)`.
+fn attack(team: &mut Team, from: u64, counter: &mut u64, block: impl Fn(&Team) -> ScheduleBlock) {
+    if team.t >= from && team.t % 50_000 == 0 {
+        *counter += 1;
+        let d = beacon(ATTACKER, *counter, &block(team));
+        team.broadcast(team.t + 100, &d);
+    }
+}
+
+fn block(network_time_us: u64, slot: u16, cycle_slots: u16) -> ScheduleBlock {
+    ScheduleBlock {
+        network_time_us,
+        slot,
+        next_slot: slot,
+        cycle_slots,
+        rate_centihertz: 1500,
+        reports: Vec::new(),
+    }
+}
+
+/// Network time minus local time of node `i` at the team's current time.
+fn offset(team: &Team, i: usize) -> i64 {
+    let t = team.t;
+    team.nodes[i].network_time(t) as i64 - team.nodes[i].local(t).as_micros() as i64
+}
+
+/// Embeddings each node has sent so far.
+fn sent(team: &Team) -> Vec<u64> {
+    team.nodes
+        .iter()
+        .map(|n| n.ep.stats().embeddings_sent)
+        .collect()
+}
+
+fn all(_: u64, _: usize) -> bool {
+    true
+}
+
+fn linked(_: u64, _: usize, _: usize) -> bool {
+    true
+}
+
+/// Runs `team` to `until` under `attack_block` from 1 s on; returns each node's offset at
+/// 1 s and the embeddings each sent in the last two seconds.
+fn run_attacked(
+    team: &mut Team,
+    until: u64,
+    attack_block: impl Fn(&Team) -> ScheduleBlock,
+) -> (Vec<i64>, Vec<u64>) {
+    let mut counter = 0;
+    let mut offsets = Vec::new();
+    let mut sent_before = Vec::new();
+    team.run(until, all, linked, |team| {
+        if team.t == S {
+            offsets = (0..team.nodes.len()).map(|i| offset(team, i)).collect();
+        }
+        if team.t == until - 2 * S {
+            sent_before = sent(team);
+        }
+        attack(team, S, &mut counter, &attack_block);
+    });
+    let recent = sent(team)
+        .iter()
+        .zip(&sent_before)
+        .map(|(a, b)| a - b)
+        .collect();
+    (offsets, recent)
+}
+
+/// The most an honest node's offset may have moved after `secs` of an uncorroborated
+/// push: the 1 ms/s slew, plus the honest clocks' own drift and sync noise.
+fn slew_bound_us(secs: u64) -> i64 {
+    secs as i64 * 1000 + 2000
+}
+
+#[test]
+fn a_time_at_the_end_of_the_clock_stops_no_one() {
+    // Before: a beacon near i64::MAX left every node's network time stuck there three
+    // seconds later, and none sent again.
+    for time in [u64::MAX, i64::MAX as u64, 1 << 62, (1 << 62) + 1] {
+        let mut team = Team::new(4, 21, |_| tdma());
+        let (offsets, recent) = run_attacked(&mut team, 5 * S, |_| block(time, ATTACKER_SLOT, 5));
+        for (i, &before) in offsets.iter().enumerate() {
+            let moved = offset(&team, i) - before;
+            assert!(
+                (0..=slew_bound_us(4)).contains(&moved),
+                "time {time}: node {i} moved {moved} us"
+            );
+        }
+        // 15 Hz: 30 embeddings in two seconds.
+        assert!(recent.iter().all(|&n| n >= 28), "time {time}: {recent:?}");
+    }
+}
+
+#[test]
+fn a_lone_node_beside_one_peer_at_the_end_of_the_clock_keeps_sending() {
+    // With one peer there is nothing to corroborate: a node follows it forward, but never
+    // past 2^62 us, so network time never saturates.
+    for (time, adopted) in [(u64::MAX, false), (1 << 62, true)] {
+        let mut team = Team::new(1, 22, |_| tdma());
+        let (_, recent) = run_attacked(&mut team, 4 * S, |_| block(time, ATTACKER_SLOT, 5));
+        let net = team.nodes[0].network_time(team.t);
+        assert_eq!(net >= 1 << 62, adopted, "time {time}: network time {net}");
+        assert!(net < 1 << 63, "{net}");
+        assert!(recent[0] >= 28, "time {time}: {recent:?}");
+    }
+}
+
+#[test]
+fn a_one_hour_push_moves_the_team_at_most_the_slew_rate_and_is_reported() {
+    // Before: a +1 h push was adopted by everyone at once (and time never goes back).
+    let mut team = Team::new(4, 23, |_| tdma());
+    let (offsets, recent) = run_attacked(&mut team, 13 * S, |team| {
+        let ahead = team.nodes[0].network_time(team.t) + 3_600 * S;
+        block(ahead, ATTACKER_SLOT, 5)
+    });
+    let t = team.t;
+    let times: Vec<u64> = team.nodes.iter().map(|n| n.network_time(t)).collect();
+    let spread = times.iter().max().unwrap() - times.iter().min().unwrap();
+    assert!(spread < 300, "the team stays in sync: {spread} us");
+    for (i, &before) in offsets.iter().enumerate() {
+        let moved = offset(&team, i) - before;
+        eprintln!("node {i}: pushed {moved} us in 12 s");
+        assert!(
+            (0..=slew_bound_us(12)).contains(&moved),
+            "node {i} moved {moved} us"
+        );
+        let status = team.nodes[i].ep.scheduler_status(team.nodes[i].local(t));
+        assert!(status.network_time_drifting, "node {i}: {status:?}");
+    }
+    assert!(recent.iter().all(|&n| n >= 28), "{recent:?}");
+}
+
+#[test]
+fn a_joining_node_adopts_the_team_time_at_once() {
+    // The joiner's clock is far ahead of the team's, or far behind: it must take the
+    // team's time within its listening (the second most advanced estimate is the team's)
+    // and the team's time must not move (it is the joiner's that is odd).
+    for ahead in [true, false] {
+        let mut team = Team::new(5, 24, |_| tdma());
+        let joiner = 4;
+        team.nodes[joiner].origin_us = if ahead { 2e9 } else { 0.0 };
+        let joined = |t: u64, i: usize| i != joiner || t >= 2 * S;
+        let mut team_offset_at_join = 0;
+        let mut adopted_at = None;
+        team.run(4 * S, joined, linked, |team| {
+            let t = team.t;
+            if t == 2 * S {
+                team_offset_at_join = offset(team, 0);
+            }
+            let apart = team.nodes[joiner]
+                .network_time(t)
+                .abs_diff(team.nodes[0].network_time(t));
+            if t >= 2 * S && apart < 300 {
+                adopted_at.get_or_insert(t - 2 * S);
+            } else if apart >= 300 {
+                adopted_at = None;
+            }
+        });
+        let adopted_at = adopted_at.expect("the joiner adopts the team's time");
+        eprintln!("joiner ahead: {ahead}: adopted the team's time {adopted_at} us after starting");
+        assert!(adopted_at < 400_000, "{adopted_at} us");
+        let moved = offset(&team, 0) - team_offset_at_join;
+        assert!(moved.abs() < 2_000, "the team's time moved {moved} us");
+    }
+}
+
+#[test]
+fn a_stretched_cycle_is_capped_by_the_slot_holders_heard() {
+    // Before: a beacon announcing 1024 slots stretched everyone's cycle to 12 s (0.08 Hz)
+    // and peers were reported lost.
+    let mut clean = Team::new(4, 25, |_| tdma());
+    let (_, clean_sent) = run_attacked(&mut clean, 4 * S, |team| {
+        block(team.nodes[0].network_time(team.t), NO_SLOT, 0)
+    });
+    let clean_cycle = clean.nodes[0]
+        .ep
+        .scheduler_status(clean.nodes[0].local(clean.t));
+    for slot in [ATTACKER_SLOT, NO_SLOT] {
+        let mut team = Team::new(4, 25, |_| tdma());
+        let (_, recent) = run_attacked(&mut team, 4 * S, |team| {
+            block(team.nodes[0].network_time(team.t), slot, 1024)
+        });
+        let t = team.t;
+        for (i, n) in team.nodes.iter().enumerate() {
+            let status = n.ep.scheduler_status(n.local(t));
+            // A slot holder adds itself and at most one slot of margin.
+            let most = clean_cycle.cycle_slots + if slot == NO_SLOT { 0 } else { 2 };
+            assert!(status.cycle_slots <= most, "node {i}: {status:?}");
+            assert_eq!(n.peers_lost, 0, "node {i}");
+            // At most two slots in S + 2: at least S / (S + 2) of the clean rate.
+            let share = recent[i] as f64 / clean_sent[i] as f64;
+            let least = f64::from(clean_cycle.cycle_slots) / f64::from(most) - 0.05;
+            assert!(
+                share >= least,
+                "node {i}: {share}, {recent:?} {clean_sent:?}"
+            );
+        }
+    }
+}
+
+#[test]
+fn node_ids_that_never_hold_a_slot_do_not_stretch_the_cycle() {
+    // 300 node ids announcing presence (no slot) every 100 ms from 1 s on: they may add
+    // the listening room for a second, never more, and never stretch the cycle past the
+    // peer timeout.
+    let mut team = Team::new(4, 26, |_| tdma());
+    let mut counters = 0;
+    let mut longest = 0;
+    let mut sent_at_2s = Vec::new();
+    team.run(4 * S, all, linked, |team| {
+        let t = team.t;
+        if t >= S && t % 100_000 == 0 {
+            counters += 1;
+            let now = team.nodes[0].network_time(t);
+            for id in 1000..1300 {
+                team.broadcast(t + 100, &beacon(id, counters, &block(now, NO_SLOT, 5)));
+            }
+        }
+        if t == 2 * S {
+            sent_at_2s = sent(team);
+        }
+        let n = &team.nodes[0];
+        longest = longest.max(n.ep.scheduler_status(n.local(t)).cycle_slots);
+    });
+    let n = &team.nodes[0];
+    let status = n.ep.scheduler_status(n.local(team.t));
+    assert!(
+        longest <= 4 + 8,
+        "the listening room bounds the cycle: {longest}"
+    );
+    assert!(status.cycle_slots <= 5, "{status:?}");
+    let recent: Vec<u64> = sent(&team)
+        .iter()
+        .zip(&sent_at_2s)
+        .map(|(a, b)| a - b)
+        .collect();
+    assert!(recent.iter().all(|&n| n >= 28), "{recent:?}");
+    assert!(team.nodes.iter().all(|n| n.peers_lost == 0));
+}
+
+#[test]
+fn a_long_cycle_loses_no_live_peer() {
+    // Eight robots share a cycle of nine minimal slots (about 100 ms), longer than this
+    // team's 80 ms peer timeout: a peer is lost only after four of its cycles of silence.
+    let config = EndpointConfig {
+        peer_timeout: Duration::from_millis(80),
+        ..tdma()
+    };
+    let mut team = Team::new(8, 27, |_| config.clone());
+    team.run(3 * S, all, linked, |_| {});
+    let t = team.t;
+    let status = team.nodes[0].ep.scheduler_status(team.nodes[0].local(t));
+    let cycle_ms = status.slot_us * u64::from(status.cycle_slots) / 1000;
+    assert!(cycle_ms > 80, "{status:?}");
+    for (i, n) in team.nodes.iter().enumerate() {
+        assert_eq!(n.peers_lost, 0, "node {i}");
+    }
+}
+
+/// A wired team (no airtime between stamping and reception) with `radio_link` set on the
+/// nodes `radio(i)` says; returns how far node 0's offset moved from 2 s to 12 s and
+/// whether every node reports drifting.
+fn wired_team(seed: u64, radio: impl Fn(usize) -> bool) -> (i64, bool) {
+    let mut team = Team::new(4, seed, |i| EndpointConfig {
+        tdma: TdmaConfig {
+            radio_link: radio(i),
+            ..TdmaConfig::default()
+        },
+        ..tdma()
+    });
+    team.wired = true;
+    let mut at_2s = 0;
+    team.run(12 * S, all, linked, |team| {
+        if team.t == 2 * S {
+            at_2s = offset(team, 0);
+        }
+    });
+    let t = team.t;
+    let drifting = team
+        .nodes
+        .iter()
+        .all(|n| n.ep.scheduler_status(n.local(t)).network_time_drifting);
+    (offset(&team, 0) - at_2s, drifting)
+}
+
+#[test]
+fn a_mixed_radio_link_setting_is_reported_and_bounded() {
+    // Before: one node at radio_link = true among false ones pushed the team clock 257 ms
+    // ahead in 10 s, with no warning.
+    let (moved, drifting) = wired_team(28, |i| i == 3);
+    eprintln!("mixed radio_link: the team's time ran {moved} us ahead in 10 s");
+    assert!(drifting, "every node reports the drift");
+    assert!(moved <= slew_bound_us(10), "{moved} us");
+    let (moved, drifting) = wired_team(28, |_| false);
+    assert!(!drifting, "a clean team reports no drift");
+    assert!(moved.abs() < 1_000, "{moved} us");
+}
