@@ -53,8 +53,9 @@ pub struct Health {
     pub summary: Mutex<String>,
     /// Set when the thread has ended.
     pub stopped: AtomicBool,
-    /// Set while an active TDMA schedule has sent nothing for a whole second (every cycle
-    /// carries a message or a beacon, so this is a stall): the watchdog is then not pinged.
+    /// Set while an active TDMA schedule has sent nothing for a whole second and two of its
+    /// cycles (every cycle carries a message or a beacon, so this is a stall, however long a
+    /// legitimate cycle is): the watchdog is then not pinged.
     pub transmit_stalled: AtomicBool,
 }
 
@@ -153,6 +154,10 @@ struct RateMeter {
     last_sent: u64,
     last_received: u64,
     last_datagrams: u64,
+    /// Monotonic microseconds when the datagram count was last seen to grow.
+    last_datagram_at_us: u64,
+    /// Whether the scheduler reported network time drifting at the last periodic check.
+    drifting: bool,
     send_hz: f64,
     receive_hz: f64,
 }
@@ -380,9 +385,25 @@ impl Net {
         self.rate.receive_hz = (s.embeddings_received - self.rate.last_received) as f64;
         self.rate.last_sent = s.embeddings_sent;
         self.rate.last_received = s.embeddings_received;
-        let active = self.ep.scheduler_status(now()).state == SchedulerState::Active;
-        let stalled = active && s.datagrams_sent == self.rate.last_datagrams;
+        let t = now();
+        let sched = self.ep.scheduler_status(t);
+        let active = sched.state == SchedulerState::Active;
+        let unchanged = s.datagrams_sent == self.rate.last_datagrams;
+        if !unchanged || !active {
+            self.rate.last_datagram_at_us = t.as_micros();
+        }
+        let two_cycles_us = 2 * sched.slot_us * u64::from(sched.cycle_slots);
+        let silent_us = t.as_micros().saturating_sub(self.rate.last_datagram_at_us);
+        let stalled = active && unchanged && silent_us >= two_cycles_us;
         self.rate.last_datagrams = s.datagrams_sent;
+        if sched.network_time_drifting != self.rate.drifting {
+            self.rate.drifting = sched.network_time_drifting;
+            if self.rate.drifting {
+                warn!("{NETWORK_TIME_DRIFTING}");
+            } else {
+                info!("network time no longer drifting");
+            }
+        }
         if stalled != self.health.transmit_stalled.swap(stalled, Ordering::SeqCst) {
             if stalled {
                 warn!("the TDMA schedule is active but nothing was sent for 1 s");
@@ -415,6 +436,9 @@ impl Net {
         let mut warnings = self.facts.warnings.clone();
         if self.health.transmit_stalled.load(Ordering::SeqCst) {
             warnings.push("transmit stalled: nothing sent for 1 s with an active schedule".into());
+        }
+        if self.ep.scheduler_status(t).network_time_drifting {
+            warnings.push(NETWORK_TIME_DRIFTING.into());
         }
         if let Some(e) = &self.counters.last_send_error {
             warnings.push(format!("sending fails: {e}"));
@@ -548,6 +572,10 @@ fn embedding_event(r: &ReceivedEmbedding, network_now: u64) -> api::Event {
             .collect(),
     })
 }
+
+/// The warning (log and status) while the scheduler reports network time drifting.
+const NETWORK_TIME_DRIFTING: &str = "network time drifting: peers' time offsets keep growing \
+    (a peer pushing the team's time, or radio_link set differently across the team)";
 
 /// How long the watchdog tolerates a silent network loop.
 pub const HEARTBEAT_LIMIT: Duration = Duration::from_secs(2);
