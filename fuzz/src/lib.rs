@@ -2,7 +2,7 @@
 //! invariants every target checks after each step.
 
 use covis_protocol::auth::write_datagram;
-use covis_protocol::wire::{Header, Kind, ReceptionReport, ScheduleBlock};
+use covis_protocol::wire::{Header, Kind, ReceptionReport, ScheduleBlock, NO_SLOT};
 use covis_protocol::{
     Auth, Endpoint, EndpointConfig, Event, Identity, Instant, NodeId, ReassemblyLimits,
     SchedulerKind, SwarmKey,
@@ -72,11 +72,17 @@ pub fn frame(datagrams: &[Vec<u8>]) -> Vec<u8> {
     out
 }
 
+/// Announced network times at and around the bounds the schedulers must hold: the end of
+/// the clock, the end of signed time, and the largest time TDMA accepts and the next.
+pub const EXTREME_TIMES: [u64; 5] = [u64::MAX, i64::MAX as u64, 1 << 62, (1 << 62) + 1, 0];
+
 /// Fragments built from fuzz input, with valid framing and CRC (insecure mode), so that
 /// the input reaches the reassembler and the scheduler instead of stopping at the
 /// checksum. Each record is 8 bytes (node, sequence, index, k, n, shard length / 2, time
 /// step, fill) and the counters increase per node. A fill byte with its top bit set adds a
-/// schedule block whose fields come from the record too (kind 2, a beacon, when k is 0).
+/// schedule block whose fields come from the record too (kind 2, a beacon, when k is 0);
+/// a sequence byte of 0xe0 or more announces one of [`EXTREME_TIMES`], a shard length of
+/// 0xff the largest slot count, and a slot byte of 0xff no slot.
 pub fn crafted_fragments(data: &[u8]) -> Vec<(Instant, Vec<u8>)> {
     let mut counters = [0u64; 4];
     let mut now = 0u64;
@@ -106,10 +112,22 @@ pub fn crafted_fragments(data: &[u8]) -> Vec<(Instant, Vec<u8>)> {
         let mut body = Vec::new();
         if has_schedule {
             let block = ScheduleBlock {
-                network_time_us: now.wrapping_mul(u64::from(r[1]) + 1),
-                slot: u16::from(r[2]) * 7,
+                network_time_us: if r[1] >= 0xe0 {
+                    EXTREME_TIMES[usize::from(r[1]) % EXTREME_TIMES.len()]
+                } else {
+                    now.wrapping_mul(u64::from(r[1]) + 1)
+                },
+                slot: if r[2] == 0xff {
+                    NO_SLOT
+                } else {
+                    u16::from(r[2]) * 7
+                },
                 next_slot: u16::from(r[4]),
-                cycle_slots: u16::from(r[5]) << (r[6] % 9),
+                cycle_slots: if r[5] == 0xff {
+                    u16::MAX
+                } else {
+                    u16::from(r[5]) << (r[6] % 9)
+                },
                 rate_centihertz: u16::from(r[7]),
                 reports: (0..r[4] % 4)
                     .map(|i| ReceptionReport {
@@ -156,6 +174,15 @@ pub fn step(ep: &mut Endpoint, now: Instant, datagram: &[u8]) -> Vec<Event> {
     assert!(ep.reassembly_partials() <= config.reassembly.max_partials);
     assert!(ep.peer_count() <= config.max_peers);
     assert!(ep.queued_events() <= config.max_events);
+    // Announced times and counts are bounded: network time stays within the largest time a
+    // scheduler accepts (2^62 us) plus the time since, and no cycle exceeds 1024 slots.
+    let limit = (1u64 << 62) + now.as_micros() + 1_000_000;
+    assert!(
+        ep.network_time(now) <= limit,
+        "network time {}",
+        ep.network_time(now)
+    );
+    assert!(ep.scheduler_status(now).cycle_slots <= 1024);
     let s = ep.stats();
     // Accepted datagrams may still be dropped later (redundant, stale): hence >=.
     assert!(s.datagrams_accepted + s.drops.total() >= s.datagrams_received);
