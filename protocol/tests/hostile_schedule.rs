@@ -118,7 +118,7 @@ fn a_time_at_the_end_of_the_clock_stops_no_one() {
 fn a_lone_node_beside_one_peer_at_the_end_of_the_clock_keeps_sending() {
     // With one peer there is nothing to corroborate: a node follows it forward, but never
     // past 2^62 us, so network time never saturates.
-    for (time, adopted) in [(u64::MAX, false), (1 << 62, true)] {
+    for (time, adopted) in [(u64::MAX, false), (i64::MAX as u64, false), (1 << 62, true)] {
         let mut team = Team::new(1, 22, |_| tdma());
         let (_, recent) = run_attacked(&mut team, 4 * S, |_| block(time, ATTACKER_SLOT, 5));
         let net = team.nodes[0].network_time(team.t);
