@@ -22,7 +22,7 @@ const S: u64 = 1_000_000;
 
 /// Every 50 ms from `from`, the attacker broadcasts a beacon with the block `block(team)`.
 fn attack(team: &mut Team, from: u64, counter: &mut u64, block: impl Fn(&Team) -> ScheduleBlock) {
-    if team.t >= from && team.t % 50_000 == 0 {
+    if team.t >= from && team.t.is_multiple_of(50_000) {
         *counter += 1;
         let d = beacon(ATTACKER, *counter, &block(team));
         team.broadcast(team.t + 100, &d);
@@ -232,7 +232,7 @@ fn node_ids_that_never_hold_a_slot_do_not_stretch_the_cycle() {
     let mut sent_at_2s = Vec::new();
     team.run(4 * S, all, linked, |team| {
         let t = team.t;
-        if t >= S && t % 100_000 == 0 {
+        if t >= S && t.is_multiple_of(100_000) {
             counters += 1;
             let now = team.nodes[0].network_time(t);
             for id in 1000..1300 {

@@ -27,7 +27,7 @@ fn run(
     let end = secs * 1_000_000;
     team.run(end, active, linked, |team| {
         let t = team.t;
-        if t + 1_000_000 >= end && t % 10_000 == 0 {
+        if t + 1_000_000 >= end && t.is_multiple_of(10_000) {
             let times: Vec<u64> = (0..n)
                 .filter(|&i| active(t, i))
                 .map(|i| team.nodes[i].network_time(t))

@@ -142,7 +142,7 @@ impl Team {
                     }
                 }
             }
-            if t % 1000 == 0 {
+            if t.is_multiple_of(1000) {
                 each_ms(self);
             }
             self.t += STEP_US;
