@@ -637,17 +637,24 @@ impl Tdma {
         // A node holding a slot follows only peers holding one: a listening peer has yet to
         // adopt the team's time, and must not drag a settled schedule towards its own.
         let settled = self.slot().is_some();
-        let mut estimates: Vec<i64> = self
+        // The two most advanced estimates, this node's own (0) among them, and how many.
+        let (mut most_advanced, mut second, mut count) = (0i64, i64::MIN, 1usize);
+        let estimates = self
             .peers
             .values()
             .filter(|p| self.live(p, now) && !(settled && p.slot == NO_SLOT))
             .map(|p| p.offset_buckets[0].max(p.offset_buckets[1]))
-            .filter(|&e| e != i64::MIN)
-            .collect();
-        estimates.push(0);
-        estimates.sort_unstable_by(|a, b| b.cmp(a));
-        let most_advanced = estimates[0];
-        let corroborated = estimates[usize::from(estimates.len() >= 3)];
+            .filter(|&e| e != i64::MIN);
+        for e in estimates {
+            count += 1;
+            if e > most_advanced {
+                second = most_advanced;
+                most_advanced = e;
+            } else if e > second {
+                second = e;
+            }
+        }
+        let corroborated = if count >= 3 { second } else { most_advanced };
         let elapsed = now
             .as_micros()
             .saturating_sub(self.last_adjusted.as_micros())
