@@ -3,7 +3,7 @@
 
 use covis_protocol::auth::write_datagram;
 use covis_protocol::message;
-use covis_protocol::wire::{Header, Kind, ReceptionReport, ScheduleBlock};
+use covis_protocol::wire::{Header, Kind, ReceptionReport, ScheduleBlock, NO_SLOT};
 use covis_protocol::{
     Auth, Dtype, Embedding, Endpoint, EndpointConfig, Event, Identity, Instant, ModelId, NodeId,
     ReassemblyLimits, SchedulerKind, SwarmKey,
@@ -95,16 +95,22 @@ fn decodable_message(capture_us: u64, fill: u8) -> Vec<u8> {
     out
 }
 
+/// Announced network times at and around the bounds the schedulers must hold: the end of
+/// the clock, the end of signed time, and the largest time TDMA accepts and the next.
+pub const EXTREME_TIMES: [u64; 5] = [u64::MAX, i64::MAX as u64, 1 << 62, (1 << 62) + 1, 0];
+
 /// Fragments built from fuzz input, with valid framing and CRC (insecure mode), so that
 /// the input reaches the reassembler and the scheduler instead of stopping at the
 /// checksum. Each record is 8 bytes (node, sequence, index, k, n, shard length / 2, time
 /// step, fill) and the counters increase per node, by one or (sequence byte's top bits) a
 /// jump, up to `u64::MAX`. A fill byte with its top bit set adds a schedule block whose
 /// fields come from the record too (kind 2, a beacon, when k is 0), its network time
-/// sometimes at an extreme. A fill byte with bit 6 set (and not a beacon) makes the
-/// fragment a whole decodable message whose capture time is near the step's time or at
-/// an extreme, and whose values may be non-finite: so announced times, counters and
-/// capture times reach the epoch, freshness and counter bounds.
+/// sometimes at an extreme ([`EDGES`], or [`EXTREME_TIMES`] for a sequence byte of 0xe0 or
+/// more); a shard length of 0xff announces the largest slot count, and a slot byte of 0xff
+/// no slot. A fill byte with bit 6 set (and not a beacon) makes the fragment a whole
+/// decodable message whose capture time is near the step's time or at an extreme, and
+/// whose values may be non-finite: so announced times, counters and capture times reach
+/// the epoch, freshness, counter and schedule bounds.
 pub fn crafted_fragments(data: &[u8]) -> Vec<(Instant, Vec<u8>)> {
     let mut counters = [0u64; 4];
     let mut now = 0u64;
@@ -152,14 +158,24 @@ pub fn crafted_fragments(data: &[u8]) -> Vec<(Instant, Vec<u8>)> {
         let mut body = Vec::new();
         if has_schedule {
             let block = ScheduleBlock {
-                network_time_us: if r[2] & 0x80 != 0 {
+                network_time_us: if r[1] >= 0xe0 {
+                    EXTREME_TIMES[usize::from(r[1]) % EXTREME_TIMES.len()]
+                } else if r[2] & 0x80 != 0 {
                     edge
                 } else {
                     now.wrapping_mul(u64::from(r[1]) + 1)
                 },
-                slot: u16::from(r[2]) * 7,
+                slot: if r[2] == 0xff {
+                    NO_SLOT
+                } else {
+                    u16::from(r[2]) * 7
+                },
                 next_slot: u16::from(r[4]),
-                cycle_slots: u16::from(r[5]) << (r[6] % 9),
+                cycle_slots: if r[5] == 0xff {
+                    u16::MAX
+                } else {
+                    u16::from(r[5]) << (r[6] % 9)
+                },
                 rate_centihertz: u16::from(r[7]),
                 reports: (0..r[4] % 4)
                     .map(|i| ReceptionReport {
@@ -213,6 +229,15 @@ pub fn step(ep: &mut Endpoint, now: Instant, datagram: &[u8]) -> Vec<Event> {
     assert!(ep.reassembly_partials() <= config.reassembly.max_partials);
     assert!(ep.peer_count() <= config.max_peers);
     assert!(ep.queued_events() <= config.max_events);
+    // Announced times and counts are bounded: network time stays within the largest time a
+    // scheduler accepts (2^62 us) plus the time since, and no cycle exceeds 1024 slots.
+    let limit = (1u64 << 62) + now.as_micros() + 1_000_000;
+    assert!(
+        ep.network_time(now) <= limit,
+        "network time {}",
+        ep.network_time(now)
+    );
+    assert!(ep.scheduler_status(now).cycle_slots <= 1024);
     let s = ep.stats();
     // Accepted datagrams may still be dropped later (redundant, stale): hence >=.
     assert!(s.datagrams_accepted + s.drops.total() >= s.datagrams_received);

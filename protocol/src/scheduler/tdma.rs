@@ -12,8 +12,19 @@
 //! Invariants:
 //! - A node transmits only in its own slot, at most one message (or beacon) per slot
 //!   instance, starting in the first half of the slot.
-//! - Network time never goes backwards: a node only moves it forward, to the most advanced
-//!   peer's (max consensus over least-delay estimates, which never exceed the truth).
+//! - No single peer moves a node's network time by more than a bound: a node jumps forward
+//!   only to the second most advanced estimate of itself and its live peers (corroborated:
+//!   least-delay estimates, which never exceed the truth), slews beyond that towards the
+//!   most advanced at most [`SLEW_PPM`], and steps back only when it is itself more than
+//!   [`STEP_BACK_US`] ahead of the second most advanced (it is the odd one out). With one
+//!   peer there is nothing to corroborate: the two follow the more advanced, forward only.
+//!   A node holding a slot takes no time from listening peers (they adopt the team's).
+//! - Announced network times beyond [`MAX_NETWORK_TIME_US`] are ignored, so network time
+//!   never saturates and every slot computation stays far from overflow.
+//! - The cycle counts a peer once it announces a slot. Listening peers add at most
+//!   [`listening_room`] slots, and only while they are about to pick; counts announced by
+//!   slot holders add at most [`announced_margin`]. So no number of node ids and no announced
+//!   count stretches the cycle beyond the slot holders a node hears plus those margins.
 //! - A node that has not listened for at least one cycle holds no slot. Its [`Phase`] is
 //!   `Listening` (no slot, presence beacons only) until its first pick and `Holding` a slot
 //!   from then on; a conflict or a shrunken cycle changes the slot, never the phase.
@@ -52,6 +63,53 @@ const MIN_RATE_FRACTION: f64 = 0.5;
 /// The most slots a cycle may have (a team of this many robots sends about once a
 /// second at 6 Mbit/s); larger announced values are ignored.
 const MAX_CYCLE_SLOTS: u16 = 1024;
+
+/// Announced network times beyond this (2^62 us, about 146,000 years) are no clock's: they
+/// are ignored, so that network time can never come near saturation.
+pub(crate) const MAX_NETWORK_TIME_US: u64 = 1 << 62;
+
+/// The most a node's network time moves towards an uncorroborated, more advanced peer, in
+/// microseconds per second (1 ms/s: fifty times the worst relative drift of two +-20 ppm
+/// clocks, so an honest fastest clock is tracked to within microseconds).
+pub(crate) const SLEW_PPM: u64 = 1000;
+
+/// A node more than this ahead of the second most advanced estimate steps back to it.
+pub(crate) const STEP_BACK_US: i64 = 10_000;
+
+/// How far network time slews after a silence: at most one second's worth.
+const SLEW_ELAPSED_MAX_US: u64 = 1_000_000;
+
+/// The window over which a node measures how fast its own offset to local time grows.
+const DRIFT_WINDOW: Duration = Duration::from_secs(5);
+
+/// Offset growth beyond this rate for two windows in a row is reported as drifting: far
+/// above honest clocks (40 ppm between two) and below the slew limit, which a runaway team
+/// time (a mixed `radio_link` setting, a peer pushing time) then runs at.
+pub(crate) const DRIFT_WARN_PPM: i64 = 500;
+
+/// Slots the cycle keeps beyond the slot holders a node hears (`held` of them, this node
+/// included) for listening peers about to pick: a cold start of many nodes then picks
+/// without conflicts, and node ids that never pick add this much at most.
+pub(crate) fn listening_room(held: u16) -> u16 {
+    (held / 4).max(8)
+}
+
+/// How many slots beyond its own count a node takes from the counts slot holders announce
+/// (they may hear a holder or two this node does not).
+pub(crate) fn announced_margin(counted: u16) -> u16 {
+    (counted / 16).max(1)
+}
+
+/// A listening peer is about to pick for this long after it was first heard (listening
+/// lasts 100 ms, one camera period and one cycle at most), or two cycles if longer; one
+/// that listens on is not counted in the cycle.
+const LISTENING_COUNTS_FOR: Duration = Duration::from_secs(1);
+
+/// A peer's reservation lapses after four cycles (and at least 250 ms) of silence; the
+/// adaptive backoff never skips more than one slot in a row, so a live peer never lapses.
+fn reservation_timeout_us(cycle_us: u64) -> u64 {
+    cycle_us.saturating_mul(4).max(250_000)
+}
 
 /// A peer silent this long is forgotten by the scheduler.
 const FORGET_AFTER: Duration = Duration::from_secs(60);
@@ -97,6 +155,7 @@ struct PeerSchedule {
     slot: u16,
     next_slot: u16,
     cycle_slots: u16,
+    first_heard: Instant,
     last_heard: Instant,
     /// Least-delay estimates of (peer's network time - ours), current and previous bucket.
     offset_buckets: [i64; 2],
@@ -161,12 +220,20 @@ pub(crate) struct Tdma {
     phase: Phase,
     /// The least time spent listening ([`TdmaConfig::listen`]).
     listen_min: Duration,
-    /// Network time of the latest publish: the camera's phase, for picking slots.
-    last_publish_net: Option<u64>,
+    /// Local time of the latest publish: the camera's phase, for picking slots.
+    last_publish: Option<Instant>,
     /// When `handle_timeout` is next needed; refreshed by every call that is given `now`.
     wakeup: Option<Instant>,
     /// Network time = local time + offset.
     offset_us: i64,
+    /// When network time was last adjusted: the slew limit counts from there.
+    last_adjusted: Instant,
+    /// Start of the current drift window and the offset then.
+    drift_window: (Instant, i64),
+    /// Consecutive drift windows whose offset grew faster than [`DRIFT_WARN_PPM`].
+    drifting_windows: u32,
+    /// The cycle length in use at the latest call given `now`, in microseconds.
+    last_cycle_us: u64,
     /// See [`TdmaConfig::radio_link`].
     radio_link: bool,
     peers: BTreeMap<NodeId, PeerSchedule>,
@@ -217,9 +284,13 @@ impl Register for Tdma {
                 presence_at,
             },
             listen_min: setup.tdma.listen,
-            last_publish_net: None,
+            last_publish: None,
             wakeup: Some(presence_at.min(listen)),
             offset_us: 0,
+            last_adjusted: setup.now,
+            drift_window: (setup.now, 0),
+            drifting_windows: 0,
+            last_cycle_us: period_us,
             radio_link: setup.tdma.radio_link,
             peers: BTreeMap::new(),
             report_cursor: NodeId(0),
@@ -264,10 +335,9 @@ impl Tdma {
         Instant::from_micros((net as i64).saturating_sub(self.offset_us).max(0) as u64)
     }
 
-    /// A peer's reservation lapses after four cycles (and at least 250 ms) of silence; the
-    /// adaptive backoff never skips more than one slot in a row, so a live peer never lapses.
+    /// See [`reservation_timeout_us`].
     fn reservation_timeout_us(&self, cycle_slots: u16) -> u64 {
-        (4 * self.cycle_us(cycle_slots)).max(250_000)
+        reservation_timeout_us(self.cycle_us(cycle_slots))
     }
 
     /// Whether a peer counts: heard within its reservation timeout (listening peers, which
@@ -277,26 +347,39 @@ impl Tdma {
             < Duration::from_micros(self.reservation_timeout_us(p.cycle_slots.max(1)))
     }
 
-    /// Our own count of the slots the team needs: every live peer and us, at least S. This
-    /// is what we announce.
+    /// Our own count of the slots the team needs, at least S: every live peer announcing a
+    /// slot and us, plus the listening peers about to pick, at most [`listening_room`] of
+    /// them (so that node ids which never hold a slot cannot stretch the cycle). This is
+    /// what we announce.
     fn counted_slots(&self, now: Instant) -> u16 {
-        let live = self.peers.values().filter(|p| self.live(p, now)).count();
-        let wanted = u16::try_from(live + 1).unwrap_or(u16::MAX - 1);
-        wanted.max(self.slots_per_period)
+        let about_to_pick = LISTENING_COUNTS_FOR.max(Duration::from_micros(2 * self.last_cycle_us));
+        let (mut held, mut listening) = (1u16, 0u16);
+        for p in self.peers.values().filter(|p| self.live(p, now)) {
+            if p.slot != NO_SLOT {
+                held = held.saturating_add(1);
+            } else if now.saturating_duration_since(p.first_heard) < about_to_pick {
+                listening = listening.saturating_add(1);
+            }
+        }
+        let wanted = held.saturating_add(listening.min(listening_room(held)));
+        wanted.clamp(self.slots_per_period, MAX_CYCLE_SLOTS)
     }
 
-    /// F, the cycle in use: our count or the largest count a live peer announces, so that
-    /// a growing team agrees within one cycle, and a shrinking one as soon as every count
-    /// has dropped (all after the same reservation timeout).
+    /// F, the cycle in use: our count or the largest count a live slot holder announces,
+    /// so that a growing team agrees within one cycle, and a shrinking one as soon as every
+    /// count has dropped (all after the same reservation timeout). An announced count is
+    /// taken only up to our count plus [`announced_margin`]: a peer may hear a holder or two
+    /// we do not, never many more.
     fn cycle_slots(&self, now: Instant) -> u16 {
+        let counted = self.counted_slots(now);
         let announced = self
             .peers
             .values()
-            .filter(|p| self.live(p, now))
+            .filter(|p| p.slot != NO_SLOT && self.live(p, now))
             .map(|p| p.cycle_slots)
             .max()
             .unwrap_or(0);
-        self.counted_slots(now).max(announced.min(u16::MAX - 1))
+        counted.max(announced.min(counted.saturating_add(announced_margin(counted))))
     }
 
     fn slot_us(&self, cycle_slots: u16) -> u64 {
@@ -347,7 +430,8 @@ impl Tdma {
         // camera phases still spread out. (In a longer cycle every slot follows some
         // frame closely, and uniform picks converge faster.)
         let one_period = cycle_slots <= self.slots_per_period;
-        if let Some(capture) = self.last_publish_net.filter(|_| one_period) {
+        let capture = self.last_publish.map(|at| self.net(at));
+        if let Some(capture) = capture.filter(|_| one_period) {
             let slot_us = self.slot_us(cycle_slots);
             let cycle_us = self.cycle_us(cycle_slots);
             let wait = |s: &u16| {
@@ -497,6 +581,7 @@ impl Tdma {
             Phase::Holding(h) => h.repick_at,
         };
         let cycle_slots = self.cycle_slots(now);
+        self.last_cycle_us = self.cycle_us(cycle_slots);
         let next_slot = self
             .own_instance(self.net(now), cycle_slots)
             .map(|net| self.local(net).max(now));
@@ -520,26 +605,103 @@ impl Tdma {
         } else {
             0
         };
+        if block.network_time_us > MAX_NETWORK_TIME_US {
+            return;
+        }
+        // Both times are below 2^63: the difference cannot overflow.
         let sample = (block.network_time_us as i64)
             .saturating_add(delay)
             .saturating_sub(self.net(now) as i64);
         let Some(p) = self.peers.get_mut(&peer) else {
             return;
         };
-        if now.saturating_duration_since(p.bucket_started) >= Duration::from_millis(500) {
+        let estimate = p.offset_buckets[0].max(p.offset_buckets[1]);
+        if sample < estimate.saturating_sub(STEP_BACK_US) {
+            // The peer stepped back (it was the odd one out): its older, more advanced
+            // samples no longer hold, and must not corroborate anyone else's.
+            p.offset_buckets = [i64::MIN; 2];
+            p.bucket_started = now;
+        } else if now.saturating_duration_since(p.bucket_started) >= Duration::from_millis(500) {
             p.offset_buckets = [i64::MIN, p.offset_buckets[0]];
             p.bucket_started = now;
         }
         p.offset_buckets[0] = p.offset_buckets[0].max(sample);
-        let estimate = p.offset_buckets[0].max(p.offset_buckets[1]);
-        if estimate > 0 {
-            self.offset_us = self.offset_us.saturating_add(estimate);
-            for q in self.peers.values_mut() {
-                for b in &mut q.offset_buckets {
-                    *b = b.saturating_sub(estimate);
-                }
+        self.adjust_time(now);
+    }
+
+    /// Moves network time by the corroborated estimate (see the module invariants): the
+    /// second most advanced of 0 (this node) and every live peer's least-delay estimate, or
+    /// the most advanced when only one peer is heard, then a slew towards the most advanced.
+    /// Once this node holds a slot, listening peers' estimates are not counted.
+    fn adjust_time(&mut self, now: Instant) {
+        // A node holding a slot follows only peers holding one: a listening peer has yet to
+        // adopt the team's time, and must not drag a settled schedule towards its own.
+        let settled = self.slot().is_some();
+        // The two most advanced estimates, this node's own (0) among them, and how many.
+        let (mut most_advanced, mut second, mut count) = (0i64, i64::MIN, 1usize);
+        let estimates = self
+            .peers
+            .values()
+            .filter(|p| self.live(p, now) && !(settled && p.slot == NO_SLOT))
+            .map(|p| p.offset_buckets[0].max(p.offset_buckets[1]))
+            .filter(|&e| e != i64::MIN);
+        for e in estimates {
+            count += 1;
+            if e > most_advanced {
+                second = most_advanced;
+                most_advanced = e;
+            } else if e > second {
+                second = e;
             }
         }
+        let corroborated = if count >= 3 { second } else { most_advanced };
+        let elapsed = now
+            .as_micros()
+            .saturating_sub(self.last_adjusted.as_micros())
+            .min(SLEW_ELAPSED_MAX_US);
+        self.last_adjusted = now;
+        let slew = (elapsed * SLEW_PPM / 1_000_000) as i64;
+        let step = if corroborated < -STEP_BACK_US {
+            corroborated
+        } else {
+            corroborated.max(most_advanced.min(slew)).max(0)
+        };
+        if step == 0 {
+            return;
+        }
+        self.offset_us = self.offset_us.saturating_add(step);
+        for q in self.peers.values_mut() {
+            for b in q.offset_buckets.iter_mut().filter(|b| **b != i64::MIN) {
+                *b = b.saturating_sub(step);
+            }
+        }
+        if step < 0 {
+            // Slot instances already used now lie ahead: forget them, so that neither a
+            // message in hand nor a used instance outlives the step.
+            if let Some(h) = self.holding_mut() {
+                h.sending_instance = None;
+                h.done_instance = None;
+            }
+        }
+    }
+
+    /// Once per drift window: whether this node's offset to local time grew faster than
+    /// [`DRIFT_WARN_PPM`], and for how many windows in a row.
+    fn watch_drift(&mut self, now: Instant) {
+        let (started, offset) = self.drift_window;
+        let elapsed = now.saturating_duration_since(started);
+        if elapsed < DRIFT_WINDOW {
+            return;
+        }
+        let elapsed_us = i64::try_from(crate::time::duration_micros(elapsed)).unwrap_or(i64::MAX);
+        let grown = self.offset_us.saturating_sub(offset);
+        let fast = grown > elapsed_us.saturating_mul(DRIFT_WARN_PPM) / 1_000_000;
+        self.drifting_windows = if fast {
+            self.drifting_windows.saturating_add(1)
+        } else {
+            0
+        };
+        self.drift_window = (now, self.offset_us);
     }
 
     /// Takes in a peer's schedule block: its reservation, its report on us, a time sync
@@ -608,7 +770,7 @@ impl Tdma {
 
 impl Scheduler for Tdma {
     fn on_publish(&mut self, now: Instant) {
-        self.last_publish_net = Some(self.net(now));
+        self.last_publish = Some(now);
     }
 
     fn transmit_permitted(&mut self, now: Instant) -> bool {
@@ -732,6 +894,7 @@ impl Scheduler for Tdma {
             slot: NO_SLOT,
             next_slot: NO_SLOT,
             cycle_slots: 0,
+            first_heard: now,
             last_heard: now,
             offset_buckets: [i64::MIN; 2],
             bucket_started: now,
@@ -771,6 +934,7 @@ impl Scheduler for Tdma {
             self.pick_slot(now);
         }
         self.adapt_rate(now);
+        self.watch_drift(now);
         self.refresh_wakeup(now);
     }
 
@@ -789,6 +953,12 @@ impl Scheduler for Tdma {
             network_offset_us: self.offset_us,
             conflicts: self.conflicts,
             slot_picks: self.slot_picks,
+            network_time_drifting: self.drifting_windows >= 2,
         }
+    }
+
+    fn max_peer_silence(&self) -> Duration {
+        // The reservation timeout: a live peer is never lost while its slot is reserved.
+        Duration::from_micros(reservation_timeout_us(self.last_cycle_us))
     }
 }
