@@ -268,15 +268,21 @@ impl Embedding {
     /// Whether every tensor value is finite: no f16 or f32 NaN or infinity (an exponent of
     /// all ones). A u8 tensor always is: its quantisation is checked finite when built.
     pub fn is_finite(&self) -> bool {
+        // An element is NaN or infinite exactly when its exponent bits are all ones. The
+        // little-endian high byte (f16) or two high bytes (f32) hold them; folding without
+        // an early exit lets the loop vectorise (this runs on every message sent and received).
+        let exponent_full = |chunk: &[u8], high: usize, mask: u16| {
+            let bits = u16::from_le_bytes([chunk[high - 1], chunk[high]]);
+            bits & mask == mask
+        };
+        let any_full = |size: usize, mask: u16| {
+            self.tensor
+                .chunks_exact(size)
+                .fold(false, |any, v| any | exponent_full(v, size - 1, mask))
+        };
         match self.dtype {
-            Dtype::F16 => self
-                .tensor
-                .chunks_exact(2)
-                .all(|v| u16::from_le_bytes([v[0], v[1]]) & 0x7c00 != 0x7c00),
-            Dtype::F32 => self
-                .tensor
-                .chunks_exact(4)
-                .all(|v| u32::from_le_bytes([v[0], v[1], v[2], v[3]]) & 0x7f80_0000 != 0x7f80_0000),
+            Dtype::F16 => !any_full(2, 0x7c00),
+            Dtype::F32 => !any_full(4, 0x7f80),
             Dtype::U8 => true,
         }
     }
@@ -380,6 +386,55 @@ pub fn decode(bytes: &[u8]) -> Result<Embedding, DropReason> {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
+
+    #[test]
+    fn non_finite_elements_are_found_wherever_they_are() {
+        let tensor_of = |dtype: Dtype, element: &[u8], at: usize| {
+            let size = dtype.size();
+            let mut t = vec![0u8; 4 * 3 * size];
+            // Largest finite values everywhere else.
+            for c in t.chunks_exact_mut(size) {
+                match dtype {
+                    Dtype::F16 => c.copy_from_slice(&0x7bffu16.to_le_bytes()),
+                    _ => c.copy_from_slice(&f32::MAX.to_le_bytes()),
+                }
+            }
+            t[at * size..(at + 1) * size].copy_from_slice(element);
+            Embedding::new(0, 0, ModelId::new("m").unwrap(), dtype, 4, 3, Vec::new(), t).unwrap()
+        };
+        let f16_inf = 0x7c00u16.to_le_bytes();
+        let f16_nan = 0xfe01u16.to_le_bytes();
+        let f16_max = 0xfbffu16.to_le_bytes();
+        for at in [0, 5, 11] {
+            assert!(
+                !tensor_of(Dtype::F16, &f16_inf, at).is_finite(),
+                "f16 inf at {at}"
+            );
+            assert!(
+                !tensor_of(Dtype::F16, &f16_nan, at).is_finite(),
+                "f16 nan at {at}"
+            );
+            assert!(
+                tensor_of(Dtype::F16, &f16_max, at).is_finite(),
+                "f16 -max at {at}"
+            );
+            let inf = f32::NEG_INFINITY.to_le_bytes();
+            let nan = f32::NAN.to_le_bytes();
+            assert!(
+                !tensor_of(Dtype::F32, &inf, at).is_finite(),
+                "f32 -inf at {at}"
+            );
+            assert!(
+                !tensor_of(Dtype::F32, &nan, at).is_finite(),
+                "f32 nan at {at}"
+            );
+            let min = f32::MIN_POSITIVE.to_le_bytes();
+            assert!(
+                tensor_of(Dtype::F32, &min, at).is_finite(),
+                "f32 min at {at}"
+            );
+        }
+    }
 
     /// A 128 x 24 f16 embedding like the deployed CoViS-Net model's, with a recognisable
     /// byte pattern.
