@@ -8,10 +8,17 @@
 //! |---|---|---|
 //! | `replay_fresh` | a datagram captured in the last 50 ms, verbatim | `replayed` |
 //! | `replay_old` | a datagram captured at least 2 s ago, verbatim | `replayed`, or `stale_epoch` once its sender restarted |
+//! | `replay_old_epoch` | a datagram from the first seconds of an epoch its sender has since left (it restarted), verbatim, again and again | `stale_epoch` |
 //! | `tampered` | a capture of a sender's current epoch, moved to a fresh counter, one body or tag byte flipped | `auth_failed` |
 //! | `forged_wrong_key` | a new embedding fragment claiming a captured node id and epoch, counter far ahead, sealed under a random key | `auth_failed` |
 //! | `forged_insecure` | the same, in the insecure CRC-32 mode | `auth_mode_mismatch` |
 //! | `garbage` | 0..=1400 random bytes, half of them behind the covis magic and version | `truncated`, `bad_magic`, `unknown_kind`, ... |
+//!
+//! `replay_old_epoch` is the replay-after-restart attack: it needs a sender that restarted
+//! (the swarm's `--kill-at` and `--kill-every`), and it bites a receiver that restarted
+//! after it (one that never knew the old epoch, so cannot tell it is old) unless the
+//! protocol can tell a recorded epoch from a live one. It keeps being sent for the whole
+//! run, so every receiver meets it in every state (fresh, restarted, joined late).
 //!
 //! Tampered and forged datagrams carry a counter ahead of everything captured from their
 //! sender because receivers check the replay window before the tag: a stale counter would be
@@ -26,14 +33,16 @@
 //!
 //! # Invariants
 //! - Nothing here panics on any input; captured bytes are attacker-controlled too.
-//! - Memory is bounded: at most [`RECENT_CAPTURES`] + [`ARCHIVED_CAPTURES`] datagrams of at
-//!   most [`MAX_CAPTURE_LEN`] bytes each, and [`MAX_TRACKED_NODES`] senders.
+//! - Memory is bounded: at most [`RECENT_CAPTURES`] + [`ARCHIVED_CAPTURES`] +
+//!   [`EPOCH_CAPTURES`] datagrams of at most [`MAX_CAPTURE_LEN`] bytes each, and
+//!   [`MAX_TRACKED_NODES`] senders.
 //! - No datagram this module writes is sealed under the swarm key: it never has the key.
 //! - The same seed and the same calls give the same datagrams.
 
 use std::collections::{BTreeMap, VecDeque};
 use std::io::ErrorKind;
 use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
+use std::path::PathBuf;
 use std::time::Duration;
 
 use covis_contract::air::{Deliver, Envelope, MAX_MSDU_UDP_PAYLOAD};
@@ -46,6 +55,8 @@ use covis_protocol::wire::{Header, Kind, CRC_LEN, HEADER_LEN, MAGIC, TAG_LEN, VE
 use covis_protocol::{Auth, DropReason, Dtype, Embedding, ModelId, SwarmKey, NOMINAL_MESSAGE_LEN};
 use covis_sim_net::cli::Args;
 use covis_sim_net::Position;
+
+use crate::insider::{Insider, InsiderAttack};
 use serde_json::json;
 
 /// The injector's hub node id unless `--node` says otherwise: far above any robot's.
@@ -67,6 +78,18 @@ pub const RECENT_MAX_AGE_US: u64 = 1_000_000;
 pub const ARCHIVE_INTERVAL_US: u64 = 5_000;
 /// Archived captures older than this are forgotten, microseconds.
 pub const ARCHIVE_MAX_AGE_US: u64 = 10_000_000;
+/// Most captures kept from the first seconds of epochs, for `replay_old_epoch` (oldest
+/// forgotten first; never forgotten for age: an epoch's records are the attack).
+pub const EPOCH_CAPTURES: usize = 1024;
+/// Captures kept from the start of each epoch of a sender.
+pub const CAPTURES_PER_EPOCH: u32 = 32;
+/// Only datagrams heard this soon after a sender's epoch first appeared are kept for
+/// `replay_old_epoch`, microseconds.
+pub const EPOCH_START_US: u64 = 5_000_000;
+/// Hub node ids from this one up are attackers' stations (the injectors); robots' hub node
+/// ids are their node ids, 1 to 64. An injector ignores what other injectors send, so that
+/// it learns only the team's epochs and counters.
+pub const ATTACKER_STATIONS_FROM: u32 = 3_000_000_000;
 /// Longest datagram captured: the most the air carries. Longer ones are ignored.
 pub const MAX_CAPTURE_LEN: usize = MAX_MSDU_UDP_PAYLOAD;
 /// Most senders whose node id, epoch and counters are remembered for forging.
@@ -84,6 +107,8 @@ pub enum Attack {
     ReplayFresh,
     /// A capture at least [`OLD_REPLAY_US`] old, verbatim.
     ReplayOld,
+    /// A capture from the start of an epoch its sender has left, verbatim.
+    ReplayOldEpoch,
     /// A capture of a sender's current epoch at a fresh counter, one body or tag byte flipped.
     Tampered,
     /// A fresh fragment claiming a captured node and epoch, sealed under a random key.
@@ -96,9 +121,10 @@ pub enum Attack {
 
 impl Attack {
     /// Every attack, in the order [`Forger::next`] cycles through them.
-    pub const ALL: [Attack; 6] = [
+    pub const ALL: [Attack; 7] = [
         Attack::ReplayFresh,
         Attack::ReplayOld,
+        Attack::ReplayOldEpoch,
         Attack::Tampered,
         Attack::ForgedWrongKey,
         Attack::ForgedInsecure,
@@ -110,16 +136,12 @@ impl Attack {
         match self {
             Attack::ReplayFresh => "replay_fresh",
             Attack::ReplayOld => "replay_old",
+            Attack::ReplayOldEpoch => "replay_old_epoch",
             Attack::Tampered => "tampered",
             Attack::ForgedWrongKey => "forged_wrong_key",
             Attack::ForgedInsecure => "forged_insecure",
             Attack::Garbage => "garbage",
         }
-    }
-
-    /// Position in [`Attack::ALL`].
-    pub fn index(self) -> usize {
-        self as usize
     }
 
     /// The drop reasons a keyed receiver of the team counts for this attack, provided it
@@ -130,6 +152,7 @@ impl Attack {
         match self {
             // Right after a sender restarts, the freshest capture can be of its last life.
             Attack::ReplayFresh | Attack::ReplayOld => &[Replayed, StaleEpoch],
+            Attack::ReplayOldEpoch => &[StaleEpoch],
             Attack::Tampered | Attack::ForgedWrongKey => &[AuthFailed],
             Attack::ForgedInsecure => &[AuthModeMismatch],
             // Whatever the header checks find first; a random header that parses fails
@@ -213,6 +236,10 @@ impl CaptureRing {
 #[derive(Clone, Copy, Debug)]
 struct SeenNode {
     epoch: u64,
+    /// When its current epoch was first heard.
+    epoch_since_us: u64,
+    /// Captures of its current epoch kept for `replay_old_epoch`.
+    epoch_kept: u32,
     highest_counter: u64,
     highest_sequence: u32,
     last_seen_us: u64,
@@ -227,6 +254,8 @@ pub struct Forger {
     rng: Rng,
     recent: CaptureRing,
     archive: CaptureRing,
+    /// Captures from the first seconds of each epoch (for `replay_old_epoch`).
+    epoch_starts: CaptureRing,
     last_archived_us: Option<u64>,
     nodes: BTreeMap<u32, SeenNode>,
     /// Index into [`Attack::ALL`] of the next attack to try.
@@ -269,6 +298,7 @@ impl Forger {
             rng,
             recent: CaptureRing::new(RECENT_CAPTURES, RECENT_MAX_AGE_US),
             archive: CaptureRing::new(ARCHIVED_CAPTURES, ARCHIVE_MAX_AGE_US),
+            epoch_starts: CaptureRing::new(EPOCH_CAPTURES, u64::MAX),
             last_archived_us: None,
             nodes: BTreeMap::new(),
             next_attack: 0,
@@ -292,12 +322,15 @@ impl Forger {
             }
         };
         self.captured = self.captured.saturating_add(1);
-        self.learn(now_us, &header);
+        let epoch_start = self.learn(now_us, &header);
         let capture = Capture {
             at_us: now_us,
             header,
             bytes: datagram.to_vec(),
         };
+        if epoch_start {
+            self.epoch_starts.push(capture.clone());
+        }
         let archive_due = self
             .last_archived_us
             .is_none_or(|last| now_us.saturating_sub(last) >= ARCHIVE_INTERVAL_US);
@@ -309,8 +342,9 @@ impl Forger {
         self.prune(now_us);
     }
 
-    /// Updates what is known of the header's sender.
-    fn learn(&mut self, now_us: u64, header: &Header) {
+    /// Updates what is known of the header's sender; true if the datagram is one of the
+    /// first of its epoch, to be kept for `replay_old_epoch`.
+    fn learn(&mut self, now_us: u64, header: &Header) -> bool {
         if !self.nodes.contains_key(&header.node_id) && self.nodes.len() >= MAX_TRACKED_NODES {
             let stalest = self
                 .nodes
@@ -323,6 +357,8 @@ impl Forger {
         }
         let fresh = SeenNode {
             epoch: header.boot_epoch,
+            epoch_since_us: now_us,
+            epoch_kept: 0,
             highest_counter: header.counter,
             highest_sequence: header.sequence,
             last_seen_us: now_us,
@@ -337,6 +373,12 @@ impl Forger {
         node.highest_counter = node.highest_counter.max(header.counter);
         node.highest_sequence = node.highest_sequence.max(header.sequence);
         node.last_seen_us = now_us;
+        let keep = node.epoch_kept < CAPTURES_PER_EPOCH
+            && now_us.saturating_sub(node.epoch_since_us) <= EPOCH_START_US;
+        if keep {
+            node.epoch_kept += 1;
+        }
+        keep
     }
 
     fn prune(&mut self, now_us: u64) {
@@ -370,6 +412,15 @@ impl Forger {
             Attack::ReplayOld => {
                 let old = |c: &Capture| now_us.saturating_sub(c.at_us) >= OLD_REPLAY_US;
                 Some(self.archive.pick(&mut self.rng, old)?.bytes.clone())
+            }
+            Attack::ReplayOldEpoch => {
+                let nodes = &self.nodes;
+                let left = |c: &Capture| {
+                    nodes
+                        .get(&c.header.node_id)
+                        .is_some_and(|n| n.epoch != c.header.boot_epoch)
+                };
+                Some(self.epoch_starts.pick(&mut self.rng, left)?.bytes.clone())
             }
             Attack::Tampered => self.tampered(),
             Attack::ForgedWrongKey => self.forged(now_us, true),
@@ -483,14 +534,15 @@ impl Forger {
         self.ignored
     }
 
-    /// Captured datagrams held now (at most [`RECENT_CAPTURES`] + [`ARCHIVED_CAPTURES`]).
+    /// Captured datagrams held now (at most [`RECENT_CAPTURES`] + [`ARCHIVED_CAPTURES`] +
+    /// [`EPOCH_CAPTURES`]).
     pub fn held(&self) -> usize {
-        self.recent.entries.len() + self.archive.entries.len()
+        self.recent.entries.len() + self.archive.entries.len() + self.epoch_starts.entries.len()
     }
 
     /// Bytes of captured datagrams held now (at most [`MAX_CAPTURE_LEN`] per datagram held).
     pub fn held_bytes(&self) -> usize {
-        self.recent.bytes_held() + self.archive.bytes_held()
+        self.recent.bytes_held() + self.archive.bytes_held() + self.epoch_starts.bytes_held()
     }
 
     /// Senders remembered for forging (at most [`MAX_TRACKED_NODES`]).
@@ -500,56 +552,86 @@ impl Forger {
 }
 
 /// What the injector did, printed as one line of JSON when it stops.
-#[derive(Default, Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct InjectReport {
-    /// Datagrams captured from the air.
+    /// `hostile` (no key) or `insider` (the key).
+    pub mode: &'static str,
+    /// Datagrams captured from the air (hostile: those whose header parsed; insider: those
+    /// the ear accepted).
     pub captured: u64,
-    /// Datagrams heard but not captured (no covis header, or too long).
+    /// Datagrams heard but not captured.
     pub capture_ignored: u64,
-    /// Hostile datagrams sent, per attack, indexed by [`Attack::index`].
-    pub sent_by_attack: [u64; Attack::ALL.len()],
+    /// Attacks made, by attack name (every attack of the mode listed, 0 if none made); an
+    /// insider's Sybil burst counts once.
+    pub attacks: BTreeMap<&'static str, u64>,
+    /// Datagrams sent, by attack name (a Sybil burst counts each of its datagrams).
+    pub sent: BTreeMap<&'static str, u64>,
     /// Hostile datagrams the socket refused to send.
     pub send_errors: u64,
 }
 
 impl InjectReport {
-    /// Counts one hostile datagram of `attack` sent.
-    pub fn record_sent(&mut self, attack: Attack) {
-        let count = &mut self.sent_by_attack[attack.index()];
-        *count = count.saturating_add(1);
+    /// An empty report for the attacks named `names`.
+    pub fn new(mode: &'static str, names: &[&'static str]) -> InjectReport {
+        let zero: BTreeMap<&'static str, u64> = names.iter().map(|&n| (n, 0)).collect();
+        InjectReport {
+            mode,
+            captured: 0,
+            capture_ignored: 0,
+            attacks: zero.clone(),
+            sent: zero,
+            send_errors: 0,
+        }
     }
 
-    /// Hostile datagrams of `attack` sent.
-    pub fn sent(&self, attack: Attack) -> u64 {
-        self.sent_by_attack[attack.index()]
+    /// An empty report of the keyless injector.
+    pub fn hostile() -> InjectReport {
+        InjectReport::new("hostile", &Attack::ALL.map(Attack::name))
     }
 
-    /// Hostile datagrams sent, all attacks together.
+    /// An empty report of the insider.
+    pub fn insider() -> InjectReport {
+        InjectReport::new("insider", &InsiderAttack::ALL.map(InsiderAttack::name))
+    }
+
+    /// Counts one attack called `name` made of `datagrams` datagrams, `failed` of which the
+    /// socket refused.
+    pub fn record(&mut self, name: &'static str, datagrams: u64, failed: u64) {
+        let made = self.attacks.entry(name).or_insert(0);
+        *made = made.saturating_add(1);
+        let sent = self.sent.entry(name).or_insert(0);
+        *sent = sent.saturating_add(datagrams.saturating_sub(failed));
+        self.send_errors = self.send_errors.saturating_add(failed);
+    }
+
+    /// Datagrams sent for the attack called `name`.
+    pub fn sent(&self, name: &str) -> u64 {
+        self.sent.get(name).copied().unwrap_or(0)
+    }
+
+    /// Datagrams sent, all attacks together.
     pub fn sent_total(&self) -> u64 {
-        self.sent_by_attack
-            .iter()
-            .fold(0, |sum, &n| sum.saturating_add(n))
+        self.sent.values().fold(0, |sum, &n| sum.saturating_add(n))
     }
 
-    /// The report as a JSON object: `captured`, `capture_ignored`, `sent` (the total),
-    /// `send_errors` and `by_attack` ({attack name: datagrams sent}, every attack listed).
+    /// The report as a JSON object: `mode`, `captured`, `capture_ignored`, `sent` (the
+    /// total), `send_errors`, `by_attack` ({attack name: datagrams sent}) and
+    /// `attacks_by_kind` ({attack name: attacks made}), every attack of the mode listed.
     pub fn to_json(&self) -> serde_json::Value {
-        let by_attack: serde_json::Map<String, serde_json::Value> = Attack::ALL
-            .iter()
-            .map(|&a| (a.name().to_string(), json!(self.sent(a))))
-            .collect();
         json!({
+            "mode": self.mode,
             "captured": self.captured,
             "capture_ignored": self.capture_ignored,
             "sent": self.sent_total(),
             "send_errors": self.send_errors,
-            "by_attack": by_attack,
+            "by_attack": self.sent,
+            "attacks_by_kind": self.attacks,
         })
     }
 }
 
-const USAGE: &str = "usage: covis-swarm inject --hub ADDR [--node ID] [--rate HZ] \
-                     [--duration S (0: until SIGINT/SIGTERM)] [--seed N] [--x M --y M]";
+const USAGE: &str = "usage: covis-swarm inject --hub ADDR [--insider --key-file PATH] [--node ID] \
+                     [--rate HZ] [--duration S (0: until SIGINT/SIGTERM)] [--seed N] [--x M --y M]";
 /// How often HELLO and POSITION are repeated, so that a restarted hub learns them again.
 const HELLO_INTERVAL: Duration = Duration::from_secs(1);
 /// Longest wait in one receive, so that stop requests are seen promptly.
@@ -569,12 +651,14 @@ struct Options {
     duration: Option<Duration>,
     seed: u64,
     position: Position,
+    /// `--insider --key-file PATH`: the key file.
+    insider_key: Option<PathBuf>,
 }
 
 impl Options {
     fn parse(args: &[String]) -> Result<Options, String> {
         let err = |e: String| format!("covis-swarm inject: {e}\n{USAGE}");
-        let mut a = Args::parse(args).map_err(err)?;
+        let mut a = Args::parse_with_switches(args, &["insider"]).map_err(err)?;
         let hub = a
             .take("hub")
             .ok_or_else(|| err("--hub ADDR is required".into()))?;
@@ -583,7 +667,20 @@ impl Options {
             .ok()
             .and_then(|mut addrs| addrs.next())
             .ok_or_else(|| err(format!("--hub {hub}: not a host:port address")))?;
-        let node: u32 = a.get("node", DEFAULT_NODE).map_err(err)?;
+        let insider = a.switch("insider");
+        let key_file = a.take("key-file").map(PathBuf::from);
+        let insider_key = match (insider, key_file) {
+            (true, Some(path)) => Some(path),
+            (true, None) => return Err(err("--insider needs --key-file PATH".into())),
+            (false, Some(_)) => return Err(err("--key-file is for --insider only".into())),
+            (false, None) => None,
+        };
+        let default_node = if insider {
+            DEFAULT_INSIDER_NODE
+        } else {
+            DEFAULT_NODE
+        };
+        let node: u32 = a.get("node", default_node).map_err(err)?;
         let rate: f64 = a.get("rate", DEFAULT_RATE_HZ).map_err(err)?;
         if !(rate > 0.0 && rate <= MAX_RATE_HZ) {
             return Err(err(format!(
@@ -610,6 +707,7 @@ impl Options {
             duration,
             seed,
             position: Position::new(x, y),
+            insider_key,
         })
     }
 }
@@ -618,21 +716,77 @@ impl Options {
 /// and SIGTERM handler, runs the injector against the hub until the duration is over or a
 /// signal arrives, then prints the [`InjectReport`] as one line of JSON on stdout.
 ///
-/// Flags: `--hub ADDR` (required), `--node ID` (its hub node id, default [`DEFAULT_NODE`]),
-/// `--rate HZ` (hostile datagrams per second, default 20), `--duration S` (0, the default:
-/// until signalled), `--seed N` (default 1), `--x M --y M` (its position, default 0, 0).
-/// Errors (bad arguments, no socket) come back as a message.
+/// Flags: `--hub ADDR` (required), `--insider --key-file PATH` (the key holder of
+/// [`crate::insider`] instead of the keyless attacker), `--node ID` (its hub node id,
+/// default [`DEFAULT_NODE`], [`DEFAULT_INSIDER_NODE`] with `--insider`), `--rate HZ`
+/// (attacks per second, default 20), `--duration S` (0, the default: until signalled),
+/// `--seed N` (default 1), `--x M --y M` (its position, default 0, 0). Errors (bad
+/// arguments, an unreadable key file, no socket) come back as a message.
 pub fn main(args: &[String]) -> Result<(), String> {
     let options = Options::parse(args)?;
+    let mut attacker = match &options.insider_key {
+        None => Attacker::Hostile(Box::new(Forger::new(options.seed))),
+        Some(path) => {
+            let key = covis_contract::keyfile::read(path)
+                .map_err(|e| format!("covis-swarm inject: {e}"))?;
+            Attacker::Insider(Box::new(Insider::new(key, options.seed)))
+        }
+    };
     crate::signal::install()?;
-    let report = run(&options, crate::signal::stop_requested)?;
+    let report = run(&options, &mut attacker, crate::signal::stop_requested)?;
     println!("{}", report.to_json());
     Ok(())
 }
 
+/// The hub node id of the insider unless `--node` says otherwise.
+pub const DEFAULT_INSIDER_NODE: u32 = DEFAULT_NODE + 1;
+
+/// Either attacker, behind the one process loop.
+enum Attacker {
+    Hostile(Box<Forger>),
+    Insider(Box<Insider>),
+}
+
+impl Attacker {
+    fn hear(&mut self, now_us: u64, datagram: &[u8]) {
+        match self {
+            Attacker::Hostile(f) => f.capture(now_us, datagram),
+            Attacker::Insider(i) => i.hear(now_us, datagram),
+        }
+    }
+
+    /// The next attack's name and datagrams.
+    fn next(&mut self, now_us: u64) -> Option<(&'static str, Vec<Vec<u8>>)> {
+        match self {
+            Attacker::Hostile(f) => f.next(now_us).map(|(a, d)| (a.name(), vec![d])),
+            Attacker::Insider(i) => i.next(now_us).map(|(a, d)| (a.name(), d)),
+        }
+    }
+
+    fn empty_report(&self) -> InjectReport {
+        match self {
+            Attacker::Hostile(_) => InjectReport::hostile(),
+            Attacker::Insider(_) => InjectReport::insider(),
+        }
+    }
+
+    /// Fills in what was captured of the `heard` datagrams handed to [`Attacker::hear`].
+    fn count_captures(&self, heard: u64, report: &mut InjectReport) {
+        report.captured = match self {
+            Attacker::Hostile(f) => f.captured(),
+            Attacker::Insider(i) => i.heard(),
+        };
+        report.capture_ignored = heard.saturating_sub(report.captured);
+    }
+}
+
 /// The injector's loop, until `stop()` or the duration: registers with the hub (HELLO and
-/// POSITION, again every second), captures what it delivers, sends one attack per period.
-fn run(options: &Options, stop: impl Fn() -> bool) -> Result<InjectReport, String> {
+/// POSITION, again every second), captures what it delivers, makes one attack per period.
+fn run(
+    options: &Options,
+    attacker: &mut Attacker,
+    stop: impl Fn() -> bool,
+) -> Result<InjectReport, String> {
     let socket = UdpSocket::bind("127.0.0.1:0")
         .map_err(|e| format!("covis-swarm inject: binding 127.0.0.1:0: {e}"))?;
     let hello = Envelope::Hello { node: options.node }.encode();
@@ -647,8 +801,8 @@ fn run(options: &Options, stop: impl Fn() -> bool) -> Result<InjectReport, Strin
             .send_to(envelope, options.hub)
             .map_err(|e| format!("covis-swarm inject: sending to {}: {e}", options.hub))?;
     }
-    let mut forger = Forger::new(options.seed);
-    let mut report = InjectReport::default();
+    let mut report = attacker.empty_report();
+    let mut heard = 0u64;
     let start = std::time::Instant::now();
     let mut next_hello = start + HELLO_INTERVAL;
     let mut next_attack = start + options.period;
@@ -667,16 +821,19 @@ fn run(options: &Options, stop: impl Fn() -> bool) -> Result<InjectReport, Strin
             next_hello = now + HELLO_INTERVAL;
         }
         if now >= next_attack {
-            if let Some((attack, datagram)) = forger.next(now_us) {
-                let envelope = Envelope::Data {
-                    node: options.node,
-                    datagram: &datagram,
+            if let Some((name, datagrams)) = attacker.next(now_us) {
+                let mut failed = 0;
+                for datagram in &datagrams {
+                    let envelope = Envelope::Data {
+                        node: options.node,
+                        datagram,
+                    }
+                    .encode();
+                    if socket.send_to(&envelope, options.hub).is_err() {
+                        failed += 1;
+                    }
                 }
-                .encode();
-                match socket.send_to(&envelope, options.hub) {
-                    Ok(_) => report.record_sent(attack),
-                    Err(_) => report.send_errors = report.send_errors.saturating_add(1),
-                }
+                report.record(name, datagrams.len() as u64, failed);
             }
             next_attack += options.period;
             // After a stall, carry on at the rate rather than catching up in a burst.
@@ -693,14 +850,13 @@ fn run(options: &Options, stop: impl Fn() -> bool) -> Result<InjectReport, Strin
             .set_read_timeout(Some(wait))
             .map_err(|e| format!("covis-swarm inject: socket timeout: {e}"))?;
         match socket.recv_from(&mut buf) {
-            Ok((len, _)) => {
-                if let Some(deliver) = Deliver::parse(&buf[..len]) {
-                    if deliver.from != options.node {
-                        let now_us = duration_micros(start.elapsed());
-                        forger.capture(now_us, deliver.datagram);
-                    }
+            Ok((len, _)) => match Deliver::parse(&buf[..len]) {
+                Some(d) if d.from != options.node && d.from < ATTACKER_STATIONS_FROM => {
+                    heard += 1;
+                    attacker.hear(duration_micros(start.elapsed()), d.datagram);
                 }
-            }
+                _ => {}
+            },
             Err(e)
                 if matches!(
                     e.kind(),
@@ -710,8 +866,7 @@ fn run(options: &Options, stop: impl Fn() -> bool) -> Result<InjectReport, Strin
             Err(_) => std::thread::sleep(POLL_INTERVAL),
         }
     }
-    report.captured = forger.captured();
-    report.capture_ignored = forger.ignored();
+    attacker.count_captures(heard, &mut report);
     Ok(report)
 }
 
@@ -857,6 +1012,10 @@ mod tests {
         assert!(count(Attack::ReplayFresh, Replayed) >= Some(50), "{seen:?}");
         assert!(count(Attack::ReplayOld, Replayed) >= Some(10), "{seen:?}");
         assert!(count(Attack::ReplayOld, StaleEpoch) >= Some(10), "{seen:?}");
+        assert!(
+            count(Attack::ReplayOldEpoch, StaleEpoch) >= Some(50),
+            "{seen:?}"
+        );
         assert!(count(Attack::Tampered, AuthFailed) >= Some(50), "{seen:?}");
         assert!(
             count(Attack::ForgedWrongKey, AuthFailed) >= Some(50),
@@ -968,7 +1127,7 @@ mod tests {
                 assert!(out.len() <= MAX_CAPTURE_LEN);
             }
             most_held = most_held.max(forger.held());
-            assert!(forger.held() <= RECENT_CAPTURES + ARCHIVED_CAPTURES);
+            assert!(forger.held() <= RECENT_CAPTURES + ARCHIVED_CAPTURES + EPOCH_CAPTURES);
             assert!(forger.held_bytes() <= forger.held() * MAX_CAPTURE_LEN);
             assert!(forger.tracked_nodes() <= MAX_TRACKED_NODES);
         }
@@ -985,17 +1144,20 @@ mod tests {
     fn the_report_lists_every_attack() {
         let mut report = InjectReport {
             captured: 12,
-            ..InjectReport::default()
+            ..InjectReport::hostile()
         };
-        report.record_sent(Attack::Garbage);
-        report.record_sent(Attack::Garbage);
-        report.record_sent(Attack::Tampered);
+        report.record("garbage", 1, 0);
+        report.record("garbage", 1, 0);
+        report.record("tampered", 1, 1);
         let json = report.to_json();
+        assert_eq!(json["mode"], "hostile");
         assert_eq!(json["captured"], 12);
-        assert_eq!(json["sent"], 3);
+        assert_eq!(json["sent"], 2);
+        assert_eq!(json["send_errors"], 1);
         assert_eq!(json["by_attack"]["garbage"], 2);
-        assert_eq!(json["by_attack"]["tampered"], 1);
-        assert_eq!(json["by_attack"]["replay_old"], 0);
+        assert_eq!(json["by_attack"]["tampered"], 0);
+        assert_eq!(json["attacks_by_kind"]["tampered"], 1);
+        assert_eq!(json["by_attack"]["replay_old_epoch"], 0);
         assert_eq!(
             json["by_attack"].as_object().map(|m| m.len()),
             Some(Attack::ALL.len())
@@ -1003,6 +1165,16 @@ mod tests {
         assert!(!json.to_string().contains('\n'), "one line");
         let names: BTreeSet<_> = Attack::ALL.iter().map(|a| a.name()).collect();
         assert_eq!(names.len(), Attack::ALL.len());
+        // A Sybil burst is one attack of many datagrams.
+        let mut insider = InjectReport::insider();
+        insider.record("sybil", 300, 0);
+        let json = insider.to_json();
+        assert_eq!((json["sent"].as_u64(), json["mode"].as_str()), (Some(300), Some("insider")));
+        assert_eq!(json["attacks_by_kind"]["sybil"], 1);
+        assert_eq!(
+            json["by_attack"].as_object().map(|m| m.len()),
+            Some(InsiderAttack::ALL.len())
+        );
     }
 
     fn args(s: &str) -> Vec<String> {
@@ -1027,11 +1199,16 @@ mod tests {
             ("--hub 127.0.0.1:9 --colour red", "unknown flag --colour"),
             ("--hub 127.0.0.1:9 --rate", "--rate needs a value"),
             ("now --hub 127.0.0.1:9", "unexpected argument"),
+            ("--hub 127.0.0.1:9 --insider", "--insider needs --key-file"),
+            ("--hub 127.0.0.1:9 --key-file k", "for --insider only"),
         ] {
             let message = main(&args(bad)).expect_err(bad);
             assert!(message.contains(says), "`{bad}`: {message}");
             assert!(message.contains("usage: covis-swarm inject"), "{message}");
         }
+        let unreadable = "--hub 127.0.0.1:9 --insider --key-file /nonexistent/swarm.key";
+        let message = main(&args(unreadable)).expect_err(unreadable);
+        assert!(message.contains("/nonexistent/swarm.key"), "{message}");
         let good = Options::parse(&args(
             "--hub 127.0.0.1:9 --node 7 --rate 50 --duration 1.5 --seed 3 --x 1 --y -2",
         ))
@@ -1042,6 +1219,10 @@ mod tests {
         let defaults = Options::parse(&args("--hub 127.0.0.1:9")).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!((defaults.node, defaults.duration), (DEFAULT_NODE, None));
         assert_eq!(defaults.period, Duration::from_millis(50));
+        let insider = Options::parse(&args("--hub 127.0.0.1:9 --insider --key-file k"))
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(insider.node, DEFAULT_INSIDER_NODE);
+        assert_eq!(insider.insider_key, Some(PathBuf::from("k")));
     }
 
     /// The process loop against a stand-in hub on localhost: it registers, places itself,
@@ -1054,7 +1235,10 @@ mod tests {
             hub.local_addr().unwrap_or_else(|e| panic!("{e}"))
         )))
         .unwrap_or_else(|e| panic!("{e}"));
-        let injector = std::thread::spawn(move || run(&options, || false));
+        let injector = std::thread::spawn(move || {
+            let mut attacker = Attacker::Hostile(Box::new(Forger::new(options.seed)));
+            run(&options, &mut attacker, || false)
+        });
         let mut tx = team_endpoint(SENDER, 5);
         tx.publish(Instant::ZERO, covis_embedding(1));
         let real = transmit_all(&mut tx, Instant::ZERO);

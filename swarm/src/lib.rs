@@ -15,6 +15,7 @@ pub mod children;
 pub mod controller;
 pub mod daemon_config;
 pub mod inject;
+pub mod insider;
 pub mod kinematics;
 pub mod link;
 pub mod options;

@@ -1,0 +1,345 @@
+//! The `--insider` injector: an attacker on the air that holds the swarm key.
+//!
+//! A key holder may be a compromised robot, a leaked key file or a plain bug. Everything it
+//! sends is authentic (sealed under the team's key, well-formed, fresh counters), so the
+//! defences that stop the keyless injector ([`crate::inject`]) do not apply: only bounds on
+//! what an authenticated peer may announce do. [`Insider`] cycles through the
+//! [`InsiderAttack`] kinds:
+//!
+//! | attack | what is sent | what it did before the bounds |
+//! |---|---|---|
+//! | `time_push_hour` | a beacon under the insider's own node id, network time one hour ahead of the team's | everyone adopted it (time never goes back) |
+//! | `time_push_far` | the same, network time near `i64::MAX` and near `u64::MAX` in turn | network time stuck there, nobody sends |
+//! | `cycle_stretch` | a beacon announcing `cycle_slots` 1024 (and holding slot 1023) | 15 Hz down to 0.08 Hz, peers lost |
+//! | `counter_jump` | a parity fragment as another real node (its id, its current epoch, its latest sequence), counter 2^62 | that node's real traffic dropped as `replayed` |
+//! | `sybil` | a burst of [`SYBIL_IDS`] beacons, one from each of as many fake node ids | the cycle stretched past the peer timeout, real peers evicted (`peer_table_full`) |
+//!
+//! The insider learns the team's network time the way a robot does: a covis-protocol
+//! [`Endpoint`] with the key (its "ear", which never transmits) takes in every datagram
+//! heard, and its network time is the team's. Its pushes are relative to that, so they
+//! compound on a team that adopts them. What it learns of the real nodes (id, current
+//! epoch, latest sequence) comes from the headers of datagrams the ear accepted.
+//!
+//! # Invariants
+//! - Nothing here panics on any input; heard bytes are attacker-controlled too.
+//! - Memory is bounded: the ear's own limits, [`MAX_TRACKED_NODES`] real nodes and
+//!   [`SYBIL_IDS`] fake identities.
+//! - Every datagram written is sealed under the key given, well-formed, and carries a
+//!   counter its claimed sender has never used (so a receiver with the key accepts it up to
+//!   the point where a bound on announced fields should act).
+//! - The same seed, key and calls give the same datagrams.
+
+use std::collections::BTreeMap;
+
+use covis_protocol::auth::write_datagram;
+use covis_protocol::wire::{Header, Kind, ScheduleBlock, HEADER_LEN, NO_SLOT, TAG_LEN};
+use covis_protocol::fragment::layout;
+use covis_protocol::{
+    Auth, Endpoint, EndpointConfig, Identity, Instant, NodeId, SwarmKey, NOMINAL_MESSAGE_LEN,
+};
+
+use crate::inject::MAX_TRACKED_NODES;
+
+/// The node id the insider's own beacons (time pushes, cycle stretches) claim: no robot's.
+pub const INSIDER_NODE_ID: u32 = 0x00c0_ffee;
+/// The first of the Sybil burst's fake node ids; the rest follow it.
+pub const SYBIL_FIRST_ID: u32 = 0x0100_0000;
+/// Fake node ids in one Sybil burst (the same ids every burst).
+pub const SYBIL_IDS: u32 = 300;
+/// How far ahead of the team's network time `time_push_hour` stamps, microseconds.
+pub const HOUR_PUSH_US: u64 = 3_600_000_000;
+/// The network times `time_push_far` stamps, in turn: near the signed and the unsigned
+/// maximum (the first is where the daemons' arithmetic overflowed).
+pub const FAR_TIMES_US: [u64; 2] = [i64::MAX as u64 - 1_000_000, u64::MAX - 1_000_000];
+/// The cycle length `cycle_stretch` announces, slots.
+pub const STRETCHED_CYCLE_SLOTS: u16 = 1024;
+/// The counter `counter_jump` starts at: far past anything a real node sends.
+pub const JUMPED_COUNTER: u64 = 1 << 62;
+
+/// One kind of authenticated attack.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum InsiderAttack {
+    /// A beacon one hour ahead of the team's network time.
+    TimePushHour,
+    /// A beacon near the largest network time.
+    TimePushFar,
+    /// A beacon announcing a 1024-slot cycle.
+    CycleStretch,
+    /// A datagram as another real node with its counter jumped to 2^62.
+    CounterJump,
+    /// A burst of beacons from [`SYBIL_IDS`] fake node ids.
+    Sybil,
+}
+
+impl InsiderAttack {
+    /// Every attack, in the order [`Insider::next`] cycles through them.
+    pub const ALL: [InsiderAttack; 5] = [
+        InsiderAttack::TimePushHour,
+        InsiderAttack::TimePushFar,
+        InsiderAttack::CycleStretch,
+        InsiderAttack::CounterJump,
+        InsiderAttack::Sybil,
+    ];
+
+    /// The attack's name in reports (snake case, stable).
+    pub fn name(self) -> &'static str {
+        match self {
+            InsiderAttack::TimePushHour => "time_push_hour",
+            InsiderAttack::TimePushFar => "time_push_far",
+            InsiderAttack::CycleStretch => "cycle_stretch",
+            InsiderAttack::CounterJump => "counter_jump",
+            InsiderAttack::Sybil => "sybil",
+        }
+    }
+}
+
+/// A real node as the accepted headers show it.
+#[derive(Clone, Copy, Debug)]
+struct RealNode {
+    epoch: u64,
+    sequence: u32,
+    last_heard_us: u64,
+}
+
+/// An identity the insider speaks as: its epoch and the next counter it uses.
+#[derive(Clone, Copy, Debug)]
+struct Speaker {
+    node_id: u32,
+    epoch: u64,
+    counter: u64,
+}
+
+/// The key holder's state. Pure: no IO, time passed in as microseconds on the caller's
+/// monotonic clock, randomness from the seed.
+pub struct Insider {
+    auth: Auth,
+    ear: Endpoint,
+    nodes: BTreeMap<u32, RealNode>,
+    own: Speaker,
+    sybils: Vec<Speaker>,
+    /// Counters handed to `counter_jump` forgeries so far, per impersonated node and epoch.
+    jumps: BTreeMap<(u32, u64), u64>,
+    /// The node `counter_jump` impersonates next: the first known id at or after it.
+    jump_cursor: u32,
+    next_attack: usize,
+    far_turn: usize,
+    heard: u64,
+}
+
+impl Insider {
+    /// An insider holding the team's `key`, every choice following from `seed`.
+    pub fn new(key: SwarmKey, seed: u64) -> Insider {
+        let auth = Auth::SwarmKey(key);
+        let mut rng = covis_protocol::rng::Rng::new(seed);
+        let mut speaker = |node_id| Speaker {
+            node_id,
+            epoch: rng.next_u64(),
+            counter: 1,
+        };
+        let own = speaker(INSIDER_NODE_ID);
+        let sybils = (0..SYBIL_IDS)
+            .map(|i| speaker(SYBIL_FIRST_ID + i))
+            .collect();
+        let identity = Identity {
+            node_id: NodeId(INSIDER_NODE_ID),
+            boot_epoch: own.epoch,
+            auth: auth.clone(),
+        };
+        // The daemon's defaults: the ear keeps time as a robot does.
+        let ear = Endpoint::new(EndpointConfig::default(), identity, seed, Instant::ZERO)
+            .unwrap_or_else(|e| unreachable!("the default configuration is valid: {e}"));
+        Insider {
+            auth,
+            ear,
+            nodes: BTreeMap::new(),
+            own,
+            sybils,
+            jumps: BTreeMap::new(),
+            jump_cursor: 0,
+            next_attack: 0,
+            far_turn: 0,
+            heard: 0,
+        }
+    }
+
+    /// Takes in a datagram heard on the air at `now_us`: the ear receives it, and an
+    /// accepted one teaches the sender's id, epoch and sequence.
+    pub fn hear(&mut self, now_us: u64, datagram: &[u8]) {
+        let now = Instant::from_micros(now_us);
+        let accepted = self.ear.stats().datagrams_accepted;
+        self.ear.handle_datagram(now, datagram);
+        if self.ear.poll_timeout().is_some_and(|t| t <= now) {
+            self.ear.handle_timeout(now);
+        }
+        while self.ear.poll_event().is_some() {}
+        if self.ear.stats().datagrams_accepted == accepted {
+            return;
+        }
+        let Ok(header) = Header::parse(datagram) else {
+            return;
+        };
+        self.heard = self.heard.saturating_add(1);
+        self.learn(now_us, &header);
+    }
+
+    fn learn(&mut self, now_us: u64, header: &Header) {
+        if !self.nodes.contains_key(&header.node_id) && self.nodes.len() >= MAX_TRACKED_NODES {
+            let stalest = self
+                .nodes
+                .iter()
+                .min_by_key(|(_, n)| n.last_heard_us)
+                .map(|(&id, _)| id);
+            if let Some(id) = stalest {
+                self.nodes.remove(&id);
+            }
+        }
+        let node = self.nodes.entry(header.node_id).or_insert(RealNode {
+            epoch: header.boot_epoch,
+            sequence: header.sequence,
+            last_heard_us: now_us,
+        });
+        if node.epoch != header.boot_epoch {
+            node.epoch = header.boot_epoch;
+            node.sequence = header.sequence;
+        }
+        node.sequence = node.sequence.max(header.sequence);
+        node.last_heard_us = now_us;
+    }
+
+    /// The team's network time at `now_us` as the ear keeps it.
+    pub fn network_time_us(&self, now_us: u64) -> u64 {
+        self.ear.network_time(Instant::from_micros(now_us))
+    }
+
+    /// Datagrams heard that the ear accepted (the team's authentic traffic).
+    pub fn heard(&self) -> u64 {
+        self.heard
+    }
+
+    /// Real nodes known (at most [`MAX_TRACKED_NODES`]).
+    pub fn tracked_nodes(&self) -> usize {
+        self.nodes.len()
+    }
+
+    /// The next attack at `now_us` and its datagrams (one, or the whole Sybil burst).
+    /// Nothing comes out until the ear has accepted a real datagram: before that the
+    /// insider does not know the team's time, and `counter_jump` waits for a node to
+    /// impersonate (the other kinds go on meanwhile).
+    pub fn next(&mut self, now_us: u64) -> Option<(InsiderAttack, Vec<Vec<u8>>)> {
+        if self.heard == 0 {
+            return None;
+        }
+        for offset in 0..InsiderAttack::ALL.len() {
+            let i = (self.next_attack + offset) % InsiderAttack::ALL.len();
+            let attack = InsiderAttack::ALL[i];
+            if let Some(datagrams) = self.make(attack, now_us) {
+                self.next_attack = (i + 1) % InsiderAttack::ALL.len();
+                return Some((attack, datagrams));
+            }
+        }
+        None
+    }
+
+    fn make(&mut self, attack: InsiderAttack, now_us: u64) -> Option<Vec<Vec<u8>>> {
+        let net = self.network_time_us(now_us);
+        let block = |network_time_us, slot, cycle_slots| ScheduleBlock {
+            network_time_us,
+            slot,
+            next_slot: slot,
+            cycle_slots,
+            rate_centihertz: 0,
+            reports: Vec::new(),
+        };
+        match attack {
+            InsiderAttack::TimePushHour => {
+                let b = block(net.saturating_add(HOUR_PUSH_US), NO_SLOT, 0);
+                Some(vec![self.own_beacon(&b)?])
+            }
+            InsiderAttack::TimePushFar => {
+                let at = FAR_TIMES_US[self.far_turn % FAR_TIMES_US.len()];
+                self.far_turn = self.far_turn.wrapping_add(1);
+                Some(vec![self.own_beacon(&block(at, NO_SLOT, 0))?])
+            }
+            InsiderAttack::CycleStretch => {
+                let last = STRETCHED_CYCLE_SLOTS - 1;
+                let b = block(net, last, STRETCHED_CYCLE_SLOTS);
+                Some(vec![self.own_beacon(&b)?])
+            }
+            InsiderAttack::CounterJump => Some(vec![self.counter_jump()?]),
+            InsiderAttack::Sybil => {
+                let b = block(net, NO_SLOT, 0);
+                let auth = &self.auth;
+                self.sybils
+                    .iter_mut()
+                    .map(|s| beacon(auth, s, &b))
+                    .collect()
+            }
+        }
+    }
+
+    fn own_beacon(&mut self, block: &ScheduleBlock) -> Option<Vec<u8>> {
+        beacon(&self.auth, &mut self.own, block)
+    }
+
+    /// A parity fragment of the message before the impersonated node's latest, in the
+    /// deployed geometry: accepted, it moves the node's replay window to 2^62 and is then
+    /// dropped as a fragment of a message already done (`stale` or `redundant`), so the
+    /// jump is all it does.
+    fn counter_jump(&mut self) -> Option<Vec<u8>> {
+        let (&node_id, node) = self
+            .nodes
+            .range(self.jump_cursor..)
+            .next()
+            .or_else(|| self.nodes.iter().next())?;
+        let node = *node;
+        self.jump_cursor = node_id.wrapping_add(1);
+        let used = self.jumps.entry((node_id, node.epoch)).or_insert(0);
+        let counter = JUMPED_COUNTER.saturating_add(*used);
+        *used = used.saturating_add(1);
+        // The daemon's default datagram (1400 bytes, sealed, no schedule block), parity 1.
+        let (data_fragments, shard_len) =
+            layout(NOMINAL_MESSAGE_LEN, 1400 - HEADER_LEN - TAG_LEN, 1)?;
+        let header = Header {
+            kind: Kind::EmbeddingFragment,
+            sealed: true,
+            has_schedule: false,
+            fragment_index: data_fragments,
+            data_fragments,
+            total_fragments: data_fragments.checked_add(1)?,
+            node_id,
+            boot_epoch: node.epoch,
+            counter,
+            sequence: node.sequence.saturating_sub(1),
+        };
+        let shard = vec![0u8; shard_len];
+        seal(&self.auth, &header, &shard)
+    }
+}
+
+/// A beacon from `speaker` carrying `block`, at its next counter.
+fn beacon(auth: &Auth, speaker: &mut Speaker, block: &ScheduleBlock) -> Option<Vec<u8>> {
+    let header = Header {
+        kind: Kind::Beacon,
+        sealed: true,
+        has_schedule: true,
+        fragment_index: 0,
+        data_fragments: 0,
+        total_fragments: 0,
+        node_id: speaker.node_id,
+        boot_epoch: speaker.epoch,
+        counter: speaker.counter,
+        sequence: 0,
+    };
+    speaker.counter = speaker.counter.saturating_add(1);
+    let mut body = vec![0u8; block.wire_len()];
+    block.emit(&mut body)?;
+    seal(auth, &header, &body)
+}
+
+/// `header` and `body` sealed under `auth`.
+fn seal(auth: &Auth, header: &Header, body: &[u8]) -> Option<Vec<u8>> {
+    let mut out = vec![0u8; HEADER_LEN + body.len() + TAG_LEN];
+    let len = write_datagram(auth, header, body, &mut out)?;
+    out.truncate(len);
+    Some(out)
+}
