@@ -1169,7 +1169,10 @@ mod tests {
         let mut insider = InjectReport::insider();
         insider.record("sybil", 300, 0);
         let json = insider.to_json();
-        assert_eq!((json["sent"].as_u64(), json["mode"].as_str()), (Some(300), Some("insider")));
+        assert_eq!(
+            (json["sent"].as_u64(), json["mode"].as_str()),
+            (Some(300), Some("insider"))
+        );
         assert_eq!(json["attacks_by_kind"]["sybil"], 1);
         assert_eq!(
             json["by_attack"].as_object().map(|m| m.len()),

@@ -32,8 +32,8 @@
 use std::collections::BTreeMap;
 
 use covis_protocol::auth::write_datagram;
-use covis_protocol::wire::{Header, Kind, ScheduleBlock, HEADER_LEN, NO_SLOT, TAG_LEN};
 use covis_protocol::fragment::layout;
+use covis_protocol::wire::{Header, Kind, ScheduleBlock, HEADER_LEN, NO_SLOT, TAG_LEN};
 use covis_protocol::{
     Auth, Endpoint, EndpointConfig, Identity, Instant, NodeId, SwarmKey, NOMINAL_MESSAGE_LEN,
 };
@@ -342,4 +342,247 @@ fn seal(auth: &Auth, header: &Header, body: &[u8]) -> Option<Vec<u8>> {
     let len = write_datagram(auth, header, body, &mut out)?;
     out.truncate(len);
     Some(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use covis_protocol::auth::KEY_LEN;
+    use covis_protocol::{DropReason, Dtype, Embedding, ModelId};
+    use std::collections::BTreeSet;
+
+    const TEAM: [u32; 3] = [1, 2, 3];
+    /// The team's clocks run this far ahead of the insider's, so that its pushes can only
+    /// be right if its ear learnt the team's time.
+    const TEAM_CLOCK_AHEAD_US: u64 = 7_000_000;
+
+    fn key() -> SwarmKey {
+        SwarmKey::from_bytes([7; KEY_LEN])
+    }
+
+    fn endpoint(node: u32, epoch: u64, auth: Auth) -> Endpoint {
+        let identity = Identity {
+            node_id: NodeId(node),
+            boot_epoch: epoch,
+            auth,
+        };
+        Endpoint::new(
+            EndpointConfig::default(),
+            identity,
+            u64::from(node),
+            Instant::ZERO,
+        )
+        .unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    fn embedding(n: u64) -> Embedding {
+        let tensor = (0..128 * 24 * 2).map(|i| (i as u64 ^ n) as u8).collect();
+        let model = ModelId::new("oyu1brtpe18").unwrap_or_else(|e| panic!("{e}"));
+        Embedding::new(0, n, model, Dtype::F16, 128, 24, Vec::new(), tensor)
+            .unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    /// Three real TDMA endpoints with the key for `seconds` of virtual time, every
+    /// datagram heard by every other one and by the insider (on its own, later clock).
+    fn team_heard_by(insider: &mut Insider, seconds: u64) -> (Vec<Endpoint>, u64) {
+        let mut team: Vec<Endpoint> = TEAM
+            .iter()
+            .map(|&n| endpoint(n, 0x1000 + u64::from(n), Auth::SwarmKey(key())))
+            .collect();
+        let mut buf = vec![0u8; 1400];
+        let step_us = 1_000;
+        let end_us = seconds * 1_000_000;
+        for t in (0..end_us).step_by(step_us as usize) {
+            let now = Instant::from_micros(t + TEAM_CLOCK_AHEAD_US);
+            for i in 0..team.len() {
+                if t % 66_000 == 0 {
+                    team[i].publish(now, embedding(t));
+                }
+                if team[i].poll_timeout().is_some_and(|w| w <= now) {
+                    team[i].handle_timeout(now);
+                }
+                while let Some(len) = team[i].poll_transmit(now, &mut buf) {
+                    let d = buf[..len].to_vec();
+                    insider.hear(t, &d);
+                    for (j, rx) in team.iter_mut().enumerate() {
+                        if j != i {
+                            rx.handle_datagram(now, &d);
+                        }
+                    }
+                }
+                while team[i].poll_event().is_some() {}
+            }
+        }
+        (team, end_us)
+    }
+
+    /// Each attack's datagrams, after the team ran 3 s, two rounds of every attack.
+    fn attacks() -> (Vec<(InsiderAttack, Vec<u8>)>, Vec<Endpoint>, u64, Insider) {
+        let mut insider = Insider::new(key(), 5);
+        assert_eq!(insider.next(0), None, "nothing before the team is heard");
+        let (team, now_us) = team_heard_by(&mut insider, 3);
+        assert!(insider.heard() > 100, "{}", insider.heard());
+        assert_eq!(insider.tracked_nodes(), TEAM.len());
+        let mut out = Vec::new();
+        for _ in 0..2 * InsiderAttack::ALL.len() {
+            let (attack, datagrams) = insider.next(now_us).expect("every attack can be made");
+            out.extend(datagrams.into_iter().map(|d| (attack, d)));
+        }
+        (out, team, now_us, insider)
+    }
+
+    #[test]
+    fn the_ear_keeps_the_teams_network_time() {
+        let mut insider = Insider::new(key(), 1);
+        let (team, now_us) = team_heard_by(&mut insider, 3);
+        let team_net = team[0].network_time(Instant::from_micros(now_us + TEAM_CLOCK_AHEAD_US));
+        let ours = insider.network_time_us(now_us);
+        assert!(
+            ours.abs_diff(team_net) < 5_000,
+            "insider {ours} against the team's {team_net}"
+        );
+    }
+
+    /// Every datagram is authentic and well-formed: a fresh receiver with the key (one
+    /// that knows nothing that could make it refuse) accepts it, announcing exactly what
+    /// the attack says; a receiver with another key refuses it as `auth_failed`.
+    #[test]
+    fn every_insider_datagram_is_authentic_and_says_what_its_attack_says() {
+        let (datagrams, team, now_us, insider) = attacks();
+        let net = insider.network_time_us(now_us);
+        let mut kinds = BTreeSet::new();
+        let mut sybils = BTreeSet::new();
+        let now = Instant::from_micros(now_us);
+        for (attack, d) in &datagrams {
+            kinds.insert(*attack);
+            assert!(d.len() <= 1400, "{} is {} bytes", attack.name(), d.len());
+            let mut fresh = endpoint(900, 1, Auth::SwarmKey(key()));
+            fresh.handle_datagram(now, d);
+            assert_eq!(
+                (fresh.stats().datagrams_accepted, fresh.peer_count()),
+                (1, 1),
+                "{} not accepted: {:?}",
+                attack.name(),
+                fresh.stats().drops
+            );
+            let peer = &fresh.peers()[0];
+            let block = peer.schedule.as_ref();
+            let header = Header::parse(d).unwrap_or_else(|e| panic!("{e}"));
+            match attack {
+                InsiderAttack::TimePushHour => {
+                    let t = block.map(|b| b.network_time_us).unwrap_or(0);
+                    assert_eq!(t - net, HOUR_PUSH_US, "an hour past the team's time");
+                }
+                InsiderAttack::TimePushFar => {
+                    let t = block.map(|b| b.network_time_us).unwrap_or(0);
+                    assert!(FAR_TIMES_US.contains(&t), "{t}");
+                }
+                InsiderAttack::CycleStretch => {
+                    assert_eq!(block.map(|b| b.cycle_slots), Some(STRETCHED_CYCLE_SLOTS));
+                }
+                InsiderAttack::CounterJump => {
+                    let victim = TEAM.iter().position(|&n| n == peer.node_id.0);
+                    let victim = victim.unwrap_or_else(|| panic!("{:?}", peer.node_id));
+                    assert_eq!(peer.boot_epoch, team[victim].boot_epoch(), "its live epoch");
+                    assert!(header.counter >= JUMPED_COUNTER);
+                    assert_eq!(header.kind, Kind::EmbeddingFragment);
+                }
+                InsiderAttack::Sybil => {
+                    assert!((SYBIL_FIRST_ID..SYBIL_FIRST_ID + SYBIL_IDS).contains(&header.node_id));
+                    sybils.insert(header.node_id);
+                    let t = block.map(|b| b.network_time_us).unwrap_or(0);
+                    assert!(t.abs_diff(net) < 1_000, "the team's own time");
+                }
+            }
+            if *attack != InsiderAttack::TimePushFar && *attack != InsiderAttack::CounterJump {
+                assert_eq!(
+                    header.node_id == INSIDER_NODE_ID,
+                    *attack != InsiderAttack::Sybil
+                );
+            }
+            let mut stranger = endpoint(901, 1, Auth::SwarmKey(SwarmKey::from_bytes([8; KEY_LEN])));
+            stranger.handle_datagram(now, d);
+            assert_eq!(stranger.stats().drops.get(DropReason::AuthFailed), 1);
+        }
+        assert_eq!(kinds.len(), InsiderAttack::ALL.len(), "{kinds:?}");
+        assert_eq!(sybils.len(), SYBIL_IDS as usize, "the same ids every burst");
+        let burst = datagrams
+            .iter()
+            .filter(|(a, _)| *a == InsiderAttack::Sybil)
+            .count();
+        assert_eq!(burst, 2 * SYBIL_IDS as usize);
+    }
+
+    /// A team member accepts every insider datagram as authentic: nothing is refused for
+    /// its form or its tag, only (at most) by a rule about what a peer may announce.
+    #[test]
+    fn team_members_never_refuse_insider_datagrams_as_malformed_or_forged() {
+        use DropReason::*;
+        let (datagrams, mut team, now_us, _) = attacks();
+        let now = Instant::from_micros(now_us + TEAM_CLOCK_AHEAD_US);
+        let malformed = [
+            Truncated,
+            Oversized,
+            BadMagic,
+            UnsupportedVersion,
+            UnknownKind,
+            BadFlags,
+            BadFragmentFields,
+            BadSchedule,
+            AuthModeMismatch,
+            AuthFailed,
+        ];
+        for (attack, d) in &datagrams {
+            let rx = &mut team[0];
+            let before = rx.stats().clone();
+            rx.handle_datagram(now, d);
+            for reason in malformed {
+                assert_eq!(
+                    rx.stats().drops.get(reason),
+                    before.drops.get(reason),
+                    "{} counted {reason}",
+                    attack.name()
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn the_same_seed_makes_the_same_attacks() {
+        let run = |seed| {
+            let mut insider = Insider::new(key(), seed);
+            let (_, now_us) = team_heard_by(&mut insider, 1);
+            (0..10).map(|_| insider.next(now_us)).collect::<Vec<_>>()
+        };
+        assert_eq!(run(3), run(3));
+        assert_ne!(run(3), run(4));
+    }
+
+    #[test]
+    fn heard_garbage_never_panics_and_teaches_nothing() {
+        let mut insider = Insider::new(key(), 9);
+        let mut rng = covis_protocol::rng::Rng::new(2);
+        for t in 0..2_000u64 {
+            let len = rng.below_u64(1600) as usize;
+            let mut d: Vec<u8> = (0..len).map(|_| rng.next_u64() as u8).collect();
+            if len >= HEADER_LEN && rng.chance(0.7) {
+                let header = Header {
+                    kind: Kind::Beacon,
+                    sealed: true,
+                    has_schedule: true,
+                    fragment_index: 0,
+                    data_fragments: 0,
+                    total_fragments: 0,
+                    node_id: rng.next_u64() as u32,
+                    boot_epoch: rng.next_u64(),
+                    counter: rng.next_u64(),
+                    sequence: 0,
+                };
+                header.emit(&mut d).unwrap_or_else(|| panic!("room"));
+            }
+            insider.hear(t * 1000, &d);
+        }
+        assert_eq!((insider.heard(), insider.tracked_nodes()), (0, 0));
+        assert_eq!(insider.next(2_000_000), None);
+    }
 }
