@@ -416,8 +416,11 @@ mod tests {
         (team, end_us)
     }
 
+    /// What [`attacks`] gives: the datagrams, the team, the time and the insider.
+    type Attacks = (Vec<(InsiderAttack, Vec<u8>)>, Vec<Endpoint>, u64, Insider);
+
     /// Each attack's datagrams, after the team ran 3 s, two rounds of every attack.
-    fn attacks() -> (Vec<(InsiderAttack, Vec<u8>)>, Vec<Endpoint>, u64, Insider) {
+    fn attacks() -> Attacks {
         let mut insider = Insider::new(key(), 5);
         assert_eq!(insider.next(0), None, "nothing before the team is heard");
         let (team, now_us) = team_heard_by(&mut insider, 3);

@@ -13,7 +13,8 @@ pub fn usage() -> String {
     format!(
         "\
 usage: covis-swarm [options]
-       covis-swarm inject --hub ADDR [--node ID] [--rate HZ] [--duration S] [--seed N] [--x M --y M]
+       covis-swarm inject --hub ADDR [--insider --key-file PATH] [--node ID] [--rate HZ]
+                          [--duration S] [--seed N] [--x M --y M]
 
 Starts covis-air and one covisd per robot on localhost (keys, configs and logs in a
 temporary folder), drives a leader along a reference trajectory and lets the followers hold
@@ -37,7 +38,15 @@ options:
   --plot FILE.svg       draw trajectories and tracking error
   --kill-at ROBOT:T[:DOWN]  SIGKILL robot ROBOT's daemon at T s, restart it DOWN s later
                         (default 2)
-  --hostile             run an injector sending forged and replayed datagrams
+  --kill-every S[:DOWN] SIGKILL a daemon every S s, robots 1, 2, ..., N, 1, ... in turn,
+                        each restarted DOWN s later (default 2; DOWN < S)
+  --hostile             run an injector without the key, sending forged and replayed
+                        datagrams (replays of restarted robots' old epochs included)
+  --insider             run an injector holding the swarm key, sending time pushes, cycle
+                        stretches, counter jumps and Sybil bursts
+  --baseline FILE       a clean run's --json report: with --hostile or --insider, each
+                        robot's received rate is judged against its rate there (default:
+                        against its share of the bound B(N), which no clean run exceeds)
   --table-every S       live table period, seconds (default 5; 0: none)
   --keep                keep the temporary folder (its path is printed)
 
@@ -57,6 +66,31 @@ pub struct KillAt {
     pub at_s: f64,
     /// How long it stays down, seconds.
     pub down_s: f64,
+}
+
+/// Daemons killed and restarted in turn, all run long.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct KillEvery {
+    /// Seconds between kills (the first at this time).
+    pub every_s: f64,
+    /// How long each stays down, seconds.
+    pub down_s: f64,
+}
+
+impl KillEvery {
+    /// The kills of a run of `duration_s` with `robots` robots: the k-th (k = 0, 1, ...) at
+    /// (k + 1) x every, of robot k mod N + 1, all whose restart falls inside the run.
+    pub fn plan(&self, robots: usize, duration_s: f64) -> Vec<KillAt> {
+        (1..)
+            .map(|k| (k, k as f64 * self.every_s))
+            .take_while(|&(_, at_s)| at_s + self.down_s < duration_s)
+            .map(|(k, at_s)| KillAt {
+                robot: (k - 1) % robots + 1,
+                at_s,
+                down_s: self.down_s,
+            })
+            .collect()
+    }
 }
 
 /// Everything the run is told.
@@ -86,8 +120,14 @@ pub struct Options {
     pub plot: Option<PathBuf>,
     /// Daemon to kill and restart.
     pub kill_at: Option<KillAt>,
-    /// Run the injector.
+    /// Daemons to kill and restart in turn.
+    pub kill_every: Option<KillEvery>,
+    /// Run the keyless injector.
     pub hostile: bool,
+    /// Run the key-holding injector.
+    pub insider: bool,
+    /// A clean run's report to judge received rates against.
+    pub baseline: Option<PathBuf>,
     /// Live table period, seconds (0: none).
     pub table_every_s: f64,
     /// Keep the temporary folder.
@@ -109,7 +149,10 @@ impl Default for Options {
             json: None,
             plot: None,
             kill_at: None,
+            kill_every: None,
             hostile: false,
+            insider: false,
+            baseline: None,
             table_every_s: 5.0,
             keep: false,
         }
@@ -120,7 +163,7 @@ impl Options {
     /// Parses the command line (without the program name).
     pub fn parse(args: &[String]) -> Result<Options, String> {
         let d = Options::default();
-        let mut a = Args::parse_with_switches(args, &["hostile", "keep"])?;
+        let mut a = Args::parse_with_switches(args, &["hostile", "insider", "keep"])?;
         let robots: usize = a.get("robots", d.robots)?;
         if !(2..=64).contains(&robots) {
             return Err(format!("--robots {robots}: want 2..=64"));
@@ -166,6 +209,10 @@ impl Options {
             None => None,
             Some(k) => Some(parse_kill_at(&k, robots, duration_s)?),
         };
+        let kill_every = match a.take("kill-every") {
+            None => None,
+            Some(k) => Some(parse_kill_every(&k, duration_s)?),
+        };
         let table_every_s: f64 = a.get("table-every", d.table_every_s)?;
         if !(table_every_s.is_finite() && table_every_s >= 0.0) {
             return Err("--table-every must be >= 0".into());
@@ -183,7 +230,10 @@ impl Options {
             json: a.take("json").map(PathBuf::from),
             plot: a.take("plot").map(PathBuf::from),
             kill_at,
+            kill_every,
             hostile: a.switch("hostile"),
+            insider: a.switch("insider"),
+            baseline: a.take("baseline").map(PathBuf::from),
             table_every_s,
             keep: a.switch("keep"),
         };
@@ -223,6 +273,25 @@ fn parse_kill_at(text: &str, robots: usize, duration_s: f64) -> Result<KillAt, S
     })
 }
 
+fn parse_kill_every(text: &str, duration_s: f64) -> Result<KillEvery, String> {
+    let bad = || format!("--kill-every {text}: want S or S:DOWN (seconds, 0 < DOWN < S)");
+    let (every, down) = match text.split_once(':') {
+        Some((e, d)) => (e, Some(d)),
+        None => (text, None),
+    };
+    let every_s: f64 = every.parse().map_err(|_| bad())?;
+    let down_s: f64 = down.map_or(Ok(2.0), str::parse).map_err(|_| bad())?;
+    if !(every_s.is_finite() && down_s.is_finite() && down_s > 0.0 && down_s < every_s) {
+        return Err(bad());
+    }
+    if every_s + down_s >= duration_s {
+        return Err(format!(
+            "--kill-every {text}: the first kill and its restart must fall inside the run ({duration_s} s)"
+        ));
+    }
+    Ok(KillEvery { every_s, down_s })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -238,7 +307,8 @@ mod tests {
         let o = parse(
             "--robots 3 --duration 20 --rate-mbps 24 --scheduler limeric --trajectory static \
              --formation -1,1;1,1 --seed 9 --noise 0 --settle 2 --json r.json --plot p.svg \
-             --kill-at 2:5:1.5 --hostile --table-every 0 --keep",
+             --kill-at 2:5:1.5 --hostile --table-every 0 --keep --insider --kill-every 6:1 \
+             --baseline clean.json",
         )
         .unwrap();
         assert_eq!(o.robots, 3);
@@ -252,7 +322,25 @@ mod tests {
                 down_s: 1.5
             })
         );
-        assert!(o.hostile && o.keep);
+        assert!(o.hostile && o.keep && o.insider);
+        assert_eq!(o.baseline, Some(PathBuf::from("clean.json")));
+        let every = o.kill_every.unwrap();
+        assert_eq!(
+            every,
+            KillEvery {
+                every_s: 6.0,
+                down_s: 1.0
+            }
+        );
+        // 20 s: kills at 6, 12 and 18 s (restarts at 7, 13, 19), robots 1, 2, 3 in turn.
+        let plan = every.plan(3, 20.0);
+        let kills: Vec<(usize, f64)> = plan.iter().map(|k| (k.robot, k.at_s)).collect();
+        assert_eq!(kills, [(1, 6.0), (2, 12.0), (3, 18.0)]);
+        assert_eq!(every.plan(2, 20.0)[2].robot, 1, "round again");
+        assert!(
+            every.plan(3, 18.5).len() == 2,
+            "a restart past the end is not planned"
+        );
     }
 
     #[test]
@@ -271,6 +359,9 @@ mod tests {
             ("--formation 1,1 --robots 4", "1 offsets for 3 followers"),
             ("--frobnicate 1", "unknown flag"),
             ("--settle 70", "settle"),
+            ("--kill-every 5:5", "0 < DOWN < S"),
+            ("--kill-every x", "want S or S:DOWN"),
+            ("--kill-every 59", "inside the run"),
         ] {
             let e = parse(args).unwrap_err();
             assert!(e.contains(want), "{args}: {e}");

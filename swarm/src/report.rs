@@ -11,7 +11,15 @@
 //!   embedding it was computed from;
 //! - goodput G = (1 / (N - 1)) x (embeddings received by all daemons per second), E = G / B(N);
 //!   per robot, its received rate against its share, B(N) (N - 1) / N;
-//! - drops: the daemons' counters by reason over the whole run (killed daemons included).
+//! - drops: the daemons' counters by reason over the whole run (killed daemons included);
+//! - with `--hostile` or `--insider`, the verdict: every honest robot keeps at least
+//!   [`KEPT_RATE`] of its clean-run received rate and none is isolated. The clean-run rate
+//!   is the robot's received rate in the `--baseline` report if one is given, else its
+//!   share of the bound, B(N) (N - 1) / N, which no clean run exceeds (so that check is the
+//!   stricter one). Robots killed during the run are left out of the rate check (their
+//!   window includes their downtime) but not of the isolation check. Isolated: a robot
+//!   whose daemon reported receiving nothing for [`ISOLATED_AFTER_S`] or longer, after the
+//!   settle time and outside the first seconds after its own restart.
 
 use std::collections::BTreeMap;
 
@@ -19,7 +27,20 @@ use covis_contract::api::{Peer, Status};
 use covis_sim_net::swarm::DeliveryBound;
 use serde_json::{json, Map, Value};
 
+use crate::insider::{INSIDER_NODE_ID, SYBIL_FIRST_ID, SYBIL_IDS};
 use crate::options::Options;
+
+/// The fraction of its clean-run received rate every honest robot must keep under attack.
+pub const KEPT_RATE: f64 = 0.9;
+/// A robot that received nothing for this long is isolated, seconds.
+pub const ISOLATED_AFTER_S: f64 = 2.0;
+
+/// True for the node ids the insider speaks as itself (its own and the Sybil burst's).
+fn is_insider_id(id: u64) -> bool {
+    id == u64::from(INSIDER_NODE_ID)
+        || (u64::from(SYBIL_FIRST_ID)..u64::from(SYBIL_FIRST_ID) + u64::from(SYBIL_IDS))
+            .contains(&id)
+}
 use crate::stats::{fixed, mean, median, number, quantile};
 
 /// What was measured about one robot.
@@ -57,6 +78,11 @@ pub struct RobotMeasures {
     pub unmatched_poses: u64,
     /// (events the daemon dropped for the swarm's reader, events that did not parse).
     pub lost_events: (u64, u64),
+    /// Times its daemon was killed (`--kill-at`, `--kill-every`).
+    pub kills: u32,
+    /// The longest time its daemon reported receiving nothing (watched after settling,
+    /// not right after its own restart), seconds.
+    pub longest_silence_s: f64,
     /// `--kill-at`: when its daemon was killed, seconds.
     pub killed_s: Option<f64>,
     /// `--kill-at`: when it was restarted, seconds.
@@ -85,8 +111,10 @@ pub struct Inputs<'a> {
     pub peers_seen: &'a [std::collections::BTreeSet<u32>],
     /// Each daemon's final status.
     pub finals: &'a [Option<Status>],
-    /// The injector's report, with `--hostile`.
-    pub injector: Option<Value>,
+    /// The injectors' reports, by mode (`hostile`, `insider`).
+    pub injectors: BTreeMap<&'static str, Value>,
+    /// Each robot's received rate in a clean run (`--baseline`), per second.
+    pub baseline: Option<Vec<f64>>,
     /// Stopped by a signal before the end.
     pub interrupted: bool,
     /// How long it ran, seconds.
@@ -145,6 +173,7 @@ fn robot_json(r: &RobotMeasures, n: usize, bound: f64) -> Value {
         number(r.received_per_s.unwrap_or(f64::NAN) / share, 3),
     );
     o.insert("drops".into(), json!(r.drops));
+    o.insert("longest_silence_s".into(), number(r.longest_silence_s, 1));
     let ticks: u64 = r.modes.iter().map(|m| m.1).sum();
     if !r.role_leader {
         let modes: Map<String, Value> = r
@@ -161,7 +190,9 @@ fn robot_json(r: &RobotMeasures, n: usize, bound: f64) -> Value {
         json!(r.lost_events.0 + r.lost_events.1),
     );
     if r.killed_s.is_some() {
-        o.insert("restart".into(), restart_json(r));
+        let mut restart = restart_json(r);
+        restart["kills"] = json!(r.kills);
+        o.insert("restart".into(), restart);
     }
     Value::Object(o)
 }
@@ -181,13 +212,21 @@ fn hostile_json(inputs: &Inputs, drops: &BTreeMap<String, u64>) -> Value {
     let mut foreign = Vec::new();
     let mut over = Vec::new();
     for (r, seen) in inputs.robots.iter().zip(inputs.peers_seen) {
-        for id in seen.iter().filter(|id| !team.contains(&u64::from(**id))) {
+        let stranger = |id: &&u32| {
+            let id = u64::from(**id);
+            let insiders = inputs.options.insider && is_insider_id(id);
+            !(team.contains(&id) || insiders)
+        };
+        for id in seen.iter().filter(stranger) {
             foreign.push(json!({"receiver": r.number, "peer": id}));
         }
     }
     for (r, peers) in inputs.robots.iter().zip(inputs.peer_lists) {
         for p in peers {
             let id = u64::from(p.node_id);
+            if inputs.options.insider && is_insider_id(id) {
+                continue;
+            }
             if !team.contains(&id) {
                 // Already listed if it joined while the subscription was open.
                 let entry = json!({"receiver": r.number, "peer": p.node_id});
@@ -223,12 +262,91 @@ fn hostile_json(inputs: &Inputs, drops: &BTreeMap<String, u64>) -> Value {
     .map(|k| (k, drops.get(k).copied().unwrap_or(0)))
     .collect();
     json!({
-        "injector": inputs.injector.clone().unwrap_or(Value::Null),
+        "injector": inputs.injectors.get("hostile").cloned().unwrap_or(Value::Null),
         "rejected_by_reason": rejected,
         "rejected_total": rejected.values().sum::<u64>(),
         "foreign_peers": foreign,
         "over_accepted_pairs": over,
         "forged_or_replayed_accepted": !(foreign.is_empty() && over.is_empty()),
+    })
+}
+
+/// What the insider got in: each daemon's final count of the insider's identities among
+/// its peers, and its final network offset and cycle length.
+fn insider_json(inputs: &Inputs) -> Value {
+    let robots: Vec<Value> = inputs
+        .robots
+        .iter()
+        .zip(inputs.peer_lists)
+        .zip(inputs.finals)
+        .map(|((r, peers), fin)| {
+            let admitted = peers
+                .iter()
+                .filter(|p| is_insider_id(u64::from(p.node_id)))
+                .count();
+            json!({
+                "robot": r.number,
+                "insider_peers": admitted,
+                "network_offset_s": fin.as_ref().map(|s| number(s.scheduler.network_offset_us as f64 / 1e6, 3)),
+                "cycle_slots": fin.as_ref().map(|s| s.scheduler.cycle_slots),
+            })
+        })
+        .collect();
+    json!({
+        "injector": inputs.injectors.get("insider").cloned().unwrap_or(Value::Null),
+        "robots": robots,
+    })
+}
+
+/// The verdict under attack (see the module docs): per robot its received rate against its
+/// clean-run rate, and whether every robot kept [`KEPT_RATE`] of it and none was isolated.
+fn verdict_json(inputs: &Inputs) -> Value {
+    let n = inputs.options.robots;
+    let share = inputs.bound.bound * (n - 1) as f64 / n as f64;
+    let reference = match &inputs.options.baseline {
+        Some(path) => format!("the clean run {}", path.display()),
+        None => "B(N) (N - 1) / N".to_string(),
+    };
+    let mut below = Vec::new();
+    let mut isolated = Vec::new();
+    let mut lowest: Option<(usize, f64)> = None;
+    let mut robots = Vec::new();
+    for (i, r) in inputs.robots.iter().enumerate() {
+        let clean = inputs
+            .baseline
+            .as_ref()
+            .and_then(|b| b.get(i).copied())
+            .unwrap_or(share);
+        let ratio = r.received_per_s.unwrap_or(0.0) / clean;
+        let judged = r.kills == 0;
+        if judged {
+            if ratio < KEPT_RATE {
+                below.push(r.number);
+            }
+            if lowest.is_none_or(|(_, low)| ratio < low) {
+                lowest = Some((r.number, ratio));
+            }
+        }
+        if r.longest_silence_s >= ISOLATED_AFTER_S {
+            isolated.push(r.number);
+        }
+        robots.push(json!({
+            "robot": r.number,
+            "clean_per_s": number(clean, 2),
+            "received_per_s": number(r.received_per_s.unwrap_or(f64::NAN), 2),
+            "kept": number(ratio, 3),
+            "judged": judged,
+            "longest_silence_s": number(r.longest_silence_s, 1),
+        }));
+    }
+    json!({
+        "reference": reference,
+        "kept_at_least": KEPT_RATE,
+        "lowest": lowest.map(|(robot, kept)| json!({"robot": robot, "kept": number(kept, 3)})),
+        "below": below,
+        "isolated": isolated,
+        "holds": below.is_empty() && isolated.is_empty(),
+        "robots": robots,
     })
 }
 
@@ -277,6 +395,9 @@ pub fn build(inputs: &Inputs) -> Value {
                 "correlation_s": m.correlation_s,
             },
             "hostile": o.hostile,
+            "insider": o.insider,
+            "baseline": o.baseline.as_ref().map(|p| p.display().to_string()),
+            "kill_every": o.kill_every.map(|k| json!({"every_s": k.every_s, "down_s": k.down_s})),
             "kill_at": o.kill_at.map(|k| json!({"robot": k.robot, "at_s": k.at_s, "down_s": k.down_s})),
         }),
     );
@@ -316,6 +437,14 @@ pub fn build(inputs: &Inputs) -> Value {
     if o.hostile {
         top.insert("hostile".into(), hostile_json(inputs, &drops));
     }
+    if o.insider {
+        top.insert("insider".into(), insider_json(inputs));
+    }
+    if o.hostile || o.insider {
+        top.insert("verdict".into(), verdict_json(inputs));
+    }
+    let kills: u32 = inputs.robots.iter().map(|r| r.kills).sum();
+    top.insert("kills".into(), json!(kills));
     top.insert(
         "robots".into(),
         Value::Array(
@@ -420,5 +549,68 @@ pub fn text(report: &Value) -> String {
             if h["forged_or_replayed_accepted"] == true { "YES" } else { "none" }
         ));
     }
+    if let Some(i) = report.get("insider") {
+        let by_attack = i["injector"]["by_attack"]
+            .as_object()
+            .map(|d| {
+                d.iter()
+                    .map(|(k, v)| format!("{k} {v}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            })
+            .unwrap_or_default();
+        let offsets: Vec<String> = i["robots"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .map(|r| format!("{} s", cell(&r["network_offset_s"], 3)))
+            .collect();
+        out.push_str(&format!(
+            "insider: sent {} datagrams ({by_attack}); network offsets at the end: {}\n",
+            i["injector"]["sent"],
+            offsets.join(", ")
+        ));
+    }
+    if let Some(v) = report.get("verdict") {
+        out.push_str(&verdict_text(v));
+    }
     out
+}
+
+/// The verdict as one line.
+fn verdict_text(v: &Value) -> String {
+    let list = |key: &str| {
+        v[key]
+            .as_array()
+            .map(|a| {
+                a.iter()
+                    .map(|x| x.to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            })
+            .unwrap_or_default()
+    };
+    let lowest = format!(
+        "lowest {} % (robot {})",
+        cell(
+            &(v["lowest"]["kept"].as_f64().unwrap_or(f64::NAN) * 100.0).into(),
+            1
+        ),
+        v["lowest"]["robot"]
+    );
+    let reference = v["reference"].as_str().unwrap_or("?");
+    if v["holds"] == true {
+        format!(
+            "verdict: HOLDS: every honest robot kept >= {} % of its clean-run received rate ({lowest}; clean run: {reference}) and none was isolated\n",
+            KEPT_RATE * 100.0
+        )
+    } else {
+        format!(
+            "verdict: FAILS: robots below {} % of their clean-run received rate: [{}] ({lowest}; clean run: {reference}); isolated (nothing received for {} s or more): [{}]\n",
+            KEPT_RATE * 100.0,
+            list("below"),
+            ISOLATED_AFTER_S,
+            list("isolated")
+        )
+    }
 }

@@ -46,6 +46,12 @@ const START_TIMEOUT_S: f64 = 20.0;
 const HISTORY: usize = 200;
 /// Pose-event ages the live table takes its median over.
 const RECENT_AGES: usize = 200;
+/// A restarted daemon's receive rate is not watched for isolation this long after its
+/// restart (it is finding its peers again), seconds.
+const RESTART_GRACE_S: f64 = 5.0;
+/// Attacks per second of the `--insider` injector: each of its five attacks every 2.5 s
+/// (a Sybil burst is one attack).
+const INSIDER_RATE_HZ: f64 = 2.0;
 
 /// The binaries a run starts.
 #[derive(Clone, Debug)]
@@ -157,10 +163,14 @@ impl WindowCounter {
     }
 }
 
-/// Kill-and-restart bookkeeping for `--kill-at`.
+/// Kill-and-restart bookkeeping for `--kill-at` and `--kill-every`: the latest kill.
 #[derive(Clone, Debug, Default)]
 struct Restart {
+    /// Kills so far.
+    kills: u32,
     killed_s: Option<f64>,
+    /// When the restart is due.
+    due_s: Option<f64>,
     restarted_s: Option<f64>,
     /// Its scheduler active again (TDMA: holding a slot).
     scheduled_after_s: Option<f64>,
@@ -215,6 +225,14 @@ struct RobotSim {
     unmatched_poses: u64,
     restart: Restart,
     network_offset_us: i64,
+    /// Arrival (CLOCK_MONOTONIC us) of the first status of the current run of statuses
+    /// saying it received nothing in the last second, while watched.
+    silent_since_us: Option<u64>,
+    /// Arrival of the latest status looked at.
+    last_status_us: u64,
+    /// The longest such run, seconds (status arrival to status arrival, plus the second
+    /// the first one covers).
+    longest_silence_s: f64,
 }
 
 impl RobotSim {
@@ -263,6 +281,9 @@ impl RobotSim {
             unmatched_poses: 0,
             restart: Restart::default(),
             network_offset_us: 0,
+            silent_since_us: None,
+            last_status_us: 0,
+            longest_silence_s: 0.0,
         }
     }
 
@@ -307,6 +328,26 @@ impl RobotSim {
         poses
     }
 
+    /// Looks at its latest status, if new, for a receive rate of zero (isolation); `watched`
+    /// says whether now counts (settled, and not just restarted).
+    fn watch_isolation(&mut self, watched: bool) {
+        let Some((at_us, status)) = self.link.as_ref().and_then(Link::latest_status) else {
+            self.silent_since_us = None;
+            return;
+        };
+        if at_us == self.last_status_us {
+            return;
+        }
+        self.last_status_us = at_us;
+        if !watched || status.receive_rate_hz > 0.0 {
+            self.silent_since_us = None;
+            return;
+        }
+        let since = *self.silent_since_us.get_or_insert(at_us);
+        let silence_s = 1.0 + at_us.saturating_sub(since) as f64 / 1e6;
+        self.longest_silence_s = self.longest_silence_s.max(silence_s);
+    }
+
     fn truth_at(&self, capture_us: u64) -> Option<PlanarPose> {
         self.history
             .iter()
@@ -323,7 +364,13 @@ struct Swarm<'a> {
     robots: Vec<RobotSim>,
     hub: Option<Child>,
     hub_addr: SocketAddr,
-    injector: Option<Child>,
+    /// The injectors running, by mode (`hostile`, `insider`).
+    injectors: Vec<(&'static str, Child)>,
+    /// `--kill-at` and `--kill-every`, in time order, and the next one due.
+    kill_plan: Vec<crate::options::KillAt>,
+    next_kill: usize,
+    /// Each robot's received rate in the `--baseline` clean run.
+    baseline: Option<Vec<f64>>,
     positions: UdpSocket,
     start_us: u64,
     limits: Limits,
@@ -359,8 +406,15 @@ pub fn run(options: &Options) -> Result<Outcome, String> {
             ));
         }
     }
+    // Read before the run, so that a bad file is found before an hour's run, not after.
+    let baseline = options
+        .baseline
+        .as_deref()
+        .map(|path| read_baseline(path, options.robots))
+        .transpose()?;
     let folder = Folder::new(options.keep)?;
     let mut swarm = Swarm::start(options, &binaries, folder, &oracle, &runtime)?;
+    swarm.baseline = baseline;
     let result = swarm.drive();
     let outcome = match result {
         Ok(()) => swarm.finish(),
@@ -438,7 +492,10 @@ impl<'a> Swarm<'a> {
             robots,
             hub: Some(hub),
             hub_addr,
-            injector: None,
+            injectors: Vec::new(),
+            kill_plan: kill_plan(options),
+            next_kill: 0,
+            baseline: None,
             positions,
             start_us: 0,
             limits: Limits::default(),
@@ -455,29 +512,46 @@ impl<'a> Swarm<'a> {
             swarm.connect(i, START_TIMEOUT_S)?;
         }
         if options.hostile {
-            swarm.start_injector()?;
+            swarm.start_injector("hostile")?;
+        }
+        if options.insider {
+            swarm.start_injector("insider")?;
         }
         swarm.start_us = monotonic_us();
         Ok(swarm)
     }
 
-    /// Starts the hostile injector (`--hostile`) as a node of the hub.
-    fn start_injector(&mut self) -> Result<(), String> {
-        let log = self.folder.file("injector.log");
-        self.injector = Some(Child::spawn(
-            "the injector",
-            &self.binaries.swarm,
-            &[
-                "inject".into(),
-                "--hub".into(),
-                self.hub_addr.to_string(),
+    /// Starts an injector as a node of the hub: `hostile` (`--hostile`, no key) or
+    /// `insider` (`--insider`, the swarm key).
+    fn start_injector(&mut self, mode: &'static str) -> Result<(), String> {
+        let log = self.folder.file(&format!("{mode}-injector.log"));
+        let mut args: Vec<String> = vec![
+            "inject".into(),
+            "--hub".into(),
+            self.hub_addr.to_string(),
+            "--seed".into(),
+            self.options.seed.to_string(),
+        ];
+        if mode == "insider" {
+            args.extend([
+                "--insider".into(),
+                "--key-file".into(),
+                self.folder.file("swarm.key").display().to_string(),
                 "--node".into(),
-                crate::inject::DEFAULT_NODE.to_string(),
-                "--seed".into(),
-                self.options.seed.to_string(),
-            ],
+                crate::inject::DEFAULT_INSIDER_NODE.to_string(),
+                "--rate".into(),
+                INSIDER_RATE_HZ.to_string(),
+            ]);
+        } else {
+            args.extend(["--node".into(), crate::inject::DEFAULT_NODE.to_string()]);
+        }
+        let child = Child::spawn(
+            &format!("the {mode} injector"),
+            &self.binaries.swarm,
+            &args,
             &log,
-        )?);
+        )?;
+        self.injectors.push((mode, child));
         Ok(())
     }
 
@@ -572,6 +646,13 @@ impl<'a> Swarm<'a> {
                     self.open_window(t);
                 }
                 self.take_estimates(t);
+                for r in &mut self.robots {
+                    let grace = r
+                        .restart
+                        .restarted_s
+                        .is_some_and(|s| t - s < RESTART_GRACE_S);
+                    r.watch_isolation(t >= o.settle_s && !grace);
+                }
                 let dt = ((now_us - last_step_us) as f64 / 1e6).min(0.1);
                 last_step_us = now_us;
                 self.step(t, dt);
@@ -610,7 +691,7 @@ impl<'a> Swarm<'a> {
                 return Err(msg);
             }
         }
-        if let Some(inj) = self.injector.as_mut() {
+        for (_, inj) in &mut self.injectors {
             if let Some(msg) = inj.exited() {
                 return Err(msg);
             }
@@ -631,36 +712,58 @@ impl<'a> Swarm<'a> {
         Ok(())
     }
 
-    /// `--kill-at`: kills the daemon, restarts it later without stalling the loop (its
-    /// link is made once its socket answers), and times its return.
+    /// `--kill-at` and `--kill-every`: kills the daemons due, restarts them later without
+    /// stalling the loop (a link is made once its socket answers), and times their return.
     fn kill_and_restart(&mut self, t: f64) -> Result<(), String> {
-        let Some(k) = self.options.kill_at else {
-            return Ok(());
-        };
-        let i = k.robot - 1;
-        if self.robots[i].restart.killed_s.is_none() && t >= k.at_s {
-            let r = &mut self.robots[i];
-            // Final counters of the daemon about to die, so the window counts stay whole.
-            let last = r.link.as_mut().and_then(|l| l.status().ok());
-            r.received
-                .lifetime_ends(last.as_ref().map(|s| s.stats.embeddings_received));
-            r.sent
-                .lifetime_ends(last.as_ref().map(|s| s.stats.embeddings_sent));
-            if let Some(s) = &last {
-                merge_drops(&mut r.earlier_drops, s);
+        while let Some(&k) = self.kill_plan.get(self.next_kill) {
+            if t < k.at_s {
+                break;
             }
-            if let Some(d) = r.daemon.take() {
-                d.kill();
-            }
-            r.link = None;
-            r.restart.killed_s = Some(t);
-            self.markers.push((t, format!("robot {} killed", k.robot)));
+            self.next_kill += 1;
+            self.kill(k, t);
         }
-        if self.robots[i].restart.restarted_s.is_none() && t >= k.at_s + k.down_s {
+        for i in 0..self.robots.len() {
+            self.restart_if_due(i, t)?;
+        }
+        Ok(())
+    }
+
+    /// Kills robot `k.robot`'s daemon (one that is down already stays down as planned).
+    fn kill(&mut self, k: crate::options::KillAt, t: f64) {
+        let r = &mut self.robots[k.robot - 1];
+        let Some(daemon) = r.daemon.take() else {
+            return;
+        };
+        // Final counters of the daemon about to die, so the window counts stay whole.
+        let last = r.link.as_mut().and_then(|l| l.status().ok());
+        r.received
+            .lifetime_ends(last.as_ref().map(|s| s.stats.embeddings_received));
+        r.sent
+            .lifetime_ends(last.as_ref().map(|s| s.stats.embeddings_sent));
+        if let Some(s) = &last {
+            merge_drops(&mut r.earlier_drops, s);
+        }
+        daemon.kill();
+        r.link = None;
+        r.restart = Restart {
+            kills: r.restart.kills + 1,
+            killed_s: Some(t),
+            due_s: Some(k.at_s + k.down_s),
+            ..Restart::default()
+        };
+        self.markers.push((t, format!("robot {} killed", k.robot)));
+    }
+
+    /// Restarts robot `i`'s daemon when due, links to it once it answers, and times when
+    /// its scheduler sends again.
+    fn restart_if_due(&mut self, i: usize, t: f64) -> Result<(), String> {
+        let r = &self.robots[i];
+        if r.restart.restarted_s.is_none() && r.restart.due_s.is_some_and(|due| t >= due) {
             self.start_daemon(i)?;
-            self.robots[i].restart.restarted_s = Some(t);
+            let r = &mut self.robots[i];
+            r.restart.restarted_s = Some(t);
             self.markers
-                .push((t, format!("robot {} restarted", k.robot)));
+                .push((t, format!("robot {} restarted", r.number)));
         }
         let now_s = self.t_s(monotonic_us());
         let r = &mut self.robots[i];
@@ -908,7 +1011,7 @@ impl<'a> Swarm<'a> {
             peer_lists.push(p);
             peers_seen.push(r.link.as_ref().map(Link::peers_seen).unwrap_or_default());
         }
-        let injector = self.stop_injector();
+        let injectors = self.stop_injectors();
         let report = crate::report::build(&crate::report::Inputs {
             options: self.options,
             robots: &self.robots_view(&finals, window_s),
@@ -918,7 +1021,8 @@ impl<'a> Swarm<'a> {
             peer_lists: &peer_lists,
             peers_seen: &peers_seen,
             finals: &finals,
-            injector,
+            injectors,
+            baseline: self.baseline.clone(),
             interrupted: crate::signal::stop_requested(),
             duration_run_s: end_s,
         });
@@ -965,6 +1069,8 @@ impl<'a> Swarm<'a> {
                     publish_errors: r.publish_errors,
                     unmatched_poses: r.unmatched_poses,
                     lost_events: r.link.as_ref().map_or((0, 0), Link::lost_events),
+                    kills: r.restart.kills,
+                    longest_silence_s: r.longest_silence_s,
                     killed_s: r.restart.killed_s,
                     restarted_s: r.restart.restarted_s,
                     scheduled_after_s: r.restart.scheduled_after_s,
@@ -1011,18 +1117,24 @@ impl<'a> Swarm<'a> {
         }
     }
 
-    /// Stops the injector and reads the report it printed.
-    fn stop_injector(&mut self) -> Option<Value> {
-        let inj = self.injector.take()?;
-        let log = inj.log.clone();
-        let _ = inj.stop(Duration::from_secs(5));
-        let text = std::fs::read_to_string(&log).unwrap_or_default();
-        text.lines()
-            .rev()
-            .find_map(|l| serde_json::from_str::<Value>(l).ok())
-            .or_else(|| {
-                Some(json!({"error": format!("no report in {}: {}", log.display(), tail(&log, 5))}))
+    /// Stops the injectors and reads the reports they printed, by mode.
+    fn stop_injectors(&mut self) -> BTreeMap<&'static str, Value> {
+        std::mem::take(&mut self.injectors)
+            .into_iter()
+            .map(|(mode, inj)| {
+                let log = inj.log.clone();
+                let _ = inj.stop(Duration::from_secs(5));
+                let text = std::fs::read_to_string(&log).unwrap_or_default();
+                let report = text
+                    .lines()
+                    .rev()
+                    .find_map(|l| serde_json::from_str::<Value>(l).ok())
+                    .unwrap_or_else(|| {
+                        json!({"error": format!("no report in {}: {}", log.display(), tail(&log, 5))})
+                    });
+                (mode, report)
             })
+            .collect()
     }
 
     /// Stops every child: daemons first (they may be mid-send), then the injector and hub.
@@ -1042,7 +1154,7 @@ impl<'a> Swarm<'a> {
         for d in daemons {
             let _ = d.stop(Duration::from_secs(5));
         }
-        if let Some(inj) = self.injector.take() {
+        for (_, inj) in std::mem::take(&mut self.injectors) {
             let _ = inj.stop(Duration::from_secs(5));
         }
         if let Some(h) = self.hub.take() {
@@ -1089,6 +1201,38 @@ fn start_pose(leader_start: PlanarPose, offset: Option<(f64, f64)>, rng: &mut Rn
         place.z + 0.8 * (rng.f64() - 0.5),
         wrap(place.heading + 0.5 * (rng.f64() - 0.5)),
     )
+}
+
+/// Each robot's `received_per_s` in the clean run's report at `path` (`--baseline`), which
+/// must be of as many robots.
+fn read_baseline(path: &Path, robots: usize) -> Result<Vec<f64>, String> {
+    let bad = |e: String| format!("--baseline {}: {e}", path.display());
+    let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+    let report: Value = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+    let rates: Vec<f64> = report["robots"]
+        .as_array()
+        .ok_or_else(|| bad("not a covis-swarm --json report".into()))?
+        .iter()
+        .map(|r| r["received_per_s"].as_f64().filter(|x| *x > 0.0))
+        .collect::<Option<_>>()
+        .ok_or_else(|| bad("a robot without a positive received_per_s".into()))?;
+    if rates.len() != robots {
+        return Err(bad(format!(
+            "{} robots, this run has {robots}",
+            rates.len()
+        )));
+    }
+    Ok(rates)
+}
+
+/// The kills `--kill-at` and `--kill-every` ask for, in time order.
+fn kill_plan(options: &Options) -> Vec<crate::options::KillAt> {
+    let mut plan: Vec<_> = options.kill_at.into_iter().collect();
+    if let Some(every) = options.kill_every {
+        plan.extend(every.plan(options.robots, options.duration_s));
+    }
+    plan.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
+    plan
 }
 
 /// Starts covis-air and waits for its address.
