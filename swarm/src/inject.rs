@@ -630,7 +630,7 @@ impl InjectReport {
     }
 }
 
-const USAGE: &str = "usage: covis-swarm inject --hub ADDR [--insider --key-file PATH] [--node ID] \
+const USAGE: &str = "usage: covis-swarm inject --hub ADDR [--insider --key-file PATH [--attacks LIST]] [--node ID] \
                      [--rate HZ] [--duration S (0: until SIGINT/SIGTERM)] [--seed N] [--x M --y M]";
 /// How often HELLO and POSITION are repeated, so that a restarted hub learns them again.
 const HELLO_INTERVAL: Duration = Duration::from_secs(1);
@@ -653,6 +653,8 @@ struct Options {
     position: Position,
     /// `--insider --key-file PATH`: the key file.
     insider_key: Option<PathBuf>,
+    /// `--attacks LIST` (insider only): the attacks to make; empty: all.
+    insider_attacks: Vec<InsiderAttack>,
 }
 
 impl Options {
@@ -674,6 +676,11 @@ impl Options {
             (true, None) => return Err(err("--insider needs --key-file PATH".into())),
             (false, Some(_)) => return Err(err("--key-file is for --insider only".into())),
             (false, None) => None,
+        };
+        let insider_attacks = match a.take("attacks") {
+            Some(_) if !insider => return Err(err("--attacks is for --insider only".into())),
+            Some(list) => InsiderAttack::parse_list(&list).map_err(err)?,
+            None => Vec::new(),
         };
         let default_node = if insider {
             DEFAULT_INSIDER_NODE
@@ -708,6 +715,7 @@ impl Options {
             seed,
             position: Position::new(x, y),
             insider_key,
+            insider_attacks,
         })
     }
 }
@@ -717,7 +725,8 @@ impl Options {
 /// signal arrives, then prints the [`InjectReport`] as one line of JSON on stdout.
 ///
 /// Flags: `--hub ADDR` (required), `--insider --key-file PATH` (the key holder of
-/// [`crate::insider`] instead of the keyless attacker), `--node ID` (its hub node id,
+/// [`crate::insider`] instead of the keyless attacker; `--attacks LIST`, comma-separated
+/// [`InsiderAttack`] names, limits it to those), `--node ID` (its hub node id,
 /// default [`DEFAULT_NODE`], [`DEFAULT_INSIDER_NODE`] with `--insider`), `--rate HZ`
 /// (attacks per second, default 20), `--duration S` (0, the default: until signalled),
 /// `--seed N` (default 1), `--x M --y M` (its position, default 0, 0). Errors (bad
@@ -729,7 +738,8 @@ pub fn main(args: &[String]) -> Result<(), String> {
         Some(path) => {
             let key = covis_contract::keyfile::read(path)
                 .map_err(|e| format!("covis-swarm inject: {e}"))?;
-            Attacker::Insider(Box::new(Insider::new(key, options.seed)))
+            let insider = Insider::new(key, options.seed).only(&options.insider_attacks);
+            Attacker::Insider(Box::new(insider))
         }
     };
     crate::signal::install()?;
@@ -1204,6 +1214,11 @@ mod tests {
             ("now --hub 127.0.0.1:9", "unexpected argument"),
             ("--hub 127.0.0.1:9 --insider", "--insider needs --key-file"),
             ("--hub 127.0.0.1:9 --key-file k", "for --insider only"),
+            ("--hub 127.0.0.1:9 --attacks sybil", "for --insider only"),
+            (
+                "--hub 127.0.0.1:9 --insider --key-file k --attacks jam",
+                "unknown insider attack",
+            ),
         ] {
             let message = main(&args(bad)).expect_err(bad);
             assert!(message.contains(says), "`{bad}`: {message}");

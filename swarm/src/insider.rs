@@ -91,6 +91,26 @@ impl InsiderAttack {
             InsiderAttack::Sybil => "sybil",
         }
     }
+
+    /// The attack called `name`.
+    pub fn from_name(name: &str) -> Option<InsiderAttack> {
+        InsiderAttack::ALL.into_iter().find(|a| a.name() == name)
+    }
+
+    /// Parses a comma-separated list of attack names.
+    pub fn parse_list(list: &str) -> Result<Vec<InsiderAttack>, String> {
+        list.split(',')
+            .map(|name| {
+                InsiderAttack::from_name(name.trim()).ok_or_else(|| {
+                    let names: Vec<&str> = InsiderAttack::ALL.map(InsiderAttack::name).to_vec();
+                    format!(
+                        "unknown insider attack {name:?}; expected some of {}",
+                        names.join(", ")
+                    )
+                })
+            })
+            .collect()
+    }
 }
 
 /// A real node as the accepted headers show it.
@@ -122,6 +142,8 @@ pub struct Insider {
     /// The node `counter_jump` impersonates next: the first known id at or after it.
     jump_cursor: u32,
     next_attack: usize,
+    /// The attacks made, a subset of [`InsiderAttack::ALL`] (all unless [`Insider::only`]).
+    enabled: Vec<InsiderAttack>,
     far_turn: usize,
     heard: u64,
 }
@@ -157,6 +179,7 @@ impl Insider {
             jumps: BTreeMap::new(),
             jump_cursor: 0,
             next_attack: 0,
+            enabled: InsiderAttack::ALL.to_vec(),
             far_turn: 0,
             heard: 0,
         }
@@ -211,6 +234,17 @@ impl Insider {
         self.ear.network_time(Instant::from_micros(now_us))
     }
 
+    /// Makes only `attacks` (in [`InsiderAttack::ALL`]'s order); all of them if empty.
+    pub fn only(mut self, attacks: &[InsiderAttack]) -> Insider {
+        if !attacks.is_empty() {
+            self.enabled = InsiderAttack::ALL
+                .into_iter()
+                .filter(|a| attacks.contains(a))
+                .collect();
+        }
+        self
+    }
+
     /// Datagrams heard that the ear accepted (the team's authentic traffic).
     pub fn heard(&self) -> u64 {
         self.heard
@@ -229,11 +263,12 @@ impl Insider {
         if self.heard == 0 {
             return None;
         }
-        for offset in 0..InsiderAttack::ALL.len() {
-            let i = (self.next_attack + offset) % InsiderAttack::ALL.len();
-            let attack = InsiderAttack::ALL[i];
+        let kinds = self.enabled.len();
+        for offset in 0..kinds {
+            let i = (self.next_attack + offset) % kinds;
+            let attack = self.enabled[i];
             if let Some(datagrams) = self.make(attack, now_us) {
-                self.next_attack = (i + 1) % InsiderAttack::ALL.len();
+                self.next_attack = (i + 1) % kinds;
                 return Some((attack, datagrams));
             }
         }
@@ -559,6 +594,22 @@ mod tests {
         };
         assert_eq!(run(3), run(3));
         assert_ne!(run(3), run(4));
+    }
+
+    #[test]
+    fn only_the_attacks_asked_for_are_made() {
+        let only =
+            InsiderAttack::parse_list("sybil, time_push_hour").unwrap_or_else(|e| panic!("{e}"));
+        let mut insider = Insider::new(key(), 2).only(&only);
+        let (_, now_us) = team_heard_by(&mut insider, 1);
+        let made: Vec<InsiderAttack> = (0..4)
+            .filter_map(|_| insider.next(now_us))
+            .map(|(a, _)| a)
+            .collect();
+        use InsiderAttack::*;
+        assert_eq!(made, [TimePushHour, Sybil, TimePushHour, Sybil]);
+        let e = InsiderAttack::parse_list("sybil,jam").unwrap_err();
+        assert!(e.contains("\"jam\"") && e.contains("counter_jump"), "{e}");
     }
 
     #[test]

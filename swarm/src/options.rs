@@ -44,6 +44,8 @@ options:
                         datagrams (replays of restarted robots' old epochs included)
   --insider             run an injector holding the swarm key, sending time pushes, cycle
                         stretches, counter jumps and Sybil bursts
+  --insider-attacks L   only these of the insider's attacks (comma-separated: time_push_hour,
+                        time_push_far, cycle_stretch, counter_jump, sybil)
   --baseline FILE       a clean run's --json report: with --hostile or --insider, each
                         robot's received rate is judged against its rate there (default:
                         against its share of the bound B(N), which no clean run exceeds)
@@ -126,6 +128,8 @@ pub struct Options {
     pub hostile: bool,
     /// Run the key-holding injector.
     pub insider: bool,
+    /// `--insider-attacks`: the insider's attacks, as given (checked); None: all.
+    pub insider_attacks: Option<String>,
     /// A clean run's report to judge received rates against.
     pub baseline: Option<PathBuf>,
     /// Live table period, seconds (0: none).
@@ -152,6 +156,7 @@ impl Default for Options {
             kill_every: None,
             hostile: false,
             insider: false,
+            insider_attacks: None,
             baseline: None,
             table_every_s: 5.0,
             keep: false,
@@ -213,6 +218,11 @@ impl Options {
             None => None,
             Some(k) => Some(parse_kill_every(&k, duration_s)?),
         };
+        let insider_attacks = a.take("insider-attacks");
+        if let Some(list) = &insider_attacks {
+            crate::insider::InsiderAttack::parse_list(list)
+                .map_err(|e| format!("--insider-attacks: {e}"))?;
+        }
         let table_every_s: f64 = a.get("table-every", d.table_every_s)?;
         if !(table_every_s.is_finite() && table_every_s >= 0.0) {
             return Err("--table-every must be >= 0".into());
@@ -233,6 +243,7 @@ impl Options {
             kill_every,
             hostile: a.switch("hostile"),
             insider: a.switch("insider"),
+            insider_attacks,
             baseline: a.take("baseline").map(PathBuf::from),
             table_every_s,
             keep: a.switch("keep"),
@@ -361,6 +372,7 @@ mod tests {
             ("--settle 70", "settle"),
             ("--kill-every 5:5", "0 < DOWN < S"),
             ("--kill-every x", "want S or S:DOWN"),
+            ("--insider-attacks sybil,x", "unknown insider attack \"x\""),
             ("--kill-every 59", "inside the run"),
         ] {
             let e = parse(args).unwrap_err();

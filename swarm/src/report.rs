@@ -305,7 +305,7 @@ fn verdict_json(inputs: &Inputs) -> Value {
     let share = inputs.bound.bound * (n - 1) as f64 / n as f64;
     let reference = match &inputs.options.baseline {
         Some(path) => format!("the clean run {}", path.display()),
-        None => "B(N) (N - 1) / N".to_string(),
+        None => "the share of the bound, B(N) (N - 1) / N".to_string(),
     };
     let mut below = Vec::new();
     let mut isolated = Vec::new();
@@ -396,6 +396,7 @@ pub fn build(inputs: &Inputs) -> Value {
             },
             "hostile": o.hostile,
             "insider": o.insider,
+            "insider_attacks": o.insider_attacks,
             "baseline": o.baseline.as_ref().map(|p| p.display().to_string()),
             "kill_every": o.kill_every.map(|k| json!({"every_s": k.every_s, "down_s": k.down_s})),
             "kill_at": o.kill_at.map(|k| json!({"robot": k.robot, "at_s": k.at_s, "down_s": k.down_s})),
@@ -601,12 +602,12 @@ fn verdict_text(v: &Value) -> String {
     let reference = v["reference"].as_str().unwrap_or("?");
     if v["holds"] == true {
         format!(
-            "verdict: HOLDS: every honest robot kept >= {} % of its clean-run received rate ({lowest}; clean run: {reference}) and none was isolated\n",
+            "verdict: HOLDS: every honest robot kept >= {} % of its clean-run received rate ({lowest}; reference: {reference}) and none was isolated\n",
             KEPT_RATE * 100.0
         )
     } else {
         format!(
-            "verdict: FAILS: robots below {} % of their clean-run received rate: [{}] ({lowest}; clean run: {reference}); isolated (nothing received for {} s or more): [{}]\n",
+            "verdict: FAILS: robots below {} % of their clean-run received rate: [{}] ({lowest}; reference: {reference}); isolated (nothing received for {} s or more): [{}]\n",
             KEPT_RATE * 100.0,
             list("below"),
             ISOLATED_AFTER_S,

@@ -542,6 +542,9 @@ impl<'a> Swarm<'a> {
                 "--rate".into(),
                 INSIDER_RATE_HZ.to_string(),
             ]);
+            if let Some(list) = &self.options.insider_attacks {
+                args.extend(["--attacks".into(), list.clone()]);
+            }
         } else {
             args.extend(["--node".into(), crate::inject::DEFAULT_NODE.to_string()]);
         }
