@@ -15,8 +15,10 @@
 
 Definitions. "Minute 1" is the first sample at 60 s or later. A process's RSS change is
 |RSS - RSS at minute 1| / RSS at minute 1 over every later sample; its CPU rate is CPU seconds
-per second over a 60 s window, and its change is the same ratio over every later window.
-CPU windows lie wholly after minute 1 (so the first ends at 120 s at the earliest). A restarted
+per second over a 30 s window, and its change is the same ratio over every later window.
+CPU windows lie wholly after minute 1 (so the first ends at 90 s at the earliest). covis-swarm
+itself is reported but not judged: it is the harness, and it keeps every tick's traces for its
+report and plot, so its memory grows with the run by design. A restarted
 daemon (a new pid) is judged from 60 s after its start, against its own values then: its first
 minute (model loading, finding its peers) is start-up, not drift. Isolated: a
 daemon older than 10 s that reported receiving nothing in the last second.
@@ -34,7 +36,10 @@ from collections import defaultdict
 
 FIELDS = ["t_s", "process", "pid", "age_s", "rss_kib", "cpu_s", "network_offset_us", "receive_rate_hz"]
 WARM_UP_S = 60.0
-WINDOW_S = 60.0
+WINDOW_S = 30.0
+# The harness: it keeps every tick's traces for its report and plot, so its memory grows with
+# the run by design (reported, not judged).
+HARNESS = "covis-swarm"
 FLAT_WITHIN = 0.10
 ISOLATION_GRACE_S = 10.0
 CLK_TCK = os.sysconf("SC_CLK_TCK")
@@ -177,7 +182,7 @@ def summary(a):
         print(f"{name:<12} {kept[0]['rss_kib'] / 1024:>7.1f} MiB {samples[-1]['rss_kib'] / 1024:>6.1f} MiB "
               f"{fmt(rss_change):>10} {fmt(rates[0][1]) if rates else '-':>10} "
               f"{fmt(rates[-1][1]) if rates else '-':>10} {fmt(cpu_change):>10}")
-        if rss_change > FLAT_WITHIN or cpu_change > FLAT_WITHIN:
+        if name != HARNESS and (rss_change > FLAT_WITHIN or cpu_change > FLAT_WITHIN):
             failed.append(f"{name} not flat within {FLAT_WITHIN * 100:.0f} %")
     daemons = [r for name in rows for r in rows[name] if r["network_offset_us"] not in ("", None)]
     offsets = [int(r["network_offset_us"]) for r in daemons]
@@ -209,7 +214,7 @@ def plot(a):
     width, panel_h, left, top = 900, 220, 70, 30
     panels = [
         ("resident memory, MiB", lambda r, c: r["rss_kib"] / 1024, False),
-        ("CPU, % of a core (60 s windows)", None, False),
+        ("CPU, % of a core (30 s windows)", None, False),
         ("network offset, ms", lambda r, c: float(r["network_offset_us"]) / 1e3
          if r["network_offset_us"] != "" else None, True),
     ]

@@ -8,13 +8,16 @@
 # isolated) and draws the SVG. Exits non-zero if the swarm failed or a check did.
 #
 #   bash tools/soak.sh [--duration S (3600)] [--kill-every S (300)] [--robots N (8)]
-#                      [--sample S (10)] [--insider] [--out DIR (target/soak-DATE)]
+#                      [--sample S (10)] [--insider] [--baseline CLEAN.json] [--out DIR (target/soak-DATE)]
+#
+# --baseline: a clean run's covis-swarm --json report of as many robots (judges the received
+# rates in the swarm's verdict line against it instead of the bound; docs/swarm.md).
 #
 # A short try: bash tools/soak.sh --duration 120 --kill-every 40
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
-duration=3600 kill_every=300 robots=8 sample=10 insider=() out=""
+duration=3600 kill_every=300 robots=8 sample=10 insider=() baseline=() out=""
 while [[ $# -gt 0 ]]; do
   case "$1" in
     --duration) duration="$2"; shift 2 ;;
@@ -22,6 +25,7 @@ while [[ $# -gt 0 ]]; do
     --robots) robots="$2"; shift 2 ;;
     --sample) sample="$2"; shift 2 ;;
     --insider) insider=(--insider); shift ;;
+    --baseline) baseline=(--baseline "$2"); shift 2 ;;
     --out) out="$2"; shift 2 ;;
     *) echo "soak.sh: unknown argument $1 (see the header of tools/soak.sh)" >&2; exit 2 ;;
   esac
@@ -33,7 +37,7 @@ eval "$(bash tools/setup-inference.sh | grep '^ORT_DYLIB_PATH=' | sed 's/^/expor
 cargo build --release --locked -p covis-swarm -p covisd -p covis-sim-net --bins
 bin="${CARGO_TARGET_DIR:-target}/release"
 
-"$bin/covis-swarm" --robots "$robots" --duration "$duration" --hostile "${insider[@]}" \
+"$bin/covis-swarm" --robots "$robots" --duration "$duration" --hostile "${insider[@]}" "${baseline[@]}" \
   --kill-every "$kill_every" --table-every 60 --keep \
   --json "$out/report.json" --plot "$out/swarm.svg" >"$out/swarm.log" 2>&1 &
 swarm=$!
