@@ -16,8 +16,8 @@
 //!   [`KEPT_RATE`] of its clean-run received rate and none is isolated. The clean-run rate
 //!   is the robot's received rate in the `--baseline` report if one is given, else its
 //!   share of the bound, B(N) (N - 1) / N, which no clean run exceeds (so that check is the
-//!   stricter one). Robots killed during the run are left out of the rate check (their
-//!   window includes their downtime) but not of the isolation check. Isolated: a robot
+//!   stricter one). A robot killed during the run is judged on its rate while its daemon
+//!   was up (received over the window less its downtime). Isolated: a robot
 //!   whose daemon reported receiving nothing for [`ISOLATED_AFTER_S`] or longer, after the
 //!   settle time and outside the first seconds after its own restart.
 
@@ -83,6 +83,9 @@ pub struct RobotMeasures {
     /// The longest time its daemon reported receiving nothing (watched after settling,
     /// not right after its own restart), seconds.
     pub longest_silence_s: f64,
+    /// Time its daemon was down inside the measured window (killed, not yet restarted),
+    /// seconds.
+    pub down_s: f64,
     /// `--kill-at`: when its daemon was killed, seconds.
     pub killed_s: Option<f64>,
     /// `--kill-at`: when it was restarted, seconds.
@@ -317,15 +320,14 @@ fn verdict_json(inputs: &Inputs) -> Value {
             .as_ref()
             .and_then(|b| b.get(i).copied())
             .unwrap_or(share);
-        let ratio = r.received_per_s.unwrap_or(0.0) / clean;
-        let judged = r.kills == 0;
-        if judged {
-            if ratio < KEPT_RATE {
-                below.push(r.number);
-            }
-            if lowest.is_none_or(|(_, low)| ratio < low) {
-                lowest = Some((r.number, ratio));
-            }
+        let up_s = inputs.window_s - r.down_s;
+        let received = r.received_per_s.unwrap_or(0.0) * inputs.window_s / up_s.max(1e-9);
+        let ratio = received / clean;
+        if ratio.is_nan() || ratio < KEPT_RATE {
+            below.push(r.number);
+        }
+        if lowest.is_none_or(|(_, low)| ratio < low) {
+            lowest = Some((r.number, ratio));
         }
         if r.longest_silence_s >= ISOLATED_AFTER_S {
             isolated.push(r.number);
@@ -333,9 +335,9 @@ fn verdict_json(inputs: &Inputs) -> Value {
         robots.push(json!({
             "robot": r.number,
             "clean_per_s": number(clean, 2),
-            "received_per_s": number(r.received_per_s.unwrap_or(f64::NAN), 2),
+            "received_while_up_per_s": number(received, 2),
+            "down_s": number(r.down_s, 1),
             "kept": number(ratio, 3),
-            "judged": judged,
             "longest_silence_s": number(r.longest_silence_s, 1),
         }));
     }
@@ -613,5 +615,108 @@ fn verdict_text(v: &Value) -> String {
             ISOLATED_AFTER_S,
             list("isolated")
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use covis_protocol::EndpointConfig;
+
+    fn robot(number: usize, received: f64, down_s: f64, silence_s: f64) -> RobotMeasures {
+        RobotMeasures {
+            number,
+            received_per_s: Some(received),
+            down_s,
+            longest_silence_s: silence_s,
+            ..RobotMeasures::default()
+        }
+    }
+
+    fn verdict(robots: &[RobotMeasures], baseline: Option<Vec<f64>>) -> Value {
+        let options = Options {
+            robots: robots.len(),
+            insider: true,
+            baseline: baseline.as_ref().map(|_| "clean.json".into()),
+            ..Options::default()
+        };
+        let bound = DeliveryBound::new(&EndpointConfig::default(), robots.len())
+            .unwrap_or_else(|e| panic!("{e}"));
+        let none = vec![Vec::new(); robots.len()];
+        let seen = vec![std::collections::BTreeSet::new(); robots.len()];
+        let finals = vec![None; robots.len()];
+        let inputs = Inputs {
+            options: &options,
+            robots,
+            window_s: 20.0,
+            trajectory_scale: 1.0,
+            bound,
+            peer_lists: &none,
+            peers_seen: &seen,
+            finals: &finals,
+            injectors: BTreeMap::new(),
+            baseline,
+            interrupted: false,
+            duration_run_s: 25.0,
+        };
+        build(&inputs)["verdict"].clone()
+    }
+
+    #[test]
+    fn the_verdict_judges_each_robot_against_its_clean_run() {
+        let clean = Some(vec![40.0, 40.0, 40.0]);
+        // Robot 2 at 35/40 = 87.5 %; robot 3 was down 2 s of 20 and received 36 x 18 / 20
+        // on average, so 36/s while up: 90 %.
+        let v = verdict(
+            &[
+                robot(1, 39.0, 0.0, 0.0),
+                robot(2, 35.0, 0.0, 0.0),
+                robot(3, 32.4, 2.0, 0.0),
+            ],
+            clean.clone(),
+        );
+        assert_eq!(v["below"], json!([2]), "{v}");
+        assert_eq!(v["isolated"], json!([]));
+        assert_eq!(v["holds"], false);
+        assert_eq!(v["lowest"]["robot"], 2);
+        assert_eq!(v["robots"][2]["kept"], 0.9);
+        assert!(verdict_text(&v).starts_with("verdict: FAILS: robots below 90 %"));
+        let v = verdict(
+            &[
+                robot(1, 39.0, 0.0, 0.0),
+                robot(2, 37.0, 0.0, 2.5),
+                robot(3, 38.0, 0.0, 1.9),
+            ],
+            clean.clone(),
+        );
+        assert_eq!(
+            (v["below"].clone(), v["isolated"].clone()),
+            (json!([]), json!([2]))
+        );
+        let v = verdict(
+            &[
+                robot(1, 39.0, 0.0, 0.0),
+                robot(2, 37.0, 0.0, 0.0),
+                robot(3, 38.0, 0.0, 1.0),
+            ],
+            clean,
+        );
+        assert_eq!(v["holds"], true, "{v}");
+        assert!(
+            verdict_text(&v).starts_with("verdict: HOLDS"),
+            "{}",
+            verdict_text(&v)
+        );
+        // Without a baseline, the share of the bound: B(3) = 45, so 30/s per robot.
+        let v = verdict(
+            &[
+                robot(1, 27.0, 0.0, 0.0),
+                robot(2, 26.0, 0.0, 0.0),
+                robot(3, 30.0, 0.0, 0.0),
+            ],
+            None,
+        );
+        assert_eq!(v["robots"][0]["clean_per_s"], 30.0, "{v}");
+        assert_eq!(v["below"], json!([2]));
     }
 }

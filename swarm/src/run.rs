@@ -233,6 +233,8 @@ struct RobotSim {
     /// The longest such run, seconds (status arrival to status arrival, plus the second
     /// the first one covers).
     longest_silence_s: f64,
+    /// Time its daemon was down (killed, not yet restarted) inside the measured window.
+    down_in_window_s: f64,
 }
 
 impl RobotSim {
@@ -284,6 +286,7 @@ impl RobotSim {
             silent_since_us: None,
             last_status_us: 0,
             longest_silence_s: 0.0,
+            down_in_window_s: 0.0,
         }
     }
 
@@ -763,8 +766,10 @@ impl<'a> Swarm<'a> {
         let r = &self.robots[i];
         if r.restart.restarted_s.is_none() && r.restart.due_s.is_some_and(|due| t >= due) {
             self.start_daemon(i)?;
+            let opened = self.window_opened_s;
             let r = &mut self.robots[i];
             r.restart.restarted_s = Some(t);
+            r.down_in_window_s += down_in_window(r.restart.killed_s, opened, t);
             self.markers
                 .push((t, format!("robot {} restarted", r.number)));
         }
@@ -1002,6 +1007,12 @@ impl<'a> Swarm<'a> {
         let end_s = self.t_s(monotonic_us());
         // A run stopped before the window opened measured no rates.
         let window_s = self.window_opened_s.map(|opened| end_s - opened);
+        for r in &mut self.robots {
+            if r.daemon.is_none() {
+                r.down_in_window_s +=
+                    down_in_window(r.restart.killed_s, self.window_opened_s, end_s);
+            }
+        }
         let mut finals: Vec<Option<Status>> = Vec::new();
         let mut peer_lists: Vec<Vec<Peer>> = Vec::new();
         let mut peers_seen = Vec::new();
@@ -1074,6 +1085,7 @@ impl<'a> Swarm<'a> {
                     lost_events: r.link.as_ref().map_or((0, 0), Link::lost_events),
                     kills: r.restart.kills,
                     longest_silence_s: r.longest_silence_s,
+                    down_s: r.down_in_window_s,
                     killed_s: r.restart.killed_s,
                     restarted_s: r.restart.restarted_s,
                     scheduled_after_s: r.restart.scheduled_after_s,
@@ -1226,6 +1238,15 @@ fn read_baseline(path: &Path, robots: usize) -> Result<Vec<f64>, String> {
         )));
     }
     Ok(rates)
+}
+
+/// How much of the time from `killed_s` to `until_s` lies inside a window opened at
+/// `opened_s` (nothing if either is unknown), seconds.
+fn down_in_window(killed_s: Option<f64>, opened_s: Option<f64>, until_s: f64) -> f64 {
+    match (killed_s, opened_s) {
+        (Some(killed), Some(opened)) => (until_s - killed.max(opened)).max(0.0),
+        _ => 0.0,
+    }
 }
 
 /// The kills `--kill-at` and `--kill-every` ask for, in time order.
