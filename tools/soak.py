@@ -15,8 +15,9 @@
 
 Definitions. "Minute 1" is the first sample at 60 s or later. A process's RSS change is
 |RSS - RSS at minute 1| / RSS at minute 1 over every later sample; its CPU rate is CPU seconds
-per second over a 30 s window, and its change is the same ratio over every later window.
-CPU windows lie wholly after minute 1 (so the first ends at 90 s at the earliest). covis-swarm
+per second over a 60 s window (--window), and its change is the same ratio over every later
+window; windows lie wholly after minute 1. At about 3 % of a core, a 60 s window holds about
+180 clock ticks, so the CPU check resolves changes of a few per cent, not less. covis-swarm
 itself is reported but not judged: it is the harness, and it keeps every tick's traces for its
 report and plot, so its memory grows with the run by design. A restarted
 daemon (a new pid) is judged from 60 s after its start, against its own values then: its first
@@ -36,7 +37,8 @@ from collections import defaultdict
 
 FIELDS = ["t_s", "process", "pid", "age_s", "rss_kib", "cpu_s", "network_offset_us", "receive_rate_hz"]
 WARM_UP_S = 60.0
-WINDOW_S = 30.0
+# CPU-rate window, seconds (--window): 60 for the hour; a short try passes less.
+WINDOW_S = 60.0
 # The harness: it keeps every tick's traces for its report and plot, so its memory grows with
 # the run by design (reported, not judged).
 HARNESS = "covis-swarm"
@@ -214,7 +216,7 @@ def plot(a):
     width, panel_h, left, top = 900, 220, 70, 30
     panels = [
         ("resident memory, MiB", lambda r, c: r["rss_kib"] / 1024, False),
-        ("CPU, % of a core (30 s windows)", None, False),
+        (f"CPU, % of a core ({WINDOW_S:.0f} s windows)", None, False),
         ("network offset, ms", lambda r, c: float(r["network_offset_us"]) / 1e3
          if r["network_offset_us"] != "" else None, True),
     ]
@@ -258,6 +260,7 @@ def plot(a):
 
 
 def main():
+    global WINDOW_S
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
     s = sub.add_parser("sample")
@@ -267,11 +270,14 @@ def main():
     s.add_argument("--covisd", required=True)
     s = sub.add_parser("summary")
     s.add_argument("--csv", required=True)
+    s.add_argument("--window", type=float, default=WINDOW_S)
     s.add_argument("--logs", nargs="*")
     s = sub.add_parser("plot")
     s.add_argument("--csv", required=True)
+    s.add_argument("--window", type=float, default=WINDOW_S)
     s.add_argument("--svg", required=True)
     a = p.parse_args()
+    WINDOW_S = getattr(a, "window", WINDOW_S)
     sys.exit({"sample": sample, "summary": summary, "plot": plot}[a.cmd](a) or 0)
 
 

@@ -51,9 +51,11 @@ wait "$sampler" || true
 # The swarm's folder (daemon, hub and injector logs), kept by --keep.
 folder=$(sed -n 's/^covis-swarm: kept //p' "$out/swarm.log" | tail -n 1)
 grep -E '^(verdict|hostile|insider|goodput):' "$out/swarm.log" || true
-python3 tools/soak.py plot --csv "$out/soak.csv" --svg "$out/soak.svg"
+# CPU rates over 60 s windows; a short try (under 10 minutes) over 30 s ones.
+window=$(( ${duration%.*} >= 600 ? 60 : 30 ))
+python3 tools/soak.py plot --csv "$out/soak.csv" --svg "$out/soak.svg" --window "$window"
 summary_rc=0
-python3 tools/soak.py summary --csv "$out/soak.csv" --logs "$out" ${folder:+"$folder"} \
+python3 tools/soak.py summary --csv "$out/soak.csv" --window "$window" --logs "$out" ${folder:+"$folder"} \
   | tee "$out/summary.txt" || summary_rc=$?
 echo "soak: CSV $out/soak.csv, plot $out/soak.svg, report $out/report.json, logs ${folder:-none}"
 if [[ $swarm_rc -ne 0 ]]; then

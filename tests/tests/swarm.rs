@@ -364,3 +364,56 @@ fn covisd_accepts_the_config_the_swarm_writes() {
     assert!(text.contains(&*socket.to_string_lossy()), "{text}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// Issue 11's key holder (`--insider`: time pushes, a cycle stretch, counter jumps, a Sybil
+/// burst) must not stop the team. Fails on the code before the bounds on announced fields
+/// (docs/benchmarks.md, "Under attack"), hence ignored until they are merged.
+#[test]
+#[ignore = "passes once issue 11's bounds on announced fields are merged; run with --ignored"]
+fn an_insider_cannot_stop_the_team() {
+    let _serial = serial();
+    let r = run("insider", "--robots 3 --duration 16 --settle 4 --insider");
+    let v = &r["verdict"];
+    assert_eq!(v["isolated"], serde_json::json!([]), "{v}");
+    // Three robots get the whole bound in a clean run (E = 1.000), so its share is the
+    // clean-run rate.
+    assert_eq!(v["holds"], true, "{v}");
+    let sent = &r["insider"]["injector"]["by_attack"];
+    for attack in [
+        "time_push_hour",
+        "time_push_far",
+        "cycle_stretch",
+        "counter_jump",
+        "sybil",
+    ] {
+        assert!(sent[attack].as_u64().unwrap_or(0) > 0, "{attack}: {sent}");
+    }
+    for robot in r["insider"]["robots"].as_array().unwrap() {
+        assert!(f(&robot["network_offset_s"]).abs() < 1.0, "{robot}");
+    }
+}
+
+/// Issue 11's replay after restart: old epochs replayed to robots that restarted after
+/// their sender must lock nobody out. Ignored until the boot-epoch rule is merged.
+#[test]
+#[ignore = "passes once issue 11's boot-epoch rule is merged; run with --ignored"]
+fn replays_of_old_epochs_after_restarts_lock_nobody_out() {
+    let _serial = serial();
+    // Kills at 5 s (robot 1), 10 s (robot 2) and 15 s (robot 3), 2 s down each.
+    let r = run(
+        "replay-restart",
+        "--robots 3 --duration 20 --settle 3 --hostile --kill-every 5",
+    );
+    assert!(
+        r["hostile"]["injector"]["by_attack"]["replay_old_epoch"]
+            .as_u64()
+            .unwrap_or(0)
+            > 0,
+        "{}",
+        r["hostile"]
+    );
+    let v = &r["verdict"];
+    assert_eq!(v["isolated"], serde_json::json!([]), "{v}");
+    // Looser than the hour's 90 %: in 20 s, three restarts' rejoining weighs more.
+    assert!(f(&v["lowest"]["kept"]) >= 0.85, "{v}");
+}
