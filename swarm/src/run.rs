@@ -11,9 +11,10 @@
 //! This module is the orchestration: it starts the processes (`launch.rs`: the programs,
 //! the folder, the configs, the hub), drives the robots' parts (`robot.rs`: the body and
 //! controller, the camera feed, the estimate bookkeeping, the counters that outlive a
-//! daemon) from one real-time loop, supervises the children, kills and restarts a daemon
-//! for `--kill-at`, and assembles the report.
+//! daemon) from one real-time loop, supervises the children, kills and restarts daemons
+//! for `--kill-at` and `--kill-every`, and assembles the report.
 
+use std::collections::BTreeMap;
 use std::net::{SocketAddr, UdpSocket};
 use std::path::Path;
 use std::time::Duration;
@@ -47,11 +48,21 @@ pub const CAMERA_HZ: f64 = covis_protocol::DEFAULT_CAMERA_RATE_HZ as f64;
 pub const LEADER: u32 = 1;
 /// Seconds a daemon gets to open its socket.
 const START_TIMEOUT_S: f64 = 20.0;
+/// A restarted daemon's receive rate is not watched for isolation this long after its
+/// restart (it is finding its peers again), seconds.
+const RESTART_GRACE_S: f64 = 5.0;
+/// Attacks per second of the `--insider` injector: each of its five attacks every 2.5 s
+/// (a Sybil burst is one attack).
+const INSIDER_RATE_HZ: f64 = 2.0;
 
-/// Kill-and-restart bookkeeping for `--kill-at`.
+/// Kill-and-restart bookkeeping for `--kill-at` and `--kill-every`: the latest kill.
 #[derive(Clone, Debug, Default)]
 pub(crate) struct Restart {
+    /// Kills so far.
+    kills: u32,
     killed_s: Option<f64>,
+    /// When the restart is due.
+    due_s: Option<f64>,
     restarted_s: Option<f64>,
     /// Its scheduler active again (TDMA: holding a slot).
     scheduled_after_s: Option<f64>,
@@ -67,7 +78,13 @@ struct Swarm<'a> {
     robots: Vec<RobotSim>,
     hub: Option<Child>,
     hub_addr: SocketAddr,
-    injector: Option<Child>,
+    /// The injectors running, by mode (`hostile`, `insider`).
+    injectors: Vec<(&'static str, Child)>,
+    /// `--kill-at` and `--kill-every`, in time order, and the next one due.
+    kill_plan: Vec<crate::options::KillAt>,
+    next_kill: usize,
+    /// Each robot's received rate in the `--baseline` clean run.
+    baseline: Option<Vec<f64>>,
     positions: UdpSocket,
     start_us: u64,
     limits: Limits,
@@ -103,8 +120,15 @@ pub fn run(options: &Options) -> Result<Outcome, String> {
             ));
         }
     }
+    // Read before the run, so that a bad file is found before an hour's run, not after.
+    let baseline = options
+        .baseline
+        .as_deref()
+        .map(|path| read_baseline(path, options.robots))
+        .transpose()?;
     let folder = Folder::new(options.keep)?;
     let mut swarm = Swarm::start(options, &binaries, folder, &oracle, &runtime)?;
+    swarm.baseline = baseline;
     let result = swarm.drive();
     let outcome = match result {
         Ok(()) => swarm.finish(),
@@ -144,7 +168,10 @@ impl<'a> Swarm<'a> {
             robots,
             hub: Some(hub),
             hub_addr,
-            injector: None,
+            injectors: Vec::new(),
+            kill_plan: kill_plan(options),
+            next_kill: 0,
+            baseline: None,
             positions,
             start_us: 0,
             limits: Limits::default(),
@@ -161,29 +188,49 @@ impl<'a> Swarm<'a> {
             swarm.connect(i, START_TIMEOUT_S)?;
         }
         if options.hostile {
-            swarm.start_injector()?;
+            swarm.start_injector("hostile")?;
+        }
+        if options.insider {
+            swarm.start_injector("insider")?;
         }
         swarm.start_us = monotonic_us();
         Ok(swarm)
     }
 
-    /// Starts the hostile injector (`--hostile`) as a node of the hub.
-    fn start_injector(&mut self) -> Result<(), String> {
-        let log = self.folder.file("injector.log");
-        self.injector = Some(Child::spawn(
-            "the injector",
-            &self.binaries.swarm,
-            &[
-                "inject".into(),
-                "--hub".into(),
-                self.hub_addr.to_string(),
+    /// Starts an injector as a node of the hub: `hostile` (`--hostile`, no key) or
+    /// `insider` (`--insider`, the swarm key).
+    fn start_injector(&mut self, mode: &'static str) -> Result<(), String> {
+        let log = self.folder.file(&format!("{mode}-injector.log"));
+        let mut args: Vec<String> = vec![
+            "inject".into(),
+            "--hub".into(),
+            self.hub_addr.to_string(),
+            "--seed".into(),
+            self.options.seed.to_string(),
+        ];
+        if mode == "insider" {
+            args.extend([
+                "--insider".into(),
+                "--key-file".into(),
+                self.folder.file("swarm.key").display().to_string(),
                 "--node".into(),
-                crate::inject::DEFAULT_NODE.to_string(),
-                "--seed".into(),
-                self.options.seed.to_string(),
-            ],
+                crate::inject::DEFAULT_INSIDER_NODE.to_string(),
+                "--rate".into(),
+                INSIDER_RATE_HZ.to_string(),
+            ]);
+            if let Some(list) = &self.options.insider_attacks {
+                args.extend(["--attacks".into(), list.clone()]);
+            }
+        } else {
+            args.extend(["--node".into(), crate::inject::DEFAULT_NODE.to_string()]);
+        }
+        let child = Child::spawn(
+            &format!("the {mode} injector"),
+            &self.binaries.swarm,
+            &args,
             &log,
-        )?);
+        )?;
+        self.injectors.push((mode, child));
         Ok(())
     }
 
@@ -278,6 +325,13 @@ impl<'a> Swarm<'a> {
                     self.open_window(t);
                 }
                 self.take_estimates(t);
+                for r in &mut self.robots {
+                    let grace = r
+                        .restart
+                        .restarted_s
+                        .is_some_and(|s| t - s < RESTART_GRACE_S);
+                    r.watch_isolation(t >= o.settle_s && !grace);
+                }
                 let dt = ((now_us - last_step_us) as f64 / 1e6).min(0.1);
                 last_step_us = now_us;
                 self.step(t, dt);
@@ -316,7 +370,7 @@ impl<'a> Swarm<'a> {
                 return Err(msg);
             }
         }
-        if let Some(inj) = self.injector.as_mut() {
+        for (_, inj) in &mut self.injectors {
             if let Some(msg) = inj.exited() {
                 return Err(msg);
             }
@@ -337,36 +391,60 @@ impl<'a> Swarm<'a> {
         Ok(())
     }
 
-    /// `--kill-at`: kills the daemon, restarts it later without stalling the loop (its
-    /// link is made once its socket answers), and times its return.
+    /// `--kill-at` and `--kill-every`: kills the daemons due, restarts them later without
+    /// stalling the loop (a link is made once its socket answers), and times their return.
     fn kill_and_restart(&mut self, t: f64) -> Result<(), String> {
-        let Some(k) = self.options.kill_at else {
-            return Ok(());
-        };
-        let i = k.robot - 1;
-        if self.robots[i].restart.killed_s.is_none() && t >= k.at_s {
-            let r = &mut self.robots[i];
-            // Final counters of the daemon about to die, so the window counts stay whole.
-            let last = r.link.as_mut().and_then(|l| l.status().ok());
-            r.received
-                .lifetime_ends(last.as_ref().map(|s| s.stats.embeddings_received));
-            r.sent
-                .lifetime_ends(last.as_ref().map(|s| s.stats.embeddings_sent));
-            if let Some(s) = &last {
-                merge_drops(&mut r.earlier_drops, s);
+        while let Some(&k) = self.kill_plan.get(self.next_kill) {
+            if t < k.at_s {
+                break;
             }
-            if let Some(d) = r.daemon.take() {
-                d.kill();
-            }
-            r.link = None;
-            r.restart.killed_s = Some(t);
-            self.markers.push((t, format!("robot {} killed", k.robot)));
+            self.next_kill += 1;
+            self.kill(k, t);
         }
-        if self.robots[i].restart.restarted_s.is_none() && t >= k.at_s + k.down_s {
+        for i in 0..self.robots.len() {
+            self.restart_if_due(i, t)?;
+        }
+        Ok(())
+    }
+
+    /// Kills robot `k.robot`'s daemon (one that is down already stays down as planned).
+    fn kill(&mut self, k: crate::options::KillAt, t: f64) {
+        let r = &mut self.robots[k.robot - 1];
+        let Some(daemon) = r.daemon.take() else {
+            return;
+        };
+        // Final counters of the daemon about to die, so the window counts stay whole.
+        let last = r.link.as_mut().and_then(|l| l.status().ok());
+        r.received
+            .lifetime_ends(last.as_ref().map(|s| s.stats.embeddings_received));
+        r.sent
+            .lifetime_ends(last.as_ref().map(|s| s.stats.embeddings_sent));
+        if let Some(s) = &last {
+            merge_drops(&mut r.earlier_drops, s);
+        }
+        daemon.kill();
+        r.link = None;
+        r.restart = Restart {
+            kills: r.restart.kills + 1,
+            killed_s: Some(t),
+            due_s: Some(k.at_s + k.down_s),
+            ..Restart::default()
+        };
+        self.markers.push((t, format!("robot {} killed", k.robot)));
+    }
+
+    /// Restarts robot `i`'s daemon when due, links to it once it answers, and times when
+    /// its scheduler sends again.
+    fn restart_if_due(&mut self, i: usize, t: f64) -> Result<(), String> {
+        let r = &self.robots[i];
+        if r.restart.restarted_s.is_none() && r.restart.due_s.is_some_and(|due| t >= due) {
             self.start_daemon(i)?;
-            self.robots[i].restart.restarted_s = Some(t);
+            let opened = self.window_opened_s;
+            let r = &mut self.robots[i];
+            r.restart.restarted_s = Some(t);
+            r.down_in_window_s += down_in_window(r.restart.killed_s, opened, t);
             self.markers
-                .push((t, format!("robot {} restarted", k.robot)));
+                .push((t, format!("robot {} restarted", r.number)));
         }
         let now_s = self.t_s(monotonic_us());
         let r = &mut self.robots[i];
@@ -492,6 +570,12 @@ impl<'a> Swarm<'a> {
         let end_s = self.t_s(monotonic_us());
         // A run stopped before the window opened measured no rates.
         let window_s = self.window_opened_s.map(|opened| end_s - opened);
+        for r in &mut self.robots {
+            if r.daemon.is_none() {
+                r.down_in_window_s +=
+                    down_in_window(r.restart.killed_s, self.window_opened_s, end_s);
+            }
+        }
         let mut finals: Vec<Option<Status>> = Vec::new();
         let mut peer_lists: Vec<Vec<Peer>> = Vec::new();
         let mut peers_seen = Vec::new();
@@ -504,7 +588,7 @@ impl<'a> Swarm<'a> {
             peer_lists.push(p);
             peers_seen.push(r.link.as_ref().map(Link::peers_seen).unwrap_or_default());
         }
-        let injector = self.stop_injector();
+        let injectors = self.stop_injectors();
         let report = crate::report::build(&crate::report::Inputs {
             options: self.options,
             robots: &self.robots_view(&finals, window_s),
@@ -514,7 +598,8 @@ impl<'a> Swarm<'a> {
             peer_lists: &peer_lists,
             peers_seen: &peers_seen,
             finals: &finals,
-            injector,
+            injectors,
+            baseline: self.baseline.clone(),
             interrupted: crate::signal::stop_requested(),
             duration_run_s: end_s,
         });
@@ -569,18 +654,24 @@ impl<'a> Swarm<'a> {
         }
     }
 
-    /// Stops the injector and reads the report it printed.
-    fn stop_injector(&mut self) -> Option<Value> {
-        let inj = self.injector.take()?;
-        let log = inj.log.clone();
-        let _ = inj.stop(Duration::from_secs(5));
-        let text = std::fs::read_to_string(&log).unwrap_or_default();
-        text.lines()
-            .rev()
-            .find_map(|l| serde_json::from_str::<Value>(l).ok())
-            .or_else(|| {
-                Some(json!({"error": format!("no report in {}: {}", log.display(), tail(&log, 5))}))
+    /// Stops the injectors and reads the reports they printed, by mode.
+    fn stop_injectors(&mut self) -> BTreeMap<&'static str, Value> {
+        std::mem::take(&mut self.injectors)
+            .into_iter()
+            .map(|(mode, inj)| {
+                let log = inj.log.clone();
+                let _ = inj.stop(Duration::from_secs(5));
+                let text = std::fs::read_to_string(&log).unwrap_or_default();
+                let report = text
+                    .lines()
+                    .rev()
+                    .find_map(|l| serde_json::from_str::<Value>(l).ok())
+                    .unwrap_or_else(|| {
+                        json!({"error": format!("no report in {}: {}", log.display(), tail(&log, 5))})
+                    });
+                (mode, report)
             })
+            .collect()
     }
 
     /// Stops every child: daemons first (they may be mid-send), then the injector and hub.
@@ -600,7 +691,7 @@ impl<'a> Swarm<'a> {
         for d in daemons {
             let _ = d.stop(Duration::from_secs(5));
         }
-        if let Some(inj) = self.injector.take() {
+        for (_, inj) in std::mem::take(&mut self.injectors) {
             let _ = inj.stop(Duration::from_secs(5));
         }
         if let Some(h) = self.hub.take() {
@@ -717,11 +808,55 @@ fn measures(r: &RobotSim, fin: Option<&Status>, window_s: Option<f64>) -> RobotM
         publish_errors: r.camera.publish_errors,
         unmatched_poses: r.estimates.unmatched,
         lost_events: r.link.as_ref().map_or((0, 0), Link::lost_events),
+        kills: r.restart.kills,
+        longest_silence_s: r.longest_silence_s,
+        down_s: r.down_in_window_s,
         killed_s: r.restart.killed_s,
         restarted_s: r.restart.restarted_s,
         scheduled_after_s: r.restart.scheduled_after_s,
         tracking_after_s: r.restart.tracking_after_s,
     }
+}
+
+/// Each robot's `received_per_s` in the clean run's report at `path` (`--baseline`), which
+/// must be of as many robots.
+fn read_baseline(path: &Path, robots: usize) -> Result<Vec<f64>, String> {
+    let bad = |e: String| format!("--baseline {}: {e}", path.display());
+    let text = std::fs::read_to_string(path).map_err(|e| bad(e.to_string()))?;
+    let report: Value = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+    let rates: Vec<f64> = report["robots"]
+        .as_array()
+        .ok_or_else(|| bad("not a covis-swarm --json report".into()))?
+        .iter()
+        .map(|r| r["received_per_s"].as_f64().filter(|x| *x > 0.0))
+        .collect::<Option<_>>()
+        .ok_or_else(|| bad("a robot without a positive received_per_s".into()))?;
+    if rates.len() != robots {
+        return Err(bad(format!(
+            "{} robots, this run has {robots}",
+            rates.len()
+        )));
+    }
+    Ok(rates)
+}
+
+/// How much of the time from `killed_s` to `until_s` lies inside a window opened at
+/// `opened_s` (nothing if either is unknown), seconds.
+fn down_in_window(killed_s: Option<f64>, opened_s: Option<f64>, until_s: f64) -> f64 {
+    match (killed_s, opened_s) {
+        (Some(killed), Some(opened)) => (until_s - killed.max(opened)).max(0.0),
+        _ => 0.0,
+    }
+}
+
+/// The kills `--kill-at` and `--kill-every` ask for, in time order.
+fn kill_plan(options: &Options) -> Vec<crate::options::KillAt> {
+    let mut plan: Vec<_> = options.kill_at.into_iter().collect();
+    if let Some(every) = options.kill_every {
+        plan.extend(every.plan(options.robots, options.duration_s));
+    }
+    plan.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
+    plan
 }
 
 /// Where a robot starts: the leader at the reference's start; followers near, not at, their
