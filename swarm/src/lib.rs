@@ -21,6 +21,7 @@ mod estimates;
 #[cfg(test)]
 mod fixtures;
 pub mod inject;
+pub mod insider;
 pub mod kinematics;
 mod launch;
 pub mod link;

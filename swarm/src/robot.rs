@@ -1,7 +1,8 @@
 //! One simulated robot of a swarm run: its body and controller ([`Body`]), its camera feed
 //! ([`CameraFeed`]), its bookkeeping of pose estimates ([`Estimates`]), the record of how it
 //! moved ([`Trace`]), and its daemon: how it is started, the process and link while it
-//! runs, and the counts that outlive it when it is killed (`--kill-at`).
+//! runs, and the counts that outlive it when it is killed (`--kill-at`, `--kill-every`);
+//! and how long it heard nothing (isolation).
 //!
 //! Invariant: a follower's controller is handed nothing but its own daemon's pose events of
 //! the leader; the truth at their capture times is looked up only to score them.
@@ -52,6 +53,16 @@ pub(crate) struct RobotSim {
     pub(crate) sent: WindowCounter,
     /// Drop counters of daemons that were killed, by reason.
     pub(crate) earlier_drops: BTreeMap<String, u64>,
+    /// Arrival (CLOCK_MONOTONIC us) of the first status of the current run of statuses
+    /// saying it received nothing in the last second, while watched.
+    pub(crate) silent_since_us: Option<u64>,
+    /// Arrival of the latest status looked at.
+    pub(crate) last_status_us: u64,
+    /// The longest such run, seconds (status arrival to status arrival, plus the second
+    /// the first one covers).
+    pub(crate) longest_silence_s: f64,
+    /// Time its daemon was down (killed, not yet restarted) inside the measured window.
+    pub(crate) down_in_window_s: f64,
 }
 
 impl RobotSim {
@@ -86,6 +97,10 @@ impl RobotSim {
             received: WindowCounter::default(),
             sent: WindowCounter::default(),
             earlier_drops: BTreeMap::new(),
+            silent_since_us: None,
+            last_status_us: 0,
+            longest_silence_s: 0.0,
+            down_in_window_s: 0.0,
         }
     }
 
@@ -107,6 +122,26 @@ impl RobotSim {
         let poses = link.drain_poses();
         self.estimates.record_ages(&poses, settled);
         poses
+    }
+
+    /// Looks at its latest status, if new, for a receive rate of zero (isolation); `watched`
+    /// says whether now counts (settled, and not just restarted).
+    pub(crate) fn watch_isolation(&mut self, watched: bool) {
+        let Some((at_us, status)) = self.link.as_ref().and_then(Link::latest_status) else {
+            self.silent_since_us = None;
+            return;
+        };
+        if at_us == self.last_status_us {
+            return;
+        }
+        self.last_status_us = at_us;
+        if !watched || status.receive_rate_hz > 0.0 {
+            self.silent_since_us = None;
+            return;
+        }
+        let since = *self.silent_since_us.get_or_insert(at_us);
+        let silence_s = 1.0 + at_us.saturating_sub(since) as f64 / 1e6;
+        self.longest_silence_s = self.longest_silence_s.max(silence_s);
     }
 
     /// Hands the controller the estimate of the leader in `p`, received by `t`, and once
