@@ -162,6 +162,18 @@ mod tests {
     use serde_json::json;
 
     #[test]
+    fn numbers_survive_a_round_trip_exactly() {
+        // Found by the `frame` fuzz target: without serde_json's correctly rounded float
+        // parser, 270e49 read, written and read again came back one unit off.
+        let first = read_blocking(&mut &b"\0\0\0\x0f\0\0\0\0{\"on\":[270e49]}"[..])
+            .unwrap()
+            .unwrap();
+        let again = encode(&first.header, &first.payload);
+        let back = read_blocking(&mut &again[..]).unwrap().unwrap();
+        assert_eq!(back, first);
+    }
+
+    #[test]
     fn round_trip_and_limits() {
         let bytes = encode(&json!({"op": "status"}), &[1, 2, 3]);
         assert_eq!(&bytes[..8], &[0, 0, 0, 15, 0, 0, 0, 3]);
