@@ -138,6 +138,24 @@ pub struct Header {
 }
 
 impl Header {
+    /// The header of a sealed beacon (no fragment, a schedule block, sequence 0) from
+    /// `node_id` in `boot_epoch` at datagram `counter`: the one shape every beacon has.
+    #[must_use]
+    pub const fn sealed_beacon(node_id: u32, boot_epoch: u64, counter: u64) -> Header {
+        Header {
+            kind: Kind::Beacon,
+            sealed: true,
+            has_schedule: true,
+            fragment_index: 0,
+            data_fragments: 0,
+            total_fragments: 0,
+            node_id,
+            boot_epoch,
+            counter,
+            sequence: 0,
+        }
+    }
+
     /// Parses and checks the fixed header at the start of `datagram`.
     ///
     /// Checks magic, version, kind, flags and the consistency of the fragment fields; the

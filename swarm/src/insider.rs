@@ -353,18 +353,7 @@ impl Insider {
 
 /// A beacon from `speaker` carrying `block`, at its next counter.
 fn beacon(auth: &Auth, speaker: &mut Speaker, block: &ScheduleBlock) -> Option<Vec<u8>> {
-    let header = Header {
-        kind: Kind::Beacon,
-        sealed: true,
-        has_schedule: true,
-        fragment_index: 0,
-        data_fragments: 0,
-        total_fragments: 0,
-        node_id: speaker.node_id,
-        boot_epoch: speaker.epoch,
-        counter: speaker.counter,
-        sequence: 0,
-    };
+    let header = Header::sealed_beacon(speaker.node_id, speaker.epoch, speaker.counter);
     speaker.counter = speaker.counter.saturating_add(1);
     let mut body = vec![0u8; block.wire_len()];
     block.emit(&mut body)?;
@@ -636,18 +625,8 @@ mod tests {
             let len = rng.below_u64(1600) as usize;
             let mut d: Vec<u8> = (0..len).map(|_| rng.next_u64() as u8).collect();
             if len >= HEADER_LEN && rng.chance(0.7) {
-                let header = Header {
-                    kind: Kind::Beacon,
-                    sealed: true,
-                    has_schedule: true,
-                    fragment_index: 0,
-                    data_fragments: 0,
-                    total_fragments: 0,
-                    node_id: rng.next_u64() as u32,
-                    boot_epoch: rng.next_u64(),
-                    counter: rng.next_u64(),
-                    sequence: 0,
-                };
+                let header =
+                    Header::sealed_beacon(rng.next_u64() as u32, rng.next_u64(), rng.next_u64());
                 header.emit(&mut d).unwrap_or_else(|| panic!("room"));
             }
             insider.hear(t * 1000, &d);

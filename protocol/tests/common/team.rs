@@ -4,7 +4,7 @@
 
 use covis_protocol::airtime::Phy;
 use covis_protocol::rng::Rng;
-use covis_protocol::wire::{Header, Kind, ScheduleBlock};
+use covis_protocol::wire::{Header, ScheduleBlock};
 use covis_protocol::{Endpoint, EndpointConfig, Event, Instant, SchedulerKind};
 
 use super::{covis_embedding_at, endpoint_with, key};
@@ -156,18 +156,7 @@ impl Team {
 /// A beacon from `node_id` (boot epoch 1, datagram `counter`) carrying `block`, sealed under
 /// the team's key: what a key holder can send.
 pub fn beacon(node_id: u32, counter: u64, block: &ScheduleBlock) -> Vec<u8> {
-    let header = Header {
-        kind: Kind::Beacon,
-        sealed: true,
-        has_schedule: true,
-        fragment_index: 0,
-        data_fragments: 0,
-        total_fragments: 0,
-        node_id,
-        boot_epoch: 1,
-        counter,
-        sequence: 0,
-    };
+    let header = Header::sealed_beacon(node_id, 1, counter);
     let mut body = vec![0u8; block.wire_len()];
     block
         .emit(&mut body)
