@@ -206,11 +206,13 @@ fn a_stretched_cycle_is_capped_by_the_slot_holders_heard() {
         let t = team.t;
         for (i, n) in team.nodes.iter().enumerate() {
             let status = n.ep.scheduler_status(n.local(t));
-            // A slot holder adds itself and at most one slot of margin.
-            let most = clean_cycle.cycle_slots + if slot == NO_SLOT { 0 } else { 2 };
+            // Four honest holders need fewer slots than S (5): a count announced without a
+            // slot changes nothing, and a slot holder's count alone is not corroborated (it
+            // adds itself, which the fifth slot holds).
+            let most = clean_cycle.cycle_slots;
             assert!(status.cycle_slots <= most, "node {i}: {status:?}");
             assert_eq!(n.peers_lost, 0, "node {i}");
-            // At most two slots in S + 2: at least S / (S + 2) of the clean rate.
+            // At least S / most of the clean rate.
             let share = recent[i] as f64 / clean_sent[i] as f64;
             let least = f64::from(clean_cycle.cycle_slots) / f64::from(most) - 0.05;
             assert!(
@@ -222,31 +224,78 @@ fn a_stretched_cycle_is_capped_by_the_slot_holders_heard() {
 }
 
 #[test]
-fn node_ids_that_never_hold_a_slot_do_not_stretch_the_cycle() {
-    // 300 node ids announcing presence (no slot) every 100 ms from 1 s to 3 s. Admission
-    // (docs/protocol.md, "Admission") lets 64 in at once and then 4 a second; each one
-    // listening may add the listening room for a second, never more. So while the burst
-    // goes on the cycle holds at most the room more than the team's, never past the peer
-    // timeout, and a second after it ends it is the team's again.
+fn a_count_is_taken_when_two_slot_holders_announce_it() {
+    // Two key holders holding slots beyond the cycle announce 1024 slots from 1 s on, or
+    // one of them does. The team (4 honest nodes, S = 5) needs 6 slots with both of them:
+    // one holder's count alone changes nothing, two corroborate each other, and then the
+    // count is taken up to the margin, one slot beyond the six.
+    for announcers in [1u32, 2] {
+        let mut team = Team::new(4, 27, |_| tdma());
+        let mut counter = 0;
+        team.run(4 * S, all, linked, |team| {
+            if team.t >= S && team.t.is_multiple_of(50_000) {
+                counter += 1;
+                let now = team.nodes[0].network_time(team.t);
+                for a in 0..2u32 {
+                    let cycle = if a < announcers { 1024 } else { 0 };
+                    let slot = ATTACKER_SLOT + a as u16;
+                    let d = beacon(ATTACKER + a, counter, &block(now, slot, cycle));
+                    team.broadcast(team.t + 100, &d);
+                }
+            }
+        });
+        let t = team.t;
+        for (i, n) in team.nodes.iter().enumerate() {
+            let cycle = n.ep.scheduler_status(n.local(t)).cycle_slots;
+            let expected = if announcers == 1 { 6 } else { 7 };
+            assert_eq!(cycle, expected, "node {i}, {announcers} announcing");
+        }
+    }
+}
+
+/// Runs a 4-node team for 8 s; from 1 s to 5 s, if `sybil`, 300 node ids announce presence
+/// (no slot) every 100 ms. Returns the longest cycle node 0 used, each node's embeddings sent
+/// from 1.5 s to 5 s (after the admission burst), and the team.
+fn sybil_run(sybil: bool) -> (u16, Vec<u64>, Team) {
     let mut team = Team::new(4, 26, |_| tdma());
     let mut counters = 0;
     let mut longest = 0;
-    let mut sent_at_4s = Vec::new();
-    team.run(6 * S, all, linked, |team| {
+    let mut sent_at = Vec::new();
+    team.run(8 * S, all, linked, |team| {
         let t = team.t;
-        if (S..3 * S).contains(&t) && t.is_multiple_of(100_000) {
+        if sybil && (S..5 * S).contains(&t) && t.is_multiple_of(100_000) {
             counters += 1;
             let now = team.nodes[0].network_time(t);
             for id in 1000..1300 {
                 team.broadcast(t + 100, &beacon(id, counters, &block(now, NO_SLOT, 5)));
             }
         }
-        if t == 4 * S {
-            sent_at_4s = sent(team);
+        if t == 3 * S / 2 {
+            sent_at = sent(team);
+        }
+        if t == 5 * S {
+            sent_at = sent(team)
+                .iter()
+                .zip(&sent_at)
+                .map(|(a, b)| a - b)
+                .collect();
         }
         let n = &team.nodes[0];
         longest = longest.max(n.ep.scheduler_status(n.local(t)).cycle_slots);
     });
+    (longest, sent_at, team)
+}
+
+#[test]
+fn node_ids_that_never_hold_a_slot_do_not_stretch_the_cycle() {
+    // 300 node ids announcing presence (no slot) every 100 ms from 1 s to 5 s. Admission
+    // (docs/protocol.md, "Admission") lets 64 in at once and then 4 a second; each one
+    // listening may add the listening room for 250 ms, never more. So while the burst goes
+    // on the cycle holds at most the room more than the team's, never past the peer
+    // timeout; once the burst is admitted, the ids trickling in cost under 10 % of the
+    // clean rate; and a second after it ends the cycle is the team's again.
+    let (longest, during, team) = sybil_run(true);
+    let (_, clean, _) = sybil_run(false);
     let n = &team.nodes[0];
     let status = n.ep.scheduler_status(n.local(team.t));
     assert!(
@@ -258,12 +307,10 @@ fn node_ids_that_never_hold_a_slot_do_not_stretch_the_cycle() {
         n.ep.stats().drops.get(DropReason::AdmissionLimited) > 0,
         "the burst was limited"
     );
-    let recent: Vec<u64> = sent(&team)
-        .iter()
-        .zip(&sent_at_4s)
-        .map(|(a, b)| a - b)
-        .collect();
-    assert!(recent.iter().all(|&n| n >= 28), "{recent:?}");
+    for (i, (d, c)) in during.iter().zip(&clean).enumerate() {
+        let share = *d as f64 / *c as f64;
+        assert!(share >= 0.9, "node {i}: {during:?} against {clean:?}");
+    }
     assert!(team.nodes.iter().all(|n| n.peers_lost == 0));
 }
 

@@ -22,9 +22,11 @@
 //! - Announced network times beyond [`MAX_NETWORK_TIME_US`] are ignored, so network time
 //!   never saturates and every slot computation stays far from overflow.
 //! - The cycle counts a peer once it announces a slot. Listening peers add at most
-//!   [`listening_room`] slots, and only while they are about to pick; counts announced by
-//!   slot holders add at most [`announced_margin`]. So no number of node ids and no announced
-//!   count stretches the cycle beyond the slot holders a node hears plus those margins.
+//!   [`listening_room`] slots (one for those first heard after this node's first pick),
+//!   and only while they are about to pick; a count announced by slot holders is taken only when two of them
+//!   announce it, and then adds at most [`announced_margin`]. So no number of node ids and no
+//!   single peer's count stretches the cycle beyond the slot holders a node hears plus
+//!   those margins.
 //! - A node that has not listened for at least one cycle holds no slot. Its [`Phase`] is
 //!   `Listening` (no slot, presence beacons only) until its first pick and `Holding` a slot
 //!   from then on; a conflict or a shrunken cycle changes the slot, never the phase.
@@ -89,7 +91,11 @@ pub(crate) const DRIFT_WARN_PPM: i64 = 500;
 
 /// Slots the cycle keeps beyond the slot holders a node hears (`held` of them, this node
 /// included) for listening peers about to pick: a cold start of many nodes then picks
-/// without conflicts, and node ids that never pick add this much at most.
+/// without conflicts, and node ids that never pick add this much at most. Of the listening
+/// peers first heard after this node's own first pick (newcomers to a running team, who
+/// arrive one at a time) only one is given room: the free slot is where the next one picks,
+/// its claim then counts it as a holder, and node ids that never pick, a key holder's made-up
+/// ones, cost that one slot at most.
 pub(crate) fn listening_room(held: u16) -> u16 {
     (held / 4).max(8)
 }
@@ -100,10 +106,18 @@ pub(crate) fn announced_margin(counted: u16) -> u16 {
     (counted / 16).max(1)
 }
 
-/// A listening peer is about to pick for this long after it was first heard (listening
-/// lasts 100 ms, one camera period and one cycle at most), or two cycles if longer; one
-/// that listens on is not counted in the cycle.
-const LISTENING_COUNTS_FOR: Duration = Duration::from_secs(1);
+/// A listening peer is about to pick for this long after it was first heard, or two cycles
+/// if longer; one that listens on is not counted in the cycle. A node picks at most the
+/// longer of its listening time plus a camera period (166 ms by default) and one cycle after
+/// it started, and it is first heard after it started. Kept short because every node id a
+/// key holder makes up counts for this long: shorter than the gap between two admissions
+/// ([`crate::ADMISSIONS_PER_SECOND`]), so once the admission burst is spent, at most one
+/// made-up listener counts at a time, and one free slot holds it at no cost.
+const LISTENING_COUNTS_FOR: Duration = Duration::from_millis(200);
+const _: () = assert!(
+    LISTENING_COUNTS_FOR.as_millis() * (crate::peer::ADMISSIONS_PER_SECOND as u128) < 1000,
+    "at most one made-up listener counts at a time"
+);
 
 /// A peer's reservation lapses after four cycles (and at least 250 ms) of silence; the
 /// adaptive backoff never skips more than one slot in a row, so a live peer never lapses.
@@ -220,6 +234,9 @@ pub(crate) struct Tdma {
     phase: Phase,
     /// The least time spent listening ([`TdmaConfig::listen`]).
     listen_min: Duration,
+    /// When this node first picked a slot: listening peers first heard later are
+    /// newcomers ([`listening_room`]).
+    first_pick: Option<Instant>,
     /// Local time of the latest publish: the camera's phase, for picking slots.
     last_publish: Option<Instant>,
     /// When `handle_timeout` is next needed; refreshed by every call that is given `now`.
@@ -284,6 +301,7 @@ impl Register for Tdma {
                 presence_at,
             },
             listen_min: setup.tdma.listen,
+            first_pick: None,
             last_publish: None,
             wakeup: Some(presence_at.min(listen)),
             offset_us: 0,
@@ -347,39 +365,60 @@ impl Tdma {
             < Duration::from_micros(self.reservation_timeout_us(p.cycle_slots.max(1)))
     }
 
-    /// Our own count of the slots the team needs, at least S: every live peer announcing a
-    /// slot and us, plus the listening peers about to pick, at most [`listening_room`] of
-    /// them (so that node ids which never hold a slot cannot stretch the cycle). This is
-    /// what we announce.
+    /// Our own count of the slots the team needs, at least S: see [`Tdma::needed_slots`].
+    /// This is what we announce.
     fn counted_slots(&self, now: Instant) -> u16 {
+        self.needed_slots(now)
+            .clamp(self.slots_per_period, MAX_CYCLE_SLOTS)
+    }
+
+    /// Every live peer announcing a slot and us, plus the listening peers about to pick, at
+    /// most [`listening_room`] of them (so that node ids which never hold a slot cannot
+    /// stretch the cycle); not yet raised to S.
+    fn needed_slots(&self, now: Instant) -> u16 {
         let about_to_pick = LISTENING_COUNTS_FOR.max(Duration::from_micros(2 * self.last_cycle_us));
-        let (mut held, mut listening) = (1u16, 0u16);
+        let (mut held, mut listening, mut joining) = (1u16, 0u16, 0u16);
         for p in self.peers.values().filter(|p| self.live(p, now)) {
             if p.slot != NO_SLOT {
                 held = held.saturating_add(1);
-            } else if now.saturating_duration_since(p.first_heard) < about_to_pick {
+            } else if now.saturating_duration_since(p.first_heard) >= about_to_pick {
+                continue;
+            } else if self.first_pick.is_some_and(|at| p.first_heard > at) {
+                joining = joining.saturating_add(1);
+            } else {
                 listening = listening.saturating_add(1);
             }
         }
-        let wanted = held.saturating_add(listening.min(listening_room(held)));
-        wanted.clamp(self.slots_per_period, MAX_CYCLE_SLOTS)
+        let listening = listening.saturating_add(joining.min(1));
+        held.saturating_add(listening.min(listening_room(held)))
     }
 
-    /// F, the cycle in use: our count or the largest count a live slot holder announces,
-    /// so that a growing team agrees within one cycle, and a shrinking one as soon as every
-    /// count has dropped (all after the same reservation timeout). An announced count is
-    /// taken only up to our count plus [`announced_margin`]: a peer may hear a holder or two
-    /// we do not, never many more.
+    /// F, the cycle in use: our count or the count at least two live slot holders announce
+    /// (the second largest), so that a growing team agrees within one cycle, and a
+    /// shrinking one as soon as every count has dropped (all after the same reservation
+    /// timeout). One holder's count alone is not taken (a key holder could announce any),
+    /// and a corroborated one only up to the slots we need plus [`announced_margin`]: a peer
+    /// may hear a holder or two we do not, never many more. The margin is on the slots we
+    /// need, not on S: a cycle with spare slots in its camera period keeps its period.
     fn cycle_slots(&self, now: Instant) -> u16 {
-        let counted = self.counted_slots(now);
-        let announced = self
-            .peers
-            .values()
-            .filter(|p| p.slot != NO_SLOT && self.live(p, now))
-            .map(|p| p.cycle_slots)
-            .max()
-            .unwrap_or(0);
-        counted.max(announced.min(counted.saturating_add(announced_margin(counted))))
+        let needed = self.needed_slots(now);
+        let counted = needed.clamp(self.slots_per_period, MAX_CYCLE_SLOTS);
+        let justified = needed
+            .saturating_add(announced_margin(needed))
+            .clamp(self.slots_per_period, MAX_CYCLE_SLOTS);
+        let (mut largest, mut corroborated) = (0u16, 0u16);
+        for p in self.peers.values() {
+            if p.slot == NO_SLOT || !self.live(p, now) {
+                continue;
+            }
+            if p.cycle_slots > largest {
+                corroborated = largest;
+                largest = p.cycle_slots;
+            } else if p.cycle_slots > corroborated {
+                corroborated = p.cycle_slots;
+            }
+        }
+        counted.max(corroborated.min(justified))
     }
 
     fn slot_us(&self, cycle_slots: u16) -> u64 {
@@ -446,6 +485,7 @@ impl Tdma {
         } else {
             free[self.rng.below_u64(free.len() as u64) as usize]
         };
+        self.first_pick.get_or_insert(now);
         // A message under way keeps its instance (it ends when that instance does).
         let sending_instance = self.holding().and_then(|h| h.sending_instance);
         self.phase = Phase::Holding(Holding {
