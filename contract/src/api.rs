@@ -6,13 +6,14 @@
 //! ([`ErrorReply`]). Events carry `event` ([`Event`]). Fields that may be `null` are
 //! `Option`s; a request field given as `null` counts as absent.
 
-use std::collections::BTreeMap;
 use std::fmt;
 
 use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value};
 
-pub use covis_protocol::{Dtype, SchedulerKind, SchedulerState};
+pub use covis_protocol::{
+    DropCounts, Dtype, EndpointStats, SchedulerKind, SchedulerState, SchedulerStatus,
+};
 
 /// What an event is about, for subscription filters.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -293,7 +294,7 @@ pub struct Status {
     /// The team's network time now, microseconds.
     pub network_time_us: u64,
     /// The scheduler.
-    pub scheduler: SchedulerReport,
+    pub scheduler: SchedulerStatus,
     /// Peers not lost.
     pub peers_live: u64,
     /// Peers in the table.
@@ -317,50 +318,27 @@ pub struct Status {
     pub api: Option<ApiStatus>,
 }
 
-/// The scheduler part of [`Status`].
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct SchedulerReport {
-    /// Which scheduler (its name: `tdma`, `limeric`, `naive`).
-    pub kind: SchedulerKind,
-    /// Its state.
-    pub state: SchedulerState,
-    /// The slot this node transmits in, if any.
-    pub slot: Option<u16>,
-    /// Slots per cycle.
-    pub cycle_slots: u16,
-    /// Slot length, microseconds (0 when unscheduled).
-    pub slot_us: u64,
-    /// The rate this node may send embeddings at, hertz (0 when unlimited).
-    pub rate_hz: f64,
-    /// Network time minus local time, microseconds.
-    pub network_offset_us: i64,
-    /// Slot conflicts detected.
-    pub conflicts: u64,
-    /// Times a new slot was picked.
-    pub slot_picks: u64,
-}
-
-/// The endpoint's counters in [`Status`] (`docs/protocol.md` defines them).
+/// The endpoint's counters in [`Status`] (`docs/protocol.md` defines them): the endpoint's
+/// own [`EndpointStats`] (`drops` as a map of the non-zero reasons by name), plus two sums.
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[allow(missing_docs)] // The endpoint's counters of the same names.
 pub struct EndpointCounters {
-    pub datagrams_sent: u64,
-    pub beacons_sent: u64,
-    pub embeddings_sent: u64,
-    pub embeddings_superseded: u64,
-    pub datagrams_received: u64,
-    pub datagrams_accepted: u64,
-    pub embeddings_received: u64,
-    pub embeddings_recovered: u64,
-    pub reassembly_expired: u64,
-    pub reassembly_evicted: u64,
-    pub events_dropped: u64,
+    /// The endpoint's counters, each under its own name.
+    #[serde(flatten)]
+    pub endpoint: EndpointStats,
     /// Drops as `auth_failed` (also in `drops`).
     pub auth_failed: u64,
     /// Every drop.
     pub drops_total: u64,
-    /// Every non-zero drop reason by name.
-    pub drops: BTreeMap<String, u64>,
+}
+
+impl From<&EndpointStats> for EndpointCounters {
+    fn from(stats: &EndpointStats) -> EndpointCounters {
+        EndpointCounters {
+            endpoint: stats.clone(),
+            auth_failed: stats.drops.get(covis_protocol::DropReason::AuthFailed),
+            drops_total: stats.drops.total(),
+        }
+    }
 }
 
 /// Socket errors in [`Status`].
@@ -660,7 +638,7 @@ mod tests {
             local_addr: "127.0.0.1:5000".into(),
             destination: "127.0.0.1:7000".into(),
             network_time_us: 42,
-            scheduler: SchedulerReport {
+            scheduler: SchedulerStatus {
                 kind: SchedulerKind::Tdma,
                 state: SchedulerState::RateControlled,
                 slot: None,
@@ -670,14 +648,18 @@ mod tests {
                 network_offset_us: -3,
                 conflicts: 0,
                 slot_picks: 1,
+                network_time_drifting: false,
             },
             peers_live: 1,
             peers_known: 2,
             send_rate_hz: 15.0,
             receive_rate_hz: 14.0,
-            stats: EndpointCounters {
-                drops: [("own_datagram".to_owned(), 3)].into(),
-                ..EndpointCounters::default()
+            stats: {
+                let mut stats = EndpointStats::default();
+                for _ in 0..3 {
+                    stats.drops.add(covis_protocol::DropReason::OwnDatagram);
+                }
+                EndpointCounters::from(&stats)
             },
             transport_errors: TransportErrors::default(),
             publish_refused: 0,
@@ -704,6 +686,13 @@ mod tests {
         .unwrap();
         assert_eq!((old.refused, old.bad_frames), (4, 0));
         assert_eq!(reply["stats"]["drops"]["own_datagram"], 3);
+        assert_eq!(reply["stats"]["drops_total"], 3);
+        assert_eq!(reply["stats"]["reassembly_superseded"], 0);
+        // A drop reason this build does not know is an error, never a count lost.
+        let mut unknown = reply.clone();
+        unknown["stats"]["drops"]["no_such_reason"] = 1.into();
+        let e = serde_json::from_value::<Reply<Status>>(unknown).unwrap_err();
+        assert!(e.to_string().contains("unknown drop reason"), "{e}");
         let back: Reply<Status> = serde_json::from_value(reply).unwrap();
         assert_eq!(back.body, status());
         let event = Event::Stats(Box::new(Status {

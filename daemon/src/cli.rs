@@ -95,7 +95,7 @@ pub fn format_status(s: &Status) -> String {
             "!!! INSECURE: no swarm key; traffic is neither authenticated nor encrypted !!!\n",
         );
     }
-    let drops = serde_json::to_string(&s.stats.drops).unwrap_or_default();
+    let drops = serde_json::to_string(&s.stats.endpoint.drops).unwrap_or_default();
     let inference = match &s.inference {
         None => "-".to_owned(),
         Some(i) => serde_json::to_string(i).unwrap_or_default(),
@@ -120,13 +120,22 @@ pub fn format_status(s: &Status) -> String {
         ("peers live", s.peers_live.to_string()),
         ("send rate Hz", decimal(s.send_rate_hz)),
         ("receive rate Hz", decimal(s.receive_rate_hz)),
-        ("embeddings sent", s.stats.embeddings_sent.to_string()),
+        (
+            "embeddings sent",
+            s.stats.endpoint.embeddings_sent.to_string(),
+        ),
         (
             "embeddings received",
-            s.stats.embeddings_received.to_string(),
+            s.stats.endpoint.embeddings_received.to_string(),
         ),
-        ("datagrams sent", s.stats.datagrams_sent.to_string()),
-        ("datagrams received", s.stats.datagrams_received.to_string()),
+        (
+            "datagrams sent",
+            s.stats.endpoint.datagrams_sent.to_string(),
+        ),
+        (
+            "datagrams received",
+            s.stats.endpoint.datagrams_received.to_string(),
+        ),
         ("auth failures", s.stats.auth_failed.to_string()),
         ("drops", drops),
         ("send errors", s.transport_errors.send.to_string()),

@@ -17,6 +17,12 @@ use crate::config::InferenceOptions;
 use crate::events::ApiEvent;
 use crate::sys;
 
+/// An own embedding converted for the worker, waiting for the endpoint to take it.
+pub struct OwnFrame {
+    embedding: InfEmbedding,
+    capture_time_us: u64,
+}
+
 /// A running worker and the daemon's own counters around it.
 pub struct Inference {
     worker: Worker,
@@ -115,10 +121,19 @@ impl Inference {
         }
     }
 
+    /// This robot's own embedding as the worker takes it (an unusable one is counted and
+    /// comes back as `None`); hand it over with [`Inference::submit_own`] once published.
+    pub fn own_frame(&self, e: &Embedding) -> Option<OwnFrame> {
+        self.convert(e).map(|embedding| OwnFrame {
+            embedding,
+            capture_time_us: e.capture_time_us(),
+        })
+    }
+
     /// Hands over this robot's own embedding (capture time in network time).
-    pub fn submit_own(&self, e: &Embedding) {
-        if let Some(x) = self.convert(e) {
-            self.check(self.worker.submit_own(x, e.capture_time_us()));
+    pub fn submit_own(&self, frame: Option<OwnFrame>) {
+        if let Some(f) = frame {
+            self.check(self.worker.submit_own(f.embedding, f.capture_time_us));
         }
     }
 

@@ -14,13 +14,12 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use covis_contract::api::{
-    self, EmbeddingEvent, EndpointCounters, EventKind, Peer, Publish, SchedulerReport,
-    SchedulerState, SlotTiming, Status, TransportErrors,
+    self, EmbeddingEvent, EndpointCounters, EventKind, Peer, Publish, SchedulerState, SlotTiming,
+    Status, TransportErrors,
 };
 use covis_protocol::wire::NO_SLOT;
 use covis_protocol::{
-    DropReason, Dtype, Embedding, Endpoint, Event, Instant, MicrosHistogram, ModelId, Quantization,
-    ReceivedEmbedding,
+    Embedding, Endpoint, Event, Instant, MicrosHistogram, ModelId, Quantization, ReceivedEmbedding,
 };
 use tokio::sync::{broadcast, oneshot};
 use tracing::{info, warn};
@@ -305,8 +304,6 @@ impl Net {
         let t = now();
         let network_now = self.ep.network_time(t);
         let capture = p.capture_time_us.unwrap_or(network_now);
-        check_capture_time(capture, network_now)?;
-        check_finite(&p, &tensor)?;
         let model_id = ModelId::new(&p.model_id).map_err(|e| format!("model_id: {e}"))?;
         let quantization = p
             .quantization
@@ -325,10 +322,13 @@ impl Net {
             tensor,
         )
         .map_err(|e| e.to_string())?;
-        if let Some(inf) = &self.inference {
-            inf.submit_own(&embedding);
-        }
+        // The endpoint decides what may be published (PublishError); inference sees only
+        // what it took, converted before the embedding moves into it.
+        let own = self.inference.as_ref().map(|inf| inf.own_frame(&embedding));
         self.ep.publish(t, embedding).map_err(|e| e.to_string())?;
+        if let (Some(inf), Some(frame)) = (&self.inference, own) {
+            inf.submit_own(frame);
+        }
         Ok(capture)
     }
 
@@ -462,12 +462,12 @@ impl Net {
                 .unwrap_or_default(),
             destination: self.transport.destination().to_string(),
             network_time_us: self.ep.network_time(t),
-            scheduler: self.scheduler_report(t),
+            scheduler: self.ep.scheduler_status(t),
             peers_live: peers.iter().filter(|p| !p.lost).count() as u64,
             peers_known: peers.len() as u64,
             send_rate_hz: self.rate.send_hz,
             receive_rate_hz: self.rate.receive_hz,
-            stats: self.endpoint_counters(),
+            stats: EndpointCounters::from(self.ep.stats()),
             transport_errors: TransportErrors {
                 send: self.counters.send_errors,
                 recv: self.counters.recv_errors,
@@ -485,46 +485,6 @@ impl Net {
             },
             inference: self.inference.as_ref().map(|i| i.status()),
             api: None,
-        }
-    }
-
-    fn scheduler_report(&self, t: Instant) -> SchedulerReport {
-        let sched = self.ep.scheduler_status(t);
-        SchedulerReport {
-            kind: sched.kind,
-            state: sched.state,
-            slot: sched.slot,
-            cycle_slots: sched.cycle_slots,
-            slot_us: sched.slot_us,
-            rate_hz: sched.rate_hz,
-            network_offset_us: sched.network_offset_us,
-            conflicts: sched.conflicts,
-            slot_picks: sched.slot_picks,
-        }
-    }
-
-    fn endpoint_counters(&self) -> EndpointCounters {
-        let s = self.ep.stats();
-        EndpointCounters {
-            datagrams_sent: s.datagrams_sent,
-            beacons_sent: s.beacons_sent,
-            embeddings_sent: s.embeddings_sent,
-            embeddings_superseded: s.embeddings_superseded,
-            datagrams_received: s.datagrams_received,
-            datagrams_accepted: s.datagrams_accepted,
-            embeddings_received: s.embeddings_received,
-            embeddings_recovered: s.embeddings_recovered,
-            reassembly_expired: s.reassembly_expired,
-            reassembly_evicted: s.reassembly_evicted,
-            events_dropped: s.events_dropped,
-            auth_failed: s.drops.get(DropReason::AuthFailed),
-            drops_total: s.drops.total(),
-            drops: s
-                .drops
-                .iter()
-                .filter(|(_, n)| *n > 0)
-                .map(|(r, n)| (r.as_str().to_owned(), n))
-                .collect(),
         }
     }
 
@@ -555,61 +515,6 @@ impl Net {
     }
 }
 
-/// How far ahead of network time a published capture time may lie (a client clock a little
-/// ahead); beyond it the time is absurd, e.g. `2^64 - 1`.
-pub const PUBLISH_MAX_LEAD: Duration = Duration::from_secs(2);
-/// How old a published capture time may be by network time: receivers drop embeddings
-/// older than this anyway (the freshness age of docs/protocol.md).
-pub const PUBLISH_MAX_AGE: Duration = Duration::from_secs(1);
-
-/// Refuses a capture time more than [`PUBLISH_MAX_LEAD`] ahead of `network_now` or more than
-/// [`PUBLISH_MAX_AGE`] behind it.
-fn check_capture_time(capture: u64, network_now: u64) -> Result<(), String> {
-    let lead = PUBLISH_MAX_LEAD.as_micros() as u64;
-    let age = PUBLISH_MAX_AGE.as_micros() as u64;
-    if capture > network_now.saturating_add(lead) {
-        return Err(format!(
-            "capture_time_us {capture} is more than {} s ahead of network time {network_now}",
-            PUBLISH_MAX_LEAD.as_secs()
-        ));
-    }
-    if capture < network_now.saturating_sub(age) {
-        return Err(format!(
-            "capture_time_us {capture} is more than {} s older than network time {network_now}",
-            PUBLISH_MAX_AGE.as_secs()
-        ));
-    }
-    Ok(())
-}
-
-/// Refuses NaN or infinite values: tensor elements (f16, f32; little-endian) and u8
-/// quantization parameters. Only finite embeddings are published.
-fn check_finite(p: &Publish, tensor: &[u8]) -> Result<(), String> {
-    let bad = match p.dtype {
-        Dtype::F16 => tensor
-            .chunks_exact(2)
-            .position(|b| u16::from_le_bytes([b[0], b[1]]) & 0x7c00 == 0x7c00),
-        Dtype::F32 => tensor
-            .chunks_exact(4)
-            .position(|b| !f32::from_le_bytes([b[0], b[1], b[2], b[3]]).is_finite()),
-        Dtype::U8 => None,
-    };
-    if let Some(i) = bad {
-        return Err(format!(
-            "tensor element {i} is NaN or infinite: only finite values can be published"
-        ));
-    }
-    if p.quantization
-        .iter()
-        .flatten()
-        .flatten()
-        .any(|v| !v.is_finite())
-    {
-        return Err("quantization holds a NaN or infinite value".to_owned());
-    }
-    Ok(())
-}
-
 /// The `embedding` event of a received embedding.
 fn embedding_event(r: &ReceivedEmbedding, network_now: u64) -> api::Event {
     let e = &r.embedding;
@@ -637,53 +542,3 @@ const NETWORK_TIME_DRIFTING: &str = "network time drifting: peers' time offsets 
 
 /// How long the watchdog tolerates a silent network loop.
 pub const HEARTBEAT_LIMIT: Duration = Duration::from_secs(2);
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn publish(dtype: Dtype) -> Publish {
-        serde_json::from_value(serde_json::json!({
-            "model_id": "m", "dtype": dtype, "rows": 1, "features": 2
-        }))
-        .unwrap()
-    }
-
-    #[test]
-    fn non_finite_tensors_are_refused() {
-        let finite16 = [0x00, 0x3c, 0xff, 0x7b]; // 1.0, 65504 (the largest f16)
-        assert_eq!(check_finite(&publish(Dtype::F16), &finite16), Ok(()));
-        for bad in [[0x00, 0x7c], [0x00, 0xfc], [0x01, 0x7e]] {
-            let tensor = [0x00, 0x3c, bad[0], bad[1]];
-            let e = check_finite(&publish(Dtype::F16), &tensor).unwrap_err();
-            assert!(e.starts_with("tensor element 1 is NaN or infinite"), "{e}");
-        }
-        let mut t32: Vec<u8> = [1.5f32, f32::MAX]
-            .iter()
-            .flat_map(|v| v.to_le_bytes())
-            .collect();
-        assert_eq!(check_finite(&publish(Dtype::F32), &t32), Ok(()));
-        t32[..4].copy_from_slice(&f32::NAN.to_le_bytes());
-        assert!(check_finite(&publish(Dtype::F32), &t32).is_err());
-        // u8 bytes are always finite; their quantization need not be.
-        let mut q = publish(Dtype::U8);
-        assert_eq!(check_finite(&q, &[0xff, 0x7c]), Ok(()));
-        q.quantization = Some(vec![[1.0, 0.0], [f32::INFINITY, 0.0]]);
-        assert!(check_finite(&q, &[0, 0]).is_err());
-    }
-
-    #[test]
-    fn absurd_capture_times_are_refused() {
-        let now = 10_000_000;
-        assert_eq!(check_capture_time(now, now), Ok(()));
-        assert_eq!(check_capture_time(now + 2_000_000, now), Ok(()));
-        assert_eq!(check_capture_time(now - 1_000_000, now), Ok(()));
-        let e = check_capture_time(u64::MAX, now).unwrap_err();
-        assert!(e.contains("more than 2 s ahead"), "{e}");
-        assert!(check_capture_time(now + 2_000_001, now).is_err());
-        let e = check_capture_time(now - 1_000_001, now).unwrap_err();
-        assert!(e.contains("more than 1 s older"), "{e}");
-        // Early after boot network time is small: nothing is older than zero.
-        assert_eq!(check_capture_time(0, 500_000), Ok(()));
-    }
-}

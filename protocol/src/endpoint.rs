@@ -191,28 +191,58 @@ impl std::error::Error for ConfigError {}
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum PublishError {
     /// An f16 or f32 tensor value is NaN or infinite.
-    NonFiniteTensor,
-    /// The capture time is older than `max_embedding_age` or further ahead than
-    /// `max_capture_lead` by this endpoint's network time: every receiver would drop it.
-    CaptureTimeOutOfRange {
+    NonFiniteTensor {
+        /// The index of the first such element.
+        element: usize,
+    },
+    /// The capture time is older than `max_embedding_age` by this endpoint's network time:
+    /// every receiver would drop it.
+    CaptureTooOld {
         /// The capture time given, microseconds of network time.
         capture_time_us: u64,
         /// This endpoint's network time when it was published.
         network_time_us: u64,
+        /// [`EndpointConfig::max_embedding_age`].
+        max_age: Duration,
+    },
+    /// The capture time is further ahead than `max_capture_lead` of this endpoint's network
+    /// time (an absurd time such as `2^64 - 1`): every receiver would drop it.
+    CaptureInFuture {
+        /// The capture time given, microseconds of network time.
+        capture_time_us: u64,
+        /// This endpoint's network time when it was published.
+        network_time_us: u64,
+        /// [`EndpointConfig::max_capture_lead`].
+        max_lead: Duration,
     },
 }
 
 impl fmt::Display for PublishError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            PublishError::NonFiniteTensor => f.write_str("the tensor has a NaN or infinite value"),
-            PublishError::CaptureTimeOutOfRange {
+            PublishError::NonFiniteTensor { element } => write!(
+                f,
+                "tensor element {element} is NaN or infinite: only finite values can be published"
+            ),
+            PublishError::CaptureTooOld {
                 capture_time_us,
                 network_time_us,
+                max_age,
             } => write!(
                 f,
-                "capture time {capture_time_us} us is too far from network time \
-                 {network_time_us} us"
+                "capture_time_us {capture_time_us} is more than {} ms older than network time \
+                 {network_time_us}",
+                max_age.as_millis()
+            ),
+            PublishError::CaptureInFuture {
+                capture_time_us,
+                network_time_us,
+                max_lead,
+            } => write!(
+                f,
+                "capture_time_us {capture_time_us} is more than {} ms ahead of network time \
+                 {network_time_us}",
+                max_lead.as_millis()
             ),
         }
     }
@@ -511,16 +541,27 @@ impl Endpoint {
     /// ahead of [`Endpoint::network_time`]: receivers would drop it.
     #[must_use = "a refused embedding is not sent"]
     pub fn publish(&mut self, now: Instant, embedding: Embedding) -> Result<(), PublishError> {
-        if !embedding.is_finite() {
-            return Err(PublishError::NonFiniteTensor);
+        if let Some(element) = embedding.first_non_finite() {
+            return Err(PublishError::NonFiniteTensor { element });
         }
         let network_time_us = self.network_time(now);
         let capture_time_us = embedding.capture_time_us();
-        if capture_check(&self.config, capture_time_us, network_time_us).is_err() {
-            return Err(PublishError::CaptureTimeOutOfRange {
-                capture_time_us,
-                network_time_us,
-            });
+        match capture_check(&self.config, capture_time_us, network_time_us) {
+            Err(DropReason::CaptureTooOld) => {
+                return Err(PublishError::CaptureTooOld {
+                    capture_time_us,
+                    network_time_us,
+                    max_age: self.config.max_embedding_age,
+                })
+            }
+            Err(_) => {
+                return Err(PublishError::CaptureInFuture {
+                    capture_time_us,
+                    network_time_us,
+                    max_lead: self.config.max_capture_lead,
+                })
+            }
+            Ok(()) => {}
         }
         if self.pending.is_some() || self.outgoing.in_progress() {
             bump(&mut self.stats.embeddings_superseded);

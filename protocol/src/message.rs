@@ -287,6 +287,22 @@ impl Embedding {
         }
     }
 
+    /// The index of the first NaN or infinite tensor value, if any (the slow path behind
+    /// [`Embedding::is_finite`], for saying which element it was).
+    pub fn first_non_finite(&self) -> Option<usize> {
+        if self.is_finite() {
+            return None;
+        }
+        let (size, mask) = match self.dtype {
+            Dtype::F16 => (2, 0x7c00),
+            Dtype::F32 => (4, 0x7f80),
+            Dtype::U8 => return None,
+        };
+        self.tensor
+            .chunks_exact(size)
+            .position(|v| u16::from_le_bytes([v[size - 2], v[size - 1]]) & mask == mask)
+    }
+
     /// Length of the encoded message.
     pub fn encoded_len(&self) -> usize {
         MESSAGE_FIXED_LEN

@@ -177,8 +177,58 @@ impl DropCounts {
     }
 }
 
+/// With the `serde` feature, drop counts are a map from reason name ([`DropReason::as_str`])
+/// to count, non-zero reasons only; an unknown reason name is an error, never dropped.
+#[cfg(feature = "serde")]
+mod drop_counts_serde {
+    use super::{DropCounts, DropReason};
+    use serde::de::{Error, MapAccess, Visitor};
+    use serde::ser::SerializeMap;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    impl Serialize for DropCounts {
+        fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+            let non_zero = self.0.iter().filter(|&&n| n > 0).count();
+            let mut map = serializer.serialize_map(Some(non_zero))?;
+            for (reason, n) in self.iter().filter(|&(_, n)| n > 0) {
+                map.serialize_entry(reason.as_str(), &n)?;
+            }
+            map.end()
+        }
+    }
+
+    struct DropCountsVisitor;
+
+    impl<'de> Visitor<'de> for DropCountsVisitor {
+        type Value = DropCounts;
+
+        fn expecting(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+            f.write_str("a map from drop reason names to counts")
+        }
+
+        fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<DropCounts, A::Error> {
+            let mut counts = DropCounts::default();
+            while let Some((name, n)) = map.next_entry::<String, u64>()? {
+                let reason = DropReason::ALL
+                    .iter()
+                    .find(|r| r.as_str() == name)
+                    .ok_or_else(|| A::Error::custom(format!("unknown drop reason {name:?}")))?;
+                counts.0[reason.index()] = n;
+            }
+            Ok(counts)
+        }
+    }
+
+    impl<'de> Deserialize<'de> for DropCounts {
+        fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<DropCounts, D::Error> {
+            deserializer.deserialize_map(DropCountsVisitor)
+        }
+    }
+}
+
 /// Counters of an endpoint. All counters saturate; none ever wraps.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct EndpointStats {
     /// Datagrams written by `poll_transmit`.
     pub datagrams_sent: u64,

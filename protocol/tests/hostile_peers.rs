@@ -367,17 +367,41 @@ fn publish_refuses_non_finite_tensors_and_absurd_capture_times() {
     .unwrap();
     assert_eq!(
         ep.publish(now, f16(10_000_000, 0x7e)),
-        Err(PublishError::NonFiniteTensor)
+        Err(PublishError::NonFiniteTensor { element: 0 })
     );
-    assert_eq!(ep.publish(now, f32_inf), Err(PublishError::NonFiniteTensor));
-    for capture in [u64::MAX, 11_000_001, 8_999_999, 0] {
+    assert_eq!(
+        ep.publish(now, f32_inf),
+        Err(PublishError::NonFiniteTensor { element: 1 })
+    );
+    let (max_age, max_lead) = (ep.config().max_embedding_age, ep.config().max_capture_lead);
+    for capture in [u64::MAX, 11_000_001] {
+        let refused = ep.publish(now, f16(capture, 0x3c)).unwrap_err();
         assert_eq!(
-            ep.publish(now, f16(capture, 0x3c)),
-            Err(PublishError::CaptureTimeOutOfRange {
+            refused,
+            PublishError::CaptureInFuture {
                 capture_time_us: capture,
-                network_time_us: 10_000_000
-            }),
-            "{capture}"
+                network_time_us: 10_000_000,
+                max_lead
+            }
+        );
+        assert!(
+            refused.to_string().contains("more than 1000 ms ahead"),
+            "{refused}"
+        );
+    }
+    for capture in [8_999_999, 0] {
+        let refused = ep.publish(now, f16(capture, 0x3c)).unwrap_err();
+        assert_eq!(
+            refused,
+            PublishError::CaptureTooOld {
+                capture_time_us: capture,
+                network_time_us: 10_000_000,
+                max_age
+            }
+        );
+        assert!(
+            refused.to_string().contains("more than 1000 ms older"),
+            "{refused}"
         );
     }
     assert!(

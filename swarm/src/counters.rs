@@ -41,15 +41,16 @@ impl WindowCounter {
 
 /// Adds a status's drop counts to `into`.
 pub(crate) fn merge_drops(into: &mut BTreeMap<String, u64>, status: &Status) {
-    for (k, v) in &status.stats.drops {
-        *into.entry(k.clone()).or_default() += v;
+    for (reason, n) in status.stats.endpoint.drops.iter().filter(|&(_, n)| n > 0) {
+        *into.entry(reason.as_str().to_owned()).or_default() += n;
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::fixtures::status;
+    use crate::fixtures::{drops, status};
+    use covis_protocol::DropReason;
 
     #[test]
     fn a_window_counter_sums_the_lifetimes_inside_the_window() {
@@ -83,19 +84,19 @@ mod tests {
 
     #[test]
     fn drops_of_every_lifetime_are_summed_by_reason() {
-        let mut drops = BTreeMap::new();
+        let mut merged = BTreeMap::new();
         let mut first = status();
-        first.stats.drops = [("stale".into(), 3), ("auth_failed".into(), 1)].into();
+        first.stats.endpoint.drops = drops(&[(DropReason::Stale, 3), (DropReason::AuthFailed, 1)]);
         let mut second = status();
-        second.stats.drops = [("stale".into(), 2), ("oversized".into(), 4)].into();
-        merge_drops(&mut drops, &first);
-        merge_drops(&mut drops, &second);
+        second.stats.endpoint.drops = drops(&[(DropReason::Stale, 2), (DropReason::Oversized, 4)]);
+        merge_drops(&mut merged, &first);
+        merge_drops(&mut merged, &second);
         let want: BTreeMap<String, u64> = [
             ("auth_failed".into(), 1),
             ("oversized".into(), 4),
             ("stale".into(), 5),
         ]
         .into();
-        assert_eq!(drops, want);
+        assert_eq!(merged, want);
     }
 }

@@ -1,9 +1,19 @@
 //! Test inputs shared by the unit tests: a daemon's status as the local API types it.
 
 use covis_contract::api::{
-    EndpointCounters, SchedulerKind, SchedulerReport, SchedulerState, SlotTiming, Status,
+    EndpointCounters, SchedulerKind, SchedulerState, SchedulerStatus, SlotTiming, Status,
     TransportErrors,
 };
+use covis_protocol::{DropCounts, DropReason};
+
+/// Drop counts of the given reasons.
+pub(crate) fn drops(counts: &[(DropReason, u64)]) -> DropCounts {
+    let mut drops = DropCounts::default();
+    for &(reason, n) in counts {
+        (0..n).for_each(|_| drops.add(reason));
+    }
+    drops
+}
 
 /// A TDMA daemon's status, active in slot 2 of 4, nothing counted yet.
 pub(crate) fn status() -> Status {
@@ -19,7 +29,7 @@ pub(crate) fn status() -> Status {
         local_addr: "127.0.0.1:5000".into(),
         destination: "127.0.0.1:7000".into(),
         network_time_us: 0,
-        scheduler: SchedulerReport {
+        scheduler: SchedulerStatus {
             kind: SchedulerKind::Tdma,
             state: SchedulerState::Active,
             slot: Some(2),
@@ -29,6 +39,7 @@ pub(crate) fn status() -> Status {
             network_offset_us: 0,
             conflicts: 0,
             slot_picks: 1,
+            network_time_drifting: false,
         },
         peers_live: 1,
         peers_known: 1,

@@ -95,6 +95,27 @@ pub const ATTACKER_STATIONS_FROM: u32 = 3_000_000_000;
 pub const MAX_CAPTURE_LEN: usize = MAX_MSDU_UDP_PAYLOAD;
 /// Most senders whose node id, epoch and counters are remembered for forging.
 pub const MAX_TRACKED_NODES: usize = 256;
+
+/// What an injector remembers of a node it heard on the air.
+pub trait HeardNode {
+    /// When it was last heard, microseconds of the injector's clock.
+    fn last_heard_us(&self) -> u64;
+}
+
+/// Makes room for node `id` in `nodes` before it is entered: a table already holding
+/// [`MAX_TRACKED_NODES`] other nodes forgets the one heard longest ago.
+pub fn make_room<T: HeardNode>(nodes: &mut BTreeMap<u32, T>, id: u32) {
+    if nodes.contains_key(&id) || nodes.len() < MAX_TRACKED_NODES {
+        return;
+    }
+    let stalest = nodes
+        .iter()
+        .min_by_key(|(_, n)| n.last_heard_us())
+        .map(|(&id, _)| id);
+    if let Some(id) = stalest {
+        nodes.remove(&id);
+    }
+}
 /// Longest `garbage` datagram: the protocol's default largest datagram payload.
 pub const MAX_GARBAGE_LEN: usize = 1400;
 /// How far ahead of the highest captured counter forged counters reach: ahead of every
@@ -249,6 +270,12 @@ struct SeenNode {
     forged: u64,
 }
 
+impl HeardNode for SeenNode {
+    fn last_heard_us(&self) -> u64 {
+        self.last_seen_us
+    }
+}
+
 /// The attacker's state: what it captured, and the attack it makes next. Pure: no IO, time
 /// passed in as microseconds on the caller's monotonic clock, randomness from the seed.
 #[derive(Debug)]
@@ -347,16 +374,7 @@ impl Forger {
     /// Updates what is known of the header's sender; true if the datagram is one of the
     /// first of its epoch, to be kept for `replay_old_epoch`.
     fn learn(&mut self, now_us: u64, header: &Header) -> bool {
-        if !self.nodes.contains_key(&header.node_id) && self.nodes.len() >= MAX_TRACKED_NODES {
-            let stalest = self
-                .nodes
-                .iter()
-                .min_by_key(|(_, n)| n.last_seen_us)
-                .map(|(&id, _)| id);
-            if let Some(id) = stalest {
-                self.nodes.remove(&id);
-            }
-        }
+        make_room(&mut self.nodes, header.node_id);
         let fresh = SeenNode {
             epoch: header.boot_epoch,
             epoch_since_us: now_us,

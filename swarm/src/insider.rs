@@ -22,7 +22,7 @@
 //!
 //! # Invariants
 //! - Nothing here panics on any input; heard bytes are attacker-controlled too.
-//! - Memory is bounded: the ear's own limits, [`MAX_TRACKED_NODES`] real nodes and
+//! - Memory is bounded: the ear's own limits, [`MAX_TRACKED_NODES`](crate::inject::MAX_TRACKED_NODES) real nodes and
 //!   [`SYBIL_IDS`] fake identities.
 //! - Every datagram written is sealed under the key given, well-formed, and carries a
 //!   counter its claimed sender has never used (so a receiver with the key accepts it up to
@@ -38,7 +38,7 @@ use covis_protocol::{
     Auth, Endpoint, EndpointConfig, Identity, Instant, NodeId, SwarmKey, NOMINAL_MESSAGE_LEN,
 };
 
-use crate::inject::MAX_TRACKED_NODES;
+use crate::inject::{make_room, HeardNode};
 
 /// The node id the insider's own beacons (time pushes, cycle stretches) claim: no robot's.
 pub const INSIDER_NODE_ID: u32 = 0x00c0_ffee;
@@ -119,6 +119,12 @@ struct RealNode {
     epoch: u64,
     sequence: u32,
     last_heard_us: u64,
+}
+
+impl HeardNode for RealNode {
+    fn last_heard_us(&self) -> u64 {
+        self.last_heard_us
+    }
 }
 
 /// An identity the insider speaks as: its epoch and the next counter it uses.
@@ -206,16 +212,7 @@ impl Insider {
     }
 
     fn learn(&mut self, now_us: u64, header: &Header) {
-        if !self.nodes.contains_key(&header.node_id) && self.nodes.len() >= MAX_TRACKED_NODES {
-            let stalest = self
-                .nodes
-                .iter()
-                .min_by_key(|(_, n)| n.last_heard_us)
-                .map(|(&id, _)| id);
-            if let Some(id) = stalest {
-                self.nodes.remove(&id);
-            }
-        }
+        make_room(&mut self.nodes, header.node_id);
         let node = self.nodes.entry(header.node_id).or_insert(RealNode {
             epoch: header.boot_epoch,
             sequence: header.sequence,
@@ -250,7 +247,7 @@ impl Insider {
         self.heard
     }
 
-    /// Real nodes known (at most [`MAX_TRACKED_NODES`]).
+    /// Real nodes known (at most [`MAX_TRACKED_NODES`](crate::inject::MAX_TRACKED_NODES)).
     pub fn tracked_nodes(&self) -> usize {
         self.nodes.len()
     }

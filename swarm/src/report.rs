@@ -210,7 +210,7 @@ fn hostile_json(inputs: &Inputs, drops: &BTreeMap<String, u64>) -> Value {
         .iter()
         .zip(inputs.finals)
         .filter(|(r, _)| r.killed_s.is_none())
-        .filter_map(|(r, f)| Some((r.number as u64, f.as_ref()?.stats.datagrams_sent)))
+        .filter_map(|(r, f)| Some((r.number as u64, f.as_ref()?.stats.endpoint.datagrams_sent)))
         .collect();
     let mut foreign = Vec::new();
     let mut over = Vec::new();

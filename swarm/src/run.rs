@@ -416,9 +416,9 @@ impl<'a> Swarm<'a> {
         // Final counters of the daemon about to die, so the window counts stay whole.
         let last = r.link.as_mut().and_then(|l| l.status().ok());
         r.received
-            .lifetime_ends(last.as_ref().map(|s| s.stats.embeddings_received));
+            .lifetime_ends(last.as_ref().map(|s| s.stats.endpoint.embeddings_received));
         r.sent
-            .lifetime_ends(last.as_ref().map(|s| s.stats.embeddings_sent));
+            .lifetime_ends(last.as_ref().map(|s| s.stats.endpoint.embeddings_sent));
         if let Some(s) = &last {
             merge_drops(&mut r.earlier_drops, s);
         }
@@ -474,10 +474,12 @@ impl<'a> Swarm<'a> {
     fn open_window(&mut self, t: f64) {
         for r in &mut self.robots {
             let now = r.link.as_mut().and_then(|l| l.status().ok());
-            r.received
-                .open(now.as_ref().map_or(0, |s| s.stats.embeddings_received));
+            r.received.open(
+                now.as_ref()
+                    .map_or(0, |s| s.stats.endpoint.embeddings_received),
+            );
             r.sent
-                .open(now.as_ref().map_or(0, |s| s.stats.embeddings_sent));
+                .open(now.as_ref().map_or(0, |s| s.stats.endpoint.embeddings_sent));
         }
         self.window_opened_s = Some(t);
     }
@@ -798,8 +800,8 @@ fn measures(r: &RobotSim, fin: Option<&Status>, window_s: Option<f64>) -> RobotM
         estimate_deg: scored.iter().map(|x| x.error_deg).collect(),
         leader_age_ms: scored.iter().map(|x| x.age_ms).collect(),
         ages_ms: r.estimates.ages_ms.clone(),
-        received_per_s: rate(&r.received, |s| s.stats.embeddings_received),
-        sent_per_s: rate(&r.sent, |s| s.stats.embeddings_sent),
+        received_per_s: rate(&r.received, |s| s.stats.endpoint.embeddings_received),
+        sent_per_s: rate(&r.sent, |s| s.stats.endpoint.embeddings_sent),
         drops,
         modes: Mode::ALL
             .iter()
@@ -878,7 +880,8 @@ mod tests {
     use covis_contract::api::{SchedulerKind, SchedulerState};
 
     use super::*;
-    use crate::fixtures::status;
+    use crate::fixtures::{drops, status};
+    use covis_protocol::DropReason;
 
     #[test]
     fn a_daemon_is_scheduled_once_it_sends_on_its_schedule() {
@@ -919,17 +922,18 @@ mod tests {
         r.received.open(100);
         r.sent.open(50);
         let mut killed = status();
-        killed.stats.embeddings_received = 400;
-        killed.stats.embeddings_sent = 350;
-        killed.stats.drops = [("stale".into(), 2)].into();
+        killed.stats.endpoint.embeddings_received = 400;
+        killed.stats.endpoint.embeddings_sent = 350;
+        killed.stats.endpoint.drops = drops(&[(DropReason::Stale, 2)]);
         r.received
-            .lifetime_ends(Some(killed.stats.embeddings_received));
-        r.sent.lifetime_ends(Some(killed.stats.embeddings_sent));
+            .lifetime_ends(Some(killed.stats.endpoint.embeddings_received));
+        r.sent
+            .lifetime_ends(Some(killed.stats.endpoint.embeddings_sent));
         merge_drops(&mut r.earlier_drops, &killed);
         let mut last = status();
-        last.stats.embeddings_received = 150;
-        last.stats.embeddings_sent = 140;
-        last.stats.drops = [("stale".into(), 1), ("redundant".into(), 7)].into();
+        last.stats.endpoint.embeddings_received = 150;
+        last.stats.endpoint.embeddings_sent = 140;
+        last.stats.endpoint.drops = drops(&[(DropReason::Stale, 1), (DropReason::Redundant, 7)]);
         r.trace.tracking = vec![(10.0, 0.5, 3.0), (10.02, 0.25, 4.0)];
         r.trace.modes = [(Mode::Tracking, 2), (Mode::Turning, 1)].into();
         r.camera.publish_errors = 3;

@@ -351,11 +351,11 @@ fn publish_refuses_non_finite_tensors_and_absurd_capture_times() {
     }
     let now = stat(&d.status(), &["network_time_us"]);
     for (capture, why) in [
-        (u64::MAX, "more than 2 s ahead of network time"),
-        (now + 10_000_000, "more than 2 s ahead of network time"),
+        (u64::MAX, "more than 1000 ms ahead of network time"),
+        (now + 10_000_000, "more than 1000 ms ahead of network time"),
         (
             now.saturating_sub(5_000_000),
-            "more than 1 s older than network time",
+            "more than 1000 ms older than network time",
         ),
     ] {
         if capture == 0 {

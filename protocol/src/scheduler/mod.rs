@@ -170,6 +170,7 @@ impl fmt::Display for SchedulerState {
 
 /// What a scheduler reports about itself, from [`crate::Endpoint::scheduler_status`].
 #[derive(Clone, Debug, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
 pub struct SchedulerStatus {
     /// Which scheduler.
     pub kind: SchedulerKind,
