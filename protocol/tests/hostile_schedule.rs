@@ -253,27 +253,27 @@ fn a_count_is_taken_when_two_slot_holders_announce_it() {
     }
 }
 
-/// Runs a 4-node team for 8 s; from 1 s to 5 s, if `sybil`, 300 node ids announce presence
+/// Runs a 4-node team for 9 s; from 2 s to 6 s, if `sybil`, 300 node ids announce presence
 /// (no slot) every 100 ms. Returns the longest cycle node 0 used, each node's embeddings sent
-/// from 1.5 s to 5 s (after the admission burst), and the team.
+/// from 2.5 s to 6 s (after the admission burst), and the team.
 fn sybil_run(sybil: bool) -> (u16, Vec<u64>, Team) {
     let mut team = Team::new(4, 26, |_| tdma());
     let mut counters = 0;
     let mut longest = 0;
     let mut sent_at = Vec::new();
-    team.run(8 * S, all, linked, |team| {
+    team.run(9 * S, all, linked, |team| {
         let t = team.t;
-        if sybil && (S..5 * S).contains(&t) && t.is_multiple_of(100_000) {
+        if sybil && (2 * S..6 * S).contains(&t) && t.is_multiple_of(100_000) {
             counters += 1;
             let now = team.nodes[0].network_time(t);
             for id in 1000..1300 {
                 team.broadcast(t + 100, &beacon(id, counters, &block(now, NO_SLOT, 5)));
             }
         }
-        if t == 3 * S / 2 {
+        if t == 5 * S / 2 {
             sent_at = sent(team);
         }
-        if t == 5 * S {
+        if t == 6 * S {
             sent_at = sent(team)
                 .iter()
                 .zip(&sent_at)
@@ -288,20 +288,18 @@ fn sybil_run(sybil: bool) -> (u16, Vec<u64>, Team) {
 
 #[test]
 fn node_ids_that_never_hold_a_slot_do_not_stretch_the_cycle() {
-    // 300 node ids announcing presence (no slot) every 100 ms from 1 s to 5 s. Admission
-    // (docs/protocol.md, "Admission") lets 64 in at once and then 4 a second; each one
-    // listening may add the listening room for 250 ms, never more. So while the burst goes
-    // on the cycle holds at most the room more than the team's, never past the peer
-    // timeout; once the burst is admitted, the ids trickling in cost under 10 % of the
-    // clean rate; and a second after it ends the cycle is the team's again.
+    // 300 node ids announcing presence (no slot) every 100 ms from 2 s to 6 s, when the
+    // team has held its slots for over a second. Admission (docs/protocol.md, "Admission")
+    // lets 64 in at once and then 4 a second; newcomers add one slot of room for 200 ms,
+    // never more. So while the burst goes on the cycle holds at most the room more than the
+    // team's, never past the peer timeout; once the burst is admitted, the ids trickling in
+    // cost under 10 % of the clean rate; and after it ends the cycle is the team's again.
     let (longest, during, team) = sybil_run(true);
     let (_, clean, _) = sybil_run(false);
     let n = &team.nodes[0];
     let status = n.ep.scheduler_status(n.local(team.t));
-    assert!(
-        longest <= 4 + 8,
-        "the listening room bounds the cycle: {longest}"
-    );
+    // Four holders and one newcomer's room fit the five slots of a camera period.
+    assert_eq!(longest, 5, "the newcomers' room bounds the cycle");
     assert!(status.cycle_slots <= 5, "{status:?}");
     assert!(
         n.ep.stats().drops.get(DropReason::AdmissionLimited) > 0,
