@@ -253,11 +253,11 @@ fn a_count_is_taken_when_two_slot_holders_announce_it() {
     }
 }
 
-/// Runs a 4-node team for 9 s; from 2 s to 6 s, if `sybil`, 300 node ids announce presence
+/// Runs an `n`-node team for 9 s; from 2 s to 6 s, if `sybil`, 300 node ids announce presence
 /// (no slot) every 100 ms. Returns the longest cycle node 0 used, each node's embeddings sent
 /// from 2.5 s to 6 s (after the admission burst), and the team.
-fn sybil_run(sybil: bool) -> (u16, Vec<u64>, Team) {
-    let mut team = Team::new(4, 26, |_| tdma());
+fn sybil_run(n: usize, sybil: bool) -> (u16, Vec<u64>, Team) {
+    let mut team = Team::new(n, 26, |_| tdma());
     let mut counters = 0;
     let mut longest = 0;
     let mut sent_at = Vec::new();
@@ -290,26 +290,29 @@ fn sybil_run(sybil: bool) -> (u16, Vec<u64>, Team) {
 fn node_ids_that_never_hold_a_slot_do_not_stretch_the_cycle() {
     // 300 node ids announcing presence (no slot) every 100 ms from 2 s to 6 s, when the
     // team has held its slots for over a second. Admission (docs/protocol.md, "Admission")
-    // lets 64 in at once and then 4 a second; newcomers add one slot of room for 200 ms,
-    // never more. So while the burst goes on the cycle holds at most the room more than the
-    // team's, never past the peer timeout; once the burst is admitted, the ids trickling in
-    // cost under 10 % of the clean rate; and after it ends the cycle is the team's again.
-    let (longest, during, team) = sybil_run(true);
-    let (_, clean, _) = sybil_run(false);
-    let n = &team.nodes[0];
-    let status = n.ep.scheduler_status(n.local(team.t));
-    // Four holders and one newcomer's room fit the five slots of a camera period.
-    assert_eq!(longest, 5, "the newcomers' room bounds the cycle");
-    assert!(status.cycle_slots <= 5, "{status:?}");
-    assert!(
-        n.ep.stats().drops.get(DropReason::AdmissionLimited) > 0,
-        "the burst was limited"
-    );
-    for (i, (d, c)) in during.iter().zip(&clean).enumerate() {
-        let share = *d as f64 / *c as f64;
-        assert!(share >= 0.9, "node {i}: {during:?} against {clean:?}");
+    // lets 64 in at once and then 4 a second; newcomers to a running team are not counted
+    // in the cycle until they hold a slot, which these never do. So the cycle stays the
+    // team's and the ids cost under 10 % of the clean rate.
+    // Four nodes leave a free slot in the camera period (S = 5); eight stretch the cycle
+    // past it, where any slot of room would cost every robot an eighth of its rate.
+    for (n, cycle) in [(4, 5), (8, 8)] {
+        let (longest, during, team) = sybil_run(n, true);
+        let (_, clean, _) = sybil_run(n, false);
+        let node = &team.nodes[0];
+        assert_eq!(longest, cycle, "{n} nodes: newcomers add no room");
+        assert!(
+            node.ep.stats().drops.get(DropReason::AdmissionLimited) > 0,
+            "the burst was limited"
+        );
+        for (i, (d, c)) in during.iter().zip(&clean).enumerate() {
+            let share = *d as f64 / *c as f64;
+            assert!(
+                share >= 0.9,
+                "{n} nodes, node {i}: {during:?} against {clean:?}"
+            );
+        }
+        assert!(team.nodes.iter().all(|n| n.peers_lost == 0));
     }
-    assert!(team.nodes.iter().all(|n| n.peers_lost == 0));
 }
 
 #[test]

@@ -75,6 +75,23 @@ fn a_late_joiner_is_scheduled_and_two_groups_merge() {
 }
 
 #[test]
+fn a_newcomer_to_a_full_stretched_cycle_gets_a_slot() {
+    // Eight nodes fill a cycle stretched past the camera period (S = 5); a ninth starts at
+    // 3 s, long after their picks: a newcomer, given no room. It sees the cycle one slot
+    // longer than the holders do, picks that slot, and its claim makes all of them count it.
+    let active = |t: u64, i: usize| i < 8 || t >= 3_000_000;
+    let (nodes, spread) = run(9, 6, 14, active, |_, _, _| true);
+    assert!(spread < 300, "{spread} us");
+    let s = slots(&nodes, 6_000_000, 0..9);
+    let unique: BTreeSet<_> = s.iter().flatten().collect();
+    assert_eq!(unique.len(), 9, "{s:?}");
+    for n in &nodes {
+        let st = n.ep.scheduler_status(n.local(6_000_000));
+        assert_eq!(st.cycle_slots, 9, "{st:?}");
+    }
+}
+
+#[test]
 fn a_stale_embedding_is_never_sent() {
     // Publish faster than the slots come: only the newest goes out, the rest are counted.
     // 12 robots share a stretched cycle: each sends about every 125 ms but publishes

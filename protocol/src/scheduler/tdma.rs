@@ -22,7 +22,7 @@
 //! - Announced network times beyond [`MAX_NETWORK_TIME_US`] are ignored, so network time
 //!   never saturates and every slot computation stays far from overflow.
 //! - The cycle counts a peer once it announces a slot. Listening peers add at most
-//!   [`listening_room`] slots (one for newcomers to a running team),
+//!   [`listening_room`] slots (newcomers to a running team none),
 //!   and only while they are about to pick; a count announced by slot holders is taken only when two of them
 //!   announce it, and then adds at most [`announced_margin`]. So no number of node ids and no
 //!   single peer's count stretches the cycle beyond the slot holders a node hears plus
@@ -90,12 +90,11 @@ const DRIFT_WINDOW: Duration = Duration::from_secs(5);
 pub(crate) const DRIFT_WARN_PPM: i64 = 500;
 
 /// Slots the cycle keeps beyond the slot holders a node hears (`held` of them, this node
-/// included) for listening peers about to pick: a cold start of many nodes then picks
-/// without conflicts, and node ids that never pick add this much at most. Of the newcomers
-/// ([`NEWCOMER_COUNTS_FOR`]: listening peers first heard well after this node's own first
-/// pick, who join a running team one at a time) only one is given room: the free slot is where the next one picks,
-/// its claim then counts it as a holder, and node ids that never pick, a key holder's made-up
-/// ones, cost that one slot at most.
+/// included) for listening peers about to pick that started with this node: a cold start of
+/// many nodes then picks without conflicts, and node ids that never pick add this much at
+/// most. Newcomers to a running team get no room: one that finds the cycle full counts
+/// itself and sees one slot more than the holders, picks that one, and its claim makes
+/// everyone count it; so node ids that never pick, a key holder's made-up ones, cost nothing.
 pub(crate) fn listening_room(held: u16) -> u16 {
     (held / 4).max(8)
 }
@@ -110,20 +109,9 @@ pub(crate) fn announced_margin(counted: u16) -> u16 {
 /// or within this long after it) is about to pick for this long after it was first heard, or
 /// two cycles if longer; one that listens on is not counted in the cycle. At a cold start of
 /// many nodes, presence beacons collide and whole cycles must be heard, so picks come late.
+/// A listening peer first heard later is a newcomer to a running team and not counted at all
+/// (see [`listening_room`]).
 const LISTENING_COUNTS_FOR: Duration = Duration::from_secs(1);
-
-/// A newcomer (a listening peer first heard later than that) is about to pick for this long,
-/// or two cycles if longer. A node picks at most the longer of its listening time plus a
-/// camera period (166 ms by default) and one cycle after it started, and it is first heard
-/// after it started. Kept short because every node id a key holder makes up counts for this
-/// long: shorter than the gap between two admissions ([`crate::ADMISSIONS_PER_SECOND`]), so
-/// once the admission burst is spent, at most one made-up newcomer counts at a time, and the
-/// one slot of room newcomers get holds it.
-const NEWCOMER_COUNTS_FOR: Duration = Duration::from_millis(200);
-const _: () = assert!(
-    NEWCOMER_COUNTS_FOR.as_millis() * (crate::peer::ADMISSIONS_PER_SECOND as u128) < 1000,
-    "at most one made-up newcomer counts at a time"
-);
 
 /// A peer's reservation lapses after four cycles (and at least 250 ms) of silence; the
 /// adaptive backoff never skips more than one slot in a row, so a live peer never lapses.
@@ -240,7 +228,7 @@ pub(crate) struct Tdma {
     phase: Phase,
     /// The least time spent listening ([`TdmaConfig::listen`]).
     listen_min: Duration,
-    /// When this node first picked a slot: listening peers first heard later are
+    /// When this node first picked a slot: listening peers first heard well after it are
     /// newcomers ([`listening_room`]).
     first_pick: Option<Instant>,
     /// Local time of the latest publish: the camera's phase, for picking slots.
@@ -382,31 +370,19 @@ impl Tdma {
     /// most [`listening_room`] of them (so that node ids which never hold a slot cannot
     /// stretch the cycle); not yet raised to S.
     fn needed_slots(&self, now: Instant) -> u16 {
-        let two_cycles = Duration::from_micros(2 * self.last_cycle_us);
-        let (mut held, mut listening, mut newcomers) = (1u16, 0u16, 0u16);
+        let about_to_pick = LISTENING_COUNTS_FOR.max(Duration::from_micros(2 * self.last_cycle_us));
+        let newcomer = |p: &PeerSchedule| {
+            self.first_pick
+                .is_some_and(|at| p.first_heard > at + LISTENING_COUNTS_FOR)
+        };
+        let (mut held, mut listening) = (1u16, 0u16);
         for p in self.peers.values().filter(|p| self.live(p, now)) {
             if p.slot != NO_SLOT {
                 held = held.saturating_add(1);
-                continue;
-            }
-            let newcomer = self
-                .first_pick
-                .is_some_and(|at| p.first_heard > at + LISTENING_COUNTS_FOR);
-            let counts_for = if newcomer {
-                NEWCOMER_COUNTS_FOR
-            } else {
-                LISTENING_COUNTS_FOR
-            };
-            if now.saturating_duration_since(p.first_heard) >= counts_for.max(two_cycles) {
-                continue;
-            }
-            if newcomer {
-                newcomers = newcomers.saturating_add(1);
-            } else {
+            } else if now.saturating_duration_since(p.first_heard) < about_to_pick && !newcomer(p) {
                 listening = listening.saturating_add(1);
             }
         }
-        let listening = listening.saturating_add(newcomers.min(1));
         held.saturating_add(listening.min(listening_room(held)))
     }
 
