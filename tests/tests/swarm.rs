@@ -370,13 +370,10 @@ fn covisd_accepts_the_config_the_swarm_writes() {
 }
 
 /// Issue 11's key holder (`--insider`: time pushes, a cycle stretch, counter jumps, a Sybil
-/// burst) must not stop the team. Failed on the code before the bounds on announced fields
-/// (docs/benchmarks.md, "Under attack"). Still fails after them (merge of h10, 2026-12-16,
-/// debug build on the shared 2-core machine): no robot isolated and every network offset
-/// bounded, but the robots kept 84-88 % of the clean rate (30/s) in two runs, against 90 %;
-/// alone, `cycle_stretch` keeps 88.6 % and `sybil` 77.2 %, the other three 99 % or more.
+/// burst) must not stop the team: every robot keeps 90 % of the clean rate (30/s) and none is
+/// isolated. Failed on the code before the bounds on announced fields (docs/benchmarks.md,
+/// "Under attack"), and after the first bounds on `cycle_stretch` and `sybil` (84-88 %).
 #[test]
-#[ignore = "fails: cycle_stretch and sybil still cost 11-23 % of the rate; run with --ignored"]
 fn an_insider_cannot_stop_the_team() {
     let _serial = serial();
     let r = run("insider", "--robots 3 --duration 16 --settle 4 --insider");
@@ -401,12 +398,8 @@ fn an_insider_cannot_stop_the_team() {
 }
 
 /// Issue 11's replay after restart: old epochs replayed to robots that restarted after
-/// their sender must lock nobody out (failed before the boot-epoch rule). Still short of
-/// its rate threshold after it (merge of h10, 2026-12-16, debug build on the shared 2-core
-/// machine): nobody isolated, but the lowest robot kept 80.0 % and 80.2 % while up in two
-/// runs, against 85 %; the same kills without the injector kept about 85.6 %.
+/// their sender must lock nobody out (failed before the boot-epoch rule).
 #[test]
-#[ignore = "fails: lowest robot kept 80 % while up, threshold 85 %; run with --ignored"]
 fn replays_of_old_epochs_after_restarts_lock_nobody_out() {
     let _serial = serial();
     // Kills at 5 s (robot 1), 10 s (robot 2) and 15 s (robot 3), 2 s down each.
