@@ -374,35 +374,26 @@ fn publish_refuses_non_finite_tensors_and_absurd_capture_times() {
         Err(PublishError::NonFiniteTensor { element: 1 })
     );
     let (max_age, max_lead) = (ep.config().max_embedding_age, ep.config().max_capture_lead);
-    for capture in [u64::MAX, 11_000_001] {
-        let refused = ep.publish(now, f16(capture, 0x3c)).unwrap_err();
-        assert_eq!(
-            refused,
-            PublishError::CaptureInFuture {
-                capture_time_us: capture,
-                network_time_us: 10_000_000,
-                max_lead
-            }
-        );
-        assert!(
-            refused.to_string().contains("more than 1000 ms ahead"),
-            "{refused}"
-        );
-    }
-    for capture in [8_999_999, 0] {
-        let refused = ep.publish(now, f16(capture, 0x3c)).unwrap_err();
-        assert_eq!(
-            refused,
-            PublishError::CaptureTooOld {
-                capture_time_us: capture,
-                network_time_us: 10_000_000,
-                max_age
-            }
-        );
-        assert!(
-            refused.to_string().contains("more than 1000 ms older"),
-            "{refused}"
-        );
+    let network_time_us = 10_000_000;
+    for capture_time_us in [u64::MAX, 11_000_001, 8_999_999, 0] {
+        let (expected, text) = if capture_time_us > network_time_us {
+            let e = PublishError::CaptureInFuture {
+                capture_time_us,
+                network_time_us,
+                max_lead,
+            };
+            (e, "more than 1000 ms ahead")
+        } else {
+            let e = PublishError::CaptureTooOld {
+                capture_time_us,
+                network_time_us,
+                max_age,
+            };
+            (e, "more than 1000 ms older")
+        };
+        let refused = ep.publish(now, f16(capture_time_us, 0x3c)).unwrap_err();
+        assert_eq!(refused, expected);
+        assert!(refused.to_string().contains(text), "{refused}");
     }
     assert!(
         transmit_all(&mut ep, now).is_empty(),
