@@ -7,17 +7,21 @@
       and CPU time (utime + stime); for each covisd also its network-time offset and receive
       rate from `covisd status --json`.
   soak.py summary --csv FILE [--logs DIR ...]
-      Per process: RSS and CPU rate at minute 1 and at the end, and the largest relative change
-      after minute 1; the range of the offsets; panics in the logs; robots that received
-      nothing. Exits 1 if a check fails (change over 10 %, a panic, a robot isolated).
+      Per process: RSS and CPU rate at minute 1 and at the end, the largest relative RSS change
+      after minute 1 and the CPU rate's level change and spread; the range of the offsets;
+      panics in the logs; robots that received nothing. Exits 1 if a check fails (an RSS or
+      CPU level change over 10 %, a panic, a robot isolated).
   soak.py plot    --csv FILE --svg FILE
       RSS, CPU and offsets against time, one line per process.
 
 Definitions. "Minute 1" is the first sample at 60 s or later. A process's RSS change is
 |RSS - RSS at minute 1| / RSS at minute 1 over every later sample; its CPU rate is CPU seconds
-per second over a 60 s window (--window), and its change is the same ratio over every later
-window; windows lie wholly after minute 1. At about 3 % of a core, a 60 s window holds about
-180 clock ticks, so the CPU check resolves changes of a few per cent, not less. covis-swarm
+per second over a 60 s window (--window), windows lying wholly after minute 1; its level
+change is |mean of the last third of a pid's windows - mean of its first third| / the latter
+(what a leak or an ever-growing table moves), and its spread the largest change of a single
+window from the first (reported, not judged: on a shared machine other processes' load moves
+single windows by 20-30 %). At about 3 % of a core, a 60 s window holds about 180 clock
+ticks, so single windows resolve a few per cent, not less. covis-swarm
 itself is reported but not judged: it is the harness, and it keeps every tick's traces for its
 report and plot, so its memory grows with the run by design. A restarted
 daemon (a new pid) is judged from 60 s after its start, against its own values then: its first
@@ -164,11 +168,29 @@ def max_change(values):
     return worst
 
 
+def level_change(values):
+    """Largest relative change, over the pids, of the mean of the last third of a pid's values
+    from the mean of its first third: a level that moves (a leak, a table that keeps growing),
+    not the spread of single windows, which a shared machine's load dominates."""
+    by_pid = defaultdict(list)
+    for pid, v in values:
+        by_pid[pid].append(v)
+    worst = 0.0
+    for vs in by_pid.values():
+        third = len(vs) // 3
+        if third == 0:
+            continue
+        first, last = sum(vs[:third]) / third, sum(vs[-third:]) / third
+        if first > 0:
+            worst = max(worst, abs(last - first) / first)
+    return worst
+
+
 def summary(a):
     rows = load(a.csv)
     failed = []
     print(f"{'process':<12} {'RSS min 1':>10} {'RSS end':>10} {'RSS change':>10} "
-          f"{'CPU min 1':>10} {'CPU end':>10} {'CPU change':>10}")
+          f"{'CPU min 1':>10} {'CPU end':>10} {'CPU level':>10} {'CPU spread':>10}")
     for name in sorted(rows):
         samples = rows[name]
         kept = judged(samples)
@@ -179,12 +201,12 @@ def summary(a):
         rss_change = max_change([(r["pid"], r["rss_kib"]) for r in kept])
         # CPU rates under 1 % of a core are noise in a 60 s window of 10 ms ticks.
         busy = [(r["pid"], c) for r, c in rates if c >= 0.01]
-        cpu_change = max_change(busy)
+        cpu_level, cpu_spread = level_change(busy), max_change(busy)
         fmt = lambda c: f"{c * 100:.1f} %"
         print(f"{name:<12} {kept[0]['rss_kib'] / 1024:>7.1f} MiB {samples[-1]['rss_kib'] / 1024:>6.1f} MiB "
               f"{fmt(rss_change):>10} {fmt(rates[0][1]) if rates else '-':>10} "
-              f"{fmt(rates[-1][1]) if rates else '-':>10} {fmt(cpu_change):>10}")
-        if name != HARNESS and (rss_change > FLAT_WITHIN or cpu_change > FLAT_WITHIN):
+              f"{fmt(rates[-1][1]) if rates else '-':>10} {fmt(cpu_level):>10} {fmt(cpu_spread):>10}")
+        if name != HARNESS and (rss_change > FLAT_WITHIN or cpu_level > FLAT_WITHIN):
             failed.append(f"{name} not flat within {FLAT_WITHIN * 100:.0f} %")
     daemons = [r for name in rows for r in rows[name] if r["network_offset_us"] not in ("", None)]
     offsets = [int(r["network_offset_us"]) for r in daemons]
