@@ -19,6 +19,10 @@ every run writes the same files. Models, all with a dynamic batch axis:
   enc_tiny.onnx         image [B,3,224,224] -> [B,128,24]
   bev_tiny.onnx         x_i, x_j, raw [B,17] -> [B,384]
   bevdec_tiny.onnx      [B,384] -> [B,1,60,60]
+  bev_slow.onnx         tiny bev plus the slow Loop of pose_slow.onnx
+  bev_oracle.onnx, bevdec_oracle.onnx
+      the oracle BEV pair: paints the view points encoded in x_j (rows 1.., below) into a coarse
+      occupancy grid in x_i's frame through raw's relative pose; bevdec upsamples it to 60 x 60
   matmul_peak.onnx      one large MatMul, for the machine's attainable FLOP rate
   contract/*.onnx       deliberately wrong pose models for the contract-check tests
 
@@ -34,6 +38,18 @@ raw[16] = log rot_var with
   var = sigma^2 * (1 + 99 (1 - overlap)),  overlap = clip((cos(dheading) + 0.5) / 1.5, 0, 1),
 so the variance grows with distance and is 100 times larger once the two 120-degree fields of
 view share no direction (|dheading| >= 120 degrees).
+
+Oracle view encoding (kept in sync with inference/src/oracle.rs): rows 1..S of an embedding hold
+what the robot's camera sees, as points (x, z) in its own frame (metres, f16 values), F // 2
+points per row, point k of a row in features 2k, 2k+1; unused points sit at (1000, 1000), outside
+every grid. bev_oracle moves each point of x_j into x_i's frame with the relative pose in raw
+(position raw[0], raw[2]; cos = raw[10] - raw[15], sin = -2 raw[12], the oracle's rotation; all
+zeros, the self loop, is the identity), and marks the coarse cell it falls in: 20 x 20 cells of
+0.3 m over [-3, 3) m in x (columns) and z (rows), the 2 x 2 cells at each corner left out, which
+leaves the 384 features in row-major order. A feature is 1 where any point fell, else 0, so the
+worker's sum over neighbours counts the robots that saw the cell. bevdec_oracle gives each of the
+60 x 60 cells of 0.1 m the count of its coarse cell (3 x 3 fine cells each), as the logit
+10 count - 5: occupied (> 0) where any robot saw something.
 """
 import argparse
 import os
@@ -53,6 +69,7 @@ S, F = 128, 24
 RAW = 17
 BEV_DIM = 384
 BEV_CELLS = 60
+ORACLE_COARSE = 20        # coarse cells per side, 0.3 m each
 UPSTREAM_WIDTHS = (24, 96, 144, 192, 240, 288, 336, 384)
 UPSTREAM_TOKENS = (256, 256, 256, 256, 256, 176, 96, 8)
 UPSTREAM_HEADS = 12
@@ -297,14 +314,76 @@ def make_enc():
     return g.model("tiny enc: image -> embedding")
 
 
-def make_bev():
+def make_bev(extra=None, doc="tiny bev: (x_i, x_j, raw) -> per-neighbour BEV feature"):
     g = Graph(4)
     xi, xj = pose_inputs(g, TensorProto.FLOAT)
     raw = g.input("raw", TensorProto.FLOAT, ["batch", RAW])
     feats = g.op("Concat", [g.op("ReduceMean", [xi, g.i64([1])], keepdims=0),
                             g.op("ReduceMean", [xj, g.i64([1])], keepdims=0), raw], axis=1)
-    g.output(g.op("Tanh", [g.linear(feats, 2 * F + RAW, BEV_DIM)]), "bev", TensorProto.FLOAT, ["batch", BEV_DIM])
-    return g.model("tiny bev: (x_i, x_j, raw) -> per-neighbour BEV feature")
+    bev = g.op("Tanh", [g.linear(feats, 2 * F + RAW, BEV_DIM)])
+    if extra is not None:
+        bev = extra(g, xi, bev)
+    g.output(bev, "bev", TensorProto.FLOAT, ["batch", BEV_DIM])
+    return g.model(doc)
+
+
+def oracle_kept_cells():
+    """The coarse cells the oracle's 384 features stand for: all but the 2 x 2 at each corner."""
+    n, corner = ORACLE_COARSE, 2
+    def in_corner(i):
+        return i < corner or i >= n - corner
+    kept = [r * n + c for r in range(n) for c in range(n) if not (in_corner(r) and in_corner(c))]
+    assert len(kept) == BEV_DIM
+    return kept
+
+
+def make_bev_oracle():
+    g = Graph(0)
+    xi, xj = pose_inputs(g, TensorProto.FLOAT)
+    raw = g.input("raw", TensorProto.FLOAT, ["batch", RAW])
+    mul, add, sub = (lambda a, b: g.op("Mul", [a, b])), (lambda a, b: g.op("Add", [a, b])), \
+        (lambda a, b: g.op("Sub", [a, b]))
+    per_row = 2 * (F // 2)
+    pts = g.op("Reshape", [g.op("Slice", [xj, g.i64([1, 0]), g.i64([S, per_row]), g.i64([1, 2])]),
+                           g.i64([0, -1, 2])])  # [B, N, 2]
+    x, z = (g.op("Gather", [pts, g.const(np.array(k, dtype=np.int64))], axis=2) for k in range(2))  # [B, N]
+    col = lambda k: g.op("Gather", [raw, g.const(np.array([k], dtype=np.int64))], axis=1)  # noqa: E731  [B, 1]
+    cos, sin = sub(col(10), col(15)), mul(col(12), g.f(-2.0))
+    # All-zero raw (the self loop) has cos = sin = 0: make it the identity; a rotation is unchanged.
+    cos = add(cos, sub(g.f(1.0), add(mul(cos, cos), mul(sin, sin))))
+    # R_y(theta) = [[c, 0, s], [0, 1, 0], [-s, 0, c]] takes the peer's frame to the own one.
+    xo = add(add(mul(cos, x), mul(sin, z)), col(0))
+    zo = add(sub(mul(cos, z), mul(sin, x)), col(2))
+    half = g.f(ORACLE_COARSE * 0.3 / 2)
+    cx = g.op("Floor", [g.op("Div", [add(xo, half), g.f(0.3)])])
+    cz = g.op("Floor", [g.op("Div", [add(zo, half), g.f(0.3)])])
+    inside = lambda v: g.op("And", [g.op("GreaterOrEqual", [v, g.f(0.0)]),  # noqa: E731
+                                    g.op("Less", [v, g.f(float(ORACLE_COARSE))])])
+    valid = g.op("And", [inside(cx), inside(cz)])
+    index = g.op("Where", [valid, add(mul(cz, g.f(float(ORACLE_COARSE))), cx), g.f(-1.0)])
+    cells = g.const(np.arange(ORACLE_COARSE * ORACLE_COARSE, dtype=np.float32))
+    hit = g.op("Cast", [g.op("Equal", [g.op("Unsqueeze", [index, g.i64([2])]), cells])], to=TensorProto.FLOAT)
+    seen = g.op("ReduceMax", [hit, g.i64([1])], keepdims=0)  # [B, 400]
+    kept = g.op("Gather", [seen, g.const(np.array(oracle_kept_cells(), dtype=np.int64))], axis=1)
+    g.output(kept, "bev", TensorProto.FLOAT, ["batch", BEV_DIM])
+    return g.model("oracle bev: x_j's view points in x_i's frame, one 0/1 feature per coarse cell")
+
+
+def make_bevdec_oracle():
+    g = Graph(0)
+    feat = g.input("bev", TensorProto.FLOAT, ["batch", BEV_DIM])
+    up = np.zeros((BEV_DIM, BEV_CELLS * BEV_CELLS), dtype=np.float32)
+    scale = BEV_CELLS // ORACLE_COARSE
+    for k, cell in enumerate(oracle_kept_cells()):
+        r, c = divmod(cell, ORACLE_COARSE)
+        for dr in range(scale):
+            for dc in range(scale):
+                up[k, (r * scale + dr) * BEV_CELLS + c * scale + dc] = 1.0
+    count = g.op("MatMul", [feat, g.const(up, "upsample")])
+    logits = g.op("Sub", [g.op("Mul", [count, g.f(10.0)]), g.f(5.0)])
+    g.output(g.op("Reshape", [logits, g.i64([-1, 1, BEV_CELLS, BEV_CELLS])]), "logits", TensorProto.FLOAT,
+             ["batch", 1, BEV_CELLS, BEV_CELLS])
+    return g.model("oracle bevdec: coarse counts upsampled to 60 x 60, logit 10 count - 5")
 
 
 def make_bevdec():
@@ -381,6 +460,9 @@ def main():
     save(make_enc(), out("enc_tiny.onnx"))
     save(make_bev(), out("bev_tiny.onnx"))
     save(make_bevdec(), out("bevdec_tiny.onnx"))
+    save(make_bev(slow_extra(args.slow_iterations), "tiny bev plus a slow Loop"), out("bev_slow.onnx"))
+    save(make_bev_oracle(), out("bev_oracle.onnx"))
+    save(make_bevdec_oracle(), out("bevdec_oracle.onnx"))
     save(make_peak(args.peak_size), out("matmul_peak.onnx"), stamp_flops=True)
     for name, kwargs in CONTRACT_CASES.items():
         save(make_contract_case(**kwargs), out(f"contract/{name}.onnx"))

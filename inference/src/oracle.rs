@@ -15,12 +15,18 @@
 //! sigma_pos = 0.05 + 0.02 d, sigma_rot = 0.01 + 0.002 d, and both variances multiplied by
 //! 1 + 99 (1 - overlap), overlap = clip((cos(heading_j - heading_i) + 0.5) / 1.5, 0, 1): 1 for
 //! parallel views, 0 once the two 120-degree fields of view share no direction.
+//!
+//! The oracle BEV pair (`bev_oracle.onnx`, `bevdec_oracle.onnx`) reads rows 1.. of an
+//! embedding as what the robot's camera sees ([`encode_view`]: points in its own frame) and
+//! paints them into the receiving robot's frame through the relative pose in the raw outputs;
+//! [`view_feature`] and [`view_logits`] compute the same natively (docs/models.md).
 
 use std::f64::consts::PI;
 
 use half::f16;
 
-use crate::decode::{canonical_sign, RelativePose};
+use crate::contract::{BEV_CELLS, BEV_FEATURES};
+use crate::decode::{canonical_sign, RelativePose, RAW_LEN};
 use crate::embedding::{Embedding, EmbeddingShape};
 use crate::error::{Error, Result};
 
@@ -147,4 +153,114 @@ pub fn relative_pose(own: PlanarPose, peer: PlanarPose) -> RelativePose {
         rotation: q.map(|v| v as f32),
         rotation_var: rot_var as f32,
     }
+}
+
+/// Where an unused view point sits (outside every grid).
+pub const VIEW_UNUSED: f32 = 1000.0;
+
+/// Coarse cells per side of the oracle BEV feature.
+pub const VIEW_COARSE_CELLS: usize = 20;
+
+/// Side of one coarse cell, metres (`VIEW_COARSE_CELLS` of them span the 6 m grid).
+pub const VIEW_COARSE_CELL_M: f32 = 0.3;
+
+/// Coarse cells left out at each corner, per side (2 x 2 at each corner: 384 features).
+const VIEW_CORNER: usize = 2;
+
+/// How many view points an embedding of `shape` carries: F / 2 in each row but row 0.
+pub fn view_capacity(shape: EmbeddingShape) -> usize {
+    shape.rows.saturating_sub(1) * (shape.features / 2)
+}
+
+/// `embedding` (made by [`encode_pose`]) with `points`, (x, z) metres in the robot's own frame,
+/// in rows 1..: point k of a row in features 2k and 2k + 1, as f16 values; the rest unused.
+/// More points than [`view_capacity`], or a coordinate beyond f16's range, is an error.
+pub fn encode_view(embedding: &Embedding, points: &[[f32; 2]]) -> Result<Embedding> {
+    let shape = embedding.shape();
+    if points.len() > view_capacity(shape) {
+        return Err(Error::Input(format!(
+            "{} view points do not fit in an embedding of shape {shape} ({} do)",
+            points.len(),
+            view_capacity(shape)
+        )));
+    }
+    if let Some(p) = points.iter().find(|p| {
+        p.iter()
+            .any(|v| !v.is_finite() || f64::from(v.abs()) > MAX_COORDINATE)
+    }) {
+        return Err(Error::Input(format!(
+            "view point {p:?} is outside +-{MAX_COORDINATE} m"
+        )));
+    }
+    let mut values = embedding.values().to_vec();
+    let per_row = shape.features / 2;
+    for k in 0..view_capacity(shape) {
+        let p = points.get(k).copied().unwrap_or([VIEW_UNUSED; 2]);
+        let at = (1 + k / per_row) * shape.features + 2 * (k % per_row);
+        values[at] = f16::from_f32(p[0]).to_f32();
+        values[at + 1] = f16::from_f32(p[1]).to_f32();
+    }
+    Embedding::from_values(shape, values)
+}
+
+/// The view points of an embedding made by [`encode_view`], unused ones included.
+fn view_points(embedding: &Embedding) -> impl Iterator<Item = [f32; 2]> + '_ {
+    let shape = embedding.shape();
+    let per_row = shape.features / 2;
+    embedding
+        .values()
+        .chunks_exact(shape.features)
+        .skip(1)
+        .flat_map(move |row| row[..2 * per_row].chunks_exact(2).map(|p| [p[0], p[1]]))
+}
+
+/// The feature index of coarse cell (row, column), `None` for the corners left out.
+fn feature_index(row: usize, column: usize) -> Option<usize> {
+    let n = VIEW_COARSE_CELLS;
+    let corner = |i: usize| i < VIEW_CORNER || i >= n - VIEW_CORNER;
+    if corner(row) && corner(column) {
+        return None;
+    }
+    // Cells left out before this one: whole corner rows above, and this row's left corner.
+    let skipped_rows = row.min(VIEW_CORNER) + row.saturating_sub(n - VIEW_CORNER);
+    let before = skipped_rows * 2 * VIEW_CORNER + if corner(row) { VIEW_CORNER } else { 0 };
+    Some(row * n + column - before)
+}
+
+/// What `bev_oracle.onnx` computes for (x_i, `peer`, `raw`), in the same f32 steps: each
+/// view point of `peer` moved into the own frame by the relative pose in `raw` (all zeros:
+/// the identity), and 1 for each coarse cell (a [`BEV_FEATURES`] feature) a point fell in.
+pub fn view_feature(peer: &Embedding, raw: &[f32; RAW_LEN]) -> Vec<f32> {
+    let (mut cos, sin) = (raw[10] - raw[15], raw[12] * -2.0);
+    cos += 1.0 - (cos * cos + sin * sin);
+    let half = VIEW_COARSE_CELLS as f32 * VIEW_COARSE_CELL_M / 2.0;
+    let cell = |v: f32| {
+        let c = ((v + half) / VIEW_COARSE_CELL_M).floor();
+        (c >= 0.0 && c < VIEW_COARSE_CELLS as f32).then_some(c as usize)
+    };
+    let mut feature = vec![0.0; BEV_FEATURES];
+    for [x, z] in view_points(peer) {
+        let xo = cos * x + sin * z + raw[0];
+        let zo = cos * z - sin * x + raw[2];
+        if let (Some(column), Some(row)) = (cell(xo), cell(zo)) {
+            if let Some(k) = feature_index(row, column) {
+                feature[k] = 1.0;
+            }
+        }
+    }
+    feature
+}
+
+/// What `bevdec_oracle.onnx` computes for a summed feature: each 0.1 m cell of the
+/// [`BEV_CELLS`] x [`BEV_CELLS`] grid gets its coarse cell's count c as the logit 10 c - 5
+/// (-5 in the corners left out).
+pub fn view_logits(sum: &[f32]) -> Vec<f32> {
+    let scale = BEV_CELLS / VIEW_COARSE_CELLS;
+    (0..BEV_CELLS * BEV_CELLS)
+        .map(|i| {
+            let (row, column) = (i / BEV_CELLS / scale, i % BEV_CELLS / scale);
+            let count = feature_index(row, column).map_or(0.0, |k| sum[k]);
+            count * 10.0 - 5.0
+        })
+        .collect()
 }

@@ -1,10 +1,13 @@
-//! The inference worker: its own thread, latest-wins inputs, one batch per own embedding.
+//! The inference worker: its own threads, latest-wins inputs, one batch per own embedding.
 //!
 //! The caller submits its robot's own embeddings and the latest embedding of each peer; both
 //! calls only swap a slot under a short lock and never wait for a model run. For each own
-//! embedding the worker runs f_pose on (own, peer) for every fresh peer, in batches, decodes
-//! the outputs and sends [`WorkerEvent`]s down a bounded channel. Anything superseded before
-//! it was used, rejected, skipped as stale or not delivered is counted in [`WorkerStats`].
+//! embedding the pose thread runs f_pose on (own, peer) for every fresh peer, in batches,
+//! decodes the outputs and sends [`WorkerEvent`]s down a bounded channel. With BEV models, it
+//! then hands the own embedding and its decoded pairs to the BEV thread through a second
+//! latest-wins slot, so a slow BEV never delays the next own embedding's poses: a BEV job
+//! not yet taken when the next one comes is replaced. Anything superseded before it was used,
+//! rejected, skipped as stale or not delivered is counted in [`WorkerStats`].
 
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -33,6 +36,21 @@ pub struct BevModels {
     pub bev: PathBuf,
     /// `bevdec` model (`[B, 384]` -> `[B, 1, 60, 60]`).
     pub bevdec: PathBuf,
+    /// A peer whose embedding was captured more than this many microseconds before the own
+    /// embedding is left out of the grid (and counted); at most
+    /// [`WorkerConfig::max_peer_age_us`] acts, as an older peer has no pose.
+    pub max_peer_age_us: u64,
+}
+
+impl BevModels {
+    /// The two models, peers up to 1 s old.
+    pub fn new(bev: impl Into<PathBuf>, bevdec: impl Into<PathBuf>) -> BevModels {
+        BevModels {
+            bev: bev.into(),
+            bevdec: bevdec.into(),
+            max_peer_age_us: 1_000_000,
+        }
+    }
 }
 
 /// How the worker is set up.
@@ -114,13 +132,22 @@ pub struct PoseEstimate {
     pub computed_at: u64,
 }
 
+/// A peer whose `bev` term went into a [`BevGrid`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BevPeer {
+    /// The peer.
+    pub peer: PeerId,
+    /// Capture time of its embedding (caller's clock, microseconds).
+    pub capture_time: u64,
+}
+
 /// A bird's-eye-view occupancy grid around the own robot.
 #[derive(Debug, Clone, PartialEq)]
 pub struct BevGrid {
     /// Capture time of the own embedding.
     pub own_capture_time: u64,
-    /// The peers whose `bev` terms were summed (with the self-loop term).
-    pub peers: Vec<PeerId>,
+    /// The peers whose `bev` terms were summed with the self-loop term, by id.
+    pub peers: Vec<BevPeer>,
     /// 60 x 60 logits, row-major, 0.1 m cells, row 0 forward.
     pub logits: Vec<f32>,
     /// When it was computed.
@@ -174,6 +201,13 @@ pub struct WorkerStats {
     pub failed_runs: u64,
     /// Pairs whose raw outputs could not be decoded.
     pub failed_decodes: u64,
+    /// Own embeddings handed to the BEV thread (one grid each, unless superseded).
+    pub bev_submitted: u64,
+    /// BEV jobs replaced by a newer one before the BEV thread took them.
+    pub bev_superseded: u64,
+    /// Peers left out of a grid because their embedding was older than
+    /// [`BevModels::max_peer_age_us`].
+    pub bev_peers_stale: u64,
     /// BEV grids produced.
     pub bev_grids: u64,
     /// Events dropped because the channel was full or closed.
@@ -194,13 +228,17 @@ struct PeerSlot {
 struct State {
     own: Option<Timed>,
     peers: HashMap<PeerId, PeerSlot>,
+    bev: Option<BevJob>,
     stop: bool,
     stats: WorkerStats,
 }
 
 struct Shared {
     state: Mutex<State>,
+    /// An own embedding is waiting (or stop).
     wake: Condvar,
+    /// A BEV job is waiting (or stop).
+    bev_wake: Condvar,
 }
 
 impl Shared {
@@ -213,6 +251,56 @@ impl Shared {
     fn count(&self, f: impl FnOnce(&mut WorkerStats)) {
         f(&mut self.lock().stats);
     }
+
+    /// Waits until `take` finds work in the state (on `wake`); `None` once stopped.
+    fn wait_for<T>(
+        &self,
+        wake: &Condvar,
+        mut take: impl FnMut(&mut State) -> Option<T>,
+    ) -> Option<T> {
+        let mut state = self.lock();
+        loop {
+            if state.stop {
+                return None;
+            }
+            if let Some(work) = take(&mut state) {
+                return Some(work);
+            }
+            state = wake
+                .wait(state)
+                .unwrap_or_else(|poisoned| poisoned.into_inner());
+        }
+    }
+}
+
+/// The sending end of the event channel, shared by the pose and BEV threads.
+#[derive(Clone)]
+struct Events {
+    shared: Arc<Shared>,
+    sender: SyncSender<WorkerEvent>,
+    clock: Clock,
+}
+
+impl Events {
+    fn emit(&self, event: WorkerEvent) {
+        if let Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) =
+            self.sender.try_send(event)
+        {
+            self.shared.count(|s| s.events_dropped += 1);
+        }
+    }
+
+    fn fail(&self, own_capture_time: u64, peers: Vec<PeerId>, error: Error) {
+        self.emit(WorkerEvent::Failure(RunFailure {
+            own_capture_time,
+            peers,
+            error,
+        }));
+    }
+
+    fn now(&self) -> u64 {
+        (self.clock)()
+    }
 }
 
 /// The submitting side of a running worker. Dropping it stops the thread and waits for the
@@ -222,6 +310,7 @@ pub struct Worker {
     shape: EmbeddingShape,
     max_peers: usize,
     thread: Option<JoinHandle<()>>,
+    bev_thread: Option<JoinHandle<()>>,
 }
 
 impl Worker {
@@ -245,6 +334,7 @@ impl Worker {
             Some(m) => Some((
                 load(ModelKind::Bev, &m.bev)?,
                 load(ModelKind::BevDec, &m.bevdec)?,
+                m.max_peer_age_us,
             )),
             None => None,
         };
@@ -255,34 +345,55 @@ impl Worker {
         let shared = Arc::new(Shared {
             state: Mutex::new(State::default()),
             wake: Condvar::new(),
+            bev_wake: Condvar::new(),
         });
-        let (events, receiver) = mpsc::sync_channel(config.event_capacity);
-        let mut runner = Runner {
+        let (sender, receiver) = mpsc::sync_channel(config.event_capacity);
+        let events = Events {
             shared: Arc::clone(&shared),
-            pose,
-            bev,
-            events,
+            sender,
             clock,
+        };
+        let spawn = |name: &str, run: Box<dyn FnOnce() + Send>| {
+            std::thread::Builder::new()
+                .name(name.to_owned())
+                .spawn(run)
+                .map_err(|e| Error::Run(format!("cannot start the {name} thread: {e}")))
+        };
+        let bev_thread = match bev {
+            Some((bev, bevdec, max_peer_age_us)) => {
+                let mut runner = BevRunner {
+                    bev,
+                    bevdec,
+                    max_batch: config.max_batch,
+                    max_peer_age_us,
+                    events: events.clone(),
+                };
+                Some(spawn("covis-bev", Box::new(move || runner.run()))?)
+            }
+            None => None,
+        };
+        let mut runner = Runner {
+            pose,
+            bev: bev_thread.is_some(),
+            events,
             max_batch: config.max_batch,
             max_peer_age_us: config.max_peer_age_us,
         };
-        let thread = std::thread::Builder::new()
-            .name("covis-inference".to_owned())
-            .spawn(move || runner.run())
-            .map_err(|e| Error::Run(format!("cannot start the worker thread: {e}")))?;
-        Ok((
-            Worker {
-                shared,
-                shape: config.shape,
-                max_peers: config.max_peers,
-                thread: Some(thread),
-            },
-            receiver,
-        ))
+        let mut worker = Worker {
+            shared,
+            shape: config.shape,
+            max_peers: config.max_peers,
+            thread: None,
+            bev_thread,
+        };
+        // Should the pose thread fail to start, dropping `worker` stops the BEV thread.
+        worker.thread = Some(spawn("covis-inference", Box::new(move || runner.run()))?);
+        Ok((worker, receiver))
     }
 
     fn check_input(&self, embedding: &Embedding) -> Result<()> {
-        if self.thread.as_ref().is_none_or(JoinHandle::is_finished) {
+        let stopped = |t: &Option<JoinHandle<()>>| t.as_ref().is_some_and(JoinHandle::is_finished);
+        if self.thread.is_none() || stopped(&self.thread) || stopped(&self.bev_thread) {
             return Err(Error::Run("the worker thread has stopped".to_owned()));
         }
         if embedding.shape() == self.shape {
@@ -353,8 +464,12 @@ impl Drop for Worker {
     fn drop(&mut self) {
         self.shared.lock().stop = true;
         self.shared.wake.notify_all();
-        if let Some(thread) = self.thread.take() {
-            // A panic in the worker thread has already been reported by the panic hook.
+        self.shared.bev_wake.notify_all();
+        for thread in [self.thread.take(), self.bev_thread.take()]
+            .into_iter()
+            .flatten()
+        {
+            // A panic in a worker thread has already been reported by the panic hook.
             let _ = thread.join();
         }
     }
@@ -365,12 +480,25 @@ struct Job {
     peers: Vec<(PeerId, Arc<Embedding>, u64)>,
 }
 
+/// What the BEV thread needs of one own embedding: it and its decoded pairs.
+struct BevJob {
+    own: Arc<Embedding>,
+    own_capture_time: u64,
+    pairs: Vec<BevPair>,
+}
+
+struct BevPair {
+    peer: BevPeer,
+    embedding: Arc<Embedding>,
+    raw: [f32; RAW_LEN],
+}
+
+/// The pose thread.
 struct Runner {
-    shared: Arc<Shared>,
     pose: Model,
-    bev: Option<(Model, Model)>,
-    events: SyncSender<WorkerEvent>,
-    clock: Clock,
+    /// Whether a BEV thread takes [`BevJob`]s.
+    bev: bool,
+    events: Events,
     max_batch: usize,
     max_peer_age_us: u64,
 }
@@ -384,80 +512,55 @@ impl Runner {
 
     /// Waits for an own embedding and takes it with the fresh peers; `None` once stopped.
     fn next_job(&self) -> Option<Job> {
-        let mut state = self.shared.lock();
-        loop {
-            if state.stop {
-                return None;
-            }
-            if let Some(own) = state.own.take() {
-                let mut peers = Vec::new();
-                let mut stale = 0;
-                for (&id, slot) in state.peers.iter_mut() {
-                    if own.capture_time.saturating_sub(slot.latest.capture_time)
-                        > self.max_peer_age_us
-                    {
-                        stale += 1;
-                        continue;
-                    }
-                    slot.used = true;
-                    peers.push((
-                        id,
-                        Arc::clone(&slot.latest.embedding),
-                        slot.latest.capture_time,
-                    ));
+        let shared = Arc::clone(&self.events.shared);
+        shared.wait_for(&shared.wake, |state| {
+            let own = state.own.take()?;
+            let mut peers = Vec::new();
+            let mut stale = 0;
+            for (&id, slot) in state.peers.iter_mut() {
+                if own.capture_time.saturating_sub(slot.latest.capture_time) > self.max_peer_age_us
+                {
+                    stale += 1;
+                    continue;
                 }
-                state.stats.pairs_stale += stale;
-                state.stats.jobs += 1;
-                peers.sort_by_key(|p| p.0);
-                return Some(Job { own, peers });
+                slot.used = true;
+                peers.push((
+                    id,
+                    Arc::clone(&slot.latest.embedding),
+                    slot.latest.capture_time,
+                ));
             }
-            state = self
-                .shared
-                .wake
-                .wait(state)
-                .unwrap_or_else(|poisoned| poisoned.into_inner());
-        }
-    }
-
-    fn emit(&self, event: WorkerEvent) {
-        if let Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) =
-            self.events.try_send(event)
-        {
-            self.shared.count(|s| s.events_dropped += 1);
-        }
-    }
-
-    fn fail(&self, own: &Timed, peers: Vec<PeerId>, error: Error) {
-        self.emit(WorkerEvent::Failure(RunFailure {
-            own_capture_time: own.capture_time,
-            peers,
-            error,
-        }));
+            state.stats.pairs_stale += stale;
+            state.stats.jobs += 1;
+            peers.sort_by_key(|p| p.0);
+            Some(Job { own, peers })
+        })
     }
 
     fn process(&mut self, job: Job) {
         let own = &job.own;
-        let mut decoded: Vec<(PeerId, &Arc<Embedding>, [f32; RAW_LEN])> = Vec::new();
+        let events = &self.events;
+        let mut pairs = Vec::new();
         for chunk in job.peers.chunks(self.max_batch) {
-            let pairs: Vec<(&Embedding, &Embedding)> = chunk
+            let inputs: Vec<(&Embedding, &Embedding)> = chunk
                 .iter()
                 .map(|(_, e, _)| (&*own.embedding, &**e))
                 .collect();
-            let raws = match self.pose.pose(&pairs) {
+            let raws = match self.pose.pose(&inputs) {
                 Ok(raws) => raws,
                 Err(error) => {
-                    self.shared.count(|s| s.failed_runs += 1);
-                    self.fail(own, chunk.iter().map(|p| p.0).collect(), error);
+                    events.shared.count(|s| s.failed_runs += 1);
+                    events.fail(own.capture_time, chunk.iter().map(|p| p.0).collect(), error);
                     continue;
                 }
             };
-            let computed_at = (self.clock)();
-            self.shared.count(|s| s.runs += 1);
+            let computed_at = events.now();
+            events.shared.count(|s| s.runs += 1);
             for ((peer, embedding, peer_capture_time), raw) in chunk.iter().zip(raws) {
                 match decode(&raw) {
                     Ok(pose) => {
-                        self.shared.count(|s| s.poses += 1);
-                        self.emit(WorkerEvent::Pose(PoseEstimate {
+                        events.shared.count(|s| s.poses += 1);
+                        events.emit(WorkerEvent::Pose(PoseEstimate {
                             peer: *peer,
                             position: pose.position,
                             position_var: pose.position_var,
@@ -467,54 +570,89 @@ impl Runner {
                             peer_capture_time: *peer_capture_time,
                             computed_at,
                         }));
-                        decoded.push((*peer, embedding, raw));
+                        pairs.push(BevPair {
+                            peer: BevPeer {
+                                peer: *peer,
+                                capture_time: *peer_capture_time,
+                            },
+                            embedding: Arc::clone(embedding),
+                            raw,
+                        });
                     }
                     Err(error) => {
-                        self.shared.count(|s| s.failed_decodes += 1);
-                        self.fail(own, vec![*peer], error);
+                        events.shared.count(|s| s.failed_decodes += 1);
+                        events.fail(own.capture_time, vec![*peer], error);
                     }
                 }
             }
         }
-        if self.bev.is_some() {
-            let peers: Vec<PeerId> = decoded.iter().map(|d| d.0).collect();
-            match self.bev_grid(&own.embedding, &decoded) {
+        if self.bev {
+            let mut state = events.shared.lock();
+            let previous = state.bev.replace(BevJob {
+                own: Arc::clone(&own.embedding),
+                own_capture_time: own.capture_time,
+                pairs,
+            });
+            state.stats.bev_submitted += 1;
+            state.stats.bev_superseded += u64::from(previous.is_some());
+            drop(state);
+            events.shared.bev_wake.notify_one();
+        }
+    }
+}
+
+/// The BEV thread: bevdec(sum over neighbours of bev(x_i, x_j, raw_ij) + bev(x_i, x_i, 0)).
+struct BevRunner {
+    bev: Model,
+    bevdec: Model,
+    max_batch: usize,
+    max_peer_age_us: u64,
+    events: Events,
+}
+
+impl BevRunner {
+    fn run(&mut self) {
+        let events = self.events.clone();
+        let shared = Arc::clone(&events.shared);
+        while let Some(mut job) = shared.wait_for(&shared.bev_wake, |state| state.bev.take()) {
+            let before = job.pairs.len();
+            let max_age = self.max_peer_age_us;
+            let own_time = job.own_capture_time;
+            job.pairs
+                .retain(|p| own_time.saturating_sub(p.peer.capture_time) <= max_age);
+            let stale = u64::try_from(before - job.pairs.len()).unwrap_or(u64::MAX);
+            shared.count(|s| s.bev_peers_stale += stale);
+            let peers: Vec<BevPeer> = job.pairs.iter().map(|p| p.peer).collect();
+            match self.grid(&job) {
                 Ok(logits) => {
-                    self.shared.count(|s| s.bev_grids += 1);
-                    self.emit(WorkerEvent::Bev(BevGrid {
-                        own_capture_time: own.capture_time,
+                    shared.count(|s| s.bev_grids += 1);
+                    events.emit(WorkerEvent::Bev(BevGrid {
+                        own_capture_time: own_time,
                         peers,
                         logits,
-                        computed_at: (self.clock)(),
+                        computed_at: events.now(),
                     }));
                 }
                 Err(error) => {
-                    self.shared.count(|s| s.failed_runs += 1);
-                    self.fail(own, peers, error);
+                    shared.count(|s| s.failed_runs += 1);
+                    events.fail(own_time, peers.iter().map(|p| p.peer).collect(), error);
                 }
             }
         }
     }
 
-    /// bevdec(sum over neighbours of bev(x_i, x_j, raw_ij) + bev(x_i, x_i, 0)).
-    fn bev_grid(
-        &mut self,
-        own: &Embedding,
-        decoded: &[(PeerId, &Arc<Embedding>, [f32; RAW_LEN])],
-    ) -> Result<Vec<f32>> {
-        let Some((bev, bevdec)) = self.bev.as_mut() else {
-            return Err(Error::Input("no BEV models configured".to_owned()));
-        };
+    fn grid(&mut self, job: &BevJob) -> Result<Vec<f32>> {
+        let own = &*job.own;
         let zeros = [0.0; RAW_LEN];
         let mut triples: Vec<(&Embedding, &Embedding, &[f32; RAW_LEN])> = vec![(own, own, &zeros)];
-        triples.extend(decoded.iter().map(|(_, e, raw)| (own, &***e, raw)));
+        triples.extend(job.pairs.iter().map(|p| (own, &*p.embedding, &p.raw)));
         let mut sum = vec![0.0f32; crate::contract::BEV_FEATURES];
         for chunk in triples.chunks(self.max_batch) {
-            for row in bev.bev(chunk)? {
+            for row in self.bev.bev(chunk)? {
                 sum.iter_mut().zip(&row).for_each(|(s, v)| *s += v);
             }
         }
-        bevdec
+        self.bevdec
             .bevdec(&[&sum])?
             .pop()
             .ok_or_else(|| Error::Run("bevdec returned no grid".to_owned()))

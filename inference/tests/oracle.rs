@@ -280,3 +280,87 @@ fn upstream_adapter_swaps_arguments_and_flips_signs() {
         "the two conventions should differ for almost every pair ({differs})"
     );
 }
+
+/// A world point in a robot's frame: R^-1 (w - p), (x, z).
+fn in_frame(pose: PlanarPose, w: [f64; 2]) -> [f64; 2] {
+    let (s, c) = pose.heading.sin_cos();
+    let (dx, dz) = (w[0] - pose.x, w[1] - pose.z);
+    [c * dx - s * dz, s * dx + c * dz]
+}
+
+/// The oracle BEV pair through ONNX Runtime equals its native statement
+/// (`oracle::view_feature`, `oracle::view_logits`) exactly, and a world point a peer sees
+/// lands in the own robot's grid where that point is.
+#[test]
+fn oracle_bev_paints_peer_views_in_the_own_frame() {
+    let load = |kind, name: &str| {
+        Model::load(kind, &common::model(name), SHAPE, &ModelOptions::default()).expect("loads")
+    };
+    let (mut pose, mut bev, mut bevdec) = (
+        load(ModelKind::Pose, "oracle_f16.onnx"),
+        load(ModelKind::Bev, "bev_oracle.onnx"),
+        load(ModelKind::BevDec, "bevdec_oracle.onnx"),
+    );
+    let mut rng = Rng::new(77);
+    let own = PlanarPose::new(2.0, -1.0, 0.7);
+    let own_e = oracle::encode_pose(own, SHAPE).unwrap();
+    let mut checks = 0;
+    for _ in 0..20 {
+        let peer = PlanarPose::new(
+            own.x + rng.uniform(-3.0, 3.0),
+            own.z + rng.uniform(-3.0, 3.0),
+            rng.uniform(-PI, PI),
+        );
+        // World points around the own robot, as the peer's camera would report them.
+        let world: Vec<[f64; 2]> = (0..300)
+            .map(|_| {
+                [
+                    own.x + rng.uniform(-3.5, 3.5),
+                    own.z + rng.uniform(-3.5, 3.5),
+                ]
+            })
+            .collect();
+        let view: Vec<[f32; 2]> = world
+            .iter()
+            .map(|w| in_frame(peer, *w).map(|v| v as f32))
+            .collect();
+        let peer_e =
+            oracle::encode_view(&oracle::encode_pose(peer, SHAPE).unwrap(), &view).unwrap();
+        let raw = pose.pose(&[(&own_e, &peer_e)]).unwrap().remove(0);
+        let zeros = [0.0f32; covis_inference::RAW_LEN];
+        let got = bev
+            .bev(&[(&own_e, &peer_e, &raw), (&own_e, &peer_e, &zeros)])
+            .unwrap();
+        assert_eq!(got[0], oracle::view_feature(&peer_e, &raw));
+        assert_eq!(got[1], oracle::view_feature(&peer_e, &zeros));
+        let sum: Vec<f32> = got[0].iter().zip(&got[1]).map(|(a, b)| a + b).collect();
+        let logits = bevdec.bevdec(&[&sum]).unwrap().remove(0);
+        assert_eq!(logits, oracle::view_logits(&sum));
+        // Each world point, in the own frame, is in a painted 0.1 m cell (away from edges).
+        for w in &world {
+            let [x, z] = in_frame(own, *w);
+            let (cx, cz) = ((x + 3.0) / 0.3, (z + 3.0) / 0.3);
+            let near_edge = |v: f64| (v - v.round()).abs() < 0.02;
+            if !(0.0..20.0).contains(&cx)
+                || !(0.0..20.0).contains(&cz)
+                || near_edge(cx)
+                || near_edge(cz)
+            {
+                continue;
+            }
+            let (row, column) = (((z + 3.0) / 0.1) as usize, ((x + 3.0) / 0.1) as usize);
+            let corner = |i: usize| !(6..54).contains(&i);
+            let want = if corner(row) && corner(column) {
+                -5.0
+            } else {
+                5.0
+            };
+            assert!(
+                logits[row * 60 + column] >= want,
+                "point {w:?} at ({row}, {column})"
+            );
+            checks += 1;
+        }
+    }
+    assert!(checks > 3000, "{checks} points checked");
+}

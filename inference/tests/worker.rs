@@ -10,8 +10,8 @@ use common::Rng;
 use covis_inference::decode::quaternion_angle;
 use covis_inference::oracle::{self, PlanarPose};
 use covis_inference::{
-    BevModels, Embedding, EmbeddingShape, Model, ModelKind, ModelOptions, PoseEstimate, Worker,
-    WorkerConfig, WorkerEvent, RAW_LEN,
+    BevGrid, BevModels, BevPeer, Embedding, EmbeddingShape, Model, ModelKind, ModelOptions,
+    PoseEstimate, Worker, WorkerConfig, WorkerEvent, RAW_LEN,
 };
 
 const SHAPE: EmbeddingShape = EmbeddingShape::DEPLOYED;
@@ -232,10 +232,10 @@ fn failing_model_does_not_stop_the_worker() {
 #[test]
 fn bev_is_bevdec_of_the_sum_of_neighbour_and_self_terms() {
     let mut cfg = config("pose_tiny.onnx");
-    cfg.bev = Some(BevModels {
-        bev: common::model("bev_tiny.onnx"),
-        bevdec: common::model("bevdec_tiny.onnx"),
-    });
+    cfg.bev = Some(BevModels::new(
+        common::model("bev_tiny.onnx"),
+        common::model("bevdec_tiny.onnx"),
+    ));
     cfg.max_batch = 2; // 3 neighbours + self: the bev sum spans two runs
     let (worker, events) = Worker::spawn(cfg.clone()).expect("worker starts");
     let mut rng = Rng::new(21);
@@ -254,7 +254,9 @@ fn bev_is_bevdec_of_the_sum_of_neighbour_and_self_terms() {
         WorkerEvent::Bev(g) => g,
         other => panic!("expected a BEV grid, got {other:?}"),
     };
-    assert_eq!(grid.peers, vec![0, 1, 2]);
+    let ids: Vec<u64> = grid.peers.iter().map(|p| p.peer).collect();
+    assert_eq!(ids, vec![0, 1, 2]);
+    assert!(grid.peers.iter().all(|p| p.capture_time == 0));
     assert_eq!(grid.logits.len(), 60 * 60);
 
     // The same computation by hand, with the models loaded separately.
@@ -315,6 +317,98 @@ fn bev_is_bevdec_of_the_sum_of_neighbour_and_self_terms() {
         }
         other => panic!("expected a BEV grid, got {other:?}"),
     }
+}
+
+fn next_grid(events: &Receiver<WorkerEvent>) -> BevGrid {
+    loop {
+        match next(events) {
+            WorkerEvent::Bev(g) => return g,
+            WorkerEvent::Pose(_) => {}
+            other => panic!("expected a BEV grid, got {other:?}"),
+        }
+    }
+}
+
+#[test]
+fn bev_leaves_out_peers_older_than_its_age() {
+    let mut cfg = config("pose_tiny.onnx");
+    let mut bev = BevModels::new(
+        common::model("bev_tiny.onnx"),
+        common::model("bevdec_tiny.onnx"),
+    );
+    bev.max_peer_age_us = 100;
+    cfg.bev = Some(bev);
+    let (worker, events) = Worker::spawn(cfg).expect("worker starts");
+    let mut rng = Rng::new(23);
+    // Peer 1 is 150 us old, peer 2 is 50 us old, peer 3 captured 20 us after the own.
+    for (id, t) in [(1, 850), (2, 950), (3, 1_020)] {
+        worker
+            .submit_peer(id, random_embedding(&mut rng), t)
+            .unwrap();
+    }
+    worker
+        .submit_own(random_embedding(&mut rng), 1_000)
+        .unwrap();
+    let grid = next_grid(&events);
+    assert_eq!(
+        grid.peers,
+        vec![
+            BevPeer {
+                peer: 2,
+                capture_time: 950
+            },
+            BevPeer {
+                peer: 3,
+                capture_time: 1_020
+            }
+        ]
+    );
+    let stats = worker.stats();
+    assert_eq!((stats.poses, stats.bev_peers_stale), (3, 1), "{stats:?}");
+}
+
+/// A BEV model of a few hundred ms per run: poses still come for every own embedding, the
+/// BEV keeps only the latest job (the others superseded and counted).
+#[test]
+fn slow_bev_does_not_delay_poses() {
+    let mut cfg = config("pose_tiny.onnx");
+    cfg.bev = Some(BevModels::new(
+        common::model("bev_slow.onnx"),
+        common::model("bevdec_tiny.onnx"),
+    ));
+    let (worker, events) = Worker::spawn(cfg).expect("worker starts");
+    let mut rng = Rng::new(29);
+    worker
+        .submit_peer(1, random_embedding(&mut rng), 0)
+        .unwrap();
+    let own = random_embedding(&mut rng);
+    let frames = 40u64;
+    let mut poses = Vec::new();
+    let mut grids = 0;
+    for n in 0..frames {
+        worker.submit_own(own.clone(), n).unwrap();
+        // The pose of this frame comes before the next frame is due (20 ms).
+        let deadline = Instant::now() + Duration::from_millis(20);
+        while let Ok(event) =
+            events.recv_timeout(deadline.saturating_duration_since(Instant::now()))
+        {
+            match event {
+                WorkerEvent::Pose(p) => poses.push(p.own_capture_time),
+                WorkerEvent::Bev(_) => grids += 1,
+                other => panic!("unexpected {other:?}"),
+            }
+        }
+    }
+    let stats = worker.stats();
+    // Every frame's pose (the tiny pose model takes well under 20 ms), far fewer grids.
+    assert!(
+        poses.len() as u64 >= frames - 2,
+        "{} poses of {frames}: {stats:?}",
+        poses.len()
+    );
+    assert!(grids < frames / 4, "{grids} grids: {stats:?}");
+    assert!(stats.bev_superseded > 0, "{stats:?}");
+    assert_eq!(stats.bev_submitted, frames);
 }
 
 #[test]
