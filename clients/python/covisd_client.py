@@ -5,8 +5,10 @@
         print(c.status()["peers_live"])
         c.publish(tensor_bytes, rows=128, features=24, dtype="f16", model_id="oyu1brtpe18")
     with Client() as c:
-        for header, payload in c.subscribe(["embedding", "pose"]):
+        for header, payload in c.subscribe(["embedding", "pose", "bev"]):
             print(header["event"], header.get("peer"), len(payload))
+            if header["event"] == "bev":
+                grid = bev_grid(header, payload)   # rows of logits, row 0 forward
 
 Every frame is: header length (u32 big-endian), payload length (u32 big-endian), the
 header (a UTF-8 JSON object), the payload (bytes).
@@ -20,6 +22,23 @@ import struct
 DEFAULT_SOCKET = "/run/covisd/covisd.sock"
 MAX_HEADER = 64 * 1024
 MAX_PAYLOAD = 256 * 96 * 4  # the largest tensor, 256 x 96 f32
+
+
+def bev_grid(header, payload):
+    """A `bev` event's grid as `rows` lists of `columns` logits (row 0 forward, column 0 left;
+    docs/local-api.md, "The bev event"). Raises ValueError on a payload of the wrong size."""
+    rows, columns = header["rows"], header["columns"]
+    if header.get("dtype") != "f32" or len(payload) != rows * columns * 4:
+        raise ValueError(f"a {rows} x {columns} f32 grid is {rows * columns * 4} bytes, "
+                         f"got {len(payload)} ({header.get('dtype')})")
+    values = struct.unpack(f"<{rows * columns}f", payload)
+    return [list(values[r * columns:(r + 1) * columns]) for r in range(rows)]
+
+
+def bev_cell_centre(header, row, column):
+    """The (x, z) centre of a `bev` grid's cell, metres in the robot's frame."""
+    (x0, z0), cell = header["origin_m"], header["cell_m"]
+    return (x0 + (column + 0.5) * cell, z0 + (row + 0.5) * cell)
 
 
 class CovisdError(Exception):

@@ -4,13 +4,14 @@ Environment: COVISD_SOCKET (daemon A) and COVISD_PEER_SOCKET (daemon B, same tea
 """
 
 import os
+import struct
 import sys
 import threading
 import time
 import unittest
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from covisd_client import Client, CovisdError, encode_frame  # noqa: E402
+from covisd_client import Client, CovisdError, bev_cell_centre, bev_grid, encode_frame  # noqa: E402
 
 ROWS, FEATURES = 128, 24
 
@@ -71,6 +72,17 @@ class ClientTest(unittest.TestCase):
             self.assertEqual(header["rows"], ROWS)
             self.assertEqual(header["dtype"], "f16")
             self.assertIn(payload, published)
+
+    def test_bev_grid_decoding(self):
+        header = {"event": "bev", "rows": 2, "columns": 3, "dtype": "f32", "cell_m": 0.1,
+                  "origin_m": [-0.15, -0.1]}
+        payload = struct.pack("<6f", 0, 1, 2, 3, 4, -5.5)
+        self.assertEqual(bev_grid(header, payload), [[0, 1, 2], [3, 4, -5.5]])
+        with self.assertRaises(ValueError):
+            bev_grid(header, payload[:-4])
+        x, z = bev_cell_centre(header, 1, 2)
+        self.assertAlmostEqual(x, 0.1)
+        self.assertAlmostEqual(z, 0.05)
 
     def test_frame_encoding(self):
         f = encode_frame({"op": "status"}, b"xy")

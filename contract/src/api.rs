@@ -24,16 +24,19 @@ pub enum EventKind {
     Peer,
     /// Pose estimates and inference failures.
     Pose,
+    /// Bird's-eye-view grids.
+    Bev,
     /// Once a second: the status.
     Stats,
 }
 
 impl EventKind {
     /// Every kind: what a subscription without `events` gets.
-    pub const ALL: [EventKind; 4] = [
+    pub const ALL: [EventKind; 5] = [
         EventKind::Embedding,
         EventKind::Peer,
         EventKind::Pose,
+        EventKind::Bev,
         EventKind::Stats,
     ];
 
@@ -43,6 +46,7 @@ impl EventKind {
             "embedding" | "embeddings" => EventKind::Embedding,
             "peer" | "peers" => EventKind::Peer,
             "pose" | "poses" => EventKind::Pose,
+            "bev" => EventKind::Bev,
             "stats" => EventKind::Stats,
             _ => return None,
         })
@@ -54,6 +58,7 @@ impl EventKind {
             EventKind::Embedding => "embedding",
             EventKind::Peer => "peer",
             EventKind::Pose => "pose",
+            EventKind::Bev => "bev",
             EventKind::Stats => "stats",
         }
     }
@@ -126,7 +131,7 @@ impl fmt::Display for RequestError {
             ),
             RequestError::UnknownEventKind(n) => write!(
                 f,
-                "unknown event kind {n:?}; expected embedding, peer, pose, stats"
+                "unknown event kind {n:?}; expected embedding, peer, pose, bev, stats"
             ),
             RequestError::Fields(e) => write!(f, "{e}"),
         }
@@ -413,6 +418,15 @@ pub struct InferenceStatus {
     pub failed_runs: u64,
     pub failed_decodes: u64,
     pub events_dropped: u64,
+    /// BEV counters: absent (0) from a daemon without BEV events.
+    #[serde(default)]
+    pub bev_submitted: u64,
+    #[serde(default)]
+    pub bev_superseded: u64,
+    #[serde(default)]
+    pub bev_peers_stale: u64,
+    #[serde(default)]
+    pub bev_grids: u64,
 }
 
 /// The local API's counters in [`Status`].
@@ -494,6 +508,8 @@ pub enum Event {
     Pose(PoseEvent),
     /// An inference run that failed.
     InferenceFailure(InferenceFailure),
+    /// A bird's-eye-view grid (the logits are the payload).
+    Bev(BevEvent),
     /// Once a second: the status.
     Stats(Box<Status>),
     /// This client lost events by reading too slowly.
@@ -512,6 +528,7 @@ impl Event {
                 EventKind::Peer
             }
             Event::Pose(_) | Event::InferenceFailure(_) => EventKind::Pose,
+            Event::Bev(_) => EventKind::Bev,
             Event::Stats(_) => EventKind::Stats,
             Event::Lagged { .. } => return None,
         })
@@ -562,6 +579,66 @@ pub struct PoseEvent {
     pub peer_capture_time_us: u64,
     /// When it was computed, on the daemon's monotonic clock ([`crate::clock`]).
     pub computed_at_us: u64,
+}
+
+/// The fields of a `bev` event: an occupancy grid around this robot, in its frame
+/// (`docs/local-api.md`, "The bev event"). The payload is `rows * columns` logits, f32
+/// little-endian, row-major: row r, column c covers x in `origin_m[0] + [c, c + 1) cell_m`
+/// and z in `origin_m[1] + [r, r + 1) cell_m`, so row 0 is the forward edge (-z) and
+/// column 0 the left edge (-x). A logit above 0: more likely occupied than free.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BevEvent {
+    /// This robot's embedding's capture time (network time).
+    pub own_capture_time_us: u64,
+    /// When it was computed, on the daemon's monotonic clock ([`crate::clock`]).
+    pub computed_at_us: u64,
+    /// The frame: always [`BevEvent::FRAME`], this robot's (`docs/models.md`).
+    pub frame: String,
+    /// Rows of the grid (along z).
+    pub rows: u16,
+    /// Columns of the grid (along x).
+    pub columns: u16,
+    /// Side of a cell, metres.
+    pub cell_m: f32,
+    /// (x, z) of the outer corner of cell (0, 0), metres.
+    pub origin_m: [f32; 2],
+    /// Element type of the payload: always f32.
+    pub dtype: Dtype,
+    /// The peers whose terms were summed with this robot's own, by id.
+    pub peers: Vec<BevContributor>,
+}
+
+impl BevEvent {
+    /// The frame every grid is in: this robot's (x right, y up, z backward).
+    pub const FRAME: &'static str = "robot";
+
+    /// The logits of `payload`, if it has `rows * columns` f32 values.
+    pub fn logits(&self, payload: &[u8]) -> Option<Vec<f32>> {
+        let cells = usize::from(self.rows) * usize::from(self.columns);
+        (self.dtype == Dtype::F32 && payload.len() == cells * 4).then(|| {
+            payload
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+                .collect()
+        })
+    }
+
+    /// The (x, z) centre of cell (row, column), metres in this robot's frame.
+    pub fn cell_centre(&self, row: usize, column: usize) -> [f32; 2] {
+        let at = |i: usize, origin: f32| origin + (i as f32 + 0.5) * self.cell_m;
+        [at(column, self.origin_m[0]), at(row, self.origin_m[1])]
+    }
+}
+
+/// A peer whose embedding went into a `bev` grid.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct BevContributor {
+    /// Its node id.
+    pub peer: u64,
+    /// Its embedding's capture time (network time).
+    pub capture_time_us: u64,
+    /// The own capture time minus the peer's, microseconds (negative: captured after).
+    pub age_us: i64,
 }
 
 /// The fields of an `inference_failure` event.
@@ -785,6 +862,56 @@ mod tests {
                     field_names(v, out);
                 }
             }
+        }
+    }
+
+    fn bev_event() -> BevEvent {
+        BevEvent {
+            own_capture_time_us: 1_000,
+            computed_at_us: 7,
+            frame: BevEvent::FRAME.to_owned(),
+            rows: 2,
+            columns: 3,
+            cell_m: 0.1,
+            origin_m: [-0.15, -0.1],
+            dtype: Dtype::F32,
+            peers: vec![BevContributor {
+                peer: 4,
+                capture_time_us: 1_020,
+                age_us: -20,
+            }],
+        }
+    }
+
+    #[test]
+    fn bev_events_carry_their_grid_geometry_and_logits() {
+        let e = Event::Bev(bev_event());
+        let v = serde_json::to_value(&e).unwrap();
+        assert_eq!(v["event"], "bev");
+        assert_eq!(v["frame"], "robot");
+        assert_eq!(v["dtype"], "f32");
+        assert_eq!(
+            v["peers"][0],
+            json!({"peer": 4, "capture_time_us": 1020, "age_us": -20})
+        );
+        assert_eq!(serde_json::from_value::<Event>(v).unwrap(), e);
+        assert_eq!(e.kind(), Some(EventKind::Bev));
+        let b = bev_event();
+        let payload: Vec<u8> = (0..6).flat_map(|i| (i as f32).to_le_bytes()).collect();
+        assert_eq!(b.logits(&payload), Some(vec![0.0, 1.0, 2.0, 3.0, 4.0, 5.0]));
+        assert_eq!(b.logits(&payload[..20]), None);
+        // Row 1, column 2: x = -0.15 + 2.5 * 0.1, z = -0.1 + 1.5 * 0.1.
+        let [x, z] = b.cell_centre(1, 2);
+        assert!((x - 0.1).abs() < 1e-6 && (z - 0.05).abs() < 1e-6, "{x} {z}");
+        let mut names = Vec::new();
+        field_names(&serde_json::to_value(&b).unwrap(), &mut names);
+        field_names(&serde_json::to_value(b.peers[0]).unwrap(), &mut names);
+        let doc = doc_paragraph("The `bev` event's fields:");
+        for n in &names {
+            assert!(
+                doc.contains(&format!("`{n}`")),
+                "bev field {n} is not in docs/local-api.md"
+            );
         }
     }
 

@@ -261,6 +261,15 @@ pub struct InferenceOptions {
     /// A peer's embedding older than this (relative to the own one) is not paired, ms.
     #[serde(default = "default_peer_age")]
     pub max_peer_age_ms: u64,
+    /// The per-neighbour `bev` model; with `bevdec_model`, each own embedding also yields a
+    /// `bev` event.
+    pub bev_model: Option<PathBuf>,
+    /// The `bevdec` model (with `bev_model`).
+    pub bevdec_model: Option<PathBuf>,
+    /// A peer's embedding older than this (relative to the own one) is left out of the BEV
+    /// grid, ms; at most `max_peer_age_ms` acts (an older peer has no pose).
+    #[serde(default = "default_peer_age")]
+    pub bev_max_peer_age_ms: u64,
 }
 
 fn default_port() -> u16 {
@@ -409,10 +418,13 @@ pub mod range {
     /// `inference.max_peer_age_ms`.
     pub const MAX_PEER_AGE_MS: NumericRange =
         NumericRange::new("inference.max_peer_age_ms", 1, 60_000);
+    /// `inference.bev_max_peer_age_ms`.
+    pub const BEV_MAX_PEER_AGE_MS: NumericRange =
+        NumericRange::new("inference.bev_max_peer_age_ms", 1, 60_000);
 }
 
 /// Every numeric option's range.
-pub const NUMERIC_RANGES: [NumericRange; 24] = [
+pub const NUMERIC_RANGES: [NumericRange; 25] = [
     range::WAIT_FOR_INTERFACE,
     range::NODE_ID,
     range::PORT,
@@ -437,6 +449,7 @@ pub const NUMERIC_RANGES: [NumericRange; 24] = [
     range::THREADS,
     range::MAX_BATCH,
     range::MAX_PEER_AGE_MS,
+    range::BEV_MAX_PEER_AGE_MS,
 ];
 
 /// A `usize` option as `u64` (saturating: far beyond every range anyway).
@@ -508,6 +521,7 @@ impl Config {
                 (range::THREADS, wide(i.threads)),
                 (range::MAX_BATCH, wide(i.max_batch)),
                 (range::MAX_PEER_AGE_MS, i.max_peer_age_ms),
+                (range::BEV_MAX_PEER_AGE_MS, i.bev_max_peer_age_ms),
             ]);
         }
         v
@@ -643,9 +657,25 @@ impl Config {
 }
 
 impl InferenceOptions {
-    /// The model file, and the runtime library where one is configured, must be files.
+    /// The BEV models, where both are configured.
+    pub fn bev_models(&self) -> Option<(&Path, &Path)> {
+        Some((self.bev_model.as_deref()?, self.bevdec_model.as_deref()?))
+    }
+
+    /// The model files, and the runtime library where one is configured, must be files; the
+    /// BEV models come both or neither.
     fn check_files(&self) -> Result<(), String> {
-        let named = [("inference.pose_model", Some(&self.pose_model))];
+        if self.bev_model.is_some() != self.bevdec_model.is_some() {
+            return Err(
+                "inference.bev_model and inference.bevdec_model: set both (BEV events) or neither"
+                    .into(),
+            );
+        }
+        let named = [
+            ("inference.pose_model", Some(&self.pose_model)),
+            ("inference.bev_model", self.bev_model.as_ref()),
+            ("inference.bevdec_model", self.bevdec_model.as_ref()),
+        ];
         let runtime = [("inference.runtime", self.runtime.as_ref())];
         for (option, path) in named.into_iter().chain(runtime) {
             let Some(path) = path else { continue };
@@ -978,6 +1008,26 @@ mod tests {
             e.problem,
             format!("inference.runtime {}: not a file", dir.display())
         );
+        let bev = dir.join("bev.onnx");
+        std::fs::write(&bev, b"").unwrap();
+        let with_bev = |extra: &str| {
+            let t = text.replace("[inference]\n", &format!("[inference]\n{extra}"));
+            parse(&t).unwrap().resolve(Path::new("t"))
+        };
+        let one = format!("bev_model = \"{}\"\n", bev.display());
+        let e = with_bev(&one).unwrap_err();
+        assert!(e.problem.contains("set both"), "{e}");
+        let both = format!("{one}bevdec_model = \"{}\"\n", missing.display());
+        let e = with_bev(&both).unwrap_err();
+        assert!(
+            e.problem
+                .starts_with(&format!("inference.bevdec_model {}: ", missing.display())),
+            "{e}"
+        );
+        let r = with_bev(&both.replace("missing.onnx", "bev.onnx")).unwrap();
+        let inf = r.config.inference.as_ref().unwrap();
+        assert_eq!(inf.bev_models(), Some((bev.as_path(), bev.as_path())));
+        assert_eq!(inf.bev_max_peer_age_ms, 1000);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 

@@ -1,13 +1,17 @@
 //! The inference hookup: own and received embeddings go to one `covis-inference` worker
-//! (latest wins, never blocking the network thread); its pose estimates and failures go to
-//! subscribers as `pose` and `inference_failure` events.
+//! (latest wins, never blocking the network thread); its pose estimates, failures and BEV
+//! grids go to subscribers as `pose`, `inference_failure` and `bev` events.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 
-use covis_contract::api::{self, EventKind, InferenceStatus, PoseEvent};
+use covis_contract::api::{
+    self, BevContributor, BevEvent, Dtype, EventKind, InferenceStatus, PoseEvent,
+};
+use covis_inference::contract::{BEV_CELLS, BEV_CELL_M};
 use covis_inference::{
-    Embedding as InfEmbedding, EmbeddingShape, ModelOptions, Worker, WorkerConfig, WorkerEvent,
+    BevGrid, BevModels, Embedding as InfEmbedding, EmbeddingShape, ModelOptions, Worker,
+    WorkerConfig, WorkerEvent,
 };
 use covis_protocol::Embedding;
 use tokio::sync::broadcast;
@@ -42,6 +46,11 @@ impl Inference {
         config.shape = shape;
         config.max_batch = options.max_batch;
         config.max_peer_age_us = options.max_peer_age_ms.saturating_mul(1000);
+        config.bev = options.bev_models().map(|(bev, bevdec)| BevModels {
+            bev: bev.to_path_buf(),
+            bevdec: bevdec.to_path_buf(),
+            max_peer_age_us: options.bev_max_peer_age_ms.saturating_mul(1000),
+        });
         config.options = ModelOptions {
             runtime: options.runtime.clone(),
             intra_threads: options.threads,
@@ -56,27 +65,36 @@ impl Inference {
                     if events.receiver_count() == 0 {
                         continue;
                     }
-                    let event = match event {
-                        WorkerEvent::Pose(p) => api::Event::Pose(PoseEvent {
-                            peer: p.peer,
-                            position: p.position,
-                            position_var: p.position_var,
-                            rotation: p.rotation,
-                            rotation_var: p.rotation_var,
-                            own_capture_time_us: p.own_capture_time,
-                            peer_capture_time_us: p.peer_capture_time,
-                            computed_at_us: p.computed_at,
-                        }),
-                        WorkerEvent::Failure(f) => {
+                    let (kind, event, payload) = match event {
+                        WorkerEvent::Bev(grid) => {
+                            let (event, payload) = bev_event(grid);
+                            (EventKind::Bev, event, payload)
+                        }
+                        WorkerEvent::Pose(p) => (
+                            EventKind::Pose,
+                            api::Event::Pose(PoseEvent {
+                                peer: p.peer,
+                                position: p.position,
+                                position_var: p.position_var,
+                                rotation: p.rotation,
+                                rotation_var: p.rotation_var,
+                                own_capture_time_us: p.own_capture_time,
+                                peer_capture_time_us: p.peer_capture_time,
+                                computed_at_us: p.computed_at,
+                            }),
+                            Vec::new(),
+                        ),
+                        WorkerEvent::Failure(f) => (
+                            EventKind::Pose,
                             api::Event::InferenceFailure(api::InferenceFailure {
                                 peers: f.peers,
                                 own_capture_time_us: f.own_capture_time,
                                 error: f.error.to_string(),
-                            })
-                        }
-                        WorkerEvent::Bev(_) => continue,
+                            }),
+                            Vec::new(),
+                        ),
                     };
-                    let _ = events.send(Arc::new(ApiEvent::new(EventKind::Pose, &event, &[])));
+                    let _ = events.send(Arc::new(ApiEvent::new(kind, &event, &payload)));
                 }
             })
             .map_err(|e| format!("cannot start the pose forwarding thread: {e}"))?;
@@ -161,6 +179,45 @@ impl Inference {
             failed_runs: s.failed_runs,
             failed_decodes: s.failed_decodes,
             events_dropped: s.events_dropped,
+            bev_submitted: s.bev_submitted,
+            bev_superseded: s.bev_superseded,
+            bev_peers_stale: s.bev_peers_stale,
+            bev_grids: s.bev_grids,
         }
     }
+}
+
+/// A grid as a `bev` event and its payload (`docs/local-api.md`, "The `bev` event").
+fn bev_event(grid: BevGrid) -> (api::Event, Vec<u8>) {
+    let cells = u16::try_from(BEV_CELLS).expect("60 cells");
+    let half = BEV_CELLS as f32 * BEV_CELL_M / 2.0;
+    let own = grid.own_capture_time;
+    let peers = grid
+        .peers
+        .iter()
+        .map(|p| BevContributor {
+            peer: p.peer,
+            capture_time_us: p.capture_time,
+            age_us: signed_difference(own, p.capture_time),
+        })
+        .collect();
+    let event = api::Event::Bev(BevEvent {
+        own_capture_time_us: own,
+        computed_at_us: grid.computed_at,
+        frame: BevEvent::FRAME.to_owned(),
+        rows: cells,
+        columns: cells,
+        cell_m: BEV_CELL_M,
+        origin_m: [-half, -half],
+        dtype: Dtype::F32,
+        peers,
+    });
+    let payload = grid.logits.iter().flat_map(|v| v.to_le_bytes()).collect();
+    (event, payload)
+}
+
+/// a - b, saturated to i64.
+fn signed_difference(a: u64, b: u64) -> i64 {
+    let d = i128::from(a) - i128::from(b);
+    i64::try_from(d).unwrap_or(if d > 0 { i64::MAX } else { i64::MIN })
 }

@@ -1,12 +1,14 @@
 //! The inference hookup with the oracle pose model: two daemons over `covis-air`, each
 //! publishing an embedding that encodes its robot's true pose; each reports the other's
-//! exact relative pose. And a slow model slows poses, not networking. Needs ONNX Runtime
+//! exact relative pose; with the oracle BEV pair, each paints the other's view into its own
+//! grid. And a slow model slows poses, not networking; a slow BEV model slows neither poses
+//! nor networking. Needs ONNX Runtime
 //! and the generated models (`bash tools/setup-inference.sh`); without them the test
 //! fails, saying so.
 
 use std::time::{Duration, Instant};
 
-use covis_inference::oracle::{encode_pose, relative_pose, PlanarPose};
+use covis_inference::oracle::{self, encode_pose, relative_pose, PlanarPose};
 use covis_inference::runtime::{default_dylib_path, models_dir, PROVISION_COMMAND};
 use covis_inference::{Dtype, EmbeddingShape};
 use covis_tests::*;
@@ -29,6 +31,15 @@ fn config(port: u16, node: u32, key: &std::path::Path, model: &std::path::Path) 
         air_config(port, node, key),
         model.display(),
         default_dylib_path().display()
+    )
+}
+
+/// `config` with the BEV models.
+fn bev_config(base: String, bev: &std::path::Path, bevdec: &std::path::Path) -> String {
+    format!(
+        "{base}bev_model = \"{}\"\nbevdec_model = \"{}\"\n",
+        bev.display(),
+        bevdec.display()
     )
 }
 
@@ -166,4 +177,166 @@ fn sigterm_exits_within_a_second_with_inference_on() {
             "{name}: SIGTERM took {took:?}"
         );
     }
+}
+
+/// Robot 2 sees a point robot 1 does not: robot 1's `bev` event, documented geometry and a
+/// 60 x 60 f32 payload, has robot 2 among its peers and the point's cell occupied in robot
+/// 1's frame, through the oracle's relative pose.
+#[test]
+fn bev_events_paint_a_peers_view_in_the_own_frame() {
+    let _serial = serial();
+    let (oracle, bev, bevdec) = (
+        model("oracle_f16.onnx"),
+        model("bev_oracle.onnx"),
+        model("bevdec_oracle.onnx"),
+    );
+    let (dir, key) = keyed_dir("bev", 0x34);
+    let port = start_hub(60);
+    let poses = [
+        PlanarPose::new(0.0, 0.0, 0.0),
+        PlanarPose::new(1.0, 0.5, 1.2),
+    ];
+    // A world point 1.4 m ahead and 1 m to the right of robot 1, in robot 2's frame.
+    let (s, c) = poses[1].heading.sin_cos();
+    let (dx, dz) = (1.0 - poses[1].x, -1.4 - poses[1].z);
+    let seen = [(c * dx - s * dz) as f32, (s * dx + c * dz) as f32];
+    let embeddings: Vec<Vec<u8>> = poses
+        .iter()
+        .zip([vec![], vec![seen]])
+        .map(|(p, view)| {
+            let e = encode_pose(*p, EmbeddingShape::DEPLOYED).unwrap();
+            oracle::encode_view(&e, &view)
+                .unwrap()
+                .to_le_bytes(Dtype::F16)
+                .unwrap()
+        })
+        .collect();
+    let daemons: Vec<Daemon> = (0..2)
+        .map(|i| {
+            let base = config(port, i + 1, &key, &oracle);
+            Daemon::start(&dir, &format!("b{i}"), &bev_config(base, &bev, &bevdec))
+        })
+        .collect();
+    let mut sub = daemons[0].client();
+    sub.request(&json!({"op": "subscribe", "events": ["bev"]}), &[])
+        .unwrap();
+    let grid = std::thread::spawn(move || loop {
+        match sub.read() {
+            Ok(Some(f)) if f.header["event"] == "bev" && f.header["peers"][0]["peer"] == 2 => {
+                return Some((f.header, f.payload))
+            }
+            Ok(Some(_)) => {}
+            _ => return None,
+        }
+    });
+    let mut clients: Vec<_> = daemons.iter().map(|d| d.client()).collect();
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(20) && !grid.is_finished() {
+        for (c, e) in clients.iter_mut().zip(&embeddings) {
+            publish(c, e);
+        }
+        std::thread::sleep(Duration::from_millis(66));
+    }
+    assert!(
+        grid.is_finished(),
+        "robot 1 reported no grid with robot 2 in it"
+    );
+    let (h, payload) = grid.join().unwrap().expect("bev event");
+    assert_eq!(
+        (&h["frame"], &h["rows"], &h["columns"], &h["dtype"]),
+        (&json!("robot"), &json!(60), &json!(60), &json!("f32"))
+    );
+    assert_close(&h["origin_m"], &[-3.0, -3.0], 1e-6);
+    assert_close(&json!([h["cell_m"]]), &[0.1], 1e-6);
+    let peer = &h["peers"][0];
+    let age =
+        h["own_capture_time_us"].as_i64().unwrap() - peer["capture_time_us"].as_i64().unwrap();
+    assert_eq!(peer["age_us"].as_i64(), Some(age));
+    assert!(age.abs() < 1_000_000, "{h:?}");
+    assert_eq!(payload.len(), 60 * 60 * 4);
+    let logit = |row: usize, column: usize| {
+        let at = 4 * (row * 60 + column);
+        f32::from_le_bytes(payload[at..at + 4].try_into().unwrap())
+    };
+    // (x, z) = (1, -1.4): column (1 + 3) / 0.1 = 40, row (-1.4 + 3) / 0.1 = 16.
+    assert!(logit(16, 40) > 0.0, "the peer's point is not painted");
+    assert!(logit(45, 15) < 0.0, "an unseen cell is painted");
+    let painted = (0..60 * 60).filter(|i| logit(i / 60, i % 60) > 0.0).count();
+    assert_eq!(painted, 9, "one coarse cell of 3 x 3");
+    let s = daemons[0].status();
+    assert!(s["inference"]["bev_grids"].as_u64().unwrap() > 0, "{s:?}");
+}
+
+/// A BEV model of a few hundred ms per run: pose events still come for nearly every own
+/// embedding and the daemon receives as much as one without models, while grids are fewer
+/// (latest wins, the rest superseded and counted).
+#[test]
+fn a_slow_bev_model_slows_grids_not_poses_or_networking() {
+    let _serial = serial();
+    let (oracle, slow, bevdec) = (
+        model("oracle_f16.onnx"),
+        model("bev_slow.onnx"),
+        model("bevdec_tiny.onnx"),
+    );
+    let (dir, key) = keyed_dir("slowbev", 0x35);
+    let port = start_hub(60);
+    let a = Daemon::start(
+        &dir,
+        "a",
+        &bev_config(config(port, 1, &key, &oracle), &slow, &bevdec),
+    );
+    let b = Daemon::start(&dir, "b", &air_config(port, 2, &key));
+    let mut sub = a.client();
+    sub.request(&json!({"op": "subscribe", "events": ["pose", "bev"]}), &[])
+        .unwrap();
+    let counts = std::thread::spawn(move || {
+        let (mut poses, mut grids) = (std::collections::BTreeSet::new(), 0u64);
+        while let Ok(Some(f)) = sub.read() {
+            match f.header["event"].as_str() {
+                Some("pose") => {
+                    poses.insert(f.header["own_capture_time_us"].as_u64().unwrap());
+                }
+                Some("bev") => grids += 1,
+                _ => {}
+            }
+        }
+        (poses.len() as u64, grids)
+    });
+    let (mut ca, mut cb) = (a.client(), b.client());
+    let start = Instant::now();
+    let (mut n, mut paired) = (0, None);
+    while start.elapsed() < Duration::from_secs(6) {
+        publish(&mut ca, &pose_bytes(PlanarPose::new(0.0, 0.0, 0.0)));
+        publish(&mut cb, &pose_bytes(PlanarPose::new(1.0, 0.0, 0.0)));
+        n += 1;
+        if paired.is_none() && a.status()["inference"]["poses"].as_u64() > Some(0) {
+            paired = Some(n);
+        }
+        std::thread::sleep(Duration::from_millis(66));
+    }
+    let s = a.status();
+    let sb = b.status();
+    drop(a);
+    let (poses, grids) = counts.join().unwrap();
+    let frames = n - paired.expect("no pose at all");
+    // Poses for nearly every own embedding since the first one; far fewer grids.
+    assert!(
+        poses as f64 >= 0.8 * frames as f64,
+        "{poses} poses for {frames} frames: {s:?}"
+    );
+    assert!(
+        grids > 0 && grids * 3 < poses,
+        "{grids} grids, {poses} poses: {s:?}"
+    );
+    assert!(
+        s["inference"]["bev_superseded"].as_u64().unwrap() > 0,
+        "{s:?}"
+    );
+    let received = s["stats"]["embeddings_received"].as_u64().unwrap();
+    let received_b = sb["stats"]["embeddings_received"].as_u64().unwrap();
+    assert!(received_b > 10, "{sb:?}");
+    assert!(
+        received as f64 >= 0.7 * received_b as f64,
+        "with the slow BEV {received}, without {received_b}"
+    );
 }

@@ -11,6 +11,8 @@ use crate::embedding::{Dtype, EmbeddingShape};
 pub const BEV_FEATURES: usize = 384;
 /// Cells per side of the BEV grid (0.1 m each, 6 m x 6 m, row 0 forward).
 pub const BEV_CELLS: usize = 60;
+/// Side of one BEV cell, metres.
+pub const BEV_CELL_M: f32 = 0.1;
 /// Side of the square image `enc` takes.
 pub const IMAGE_SIZE: usize = 224;
 
