@@ -20,6 +20,8 @@ every run writes the same files. Models, all with a dynamic batch axis:
   bev_tiny.onnx         x_i, x_j, raw [B,17] -> [B,384]
   bevdec_tiny.onnx      [B,384] -> [B,1,60,60]
   bev_slow.onnx         tiny bev plus the slow Loop of pose_slow.onnx
+  bev_upstream.onnx     bev at upstream's sizes (f_pose again, then a second f_pose pyramid to 384),
+                        f16 inputs: for the BEV benchmark
   bev_oracle.onnx, bevdec_oracle.onnx
       the oracle BEV pair: paints the view points encoded in x_j (rows 1.., below) into a coarse
       occupancy grid in x_i's frame through raw's relative pose; bevdec upsamples it to 60 x 60
@@ -164,10 +166,19 @@ def transformer_block(g, x, width, heads):
     return g.op("Add", [x, h])
 
 
-def pyramid_pose(g, xi, xj, widths, tokens, heads, s=S, f=F):
+def pyramid_pose(g, xi, xj, widths, tokens, heads, s=S, f=F, extra_embedding=None):
     """f_pose: concat along the sequence, position embedding, pyramid, token 0, LeakyReLU, Linear."""
+    t0, width = pyramid_token0(g, xi, xj, widths, tokens, heads, s, f, extra_embedding)
+    return g.linear(g.op("LeakyRelu", [t0], alpha=0.01), width, RAW)
+
+
+def pyramid_token0(g, xi, xj, widths, tokens, heads, s=S, f=F, extra_embedding=None):
+    """The pyramid of f_pose up to token 0 of its last stage ([B, widths[-1]]); `extra_embedding`
+    ([B, 1, F]) is added to every token with the position embedding."""
     x = g.op("Concat", [xi, xj], axis=1)  # [B, 2S, F]
     x = g.op("Add", [x, g.const(g.rng.normal(0.0, 0.02, (1, 2 * s, f)).astype(np.float32), "pos_emb")])
+    if extra_embedding is not None:
+        x = g.op("Add", [x, extra_embedding])
     width, n = f, 2 * s
     for w, keep in zip(widths, tokens):
         if keep < n:
@@ -177,8 +188,7 @@ def pyramid_pose(g, xi, xj, widths, tokens, heads, s=S, f=F):
             x = g.linear(x, width, w)
             width = w
         x = g.layer_norm(transformer_block(g, x, width, heads), width, 1e-6)
-    t0 = g.op("Gather", [x, g.const(np.array(0, dtype=np.int64))], axis=1)  # [B, width]
-    return g.linear(g.op("LeakyRelu", [t0], alpha=0.01), width, RAW)
+    return g.op("Gather", [x, g.const(np.array(0, dtype=np.int64))], axis=1), width  # [B, width]
 
 
 def raw_output(g, raw, batch="batch"):
@@ -327,6 +337,22 @@ def make_bev(extra=None, doc="tiny bev: (x_i, x_j, raw) -> per-neighbour BEV fea
     return g.model(doc)
 
 
+def make_bev_upstream():
+    """bev at upstream's sizes, as tools/export_upstream_onnx.py exports it: f_pose once more
+    (upstream's edge attribute msg(own, peer)), its raw embedded and added to every token, then
+    a second pyramid of f_pose's architecture whose token 0 (width 384) is the BEV feature."""
+    g = Graph(10)
+    xi, xj = pose_inputs(g, TensorProto.FLOAT16)
+    g.input("raw", TensorProto.FLOAT, ["batch", RAW])  # replaced by the recomputed edge attribute
+    edge = pyramid_pose(g, xi, xj, UPSTREAM_WIDTHS, UPSTREAM_TOKENS, UPSTREAM_HEADS)
+    embedded = g.op("Unsqueeze", [g.linear(edge, RAW, F), g.i64([1])])  # [B, 1, F]
+    t0, width = pyramid_token0(g, xi, xj, UPSTREAM_WIDTHS, UPSTREAM_TOKENS, UPSTREAM_HEADS,
+                               extra_embedding=embedded)
+    assert width == BEV_DIM
+    g.output(t0, "bev", TensorProto.FLOAT, ["batch", BEV_DIM])
+    return g.model("bev at upstream's sizes: f_pose again, then f_pose's pyramid to a 384 feature")
+
+
 def oracle_kept_cells():
     """The coarse cells the oracle's 384 features stand for: all but the 2 x 2 at each corner."""
     n, corner = ORACLE_COARSE, 2
@@ -360,10 +386,15 @@ def make_bev_oracle():
     inside = lambda v: g.op("And", [g.op("GreaterOrEqual", [v, g.f(0.0)]),  # noqa: E731
                                     g.op("Less", [v, g.f(float(ORACLE_COARSE))])])
     valid = g.op("And", [inside(cx), inside(cz)])
-    index = g.op("Where", [valid, add(mul(cz, g.f(float(ORACLE_COARSE))), cx), g.f(-1.0)])
-    cells = g.const(np.arange(ORACLE_COARSE * ORACLE_COARSE, dtype=np.float32))
-    hit = g.op("Cast", [g.op("Equal", [g.op("Unsqueeze", [index, g.i64([2])]), cells])], to=TensorProto.FLOAT)
-    seen = g.op("ReduceMax", [hit, g.i64([1])], keepdims=0)  # [B, 400]
+    n_cells = ORACLE_COARSE * ORACLE_COARSE
+    # Points outside the grid go to one extra cell, dropped below.
+    index = g.op("Where", [valid, add(mul(cz, g.f(float(ORACLE_COARSE))), cx), g.f(float(n_cells))])
+    index = g.op("Cast", [index], to=TensorProto.INT64)  # [B, N]
+    ones = add(mul(x, g.f(0.0)), g.f(1.0))
+    empty = g.op("Expand", [g.f(0.0), g.op("Concat", [g.op("Slice", [g.op("Shape", [x]), g.i64([0]), g.i64([1])]),
+                                                      g.i64([n_cells + 1])], axis=0)])  # [B, cells + 1]
+    seen = g.op("ScatterElements", [empty, index, ones], axis=1, reduction="max")
+    seen = g.op("Slice", [seen, g.i64([0]), g.i64([n_cells]), g.i64([1])])  # [B, 400]
     kept = g.op("Gather", [seen, g.const(np.array(oracle_kept_cells(), dtype=np.int64))], axis=1)
     g.output(kept, "bev", TensorProto.FLOAT, ["batch", BEV_DIM])
     return g.model("oracle bev: x_j's view points in x_i's frame, one 0/1 feature per coarse cell")
@@ -462,6 +493,7 @@ def main():
     save(make_bevdec(), out("bevdec_tiny.onnx"))
     save(make_bev(slow_extra(args.slow_iterations), "tiny bev plus a slow Loop"), out("bev_slow.onnx"))
     save(make_bev_oracle(), out("bev_oracle.onnx"))
+    save(make_bev_upstream(), out("bev_upstream.onnx"), stamp_flops=True)
     save(make_bevdec_oracle(), out("bevdec_oracle.onnx"))
     save(make_peak(args.peak_size), out("matmul_peak.onnx"), stamp_flops=True)
     for name, kwargs in CONTRACT_CASES.items():

@@ -17,7 +17,7 @@ pub const USAGE: &str = "usage:
   covisd keygen FILE                write a new swarm key (mode 0600; refuses to overwrite)
   covisd status [--json] [--socket PATH]
   covisd peers  [--json] [--socket PATH]
-  covisd watch  [--json] [--socket PATH] [--events embedding,peer,pose,stats]
+  covisd watch  [--json] [--socket PATH] [--events embedding,peer,pose,bev,stats]
 The socket defaults to $COVISD_SOCKET or /run/covisd/covisd.sock.";
 
 /// Writes a fresh swarm key to `path` with mode 0600; never overwrites.
@@ -196,6 +196,15 @@ pub fn format_event(event: &Event, payload_len: usize) -> String {
             decimal(s.send_rate_hz),
             decimal(s.receive_rate_hz),
             s.stats.drops_total
+        ),
+        Event::Bev(b) => format!(
+            "bev at {}: {}x{} cells of {} m, peers {:?} ({} bytes)",
+            b.own_capture_time_us,
+            b.rows,
+            b.columns,
+            b.cell_m,
+            b.peers.iter().map(|p| p.peer).collect::<Vec<_>>(),
+            payload_len
         ),
         Event::Lagged { lost } => format!("lagged: {lost} events lost (reading too slowly)"),
         other => serde_json::to_string(other).unwrap_or_default(),

@@ -32,6 +32,6 @@ pub use error::{Error, Result};
 pub use model::{Model, ModelOptions};
 pub use runtime::Runtime;
 pub use worker::{
-    BevGrid, BevModels, BevPeer, PeerId, PoseEstimate, RunFailure, Worker, WorkerConfig,
-    WorkerEvent, WorkerStats,
+    aggregate_bev, BevGrid, BevModels, BevPeer, PeerId, PoseEstimate, RunFailure, Worker,
+    WorkerConfig, WorkerEvent, WorkerStats,
 };

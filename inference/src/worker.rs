@@ -642,19 +642,39 @@ impl BevRunner {
     }
 
     fn grid(&mut self, job: &BevJob) -> Result<Vec<f32>> {
-        let own = &*job.own;
-        let zeros = [0.0; RAW_LEN];
-        let mut triples: Vec<(&Embedding, &Embedding, &[f32; RAW_LEN])> = vec![(own, own, &zeros)];
-        triples.extend(job.pairs.iter().map(|p| (own, &*p.embedding, &p.raw)));
-        let mut sum = vec![0.0f32; crate::contract::BEV_FEATURES];
-        for chunk in triples.chunks(self.max_batch) {
-            for row in self.bev.bev(chunk)? {
-                sum.iter_mut().zip(&row).for_each(|(s, v)| *s += v);
-            }
-        }
-        self.bevdec
-            .bevdec(&[&sum])?
-            .pop()
-            .ok_or_else(|| Error::Run("bevdec returned no grid".to_owned()))
+        let peers: Vec<(&Embedding, &[f32; RAW_LEN])> =
+            job.pairs.iter().map(|p| (&*p.embedding, &p.raw)).collect();
+        aggregate_bev(
+            &mut self.bev,
+            &mut self.bevdec,
+            &job.own,
+            &peers,
+            self.max_batch,
+        )
     }
+}
+
+/// One grid: `bevdec(bev(own, own, 0) + sum over peers of bev(own, x_j, raw_ij))`, the `bev`
+/// terms in runs of at most `max_batch` (at least 1). What the BEV thread computes for each own
+/// embedding, public for benchmarks.
+pub fn aggregate_bev(
+    bev: &mut Model,
+    bevdec: &mut Model,
+    own: &Embedding,
+    peers: &[(&Embedding, &[f32; RAW_LEN])],
+    max_batch: usize,
+) -> Result<Vec<f32>> {
+    let zeros = [0.0; RAW_LEN];
+    let mut triples: Vec<(&Embedding, &Embedding, &[f32; RAW_LEN])> = vec![(own, own, &zeros)];
+    triples.extend(peers.iter().map(|(e, raw)| (own, *e, *raw)));
+    let mut sum = vec![0.0f32; crate::contract::BEV_FEATURES];
+    for chunk in triples.chunks(max_batch.max(1)) {
+        for row in bev.bev(chunk)? {
+            sum.iter_mut().zip(&row).for_each(|(s, v)| *s += v);
+        }
+    }
+    bevdec
+        .bevdec(&[&sum])?
+        .pop()
+        .ok_or_else(|| Error::Run("bevdec returned no grid".to_owned()))
 }

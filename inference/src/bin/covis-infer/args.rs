@@ -108,6 +108,16 @@ impl Args {
         }
     }
 
+    /// `--name` as comma-separated positive integers, or `default` (the same form) when absent.
+    pub fn positive_list(&self, name: &str, default: &str) -> Result<Vec<usize>, Error> {
+        self.opt(name)
+            .unwrap_or(default)
+            .split(',')
+            .map(|b| b.trim().parse().ok().filter(|&b| b > 0))
+            .collect::<Option<_>>()
+            .ok_or_else(|| usage(format!("--{name}: comma-separated positive integers")))
+    }
+
     /// Whether the switch `--name` was given.
     pub fn switch(&self, name: &str) -> bool {
         self.switches.iter().any(|s| s == name)

@@ -56,13 +56,15 @@ struct BenchJson<'a> {
 }
 
 /// Median and fastest of some run times.
-struct Timing {
-    median: Duration,
-    best: Duration,
+pub struct Timing {
+    /// The median run.
+    pub median: Duration,
+    /// The fastest run.
+    pub best: Duration,
 }
 
 /// Times `runs` calls of `f` after the warm-up.
-fn time_runs(runs: usize, mut f: impl FnMut() -> Result<(), Error>) -> Result<Timing, Error> {
+pub fn time_runs(runs: usize, mut f: impl FnMut() -> Result<(), Error>) -> Result<Timing, Error> {
     for _ in 0..WARMUP_RUNS {
         f()?;
     }
@@ -108,7 +110,8 @@ fn attainable(path: &Path, options: &ModelOptions, runs: usize) -> Result<f64, E
     Ok(flops / t.median.as_secs_f64() / 1e9)
 }
 
-fn embeddings(shape: EmbeddingShape, count: usize, seed: u64) -> Result<Vec<Embedding>, Error> {
+/// `count` deterministic embeddings of `shape` (values f16-exact, in [-1, 1)).
+pub fn embeddings(shape: EmbeddingShape, count: usize, seed: u64) -> Result<Vec<Embedding>, Error> {
     let mut state = seed;
     let mut next = move || {
         // xorshift64*: deterministic inputs; values in [-1, 1), exactly representable in f16.
@@ -143,13 +146,7 @@ pub fn run(a: &Args) -> Result<(), Error> {
         (Dtype::F16, path("model-f16", "pose_upstream_f16.onnx")),
     ];
     let peak = path("peak", "matmul_peak.onnx");
-    let batches: Vec<usize> = a
-        .opt("batches")
-        .unwrap_or("1,4,8")
-        .split(',')
-        .map(|b| b.trim().parse().ok().filter(|&b| b > 0))
-        .collect::<Option<_>>()
-        .ok_or_else(|| args::usage("--batches: comma-separated positive integers".to_owned()))?;
+    let batches = a.positive_list("batches", "1,4,8")?;
     let runs: usize = a.parse_or("runs", 10)?;
     if runs == 0 {
         return Err(args::usage("--runs must be at least 1".to_owned()));

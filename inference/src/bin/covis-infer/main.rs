@@ -4,12 +4,15 @@
 //! covis-infer check [--kind pose|bev|bevdec|enc] [--rows S] [--features F] MODEL
 //! covis-infer pose --model M [--dtype f16|f32] [--rows S] [--features F] [--json] SELF.bin PEER.bin
 //! covis-infer bench [--model-f32 M] [--model-f16 M] [--peak M] [--batches 1,4,8] [--runs N] [--spin] [--json]
+//! covis-infer bev-bench [--bev M] [--bevdec M] [--pose M] [--peers 1,2,4,8,12,16] [--max-batch N] [--runs N]
+//!     [--delay-peers N] [--camera-hz HZ] [--seconds S] [--json]
 //! ```
 //! Every subcommand takes `--runtime LIB` (default: `ORT_DYLIB_PATH`, else the project cache)
 //! and `--threads N` (intra-op threads; 0 = ONNX Runtime's choice).
 
 mod args;
 mod bench;
+mod bev_bench;
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -24,6 +27,9 @@ const USAGE: &str = "usage:
   covis-infer pose --model M [--dtype f16|f32] [--rows S] [--features F] [--json] SELF.bin PEER.bin
   covis-infer bench [--model-f32 M] [--model-f16 M] [--peak M] [--batches 1,4,8] [--runs N] [--spin] [--json]
     (--spin: idle intra-op threads spin; lower latency on an otherwise idle machine)
+  covis-infer bev-bench [--bev M] [--bevdec M] [--pose M] [--peers 1,2,4,8,12,16] [--max-batch N] [--runs N]
+      [--delay-peers N] [--camera-hz HZ] [--seconds S] [--json]
+    (BEV aggregation time per own frame by peer count; pose delay with BEV off and on)
 common options: --runtime LIB (libonnxruntime.so), --threads N (intra-op threads, 0 = default)";
 
 fn main() -> ExitCode {
@@ -39,6 +45,22 @@ fn main() -> ExitCode {
             &["json", "spin"],
         )
         .and_then(|a| bench::run(&a)),
+        "bev-bench" => Args::parse(
+            argv,
+            &[
+                "bev",
+                "bevdec",
+                "pose",
+                "peers",
+                "max-batch",
+                "runs",
+                "delay-peers",
+                "camera-hz",
+                "seconds",
+            ],
+            &["json"],
+        )
+        .and_then(|a| bev_bench::run(&a)),
         "-h" | "--help" | "help" => {
             println!("{USAGE}");
             return ExitCode::SUCCESS;

@@ -1,0 +1,253 @@
+//! `covis-infer bev-bench`: what the BEV costs per own frame, and whether it delays poses.
+//!
+//! 1. Aggregation: for each peer count, the median time of one grid
+//!    ([`aggregate_bev`]: the self term and one `bev` term per peer, in batches of
+//!    `--max-batch`, summed, then `bevdec`), the work the worker's BEV thread does per own
+//!    embedding. Default models: `bev_upstream.onnx` (upstream's sizes) and
+//!    `bevdec_tiny.onnx` (a 384 -> 3600 Linear: upstream's decoder is not known here).
+//! 2. Pose delay: a [`Worker`] with `--pose` and `--delay-peers` peers, fed one own embedding
+//!    per camera period (`--camera-hz`) for `--seconds`, first without BEV, then with it. The
+//!    delay of a frame is the time from its `submit_own` to the arrival of its last pose
+//!    event; with BEV on, also how long after that last pose its grid arrived (or that it was
+//!    superseded). BEV runs on its own thread, so what it can add to a pose's delay is CPU
+//!    contention only; this measures how much.
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::mpsc::Receiver;
+use std::time::{Duration, Instant};
+
+use covis_inference::runtime::models_dir;
+use covis_inference::{
+    aggregate_bev, BevModels, Embedding, EmbeddingShape, Model, ModelKind, Worker, WorkerConfig,
+    WorkerEvent, RAW_LEN,
+};
+use serde::Serialize;
+
+use crate::args::{Args, Error};
+use crate::bench::{embeddings, time_runs};
+
+/// One `--json` line of the aggregation sweep.
+#[derive(Serialize)]
+struct AggregationJson {
+    peers: usize,
+    ms_per_frame: f64,
+    best_ms_per_frame: f64,
+    runs: usize,
+}
+
+/// One `--json` line of the pose-delay measurement.
+#[derive(Serialize)]
+struct DelayJson<'a> {
+    bev: &'a str,
+    peers: usize,
+    frames: usize,
+    pose_delay_p50_ms: f64,
+    pose_delay_p99_ms: f64,
+    pose_delay_max_ms: f64,
+    grids: usize,
+    grid_after_pose_p50_ms: Option<f64>,
+    grid_after_pose_max_ms: Option<f64>,
+}
+
+/// The q-quantile of sorted `v`, milliseconds.
+fn quantile_ms(v: &[Duration], q: f64) -> f64 {
+    let i = ((v.len().saturating_sub(1)) as f64 * q).round() as usize;
+    v.get(i).map_or(f64::NAN, |d| d.as_secs_f64() * 1e3)
+}
+
+pub fn run(a: &Args) -> Result<(), Error> {
+    let dir = models_dir();
+    let path =
+        |key: &str, default: &str| a.opt(key).map_or_else(|| dir.join(default), PathBuf::from);
+    let (bev_path, bevdec_path, pose_path) = (
+        path("bev", "bev_upstream.onnx"),
+        path("bevdec", "bevdec_tiny.onnx"),
+        path("pose", "oracle_f16.onnx"),
+    );
+    let options = crate::options(a)?;
+    let shape = EmbeddingShape::DEPLOYED;
+    let runs: usize = a.parse_or("runs", 10)?;
+    let max_batch: usize = a.parse_or("max-batch", 16)?;
+    let peer_counts = a.positive_list("peers", "1,2,4,8,12,16")?;
+    let json = a.switch("json");
+    let mut bev = Model::load(ModelKind::Bev, &bev_path, shape, &options)?;
+    let mut bevdec = Model::load(ModelKind::BevDec, &bevdec_path, shape, &options)?;
+    let inputs = embeddings(
+        shape,
+        1 + peer_counts.iter().max().copied().unwrap_or(0),
+        17,
+    )?;
+    let raw = [0.25f32; RAW_LEN];
+    if !json {
+        println!(
+            "aggregation: {} + {}, batches of {max_batch}, threads {}",
+            bev_path.display(),
+            bevdec_path.display(),
+            options.intra_threads
+        );
+        println!("| peers | ms / own frame | best ms | ms per term |");
+        println!("|---|---|---|---|");
+    }
+    for &n in &peer_counts {
+        let peers: Vec<(&Embedding, &[f32; RAW_LEN])> =
+            inputs[1..=n].iter().map(|e| (e, &raw)).collect();
+        let t = time_runs(runs, || {
+            aggregate_bev(&mut bev, &mut bevdec, &inputs[0], &peers, max_batch)?;
+            Ok(())
+        })?;
+        let (median, best) = (t.median.as_secs_f64() * 1e3, t.best.as_secs_f64() * 1e3);
+        if json {
+            let line = AggregationJson {
+                peers: n,
+                ms_per_frame: median,
+                best_ms_per_frame: best,
+                runs,
+            };
+            println!("{}", serde_json::to_string(&line)?);
+        } else {
+            println!(
+                "| {n} | {median:.2} | {best:.2} | {:.2} |",
+                median / (n + 1) as f64
+            );
+        }
+    }
+    drop((bev, bevdec));
+    let delay_peers: usize = a.parse_or("delay-peers", 16)?;
+    let seconds: f64 = a.parse_or("seconds", 10.0)?;
+    let camera_hz: f64 = a.parse_or("camera-hz", 15.0)?;
+    if !json {
+        println!();
+        println!(
+            "pose delay: {} with {delay_peers} peers, {camera_hz} Hz for {seconds} s",
+            pose_path.display()
+        );
+        println!("| BEV | frames | pose delay p50 ms | p99 ms | max ms | grids | grid after last pose p50 ms | max ms |");
+        println!("|---|---|---|---|---|---|---|---|");
+    }
+    let bev_models = BevModels::new(&bev_path, &bevdec_path);
+    for with_bev in [None, Some(bev_models)] {
+        let mut config = WorkerConfig::new(&pose_path);
+        config.options = options.clone();
+        config.max_batch = max_batch;
+        let label = if with_bev.is_some() { "on" } else { "off" };
+        config.bev = with_bev;
+        let d = delays(
+            config,
+            shape,
+            delay_peers,
+            camera_hz,
+            Duration::from_secs_f64(seconds),
+        )?;
+        let line = DelayJson {
+            bev: label,
+            peers: delay_peers,
+            frames: d.pose.len(),
+            pose_delay_p50_ms: quantile_ms(&d.pose, 0.5),
+            pose_delay_p99_ms: quantile_ms(&d.pose, 0.99),
+            pose_delay_max_ms: quantile_ms(&d.pose, 1.0),
+            grids: d.grid_after_pose.len(),
+            grid_after_pose_p50_ms: (!d.grid_after_pose.is_empty())
+                .then(|| quantile_ms(&d.grid_after_pose, 0.5)),
+            grid_after_pose_max_ms: (!d.grid_after_pose.is_empty())
+                .then(|| quantile_ms(&d.grid_after_pose, 1.0)),
+        };
+        if json {
+            println!("{}", serde_json::to_string(&line)?);
+        } else {
+            let opt = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{v:.2}"));
+            println!(
+                "| {label} | {} | {:.2} | {:.2} | {:.2} | {} | {} | {} |",
+                line.frames,
+                line.pose_delay_p50_ms,
+                line.pose_delay_p99_ms,
+                line.pose_delay_max_ms,
+                line.grids,
+                opt(line.grid_after_pose_p50_ms),
+                opt(line.grid_after_pose_max_ms)
+            );
+        }
+    }
+    Ok(())
+}
+
+/// Sorted delays of one measurement.
+struct Delays {
+    /// Per own frame whose poses all came: submit to its last pose.
+    pose: Vec<Duration>,
+    /// Per grid: its frame's last pose to the grid.
+    grid_after_pose: Vec<Duration>,
+}
+
+/// Feeds a worker one own embedding per camera period and `peers` peers, and times the events.
+fn delays(
+    config: WorkerConfig,
+    shape: EmbeddingShape,
+    peers: usize,
+    camera_hz: f64,
+    duration: Duration,
+) -> Result<Delays, Error> {
+    let (worker, events) = Worker::spawn(config)?;
+    let inputs = embeddings(shape, peers + 1, 29)?;
+    let start = Instant::now();
+    let collector = std::thread::spawn(move || collect(&events, peers));
+    let period = Duration::from_secs_f64(1.0 / camera_hz);
+    let mut submitted = HashMap::new();
+    let mut frame = 0u64;
+    while start.elapsed() < duration {
+        let due = start + period.mul_f64(frame as f64);
+        std::thread::sleep(due.saturating_duration_since(Instant::now()));
+        let capture = u64::try_from(due.duration_since(start).as_micros()).unwrap_or(u64::MAX);
+        for (id, e) in inputs[1..].iter().enumerate() {
+            worker.submit_peer(id as u64, e.clone(), capture)?;
+        }
+        worker.submit_own(inputs[0].clone(), capture)?;
+        submitted.insert(capture, Instant::now());
+        frame += 1;
+    }
+    // Let the last frames finish, then stop the worker (which closes the channel).
+    std::thread::sleep(Duration::from_secs(2));
+    drop(worker);
+    let (last_pose, grids) = collector
+        .join()
+        .map_err(|_| "the event collector panicked".to_owned())?;
+    let mut pose: Vec<Duration> = last_pose
+        .iter()
+        .filter_map(|(capture, at)| Some(at.saturating_duration_since(*submitted.get(capture)?)))
+        .collect();
+    let mut grid_after_pose: Vec<Duration> = grids
+        .iter()
+        .filter_map(|(capture, at)| Some(at.saturating_duration_since(*last_pose.get(capture)?)))
+        .collect();
+    pose.sort();
+    grid_after_pose.sort();
+    Ok(Delays {
+        pose,
+        grid_after_pose,
+    })
+}
+
+/// Per own capture time: when its `peers`-th pose arrived, and when its grid arrived.
+type Arrivals = (HashMap<u64, Instant>, HashMap<u64, Instant>);
+
+fn collect(events: &Receiver<WorkerEvent>, peers: usize) -> Arrivals {
+    let mut counts: HashMap<u64, usize> = HashMap::new();
+    let (mut last_pose, mut grids) = (HashMap::new(), HashMap::new());
+    for event in events {
+        let now = Instant::now();
+        match event {
+            WorkerEvent::Pose(p) => {
+                let n = counts.entry(p.own_capture_time).or_default();
+                *n += 1;
+                if *n == peers {
+                    last_pose.insert(p.own_capture_time, now);
+                }
+            }
+            WorkerEvent::Bev(g) => {
+                grids.insert(g.own_capture_time, now);
+            }
+            WorkerEvent::Failure(_) => {}
+        }
+    }
+    (last_pose, grids)
+}
