@@ -9,7 +9,7 @@
 use std::collections::VecDeque;
 
 use covis_inference::embedding::{Dtype, EmbeddingShape};
-use covis_inference::oracle::encode_pose;
+use covis_inference::oracle::{encode_pose, encode_view};
 
 use crate::camera::Camera;
 use crate::kinematics::PlanarPose;
@@ -58,16 +58,25 @@ impl CameraFeed {
     }
 
     /// The embedding of a frame taken at `t` (its true pose `truth`, the leader's
-    /// `leader`), as the bytes to publish; None (counted) if it cannot be encoded.
+    /// `leader`, and `view`, what the camera saw: empty without `--bev`), as the bytes to
+    /// publish; None (counted) if it cannot be encoded.
     pub(crate) fn frame(
         &mut self,
         t: f64,
         truth: PlanarPose,
         leader: PlanarPose,
+        view: &[[f32; 2]],
     ) -> Option<Vec<u8>> {
         let seen = self.camera.capture(t, truth, leader);
-        let bytes =
-            encode_pose(seen, EmbeddingShape::DEPLOYED).and_then(|e| e.to_le_bytes(Dtype::F16));
+        let bytes = encode_pose(seen, EmbeddingShape::DEPLOYED)
+            .and_then(|e| {
+                if view.is_empty() {
+                    Ok(e)
+                } else {
+                    encode_view(&e, view)
+                }
+            })
+            .and_then(|e| e.to_le_bytes(Dtype::F16));
         if bytes.is_err() {
             self.publish_errors += 1;
         }
@@ -147,7 +156,15 @@ mod tests {
     fn frames_are_embeddings_and_published_ones_are_remembered_by_capture_time() {
         let mut f = feed(0.0);
         let truth = PlanarPose::new(1.0, 2.0, 0.5);
-        let bytes = f.frame(0.0, truth, PlanarPose::new(0.0, 0.0, 0.0)).unwrap();
+        let bytes = f
+            .frame(0.0, truth, PlanarPose::new(0.0, 0.0, 0.0), &[])
+            .unwrap();
+        let seen = f
+            .frame(0.1, truth, PlanarPose::new(0.0, 0.0, 0.0), &[[0.5, -1.0]])
+            .unwrap();
+        // The view point sits in row 1, features 0 and 1, as f16.
+        let row1 = 24 * 2;
+        assert_eq!(seen[row1..row1 + 4], [0x00, 0x38, 0x00, 0xbc]);
         let shape = EmbeddingShape::DEPLOYED;
         assert_eq!(bytes.len(), shape.rows * shape.features * 2);
         assert_eq!(f.publish_errors, 0);

@@ -50,6 +50,12 @@ pub struct InferenceSection<'a> {
     pub pose_model: &'a Path,
     /// The ONNX Runtime library.
     pub runtime: &'a Path,
+    /// `--bev`: the oracle `bev` model.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub bev_model: Option<&'a Path>,
+    /// `--bev`: the oracle `bevdec` model.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub bevdec_model: Option<&'a Path>,
 }
 
 impl DaemonConfig<'_> {
@@ -82,6 +88,8 @@ mod tests {
             inference: InferenceSection {
                 pose_model: Path::new("/m/oracle.onnx"),
                 runtime: Path::new("/r/libonnxruntime.so"),
+                bev_model: None,
+                bevdec_model: Some(Path::new("/m/bevdec.onnx")),
             },
         };
         let text = c.to_toml(3).unwrap();
@@ -99,6 +107,11 @@ mod tests {
         assert_eq!(
             back["inference"]["runtime"].as_str(),
             Some("/r/libonnxruntime.so")
+        );
+        assert!(back["inference"].get("bev_model").is_none());
+        assert_eq!(
+            back["inference"]["bevdec_model"].as_str(),
+            Some("/m/bevdec.onnx")
         );
     }
 }

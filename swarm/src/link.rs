@@ -1,6 +1,6 @@
 //! One robot's connections to its own daemon's local API (`docs/local-api.md`): a request
 //! connection (publishing its camera's embeddings, status) and a subscription read by a
-//! thread (pose estimates, peer events and the once-a-second status), nothing else: the
+//! thread (pose estimates, BEV grids, peer events and the once-a-second status), nothing else: the
 //! controller sees only what any local client of covisd would.
 //!
 //! Invariants: the reader thread never blocks the caller; it ends when the daemon closes the
@@ -59,10 +59,24 @@ impl PoseEvent {
     }
 }
 
+/// A `bev` event: the grid around this robot.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BevFrame {
+    /// Network time of this robot's own embedding, microseconds.
+    pub own_capture_us: u64,
+    /// The contributing peers.
+    pub peers: Vec<u32>,
+    /// The logits, row-major (60 x 60 from a conforming daemon; checked by the scorer).
+    pub logits: Vec<f32>,
+    /// When the swarm read the event, microseconds on CLOCK_MONOTONIC.
+    pub received_us: u64,
+}
+
 /// What the reader thread collected since the last drain.
 #[derive(Debug, Default)]
 struct Inbox {
     poses: Vec<PoseEvent>,
+    bevs: Vec<BevFrame>,
     status: Option<(u64, Status)>,
     lagged: u64,
     bad_events: u64,
@@ -79,13 +93,13 @@ pub struct Link {
 }
 
 impl Link {
-    /// Connects both connections to the daemon's socket and subscribes to pose and stats
-    /// events.
+    /// Connects both connections to the daemon's socket and subscribes to pose, BEV and
+    /// stats events (a daemon without BEV models sends no BEV events).
     pub fn connect(socket: &Path) -> Result<Link, ClientError> {
         let requests = Client::connect(socket)?;
         let mut events = Client::connect(socket)?;
         events.subscribe(Some(
-            [EventKind::Pose, EventKind::Stats]
+            [EventKind::Pose, EventKind::Bev, EventKind::Stats]
                 .map(|k| k.as_str().to_owned())
                 .to_vec(),
         ))?;
@@ -148,6 +162,11 @@ impl Link {
         std::mem::take(&mut self.lock().poses)
     }
 
+    /// The BEV grids that arrived since the last call.
+    pub fn drain_bevs(&mut self) -> Vec<BevFrame> {
+        std::mem::take(&mut self.lock().bevs)
+    }
+
     /// The latest once-a-second status event and when it arrived (CLOCK_MONOTONIC µs).
     pub fn latest_status(&self) -> Option<(u64, Status)> {
         self.lock().status.clone()
@@ -182,9 +201,22 @@ fn read_events(mut events: Client, inbox: &Mutex<Inbox>) {
         match next {
             Ok(None) | Err(ClientError::Frame(_)) => break,
             Err(_) => inbox.bad_events += 1,
-            Ok(Some((event, _))) => match event {
+            Ok(Some((event, payload))) => match event {
                 Event::Pose(p) => match PoseEvent::new(&p, now) {
                     Some(p) => inbox.poses.push(p),
+                    None => inbox.bad_events += 1,
+                },
+                Event::Bev(b) => match b.logits(&payload) {
+                    Some(logits) => inbox.bevs.push(BevFrame {
+                        own_capture_us: b.own_capture_time_us,
+                        peers: b
+                            .peers
+                            .iter()
+                            .filter_map(|p| u32::try_from(p.peer).ok())
+                            .collect(),
+                        logits,
+                        received_us: now,
+                    }),
                     None => inbox.bad_events += 1,
                 },
                 Event::Stats(s) => inbox.status = Some((now, *s)),

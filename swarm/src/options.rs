@@ -49,6 +49,9 @@ options:
   --baseline FILE       a clean run's --json report: with --hostile or --insider, each
                         robot's received rate is judged against its rate there (default:
                         against its share of the bound B(N), which no clean run exceeds)
+  --bev                 obstacles in the world, the oracle BEV pair in every daemon: reports
+                        each robot's BEV IoU with its own view only and with its neighbours'
+                        (checks the pipeline, frames and timing, not a learned model)
   --table-every S       live table period, seconds (default 5; 0: none)
   --keep                keep the temporary folder (its path is printed)
 
@@ -132,6 +135,8 @@ pub struct Options {
     pub insider_attacks: Option<String>,
     /// A clean run's report to judge received rates against.
     pub baseline: Option<PathBuf>,
+    /// `--bev`: obstacles, the oracle BEV pair, BEV scored.
+    pub bev: bool,
     /// Live table period, seconds (0: none).
     pub table_every_s: f64,
     /// Keep the temporary folder.
@@ -158,6 +163,7 @@ impl Default for Options {
             insider: false,
             insider_attacks: None,
             baseline: None,
+            bev: false,
             table_every_s: 5.0,
             keep: false,
         }
@@ -168,7 +174,7 @@ impl Options {
     /// Parses the command line (without the program name).
     pub fn parse(args: &[String]) -> Result<Options, String> {
         let d = Options::default();
-        let mut a = Args::parse_with_switches(args, &["hostile", "insider", "keep"])?;
+        let mut a = Args::parse_with_switches(args, &["hostile", "insider", "keep", "bev"])?;
         let robots: usize = a.get("robots", d.robots)?;
         if !(2..=64).contains(&robots) {
             return Err(format!("--robots {robots}: want 2..=64"));
@@ -245,6 +251,7 @@ impl Options {
             insider: a.switch("insider"),
             insider_attacks,
             baseline: a.take("baseline").map(PathBuf::from),
+            bev: a.switch("bev"),
             table_every_s,
             keep: a.switch("keep"),
         };
@@ -319,7 +326,7 @@ mod tests {
             "--robots 3 --duration 20 --rate-mbps 24 --scheduler limeric --trajectory static \
              --formation -1,1;1,1 --seed 9 --noise 0 --settle 2 --json r.json --plot p.svg \
              --kill-at 2:5:1.5 --hostile --table-every 0 --keep --insider --kill-every 6:1 \
-             --baseline clean.json",
+             --baseline clean.json --bev",
         )
         .unwrap();
         assert_eq!(o.robots, 3);
@@ -333,7 +340,7 @@ mod tests {
                 down_s: 1.5
             })
         );
-        assert!(o.hostile && o.keep && o.insider);
+        assert!(o.hostile && o.keep && o.insider && o.bev);
         assert_eq!(o.baseline, Some(PathBuf::from("clean.json")));
         let every = o.kill_every.unwrap();
         assert_eq!(

@@ -1,7 +1,7 @@
 //! `covis-swarm --plot FILE.svg`: the tracking figure of a swarm run, after the one in the
 //! CoViS-Net paper, as a self-contained SVG document (no external resources, no scripts).
 //!
-//! The figure has two panels:
+//! The figure has two panels, and a third with `--bev`:
 //!
 //! 1. **Top-down trajectories.** For each robot its true path (solid line, a hollow circle
 //!    at its start); for each follower also its desired path (thin dashed line, the leader's
@@ -16,6 +16,8 @@
 //!    band in its colour wherever it went more than [`NO_ESTIMATE_GAP_S`] without a usable
 //!    estimate of the leader (an `estimated_leader` sample with a non-finite x or z counts as
 //!    none, so a producer marks unreliable spells by writing NaN or by leaving samples out).
+//! 3. **BEV grids** (`--bev`, [`crate::bev_plot`]): some robots' latest grids beside the truth
+//!    and their own view; the obstacles are then drawn in the trajectory panel (grey).
 //!
 //! Invariants:
 //!
@@ -78,6 +80,10 @@ pub struct PlotData {
     pub robots: Vec<RobotTrace>,
     /// Events to mark on the error panel's time axis.
     pub markers: Vec<Marker>,
+    /// Obstacles (`--bev`): world rectangles `[x0, z0, x1, z1]`, metres.
+    pub obstacles: Vec<[f64; 4]>,
+    /// BEV grids (`--bev`), drawn in a third panel.
+    pub bev: Vec<crate::bev_plot::BevPanel>,
 }
 
 /// Follower colours, in order (the `covis-sim sweep` palette extended to ten).
@@ -471,7 +477,15 @@ pub fn render(data: &PlotData) -> String {
     }
     let robots = &data.robots;
     let colours = colours(robots);
-    let bounds = trajectory_bounds(robots);
+    let mut bounds = trajectory_bounds(robots);
+    for o in data
+        .obstacles
+        .iter()
+        .filter(|o| o.iter().all(|v| v.is_finite()))
+    {
+        bounds.add((o[0], o[1]));
+        bounds.add((o[2], o[3]));
+    }
     let frame = Frame::fit(
         if bounds.is_empty() {
             Bounds {
@@ -486,14 +500,17 @@ pub fn render(data: &PlotData) -> String {
         TRAJ_H_MIN.max(legend_rows(robots.len()) as f64 * LEGEND_ROW + 8.0),
     );
     let axes = ErrorAxes::fit(data, TRAJ_TOP + frame.h + 72.0);
-    let mut doc = Document::new(&title, axes.bottom + 62.0);
+    let bev_top = axes.bottom + 62.0;
+    let mut doc = Document::new(&title, bev_top + crate::bev_plot::height(&data.bev));
     doc.trajectory_grid(&frame, bounds.is_empty());
+    doc.obstacles(&data.obstacles, &frame);
     doc.estimate_dots(robots, &colours, &frame);
     doc.paths(robots, &colours, &frame);
     doc.legend(robots, &colours);
     doc.error_grid(robots, &colours, &axes);
     doc.error_lines(robots, &colours, &axes);
     doc.markers(&data.markers, &axes);
+    crate::bev_plot::draw(&mut doc.s, &data.bev, bev_top, LEFT, escape);
     doc.finish(&axes)
 }
 
@@ -653,6 +670,21 @@ impl Document {
                 "<text x=\"{:.1}\" y=\"{:.1}\" text-anchor=\"middle\" fill=\"#555\">no position data</text>",
                 LEFT + TRAJ_W / 2.0,
                 TRAJ_TOP + frame.h / 2.0
+            );
+        }
+    }
+
+    /// The obstacles, grey, under everything else.
+    fn obstacles(&mut self, obstacles: &[[f64; 4]], frame: &Frame) {
+        for o in obstacles.iter().filter(|o| o.iter().all(|v| v.is_finite())) {
+            let (a, b) = (frame.map((o[0], o[1])), frame.map((o[2], o[3])));
+            let _ = writeln!(
+                self.s,
+                "<rect x=\"{:.1}\" y=\"{:.1}\" width=\"{:.1}\" height=\"{:.1}\" fill=\"#ccc\"/>",
+                a.0.min(b.0),
+                a.1.min(b.1),
+                (b.0 - a.0).abs(),
+                (b.1 - a.1).abs()
             );
         }
     }
@@ -1012,6 +1044,7 @@ mod tests {
                     label: "robot 3 restarted".into(),
                 },
             ],
+            ..PlotData::default()
         }
     }
 
@@ -1172,6 +1205,7 @@ mod tests {
                 t: 3.0,
                 label: "start".into(),
             }],
+            ..PlotData::default()
         };
         let doc = render(&data);
         well_formed(&doc);
@@ -1189,7 +1223,7 @@ mod tests {
                 tracking_error: vec![(0.0, 0.0)],
                 ..RobotTrace::default()
             }],
-            markers: Vec::new(),
+            ..PlotData::default()
         };
         let doc = render(&data);
         well_formed(&doc);

@@ -19,7 +19,10 @@
 //!   stricter one). A robot killed during the run is judged on its rate while its daemon
 //!   was up (received over the window less its downtime). Isolated: a robot
 //!   whose daemon reported receiving nothing for [`ISOLATED_AFTER_S`] or longer, after the
-//!   settle time and outside the first seconds after its own restart.
+//!   settle time and outside the first seconds after its own restart;
+//! - with `--bev`, per robot the IoU of its own view alone and of its daemon's grid (its
+//!   neighbours' views added) against the true occupancy around it, pooled over its grids
+//!   (`crate::bev`), and how long after its own embedding's last pose event each grid came.
 
 use std::collections::BTreeMap;
 
@@ -94,6 +97,8 @@ pub struct RobotMeasures {
     pub scheduled_after_s: Option<f64>,
     /// `--kill-at`: restart to pose estimates of the leader flowing again, seconds.
     pub tracking_after_s: Option<f64>,
+    /// `--bev`: its BEV grids scored.
+    pub bev: crate::bev::BevScore,
 }
 
 /// Everything the report is built from.
@@ -198,6 +203,47 @@ fn robot_json(r: &RobotMeasures, n: usize, bound: f64) -> Value {
         o.insert("restart".into(), restart);
     }
     Value::Object(o)
+}
+
+/// A robot's `--bev` figures.
+fn bev_json(b: &crate::bev::BevScore) -> Value {
+    json!({
+        "grids": b.grids,
+        "mean_peers": number(b.peers as f64 / b.grids as f64, 2),
+        "iou_own_view": number(b.own.value(), 3),
+        "iou_with_neighbours": number(b.team.value(), 3),
+        "median_after_pose_ms": number(median(&b.after_pose_ms), 2),
+        "p99_after_pose_ms": number(quantile(&b.after_pose_ms, 0.99), 2),
+        "max_after_pose_ms": number(b.after_pose_ms.iter().copied().fold(f64::NAN, f64::max), 2),
+        "unmatched": b.unmatched,
+    })
+}
+
+/// The team's `--bev` figures: IoU pooled over every robot's grids, the latency over all.
+fn bev_team_json(robots: &[RobotMeasures]) -> Value {
+    let mut pooled = crate::bev::BevScore::default();
+    for r in robots {
+        let b = &r.bev;
+        pooled.grids += b.grids;
+        pooled.peers += b.peers;
+        pooled.unmatched += b.unmatched;
+        for (to, from) in [(&mut pooled.own, &b.own), (&mut pooled.team, &b.team)] {
+            to.intersection += from.intersection;
+            to.union += from.union;
+        }
+        pooled.after_pose_ms.extend(&b.after_pose_ms);
+    }
+    let raised = robots
+        .iter()
+        .filter(|r| r.bev.grids > 0 && r.bev.team.value() > r.bev.own.value())
+        .map(|r| r.number)
+        .collect::<Vec<_>>();
+    let mut v = bev_json(&pooled);
+    v["raised"] = json!(raised);
+    v["scored_robots"] = json!(robots.iter().filter(|r| r.bev.grids > 0).count());
+    v["model"] =
+        json!("oracle BEV pair: checks the pipeline, frames and timing, not a learned model");
+    v
 }
 
 /// Checks what the daemons accepted against what the team sent: no peer outside the team
@@ -448,15 +494,19 @@ pub fn build(inputs: &Inputs) -> Value {
     }
     let kills: u32 = inputs.robots.iter().map(|r| r.kills).sum();
     top.insert("kills".into(), json!(kills));
+    if o.bev {
+        top.insert("bev".into(), bev_team_json(inputs.robots));
+    }
+    let robot_json = |r: &RobotMeasures| {
+        let mut v = robot_json(r, n, inputs.bound.bound);
+        if o.bev {
+            v["bev"] = bev_json(&r.bev);
+        }
+        v
+    };
     top.insert(
         "robots".into(),
-        Value::Array(
-            inputs
-                .robots
-                .iter()
-                .map(|r| robot_json(r, n, inputs.bound.bound))
-                .collect(),
-        ),
+        Value::Array(inputs.robots.iter().map(robot_json).collect()),
     );
     Value::Object(top)
 }
@@ -577,6 +627,46 @@ pub fn text(report: &Value) -> String {
     if let Some(v) = report.get("verdict") {
         out.push_str(&verdict_text(v));
     }
+    if let Some(b) = report.get("bev") {
+        out.push_str(&bev_text(report, b));
+    }
+    out
+}
+
+/// The `--bev` lines: per robot and pooled, IoU with the own view and with the neighbours'.
+fn bev_text(report: &Value, team: &Value) -> String {
+    let mut out = format!(
+        "bev ({}):\n{:<7} {:>6} {:>6} {:>9} {:>9} {:>10} {:>10}\n",
+        team["model"].as_str().unwrap_or_default(),
+        "robot",
+        "grids",
+        "peers",
+        "IoU own",
+        "IoU team",
+        "after ms",
+        "p99 ms"
+    );
+    let row = |name: String, b: &Value| {
+        format!(
+            "{:<7} {:>6} {:>6} {:>9} {:>9} {:>10} {:>10}\n",
+            name,
+            b["grids"],
+            cell(&b["mean_peers"], 1),
+            cell(&b["iou_own_view"], 3),
+            cell(&b["iou_with_neighbours"], 3),
+            cell(&b["median_after_pose_ms"], 2),
+            cell(&b["p99_after_pose_ms"], 2)
+        )
+    };
+    for r in report["robots"].as_array().into_iter().flatten() {
+        out.push_str(&row(r["robot"].to_string(), &r["bev"]));
+    }
+    out.push_str(&row("all".into(), team));
+    out.push_str(&format!(
+        "neighbours raised the IoU above the own view's at {} of {} robots\n",
+        team["raised"].as_array().map_or(0, Vec::len),
+        team["scored_robots"]
+    ));
     out
 }
 

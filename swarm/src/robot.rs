@@ -1,6 +1,7 @@
 //! One simulated robot of a swarm run: its body and controller ([`Body`]), its camera feed
 //! ([`CameraFeed`]), its bookkeeping of pose estimates ([`Estimates`]), the record of how it
-//! moved ([`Trace`]), and its daemon: how it is started, the process and link while it
+//! moved ([`Trace`]), its BEV grids scored ([`BevScore`], `--bev`), and its daemon: how it is
+//! started, the process and link while it
 //! runs, and the counts that outlive it when it is killed (`--kill-at`, `--kill-every`);
 //! and how long it heard nothing (isolation).
 //!
@@ -12,6 +13,7 @@ use std::path::PathBuf;
 
 use covis_protocol::rng::splitmix64;
 
+use crate::bev::BevScore;
 use crate::body::{formation_error, Body, Trace};
 use crate::camera::Camera;
 use crate::capture::CameraFeed;
@@ -41,6 +43,8 @@ pub(crate) struct RobotSim {
     pub(crate) estimates: Estimates,
     /// How it moved.
     pub(crate) trace: Trace,
+    /// Its daemon's BEV grids, scored (`--bev`).
+    pub(crate) bev: BevScore,
     /// Its daemon's configuration file and local API socket.
     pub(crate) config: PathBuf,
     pub(crate) socket: PathBuf,
@@ -89,6 +93,7 @@ impl RobotSim {
             camera: CameraFeed::new(camera, first_capture_s),
             estimates: Estimates::default(),
             trace: Trace::default(),
+            bev: BevScore::default(),
             config,
             socket,
             daemon: None,
@@ -121,7 +126,22 @@ impl RobotSim {
         }
         let poses = link.drain_poses();
         self.estimates.record_ages(&poses, settled);
+        self.bev.record_poses(&poses);
         poses
+    }
+
+    /// Scores the BEV grids that arrived since the last call against `world` (`--bev`),
+    /// once `settled`; `t` is now in run seconds.
+    pub(crate) fn score_bevs(&mut self, world: &crate::world::World, t: f64, settled: bool) {
+        let Some(link) = self.link.as_mut() else {
+            return;
+        };
+        for grid in link.drain_bevs() {
+            if settled {
+                let truth = self.camera.truth_at(grid.own_capture_us);
+                self.bev.score(world, &grid, truth, t);
+            }
+        }
     }
 
     /// Looks at its latest status, if new, for a receive rate of zero (isolation); `watched`

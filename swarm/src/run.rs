@@ -6,7 +6,7 @@
 //! own is an error naming it, its exit status and its log tail; the temporary folder is
 //! removed unless `--keep`. The followers' controllers receive nothing but their daemons'
 //! pose events; ground truth is used only to move the robots, to encode the cameras'
-//! embeddings and to score.
+//! embeddings (with `--bev`, what each camera sees of the obstacles) and to score.
 //!
 //! This module is the orchestration: it starts the processes (`launch.rs`: the programs,
 //! the folder, the configs, the hub), drives the robots' parts (`robot.rs`: the body and
@@ -39,6 +39,7 @@ use crate::options::Options;
 use crate::report::RobotMeasures;
 use crate::robot::RobotSim;
 use crate::table::Row;
+use crate::world::World;
 
 /// Physics and control period, seconds.
 pub const TICK_S: f64 = 0.02;
@@ -91,6 +92,8 @@ struct Swarm<'a> {
     /// The reference trajectory's scale for this formation.
     scale: f64,
     bound: DeliveryBound,
+    /// `--bev`: the obstacles.
+    world: Option<World>,
     window_opened_s: Option<f64>,
     markers: Vec<(f64, String)>,
     /// Last: dropped after every child (fields drop in order), so no child writes into
@@ -109,9 +112,17 @@ pub struct Outcome {
 /// Runs the swarm `options` describes.
 pub fn run(options: &Options) -> Result<Outcome, String> {
     let binaries = Binaries::find()?;
-    let oracle = covis_inference::runtime::models_dir().join("oracle_f16.onnx");
+    let models = covis_inference::runtime::models_dir();
+    let oracle = models.join("oracle_f16.onnx");
     let runtime = covis_inference::runtime::default_dylib_path();
-    for p in [&oracle, &runtime] {
+    let bev = options.bev.then(|| {
+        (
+            models.join("bev_oracle.onnx"),
+            models.join("bevdec_oracle.onnx"),
+        )
+    });
+    let bev_files = bev.iter().flat_map(|(a, b)| [a, b]);
+    for p in [&oracle, &runtime].into_iter().chain(bev_files) {
         if !p.is_file() {
             return Err(format!(
                 "{} is missing: run `{}` first",
@@ -127,7 +138,12 @@ pub fn run(options: &Options) -> Result<Outcome, String> {
         .map(|path| read_baseline(path, options.robots))
         .transpose()?;
     let folder = Folder::new(options.keep)?;
-    let mut swarm = Swarm::start(options, &binaries, folder, &oracle, &runtime)?;
+    let models = Models {
+        oracle: &oracle,
+        runtime: &runtime,
+        bev: bev.as_ref().map(|(a, b)| (a.as_path(), b.as_path())),
+    };
+    let mut swarm = Swarm::start(options, &binaries, folder, &models)?;
     swarm.baseline = baseline;
     let result = swarm.drive();
     let outcome = match result {
@@ -143,8 +159,7 @@ impl<'a> Swarm<'a> {
         options: &'a Options,
         binaries: &'a Binaries,
         folder: Folder,
-        oracle: &Path,
-        runtime: &Path,
+        models: &Models,
     ) -> Result<Swarm<'a>, String> {
         let key = folder.file("swarm.key");
         keyfile::generate(&key).map_err(|e| e.to_string())?;
@@ -156,10 +171,10 @@ impl<'a> Swarm<'a> {
             folder: &folder,
             hub_addr,
             key: &key,
-            oracle,
-            runtime,
+            models,
         };
         let robots = provision(options, &offsets, scale, &daemons)?;
+        let world = options.bev.then(|| world_for(options, &offsets, scale));
         let positions = UdpSocket::bind("127.0.0.1:0").map_err(|e| format!("bind: {e}"))?;
         let mut swarm = Swarm {
             options,
@@ -177,6 +192,7 @@ impl<'a> Swarm<'a> {
             limits: Limits::default(),
             scale,
             bound,
+            world,
             window_opened_s: None,
             markers: Vec::new(),
         };
@@ -325,6 +341,11 @@ impl<'a> Swarm<'a> {
                     self.open_window(t);
                 }
                 self.take_estimates(t);
+                if let Some(world) = &self.world {
+                    for r in &mut self.robots {
+                        r.score_bevs(world, t, t >= o.settle_s);
+                    }
+                }
                 for r in &mut self.robots {
                     let grace = r
                         .restart
@@ -531,7 +552,12 @@ impl<'a> Swarm<'a> {
             let Some(link) = r.link.as_mut() else {
                 continue;
             };
-            let Some(tensor) = r.camera.frame(t, truth, leader_truth) else {
+            let view = self
+                .world
+                .as_ref()
+                .map(|w| w.view(truth))
+                .unwrap_or_default();
+            let Some(tensor) = r.camera.frame(t, truth, leader_truth, &view) else {
                 continue;
             };
             match link.publish(&tensor) {
@@ -651,6 +677,30 @@ impl<'a> Swarm<'a> {
                     label: label.clone(),
                 })
                 .collect(),
+            obstacles: self
+                .world
+                .iter()
+                .flat_map(|w| &w.obstacles)
+                .map(|o| [o.x0, o.z0, o.x1, o.z1])
+                .collect(),
+            bev: self
+                .robots
+                .iter()
+                .filter_map(|r| {
+                    let latest = r.bev.latest.as_ref()?;
+                    Some(crate::bev_plot::BevPanel {
+                        name: format!("robot {}", r.number),
+                        t: latest.t,
+                        peers: latest.peers.clone(),
+                        iou_own: r.bev.own.value(),
+                        iou_team: r.bev.team.value(),
+                        truth: latest.truth.clone(),
+                        own: latest.own.clone(),
+                        team: latest.team.clone(),
+                    })
+                })
+                .take(crate::bev_plot::MAX_PANELS)
+                .collect(),
         }
     }
 
@@ -700,13 +750,36 @@ impl<'a> Swarm<'a> {
     }
 }
 
+/// The model files and runtime every robot's daemon is started with.
+struct Models<'m> {
+    oracle: &'m Path,
+    runtime: &'m Path,
+    /// `--bev`: the oracle BEV pair.
+    bev: Option<(&'m Path, &'m Path)>,
+}
+
 /// The files every robot's daemon is started with.
 struct DaemonFiles<'f> {
     folder: &'f Folder,
     hub_addr: SocketAddr,
     key: &'f Path,
-    oracle: &'f Path,
-    runtime: &'f Path,
+    models: &'f Models<'f>,
+}
+
+/// `--bev`'s room: around the leader's reference and every formation place along it,
+/// sampled every 0.25 s over the run (at most two minutes: the references repeat sooner).
+fn world_for(options: &Options, offsets: &[(f64, f64)], scale: f64) -> World {
+    let mut places = Vec::new();
+    let samples = (options.duration_s.min(120.0) / 0.25) as usize;
+    for k in 0..=samples {
+        let (leader, _) = options.trajectory.reference(k as f64 * 0.25, scale);
+        places.push((leader.x, leader.z));
+        places.extend(offsets.iter().map(|&o| {
+            let p = offset_pose(leader, o);
+            (p.x, p.z)
+        }));
+    }
+    World::around(&places, splitmix64(options.seed ^ 0xb0b))
 }
 
 /// The channel's bound B(N) at the run's rate and size.
@@ -751,8 +824,10 @@ fn provision(
                 },
                 api: ApiSection { socket: &socket },
                 inference: InferenceSection {
-                    pose_model: daemons.oracle,
-                    runtime: daemons.runtime,
+                    pose_model: daemons.models.oracle,
+                    runtime: daemons.models.runtime,
+                    bev_model: daemons.models.bev.map(|b| b.0),
+                    bevdec_model: daemons.models.bev.map(|b| b.1),
                 },
             },
             number,
@@ -815,6 +890,7 @@ fn measures(r: &RobotSim, fin: Option<&Status>, window_s: Option<f64>) -> RobotM
         restarted_s: r.restart.restarted_s,
         scheduled_after_s: r.restart.scheduled_after_s,
         tracking_after_s: r.restart.tracking_after_s,
+        bev: r.bev.clone(),
     }
 }
 
