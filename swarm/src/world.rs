@@ -28,7 +28,7 @@ pub const RANGE_M: f64 = 4.5;
 /// How far behind the surface a hit is placed, metres (less than any obstacle is thick).
 pub const SURFACE_DEPTH_M: f64 = 0.05;
 /// Wall thickness, metres.
-const WALL_M: f64 = 0.2;
+const WALL_M: f64 = 0.3;
 /// Room walls this far outside the covered area, metres.
 const WALL_MARGIN_M: f64 = 1.2;
 /// Pillars keep this far from every robot's place, metres.
@@ -138,7 +138,7 @@ impl World {
         // Boxes against the walls, in the band between the area and the walls.
         for side in 0..4 {
             for _ in 0..2 {
-                let size = 0.4 + 0.3 * rng.f64();
+                let size = 0.5 + 0.4 * rng.f64();
                 let along = rng.f64();
                 let inset = size / 2.0 + 0.05;
                 let (x, z) = match side {
