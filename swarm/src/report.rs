@@ -205,6 +205,18 @@ fn robot_json(r: &RobotMeasures, n: usize, bound: f64) -> Value {
     Value::Object(o)
 }
 
+/// Every robot's figures, with `--bev` theirs too.
+fn robots_json(inputs: &Inputs) -> Value {
+    let robot = |r: &RobotMeasures| {
+        let mut v = robot_json(r, inputs.options.robots, inputs.bound.bound);
+        if inputs.options.bev {
+            v["bev"] = bev_json(&r.bev);
+        }
+        v
+    };
+    Value::Array(inputs.robots.iter().map(robot).collect())
+}
+
 /// A robot's `--bev` figures.
 fn bev_json(b: &crate::bev::BevScore) -> Value {
     json!({
@@ -497,17 +509,7 @@ pub fn build(inputs: &Inputs) -> Value {
     if o.bev {
         top.insert("bev".into(), bev_team_json(inputs.robots));
     }
-    let robot_json = |r: &RobotMeasures| {
-        let mut v = robot_json(r, n, inputs.bound.bound);
-        if o.bev {
-            v["bev"] = bev_json(&r.bev);
-        }
-        v
-    };
-    top.insert(
-        "robots".into(),
-        Value::Array(inputs.robots.iter().map(robot_json).collect()),
-    );
+    top.insert("robots".into(), robots_json(inputs));
     Value::Object(top)
 }
 

@@ -19,8 +19,8 @@ use std::time::{Duration, Instant};
 
 use covis_inference::runtime::models_dir;
 use covis_inference::{
-    aggregate_bev, BevModels, Embedding, EmbeddingShape, Model, ModelKind, Worker, WorkerConfig,
-    WorkerEvent, RAW_LEN,
+    aggregate_bev, BevModels, Embedding, EmbeddingShape, Model, ModelKind, ModelOptions, Worker,
+    WorkerConfig, WorkerEvent, RAW_LEN,
 };
 use serde::Serialize;
 
@@ -60,115 +60,133 @@ pub fn run(a: &Args) -> Result<(), Error> {
     let dir = models_dir();
     let path =
         |key: &str, default: &str| a.opt(key).map_or_else(|| dir.join(default), PathBuf::from);
-    let (bev_path, bevdec_path, pose_path) = (
-        path("bev", "bev_upstream.onnx"),
-        path("bevdec", "bevdec_tiny.onnx"),
-        path("pose", "oracle_f16.onnx"),
-    );
-    let options = crate::options(a)?;
-    let shape = EmbeddingShape::DEPLOYED;
-    let runs: usize = a.parse_or("runs", 10)?;
-    let max_batch: usize = a.parse_or("max-batch", 16)?;
-    let peer_counts = a.positive_list("peers", "1,2,4,8,12,16")?;
-    let json = a.switch("json");
-    let mut bev = Model::load(ModelKind::Bev, &bev_path, shape, &options)?;
-    let mut bevdec = Model::load(ModelKind::BevDec, &bevdec_path, shape, &options)?;
-    let inputs = embeddings(
-        shape,
-        1 + peer_counts.iter().max().copied().unwrap_or(0),
-        17,
+    let bench = Bench {
+        bev: path("bev", "bev_upstream.onnx"),
+        bevdec: path("bevdec", "bevdec_tiny.onnx"),
+        pose: path("pose", "oracle_f16.onnx"),
+        options: crate::options(a)?,
+        max_batch: a.parse_or("max-batch", 16)?,
+        json: a.switch("json"),
+    };
+    bench.aggregation(
+        a.parse_or("runs", 10)?,
+        &a.positive_list("peers", "1,2,4,8,12,16")?,
     )?;
-    let raw = [0.25f32; RAW_LEN];
-    if !json {
-        println!(
-            "aggregation: {} + {}, batches of {max_batch}, threads {}",
-            bev_path.display(),
-            bevdec_path.display(),
-            options.intra_threads
-        );
-        println!("| peers | ms / own frame | best ms | ms per term |");
-        println!("|---|---|---|---|");
-    }
-    for &n in &peer_counts {
-        let peers: Vec<(&Embedding, &[f32; RAW_LEN])> =
-            inputs[1..=n].iter().map(|e| (e, &raw)).collect();
-        let t = time_runs(runs, || {
-            aggregate_bev(&mut bev, &mut bevdec, &inputs[0], &peers, max_batch)?;
-            Ok(())
-        })?;
-        let (median, best) = (t.median.as_secs_f64() * 1e3, t.best.as_secs_f64() * 1e3);
-        if json {
-            let line = AggregationJson {
-                peers: n,
-                ms_per_frame: median,
-                best_ms_per_frame: best,
-                runs,
-            };
-            println!("{}", serde_json::to_string(&line)?);
-        } else {
-            println!(
-                "| {n} | {median:.2} | {best:.2} | {:.2} |",
-                median / (n + 1) as f64
-            );
-        }
-    }
-    drop((bev, bevdec));
-    let delay_peers: usize = a.parse_or("delay-peers", 16)?;
-    let seconds: f64 = a.parse_or("seconds", 10.0)?;
-    let camera_hz: f64 = a.parse_or("camera-hz", 15.0)?;
-    if !json {
-        println!();
-        println!(
-            "pose delay: {} with {delay_peers} peers, {camera_hz} Hz for {seconds} s",
-            pose_path.display()
-        );
-        println!("| BEV | frames | pose delay p50 ms | p99 ms | max ms | grids | grid after last pose p50 ms | max ms |");
-        println!("|---|---|---|---|---|---|---|---|");
-    }
-    let bev_models = BevModels::new(&bev_path, &bevdec_path);
-    for with_bev in [None, Some(bev_models)] {
-        let mut config = WorkerConfig::new(&pose_path);
-        config.options = options.clone();
-        config.max_batch = max_batch;
-        let label = if with_bev.is_some() { "on" } else { "off" };
-        config.bev = with_bev;
-        let d = delays(
-            config,
+    bench.pose_delays(
+        a.parse_or("delay-peers", 16)?,
+        a.parse_or("camera-hz", 15.0)?,
+        Duration::from_secs_f64(a.parse_or("seconds", 10.0)?),
+    )
+}
+
+/// What both parts use.
+struct Bench {
+    bev: PathBuf,
+    bevdec: PathBuf,
+    pose: PathBuf,
+    options: ModelOptions,
+    max_batch: usize,
+    json: bool,
+}
+
+impl Bench {
+    /// Part 1: the median time of one grid for each peer count.
+    fn aggregation(&self, runs: usize, peer_counts: &[usize]) -> Result<(), Error> {
+        let shape = EmbeddingShape::DEPLOYED;
+        let mut bev = Model::load(ModelKind::Bev, &self.bev, shape, &self.options)?;
+        let mut bevdec = Model::load(ModelKind::BevDec, &self.bevdec, shape, &self.options)?;
+        let inputs = embeddings(
             shape,
-            delay_peers,
-            camera_hz,
-            Duration::from_secs_f64(seconds),
+            1 + peer_counts.iter().max().copied().unwrap_or(0),
+            17,
         )?;
-        let line = DelayJson {
-            bev: label,
-            peers: delay_peers,
-            frames: d.pose.len(),
-            pose_delay_p50_ms: quantile_ms(&d.pose, 0.5),
-            pose_delay_p99_ms: quantile_ms(&d.pose, 0.99),
-            pose_delay_max_ms: quantile_ms(&d.pose, 1.0),
-            grids: d.grid_after_pose.len(),
-            grid_after_pose_p50_ms: (!d.grid_after_pose.is_empty())
-                .then(|| quantile_ms(&d.grid_after_pose, 0.5)),
-            grid_after_pose_max_ms: (!d.grid_after_pose.is_empty())
-                .then(|| quantile_ms(&d.grid_after_pose, 1.0)),
-        };
-        if json {
-            println!("{}", serde_json::to_string(&line)?);
-        } else {
-            let opt = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{v:.2}"));
+        let raw = [0.25f32; RAW_LEN];
+        if !self.json {
             println!(
-                "| {label} | {} | {:.2} | {:.2} | {:.2} | {} | {} | {} |",
-                line.frames,
-                line.pose_delay_p50_ms,
-                line.pose_delay_p99_ms,
-                line.pose_delay_max_ms,
-                line.grids,
-                opt(line.grid_after_pose_p50_ms),
-                opt(line.grid_after_pose_max_ms)
+                "aggregation: {} + {}, batches of {}, threads {}",
+                self.bev.display(),
+                self.bevdec.display(),
+                self.max_batch,
+                self.options.intra_threads
             );
+            println!("| peers | ms / own frame | best ms | ms per term |");
+            println!("|---|---|---|---|");
         }
+        for &n in peer_counts {
+            let peers: Vec<(&Embedding, &[f32; RAW_LEN])> =
+                inputs[1..=n].iter().map(|e| (e, &raw)).collect();
+            let t = time_runs(runs, || {
+                aggregate_bev(&mut bev, &mut bevdec, &inputs[0], &peers, self.max_batch)?;
+                Ok(())
+            })?;
+            let (median, best) = (t.median.as_secs_f64() * 1e3, t.best.as_secs_f64() * 1e3);
+            if self.json {
+                let line = AggregationJson {
+                    peers: n,
+                    ms_per_frame: median,
+                    best_ms_per_frame: best,
+                    runs,
+                };
+                println!("{}", serde_json::to_string(&line)?);
+            } else {
+                println!(
+                    "| {n} | {median:.2} | {best:.2} | {:.2} |",
+                    median / (n + 1) as f64
+                );
+            }
+        }
+        Ok(())
     }
-    Ok(())
+
+    /// Part 2: pose delays without BEV, then with it.
+    fn pose_delays(&self, peers: usize, camera_hz: f64, duration: Duration) -> Result<(), Error> {
+        if !self.json {
+            println!();
+            println!(
+                "pose delay: {} with {peers} peers, {camera_hz} Hz for {} s",
+                self.pose.display(),
+                duration.as_secs_f64()
+            );
+            println!("| BEV | frames | pose delay p50 ms | p99 ms | max ms | grids | grid after last pose p50 ms | max ms |");
+            println!("|---|---|---|---|---|---|---|---|");
+        }
+        for with_bev in [false, true] {
+            let mut config = WorkerConfig::new(&self.pose);
+            config.options = self.options.clone();
+            config.max_batch = self.max_batch;
+            config.bev = with_bev.then(|| BevModels::new(&self.bev, &self.bevdec));
+            let d = delays(config, peers, camera_hz, duration)?;
+            let grids = (!d.grid_after_pose.is_empty()).then_some(&d.grid_after_pose);
+            let line = DelayJson {
+                bev: if with_bev { "on" } else { "off" },
+                peers,
+                frames: d.pose.len(),
+                pose_delay_p50_ms: quantile_ms(&d.pose, 0.5),
+                pose_delay_p99_ms: quantile_ms(&d.pose, 0.99),
+                pose_delay_max_ms: quantile_ms(&d.pose, 1.0),
+                grids: d.grid_after_pose.len(),
+                grid_after_pose_p50_ms: grids.map(|g| quantile_ms(g, 0.5)),
+                grid_after_pose_max_ms: grids.map(|g| quantile_ms(g, 1.0)),
+            };
+            if self.json {
+                println!("{}", serde_json::to_string(&line)?);
+            } else {
+                let opt = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{v:.2}"));
+                println!(
+                    "| {} | {} | {:.2} | {:.2} | {:.2} | {} | {} | {} |",
+                    line.bev,
+                    line.frames,
+                    line.pose_delay_p50_ms,
+                    line.pose_delay_p99_ms,
+                    line.pose_delay_max_ms,
+                    line.grids,
+                    opt(line.grid_after_pose_p50_ms),
+                    opt(line.grid_after_pose_max_ms)
+                );
+            }
+        }
+        Ok(())
+    }
 }
 
 /// Sorted delays of one measurement.
@@ -182,13 +200,12 @@ struct Delays {
 /// Feeds a worker one own embedding per camera period and `peers` peers, and times the events.
 fn delays(
     config: WorkerConfig,
-    shape: EmbeddingShape,
     peers: usize,
     camera_hz: f64,
     duration: Duration,
 ) -> Result<Delays, Error> {
+    let inputs = embeddings(config.shape, peers + 1, 29)?;
     let (worker, events) = Worker::spawn(config)?;
-    let inputs = embeddings(shape, peers + 1, 29)?;
     let start = Instant::now();
     let collector = std::thread::spawn(move || collect(&events, peers));
     let period = Duration::from_secs_f64(1.0 / camera_hz);
