@@ -85,6 +85,29 @@ fn three_robots_hold_the_formation_and_every_daemon_delivers() {
     assert!(r["drops"].get("auth_failed").is_none(), "{r}");
 }
 
+/// `--bev` with exact estimates: every daemon sends grids with both peers in them, each
+/// within a few milliseconds of its poses (median), and the neighbours' views raise the
+/// pooled IoU above the own views'. The oracle BEV pair: this checks the pipeline and the
+/// frames, not a learned model.
+#[test]
+fn with_bev_the_neighbours_views_raise_the_iou() {
+    let _serial = serial();
+    let r = run("bev", "--robots 3 --duration 14 --settle 4 --noise 0 --bev");
+    let team = &r["bev"];
+    for robot in r["robots"].as_array().unwrap() {
+        let b = &robot["bev"];
+        assert!(b["grids"].as_u64().unwrap() > 50, "{robot}");
+        assert!(f(&b["mean_peers"]) > 1.5, "{robot}");
+        assert!(f(&b["median_after_pose_ms"]) < 20.0, "{robot}");
+        assert!(f(&b["iou_own_view"]) > 0.0, "{robot}");
+    }
+    assert!(
+        f(&team["iou_with_neighbours"]) > f(&team["iou_own_view"]),
+        "{team}"
+    );
+    assert_eq!(team["unmatched"], 0, "{team}");
+}
+
 /// The children of `pid` (from /proc), recursively.
 fn descendants(pid: u32) -> Vec<u32> {
     let mut out = Vec::new();
@@ -324,7 +347,12 @@ fn covisd_accepts_the_config_the_swarm_writes() {
     covis_contract::keyfile::generate(&key).unwrap();
     let socket = dir.join("robot 1.sock");
     // check-config wants the model and the runtime to exist (their contents are run's).
-    for file in ["oracle.onnx", "libonnxruntime.so"] {
+    for file in [
+        "oracle.onnx",
+        "libonnxruntime.so",
+        "bev.onnx",
+        "bevdec.onnx",
+    ] {
         std::fs::write(dir.join(file), b"").unwrap();
     }
     let config = DaemonConfig {
@@ -340,6 +368,8 @@ fn covisd_accepts_the_config_the_swarm_writes() {
         inference: InferenceSection {
             pose_model: &dir.join("oracle.onnx"),
             runtime: &dir.join("libonnxruntime.so"),
+            bev_model: Some(&dir.join("bev.onnx")),
+            bevdec_model: Some(&dir.join("bevdec.onnx")),
         },
     };
     let file = dir.join("robot1.toml");
