@@ -19,6 +19,12 @@ every run writes the same files. Models, all with a dynamic batch axis:
   enc_tiny.onnx         image [B,3,224,224] -> [B,128,24]
   bev_tiny.onnx         x_i, x_j, raw [B,17] -> [B,384]
   bevdec_tiny.onnx      [B,384] -> [B,1,60,60]
+  bev_slow.onnx         tiny bev plus the slow Loop of pose_slow.onnx
+  bev_upstream.onnx     bev at upstream's sizes (f_pose again, then a second f_pose pyramid to 384),
+                        f16 inputs: for the BEV benchmark
+  bev_oracle.onnx, bevdec_oracle.onnx
+      the oracle BEV pair: paints the view points encoded in x_j (rows 1.., below) into a coarse
+      occupancy grid in x_i's frame through raw's relative pose; bevdec upsamples it to 60 x 60
   matmul_peak.onnx      one large MatMul, for the machine's attainable FLOP rate
   contract/*.onnx       deliberately wrong pose models for the contract-check tests
 
@@ -34,6 +40,18 @@ raw[16] = log rot_var with
   var = sigma^2 * (1 + 99 (1 - overlap)),  overlap = clip((cos(dheading) + 0.5) / 1.5, 0, 1),
 so the variance grows with distance and is 100 times larger once the two 120-degree fields of
 view share no direction (|dheading| >= 120 degrees).
+
+Oracle view encoding (kept in sync with inference/src/oracle.rs): rows 1..S of an embedding hold
+what the robot's camera sees, as points (x, z) in its own frame (metres, f16 values), F // 2
+points per row, point k of a row in features 2k, 2k+1; unused points sit at (1000, 1000), outside
+every grid. bev_oracle moves each point of x_j into x_i's frame with the relative pose in raw
+(position raw[0], raw[2]; cos = raw[10] - raw[15], sin = -2 raw[12], the oracle's rotation; all
+zeros, the self loop, is the identity), and marks the coarse cell it falls in: 20 x 20 cells of
+0.3 m over [-3, 3) m in x (columns) and z (rows), the 2 x 2 cells at each corner left out, which
+leaves the 384 features in row-major order. A feature is 1 where any point fell, else 0, so the
+worker's sum over neighbours counts the robots that saw the cell. bevdec_oracle gives each of the
+60 x 60 cells of 0.1 m the count of its coarse cell (3 x 3 fine cells each), as the logit
+10 count - 5: occupied (> 0) where any robot saw something.
 """
 import argparse
 import os
@@ -53,6 +71,7 @@ S, F = 128, 24
 RAW = 17
 BEV_DIM = 384
 BEV_CELLS = 60
+ORACLE_COARSE = 20        # coarse cells per side, 0.3 m each
 UPSTREAM_WIDTHS = (24, 96, 144, 192, 240, 288, 336, 384)
 UPSTREAM_TOKENS = (256, 256, 256, 256, 256, 176, 96, 8)
 UPSTREAM_HEADS = 12
@@ -147,10 +166,19 @@ def transformer_block(g, x, width, heads):
     return g.op("Add", [x, h])
 
 
-def pyramid_pose(g, xi, xj, widths, tokens, heads, s=S, f=F):
+def pyramid_pose(g, xi, xj, widths, tokens, heads, s=S, f=F, extra_embedding=None):
     """f_pose: concat along the sequence, position embedding, pyramid, token 0, LeakyReLU, Linear."""
+    t0, width = pyramid_token0(g, xi, xj, widths, tokens, heads, s, f, extra_embedding)
+    return g.linear(g.op("LeakyRelu", [t0], alpha=0.01), width, RAW)
+
+
+def pyramid_token0(g, xi, xj, widths, tokens, heads, s=S, f=F, extra_embedding=None):
+    """The pyramid of f_pose up to token 0 of its last stage ([B, widths[-1]]); `extra_embedding`
+    ([B, 1, F]) is added to every token with the position embedding."""
     x = g.op("Concat", [xi, xj], axis=1)  # [B, 2S, F]
     x = g.op("Add", [x, g.const(g.rng.normal(0.0, 0.02, (1, 2 * s, f)).astype(np.float32), "pos_emb")])
+    if extra_embedding is not None:
+        x = g.op("Add", [x, extra_embedding])
     width, n = f, 2 * s
     for w, keep in zip(widths, tokens):
         if keep < n:
@@ -160,8 +188,7 @@ def pyramid_pose(g, xi, xj, widths, tokens, heads, s=S, f=F):
             x = g.linear(x, width, w)
             width = w
         x = g.layer_norm(transformer_block(g, x, width, heads), width, 1e-6)
-    t0 = g.op("Gather", [x, g.const(np.array(0, dtype=np.int64))], axis=1)  # [B, width]
-    return g.linear(g.op("LeakyRelu", [t0], alpha=0.01), width, RAW)
+    return g.op("Gather", [x, g.const(np.array(0, dtype=np.int64))], axis=1), width  # [B, width]
 
 
 def raw_output(g, raw, batch="batch"):
@@ -297,14 +324,97 @@ def make_enc():
     return g.model("tiny enc: image -> embedding")
 
 
-def make_bev():
+def make_bev(extra=None, doc="tiny bev: (x_i, x_j, raw) -> per-neighbour BEV feature"):
     g = Graph(4)
     xi, xj = pose_inputs(g, TensorProto.FLOAT)
     raw = g.input("raw", TensorProto.FLOAT, ["batch", RAW])
     feats = g.op("Concat", [g.op("ReduceMean", [xi, g.i64([1])], keepdims=0),
                             g.op("ReduceMean", [xj, g.i64([1])], keepdims=0), raw], axis=1)
-    g.output(g.op("Tanh", [g.linear(feats, 2 * F + RAW, BEV_DIM)]), "bev", TensorProto.FLOAT, ["batch", BEV_DIM])
-    return g.model("tiny bev: (x_i, x_j, raw) -> per-neighbour BEV feature")
+    bev = g.op("Tanh", [g.linear(feats, 2 * F + RAW, BEV_DIM)])
+    if extra is not None:
+        bev = extra(g, xi, bev)
+    g.output(bev, "bev", TensorProto.FLOAT, ["batch", BEV_DIM])
+    return g.model(doc)
+
+
+def make_bev_upstream():
+    """bev at upstream's sizes, as tools/export_upstream_onnx.py exports it: f_pose once more
+    (upstream's edge attribute msg(own, peer)), its raw embedded and added to every token, then
+    a second pyramid of f_pose's architecture whose token 0 (width 384) is the BEV feature."""
+    g = Graph(10)
+    xi, xj = pose_inputs(g, TensorProto.FLOAT16)
+    g.input("raw", TensorProto.FLOAT, ["batch", RAW])  # replaced by the recomputed edge attribute
+    edge = pyramid_pose(g, xi, xj, UPSTREAM_WIDTHS, UPSTREAM_TOKENS, UPSTREAM_HEADS)
+    embedded = g.op("Unsqueeze", [g.linear(edge, RAW, F), g.i64([1])])  # [B, 1, F]
+    t0, width = pyramid_token0(g, xi, xj, UPSTREAM_WIDTHS, UPSTREAM_TOKENS, UPSTREAM_HEADS,
+                               extra_embedding=embedded)
+    assert width == BEV_DIM
+    g.output(t0, "bev", TensorProto.FLOAT, ["batch", BEV_DIM])
+    return g.model("bev at upstream's sizes: f_pose again, then f_pose's pyramid to a 384 feature")
+
+
+def oracle_kept_cells():
+    """The coarse cells the oracle's 384 features stand for: all but the 2 x 2 at each corner."""
+    n, corner = ORACLE_COARSE, 2
+    def in_corner(i):
+        return i < corner or i >= n - corner
+    kept = [r * n + c for r in range(n) for c in range(n) if not (in_corner(r) and in_corner(c))]
+    assert len(kept) == BEV_DIM
+    return kept
+
+
+def make_bev_oracle():
+    g = Graph(0)
+    xi, xj = pose_inputs(g, TensorProto.FLOAT)
+    raw = g.input("raw", TensorProto.FLOAT, ["batch", RAW])
+    mul, add, sub = (lambda a, b: g.op("Mul", [a, b])), (lambda a, b: g.op("Add", [a, b])), \
+        (lambda a, b: g.op("Sub", [a, b]))
+    per_row = 2 * (F // 2)
+    pts = g.op("Reshape", [g.op("Slice", [xj, g.i64([1, 0]), g.i64([S, per_row]), g.i64([1, 2])]),
+                           g.i64([0, -1, 2])])  # [B, N, 2]
+    x, z = (g.op("Gather", [pts, g.const(np.array(k, dtype=np.int64))], axis=2) for k in range(2))  # [B, N]
+    col = lambda k: g.op("Gather", [raw, g.const(np.array([k], dtype=np.int64))], axis=1)  # noqa: E731  [B, 1]
+    cos, sin = sub(col(10), col(15)), mul(col(12), g.f(-2.0))
+    # All-zero raw (the self loop) has cos = sin = 0: make it the identity; a rotation is unchanged.
+    cos = add(cos, sub(g.f(1.0), add(mul(cos, cos), mul(sin, sin))))
+    # R_y(theta) = [[c, 0, s], [0, 1, 0], [-s, 0, c]] takes the peer's frame to the own one.
+    xo = add(add(mul(cos, x), mul(sin, z)), col(0))
+    zo = add(sub(mul(cos, z), mul(sin, x)), col(2))
+    half = g.f(ORACLE_COARSE * 0.3 / 2)
+    cx = g.op("Floor", [g.op("Div", [add(xo, half), g.f(0.3)])])
+    cz = g.op("Floor", [g.op("Div", [add(zo, half), g.f(0.3)])])
+    inside = lambda v: g.op("And", [g.op("GreaterOrEqual", [v, g.f(0.0)]),  # noqa: E731
+                                    g.op("Less", [v, g.f(float(ORACLE_COARSE))])])
+    valid = g.op("And", [inside(cx), inside(cz)])
+    n_cells = ORACLE_COARSE * ORACLE_COARSE
+    # Points outside the grid go to one extra cell, dropped below.
+    index = g.op("Where", [valid, add(mul(cz, g.f(float(ORACLE_COARSE))), cx), g.f(float(n_cells))])
+    index = g.op("Cast", [index], to=TensorProto.INT64)  # [B, N]
+    ones = add(mul(x, g.f(0.0)), g.f(1.0))
+    empty = g.op("Expand", [g.f(0.0), g.op("Concat", [g.op("Slice", [g.op("Shape", [x]), g.i64([0]), g.i64([1])]),
+                                                      g.i64([n_cells + 1])], axis=0)])  # [B, cells + 1]
+    seen = g.op("ScatterElements", [empty, index, ones], axis=1, reduction="max")
+    seen = g.op("Slice", [seen, g.i64([0]), g.i64([n_cells]), g.i64([1])])  # [B, 400]
+    kept = g.op("Gather", [seen, g.const(np.array(oracle_kept_cells(), dtype=np.int64))], axis=1)
+    g.output(kept, "bev", TensorProto.FLOAT, ["batch", BEV_DIM])
+    return g.model("oracle bev: x_j's view points in x_i's frame, one 0/1 feature per coarse cell")
+
+
+def make_bevdec_oracle():
+    g = Graph(0)
+    feat = g.input("bev", TensorProto.FLOAT, ["batch", BEV_DIM])
+    up = np.zeros((BEV_DIM, BEV_CELLS * BEV_CELLS), dtype=np.float32)
+    scale = BEV_CELLS // ORACLE_COARSE
+    for k, cell in enumerate(oracle_kept_cells()):
+        r, c = divmod(cell, ORACLE_COARSE)
+        for dr in range(scale):
+            for dc in range(scale):
+                up[k, (r * scale + dr) * BEV_CELLS + c * scale + dc] = 1.0
+    count = g.op("MatMul", [feat, g.const(up, "upsample")])
+    logits = g.op("Sub", [g.op("Mul", [count, g.f(10.0)]), g.f(5.0)])
+    g.output(g.op("Reshape", [logits, g.i64([-1, 1, BEV_CELLS, BEV_CELLS])]), "logits", TensorProto.FLOAT,
+             ["batch", 1, BEV_CELLS, BEV_CELLS])
+    return g.model("oracle bevdec: coarse counts upsampled to 60 x 60, logit 10 count - 5")
 
 
 def make_bevdec():
@@ -381,6 +491,10 @@ def main():
     save(make_enc(), out("enc_tiny.onnx"))
     save(make_bev(), out("bev_tiny.onnx"))
     save(make_bevdec(), out("bevdec_tiny.onnx"))
+    save(make_bev(slow_extra(args.slow_iterations), "tiny bev plus a slow Loop"), out("bev_slow.onnx"))
+    save(make_bev_oracle(), out("bev_oracle.onnx"))
+    save(make_bev_upstream(), out("bev_upstream.onnx"), stamp_flops=True)
+    save(make_bevdec_oracle(), out("bevdec_oracle.onnx"))
     save(make_peak(args.peak_size), out("matmul_peak.onnx"), stamp_flops=True)
     for name, kwargs in CONTRACT_CASES.items():
         save(make_contract_case(**kwargs), out(f"contract/{name}.onnx"))
