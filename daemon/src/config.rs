@@ -105,9 +105,13 @@ pub struct SocketOptions {
     pub recv_buffer: usize,
     /// Send buffer in bytes.
     pub send_buffer: usize,
-    /// IP TOS byte (e.g. 0xb8, DSCP EF, for the WMM voice queue).
+    /// IP TOS byte (e.g. 0xb8, DSCP EF). It sets the socket's priority, and thereby the
+    /// WMM queue of unicast QoS frames; a Linux mac80211 radio in an IBSS sends covis's
+    /// broadcast on best effort with the legacy DCF parameters whatever it is
+    /// (docs/simulator.md, "Which access category the daemon's frames get").
     pub tos: Option<u8>,
-    /// SO_PRIORITY (0..=6 without CAP_NET_ADMIN; 6 maps to WMM voice).
+    /// SO_PRIORITY (0..=6 without CAP_NET_ADMIN; 6 would be WMM voice for unicast QoS
+    /// frames; as for `tos`, broadcast in an IBSS stays on best effort with DCF parameters).
     pub priority: Option<u32>,
     /// Bind the socket to the interface (SO_BINDTODEVICE) where permitted.
     pub bind_to_device: bool,
@@ -595,7 +599,7 @@ impl Config {
             peer_timeout: Duration::from_millis(p.peer_timeout_ms),
             max_peers: p.max_peers,
             scheduler,
-            phy: Phy { band, rate },
+            phy: Phy::new(band, rate),
             tdma: TdmaConfig {
                 guard: Duration::from_micros(p.guard_us),
                 listen: Duration::from_millis(p.listen_ms),

@@ -105,25 +105,134 @@ impl fmt::Display for Rate {
     }
 }
 
-/// A band and a rate: everything that sets the airtime of a frame.
+/// An 802.11e (EDCA) access category: which of a QoS station's four transmit queues a frame
+/// waits in, each with its own AIFSN and contention window.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AccessCategory {
+    /// AC_BK.
+    Background,
+    /// AC_BE.
+    BestEffort,
+    /// AC_VI.
+    Video,
+    /// AC_VO.
+    Voice,
+}
+
+/// How a station contends for the channel: legacy DCF (DIFS, CWmin = aCWmin) or one EDCA
+/// access category with the standard's default parameters for a QoS station outside an
+/// infrastructure BSS (IEEE 802.11-2020, the `dot11EDCATable` defaults; tabled in
+/// `docs/simulator.md`, "Channel access").
+///
+/// The default is [`ChannelAccess::Dcf`]: a Linux mac80211 radio in an IBSS sends covis's
+/// group-addressed frames as non-QoS data on its best-effort queue, with the legacy
+/// parameters IBSS installs on every queue, whatever `SO_PRIORITY` or TOS the socket sets
+/// (`docs/simulator.md`, "Which access category the daemon's frames get").
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ChannelAccess {
+    /// Legacy DCF: AIFSN 2 (AIFS = DIFS), CWmin = aCWmin, CWmax = aCWmax.
+    #[default]
+    Dcf,
+    /// EDCA with the category's default parameters.
+    Edca(AccessCategory),
+}
+
+impl ChannelAccess {
+    /// Every option, in the order `covis-sim validate` shows them.
+    pub const ALL: [ChannelAccess; 5] = [
+        ChannelAccess::Dcf,
+        ChannelAccess::Edca(AccessCategory::Voice),
+        ChannelAccess::Edca(AccessCategory::Video),
+        ChannelAccess::Edca(AccessCategory::BestEffort),
+        ChannelAccess::Edca(AccessCategory::Background),
+    ];
+
+    /// The name on command lines and in reports: `dcf`, `vo`, `vi`, `be` or `bk`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ChannelAccess::Dcf => "dcf",
+            ChannelAccess::Edca(AccessCategory::Voice) => "vo",
+            ChannelAccess::Edca(AccessCategory::Video) => "vi",
+            ChannelAccess::Edca(AccessCategory::BestEffort) => "be",
+            ChannelAccess::Edca(AccessCategory::Background) => "bk",
+        }
+    }
+
+    /// The option named `name` ([`ChannelAccess::as_str`]).
+    pub fn from_name(name: &str) -> Option<ChannelAccess> {
+        ChannelAccess::ALL.into_iter().find(|a| a.as_str() == name)
+    }
+
+    /// AIFSN: slots after SIFS before the backoff counts (DCF's DIFS is AIFSN 2).
+    pub fn aifsn(self) -> u32 {
+        match self {
+            ChannelAccess::Dcf
+            | ChannelAccess::Edca(AccessCategory::Voice | AccessCategory::Video) => 2,
+            ChannelAccess::Edca(AccessCategory::BestEffort) => 3,
+            ChannelAccess::Edca(AccessCategory::Background) => 7,
+        }
+    }
+
+    /// CWmin given the PHY's aCWmin: VO (aCWmin + 1) / 4 - 1, VI (aCWmin + 1) / 2 - 1,
+    /// otherwise aCWmin.
+    pub fn cw_min(self, a_cw_min: u32) -> u32 {
+        match self {
+            ChannelAccess::Edca(AccessCategory::Voice) => (a_cw_min + 1) / 4 - 1,
+            ChannelAccess::Edca(AccessCategory::Video) => (a_cw_min + 1) / 2 - 1,
+            _ => a_cw_min,
+        }
+    }
+
+    /// CWmax given the PHY's aCWmin: VO (aCWmin + 1) / 2 - 1, VI aCWmin, otherwise aCWmax
+    /// (1023). Broadcast frames are never retried, so the window never grows towards it.
+    pub fn cw_max(self, a_cw_min: u32) -> u32 {
+        match self {
+            ChannelAccess::Edca(AccessCategory::Voice) => (a_cw_min + 1) / 2 - 1,
+            ChannelAccess::Edca(AccessCategory::Video) => a_cw_min,
+            _ => A_CW_MAX,
+        }
+    }
+}
+
+impl fmt::Display for ChannelAccess {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            ChannelAccess::Dcf => f.write_str("DCF"),
+            ChannelAccess::Edca(_) => write!(f, "EDCA AC_{}", self.as_str().to_uppercase()),
+        }
+    }
+}
+
+/// aCWmax of every 802.11a/b/g PHY.
+const A_CW_MAX: u32 = 1023;
+
+/// A band, a rate and the channel access: everything that sets what a frame costs on the air.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Phy {
     /// The band.
     pub band: Band,
     /// The (multicast) rate.
     pub rate: Rate,
+    /// How the frames contend for the channel (default legacy DCF).
+    pub access: ChannelAccess,
 }
 
 impl Default for Phy {
     fn default() -> Self {
-        Phy {
-            band: Band::Ghz5,
-            rate: Rate::OFDM6,
-        }
+        Phy::new(Band::Ghz5, Rate::OFDM6)
     }
 }
 
 impl Phy {
+    /// `rate` in `band` with the default channel access (legacy DCF).
+    pub const fn new(band: Band, rate: Rate) -> Phy {
+        Phy {
+            band,
+            rate,
+            access: ChannelAccess::Dcf,
+        }
+    }
+
     /// The backoff slot time: 9 us for OFDM (short slot), 20 us for DSSS.
     pub fn slot_us(&self) -> u64 {
         if self.rate.is_ofdm() {
@@ -142,35 +251,46 @@ impl Phy {
         }
     }
 
-    /// DIFS = SIFS + 2 slots.
+    /// DIFS = SIFS + 2 slots (the legacy IFS, whatever the channel access).
     pub fn difs_us(&self) -> u64 {
         self.sifs_us() + 2 * self.slot_us()
     }
 
-    /// EIFS = SIFS + DIFS + the airtime of an ACK (14 bytes) at the lowest rate of the
-    /// modulation family.
+    /// AIFS = SIFS + AIFSN slots of the channel access (DIFS under DCF).
+    pub fn aifs_us(&self) -> u64 {
+        self.sifs_us() + u64::from(self.access.aifsn()) * self.slot_us()
+    }
+
+    /// EIFS = SIFS + AIFS + the airtime of an ACK (14 bytes) at the lowest rate of the
+    /// modulation family (under DCF, SIFS + DIFS + ACK).
     pub fn eifs_us(&self) -> u64 {
         let lowest = if self.rate.is_ofdm() {
             Rate::OFDM6
         } else {
             Rate::DSSS1
         };
-        let ack = Phy {
-            band: self.band,
-            rate: lowest,
-        }
-        .txtime_us(14);
-        self.sifs_us() + self.difs_us() + ack
+        let ack = Phy::new(self.band, lowest).txtime_us(14);
+        self.sifs_us() + self.aifs_us() + ack
     }
 
-    /// CWmin: 15 for OFDM, 31 for DSSS. Broadcast frames are never retried, so the
-    /// contention window stays at CWmin.
-    pub fn cw_min(&self) -> u32 {
+    /// The PHY's aCWmin: 15 for OFDM, 31 for DSSS.
+    fn a_cw_min(&self) -> u32 {
         if self.rate.is_ofdm() {
             15
         } else {
             31
         }
+    }
+
+    /// CWmin of the channel access (DCF: 15 for OFDM, 31 for DSSS). Broadcast frames are
+    /// never retried, so the contention window stays at CWmin.
+    pub fn cw_min(&self) -> u32 {
+        self.access.cw_min(self.a_cw_min())
+    }
+
+    /// CWmax of the channel access (reported; broadcast never reaches it).
+    pub fn cw_max(&self) -> u32 {
+        self.access.cw_max(self.a_cw_min())
     }
 
     /// TXTIME of a MAC frame (MPDU) of `mac_bytes` bytes, in microseconds.
@@ -194,9 +314,14 @@ impl Phy {
         self.txtime_us(udp_payload + UDP_OVERHEAD_BYTES)
     }
 
-    /// Mean channel access overhead before a frame: DIFS plus the mean backoff CWmin/2 slots.
+    /// Mean backoff: CWmin / 2 slots (the counter is uniform in 0..=CWmin).
+    pub fn mean_backoff_us(&self) -> f64 {
+        f64::from(self.cw_min()) / 2.0 * self.slot_us() as f64
+    }
+
+    /// Mean channel access overhead before a frame: AIFS plus the mean backoff.
     pub fn mean_access_us(&self) -> f64 {
-        self.difs_us() as f64 + f64::from(self.cw_min()) / 2.0 * self.slot_us() as f64
+        self.aifs_us() as f64 + self.mean_backoff_us()
     }
 }
 
@@ -205,7 +330,7 @@ mod tests {
     use super::*;
 
     fn phy(band: Band, rate: Rate) -> Phy {
-        Phy { band, rate }
+        Phy::new(band, rate)
     }
 
     #[test]
@@ -233,5 +358,42 @@ mod tests {
         let b = phy(Band::Ghz2_4, Rate::DSSS1);
         assert_eq!((b.difs_us(), b.eifs_us(), b.cw_min()), (50, 364, 31));
         assert_eq!(p.mean_access_us(), 101.5);
+    }
+
+    #[test]
+    fn access_categories_have_the_standards_defaults() {
+        // (access, AIFS us, CWmin, CWmax, mean access us) at 5 GHz OFDM.
+        let table = [
+            ("dcf", 34, 15, 1023, 101.5),
+            ("vo", 34, 3, 7, 47.5),
+            ("vi", 34, 7, 15, 65.5),
+            ("be", 43, 15, 1023, 110.5),
+            ("bk", 79, 15, 1023, 146.5),
+        ];
+        for (name, aifs, cw_min, cw_max, mean) in table {
+            let access = ChannelAccess::from_name(name).unwrap_or_else(|| panic!("{name}"));
+            assert_eq!(access.as_str(), name);
+            let p = Phy {
+                access,
+                ..Phy::default()
+            };
+            assert_eq!(
+                (p.aifs_us(), p.cw_min(), p.cw_max()),
+                (aifs, cw_min, cw_max)
+            );
+            assert_eq!(p.mean_access_us(), mean, "{name}");
+            assert_eq!(p.eifs_us(), 16 + aifs + 44, "{name}");
+        }
+        let b = Phy {
+            access: ChannelAccess::Edca(AccessCategory::Voice),
+            ..phy(Band::Ghz2_4, Rate::DSSS1)
+        };
+        assert_eq!((b.cw_min(), b.cw_max(), b.aifs_us()), (7, 15, 50));
+        assert_eq!(ChannelAccess::from_name("ac_vo"), None);
+        assert_eq!(ChannelAccess::default(), ChannelAccess::Dcf);
+        assert_eq!(
+            ChannelAccess::Edca(AccessCategory::Voice).to_string(),
+            "EDCA AC_VO"
+        );
     }
 }

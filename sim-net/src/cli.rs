@@ -5,7 +5,7 @@
 
 use crate::channel::{LossConfig, Propagation};
 use crate::medium::MediumConfig;
-use crate::phy::{Band, Phy, Rate};
+use crate::phy::{Band, ChannelAccess, Phy, Rate};
 
 /// The value stored for a given `--switch`.
 const SWITCH_ON: &str = "on";
@@ -104,7 +104,8 @@ impl Args {
     }
 
     /// The medium options: `--rate-mbps` (1, 6, 9, ... 54; default 6), `--band` (5 or 2.4;
-    /// default 5), `--propagation` (`uniform`, one collision domain, or `indoor`,
+    /// default 5), `--access` (`dcf`, the default, or an EDCA category `vo`, `vi`, `be`,
+    /// `bk`), `--propagation` (`uniform`, one collision domain, or `indoor`,
     /// log-distance), `--queue` (datagrams), `--loss` (i.i.d. probability) and
     /// `--burst-loss P:BURST` (Gilbert-Elliott mean loss and mean burst in frames).
     pub fn medium(&mut self, mut config: MediumConfig) -> Result<MediumConfig, String> {
@@ -117,7 +118,12 @@ impl Args {
             Some(b) => return Err(format!("--band {b}: want 5 or 2.4")),
         };
         let band = if rate.is_ofdm() { band } else { Band::Ghz2_4 };
-        config.phy = Phy { band, rate };
+        let access = match self.take("access") {
+            None => config.phy.access,
+            Some(a) => ChannelAccess::from_name(&a)
+                .ok_or_else(|| format!("--access {a}: want dcf, vo, vi, be or bk"))?,
+        };
+        config.phy = Phy { band, rate, access };
         config.propagation = match self.take("propagation").as_deref() {
             None => config.propagation,
             Some("uniform") => Propagation::default(),
@@ -162,6 +168,14 @@ mod tests {
             .unwrap_or_else(|e| panic!("{e}"));
         assert_eq!((m.phy.rate.mbps(), m.phy.band), (24, Band::Ghz2_4));
         assert!(m.loss.bursts.is_some() && m.loss.iid == 0.02);
+        assert_eq!(m.phy.access, ChannelAccess::Dcf);
+        let mut vo = Args::parse(&args("--access vo")).unwrap_or_else(|e| panic!("{e}"));
+        let m = vo
+            .medium(MediumConfig::default())
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(m.phy.access.as_str(), "vo");
+        let mut bad = Args::parse(&args("--access ac_vo")).unwrap_or_else(|e| panic!("{e}"));
+        assert!(bad.medium(MediumConfig::default()).is_err());
         assert_eq!(a.list("nodes", vec![1usize]), Ok(vec![2, 4, 8]));
         assert!(a.finish().is_ok());
         assert!(Args::parse(&args("--x")).is_err());

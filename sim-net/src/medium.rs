@@ -10,12 +10,13 @@
 //!
 //! # Model (one station per node; see `docs/simulator.md` for every constant)
 //! - Queue: drop-tail FIFO of `queue_capacity` datagrams.
-//! - Channel access (DCF, broadcast): no ACK, no retry, so CW stays at CWmin. A frame reaching
-//!   an idle station whose medium has been idle for its IFS is sent at once; otherwise the
-//!   station draws a backoff in 0..=CWmin. After every transmission it draws a fresh backoff
-//!   (post-backoff), whether or not more frames wait. The counter counts idle slots after DIFS
-//!   (EIFS if the last frame it received was undecodable) and freezes while the medium is busy
-//!   (standard semantics: a busy period costs waiting stations no slot).
+//! - Channel access (broadcast, legacy DCF or one EDCA access category: `phy.access`): no ACK,
+//!   no retry, so CW stays at CWmin. A frame reaching an idle station whose medium has been
+//!   idle for its IFS is sent at once; otherwise the station draws a backoff in 0..=CWmin.
+//!   After every transmission it draws a fresh backoff (post-backoff), whether or not more
+//!   frames wait. The counter counts idle slots after AIFS (DIFS under DCF; EIFS if the last
+//!   frame it received was undecodable) and freezes while the medium is busy (standard
+//!   semantics: a busy period costs waiting stations no slot).
 //! - Carrier sense: a station senses a frame whose preamble it detects (power >= -82 dBm and
 //!   SNR >= 4 dB while listening) or whose power is >= -62 dBm (energy detect), 4 us after the
 //!   frame starts; a station whose own transmission is due within those 4 us transmits anyway,
@@ -566,7 +567,7 @@ impl Medium {
         let ifs = if st.eifs_pending && self.config.eifs {
             phy.eifs_us()
         } else {
-            phy.difs_us()
+            phy.aifs_us()
         };
         st.eifs_pending = false;
         st.countdown_base = now + ifs;

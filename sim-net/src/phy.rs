@@ -1,12 +1,14 @@
 //! Frame error rates: how likely a frame is to be decoded at a given SINR.
 //!
-//! The timing half of the PHY (TXTIME, interframe spaces, backoff) lives in
+//! The timing half of the PHY (TXTIME, interframe spaces, access categories, backoff) lives in
 //! `covis_protocol::airtime` and is re-exported here, so the medium and the schedulers it
 //! measures cost frames identically. The SNR-to-PER curve is a documented approximation
 //! (see [`FrameErrors::per`]), anchored at the standard's receiver sensitivity figures.
 //! Invariant: every function here is total (no panics, no NaN for finite inputs).
 
-pub use covis_protocol::airtime::{Band, Phy, Rate, UDP_OVERHEAD_BYTES};
+pub use covis_protocol::airtime::{
+    AccessCategory, Band, ChannelAccess, Phy, Rate, UDP_OVERHEAD_BYTES,
+};
 
 /// Receiver noise floor in a 20 MHz channel: thermal noise -101 dBm plus a 7 dB noise figure.
 pub const NOISE_FLOOR_DBM: f64 = -94.0;

@@ -10,7 +10,7 @@ use covis_protocol::Instant;
 
 use crate::host::HostConfig;
 use crate::medium::{Medium, MediumConfig, StationId};
-use crate::phy::{Band, Phy, Rate};
+use crate::phy::{AccessCategory, Band, ChannelAccess, Phy, Rate};
 use crate::rng::{splitmix64, Rng};
 use crate::Position;
 
@@ -33,6 +33,37 @@ pub const PERIODIC_REFERENCE: [(usize, f64); 5] =
 
 /// Complete embeddings per (embedding, receiver) in the same reference experiment ("about").
 pub const COMPLETE_REFERENCE: [(usize, f64); 4] = [(4, 0.75), (6, 0.53), (8, 0.32), (10, 0.035)];
+
+/// The standard's channel access parameters at 5 GHz OFDM (aSlotTime 9 us, SIFS 16 us,
+/// aCWmin 15, aCWmax 1023): legacy DCF and the default EDCA parameter set of a QoS station
+/// outside an infrastructure BSS (IEEE 802.11-2020, `dot11EDCATable` defaults), as
+/// (access, AIFS us, CWmin, CWmax).
+pub const ACCESS_REFERENCE: [(ChannelAccess, u64, u32, u32); 5] = [
+    (ChannelAccess::Dcf, 34, 15, 1023),
+    (ChannelAccess::Edca(AccessCategory::Voice), 34, 3, 7),
+    (ChannelAccess::Edca(AccessCategory::Video), 34, 7, 15),
+    (
+        ChannelAccess::Edca(AccessCategory::BestEffort),
+        43,
+        15,
+        1023,
+    ),
+    (
+        ChannelAccess::Edca(AccessCategory::Background),
+        79,
+        15,
+        1023,
+    ),
+];
+
+/// Saturated broadcast collision probability with a fixed window CW (no retries, so it never
+/// grows): each station sends in a slot with probability tau = 2 / (CW + 2) and a frame
+/// collides when any of the other n - 1 sends in its slot, 1 - (1 - tau)^(n - 1) (Bianchi's
+/// model with one backoff stage).
+pub fn fixed_window_collision_probability(cw_min: u32, n: usize) -> f64 {
+    let tau = 2.0 / (f64::from(cw_min) + 2.0);
+    1.0 - (1.0 - tau).powi(n.saturating_sub(1) as i32)
+}
 
 /// How a check's figure is judged against its reference.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -310,14 +341,8 @@ impl Scale {
 /// Every validation check, run at `scale` with `seed`.
 pub fn checks(scale: Scale, seed: u64) -> Vec<Check> {
     let ofdm6 = Phy::default();
-    let ofdm24 = Phy {
-        band: Band::Ghz5,
-        rate: Rate::OFDM24,
-    };
-    let dsss = Phy {
-        band: Band::Ghz2_4,
-        rate: Rate::DSSS1,
-    };
+    let ofdm24 = Phy::new(Band::Ghz5, Rate::OFDM24);
+    let dsss = Phy::new(Band::Ghz2_4, Rate::DSSS1);
     let mut out = Vec::new();
     for (phy, reference) in [(ofdm6, 1976.0), (ofdm24, 512.0), (dsss, 11904.0)] {
         out.push(Check {
@@ -345,6 +370,7 @@ pub fn checks(scale: Scale, seed: u64) -> Vec<Check> {
             tolerance: Tolerance::Relative(0.02),
         });
     }
+    access_checks(&mut out, scale, seed);
     // The reference Monte Carlo figures were computed without EIFS: compare like with like,
     // and report the default model (with EIFS) alongside.
     let reference_semantics = MediumConfig {
@@ -397,6 +423,54 @@ pub fn checks(scale: Scale, seed: u64) -> Vec<Check> {
     out
 }
 
+/// The channel access options: their parameters against the standard's table, and, measured
+/// on the medium, one saturated sender's frame rate against 1 / (airtime + AIFS + mean
+/// backoff) and the saturated collision probability of 2 and 5 stations against the
+/// fixed-window model (without EIFS, like the other collision references).
+fn access_checks(out: &mut Vec<Check>, scale: Scale, seed: u64) {
+    for (access, aifs, cw_min, cw_max) in ACCESS_REFERENCE {
+        let phy = Phy {
+            access,
+            ..Phy::default()
+        };
+        for (what, model, reference) in [
+            ("AIFS (us)", phy.aifs_us() as f64, aifs as f64),
+            ("CWmin", f64::from(phy.cw_min()), f64::from(cw_min)),
+            ("CWmax", f64::from(phy.cw_max()), f64::from(cw_max)),
+        ] {
+            out.push(Check {
+                name: format!("{access}: {what}"),
+                model,
+                reference,
+                tolerance: Tolerance::Exact,
+            });
+        }
+        let config = MediumConfig {
+            phy,
+            eifs: false,
+            ..MediumConfig::default()
+        };
+        let mean_access = aifs as f64 + f64::from(cw_min) / 2.0 * phy.slot_us() as f64;
+        out.push(Check {
+            name: format!("{access}: single-sender ceiling, 1400 B, OFDM 6 (frames/s)"),
+            model: saturated(config, 1, 1400, scale.saturated_s, seed).frames_per_s,
+            reference: 1e6 / (phy.udp_airtime_us(1400) as f64 + mean_access),
+            tolerance: Tolerance::Relative(0.02),
+        });
+        // The model is exact for two stations; beyond, freezing couples the stations'
+        // counters and it overestimates (by 0.005 to 0.036 for DCF's reference row), most
+        // for small windows: N = 5 is shown for comparison.
+        for (n, tolerance) in [(2, Tolerance::Absolute(0.03)), (5, Tolerance::Info)] {
+            out.push(Check {
+                name: format!("{access}: saturated collision probability, N = {n}, no EIFS"),
+                model: saturated(config, n, 1400, scale.saturated_s, seed).collision_probability,
+                reference: fixed_window_collision_probability(cw_min, n),
+                tolerance,
+            });
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     //! Shorter runs of the validation experiments than `covis-sim validate`, with margins.
@@ -425,6 +499,26 @@ mod tests {
         // EIFS after collisions favours the colliders' fresh backoffs: fewer collisions.
         let with = saturated(MediumConfig::default(), 10, 1400, 5.0, 2).collision_probability;
         assert!(with < 0.65, "{with}");
+    }
+
+    #[test]
+    fn access_categories_match_the_standard_and_the_fixed_window_model() {
+        let scale = Scale {
+            saturated_s: 3.0,
+            periodic_s: 0.0,
+            periodic_runs: 0,
+        };
+        let mut out = Vec::new();
+        access_checks(&mut out, scale, 3);
+        assert_eq!(out.len(), 5 * 6);
+        for c in &out {
+            assert!(c.passed(), "{c:?}");
+        }
+        // Voice's window of 3 collides far more often than DCF's 15, at the same N.
+        let vo = out
+            .iter()
+            .find(|c| c.name.starts_with("EDCA AC_VO: saturated") && c.name.contains("N = 5"));
+        assert!(vo.is_some_and(|c| c.model > 0.75), "{vo:?}");
     }
 
     #[test]

@@ -714,10 +714,10 @@ struct DaemonFiles<'f> {
 /// The channel's bound B(N) at the run's rate and size.
 fn delivery_bound(options: &Options) -> Result<DeliveryBound, String> {
     let endpoint = EndpointConfig {
-        phy: covis_protocol::airtime::Phy {
-            band: covis_protocol::airtime::Band::Ghz5,
-            rate: covis_protocol::airtime::Rate::from_mbps(options.rate_mbps).ok_or("bad rate")?,
-        },
+        phy: covis_protocol::airtime::Phy::new(
+            covis_protocol::airtime::Band::Ghz5,
+            covis_protocol::airtime::Rate::from_mbps(options.rate_mbps).ok_or("bad rate")?,
+        ),
         ..EndpointConfig::default()
     };
     DeliveryBound::new(&endpoint, options.robots).map_err(|e| e.to_string())
