@@ -131,7 +131,7 @@ pub struct Report {
     pub phy_rate_mbps: u32,
     /// Datagrams per embedding as the endpoint cuts it.
     pub datagrams_per_embedding: usize,
-    /// T_emb: airtime of one embedding's datagrams with DIFS and mean backoff each, seconds.
+    /// T_emb: airtime of one embedding's datagrams with AIFS and mean backoff each, seconds.
     pub t_emb_s: f64,
     /// C = 1 / T_emb, embeddings per second.
     pub capacity_per_s: f64,
@@ -141,6 +141,14 @@ pub struct Report {
     pub goodput_per_s: f64,
     /// E = G / B(N).
     pub efficiency: f64,
+    /// The channel access the frames were sent with (`dcf`, `vo`, `vi`, `be`, `bk`).
+    pub access: String,
+    /// C_phys: embeddings per second the channel carries, data datagrams only.
+    pub capacity_phys_per_s: f64,
+    /// B_phys(N) = min(camera rate x N, C_phys).
+    pub bound_phys_per_s: f64,
+    /// E_phys = G / B_phys(N).
+    pub efficiency_phys: f64,
     /// Mean age of information over pairs and time, ms.
     pub aoi_mean_ms: f64,
     /// 99th percentile of the age of information over pairs and time, ms.
@@ -266,10 +274,14 @@ pub fn datagram_sizes(config: &EndpointConfig) -> Result<Vec<usize>, SwarmError>
     Ok(sizes)
 }
 
-/// The physical bound on goodput that efficiency is measured against (`docs/simulator.md`,
+/// The bounds on goodput that efficiency is measured against (`docs/simulator.md`,
 /// "Metrics"):
-/// T_emb is the airtime of one embedding's datagrams, each with DIFS and the mean backoff;
-/// C = 1 / T_emb; B(N) = min(camera rate x N, C).
+/// - the schemes' bound: T_emb is the airtime of one embedding's datagrams as the endpoint
+///   cuts them (parity included), each with AIFS and the mean backoff; C = 1 / T_emb;
+///   B(N) = min(camera rate x N, C);
+/// - the physical bound: the same sum over the datagrams of the embedding cut without parity
+///   and without a schedule block, T_phys; C_phys = 1 / T_phys; B_phys(N) =
+///   min(camera rate x N, C_phys). No scheme can deliver more over this channel access.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct DeliveryBound {
     /// Datagrams per embedding.
@@ -280,25 +292,46 @@ pub struct DeliveryBound {
     pub capacity: f64,
     /// B(N), embeddings per second.
     pub bound: f64,
+    /// Data datagrams per embedding (no parity, no schedule block).
+    pub datagrams_phys: usize,
+    /// T_phys, microseconds.
+    pub t_phys_us: f64,
+    /// C_phys, embeddings per second.
+    pub capacity_phys: f64,
+    /// B_phys(N), embeddings per second.
+    pub bound_phys: f64,
 }
 
 impl DeliveryBound {
-    /// The bound for `nodes` endpoints configured as `config` (its PHY is the channel's,
-    /// its camera rate the cameras').
+    /// The bounds for `nodes` endpoints configured as `config` (its PHY and channel access are
+    /// the channel's, its camera rate the cameras').
     pub fn new(config: &EndpointConfig, nodes: usize) -> Result<DeliveryBound, SwarmError> {
         let camera_hz = f64::from(config.camera_rate_hz);
+        let offered = camera_hz * nodes as f64;
         let phy = config.phy;
+        let t_us = |sizes: &[usize]| -> f64 {
+            sizes
+                .iter()
+                .map(|&s| phy.udp_airtime_us(s) as f64 + phy.mean_access_us())
+                .sum()
+        };
         let sizes = datagram_sizes(config)?;
-        let t_emb_us: f64 = sizes
-            .iter()
-            .map(|&s| phy.udp_airtime_us(s) as f64 + phy.mean_access_us())
-            .sum();
-        let capacity = 1e6 / t_emb_us;
+        // datagram_sizes cuts as the naive scheduler does: no schedule block.
+        let data_sizes = datagram_sizes(&EndpointConfig {
+            parity_fragments: 0,
+            ..config.clone()
+        })?;
+        let (t_emb_us, t_phys_us) = (t_us(&sizes), t_us(&data_sizes));
+        let (capacity, capacity_phys) = (1e6 / t_emb_us, 1e6 / t_phys_us);
         Ok(DeliveryBound {
             datagrams: sizes.len(),
             t_emb_us,
             capacity,
-            bound: (camera_hz * nodes as f64).min(capacity),
+            bound: offered.min(capacity),
+            datagrams_phys: data_sizes.len(),
+            t_phys_us,
+            capacity_phys,
+            bound_phys: offered.min(capacity_phys),
         })
     }
 }
@@ -775,6 +808,10 @@ impl Sim {
             bound_per_s: bound.bound,
             goodput_per_s: goodput,
             efficiency: goodput / bound.bound,
+            access: config.medium.phy.access.as_str().to_string(),
+            capacity_phys_per_s: bound.capacity_phys,
+            bound_phys_per_s: bound.bound_phys,
+            efficiency_phys: goodput / bound.bound_phys,
             aoi_mean_ms: self.ages.mean(),
             aoi_p99_ms: self.ages.quantile(0.99),
             aoi_reference_ms,
@@ -912,6 +949,9 @@ mod tests {
         assert_eq!(r.datagrams_per_embedding, 5);
         assert!((r.t_emb_s - 0.0094).abs() < 0.0005, "{}", r.t_emb_s);
         assert_eq!(r.bound_per_s, 45.0);
+        // Without parity the schemes' bound is the physical one.
+        assert_eq!(r.efficiency_phys, r.efficiency);
+        assert_eq!((r.bound_phys_per_s, r.access.as_str()), (45.0, "dcf"));
         assert!(r.efficiency > 0.7 && r.efficiency <= 1.0, "{r:?}");
         assert!(
             r.aoi_mean_ms > 40.0 && r.aoi_mean_ms < 2.0 * r.aoi_reference_ms,

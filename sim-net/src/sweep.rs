@@ -25,6 +25,10 @@ struct Record<'a> {
     bound_per_s: f64,
     goodput_per_s: f64,
     efficiency: f64,
+    access: &'a str,
+    capacity_phys_per_s: f64,
+    bound_phys_per_s: f64,
+    efficiency_phys: f64,
     aoi_mean_ms: f64,
     aoi_p99_ms: f64,
     aoi_reference_ms: f64,
@@ -52,6 +56,10 @@ impl<'a> Record<'a> {
             bound_per_s: r.bound_per_s,
             goodput_per_s: r.goodput_per_s,
             efficiency: r.efficiency,
+            access: &r.access,
+            capacity_phys_per_s: r.capacity_phys_per_s,
+            bound_phys_per_s: r.bound_phys_per_s,
+            efficiency_phys: r.efficiency_phys,
             aoi_mean_ms: r.aoi_mean_ms,
             aoi_p99_ms: r.aoi_p99_ms,
             aoi_reference_ms: r.aoi_reference_ms,
@@ -135,19 +143,22 @@ pub fn json(reports: &[Report]) -> Result<String, serde_json::Error> {
 /// One row per run, aligned for a terminal (and valid Markdown).
 pub fn table(reports: &[Report]) -> String {
     let mut out = String::from(
-        "| scheduler | N | seed | B(N)/s | G/s | E | AoI mean ms | AoI p99 ms | AoI ref ms | Jain | coll/s | qdrop/s | conv s |\n\
-         |---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| scheduler | N | seed | B(N)/s | G/s | E | B_phys/s | E_phys | complete | AoI mean ms | AoI p99 ms | AoI ref ms | Jain | coll/s | qdrop/s | conv s |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in reports {
         let _ = writeln!(
             out,
-            "| {} | {} | {} | {:.1} | {:.1} | {:.3} | {:.1} | {:.1} | {:.1} | {:.3} | {:.1} | {:.1} | {} |",
+            "| {} | {} | {} | {:.1} | {:.1} | {:.3} | {:.1} | {:.3} | {:.3} | {:.1} | {:.1} | {:.1} | {:.3} | {:.1} | {:.1} | {} |",
             r.scheduler,
             r.n,
             r.seed,
             r.bound_per_s,
             r.goodput_per_s,
             r.efficiency,
+            r.bound_phys_per_s,
+            r.efficiency_phys,
+            r.complete_ratio,
             r.aoi_mean_ms,
             r.aoi_p99_ms,
             r.aoi_reference_ms,
@@ -419,6 +430,10 @@ mod tests {
             bound_per_s: 30.0,
             goodput_per_s: 30.0 * e,
             efficiency: e,
+            access: "dcf".into(),
+            capacity_phys_per_s: 120.0,
+            bound_phys_per_s: 30.0,
+            efficiency_phys: e,
             aoi_mean_ms: 80.0,
             aoi_p99_ms: 150.0,
             aoi_reference_ms: f64::INFINITY,
@@ -455,6 +470,8 @@ mod tests {
             .unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(parsed[0]["scheduler"], "a\"b\\");
         assert_eq!(parsed[0]["efficiency"], 1.0);
+        assert_eq!(parsed[0]["efficiency_phys"], 1.0);
+        assert_eq!(parsed[0]["access"], "dcf");
         assert!(parsed[0]["convergence_s"].is_null());
         assert_eq!(table(&rs).lines().count(), 5);
         let s = svg(&rs);

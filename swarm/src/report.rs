@@ -428,6 +428,18 @@ pub fn build(inputs: &Inputs) -> Value {
     top.insert("bound_per_s".into(), number(inputs.bound.bound, 2));
     top.insert("capacity_per_s".into(), number(inputs.bound.capacity, 2));
     top.insert("efficiency".into(), number(goodput / inputs.bound.bound, 3));
+    top.insert(
+        "bound_phys_per_s".into(),
+        number(inputs.bound.bound_phys, 2),
+    );
+    top.insert(
+        "capacity_phys_per_s".into(),
+        number(inputs.bound.capacity_phys, 2),
+    );
+    top.insert(
+        "efficiency_phys".into(),
+        number(goodput / inputs.bound.bound_phys, 3),
+    );
     top.insert("measured_s".into(), number(inputs.window_s, 2));
     top.insert("ran_s".into(), number(inputs.duration_run_s, 2));
     top.insert("interrupted".into(), json!(inputs.interrupted));
@@ -522,11 +534,14 @@ pub fn text(report: &Value) -> String {
     }
     out.push_str(&row("all".into(), report));
     out.push_str(&format!(
-        "goodput {} /s of B(N) {} /s (capacity {} /s): efficiency {}\n",
+        "goodput {} /s of B(N) {} /s (capacity {} /s): efficiency {}; of B_phys(N) {} /s (C_phys {} /s): efficiency_phys {}\n",
         cell(&report["goodput_per_s"], 1),
         cell(&report["bound_per_s"], 1),
         cell(&report["capacity_per_s"], 1),
-        cell(&report["efficiency"], 3)
+        cell(&report["efficiency"], 3),
+        cell(&report["bound_phys_per_s"], 1),
+        cell(&report["capacity_phys_per_s"], 1),
+        cell(&report["efficiency_phys"], 3)
     ));
     if let Some(k) = report.get("kill_at") {
         out.push_str(&format!(
@@ -634,6 +649,10 @@ mod tests {
     }
 
     fn verdict(robots: &[RobotMeasures], baseline: Option<Vec<f64>>) -> Value {
+        report(robots, baseline)["verdict"].clone()
+    }
+
+    fn report(robots: &[RobotMeasures], baseline: Option<Vec<f64>>) -> Value {
         let options = Options {
             robots: robots.len(),
             insider: true,
@@ -659,7 +678,22 @@ mod tests {
             interrupted: false,
             duration_run_s: 25.0,
         };
-        build(&inputs)["verdict"].clone()
+        build(&inputs)
+    }
+
+    #[test]
+    fn efficiency_is_reported_against_both_bounds() {
+        let robots: Vec<RobotMeasures> = (1..=3).map(|k| robot(k, 20.0, 0.0, 0.1)).collect();
+        let r = report(&robots, None);
+        // B(3) = B_phys(3) = 45 (both below capacity); the physical capacity has no parity.
+        assert_eq!(
+            (r["bound_per_s"], r["bound_phys_per_s"]),
+            (json!(45.0), json!(45.0))
+        );
+        let (c, c_phys) = (&r["capacity_per_s"], &r["capacity_phys_per_s"]);
+        assert!(c_phys.as_f64() > c.as_f64(), "{c} {c_phys}");
+        assert_eq!(r["efficiency_phys"], r["efficiency"]);
+        assert!(text(&r).contains("efficiency_phys"));
     }
 
     #[test]

@@ -4,7 +4,7 @@
 //!   tolerance) and exits with status 1 if any is out of tolerance.
 //! - `covis-sim sweep --schedulers LIST --nodes LIST --duration SECONDS --seeds K
 //!   --rate-mbps R [--warmup SECONDS] [--layout clique|line:M|grid:M] [--parity M (default 1)]
-//!   [--loss P] [--burst-loss P:BURST] [--band 5|2.4] [--queue N] [--join K:S,...]
+//!   [--loss P] [--burst-loss P:BURST] [--band 5|2.4] [--access dcf|vo|vi|be|bk] [--queue N] [--join K:S,...]
 //!   [--leave K:S,...] [--json FILE] [--plot FILE.svg]` runs every (scheduler, N, seed), prints a
 //!   table and the speed-up over real time, and writes the JSON and the plot. `--join K:S`
 //!   starts node K (an index, or `last`) S seconds into the run instead of at 0; `--leave K:S`
@@ -21,7 +21,7 @@ use covis_sim_net::validate::{checks, Scale};
 const USAGE: &str = "usage: covis-sim validate [--seed S]\n       \
     covis-sim sweep --schedulers naive --nodes 2,4,8 --duration 60 --seeds 3 --rate-mbps 6 \
     [--warmup 2] [--layout clique|line:M|grid:M] [--parity M] [--loss P] [--burst-loss P:BURST] \
-    [--band 5|2.4] [--queue N] [--join K:S,...] [--leave K:S,...] [--json FILE] [--plot FILE.svg]";
+    [--band 5|2.4] [--access dcf|vo|vi|be|bk] [--queue N] [--join K:S,...] [--leave K:S,...] [--json FILE] [--plot FILE.svg]";
 
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -108,9 +108,10 @@ fn sweep_cmd(args: &[String]) -> Result<bool, String> {
                 simulated += warmup + duration;
                 wall += r.wall_s;
                 eprintln!(
-                    "{} N={n} seed={seed}: E={:.3} AoI={:.1} ms ({:.1} s wall, {:.0}x real time)",
+                    "{} N={n} seed={seed}: E={:.3} E_phys={:.3} AoI={:.1} ms ({:.1} s wall, {:.0}x real time)",
                     r.scheduler,
                     r.efficiency,
+                    r.efficiency_phys,
                     r.aoi_mean_ms,
                     r.wall_s,
                     (warmup + duration) / r.wall_s.max(1e-9)
