@@ -138,7 +138,7 @@ const FLAG_MISSED: u8 = 1;
 /// sets the cycle, is [`crate::EndpointConfig::camera_rate_hz`]: every scheduler reads it.)
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct TdmaConfig {
-    /// Time added to each slot beyond the airtime of its datagrams with DIFS and the largest
+    /// Time added to each slot beyond the airtime of its datagrams with AIFS and the mean
     /// backoff, to absorb transmit jitter and time sync error (default 300 us, the p99 slot
     /// start error the daemon's transmit path is held to).
     pub guard: Duration,
@@ -274,13 +274,15 @@ impl Register for Tdma {
     fn new(setup: Setup) -> Tdma {
         let phy = setup.phy;
         let datagrams = &setup.nominal_datagrams;
-        let worst_backoff = u64::from(phy.cw_min()) * phy.slot_us();
-        let airtime: u64 = datagrams
+        // Each datagram is budgeted its AIFS and the mean backoff, not the largest: the sum of
+        // a slot's backoffs strays little from its mean, the guard covers the start error,
+        // and on the rare overrun carrier sense defers the next holder (docs/scheduling.md).
+        let airtime: f64 = datagrams
             .iter()
-            .map(|&len| phy.difs_us() + worst_backoff + phy.udp_airtime_us(len))
+            .map(|&len| phy.mean_access_us() + phy.udp_airtime_us(len) as f64)
             .sum();
         let guard = crate::time::duration_micros(setup.tdma.guard);
-        let min_slot_us = (airtime + guard).max(1);
+        let min_slot_us = (airtime.ceil() as u64 + guard).max(1);
         let period_us = 1_000_000 / u64::from(setup.camera_rate_hz.max(1));
         let slots_per_period = (period_us / min_slot_us).clamp(1, u64::from(u16::MAX - 1)) as u16;
         let mut rng = Rng::new(setup.seed ^ u64::from(setup.node_id.0).rotate_left(32));
