@@ -174,11 +174,12 @@ impl ChannelAccess {
     }
 
     /// CWmin given the PHY's aCWmin: VO (aCWmin + 1) / 4 - 1, VI (aCWmin + 1) / 2 - 1,
-    /// otherwise aCWmin.
+    /// otherwise aCWmin. (Every aCWmin is 2^k - 1, for which (aCWmin + 1) / 2^j - 1 is
+    /// aCWmin >> j: computed so, it cannot overflow.)
     pub fn cw_min(self, a_cw_min: u32) -> u32 {
         match self {
-            ChannelAccess::Edca(AccessCategory::Voice) => (a_cw_min + 1) / 4 - 1,
-            ChannelAccess::Edca(AccessCategory::Video) => (a_cw_min + 1) / 2 - 1,
+            ChannelAccess::Edca(AccessCategory::Voice) => a_cw_min >> 2,
+            ChannelAccess::Edca(AccessCategory::Video) => a_cw_min >> 1,
             _ => a_cw_min,
         }
     }
@@ -187,7 +188,7 @@ impl ChannelAccess {
     /// (1023). Broadcast frames are never retried, so the window never grows towards it.
     pub fn cw_max(self, a_cw_min: u32) -> u32 {
         match self {
-            ChannelAccess::Edca(AccessCategory::Voice) => (a_cw_min + 1) / 2 - 1,
+            ChannelAccess::Edca(AccessCategory::Voice) => a_cw_min >> 1,
             ChannelAccess::Edca(AccessCategory::Video) => a_cw_min,
             _ => A_CW_MAX,
         }

@@ -686,10 +686,8 @@ mod tests {
         let robots: Vec<RobotMeasures> = (1..=3).map(|k| robot(k, 20.0, 0.0, 0.1)).collect();
         let r = report(&robots, None);
         // B(3) = B_phys(3) = 45 (both below capacity); the physical capacity has no parity.
-        assert_eq!(
-            (r["bound_per_s"], r["bound_phys_per_s"]),
-            (json!(45.0), json!(45.0))
-        );
+        assert_eq!(r["bound_per_s"], json!(45.0));
+        assert_eq!(r["bound_phys_per_s"], json!(45.0));
         let (c, c_phys) = (&r["capacity_per_s"], &r["capacity_phys_per_s"]);
         assert!(c_phys.as_f64() > c.as_f64(), "{c} {c_phys}");
         assert_eq!(r["efficiency_phys"], r["efficiency"]);
