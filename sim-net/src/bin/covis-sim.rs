@@ -4,11 +4,12 @@
 //!   tolerance) and exits with status 1 if any is out of tolerance.
 //! - `covis-sim sweep --schedulers LIST --nodes LIST --duration SECONDS --seeds K
 //!   --rate-mbps R [--warmup SECONDS] [--layout clique|line:M|grid:M] [--parity M (default 1)]
-//!   [--loss P] [--burst-loss P:BURST] [--band 5|2.4] [--access dcf|vo|vi|be|bk] [--queue N] [--join K:S,...]
-//!   [--leave K:S,...] [--json FILE] [--plot FILE.svg]` runs every (scheduler, N, seed), prints a
-//!   table and the speed-up over real time, and writes the JSON and the plot. `--join K:S`
-//!   starts node K (an index, or `last`) S seconds into the run instead of at 0; `--leave K:S`
-//!   stops it at S.
+//!   [--loss P] [--burst-loss P:BURST] [--band 5|2.4] [--access dcf|vo|vi|be|bk] [--queue N]
+//!   [--join K:S,...] [--leave K:S,...] [--json FILE] [--plot FILE.svg]` runs every
+//!   (scheduler, N, seed), prints a table and the speed-up over real time, and writes the JSON
+//!   and the plot. `--join K:S` starts node K (an index, or `last`) S seconds into the run
+//!   instead of at 0; `--leave K:S` stops it at S. `--access` is the channel access (legacy
+//!   DCF, the default, or an EDCA access category; docs/simulator.md).
 
 use std::process::ExitCode;
 
