@@ -196,3 +196,22 @@ fn limeric_starts_at_half_the_camera_rate() {
         );
     }
 }
+
+#[test]
+fn the_minimal_slot_budgets_the_mean_backoff() {
+    // At 6 Mbit/s with parity 1 a slot holds 5 datagrams of 1282 bytes (1820 us each) and one
+    // of 1397 (1972 us, with the schedule block), each with DIFS and the mean backoff (101.5
+    // us), plus the 300 us guard: 11 981 us. With the largest backoff (169 us) it would be
+    // 12 386 us. A 41 Hz camera period (24 390 us) fits two of the first, one of the second.
+    let config = EndpointConfig {
+        scheduler: SchedulerKind::Tdma,
+        camera_rate_hz: 41,
+        ..EndpointConfig::default()
+    };
+    let mut ep = endpoint_with(1, 1, key(2), config);
+    run_alone(&mut ep, at(300));
+    let st = ep.scheduler_status(at(300));
+    assert_eq!(st.state, SchedulerState::Active, "{st:?}");
+    assert_eq!(st.cycle_slots, 2, "{st:?}");
+    assert!(st.slot_us >= 11_981, "{st:?}");
+}
