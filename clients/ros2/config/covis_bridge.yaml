@@ -1,0 +1,25 @@
+# Parameters of the covis ROS 2 bridge (covis_ros2/bridge.py); `/**` matches the node in any
+# namespace. The launch file sets `frame_prefix` from its `robot` argument.
+/**:
+  ros__parameters:
+    # covisd's local API socket (the user needs the socket's group, `covis` by default).
+    socket: /run/covisd/covisd.sock
+    # Prepended to every frame id this node names, e.g. "robot1/": eight robots never share one.
+    frame_prefix: ""
+    # This robot's body frame (REP 103: x forward, y left, z up).
+    base_frame: base_link
+    # A peer's base_link as estimated by this robot; {peer} is its covis node id.
+    peer_frame: "covis_peer_{peer}"
+    # The camera's pose in base_frame: metres, and roll/pitch/yaw in radians of a frame whose
+    # x is the optical axis and z the camera's up (the peers are assumed mounted alike).
+    camera_to_base:
+      translation: [0.0, 0.0, 0.0]
+      rpy: [0.0, 0.0, 0.0]
+    # QoS of the pose topics: reliable | best_effort, and the keep-last depth.
+    qos:
+      reliability: reliable
+      depth: 10
+    # TF from base_frame to each peer_frame (needs tf2_ros).
+    publish_tf: true
+    # Seconds between polls of covisd's status and peer table (time mapping, diagnostics).
+    poll_period_s: 1.0

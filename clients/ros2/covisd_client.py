@@ -1,0 +1,1 @@
+../python/covisd_client.py

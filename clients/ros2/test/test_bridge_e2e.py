@@ -1,0 +1,348 @@
+"""End to end, for real: two covisd over covis-air with the oracle pose model, the bridge as its
+own process (the package's entry point and parameters file), an rclpy subscriber here. Run by
+`cargo test -p covisd --test ros2` (daemon/tests/ros2.rs), which provides the environment:
+
+    COVISD_BIN               the covisd binary
+    COVIS_A_CONFIG, COVIS_A_SOCKET, COVIS_B_CONFIG, COVIS_B_SOCKET
+                             two robots of one team (node ids 1 and 2, same hub, oracle model)
+
+Checks, against the oracle's true relative pose: a peer 5 m ahead is +x, 3 m to the left +y,
+one turned 90 degrees left has yaw +90 degrees; frame ids carry the robot prefix; stamps are the
+capture time mapped onto the ROS clock; covariance is in the message's units. Then: covisd
+restarts (the bridge reconnects), the peer is lost (diagnostics say so), the peer comes back
+with another model (diagnostics say so, and no pose of it is published). Prints the bridge's
+latency: pose event (read by a direct covisd client here) to ROS message (received here).
+"""
+
+import math
+import os
+import signal
+import statistics
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseWithCovarianceStamped
+from rclpy.executors import SingleThreadedExecutor
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+PACKAGE = os.path.dirname(HERE)
+sys.path.insert(0, PACKAGE)
+from covisd_client import Client, CovisdError  # noqa: E402
+from covis_ros2.frames import matrix_to_rpy, quaternion_to_matrix  # noqa: E402
+
+MODEL_ID = "oyu1brtpe18"
+ROWS, FEATURES = 128, 24
+OWN = (1.0, 2.0, 0.3)  # robot 1's true world pose (x, z, heading)
+
+
+#: Log files shown when a check fails.
+LOGS = []
+
+
+def fail(message):
+    for path in LOGS:
+        with open(path, errors="replace") as f:
+            print(f"--- {path} (last 40 lines)\n" + "".join(f.readlines()[-40:]), flush=True)
+    print(f"FAIL: {message}", flush=True)
+    raise SystemExit(1)
+
+
+def check(condition, message):
+    if not condition:
+        fail(message)
+
+
+def oracle_embedding(x, z, heading):
+    """docs/models.md, "The oracle pose model and its encoding"."""
+    heading = (heading + math.pi) % (2 * math.pi) - math.pi
+    values = []
+    for v in (x, z, heading):
+        rest = v
+        for _ in range(3):
+            term = np.float16(rest)
+            values.append(term)
+            rest -= float(term)
+    t = np.zeros((ROWS, FEATURES), dtype="<f2")
+    t[0, :9] = values
+    return t.tobytes()
+
+
+def world_pose_of(forward, left, yaw):
+    """Robot 2's world pose that puts it `forward`/`left` of robot 1, turned by `yaw` (REP 103
+    terms). Model frame: x right, z back, so p_ij = (-left, 0, -forward); p_j = p_i + R_i p_ij
+    with R_i the rotation by the heading about +Y."""
+    x, z, h = OWN
+    px, pz = -left, -forward
+    c, s = math.cos(h), math.sin(h)
+    return x + c * px + s * pz, z - s * px + c * pz, h + yaw
+
+
+class Daemon:
+    def __init__(self, name):
+        self.config = os.environ[f"COVIS_{name}_CONFIG"]
+        self.socket = os.environ[f"COVIS_{name}_SOCKET"]
+        self.log = open(self.config + ".log", "ab")
+        LOGS.append(self.log.name)
+        self.proc = None
+
+    def start(self):
+        self.proc = subprocess.Popen([os.environ["COVISD_BIN"], "run", "--config", self.config],
+                                     stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                     stderr=self.log)
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            check(self.proc.poll() is None, f"covisd {self.config} exited: see {self.log.name}")
+            try:
+                with Client(self.socket) as c:
+                    c.status()
+                return
+            except CovisdError:
+                time.sleep(0.05)
+        fail(f"covisd {self.config} did not open {self.socket}")
+
+    def stop(self):
+        if self.proc and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            self.proc.wait(10)
+
+
+class Publisher(threading.Thread):
+    """Publishes each robot's oracle embedding at 15 Hz, whatever the daemons do."""
+
+    def __init__(self, daemons):
+        super().__init__(daemon=True)
+        self.daemons = daemons
+        self.poses = {"A": OWN, "B": world_pose_of(5.0, 0.0, 0.0)}
+        self.models = {"A": MODEL_ID, "B": MODEL_ID}
+        self.running = True
+
+    def run(self):
+        clients = {}
+        while self.running:
+            for name, daemon in self.daemons.items():
+                try:
+                    if name not in clients:
+                        clients[name] = Client(daemon.socket)
+                    clients[name].publish(oracle_embedding(*self.poses[name]), ROWS, FEATURES,
+                                          model_id=self.models[name])
+                except (CovisdError, OSError):
+                    clients.pop(name, None)
+            time.sleep(1 / 15)
+
+
+class DirectEvents(threading.Thread):
+    """covisd's pose events as a client reads them, with their arrival times (monotonic ns)."""
+
+    def __init__(self, socket):
+        super().__init__(daemon=True)
+        self.socket, self.events = socket, []
+
+    def run(self):
+        try:
+            with Client(self.socket) as c:
+                for header, _ in c.subscribe(["pose"]):
+                    if header.get("event") == "pose":
+                        self.events.append((time.monotonic_ns(), header))
+        except (CovisdError, OSError):
+            pass
+
+
+class Listener:
+    """The ROS side: pose messages of peer 2 and the diagnostics, with arrival times."""
+
+    def __init__(self):
+        self.node = rclpy.create_node("covis_bridge_test")
+        self.poses, self.diagnostics = [], []
+        self.node.create_subscription(PoseWithCovarianceStamped, "/covis/peer_2/pose",
+                                      lambda m: self.poses.append((time.monotonic_ns(), m)), 50)
+        self.node.create_subscription(DiagnosticArray, "/diagnostics",
+                                      lambda m: self.diagnostics.append(m), 50)
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        threading.Thread(target=self.executor.spin, daemon=True).start()
+
+    def ros_now_ns(self):
+        return self.node.get_clock().now().nanoseconds
+
+    def wait_pose(self, want, after_ns, limit=15.0):
+        """The first pose received after `after_ns` within 1 mm of `want` (x, y, z)."""
+        deadline = time.monotonic() + limit
+        while time.monotonic() < deadline:
+            for rx, m in list(self.poses):
+                p = m.pose.pose.position
+                if rx > after_ns and math.dist((p.x, p.y, p.z), want) < 1e-3:
+                    return rx, m
+            time.sleep(0.02)
+        last = self.poses[-1][1].pose.pose.position if self.poses else None
+        fail(f"no pose near {want} within {limit} s (last: {last})")
+
+    def wait_status(self, name, predicate, limit=15.0):
+        """The first diagnostic status called `name` (received from now on) that satisfies
+        `predicate(status, values)`."""
+        seen = len(self.diagnostics)
+        deadline = time.monotonic() + limit
+        last = None
+        while time.monotonic() < deadline:
+            for array in self.diagnostics[seen:]:
+                for s in array.status:
+                    if s.name == name:
+                        last = s
+                        if predicate(s, {kv.key: kv.value for kv in s.values}):
+                            return s
+            time.sleep(0.05)
+        fail(f"no diagnostic {name!r} as expected within {limit} s (last: {last})")
+
+
+def network_offset_ns(listener, socket):
+    """This test's own mapping of network time onto the ROS clock (tightest of 20 samples)."""
+    best = None
+    with Client(socket) as c:
+        for _ in range(20):
+            before = listener.ros_now_ns()
+            network = c.status()["network_time_us"]
+            after = listener.ros_now_ns()
+            if best is None or after - before < best[0]:
+                best = (after - before, (before + after) // 2 - network * 1000)
+    return best[1]
+
+
+def check_scenario(listener, publisher, direct, forward, left, yaw, offset_ns):
+    publisher.poses["B"] = world_pose_of(forward, left, yaw)
+    rx, m = listener.wait_pose((forward, left, 0.0), time.monotonic_ns())
+    check(m.header.frame_id == "robot1/base_link", f"frame id {m.header.frame_id}")
+    roll, pitch, got_yaw = matrix_to_rpy(quaternion_to_matrix(
+        (m.pose.pose.orientation.x, m.pose.pose.orientation.y, m.pose.pose.orientation.z,
+         m.pose.pose.orientation.w)))
+    check(abs(roll) < 1e-4 and abs(pitch) < 1e-4 and abs(got_yaw - yaw) < 1e-4,
+          f"rpy {(roll, pitch, got_yaw)}, want yaw {yaw}")
+    # The stamp is robot 1's capture time on the ROS clock, not the time of publication.
+    stamp_ns = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+    events = [h for _, h in direct.events]
+    capture_us = min(events, key=lambda h: abs(h["own_capture_time_us"] * 1000 + offset_ns
+                                               - stamp_ns))["own_capture_time_us"]
+    error_ms = abs(capture_us * 1000 + offset_ns - stamp_ns) / 1e6
+    check(error_ms < 5.0, f"stamp {stamp_ns} is {error_ms:.3f} ms off the capture time")
+    # Covariance in the message's units: the oracle's variances (docs/models.md) on REP 103
+    # axes, the rotation's as rad^2 (4 x the chordal variance).
+    d = math.hypot(forward, left)
+    overlap = min(1.0, max(0.0, (math.cos(yaw) + 0.5) / 1.5))
+    grow = 1 + 99 * (1 - overlap)
+    pos_var = (0.05 + 0.02 * d) ** 2 * grow
+    rot_var = 4 * (0.01 + 0.002 * d) ** 2 * grow
+    cov = m.pose.covariance
+    for i, want in enumerate([pos_var] * 3 + [rot_var] * 3):
+        check(abs(cov[i * 7] - want) < 1e-3 * want, f"covariance[{i}][{i}] {cov[i * 7]} vs {want}")
+    print(f"ok: peer {forward} m ahead, {left} m left, yaw {math.degrees(yaw):.0f} deg -> "
+          f"({m.pose.pose.position.x:.4f}, {m.pose.pose.position.y:.4f}, "
+          f"{m.pose.pose.position.z:.4f}) yaw {math.degrees(got_yaw):.4f} deg, "
+          f"stamp within {error_ms:.3f} ms of the capture time", flush=True)
+
+
+def latency_ms(listener, direct, offset_ns):
+    """Per ROS message: its arrival minus the arrival of the same pose event at a direct client."""
+    by_capture = {}
+    for rx, h in direct.events:
+        if h["peer"] == 2:
+            by_capture.setdefault(h["own_capture_time_us"], rx)
+    out = []
+    for rx, m in listener.poses:
+        stamp_ns = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+        if not by_capture:
+            break
+        capture = min(by_capture, key=lambda c: abs(c * 1000 + offset_ns - stamp_ns))
+        if abs(capture * 1000 + offset_ns - stamp_ns) < 5_000_000:
+            out.append((rx - by_capture[capture]) / 1e6)
+    return out
+
+
+def main():
+    a, b = Daemon("A"), Daemon("B")
+    bridge_log = open(a.config + ".bridge.log", "wb")
+    LOGS.append(bridge_log.name)
+    env = dict(os.environ, PYTHONPATH=PACKAGE + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    bridge = subprocess.Popen(
+        [sys.executable, "-m", "covis_ros2.bridge", "--ros-args", "--params-file",
+         os.path.join(PACKAGE, "config", "covis_bridge.yaml"), "-p", f"socket:={a.socket}",
+         "-p", "frame_prefix:=robot1/", "-p", "poll_period_s:=0.5"],
+        env=env, stdout=bridge_log, stderr=subprocess.STDOUT)
+    rclpy.init()
+    listener = Listener()
+    publisher = None
+    try:
+        # Started before covisd: the bridge says it cannot reach it, and keeps trying.
+        listener.wait_status("covis_bridge: link", lambda s, v: v["connected"] != "True"
+                             and "unreachable" in s.message)
+        a.start()
+        b.start()
+        publisher = Publisher({"A": a, "B": b})
+        publisher.start()
+        direct = DirectEvents(a.socket)
+        direct.start()
+        offset_ns = network_offset_ns(listener, a.socket)
+        check_scenario(listener, publisher, direct, 5.0, 0.0, 0.0, offset_ns)
+        check_scenario(listener, publisher, direct, 0.0, 3.0, 0.0, offset_ns)
+        check_scenario(listener, publisher, direct, 4.0, 0.0, math.pi / 2, offset_ns)
+        check_scenario(listener, publisher, direct, 2.0, -1.0, -0.7, offset_ns)
+        listener.wait_status("covis_bridge: peer 2", lambda s, v: v["state"] == "joined"
+                             and v["received_rate_hz"] != "" and int(v["poses"]) > 0)
+        time.sleep(3.0)  # a few seconds of poses for the latency figures
+        lat = sorted(latency_ms(listener, direct, offset_ns))
+        check(len(lat) >= 20, f"only {len(lat)} poses matched to their events")
+        p50, p99 = statistics.median(lat), lat[min(len(lat) - 1, int(0.99 * len(lat)))]
+        print(f"bridge latency, pose event to ROS message: n={len(lat)} p50={p50:.3f} ms "
+              f"p99={p99:.3f} ms max={lat[-1]:.3f} ms", flush=True)
+        check(p50 < 10.0, f"the bridge adds {p50:.3f} ms (median)")
+
+        # covisd restarts: the bridge reconnects and poses flow again.
+        a.stop()
+        listener.wait_status("covis_bridge: link", lambda s, v: v["connected"] == "False")
+        a.start()
+        restarted = time.monotonic_ns()
+        listener.wait_pose((2.0, -1.0, 0.0), restarted)
+        listener.wait_status("covis_bridge: link", lambda s, v: v["connected"] == "True"
+                             and int(v["reconnects"]) >= 1)
+        print("ok: reconnected after covisd restarted", flush=True)
+
+        # The peer goes away: lost.
+        b.stop()
+        listener.wait_status("covis_bridge: peer 2", lambda s, v: v["state"] == "lost"
+                             and s.level == b"\x01")
+        print("ok: peer loss on /diagnostics", flush=True)
+
+        # It comes back running another model: reported, never paired.
+        publisher.models["B"] = "another-model-v2"
+        b.start()
+        listener.wait_status("covis_bridge: peer 2", lambda s, v: s.level == b"\x02"
+                             and v["model_id"] == "another-model-v2")
+        listener.wait_status("covis_bridge: link", lambda s, v: v["peers_other_model"] == "1")
+        with Client(a.socket) as c:
+            inference = c.status()["inference"]
+        check(inference["model_id"] == MODEL_ID, f"own model {inference['model_id']}")
+        check([m["peer"] for m in inference["model_mismatch"]] == [2], f"{inference}")
+        quiet_from = time.monotonic_ns()
+        time.sleep(1.5)
+        late = [m for rx, m in listener.poses if rx > quiet_from]
+        check(not late, f"{len(late)} poses published for a peer of another model")
+        print("ok: a peer of another model is reported and never paired", flush=True)
+    finally:
+        if publisher:
+            publisher.running = False
+        bridge.send_signal(signal.SIGINT)
+        try:
+            bridge.wait(10)
+        except subprocess.TimeoutExpired:
+            bridge.kill()
+        a.stop()
+        b.stop()
+        listener.executor.shutdown()
+        rclpy.try_shutdown()
+    print("e2e: every check passed", flush=True)
+
+
+if __name__ == "__main__":
+    main()
