@@ -394,7 +394,7 @@ pub struct SlotTiming {
 }
 
 /// The inference worker's counters in [`Status`] (`docs/models.md` defines them).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[allow(missing_docs)] // The worker's counters of the same names.
 pub struct InferenceStatus {
     /// Whether the worker thread runs.
@@ -413,6 +413,24 @@ pub struct InferenceStatus {
     pub failed_runs: u64,
     pub failed_decodes: u64,
     pub events_dropped: u64,
+    /// The model id of this robot's own embeddings (`None` before its first).
+    #[serde(default)]
+    pub model_id: Option<String>,
+    /// Peer embeddings of another model than [`InferenceStatus::model_id`]: never paired.
+    #[serde(default)]
+    pub other_model_embeddings: u64,
+    /// The peers whose latest embedding is of another model, by node id.
+    #[serde(default)]
+    pub model_mismatch: Vec<ModelMismatch>,
+}
+
+/// A peer running another model than this robot (one model per team, `docs/models.md`).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ModelMismatch {
+    /// Its node id.
+    pub peer: u32,
+    /// The model id of its latest embedding.
+    pub model_id: String,
 }
 
 /// The local API's counters in [`Status`].

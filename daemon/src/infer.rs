@@ -3,7 +3,7 @@
 //! subscribers as `pose` and `inference_failure` events.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex, MutexGuard};
 
 use covis_contract::api::{self, EventKind, InferenceStatus, PoseEvent};
 use covis_inference::{
@@ -16,6 +16,7 @@ use tracing::warn;
 use crate::config::InferenceOptions;
 use crate::events::ApiEvent;
 use crate::sys;
+use crate::team_model::{PeerVerdict, TeamModel};
 
 /// A running worker and the daemon's own counters around it.
 pub struct Inference {
@@ -25,6 +26,8 @@ pub struct Inference {
     unusable: AtomicU64,
     /// Set once the worker thread is found stopped.
     dead: AtomicBool,
+    /// One model per team: peers of another model are never paired.
+    team: Mutex<TeamModel>,
 }
 
 impl Inference {
@@ -85,6 +88,7 @@ impl Inference {
             shape,
             unusable: AtomicU64::new(0),
             dead: AtomicBool::new(false),
+            team: Mutex::new(TeamModel::default()),
         }))
     }
 
@@ -115,16 +119,32 @@ impl Inference {
         }
     }
 
-    /// Hands over this robot's own embedding (capture time in network time).
+    fn team(&self) -> MutexGuard<'_, TeamModel> {
+        self.team.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Hands over this robot's own embedding (capture time in network time); first forgets
+    /// the peers of another model than its.
     pub fn submit_own(&self, e: &Embedding) {
+        let forget = self.team().own(e.model_id());
+        for peer in forget {
+            self.worker.remove_peer(u64::from(peer));
+        }
         if let Some(x) = self.convert(e) {
             self.check(self.worker.submit_own(x, e.capture_time_us()));
         }
     }
 
-    /// Hands over a peer's embedding (rejections by a full peer table are counted by the
-    /// worker).
+    /// Hands over a peer's embedding unless it is of another model (rejections by a full
+    /// peer table are counted by the worker).
     pub fn submit_peer(&self, peer: u32, e: &Embedding) {
+        let verdict = self.team().peer(peer, e.model_id());
+        if let PeerVerdict::Refuse { forget } = verdict {
+            if forget {
+                self.worker.remove_peer(u64::from(peer));
+            }
+            return;
+        }
         if let Some(x) = self.convert(e) {
             self.check(
                 self.worker
@@ -135,6 +155,7 @@ impl Inference {
 
     /// Forgets a lost peer.
     pub fn remove_peer(&self, peer: u32) {
+        self.team().remove(peer);
         self.worker.remove_peer(u64::from(peer));
     }
 
@@ -146,6 +167,7 @@ impl Inference {
     /// The worker's counters for status.
     pub fn status(&self) -> InferenceStatus {
         let s = self.worker.stats();
+        let team = self.team();
         InferenceStatus {
             healthy: self.healthy(),
             unusable_embeddings: self.unusable.load(Ordering::Relaxed),
@@ -161,6 +183,9 @@ impl Inference {
             failed_runs: s.failed_runs,
             failed_decodes: s.failed_decodes,
             events_dropped: s.events_dropped,
+            model_id: team.own_model().map(|m| m.as_str().to_owned()),
+            other_model_embeddings: team.other_model_embeddings(),
+            model_mismatch: team.mismatches(),
         }
     }
 }

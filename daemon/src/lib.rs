@@ -17,4 +17,5 @@ pub mod net;
 pub mod notify;
 pub mod run;
 pub mod sys;
+pub mod team_model;
 pub mod transport;

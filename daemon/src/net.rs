@@ -446,6 +446,17 @@ impl Net {
         if let Some(e) = &self.counters.last_send_error {
             warnings.push(format!("sending fails: {e}"));
         }
+        let inference = self.inference.as_ref().map(|i| i.status());
+        if let Some(i) = &inference {
+            warnings.extend(i.model_mismatch.iter().map(|m| {
+                format!(
+                    "peer {} runs model {:?}, this robot {:?}: never paired",
+                    m.peer,
+                    m.model_id,
+                    i.model_id.as_deref().unwrap_or_default()
+                )
+            }));
+        }
         Status {
             node_id: self.ep.node_id().0,
             boot_epoch: format!("{:016x}", self.ep.boot_epoch()),
@@ -483,7 +494,7 @@ impl Net {
                 send_call_p50_us: self.send_time.quantile(0.5),
                 send_call_p99_us: self.send_time.quantile(0.99),
             },
-            inference: self.inference.as_ref().map(|i| i.status()),
+            inference,
             api: None,
         }
     }

@@ -167,3 +167,85 @@ fn sigterm_exits_within_a_second_with_inference_on() {
         );
     }
 }
+
+/// One model per team: a peer publishing embeddings of another model id is counted,
+/// reported in `status` (with a warning) and never paired; same-model peers still are.
+#[test]
+fn a_peer_of_another_model_is_reported_and_never_paired() {
+    let _serial = serial();
+    let oracle = model("oracle_f16.onnx");
+    let (dir, key) = keyed_dir("othermodel", 0x34);
+    let port = start_hub(60);
+    let a = Daemon::start(&dir, "a", &config(port, 1, &key, &oracle));
+    let b = Daemon::start(&dir, "b", &air_config(port, 2, &key));
+    let c = Daemon::start(&dir, "c", &air_config(port, 3, &key));
+    let (mut ca, mut cb, mut cc) = (a.client(), b.client(), c.client());
+    let poses = [
+        PlanarPose::new(0.0, 0.0, 0.0),
+        PlanarPose::new(0.0, -5.0, 0.0),
+        PlanarPose::new(2.0, 0.0, 0.0),
+    ];
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(20)
+        && (a.status()["inference"]["poses"].as_u64() < Some(10)
+            || a.status()["inference"]["other_model_embeddings"].as_u64() < Some(10))
+    {
+        publish(&mut ca, &pose_bytes(poses[0]));
+        publish(&mut cb, &pose_bytes(poses[1]));
+        cc.request(
+            &json!({"op": "publish", "model_id": "another-model", "dtype": "f16",
+                    "rows": 128, "features": 24}),
+            &pose_bytes(poses[2]),
+        )
+        .unwrap();
+        std::thread::sleep(Duration::from_millis(66));
+    }
+    let s = a.status();
+    let inference = &s["inference"];
+    assert_eq!(inference["model_id"], "oyu1brtpe18", "{s:?}");
+    assert_eq!(
+        inference["model_mismatch"],
+        json!([{"peer": 3, "model_id": "another-model"}]),
+        "{s:?}"
+    );
+    assert!(inference["other_model_embeddings"].as_u64().unwrap() >= 10);
+    assert!(inference["poses"].as_u64().unwrap() >= 10, "{s:?}");
+    let warnings = s["warnings"].as_array().unwrap();
+    assert!(
+        warnings.iter().any(|w| w
+            .as_str()
+            .unwrap()
+            .contains("peer 3 runs model \"another-model\"")),
+        "{warnings:?}"
+    );
+    // Poses from here on: only of peer 2, the same model's.
+    let mut sub = a.client();
+    sub.request(&json!({"op": "subscribe", "events": ["pose"]}), &[])
+        .unwrap();
+    let reader = std::thread::spawn(move || {
+        let mut peers = Vec::new();
+        while peers.len() < 10 {
+            match sub.read() {
+                Ok(Some(f)) if f.header["event"] == "pose" => peers.push(f.header["peer"].clone()),
+                Ok(Some(_)) => {}
+                _ => break,
+            }
+        }
+        peers
+    });
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(10) && !reader.is_finished() {
+        publish(&mut ca, &pose_bytes(poses[0]));
+        publish(&mut cb, &pose_bytes(poses[1]));
+        cc.request(
+            &json!({"op": "publish", "model_id": "another-model", "dtype": "f16",
+                    "rows": 128, "features": 24}),
+            &pose_bytes(poses[2]),
+        )
+        .unwrap();
+        std::thread::sleep(Duration::from_millis(66));
+    }
+    let peers = reader.join().unwrap();
+    assert_eq!(peers.len(), 10);
+    assert!(peers.iter().all(|p| p == 2), "{peers:?}");
+}
