@@ -21,6 +21,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use covis_contract::keyfile::{self, KeyAccess, KeyFileIoError};
+use covis_inference::{ExecutionProvider, ProviderOptions};
 use covis_protocol::airtime::{Band, Phy, Rate};
 use covis_protocol::{Auth, EndpointConfig, SchedulerKind, TdmaConfig};
 use serde::Deserialize;
@@ -261,6 +262,31 @@ pub struct InferenceOptions {
     /// A peer's embedding older than this (relative to the own one) is not paired, ms.
     #[serde(default = "default_peer_age")]
     pub max_peer_age_ms: u64,
+    /// Where the models run: `cpu`, `cuda` or `tensorrt` (a GPU build of ONNX Runtime).
+    #[serde(default)]
+    pub execution_provider: ExecutionProvider,
+    /// The GPU (CUDA device ordinal) of `cuda` and `tensorrt`.
+    #[serde(default)]
+    pub device_id: u32,
+    /// `tensorrt` only: fp16 engines.
+    #[serde(default)]
+    pub fp16: bool,
+    /// `tensorrt` only: a writable folder where built engines are kept across restarts.
+    pub engine_cache: Option<PathBuf>,
+    /// What an unusable provider does: `fail` the start (default) or run on the `cpu`.
+    #[serde(default)]
+    pub provider_fallback: ProviderFallback,
+}
+
+/// `inference.provider_fallback`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ProviderFallback {
+    /// The daemon does not start; the error says why.
+    #[default]
+    Fail,
+    /// The models run on the CPU; the log and `covisd status` warn why.
+    Cpu,
 }
 
 fn default_port() -> u16 {
@@ -409,10 +435,12 @@ pub mod range {
     /// `inference.max_peer_age_ms`.
     pub const MAX_PEER_AGE_MS: NumericRange =
         NumericRange::new("inference.max_peer_age_ms", 1, 60_000);
+    /// `inference.device_id` (a CUDA device ordinal).
+    pub const DEVICE_ID: NumericRange = NumericRange::new("inference.device_id", 0, 63);
 }
 
 /// Every numeric option's range.
-pub const NUMERIC_RANGES: [NumericRange; 24] = [
+pub const NUMERIC_RANGES: [NumericRange; 25] = [
     range::WAIT_FOR_INTERFACE,
     range::NODE_ID,
     range::PORT,
@@ -437,6 +465,7 @@ pub const NUMERIC_RANGES: [NumericRange; 24] = [
     range::THREADS,
     range::MAX_BATCH,
     range::MAX_PEER_AGE_MS,
+    range::DEVICE_ID,
 ];
 
 /// A `usize` option as `u64` (saturating: far beyond every range anyway).
@@ -508,6 +537,7 @@ impl Config {
                 (range::THREADS, wide(i.threads)),
                 (range::MAX_BATCH, wide(i.max_batch)),
                 (range::MAX_PEER_AGE_MS, i.max_peer_age_ms),
+                (range::DEVICE_ID, u64::from(i.device_id)),
             ]);
         }
         v
@@ -618,6 +648,7 @@ impl Config {
         let socket_group = self.api.socket_group().map_err(err)?;
         if let Some(inf) = &self.inference {
             inf.check_files().map_err(err)?;
+            inf.check_provider().map_err(err)?;
         }
         Ok(Resolved {
             config: self,
@@ -643,6 +674,30 @@ impl Config {
 }
 
 impl InferenceOptions {
+    /// TensorRT's options belong to TensorRT.
+    fn check_provider(&self) -> Result<(), String> {
+        let tensorrt = self.execution_provider == ExecutionProvider::TensorRt;
+        if !tensorrt && (self.fp16 || self.engine_cache.is_some()) {
+            return Err(format!(
+                "inference.fp16 and inference.engine_cache apply to execution_provider = \
+                 \"tensorrt\" only, not {:?}",
+                self.execution_provider.as_str()
+            ));
+        }
+        Ok(())
+    }
+
+    /// The execution provider's options for `covis-inference`.
+    pub fn provider(&self) -> ProviderOptions {
+        ProviderOptions {
+            provider: self.execution_provider,
+            device_id: self.device_id,
+            fp16: self.fp16,
+            engine_cache: self.engine_cache.clone(),
+            fallback_to_cpu: self.provider_fallback == ProviderFallback::Cpu,
+        }
+    }
+
     /// The model file, and the runtime library where one is configured, must be files.
     fn check_files(&self) -> Result<(), String> {
         let named = [("inference.pose_model", Some(&self.pose_model))];
@@ -914,6 +969,38 @@ mod tests {
             let row = format!("| `{}` | {range} |", r.option);
             assert!(guide.contains(&row), "docs/deployment.md lacks {row:?}");
         }
+    }
+
+    #[test]
+    fn execution_providers_parse_and_tensorrt_options_belong_to_tensorrt() {
+        let dir = temp_dir("providers");
+        let resolve = |extra: &str| {
+            parse(&config_with(&dir, "inference", extra)).and_then(|c| c.resolve(Path::new("t")))
+        };
+        let r = resolve(
+            "execution_provider = \"tensorrt\"\ndevice_id = 1\nfp16 = true\n\
+             engine_cache = \"/var/cache/covisd/tensorrt\"\nprovider_fallback = \"cpu\"",
+        )
+        .unwrap();
+        let p = r.config.inference.as_ref().unwrap().provider();
+        assert_eq!(p.provider, ExecutionProvider::TensorRt);
+        assert_eq!((p.device_id, p.fp16, p.fallback_to_cpu), (1, true, true));
+        assert_eq!(
+            p.engine_cache.as_deref(),
+            Some(Path::new("/var/cache/covisd/tensorrt"))
+        );
+        let cpu = resolve("").unwrap();
+        assert_eq!(
+            cpu.config.inference.as_ref().unwrap().provider(),
+            ProviderOptions::default()
+        );
+        let e = resolve("execution_provider = \"cuda\"\nfp16 = true").unwrap_err();
+        assert!(
+            e.to_string().contains("tensorrt\" only, not \"cuda\""),
+            "{e}"
+        );
+        let e = resolve("execution_provider = \"gpu\"").unwrap_err();
+        assert!(e.to_string().contains("cpu"), "{e}");
     }
 
     #[test]

@@ -7,7 +7,8 @@ use std::sync::{Arc, Mutex, MutexGuard};
 
 use covis_contract::api::{self, EventKind, InferenceStatus, PoseEvent};
 use covis_inference::{
-    Embedding as InfEmbedding, EmbeddingShape, ModelOptions, Worker, WorkerConfig, WorkerEvent,
+    Embedding as InfEmbedding, EmbeddingShape, ModelOptions, Placement, Worker, WorkerConfig,
+    WorkerEvent,
 };
 use covis_protocol::Embedding;
 use tokio::sync::broadcast;
@@ -49,9 +50,10 @@ impl Inference {
             runtime: options.runtime.clone(),
             intra_threads: options.threads,
             spinning: false,
+            provider: options.provider(),
         };
         config.clock = Some(Arc::new(sys::monotonic_us));
-        let (worker, receiver) = Worker::spawn(config).map_err(|e| e.to_string())?;
+        let (worker, receiver) = Worker::spawn(config).map_err(|e| crate::install::explain(&e))?;
         std::thread::Builder::new()
             .name("covisd-poses".into())
             .spawn(move || {
@@ -157,6 +159,11 @@ impl Inference {
     pub fn remove_peer(&self, peer: u32) {
         self.team().remove(peer);
         self.worker.remove_peer(u64::from(peer));
+    }
+
+    /// Where the pose model runs.
+    pub fn placement(&self) -> &Placement {
+        self.worker.placement()
     }
 
     /// Whether the worker thread is still running.

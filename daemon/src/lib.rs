@@ -12,6 +12,7 @@ pub mod cli;
 pub mod config;
 pub mod events;
 pub mod infer;
+pub mod install;
 pub mod logging;
 pub mod net;
 pub mod notify;

@@ -126,7 +126,7 @@ pub fn run(config_path: &Path) -> Result<(), String> {
         warnings.push(w.clone());
     }
     let (events, _) = broadcast::channel(cfg.api.client_queue);
-    let inference = start_inference(cfg, &events, config_path)?;
+    let inference = start_inference(cfg, &events, config_path, &mut warnings)?;
     let transport = open_transport(cfg, node)?;
     if let Some(w) = &transport.bind_warning {
         warn!("{w}");
@@ -196,11 +196,13 @@ fn stop_inference(inference: Arc<Inference>) {
     }
 }
 
-/// Loads the models, if any are configured, and starts the worker.
+/// Loads the models, if any are configured, and starts the worker; a fallback to the CPU is
+/// a warning (log and status).
 fn start_inference(
     cfg: &Config,
     events: &broadcast::Sender<Arc<ApiEvent>>,
     config_path: &Path,
+    warnings: &mut Vec<String>,
 ) -> Result<Option<Arc<Inference>>, String> {
     let Some(options) = &cfg.inference else {
         info!("no models configured: relaying embeddings only");
@@ -208,7 +210,16 @@ fn start_inference(
     };
     let i = Inference::start(options, events.clone())
         .map_err(|e| format!("{}: inference: {e}", config_path.display()))?;
-    info!("pose model {} loaded", options.pose_model.display());
+    let placement = i.placement();
+    info!(
+        "pose model {} loaded, runs on {placement}",
+        options.pose_model.display()
+    );
+    if let Some(why) = &placement.fallback {
+        let w = format!("inference runs on the CPU: {why}");
+        warn!("{w}");
+        warnings.push(w);
+    }
     Ok(Some(i))
 }
 

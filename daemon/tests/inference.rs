@@ -249,3 +249,105 @@ fn a_peer_of_another_model_is_reported_and_never_paired() {
     assert_eq!(peers.len(), 10);
     assert!(peers.iter().all(|p| p == 2), "{peers:?}");
 }
+
+/// A GPU provider on this CPU-only machine and ONNX Runtime: `run` fails with one line that
+/// names the provider, what to install and the way to the CPU; with `provider_fallback =
+/// "cpu"` the daemon starts, computes poses, and warns in its log and `status`.
+#[test]
+fn a_missing_gpu_provider_fails_clearly_or_falls_back_to_the_cpu() {
+    let _serial = serial();
+    let oracle = model("oracle_f16.onnx");
+    let (dir, key) = keyed_dir("provider", 0x35);
+    let port = start_hub(60);
+    let gpu = format!(
+        "{}execution_provider = \"tensorrt\"\nfp16 = true\nengine_cache = \"{}\"\n",
+        config(port, 1, &key, &oracle),
+        dir.path("trt").display()
+    );
+    let path = dir.path("gpu.toml");
+    std::fs::write(
+        &path,
+        format!(
+            "{gpu}[api]\nsocket = \"{}\"\n",
+            dir.path("g.sock").display()
+        ),
+    )
+    .unwrap();
+    let out = std::process::Command::new(bin("covisd"))
+        .args(["run", "--config"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    let last = err.trim_end().lines().last().unwrap_or_default();
+    for needle in [
+        "execution provider tensorrt (device 0) is not usable",
+        "built without TensorrtExecutionProvider",
+        "docs/deployment.md, \"GPU robots\"",
+        "provider_fallback",
+    ] {
+        assert!(last.contains(needle), "{needle:?} missing in {err}");
+    }
+    assert!(!err.contains("setup-inference"), "{err}");
+
+    let fallback = gpu.replace(
+        "execution_provider = \"tensorrt\"",
+        "execution_provider = \"tensorrt\"\nprovider_fallback = \"cpu\"",
+    );
+    let a = Daemon::start(&dir, "a", &fallback);
+    let b = Daemon::start(&dir, "b", &config(port, 2, &key, &oracle));
+    let (mut ca, mut cb) = (a.client(), b.client());
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(20)
+        && a.status()["inference"]["poses"].as_u64() == Some(0)
+    {
+        publish(&mut ca, &pose_bytes(PlanarPose::new(0.0, 0.0, 0.0)));
+        publish(&mut cb, &pose_bytes(PlanarPose::new(0.0, -5.0, 0.0)));
+        std::thread::sleep(Duration::from_millis(66));
+    }
+    let s = a.status();
+    assert!(s["inference"]["poses"].as_u64().unwrap() > 0, "{s:?}");
+    let warnings = serde_json::to_string(&s["warnings"]).unwrap();
+    assert!(
+        warnings.contains("inference runs on the CPU: execution provider tensorrt"),
+        "{warnings}"
+    );
+}
+
+/// No ONNX Runtime where the config says: the error names the install step, not the
+/// development checkout's script.
+#[test]
+fn a_missing_runtime_names_the_install_step() {
+    let _serial = serial();
+    let oracle = model("oracle_f16.onnx");
+    let (dir, key) = keyed_dir("noruntime", 0x36);
+    let port = start_hub(10);
+    let empty = dir.path("libonnxruntime.so");
+    std::fs::write(&empty, b"not a library").unwrap();
+    let text = format!(
+        "{}[inference]\npose_model = \"{}\"\nruntime = \"{}\"\n[api]\nsocket = \"{}\"\n",
+        air_config(port, 1, &key),
+        oracle.display(),
+        empty.display(),
+        dir.path("r.sock").display()
+    );
+    let path = dir.path("r.toml");
+    std::fs::write(&path, text).unwrap();
+    let out = std::process::Command::new(bin("covisd"))
+        .args(["run", "--config"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    let last = err.trim_end().lines().last().unwrap_or_default();
+    for needle in [
+        "cannot load ONNX Runtime from",
+        "inference.runtime",
+        "docs/deployment.md, \"5. ONNX Runtime and the models\"",
+    ] {
+        assert!(last.contains(needle), "{needle:?} missing in {err}");
+    }
+    assert!(!err.contains("setup-inference"), "{err}");
+}

@@ -3,6 +3,7 @@
 use std::fmt;
 use std::path::PathBuf;
 
+use crate::provider::ExecutionProvider;
 use crate::provision::{ORT_VERSION, PROVISION_COMMAND};
 
 /// Everything that can go wrong in this crate. Every variant's message says what was expected
@@ -30,6 +31,15 @@ pub enum Error {
         /// The model file.
         model: PathBuf,
         /// ONNX Runtime's reason.
+        reason: String,
+    },
+    /// The execution provider asked for cannot run the model (`provider` module docs).
+    Provider {
+        /// The provider asked for.
+        provider: ExecutionProvider,
+        /// Its device.
+        device_id: u32,
+        /// Why: not in this ONNX Runtime build, failed to register, or no such device.
         reason: String,
     },
     /// A model's inputs or outputs do not match the contract of its kind (docs/models.md).
@@ -65,6 +75,14 @@ impl fmt::Display for Error {
             Error::ModelLoad { model, reason } => {
                 write!(f, "cannot load model `{}`: {reason}", model.display())
             }
+            Error::Provider {
+                provider,
+                device_id,
+                reason,
+            } => write!(
+                f,
+                "execution provider {provider} (device {device_id}) is not usable: {reason}"
+            ),
             Error::Contract { model, problem } => {
                 write!(f, "model `{}` breaks its contract: {problem}", model.display())
             }

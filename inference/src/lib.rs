@@ -7,7 +7,8 @@
 //! - [`runtime`]: loads `libonnxruntime.so` with `ort::init_from`; [`provision`]: where
 //!   `tools/setup-inference.sh` puts it and the test models.
 //! - [`contract`]: the inputs and outputs each model kind must have, checked on load.
-//! - [`model`]: one loaded model; batches of pairs in, raw outputs out.
+//! - [`model`]: one loaded model; batches of pairs in, raw outputs out; [`provider`]: on the
+//!   CPU, CUDA or TensorRT.
 //! - [`decode`](mod@decode): the 17 raw outputs to position, variance and quaternion.
 //! - [`worker`]: latest-wins inputs, one batch per own embedding, counted drops and failures.
 //! - [`oracle`]: the encoding of true poses into embeddings for the oracle test model.
@@ -21,6 +22,7 @@ pub mod embedding;
 pub mod error;
 pub mod model;
 pub mod oracle;
+pub mod provider;
 pub mod provision;
 pub mod runtime;
 pub mod worker;
@@ -30,6 +32,7 @@ pub use decode::{decode, RelativePose, RAW_LEN};
 pub use embedding::{Dtype, Embedding, EmbeddingShape};
 pub use error::{Error, Result};
 pub use model::{Model, ModelOptions};
+pub use provider::{ExecutionProvider, Placement, ProviderOptions};
 pub use runtime::Runtime;
 pub use worker::{
     BevGrid, BevModels, PeerId, PoseEstimate, RunFailure, Worker, WorkerConfig, WorkerEvent,

@@ -4,6 +4,7 @@ use std::borrow::Cow;
 use std::path::{Path, PathBuf};
 
 use half::f16;
+use ort::session::builder::SessionBuilder;
 use ort::session::{Session, SessionInputValue};
 use ort::value::{DynValue, Tensor};
 
@@ -11,6 +12,7 @@ use crate::contract::{self, BatchAxis, Contract, ModelKind, TensorSpec};
 use crate::decode::RAW_LEN;
 use crate::embedding::{Dtype, Embedding, EmbeddingShape};
 use crate::error::{Error, Result};
+use crate::provider::{ExecutionProvider, Placement, ProviderOptions};
 use crate::runtime::Runtime;
 
 /// How sessions are created.
@@ -22,12 +24,14 @@ pub struct ModelOptions {
     pub intra_threads: usize,
     /// Whether idle intra-op threads spin (lower latency, burns CPU between runs); default off.
     pub spinning: bool,
+    /// The execution provider (default: the CPU).
+    pub provider: ProviderOptions,
 }
 
-/// An ONNX Runtime session for any model file, with `options` (runtime, threads, spinning) but
-/// no contract check: what [`Model::load`] starts from, and what benchmarks use for helper
-/// graphs such as a plain MatMul.
-pub fn open_session(path: &Path, options: &ModelOptions) -> Result<Session> {
+/// An ONNX Runtime session for any model file, with `options` (runtime, threads, spinning,
+/// provider) but no contract check: what [`Model::load`] starts from, and what benchmarks use
+/// for helper graphs such as a plain MatMul. Also says where it runs (`provider` module docs).
+pub fn open_session(path: &Path, options: &ModelOptions) -> Result<(Session, Placement)> {
     let runtime = Runtime::get(options.runtime.as_deref())?;
     let load_error = |reason: String| Error::ModelLoad {
         model: path.to_path_buf(),
@@ -36,18 +40,51 @@ pub fn open_session(path: &Path, options: &ModelOptions) -> Result<Session> {
     if !path.is_file() {
         return Err(load_error("no such file".to_owned()));
     }
-    let mut builder = Session::builder(runtime.environment())
-        .map_err(|e| load_error(e.to_string()))?
-        .with_intra_op_spinning(options.spinning)
-        .map_err(|e| load_error(e.to_string()))?;
-    if options.intra_threads > 0 {
-        builder = builder
-            .with_intra_threads(options.intra_threads)
+    let builder = || -> Result<SessionBuilder> {
+        let mut builder = Session::builder(runtime.environment())
+            .map_err(|e| load_error(e.to_string()))?
+            .with_intra_op_spinning(options.spinning)
             .map_err(|e| load_error(e.to_string()))?;
+        if options.intra_threads > 0 {
+            builder = builder
+                .with_intra_threads(options.intra_threads)
+                .map_err(|e| load_error(e.to_string()))?;
+        }
+        Ok(builder)
+    };
+    let on_cpu = || -> Result<Session> {
+        builder()?
+            .commit_from_file(path)
+            .map_err(|e| load_error(e.to_string()))
+    };
+    let provider = &options.provider;
+    // A provider failure is the provider's error (the model itself is tried on the CPU only
+    // where fallback is allowed, so a broken model file still reads as one).
+    let on_provider = || -> std::result::Result<Session, String> {
+        let Some(dispatch) = provider.dispatch()? else {
+            return on_cpu().map_err(|e| e.to_string());
+        };
+        builder()
+            .map_err(|e| e.to_string())?
+            .with_execution_providers([dispatch])
+            .map_err(|e| e.to_string())?
+            .commit_from_file(path)
+            .map_err(|e| e.to_string())
+    };
+    if provider.provider == ExecutionProvider::Cpu {
+        return Ok((on_cpu()?, provider.placement()));
     }
-    builder
-        .commit_from_file(path)
-        .map_err(|e| load_error(e.to_string()))
+    match on_provider() {
+        Ok(session) => Ok((session, provider.placement())),
+        Err(reason) if provider.fallback_to_cpu => {
+            let placement = Placement {
+                fallback: Some(provider.error(reason).to_string()),
+                ..ProviderOptions::default().placement()
+            };
+            Ok((on_cpu()?, placement))
+        }
+        Err(reason) => Err(provider.error(reason)),
+    }
 }
 
 /// A loaded model that passed its contract check.
@@ -56,6 +93,7 @@ pub struct Model {
     contract: Contract,
     shape: EmbeddingShape,
     path: PathBuf,
+    placement: Placement,
 }
 
 impl std::fmt::Debug for Model {
@@ -75,7 +113,7 @@ impl Model {
         shape: EmbeddingShape,
         options: &ModelOptions,
     ) -> Result<Model> {
-        let session = open_session(path, options)?;
+        let (session, placement) = open_session(path, options)?;
         let contract = contract::check(kind, shape, session.inputs(), session.outputs()).map_err(
             |problem| Error::Contract {
                 model: path.to_path_buf(),
@@ -87,7 +125,13 @@ impl Model {
             contract,
             shape,
             path: path.to_path_buf(),
+            placement,
         })
+    }
+
+    /// Where the model runs.
+    pub fn placement(&self) -> &Placement {
+        &self.placement
     }
 
     /// What the contract check found.

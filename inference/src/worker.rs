@@ -18,6 +18,7 @@ use crate::decode::{decode, RAW_LEN};
 use crate::embedding::{Embedding, EmbeddingShape};
 use crate::error::{Error, Result};
 use crate::model::{Model, ModelOptions};
+use crate::provider::Placement;
 
 /// A peer, as the caller numbers it (this crate gives the number no meaning).
 pub type PeerId = u64;
@@ -222,6 +223,7 @@ pub struct Worker {
     shape: EmbeddingShape,
     max_peers: usize,
     thread: Option<JoinHandle<()>>,
+    placement: Placement,
 }
 
 impl Worker {
@@ -241,6 +243,7 @@ impl Worker {
         }
         let load = |kind, path: &PathBuf| Model::load(kind, path, config.shape, &config.options);
         let pose = load(ModelKind::Pose, &config.pose)?;
+        let placement = pose.placement().clone();
         let bev = match &config.bev {
             Some(m) => Some((
                 load(ModelKind::Bev, &m.bev)?,
@@ -276,9 +279,15 @@ impl Worker {
                 shape: config.shape,
                 max_peers: config.max_peers,
                 thread: Some(thread),
+                placement,
             },
             receiver,
         ))
+    }
+
+    /// Where the pose model runs (the execution provider, or the CPU it fell back to).
+    pub fn placement(&self) -> &Placement {
+        &self.placement
     }
 
     fn check_input(&self, embedding: &Embedding) -> Result<()> {

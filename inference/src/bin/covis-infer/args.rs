@@ -38,7 +38,10 @@ pub fn usage(message: String) -> Error {
 }
 
 /// Options that every subcommand takes.
-const COMMON: &[&str] = &["runtime", "threads"];
+const COMMON: &[&str] = &["runtime", "threads", "provider", "device", "engine-cache"];
+
+/// Switches that every subcommand takes.
+const COMMON_SWITCHES: &[&str] = &["fp16", "fallback-cpu"];
 
 pub struct Args {
     positional: Vec<String>,
@@ -64,7 +67,7 @@ impl Args {
                 args.positional.push(arg);
                 continue;
             };
-            if switches.contains(&name) {
+            if switches.contains(&name) || COMMON_SWITCHES.contains(&name) {
                 args.switches.push(name.to_owned());
             } else if options.contains(&name) || COMMON.contains(&name) {
                 let value = argv

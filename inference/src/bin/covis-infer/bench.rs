@@ -81,7 +81,7 @@ fn time_runs(runs: usize, mut f: impl FnMut() -> Result<(), Error>) -> Result<Ti
 
 /// GFLOP/s of the large MatMul, median of `runs`.
 fn attainable(path: &Path, options: &ModelOptions, runs: usize) -> Result<f64, Error> {
-    let mut session = open_session(path, options)?;
+    let (mut session, _) = open_session(path, options)?;
     let flops = flops_of(
         path,
         session.metadata().ok().and_then(|m| m.custom(FLOPS_KEY)),

@@ -5,8 +5,10 @@
 //! covis-infer pose --model M [--dtype f16|f32] [--rows S] [--features F] [--json] SELF.bin PEER.bin
 //! covis-infer bench [--model-f32 M] [--model-f16 M] [--peak M] [--batches 1,4,8] [--runs N] [--spin] [--json]
 //! ```
-//! Every subcommand takes `--runtime LIB` (default: `ORT_DYLIB_PATH`, else the project cache)
-//! and `--threads N` (intra-op threads; 0 = ONNX Runtime's choice).
+//! Every subcommand takes `--runtime LIB` (default: `ORT_DYLIB_PATH`, else the project cache),
+//! `--threads N` (intra-op threads; 0 = ONNX Runtime's choice) and the execution provider:
+//! `--provider cpu|cuda|tensorrt`, `--device N`, `--fp16` and `--engine-cache DIR` (TensorRT),
+//! `--fallback-cpu` (run on the CPU, saying why, when the provider cannot).
 
 mod args;
 mod bench;
@@ -14,7 +16,10 @@ mod bench;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-use covis_inference::{decode, Dtype, Embedding, EmbeddingShape, Model, ModelKind, ModelOptions};
+use covis_inference::{
+    decode, Dtype, Embedding, EmbeddingShape, ExecutionProvider, Model, ModelKind, ModelOptions,
+    ProviderOptions,
+};
 
 use args::Args;
 use serde::Serialize;
@@ -24,7 +29,8 @@ const USAGE: &str = "usage:
   covis-infer pose --model M [--dtype f16|f32] [--rows S] [--features F] [--json] SELF.bin PEER.bin
   covis-infer bench [--model-f32 M] [--model-f16 M] [--peak M] [--batches 1,4,8] [--runs N] [--spin] [--json]
     (--spin: idle intra-op threads spin; lower latency on an otherwise idle machine)
-common options: --runtime LIB (libonnxruntime.so), --threads N (intra-op threads, 0 = default)";
+common options: --runtime LIB (libonnxruntime.so), --threads N (intra-op threads, 0 = default),
+  --provider cpu|cuda|tensorrt, --device N, --fp16, --engine-cache DIR (tensorrt), --fallback-cpu";
 
 fn main() -> ExitCode {
     let mut argv = std::env::args().skip(1);
@@ -58,10 +64,23 @@ fn main() -> ExitCode {
 }
 
 fn options(a: &Args) -> Result<ModelOptions, args::Error> {
+    let provider = match a.opt("provider") {
+        None => ExecutionProvider::Cpu,
+        Some(name) => ExecutionProvider::parse(name).ok_or_else(|| {
+            args::usage(format!("--provider {name}: expected cpu, cuda or tensorrt"))
+        })?,
+    };
     Ok(ModelOptions {
         runtime: a.opt("runtime").map(PathBuf::from),
         intra_threads: a.parse_or("threads", 0)?,
         spinning: a.switch("spin"),
+        provider: ProviderOptions {
+            provider,
+            device_id: a.parse_or("device", 0)?,
+            fp16: a.switch("fp16"),
+            engine_cache: a.opt("engine-cache").map(PathBuf::from),
+            fallback_to_cpu: a.switch("fallback-cpu"),
+        },
     })
 }
 
@@ -97,6 +116,7 @@ fn check(a: &Args) -> Result<(), args::Error> {
         match Model::load(kind, Path::new(model), shape, &options) {
             Ok(m) => {
                 println!("{model}: {}", m.contract());
+                println!("runs on: {}", m.placement());
                 if let Some(flops) = m.metadata(bench::FLOPS_KEY) {
                     println!(
                         "matmul FLOPs per item (from the graph, {}): {flops}",
@@ -107,7 +127,8 @@ fn check(a: &Args) -> Result<(), args::Error> {
             }
             Err(
                 e @ (covis_inference::Error::RuntimeLoad { .. }
-                | covis_inference::Error::ModelLoad { .. }),
+                | covis_inference::Error::ModelLoad { .. }
+                | covis_inference::Error::Provider { .. }),
             ) => return Err(e.into()),
             Err(e) => problems.push(e.to_string()),
         }
