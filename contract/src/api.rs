@@ -580,6 +580,11 @@ pub struct PoseEvent {
     pub peer_capture_time_us: u64,
     /// When it was computed, on the daemon's monotonic clock ([`crate::clock`]).
     pub computed_at_us: u64,
+    /// Network time at `computed_at_us` minus `own_capture_time_us`: the own capture on the
+    /// monotonic clock is `computed_at_us - own_capture_age_us`, whatever network time does
+    /// later (absent from an older daemon: 0).
+    #[serde(default)]
+    pub own_capture_age_us: u64,
 }
 
 /// The fields of an `inference_failure` event.

@@ -2,7 +2,7 @@
 //! (latest wins, never blocking the network thread); its pose estimates and failures go to
 //! subscribers as `pose` and `inference_failure` events.
 
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 
 use covis_contract::api::{self, EventKind, InferenceStatus, PoseEvent};
@@ -29,6 +29,8 @@ pub struct Inference {
     dead: AtomicBool,
     /// One model per team: peers of another model are never paired.
     team: Mutex<TeamModel>,
+    /// Network time minus the monotonic clock, us (kept by the network thread): ages poses.
+    network_offset_us: Arc<AtomicI64>,
 }
 
 impl Inference {
@@ -54,6 +56,8 @@ impl Inference {
         };
         config.clock = Some(Arc::new(sys::monotonic_us));
         let (worker, receiver) = Worker::spawn(config).map_err(|e| crate::install::explain(&e))?;
+        let network_offset_us = Arc::new(AtomicI64::new(0));
+        let offset = Arc::clone(&network_offset_us);
         std::thread::Builder::new()
             .name("covisd-poses".into())
             .spawn(move || {
@@ -71,6 +75,10 @@ impl Inference {
                             own_capture_time_us: p.own_capture_time,
                             peer_capture_time_us: p.peer_capture_time,
                             computed_at_us: p.computed_at,
+                            own_capture_age_us: (p.computed_at as i64)
+                                .saturating_add(offset.load(Ordering::Relaxed))
+                                .saturating_sub(p.own_capture_time as i64)
+                                .max(0) as u64,
                         }),
                         WorkerEvent::Failure(f) => {
                             api::Event::InferenceFailure(api::InferenceFailure {
@@ -91,6 +99,7 @@ impl Inference {
             unusable: AtomicU64::new(0),
             dead: AtomicBool::new(false),
             team: Mutex::new(TeamModel::default()),
+            network_offset_us,
         }))
     }
 
@@ -159,6 +168,12 @@ impl Inference {
     pub fn remove_peer(&self, peer: u32) {
         self.team().remove(peer);
         self.worker.remove_peer(u64::from(peer));
+    }
+
+    /// The network thread's current network time and monotonic clock reading (us).
+    pub fn set_network_time(&self, network_us: u64, monotonic_us: u64) {
+        let offset = (network_us as i64).saturating_sub(monotonic_us as i64);
+        self.network_offset_us.store(offset, Ordering::Relaxed);
     }
 
     /// Where the pose model runs.

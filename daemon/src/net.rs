@@ -219,6 +219,9 @@ impl Net {
             if self.ep.poll_timeout().is_some_and(|d| d <= t) {
                 self.ep.handle_timeout(t);
             }
+            if let Some(inf) = &self.inference {
+                inf.set_network_time(self.ep.network_time(t), t.as_micros());
+            }
             self.transmit(&mut tbuf, released_by.take());
             self.drain_events();
             let t_us = sys::monotonic_us();

@@ -1,5 +1,5 @@
-//! The ROS 2 bridge (`clients/ros2/`), for real: its frame conversion's unit tests (plain
-//! Python, no ROS), and an end-to-end run of two daemons over `covis-air` with the oracle
+//! The ROS 2 bridge (`clients/ros2/`), for real: the unit tests of its frame conversion,
+//! time mapping and link state (plain Python, no ROS), and an end-to-end run of two daemons over `covis-air` with the oracle
 //! pose model, the bridge as its own process and an rclpy subscriber
 //! (`clients/ros2/test/test_bridge_e2e.py`, which says what it checks). ROS 2's Python
 //! packages come from PyPI into `.cache/ros2` (`bash tools/setup-ros2.sh`, which
@@ -41,11 +41,11 @@ fn run(cmd: &mut Command) -> String {
 }
 
 #[test]
-fn frame_conversion_unit_tests_pass_without_ros() {
+fn frame_conversion_and_time_mapping_unit_tests_pass_without_ros() {
     let text = run(Command::new("python3")
-        .args(["-m", "unittest", "discover", "-p", "test_frames.py", "-v"])
+        .args(["-m", "unittest", "-v", "test_frames", "test_timebase_links"])
         .current_dir(repo_root().join("clients/ros2/test")));
-    assert!(text.contains("OK"), "{text}");
+    assert!(text.contains("\nOK"), "{text}");
 }
 
 #[test]

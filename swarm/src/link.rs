@@ -215,6 +215,7 @@ mod tests {
             own_capture_time_us: 10,
             peer_capture_time_us: 20,
             computed_at_us: 0,
+            own_capture_age_us: 0,
         };
         let p = PoseEvent::new(&event, 5).unwrap();
         assert_eq!((p.peer, p.own_capture_us, p.peer_capture_us), (2, 10, 20));

@@ -21,5 +21,5 @@
       depth: 10
     # TF from base_frame to each peer_frame (needs tf2_ros).
     publish_tf: true
-    # Seconds between polls of covisd's status and peer table (time mapping, diagnostics).
+    # Seconds between polls of covisd's status and peer table (link state, diagnostics).
     poll_period_s: 1.0

@@ -6,16 +6,18 @@ per peer (and TF where tf2_ros is installed), the link's state on /diagnostics.
 
 Topics (relative: under the node's namespace): `covis/peer_<id>/pose`, frame
 `<frame_prefix><base_frame>`, the peer's base_link in this robot's (REP 103, frames.py), stamped
-with this robot's capture time mapped onto the ROS clock (timebase.py). TF: parent
+with this robot's capture time on the ROS clock (timebase.py). TF: parent
 `<frame_prefix><base_frame>`, child `<frame_prefix><peer_frame>`. `/diagnostics`
 (diagnostic_msgs/DiagnosticArray): `covis_bridge: link` (connected or not, reconnects, events
-lost, the time mapping, the team's model) and `covis_bridge: peer <id>` per peer (joined,
+lost, the team's model, the bridge's own time per pose: event read to
+publish() returned, median and largest of the last 256) and `covis_bridge: peer <id>` per peer (joined,
 restarted, lost; rate, loss rate, age; another model), on every peer event and once a second.
 
 The reader thread reconnects with exponential backoff (0.1 s doubling to 5 s) whenever covisd
 is unreachable or restarts; each pose is published from that thread as soon as it is read.
 """
 
+import collections
 import threading
 import time
 
@@ -29,7 +31,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from covisd_client import Client, CovisdError
 from covis_ros2.frames import Extrinsic, frame_names, model_to_base
 from covis_ros2.links import PeerLinks
-from covis_ros2.timebase import Backoff, NetworkClock
+from covis_ros2.timebase import Backoff, capture_stamp_ns
 
 try:  # Not on PyPI; part of every ROS 2 distribution.
     from tf2_ros import TransformBroadcaster
@@ -60,11 +62,12 @@ class CovisBridge(Node):
         period = p("poll_period_s", 1.0).value
 
         self.lock = threading.Lock()
-        self.clock_map = NetworkClock()
         self.links = PeerLinks()
         self.link = {"connected": None, "reconnects": 0, "events_lost": 0, "error": "",
                      "node_id": None, "model_id": None}
         self.pose_publishers = {}
+        # The bridge's own time per pose, from the event read to publish() returned.
+        self.handling_ns = collections.deque(maxlen=256)
         self.diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.tf = None
         if publish_tf and TransformBroadcaster is not None:
@@ -78,13 +81,10 @@ class CovisBridge(Node):
 
     # --- covisd side ---------------------------------------------------------------------
 
-    def sample_clock(self, client):
-        """Times one status request against the ROS clock; returns the status."""
-        before = self.get_clock().now().nanoseconds
+    def read_status(self, client):
+        """This robot's node id and covisd's view of the team's model."""
         status = client.status()
-        after = self.get_clock().now().nanoseconds
         with self.lock:
-            self.clock_map.add_sample(before, status["network_time_us"], after)
             self.link["node_id"] = status["node_id"]
             self.links.on_status(status)
             self.link["model_id"] = (status.get("inference") or {}).get("model_id")
@@ -95,13 +95,13 @@ class CovisBridge(Node):
         while not self.stopping.is_set():
             try:
                 with Client(self.socket) as client:
-                    self.sample_clock(client)
+                    self.read_status(client)
                     events = client.subscribe(EVENTS)
                     header, _ = next(events)  # the first frame proves the subscription
                     self.set_link(True, "")
                     backoff.reset()
                     while True:
-                        self.on_event(header)
+                        self.on_event(header, time.monotonic_ns())
                         header, _ = next(events)
             except (CovisdError, OSError, ValueError, KeyError) as e:
                 delay = backoff.next_delay()
@@ -122,10 +122,12 @@ class CovisBridge(Node):
                 self.get_logger().warning(f"covisd at {self.socket}: {error}")
             self.publish_diagnostics()
 
-    def on_event(self, header):
+    def on_event(self, header, read_ns):
         kind = header.get("event")
         if kind == "pose":
             self.publish_pose(header)
+            with self.lock:
+                self.handling_ns.append(time.monotonic_ns() - read_ns)
         elif kind in ("peer_joined", "peer_restarted", "peer_lost"):
             with self.lock:
                 self.links.on_event(header)
@@ -139,10 +141,10 @@ class CovisBridge(Node):
                 self.link["events_lost"] += header.get("lost", 0)
 
     def poll(self):
-        """Once a second: the time mapping, the peer table, the diagnostics."""
+        """Once a second: the status, the peer table, the diagnostics."""
         try:
             with Client(self.socket, timeout=1.0) as client:
-                self.sample_clock(client)
+                self.read_status(client)
                 peers = client.peers()
             with self.lock:
                 self.links.on_table(peers, time.monotonic())
@@ -160,13 +162,14 @@ class CovisBridge(Node):
 
     def publish_pose(self, h):
         peer = h["peer"]
+        ros_now_ns = self.get_clock().now().nanoseconds
+        stamp_ns = capture_stamp_ns(h["computed_at_us"], h.get("own_capture_age_us", 0),
+                                    time.monotonic_ns(), ros_now_ns)
         with self.lock:
-            stamp_ns = self.clock_map.to_ros_ns(h["own_capture_time_us"])
             link = self.links.get(peer)
             link.poses += 1
             link.capture_skew_ms = (h["peer_capture_time_us"] - h["own_capture_time_us"]) / 1e3
-            now_ns = self.get_clock().now().nanoseconds
-            link.pose_age_ms = (now_ns - stamp_ns) / 1e6
+            link.pose_age_ms = (ros_now_ns - stamp_ns) / 1e6
         pose = model_to_base(h["position"], h["rotation"], h["position_var"], h["rotation_var"],
                              self.extrinsic)
         parent, child = frame_names(self.frame_prefix, self.base_frame, self.peer_frame, peer)
@@ -198,15 +201,16 @@ class CovisBridge(Node):
 
         with self.lock:
             link = dict(self.link)
-            best = self.clock_map.best()
+            handling = sorted(self.handling_ns)
             peers = [(pl.peer, pl.level(), pl.message(), pl.values())
                      for pl in self.links.by_peer.values()]
         mismatched = sum(1 for _, level, _, _ in peers if level == 2)
         values = [("connected", str(link["connected"])), ("reconnects", str(link["reconnects"])),
                   ("events_lost", str(link["events_lost"])), ("node_id", str(link["node_id"])),
                   ("model_id", str(link["model_id"])), ("peers_other_model", str(mismatched)),
-                  ("time_offset_ns", "" if best is None else str(best[0])),
-                  ("time_uncertainty_ns", "" if best is None else str(best[1]))]
+                  ("pose_handling_p50_us", f"{handling[len(handling) // 2] / 1e3:.1f}"
+                   if handling else ""),
+                  ("pose_handling_max_us", f"{handling[-1] / 1e3:.1f}" if handling else "")]
         level = 0 if link["connected"] else 2
         message = "connected" if link["connected"] else f"covisd unreachable: {link['error']}"
         if link["connected"] and mismatched:

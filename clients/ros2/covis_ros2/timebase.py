@@ -1,47 +1,33 @@
-"""Network time to ROS time, and the reconnect backoff. Plain Python (unit-tested without ROS).
+"""Capture time to ROS time, and the reconnect backoff. Plain Python (unit-tested without ROS).
 
-covisd stamps everything in the team's *network time* (microseconds; the TDMA scheduler keeps
-every robot's network time within its sync error of the others', docs/scheduling.md): a pose
-event carries the capture times of both embeddings it was computed from. ROS stamps are this
-robot's ROS clock (the system clock, nanoseconds). The bridge samples both clocks: it reads the
-ROS clock, asks covisd for `status` (`network_time_us`), reads the ROS clock again; the
-daemon's reading lies between the two, so offset = midpoint - network time, within half the
-round trip. Of the samples of the last `window` seconds the one with the shortest round trip
-is used (a late reply can only make a sample worse), so the mapping follows drift between the
-two clocks and says how good it is (`uncertainty_ns`, on the diagnostics topic).
+covisd stamps embeddings in the team's *network time* (microseconds; the TDMA scheduler keeps
+every robot's network time within its sync error of the others', docs/scheduling.md), and a
+pose event carries this robot's capture time in it. Network time is not a clock ROS knows, and
+it can jump (a robot joining a team adopts the team's time, docs/scheduling.md, "Network time
+without a master"), so the bridge does not map it by sampling. The pose event says how old the
+capture was when the pose was computed (`own_capture_age_us`, network time at `computed_at_us`
+minus the capture time), and `computed_at_us` is on the daemon's CLOCK_MONOTONIC, the clock
+time.monotonic_ns() reads on the same machine. So the capture happened on the monotonic clock
+at `computed_at_us - own_capture_age_us`, and its ROS time is the ROS clock now minus how long
+ago that was on the monotonic clock: two local clock readings, no message round trip, exact to
+the microsecond whatever network time does afterwards (only a jump of network time between
+the capture and the computation, a few milliseconds, would shift it).
 
-Across robots: each bridge maps onto its own ROS clock. Two robots' stamps of the same moment
-agree as well as their system clocks do (NTP or PTP between robots, if any); the network time
-itself is common to the team, so the capture skew between own and peer embedding
-(`peer_capture_time_us - own_capture_time_us`) is meaningful on every robot and reported.
+Across robots: each bridge stamps with its own ROS clock (the system clock, or simulated time).
+Two robots' stamps of the same moment agree as well as their system clocks do (NTP or PTP
+between them, if any); within one robot, the stamp matches its other sensors' stamps and its
+own TF, which is what fusing a peer's relative pose needs. The network time is common to the
+team, so the skew between the two embeddings of a pose (`peer_capture_time_us -
+own_capture_time_us`) means the same on every robot; the bridge reports it per peer
+(`capture_skew_ms` on /diagnostics): a relative pose is only as simultaneous as that.
 """
 
 
-class NetworkClock:
-    """The offset from covisd's network time to the ROS clock, from timed status samples."""
-
-    def __init__(self, window_s=10.0):
-        self.window_ns = int(window_s * 1e9)
-        self.samples = []  # (taken_at_ns, round_trip_ns, offset_ns)
-
-    def add_sample(self, ros_before_ns, network_time_us, ros_after_ns):
-        """One status reply, bracketed by ROS clock readings before and after."""
-        midpoint = (ros_before_ns + ros_after_ns) // 2
-        self.samples.append((ros_after_ns, ros_after_ns - ros_before_ns,
-                             midpoint - network_time_us * 1000))
-        self.samples = [s for s in self.samples if s[0] >= ros_after_ns - self.window_ns]
-
-    def best(self):
-        """(offset_ns, uncertainty_ns) of the tightest sample, or None before any."""
-        if not self.samples:
-            return None
-        _, rtt, offset = min(self.samples, key=lambda s: s[1])
-        return offset, rtt // 2
-
-    def to_ros_ns(self, network_time_us):
-        """The ROS time (ns) of a network time (us); None before the first sample."""
-        best = self.best()
-        return None if best is None else network_time_us * 1000 + best[0]
+def capture_stamp_ns(computed_at_us, own_capture_age_us, monotonic_now_ns, ros_now_ns):
+    """The ROS time (ns) of this robot's capture, from a pose event's `computed_at_us` and
+    `own_capture_age_us` and two clock readings taken together now."""
+    capture_monotonic_ns = (computed_at_us - own_capture_age_us) * 1000
+    return ros_now_ns - (monotonic_now_ns - capture_monotonic_ns)
 
 
 class Backoff:

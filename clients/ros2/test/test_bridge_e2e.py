@@ -8,7 +8,7 @@ own process (the package's entry point and parameters file), an rclpy subscriber
 
 Checks, against the oracle's true relative pose: a peer 5 m ahead is +x, 3 m to the left +y,
 one turned 90 degrees left has yaw +90 degrees; frame ids carry the robot prefix; stamps are the
-capture time mapped onto the ROS clock; covariance is in the message's units. Then: covisd
+capture time on the ROS clock; covariance is in the message's units. Then: covisd
 restarts (the bridge reconnects), the peer is lost (diagnostics say so), the peer comes back
 with another model (diagnostics say so, and no pose of it is published). Prints the bridge's
 latency: pose event (read by a direct covisd client here) to ROS message (received here).
@@ -120,6 +120,8 @@ class Publisher(threading.Thread):
         self.poses = {"A": OWN, "B": world_pose_of(5.0, 0.0, 0.0)}
         self.models = {"A": MODEL_ID, "B": MODEL_ID}
         self.running = True
+        #: Robot 1's publications: capture_time_us -> (monotonic ns before, after the call).
+        self.published_a = {}
 
     def run(self):
         clients = {}
@@ -128,8 +130,11 @@ class Publisher(threading.Thread):
                 try:
                     if name not in clients:
                         clients[name] = Client(daemon.socket)
-                    clients[name].publish(oracle_embedding(*self.poses[name]), ROWS, FEATURES,
-                                          model_id=self.models[name])
+                    before = time.monotonic_ns()
+                    capture = clients[name].publish(oracle_embedding(*self.poses[name]), ROWS,
+                                                    FEATURES, model_id=self.models[name])
+                    if name == "A":
+                        self.published_a[capture] = (before, time.monotonic_ns())
                 except (CovisdError, OSError):
                     clients.pop(name, None)
             time.sleep(1 / 15)
@@ -164,7 +169,15 @@ class Listener:
                                       lambda m: self.diagnostics.append(m), 50)
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
-        threading.Thread(target=self.executor.spin, daemon=True).start()
+        self.spinner = threading.Thread(target=self.executor.spin, daemon=True)
+        self.spinner.start()
+
+    def close(self):
+        """Stops spinning before ROS shuts down: a middleware thread still running at exit
+        aborts the process."""
+        self.executor.shutdown(timeout_sec=5)
+        self.spinner.join(5)
+        self.node.destroy_node()
 
     def ros_now_ns(self):
         return self.node.get_clock().now().nanoseconds
@@ -198,22 +211,44 @@ class Listener:
         fail(f"no diagnostic {name!r} as expected within {limit} s (last: {last})")
 
 
-def network_offset_ns(listener, socket):
-    """This test's own mapping of network time onto the ROS clock (tightest of 20 samples)."""
+def ros_minus_monotonic_ns(listener):
+    """The ROS clock minus CLOCK_MONOTONIC, read together (tightest of 20 tries)."""
     best = None
-    with Client(socket) as c:
-        for _ in range(20):
-            before = listener.ros_now_ns()
-            network = c.status()["network_time_us"]
-            after = listener.ros_now_ns()
-            if best is None or after - before < best[0]:
-                best = (after - before, (before + after) // 2 - network * 1000)
+    for _ in range(20):
+        before = time.monotonic_ns()
+        ros = listener.ros_now_ns()
+        after = time.monotonic_ns()
+        if best is None or after - before < best[0]:
+            best = (after - before, ros - (before + after) // 2)
     return best[1]
 
 
-def check_scenario(listener, publisher, direct, forward, left, yaw, offset_ns):
+def expected_stamp_ns(h, clock_ns):
+    """Where this test puts a pose event's own capture on the ROS clock: its computation time
+    (CLOCK_MONOTONIC) less the capture's age then."""
+    return (h["computed_at_us"] - h["own_capture_age_us"]) * 1000 + clock_ns
+
+
+def matching_event(direct, stamp_ns, clock_ns, limit=3.0):
+    """The direct pose event of peer 2 whose expected stamp is nearest to a ROS stamp, waiting
+    for the direct client to have read it; and how far apart the two are (ms)."""
+    deadline = time.monotonic() + limit
+    while True:
+        events = [h for _, h in direct.events if h["peer"] == 2]
+        if events:
+            h = min(events, key=lambda h: abs(expected_stamp_ns(h, clock_ns) - stamp_ns))
+            error_ms = abs(expected_stamp_ns(h, clock_ns) - stamp_ns) / 1e6
+            if error_ms < 1.0 or time.monotonic() > deadline:
+                return h, error_ms
+        elif time.monotonic() > deadline:
+            fail("the direct client read no pose event")
+        time.sleep(0.02)
+
+
+def check_scenario(listener, publisher, direct, forward, left, yaw):
     publisher.poses["B"] = world_pose_of(forward, left, yaw)
     rx, m = listener.wait_pose((forward, left, 0.0), time.monotonic_ns())
+    clock_ns = ros_minus_monotonic_ns(listener)
     check(m.header.frame_id == "robot1/base_link", f"frame id {m.header.frame_id}")
     roll, pitch, got_yaw = matrix_to_rpy(quaternion_to_matrix(
         (m.pose.pose.orientation.x, m.pose.pose.orientation.y, m.pose.pose.orientation.z,
@@ -222,11 +257,14 @@ def check_scenario(listener, publisher, direct, forward, left, yaw, offset_ns):
           f"rpy {(roll, pitch, got_yaw)}, want yaw {yaw}")
     # The stamp is robot 1's capture time on the ROS clock, not the time of publication.
     stamp_ns = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
-    events = [h for _, h in direct.events]
-    capture_us = min(events, key=lambda h: abs(h["own_capture_time_us"] * 1000 + offset_ns
-                                               - stamp_ns))["own_capture_time_us"]
-    error_ms = abs(capture_us * 1000 + offset_ns - stamp_ns) / 1e6
-    check(error_ms < 5.0, f"stamp {stamp_ns} is {error_ms:.3f} ms off the capture time")
+    h, error_ms = matching_event(direct, stamp_ns, clock_ns)
+    check(error_ms < 1.0, f"stamp {stamp_ns} is {error_ms:.3f} ms off the capture time")
+    # And that is when robot 1 published its embedding (the capture time covisd gave it): the
+    # stamp falls within that publish call, not at the pose's publication.
+    before, after = publisher.published_a[h["own_capture_time_us"]]
+    check(before + clock_ns - 1_000_000 <= stamp_ns <= after + clock_ns + 1_000_000,
+          f"stamp {stamp_ns} outside the publish call [{before + clock_ns}, {after + clock_ns}]"
+          f" (received {rx + clock_ns})")
     # Covariance in the message's units: the oracle's variances (docs/models.md) on REP 103
     # axes, the rotation's as rad^2 (4 x the chordal variance).
     d = math.hypot(forward, left)
@@ -240,24 +278,36 @@ def check_scenario(listener, publisher, direct, forward, left, yaw, offset_ns):
     print(f"ok: peer {forward} m ahead, {left} m left, yaw {math.degrees(yaw):.0f} deg -> "
           f"({m.pose.pose.position.x:.4f}, {m.pose.pose.position.y:.4f}, "
           f"{m.pose.pose.position.z:.4f}) yaw {math.degrees(got_yaw):.4f} deg, "
-          f"stamp within {error_ms:.3f} ms of the capture time", flush=True)
+          f"stamp within {error_ms:.3f} ms of the capture time, "
+          f"{(rx + clock_ns - stamp_ns) / 1e6:.1f} ms before its arrival", flush=True)
 
 
-def latency_ms(listener, direct, offset_ns):
-    """Per ROS message: its arrival minus the arrival of the same pose event at a direct client."""
-    by_capture = {}
+def latency_ms(listener, direct, clock_ns):
+    """Per ROS message: its arrival minus the arrival of the same pose event at a direct client
+    (what the bridge adds), and minus the event's `computed_at_us` (the daemon's monotonic
+    clock, the same CLOCK_MONOTONIC as time.monotonic_ns: the daemon's forwarding included)."""
+    by_stamp = {}
     for rx, h in direct.events:
         if h["peer"] == 2:
-            by_capture.setdefault(h["own_capture_time_us"], rx)
-    out = []
+            by_stamp.setdefault(expected_stamp_ns(h, clock_ns), (rx, h["computed_at_us"]))
+    added, since_computed = [], []
     for rx, m in listener.poses:
         stamp_ns = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
-        if not by_capture:
+        if not by_stamp:
             break
-        capture = min(by_capture, key=lambda c: abs(c * 1000 + offset_ns - stamp_ns))
-        if abs(capture * 1000 + offset_ns - stamp_ns) < 5_000_000:
-            out.append((rx - by_capture[capture]) / 1e6)
-    return out
+        nearest = min(by_stamp, key=lambda s: abs(s - stamp_ns))
+        if abs(nearest - stamp_ns) < 1_000_000:
+            direct_rx, computed_us = by_stamp[nearest]
+            added.append((rx - direct_rx) / 1e6)
+            since_computed.append((rx - computed_us * 1000) / 1e6)
+    return sorted(added), sorted(since_computed)
+
+
+def quantiles(values):
+    """'n=.. p50=.. p99=.. max=..' of sorted values (ms)."""
+    p99 = values[min(len(values) - 1, int(0.99 * len(values)))]
+    return (f"n={len(values)} p50={statistics.median(values):.3f} ms p99={p99:.3f} ms "
+            f"max={values[-1]:.3f} ms")
 
 
 def main():
@@ -283,20 +333,27 @@ def main():
         publisher.start()
         direct = DirectEvents(a.socket)
         direct.start()
-        offset_ns = network_offset_ns(listener, a.socket)
-        check_scenario(listener, publisher, direct, 5.0, 0.0, 0.0, offset_ns)
-        check_scenario(listener, publisher, direct, 0.0, 3.0, 0.0, offset_ns)
-        check_scenario(listener, publisher, direct, 4.0, 0.0, math.pi / 2, offset_ns)
-        check_scenario(listener, publisher, direct, 2.0, -1.0, -0.7, offset_ns)
+        check_scenario(listener, publisher, direct, 5.0, 0.0, 0.0)
+        check_scenario(listener, publisher, direct, 0.0, 3.0, 0.0)
+        check_scenario(listener, publisher, direct, 4.0, 0.0, math.pi / 2)
+        check_scenario(listener, publisher, direct, 2.0, -1.0, -0.7)
         listener.wait_status("covis_bridge: peer 2", lambda s, v: v["state"] == "joined"
                              and v["received_rate_hz"] != "" and int(v["poses"]) > 0)
         time.sleep(3.0)  # a few seconds of poses for the latency figures
-        lat = sorted(latency_ms(listener, direct, offset_ns))
+        lat, since_computed = latency_ms(listener, direct, ros_minus_monotonic_ns(listener))
         check(len(lat) >= 20, f"only {len(lat)} poses matched to their events")
-        p50, p99 = statistics.median(lat), lat[min(len(lat) - 1, int(0.99 * len(lat)))]
-        print(f"bridge latency, pose event to ROS message: n={len(lat)} p50={p50:.3f} ms "
-              f"p99={p99:.3f} ms max={lat[-1]:.3f} ms", flush=True)
-        check(p50 < 10.0, f"the bridge adds {p50:.3f} ms (median)")
+        p50 = statistics.median(lat)
+        print(f"bridge latency, pose event to ROS message: {quantiles(lat)}", flush=True)
+        print(f"pose computed in covisd to ROS message: {quantiles(since_computed)}", flush=True)
+        # A guard against a regression by an order of magnitude, not the target (2 ms): the
+        # figure depends on the machine's load; docs/benchmarks.md has it measured.
+        check(p50 < 50.0, f"the bridge adds {p50:.3f} ms (median)")
+        handling = listener.wait_status("covis_bridge: link",
+                                        lambda s, v: v["pose_handling_p50_us"] != "")
+        values = {kv.key: kv.value for kv in handling.values}
+        print(f"bridge's own time per pose (event read to publish() returned): "
+              f"p50={values['pose_handling_p50_us']} us max={values['pose_handling_max_us']} us",
+              flush=True)
 
         # covisd restarts: the bridge reconnects and poses flow again.
         a.stop()
@@ -339,7 +396,7 @@ def main():
             bridge.kill()
         a.stop()
         b.stop()
-        listener.executor.shutdown()
+        listener.close()
         rclpy.try_shutdown()
     print("e2e: every check passed", flush=True)
 
