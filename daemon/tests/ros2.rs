@@ -1,7 +1,8 @@
 //! The ROS 2 bridge (`clients/ros2/`), for real: the unit tests of its frame conversion,
 //! time mapping and link state (plain Python, no ROS), and an end-to-end run of two daemons over `covis-air` with the oracle
 //! pose model, the bridge as its own process and an rclpy subscriber
-//! (`clients/ros2/test/test_bridge_e2e.py`, which says what it checks). ROS 2's Python
+//! (`clients/ros2/test/test_bridge_e2e.py`, which says what it checks), and the camera
+//! encoder's unit tests (numpy and onnxruntime, from the same venv). ROS 2's Python
 //! packages come from PyPI into `.cache/ros2` (`bash tools/setup-ros2.sh`, which
 //! `tools/test.sh` runs); without them, or without ONNX Runtime and the models, the test
 //! fails, saying what to run.
@@ -49,6 +50,15 @@ fn frame_conversion_and_time_mapping_unit_tests_pass_without_ros() {
 }
 
 #[test]
+fn camera_encoder_unit_tests_pass() {
+    let text = run(Command::new(ros2_python())
+        .args(["-m", "unittest", "-v", "test_encoder"])
+        .env("COVIS_ENC_MODEL", models_dir().join("enc_tiny.onnx"))
+        .current_dir(repo_root().join("clients/ros2/test")));
+    assert!(text.contains("\nOK"), "{text}");
+}
+
+#[test]
 fn bridge_end_to_end_against_the_oracle() {
     let _serial = serial();
     let python = ros2_python();
@@ -59,6 +69,7 @@ fn bridge_end_to_end_against_the_oracle() {
         oracle.display(),
         default_dylib_path().display()
     );
+    let encoder = models_dir().join("enc_tiny.onnx");
     let (dir, key) = keyed_dir("ros2", 0x52);
     let port = start_hub(120);
     let mut cmd = Command::new(python);
@@ -81,6 +92,7 @@ fn bridge_end_to_end_against_the_oracle() {
     let text = run(cmd
         .arg(repo_root().join("clients/ros2/test/test_bridge_e2e.py"))
         .env("COVISD_BIN", bin("covisd"))
+        .env("COVIS_ENC_MODEL", &encoder)
         .env("ROS_DOMAIN_ID", domain.to_string())
         .env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST"));
     println!("{text}");

@@ -21,5 +21,14 @@
       depth: 10
     # TF from base_frame to each peer_frame (needs tf2_ros).
     publish_tf: true
+    # Camera to embedding (off while `model` is empty): the `enc` ONNX model, the model id the
+    # team's embeddings carry (docs/models.md, "One model per team"), the sensor_msgs/Image
+    # topic, and onnxruntime's providers in order of preference (a GPU robot:
+    # [TensorrtExecutionProvider, CUDAExecutionProvider, CPUExecutionProvider]).
+    encoder:
+      model: ""
+      model_id: oyu1brtpe18
+      image_topic: camera/image_raw
+      providers: [CPUExecutionProvider]
     # Seconds between polls of covisd's status and peer table (link state, diagnostics).
     poll_period_s: 1.0

@@ -13,6 +13,9 @@ lost, the team's model, the bridge's own time per pose: event read to
 publish() returned, median and largest of the last 256) and `covis_bridge: peer <id>` per peer (joined,
 restarted, lost; rate, loss rate, age; another model), on every peer event and once a second.
 
+With `encoder.model` set, it also subscribes to `encoder.image_topic` (sensor_msgs/Image) and
+publishes each image's embedding to covisd (camera.py), reported as `covis_bridge: encoder`.
+
 The reader thread reconnects with exponential backoff (0.1 s doubling to 5 s) whenever covisd
 is unreachable or restarts; each pose is published from that thread as soon as it is read.
 """
@@ -74,6 +77,15 @@ class CovisBridge(Node):
             self.tf = TransformBroadcaster(self)
         elif publish_tf:
             self.get_logger().warning("tf2_ros is not installed: poses only, no TF")
+        self.camera = None
+        encoder_model = p("encoder.model", "").value
+        if encoder_model:
+            from covis_ros2.camera import CameraPublisher  # needs sensor_msgs, onnxruntime
+
+            self.camera = CameraPublisher(
+                self, self.socket, encoder_model, p("encoder.model_id", "").value,
+                p("encoder.image_topic", "camera/image_raw").value,
+                p("encoder.providers", ["CPUExecutionProvider"]).value)
         self.stopping = threading.Event()
         self.create_timer(period, self.poll)
         self.reader = threading.Thread(target=self.read_events, daemon=True)
@@ -220,6 +232,8 @@ class CovisBridge(Node):
         array.status = [status("covis_bridge: link", level, message, values)] + [
             status(f"covis_bridge: peer {peer}", lvl, msg, vals)
             for peer, lvl, msg, vals in sorted(peers)]
+        if self.camera is not None:
+            array.status.append(status("covis_bridge: encoder", *self.camera.diagnostic()))
         self.diagnostics.publish(array)
 
 

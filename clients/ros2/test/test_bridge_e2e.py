@@ -3,6 +3,7 @@ own process (the package's entry point and parameters file), an rclpy subscriber
 `cargo test -p covisd --test ros2` (daemon/tests/ros2.rs), which provides the environment:
 
     COVISD_BIN               the covisd binary
+    COVIS_ENC_MODEL          the tiny `enc` test model (the bridge's camera encoder)
     COVIS_A_CONFIG, COVIS_A_SOCKET, COVIS_B_CONFIG, COVIS_B_SOCKET
                              two robots of one team (node ids 1 and 2, same hub, oracle model)
 
@@ -10,7 +11,8 @@ Checks, against the oracle's true relative pose: a peer 5 m ahead is +x, 3 m to 
 one turned 90 degrees left has yaw +90 degrees; frame ids carry the robot prefix; stamps are the
 capture time on the ROS clock; covariance is in the message's units. Then: covisd
 restarts (the bridge reconnects), the peer is lost (diagnostics say so), the peer comes back
-with another model (diagnostics say so, and no pose of it is published). Prints the bridge's
+with another model (diagnostics say so, and no pose of it is published); robot 1's camera
+images go through the bridge's encoder to robot 2. Prints the bridge's
 latency: pose event (read by a direct covisd client here) to ROS message (received here).
 """
 
@@ -122,11 +124,15 @@ class Publisher(threading.Thread):
         self.running = True
         #: Robot 1's publications: capture_time_us -> (monotonic ns before, after the call).
         self.published_a = {}
+        #: Robots not published for (robot 1, once its camera takes over).
+        self.skip = set()
 
     def run(self):
         clients = {}
         while self.running:
             for name, daemon in self.daemons.items():
+                if name in self.skip:
+                    continue
                 try:
                     if name not in clients:
                         clients[name] = Client(daemon.socket)
@@ -310,6 +316,58 @@ def quantiles(values):
             f"max={values[-1]:.3f} ms")
 
 
+def check_camera(listener, publisher, a, b):
+    """Robot 1's camera through the bridge's encoder: each image's embedding reaches robot 2
+    with the team's model id, the tensor the `enc` model gives, and the image's capture time."""
+    from sensor_msgs.msg import Image
+
+    from covis_ros2.encoder import Encoder, image_to_input
+
+    publisher.skip.add("A")
+    camera = listener.node.create_publisher(Image, "/camera/image_raw", 1)
+    encoder = Encoder(os.environ["COVIS_ENC_MODEL"])
+    received = []
+    with Client(b.socket) as c:
+        events = c.subscribe(["embedding"], timeout=10)
+        for n in range(40):
+            w, h = 320, 240
+            y, x = np.mgrid[0:h, 0:w]
+            pixels = np.stack([(x + n) % 256, (y * 2) % 256, np.full_like(x, n * 5 % 256)],
+                              axis=-1).astype(np.uint8)
+            msg = Image(height=h, width=w, encoding="rgb8", step=w * 3, data=pixels.tobytes())
+            # Captured 50 ms ago.
+            stamp_ns = listener.ros_now_ns() - 50_000_000
+            msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+            msg.header.frame_id = "robot1/camera"
+            want = encoder.encode(image_to_input(msg.data.tobytes(), w, h, "rgb8", w * 3))
+            camera.publish(msg)
+            deadline = time.monotonic() + 2.0
+            while time.monotonic() < deadline:
+                header, payload = next(events)
+                if header.get("event") == "embedding" and header["peer"] == 1 \
+                        and payload == want:
+                    before = listener.ros_now_ns()
+                    with Client(a.socket) as s:
+                        network = s.status()["network_time_us"]
+                    after = listener.ros_now_ns()
+                    ros_of_capture = (header["capture_time_us"] - network) * 1000 \
+                        + (before + after) // 2
+                    received.append((header, (ros_of_capture - stamp_ns) / 1e6))
+                    break
+            if len(received) >= 5:
+                break
+    check(len(received) >= 5, f"{len(received)} of the camera's embeddings reached robot 2")
+    for header, error_ms in received:
+        check(header["model_id"] == MODEL_ID and header["rows"] == 128, f"{header}")
+        check(abs(error_ms) < 20.0, f"capture time {error_ms:.3f} ms off the image's stamp")
+    enc = listener.wait_status("covis_bridge: encoder", lambda s, v: int(v["published"]) >= 5)
+    values = {kv.key: kv.value for kv in enc.values}
+    errors = ", ".join(f"{e:+.2f}" for _, e in received)
+    print(f"ok: camera to embedding: {len(received)} embeddings at robot 2, capture time vs "
+          f"the image stamp (ms): {errors}; encoder (tiny enc, preprocessing included) "
+          f"p50={values['encode_p50_ms']} ms max={values['encode_max_ms']} ms", flush=True)
+
+
 def main():
     a, b = Daemon("A"), Daemon("B")
     bridge_log = open(a.config + ".bridge.log", "wb")
@@ -318,7 +376,8 @@ def main():
     bridge = subprocess.Popen(
         [sys.executable, "-m", "covis_ros2.bridge", "--ros-args", "--params-file",
          os.path.join(PACKAGE, "config", "covis_bridge.yaml"), "-p", f"socket:={a.socket}",
-         "-p", "frame_prefix:=robot1/", "-p", "poll_period_s:=0.5"],
+         "-p", "frame_prefix:=robot1/", "-p", "poll_period_s:=0.5",
+         "-p", f"encoder.model:={os.environ['COVIS_ENC_MODEL']}", "-p", f"encoder.model_id:={MODEL_ID}"],
         env=env, stdout=bridge_log, stderr=subprocess.STDOUT)
     rclpy.init()
     listener = Listener()
@@ -386,6 +445,7 @@ def main():
         late = [m for rx, m in listener.poses if rx > quiet_from]
         check(not late, f"{len(late)} poses published for a peer of another model")
         print("ok: a peer of another model is reported and never paired", flush=True)
+        check_camera(listener, publisher, a, b)
     finally:
         if publisher:
             publisher.running = False
