@@ -60,16 +60,18 @@ pub fn open_session(path: &Path, options: &ModelOptions) -> Result<(Session, Pla
     let provider = &options.provider;
     // A provider failure is the provider's error (the model itself is tried on the CPU only
     // where fallback is allowed, so a broken model file still reads as one).
+    // ONNX Runtime's messages may end in a newline: errors here are one line.
+    let reason = |e: &dyn std::fmt::Display| e.to_string().trim_end().to_owned();
     let on_provider = || -> std::result::Result<Session, String> {
         let Some(dispatch) = provider.dispatch()? else {
-            return on_cpu().map_err(|e| e.to_string());
+            return on_cpu().map_err(|e| reason(&e));
         };
         builder()
-            .map_err(|e| e.to_string())?
+            .map_err(|e| reason(&e))?
             .with_execution_providers([dispatch])
-            .map_err(|e| e.to_string())?
+            .map_err(|e| reason(&e))?
             .commit_from_file(path)
-            .map_err(|e| e.to_string())
+            .map_err(|e| reason(&e))
     };
     if provider.provider == ExecutionProvider::Cpu {
         return Ok((on_cpu()?, provider.placement()));
