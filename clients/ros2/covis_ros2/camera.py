@@ -3,9 +3,9 @@
 
 Latest wins: the subscription callback only stores the newest image; one thread encodes and
 publishes, so a slow model drops frames (counted) instead of queueing them. The capture time
-is the image's stamp: its age on the ROS clock is subtracted from covisd's network time, read in
-the same connection just before the publish (`status`), so a jump of network time between
-frames cannot shift it.
+is the image's stamp: its age on the ROS clock (at the midpoint of a `status` request) is
+subtracted from covisd's network time in that reply, read just before the publish, so a jump
+of network time between frames cannot shift it; the error is at most half that round trip.
 """
 
 import collections
@@ -60,9 +60,12 @@ class CameraPublisher:
                 tensor = self.encoder.encode(x)
                 self.encode_ns.append(time.monotonic_ns() - started)
                 client = client or Client(self.socket)
+                # The daemon read its network time between these two ROS clock readings.
+                before = self.node.get_clock().now().nanoseconds
                 network_now = client.status()["network_time_us"]
+                after = self.node.get_clock().now().nanoseconds
                 stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-                age_us = max(0, (self.node.get_clock().now().nanoseconds - stamp_ns) // 1000)
+                age_us = max(0, ((before + after) // 2 - stamp_ns) // 1000)
                 client.publish(tensor, self.encoder.rows, self.encoder.features, dtype="f16",
                                model_id=self.model_id, capture_time_us=network_now - age_us)
                 self.counts["published"] += 1

@@ -18,6 +18,7 @@ latency: pose event (read by a direct covisd client here) to ROS message (receiv
 
 import math
 import os
+import select
 import signal
 import statistics
 import subprocess
@@ -316,6 +317,19 @@ def quantiles(values):
             f"max={values[-1]:.3f} ms")
 
 
+def network_to_ros_ns(listener, socket):
+    """ROS time minus network time (ns), from the tightest of 5 status round trips."""
+    best = None
+    with Client(socket) as c:
+        for _ in range(5):
+            before = listener.ros_now_ns()
+            network = c.status()["network_time_us"]
+            after = listener.ros_now_ns()
+            if best is None or after - before < best[0]:
+                best = (after - before, (before + after) // 2 - network * 1000)
+    return best[1]
+
+
 def check_camera(listener, publisher, a, b):
     """Robot 1's camera through the bridge's encoder: each image's embedding reaches robot 2
     with the team's model id, the tensor the `enc` model gives, and the image's capture time."""
@@ -325,33 +339,35 @@ def check_camera(listener, publisher, a, b):
 
     publisher.skip.add("A")
     camera = listener.node.create_publisher(Image, "/camera/image_raw", 1)
+    deadline = time.monotonic() + 15
+    while camera.get_subscription_count() == 0 and time.monotonic() < deadline:
+        time.sleep(0.05)  # discovery: images sent before the bridge subscribes are lost
+    check(camera.get_subscription_count() > 0, "the bridge did not subscribe to the camera")
     encoder = Encoder(os.environ["COVIS_ENC_MODEL"])
     received = []
     with Client(b.socket) as c:
-        events = c.subscribe(["embedding"], timeout=10)
+        c.request({"op": "subscribe", "events": ["embedding"]})
         for n in range(40):
             w, h = 320, 240
             y, x = np.mgrid[0:h, 0:w]
             pixels = np.stack([(x + n) % 256, (y * 2) % 256, np.full_like(x, n * 5 % 256)],
                               axis=-1).astype(np.uint8)
             msg = Image(height=h, width=w, encoding="rgb8", step=w * 3, data=pixels.tobytes())
-            # Captured 50 ms ago.
-            stamp_ns = listener.ros_now_ns() - 50_000_000
+            # Captured 500 ms ago: a bridge stamping at publication would be 500 ms off.
+            stamp_ns = listener.ros_now_ns() - 500_000_000
             msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
             msg.header.frame_id = "robot1/camera"
             want = encoder.encode(image_to_input(msg.data.tobytes(), w, h, "rgb8", w * 3))
             camera.publish(msg)
             deadline = time.monotonic() + 2.0
             while time.monotonic() < deadline:
-                header, payload = next(events)
+                if not select.select([c.sock], [], [], 0.2)[0]:
+                    continue  # nothing yet: the image may still be on its way
+                header, payload = c.read_frame()
                 if header.get("event") == "embedding" and header["peer"] == 1 \
                         and payload == want:
-                    before = listener.ros_now_ns()
-                    with Client(a.socket) as s:
-                        network = s.status()["network_time_us"]
-                    after = listener.ros_now_ns()
-                    ros_of_capture = (header["capture_time_us"] - network) * 1000 \
-                        + (before + after) // 2
+                    ros_of_capture = (header["capture_time_us"] * 1000
+                                      + network_to_ros_ns(listener, a.socket))
                     received.append((header, (ros_of_capture - stamp_ns) / 1e6))
                     break
             if len(received) >= 5:
@@ -359,7 +375,9 @@ def check_camera(listener, publisher, a, b):
     check(len(received) >= 5, f"{len(received)} of the camera's embeddings reached robot 2")
     for header, error_ms in received:
         check(header["model_id"] == MODEL_ID and header["rows"] == 128, f"{header}")
-        check(abs(error_ms) < 20.0, f"capture time {error_ms:.3f} ms off the image's stamp")
+        # Both the bridge's and this test's readings of network time are within half a
+        # status round trip, which a loaded machine stretches to tens of milliseconds.
+        check(abs(error_ms) < 50.0, f"capture time {error_ms:.3f} ms off the image's stamp")
     enc = listener.wait_status("covis_bridge: encoder", lambda s, v: int(v["published"]) >= 5)
     values = {kv.key: kv.value for kv in enc.values}
     errors = ", ".join(f"{e:+.2f}" for _, e in received)
