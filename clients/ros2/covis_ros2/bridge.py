@@ -34,7 +34,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from covisd_client import Client, CovisdError
 from covis_ros2.frames import Extrinsic, frame_names, model_to_base
 from covis_ros2.links import PeerLinks
-from covis_ros2.timebase import Backoff, capture_stamp_ns
+from covis_ros2.timebase import Backoff, capture_stamp_ns, ros_minus_monotonic_ns
 
 try:  # Not on PyPI; part of every ROS 2 distribution.
     from tf2_ros import TransformBroadcaster
@@ -174,9 +174,10 @@ class CovisBridge(Node):
 
     def publish_pose(self, h):
         peer = h["peer"]
-        ros_now_ns = self.get_clock().now().nanoseconds
-        stamp_ns = capture_stamp_ns(h["computed_at_us"], h.get("own_capture_age_us", 0),
-                                    time.monotonic_ns(), ros_now_ns)
+        offset = ros_minus_monotonic_ns(lambda: self.get_clock().now().nanoseconds,
+                                        time.monotonic_ns)
+        stamp_ns = capture_stamp_ns(h["computed_at_us"], h.get("own_capture_age_us", 0), offset)
+        ros_now_ns = time.monotonic_ns() + offset
         with self.lock:
             link = self.links.get(peer)
             link.poses += 1

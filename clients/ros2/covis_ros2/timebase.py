@@ -8,10 +8,11 @@ without a master"), so the bridge does not map it by sampling. The pose event sa
 capture was when the pose was computed (`own_capture_age_us`, network time at `computed_at_us`
 minus the capture time), and `computed_at_us` is on the daemon's CLOCK_MONOTONIC, the clock
 time.monotonic_ns() reads on the same machine. So the capture happened on the monotonic clock
-at `computed_at_us - own_capture_age_us`, and its ROS time is the ROS clock now minus how long
-ago that was on the monotonic clock: two local clock readings, no message round trip, exact to
-the microsecond whatever network time does afterwards (only a jump of network time between
-the capture and the computation, a few milliseconds, would shift it).
+at `computed_at_us - own_capture_age_us`, and its ROS time adds the ROS clock's lead over the
+monotonic clock, read locally (a ROS reading bracketed by two monotonic ones, the tightest of
+three): no message round trip, exact to microseconds whatever network time does afterwards
+(only a jump of network time between the capture and the computation, a few milliseconds,
+would shift it).
 
 Across robots: each bridge stamps with its own ROS clock (the system clock, or simulated time).
 Two robots' stamps of the same moment agree as well as their system clocks do (NTP or PTP
@@ -23,11 +24,24 @@ own_capture_time_us`) means the same on every robot; the bridge reports it per p
 """
 
 
-def capture_stamp_ns(computed_at_us, own_capture_age_us, monotonic_now_ns, ros_now_ns):
+def capture_stamp_ns(computed_at_us, own_capture_age_us, ros_minus_monotonic):
     """The ROS time (ns) of this robot's capture, from a pose event's `computed_at_us` and
-    `own_capture_age_us` and two clock readings taken together now."""
-    capture_monotonic_ns = (computed_at_us - own_capture_age_us) * 1000
-    return ros_now_ns - (monotonic_now_ns - capture_monotonic_ns)
+    `own_capture_age_us`, and the ROS clock minus the monotonic clock now (ns)."""
+    return (computed_at_us - own_capture_age_us) * 1000 + ros_minus_monotonic
+
+
+def ros_minus_monotonic_ns(ros_now_ns, monotonic_ns, tries=3):
+    """The ROS clock minus CLOCK_MONOTONIC (ns): the ROS reading between two monotonic ones,
+    the tightest of `tries` (a thread preempted between two readings would skew one try by
+    the time it was off the CPU). `ros_now_ns` and `monotonic_ns` read the clocks."""
+    best = None
+    for _ in range(tries):
+        before = monotonic_ns()
+        ros = ros_now_ns()
+        after = monotonic_ns()
+        if best is None or after - before < best[0]:
+            best = (after - before, ros - (before + after) // 2)
+    return best[1]
 
 
 class Backoff:

@@ -9,19 +9,25 @@ import unittest
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 from covis_ros2.links import PeerLinks  # noqa: E402
-from covis_ros2.timebase import Backoff, capture_stamp_ns  # noqa: E402
+from covis_ros2.timebase import Backoff, capture_stamp_ns, ros_minus_monotonic_ns  # noqa: E402
 
 S = 1_000_000_000  # ns
 
 
 class CaptureStampTest(unittest.TestCase):
     def test_the_capture_is_placed_on_the_ros_clock_by_its_age(self):
-        # Computed at monotonic 50 s, the capture 30 ms old then; now monotonic 50.004 s,
-        # ROS time 1000 s: the capture was 34 ms ago.
-        stamp = capture_stamp_ns(50_000_000, 30_000, 50 * S + 4_000_000, 1000 * S)
-        self.assertEqual(stamp, 1000 * S - 34_000_000)
+        # Computed at monotonic 50 s, the capture 30 ms old then; ROS = monotonic + 950 s.
+        stamp = capture_stamp_ns(50_000_000, 30_000, 950 * S)
+        self.assertEqual(stamp, 1000 * S - 30_000_000)
         # An older daemon without the age: the computation's own time.
-        self.assertEqual(capture_stamp_ns(50_000_000, 0, 50 * S, 1000 * S), 1000 * S)
+        self.assertEqual(capture_stamp_ns(50_000_000, 0, 950 * S), 1000 * S)
+
+    def test_the_clock_offset_takes_the_tightest_reading(self):
+        # Readings: monotonic 0, ROS, monotonic; the first try was preempted for 5 ms.
+        mono = iter([0, 5_000_000, 6_000_000, 6_000_100, 7_000_000, 7_000_400])
+        ros = iter([100 * S + 1_000_000, 100 * S + 6_000_050, 100 * S + 7_000_200])
+        offset = ros_minus_monotonic_ns(lambda: next(ros), lambda: next(mono))
+        self.assertEqual(offset, 100 * S)
 
 
 class BackoffTest(unittest.TestCase):
