@@ -9,9 +9,9 @@ Topics (relative: under the node's namespace): `covis/peer_<id>/pose`, frame
 with this robot's capture time on the ROS clock (timebase.py). TF: parent
 `<frame_prefix><base_frame>`, child `<frame_prefix><peer_frame>`. `/diagnostics`
 (diagnostic_msgs/DiagnosticArray): `covis_bridge: link` (connected or not, reconnects, events
-lost, the team's model, the bridge's own time per pose: event read to
-publish() returned, median and largest of the last 256) and `covis_bridge: peer <id>` per peer (joined,
-restarted, lost; rate, loss rate, age; another model), on every peer event and once a second.
+lost, the team's model, the bridge's own time per pose: event read to publish() returned,
+median and largest of the last 256) and `covis_bridge: peer <id>` per peer (joined, restarted,
+lost; rate, loss rate, age; another model), on every peer event and once a second.
 
 With `encoder.model` set, it also subscribes to `encoder.image_topic` (sensor_msgs/Image) and
 publishes each image's embedding to covisd (camera.py), reported as `covis_bridge: encoder`.
@@ -108,8 +108,9 @@ class CovisBridge(Node):
             try:
                 with Client(self.socket) as client:
                     self.read_status(client)
-                    events = client.subscribe(EVENTS)
-                    header, _ = next(events)  # the first frame proves the subscription
+                    # `stats` comes once a second: 5 s of silence is a hung daemon.
+                    events = client.subscribe(EVENTS, timeout=5.0)
+                    header, _ = next(events)  # the first event proves the subscription
                     self.set_link(True, "")
                     backoff.reset()
                     while True:
