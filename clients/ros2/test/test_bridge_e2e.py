@@ -1,5 +1,6 @@
 """End to end, for real: two covisd over covis-air with the oracle pose model, the bridge as its
-own process (the package's entry point and parameters file), an rclpy subscriber here. Run by
+own process (the package installed by its setup.py; its entry point and installed parameters
+file), an rclpy subscriber here. Run by
 `cargo test -p covisd --test ros2` (daemon/tests/ros2.rs), which provides the environment:
 
     COVISD_BIN               the covisd binary
@@ -19,6 +20,7 @@ latency: pose event (read by a direct covisd client here) to ROS message (receiv
 import math
 import os
 import select
+import shutil
 import signal
 import statistics
 import subprocess
@@ -386,14 +388,32 @@ def check_camera(listener, publisher, a, b):
           f"p50={values['encode_p50_ms']} ms max={values['encode_max_ms']} ms", flush=True)
 
 
+def install_package(folder):
+    """Installs the package as a ROS 2 build would (setup.py: modules, the entry point, the
+    ament index marker, share/ files) into `folder`; returns the entry point and the installed
+    parameters file. From a copy: a build writes into the source tree."""
+    source = os.path.join(folder, "source")
+    shutil.copytree(PACKAGE, source, ignore=shutil.ignore_patterns("test", "__pycache__"))
+    target = os.path.join(folder, "install")
+    subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps",
+                    "--no-build-isolation", "--no-index", "--target", target, source],
+                   check=True)
+    share = os.path.join(target, "share")
+    for path in ("ament_index/resource_index/packages/covis_ros2", "covis_ros2/package.xml",
+                 "covis_ros2/launch/covis_bridge.launch.py"):
+        check(os.path.isfile(os.path.join(share, path)), f"{path} not installed")
+    return target, os.path.join(target, "bin", "covis_bridge"), os.path.join(
+        share, "covis_ros2", "config", "covis_bridge.yaml")
+
+
 def main():
     a, b = Daemon("A"), Daemon("B")
     bridge_log = open(a.config + ".bridge.log", "wb")
     LOGS.append(bridge_log.name)
-    env = dict(os.environ, PYTHONPATH=PACKAGE + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    target, entry_point, params = install_package(os.path.dirname(a.config))
+    env = dict(os.environ, PYTHONPATH=target + os.pathsep + os.environ.get("PYTHONPATH", ""))
     bridge = subprocess.Popen(
-        [sys.executable, "-m", "covis_ros2.bridge", "--ros-args", "--params-file",
-         os.path.join(PACKAGE, "config", "covis_bridge.yaml"), "-p", f"socket:={a.socket}",
+        [entry_point, "--ros-args", "--params-file", params, "-p", f"socket:={a.socket}",
          "-p", "frame_prefix:=robot1/", "-p", "poll_period_s:=0.5",
          "-p", f"encoder.model:={os.environ['COVIS_ENC_MODEL']}", "-p", f"encoder.model_id:={MODEL_ID}"],
         env=env, stdout=bridge_log, stderr=subprocess.STDOUT)
