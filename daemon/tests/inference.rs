@@ -351,3 +351,61 @@ fn a_missing_runtime_names_the_install_step() {
     }
     assert!(!err.contains("setup-inference"), "{err}");
 }
+
+/// A pose event places this robot's capture on the daemon's monotonic clock:
+/// `computed_at_us - own_capture_age_us` is when the own embedding was captured (here 300 ms
+/// before its network time was read), not when the pose was computed.
+#[test]
+fn pose_events_place_the_own_capture_on_the_monotonic_clock() {
+    use covis_contract::clock::monotonic_us;
+    let _serial = serial();
+    let oracle = model("oracle_f16.onnx");
+    let (dir, key) = keyed_dir("captureage", 0x37);
+    let port = start_hub(60);
+    let a = Daemon::start(&dir, "a", &config(port, 1, &key, &oracle));
+    let b = Daemon::start(&dir, "b", &air_config(port, 2, &key));
+    let (mut ca, mut cb) = (a.client(), b.client());
+    let mut sub = a.client();
+    sub.request(&json!({"op": "subscribe", "events": ["pose"]}), &[])
+        .unwrap();
+    let reader = std::thread::spawn(move || {
+        let mut poses = Vec::new();
+        while poses.len() < 10 {
+            match sub.read() {
+                Ok(Some(f)) if f.header["event"] == "pose" => poses.push(f.header),
+                Ok(Some(_)) => {}
+                _ => break,
+            }
+        }
+        poses
+    });
+    let mut published = std::collections::HashMap::new();
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(20) && !reader.is_finished() {
+        let before = monotonic_us();
+        let network = stat(&a.status(), &["network_time_us"]);
+        let after = monotonic_us();
+        let capture = network - 300_000;
+        ca.request(
+            &json!({"op": "publish", "model_id": "oyu1brtpe18", "dtype": "f16", "rows": 128,
+                    "features": 24, "capture_time_us": capture}),
+            &pose_bytes(PlanarPose::new(0.0, 0.0, 0.0)),
+        )
+        .unwrap();
+        published.insert(capture, (before - 300_000, after - 300_000));
+        publish(&mut cb, &pose_bytes(PlanarPose::new(0.0, -5.0, 0.0)));
+        std::thread::sleep(Duration::from_millis(66));
+    }
+    let poses = reader.join().unwrap();
+    assert_eq!(poses.len(), 10);
+    for h in poses {
+        let u = |k: &str| h[k].as_u64().unwrap();
+        let (before, after) = published[&u("own_capture_time_us")];
+        let capture = u("computed_at_us") - u("own_capture_age_us");
+        // 1 ms of slack: the network thread refreshes the offset once per loop iteration.
+        assert!(
+            before.saturating_sub(1000) <= capture && capture <= after + 1000,
+            "capture at {capture}, published within [{before}, {after}]: {h:?}"
+        );
+    }
+}
