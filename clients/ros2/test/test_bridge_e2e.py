@@ -31,7 +31,7 @@ import time
 import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from geometry_msgs.msg import PoseWithCovarianceStamped
+from geometry_msgs.msg import PoseWithCovarianceStamped, TransformStamped
 from rclpy.executors import SingleThreadedExecutor
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -171,9 +171,11 @@ class Listener:
 
     def __init__(self):
         self.node = rclpy.create_node("covis_bridge_test")
-        self.poses, self.diagnostics = [], []
+        self.poses, self.diagnostics, self.transforms = [], [], []
         self.node.create_subscription(PoseWithCovarianceStamped, "/covis/peer_2/pose",
                                       lambda m: self.poses.append((time.monotonic_ns(), m)), 50)
+        self.node.create_subscription(TransformStamped, "/tf_test",
+                                      lambda m: self.transforms.append(m), 50)
         self.node.create_subscription(DiagnosticArray, "/diagnostics",
                                       lambda m: self.diagnostics.append(m), 50)
         self.executor = SingleThreadedExecutor()
@@ -284,6 +286,19 @@ def check_scenario(listener, publisher, direct, forward, left, yaw):
     cov = m.pose.covariance
     for i, want in enumerate([pos_var] * 3 + [rot_var] * 3):
         check(abs(cov[i * 7] - want) < 1e-3 * want, f"covariance[{i}][{i}] {cov[i * 7]} vs {want}")
+    # The same pose to TF, between this robot's prefixed frames.
+    deadline = time.monotonic() + 5
+    tf = None
+    while tf is None and time.monotonic() < deadline:
+        tf = next((t for t in list(listener.transforms) if t.header.stamp == m.header.stamp),
+                  None)
+        time.sleep(0.02)
+    check(tf is not None, "no transform with the pose's stamp")
+    check((tf.header.frame_id, tf.child_frame_id) == ("robot1/base_link", "robot1/covis_peer_2"),
+          f"TF {tf.header.frame_id} -> {tf.child_frame_id}")
+    tr, p = tf.transform.translation, m.pose.pose.position
+    check((tr.x, tr.y, tr.z) == (p.x, p.y, p.z) and tf.transform.rotation == m.pose.pose.orientation,
+          f"TF {tf.transform} vs pose {m.pose.pose}")
     print(f"ok: peer {forward} m ahead, {left} m left, yaw {math.degrees(yaw):.0f} deg -> "
           f"({m.pose.pose.position.x:.4f}, {m.pose.pose.position.y:.4f}, "
           f"{m.pose.pose.position.z:.4f}) yaw {math.degrees(got_yaw):.4f} deg, "
@@ -411,7 +426,9 @@ def main():
     bridge_log = open(a.config + ".bridge.log", "wb")
     LOGS.append(bridge_log.name)
     target, entry_point, params = install_package(os.path.dirname(a.config))
-    env = dict(os.environ, PYTHONPATH=target + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    # tf2_ros has no PyPI wheel: a stand-in shows what the bridge hands to TF.
+    path = [target, os.path.join(HERE, "tf2_stub"), os.environ.get("PYTHONPATH", "")]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(path))
     bridge = subprocess.Popen(
         [entry_point, "--ros-args", "--params-file", params, "-p", f"socket:={a.socket}",
          "-p", "frame_prefix:=robot1/", "-p", "poll_period_s:=0.5",
