@@ -377,7 +377,7 @@ pub struct SlotTiming {
 }
 
 /// The inference worker's counters in [`Status`] (`docs/models.md` defines them).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[allow(missing_docs)] // The worker's counters of the same names.
 pub struct InferenceStatus {
     /// Whether the worker thread runs.
@@ -405,6 +405,24 @@ pub struct InferenceStatus {
     pub bev_peers_stale: u64,
     #[serde(default)]
     pub bev_grids: u64,
+    /// The model id of this robot's own embeddings (`None` before its first).
+    #[serde(default)]
+    pub model_id: Option<String>,
+    /// Peer embeddings of another model than [`InferenceStatus::model_id`]: never paired.
+    #[serde(default)]
+    pub other_model_embeddings: u64,
+    /// The peers whose latest embedding is of another model, by node id.
+    #[serde(default)]
+    pub model_mismatch: Vec<ModelMismatch>,
+}
+
+/// A peer running another model than this robot (one model per team, `docs/models.md`).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ModelMismatch {
+    /// Its node id.
+    pub peer: u32,
+    /// The model id of its latest embedding.
+    pub model_id: String,
 }
 
 /// The local API's counters in [`Status`].
@@ -557,6 +575,11 @@ pub struct PoseEvent {
     pub peer_capture_time_us: u64,
     /// When it was computed, on the daemon's monotonic clock ([`crate::clock`]).
     pub computed_at_us: u64,
+    /// Network time at `computed_at_us` minus `own_capture_time_us`: the own capture on the
+    /// monotonic clock is `computed_at_us - own_capture_age_us`, whatever network time does
+    /// later (absent from an older daemon: 0).
+    #[serde(default)]
+    pub own_capture_age_us: u64,
 }
 
 /// The fields of a `bev` event: an occupancy grid around this robot, in its frame

@@ -2,29 +2,31 @@
 //! (latest wins, never blocking the network thread); its pose estimates, failures and BEV
 //! grids go to subscribers as `pose`, `inference_failure` and `bev` events.
 
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicI64, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
 
 use covis_contract::api::{
     self, BevContributor, BevEvent, Dtype, EventKind, InferenceStatus, PoseEvent,
 };
 use covis_inference::contract::{BEV_CELLS, BEV_CELL_M};
 use covis_inference::{
-    BevGrid, BevModels, Embedding as InfEmbedding, EmbeddingShape, ModelOptions, Worker,
+    BevGrid, BevModels, Embedding as InfEmbedding, EmbeddingShape, ModelOptions, Placement, Worker,
     WorkerConfig, WorkerEvent,
 };
-use covis_protocol::Embedding;
+use covis_protocol::{Embedding, ModelId};
 use tokio::sync::broadcast;
 use tracing::warn;
 
 use crate::config::InferenceOptions;
 use crate::events::ApiEvent;
 use crate::sys;
+use crate::team_model::{PeerVerdict, TeamModel};
 
 /// An own embedding converted for the worker, waiting for the endpoint to take it.
 pub struct OwnFrame {
-    embedding: InfEmbedding,
+    embedding: Option<InfEmbedding>,
     capture_time_us: u64,
+    model_id: ModelId,
 }
 
 /// A running worker and the daemon's own counters around it.
@@ -35,6 +37,10 @@ pub struct Inference {
     unusable: AtomicU64,
     /// Set once the worker thread is found stopped.
     dead: AtomicBool,
+    /// One model per team: peers of another model are never paired.
+    team: Mutex<TeamModel>,
+    /// Network time minus the monotonic clock, us (kept by the network thread): ages poses.
+    network_offset_us: Arc<AtomicI64>,
 }
 
 impl Inference {
@@ -61,9 +67,12 @@ impl Inference {
             runtime: options.runtime.clone(),
             intra_threads: options.threads,
             spinning: false,
+            provider: options.provider(),
         };
         config.clock = Some(Arc::new(sys::monotonic_us));
-        let (worker, receiver) = Worker::spawn(config).map_err(|e| e.to_string())?;
+        let (worker, receiver) = Worker::spawn(config).map_err(|e| crate::install::explain(&e))?;
+        let network_offset_us = Arc::new(AtomicI64::new(0));
+        let offset = Arc::clone(&network_offset_us);
         std::thread::Builder::new()
             .name("covisd-poses".into())
             .spawn(move || {
@@ -87,6 +96,11 @@ impl Inference {
                                 own_capture_time_us: p.own_capture_time,
                                 peer_capture_time_us: p.peer_capture_time,
                                 computed_at_us: p.computed_at,
+                                own_capture_age_us: (p.computed_at as i64)
+                                    .saturating_add(offset.load(Ordering::Relaxed))
+                                    .saturating_sub(p.own_capture_time as i64)
+                                    .max(0)
+                                    as u64,
                             }),
                             Vec::new(),
                         ),
@@ -109,6 +123,8 @@ impl Inference {
             shape,
             unusable: AtomicU64::new(0),
             dead: AtomicBool::new(false),
+            team: Mutex::new(TeamModel::default()),
+            network_offset_us,
         }))
     }
 
@@ -139,25 +155,42 @@ impl Inference {
         }
     }
 
-    /// This robot's own embedding as the worker takes it (an unusable one is counted and
-    /// comes back as `None`); hand it over with [`Inference::submit_own`] once published.
-    pub fn own_frame(&self, e: &Embedding) -> Option<OwnFrame> {
-        self.convert(e).map(|embedding| OwnFrame {
-            embedding,
-            capture_time_us: e.capture_time_us(),
-        })
+    fn team(&self) -> MutexGuard<'_, TeamModel> {
+        self.team.lock().unwrap_or_else(|e| e.into_inner())
     }
 
-    /// Hands over this robot's own embedding (capture time in network time).
-    pub fn submit_own(&self, frame: Option<OwnFrame>) {
-        if let Some(f) = frame {
-            self.check(self.worker.submit_own(f.embedding, f.capture_time_us));
+    /// This robot's own embedding as the worker takes it (an unusable one is counted and
+    /// is not handed over); hand it over with [`Inference::submit_own`] once published.
+    pub fn own_frame(&self, e: &Embedding) -> OwnFrame {
+        OwnFrame {
+            embedding: self.convert(e),
+            capture_time_us: e.capture_time_us(),
+            model_id: e.model_id(),
         }
     }
 
-    /// Hands over a peer's embedding (rejections by a full peer table are counted by the
-    /// worker).
+    /// Hands over this robot's own embedding (capture time in network time); first forgets
+    /// the peers of another model than its.
+    pub fn submit_own(&self, frame: OwnFrame) {
+        let forget = self.team().own(frame.model_id);
+        for peer in forget {
+            self.worker.remove_peer(u64::from(peer));
+        }
+        if let Some(x) = frame.embedding {
+            self.check(self.worker.submit_own(x, frame.capture_time_us));
+        }
+    }
+
+    /// Hands over a peer's embedding unless it is of another model (rejections by a full
+    /// peer table are counted by the worker).
     pub fn submit_peer(&self, peer: u32, e: &Embedding) {
+        let verdict = self.team().peer(peer, e.model_id());
+        if let PeerVerdict::Refuse { forget } = verdict {
+            if forget {
+                self.worker.remove_peer(u64::from(peer));
+            }
+            return;
+        }
         if let Some(x) = self.convert(e) {
             self.check(
                 self.worker
@@ -168,7 +201,19 @@ impl Inference {
 
     /// Forgets a lost peer.
     pub fn remove_peer(&self, peer: u32) {
+        self.team().remove(peer);
         self.worker.remove_peer(u64::from(peer));
+    }
+
+    /// The network thread's current network time and monotonic clock reading (us).
+    pub fn set_network_time(&self, network_us: u64, monotonic_us: u64) {
+        let offset = (network_us as i64).saturating_sub(monotonic_us as i64);
+        self.network_offset_us.store(offset, Ordering::Relaxed);
+    }
+
+    /// Where the pose model runs.
+    pub fn placement(&self) -> &Placement {
+        self.worker.placement()
     }
 
     /// Whether the worker thread is still running.
@@ -179,6 +224,7 @@ impl Inference {
     /// The worker's counters for status.
     pub fn status(&self) -> InferenceStatus {
         let s = self.worker.stats();
+        let team = self.team();
         InferenceStatus {
             healthy: self.healthy(),
             unusable_embeddings: self.unusable.load(Ordering::Relaxed),
@@ -198,6 +244,9 @@ impl Inference {
             bev_superseded: s.bev_superseded,
             bev_peers_stale: s.bev_peers_stale,
             bev_grids: s.bev_grids,
+            model_id: team.own_model().map(|m| m.as_str().to_owned()),
+            other_model_embeddings: team.other_model_embeddings(),
+            model_mismatch: team.mismatches(),
         }
     }
 }

@@ -340,3 +340,245 @@ fn a_slow_bev_model_slows_grids_not_poses_or_networking() {
         "with the slow BEV {received}, without {received_b}"
     );
 }
+
+/// One model per team: a peer publishing embeddings of another model id is counted,
+/// reported in `status` (with a warning) and never paired; same-model peers still are.
+#[test]
+fn a_peer_of_another_model_is_reported_and_never_paired() {
+    let _serial = serial();
+    let oracle = model("oracle_f16.onnx");
+    let (dir, key) = keyed_dir("othermodel", 0x34);
+    let port = start_hub(60);
+    let a = Daemon::start(&dir, "a", &config(port, 1, &key, &oracle));
+    let b = Daemon::start(&dir, "b", &air_config(port, 2, &key));
+    let c = Daemon::start(&dir, "c", &air_config(port, 3, &key));
+    let (mut ca, mut cb, mut cc) = (a.client(), b.client(), c.client());
+    let poses = [
+        PlanarPose::new(0.0, 0.0, 0.0),
+        PlanarPose::new(0.0, -5.0, 0.0),
+        PlanarPose::new(2.0, 0.0, 0.0),
+    ];
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(20)
+        && (a.status()["inference"]["poses"].as_u64() < Some(10)
+            || a.status()["inference"]["other_model_embeddings"].as_u64() < Some(10))
+    {
+        publish(&mut ca, &pose_bytes(poses[0]));
+        publish(&mut cb, &pose_bytes(poses[1]));
+        cc.request(
+            &json!({"op": "publish", "model_id": "another-model", "dtype": "f16",
+                    "rows": 128, "features": 24}),
+            &pose_bytes(poses[2]),
+        )
+        .unwrap();
+        std::thread::sleep(Duration::from_millis(66));
+    }
+    let s = a.status();
+    let inference = &s["inference"];
+    assert_eq!(inference["model_id"], "oyu1brtpe18", "{s:?}");
+    assert_eq!(
+        inference["model_mismatch"],
+        json!([{"peer": 3, "model_id": "another-model"}]),
+        "{s:?}"
+    );
+    assert!(inference["other_model_embeddings"].as_u64().unwrap() >= 10);
+    assert!(inference["poses"].as_u64().unwrap() >= 10, "{s:?}");
+    let warnings = s["warnings"].as_array().unwrap();
+    assert!(
+        warnings.iter().any(|w| w
+            .as_str()
+            .unwrap()
+            .contains("peer 3 runs model \"another-model\"")),
+        "{warnings:?}"
+    );
+    // Poses from here on: only of peer 2, the same model's.
+    let mut sub = a.client();
+    sub.request(&json!({"op": "subscribe", "events": ["pose"]}), &[])
+        .unwrap();
+    let reader = std::thread::spawn(move || {
+        let mut peers = Vec::new();
+        while peers.len() < 10 {
+            match sub.read() {
+                Ok(Some(f)) if f.header["event"] == "pose" => peers.push(f.header["peer"].clone()),
+                Ok(Some(_)) => {}
+                _ => break,
+            }
+        }
+        peers
+    });
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(10) && !reader.is_finished() {
+        publish(&mut ca, &pose_bytes(poses[0]));
+        publish(&mut cb, &pose_bytes(poses[1]));
+        cc.request(
+            &json!({"op": "publish", "model_id": "another-model", "dtype": "f16",
+                    "rows": 128, "features": 24}),
+            &pose_bytes(poses[2]),
+        )
+        .unwrap();
+        std::thread::sleep(Duration::from_millis(66));
+    }
+    let peers = reader.join().unwrap();
+    assert_eq!(peers.len(), 10);
+    assert!(peers.iter().all(|p| p == 2), "{peers:?}");
+}
+
+/// A GPU provider on this CPU-only machine and ONNX Runtime: `run` fails with one line that
+/// names the provider, what to install and the way to the CPU; with `provider_fallback =
+/// "cpu"` the daemon starts, computes poses, and warns in its log and `status`.
+#[test]
+fn a_missing_gpu_provider_fails_clearly_or_falls_back_to_the_cpu() {
+    let _serial = serial();
+    let oracle = model("oracle_f16.onnx");
+    let (dir, key) = keyed_dir("provider", 0x35);
+    let port = start_hub(60);
+    let gpu = format!(
+        "{}execution_provider = \"tensorrt\"\nfp16 = true\nengine_cache = \"{}\"\n",
+        config(port, 1, &key, &oracle),
+        dir.path("trt").display()
+    );
+    let path = dir.path("gpu.toml");
+    std::fs::write(
+        &path,
+        format!(
+            "{gpu}[api]\nsocket = \"{}\"\n",
+            dir.path("g.sock").display()
+        ),
+    )
+    .unwrap();
+    let out = std::process::Command::new(bin("covisd"))
+        .args(["run", "--config"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    let last = err.trim_end().lines().last().unwrap_or_default();
+    for needle in [
+        "execution provider tensorrt (device 0) is not usable",
+        "built without TensorrtExecutionProvider",
+        "docs/deployment.md, \"GPU robots\"",
+        "provider_fallback",
+    ] {
+        assert!(last.contains(needle), "{needle:?} missing in {err}");
+    }
+    assert!(!err.contains("setup-inference"), "{err}");
+
+    let fallback = gpu.replace(
+        "execution_provider = \"tensorrt\"",
+        "execution_provider = \"tensorrt\"\nprovider_fallback = \"cpu\"",
+    );
+    let a = Daemon::start(&dir, "a", &fallback);
+    let b = Daemon::start(&dir, "b", &config(port, 2, &key, &oracle));
+    let (mut ca, mut cb) = (a.client(), b.client());
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(20)
+        && a.status()["inference"]["poses"].as_u64() == Some(0)
+    {
+        publish(&mut ca, &pose_bytes(PlanarPose::new(0.0, 0.0, 0.0)));
+        publish(&mut cb, &pose_bytes(PlanarPose::new(0.0, -5.0, 0.0)));
+        std::thread::sleep(Duration::from_millis(66));
+    }
+    let s = a.status();
+    assert!(s["inference"]["poses"].as_u64().unwrap() > 0, "{s:?}");
+    let warnings = serde_json::to_string(&s["warnings"]).unwrap();
+    assert!(
+        warnings.contains("inference runs on the CPU: execution provider tensorrt"),
+        "{warnings}"
+    );
+}
+
+/// No ONNX Runtime where the config says: the error names the install step, not the
+/// development checkout's script.
+#[test]
+fn a_missing_runtime_names_the_install_step() {
+    let _serial = serial();
+    let oracle = model("oracle_f16.onnx");
+    let (dir, key) = keyed_dir("noruntime", 0x36);
+    let port = start_hub(10);
+    let empty = dir.path("libonnxruntime.so");
+    std::fs::write(&empty, b"not a library").unwrap();
+    let text = format!(
+        "{}[inference]\npose_model = \"{}\"\nruntime = \"{}\"\n[api]\nsocket = \"{}\"\n",
+        air_config(port, 1, &key),
+        oracle.display(),
+        empty.display(),
+        dir.path("r.sock").display()
+    );
+    let path = dir.path("r.toml");
+    std::fs::write(&path, text).unwrap();
+    let out = std::process::Command::new(bin("covisd"))
+        .args(["run", "--config"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    let last = err.trim_end().lines().last().unwrap_or_default();
+    for needle in [
+        "cannot load ONNX Runtime from",
+        "inference.runtime",
+        "docs/deployment.md, \"5. ONNX Runtime and the models\"",
+    ] {
+        assert!(last.contains(needle), "{needle:?} missing in {err}");
+    }
+    assert!(!err.contains("setup-inference"), "{err}");
+}
+
+/// A pose event places this robot's capture on the daemon's monotonic clock:
+/// `computed_at_us - own_capture_age_us` is when the own embedding was captured (here 300 ms
+/// before its network time was read), not when the pose was computed.
+#[test]
+fn pose_events_place_the_own_capture_on_the_monotonic_clock() {
+    use covis_contract::clock::monotonic_us;
+    let _serial = serial();
+    let oracle = model("oracle_f16.onnx");
+    let (dir, key) = keyed_dir("captureage", 0x37);
+    let port = start_hub(60);
+    let a = Daemon::start(&dir, "a", &config(port, 1, &key, &oracle));
+    let b = Daemon::start(&dir, "b", &air_config(port, 2, &key));
+    let (mut ca, mut cb) = (a.client(), b.client());
+    let mut sub = a.client();
+    sub.request(&json!({"op": "subscribe", "events": ["pose"]}), &[])
+        .unwrap();
+    let reader = std::thread::spawn(move || {
+        let mut poses = Vec::new();
+        while poses.len() < 10 {
+            match sub.read() {
+                Ok(Some(f)) if f.header["event"] == "pose" => poses.push(f.header),
+                Ok(Some(_)) => {}
+                _ => break,
+            }
+        }
+        poses
+    });
+    let mut published = std::collections::HashMap::new();
+    let start = Instant::now();
+    while start.elapsed() < Duration::from_secs(20) && !reader.is_finished() {
+        let before = monotonic_us();
+        let network = stat(&a.status(), &["network_time_us"]);
+        let after = monotonic_us();
+        let capture = network - 300_000;
+        ca.request(
+            &json!({"op": "publish", "model_id": "oyu1brtpe18", "dtype": "f16", "rows": 128,
+                    "features": 24, "capture_time_us": capture}),
+            &pose_bytes(PlanarPose::new(0.0, 0.0, 0.0)),
+        )
+        .unwrap();
+        published.insert(capture, (before - 300_000, after - 300_000));
+        publish(&mut cb, &pose_bytes(PlanarPose::new(0.0, -5.0, 0.0)));
+        std::thread::sleep(Duration::from_millis(66));
+    }
+    let poses = reader.join().unwrap();
+    assert_eq!(poses.len(), 10);
+    for h in poses {
+        let u = |k: &str| h[k].as_u64().unwrap();
+        let (before, after) = published[&u("own_capture_time_us")];
+        let capture = u("computed_at_us") - u("own_capture_age_us");
+        // 1 ms of slack: the network thread refreshes the offset once per loop iteration.
+        assert!(
+            before.saturating_sub(1000) <= capture && capture <= after + 1000,
+            "capture at {capture}, published within [{before}, {after}]: {h:?}"
+        );
+    }
+}

@@ -21,6 +21,7 @@ use crate::decode::{decode, RAW_LEN};
 use crate::embedding::{Embedding, EmbeddingShape};
 use crate::error::{Error, Result};
 use crate::model::{Model, ModelOptions};
+use crate::provider::Placement;
 
 /// A peer, as the caller numbers it (this crate gives the number no meaning).
 pub type PeerId = u64;
@@ -311,6 +312,7 @@ pub struct Worker {
     max_peers: usize,
     thread: Option<JoinHandle<()>>,
     bev_thread: Option<JoinHandle<()>>,
+    placement: Placement,
 }
 
 impl Worker {
@@ -330,6 +332,7 @@ impl Worker {
         }
         let load = |kind, path: &PathBuf| Model::load(kind, path, config.shape, &config.options);
         let pose = load(ModelKind::Pose, &config.pose)?;
+        let placement = pose.placement().clone();
         let bev = match &config.bev {
             Some(m) => Some((
                 load(ModelKind::Bev, &m.bev)?,
@@ -385,10 +388,16 @@ impl Worker {
             max_peers: config.max_peers,
             thread: None,
             bev_thread,
+            placement,
         };
         // Should the pose thread fail to start, dropping `worker` stops the BEV thread.
         worker.thread = Some(spawn("covis-inference", Box::new(move || runner.run()))?);
         Ok((worker, receiver))
+    }
+
+    /// Where the pose model runs (the execution provider, or the CPU it fell back to).
+    pub fn placement(&self) -> &Placement {
+        &self.placement
     }
 
     fn check_input(&self, embedding: &Embedding) -> Result<()> {
