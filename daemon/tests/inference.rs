@@ -324,8 +324,10 @@ fn a_slow_bev_model_slows_grids_not_poses_or_networking() {
         poses as f64 >= 0.8 * frames as f64,
         "{poses} poses for {frames} frames: {s:?}"
     );
+    // Fewer grids than poses: how many fewer depends on the machine's speed (the slow model
+    // takes a few camera periods per run), so only that some were superseded is asserted.
     assert!(
-        grids > 0 && grids * 3 < poses,
+        grids > 0 && grids < poses,
         "{grids} grids, {poses} poses: {s:?}"
     );
     assert!(
