@@ -11,7 +11,7 @@ use covis_contract::api::{
 use covis_inference::contract::{BEV_CELLS, BEV_CELL_M};
 use covis_inference::{
     BevGrid, BevModels, Embedding as InfEmbedding, EmbeddingShape, ModelOptions, Placement, Worker,
-    WorkerConfig, WorkerEvent,
+    WorkerConfig, WorkerEvent, WorkerStats,
 };
 use covis_protocol::{Embedding, ModelId};
 use tokio::sync::broadcast;
@@ -223,31 +223,39 @@ impl Inference {
 
     /// The worker's counters for status.
     pub fn status(&self) -> InferenceStatus {
-        let s = self.worker.stats();
         let team = self.team();
         InferenceStatus {
             healthy: self.healthy(),
             unusable_embeddings: self.unusable.load(Ordering::Relaxed),
-            own_submitted: s.own_submitted,
-            own_superseded: s.own_superseded,
-            jobs: s.jobs,
-            peer_submitted: s.peer_submitted,
-            peer_superseded: s.peer_superseded,
-            peer_rejected: s.peer_rejected,
-            pairs_stale: s.pairs_stale,
-            runs: s.runs,
-            poses: s.poses,
-            failed_runs: s.failed_runs,
-            failed_decodes: s.failed_decodes,
-            events_dropped: s.events_dropped,
-            bev_submitted: s.bev_submitted,
-            bev_superseded: s.bev_superseded,
-            bev_peers_stale: s.bev_peers_stale,
-            bev_grids: s.bev_grids,
             model_id: team.own_model().map(|m| m.as_str().to_owned()),
             other_model_embeddings: team.other_model_embeddings(),
             model_mismatch: team.mismatches(),
+            ..worker_counters(&self.worker.stats())
         }
+    }
+}
+
+/// The worker's counters as the status carries them (the contract cannot name the worker's
+/// type: clients do not link ONNX Runtime); a test checks that every one of them arrives.
+fn worker_counters(s: &WorkerStats) -> InferenceStatus {
+    InferenceStatus {
+        own_submitted: s.own_submitted,
+        own_superseded: s.own_superseded,
+        jobs: s.jobs,
+        peer_submitted: s.peer_submitted,
+        peer_superseded: s.peer_superseded,
+        peer_rejected: s.peer_rejected,
+        pairs_stale: s.pairs_stale,
+        runs: s.runs,
+        poses: s.poses,
+        failed_runs: s.failed_runs,
+        failed_decodes: s.failed_decodes,
+        events_dropped: s.events_dropped,
+        bev_submitted: s.bev_submitted,
+        bev_superseded: s.bev_superseded,
+        bev_peers_stale: s.bev_peers_stale,
+        bev_grids: s.bev_grids,
+        ..InferenceStatus::default()
     }
 }
 
@@ -284,4 +292,25 @@ fn bev_event(grid: BevGrid) -> (api::Event, Vec<u8>) {
 fn signed_difference(a: u64, b: u64) -> i64 {
     let d = i128::from(a) - i128::from(b);
     i64::try_from(d).unwrap_or(if d > 0 { i64::MAX } else { i64::MIN })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_worker_counter_reaches_the_status() {
+        let names = serde_json::to_value(WorkerStats::default()).unwrap();
+        let names: Vec<String> = names.as_object().unwrap().keys().cloned().collect();
+        let distinct: serde_json::Map<String, serde_json::Value> = names
+            .iter()
+            .enumerate()
+            .map(|(i, name)| (name.clone(), (i as u64 + 1).into()))
+            .collect();
+        let stats: WorkerStats = serde_json::from_value(distinct.clone().into()).unwrap();
+        let status = serde_json::to_value(worker_counters(&stats)).unwrap();
+        for (name, value) in &distinct {
+            assert_eq!(&status[name], value, "{name}");
+        }
+    }
 }

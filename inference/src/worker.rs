@@ -178,7 +178,7 @@ pub enum WorkerEvent {
 }
 
 /// Counters since the worker started.
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct WorkerStats {
     /// Own embeddings accepted by [`Worker::submit_own`].
     pub own_submitted: u64,
