@@ -7,11 +7,11 @@
 # Last line printed: ROS2_PYTHON=<the venv's python>.
 set -euo pipefail
 
-# rclpy 9.1 and the 5.5 message packages are one ROS 2 release; rmw_fastrtps_cpp its default
-# middleware. No wheel of tf2_msgs / tf2_ros exists on PyPI: the bridge publishes TF only where
-# tf2_ros is installed (a ROS 2 distribution). onnxruntime (the version covis-inference loads)
+# rclpy 9.1 and the 5.5 message packages (nav_msgs for the BEV's OccupancyGrid) are one ROS 2
+# release; rmw_fastrtps_cpp its default middleware. No wheel of tf2_msgs / tf2_ros exists on
+# PyPI: the bridge publishes TF only where tf2_ros is installed (a ROS 2 distribution). onnxruntime (the version covis-inference loads)
 # runs the bridge's optional camera encoder; wheel lets the test install the package offline.
-PINS="ros-rclpy==9.1.2 ros-geometry-msgs==5.5.1 ros-std-msgs==5.5.1 ros-diagnostic-msgs==5.5.1 ros-sensor-msgs==5.5.1 ros-rmw-fastrtps-cpp==9.3.3 pyyaml==6.0.3 onnxruntime==1.31.1 wheel==0.48.0"
+PINS="ros-rclpy==9.1.2 ros-geometry-msgs==5.5.1 ros-std-msgs==5.5.1 ros-diagnostic-msgs==5.5.1 ros-sensor-msgs==5.5.1 ros-nav-msgs==5.5.1 ros-rmw-fastrtps-cpp==9.3.3 pyyaml==6.0.3 onnxruntime==1.31.1 wheel==0.48.0"
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 CACHE="${COVIS_CACHE:-$ROOT/.cache}"

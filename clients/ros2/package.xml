@@ -3,7 +3,7 @@
 <package format="3">
   <name>covis_ros2</name>
   <version>0.1.0</version>
-  <description>ROS 2 bridge of covisd: peers' relative poses (REP 103, capture-time stamps, covariance) as PoseWithCovarianceStamped and TF, the link's state on /diagnostics.</description>
+  <description>ROS 2 bridge of covisd: peers' relative poses (REP 103, capture-time stamps, covariance) as PoseWithCovarianceStamped and TF, the bird's-eye view as OccupancyGrid, the link's state on /diagnostics.</description>
   <maintainer email="covis@example.org">covis</maintainer>
   <license>Apache-2.0</license>
 
@@ -11,6 +11,7 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>nav_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>tf2_ros</exec_depend>
   <exec_depend>launch</exec_depend>

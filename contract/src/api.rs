@@ -593,6 +593,10 @@ pub struct BevEvent {
     pub own_capture_time_us: u64,
     /// When it was computed, on the daemon's monotonic clock ([`crate::clock`]).
     pub computed_at_us: u64,
+    /// Network time at `computed_at_us` minus `own_capture_time_us`, as in [`PoseEvent`]: the
+    /// own capture on the monotonic clock is `computed_at_us - own_capture_age_us`.
+    #[serde(default)]
+    pub own_capture_age_us: u64,
     /// The frame: always [`BevEvent::FRAME`], this robot's (`docs/models.md`).
     pub frame: String,
     /// Rows of the grid (along z).
@@ -881,6 +885,7 @@ mod tests {
         BevEvent {
             own_capture_time_us: 1_000,
             computed_at_us: 7,
+            own_capture_age_us: 3,
             frame: BevEvent::FRAME.to_owned(),
             rows: 2,
             columns: 3,

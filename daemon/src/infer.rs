@@ -80,9 +80,10 @@ impl Inference {
                     if events.receiver_count() == 0 {
                         continue;
                     }
+                    let network_offset_us = offset.load(Ordering::Relaxed);
                     let (kind, event, payload) = match event {
                         WorkerEvent::Bev(grid) => {
-                            let (event, payload) = bev_event(grid);
+                            let (event, payload) = bev_event(grid, network_offset_us);
                             (EventKind::Bev, event, payload)
                         }
                         WorkerEvent::Pose(p) => (
@@ -96,11 +97,11 @@ impl Inference {
                                 own_capture_time_us: p.own_capture_time,
                                 peer_capture_time_us: p.peer_capture_time,
                                 computed_at_us: p.computed_at,
-                                own_capture_age_us: (p.computed_at as i64)
-                                    .saturating_add(offset.load(Ordering::Relaxed))
-                                    .saturating_sub(p.own_capture_time as i64)
-                                    .max(0)
-                                    as u64,
+                                own_capture_age_us: own_capture_age_us(
+                                    p.computed_at,
+                                    network_offset_us,
+                                    p.own_capture_time,
+                                ),
                             }),
                             Vec::new(),
                         ),
@@ -251,8 +252,18 @@ impl Inference {
     }
 }
 
+/// Network time at `computed_at` (monotonic, us) minus `own_capture_time` (network time), with
+/// network time minus the monotonic clock at `network_offset_us`: how old the own capture was
+/// when a pose or grid was computed (0 if network time has since jumped back past it).
+fn own_capture_age_us(computed_at: u64, network_offset_us: i64, own_capture_time: u64) -> u64 {
+    (computed_at as i64)
+        .saturating_add(network_offset_us)
+        .saturating_sub(own_capture_time as i64)
+        .max(0) as u64
+}
+
 /// A grid as a `bev` event and its payload (`docs/local-api.md`, "The `bev` event").
-fn bev_event(grid: BevGrid) -> (api::Event, Vec<u8>) {
+fn bev_event(grid: BevGrid, network_offset_us: i64) -> (api::Event, Vec<u8>) {
     let cells = u16::try_from(BEV_CELLS).expect("60 cells");
     let half = BEV_CELLS as f32 * BEV_CELL_M / 2.0;
     let own = grid.own_capture_time;
@@ -268,6 +279,7 @@ fn bev_event(grid: BevGrid) -> (api::Event, Vec<u8>) {
     let event = api::Event::Bev(BevEvent {
         own_capture_time_us: own,
         computed_at_us: grid.computed_at,
+        own_capture_age_us: own_capture_age_us(grid.computed_at, network_offset_us, own),
         frame: BevEvent::FRAME.to_owned(),
         rows: cells,
         columns: cells,

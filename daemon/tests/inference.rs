@@ -253,6 +253,9 @@ fn bev_events_paint_a_peers_view_in_the_own_frame() {
         h["own_capture_time_us"].as_i64().unwrap() - peer["capture_time_us"].as_i64().unwrap();
     assert_eq!(peer["age_us"].as_i64(), Some(age));
     assert!(age.abs() < 1_000_000, "{h:?}");
+    // Computed after its own capture, within a second (the ROS bridge stamps with it).
+    let own_age = h["own_capture_age_us"].as_u64().unwrap();
+    assert!(own_age > 0 && own_age < 1_000_000, "{h:?}");
     assert_eq!(payload.len(), 60 * 60 * 4);
     let logit = |row: usize, column: usize| {
         let at = 4 * (row * 60 + column);

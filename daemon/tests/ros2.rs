@@ -1,6 +1,7 @@
-//! The ROS 2 bridge (`clients/ros2/`), for real: the unit tests of its frame conversion,
-//! time mapping and link state (plain Python, no ROS), and an end-to-end run of two daemons over `covis-air` with the oracle
-//! pose model, the bridge as its own process and an rclpy subscriber
+//! The ROS 2 bridge (`clients/ros2/`), for real: the unit tests of its frame and BEV grid
+//! conversions, time mapping and link state (plain Python, no ROS), and an end-to-end run of two
+//! daemons over `covis-air` with the oracle pose model and the oracle BEV pair, the bridge as
+//! its own process and an rclpy subscriber
 //! (`clients/ros2/test/test_bridge_e2e.py`, which says what it checks), and the camera
 //! encoder's unit tests (numpy and onnxruntime, from the same venv). ROS 2's Python
 //! packages come from PyPI into `.cache/ros2` (`bash tools/setup-ros2.sh`, which
@@ -44,7 +45,14 @@ fn run(cmd: &mut Command) -> String {
 #[test]
 fn frame_conversion_and_time_mapping_unit_tests_pass_without_ros() {
     let text = run(Command::new("python3")
-        .args(["-m", "unittest", "-v", "test_frames", "test_timebase_links"])
+        .args([
+            "-m",
+            "unittest",
+            "-v",
+            "test_frames",
+            "test_bev",
+            "test_timebase_links",
+        ])
         .current_dir(repo_root().join("clients/ros2/test")));
     assert!(text.contains("\nOK"), "{text}");
 }
@@ -62,13 +70,15 @@ fn camera_encoder_unit_tests_pass() {
 fn bridge_end_to_end_against_the_oracle() {
     let _serial = serial();
     let python = ros2_python();
-    let oracle = models_dir().join("oracle_f16.onnx");
-    assert!(
-        oracle.is_file() && default_dylib_path().is_file(),
-        "{} or {} is missing: run `{PROVISION_COMMAND}`",
-        oracle.display(),
-        default_dylib_path().display()
-    );
+    let [oracle, bev, bevdec] = ["oracle_f16.onnx", "bev_oracle.onnx", "bevdec_oracle.onnx"]
+        .map(|name| models_dir().join(name));
+    for file in [&oracle, &bev, &bevdec, &default_dylib_path()] {
+        assert!(
+            file.is_file(),
+            "{} is missing: run `{PROVISION_COMMAND}`",
+            file.display()
+        );
+    }
     let encoder = models_dir().join("enc_tiny.onnx");
     let (dir, key) = keyed_dir("ros2", 0x52);
     let port = start_hub(120);
@@ -77,9 +87,11 @@ fn bridge_end_to_end_against_the_oracle() {
         let socket = dir.path(&format!("{name}.sock"));
         let config = dir.path(&format!("{name}.toml"));
         let text = format!(
-            "{}[protocol]\npeer_timeout_ms = 1000\n[inference]\npose_model = \"{}\"\nruntime = \"{}\"\n[api]\nsocket = \"{}\"\n",
+            "{}[protocol]\npeer_timeout_ms = 1000\n[inference]\npose_model = \"{}\"\nbev_model = \"{}\"\nbevdec_model = \"{}\"\nruntime = \"{}\"\n[api]\nsocket = \"{}\"\n",
             air_config(port, node, &key),
             oracle.display(),
+            bev.display(),
+            bevdec.display(),
             default_dylib_path().display(),
             socket.display()
         );

@@ -21,6 +21,13 @@
       depth: 10
     # TF from base_frame to each peer_frame (needs tf2_ros).
     publish_tf: true
+    # covisd's bird's-eye view (needs `bev_model` and `bevdec_model` in covisd's [inference];
+    # without them no grid comes) as nav_msgs/OccupancyGrid on `topic`, in base_frame (REP 103:
+    # a cell ahead is +x, to the left +y), occupancy round(100 * sigmoid(logit)), stamped at
+    # the capture time like the poses, with the pose topics' QoS.
+    bev:
+      enabled: true
+      topic: covis/bev
     # Camera to embedding (off while `model` is empty): the `enc` ONNX model, the model id the
     # team's embeddings carry (docs/models.md, "One model per team"), the sensor_msgs/Image
     # topic, and onnxruntime's providers in order of preference (a GPU robot:

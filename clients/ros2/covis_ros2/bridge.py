@@ -1,5 +1,6 @@
 """The covis ROS 2 bridge node: covisd's pose estimates as geometry_msgs/PoseWithCovarianceStamped
-per peer (and TF where tf2_ros is installed), the link's state on /diagnostics.
+per peer (and TF where tf2_ros is installed), its BEV grids as nav_msgs/OccupancyGrid, the link's
+state on /diagnostics.
 
     ros2 launch covis_ros2 covis_bridge.launch.py robot:=robot1
     ros2 run covis_ros2 covis_bridge --ros-args --params-file config/covis_bridge.yaml
@@ -7,11 +8,13 @@ per peer (and TF where tf2_ros is installed), the link's state on /diagnostics.
 Topics (relative: under the node's namespace): `covis/peer_<id>/pose`, frame
 `<frame_prefix><base_frame>`, the peer's base_link in this robot's (REP 103, frames.py), stamped
 with this robot's capture time on the ROS clock (timebase.py). TF: parent
-`<frame_prefix><base_frame>`, child `<frame_prefix><peer_frame>`. `/diagnostics`
+`<frame_prefix><base_frame>`, child `<frame_prefix><peer_frame>`. With `bev.enabled`, `bev.topic`
+(`covis/bev`): each `bev` event as an OccupancyGrid in `<frame_prefix><base_frame>` (bev.py),
+stamped as the poses of its own embedding. `/diagnostics`
 (diagnostic_msgs/DiagnosticArray): `covis_bridge: link` (connected or not, reconnects, events
-lost, the team's model, the bridge's own time per pose: event read to publish() returned,
-median and largest of the last 256) and `covis_bridge: peer <id>` per peer (joined, restarted,
-lost; rate, loss rate, age; another model), on every peer event and once a second.
+lost, the team's model, the bridge's own time per pose and per grid: event read to publish()
+returned, median and largest of the last 256) and `covis_bridge: peer <id>` per peer (joined,
+restarted, lost; rate, loss rate, age; another model), on every peer event and once a second.
 
 With `encoder.model` set, it also subscribes to `encoder.image_topic` (sensor_msgs/Image) and
 publishes each image's embedding to covisd (camera.py), reported as `covis_bridge: encoder`.
@@ -27,11 +30,13 @@ import time
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseWithCovarianceStamped, TransformStamped
+from nav_msgs.msg import OccupancyGrid
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from covisd_client import Client, CovisdError
+from covis_ros2.bev import bev_to_grid
 from covis_ros2.frames import Extrinsic, frame_names, model_to_base
 from covis_ros2.links import PeerLinks
 from covis_ros2.timebase import Backoff, capture_stamp_ns, ros_minus_monotonic_ns
@@ -40,8 +45,6 @@ try:  # Not on PyPI; part of every ROS 2 distribution.
     from tf2_ros import TransformBroadcaster
 except ImportError:
     TransformBroadcaster = None
-
-EVENTS = ["pose", "peer", "stats"]
 
 
 class CovisBridge(Node):
@@ -62,6 +65,12 @@ class CovisBridge(Node):
             reliability={"reliable": ReliabilityPolicy.RELIABLE,
                          "best_effort": ReliabilityPolicy.BEST_EFFORT}[reliability])
         publish_tf = p("publish_tf", True).value
+        self.events = ["pose", "peer", "stats"]
+        self.grid_publisher = None
+        if p("bev.enabled", True).value:
+            self.events.append("bev")
+            self.grid_publisher = self.create_publisher(
+                OccupancyGrid, p("bev.topic", "covis/bev").value, self.qos)
         period = p("poll_period_s", 1.0).value
 
         self.lock = threading.Lock()
@@ -69,8 +78,8 @@ class CovisBridge(Node):
         self.link = {"connected": None, "reconnects": 0, "events_lost": 0, "error": "",
                      "node_id": None, "model_id": None}
         self.pose_publishers = {}
-        # The bridge's own time per pose, from the event read to publish() returned.
-        self.handling_ns = collections.deque(maxlen=256)
+        # The bridge's own time per pose and per grid, from the event read to publish() returned.
+        self.handling_ns = {kind: collections.deque(maxlen=256) for kind in ("pose", "grid")}
         self.diagnostics = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.tf = None
         if publish_tf and TransformBroadcaster is not None:
@@ -109,13 +118,13 @@ class CovisBridge(Node):
                 with Client(self.socket) as client:
                     self.read_status(client)
                     # `stats` comes once a second: 5 s of silence is a hung daemon.
-                    events = client.subscribe(EVENTS, timeout=5.0)
-                    header, _ = next(events)  # the first event proves the subscription
+                    events = client.subscribe(self.events, timeout=5.0)
+                    header, payload = next(events)  # the first event proves the subscription
                     self.set_link(True, "")
                     backoff.reset()
                     while True:
-                        self.on_event(header, time.monotonic_ns())
-                        header, _ = next(events)
+                        self.on_event(header, time.monotonic_ns(), payload)
+                        header, payload = next(events)
             except (CovisdError, OSError, ValueError, KeyError) as e:
                 delay = backoff.next_delay()
                 self.set_link(False, f"{e} (retrying in {delay:.1f} s)")
@@ -135,12 +144,14 @@ class CovisBridge(Node):
                 self.get_logger().warning(f"covisd at {self.socket}: {error}")
             self.publish_diagnostics()
 
-    def on_event(self, header, read_ns):
+    def on_event(self, header, read_ns, payload=b""):
         kind = header.get("event")
         if kind == "pose":
             self.publish_pose(header)
-            with self.lock:
-                self.handling_ns.append(time.monotonic_ns() - read_ns)
+            self.count_handling("pose", read_ns)
+        elif kind == "bev":
+            self.publish_grid(header, payload)
+            self.count_handling("grid", read_ns)
         elif kind in ("peer_joined", "peer_restarted", "peer_lost"):
             with self.lock:
                 self.links.on_event(header)
@@ -152,6 +163,10 @@ class CovisBridge(Node):
         elif kind == "lagged":
             with self.lock:
                 self.link["events_lost"] += header.get("lost", 0)
+
+    def count_handling(self, kind, read_ns):
+        with self.lock:
+            self.handling_ns[kind].append(time.monotonic_ns() - read_ns)
 
     def poll(self):
         """Once a second: the status, the peer table, the diagnostics."""
@@ -173,12 +188,16 @@ class CovisBridge(Node):
                 PoseWithCovarianceStamped, f"covis/peer_{peer}/pose", self.qos)
         return self.pose_publishers[peer]
 
-    def publish_pose(self, h):
-        peer = h["peer"]
+    def capture_stamp(self, h):
+        """(the ROS time of a pose or bev event's own capture, the ROS time now), ns."""
         offset = ros_minus_monotonic_ns(lambda: self.get_clock().now().nanoseconds,
                                         time.monotonic_ns)
         stamp_ns = capture_stamp_ns(h["computed_at_us"], h.get("own_capture_age_us", 0), offset)
-        ros_now_ns = time.monotonic_ns() + offset
+        return stamp_ns, time.monotonic_ns() + offset
+
+    def publish_pose(self, h):
+        peer = h["peer"]
+        stamp_ns, ros_now_ns = self.capture_stamp(h)
         with self.lock:
             link = self.links.get(peer)
             link.poses += 1
@@ -205,6 +224,27 @@ class CovisBridge(Node):
             t.transform.rotation = o
             self.tf.sendTransform(t)
 
+    def publish_grid(self, h, payload):
+        """A `bev` event as an OccupancyGrid in base_frame (bev.py), stamped at its own
+        capture time like the poses of the same embedding."""
+        try:
+            grid = bev_to_grid(h, payload, self.extrinsic)
+        except ValueError as e:
+            self.get_logger().warning(f"bev event dropped: {e}")
+            return
+        msg = OccupancyGrid()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(self.capture_stamp(h)[0],
+                                                                1_000_000_000)
+        msg.header.frame_id = self.frame_prefix + self.base_frame
+        info = msg.info
+        info.map_load_time = msg.header.stamp
+        info.resolution, info.width, info.height = grid.resolution, grid.width, grid.height
+        o = info.origin
+        o.position.x, o.position.y, o.position.z = grid.origin
+        o.orientation.x, o.orientation.y, o.orientation.z, o.orientation.w = grid.orientation
+        msg.data = grid.data
+        self.grid_publisher.publish(msg)
+
     def publish_diagnostics(self):
         def status(name, level, message, values):
             s = DiagnosticStatus(name=name, hardware_id=f"covisd:{self.socket}",
@@ -215,16 +255,17 @@ class CovisBridge(Node):
 
         with self.lock:
             link = dict(self.link)
-            handling = sorted(self.handling_ns)
+            handling = {kind: sorted(times) for kind, times in self.handling_ns.items()}
             peers = [(pl.peer, pl.level(), pl.message(), pl.values())
                      for pl in self.links.by_peer.values()]
         mismatched = sum(1 for _, level, _, _ in peers if level == 2)
         values = [("connected", str(link["connected"])), ("reconnects", str(link["reconnects"])),
                   ("events_lost", str(link["events_lost"])), ("node_id", str(link["node_id"])),
-                  ("model_id", str(link["model_id"])), ("peers_other_model", str(mismatched)),
-                  ("pose_handling_p50_us", f"{handling[len(handling) // 2] / 1e3:.1f}"
-                   if handling else ""),
-                  ("pose_handling_max_us", f"{handling[-1] / 1e3:.1f}" if handling else "")]
+                  ("model_id", str(link["model_id"])), ("peers_other_model", str(mismatched))]
+        for kind, times in handling.items():
+            values += [(f"{kind}_handling_p50_us",
+                        f"{times[len(times) // 2] / 1e3:.1f}" if times else ""),
+                       (f"{kind}_handling_max_us", f"{times[-1] / 1e3:.1f}" if times else "")]
         level = 0 if link["connected"] else 2
         message = "connected" if link["connected"] else f"covisd unreachable: {link['error']}"
         if link["connected"] and mismatched:

@@ -10,7 +10,11 @@ file), an rclpy subscriber here. Run by
 
 Checks, against the oracle's true relative pose: a peer 5 m ahead is +x, 3 m to the left +y,
 one turned 90 degrees left has yaw +90 degrees; frame ids carry the robot prefix; stamps are the
-capture time on the ROS clock; covariance is in the message's units. Then: covisd
+capture time on the ROS clock; covariance is in the message's units. The BEV (the oracle BEV
+pair, docs/models.md): a world point robot 2's view holds, 2 m ahead of robot 1 and 1 m to its
+left, is painted in robot 1's OccupancyGrid at (2, 1) in robot1/base_link (REP 103), nothing
+else is; the grid's size, resolution, origin, occupancy values and stamp (robot 1's capture
+time, as its poses'). Then: covisd
 restarts (the bridge reconnects), the peer is lost (diagnostics say so), the peer comes back
 with another model (diagnostics say so, and no pose of it is published); robot 1's camera
 images go through the bridge's encoder to robot 2. Prints the bridge's
@@ -32,6 +36,7 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseWithCovarianceStamped, TransformStamped
+from nav_msgs.msg import OccupancyGrid
 from rclpy.executors import SingleThreadedExecutor
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -62,8 +67,13 @@ def check(condition, message):
         fail(message)
 
 
-def oracle_embedding(x, z, heading):
-    """docs/models.md, "The oracle pose model and its encoding"."""
+#: An unused view point of the oracle BEV pair's encoding: outside every grid.
+VIEW_UNUSED = 1000.0
+
+
+def oracle_embedding(x, z, heading, view=()):
+    """docs/models.md, "The oracle pose model and its encoding", and in rows 1.. the points
+    (x, z) of the robot's view in its own frame ("The oracle BEV pair and its view encoding")."""
     heading = (heading + math.pi) % (2 * math.pi) - math.pi
     values = []
     for v in (x, z, heading):
@@ -72,8 +82,12 @@ def oracle_embedding(x, z, heading):
             term = np.float16(rest)
             values.append(term)
             rest -= float(term)
-    t = np.zeros((ROWS, FEATURES), dtype="<f2")
+    t = np.full((ROWS, FEATURES), VIEW_UNUSED, dtype="<f2")
+    t[0, :] = 0
     t[0, :9] = values
+    per_row = FEATURES // 2
+    for k, (px, pz) in enumerate(view):
+        t[1 + k // per_row, 2 * (k % per_row):2 * (k % per_row) + 2] = (px, pz)
     return t.tobytes()
 
 
@@ -124,6 +138,8 @@ class Publisher(threading.Thread):
         self.daemons = daemons
         self.poses = {"A": OWN, "B": world_pose_of(5.0, 0.0, 0.0)}
         self.models = {"A": MODEL_ID, "B": MODEL_ID}
+        #: What each robot's camera sees: points (x, z) in its own frame.
+        self.views = {"A": [], "B": []}
         self.running = True
         #: Robot 1's publications: capture_time_us -> (monotonic ns before, after the call).
         self.published_a = {}
@@ -140,8 +156,9 @@ class Publisher(threading.Thread):
                     if name not in clients:
                         clients[name] = Client(daemon.socket)
                     before = time.monotonic_ns()
-                    capture = clients[name].publish(oracle_embedding(*self.poses[name]), ROWS,
-                                                    FEATURES, model_id=self.models[name])
+                    embedding = oracle_embedding(*self.poses[name], self.views[name])
+                    capture = clients[name].publish(embedding, ROWS, FEATURES,
+                                                    model_id=self.models[name])
                     if name == "A":
                         self.published_a[capture] = (before, time.monotonic_ns())
                 except (CovisdError, OSError):
@@ -150,30 +167,36 @@ class Publisher(threading.Thread):
 
 
 class DirectEvents(threading.Thread):
-    """covisd's pose events as a client reads them, with their arrival times (monotonic ns)."""
+    """covisd's pose and bev events as a client reads them, with their arrival times
+    (monotonic ns)."""
 
     def __init__(self, socket):
         super().__init__(daemon=True)
-        self.socket, self.events = socket, []
+        self.socket, self.events, self.grids = socket, [], []
 
     def run(self):
         try:
             with Client(self.socket) as c:
-                for header, _ in c.subscribe(["pose"]):
+                for header, _ in c.subscribe(["pose", "bev"]):
                     if header.get("event") == "pose":
                         self.events.append((time.monotonic_ns(), header))
+                    elif header.get("event") == "bev":
+                        self.grids.append((time.monotonic_ns(), header))
         except (CovisdError, OSError):
             pass
 
 
 class Listener:
-    """The ROS side: pose messages of peer 2 and the diagnostics, with arrival times."""
+    """The ROS side: pose messages of peer 2, the BEV grids and the diagnostics, with arrival
+    times."""
 
     def __init__(self):
         self.node = rclpy.create_node("covis_bridge_test")
-        self.poses, self.diagnostics, self.transforms = [], [], []
+        self.poses, self.diagnostics, self.transforms, self.grids = [], [], [], []
         self.node.create_subscription(PoseWithCovarianceStamped, "/covis/peer_2/pose",
                                       lambda m: self.poses.append((time.monotonic_ns(), m)), 50)
+        self.node.create_subscription(OccupancyGrid, "/covis/bev",
+                                      lambda m: self.grids.append((time.monotonic_ns(), m)), 50)
         self.node.create_subscription(TransformStamped, "/tf_test",
                                       lambda m: self.transforms.append(m), 50)
         self.node.create_subscription(DiagnosticArray, "/diagnostics",
@@ -304,6 +327,93 @@ def check_scenario(listener, publisher, direct, forward, left, yaw):
           f"{m.pose.pose.position.z:.4f}) yaw {math.degrees(got_yaw):.4f} deg, "
           f"stamp within {error_ms:.3f} ms of the capture time, "
           f"{(rx + clock_ns - stamp_ns) / 1e6:.1f} ms before its arrival", flush=True)
+
+
+def stamp_of(m):
+    return m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
+
+
+def wait_grid(listener, after_ns, predicate, limit=15.0):
+    """The first OccupancyGrid received after `after_ns` that satisfies `predicate(data)`."""
+    deadline = time.monotonic() + limit
+    while time.monotonic() < deadline:
+        for rx, m in list(listener.grids):
+            if rx > after_ns and predicate(m.data):
+                return rx, m
+        time.sleep(0.02)
+    fail(f"no BEV grid as expected within {limit} s ({len(listener.grids)} received)")
+
+
+def check_bev(listener, publisher, direct, forward, left):
+    """Robot 2 sees a world point `forward` m ahead of robot 1 and `left` m to its left: robot
+    1's OccupancyGrid paints the oracle's coarse cell (0.3 m) around it at (forward, left) in
+    robot1/base_link, and nothing else; the grid is stamped at robot 1's capture time."""
+    # Before: nobody sees anything, so every cell is free (-5 logits: 1), none unknown (-1).
+    wait_grid(listener, time.monotonic_ns(), lambda data: set(data) == {1})
+    x, z, h = OWN
+    px, pz = -left, -forward  # the point in robot 1's model frame (x right, z back)
+    c, s = math.cos(h), math.sin(h)
+    wx, wz = x + c * px + s * pz, z - s * px + c * pz
+    bx, bz, bh = publisher.poses["B"]
+    dx, dz = wx - bx, wz - bz
+    c, s = math.cos(bh), math.sin(bh)
+    publisher.views["B"] = [(c * dx - s * dz, s * dx + c * dz)]
+    rx, m = wait_grid(listener, time.monotonic_ns(), lambda data: max(data) > 50)
+    clock_ns = ros_minus_monotonic_ns(listener)
+    info, o = m.info, m.info.origin
+    check(m.header.frame_id == "robot1/base_link", f"grid frame id {m.header.frame_id}")
+    check((info.width, info.height, len(m.data)) == (60, 60, 3600),
+          f"grid {info.width} x {info.height}, {len(m.data)} cells")
+    check(abs(info.resolution - 0.1) < 1e-6, f"resolution {info.resolution}")
+    check(math.dist((o.position.x, o.position.y, o.position.z), (-3.0, -3.0, 0.0)) < 1e-6
+          and (o.orientation.x, o.orientation.y, o.orientation.z, o.orientation.w)
+          == (0.0, 0.0, 0.0, 1.0), f"origin {o}")
+    # The oracle's logits are -5 (free) and 5 (seen by one robot): 1 and 99.
+    check(sorted(set(m.data)) == [1, 99], f"occupancy values {sorted(set(m.data))}")
+    cells = [(k % info.width, k // info.width) for k, v in enumerate(m.data) if v == 99]
+    centres = [(o.position.x + (i + 0.5) * info.resolution,
+                o.position.y + (j + 0.5) * info.resolution) for i, j in cells]
+    # The point's cell (REP 103: forward is +x, left +y), and the 3 x 3 fine cells of its
+    # coarse cell around it, nothing else.
+    at = (math.floor((forward - o.position.x) / info.resolution),
+          math.floor((left - o.position.y) / info.resolution))
+    check(at in cells, f"the point's cell {at} is not painted: {cells}")
+    check(len(cells) == 9 and all(abs(cx - forward) < 0.3 and abs(cy - left) < 0.3
+                                  for cx, cy in centres), f"painted cells at {centres}")
+    # The stamp: robot 1's capture time, as its poses of the same embedding are stamped.
+    stamp_ns = stamp_of(m)
+    deadline = time.monotonic() + 3
+    while True:
+        events = [h for _, h in direct.grids if h["peers"]]
+        h = min(events, key=lambda h: abs(expected_stamp_ns(h, clock_ns) - stamp_ns),
+                default=None)
+        error_ms = abs(expected_stamp_ns(h, clock_ns) - stamp_ns) / 1e6 if h else math.inf
+        if error_ms < 1.0 or time.monotonic() > deadline:
+            break
+        time.sleep(0.02)
+    check(error_ms < 1.0, f"grid stamp {stamp_ns} is {error_ms:.3f} ms off the capture time")
+    check([p["peer"] for p in h["peers"]] == [2], f"contributors {h['peers']}")
+    before, after = publisher.published_a[h["own_capture_time_us"]]
+    check(before + clock_ns - 1_000_000 <= stamp_ns <= after + clock_ns + 1_000_000,
+          f"grid stamp {stamp_ns} outside the publish call [{before + clock_ns}, "
+          f"{after + clock_ns}]")
+    pose_skew_ms = min((abs(stamp_of(p) - stamp_ns) / 1e6 for _, p in listener.poses),
+                       default=math.inf)
+    # Network time's corrections between the pose and the grid move one against the other.
+    check(pose_skew_ms < 0.5, f"no pose stamped as the grid ({pose_skew_ms:.3f} ms)")
+    # What the bridge adds per grid: its arrival here minus the bev event's at a direct client.
+    arrivals = {expected_stamp_ns(h, clock_ns): rx for rx, h in direct.grids}
+    added = []
+    for grid_rx, g in list(listener.grids):
+        nearest = min(arrivals, key=lambda s: abs(s - stamp_of(g)))
+        if abs(nearest - stamp_of(g)) < 1_000_000:
+            added.append((grid_rx - arrivals[nearest]) / 1e6)
+    xs, ys = [c[0] for c in centres], [c[1] for c in centres]
+    print(f"ok: BEV point {forward} m ahead, {left} m left -> painted cell {at} of "
+          f"{len(cells)}, centres x {min(xs):.2f}..{max(xs):.2f} y {min(ys):.2f}..{max(ys):.2f};"
+          f" stamp within {error_ms:.3f} ms of the capture time and {pose_skew_ms * 1e3:.1f} us"
+          f" of a pose's; bridge latency, bev event to OccupancyGrid: "
+          f"{quantiles(sorted(added))}", flush=True)
 
 
 def latency_ms(listener, direct, clock_ns):
@@ -451,6 +561,7 @@ def main():
         check_scenario(listener, publisher, direct, 0.0, 3.0, 0.0)
         check_scenario(listener, publisher, direct, 4.0, 0.0, math.pi / 2)
         check_scenario(listener, publisher, direct, 2.0, -1.0, -0.7)
+        check_bev(listener, publisher, direct, 2.0, 1.0)
         listener.wait_status("covis_bridge: peer 2", lambda s, v: v["state"] == "joined"
                              and v["received_rate_hz"] != "" and int(v["poses"]) > 0)
         time.sleep(3.0)  # a few seconds of poses for the latency figures
@@ -463,11 +574,13 @@ def main():
         # figure depends on the machine's load; docs/benchmarks.md has it measured.
         check(p50 < 50.0, f"the bridge adds {p50:.3f} ms (median)")
         handling = listener.wait_status("covis_bridge: link",
-                                        lambda s, v: v["pose_handling_p50_us"] != "")
+                                        lambda s, v: v["pose_handling_p50_us"] != ""
+                                        and v["grid_handling_p50_us"] != "")
         values = {kv.key: kv.value for kv in handling.values}
         print(f"bridge's own time per pose (event read to publish() returned): "
-              f"p50={values['pose_handling_p50_us']} us max={values['pose_handling_max_us']} us",
-              flush=True)
+              f"p50={values['pose_handling_p50_us']} us max={values['pose_handling_max_us']} us;"
+              f" per grid: p50={values['grid_handling_p50_us']} us "
+              f"max={values['grid_handling_max_us']} us", flush=True)
 
         # covisd restarts: the bridge reconnects and poses flow again.
         a.stop()
