@@ -6,7 +6,8 @@
 
 `robot` is the node's namespace (topics /robot1/covis/peer_<id>/pose, /robot1/covis/bev) and
 the frame prefix (robot1/base_link, robot1/covis_peer_<id>). `bev` and `bev_topic` set the
-parameters `bev.enabled` and `bev.topic` (the BEV grid as nav_msgs/OccupancyGrid).
+parameters `bev.enabled` and `bev.topic` (the BEV grid as nav_msgs/OccupancyGrid), over
+`params_file`'s, as `socket` does.
 """
 
 import os
