@@ -179,6 +179,31 @@ impl Default for ProtocolOptions {
     }
 }
 
+impl ProtocolOptions {
+    /// The band and multicast rate, or why they are refused (one line).
+    pub fn phy(&self) -> Result<Phy, String> {
+        let band = match self.band.as_str() {
+            "5" => Band::Ghz5,
+            "2.4" => Band::Ghz2_4,
+            other => {
+                return Err(format!(
+                    "protocol.band {other:?}: expected \"5\" or \"2.4\""
+                ))
+            }
+        };
+        let rate = Rate::from_mbps(self.phy_rate_mbps).ok_or_else(|| {
+            format!(
+                "protocol.phy_rate_mbps {}: expected 1, 6, 9, 12, 18, 24, 36, 48 or 54",
+                self.phy_rate_mbps
+            )
+        })?;
+        if band == Band::Ghz5 && !rate.is_ofdm() {
+            return Err("protocol.phy_rate_mbps 1 (DSSS) exists only at 2.4 GHz".into());
+        }
+        Ok(Phy::new(band, rate))
+    }
+}
+
 /// Transmit timing (`[timing]`).
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -616,26 +641,6 @@ impl Config {
             .scheduler
             .parse()
             .map_err(|e| err(format!("protocol.scheduler: {e}")))?;
-        let band = match p.band.as_str() {
-            "5" => Band::Ghz5,
-            "2.4" => Band::Ghz2_4,
-            other => {
-                return Err(err(format!(
-                    "protocol.band {other:?}: expected \"5\" or \"2.4\""
-                )))
-            }
-        };
-        let rate = Rate::from_mbps(p.phy_rate_mbps).ok_or_else(|| {
-            err(format!(
-                "protocol.phy_rate_mbps {}: expected 1, 6, 9, 12, 18, 24, 36, 48 or 54",
-                p.phy_rate_mbps
-            ))
-        })?;
-        if band == Band::Ghz5 && !rate.is_ofdm() {
-            return Err(err(
-                "protocol.phy_rate_mbps 1 (DSSS) exists only at 2.4 GHz".into(),
-            ));
-        }
         let endpoint = EndpointConfig {
             camera_rate_hz: p.camera_rate_hz,
             max_datagram_payload: p.max_datagram_payload,
@@ -643,7 +648,7 @@ impl Config {
             peer_timeout: Duration::from_millis(p.peer_timeout_ms),
             max_peers: p.max_peers,
             scheduler,
-            phy: Phy::new(band, rate),
+            phy: p.phy().map_err(err)?,
             tdma: TdmaConfig {
                 guard: Duration::from_micros(p.guard_us),
                 listen: Duration::from_millis(p.listen_ms),

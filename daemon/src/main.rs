@@ -22,6 +22,7 @@ fn main() -> ExitCode {
             }
             _ => Err(format!("keygen needs FILE\n{}", cli::USAGE)),
         },
+        Some("doctor") => covisd::doctor::command(&args[1..]),
         Some(cmd @ ("status" | "peers" | "watch")) => cli::client_command(cmd, &args[1..]),
         Some("--version" | "-V") => {
             println!("covisd {}", env!("CARGO_PKG_VERSION"));

@@ -203,13 +203,17 @@ pub fn interface_addr(name: &str) -> io::Result<Option<InterfaceAddr>> {
     Ok(found)
 }
 
+/// The index of the network interface called `name` (up or not), if the kernel knows it.
+pub fn interface_index(name: &str) -> Option<u32> {
+    let c = std::ffi::CString::new(name).ok()?;
+    // SAFETY: `c` is a valid NUL-terminated string for the duration of the call.
+    let index = unsafe { libc::if_nametoindex(c.as_ptr()) };
+    (index != 0).then_some(index)
+}
+
 /// Whether the kernel knows a network interface called `name` (up or not).
 pub fn interface_exists(name: &str) -> bool {
-    let Ok(c) = std::ffi::CString::new(name) else {
-        return false;
-    };
-    // SAFETY: `c` is a valid NUL-terminated string for the duration of the call.
-    unsafe { libc::if_nametoindex(c.as_ptr()) != 0 }
+    interface_index(name).is_some()
 }
 
 /// The last four bytes of the interface's MAC address, as a default node id.

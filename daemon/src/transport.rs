@@ -1,10 +1,10 @@
 //! Transports: UDP broadcast or multicast on a named interface, or the `covis-air` hub.
 //!
 //! Sockets are made with socket2: address reuse, SO_BROADCAST, SO_BINDTODEVICE where
-//! permitted (it needs CAP_NET_RAW; without it the socket stays unbound and a warning says
-//! so), buffer sizes, optional IP TOS and SO_PRIORITY, non-blocking. Own looped-back
-//! datagrams arrive like any other and are dropped by the endpoint (`own_datagram`). On the
-//! air transport only DELIVERs from the hub's address (`air_hub`) are datagrams.
+//! permitted (kernels before 5.7 require CAP_NET_RAW for it; where it fails the socket stays
+//! unbound and a warning says why: the interface missing, or the capability), buffer sizes,
+//! optional IP TOS and SO_PRIORITY, non-blocking. Own looped-back datagrams arrive like any
+//! other and are dropped by the endpoint (`own_datagram`). On the air transport only DELIVERs from the hub's address (`air_hub`) are datagrams.
 
 use std::io;
 use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4, UdpSocket};
@@ -64,13 +64,24 @@ fn setup_socket(config: &Config) -> io::Result<(Socket, Option<String>)> {
     if config.transport != TransportKind::Air && o.bind_to_device {
         if let Some(name) = &config.interface {
             if let Err(e) = s.bind_device(Some(name.as_bytes())) {
-                warning = Some(format!(
-                    "SO_BINDTODEVICE {name}: {e} (needs CAP_NET_RAW); receiving on all interfaces"
-                ));
+                warning = Some(bind_device_warning(name, &e, sys::interface_exists(name)));
             }
         }
     }
     Ok((s, warning))
+}
+
+/// Why SO_BINDTODEVICE on `name` failed, from the error and whether the interface exists
+/// (the kernel says ENODEV for a missing one, EPERM without CAP_NET_RAW where it requires it).
+pub fn bind_device_warning(name: &str, e: &io::Error, exists: bool) -> String {
+    let why = if !exists {
+        format!("interface {name} does not exist")
+    } else if e.kind() == io::ErrorKind::PermissionDenied {
+        "the capability CAP_NET_RAW is missing (the unit grants it: AmbientCapabilities=)".into()
+    } else {
+        e.to_string()
+    };
+    format!("SO_BINDTODEVICE {name}: {why}; receiving on all interfaces")
 }
 
 impl Transport {
