@@ -222,6 +222,20 @@ ip addr replace 10.77.0.7/24 brd + dev wlan0
         "{}",
         stage.log()
     );
+    // An `iw` whose output lists no interface modes: warned, and the join goes ahead.
+    let unlisted = Stage::new("ibss-unlisted", "Wiphy phy0\n", "unmanaged");
+    let out = unlisted.run(&["join", "wlan0", &shipped_conf()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stderr).contains("trying IBSS anyway"));
+    assert!(
+        unlisted.log().contains("ibss join covis 5180"),
+        "{}",
+        unlisted.log()
+    );
 }
 
 /// Each refusal is one line on stderr, a non-zero exit, and no change to the radio.
