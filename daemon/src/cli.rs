@@ -14,7 +14,8 @@ use crate::config::DEFAULT_SOCKET;
 pub const USAGE: &str = "usage:
   covisd run --config FILE          run the daemon
   covisd check-config FILE          check a configuration file (and its key file)
-  covisd doctor --config FILE [--ibss FILE]   check the radio against the config
+  covisd doctor --config FILE       check the radio's bring-up against the config
+                [--ibss FILE]       (its IBSS conf; default /etc/covisd/ibss-IFACE.conf)
   covisd keygen FILE                write a new swarm key (mode 0600; refuses to overwrite)
   covisd status [--json] [--socket PATH]
   covisd peers  [--json] [--socket PATH]
