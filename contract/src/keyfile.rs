@@ -82,14 +82,20 @@ pub fn random_u64() -> io::Result<u64> {
     Ok(u64::from_ne_bytes(b))
 }
 
-/// Writes a fresh random swarm key to `path` with mode 0600; never overwrites.
-pub fn generate(path: &Path) -> Result<SwarmKey, KeyFileIoError> {
+/// A fresh random swarm key from the operating system's CSPRNG (`covisd keygen -` prints
+/// its [`SwarmKey::to_key_file`] text).
+pub fn random_key() -> Result<SwarmKey, KeyFileIoError> {
     let mut key = [0u8; covis_protocol::auth::KEY_LEN];
     for chunk in key.chunks_mut(8) {
         let r = random_u64().map_err(KeyFileIoError::Random)?;
         chunk.copy_from_slice(&r.to_ne_bytes());
     }
-    let key = SwarmKey::from_bytes(key);
+    Ok(SwarmKey::from_bytes(key))
+}
+
+/// Writes a fresh random swarm key to `path` with mode 0600; never overwrites.
+pub fn generate(path: &Path) -> Result<SwarmKey, KeyFileIoError> {
+    let key = random_key()?;
     write(path, &key)?;
     Ok(key)
 }

@@ -1,28 +1,24 @@
-//! The command line: `run`, `keygen`, `check-config`, and the local API clients `status`,
-//! `peers` and `watch` (a readable table, or `--json`).
+//! What the subcommands do (`args` parses them): `keygen`, `check-config`, and the local API
+//! clients `status`, `peers` and `watch` (a readable table, or `--json`).
 
-use std::io::{self, Write};
 use std::path::{Path, PathBuf};
 
 use covis_contract::api::{Event, Peer, Request, Status};
-use covis_contract::{keyfile, Client};
+use covis_contract::keyfile;
 use serde_json::Value;
 
+use crate::args::{Client, Watch};
 use crate::config::DEFAULT_SOCKET;
 
-/// The usage text.
-pub const USAGE: &str = "usage:
-  covisd run --config FILE          run the daemon
-  covisd check-config FILE          check a configuration file (and its key file)
-  covisd keygen FILE                write a new swarm key (mode 0600; refuses to overwrite)
-  covisd status [--json] [--socket PATH]
-  covisd peers  [--json] [--socket PATH]
-  covisd watch  [--json] [--socket PATH] [--events embedding,peer,pose,bev,stats]
-The socket defaults to $COVISD_SOCKET or /run/covisd/covisd.sock.";
-
-/// Writes a fresh swarm key to `path` with mode 0600; never overwrites.
-pub fn keygen(path: &Path) -> Result<(), String> {
-    keyfile::generate(path).map(drop).map_err(|e| e.to_string())
+/// Writes a fresh swarm key to `path` with mode 0600 (never overwriting) and says so on
+/// standard output; `-` writes the key itself there instead (the key file's text).
+pub fn keygen(path: &Path) -> Result<(), covis_cli::Error> {
+    if path == Path::new("-") {
+        let key = keyfile::random_key().map_err(|e| e.to_string())?;
+        return covis_cli::out(key.to_key_file());
+    }
+    keyfile::generate(path).map_err(|e| e.to_string())?;
+    covis_cli::line(format_args!("wrote a new swarm key to {}", path.display()))
 }
 
 /// Checks a configuration file; returns a one-line summary (then a line per warning).
@@ -71,8 +67,9 @@ pub fn check_config(path: &Path) -> Result<String, String> {
 }
 
 /// The socket path from `--socket`, `$COVISD_SOCKET` or the default.
-pub fn socket_path(arg: Option<String>) -> PathBuf {
-    arg.or_else(|| std::env::var("COVISD_SOCKET").ok())
+pub fn socket_path(arg: Option<&str>) -> PathBuf {
+    arg.map(str::to_owned)
+        .or_else(|| std::env::var("COVISD_SOCKET").ok())
         .unwrap_or_else(|| DEFAULT_SOCKET.into())
         .into()
 }
@@ -220,57 +217,50 @@ pub fn format_event(event: &Event, payload_len: usize) -> String {
     }
 }
 
-/// Runs `status`, `peers` or `watch`.
-pub fn client_command(cmd: &str, args: &[String]) -> Result<(), String> {
-    let mut json_out = false;
-    let mut socket = None;
-    let mut events: Option<Vec<String>> = None;
-    let mut it = args.iter();
-    while let Some(a) = it.next() {
-        match a.as_str() {
-            "--json" => json_out = true,
-            "--socket" => socket = Some(it.next().ok_or("--socket needs a PATH")?.clone()),
-            "--events" if cmd == "watch" => {
-                events = Some(
-                    it.next()
-                        .ok_or("--events needs a list")?
-                        .split(',')
-                        .map(str::to_owned)
-                        .collect(),
-                )
-            }
-            other => return Err(format!("unknown argument {other:?}\n{USAGE}")),
-        }
-    }
-    let mut c = Client::connect(&socket_path(socket)).map_err(|e| e.to_string())?;
-    let mut stdout = io::stdout().lock();
-    let mut print = |s: String| writeln!(stdout, "{s}").map_err(|e| e.to_string());
-    let e = |e: covis_contract::ClientError| e.to_string();
-    match (cmd, json_out) {
-        ("status" | "peers", true) => {
-            let request = if cmd == "status" {
-                Request::Status
-            } else {
+/// Runs `status` or `peers` (`peers` when `peers`): one reply, as a table or its JSON.
+pub fn query(args: &Client, peers: bool) -> Result<(), covis_cli::Error> {
+    let mut c = connect(args)?;
+    let text = match (args.json, peers) {
+        (true, _) => {
+            let request = if peers {
                 Request::Peers
+            } else {
+                Request::Status
             };
-            let reply = c.request(&request, &[]).map_err(e)?;
-            print(Value::Object(reply).to_string())
+            Value::Object(c.request(&request, &[]).map_err(api_error)?).to_string()
         }
-        ("status", false) => print(format_status(&c.status().map_err(e)?).trim_end().to_owned()),
-        ("peers", false) => print(format_peers(&c.peers().map_err(e)?).trim_end().to_owned()),
-        _ => {
-            c.subscribe(events).map_err(e)?;
-            while let Some(f) = c.read().map_err(e)? {
-                if json_out {
-                    let mut h = f.header;
-                    h.insert("payload_len".into(), f.payload.len().into());
-                    print(Value::Object(h).to_string())?;
-                } else {
-                    let event: Event = f.decode().map_err(|e| format!("local API: {e}"))?;
-                    print(format_event(&event, f.payload.len()))?;
-                }
-            }
-            Ok(())
+        (false, false) => format_status(&c.status().map_err(api_error)?),
+        (false, true) => format_peers(&c.peers().map_err(api_error)?),
+    };
+    covis_cli::line(text.trim_end())
+}
+
+/// Runs `watch`: prints every event (a line each) until the daemon goes away, which is a
+/// failure (it stopped or restarted).
+pub fn watch(args: &Watch) -> Result<(), covis_cli::Error> {
+    let mut c = connect(&args.client)?;
+    c.subscribe(args.events.clone()).map_err(api_error)?;
+    while let Some(f) = c.read().map_err(api_error)? {
+        if args.client.json {
+            let mut h = f.header;
+            h.insert("payload_len".into(), f.payload.len().into());
+            covis_cli::line(Value::Object(h))?;
+        } else {
+            let event: Event = f.decode().map_err(|e| format!("local API: {e}"))?;
+            covis_cli::line(format_event(&event, f.payload.len()))?;
         }
     }
+    Err(format!(
+        "local API: the daemon at {} closed the connection (it stopped or restarted)",
+        socket_path(args.client.socket.as_deref()).display()
+    )
+    .into())
+}
+
+fn connect(args: &Client) -> Result<covis_contract::Client, covis_cli::Error> {
+    covis_contract::Client::connect(&socket_path(args.socket.as_deref())).map_err(api_error)
+}
+
+fn api_error(e: covis_contract::ClientError) -> covis_cli::Error {
+    covis_cli::Error::Failed(e.to_string())
 }

@@ -625,12 +625,8 @@ impl Config {
                 )))
             }
         };
-        let rate = Rate::from_mbps(p.phy_rate_mbps).ok_or_else(|| {
-            err(format!(
-                "protocol.phy_rate_mbps {}: expected 1, 6, 9, 12, 18, 24, 36, 48 or 54",
-                p.phy_rate_mbps
-            ))
-        })?;
+        let rate = Rate::from_mbps_checked(p.phy_rate_mbps)
+            .map_err(|e| err(format!("protocol.phy_rate_mbps: {e}")))?;
         if band == Band::Ghz5 && !rate.is_ofdm() {
             return Err(err(
                 "protocol.phy_rate_mbps 1 (DSSS) exists only at 2.4 GHz".into(),

@@ -8,6 +8,7 @@
 //! `covis-contract`.
 
 pub mod api;
+pub mod args;
 pub mod cli;
 pub mod config;
 pub mod events;

@@ -1,6 +1,6 @@
 //! Logging through tracing: to the journal when running under systemd (`$JOURNAL_STREAM`
 //! is set), human-readable on stderr otherwise; never both. `RUST_LOG` overrides the
-//! default level (`info`).
+//! default level (`info`). Colour only where stderr is a terminal and `NO_COLOR` is unset.
 
 use tracing_subscriber::layer::SubscriberExt;
 use tracing_subscriber::util::SubscriberInitExt;
@@ -35,6 +35,7 @@ pub fn init() -> LogTarget {
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
+        .with_ansi(covis_cli::colour(&std::io::stderr()))
         .with_target(false)
         .try_init();
     LogTarget::Stderr

@@ -1,9 +1,13 @@
-//! The command line: keygen, check-config, and one-line errors for bad configs and keys.
+//! The command line: keygen, check-config, and one-line errors for bad configs and keys;
+//! help that writes nothing, the local API clients when the daemon goes away or their reader
+//! does, logs without colour codes. (Every program's --help, --version, completions and man
+//! page: tests/tests/cli.rs.)
 
+use std::io::{BufRead, BufReader};
 use std::os::unix::fs::PermissionsExt;
-use std::process::{Command, Output};
+use std::process::{Command, Output, Stdio};
 
-use covis_tests::{keyed_dir, TempDir};
+use covis_tests::{free_udp_port, keyed_dir, Daemon, TempDir};
 
 fn covisd(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_covisd"))
@@ -78,7 +82,129 @@ fn check_config_accepts_good_and_names_the_file_of_bad() {
         &covisd(&["check-config", nofile.to_str().unwrap()]),
         &[nofile.to_str().unwrap(), "cannot read"],
     );
-    assert!(!covisd(&["frobnicate"]).status.success());
+    let out = covisd(&["frobnicate"]);
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    one_line_error(&out, &["covisd: unrecognized subcommand 'frobnicate'"]);
+}
+
+/// `covisd` run in `dir` (as its working directory).
+fn covisd_in(dir: &TempDir, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_covisd"))
+        .args(args)
+        .current_dir(&dir.0)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn help_prints_and_writes_nothing_and_keygen_dash_prints_the_key() {
+    let dir = TempDir::new("keygen-help");
+    for args in [
+        &["keygen", "--help"][..],
+        &["run", "--help"],
+        &["help", "keygen"],
+    ] {
+        let out = covisd_in(&dir, args);
+        assert_eq!(out.status.code(), Some(0), "{args:?}: {out:?}");
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(text.contains("Usage: covisd"), "{args:?}: {text}");
+    }
+    let entries = || std::fs::read_dir(&dir.0).unwrap().count();
+    assert_eq!(entries(), 0, "help wrote a file");
+
+    let out = covisd_in(&dir, &["keygen", "-"]);
+    assert!(out.status.success(), "{out:?}");
+    assert_eq!(entries(), 0, "`keygen -` wrote a file");
+    assert_eq!(out.stdout.len(), 65, "64 hex digits and a newline");
+    covis_protocol::SwarmKey::parse_key_file(&out.stdout).unwrap();
+    let again = covisd_in(&dir, &["keygen", "-"]);
+    assert_ne!(out.stdout, again.stdout, "a fresh key each time");
+
+    // `run` without its file: a usage error naming what is missing.
+    let out = covisd_in(&dir, &["run"]);
+    assert_eq!(out.status.code(), Some(2));
+    one_line_error(&out, &["--config <FILE>", "covisd --help"]);
+}
+
+/// A daemon on loopback (no key: the test needs none).
+fn loopback_daemon(dir: &TempDir, name: &str) -> Daemon {
+    let config = format!(
+        "interface = \"lo\"\nnode_id = 9\nport = {}\ninsecure = true\n",
+        free_udp_port()
+    );
+    Daemon::start(dir, name, &config)
+}
+
+#[test]
+fn watch_fails_with_one_line_when_the_daemon_goes_away() {
+    let dir = TempDir::new("watch-dies");
+    let mut d = loopback_daemon(&dir, "dies");
+    let mut watch = Command::new(env!("CARGO_BIN_EXE_covisd"))
+        .args(["watch", "--events", "stats", "--socket"])
+        .arg(&d.socket)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Once an event has arrived, watch is subscribed; then the daemon stops.
+    let mut lines = BufReader::new(watch.stdout.take().unwrap()).lines();
+    let first = lines.next().unwrap().unwrap();
+    assert!(first.starts_with("stats: "), "{first}");
+    d.terminate();
+    for line in lines {
+        line.unwrap();
+    }
+    let out = watch.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    one_line_error(
+        &out,
+        &["covisd: local API: the daemon at", "closed the connection"],
+    );
+
+    // Its log (stderr into a file, not a terminal) has no colour codes.
+    let log = std::fs::read_to_string(dir.path("dies.log")).unwrap();
+    assert!(log.contains("INFO"), "{log}");
+    assert!(
+        !log.contains('\x1b'),
+        "colour codes in a redirected log: {log:?}"
+    );
+}
+
+#[test]
+fn a_closed_standard_output_ends_the_clients_quietly() {
+    let dir = TempDir::new("closed-pipe");
+    let d = loopback_daemon(&dir, "pipe");
+    // `watch --json | head -1`: the reader leaves after the first line.
+    let mut watch = Command::new(env!("CARGO_BIN_EXE_covisd"))
+        .args(["watch", "--json", "--events", "stats", "--socket"])
+        .arg(&d.socket)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut reader = BufReader::new(watch.stdout.take().unwrap());
+    let mut first = String::new();
+    reader.read_line(&mut first).unwrap();
+    assert!(first.starts_with('{'), "{first}");
+    drop(reader);
+    let out = watch.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(0), "{out:?}");
+    assert_eq!(String::from_utf8_lossy(&out.stderr), "", "said something");
+
+    // `status --json | head -c1`, `peers | true`: the pipe is closed before they write.
+    for args in [&["status", "--json"][..], &["peers"]] {
+        let (reader, writer) = std::io::pipe().unwrap();
+        drop(reader);
+        let out = Command::new(env!("CARGO_BIN_EXE_covisd"))
+            .args(args)
+            .arg("--socket")
+            .arg(&d.socket)
+            .stdout(writer)
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(0), "{args:?}: {out:?}");
+        assert_eq!(String::from_utf8_lossy(&out.stderr), "", "{args:?}");
+    }
 }
 
 #[test]

@@ -95,6 +95,48 @@ impl Rate {
     }
 }
 
+/// Why text is not a [`Rate`]: it names no modelled rate. Its message lists the ones that
+/// are, so every `--rate-mbps` option and the daemon's `protocol.phy_rate_mbps` say the same.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct RateError(String);
+
+/// The modelled rates, as [`RateError`] lists them.
+pub const RATES_TEXT: &str =
+    "1 (802.11b DSSS, 2.4 GHz only) and 6, 9, 12, 18, 24, 36, 48, 54 (802.11a/g OFDM)";
+
+impl fmt::Display for RateError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let what = match self.0.as_str() {
+            // 802.11b's other rates (DSSS 2, CCK 5.5 and 11) are real but not modelled.
+            "2" | "5.5" | "11" => format!("802.11b's {} Mbit/s is not modelled", self.0),
+            other => format!("{other} Mbit/s is not an 802.11a/b/g rate"),
+        };
+        write!(f, "{what}; the modelled rates are {RATES_TEXT}")
+    }
+}
+
+impl std::error::Error for RateError {}
+
+impl core::str::FromStr for Rate {
+    type Err = RateError;
+
+    /// A rate in Mbit/s as written on a command line (`6`, `54`, `1`).
+    fn from_str(text: &str) -> Result<Rate, RateError> {
+        let text = text.trim();
+        text.parse()
+            .ok()
+            .and_then(Rate::from_mbps)
+            .ok_or_else(|| RateError(text.to_owned()))
+    }
+}
+
+impl Rate {
+    /// [`Rate::from_mbps`], or the error that lists the modelled rates.
+    pub fn from_mbps_checked(mbps: u32) -> Result<Rate, RateError> {
+        Rate::from_mbps(mbps).ok_or_else(|| RateError(mbps.to_string()))
+    }
+}
+
 impl fmt::Display for Rate {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         if self.is_ofdm() {
@@ -332,6 +374,31 @@ mod tests {
 
     fn phy(band: Band, rate: Rate) -> Phy {
         Phy::new(band, rate)
+    }
+
+    #[test]
+    fn rates_parse_and_the_error_lists_the_modelled_ones() {
+        assert_eq!("6".parse::<Rate>(), Ok(Rate::OFDM6));
+        assert_eq!(" 1".parse::<Rate>(), Ok(Rate::DSSS1));
+        assert_eq!("54".parse::<Rate>().map(Rate::mbps), Ok(54));
+        let e = "11".parse::<Rate>().unwrap_err().to_string();
+        assert!(
+            e.starts_with(
+                "802.11b's 11 Mbit/s is not modelled; the modelled rates are 1 (802.11b DSSS"
+            ),
+            "{e}"
+        );
+        assert!("5.5"
+            .parse::<Rate>()
+            .unwrap_err()
+            .to_string()
+            .contains("802.11b's 5.5 Mbit/s"));
+        let e = "7".parse::<Rate>().unwrap_err().to_string();
+        assert!(
+            e.starts_with("7 Mbit/s is not an 802.11a/b/g rate; the modelled rates are"),
+            "{e}"
+        );
+        assert_eq!(Rate::from_mbps_checked(7).unwrap_err().to_string(), e);
     }
 
     #[test]

@@ -1,188 +1,228 @@
-//! The little command-line parsing the `covis-sim` and `covis-air` binaries share: `--flag
-//! value` pairs, and the medium options both accept.
+//! The medium options on the command lines of `covis-sim sweep`, `covis-air` and (its loss
+//! options, passed on to covis-air) `covis-swarm`, as clap arguments to flatten into each:
+//! one definition, one parser, one set of messages.
 //!
-//! Invariant: every malformed argument is an `Err` with a message, never a panic.
+//! Invariant: every malformed value is a clap usage error naming the option, never a panic.
 
-use crate::channel::{LossConfig, Propagation};
+use std::fmt;
+use std::str::FromStr;
+
+use clap::{Args, ValueEnum};
+
+use crate::channel::{GilbertElliott, LossConfig, Propagation};
 use crate::medium::MediumConfig;
 use crate::phy::{Band, ChannelAccess, Phy, Rate};
 
-/// The value stored for a given `--switch`.
-const SWITCH_ON: &str = "on";
-
-/// `--flag value` pairs, consumed by the getters; [`Args::finish`] refuses leftovers.
-#[derive(Debug)]
-pub struct Args {
-    pairs: Vec<(String, String)>,
+/// The medium options: `--rate-mbps`, `--band`, `--access`, `--propagation`, `--queue`, and
+/// the loss options ([`LossArgs`]). An option left out keeps the base configuration's value.
+#[derive(Clone, Debug, Default, PartialEq, Args)]
+pub struct MediumArgs {
+    /// 802.11 multicast rate, Mbit/s: 1 (802.11b DSSS, at 2.4 GHz) or 6, 9, 12, 18, 24, 36,
+    /// 48, 54 (OFDM) [default: 6]
+    #[arg(long, value_name = "MBPS")]
+    pub rate_mbps: Option<Rate>,
+    /// Band, GHz: 5 or 2.4 (1 Mbit/s DSSS always runs at 2.4) [default: 5]
+    #[arg(long, value_name = "GHZ", value_parser = parse_band)]
+    pub band: Option<Band>,
+    /// Channel access: legacy DCF, or an EDCA access category (vo, vi, be, bk) [default: dcf]
+    #[arg(long, value_name = "ACCESS", value_parser = parse_access)]
+    pub access: Option<ChannelAccess>,
+    /// Propagation: one collision domain, or log-distance indoor [default: uniform]
+    #[arg(long, value_enum, value_name = "MODEL")]
+    pub propagation: Option<PropagationArg>,
+    /// Transmit queue per node, datagrams
+    #[arg(long, value_name = "N")]
+    pub queue: Option<usize>,
+    /// Random loss.
+    #[command(flatten)]
+    pub loss: LossArgs,
 }
 
-impl Args {
-    /// Parses `--flag value` pairs.
-    pub fn parse(args: &[String]) -> Result<Args, String> {
-        Args::parse_with_switches(args, &[])
-    }
+/// `--propagation`'s values.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum PropagationArg {
+    /// One collision domain: everyone hears everyone.
+    Uniform,
+    /// Log-distance path loss indoors at 5 GHz.
+    Indoor,
+}
 
-    /// Parses `--flag value` pairs and the value-less `--switch`es named in `switches`
-    /// (read back with [`Args::switch`]).
-    pub fn parse_with_switches(args: &[String], switches: &[&str]) -> Result<Args, String> {
-        let mut pairs = Vec::new();
-        let mut it = args.iter();
-        while let Some(flag) = it.next() {
-            let Some(name) = flag.strip_prefix("--") else {
-                return Err(format!("unexpected argument `{flag}`"));
-            };
-            let value = if switches.contains(&name) {
-                SWITCH_ON.to_string()
-            } else {
-                it.next()
-                    .ok_or_else(|| format!("--{name} needs a value"))?
-                    .clone()
-            };
-            pairs.push((name.to_string(), value));
-        }
-        Ok(Args { pairs })
-    }
-
-    /// Whether the value-less `--name` was given.
-    pub fn switch(&mut self, name: &str) -> bool {
-        self.take(name).is_some()
-    }
-
-    /// The value of `--name`, if given (the last one wins).
-    pub fn take(&mut self, name: &str) -> Option<String> {
-        let mut found = None;
-        self.pairs.retain(|(n, v)| {
-            if n == name {
-                found = Some(v.clone());
-                false
-            } else {
-                true
-            }
-        });
-        found
-    }
-
-    /// The value of `--name` parsed, or `default`.
-    pub fn get<T>(&mut self, name: &str, default: T) -> Result<T, String>
-    where
-        T: std::str::FromStr,
-        T::Err: std::fmt::Display,
-    {
-        match self.take(name) {
-            None => Ok(default),
-            Some(v) => v
-                .parse()
-                .map_err(|e| format!("--{name}: cannot parse `{v}`: {e}")),
-        }
-    }
-
-    /// A comma-separated list for `--name`, or `default`.
-    pub fn list<T>(&mut self, name: &str, default: Vec<T>) -> Result<Vec<T>, String>
-    where
-        T: std::str::FromStr,
-        T::Err: std::fmt::Display,
-    {
-        match self.take(name) {
-            None => Ok(default),
-            Some(v) => v
-                .split(',')
-                .map(|x| {
-                    x.trim()
-                        .parse()
-                        .map_err(|e| format!("--{name}: cannot parse `{x}`: {e}"))
-                })
-                .collect(),
-        }
-    }
-
-    /// Err if any flag was not consumed.
-    pub fn finish(self) -> Result<(), String> {
-        match self.pairs.first() {
-            None => Ok(()),
-            Some((n, _)) => Err(format!("unknown flag --{n}")),
-        }
-    }
-
-    /// The medium options: `--rate-mbps` (1, 6, 9, ... 54; default 6), `--band` (5 or 2.4;
-    /// default 5), `--access` (`dcf`, the default, or an EDCA category `vo`, `vi`, `be`,
-    /// `bk`), `--propagation` (`uniform`, one collision domain, or `indoor`,
-    /// log-distance), `--queue` (datagrams), `--loss` (i.i.d. probability) and
-    /// `--burst-loss P:BURST` (Gilbert-Elliott mean loss and mean burst in frames).
-    pub fn medium(&mut self, mut config: MediumConfig) -> Result<MediumConfig, String> {
-        let mbps: u32 = self.get("rate-mbps", config.phy.rate.mbps())?;
-        let rate = Rate::from_mbps(mbps)
-            .ok_or_else(|| format!("--rate-mbps {mbps}: not an 802.11a/b/g rate"))?;
-        let band = match self.take("band").as_deref() {
-            None | Some("5") => Band::Ghz5,
-            Some("2.4") => Band::Ghz2_4,
-            Some(b) => return Err(format!("--band {b}: want 5 or 2.4")),
+impl MediumArgs {
+    /// `base` with the options given.
+    pub fn config(&self, mut base: MediumConfig) -> MediumConfig {
+        let rate = self.rate_mbps.unwrap_or(base.phy.rate);
+        let band = if rate.is_ofdm() {
+            self.band.unwrap_or(Band::Ghz5)
+        } else {
+            Band::Ghz2_4
         };
-        let band = if rate.is_ofdm() { band } else { Band::Ghz2_4 };
-        let access = match self.take("access") {
-            None => config.phy.access,
-            Some(a) => ChannelAccess::from_name(&a)
-                .ok_or_else(|| format!("--access {a}: want dcf, vo, vi, be or bk"))?,
+        base.phy = Phy {
+            band,
+            rate,
+            access: self.access.unwrap_or(base.phy.access),
         };
-        config.phy = Phy { band, rate, access };
-        config.propagation = match self.take("propagation").as_deref() {
-            None => config.propagation,
-            Some("uniform") => Propagation::default(),
-            Some("indoor") => Propagation::indoor_5ghz(),
-            Some(p) => return Err(format!("--propagation {p}: want uniform or indoor")),
+        base.propagation = match self.propagation {
+            None => base.propagation,
+            Some(PropagationArg::Uniform) => Propagation::default(),
+            Some(PropagationArg::Indoor) => Propagation::indoor_5ghz(),
         };
-        config.queue_capacity = self.get("queue", config.queue_capacity)?;
-        let iid: f64 = self.get("loss", 0.0)?;
-        let bursts = match self.take("burst-loss") {
-            None => None,
-            Some(v) => {
-                let (p, b) = v.split_once(':').ok_or("--burst-loss wants MEAN:BURST")?;
-                let p: f64 = p.parse().map_err(|_| "--burst-loss: bad mean")?;
-                let b: f64 = b.parse().map_err(|_| "--burst-loss: bad burst")?;
-                Some(crate::channel::GilbertElliott::from_mean(p, b))
-            }
-        };
-        if !(0.0..=1.0).contains(&iid) {
-            return Err("--loss wants a probability".into());
-        }
-        config.loss = LossConfig { iid, bursts };
-        Ok(config)
+        base.queue_capacity = self.queue.unwrap_or(base.queue_capacity);
+        base.loss = self.loss.config();
+        base
     }
+}
+
+/// The random loss options: `--loss P` (independent per frame and receiver) and
+/// `--burst-loss P:BURST` (Gilbert-Elliott: mean loss P, mean burst BURST frames).
+#[derive(Clone, Debug, Default, PartialEq, Args)]
+pub struct LossArgs {
+    /// Independent frame loss probability, per frame and receiver (0..=1) [default: 0]
+    #[arg(long, value_name = "P", value_parser = parse_probability)]
+    pub loss: Option<f64>,
+    /// Bursty loss (Gilbert-Elliott): mean loss probability P and mean burst length, frames
+    #[arg(long, value_name = "P:BURST")]
+    pub burst_loss: Option<BurstLoss>,
+}
+
+impl LossArgs {
+    /// The loss model these options describe.
+    pub fn config(&self) -> LossConfig {
+        LossConfig {
+            iid: self.loss.unwrap_or(0.0),
+            bursts: self
+                .burst_loss
+                .map(|b| GilbertElliott::from_mean(b.mean, b.burst)),
+        }
+    }
+
+    /// The same options as arguments, for passing them on to `covis-air`.
+    pub fn to_args(&self) -> Vec<String> {
+        let mut args = Vec::new();
+        if let Some(p) = self.loss {
+            args.extend(["--loss".to_owned(), p.to_string()]);
+        }
+        if let Some(b) = self.burst_loss {
+            args.extend(["--burst-loss".to_owned(), b.to_string()]);
+        }
+        args
+    }
+}
+
+/// `--burst-loss P:BURST`: mean loss probability and mean burst length in frames.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BurstLoss {
+    /// Mean loss probability, 0..1.
+    pub mean: f64,
+    /// Mean burst length, frames (at least 1).
+    pub burst: f64,
+}
+
+impl FromStr for BurstLoss {
+    type Err = String;
+
+    fn from_str(text: &str) -> Result<BurstLoss, String> {
+        let bad =
+            || "want P:BURST, a probability below 1 and a burst of 1 frame or more".to_owned();
+        let (p, b) = text.split_once(':').ok_or_else(bad)?;
+        let mean: f64 = p.trim().parse().map_err(|_| bad())?;
+        let burst: f64 = b.trim().parse().map_err(|_| bad())?;
+        if !((0.0..1.0).contains(&mean) && burst.is_finite() && burst >= 1.0) {
+            return Err(bad());
+        }
+        Ok(BurstLoss { mean, burst })
+    }
+}
+
+impl fmt::Display for BurstLoss {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}:{}", self.mean, self.burst)
+    }
+}
+
+/// A probability, 0..=1.
+pub fn parse_probability(text: &str) -> Result<f64, String> {
+    text.trim()
+        .parse::<f64>()
+        .ok()
+        .filter(|p| (0.0..=1.0).contains(p))
+        .ok_or_else(|| "want a probability, 0 to 1".to_owned())
+}
+
+fn parse_band(text: &str) -> Result<Band, String> {
+    match text.trim() {
+        "5" => Ok(Band::Ghz5),
+        "2.4" => Ok(Band::Ghz2_4),
+        _ => Err("want 5 or 2.4".into()),
+    }
+}
+
+fn parse_access(text: &str) -> Result<ChannelAccess, String> {
+    ChannelAccess::from_name(text.trim()).ok_or_else(|| "want dcf, vo, vi, be or bk".into())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use clap::Parser;
 
-    fn args(s: &str) -> Vec<String> {
-        s.split_whitespace().map(String::from).collect()
+    #[derive(Debug, Parser)]
+    struct Demo {
+        #[command(flatten)]
+        medium: MediumArgs,
+    }
+
+    fn parse(s: &str) -> Result<MediumArgs, String> {
+        Demo::try_parse_from(std::iter::once("demo").chain(s.split_whitespace()))
+            .map(|d| d.medium)
+            .map_err(|e| e.to_string())
     }
 
     #[test]
-    fn flags_and_medium_options() {
-        let mut a = Args::parse(&args(
-            "--rate-mbps 24 --nodes 2,4,8 --band 2.4 --loss 0.02 --burst-loss 0.02:3",
-        ))
-        .unwrap_or_else(|e| panic!("{e}"));
-        let m = a
-            .medium(MediumConfig::default())
-            .unwrap_or_else(|e| panic!("{e}"));
+    fn medium_options() {
+        let a = parse("--rate-mbps 24 --band 2.4 --loss 0.02 --burst-loss 0.02:3").unwrap();
+        let m = a.config(MediumConfig::default());
         assert_eq!((m.phy.rate.mbps(), m.phy.band), (24, Band::Ghz2_4));
         assert!(m.loss.bursts.is_some() && m.loss.iid == 0.02);
         assert_eq!(m.phy.access, ChannelAccess::Dcf);
-        let mut vo = Args::parse(&args("--access vo")).unwrap_or_else(|e| panic!("{e}"));
-        let m = vo
-            .medium(MediumConfig::default())
-            .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(
+            a.loss.to_args(),
+            ["--loss", "0.02", "--burst-loss", "0.02:3"]
+        );
+        let m = parse("--access vo")
+            .unwrap()
+            .config(MediumConfig::default());
         assert_eq!(m.phy.access.as_str(), "vo");
-        let mut bad = Args::parse(&args("--access ac_vo")).unwrap_or_else(|e| panic!("{e}"));
-        assert!(bad.medium(MediumConfig::default()).is_err());
-        assert_eq!(a.list("nodes", vec![1usize]), Ok(vec![2, 4, 8]));
-        assert!(a.finish().is_ok());
-        assert!(Args::parse(&args("--x")).is_err());
-        assert!(Args::parse(&args("x")).is_err());
-        let mut bad = Args::parse(&args("--rate-mbps 5")).unwrap_or_else(|e| panic!("{e}"));
-        assert!(bad.medium(MediumConfig::default()).is_err());
-        let left = Args::parse(&args("--what 1")).unwrap_or_else(|e| panic!("{e}"));
-        assert!(left.finish().is_err());
+        let m = parse("--rate-mbps 1")
+            .unwrap()
+            .config(MediumConfig::default());
+        assert_eq!((m.phy.rate, m.phy.band), (Rate::DSSS1, Band::Ghz2_4));
+        assert_eq!(
+            parse("").unwrap().config(MediumConfig::default()),
+            MediumConfig::default()
+        );
+        let m = parse("--propagation indoor --queue 3").unwrap();
+        let m = m.config(MediumConfig::default());
+        assert_eq!(
+            (m.propagation, m.queue_capacity),
+            (Propagation::indoor_5ghz(), 3)
+        );
+    }
+
+    #[test]
+    fn bad_medium_options_name_the_option_and_what_is_wanted() {
+        for (args, want) in [
+            ("--access ac_vo", "'--access <ACCESS>': want dcf, vo"),
+            ("--rate-mbps 5", "5 Mbit/s is not an 802.11a/b/g rate"),
+            ("--rate-mbps 11", "802.11b's 11 Mbit/s is not modelled"),
+            ("--band 6", "'--band <GHZ>': want 5 or 2.4"),
+            ("--loss 2", "'--loss <P>': want a probability"),
+            ("--burst-loss 0.1", "'--burst-loss <P:BURST>': want P:BURST"),
+            ("--burst-loss 1:3", "want P:BURST"),
+            ("--burst-loss 0.1:0", "want P:BURST"),
+            ("--propagation far", "'--propagation <MODEL>'"),
+        ] {
+            let e = parse(args).unwrap_err();
+            assert!(e.contains(want), "{args}: {e}");
+        }
     }
 }

@@ -10,7 +10,7 @@
 //!   JSON and SVG (`covis-sim sweep`).
 //! - [`air`]: the `covis-air` real-time hub: its pure state and its loop (the envelope is
 //!   `covis_contract::air`'s).
-//! - [`cli`]: argument parsing shared by the binaries.
+//! - [`cli`]: the medium options (clap arguments) of `covis-sim sweep`, `covis-air` and `covis-swarm`.
 //!
 //! The model and every constant are documented in `docs/simulator.md`. Nothing here reads a
 //! clock except [`air::serve`], the real-time driver, and [`swarm::run`], which times itself

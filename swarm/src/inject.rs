@@ -54,7 +54,6 @@ use covis_protocol::rng::Rng;
 use covis_protocol::time::duration_micros;
 use covis_protocol::wire::{Header, Kind, CRC_LEN, HEADER_LEN, MAGIC, TAG_LEN, VERSION};
 use covis_protocol::{Auth, DropReason, Dtype, Embedding, ModelId, SwarmKey, NOMINAL_MESSAGE_LEN};
-use covis_sim_net::cli::Args;
 use covis_sim_net::Position;
 
 use crate::insider::{Insider, InsiderAttack};
@@ -649,8 +648,56 @@ impl InjectReport {
     }
 }
 
-const USAGE: &str = "usage: covis-swarm inject --hub ADDR [--insider --key-file PATH [--attacks LIST]] [--node ID] \
-                     [--rate HZ] [--duration S (0: until SIGINT/SIGTERM)] [--seed N] [--x M --y M]";
+/// `covis-swarm inject`'s command line as given (checked into its options by `main`).
+#[derive(Clone, Debug, PartialEq, clap::Parser)]
+pub struct InjectArgs {
+    /// The covis-air hub, host:port
+    #[arg(long, value_name = "ADDR")]
+    pub hub: String,
+    /// Hold the swarm key (the insider of docs/security.md) instead of forging without it
+    #[arg(long, requires = "key_file")]
+    pub insider: bool,
+    /// The swarm key file (with --insider)
+    #[arg(long, value_name = "PATH", requires = "insider")]
+    pub key_file: Option<PathBuf>,
+    /// Only these insider attacks (comma-separated: time_push_hour, time_push_far,
+    /// cycle_stretch, counter_jump, sybil) [default: all]
+    #[arg(long, value_name = "LIST", requires = "insider")]
+    pub attacks: Option<String>,
+    /// Its hub node id [default: 4000000000, one more with --insider]
+    #[arg(long, value_name = "ID", allow_negative_numbers = true)]
+    pub node: Option<u32>,
+    /// Hostile datagrams per second
+    #[arg(long, value_name = "HZ", default_value_t = DEFAULT_RATE_HZ, allow_negative_numbers = true)]
+    pub rate: f64,
+    /// Seconds to run (0: until SIGINT or SIGTERM)
+    #[arg(
+        long,
+        value_name = "S",
+        default_value_t = 0.0,
+        allow_negative_numbers = true
+    )]
+    pub duration: f64,
+    /// Seed of its choices
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    pub seed: u64,
+    /// Its position, metres
+    #[arg(
+        long,
+        value_name = "M",
+        default_value_t = 0.0,
+        allow_negative_numbers = true
+    )]
+    pub x: f64,
+    /// Its position, metres
+    #[arg(
+        long,
+        value_name = "M",
+        default_value_t = 0.0,
+        allow_negative_numbers = true
+    )]
+    pub y: f64,
+}
 /// How often HELLO and POSITION are repeated, so that a restarted hub learns them again.
 const HELLO_INTERVAL: Duration = Duration::from_secs(1);
 /// Longest wait in one receive, so that stop requests are seen promptly.
@@ -677,87 +724,69 @@ struct Options {
 }
 
 impl Options {
-    fn parse(args: &[String]) -> Result<Options, String> {
-        let err = |e: String| format!("covis-swarm inject: {e}\n{USAGE}");
-        let mut a = Args::parse_with_switches(args, &["insider"]).map_err(err)?;
+    /// Checks the injector's options; the message names the option at fault.
+    fn from_args(a: &InjectArgs) -> Result<Options, String> {
         let hub = a
-            .take("hub")
-            .ok_or_else(|| err("--hub ADDR is required".into()))?;
-        let hub = hub
+            .hub
             .to_socket_addrs()
             .ok()
             .and_then(|mut addrs| addrs.next())
-            .ok_or_else(|| err(format!("--hub {hub}: not a host:port address")))?;
-        let insider = a.switch("insider");
-        let key_file = a.take("key-file").map(PathBuf::from);
-        let insider_key = match (insider, key_file) {
-            (true, Some(path)) => Some(path),
-            (true, None) => return Err(err("--insider needs --key-file PATH".into())),
-            (false, Some(_)) => return Err(err("--key-file is for --insider only".into())),
-            (false, None) => None,
-        };
-        let insider_attacks = match a.take("attacks") {
-            Some(_) if !insider => return Err(err("--attacks is for --insider only".into())),
-            Some(list) => InsiderAttack::parse_list(&list).map_err(err)?,
+            .ok_or_else(|| format!("--hub {}: not a host:port address", a.hub))?;
+        let insider_attacks = match &a.attacks {
+            Some(list) => InsiderAttack::parse_list(list).map_err(|e| format!("--attacks: {e}"))?,
             None => Vec::new(),
         };
-        let default_node = if insider {
+        let default_node = if a.insider {
             DEFAULT_INSIDER_NODE
         } else {
             DEFAULT_NODE
         };
-        let node: u32 = a.get("node", default_node).map_err(err)?;
-        let rate: f64 = a.get("rate", DEFAULT_RATE_HZ).map_err(err)?;
+        let rate = a.rate;
         if !(rate > 0.0 && rate <= MAX_RATE_HZ) {
-            return Err(err(format!(
+            return Err(format!(
                 "--rate {rate}: want hostile datagrams per second in (0, {MAX_RATE_HZ}]"
-            )));
+            ));
         }
         let period = Duration::try_from_secs_f64(1.0 / rate)
-            .map_err(|_| err(format!("--rate {rate}: unusable")))?;
-        let seconds: f64 = a.get("duration", 0.0).map_err(err)?;
-        let duration = Duration::try_from_secs_f64(seconds)
-            .map_err(|_| err(format!("--duration {seconds}: want seconds, 0 or more")))?;
+            .map_err(|_| format!("--rate {rate}: unusable"))?;
+        let duration = Duration::try_from_secs_f64(a.duration)
+            .map_err(|_| format!("--duration {}: want seconds, 0 or more", a.duration))?;
         let duration = (!duration.is_zero()).then_some(duration);
-        let seed: u64 = a.get("seed", 1).map_err(err)?;
-        let x: f64 = a.get("x", 0.0).map_err(err)?;
-        let y: f64 = a.get("y", 0.0).map_err(err)?;
-        if !(x.is_finite() && y.is_finite()) {
-            return Err(err(format!("--x {x} --y {y}: want finite metres")));
+        if !(a.x.is_finite() && a.y.is_finite()) {
+            return Err(format!("--x {} --y {}: want finite metres", a.x, a.y));
         }
-        a.finish().map_err(err)?;
         Ok(Options {
             hub,
-            node,
+            node: a.node.unwrap_or(default_node),
             period,
             duration,
-            seed,
-            position: Position::new(x, y),
-            insider_key,
+            seed: a.seed,
+            position: Position::new(a.x, a.y),
+            insider_key: a.key_file.clone(),
             insider_attacks,
         })
     }
 }
 
-/// `covis-swarm inject`: parses `args` (the arguments after `inject`), installs the SIGINT
-/// and SIGTERM handler, runs the injector against the hub until the duration is over or a
-/// signal arrives, then prints the [`InjectReport`] as one line of JSON on stdout.
+/// `covis-swarm inject`: checks `args`, installs the SIGINT and SIGTERM handler, runs the
+/// injector against the hub until the duration is over or a signal arrives, then prints the
+/// [`InjectReport`] as one line of JSON on stdout.
 ///
-/// Flags: `--hub ADDR` (required), `--insider --key-file PATH` (the key holder of
-/// [`crate::insider`] instead of the keyless attacker; `--attacks LIST`, comma-separated
-/// [`InsiderAttack`] names, limits it to those), `--node ID` (its hub node id,
-/// default [`DEFAULT_NODE`], [`DEFAULT_INSIDER_NODE`] with `--insider`), `--rate HZ`
+/// Its options ([`InjectArgs`]): `--hub ADDR` (required), `--insider --key-file PATH` (the
+/// key holder of [`crate::insider`] instead of the keyless attacker; `--attacks LIST`,
+/// comma-separated [`InsiderAttack`] names, limits it to those), `--node ID` (its hub node
+/// id, default [`DEFAULT_NODE`], [`DEFAULT_INSIDER_NODE`] with `--insider`), `--rate HZ`
 /// (attacks per second, default 20), `--duration S` (0, the default: until signalled),
-/// `--seed N` (default 1), `--x M --y M` (its position, default 0, 0). Errors (bad
-/// arguments, an unreadable key file, no socket) come back as a message.
-pub fn main(args: &[String]) -> Result<(), String> {
-    let options = Options::parse(args)?;
+/// `--seed N` (default 1), `--x M --y M` (its position, default 0, 0). Bad options are a
+/// usage error; an unreadable key file or no socket a failure.
+pub fn main(args: &InjectArgs) -> Result<(), covis_cli::Error> {
+    let options = Options::from_args(args).map_err(covis_cli::Error::Usage)?;
     let mut attacker = match &options.insider_key {
         None => Attacker::Hostile(Box::new(Forger::new(options.seed))),
         Some(path) => {
             // The swarm's own key file, written owner-only by `covis_contract::keyfile`.
             let key = covis_contract::keyfile::read(path, KeyAccess::OwnerOnly)
-                .map_err(|e| format!("covis-swarm inject: {e}"))?
+                .map_err(|e| format!("inject: {e}"))?
                 .key;
             let insider = Insider::new(key, options.seed).only(&options.insider_attacks);
             Attacker::Insider(Box::new(insider))
@@ -765,8 +794,7 @@ pub fn main(args: &[String]) -> Result<(), String> {
     };
     crate::signal::install()?;
     let report = run(&options, &mut attacker, crate::signal::stop_requested)?;
-    println!("{}", report.to_json());
-    Ok(())
+    covis_cli::line(report.to_json())
 }
 
 /// The hub node id of the insider unless `--node` says otherwise.
@@ -818,8 +846,8 @@ fn run(
     attacker: &mut Attacker,
     stop: impl Fn() -> bool,
 ) -> Result<InjectReport, String> {
-    let socket = UdpSocket::bind("127.0.0.1:0")
-        .map_err(|e| format!("covis-swarm inject: binding 127.0.0.1:0: {e}"))?;
+    let socket =
+        UdpSocket::bind("127.0.0.1:0").map_err(|e| format!("inject: binding 127.0.0.1:0: {e}"))?;
     let hello = Envelope::Hello { node: options.node }.encode();
     let position = Envelope::Position {
         node: options.node,
@@ -830,7 +858,7 @@ fn run(
     for envelope in [&hello, &position] {
         socket
             .send_to(envelope, options.hub)
-            .map_err(|e| format!("covis-swarm inject: sending to {}: {e}", options.hub))?;
+            .map_err(|e| format!("inject: sending to {}: {e}", options.hub))?;
     }
     let mut report = attacker.empty_report();
     let mut heard = 0u64;
@@ -879,7 +907,7 @@ fn run(
             .clamp(MIN_WAIT, POLL_INTERVAL);
         socket
             .set_read_timeout(Some(wait))
-            .map_err(|e| format!("covis-swarm inject: socket timeout: {e}"))?;
+            .map_err(|e| format!("inject: socket timeout: {e}"))?;
         match socket.recv_from(&mut buf) {
             Ok((len, _)) => match Deliver::parse(&buf[..len]) {
                 Some(d) if d.from != options.node && d.from < ATTACKER_STATIONS_FROM => {
@@ -1221,55 +1249,75 @@ mod tests {
         );
     }
 
-    fn args(s: &str) -> Vec<String> {
-        s.split_whitespace().map(String::from).collect()
+    /// The injector's options from a command line (after `inject`), or the message.
+    fn parse_args(s: &str) -> Result<InjectArgs, String> {
+        use clap::Parser;
+        InjectArgs::try_parse_from(std::iter::once("inject").chain(s.split_whitespace()))
+            .map_err(|e| e.to_string())
+    }
+
+    fn parse(s: &str) -> Result<Options, String> {
+        Options::from_args(&parse_args(s)?)
     }
 
     #[test]
     fn main_rejects_bad_arguments_with_a_message() {
         for (bad, says) in [
-            ("", "--hub ADDR is required"),
-            ("--rate 5", "--hub ADDR is required"),
+            ("", "required arguments were not provided:\n  --hub <ADDR>"),
+            ("--rate 5", "--hub <ADDR>"),
             ("--hub nowhere", "not a host:port"),
             ("--hub 127.0.0.1:9 --rate 0", "--rate"),
             ("--hub 127.0.0.1:9 --rate -3", "--rate"),
             ("--hub 127.0.0.1:9 --rate NaN", "--rate"),
-            ("--hub 127.0.0.1:9 --rate fast", "--rate: cannot parse"),
+            (
+                "--hub 127.0.0.1:9 --rate fast",
+                "invalid value 'fast' for '--rate <HZ>'",
+            ),
             ("--hub 127.0.0.1:9 --duration -1", "--duration"),
             ("--hub 127.0.0.1:9 --duration inf", "--duration"),
-            ("--hub 127.0.0.1:9 --node -1", "--node: cannot parse"),
-            ("--hub 127.0.0.1:9 --seed x", "--seed: cannot parse"),
+            ("--hub 127.0.0.1:9 --node -1", "'--node <ID>'"),
+            (
+                "--hub 127.0.0.1:9 --seed x",
+                "invalid value 'x' for '--seed <N>'",
+            ),
             ("--hub 127.0.0.1:9 --x inf", "finite"),
-            ("--hub 127.0.0.1:9 --colour red", "unknown flag --colour"),
-            ("--hub 127.0.0.1:9 --rate", "--rate needs a value"),
-            ("now --hub 127.0.0.1:9", "unexpected argument"),
-            ("--hub 127.0.0.1:9 --insider", "--insider needs --key-file"),
-            ("--hub 127.0.0.1:9 --key-file k", "for --insider only"),
-            ("--hub 127.0.0.1:9 --attacks sybil", "for --insider only"),
+            (
+                "--hub 127.0.0.1:9 --colour red",
+                "unexpected argument '--colour'",
+            ),
+            (
+                "--hub 127.0.0.1:9 --rate",
+                "a value is required for '--rate <HZ>'",
+            ),
+            ("now --hub 127.0.0.1:9", "unexpected argument 'now'"),
+            ("--hub 127.0.0.1:9 --insider", "--key-file <PATH>"),
+            ("--hub 127.0.0.1:9 --key-file k", "--insider"),
+            ("--hub 127.0.0.1:9 --attacks sybil", "--insider"),
             (
                 "--hub 127.0.0.1:9 --insider --key-file k --attacks jam",
                 "unknown insider attack",
             ),
         ] {
-            let message = main(&args(bad)).expect_err(bad);
+            let message = parse(bad).expect_err(bad);
             assert!(message.contains(says), "`{bad}`: {message}");
-            assert!(message.contains("usage: covis-swarm inject"), "{message}");
         }
         let unreadable = "--hub 127.0.0.1:9 --insider --key-file /nonexistent/swarm.key";
-        let message = main(&args(unreadable)).expect_err(unreadable);
-        assert!(message.contains("/nonexistent/swarm.key"), "{message}");
-        let good = Options::parse(&args(
-            "--hub 127.0.0.1:9 --node 7 --rate 50 --duration 1.5 --seed 3 --x 1 --y -2",
-        ))
-        .unwrap_or_else(|e| panic!("{e}"));
+        let message = main(&parse_args(unreadable).unwrap()).expect_err(unreadable);
+        assert!(
+            message.to_string().contains("/nonexistent/swarm.key"),
+            "{message}"
+        );
+        let good =
+            parse("--hub 127.0.0.1:9 --node 7 --rate 50 --duration 1.5 --seed 3 --x 1 --y -2")
+                .unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(good.period, Duration::from_millis(20));
         assert_eq!(good.duration, Some(Duration::from_millis(1500)));
         assert_eq!((good.node, good.seed), (7, 3));
-        let defaults = Options::parse(&args("--hub 127.0.0.1:9")).unwrap_or_else(|e| panic!("{e}"));
+        let defaults = parse("--hub 127.0.0.1:9").unwrap_or_else(|e| panic!("{e}"));
         assert_eq!((defaults.node, defaults.duration), (DEFAULT_NODE, None));
         assert_eq!(defaults.period, Duration::from_millis(50));
-        let insider = Options::parse(&args("--hub 127.0.0.1:9 --insider --key-file k"))
-            .unwrap_or_else(|e| panic!("{e}"));
+        let insider =
+            parse("--hub 127.0.0.1:9 --insider --key-file k").unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(insider.node, DEFAULT_INSIDER_NODE);
         assert_eq!(insider.insider_key, Some(PathBuf::from("k")));
     }
@@ -1279,10 +1327,10 @@ mod tests {
     #[test]
     fn the_injector_talks_to_a_hub_over_udp() {
         let hub = UdpSocket::bind("127.0.0.1:0").unwrap_or_else(|e| panic!("{e}"));
-        let options = Options::parse(&args(&format!(
+        let options = parse(&format!(
             "--hub {} --node 77 --rate 100 --duration 0.5 --x 3 --y 4",
             hub.local_addr().unwrap_or_else(|e| panic!("{e}"))
-        )))
+        ))
         .unwrap_or_else(|e| panic!("{e}"));
         let injector = std::thread::spawn(move || {
             let mut attacker = Attacker::Hostile(Box::new(Forger::new(options.seed)));

@@ -109,22 +109,30 @@ pub(crate) fn start_hub(
     let mut hub = Child::spawn(
         "covis-air",
         &binaries.covis_air,
-        &[
-            "--listen".into(),
-            "127.0.0.1:0".into(),
-            "--rate-mbps".into(),
-            options.rate_mbps.to_string(),
-            "--propagation".into(),
-            "indoor".into(),
-            "--seed".into(),
-            options.seed.to_string(),
-            "--max-nodes".into(),
-            "300".into(),
-        ],
+        &hub_args(options),
         &hub_log,
     )?;
     let hub_addr = wait_for_hub(&mut hub, &hub_log)?;
     Ok((hub, hub_addr))
+}
+
+/// covis-air's arguments for the run: its rate, indoor propagation, seed, and the loss
+/// options as given.
+fn hub_args(options: &Options) -> Vec<String> {
+    let mut args: Vec<String> = vec![
+        "--listen".into(),
+        "127.0.0.1:0".into(),
+        "--rate-mbps".into(),
+        options.rate_mbps.to_string(),
+        "--propagation".into(),
+        "indoor".into(),
+        "--seed".into(),
+        options.seed.to_string(),
+        "--max-nodes".into(),
+        "300".into(),
+    ];
+    args.extend(options.loss.to_args());
+    args
 }
 
 /// Writes one robot's covisd configuration file.
@@ -158,5 +166,31 @@ fn wait_for_hub(hub: &mut Child, log: &Path) -> Result<SocketAddr, String> {
             return Err(format!("covis-air did not start: {}", tail(log, 5)));
         }
         std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_hub_gets_the_loss_options_as_given() {
+        let args = |s: &str| -> Vec<String> {
+            let words: Vec<String> = s.split_whitespace().map(String::from).collect();
+            hub_args(&Options::parse(&words).unwrap_or_else(|e| panic!("{e}")))
+        };
+        let plain = args("--rate-mbps 12");
+        assert!(
+            plain.windows(2).any(|w| w == ["--rate-mbps", "12"]),
+            "{plain:?}"
+        );
+        assert!(!plain.iter().any(|a| a.contains("loss")), "{plain:?}");
+        let lossy = args("--loss 0.05 --burst-loss 0.1:4");
+        assert!(lossy.ends_with(&[
+            "--loss".into(),
+            "0.05".into(),
+            "--burst-loss".into(),
+            "0.1:4".into()
+        ]));
     }
 }

@@ -2,64 +2,128 @@
 
 use std::path::PathBuf;
 
+use clap::{Parser, Subcommand};
+use covis_protocol::airtime::Rate;
 use covis_protocol::SchedulerKind;
-use covis_sim_net::cli::Args;
+use covis_sim_net::cli::LossArgs;
 
 use crate::camera::ErrorModel;
 use crate::kinematics::{Formation, Trajectory};
 
-/// The usage text (the scheduler names from the registry).
-pub fn usage() -> String {
-    format!(
-        "\
-usage: covis-swarm [options]
-       covis-swarm inject --hub ADDR [--insider --key-file PATH] [--node ID] [--rate HZ]
-                          [--duration S] [--seed N] [--x M --y M]
+/// A team of covisd daemons on localhost holding a formation over a simulated 802.11
+/// channel, from visual pose estimates alone.
+#[derive(Debug, Parser)]
+#[command(
+    name = "covis-swarm",
+    version,
+    args_conflicts_with_subcommands = true,
+    long_about = "Starts covis-air and one covisd per robot on localhost (keys, configs and logs \
+in a temporary folder), drives a leader along a reference trajectory and lets the followers \
+hold their formation places from their daemons' visual pose estimates; prints a live table \
+and a final report.",
+    after_help = "Binaries (covisd, covis-air) are looked for in $COVIS_BIN_DIR, then next to \
+covis-swarm. The oracle model and ONNX Runtime come from `bash tools/setup-inference.sh`."
+)]
+pub struct Cli {
+    /// A subcommand instead of a run.
+    #[command(subcommand)]
+    pub command: Option<Command>,
+    /// The run's options.
+    #[command(flatten)]
+    pub run: RunArgs,
+}
 
-Starts covis-air and one covisd per robot on localhost (keys, configs and logs in a
-temporary folder), drives a leader along a reference trajectory and lets the followers hold
-their formation places from their daemons' visual pose estimates; prints a live table and a
-final report.
+/// covis-swarm's subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run a hostile (or, with --insider, key-holding) injector against a hub
+    Inject(crate::inject::InjectArgs),
+    /// `completions SHELL` and `man`.
+    #[command(flatten)]
+    Meta(covis_cli::Meta),
+}
 
-options:
-  --robots N            robots, the leader included (default 8; 2..=64)
-  --duration S          seconds to run (default 60)
-  --rate-mbps R         802.11 rate of the simulated channel (default 6)
-  --scheduler S         {} (default {})
-  --trajectory T        figure8 | rectangle | static (default figure8)
-  --formation F         wedge | line | column | grid | x,z;x,z;... in the leader's
-                        frame, x right, z behind, metres (default: wedge up to 5 robots,
-                        grid beyond); the trajectory is scaled up for formations wider than
-                        the paper's (1.56 m) so no place has to move faster than there
-  --seed N              seed for start poses, camera errors and the channel (default 1)
-  --noise K             scale of the injected estimate error (default 1; 0: exact)
-  --settle S            seconds before errors are counted (default 10)
-  --json FILE           write the report as JSON
-  --plot FILE.svg       draw trajectories and tracking error
-  --kill-at ROBOT:T[:DOWN]  SIGKILL robot ROBOT's daemon at T s, restart it DOWN s later
-                        (default 2)
-  --kill-every S[:DOWN] SIGKILL a daemon every S s, robots 1, 2, ..., N, 1, ... in turn,
-                        each restarted DOWN s later (default 2; DOWN < S)
-  --hostile             run an injector without the key, sending forged and replayed
-                        datagrams (replays of restarted robots' old epochs included)
-  --insider             run an injector holding the swarm key, sending time pushes, cycle
-                        stretches, counter jumps and Sybil bursts
-  --insider-attacks L   only these of the insider's attacks (comma-separated: time_push_hour,
-                        time_push_far, cycle_stretch, counter_jump, sybil)
-  --baseline FILE       a clean run's --json report: with --hostile or --insider, each
-                        robot's received rate is judged against its rate there (default:
-                        against its share of the bound B(N), which no clean run exceeds)
-  --bev                 obstacles in the world, the oracle BEV pair in every daemon: reports
-                        each robot's BEV IoU with its own view only and with its neighbours'
-                        (checks the pipeline, frames and timing, not a learned model)
-  --table-every S       live table period, seconds (default 5; 0: none)
-  --keep                keep the temporary folder (its path is printed)
+/// A run's options as given (checked into [`Options`] by [`Options::from_args`]).
+#[derive(Clone, Debug, Default, PartialEq, clap::Args)]
+pub struct RunArgs {
+    /// Robots, the leader included (2..=64) [default: 8]
+    #[arg(long, value_name = "N", allow_negative_numbers = true)]
+    pub robots: Option<usize>,
+    /// Seconds to run [default: 60]
+    #[arg(long, value_name = "S", allow_negative_numbers = true)]
+    pub duration: Option<f64>,
+    /// 802.11a rate of the simulated channel, Mbit/s (the daemons run at 5 GHz: 6, 9, 12,
+    /// 18, 24, 36, 48, 54) [default: 6]
+    #[arg(long, value_name = "MBPS")]
+    pub rate_mbps: Option<Rate>,
+    /// Scheduler of every daemon (naive, limeric, tdma, fixed) [default: tdma]
+    #[arg(long, value_name = "S")]
+    pub scheduler: Option<SchedulerKind>,
+    /// The leader's reference: figure8, rectangle or static [default: figure8]
+    #[arg(long, value_name = "T", value_parser = parse_trajectory)]
+    pub trajectory: Option<Trajectory>,
+    /// Formation: wedge, line, column, grid, or x,z;x,z;... in the leader's frame (x right,
+    /// z behind, metres) [default: wedge up to 5 robots, grid beyond]; the trajectory is
+    /// scaled up for formations wider than the paper's (1.56 m)
+    #[arg(long, value_name = "F", allow_hyphen_values = true)]
+    pub formation: Option<String>,
+    /// Seed for start poses, camera errors and the channel [default: 1]
+    #[arg(long, value_name = "N")]
+    pub seed: Option<u64>,
+    /// Scale of the injected estimate error (0: exact) [default: 1]
+    #[arg(long, value_name = "K", allow_negative_numbers = true)]
+    pub noise: Option<f64>,
+    /// Seconds before errors are counted [default: 10, or a sixth of --duration if shorter]
+    #[arg(long, value_name = "S", allow_negative_numbers = true)]
+    pub settle: Option<f64>,
+    /// Write the report as JSON
+    #[arg(long, value_name = "FILE")]
+    pub json: Option<PathBuf>,
+    /// Draw trajectories and tracking error (SVG)
+    #[arg(long, value_name = "FILE.svg")]
+    pub plot: Option<PathBuf>,
+    /// SIGKILL robot ROBOT's daemon at T s, restart it DOWN s later [DOWN default: 2]
+    #[arg(long, value_name = "ROBOT:T[:DOWN]")]
+    pub kill_at: Option<String>,
+    /// SIGKILL a daemon every S s, robots 1, 2, ..., N, 1, ... in turn, each restarted DOWN s
+    /// later (DOWN < S) [DOWN default: 2]
+    #[arg(long, value_name = "S[:DOWN]")]
+    pub kill_every: Option<String>,
+    /// Run an injector without the key, sending forged and replayed datagrams (replays of
+    /// restarted robots' old epochs included)
+    #[arg(long)]
+    pub hostile: bool,
+    /// Run an injector holding the swarm key, sending time pushes, cycle stretches, counter
+    /// jumps and Sybil bursts
+    #[arg(long)]
+    pub insider: bool,
+    /// Only these of the insider's attacks (comma-separated: time_push_hour, time_push_far,
+    /// cycle_stretch, counter_jump, sybil)
+    #[arg(long, value_name = "LIST")]
+    pub insider_attacks: Option<String>,
+    /// A clean run's --json report: with --hostile or --insider, each robot's received rate is
+    /// judged against its rate there [default: against its share of the bound B(N), which no
+    /// clean run exceeds]
+    #[arg(long, value_name = "FILE")]
+    pub baseline: Option<PathBuf>,
+    /// Obstacles in the world, the oracle BEV pair in every daemon: reports each robot's BEV
+    /// IoU with its own view only and with its neighbours' (checks the pipeline, frames and
+    /// timing, not a learned model)
+    #[arg(long)]
+    pub bev: bool,
+    /// Live table period, seconds (0: none) [default: 5]
+    #[arg(long, value_name = "S", allow_negative_numbers = true)]
+    pub table_every: Option<f64>,
+    /// Keep the temporary folder (its path is printed)
+    #[arg(long)]
+    pub keep: bool,
+    /// Random loss on the channel (passed on to covis-air).
+    #[command(flatten)]
+    pub loss: LossArgs,
+}
 
-Binaries (covisd, covis-air) are looked for in $COVIS_BIN_DIR, then next to covis-swarm.
-The oracle model and ONNX Runtime come from `bash tools/setup-inference.sh`.",
-        SchedulerKind::names(" | "),
-        SchedulerKind::default()
-    )
+fn parse_trajectory(text: &str) -> Result<Trajectory, String> {
+    Trajectory::parse(text).ok_or_else(|| "want figure8, rectangle or static".into())
 }
 
 /// A daemon to kill and restart.
@@ -141,6 +205,8 @@ pub struct Options {
     pub table_every_s: f64,
     /// Keep the temporary folder.
     pub keep: bool,
+    /// `--loss`, `--burst-loss`: the channel's random loss, passed on to covis-air.
+    pub loss: LossArgs,
 }
 
 impl Default for Options {
@@ -166,97 +232,99 @@ impl Default for Options {
             bev: false,
             table_every_s: 5.0,
             keep: false,
+            loss: LossArgs::default(),
         }
     }
 }
 
 impl Options {
-    /// Parses the command line (without the program name).
+    /// Parses a run's command line (without the program name); a message on error.
     pub fn parse(args: &[String]) -> Result<Options, String> {
+        let cli = Cli::try_parse_from(
+            std::iter::once("covis-swarm").chain(args.iter().map(String::as_str)),
+        )
+        .map_err(|e| e.to_string())?;
+        Options::from_args(&cli.run)
+    }
+
+    /// Checks a run's options; the message names the option at fault.
+    pub fn from_args(a: &RunArgs) -> Result<Options, String> {
         let d = Options::default();
-        let mut a = Args::parse_with_switches(args, &["hostile", "insider", "keep", "bev"])?;
-        let robots: usize = a.get("robots", d.robots)?;
+        let robots = a.robots.unwrap_or(d.robots);
         if !(2..=64).contains(&robots) {
             return Err(format!("--robots {robots}: want 2..=64"));
         }
-        let duration_s: f64 = a.get("duration", d.duration_s)?;
+        let duration_s = a.duration.unwrap_or(d.duration_s);
         if !(duration_s.is_finite() && duration_s > 0.0) {
             return Err("--duration must be a positive number of seconds".into());
         }
-        let rate_mbps: u32 = a.get("rate-mbps", d.rate_mbps)?;
+        let rate = a.rate_mbps.unwrap_or(Rate::OFDM6);
         // The daemons run at 5 GHz: OFDM rates only.
-        if !covis_protocol::airtime::Rate::from_mbps(rate_mbps).is_some_and(|r| r.is_ofdm()) {
+        if !rate.is_ofdm() {
             return Err(format!(
-                "--rate-mbps {rate_mbps}: not an 802.11a rate (6, 9, 12, 18, 24, 36, 48, 54)"
+                "--rate-mbps {}: the swarm's daemons run at 5 GHz, where the OFDM rates \
+                 (6, 9, 12, 18, 24, 36, 48, 54) are the ones there are",
+                rate.mbps()
             ));
         }
-        let scheduler = match a.take("scheduler") {
-            None => d.scheduler,
-            Some(s) => s
-                .parse::<SchedulerKind>()
-                .map_err(|e| format!("--scheduler: {e}"))?,
-        };
-        let trajectory = match a.take("trajectory") {
-            None => d.trajectory,
-            Some(t) => Trajectory::parse(&t)
-                .ok_or_else(|| format!("--trajectory {t}: want figure8, rectangle or static"))?,
-        };
-        let formation = match a.take("formation") {
+        let formation = match &a.formation {
             None => Formation::default_for(robots),
-            Some(f) => Formation::parse(&f)?,
+            Some(f) => Formation::parse(f)?,
         };
         formation.offsets(robots - 1)?;
-        let noise: f64 = a.get("noise", 1.0)?;
+        let noise = a.noise.unwrap_or(1.0);
         if !(noise.is_finite() && noise >= 0.0) {
             return Err("--noise must be >= 0".into());
         }
-        let settle_s: f64 = a.get("settle", d.settle_s)?;
-        if !(settle_s.is_finite() && settle_s >= 0.0 && settle_s < duration_s) {
-            return Err(format!(
-                "--settle {settle_s}: want 0 <= settle < duration ({duration_s})"
-            ));
-        }
-        let kill_at = match a.take("kill-at") {
-            None => None,
-            Some(k) => Some(parse_kill_at(&k, robots, duration_s)?),
+        let settle_s = match a.settle {
+            // A sixth of the run, as 10 s of the default 60 s, for runs shorter than that.
+            None => d.settle_s.min(duration_s / 6.0),
+            Some(s) if s.is_finite() && s >= 0.0 && s < duration_s => s,
+            Some(s) => {
+                return Err(format!(
+                    "--settle {s}: want 0 <= settle < duration ({duration_s})"
+                ))
+            }
         };
-        let kill_every = match a.take("kill-every") {
+        let kill_at = match &a.kill_at {
             None => None,
-            Some(k) => Some(parse_kill_every(&k, duration_s)?),
+            Some(k) => Some(parse_kill_at(k, robots, duration_s)?),
         };
-        let insider_attacks = a.take("insider-attacks");
-        if let Some(list) = &insider_attacks {
+        let kill_every = match &a.kill_every {
+            None => None,
+            Some(k) => Some(parse_kill_every(k, duration_s)?),
+        };
+        if let Some(list) = &a.insider_attacks {
             crate::insider::InsiderAttack::parse_list(list)
                 .map_err(|e| format!("--insider-attacks: {e}"))?;
         }
-        let table_every_s: f64 = a.get("table-every", d.table_every_s)?;
+        let table_every_s = a.table_every.unwrap_or(d.table_every_s);
         if !(table_every_s.is_finite() && table_every_s >= 0.0) {
             return Err("--table-every must be >= 0".into());
         }
-        let options = Options {
+        Ok(Options {
             robots,
             duration_s,
-            rate_mbps,
-            scheduler,
-            trajectory,
+            rate_mbps: rate.mbps(),
+            scheduler: a.scheduler.unwrap_or(d.scheduler),
+            trajectory: a.trajectory.unwrap_or(d.trajectory),
             formation,
-            seed: a.get("seed", d.seed)?,
+            seed: a.seed.unwrap_or(d.seed),
             error_model: ErrorModel::default().scaled(noise),
             settle_s,
-            json: a.take("json").map(PathBuf::from),
-            plot: a.take("plot").map(PathBuf::from),
+            json: a.json.clone(),
+            plot: a.plot.clone(),
             kill_at,
             kill_every,
-            hostile: a.switch("hostile"),
-            insider: a.switch("insider"),
-            insider_attacks,
-            baseline: a.take("baseline").map(PathBuf::from),
-            bev: a.switch("bev"),
+            hostile: a.hostile,
+            insider: a.insider,
+            insider_attacks: a.insider_attacks.clone(),
+            baseline: a.baseline.clone(),
+            bev: a.bev,
             table_every_s,
-            keep: a.switch("keep"),
-        };
-        a.finish()?;
-        Ok(options)
+            keep: a.keep,
+            loss: a.loss.clone(),
+        })
     }
 }
 
@@ -322,6 +390,12 @@ mod tests {
     fn defaults_and_every_option() {
         assert_eq!(parse("").unwrap().formation, Formation::Grid);
         assert_eq!(parse("--robots 3").unwrap().formation, Formation::Wedge);
+        // The settling time scales with a short run; one given is kept.
+        assert_eq!(parse("").unwrap().settle_s, 10.0);
+        assert_eq!(parse("--duration 3").unwrap().settle_s, 0.5);
+        assert_eq!(parse("--duration 3 --settle 1").unwrap().settle_s, 1.0);
+        let lossy = parse("--loss 0.05 --burst-loss 0.1:4").unwrap().loss;
+        assert_eq!(lossy.to_args(), ["--loss", "0.05", "--burst-loss", "0.1:4"]);
         let o = parse(
             "--robots 3 --duration 20 --rate-mbps 24 --scheduler limeric --trajectory static \
              --formation -1,1;1,1 --seed 9 --noise 0 --settle 2 --json r.json --plot p.svg \
@@ -369,14 +443,24 @@ mod tests {
                 "--scheduler csma",
                 "unknown scheduler \"csma\"; expected one of naive",
             ),
-            ("--rate-mbps 7", "not an 802.11a rate"),
-            ("--rate-mbps 1", "not an 802.11a rate"),
+            ("--rate-mbps 7", "7 Mbit/s is not an 802.11a/b/g rate"),
+            ("--rate-mbps 11", "802.11b's 11 Mbit/s is not modelled"),
+            (
+                "--rate-mbps 1",
+                "--rate-mbps 1: the swarm's daemons run at 5 GHz",
+            ),
+            ("--loss 1.5", "'--loss <P>': want a probability"),
+            ("--burst-loss 0.1", "want P:BURST"),
             ("--kill-at 9:5", "not one of"),
             ("--kill-at 2:59", "inside the run"),
             ("--kill-at x", "ROBOT:T"),
             ("--formation 1,1 --robots 4", "1 offsets for 3 followers"),
-            ("--frobnicate 1", "unknown flag"),
-            ("--settle 70", "settle"),
+            ("--frobnicate 1", "unexpected argument '--frobnicate'"),
+            (
+                "--settle 70",
+                "--settle 70: want 0 <= settle < duration (60)",
+            ),
+            ("--duration 3 --settle 3", "--settle 3: want"),
             ("--kill-every 5:5", "0 < DOWN < S"),
             ("--kill-every x", "want S or S:DOWN"),
             ("--insider-attacks sybil,x", "unknown insider attack \"x\""),

@@ -319,9 +319,9 @@ impl<'a> Swarm<'a> {
         let mut next_tick_us = self.start_us;
         let mut last_step_us = self.start_us;
         let mut next_table_s = o.table_every_s;
-        // On a terminal the table is redrawn in place; into a file or pipe, appended.
-        // SAFETY: isatty has no preconditions.
-        let terminal = unsafe { libc::isatty(1) } == 1;
+        // On a terminal the table is redrawn in place; into a file or pipe (or with
+        // NO_COLOR set), appended.
+        let terminal = covis_cli::colour(&std::io::stdout());
         let mut drawn_lines = 0;
         loop {
             let now_us = monotonic_us();
@@ -362,11 +362,18 @@ impl<'a> Swarm<'a> {
                 self.record(t);
                 if o.table_every_s > 0.0 && t >= next_table_s {
                     let table = self.table(t);
-                    if terminal && drawn_lines > 0 {
-                        // Cursor up over the last table, clear to the end of the screen.
-                        print!("\x1b[{drawn_lines}A\x1b[J");
+                    // Cursor up over the last table, clear to the end of the screen.
+                    let redraw = if terminal && drawn_lines > 0 {
+                        format!("\x1b[{drawn_lines}A\x1b[J")
+                    } else {
+                        String::new()
+                    };
+                    match covis_cli::line(format_args!("{redraw}{table}")) {
+                        // Nobody reads the tables any more (`| head`): stop, as if told to; the
+                        // report then finds standard output closed too, and nothing is said.
+                        Err(covis_cli::Error::Closed) => return Ok(()),
+                        other => other.map_err(|e| e.to_string())?,
                     }
-                    println!("{table}");
                     drawn_lines = table.lines().count();
                     next_table_s += o.table_every_s;
                 }

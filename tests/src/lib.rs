@@ -22,10 +22,10 @@ use covis_sim_net::{HostConfig, MediumConfig};
 use serde_json::{json, Map, Value};
 
 /// The packages whose binaries the end-to-end tests run.
-const PROGRAM_PACKAGES: [&str; 3] = ["covisd", "covis-sim-net", "covis-swarm"];
+const PROGRAM_PACKAGES: [&str; 4] = ["covisd", "covis-sim-net", "covis-swarm", "covis-inference"];
 
 /// The path of the workspace binary `name` (`covisd`, `covis-air`, `covis-sim`,
-/// `covis-swarm`), built up to date in this test's profile. Panics with cargo's output if the
+/// `covis-swarm`, `covis-infer`), built up to date in this test's profile. Panics with cargo's output if the
 /// build fails.
 pub fn bin(name: &str) -> PathBuf {
     static BUILT: OnceLock<PathBuf> = OnceLock::new();

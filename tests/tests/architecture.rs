@@ -67,6 +67,7 @@ fn the_documented_dependency_table_is_what_the_manifests_declare() {
     let folders = [
         "tensor",
         "protocol",
+        "cli",
         "inference",
         "contract",
         "sim-net",

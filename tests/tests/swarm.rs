@@ -464,3 +464,37 @@ fn replays_of_old_epochs_after_restarts_lock_nobody_out() {
     // machine kept 80-84 % while up, most of it the cost of the kills themselves.
     assert!(f(&v["lowest"]["kept"]) >= 0.7, "{v}");
 }
+
+#[test]
+fn a_reader_that_leaves_stops_the_run_quietly() {
+    let _serial = serial();
+    // `covis-swarm ... | head -1` once head has gone: the first live table finds the pipe
+    // closed, the run stops as if interrupted, and nothing is said.
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let start = Instant::now();
+    let child = Command::new(bin())
+        .args(["--robots", "2", "--duration", "40", "--table-every", "1"])
+        .stdout(writer)
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let pid = child.id();
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "{err}");
+    assert!(
+        !err.contains("Broken pipe") && !err.contains("panicked"),
+        "{err}"
+    );
+    // Stopped at the first table, not at the end of the run (the margin is for slow CPUs).
+    assert!(
+        start.elapsed() < Duration::from_secs(30),
+        "{:?}",
+        start.elapsed()
+    );
+    assert!(
+        temp_folders_of(pid).is_empty(),
+        "covis-swarm left its folder"
+    );
+}

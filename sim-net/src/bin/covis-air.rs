@@ -1,90 +1,135 @@
 //! `covis-air`: the real-time 802.11 hub for a swarm of daemons on localhost.
 //!
 //! `covis-air [--listen ADDR] [--seed S] [--duration SECONDS] [--spin-us US] [--max-nodes N]
-//! [medium options]`
-//! serves until killed (or for SECONDS), printing `listening on ADDR` first and its counters
-//! at the end. `--spin-us` (default 500) trades CPU for punctuality: see `air::serve`.
-//! Medium options: see `covis_sim_net::cli::Args::medium`.
+//! [medium options]` serves until killed (or for SECONDS), printing `listening on ADDR` first
+//! and its counters at the end. `--spin-us` (default 500) trades CPU for punctuality: see
+//! `air::serve`. Medium options: see `covis_sim_net::cli::MediumArgs`.
 //!
 //! `covis-air load --hub ADDR [--nodes 16] [--hz 15] [--datagrams 5] [--payload 1253]
 //! [--duration 10]` plays that many daemons (one socket each, random phases), then prints the
 //! hub's counters, including its lateness p50 and p99.
 
-use std::io::Write;
 use std::net::UdpSocket;
 use std::process::ExitCode;
 use std::time::{Duration, Instant as WallInstant};
 
+use clap::{Args, Parser, Subcommand};
+use covis_cli::Error;
 use covis_contract::air::{parse_stats_reply, Deliver, Envelope};
 use covis_sim_net::air::{serve, Hub, DEFAULT_MAX_NODES, DEFAULT_SPIN_US};
-use covis_sim_net::cli::Args;
+use covis_sim_net::cli::MediumArgs;
 use covis_sim_net::host::HostConfig;
 use covis_sim_net::medium::MediumConfig;
 use covis_sim_net::rng::Rng;
 
-fn main() -> ExitCode {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let result = match args.first().map(String::as_str) {
-        Some("load") => load(&args[1..]),
-        _ => hub(&args),
-    };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("covis-air: {e}");
-            ExitCode::from(2)
-        }
-    }
+/// The real-time 802.11 medium hub that daemons on one machine talk through.
+#[derive(Debug, Parser)]
+#[command(name = "covis-air", version, args_conflicts_with_subcommands = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+    #[command(flatten)]
+    hub: HubArgs,
 }
 
-fn hub(args: &[String]) -> Result<(), String> {
-    let mut a = Args::parse(args)?;
-    let listen = a.take("listen").unwrap_or_else(|| "127.0.0.1:7400".into());
-    let seed = a.get("seed", 1u64)?;
-    let duration: f64 = a.get("duration", 0.0)?;
-    let spin_us: u64 = a.get("spin-us", DEFAULT_SPIN_US)?;
-    let max_nodes: usize = a.get("max-nodes", DEFAULT_MAX_NODES)?;
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Play many daemons against a running hub, then print its counters
+    Load(LoadArgs),
+    #[command(flatten)]
+    Meta(covis_cli::Meta),
+}
+
+#[derive(Debug, Args)]
+struct HubArgs {
+    /// Address to serve on (port 0: any; the line `listening on ADDR` says which)
+    #[arg(long, value_name = "ADDR", default_value = "127.0.0.1:7400")]
+    listen: String,
+    /// Seed of the medium's randomness
+    #[arg(long, value_name = "S", default_value_t = 1)]
+    seed: u64,
+    /// Serve this long, seconds (0: until killed)
+    #[arg(long, value_name = "SECONDS", default_value_t = 0.0)]
+    duration: f64,
+    /// Busy-wait this long before each delivery, microseconds (CPU for punctuality)
+    #[arg(long, value_name = "US", default_value_t = DEFAULT_SPIN_US)]
+    spin_us: u64,
+    /// Most nodes the hub registers
+    #[arg(long, value_name = "N", default_value_t = DEFAULT_MAX_NODES)]
+    max_nodes: usize,
+    #[command(flatten)]
+    medium: MediumArgs,
+}
+
+#[derive(Debug, Args)]
+struct LoadArgs {
+    /// The hub's address
+    #[arg(long, value_name = "ADDR")]
+    hub: String,
+    /// Daemons to play
+    #[arg(long, value_name = "N", default_value_t = 16)]
+    nodes: u32,
+    /// Embeddings per second of each
+    #[arg(long, value_name = "HZ", default_value_t = 15.0)]
+    hz: f64,
+    /// Datagrams per embedding
+    #[arg(long, value_name = "N", default_value_t = 5)]
+    datagrams: usize,
+    /// Bytes per datagram
+    #[arg(long, value_name = "BYTES", default_value_t = 1253)]
+    payload: usize,
+    /// Seconds to play
+    #[arg(long, value_name = "SECONDS", default_value_t = 10.0)]
+    duration: f64,
+    /// Seed of the phases
+    #[arg(long, value_name = "S", default_value_t = 1)]
+    seed: u64,
+}
+
+fn main() -> ExitCode {
+    covis_cli::run(|cli: Cli| match cli.command {
+        None => hub(&cli.hub),
+        Some(Command::Load(args)) => load(&args),
+        Some(Command::Meta(meta)) => meta.print::<Cli>(),
+    })
+}
+
+fn hub(a: &HubArgs) -> Result<(), Error> {
+    let (listen, seed, spin_us) = (&a.listen, a.seed, a.spin_us);
+    if !(a.duration.is_finite() && a.duration >= 0.0) {
+        return Err(Error::Usage("--duration: want seconds, 0 or more".into()));
+    }
     // The daemons bring real jitter and drift: the hub adds none.
-    let config = a.medium(MediumConfig {
+    let config = a.medium.config(MediumConfig {
         host: HostConfig::ideal(),
         ..MediumConfig::default()
-    })?;
-    a.finish()?;
-    let socket = UdpSocket::bind(&listen).map_err(|e| format!("bind {listen}: {e}"))?;
+    });
+    let socket = UdpSocket::bind(listen).map_err(|e| format!("bind {listen}: {e}"))?;
     let local = socket.local_addr().map_err(|e| e.to_string())?;
-    println!("listening on {local}");
-    std::io::stdout().flush().map_err(|e| e.to_string())?;
-    let mut hub = Hub::new(config, seed, max_nodes);
-    let until = (duration > 0.0).then(|| Duration::from_secs_f64(duration));
+    covis_cli::line(format_args!("listening on {local}"))?;
+    let mut hub = Hub::new(config, seed, a.max_nodes);
+    let until = (a.duration > 0.0).then(|| Duration::from_secs_f64(a.duration));
     serve(&socket, &mut hub, until, spin_us).map_err(|e| e.to_string())?;
-    print!("{}", hub.report());
-    Ok(())
+    covis_cli::out(hub.report())
 }
 
-fn load(args: &[String]) -> Result<(), String> {
-    let mut a = Args::parse(args)?;
-    let hub = a.take("hub").ok_or("load needs --hub ADDR")?;
-    let nodes: u32 = a.get("nodes", 16)?;
-    let hz: f64 = a.get("hz", 15.0)?;
-    let datagrams: usize = a.get("datagrams", 5)?;
-    let payload: usize = a.get("payload", 1253)?;
-    let duration: f64 = a.get("duration", 10.0)?;
-    let seed: u64 = a.get("seed", 1)?;
-    a.finish()?;
-    if !(hz > 0.0 && duration > 0.0) {
-        return Err("--hz and --duration must be positive".into());
+fn load(a: &LoadArgs) -> Result<(), Error> {
+    let (hub, nodes, hz, datagrams, payload, duration) =
+        (&a.hub, a.nodes, a.hz, a.datagrams, a.payload, a.duration);
+    if !(hz > 0.0 && duration > 0.0 && hz.is_finite() && duration.is_finite()) {
+        return Err(Error::Usage("--hz and --duration must be positive".into()));
     }
-    let io = |e: std::io::Error| e.to_string();
+    let io = |e: std::io::Error| Error::Failed(e.to_string());
     let sockets: Vec<UdpSocket> = (0..nodes)
         .map(|_| UdpSocket::bind("127.0.0.1:0"))
         .collect::<Result<_, _>>()
         .map_err(io)?;
     for (node, s) in sockets.iter().enumerate() {
         s.set_nonblocking(true).map_err(io)?;
-        s.send_to(&Envelope::Hello { node: node as u32 }.encode(), &hub)
+        s.send_to(&Envelope::Hello { node: node as u32 }.encode(), hub)
             .map_err(io)?;
     }
-    let mut rng = Rng::new(seed);
+    let mut rng = Rng::new(a.seed);
     let period = Duration::from_secs_f64(1.0 / hz);
     let start = WallInstant::now();
     let mut next: Vec<Duration> = (0..nodes).map(|_| period.mul_f64(rng.f64())).collect();
@@ -102,7 +147,7 @@ fn load(args: &[String]) -> Result<(), String> {
                         node: node as u32,
                         datagram: &body,
                     };
-                    s.send_to(&env.encode(), &hub).map_err(io)?;
+                    s.send_to(&env.encode(), hub).map_err(io)?;
                     sent += 1;
                 }
                 next[node] += period;
@@ -116,20 +161,21 @@ fn load(args: &[String]) -> Result<(), String> {
         }
         std::thread::sleep(Duration::from_micros(200));
     }
-    println!("load: nodes={nodes} sent={sent} received={received} malformed={malformed}");
+    covis_cli::line(format_args!(
+        "load: nodes={nodes} sent={sent} received={received} malformed={malformed}"
+    ))?;
     let asker = &sockets[0];
     asker.set_nonblocking(false).map_err(io)?;
     asker
         .set_read_timeout(Some(Duration::from_secs(2)))
         .map_err(io)?;
-    asker.send_to(&Envelope::Stats.encode(), &hub).map_err(io)?;
+    asker.send_to(&Envelope::Stats.encode(), hub).map_err(io)?;
     loop {
         let (len, _) = asker
             .recv_from(&mut buf)
-            .map_err(|e| format!("no STATS reply: {e}"))?;
+            .map_err(|e| Error::Failed(format!("no STATS reply: {e}")))?;
         if let Some(text) = parse_stats_reply(&buf[..len]) {
-            print!("{}", String::from_utf8_lossy(text));
-            return Ok(());
+            return covis_cli::out(String::from_utf8_lossy(text));
         }
     }
 }

@@ -2,109 +2,145 @@
 //!
 //! - `covis-sim validate [--seed S]` prints every check (model figure, reference,
 //!   tolerance) and exits with status 1 if any is out of tolerance.
-//! - `covis-sim sweep --schedulers LIST --nodes LIST --duration SECONDS --seeds K
-//!   --rate-mbps R [--warmup SECONDS] [--layout clique|line:M|grid:M] [--parity M (default 1)]
-//!   [--loss P] [--burst-loss P:BURST] [--band 5|2.4] [--access dcf|vo|vi|be|bk] [--queue N]
-//!   [--join K:S,...] [--leave K:S,...] [--json FILE] [--plot FILE.svg]` runs every
-//!   (scheduler, N, seed), prints a table and the speed-up over real time, and writes the JSON
-//!   and the plot. `--join K:S` starts node K (an index, or `last`) S seconds into the run
-//!   instead of at 0; `--leave K:S` stops it at S. `--access` is the channel access (legacy
-//!   DCF, the default, or an EDCA access category; docs/simulator.md).
+//! - `covis-sim sweep --schedulers LIST --nodes LIST [--duration SECONDS] [--seeds K]
+//!   [medium options] ...` runs every (scheduler, N, seed), prints a table and the speed-up
+//!   over real time, and writes the JSON and the plot. `covis-sim sweep --help` lists the
+//!   options; docs/simulator.md explains them.
 
+use std::path::PathBuf;
 use std::process::ExitCode;
 
+use clap::{Args, Parser, Subcommand};
+use covis_cli::Error;
 use covis_protocol::{EndpointConfig, SchedulerKind};
-use covis_sim_net::cli::Args;
+use covis_sim_net::cli::MediumArgs;
 use covis_sim_net::swarm::{run, Layout, Presence, SwarmConfig};
 use covis_sim_net::sweep;
 use covis_sim_net::validate::{checks, Scale};
 
-const USAGE: &str = "usage: covis-sim validate [--seed S]\n       \
-    covis-sim sweep --schedulers naive --nodes 2,4,8 --duration 60 --seeds 3 --rate-mbps 6 \
-    [--warmup 2] [--layout clique|line:M|grid:M] [--parity M] [--loss P] [--burst-loss P:BURST] \
-    [--band 5|2.4] [--access dcf|vo|vi|be|bk] [--queue N] [--join K:S,...] [--leave K:S,...] [--json FILE] [--plot FILE.svg]";
-
-fn main() -> ExitCode {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let result = match args.first().map(String::as_str) {
-        Some("validate") => validate(&args[1..]),
-        Some("sweep") => sweep_cmd(&args[1..]),
-        _ => Err(String::new()),
-    };
-    match result {
-        Ok(true) => ExitCode::SUCCESS,
-        Ok(false) => ExitCode::FAILURE,
-        Err(e) => {
-            if !e.is_empty() {
-                eprintln!("covis-sim: {e}");
-            }
-            eprintln!("{USAGE}\nschedulers: {}", SchedulerKind::names(", "));
-            ExitCode::from(2)
-        }
-    }
+/// Validation of the medium model and swarm sweeps in virtual time.
+#[derive(Debug, Parser)]
+#[command(name = "covis-sim", version, arg_required_else_help = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
 }
 
-fn validate(args: &[String]) -> Result<bool, String> {
-    let mut a = Args::parse(args)?;
-    let seed = a.get("seed", 1u64)?;
-    a.finish()?;
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Check the medium model against its reference figures (exit status 1 if any is out)
+    Validate {
+        /// Seed of the validation runs
+        #[arg(long, value_name = "S", default_value_t = 1)]
+        seed: u64,
+    },
+    /// Run every (scheduler, N, seed) in virtual time; print a table, write JSON and a plot
+    Sweep(Box<Sweep>),
+    #[command(flatten)]
+    Meta(covis_cli::Meta),
+}
+
+#[derive(Debug, Args)]
+struct Sweep {
+    /// Schedulers to run, comma-separated (naive, limeric, tdma, fixed)
+    #[arg(long, value_name = "LIST", value_delimiter = ',', required = true)]
+    schedulers: Vec<SchedulerKind>,
+    /// Swarm sizes to run, comma-separated (e.g. 2,4,8)
+    #[arg(long, value_name = "LIST", value_delimiter = ',', required = true)]
+    nodes: Vec<usize>,
+    /// Measured seconds of each run
+    #[arg(long, value_name = "SECONDS", default_value_t = 60.0)]
+    duration: f64,
+    /// Seconds before the measurement starts
+    #[arg(long, value_name = "SECONDS", default_value_t = 2.0)]
+    warmup: f64,
+    /// Seeds per (scheduler, N): 1..=K
+    #[arg(long, value_name = "K", default_value_t = 3)]
+    seeds: u64,
+    /// Parity fragments per embedding [default: the endpoint's, 1]
+    #[arg(long, value_name = "M")]
+    parity: Option<u8>,
+    /// Where the nodes stand: clique (one collision domain), line:M or grid:M (spacing, metres)
+    #[arg(long, value_name = "LAYOUT", default_value = "clique", value_parser = parse_layout)]
+    layout: Layout,
+    /// Node K (an index, or `last`) joins S seconds into the run instead of at 0 (comma-separated K:S)
+    #[arg(long, value_name = "K:S,...", value_delimiter = ',')]
+    join: Vec<String>,
+    /// Node K (an index, or `last`) leaves S seconds into the run (comma-separated K:S)
+    #[arg(long, value_name = "K:S,...", value_delimiter = ',')]
+    leave: Vec<String>,
+    /// Write the reports as JSON
+    #[arg(long, value_name = "FILE")]
+    json: Option<PathBuf>,
+    /// Draw the reports (SVG)
+    #[arg(long, value_name = "FILE.svg")]
+    plot: Option<PathBuf>,
+    #[command(flatten)]
+    medium: MediumArgs,
+}
+
+fn parse_layout(text: &str) -> Result<Layout, String> {
+    Layout::parse(text).ok_or_else(|| "want clique, line:M or grid:M".into())
+}
+
+fn main() -> ExitCode {
+    covis_cli::run(|cli: Cli| match cli.command {
+        Command::Validate { seed } => validate(seed),
+        Command::Sweep(args) => sweep_cmd(&args),
+        Command::Meta(meta) => meta.print::<Cli>(),
+    })
+}
+
+fn validate(seed: u64) -> Result<(), Error> {
     let scale = Scale::full();
-    println!(
+    covis_cli::line(format_args!(
         "covis-sim validate: seed {seed}, saturated runs {} s, periodic runs {} seeds x {} s",
         scale.saturated_s, scale.periodic_runs, scale.periodic_s
-    );
-    println!(
+    ))?;
+    covis_cli::line(format_args!(
         "{:<66} {:>10} {:>10}  {:<28} result",
         "check", "model", "reference", "tolerance"
-    );
+    ))?;
     let all = checks(scale, seed);
     let mut failed = 0;
     for c in &all {
         let verdict = if c.passed() { "ok" } else { "FAIL" };
         failed += usize::from(!c.passed());
-        println!(
+        covis_cli::line(format_args!(
             "{:<66} {:>10.3} {:>10.3}  {:<28} {verdict}",
             c.name,
             c.model,
             c.reference,
             c.tolerance_text()
-        );
+        ))?;
     }
-    println!("{} checks, {failed} failed", all.len());
-    Ok(failed == 0)
+    covis_cli::line(format_args!("{} checks, {failed} failed", all.len()))?;
+    match failed {
+        0 => Ok(()),
+        _ => Err(format!("{failed} of {} checks out of tolerance", all.len()).into()),
+    }
 }
 
-fn sweep_cmd(args: &[String]) -> Result<bool, String> {
-    let mut a = Args::parse(args)?;
-    let kinds: Vec<SchedulerKind> = a.list("schedulers", vec![SchedulerKind::Naive])?;
-    let nodes: Vec<usize> = a.list("nodes", vec![2, 4, 6, 7, 8, 12, 16, 24, 32, 48, 64])?;
-    let duration: f64 = a.get("duration", 60.0)?;
-    let warmup: f64 = a.get("warmup", 2.0)?;
-    let seeds: u64 = a.get("seeds", 3)?;
-    let parity: u8 = a.get("parity", EndpointConfig::default().parity_fragments)?;
-    let layout_text = a.take("layout").unwrap_or_else(|| "clique".into());
-    let layout = Layout::parse(&layout_text)
-        .ok_or_else(|| format!("--layout {layout_text}: want clique, line:M or grid:M"))?;
-    let joins: Vec<String> = a.list("join", Vec::new())?;
-    let leaves: Vec<String> = a.list("leave", Vec::new())?;
-    let json_path = a.take("json");
-    let plot_path = a.take("plot");
-    let base = SwarmConfig::new(2, 0);
-    let medium = a.medium(base.medium)?;
-    a.finish()?;
+fn sweep_cmd(a: &Sweep) -> Result<(), Error> {
+    let medium = a.medium.config(SwarmConfig::new(2, 0).medium);
+    let parity = a
+        .parity
+        .unwrap_or(EndpointConfig::default().parity_fragments);
+    let (kinds, nodes, seeds) = (&a.schedulers, &a.nodes, a.seeds);
+    let (warmup, duration) = (a.warmup, a.duration);
     let mut reports = Vec::new();
     let (mut simulated, mut wall) = (0.0, 0.0);
-    for kind in &kinds {
-        for &n in &nodes {
+    for kind in kinds {
+        for &n in nodes {
             for seed in 1..=seeds {
                 let mut config = SwarmConfig::new(n, seed);
                 config.medium = medium;
-                config.layout = layout;
+                config.layout = a.layout;
                 config.warmup_s = warmup;
                 config.duration_s = duration;
                 config.endpoint.scheduler = *kind;
                 config.endpoint.parity_fragments = parity;
-                config.presence = presence(n, &joins, &leaves)?;
+                config.presence = presence(n, &a.join, &a.leave).map_err(Error::Usage)?;
                 let r = run(&config).map_err(|e| e.to_string())?;
                 simulated += warmup + duration;
                 wall += r.wall_s;
@@ -121,24 +157,20 @@ fn sweep_cmd(args: &[String]) -> Result<bool, String> {
             }
         }
     }
-    print!("{}", sweep::table(&reports));
-    println!(
-        "{} runs, {simulated:.0} simulated s in {wall:.1} wall s: {:.0}x real time",
-        reports.len(),
-        simulated / wall.max(1e-9)
-    );
-    let write = |path: &Option<String>, text: String| -> Result<(), String> {
+    let write = |path: &Option<PathBuf>, text: String| -> Result<(), String> {
         match path {
-            Some(p) => std::fs::write(p, text).map_err(|e| format!("write {p}: {e}")),
+            Some(p) => std::fs::write(p, text).map_err(|e| format!("write {}: {e}", p.display())),
             None => Ok(()),
         }
     };
-    write(
-        &json_path,
-        sweep::json(&reports).map_err(|e| e.to_string())?,
-    )?;
-    write(&plot_path, sweep::svg(&reports))?;
-    Ok(true)
+    write(&a.json, sweep::json(&reports).map_err(|e| e.to_string())?)?;
+    write(&a.plot, sweep::svg(&reports))?;
+    covis_cli::out(sweep::table(&reports))?;
+    covis_cli::line(format_args!(
+        "{} runs, {simulated:.0} simulated s in {wall:.1} wall s: {:.0}x real time",
+        reports.len(),
+        simulated / wall.max(1e-9)
+    ))
 }
 
 /// Presence of each of `n` nodes from `--join` and `--leave` entries `K:SECONDS`.

@@ -18,7 +18,7 @@ use covis_inference::{Dtype, Embedding, EmbeddingShape, Model, ModelKind, ModelO
 use ort::value::Tensor;
 use serde::Serialize;
 
-use crate::args::{self, Args, Error};
+use crate::args::{Bench, Error};
 
 /// Metadata key holding the graph's MatMul FLOPs per batch item.
 pub const FLOPS_KEY: &str = "covis.matmul_flops_per_item";
@@ -137,21 +137,17 @@ struct Row {
     gflop_per_pair: f64,
 }
 
-pub fn run(a: &Args) -> Result<(), Error> {
+pub fn run(a: &Bench) -> Result<(), Error> {
     let dir = models_dir();
     let path =
-        |key: &str, default: &str| a.opt(key).map_or_else(|| dir.join(default), PathBuf::from);
+        |given: &Option<PathBuf>, default: &str| given.clone().unwrap_or_else(|| dir.join(default));
     let models = [
-        (Dtype::F32, path("model-f32", "pose_upstream_f32.onnx")),
-        (Dtype::F16, path("model-f16", "pose_upstream_f16.onnx")),
+        (Dtype::F32, path(&a.model_f32, "pose_upstream_f32.onnx")),
+        (Dtype::F16, path(&a.model_f16, "pose_upstream_f16.onnx")),
     ];
-    let peak = path("peak", "matmul_peak.onnx");
-    let batches = a.positive_list("batches", "1,4,8")?;
-    let runs: usize = a.parse_or("runs", 10)?;
-    if runs == 0 {
-        return Err(args::usage("--runs must be at least 1".to_owned()));
-    }
-    let options = crate::options(a)?;
+    let peak = path(&a.peak, "matmul_peak.onnx");
+    let (batches, runs) = (&a.batches, a.runs);
+    let options = a.common.options(a.spin);
     let shape = EmbeddingShape::DEPLOYED;
     let max_batch = batches.iter().copied().max().unwrap_or(1);
     let (own, peers) = (embeddings(shape, 1, 1)?, embeddings(shape, max_batch, 2)?);
@@ -169,7 +165,7 @@ pub fn run(a: &Args) -> Result<(), Error> {
             .into());
         }
         let gflop_per_pair = flops_of(model_path, model.metadata(FLOPS_KEY))? / 1e9;
-        for &batch in &batches {
+        for &batch in batches {
             let pairs: Vec<(&Embedding, &Embedding)> =
                 peers[..batch].iter().map(|p| (&own[0], p)).collect();
             let t = time_runs(runs, || model.pose(&pairs).map(drop).map_err(Error::from))?;
@@ -191,12 +187,12 @@ pub fn run(a: &Args) -> Result<(), Error> {
     };
     let spin = if options.spinning { "on" } else { "off" };
 
-    if !a.switch("json") {
-        println!(
+    if !a.json {
+        covis_cli::line(format_args!(
             "attainable: {attainable_gflop_s:.1} GFLOP/s ({} MatMul; {peak_before:.1} before, {peak_after:.1} after the sweep); intra-op threads: {threads}, spinning {spin}; median of {runs} runs",
             peak.display()
-        );
-        println!(
+        ))?;
+        covis_cli::line(format_args!(
             "{:>5} {:>5} {:>9} {:>13} {:>9} {:>11} {:>14} {:>10}",
             "batch",
             "dtype",
@@ -206,7 +202,7 @@ pub fn run(a: &Args) -> Result<(), Error> {
             "GFLOP/pair",
             "achieved GF/s",
             "efficiency"
-        );
+        ))?;
     }
     for r in &rows {
         let ms_per_pair = r.ms_per_run / r.batch as f64;
@@ -214,7 +210,7 @@ pub fn run(a: &Args) -> Result<(), Error> {
         let pairs_per_s = 1e3 / ms_per_pair;
         let achieved = r.gflop_per_pair * pairs_per_s;
         let efficiency = achieved / attainable_gflop_s;
-        if a.switch("json") {
+        if a.json {
             let json = BenchJson {
                 batch: r.batch,
                 dtype: r.dtype.name(),
@@ -230,12 +226,12 @@ pub fn run(a: &Args) -> Result<(), Error> {
                 threads: &threads,
                 spinning: spin,
             };
-            println!("{}", serde_json::to_string(&json)?);
+            covis_cli::line(format_args!("{}", serde_json::to_string(&json)?))?;
         } else {
-            println!(
+            covis_cli::line(format_args!(
                 "{:>5} {:>5} {ms_per_pair:>9.2} {best_ms_per_pair:>13.2} {pairs_per_s:>10.1} {:>11.3} {achieved:>14.1} {efficiency:>10.2}",
                 r.batch, r.dtype, r.gflop_per_pair
-            );
+            ))?;
         }
     }
     Ok(())

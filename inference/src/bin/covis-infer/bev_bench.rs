@@ -24,7 +24,7 @@ use covis_inference::{
 };
 use serde::Serialize;
 
-use crate::args::{Args, Error};
+use crate::args::{BevBench, Error};
 use crate::bench::{embeddings, time_runs};
 
 /// One `--json` line of the aggregation sweep.
@@ -56,27 +56,26 @@ fn quantile_ms(v: &[Duration], q: f64) -> f64 {
     v.get(i).map_or(f64::NAN, |d| d.as_secs_f64() * 1e3)
 }
 
-pub fn run(a: &Args) -> Result<(), Error> {
+pub fn run(a: &BevBench) -> Result<(), Error> {
     let dir = models_dir();
     let path =
-        |key: &str, default: &str| a.opt(key).map_or_else(|| dir.join(default), PathBuf::from);
+        |given: &Option<PathBuf>, default: &str| given.clone().unwrap_or_else(|| dir.join(default));
+    let seconds = Duration::try_from_secs_f64(a.seconds).map_err(|_| {
+        Error(covis_cli::Error::Usage(format!(
+            "--seconds {}: want seconds, 0 or more",
+            a.seconds
+        )))
+    })?;
     let bench = Bench {
-        bev: path("bev", "bev_upstream.onnx"),
-        bevdec: path("bevdec", "bevdec_tiny.onnx"),
-        pose: path("pose", "oracle_f16.onnx"),
-        options: crate::options(a)?,
-        max_batch: a.parse_or("max-batch", 16)?,
-        json: a.switch("json"),
+        bev: path(&a.bev, "bev_upstream.onnx"),
+        bevdec: path(&a.bevdec, "bevdec_tiny.onnx"),
+        pose: path(&a.pose, "oracle_f16.onnx"),
+        options: a.common.options(false),
+        max_batch: a.max_batch,
+        json: a.json,
     };
-    bench.aggregation(
-        a.parse_or("runs", 10)?,
-        &a.positive_list("peers", "1,2,4,8,12,16")?,
-    )?;
-    bench.pose_delays(
-        a.parse_or("delay-peers", 16)?,
-        a.parse_or("camera-hz", 15.0)?,
-        Duration::from_secs_f64(a.parse_or("seconds", 10.0)?),
-    )
+    bench.aggregation(a.runs, &a.peers)?;
+    bench.pose_delays(a.delay_peers, a.camera_hz, seconds)
 }
 
 /// What both parts use.
@@ -102,15 +101,17 @@ impl Bench {
         )?;
         let raw = [0.25f32; RAW_LEN];
         if !self.json {
-            println!(
+            covis_cli::line(format_args!(
                 "aggregation: {} + {}, batches of {}, threads {}",
                 self.bev.display(),
                 self.bevdec.display(),
                 self.max_batch,
                 self.options.intra_threads
-            );
-            println!("| peers | ms / own frame | best ms | ms per term |");
-            println!("|---|---|---|---|");
+            ))?;
+            covis_cli::line(format_args!(
+                "| peers | ms / own frame | best ms | ms per term |"
+            ))?;
+            covis_cli::line(format_args!("|---|---|---|---|"))?;
         }
         for &n in peer_counts {
             let peers: Vec<(&Embedding, &[f32; RAW_LEN])> =
@@ -127,12 +128,12 @@ impl Bench {
                     best_ms_per_frame: best,
                     runs,
                 };
-                println!("{}", serde_json::to_string(&line)?);
+                covis_cli::line(format_args!("{}", serde_json::to_string(&line)?))?;
             } else {
-                println!(
+                covis_cli::line(format_args!(
                     "| {n} | {median:.2} | {best:.2} | {:.2} |",
                     median / (n + 1) as f64
-                );
+                ))?;
             }
         }
         Ok(())
@@ -141,14 +142,14 @@ impl Bench {
     /// Part 2: pose delays without BEV, then with it.
     fn pose_delays(&self, peers: usize, camera_hz: f64, duration: Duration) -> Result<(), Error> {
         if !self.json {
-            println!();
-            println!(
+            covis_cli::line("")?;
+            covis_cli::line(format_args!(
                 "pose delay: {} with {peers} peers, {camera_hz} Hz for {} s",
                 self.pose.display(),
                 duration.as_secs_f64()
-            );
-            println!("| BEV | frames | pose delay p50 ms | p99 ms | max ms | grids | grid after last pose p50 ms | max ms |");
-            println!("|---|---|---|---|---|---|---|---|");
+            ))?;
+            covis_cli::line(format_args!("| BEV | frames | pose delay p50 ms | p99 ms | max ms | grids | grid after last pose p50 ms | max ms |"))?;
+            covis_cli::line(format_args!("|---|---|---|---|---|---|---|---|"))?;
         }
         for with_bev in [false, true] {
             let mut config = WorkerConfig::new(&self.pose);
@@ -169,10 +170,10 @@ impl Bench {
                 grid_after_pose_max_ms: grids.map(|g| quantile_ms(g, 1.0)),
             };
             if self.json {
-                println!("{}", serde_json::to_string(&line)?);
+                covis_cli::line(format_args!("{}", serde_json::to_string(&line)?))?;
             } else {
                 let opt = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{v:.2}"));
-                println!(
+                covis_cli::line(format_args!(
                     "| {} | {} | {:.2} | {:.2} | {:.2} | {} | {} | {} |",
                     line.bev,
                     line.frames,
@@ -182,7 +183,7 @@ impl Bench {
                     line.grids,
                     opt(line.grid_after_pose_p50_ms),
                     opt(line.grid_after_pose_max_ms)
-                );
+                ))?;
             }
         }
         Ok(())
