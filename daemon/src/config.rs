@@ -191,12 +191,8 @@ impl ProtocolOptions {
                 ))
             }
         };
-        let rate = Rate::from_mbps(self.phy_rate_mbps).ok_or_else(|| {
-            format!(
-                "protocol.phy_rate_mbps {}: expected 1, 6, 9, 12, 18, 24, 36, 48 or 54",
-                self.phy_rate_mbps
-            )
-        })?;
+        let rate = Rate::from_mbps_checked(self.phy_rate_mbps)
+            .map_err(|e| format!("protocol.phy_rate_mbps: {e}"))?;
         if band == Band::Ghz5 && !rate.is_ofdm() {
             return Err("protocol.phy_rate_mbps 1 (DSSS) exists only at 2.4 GHz".into());
         }

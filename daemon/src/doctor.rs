@@ -751,20 +751,9 @@ pub fn observe(setup: &Setup) -> Observed {
 }
 
 /// `covisd doctor --config FILE [--ibss FILE]`: prints one line per check; an error if any
-/// failed (or the arguments or the configuration are bad).
-pub fn command(args: &[String]) -> Result<(), String> {
-    let usage = "doctor needs --config FILE [--ibss FILE]";
-    let (mut config, mut ibss) = (None, None);
-    let mut it = args.iter();
-    while let Some(a) = it.next() {
-        let value = it.next().ok_or(usage)?;
-        match a.as_str() {
-            "--config" | "-c" => config = Some(PathBuf::from(value)),
-            "--ibss" => ibss = Some(PathBuf::from(value)),
-            _ => return Err(format!("unknown argument {a:?}: {usage}")),
-        }
-    }
-    let setup = setup(&config.ok_or(usage)?, ibss)?;
+/// failed (or the configuration is bad).
+pub fn command(config: &Path, ibss: Option<PathBuf>) -> Result<(), String> {
+    let setup = setup(config, ibss)?;
     let findings = checks(&setup, &observe(&setup));
     for f in &findings {
         println!("{f}");
