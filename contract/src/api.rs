@@ -308,6 +308,10 @@ pub struct Status {
     pub send_rate_hz: f64,
     /// Embeddings received in the last second.
     pub receive_rate_hz: f64,
+    /// The live peers' loss windows pooled: their missed counters over their counters
+    /// together, 0..=1 (`docs/protocol.md`, "Link quality").
+    #[serde(default)]
+    pub loss_rate: f64,
     /// The endpoint's counters.
     pub stats: EndpointCounters,
     /// Socket errors.
@@ -471,6 +475,20 @@ pub struct Peer {
     pub datagrams_accepted: u64,
     /// Its embeddings delivered.
     pub embeddings_received: u64,
+    /// Of its last `loss_window` datagram counters, the fraction never accepted, 0..=1
+    /// (`docs/protocol.md`, "Link quality").
+    #[serde(default)]
+    pub loss_rate: f64,
+    /// Datagram counters `loss_rate` is taken over: its last up to 256 up to the highest
+    /// accepted, none before the first accepted in its current epoch.
+    #[serde(default)]
+    pub loss_window: u64,
+    /// Its datagram counters below the highest accepted never accepted, every epoch.
+    #[serde(default)]
+    pub datagrams_missed: u64,
+    /// Its embeddings delivered per second, in the second before the current 100 ms.
+    #[serde(default)]
+    pub receive_rate_hz: f64,
     /// From its latest schedule block: its slot (`None`: none, or no block).
     pub slot: Option<u16>,
     /// From its latest schedule block: slots per cycle.
@@ -758,6 +776,7 @@ mod tests {
             peers_known: 2,
             send_rate_hz: 15.0,
             receive_rate_hz: 14.0,
+            loss_rate: 0.0625,
             stats: {
                 let mut stats = EndpointStats::default();
                 for _ in 0..3 {
@@ -932,6 +951,79 @@ mod tests {
         }
     }
 
+    fn peer() -> Peer {
+        Peer {
+            node_id: 3,
+            boot_epoch: "00000000000000cd".into(),
+            lost: false,
+            last_heard_ms: 12.5,
+            datagrams_accepted: 900,
+            embeddings_received: 150,
+            loss_rate: 0.125,
+            loss_window: 256,
+            datagrams_missed: 41,
+            receive_rate_hz: 14.0,
+            slot: Some(2),
+            cycle_slots: Some(8),
+            rate_hz: Some(15.0),
+        }
+    }
+
+    #[test]
+    fn peers_carry_their_link_quality() {
+        let reply = serde_json::to_value(Reply::new(
+            "peers",
+            PeerList {
+                peers: vec![peer()],
+            },
+        ));
+        let reply = reply.unwrap();
+        assert_eq!(
+            reply["peers"][0],
+            json!({
+                "node_id": 3, "boot_epoch": "00000000000000cd", "lost": false,
+                "last_heard_ms": 12.5, "datagrams_accepted": 900, "embeddings_received": 150,
+                "loss_rate": 0.125, "loss_window": 256, "datagrams_missed": 41,
+                "receive_rate_hz": 14.0, "slot": 2, "cycle_slots": 8, "rate_hz": 15.0
+            })
+        );
+        let back: Reply<PeerList> = serde_json::from_value(reply).unwrap();
+        assert_eq!(back.body.peers, vec![peer()]);
+        // docs/local-api.md shows this peer byte for byte.
+        let line = serde_json::to_string(&peer()).unwrap();
+        assert!(
+            include_str!("../../docs/local-api.md").contains(&format!("\n{line}\n")),
+            "{line}"
+        );
+        // A daemon from before the link figures: they read as zero.
+        let mut old = serde_json::to_value(peer()).unwrap();
+        for k in [
+            "loss_rate",
+            "loss_window",
+            "datagrams_missed",
+            "receive_rate_hz",
+        ] {
+            old.as_object_mut().unwrap().remove(k);
+        }
+        let old: Peer = serde_json::from_value(old).unwrap();
+        assert_eq!(
+            (old.loss_rate, old.loss_window, old.receive_rate_hz),
+            (0.0, 0, 0.0)
+        );
+        assert_eq!(serde_json::to_value(status()).unwrap()["loss_rate"], 0.0625);
+        let mut old = serde_json::to_value(status()).unwrap();
+        old.as_object_mut().unwrap().remove("loss_rate");
+        old["stats"]
+            .as_object_mut()
+            .unwrap()
+            .remove("datagrams_missed");
+        let old: Status = serde_json::from_value(old).unwrap();
+        assert_eq!(
+            (old.loss_rate, old.stats.endpoint.datagrams_missed),
+            (0.0, 0)
+        );
+    }
+
     #[test]
     fn every_status_and_peer_field_is_documented() {
         // The worker's counters (under `inference`) are `docs/models.md`'s.
@@ -944,19 +1036,8 @@ mod tests {
                 "status field {n} is not in docs/local-api.md"
             );
         }
-        let peer = Peer {
-            node_id: 1,
-            boot_epoch: String::new(),
-            lost: false,
-            last_heard_ms: 0.0,
-            datagrams_accepted: 0,
-            embeddings_received: 0,
-            slot: None,
-            cycle_slots: None,
-            rate_hz: None,
-        };
         let mut names = Vec::new();
-        field_names(&serde_json::to_value(&peer).unwrap(), &mut names);
+        field_names(&serde_json::to_value(peer()).unwrap(), &mut names);
         let doc = doc_paragraph("A peer object:");
         for n in &names {
             assert!(

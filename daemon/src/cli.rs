@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use covis_contract::api::{Event, Peer, Request, Status};
 use covis_contract::{keyfile, Client};
+use covis_protocol::{DropCounts, DropReason};
 use serde_json::Value;
 
 use crate::config::DEFAULT_SOCKET;
@@ -87,6 +88,27 @@ fn decimal(v: f64) -> String {
     format!("{v:.1}")
 }
 
+/// A fraction as a percentage, one decimal.
+fn percent(v: f64) -> String {
+    decimal(v * 100.0)
+}
+
+/// The drops by reason (`none` for none) and, apart, the `redundant` count: fragments that
+/// arrived once their message was complete, surplus parity, which is no fault.
+fn drops_and_surplus(drops: &DropCounts) -> (String, u64) {
+    let real: Vec<String> = drops
+        .iter()
+        .filter(|&(r, n)| n > 0 && r != DropReason::Redundant)
+        .map(|(r, n)| format!("{r} {n}"))
+        .collect();
+    let text = if real.is_empty() {
+        "none".to_owned()
+    } else {
+        real.join(", ")
+    };
+    (text, drops.get(DropReason::Redundant))
+}
+
 /// `covisd status` as a readable table.
 pub fn format_status(s: &Status) -> String {
     let mut out = String::new();
@@ -95,7 +117,7 @@ pub fn format_status(s: &Status) -> String {
             "!!! INSECURE: no swarm key; traffic is neither authenticated nor encrypted !!!\n",
         );
     }
-    let drops = serde_json::to_string(&s.stats.endpoint.drops).unwrap_or_default();
+    let (drops, surplus) = drops_and_surplus(&s.stats.endpoint.drops);
     let inference = match &s.inference {
         None => "-".to_owned(),
         Some(i) => serde_json::to_string(i).unwrap_or_default(),
@@ -103,7 +125,7 @@ pub fn format_status(s: &Status) -> String {
     let api = s.api.unwrap_or_default();
     let sched = &s.scheduler;
     let state = serde_json::to_value(sched.state).unwrap_or_default();
-    let rows: [(&str, String); 28] = [
+    let rows: [(&str, String); 31] = [
         ("node id", s.node_id.to_string()),
         ("boot epoch", s.boot_epoch.clone()),
         ("uptime s", decimal(s.uptime_s)),
@@ -120,6 +142,7 @@ pub fn format_status(s: &Status) -> String {
         ("peers live", s.peers_live.to_string()),
         ("send rate Hz", decimal(s.send_rate_hz)),
         ("receive rate Hz", decimal(s.receive_rate_hz)),
+        ("loss %", percent(s.loss_rate)),
         (
             "embeddings sent",
             s.stats.endpoint.embeddings_sent.to_string(),
@@ -136,8 +159,13 @@ pub fn format_status(s: &Status) -> String {
             "datagrams received",
             s.stats.endpoint.datagrams_received.to_string(),
         ),
+        (
+            "datagrams missed",
+            s.stats.endpoint.datagrams_missed.to_string(),
+        ),
         ("auth failures", s.stats.auth_failed.to_string()),
         ("drops", drops),
+        ("surplus parity", surplus.to_string()),
         ("send errors", s.transport_errors.send.to_string()),
         ("slot start p50 us", s.slot_timing.p50_us.to_string()),
         ("slot start p99 us", s.slot_timing.p99_us.to_string()),
@@ -157,18 +185,33 @@ pub fn format_status(s: &Status) -> String {
 /// `covisd peers` as a readable table.
 pub fn format_peers(peers: &[Peer]) -> String {
     let mut out = format!(
-        "{:>10} {:>16} {:>5} {:>10} {:>10} {:>10} {:>5} {:>7}\n",
-        "node", "epoch", "lost", "heard ms", "datagrams", "embeddings", "slot", "rate Hz"
+        "{:>10} {:>16} {:>5} {:>10} {:>10} {:>10} {:>6} {:>7} {:>5} {:>7} {:>5} {:>7}\n",
+        "node",
+        "epoch",
+        "lost",
+        "heard ms",
+        "datagrams",
+        "embeddings",
+        "loss %",
+        "of last",
+        "rx Hz",
+        "missed",
+        "slot",
+        "rate Hz"
     );
     for p in peers {
         out.push_str(&format!(
-            "{:>10} {:>16} {:>5} {:>10} {:>10} {:>10} {:>5} {:>7}\n",
+            "{:>10} {:>16} {:>5} {:>10} {:>10} {:>10} {:>6} {:>7} {:>5} {:>7} {:>5} {:>7}\n",
             p.node_id,
             p.boot_epoch,
             p.lost,
             decimal(p.last_heard_ms),
             p.datagrams_accepted,
             p.embeddings_received,
+            percent(p.loss_rate),
+            p.loss_window,
+            decimal(p.receive_rate_hz),
+            p.datagrams_missed,
             show(p.slot),
             show(p.rate_hz.map(decimal)),
         ));

@@ -17,6 +17,7 @@ use covis_contract::api::{
     self, EmbeddingEvent, EndpointCounters, EventKind, Peer, Publish, SchedulerState, SlotTiming,
     Status, TransportErrors,
 };
+use covis_protocol::link;
 use covis_protocol::wire::NO_SLOT;
 use covis_protocol::{
     Embedding, Endpoint, Event, Instant, MicrosHistogram, ModelId, Quantization, ReceivedEmbedding,
@@ -417,7 +418,7 @@ impl Net {
                 info!("sending again");
             }
         }
-        let live = self.ep.peers().iter().filter(|p| !p.lost).count();
+        let live = self.ep.peers(now()).iter().filter(|p| !p.lost).count();
         let mut summary = format!(
             "{live} peers, sending {:.0} Hz, receiving {:.0} Hz",
             self.rate.send_hz, self.rate.receive_hz
@@ -438,7 +439,7 @@ impl Net {
 
     fn status(&self) -> Status {
         let t = now();
-        let peers = self.ep.peers();
+        let peers = self.ep.peers(t);
         let mut warnings = self.facts.warnings.clone();
         if self.health.transmit_stalled.load(Ordering::SeqCst) {
             warnings.push("transmit stalled: nothing sent for 1 s with an active schedule".into());
@@ -481,6 +482,7 @@ impl Net {
             peers_known: peers.len() as u64,
             send_rate_hz: self.rate.send_hz,
             receive_rate_hz: self.rate.receive_hz,
+            loss_rate: link::pooled_loss_rate(&peers),
             stats: EndpointCounters::from(self.ep.stats()),
             transport_errors: TransportErrors {
                 send: self.counters.send_errors,
@@ -505,7 +507,7 @@ impl Net {
     fn peers(&self) -> Vec<Peer> {
         let t = now();
         self.ep
-            .peers()
+            .peers(t)
             .into_iter()
             .map(|p| Peer {
                 node_id: p.node_id.0,
@@ -514,6 +516,10 @@ impl Net {
                 last_heard_ms: t.saturating_duration_since(p.last_heard).as_secs_f64() * 1e3,
                 datagrams_accepted: p.datagrams_accepted,
                 embeddings_received: p.embeddings_received,
+                loss_rate: p.loss_rate(),
+                loss_window: p.loss_window,
+                datagrams_missed: p.datagrams_missed,
+                receive_rate_hz: p.receive_rate_hz,
                 slot: p
                     .schedule
                     .as_ref()

@@ -25,7 +25,7 @@ use crate::message::{self, Dtype, Embedding, MAX_MESSAGE_LEN};
 use crate::peer::{EpochStatus, Finished, Lookup, Peer, PeerTable};
 use crate::reassembly::{Insert, MessageKey, Reassembler, ReassemblyLimits};
 use crate::scheduler::{self, Scheduler, SchedulerKind, SchedulerStatus, Setup, TdmaConfig};
-use crate::stats::{bump, EndpointStats};
+use crate::stats::{adjust, bump, EndpointStats};
 use crate::time::duration_micros;
 use crate::wire::{Header, Kind, ScheduleBlock, CRC_LEN, HEADER_LEN, MAX_TOTAL_FRAGMENTS, TAG_LEN};
 use crate::EmbeddingShape;
@@ -374,8 +374,26 @@ pub struct PeerInfo {
     pub datagrams_accepted: u64,
     /// Embeddings delivered from it.
     pub embeddings_received: u64,
+    /// Counters its loss rate is taken over: its last up to [`crate::REPLAY_WINDOW`]
+    /// datagram counters up to the highest accepted, none before the first accepted in its
+    /// current epoch (`docs/protocol.md`, "Link quality").
+    pub loss_window: u64,
+    /// Of the [`PeerInfo::loss_window`] counters, those never accepted.
+    pub loss_missed: u64,
+    /// Counters below its highest accepted never accepted, over every epoch.
+    pub datagrams_missed: u64,
+    /// Its embeddings delivered per second, in the second before the current
+    /// [`crate::link::RATE_INTERVAL`].
+    pub receive_rate_hz: f64,
     /// The schedule block of its latest datagram that carried one.
     pub schedule: Option<ScheduleBlock>,
+}
+
+impl PeerInfo {
+    /// The fraction of its loss window never accepted (0 for an empty window).
+    pub fn loss_rate(&self) -> f64 {
+        crate::link::loss_rate(self.loss_missed, self.loss_window)
+    }
 }
 
 /// One robot's protocol state. See the module documentation for the calling discipline.
@@ -516,18 +534,25 @@ impl Endpoint {
         self.peers.len()
     }
 
-    /// Every peer remembered, in node id order.
-    pub fn peers(&self) -> Vec<PeerInfo> {
+    /// Every peer remembered, in node id order, its receive rate as at `now`.
+    pub fn peers(&self, now: Instant) -> Vec<PeerInfo> {
         self.peers
             .iter()
-            .map(|(node_id, p)| PeerInfo {
-                node_id,
-                boot_epoch: p.boot_epoch,
-                last_heard: p.last_heard,
-                lost: p.lost,
-                datagrams_accepted: p.datagrams_accepted,
-                embeddings_received: p.embeddings_received,
-                schedule: p.schedule.clone(),
+            .map(|(node_id, p)| {
+                let (loss_window, loss_missed) = p.window.loss();
+                PeerInfo {
+                    node_id,
+                    boot_epoch: p.boot_epoch,
+                    last_heard: p.last_heard,
+                    lost: p.lost,
+                    datagrams_accepted: p.datagrams_accepted,
+                    embeddings_received: p.embeddings_received,
+                    loss_window,
+                    loss_missed,
+                    datagrams_missed: p.datagrams_missed(),
+                    receive_rate_hz: p.delivery_rate.per_second(now),
+                    schedule: p.schedule.clone(),
+                }
             })
             .collect()
     }
@@ -741,7 +766,13 @@ impl Endpoint {
                 peer
             }
         };
+        let missed = peer.datagrams_missed();
         peer.window.mark(header.counter);
+        adjust(
+            &mut self.stats.datagrams_missed,
+            missed,
+            peer.datagrams_missed(),
+        );
         if let Some(stamp) = stamp {
             peer.note_stamp(stamp);
         }
@@ -830,6 +861,7 @@ impl Endpoint {
             .mark_done(node, epoch, sequence, Finished::Delivered);
         if let Some(peer) = self.peers.get_mut(node) {
             bump(&mut peer.embeddings_received);
+            peer.delivery_rate.record(now);
         }
         bump(&mut self.stats.embeddings_received);
         if recovered {

@@ -15,6 +15,7 @@ pub mod airtime;
 pub mod auth;
 pub mod endpoint;
 pub mod fragment;
+pub mod link;
 pub mod message;
 mod peer;
 mod reassembly;

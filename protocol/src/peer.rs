@@ -24,6 +24,7 @@
 use core::time::Duration;
 use std::collections::BTreeMap;
 
+use crate::link::RateCounter;
 use crate::time::duration_micros;
 use crate::wire::ScheduleBlock;
 use crate::{DropReason, Instant, NodeId};
@@ -56,6 +57,10 @@ pub const ADMISSIONS_PER_SECOND: u32 = 4;
 pub(crate) struct ReplayWindow {
     /// Highest counter accepted plus one; zero when none was.
     next: u64,
+    /// The lowest counter accepted (meaningful once `next` is not zero).
+    first: u64,
+    /// Counters accepted.
+    accepted: u64,
     /// Bit i (of 256; `low` holds 0..128, `high` 128..256) set: counter `next - 1 - i` was
     /// accepted.
     low: u128,
@@ -96,8 +101,35 @@ impl ReplayWindow {
         }
     }
 
+    /// Counters from the first accepted to the highest that were never accepted.
+    pub(crate) fn missed(&self) -> u64 {
+        (self.next - self.first).saturating_sub(self.accepted)
+    }
+
+    /// The loss window of `docs/protocol.md` ("Link quality"): the last up to
+    /// [`REPLAY_WINDOW`] counters up to the highest accepted, none below the first accepted;
+    /// returns how many counters it spans and how many of them were never accepted.
+    pub(crate) fn loss(&self) -> (u64, u64) {
+        if self.next == 0 {
+            return (0, 0);
+        }
+        let span = (self.next - self.first).min(REPLAY_WINDOW);
+        let mask = |bits: u64| match bits {
+            0 => 0,
+            1..=127 => (1u128 << bits) - 1,
+            _ => u128::MAX,
+        };
+        let seen = (self.low & mask(span)).count_ones()
+            + (self.high & mask(span.saturating_sub(128))).count_ones();
+        (span, span - u64::from(seen))
+    }
+
     /// Marks `counter` as seen; call only after [`Self::is_fresh`] and authentication.
     pub(crate) fn mark(&mut self, counter: u64) {
+        if self.next == 0 || counter < self.first {
+            self.first = counter;
+        }
+        self.accepted = self.accepted.saturating_add(1);
         if counter >= self.next {
             let shift = (counter - self.next).saturating_add(1);
             if shift >= REPLAY_WINDOW {
@@ -149,6 +181,10 @@ pub(crate) struct Peer {
     undelivered: [Option<(u32, DropReason)>; REMEMBERED_UNDELIVERED],
     pub(crate) datagrams_accepted: u64,
     pub(crate) embeddings_received: u64,
+    /// Its embeddings delivered, by time.
+    pub(crate) delivery_rate: RateCounter,
+    /// Counters its retired epochs missed.
+    missed_retired: u64,
     pub(crate) schedule: Option<ScheduleBlock>,
     /// The latest network-time stamp (schedule block) of the current epoch, if any.
     pub(crate) newest_stamp: Option<u64>,
@@ -168,6 +204,8 @@ impl Peer {
             undelivered: [None; REMEMBERED_UNDELIVERED],
             datagrams_accepted: 0,
             embeddings_received: 0,
+            delivery_rate: RateCounter::default(),
+            missed_retired: 0,
             schedule: None,
         }
     }
@@ -191,11 +229,17 @@ impl Peer {
         self.retired.copy_within(0..RETIRED_EPOCHS - 1, 1);
         self.retired[0] = self.boot_epoch;
         self.boot_epoch = epoch;
+        self.missed_retired = self.datagrams_missed();
         self.window = ReplayWindow::default();
         self.delivered = None;
         self.undelivered = [None; REMEMBERED_UNDELIVERED];
         self.schedule = None;
         self.newest_stamp = None;
+    }
+
+    /// Counters below its highest accepted never accepted, over every epoch.
+    pub(crate) fn datagrams_missed(&self) -> u64 {
+        self.missed_retired.saturating_add(self.window.missed())
     }
 
     /// Records an accepted stamp of the current epoch.
@@ -423,6 +467,38 @@ mod tests {
             !w.is_fresh(530),
             "a jump past the window forgets everything below"
         );
+    }
+
+    #[test]
+    fn the_loss_window_is_the_example_of_the_protocol_doc() {
+        // docs/protocol.md, "Link quality": 0 to 9 sent, 3 and 7 lost, 3 arrives late,
+        // then 300 more all accepted.
+        let mut w = ReplayWindow::default();
+        assert_eq!((w.loss(), w.missed()), ((0, 0), 0));
+        for c in (0..10).filter(|c| ![3, 7].contains(c)) {
+            w.mark(c);
+        }
+        assert_eq!((w.loss(), w.missed()), ((10, 2), 2));
+        w.mark(3);
+        assert_eq!((w.loss(), w.missed()), ((10, 1), 1));
+        for c in 10..310 {
+            w.mark(c);
+        }
+        assert_eq!((w.loss(), w.missed()), ((REPLAY_WINDOW, 0), 1));
+        // A window that starts late counts from its first counter; one earlier fills in.
+        let mut w = ReplayWindow::default();
+        w.mark(1000);
+        w.mark(1003);
+        assert_eq!((w.loss(), w.missed()), ((4, 2), 2));
+        w.mark(998);
+        assert_eq!((w.loss(), w.missed()), ((6, 3), 3));
+        // Spans of 128 and 129 cross the bitmap's halves.
+        let mut w = ReplayWindow::default();
+        w.mark(0);
+        w.mark(127);
+        assert_eq!(w.loss(), (128, 126));
+        w.mark(128);
+        assert_eq!(w.loss(), (129, 126));
     }
 
     #[test]

@@ -242,6 +242,11 @@ pub struct EndpointStats {
     pub datagrams_received: u64,
     /// Datagrams that passed every check (authenticated, fresh, well-formed).
     pub datagrams_accepted: u64,
+    /// Datagrams of accepted senders never accepted: counters below each sender's highest
+    /// accepted one, from its first accepted, in every epoch (`docs/protocol.md`, "Link
+    /// quality"; a late datagram that fills its gap takes one off again).
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub datagrams_missed: u64,
     /// Embeddings delivered as `EmbeddingReceived`.
     pub embeddings_received: u64,
     /// Delivered embeddings that needed parity fragments to be recovered.
@@ -307,6 +312,15 @@ impl MicrosHistogram {
     pub fn max(&self) -> u64 {
         self.max_us
     }
+}
+
+/// Moves a counter by what a quantity it sums changed by, from `from` to `to`, saturating.
+pub(crate) fn adjust(counter: &mut u64, from: u64, to: u64) {
+    *counter = if to >= from {
+        counter.saturating_add(to - from)
+    } else {
+        counter.saturating_sub(from - to)
+    };
 }
 
 /// Adds one to a counter, saturating.

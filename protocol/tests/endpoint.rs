@@ -7,7 +7,7 @@ use common::*;
 use covis_protocol::auth::write_datagram;
 use covis_protocol::wire::{Header, Kind, ScheduleBlock, HEADER_LEN};
 use covis_protocol::{
-    message, Auth, ConfigError, DropReason, Embedding, EndpointConfig, Event, NodeId,
+    message, Auth, ConfigError, DropReason, Embedding, EndpointConfig, Event, Instant, NodeId,
     ReassemblyLimits,
 };
 
@@ -182,7 +182,7 @@ fn peers_are_lost_after_the_timeout_and_rejoin() {
     rx.handle_timeout(at(1000));
     assert_eq!(events(&mut rx), vec![Event::PeerLost { peer: NodeId(1) }]);
     assert_eq!(rx.poll_timeout(), None);
-    assert!(rx.peers()[0].lost);
+    assert!(rx.peers(Instant::ZERO)[0].lost);
     deliver(
         &mut rx,
         at(1500),
@@ -358,7 +358,7 @@ fn every_header_fault_has_its_drop_reason() {
     assert_dropped_as(&mut rx, &forged[0], DropReason::AuthFailed);
     assert_eq!(rx.stats().embeddings_received, 0);
     assert!(
-        rx.peers().is_empty(),
+        rx.peers(Instant::ZERO).is_empty(),
         "no forged sender enters the peer table"
     );
 }
@@ -400,8 +400,11 @@ fn peer_table_full_refuses_new_senders_only() {
     // Once the others are lost, the newcomer takes a place.
     rx.handle_timeout(at(1000));
     deliver(&mut rx, at(1000), &d[1..]);
-    assert_eq!(rx.peers().len(), 2);
-    assert!(rx.peers().iter().any(|p| p.node_id == NodeId(3)));
+    assert_eq!(rx.peers(Instant::ZERO).len(), 2);
+    assert!(rx
+        .peers(Instant::ZERO)
+        .iter()
+        .any(|p| p.node_id == NodeId(3)));
 }
 
 #[test]
@@ -427,7 +430,7 @@ fn schedule_blocks_are_parsed_exposed_and_checked() {
     };
     rx.handle_datagram(at(0), &crafted(beacon, &body));
     assert_eq!(rx.stats().drops.total(), 0);
-    assert_eq!(rx.peers()[0].schedule.as_ref(), Some(&block));
+    assert_eq!(rx.peers(Instant::ZERO)[0].schedule.as_ref(), Some(&block));
 
     let mut bad = body.clone();
     bad[1] = 200;

@@ -134,7 +134,7 @@ fn a_replayed_old_epoch_never_retires_the_live_one_at_a_restarted_receiver() {
         after.from(1, A)
     );
     assert_eq!(drops(&team[1], DropReason::StaleEpoch), 0);
-    assert_eq!(team[1].peers()[0].boot_epoch, 12);
+    assert_eq!(team[1].peers(Instant::ZERO)[0].boot_epoch, 12);
 }
 
 #[test]
@@ -151,11 +151,15 @@ fn a_fresh_receiver_that_adopted_a_replayed_epoch_moves_to_the_live_one() {
         node_at(R, 22, config.clone(), 4_000_000),
     ];
     deliver(&mut team[1], Instant::from_micros(4_000_000), &recorded);
-    assert_eq!(team[1].peers()[0].boot_epoch, 11, "first contact is taken");
+    assert_eq!(
+        team[1].peers(Instant::ZERO)[0].boot_epoch,
+        11,
+        "first contact is taken"
+    );
     assert!(received(&mut team[1]).is_empty(), "but no old embedding");
     assert!(drops(&team[1], DropReason::CaptureTooOld) >= 25);
     let live = run(&mut team, 4_000_000, 7_000_000);
-    assert_eq!(team[1].peers()[0].boot_epoch, 12);
+    assert_eq!(team[1].peers(Instant::ZERO)[0].boot_epoch, 12);
     assert!(live.from(1, A) >= 30, "{}", live.from(1, A));
     // The old life is retired now: its replay is refused before any cryptography.
     deliver(&mut team[1], Instant::from_micros(7_000_000), &recorded);

@@ -361,7 +361,7 @@ fn documented_datagrams_are_accepted_and_decoded() {
         assert_eq!(got[0].embedding, vector_embedding());
         assert_eq!(got[0].sequence, 3);
         if n == 1 {
-            assert_eq!(rx.peers()[0].schedule, Some(vector_schedule()));
+            assert_eq!(rx.peers(Instant::ZERO)[0].schedule, Some(vector_schedule()));
         }
         assert!(events(&mut rx)
             .iter()
@@ -408,7 +408,7 @@ fn documented_defaults_vector_is_what_the_endpoint_sends() {
     assert_eq!(got[0].embedding, defaults_embedding());
     let mut block = ScheduleBlock::default();
     ScheduleBlock::parse_into(&field(&doc, 4, "schedule"), &mut block).unwrap();
-    assert_eq!(rx.peers()[0].schedule, Some(block));
+    assert_eq!(rx.peers(Instant::ZERO)[0].schedule, Some(block));
     // Lose any one data fragment: the documented parity restores it.
     for lost in 0..5 {
         let mut rx = endpoint_with(

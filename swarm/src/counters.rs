@@ -7,6 +7,7 @@
 use std::collections::BTreeMap;
 
 use covis_contract::api::Status;
+use covis_protocol::EndpointStats;
 
 /// A counter of a daemon's status that survives restarts: the sum over its lifetimes of
 /// what it counted inside the measured window.
@@ -36,6 +37,48 @@ impl WindowCounter {
     /// The count inside the window, the running daemon's counter being at `value`.
     pub(crate) fn total(&self, value: u64) -> u64 {
         self.done + value.saturating_sub(self.base)
+    }
+}
+
+/// The counters of a daemon's status the report takes over the measured window, each
+/// summed over the daemon's lifetimes.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub(crate) struct WindowCounts {
+    /// Embeddings received.
+    pub(crate) received: WindowCounter,
+    /// Embeddings sent.
+    pub(crate) sent: WindowCounter,
+    /// Datagrams accepted.
+    pub(crate) accepted: WindowCounter,
+    /// Datagrams missed (`docs/protocol.md`, "Link quality").
+    pub(crate) missed: WindowCounter,
+}
+
+/// Which endpoint counter each of [`WindowCounts`]' counters follows.
+type Counted<'a> = [(&'a mut WindowCounter, fn(&EndpointStats) -> u64); 4];
+
+impl WindowCounts {
+    fn each(&mut self) -> Counted<'_> {
+        [
+            (&mut self.received, |s| s.embeddings_received),
+            (&mut self.sent, |s| s.embeddings_sent),
+            (&mut self.accepted, |s| s.datagrams_accepted),
+            (&mut self.missed, |s| s.datagrams_missed),
+        ]
+    }
+
+    /// The window opens with the daemon's status `now` (None: it is down).
+    pub(crate) fn open(&mut self, now: Option<&Status>) {
+        for (c, count) in self.each() {
+            c.open(now.map_or(0, |s| count(&s.stats.endpoint)));
+        }
+    }
+
+    /// The daemon dies, its last status `last` (None: unknown).
+    pub(crate) fn lifetime_ends(&mut self, last: Option<&Status>) {
+        for (c, count) in self.each() {
+            c.lifetime_ends(last.map(|s| count(&s.stats.endpoint)));
+        }
     }
 }
 
@@ -80,6 +123,28 @@ mod tests {
         assert_eq!(c.total(10), 0);
         c.lifetime_ends(Some(10));
         assert_eq!(c.total(7), 7);
+    }
+
+    #[test]
+    fn every_window_count_follows_its_own_counter() {
+        let mut w = WindowCounts::default();
+        let mut s = status();
+        let e = &mut s.stats.endpoint;
+        (e.embeddings_received, e.embeddings_sent) = (10, 20);
+        (e.datagrams_accepted, e.datagrams_missed) = (30, 40);
+        w.open(Some(&s));
+        let e = &mut s.stats.endpoint;
+        (e.embeddings_received, e.embeddings_sent) = (11, 22);
+        (e.datagrams_accepted, e.datagrams_missed) = (33, 44);
+        w.lifetime_ends(Some(&s));
+        let got = [w.received, w.sent, w.accepted, w.missed].map(|c| c.total(0));
+        assert_eq!(got, [1, 2, 3, 4]);
+        w.open(None);
+        assert_eq!(
+            w.missed.total(5),
+            5,
+            "opened while down: the successor counts whole"
+        );
     }
 
     #[test]

@@ -45,6 +45,7 @@ pub(crate) fn status() -> Status {
         peers_known: 1,
         send_rate_hz: 15.0,
         receive_rate_hz: 14.5,
+        loss_rate: 0.0,
         stats: EndpointCounters::default(),
         transport_errors: TransportErrors::default(),
         publish_refused: 0,

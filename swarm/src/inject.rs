@@ -1069,8 +1069,11 @@ mod tests {
             garbage.contains(&BadMagic) && garbage.len() >= 3,
             "{garbage:?}"
         );
-        assert_eq!(rx.peers().len(), 1);
-        assert_eq!(rx.peers()[0].boot_epoch, 0x3333);
+        assert_eq!(rx.peers(covis_protocol::Instant::ZERO).len(), 1);
+        assert_eq!(
+            rx.peers(covis_protocol::Instant::ZERO)[0].boot_epoch,
+            0x3333
+        );
     }
 
     #[test]

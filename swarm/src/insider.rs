@@ -505,7 +505,7 @@ mod tests {
                 attack.name(),
                 fresh.stats().drops
             );
-            let peer = &fresh.peers()[0];
+            let peer = &fresh.peers(now)[0];
             let block = peer.schedule.as_ref();
             let header = Header::parse(d).unwrap_or_else(|e| panic!("{e}"));
             match attack {

@@ -11,7 +11,12 @@
 //!   embedding it was computed from;
 //! - goodput G = (1 / (N - 1)) x (embeddings received by all daemons per second), E = G / B(N);
 //!   per robot, its received rate against its share, B(N) (N - 1) / N;
-//! - drops: the daemons' counters by reason over the whole run (killed daemons included);
+//! - drops: the daemons' counters by reason over the whole run (killed daemons included),
+//!   but `redundant`, reported as surplus parity: fragments that arrived once their message
+//!   was complete, which it did not need (no loss, no fault);
+//! - loss: of the datagrams the robot's peers sent it (their counters, `docs/protocol.md`
+//!   "Link quality"), the fraction its daemons never accepted, in the window:
+//!   missed / (missed + accepted), summed over its daemons' lifetimes;
 //! - with `--hostile` or `--insider`, the verdict: every honest robot keeps at least
 //!   [`KEPT_RATE`] of its clean-run received rate and none is isolated. The clean-run rate
 //!   is the robot's received rate in the `--baseline` report if one is given, else its
@@ -71,8 +76,14 @@ pub struct RobotMeasures {
     pub received_per_s: Option<f64>,
     /// Embeddings its daemon sent per second in the window.
     pub sent_per_s: Option<f64>,
-    /// Drops by reason.
+    /// Drops by reason (not `redundant`: that is [`RobotMeasures::surplus_parity`]).
     pub drops: BTreeMap<String, u64>,
+    /// Fragments that arrived once their message was complete (the daemons' `redundant`
+    /// counter, whole run): parity the message did not need, no drop.
+    pub surplus_parity: u64,
+    /// Datagrams of its peers its daemons missed and accepted in the window (`None`: its
+    /// daemon did not answer at the end, or the window never opened).
+    pub datagrams: Option<(u64, u64)>,
     /// Controller ticks per mode after settling.
     pub modes: Vec<(&'static str, u64)>,
     /// Embeddings that could not be published.
@@ -180,6 +191,7 @@ fn robot_json(r: &RobotMeasures, n: usize, bound: f64) -> Value {
         "efficiency".into(),
         number(r.received_per_s.unwrap_or(f64::NAN) / share, 3),
     );
+    link_json(std::slice::from_ref(r), &mut o);
     o.insert("drops".into(), json!(r.drops));
     o.insert("longest_silence_s".into(), number(r.longest_silence_s, 1));
     let ticks: u64 = r.modes.iter().map(|m| m.1).sum();
@@ -203,6 +215,20 @@ fn robot_json(r: &RobotMeasures, n: usize, bound: f64) -> Value {
         o.insert("restart".into(), restart);
     }
     Value::Object(o)
+}
+
+/// Inserts the link figures of `robots` pooled: `loss_rate`, the datagrams of their peers
+/// their daemons missed over those missed and accepted in the window (null when unknown),
+/// and `surplus_parity`.
+fn link_json(robots: &[RobotMeasures], out: &mut Map<String, Value>) {
+    let datagrams: Option<(u64, u64)> = robots
+        .iter()
+        .map(|r| r.datagrams)
+        .try_fold((0, 0), |(m, a), d| d.map(|(dm, da)| (m + dm, a + da)));
+    let loss = datagrams.map_or(f64::NAN, |(m, a)| m as f64 / (m + a).max(1) as f64);
+    out.insert("loss_rate".into(), number(loss, 4));
+    let surplus: u64 = robots.iter().map(|r| r.surplus_parity).sum();
+    out.insert("surplus_parity".into(), json!(surplus));
 }
 
 /// Every robot's figures, with `--bev` theirs too.
@@ -501,6 +527,7 @@ pub fn build(inputs: &Inputs) -> Value {
     top.insert("measured_s".into(), number(inputs.window_s, 2));
     top.insert("ran_s".into(), number(inputs.duration_run_s, 2));
     top.insert("interrupted".into(), json!(inputs.interrupted));
+    link_json(inputs.robots, &mut top);
     top.insert("drops".into(), json!(drops));
     if let Some(k) = o.kill_at {
         let mut restart = restart_json(&inputs.robots[k.robot - 1]);
@@ -539,7 +566,7 @@ pub fn text(report: &Value) -> String {
         cell(&report["measured_s"], 1), c["settle_s"],
     );
     out.push_str(&format!(
-        "{:<7} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>7} {:>6}  drops\n",
+        "{:<7} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>7} {:>6} {:>6} {:>8}  drops\n",
         "robot",
         "trk med",
         "trk mean",
@@ -549,7 +576,9 @@ pub fn text(report: &Value) -> String {
         "age med",
         "age p99",
         "rx/s",
-        "E"
+        "E",
+        "loss %",
+        "surplus"
     ));
     let row = |name: String, r: &Value| {
         let drops = r["drops"]
@@ -562,7 +591,7 @@ pub fn text(report: &Value) -> String {
             })
             .unwrap_or_default();
         format!(
-            "{:<7} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>7} {:>6}  {}\n",
+            "{:<7} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>7} {:>6} {:>6} {:>8}  {}\n",
             name,
             cell(&r["median_tracking_error_m"], 3),
             cell(&r["mean_tracking_error_m"], 3),
@@ -573,7 +602,16 @@ pub fn text(report: &Value) -> String {
             cell(&r["p99_age_ms"], 0),
             cell(&r.get("received_per_s").cloned().unwrap_or(Value::Null), 1),
             cell(&r["efficiency"], 3),
-            drops
+            cell(
+                &(r["loss_rate"].as_f64().unwrap_or(f64::NAN) * 100.0).into(),
+                1
+            ),
+            r["surplus_parity"].to_string(),
+            if drops.is_empty() {
+                "none".into()
+            } else {
+                drops
+            }
         )
     };
     for r in report["robots"].as_array().into_iter().flatten() {
@@ -784,6 +822,50 @@ mod tests {
         assert!(c_phys.as_f64() > c.as_f64(), "{c} {c_phys}");
         assert_eq!(r["efficiency_phys"], r["efficiency"]);
         assert!(text(&r).contains("efficiency_phys"));
+    }
+
+    #[test]
+    fn surplus_parity_is_no_drop_and_loss_is_per_robot() {
+        let mut robots: Vec<RobotMeasures> = (1..=3).map(|k| robot(k, 20.0, 0.0, 0.1)).collect();
+        robots[0].datagrams = Some((50, 950));
+        robots[0].surplus_parity = 7;
+        robots[1].datagrams = Some((0, 1000));
+        robots[1].drops = [("stale".to_owned(), 2)].into();
+        robots[2].datagrams = Some((150, 850));
+        let r = report(&robots, None);
+        let per: Vec<(Value, Value)> = (0..3)
+            .map(|i| {
+                (
+                    r["robots"][i]["loss_rate"].clone(),
+                    r["robots"][i]["surplus_parity"].clone(),
+                )
+            })
+            .collect();
+        assert_eq!(
+            per,
+            [
+                (json!(0.05), json!(7)),
+                (json!(0.0), json!(0)),
+                (json!(0.15), json!(0))
+            ]
+        );
+        assert_eq!(
+            (r["loss_rate"].clone(), r["surplus_parity"].clone()),
+            (json!(0.0667), json!(7))
+        );
+        assert!(r["robots"][0]["drops"].as_object().unwrap().is_empty());
+        let text = text(&r);
+        let rows: Vec<&str> = text.lines().collect();
+        assert!(rows[1].ends_with("loss %  surplus  drops"), "{text}");
+        assert!(rows[2].ends_with("   5.0        7  none"), "{text}");
+        assert!(rows[3].ends_with("   0.0        0  stale 2"), "{text}");
+        // A robot whose daemon did not answer: its loss and the team's are unknown.
+        robots[2].datagrams = None;
+        let r = report(&robots, None);
+        assert_eq!(
+            (r["robots"][2]["loss_rate"].clone(), r["loss_rate"].clone()),
+            (Value::Null, Value::Null)
+        );
     }
 
     #[test]

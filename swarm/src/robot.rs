@@ -18,7 +18,7 @@ use crate::body::{formation_error, Body, Trace};
 use crate::camera::Camera;
 use crate::capture::CameraFeed;
 use crate::children::Child;
-use crate::counters::WindowCounter;
+use crate::counters::WindowCounts;
 use crate::estimates::{score, to_estimate, Estimates};
 use crate::kinematics::PlanarPose;
 use crate::link::{Link, PoseEvent};
@@ -52,9 +52,8 @@ pub(crate) struct RobotSim {
     pub(crate) daemon: Option<Child>,
     pub(crate) link: Option<Link>,
     pub(crate) restart: Restart,
-    /// Its daemons' embeddings received and sent in the measured window, over lifetimes.
-    pub(crate) received: WindowCounter,
-    pub(crate) sent: WindowCounter,
+    /// Its daemons' counters in the measured window, over lifetimes.
+    pub(crate) counts: WindowCounts,
     /// Drop counters of daemons that were killed, by reason.
     pub(crate) earlier_drops: BTreeMap<String, u64>,
     /// Arrival (CLOCK_MONOTONIC us) of the first status of the current run of statuses
@@ -99,8 +98,7 @@ impl RobotSim {
             daemon: None,
             link: None,
             restart: Restart::default(),
-            received: WindowCounter::default(),
-            sent: WindowCounter::default(),
+            counts: WindowCounts::default(),
             earlier_drops: BTreeMap::new(),
             silent_since_us: None,
             last_status_us: 0,

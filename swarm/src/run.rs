@@ -24,7 +24,7 @@ use covis_contract::api::{Peer, Status};
 use covis_contract::clock::monotonic_us;
 use covis_contract::keyfile;
 use covis_protocol::rng::{splitmix64, Rng};
-use covis_protocol::EndpointConfig;
+use covis_protocol::{DropReason, EndpointConfig, EndpointStats};
 use covis_sim_net::swarm::DeliveryBound;
 use serde_json::{json, Value};
 
@@ -436,10 +436,7 @@ impl<'a> Swarm<'a> {
         };
         // Final counters of the daemon about to die, so the window counts stay whole.
         let last = r.link.as_mut().and_then(|l| l.status().ok());
-        r.received
-            .lifetime_ends(last.as_ref().map(|s| s.stats.endpoint.embeddings_received));
-        r.sent
-            .lifetime_ends(last.as_ref().map(|s| s.stats.endpoint.embeddings_sent));
+        r.counts.lifetime_ends(last.as_ref());
         if let Some(s) = &last {
             merge_drops(&mut r.earlier_drops, s);
         }
@@ -495,12 +492,7 @@ impl<'a> Swarm<'a> {
     fn open_window(&mut self, t: f64) {
         for r in &mut self.robots {
             let now = r.link.as_mut().and_then(|l| l.status().ok());
-            r.received.open(
-                now.as_ref()
-                    .map_or(0, |s| s.stats.endpoint.embeddings_received),
-            );
-            r.sent
-                .open(now.as_ref().map_or(0, |s| s.stats.endpoint.embeddings_sent));
+            r.counts.open(now.as_ref());
         }
         self.window_opened_s = Some(t);
     }
@@ -856,14 +848,20 @@ fn scheduled(status: &Status) -> bool {
 /// What the report takes of robot `r`, its daemon's final status `fin` (None: down or not
 /// answering), the measured window `window_s` long (None: it never opened).
 fn measures(r: &RobotSim, fin: Option<&Status>, window_s: Option<f64>) -> RobotMeasures {
-    let rate = |c: &WindowCounter, count: fn(&Status) -> u64| {
-        let s = fin?;
-        Some(c.total(count(s)) as f64 / window_s?)
+    let total = |c: &WindowCounter, count: fn(&EndpointStats) -> u64| {
+        window_s?;
+        Some(c.total(count(&fin?.stats.endpoint)))
+    };
+    let rate = |c: &WindowCounter, count: fn(&EndpointStats) -> u64| {
+        Some(total(c, count)? as f64 / window_s?)
     };
     let mut drops = r.earlier_drops.clone();
     if let Some(s) = fin {
         merge_drops(&mut drops, s);
     }
+    // Fragments their message did not need (docs/swarm.md, "Surplus parity"): no drop.
+    let surplus_parity = drops.remove(DropReason::Redundant.as_str()).unwrap_or(0);
+    let c = &r.counts;
     let scored = &r.estimates.scored;
     RobotMeasures {
         number: r.number,
@@ -875,9 +873,12 @@ fn measures(r: &RobotSim, fin: Option<&Status>, window_s: Option<f64>) -> RobotM
         estimate_deg: scored.iter().map(|x| x.error_deg).collect(),
         leader_age_ms: scored.iter().map(|x| x.age_ms).collect(),
         ages_ms: r.estimates.ages_ms.clone(),
-        received_per_s: rate(&r.received, |s| s.stats.endpoint.embeddings_received),
-        sent_per_s: rate(&r.sent, |s| s.stats.endpoint.embeddings_sent),
+        received_per_s: rate(&c.received, |s| s.embeddings_received),
+        sent_per_s: rate(&c.sent, |s| s.embeddings_sent),
+        datagrams: total(&c.missed, |s| s.datagrams_missed)
+            .zip(total(&c.accepted, |s| s.datagrams_accepted)),
         drops,
+        surplus_parity,
         modes: Mode::ALL
             .iter()
             .map(|&m| (m.name(), r.trace.ticks_in(m)))
@@ -957,7 +958,6 @@ mod tests {
 
     use super::*;
     use crate::fixtures::{drops, status};
-    use covis_protocol::DropReason;
 
     #[test]
     fn a_daemon_is_scheduled_once_it_sends_on_its_schedule() {
@@ -995,20 +995,29 @@ mod tests {
         let mut r = follower();
         // The window opened with the first daemon at 100 received, 50 sent; it was killed
         // at 400 and 350 with 2 stale drops; its successor ends at 150 and 140.
-        r.received.open(100);
-        r.sent.open(50);
+        // Of its datagrams, 1000 accepted and 10 missed in the first lifetime, 500 and 40
+        // in the second.
+        let mut first = status();
+        first.stats.endpoint.embeddings_received = 100;
+        first.stats.endpoint.embeddings_sent = 50;
+        r.counts.open(Some(&first));
         let mut killed = status();
         killed.stats.endpoint.embeddings_received = 400;
         killed.stats.endpoint.embeddings_sent = 350;
+        (
+            killed.stats.endpoint.datagrams_accepted,
+            killed.stats.endpoint.datagrams_missed,
+        ) = (1000, 10);
         killed.stats.endpoint.drops = drops(&[(DropReason::Stale, 2)]);
-        r.received
-            .lifetime_ends(Some(killed.stats.endpoint.embeddings_received));
-        r.sent
-            .lifetime_ends(Some(killed.stats.endpoint.embeddings_sent));
+        r.counts.lifetime_ends(Some(&killed));
         merge_drops(&mut r.earlier_drops, &killed);
         let mut last = status();
         last.stats.endpoint.embeddings_received = 150;
         last.stats.endpoint.embeddings_sent = 140;
+        (
+            last.stats.endpoint.datagrams_accepted,
+            last.stats.endpoint.datagrams_missed,
+        ) = (500, 40);
         last.stats.endpoint.drops = drops(&[(DropReason::Stale, 1), (DropReason::Redundant, 7)]);
         r.trace.tracking = vec![(10.0, 0.5, 3.0), (10.02, 0.25, 4.0)];
         r.trace.modes = [(Mode::Tracking, 2), (Mode::Turning, 1)].into();
@@ -1022,7 +1031,9 @@ mod tests {
         assert_eq!(m.received_per_s, Some(45.0));
         assert_eq!(m.sent_per_s, Some(44.0));
         let drops: Vec<(&str, u64)> = m.drops.iter().map(|(k, v)| (k.as_str(), *v)).collect();
-        assert_eq!(drops, [("redundant", 7), ("stale", 3)]);
+        assert_eq!(drops, [("stale", 3)], "surplus parity is no drop");
+        assert_eq!(m.surplus_parity, 7);
+        assert_eq!(m.datagrams, Some((50, 1500)));
         assert_eq!(
             (m.tracking_m, m.tracking_deg),
             (vec![0.5, 0.25], vec![3.0, 4.0])
@@ -1041,6 +1052,7 @@ mod tests {
         // Its daemon not answering at the end: no rates, the killed lifetimes' drops only.
         let down = measures(&r, None, Some(10.0));
         assert_eq!((down.received_per_s, down.sent_per_s), (None, None));
+        assert_eq!(down.datagrams, None);
         assert_eq!(down.drops, r.earlier_drops);
         // The window never opened: no rates either.
         assert_eq!(measures(&r, Some(&last), None).received_per_s, None);

@@ -1,6 +1,7 @@
 //! The live table printed every `--table-every` seconds: per robot, its formation error now
 //! (from the true poses), its controller's mode, the median age of its recent pose events
-//! and what its daemon's latest status says (receive rate, slot).
+//! and what its daemon's latest status says (receive rate, loss over its live peers' loss
+//! windows, slot).
 
 use covis_contract::api::Status;
 
@@ -26,18 +27,20 @@ pub(crate) struct Row {
 }
 
 impl Row {
-    /// The receive rate and `slot/cycle` cells (`-` for no slot; `down` without a status).
-    fn daemon_cells(&self) -> (f64, String) {
+    /// The receive rate, loss in percent and `slot/cycle` cells (`-` for no slot; `down`
+    /// without a status).
+    fn daemon_cells(&self) -> (f64, f64, String) {
         match &self.status {
             Some(s) => (
                 s.receive_rate_hz,
+                s.loss_rate * 100.0,
                 format!(
                     "{}/{}",
                     s.scheduler.slot.map_or("-".into(), |x| x.to_string()),
                     s.scheduler.cycle_slots
                 ),
             ),
-            None => (f64::NAN, "down".into()),
+            None => (f64::NAN, f64::NAN, "down".into()),
         }
     }
 }
@@ -45,20 +48,21 @@ impl Row {
 /// The table at run time `t`, one line per row under a header (no final newline).
 pub(crate) fn render(t: f64, rows: &[Row]) -> String {
     let mut out = format!(
-        "t {t:5.1} s   {:<6} {:>9} {:>8} {:>9} {:>8} {:>7} {:>9}\n",
-        "robot", "error m", "head deg", "mode", "age ms", "rx/s", "slot"
+        "t {t:5.1} s   {:<6} {:>9} {:>8} {:>9} {:>8} {:>7} {:>6} {:>9}\n",
+        "robot", "error m", "head deg", "mode", "age ms", "rx/s", "loss %", "slot"
     );
     for r in rows {
-        let (rx, slot) = r.daemon_cells();
+        let (rx, loss, slot) = r.daemon_cells();
         let role = if r.leader { "L" } else { " " };
         out.push_str(&format!(
-            "             {:<6} {:>9} {:>8} {:>9} {:>8} {:>7} {:>9}\n",
+            "             {:<6} {:>9} {:>8} {:>9} {:>8} {:>7} {:>6} {:>9}\n",
             format!("{}{}", r.number, role),
             fixed(r.error_m, 2),
             fixed(r.heading_deg, 1),
             r.mode,
             fixed(r.age_ms, 0),
             fixed(rx, 1),
+            fixed(loss, 1),
             slot
         ));
     }
@@ -76,6 +80,7 @@ mod tests {
         let mut unslotted = status();
         unslotted.scheduler.slot = None;
         unslotted.receive_rate_hz = 3.26;
+        unslotted.loss_rate = 0.064;
         let rows = [
             Row {
                 number: 1,
@@ -106,10 +111,10 @@ mod tests {
             },
         ];
         let want = [
-            "t  12.5 s   robot    error m head deg      mode   age ms    rx/s      slot",
-            "             1L             -        -    leader       48    14.5       2/4",
-            "             2           0.12      4.6  tracking        -     3.3       -/4",
-            "             10          1.00    180.0   holding        0       -      down",
+            "t  12.5 s   robot    error m head deg      mode   age ms    rx/s loss %      slot",
+            "             1L             -        -    leader       48    14.5    0.0       2/4",
+            "             2           0.12      4.6  tracking        -     3.3    6.4       -/4",
+            "             10          1.00    180.0   holding        0       -      -      down",
         ]
         .join("\n");
         assert_eq!(render(12.5, &rows), want);

@@ -89,6 +89,44 @@ fn embeddings_arrive_intact_at_every_other_daemon() {
         .request(&json!({"op": "peers"}), &[])
         .unwrap();
     assert_eq!(p["peers"].as_array().unwrap().len(), 2, "{p:?}");
+    // The link figures arrive: daemon 1 published at about 15 Hz until just now; its loss
+    // window holds its last 256 datagrams.
+    let one = p["peers"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|x| x["node_id"] == 1)
+        .unwrap();
+    let rate = one["receive_rate_hz"].as_f64().unwrap();
+    assert!((5.0..=20.0).contains(&rate), "{one}");
+    assert_eq!(one["loss_window"], 256, "{one}");
+    let loss = one["loss_rate"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&loss), "{one}");
+    // The window's missed counters are among all those missed.
+    let in_window = loss * 256.0;
+    assert_eq!(in_window.fract(), 0.0, "{one}");
+    assert!(
+        in_window as u64 <= one["datagrams_missed"].as_u64().unwrap(),
+        "{one}"
+    );
+    assert!(
+        s["loss_rate"]
+            .as_f64()
+            .is_some_and(|l| (0.0..=1.0).contains(&l)),
+        "{s:?}"
+    );
+    let out = std::process::Command::new(bin("covisd"))
+        .args(["peers", "--socket"])
+        .arg(&daemons[1].socket)
+        .output()
+        .unwrap();
+    let table = String::from_utf8_lossy(&out.stdout);
+    let header = table.lines().next().unwrap_or_default();
+    assert!(
+        header.contains("loss %") && header.contains("rx Hz"),
+        "{table}"
+    );
+    assert_eq!(table.lines().count(), 3, "{table}");
 }
 
 #[test]
