@@ -317,3 +317,46 @@ pub fn client_command(cmd: &str, args: &[String]) -> Result<(), String> {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_peer_table_shows_each_peers_link_quality() {
+        let peer = Peer {
+            node_id: 3,
+            boot_epoch: "00000000000000cd".into(),
+            lost: false,
+            last_heard_ms: 12.5,
+            datagrams_accepted: 900,
+            embeddings_received: 150,
+            loss_rate: 0.125,
+            loss_window: 256,
+            datagrams_missed: 41,
+            receive_rate_hz: 14.0,
+            slot: Some(2),
+            cycle_slots: Some(8),
+            rate_hz: Some(15.0),
+        };
+        let table = format_peers(&[peer]);
+        let want = [
+            "      node            epoch  lost   heard ms  datagrams embeddings loss % of last rx Hz  missed  slot rate Hz",
+            "         3 00000000000000cd false       12.5        900        150   12.5     256  14.0      41     2    15.0",
+        ];
+        assert_eq!(table.lines().collect::<Vec<_>>(), want);
+    }
+
+    #[test]
+    fn surplus_parity_is_shown_apart_from_the_drops() {
+        let mut drops = DropCounts::default();
+        (0..7).for_each(|_| drops.add(DropReason::Redundant));
+        assert_eq!(drops_and_surplus(&drops), ("none".to_owned(), 7));
+        drops.add(DropReason::Stale);
+        drops.add(DropReason::AuthFailed);
+        assert_eq!(
+            drops_and_surplus(&drops),
+            ("auth_failed 1, stale 1".to_owned(), 7)
+        );
+    }
+}

@@ -18,8 +18,8 @@ fn verify_and_rate(gpu: bool) -> (String, f64) {
     let dir = covis_tests::TempDir::new(if gpu { "unit-gpu" } else { "unit" });
     let deploy = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy");
     let unit = std::fs::read_to_string(format!("{deploy}/covisd.service")).unwrap();
-    assert!(unit.contains("ExecStart=/usr/local/bin/covisd run"));
-    let local = unit.replace("/usr/local/bin/covisd", env!("CARGO_BIN_EXE_covisd"));
+    assert!(unit.contains("ExecStart=/usr/bin/covisd run"));
+    let local = unit.replace("/usr/bin/covisd", env!("CARGO_BIN_EXE_covisd"));
     let path = dir.path("covisd.service");
     std::fs::write(&path, local).unwrap();
     if gpu {
