@@ -72,6 +72,11 @@ fn three_robots_hold_the_formation_and_every_daemon_delivers() {
         // Every daemon sent and received embeddings: 15 Hz from each of 2 peers is 30/s.
         assert!(f(&robot["received_per_s"]) > 20.0, "{robot}");
         assert!(f(&robot["sent_per_s"]) > 12.0, "{robot}");
+        // The link figures arrive: a loss rate (the channel model loses a few per cent at
+        // most here) and, with one parity datagram per embedding, surplus parity, not a drop.
+        assert!((0.0..0.1).contains(&f(&robot["loss_rate"])), "{robot}");
+        assert!(robot["surplus_parity"].as_u64() > Some(100), "{robot}");
+        assert!(robot["drops"].get("redundant").is_none(), "{robot}");
         if robot["role"] == "follower" {
             // Started up to 0.57 m and 14 degrees off their places.
             assert!(f(&robot["median_tracking_error_m"]) < 0.25, "{robot}");
