@@ -469,7 +469,10 @@ fn for_real_a_missing_interface_and_a_port_in_use() {
 
     // Bad arguments and configs: one line, non-zero.
     for (args, needle) in [
-        (vec!["--config"], "a value is required for '--config <FILE>'"),
+        (
+            vec!["--config"],
+            "a value is required for '--config <FILE>'",
+        ),
         (vec!["--bogus", "x"], "unexpected argument '--bogus'"),
         (vec![], "--config <FILE>"),
         (vec!["--config", "/nonexistent.toml"], "cannot read"),
