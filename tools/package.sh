@@ -35,6 +35,9 @@ check() {
   contents="$(dpkg-deb --contents "$deb" | awk '{print $NF}' | sed 's#^\./#/#')"
   for f in /usr/bin/covisd /usr/lib/systemd/system/covisd.service /etc/covisd/covisd.toml \
       /usr/share/doc/covisd/examples/covisd-gpu.conf /usr/share/doc/covisd/README.md \
+      /usr/lib/systemd/system/covis-ibss@.service /usr/lib/covisd/covis-ibss \
+      /usr/share/doc/covisd/examples/ibss-wlan0.conf \
+      /usr/share/doc/covisd/examples/90-covis-unmanaged.conf \
       /usr/share/doc/covisd/deployment.md /usr/share/doc/covisd/local-api.md \
       /usr/share/doc/covisd/protocol.md /usr/share/doc/covisd/LICENSE-APACHE \
       /usr/share/doc/covisd/LICENSE-MIT /usr/share/doc/covisd/copyright; do

@@ -86,14 +86,14 @@ fn ibss_unit_verifies_and_is_hardened() {
     let deploy = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy");
     let unit = std::fs::read_to_string(format!("{deploy}/covis-ibss@.service")).unwrap();
     for needle in [
-        "ExecStart=/usr/local/lib/covisd/covis-ibss join %i /etc/covisd/ibss-%i.conf",
+        "ExecStart=/usr/lib/covisd/covis-ibss join %i /etc/covisd/ibss-%i.conf",
         "Before=covisd.service",
         "BindsTo=sys-subsystem-net-devices-%i.device",
     ] {
         assert!(unit.contains(needle), "{needle:?} missing");
     }
     let local = unit.replace(
-        "/usr/local/lib/covisd/covis-ibss",
+        "/usr/lib/covisd/covis-ibss",
         &format!("{deploy}/covis-ibss"),
     );
     std::fs::write(dir.path("covis-ibss@.service"), local).unwrap();
