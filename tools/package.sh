@@ -17,13 +17,17 @@ fi
 arch="$(dpkg --print-architecture)"
 args=("$@")
 for ((i = 0; i < ${#args[@]}; i++)); do
-  if [[ ${args[i]} == --target ]]; then
-    case "${args[i + 1]:-}" in
-      aarch64-*) arch=arm64 ;;
-      x86_64-*) arch=amd64 ;;
-      *) echo "package.sh: no dpkg architecture known for target ${args[i + 1]:-(none)}" >&2; exit 2 ;;
-    esac
-  fi
+  target=""
+  case "${args[i]}" in
+    --target) target="${args[i + 1]:-(none)}" ;;
+    --target=*) target="${args[i]#--target=}" ;;
+  esac
+  case "$target" in
+    "") ;;
+    aarch64-*) arch=arm64 ;;
+    x86_64-*) arch=amd64 ;;
+    *) echo "package.sh: no dpkg architecture known for target $target" >&2; exit 2 ;;
+  esac
 done
 
 deb="$(nice cargo deb -p covisd --locked "$@" | tail -n 1)"
@@ -50,6 +54,10 @@ check() {
   for script in prerm postrm; do
     dpkg-deb --info "$deb" "$script" >/dev/null 2>&1 || { echo "$deb: no $script"; bad=1; }
   done
+  # cargo-deb's $auto needs dpkg-shlibdeps (dpkg-dev); without it the package would
+  # silently depend on nothing of the C library.
+  grep -q 'libc6' <<<"$(dpkg-deb --field "$deb" Depends)" ||
+    { echo "$deb: Depends names no libc6 (is dpkg-dev installed?)"; bad=1; }
   local got_arch
   got_arch="$(dpkg-deb --field "$deb" Architecture)"
   [[ $got_arch == "$want_arch" ]] || { echo "$deb: architecture $got_arch, not $want_arch"; bad=1; }

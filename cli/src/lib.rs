@@ -105,6 +105,27 @@ impl fmt::Display for Error {
     }
 }
 
+/// The longest time an option may give, in seconds (about 31 years): every such value then
+/// fits a `Duration`, whose conversion from a larger or non-finite number panics.
+pub const MAX_SECONDS: f64 = 1e9;
+
+/// A clap value parser for a time in seconds: a finite number from 0 to [`MAX_SECONDS`].
+pub fn seconds(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(s) if (0.0..=MAX_SECONDS).contains(&s) => Ok(s),
+        _ => Err(format!("want seconds from 0 to {MAX_SECONDS:e}")),
+    }
+}
+
+/// A clap value parser for a rate in Hz: a finite number from 0.001 (a period of at most
+/// 1000 s) to 1 000 000.
+pub fn hertz(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(hz) if (1e-3..=1e6).contains(&hz) => Ok(hz),
+        _ => Err("want a rate in Hz from 0.001 to 1000000".into()),
+    }
+}
+
 /// Writes `text` to standard output as it is and flushes it (so a stream shows at once and
 /// a closed pipe is noticed at once).
 pub fn out(text: impl fmt::Display) -> Result<(), Error> {

@@ -338,6 +338,9 @@ impl IbssConf {
             let Some((key, value)) = line.split_once('=') else {
                 return Err(at(n, format!("expected KEY=VALUE: {line}")));
             };
+            if value.is_empty() && ["BSSID", "REGDOM", "ADDRESS"].contains(&key) {
+                continue; // set but empty is unset, as the join script reads it
+            }
             if value.is_empty() || value.contains(|c: char| c.is_whitespace() || "\"'".contains(c))
             {
                 return Err(at(
@@ -395,10 +398,19 @@ pub enum PortProbe {
     Free,
     /// In use, and the configured API socket answers: the covisd of this config holds it.
     HeldByCovisd,
+    /// In use, and the configured API socket exists but refuses this user (not in the
+    /// socket's group): most likely covisd, not confirmed.
+    HeldByUnconfirmed,
     /// In use by some other program.
     InUse,
     /// The probe failed otherwise.
     Failed(String),
+}
+
+/// Whether connecting to the API socket failed for lack of permission (the socket is there).
+fn api_socket_refuses_us(e: &covis_contract::ClientError) -> bool {
+    matches!(e, covis_contract::ClientError::Connect { source, .. }
+        if source.kind() == std::io::ErrorKind::PermissionDenied)
 }
 
 /// Binds the port on all addresses (without SO_REUSEADDR, so any holder makes it fail).
@@ -408,6 +420,7 @@ pub fn probe_port(port: u16, api_socket: &Path) -> PortProbe {
         Err(e) if e.kind() == std::io::ErrorKind::AddrInUse => {
             match covis_contract::Client::connect(api_socket) {
                 Ok(_) => PortProbe::HeldByCovisd,
+                Err(e) if api_socket_refuses_us(&e) => PortProbe::HeldByUnconfirmed,
                 Err(_) => PortProbe::InUse,
             }
         }
@@ -693,6 +706,11 @@ fn port_check(setup: &Setup, seen: &Observed) -> Finding {
             "UDP port {port} is held by the covisd running here (its API socket {} answers)",
             setup.config.api.socket.display()
         )),
+        PortProbe::HeldByUnconfirmed => Outcome::Ok(format!(
+            "UDP port {port} is held, most likely by covisd: its API socket {} is there but \
+             refuses this user (not in its group), so not confirmed",
+            setup.config.api.socket.display()
+        )),
         PortProbe::InUse => Outcome::Fail(format!(
             "UDP port {port} is already in use by another program (`ss -ulpn 'sport = :{port}'`)"
         )),
@@ -752,11 +770,11 @@ pub fn observe(setup: &Setup) -> Observed {
 
 /// `covisd doctor --config FILE [--ibss FILE]`: prints one line per check; an error if any
 /// failed (or the configuration is bad).
-pub fn command(config: &Path, ibss: Option<PathBuf>) -> Result<(), String> {
+pub fn command(config: &Path, ibss: Option<PathBuf>) -> Result<(), covis_cli::Error> {
     let setup = setup(config, ibss)?;
     let findings = checks(&setup, &observe(&setup));
     for f in &findings {
-        println!("{f}");
+        covis_cli::line(f)?;
     }
     let failed = findings
         .iter()
@@ -764,6 +782,6 @@ pub fn command(config: &Path, ibss: Option<PathBuf>) -> Result<(), String> {
         .count();
     match failed {
         0 => Ok(()),
-        n => Err(format!("doctor: {n} of {} checks failed", findings.len())),
+        n => Err(format!("doctor: {n} of {} checks failed", findings.len()).into()),
     }
 }

@@ -360,6 +360,16 @@ fn address_and_port_failures() {
     let mut o = healthy();
     o.port = PortProbe::InUse;
     fails_only(&s, &o, "port", &["7401 is already in use"]);
+    // A user outside the socket's group cannot ask covisd: held, not confirmed, not a fault.
+    o.port = PortProbe::HeldByUnconfirmed;
+    let port = checks(&s, &o)
+        .into_iter()
+        .find(|f| f.check == "port")
+        .unwrap();
+    assert!(
+        matches!(&port.outcome, Outcome::Ok(t) if t.contains("most likely by covisd")),
+        "{port}"
+    );
     // A missing IBSS conf fails the checks that compare with it (the multicast rate is the
     // join record's).
     let mut missing = setup(CONFIG_24, CONF, Some(CONF));

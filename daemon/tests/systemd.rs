@@ -86,7 +86,7 @@ fn ibss_unit_verifies_and_is_hardened() {
     let deploy = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy");
     let unit = std::fs::read_to_string(format!("{deploy}/covis-ibss@.service")).unwrap();
     for needle in [
-        "ExecStart=/usr/lib/covisd/covis-ibss join %i /etc/covisd/ibss-%i.conf",
+        "ExecStart=/usr/lib/covisd/covis-ibss join %I /etc/covisd/ibss-%I.conf",
         "Before=covisd.service",
         "BindsTo=sys-subsystem-net-devices-%i.device",
     ] {

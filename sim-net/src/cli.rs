@@ -14,7 +14,8 @@ use crate::medium::MediumConfig;
 use crate::phy::{Band, ChannelAccess, Phy, Rate};
 
 /// The medium options: `--rate-mbps`, `--band`, `--access`, `--propagation`, `--queue`, and
-/// the loss options ([`LossArgs`]). An option left out keeps the base configuration's value.
+/// the loss options ([`LossArgs`]). An option left out keeps the base configuration's value,
+/// except the band (5 GHz unless given; 2.4 GHz for DSSS) and the loss (none unless given).
 #[derive(Clone, Debug, Default, PartialEq, Args)]
 pub struct MediumArgs {
     /// 802.11 multicast rate, Mbit/s: 1 (802.11b DSSS, at 2.4 GHz) or 6, 9, 12, 18, 24, 36,

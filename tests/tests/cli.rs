@@ -165,6 +165,33 @@ fn a_sweep_names_what_it_is_missing_and_rates_are_the_modelled_ones() {
         &["--burst-loss", "0.5"],
         &["'--burst-loss <P:BURST>': want P:BURST"],
     );
+    // Times and rates that no `Duration` holds, and an empty load, are usage errors, not
+    // panics.
+    usage_error(
+        "covis-air",
+        &["--duration", "1e20"],
+        &["want seconds from 0"],
+    );
+    usage_error(
+        "covis-air",
+        &["--duration", "NaN"],
+        &["want seconds from 0"],
+    );
+    usage_error(
+        "covis-air",
+        &["load", "--hub", "127.0.0.1:9", "--hz", "1e-12"],
+        &["want a rate in Hz"],
+    );
+    usage_error(
+        "covis-air",
+        &["load", "--hub", "127.0.0.1:9", "--nodes", "0"],
+        &["'--nodes <N>'"],
+    );
+    usage_error(
+        "covis-infer",
+        &["bev-bench", "--camera-hz", "0"],
+        &["want a rate in Hz"],
+    );
 }
 
 #[test]

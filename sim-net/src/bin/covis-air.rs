@@ -49,7 +49,7 @@ struct HubArgs {
     #[arg(long, value_name = "S", default_value_t = 1)]
     seed: u64,
     /// Serve this long, seconds (0: until killed)
-    #[arg(long, value_name = "SECONDS", default_value_t = 0.0)]
+    #[arg(long, value_name = "SECONDS", default_value_t = 0.0, value_parser = covis_cli::seconds)]
     duration: f64,
     /// Busy-wait this long before each delivery, microseconds (CPU for punctuality)
     #[arg(long, value_name = "US", default_value_t = DEFAULT_SPIN_US)]
@@ -67,10 +67,10 @@ struct LoadArgs {
     #[arg(long, value_name = "ADDR")]
     hub: String,
     /// Daemons to play
-    #[arg(long, value_name = "N", default_value_t = 16)]
+    #[arg(long, value_name = "N", default_value_t = 16, value_parser = clap::value_parser!(u32).range(1..))]
     nodes: u32,
     /// Embeddings per second of each
-    #[arg(long, value_name = "HZ", default_value_t = 15.0)]
+    #[arg(long, value_name = "HZ", default_value_t = 15.0, value_parser = covis_cli::hertz)]
     hz: f64,
     /// Datagrams per embedding
     #[arg(long, value_name = "N", default_value_t = 5)]
@@ -79,7 +79,7 @@ struct LoadArgs {
     #[arg(long, value_name = "BYTES", default_value_t = 1253)]
     payload: usize,
     /// Seconds to play
-    #[arg(long, value_name = "SECONDS", default_value_t = 10.0)]
+    #[arg(long, value_name = "SECONDS", default_value_t = 10.0, value_parser = covis_cli::seconds)]
     duration: f64,
     /// Seed of the phases
     #[arg(long, value_name = "S", default_value_t = 1)]
@@ -96,9 +96,6 @@ fn main() -> ExitCode {
 
 fn hub(a: &HubArgs) -> Result<(), Error> {
     let (listen, seed, spin_us) = (&a.listen, a.seed, a.spin_us);
-    if !(a.duration.is_finite() && a.duration >= 0.0) {
-        return Err(Error::Usage("--duration: want seconds, 0 or more".into()));
-    }
     // The daemons bring real jitter and drift: the hub adds none.
     let config = a.medium.config(MediumConfig {
         host: HostConfig::ideal(),
@@ -116,8 +113,8 @@ fn hub(a: &HubArgs) -> Result<(), Error> {
 fn load(a: &LoadArgs) -> Result<(), Error> {
     let (hub, nodes, hz, datagrams, payload, duration) =
         (&a.hub, a.nodes, a.hz, a.datagrams, a.payload, a.duration);
-    if !(hz > 0.0 && duration > 0.0 && hz.is_finite() && duration.is_finite()) {
-        return Err(Error::Usage("--hz and --duration must be positive".into()));
+    if duration == 0.0 {
+        return Err(Error::Usage("--duration: want more than 0 seconds".into()));
     }
     let io = |e: std::io::Error| Error::Failed(e.to_string());
     let sockets: Vec<UdpSocket> = (0..nodes)

@@ -193,10 +193,10 @@ pub struct BevBench {
     #[arg(long, value_name = "N", default_value_t = 16)]
     pub delay_peers: usize,
     /// Camera rate of the pose-delay part, Hz
-    #[arg(long, value_name = "HZ", default_value_t = 15.0)]
+    #[arg(long, value_name = "HZ", default_value_t = 15.0, value_parser = covis_cli::hertz)]
     pub camera_hz: f64,
     /// Length of the pose-delay part, seconds
-    #[arg(long, value_name = "S", default_value_t = 10.0)]
+    #[arg(long, value_name = "S", default_value_t = 10.0, value_parser = covis_cli::seconds)]
     pub seconds: f64,
     /// One JSON object a line
     #[arg(long)]
