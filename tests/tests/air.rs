@@ -13,14 +13,16 @@ use covis_tests::*;
 use serde_json::{json, Value};
 
 /// Subscribes to embeddings at `d` in a thread; returns the payloads from `from` seen
-/// within `limit`, stopping once `want` match `published` (checked by the caller).
+/// within `limit`, stopping at 5 (checked against what was published by the caller). The
+/// once-a-second `stats` events keep the loop checking `limit` while no embedding comes (a
+/// loaded machine may take seconds to form the schedule), with no read timeout to end it early.
 fn collect_embeddings(
     d: &Daemon,
     from: u32,
     limit: Duration,
 ) -> std::thread::JoinHandle<Vec<Vec<u8>>> {
     let mut c = d.client();
-    c.request(&json!({"op": "subscribe", "events": ["embedding"]}), &[])
+    c.subscribe(Some(vec!["embedding".into(), "stats".into()]))
         .unwrap();
     std::thread::spawn(move || {
         let start = Instant::now();
@@ -51,13 +53,17 @@ fn embeddings_arrive_intact_at_every_other_daemon() {
         .collect();
     let subs: Vec<_> = daemons[1..]
         .iter()
-        .map(|d| collect_embeddings(d, 1, Duration::from_secs(20)))
+        .map(|d| collect_embeddings(d, 1, Duration::from_secs(30)))
         .collect();
     let mut publisher = daemons[0].client();
     let mut published = HashSet::new();
     let start = Instant::now();
     let mut counter = 0;
-    while start.elapsed() < Duration::from_secs(8) {
+    // At least 8 s (the receive rate below is of the last second), and on while a subscriber
+    // still waits.
+    while start.elapsed() < Duration::from_secs(8)
+        || (start.elapsed() < Duration::from_secs(30) && subs.iter().any(|s| !s.is_finished()))
+    {
         let t = tensor(1, counter);
         publish(&mut publisher, &t);
         published.insert(t);
