@@ -580,40 +580,6 @@ pub fn text(report: &Value) -> String {
         "loss %",
         "surplus"
     ));
-    let row = |name: String, r: &Value| {
-        let drops = r["drops"]
-            .as_object()
-            .map(|d| {
-                d.iter()
-                    .map(|(k, v)| format!("{k} {v}"))
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            })
-            .unwrap_or_default();
-        format!(
-            "{:<7} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>7} {:>6} {:>6} {:>8}  {}\n",
-            name,
-            cell(&r["median_tracking_error_m"], 3),
-            cell(&r["mean_tracking_error_m"], 3),
-            cell(&r["median_heading_error_deg"], 1),
-            cell(&r["median_estimate_error_m"], 3),
-            cell(&r["median_estimate_heading_error_deg"], 1),
-            cell(&r["median_age_ms"], 0),
-            cell(&r["p99_age_ms"], 0),
-            cell(&r.get("received_per_s").cloned().unwrap_or(Value::Null), 1),
-            cell(&r["efficiency"], 3),
-            cell(
-                &(r["loss_rate"].as_f64().unwrap_or(f64::NAN) * 100.0).into(),
-                1
-            ),
-            r["surplus_parity"].to_string(),
-            if drops.is_empty() {
-                "none".into()
-            } else {
-                drops
-            }
-        )
-    };
     for r in report["robots"].as_array().into_iter().flatten() {
         let name = if r["role"] == "leader" {
             format!("{}L", r["robot"])
@@ -633,6 +599,60 @@ pub fn text(report: &Value) -> String {
         cell(&report["capacity_phys_per_s"], 1),
         cell(&report["efficiency_phys"], 3)
     ));
+    out.push_str(&disturbance_lines(report));
+    if let Some(v) = report.get("verdict") {
+        out.push_str(&verdict_text(v));
+    }
+    if let Some(b) = report.get("bev") {
+        out.push_str(&bev_text(report, b));
+    }
+    out
+}
+
+/// `{"a": 1, "b": 2}` as `a 1, b 2`, leaving out zero counts when `skip_zero`.
+fn counts(v: &Value, skip_zero: bool) -> String {
+    v.as_object()
+        .map(|d| {
+            d.iter()
+                .filter(|(_, n)| !(skip_zero && n.as_u64() == Some(0)))
+                .map(|(k, n)| format!("{k} {n}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        })
+        .unwrap_or_default()
+}
+
+/// One robot's (or the team's) row of the final table.
+fn row(name: String, r: &Value) -> String {
+    let drops = counts(&r["drops"], false);
+    format!(
+        "{:<7} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>7} {:>6} {:>6} {:>8}  {}\n",
+        name,
+        cell(&r["median_tracking_error_m"], 3),
+        cell(&r["mean_tracking_error_m"], 3),
+        cell(&r["median_heading_error_deg"], 1),
+        cell(&r["median_estimate_error_m"], 3),
+        cell(&r["median_estimate_heading_error_deg"], 1),
+        cell(&r["median_age_ms"], 0),
+        cell(&r["p99_age_ms"], 0),
+        cell(&r.get("received_per_s").cloned().unwrap_or(Value::Null), 1),
+        cell(&r["efficiency"], 3),
+        cell(
+            &(r["loss_rate"].as_f64().unwrap_or(f64::NAN) * 100.0).into(),
+            1
+        ),
+        r["surplus_parity"].to_string(),
+        if drops.is_empty() {
+            "none".into()
+        } else {
+            drops
+        }
+    )
+}
+
+/// The lines of what disturbed the run, where it was: `--kill-at`, `--hostile`, `--insider`.
+fn disturbance_lines(report: &Value) -> String {
+    let mut out = String::new();
     if let Some(k) = report.get("kill_at") {
         out.push_str(&format!(
             "kill-at: robot {} killed at {} s, restarted at {} s; scheduled {} s and tracking {} s after the restart\n",
@@ -645,28 +665,11 @@ pub fn text(report: &Value) -> String {
             "hostile: injector sent {} datagrams; daemons rejected {} ({}); forged or replayed accepted: {}\n",
             h["injector"]["sent"],
             h["rejected_total"],
-            h["rejected_by_reason"]
-                .as_object()
-                .map(|d| d
-                    .iter()
-                    .filter(|(_, v)| v.as_u64() != Some(0))
-                    .map(|(k, v)| format!("{k} {v}"))
-                    .collect::<Vec<_>>()
-                    .join(", "))
-                .unwrap_or_default(),
+            counts(&h["rejected_by_reason"], true),
             if h["forged_or_replayed_accepted"] == true { "YES" } else { "none" }
         ));
     }
     if let Some(i) = report.get("insider") {
-        let by_attack = i["injector"]["by_attack"]
-            .as_object()
-            .map(|d| {
-                d.iter()
-                    .map(|(k, v)| format!("{k} {v}"))
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            })
-            .unwrap_or_default();
         let offsets: Vec<String> = i["robots"]
             .as_array()
             .into_iter()
@@ -674,16 +677,11 @@ pub fn text(report: &Value) -> String {
             .map(|r| format!("{} s", cell(&r["network_offset_s"], 3)))
             .collect();
         out.push_str(&format!(
-            "insider: sent {} datagrams ({by_attack}); network offsets at the end: {}\n",
+            "insider: sent {} datagrams ({}); network offsets at the end: {}\n",
             i["injector"]["sent"],
+            counts(&i["injector"]["by_attack"], false),
             offsets.join(", ")
         ));
-    }
-    if let Some(v) = report.get("verdict") {
-        out.push_str(&verdict_text(v));
-    }
-    if let Some(b) = report.get("bev") {
-        out.push_str(&bev_text(report, b));
     }
     out
 }
