@@ -7,6 +7,7 @@ use std::net::{Ipv4Addr, UdpSocket};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+use covis_tests::ip;
 use covisd::config::Config;
 use covisd::doctor::*;
 use covisd::sys::InterfaceAddr;
@@ -504,42 +505,21 @@ fn is_root() -> bool {
     unsafe { libc::geteuid() == 0 }
 }
 
-/// A network namespace, deleted on drop (with its veth).
-struct Netns(String);
-
-impl Drop for Netns {
-    fn drop(&mut self) {
-        let _ = Command::new("ip").args(["netns", "del", &self.0]).status();
-    }
-}
-
-fn ip(args: &[&str]) {
-    let out = Command::new("ip")
-        .args(args)
-        .output()
-        .expect("iproute2 `ip`");
-    assert!(
-        out.status.success(),
-        "ip {}: {}",
-        args.join(" "),
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
-
 #[test]
 fn for_real_a_veth_is_not_wireless() {
     if !is_root() {
         eprintln!("SKIPPED: network namespaces need root (CAP_NET_ADMIN)");
         return;
     }
-    let ns = Netns(format!("cvdoc{}", std::process::id() % 100_000));
-    ip(&["netns", "add", &ns.0]);
+    let ns = format!("cvdoc{}", std::process::id() % 100_000);
+    let _guard = covis_tests::Netns(vec![ns.clone()]);
+    ip(&["netns", "add", &ns]);
     ip(&[
-        "-n", &ns.0, "link", "add", "eth0", "type", "veth", "peer", "name", "eth1",
+        "-n", &ns, "link", "add", "eth0", "type", "veth", "peer", "name", "eth1",
     ]);
     ip(&[
         "-n",
-        &ns.0,
+        &ns,
         "addr",
         "add",
         "10.77.0.1/24",
@@ -548,12 +528,12 @@ fn for_real_a_veth_is_not_wireless() {
         "dev",
         "eth0",
     ]);
-    ip(&["-n", &ns.0, "link", "set", "eth0", "up"]);
-    ip(&["-n", &ns.0, "link", "set", "eth1", "up"]);
+    ip(&["-n", &ns, "link", "set", "eth0", "up"]);
+    ip(&["-n", &ns, "link", "set", "eth1", "up"]);
     let dir = covis_tests::TempDir::new("doctor-veth");
     let config = dir.path("covisd.toml");
     std::fs::write(&config, "interface = \"eth0\"\n").unwrap();
-    let out = doctor(&["--config", config.to_str().unwrap()], Some(&ns.0));
+    let out = doctor(&["--config", config.to_str().unwrap()], Some(&ns));
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(!out.status.success(), "{text}");
     assert!(line(&text, "interface").starts_with("ok"), "{text}");

@@ -5,35 +5,10 @@
 //! tests say so and do nothing.
 
 use std::collections::HashSet;
-use std::process::Command;
 use std::time::{Duration, Instant};
 
 use covis_tests::*;
 use serde_json::json;
-
-/// Namespaces made by this test, deleted on drop (with their veths and bridge).
-struct Netns(Vec<String>);
-
-impl Drop for Netns {
-    fn drop(&mut self) {
-        for ns in &self.0 {
-            let _ = Command::new("ip").args(["netns", "del", ns]).status();
-        }
-    }
-}
-
-fn ip(args: &[&str]) {
-    let out = Command::new("ip")
-        .args(args)
-        .output()
-        .expect("iproute2 `ip`");
-    assert!(
-        out.status.success(),
-        "ip {}: {}",
-        args.join(" "),
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
 
 /// Builds `ns0` (a bridge) and `ns1..=n`, each with `eth0` on the bridge at 10.77.0.i/24.
 fn build(n: usize, test: &str) -> Netns {
