@@ -46,7 +46,7 @@ pub enum TransportKind {
     Broadcast,
     /// UDP to an IPv4 multicast group, TTL 1.
     Multicast,
-    /// Through a `covis-air` hub on localhost (emulation).
+    /// Through a `covis-air` hub (emulation), on this machine or another host (`air_hub`).
     Air,
 }
 
@@ -601,8 +601,17 @@ impl Config {
                 "`interface` is required for the broadcast and multicast transports".into(),
             ));
         }
-        if self.transport == TransportKind::Air && self.node_id.is_none() {
-            return Err(err("`node_id` is required for the air transport".into()));
+        if self.transport == TransportKind::Air {
+            if self.node_id.is_none() {
+                return Err(err("`node_id` is required for the air transport".into()));
+            }
+            if !self.air_hub.is_ipv4() || self.air_hub.ip().is_unspecified() {
+                return Err(err(format!(
+                    "`air_hub` {} is not an IPv4 address a hub can listen on (for example \
+                     \"10.0.0.1:7400\")",
+                    self.air_hub
+                )));
+            }
         }
         let mut warnings = Vec::new();
         let (auth, key_path) = match (&self.key_file, self.insecure) {
@@ -881,6 +890,22 @@ mod tests {
                 parse(bad).unwrap().resolve(Path::new("t")).is_err(),
                 "{bad}"
             );
+        }
+    }
+
+    #[test]
+    fn an_air_hub_must_be_an_ipv4_address_to_reach() {
+        let air = |hub: &str| {
+            parse(&format!(
+                "transport = \"air\"\nnode_id = 1\ninsecure = true\nair_hub = \"{hub}\"\n"
+            ))
+            .unwrap()
+            .resolve(Path::new("t"))
+        };
+        assert!(air("10.77.0.1:7400").is_ok());
+        for bad in ["[::1]:7400", "0.0.0.0:7400"] {
+            let e = air(bad).unwrap_err();
+            assert!(e.problem.contains("`air_hub`"), "{bad}: {e}");
         }
     }
 

@@ -7,7 +7,7 @@
 //! other and are dropped by the endpoint (`own_datagram`). On the air transport only DELIVERs from the hub's address (`air_hub`) are datagrams.
 
 use std::io;
-use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4, UdpSocket};
+use std::net::{IpAddr, Ipv4Addr, SocketAddr, SocketAddrV4, UdpSocket};
 use std::os::fd::{AsRawFd, RawFd};
 
 use std::ops::Range;
@@ -71,6 +71,21 @@ fn setup_socket(config: &Config) -> io::Result<(Socket, Option<String>)> {
     Ok((s, warning))
 }
 
+/// The local address the kernel routes from towards `hub`: the air transport binds only
+/// there (loopback for a hub on this machine, the facing interface for one on another host),
+/// so the socket is reachable from no other network than the hub's.
+fn source_ip_towards(hub: SocketAddr) -> io::Result<IpAddr> {
+    if hub.ip().is_loopback() {
+        return Ok(hub.ip());
+    }
+    // connect(2) on UDP sends nothing; it only picks the route and source address.
+    let probe = std::net::UdpSocket::bind((Ipv4Addr::UNSPECIFIED, 0))?;
+    probe
+        .connect(hub)
+        .map_err(|e| io::Error::new(e.kind(), format!("no route to the air hub {hub}: {e}")))?;
+    Ok(probe.local_addr()?.ip())
+}
+
 /// Why SO_BINDTODEVICE on `name` failed, from the error and whether the interface exists
 /// (the kernel says ENODEV for a missing one, EPERM without CAP_NET_RAW where it requires it).
 pub fn bind_device_warning(name: &str, e: &io::Error, exists: bool) -> String {
@@ -110,7 +125,7 @@ impl Transport {
                 SocketAddr::from((config.multicast_group, config.port))
             }
             TransportKind::Air => {
-                s.bind(&SocketAddr::from((Ipv4Addr::LOCALHOST, 0)).into())?;
+                s.bind(&SocketAddr::new(source_ip_towards(config.air_hub)?, 0).into())?;
                 config.air_hub
             }
         };

@@ -4,7 +4,8 @@
 //! terminal's Ctrl-C reaches only covis-swarm, which then stops the children in order, after
 //! reading their final counters) and has `PR_SET_PDEATHSIG` = SIGKILL, so even a covis-swarm
 //! killed with SIGKILL takes its children with it. [`Child`]'s drop kills and reaps. Every
-//! child's stdout and stderr go to a log file whose tail is shown when it dies unexpectedly.
+//! child's stdout and stderr go to a log file whose tail is shown when it dies unexpectedly;
+//! its stdin is a pipe that stays open as long as covis-swarm holds the [`Child`].
 
 use std::fs::File;
 use std::os::unix::process::{CommandExt, ExitStatusExt};
@@ -20,6 +21,9 @@ pub struct Child {
     /// Its log file (stdout and stderr).
     pub log: PathBuf,
     process: std::process::Child,
+    /// Its standard input, a pipe held open while the child is ours: a daemon on another
+    /// host (docs/swarm.md, `--remote`) stops when it closes.
+    _stdin: Option<std::process::ChildStdin>,
 }
 
 /// Describes how a process ended, e.g. "exit status 1" or "killed by signal 9".
@@ -56,7 +60,7 @@ impl Child {
             .map_err(|e| format!("{}: {e}", log.display()))?;
         let mut cmd = Command::new(program);
         cmd.args(args)
-            .stdin(Stdio::null())
+            .stdin(Stdio::piped())
             .stdout(out)
             .stderr(err)
             .env_remove("NOTIFY_SOCKET")
@@ -78,12 +82,13 @@ impl Child {
                 Ok(())
             });
         }
-        let process = cmd
+        let mut process = cmd
             .spawn()
             .map_err(|e| format!("cannot start {name} ({}): {e}", program.display()))?;
         Ok(Child {
             name: name.to_string(),
             log: log.to_path_buf(),
+            _stdin: process.stdin.take(),
             process,
         })
     }

@@ -121,7 +121,7 @@ pub(crate) fn start_hub(
 fn hub_args(options: &Options) -> Vec<String> {
     let mut args: Vec<String> = vec![
         "--listen".into(),
-        "127.0.0.1:0".into(),
+        options.hub_listen.to_string(),
         "--rate-mbps".into(),
         options.rate_mbps.to_string(),
         "--propagation".into(),

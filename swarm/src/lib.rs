@@ -31,6 +31,7 @@ mod launch;
 pub mod link;
 pub mod options;
 pub mod plot;
+pub mod remote;
 pub mod report;
 mod robot;
 pub mod run;

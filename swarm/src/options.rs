@@ -1,5 +1,6 @@
 //! covis-swarm's command line.
 
+use std::net::{Ipv4Addr, SocketAddrV4};
 use std::path::PathBuf;
 
 use clap::{Parser, Subcommand};
@@ -9,6 +10,7 @@ use covis_sim_net::cli::LossArgs;
 
 use crate::camera::ErrorModel;
 use crate::kinematics::{Formation, Trajectory};
+use crate::remote::{RemoteSpec, SshSetup};
 
 /// A team of covisd daemons on localhost holding a formation over a simulated 802.11
 /// channel, from visual pose estimates alone.
@@ -120,6 +122,26 @@ pub struct RunArgs {
     /// Random loss on the channel (passed on to covis-air).
     #[command(flatten)]
     pub loss: LossArgs,
+    /// Address covis-air listens on: one every daemon's host reaches, with --remote
+    /// [default: 127.0.0.1:0, any free port]
+    #[arg(long, value_name = "IP:PORT")]
+    pub hub_listen: Option<SocketAddrV4>,
+    /// Run these robots' daemons on the ssh destination DEST (ROBOTS: N or A-B; repeatable;
+    /// docs/swarm.md, "Daemons on other hosts")
+    #[arg(long, value_name = "ROBOTS=DEST")]
+    pub remote: Vec<RemoteSpec>,
+    /// The ssh client for --remote [default: ssh]
+    #[arg(long, value_name = "PROGRAM")]
+    pub ssh: Option<PathBuf>,
+    /// An ssh option for --remote, `Name=value` (passed as -o; repeatable)
+    #[arg(long, value_name = "OPTION")]
+    pub ssh_option: Vec<String>,
+    /// covisd on the remote hosts [default: covisd, from the remote PATH]
+    #[arg(long, value_name = "PATH")]
+    pub remote_covisd: Option<String>,
+    /// ONNX Runtime on the remote hosts [default: the same path as here]
+    #[arg(long, value_name = "PATH")]
+    pub remote_runtime: Option<PathBuf>,
 }
 
 fn parse_trajectory(text: &str) -> Result<Trajectory, String> {
@@ -207,6 +229,12 @@ pub struct Options {
     pub keep: bool,
     /// `--loss`, `--burst-loss`: the channel's random loss, passed on to covis-air.
     pub loss: LossArgs,
+    /// `--hub-listen`: covis-air's address.
+    pub hub_listen: SocketAddrV4,
+    /// `--remote`: robots whose daemons run on other hosts.
+    pub remote: Vec<RemoteSpec>,
+    /// `--ssh`, `--ssh-option`, `--remote-covisd`, `--remote-runtime`.
+    pub ssh: SshSetup,
 }
 
 impl Default for Options {
@@ -233,6 +261,9 @@ impl Default for Options {
             table_every_s: 5.0,
             keep: false,
             loss: LossArgs::default(),
+            hub_listen: SocketAddrV4::new(Ipv4Addr::LOCALHOST, 0),
+            remote: Vec::new(),
+            ssh: SshSetup::default(),
         }
     }
 }
@@ -298,6 +329,13 @@ impl Options {
             crate::insider::InsiderAttack::parse_list(list)
                 .map_err(|e| format!("--insider-attacks: {e}"))?;
         }
+        let hub_listen = a.hub_listen.unwrap_or(d.hub_listen);
+        if hub_listen.ip().is_unspecified() {
+            return Err(format!(
+                "--hub-listen {hub_listen}: give the address the daemons send to, not 0.0.0.0"
+            ));
+        }
+        crate::remote::check(&a.remote, robots, hub_listen)?;
         let table_every_s = a.table_every.unwrap_or(d.table_every_s);
         if !(table_every_s.is_finite() && table_every_s >= 0.0) {
             return Err("--table-every must be >= 0".into());
@@ -324,6 +362,14 @@ impl Options {
             table_every_s,
             keep: a.keep,
             loss: a.loss.clone(),
+            hub_listen,
+            remote: a.remote.clone(),
+            ssh: SshSetup {
+                program: a.ssh.clone().unwrap_or(d.ssh.program),
+                options: a.ssh_option.clone(),
+                covisd: a.remote_covisd.clone().unwrap_or(d.ssh.covisd),
+                runtime: a.remote_runtime.clone(),
+            },
         })
     }
 }
@@ -465,6 +511,11 @@ mod tests {
             ("--kill-every x", "want S or S:DOWN"),
             ("--insider-attacks sybil,x", "unknown insider attack \"x\""),
             ("--kill-every 59", "inside the run"),
+            ("--hub-listen 0.0.0.0:7400", "not 0.0.0.0"),
+            ("--hub-listen x", "invalid value 'x' for '--hub-listen"),
+            ("--remote 2=hostb", "--remote needs --hub-listen"),
+            ("--remote 2-9=hostb --hub-listen 10.0.0.1:0", "robots 1..=8"),
+            ("--remote 2:hostb", "want ROBOTS=DEST"),
         ] {
             let e = parse(args).unwrap_err();
             assert!(e.contains(want), "{args}: {e}");

@@ -45,8 +45,9 @@ pub(crate) struct RobotSim {
     pub(crate) trace: Trace,
     /// Its daemon's BEV grids, scored (`--bev`).
     pub(crate) bev: BevScore,
-    /// Its daemon's configuration file and local API socket.
-    pub(crate) config: PathBuf,
+    /// Its daemon's command line (`covisd run --config FILE`, or the ssh that runs it on
+    /// another host) and the local API socket (here, or ssh's forward of it).
+    pub(crate) daemon_command: (PathBuf, Vec<String>),
     pub(crate) socket: PathBuf,
     /// Its daemon and the link to it, while it runs.
     pub(crate) daemon: Option<Child>,
@@ -76,7 +77,7 @@ impl RobotSim {
         pose: PlanarPose,
         options: &Options,
         first_capture_s: f64,
-        config: PathBuf,
+        daemon_command: (PathBuf, Vec<String>),
         socket: PathBuf,
     ) -> RobotSim {
         let node = number as u32;
@@ -93,7 +94,7 @@ impl RobotSim {
             estimates: Estimates::default(),
             trace: Trace::default(),
             bev: BevScore::default(),
-            config,
+            daemon_command,
             socket,
             daemon: None,
             link: None,
@@ -238,7 +239,7 @@ mod tests {
             pose,
             &options,
             0.0,
-            "c.toml".into(),
+            ("covisd".into(), Vec::new()),
             "s.sock".into(),
         )
     }

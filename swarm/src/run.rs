@@ -16,7 +16,7 @@
 
 use std::collections::BTreeMap;
 use std::net::{SocketAddr, UdpSocket};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use covis_contract::air::Envelope;
@@ -36,6 +36,7 @@ use crate::kinematics::{offset_pose, trajectory_scale, wrap, Limits, PlanarPose}
 use crate::launch::{start_hub, write_daemon_config, Binaries, Folder};
 use crate::link::Link;
 use crate::options::Options;
+use crate::remote::RemoteHost;
 use crate::report::RobotMeasures;
 use crate::robot::RobotSim;
 use crate::table::Row;
@@ -96,6 +97,9 @@ struct Swarm<'a> {
     world: Option<World>,
     window_opened_s: Option<f64>,
     markers: Vec<(f64, String)>,
+    /// Where daemons run: this machine first, then each `--remote` placement. Dropped after
+    /// the children (a remote folder is removed then).
+    sites: Vec<Site>,
     /// Last: dropped after every child (fields drop in order), so no child writes into
     /// it while it is removed.
     folder: Folder,
@@ -139,11 +143,11 @@ pub fn run(options: &Options) -> Result<Outcome, String> {
         .transpose()?;
     let folder = Folder::new(options.keep)?;
     let models = Models {
-        oracle: &oracle,
-        runtime: &runtime,
-        bev: bev.as_ref().map(|(a, b)| (a.as_path(), b.as_path())),
+        oracle,
+        runtime,
+        bev,
     };
-    let mut swarm = Swarm::start(options, &binaries, folder, &models)?;
+    let mut swarm = Swarm::start(options, &binaries, folder, models)?;
     swarm.baseline = baseline;
     let result = swarm.drive();
     let outcome = match result {
@@ -159,7 +163,7 @@ impl<'a> Swarm<'a> {
         options: &'a Options,
         binaries: &'a Binaries,
         folder: Folder,
-        models: &Models,
+        models: Models,
     ) -> Result<Swarm<'a>, String> {
         let key = folder.file("swarm.key");
         keyfile::generate(&key).map_err(|e| e.to_string())?;
@@ -167,11 +171,21 @@ impl<'a> Swarm<'a> {
         let bound = delivery_bound(options)?;
         let offsets = options.formation.offsets(options.robots - 1)?;
         let scale = trajectory_scale(&offsets);
+        let here = Site {
+            host: None,
+            key,
+            models,
+        };
+        let mut sites = Vec::with_capacity(1 + options.remote.len());
+        for spec in &options.remote {
+            sites.push(Site::remote(&spec.dest, options, &here)?);
+        }
+        sites.insert(0, here);
         let daemons = DaemonFiles {
             folder: &folder,
             hub_addr,
-            key: &key,
-            models,
+            covisd: &binaries.covisd,
+            sites: &sites,
         };
         let robots = provision(options, &offsets, scale, &daemons)?;
         let world = options.bev.then(|| world_for(options, &offsets, scale));
@@ -195,6 +209,7 @@ impl<'a> Swarm<'a> {
             world,
             window_opened_s: None,
             markers: Vec::new(),
+            sites,
         };
         swarm.send_positions();
         for i in 0..swarm.robots.len() {
@@ -228,7 +243,7 @@ impl<'a> Swarm<'a> {
             args.extend([
                 "--insider".into(),
                 "--key-file".into(),
-                self.folder.file("swarm.key").display().to_string(),
+                self.sites[0].key.display().to_string(),
                 "--node".into(),
                 crate::inject::DEFAULT_INSIDER_NODE.to_string(),
                 "--rate".into(),
@@ -253,14 +268,11 @@ impl<'a> Swarm<'a> {
     fn start_daemon(&mut self, i: usize) -> Result<(), String> {
         let r = &mut self.robots[i];
         let log = self.folder.file(&format!("robot{}.log", r.number));
+        let (program, args) = &r.daemon_command;
         r.daemon = Some(Child::spawn(
             &format!("robot {}'s covisd", r.number),
-            &self.binaries.covisd,
-            &[
-                "run".into(),
-                "--config".into(),
-                r.config.display().to_string(),
-            ],
+            program,
+            args,
             &log,
         )?);
         Ok(())
@@ -752,19 +764,120 @@ impl<'a> Swarm<'a> {
 }
 
 /// The model files and runtime every robot's daemon is started with.
-struct Models<'m> {
-    oracle: &'m Path,
-    runtime: &'m Path,
+struct Models {
+    oracle: PathBuf,
+    runtime: PathBuf,
     /// `--bev`: the oracle BEV pair.
-    bev: Option<(&'m Path, &'m Path)>,
+    bev: Option<(PathBuf, PathBuf)>,
 }
 
-/// The files every robot's daemon is started with.
+/// Where daemons run (this machine, or a `--remote` host) and the swarm key and models there.
+struct Site {
+    /// None: this machine.
+    host: Option<RemoteHost>,
+    key: PathBuf,
+    models: Models,
+}
+
+impl Site {
+    /// A `--remote` site on `dest`: a private folder there with this site's key and model
+    /// files copied in (ONNX Runtime is not copied: `--remote-runtime`, else the same path).
+    fn remote(dest: &str, options: &Options, here: &Site) -> Result<Site, String> {
+        let host = RemoteHost::open(dest, &options.ssh, options.keep)?;
+        let copy = |p: &Path| {
+            let name = p.file_name().map(|n| n.to_string_lossy().into_owned());
+            host.copy(
+                p,
+                &name.ok_or_else(|| format!("{}: no file name", p.display()))?,
+            )
+        };
+        let models = Models {
+            oracle: copy(&here.models.oracle)?,
+            runtime: options
+                .ssh
+                .runtime
+                .clone()
+                .unwrap_or_else(|| here.models.runtime.clone()),
+            bev: match &here.models.bev {
+                Some((bev, bevdec)) => Some((copy(bev)?, copy(bevdec)?)),
+                None => None,
+            },
+        };
+        Ok(Site {
+            key: copy(&here.key)?,
+            models,
+            host: Some(host),
+        })
+    }
+}
+
+/// What every robot's daemon is started with.
 struct DaemonFiles<'f> {
     folder: &'f Folder,
     hub_addr: SocketAddr,
-    key: &'f Path,
-    models: &'f Models<'f>,
+    /// covisd here.
+    covisd: &'f Path,
+    /// This machine first, then one per `--remote` placement.
+    sites: &'f [Site],
+}
+
+impl DaemonFiles<'_> {
+    /// Writes robot `number`'s configuration (copied to its host if remote) and returns its
+    /// daemon's command line and local API socket here.
+    fn daemon(
+        &self,
+        options: &Options,
+        number: usize,
+    ) -> Result<((PathBuf, Vec<String>), PathBuf), String> {
+        let place = options
+            .remote
+            .iter()
+            .position(|s| s.robots.contains(&number));
+        let site = &self.sites[place.map_or(0, |k| k + 1)];
+        let socket = self.folder.file(&format!("robot{number}.sock"));
+        let config = self.folder.file(&format!("robot{number}.toml"));
+        let daemon_socket = site.host.as_ref().map_or_else(
+            || socket.clone(),
+            |h| h.file(&format!("robot{number}.sock")),
+        );
+        let models = &site.models;
+        write_daemon_config(
+            &config,
+            DaemonConfig {
+                transport: "air",
+                node_id: number as u32,
+                air_hub: self.hub_addr,
+                key_file: &site.key,
+                protocol: ProtocolSection {
+                    scheduler: options.scheduler.as_str(),
+                    phy_rate_mbps: options.rate_mbps,
+                },
+                api: ApiSection {
+                    socket: &daemon_socket,
+                },
+                inference: InferenceSection {
+                    pose_model: &models.oracle,
+                    runtime: &models.runtime,
+                    bev_model: models.bev.as_ref().map(|b| b.0.as_path()),
+                    bevdec_model: models.bev.as_ref().map(|b| b.1.as_path()),
+                },
+            },
+            number,
+        )?;
+        let command = match &site.host {
+            None => {
+                let args = ["run", "--config"].map(String::from);
+                let mut args = args.to_vec();
+                args.push(config.display().to_string());
+                (self.covisd.to_path_buf(), args)
+            }
+            Some(host) => {
+                let remote = host.copy(&config, &format!("robot{number}.toml"))?;
+                host.daemon_command(&remote, &daemon_socket, &socket)
+            }
+        };
+        Ok((command, socket))
+    }
 }
 
 /// `--bev`'s room: around the leader's reference and every formation place along it,
@@ -807,39 +920,16 @@ fn provision(
     let (leader_start, _) = options.trajectory.reference(0.0, scale);
     let mut robots = Vec::new();
     for number in 1..=options.robots {
-        let node = number as u32;
         let offset = (number > 1).then(|| offsets[number - 2]);
         let pose = start_pose(leader_start, offset, &mut rng);
-        let socket = daemons.folder.file(&format!("robot{number}.sock"));
-        let config = daemons.folder.file(&format!("robot{number}.toml"));
-        write_daemon_config(
-            &config,
-            DaemonConfig {
-                transport: "air",
-                node_id: node,
-                air_hub: daemons.hub_addr,
-                key_file: daemons.key,
-                protocol: ProtocolSection {
-                    scheduler: options.scheduler.as_str(),
-                    phy_rate_mbps: options.rate_mbps,
-                },
-                api: ApiSection { socket: &socket },
-                inference: InferenceSection {
-                    pose_model: daemons.models.oracle,
-                    runtime: daemons.models.runtime,
-                    bev_model: daemons.models.bev.map(|b| b.0),
-                    bevdec_model: daemons.models.bev.map(|b| b.1),
-                },
-            },
-            number,
-        )?;
+        let (command, socket) = daemons.daemon(options, number)?;
         robots.push(RobotSim::new(
             number,
             offset,
             pose,
             options,
             rng.f64() / CAMERA_HZ,
-            config,
+            command,
             socket,
         ));
     }
@@ -992,7 +1082,7 @@ mod tests {
             pose,
             &options,
             0.0,
-            "c".into(),
+            ("covisd".into(), Vec::new()),
             "s".into(),
         )
     }

@@ -188,6 +188,16 @@ fn a_sweep_names_what_it_is_missing_and_rates_are_the_modelled_ones() {
         &["'--nodes <N>'"],
     );
     usage_error(
+        "covis-air",
+        &["load", "--hub", "no port here"],
+        &["--hub no port here: want HOST:PORT"],
+    );
+    usage_error(
+        "covis-swarm",
+        &["--remote", "2=hostb"],
+        &["--remote needs --hub-listen"],
+    );
+    usage_error(
         "covis-infer",
         &["bev-bench", "--camera-hz", "0"],
         &["want a rate in Hz"],

@@ -117,13 +117,23 @@ fn load(a: &LoadArgs) -> Result<(), Error> {
         return Err(Error::Usage("--duration: want more than 0 seconds".into()));
     }
     let io = |e: std::io::Error| Error::Failed(e.to_string());
+    let hub_addr = std::net::ToSocketAddrs::to_socket_addrs(hub.as_str())
+        .ok()
+        .and_then(|mut a| a.next())
+        .ok_or_else(|| Error::Usage(format!("--hub {hub}: want HOST:PORT")))?;
+    // Loopback for a hub here; any address for one on another host (the route picks it).
+    let local = if hub_addr.ip().is_loopback() {
+        "127.0.0.1:0"
+    } else {
+        "0.0.0.0:0"
+    };
     let sockets: Vec<UdpSocket> = (0..nodes)
-        .map(|_| UdpSocket::bind("127.0.0.1:0"))
+        .map(|_| UdpSocket::bind(local))
         .collect::<Result<_, _>>()
         .map_err(io)?;
     for (node, s) in sockets.iter().enumerate() {
         s.set_nonblocking(true).map_err(io)?;
-        s.send_to(&Envelope::Hello { node: node as u32 }.encode(), hub)
+        s.send_to(&Envelope::Hello { node: node as u32 }.encode(), hub_addr)
             .map_err(io)?;
     }
     let mut rng = Rng::new(a.seed);
@@ -144,7 +154,7 @@ fn load(a: &LoadArgs) -> Result<(), Error> {
                         node: node as u32,
                         datagram: &body,
                     };
-                    s.send_to(&env.encode(), hub).map_err(io)?;
+                    s.send_to(&env.encode(), hub_addr).map_err(io)?;
                     sent += 1;
                 }
                 next[node] += period;
@@ -166,7 +176,9 @@ fn load(a: &LoadArgs) -> Result<(), Error> {
     asker
         .set_read_timeout(Some(Duration::from_secs(2)))
         .map_err(io)?;
-    asker.send_to(&Envelope::Stats.encode(), hub).map_err(io)?;
+    asker
+        .send_to(&Envelope::Stats.encode(), hub_addr)
+        .map_err(io)?;
     loop {
         let (len, _) = asker
             .recv_from(&mut buf)
