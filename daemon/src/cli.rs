@@ -45,7 +45,7 @@ pub fn check_config(path: &Path) -> Result<String, String> {
         .map(|w| format!("\nwarning: {w}"))
         .collect();
     Ok(format!(
-        "{}: ok: transport {}{}{absent}, node id {node}, scheduler {}, {} Mbit/s, {}, API {}{}{warnings}",
+        "{}: ok: transport {}{}{absent}, node id {node}, scheduler {}, {} Mbit/s, sends {}, {}, API {}{}{warnings}",
         path.display(),
         crate::run::transport_name(c.transport),
         c.interface
@@ -54,6 +54,9 @@ pub fn check_config(path: &Path) -> Result<String, String> {
             .unwrap_or_default(),
         r.endpoint.scheduler,
         r.endpoint.phy.rate.mbps(),
+        c.protocol
+            .wire_dtype
+            .map_or("as published", |d| d.name()),
         match &r.key_path {
             Some(k) => format!("key {}", k.display()),
             None => "INSECURE (no key)".into(),

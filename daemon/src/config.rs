@@ -23,6 +23,7 @@ use std::time::Duration;
 use covis_contract::keyfile::{self, KeyAccess, KeyFileIoError};
 use covis_inference::{ExecutionProvider, ProviderOptions};
 use covis_protocol::airtime::{Band, Phy, Rate};
+use covis_protocol::Dtype;
 use covis_protocol::{Auth, EndpointConfig, SchedulerKind, TdmaConfig};
 use serde::Deserialize;
 
@@ -158,6 +159,9 @@ pub struct ProtocolOptions {
     pub peer_timeout_ms: u64,
     /// Most peers remembered.
     pub max_peers: usize,
+    /// The element type embeddings are sent in, whatever they are published in (`u8` halves
+    /// an f16 embedding's airtime); absent: as published. Receivers need no setting.
+    pub wire_dtype: Option<Dtype>,
 }
 
 impl Default for ProtocolOptions {
@@ -175,6 +179,7 @@ impl Default for ProtocolOptions {
             radio_link: e.tdma.radio_link,
             peer_timeout_ms: e.peer_timeout.as_millis() as u64,
             max_peers: e.max_peers,
+            wire_dtype: None,
         }
     }
 }

@@ -13,7 +13,7 @@ use covis_inference::{
     BevGrid, BevModels, Embedding as InfEmbedding, EmbeddingShape, ModelOptions, Placement, Worker,
     WorkerConfig, WorkerEvent, WorkerStats,
 };
-use covis_protocol::{Embedding, ModelId};
+use covis_protocol::{Embedding, ModelId, Quantization};
 use tokio::sync::broadcast;
 use tracing::warn;
 
@@ -138,8 +138,7 @@ impl Inference {
             self.unusable.fetch_add(1, Ordering::Relaxed);
             return None;
         }
-        // A u8 tensor is refused here too (its quantization is not applied): unusable.
-        match InfEmbedding::from_le_bytes(shape, e.dtype(), e.tensor()) {
+        match to_inference(e, shape) {
             Ok(x) => Some(x),
             Err(_) => {
                 self.unusable.fetch_add(1, Ordering::Relaxed);
@@ -304,6 +303,59 @@ fn bev_event(grid: BevGrid, network_offset_us: i64) -> (api::Event, Vec<u8>) {
 fn signed_difference(a: u64, b: u64) -> i64 {
     let d = i128::from(a) - i128::from(b);
     i64::try_from(d).unwrap_or(if d > 0 { i64::MAX } else { i64::MIN })
+}
+
+/// `e` in the element type `wire` (`[protocol] wire_dtype`): decoded, then encoded again
+/// (f16 rounds to nearest; u8 is quantised per feature, `covis_inference::embedding`).
+pub(crate) fn recode(e: &Embedding, wire: Dtype) -> Result<Embedding, String> {
+    let shape = EmbeddingShape {
+        rows: usize::from(e.rows()),
+        features: usize::from(e.features()),
+    };
+    let values = to_inference(e, shape).map_err(|x| x.to_string())?;
+    let (quantization, tensor) = match wire {
+        Dtype::U8 => {
+            let (bytes, q) = values.to_u8();
+            let q = q
+                .into_iter()
+                .map(|[scale, offset]| Quantization { scale, offset });
+            (q.collect(), bytes)
+        }
+        other => (
+            Vec::new(),
+            values.to_le_bytes(other).map_err(|x| x.to_string())?,
+        ),
+    };
+    Embedding::new(
+        e.stream(),
+        e.capture_time_us(),
+        e.model_id(),
+        wire,
+        e.rows(),
+        e.features(),
+        quantization,
+        tensor,
+    )
+    .map_err(|x| x.to_string())
+}
+
+/// The embedding's values for a model: f16 and f32 as they are, u8 dequantised with the
+/// `[scale, offset]` pairs it carries.
+pub(crate) fn to_inference(
+    e: &Embedding,
+    shape: EmbeddingShape,
+) -> covis_inference::Result<InfEmbedding> {
+    match e.dtype() {
+        Dtype::U8 => {
+            let q: Vec<[f32; 2]> = e
+                .quantization()
+                .iter()
+                .map(|q| [q.scale, q.offset])
+                .collect();
+            InfEmbedding::from_u8(shape, e.tensor(), &q)
+        }
+        dtype => InfEmbedding::from_le_bytes(shape, dtype, e.tensor()),
+    }
 }
 
 #[cfg(test)]

@@ -20,7 +20,8 @@ use covis_contract::api::{
 use covis_protocol::link;
 use covis_protocol::wire::NO_SLOT;
 use covis_protocol::{
-    Embedding, Endpoint, Event, Instant, MicrosHistogram, ModelId, Quantization, ReceivedEmbedding,
+    Dtype, Embedding, Endpoint, Event, Instant, MicrosHistogram, ModelId, Quantization,
+    ReceivedEmbedding,
 };
 use tokio::sync::{broadcast, oneshot};
 use tracing::{info, warn};
@@ -89,6 +90,8 @@ pub struct Facts {
     pub spin_us: u64,
     /// Warnings to repeat in status (insecure mode, SO_BINDTODEVICE refused).
     pub warnings: Vec<String>,
+    /// `[protocol] wire_dtype`: the element type embeddings are sent in (None: as published).
+    pub wire_dtype: Option<Dtype>,
 }
 
 #[derive(Default)]
@@ -327,9 +330,14 @@ impl Net {
         )
         .map_err(|e| e.to_string())?;
         // The endpoint decides what may be published (PublishError); inference sees only
-        // what it took, converted before the embedding moves into it.
+        // what it took, converted before the embedding moves into it, as published (the
+        // own view loses nothing to `wire_dtype`).
         let own = self.inference.as_ref().map(|inf| inf.own_frame(&embedding));
-        self.ep.publish(t, embedding).map_err(|e| e.to_string())?;
+        let sent = match self.facts.wire_dtype {
+            Some(wire) if wire != embedding.dtype() => crate::infer::recode(&embedding, wire)?,
+            _ => embedding,
+        };
+        self.ep.publish(t, sent).map_err(|e| e.to_string())?;
         if let (Some(inf), Some(frame)) = (&self.inference, own) {
             inf.submit_own(frame);
         }

@@ -138,6 +138,7 @@ pub fn run(config_path: &Path) -> Result<(), String> {
         interface: cfg.interface.clone(),
         spin_us: cfg.timing.spin_us,
         warnings,
+        wire_dtype: cfg.protocol.wire_dtype,
     };
     log_start(node, &facts, &transport, &resolved, &endpoint);
     let health = Arc::new(Health::default());

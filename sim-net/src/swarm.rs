@@ -21,7 +21,7 @@ use std::collections::VecDeque;
 
 use covis_protocol::{
     Auth, ConfigError, DropReason, Dtype, Embedding, EmbeddingError, Endpoint, EndpointConfig,
-    Event, Identity, Instant, ModelId, NodeId, PublishError, SchedulerKind, SwarmKey,
+    Event, Identity, Instant, ModelId, NodeId, PublishError, Quantization, SchedulerKind, SwarmKey,
 };
 
 use crate::channel::{Position, Propagation};
@@ -100,6 +100,8 @@ pub struct SwarmConfig {
     /// When each node is present, by node index; nodes without an entry are present for the
     /// whole run. A pair's age of information is measured only while both are present.
     pub presence: Vec<Presence>,
+    /// The element type of the 128 x 24 embeddings the cameras publish (default f16).
+    pub dtype: Dtype,
 }
 
 impl SwarmConfig {
@@ -114,6 +116,7 @@ impl SwarmConfig {
             duration_s: 60.0,
             seed,
             presence: Vec::new(),
+            dtype: Dtype::F16,
         }
     }
 }
@@ -233,24 +236,36 @@ const AGE_BIN_MS: f64 = 0.25;
 /// Ages above this many bins share the last one.
 const AGE_BINS: usize = 400_000;
 
-fn embedding(capture_local_us: u64) -> Result<Embedding, SwarmError> {
+fn embedding(capture_local_us: u64, dtype: Dtype) -> Result<Embedding, SwarmError> {
     let model = ModelId::new("sim").map_err(SwarmError::Embedding)?;
-    // CoViS-Net's 128 x 24 f16; the content does not matter to the network.
+    // CoViS-Net's 128 x 24 in `dtype` (u8 with its 24 [scale, offset] pairs); the content
+    // does not matter to the network.
+    let quantization = match dtype {
+        Dtype::U8 => vec![
+            Quantization {
+                scale: 1.0,
+                offset: 0.0
+            };
+            24
+        ],
+        _ => Vec::new(),
+    };
+    let tensor = vec![0x3c; 128 * 24 * dtype.size()];
     Embedding::new(
         0,
         capture_local_us,
         model,
-        Dtype::F16,
+        dtype,
         128,
         24,
-        Vec::new(),
-        vec![0x3c; 128 * 24 * 2],
+        quantization,
+        tensor,
     )
     .map_err(SwarmError::Embedding)
 }
 
-/// The UDP payload sizes of one embedding as `config` cuts it.
-pub fn datagram_sizes(config: &EndpointConfig) -> Result<Vec<usize>, SwarmError> {
+/// The UDP payload sizes of one 128 x 24 embedding in `dtype` as `config` cuts it.
+pub fn datagram_sizes(config: &EndpointConfig, dtype: Dtype) -> Result<Vec<usize>, SwarmError> {
     let identity = Identity {
         node_id: NodeId(1),
         boot_epoch: 1,
@@ -263,7 +278,7 @@ pub fn datagram_sizes(config: &EndpointConfig) -> Result<Vec<usize>, SwarmError>
         ..config.clone()
     };
     let mut ep = Endpoint::new(naive, identity, 1, Instant::ZERO).map_err(SwarmError::Endpoint)?;
-    ep.publish(Instant::ZERO, embedding(0)?)
+    ep.publish(Instant::ZERO, embedding(0, dtype)?)
         .map_err(SwarmError::Publish)?;
     let mut buf = vec![0u8; config.max_datagram_payload];
     let sizes: Vec<usize> =
@@ -304,8 +319,12 @@ pub struct DeliveryBound {
 
 impl DeliveryBound {
     /// The bounds for `nodes` endpoints configured as `config` (its PHY and channel access are
-    /// the channel's, its camera rate the cameras').
-    pub fn new(config: &EndpointConfig, nodes: usize) -> Result<DeliveryBound, SwarmError> {
+    /// the channel's, its camera rate the cameras') sending 128 x 24 embeddings in `dtype`.
+    pub fn new(
+        config: &EndpointConfig,
+        nodes: usize,
+        dtype: Dtype,
+    ) -> Result<DeliveryBound, SwarmError> {
         let camera_hz = f64::from(config.camera_rate_hz);
         let offered = camera_hz * nodes as f64;
         let phy = config.phy;
@@ -315,12 +334,15 @@ impl DeliveryBound {
                 .map(|&s| phy.udp_airtime_us(s) as f64 + phy.mean_access_us())
                 .sum()
         };
-        let sizes = datagram_sizes(config)?;
+        let sizes = datagram_sizes(config, dtype)?;
         // datagram_sizes cuts as the naive scheduler does: no schedule block.
-        let data_sizes = datagram_sizes(&EndpointConfig {
-            parity_fragments: 0,
-            ..config.clone()
-        })?;
+        let data_sizes = datagram_sizes(
+            &EndpointConfig {
+                parity_fragments: 0,
+                ..config.clone()
+            },
+            dtype,
+        )?;
         let (t_emb_us, t_phys_us) = (t_us(&sizes), t_us(&data_sizes));
         let (capacity, capacity_phys) = (1e6 / t_emb_us, 1e6 / t_phys_us);
         Ok(DeliveryBound {
@@ -521,7 +543,7 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
         phy: config.medium.phy,
         ..config.endpoint.clone()
     };
-    let bound = DeliveryBound::new(&endpoint_config, config.nodes)?;
+    let bound = DeliveryBound::new(&endpoint_config, config.nodes, config.dtype)?;
     let mut sim = Sim::new(config, &endpoint_config)?;
     sim.run()?;
     Ok(sim.report(config, &bound, started))
@@ -549,6 +571,8 @@ struct Sim {
     captures: Vec<VecDeque<(u64, u64)>>,
     /// Camera period, microseconds on the node's clock.
     period_us: f64,
+    /// What the cameras publish in.
+    dtype: Dtype,
     /// Measuring runs over `[warm, end)`.
     warm: u64,
     end: u64,
@@ -624,6 +648,7 @@ impl Sim {
             captures: vec![VecDeque::with_capacity(CAPTURES_KEPT); n],
             nodes,
             period_us,
+            dtype: config.dtype,
             warm,
             end,
             pairs,
@@ -759,7 +784,7 @@ impl Sim {
                 // Capture times are network time (`docs/protocol.md`), as the daemon stamps.
                 let capture = node.endpoint.network_time(local);
                 node.endpoint
-                    .publish(local, embedding(capture)?)
+                    .publish(local, embedding(capture, self.dtype)?)
                     .map_err(SwarmError::Publish)?;
                 if captures.len() == CAPTURES_KEPT {
                     captures.pop_front();

@@ -34,6 +34,9 @@ pub struct ProtocolSection<'a> {
     pub scheduler: &'a str,
     /// The 802.11a rate, Mbit/s.
     pub phy_rate_mbps: u32,
+    /// `--dtype`: what embeddings are sent in (None: as published, f16).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub wire_dtype: Option<&'a str>,
 }
 
 /// The `[api]` table.
@@ -83,6 +86,7 @@ mod tests {
             protocol: ProtocolSection {
                 scheduler: "tdma",
                 phy_rate_mbps: 24,
+                wire_dtype: Some("u8"),
             },
             api: ApiSection { socket: odd },
             inference: InferenceSection {
@@ -103,6 +107,7 @@ mod tests {
         assert_eq!(back["air_hub"].as_str(), Some("127.0.0.1:7400"));
         assert_eq!(back["protocol"]["scheduler"].as_str(), Some("tdma"));
         assert_eq!(back["protocol"]["phy_rate_mbps"].as_integer(), Some(24));
+        assert_eq!(back["protocol"]["wire_dtype"].as_str(), Some("u8"));
         assert_eq!(back["api"]["socket"].as_str(), odd.to_str());
         assert_eq!(
             back["inference"]["runtime"].as_str(),

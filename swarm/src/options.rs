@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use clap::{Parser, Subcommand};
 use covis_protocol::airtime::Rate;
-use covis_protocol::SchedulerKind;
+use covis_protocol::{Dtype, SchedulerKind};
 use covis_sim_net::cli::LossArgs;
 
 use crate::camera::ErrorModel;
@@ -61,6 +61,10 @@ pub struct RunArgs {
     /// Scheduler of every daemon (naive, limeric, tdma, fixed) [default: tdma]
     #[arg(long, value_name = "S")]
     pub scheduler: Option<SchedulerKind>,
+    /// Element type the daemons send embeddings in (f16, u8, f32; their `wire_dtype`): the
+    /// cameras publish f16 [default: f16]
+    #[arg(long, value_name = "DTYPE")]
+    pub dtype: Option<Dtype>,
     /// The leader's reference: figure8, rectangle or static [default: figure8]
     #[arg(long, value_name = "T", value_parser = parse_trajectory)]
     pub trajectory: Option<Trajectory>,
@@ -195,6 +199,8 @@ pub struct Options {
     pub rate_mbps: u32,
     /// Scheduler of every daemon.
     pub scheduler: SchedulerKind,
+    /// What the daemons send embeddings in.
+    pub dtype: Dtype,
     /// The leader's reference.
     pub trajectory: Trajectory,
     /// The followers' places.
@@ -244,6 +250,7 @@ impl Default for Options {
             duration_s: 60.0,
             rate_mbps: 6,
             scheduler: SchedulerKind::default(),
+            dtype: Dtype::F16,
             trajectory: Trajectory::Figure8,
             formation: Formation::default_for(8),
             seed: 1,
@@ -345,6 +352,7 @@ impl Options {
             duration_s,
             rate_mbps: rate.mbps(),
             scheduler: a.scheduler.unwrap_or(d.scheduler),
+            dtype: a.dtype.unwrap_or(d.dtype),
             trajectory: a.trajectory.unwrap_or(d.trajectory),
             formation,
             seed: a.seed.unwrap_or(d.seed),
@@ -446,11 +454,12 @@ mod tests {
             "--robots 3 --duration 20 --rate-mbps 24 --scheduler limeric --trajectory static \
              --formation -1,1;1,1 --seed 9 --noise 0 --settle 2 --json r.json --plot p.svg \
              --kill-at 2:5:1.5 --hostile --table-every 0 --keep --insider --kill-every 6:1 \
-             --baseline clean.json --bev",
+             --baseline clean.json --bev --dtype u8",
         )
         .unwrap();
         assert_eq!(o.robots, 3);
         assert_eq!(o.scheduler, SchedulerKind::Limeric);
+        assert_eq!(o.dtype, Dtype::U8);
         assert_eq!(o.error_model.position_sigma_m, 0.0);
         assert_eq!(
             o.kill_at,
@@ -513,6 +522,7 @@ mod tests {
             ("--kill-every 59", "inside the run"),
             ("--hub-listen 0.0.0.0:7400", "not 0.0.0.0"),
             ("--hub-listen x", "invalid value 'x' for '--hub-listen"),
+            ("--dtype bf16", "unknown dtype (expected f16, f32 or u8)"),
             ("--remote 2=hostb", "--remote needs --hub-listen"),
             ("--remote 2-9=hostb --hub-listen 10.0.0.1:0", "robots 1..=8"),
             ("--remote 2:hostb", "want ROBOTS=DEST"),

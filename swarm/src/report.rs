@@ -764,7 +764,7 @@ fn verdict_text(v: &Value) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use covis_protocol::EndpointConfig;
+    use covis_protocol::{Dtype, EndpointConfig};
 
     fn robot(number: usize, received: f64, down_s: f64, silence_s: f64) -> RobotMeasures {
         RobotMeasures {
@@ -787,7 +787,7 @@ mod tests {
             baseline: baseline.as_ref().map(|_| "clean.json".into()),
             ..Options::default()
         };
-        let bound = DeliveryBound::new(&EndpointConfig::default(), robots.len())
+        let bound = DeliveryBound::new(&EndpointConfig::default(), robots.len(), Dtype::F16)
             .unwrap_or_else(|e| panic!("{e}"));
         let none = vec![Vec::new(); robots.len()];
         let seen = vec![std::collections::BTreeSet::new(); robots.len()];

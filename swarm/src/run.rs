@@ -24,7 +24,7 @@ use covis_contract::api::{Peer, Status};
 use covis_contract::clock::monotonic_us;
 use covis_contract::keyfile;
 use covis_protocol::rng::{splitmix64, Rng};
-use covis_protocol::{DropReason, EndpointConfig, EndpointStats};
+use covis_protocol::{DropReason, Dtype, EndpointConfig, EndpointStats};
 use covis_sim_net::swarm::DeliveryBound;
 use serde_json::{json, Value};
 
@@ -851,6 +851,7 @@ impl DaemonFiles<'_> {
                 protocol: ProtocolSection {
                     scheduler: options.scheduler.as_str(),
                     phy_rate_mbps: options.rate_mbps,
+                    wire_dtype: (options.dtype != Dtype::F16).then(|| options.dtype.name()),
                 },
                 api: ApiSection {
                     socket: &daemon_socket,
@@ -905,7 +906,7 @@ fn delivery_bound(options: &Options) -> Result<DeliveryBound, String> {
         ),
         ..EndpointConfig::default()
     };
-    DeliveryBound::new(&endpoint, options.robots).map_err(|e| e.to_string())
+    DeliveryBound::new(&endpoint, options.robots, options.dtype).map_err(|e| e.to_string())
 }
 
 /// The robots at their start poses, each with its daemon's configuration written (the

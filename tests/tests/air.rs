@@ -440,3 +440,64 @@ fn an_allowed_open_key_file_is_warned_in_status() {
         "{warnings:?}"
     );
 }
+
+/// `[protocol] wire_dtype = "u8"` at the sender: it publishes f16 as always, its peers receive
+/// a u8 tensor of half the bytes with one `[scale, offset]` per feature, every value within
+/// half a quantisation step of what was published; a receiver needs no setting.
+#[test]
+fn a_sender_with_wire_dtype_u8_sends_half_the_bytes_within_half_a_step() {
+    let _serial = serial();
+    let (dir, key) = keyed_dir("wire-u8", 10);
+    let port = start_hub(40);
+    let sender = format!(
+        "{}\n[protocol]\nwire_dtype = \"u8\"\n",
+        air_config(port, 1, &key)
+    );
+    let a = Daemon::start(&dir, "d1", &sender);
+    let b = Daemon::start(&dir, "d2", &air_config(port, 2, &key));
+    let mut sub = b.client();
+    sub.subscribe(Some(vec!["embedding".into()])).unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        while let Ok(Some(f)) = sub.read() {
+            if f.header["event"] == "embedding" && tx.send((f.header, f.payload)).is_err() {
+                break;
+            }
+        }
+    });
+    let mut publisher = a.client();
+    let mut published = std::collections::HashMap::new();
+    let start = Instant::now();
+    let mut got = None;
+    for counter in 0.. {
+        let t = tensor(1, counter);
+        let reply = publish(&mut publisher, &t);
+        published.insert(reply["capture_time_us"].as_u64().unwrap(), t);
+        if let Ok(g) = rx.recv_timeout(Duration::from_millis(66)) {
+            got = Some(g);
+            break;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "no embedding arrived"
+        );
+    }
+    let (header, payload) = got.unwrap();
+    assert_eq!(header["dtype"], "u8", "{header:?}");
+    assert_eq!(payload.len(), 128 * 24, "half the f16 bytes");
+    let q: Vec<[f32; 2]> = serde_json::from_value(header["quantization"].clone()).unwrap();
+    assert_eq!(q.len(), 24);
+    let sent = &published[&header["capture_time_us"].as_u64().unwrap()];
+    for (i, (&byte, f16)) in payload.iter().zip(sent.chunks_exact(2)).enumerate() {
+        let [scale, offset] = q[i % 24];
+        let value = half::f16::from_le_bytes([f16[0], f16[1]]).to_f32();
+        let back = scale * f32::from(byte) + offset;
+        assert!(
+            (back - value).abs() <= scale / 2.0 * 1.001 + 1e-6,
+            "element {i}: published {value}, received {back} (step {scale})"
+        );
+    }
+    // The sender counts no publish refused; the receiver no drop.
+    let s = b.status();
+    assert_eq!(stat(&s, &["stats", "auth_failed"]), 0);
+}

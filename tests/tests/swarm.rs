@@ -370,6 +370,7 @@ fn covisd_accepts_the_config_the_swarm_writes() {
         protocol: ProtocolSection {
             scheduler: "limeric",
             phy_rate_mbps: 12,
+            wire_dtype: Some("u8"),
         },
         api: ApiSection { socket: &socket },
         inference: InferenceSection {
@@ -398,6 +399,7 @@ fn covisd_accepts_the_config_the_swarm_writes() {
         "node id 1",
         "scheduler limeric",
         "12 Mbit/s",
+        "sends u8",
         "inference on",
     ] {
         assert!(text.contains(part), "{part}: {text}");
