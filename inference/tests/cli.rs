@@ -108,6 +108,79 @@ fn pose_reads_wire_files_and_decodes() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// `quantisation-error` on recorded oracle embeddings (a recording of four robots' poses in
+/// one file): the oracle's pose encoding survives u8 (errors far below a millimetre and a
+/// hundredth of a degree); bad inputs are one clear line.
+#[test]
+fn quantisation_error_on_a_recording_of_oracle_embeddings() {
+    let dir = std::env::temp_dir().join(format!("covis-infer-quant-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let poses = [
+        (0.0, 0.0, 0.0),
+        (1.5, -2.0, 0.4),
+        (-3.25, 1.0, -2.9),
+        (12.0, 7.5, 1.2),
+    ];
+    let recording: Vec<u8> = poses
+        .iter()
+        .flat_map(|&(x, z, h)| {
+            oracle::encode_pose(PlanarPose::new(x, z, h), EmbeddingShape::DEPLOYED)
+                .unwrap()
+                .to_le_bytes(Dtype::F16)
+                .unwrap()
+        })
+        .collect();
+    let file = dir.join("recording.bin");
+    std::fs::write(&file, &recording).unwrap();
+    let file = file.to_string_lossy().into_owned();
+    let model = path("oracle_f16.onnx");
+    let json = stdout_of(&["quantisation-error", "--model", &model, "--json", &file]);
+    let r: serde_json::Value = serde_json::from_str(json.trim()).unwrap();
+    assert_eq!(
+        (r["embeddings"].as_u64(), r["pairs"].as_u64()),
+        (Some(4), Some(12)),
+        "{r}"
+    );
+    assert!(r["position_error_m"]["max"].as_f64().unwrap() < 1e-3, "{r}");
+    assert!(
+        r["rotation_error_deg"]["max"].as_f64().unwrap() < 1e-2,
+        "{r}"
+    );
+    assert!(r["median_position_m"].as_f64().unwrap() > 1.0, "{r}");
+    let text = stdout_of(&[
+        "quantisation-error",
+        "--model",
+        &model,
+        "--pairs",
+        "3",
+        &file,
+    ]);
+    assert!(
+        text.starts_with("u8 against as recorded: 3 pairs of 4 embeddings (recorded)"),
+        "{text}"
+    );
+    let torn = dir.join("torn.bin");
+    std::fs::write(&torn, &recording[..recording.len() - 1]).unwrap();
+    let out = covis_infer(&[
+        "quantisation-error",
+        "--model",
+        &model,
+        &torn.to_string_lossy(),
+    ]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("24575 bytes is not a whole number of 128x24 f16 embeddings"),
+        "{err}"
+    );
+    for args in [vec!["--synthetic", "4", &file], vec![]] {
+        let mut all = vec!["quantisation-error", "--model", &model];
+        all.extend(args);
+        assert_eq!(covis_infer(&all).status.code(), Some(2), "{all:?}");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 #[test]
 fn bench_json_has_the_promised_fields() {
     let out = stdout_of(&[

@@ -16,7 +16,10 @@ const PROGRAMS: [(&str, &[&str]); 5] = [
     ("covis-swarm", &["inject", "completions", "man"]),
     ("covis-air", &["load", "completions", "man"]),
     ("covis-sim", &["validate", "sweep"]),
-    ("covis-infer", &["check", "pose", "bench", "bev-bench"]),
+    (
+        "covis-infer",
+        &["check", "pose", "bench", "bev-bench", "quantisation-error"],
+    ),
 ];
 
 fn run(program: &str, args: &[&str]) -> Output {

@@ -27,6 +27,8 @@ pub enum Command {
     Bench(Bench),
     /// BEV aggregation time per own frame by peer count; pose delay with BEV off and on
     BevBench(BevBench),
+    /// Pose error of u8 embeddings (wire_dtype = "u8") against the recorded ones
+    QuantisationError(crate::quant::QuantisationError),
     /// `completions SHELL` and `man`.
     #[command(flatten)]
     Meta(covis_cli::Meta),
@@ -236,6 +238,13 @@ fn parse_positive(text: &str) -> Result<usize, String> {
 /// A command's failure: [`covis_cli::Error`], with the conversions this program needs.
 #[derive(Debug)]
 pub struct Error(pub covis_cli::Error);
+
+impl Error {
+    /// A usage error (exit status 2).
+    pub fn usage(message: &str) -> Error {
+        Error(covis_cli::Error::Usage(message.into()))
+    }
+}
 
 impl From<String> for Error {
     fn from(message: String) -> Error {

@@ -6,6 +6,8 @@
 //! covis-infer bench [--model-f32 M] [--model-f16 M] [--peak M] [--batches 1,4,8] [--runs N] [--spin] [--json]
 //! covis-infer bev-bench [--bev M] [--bevdec M] [--pose M] [--peers 1,2,4,8,12,16] [--max-batch N] [--runs N]
 //!     [--delay-peers N] [--camera-hz HZ] [--seconds S] [--json]
+//! covis-infer quantisation-error --model M [--dtype f16|f32] [--pairs N] [--synthetic N [--seed S]]
+//!     [--json] [EMBEDDINGS.bin...]
 //! ```
 //! Every subcommand takes `--runtime LIB` (default: `ORT_DYLIB_PATH`, else the project cache),
 //! `--threads N` (intra-op threads; 0 = ONNX Runtime's choice) and the execution provider:
@@ -15,6 +17,7 @@
 mod args;
 mod bench;
 mod bev_bench;
+mod quant;
 
 use std::path::Path;
 use std::process::ExitCode;
@@ -31,6 +34,7 @@ fn main() -> ExitCode {
             Command::Pose(a) => pose(&a),
             Command::Bench(a) => bench::run(&a),
             Command::BevBench(a) => bev_bench::run(&a),
+            Command::QuantisationError(a) => quant::run(&a),
             Command::Meta(meta) => meta.print::<Cli>().map_err(Error),
         }
         .map_err(|e| e.0)
