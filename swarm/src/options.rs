@@ -343,6 +343,13 @@ impl Options {
             ));
         }
         crate::remote::check(&a.remote, robots, hub_listen)?;
+        if a.bev && a.dtype == Some(Dtype::U8) {
+            return Err(
+                "--dtype u8 with --bev: the oracle's view rows share the pose's \
+                        features, and their u8 step (about 4 m) would ruin the pose; use f16"
+                    .into(),
+            );
+        }
         let table_every_s = a.table_every.unwrap_or(d.table_every_s);
         if !(table_every_s.is_finite() && table_every_s >= 0.0) {
             return Err("--table-every must be >= 0".into());
@@ -454,12 +461,13 @@ mod tests {
             "--robots 3 --duration 20 --rate-mbps 24 --scheduler limeric --trajectory static \
              --formation -1,1;1,1 --seed 9 --noise 0 --settle 2 --json r.json --plot p.svg \
              --kill-at 2:5:1.5 --hostile --table-every 0 --keep --insider --kill-every 6:1 \
-             --baseline clean.json --bev --dtype u8",
+             --baseline clean.json --bev --dtype f32",
         )
         .unwrap();
         assert_eq!(o.robots, 3);
         assert_eq!(o.scheduler, SchedulerKind::Limeric);
-        assert_eq!(o.dtype, Dtype::U8);
+        assert_eq!(o.dtype, Dtype::F32);
+        assert_eq!(parse("--dtype u8").unwrap().dtype, Dtype::U8);
         assert_eq!(o.error_model.position_sigma_m, 0.0);
         assert_eq!(
             o.kill_at,
@@ -523,6 +531,7 @@ mod tests {
             ("--hub-listen 0.0.0.0:7400", "not 0.0.0.0"),
             ("--hub-listen x", "invalid value 'x' for '--hub-listen"),
             ("--dtype bf16", "unknown dtype (expected f16, f32 or u8)"),
+            ("--dtype u8 --bev", "--dtype u8 with --bev"),
             ("--remote 2=hostb", "--remote needs --hub-listen"),
             ("--remote 2-9=hostb --hub-listen 10.0.0.1:0", "robots 1..=8"),
             ("--remote 2:hostb", "want ROBOTS=DEST"),
