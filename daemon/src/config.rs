@@ -23,7 +23,7 @@ use std::time::Duration;
 use covis_contract::keyfile::{self, KeyAccess, KeyFileIoError};
 use covis_inference::{ExecutionProvider, ProviderOptions};
 use covis_protocol::airtime::{Band, Phy, Rate};
-use covis_protocol::Dtype;
+use covis_protocol::{nominal_message_len, Dtype};
 use covis_protocol::{Auth, EndpointConfig, SchedulerKind, TdmaConfig};
 use serde::Deserialize;
 
@@ -664,6 +664,8 @@ impl Config {
                 listen: Duration::from_millis(p.listen_ms),
                 radio_link: p.radio_link,
             },
+            // TDMA slots sized for what is sent (u8 halves them): the whole team sets the same.
+            slot_message_len: nominal_message_len(p.wire_dtype.unwrap_or(Dtype::F16)),
             ..EndpointConfig::default()
         };
         endpoint
@@ -896,6 +898,33 @@ mod tests {
                 "{bad}"
             );
         }
+    }
+
+    #[test]
+    fn wire_dtype_sizes_the_tdma_slot_for_what_is_sent() {
+        let with = |extra: &str| {
+            parse(&format!(
+                "interface = \"x\"\ninsecure = true\n[protocol]\n{extra}"
+            ))
+            .unwrap()
+            .resolve(Path::new("t"))
+            .unwrap()
+            .endpoint
+            .slot_message_len
+        };
+        assert_eq!(with(""), covis_protocol::NOMINAL_MESSAGE_LEN);
+        // 3072 tensor bytes and 24 pairs instead of 6144 bytes.
+        assert_eq!(
+            with("wire_dtype = \"u8\"\n"),
+            covis_protocol::NOMINAL_MESSAGE_LEN - 3072 + 192
+        );
+        let e = parse("interface = \"x\"\ninsecure = true\n[protocol]\nwire_dtype = \"u4\"\n")
+            .unwrap_err();
+        let e = e.to_string();
+        assert!(
+            e.contains("line 4: unknown variant `u4`, expected one of `f16`"),
+            "{e}"
+        );
     }
 
     #[test]

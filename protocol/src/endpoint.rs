@@ -107,8 +107,18 @@ pub struct EndpointConfig {
 pub const DEFAULT_CAMERA_RATE_HZ: u32 = 15;
 
 /// Length of the message of the deployed 128 x 24 f16 embedding with an 11-byte model id.
-pub const NOMINAL_MESSAGE_LEN: usize =
-    crate::message::MESSAGE_FIXED_LEN + 11 + EmbeddingShape::DEPLOYED.byte_len(Dtype::F16);
+pub const NOMINAL_MESSAGE_LEN: usize = nominal_message_len(Dtype::F16);
+
+/// Length of the message of the deployed 128 x 24 embedding in `dtype` with an 11-byte model
+/// id (u8: with its 24 scale and offset pairs): what [`EndpointConfig::slot_message_len`]
+/// should be for a team that sends in `dtype`.
+pub const fn nominal_message_len(dtype: Dtype) -> usize {
+    let quantization = match dtype {
+        Dtype::U8 => 8 * EmbeddingShape::DEPLOYED.features,
+        _ => 0,
+    };
+    crate::message::MESSAGE_FIXED_LEN + 11 + EmbeddingShape::DEPLOYED.byte_len(dtype) + quantization
+}
 
 impl Default for EndpointConfig {
     fn default() -> Self {

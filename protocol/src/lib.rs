@@ -28,8 +28,8 @@ pub mod wire;
 pub use auth::{Auth, KeyFileError, SwarmKey};
 pub use covis_tensor::EmbeddingShape;
 pub use endpoint::{
-    ConfigError, Endpoint, EndpointConfig, Event, Identity, NodeId, PeerInfo, PublishError,
-    ReceivedEmbedding, DEFAULT_CAMERA_RATE_HZ, NOMINAL_MESSAGE_LEN,
+    nominal_message_len, ConfigError, Endpoint, EndpointConfig, Event, Identity, NodeId, PeerInfo,
+    PublishError, ReceivedEmbedding, DEFAULT_CAMERA_RATE_HZ, NOMINAL_MESSAGE_LEN,
 };
 pub use message::{Dtype, Embedding, EmbeddingError, ModelId, Quantization};
 pub use peer::{
