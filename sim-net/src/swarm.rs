@@ -146,6 +146,8 @@ pub struct Report {
     pub efficiency: f64,
     /// The channel access the frames were sent with (`dcf`, `vo`, `vi`, `be`, `bk`).
     pub access: String,
+    /// The element type of the embeddings sent.
+    pub dtype: Dtype,
     /// C_phys: embeddings per second the channel carries, data datagrams only.
     pub capacity_phys_per_s: f64,
     /// B_phys(N) = min(camera rate x N, C_phys).
@@ -834,6 +836,7 @@ impl Sim {
             goodput_per_s: goodput,
             efficiency: goodput / bound.bound,
             access: config.medium.phy.access.as_str().to_string(),
+            dtype: config.dtype,
             capacity_phys_per_s: bound.capacity_phys,
             bound_phys_per_s: bound.bound_phys,
             efficiency_phys: goodput / bound.bound_phys,

@@ -26,6 +26,7 @@ struct Record<'a> {
     goodput_per_s: f64,
     efficiency: f64,
     access: &'a str,
+    dtype: &'static str,
     capacity_phys_per_s: f64,
     bound_phys_per_s: f64,
     efficiency_phys: f64,
@@ -57,6 +58,7 @@ impl<'a> Record<'a> {
             goodput_per_s: r.goodput_per_s,
             efficiency: r.efficiency,
             access: &r.access,
+            dtype: r.dtype.name(),
             capacity_phys_per_s: r.capacity_phys_per_s,
             bound_phys_per_s: r.bound_phys_per_s,
             efficiency_phys: r.efficiency_phys,
@@ -431,6 +433,7 @@ mod tests {
             goodput_per_s: 30.0 * e,
             efficiency: e,
             access: "dcf".into(),
+            dtype: covis_protocol::Dtype::F16,
             capacity_phys_per_s: 120.0,
             bound_phys_per_s: 30.0,
             efficiency_phys: e,
@@ -472,6 +475,7 @@ mod tests {
         assert_eq!(parsed[0]["efficiency"], 1.0);
         assert_eq!(parsed[0]["efficiency_phys"], 1.0);
         assert_eq!(parsed[0]["access"], "dcf");
+        assert_eq!(parsed[0]["dtype"], "f16");
         assert!(parsed[0]["convergence_s"].is_null());
         assert_eq!(table(&rs).lines().count(), 5);
         let s = svg(&rs);

@@ -12,7 +12,7 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
 use covis_cli::Error;
-use covis_protocol::{EndpointConfig, SchedulerKind};
+use covis_protocol::{nominal_message_len, Dtype, EndpointConfig, SchedulerKind};
 use covis_sim_net::cli::MediumArgs;
 use covis_sim_net::swarm::{run, Layout, Presence, SwarmConfig};
 use covis_sim_net::sweep;
@@ -60,6 +60,10 @@ struct Sweep {
     /// Parity fragments per embedding [default: the endpoint's, 1]
     #[arg(long, value_name = "M")]
     parity: Option<u8>,
+    /// Element type of the 128 x 24 embeddings sent (f16, u8, f32), the TDMA slot sized
+    /// for it, as the daemon's protocol.wire_dtype [default: f16]
+    #[arg(long, value_name = "DTYPE", default_value = "f16")]
+    dtype: Dtype,
     /// Where the nodes stand: clique (one collision domain), line:M or grid:M (spacing, metres)
     #[arg(long, value_name = "LAYOUT", default_value = "clique", value_parser = parse_layout)]
     layout: Layout,
@@ -140,6 +144,8 @@ fn sweep_cmd(a: &Sweep) -> Result<(), Error> {
                 config.duration_s = duration;
                 config.endpoint.scheduler = *kind;
                 config.endpoint.parity_fragments = parity;
+                config.dtype = a.dtype;
+                config.endpoint.slot_message_len = nominal_message_len(a.dtype);
                 config.presence = presence(n, &a.join, &a.leave).map_err(Error::Usage)?;
                 let r = run(&config).map_err(|e| e.to_string())?;
                 simulated += warmup + duration;
