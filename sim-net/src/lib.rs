@@ -5,6 +5,9 @@
 //! - [`phy`], [`channel`], [`host`]: airtime and PER, received power and random loss, host
 //!   jitter and clock drift.
 //! - [`validate`]: the validation checks (`covis-sim validate`) with synthetic traffic.
+//! - [`mobility`]: node movement (random waypoint, two halves crossing); [`oracle`]: the
+//!   link graph, the distance-2 colouring and the oracle's figures; [`spatial`]: what the
+//!   swarm driver tracks of them during a run.
 //! - [`swarm`]: the virtual-time driver: N `covis-protocol` endpoints over the medium, and the
 //!   metrics defined in `docs/simulator.md` ("Metrics"); [`sweep`] renders runs as a table,
 //!   JSON and SVG (`covis-sim sweep`).
@@ -21,8 +24,11 @@ pub mod channel;
 pub mod cli;
 pub mod host;
 pub mod medium;
+pub mod mobility;
+pub mod oracle;
 pub mod phy;
 pub mod rng;
+pub mod spatial;
 pub mod swarm;
 pub mod sweep;
 pub mod validate;

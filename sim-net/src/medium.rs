@@ -387,6 +387,19 @@ impl Medium {
         true
     }
 
+    /// Moves every station at once, station i to `positions[i]` (stations beyond the slice
+    /// stay; extra entries are ignored): the same as one [`Medium::set_position`] per station,
+    /// with each link computed once.
+    pub fn set_positions(&mut self, positions: &[Position]) {
+        for (st, p) in self.stations.iter_mut().zip(positions) {
+            st.position = *p;
+        }
+        let n = self.stations.len();
+        for a in 0..positions.len().min(n) {
+            self.relink_from(a, a + 1);
+        }
+    }
+
     /// A station's position, if it exists.
     pub fn position(&self, station: StationId) -> Option<Position> {
         self.stations.get(station.idx()).map(|s| s.position)
@@ -401,8 +414,13 @@ impl Medium {
 
     /// Recomputes the links of station `a` with every other station.
     fn relink(&mut self, a: usize) {
+        self.relink_from(a, 0);
+    }
+
+    /// Recomputes the links of station `a` with the stations from index `first` on.
+    fn relink_from(&mut self, a: usize, first: usize) {
         let n = self.stations.len();
-        for b in 0..n {
+        for b in first..n {
             if b == a {
                 continue;
             }
@@ -669,10 +687,15 @@ impl Medium {
                 continue;
             }
             let p_dbm = self.rx_dbm[s * n + r];
-            let p_mw = self.rx_mw[s * n + r];
             let detectable = p_dbm >= rcv.detect_dbm;
             let energy = p_dbm >= rcv.energy_detect_dbm;
             let transmitting = self.stations[r].access == Access::Transmitting;
+            // A frame this station can neither detect nor sense changes nothing here unless
+            // it interferes with a frame the station is locked onto: skip the rest.
+            if !detectable && !energy && (transmitting || self.stations[r].lock.is_none()) {
+                continue;
+            }
+            let p_mw = self.rx_mw[s * n + r];
             let lost_to_overlap = if transmitting {
                 if detectable {
                     self.stations[r].stats.lost.half_duplex += 1;

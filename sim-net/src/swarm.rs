@@ -27,7 +27,9 @@ use covis_protocol::{
 use crate::channel::{Position, Propagation};
 use crate::host::NodeClock;
 use crate::medium::{Medium, MediumConfig, MediumStats, StationId};
+use crate::mobility::{Area, Mobility, Motion, MOBILITY_STEP_US};
 use crate::rng::{splitmix64, Rng};
+use crate::spatial::{mac_bytes, LinkModel, Spatial};
 
 /// Where the nodes stand.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -45,28 +47,110 @@ pub enum Layout {
         /// Metres between neighbours.
         spacing: f64,
     },
+    /// Uniformly at random in a `side` x `side` metre square (drawn from the run's seed),
+    /// with log-distance path loss.
+    Random {
+        /// Side of the square, metres.
+        side: f64,
+    },
+    /// `groups` groups whose centres are `gap` metres apart on a line; node i is in group
+    /// i mod `groups`, and each group is a square grid [`CLUSTER_SPACING_M`] apart centred on
+    /// its centre. Log-distance path loss.
+    Clusters {
+        /// Number of groups (at least 1).
+        groups: usize,
+        /// Metres between neighbouring groups' centres.
+        gap: f64,
+    },
 }
 
+/// Metres between neighbours inside one group of [`Layout::Clusters`].
+pub const CLUSTER_SPACING_M: f64 = 5.0;
+
+/// What `--layout` accepts, for error messages.
+const LAYOUT_SYNTAX: &str = "clique, line:M, grid:M, random:SIDE or clusters:K:GAP (metres)";
+
 impl Layout {
-    /// Parses `clique`, `line:SPACING` or `grid:SPACING`.
-    pub fn parse(s: &str) -> Option<Layout> {
-        let spacing = |v: &str| v.parse::<f64>().ok().filter(|x| x.is_finite() && *x > 0.0);
+    /// Parses `clique`, `line:SPACING`, `grid:SPACING`, `random:SIDE` or `clusters:K:GAP`;
+    /// the error is one line naming what was wrong and what is accepted.
+    pub fn parse(s: &str) -> Result<Layout, String> {
+        let metres = |v: &str| {
+            v.parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite() && *x > 0.0)
+                .ok_or_else(|| format!("layout `{s}`: `{v}` is not a positive number of metres"))
+        };
         match s.split_once(':') {
-            None if s == "clique" => Some(Layout::Clique),
-            Some(("line", v)) => spacing(v).map(|spacing| Layout::Line { spacing }),
-            Some(("grid", v)) => spacing(v).map(|spacing| Layout::Grid { spacing }),
-            _ => None,
+            None if s == "clique" => Ok(Layout::Clique),
+            Some(("line", v)) => metres(v).map(|spacing| Layout::Line { spacing }),
+            Some(("grid", v)) => metres(v).map(|spacing| Layout::Grid { spacing }),
+            Some(("random", v)) => metres(v).map(|side| Layout::Random { side }),
+            Some(("clusters", v)) => {
+                let (k, gap) = v
+                    .split_once(':')
+                    .ok_or_else(|| format!("layout `{s}`: want clusters:K:GAP"))?;
+                let groups =
+                    k.parse::<usize>().ok().filter(|&k| k >= 1).ok_or_else(|| {
+                        format!("layout `{s}`: `{k}` is not a number of groups >= 1")
+                    })?;
+                metres(gap).map(|gap| Layout::Clusters { groups, gap })
+            }
+            _ => Err(format!("layout `{s}`: want {LAYOUT_SYNTAX}")),
         }
     }
 
-    fn position(&self, i: usize, n: usize) -> Position {
+    /// Where each of `n` nodes starts; `seed` is the run's (only `random` draws from it).
+    pub fn positions(&self, n: usize, seed: u64) -> Vec<Position> {
+        let square = |i: usize, m: usize, spacing: f64| {
+            let side = (m as f64).sqrt().ceil().max(1.0) as usize;
+            Position::new((i % side) as f64 * spacing, (i / side) as f64 * spacing)
+        };
         match *self {
-            Layout::Clique => Position::default(),
-            Layout::Line { spacing } => Position::new(i as f64 * spacing, 0.0),
-            Layout::Grid { spacing } => {
-                let side = (n as f64).sqrt().ceil().max(1.0) as usize;
-                Position::new((i % side) as f64 * spacing, (i / side) as f64 * spacing)
+            Layout::Clique => vec![Position::default(); n],
+            Layout::Line { spacing } => (0..n)
+                .map(|i| Position::new(i as f64 * spacing, 0.0))
+                .collect(),
+            Layout::Grid { spacing } => (0..n).map(|i| square(i, n, spacing)).collect(),
+            Layout::Random { side } => {
+                let mut rng = Rng::new(splitmix64(seed ^ 0x1A_7007));
+                (0..n)
+                    .map(|_| Position::new(rng.f64() * side, rng.f64() * side))
+                    .collect()
             }
+            Layout::Clusters { groups, gap } => (0..n)
+                .map(|i| {
+                    let (g, k) = (i % groups, i / groups);
+                    let members = n / groups + usize::from(g < n % groups);
+                    let side = (members as f64).sqrt().ceil().max(1.0) - 1.0;
+                    let half = side * CLUSTER_SPACING_M / 2.0;
+                    let p = square(k, members, CLUSTER_SPACING_M);
+                    Position::new(g as f64 * gap + p.x - half, p.y - half)
+                })
+                .collect(),
+        }
+    }
+
+    /// The area mobility keeps nodes in: the `random` square, otherwise the bounding box of
+    /// the starting positions.
+    pub fn area(&self, start: &[Position]) -> Area {
+        match *self {
+            Layout::Random { side } => Area {
+                min: Position::new(0.0, 0.0),
+                max: Position::new(side, side),
+            },
+            _ => Area::bounding(start),
+        }
+    }
+}
+
+impl std::fmt::Display for Layout {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Layout::Clique => f.write_str("clique"),
+            Layout::Line { spacing } => write!(f, "line:{spacing}"),
+            Layout::Grid { spacing } => write!(f, "grid:{spacing}"),
+            Layout::Random { side } => write!(f, "random:{side}"),
+            Layout::Clusters { groups, gap } => write!(f, "clusters:{groups}:{gap}"),
         }
     }
 }
@@ -100,6 +184,8 @@ pub struct SwarmConfig {
     /// When each node is present, by node index; nodes without an entry are present for the
     /// whole run. A pair's age of information is measured only while both are present.
     pub presence: Vec<Presence>,
+    /// How the nodes move (positions are updated every [`MOBILITY_STEP_US`]).
+    pub mobility: Mobility,
 }
 
 impl SwarmConfig {
@@ -114,6 +200,7 @@ impl SwarmConfig {
             duration_s: 60.0,
             seed,
             presence: Vec::new(),
+            mobility: Mobility::Static,
         }
     }
 }
@@ -179,6 +266,35 @@ pub struct Report {
     pub drops: Vec<(DropReason, u64)>,
     /// Frames put on the air, per second.
     pub transmissions_per_s: f64,
+    /// The layout, as `--layout` spells it.
+    pub layout: String,
+    /// The mobility, as `--mobility` spells it.
+    pub mobility: String,
+    /// Slots per cycle of the oracle's distance-2 colouring (mean over the window).
+    pub oracle_slots: f64,
+    /// Embeddings per second the oracle delivers to in-range receivers, summed over ordered
+    /// in-range pairs (analytic; mean over the window).
+    pub oracle_goodput_per_s: f64,
+    /// Complete embeddings per second the scheme delivered to receivers in range of the
+    /// sender at the time, summed over ordered pairs.
+    pub local_goodput_per_s: f64,
+    /// `local_goodput_per_s / oracle_goodput_per_s` (NaN when the oracle delivers nothing).
+    pub local_efficiency: f64,
+    /// The oracle's mean age of information over in-range pairs, ms (analytic).
+    pub oracle_aoi_mean_ms: f64,
+    /// The scheme's mean age of information over in-range pairs (while in range), ms.
+    pub local_aoi_mean_ms: f64,
+    /// Unordered pairs of present nodes within two hops holding the same slot at the end.
+    pub two_hop_slot_conflicts: u64,
+    /// Per node: its frames that collided at one or more receivers, per second.
+    pub node_collisions_per_s: Vec<f64>,
+    /// Merges of two or more components (mobility only; 0 without).
+    pub merges: u64,
+    /// The longest time from a merge to no two-hop conflict in the merged component, s
+    /// (None without a merge that ended so).
+    pub merge_to_no_conflict_s: Option<f64>,
+    /// Merges whose component still had a two-hop conflict at the end.
+    pub merges_unresolved: u64,
     /// Wall-clock seconds the run took.
     pub wall_s: f64,
 }
@@ -198,6 +314,8 @@ pub enum SwarmError {
     NothingSent,
     /// The endpoint refused a simulated embedding.
     Publish(PublishError),
+    /// Mobility asked for with the clique layout, where positions do not matter.
+    MobilityInClique,
 }
 
 impl std::fmt::Display for SwarmError {
@@ -211,6 +329,9 @@ impl std::fmt::Display for SwarmError {
             SwarmError::NothingSent => {
                 f.write_str("the endpoint sent nothing for a published embedding")
             }
+            SwarmError::MobilityInClique => f.write_str(
+                "mobility needs a layout with positions (line, grid, random or clusters), not clique",
+            ),
         }
     }
 }
@@ -347,13 +468,52 @@ struct Pair {
 
 impl Pair {
     /// Adds the age ramp from the last accounted time up to `upto`, clipped to `span`.
-    fn account(&mut self, upto: u64, span: (u64, u64), ages: &mut AgeHistogram) {
+    /// The ramp also goes into `in_range`'s mean when the pair is in range.
+    fn account(
+        &mut self,
+        upto: u64,
+        span: (u64, u64),
+        ages: &mut AgeHistogram,
+        in_range: Option<&mut RampMean>,
+    ) {
         let from = self.accounted.max(span.0).max(self.held_capture);
         let to = upto.min(span.1);
         if to > from {
-            ages.add_ramp(from - self.held_capture, to - self.held_capture);
+            let (a0, a1) = (from - self.held_capture, to - self.held_capture);
+            ages.add_ramp(a0, a1);
+            if let Some(mean) = in_range {
+                mean.add_ramp(a0, a1);
+            }
         }
         self.accounted = self.accounted.max(upto);
+    }
+}
+
+/// The exact time-weighted mean of age ramps.
+#[derive(Clone, Copy, Default)]
+struct RampMean {
+    weighted_sum: f64,
+    total: f64,
+}
+
+impl RampMean {
+    /// The age grew linearly from `a0` to `a1` microseconds over as long a time; returns the
+    /// ramp in ms.
+    fn add_ramp(&mut self, a0: u64, a1: u64) -> (f64, f64) {
+        let (lo, hi) = (a0 as f64 / 1000.0, a1 as f64 / 1000.0);
+        if a1 > a0 {
+            self.total += hi - lo;
+            self.weighted_sum += (hi - lo) * (lo + hi) / 2.0;
+        }
+        (lo, hi)
+    }
+
+    fn mean(&self) -> f64 {
+        if self.total > 0.0 {
+            self.weighted_sum / self.total
+        } else {
+            0.0
+        }
     }
 }
 
@@ -363,8 +523,7 @@ struct AgeHistogram {
     partial: Vec<f64>,
     /// Full-bin coverage: bin i gets AGE_BIN_MS times the prefix sum up to i.
     full_diff: Vec<i64>,
-    weighted_sum: f64,
-    total: f64,
+    mean: RampMean,
 }
 
 impl AgeHistogram {
@@ -372,8 +531,7 @@ impl AgeHistogram {
         AgeHistogram {
             partial: vec![0.0; AGE_BINS + 1],
             full_diff: vec![0; AGE_BINS + 2],
-            weighted_sum: 0.0,
-            total: 0.0,
+            mean: RampMean::default(),
         }
     }
 
@@ -382,9 +540,7 @@ impl AgeHistogram {
         if a1 <= a0 {
             return;
         }
-        let (lo, hi) = (a0 as f64 / 1000.0, a1 as f64 / 1000.0);
-        self.total += hi - lo;
-        self.weighted_sum += (hi - lo) * (lo + hi) / 2.0;
+        let (lo, hi) = self.mean.add_ramp(a0, a1);
         let bin = |ms: f64| ((ms / AGE_BIN_MS) as usize).min(AGE_BINS);
         let (b0, b1) = (bin(lo), bin(hi));
         if b0 == b1 || b0 == AGE_BINS {
@@ -401,15 +557,11 @@ impl AgeHistogram {
     }
 
     fn mean(&self) -> f64 {
-        if self.total > 0.0 {
-            self.weighted_sum / self.total
-        } else {
-            0.0
-        }
+        self.mean.mean()
     }
 
     fn quantile(&self, q: f64) -> f64 {
-        let target = q * self.total;
+        let target = q * self.mean.total;
         let (mut seen, mut full) = (0.0, 0i64);
         for (i, p) in self.partial.iter().enumerate() {
             full += self.full_diff[i];
@@ -521,11 +673,31 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
         phy: config.medium.phy,
         ..config.endpoint.clone()
     };
+    if config.mobility != Mobility::Static && config.layout == Layout::Clique {
+        return Err(SwarmError::MobilityInClique);
+    }
     let bound = DeliveryBound::new(&endpoint_config, config.nodes)?;
-    let mut sim = Sim::new(config, &endpoint_config)?;
+    let model = LinkModel {
+        phy: config.medium.phy,
+        full_mac_bytes: mac_bytes(endpoint_config.max_datagram_payload),
+        embedding_mac_bytes: datagram_sizes(&endpoint_config)?
+            .into_iter()
+            .map(mac_bytes)
+            .collect(),
+        needed: bound
+            .datagrams
+            .saturating_sub(usize::from(endpoint_config.parity_fragments)),
+        t_emb_s: bound.t_emb_us / 1e6,
+        camera_hz: f64::from(endpoint_config.camera_rate_hz),
+    };
+    let mut sim = Sim::new(config, &endpoint_config, model)?;
     sim.run()?;
     Ok(sim.report(config, &bound, started))
 }
+
+/// Under mobility the oracle is recomputed this often, microseconds (a multiple of
+/// [`MOBILITY_STEP_US`]).
+const ORACLE_EPOCH_US: u64 = 1_000_000;
 
 /// Seconds as whole microseconds (negative as 0).
 fn micros(s: f64) -> u64 {
@@ -537,6 +709,14 @@ struct AtWarm {
     medium: MediumStats,
     queue_drops: u64,
     embeddings_sent: u64,
+    /// Per station: its frames that collided so far.
+    collided: Vec<u64>,
+}
+
+/// The moving part of a run: the trajectories and the next position update.
+struct Moving {
+    motion: Motion,
+    next_step: u64,
 }
 
 /// One run in progress: the medium, the nodes and what is measured so far. Times are true
@@ -563,11 +743,23 @@ struct Sim {
     last_collision: Option<u64>,
     at_warm: Option<AtWarm>,
     buf: Vec<u8>,
+    /// The link graph, the in-range pairs, the oracle and the merges.
+    spatial: Spatial,
+    /// Complete embeddings received in the window from senders in range at the time.
+    local_received: u64,
+    /// Age over in-range pairs, while in range.
+    local_ages: RampMean,
+    /// Trajectories, under mobility.
+    moving: Option<Moving>,
 }
 
 impl Sim {
     /// The medium, and every node started (cold) at its join time.
-    fn new(config: &SwarmConfig, endpoint_config: &EndpointConfig) -> Result<Sim, SwarmError> {
+    fn new(
+        config: &SwarmConfig,
+        endpoint_config: &EndpointConfig,
+        model: LinkModel,
+    ) -> Result<Sim, SwarmError> {
         let n = config.nodes;
         let mut medium_config = config.medium;
         if config.layout != Layout::Clique
@@ -578,13 +770,15 @@ impl Sim {
         let mut medium = Medium::new(medium_config, config.seed);
         let mut rng = Rng::new(splitmix64(config.seed ^ 0xC0_715));
         let key = SwarmKey::from_bytes(std::array::from_fn(|_| rng.next_u64() as u8));
+        let start = config.layout.positions(n, config.seed);
+        let area: Area = config.layout.area(&start);
         let period_us = 1e6 / f64::from(config.endpoint.camera_rate_hz);
         let mut nodes = Vec::with_capacity(n);
         for i in 0..n {
             let presence = config.presence.get(i);
             let join = presence.map_or(0, |p| micros(p.join_s));
             let leave = presence.and_then(|p| p.leave_s).map_or(u64::MAX, micros);
-            let station = medium.add_station(config.layout.position(i, n));
+            let station = medium.add_station(start[i]);
             let clock = medium_config.host.draw_clock(&mut rng);
             let identity = Identity {
                 node_id: NodeId(i as u32 + 1),
@@ -606,6 +800,18 @@ impl Sim {
         }
         let warm = micros(config.warmup_s);
         let end = warm + micros(config.duration_s);
+        let mut spatial = Spatial::new(model, &medium, (warm, end));
+        let moving = (config.mobility != Mobility::Static).then(|| Moving {
+            motion: Motion::new(config.mobility, area, start, config.seed),
+            next_step: MOBILITY_STEP_US,
+        });
+        // Standing still, one oracle holds for the run; moving, it is recomputed each second.
+        let oracle_until = if moving.is_some() {
+            ORACLE_EPOCH_US
+        } else {
+            end
+        };
+        spatial.oracle_span(&medium, 0, oracle_until);
         // Each ordered pair's age is measured over [lo, hi): both present, after warm-up.
         let span = |i: usize, j: usize| {
             let lo = warm.max(nodes[i].join).max(nodes[j].join);
@@ -634,6 +840,10 @@ impl Sim {
             last_collision: None,
             at_warm: None,
             buf: vec![0u8; config.endpoint.max_datagram_payload],
+            spatial,
+            local_received: 0,
+            local_ages: RampMean::default(),
+            moving,
         })
     }
 
@@ -651,7 +861,8 @@ impl Sim {
                 .map(|x| x.wake.min(x.next_frame))
                 .min()
                 .unwrap_or(u64::MAX);
-            let t = t_medium.min(t_nodes);
+            let t_move = self.moving.as_ref().map_or(u64::MAX, |m| m.next_step);
+            let t = t_medium.min(t_nodes).min(t_move);
             if self.at_warm.is_none() && t >= self.warm {
                 self.medium.advance(Instant::from_micros(self.warm));
                 self.at_warm = Some(self.counters());
@@ -665,16 +876,56 @@ impl Sim {
                 self.last_collision = Some(t);
             }
             self.last_collided = collided;
+            if t >= t_move {
+                self.step_positions(t);
+            }
             self.deliver(t);
             self.serve_nodes(t)?;
         }
         let n = self.nodes.len();
         for (k, pair) in self.pairs.iter_mut().enumerate() {
             if k / n != k % n {
-                pair.account(self.end, self.spans[k], &mut self.ages);
+                let local = self.spatial.in_range(k).then_some(&mut self.local_ages);
+                pair.account(self.end, self.spans[k], &mut self.ages, local);
             }
         }
         Ok(())
+    }
+
+    /// Moves every node to its position at `t`: the medium's links, the link graph (every
+    /// pair whose range changed accounted up to `t` first), the oracle at each whole second,
+    /// and the merges' conflicts.
+    fn step_positions(&mut self, t: u64) {
+        let Some(moving) = self.moving.as_mut() else {
+            return;
+        };
+        moving.next_step = t + MOBILITY_STEP_US;
+        let positions = moving.motion.positions(t);
+        self.medium.set_positions(&positions);
+        let flipped = self.spatial.relink(&self.medium, t);
+        for k in flipped {
+            // The pair's state until now is the opposite of its new one.
+            let local = (!self.spatial.in_range(k)).then_some(&mut self.local_ages);
+            self.pairs[k].account(t, self.spans[k], &mut self.ages, local);
+        }
+        if t % ORACLE_EPOCH_US == 0 {
+            self.spatial
+                .oracle_span(&self.medium, t, t + ORACLE_EPOCH_US);
+        }
+        let (slots, present) = self.slots(t);
+        self.spatial.check_merges(t, &slots, &present);
+    }
+
+    /// Every node's slot at `t` (from its scheduler's status) and whether it is present.
+    fn slots(&mut self, t: u64) -> (Vec<Option<u16>>, Vec<bool>) {
+        self.nodes
+            .iter_mut()
+            .map(|node| {
+                let local = node.local(t);
+                let present = t >= node.join && t < node.leave;
+                (node.endpoint.scheduler_status(local).slot, present)
+            })
+            .unzip()
     }
 
     /// The counters [`AtWarm`] keeps, now.
@@ -683,6 +934,7 @@ impl Sim {
             medium: *self.medium.stats(),
             queue_drops: self.queue_drops(),
             embeddings_sent: self.embeddings_sent(),
+            collided: self.node_collided(),
         }
     }
 
@@ -692,6 +944,17 @@ impl Sim {
             .filter_map(|i| self.medium.station_stats(StationId(i as u32)))
             .map(|s| s.queue_drops)
             .sum()
+    }
+
+    /// Per station: its frames that collided so far.
+    fn node_collided(&self) -> Vec<u64> {
+        (0..self.nodes.len())
+            .map(|i| {
+                self.medium
+                    .station_stats(StationId(i as u32))
+                    .map_or(0, |s| s.collided)
+            })
+            .collect()
     }
 
     /// Embeddings the endpoints have sent so far, all nodes.
@@ -728,11 +991,15 @@ impl Sim {
                 else {
                     continue;
                 };
-                let pair = &mut self.pairs[i * n + j];
-                pair.account(at, self.spans[i * n + j], &mut self.ages);
+                let k = i * n + j;
+                let in_range = self.spatial.in_range(k);
+                let pair = &mut self.pairs[k];
+                let local = in_range.then_some(&mut self.local_ages);
+                pair.account(at, self.spans[k], &mut self.ages, local);
                 pair.held_capture = pair.held_capture.max(capture);
                 if at >= self.warm {
                     self.received[i] += 1;
+                    self.local_received += u64::from(in_range);
                 }
             }
             self.nodes[j].flush(t, t, &mut self.medium, &mut self.buf);
@@ -776,11 +1043,12 @@ impl Sim {
 
     /// The metrics of the finished run (see `docs/simulator.md`, "Metrics").
     fn report(
-        &self,
+        &mut self,
         config: &SwarmConfig,
         bound: &DeliveryBound,
         started: std::time::Instant,
     ) -> Report {
+        let (slots, _) = self.slots(self.end);
         let n = self.nodes.len();
         let secs = config.duration_s;
         let total: u64 = self.received.iter().sum();
@@ -797,6 +1065,21 @@ impl Sim {
         let stats_end = *self.medium.stats();
         let copies =
             (self.embeddings_sent() - at_warm.map_or(0, |w| w.embeddings_sent)) * (n as u64 - 1);
+        let collided_warm = at_warm.map(|w| w.collided.clone()).unwrap_or_default();
+        let node_collisions_per_s = self
+            .node_collided()
+            .iter()
+            .enumerate()
+            .map(|(i, c)| (c - collided_warm.get(i).copied().unwrap_or(0)) as f64 / secs)
+            .collect();
+        let ended = self.end;
+        let nodes = &self.nodes;
+        let two_hop_slot_conflicts = self.spatial.topology().two_hop_conflicts(&slots, |i| {
+            nodes[i].join <= ended && nodes[i].leave >= ended
+        });
+        let (merges, merge_to_no_conflict_s, merges_unresolved) = self.spatial.merges();
+        let oracle_goodput_per_s = self.spatial.oracle_goodput_per_s();
+        let local_goodput_per_s = self.local_received as f64 / secs;
         Report {
             scheduler: config.endpoint.scheduler.as_str().to_string(),
             n,
@@ -829,6 +1112,23 @@ impl Sim {
             leave_reclaimed_s: leave_reclaimed(&self.nodes, self.end),
             drops: drops(&self.nodes),
             transmissions_per_s: (stats_end.transmissions - stats_warm.transmissions) as f64 / secs,
+            layout: config.layout.to_string(),
+            mobility: config.mobility.to_string(),
+            oracle_slots: self.spatial.oracle_slots(),
+            oracle_goodput_per_s,
+            local_goodput_per_s,
+            local_efficiency: if oracle_goodput_per_s > 0.0 {
+                local_goodput_per_s / oracle_goodput_per_s
+            } else {
+                f64::NAN
+            },
+            oracle_aoi_mean_ms: self.spatial.oracle_aoi_mean_ms(),
+            local_aoi_mean_ms: self.local_ages.mean(),
+            two_hop_slot_conflicts,
+            node_collisions_per_s,
+            merges,
+            merge_to_no_conflict_s,
+            merges_unresolved,
             wall_s: started.elapsed().as_secs_f64(),
         }
     }

@@ -41,6 +41,19 @@ struct Record<'a> {
     join_scheduled_s: Option<f64>,
     leave_reclaimed_s: Option<f64>,
     drops: Drops<'a>,
+    layout: &'a str,
+    mobility: &'a str,
+    oracle_slots: f64,
+    oracle_goodput_per_s: f64,
+    local_goodput_per_s: f64,
+    local_efficiency: f64,
+    oracle_aoi_mean_ms: f64,
+    local_aoi_mean_ms: f64,
+    two_hop_slot_conflicts: u64,
+    merges: u64,
+    merge_to_no_conflict_s: Option<f64>,
+    merges_unresolved: u64,
+    node_collisions_per_s: &'a [f64],
 }
 
 impl<'a> Record<'a> {
@@ -72,6 +85,19 @@ impl<'a> Record<'a> {
             join_scheduled_s: r.join_scheduled_s,
             leave_reclaimed_s: r.leave_reclaimed_s,
             drops: Drops(&r.drops),
+            layout: &r.layout,
+            mobility: &r.mobility,
+            oracle_slots: r.oracle_slots,
+            oracle_goodput_per_s: r.oracle_goodput_per_s,
+            local_goodput_per_s: r.local_goodput_per_s,
+            local_efficiency: r.local_efficiency,
+            oracle_aoi_mean_ms: r.oracle_aoi_mean_ms,
+            local_aoi_mean_ms: r.local_aoi_mean_ms,
+            two_hop_slot_conflicts: r.two_hop_slot_conflicts,
+            merges: r.merges,
+            merge_to_no_conflict_s: r.merge_to_no_conflict_s,
+            merges_unresolved: r.merges_unresolved,
+            node_collisions_per_s: &r.node_collisions_per_s,
         }
     }
 }
@@ -90,21 +116,36 @@ impl Serialize for Drops<'_> {
 }
 
 /// serde_json's layout for the sweep file: the array one run per line, `": "` and `", "`
-/// inside a run, and numbers as Rust prints them (`1`, not `1.0`), so that the files in
-/// `sim-net/bench/` read, and diff, line by line.
-struct RunPerLine;
+/// inside a run (arrays inside a run on its line too), and numbers as Rust prints them (`1`,
+/// not `1.0`), so that the files in `sim-net/bench/` read, and diff, line by line.
+#[derive(Default)]
+struct RunPerLine {
+    /// Arrays open: 1 inside the outer one.
+    depth: usize,
+}
 
 impl serde_json::ser::Formatter for RunPerLine {
+    fn begin_array<W: ?Sized + io::Write>(&mut self, w: &mut W) -> io::Result<()> {
+        self.depth += 1;
+        w.write_all(b"[")
+    }
+
     fn begin_array_value<W: ?Sized + io::Write>(
         &mut self,
         w: &mut W,
         first: bool,
     ) -> io::Result<()> {
-        w.write_all(if first { b"\n  " } else { b",\n  " })
+        w.write_all(match (self.depth, first) {
+            (1, true) => b"\n  ",
+            (1, false) => b",\n  ",
+            (_, true) => b"",
+            (_, false) => b", ",
+        })
     }
 
     fn end_array<W: ?Sized + io::Write>(&mut self, w: &mut W) -> io::Result<()> {
-        w.write_all(b"\n]")
+        self.depth -= 1;
+        w.write_all(if self.depth == 0 { b"\n]" } else { b"]" })
     }
 
     fn begin_object_key<W: ?Sized + io::Write>(
@@ -133,7 +174,8 @@ pub fn json(reports: &[Report]) -> Result<String, serde_json::Error> {
     let records: Vec<Record<'_>> = reports.iter().map(Record::new).collect();
     let mut out = Vec::new();
     records.serialize(&mut serde_json::Serializer::with_formatter(
-        &mut out, RunPerLine,
+        &mut out,
+        RunPerLine::default(),
     ))?;
     out.push(b'\n');
     // serde_json writes only UTF-8.
@@ -143,13 +185,13 @@ pub fn json(reports: &[Report]) -> Result<String, serde_json::Error> {
 /// One row per run, aligned for a terminal (and valid Markdown).
 pub fn table(reports: &[Report]) -> String {
     let mut out = String::from(
-        "| scheduler | N | seed | B(N)/s | G/s | E | B_phys/s | E_phys | complete | AoI mean ms | AoI p99 ms | AoI ref ms | Jain | coll/s | qdrop/s | conv s |\n\
-         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| scheduler | N | seed | B(N)/s | G/s | E | B_phys/s | E_phys | complete | AoI mean ms | AoI p99 ms | AoI ref ms | Jain | coll/s | qdrop/s | conv s | oracle/s | local/s | E_local | oracle AoI ms | local AoI ms | 2-hop conflicts |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in reports {
         let _ = writeln!(
             out,
-            "| {} | {} | {} | {:.1} | {:.1} | {:.3} | {:.1} | {:.3} | {:.3} | {:.1} | {:.1} | {:.1} | {:.3} | {:.1} | {:.1} | {} |",
+            "| {} | {} | {} | {:.1} | {:.1} | {:.3} | {:.1} | {:.3} | {:.3} | {:.1} | {:.1} | {:.1} | {:.3} | {:.1} | {:.1} | {} | {:.1} | {:.1} | {:.3} | {:.1} | {:.1} | {} |",
             r.scheduler,
             r.n,
             r.seed,
@@ -166,6 +208,12 @@ pub fn table(reports: &[Report]) -> String {
             r.collisions_per_s,
             r.queue_drops_per_s,
             r.convergence_s.map_or("-".into(), |c| format!("{c:.1}")),
+            r.oracle_goodput_per_s,
+            r.local_goodput_per_s,
+            r.local_efficiency,
+            r.oracle_aoi_mean_ms,
+            r.local_aoi_mean_ms,
+            r.two_hop_slot_conflicts,
         );
     }
     out
@@ -446,6 +494,19 @@ mod tests {
             leave_reclaimed_s: None,
             drops: vec![(DropReason::Replayed, 2)],
             transmissions_per_s: 150.0,
+            layout: "clique".into(),
+            mobility: "static".into(),
+            oracle_slots: 2.0,
+            oracle_goodput_per_s: 60.0,
+            local_goodput_per_s: 60.0 * e,
+            local_efficiency: e,
+            oracle_aoi_mean_ms: 70.0,
+            local_aoi_mean_ms: 80.0,
+            two_hop_slot_conflicts: 0,
+            node_collisions_per_s: vec![0.5; n],
+            merges: 0,
+            merge_to_no_conflict_s: None,
+            merges_unresolved: 0,
             wall_s: 0.5,
         }
     }
@@ -460,7 +521,8 @@ mod tests {
         let j = json(&rs).unwrap_or_else(|e| panic!("{e}"));
         assert!(j.starts_with("[\n  {\"scheduler\": \"naive\", \"n\": 2,"));
         assert!(j.contains("\"aoi_reference_ms\": null") && j.contains("\"convergence_s\": null"));
-        assert!(j.contains("\"drops\": {\"replayed\": 2}}"));
+        assert!(j.contains("\"drops\": {\"replayed\": 2}, \"layout\": \"clique\""));
+        assert!(j.contains("\"node_collisions_per_s\": [0.5, 0.5]}"));
         assert_eq!(j.matches("\"scheduler\"").count(), 3);
         assert_eq!(j.lines().count(), 5, "one run per line");
         assert_eq!(json(&[]).ok().as_deref(), Some("[\n]\n"));

@@ -14,6 +14,7 @@ use clap::{Args, Parser, Subcommand};
 use covis_cli::Error;
 use covis_protocol::{EndpointConfig, SchedulerKind};
 use covis_sim_net::cli::MediumArgs;
+use covis_sim_net::mobility::Mobility;
 use covis_sim_net::swarm::{run, Layout, Presence, SwarmConfig};
 use covis_sim_net::sweep;
 use covis_sim_net::validate::{checks, Scale};
@@ -60,9 +61,15 @@ struct Sweep {
     /// Parity fragments per embedding [default: the endpoint's, 1]
     #[arg(long, value_name = "M")]
     parity: Option<u8>,
-    /// Where the nodes stand: clique (one collision domain), line:M or grid:M (spacing, metres)
-    #[arg(long, value_name = "LAYOUT", default_value = "clique", value_parser = parse_layout)]
+    /// Where the nodes stand: clique (one collision domain), line:M or grid:M (spacing,
+    /// metres), random:SIDE (uniform in a SIDE x SIDE m square), clusters:K:GAP (K groups
+    /// GAP m apart)
+    #[arg(long, value_name = "LAYOUT", default_value = "clique", value_parser = Layout::parse)]
     layout: Layout,
+    /// How the nodes move: static, waypoint:SPEED (random waypoint in the layout's area) or
+    /// cross:SPEED (two halves drive through each other and back), SPEED in m/s
+    #[arg(long, value_name = "MOBILITY", default_value = "static", value_parser = Mobility::parse)]
+    mobility: Mobility,
     /// Node K (an index, or `last`) joins S seconds into the run instead of at 0 (comma-separated K:S)
     #[arg(long, value_name = "K:S,...", value_delimiter = ',')]
     join: Vec<String>,
@@ -77,10 +84,6 @@ struct Sweep {
     plot: Option<PathBuf>,
     #[command(flatten)]
     medium: MediumArgs,
-}
-
-fn parse_layout(text: &str) -> Result<Layout, String> {
-    Layout::parse(text).ok_or_else(|| "want clique, line:M or grid:M".into())
 }
 
 fn main() -> ExitCode {
@@ -136,6 +139,7 @@ fn sweep_cmd(a: &Sweep) -> Result<(), Error> {
                 let mut config = SwarmConfig::new(n, seed);
                 config.medium = medium;
                 config.layout = a.layout;
+                config.mobility = a.mobility;
                 config.warmup_s = warmup;
                 config.duration_s = duration;
                 config.endpoint.scheduler = *kind;
@@ -145,11 +149,12 @@ fn sweep_cmd(a: &Sweep) -> Result<(), Error> {
                 simulated += warmup + duration;
                 wall += r.wall_s;
                 eprintln!(
-                    "{} N={n} seed={seed}: E={:.3} E_phys={:.3} AoI={:.1} ms ({:.1} s wall, {:.0}x real time)",
+                    "{} N={n} seed={seed}: E={:.3} E_phys={:.3} AoI={:.1} ms E_local={:.3} ({:.1} s wall, {:.0}x real time)",
                     r.scheduler,
                     r.efficiency,
                     r.efficiency_phys,
                     r.aoi_mean_ms,
+                    r.local_efficiency,
                     r.wall_s,
                     (warmup + duration) / r.wall_s.max(1e-9)
                 );
