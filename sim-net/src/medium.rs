@@ -233,6 +233,8 @@ struct ActiveTx {
     payload: Arc<[u8]>,
     sensed_by: Vec<u32>,
     collided: bool,
+    /// Its power at each station, mW, as it started (by station index).
+    rx_mw: Vec<f64>,
 }
 
 #[derive(Debug)]
@@ -299,6 +301,9 @@ pub struct Medium {
     /// Gilbert-Elliott state per directed link, same indexing.
     burst_bad: Vec<bool>,
     active: Vec<ActiveTx>,
+    /// Per station: the total power of the frames on the air, mW (exactly 0 whenever the
+    /// air is idle), so that interference costs O(1) per receiver instead of O(frames).
+    on_air_mw: Vec<f64>,
     busy_since: u64,
     events: BinaryHeap<Event>,
     deliveries: VecDeque<Delivery>,
@@ -321,6 +326,7 @@ impl Medium {
             rx_mw: Vec::new(),
             burst_bad: Vec::new(),
             active: Vec::new(),
+            on_air_mw: Vec::new(),
             busy_since: 0,
             events: BinaryHeap::new(),
             deliveries: VecDeque::new(),
@@ -358,6 +364,7 @@ impl Medium {
             last_arrival: 0,
             stats: StationStats::default(),
         });
+        self.on_air_mw.push(0.0);
         let mut dbm = vec![f64::NEG_INFINITY; n * n];
         let mut bad = vec![false; n * n];
         for s in 0..n_old {
@@ -637,14 +644,10 @@ impl Medium {
         }
     }
 
-    /// Total power at `r` of the frames on the air other than `except`, mW.
-    fn interference_mw(&self, r: usize, except: u64) -> f64 {
-        let n = self.stations.len();
-        self.active
-            .iter()
-            .filter(|t| t.id != except)
-            .map(|t| self.rx_mw[t.sender * n + r])
-            .sum()
+    /// Total power at `r` of the frames on the air other than one of power `except_mw` there,
+    /// mW.
+    fn interference_mw(&self, r: usize, except_mw: f64) -> f64 {
+        (self.on_air_mw[r] - except_mw).max(0.0)
     }
 
     fn mark_collided(&mut self, id: u64) {
@@ -671,6 +674,11 @@ impl Medium {
         if self.active.is_empty() {
             self.busy_since = now;
         }
+        let n = self.stations.len();
+        let rx_mw = self.rx_mw[s * n..(s + 1) * n].to_vec();
+        for (total, p) in self.on_air_mw.iter_mut().zip(&rx_mw) {
+            *total += p;
+        }
         self.active.push(ActiveTx {
             id,
             sender: s,
@@ -678,10 +686,10 @@ impl Medium {
             payload,
             sensed_by: Vec::new(),
             collided: false,
+            rx_mw,
         });
         let tx = self.active.len() - 1;
         let rcv = self.config.receiver;
-        let n = self.stations.len();
         for r in 0..n {
             if r == s {
                 continue;
@@ -708,7 +716,7 @@ impl Medium {
                 let captures = now - lock.start <= rcv.capture_window_us
                     && p_dbm >= mw_to_dbm(lock.power_mw) + rcv.capture_db;
                 if captures {
-                    let worst = self.interference_mw(r, id);
+                    let worst = self.interference_mw(r, p_mw);
                     self.stations[r].lock = Some(Lock {
                         tx: id,
                         power_mw: p_mw,
@@ -720,7 +728,7 @@ impl Medium {
                     self.sense(r, tx);
                     false
                 } else {
-                    let interference = self.interference_mw(r, lock.tx);
+                    let interference = self.interference_mw(r, lock.power_mw);
                     if let Some(l) = self.stations[r].lock.as_mut() {
                         l.worst_interference_mw = l.worst_interference_mw.max(interference);
                     }
@@ -733,7 +741,7 @@ impl Medium {
                     detectable
                 }
             } else {
-                let interference = self.interference_mw(r, id);
+                let interference = self.interference_mw(r, p_mw);
                 let snr_db = mw_to_dbm(p_mw / (self.noise_mw + interference));
                 if detectable && snr_db >= rcv.detect_snr_db {
                     self.stations[r].lock = Some(Lock {
@@ -769,6 +777,11 @@ impl Medium {
         let now = self.now;
         if self.active.is_empty() {
             self.stats.busy_us += now - self.busy_since;
+            self.on_air_mw.fill(0.0);
+        } else {
+            for (total, p) in self.on_air_mw.iter_mut().zip(&tx.rx_mw) {
+                *total -= p;
+            }
         }
         let n = self.stations.len();
         let mac_bytes = tx.payload.len() + UDP_OVERHEAD_BYTES;

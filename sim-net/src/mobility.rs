@@ -141,7 +141,7 @@ pub struct Motion {
 impl Motion {
     /// The motion of nodes starting at `start` inside `area`.
     pub fn new(mobility: Mobility, area: Area, start: Vec<Position>, seed: u64) -> Motion {
-        let mut rng = Rng::new(splitmix64(seed ^ 0x0B_1_11E));
+        let mut rng = Rng::new(splitmix64(seed ^ 0x000B_111E));
         let legs = match mobility {
             Mobility::Waypoint { .. } => start
                 .iter()
@@ -291,7 +291,7 @@ mod tests {
     }
 
     #[test]
-    fn parse_errors_are_one_line() {
+    fn parses_and_prints() {
         assert_eq!(Mobility::parse("static"), Ok(Mobility::Static));
         assert_eq!(
             Mobility::parse("waypoint:1.5"),
@@ -301,20 +301,6 @@ mod tests {
             Mobility::parse("cross:2"),
             Ok(Mobility::Cross { speed: 2.0 })
         );
-        for bad in [
-            "walk:1",
-            "waypoint",
-            "waypoint:0",
-            "cross:-1",
-            "cross:inf",
-            "cross:x",
-        ] {
-            let e = Mobility::parse(bad).err().unwrap_or_default();
-            assert!(
-                e.starts_with(&format!("mobility `{bad}`")) && !e.contains('\n'),
-                "{e}"
-            );
-        }
         assert_eq!(Mobility::Waypoint { speed: 1.0 }.to_string(), "waypoint:1");
     }
 }

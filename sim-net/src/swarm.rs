@@ -908,7 +908,7 @@ impl Sim {
             let local = (!self.spatial.in_range(k)).then_some(&mut self.local_ages);
             self.pairs[k].account(t, self.spans[k], &mut self.ages, local);
         }
-        if t % ORACLE_EPOCH_US == 0 {
+        if t.is_multiple_of(ORACLE_EPOCH_US) {
             self.spatial
                 .oracle_span(&self.medium, t, t + ORACLE_EPOCH_US);
         }
@@ -1303,11 +1303,147 @@ mod tests {
         let b = run(&short(4, 7)).map(strip);
         assert_eq!(a, b);
         assert!(run(&short(1, 7)).is_err());
-        assert_eq!(
-            Layout::parse("line:20"),
-            Some(Layout::Line { spacing: 20.0 })
+        assert_eq!(Layout::parse("line:20"), Ok(Layout::Line { spacing: 20.0 }));
+        // Moving, seeded: the same report twice, another seed another.
+        let moving = |seed| {
+            let mut c = short(6, seed);
+            c.layout = Layout::Random { side: 80.0 };
+            c.mobility = Mobility::Waypoint { speed: 5.0 };
+            run(&c).map(strip)
+        };
+        let m = moving(3);
+        assert!(
+            m.as_ref().is_ok_and(|r| r.mobility == "waypoint:5"),
+            "{m:?}"
         );
-        assert_eq!(Layout::parse("grid:x"), None);
+        assert_eq!(m, moving(3));
+        assert_ne!(m, moving(4));
+    }
+
+    #[test]
+    fn layouts_and_mobility_parse_with_one_line_errors_and_place_nodes() {
+        assert_eq!(
+            Layout::parse("random:100"),
+            Ok(Layout::Random { side: 100.0 })
+        );
+        assert_eq!(
+            Layout::parse("clusters:3:60"),
+            Ok(Layout::Clusters {
+                groups: 3,
+                gap: 60.0
+            })
+        );
+        let layouts = [
+            "grid:x",
+            "ring:5",
+            "random",
+            "random:-1",
+            "clusters:0:50",
+            "clusters:2",
+            "clusters:2:x",
+            "line:nan",
+            "",
+        ]
+        .map(|bad| ("layout", bad, Layout::parse(bad).err()));
+        let mobilities = [
+            "walk:1",
+            "waypoint",
+            "waypoint:0",
+            "cross:-1",
+            "cross:inf",
+            "cross:x",
+        ]
+        .map(|bad| ("mobility", bad, Mobility::parse(bad).err()));
+        for (what, bad, e) in layouts.into_iter().chain(mobilities) {
+            let e = e.unwrap_or_default();
+            assert!(
+                e.starts_with(&format!("{what} `{bad}`")) && !e.contains('\n'),
+                "{e}"
+            );
+        }
+        for text in [
+            "clique",
+            "line:15",
+            "grid:20",
+            "random:100",
+            "clusters:2:60",
+        ] {
+            let layout = Layout::parse(text).unwrap_or(Layout::Clique);
+            assert_eq!(layout.to_string(), text);
+        }
+        let square = Layout::Random { side: 50.0 };
+        let p = square.positions(100, 7);
+        let area = square.area(&p);
+        assert!(p.iter().all(|q| area.contains(q)));
+        assert_eq!(p, square.positions(100, 7));
+        assert_ne!(p, square.positions(100, 8));
+        // Two groups of 4, 60 m apart: node 0, 2, 4, 6 in the first, a 2 x 2 grid 5 m apart.
+        let c = Layout::Clusters {
+            groups: 2,
+            gap: 60.0,
+        }
+        .positions(8, 1);
+        assert_eq!(
+            (c[0], c[2]),
+            (Position::new(-2.5, -2.5), Position::new(2.5, -2.5))
+        );
+        assert_eq!(
+            (c[1], c[7]),
+            (Position::new(57.5, -2.5), Position::new(62.5, 2.5))
+        );
+    }
+
+    #[test]
+    fn spatial_figures_in_a_clique_and_on_a_line() {
+        // One collision domain: everyone in range, so the oracle is every node once per cycle
+        // of N slots, and the local figures are the whole swarm's.
+        let r = run(&short(4, 2)).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(r.oracle_slots, 4.0);
+        assert!((r.local_goodput_per_s - 3.0 * r.goodput_per_s).abs() < 1e-9);
+        assert!((r.local_efficiency - r.efficiency).abs() < 1e-9, "{r:?}");
+        assert!((r.local_aoi_mean_ms - r.aoi_mean_ms).abs() < 1e-9);
+        assert_eq!((r.two_hop_slot_conflicts, r.merges), (0, 0));
+        let per_node: f64 = r.node_collisions_per_s.iter().sum();
+        assert!((per_node - r.collisions_per_s).abs() < 1e-9 && r.node_collisions_per_s.len() == 4);
+        // Five nodes 40 m apart on a line: each hears only its neighbours, so the colouring
+        // needs three slots, and the oracle counts 8 ordered in-range pairs.
+        let mut line = short(5, 3);
+        line.layout = Layout::Line { spacing: 40.0 };
+        line.medium.propagation = Propagation::LogDistance {
+            tx_dbm: 16.0,
+            pl_1m_db: 46.7,
+            exponent: 3.0,
+            shadowing_sigma_db: 0.0,
+        };
+        let r = run(&line).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(r.oracle_slots, 3.0);
+        assert!(r.oracle_goodput_per_s > 8.0 * 14.0 && r.oracle_goodput_per_s <= 8.0 * 15.0);
+        assert!(
+            r.local_goodput_per_s > 0.0 && r.local_efficiency <= 1.0,
+            "{r:?}"
+        );
+        let mut moving = short(3, 1);
+        moving.mobility = Mobility::Cross { speed: 1.0 };
+        assert_eq!(run(&moving), Err(SwarmError::MobilityInClique));
+    }
+
+    #[test]
+    fn crossing_groups_merge() {
+        // Two groups of 3, 200 m apart, crossing at 50 m/s: apart, then one component.
+        let mut c = short(6, 5);
+        c.layout = Layout::Clusters {
+            groups: 2,
+            gap: 200.0,
+        };
+        c.mobility = Mobility::Cross { speed: 50.0 };
+        let r = run(&c).unwrap_or_else(|e| panic!("{e}"));
+        assert!(r.merges >= 1, "{r:?}");
+        // Naive holds no slot, so no merge ever has a conflict.
+        assert_eq!(
+            (r.merge_to_no_conflict_s, r.merges_unresolved),
+            (Some(0.0), 0)
+        );
+        assert_eq!(r.two_hop_slot_conflicts, 0);
     }
 
     #[test]
