@@ -233,6 +233,8 @@ struct ActiveTx {
     payload: Arc<[u8]>,
     sensed_by: Vec<u32>,
     collided: bool,
+    /// Its power at each station, mW, as it started (by station index).
+    rx_mw: Vec<f64>,
 }
 
 #[derive(Debug)]
@@ -299,6 +301,9 @@ pub struct Medium {
     /// Gilbert-Elliott state per directed link, same indexing.
     burst_bad: Vec<bool>,
     active: Vec<ActiveTx>,
+    /// Per station: the total power of the frames on the air, mW (exactly 0 whenever the
+    /// air is idle), so that interference costs O(1) per receiver instead of O(frames).
+    on_air_mw: Vec<f64>,
     busy_since: u64,
     events: BinaryHeap<Event>,
     deliveries: VecDeque<Delivery>,
@@ -321,6 +326,7 @@ impl Medium {
             rx_mw: Vec::new(),
             burst_bad: Vec::new(),
             active: Vec::new(),
+            on_air_mw: Vec::new(),
             busy_since: 0,
             events: BinaryHeap::new(),
             deliveries: VecDeque::new(),
@@ -358,6 +364,7 @@ impl Medium {
             last_arrival: 0,
             stats: StationStats::default(),
         });
+        self.on_air_mw.push(0.0);
         let mut dbm = vec![f64::NEG_INFINITY; n * n];
         let mut bad = vec![false; n * n];
         for s in 0..n_old {
@@ -387,6 +394,19 @@ impl Medium {
         true
     }
 
+    /// Moves every station at once, station i to `positions[i]` (stations beyond the slice
+    /// stay; extra entries are ignored): the same as one [`Medium::set_position`] per station,
+    /// with each link computed once.
+    pub fn set_positions(&mut self, positions: &[Position]) {
+        for (st, p) in self.stations.iter_mut().zip(positions) {
+            st.position = *p;
+        }
+        let n = self.stations.len();
+        for a in 0..positions.len().min(n) {
+            self.relink_from(a, a + 1);
+        }
+    }
+
     /// A station's position, if it exists.
     pub fn position(&self, station: StationId) -> Option<Position> {
         self.stations.get(station.idx()).map(|s| s.position)
@@ -401,8 +421,13 @@ impl Medium {
 
     /// Recomputes the links of station `a` with every other station.
     fn relink(&mut self, a: usize) {
+        self.relink_from(a, 0);
+    }
+
+    /// Recomputes the links of station `a` with the stations from index `first` on.
+    fn relink_from(&mut self, a: usize, first: usize) {
         let n = self.stations.len();
-        for b in 0..n {
+        for b in first..n {
             if b == a {
                 continue;
             }
@@ -619,14 +644,10 @@ impl Medium {
         }
     }
 
-    /// Total power at `r` of the frames on the air other than `except`, mW.
-    fn interference_mw(&self, r: usize, except: u64) -> f64 {
-        let n = self.stations.len();
-        self.active
-            .iter()
-            .filter(|t| t.id != except)
-            .map(|t| self.rx_mw[t.sender * n + r])
-            .sum()
+    /// Total power at `r` of the frames on the air other than one of power `except_mw` there,
+    /// mW.
+    fn interference_mw(&self, r: usize, except_mw: f64) -> f64 {
+        (self.on_air_mw[r] - except_mw).max(0.0)
     }
 
     fn mark_collided(&mut self, id: u64) {
@@ -653,6 +674,11 @@ impl Medium {
         if self.active.is_empty() {
             self.busy_since = now;
         }
+        let n = self.stations.len();
+        let rx_mw = self.rx_mw[s * n..(s + 1) * n].to_vec();
+        for (total, p) in self.on_air_mw.iter_mut().zip(&rx_mw) {
+            *total += p;
+        }
         self.active.push(ActiveTx {
             id,
             sender: s,
@@ -660,19 +686,24 @@ impl Medium {
             payload,
             sensed_by: Vec::new(),
             collided: false,
+            rx_mw,
         });
         let tx = self.active.len() - 1;
         let rcv = self.config.receiver;
-        let n = self.stations.len();
         for r in 0..n {
             if r == s {
                 continue;
             }
             let p_dbm = self.rx_dbm[s * n + r];
-            let p_mw = self.rx_mw[s * n + r];
             let detectable = p_dbm >= rcv.detect_dbm;
             let energy = p_dbm >= rcv.energy_detect_dbm;
             let transmitting = self.stations[r].access == Access::Transmitting;
+            // A frame this station can neither detect nor sense changes nothing here unless
+            // it interferes with a frame the station is locked onto: skip the rest.
+            if !detectable && !energy && (transmitting || self.stations[r].lock.is_none()) {
+                continue;
+            }
+            let p_mw = self.rx_mw[s * n + r];
             let lost_to_overlap = if transmitting {
                 if detectable {
                     self.stations[r].stats.lost.half_duplex += 1;
@@ -685,7 +716,7 @@ impl Medium {
                 let captures = now - lock.start <= rcv.capture_window_us
                     && p_dbm >= mw_to_dbm(lock.power_mw) + rcv.capture_db;
                 if captures {
-                    let worst = self.interference_mw(r, id);
+                    let worst = self.interference_mw(r, p_mw);
                     self.stations[r].lock = Some(Lock {
                         tx: id,
                         power_mw: p_mw,
@@ -697,7 +728,7 @@ impl Medium {
                     self.sense(r, tx);
                     false
                 } else {
-                    let interference = self.interference_mw(r, lock.tx);
+                    let interference = self.interference_mw(r, lock.power_mw);
                     if let Some(l) = self.stations[r].lock.as_mut() {
                         l.worst_interference_mw = l.worst_interference_mw.max(interference);
                     }
@@ -710,7 +741,7 @@ impl Medium {
                     detectable
                 }
             } else {
-                let interference = self.interference_mw(r, id);
+                let interference = self.interference_mw(r, p_mw);
                 let snr_db = mw_to_dbm(p_mw / (self.noise_mw + interference));
                 if detectable && snr_db >= rcv.detect_snr_db {
                     self.stations[r].lock = Some(Lock {
@@ -746,6 +777,11 @@ impl Medium {
         let now = self.now;
         if self.active.is_empty() {
             self.stats.busy_us += now - self.busy_since;
+            self.on_air_mw.fill(0.0);
+        } else {
+            for (total, p) in self.on_air_mw.iter_mut().zip(&tx.rx_mw) {
+                *total -= p;
+            }
         }
         let n = self.stations.len();
         let mac_bytes = tx.payload.len() + UDP_OVERHEAD_BYTES;
