@@ -8,6 +8,8 @@
 //! - [`swarm`]: the virtual-time driver: N `covis-protocol` endpoints over the medium, and the
 //!   metrics defined in `docs/simulator.md` ("Metrics"); [`sweep`] renders runs as a table,
 //!   JSON and SVG (`covis-sim sweep`).
+//! - [`background`]: background stations (other traffic on the radio, such as ROS 2's DDS)
+//!   for `covis-sim sweep --background`.
 //! - [`air`]: the `covis-air` real-time hub: its pure state and its loop (the envelope is
 //!   `covis_contract::air`'s).
 //! - [`cli`]: the medium options (clap arguments) of `covis-sim sweep`, `covis-air` and `covis-swarm`.
@@ -17,6 +19,7 @@
 //! for the speed-up it reports (the wall clock never enters the simulation).
 
 pub mod air;
+pub mod background;
 pub mod channel;
 pub mod cli;
 pub mod host;

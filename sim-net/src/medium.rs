@@ -10,8 +10,8 @@
 //!
 //! # Model (one station per node; see `docs/simulator.md` for every constant)
 //! - Queue: drop-tail FIFO of `queue_capacity` datagrams.
-//! - Channel access (broadcast, legacy DCF or one EDCA access category: `phy.access`): no ACK,
-//!   no retry, so CW stays at CWmin. A frame reaching an idle station whose medium has been
+//! - Channel access (broadcast, legacy DCF or one EDCA access category: `phy.access`, or per
+//!   station with [`Medium::set_access`]): no ACK, no retry, so CW stays at CWmin. A frame reaching an idle station whose medium has been
 //!   idle for its IFS is sent at once; otherwise the station draws a backoff in 0..=CWmin.
 //!   After every transmission it draws a fresh backoff (post-backoff), whether or not more
 //!   frames wait. The counter counts idle slots after AIFS (DIFS under DCF; EIFS if the last
@@ -45,7 +45,7 @@ use covis_protocol::Instant;
 
 use crate::channel::{dbm_to_mw, mw_to_dbm, LossConfig, Position, Propagation};
 use crate::host::HostConfig;
-use crate::phy::{FrameErrors, Phy, NOISE_FLOOR_DBM, UDP_OVERHEAD_BYTES};
+use crate::phy::{ChannelAccess, FrameErrors, Phy, NOISE_FLOOR_DBM, UDP_OVERHEAD_BYTES};
 use crate::rng::Rng;
 
 /// Receiver thresholds (defaults after ns-3; `docs/simulator.md`, "Propagation and reception").
@@ -205,6 +205,8 @@ struct Lock {
 #[derive(Debug)]
 struct Station {
     position: Position,
+    /// The medium's PHY with this station's channel access (AIFS, EIFS and CWmin come from it).
+    phy: Phy,
     queue: VecDeque<Arc<[u8]>>,
     access: Access,
     /// When the pending channel access fires, if one is scheduled.
@@ -345,6 +347,7 @@ impl Medium {
         let n = n_old + 1;
         self.stations.push(Station {
             position,
+            phy: self.config.phy,
             queue: VecDeque::new(),
             access: Access::Idle,
             access_at: None,
@@ -384,6 +387,17 @@ impl Medium {
         };
         st.position = position;
         self.relink(station.idx());
+        true
+    }
+
+    /// Sets the channel access one station contends with (by default the medium's,
+    /// `phy.access`); it applies from the station's next backoff or IFS on. Returns false for
+    /// an unknown station.
+    pub fn set_access(&mut self, station: StationId, access: ChannelAccess) -> bool {
+        let Some(st) = self.stations.get_mut(station.idx()) else {
+            return false;
+        };
+        st.phy.access = access;
         true
     }
 
@@ -505,8 +519,8 @@ impl Medium {
         });
     }
 
-    fn draw_backoff(&mut self) -> u32 {
-        let cw = self.config.phy.cw_min();
+    fn draw_backoff(&mut self, i: usize) -> u32 {
+        let cw = self.stations[i].phy.cw_min();
         self.rng.up_to(cw)
     }
 
@@ -533,7 +547,7 @@ impl Medium {
         // Sent at once if the medium is still idle (to this station) when its IFS is over.
         let at = self.now.max(st.countdown_base);
         if st.sensed > 0 && at >= st.busy_from {
-            let counter = self.draw_backoff();
+            let counter = self.draw_backoff(i);
             self.stations[i].access = Access::Deferring {
                 counter,
                 backoff: true,
@@ -561,9 +575,9 @@ impl Medium {
 
     /// The medium became idle for station `i` at the current time.
     fn become_idle(&mut self, i: usize) {
-        let phy = self.config.phy;
         let now = self.now;
         let st = &mut self.stations[i];
+        let phy = st.phy;
         let ifs = if st.eifs_pending && self.config.eifs {
             phy.eifs_us()
         } else {
@@ -588,7 +602,7 @@ impl Medium {
         if at < sensed_at {
             return;
         }
-        let fresh = self.draw_backoff();
+        let fresh = self.draw_backoff(i);
         let st = &mut self.stations[i];
         st.access_at = None;
         st.access_gen += 1;
@@ -793,7 +807,7 @@ impl Medium {
             self.stations[tx.sender].stats.collided += 1;
         }
         let s = tx.sender;
-        let counter = self.draw_backoff();
+        let counter = self.draw_backoff(s);
         self.stations[s].access = Access::Deferring {
             counter,
             backoff: true,

@@ -24,6 +24,7 @@ use covis_protocol::{
     Event, Identity, Instant, ModelId, NodeId, PublishError, SchedulerKind, SwarmKey,
 };
 
+use crate::background::{Background, BackgroundReport, BackgroundSpec};
 use crate::channel::{Position, Propagation};
 use crate::host::NodeClock;
 use crate::medium::{Medium, MediumConfig, MediumStats, StationId};
@@ -100,6 +101,8 @@ pub struct SwarmConfig {
     /// When each node is present, by node index; nodes without an entry are present for the
     /// whole run. A pair's age of information is measured only while both are present.
     pub presence: Vec<Presence>,
+    /// Background traffic from stations that are not robots (none by default).
+    pub background: Option<BackgroundSpec>,
 }
 
 impl SwarmConfig {
@@ -114,6 +117,7 @@ impl SwarmConfig {
             duration_s: 60.0,
             seed,
             presence: Vec::new(),
+            background: None,
         }
     }
 }
@@ -181,6 +185,8 @@ pub struct Report {
     pub transmissions_per_s: f64,
     /// Wall-clock seconds the run took.
     pub wall_s: f64,
+    /// What the background traffic measured (all zeros without one).
+    pub background: BackgroundReport,
 }
 
 /// Why a run could not start.
@@ -563,6 +569,7 @@ struct Sim {
     last_collision: Option<u64>,
     at_warm: Option<AtWarm>,
     buf: Vec<u8>,
+    background: Option<Background>,
 }
 
 impl Sim {
@@ -612,6 +619,9 @@ impl Sim {
             (lo, end.min(nodes[i].leave).min(nodes[j].leave))
         };
         let spans = (0..n * n).map(|k| span(k / n, k % n)).collect();
+        let background = config
+            .background
+            .and_then(|b| Background::new(&b, &mut medium, n, config.seed, (warm, end)));
         // Before a pair's first embedding, its age counts from when both nodes were present.
         let pairs = (0..n * n)
             .map(|k| Pair {
@@ -634,6 +644,7 @@ impl Sim {
             last_collision: None,
             at_warm: None,
             buf: vec![0u8; config.endpoint.max_datagram_payload],
+            background,
         })
     }
 
@@ -651,22 +662,29 @@ impl Sim {
                 .map(|x| x.wake.min(x.next_frame))
                 .min()
                 .unwrap_or(u64::MAX);
-            let t = t_medium.min(t_nodes);
+            let t_background = self.background.as_ref().map_or(u64::MAX, Background::next_at);
+            let t = t_medium.min(t_nodes).min(t_background);
             if self.at_warm.is_none() && t >= self.warm {
                 self.medium.advance(Instant::from_micros(self.warm));
                 self.at_warm = Some(self.counters());
+                if let Some(b) = self.background.as_mut() {
+                    b.mark_warm(&self.medium);
+                }
             }
             if t >= self.end {
                 break;
             }
             self.medium.advance(Instant::from_micros(t));
-            let collided = self.medium.stats().collided;
+            let collided = self.covis_collided();
             if collided > self.last_collided {
                 self.last_collision = Some(t);
             }
             self.last_collided = collided;
             self.deliver(t);
             self.serve_nodes(t)?;
+            if let Some(b) = self.background.as_mut() {
+                b.offer(t, &mut self.medium);
+            }
         }
         let n = self.nodes.len();
         for (k, pair) in self.pairs.iter_mut().enumerate() {
@@ -684,6 +702,13 @@ impl Sim {
             queue_drops: self.queue_drops(),
             embeddings_sent: self.embeddings_sent(),
         }
+    }
+
+    /// Frames of the covis stations that collided so far (the medium's, less the
+    /// background's).
+    fn covis_collided(&self) -> u64 {
+        let background = self.background.as_ref();
+        self.medium.stats().collided - background.map_or(0, |b| b.collided(&self.medium))
     }
 
     /// Datagrams dropped at full transmit queues so far, all stations.
@@ -708,6 +733,9 @@ impl Sim {
     fn deliver(&mut self, t: u64) {
         let n = self.nodes.len();
         while let Some(d) = self.medium.poll_delivery() {
+            if self.background.as_mut().is_some_and(|b| b.observe(&d)) {
+                continue;
+            }
             let j = d.to.0 as usize;
             let at = d.at.as_micros();
             let node = &mut self.nodes[j];
@@ -795,6 +823,8 @@ impl Sim {
         let at_warm = self.at_warm.as_ref();
         let stats_warm = at_warm.map(|w| w.medium).unwrap_or_default();
         let stats_end = *self.medium.stats();
+        let background = self.background.as_ref();
+        let background_collided = background.map_or(0, |b| b.collided_in_window(&self.medium));
         let copies =
             (self.embeddings_sent() - at_warm.map_or(0, |w| w.embeddings_sent)) * (n as u64 - 1);
         Report {
@@ -816,7 +846,8 @@ impl Sim {
             aoi_p99_ms: self.ages.quantile(0.99),
             aoi_reference_ms,
             jain: jain(&rates),
-            collisions_per_s: (stats_end.collided - stats_warm.collided) as f64 / secs,
+            collisions_per_s: (stats_end.collided - stats_warm.collided - background_collided) as f64
+                / secs,
             queue_drops_per_s: (self.queue_drops() - at_warm.map_or(0, |w| w.queue_drops)) as f64
                 / secs,
             convergence_s: convergence(&self.nodes, self.last_collision, self.end),
@@ -830,6 +861,7 @@ impl Sim {
             drops: drops(&self.nodes),
             transmissions_per_s: (stats_end.transmissions - stats_warm.transmissions) as f64 / secs,
             wall_s: started.elapsed().as_secs_f64(),
+            background: background.map(|b| b.report(&self.medium)).unwrap_or_default(),
         }
     }
 }

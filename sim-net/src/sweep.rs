@@ -10,6 +10,7 @@ use std::io;
 use covis_protocol::DropReason;
 use serde::{Serialize, Serializer};
 
+use crate::background::BackgroundReport;
 use crate::swarm::Report;
 
 /// One run as a JSON object: the fields in this order, non-finite numbers as `null`.
@@ -41,6 +42,8 @@ struct Record<'a> {
     join_scheduled_s: Option<f64>,
     leave_reclaimed_s: Option<f64>,
     drops: Drops<'a>,
+    #[serde(flatten)]
+    background: &'a BackgroundReport,
 }
 
 impl<'a> Record<'a> {
@@ -72,6 +75,7 @@ impl<'a> Record<'a> {
             join_scheduled_s: r.join_scheduled_s,
             leave_reclaimed_s: r.leave_reclaimed_s,
             drops: Drops(&r.drops),
+            background: &r.background,
         }
     }
 }
@@ -447,6 +451,7 @@ mod tests {
             drops: vec![(DropReason::Replayed, 2)],
             transmissions_per_s: 150.0,
             wall_s: 0.5,
+            background: BackgroundReport::default(),
         }
     }
 

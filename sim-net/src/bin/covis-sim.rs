@@ -13,6 +13,7 @@ use std::process::ExitCode;
 use clap::{Args, Parser, Subcommand};
 use covis_cli::Error;
 use covis_protocol::{EndpointConfig, SchedulerKind};
+use covis_sim_net::background::{self, BackgroundSpec};
 use covis_sim_net::cli::MediumArgs;
 use covis_sim_net::swarm::{run, Layout, Presence, SwarmConfig};
 use covis_sim_net::sweep;
@@ -69,6 +70,11 @@ struct Sweep {
     /// Node K (an index, or `last`) leaves S seconds into the run (comma-separated K:S)
     #[arg(long, value_name = "K:S,...", value_delimiter = ',')]
     leave: Vec<String>,
+    /// Background traffic from stations that are not robots: LOAD (fraction of airtime at the
+    /// PHY rate, 0 to 1) or load:L[,stations:S][,ac:dcf|vo|vi|be|bk][,size:BYTES]
+    /// [defaults: 1 station, be, 1000 bytes]
+    #[arg(long, value_name = "SPEC")]
+    background: Option<BackgroundSpec>,
     /// Write the reports as JSON
     #[arg(long, value_name = "FILE")]
     json: Option<PathBuf>,
@@ -141,6 +147,7 @@ fn sweep_cmd(a: &Sweep) -> Result<(), Error> {
                 config.endpoint.scheduler = *kind;
                 config.endpoint.parity_fragments = parity;
                 config.presence = presence(n, &a.join, &a.leave).map_err(Error::Usage)?;
+                config.background = a.background;
                 let r = run(&config).map_err(|e| e.to_string())?;
                 simulated += warmup + duration;
                 wall += r.wall_s;
@@ -166,6 +173,10 @@ fn sweep_cmd(a: &Sweep) -> Result<(), Error> {
     write(&a.json, sweep::json(&reports).map_err(|e| e.to_string())?)?;
     write(&a.plot, sweep::svg(&reports))?;
     covis_cli::out(sweep::table(&reports))?;
+    let background = background::table(&reports);
+    if !background.is_empty() {
+        covis_cli::out(format_args!("\n{background}"))?;
+    }
     covis_cli::line(format_args!(
         "{} runs, {simulated:.0} simulated s in {wall:.1} wall s: {:.0}x real time",
         reports.len(),
