@@ -90,7 +90,11 @@ impl FromStr for BackgroundSpec {
                     spec.access = ChannelAccess::from_name(value)
                         .ok_or_else(|| format!("ac `{value}`: want dcf, vo, vi, be or bk"))?;
                 }
-                _ => return Err(format!("unknown key `{key}`: want load, stations, ac or size")),
+                _ => {
+                    return Err(format!(
+                        "unknown key `{key}`: want load, stations, ac or size"
+                    ))
+                }
             }
         }
         if !seen.contains(&"load") {
@@ -202,7 +206,9 @@ impl Background {
         let first = medium.station_count() as u32;
         for k in 0..spec.stations {
             let beside = (2 * k + 1) * team / (2 * spec.stations);
-            let position = medium.position(StationId(beside as u32)).unwrap_or_default();
+            let position = medium
+                .position(StationId(beside as u32))
+                .unwrap_or_default();
             let id = medium.add_station(position);
             medium.set_access(id, spec.access);
         }
@@ -245,7 +251,11 @@ impl Background {
             self.buf[..8].copy_from_slice(&self.seq.to_le_bytes());
             self.buf[8..STAMP_BYTES].copy_from_slice(&at.to_le_bytes());
             self.seq += 1;
-            medium.submit(Instant::from_micros(at), StationId(self.first + k), &self.buf);
+            medium.submit(
+                Instant::from_micros(at),
+                StationId(self.first + k),
+                &self.buf,
+            );
             if (self.window.0..self.window.1).contains(&at) {
                 self.offered += 1;
             }
@@ -311,10 +321,12 @@ impl Background {
         let delivered = self.delays_us.len() as f64;
         let mut sorted = self.delays_us.clone();
         sorted.sort_unstable();
-        let p99 = sorted
-            .len()
-            .checked_sub(1)
-            .map(|last| sorted[(sorted.len() * 99).div_ceil(100).saturating_sub(1).min(last)]);
+        let p99 = sorted.len().checked_sub(1).map(|last| {
+            sorted[(sorted.len() * 99)
+                .div_ceil(100)
+                .saturating_sub(1)
+                .min(last)]
+        });
         BackgroundReport {
             spec: Some(self.spec.to_string()),
             offered_per_s: self.offered as f64 / secs,
@@ -365,4 +377,141 @@ pub fn table(reports: &[Report]) -> String {
         );
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::channel::Position;
+    use crate::medium::MediumConfig;
+    use crate::phy::Phy;
+
+    fn spec(text: &str) -> Result<BackgroundSpec, String> {
+        text.parse()
+    }
+
+    #[test]
+    fn specs_parse_and_print_in_canonical_form() {
+        let short = spec("0.2").unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(
+            short,
+            BackgroundSpec {
+                load: 0.2,
+                ..BackgroundSpec::default()
+            }
+        );
+        assert_eq!(short.to_string(), "load:0.2,stations:1,ac:be,size:1000");
+        let full = spec("size:200, ac:vo,stations:3,load:0.05").unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(
+            (full.load, full.stations, full.access.as_str(), full.size),
+            (0.05, 3, "vo", 200)
+        );
+        assert_eq!(spec(&full.to_string()), Ok(full));
+        assert_eq!(spec("load:0").map(|s| s.load), Ok(0.0));
+    }
+
+    #[test]
+    fn bad_specs_say_what_is_wanted_in_one_line() {
+        for (text, want) in [
+            ("", "load ``: want a fraction of airtime, 0 to 1"),
+            ("1.5", "load `1.5`: want a fraction of airtime, 0 to 1"),
+            ("load:-0.1", "load `-0.1`: want a fraction of airtime"),
+            ("load:NaN", "load `NaN`: want a fraction"),
+            ("stations:2", "no load: want load:L"),
+            (
+                "load:0.1,stations:0",
+                "stations `0`: want a whole number, 1 to 64",
+            ),
+            (
+                "load:0.1,stations:65",
+                "stations `65`: want a whole number, 1 to 64",
+            ),
+            (
+                "load:0.1,size:15",
+                "size `15`: want a whole number, 16 to 2268",
+            ),
+            (
+                "load:0.1,size:2269",
+                "size `2269`: want a whole number, 16 to 2268",
+            ),
+            (
+                "load:0.1,ac:ac_vo",
+                "ac `ac_vo`: want dcf, vo, vi, be or bk",
+            ),
+            (
+                "load:0.1,rate:6",
+                "unknown key `rate`: want load, stations, ac or size",
+            ),
+            ("load:0.1,load:0.2", "`load` given twice"),
+            ("0.1,stations:2", "`0.1`: want KEY:VALUE"),
+        ] {
+            let e = spec(text).expect_err(text);
+            assert!(e.starts_with(want) && !e.contains('\n'), "{text}: {e}");
+        }
+    }
+
+    /// Runs `spec` alone on a medium with two silent stations for `secs`, as the swarm
+    /// driver does, and returns its report.
+    fn alone(spec: &BackgroundSpec, secs: u64, seed: u64) -> BackgroundReport {
+        let mut m = Medium::new(MediumConfig::default(), seed);
+        for _ in 0..2 {
+            m.add_station(Position::default());
+        }
+        let end = secs * 1_000_000;
+        let mut bg =
+            Background::new(spec, &mut m, 2, seed, (0, end)).unwrap_or_else(|| panic!("load"));
+        bg.mark_warm(&m);
+        loop {
+            let t = m.poll_timeout().map_or(u64::MAX, Instant::as_micros);
+            let t = t.min(bg.next_at());
+            if t >= end {
+                break;
+            }
+            m.advance(Instant::from_micros(t));
+            while let Some(d) = m.poll_delivery() {
+                assert!(bg.observe(&d), "every frame here is the background's");
+            }
+            bg.offer(t, &mut m);
+        }
+        bg.report(&m)
+    }
+
+    #[test]
+    fn the_offered_load_is_the_specs() {
+        for (text, seed) in [("0.2", 1), ("load:0.4,stations:3,size:300,ac:bk", 2)] {
+            let s = spec(text).unwrap_or_else(|e| panic!("{e}"));
+            let r = alone(&s, 100, seed);
+            let frames = s.load / (Phy::default().udp_airtime_us(s.size) as f64 / 1e6);
+            assert!(
+                (r.offered_airtime - s.load).abs() < 0.03 * s.load
+                    && (r.offered_per_s - frames).abs() < 0.03 * frames,
+                "{text}: {r:?}"
+            );
+            // Nothing else on the air: what does not collide (one station never collides
+            // with itself) arrives, after little more than the host's jitter and its access.
+            let lost = r.collisions_per_s;
+            assert!(
+                r.delivered_per_s + lost > 0.97 * r.offered_per_s,
+                "{text}: {r:?}"
+            );
+            assert_eq!(lost == 0.0, s.stations == 1, "{text}: {r:?}");
+            assert_eq!(r.queue_drops_per_s, 0.0);
+            assert!(r.delay_mean_ms.is_some_and(|d| d > 0.1 && d < 5.0), "{r:?}");
+            assert!(r.delay_p99_ms >= r.delay_mean_ms);
+            assert_eq!(r.spec.as_deref(), Some(s.to_string().as_str()));
+        }
+        let one = spec("0.2").unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(alone(&one, 100, 1), alone(&one, 100, 1));
+        assert_ne!(alone(&one, 100, 1), alone(&one, 100, 3));
+    }
+
+    #[test]
+    fn load_zero_adds_no_station() {
+        let mut m = Medium::new(MediumConfig::default(), 1);
+        m.add_station(Position::default());
+        let zero = BackgroundSpec::default();
+        assert!(Background::new(&zero, &mut m, 1, 1, (0, 1)).is_none());
+        assert_eq!(m.station_count(), 1);
+        assert_eq!(table(&[]), "");
+    }
 }

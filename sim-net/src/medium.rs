@@ -1085,6 +1085,41 @@ mod tests {
     }
 
     #[test]
+    fn a_voice_station_wins_the_channel_over_a_best_effort_one() {
+        let be = ChannelAccess::Edca(crate::phy::AccessCategory::BestEffort);
+        let vo = ChannelAccess::Edca(crate::phy::AccessCategory::Voice);
+        // Both saturated for 0.25 s: frames sent by each, and collisions.
+        let contest = |first: ChannelAccess, second: ChannelAccess| {
+            let mut m = Medium::new(quiet(Propagation::default()), 11);
+            let a = m.add_station(Position::default());
+            let b = m.add_station(Position::default());
+            assert!(m.set_access(a, first) && m.set_access(b, second));
+            for _ in 0..900 {
+                m.submit(at(0), a, &[0u8; 200]);
+                m.submit(at(0), b, &[0u8; 200]);
+            }
+            m.advance(at(250_000));
+            let sent = |s| m.station_stats(s).map_or(0, |x| x.transmitted);
+            (sent(a), sent(b), m.stats().collided)
+        };
+        let (voice, best_effort, collided) = contest(vo, be);
+        assert!(voice < 900, "still saturated");
+        assert!(
+            voice > 5 * best_effort && best_effort > 0,
+            "{voice} {best_effort}"
+        );
+        // Same-slot collisions happen (VO's AIFS + 1 slot is BE's AIFS), but rarely.
+        assert!(
+            collided < (voice + best_effort) / 5,
+            "{voice} {best_effort} {collided}"
+        );
+        let (one, other, _) = contest(be, be);
+        assert!(one.abs_diff(other) < (one + other) / 10, "{one} {other}");
+        let mut empty = Medium::new(MediumConfig::default(), 1);
+        assert!(!empty.set_access(StationId(0), ChannelAccess::Dcf));
+    }
+
+    #[test]
     fn same_seed_same_bytes() {
         let run = |seed| {
             let config = MediumConfig {

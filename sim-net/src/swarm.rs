@@ -662,7 +662,10 @@ impl Sim {
                 .map(|x| x.wake.min(x.next_frame))
                 .min()
                 .unwrap_or(u64::MAX);
-            let t_background = self.background.as_ref().map_or(u64::MAX, Background::next_at);
+            let t_background = self
+                .background
+                .as_ref()
+                .map_or(u64::MAX, Background::next_at);
             let t = t_medium.min(t_nodes).min(t_background);
             if self.at_warm.is_none() && t >= self.warm {
                 self.medium.advance(Instant::from_micros(self.warm));
@@ -846,7 +849,8 @@ impl Sim {
             aoi_p99_ms: self.ages.quantile(0.99),
             aoi_reference_ms,
             jain: jain(&rates),
-            collisions_per_s: (stats_end.collided - stats_warm.collided - background_collided) as f64
+            collisions_per_s: (stats_end.collided - stats_warm.collided - background_collided)
+                as f64
                 / secs,
             queue_drops_per_s: (self.queue_drops() - at_warm.map_or(0, |w| w.queue_drops)) as f64
                 / secs,
@@ -861,7 +865,9 @@ impl Sim {
             drops: drops(&self.nodes),
             transmissions_per_s: (stats_end.transmissions - stats_warm.transmissions) as f64 / secs,
             wall_s: started.elapsed().as_secs_f64(),
-            background: background.map(|b| b.report(&self.medium)).unwrap_or_default(),
+            background: background
+                .map(|b| b.report(&self.medium))
+                .unwrap_or_default(),
         }
     }
 }
@@ -1040,6 +1046,49 @@ mod tests {
             Some(Layout::Line { spacing: 20.0 })
         );
         assert_eq!(Layout::parse("grid:x"), None);
+    }
+
+    #[test]
+    fn a_background_at_load_zero_changes_nothing() {
+        let strip = |mut r: Report| {
+            r.wall_s = 0.0;
+            r
+        };
+        let plain = run(&short(3, 5)).map(strip);
+        let zero = SwarmConfig {
+            background: "load:0,stations:4,ac:vo".parse().ok(),
+            ..short(3, 5)
+        };
+        let zero = run(&zero).map(strip);
+        assert_eq!(zero, plain);
+        let json = |r: &Result<Report, SwarmError>| {
+            crate::sweep::json(std::slice::from_ref(
+                r.as_ref().unwrap_or_else(|e| panic!("{e}")),
+            ))
+            .unwrap_or_default()
+        };
+        assert_eq!(json(&zero), json(&plain));
+    }
+
+    #[test]
+    fn a_background_takes_airtime_and_never_reaches_the_endpoints() {
+        let config = SwarmConfig {
+            background: "load:0.3,stations:2".parse().ok(),
+            ..short(3, 5)
+        };
+        let r = run(&config).unwrap_or_else(|e| panic!("{e}"));
+        let b = &r.background;
+        assert_eq!(
+            b.spec.as_deref(),
+            Some("load:0.3,stations:2,ac:be,size:1000")
+        );
+        assert!(b.offered_airtime > 0.2 && b.offered_airtime < 0.4, "{b:?}");
+        assert!(b.delivered_per_s > 0.5 * b.offered_per_s, "{b:?}");
+        assert!(b.delay_mean_ms.is_some() && b.delay_p99_ms >= b.delay_mean_ms);
+        // Zero-filled frames would be dropped as BadMagic if an endpoint saw them.
+        assert!(r.drops.iter().all(|d| d.0 != DropReason::BadMagic), "{r:?}");
+        let plain = run(&short(3, 5)).unwrap_or_else(|e| panic!("{e}"));
+        assert_ne!(r.aoi_mean_ms, plain.aoi_mean_ms);
     }
 
     #[test]

@@ -465,7 +465,12 @@ mod tests {
         let j = json(&rs).unwrap_or_else(|e| panic!("{e}"));
         assert!(j.starts_with("[\n  {\"scheduler\": \"naive\", \"n\": 2,"));
         assert!(j.contains("\"aoi_reference_ms\": null") && j.contains("\"convergence_s\": null"));
-        assert!(j.contains("\"drops\": {\"replayed\": 2}}"));
+        assert!(j.contains(
+            "\"drops\": {\"replayed\": 2}, \"background\": null, \"bg_offered_per_s\": 0,"
+        ));
+        assert!(j.contains(
+            "\"bg_delay_p99_ms\": null, \"bg_queue_drops_per_s\": 0, \"bg_collisions_per_s\": 0}"
+        ));
         assert_eq!(j.matches("\"scheduler\"").count(), 3);
         assert_eq!(j.lines().count(), 5, "one run per line");
         assert_eq!(json(&[]).ok().as_deref(), Some("[\n]\n"));
