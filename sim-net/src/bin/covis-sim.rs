@@ -9,6 +9,7 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::Duration;
 
 use clap::{Args, Parser, Subcommand};
 use covis_cli::Error;
@@ -61,6 +62,9 @@ struct Sweep {
     /// Parity fragments per embedding [default: the endpoint's, 1]
     #[arg(long, value_name = "M")]
     parity: Option<u8>,
+    /// TDMA slot guard, microseconds (the daemon's `protocol.guard_us`) [default: 300]
+    #[arg(long, value_name = "US", value_parser = clap::value_parser!(u64).range(0..=10_000))]
+    guard_us: Option<u64>,
     /// Where the nodes stand: clique (one collision domain), line:M or grid:M (spacing, metres)
     #[arg(long, value_name = "LAYOUT", default_value = "clique", value_parser = parse_layout)]
     layout: Layout,
@@ -146,6 +150,9 @@ fn sweep_cmd(a: &Sweep) -> Result<(), Error> {
                 config.duration_s = duration;
                 config.endpoint.scheduler = *kind;
                 config.endpoint.parity_fragments = parity;
+                if let Some(us) = a.guard_us {
+                    config.endpoint.tdma.guard = Duration::from_micros(us);
+                }
                 config.presence = presence(n, &a.join, &a.leave).map_err(Error::Usage)?;
                 config.background = a.background;
                 let r = run(&config).map_err(|e| e.to_string())?;
