@@ -134,6 +134,20 @@ fn a_sweep_names_what_it_is_missing_and_rates_are_the_modelled_ones() {
         &["sweep", "--schedulers", "csma", "--nodes", "2"],
         &["invalid value 'csma' for '--schedulers <LIST>'"],
     );
+    for (args, want) in [
+        (
+            ["--background", "load:0.1,ac:ac_vo"],
+            "'--background <SPEC>': ac `ac_vo`: want dcf, vo, vi, be or bk",
+        ),
+        (
+            ["--background", "2"],
+            "'--background <SPEC>': load `2`: want a fraction of airtime, 0 to 1",
+        ),
+        (["--guard-us", "20000"], "'--guard-us <US>': 20000 is not in 0..=10000"),
+    ] {
+        let sweep = ["sweep", "--schedulers", "tdma", "--nodes", "2"];
+        usage_error("covis-sim", &[&sweep[..], &args[..]].concat(), &[want]);
+    }
     for program in ["covis-sim", "covis-air", "covis-swarm"] {
         let mut args = vec!["--rate-mbps", "11"];
         if program == "covis-sim" {
