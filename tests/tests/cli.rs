@@ -143,7 +143,10 @@ fn a_sweep_names_what_it_is_missing_and_rates_are_the_modelled_ones() {
             ["--background", "2"],
             "'--background <SPEC>': load `2`: want a fraction of airtime, 0 to 1",
         ),
-        (["--guard-us", "20000"], "'--guard-us <US>': 20000 is not in 0..=10000"),
+        (
+            ["--guard-us", "20000"],
+            "'--guard-us <US>': 20000 is not in 0..=10000",
+        ),
     ] {
         let sweep = ["sweep", "--schedulers", "tdma", "--nodes", "2"];
         usage_error("covis-sim", &[&sweep[..], &args[..]].concat(), &[want]);
