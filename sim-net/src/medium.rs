@@ -10,8 +10,8 @@
 //!
 //! # Model (one station per node; see `docs/simulator.md` for every constant)
 //! - Queue: drop-tail FIFO of `queue_capacity` datagrams.
-//! - Channel access (broadcast, legacy DCF or one EDCA access category: `phy.access`): no ACK,
-//!   no retry, so CW stays at CWmin. A frame reaching an idle station whose medium has been
+//! - Channel access (broadcast, legacy DCF or one EDCA access category: `phy.access`, or per
+//!   station with [`Medium::set_access`]): no ACK, no retry, so CW stays at CWmin. A frame reaching an idle station whose medium has been
 //!   idle for its IFS is sent at once; otherwise the station draws a backoff in 0..=CWmin.
 //!   After every transmission it draws a fresh backoff (post-backoff), whether or not more
 //!   frames wait. The counter counts idle slots after AIFS (DIFS under DCF; EIFS if the last
@@ -45,7 +45,7 @@ use covis_protocol::Instant;
 
 use crate::channel::{dbm_to_mw, mw_to_dbm, LossConfig, Position, Propagation};
 use crate::host::HostConfig;
-use crate::phy::{FrameErrors, Phy, NOISE_FLOOR_DBM, UDP_OVERHEAD_BYTES};
+use crate::phy::{ChannelAccess, FrameErrors, Phy, NOISE_FLOOR_DBM, UDP_OVERHEAD_BYTES};
 use crate::rng::Rng;
 
 /// Receiver thresholds (defaults after ns-3; `docs/simulator.md`, "Propagation and reception").
@@ -205,6 +205,8 @@ struct Lock {
 #[derive(Debug)]
 struct Station {
     position: Position,
+    /// The medium's PHY with this station's channel access (AIFS, EIFS and CWmin come from it).
+    phy: Phy,
     queue: VecDeque<Arc<[u8]>>,
     access: Access,
     /// When the pending channel access fires, if one is scheduled.
@@ -351,6 +353,7 @@ impl Medium {
         let n = n_old + 1;
         self.stations.push(Station {
             position,
+            phy: self.config.phy,
             queue: VecDeque::new(),
             access: Access::Idle,
             access_at: None,
@@ -405,6 +408,17 @@ impl Medium {
         for a in 0..positions.len().min(n) {
             self.relink_from(a, a + 1);
         }
+    }
+
+    /// Sets the channel access one station contends with (by default the medium's,
+    /// `phy.access`); it applies from the station's next backoff or IFS on. Returns false for
+    /// an unknown station.
+    pub fn set_access(&mut self, station: StationId, access: ChannelAccess) -> bool {
+        let Some(st) = self.stations.get_mut(station.idx()) else {
+            return false;
+        };
+        st.phy.access = access;
+        true
     }
 
     /// A station's position, if it exists.
@@ -530,8 +544,8 @@ impl Medium {
         });
     }
 
-    fn draw_backoff(&mut self) -> u32 {
-        let cw = self.config.phy.cw_min();
+    fn draw_backoff(&mut self, i: usize) -> u32 {
+        let cw = self.stations[i].phy.cw_min();
         self.rng.up_to(cw)
     }
 
@@ -558,7 +572,7 @@ impl Medium {
         // Sent at once if the medium is still idle (to this station) when its IFS is over.
         let at = self.now.max(st.countdown_base);
         if st.sensed > 0 && at >= st.busy_from {
-            let counter = self.draw_backoff();
+            let counter = self.draw_backoff(i);
             self.stations[i].access = Access::Deferring {
                 counter,
                 backoff: true,
@@ -586,9 +600,9 @@ impl Medium {
 
     /// The medium became idle for station `i` at the current time.
     fn become_idle(&mut self, i: usize) {
-        let phy = self.config.phy;
         let now = self.now;
         let st = &mut self.stations[i];
+        let phy = st.phy;
         let ifs = if st.eifs_pending && self.config.eifs {
             phy.eifs_us()
         } else {
@@ -613,7 +627,7 @@ impl Medium {
         if at < sensed_at {
             return;
         }
-        let fresh = self.draw_backoff();
+        let fresh = self.draw_backoff(i);
         let st = &mut self.stations[i];
         st.access_at = None;
         st.access_gen += 1;
@@ -829,7 +843,7 @@ impl Medium {
             self.stations[tx.sender].stats.collided += 1;
         }
         let s = tx.sender;
-        let counter = self.draw_backoff();
+        let counter = self.draw_backoff(s);
         self.stations[s].access = Access::Deferring {
             counter,
             backoff: true,
@@ -1104,6 +1118,41 @@ mod tests {
             }
             assert!(m.stats().bad_station > 0 && m.stats().oversized > 0);
         }
+    }
+
+    #[test]
+    fn a_voice_station_wins_the_channel_over_a_best_effort_one() {
+        let be = ChannelAccess::Edca(crate::phy::AccessCategory::BestEffort);
+        let vo = ChannelAccess::Edca(crate::phy::AccessCategory::Voice);
+        // Both saturated for 0.25 s: frames sent by each, and collisions.
+        let contest = |first: ChannelAccess, second: ChannelAccess| {
+            let mut m = Medium::new(quiet(Propagation::default()), 11);
+            let a = m.add_station(Position::default());
+            let b = m.add_station(Position::default());
+            assert!(m.set_access(a, first) && m.set_access(b, second));
+            for _ in 0..900 {
+                m.submit(at(0), a, &[0u8; 200]);
+                m.submit(at(0), b, &[0u8; 200]);
+            }
+            m.advance(at(250_000));
+            let sent = |s| m.station_stats(s).map_or(0, |x| x.transmitted);
+            (sent(a), sent(b), m.stats().collided)
+        };
+        let (voice, best_effort, collided) = contest(vo, be);
+        assert!(voice < 900, "still saturated");
+        assert!(
+            voice > 5 * best_effort && best_effort > 0,
+            "{voice} {best_effort}"
+        );
+        // Same-slot collisions happen (VO's AIFS + 1 slot is BE's AIFS), but rarely.
+        assert!(
+            collided < (voice + best_effort) / 5,
+            "{voice} {best_effort} {collided}"
+        );
+        let (one, other, _) = contest(be, be);
+        assert!(one.abs_diff(other) < (one + other) / 10, "{one} {other}");
+        let mut empty = Medium::new(MediumConfig::default(), 1);
+        assert!(!empty.set_access(StationId(0), ChannelAccess::Dcf));
     }
 
     #[test]

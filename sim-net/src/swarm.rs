@@ -24,6 +24,7 @@ use covis_protocol::{
     Event, Identity, Instant, ModelId, NodeId, PublishError, Quantization, SchedulerKind, SwarmKey,
 };
 
+use crate::background::{Background, BackgroundReport, BackgroundSpec};
 use crate::channel::{Position, Propagation};
 use crate::host::NodeClock;
 use crate::medium::{Medium, MediumConfig, MediumStats, StationId};
@@ -188,6 +189,8 @@ pub struct SwarmConfig {
     pub dtype: Dtype,
     /// How the nodes move (positions are updated every [`MOBILITY_STEP_US`]).
     pub mobility: Mobility,
+    /// Background traffic from stations that are not robots (none by default).
+    pub background: Option<BackgroundSpec>,
 }
 
 impl SwarmConfig {
@@ -204,6 +207,7 @@ impl SwarmConfig {
             presence: Vec::new(),
             dtype: Dtype::F16,
             mobility: Mobility::Static,
+            background: None,
         }
     }
 }
@@ -302,6 +306,8 @@ pub struct Report {
     pub merges_unresolved: u64,
     /// Wall-clock seconds the run took.
     pub wall_s: f64,
+    /// What the background traffic measured (all zeros without one).
+    pub background: BackgroundReport,
 }
 
 /// Why a run could not start.
@@ -777,6 +783,7 @@ struct Sim {
     local_ages: RampMean,
     /// Trajectories, under mobility.
     moving: Option<Moving>,
+    background: Option<Background>,
 }
 
 impl Sim {
@@ -844,6 +851,9 @@ impl Sim {
             (lo, end.min(nodes[i].leave).min(nodes[j].leave))
         };
         let spans = (0..n * n).map(|k| span(k / n, k % n)).collect();
+        let background = config
+            .background
+            .and_then(|b| Background::new(&b, &mut medium, n, config.seed, (warm, end)));
         // Before a pair's first embedding, its age counts from when both nodes were present.
         let pairs = (0..n * n)
             .map(|k| Pair {
@@ -871,6 +881,7 @@ impl Sim {
             local_received: 0,
             local_ages: RampMean::default(),
             moving,
+            background,
         })
     }
 
@@ -889,16 +900,23 @@ impl Sim {
                 .min()
                 .unwrap_or(u64::MAX);
             let t_move = self.moving.as_ref().map_or(u64::MAX, |m| m.next_step);
-            let t = t_medium.min(t_nodes).min(t_move);
+            let t_background = self
+                .background
+                .as_ref()
+                .map_or(u64::MAX, Background::next_at);
+            let t = t_medium.min(t_nodes).min(t_move).min(t_background);
             if self.at_warm.is_none() && t >= self.warm {
                 self.medium.advance(Instant::from_micros(self.warm));
                 self.at_warm = Some(self.counters());
+                if let Some(b) = self.background.as_mut() {
+                    b.mark_warm(&self.medium);
+                }
             }
             if t >= self.end {
                 break;
             }
             self.medium.advance(Instant::from_micros(t));
-            let collided = self.medium.stats().collided;
+            let collided = self.covis_collided();
             if collided > self.last_collided {
                 self.last_collision = Some(t);
             }
@@ -908,6 +926,9 @@ impl Sim {
             }
             self.deliver(t);
             self.serve_nodes(t)?;
+            if let Some(b) = self.background.as_mut() {
+                b.offer(t, &mut self.medium);
+            }
         }
         let n = self.nodes.len();
         for (k, pair) in self.pairs.iter_mut().enumerate() {
@@ -965,6 +986,13 @@ impl Sim {
         }
     }
 
+    /// Frames of the covis stations that collided so far (the medium's, less the
+    /// background's).
+    fn covis_collided(&self) -> u64 {
+        let background = self.background.as_ref();
+        self.medium.stats().collided - background.map_or(0, |b| b.collided(&self.medium))
+    }
+
     /// Datagrams dropped at full transmit queues so far, all stations.
     fn queue_drops(&self) -> u64 {
         (0..self.nodes.len())
@@ -998,6 +1026,9 @@ impl Sim {
     fn deliver(&mut self, t: u64) {
         let n = self.nodes.len();
         while let Some(d) = self.medium.poll_delivery() {
+            if self.background.as_mut().is_some_and(|b| b.observe(&d)) {
+                continue;
+            }
             let j = d.to.0 as usize;
             let at = d.at.as_micros();
             let node = &mut self.nodes[j];
@@ -1090,6 +1121,8 @@ impl Sim {
         let at_warm = self.at_warm.as_ref();
         let stats_warm = at_warm.map(|w| w.medium).unwrap_or_default();
         let stats_end = *self.medium.stats();
+        let background = self.background.as_ref();
+        let background_collided = background.map_or(0, |b| b.collided_in_window(&self.medium));
         let copies =
             (self.embeddings_sent() - at_warm.map_or(0, |w| w.embeddings_sent)) * (n as u64 - 1);
         let collided_warm = at_warm.map(|w| w.collided.clone()).unwrap_or_default();
@@ -1127,7 +1160,9 @@ impl Sim {
             aoi_p99_ms: self.ages.quantile(0.99),
             aoi_reference_ms,
             jain: jain(&rates),
-            collisions_per_s: (stats_end.collided - stats_warm.collided) as f64 / secs,
+            collisions_per_s: (stats_end.collided - stats_warm.collided - background_collided)
+                as f64
+                / secs,
             queue_drops_per_s: (self.queue_drops() - at_warm.map_or(0, |w| w.queue_drops)) as f64
                 / secs,
             convergence_s: convergence(&self.nodes, self.last_collision, self.end),
@@ -1158,6 +1193,9 @@ impl Sim {
             merge_to_no_conflict_s,
             merges_unresolved,
             wall_s: started.elapsed().as_secs_f64(),
+            background: background
+                .map(|b| b.report(&self.medium))
+                .unwrap_or_default(),
         }
     }
 }
@@ -1472,6 +1510,49 @@ mod tests {
             (Some(0.0), 0)
         );
         assert_eq!(r.two_hop_slot_conflicts, 0);
+    }
+
+    #[test]
+    fn a_background_at_load_zero_changes_nothing() {
+        let strip = |mut r: Report| {
+            r.wall_s = 0.0;
+            r
+        };
+        let plain = run(&short(3, 5)).map(strip);
+        let zero = SwarmConfig {
+            background: "load:0,stations:4,ac:vo".parse().ok(),
+            ..short(3, 5)
+        };
+        let zero = run(&zero).map(strip);
+        assert_eq!(zero, plain);
+        let json = |r: &Result<Report, SwarmError>| {
+            crate::sweep::json(std::slice::from_ref(
+                r.as_ref().unwrap_or_else(|e| panic!("{e}")),
+            ))
+            .unwrap_or_default()
+        };
+        assert_eq!(json(&zero), json(&plain));
+    }
+
+    #[test]
+    fn a_background_takes_airtime_and_never_reaches_the_endpoints() {
+        let config = SwarmConfig {
+            background: "load:0.3,stations:2".parse().ok(),
+            ..short(3, 5)
+        };
+        let r = run(&config).unwrap_or_else(|e| panic!("{e}"));
+        let b = &r.background;
+        assert_eq!(
+            b.spec.as_deref(),
+            Some("load:0.3,stations:2,ac:be,size:1000")
+        );
+        assert!(b.offered_airtime > 0.2 && b.offered_airtime < 0.4, "{b:?}");
+        assert!(b.delivered_per_s > 0.5 * b.offered_per_s, "{b:?}");
+        assert!(b.delay_mean_ms.is_some() && b.delay_p99_ms >= b.delay_mean_ms);
+        // Zero-filled frames would be dropped as BadMagic if an endpoint saw them.
+        assert!(r.drops.iter().all(|d| d.0 != DropReason::BadMagic), "{r:?}");
+        let plain = run(&short(3, 5)).unwrap_or_else(|e| panic!("{e}"));
+        assert_ne!(r.aoi_mean_ms, plain.aoi_mean_ms);
     }
 
     #[test]

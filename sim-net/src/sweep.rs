@@ -10,6 +10,7 @@ use std::io;
 use covis_protocol::DropReason;
 use serde::{Serialize, Serializer};
 
+use crate::background::BackgroundReport;
 use crate::swarm::Report;
 
 /// One run as a JSON object: the fields in this order, non-finite numbers as `null`.
@@ -55,6 +56,8 @@ struct Record<'a> {
     merge_to_no_conflict_s: Option<f64>,
     merges_unresolved: u64,
     node_collisions_per_s: &'a [f64],
+    #[serde(flatten)]
+    background: &'a BackgroundReport,
 }
 
 impl<'a> Record<'a> {
@@ -100,6 +103,7 @@ impl<'a> Record<'a> {
             merge_to_no_conflict_s: r.merge_to_no_conflict_s,
             merges_unresolved: r.merges_unresolved,
             node_collisions_per_s: &r.node_collisions_per_s,
+            background: &r.background,
         }
     }
 }
@@ -511,6 +515,7 @@ mod tests {
             merge_to_no_conflict_s: None,
             merges_unresolved: 0,
             wall_s: 0.5,
+            background: BackgroundReport::default(),
         }
     }
 
@@ -525,7 +530,12 @@ mod tests {
         assert!(j.starts_with("[\n  {\"scheduler\": \"naive\", \"n\": 2,"));
         assert!(j.contains("\"aoi_reference_ms\": null") && j.contains("\"convergence_s\": null"));
         assert!(j.contains("\"drops\": {\"replayed\": 2}, \"layout\": \"clique\""));
-        assert!(j.contains("\"node_collisions_per_s\": [0.5, 0.5]}"));
+        assert!(j.contains(
+            "\"node_collisions_per_s\": [0.5, 0.5], \"background\": null, \"bg_offered_per_s\": 0,"
+        ));
+        assert!(j.contains(
+            "\"bg_delay_p99_ms\": null, \"bg_queue_drops_per_s\": 0, \"bg_collisions_per_s\": 0}"
+        ));
         assert_eq!(j.matches("\"scheduler\"").count(), 3);
         assert_eq!(j.lines().count(), 5, "one run per line");
         assert_eq!(json(&[]).ok().as_deref(), Some("[\n]\n"));

@@ -9,10 +9,12 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::Duration;
 
 use clap::{Args, Parser, Subcommand};
 use covis_cli::Error;
 use covis_protocol::{nominal_message_len, Dtype, EndpointConfig, SchedulerKind};
+use covis_sim_net::background::{self, BackgroundSpec};
 use covis_sim_net::cli::MediumArgs;
 use covis_sim_net::mobility::Mobility;
 use covis_sim_net::swarm::{run, Layout, Presence, SwarmConfig};
@@ -65,6 +67,9 @@ struct Sweep {
     /// for it, as the daemon's protocol.wire_dtype [default: f16]
     #[arg(long, value_name = "DTYPE", default_value = "f16")]
     dtype: Dtype,
+    /// TDMA slot guard, microseconds (the daemon's `protocol.guard_us`) [default: 300]
+    #[arg(long, value_name = "US", value_parser = clap::value_parser!(u64).range(0..=10_000))]
+    guard_us: Option<u64>,
     /// Where the nodes stand: clique (one collision domain), line:M or grid:M (spacing,
     /// metres), random:SIDE (uniform in a SIDE x SIDE m square), clusters:K:GAP (K groups
     /// GAP m apart)
@@ -80,6 +85,11 @@ struct Sweep {
     /// Node K (an index, or `last`) leaves S seconds into the run (comma-separated K:S)
     #[arg(long, value_name = "K:S,...", value_delimiter = ',')]
     leave: Vec<String>,
+    /// Background traffic from stations that are not robots: LOAD (fraction of airtime at the
+    /// PHY rate, 0 to 1) or load:L[,stations:S][,ac:dcf|vo|vi|be|bk][,size:BYTES]
+    /// [defaults: 1 station, be, 1000 bytes]
+    #[arg(long, value_name = "SPEC")]
+    background: Option<BackgroundSpec>,
     /// Write the reports as JSON
     #[arg(long, value_name = "FILE")]
     json: Option<PathBuf>,
@@ -150,7 +160,11 @@ fn sweep_cmd(a: &Sweep) -> Result<(), Error> {
                 config.endpoint.parity_fragments = parity;
                 config.dtype = a.dtype;
                 config.endpoint.slot_message_len = nominal_message_len(a.dtype);
+                if let Some(us) = a.guard_us {
+                    config.endpoint.tdma.guard = Duration::from_micros(us);
+                }
                 config.presence = presence(n, &a.join, &a.leave).map_err(Error::Usage)?;
+                config.background = a.background;
                 let r = run(&config).map_err(|e| e.to_string())?;
                 simulated += warmup + duration;
                 wall += r.wall_s;
@@ -177,6 +191,10 @@ fn sweep_cmd(a: &Sweep) -> Result<(), Error> {
     write(&a.json, sweep::json(&reports).map_err(|e| e.to_string())?)?;
     write(&a.plot, sweep::svg(&reports))?;
     covis_cli::out(sweep::table(&reports))?;
+    let background = background::table(&reports);
+    if !background.is_empty() {
+        covis_cli::out(format_args!("\n{background}"))?;
+    }
     covis_cli::line(format_args!(
         "{} runs, {simulated:.0} simulated s in {wall:.1} wall s: {:.0}x real time",
         reports.len(),
