@@ -167,20 +167,22 @@ impl<'a> Swarm<'a> {
     ) -> Result<Swarm<'a>, String> {
         let key = folder.file("swarm.key");
         keyfile::generate(&key).map_err(|e| e.to_string())?;
-        let (hub, hub_addr) = start_hub(options, binaries, &folder)?;
-        let bound = delivery_bound(options)?;
-        let offsets = options.formation.offsets(options.robots - 1)?;
-        let scale = trajectory_scale(&offsets);
         let here = Site {
             host: None,
             key,
             models,
         };
+        // The remote hosts first: one that cannot be reached ends the run before anything
+        // else has started.
         let mut sites = Vec::with_capacity(1 + options.remote.len());
         for spec in &options.remote {
             sites.push(Site::remote(&spec.dest, options, &here)?);
         }
         sites.insert(0, here);
+        let (hub, hub_addr) = start_hub(options, binaries, &folder)?;
+        let bound = delivery_bound(options)?;
+        let offsets = options.formation.offsets(options.robots - 1)?;
+        let scale = trajectory_scale(&offsets);
         let daemons = DaemonFiles {
             folder: &folder,
             hub_addr,

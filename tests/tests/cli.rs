@@ -224,6 +224,43 @@ fn a_sweep_names_what_it_is_missing_and_rates_are_the_modelled_ones() {
     );
 }
 
+/// `covis-swarm --remote` to a host ssh cannot reach: one line naming the host and the
+/// command, exit status 1, before covis-air or any daemon started.
+#[test]
+fn an_unreachable_remote_host_is_one_line() {
+    for (ssh, want) in [
+        (
+            "/bin/false",
+            "nowhere: `mktemp -d /tmp/covis-swarm-remote-XXXXXXXX` failed",
+        ),
+        (
+            "/nonexistent/ssh",
+            "cannot start /nonexistent/ssh for nowhere",
+        ),
+    ] {
+        let out = run(
+            "covis-swarm",
+            &[
+                "--robots",
+                "2",
+                "--remote",
+                "2=nowhere",
+                "--hub-listen",
+                "10.255.255.1:0",
+                "--ssh",
+                ssh,
+            ],
+        );
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{out:?}");
+        assert_eq!(err.trim_end().lines().count(), 1, "not one line: {err}");
+        assert!(
+            err.starts_with("covis-swarm: ") && err.contains(want),
+            "{err}"
+        );
+    }
+}
+
 #[test]
 fn a_tiny_sweep_at_a_dsss_rate_and_a_lossy_hub_run() {
     let out = run(
