@@ -13,6 +13,7 @@ use core::fmt;
 
 use chacha20poly1305::aead::inout::InOutBuf;
 use chacha20poly1305::{AeadInOut, KeyInit, Tag, XChaCha20Poly1305, XNonce};
+use sha2::{Digest, Sha256};
 
 use crate::wire::{be_u32, field, Header, CRC_LEN, HEADER_LEN, TAG_LEN};
 use crate::DropReason;
@@ -97,23 +98,272 @@ pub enum Auth {
     Insecure,
 }
 
-/// Seals outgoing and opens incoming datagrams for one [`Auth`] mode.
+/// A key's public name: the first four bytes of SHA-256 over `covis key id` and the key,
+/// shown as 8 hexadecimal digits. Logs, `status` and the key rotation commands name keys
+/// by it; it reveals nothing of the key and never travels on the wire.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct KeyId(pub u32);
+
+impl fmt::Display for KeyId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{:08x}", self.0)
+    }
+}
+
+impl SwarmKey {
+    /// This key's [`KeyId`].
+    pub fn id(&self) -> KeyId {
+        let digest = Sha256::new()
+            .chain_update(b"covis key id")
+            .chain_update(self.0)
+            .finalize();
+        KeyId(be_u32(&digest[..4]))
+    }
+}
+
+/// Where a key rotation stands at one endpoint (`docs/security.md`, "Key rotation").
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum KeyPhase {
+    /// One key, for sending and receiving.
+    Single,
+    /// A next key is accepted on receipt; sending still uses the current key.
+    ReceivingNext,
+    /// Sending uses the next key (promoted); the current key is still accepted on receipt.
+    SendingNext,
+}
+
+impl KeyPhase {
+    /// The phase's name in the local API: `single`, `receiving_next`, `sending_next`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            KeyPhase::Single => "single",
+            KeyPhase::ReceivingNext => "receiving_next",
+            KeyPhase::SendingNext => "sending_next",
+        }
+    }
+}
+
+/// The keys an endpoint holds, by id.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct KeyState {
+    /// The current key.
+    pub current: KeyId,
+    /// The next key, if one is set.
+    pub next: Option<KeyId>,
+    /// Where the rotation stands.
+    pub phase: KeyPhase,
+}
+
+impl KeyState {
+    /// The key datagrams are sealed with.
+    pub fn sending(&self) -> KeyId {
+        match (self.phase, self.next) {
+            (KeyPhase::SendingNext, Some(next)) => next,
+            _ => self.current,
+        }
+    }
+}
+
+/// Why a key rotation step was refused. Its text is one line for the operator.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum KeyError {
+    /// The endpoint runs without a key ([`Auth::Insecure`]).
+    Insecure,
+    /// A step that needs a next key, without one.
+    NoNextKey,
+    /// The next key given is the current key.
+    NextIsCurrent(KeyId),
+    /// Retiring before sending with the next key.
+    NotPromoted {
+        /// The current key, still used for sending.
+        current: KeyId,
+    },
+    /// Removing or replacing the next key once sending uses it.
+    Promoted {
+        /// The next key, in use for sending.
+        next: KeyId,
+    },
+    /// Retiring while live peers still seal with the current key.
+    PeersOnCurrent {
+        /// The current key.
+        current: KeyId,
+        /// The live peers whose latest datagram was sealed with it.
+        peers: Vec<u32>,
+    },
+    /// A new current key that is neither the current nor the next one.
+    Unrelated {
+        /// The key given.
+        given: KeyId,
+        /// The keys held.
+        held: KeyState,
+    },
+}
+
+impl fmt::Display for KeyError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            KeyError::Insecure => f.write_str("running insecure (no swarm key): no key to rotate"),
+            KeyError::NoNextKey => f.write_str(
+                "no next key: set next_key_file in the configuration and reload (SIGHUP)",
+            ),
+            KeyError::NextIsCurrent(id) => {
+                write!(
+                    f,
+                    "the next key is the current key {id}: make a new one with `covisd keygen`"
+                )
+            }
+            KeyError::NotPromoted { current } => write!(
+                f,
+                "sending still uses the current key {current}: promote the next key first \
+                 (`covisd key promote`)"
+            ),
+            KeyError::Promoted { next } => write!(
+                f,
+                "sending already uses the next key {next}: it can no longer be removed or \
+                 replaced; finish the rotation by retiring the current key"
+            ),
+            KeyError::PeersOnCurrent { current, peers } => {
+                let list: Vec<String> = peers.iter().map(u32::to_string).collect();
+                write!(
+                    f,
+                    "live peers {} still seal with the current key {current}: promote the next \
+                     key there first, or retire with --force to lock them out",
+                    list.join(", ")
+                )
+            }
+            KeyError::Unrelated { given, held } => {
+                let next = held.next.map_or("none".to_owned(), |n| n.to_string());
+                write!(
+                    f,
+                    "key_file now holds key {given}, neither the current key {} nor the next \
+                     key {next}: a new key enters as next_key_file (docs/security.md, \"Key \
+                     rotation\")",
+                    held.current
+                )
+            }
+        }
+    }
+}
+
+impl std::error::Error for KeyError {}
+
+/// One key and its cipher.
+struct Keyed {
+    key: SwarmKey,
+    id: KeyId,
+    cipher: XChaCha20Poly1305,
+}
+
+impl Keyed {
+    fn new(key: &SwarmKey) -> Keyed {
+        Keyed {
+            cipher: XChaCha20Poly1305::new(&(*key.as_bytes()).into()),
+            id: key.id(),
+            key: key.clone(),
+        }
+    }
+}
+
+/// Seals outgoing and opens incoming datagrams for one [`Auth`] mode: under the current
+/// key, and during a rotation under the next key too (at most two keys are tried per
+/// datagram, the one its sender last used first).
 pub(crate) struct Sealer {
-    cipher: Option<XChaCha20Poly1305>,
+    current: Option<Keyed>,
+    next: Option<Keyed>,
+    send_next: bool,
 }
 
 impl Sealer {
     pub(crate) fn new(auth: &Auth) -> Sealer {
-        let cipher = match auth {
-            Auth::SwarmKey(key) => Some(XChaCha20Poly1305::new(&(*key.as_bytes()).into())),
+        let current = match auth {
+            Auth::SwarmKey(key) => Some(Keyed::new(key)),
             Auth::Insecure => None,
         };
-        Sealer { cipher }
+        Sealer {
+            current,
+            next: None,
+            send_next: false,
+        }
     }
 
     /// Whether outgoing datagrams are sealed.
     pub(crate) fn seals(&self) -> bool {
-        self.cipher.is_some()
+        self.current.is_some()
+    }
+
+    /// The keys held; `None` when insecure.
+    pub(crate) fn state(&self) -> Option<KeyState> {
+        let current = self.current.as_ref()?.id;
+        let next = self.next.as_ref().map(|k| k.id);
+        let phase = match (next, self.send_next) {
+            (None, _) => KeyPhase::Single,
+            (Some(_), false) => KeyPhase::ReceivingNext,
+            (Some(_), true) => KeyPhase::SendingNext,
+        };
+        Some(KeyState {
+            current,
+            next,
+            phase,
+        })
+    }
+
+    /// Sets, replaces or removes (`None`) the next key; refused once sending uses it.
+    pub(crate) fn set_next(&mut self, key: Option<&SwarmKey>) -> Result<(), KeyError> {
+        let state = self.state().ok_or(KeyError::Insecure)?;
+        let id = key.map(SwarmKey::id);
+        if id == state.next {
+            return Ok(());
+        }
+        if let (KeyPhase::SendingNext, Some(next)) = (state.phase, state.next) {
+            return Err(KeyError::Promoted { next });
+        }
+        if id == Some(state.current) {
+            return Err(KeyError::NextIsCurrent(state.current));
+        }
+        self.next = key.map(Keyed::new);
+        Ok(())
+    }
+
+    /// Seals with the next key from now on (again: no change).
+    pub(crate) fn promote(&mut self) -> Result<KeyId, KeyError> {
+        self.state().ok_or(KeyError::Insecure)?;
+        let next = self.next.as_ref().ok_or(KeyError::NoNextKey)?.id;
+        self.send_next = true;
+        Ok(next)
+    }
+
+    /// Drops the current key and makes the next one current; it must be in use for sending.
+    pub(crate) fn retire(&mut self) -> Result<KeyId, KeyError> {
+        let state = self.state().ok_or(KeyError::Insecure)?;
+        if state.phase != KeyPhase::SendingNext {
+            return Err(match state.phase {
+                KeyPhase::Single => KeyError::NoNextKey,
+                _ => KeyError::NotPromoted {
+                    current: state.current,
+                },
+            });
+        }
+        self.current = self.next.take();
+        self.send_next = false;
+        Ok(state.current)
+    }
+
+    /// Whether `key` is the current key (`Some(false)`: the next one; `None`: neither).
+    pub(crate) fn is_current(&self, key: &SwarmKey) -> Option<bool> {
+        let held = |k: &Option<Keyed>| k.as_ref().is_some_and(|k| k.key == *key);
+        if held(&self.current) {
+            Some(true)
+        } else {
+            held(&self.next).then_some(false)
+        }
+    }
+
+    /// The key datagrams are sealed with.
+    fn sending(&self) -> Option<&Keyed> {
+        match (&self.next, self.send_next) {
+            (Some(next), true) => Some(next),
+            _ => self.current.as_ref(),
+        }
     }
 
     /// Length of the trailer this mode appends.
@@ -132,11 +382,12 @@ impl Sealer {
         let end = HEADER_LEN + body_len;
         let total = end + self.trailer_len();
         let datagram = datagram.get_mut(..total)?;
-        match &self.cipher {
-            Some(cipher) => {
+        match self.sending() {
+            Some(keyed) => {
                 let (header, rest) = datagram.split_at_mut(HEADER_LEN);
                 let (body, trailer) = rest.split_at_mut(body_len);
-                let tag = cipher
+                let tag = keyed
+                    .cipher
                     .encrypt_inout_detached(&nonce(header), header, body.into())
                     .ok()?;
                 trailer.copy_from_slice(&tag);
@@ -150,13 +401,15 @@ impl Sealer {
     }
 
     /// Verifies `datagram` (whose header parsed as `header`) and returns its plaintext body,
-    /// decrypted into `scratch` when sealed.
+    /// decrypted into `scratch` when sealed, with the id of the key that opened it. The key
+    /// `hint` (its sender's last) is tried first; at most two keys are tried.
     pub(crate) fn open<'a>(
         &self,
         header: &Header,
         datagram: &'a [u8],
         scratch: &'a mut [u8],
-    ) -> Result<&'a [u8], DropReason> {
+        hint: Option<KeyId>,
+    ) -> Result<(&'a [u8], Option<KeyId>), DropReason> {
         if header.sealed != self.seals() {
             return Err(DropReason::AuthModeMismatch);
         }
@@ -166,25 +419,33 @@ impl Sealer {
             .filter(|&end| end >= HEADER_LEN)
             .ok_or(DropReason::Truncated)?;
         let (covered, trailer) = datagram.split_at(body_end);
-        match &self.cipher {
-            Some(cipher) => {
-                let body = &covered[HEADER_LEN..];
-                let out = scratch.get_mut(..body.len()).ok_or(DropReason::Oversized)?;
-                let tag = Tag::try_from(trailer).map_err(|_| DropReason::Truncated)?;
-                let buf = InOutBuf::new(body, out).map_err(|_| DropReason::Oversized)?;
-                cipher
-                    .decrypt_inout_detached(&nonce(covered), &covered[..HEADER_LEN], buf, &tag)
-                    .map_err(|_| DropReason::AuthFailed)?;
-                Ok(&scratch[..body.len()])
+        let Some(current) = &self.current else {
+            let expected = be_u32(trailer);
+            if crc32fast::hash(covered) != expected {
+                return Err(DropReason::BadChecksum);
             }
-            None => {
-                let expected = be_u32(trailer);
-                if crc32fast::hash(covered) != expected {
-                    return Err(DropReason::BadChecksum);
-                }
-                Ok(&covered[HEADER_LEN..])
+            return Ok((&covered[HEADER_LEN..], None));
+        };
+        let body = &covered[HEADER_LEN..];
+        let tag = Tag::try_from(trailer).map_err(|_| DropReason::Truncated)?;
+        let out = scratch.get_mut(..body.len()).ok_or(DropReason::Oversized)?;
+        let mut order = [Some(current), self.next.as_ref()];
+        if self.next.as_ref().map(|k| k.id) == hint {
+            order.swap(0, 1);
+        }
+        for keyed in order.into_iter().flatten() {
+            let buf = InOutBuf::new(body, &mut *out).map_err(|_| DropReason::Oversized)?;
+            let opened = keyed.cipher.decrypt_inout_detached(
+                &nonce(covered),
+                &covered[..HEADER_LEN],
+                buf,
+                &tag,
+            );
+            if opened.is_ok() {
+                return Ok((&scratch[..body.len()], Some(keyed.id)));
             }
         }
+        Err(DropReason::AuthFailed)
     }
 }
 
@@ -238,5 +499,17 @@ mod tests {
             format!("{:?}", SwarmKey::from_bytes([7; 32])),
             "SwarmKey(<redacted>)"
         );
+    }
+
+    #[test]
+    fn key_ids_name_keys_without_showing_them() {
+        let (a, b) = (SwarmKey::from_bytes([1; 32]), SwarmKey::from_bytes([2; 32]));
+        assert_eq!(a.id(), SwarmKey::from_bytes([1; 32]).id());
+        assert_ne!(a.id(), b.id());
+        let shown = a.id().to_string();
+        assert_eq!(shown.len(), 8);
+        assert!(!a.to_key_file().contains(&shown));
+        // SHA-256 of "covis key id" and 32 bytes of 1, its first four bytes.
+        assert_eq!(shown, "6875284c");
     }
 }

@@ -19,7 +19,7 @@ use core::time::Duration;
 use std::collections::VecDeque;
 
 use crate::airtime::Phy;
-use crate::auth::{Auth, Sealer};
+use crate::auth::{Auth, KeyId, Sealer};
 use crate::fragment::{layout, Outgoing};
 use crate::message::{self, Dtype, Embedding, MAX_MESSAGE_LEN};
 use crate::peer::{EpochStatus, Finished, Lookup, Peer, PeerTable};
@@ -30,6 +30,9 @@ use crate::time::duration_micros;
 use crate::wire::{Header, Kind, ScheduleBlock, CRC_LEN, HEADER_LEN, MAX_TOTAL_FRAGMENTS, TAG_LEN};
 use crate::EmbeddingShape;
 use crate::{DropReason, Instant};
+
+mod rotation;
+pub use rotation::KeyChange;
 
 /// The largest UDP payload over IPv4 (65 535 less the IPv4 and UDP headers): the bound on
 /// `max_datagram_payload`. One 802.11 frame carries less:
@@ -387,6 +390,8 @@ pub struct PeerInfo {
     pub receive_rate_hz: f64,
     /// The schedule block of its latest datagram that carried one.
     pub schedule: Option<ScheduleBlock>,
+    /// The key its latest accepted datagram was sealed with (`None` when insecure).
+    pub key: Option<KeyId>,
 }
 
 impl PeerInfo {
@@ -552,6 +557,7 @@ impl Endpoint {
                     datagrams_missed: p.datagrams_missed(),
                     receive_rate_hz: p.delivery_rate.per_second(now),
                     schedule: p.schedule.clone(),
+                    key: p.key,
                 }
             })
             .collect()
@@ -715,7 +721,10 @@ impl Endpoint {
         // Cheap checks against what we know before paying for authentication.
         let epoch_status = self.precheck(now, node, &header)?;
         let network_us = self.network_time(now);
-        let body = self.sealer.open(&header, datagram, &mut self.scratch)?;
+        let hint = self.peers.get(node).and_then(|p| p.key);
+        let (body, key) = self
+            .sealer
+            .open(&header, datagram, &mut self.scratch, hint)?;
         let mut shard = body;
         let mut has_schedule = false;
         if header.has_schedule {
@@ -777,6 +786,7 @@ impl Endpoint {
             peer.note_stamp(stamp);
         }
         peer.last_heard = now;
+        peer.key = key;
         bump(&mut peer.datagrams_accepted);
         if has_schedule {
             match &mut peer.schedule {

@@ -25,11 +25,11 @@ pub mod stats;
 pub mod time;
 pub mod wire;
 
-pub use auth::{Auth, KeyFileError, SwarmKey};
+pub use auth::{Auth, KeyError, KeyFileError, KeyId, KeyPhase, KeyState, SwarmKey};
 pub use covis_tensor::EmbeddingShape;
 pub use endpoint::{
-    ConfigError, Endpoint, EndpointConfig, Event, Identity, NodeId, PeerInfo, PublishError,
-    ReceivedEmbedding, DEFAULT_CAMERA_RATE_HZ, NOMINAL_MESSAGE_LEN,
+    ConfigError, Endpoint, EndpointConfig, Event, Identity, KeyChange, NodeId, PeerInfo,
+    PublishError, ReceivedEmbedding, DEFAULT_CAMERA_RATE_HZ, NOMINAL_MESSAGE_LEN,
 };
 pub use message::{Dtype, Embedding, EmbeddingError, ModelId, Quantization};
 pub use peer::{

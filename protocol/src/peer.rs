@@ -24,6 +24,7 @@
 use core::time::Duration;
 use std::collections::BTreeMap;
 
+use crate::auth::KeyId;
 use crate::link::RateCounter;
 use crate::time::duration_micros;
 use crate::wire::ScheduleBlock;
@@ -188,12 +189,15 @@ pub(crate) struct Peer {
     pub(crate) schedule: Option<ScheduleBlock>,
     /// The latest network-time stamp (schedule block) of the current epoch, if any.
     pub(crate) newest_stamp: Option<u64>,
+    /// The key its latest accepted datagram was sealed with: tried first for its next one.
+    pub(crate) key: Option<KeyId>,
 }
 
 impl Peer {
     fn new(boot_epoch: u64, now: Instant) -> Peer {
         Peer {
             newest_stamp: None,
+            key: None,
             boot_epoch,
             window: ReplayWindow::default(),
             retired: [0; RETIRED_EPOCHS],
