@@ -77,6 +77,42 @@ pub enum Request {
     Publish(Publish),
     /// Receive events.
     Subscribe(Subscribe),
+    /// The swarm keys' state: ids, phase, which live peers seal with which.
+    Keys,
+    /// Seal with the next key from now on (`docs/security.md`, "Key rotation").
+    #[serde(rename = "key_promote")]
+    KeyPromote,
+    /// Retire the current key: the next one becomes current.
+    #[serde(rename = "key_retire")]
+    KeyRetire(KeyRetire),
+}
+
+/// The fields of a `key_retire` request.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct KeyRetire {
+    /// Retire even while live peers still seal with the current key (locking them out);
+    /// absent: false.
+    #[serde(default)]
+    pub force: bool,
+}
+
+/// The swarm keys' state: the `keys`, `key_promote` and `key_retire` replies' fields, and
+/// `status`'s `keys`. Keys are named by their ids, never shown.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct KeyStatus {
+    /// The current key's id, 8 hexadecimal digits.
+    pub current: String,
+    /// The next key's id, if one is set.
+    pub next: Option<String>,
+    /// The id of the key datagrams are sealed with.
+    pub sending: String,
+    /// `single`, `receiving_next` (next accepted, current sends) or `sending_next`
+    /// (promoted: next sends, current still accepted).
+    pub phase: String,
+    /// Live peers whose latest datagram was sealed with the current key.
+    pub peers_on_current: Vec<u32>,
+    /// Live peers whose latest datagram was sealed with the next key.
+    pub peers_on_next: Vec<u32>,
 }
 
 /// The fields of a `publish` request.
@@ -114,7 +150,7 @@ pub struct Subscribe {
 pub enum RequestError {
     /// No `op`.
     NoOp,
-    /// An `op` that is not one of the four.
+    /// An `op` that is not one of the seven.
     UnknownOp(String),
     /// A `subscribe` naming an unknown event kind.
     UnknownEventKind(String),
@@ -128,7 +164,8 @@ impl fmt::Display for RequestError {
             RequestError::NoOp => f.write_str("request without `op`"),
             RequestError::UnknownOp(op) => write!(
                 f,
-                "unknown op {op:?}; expected status, peers, publish, subscribe"
+                "unknown op {op:?}; expected status, peers, publish, subscribe, keys, \
+                 key_promote, key_retire"
             ),
             RequestError::UnknownEventKind(n) => write!(
                 f,
@@ -182,6 +219,11 @@ impl Request {
                 }
                 Ok(Request::Subscribe(s))
             }
+            "keys" => Ok(Request::Keys),
+            "key_promote" => Ok(Request::KeyPromote),
+            "key_retire" => KeyRetire::deserialize(&fields())
+                .map(Request::KeyRetire)
+                .map_err(RequestError::Fields),
             "" => Err(RequestError::NoOp),
             other => Err(RequestError::UnknownOp(other.to_owned())),
         }
@@ -322,6 +364,9 @@ pub struct Status {
     pub slot_timing: SlotTiming,
     /// The inference worker's counters; `None` without models.
     pub inference: Option<InferenceStatus>,
+    /// The swarm keys by id and the rotation's phase; `None` when insecure.
+    #[serde(default)]
+    pub keys: Option<KeyStatus>,
     /// The local API's counters (in the `status` reply; absent in the `stats` event).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub api: Option<ApiStatus>,
@@ -495,6 +540,9 @@ pub struct Peer {
     pub cycle_slots: Option<u16>,
     /// From its latest schedule block: its rate, hertz.
     pub rate_hz: Option<f64>,
+    /// The id of the key its latest accepted datagram was sealed with (`None` insecure).
+    #[serde(default)]
+    pub key_id: Option<String>,
 }
 
 /// An event frame's header.
@@ -745,6 +793,31 @@ mod tests {
             serde_json::to_value(Request::Status).unwrap(),
             json!({"op": "status"})
         );
+        let retire = header(json!({"op": "key_retire", "force": true}));
+        assert_eq!(
+            Request::decode(&retire).unwrap(),
+            Request::KeyRetire(KeyRetire { force: true })
+        );
+        let plain = header(json!({"op": "key_retire"}));
+        assert_eq!(
+            Request::decode(&plain).unwrap(),
+            Request::KeyRetire(KeyRetire { force: false })
+        );
+        let bad = header(json!({"op": "key_retire", "force": "yes"}));
+        assert!(matches!(
+            Request::decode(&bad),
+            Err(RequestError::Fields(_))
+        ));
+        for (op, request) in [
+            ("keys", Request::Keys),
+            ("key_promote", Request::KeyPromote),
+        ] {
+            assert_eq!(
+                Request::decode(&header(json!({"op": op}))).unwrap(),
+                request
+            );
+            assert_eq!(serde_json::to_value(&request).unwrap(), json!({"op": op}));
+        }
     }
 
     fn status() -> Status {
@@ -788,6 +861,14 @@ mod tests {
             publish_refused: 0,
             slot_timing: SlotTiming::default(),
             inference: None,
+            keys: Some(KeyStatus {
+                current: "6875284c".into(),
+                next: Some("0e4f1b2a".into()),
+                sending: "6875284c".into(),
+                phase: "receiving_next".into(),
+                peers_on_current: vec![3],
+                peers_on_next: vec![],
+            }),
             api: Some(ApiStatus::default()),
         }
     }
@@ -966,6 +1047,7 @@ mod tests {
             slot: Some(2),
             cycle_slots: Some(8),
             rate_hz: Some(15.0),
+            key_id: Some("6875284c".into()),
         }
     }
 

@@ -42,6 +42,7 @@ use tokio::time::Instant;
 use tracing::{debug, info, warn};
 
 use crate::events::ApiEvent;
+use crate::keys::KeyOp;
 use crate::net::{Command, NetHandle};
 
 /// A client whose socket takes nothing for this long is disconnected.
@@ -536,9 +537,22 @@ async fn request(ctx: &ApiContext, f: Frame) -> (Vec<u8>, Option<Subscription>) 
                 Err(_) => (gone(), None),
             }
         }
+        Request::Keys => key_request(ctx, &op, KeyOp::Show).await,
+        Request::KeyPromote => key_request(ctx, &op, KeyOp::Promote).await,
+        Request::KeyRetire(r) => key_request(ctx, &op, KeyOp::Retire { force: r.force }).await,
         Request::Subscribe(s) => (
             ok_frame(&op, Subscribed { events: s.names() }),
             Some((ctx.events.subscribe(), s.kinds())),
         ),
     }
+}
+
+/// Shows or changes the keys through the network thread.
+async fn key_request(ctx: &ApiContext, op: &str, key_op: KeyOp) -> (Vec<u8>, Option<Subscription>) {
+    let frame = match ctx.ask(|tx| Command::Keys(key_op, tx)).await {
+        Some(Ok(keys)) => ok_frame(op, keys),
+        Some(Err(e)) => error_frame(op, e),
+        None => error_frame(op, "the network thread has stopped"),
+    };
+    (frame, None)
 }

@@ -57,6 +57,10 @@ pub enum Command {
     Peers(Client),
     /// Follow the running daemon's events until it goes away
     Watch(Watch),
+    /// The running daemon's swarm keys during a rotation: show them (by id), promote the next
+    /// key to sending, retire the current one (docs/security.md, "Key rotation")
+    #[command(subcommand)]
+    Key(KeyAction),
     /// `completions SHELL` and `man`.
     #[command(flatten)]
     Meta(covis_cli::Meta),
@@ -71,6 +75,24 @@ pub struct Client {
     /// The daemon's local API socket [default: $COVISD_SOCKET or /run/covisd/covisd.sock]
     #[arg(long, value_name = "PATH")]
     pub socket: Option<String>,
+}
+
+/// `covisd key`'s actions.
+#[derive(Debug, Subcommand)]
+pub enum KeyAction {
+    /// The keys by id, the rotation's phase, and which live peers seal with which key
+    Show(Client),
+    /// Seal with the next key from now on (once every robot has it as its next key)
+    Promote(Client),
+    /// Retire the current key: the next one becomes current, the old one is refused
+    Retire {
+        /// Retire even while live peers still seal with the current key (locks them out)
+        #[arg(long)]
+        force: bool,
+        /// The connection and output
+        #[command(flatten)]
+        client: Client,
+    },
 }
 
 /// `covisd watch`'s options.

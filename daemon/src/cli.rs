@@ -1,14 +1,14 @@
 //! What the subcommands do (`args` parses them): `keygen`, `check-config`, and the local API
-//! clients `status`, `peers` and `watch` (a readable table, or `--json`).
+//! clients `status`, `peers`, `key` and `watch` (a readable table, or `--json`).
 
 use std::path::{Path, PathBuf};
 
-use covis_contract::api::{Event, Peer, Request, Status};
+use covis_contract::api::{Event, KeyRetire, KeyStatus, Peer, Request, Status};
 use covis_contract::keyfile;
 use covis_protocol::{DropCounts, DropReason};
 use serde_json::Value;
 
-use crate::args::{Client, Watch};
+use crate::args::{Client, KeyAction, Watch};
 use crate::config::DEFAULT_SOCKET;
 
 /// Writes a fresh swarm key to `path` with mode 0600 (never overwriting) and says so on
@@ -122,7 +122,16 @@ pub fn format_status(s: &Status) -> String {
     let api = s.api.unwrap_or_default();
     let sched = &s.scheduler;
     let state = serde_json::to_value(sched.state).unwrap_or_default();
-    let rows: [(&str, String); 31] = [
+    let keys = s.keys.as_ref().map_or("-".to_owned(), |k| {
+        format!(
+            "current {}, next {}, sending {} ({})",
+            k.current,
+            show(k.next.as_ref()),
+            k.sending,
+            k.phase
+        )
+    });
+    let rows: [(&str, String); 32] = [
         ("node id", s.node_id.to_string()),
         ("boot epoch", s.boot_epoch.clone()),
         ("uptime s", decimal(s.uptime_s)),
@@ -160,6 +169,7 @@ pub fn format_status(s: &Status) -> String {
             "datagrams missed",
             s.stats.endpoint.datagrams_missed.to_string(),
         ),
+        ("keys", keys),
         ("auth failures", s.stats.auth_failed.to_string()),
         ("drops", drops),
         ("surplus parity", surplus.to_string()),
@@ -182,7 +192,7 @@ pub fn format_status(s: &Status) -> String {
 /// `covisd peers` as a readable table.
 pub fn format_peers(peers: &[Peer]) -> String {
     let mut out = format!(
-        "{:>10} {:>16} {:>5} {:>10} {:>10} {:>10} {:>6} {:>7} {:>5} {:>7} {:>5} {:>7}\n",
+        "{:>10} {:>16} {:>5} {:>10} {:>10} {:>10} {:>6} {:>7} {:>5} {:>7} {:>5} {:>7} {:>8}\n",
         "node",
         "epoch",
         "lost",
@@ -194,11 +204,12 @@ pub fn format_peers(peers: &[Peer]) -> String {
         "rx Hz",
         "missed",
         "slot",
-        "rate Hz"
+        "rate Hz",
+        "key"
     );
     for p in peers {
         out.push_str(&format!(
-            "{:>10} {:>16} {:>5} {:>10} {:>10} {:>10} {:>6} {:>7} {:>5} {:>7} {:>5} {:>7}\n",
+            "{:>10} {:>16} {:>5} {:>10} {:>10} {:>10} {:>6} {:>7} {:>5} {:>7} {:>5} {:>7} {:>8}\n",
             p.node_id,
             p.boot_epoch,
             p.lost,
@@ -211,9 +222,58 @@ pub fn format_peers(peers: &[Peer]) -> String {
             p.datagrams_missed,
             show(p.slot),
             show(p.rate_hz.map(decimal)),
+            show(p.key_id.as_ref()),
         ));
     }
     out
+}
+
+/// `covisd key show` (and the reply of `promote` and `retire`) as a readable table.
+pub fn format_keys(k: &KeyStatus) -> String {
+    let list = |peers: &[u32]| {
+        let ids: Vec<String> = peers.iter().map(u32::to_string).collect();
+        if ids.is_empty() {
+            "-".to_owned()
+        } else {
+            ids.join(", ")
+        }
+    };
+    let rows = [
+        ("phase", k.phase.clone()),
+        ("current key", k.current.clone()),
+        ("next key", show(k.next.as_ref())),
+        ("sending with", k.sending.clone()),
+        ("peers on current", list(&k.peers_on_current)),
+        ("peers on next", list(&k.peers_on_next)),
+    ];
+    rows.iter()
+        .map(|(label, value)| format!("{label:<17} {value}\n"))
+        .collect()
+}
+
+/// Runs `covisd key show|promote|retire`: the keys afterwards, as a table or the JSON reply.
+pub fn key(action: &KeyAction) -> Result<(), covis_cli::Error> {
+    let (request, args) = match action {
+        KeyAction::Show(c) => (Request::Keys, c),
+        KeyAction::Promote(c) => (Request::KeyPromote, c),
+        KeyAction::Retire { force, client } => {
+            (Request::KeyRetire(KeyRetire { force: *force }), client)
+        }
+    };
+    let reply = connect(args)?.request(&request, &[]).map_err(api_error)?;
+    if args.json {
+        return covis_cli::line(Value::Object(reply));
+    }
+    let keys: KeyStatus =
+        serde_json::from_value(Value::Object(reply)).map_err(|e| format!("local API: {e}"))?;
+    let mut text = format_keys(&keys);
+    if matches!(action, KeyAction::Retire { .. }) {
+        text.push_str(
+            "now put the current key's file in key_file and remove next_key_file from the \
+             configuration, before the next restart",
+        );
+    }
+    covis_cli::line(text.trim_end())
 }
 
 /// One watched event as a readable line.
@@ -328,11 +388,12 @@ mod tests {
             slot: Some(2),
             cycle_slots: Some(8),
             rate_hz: Some(15.0),
+            key_id: Some("6875284c".into()),
         };
         let table = format_peers(&[peer]);
         let want = [
-            "      node            epoch  lost   heard ms  datagrams embeddings loss % of last rx Hz  missed  slot rate Hz",
-            "         3 00000000000000cd false       12.5        900        150   12.5     256  14.0      41     2    15.0",
+            "      node            epoch  lost   heard ms  datagrams embeddings loss % of last rx Hz  missed  slot rate Hz      key",
+            "         3 00000000000000cd false       12.5        900        150   12.5     256  14.0      41     2    15.0 6875284c",
         ];
         assert_eq!(table.lines().collect::<Vec<_>>(), want);
     }

@@ -23,7 +23,7 @@ use std::time::Duration;
 use covis_contract::keyfile::{self, KeyAccess, KeyFileIoError};
 use covis_inference::{ExecutionProvider, ProviderOptions};
 use covis_protocol::airtime::{Band, Phy, Rate};
-use covis_protocol::{Auth, EndpointConfig, SchedulerKind, TdmaConfig};
+use covis_protocol::{Auth, EndpointConfig, SchedulerKind, SwarmKey, TdmaConfig};
 use serde::Deserialize;
 
 /// The default UDP port of the broadcast and multicast transports.
@@ -58,6 +58,10 @@ pub struct Config {
     pub interface: Option<String>,
     /// The swarm key file (64 hex digits), or `credential:NAME`.
     pub key_file: Option<String>,
+    /// The next swarm key during a key rotation (same forms as `key_file`): accepted on
+    /// receipt beside the current one, used for sending once promoted (`docs/security.md`,
+    /// "Key rotation").
+    pub next_key_file: Option<String>,
     /// Run without authentication or encryption; needs no key file. Loudly warned.
     #[serde(default)]
     pub insecure: bool,
@@ -376,6 +380,8 @@ pub struct Resolved {
     pub auth: Auth,
     /// The key file actually read, if any.
     pub key_path: Option<PathBuf>,
+    /// The next key (`next_key_file`), if one is configured.
+    pub next_key: Option<SwarmKey>,
     /// Permission bits of the API socket.
     pub socket_mode: u32,
     /// Warnings for the log and `status` (a key file open to group or others, allowed).
@@ -620,16 +626,28 @@ impl Config {
             }
             (None, true) => (Auth::Insecure, None),
             (Some(k), false) => {
-                let path = key_path(k).map_err(err)?;
-                let key = read_key(&path, self.key_access(k))?;
-                if let Some(mode) = key.exposed_mode {
-                    warnings.push(format!(
-                        "the swarm key file {} has mode {mode:04o}: group or others can read \
-                         it (allowed by allow_insecure_key_permissions = true); run `chmod 600`",
-                        path.display()
-                    ));
+                let (key, path) = self.read_swarm_key(file, k, &mut warnings)?;
+                (Auth::SwarmKey(key), Some(path))
+            }
+        };
+        let next_key = match (&self.next_key_file, &auth) {
+            (None, _) => None,
+            (Some(_), Auth::Insecure) => {
+                return Err(err("`next_key_file` needs a `key_file`".into()))
+            }
+            (Some(n), Auth::SwarmKey(current)) => {
+                let (next, path) = self.read_swarm_key(file, n, &mut warnings)?;
+                if next == *current {
+                    return Err(ConfigError {
+                        file: path,
+                        problem: format!(
+                            "next_key_file holds the same key as key_file (id {}): make a new \
+                             one with `covisd keygen FILE`",
+                            current.id()
+                        ),
+                    });
                 }
-                (Auth::SwarmKey(key.key), Some(path))
+                Some(next)
             }
         };
         let p = &self.protocol;
@@ -674,10 +692,34 @@ impl Config {
             endpoint,
             auth,
             key_path,
+            next_key,
             socket_mode,
             warnings,
             socket_group,
         })
+    }
+
+    /// Reads the key a `key_file` or `next_key_file` value names; a file open to group or
+    /// others, where allowed, adds a warning.
+    fn read_swarm_key(
+        &self,
+        file: &Path,
+        value: &str,
+        warnings: &mut Vec<String>,
+    ) -> Result<(SwarmKey, PathBuf), ConfigError> {
+        let path = key_path(value).map_err(|problem| ConfigError {
+            file: file.to_path_buf(),
+            problem,
+        })?;
+        let key = read_key(&path, self.key_access(value))?;
+        if let Some(mode) = key.exposed_mode {
+            warnings.push(format!(
+                "the swarm key file {} has mode {mode:04o}: group or others can read it \
+                 (allowed by allow_insecure_key_permissions = true); run `chmod 600`",
+                path.display()
+            ));
+        }
+        Ok((key.key, path))
     }
 
     /// Which key file modes are accepted: a systemd credential is exempt (its directory is
@@ -785,7 +827,6 @@ pub fn read_key(path: &Path, access: KeyAccess) -> Result<keyfile::ReadKey, Conf
 #[cfg(test)]
 mod tests {
     use super::*;
-    use covis_protocol::SwarmKey;
 
     fn parse(text: &str) -> Result<Config, ConfigError> {
         Config::parse(text, Path::new("test.toml"))
@@ -801,6 +842,48 @@ mod tests {
         assert!(!e.contains('\n'), "{e}");
         let e = parse("interfaces = \"wlan0\"\n").unwrap_err().to_string();
         assert!(e.contains("line 1") && e.contains("interfaces"), "{e}");
+    }
+
+    #[test]
+    fn a_next_key_is_read_and_each_mistake_named() {
+        let dir = std::env::temp_dir().join(format!("covisd-next-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (key, next) = (dir.join("swarm.key"), dir.join("next.key"));
+        keyfile::write(&key, &SwarmKey::from_bytes([7; 32])).unwrap();
+        let with = |next_file: &Path| {
+            let text = format!(
+                "interface = \"wlan0\"\nkey_file = \"{}\"\nnext_key_file = \"{}\"\n",
+                key.display(),
+                next_file.display()
+            );
+            parse(&text).unwrap().resolve(Path::new("t.toml"))
+        };
+        let e = with(&next).unwrap_err();
+        assert_eq!(e.file, next);
+        assert!(e.problem.starts_with("cannot read the key file: "), "{e}");
+        keyfile::write(&next, &SwarmKey::from_bytes([8; 32])).unwrap();
+        let r = with(&next).unwrap();
+        assert_eq!(r.next_key, Some(SwarmKey::from_bytes([8; 32])));
+        let e = with(&key).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            format!(
+                "{}: next_key_file holds the same key as key_file (id {}): make a new one \
+                 with `covisd keygen FILE`",
+                key.display(),
+                SwarmKey::from_bytes([7; 32]).id()
+            )
+        );
+        let insecure = format!(
+            "interface = \"wlan0\"\ninsecure = true\nnext_key_file = \"{}\"\n",
+            next.display()
+        );
+        let e = parse(&insecure)
+            .unwrap()
+            .resolve(Path::new("t.toml"))
+            .unwrap_err();
+        assert_eq!(e.to_string(), "t.toml: `next_key_file` needs a `key_file`");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -15,6 +15,7 @@ pub mod doctor;
 pub mod events;
 pub mod infer;
 pub mod install;
+pub mod keys;
 pub mod logging;
 pub mod net;
 pub mod notify;

@@ -14,6 +14,7 @@ fn main() -> ExitCode {
         Command::Status(client) => cli::query(&client, false),
         Command::Peers(client) => cli::query(&client, true),
         Command::Watch(watch) => cli::watch(&watch),
+        Command::Key(action) => cli::key(&action),
         Command::Meta(meta) => meta.print::<Cli>(),
     })
 }

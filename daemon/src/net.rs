@@ -14,8 +14,8 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use covis_contract::api::{
-    self, EmbeddingEvent, EndpointCounters, EventKind, Peer, Publish, SchedulerState, SlotTiming,
-    Status, TransportErrors,
+    self, EmbeddingEvent, EndpointCounters, EventKind, KeyStatus, Peer, Publish, SchedulerState,
+    SlotTiming, Status, TransportErrors,
 };
 use covis_protocol::link;
 use covis_protocol::wire::NO_SLOT;
@@ -27,6 +27,7 @@ use tracing::{info, warn};
 
 use crate::events::ApiEvent;
 use crate::infer::Inference;
+use crate::keys::{self, KeyOp};
 use crate::sys;
 use crate::transport::{describe, Received, Transport};
 
@@ -40,6 +41,9 @@ pub enum Command {
     Status(oneshot::Sender<Status>),
     /// The peer table.
     Peers(oneshot::Sender<Vec<Peer>>),
+    /// Show or change the swarm keys; the reply is the keys afterwards, or why the change
+    /// was refused.
+    Keys(KeyOp, oneshot::Sender<Result<KeyStatus, String>>),
     /// Stop the thread.
     Stop,
 }
@@ -293,6 +297,9 @@ impl Net {
             Command::Peers(reply) => {
                 let _ = reply.send(self.peers());
             }
+            Command::Keys(op, reply) => {
+                let _ = reply.send(keys::apply(&mut self.ep, op));
+            }
             Command::Publish(p, tensor, reply) => {
                 let result = self.publish(p, tensor);
                 if result.is_err() {
@@ -500,6 +507,7 @@ impl Net {
                 send_call_p99_us: self.send_time.quantile(0.99),
             },
             inference,
+            keys: keys::status(&self.ep),
             api: None,
         }
     }
@@ -530,6 +538,7 @@ impl Net {
                     .schedule
                     .as_ref()
                     .map(|s| f64::from(s.rate_centihertz) / 100.0),
+                key_id: p.key.map(|k| k.to_string()),
             })
             .collect()
     }

@@ -1,4 +1,5 @@
-//! `covisd run`: starts everything, tells systemd, and stops cleanly on SIGTERM or SIGINT.
+//! `covisd run`: starts everything, tells systemd, reloads the key files on SIGHUP, and stops
+//! cleanly on SIGTERM or SIGINT.
 //!
 //! Order: configuration and key, logging, the interface (waiting up to
 //! `wait_for_interface` for it), inference models, transport socket, endpoint, network
@@ -22,7 +23,8 @@ use crate::api::{self, ApiContext, SocketFile};
 use crate::config::{Config, Resolved, TransportKind};
 use crate::events::ApiEvent;
 use crate::infer::Inference;
-use crate::net::{self, Command, Facts, Health, HEARTBEAT_LIMIT};
+use crate::keys::Reloader;
+use crate::net::{self, Command, Facts, Health, NetHandle, HEARTBEAT_LIMIT};
 use crate::notify::{self, Notifier};
 use crate::transport::Transport;
 use crate::{logging, sys};
@@ -165,9 +167,10 @@ pub fn run(config_path: &Path) -> Result<(), String> {
         socket_path.display()
     );
     let ctx = Arc::new(ApiContext::new(net.clone(), events, cfg.api.max_clients));
+    let reload = (Reloader::new(config_path)?, net.clone());
     let result = runtime.block_on(async {
         tokio::spawn(api::serve(listener, Arc::clone(&ctx)));
-        supervise(&notifier, &health, inference.as_deref()).await
+        supervise(&notifier, &health, inference.as_deref(), &reload).await
     });
     let _ = notifier.notify("STOPPING=1");
     net.send(Command::Stop);
@@ -245,13 +248,19 @@ fn make_endpoint(resolved: &Resolved, node: u32, config_path: &Path) -> Result<E
         boot_epoch: random()?,
         auth: resolved.auth.clone(),
     };
-    Endpoint::new(
+    let mut endpoint = Endpoint::new(
         resolved.endpoint.clone(),
         identity,
         random()?,
         covis_protocol::Instant::from_micros(sys::monotonic_us()),
     )
-    .map_err(|e| format!("{}: {e}", config_path.display()))
+    .map_err(|e| format!("{}: {e}", config_path.display()))?;
+    if let Some(next) = &resolved.next_key {
+        endpoint
+            .set_next_key(Some(next))
+            .map_err(|e| format!("{}: next_key_file: {e}", config_path.display()))?;
+    }
+    Ok(endpoint)
 }
 
 fn log_start(
@@ -270,23 +279,31 @@ fn log_start(
             .map(|a| a.to_string())
             .unwrap_or_default(),
         resolved.endpoint.scheduler,
-        if endpoint.is_insecure() {
-            "INSECURE"
-        } else {
-            "sealed with the swarm key"
+        match endpoint.keys() {
+            None => "INSECURE".to_owned(),
+            Some(k) => format!(
+                "sealed with the swarm key {}{}",
+                k.current,
+                k.next
+                    .map(|n| format!(", next key {n} accepted"))
+                    .unwrap_or_default()
+            ),
         }
     );
 }
 
 /// Tells systemd READY=1, then its status once a second (and pings its watchdog while
-/// healthy) until SIGTERM or SIGINT; an error if the network thread stops first.
+/// healthy) until SIGTERM or SIGINT, reloading the keys on SIGHUP; an error if the network
+/// thread stops first.
 async fn supervise(
     notifier: &Notifier,
     health: &Health,
     inference: Option<&Inference>,
+    reload: &(Reloader, NetHandle),
 ) -> Result<(), String> {
     let mut term = signal(SignalKind::terminate()).map_err(|e| e.to_string())?;
     let mut int = signal(SignalKind::interrupt()).map_err(|e| e.to_string())?;
+    let mut hup = signal(SignalKind::hangup()).map_err(|e| e.to_string())?;
     let _ = notifier.notify("READY=1\nSTATUS=started");
     let watchdog = notify::watchdog_interval();
     let tick = watchdog.map_or(Duration::from_secs(1), |w| {
@@ -297,6 +314,7 @@ async fn supervise(
         tokio::select! {
             _ = term.recv() => { info!("SIGTERM: stopping"); return Ok(()); }
             _ = int.recv() => { info!("SIGINT: stopping"); return Ok(()); }
+            _ = hup.recv() => reload_keys(notifier, reload).await,
             _ = ticker.tick() => {
                 if health.stopped.load(Ordering::SeqCst) {
                     return Err("the network thread stopped".to_owned());
@@ -305,6 +323,29 @@ async fn supervise(
             }
         }
     }
+}
+
+/// SIGHUP: re-reads the configuration's key files and hands them to the network thread
+/// (`RELOADING=1` to systemd meanwhile); a refusal is one log line, and nothing changes.
+async fn reload_keys(notifier: &Notifier, (reloader, net): &(Reloader, NetHandle)) {
+    info!("SIGHUP: reloading the key files");
+    let _ = notifier.notify(&format!(
+        "RELOADING=1\nMONOTONIC_USEC={}",
+        sys::monotonic_us()
+    ));
+    let result = match reloader.read() {
+        Ok(op) => {
+            let (tx, rx) = tokio::sync::oneshot::channel();
+            net.send(Command::Keys(op, tx));
+            rx.await
+                .unwrap_or_else(|_| Err("the network thread has stopped".into()))
+        }
+        Err(e) => Err(e),
+    };
+    if let Err(e) = result {
+        warn!("reload refused, running on unchanged: {e}");
+    }
+    let _ = notifier.notify("READY=1");
 }
 
 /// The periodic message to systemd: the summary, and WATCHDOG=1 when the network loop ran

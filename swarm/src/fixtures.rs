@@ -51,6 +51,7 @@ pub(crate) fn status() -> Status {
         publish_refused: 0,
         slot_timing: SlotTiming::default(),
         inference: None,
+        keys: None,
         api: None,
     }
 }
