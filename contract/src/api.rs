@@ -1066,7 +1066,8 @@ mod tests {
                 "node_id": 3, "boot_epoch": "00000000000000cd", "lost": false,
                 "last_heard_ms": 12.5, "datagrams_accepted": 900, "embeddings_received": 150,
                 "loss_rate": 0.125, "loss_window": 256, "datagrams_missed": 41,
-                "receive_rate_hz": 14.0, "slot": 2, "cycle_slots": 8, "rate_hz": 15.0
+                "receive_rate_hz": 14.0, "slot": 2, "cycle_slots": 8, "rate_hz": 15.0,
+                "key_id": "6875284c"
             })
         );
         let back: Reply<PeerList> = serde_json::from_value(reply).unwrap();

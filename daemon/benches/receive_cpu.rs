@@ -6,7 +6,13 @@
 //! models, no subscribers) and feeds it sealed 128 x 24 f16 embeddings from `--peers`
 //! in-process sender endpoints (naive scheduler, one embedding at a time, round robin) at
 //! `--rate` embeddings a second in all. Prints the daemon's CPU time (user + system)
-//! divided by the embeddings it received, its peers and its VmRSS.
+//! divided by the embeddings it received, and by the datagrams, its peers and its VmRSS.
+//!
+//! Key rotation (`docs/security.md`, "Key rotation"): `--next-key 1` gives the daemon a
+//! next key beside its current one (receiving with both); `--sender-key current|next|other`
+//! seals the senders' datagrams with the daemon's current key (the default), its next key,
+//! or a key it does not hold (every datagram then fails authentication: the cost of
+//! forgeries, one trial per datagram with one key, two during a rotation).
 
 mod common;
 use common::arg;
@@ -52,10 +58,29 @@ fn main() {
     let peers = arg(&args, "--peers", 32) as u32;
     let rate = arg(&args, "--rate", 960);
     let secs = arg(&args, "--secs", 10);
+    let next_key = arg(&args, "--next-key", 0) == 1;
+    let sender_key = match args
+        .iter()
+        .position(|a| a == "--sender-key")
+        .and_then(|i| args.get(i + 1))
+        .map_or("current", String::as_str)
+    {
+        "current" => SwarmKey::from_bytes([0x5a; 32]),
+        "next" => SwarmKey::from_bytes([0x5b; 32]),
+        "other" => SwarmKey::from_bytes([0x77; 32]),
+        other => panic!("--sender-key {other:?}: expected current, next or other"),
+    };
     let dir = std::env::temp_dir().join(format!("covisd-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
     let key = SwarmKey::from_bytes([0x5a; 32]);
     covis_contract::keyfile::write(&dir.join("swarm.key"), &key).expect("key");
+    let next_line = if next_key {
+        let next = dir.join("next.key");
+        covis_contract::keyfile::write(&next, &SwarmKey::from_bytes([0x5b; 32])).expect("key");
+        format!("next_key_file = \"{}\"\n", next.display())
+    } else {
+        String::new()
+    };
     let port = UdpSocket::bind("127.0.0.1:0")
         .and_then(|s| s.local_addr())
         .expect("free port")
@@ -65,7 +90,7 @@ fn main() {
     std::fs::write(
         &config,
         format!(
-            "interface = \"lo\"\nnode_id = 1\nport = {port}\nkey_file = \"{}\"\n[api]\nsocket = \"{}\"\n",
+            "interface = \"lo\"\nnode_id = 1\nport = {port}\nkey_file = \"{}\"\n{next_line}[api]\nsocket = \"{}\"\n",
             dir.join("swarm.key").display(),
             socket.display()
         ),
@@ -96,7 +121,7 @@ fn main() {
             let id = Identity {
                 node_id: NodeId(100 + i),
                 boot_epoch: sys::random_u64().expect("random"),
-                auth: Auth::SwarmKey(key.clone()),
+                auth: Auth::SwarmKey(sender_key.clone()),
             };
             Endpoint::new(config, id, u64::from(i), now()).expect("endpoint")
         })
@@ -136,21 +161,18 @@ fn main() {
     let mut k = 0;
     feed(Duration::from_secs(2), &mut k); // every peer known, buffers warm
     let pid = daemon.id();
-    let (c0, r0) = (
-        cpu_seconds(pid),
-        status(&socket)["stats"]["embeddings_received"]
-            .as_u64()
-            .unwrap_or(0),
-    );
+    let counts = |s: &Value| {
+        let n = |f: &str| s["stats"][f].as_u64().unwrap_or(0);
+        (n("embeddings_received"), n("datagrams_received"))
+    };
+    let (c0, (r0, d0)) = (cpu_seconds(pid), counts(&status(&socket)));
     let t0 = WallInstant::now();
     feed(Duration::from_secs(secs), &mut k);
     let wall = t0.elapsed().as_secs_f64();
     let s = status(&socket);
-    let (c1, r1) = (
-        cpu_seconds(pid),
-        s["stats"]["embeddings_received"].as_u64().unwrap_or(0),
-    );
+    let (c1, (r1, d1)) = (cpu_seconds(pid), counts(&s));
     let received = r1.saturating_sub(r0);
+    let datagrams = d1.saturating_sub(d0);
     println!(
         "peers {} (live {}), fed {rate}/s, received {received} in {wall:.1} s ({:.0}/s), drops {}",
         peers,
@@ -159,8 +181,9 @@ fn main() {
         s["stats"]["drops"]
     );
     println!(
-        "daemon CPU {:.1} us per received embedding ({:.1} % of a core), VmRSS {} KiB",
+        "daemon CPU {:.1} us per received embedding, {:.2} us per received datagram ({:.1} % of a core), VmRSS {} KiB",
         (c1 - c0) * 1e6 / received.max(1) as f64,
+        (c1 - c0) * 1e6 / datagrams.max(1) as f64,
         (c1 - c0) / wall * 100.0,
         rss_kib(pid)
     );
