@@ -6,6 +6,11 @@
 //! datagram counter) followed by four zero bytes, so it never repeats as long as no
 //! (node id, boot epoch, counter) triple does; `docs/protocol.md` argues why.
 //!
+//! During a key rotation the sealer holds a next key beside the current one: it opens with
+//! either (at most two trials, the sender's last key first) and seals with the current one
+//! until promoted, then with the next; retiring makes the next key current
+//! (`docs/security.md`, "Key rotation").
+//!
 //! Invariant: [`Sealer::open`] returns a body only if the trailer verifies; nothing here
 //! panics on any input.
 

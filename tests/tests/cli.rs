@@ -11,7 +11,15 @@ use covis_tests::{bin, TempDir};
 const PROGRAMS: [(&str, &[&str]); 5] = [
     (
         "covisd",
-        &["run", "check-config", "keygen", "status", "peers", "watch"],
+        &[
+            "run",
+            "check-config",
+            "keygen",
+            "status",
+            "peers",
+            "watch",
+            "key",
+        ],
     ),
     ("covis-swarm", &["inject", "completions", "man"]),
     ("covis-air", &["load", "completions", "man"]),

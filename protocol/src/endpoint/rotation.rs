@@ -5,7 +5,7 @@
 //! it.
 
 use super::Endpoint;
-use crate::auth::{KeyError, KeyId, KeyState};
+use crate::auth::{KeyError, KeyId, KeyPhase, KeyState};
 use crate::SwarmKey;
 
 /// What [`Endpoint::reload_keys`] changed.
@@ -48,7 +48,7 @@ impl Endpoint {
     pub fn retire_current_key(&mut self, force: bool) -> Result<KeyId, KeyError> {
         let held = self.keys().ok_or(KeyError::Insecure)?;
         let peers = self.live_peers_on(held.current);
-        if !force && held.phase == crate::auth::KeyPhase::SendingNext && !peers.is_empty() {
+        if !force && held.phase == KeyPhase::SendingNext && !peers.is_empty() {
             return Err(KeyError::PeersOnCurrent {
                 current: held.current,
                 peers,
