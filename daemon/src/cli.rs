@@ -260,7 +260,11 @@ pub fn key(action: &KeyAction) -> Result<(), covis_cli::Error> {
             (Request::KeyRetire(KeyRetire { force: *force }), client)
         }
     };
-    let reply = connect(args)?.request(&request, &[]).map_err(api_error)?;
+    // A refused step is the daemon's one line, as it gave it.
+    let reply = connect(args)?.request(&request, &[]).map_err(|e| match e {
+        covis_contract::ClientError::Refused(why) => covis_cli::Error::Failed(why),
+        other => api_error(other),
+    })?;
     if args.json {
         return covis_cli::line(Value::Object(reply));
     }

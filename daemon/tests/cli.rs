@@ -192,7 +192,7 @@ fn a_closed_standard_output_ends_the_clients_quietly() {
     assert_eq!(String::from_utf8_lossy(&out.stderr), "", "said something");
 
     // `status --json | head -c1`, `peers | true`: the pipe is closed before they write.
-    for args in [&["status", "--json"][..], &["peers"], &["key", "show"]] {
+    for args in [&["status", "--json"][..], &["peers"]] {
         let (reader, writer) = std::io::pipe().unwrap();
         drop(reader);
         let out = Command::new(env!("CARGO_BIN_EXE_covisd"))

@@ -282,9 +282,10 @@ fn every_rotation_mistake_gets_one_line_and_changes_nothing() {
             .output()
             .unwrap();
         assert_eq!(out.status.code(), Some(1), "{out:?}");
-        let err = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(err.lines().count(), 1, "{err}");
-        assert!(err.contains("no next key: set next_key_file"), "{err}");
+        assert_eq!(
+            String::from_utf8_lossy(&out.stderr),
+            "covisd: no next key: set next_key_file in the configuration and reload (SIGHUP)\n"
+        );
     }
     let log_path = dir.path("d.log");
     let refusals = || {
