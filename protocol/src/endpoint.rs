@@ -785,9 +785,7 @@ impl Endpoint {
         if let Some(stamp) = stamp {
             peer.note_stamp(stamp);
         }
-        peer.last_heard = now;
-        peer.key = key;
-        bump(&mut peer.datagrams_accepted);
+        peer.accepted(now, key);
         if has_schedule {
             match &mut peer.schedule {
                 Some(kept) => kept.copy_from(&self.schedule_in),

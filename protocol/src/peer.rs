@@ -241,6 +241,13 @@ impl Peer {
         self.newest_stamp = None;
     }
 
+    /// Records an authentic datagram of it accepted at `now`, sealed with `key`.
+    pub(crate) fn accepted(&mut self, now: Instant, key: Option<KeyId>) {
+        self.last_heard = now;
+        self.key = key;
+        crate::stats::bump(&mut self.datagrams_accepted);
+    }
+
     /// Counters below its highest accepted never accepted, over every epoch.
     pub(crate) fn datagrams_missed(&self) -> u64 {
         self.missed_retired.saturating_add(self.window.missed())
