@@ -247,7 +247,7 @@ fn three_daemons_rotate_while_exchanging_and_lose_nothing_a_fourth_is_locked_out
         rotating * 100.0
     );
     // No datagram of the team's was refused (above); what the three missed is what a loaded
-    // machine drops anyway: 1.4 to 3.8 % in the control windows of four runs here. Two
+    // machine drops anyway: 0.4 to 3.8 % in the control windows of eight runs here. Two
     // points above the control: one daemon cut off by a wrong step for half a second
     // (7 messages of 6 datagrams at each of two receivers) would miss about 6 %.
     assert!(
