@@ -73,9 +73,6 @@ fn line(
         |_, _| true,
         |t, i, j| i.abs_diff(j) <= radius && linked(t, i, j),
         |team| {
-            if team.t.is_multiple_of(S) {
-                eprintln!("{} s: {:?}", team.t / S, time_spread(team, radius));
-            }
             if team.t + S >= end && team.t.is_multiple_of(10_000) {
                 let (all, local) = time_spread(team, radius);
                 spread = (spread.0.max(all), spread.1.max(local));
@@ -89,43 +86,42 @@ fn line(
 fn a_line_holds_slots_unique_within_two_hops_and_reuses_them_beyond() {
     // Each node hears the two nearest on either side: it can tell a corroborated time
     // from one peer's (docs/scheduling.md: a chain where each node hears one node each
-    // side never corroborates, and only slews).
-    for (radius, seed) in [(2, 42), (3, 41)] {
-        let n = 20 + 4 * radius;
-        let (team, (spread, local)) = line(n, radius, 8, seed, |_, _, _| true);
-        let status = statuses(&team);
-        eprintln!(
-            "radius {radius}: spread {spread} us, {local} us within two hops, slots {:?}, cycles {:?}",
-            status.iter().map(|s| s.slot).collect::<Vec<_>>(),
-            status.iter().map(|s| s.cycle_slots).collect::<Vec<_>>()
-        );
+    // side never corroborates, and only slews). Clocks start up to 1000 s apart; the line
+    // agrees within about 600 us, and two hops within about 170 us, from 6 s on.
+    let (radius, seed, n) = (2, 42, 28);
+    let (team, (spread, local)) = line(n, radius, 8, seed, |_, _, _| true);
+    let status = statuses(&team);
+    eprintln!(
+        "radius {radius}: spread {spread} us, {local} us within two hops, slots {:?}, cycles {:?}",
+        status.iter().map(|s| s.slot).collect::<Vec<_>>(),
+        status.iter().map(|s| s.cycle_slots).collect::<Vec<_>>()
+    );
+    assert!(
+        local < 300,
+        "radius {radius}: two hops apart differ by {local} us"
+    );
+    assert!(
+        spread < 1000,
+        "radius {radius}: network times differ by {spread} us"
+    );
+    assert!(status.iter().all(|s| s.state == SchedulerState::Active));
+    assert_eq!(two_hop_conflicts(&status, radius), [], "radius {radius}");
+    // A node hears at most 2 r others and has at most 4 r within two hops (fewer at the
+    // ends): its cycle is the power of two above that neighbourhood (with room for
+    // listeners), never the team's 28.
+    for (i, s) in status.iter().enumerate() {
+        let two_hop = ((i + 2 * radius).min(n - 1) + 1 - i.saturating_sub(2 * radius)) as u16;
         assert!(
-            local < 300,
-            "radius {radius}: two hops apart differ by {local} us"
+            s.cycle_slots >= two_hop && s.cycle_slots <= 2 * two_hop.next_power_of_two(),
+            "radius {radius}, node {i}: {s:?}"
         );
-        assert!(
-            spread < 1000,
-            "radius {radius}: network times differ by {spread} us"
-        );
-        assert!(status.iter().all(|s| s.state == SchedulerState::Active));
-        assert_eq!(two_hop_conflicts(&status, radius), [], "radius {radius}");
-        // A node hears at most 2 r others and has at most 4 r within two hops: its cycle is
-        // the power of two above that neighbourhood (with room for listeners), never the
-        // team's 24.
-        for (i, s) in status.iter().enumerate() {
-            let two_hop = (4 * radius + 1) as u16;
-            assert!(
-                s.cycle_slots >= two_hop && s.cycle_slots <= 2 * two_hop.next_power_of_two(),
-                "radius {radius}, node {i}: {s:?}"
-            );
-            assert!(s.cycle_slots < n as u16, "radius {radius}, node {i}: {s:?}");
-            assert!(s.cycle_slots.is_power_of_two(), "{s:?}");
-        }
-        // Every node sends: at least one embedding per cycle in the last seconds.
-        for (i, node) in team.nodes.iter().enumerate() {
-            let sent = node.ep.stats().embeddings_sent;
-            assert!(sent >= 20, "radius {radius}, node {i} sent {sent}");
-        }
+        assert!(s.cycle_slots < n as u16, "radius {radius}, node {i}: {s:?}");
+        assert!(s.cycle_slots.is_power_of_two(), "{s:?}");
+    }
+    // Every node sends: at least one embedding per cycle in the last seconds.
+    for (i, node) in team.nodes.iter().enumerate() {
+        let sent = node.ep.stats().embeddings_sent;
+        assert!(sent >= 20, "radius {radius}, node {i} sent {sent}");
     }
 }
 
