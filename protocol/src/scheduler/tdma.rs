@@ -414,6 +414,16 @@ impl Tdma {
         self.peers.get(&node).is_some_and(|p| self.live(p, now))
     }
 
+    /// Whether `node` was heard directly within twice its reservation timeout: a peer that
+    /// just left (or lapsed here a moment before it lapsed at the reporting peer) is not
+    /// taken as a node two hops away, or a clique would see one whenever a robot leaves.
+    fn heard_lately(&self, node: NodeId, now: Instant) -> bool {
+        self.peers.get(&node).is_some_and(|p| {
+            let timeout = self.reservation_timeout_us(p.longest_cycle());
+            now.saturating_duration_since(p.last_heard) < Duration::from_micros(2 * timeout)
+        })
+    }
+
     /// The claims of nodes two hops away that this node does not hear itself.
     fn two_hop_claims(&self, now: Instant) -> impl Iterator<Item = (NodeId, Claim)> + '_ {
         self.two_hop
@@ -926,7 +936,7 @@ impl Tdma {
         for r in &block.reports {
             let node = NodeId(r.node_id);
             // Only slot holders matter two hops away (a listening node claims nothing).
-            if r.slot == NO_SLOT || node == self.node_id || self.live_peer(node, now) {
+            if r.slot == NO_SLOT || node == self.node_id || self.heard_lately(node, now) {
                 continue;
             }
             let cycle = self.cycle_us(r.cycle_slots.clamp(1, MAX_CYCLE_SLOTS));
