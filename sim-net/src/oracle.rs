@@ -93,23 +93,30 @@ impl Topology {
         label
     }
 
-    /// Unordered pairs of nodes within two hops of each other that hold the same slot, among
-    /// the nodes for which `counted` is true (nodes without a slot never conflict).
-    pub fn two_hop_conflicts(&self, slots: &[Option<u16>], counted: impl Fn(usize) -> bool) -> u64 {
-        let mut by_slot: Vec<(u16, usize)> = slots
+    /// Unordered pairs of nodes within two hops of each other whose slots overlap, among the
+    /// nodes for which `counted` is true (nodes without a slot never conflict). A slot is
+    /// `(slot, cycle_slots)` on the team's common slot grid: slot s of a cycle of c recurs at
+    /// s + k c, so two overlap when their slots agree modulo the greatest common divisor of
+    /// their cycles (the shorter cycle, for the power-of-two cycles TDMA uses across hops;
+    /// plain equality when the cycles are equal).
+    pub fn two_hop_conflicts(
+        &self,
+        slots: &[Option<(u16, u16)>],
+        counted: impl Fn(usize) -> bool,
+    ) -> u64 {
+        let held: Vec<(usize, u16, u16)> = slots
             .iter()
             .enumerate()
             .filter(|&(i, _)| counted(i))
-            .filter_map(|(i, s)| s.map(|s| (s, i)))
+            .filter_map(|(i, s)| s.map(|(slot, cycle)| (i, slot, cycle.max(1))))
             .collect();
-        by_slot.sort_unstable();
         let mut conflicts = 0;
-        for group in by_slot.chunk_by(|a, b| a.0 == b.0) {
-            for (k, &(_, i)) in group.iter().enumerate() {
-                conflicts += group[k + 1..]
-                    .iter()
-                    .filter(|&&(_, j)| self.within_two_hops(i, j))
-                    .count() as u64;
+        for (k, &(i, si, ci)) in held.iter().enumerate() {
+            for &(j, sj, cj) in &held[k + 1..] {
+                let g = gcd(ci, cj);
+                if si % g == sj % g && self.within_two_hops(i, j) {
+                    conflicts += 1;
+                }
             }
         }
         conflicts
@@ -226,6 +233,15 @@ pub fn oracle(
     }
 }
 
+/// The greatest common divisor (of two cycle lengths, both at least 1).
+fn gcd(a: u16, b: u16) -> u16 {
+    if b == 0 {
+        a
+    } else {
+        gcd(b, a % b)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -258,7 +274,8 @@ mod tests {
             }
             let t = graph(n, &edges);
             let c = t.distance2_colouring();
-            let slots: Vec<Option<u16>> = c.iter().map(|&x| Some(x)).collect();
+            let cycle = c.iter().max().map_or(1, |&m| m + 1);
+            let slots: Vec<Option<(u16, u16)>> = c.iter().map(|&x| Some((x, cycle))).collect();
             assert_eq!(t.two_hop_conflicts(&slots, |_| true), 0, "round {round}");
             for i in 0..n {
                 for j in 0..n {
@@ -296,12 +313,19 @@ mod tests {
         assert!((slow.goodput_per_s - 4.0 / 0.12 * 0.5).abs() < 1e-9);
         assert!((slow.aoi_mean_ms - (40.0 + 1000.0 / 30.0 + 180.0)).abs() < 1e-9);
         // Same slot at both ends of the line: one conflict; at the ends of 0 - 1 - 2 - 3, none.
-        let slots = [Some(4), Some(1), Some(4)];
+        let slots = [Some((4, 8)), Some((1, 8)), Some((4, 8))];
         assert_eq!(t.two_hop_conflicts(&slots, |_| true), 1);
         assert_eq!(t.two_hop_conflicts(&slots, |i| i != 2), 0);
+        // Cycles of 4 and 8 on one grid: slot 1 of 4 recurs at 5 of 8, not at 3 of 8.
+        let mixed = [Some((1, 4)), None, Some((5, 8))];
+        assert_eq!(t.two_hop_conflicts(&mixed, |_| true), 1);
+        assert_eq!(
+            t.two_hop_conflicts(&[Some((1, 4)), None, Some((3, 8))], |_| true),
+            0
+        );
         let longer = graph(4, &[(0, 1), (1, 2), (2, 3)]);
         assert_eq!(
-            longer.two_hop_conflicts(&[Some(0), None, None, Some(0)], |_| true),
+            longer.two_hop_conflicts(&[Some((0, 8)), None, None, Some((0, 8))], |_| true),
             0
         );
         assert_eq!(longer.components(), vec![0, 0, 0, 0]);

@@ -167,8 +167,8 @@ impl Spatial {
     }
 
     /// Ends every pending merge whose component has no two-hop conflict at `t` among its
-    /// nodes present now, given each node's slot.
-    pub fn check_merges(&mut self, t: u64, slots: &[Option<u16>], present: &[bool]) {
+    /// nodes present now, given each node's slot and cycle.
+    pub fn check_merges(&mut self, t: u64, slots: &[Option<(u16, u16)>], present: &[bool]) {
         let (topology, components) = (&self.topology, &self.components);
         let resolved = &mut self.resolved_s;
         self.pending.retain(|m| {

@@ -964,14 +964,16 @@ impl Sim {
         self.spatial.check_merges(t, &slots, &present);
     }
 
-    /// Every node's slot at `t` (from its scheduler's status) and whether it is present.
-    fn slots(&mut self, t: u64) -> (Vec<Option<u16>>, Vec<bool>) {
+    /// Every node's slot and cycle at `t` (from its scheduler's status) and whether it is
+    /// present.
+    fn slots(&mut self, t: u64) -> (Vec<Option<(u16, u16)>>, Vec<bool>) {
         self.nodes
             .iter_mut()
             .map(|node| {
                 let local = node.local(t);
                 let present = t >= node.join && t < node.leave;
-                (node.endpoint.scheduler_status(local).slot, present)
+                let status = node.endpoint.scheduler_status(local);
+                (status.slot.map(|s| (s, status.cycle_slots)), present)
             })
             .unzip()
     }
