@@ -70,46 +70,7 @@ fn main() {
         "other" => SwarmKey::from_bytes([0x77; 32]),
         other => panic!("--sender-key {other:?}: expected current, next or other"),
     };
-    let dir = std::env::temp_dir().join(format!("covisd-bench-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    let key = SwarmKey::from_bytes([0x5a; 32]);
-    covis_contract::keyfile::write(&dir.join("swarm.key"), &key).expect("key");
-    let next_line = if next_key {
-        let next = dir.join("next.key");
-        covis_contract::keyfile::write(&next, &SwarmKey::from_bytes([0x5b; 32])).expect("key");
-        format!("next_key_file = \"{}\"\n", next.display())
-    } else {
-        String::new()
-    };
-    let port = UdpSocket::bind("127.0.0.1:0")
-        .and_then(|s| s.local_addr())
-        .expect("free port")
-        .port();
-    let socket = dir.join("covisd.sock");
-    let config = dir.join("covisd.toml");
-    std::fs::write(
-        &config,
-        format!(
-            "interface = \"lo\"\nnode_id = 1\nport = {port}\nkey_file = \"{}\"\n{next_line}[api]\nsocket = \"{}\"\n",
-            dir.join("swarm.key").display(),
-            socket.display()
-        ),
-    )
-    .expect("config");
-    let mut daemon = Command::new(env!("CARGO_BIN_EXE_covisd"))
-        .args(["run", "--config"])
-        .arg(&config)
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("covisd");
-    let start = WallInstant::now();
-    while Client::connect(&socket).is_err() {
-        assert!(
-            start.elapsed() < Duration::from_secs(20),
-            "covisd did not start"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    let (mut daemon, dir, socket, port) = start_daemon(next_key);
     let out = UdpSocket::bind("127.0.0.1:0").expect("sender socket");
     let now = || Instant::from_micros(sys::monotonic_us());
     let mut senders: Vec<Endpoint> = (0..peers)
@@ -190,4 +151,57 @@ fn main() {
     let _ = daemon.kill();
     let _ = daemon.wait();
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Starts covisd on the loopback interface with the bench's key (and a next key if
+/// `next_key`); returns it, its folder, its API socket and its UDP port once it answers.
+fn start_daemon(
+    next_key: bool,
+) -> (
+    std::process::Child,
+    std::path::PathBuf,
+    std::path::PathBuf,
+    u16,
+) {
+    let dir = std::env::temp_dir().join(format!("covisd-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let key = SwarmKey::from_bytes([0x5a; 32]);
+    covis_contract::keyfile::write(&dir.join("swarm.key"), &key).expect("key");
+    let next_line = if next_key {
+        let next = dir.join("next.key");
+        covis_contract::keyfile::write(&next, &SwarmKey::from_bytes([0x5b; 32])).expect("key");
+        format!("next_key_file = \"{}\"\n", next.display())
+    } else {
+        String::new()
+    };
+    let port = UdpSocket::bind("127.0.0.1:0")
+        .and_then(|s| s.local_addr())
+        .expect("free port")
+        .port();
+    let socket = dir.join("covisd.sock");
+    let config = dir.join("covisd.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "interface = \"lo\"\nnode_id = 1\nport = {port}\nkey_file = \"{}\"\n{next_line}[api]\nsocket = \"{}\"\n",
+            dir.join("swarm.key").display(),
+            socket.display()
+        ),
+    )
+    .expect("config");
+    let daemon = Command::new(env!("CARGO_BIN_EXE_covisd"))
+        .args(["run", "--config"])
+        .arg(&config)
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("covisd");
+    let start = WallInstant::now();
+    while Client::connect(&socket).is_err() {
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "covisd did not start"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    (daemon, dir, socket, port)
 }

@@ -158,29 +158,7 @@ fn three_daemons_rotate_while_exchanging_and_lose_nothing_a_fourth_is_locked_out
         std::thread::sleep(Duration::from_millis(500));
     }
     // 2: each promoted (the first through the command line).
-    let out = std::process::Command::new(bin("covisd"))
-        .args(["key", "promote", "--socket"])
-        .arg(&team[0].socket)
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{out:?}");
-    let shown = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        shown.contains(&format!("sending with      {id2}")),
-        "{shown}"
-    );
-    std::thread::sleep(Duration::from_millis(500));
-    for d in &team[1..] {
-        let k = d
-            .client()
-            .request(&json!({"op": "key_promote"}), &[])
-            .unwrap();
-        assert_eq!(
-            (&k["phase"], &k["sending"]),
-            (&json!("sending_next"), &json!(id2))
-        );
-        std::thread::sleep(Duration::from_millis(500));
-    }
+    promote_all(team, &id2);
     let before_retire = team.iter().map(auth_failed).collect::<Vec<_>>();
     assert_eq!(
         before_retire,
@@ -190,27 +168,7 @@ fn three_daemons_rotate_while_exchanging_and_lose_nothing_a_fourth_is_locked_out
     // Daemon 4 cannot open the promoted team's datagrams.
     assert!(auth_failed(&all[3]) > 0);
     // 3: retire. Daemon 4 still seals with the old key: refused unless forced.
-    let refused = team[0]
-        .client()
-        .request(&json!({"op": "key_retire"}), &[])
-        .unwrap_err();
-    let ClientError::Refused(text) = refused else {
-        panic!("{refused:?}")
-    };
-    assert!(
-        text.starts_with("live peers 4 still seal with the current key"),
-        "{text}"
-    );
-    for d in &team[..2] {
-        let k = d
-            .client()
-            .request(&json!({"op": "key_retire", "force": true}), &[])
-            .unwrap();
-        assert_eq!(
-            (&k["phase"], &k["current"]),
-            (&json!("single"), &json!(id2))
-        );
-    }
+    retire_two_by_force(team, &id2);
     // Daemon 4 is locked out at the two that retired: its datagrams fail there, counted.
     let locked = eventually(Duration::from_secs(5), || {
         (auth_failed(&team[0]) > 0 && auth_failed(&team[1]) > 0).then_some(())
@@ -344,4 +302,58 @@ fn every_rotation_mistake_gets_one_line_and_changes_nothing() {
     );
     assert_eq!(keys(&d)["phase"], "receiving_next");
     assert_eq!(stat(&d.status(), &["peers_known"]), 0);
+}
+
+/// Promotes every daemon of `team` to send with the next key `next_id`: the first through
+/// `covisd key promote`, the others through the local API, half a second apart.
+fn promote_all(team: &[Daemon], next_id: &str) {
+    let out = std::process::Command::new(bin("covisd"))
+        .args(["key", "promote", "--socket"])
+        .arg(&team[0].socket)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{out:?}");
+    let shown = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        shown.contains(&format!("sending with      {next_id}")),
+        "{shown}"
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    for d in &team[1..] {
+        let k = d
+            .client()
+            .request(&json!({"op": "key_promote"}), &[])
+            .unwrap();
+        assert_eq!(
+            (&k["phase"], &k["sending"]),
+            (&json!("sending_next"), &json!(next_id))
+        );
+        std::thread::sleep(Duration::from_millis(500));
+    }
+}
+
+/// Retiring at the first of `team` is refused while daemon 4 seals with the old key; the
+/// first two then retire by force and keep `next_id` alone.
+fn retire_two_by_force(team: &[Daemon], next_id: &str) {
+    let refused = team[0]
+        .client()
+        .request(&json!({"op": "key_retire"}), &[])
+        .unwrap_err();
+    let ClientError::Refused(text) = refused else {
+        panic!("{refused:?}")
+    };
+    assert!(
+        text.starts_with("live peers 4 still seal with the current key"),
+        "{text}"
+    );
+    for d in &team[..2] {
+        let k = d
+            .client()
+            .request(&json!({"op": "key_retire", "force": true}), &[])
+            .unwrap();
+        assert_eq!(
+            (&k["phase"], &k["current"]),
+            (&json!("single"), &json!(next_id))
+        );
+    }
 }
