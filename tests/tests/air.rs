@@ -456,7 +456,10 @@ fn a_sender_with_wire_dtype_u8_sends_half_the_bytes_within_half_a_step() {
     let a = Daemon::start(&dir, "d1", &sender);
     let b = Daemon::start(&dir, "d2", &air_config(port, 2, &key));
     let mut sub = b.client();
-    sub.subscribe(Some(vec!["embedding".into()])).unwrap();
+    // The once-a-second stats keep the subscriber's reads alive (a read without a frame for
+    // 10 s is an error) while the team forms on a loaded machine.
+    sub.subscribe(Some(vec!["embedding".into(), "stats".into()]))
+        .unwrap();
     let (tx, rx) = std::sync::mpsc::channel();
     std::thread::spawn(move || {
         while let Ok(Some(f)) = sub.read() {
