@@ -277,10 +277,9 @@ impl Insider {
         let block = |network_time_us, slot, cycle_slots| ScheduleBlock {
             network_time_us,
             slot,
-            cycle_in_use: cycle_slots,
+            next_slot: slot,
             cycle_slots,
             rate_centihertz: 0,
-            flags: 0,
             reports: Vec::new(),
         };
         match attack {
