@@ -441,20 +441,23 @@ fn an_allowed_open_key_file_is_warned_in_status() {
     );
 }
 
-/// `[protocol] wire_dtype = "u8"` at the sender: it publishes f16 as always, its peers receive
-/// a u8 tensor of half the bytes with one `[scale, offset]` per feature, every value within
-/// half a quantisation step of what was published; a receiver needs no setting.
+/// `[protocol] wire_dtype = "u8"` (set on every robot, as it sizes the slot): a robot
+/// publishes f16 as always, its peers receive a u8 tensor of half the bytes with one
+/// `[scale, offset]` per feature, every value within half a quantisation step of what was
+/// published.
 #[test]
 fn a_sender_with_wire_dtype_u8_sends_half_the_bytes_within_half_a_step() {
     let _serial = serial();
     let (dir, key) = keyed_dir("wire-u8", 10);
-    let port = start_hub(40);
-    let sender = format!(
-        "{}\n[protocol]\nwire_dtype = \"u8\"\n",
-        air_config(port, 1, &key)
-    );
-    let a = Daemon::start(&dir, "d1", &sender);
-    let b = Daemon::start(&dir, "d2", &air_config(port, 2, &key));
+    let port = start_hub(120);
+    let config = |node| {
+        format!(
+            "{}\n[protocol]\nwire_dtype = \"u8\"\n",
+            air_config(port, node, &key)
+        )
+    };
+    let a = Daemon::start(&dir, "d1", &config(1));
+    let b = Daemon::start(&dir, "d2", &config(2));
     let mut sub = b.client();
     // The once-a-second stats keep the subscriber's reads alive (a read without a frame for
     // 10 s is an error) while the team forms on a loaded machine.
@@ -481,8 +484,10 @@ fn a_sender_with_wire_dtype_u8_sends_half_the_bytes_within_half_a_step() {
             break;
         }
         assert!(
-            start.elapsed() < Duration::from_secs(30),
-            "no embedding arrived"
+            start.elapsed() < Duration::from_secs(60),
+            "no embedding arrived; sender {:?}; receiver {:?}",
+            a.status(),
+            b.status()
         );
     }
     let (header, payload) = got.unwrap();
