@@ -20,7 +20,7 @@ use covis_contract::api::{
 use covis_protocol::link;
 use covis_protocol::wire::NO_SLOT;
 use covis_protocol::{
-    Dtype, Embedding, Endpoint, Event, Instant, MicrosHistogram, ModelId, Quantization,
+    DropReason, Dtype, Embedding, Endpoint, Event, Instant, MicrosHistogram, ModelId, Quantization,
     ReceivedEmbedding,
 };
 use tokio::sync::{broadcast, oneshot};
@@ -165,6 +165,8 @@ struct RateMeter {
     last_datagram_at_us: u64,
     /// Whether the scheduler reported network time drifting at the last periodic check.
     drifting: bool,
+    /// `bad_schedule` drops counted at the last periodic check.
+    bad_schedule: u64,
     send_hz: f64,
     receive_hz: f64,
 }
@@ -403,6 +405,11 @@ impl Net {
         self.interface_state = describe(self.transport.interface_addr);
         self.transport.hello();
         let s = self.ep.stats();
+        let bad_schedule = s.drops.get(DropReason::BadSchedule);
+        if let Some(line) = schedule_refusals(bad_schedule - self.rate.bad_schedule) {
+            warn!("{line}");
+        }
+        self.rate.bad_schedule = bad_schedule;
         self.rate.send_hz = (s.embeddings_sent - self.rate.last_sent) as f64;
         self.rate.receive_hz = (s.embeddings_received - self.rate.last_received) as f64;
         self.rate.last_sent = s.embeddings_sent;
@@ -573,9 +580,39 @@ fn embedding_event(r: &ReceivedEmbedding, network_now: u64) -> api::Event {
     })
 }
 
+/// The warning logged for a second in which `refused` schedule blocks were dropped
+/// (`bad_schedule`), if any: most likely a peer speaking another schedule block version.
+fn schedule_refusals(refused: u64) -> Option<String> {
+    (refused > 0).then(|| {
+        format!(
+            "{refused} schedule blocks refused (bad_schedule) in the last second: a peer \
+             speaking another schedule block version (this daemon speaks version {}), or \
+             corrupt ones",
+            covis_protocol::wire::SCHEDULE_VERSION
+        )
+    })
+}
+
 /// The warning (log and status) while the scheduler reports network time drifting.
 const NETWORK_TIME_DRIFTING: &str = "network time drifting: peers' time offsets keep growing \
     (a peer pushing the team's time, or radio_link set differently across the team)";
 
 /// How long the watchdog tolerates a silent network loop.
 pub const HEARTBEAT_LIMIT: Duration = Duration::from_secs(2);
+
+#[cfg(test)]
+mod tests {
+    use super::schedule_refusals;
+
+    #[test]
+    fn refused_schedule_blocks_are_logged_with_the_version_spoken() {
+        assert_eq!(schedule_refusals(0), None);
+        assert_eq!(
+            schedule_refusals(3).as_deref(),
+            Some(
+                "3 schedule blocks refused (bad_schedule) in the last second: a peer speaking \
+                 another schedule block version (this daemon speaks version 2), or corrupt ones"
+            )
+        );
+    }
+}

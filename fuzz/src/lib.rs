@@ -170,18 +170,27 @@ pub fn crafted_fragments(data: &[u8]) -> Vec<(Instant, Vec<u8>)> {
                 } else {
                     u16::from(r[2]) * 7
                 },
-                next_slot: u16::from(r[4]),
+                cycle_in_use: u16::from(r[4]) << (r[3] % 11),
                 cycle_slots: if r[5] == 0xff {
                     u16::MAX
                 } else {
                     u16::from(r[5]) << (r[6] % 9)
                 },
                 rate_centihertz: u16::from(r[7]),
+                flags: r[3] & 1,
+                // Reports on the team's ids (two hops away or not), on the receiver (1000)
+                // and on ids never heard, with slots and cycles on and off the grid.
                 reports: (0..r[4] % 4)
                     .map(|i| ReceptionReport {
                         node_id: u32::from(r[i as usize] % 5) + 998,
                         heard: r[5],
-                        flags: r[6] & 1,
+                        flags: r[6] & 3,
+                        slot: if r[i as usize + 1] == 0xff {
+                            NO_SLOT
+                        } else {
+                            u16::from(r[i as usize + 1]) % 40
+                        },
+                        cycle_slots: u16::from(r[i as usize + 2]) << (r[3] % 5),
                     })
                     .collect(),
             };

@@ -56,14 +56,17 @@ mod schedule_field {
     pub(crate) const LENGTH: usize = 1;
     pub(crate) const NETWORK_TIME: Field = 2..10;
     pub(crate) const SLOT: Field = 10..12;
-    pub(crate) const NEXT_SLOT: Field = 12..14;
+    pub(crate) const CYCLE_IN_USE: Field = 12..14;
     pub(crate) const CYCLE_SLOTS: Field = 14..16;
     pub(crate) const RATE: Field = 16..18;
-    pub(crate) const REPORT_COUNT: usize = 18;
+    pub(crate) const FLAGS: usize = 18;
+    pub(crate) const REPORT_COUNT: usize = 19;
     /// The reports follow; offsets within one report:
     pub(crate) const REPORT_NODE_ID: Field = 0..4;
     pub(crate) const REPORT_HEARD: usize = 4;
     pub(crate) const REPORT_FLAGS: usize = 5;
+    pub(crate) const REPORT_SLOT: Field = 6..8;
+    pub(crate) const REPORT_CYCLE: Field = 8..10;
 }
 
 /// The first two bytes of every covis datagram.
@@ -244,30 +247,44 @@ impl Header {
     }
 }
 
-/// Schedule block version 1 (the only one defined).
-pub const SCHEDULE_VERSION: u8 = 1;
-/// Length of the fixed part of a version 1 schedule block.
+/// Schedule block version 2 (version 1, without two-hop reports, is refused).
+pub const SCHEDULE_VERSION: u8 = 2;
+/// Length of the fixed part of a version 2 schedule block.
 pub const SCHEDULE_FIXED_LEN: usize = schedule_field::REPORT_COUNT + 1;
 /// Length of one reception report in a schedule block.
-pub const RECEPTION_REPORT_LEN: usize = schedule_field::REPORT_FLAGS + 1;
+pub const RECEPTION_REPORT_LEN: usize = schedule_field::REPORT_CYCLE.end;
 /// The most reception reports one schedule block can carry (its length is one byte).
 pub const MAX_RECEPTION_REPORTS: usize = (255 - SCHEDULE_FIXED_LEN) / RECEPTION_REPORT_LEN;
 /// Slot value meaning "no slot".
 pub const NO_SLOT: u16 = u16::MAX;
+/// Schedule block flag bit: the sender knows of a node two hops away that it does not hear
+/// itself (its neighbourhood is not one collision domain).
+pub const SCHEDULE_FLAG_MULTI_HOP: u8 = 0b0000_0001;
+const KNOWN_SCHEDULE_FLAGS: u8 = SCHEDULE_FLAG_MULTI_HOP;
+/// Reception report flag bit 0: datagrams of that node were missed in its last slot.
+pub const REPORT_FLAG_MISSED: u8 = 0b0000_0001;
+/// Reception report flag bit 1: another node the reporter hears holds a slot that overlaps
+/// this node's (a conflict only the reporter, in the middle, can see).
+pub const REPORT_FLAG_CONFLICT: u8 = 0b0000_0010;
 
-/// One reception report: how well the reporting node hears another node.
+/// One reception report: how well the reporting node hears another node, and the slot it
+/// hears that node hold.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
 pub struct ReceptionReport {
     /// The node being reported on.
     pub node_id: u32,
     /// Fraction of that node's recent datagrams received, scaled to 0..=255.
     pub heard: u8,
-    /// Report flags; bit 0: energy sensed but not decoded in that node's slot. Other bits
-    /// are reserved and sent as zero.
+    /// Report flags: [`REPORT_FLAG_MISSED`], [`REPORT_FLAG_CONFLICT`]; other bits are
+    /// reserved, sent as zero and ignored.
     pub flags: u8,
+    /// The slot that node announced, as the reporter last heard it, or [`NO_SLOT`].
+    pub slot: u16,
+    /// The cycle (in slots) that node announced using; zero when unknown.
+    pub cycle_slots: u16,
 }
 
-/// The scheduling fields a datagram may carry (schedule block version 1).
+/// The scheduling fields a datagram may carry (schedule block version 2).
 ///
 /// The meaning of the slot fields belongs to the scheduler; the codec only carries them.
 #[derive(Clone, Debug, Default, PartialEq, Eq, Hash)]
@@ -276,12 +293,16 @@ pub struct ScheduleBlock {
     pub network_time_us: u64,
     /// The slot the sender is transmitting in, or [`NO_SLOT`].
     pub slot: u16,
-    /// The slot the sender reserves for its next transmission, or [`NO_SLOT`].
-    pub next_slot: u16,
-    /// The cycle length in slots as the sender sees it; zero when unknown.
+    /// The cycle length in slots the sender uses (its slot recurs every this many slots);
+    /// zero when unknown.
+    pub cycle_in_use: u16,
+    /// The cycle length in slots the sender counts for its two-hop neighbourhood; zero when
+    /// unknown.
     pub cycle_slots: u16,
     /// The sender's embedding send rate in hundredths of a hertz.
     pub rate_centihertz: u16,
+    /// Block flags: [`SCHEDULE_FLAG_MULTI_HOP`]; the other bits must be zero.
+    pub flags: u8,
     /// Reception reports, at most [`MAX_RECEPTION_REPORTS`].
     pub reports: Vec<ReceptionReport>,
 }
@@ -296,15 +317,18 @@ impl ScheduleBlock {
     pub fn copy_from(&mut self, other: &ScheduleBlock) {
         self.network_time_us = other.network_time_us;
         self.slot = other.slot;
-        self.next_slot = other.next_slot;
+        self.cycle_in_use = other.cycle_in_use;
         self.cycle_slots = other.cycle_slots;
         self.rate_centihertz = other.rate_centihertz;
+        self.flags = other.flags;
         self.reports.clear();
         self.reports.extend_from_slice(&other.reports);
     }
 
     /// Parses a schedule block at the start of `body`, returning it and its length.
     ///
+    /// Any version other than [`SCHEDULE_VERSION`] (version 1 included) is refused with
+    /// [`DropReason::BadSchedule`] before any other byte is read, as are reserved flag bits.
     /// Reuses `reports` storage of `into` so a warm receive path does not allocate.
     pub fn parse_into(body: &[u8], into: &mut ScheduleBlock) -> Result<usize, DropReason> {
         use schedule_field as f;
@@ -322,27 +346,33 @@ impl ScheduleBlock {
             return Err(DropReason::BadSchedule);
         }
         let count = usize::from(b[f::REPORT_COUNT]);
-        if len != SCHEDULE_FIXED_LEN + RECEPTION_REPORT_LEN * count {
+        if len != SCHEDULE_FIXED_LEN + RECEPTION_REPORT_LEN * count
+            || b[f::FLAGS] & !KNOWN_SCHEDULE_FLAGS != 0
+        {
             return Err(DropReason::BadSchedule);
         }
         into.network_time_us = be_u64(&b[f::NETWORK_TIME]);
         into.slot = be_u16(&b[f::SLOT]);
-        into.next_slot = be_u16(&b[f::NEXT_SLOT]);
+        into.cycle_in_use = be_u16(&b[f::CYCLE_IN_USE]);
         into.cycle_slots = be_u16(&b[f::CYCLE_SLOTS]);
         into.rate_centihertz = be_u16(&b[f::RATE]);
+        into.flags = b[f::FLAGS];
         into.reports.clear();
         for r in b[SCHEDULE_FIXED_LEN..].chunks_exact(RECEPTION_REPORT_LEN) {
             into.reports.push(ReceptionReport {
                 node_id: be_u32(&r[f::REPORT_NODE_ID]),
                 heard: r[f::REPORT_HEARD],
                 flags: r[f::REPORT_FLAGS],
+                slot: be_u16(&r[f::REPORT_SLOT]),
+                cycle_slots: be_u16(&r[f::REPORT_CYCLE]),
             });
         }
         Ok(len)
     }
 
     /// Writes the block at the start of `out`, returning its length, or `None` if `out` is
-    /// too short. Reports past [`MAX_RECEPTION_REPORTS`] are not written.
+    /// too short. Reports past [`MAX_RECEPTION_REPORTS`] are not written, nor reserved flag
+    /// bits.
     #[must_use]
     pub fn emit(&self, out: &mut [u8]) -> Option<usize> {
         let len = self.wire_len();
@@ -353,9 +383,10 @@ impl ScheduleBlock {
         b[f::LENGTH] = len as u8; // wire_len() <= 255 by MAX_RECEPTION_REPORTS
         b[f::NETWORK_TIME].copy_from_slice(&self.network_time_us.to_be_bytes());
         b[f::SLOT].copy_from_slice(&self.slot.to_be_bytes());
-        b[f::NEXT_SLOT].copy_from_slice(&self.next_slot.to_be_bytes());
+        b[f::CYCLE_IN_USE].copy_from_slice(&self.cycle_in_use.to_be_bytes());
         b[f::CYCLE_SLOTS].copy_from_slice(&self.cycle_slots.to_be_bytes());
         b[f::RATE].copy_from_slice(&self.rate_centihertz.to_be_bytes());
+        b[f::FLAGS] = self.flags & KNOWN_SCHEDULE_FLAGS;
         b[f::REPORT_COUNT] = count as u8;
         for (r, out) in self.reports[..count]
             .iter()
@@ -364,6 +395,8 @@ impl ScheduleBlock {
             out[f::REPORT_NODE_ID].copy_from_slice(&r.node_id.to_be_bytes());
             out[f::REPORT_HEARD] = r.heard;
             out[f::REPORT_FLAGS] = r.flags;
+            out[f::REPORT_SLOT].copy_from_slice(&r.slot.to_be_bytes());
+            out[f::REPORT_CYCLE].copy_from_slice(&r.cycle_slots.to_be_bytes());
         }
         Some(len)
     }
@@ -502,19 +535,24 @@ mod tests {
         ScheduleBlock {
             network_time_us: 0x0102_0304_0506_0708,
             slot: 7,
-            next_slot: 9,
+            cycle_in_use: 16,
             cycle_slots: 11,
             rate_centihertz: 1500,
+            flags: SCHEDULE_FLAG_MULTI_HOP,
             reports: vec![
                 ReceptionReport {
                     node_id: 42,
                     heard: 255,
                     flags: 0,
+                    slot: 3,
+                    cycle_slots: 16,
                 },
                 ReceptionReport {
                     node_id: 43,
                     heard: 17,
-                    flags: 1,
+                    flags: REPORT_FLAG_MISSED | REPORT_FLAG_CONFLICT,
+                    slot: NO_SLOT,
+                    cycle_slots: 0,
                 },
             ],
         }
@@ -524,16 +562,16 @@ mod tests {
     fn schedule_block_layout_and_round_trip() {
         let mut b = [0u8; 64];
         let len = block().emit(&mut b).unwrap();
-        assert_eq!(len, 31);
+        assert_eq!(len, 40);
         assert_eq!(
             b[..len],
             [
-                1, 31, 1, 2, 3, 4, 5, 6, 7, 8, 0, 7, 0, 9, 0, 11, 0x05, 0xdc, 2, 0, 0, 0, 42, 255,
-                0, 0, 0, 0, 43, 17, 1
+                2, 40, 1, 2, 3, 4, 5, 6, 7, 8, 0, 7, 0, 16, 0, 11, 0x05, 0xdc, 1, 2, 0, 0, 0, 42,
+                255, 0, 0, 3, 0, 16, 0, 0, 0, 43, 17, 3, 0xff, 0xff, 0, 0
             ]
         );
         let mut parsed = ScheduleBlock::default();
-        assert_eq!(ScheduleBlock::parse_into(&b, &mut parsed), Ok(31));
+        assert_eq!(ScheduleBlock::parse_into(&b, &mut parsed), Ok(40));
         assert_eq!(parsed, block());
     }
 
@@ -547,12 +585,28 @@ mod tests {
             f(&mut c);
             ScheduleBlock::parse_into(&c[..len], &mut into)
         };
-        assert_eq!(bad(&|c| c[0] = 2), Err(DropReason::BadSchedule));
-        assert_eq!(bad(&|c| c[1] = 40), Err(DropReason::BadSchedule));
+        assert_eq!(bad(&|c| c[0] = 1), Err(DropReason::BadSchedule));
+        assert_eq!(bad(&|c| c[0] = 3), Err(DropReason::BadSchedule));
+        assert_eq!(bad(&|c| c[1] = 50), Err(DropReason::BadSchedule));
         assert_eq!(bad(&|c| c[1] = 5), Err(DropReason::BadSchedule));
-        assert_eq!(bad(&|c| c[18] = 3), Err(DropReason::BadSchedule));
+        assert_eq!(bad(&|c| c[18] = 0x02), Err(DropReason::BadSchedule));
+        assert_eq!(bad(&|c| c[19] = 3), Err(DropReason::BadSchedule));
         assert_eq!(
             ScheduleBlock::parse_into(&b[..1], &mut into),
+            Err(DropReason::BadSchedule)
+        );
+    }
+
+    #[test]
+    fn a_version_1_block_is_refused() {
+        // What a version 1 sender writes: version 1, 19 + 6R bytes (here R = 1).
+        let v1 = [
+            1u8, 25, 0, 0, 0, 0, 0, 0x0f, 0x44, 0x34, 0, 3, 0, 3, 0, 8, 0x05, 0xdc, 1, 0, 0, 0, 7,
+            0xfa, 0,
+        ];
+        let mut into = ScheduleBlock::default();
+        assert_eq!(
+            ScheduleBlock::parse_into(&v1, &mut into),
             Err(DropReason::BadSchedule)
         );
     }

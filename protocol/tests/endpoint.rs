@@ -413,9 +413,10 @@ fn schedule_blocks_are_parsed_exposed_and_checked() {
     let block = ScheduleBlock {
         network_time_us: 123,
         slot: 4,
-        next_slot: 5,
+        cycle_in_use: 16,
         cycle_slots: 8,
         rate_centihertz: 1500,
+        flags: 0,
         reports: vec![],
     };
     let mut body = vec![0u8; block.wire_len()];
@@ -439,6 +440,16 @@ fn schedule_blocks_are_parsed_exposed_and_checked() {
         ..beacon
     };
     assert_dropped_as(&mut rx, &crafted(bad_beacon, &bad), DropReason::BadSchedule);
+    // A version 1 block (what a daemon before schedule block version 2 sends: 19 + 6R
+    // bytes, here R = 1) is refused whole, never read as version 2.
+    let v1 = [
+        1u8, 25, 0, 0, 0, 0, 0, 0, 0, 123, 0, 4, 0, 4, 0, 8, 0x05, 0xdc, 1, 0, 0, 0, 7, 0xfa, 0,
+    ];
+    let v1_beacon = Header {
+        counter: 3,
+        ..beacon
+    };
+    assert_dropped_as(&mut rx, &crafted(v1_beacon, &v1), DropReason::BadSchedule);
     let mut trailing = body.clone();
     trailing.extend_from_slice(&[0, 0]);
     let beacon_with_shard = Header {

@@ -33,9 +33,10 @@ fn block(network_time_us: u64, slot: u16, cycle_slots: u16) -> ScheduleBlock {
     ScheduleBlock {
         network_time_us,
         slot,
-        next_slot: slot,
+        cycle_in_use: cycle_slots,
         cycle_slots,
         rate_centihertz: 1500,
+        flags: 0,
         reports: Vec::new(),
     }
 }

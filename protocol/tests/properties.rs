@@ -7,9 +7,10 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::time::Duration;
 
 use common::*;
+use covis_protocol::wire::{ReceptionReport, ScheduleBlock, MAX_RECEPTION_REPORTS};
 use covis_protocol::{
-    Dtype, Embedding, Endpoint, EndpointConfig, Event, Instant, ModelId, NodeId, Quantization,
-    ReassemblyLimits,
+    DropReason, Dtype, Embedding, Endpoint, EndpointConfig, Event, Instant, ModelId, NodeId,
+    Quantization, ReassemblyLimits,
 };
 use proptest::prelude::*;
 
@@ -196,6 +197,84 @@ proptest! {
         prop_assert_eq!(s.embeddings_received, 0);
         prop_assert_eq!(s.datagrams_accepted + s.drops.total(), s.datagrams_received);
         prop_assert!(received(&mut rx).is_empty());
+    }
+}
+
+fn report_strategy() -> impl Strategy<Value = ReceptionReport> {
+    (
+        any::<u32>(),
+        any::<u8>(),
+        any::<u8>(),
+        any::<u16>(),
+        any::<u16>(),
+    )
+        .prop_map(
+            |(node_id, heard, flags, slot, cycle_slots)| ReceptionReport {
+                node_id,
+                heard,
+                flags,
+                slot,
+                cycle_slots,
+            },
+        )
+}
+
+proptest! {
+    #![proptest_config(config(512, 0x000C_0715_0003))]
+
+    /// The schedule block parser (version 2) on arbitrary bytes: never panics, and what it
+    /// accepts re-emits to the same bytes; anything not starting with version 2 is refused.
+    #[test]
+    fn the_schedule_block_parser_takes_any_bytes(
+        bytes in proptest::collection::vec(any::<u8>(), 0..300),
+        version in any::<u8>(),
+    ) {
+        let mut b = bytes.clone();
+        if let Some(first) = b.first_mut() {
+            *first = version;
+        }
+        let mut block = ScheduleBlock::default();
+        match ScheduleBlock::parse_into(&b, &mut block) {
+            Ok(len) => {
+                prop_assert_eq!(version, 2);
+                let mut out = vec![0u8; len];
+                prop_assert_eq!(block.emit(&mut out), Some(len));
+                prop_assert_eq!(&out[..], &b[..len]);
+            }
+            Err(e) => prop_assert_eq!(e, DropReason::BadSchedule),
+        }
+    }
+
+    /// Every block the codec writes parses back to itself (reports capped, reserved flag
+    /// bits cleared), and every cut of it short of its length is refused.
+    #[test]
+    fn every_written_schedule_block_parses_back(
+        fields in (any::<u64>(), any::<u16>(), any::<u16>(), any::<u16>(), any::<u16>(), any::<u8>()),
+        reports in proptest::collection::vec(report_strategy(), 0..30),
+    ) {
+        let (network_time_us, slot, cycle_in_use, cycle_slots, rate_centihertz, flags) = fields;
+        let block = ScheduleBlock {
+            network_time_us,
+            slot,
+            cycle_in_use,
+            cycle_slots,
+            rate_centihertz,
+            flags,
+            reports,
+        };
+        let mut out = vec![0u8; 300];
+        let len = block.emit(&mut out).expect("300 bytes hold any block");
+        let mut parsed = ScheduleBlock::default();
+        prop_assert_eq!(ScheduleBlock::parse_into(&out[..len], &mut parsed), Ok(len));
+        prop_assert_eq!(parsed.flags, block.flags & 1);
+        prop_assert_eq!(parsed.reports.len(), block.reports.len().min(MAX_RECEPTION_REPORTS));
+        prop_assert_eq!(&parsed.reports[..], &block.reports[..parsed.reports.len()]);
+        for cut in 0..len {
+            prop_assert_eq!(
+                ScheduleBlock::parse_into(&out[..cut], &mut parsed),
+                Err(DropReason::BadSchedule)
+            );
+        }
     }
 }
 

@@ -58,13 +58,16 @@ fn vector_schedule() -> ScheduleBlock {
     ScheduleBlock {
         network_time_us: 1_000_500,
         slot: 3,
-        next_slot: 3,
+        cycle_in_use: 8,
         cycle_slots: 8,
         rate_centihertz: 1500,
+        flags: 0,
         reports: vec![ReceptionReport {
             node_id: 7,
             heard: 250,
             flags: 0,
+            slot: 5,
+            cycle_slots: 8,
         }],
     }
 }

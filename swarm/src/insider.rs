@@ -277,9 +277,10 @@ impl Insider {
         let block = |network_time_us, slot, cycle_slots| ScheduleBlock {
             network_time_us,
             slot,
-            next_slot: slot,
+            cycle_in_use: cycle_slots,
             cycle_slots,
             rate_centihertz: 0,
+            flags: 0,
             reports: Vec::new(),
         };
         match attack {

@@ -2,12 +2,23 @@
 //! resolved by re-picking, shared cycles when the team outgrows the camera period, and
 //! adaptive backoff from reception reports. `docs/scheduling.md` describes the algorithm.
 //!
-//! Geometry. A cycle has F slots, F = max(S, live slotted peers + 1), where S is how many
-//! minimal slots fit in one camera period. While F <= S the cycle is exactly one camera
-//! period and each slot is P / F long (each robot sends every camera frame, with spare guard);
-//! beyond that slots have their minimal length and the cycle stretches to F slots, so every
-//! robot's rate falls evenly towards capacity / N. Cycle c starts at network time
-//! c * cycle length; slot k of it starts k slot lengths later.
+//! Geometry. A cycle has F slots, F = max(S, slot holders within two hops + 1), where S is
+//! how many minimal slots fit in one camera period. In one collision domain (no node knows
+//! of a node two hops away that it does not hear), while F <= S the cycle is exactly one
+//! camera period and each slot is P / F long (each robot sends every camera frame, with
+//! spare guard); beyond that slots have their minimal length and the cycle stretches to F
+//! slots, so every robot's rate falls evenly towards capacity / N. Cycle c starts at network
+//! time c * cycle length; slot k of it starts k slot lengths later.
+//!
+//! Across hops (this node or one of its peers knows of a node two hops away that it does
+//! not hear: [`SCHEDULE_FLAG_MULTI_HOP`]) every slot has the minimal length, so that the
+//! slot grid on network time is the same for every node, and F is rounded up to a power of
+//! two (at least the largest power of two <= S): a node's slot s recurs at every grid slot
+//! g = s (mod F), so two claims with different cycles meet only where their slots agree
+//! modulo the shorter cycle ([`two_hop::overlaps`]), and each node's cycle follows its own
+//! two-hop neighbourhood, not the team. A node in one collision domain never has a peer
+//! across hops within two hops of it (see `docs/scheduling.md`), so the two geometries
+//! never meet.
 //!
 //! Invariants:
 //! - A node transmits only in its own slot, at most one message (or beacon) per slot
@@ -27,9 +38,16 @@
 //!   announce it, and then adds at most [`announced_margin`]. So no number of node ids and no
 //!   single peer's count stretches the cycle beyond the slot holders a node hears plus
 //!   those margins.
+//! - No node keeps a slot that overlaps a slot it hears announced, or one its peers report
+//!   for a node two hops away: the higher node id of the two yields. A node that hears two
+//!   peers with overlapping slots reports both first, flagged [`REPORT_FLAG_CONFLICT`].
+//! - Nodes two hops away add at most twice the slot holders heard directly to the count, and
+//!   [`two_hop::MAX_TWO_HOP`] are remembered: a key holder's made-up reports are bounded.
 //! - A node that has not listened for at least one cycle holds no slot. Its [`Phase`] is
 //!   `Listening` (no slot, presence beacons only) until its first pick and `Holding` a slot
 //!   from then on; a conflict or a shrunken cycle changes the slot, never the phase.
+
+mod two_hop;
 
 use core::time::Duration;
 use std::collections::BTreeMap;
@@ -38,12 +56,16 @@ use super::{Register, Scheduler, SchedulerKind, SchedulerState, SchedulerStatus,
 use crate::airtime::Phy;
 use crate::rng::Rng;
 use crate::wire::{
-    Header, Kind, ReceptionReport, ScheduleBlock, NO_SLOT, RECEPTION_REPORT_LEN, SCHEDULE_FIXED_LEN,
+    Header, Kind, ReceptionReport, ScheduleBlock, NO_SLOT, RECEPTION_REPORT_LEN,
+    REPORT_FLAG_CONFLICT, REPORT_FLAG_MISSED, SCHEDULE_FIXED_LEN, SCHEDULE_FLAG_MULTI_HOP,
 };
 use crate::{Instant, NodeId};
+use two_hop::{overlaps, Claim, TwoHop};
 
-/// Reception reports carried per message (rotating through all peers heard).
-pub(crate) const REPORTS_PER_BLOCK: usize = 16;
+/// Reception reports carried per message (peers in conflict first, then rotating through
+/// all peers heard). Nine keep the default message at five data fragments: the 110-byte
+/// block leaves 1400 - 32 - 16 - 110 = 1242 bytes of room, and 6175 / 5 = 1235 fit.
+pub(crate) const REPORTS_PER_BLOCK: usize = 9;
 /// Bytes reserved for the schedule block in the first datagram of each message.
 pub(crate) const SCHEDULE_BUDGET: usize =
     SCHEDULE_FIXED_LEN + RECEPTION_REPORT_LEN * REPORTS_PER_BLOCK;
@@ -125,9 +147,6 @@ const FORGET_AFTER: Duration = Duration::from_secs(60);
 /// Longest random delay before a yielding node picks again.
 const REPICK_DELAY_MAX_US: u64 = 20_000;
 
-/// Report flag bit 0: datagrams of that node were missed in its last slot.
-const FLAG_MISSED: u8 = 1;
-
 /// Configuration of the TDMA scheduler. `Default` needs no tuning. (The camera rate, which
 /// sets the cycle, is [`crate::EndpointConfig::camera_rate_hz`]: every scheduler reads it.)
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -161,8 +180,12 @@ impl Default for TdmaConfig {
 #[derive(Clone, Debug)]
 struct PeerSchedule {
     slot: u16,
-    next_slot: u16,
+    /// The cycle the peer announces using, in slots (0 before its first block).
+    cycle_in_use: u16,
+    /// The cycle length the peer counts for its neighbourhood (0 before its first block).
     cycle_slots: u16,
+    /// The peer knows of a node two hops away that it does not hear.
+    multi_hop: bool,
     first_heard: Instant,
     last_heard: Instant,
     /// Least-delay estimates of (peer's network time - ours), current and previous bucket.
@@ -178,6 +201,15 @@ struct PeerSchedule {
 }
 
 impl PeerSchedule {
+    fn claim(&self) -> Claim {
+        (self.slot, self.cycle_in_use)
+    }
+
+    /// The longest cycle the peer's fields imply, for its timeouts.
+    fn longest_cycle(&self) -> u16 {
+        self.cycle_slots.max(self.cycle_in_use).max(1)
+    }
+
     fn heard(&self) -> u8 {
         if self.expected <= 0.0 {
             return 255;
@@ -218,6 +250,19 @@ struct Holding {
     sending_instance: Option<u64>,
 }
 
+/// The cycle in use: how many slots, and how long each is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Cycle {
+    slots: u16,
+    slot_us: u64,
+}
+
+impl Cycle {
+    fn us(self) -> u64 {
+        self.slot_us * u64::from(self.slots.max(1))
+    }
+}
+
 pub(crate) struct Tdma {
     node_id: NodeId,
     rng: Rng,
@@ -248,6 +293,8 @@ pub(crate) struct Tdma {
     /// See [`TdmaConfig::radio_link`].
     radio_link: bool,
     peers: BTreeMap<NodeId, PeerSchedule>,
+    /// Nodes two hops away, from the peers' reports.
+    two_hop: TwoHop,
     report_cursor: NodeId,
     /// Fraction of own slots used (adaptive backoff), and the credit that spends it.
     rate_fraction: f64,
@@ -307,6 +354,7 @@ impl Register for Tdma {
             last_cycle_us: period_us,
             radio_link: setup.tdma.radio_link,
             peers: BTreeMap::new(),
+            two_hop: TwoHop::default(),
             report_cursor: NodeId(0),
             rate_fraction: 1.0,
             credit: 1.0,
@@ -358,7 +406,46 @@ impl Tdma {
     /// announce no slot yet, count too, so that the cycle has room for them when they join).
     fn live(&self, p: &PeerSchedule, now: Instant) -> bool {
         now.saturating_duration_since(p.last_heard)
-            < Duration::from_micros(self.reservation_timeout_us(p.cycle_slots.max(1)))
+            < Duration::from_micros(self.reservation_timeout_us(p.longest_cycle()))
+    }
+
+    /// Whether `node` is a peer heard directly within its reservation timeout.
+    fn live_peer(&self, node: NodeId, now: Instant) -> bool {
+        self.peers.get(&node).is_some_and(|p| self.live(p, now))
+    }
+
+    /// Whether `node` was heard directly within twice its reservation timeout: a peer that
+    /// just left (or lapsed here a moment before it lapsed at the reporting peer) is not
+    /// taken as a node two hops away, or a clique would see one whenever a robot leaves.
+    fn heard_lately(&self, node: NodeId, now: Instant) -> bool {
+        self.peers.get(&node).is_some_and(|p| {
+            let timeout = self.reservation_timeout_us(p.longest_cycle());
+            now.saturating_duration_since(p.last_heard) < Duration::from_micros(2 * timeout)
+        })
+    }
+
+    /// The claims of nodes two hops away that this node does not hear itself.
+    fn two_hop_claims(&self, now: Instant) -> impl Iterator<Item = (NodeId, Claim)> + '_ {
+        self.two_hop
+            .current(now)
+            .filter(move |(id, _)| !self.live_peer(*id, now))
+            .map(|(id, r)| (id, r.claim))
+    }
+
+    /// Whether this node knows of a node two hops away that it does not hear: what it
+    /// announces as [`SCHEDULE_FLAG_MULTI_HOP`].
+    fn knows_two_hop(&self, now: Instant) -> bool {
+        self.two_hop_claims(now).next().is_some()
+    }
+
+    /// Whether the cycle is laid out across hops (the module doc's geometry): this node or
+    /// a live peer knows of a node two hops away.
+    fn multi_hop(&self, now: Instant) -> bool {
+        self.knows_two_hop(now)
+            || self
+                .peers
+                .values()
+                .any(|p| p.multi_hop && self.live(p, now))
     }
 
     /// Our own count of the slots the team needs, at least S: see [`Tdma::needed_slots`].
@@ -385,6 +472,10 @@ impl Tdma {
                 listening = listening.saturating_add(1);
             }
         }
+        // Holders two hops away, at most twice those heard directly (a key holder's
+        // made-up reports stretch the cycle by that much at most).
+        let beyond = self.two_hop_claims(now).count().min(2 * usize::from(held));
+        let held = held.saturating_add(beyond as u16);
         held.saturating_add(listening.min(listening_room(held)))
     }
 
@@ -395,12 +486,12 @@ impl Tdma {
     /// and a corroborated one only up to the slots we need plus [`announced_margin`]: a peer
     /// may hear a holder or two we do not, never many more. The margin is on the slots we
     /// need, not on S: a cycle with spare slots in its camera period keeps its period.
-    fn cycle_slots(&self, now: Instant) -> u16 {
+    ///
+    /// Across hops F is then rounded up to a power of two, at least the largest power of two
+    /// <= S (so no node has more than two slots per camera period), and every slot is minimal.
+    fn cycle(&self, now: Instant) -> Cycle {
         let needed = self.needed_slots(now);
-        let counted = needed.clamp(self.slots_per_period, MAX_CYCLE_SLOTS);
-        let justified = needed
-            .saturating_add(announced_margin(needed))
-            .clamp(self.slots_per_period, MAX_CYCLE_SLOTS);
+        let justified = needed.saturating_add(announced_margin(needed));
         let (mut largest, mut corroborated) = (0u16, 0u16);
         for p in self.peers.values() {
             if p.slot == NO_SLOT || !self.live(p, now) {
@@ -413,7 +504,24 @@ impl Tdma {
                 corroborated = p.cycle_slots;
             }
         }
-        counted.max(corroborated.min(justified))
+        let wanted = needed.max(corroborated.min(justified));
+        if self.multi_hop(now) {
+            let floor = 1u16 << (15 - self.slots_per_period.leading_zeros());
+            let slots = wanted
+                .max(floor)
+                .checked_next_power_of_two()
+                .map_or(MAX_CYCLE_SLOTS, |f| f.min(MAX_CYCLE_SLOTS));
+            Cycle {
+                slots,
+                slot_us: self.min_slot_us,
+            }
+        } else {
+            let slots = wanted.clamp(self.slots_per_period, MAX_CYCLE_SLOTS);
+            Cycle {
+                slots,
+                slot_us: self.slot_us(slots),
+            }
+        }
     }
 
     fn slot_us(&self, cycle_slots: u16) -> u64 {
@@ -426,11 +534,11 @@ impl Tdma {
 
     /// Start (network time) of this node's slot instance that is current or next at `net`:
     /// the current one while inside its first half, else the next.
-    fn own_instance(&self, net: u64, cycle_slots: u16) -> Option<u64> {
+    fn own_instance(&self, net: u64, cycle: Cycle) -> Option<u64> {
         let holding = self.holding()?;
         let slot = holding.slot;
-        let slot_us = self.slot_us(cycle_slots);
-        let cycle_us = self.cycle_us(cycle_slots);
+        let slot_us = cycle.slot_us;
+        let cycle_us = cycle.us();
         let start = (net / cycle_us) * cycle_us + u64::from(slot) * slot_us;
         let instance = if start + slot_us / 2 <= net {
             start + cycle_us
@@ -444,30 +552,44 @@ impl Tdma {
         })
     }
 
-    /// Picks a slot at random among those no live peer holds or announces (SOTDMA candidate
-    /// set) and announces it at once with a beacon (the claim), so that two nodes picking at
-    /// nearly the same time see each other within a millisecond, not a cycle.
-    fn pick_slot(&mut self, now: Instant) {
-        let cycle_slots = self.cycle_slots(now);
-        let taken: Vec<u16> = self
-            .peers
+    /// The slot claims within two hops: every live peer's and those reported for nodes two
+    /// hops away.
+    fn claims(&self, now: Instant) -> Vec<Claim> {
+        self.peers
             .values()
             .filter(|p| self.live(p, now))
-            .flat_map(|p| [p.slot, p.next_slot])
-            .collect();
+            .map(PeerSchedule::claim)
+            .chain(self.two_hop_claims(now).map(|(_, c)| c))
+            .collect()
+    }
+
+    /// Picks a slot at random among those that overlap no claim within two hops (SOTDMA
+    /// candidate set, extended to two hops) and announces it at once with a beacon (the
+    /// claim), so that two nodes picking at nearly the same time see each other within a
+    /// millisecond, not a cycle.
+    fn pick_slot(&mut self, now: Instant) {
+        let cycle = self.cycle(now);
+        let cycle_slots = cycle.slots;
+        let multi_hop = self.multi_hop(now);
+        let taken = self.claims(now);
         let mut free: Vec<u16> = (0..cycle_slots)
-            .filter(|s| !taken.contains(s) && Some(*s) != self.slot())
+            .filter(|&s| {
+                Some(s) != self.slot()
+                    && !taken
+                        .iter()
+                        .any(|&c| overlaps(multi_hop, (s, cycle_slots), c))
+            })
             .collect();
         // Freshness: while the cycle is one camera period, prefer the slots that start
         // soonest after our camera frames, so an embedding waits as little as possible;
         // pick at random among the best third of the free slots, so that nodes with similar
         // camera phases still spread out. (In a longer cycle every slot follows some
         // frame closely, and uniform picks converge faster.)
-        let one_period = cycle_slots <= self.slots_per_period;
+        let one_period = !multi_hop && cycle_slots <= self.slots_per_period;
         let capture = self.last_publish.map(|at| self.net(at));
         if let Some(capture) = capture.filter(|_| one_period) {
-            let slot_us = self.slot_us(cycle_slots);
-            let cycle_us = self.cycle_us(cycle_slots);
+            let slot_us = cycle.slot_us;
+            let cycle_us = cycle.us();
             let wait = |s: &u16| {
                 let start = u64::from(*s) * slot_us;
                 (start + cycle_us - capture % cycle_us) % cycle_us
@@ -503,7 +625,7 @@ impl Tdma {
         if yields {
             // Claims make the new choice known at once, so a short random delay is enough
             // to keep several yielding nodes from choosing in the same instant.
-            let cycle = self.cycle_us(self.cycle_slots(now));
+            let cycle = self.cycle(now).us();
             let delay = self.rng.below_u64(cycle.min(REPICK_DELAY_MAX_US));
             if let Some(h) = self.holding_mut() {
                 h.repick_at = Some(now + Duration::from_micros(delay));
@@ -513,21 +635,24 @@ impl Tdma {
 
     /// Once per cycle: adapt the rate fraction to how well peers say they hear us.
     fn adapt_rate(&mut self, now: Instant) {
-        let cycle_slots = self.cycle_slots(now);
-        let cycle = self.net(now) / self.cycle_us(cycle_slots);
+        let cycle_us = self.cycle(now).us();
+        let cycle = self.net(now) / cycle_us;
         if cycle == self.last_evaluated_cycle {
             return;
         }
         self.last_evaluated_cycle = cycle;
-        // Forget peers silent for a minute: the map stays as small as the team.
+        // Forget peers silent for a minute, and what they reported: the maps stay as small
+        // as the neighbourhood.
         self.peers
             .retain(|_, p| now.saturating_duration_since(p.last_heard) < FORGET_AFTER);
-        let quiet = Duration::from_micros(REPORT_LAG_CYCLES * self.cycle_us(cycle_slots));
+        let peers = &self.peers;
+        self.two_hop.prune(now, |via| !peers.contains_key(&via));
+        let quiet = Duration::from_micros(REPORT_LAG_CYCLES * cycle_us);
         if now.saturating_duration_since(self.last_schedule_change) < quiet {
             self.poor_cycles = 0;
             return;
         }
-        let fresh = Duration::from_micros(2 * self.cycle_us(cycle_slots));
+        let fresh = Duration::from_micros(2 * cycle_us);
         let reports: Vec<f64> = self
             .peers
             .values()
@@ -561,7 +686,7 @@ impl Tdma {
         let Some(instance) = self.holding().and_then(|h| h.sending_instance) else {
             return false;
         };
-        if self.net(now) < instance + self.slot_us(self.cycle_slots(now)) {
+        if self.net(now) < instance + self.cycle(now).slot_us {
             return true;
         }
         if let Some(h) = self.holding_mut() {
@@ -586,7 +711,7 @@ impl Tdma {
         if until > now {
             return;
         }
-        let cycle = Duration::from_micros(self.cycle_us(self.cycle_slots(now)));
+        let cycle = Duration::from_micros(self.cycle(now).us());
         let needed = started + self.listen_min.max(cycle);
         if needed > now {
             self.phase = Phase::Listening {
@@ -615,18 +740,17 @@ impl Tdma {
             }
             Phase::Holding(h) => h.repick_at,
         };
-        let cycle_slots = self.cycle_slots(now);
-        self.last_cycle_us = self.cycle_us(cycle_slots);
+        let cycle = self.cycle(now);
+        self.last_cycle_us = cycle.us();
         let next_slot = self
-            .own_instance(self.net(now), cycle_slots)
+            .own_instance(self.net(now), cycle)
             .map(|net| self.local(net).max(now));
         let lapse = self
             .peers
             .values()
             .filter(|p| self.live(p, now))
             .map(|p| {
-                p.last_heard
-                    + Duration::from_micros(self.reservation_timeout_us(p.cycle_slots.max(1)))
+                p.last_heard + Duration::from_micros(self.reservation_timeout_us(p.longest_cycle()))
             })
             .min();
         self.wakeup = [next_slot, repick_at, lapse].into_iter().flatten().min();
@@ -762,30 +886,93 @@ impl Tdma {
             }
         };
         entry.slot = sane(block.slot);
-        entry.next_slot = sane(block.next_slot);
+        entry.cycle_in_use = block.cycle_in_use.min(MAX_CYCLE_SLOTS);
         entry.cycle_slots = block.cycle_slots.min(MAX_CYCLE_SLOTS);
+        entry.multi_hop = block.flags & SCHEDULE_FLAG_MULTI_HOP != 0;
         if let Some(r) = block.reports.iter().find(|r| r.node_id == self.node_id.0) {
             entry.reports_us = Some((r.heard, now));
         }
         self.time_sync(now, peer, len, block);
-        // Conflicts: a peer announcing our slot in the same cycle, or starting a message
-        // (its first fragment) inside our slot.
+        let relayed_conflict = self.learn_two_hop(now, peer, block);
+        // Conflicts: a peer announcing a slot that overlaps ours, or starting a message (its
+        // first fragment) inside our slot, or a node two hops away holding one.
         let Some(mine) = self.slot() else {
             return;
         };
-        let cycle_slots = self.cycle_slots(now);
-        let announced = block.slot == mine;
+        let cycle = self.cycle(now);
+        let announced = overlaps(
+            self.multi_hop(now),
+            (mine, cycle.slots),
+            (sane(block.slot), block.cycle_in_use),
+        );
         let net = self.net(now);
-        let slot_us = self.slot_us(cycle_slots);
-        let cycle_us = self.cycle_us(cycle_slots);
-        let my_start = (net / cycle_us) * cycle_us + u64::from(mine) * slot_us;
+        let my_start = (net / cycle.us()) * cycle.us() + u64::from(mine) * cycle.slot_us;
         let starts_in_mine = header.kind == Kind::EmbeddingFragment
             && header.fragment_index == 0
             && net > my_start + self.phy.udp_airtime_us(len)
-            && net < my_start + slot_us / 2;
+            && net < my_start + cycle.slot_us / 2;
         if announced || starts_in_mine {
             self.conflict(now, peer);
         }
+        if let Some(other) = relayed_conflict {
+            self.conflict(now, other);
+        }
+    }
+
+    /// Takes in `peer`'s reports on nodes this node does not hear itself (two hops away),
+    /// and returns the lowest id among them whose slot overlaps this node's, if any.
+    fn learn_two_hop(
+        &mut self,
+        now: Instant,
+        peer: NodeId,
+        block: &ScheduleBlock,
+    ) -> Option<NodeId> {
+        // The peer names each node it hears every few messages (REPORTS_PER_BLOCK at a
+        // time): its reports hold for four of those rotations, each about one cycle long.
+        let rotations = usize::from(block.cycle_slots.max(1))
+            .div_ceil(REPORTS_PER_BLOCK)
+            .min(8) as u64;
+        let mut relayed: Vec<(NodeId, Claim)> = Vec::new();
+        for r in &block.reports {
+            let node = NodeId(r.node_id);
+            // Only slot holders matter two hops away (a listening node claims nothing).
+            if r.slot == NO_SLOT || node == self.node_id || self.heard_lately(node, now) {
+                continue;
+            }
+            let cycle = self.cycle_us(r.cycle_slots.clamp(1, MAX_CYCLE_SLOTS));
+            let until = now + Duration::from_micros(reservation_timeout_us(cycle) * rotations);
+            self.two_hop.insert(r, peer, until);
+            relayed.push((node, (r.slot, r.cycle_slots)));
+        }
+        // Reported nodes were just learnt: the geometry is the one across hops now.
+        let mine = (self.slot()?, self.cycle(now).slots);
+        let multi_hop = self.multi_hop(now);
+        relayed
+            .into_iter()
+            .filter(|&(_, claim)| overlaps(multi_hop, mine, claim))
+            .map(|(node, _)| node)
+            .min()
+    }
+
+    /// The live peers whose slot claims overlap another live peer's, in id order: they may
+    /// not hear each other, and only this node sees the conflict.
+    fn conflicting_peers(&self, now: Instant) -> Vec<NodeId> {
+        let multi_hop = self.multi_hop(now);
+        let holders: Vec<(NodeId, Claim)> = self
+            .peers
+            .iter()
+            .filter(|(_, p)| p.slot != NO_SLOT && self.live(p, now))
+            .map(|(&id, p)| (id, p.claim()))
+            .collect();
+        holders
+            .iter()
+            .filter(|&&(id, claim)| {
+                holders
+                    .iter()
+                    .any(|&(other, c)| other != id && overlaps(multi_hop, claim, c))
+            })
+            .map(|&(id, _)| id)
+            .collect()
     }
 
     fn track_reception(p: &mut PeerSchedule, counter: u64) {
@@ -817,7 +1004,7 @@ impl Scheduler for Tdma {
             // The rest of a message started in this slot instance.
             return true;
         }
-        let Some(instance) = self.own_instance(net, self.cycle_slots(now)) else {
+        let Some(instance) = self.own_instance(net, self.cycle(now)) else {
             return false;
         };
         if net < instance {
@@ -861,7 +1048,7 @@ impl Scheduler for Tdma {
         }
         let net = self.net(now);
         let Some(instance) = self
-            .own_instance(net, self.cycle_slots(now))
+            .own_instance(net, self.cycle(now))
             .filter(|&instance| net >= instance)
         else {
             return false;
@@ -885,30 +1072,48 @@ impl Scheduler for Tdma {
         if !first {
             return false;
         }
-        let cycle_slots = self.cycle_slots(now);
+        let cycle = self.cycle(now);
         let slot = self.slot().unwrap_or(NO_SLOT);
         block.network_time_us = self.net(now);
         block.slot = slot;
-        block.next_slot = slot;
+        block.cycle_in_use = cycle.slots;
         block.cycle_slots = self.counted_slots(now);
-        let rate = self.rate_fraction * 1e6 / self.cycle_us(cycle_slots) as f64;
+        block.flags = if self.knows_two_hop(now) {
+            SCHEDULE_FLAG_MULTI_HOP
+        } else {
+            0
+        };
+        let rate = self.rate_fraction * 1e6 / cycle.us() as f64;
         block.rate_centihertz = (rate * 100.0).round().min(f64::from(u16::MAX)) as u16;
         block.reports.clear();
-        // Rotate through the peers heard, REPORTS_PER_BLOCK at a time.
+        // Peers whose slots overlap first (the conflict only this node may see), then
+        // rotate through the peers heard, REPORTS_PER_BLOCK at a time.
+        let conflicting = self.conflicting_peers(now);
         let after: Vec<NodeId> = self
             .peers
             .range(self.report_cursor..)
             .chain(self.peers.range(..self.report_cursor))
-            .filter(|(_, p)| p.last_counter.is_some())
+            .filter(|(id, p)| p.last_counter.is_some() && !conflicting.contains(id))
             .map(|(&id, _)| id)
-            .take(REPORTS_PER_BLOCK)
+            .take(REPORTS_PER_BLOCK.saturating_sub(conflicting.len()))
             .collect();
-        for id in &after {
+        for id in conflicting.iter().take(REPORTS_PER_BLOCK).chain(&after) {
             let p = &self.peers[id];
+            let live = self.live(p, now);
+            let mut flags = if p.missed_recently {
+                REPORT_FLAG_MISSED
+            } else {
+                0
+            };
+            if conflicting.contains(id) {
+                flags |= REPORT_FLAG_CONFLICT;
+            }
             block.reports.push(ReceptionReport {
                 node_id: id.0,
                 heard: p.heard(),
-                flags: if p.missed_recently { FLAG_MISSED } else { 0 },
+                flags,
+                slot: if live { p.slot } else { NO_SLOT },
+                cycle_slots: if live { p.cycle_in_use } else { 0 },
             });
         }
         if let Some(last) = after.last() {
@@ -927,8 +1132,9 @@ impl Scheduler for Tdma {
     ) {
         let entry = self.peers.entry(peer).or_insert_with(|| PeerSchedule {
             slot: NO_SLOT,
-            next_slot: NO_SLOT,
+            cycle_in_use: 0,
             cycle_slots: 0,
+            multi_hop: false,
             first_heard: now,
             last_heard: now,
             offset_buckets: [i64::MIN; 2],
@@ -941,6 +1147,8 @@ impl Scheduler for Tdma {
         });
         entry.last_heard = now;
         Self::track_reception(entry, header.counter);
+        // Heard directly now: what others report of it no longer counts as two hops away.
+        self.two_hop.remove(peer);
         if let Some(block) = schedule {
             self.use_schedule(now, peer, header, len, block);
         }
@@ -964,7 +1172,7 @@ impl Scheduler for Tdma {
         {
             self.pick_slot(now);
         }
-        if self.slot().is_some_and(|s| s >= self.cycle_slots(now)) {
+        if self.slot().is_some_and(|s| s >= self.cycle(now).slots) {
             // The cycle shrank (a peer left): move into a free slot.
             self.pick_slot(now);
         }
@@ -974,7 +1182,7 @@ impl Scheduler for Tdma {
     }
 
     fn status(&self, now: Instant) -> SchedulerStatus {
-        let cycle_slots = self.cycle_slots(now);
+        let cycle = self.cycle(now);
         SchedulerStatus {
             kind: SchedulerKind::Tdma,
             state: match self.phase {
@@ -982,9 +1190,9 @@ impl Scheduler for Tdma {
                 Phase::Holding(_) => SchedulerState::Active,
             },
             slot: self.slot(),
-            cycle_slots,
-            slot_us: self.slot_us(cycle_slots),
-            rate_hz: self.rate_fraction * 1e6 / self.cycle_us(cycle_slots) as f64,
+            cycle_slots: cycle.slots,
+            slot_us: cycle.slot_us,
+            rate_hz: self.rate_fraction * 1e6 / cycle.us() as f64,
             network_offset_us: self.offset_us,
             conflicts: self.conflicts,
             slot_picks: self.slot_picks,

@@ -1,0 +1,143 @@
+//! What a TDMA node knows of the slots held two hops away: the nodes its peers report
+//! hearing (with the slot and cycle they hear each one announce) that it does not hear
+//! itself, and when two slot claims overlap on the common slot grid.
+//!
+//! Invariant: the map holds at most [`MAX_TWO_HOP`] nodes, only slot holders, never this
+//! node and never a node heard directly while it is live (the caller removes one when it
+//! is heard, and inserts only reports on holders it does not hear).
+
+use std::collections::BTreeMap;
+
+use crate::wire::{ReceptionReport, NO_SLOT};
+use crate::{Instant, NodeId};
+
+/// The most two-hop-only nodes remembered: a key holder reporting made-up node ids fills
+/// the map, never memory.
+pub(crate) const MAX_TWO_HOP: usize = 256;
+
+/// A slot claim: (slot, the cycle in slots it recurs in; 0 when unknown).
+pub(crate) type Claim = (u16, u16);
+
+/// One node heard only through a peer's reports.
+#[derive(Clone, Debug)]
+pub(crate) struct Relayed {
+    /// The slot and cycle the reporting peer hears it announce.
+    pub(crate) claim: Claim,
+    /// The peer that reported it last.
+    pub(crate) via: NodeId,
+    /// Until when the report holds (the reporting peer's reports rotate: it names each
+    /// node it hears every few messages, so this spans several of its rotations).
+    pub(crate) until: Instant,
+}
+
+/// The two-hop-only nodes this node has been told of.
+#[derive(Clone, Debug, Default)]
+pub(crate) struct TwoHop {
+    nodes: BTreeMap<NodeId, Relayed>,
+}
+
+impl TwoHop {
+    /// Takes in a peer's report on `report.node_id`, held until `until`. The caller has
+    /// checked that the node is neither this one nor a live peer.
+    pub(crate) fn insert(&mut self, report: &ReceptionReport, via: NodeId, until: Instant) {
+        let node = NodeId(report.node_id);
+        if self.nodes.len() >= MAX_TWO_HOP && !self.nodes.contains_key(&node) {
+            return;
+        }
+        self.nodes.insert(
+            node,
+            Relayed {
+                claim: (report.slot, report.cycle_slots),
+                via,
+                until,
+            },
+        );
+    }
+
+    /// Forgets `node` (it is heard directly now).
+    pub(crate) fn remove(&mut self, node: NodeId) {
+        self.nodes.remove(&node);
+    }
+
+    /// Forgets every report that no longer holds at `now`, and those `via` peers for which
+    /// `gone` is true (forgotten by the scheduler).
+    pub(crate) fn prune(&mut self, now: Instant, gone: impl Fn(NodeId) -> bool) {
+        self.nodes.retain(|_, r| r.until > now && !gone(r.via));
+    }
+
+    /// The reports that hold at `now`, with their node ids.
+    pub(crate) fn current(&self, now: Instant) -> impl Iterator<Item = (NodeId, &Relayed)> {
+        self.nodes
+            .iter()
+            .filter(move |(_, r)| r.until > now)
+            .map(|(&id, r)| (id, r))
+    }
+}
+
+fn gcd(mut a: u16, mut b: u16) -> u16 {
+    while b != 0 {
+        (a, b) = (b, a % b);
+    }
+    a
+}
+
+/// Whether two slot claims ever use the same slot of the grid. In one collision domain
+/// (`multi_hop` false) every node uses the team's one cycle, and claims overlap when their
+/// slots are equal. Across hops every node's slot lasts one minimal slot of the common grid
+/// on network time (grid slot g = network time / minimal slot) and slot s of a cycle of F
+/// slots is every grid slot g with g = s (mod F): two claims meet iff their slots agree
+/// modulo gcd(F1, F2), which for the power-of-two cycles used across hops is the shorter
+/// cycle. A claim whose cycle is unknown (0) is taken at its slot alone.
+pub(crate) fn overlaps(multi_hop: bool, a: Claim, b: Claim) -> bool {
+    if a.0 == NO_SLOT || b.0 == NO_SLOT {
+        return false;
+    }
+    if !multi_hop || a.1 == 0 || b.1 == 0 {
+        return a.0 == b.0;
+    }
+    let m = gcd(a.1, b.1);
+    a.0 % m == b.0 % m
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn claims_overlap_on_the_grid_modulo_the_shorter_cycle() {
+        assert!(overlaps(true, (3, 8), (11, 16)));
+        assert!(overlaps(true, (3, 8), (3, 8)));
+        assert!(!overlaps(true, (3, 8), (12, 16)));
+        assert!(!overlaps(true, (3, 16), (11, 16)));
+        // Cycles that are not nested meet wherever the slots agree modulo their gcd.
+        assert!(overlaps(true, (0, 12), (4, 16)));
+        assert!(!overlaps(true, (1, 12), (4, 16)));
+        // One collision domain: one cycle, equal slots.
+        assert!(!overlaps(false, (3, 8), (11, 16)));
+        assert!(overlaps(false, (5, 9), (5, 9)));
+        assert!(!overlaps(true, (NO_SLOT, 8), (NO_SLOT, 8)));
+        assert!(overlaps(true, (2, 0), (2, 8)));
+    }
+
+    #[test]
+    fn the_map_is_bounded_and_forgets_lapsed_reports() {
+        let mut map = TwoHop::default();
+        let report = |id: u32| ReceptionReport {
+            node_id: id,
+            heard: 255,
+            flags: 0,
+            slot: 1,
+            cycle_slots: 8,
+        };
+        let until = Instant::from_micros(1000);
+        for id in 0..(MAX_TWO_HOP as u32 + 10) {
+            map.insert(&report(id), NodeId(5000), until);
+        }
+        assert_eq!(map.current(Instant::ZERO).count(), MAX_TWO_HOP);
+        map.remove(NodeId(0));
+        assert_eq!(map.current(Instant::ZERO).count(), MAX_TWO_HOP - 1);
+        assert_eq!(map.current(until).count(), 0);
+        map.prune(Instant::ZERO, |via| via == NodeId(5000));
+        assert_eq!(map.current(Instant::ZERO).count(), 0);
+    }
+}

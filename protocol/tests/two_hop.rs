@@ -1,0 +1,146 @@
+//! The TDMA scheduler across hops (issue 12): a line of robots where each hears only its
+//! nearest neighbours, on the ideal channel of `common::team` (no collisions: what is
+//! checked is the schedule itself). Slots must be unique within two hops, the cycle must
+//! follow the two-hop neighbourhood rather than the team, network time must be one along
+//! the line, and two lines that meet end to end must merge into one schedule.
+
+mod common;
+
+use common::team::{tdma, Team};
+use covis_protocol::{SchedulerState, SchedulerStatus};
+
+/// One second of true time.
+const S: u64 = 1_000_000;
+
+/// Whether two claims (slot, cycle) ever use the same slot of the common grid: their slots
+/// agree modulo the gcd of their cycles (docs/scheduling.md, "Across hops").
+fn overlap(a: (u16, u16), b: (u16, u16)) -> bool {
+    let (mut x, mut y) = (a.1, b.1);
+    while y != 0 {
+        (x, y) = (y, x % y);
+    }
+    a.0 % x == b.0 % x
+}
+
+/// Each node's status at the team's current time.
+fn statuses(team: &Team) -> Vec<SchedulerStatus> {
+    team.nodes
+        .iter()
+        .map(|n| n.ep.scheduler_status(n.local(team.t)))
+        .collect()
+}
+
+/// Pairs of nodes within two hops (hop `radius` nodes along the line) whose slots overlap.
+fn two_hop_conflicts(status: &[SchedulerStatus], radius: usize) -> Vec<(usize, usize)> {
+    let mut pairs = Vec::new();
+    for i in 0..status.len() {
+        for j in i + 1..(i + 2 * radius + 1).min(status.len()) {
+            let (Some(a), Some(b)) = (status[i].slot, status[j].slot) else {
+                continue;
+            };
+            if overlap((a, status[i].cycle_slots), (b, status[j].cycle_slots)) {
+                pairs.push((i, j));
+            }
+        }
+    }
+    pairs
+}
+
+/// The largest disagreement of network times at the team's current time: over the whole
+/// line, and between nodes within two hops (`radius` nodes either side per hop).
+fn time_spread(team: &Team, radius: usize) -> (u64, u64) {
+    let times: Vec<u64> = team.nodes.iter().map(|n| n.network_time(team.t)).collect();
+    let spread = |w: &[u64]| w.iter().max().unwrap() - w.iter().min().unwrap();
+    let local = times.windows(2 * radius + 1).map(spread).max().unwrap_or(0);
+    (spread(&times), local)
+}
+
+/// Runs `n` nodes on a line where node i hears node j while `|i - j| <= radius` and
+/// `linked(t, i, j)`, until `secs`; returns the team and the worst time spreads (the
+/// line's, within two hops) over the last second.
+fn line(
+    n: usize,
+    radius: usize,
+    secs: u64,
+    seed: u64,
+    linked: impl Fn(u64, usize, usize) -> bool,
+) -> (Team, (u64, u64)) {
+    let mut team = Team::new(n, seed, |_| tdma());
+    let mut spread = (0, 0);
+    let end = secs * S;
+    team.run(
+        end,
+        |_, _| true,
+        |t, i, j| i.abs_diff(j) <= radius && linked(t, i, j),
+        |team| {
+            if team.t + S >= end && team.t.is_multiple_of(10_000) {
+                let (all, local) = time_spread(team, radius);
+                spread = (spread.0.max(all), spread.1.max(local));
+            }
+        },
+    );
+    (team, spread)
+}
+
+#[test]
+fn a_line_holds_slots_unique_within_two_hops_and_reuses_them_beyond() {
+    // Each node hears the two nearest on either side: it can tell a corroborated time
+    // from one peer's (docs/scheduling.md: a chain where each node hears one node each
+    // side never corroborates, and only slews). Clocks start up to 1000 s apart; the line
+    // agrees within about 600 us, and two hops within about 170 us, from 6 s on.
+    let (radius, seed, n) = (2, 42, 28);
+    let (team, (spread, local)) = line(n, radius, 8, seed, |_, _, _| true);
+    let status = statuses(&team);
+    eprintln!(
+        "radius {radius}: spread {spread} us, {local} us within two hops, slots {:?}, cycles {:?}",
+        status.iter().map(|s| s.slot).collect::<Vec<_>>(),
+        status.iter().map(|s| s.cycle_slots).collect::<Vec<_>>()
+    );
+    assert!(
+        local < 300,
+        "radius {radius}: two hops apart differ by {local} us"
+    );
+    assert!(
+        spread < 1000,
+        "radius {radius}: network times differ by {spread} us"
+    );
+    assert!(status.iter().all(|s| s.state == SchedulerState::Active));
+    assert_eq!(two_hop_conflicts(&status, radius), [], "radius {radius}");
+    // A node hears at most 2 r others and has at most 4 r within two hops (fewer at the
+    // ends): its cycle is the power of two above that neighbourhood (with room for
+    // listeners), never the team's 28.
+    for (i, s) in status.iter().enumerate() {
+        let two_hop = ((i + 2 * radius).min(n - 1) + 1 - i.saturating_sub(2 * radius)) as u16;
+        assert!(
+            s.cycle_slots >= two_hop && s.cycle_slots <= 2 * two_hop.next_power_of_two(),
+            "radius {radius}, node {i}: {s:?}"
+        );
+        assert!(s.cycle_slots < n as u16, "radius {radius}, node {i}: {s:?}");
+        assert!(s.cycle_slots.is_power_of_two(), "{s:?}");
+    }
+    // Every node sends: at least one embedding per cycle in the last seconds.
+    for (i, node) in team.nodes.iter().enumerate() {
+        let sent = node.ep.stats().embeddings_sent;
+        assert!(sent >= 20, "radius {radius}, node {i} sent {sent}");
+    }
+}
+
+#[test]
+fn two_lines_that_meet_merge_their_time_and_resolve_their_conflicts() {
+    // Nodes 0-9 and 10-19 are two lines of five-node reach that settle apart (their own
+    // network times, their own slots); from 3 s on nodes 9 and 10 hear each other, as do 8
+    // and 10, 9 and 11 (radius 2), so slots collide within two hops where they meet until
+    // the conflicts are resolved.
+    let apart = |t: u64, i: usize, j: usize| (i < 10) == (j < 10) || t >= 3 * S;
+    let (team, (spread, local)) = line(20, 2, 7, 43, apart);
+    let status = statuses(&team);
+    eprintln!(
+        "merged: spread {spread} us, {local} us within two hops, slots {:?}, conflicts {:?}",
+        status.iter().map(|s| s.slot).collect::<Vec<_>>(),
+        status.iter().map(|s| s.conflicts).collect::<Vec<_>>()
+    );
+    assert!(local < 300, "merged lines, two hops apart: {local} us");
+    assert!(spread < 1000, "merged lines differ by {spread} us");
+    assert_eq!(two_hop_conflicts(&status, 2), []);
+    assert!(status.iter().all(|s| s.state == SchedulerState::Active));
+}
