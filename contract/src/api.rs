@@ -844,6 +844,8 @@ mod tests {
                 conflicts: 0,
                 slot_picks: 1,
                 network_time_drifting: false,
+                two_hop_nodes: 0,
+                multi_hop: false,
             },
             peers_live: 1,
             peers_known: 2,

@@ -233,14 +233,16 @@ fn link_json(robots: &[RobotMeasures], out: &mut Map<String, Value>) {
 
 /// Every robot's figures, with `--bev` theirs too.
 fn robots_json(inputs: &Inputs) -> Value {
-    let robot = |r: &RobotMeasures| {
+    let robot = |(r, fin): (&RobotMeasures, &Option<Status>)| {
         let mut v = robot_json(r, inputs.options.robots, inputs.bound.bound);
         if inputs.options.bev {
             v["bev"] = bev_json(&r.bev);
         }
+        // Its daemon's scheduler at the end (null when it did not answer).
+        v["scheduler"] = json!(fin.as_ref().map(|s| &s.scheduler));
         v
     };
-    Value::Array(inputs.robots.iter().map(robot).collect())
+    Value::Array(inputs.robots.iter().zip(inputs.finals).map(robot).collect())
 }
 
 /// A robot's `--bev` figures.

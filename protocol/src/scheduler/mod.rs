@@ -194,6 +194,14 @@ pub struct SchedulerStatus {
     /// its offset grew faster than 500 ppm, far beyond honest clocks): a peer pushes the
     /// team's time, or a mixed `radio_link` setting makes every node see the others ahead.
     pub network_time_drifting: bool,
+    /// Slot holders this node knows of only from its peers' reception reports (TDMA: nodes
+    /// two hops away; 0 for the other schedulers).
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub two_hop_nodes: u16,
+    /// The cycle is laid out across hops (TDMA: every slot minimal on the common grid,
+    /// power-of-two cycles; docs/scheduling.md, "Across hops").
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub multi_hop: bool,
 }
 
 impl SchedulerStatus {
@@ -211,6 +219,8 @@ impl SchedulerStatus {
             conflicts: 0,
             slot_picks: 0,
             network_time_drifting: false,
+            two_hop_nodes: 0,
+            multi_hop: false,
         }
     }
 }

@@ -1197,6 +1197,8 @@ impl Scheduler for Tdma {
             conflicts: self.conflicts,
             slot_picks: self.slot_picks,
             network_time_drifting: self.drifting_windows >= 2,
+            two_hop_nodes: self.two_hop_claims(now).count().min(usize::from(u16::MAX)) as u16,
+            multi_hop: self.multi_hop(now),
         }
     }
 
