@@ -144,3 +144,42 @@ fn two_lines_that_meet_merge_their_time_and_resolve_their_conflicts() {
     assert_eq!(two_hop_conflicts(&status, 2), []);
     assert!(status.iter().all(|s| s.state == SchedulerState::Active));
 }
+
+#[test]
+fn a_line_that_closes_into_one_room_moves_every_slot_into_the_shorter_cycle() {
+    // Five nodes, each hearing only its neighbours, lay out power-of-two cycles of minimal
+    // slots; from 3 s on all hear each other, the cycle shrinks to one camera period of at
+    // most S slots, and a node whose slot lies beyond it must move although nothing lapses
+    // (traffic keeps arriving: a wake-up at its old slot would be put off forever).
+    let closed = |t: u64, i: usize, j: usize| i.abs_diff(j) <= 1 || t >= 3 * S;
+    let mut team = Team::new(5, 44, |_| tdma());
+    let mut before = Vec::new();
+    let mut sent_at_5s = vec![0; 5];
+    team.run(
+        8 * S,
+        |_, _| true,
+        |t, i, j| closed(t, i, j),
+        |team| {
+            if team.t == 3 * S - 10_000 {
+                before = statuses(team);
+            }
+            if team.t == 5 * S {
+                for (k, n) in team.nodes.iter().enumerate() {
+                    sent_at_5s[k] = n.ep.stats().embeddings_sent;
+                }
+            }
+        },
+    );
+    assert!(
+        before.iter().any(|s| s.multi_hop && s.cycle_slots > 5),
+        "the line should lay out long cycles first: {before:?}"
+    );
+    let status = statuses(&team);
+    for (k, s) in status.iter().enumerate() {
+        assert!(!s.multi_hop, "node {k}: {s:?}");
+        let slot = s.slot.expect("holding a slot");
+        assert!(slot < s.cycle_slots, "node {k}: {s:?}");
+        let sent = team.nodes[k].ep.stats().embeddings_sent - sent_at_5s[k];
+        assert!(sent >= 30, "node {k} sent {sent} in the last 3 s: {s:?}");
+    }
+}

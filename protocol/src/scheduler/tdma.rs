@@ -742,6 +742,13 @@ impl Tdma {
         };
         let cycle = self.cycle(now);
         self.last_cycle_us = cycle.us();
+        if self.slot().is_some_and(|s| s >= cycle.slots) {
+            // The cycle shrank under our slot without a lapse to wake us (reports of nodes
+            // two hops away ran out, or the geometry changed): that slot never comes round,
+            // and a wake-up computed from it moves ahead with every datagram heard. Move now.
+            self.wakeup = Some(now);
+            return;
+        }
         let next_slot = self
             .own_instance(self.net(now), cycle)
             .map(|net| self.local(net).max(now));
