@@ -239,8 +239,26 @@ impl Hub {
         &self.medium
     }
 
-    /// All counters as `key=value` lines.
+    /// All counters as `key=value` lines: the hub's and the medium's, then per node
+    /// `node.ID.transmitted` (frames it put on the air) and `node.ID.collided` (those that
+    /// collided at one or more receivers).
     pub fn report(&self) -> String {
+        let mut text = self.totals();
+        for (station, node) in self.node_of.iter().enumerate() {
+            let st = self
+                .medium
+                .station_stats(StationId(station as u32))
+                .copied()
+                .unwrap_or_default();
+            text.push_str(&format!(
+                "node.{node}.transmitted={}\nnode.{node}.collided={}\n",
+                st.transmitted, st.collided
+            ));
+        }
+        text
+    }
+
+    fn totals(&self) -> String {
         let s = &self.stats;
         let m = self.medium.stats();
         let l = &self.lateness;
@@ -502,6 +520,13 @@ mod tests {
         hub.handle(t(4_600_000), owner, &Envelope::Hello { node: 1 }.encode());
         assert_eq!(hub.stats().address_refused, 4);
         assert!(hub.report().contains("address_refused=4\n"));
+        // Node 2 put its two datagrams on the air, node 1 none (its HELLOs are not frames).
+        let report = hub.report();
+        assert!(
+            report.contains("node.2.transmitted=2\nnode.2.collided=0\n"),
+            "{report}"
+        );
+        assert!(report.contains("node.1.transmitted=0\n"), "{report}");
     }
 
     #[test]

@@ -69,6 +69,23 @@ impl Propagation {
         }
     }
 
+    /// The distance at which the median received power (no shadowing) falls to
+    /// `threshold_dbm`, metres (at least 1 m, the near field); infinite for `Uniform`, whose
+    /// power does not fall with distance.
+    pub fn median_range_m(&self, threshold_dbm: f64) -> f64 {
+        match *self {
+            Propagation::Uniform { .. } => f64::INFINITY,
+            Propagation::LogDistance {
+                tx_dbm,
+                pl_1m_db,
+                exponent,
+                ..
+            } => 10f64
+                .powf((tx_dbm - pl_1m_db - threshold_dbm) / (10.0 * exponent))
+                .max(1.0),
+        }
+    }
+
     /// Received power in dBm from node `a` at `pa` to node `b` at `pb` (symmetric).
     pub fn rx_dbm(&self, seed: u64, a: usize, b: usize, pa: &Position, pb: &Position) -> f64 {
         match *self {
@@ -188,6 +205,12 @@ mod tests {
         assert!((at10 - (16.0 - 46.7 - 30.0)).abs() < 1e-9);
         let at51 = flat.rx_dbm(1, 0, 1, &a, &Position::new(51.0, 0.0));
         assert!((at51 + 82.0).abs() < 0.3, "{at51}");
+        let range = flat.median_range_m(-82.0);
+        assert!((range - 51.3).abs() < 0.1, "{range}");
+        let at_range = flat.rx_dbm(1, 0, 1, &a, &Position::new(range, 0.0));
+        assert!((at_range + 82.0).abs() < 1e-9, "{at_range}");
+        assert_eq!(flat.median_range_m(100.0), 1.0);
+        assert_eq!(Propagation::default().median_range_m(-82.0), f64::INFINITY);
         let nan = flat.rx_dbm(1, 0, 1, &a, &Position::new(f64::NAN, 0.0));
         assert_eq!(nan, f64::NEG_INFINITY);
         assert!((mw_to_dbm(dbm_to_mw(-62.0)) + 62.0).abs() < 1e-9);

@@ -223,6 +223,50 @@ impl Trajectory {
     }
 }
 
+/// `--crossing`: two formations, each behind its own leader, on parallel lanes
+/// [`CROSSING_LANE_M`] apart. Formation 0's leader starts at x = -gap / 2 and drives along +x,
+/// formation 1's at x = +gap / 2 along -x, both at [`CROSSING_SPEED_M_S`]: they close in,
+/// pass side by side through each other's radio neighbourhood (closest at gap / (2 speed)
+/// seconds) and drive apart again at the same speed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Crossing {
+    /// The leaders' distance along x at the start, metres.
+    pub gap_m: f64,
+}
+
+/// The leaders' speed in `--crossing`, m/s (the followers need the rest of the robots'
+/// 0.8 m/s to catch up).
+pub const CROSSING_SPEED_M_S: f64 = 0.6;
+/// The distance between the two lanes of `--crossing`, metres: more than the widest default
+/// formation (the grid's 3.6 m), so that the formations pass each other without meeting.
+pub const CROSSING_LANE_M: f64 = 6.0;
+
+impl Crossing {
+    /// Formations in the scenario.
+    pub const FORMATIONS: usize = 2;
+
+    /// Formation `formation`'s (0 or 1) leader reference at `t` seconds: its pose and the
+    /// feed-forward (the lane's direction at constant speed).
+    pub fn reference(self, formation: usize, t: f64) -> (PlanarPose, Command) {
+        let dir = if formation == 0 { 1.0 } else { -1.0 };
+        let x = -dir * self.gap_m / 2.0 + dir * CROSSING_SPEED_M_S * t;
+        let z = -dir * CROSSING_LANE_M / 2.0;
+        (
+            PlanarPose::new(x, z, heading_of(dir, 0.0)),
+            Command {
+                forward: CROSSING_SPEED_M_S,
+                left: 0.0,
+                turn_rate: 0.0,
+            },
+        )
+    }
+
+    /// The two references' distance at `t` seconds, metres.
+    pub fn leader_distance_m(self, t: f64) -> f64 {
+        (self.gap_m - 2.0 * CROSSING_SPEED_M_S * t).hypot(CROSSING_LANE_M)
+    }
+}
+
 /// The point at arc length `s` along a 4 m x 3 m rectangle centred on the origin with
 /// 0.5 m corner radii, driven anticlockwise seen from +Y (turning left).
 fn rounded_rectangle(s: f64) -> (f64, f64) {
@@ -385,6 +429,25 @@ pub fn trajectory_scale(offsets: &[(f64, f64)]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_crossing_leaders_close_in_pass_and_part_at_their_speed() {
+        let c = Crossing { gap_m: 100.0 };
+        let (a, fa) = c.reference(0, 0.0);
+        let (b, _) = c.reference(1, 0.0);
+        assert_eq!((a.x, b.x), (-50.0, 50.0));
+        assert!(((a.z - b.z).abs() - CROSSING_LANE_M).abs() < 1e-12);
+        // Formation 0 heads along +x (heading -90 degrees), formation 1 along -x.
+        assert!((a.heading + PI / 2.0).abs() < 1e-12 && (b.heading - PI / 2.0).abs() < 1e-12);
+        assert_eq!(fa.forward, CROSSING_SPEED_M_S);
+        let meet = 50.0 / CROSSING_SPEED_M_S;
+        assert!((c.leader_distance_m(meet) - CROSSING_LANE_M).abs() < 1e-9);
+        assert!((c.leader_distance_m(0.0) - 100.0f64.hypot(CROSSING_LANE_M)).abs() < 1e-9);
+        assert!((c.leader_distance_m(2.0 * meet) - c.leader_distance_m(0.0)).abs() < 1e-9);
+        let (a, _) = c.reference(0, meet);
+        let (b, _) = c.reference(1, meet);
+        assert!(a.x.abs() < 1e-9 && b.x.abs() < 1e-9);
+    }
 
     #[test]
     fn frames_round_trip_and_forward_is_minus_z() {

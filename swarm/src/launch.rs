@@ -169,6 +169,83 @@ fn wait_for_hub(hub: &mut Child, log: &Path) -> Result<SocketAddr, String> {
     }
 }
 
+/// One node's frames on covis-air's medium (its `node.ID.*` counters).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct HubFrames {
+    /// Frames it put on the air.
+    pub transmitted: u64,
+    /// Of those, frames that collided at one or more receivers.
+    pub collided: u64,
+}
+
+impl HubFrames {
+    /// The frames counted since `earlier` (a node absent then had none).
+    pub(crate) fn since(self, earlier: Option<&HubFrames>) -> HubFrames {
+        let e = earlier.copied().unwrap_or_default();
+        HubFrames {
+            transmitted: self.transmitted.saturating_sub(e.transmitted),
+            collided: self.collided.saturating_sub(e.collided),
+        }
+    }
+}
+
+/// The per-node frame counts of covis-air's STATS-REPLY text (`node.ID.transmitted=N`,
+/// `node.ID.collided=N`); other lines and malformed ones are skipped.
+pub(crate) fn parse_hub_frames(text: &str) -> std::collections::BTreeMap<u32, HubFrames> {
+    let mut out = std::collections::BTreeMap::new();
+    for line in text.lines() {
+        let Some((key, value)) = line.split_once('=') else {
+            continue;
+        };
+        let mut parts = key.split('.');
+        let (Some("node"), Some(id), Some(what), None) =
+            (parts.next(), parts.next(), parts.next(), parts.next())
+        else {
+            continue;
+        };
+        let (Ok(id), Ok(value)) = (id.parse::<u32>(), value.parse::<u64>()) else {
+            continue;
+        };
+        let entry: &mut HubFrames = out.entry(id).or_default();
+        match what {
+            "transmitted" => entry.transmitted = value,
+            "collided" => entry.collided = value,
+            _ => {}
+        }
+    }
+    out
+}
+
+/// Asks the hub at `hub` for its counters (one STATS, up to a second's wait) and returns
+/// its per-node frame counts; empty if it does not answer.
+pub(crate) fn hub_frames(hub: SocketAddr) -> std::collections::BTreeMap<u32, HubFrames> {
+    let ask = || -> std::io::Result<Option<String>> {
+        let bind: SocketAddr = if hub.ip().is_loopback() {
+            "127.0.0.1:0".parse().expect("a socket address")
+        } else {
+            "0.0.0.0:0".parse().expect("a socket address")
+        };
+        let socket = std::net::UdpSocket::bind(bind)?;
+        socket.set_read_timeout(Some(Duration::from_millis(250)))?;
+        socket.send_to(&covis_contract::air::Envelope::Stats.encode(), hub)?;
+        let mut buf = vec![0u8; 65_536];
+        let deadline = monotonic_us() + 1_000_000;
+        while monotonic_us() < deadline {
+            let Ok((len, _)) = socket.recv_from(&mut buf) else {
+                continue;
+            };
+            if let Some(text) = covis_contract::air::parse_stats_reply(&buf[..len]) {
+                return Ok(Some(String::from_utf8_lossy(text).into_owned()));
+            }
+        }
+        Ok(None)
+    };
+    match ask() {
+        Ok(Some(text)) => parse_hub_frames(&text),
+        _ => std::collections::BTreeMap::new(),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -192,5 +269,28 @@ mod tests {
             "--burst-loss".into(),
             "0.1:4".into()
         ]));
+    }
+
+    #[test]
+    fn the_hub_frame_counts_are_read_per_node() {
+        let text = "nodes=2\ncollided=3\nnode.1.transmitted=40\nnode.1.collided=2\n\
+                    node.7.transmitted=9\nnode.x.collided=1\nnode.7.collided=oops\nnode.7.a.b=1\n";
+        let frames = parse_hub_frames(text);
+        assert_eq!(frames.len(), 2);
+        assert_eq!(
+            frames[&1],
+            HubFrames {
+                transmitted: 40,
+                collided: 2
+            }
+        );
+        assert_eq!(frames[&7].transmitted, 9);
+        assert_eq!(frames[&7].collided, 0);
+        let earlier = HubFrames {
+            transmitted: 10,
+            collided: 1,
+        };
+        assert_eq!(frames[&1].since(Some(&earlier)).transmitted, 30);
+        assert_eq!(frames[&1].since(None), frames[&1]);
     }
 }

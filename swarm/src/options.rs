@@ -9,7 +9,7 @@ use covis_protocol::{Dtype, SchedulerKind};
 use covis_sim_net::cli::LossArgs;
 
 use crate::camera::ErrorModel;
-use crate::kinematics::{Formation, Trajectory};
+use crate::kinematics::{Crossing, Formation, Trajectory};
 use crate::remote::{RemoteSpec, SshSetup};
 
 /// A team of covisd daemons on localhost holding a formation over a simulated 802.11
@@ -73,6 +73,12 @@ pub struct RunArgs {
     /// scaled up for formations wider than the paper's (1.56 m)
     #[arg(long, value_name = "F", allow_hyphen_values = true)]
     pub formation: Option<String>,
+    /// Two formations of ROBOTS / 2, each following its own leader, on parallel lanes: they
+    /// start GAP_M metres apart (beyond carrier-sense range from about 60 m), drive through
+    /// each other's radio neighbourhood and apart again (docs/swarm.md, "Two formations
+    /// crossing"); instead of --trajectory
+    #[arg(long, value_name = "GAP_M", allow_negative_numbers = true)]
+    pub crossing: Option<f64>,
     /// Seed for start poses, camera errors and the channel [default: 1]
     #[arg(long, value_name = "N")]
     pub seed: Option<u64>,
@@ -203,8 +209,10 @@ pub struct Options {
     pub dtype: Dtype,
     /// The leader's reference.
     pub trajectory: Trajectory,
-    /// The followers' places.
+    /// The followers' places (in each formation, with `crossing`).
     pub formation: Formation,
+    /// `--crossing`: two formations instead of one.
+    pub crossing: Option<Crossing>,
     /// Seed.
     pub seed: u64,
     /// The injected estimate error.
@@ -253,6 +261,7 @@ impl Default for Options {
             dtype: Dtype::F16,
             trajectory: Trajectory::Figure8,
             formation: Formation::default_for(8),
+            crossing: None,
             seed: 1,
             error_model: ErrorModel::default(),
             settle_s: 10.0,
@@ -305,11 +314,16 @@ impl Options {
                 rate.mbps()
             ));
         }
+        let crossing = a
+            .crossing
+            .map(|gap| check_crossing(gap, robots, a))
+            .transpose()?;
+        let per_formation = robots / crossing.map_or(1, |_| Crossing::FORMATIONS);
         let formation = match &a.formation {
-            None => Formation::default_for(robots),
+            None => Formation::default_for(per_formation),
             Some(f) => Formation::parse(f)?,
         };
-        formation.offsets(robots - 1)?;
+        formation.offsets(per_formation - 1)?;
         let noise = a.noise.unwrap_or(1.0);
         if !(noise.is_finite() && noise >= 0.0) {
             return Err("--noise must be >= 0".into());
@@ -362,6 +376,7 @@ impl Options {
             dtype: a.dtype.unwrap_or(d.dtype),
             trajectory: a.trajectory.unwrap_or(d.trajectory),
             formation,
+            crossing,
             seed: a.seed.unwrap_or(d.seed),
             error_model: ErrorModel::default().scaled(noise),
             settle_s,
@@ -387,6 +402,27 @@ impl Options {
             },
         })
     }
+}
+
+/// `--crossing GAP_M`: an even team of at least two per formation, a sane gap, and none of
+/// the options that assume one leader's path.
+fn check_crossing(gap_m: f64, robots: usize, a: &RunArgs) -> Result<Crossing, String> {
+    if !(gap_m.is_finite() && (2.0..=1000.0).contains(&gap_m)) {
+        return Err(format!("--crossing {gap_m}: want a gap of 2..=1000 metres"));
+    }
+    if !robots.is_multiple_of(Crossing::FORMATIONS) || robots < 2 * Crossing::FORMATIONS {
+        return Err(format!(
+            "--crossing with --robots {robots}: want an even team of at least 4 (two formations, \
+             each a leader and a follower or more)"
+        ));
+    }
+    if a.trajectory.is_some() {
+        return Err("--crossing sets both leaders' paths: leave out --trajectory".into());
+    }
+    if a.bev {
+        return Err("--crossing with --bev: the room is built around one leader's path".into());
+    }
+    Ok(Crossing { gap_m })
 }
 
 fn parse_kill_at(text: &str, robots: usize, duration_s: f64) -> Result<KillAt, String> {
@@ -499,6 +535,15 @@ mod tests {
     }
 
     #[test]
+    fn crossing_splits_the_team_into_two_formations() {
+        let o = parse("--crossing 80 --robots 16").unwrap();
+        assert_eq!(o.crossing, Some(Crossing { gap_m: 80.0 }));
+        // Each formation of 8 gets the default formation for 8.
+        assert_eq!(o.formation, Formation::default_for(8));
+        assert_eq!(parse("--robots 4").unwrap().crossing, None);
+    }
+
+    #[test]
     fn bad_options_say_what_is_wrong() {
         for (args, want) in [
             ("--robots 1", "2..=64"),
@@ -535,6 +580,25 @@ mod tests {
             ("--remote 2=hostb", "--remote needs --hub-listen"),
             ("--remote 2-9=hostb --hub-listen 10.0.0.1:0", "robots 1..=8"),
             ("--remote 2:hostb", "want ROBOTS=DEST"),
+            ("--crossing 1", "--crossing 1: want a gap of 2..=1000"),
+            ("--crossing nan", "want a gap"),
+            (
+                "--crossing 100 --robots 7",
+                "want an even team of at least 4",
+            ),
+            (
+                "--crossing 100 --robots 2",
+                "want an even team of at least 4",
+            ),
+            (
+                "--crossing 100 --trajectory static",
+                "leave out --trajectory",
+            ),
+            ("--crossing 100 --bev", "--crossing with --bev"),
+            (
+                "--crossing 100 --robots 16 --formation 1,1",
+                "1 offsets for 7 followers",
+            ),
         ] {
             let e = parse(args).unwrap_err();
             assert!(e.contains(want), "{args}: {e}");

@@ -32,11 +32,16 @@
 use std::collections::BTreeMap;
 
 use covis_contract::api::{Peer, Status};
+use covis_sim_net::medium::Receiver;
 use covis_sim_net::swarm::DeliveryBound;
+use covis_sim_net::Propagation;
 use serde_json::{json, Map, Value};
 
 use crate::insider::{INSIDER_NODE_ID, SYBIL_FIRST_ID, SYBIL_IDS};
+use crate::kinematics::{Crossing, CROSSING_LANE_M, CROSSING_SPEED_M_S};
+use crate::launch::HubFrames;
 use crate::options::Options;
+use crate::run::CAMERA_HZ;
 
 /// The fraction of its clean-run received rate every honest robot must keep under attack.
 pub const KEPT_RATE: f64 = 0.9;
@@ -60,6 +65,10 @@ pub struct RobotMeasures {
     pub role_leader: bool,
     /// Formation offset (x right, z behind) in the leader's frame; None for the leader.
     pub offset: Option<(f64, f64)>,
+    /// Its formation (0, or with `--crossing` 0 or 1).
+    pub formation: usize,
+    /// When each tracking sample was taken, run seconds.
+    pub tracking_s: Vec<f64>,
     /// Tracking position error samples, metres.
     pub tracking_m: Vec<f64>,
     /// Tracking heading error samples, degrees.
@@ -110,6 +119,11 @@ pub struct RobotMeasures {
     pub tracking_after_s: Option<f64>,
     /// `--bev`: its BEV grids scored.
     pub bev: crate::bev::BevScore,
+    /// Its frames on covis-air's medium in the window (None: the hub did not answer).
+    pub frames: Option<HubFrames>,
+    /// Embeddings its daemon received per second in the window from the rest of its
+    /// formation (None: the window never opened).
+    pub received_from_formation_per_s: Option<f64>,
 }
 
 /// Everything the report is built from.
@@ -550,8 +564,91 @@ pub fn build(inputs: &Inputs) -> Value {
     if o.bev {
         top.insert("bev".into(), bev_team_json(inputs.robots));
     }
+    top.insert("frames".into(), frames_json(inputs.robots.iter()));
+    if let Some(c) = o.crossing {
+        top.insert("crossing".into(), crossing_json(inputs, c));
+    }
     top.insert("robots".into(), robots_json(inputs));
     Value::Object(top)
+}
+
+/// `robots`' frames on the medium in the window, pooled: transmitted, collided and the
+/// collided share (null when the hub did not answer).
+fn frames_json<'r>(robots: impl Iterator<Item = &'r RobotMeasures>) -> Value {
+    let total: Option<HubFrames> =
+        robots
+            .map(|r| r.frames)
+            .try_fold(HubFrames::default(), |a, f| {
+                f.map(|f| HubFrames {
+                    transmitted: a.transmitted + f.transmitted,
+                    collided: a.collided + f.collided,
+                })
+            });
+    match total {
+        Some(f) => json!({
+            "transmitted": f.transmitted,
+            "collided": f.collided,
+            "collided_share": number(f.collided as f64 / f.transmitted.max(1) as f64, 4),
+        }),
+        None => Value::Null,
+    }
+}
+
+/// `--crossing`: the scenario's geometry and each formation's figures, its followers'
+/// tracking error split by whether the two formations were within detection range of each
+/// other (leaders at most [`together_range_m`] apart) or not.
+fn crossing_json(inputs: &Inputs, c: Crossing) -> Value {
+    let range = together_range_m();
+    let size = inputs.options.robots / Crossing::FORMATIONS;
+    let bound = (CAMERA_HZ * size as f64).min(inputs.bound.capacity);
+    let share = bound * (size - 1) as f64 / size as f64;
+    let formations: Vec<Value> = inputs
+        .robots
+        .chunks(size)
+        .enumerate()
+        .map(|(k, members)| {
+            let tracking = |keep: &dyn Fn(f64) -> bool| -> Vec<f64> {
+                members
+                    .iter()
+                    .filter(|r| !r.role_leader)
+                    .flat_map(|r| r.tracking_s.iter().zip(&r.tracking_m))
+                    .filter(|(t, _)| keep(c.leader_distance_m(**t)))
+                    .map(|(_, e)| *e)
+                    .collect()
+            };
+            let received: Option<f64> = members
+                .iter()
+                .map(|r| r.received_from_formation_per_s)
+                .sum();
+            let mean_received = received.map_or(f64::NAN, |x| x / size as f64);
+            json!({
+                "formation": k,
+                "leader": members[0].number,
+                "robots": members.iter().map(|r| r.number).collect::<Vec<_>>(),
+                "median_tracking_error_m": number(median(&tracking(&|_| true)), 3),
+                "median_tracking_error_m_together": number(median(&tracking(&|d| d <= range)), 3),
+                "median_tracking_error_m_apart": number(median(&tracking(&|d| d > range)), 3),
+                "received_from_formation_per_s": number(mean_received, 2),
+                "bound_per_s": number(bound, 2),
+                "efficiency": number(mean_received / share, 3),
+                "frames": frames_json(members.iter()),
+            })
+        })
+        .collect();
+    json!({
+        "gap_m": c.gap_m,
+        "speed_m_s": CROSSING_SPEED_M_S,
+        "lane_m": CROSSING_LANE_M,
+        "together_range_m": number(range, 1),
+        "closest_s": number(c.gap_m / (2.0 * CROSSING_SPEED_M_S), 1),
+        "formations": formations,
+    })
+}
+
+/// The leaders' distance within which the formations count as together: where covis-air's
+/// indoor propagation (without shadowing) puts a frame at the receivers' detection threshold.
+pub fn together_range_m() -> f64 {
+    Propagation::indoor_5ghz().median_range_m(Receiver::default().detect_dbm)
 }
 
 fn cell(v: &Value, decimals: usize) -> String {

@@ -6,7 +6,7 @@
 //! and how long it heard nothing (isolation).
 //!
 //! Invariant: a follower's controller is handed nothing but its own daemon's pose events of
-//! the leader; the truth at their capture times is looked up only to score them.
+//! its formation's leader; the truth at their capture times is looked up only to score them.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -28,8 +28,13 @@ use crate::table::Row;
 
 /// A robot and everything measured about it.
 pub(crate) struct RobotSim {
-    /// Its number (1: the leader).
+    /// Its number (1: the leader; with `--crossing`, formation 1's leader is robot
+    /// robots / 2 + 1).
     pub(crate) number: usize,
+    /// Its formation (0, or with `--crossing` 0 or 1).
+    pub(crate) formation: usize,
+    /// Index (in the run's robots) of its formation's leader; its own for a leader.
+    pub(crate) leader: usize,
     /// Its daemon's node id.
     pub(crate) node: u32,
     /// Its place in the formation (x right, z behind, in the leader's frame); None for the
@@ -55,6 +60,8 @@ pub(crate) struct RobotSim {
     pub(crate) restart: Restart,
     /// Its daemons' counters in the measured window, over lifetimes.
     pub(crate) counts: WindowCounts,
+    /// Each peer's `embeddings_received` at its daemon when the window opened.
+    pub(crate) peers_at_open: BTreeMap<u32, u64>,
     /// Drop counters of daemons that were killed, by reason.
     pub(crate) earlier_drops: BTreeMap<String, u64>,
     /// Arrival (CLOCK_MONOTONIC us) of the first status of the current run of statuses
@@ -87,6 +94,8 @@ impl RobotSim {
         );
         RobotSim {
             number,
+            formation: 0,
+            leader: 0,
             node,
             offset,
             body: Body::new(pose, offset),
@@ -100,6 +109,7 @@ impl RobotSim {
             link: None,
             restart: Restart::default(),
             counts: WindowCounts::default(),
+            peers_at_open: BTreeMap::new(),
             earlier_drops: BTreeMap::new(),
             silent_since_us: None,
             last_status_us: 0,

@@ -32,8 +32,10 @@ use crate::children::{tail, Child};
 use crate::controller::Mode;
 use crate::counters::{merge_drops, WindowCounter};
 use crate::daemon_config::{ApiSection, DaemonConfig, InferenceSection, ProtocolSection};
-use crate::kinematics::{offset_pose, trajectory_scale, wrap, Limits, PlanarPose};
-use crate::launch::{start_hub, write_daemon_config, Binaries, Folder};
+use crate::kinematics::{
+    offset_pose, trajectory_scale, wrap, Command, Crossing, Limits, PlanarPose,
+};
+use crate::launch::{hub_frames, start_hub, write_daemon_config, Binaries, Folder, HubFrames};
 use crate::link::Link;
 use crate::options::Options;
 use crate::remote::RemoteHost;
@@ -46,8 +48,6 @@ use crate::world::World;
 pub const TICK_S: f64 = 0.02;
 /// Camera rate, Hz: the daemons' own (their configs leave `camera_rate_hz` at its default).
 pub const CAMERA_HZ: f64 = covis_protocol::DEFAULT_CAMERA_RATE_HZ as f64;
-/// The leader's node id (robot 1).
-pub const LEADER: u32 = 1;
 /// Seconds a daemon gets to open its socket.
 const START_TIMEOUT_S: f64 = 20.0;
 /// A restarted daemon's receive rate is not watched for isolation this long after its
@@ -96,6 +96,8 @@ struct Swarm<'a> {
     /// `--bev`: the obstacles.
     world: Option<World>,
     window_opened_s: Option<f64>,
+    /// covis-air's frame counts per node when the window opened (empty if it did not answer).
+    frames_at_open: BTreeMap<u32, HubFrames>,
     markers: Vec<(f64, String)>,
     /// Where daemons run: this machine first, then each `--remote` placement. Dropped after
     /// the children (a remote folder is removed then).
@@ -181,7 +183,7 @@ impl<'a> Swarm<'a> {
         sites.insert(0, here);
         let (hub, hub_addr) = start_hub(options, binaries, &folder)?;
         let bound = delivery_bound(options)?;
-        let offsets = options.formation.offsets(options.robots - 1)?;
+        let offsets = options.formation.offsets(per_formation(options) - 1)?;
         let scale = trajectory_scale(&offsets);
         let daemons = DaemonFiles {
             folder: &folder,
@@ -210,6 +212,7 @@ impl<'a> Swarm<'a> {
             bound,
             world,
             window_opened_s: None,
+            frames_at_open: BTreeMap::new(),
             markers: Vec::new(),
             sites,
         };
@@ -514,55 +517,38 @@ impl<'a> Swarm<'a> {
         for r in &mut self.robots {
             let now = r.link.as_mut().and_then(|l| l.status().ok());
             r.counts.open(now.as_ref());
+            let peers = r.link.as_mut().and_then(|l| l.peers().ok());
+            r.peers_at_open = peers
+                .unwrap_or_default()
+                .iter()
+                .map(|p| (p.node_id, p.embeddings_received))
+                .collect();
         }
         self.window_opened_s = Some(t);
+        self.frames_at_open = hub_frames(self.hub_addr);
     }
 
-    /// Hands each follower its daemon's new estimates of the leader and scores them.
+    /// Hands each follower its daemon's new estimates of its leader and scores them.
     fn take_estimates(&mut self, t: f64) {
         let settled = t >= self.options.settle_s;
         let start_us = self.start_us;
-        let (head, followers) = self.robots.split_at_mut(1);
-        let leader = &mut head[0];
-        // The leader's own pose events (of its followers) count only towards ages.
-        leader.drain_poses(settled);
-        let mut leader_tracking_at = None;
-        for r in followers {
-            for p in r.drain_poses(settled) {
-                if p.peer != LEADER {
-                    continue;
-                }
-                let Some(leader_capture_s) =
-                    r.take_estimate(&p, &leader.camera, t, settled, start_us)
-                else {
-                    continue;
-                };
-                if let (Some(restarted), None) = (r.restart.restarted_s, r.restart.tracking_after_s)
-                {
-                    r.restart.tracking_after_s = Some(t - restarted);
-                }
-                if let (Some(restarted), None) =
-                    (leader.restart.restarted_s, leader.restart.tracking_after_s)
-                {
-                    if leader_capture_s >= restarted && leader_tracking_at.is_none() {
-                        leader_tracking_at = Some(t - restarted);
-                    }
-                }
-            }
-        }
-        if let Some(a) = leader_tracking_at {
-            leader.restart.tracking_after_s = Some(a);
+        let size = per_formation(self.options);
+        for formation in self.robots.chunks_mut(size) {
+            take_formation_estimates(formation, t, settled, start_us);
         }
     }
 
     /// Publishes every camera frame that is due; `since_step_s` is the time since the last
     /// physics step (the pose is extrapolated by it).
     fn capture(&mut self, t: f64, since_step_s: f64) {
-        let leader_truth = self.robots[0].body.pose_after(since_step_s);
-        for r in &mut self.robots {
-            if !r.camera.due(t) {
+        for i in 0..self.robots.len() {
+            if !self.robots[i].camera.due(t) {
                 continue;
             }
+            let leader_truth = self.robots[self.robots[i].leader]
+                .body
+                .pose_after(since_step_s);
+            let r = &mut self.robots[i];
             let truth = r.body.pose_after(since_step_s);
             let Some(link) = r.link.as_mut() else {
                 continue;
@@ -582,27 +568,39 @@ impl<'a> Swarm<'a> {
         }
     }
 
-    /// Moves every robot by `dt`.
+    /// Moves every robot by `dt` (the leaders along their references).
     fn step(&mut self, t: f64, dt: f64) {
-        let reference = self.options.trajectory.reference(t, self.scale);
         for r in &mut self.robots {
+            let reference = reference(self.options, r.formation, t, self.scale);
             r.body.step(t, reference, &self.limits, dt);
         }
+    }
+
+    /// Each robot's leader's true pose now.
+    fn leader_poses(&self) -> Vec<PlanarPose> {
+        self.robots
+            .iter()
+            .map(|r| self.robots[r.leader].body.pose())
+            .collect()
     }
 
     /// Samples tracking errors and traces.
     fn record(&mut self, t: f64) {
         let settled = t >= self.options.settle_s;
-        let leader = self.robots[0].body.pose();
-        for r in &mut self.robots {
+        let leaders = self.leader_poses();
+        for (r, &leader) in self.robots.iter_mut().zip(&leaders) {
             r.trace.record(t, &r.body, r.offset, leader, settled);
         }
     }
 
     /// The live table now.
     fn table(&self, t: f64) -> String {
-        let leader = self.robots[0].body.pose();
-        let rows: Vec<Row> = self.robots.iter().map(|r| r.table_row(leader)).collect();
+        let rows: Vec<Row> = self
+            .robots
+            .iter()
+            .zip(self.leader_poses())
+            .map(|(r, leader)| r.table_row(leader))
+            .collect();
         crate::table::render(t, &rows)
     }
 
@@ -630,9 +628,10 @@ impl<'a> Swarm<'a> {
             peers_seen.push(r.link.as_ref().map(Link::peers_seen).unwrap_or_default());
         }
         let injectors = self.stop_injectors();
+        let frames = hub_frames(self.hub_addr);
         let report = crate::report::build(&crate::report::Inputs {
             options: self.options,
-            robots: &self.robots_view(&finals, window_s),
+            robots: &self.robots_view(&finals, &peer_lists, window_s, &frames),
             window_s: window_s.unwrap_or(0.0),
             trajectory_scale: self.scale,
             bound: self.bound,
@@ -650,12 +649,51 @@ impl<'a> Swarm<'a> {
         })
     }
 
-    fn robots_view(&self, finals: &[Option<Status>], window_s: Option<f64>) -> Vec<RobotMeasures> {
+    /// What the report takes of each robot, from its daemon's final status and peer list;
+    /// `frames` are covis-air's counts at the end.
+    fn robots_view(
+        &self,
+        finals: &[Option<Status>],
+        peer_lists: &[Vec<Peer>],
+        window_s: Option<f64>,
+        frames: &BTreeMap<u32, HubFrames>,
+    ) -> Vec<RobotMeasures> {
+        let opened = window_s.is_some() && !self.frames_at_open.is_empty();
         self.robots
             .iter()
             .zip(finals)
-            .map(|(r, fin)| measures(r, fin.as_ref(), window_s))
+            .zip(peer_lists)
+            .map(|((r, fin), peers)| {
+                let mut m = measures(r, fin.as_ref(), window_s);
+                m.received_from_formation_per_s =
+                    window_s.map(|w| self.from_formation(r, peers) as f64 / w);
+                m.frames = frames
+                    .get(&r.node)
+                    .filter(|_| opened)
+                    .map(|end| end.since(self.frames_at_open.get(&r.node)));
+                m
+            })
             .collect()
+    }
+
+    /// Embeddings `r`'s daemon received in the window from the rest of its formation, by
+    /// its final peer list (a count below the window's start: the daemon restarted, and
+    /// counts from zero).
+    fn from_formation(&self, r: &RobotSim, peers: &[Peer]) -> u64 {
+        peers
+            .iter()
+            .filter(|p| {
+                self.robots
+                    .iter()
+                    .any(|o| o.node == p.node_id && o.formation == r.formation && o.node != r.node)
+            })
+            .map(|p| {
+                let open = r.peers_at_open.get(&p.node_id).copied().unwrap_or(0);
+                p.embeddings_received
+                    .checked_sub(open)
+                    .unwrap_or(p.embeddings_received)
+            })
+            .sum()
     }
 
     fn plot_data(&self) -> crate::plot::PlotData {
@@ -673,7 +711,7 @@ impl<'a> Swarm<'a> {
                 .iter()
                 .map(|r| crate::plot::RobotTrace {
                     name: if r.offset.is_none() {
-                        "leader (robot 1)".into()
+                        format!("leader (robot {})", r.number)
                     } else {
                         format!("robot {}", r.number)
                     },
@@ -911,8 +949,22 @@ fn delivery_bound(options: &Options) -> Result<DeliveryBound, String> {
     DeliveryBound::new(&endpoint, options.robots, options.dtype).map_err(|e| e.to_string())
 }
 
-/// The robots at their start poses, each with its daemon's configuration written (the
-/// followers at `offsets`, the reference drawn at `scale`).
+/// Robots in each formation: all of them, or with `--crossing` half.
+pub(crate) fn per_formation(options: &Options) -> usize {
+    options.robots / options.crossing.map_or(1, |_| Crossing::FORMATIONS)
+}
+
+/// Formation `formation`'s leader reference at `t` seconds: the `--trajectory` drawn at
+/// `scale`, or its lane of `--crossing`.
+fn reference(options: &Options, formation: usize, t: f64, scale: f64) -> (PlanarPose, Command) {
+    match options.crossing {
+        Some(c) => c.reference(formation, t),
+        None => options.trajectory.reference(t, scale),
+    }
+}
+
+/// The robots at their start poses, each with its daemon's configuration written (each
+/// formation's followers at `offsets` from its leader, the reference drawn at `scale`).
 fn provision(
     options: &Options,
     offsets: &[(f64, f64)],
@@ -920,13 +972,15 @@ fn provision(
     daemons: &DaemonFiles,
 ) -> Result<Vec<RobotSim>, String> {
     let mut rng = Rng::new(splitmix64(options.seed ^ 0x5a5a));
-    let (leader_start, _) = options.trajectory.reference(0.0, scale);
+    let size = per_formation(options);
     let mut robots = Vec::new();
     for number in 1..=options.robots {
-        let offset = (number > 1).then(|| offsets[number - 2]);
+        let (formation, rank) = ((number - 1) / size, (number - 1) % size);
+        let (leader_start, _) = reference(options, formation, 0.0, scale);
+        let offset = (rank > 0).then(|| offsets[rank - 1]);
         let pose = start_pose(leader_start, offset, &mut rng);
         let (command, socket) = daemons.daemon(options, number)?;
-        robots.push(RobotSim::new(
+        let mut robot = RobotSim::new(
             number,
             offset,
             pose,
@@ -934,7 +988,10 @@ fn provision(
             rng.f64() / CAMERA_HZ,
             command,
             socket,
-        ));
+        );
+        robot.formation = formation;
+        robot.leader = formation * size;
+        robots.push(robot);
     }
     Ok(robots)
 }
@@ -967,6 +1024,8 @@ fn measures(r: &RobotSim, fin: Option<&Status>, window_s: Option<f64>) -> RobotM
         number: r.number,
         role_leader: r.is_leader(),
         offset: r.offset,
+        formation: r.formation,
+        tracking_s: r.trace.tracking.iter().map(|x| x.0).collect(),
         tracking_m: r.trace.tracking.iter().map(|x| x.1).collect(),
         tracking_deg: r.trace.tracking.iter().map(|x| x.2).collect(),
         estimate_m: scored.iter().map(|x| x.error_m).collect(),
@@ -994,6 +1053,8 @@ fn measures(r: &RobotSim, fin: Option<&Status>, window_s: Option<f64>) -> RobotM
         scheduled_after_s: r.restart.scheduled_after_s,
         tracking_after_s: r.restart.tracking_after_s,
         bev: r.bev.clone(),
+        frames: None,
+        received_from_formation_per_s: None,
     }
 }
 
@@ -1036,6 +1097,40 @@ fn kill_plan(options: &Options) -> Vec<crate::options::KillAt> {
     }
     plan.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
     plan
+}
+
+/// Hands each follower of `formation` (its leader first) its daemon's new estimates of the
+/// leader and scores them; times the return of the leader's poses after a restart.
+fn take_formation_estimates(formation: &mut [RobotSim], t: f64, settled: bool, start_us: u64) {
+    let (head, followers) = formation.split_at_mut(1);
+    let leader = &mut head[0];
+    // The leader's own pose events (of its followers) count only towards ages.
+    leader.drain_poses(settled);
+    let mut leader_tracking_at = None;
+    for r in followers {
+        for p in r.drain_poses(settled) {
+            if p.peer != leader.node {
+                continue;
+            }
+            let Some(leader_capture_s) = r.take_estimate(&p, &leader.camera, t, settled, start_us)
+            else {
+                continue;
+            };
+            if let (Some(restarted), None) = (r.restart.restarted_s, r.restart.tracking_after_s) {
+                r.restart.tracking_after_s = Some(t - restarted);
+            }
+            if let (Some(restarted), None) =
+                (leader.restart.restarted_s, leader.restart.tracking_after_s)
+            {
+                if leader_capture_s >= restarted && leader_tracking_at.is_none() {
+                    leader_tracking_at = Some(t - restarted);
+                }
+            }
+        }
+    }
+    if let Some(a) = leader_tracking_at {
+        leader.restart.tracking_after_s = Some(a);
+    }
 }
 
 /// Where a robot starts: the leader at the reference's start; followers near, not at, their

@@ -92,6 +92,44 @@ fn three_robots_hold_the_formation_and_every_daemon_delivers() {
     assert!(r["drops"].get("auth_failed").is_none(), "{r}");
 }
 
+/// `--crossing`: two formations of two, each follower steering by its own leader's
+/// estimates only, and the report splits the figures by formation, with covis-air's frame
+/// counts.
+#[test]
+fn two_formations_follow_their_own_leaders() {
+    let _serial = serial();
+    let r = run(
+        "crossing",
+        "--robots 4 --crossing 20 --duration 14 --settle 5 --noise 0",
+    );
+    let c = &r["crossing"];
+    assert_eq!(c["gap_m"], 20.0, "{c}");
+    let formations = c["formations"].as_array().unwrap();
+    assert_eq!(formations.len(), 2);
+    for (k, g) in formations.iter().enumerate() {
+        assert_eq!(g["leader"], 2 * k + 1, "{g}");
+        assert_eq!(
+            g["robots"],
+            serde_json::json!([2 * k + 1, 2 * k + 2]),
+            "{g}"
+        );
+        // Two robots: each receives the other's 15 Hz (the whole bound of 15 per robot).
+        assert!(f(&g["received_from_formation_per_s"]) > 10.0, "{g}");
+        assert!(f(&g["efficiency"]) > 0.7, "{g}");
+        assert!(g["frames"]["transmitted"].as_u64().unwrap() > 500, "{g}");
+        // 20 m apart at the start and closest at 16.7 s: together the whole run.
+        assert!(f(&g["median_tracking_error_m_together"]) < 0.5, "{g}");
+        assert!(g["median_tracking_error_m_apart"].is_null(), "{g}");
+    }
+    for robot in r["robots"].as_array().unwrap() {
+        if robot["role"] == "follower" {
+            assert!(robot["estimates"].as_u64().unwrap() > 30, "{robot}");
+            assert!(f(&robot["median_estimate_error_m"]) < 0.01, "{robot}");
+        }
+    }
+    assert!(r["frames"]["transmitted"].as_u64().unwrap() > 1000, "{r}");
+}
+
 /// `--bev` with exact estimates: every daemon sends grids with both peers in them, each
 /// within a few milliseconds of its poses (median), and the neighbours' views raise the
 /// pooled IoU above the own views'. The oracle BEV pair: this checks the pipeline and the
