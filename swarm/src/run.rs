@@ -666,7 +666,7 @@ impl<'a> Swarm<'a> {
             .map(|((r, fin), peers)| {
                 let mut m = measures(r, fin.as_ref(), window_s);
                 m.received_from_formation_per_s =
-                    window_s.map(|w| self.from_formation(r, peers) as f64 / w);
+                    window_s.map(|w| self.received_from_formation(r, peers) as f64 / w);
                 m.frames = frames
                     .get(&r.node)
                     .filter(|_| opened)
@@ -679,7 +679,7 @@ impl<'a> Swarm<'a> {
     /// Embeddings `r`'s daemon received in the window from the rest of its formation, by
     /// its final peer list (a count below the window's start: the daemon restarted, and
     /// counts from zero).
-    fn from_formation(&self, r: &RobotSim, peers: &[Peer]) -> u64 {
+    fn received_from_formation(&self, r: &RobotSim, peers: &[Peer]) -> u64 {
         peers
             .iter()
             .filter(|p| {
