@@ -48,7 +48,11 @@ pub struct Transport {
 
 fn setup_socket(config: &Config) -> io::Result<(Socket, Option<String>)> {
     let s = Socket::new(Domain::IPV4, Type::DGRAM, Some(Protocol::UDP))?;
-    s.set_reuse_address(true)?;
+    // Broadcast and multicast share the team's port with whatever else listens on it. The
+    // air transport binds port 0, and must not: with SO_REUSEADDR Linux may hand two
+    // sockets the same ephemeral port, and the hub's DELIVERs for one daemon then reach
+    // the other (which sees its own datagrams come back) while the first hears nothing.
+    s.set_reuse_address(config.transport != TransportKind::Air)?;
     s.set_nonblocking(true)?;
     let o = &config.socket;
     // The kernel may clamp the sizes to net.core.{r,w}mem_max: not an error.
@@ -241,5 +245,33 @@ pub fn describe(a: Option<sys::InterfaceAddr>) -> String {
             a.broadcast,
             if a.running { "up" } else { "down" }
         ),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::collections::HashSet;
+    use std::path::Path;
+
+    use super::*;
+
+    /// Many air transports on one machine (a swarm run's daemons, next to everything else
+    /// that binds port 0): every one gets a port of its own. With SO_REUSEADDR on them, a
+    /// few hundred sockets shared ports (about 5 % of 3000 binds in a measurement here).
+    #[test]
+    fn every_air_transport_gets_a_port_of_its_own() {
+        let config = Config::parse(
+            "transport = \"air\"\nnode_id = 1\nair_hub = \"127.0.0.1:9\"\ninsecure = true\n",
+            Path::new("t.toml"),
+        )
+        .unwrap();
+        let transports: Vec<Transport> = (0..800)
+            .map(|_| Transport::open(&config, 1).unwrap())
+            .collect();
+        let ports: HashSet<u16> = transports
+            .iter()
+            .map(|t| t.socket.local_addr().unwrap().port())
+            .collect();
+        assert_eq!(ports.len(), transports.len());
     }
 }
