@@ -154,11 +154,11 @@ fn a_line_that_closes_into_one_room_moves_every_slot_into_the_shorter_cycle() {
     let closed = |t: u64, i: usize, j: usize| i.abs_diff(j) <= 1 || t >= 3 * S;
     let mut team = Team::new(5, 44, |_| tdma());
     let mut before = Vec::new();
-    let mut sent_at_5s = vec![0; 5];
+    let mut sent_at_5s = [0; 5];
     team.run(
         8 * S,
         |_, _| true,
-        |t, i, j| closed(t, i, j),
+        closed,
         |team| {
             if team.t == 3 * S - 10_000 {
                 before = statuses(team);
