@@ -846,6 +846,8 @@ mod tests {
                 network_time_drifting: false,
                 two_hop_nodes: 0,
                 multi_hop: false,
+                parity: 1,
+                slot_parity: 1,
             },
             peers_live: 1,
             peers_known: 2,

@@ -23,7 +23,9 @@ use std::time::Duration;
 use covis_contract::keyfile::{self, KeyAccess, KeyFileIoError};
 use covis_inference::{ExecutionProvider, ProviderOptions};
 use covis_protocol::airtime::{Band, Phy, Rate};
-use covis_protocol::{nominal_message_len, Dtype};
+use covis_protocol::{
+    nominal_message_len, Dtype, ParitySetting, DEFAULT_MAX_ADAPTIVE_PARITY, MAX_PARITY,
+};
 use covis_protocol::{Auth, EndpointConfig, SchedulerKind, SwarmKey, TdmaConfig};
 use serde::Deserialize;
 
@@ -150,8 +152,12 @@ pub struct ProtocolOptions {
     pub camera_rate_hz: u32,
     /// Largest UDP payload.
     pub max_datagram_payload: usize,
-    /// Reed-Solomon parity fragments per embedding.
-    pub parity: u8,
+    /// Reed-Solomon parity fragments per embedding: a count, or `"adaptive"` (chosen per
+    /// message from the reception reports, at most `max_parity`).
+    #[serde(deserialize_with = "parity_setting")]
+    pub parity: ParitySetting,
+    /// The most parity fragments adaptive parity may choose.
+    pub max_parity: u8,
     /// TDMA slot guard in microseconds.
     pub guard_us: u64,
     /// TDMA listen time before picking a slot, milliseconds.
@@ -177,7 +183,8 @@ impl Default for ProtocolOptions {
             phy_rate_mbps: e.phy.rate.mbps(),
             camera_rate_hz: e.camera_rate_hz,
             max_datagram_payload: e.max_datagram_payload,
-            parity: e.parity_fragments,
+            parity: ParitySetting::Fixed(e.parity_fragments),
+            max_parity: DEFAULT_MAX_ADAPTIVE_PARITY,
             guard_us: e.tdma.guard.as_micros() as u64,
             listen_ms: e.tdma.listen.as_millis() as u64,
             radio_link: e.tdma.radio_link,
@@ -186,6 +193,33 @@ impl Default for ProtocolOptions {
             wire_dtype: None,
         }
     }
+}
+
+/// `protocol.parity`: an integer (a fixed count, whose range [`range::PARITY`] checks) or the
+/// string `"adaptive"`; anything else is refused with its line.
+fn parity_setting<'de, D: serde::Deserializer<'de>>(d: D) -> Result<ParitySetting, D::Error> {
+    struct Parity;
+    impl serde::de::Visitor<'_> for Parity {
+        type Value = ParitySetting;
+        fn expecting(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+            write!(f, "a parity count 0..={MAX_PARITY} or \"adaptive\"")
+        }
+        fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<ParitySetting, E> {
+            u8::try_from(v)
+                .map(ParitySetting::Fixed)
+                .map_err(|_| E::invalid_value(serde::de::Unexpected::Signed(v), &self))
+        }
+        fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<ParitySetting, E> {
+            u8::try_from(v)
+                .map(ParitySetting::Fixed)
+                .map_err(|_| E::invalid_value(serde::de::Unexpected::Unsigned(v), &self))
+        }
+        fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<ParitySetting, E> {
+            v.parse()
+                .map_err(|e| E::custom(format!("protocol.{e}")))
+        }
+    }
+    d.deserialize_any(Parity)
 }
 
 impl ProtocolOptions {
@@ -449,8 +483,10 @@ pub mod range {
     /// `protocol.max_datagram_payload`, bytes (the largest IPv4 UDP payload at most).
     pub const MAX_DATAGRAM_PAYLOAD: NumericRange =
         NumericRange::new("protocol.max_datagram_payload", 1024, 65_507);
-    /// `protocol.parity`, datagrams.
+    /// `protocol.parity`, datagrams (when a count, not `"adaptive"`).
     pub const PARITY: NumericRange = NumericRange::new("protocol.parity", 0, 8);
+    /// `protocol.max_parity`, datagrams.
+    pub const MAX_PARITY: NumericRange = NumericRange::new("protocol.max_parity", 0, 8);
     /// `protocol.guard_us`.
     pub const GUARD_US: NumericRange = NumericRange::new("protocol.guard_us", 0, 10_000);
     /// `protocol.listen_ms`.
@@ -488,7 +524,7 @@ pub mod range {
 }
 
 /// Every numeric option's range.
-pub const NUMERIC_RANGES: [NumericRange; 26] = [
+pub const NUMERIC_RANGES: [NumericRange; 27] = [
     range::WAIT_FOR_INTERFACE,
     range::NODE_ID,
     range::PORT,
@@ -500,6 +536,7 @@ pub const NUMERIC_RANGES: [NumericRange; 26] = [
     range::CAMERA_RATE_HZ,
     range::MAX_DATAGRAM_PAYLOAD,
     range::PARITY,
+    range::MAX_PARITY,
     range::GUARD_US,
     range::LISTEN_MS,
     range::PEER_TIMEOUT_MS,
@@ -560,7 +597,7 @@ impl Config {
             (range::PHY_RATE_MBPS, u64::from(p.phy_rate_mbps)),
             (range::CAMERA_RATE_HZ, u64::from(p.camera_rate_hz)),
             (range::MAX_DATAGRAM_PAYLOAD, wide(p.max_datagram_payload)),
-            (range::PARITY, u64::from(p.parity)),
+            (range::MAX_PARITY, u64::from(p.max_parity)),
             (range::GUARD_US, p.guard_us),
             (range::LISTEN_MS, p.listen_ms),
             (range::PEER_TIMEOUT_MS, p.peer_timeout_ms),
@@ -571,6 +608,13 @@ impl Config {
         ];
         let optional = [
             (range::NODE_ID, self.node_id.map(u64::from)),
+            (
+                range::PARITY,
+                match p.parity {
+                    ParitySetting::Fixed(m) => Some(u64::from(m)),
+                    ParitySetting::Adaptive => None,
+                },
+            ),
             (range::TOS, s.tos.map(u64::from)),
             (range::PRIORITY, s.priority.map(u64::from)),
             (
@@ -669,10 +713,9 @@ impl Config {
             .scheduler
             .parse()
             .map_err(|e| err(format!("protocol.scheduler: {e}")))?;
-        let endpoint = EndpointConfig {
+        let mut endpoint = EndpointConfig {
             camera_rate_hz: p.camera_rate_hz,
             max_datagram_payload: p.max_datagram_payload,
-            parity_fragments: p.parity,
             peer_timeout: Duration::from_millis(p.peer_timeout_ms),
             max_peers: p.max_peers,
             scheduler,
@@ -686,6 +729,7 @@ impl Config {
             slot_message_len: nominal_message_len(p.wire_dtype.unwrap_or(Dtype::F16)),
             ..EndpointConfig::default()
         };
+        p.parity.apply(&mut endpoint, p.max_parity);
         endpoint
             .validate()
             .map_err(|e| err(format!("protocol: {e}")))?;
@@ -846,6 +890,39 @@ mod tests {
 
     fn parse(text: &str) -> Result<Config, ConfigError> {
         Config::parse(text, Path::new("test.toml"))
+    }
+
+    #[test]
+    fn parity_is_a_count_or_adaptive_and_anything_else_is_named_with_its_line() {
+        let with = |value: &str| {
+            let text = format!("interface = \"x\"\ninsecure = true\n[protocol]\nparity = {value}\nmax_parity = 3\n");
+            parse(&text).and_then(|c| c.resolve(Path::new("test.toml")))
+        };
+        let adaptive = with("\"adaptive\"").unwrap().endpoint;
+        assert_eq!((adaptive.parity_fragments, adaptive.adaptive_parity), (3, true));
+        let fixed = with("2").unwrap().endpoint;
+        assert_eq!((fixed.parity_fragments, fixed.adaptive_parity), (2, false));
+        let default = parse("interface = \"x\"\ninsecure = true\n")
+            .and_then(|c| c.resolve(Path::new("test.toml")))
+            .unwrap()
+            .endpoint;
+        assert_eq!((default.parity_fragments, default.adaptive_parity), (1, false));
+        let e = with("\"adaptiv\"").unwrap_err().to_string();
+        assert!(e.starts_with("test.toml: line 4"), "{e}");
+        assert!(
+            e.contains("protocol.parity \"adaptiv\": expected a count 0..=8 or \"adaptive\""),
+            "{e}"
+        );
+        assert!(!e.contains('\n'), "{e}");
+        for bad in ["-1", "1.5", "true", "300"] {
+            let e = with(bad).unwrap_err().to_string();
+            assert!(e.starts_with("test.toml: line 4"), "{bad}: {e}");
+            assert!(e.contains("a parity count 0..=8 or \"adaptive\""), "{bad}: {e}");
+        }
+        assert_eq!(
+            with("9").unwrap_err().to_string(),
+            "test.toml: protocol.parity = 9 is out of range: expected 0..=8"
+        );
     }
 
     #[test]

@@ -31,7 +31,9 @@ use crate::wire::{Header, Kind, ScheduleBlock, CRC_LEN, HEADER_LEN, MAX_TOTAL_FR
 use crate::EmbeddingShape;
 use crate::{DropReason, Instant};
 
+mod parity;
 mod rotation;
+pub use parity::{BadParity, ParitySetting, DEFAULT_MAX_ADAPTIVE_PARITY, MAX_PARITY};
 pub use rotation::KeyChange;
 
 /// The largest UDP payload over IPv4 (65 535 less the IPv4 and UDP headers): the bound on
@@ -72,8 +74,14 @@ pub struct EndpointConfig {
     /// Parity fragments per embedding message (m); any k of the k + m fragments recover it
     /// (default 1: with 2 % loss plus bursts it lifts complete embeddings from 88 % to 98 %
     /// and cuts the p99 age by a fifth, for one more datagram per message; see
-    /// docs/benchmarks.md).
+    /// docs/benchmarks.md). With [`EndpointConfig::adaptive_parity`], the most a message
+    /// carries.
     pub parity_fragments: u8,
+    /// Choose the parity count per message from the reception reports peers send about
+    /// this node, between 0 and [`EndpointConfig::parity_fragments`] (default false: always
+    /// `parity_fragments`). Only `tdma` has reception reports; the other schedulers send
+    /// `parity_fragments` either way. The rule is in docs/scheduling.md, "Adaptive parity".
+    pub adaptive_parity: bool,
     /// Limits on incomplete messages.
     pub reassembly: ReassemblyLimits,
     /// A peer not heard from for this long is reported lost (TDMA: at least four cycles,
@@ -128,6 +136,7 @@ impl Default for EndpointConfig {
         EndpointConfig {
             max_datagram_payload: 1400,
             parity_fragments: 1,
+            adaptive_parity: false,
             reassembly: ReassemblyLimits::default(),
             peer_timeout: Duration::from_secs(1),
             max_peers: 256,
@@ -285,17 +294,23 @@ impl EndpointConfig {
             .saturating_sub(HEADER_LEN + trailer_len + schedule_budget)
     }
 
-    /// Datagram lengths of a message of `message_len` bytes, in send order, when the first
-    /// datagram carries a schedule block of `budget` bytes.
-    fn datagram_lens(&self, message_len: usize, trailer_len: usize, budget: usize) -> Vec<usize> {
+    /// Datagram lengths of a message of `message_len` bytes when the first datagram carries
+    /// a schedule block of `budget` bytes: its data datagrams in send order, and the length
+    /// of each parity datagram.
+    fn datagram_lens(
+        &self,
+        message_len: usize,
+        trailer_len: usize,
+        budget: usize,
+    ) -> (Vec<usize>, usize) {
         let room = self.room(trailer_len, budget);
         let Some((k, shard_len)) = layout(message_len, room, self.parity_fragments) else {
-            return Vec::new();
+            return (Vec::new(), 0);
         };
-        let n = usize::from(k + self.parity_fragments);
-        (0..n)
+        let data = (0..k)
             .map(|i| HEADER_LEN + shard_len + trailer_len + if i == 0 { budget } else { 0 })
-            .collect()
+            .collect();
+        (data, HEADER_LEN + shard_len + trailer_len)
     }
 
     /// Checks that the largest valid embedding can be sent and the limits are usable.
@@ -430,6 +445,9 @@ pub struct Endpoint {
     scratch: Vec<u8>,
     schedule_in: ScheduleBlock,
     schedule_out: ScheduleBlock,
+    /// Parity fragments of the latest message loaded (before the first: the configured
+    /// count).
+    parity: u8,
     /// Whether the scheduler keeps a team network time and stamps it (a schedule block in
     /// first fragments and beacons): only then are epochs proved by stamps and capture
     /// times checked on receipt (`naive` and `limeric` run on each node's own clock).
@@ -448,16 +466,17 @@ impl Endpoint {
         config.validate()?;
         let sealer = Sealer::new(&identity.auth);
         let budget = scheduler::schedule_budget(config.scheduler);
+        let (data_datagrams, parity_datagram) =
+            config.datagram_lens(config.slot_message_len, sealer.trailer_len(), budget);
         let setup = Setup {
             node_id: identity.node_id,
             phy: config.phy,
             camera_rate_hz: config.camera_rate_hz,
             tdma: config.tdma.clone(),
-            nominal_datagrams: config.datagram_lens(
-                config.slot_message_len,
-                sealer.trailer_len(),
-                budget,
-            ),
+            data_datagrams,
+            parity_datagram,
+            max_parity: config.parity_fragments,
+            adaptive_parity: config.adaptive_parity,
             seed,
             now,
         };
@@ -481,6 +500,7 @@ impl Endpoint {
             scratch: vec![0; config.max_datagram_payload],
             schedule_in: ScheduleBlock::default(),
             schedule_out: ScheduleBlock::default(),
+            parity: config.parity_fragments,
             config,
         })
     }
@@ -512,9 +532,12 @@ impl Endpoint {
         self.scheduler.network_time(now)
     }
 
-    /// The scheduler's state: slot, cycle, rate, network offset, conflicts.
+    /// The scheduler's state: slot, cycle, rate, network offset, conflicts, parity.
     pub fn scheduler_status(&self, now: Instant) -> SchedulerStatus {
-        self.scheduler.status(now)
+        SchedulerStatus {
+            parity: self.parity,
+            ..self.scheduler.status(now)
+        }
     }
 
     /// Counters.
@@ -635,14 +658,16 @@ impl Endpoint {
             // years at 15 Hz, and a restart starts a new boot epoch.
             let sequence = self.next_sequence;
             self.next_sequence = sequence.checked_add(1)?;
-            if !self.outgoing.load(
-                &embedding,
-                sequence,
-                self.room,
-                self.config.parity_fragments,
-            ) {
+            // At most the configured count, whatever the scheduler asks: validate() proved
+            // that every embedding fits with it.
+            let parity = self
+                .scheduler
+                .message_parity(now, self.config.parity_fragments)
+                .min(self.config.parity_fragments);
+            if !self.outgoing.load(&embedding, sequence, self.room, parity) {
                 return None; // Unreachable: validate() proved every embedding fits.
             }
+            self.parity = parity;
         }
         let len = self.write_datagram(now, Kind::EmbeddingFragment, buf)?;
         self.outgoing.next += 1;

@@ -28,8 +28,9 @@ pub mod wire;
 pub use auth::{Auth, KeyError, KeyFileError, KeyId, KeyPhase, KeyState, SwarmKey};
 pub use covis_tensor::EmbeddingShape;
 pub use endpoint::{
-    nominal_message_len, ConfigError, Endpoint, EndpointConfig, Event, Identity, KeyChange, NodeId,
-    PeerInfo, PublishError, ReceivedEmbedding, DEFAULT_CAMERA_RATE_HZ, NOMINAL_MESSAGE_LEN,
+    nominal_message_len, BadParity, ConfigError, Endpoint, EndpointConfig, Event, Identity,
+    KeyChange, NodeId, ParitySetting, PeerInfo, PublishError, ReceivedEmbedding,
+    DEFAULT_CAMERA_RATE_HZ, DEFAULT_MAX_ADAPTIVE_PARITY, MAX_PARITY, NOMINAL_MESSAGE_LEN,
 };
 pub use message::{Dtype, Embedding, EmbeddingError, ModelId, Quantization};
 pub use peer::{

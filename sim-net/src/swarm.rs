@@ -304,6 +304,11 @@ pub struct Report {
     pub merge_to_no_conflict_s: Option<f64>,
     /// Merges whose component still had a two-hop conflict at the end.
     pub merges_unresolved: u64,
+    /// Parity fragments of each node's latest message at the end, mean over the nodes
+    /// (the configured count unless the parity is adaptive).
+    pub parity_mean: f64,
+    /// The most parity fragments any node's latest message carried at the end.
+    pub parity_max: u8,
     /// Wall-clock seconds the run took.
     pub wall_s: f64,
     /// What the background traffic measured (all zeros without one).
@@ -1142,6 +1147,14 @@ impl Sim {
         let (merges, merge_to_no_conflict_s, merges_unresolved) = self.spatial.merges();
         let oracle_goodput_per_s = self.spatial.oracle_goodput_per_s();
         let local_goodput_per_s = self.local_received as f64 / secs;
+        let parity: Vec<u8> = self
+            .nodes
+            .iter_mut()
+            .map(|node| {
+                let local = node.local(ended);
+                node.endpoint.scheduler_status(local).parity
+            })
+            .collect();
         Report {
             scheduler: config.endpoint.scheduler.as_str().to_string(),
             n,
@@ -1194,6 +1207,8 @@ impl Sim {
             merges,
             merge_to_no_conflict_s,
             merges_unresolved,
+            parity_mean: parity.iter().map(|&m| f64::from(m)).sum::<f64>() / n as f64,
+            parity_max: parity.iter().copied().max().unwrap_or(0),
             wall_s: started.elapsed().as_secs_f64(),
             background: background
                 .map(|b| b.report(&self.medium))

@@ -55,6 +55,8 @@ struct Record<'a> {
     merges: u64,
     merge_to_no_conflict_s: Option<f64>,
     merges_unresolved: u64,
+    parity_mean: f64,
+    parity_max: u8,
     node_collisions_per_s: &'a [f64],
     #[serde(flatten)]
     background: &'a BackgroundReport,
@@ -102,6 +104,8 @@ impl<'a> Record<'a> {
             merges: r.merges,
             merge_to_no_conflict_s: r.merge_to_no_conflict_s,
             merges_unresolved: r.merges_unresolved,
+            parity_mean: r.parity_mean,
+            parity_max: r.parity_max,
             node_collisions_per_s: &r.node_collisions_per_s,
             background: &r.background,
         }
@@ -191,13 +195,13 @@ pub fn json(reports: &[Report]) -> Result<String, serde_json::Error> {
 /// One row per run, aligned for a terminal (and valid Markdown).
 pub fn table(reports: &[Report]) -> String {
     let mut out = String::from(
-        "| scheduler | N | seed | B(N)/s | G/s | E | B_phys/s | E_phys | complete | AoI mean ms | AoI p99 ms | AoI ref ms | Jain | coll/s | qdrop/s | conv s | oracle/s | local/s | E_local | oracle AoI ms | local AoI ms | 2-hop conflicts |\n\
-         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| scheduler | N | seed | B(N)/s | G/s | E | B_phys/s | E_phys | complete | AoI mean ms | AoI p99 ms | AoI ref ms | Jain | coll/s | qdrop/s | conv s | oracle/s | local/s | E_local | oracle AoI ms | local AoI ms | 2-hop conflicts | parity |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in reports {
         let _ = writeln!(
             out,
-            "| {} | {} | {} | {:.1} | {:.1} | {:.3} | {:.1} | {:.3} | {:.3} | {:.1} | {:.1} | {:.1} | {:.3} | {:.1} | {:.1} | {} | {:.1} | {:.1} | {:.3} | {:.1} | {:.1} | {} |",
+            "| {} | {} | {} | {:.1} | {:.1} | {:.3} | {:.1} | {:.3} | {:.3} | {:.1} | {:.1} | {:.1} | {:.3} | {:.1} | {:.1} | {} | {:.1} | {:.1} | {:.3} | {:.1} | {:.1} | {} | {:.2} |",
             r.scheduler,
             r.n,
             r.seed,
@@ -220,6 +224,7 @@ pub fn table(reports: &[Report]) -> String {
             r.oracle_aoi_mean_ms,
             r.local_aoi_mean_ms,
             r.two_hop_slot_conflicts,
+            r.parity_mean,
         );
     }
     out
@@ -514,6 +519,8 @@ mod tests {
             merges: 0,
             merge_to_no_conflict_s: None,
             merges_unresolved: 0,
+            parity_mean: 1.0,
+            parity_max: 1,
             wall_s: 0.5,
             background: BackgroundReport::default(),
         }

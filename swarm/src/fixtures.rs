@@ -42,6 +42,8 @@ pub(crate) fn status() -> Status {
             network_time_drifting: false,
             two_hop_nodes: 0,
             multi_hop: false,
+            parity: 1,
+            slot_parity: 1,
         },
         peers_live: 1,
         peers_known: 1,

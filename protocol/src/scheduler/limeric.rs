@@ -66,9 +66,8 @@ impl Register for Limeric {
     fn new(setup: Setup) -> Limeric {
         let phy = setup.phy;
         let message_us: f64 = setup
-            .nominal_datagrams
-            .iter()
-            .map(|&len| phy.mean_access_us() + phy.udp_airtime_us(len) as f64)
+            .message_datagrams(setup.max_parity)
+            .map(|len| phy.mean_access_us() + phy.udp_airtime_us(len) as f64)
             .sum::<f64>()
             .max(1.0);
         let camera_hz = f64::from(setup.camera_rate_hz.max(1));

@@ -202,6 +202,14 @@ pub struct SchedulerStatus {
     /// power-of-two cycles; docs/scheduling.md, "Across hops").
     #[cfg_attr(feature = "serde", serde(default))]
     pub multi_hop: bool,
+    /// Parity fragments of this node's latest message (before the first: of the next).
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub parity: u8,
+    /// The parity count slots are sized for (TDMA: the largest of this node's and its live
+    /// slot holders' latest messages; across hops the configured maximum; 0 for the other
+    /// schedulers).
+    #[cfg_attr(feature = "serde", serde(default))]
+    pub slot_parity: u8,
 }
 
 impl SchedulerStatus {
@@ -221,6 +229,8 @@ impl SchedulerStatus {
             network_time_drifting: false,
             two_hop_nodes: 0,
             multi_hop: false,
+            parity: 0,
+            slot_parity: 0,
         }
     }
 }
@@ -232,10 +242,27 @@ pub(crate) struct Setup {
     /// The camera rate in hertz: the embedding rate each robot wants.
     pub(crate) camera_rate_hz: u32,
     pub(crate) tdma: TdmaConfig,
-    /// Bytes of each datagram of a nominal message, in send order.
-    pub(crate) nominal_datagrams: Vec<usize>,
+    /// Bytes of each data datagram of a nominal message, in send order (the first carries
+    /// the schedule block).
+    pub(crate) data_datagrams: Vec<usize>,
+    /// Bytes of each parity datagram of a nominal message.
+    pub(crate) parity_datagram: usize,
+    /// [`crate::EndpointConfig::parity_fragments`]: the fixed parity count, or the most the
+    /// adaptive choice may use.
+    pub(crate) max_parity: u8,
+    /// [`crate::EndpointConfig::adaptive_parity`].
+    pub(crate) adaptive_parity: bool,
     pub(crate) seed: u64,
     pub(crate) now: Instant,
+}
+
+impl Setup {
+    /// Bytes of each datagram of a nominal message with `parity` parity fragments, in send
+    /// order.
+    pub(crate) fn message_datagrams(&self, parity: u8) -> impl Iterator<Item = usize> + '_ {
+        let parity = core::iter::repeat(self.parity_datagram).take(usize::from(parity));
+        self.data_datagrams.iter().copied().chain(parity)
+    }
 }
 
 /// How the registry builds a scheduler; every registered type implements it.
@@ -277,6 +304,14 @@ pub(crate) trait Scheduler: Send {
         len: usize,
         schedule: Option<&ScheduleBlock>,
     );
+
+    /// The parity count of the message about to be loaded at `now`; `configured` is
+    /// [`crate::EndpointConfig::parity_fragments`]. Schedulers without reception reports
+    /// (`naive`, `limeric`) send the configured count, adaptive or not: they have nothing
+    /// to adapt it from.
+    fn message_parity(&mut self, _now: Instant, configured: u8) -> u8 {
+        configured
+    }
 
     /// The network time at local time `now`, in microseconds.
     fn network_time(&self, now: Instant) -> u64;

@@ -47,6 +47,7 @@
 //!   `Listening` (no slot, presence beacons only) until its first pick and `Holding` a slot
 //!   from then on; a conflict or a shrunken cycle changes the slot, never the phase.
 
+mod parity;
 mod two_hop;
 
 use core::time::Duration;
@@ -60,6 +61,7 @@ use crate::wire::{
     REPORT_FLAG_CONFLICT, REPORT_FLAG_MISSED, SCHEDULE_FIXED_LEN, SCHEDULE_FLAG_MULTI_HOP,
 };
 use crate::{Instant, NodeId};
+use parity::{required_parity, ParityControl};
 use two_hop::{overlaps, Claim, TwoHop};
 
 /// Reception reports carried per message (peers in conflict first, then rotating through
@@ -196,8 +198,11 @@ struct PeerSchedule {
     expected: f64,
     received: f64,
     missed_recently: bool,
-    /// The peer's latest report on us: (heard fraction 0..=255, when).
-    reports_us: Option<(u8, Instant)>,
+    /// The peer's latest report on us: (heard fraction 0..=255, MISSED, when).
+    reports_us: Option<(u8, bool, Instant)>,
+    /// Parity fragments of the peer's latest message (n - k of its fragments), at most our
+    /// configured maximum.
+    parity: Option<u8>,
 }
 
 impl PeerSchedule {
@@ -263,13 +268,30 @@ impl Cycle {
     }
 }
 
+/// What the slots are sized from for one parity count: the minimal slot (a nominal message
+/// with that many parity datagrams, each with its access time, and the guard) and S, how
+/// many of them fit in one camera period.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Sizing {
+    min_slot_us: u64,
+    slots_per_period: u16,
+}
+
 pub(crate) struct Tdma {
     node_id: NodeId,
     rng: Rng,
     phy: Phy,
     period_us: u64,
-    min_slot_us: u64,
-    slots_per_period: u16,
+    /// The slot sizing for each parity count 0..=the configured maximum.
+    sizes: Vec<Sizing>,
+    /// Whether the parity follows the reports ([`crate::EndpointConfig::adaptive_parity`]).
+    adaptive_parity: bool,
+    /// The parity in use (fixed: the configured count, never updated).
+    parity: ParityControl,
+    /// Data fragments of a nominal message (k), which the parity rule protects.
+    data_fragments: u8,
+    /// Parity fragments of this node's latest message (none before its first).
+    sent_parity: Option<u8>,
     phase: Phase,
     /// The least time spent listening ([`TdmaConfig::listen`]).
     listen_min: Duration,
@@ -314,18 +336,25 @@ impl Register for Tdma {
 
     fn new(setup: Setup) -> Tdma {
         let phy = setup.phy;
-        let datagrams = &setup.nominal_datagrams;
+        let guard = crate::time::duration_micros(setup.tdma.guard);
+        let period_us = 1_000_000 / u64::from(setup.camera_rate_hz.max(1));
         // Each datagram is budgeted its AIFS and the mean backoff, not the largest: the sum of
         // a slot's backoffs strays little from its mean, the guard covers the start error,
         // and on the rare overrun carrier sense defers the next holder (docs/scheduling.md).
-        let airtime: f64 = datagrams
-            .iter()
-            .map(|&len| phy.mean_access_us() + phy.udp_airtime_us(len) as f64)
-            .sum();
-        let guard = crate::time::duration_micros(setup.tdma.guard);
-        let min_slot_us = (airtime.ceil() as u64 + guard).max(1);
-        let period_us = 1_000_000 / u64::from(setup.camera_rate_hz.max(1));
-        let slots_per_period = (period_us / min_slot_us).clamp(1, u64::from(u16::MAX - 1)) as u16;
+        let sizes = (0..=setup.max_parity)
+            .map(|m| {
+                let airtime: f64 = setup
+                    .message_datagrams(m)
+                    .map(|len| phy.mean_access_us() + phy.udp_airtime_us(len) as f64)
+                    .sum();
+                let min_slot_us = (airtime.ceil() as u64 + guard).max(1);
+                let slots = (period_us / min_slot_us).clamp(1, u64::from(u16::MAX - 1)) as u16;
+                Sizing {
+                    min_slot_us,
+                    slots_per_period: slots,
+                }
+            })
+            .collect();
         let mut rng = Rng::new(setup.seed ^ u64::from(setup.node_id.0).rotate_left(32));
         let extra = rng.below_u64(period_us);
         let presence = rng.below_u64(crate::time::duration_micros(setup.tdma.listen) / 2 + 1);
@@ -336,8 +365,11 @@ impl Register for Tdma {
             rng,
             phy,
             period_us,
-            min_slot_us,
-            slots_per_period,
+            sizes,
+            adaptive_parity: setup.adaptive_parity,
+            parity: ParityControl::new(setup.max_parity),
+            data_fragments: u8::try_from(setup.data_datagrams.len()).unwrap_or(u8::MAX),
+            sent_parity: None,
             phase: Phase::Listening {
                 started: setup.now,
                 until: listen,
@@ -451,8 +483,70 @@ impl Tdma {
     /// Our own count of the slots the team needs, at least S: see [`Tdma::needed_slots`].
     /// This is what we announce.
     fn counted_slots(&self, now: Instant) -> u16 {
-        self.needed_slots(now)
-            .clamp(self.slots_per_period, MAX_CYCLE_SLOTS)
+        let s = self.sizing(now, self.multi_hop(now)).slots_per_period;
+        self.needed_slots(now).clamp(s, MAX_CYCLE_SLOTS)
+    }
+
+    /// The configured maximum parity (fixed: the count).
+    fn parity_max(&self) -> u8 {
+        (self.sizes.len() - 1) as u8
+    }
+
+    /// The sizing for the largest parity: the slots across hops, and the longest cycles
+    /// timeouts are counted in.
+    fn largest(&self) -> Sizing {
+        self.sizes[self.sizes.len() - 1]
+    }
+
+    /// The parity count slots are sized for: across hops the configured maximum (nodes two
+    /// hops away cannot be observed); else the largest of this node's latest message and
+    /// its live slot holders' latest messages, which every node of one collision domain
+    /// learns from the same fragments (before any is known: the parity in use).
+    fn slot_parity(&self, now: Instant, multi_hop: bool) -> u8 {
+        let max = self.parity_max();
+        if multi_hop {
+            return max;
+        }
+        self.peers
+            .values()
+            .filter(|p| p.slot != NO_SLOT && self.live(p, now))
+            .filter_map(|p| p.parity)
+            .chain(self.sent_parity)
+            .max()
+            .unwrap_or(self.parity.current())
+            .min(max)
+    }
+
+    /// The slot sizing in force: see [`Tdma::slot_parity`].
+    fn sizing(&self, now: Instant, multi_hop: bool) -> Sizing {
+        self.sizes[usize::from(self.slot_parity(now, multi_hop))]
+    }
+
+    /// The parity the reports about us require ([`required_parity`]), from the latest
+    /// report of each live peer that is fresh: younger than two of its report rotations (it
+    /// names REPORTS_PER_BLOCK peers per message, one message per cycle). `None` without any.
+    fn required_parity(&self, now: Instant) -> Option<u8> {
+        let fresh = |p: &PeerSchedule, at: Instant| {
+            let cycle = p.longest_cycle();
+            let rotations = u64::from(cycle).div_ceil(REPORTS_PER_BLOCK as u64).max(1);
+            let stale_us = (2 * rotations * self.cycle_us(cycle)).max(250_000);
+            now.saturating_duration_since(at) < Duration::from_micros(stale_us)
+        };
+        let (worst, missed) = self
+            .peers
+            .values()
+            .filter(|p| self.live(p, now))
+            .filter_map(|p| p.reports_us.filter(|&(_, _, at)| fresh(p, at)))
+            .fold(None, |acc: Option<(u8, bool)>, (heard, missed, _)| {
+                let (w, m) = acc.unwrap_or((255, false));
+                Some((w.min(heard), m || missed))
+            })?;
+        Some(required_parity(
+            self.data_fragments,
+            worst,
+            missed,
+            self.parity_max(),
+        ))
     }
 
     /// Every live peer announcing a slot and us, plus the listening peers about to pick, at
@@ -505,31 +599,34 @@ impl Tdma {
             }
         }
         let wanted = needed.max(corroborated.min(justified));
-        if self.multi_hop(now) {
-            let floor = 1u16 << (15 - self.slots_per_period.leading_zeros());
+        let multi_hop = self.multi_hop(now);
+        let sizing = self.sizing(now, multi_hop);
+        if multi_hop {
+            let floor = 1u16 << (15 - sizing.slots_per_period.leading_zeros());
             let slots = wanted
                 .max(floor)
                 .checked_next_power_of_two()
                 .map_or(MAX_CYCLE_SLOTS, |f| f.min(MAX_CYCLE_SLOTS));
             Cycle {
                 slots,
-                slot_us: self.min_slot_us,
+                slot_us: sizing.min_slot_us,
             }
         } else {
-            let slots = wanted.clamp(self.slots_per_period, MAX_CYCLE_SLOTS);
+            let slots = wanted.clamp(sizing.slots_per_period, MAX_CYCLE_SLOTS);
             Cycle {
                 slots,
-                slot_us: self.slot_us(slots),
+                slot_us: self.slot_us(sizing, slots),
             }
         }
     }
 
-    fn slot_us(&self, cycle_slots: u16) -> u64 {
-        (self.period_us / u64::from(cycle_slots.max(1))).max(self.min_slot_us)
+    fn slot_us(&self, sizing: Sizing, cycle_slots: u16) -> u64 {
+        (self.period_us / u64::from(cycle_slots.max(1))).max(sizing.min_slot_us)
     }
 
+    /// A cycle of `cycle_slots` slots sized for the largest parity: what timeouts count in.
     fn cycle_us(&self, cycle_slots: u16) -> u64 {
-        self.slot_us(cycle_slots) * u64::from(cycle_slots.max(1))
+        self.slot_us(self.largest(), cycle_slots) * u64::from(cycle_slots.max(1))
     }
 
     /// Start (network time) of this node's slot instance that is current or next at `net`:
@@ -585,7 +682,8 @@ impl Tdma {
         // pick at random among the best third of the free slots, so that nodes with similar
         // camera phases still spread out. (In a longer cycle every slot follows some
         // frame closely, and uniform picks converge faster.)
-        let one_period = !multi_hop && cycle_slots <= self.slots_per_period;
+        let one_period =
+            !multi_hop && cycle_slots <= self.sizing(now, multi_hop).slots_per_period;
         let capture = self.last_publish.map(|at| self.net(at));
         if let Some(capture) = capture.filter(|_| one_period) {
             let slot_us = cycle.slot_us;
@@ -657,8 +755,8 @@ impl Tdma {
             .peers
             .values()
             .filter_map(|p| p.reports_us)
-            .filter(|&(_, at)| now.saturating_duration_since(at) < fresh)
-            .map(|(heard, _)| f64::from(heard) / 255.0)
+            .filter(|&(_, _, at)| now.saturating_duration_since(at) < fresh)
+            .map(|(heard, _, _)| f64::from(heard) / 255.0)
             .collect();
         if reports.is_empty() {
             return;
@@ -890,7 +988,7 @@ impl Tdma {
         entry.cycle_slots = block.cycle_slots.min(MAX_CYCLE_SLOTS);
         entry.multi_hop = block.flags & SCHEDULE_FLAG_MULTI_HOP != 0;
         if let Some(r) = block.reports.iter().find(|r| r.node_id == self.node_id.0) {
-            entry.reports_us = Some((r.heard, now));
+            entry.reports_us = Some((r.heard, r.flags & REPORT_FLAG_MISSED != 0, now));
         }
         self.time_sync(now, peer, len, block);
         let relayed_conflict = self.learn_two_hop(now, peer, block);
@@ -1130,6 +1228,7 @@ impl Scheduler for Tdma {
         len: usize,
         schedule: Option<&ScheduleBlock>,
     ) {
+        let max_parity = self.parity_max();
         let entry = self.peers.entry(peer).or_insert_with(|| PeerSchedule {
             slot: NO_SLOT,
             cycle_in_use: 0,
@@ -1144,8 +1243,13 @@ impl Scheduler for Tdma {
             received: 0.0,
             missed_recently: false,
             reports_us: None,
+            parity: None,
         });
         entry.last_heard = now;
+        if header.kind == Kind::EmbeddingFragment {
+            let parity = header.total_fragments.saturating_sub(header.data_fragments);
+            entry.parity = Some(parity.min(max_parity));
+        }
         Self::track_reception(entry, header.counter);
         // Heard directly now: what others report of it no longer counts as two hops away.
         self.two_hop.remove(peer);
@@ -1153,6 +1257,17 @@ impl Scheduler for Tdma {
             self.use_schedule(now, peer, header, len, block);
         }
         self.refresh_wakeup(now);
+    }
+
+    fn message_parity(&mut self, now: Instant, configured: u8) -> u8 {
+        let m = if self.adaptive_parity {
+            let required = self.required_parity(now);
+            self.parity.update(now, required)
+        } else {
+            configured
+        };
+        self.sent_parity = Some(m);
+        m
     }
 
     fn network_time(&self, now: Instant) -> u64 {
@@ -1199,6 +1314,8 @@ impl Scheduler for Tdma {
             network_time_drifting: self.drifting_windows >= 2,
             two_hop_nodes: self.two_hop_claims(now).count().min(usize::from(u16::MAX)) as u16,
             multi_hop: self.multi_hop(now),
+            parity: self.sent_parity.unwrap_or(self.parity.current()),
+            slot_parity: self.slot_parity(now, self.multi_hop(now)),
         }
     }
 

@@ -13,7 +13,10 @@ use std::time::Duration;
 
 use clap::{Args, Parser, Subcommand};
 use covis_cli::Error;
-use covis_protocol::{nominal_message_len, Dtype, EndpointConfig, SchedulerKind};
+use covis_protocol::{
+    nominal_message_len, Dtype, ParitySetting, SchedulerKind, DEFAULT_MAX_ADAPTIVE_PARITY,
+    MAX_PARITY,
+};
 use covis_sim_net::background::{self, BackgroundSpec};
 use covis_sim_net::cli::MediumArgs;
 use covis_sim_net::mobility::Mobility;
@@ -60,9 +63,14 @@ struct Sweep {
     /// Seeds per (scheduler, N): 1..=K
     #[arg(long, value_name = "K", default_value_t = 3)]
     seeds: u64,
-    /// Parity fragments per embedding [default: the endpoint's, 1]
-    #[arg(long, value_name = "M")]
-    parity: Option<u8>,
+    /// Parity fragments per embedding, 0..=8, or `adaptive` (chosen per message from the
+    /// reception reports, at most --max-parity) [default: the endpoint's, 1]
+    #[arg(long, value_name = "M|adaptive")]
+    parity: Option<ParitySetting>,
+    /// The most parity fragments adaptive parity may choose
+    #[arg(long, value_name = "M", default_value_t = DEFAULT_MAX_ADAPTIVE_PARITY,
+          value_parser = clap::value_parser!(u8).range(0..=i64::from(MAX_PARITY)))]
+    max_parity: u8,
     /// Element type of the 128 x 24 embeddings sent (f16, u8, f32), the TDMA slot sized
     /// for it, as the daemon's protocol.wire_dtype [default: f16]
     #[arg(long, value_name = "DTYPE", default_value = "f16")]
@@ -140,9 +148,6 @@ fn validate(seed: u64) -> Result<(), Error> {
 
 fn sweep_cmd(a: &Sweep) -> Result<(), Error> {
     let medium = a.medium.config(SwarmConfig::new(2, 0).medium);
-    let parity = a
-        .parity
-        .unwrap_or(EndpointConfig::default().parity_fragments);
     let (kinds, nodes, seeds) = (&a.schedulers, &a.nodes, a.seeds);
     let (warmup, duration) = (a.warmup, a.duration);
     let mut reports = Vec::new();
@@ -157,7 +162,9 @@ fn sweep_cmd(a: &Sweep) -> Result<(), Error> {
                 config.warmup_s = warmup;
                 config.duration_s = duration;
                 config.endpoint.scheduler = *kind;
-                config.endpoint.parity_fragments = parity;
+                if let Some(parity) = a.parity {
+                    parity.apply(&mut config.endpoint, a.max_parity);
+                }
                 config.dtype = a.dtype;
                 config.endpoint.slot_message_len = nominal_message_len(a.dtype);
                 if let Some(us) = a.guard_us {

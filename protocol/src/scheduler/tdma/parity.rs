@@ -1,0 +1,163 @@
+//! Adaptive parity: how many Reed-Solomon parity fragments (m) a sender adds to each message,
+//! chosen from the reception reports its live peers send about it (`docs/scheduling.md`,
+//! "Adaptive parity").
+//!
+//! The rule: take the worst fresh report of a live peer, as a datagram loss probability
+//! p = 1 - heard / 255; the required m is the smallest m <= the configured maximum for which
+//! a message of k data fragments and m parity fragments, each lost independently with
+//! probability p, is lost (more than m of its k + m fragments lost) with probability at most
+//! [`MESSAGE_LOSS_TARGET`]; one more when that worst report, or any fresh one, carries the
+//! MISSED flag (the peer missed datagrams in our last slot: losses come in bursts, and a
+//! burst takes consecutive fragments of one message). A receiver that hears every datagram
+//! (heard = 255) needs none.
+//!
+//! Hysteresis: the parity in use rises to the required count at once (at the next message),
+//! and falls by one only after the required count has stayed below it for
+//! [`LOWER_AFTER`]; each further step down needs another such quiet interval.
+//!
+//! Invariants: the parity in use never exceeds the configured maximum, whatever any report
+//! says; without a fresh report from a live peer it does not fall (no evidence), and it
+//! starts at the maximum.
+
+use core::time::Duration;
+
+use crate::Instant;
+
+/// The largest message loss probability the chosen parity allows (1 %: the target of
+/// 98 % complete embeddings with room for what the estimate misses).
+pub(crate) const MESSAGE_LOSS_TARGET: f64 = 0.01;
+
+/// How long the required parity must stay below the parity in use before one step down.
+pub(crate) const LOWER_AFTER: Duration = Duration::from_secs(2);
+
+/// The probability that a message of `k` data and `m` parity fragments, each lost
+/// independently with probability `p`, cannot be decoded: more than `m` of its `k + m`
+/// fragments lost.
+pub(crate) fn message_loss(k: u8, m: u8, p: f64) -> f64 {
+    let n = u32::from(k) + u32::from(m);
+    let p = p.clamp(0.0, 1.0);
+    // P(at most m lost), summing the binomial terms; the rest is the loss.
+    let mut term = (1.0 - p).powi(n as i32); // j = 0
+    let mut decodable = term;
+    for j in 1..=u32::from(m) {
+        term = if p >= 1.0 {
+            0.0
+        } else {
+            term * f64::from(n - j + 1) / f64::from(j) * p / (1.0 - p)
+        };
+        decodable += term;
+    }
+    (1.0 - decodable).max(0.0)
+}
+
+/// The parity a message of `k` data fragments needs for the worst reported `heard` fraction
+/// (0..=255), one more if a report carried MISSED, at most `max`.
+pub(crate) fn required_parity(k: u8, worst_heard: u8, missed: bool, max: u8) -> u8 {
+    let p = 1.0 - f64::from(worst_heard) / 255.0;
+    let binomial = (0..=max)
+        .find(|&m| message_loss(k, m, p) <= MESSAGE_LOSS_TARGET)
+        .unwrap_or(max);
+    binomial.saturating_add(u8::from(missed)).min(max)
+}
+
+/// The parity in use and its hysteresis.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct ParityControl {
+    /// The configured maximum.
+    max: u8,
+    /// The parity in use.
+    current: u8,
+    /// Since when the required parity has been below the parity in use.
+    below_since: Option<Instant>,
+}
+
+impl ParityControl {
+    /// Starts at the maximum (nothing is known of the receivers yet).
+    pub(crate) fn new(max: u8) -> ParityControl {
+        ParityControl {
+            max,
+            current: max,
+            below_since: None,
+        }
+    }
+
+    /// The parity in use.
+    pub(crate) fn current(&self) -> u8 {
+        self.current
+    }
+
+    /// Takes the `required` parity at `now` (`None`: no fresh report, which holds the parity
+    /// in use) and returns the parity in use.
+    pub(crate) fn update(&mut self, now: Instant, required: Option<u8>) -> u8 {
+        let Some(required) = required.map(|r| r.min(self.max)) else {
+            self.below_since = None;
+            return self.current;
+        };
+        if required >= self.current {
+            self.current = required;
+            self.below_since = None;
+        } else {
+            match self.below_since {
+                None => self.below_since = Some(now),
+                Some(since) if now.saturating_duration_since(since) >= LOWER_AFTER => {
+                    self.current -= 1;
+                    self.below_since = (required < self.current).then_some(now);
+                }
+                Some(_) => {}
+            }
+        }
+        self.current
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn message_loss_is_the_binomial_tail() {
+        assert_eq!(message_loss(5, 0, 0.0), 0.0);
+        assert!((message_loss(5, 0, 0.05) - (1.0 - 0.95f64.powi(5))).abs() < 1e-12);
+        // m = 1: 1 - P(0 of 6) - P(1 of 6).
+        let want = 1.0 - 0.95f64.powi(6) - 6.0 * 0.05 * 0.95f64.powi(5);
+        assert!((message_loss(5, 1, 0.05) - want).abs() < 1e-12);
+        assert!(message_loss(5, 3, 1.0) > 0.999);
+    }
+
+    #[test]
+    fn the_required_parity_follows_the_worst_receiver_within_the_maximum() {
+        // A receiver hearing everything needs none; one lost datagram in the window some.
+        assert_eq!(required_parity(5, 255, false, 4), 0);
+        assert_eq!(required_parity(5, 254, false, 4), 1);
+        // 5 % loss: m = 1 leaves 3.3 % of messages lost, m = 2 0.4 %.
+        assert_eq!(required_parity(5, 242, false, 4), 2);
+        assert_eq!(required_parity(5, 242, true, 4), 3);
+        // Whatever is reported, never more than the maximum.
+        assert_eq!(required_parity(5, 0, true, 2), 2);
+        assert_eq!(required_parity(5, 0, true, 0), 0);
+    }
+
+    #[test]
+    fn parity_rises_at_once_and_falls_one_step_per_quiet_interval() {
+        let at = |ms: u64| Instant::from_micros(ms * 1000);
+        let mut c = ParityControl::new(3);
+        assert_eq!(c.current(), 3);
+        // No evidence: no change.
+        assert_eq!(c.update(at(0), None), 3);
+        assert_eq!(c.update(at(10), Some(0)), 3);
+        assert_eq!(c.update(at(2009), Some(0)), 3);
+        assert_eq!(c.update(at(2010), Some(0)), 2);
+        assert_eq!(c.update(at(4009), Some(0)), 2);
+        assert_eq!(c.update(at(4010), Some(0)), 1);
+        // A loss report raises it at once, above where it was, within the maximum.
+        assert_eq!(c.update(at(4020), Some(9)), 3);
+        // A single good report starts the interval; a bad one in it restarts it.
+        assert_eq!(c.update(at(5000), Some(1)), 3);
+        assert_eq!(c.update(at(6000), Some(3)), 3);
+        assert_eq!(c.update(at(7000), Some(1)), 3);
+        assert_eq!(c.update(at(8999), Some(1)), 3);
+        assert_eq!(c.update(at(9000), Some(1)), 2);
+        assert_eq!(c.update(at(11_000), Some(1)), 1);
+        assert_eq!(c.update(at(20_000), Some(1)), 1);
+    }
+}

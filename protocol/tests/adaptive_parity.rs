@@ -1,0 +1,121 @@
+//! Adaptive parity over the ideal broadcast channel of `common::team`: none on a loss-free
+//! link, more when a receiver loses datagrams, back to none after the quiet intervals, never
+//! above the configured maximum whatever an insider reports, and the TDMA slot sized for the
+//! largest parity in use, the same at every node.
+
+mod common;
+
+use common::team::{beacon, tdma, Team};
+use covis_protocol::wire::{ReceptionReport, ScheduleBlock, NO_SLOT, REPORT_FLAG_MISSED};
+use covis_protocol::{EndpointConfig, ParitySetting, SchedulerStatus};
+
+/// Eight nodes: more than fit one camera period at 6 Mbit/s, so every slot is minimal and
+/// its length follows the parity.
+const N: usize = 8;
+
+fn adaptive(max: u8) -> EndpointConfig {
+    let mut c = tdma();
+    ParitySetting::Adaptive.apply(&mut c, max);
+    c
+}
+
+fn statuses(team: &Team, members: impl Iterator<Item = usize>) -> Vec<SchedulerStatus> {
+    members
+        .map(|i| {
+            let n = &team.nodes[i];
+            n.ep.scheduler_status(n.local(team.t))
+        })
+        .collect()
+}
+
+/// Node 0's datagrams to node 1 are lost together (whole messages, a burst) one tick in three
+/// while `lossy(t)`.
+fn lossy_link(lossy: impl Fn(u64) -> bool) -> impl Fn(u64, usize, usize) -> bool {
+    move |t, i, j| !(i == 0 && j == 1 && lossy(t) && (t / 100).wrapping_mul(2_654_435_761) % 3 == 0)
+}
+
+#[test]
+fn parity_is_none_on_a_clean_link_rises_with_loss_and_falls_after_the_quiet_intervals() {
+    let mut team = Team::new(N, 5, |_| adaptive(2));
+    let window = 6_000_000..8_000_000;
+    let linked = lossy_link(|t| window.contains(&t));
+    let mut slot_us = Vec::new();
+    let mut check = |team: &mut Team| {
+        let s = statuses(team, 0..N);
+        // Every node sizes the same slot from the same fragments (but for the moment a
+        // change reaches them, within one message's airtime).
+        if team.t % 100_000 == 0 && team.t > 2_000_000 {
+            let lens: Vec<u64> = s.iter().map(|s| s.slot_us).collect();
+            assert!(lens.iter().all(|&l| l == lens[0]), "t {}: {lens:?}", team.t);
+            slot_us.push((team.t, lens[0], s[0].parity, s[0].slot_parity));
+        }
+    };
+    // It starts at the maximum and, with every receiver hearing everything, falls to none.
+    team.run(1_000, |_, _| true, &linked, &mut check);
+    assert!(statuses(&team, 0..N).iter().all(|s| s.parity == 2));
+    team.run(6_000_000, |_, _| true, &linked, &mut check);
+    let clean = statuses(&team, 0..N);
+    assert!(clean.iter().all(|s| s.parity == 0 && s.slot_parity == 0), "{clean:?}");
+    // Node 1 loses a third of node 0's messages: node 0 raises its parity at once (within a
+    // few cycles of reports), and every node's slot grows with it.
+    team.run(7_000_000, |_, _| true, &linked, &mut check);
+    let raised = statuses(&team, 0..N);
+    assert_eq!(raised[0].parity, 2, "{:?}", raised[0]);
+    assert!(raised[1..].iter().all(|s| s.parity == 0), "{raised:?}");
+    assert!(raised.iter().all(|s| s.slot_parity == 2), "{raised:?}");
+    assert!(raised[0].slot_us > clean[0].slot_us);
+    // The loss ends at 8 s; the parity stays up for a quiet interval and then falls one
+    // step per interval.
+    team.run(9_000_000, |_, _| true, &linked, &mut check);
+    assert_eq!(statuses(&team, 0..1)[0].parity, 2);
+    team.run(16_000_000, |_, _| true, &linked, &mut check);
+    let after = statuses(&team, 0..N);
+    assert!(after.iter().all(|s| s.parity == 0 && s.slot_parity == 0), "{after:?}");
+    assert_eq!(after[0].slot_us, clean[0].slot_us);
+    let seen: Vec<u8> = slot_us.iter().map(|&(_, _, m, _)| m).collect();
+    assert!(seen.windows(2).any(|w| w == [2, 1]) && seen.windows(2).any(|w| w == [1, 0]));
+    // The slot is longer for every parity datagram more.
+    let by_parity = |m: u8| slot_us.iter().find(|s| s.3 == m).map(|s| s.1);
+    let (l0, l1, l2) = (by_parity(0), by_parity(1), by_parity(2));
+    assert!(l0 < l1 && l1 < l2, "{l0:?} {l1:?} {l2:?}");
+}
+
+#[test]
+fn an_insiders_reports_and_headers_cannot_push_parity_past_the_maximum() {
+    // Node 8 is a key holder with a fixed parity of 8 (its fragment headers say n - k = 8);
+    // node 99 sends beacons reporting that it hears nothing of node 1, MISSED.
+    let mut team = Team::new(N, 9, |i| {
+        if i == N - 1 {
+            let mut c = tdma();
+            ParitySetting::Fixed(8).apply(&mut c, 0);
+            c
+        } else {
+            adaptive(2)
+        }
+    });
+    let mut counter = 0;
+    let mut lie = |team: &mut Team| {
+        if team.t % 20_000 == 0 {
+            let block = ScheduleBlock {
+                slot: NO_SLOT,
+                reports: vec![ReceptionReport {
+                    node_id: 1,
+                    heard: 0,
+                    flags: REPORT_FLAG_MISSED,
+                    slot: NO_SLOT,
+                    cycle_slots: 0,
+                }],
+                ..ScheduleBlock::default()
+            };
+            counter += 1;
+            let t = team.t;
+            team.broadcast(t, &beacon(99, counter, &block));
+        }
+    };
+    team.run(6_000_000, |_, _| true, |_, _, _| true, &mut lie);
+    let s = statuses(&team, 0..N - 1);
+    assert_eq!(s[0].parity, 2, "node 1 protects itself, up to its maximum");
+    assert!(s[1..].iter().all(|s| s.parity == 0), "{s:?}");
+    assert!(s.iter().all(|s| s.slot_parity == 2), "{s:?}");
+    assert_eq!(statuses(&team, N - 1..N)[0].parity, 8);
+}
