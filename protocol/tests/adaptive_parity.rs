@@ -42,11 +42,13 @@ fn parity_is_none_on_a_clean_link_rises_with_loss_and_falls_after_the_quiet_inte
     let mut slot_us = Vec::new();
     let mut check = |team: &mut Team| {
         let s = statuses(team, 0..N);
-        // Every node sizes the same slot from the same fragments (but for the moment a
-        // change reaches them, within one message's airtime).
+        // Every node sizes the same slot from the same fragments, but for the moment a change
+        // reaches them: within one message's airtime on a clean link; on the lossy one node 1
+        // learns node 0's new parity only from the next message of node 0 it receives.
         if team.t % 100_000 == 0 && team.t > 2_000_000 {
             let lens: Vec<u64> = s.iter().map(|s| s.slot_us).collect();
-            assert!(lens.iter().all(|&l| l == lens[0]), "t {}: {lens:?}", team.t);
+            let learning = (6_000_000..8_500_000).contains(&team.t);
+            assert!(learning || lens.iter().all(|&l| l == lens[0]), "t {}: {lens:?}", team.t);
             slot_us.push((team.t, lens[0], s[0].parity, s[0].slot_parity));
         }
     };

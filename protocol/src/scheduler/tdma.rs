@@ -292,6 +292,9 @@ pub(crate) struct Tdma {
     data_fragments: u8,
     /// Parity fragments of this node's latest message (none before its first).
     sent_parity: Option<u8>,
+    /// The parity slots were sized for at the latest cycle's evaluation: a change is a
+    /// schedule change (the grid moves), whose losses the parity rule does not count.
+    sized_for: u8,
     phase: Phase,
     /// The least time spent listening ([`TdmaConfig::listen`]).
     listen_min: Duration,
@@ -367,9 +370,14 @@ impl Register for Tdma {
             period_us,
             sizes,
             adaptive_parity: setup.adaptive_parity,
-            parity: ParityControl::new(setup.max_parity),
+            // Fixed parity is the maximum, never updated; adaptive starts at none.
+            parity: ParityControl::new(
+                setup.max_parity,
+                if setup.adaptive_parity { 0 } else { setup.max_parity },
+            ),
             data_fragments: u8::try_from(setup.data_datagrams.len()).unwrap_or(u8::MAX),
             sent_parity: None,
+            sized_for: 0,
             phase: Phase::Listening {
                 started: setup.now,
                 until: listen,
@@ -501,10 +509,12 @@ impl Tdma {
     /// The parity count slots are sized for: across hops the configured maximum (nodes two
     /// hops away cannot be observed); else the largest of this node's latest message and
     /// its live slot holders' latest messages, which every node of one collision domain
-    /// learns from the same fragments (before any is known: the parity in use).
+    /// learns from the same fragments (before any is known: the parity in use). Every node of
+    /// a team should have the same parity setting, as every other protocol setting.
     fn slot_parity(&self, now: Instant, multi_hop: bool) -> u8 {
         let max = self.parity_max();
-        if multi_hop {
+        // Fixed parity: every message carries the maximum, and peers count at most that.
+        if multi_hop || !self.adaptive_parity {
             return max;
         }
         self.peers
@@ -524,8 +534,20 @@ impl Tdma {
 
     /// The parity the reports about us require ([`required_parity`]), from the latest
     /// report of each live peer that is fresh: younger than two of its report rotations (it
-    /// names REPORTS_PER_BLOCK peers per message, one message per cycle). `None` without any.
+    /// names REPORTS_PER_BLOCK peers per message, one message per cycle). `None` without any,
+    /// and while the schedule has not been quiet for [`REPORT_LAG_CYCLES`] plus two report
+    /// rotations (a pick, a
+    /// conflict or a change of the slot length): losses from a schedule settling are not
+    /// the channel's, parity does not cure them, and counting them would let every change
+    /// of the slot length cause the next.
     fn required_parity(&self, now: Instant) -> Option<u8> {
+        // Reports lag the schedule by their window and by the reporters' rotations.
+        let cycle = self.cycle(now);
+        let rotations = u64::from(cycle.slots).div_ceil(REPORTS_PER_BLOCK as u64);
+        let quiet = Duration::from_micros((REPORT_LAG_CYCLES + 2 * rotations) * cycle.us());
+        if now.saturating_duration_since(self.last_schedule_change) < quiet {
+            return None;
+        }
         let fresh = |p: &PeerSchedule, at: Instant| {
             let cycle = p.longest_cycle();
             let rotations = u64::from(cycle).div_ceil(REPORTS_PER_BLOCK as u64).max(1);
@@ -731,7 +753,8 @@ impl Tdma {
         }
     }
 
-    /// Once per cycle: adapt the rate fraction to how well peers say they hear us.
+    /// Once per cycle: note a change of the slot length as a schedule change, and adapt the
+    /// rate fraction to how well peers say they hear us.
     fn adapt_rate(&mut self, now: Instant) {
         let cycle_us = self.cycle(now).us();
         let cycle = self.net(now) / cycle_us;
@@ -739,6 +762,11 @@ impl Tdma {
             return;
         }
         self.last_evaluated_cycle = cycle;
+        let sized_for = self.slot_parity(now, self.multi_hop(now));
+        if sized_for != self.sized_for {
+            self.sized_for = sized_for;
+            self.last_schedule_change = now;
+        }
         // Forget peers silent for a minute, and what they reported: the maps stay as small
         // as the neighbourhood.
         self.peers

@@ -2,8 +2,9 @@
 //! chosen from the reception reports its live peers send about it (`docs/scheduling.md`,
 //! "Adaptive parity").
 //!
-//! The rule: take the worst fresh report of a live peer, as a datagram loss probability
-//! p = 1 - heard / 255; the required m is the smallest m <= the configured maximum for which
+//! The rule: take the worst fresh report of a live peer; at or above [`NEARLY_PERFECT`]
+//! without MISSED it needs none; else, as a datagram loss probability p = 1 - heard / 255,
+//! the required m is the smallest m <= the configured maximum for which
 //! a message of k data fragments and m parity fragments, each lost independently with
 //! probability p, is lost (more than m of its k + m fragments lost) with probability at most
 //! [`MESSAGE_LOSS_TARGET`]; one more when that worst report, or any fresh one, carries the
@@ -16,8 +17,9 @@
 //! [`LOWER_AFTER`]; each further step down needs another such quiet interval.
 //!
 //! Invariants: the parity in use never exceeds the configured maximum, whatever any report
-//! says; without a fresh report from a live peer it does not fall (no evidence), and it
-//! starts at the maximum.
+//! says; without a fresh report from a live peer it does not fall (no evidence). It starts
+//! at none: on a clean channel the slot length then never changes, and a lossy one raises
+//! it within the first reports.
 
 use core::time::Duration;
 
@@ -26,6 +28,12 @@ use crate::Instant;
 /// The largest message loss probability the chosen parity allows (1 %: the target of
 /// 98 % complete embeddings with room for what the estimate misses).
 pub(crate) const MESSAGE_LOSS_TARGET: f64 = 0.01;
+
+/// A worst heard fraction at or above this (of 255; under 1.6 % of the datagrams missed in
+/// the reporter's window of about 20) is hearing nearly perfectly: no parity. One datagram
+/// lost now and then (a collision while a schedule settles) decays below it within about
+/// 25 datagrams; steady loss of 2 % or more does not.
+pub(crate) const NEARLY_PERFECT: u8 = 251;
 
 /// How long the required parity must stay below the parity in use before one step down.
 pub(crate) const LOWER_AFTER: Duration = Duration::from_secs(2);
@@ -53,6 +61,9 @@ pub(crate) fn message_loss(k: u8, m: u8, p: f64) -> f64 {
 /// The parity a message of `k` data fragments needs for the worst reported `heard` fraction
 /// (0..=255), one more if a report carried MISSED, at most `max`.
 pub(crate) fn required_parity(k: u8, worst_heard: u8, missed: bool, max: u8) -> u8 {
+    if worst_heard >= NEARLY_PERFECT && !missed {
+        return 0;
+    }
     let p = 1.0 - f64::from(worst_heard) / 255.0;
     let binomial = (0..=max)
         .find(|&m| message_loss(k, m, p) <= MESSAGE_LOSS_TARGET)
@@ -72,11 +83,11 @@ pub(crate) struct ParityControl {
 }
 
 impl ParityControl {
-    /// Starts at the maximum (nothing is known of the receivers yet).
-    pub(crate) fn new(max: u8) -> ParityControl {
+    /// Starts at `initial` (at most `max`).
+    pub(crate) fn new(max: u8, initial: u8) -> ParityControl {
         ParityControl {
             max,
-            current: max,
+            current: initial.min(max),
             below_since: None,
         }
     }
@@ -128,7 +139,9 @@ mod tests {
     fn the_required_parity_follows_the_worst_receiver_within_the_maximum() {
         // A receiver hearing everything needs none; one lost datagram in the window some.
         assert_eq!(required_parity(5, 255, false, 4), 0);
-        assert_eq!(required_parity(5, 254, false, 4), 1);
+        assert_eq!(required_parity(5, 251, false, 4), 0);
+        assert_eq!(required_parity(5, 250, false, 4), 1);
+        assert_eq!(required_parity(5, 254, true, 4), 2);
         // 5 % loss: m = 1 leaves 3.3 % of messages lost, m = 2 0.4 %.
         assert_eq!(required_parity(5, 242, false, 4), 2);
         assert_eq!(required_parity(5, 242, true, 4), 3);
@@ -140,7 +153,7 @@ mod tests {
     #[test]
     fn parity_rises_at_once_and_falls_one_step_per_quiet_interval() {
         let at = |ms: u64| Instant::from_micros(ms * 1000);
-        let mut c = ParityControl::new(3);
+        let mut c = ParityControl::new(3, 3);
         assert_eq!(c.current(), 3);
         // No evidence: no change.
         assert_eq!(c.update(at(0), None), 3);
