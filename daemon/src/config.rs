@@ -215,8 +215,7 @@ fn parity_setting<'de, D: serde::Deserializer<'de>>(d: D) -> Result<ParitySettin
                 .map_err(|_| E::invalid_value(serde::de::Unexpected::Unsigned(v), &self))
         }
         fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<ParitySetting, E> {
-            v.parse()
-                .map_err(|e| E::custom(format!("protocol.{e}")))
+            v.parse().map_err(|e| E::custom(format!("protocol.{e}")))
         }
     }
     d.deserialize_any(Parity)
@@ -899,14 +898,20 @@ mod tests {
             parse(&text).and_then(|c| c.resolve(Path::new("test.toml")))
         };
         let adaptive = with("\"adaptive\"").unwrap().endpoint;
-        assert_eq!((adaptive.parity_fragments, adaptive.adaptive_parity), (3, true));
+        assert_eq!(
+            (adaptive.parity_fragments, adaptive.adaptive_parity),
+            (3, true)
+        );
         let fixed = with("2").unwrap().endpoint;
         assert_eq!((fixed.parity_fragments, fixed.adaptive_parity), (2, false));
         let default = parse("interface = \"x\"\ninsecure = true\n")
             .and_then(|c| c.resolve(Path::new("test.toml")))
             .unwrap()
             .endpoint;
-        assert_eq!((default.parity_fragments, default.adaptive_parity), (1, false));
+        assert_eq!(
+            (default.parity_fragments, default.adaptive_parity),
+            (1, false)
+        );
         let e = with("\"adaptiv\"").unwrap_err().to_string();
         assert!(e.starts_with("test.toml: line 4"), "{e}");
         assert!(
@@ -917,7 +922,10 @@ mod tests {
         for bad in ["-1", "1.5", "true", "300"] {
             let e = with(bad).unwrap_err().to_string();
             assert!(e.starts_with("test.toml: line 4"), "{bad}: {e}");
-            assert!(e.contains("a parity count 0..=8 or \"adaptive\""), "{bad}: {e}");
+            assert!(
+                e.contains("a parity count 0..=8 or \"adaptive\""),
+                "{bad}: {e}"
+            );
         }
         assert_eq!(
             with("9").unwrap_err().to_string(),

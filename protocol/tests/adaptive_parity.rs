@@ -48,16 +48,21 @@ fn parity_is_none_on_a_clean_link_rises_with_loss_and_falls_after_the_quiet_inte
         if team.t % 100_000 == 0 && team.t > 2_000_000 {
             let lens: Vec<u64> = s.iter().map(|s| s.slot_us).collect();
             let learning = (6_000_000..8_500_000).contains(&team.t);
-            assert!(learning || lens.iter().all(|&l| l == lens[0]), "t {}: {lens:?}", team.t);
+            assert!(
+                learning || lens.iter().all(|&l| l == lens[0]),
+                "t {}: {lens:?}",
+                team.t
+            );
             slot_us.push((team.t, lens[0], s[0].parity, s[0].slot_parity));
         }
     };
-    // It starts at the maximum and, with every receiver hearing everything, falls to none.
-    team.run(1_000, |_, _| true, &linked, &mut check);
-    assert!(statuses(&team, 0..N).iter().all(|s| s.parity == 2));
+    // It starts at none and, with every receiver hearing everything, stays there.
     team.run(6_000_000, |_, _| true, &linked, &mut check);
     let clean = statuses(&team, 0..N);
-    assert!(clean.iter().all(|s| s.parity == 0 && s.slot_parity == 0), "{clean:?}");
+    assert!(
+        clean.iter().all(|s| s.parity == 0 && s.slot_parity == 0),
+        "{clean:?}"
+    );
     // Node 1 loses a third of node 0's messages: node 0 raises its parity at once (within a
     // few cycles of reports), and every node's slot grows with it.
     team.run(7_000_000, |_, _| true, &linked, &mut check);
@@ -72,9 +77,13 @@ fn parity_is_none_on_a_clean_link_rises_with_loss_and_falls_after_the_quiet_inte
     assert_eq!(statuses(&team, 0..1)[0].parity, 2);
     team.run(16_000_000, |_, _| true, &linked, &mut check);
     let after = statuses(&team, 0..N);
-    assert!(after.iter().all(|s| s.parity == 0 && s.slot_parity == 0), "{after:?}");
+    assert!(
+        after.iter().all(|s| s.parity == 0 && s.slot_parity == 0),
+        "{after:?}"
+    );
     assert_eq!(after[0].slot_us, clean[0].slot_us);
     let seen: Vec<u8> = slot_us.iter().map(|&(_, _, m, _)| m).collect();
+    assert!(seen[..30].iter().all(|&m| m == 0), "{seen:?}");
     assert!(seen.windows(2).any(|w| w == [2, 1]) && seen.windows(2).any(|w| w == [1, 0]));
     // The slot is longer for every parity datagram more.
     let by_parity = |m: u8| slot_us.iter().find(|s| s.3 == m).map(|s| s.1);

@@ -37,5 +37,8 @@ fn a_clean_clique_settles_at_no_parity_and_a_lossy_one_raises_it() {
     assert!(lossy.complete_ratio > 0.97, "{lossy:?}");
     // No parity on a clean channel is what lifts it towards the physical bound: the slot
     // carries the five data datagrams alone.
-    assert!(clean.goodput_per_s > lossy.goodput_per_s, "{clean:?} {lossy:?}");
+    assert!(
+        clean.goodput_per_s > lossy.goodput_per_s,
+        "{clean:?} {lossy:?}"
+    );
 }

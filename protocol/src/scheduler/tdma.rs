@@ -373,7 +373,11 @@ impl Register for Tdma {
             // Fixed parity is the maximum, never updated; adaptive starts at none.
             parity: ParityControl::new(
                 setup.max_parity,
-                if setup.adaptive_parity { 0 } else { setup.max_parity },
+                if setup.adaptive_parity {
+                    0
+                } else {
+                    setup.max_parity
+                },
             ),
             data_fragments: u8::try_from(setup.data_datagrams.len()).unwrap_or(u8::MAX),
             sent_parity: None,
@@ -704,8 +708,7 @@ impl Tdma {
         // pick at random among the best third of the free slots, so that nodes with similar
         // camera phases still spread out. (In a longer cycle every slot follows some
         // frame closely, and uniform picks converge faster.)
-        let one_period =
-            !multi_hop && cycle_slots <= self.sizing(now, multi_hop).slots_per_period;
+        let one_period = !multi_hop && cycle_slots <= self.sizing(now, multi_hop).slots_per_period;
         let capture = self.last_publish.map(|at| self.net(at));
         if let Some(capture) = capture.filter(|_| one_period) {
             let slot_us = cycle.slot_us;
