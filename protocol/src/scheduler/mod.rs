@@ -260,7 +260,7 @@ impl Setup {
     /// Bytes of each datagram of a nominal message with `parity` parity fragments, in send
     /// order.
     pub(crate) fn message_datagrams(&self, parity: u8) -> impl Iterator<Item = usize> + '_ {
-        let parity = core::iter::repeat(self.parity_datagram).take(usize::from(parity));
+        let parity = core::iter::repeat_n(self.parity_datagram, usize::from(parity));
         self.data_datagrams.iter().copied().chain(parity)
     }
 }
