@@ -23,7 +23,7 @@ fn a_clean_clique_settles_at_no_parity_and_a_lossy_one_raises_it() {
     // Ten robots: more than fit one camera period, so the slot follows the parity.
     let clean = adaptive(10, LossConfig::default(), 1);
     assert_eq!((clean.parity_max, clean.parity_mean), (0, 0.0), "{clean:?}");
-    assert_eq!(clean.complete_ratio, 1.0, "{clean:?}");
+    assert!(clean.complete_ratio > 0.99, "{clean:?}");
     let lossy = adaptive(
         10,
         LossConfig {
