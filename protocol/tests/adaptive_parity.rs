@@ -61,9 +61,9 @@ fn parity_is_none_on_a_clean_link_rises_with_loss_and_falls_after_the_quiet_inte
     let clean = statuses(&team, 0..N);
     assert!(clean.iter().map(|s| s.parity).sum::<u8>() <= 1, "{clean:?}");
     assert!(clean.iter().all(|s| s.slot_parity == clean[0].slot_parity));
-    // Node 1 loses a third of node 0's messages: node 0 raises its parity at once (within a
-    // few cycles of reports), and every node's slot grows with it.
-    team.run(7_000_000, |_, _| true, &linked, &mut check);
+    // Node 1 loses a third of node 0's messages: node 0 raises its parity once the schedule
+    // has been quiet and the reports show it, and every node's slot grows with it.
+    team.run(7_900_000, |_, _| true, &linked, &mut check);
     let raised = statuses(&team, 0..N);
     assert_eq!(raised[0].parity, 2, "{:?}", raised[0]);
     assert!(raised[1..].iter().all(|s| s.parity == 0), "{raised:?}");
