@@ -285,6 +285,14 @@ impl Default for Options {
 }
 
 impl Options {
+    /// The leaders' path as reports name it: the `--trajectory`, or `crossing`.
+    pub fn path_name(&self) -> &'static str {
+        match self.crossing {
+            Some(_) => "crossing",
+            None => self.trajectory.name(),
+        }
+    }
+
     /// Parses a run's command line (without the program name); a message on error.
     pub fn parse(args: &[String]) -> Result<Options, String> {
         let cli = Cli::try_parse_from(
@@ -538,6 +546,8 @@ mod tests {
     fn crossing_splits_the_team_into_two_formations() {
         let o = parse("--crossing 80 --robots 16").unwrap();
         assert_eq!(o.crossing, Some(Crossing { gap_m: 80.0 }));
+        assert_eq!(o.path_name(), "crossing");
+        assert_eq!(parse("--robots 4").unwrap().path_name(), "figure8");
         // Each formation of 8 gets the default formation for 8.
         assert_eq!(o.formation, Formation::default_for(8));
         assert_eq!(parse("--robots 4").unwrap().crossing, None);

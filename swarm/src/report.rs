@@ -486,7 +486,7 @@ pub fn build(inputs: &Inputs) -> Value {
             "settle_s": o.settle_s,
             "rate_mbps": o.rate_mbps,
             "scheduler": o.scheduler.as_str(),
-            "trajectory": o.trajectory.name(),
+            "trajectory": o.path_name(),
             "trajectory_scale": number(inputs.trajectory_scale, 3),
             "formation": o.formation.name(),
             "seed": o.seed,

@@ -701,7 +701,7 @@ impl<'a> Swarm<'a> {
             title: format!(
                 "covis-swarm: {} robots, {}, {} at {} Mbit/s, {} formation",
                 self.options.robots,
-                self.options.trajectory.name(),
+                self.options.path_name(),
                 self.options.scheduler.as_str(),
                 self.options.rate_mbps,
                 self.options.formation.name()
