@@ -216,8 +216,9 @@ pub(crate) fn parse_hub_frames(text: &str) -> std::collections::BTreeMap<u32, Hu
     out
 }
 
-/// Asks the hub at `hub` for its counters (one STATS, up to a second's wait) and returns
-/// its per-node frame counts; empty if it does not answer.
+/// Asks the hub at `hub` for its counters (one STATS, up to 200 ms of wait: it is asked from
+/// the real-time loop, and a live hub answers within a millisecond) and returns its per-node
+/// frame counts; empty if it does not answer.
 pub(crate) fn hub_frames(hub: SocketAddr) -> std::collections::BTreeMap<u32, HubFrames> {
     let ask = || -> std::io::Result<Option<String>> {
         let bind: SocketAddr = if hub.ip().is_loopback() {
@@ -226,10 +227,10 @@ pub(crate) fn hub_frames(hub: SocketAddr) -> std::collections::BTreeMap<u32, Hub
             "0.0.0.0:0".parse().expect("a socket address")
         };
         let socket = std::net::UdpSocket::bind(bind)?;
-        socket.set_read_timeout(Some(Duration::from_millis(250)))?;
+        socket.set_read_timeout(Some(Duration::from_millis(50)))?;
         socket.send_to(&covis_contract::air::Envelope::Stats.encode(), hub)?;
         let mut buf = vec![0u8; 65_536];
-        let deadline = monotonic_us() + 1_000_000;
+        let deadline = monotonic_us() + 200_000;
         while monotonic_us() < deadline {
             let Ok((len, _)) = socket.recv_from(&mut buf) else {
                 continue;
