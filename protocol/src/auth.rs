@@ -6,6 +6,15 @@
 //! datagram counter) followed by four zero bytes, so it never repeats as long as no
 //! (node id, boot epoch, counter) triple does; `docs/protocol.md` argues why.
 //!
+//! XChaCha20-Poly1305 is, by its definition, ChaCha20-Poly1305 (RFC 8439) under the
+//! subkey HChaCha20(key, nonce bytes 0..16) with the 12-byte nonce 0^4 || nonce bytes
+//! 16..24. The subkey's input is node id, boot epoch and the counter's upper half, so it
+//! changes once per sender and boot (and per 2^32 datagrams): each key keeps the subkeys it
+//! computed in a small fixed table, and the ChaCha20-Poly1305 under them is ring's (the
+//! hand-tuned assembly BoringSSL uses), three to four times faster than the portable Rust
+//! code. The test vectors and a cross-check against RustCrypto's `XChaCha20Poly1305`
+//! (`tests/vectors.rs`) hold it to the same construction.
+//!
 //! During a key rotation the sealer holds a next key beside the current one: it opens with
 //! either (at most two trials, the sender's last key first) and seals with the current one
 //! until promoted, then with the next; retiring makes the next key current
@@ -16,8 +25,8 @@
 
 use core::fmt;
 
-use chacha20poly1305::aead::inout::InOutBuf;
-use chacha20poly1305::{AeadInOut, KeyInit, Tag, XChaCha20Poly1305, XNonce};
+use chacha20::hchacha;
+use ring::aead::{Aad, LessSafeKey, Nonce, Tag, UnboundKey, CHACHA20_POLY1305};
 use sha2::{Digest, Sha256};
 
 use crate::wire::{be_u32, field, Header, CRC_LEN, HEADER_LEN, TAG_LEN};
@@ -252,20 +261,61 @@ impl fmt::Display for KeyError {
 
 impl std::error::Error for KeyError {}
 
-/// One key and its cipher.
+/// One key and the HChaCha20 subkeys computed under it.
 struct Keyed {
     key: SwarmKey,
     id: KeyId,
-    cipher: XChaCha20Poly1305,
+    subkeys: Box<[Option<Subkey>; SUBKEY_SLOTS]>,
+}
+
+/// Slots of a key's subkey table. Direct-mapped by node id, so its memory is fixed
+/// whatever arrives: a forged or new sender only evicts an entry, which costs one
+/// HChaCha20 (about 0.3 us) when its owner next arrives.
+const SUBKEY_SLOTS: usize = 64;
+
+/// Length of HChaCha20's input: the first 16 nonce bytes (node id, boot epoch, the
+/// counter's upper half).
+const SUBKEY_INPUT_LEN: usize = 16;
+
+/// One HChaCha20 subkey and the input it was computed from.
+#[derive(Clone, Copy)]
+struct Subkey {
+    input: [u8; SUBKEY_INPUT_LEN],
+    key: [u8; KEY_LEN],
 }
 
 impl Keyed {
     fn new(key: &SwarmKey) -> Keyed {
         Keyed {
-            cipher: XChaCha20Poly1305::new(&(*key.as_bytes()).into()),
+            subkeys: Box::new([None; SUBKEY_SLOTS]),
             id: key.id(),
             key: key.clone(),
         }
+    }
+
+    /// The ChaCha20-Poly1305 key and nonce that XChaCha20-Poly1305 under this key uses
+    /// for the datagram whose header starts `header` (at least [`HEADER_LEN`] bytes).
+    fn chacha(&mut self, header: &[u8]) -> Option<(LessSafeKey, Nonce)> {
+        let (input, tail) = header.get(field::NONCE)?.split_at(SUBKEY_INPUT_LEN);
+        let input: [u8; SUBKEY_INPUT_LEN] = input.try_into().ok()?;
+        let node = u32::from_be_bytes(input[..4].try_into().ok()?);
+        // Fibonacci hashing: node ids are often small and consecutive.
+        let shift = u32::BITS - SUBKEY_SLOTS.trailing_zeros();
+        let slot = &mut self.subkeys[(node.wrapping_mul(0x9E37_79B9) >> shift) as usize];
+        let subkey = match slot {
+            Some(cached) if cached.input == input => cached.key,
+            _ => {
+                let key: [u8; KEY_LEN] =
+                    hchacha::<chacha20::R20>(self.key.as_bytes().into(), &input.into()).into();
+                *slot = Some(Subkey { input, key });
+                key
+            }
+        };
+        // 0^4, then the XNonce's last 8 bytes: the counter's lower half and four zeros.
+        let mut nonce = [0u8; 12];
+        nonce[4..4 + tail.len()].copy_from_slice(tail);
+        let key = UnboundKey::new(&CHACHA20_POLY1305, &subkey).ok()?;
+        Some((LessSafeKey::new(key), Nonce::assume_unique_for_key(nonce)))
     }
 }
 
@@ -364,10 +414,10 @@ impl Sealer {
     }
 
     /// The key datagrams are sealed with.
-    fn sending(&self) -> Option<&Keyed> {
-        match (&self.next, self.send_next) {
+    fn sending(&mut self) -> Option<&mut Keyed> {
+        match (&mut self.next, self.send_next) {
             (Some(next), true) => Some(next),
-            _ => self.current.as_ref(),
+            _ => self.current.as_mut(),
         }
     }
 
@@ -383,7 +433,7 @@ impl Sealer {
     /// Protects a datagram whose header and plaintext body are already in
     /// `datagram[..HEADER_LEN + body_len]` and writes the trailer after them. Returns the
     /// datagram's length, or `None` if `datagram` has no room for the trailer.
-    pub(crate) fn seal(&self, datagram: &mut [u8], body_len: usize) -> Option<usize> {
+    pub(crate) fn seal(&mut self, datagram: &mut [u8], body_len: usize) -> Option<usize> {
         let end = HEADER_LEN + body_len;
         let total = end + self.trailer_len();
         let datagram = datagram.get_mut(..total)?;
@@ -391,11 +441,11 @@ impl Sealer {
             Some(keyed) => {
                 let (header, rest) = datagram.split_at_mut(HEADER_LEN);
                 let (body, trailer) = rest.split_at_mut(body_len);
-                let tag = keyed
-                    .cipher
-                    .encrypt_inout_detached(&nonce(header), header, body.into())
+                let (key, nonce) = keyed.chacha(header)?;
+                let tag = key
+                    .seal_in_place_separate_tag(nonce, Aad::from(&*header), body)
                     .ok()?;
-                trailer.copy_from_slice(&tag);
+                trailer.copy_from_slice(tag.as_ref());
             }
             None => {
                 let crc = crc32fast::hash(&datagram[..end]);
@@ -409,7 +459,7 @@ impl Sealer {
     /// decrypted into `scratch` when sealed, with the id of the key that opened it. The key
     /// `hint` (its sender's last) is tried first; at most two keys are tried.
     pub(crate) fn open<'a>(
-        &self,
+        &mut self,
         header: &Header,
         datagram: &'a [u8],
         scratch: &'a mut [u8],
@@ -424,28 +474,26 @@ impl Sealer {
             .filter(|&end| end >= HEADER_LEN)
             .ok_or(DropReason::Truncated)?;
         let (covered, trailer) = datagram.split_at(body_end);
-        let Some(current) = &self.current else {
+        let (aad, body) = covered.split_at(HEADER_LEN);
+        let Some(current) = &mut self.current else {
             let expected = be_u32(trailer);
             if crc32fast::hash(covered) != expected {
                 return Err(DropReason::BadChecksum);
             }
-            return Ok((&covered[HEADER_LEN..], None));
+            return Ok((body, None));
         };
-        let body = &covered[HEADER_LEN..];
-        let tag = Tag::try_from(trailer).map_err(|_| DropReason::Truncated)?;
+        let tag: [u8; TAG_LEN] = trailer.try_into().map_err(|_| DropReason::Truncated)?;
         let out = scratch.get_mut(..body.len()).ok_or(DropReason::Oversized)?;
-        let mut order = [Some(current), self.next.as_ref()];
-        if self.next.as_ref().map(|k| k.id) == hint {
+        let mut order = [Some(current), self.next.as_mut()];
+        if order[1].as_ref().map(|k| k.id) == hint {
             order.swap(0, 1);
         }
         for keyed in order.into_iter().flatten() {
-            let buf = InOutBuf::new(body, &mut *out).map_err(|_| DropReason::Oversized)?;
-            let opened = keyed.cipher.decrypt_inout_detached(
-                &nonce(covered),
-                &covered[..HEADER_LEN],
-                buf,
-                &tag,
-            );
+            let (key, nonce) = keyed.chacha(aad).ok_or(DropReason::Truncated)?;
+            // Opening works in place, and a failed trial leaves `out` unspecified.
+            out.copy_from_slice(body);
+            let opened =
+                key.open_in_place_separate_tag(nonce, Aad::from(aad), Tag::from(tag), out, 0..);
             if opened.is_ok() {
                 return Ok((&scratch[..body.len()], Some(keyed.id)));
             }
@@ -460,7 +508,7 @@ impl Sealer {
 /// for tools that craft them (test vectors, fuzz corpora, fault injectors).
 #[must_use]
 pub fn write_datagram(auth: &Auth, header: &Header, body: &[u8], out: &mut [u8]) -> Option<usize> {
-    let sealer = Sealer::new(auth);
+    let mut sealer = Sealer::new(auth);
     if header.sealed != sealer.seals() {
         return None;
     }
@@ -468,14 +516,6 @@ pub fn write_datagram(auth: &Auth, header: &Header, body: &[u8], out: &mut [u8])
     out.get_mut(HEADER_LEN..HEADER_LEN + body.len())?
         .copy_from_slice(body);
     sealer.seal(out, body.len())
-}
-
-/// The nonce for the datagram whose header starts `header`: node id, boot epoch and
-/// counter (bytes 8..28), then four zeros.
-fn nonce(header: &[u8]) -> XNonce {
-    let mut n = [0u8; 24];
-    n[..field::NONCE.len()].copy_from_slice(&header[field::NONCE]);
-    XNonce::from(n)
 }
 
 #[cfg(test)]
@@ -516,5 +556,63 @@ mod tests {
         assert!(!a.to_key_file().contains(&shown));
         // SHA-256 of "covis key id" and 32 bytes of 1, its first four bytes.
         assert_eq!(shown, "6875284c");
+    }
+
+    /// A datagram of `body_len` bytes from `node`, `epoch`, `counter`, sealed by `sealer`.
+    fn sealed(sealer: &mut Sealer, node: u32, epoch: u64, counter: u64, fill: u8) -> Vec<u8> {
+        let header = Header::sealed_beacon(node, epoch, counter);
+        let body_len = 40 + (counter % 1200) as usize;
+        let mut datagram = vec![fill; HEADER_LEN + body_len + TAG_LEN];
+        header.emit(&mut datagram).unwrap();
+        assert_eq!(sealer.seal(&mut datagram, body_len), Some(datagram.len()));
+        datagram
+    }
+
+    /// The same datagram opened by RustCrypto's XChaCha20-Poly1305, an independent
+    /// implementation of the construction: the plaintext body, or `None`.
+    fn reference_open(key: &SwarmKey, datagram: &[u8]) -> Option<Vec<u8>> {
+        use chacha20poly1305::{AeadInOut, KeyInit, XChaCha20Poly1305};
+        let cipher = XChaCha20Poly1305::new(&(*key.as_bytes()).into());
+        let mut nonce = [0u8; 24];
+        nonce[..20].copy_from_slice(&datagram[field::NONCE]);
+        let (covered, tag) = datagram.split_at(datagram.len() - TAG_LEN);
+        let mut body = covered[HEADER_LEN..].to_vec();
+        let tag = chacha20poly1305::Tag::try_from(tag).ok()?;
+        let aad = &covered[..HEADER_LEN];
+        cipher
+            .decrypt_inout_detached(&nonce.into(), aad, body.as_mut_slice().into(), &tag)
+            .ok()?;
+        Some(body)
+    }
+
+    #[test]
+    fn cached_subkeys_give_xchacha20_poly1305_for_any_sender_mix() {
+        // 200 senders (three times the table: they evict each other), two epochs each,
+        // counters on both sides of 2^32 (the subkey's input changes there), interleaved.
+        let key = SwarmKey::from_bytes(core::array::from_fn(|i| (i as u8).wrapping_mul(31)));
+        let auth = Auth::SwarmKey(key.clone());
+        let (mut tx, mut rx) = (Sealer::new(&auth), Sealer::new(&auth));
+        let mut state = 0x2545_F491_4F6C_DD1Du64;
+        for round in 0..4000u64 {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            let node = (state % 200) as u32 * 0x0101;
+            let epoch = (state >> 8) % 2;
+            let counter = (1u64 << 32) - 2 + (state >> 16) % 4 + round;
+            let datagram = sealed(&mut tx, node, epoch, counter, round as u8);
+            let body = reference_open(&key, &datagram).expect("the reference opens it");
+            assert!(body.iter().all(|&b| b == round as u8));
+            let header = Header::parse(&datagram).unwrap();
+            let mut scratch = [0u8; 2048];
+            let (opened, id) = rx.open(&header, &datagram, &mut scratch, None).unwrap();
+            assert_eq!((opened, id), (&body[..], Some(key.id())));
+            // Any flipped bit is refused, and refusing leaves the table correct.
+            let mut forged = datagram.clone();
+            forged[(state % datagram.len() as u64) as usize] ^= 1 << (round % 8);
+            let refused = Header::parse(&forged)
+                .map_or(true, |h| rx.open(&h, &forged, &mut scratch, None).is_err());
+            assert!(refused, "round {round}: a forged datagram opened");
+        }
     }
 }

@@ -268,23 +268,21 @@ impl Embedding {
     /// Whether every tensor value is finite: no f16 or f32 NaN or infinity (an exponent of
     /// all ones). A u8 tensor always is: its quantisation is checked finite when built.
     pub fn is_finite(&self) -> bool {
-        // An element is NaN or infinite exactly when its exponent bits are all ones. The
-        // little-endian high byte (f16) or two high bytes (f32) hold them; folding without
-        // an early exit lets the loop vectorise (this runs on every message sent and received).
-        let exponent_full = |chunk: &[u8], high: usize, mask: u16| {
-            let bits = u16::from_le_bytes([chunk[high - 1], chunk[high]]);
-            bits & mask == mask
+        let Some((lane, mask)) = exponent_mask(self.dtype) else {
+            return true;
         };
-        let any_full = |size: usize, mask: u16| {
-            self.tensor
-                .chunks_exact(size)
-                .fold(false, |any, v| any | exponent_full(v, size - 1, mask))
-        };
-        match self.dtype {
-            Dtype::F16 => !any_full(2, 0x7c00),
-            Dtype::F32 => !any_full(4, 0x7f80),
-            Dtype::U8 => true,
-        }
+        // This runs on every message sent and received, so eight bytes at a time: per
+        // lane, t = (bits & mask) ^ mask is zero exactly when the exponent is all ones, and
+        // (t - 1) & !t has the lane's top bit set exactly when t is zero (t's own top bit is
+        // clear, so no lane borrows unless a lane below it is zero: the answer is exact).
+        let spread = |x: u64| (0..8 / lane).fold(0u64, |w, i| w | x << (i * lane * 8));
+        let (mask_word, ones, tops) = (spread(mask), spread(1), spread(1 << (lane * 8 - 1)));
+        let (words, rest) = self.tensor.as_chunks::<8>();
+        let full = words.iter().fold(false, |any, word| {
+            let t = (u64::from_le_bytes(*word) & mask_word) ^ mask_word;
+            any | (t.wrapping_sub(ones) & !t & tops != 0)
+        });
+        !full && exponent_full_at(rest, lane, mask).is_none()
     }
 
     /// The index of the first NaN or infinite tensor value, if any (the slow path behind
@@ -293,14 +291,8 @@ impl Embedding {
         if self.is_finite() {
             return None;
         }
-        let (size, mask) = match self.dtype {
-            Dtype::F16 => (2, 0x7c00),
-            Dtype::F32 => (4, 0x7f80),
-            Dtype::U8 => return None,
-        };
-        self.tensor
-            .chunks_exact(size)
-            .position(|v| u16::from_le_bytes([v[size - 2], v[size - 1]]) & mask == mask)
+        let (lane, mask) = exponent_mask(self.dtype)?;
+        exponent_full_at(&self.tensor, lane, mask)
     }
 
     /// Length of the encoded message.
@@ -399,6 +391,25 @@ pub fn decode(bytes: &[u8]) -> Result<Embedding, DropReason> {
     })
 }
 
+/// An f16 or f32 tensor's lane size in bytes and the mask of its exponent bits (NaN or
+/// infinity: all of them set); `None` for u8, whose values are always finite.
+fn exponent_mask(dtype: Dtype) -> Option<(usize, u64)> {
+    match dtype {
+        Dtype::F16 => Some((2, 0x7c00)),
+        Dtype::F32 => Some((4, 0x7f80_0000)),
+        Dtype::U8 => None,
+    }
+}
+
+/// The index of the first little-endian `lane`-byte value in `bytes` whose `mask` bits are
+/// all set.
+fn exponent_full_at(bytes: &[u8], lane: usize, mask: u64) -> Option<usize> {
+    bytes.chunks_exact(lane).position(|v| {
+        let bits = v.iter().rev().fold(0u64, |w, &b| w << 8 | u64::from(b));
+        bits & mask == mask
+    })
+}
+
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
@@ -449,6 +460,47 @@ pub(crate) mod tests {
                 tensor_of(Dtype::F32, &min, at).is_finite(),
                 "f32 min at {at}"
             );
+        }
+    }
+
+    #[test]
+    fn the_word_at_a_time_check_agrees_with_each_value_on_its_own() {
+        // Every f16 bit pattern, and f32 patterns around the exponent's edges, at each
+        // position of a tensor whose length is not a multiple of eight bytes (so both the
+        // word loop and the remainder are exercised), among finite neighbours with high bits.
+        let check = |dtype: Dtype, value: &[u8], elements: usize, at: usize, finite: bool| {
+            let size = dtype.size();
+            let mut t: Vec<u8> = (0..elements * size)
+                .map(|i| 0x3b ^ (i as u8 & 0x83))
+                .collect();
+            t[at * size..(at + 1) * size].copy_from_slice(value);
+            let e = Embedding::new(
+                0,
+                0,
+                ModelId::new("m").unwrap(),
+                dtype,
+                elements as u16,
+                1,
+                Vec::new(),
+                t,
+            )
+            .unwrap();
+            assert_eq!(e.is_finite(), finite, "{dtype:?} {value:02x?} at {at}");
+            assert_eq!(e.first_non_finite(), (!finite).then_some(at));
+        };
+        for bits in 0..=u16::MAX {
+            let finite = bits & 0x7c00 != 0x7c00;
+            for at in [0, 3, 4] {
+                check(Dtype::F16, &bits.to_le_bytes(), 5, at, finite);
+            }
+        }
+        for exponent in [0u32, 1, 0xfe, 0xff] {
+            for low in [0u32, 1, 0x40_0000, 0x7f_ffff] {
+                let bits = exponent << 23 | low | (low & 1) << 31;
+                for at in [0, 1, 2] {
+                    check(Dtype::F32, &bits.to_le_bytes(), 3, at, exponent != 0xff);
+                }
+            }
         }
     }
 
