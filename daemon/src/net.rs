@@ -192,39 +192,30 @@ fn now() -> Instant {
     Instant::from_micros(sys::monotonic_us())
 }
 
-/// Most datagrams read per loop iteration before timers get a look in.
-const RECV_BATCH: usize = 64;
+/// Most `recvmmsg` batches read per loop iteration before timers get a look in
+/// (64 datagrams).
+const RECV_ROUNDS: usize = 4;
 /// The loop wakes at least this often (heartbeat, periodic work).
 const MAX_WAIT_NS: u64 = 100_000_000;
 
 impl Net {
     fn run(&mut self) {
-        let mut rbuf = vec![0u8; 70_000];
-        let mut tbuf = vec![0u8; self.ep.config().max_datagram_payload];
+        let max_payload = self.ep.config().max_datagram_payload;
+        let mut batch = sys::RecvBatch::new(self.transport.read_capacity(max_payload));
+        let mut tbuf = vec![0u8; max_payload];
         let mut next_periodic = sys::monotonic_us() + 1_000_000;
         let spin_ns = self.facts.spin_us * 1000;
         let mut released_by: Option<u64> = None;
         loop {
-            self.health
-                .heartbeat_us
-                .store(sys::monotonic_us(), Ordering::Relaxed);
             while let Ok(cmd) = self.commands.try_recv() {
                 if !self.command(cmd) {
                     return;
                 }
             }
-            for _ in 0..RECV_BATCH {
-                match self.transport.recv(&mut rbuf) {
-                    Ok(Received::Datagram(range)) => self.ep.handle_datagram(now(), &rbuf[range]),
-                    Ok(Received::BadEnvelope) => self.counters.bad_envelopes += 1,
-                    Ok(Received::Nothing) => break,
-                    Err(_) => {
-                        self.counters.recv_errors += 1;
-                        break;
-                    }
-                }
-            }
-            let t = now();
+            let t = self.receive(&mut batch);
+            self.health
+                .heartbeat_us
+                .store(t.as_micros(), Ordering::Relaxed);
             if self.ep.poll_timeout().is_some_and(|d| d <= t) {
                 self.ep.handle_timeout(t);
             }
@@ -233,7 +224,8 @@ impl Net {
             }
             self.transmit(&mut tbuf, released_by.take());
             self.drain_events();
-            let t_us = sys::monotonic_us();
+            // The periodic work does not need a fresher clock than this iteration's.
+            let t_us = t.as_micros();
             if t_us >= next_periodic {
                 next_periodic = t_us + 1_000_000;
                 self.periodic();
@@ -245,8 +237,7 @@ impl Net {
             let wake_ns = wake_us.saturating_mul(1000);
             if wake_ns > now_ns + spin_ns {
                 let timeout = (wake_ns - now_ns - spin_ns).min(MAX_WAIT_NS);
-                let mask =
-                    sys::wait_readable(&[self.transport.raw_fd(), self.waker.raw()], timeout);
+                let mask = sys::wait_readable([self.transport.raw_fd(), self.waker.raw()], timeout);
                 if mask & 2 != 0 {
                     self.waker.drain();
                 }
@@ -259,6 +250,33 @@ impl Net {
                 released_by = Some(wake_ns);
             }
         }
+    }
+
+    /// Reads and handles what the socket has waiting, up to [`RECV_ROUNDS`] batches, and
+    /// returns the time after the last. Every datagram of a batch is handed over with the
+    /// time it was read at: they waited in the socket together, and the time is what the
+    /// endpoint's reception and time-sync bookkeeping count from.
+    fn receive(&mut self, batch: &mut sys::RecvBatch) -> Instant {
+        for _ in 0..RECV_ROUNDS {
+            let read = match self.transport.recv_batch(batch) {
+                Ok(read) => read,
+                Err(_) => {
+                    self.counters.recv_errors += 1;
+                    break;
+                }
+            };
+            let t = now();
+            for (bytes, from) in batch.datagrams() {
+                match self.transport.classify(bytes, from) {
+                    Received::Datagram(range) => self.ep.handle_datagram(t, &bytes[range]),
+                    Received::BadEnvelope => self.counters.bad_envelopes += 1,
+                }
+            }
+            if read < sys::RECV_BATCH {
+                return t;
+            }
+        }
+        now()
     }
 
     /// Sends everything the endpoint has now. `released_by`: the deadline (ns) this

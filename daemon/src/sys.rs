@@ -1,9 +1,10 @@
 //! Thin wrappers over the Linux calls the daemon needs: the monotonic clock, randomness,
 //! precise waits (`ppoll` with nanosecond timeouts, a 1 ns timer slack, then a short spin),
-//! an eventfd to wake the network thread, and interface addresses.
+//! an eventfd to wake the network thread, batched receives (`recvmmsg`) and interface
+//! addresses.
 
 use std::io;
-use std::net::Ipv4Addr;
+use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4, SocketAddrV6};
 use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
 
 /// CLOCK_MONOTONIC: the clock every protocol [`covis_protocol::Instant`] of the daemon, and
@@ -35,28 +36,18 @@ pub fn set_realtime(priority: u8) -> io::Result<()> {
 
 /// Waits until `fds` are readable or `timeout_ns` have passed; returns the readable mask
 /// (bit i for `fds[i]`). Interruptions count as a timeout.
-pub fn wait_readable(fds: &[RawFd], timeout_ns: u64) -> u32 {
-    let mut pfds: Vec<libc::pollfd> = fds
-        .iter()
-        .map(|&fd| libc::pollfd {
-            fd,
-            events: libc::POLLIN,
-            revents: 0,
-        })
-        .collect();
+pub fn wait_readable<const N: usize>(fds: [RawFd; N], timeout_ns: u64) -> u32 {
+    let mut pfds = fds.map(|fd| libc::pollfd {
+        fd,
+        events: libc::POLLIN,
+        revents: 0,
+    });
     let ts = libc::timespec {
         tv_sec: (timeout_ns / 1_000_000_000) as libc::time_t,
         tv_nsec: (timeout_ns % 1_000_000_000) as libc::c_long,
     };
-    // SAFETY: `pfds` is a valid array of `pfds.len()` pollfds; `ts` is valid; no signal mask.
-    let n = unsafe {
-        libc::ppoll(
-            pfds.as_mut_ptr(),
-            pfds.len() as libc::nfds_t,
-            &ts,
-            std::ptr::null(),
-        )
-    };
+    // SAFETY: `pfds` is a valid array of N pollfds; `ts` is valid; no signal mask.
+    let n = unsafe { libc::ppoll(pfds.as_mut_ptr(), N as libc::nfds_t, &ts, std::ptr::null()) };
     if n <= 0 {
         return 0;
     }
@@ -64,6 +55,117 @@ pub fn wait_readable(fds: &[RawFd], timeout_ns: u64) -> u32 {
         .enumerate()
         .filter(|(_, p)| p.revents != 0)
         .fold(0, |m, (i, _)| m | (1 << i))
+}
+
+/// Most datagrams one [`RecvBatch::recv`] reads.
+pub const RECV_BATCH: usize = 16;
+
+/// Caller-owned buffers for up to [`RECV_BATCH`] datagrams read by one `recvmmsg` call,
+/// each up to a fixed capacity, with their sources. A datagram longer than the capacity
+/// is kept as its first capacity + 1 bytes (the extra byte zero): the caller's length
+/// check then refuses it as oversized instead of handing on a silently cut datagram.
+pub struct RecvBatch {
+    data: Vec<u8>,
+    slot_len: usize,
+    lens: [usize; RECV_BATCH],
+    sources: [Option<SocketAddr>; RECV_BATCH],
+    count: usize,
+}
+
+impl RecvBatch {
+    /// Buffers for datagrams of up to `capacity` bytes.
+    pub fn new(capacity: usize) -> RecvBatch {
+        let slot_len = capacity + 1;
+        RecvBatch {
+            data: vec![0; slot_len * RECV_BATCH],
+            slot_len,
+            lens: [0; RECV_BATCH],
+            sources: [None; RECV_BATCH],
+            count: 0,
+        }
+    }
+
+    /// Reads what `fd` (a non-blocking datagram socket) has waiting, at most
+    /// [`RECV_BATCH`] datagrams, replacing what the batch held; returns how many (0: none
+    /// waiting). Fewer than [`RECV_BATCH`] means the socket had no more at that moment.
+    pub fn recv(&mut self, fd: RawFd) -> io::Result<usize> {
+        self.count = 0;
+        // SAFETY: all-zero bytes are valid for these plain C structs.
+        let mut names: [libc::sockaddr_storage; RECV_BATCH] = unsafe { std::mem::zeroed() };
+        let mut iovecs: [libc::iovec; RECV_BATCH] = unsafe { std::mem::zeroed() };
+        let mut headers: [libc::mmsghdr; RECV_BATCH] = unsafe { std::mem::zeroed() };
+        // Each datagram may fill its slot but one byte, which tells a cut one.
+        for (i, chunk) in self.data.chunks_exact_mut(self.slot_len).enumerate() {
+            iovecs[i] = libc::iovec {
+                iov_base: chunk.as_mut_ptr().cast(),
+                iov_len: self.slot_len - 1,
+            };
+            let h = &mut headers[i].msg_hdr;
+            h.msg_name = (&mut names[i] as *mut libc::sockaddr_storage).cast();
+            h.msg_namelen = std::mem::size_of::<libc::sockaddr_storage>() as libc::socklen_t;
+            h.msg_iov = &mut iovecs[i];
+            h.msg_iovlen = 1;
+        }
+        // SAFETY: `headers` holds RECV_BATCH valid mmsghdrs whose name and iovec pointers
+        // point into `names`, `iovecs` and `self.data`, all alive and unaliased for the call.
+        let n = unsafe {
+            libc::recvmmsg(
+                fd,
+                headers.as_mut_ptr(),
+                RECV_BATCH as libc::c_uint,
+                libc::MSG_DONTWAIT,
+                std::ptr::null_mut(),
+            )
+        };
+        if n < 0 {
+            let e = io::Error::last_os_error();
+            return match e.kind() {
+                io::ErrorKind::WouldBlock | io::ErrorKind::Interrupted => Ok(0),
+                _ => Err(e),
+            };
+        }
+        for (i, h) in headers.iter().enumerate().take(n as usize) {
+            let cut = h.msg_hdr.msg_flags & libc::MSG_TRUNC != 0;
+            self.lens[i] = if cut {
+                self.data[(i + 1) * self.slot_len - 1] = 0;
+                self.slot_len
+            } else {
+                h.msg_len as usize
+            };
+            self.sources[i] = socket_addr(&names[i]);
+        }
+        self.count = n as usize;
+        Ok(self.count)
+    }
+
+    /// The datagrams of the last [`RecvBatch::recv`], in arrival order, with their sources.
+    pub fn datagrams(&self) -> impl Iterator<Item = (&[u8], Option<SocketAddr>)> + '_ {
+        (0..self.count).map(|i| {
+            let start = i * self.slot_len;
+            (&self.data[start..start + self.lens[i]], self.sources[i])
+        })
+    }
+}
+
+/// A socket address the kernel wrote, if it is IPv4 or IPv6.
+fn socket_addr(name: &libc::sockaddr_storage) -> Option<SocketAddr> {
+    let ptr = name as *const libc::sockaddr_storage;
+    match i32::from(name.ss_family) {
+        libc::AF_INET => {
+            // SAFETY: the family says the storage holds a sockaddr_in, which it can hold.
+            let a = unsafe { &*ptr.cast::<libc::sockaddr_in>() };
+            let ip = Ipv4Addr::from(u32::from_be(a.sin_addr.s_addr));
+            Some(SocketAddrV4::new(ip, u16::from_be(a.sin_port)).into())
+        }
+        libc::AF_INET6 => {
+            // SAFETY: as above, for sockaddr_in6.
+            let a = unsafe { &*ptr.cast::<libc::sockaddr_in6>() };
+            let ip = a.sin6_addr.s6_addr.into();
+            let port = u16::from_be(a.sin6_port);
+            Some(SocketAddrV6::new(ip, port, a.sin6_flowinfo, a.sin6_scope_id).into())
+        }
+        _ => None,
+    }
 }
 
 /// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns`: a timed wait until `spin_ns` before
@@ -271,6 +373,47 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_batch_reads_every_datagram_once_in_order_and_marks_the_oversized() {
+        let rx = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        rx.set_nonblocking(true).unwrap();
+        let tx = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let capacity = 100;
+        // 20 datagrams: more than a batch; one exactly the capacity, one a byte over.
+        let lens: Vec<usize> = (0..20).map(|i| [1 + i * 4, 100, 101][i % 7 % 3]).collect();
+        for (i, &len) in lens.iter().enumerate() {
+            tx.send_to(&vec![i as u8 + 1; len], rx.local_addr().unwrap())
+                .unwrap();
+        }
+        let mut batch = RecvBatch::new(capacity);
+        let mut seen = Vec::new();
+        let mut reads = Vec::new();
+        loop {
+            let n = batch.recv(rx.as_raw_fd()).unwrap();
+            reads.push(n);
+            for (bytes, from) in batch.datagrams() {
+                assert_eq!(from, Some(tx.local_addr().unwrap()));
+                seen.push(bytes.to_vec());
+            }
+            if n == 0 {
+                break;
+            }
+        }
+        assert_eq!(reads, [RECV_BATCH, 20 - RECV_BATCH, 0]);
+        assert_eq!(seen.len(), lens.len());
+        for (i, (bytes, &len)) in seen.iter().zip(&lens).enumerate() {
+            let fill = i as u8 + 1;
+            if len <= capacity {
+                assert_eq!(bytes, &vec![fill; len], "datagram {i}");
+            } else {
+                // Cut: its first `capacity` bytes and a zero, one longer than allowed.
+                assert_eq!(bytes.len(), capacity + 1, "datagram {i}");
+                assert!(bytes[..capacity].iter().all(|&b| b == fill));
+                assert_eq!(bytes[capacity], 0);
+            }
+        }
+    }
+
+    #[test]
     fn clock_randomness_and_loopback() {
         let a = monotonic_ns();
         let late = sleep_until_precise(a + 2_000_000, 200_000);
@@ -284,10 +427,10 @@ mod tests {
         assert!(!interface_exists("no-such-if0"));
         assert!(!interface_exists("l\0o"));
         let e = EventFd::new().unwrap();
-        assert_eq!(wait_readable(&[e.raw()], 1_000_000), 0);
+        assert_eq!(wait_readable([e.raw()], 1_000_000), 0);
         e.wake();
-        assert_eq!(wait_readable(&[e.raw()], 1_000_000), 1);
+        assert_eq!(wait_readable([e.raw()], 1_000_000), 1);
         e.drain();
-        assert_eq!(wait_readable(&[e.raw()], 0), 0);
+        assert_eq!(wait_readable([e.raw()], 0), 0);
     }
 }

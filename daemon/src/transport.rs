@@ -18,18 +18,16 @@ use socket2::{Domain, Protocol, Socket, Type};
 use crate::config::{Config, TransportKind};
 use crate::sys;
 
-/// What one [`Transport::recv`] found.
+/// What one datagram read by [`Transport::recv_batch`] is.
 #[derive(Clone, Debug, PartialEq, Eq)]
 #[must_use]
 pub enum Received {
-    /// A datagram, at this range of the buffer.
+    /// A covis datagram, at this range of what was read.
     Datagram(Range<usize>),
     /// On the air transport, anything but a DELIVER from the hub's address: another
     /// envelope, or any bytes from another socket (counted by the caller as
     /// `bad_envelopes`).
     BadEnvelope,
-    /// Nothing waiting.
-    Nothing,
 }
 
 /// The socket and where datagrams go.
@@ -187,19 +185,34 @@ impl Transport {
         }
     }
 
-    /// Receives one datagram into `buf`: where it lies in `buf`, a bad air envelope, or
-    /// nothing waiting; or the socket's error.
-    pub fn recv(&self, buf: &mut [u8]) -> io::Result<Received> {
-        match self.socket.recv_from(buf) {
-            Ok((len, _)) if self.kind != TransportKind::Air => Ok(Received::Datagram(0..len)),
-            // Only the hub delivers: any other local socket is a stranger.
-            Ok((_, from)) if from != self.dest => Ok(Received::BadEnvelope),
-            Ok((len, _)) => Ok(match Deliver::parse(&buf[..len]) {
-                Some(_) => Received::Datagram(DELIVER_HEADER_LEN..len),
-                None => Received::BadEnvelope,
-            }),
-            Err(e) if e.kind() == io::ErrorKind::WouldBlock => Ok(Received::Nothing),
-            Err(e) => Err(e),
+    /// The most bytes one read must hold for a covis datagram of `max_payload` bytes on
+    /// this transport (the air envelope's header included).
+    pub fn read_capacity(&self, max_payload: usize) -> usize {
+        match self.kind {
+            TransportKind::Air => DELIVER_HEADER_LEN + max_payload,
+            _ => max_payload,
+        }
+    }
+
+    /// Reads what is waiting into `batch` (see [`sys::RecvBatch::recv`]): how many
+    /// datagrams, 0 if none; or the socket's error. [`Transport::classify`] says what
+    /// each is.
+    pub fn recv_batch(&self, batch: &mut sys::RecvBatch) -> io::Result<usize> {
+        batch.recv(self.socket.as_raw_fd())
+    }
+
+    /// What a datagram read from `from` is.
+    pub fn classify(&self, read: &[u8], from: Option<SocketAddr>) -> Received {
+        if self.kind != TransportKind::Air {
+            return Received::Datagram(0..read.len());
+        }
+        // Only the hub delivers: any other local socket is a stranger.
+        if from != Some(self.dest) {
+            return Received::BadEnvelope;
+        }
+        match Deliver::parse(read) {
+            Some(_) => Received::Datagram(DELIVER_HEADER_LEN..read.len()),
+            None => Received::BadEnvelope,
         }
     }
 

@@ -229,7 +229,8 @@ fn hostile_bytes_are_counted_and_the_daemon_keeps_serving() {
     };
     let sent = 3000;
     for i in 0..sent {
-        let len = (rand() % 1500) as usize;
+        // Below any covis datagram's length limit: only the huge ones below are oversized.
+        let len = (rand() % 1200) as usize;
         let mut b: Vec<u8> = (0..len).map(|_| rand() as u8).collect();
         if i % 2 == 0 && len >= 8 {
             // A plausible header: magic, version 1, fragment kind, sealed.
@@ -240,6 +241,15 @@ fn hostile_bytes_are_counted_and_the_daemon_keeps_serving() {
             std::thread::sleep(Duration::from_millis(5));
         }
     }
+    // Datagrams far larger than any covis datagram, plausible headers and all: a batch read
+    // cuts them, and they must be counted oversized, not opened cut.
+    let huge = 20;
+    for len in (0..huge).map(|i| 3000 + i * 3000) {
+        let mut b = vec![0u8; len];
+        b[..5].copy_from_slice(&[0x43, 0x56, 1, 1, 1]);
+        s.send_to(&b, ("127.0.0.1", port)).unwrap();
+    }
+    let sent = sent + huge as u64;
     let st = eventually(Duration::from_secs(10), || {
         let st = d.status();
         (stat(&st, &["stats", "datagrams_received"]) >= sent).then_some(st)
@@ -254,6 +264,11 @@ fn hostile_bytes_are_counted_and_the_daemon_keeps_serving() {
         "{st:?}"
     );
     assert!(stat(&st, &["stats", "drops", "own_datagram"]) > 0, "{st:?}");
+    assert_eq!(
+        stat(&st, &["stats", "drops", "oversized"]),
+        huge as u64,
+        "{st:?}"
+    );
 }
 
 #[test]

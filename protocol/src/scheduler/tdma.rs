@@ -1267,6 +1267,7 @@ impl Scheduler for Tdma {
         schedule: Option<&ScheduleBlock>,
     ) {
         let max_parity = self.parity_max();
+        let before = self.peers.get(&peer).map(|p| (self.live(p, now), p.parity));
         let entry = self.peers.entry(peer).or_insert_with(|| PeerSchedule {
             slot: NO_SLOT,
             cycle_in_use: 0,
@@ -1289,10 +1290,17 @@ impl Scheduler for Tdma {
             entry.parity = Some(parity.min(max_parity));
         }
         Self::track_reception(entry, header.counter);
+        let unchanged = before == Some((true, entry.parity));
         // Heard directly now: what others report of it no longer counts as two hops away.
-        self.two_hop.remove(peer);
+        let was_two_hops = self.two_hop.remove(peer);
         if let Some(block) = schedule {
             self.use_schedule(now, peer, header, len, block);
+        } else if unchanged && !was_two_hops {
+            // A live peer's datagram without a schedule block (five in six of a message's)
+            // changes nothing the wake-up is computed from but that peer's lapse, which
+            // it only moves later: the wake-up may come early, never late, and is then
+            // recomputed. Recomputing it costs a pass over the peers per datagram.
+            return;
         }
         self.refresh_wakeup(now);
     }

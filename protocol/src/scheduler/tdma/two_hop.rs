@@ -55,8 +55,8 @@ impl TwoHop {
     }
 
     /// Forgets `node` (it is heard directly now).
-    pub(crate) fn remove(&mut self, node: NodeId) {
-        self.nodes.remove(&node);
+    pub(crate) fn remove(&mut self, node: NodeId) -> bool {
+        self.nodes.remove(&node).is_some()
     }
 
     /// Forgets every report that no longer holds at `now`, and those `via` peers for which
