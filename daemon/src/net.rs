@@ -253,12 +253,13 @@ impl Net {
     }
 
     /// Reads and handles what the socket has waiting, up to [`RECV_ROUNDS`] batches, and
-    /// returns the time after the last. Every datagram of a batch is handed over with the
-    /// time it was read at: they waited in the socket together, and the time is what the
-    /// endpoint's reception and time-sync bookkeeping count from.
+    /// returns the time after handling them. Every datagram of a batch is handed over with
+    /// the time it was read at: they waited in the socket together, and the time is what
+    /// the endpoint's reception and time-sync bookkeeping count from.
     fn receive(&mut self, batch: &mut sys::RecvBatch) -> Instant {
         for _ in 0..RECV_ROUNDS {
             let read = match self.transport.recv_batch(batch) {
+                Ok(0) => break,
                 Ok(read) => read,
                 Err(_) => {
                     self.counters.recv_errors += 1;
@@ -273,7 +274,7 @@ impl Net {
                 }
             }
             if read < sys::RECV_BATCH {
-                return t;
+                break;
             }
         }
         now()

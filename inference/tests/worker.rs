@@ -399,7 +399,14 @@ fn slow_bev_does_not_delay_poses() {
             }
         }
     }
-    let stats = worker.stats();
+    // The pose thread hands each run's BEV job over after its poses: wait (a loaded machine
+    // may lag) until every frame has either run or been superseded by the next.
+    let settled = Instant::now() + Duration::from_secs(5);
+    let mut stats = worker.stats();
+    while stats.bev_submitted + stats.own_superseded < frames && Instant::now() < settled {
+        std::thread::sleep(Duration::from_millis(5));
+        stats = worker.stats();
+    }
     // Every frame's pose (the tiny pose model takes well under 20 ms), far fewer grids.
     assert!(
         poses.len() as u64 >= frames - 2,
@@ -408,7 +415,13 @@ fn slow_bev_does_not_delay_poses() {
     );
     assert!(grids < frames / 4, "{grids} grids: {stats:?}");
     assert!(stats.bev_superseded > 0, "{stats:?}");
-    assert_eq!(stats.bev_submitted, frames);
+    // One BEV job per pose run: every frame not superseded before its run.
+    assert_eq!(stats.own_submitted, frames, "{stats:?}");
+    assert_eq!(
+        stats.bev_submitted,
+        frames - stats.own_superseded,
+        "{stats:?}"
+    );
 }
 
 #[test]

@@ -268,10 +268,10 @@ struct Keyed {
     subkeys: Box<[Option<Subkey>; SUBKEY_SLOTS]>,
 }
 
-/// Slots of a key's subkey table. Direct-mapped by node id, so its memory is fixed
-/// whatever arrives: a forged or new sender only evicts an entry, which costs one
-/// HChaCha20 (about 0.3 us) when its owner next arrives.
-const SUBKEY_SLOTS: usize = 64;
+/// Slots of a key's subkey table: sets of two chosen by node id, the most recently used
+/// first. Its memory is fixed whatever arrives (about 6 KiB): a forged or new sender only
+/// evicts an entry, which costs one HChaCha20 (about 0.3 us) when its owner next arrives.
+const SUBKEY_SLOTS: usize = 128;
 
 /// Length of HChaCha20's input: the first 16 nonce bytes (node id, boot epoch, the
 /// counter's upper half).
@@ -301,13 +301,22 @@ impl Keyed {
         let node = u32::from_be_bytes(input[..4].try_into().ok()?);
         // Fibonacci hashing: node ids are often small and consecutive.
         let shift = u32::BITS - SUBKEY_SLOTS.trailing_zeros();
-        let slot = &mut self.subkeys[(node.wrapping_mul(0x9E37_79B9) >> shift) as usize];
-        let subkey = match slot {
-            Some(cached) if cached.input == input => cached.key,
-            _ => {
+        let set = (node.wrapping_mul(0x9E37_79B9) >> shift) as usize & !1;
+        let ways = &mut self.subkeys[set..set + 2];
+        let subkey = match ways
+            .iter()
+            .position(|w| w.is_some_and(|w| w.input == input))
+        {
+            Some(0) => ways[0]?.key,
+            Some(_) => {
+                ways.swap(0, 1);
+                ways[0]?.key
+            }
+            None => {
                 let key: [u8; KEY_LEN] =
                     hchacha::<chacha20::R20>(self.key.as_bytes().into(), &input.into()).into();
-                *slot = Some(Subkey { input, key });
+                ways[1] = ways[0];
+                ways[0] = Some(Subkey { input, key });
                 key
             }
         };
@@ -489,7 +498,10 @@ impl Sealer {
             order.swap(0, 1);
         }
         for keyed in order.into_iter().flatten() {
-            let (key, nonce) = keyed.chacha(aad).ok_or(DropReason::Truncated)?;
+            // `aad` is a whole header, so this cannot fail; were it to, nothing opened.
+            let Some((key, nonce)) = keyed.chacha(aad) else {
+                return Err(DropReason::AuthFailed);
+            };
             // Opening works in place, and a failed trial leaves `out` unspecified.
             out.copy_from_slice(body);
             let opened =
@@ -587,7 +599,7 @@ mod tests {
 
     #[test]
     fn cached_subkeys_give_xchacha20_poly1305_for_any_sender_mix() {
-        // 200 senders (three times the table: they evict each other), two epochs each,
+        // 200 senders (more than the table holds: they evict each other), two epochs each,
         // counters on both sides of 2^32 (the subkey's input changes there), interleaved.
         let key = SwarmKey::from_bytes(core::array::from_fn(|i| (i as u8).wrapping_mul(31)));
         let auth = Auth::SwarmKey(key.clone());

@@ -229,8 +229,8 @@ fn hostile_bytes_are_counted_and_the_daemon_keeps_serving() {
     };
     let sent = 3000;
     for i in 0..sent {
-        // Below any covis datagram's length limit: only the huge ones below are oversized.
-        let len = (rand() % 1200) as usize;
+        // Up to the default limit of 1400 bytes: only the huge ones below are oversized.
+        let len = (rand() % 1401) as usize;
         let mut b: Vec<u8> = (0..len).map(|_| rand() as u8).collect();
         if i % 2 == 0 && len >= 8 {
             // A plausible header: magic, version 1, fragment kind, sealed.

@@ -579,7 +579,7 @@ impl Tdma {
     /// most [`listening_room`] of them (so that node ids which never hold a slot cannot
     /// stretch the cycle); not yet raised to S.
     fn needed_slots(&self, now: Instant) -> u16 {
-        let about_to_pick = LISTENING_COUNTS_FOR.max(Duration::from_micros(2 * self.last_cycle_us));
+        let about_to_pick = self.about_to_pick();
         let newcomer = |p: &PeerSchedule| {
             self.first_pick
                 .is_some_and(|at| p.first_heard > at + LISTENING_COUNTS_FOR)
@@ -597,6 +597,25 @@ impl Tdma {
         let beyond = self.two_hop_claims(now).count().min(2 * usize::from(held));
         let held = held.saturating_add(beyond as u16);
         held.saturating_add(listening.min(listening_room(held)))
+    }
+
+    /// How long after it is first heard a listening peer counts as about to pick.
+    fn about_to_pick(&self) -> Duration {
+        LISTENING_COUNTS_FOR.max(Duration::from_micros(2 * self.last_cycle_us))
+    }
+
+    /// The next time the cycle can change with no datagram heard: a report of a node two
+    /// hops away running out, or a listening peer no longer counting as about to pick
+    /// ([`Tdma::needed_slots`]). Later than `now`, or `None`.
+    fn next_cycle_change(&self, now: Instant) -> Option<Instant> {
+        let about_to_pick = self.about_to_pick();
+        let listening_ends = self
+            .peers
+            .values()
+            .filter(|p| p.slot == NO_SLOT && self.live(p, now))
+            .map(|p| p.first_heard + about_to_pick);
+        let reports_end = self.two_hop.current(now).map(|(_, r)| r.until);
+        listening_ends.chain(reports_end).filter(|&t| t > now).min()
     }
 
     /// F, the cycle in use: our count or the count at least two live slot holders announce
@@ -889,7 +908,11 @@ impl Tdma {
                 p.last_heard + Duration::from_micros(self.reservation_timeout_us(p.longest_cycle()))
             })
             .min();
-        self.wakeup = [next_slot, repick_at, lapse].into_iter().flatten().min();
+        let cycle_change = self.next_cycle_change(now);
+        self.wakeup = [next_slot, repick_at, lapse, cycle_change]
+            .into_iter()
+            .flatten()
+            .min();
     }
 
     fn time_sync(&mut self, now: Instant, peer: NodeId, len: usize, block: &ScheduleBlock) {
@@ -1299,7 +1322,8 @@ impl Scheduler for Tdma {
             // A live peer's datagram without a schedule block (five in six of a message's)
             // changes nothing the wake-up is computed from but that peer's lapse, which
             // it only moves later: the wake-up may come early, never late, and is then
-            // recomputed. Recomputing it costs a pass over the peers per datagram.
+            // recomputed. (What changes with time alone is a wake-up of its own:
+            // `next_cycle_change`.) Recomputing it costs passes over the peers.
             return;
         }
         self.refresh_wakeup(now);
