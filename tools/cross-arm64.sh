@@ -4,7 +4,8 @@
 # ELF, and packages it (tools/package.sh with --target ... --no-build, which checks the
 # .deb). Installs what is missing: gcc-aarch64-linux-gnu (apt-get, Debian/Ubuntu) and the
 # Rust target (rustup). The linker is set for this build only, through
-# CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_LINKER: host builds are unchanged.
+# CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_LINKER (and CC_aarch64_unknown_linux_gnu for the C and
+# assembly ring builds): host builds are unchanged.
 # docs/deployment.md, "ARM64 robots", has the steps and the time it takes.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -22,6 +23,8 @@ if ! rustup target list --installed | grep -qx "$target"; then
 fi
 
 export CARGO_TARGET_AARCH64_UNKNOWN_LINUX_GNU_LINKER=aarch64-linux-gnu-gcc
+# ring (the AEAD's assembly) is compiled by the cc crate: the same cross compiler.
+export CC_aarch64_unknown_linux_gnu=aarch64-linux-gnu-gcc
 nice cargo build --release --locked -p covisd --target "$target"
 bin="${CARGO_TARGET_DIR:-target}/$target/release/covisd"
 kind="$(file -b "$bin")"
