@@ -604,18 +604,27 @@ impl Tdma {
         LISTENING_COUNTS_FOR.max(Duration::from_micros(2 * self.last_cycle_us))
     }
 
-    /// The next time the cycle can change with no datagram heard: a report of a node two
-    /// hops away running out, or a listening peer no longer counting as about to pick
-    /// ([`Tdma::needed_slots`]). Later than `now`, or `None`.
-    fn next_cycle_change(&self, now: Instant) -> Option<Instant> {
+    /// The next time something the wake-up depends on changes with no datagram heard:
+    /// a live peer's reservation lapsing, a listening peer no longer counting as about to
+    /// pick ([`Tdma::needed_slots`]), or a report of a node two hops away running out.
+    /// Later than `now` (a live peer's lapse always is), or `None`. One pass over the
+    /// peers: this runs for every schedule block heard.
+    fn next_change(&self, now: Instant) -> Option<Instant> {
         let about_to_pick = self.about_to_pick();
-        let listening_ends = self
+        let peers = self
             .peers
             .values()
-            .filter(|p| p.slot == NO_SLOT && self.live(p, now))
-            .map(|p| p.first_heard + about_to_pick);
-        let reports_end = self.two_hop.current(now).map(|(_, r)| r.until);
-        listening_ends.chain(reports_end).filter(|&t| t > now).min()
+            .filter(|p| self.live(p, now))
+            .flat_map(|p| {
+                let timeout = self.reservation_timeout_us(p.longest_cycle());
+                let lapse = p.last_heard + Duration::from_micros(timeout);
+                let listening_ends = (p.slot == NO_SLOT)
+                    .then(|| p.first_heard + about_to_pick)
+                    .filter(|&t| t > now);
+                [Some(lapse), listening_ends]
+            });
+        let reports_end = self.two_hop.current(now).map(|(_, r)| Some(r.until));
+        peers.chain(reports_end).flatten().min()
     }
 
     /// F, the cycle in use: our count or the count at least two live slot holders announce
@@ -900,19 +909,8 @@ impl Tdma {
         let next_slot = self
             .own_instance(self.net(now), cycle)
             .map(|net| self.local(net).max(now));
-        let lapse = self
-            .peers
-            .values()
-            .filter(|p| self.live(p, now))
-            .map(|p| {
-                p.last_heard + Duration::from_micros(self.reservation_timeout_us(p.longest_cycle()))
-            })
-            .min();
-        let cycle_change = self.next_cycle_change(now);
-        self.wakeup = [next_slot, repick_at, lapse, cycle_change]
-            .into_iter()
-            .flatten()
-            .min();
+        let change = self.next_change(now);
+        self.wakeup = [next_slot, repick_at, change].into_iter().flatten().min();
     }
 
     fn time_sync(&mut self, now: Instant, peer: NodeId, len: usize, block: &ScheduleBlock) {
@@ -1323,7 +1321,7 @@ impl Scheduler for Tdma {
             // changes nothing the wake-up is computed from but that peer's lapse, which
             // it only moves later: the wake-up may come early, never late, and is then
             // recomputed. (What changes with time alone is a wake-up of its own:
-            // `next_cycle_change`.) Recomputing it costs passes over the peers.
+            // `next_change`.) Recomputing it costs passes over the peers.
             return;
         }
         self.refresh_wakeup(now);
