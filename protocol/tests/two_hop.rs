@@ -107,17 +107,29 @@ fn a_line_holds_slots_unique_within_two_hops_and_reuses_them_beyond() {
     assert!(status.iter().all(|s| s.state == SchedulerState::Active));
     assert_eq!(two_hop_conflicts(&status, radius), [], "radius {radius}");
     // A node hears at most 2 r others and has at most 4 r within two hops (fewer at the
-    // ends): its cycle is the power of two above that neighbourhood (with room for
-    // listeners), never the team's 28.
+    // ends). Its cycle is never longer than the power of two above that neighbourhood
+    // (with room for listeners), never the team's 28; and it is shorter wherever the
+    // node's slot number recurs nowhere within two hops in the shorter cycle (slots are
+    // reused within a two-hop neighbourhood by nodes four hops apart): here, at most half
+    // the nodes with a full two-hop neighbourhood need the longer cycle.
+    let (mut full, mut shorter) = (0, 0);
     for (i, s) in status.iter().enumerate() {
         let two_hop = ((i + 2 * radius).min(n - 1) + 1 - i.saturating_sub(2 * radius)) as u16;
         assert!(
-            s.cycle_slots >= two_hop && s.cycle_slots <= 2 * two_hop.next_power_of_two(),
+            s.cycle_slots <= 2 * two_hop.next_power_of_two(),
             "radius {radius}, node {i}: {s:?}"
         );
         assert!(s.cycle_slots < n as u16, "radius {radius}, node {i}: {s:?}");
         assert!(s.cycle_slots.is_power_of_two(), "{s:?}");
+        if usize::from(two_hop) == 4 * radius + 1 {
+            full += 1;
+            shorter += usize::from(s.cycle_slots < two_hop.next_power_of_two());
+        }
     }
+    assert!(
+        2 * shorter >= full,
+        "radius {radius}: {shorter} of {full} in shorter cycles"
+    );
     // Every node sends: at least one embedding per cycle in the last seconds.
     for (i, node) in team.nodes.iter().enumerate() {
         let sent = node.ep.stats().embeddings_sent;

@@ -12,11 +12,13 @@
 //!
 //! Across hops (this node or one of its peers knows of a node two hops away that it does
 //! not hear: [`SCHEDULE_FLAG_MULTI_HOP`]) every slot has the minimal length, so that the
-//! slot grid on network time is the same for every node, and F is rounded up to a power of
-//! two (at least the largest power of two <= S): a node's slot s recurs at every grid slot
-//! g = s (mod F), so two claims with different cycles meet only where their slots agree
-//! modulo the shorter cycle ([`two_hop::overlaps`]), and each node's cycle follows its own
-//! two-hop neighbourhood, not the team. A node in one collision domain never has a peer
+//! slot grid on network time is the same for every node, and cycles are powers of two (at
+//! least the largest power of two <= S, at most the count above rounded up): a node's slot
+//! number s recurs at every grid slot g = s (mod F), so two claims with different cycles
+//! meet only where their slots agree modulo the shorter cycle ([`two_hop::overlaps`]), and
+//! each node uses the shortest cycle in which its number meets no claim within two hops
+//! ([`two_hop::shortest_cycle`]): its cycle follows its own two-hop neighbourhood, not the
+//! team, and slot numbers repeat within it. A node in one collision domain never has a peer
 //! across hops within two hops of it (see `docs/scheduling.md`), so the two geometries
 //! never meet.
 //!
@@ -39,8 +41,10 @@
 //!   single peer's count stretches the cycle beyond the slot holders a node hears plus
 //!   those margins.
 //! - No node keeps a slot that overlaps a slot it hears announced, or one its peers report
-//!   for a node two hops away: the higher node id of the two yields. A node that hears two
-//!   peers with overlapping slots reports both first, flagged [`REPORT_FLAG_CONFLICT`].
+//!   for a node two hops away: across hops the shorter cycle of the two grows until they
+//!   part, and where they hold the same number in the longest cycle (no growth parts them)
+//!   the higher node id yields, as in one collision domain. A node that hears two peers
+//!   with overlapping slots reports both first, flagged [`REPORT_FLAG_CONFLICT`].
 //! - Nodes two hops away add at most twice the slot holders heard directly to the count, and
 //!   [`two_hop::MAX_TWO_HOP`] are remembered: a key holder's made-up reports are bounded.
 //! - A node that has not listened for at least one cycle holds no slot. Its [`Phase`] is
@@ -62,7 +66,7 @@ use crate::wire::{
 };
 use crate::{Instant, NodeId};
 use parity::{required_parity, ParityControl};
-use two_hop::{overlaps, Claim, TwoHop};
+use two_hop::{overlaps, shortest_cycle, Claim, TwoHop};
 
 /// Reception reports carried per message (peers in conflict first, then rotating through
 /// all peers heard). Nine keep the default message at five data fragments: the 110-byte
@@ -277,6 +281,12 @@ struct Sizing {
     slots_per_period: u16,
 }
 
+/// Across hops the shortest cycle: the largest power of two <= S, so that no node has more
+/// than two slots per camera period.
+fn hop_floor(sizing: Sizing) -> u16 {
+    sizing.slots_per_period.max(1).next_power_of_two()
+}
+
 pub(crate) struct Tdma {
     node_id: NodeId,
     rng: Rng,
@@ -427,8 +437,21 @@ impl Tdma {
         }
     }
 
+    /// The slot number held: the slot itself in one collision domain; across hops the
+    /// slot is this number modulo the cycle ([`Tdma::slot_in`]).
     fn slot(&self) -> Option<u16> {
         self.holding().map(|h| h.slot)
+    }
+
+    /// In one collision domain: whether the held slot lies beyond `cycle` (it shrank), so
+    /// that it never comes round. (Across hops every slot number has a slot in every cycle.)
+    fn beyond(&self, now: Instant, cycle: Cycle) -> bool {
+        self.slot().is_some_and(|s| s >= cycle.slots) && !self.multi_hop(now)
+    }
+
+    /// The slot held, in `cycle`.
+    fn slot_in(&self, cycle: Cycle) -> Option<u16> {
+        self.slot().map(|s| s % cycle.slots.max(1))
     }
 
     fn net(&self, now: Instant) -> u64 {
@@ -469,7 +492,7 @@ impl Tdma {
     }
 
     /// The claims of nodes two hops away that this node does not hear itself.
-    fn two_hop_claims(&self, now: Instant) -> impl Iterator<Item = (NodeId, Claim)> + '_ {
+    fn two_hop_claims(&self, now: Instant) -> impl Iterator<Item = (NodeId, Claim)> + Clone + '_ {
         self.two_hop
             .current(now)
             .filter(move |(id, _)| !self.live_peer(*id, now))
@@ -627,17 +650,14 @@ impl Tdma {
         peers.chain(reports_end).flatten().min()
     }
 
-    /// F, the cycle in use: our count or the count at least two live slot holders announce
+    /// The slots the cycle must have room for: our count or the count at least two live slot holders announce
     /// (the second largest), so that a growing team agrees within one cycle, and a
     /// shrinking one as soon as every count has dropped (all after the same reservation
     /// timeout). One holder's count alone is not taken (a key holder could announce any),
     /// and a corroborated one only up to the slots we need plus [`announced_margin`]: a peer
     /// may hear a holder or two we do not, never many more. The margin is on the slots we
     /// need, not on S: a cycle with spare slots in its camera period keeps its period.
-    ///
-    /// Across hops F is then rounded up to a power of two, at least the largest power of two
-    /// <= S (so no node has more than two slots per camera period), and every slot is minimal.
-    fn cycle(&self, now: Instant) -> Cycle {
+    fn wanted_slots(&self, now: Instant) -> u16 {
         let needed = self.needed_slots(now);
         let justified = needed.saturating_add(announced_margin(needed));
         let (mut largest, mut corroborated) = (0u16, 0u16);
@@ -652,21 +672,47 @@ impl Tdma {
                 corroborated = p.cycle_slots;
             }
         }
-        let wanted = needed.max(corroborated.min(justified));
+        needed.max(corroborated.min(justified))
+    }
+
+    /// Across hops: the longest cycle, the count of [`Tdma::wanted_slots`] rounded up to a
+    /// power of two, at least [`hop_floor`]. A node uses a shorter one where its slot
+    /// number allows ([`Tdma::cycle`]).
+    fn longest_hop_cycle(&self, now: Instant) -> u16 {
+        self.wanted_slots(now)
+            .max(hop_floor(self.sizing(now, true)))
+            .checked_next_power_of_two()
+            .map_or(MAX_CYCLE_SLOTS, |f| f.min(MAX_CYCLE_SLOTS))
+    }
+
+    /// The cycle in use. In one collision domain F = [`Tdma::wanted_slots`], at least S.
+    ///
+    /// Across hops every slot is minimal and F is the shortest power of two, from
+    /// [`hop_floor`] up to [`Tdma::longest_hop_cycle`], in which this node's slot number
+    /// overlaps no claim within two hops ([`shortest_cycle`]): each node sends as often as
+    /// its own two-hop neighbourhood leaves room for (the longest cycle while it holds no
+    /// slot, or when every cycle overlaps: then the conflict rule moves one of the two).
+    fn cycle(&self, now: Instant) -> Cycle {
         let multi_hop = self.multi_hop(now);
         let sizing = self.sizing(now, multi_hop);
         if multi_hop {
-            let floor = 1u16 << (15 - sizing.slots_per_period.leading_zeros());
-            let slots = wanted
-                .max(floor)
-                .checked_next_power_of_two()
-                .map_or(MAX_CYCLE_SLOTS, |f| f.min(MAX_CYCLE_SLOTS));
+            let longest = self.longest_hop_cycle(now);
+            let slots = self.slot().map_or(longest, |slot| {
+                {
+                    // Collected once: the search walks them once per cycle length tried.
+                    let claims: Vec<Claim> = self.claims(now).collect();
+                    shortest_cycle(slot, claims.iter().copied(), hop_floor(sizing), longest)
+                }
+                .unwrap_or(longest)
+            });
             Cycle {
                 slots,
                 slot_us: sizing.min_slot_us,
             }
         } else {
-            let slots = wanted.clamp(sizing.slots_per_period, MAX_CYCLE_SLOTS);
+            let slots = self
+                .wanted_slots(now)
+                .clamp(sizing.slots_per_period, MAX_CYCLE_SLOTS);
             Cycle {
                 slots,
                 slot_us: self.slot_us(sizing, slots),
@@ -687,7 +733,7 @@ impl Tdma {
     /// the current one while inside its first half, else the next.
     fn own_instance(&self, net: u64, cycle: Cycle) -> Option<u64> {
         let holding = self.holding()?;
-        let slot = holding.slot;
+        let slot = holding.slot % cycle.slots.max(1);
         let slot_us = cycle.slot_us;
         let cycle_us = cycle.us();
         let start = (net / cycle_us) * cycle_us + u64::from(slot) * slot_us;
@@ -705,13 +751,12 @@ impl Tdma {
 
     /// The slot claims within two hops: every live peer's and those reported for nodes two
     /// hops away.
-    fn claims(&self, now: Instant) -> Vec<Claim> {
+    fn claims(&self, now: Instant) -> impl Iterator<Item = Claim> + Clone + '_ {
         self.peers
             .values()
-            .filter(|p| self.live(p, now))
+            .filter(move |p| self.live(p, now))
             .map(PeerSchedule::claim)
             .chain(self.two_hop_claims(now).map(|(_, c)| c))
-            .collect()
     }
 
     /// Picks a slot at random among those that overlap no claim within two hops (SOTDMA
@@ -722,15 +767,16 @@ impl Tdma {
         let cycle = self.cycle(now);
         let cycle_slots = cycle.slots;
         let multi_hop = self.multi_hop(now);
-        let taken = self.claims(now);
-        let mut free: Vec<u16> = (0..cycle_slots)
-            .filter(|&s| {
-                Some(s) != self.slot()
-                    && !taken
-                        .iter()
-                        .any(|&c| overlaps(multi_hop, (s, cycle_slots), c))
-            })
-            .collect();
+        let taken: Vec<Claim> = self.claims(now).collect();
+        let mut free: Vec<u16> = if multi_hop {
+            self.roomiest_slots(now, &taken)
+        } else {
+            (0..cycle_slots)
+                .filter(|&s| {
+                    Some(s) != self.slot() && !taken.iter().any(|&c| overlaps(false, (s, 0), c))
+                })
+                .collect()
+        };
         // Freshness: while the cycle is one camera period, prefer the slots that start
         // soonest after our camera frames, so an embedding waits as little as possible;
         // pick at random among the best third of the free slots, so that nodes with similar
@@ -765,6 +811,45 @@ impl Tdma {
         });
         self.last_schedule_change = now;
         self.slot_picks += 1;
+    }
+
+    /// Across hops: the slot numbers below the longest cycle this node may use that
+    /// overlap no claim within two hops, and among them those that allow the shortest
+    /// cycle (so the fastest rate; [`shortest_cycle`]). Empty when every slot number
+    /// overlaps a claim.
+    fn roomiest_slots(&self, now: Instant, taken: &[Claim]) -> Vec<u16> {
+        let floor = hop_floor(self.sizing(now, true));
+        let longest = self.longest_hop_cycle(now);
+        // Rank: the shortest cycle the slot number allows; else (it overlaps a claim
+        // of a shorter cycle even in the longest, which that cycle must grow to end)
+        // after every such slot number, fewer overlaps first.
+        let rank = |slot: u16| {
+            shortest_cycle(slot, taken.iter().copied(), floor, longest).map_or_else(
+                || {
+                    let mine = (slot, longest);
+                    let n = taken.iter().filter(|&&c| overlaps(true, mine, c)).count();
+                    usize::from(longest) + n
+                },
+                usize::from,
+            )
+        };
+        let mut best = (usize::MAX, Vec::new());
+        for slot in (0..longest).filter(|&s| Some(s) != self.slot()) {
+            // The same slot number in the longest cycle: only a move would end it.
+            if taken
+                .iter()
+                .any(|&(s, _)| s != NO_SLOT && s % longest == slot)
+            {
+                continue;
+            }
+            let r = rank(slot);
+            if r < best.0 {
+                best = (r, vec![slot]);
+            } else if r == best.0 {
+                best.1.push(slot);
+            }
+        }
+        best.1
     }
 
     /// Records a conflict with `peer`; the node with the higher id yields after a random
@@ -899,7 +984,7 @@ impl Tdma {
         };
         let cycle = self.cycle(now);
         self.last_cycle_us = cycle.us();
-        if self.slot().is_some_and(|s| s >= cycle.slots) {
+        if self.beyond(now, cycle) {
             // The cycle shrank under our slot without a lapse to wake us (reports of nodes
             // two hops away ran out, or the geometry changed): that slot never comes round,
             // and a wake-up computed from it moves ahead with every datagram heard. Move now.
@@ -1053,15 +1138,11 @@ impl Tdma {
         let relayed_conflict = self.learn_two_hop(now, peer, block);
         // Conflicts: a peer announcing a slot that overlaps ours, or starting a message (its
         // first fragment) inside our slot, or a node two hops away holding one.
-        let Some(mine) = self.slot() else {
+        let cycle = self.cycle(now);
+        let Some(mine) = self.slot_in(cycle) else {
             return;
         };
-        let cycle = self.cycle(now);
-        let announced = overlaps(
-            self.multi_hop(now),
-            (mine, cycle.slots),
-            (sane(block.slot), block.cycle_in_use),
-        );
+        let announced = self.collides(now, (sane(block.slot), block.cycle_in_use));
         let net = self.net(now);
         let my_start = (net / cycle.us()) * cycle.us() + u64::from(mine) * cycle.slot_us;
         let starts_in_mine = header.kind == Kind::EmbeddingFragment
@@ -1102,13 +1183,26 @@ impl Tdma {
             relayed.push((node, (r.slot, r.cycle_slots)));
         }
         // Reported nodes were just learnt: the geometry is the one across hops now.
-        let mine = (self.slot()?, self.cycle(now).slots);
-        let multi_hop = self.multi_hop(now);
         relayed
             .into_iter()
-            .filter(|&(_, claim)| overlaps(multi_hop, mine, claim))
+            .filter(|&(_, claim)| self.collides(now, claim))
             .map(|(node, _)| node)
             .min()
+    }
+
+    /// Whether our slot and `claim` overlap in a way only a move resolves. In one
+    /// collision domain: the same slot. Across hops: the same slot number in the longest
+    /// cycle we may use; where they differ there, the shorter cycle of the two grows until
+    /// they no longer overlap ([`Tdma::cycle`]), so neither moves.
+    fn collides(&self, now: Instant, claim: Claim) -> bool {
+        let Some(slot) = self.slot() else {
+            return false;
+        };
+        if !self.multi_hop(now) {
+            return overlaps(false, (slot, 0), claim);
+        }
+        let longest = self.longest_hop_cycle(now);
+        overlaps(true, (slot, longest), (claim.0, longest))
     }
 
     /// The live peers whose slot claims overlap another live peer's, in id order: they may
@@ -1230,6 +1324,8 @@ impl Scheduler for Tdma {
             return false;
         }
         let cycle = self.cycle(now);
+        // Across hops the slot number itself: receivers take every grid slot equal to it
+        // modulo the cycle, and learn from it which cycle would separate us.
         let slot = self.slot().unwrap_or(NO_SLOT);
         block.network_time_us = self.net(now);
         block.slot = slot;
@@ -1355,7 +1451,7 @@ impl Scheduler for Tdma {
         {
             self.pick_slot(now);
         }
-        if self.slot().is_some_and(|s| s >= self.cycle(now).slots) {
+        if self.beyond(now, self.cycle(now)) {
             // The cycle shrank (a peer left): move into a free slot.
             self.pick_slot(now);
         }
@@ -1372,7 +1468,7 @@ impl Scheduler for Tdma {
                 Phase::Listening { .. } => SchedulerState::Listening,
                 Phase::Holding(_) => SchedulerState::Active,
             },
-            slot: self.slot(),
+            slot: self.slot_in(cycle),
             cycle_slots: cycle.slots,
             slot_us: cycle.slot_us,
             rate_hz: self.rate_fraction * 1e6 / cycle.us() as f64,

@@ -66,7 +66,7 @@ impl TwoHop {
     }
 
     /// The reports that hold at `now`, with their node ids.
-    pub(crate) fn current(&self, now: Instant) -> impl Iterator<Item = (NodeId, &Relayed)> {
+    pub(crate) fn current(&self, now: Instant) -> impl Iterator<Item = (NodeId, &Relayed)> + Clone {
         self.nodes
             .iter()
             .filter(move |(_, r)| r.until > now)
@@ -99,9 +99,57 @@ pub(crate) fn overlaps(multi_hop: bool, a: Claim, b: Claim) -> bool {
     a.0 % m == b.0 % m
 }
 
+/// Across hops: the shortest cycle, a power of two from `floor` up to `cap`, in which a
+/// node holding slot number `slot` (its slot is `slot` mod the cycle) overlaps none of
+/// `claims`; `None` when it overlaps one even in a cycle of `cap` slots.
+///
+/// Why this is safe when neighbours shorten their cycles at the same moment: two claims
+/// overlap iff their slots agree modulo the shorter cycle, and each node checks its
+/// shorter cycle against the other's claim as it last heard it, whose cycle is at least
+/// the other's new one or is itself checked by the other; slots that differ modulo a
+/// cycle differ modulo every multiple of it.
+pub(crate) fn shortest_cycle(
+    slot: u16,
+    claims: impl Iterator<Item = Claim> + Clone,
+    floor: u16,
+    cap: u16,
+) -> Option<u16> {
+    let mut cycle = floor.clamp(1, cap.max(1));
+    loop {
+        let mine = (slot % cycle, cycle);
+        if !claims.clone().any(|c| overlaps(true, mine, c)) {
+            return Some(cycle);
+        }
+        if cycle >= cap {
+            return None;
+        }
+        cycle = (cycle * 2).min(cap);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_slot_number_takes_the_shortest_cycle_in_which_it_overlaps_no_claim() {
+        assert_eq!(shortest_cycle(3, [].into_iter(), 4, 32), Some(4));
+        // 11 is slot 3 in cycles of 4 and 8, both of which meet (3, 16); in 16 it is 11.
+        assert_eq!(shortest_cycle(11, [(3, 16)].into_iter(), 4, 32), Some(16));
+        // (3, 8) holds every grid slot 11 could have in any cycle of 8 or more.
+        assert_eq!(shortest_cycle(11, [(3, 8)].into_iter(), 4, 32), None);
+        // (5, 8) meets slot 1 of a cycle of 4; (3, 16) meets neither 1 of 4 nor 1 of 8.
+        assert_eq!(
+            shortest_cycle(1, [(3, 16), (5, 8)].into_iter(), 4, 32),
+            Some(8)
+        );
+        // A claim without a known cycle is compared slot for slot, in each cycle tried.
+        assert_eq!(shortest_cycle(6, [(2, 0)].into_iter(), 4, 32), Some(8));
+        assert_eq!(shortest_cycle(2, [(2, 0)].into_iter(), 4, 32), None);
+        // The longest cycle bounds the search, even below the floor.
+        assert_eq!(shortest_cycle(5, [].into_iter(), 8, 4), Some(4));
+        assert_eq!(shortest_cycle(1, [(1, 4)].into_iter(), 4, 4), None);
+    }
 
     #[test]
     fn claims_overlap_on_the_grid_modulo_the_shorter_cycle() {
