@@ -13,9 +13,10 @@ use crate::channel::{GilbertElliott, LossConfig, Propagation};
 use crate::medium::MediumConfig;
 use crate::phy::{Band, ChannelAccess, Phy, Rate};
 
-/// The medium options: `--rate-mbps`, `--band`, `--access`, `--propagation`, `--queue`, and
-/// the loss options ([`LossArgs`]). An option left out keeps the base configuration's value,
-/// except the band (5 GHz unless given; 2.4 GHz for DSSS) and the loss (none unless given).
+/// The medium options: `--rate-mbps`, `--band`, `--access`, `--propagation`, `--queue`,
+/// `--interference`, and the loss options ([`LossArgs`]). An option left out keeps the base
+/// configuration's value, except the band (5 GHz unless given; 2.4 GHz for DSSS) and the
+/// loss (none unless given).
 #[derive(Clone, Debug, Default, PartialEq, Args)]
 pub struct MediumArgs {
     /// 802.11 multicast rate, Mbit/s: 1 (802.11b DSSS, at 2.4 GHz) or 6, 9, 12, 18, 24, 36,
@@ -34,9 +35,22 @@ pub struct MediumArgs {
     /// Transmit queue per node, datagrams
     #[arg(long, value_name = "N")]
     pub queue: Option<usize>,
+    /// Which frames interfere at a receiver: all (the model), or only those it could detect
+    /// (a diagnostic: what frames too weak to detect cost) [default: all]
+    #[arg(long, value_enum, value_name = "FRAMES")]
+    pub interference: Option<InterferenceArg>,
     /// Random loss.
     #[command(flatten)]
     pub loss: LossArgs,
+}
+
+/// `--interference`'s values.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum InterferenceArg {
+    /// Every frame on the air adds its power at every receiver.
+    All,
+    /// Only frames at or above the receiver's preamble-detection power add theirs.
+    Detected,
 }
 
 /// `--propagation`'s values.
@@ -68,6 +82,11 @@ impl MediumArgs {
             Some(PropagationArg::Indoor) => Propagation::indoor_5ghz(),
         };
         base.queue_capacity = self.queue.unwrap_or(base.queue_capacity);
+        base.receiver.interference_floor_dbm = match self.interference {
+            None => base.receiver.interference_floor_dbm,
+            Some(InterferenceArg::All) => f64::NEG_INFINITY,
+            Some(InterferenceArg::Detected) => base.receiver.detect_dbm,
+        };
         base.loss = self.loss.config();
         base
     }
@@ -207,6 +226,9 @@ mod tests {
             (m.propagation, m.queue_capacity),
             (Propagation::indoor_5ghz(), 3)
         );
+        let m = parse("--interference detected").unwrap();
+        let m = m.config(MediumConfig::default());
+        assert_eq!(m.receiver.interference_floor_dbm, m.receiver.detect_dbm);
     }
 
     #[test]

@@ -63,6 +63,11 @@ pub struct Receiver {
     pub capture_window_us: u64,
     /// Time from a frame's start until other stations sense it (aCCATime), microseconds.
     pub cca_delay_us: u64,
+    /// Frames weaker than this at a receiver add no interference there, dBm. A diagnostic,
+    /// not a radio: it measures what the frames a receiver cannot even detect cost it
+    /// (`covis-sim sweep --interference-floor-dbm`). Default: minus infinity, every frame
+    /// interferes.
+    pub interference_floor_dbm: f64,
 }
 
 impl Default for Receiver {
@@ -74,6 +79,7 @@ impl Default for Receiver {
             capture_db: 5.0,
             capture_window_us: 16,
             cca_delay_us: 4,
+            interference_floor_dbm: f64::NEG_INFINITY,
         }
     }
 }
@@ -235,7 +241,8 @@ struct ActiveTx {
     payload: Arc<[u8]>,
     sensed_by: Vec<u32>,
     collided: bool,
-    /// Its power at each station, mW, as it started (by station index).
+    /// Its power at each station as it started, mW (by station index), as interference
+    /// counts it there: 0 where it is below the receiver's interference floor.
     rx_mw: Vec<f64>,
 }
 
@@ -689,7 +696,17 @@ impl Medium {
             self.busy_since = now;
         }
         let n = self.stations.len();
-        let rx_mw = self.rx_mw[s * n..(s + 1) * n].to_vec();
+        // The power each receiver counts as interference from this frame.
+        let floor = self.config.receiver.interference_floor_dbm;
+        let rx_mw: Vec<f64> = (s * n..(s + 1) * n)
+            .map(|k| {
+                if self.rx_dbm[k] >= floor {
+                    self.rx_mw[k]
+                } else {
+                    0.0
+                }
+            })
+            .collect();
         for (total, p) in self.on_air_mw.iter_mut().zip(&rx_mw) {
             *total += p;
         }
@@ -987,6 +1004,31 @@ mod tests {
             m.submit(at(1000), c, &[0u8; 1253]);
             let at_b = drain(&mut m).iter().filter(|d| d.to == b).count();
             assert_eq!(at_b, expect, "C at {c_x} m");
+        }
+    }
+
+    #[test]
+    fn frames_too_weak_to_detect_still_interfere_unless_the_floor_leaves_them_out() {
+        // R hears A at 45 m (-80 dBm, an in-range link on its own); C, 75 m from R on the
+        // other side, arrives there at about -87 dBm, below detection, and is 120 m from A,
+        // so A does not defer to it. Its power alone sinks A's frame at R; left out, A's
+        // frame arrives.
+        for (floor, expect) in [(f64::NEG_INFINITY, 0), (-82.0, 1)] {
+            let mut config = quiet(flat());
+            config.receiver.interference_floor_dbm = floor;
+            let mut m = Medium::new(config, 1);
+            let r = m.add_station(Position::new(0.0, 0.0));
+            let a = m.add_station(Position::new(-45.0, 0.0));
+            let c = m.add_station(Position::new(75.0, 0.0));
+            assert!(m.link_dbm(c, r).is_some_and(|p| p < -82.0));
+            assert!(m.link_dbm(a, r).is_some_and(|p| p > -82.0));
+            m.submit(at(0), a, &[1u8; 1253]);
+            m.submit(at(100), c, &[2u8; 1253]);
+            let from_a = drain(&mut m)
+                .iter()
+                .filter(|d| d.to == r && d.payload[0] == 1)
+                .count();
+            assert_eq!(from_a, expect, "floor {floor} dBm");
         }
     }
 

@@ -237,6 +237,9 @@ pub struct Report {
     pub efficiency: f64,
     /// The channel access the frames were sent with (`dcf`, `vo`, `vi`, `be`, `bk`).
     pub access: String,
+    /// Frames weaker than this at a receiver added no interference there, dBm (minus
+    /// infinity, `null` in JSON: every frame interfered; `covis-sim sweep --interference`).
+    pub interference_floor_dbm: f64,
     /// The element type of the embeddings sent.
     pub dtype: Dtype,
     /// C_phys: embeddings per second the channel carries, data datagrams only.
@@ -1167,6 +1170,7 @@ impl Sim {
             goodput_per_s: goodput,
             efficiency: goodput / bound.bound,
             access: config.medium.phy.access.as_str().to_string(),
+            interference_floor_dbm: config.medium.receiver.interference_floor_dbm,
             dtype: config.dtype,
             capacity_phys_per_s: bound.capacity_phys,
             bound_phys_per_s: bound.bound_phys,

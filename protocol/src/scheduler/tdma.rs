@@ -685,6 +685,24 @@ impl Tdma {
             .map_or(MAX_CYCLE_SLOTS, |f| f.min(MAX_CYCLE_SLOTS))
     }
 
+    /// Across hops: the shortest cycle this node may use, [`hop_floor`] or the power of two
+    /// above the slot holders it hears and itself if more (at most `longest`). Those nodes
+    /// are all within two hops of each other, so no two of them may share a grid slot: in a
+    /// shorter cycle this node would take more than its share of its own neighbourhood, and
+    /// a neighbour hemmed in by such cycles would find room only in a far longer one.
+    fn shortest_hop_cycle(&self, now: Instant, longest: u16) -> u16 {
+        let heard = self
+            .peers
+            .values()
+            .filter(|p| p.slot != NO_SLOT && self.live(p, now))
+            .count();
+        let share = u16::try_from(heard + 1)
+            .unwrap_or(u16::MAX)
+            .checked_next_power_of_two()
+            .unwrap_or(MAX_CYCLE_SLOTS);
+        share.max(hop_floor(self.sizing(now, true))).min(longest)
+    }
+
     /// The cycle in use. In one collision domain F = [`Tdma::wanted_slots`], at least S.
     ///
     /// Across hops every slot is minimal and F is the shortest power of two, from
@@ -698,12 +716,10 @@ impl Tdma {
         if multi_hop {
             let longest = self.longest_hop_cycle(now);
             let slots = self.slot().map_or(longest, |slot| {
-                {
-                    // Collected once: the search walks them once per cycle length tried.
-                    let claims: Vec<Claim> = self.claims(now).collect();
-                    shortest_cycle(slot, claims.iter().copied(), hop_floor(sizing), longest)
-                }
-                .unwrap_or(longest)
+                // Collected once: the search walks them once per cycle length tried.
+                let claims: Vec<Claim> = self.claims(now).collect();
+                let shortest = self.shortest_hop_cycle(now, longest);
+                shortest_cycle(slot, claims.iter().copied(), shortest, longest).unwrap_or(longest)
             });
             Cycle {
                 slots,
@@ -818,8 +834,8 @@ impl Tdma {
     /// cycle (so the fastest rate; [`shortest_cycle`]). Empty when every slot number
     /// overlaps a claim.
     fn roomiest_slots(&self, now: Instant, taken: &[Claim]) -> Vec<u16> {
-        let floor = hop_floor(self.sizing(now, true));
         let longest = self.longest_hop_cycle(now);
+        let floor = self.shortest_hop_cycle(now, longest);
         // Rank: the shortest cycle the slot number allows; else (it overlaps a claim
         // of a shorter cycle even in the longest, which that cycle must grow to end)
         // after every such slot number, fewer overlaps first.
