@@ -1158,7 +1158,7 @@ impl Tdma {
         let Some(mine) = self.slot_in(cycle) else {
             return;
         };
-        let announced = self.collides(now, (sane(block.slot), block.cycle_in_use));
+        let announced = self.collides(now)((sane(block.slot), block.cycle_in_use));
         let net = self.net(now);
         let my_start = (net / cycle.us()) * cycle.us() + u64::from(mine) * cycle.slot_us;
         let starts_in_mine = header.kind == Kind::EmbeddingFragment
@@ -1199,26 +1199,27 @@ impl Tdma {
             relayed.push((node, (r.slot, r.cycle_slots)));
         }
         // Reported nodes were just learnt: the geometry is the one across hops now.
+        let collides = self.collides(now);
         relayed
             .into_iter()
-            .filter(|&(_, claim)| self.collides(now, claim))
+            .filter(|&(_, claim)| collides(claim))
             .map(|(node, _)| node)
             .min()
     }
 
-    /// Whether our slot and `claim` overlap in a way only a move resolves. In one
+    /// Whether our slot and a claim overlap in a way only a move resolves. In one
     /// collision domain: the same slot. Across hops: the same slot number in the longest
     /// cycle we may use; where they differ there, the shorter cycle of the two grows until
-    /// they no longer overlap ([`Tdma::cycle`]), so neither moves.
-    fn collides(&self, now: Instant, claim: Claim) -> bool {
-        let Some(slot) = self.slot() else {
-            return false;
-        };
-        if !self.multi_hop(now) {
-            return overlaps(false, (slot, 0), claim);
+    /// they no longer overlap ([`Tdma::cycle`]), so neither moves. (A test built once, for
+    /// the claims of one block.)
+    fn collides(&self, now: Instant) -> impl Fn(Claim) -> bool {
+        let slot = self.slot();
+        let longest = self.multi_hop(now).then(|| self.longest_hop_cycle(now));
+        move |claim| match (slot, longest) {
+            (None, _) => false,
+            (Some(s), None) => overlaps(false, (s, 0), claim),
+            (Some(s), Some(l)) => overlaps(true, (s, l), (claim.0, l)),
         }
-        let longest = self.longest_hop_cycle(now);
-        overlaps(true, (slot, longest), (claim.0, longest))
     }
 
     /// The live peers whose slot claims overlap another live peer's, in id order: they may
