@@ -84,15 +84,23 @@ fn line(
 
 #[test]
 fn a_line_holds_slots_unique_within_two_hops_and_reuses_them_beyond() {
-    // Each node hears the two nearest on either side: it can tell a corroborated time
-    // from one peer's (docs/scheduling.md: a chain where each node hears one node each
-    // side never corroborates, and only slews). Clocks start up to 1000 s apart; the line
-    // agrees within about 600 us, and two hops within about 170 us, from 6 s on.
-    let (radius, seed, n) = (2, 42, 28);
+    // Several seeds: with cycles of different lengths side by side, two nodes whose longest
+    // cycles differ must still agree on a conflict (seeds 1 and 3 once kept one for good).
+    for seed in [42, 1, 3] {
+        a_line_of_28(seed);
+    }
+}
+
+/// Each node hears the two nearest on either side: it can tell a corroborated time from
+/// one peer's (docs/scheduling.md: a chain where each node hears one node each side never
+/// corroborates, and only slews). Clocks start up to 1000 s apart; the line agrees within
+/// about 600 us, and two hops within about 170 us, from 6 s on.
+fn a_line_of_28(seed: u64) {
+    let (radius, n) = (2, 28);
     let (team, (spread, local)) = line(n, radius, 8, seed, |_, _, _| true);
     let status = statuses(&team);
     eprintln!(
-        "radius {radius}: spread {spread} us, {local} us within two hops, slots {:?}, cycles {:?}",
+        "seed {seed}, radius {radius}: spread {spread} us, {local} us within two hops, slots {:?}, cycles {:?}",
         status.iter().map(|s| s.slot).collect::<Vec<_>>(),
         status.iter().map(|s| s.cycle_slots).collect::<Vec<_>>()
     );
@@ -138,6 +146,20 @@ fn a_line_holds_slots_unique_within_two_hops_and_reuses_them_beyond() {
 }
 
 #[test]
+fn a_short_line_runs_the_shortest_cycle_across_hops() {
+    // Three nodes in a row: the ends are two hops apart, so the geometry is the one across
+    // hops, and three slots are needed. The shortest cycle across hops is the largest power
+    // of two <= S (4 at 6 Mbit/s, S = 5): every node sends in a cycle of 4, no slower.
+    let (team, _) = line(3, 1, 4, 7, |_, _, _| true);
+    let status = statuses(&team);
+    assert_eq!(two_hop_conflicts(&status, 1), []);
+    for (i, s) in status.iter().enumerate() {
+        assert!(s.multi_hop, "node {i}: {s:?}");
+        assert_eq!(s.cycle_slots, 4, "node {i}: {s:?}");
+    }
+}
+
+#[test]
 fn two_lines_that_meet_merge_their_time_and_resolve_their_conflicts() {
     // Nodes 0-9 and 10-19 are two lines of five-node reach that settle apart (their own
     // network times, their own slots); from 3 s on nodes 9 and 10 hear each other, as do 8
@@ -160,9 +182,11 @@ fn two_lines_that_meet_merge_their_time_and_resolve_their_conflicts() {
 #[test]
 fn a_line_that_closes_into_one_room_moves_every_slot_into_the_shorter_cycle() {
     // Five nodes, each hearing only its neighbours, lay out power-of-two cycles of minimal
-    // slots; from 3 s on all hear each other, the cycle shrinks to one camera period of at
-    // most S slots, and a node whose slot lies beyond it must move although nothing lapses
-    // (traffic keeps arriving: a wake-up at its old slot would be put off forever).
+    // slots; from 3 s on all hear each other and the cycle becomes one camera period of at
+    // least S slots. Every node must then hold a slot inside it and send: a slot number
+    // beyond it must move although nothing lapses (traffic keeps arriving: a wake-up at
+    // its old slot would be put off forever), and slot numbers are no longer taken modulo
+    // the cycle.
     let closed = |t: u64, i: usize, j: usize| i.abs_diff(j) <= 1 || t >= 3 * S;
     let mut team = Team::new(5, 44, |_| tdma());
     let mut before = Vec::new();
@@ -183,8 +207,8 @@ fn a_line_that_closes_into_one_room_moves_every_slot_into_the_shorter_cycle() {
         },
     );
     assert!(
-        before.iter().any(|s| s.multi_hop && s.cycle_slots > 5),
-        "the line should lay out long cycles first: {before:?}"
+        before.iter().all(|s| s.multi_hop),
+        "the line should lay out its cycles across hops first: {before:?}"
     );
     let status = statuses(&team);
     for (k, s) in status.iter().enumerate() {

@@ -87,6 +87,9 @@ const BACKOFF_AFTER_CYCLES: u32 = 3;
 /// Mean heard fraction at or above which we send more again.
 const RECOVER_ABOVE: f64 = 0.85;
 
+/// Cycles a conflict may last, seen by the lower id of the two, before it moves itself.
+const UNANSWERED_CONFLICT: u64 = 4;
+
 /// The adaptive backoff never sends in fewer than half of its own slots.
 const MIN_RATE_FRACTION: f64 = 0.5;
 
@@ -259,11 +262,13 @@ struct Holding {
     sending_instance: Option<u64>,
 }
 
-/// The cycle in use: how many slots, and how long each is.
+/// The cycle in use: how many slots, how long each is, and whether it is laid out across
+/// hops (on the common grid, where a slot number is taken modulo the cycle).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 struct Cycle {
     slots: u16,
     slot_us: u64,
+    across_hops: bool,
 }
 
 impl Cycle {
@@ -284,7 +289,17 @@ struct Sizing {
 /// Across hops the shortest cycle: the largest power of two <= S, so that no node has more
 /// than two slots per camera period.
 fn hop_floor(sizing: Sizing) -> u16 {
-    sizing.slots_per_period.max(1).next_power_of_two()
+    1u16 << (15 - sizing.slots_per_period.max(1).leading_zeros())
+}
+
+/// Slot number `slot` in `cycle`: across hops the number modulo the cycle; in one collision
+/// domain the number itself (one beyond a shrunken cycle is moved at once, never reused).
+fn slot_in(slot: u16, cycle: Cycle) -> u16 {
+    if cycle.across_hops {
+        slot % cycle.slots.max(1)
+    } else {
+        slot
+    }
 }
 
 pub(crate) struct Tdma {
@@ -342,6 +357,9 @@ pub(crate) struct Tdma {
     last_schedule_change: Instant,
     conflicts: u64,
     slot_picks: u64,
+    /// A conflict this node (the lower id) has seen since, and last, without the other
+    /// side moving: see [`UNANSWERED_CONFLICT`].
+    unanswered_since: Option<(Instant, Instant)>,
 }
 
 impl Register for Tdma {
@@ -417,6 +435,7 @@ impl Register for Tdma {
             last_schedule_change: setup.now,
             conflicts: 0,
             slot_picks: 0,
+            unanswered_since: None,
         }
     }
 }
@@ -451,7 +470,7 @@ impl Tdma {
 
     /// The slot held, in `cycle`.
     fn slot_in(&self, cycle: Cycle) -> Option<u16> {
-        self.slot().map(|s| s % cycle.slots.max(1))
+        self.slot().map(|s| slot_in(s, cycle))
     }
 
     fn net(&self, now: Instant) -> u64 {
@@ -680,7 +699,7 @@ impl Tdma {
     /// number allows ([`Tdma::cycle`]).
     fn longest_hop_cycle(&self, now: Instant) -> u16 {
         self.wanted_slots(now)
-            .max(hop_floor(self.sizing(now, true)))
+            .max(self.hop_floor(now))
             .checked_next_power_of_two()
             .map_or(MAX_CYCLE_SLOTS, |f| f.min(MAX_CYCLE_SLOTS))
     }
@@ -700,7 +719,7 @@ impl Tdma {
             .unwrap_or(u16::MAX)
             .checked_next_power_of_two()
             .unwrap_or(MAX_CYCLE_SLOTS);
-        share.max(hop_floor(self.sizing(now, true))).min(longest)
+        share.max(self.hop_floor(now)).min(longest)
     }
 
     /// The cycle in use. In one collision domain F = [`Tdma::wanted_slots`], at least S.
@@ -724,6 +743,7 @@ impl Tdma {
             Cycle {
                 slots,
                 slot_us: sizing.min_slot_us,
+                across_hops: true,
             }
         } else {
             let slots = self
@@ -732,6 +752,7 @@ impl Tdma {
             Cycle {
                 slots,
                 slot_us: self.slot_us(sizing, slots),
+                across_hops: false,
             }
         }
     }
@@ -749,7 +770,7 @@ impl Tdma {
     /// the current one while inside its first half, else the next.
     fn own_instance(&self, net: u64, cycle: Cycle) -> Option<u64> {
         let holding = self.holding()?;
-        let slot = holding.slot % cycle.slots.max(1);
+        let slot = slot_in(holding.slot, cycle);
         let slot_us = cycle.slot_us;
         let cycle_us = cycle.us();
         let start = (net / cycle_us) * cycle_us + u64::from(slot) * slot_us;
@@ -773,6 +794,11 @@ impl Tdma {
             .filter(move |p| self.live(p, now))
             .map(PeerSchedule::claim)
             .chain(self.two_hop_claims(now).map(|(_, c)| c))
+    }
+
+    /// Across hops the shortest cycle any node uses ([`hop_floor`] of the slot sizing).
+    fn hop_floor(&self, now: Instant) -> u16 {
+        hop_floor(self.sizing(now, true))
     }
 
     /// Picks a slot at random among those that overlap no claim within two hops (SOTDMA
@@ -829,15 +855,14 @@ impl Tdma {
         self.slot_picks += 1;
     }
 
-    /// Across hops: the slot numbers below the longest cycle this node may use that
-    /// overlap no claim within two hops, and among them those that allow the shortest
-    /// cycle (so the fastest rate; [`shortest_cycle`]). Empty when every slot number
-    /// overlaps a claim.
+    /// Across hops: the slot numbers below the longest cycle this node may use that allow
+    /// the shortest cycle (so the fastest rate; [`shortest_cycle`]); when every number
+    /// overlaps some claim even in the longest cycle, those that overlap the fewest.
     fn roomiest_slots(&self, now: Instant, taken: &[Claim]) -> Vec<u16> {
         let longest = self.longest_hop_cycle(now);
         let floor = self.shortest_hop_cycle(now, longest);
-        // Rank: the shortest cycle the slot number allows; else (it overlaps a claim
-        // of a shorter cycle even in the longest, which that cycle must grow to end)
+        // Rank: the shortest cycle the slot number allows; else (it overlaps a claim even
+        // in the longest: a conflict, which the higher id of the two ends by moving)
         // after every such slot number, fewer overlaps first.
         let rank = |slot: u16| {
             shortest_cycle(slot, taken.iter().copied(), floor, longest).map_or_else(
@@ -851,7 +876,7 @@ impl Tdma {
         };
         let mut best = (usize::MAX, Vec::new());
         for slot in (0..longest).filter(|&s| Some(s) != self.slot()) {
-            // The same slot number in the longest cycle: only a move would end it.
+            // The same slot number in the longest cycle: a conflict at once.
             if taken
                 .iter()
                 .any(|&(s, _)| s != NO_SLOT && s % longest == slot)
@@ -873,8 +898,26 @@ impl Tdma {
     fn conflict(&mut self, now: Instant, peer: NodeId) {
         self.conflicts += 1;
         self.last_schedule_change = now;
-        let yields = self.node_id > peer && self.holding().is_some_and(|h| h.repick_at.is_none());
+        // The lower id keeps its slot, unless the conflict outlasts UNANSWERED_CONFLICT
+        // cycles: across hops two nodes with different longest cycles can judge one overlap
+        // differently, and the higher id may never see it.
+        let cycle_us = self.cycle(now).us();
+        let unanswered = Duration::from_micros(UNANSWERED_CONFLICT * cycle_us);
+        let lower_gives_way = self.node_id < peer
+            && match self.unanswered_since {
+                Some((since, last)) if now.saturating_duration_since(last) < unanswered => {
+                    self.unanswered_since = Some((since, now));
+                    now.saturating_duration_since(since) >= unanswered
+                }
+                _ => {
+                    self.unanswered_since = Some((now, now));
+                    false
+                }
+            };
+        let yields = (self.node_id > peer || lower_gives_way)
+            && self.holding().is_some_and(|h| h.repick_at.is_none());
         if yields {
+            self.unanswered_since = None;
             // Claims make the new choice known at once, so a short random delay is enough
             // to keep several yielding nodes from choosing in the same instant.
             let cycle = self.cycle(now).us();
@@ -1190,7 +1233,8 @@ impl Tdma {
         for r in &block.reports {
             let node = NodeId(r.node_id);
             // Only slot holders matter two hops away (a listening node claims nothing).
-            if r.slot == NO_SLOT || node == self.node_id || self.heard_lately(node, now) {
+            // Slot numbers past the largest cycle are a faulty peer's, as in use_schedule.
+            if r.slot >= MAX_CYCLE_SLOTS || node == self.node_id || self.heard_lately(node, now) {
                 continue;
             }
             let cycle = self.cycle_us(r.cycle_slots.clamp(1, MAX_CYCLE_SLOTS));
@@ -1207,11 +1251,12 @@ impl Tdma {
             .min()
     }
 
-    /// Whether our slot and a claim overlap in a way only a move resolves. In one
-    /// collision domain: the same slot. Across hops: the same slot number in the longest
-    /// cycle we may use; where they differ there, the shorter cycle of the two grows until
-    /// they no longer overlap ([`Tdma::cycle`]), so neither moves. (A test built once, for
-    /// the claims of one block.)
+    /// Whether our slot and a claim conflict. In one collision domain: the same slot.
+    /// Across hops: the same slot number modulo the longest cycle we may use; other
+    /// overlaps end by the shorter cycle growing ([`Tdma::cycle`]). Two nodes whose longest
+    /// cycles differ can judge one overlap differently, so a lower id that keeps seeing a
+    /// conflict moves itself after [`UNANSWERED_CONFLICT`] cycles ([`Tdma::conflict`]).
+    /// (A test built once, for the claims of one block.)
     fn collides(&self, now: Instant) -> impl Fn(Claim) -> bool {
         let slot = self.slot();
         let longest = self.multi_hop(now).then(|| self.longest_hop_cycle(now));
