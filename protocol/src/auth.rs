@@ -20,7 +20,7 @@
 //! until promoted, then with the next; retiring makes the next key current
 //! (`docs/security.md`, "Key rotation").
 //!
-//! Invariant: [`Sealer::open`] returns a body only if the trailer verifies; nothing here
+//! Invariant: `Sealer::open` returns a body only if the trailer verifies; nothing here
 //! panics on any input.
 
 use core::fmt;

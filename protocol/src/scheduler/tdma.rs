@@ -43,8 +43,10 @@
 //! - No node keeps a slot that overlaps a slot it hears announced, or one its peers report
 //!   for a node two hops away: across hops the shorter cycle of the two grows until they
 //!   part, and where they hold the same number in the longest cycle (no growth parts them)
-//!   the higher node id yields, as in one collision domain. A node that hears two peers
-//!   with overlapping slots reports both first, flagged [`REPORT_FLAG_CONFLICT`].
+//!   the higher node id yields, as in one collision domain; a lower id that keeps seeing
+//!   a conflict for [`UNANSWERED_CONFLICT`] cycles yields too (the two may judge it
+//!   differently). A node that hears two peers with overlapping slots reports both first,
+//!   flagged [`REPORT_FLAG_CONFLICT`].
 //! - Nodes two hops away add at most twice the slot holders heard directly to the count, and
 //!   [`two_hop::MAX_TWO_HOP`] are remembered: a key holder's made-up reports are bounded.
 //! - A node that has not listened for at least one cycle holds no slot. Its [`Phase`] is
