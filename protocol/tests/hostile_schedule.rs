@@ -9,7 +9,7 @@ mod common;
 use core::time::Duration;
 
 use common::team::{beacon, tdma, Team};
-use covis_protocol::wire::{ScheduleBlock, NO_SLOT};
+use covis_protocol::wire::{ReceptionReport, ScheduleBlock, NO_SLOT};
 use covis_protocol::{DropReason, EndpointConfig, TdmaConfig};
 
 /// The attacker's node id; it announces a slot beyond every cycle (it holds one, so its
@@ -372,4 +372,34 @@ fn a_mixed_radio_link_setting_is_reported_and_bounded() {
     let (moved, drifting) = wired_team(28, |_| false);
     assert!(!drifting, "a clean team reports no drift");
     assert!(moved.abs() < 1_000, "{moved} us");
+}
+
+#[test]
+fn reports_on_slot_numbers_past_the_largest_cycle_are_not_taken_in() {
+    // A key holder's report on a made-up node two hops away: a slot number below the
+    // largest cycle (1024) is a claim like any other (the control), one past it a faulty
+    // peer's value, ignored as a directly announced one is.
+    for (slot, two_hop) in [(500u16, 1u16), (5000, 0)] {
+        let mut team = Team::new(4, 26, |_| tdma());
+        let (_, recent) = run_attacked(&mut team, 4 * S, |team| {
+            let mut b = block(team.nodes[0].network_time(team.t), ATTACKER_SLOT, 8);
+            b.reports.push(ReceptionReport {
+                node_id: 77,
+                heard: 255,
+                flags: 0,
+                slot,
+                cycle_slots: 8,
+            });
+            b
+        });
+        let t = team.t;
+        for (i, n) in team.nodes.iter().enumerate() {
+            let status = n.ep.scheduler_status(n.local(t));
+            assert_eq!(
+                status.two_hop_nodes, two_hop,
+                "slot {slot}, node {i}: {status:?}"
+            );
+            assert!(recent[i] > 0, "slot {slot}, node {i} stopped: {recent:?}");
+        }
+    }
 }

@@ -677,6 +677,19 @@ impl Medium {
         }
     }
 
+    /// The power at each station that a frame from `s` counts as interference there, mW:
+    /// its received power, or 0 below the receiver's interference floor.
+    fn interfering_mw(&self, s: usize) -> Vec<f64> {
+        let n = self.stations.len();
+        let floor = self.config.receiver.interference_floor_dbm;
+        let row = s * n..(s + 1) * n;
+        self.rx_dbm[row.clone()]
+            .iter()
+            .zip(&self.rx_mw[row])
+            .map(|(&dbm, &mw)| if dbm >= floor { mw } else { 0.0 })
+            .collect()
+    }
+
     fn transmit(&mut self, s: usize, payload: Arc<[u8]>) {
         let now = self.now;
         let airtime = self.config.phy.udp_airtime_us(payload.len());
@@ -696,17 +709,7 @@ impl Medium {
             self.busy_since = now;
         }
         let n = self.stations.len();
-        // The power each receiver counts as interference from this frame.
-        let floor = self.config.receiver.interference_floor_dbm;
-        let rx_mw: Vec<f64> = (s * n..(s + 1) * n)
-            .map(|k| {
-                if self.rx_dbm[k] >= floor {
-                    self.rx_mw[k]
-                } else {
-                    0.0
-                }
-            })
-            .collect();
+        let rx_mw = self.interfering_mw(s);
         for (total, p) in self.on_air_mw.iter_mut().zip(&rx_mw) {
             *total += p;
         }

@@ -294,6 +294,12 @@ fn hop_floor(sizing: Sizing) -> u16 {
     1u16 << (15 - sizing.slots_per_period.max(1).leading_zeros())
 }
 
+/// Across hops, the conflict test: `claim` holds `slot`'s number in a cycle of `longest`
+/// slots (whatever cycle the claim announces).
+fn same_number(slot: u16, claim: Claim, longest: u16) -> bool {
+    overlaps(true, (slot, longest), (claim.0, longest))
+}
+
 /// Slot number `slot` in `cycle`: across hops the number modulo the cycle; in one collision
 /// domain the number itself (one beyond a shrunken cycle is moved at once, never reused).
 fn slot_in(slot: u16, cycle: Cycle) -> u16 {
@@ -513,7 +519,7 @@ impl Tdma {
     }
 
     /// The claims of nodes two hops away that this node does not hear itself.
-    fn two_hop_claims(&self, now: Instant) -> impl Iterator<Item = (NodeId, Claim)> + Clone + '_ {
+    fn two_hop_claims(&self, now: Instant) -> impl Iterator<Item = (NodeId, Claim)> + '_ {
         self.two_hop
             .current(now)
             .filter(move |(id, _)| !self.live_peer(*id, now))
@@ -790,7 +796,7 @@ impl Tdma {
 
     /// The slot claims within two hops: every live peer's and those reported for nodes two
     /// hops away.
-    fn claims(&self, now: Instant) -> impl Iterator<Item = Claim> + Clone + '_ {
+    fn claims(&self, now: Instant) -> impl Iterator<Item = Claim> + '_ {
         self.peers
             .values()
             .filter(move |p| self.live(p, now))
@@ -879,10 +885,7 @@ impl Tdma {
         let mut best = (usize::MAX, Vec::new());
         for slot in (0..longest).filter(|&s| Some(s) != self.slot()) {
             // The same slot number in the longest cycle: a conflict at once.
-            if taken
-                .iter()
-                .any(|&(s, _)| s != NO_SLOT && s % longest == slot)
-            {
+            if taken.iter().any(|&c| same_number(slot, c, longest)) {
                 continue;
             }
             let r = rank(slot);
@@ -1265,7 +1268,7 @@ impl Tdma {
         move |claim| match (slot, longest) {
             (None, _) => false,
             (Some(s), None) => overlaps(false, (s, 0), claim),
-            (Some(s), Some(l)) => overlaps(true, (s, l), (claim.0, l)),
+            (Some(s), Some(l)) => same_number(s, claim, l),
         }
     }
 

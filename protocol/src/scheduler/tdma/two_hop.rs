@@ -66,7 +66,7 @@ impl TwoHop {
     }
 
     /// The reports that hold at `now`, with their node ids.
-    pub(crate) fn current(&self, now: Instant) -> impl Iterator<Item = (NodeId, &Relayed)> + Clone {
+    pub(crate) fn current(&self, now: Instant) -> impl Iterator<Item = (NodeId, &Relayed)> {
         self.nodes
             .iter()
             .filter(move |(_, r)| r.until > now)
