@@ -49,7 +49,7 @@ pub const COUNTER_JUMP_BASE: u64 = 1024;
 pub const MAX_DATAGRAM_RATE_HZ: u64 = 10_000;
 /// New senders admitted at once: a whole team starting together is let in at the first
 /// datagrams it sends.
-pub const ADMISSION_BURST: u32 = 64;
+pub const ADMISSION_BURST: u32 = 256;
 /// New senders admitted per second once the burst is spent.
 pub const ADMISSIONS_PER_SECOND: u32 = 4;
 
@@ -545,7 +545,7 @@ mod tests {
     fn new_senders_are_admitted_in_a_burst_then_at_the_rate() {
         let mut t = PeerTable::new(1000, Instant::ZERO);
         let mut admitted = 0u32;
-        for id in 0..200 {
+        for id in 0..ADMISSION_BURST + 100 {
             if matches!(t.lookup(NodeId(id), Instant::ZERO), Lookup::Vacant) {
                 t.insert(NodeId(id), 1, Instant::ZERO);
                 admitted += 1;
@@ -553,7 +553,7 @@ mod tests {
         }
         assert_eq!(admitted, ADMISSION_BURST);
         let later = Instant::from_micros(1_000_000);
-        for id in 200..400 {
+        for id in ADMISSION_BURST + 100..ADMISSION_BURST + 300 {
             if matches!(t.lookup(NodeId(id), later), Lookup::Vacant) {
                 t.insert(NodeId(id), 1, later);
                 admitted += 1;

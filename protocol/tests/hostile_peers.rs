@@ -234,13 +234,18 @@ fn a_counter_jump_of_2_pow_62_is_refused_and_the_real_node_keeps_its_rate() {
 }
 
 #[test]
-fn three_hundred_fake_node_ids_neither_evict_nor_silence_real_peers() {
-    // Two receivers: the default table (256) and a small one (16) that the fakes fill.
-    let small = EndpointConfig {
-        max_peers: 16,
+fn six_hundred_fake_node_ids_neither_evict_nor_silence_real_peers() {
+    // Two receivers: a table larger than the admission burst, so that the bucket is what
+    // limits the fakes, and a small one (16) that the fakes fill.
+    let (large, small) = (1024, 16);
+    let table = |max_peers| EndpointConfig {
+        max_peers,
         ..naive()
     };
-    let mut receivers = [naive_node(R, 21, 0), node_at(3, 31, small, 0)];
+    let mut receivers = [
+        node_at(R, 21, table(large), 0),
+        node_at(3, 31, table(small), 0),
+    ];
     let mut senders = [naive_node(A, 11, 0), naive_node(4, 41, 0)];
     let frames = 45u64;
     let template = publish_at(&mut senders[0], 0, 0);
@@ -253,8 +258,8 @@ fn three_hundred_fake_node_ids_neither_evict_nor_silence_real_peers() {
                 deliver(r, now, &d);
             }
         }
-        // A Sybil burst every camera period: 300 node ids, each with a fresh counter.
-        for fake in 0..300u32 {
+        // A Sybil burst every camera period: 600 node ids, each with a fresh counter.
+        for fake in 0..600u32 {
             let d = forged(
                 &template[0],
                 7,

@@ -291,9 +291,9 @@ fn sybil_run(n: usize, sybil: bool) -> (u16, Vec<u64>, Team) {
 fn node_ids_that_never_hold_a_slot_do_not_stretch_the_cycle() {
     // 300 node ids announcing presence (no slot) every 100 ms from 2 s to 6 s, when the
     // team has held its slots for over a second. Admission (docs/protocol.md, "Admission")
-    // lets 64 in at once and then 4 a second; newcomers to a running team are not counted
-    // in the cycle until they hold a slot, which these never do. So the cycle stays the
-    // team's and the ids cost under 10 % of the clean rate.
+    // lets them fill the peer table (256) and refuses the rest; newcomers to a running team
+    // are not counted in the cycle until they hold a slot, which these never do. So the
+    // cycle stays the team's and the ids cost under 10 % of the clean rate.
     // Four nodes leave a free slot in the camera period (S = 5); eight stretch the cycle
     // past it, where any slot of room would cost every robot an eighth of its rate.
     for (n, cycle) in [(4, 5), (8, 8)] {
@@ -301,8 +301,9 @@ fn node_ids_that_never_hold_a_slot_do_not_stretch_the_cycle() {
         let (_, clean, _) = sybil_run(n, false);
         let node = &team.nodes[0];
         assert_eq!(longest, cycle, "{n} nodes: newcomers add no room");
+        let drops = &node.ep.stats().drops;
         assert!(
-            node.ep.stats().drops.get(DropReason::AdmissionLimited) > 0,
+            drops.get(DropReason::PeerTableFull) + drops.get(DropReason::AdmissionLimited) > 0,
             "the burst was limited"
         );
         for (i, (d, c)) in during.iter().zip(&clean).enumerate() {

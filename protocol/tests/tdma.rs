@@ -8,8 +8,9 @@ mod common;
 use core::time::Duration;
 use std::collections::BTreeSet;
 
-use common::team::{tdma, Node, Team};
+use common::team::{beacon, tdma, Node, Team, PERIOD_US};
 use common::*;
+use covis_protocol::wire::{ScheduleBlock, NO_SLOT};
 use covis_protocol::{Endpoint, EndpointConfig, Instant, SchedulerKind, SchedulerState};
 
 /// Runs `n` TDMA endpoints for `secs` of true time; node i runs once `active(t, i)` and hears
@@ -231,4 +232,79 @@ fn the_minimal_slot_budgets_the_mean_backoff() {
     assert_eq!(st.state, SchedulerState::Active, "{st:?}");
     assert_eq!(st.cycle_slots, 2, "{st:?}");
     assert!(st.slot_us >= 11_981, "{st:?}");
+}
+
+/// The true time (ms) at which each member of `team` first holds a slot, running it for
+/// `secs` seconds from a boot together; `each_ms` runs once a millisecond before the check.
+fn first_picks(team: &mut Team, secs: u64, mut each_ms: impl FnMut(&mut Team)) -> Vec<u64> {
+    team.boot_together(|_| tdma());
+    let mut picked: Vec<Option<u64>> = vec![None; team.nodes.len()];
+    team.run(
+        secs * 1_000_000,
+        |_, _| true,
+        |_, _, _| true,
+        |team| {
+            each_ms(team);
+            for (i, node) in team.nodes.iter().enumerate() {
+                let state = node.ep.scheduler_status(node.local(team.t)).state;
+                if state == SchedulerState::Active && picked[i].is_none() {
+                    picked[i] = Some(team.t / 1000);
+                }
+            }
+        },
+    );
+    picked
+        .into_iter()
+        .map(|p| p.expect("every node picks"))
+        .collect()
+}
+
+#[test]
+fn a_cold_start_after_listening_gives_every_node_its_own_slot() {
+    let mut team = Team::new(32, 21, |_| tdma());
+    let picks = first_picks(&mut team, 1, |_| {});
+    assert!(picks.iter().all(|&p| p < 800), "first picks {picks:?}");
+    let s = slots(&team.nodes, 1_000_000, 0..32);
+    let unique: BTreeSet<_> = s.iter().flatten().collect();
+    assert_eq!(unique.len(), 32, "{s:?}");
+}
+
+#[test]
+fn a_node_hearing_many_listeners_spreads_its_first_pick_over_a_slot_each() {
+    // A node that hears 100 listening peers at its cold start picks at its own random
+    // point of 100 minimal slots (12 ms each at 6 Mbit/s), not of one camera period: a
+    // crowded cold start then picks about one node per slot, each claim heard before the
+    // next pick. (Without the spread every pick came within 100 ms, a camera period and
+    // one short cycle: 190 ms.) Four listeners change nothing.
+    let listeners = |count: u32| {
+        move |team: &mut Team| {
+            if team.t.is_multiple_of(PERIOD_US) {
+                let node = &team.nodes[0];
+                let block = ScheduleBlock {
+                    network_time_us: node.network_time(team.t),
+                    slot: NO_SLOT,
+                    cycle_in_use: 5,
+                    cycle_slots: 5,
+                    rate_centihertz: 1500,
+                    flags: 0,
+                    reports: Vec::new(),
+                };
+                let counter = team.t / PERIOD_US + 1;
+                for id in 0..count {
+                    team.broadcast(team.t + 100, &beacon(1000 + id, counter, &block));
+                }
+            }
+        }
+    };
+    let picks = |count: u32| -> Vec<u64> {
+        (1..=12)
+            .map(|seed| first_picks(&mut Team::new(1, seed, |_| tdma()), 2, listeners(count))[0])
+            .collect()
+    };
+    let crowded = picks(100);
+    let (first, last) = (crowded.iter().min().unwrap(), crowded.iter().max().unwrap());
+    assert!(*last > 600 && last - first > 500, "{crowded:?}");
+    assert!(*last < 1_500, "{crowded:?}");
+    let few = picks(4);
+    assert!(few.iter().all(|&p| p < 200), "{few:?}");
 }

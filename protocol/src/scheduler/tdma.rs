@@ -52,6 +52,9 @@
 //! - A node that has not listened for at least one cycle holds no slot. Its [`Phase`] is
 //!   `Listening` (no slot, presence beacons only) until its first pick and `Holding` a slot
 //!   from then on; a conflict or a shrunken cycle changes the slot, never the phase.
+//! - A first pick waits a random part of one minimal slot per listening peer heard (at most
+//!   [`STAGGERED_LISTENERS_MAX`]), at least of a camera period: a cold start picks about
+//!   one node per slot ([`Tdma::stagger_wait`]).
 
 mod parity;
 mod two_hop;
@@ -145,6 +148,11 @@ pub(crate) fn announced_margin(counted: u16) -> u16 {
 /// A listening peer first heard later is a newcomer to a running team and not counted at all
 /// (see [`listening_room`]).
 const LISTENING_COUNTS_FOR: Duration = Duration::from_secs(1);
+
+/// The most listening peers a cold start's first picks are spread for
+/// ([`Tdma::stagger_wait`]): made-up node ids delay a first pick by at most this many
+/// minimal slots (3 s at 6 Mbit/s).
+const STAGGERED_LISTENERS_MAX: u16 = 256;
 
 /// A peer's reservation lapses after four cycles (and at least 250 ms) of silence; the
 /// adaptive backoff never skips more than one slot in a row, so a live peer never lapses.
@@ -331,6 +339,9 @@ pub(crate) struct Tdma {
     phase: Phase,
     /// The least time spent listening ([`TdmaConfig::listen`]).
     listen_min: Duration,
+    /// This node's random point in the spread of first picks, in microseconds of one camera
+    /// period ([`Tdma::stagger_wait`]).
+    stagger: u64,
     /// When this node first picked a slot: listening peers first heard well after it are
     /// newcomers ([`listening_room`]).
     first_pick: Option<Instant>,
@@ -395,9 +406,9 @@ impl Register for Tdma {
             })
             .collect();
         let mut rng = Rng::new(setup.seed ^ u64::from(setup.node_id.0).rotate_left(32));
-        let extra = rng.below_u64(period_us);
+        let stagger = rng.below_u64(period_us);
         let presence = rng.below_u64(crate::time::duration_micros(setup.tdma.listen) / 2 + 1);
-        let listen = setup.now + setup.tdma.listen + Duration::from_micros(extra);
+        let listen = setup.now + setup.tdma.listen + Duration::from_micros(stagger);
         let presence_at = setup.now + Duration::from_micros(presence);
         Tdma {
             node_id: setup.node_id,
@@ -424,6 +435,7 @@ impl Register for Tdma {
                 presence_at,
             },
             listen_min: setup.tdma.listen,
+            stagger,
             first_pick: None,
             last_publish: None,
             wakeup: Some(presence_at.min(listen)),
@@ -1018,7 +1030,7 @@ impl Tdma {
             return;
         }
         let cycle = Duration::from_micros(self.cycle(now).us());
-        let needed = started + self.listen_min.max(cycle);
+        let needed = started + self.listen_min.max(cycle) + self.stagger_wait(now);
         if needed > now {
             self.phase = Phase::Listening {
                 started,
@@ -1028,6 +1040,22 @@ impl Tdma {
         } else {
             self.pick_slot(now);
         }
+    }
+
+    /// How long after its least listening (and a whole cycle) this node picks: its random
+    /// fraction of a camera period, or, at a crowded cold start, of one minimal slot per
+    /// listening peer heard. Picks then come about one per slot, each claim heard before
+    /// the next pick, so the cycle grows with the holders instead of everyone picking at
+    /// once from a view of almost nobody.
+    fn stagger_wait(&self, now: Instant) -> Duration {
+        let listening = self
+            .peers
+            .values()
+            .filter(|p| p.slot == NO_SLOT && self.live(p, now))
+            .count()
+            .min(usize::from(STAGGERED_LISTENERS_MAX)) as u64;
+        let spread = self.period_us.max(listening * self.largest().min_slot_us);
+        Duration::from_micros(self.stagger * spread / self.period_us.max(1))
     }
 
     /// Recomputes when `handle_timeout` is next needed: the end of listening, the next own

@@ -5,7 +5,7 @@
 use covis_protocol::airtime::Phy;
 use covis_protocol::rng::Rng;
 use covis_protocol::wire::{Header, ScheduleBlock};
-use covis_protocol::{Endpoint, EndpointConfig, Event, Instant, SchedulerKind};
+use covis_protocol::{Endpoint, EndpointConfig, Event, Identity, Instant, NodeId, SchedulerKind};
 
 use super::{covis_embedding_at, endpoint_with, key};
 
@@ -85,6 +85,22 @@ impl Team {
             rng,
             in_flight: Vec::new(),
             t: 0,
+        }
+    }
+
+    /// Boots every member afresh at the current true time with `config(i)`: its endpoint is
+    /// created at its own local time then, so it listens before it picks (the endpoints of
+    /// [`Team::new`] are created at local time 0, long before their clocks' origins, and
+    /// pick at their first timeout).
+    pub fn boot_together(&mut self, config: impl Fn(usize) -> EndpointConfig) {
+        for (i, node) in self.nodes.iter_mut().enumerate() {
+            let identity = Identity {
+                node_id: NodeId(i as u32 + 1),
+                boot_epoch: self.rng.next_u64(),
+                auth: key(TEAM_KEY),
+            };
+            let (now, seed) = (node.local(self.t), self.rng.next_u64());
+            node.ep = Endpoint::new(config(i), identity, seed, now).expect("valid config");
         }
     }
 
