@@ -786,6 +786,16 @@ impl Tdma {
         self.slot_us(self.largest(), cycle_slots) * u64::from(cycle_slots.max(1))
     }
 
+    /// Whether `now` is before the wake-up last computed: then no own slot instance has
+    /// begun, since the wake-up is never later than the next one and everything the
+    /// instance depends on either recomputes the wake-up when it changes or, when it changes
+    /// with time alone, has a wake-up of its own ([`Tdma::next_change`]). It spares the
+    /// passes over the peers that the cycle costs on every transmit poll (one after every
+    /// datagram received).
+    fn before_wakeup(&self, now: Instant) -> bool {
+        self.wakeup.is_some_and(|w| now < w)
+    }
+
     /// Start (network time) of this node's slot instance that is current or next at `net`:
     /// the current one while inside its first half, else the next.
     fn own_instance(&self, net: u64, cycle: Cycle) -> Option<u64> {
@@ -1350,6 +1360,9 @@ impl Scheduler for Tdma {
             // The rest of a message started in this slot instance.
             return true;
         }
+        if self.before_wakeup(now) {
+            return false;
+        }
         let Some(instance) = self.own_instance(net, self.cycle(now)) else {
             return false;
         };
@@ -1391,6 +1404,9 @@ impl Scheduler for Tdma {
             }
             Phase::Holding(_) if has_message => return false,
             Phase::Holding(_) => {}
+        }
+        if self.before_wakeup(now) {
+            return false;
         }
         let net = self.net(now);
         let Some(instance) = self
