@@ -275,7 +275,8 @@ fn a_node_hearing_many_listeners_spreads_its_first_pick_over_a_slot_each() {
     // point of 100 minimal slots (12 ms each at 6 Mbit/s), not of one camera period: a
     // crowded cold start then picks about one node per slot, each claim heard before the
     // next pick. (Without the spread every pick came within 100 ms, a camera period and
-    // one short cycle: 190 ms.) Four listeners change nothing.
+    // one short cycle: 190 ms.) Four listeners change nothing, and made-up ids beyond 256
+    // delay nothing more.
     let listeners = |count: u32| {
         move |team: &mut Team| {
             if team.t.is_multiple_of(PERIOD_US) {
@@ -296,15 +297,20 @@ fn a_node_hearing_many_listeners_spreads_its_first_pick_over_a_slot_each() {
             }
         }
     };
-    let picks = |count: u32| -> Vec<u64> {
-        (1..=12)
-            .map(|seed| first_picks(&mut Team::new(1, seed, |_| tdma()), 2, listeners(count))[0])
+    let picks = |count: u32, seeds: u64, secs: u64| -> Vec<u64> {
+        (1..=seeds)
+            .map(|seed| first_picks(&mut Team::new(1, seed, |_| tdma()), secs, listeners(count))[0])
             .collect()
     };
-    let crowded = picks(100);
+    let crowded = picks(100, 12, 2);
     let (first, last) = (crowded.iter().min().unwrap(), crowded.iter().max().unwrap());
     assert!(*last > 600 && last - first > 500, "{crowded:?}");
     assert!(*last < 1_500, "{crowded:?}");
-    let few = picks(4);
+    let few = picks(4, 12, 2);
     assert!(few.iter().all(|&p| p < 200), "{few:?}");
+    // A key holder's 600 made-up listening ids count as 256 at most (the admission burst
+    // lets that many in, and the spread counts no more): the pick comes within 100 ms, a
+    // short cycle and 256 minimal slots (3.1 s), never later.
+    let sybil = picks(600, 4, 4);
+    assert!(sybil.iter().all(|&p| p < 3_400), "{sybil:?}");
 }
