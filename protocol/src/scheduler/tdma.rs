@@ -1237,14 +1237,21 @@ impl Tdma {
             entry.reports_us = Some((r.heard, r.flags & REPORT_FLAG_MISSED != 0, now));
         }
         self.time_sync(now, peer, len, block);
-        let relayed_conflict = self.learn_two_hop(now, peer, block);
+        let relayed = self.learn_two_hop(now, peer, block);
         // Conflicts: a peer announcing a slot that overlaps ours, or starting a message (its
-        // first fragment) inside our slot, or a node two hops away holding one.
+        // first fragment) inside our slot, or a node two hops away holding one. (Reported
+        // nodes were just learnt: the geometry is the one across hops now.)
+        let collides = self.collides(now);
+        let announced = collides((sane(block.slot), block.cycle_in_use));
+        let relayed_conflict = relayed
+            .into_iter()
+            .filter(|&(_, claim)| collides(claim))
+            .map(|(node, _)| node)
+            .min();
         let cycle = self.cycle(now);
         let Some(mine) = self.slot_in(cycle) else {
             return;
         };
-        let announced = self.collides(now)((sane(block.slot), block.cycle_in_use));
         let net = self.net(now);
         let my_start = (net / cycle.us()) * cycle.us() + u64::from(mine) * cycle.slot_us;
         let starts_in_mine = header.kind == Kind::EmbeddingFragment
@@ -1260,13 +1267,13 @@ impl Tdma {
     }
 
     /// Takes in `peer`'s reports on nodes this node does not hear itself (two hops away),
-    /// and returns the lowest id among them whose slot overlaps this node's, if any.
+    /// and returns them with their claims.
     fn learn_two_hop(
         &mut self,
         now: Instant,
         peer: NodeId,
         block: &ScheduleBlock,
-    ) -> Option<NodeId> {
+    ) -> Vec<(NodeId, Claim)> {
         // The peer names each node it hears every few messages (REPORTS_PER_BLOCK at a
         // time): its reports hold for four of those rotations, each about one cycle long.
         let rotations = usize::from(block.cycle_slots.max(1))
@@ -1285,13 +1292,7 @@ impl Tdma {
             self.two_hop.insert(r, peer, until);
             relayed.push((node, (r.slot, r.cycle_slots)));
         }
-        // Reported nodes were just learnt: the geometry is the one across hops now.
-        let collides = self.collides(now);
         relayed
-            .into_iter()
-            .filter(|&(_, claim)| collides(claim))
-            .map(|(node, _)| node)
-            .min()
     }
 
     /// Whether our slot and a claim conflict. In one collision domain: the same slot.
