@@ -261,6 +261,9 @@ fn first_picks(team: &mut Team, secs: u64, mut each_ms: impl FnMut(&mut Team)) -
 
 #[test]
 fn a_cold_start_after_listening_gives_every_node_its_own_slot() {
+    // A regression guard for a real cold start (the team tests above pick at their first
+    // timeout): 32 nodes that listen first, on a channel without collisions, end in their
+    // own slots within a second.
     let mut team = Team::new(32, 21, |_| tdma());
     let picks = first_picks(&mut team, 1, |_| {});
     assert!(picks.iter().all(|&p| p < 800), "first picks {picks:?}");
@@ -271,15 +274,17 @@ fn a_cold_start_after_listening_gives_every_node_its_own_slot() {
 
 #[test]
 fn a_node_hearing_many_listeners_spreads_its_first_pick_over_a_slot_each() {
-    // A node that hears 100 listening peers at its cold start picks at its own random
-    // point of 100 minimal slots (12 ms each at 6 Mbit/s), not of one camera period: a
-    // crowded cold start then picks about one node per slot, each claim heard before the
-    // next pick. (Without the spread every pick came within 100 ms, a camera period and
-    // one short cycle: 190 ms.) Four listeners change nothing, and made-up ids beyond 256
-    // delay nothing more.
+    // A node that hears 100 listening peers (a presence beacon from each every camera
+    // period) at its cold start picks at its own random fraction of 100 minimal slots
+    // (12 ms each at 6 Mbit/s), not of one camera period: a crowded cold start then picks
+    // about one node per slot, each claim heard before the next pick. (Without the spread
+    // every pick came after the least listening time or a short cycle, whichever is longer,
+    // plus a fraction of a camera period: 111-172 ms in these seeds.) With four listeners
+    // the spread is the camera period, and made-up ids beyond 256 delay nothing more.
     let listeners = |count: u32| {
         move |team: &mut Team| {
-            if team.t.is_multiple_of(PERIOD_US) {
+            // Once a camera period (this runs once a millisecond).
+            if team.t % PERIOD_US < 1000 {
                 let node = &team.nodes[0];
                 let block = ScheduleBlock {
                     network_time_us: node.network_time(team.t),
@@ -308,9 +313,10 @@ fn a_node_hearing_many_listeners_spreads_its_first_pick_over_a_slot_each() {
     assert!(*last < 1_500, "{crowded:?}");
     let few = picks(4, 12, 2);
     assert!(few.iter().all(|&p| p < 200), "{few:?}");
-    // A key holder's 600 made-up listening ids count as 256 at most (the admission burst
-    // lets that many in, and the spread counts no more): the pick comes within 100 ms, a
-    // short cycle and 256 minimal slots (3.1 s), never later.
+    // A key holder's 600 made-up listening ids: the pick comes after a short cycle and at
+    // most 256 minimal slots (3.1 s), never later. (Here the admission burst already holds
+    // the newcomers to 256 and 4 a second; the spread's own cap holds the bound for any
+    // peer table.)
     let sybil = picks(600, 4, 4);
     assert!(sybil.iter().all(|&p| p < 3_400), "{sybil:?}");
 }

@@ -52,9 +52,10 @@
 //! - A node that has not listened for at least one cycle holds no slot. Its [`Phase`] is
 //!   `Listening` (no slot, presence beacons only) until its first pick and `Holding` a slot
 //!   from then on; a conflict or a shrunken cycle changes the slot, never the phase.
-//! - A first pick waits a random part of one minimal slot per listening peer heard (at most
-//!   [`STAGGERED_LISTENERS_MAX`]), at least of a camera period: a cold start picks about
-//!   one node per slot ([`Tdma::stagger_wait`]).
+//! - A first pick comes after the least listening time and a whole cycle, plus the node's
+//!   stagger: its random fraction of a camera period or, if longer, of one minimal slot per
+//!   listening peer heard (at most [`STAGGERED_LISTENERS_MAX`]); a cold start then picks
+//!   about one node per slot ([`Tdma::stagger_wait`]).
 
 mod parity;
 mod two_hop;
@@ -174,9 +175,10 @@ pub struct TdmaConfig {
     /// backoff, to absorb transmit jitter and time sync error (default 300 us, the p99 slot
     /// start error the daemon's transmit path is held to).
     pub guard: Duration,
-    /// Quiet time before a node picks its first slot: at least this long, and at least one
-    /// cycle as heard from peers (default 100 ms; a random extra of up to one camera period
-    /// de-synchronises a cold start).
+    /// Quiet time before a node picks its first slot: at least this long and at least one
+    /// cycle as heard from peers, then the node's stagger (default 100 ms; the stagger, a
+    /// random fraction of a camera period or of one minimal slot per listening peer heard,
+    /// de-synchronises a cold start: docs/scheduling.md).
     pub listen: Duration,
     /// Whether the link is a radio (default): time sync then takes DIFS plus the frame's
     /// airtime at the configured PHY as the least delay from stamping to reception. On a
@@ -248,7 +250,8 @@ enum Phase {
     Listening {
         /// When listening began.
         started: Instant,
-        /// When listening may end (extended until one whole cycle has been heard).
+        /// When listening may end (extended until one whole cycle has been heard, and the
+        /// stagger after it: [`Tdma::stagger_wait`]).
         until: Instant,
         /// When to announce our presence with a beacon (no slot), so that the team makes
         /// room for us before we pick.
@@ -339,15 +342,17 @@ pub(crate) struct Tdma {
     phase: Phase,
     /// The least time spent listening ([`TdmaConfig::listen`]).
     listen_min: Duration,
-    /// This node's random point in the spread of first picks, in microseconds of one camera
-    /// period ([`Tdma::stagger_wait`]).
-    stagger: u64,
+    /// This node's stagger: its random fraction of the spread of first picks, as
+    /// microseconds of one camera period ([`Tdma::stagger_wait`]).
+    stagger_us: u64,
     /// When this node first picked a slot: listening peers first heard well after it are
     /// newcomers ([`listening_room`]).
     first_pick: Option<Instant>,
     /// Local time of the latest publish: the camera's phase, for picking slots.
     last_publish: Option<Instant>,
-    /// When `handle_timeout` is next needed; refreshed by every call that is given `now`.
+    /// When `handle_timeout` is next needed: never later than the next own slot instance
+    /// (what [`Tdma::before_wakeup`] relies on). Recomputed by every call that changes what
+    /// the instance depends on; what changes with time alone has a wake-up of its own.
     wakeup: Option<Instant>,
     /// Network time = local time + offset.
     offset_us: i64,
@@ -435,7 +440,7 @@ impl Register for Tdma {
                 presence_at,
             },
             listen_min: setup.tdma.listen,
-            stagger,
+            stagger_us: stagger,
             first_pick: None,
             last_publish: None,
             wakeup: Some(presence_at.min(listen)),
@@ -790,8 +795,8 @@ impl Tdma {
     /// begun, since the wake-up is never later than the next one and everything the
     /// instance depends on either recomputes the wake-up when it changes or, when it changes
     /// with time alone, has a wake-up of its own ([`Tdma::next_change`]). It spares the
-    /// passes over the peers that the cycle costs on every transmit poll (one after every
-    /// datagram received).
+    /// passes over the peers that the cycle costs on every transmit poll (the simulator polls
+    /// after every datagram received, the daemon after every batch).
     fn before_wakeup(&self, now: Instant) -> bool {
         self.wakeup.is_some_and(|w| now < w)
     }
@@ -1025,8 +1030,9 @@ impl Tdma {
         false
     }
 
-    /// Ends listening with a first pick once its time is up and at least one whole cycle of
-    /// what has been heard has been listened to; else listens on until then.
+    /// Ends listening with a first pick once its time is up: the least listening time and
+    /// one whole cycle of what has been heard, then the stagger ([`Tdma::stagger_wait`]);
+    /// else listens on until then.
     fn finish_listening(&mut self, now: Instant) {
         let Phase::Listening {
             started,
@@ -1052,11 +1058,12 @@ impl Tdma {
         }
     }
 
-    /// How long after its least listening (and a whole cycle) this node picks: its random
-    /// fraction of a camera period, or, at a crowded cold start, of one minimal slot per
-    /// listening peer heard. Picks then come about one per slot, each claim heard before
-    /// the next pick, so the cycle grows with the holders instead of everyone picking at
-    /// once from a view of almost nobody.
+    /// The stagger: how long after its least listening time and a whole cycle this node
+    /// picks. Its random fraction of a camera period or, at a crowded cold start, of one
+    /// minimal slot (sized for the largest parity) per listening peer heard, at most
+    /// [`STAGGERED_LISTENERS_MAX`]. Picks then come about one per slot, each claim heard
+    /// before the next pick, so the cycle grows with the holders instead of everyone picking
+    /// at once from a view of almost nobody.
     fn stagger_wait(&self, now: Instant) -> Duration {
         let listening = self
             .peers
@@ -1065,7 +1072,9 @@ impl Tdma {
             .count()
             .min(usize::from(STAGGERED_LISTENERS_MAX)) as u64;
         let spread = self.period_us.max(listening * self.largest().min_slot_us);
-        Duration::from_micros(self.stagger * spread / self.period_us.max(1))
+        let wait =
+            u128::from(self.stagger_us) * u128::from(spread) / u128::from(self.period_us.max(1));
+        Duration::from_micros(u64::try_from(wait).unwrap_or(u64::MAX))
     }
 
     /// Recomputes when `handle_timeout` is next needed: the end of listening, the next own
@@ -1084,8 +1093,14 @@ impl Tdma {
             }
             Phase::Holding(h) => h.repick_at,
         };
-        let cycle = self.cycle(now);
-        self.last_cycle_us = cycle.us();
+        let mut cycle = self.cycle(now);
+        if cycle.us() != self.last_cycle_us {
+            // Listening peers count for two cycles of ours (`about_to_pick`): with the new
+            // length the cycle may differ, and the polls until the next refresh compute it
+            // with the new length, so the wake-up must too (`before_wakeup`).
+            self.last_cycle_us = cycle.us();
+            cycle = self.cycle(now);
+        }
         if self.beyond(now, cycle) {
             // The cycle shrank under our slot without a lapse to wake us (reports of nodes
             // two hops away ran out, or the geometry changed): that slot never comes round,
@@ -1238,6 +1253,9 @@ impl Tdma {
         }
         self.time_sync(now, peer, len, block);
         let relayed = self.learn_two_hop(now, peer, block);
+        if self.slot().is_none() {
+            return;
+        }
         // Conflicts: a peer announcing a slot that overlaps ours, or starting a message (its
         // first fragment) inside our slot, or a node two hops away holding one. (Reported
         // nodes were just learnt: the geometry is the one across hops now.)
