@@ -34,8 +34,8 @@ pub use endpoint::{
 };
 pub use message::{Dtype, Embedding, EmbeddingError, ModelId, Quantization};
 pub use peer::{
-    ADMISSIONS_PER_SECOND, ADMISSION_BURST, COUNTER_JUMP_BASE, MAX_DATAGRAM_RATE_HZ,
-    REMEMBERED_UNDELIVERED, REPLAY_WINDOW, RETIRED_EPOCHS,
+    ADMISSIONS_PER_SECOND, COUNTER_JUMP_BASE, MAX_DATAGRAM_RATE_HZ, REMEMBERED_UNDELIVERED,
+    REPLAY_WINDOW, RETIRED_EPOCHS,
 };
 pub use reassembly::ReassemblyLimits;
 pub use scheduler::{SchedulerKind, SchedulerState, SchedulerStatus, TdmaConfig, UnknownScheduler};

@@ -19,7 +19,8 @@
 //! - The table holds at most the configured number of peers. A peer that falls silent is
 //!   reported lost but kept (so its retired epochs keep being refused) until its place is
 //!   needed for a new sender; live peers are never evicted. New senders are admitted at
-//!   most [`ADMISSION_BURST`] at once and [`ADMISSIONS_PER_SECOND`] after that.
+//!   most the table's size at once (a whole team starting together is let in at the first
+//!   datagrams it sends) and [`ADMISSIONS_PER_SECOND`] after that.
 
 use core::time::Duration;
 use std::collections::BTreeMap;
@@ -47,9 +48,6 @@ pub const COUNTER_JUMP_BASE: u64 = 1024;
 /// [`COUNTER_JUMP_BASE`], a counter may jump by this rate times the time since the sender
 /// was last heard.
 pub const MAX_DATAGRAM_RATE_HZ: u64 = 10_000;
-/// New senders admitted at once: a whole team starting together is let in at the first
-/// datagrams it sends.
-pub const ADMISSION_BURST: u32 = 256;
 /// New senders admitted per second once the burst is spent.
 pub const ADMISSIONS_PER_SECOND: u32 = 4;
 
@@ -259,24 +257,24 @@ impl Peer {
     }
 }
 
-/// A token bucket over admissions of new senders: [`ADMISSION_BURST`] tokens, refilled
-/// at [`ADMISSIONS_PER_SECOND`].
+/// A token bucket over admissions of new senders: one token per place in the peer table,
+/// refilled at [`ADMISSIONS_PER_SECOND`].
 #[derive(Debug)]
 struct Admission {
     /// Tokens, in millionths (one token = 1 000 000).
     micro_tokens: u64,
+    /// The most tokens, in millionths.
+    full: u64,
     refilled: Instant,
 }
 
 impl Admission {
-    const FULL: u64 = ADMISSION_BURST as u64 * 1_000_000;
-
     fn refill(&mut self, now: Instant) {
         let elapsed = duration_micros(now.saturating_duration_since(self.refilled));
         self.micro_tokens = self
             .micro_tokens
             .saturating_add(elapsed.saturating_mul(u64::from(ADMISSIONS_PER_SECOND)))
-            .min(Self::FULL);
+            .min(self.full);
         self.refilled = self.refilled.max(now);
     }
 }
@@ -317,9 +315,15 @@ impl PeerTable {
         PeerTable {
             peers: BTreeMap::new(),
             max_peers,
-            admission: Admission {
-                micro_tokens: Admission::FULL,
-                refilled: now,
+            admission: {
+                let full = u64::try_from(max_peers)
+                    .unwrap_or(u64::MAX)
+                    .saturating_mul(1_000_000);
+                Admission {
+                    micro_tokens: full,
+                    full,
+                    refilled: now,
+                }
             },
         }
     }
@@ -543,24 +547,37 @@ mod tests {
 
     #[test]
     fn new_senders_are_admitted_in_a_burst_then_at_the_rate() {
-        let mut t = PeerTable::new(1000, Instant::ZERO);
+        // The burst is the table's size: 300 of a table of 300 at once. Peers that fall
+        // silent (lost) free their places, which new senders take at the rate.
+        const BURST: u32 = 300;
+        let mut t = PeerTable::new(BURST as usize, Instant::ZERO);
         let mut admitted = 0u32;
-        for id in 0..ADMISSION_BURST + 100 {
+        for id in 0..BURST + 100 {
             if matches!(t.lookup(NodeId(id), Instant::ZERO), Lookup::Vacant) {
                 t.insert(NodeId(id), 1, Instant::ZERO);
                 admitted += 1;
             }
         }
-        assert_eq!(admitted, ADMISSION_BURST);
+        assert_eq!(admitted, BURST);
+        for id in 0..BURST {
+            if let Lookup::Known(p) = t.lookup(NodeId(id), Instant::ZERO) {
+                p.lost = true;
+            }
+        }
         let later = Instant::from_micros(1_000_000);
-        for id in ADMISSION_BURST + 100..ADMISSION_BURST + 300 {
+        for id in BURST + 100..BURST + 300 {
             if matches!(t.lookup(NodeId(id), later), Lookup::Vacant) {
                 t.insert(NodeId(id), 1, later);
                 admitted += 1;
             }
         }
-        assert_eq!(admitted, ADMISSION_BURST + ADMISSIONS_PER_SECOND);
-        assert!(matches!(t.lookup(NodeId(0), later), Lookup::Known(_)));
+        assert_eq!(admitted, BURST + ADMISSIONS_PER_SECOND);
+        // The four took the places of the longest-silent lost peers (ids 0-3, all equally
+        // silent); the rest of the burst is still known.
+        assert!(matches!(
+            t.lookup(NodeId(BURST - 1), later),
+            Lookup::Known(_)
+        ));
     }
 
     #[test]
@@ -624,7 +641,9 @@ mod tests {
             |id, _| lost.push(id),
         );
         assert_eq!(lost, vec![NodeId(1)]);
-        assert!(matches!(t.lookup(NodeId(3), Instant::ZERO), Lookup::Vacant));
+        // A second on, the bucket (two places, both spent) has refilled a token.
+        let later = Instant::from_micros(1_000_002);
+        assert!(matches!(t.lookup(NodeId(3), later), Lookup::Vacant));
         t.insert(NodeId(3), 1, Instant::from_micros(1_000_002));
         assert_eq!(t.len(), 2);
         assert!(t.get(NodeId(1)).is_none());

@@ -42,7 +42,7 @@ pub enum DropReason {
     /// A counter further ahead of the sender's replay window than the sender could have
     /// sent since it was last heard (see [`crate::MAX_DATAGRAM_RATE_HZ`]).
     CounterJump,
-    /// A new sender beyond the admission rate (see [`crate::ADMISSION_BURST`]).
+    /// A new sender beyond the admission rate (the peer table's size at once, then [`crate::ADMISSIONS_PER_SECOND`]).
     AdmissionLimited,
     /// A boot epoch not shown to be newer than the sender's current one: no network-time
     /// stamp later than the current epoch's newest (and recent), while the current epoch is

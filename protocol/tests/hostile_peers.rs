@@ -9,7 +9,7 @@ use covis_protocol::wire::{Header, Kind};
 use covis_protocol::{DropReason, SchedulerKind};
 use covis_protocol::{
     Dtype, Embedding, Endpoint, EndpointConfig, Event, Identity, Instant, ModelId, NodeId,
-    PublishError, ReceivedEmbedding, ADMISSIONS_PER_SECOND, ADMISSION_BURST,
+    PublishError, ReceivedEmbedding, ADMISSIONS_PER_SECOND,
 };
 
 /// The camera period at the default 15 Hz, and the driver's time step, microseconds.
@@ -234,12 +234,13 @@ fn a_counter_jump_of_2_pow_62_is_refused_and_the_real_node_keeps_its_rate() {
 }
 
 #[test]
-fn six_hundred_fake_node_ids_neither_evict_nor_silence_real_peers() {
-    // Two receivers: a table larger than the admission burst, so that the bucket is what
-    // limits the fakes, and a small one (16) that the fakes fill.
-    let (large, small) = (1024, 16);
-    let table = |max_peers| EndpointConfig {
-        max_peers,
+fn a_flood_of_fake_node_ids_neither_evicts_nor_silences_real_peers() {
+    // Two receivers, a large table (1024) and a small one (16). The admission burst is the
+    // table's size; the fakes take new ids every camera period, so once the burst is
+    // spent and the first fakes are lost, their places go at the admission rate.
+    let (large, small) = (1024u64, 16u64);
+    let table = |max_peers: u64| EndpointConfig {
+        max_peers: max_peers as usize,
         ..naive()
     };
     let mut receivers = [
@@ -249,6 +250,7 @@ fn six_hundred_fake_node_ids_neither_evict_nor_silence_real_peers() {
     let mut senders = [naive_node(A, 11, 0), naive_node(4, 41, 0)];
     let frames = 45u64;
     let template = publish_at(&mut senders[0], 0, 0);
+    let mut joined = 0u64;
     for k in 0..frames {
         let t = k * PERIOD_US;
         let now = Instant::from_micros(t);
@@ -258,13 +260,13 @@ fn six_hundred_fake_node_ids_neither_evict_nor_silence_real_peers() {
                 deliver(r, now, &d);
             }
         }
-        // A Sybil burst every camera period: 600 node ids, each with a fresh counter.
+        // A Sybil burst every camera period: 600 new node ids.
         for fake in 0..600u32 {
             let d = forged(
                 &template[0],
                 7,
                 |h| {
-                    h.node_id = 1000 + fake;
+                    h.node_id = 1000 + k as u32 * 600 + fake;
                     h.counter = k + 1;
                 },
                 |_| {},
@@ -273,9 +275,15 @@ fn six_hundred_fake_node_ids_neither_evict_nor_silence_real_peers() {
                 r.handle_datagram(now, &d);
             }
         }
-        for r in receivers.iter_mut() {
+        for (i, r) in receivers.iter_mut().enumerate() {
             r.handle_timeout(now);
             let evs = events(r);
+            if i == 0 {
+                joined += evs
+                    .iter()
+                    .filter(|e| matches!(e, Event::PeerJoined { .. }))
+                    .count() as u64;
+            }
             assert!(
                 !evs.iter().any(|e| matches!(
                     e,
@@ -291,8 +299,12 @@ fn six_hundred_fake_node_ids_neither_evict_nor_silence_real_peers() {
         }
     }
     let elapsed_s = (frames - 1) * PERIOD_US / 1_000_000 + 1;
-    let admitted = u64::from(ADMISSION_BURST) + u64::from(ADMISSIONS_PER_SECOND) * elapsed_s;
+    let admitted = large + u64::from(ADMISSIONS_PER_SECOND) * elapsed_s;
     assert!(receivers[0].peer_count() as u64 <= admitted + 2);
+    assert!(
+        joined <= admitted + 2,
+        "{joined} admitted, at most {admitted} + 2 real"
+    );
     assert!(drops(&receivers[0], DropReason::AdmissionLimited) > 0);
     assert_eq!(receivers[1].peer_count(), 16);
     assert!(drops(&receivers[1], DropReason::PeerTableFull) > 0);
