@@ -5,6 +5,8 @@
 
 mod common;
 
+use std::cell::Cell;
+
 use common::team::{beacon, tdma, Team};
 use covis_protocol::wire::{ReceptionReport, ScheduleBlock, NO_SLOT, REPORT_FLAG_MISSED};
 use covis_protocol::{EndpointConfig, ParitySetting, SchedulerStatus};
@@ -83,6 +85,45 @@ fn parity_is_none_on_a_clean_link_rises_with_loss_and_falls_after_the_quiet_inte
     let by_parity = |m: u8| slot_us.iter().find(|s| s.3 == m).map(|s| s.1);
     let (l0, l1, l2) = (by_parity(0), by_parity(1), by_parity(2));
     assert!(l0 < l1 && l1 < l2, "{l0:?} {l1:?} {l2:?}");
+}
+
+#[test]
+fn losses_that_end_at_once_change_neither_the_parity_nor_the_slot() {
+    // A collision while a schedule settles loses a message and is over: once the team has
+    // settled, node 1 loses five datagrams of node 0 in a row (a message) at 6 s, and node 2
+    // five more at 9 s.
+    let mut team = Team::new(N, 11, |_| adaptive(2));
+    let dropped = [Cell::new(0u32), Cell::new(0u32)];
+    let linked = |t: u64, i: usize, j: usize| {
+        let (k, from) = match j {
+            1 => (0, 6_000_000),
+            2 => (1, 9_000_000),
+            _ => return true,
+        };
+        let drop = i == 0 && t >= from && dropped[k].get() < 5;
+        dropped[k].set(dropped[k].get() + u32::from(drop));
+        !drop
+    };
+    team.run(6_000_000, |_, _| true, linked, |_| {});
+    let settled = statuses(&team, 0..N);
+    assert!(settled.iter().all(|s| s.parity == 0), "{settled:?}");
+    let mut seen = Vec::new();
+    team.run(
+        14_000_000,
+        |_, _| true,
+        linked,
+        |team: &mut Team| {
+            let s = statuses(team, 0..1)[0].clone();
+            seen.push((s.parity, s.slot_us));
+        },
+    );
+    assert_eq!((dropped[0].get(), dropped[1].get()), (5, 5));
+    // Each receiver's reports on node 0 said it missed datagrams for about a second, and then
+    // no longer: the parity stayed at none, and so did every slot's length.
+    assert!(
+        seen.iter().all(|&(m, l)| m == 0 && l == settled[0].slot_us),
+        "{seen:?}"
+    );
 }
 
 #[test]

@@ -71,7 +71,7 @@ use crate::wire::{
     REPORT_FLAG_CONFLICT, REPORT_FLAG_MISSED, SCHEDULE_FIXED_LEN, SCHEDULE_FLAG_MULTI_HOP,
 };
 use crate::{Instant, NodeId};
-use parity::{required_parity, ParityControl};
+use parity::{required_parity, ParityControl, RAISE_AFTER_CYCLES};
 use two_hop::{overlaps, shortest_cycle, Claim, TwoHop};
 
 /// Reception reports carried per message (peers in conflict first, then rotating through
@@ -640,6 +640,15 @@ impl Tdma {
             missed,
             self.parity_max(),
         ))
+    }
+
+    /// How long a higher parity must be required before it is taken: [`RAISE_AFTER_CYCLES`]
+    /// cycles, or one report rotation and a cycle if that is longer (every reporter has then
+    /// reported again).
+    fn raise_after(&self, now: Instant) -> Duration {
+        let cycle = self.cycle(now);
+        let rotation = u64::from(cycle.slots).div_ceil(REPORTS_PER_BLOCK as u64);
+        Duration::from_micros(RAISE_AFTER_CYCLES.max(rotation + 1) * cycle.us())
     }
 
     /// Every live peer announcing a slot and us, plus the listening peers about to pick, at
@@ -1556,7 +1565,7 @@ impl Scheduler for Tdma {
     fn message_parity(&mut self, now: Instant, configured: u8) -> u8 {
         let m = if self.adaptive_parity {
             let required = self.required_parity(now);
-            self.parity.update(now, required)
+            self.parity.update(now, required, self.raise_after(now))
         } else {
             configured
         };

@@ -12,9 +12,13 @@
 //! burst takes consecutive fragments of one message). A receiver that hears every datagram
 //! (heard = 255) needs none.
 //!
-//! Hysteresis: the parity in use rises to the required count at once (at the next message),
-//! and falls by one only after the required count has stayed below it for
-//! [`LOWER_AFTER`]; each further step down needs another such quiet interval.
+//! Hysteresis: the parity in use rises to the required count once a higher count has been
+//! required without a break for the caller's raise interval (the Tdma scheduler's:
+//! [`RAISE_AFTER_CYCLES`] cycles, or a report rotation and a cycle if longer), and falls by
+//! one only after the required count has stayed below it for [`LOWER_AFTER`]; each further
+//! step down needs another such quiet interval. A loss that ends (a collision while a
+//! schedule settles) leaves the reporters' windows before the raise interval ends, and costs
+//! no change of the slot length.
 //!
 //! Invariants: the parity in use never exceeds the configured maximum, whatever any report
 //! says; without a fresh report from a live peer it does not fall (no evidence). It starts
@@ -37,6 +41,13 @@ pub(crate) const NEARLY_PERFECT: u8 = 251;
 
 /// How long the required parity must stay below the parity in use before one step down.
 pub(crate) const LOWER_AFTER: Duration = Duration::from_secs(2);
+
+/// Cycles a higher parity must be required without a break before it is taken. A collision
+/// loses a whole message, and a reporter's window (weight 0.95 per datagram) forgets a
+/// message of seven datagrams lost to above [`NEARLY_PERFECT`] only after about 58
+/// datagrams: twelve messages of five, and one for the message under way. A loss that goes
+/// on outlasts it.
+pub(crate) const RAISE_AFTER_CYCLES: u64 = 13;
 
 /// The probability that a message of `k` data and `m` parity fragments, each lost
 /// independently with probability `p`, cannot be decoded: more than `m` of its `k + m`
@@ -80,6 +91,8 @@ pub(crate) struct ParityControl {
     current: u8,
     /// Since when the required parity has been below the parity in use.
     below_since: Option<Instant>,
+    /// Since when it has been above.
+    above_since: Option<Instant>,
 }
 
 impl ParityControl {
@@ -89,6 +102,7 @@ impl ParityControl {
             max,
             current: initial.min(max),
             below_since: None,
+            above_since: None,
         }
     }
 
@@ -98,16 +112,30 @@ impl ParityControl {
     }
 
     /// Takes the `required` parity at `now` (`None`: no fresh report, which holds the parity
-    /// in use) and returns the parity in use.
-    pub(crate) fn update(&mut self, now: Instant, required: Option<u8>) -> u8 {
+    /// in use and restarts both intervals) and returns the parity in use. A higher count is
+    /// taken once a higher count has been required without a break for `raise_after`.
+    pub(crate) fn update(
+        &mut self,
+        now: Instant,
+        required: Option<u8>,
+        raise_after: Duration,
+    ) -> u8 {
         let Some(required) = required.map(|r| r.min(self.max)) else {
             self.below_since = None;
+            self.above_since = None;
             return self.current;
         };
         if required >= self.current {
-            self.current = required;
             self.below_since = None;
+            let since = *self.above_since.get_or_insert(now);
+            if required == self.current {
+                self.above_since = None;
+            } else if now.saturating_duration_since(since) >= raise_after {
+                self.current = required;
+                self.above_since = None;
+            }
         } else {
+            self.above_since = None;
             match self.below_since {
                 None => self.below_since = Some(now),
                 Some(since) if now.saturating_duration_since(since) >= LOWER_AFTER => {
@@ -151,26 +179,46 @@ mod tests {
     }
 
     #[test]
-    fn parity_rises_at_once_and_falls_one_step_per_quiet_interval() {
+    fn parity_rises_after_the_raise_interval_and_falls_one_step_per_quiet_interval() {
         let at = |ms: u64| Instant::from_micros(ms * 1000);
+        let raise = Duration::from_millis(500);
         let mut c = ParityControl::new(3, 3);
         assert_eq!(c.current(), 3);
         // No evidence: no change.
-        assert_eq!(c.update(at(0), None), 3);
-        assert_eq!(c.update(at(10), Some(0)), 3);
-        assert_eq!(c.update(at(2009), Some(0)), 3);
-        assert_eq!(c.update(at(2010), Some(0)), 2);
-        assert_eq!(c.update(at(4009), Some(0)), 2);
-        assert_eq!(c.update(at(4010), Some(0)), 1);
-        // A loss report raises it at once, above where it was, within the maximum.
-        assert_eq!(c.update(at(4020), Some(9)), 3);
+        assert_eq!(c.update(at(0), None, raise), 3);
+        assert_eq!(c.update(at(10), Some(0), raise), 3);
+        assert_eq!(c.update(at(2009), Some(0), raise), 3);
+        assert_eq!(c.update(at(2010), Some(0), raise), 2);
+        assert_eq!(c.update(at(4009), Some(0), raise), 2);
+        assert_eq!(c.update(at(4010), Some(0), raise), 1);
+        // A loss required for the whole raise interval raises it, within the maximum.
+        assert_eq!(c.update(at(4020), Some(9), raise), 1);
+        assert_eq!(c.update(at(4519), Some(2), raise), 1);
+        assert_eq!(c.update(at(4520), Some(9), raise), 3);
         // A single good report starts the interval; a bad one in it restarts it.
-        assert_eq!(c.update(at(5000), Some(1)), 3);
-        assert_eq!(c.update(at(6000), Some(3)), 3);
-        assert_eq!(c.update(at(7000), Some(1)), 3);
-        assert_eq!(c.update(at(8999), Some(1)), 3);
-        assert_eq!(c.update(at(9000), Some(1)), 2);
-        assert_eq!(c.update(at(11_000), Some(1)), 1);
-        assert_eq!(c.update(at(20_000), Some(1)), 1);
+        assert_eq!(c.update(at(5000), Some(1), raise), 3);
+        assert_eq!(c.update(at(6000), Some(3), raise), 3);
+        assert_eq!(c.update(at(7000), Some(1), raise), 3);
+        assert_eq!(c.update(at(8999), Some(1), raise), 3);
+        assert_eq!(c.update(at(9000), Some(1), raise), 2);
+        assert_eq!(c.update(at(11_000), Some(1), raise), 1);
+        assert_eq!(c.update(at(20_000), Some(1), raise), 1);
+    }
+
+    #[test]
+    fn a_loss_that_ends_within_the_raise_interval_changes_nothing() {
+        let at = |ms: u64| Instant::from_micros(ms * 1000);
+        let raise = Duration::from_millis(500);
+        let mut c = ParityControl::new(2, 0);
+        // Required for 499 ms, then not: the parity (and the slot length) stays.
+        assert_eq!(c.update(at(0), Some(2), raise), 0);
+        assert_eq!(c.update(at(499), Some(1), raise), 0);
+        assert_eq!(c.update(at(600), Some(0), raise), 0);
+        assert_eq!(c.update(at(1200), Some(1), raise), 0);
+        // A gap without evidence restarts the interval too.
+        assert_eq!(c.update(at(1500), None, raise), 0);
+        assert_eq!(c.update(at(1900), Some(1), raise), 0);
+        assert_eq!(c.update(at(2399), Some(1), raise), 0);
+        assert_eq!(c.update(at(2400), Some(1), raise), 1);
     }
 }
