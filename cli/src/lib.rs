@@ -6,11 +6,11 @@
 //! - [`Meta`], the `completions SHELL` and `man` subcommands every program has;
 //! - [`Error`], how a program ends badly: a usage error (2), a failure (1, one line), or its
 //!   standard output closed by the reader ([`Error::Closed`]: `| head` ends it quietly with 0);
-//! - [`out`] and [`line`], writes to standard output that report a closed pipe as
+//! - [`out`] and [`line()`], writes to standard output that report a closed pipe as
 //!   [`Error::Closed`] instead of panicking or printing "Broken pipe";
 //! - [`colour`], whether a stream gets ANSI colour: a terminal only, `NO_COLOR` honoured.
 //!
-//! Invariant: nothing here writes to standard output except [`out`], [`line`] and clap's own
+//! Invariant: nothing here writes to standard output except [`out`], [`line()`] and clap's own
 //! help and version text (which ignores a closed pipe and exits 0).
 
 use std::ffi::OsString;

@@ -7,7 +7,7 @@
 //! loop has run within [`crate::net::HEARTBEAT_LIMIT`], its transmissions have not stalled,
 //! and the inference worker (if any) is alive. On SIGTERM: STOPPING=1, stop the network
 //! thread, remove the socket, give a model run in progress at most
-//! [`INFERENCE_STOP_WAIT`], exit 0: within a second.
+//! `INFERENCE_STOP_WAIT`, exit 0: within a second.
 
 use std::path::Path;
 use std::sync::atomic::Ordering;

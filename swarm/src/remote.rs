@@ -13,7 +13,7 @@
 //! Invariants: a remote daemon ends with its ssh session. The script holds the session's
 //! standard input and sends the daemon SIGTERM when it closes, which happens when covis-swarm
 //! stops or kills that ssh (and, through `PR_SET_PDEATHSIG`, when covis-swarm dies). The
-//! remote folder is removed when the [`RemoteHost`] is dropped, unless the run keeps its
+//! remote folder is removed when the `RemoteHost` is dropped, unless the run keeps its
 //! folder. Every remote command runs with `BatchMode=yes`: ssh never waits for a password.
 
 use std::net::SocketAddrV4;

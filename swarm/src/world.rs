@@ -94,9 +94,9 @@ pub struct World {
 
 impl World {
     /// A room around `places` (positions robots are meant to pass: the leader's reference and
-    /// the formation places along it), seeded: four walls [`WALL_MARGIN_M`] outside their
+    /// the formation places along it), seeded: four walls `WALL_MARGIN_M` outside their
     /// bounding box, two boxes along each wall, and pillars inside where no place comes within
-    /// [`PILLAR_CLEARANCE_M`].
+    /// `PILLAR_CLEARANCE_M`.
     pub fn around(places: &[(f64, f64)], seed: u64) -> World {
         let mut rng = Rng::new(seed);
         let (mut x0, mut z0, mut x1, mut z1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);

@@ -48,7 +48,7 @@ enum Command {
 
 #[derive(Debug, Args)]
 struct Sweep {
-    /// Schedulers to run, comma-separated (naive, limeric, tdma, fixed)
+    /// Schedulers to run, comma-separated (naive, limeric, tdma)
     #[arg(long, value_name = "LIST", value_delimiter = ',', required = true)]
     schedulers: Vec<SchedulerKind>,
     /// Swarm sizes to run, comma-separated (e.g. 2,4,8)
@@ -94,8 +94,8 @@ struct Sweep {
     #[arg(long, value_name = "K:S,...", value_delimiter = ',')]
     leave: Vec<String>,
     /// Background traffic from stations that are not robots: LOAD (fraction of airtime at the
-    /// PHY rate, 0 to 1) or load:L[,stations:S][,ac:dcf|vo|vi|be|bk][,size:BYTES]
-    /// [defaults: 1 station, be, 1000 bytes]
+    /// PHY rate, 0 to 1) or `load:L[,stations:S][,ac:dcf|vo|vi|be|bk][,size:BYTES]`
+    /// (defaults: 1 station, be, 1000 bytes)
     #[arg(long, value_name = "SPEC")]
     background: Option<BackgroundSpec>,
     /// Write the reports as JSON
