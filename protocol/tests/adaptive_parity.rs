@@ -94,6 +94,8 @@ fn losses_that_end_at_once_change_neither_the_parity_nor_the_slot() {
     // five more at 9 s.
     let mut team = Team::new(N, 11, |_| adaptive(2));
     let dropped = [Cell::new(0u32), Cell::new(0u32)];
+    // From 14 s on, node 1 loses a third of node 0's datagrams: a loss that goes on.
+    let lasting = lossy_link(|t| t >= 14_000_000);
     let linked = |t: u64, i: usize, j: usize| {
         let (k, from) = match j {
             1 => (0, 6_000_000),
@@ -102,7 +104,7 @@ fn losses_that_end_at_once_change_neither_the_parity_nor_the_slot() {
         };
         let drop = i == 0 && t >= from && dropped[k].get() < 5;
         dropped[k].set(dropped[k].get() + u32::from(drop));
-        !drop
+        !drop && lasting(t, i, j)
     };
     team.run(6_000_000, |_, _| true, linked, |_| {});
     let settled = statuses(&team, 0..N);
@@ -124,6 +126,9 @@ fn losses_that_end_at_once_change_neither_the_parity_nor_the_slot() {
         seen.iter().all(|&(m, l)| m == 0 && l == settled[0].slot_us),
         "{seen:?}"
     );
+    // The reports were taken all along: the loss that goes on raises the parity.
+    team.run(17_000_000, |_, _| true, linked, |_| {});
+    assert_eq!(statuses(&team, 0..1)[0].parity, 2);
 }
 
 #[test]

@@ -643,12 +643,12 @@ impl Tdma {
     }
 
     /// How long a higher parity must be required before it is taken: [`RAISE_AFTER_CYCLES`]
-    /// cycles, or one report rotation and a cycle if that is longer (every reporter has then
-    /// reported again).
+    /// and one report rotation, in this node's cycles (a reporter's latest report on us
+    /// stands for up to a rotation after its window has forgotten a loss).
     fn raise_after(&self, now: Instant) -> Duration {
         let cycle = self.cycle(now);
         let rotation = u64::from(cycle.slots).div_ceil(REPORTS_PER_BLOCK as u64);
-        Duration::from_micros(RAISE_AFTER_CYCLES.max(rotation + 1) * cycle.us())
+        Duration::from_micros((RAISE_AFTER_CYCLES + rotation) * cycle.us())
     }
 
     /// Every live peer announcing a slot and us, plus the listening peers about to pick, at

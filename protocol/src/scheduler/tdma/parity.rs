@@ -12,9 +12,9 @@
 //! burst takes consecutive fragments of one message). A receiver that hears every datagram
 //! (heard = 255) needs none.
 //!
-//! Hysteresis: the parity in use rises to the required count once a higher count has been
-//! required without a break for the caller's raise interval (the Tdma scheduler's:
-//! [`RAISE_AFTER_CYCLES`] cycles, or a report rotation and a cycle if longer), and falls by
+//! Hysteresis: the parity in use rises once a higher count has been required without a break
+//! for the caller's raise interval (the Tdma scheduler's: [`RAISE_AFTER_CYCLES`] cycles and a
+//! report rotation), to the least count required in that interval, and falls by
 //! one only after the required count has stayed below it for [`LOWER_AFTER`]; each further
 //! step down needs another such quiet interval. A loss that ends (a collision while a
 //! schedule settles) leaves the reporters' windows before the raise interval ends, and costs
@@ -23,7 +23,7 @@
 //! Invariants: the parity in use never exceeds the configured maximum, whatever any report
 //! says; without a fresh report from a live peer it does not fall (no evidence). It starts
 //! at none: on a clean channel the slot length then never changes, and a lossy one raises
-//! it within the first reports.
+//! it one raise interval after the first reports are taken.
 
 use core::time::Duration;
 
@@ -42,11 +42,12 @@ pub(crate) const NEARLY_PERFECT: u8 = 251;
 /// How long the required parity must stay below the parity in use before one step down.
 pub(crate) const LOWER_AFTER: Duration = Duration::from_secs(2);
 
-/// Cycles a higher parity must be required without a break before it is taken. A collision
-/// loses a whole message, and a reporter's window (weight 0.95 per datagram) forgets a
-/// message of seven datagrams lost to above [`NEARLY_PERFECT`] only after about 58
-/// datagrams: twelve messages of five, and one for the message under way. A loss that goes
-/// on outlasts it.
+/// Cycles a higher parity must be required without a break before it is taken, besides one
+/// report rotation (the Tdma scheduler adds it: a reporter names us once per rotation, and
+/// its latest report stands until the next). A collision loses a whole message, and a
+/// reporter's window (weight 0.95 per datagram) forgets a message of seven datagrams lost
+/// to above [`NEARLY_PERFECT`] only after about 60 datagrams: twelve messages of five, and
+/// one for the message under way. A loss that goes on outlasts it.
 pub(crate) const RAISE_AFTER_CYCLES: u64 = 13;
 
 /// The probability that a message of `k` data and `m` parity fragments, each lost
@@ -91,8 +92,8 @@ pub(crate) struct ParityControl {
     current: u8,
     /// Since when the required parity has been below the parity in use.
     below_since: Option<Instant>,
-    /// Since when it has been above.
-    above_since: Option<Instant>,
+    /// Since when it has been above, and the least it has been since.
+    above_since: Option<(Instant, u8)>,
 }
 
 impl ParityControl {
@@ -112,8 +113,10 @@ impl ParityControl {
     }
 
     /// Takes the `required` parity at `now` (`None`: no fresh report, which holds the parity
-    /// in use and restarts both intervals) and returns the parity in use. A higher count is
-    /// taken once a higher count has been required without a break for `raise_after`.
+    /// in use and restarts both intervals) and returns the parity in use. Once a higher count
+    /// than the parity in use has been required without a break for `raise_after`, the parity
+    /// rises to the least count required in that time; a requirement equal to the parity in
+    /// use, or below it, restarts the interval.
     pub(crate) fn update(
         &mut self,
         now: Instant,
@@ -125,14 +128,18 @@ impl ParityControl {
             self.above_since = None;
             return self.current;
         };
-        if required >= self.current {
+        if required == self.current {
             self.below_since = None;
-            let since = *self.above_since.get_or_insert(now);
-            if required == self.current {
+            self.above_since = None;
+        } else if required > self.current {
+            self.below_since = None;
+            let (since, least) = self.above_since.unwrap_or((now, required));
+            let least = least.min(required);
+            if now.saturating_duration_since(since) >= raise_after {
+                self.current = least;
                 self.above_since = None;
-            } else if now.saturating_duration_since(since) >= raise_after {
-                self.current = required;
-                self.above_since = None;
+            } else {
+                self.above_since = Some((since, least));
             }
         } else {
             self.above_since = None;
@@ -191,9 +198,10 @@ mod tests {
         assert_eq!(c.update(at(2010), Some(0), raise), 2);
         assert_eq!(c.update(at(4009), Some(0), raise), 2);
         assert_eq!(c.update(at(4010), Some(0), raise), 1);
-        // A loss required for the whole raise interval raises it, within the maximum.
+        // A loss required for the whole raise interval raises it to the least count required
+        // in it, within the maximum.
         assert_eq!(c.update(at(4020), Some(9), raise), 1);
-        assert_eq!(c.update(at(4519), Some(2), raise), 1);
+        assert_eq!(c.update(at(4519), Some(9), raise), 1);
         assert_eq!(c.update(at(4520), Some(9), raise), 3);
         // A single good report starts the interval; a bad one in it restarts it.
         assert_eq!(c.update(at(5000), Some(1), raise), 3);
@@ -220,5 +228,16 @@ mod tests {
         assert_eq!(c.update(at(1900), Some(1), raise), 0);
         assert_eq!(c.update(at(2399), Some(1), raise), 0);
         assert_eq!(c.update(at(2400), Some(1), raise), 1);
+        // One report asking for more at the interval's end takes only what was required
+        // throughout; a requirement equal to the parity in use restarts the interval.
+        assert_eq!(c.update(at(3000), Some(2), raise), 1);
+        assert_eq!(c.update(at(3300), Some(1), raise), 1);
+        assert_eq!(c.update(at(3400), Some(2), raise), 1);
+        assert_eq!(c.update(at(3899), Some(2), raise), 1);
+        assert_eq!(c.update(at(3900), Some(2), raise), 2);
+        let mut c = ParityControl::new(2, 0);
+        assert_eq!(c.update(at(0), Some(1), raise), 0);
+        assert_eq!(c.update(at(499), Some(1), raise), 0);
+        assert_eq!(c.update(at(500), Some(2), raise), 1);
     }
 }
