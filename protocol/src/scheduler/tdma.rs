@@ -606,16 +606,15 @@ impl Tdma {
     /// The parity the reports about us require ([`required_parity`]), from the latest
     /// report of each live peer that is fresh: younger than two of its report rotations (it
     /// names REPORTS_PER_BLOCK peers per message, one message per cycle). `None` without any,
-    /// and while the schedule has not been quiet for [`REPORT_LAG_CYCLES`] plus two report
-    /// rotations (a pick, a
-    /// conflict or a change of the slot length): losses from a schedule settling are not
-    /// the channel's, parity does not cure them, and counting them would let every change
-    /// of the slot length cause the next.
+    /// and while the schedule has not been quiet (no pick, conflict or change of the slot
+    /// length) for [`REPORT_LAG_CYCLES`]: losses from a schedule settling are not the
+    /// channel's, parity does not cure them, and counting them would let every change of
+    /// the slot length cause the next. (What the reporters' windows and rotations still
+    /// remember of it then ends within the raise interval.)
     fn required_parity(&self, now: Instant) -> Option<u8> {
-        // Reports lag the schedule by their window and by the reporters' rotations.
-        let cycle = self.cycle(now);
-        let rotations = u64::from(cycle.slots).div_ceil(REPORTS_PER_BLOCK as u64);
-        let quiet = Duration::from_micros((REPORT_LAG_CYCLES + 2 * rotations) * cycle.us());
+        // Reports lag the schedule by their window; a stale one, standing for its reporter's
+        // rotation, lasts less than the raise interval (Tdma::raise_after).
+        let quiet = Duration::from_micros(REPORT_LAG_CYCLES * self.cycle(now).us());
         if now.saturating_duration_since(self.last_schedule_change) < quiet {
             return None;
         }
