@@ -109,6 +109,7 @@ fn losses_that_end_at_once_change_neither_the_parity_nor_the_slot() {
     team.run(6_000_000, |_, _| true, linked, |_| {});
     let settled = statuses(&team, 0..N);
     assert!(settled.iter().all(|s| s.parity == 0), "{settled:?}");
+    let schedule = |s: &SchedulerStatus| (s.slot, s.slot_picks, s.conflicts, s.slot_us);
     let mut seen = Vec::new();
     team.run(
         14_000_000,
@@ -120,6 +121,10 @@ fn losses_that_end_at_once_change_neither_the_parity_nor_the_slot() {
         },
     );
     assert_eq!((dropped[0].get(), dropped[1].get()), (5, 5));
+    // Node 0's schedule did not change (no pick, conflict or slot length), so it took the
+    // reports throughout: a rise would have come from them alone.
+    let after = statuses(&team, 0..1)[0].clone();
+    assert_eq!(schedule(&after), schedule(&settled[0]), "{after:?}");
     // Each receiver's reports on node 0 said it missed datagrams for about a second, and then
     // no longer: the parity stayed at none, and so did every slot's length.
     assert!(

@@ -605,15 +605,15 @@ impl Tdma {
 
     /// The parity the reports about us require ([`required_parity`]), from the latest
     /// report of each live peer that is fresh: younger than two of its report rotations (it
-    /// names REPORTS_PER_BLOCK peers per message, one message per cycle). `None` without any,
-    /// and while the schedule has not been quiet (no pick, conflict or change of the slot
-    /// length) for [`REPORT_LAG_CYCLES`]: losses from a schedule settling are not the
-    /// channel's, parity does not cure them, and counting them would let every change of
-    /// the slot length cause the next. (What the reporters' windows and rotations still
-    /// remember of it then ends within the raise interval.)
+    /// names REPORTS_PER_BLOCK peers per message, one message per cycle) and at least 250 ms.
+    /// `None` without any, and while the schedule has not been quiet (no pick, conflict or
+    /// change of the slot length) for [`REPORT_LAG_CYCLES`]: losses from a schedule settling
+    /// are not the channel's, parity does not cure them, and counting them would let every
+    /// change of the slot length cause the next. (What the reporters' windows and rotations
+    /// still remember of it then ends within the raise interval.)
     fn required_parity(&self, now: Instant) -> Option<u8> {
-        // Reports lag the schedule by their window; a stale one, standing for its reporter's
-        // rotation, lasts less than the raise interval (Tdma::raise_after).
+        // Reports lag the schedule by their window; a stale one, standing for one or two of
+        // its reporter's rotations, lasts less than the raise interval (Tdma::raise_after).
         let quiet = Duration::from_micros(REPORT_LAG_CYCLES * self.cycle(now).us());
         if now.saturating_duration_since(self.last_schedule_change) < quiet {
             return None;
@@ -642,12 +642,14 @@ impl Tdma {
     }
 
     /// How long a higher parity must be required before it is taken: [`RAISE_AFTER_CYCLES`]
-    /// and one report rotation, in this node's cycles (a reporter's latest report on us
-    /// stands for up to a rotation after its window has forgotten a loss).
+    /// and two report rotations, in this node's cycles. A reporter's latest report on us
+    /// stands until its next, a rotation later, and for two if we miss the datagram that
+    /// carries the next (reports stay fresh that long); this assumes the reporter's cycle is
+    /// ours, as in one collision domain, where adaptive parity sizes the slot.
     fn raise_after(&self, now: Instant) -> Duration {
         let cycle = self.cycle(now);
         let rotation = u64::from(cycle.slots).div_ceil(REPORTS_PER_BLOCK as u64);
-        Duration::from_micros((RAISE_AFTER_CYCLES + rotation) * cycle.us())
+        Duration::from_micros((RAISE_AFTER_CYCLES + 2 * rotation) * cycle.us())
     }
 
     /// Every live peer announcing a slot and us, plus the listening peers about to pick, at

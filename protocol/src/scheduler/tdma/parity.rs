@@ -13,8 +13,8 @@
 //! (heard = 255) needs none.
 //!
 //! Hysteresis: the parity in use rises once a higher count has been required without a break
-//! for the caller's raise interval (the Tdma scheduler's: [`RAISE_AFTER_CYCLES`] cycles and a
-//! report rotation), to the least count required in that interval, and falls by
+//! for the caller's raise interval (the Tdma scheduler's: [`RAISE_AFTER_CYCLES`] cycles and
+//! two report rotations), to the least count required in that interval, and falls by
 //! one only after the required count has stayed below it for [`LOWER_AFTER`]; each further
 //! step down needs another such quiet interval. A loss that ends (a collision while a
 //! schedule settles) leaves the reporters' windows before the raise interval ends, and costs
@@ -42,12 +42,13 @@ pub(crate) const NEARLY_PERFECT: u8 = 251;
 /// How long the required parity must stay below the parity in use before one step down.
 pub(crate) const LOWER_AFTER: Duration = Duration::from_secs(2);
 
-/// Cycles a higher parity must be required without a break before it is taken, besides one
-/// report rotation (the Tdma scheduler adds it: a reporter names us once per rotation, and
-/// its latest report stands until the next). A collision loses a whole message, and a
-/// reporter's window (weight 0.95 per datagram) forgets a message of seven datagrams lost
-/// to above [`NEARLY_PERFECT`] only after about 60 datagrams: twelve messages of five, and
-/// one for the message under way. A loss that goes on outlasts it.
+/// Cycles a higher parity must be required without a break before it is taken, besides two
+/// report rotations (the Tdma scheduler adds them: a reporter names us once per rotation,
+/// and its latest report stands until the next, or the one after if we miss it). A
+/// collision loses a whole message, and a reporter's window (weight 0.95 per datagram)
+/// forgets a message of seven datagrams lost to above [`NEARLY_PERFECT`] only after about
+/// 60 datagrams: twelve messages of five, and one for the message under way. A loss that
+/// goes on outlasts it.
 pub(crate) const RAISE_AFTER_CYCLES: u64 = 13;
 
 /// The probability that a message of `k` data and `m` parity fragments, each lost
