@@ -30,10 +30,15 @@ fn statuses(team: &Team, members: impl Iterator<Item = usize>) -> Vec<SchedulerS
         .collect()
 }
 
-/// Node 0's datagrams to node 1 are lost together (whole messages, a burst) one tick in three
-/// while `lossy(t)`.
+/// Whether a lossy link loses what is sent at `t`: one tick in three, whole messages (a
+/// burst), in a fixed pseudo-random pattern.
+fn lost_tick(t: u64) -> bool {
+    (t / 100).wrapping_mul(2_654_435_761).is_multiple_of(3)
+}
+
+/// Node 0's datagrams to node 1 are lost ([`lost_tick`]) while `lossy(t)`.
 fn lossy_link(lossy: impl Fn(u64) -> bool) -> impl Fn(u64, usize, usize) -> bool {
-    move |t, i, j| !(i == 0 && j == 1 && lossy(t) && (t / 100).wrapping_mul(2_654_435_761) % 3 == 0)
+    move |t, i, j| !(i == 0 && j == 1 && lossy(t) && lost_tick(t))
 }
 
 #[test]
@@ -174,4 +179,49 @@ fn an_insiders_reports_and_headers_cannot_push_parity_past_the_maximum() {
     assert!(s[1..].iter().all(|s| s.parity == 0), "{s:?}");
     assert!(s.iter().all(|s| s.slot_parity == 2), "{s:?}");
     assert_eq!(statuses(&team, N - 1..N)[0].parity, 8);
+}
+
+#[test]
+fn a_rise_that_moves_every_slot_suspends_the_others_raise_interval() {
+    // Node 0's datagrams to node 1 are lost from 6 s on, node 2's to node 3 from 6.1 s on:
+    // both losses go on. The first of them to rise lengthens every node's slot; the other's
+    // raise interval, nearly over, is suspended for the quiet window after it, not restarted.
+    let mut team = Team::new(N, 13, |_| adaptive(2));
+    let linked = |t: u64, i: usize, j: usize| match (i, j) {
+        (0, 1) => !(t >= 6_000_000 && lost_tick(t)),
+        (2, 3) => !(t >= 6_100_000 && lost_tick(t)),
+        _ => true,
+    };
+    team.run(6_000_000, |_, _| true, linked, |_| {});
+    let settled = statuses(&team, 0..N);
+    assert!(settled.iter().all(|s| s.parity == 0), "{settled:?}");
+    // When node 0 and node 2 first sent parity, and the cycle once the first of them did
+    // (either may be first: the reports reach them a rotation apart).
+    let (mut rose, mut cycle_us) = ([None; 2], 0);
+    team.run(
+        12_000_000,
+        |_, _| true,
+        linked,
+        |team| {
+            let s = statuses(team, [0, 2].into_iter());
+            for (k, s) in s.iter().enumerate() {
+                if s.parity > 0 && rose[k].is_none() {
+                    rose[k] = Some(team.t);
+                    cycle_us = cycle_us.max(u64::from(s.cycle_slots) * s.slot_us);
+                }
+            }
+        },
+    );
+    let (Some(a), Some(b)) = (rose[0], rose[1]) else {
+        panic!("both lasting losses raise the parity: {rose:?}");
+    };
+    // Restarted, the second would rise at least 20 of the new cycles after the first.
+    // Suspended, the five cycles of the window and what is left of its interval (its time
+    // so far counted against 15 of the new, longer cycles): about 12 here.
+    assert!(
+        a.abs_diff(b) < 15 * cycle_us,
+        "{rose:?}, cycle {cycle_us} us"
+    );
+    let s = statuses(&team, 0..N);
+    assert!([0, 2].iter().all(|&i| s[i].parity == 2), "{s:?}");
 }

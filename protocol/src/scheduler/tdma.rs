@@ -71,7 +71,7 @@ use crate::wire::{
     REPORT_FLAG_CONFLICT, REPORT_FLAG_MISSED, SCHEDULE_FIXED_LEN, SCHEDULE_FLAG_MULTI_HOP,
 };
 use crate::{Instant, NodeId};
-use parity::{required_parity, ParityControl, RAISE_AFTER_CYCLES};
+use parity::{required_parity, Evidence, ParityControl, RAISE_AFTER_CYCLES};
 use two_hop::{overlaps, shortest_cycle, Claim, TwoHop};
 
 /// Reception reports carried per message (peers in conflict first, then rotating through
@@ -606,17 +606,18 @@ impl Tdma {
     /// The parity the reports about us require ([`required_parity`]), from the latest
     /// report of each live peer that is fresh: younger than two of its report rotations (it
     /// names REPORTS_PER_BLOCK peers per message, one message per cycle) and at least 250 ms.
-    /// `None` without any, and while the schedule has not been quiet (no pick, conflict or
-    /// change of the slot length) for [`REPORT_LAG_CYCLES`]: losses from a schedule settling
-    /// are not the channel's, parity does not cure them, and counting them would let every
-    /// change of the slot length cause the next. (What the reporters' windows and rotations
-    /// still remember of it then ends within the raise interval.)
-    fn required_parity(&self, now: Instant) -> Option<u8> {
+    /// [`Evidence::NoReport`] without any; [`Evidence::Settling`] while the schedule has not
+    /// been quiet (no pick, conflict or change of the slot length) for [`REPORT_LAG_CYCLES`]:
+    /// losses from a schedule settling are not the channel's, parity does not cure them, and
+    /// counting them would let every change of the slot length cause the next. (What the
+    /// reporters' windows and rotations still remember of it then ends within the raise
+    /// interval.)
+    fn required_parity(&self, now: Instant) -> Evidence {
         // Reports lag the schedule by their window; a stale one, standing for one or two of
         // its reporter's rotations, lasts less than the raise interval (Tdma::raise_after).
         let quiet = Duration::from_micros(REPORT_LAG_CYCLES * self.cycle(now).us());
         if now.saturating_duration_since(self.last_schedule_change) < quiet {
-            return None;
+            return Evidence::Settling;
         }
         let fresh = |p: &PeerSchedule, at: Instant| {
             let cycle = p.longest_cycle();
@@ -624,7 +625,7 @@ impl Tdma {
             let stale_us = (2 * rotations * self.cycle_us(cycle)).max(250_000);
             now.saturating_duration_since(at) < Duration::from_micros(stale_us)
         };
-        let (worst, missed) = self
+        let Some((worst, missed)) = self
             .peers
             .values()
             .filter(|p| self.live(p, now))
@@ -632,8 +633,11 @@ impl Tdma {
             .fold(None, |acc: Option<(u8, bool)>, (heard, missed, _)| {
                 let (w, m) = acc.unwrap_or((255, false));
                 Some((w.min(heard), m || missed))
-            })?;
-        Some(required_parity(
+            })
+        else {
+            return Evidence::NoReport;
+        };
+        Evidence::Required(required_parity(
             self.data_fragments,
             worst,
             missed,

@@ -18,7 +18,10 @@
 //! one only after the required count has stayed below it for [`LOWER_AFTER`]; each further
 //! step down needs another such quiet interval. A loss that ends (a collision while a
 //! schedule settles) leaves the reporters' windows before the raise interval ends, and costs
-//! no change of the slot length.
+//! no change of the slot length. While the schedule settles ([`Evidence::Settling`]) a raise
+//! interval under way is suspended, not restarted: on a lossy channel the first sender to
+//! rise changes every sender's slot length, and a restart would make the others wait a
+//! whole interval again.
 //!
 //! Invariants: the parity in use never exceeds the configured maximum, whatever any report
 //! says; without a fresh report from a live peer it does not fall (no evidence). It starts
@@ -84,6 +87,19 @@ pub(crate) fn required_parity(k: u8, worst_heard: u8, missed: bool, max: u8) -> 
     binomial.saturating_add(u8::from(missed)).min(max)
 }
 
+/// What the reception reports about this sender say at one evaluation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Evidence {
+    /// The schedule is settling (the quiet window after a pick, a conflict or a change of
+    /// the slot length): reports are not taken. A raise interval under way is suspended:
+    /// the time neither counts nor breaks it.
+    Settling,
+    /// No fresh report of a live peer: no evidence. The parity holds, both intervals restart.
+    NoReport,
+    /// The parity the fresh reports require.
+    Required(u8),
+}
+
 /// The parity in use and its hysteresis.
 #[derive(Clone, Debug, PartialEq)]
 pub(crate) struct ParityControl {
@@ -93,8 +109,11 @@ pub(crate) struct ParityControl {
     current: u8,
     /// Since when the required parity has been below the parity in use.
     below_since: Option<Instant>,
-    /// Since when it has been above, and the least it has been since.
+    /// Since when it has been above, and the least it has been since (moved later by the
+    /// time the schedule was settling).
     above_since: Option<(Instant, u8)>,
+    /// Since when the schedule has been settling, while a raise interval is suspended.
+    settling_since: Option<Instant>,
 }
 
 impl ParityControl {
@@ -105,6 +124,7 @@ impl ParityControl {
             current: initial.min(max),
             below_since: None,
             above_since: None,
+            settling_since: None,
         }
     }
 
@@ -113,22 +133,33 @@ impl ParityControl {
         self.current
     }
 
-    /// Takes the `required` parity at `now` (`None`: no fresh report, which holds the parity
-    /// in use and restarts both intervals) and returns the parity in use. Once a higher count
-    /// than the parity in use has been required without a break for `raise_after`, the parity
-    /// rises to the least count required in that time; a requirement equal to the parity in
-    /// use, or below it, restarts the interval.
-    pub(crate) fn update(
-        &mut self,
-        now: Instant,
-        required: Option<u8>,
-        raise_after: Duration,
-    ) -> u8 {
-        let Some(required) = required.map(|r| r.min(self.max)) else {
-            self.below_since = None;
-            self.above_since = None;
-            return self.current;
+    /// Takes the `evidence` at `now` and returns the parity in use. Once a higher count than
+    /// the parity in use has been required without a break for `raise_after` (the schedule's
+    /// settling not counted), the parity rises to the least count required in that time; a
+    /// requirement equal to the parity in use, or below it, or no report, restarts the
+    /// interval.
+    pub(crate) fn update(&mut self, now: Instant, evidence: Evidence, raise_after: Duration) -> u8 {
+        let required = match evidence {
+            Evidence::Settling => {
+                self.below_since = None;
+                if self.above_since.is_some() {
+                    self.settling_since.get_or_insert(now);
+                }
+                return self.current;
+            }
+            Evidence::NoReport => {
+                self.below_since = None;
+                self.above_since = None;
+                self.settling_since = None;
+                return self.current;
+            }
+            Evidence::Required(r) => r.min(self.max),
         };
+        if let (Some(settled), Some((since, least))) =
+            (self.settling_since.take(), self.above_since)
+        {
+            self.above_since = Some((since + now.saturating_duration_since(settled), least));
+        }
         if required == self.current {
             self.below_since = None;
             self.above_since = None;
@@ -193,25 +224,25 @@ mod tests {
         let mut c = ParityControl::new(3, 3);
         assert_eq!(c.current(), 3);
         // No evidence: no change.
-        assert_eq!(c.update(at(0), None, raise), 3);
-        assert_eq!(c.update(at(10), Some(0), raise), 3);
-        assert_eq!(c.update(at(2009), Some(0), raise), 3);
-        assert_eq!(c.update(at(2010), Some(0), raise), 2);
-        assert_eq!(c.update(at(4009), Some(0), raise), 2);
-        assert_eq!(c.update(at(4010), Some(0), raise), 1);
+        assert_eq!(c.update(at(0), Evidence::NoReport, raise), 3);
+        assert_eq!(c.update(at(10), Evidence::Required(0), raise), 3);
+        assert_eq!(c.update(at(2009), Evidence::Required(0), raise), 3);
+        assert_eq!(c.update(at(2010), Evidence::Required(0), raise), 2);
+        assert_eq!(c.update(at(4009), Evidence::Required(0), raise), 2);
+        assert_eq!(c.update(at(4010), Evidence::Required(0), raise), 1);
         // A loss required for the whole raise interval raises it to the least count required
         // in it, within the maximum.
-        assert_eq!(c.update(at(4020), Some(9), raise), 1);
-        assert_eq!(c.update(at(4519), Some(9), raise), 1);
-        assert_eq!(c.update(at(4520), Some(9), raise), 3);
+        assert_eq!(c.update(at(4020), Evidence::Required(9), raise), 1);
+        assert_eq!(c.update(at(4519), Evidence::Required(9), raise), 1);
+        assert_eq!(c.update(at(4520), Evidence::Required(9), raise), 3);
         // A single good report starts the interval; a bad one in it restarts it.
-        assert_eq!(c.update(at(5000), Some(1), raise), 3);
-        assert_eq!(c.update(at(6000), Some(3), raise), 3);
-        assert_eq!(c.update(at(7000), Some(1), raise), 3);
-        assert_eq!(c.update(at(8999), Some(1), raise), 3);
-        assert_eq!(c.update(at(9000), Some(1), raise), 2);
-        assert_eq!(c.update(at(11_000), Some(1), raise), 1);
-        assert_eq!(c.update(at(20_000), Some(1), raise), 1);
+        assert_eq!(c.update(at(5000), Evidence::Required(1), raise), 3);
+        assert_eq!(c.update(at(6000), Evidence::Required(3), raise), 3);
+        assert_eq!(c.update(at(7000), Evidence::Required(1), raise), 3);
+        assert_eq!(c.update(at(8999), Evidence::Required(1), raise), 3);
+        assert_eq!(c.update(at(9000), Evidence::Required(1), raise), 2);
+        assert_eq!(c.update(at(11_000), Evidence::Required(1), raise), 1);
+        assert_eq!(c.update(at(20_000), Evidence::Required(1), raise), 1);
     }
 
     #[test]
@@ -220,25 +251,55 @@ mod tests {
         let raise = Duration::from_millis(500);
         let mut c = ParityControl::new(2, 0);
         // Required for 499 ms, then not: the parity (and the slot length) stays.
-        assert_eq!(c.update(at(0), Some(2), raise), 0);
-        assert_eq!(c.update(at(499), Some(1), raise), 0);
-        assert_eq!(c.update(at(600), Some(0), raise), 0);
-        assert_eq!(c.update(at(1200), Some(1), raise), 0);
+        assert_eq!(c.update(at(0), Evidence::Required(2), raise), 0);
+        assert_eq!(c.update(at(499), Evidence::Required(1), raise), 0);
+        assert_eq!(c.update(at(600), Evidence::Required(0), raise), 0);
+        assert_eq!(c.update(at(1200), Evidence::Required(1), raise), 0);
         // A gap without evidence restarts the interval too.
-        assert_eq!(c.update(at(1500), None, raise), 0);
-        assert_eq!(c.update(at(1900), Some(1), raise), 0);
-        assert_eq!(c.update(at(2399), Some(1), raise), 0);
-        assert_eq!(c.update(at(2400), Some(1), raise), 1);
+        assert_eq!(c.update(at(1500), Evidence::NoReport, raise), 0);
+        assert_eq!(c.update(at(1900), Evidence::Required(1), raise), 0);
+        assert_eq!(c.update(at(2399), Evidence::Required(1), raise), 0);
+        assert_eq!(c.update(at(2400), Evidence::Required(1), raise), 1);
         // One report asking for more at the interval's end takes only what was required
         // throughout; a requirement equal to the parity in use restarts the interval.
-        assert_eq!(c.update(at(3000), Some(2), raise), 1);
-        assert_eq!(c.update(at(3300), Some(1), raise), 1);
-        assert_eq!(c.update(at(3400), Some(2), raise), 1);
-        assert_eq!(c.update(at(3899), Some(2), raise), 1);
-        assert_eq!(c.update(at(3900), Some(2), raise), 2);
+        assert_eq!(c.update(at(3000), Evidence::Required(2), raise), 1);
+        assert_eq!(c.update(at(3300), Evidence::Required(1), raise), 1);
+        assert_eq!(c.update(at(3400), Evidence::Required(2), raise), 1);
+        assert_eq!(c.update(at(3899), Evidence::Required(2), raise), 1);
+        assert_eq!(c.update(at(3900), Evidence::Required(2), raise), 2);
         let mut c = ParityControl::new(2, 0);
-        assert_eq!(c.update(at(0), Some(1), raise), 0);
-        assert_eq!(c.update(at(499), Some(1), raise), 0);
-        assert_eq!(c.update(at(500), Some(2), raise), 1);
+        assert_eq!(c.update(at(0), Evidence::Required(1), raise), 0);
+        assert_eq!(c.update(at(499), Evidence::Required(1), raise), 0);
+        assert_eq!(c.update(at(500), Evidence::Required(2), raise), 1);
+    }
+    #[test]
+    fn the_schedule_settling_suspends_the_raise_interval() {
+        let at = |ms: u64| Instant::from_micros(ms * 1000);
+        let raise = Duration::from_millis(500);
+        let mut c = ParityControl::new(2, 0);
+        // 300 ms required, 1 s settling (another holder's parity moved the slot length),
+        // then required again: 200 ms more complete the interval.
+        assert_eq!(c.update(at(0), Evidence::Required(2), raise), 0);
+        assert_eq!(c.update(at(300), Evidence::Settling, raise), 0);
+        assert_eq!(c.update(at(1299), Evidence::Settling, raise), 0);
+        assert_eq!(c.update(at(1300), Evidence::Required(2), raise), 0);
+        assert_eq!(c.update(at(1499), Evidence::Required(2), raise), 0);
+        assert_eq!(c.update(at(1500), Evidence::Required(2), raise), 2);
+        // Settling never raises by itself, and no report after it restarts the interval.
+        let mut c = ParityControl::new(2, 0);
+        assert_eq!(c.update(at(0), Evidence::Settling, raise), 0);
+        assert_eq!(c.update(at(10), Evidence::Required(1), raise), 0);
+        assert_eq!(c.update(at(400), Evidence::Settling, raise), 0);
+        assert_eq!(c.update(at(2000), Evidence::NoReport, raise), 0);
+        assert_eq!(c.update(at(2100), Evidence::Required(1), raise), 0);
+        assert_eq!(c.update(at(2599), Evidence::Required(1), raise), 0);
+        assert_eq!(c.update(at(2600), Evidence::Required(1), raise), 1);
+        // A requirement that ended before the settling is not resumed after it.
+        assert_eq!(c.update(at(3000), Evidence::Required(2), raise), 1);
+        assert_eq!(c.update(at(3400), Evidence::Required(1), raise), 1);
+        assert_eq!(c.update(at(3450), Evidence::Settling, raise), 1);
+        assert_eq!(c.update(at(4000), Evidence::Required(2), raise), 1);
+        assert_eq!(c.update(at(4499), Evidence::Required(2), raise), 1);
+        assert_eq!(c.update(at(4500), Evidence::Required(2), raise), 2);
     }
 }
