@@ -216,10 +216,10 @@ fn a_rise_that_moves_every_slot_suspends_the_others_raise_interval() {
         panic!("both lasting losses raise the parity: {rose:?}");
     };
     // Restarted, the second would rise at least 20 of the new cycles after the first.
-    // Suspended, the five cycles of the window and what is left of its interval (its time
-    // so far counted against 15 of the new, longer cycles): about 12 here.
+    // Suspended, the five cycles of the window and what is left of its interval, in cycles:
+    // about 9 here (12 when its time so far was counted against 15 of the new cycles).
     assert!(
-        a.abs_diff(b) < 15 * cycle_us,
+        a.abs_diff(b) < 10 * cycle_us,
         "{rose:?}, cycle {cycle_us} us"
     );
     let s = statuses(&team, 0..N);

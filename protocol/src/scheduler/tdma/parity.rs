@@ -21,7 +21,8 @@
 //! no change of the slot length. While the schedule settles ([`Evidence::Settling`]) a raise
 //! interval under way is suspended, not restarted: on a lossy channel the first sender to
 //! rise changes every sender's slot length, and a restart would make the others wait a
-//! whole interval again.
+//! whole interval again; and it is counted in cycles ([`Rise`]), so that the longer cycle
+//! does not make them wait longer.
 //!
 //! Invariants: the parity in use never exceeds the configured maximum, whatever any report
 //! says; without a fresh report from a live peer it does not fall (no evidence). It starts
@@ -109,11 +110,36 @@ pub(crate) struct ParityControl {
     current: u8,
     /// Since when the required parity has been below the parity in use.
     below_since: Option<Instant>,
-    /// Since when it has been above, and the least it has been since (moved later by the
-    /// time the schedule was settling).
-    above_since: Option<(Instant, u8)>,
-    /// Since when the schedule has been settling, while a raise interval is suspended.
-    settling_since: Option<Instant>,
+    /// The raise interval under way: a higher count has been required since it began.
+    rise: Option<Rise>,
+}
+
+/// A raise interval under way, counted in the caller's cycles: its time so far is rescaled
+/// when the interval's length changes (the cycle grew or shrank), so a change of the slot
+/// length neither shortens nor lengthens what is left of it in cycles.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Rise {
+    /// The latest evaluation.
+    at: Instant,
+    /// How much of `interval` the requirement has lasted (time while settling not counted).
+    elapsed: Duration,
+    /// The raise interval at the latest evaluation.
+    interval: Duration,
+    /// The least count required since it began.
+    least: u8,
+}
+
+impl Rise {
+    /// Counts the time since the latest evaluation, in an interval now `interval` long.
+    fn count(&mut self, now: Instant, interval: Duration, required: u8) {
+        let scaled =
+            self.elapsed.as_micros() * interval.as_micros() / self.interval.as_micros().max(1);
+        self.elapsed = Duration::from_micros(u64::try_from(scaled).unwrap_or(u64::MAX))
+            + now.saturating_duration_since(self.at);
+        self.interval = interval;
+        self.at = now;
+        self.least = self.least.min(required);
+    }
 }
 
 impl ParityControl {
@@ -123,8 +149,7 @@ impl ParityControl {
             max,
             current: initial.min(max),
             below_since: None,
-            above_since: None,
-            settling_since: None,
+            rise: None,
         }
     }
 
@@ -134,47 +159,45 @@ impl ParityControl {
     }
 
     /// Takes the `evidence` at `now` and returns the parity in use. Once a higher count than
-    /// the parity in use has been required without a break for `raise_after` (the schedule's
-    /// settling not counted), the parity rises to the least count required in that time; a
-    /// requirement equal to the parity in use, or below it, or no report, restarts the
-    /// interval.
+    /// the parity in use has been required without a break for `raise_after` (the time since
+    /// the previous evaluation counted at each evaluation that requires it; the schedule's
+    /// settling not counted; the time so far rescaled when `raise_after` changes), the parity
+    /// rises to the least count required in that time; a requirement equal to the parity in
+    /// use, or below it, or no report, restarts the interval.
     pub(crate) fn update(&mut self, now: Instant, evidence: Evidence, raise_after: Duration) -> u8 {
         let required = match evidence {
             Evidence::Settling => {
                 self.below_since = None;
-                if self.above_since.is_some() {
-                    self.settling_since.get_or_insert(now);
+                if let Some(rise) = self.rise.as_mut() {
+                    rise.at = now;
                 }
                 return self.current;
             }
             Evidence::NoReport => {
                 self.below_since = None;
-                self.above_since = None;
-                self.settling_since = None;
+                self.rise = None;
                 return self.current;
             }
             Evidence::Required(r) => r.min(self.max),
         };
-        if let (Some(settled), Some((since, least))) =
-            (self.settling_since.take(), self.above_since)
-        {
-            self.above_since = Some((since + now.saturating_duration_since(settled), least));
-        }
         if required == self.current {
             self.below_since = None;
-            self.above_since = None;
+            self.rise = None;
         } else if required > self.current {
             self.below_since = None;
-            let (since, least) = self.above_since.unwrap_or((now, required));
-            let least = least.min(required);
-            if now.saturating_duration_since(since) >= raise_after {
-                self.current = least;
-                self.above_since = None;
-            } else {
-                self.above_since = Some((since, least));
+            let rise = self.rise.get_or_insert(Rise {
+                at: now,
+                elapsed: Duration::ZERO,
+                interval: raise_after,
+                least: required,
+            });
+            rise.count(now, raise_after, required);
+            if rise.elapsed >= raise_after {
+                self.current = rise.least;
+                self.rise = None;
             }
         } else {
-            self.above_since = None;
+            self.rise = None;
             match self.below_since {
                 None => self.below_since = Some(now),
                 Some(since) if now.saturating_duration_since(since) >= LOWER_AFTER => {
@@ -280,11 +303,21 @@ mod tests {
         // 300 ms required, 1 s settling (another holder's parity moved the slot length),
         // then required again: 200 ms more complete the interval.
         assert_eq!(c.update(at(0), Evidence::Required(2), raise), 0);
-        assert_eq!(c.update(at(300), Evidence::Settling, raise), 0);
-        assert_eq!(c.update(at(1299), Evidence::Settling, raise), 0);
-        assert_eq!(c.update(at(1300), Evidence::Required(2), raise), 0);
+        assert_eq!(c.update(at(300), Evidence::Required(2), raise), 0);
+        assert_eq!(c.update(at(310), Evidence::Settling, raise), 0);
+        assert_eq!(c.update(at(1300), Evidence::Settling, raise), 0);
         assert_eq!(c.update(at(1499), Evidence::Required(2), raise), 0);
         assert_eq!(c.update(at(1500), Evidence::Required(2), raise), 2);
+        // What is left of an interval is counted in cycles: it lasted 400 ms of 500, and the
+        // cycle then doubled, so 200 ms of the new 1000 ms are left.
+        let mut c = ParityControl::new(2, 0);
+        let longer = 2 * raise;
+        assert_eq!(c.update(at(0), Evidence::Required(1), raise), 0);
+        assert_eq!(c.update(at(400), Evidence::Required(1), raise), 0);
+        assert_eq!(c.update(at(410), Evidence::Settling, longer), 0);
+        assert_eq!(c.update(at(1000), Evidence::Settling, longer), 0);
+        assert_eq!(c.update(at(1199), Evidence::Required(1), longer), 0);
+        assert_eq!(c.update(at(1200), Evidence::Required(1), longer), 1);
         // Settling never raises by itself, and no report after it restarts the interval.
         let mut c = ParityControl::new(2, 0);
         assert_eq!(c.update(at(0), Evidence::Settling, raise), 0);
