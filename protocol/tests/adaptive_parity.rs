@@ -223,5 +223,10 @@ fn a_rise_that_moves_every_slot_suspends_the_others_raise_interval() {
         "{rose:?}, cycle {cycle_us} us"
     );
     let s = statuses(&team, 0..N);
-    assert!([0, 2].iter().all(|&i| s[i].parity == 2), "{s:?}");
+    let parity: Vec<u8> = s.iter().map(|s| s.parity).collect();
+    assert_eq!(
+        parity,
+        [2, 0, 2, 0, 0, 0, 0, 0],
+        "only the lossy senders rise: {s:?}"
+    );
 }

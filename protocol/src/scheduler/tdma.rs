@@ -180,8 +180,8 @@ pub struct TdmaConfig {
     /// random fraction of a camera period or of one minimal slot per listening peer heard,
     /// de-synchronises a cold start: docs/scheduling.md).
     pub listen: Duration,
-    /// Whether the link is a radio (default): time sync then takes DIFS plus the frame's
-    /// airtime at the configured PHY as the least delay from stamping to reception. On a
+    /// Whether the link is a radio (default): time sync then takes the frame's airtime at
+    /// the configured PHY as the least delay from stamping to reception. On a
     /// wired link (Ethernet, veth, loopback) that delay is microseconds, and assuming
     /// airtime would make every peer look ahead and network time run fast; set false.
     pub radio_link: bool,
@@ -603,16 +603,17 @@ impl Tdma {
         self.sizes[usize::from(self.slot_parity(now, multi_hop))]
     }
 
-    /// The parity the reports about us require ([`required_parity`]), from the latest
-    /// report of each live peer that is fresh: younger than two of its report rotations (it
-    /// names REPORTS_PER_BLOCK peers per message, one message per cycle) and at least 250 ms.
-    /// [`Evidence::NoReport`] without any; [`Evidence::Settling`] while the schedule has not
-    /// been quiet (no pick, conflict or change of the slot length) for [`REPORT_LAG_CYCLES`]:
-    /// losses from a schedule settling are not the channel's, parity does not cure them, and
-    /// counting them would let every change of the slot length cause the next. (What the
-    /// reporters' windows and rotations still remember of it then ends within the raise
-    /// interval.)
-    fn required_parity(&self, now: Instant) -> Evidence {
+    /// What the reports about us say: the parity they require ([`required_parity`]), from
+    /// the latest report of each live peer that is fresh: younger than two of its report
+    /// rotations (it names REPORTS_PER_BLOCK peers per message, one message per cycle) and at
+    /// least 250 ms. [`Evidence::NoReport`] without any; [`Evidence::Settling`] while the
+    /// schedule has not been quiet (no pick, conflict or change of the slot length) for
+    /// [`REPORT_LAG_CYCLES`]: losses from a schedule settling are not the channel's, parity
+    /// does not cure them, and counting them would let every change of the slot length cause
+    /// the next. (What the reporters' windows and rotations still remember of it then ends
+    /// within a raise interval that starts after it; one suspended by the settling may end
+    /// sooner, on a requirement that was there before the settling.)
+    fn parity_evidence(&self, now: Instant) -> Evidence {
         // Reports lag the schedule by their window; a stale one, standing for one or two of
         // its reporter's rotations, lasts less than the raise interval (Tdma::raise_after).
         let quiet = Duration::from_micros(REPORT_LAG_CYCLES * self.cycle(now).us());
@@ -1130,10 +1131,13 @@ impl Tdma {
     }
 
     fn time_sync(&mut self, now: Instant, peer: NodeId, len: usize, block: &ScheduleBlock) {
-        // Least delay from stamping to reception: DIFS and the frame's airtime on a radio,
-        // nothing worth counting on a wire.
+        // Least delay from stamping to reception: the frame's airtime on a radio (a frame
+        // that finds the medium idle for its IFS goes out at once, without waiting one: a
+        // TDMA slot's first frame, after the guard, nearly always does), nothing worth
+        // counting on a wire. A larger one makes samples exceed the true offset, and max
+        // consensus then runs the team's time fast.
         let delay = if self.radio_link {
-            (self.phy.difs_us() + self.phy.udp_airtime_us(len)) as i64
+            self.phy.udp_airtime_us(len) as i64
         } else {
             0
         };
@@ -1569,8 +1573,8 @@ impl Scheduler for Tdma {
 
     fn message_parity(&mut self, now: Instant, configured: u8) -> u8 {
         let m = if self.adaptive_parity {
-            let required = self.required_parity(now);
-            self.parity.update(now, required, self.raise_after(now))
+            let evidence = self.parity_evidence(now);
+            self.parity.update(now, evidence, self.raise_after(now))
         } else {
             configured
         };

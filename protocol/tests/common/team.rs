@@ -1,5 +1,6 @@
 //! A team of endpoints on an ideal broadcast channel (every datagram reaches every other
-//! linked node after its airtime plus a random host delay; no collisions), with drifting
+//! linked node after its airtime plus a random host delay, the first of a burst sent at
+//! once and the others each after DIFS; no collisions), with drifting
 //! clocks at arbitrary origins, in virtual time: for tests of time sync and scheduling.
 
 use covis_protocol::airtime::Phy;
@@ -145,12 +146,17 @@ impl Team {
                 if node.ep.poll_timeout().is_some_and(|d| d <= now) {
                     node.ep.handle_timeout(now);
                 }
-                // Frames leave one after another: DIFS, airtime, and up to 300 us host delay.
+                // Frames leave one after another, after up to 300 us host delay: the first at
+                // once (the medium is idle: immediate access), each further one after DIFS;
+                // each takes its airtime.
                 let mut at = t + self.rng.below_u64(300);
+                let mut first = true;
                 while let Some(len) = node.ep.poll_transmit(now, &mut buf) {
                     if !self.wired {
-                        at += phy.difs_us() + phy.udp_airtime_us(len);
+                        let wait = if first { 0 } else { phy.difs_us() };
+                        at += wait + phy.udp_airtime_us(len);
                     }
+                    first = false;
                     for j in (0..n).filter(|&j| j != i && active(t, j) && linked(t, i, j)) {
                         self.in_flight.push((at, j, buf[..len].to_vec()));
                     }

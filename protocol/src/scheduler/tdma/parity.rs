@@ -19,10 +19,12 @@
 //! step down needs another such quiet interval. A loss that ends (a collision while a
 //! schedule settles) leaves the reporters' windows before the raise interval ends, and costs
 //! no change of the slot length. While the schedule settles ([`Evidence::Settling`]) a raise
-//! interval under way is suspended, not restarted: on a lossy channel the first sender to
-//! rise changes every sender's slot length, and a restart would make the others wait a
-//! whole interval again; and it is counted in cycles ([`Rise`]), so that the longer cycle
-//! does not make them wait longer.
+//! interval under way is suspended, not restarted (for at most one raise interval): on a
+//! lossy channel the first sender to rise changes every sender's slot length, and a restart
+//! would make the others wait a whole interval again; and the fraction of it done is kept
+//! when its length changes ([`Rise`]), so that the longer cycle does not make them wait
+//! longer. The price: what the reporters' windows remember of the settling can complete an
+//! interval under way, one that a requirement from before the settling had begun.
 //!
 //! Invariants: the parity in use never exceeds the configured maximum, whatever any report
 //! says; without a fresh report from a live peer it does not fall (no evidence). It starts
@@ -92,8 +94,9 @@ pub(crate) fn required_parity(k: u8, worst_heard: u8, missed: bool, max: u8) -> 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum Evidence {
     /// The schedule is settling (the quiet window after a pick, a conflict or a change of
-    /// the slot length): reports are not taken. A raise interval under way is suspended:
-    /// the time neither counts nor breaks it.
+    /// the slot length): reports are not taken. A raise interval under way is suspended
+    /// (the time neither counts nor breaks it) for at most one raise interval, after which
+    /// it ends; the wait before a fall restarts.
     Settling,
     /// No fresh report of a live peer: no evidence. The parity holds, both intervals restart.
     NoReport,
@@ -127,18 +130,34 @@ struct Rise {
     interval: Duration,
     /// The least count required since it began.
     least: u8,
+    /// Since when the schedule has been settling, while it is.
+    settling_since: Option<Instant>,
 }
 
 impl Rise {
-    /// Counts the time since the latest evaluation, in an interval now `interval` long.
+    /// Counts the time since the latest evaluation, in an interval now `interval` long: the
+    /// fraction of the interval done is kept when its length changes.
     fn count(&mut self, now: Instant, interval: Duration, required: u8) {
-        let scaled =
-            self.elapsed.as_micros() * interval.as_micros() / self.interval.as_micros().max(1);
+        let scaled = self
+            .elapsed
+            .as_micros()
+            .saturating_mul(interval.as_micros())
+            / self.interval.as_micros().max(1);
         self.elapsed = Duration::from_micros(u64::try_from(scaled).unwrap_or(u64::MAX))
-            + now.saturating_duration_since(self.at);
+            .saturating_add(now.saturating_duration_since(self.at));
         self.interval = interval;
-        self.at = now;
+        self.at = self.at.max(now);
         self.least = self.least.min(required);
+        self.settling_since = None;
+    }
+
+    /// Takes an evaluation while the schedule settles: the time since the latest evaluation
+    /// is not counted. Whether the interval is still suspended (it ends once the settling
+    /// has lasted `interval`: what was required before it is then too old to build on).
+    fn suspend(&mut self, now: Instant, interval: Duration) -> bool {
+        self.at = self.at.max(now);
+        let since = *self.settling_since.get_or_insert(now);
+        now.saturating_duration_since(since) < interval
     }
 }
 
@@ -159,17 +178,22 @@ impl ParityControl {
     }
 
     /// Takes the `evidence` at `now` and returns the parity in use. Once a higher count than
-    /// the parity in use has been required without a break for `raise_after` (the time since
-    /// the previous evaluation counted at each evaluation that requires it; the schedule's
-    /// settling not counted; the time so far rescaled when `raise_after` changes), the parity
+    /// the parity in use has been required without a break for `raise_after`, the parity
     /// rises to the least count required in that time; a requirement equal to the parity in
-    /// use, or below it, or no report, restarts the interval.
+    /// use, or below it, or no report, restarts the interval. The time counted: at each
+    /// evaluation that requires a higher count, the time since the previous evaluation
+    /// (whatever it was), the fraction done kept when `raise_after` changes; while the
+    /// schedule settles, none ([`Evidence::Settling`]).
     pub(crate) fn update(&mut self, now: Instant, evidence: Evidence, raise_after: Duration) -> u8 {
         let required = match evidence {
             Evidence::Settling => {
                 self.below_since = None;
-                if let Some(rise) = self.rise.as_mut() {
-                    rise.at = now;
+                if self
+                    .rise
+                    .as_mut()
+                    .is_some_and(|r| !r.suspend(now, raise_after))
+                {
+                    self.rise = None;
                 }
                 return self.current;
             }
@@ -190,6 +214,7 @@ impl ParityControl {
                 elapsed: Duration::ZERO,
                 interval: raise_after,
                 least: required,
+                settling_since: None,
             });
             rise.count(now, raise_after, required);
             if rise.elapsed >= raise_after {
@@ -295,19 +320,20 @@ mod tests {
         assert_eq!(c.update(at(499), Evidence::Required(1), raise), 0);
         assert_eq!(c.update(at(500), Evidence::Required(2), raise), 1);
     }
+
     #[test]
     fn the_schedule_settling_suspends_the_raise_interval() {
         let at = |ms: u64| Instant::from_micros(ms * 1000);
         let raise = Duration::from_millis(500);
         let mut c = ParityControl::new(2, 0);
-        // 300 ms required, 1 s settling (another holder's parity moved the slot length),
+        // 300 ms required, 400 ms settling (another holder's parity moved the slot length),
         // then required again: 200 ms more complete the interval.
         assert_eq!(c.update(at(0), Evidence::Required(2), raise), 0);
         assert_eq!(c.update(at(300), Evidence::Required(2), raise), 0);
         assert_eq!(c.update(at(310), Evidence::Settling, raise), 0);
-        assert_eq!(c.update(at(1300), Evidence::Settling, raise), 0);
-        assert_eq!(c.update(at(1499), Evidence::Required(2), raise), 0);
-        assert_eq!(c.update(at(1500), Evidence::Required(2), raise), 2);
+        assert_eq!(c.update(at(700), Evidence::Settling, raise), 0);
+        assert_eq!(c.update(at(899), Evidence::Required(2), raise), 0);
+        assert_eq!(c.update(at(900), Evidence::Required(2), raise), 2);
         // What is left of an interval is counted in cycles: it lasted 400 ms of 500, and the
         // cycle then doubled, so 200 ms of the new 1000 ms are left.
         let mut c = ParityControl::new(2, 0);
@@ -334,5 +360,20 @@ mod tests {
         assert_eq!(c.update(at(4000), Evidence::Required(2), raise), 1);
         assert_eq!(c.update(at(4499), Evidence::Required(2), raise), 1);
         assert_eq!(c.update(at(4500), Evidence::Required(2), raise), 2);
+        // A settling that lasts a whole raise interval ends the interval under way.
+        let mut c = ParityControl::new(2, 0);
+        assert_eq!(c.update(at(0), Evidence::Required(1), raise), 0);
+        assert_eq!(c.update(at(400), Evidence::Required(1), raise), 0);
+        assert_eq!(c.update(at(410), Evidence::Settling, raise), 0);
+        assert_eq!(c.update(at(910), Evidence::Settling, raise), 0);
+        assert_eq!(c.update(at(1000), Evidence::Required(1), raise), 0);
+        assert_eq!(c.update(at(1499), Evidence::Required(1), raise), 0);
+        assert_eq!(c.update(at(1500), Evidence::Required(1), raise), 1);
+        // Settling restarts the wait before a fall.
+        assert_eq!(c.update(at(1600), Evidence::Required(0), raise), 1);
+        assert_eq!(c.update(at(3000), Evidence::Settling, raise), 1);
+        assert_eq!(c.update(at(3100), Evidence::Required(0), raise), 1);
+        assert_eq!(c.update(at(5099), Evidence::Required(0), raise), 1);
+        assert_eq!(c.update(at(5100), Evidence::Required(0), raise), 0);
     }
 }
