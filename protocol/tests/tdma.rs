@@ -57,6 +57,43 @@ fn time_sync_agrees_within_300_us_despite_drift_jitter_and_origins() {
 }
 
 #[test]
+fn the_teams_time_runs_no_faster_than_its_fastest_clock() {
+    // A burst's first frame leaves at once when the medium is idle (the harness, like
+    // 802.11): a least delay taken above its airtime makes samples exceed the true offset,
+    // and max consensus then runs the team's time fast (it ran 80-500 ppm ahead in the
+    // simulator with DIFS added). Clocks drift by at most +-20 ppm.
+    let n = 8;
+    let mut team = Team::new(n, 17, |_| tdma());
+    let mut times = Vec::new();
+    team.run(
+        10_000_000,
+        |_, _| true,
+        |_, _, _| true,
+        |team| {
+            if team.t == 4_000_000 || team.t == 10_000_000 - 1_000 {
+                times.push((team.t, team.nodes[0].network_time(team.t)));
+            }
+        },
+    );
+    let [(t0, net0), (t1, net1)] = times[..] else {
+        panic!("sampled twice: {times:?}");
+    };
+    let fastest = team.nodes.iter().map(|x| x.drift).fold(f64::MIN, f64::max);
+    let rate = (net1 - net0) as f64 / (t1 - t0) as f64 - 1.0;
+    eprintln!(
+        "time sync: the team's time ran {:.1} ppm, the fastest clock {:.1} ppm",
+        rate * 1e6,
+        fastest * 1e6
+    );
+    assert!(
+        rate < fastest + 10e-6,
+        "{:.1} ppm against {:.1}",
+        rate * 1e6,
+        fastest * 1e6
+    );
+}
+
+#[test]
 fn a_late_joiner_is_scheduled_and_two_groups_merge() {
     // Nodes 0-3 run from the start; 4-7 start at 0.5 s and form their own group; the two
     // groups hear each other from 2 s on (a partition that heals) and must become one.

@@ -94,8 +94,7 @@ fn a_line_holds_slots_unique_within_two_hops_and_reuses_them_beyond() {
 /// Each node hears the two nearest on either side: it can tell a corroborated time from
 /// one peer's (docs/scheduling.md: a chain where each node hears one node each side never
 /// corroborates, and only slews). Clocks start up to 1000 s apart; the line agrees within
-/// 740-1120 us, and two hops within 220-240 us, from 6 s on: each hop's estimate lags by
-/// the least host delay of about a second of samples.
+/// 150-290 us, and two hops within 85-105 us, from 6 s on.
 fn a_line_of_28(seed: u64) {
     let (radius, n) = (2, 28);
     let (team, (spread, local)) = line(n, radius, 8, seed, |_, _, _| true);
@@ -110,7 +109,7 @@ fn a_line_of_28(seed: u64) {
         "radius {radius}: two hops apart differ by {local} us"
     );
     assert!(
-        spread < 1500,
+        spread < 1000,
         "radius {radius}: network times differ by {spread} us"
     );
     assert!(status.iter().all(|s| s.state == SchedulerState::Active));

@@ -1,6 +1,7 @@
 //! A team of endpoints on an ideal broadcast channel (every datagram reaches every other
 //! linked node after its airtime plus a random host delay, the first of a burst sent at
-//! once and the others each after DIFS; no collisions), with drifting
+//! once and the others each after DIFS, received at its arrival time; no collisions), with
+//! drifting
 //! clocks at arbitrary origins, in virtual time: for tests of time sync and scheduling.
 
 use covis_protocol::airtime::Phy;
@@ -126,12 +127,15 @@ impl Team {
         let n = self.nodes.len();
         while self.t < until {
             let t = self.t;
-            let (due, rest): (Vec<_>, Vec<_>) = std::mem::take(&mut self.in_flight)
+            let (mut due, rest): (Vec<_>, Vec<_>) = std::mem::take(&mut self.in_flight)
                 .into_iter()
                 .partition(|d| d.0 <= t);
             self.in_flight = rest;
-            for (_, to, d) in due.into_iter().filter(|d| active(t, d.1)) {
-                let now = self.nodes[to].local(t);
+            // Each is received at its arrival time, not at the step's: time sync sees the
+            // true delay (in arrival order, so that each node's time only moves forward).
+            due.sort_by_key(|d| d.0);
+            for (at, to, d) in due.into_iter().filter(|d| active(t, d.1)) {
+                let now = self.nodes[to].local(at);
                 self.nodes[to].ep.handle_datagram(now, &d);
             }
             for i in (0..n).filter(|&i| active(t, i)) {
