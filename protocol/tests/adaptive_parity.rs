@@ -217,7 +217,7 @@ fn a_rise_that_moves_every_slot_suspends_the_others_raise_interval() {
     };
     // Restarted, the second would rise at least 20 of the new cycles after the first.
     // Suspended, the five cycles of the window and what is left of its interval, in cycles:
-    // about 9 here (12 when its time so far was counted against 15 of the new cycles).
+    // about 6 here.
     assert!(
         a.abs_diff(b) < 10 * cycle_us,
         "{rose:?}, cycle {cycle_us} us"
