@@ -155,6 +155,13 @@ const LISTENING_COUNTS_FOR: Duration = Duration::from_secs(1);
 /// minimal slots (3 s at 6 Mbit/s).
 const STAGGERED_LISTENERS_MAX: u16 = 256;
 
+/// Cycles a node in a cycle of `cycle_slots` slots takes to name every peer in its
+/// reception reports once (REPORTS_PER_BLOCK per message, one message per cycle); at
+/// least one.
+fn report_rotation(cycle_slots: u16) -> u64 {
+    u64::from(cycle_slots.max(1)).div_ceil(REPORTS_PER_BLOCK as u64)
+}
+
 /// A peer's reservation lapses after four cycles (and at least 250 ms) of silence; the
 /// adaptive backoff never skips more than one slot in a row, so a live peer never lapses.
 fn reservation_timeout_us(cycle_us: u64) -> u64 {
@@ -622,7 +629,7 @@ impl Tdma {
         }
         let fresh = |p: &PeerSchedule, at: Instant| {
             let cycle = p.longest_cycle();
-            let rotations = u64::from(cycle).div_ceil(REPORTS_PER_BLOCK as u64).max(1);
+            let rotations = report_rotation(cycle);
             let stale_us = (2 * rotations * self.cycle_us(cycle)).max(250_000);
             now.saturating_duration_since(at) < Duration::from_micros(stale_us)
         };
@@ -653,7 +660,7 @@ impl Tdma {
     /// ours, as in one collision domain, where adaptive parity sizes the slot.
     fn raise_after(&self, now: Instant) -> Duration {
         let cycle = self.cycle(now);
-        let rotation = u64::from(cycle.slots).div_ceil(REPORTS_PER_BLOCK as u64);
+        let rotation = report_rotation(cycle.slots);
         Duration::from_micros((RAISE_AFTER_CYCLES + 2 * rotation) * cycle.us())
     }
 
@@ -1312,9 +1319,7 @@ impl Tdma {
     ) -> Vec<(NodeId, Claim)> {
         // The peer names each node it hears every few messages (REPORTS_PER_BLOCK at a
         // time): its reports hold for four of those rotations, each about one cycle long.
-        let rotations = usize::from(block.cycle_slots.max(1))
-            .div_ceil(REPORTS_PER_BLOCK)
-            .min(8) as u64;
+        let rotations = report_rotation(block.cycle_slots).min(8);
         let mut relayed: Vec<(NodeId, Claim)> = Vec::new();
         for r in &block.reports {
             let node = NodeId(r.node_id);

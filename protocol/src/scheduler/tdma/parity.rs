@@ -240,6 +240,13 @@ impl ParityControl {
 mod tests {
     use super::*;
 
+    /// The raise interval the tests of the hysteresis use.
+    const RAISE: Duration = Duration::from_millis(500);
+
+    fn at(ms: u64) -> Instant {
+        Instant::from_micros(ms * 1000)
+    }
+
     #[test]
     fn message_loss_is_the_binomial_tail() {
         assert_eq!(message_loss(5, 0, 0.0), 0.0);
@@ -267,113 +274,107 @@ mod tests {
 
     #[test]
     fn parity_rises_after_the_raise_interval_and_falls_one_step_per_quiet_interval() {
-        let at = |ms: u64| Instant::from_micros(ms * 1000);
-        let raise = Duration::from_millis(500);
         let mut c = ParityControl::new(3, 3);
         assert_eq!(c.current(), 3);
         // No evidence: no change.
-        assert_eq!(c.update(at(0), Evidence::NoReport, raise), 3);
-        assert_eq!(c.update(at(10), Evidence::Required(0), raise), 3);
-        assert_eq!(c.update(at(2009), Evidence::Required(0), raise), 3);
-        assert_eq!(c.update(at(2010), Evidence::Required(0), raise), 2);
-        assert_eq!(c.update(at(4009), Evidence::Required(0), raise), 2);
-        assert_eq!(c.update(at(4010), Evidence::Required(0), raise), 1);
+        assert_eq!(c.update(at(0), Evidence::NoReport, RAISE), 3);
+        assert_eq!(c.update(at(10), Evidence::Required(0), RAISE), 3);
+        assert_eq!(c.update(at(2009), Evidence::Required(0), RAISE), 3);
+        assert_eq!(c.update(at(2010), Evidence::Required(0), RAISE), 2);
+        assert_eq!(c.update(at(4009), Evidence::Required(0), RAISE), 2);
+        assert_eq!(c.update(at(4010), Evidence::Required(0), RAISE), 1);
         // A loss required for the whole raise interval raises it to the least count required
         // in it, within the maximum.
-        assert_eq!(c.update(at(4020), Evidence::Required(9), raise), 1);
-        assert_eq!(c.update(at(4519), Evidence::Required(9), raise), 1);
-        assert_eq!(c.update(at(4520), Evidence::Required(9), raise), 3);
+        assert_eq!(c.update(at(4020), Evidence::Required(9), RAISE), 1);
+        assert_eq!(c.update(at(4519), Evidence::Required(9), RAISE), 1);
+        assert_eq!(c.update(at(4520), Evidence::Required(9), RAISE), 3);
         // A single good report starts the interval; a bad one in it restarts it.
-        assert_eq!(c.update(at(5000), Evidence::Required(1), raise), 3);
-        assert_eq!(c.update(at(6000), Evidence::Required(3), raise), 3);
-        assert_eq!(c.update(at(7000), Evidence::Required(1), raise), 3);
-        assert_eq!(c.update(at(8999), Evidence::Required(1), raise), 3);
-        assert_eq!(c.update(at(9000), Evidence::Required(1), raise), 2);
-        assert_eq!(c.update(at(11_000), Evidence::Required(1), raise), 1);
-        assert_eq!(c.update(at(20_000), Evidence::Required(1), raise), 1);
+        assert_eq!(c.update(at(5000), Evidence::Required(1), RAISE), 3);
+        assert_eq!(c.update(at(6000), Evidence::Required(3), RAISE), 3);
+        assert_eq!(c.update(at(7000), Evidence::Required(1), RAISE), 3);
+        assert_eq!(c.update(at(8999), Evidence::Required(1), RAISE), 3);
+        assert_eq!(c.update(at(9000), Evidence::Required(1), RAISE), 2);
+        assert_eq!(c.update(at(11_000), Evidence::Required(1), RAISE), 1);
+        assert_eq!(c.update(at(20_000), Evidence::Required(1), RAISE), 1);
     }
 
     #[test]
     fn a_loss_that_ends_within_the_raise_interval_changes_nothing() {
-        let at = |ms: u64| Instant::from_micros(ms * 1000);
-        let raise = Duration::from_millis(500);
         let mut c = ParityControl::new(2, 0);
         // Required for 499 ms, then not: the parity (and the slot length) stays.
-        assert_eq!(c.update(at(0), Evidence::Required(2), raise), 0);
-        assert_eq!(c.update(at(499), Evidence::Required(1), raise), 0);
-        assert_eq!(c.update(at(600), Evidence::Required(0), raise), 0);
-        assert_eq!(c.update(at(1200), Evidence::Required(1), raise), 0);
+        assert_eq!(c.update(at(0), Evidence::Required(2), RAISE), 0);
+        assert_eq!(c.update(at(499), Evidence::Required(1), RAISE), 0);
+        assert_eq!(c.update(at(600), Evidence::Required(0), RAISE), 0);
+        assert_eq!(c.update(at(1200), Evidence::Required(1), RAISE), 0);
         // A gap without evidence restarts the interval too.
-        assert_eq!(c.update(at(1500), Evidence::NoReport, raise), 0);
-        assert_eq!(c.update(at(1900), Evidence::Required(1), raise), 0);
-        assert_eq!(c.update(at(2399), Evidence::Required(1), raise), 0);
-        assert_eq!(c.update(at(2400), Evidence::Required(1), raise), 1);
+        assert_eq!(c.update(at(1500), Evidence::NoReport, RAISE), 0);
+        assert_eq!(c.update(at(1900), Evidence::Required(1), RAISE), 0);
+        assert_eq!(c.update(at(2399), Evidence::Required(1), RAISE), 0);
+        assert_eq!(c.update(at(2400), Evidence::Required(1), RAISE), 1);
         // One report asking for more at the interval's end takes only what was required
         // throughout; a requirement equal to the parity in use restarts the interval.
-        assert_eq!(c.update(at(3000), Evidence::Required(2), raise), 1);
-        assert_eq!(c.update(at(3300), Evidence::Required(1), raise), 1);
-        assert_eq!(c.update(at(3400), Evidence::Required(2), raise), 1);
-        assert_eq!(c.update(at(3899), Evidence::Required(2), raise), 1);
-        assert_eq!(c.update(at(3900), Evidence::Required(2), raise), 2);
+        assert_eq!(c.update(at(3000), Evidence::Required(2), RAISE), 1);
+        assert_eq!(c.update(at(3300), Evidence::Required(1), RAISE), 1);
+        assert_eq!(c.update(at(3400), Evidence::Required(2), RAISE), 1);
+        assert_eq!(c.update(at(3899), Evidence::Required(2), RAISE), 1);
+        assert_eq!(c.update(at(3900), Evidence::Required(2), RAISE), 2);
         let mut c = ParityControl::new(2, 0);
-        assert_eq!(c.update(at(0), Evidence::Required(1), raise), 0);
-        assert_eq!(c.update(at(499), Evidence::Required(1), raise), 0);
-        assert_eq!(c.update(at(500), Evidence::Required(2), raise), 1);
+        assert_eq!(c.update(at(0), Evidence::Required(1), RAISE), 0);
+        assert_eq!(c.update(at(499), Evidence::Required(1), RAISE), 0);
+        assert_eq!(c.update(at(500), Evidence::Required(2), RAISE), 1);
     }
 
     #[test]
     fn the_schedule_settling_suspends_the_raise_interval() {
-        let at = |ms: u64| Instant::from_micros(ms * 1000);
-        let raise = Duration::from_millis(500);
         let mut c = ParityControl::new(2, 0);
         // 300 ms required, 400 ms settling (another holder's parity moved the slot length),
         // then required again: 200 ms more complete the interval.
-        assert_eq!(c.update(at(0), Evidence::Required(2), raise), 0);
-        assert_eq!(c.update(at(300), Evidence::Required(2), raise), 0);
-        assert_eq!(c.update(at(310), Evidence::Settling, raise), 0);
-        assert_eq!(c.update(at(700), Evidence::Settling, raise), 0);
-        assert_eq!(c.update(at(899), Evidence::Required(2), raise), 0);
-        assert_eq!(c.update(at(900), Evidence::Required(2), raise), 2);
+        assert_eq!(c.update(at(0), Evidence::Required(2), RAISE), 0);
+        assert_eq!(c.update(at(300), Evidence::Required(2), RAISE), 0);
+        assert_eq!(c.update(at(310), Evidence::Settling, RAISE), 0);
+        assert_eq!(c.update(at(700), Evidence::Settling, RAISE), 0);
+        assert_eq!(c.update(at(899), Evidence::Required(2), RAISE), 0);
+        assert_eq!(c.update(at(900), Evidence::Required(2), RAISE), 2);
         // What is left of an interval is counted in cycles: it lasted 400 ms of 500, and the
         // cycle then doubled, so 200 ms of the new 1000 ms are left.
         let mut c = ParityControl::new(2, 0);
-        let longer = 2 * raise;
-        assert_eq!(c.update(at(0), Evidence::Required(1), raise), 0);
-        assert_eq!(c.update(at(400), Evidence::Required(1), raise), 0);
+        let longer = 2 * RAISE;
+        assert_eq!(c.update(at(0), Evidence::Required(1), RAISE), 0);
+        assert_eq!(c.update(at(400), Evidence::Required(1), RAISE), 0);
         assert_eq!(c.update(at(410), Evidence::Settling, longer), 0);
         assert_eq!(c.update(at(1000), Evidence::Settling, longer), 0);
         assert_eq!(c.update(at(1199), Evidence::Required(1), longer), 0);
         assert_eq!(c.update(at(1200), Evidence::Required(1), longer), 1);
         // Settling never raises by itself, and no report after it restarts the interval.
         let mut c = ParityControl::new(2, 0);
-        assert_eq!(c.update(at(0), Evidence::Settling, raise), 0);
-        assert_eq!(c.update(at(10), Evidence::Required(1), raise), 0);
-        assert_eq!(c.update(at(400), Evidence::Settling, raise), 0);
-        assert_eq!(c.update(at(2000), Evidence::NoReport, raise), 0);
-        assert_eq!(c.update(at(2100), Evidence::Required(1), raise), 0);
-        assert_eq!(c.update(at(2599), Evidence::Required(1), raise), 0);
-        assert_eq!(c.update(at(2600), Evidence::Required(1), raise), 1);
+        assert_eq!(c.update(at(0), Evidence::Settling, RAISE), 0);
+        assert_eq!(c.update(at(10), Evidence::Required(1), RAISE), 0);
+        assert_eq!(c.update(at(400), Evidence::Settling, RAISE), 0);
+        assert_eq!(c.update(at(2000), Evidence::NoReport, RAISE), 0);
+        assert_eq!(c.update(at(2100), Evidence::Required(1), RAISE), 0);
+        assert_eq!(c.update(at(2599), Evidence::Required(1), RAISE), 0);
+        assert_eq!(c.update(at(2600), Evidence::Required(1), RAISE), 1);
         // A requirement that ended before the settling is not resumed after it.
-        assert_eq!(c.update(at(3000), Evidence::Required(2), raise), 1);
-        assert_eq!(c.update(at(3400), Evidence::Required(1), raise), 1);
-        assert_eq!(c.update(at(3450), Evidence::Settling, raise), 1);
-        assert_eq!(c.update(at(4000), Evidence::Required(2), raise), 1);
-        assert_eq!(c.update(at(4499), Evidence::Required(2), raise), 1);
-        assert_eq!(c.update(at(4500), Evidence::Required(2), raise), 2);
+        assert_eq!(c.update(at(3000), Evidence::Required(2), RAISE), 1);
+        assert_eq!(c.update(at(3400), Evidence::Required(1), RAISE), 1);
+        assert_eq!(c.update(at(3450), Evidence::Settling, RAISE), 1);
+        assert_eq!(c.update(at(4000), Evidence::Required(2), RAISE), 1);
+        assert_eq!(c.update(at(4499), Evidence::Required(2), RAISE), 1);
+        assert_eq!(c.update(at(4500), Evidence::Required(2), RAISE), 2);
         // A settling that lasts a whole raise interval ends the interval under way.
         let mut c = ParityControl::new(2, 0);
-        assert_eq!(c.update(at(0), Evidence::Required(1), raise), 0);
-        assert_eq!(c.update(at(400), Evidence::Required(1), raise), 0);
-        assert_eq!(c.update(at(410), Evidence::Settling, raise), 0);
-        assert_eq!(c.update(at(910), Evidence::Settling, raise), 0);
-        assert_eq!(c.update(at(1000), Evidence::Required(1), raise), 0);
-        assert_eq!(c.update(at(1499), Evidence::Required(1), raise), 0);
-        assert_eq!(c.update(at(1500), Evidence::Required(1), raise), 1);
+        assert_eq!(c.update(at(0), Evidence::Required(1), RAISE), 0);
+        assert_eq!(c.update(at(400), Evidence::Required(1), RAISE), 0);
+        assert_eq!(c.update(at(410), Evidence::Settling, RAISE), 0);
+        assert_eq!(c.update(at(910), Evidence::Settling, RAISE), 0);
+        assert_eq!(c.update(at(1000), Evidence::Required(1), RAISE), 0);
+        assert_eq!(c.update(at(1499), Evidence::Required(1), RAISE), 0);
+        assert_eq!(c.update(at(1500), Evidence::Required(1), RAISE), 1);
         // Settling restarts the wait before a fall.
-        assert_eq!(c.update(at(1600), Evidence::Required(0), raise), 1);
-        assert_eq!(c.update(at(3000), Evidence::Settling, raise), 1);
-        assert_eq!(c.update(at(3100), Evidence::Required(0), raise), 1);
-        assert_eq!(c.update(at(5099), Evidence::Required(0), raise), 1);
-        assert_eq!(c.update(at(5100), Evidence::Required(0), raise), 0);
+        assert_eq!(c.update(at(1600), Evidence::Required(0), RAISE), 1);
+        assert_eq!(c.update(at(3000), Evidence::Settling, RAISE), 1);
+        assert_eq!(c.update(at(3100), Evidence::Required(0), RAISE), 1);
+        assert_eq!(c.update(at(5099), Evidence::Required(0), RAISE), 1);
+        assert_eq!(c.update(at(5100), Evidence::Required(0), RAISE), 0);
     }
 }
