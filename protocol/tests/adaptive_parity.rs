@@ -1,7 +1,8 @@
 //! Adaptive parity over the ideal broadcast channel of `common::team`: none on a loss-free
 //! link, more when a receiver loses datagrams, back to none after the quiet intervals, never
-//! above the configured maximum whatever an insider reports, and the TDMA slot sized for the
-//! largest parity in use, the same at every node.
+//! above the configured maximum whatever an insider reports, held by an insider's forged
+//! conflicts only while they come every five cycles, and the TDMA slot sized for the largest
+//! parity in use, the same at every node.
 
 mod common;
 
@@ -229,4 +230,66 @@ fn a_rise_that_moves_every_slot_suspends_the_others_raise_interval() {
         [2, 0, 2, 0, 0, 0, 0, 0],
         "only the lossy senders rise: {s:?}"
     );
+}
+
+/// Node 0's parity at the end of a lasting loss on its link to node 1 (from 6 s to 16 s),
+/// while an insider (node 99) claims node 0's slot in a beacon every `every` of node 0's
+/// cycles from 6 s on (never, for `None`), and the conflicts node 0 saw from 6 s on.
+fn parity_under_forged_conflicts(every: Option<u64>) -> (u8, u64) {
+    let mut team = Team::new(N, 17, |_| adaptive(2));
+    let linked = lossy_link(|t| t >= 6_000_000);
+    team.run(6_000_000, |_, _| true, |_, _, _| true, |_| {});
+    let before = statuses(&team, 0..1)[0].conflicts;
+    let (mut counter, mut next) = (0, 6_000_000);
+    let mut forge = |team: &mut Team| {
+        let Some(every) = every else { return };
+        if team.t < next {
+            return;
+        }
+        let s = statuses(team, 0..1).remove(0);
+        let Some(slot) = s.slot else { return };
+        next = team.t + every * u64::from(s.cycle_slots) * s.slot_us;
+        let block = ScheduleBlock {
+            network_time_us: team.nodes[0].network_time(team.t),
+            slot,
+            cycle_in_use: s.cycle_slots,
+            cycle_slots: s.cycle_slots,
+            rate_centihertz: 1500,
+            flags: 0,
+            reports: Vec::new(),
+        };
+        counter += 1;
+        let t = team.t;
+        team.broadcast(t + 100, &beacon(99, counter, &block));
+    };
+    team.run(16_000_000, |_, _| true, linked, &mut forge);
+    let s = statuses(&team, 0..1).remove(0);
+    (s.parity, s.conflicts - before)
+}
+
+#[test]
+fn conflicts_forged_every_few_cycles_hold_parity_and_rarer_ones_only_delay_it() {
+    // docs/security.md, "Adaptive parity": no report is taken for five cycles after a
+    // conflict, so a key holder that forges one at least that often keeps a robot's parity
+    // from rising; rarer ones suspend the raise interval, which then completes (with the
+    // interval restarted instead, one every eight cycles would hold it too: the 3 quiet
+    // cycles between are fewer than the interval's 15 or more).
+    let (clean, conflicts) = parity_under_forged_conflicts(None);
+    assert_eq!(
+        (clean, conflicts),
+        (2, 0),
+        "the lasting loss alone raises the parity"
+    );
+    let (held, conflicts) = parity_under_forged_conflicts(Some(5));
+    assert_eq!(
+        held, 0,
+        "a conflict every five cycles holds it ({conflicts} conflicts)"
+    );
+    assert!(conflicts >= 20, "{conflicts}");
+    let (delayed, conflicts) = parity_under_forged_conflicts(Some(8));
+    assert_eq!(
+        delayed, 2,
+        "one every eight cycles only delays the rise ({conflicts})"
+    );
+    assert!(conflicts >= 10, "{conflicts}");
 }
