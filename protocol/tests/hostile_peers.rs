@@ -311,6 +311,86 @@ fn a_flood_of_fake_node_ids_neither_evicts_nor_silences_real_peers() {
 }
 
 #[test]
+fn a_robot_that_lost_its_place_is_refused_while_fake_ids_hold_the_table_and_returns_after() {
+    // docs/protocol.md, "Admission": a key holder's fake ids that keep sending hold every
+    // place a lost peer leaves. Robot A falls silent at 1 s (lost at 2 s), returns at 3 s
+    // and is refused (`peer_table_full`) until the flood ends at 4 s and the fakes are lost,
+    // a peer timeout later; robot B, which never fell silent, keeps its place throughout.
+    let (a, b) = (A, 4u32);
+    let mut receiver = node_at(
+        R,
+        21,
+        EndpointConfig {
+            max_peers: 16,
+            ..naive()
+        },
+        0,
+    );
+    let mut senders = [naive_node(a, 11, 0), naive_node(b, 41, 0)];
+    let template = publish_at(&mut senders[1], 0, 0);
+    let (silent, back, flood_ends, end) = (1_000_000u64, 3_000_000u64, 4_000_000, 6_000_000);
+    let (mut from_a, mut lost_a_at, mut refused_from) = (Vec::new(), None, 0);
+    for k in 0..end / PERIOD_US {
+        let t = k * PERIOD_US;
+        let now = Instant::from_micros(t);
+        if t == back.div_ceil(PERIOD_US) * PERIOD_US {
+            refused_from = drops(&receiver, DropReason::PeerTableFull);
+        }
+        if !(silent..back).contains(&t) {
+            deliver(&mut receiver, now, &publish_at(&mut senders[0], t, k + 1));
+        }
+        deliver(
+            &mut receiver,
+            now,
+            &publish_at(&mut senders[1], t + 1, k + 1),
+        );
+        // The flood: 40 fixed fake ids, each sending every camera period.
+        for fake in (0..40u32).filter(|_| t < flood_ends) {
+            let d = forged(
+                &template[0],
+                7,
+                |h| {
+                    h.node_id = 1000 + fake;
+                    h.counter = k + 1;
+                },
+                |_| {},
+            );
+            receiver.handle_datagram(now, &d);
+        }
+        receiver.handle_timeout(now);
+        for e in events(&mut receiver) {
+            match e {
+                Event::EmbeddingReceived(r) if r.peer == NodeId(a) => from_a.push(t),
+                Event::PeerLost { peer } if peer == NodeId(a) => lost_a_at = Some(t),
+                Event::PeerLost { peer } => assert_ne!(peer, NodeId(b), "at {t} us"),
+                _ => {}
+            }
+        }
+    }
+    let lost = lost_a_at.expect("A is lost a peer timeout after falling silent");
+    assert!((1_900_000..2_100_000).contains(&lost), "{lost}");
+    let before = from_a.iter().filter(|&&t| t < silent).count();
+    assert!(
+        before >= 14,
+        "A was delivered before it fell silent: {before}"
+    );
+    let refused = from_a
+        .iter()
+        .filter(|&&t| (back..flood_ends).contains(&t))
+        .count();
+    assert_eq!(refused, 0, "A's place is held by live fakes: {from_a:?}");
+    let refused_datagrams = drops(&receiver, DropReason::PeerTableFull) - refused_from;
+    assert!(refused_datagrams >= 5 * 15, "{refused_datagrams}");
+    let first_back = from_a.iter().copied().find(|&t| t >= back);
+    let first_back = first_back.expect("A is let in again once the fakes are lost");
+    assert!(
+        first_back <= flood_ends + 1_000_000 + 3 * PERIOD_US,
+        "{first_back}"
+    );
+    assert!(from_a.iter().filter(|&&t| t >= first_back).count() >= 10);
+}
+
+#[test]
 fn non_finite_tensors_and_absurd_capture_times_are_dropped_on_receipt() {
     let mut a = naive_node(A, 11, 0);
     let mut r = naive_node(R, 21, 0);
