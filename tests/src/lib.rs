@@ -127,8 +127,13 @@ pub fn free_udp_port() -> u16 {
         .port()
 }
 
-/// Starts an in-process hub for `secs` seconds; returns its port.
+/// Starts an in-process hub for `secs` seconds; returns its port. The programs the hub's
+/// daemons run are built first ([`bin`]): the first build of a test binary can take
+/// minutes on a loaded machine, and counted in the hub's lifetime it left the daemons of
+/// the first test a hub that had already stopped (a run of `air.rs` on a loaded machine
+/// failed so).
 pub fn start_hub(secs: u64) -> u16 {
+    bin("covisd");
     let socket = UdpSocket::bind("127.0.0.1:0").unwrap();
     let port = socket.local_addr().unwrap().port();
     std::thread::spawn(move || {
