@@ -6,7 +6,8 @@
 
 mod common;
 
-use common::team::{tdma, Team};
+use common::team::{beacon, tdma, Team};
+use covis_protocol::wire::{ReceptionReport, ScheduleBlock, NO_SLOT};
 use covis_protocol::{SchedulerState, SchedulerStatus};
 
 /// One second of true time.
@@ -218,4 +219,63 @@ fn a_line_that_closes_into_one_room_moves_every_slot_into_the_shorter_cycle() {
         let sent = team.nodes[k].ep.stats().embeddings_sent - sent_at_5s[k];
         assert!(sent >= 30, "node {k} sent {sent} in the last 3 s: {s:?}");
     }
+}
+
+#[test]
+fn an_overlap_that_the_shorter_cycle_never_ends_is_taken_for_a_conflict() {
+    // Node 97, two hops from node 0, holds a slot that overlaps node 0's in a shorter cycle
+    // and never grows: it does not know of node 0 (while the two overlap it transmits in
+    // every instance of node 0's slot, and the node between may decode only the stronger
+    // of them; seen in the simulator's 16-robot grid). A neighbour (node 98, forged) reports
+    // it to node 0 alone from 6 s on. Node 0 moves to a slot that overlaps it no more.
+    let radius = 1;
+    let (mut team, _) = line(6, radius, 6, 7, |_, _, _| true);
+    let before = statuses(&team).remove(0);
+    assert!(before.multi_hop, "{before:?}");
+    let (slot, cycle) = (
+        before.slot.expect("node 0 holds a slot"),
+        before.cycle_slots,
+    );
+    // The same slot number modulo a cycle of half as many slots, not modulo node 0's.
+    let half = (cycle / 2).max(1);
+    let claim = (slot ^ half, half);
+    assert!(overlap((slot, cycle), claim) && claim.0 % cycle != slot % cycle);
+    let mut counter = 0;
+    let mut report = |team: &mut Team| {
+        if !team.t.is_multiple_of(50_000) {
+            return;
+        }
+        let block = ScheduleBlock {
+            network_time_us: team.nodes[0].network_time(team.t),
+            slot: NO_SLOT,
+            cycle_in_use: 0,
+            cycle_slots: 0,
+            rate_centihertz: 0,
+            flags: 0,
+            reports: vec![ReceptionReport {
+                node_id: 97,
+                heard: 255,
+                flags: 0,
+                slot: claim.0,
+                cycle_slots: claim.1,
+            }],
+        };
+        counter += 1;
+        let t = team.t;
+        team.send(t + 100, 0, &beacon(98, counter, &block));
+    };
+    // Within a second: the overlap lasts four cycles and a report rotation (five cycles of
+    // 48 ms here), then node 0, the lower id, sees the conflict unanswered for four more.
+    team.run(
+        7 * S,
+        |_, _| true,
+        |_, i, j| i.abs_diff(j) <= radius,
+        &mut report,
+    );
+    let after = statuses(&team).remove(0);
+    let moved = after.slot.expect("node 0 holds a slot");
+    assert_ne!(moved, slot, "{after:?}");
+    assert!(!overlap((moved, after.cycle_slots), claim), "{after:?}");
+    assert!(after.conflicts > before.conflicts);
+    assert!(two_hop_conflicts(&statuses(&team), radius).is_empty());
 }

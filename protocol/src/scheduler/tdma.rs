@@ -45,8 +45,10 @@
 //!   part, and where they hold the same number in the longest cycle (no growth parts them)
 //!   the higher node id yields, as in one collision domain; a lower id that keeps seeing
 //!   a conflict for [`UNANSWERED_CONFLICT`] cycles yields too (the two may judge it
-//!   differently). A node that hears two peers with overlapping slots reports both first,
-//!   flagged [`REPORT_FLAG_CONFLICT`].
+//!   differently). An overlap that the shorter cycle has not ended after
+//!   [`UNANSWERED_CONFLICT`] cycles and a report rotation is a conflict too: its holder
+//!   may never hear of this node ([`Tdma::unresolved_overlap`]). A node that hears two
+//!   peers with overlapping slots reports both first, flagged [`REPORT_FLAG_CONFLICT`].
 //! - Nodes two hops away add at most twice the slot holders heard directly to the count, and
 //!   [`two_hop::MAX_TWO_HOP`] are remembered: a key holder's made-up reports are bounded.
 //! - A node that has not listened for at least one cycle holds no slot. Its [`Phase`] is
@@ -391,6 +393,9 @@ pub(crate) struct Tdma {
     /// A conflict this node (the lower id) has seen since, and last, without the other
     /// side moving: see [`UNANSWERED_CONFLICT`].
     unanswered_since: Option<(Instant, Instant)>,
+    /// Across hops, the node whose claim has overlapped ours without holding our number
+    /// since when: see [`Tdma::unresolved_overlap`].
+    overlap_since: Option<(NodeId, Instant)>,
 }
 
 impl Register for Tdma {
@@ -468,6 +473,7 @@ impl Register for Tdma {
             conflicts: 0,
             slot_picks: 0,
             unanswered_since: None,
+            overlap_since: None,
         }
     }
 }
@@ -1307,6 +1313,51 @@ impl Tdma {
         if let Some(other) = relayed_conflict {
             self.conflict(now, other);
         }
+        if let Some(other) = self.lasting_overlap(now, cycle) {
+            self.conflict(now, other);
+        }
+    }
+
+    /// Across hops, a claim within two hops that overlaps ours in the cycle we use, though
+    /// not our number in the longest: the lowest such node id. The holder of the shorter
+    /// cycle ends such an overlap by growing, if it knows of us; it may not, since while
+    /// the two overlap it transmits in every instance of our slot and never hears us, and
+    /// the node between may hear only the stronger of the two.
+    fn unresolved_overlap(&self, now: Instant, cycle: Cycle) -> Option<NodeId> {
+        let mine = (self.slot()?, cycle.slots);
+        let longest = self.longest_hop_cycle(now);
+        self.peers
+            .iter()
+            .filter(|(_, p)| self.live(p, now))
+            .map(|(&id, p)| (id, p.claim()))
+            .chain(self.two_hop_claims(now))
+            .filter(|&(_, c)| overlaps(true, mine, c) && !same_number(mine.0, c, longest))
+            .map(|(id, _)| id)
+            .min()
+    }
+
+    /// The node of an [`Tdma::unresolved_overlap`] that has lasted [`UNANSWERED_CONFLICT`]
+    /// of our cycles and a report rotation of our longest (a holder told of us by a report
+    /// has grown by then): it is then a conflict ([`Tdma::conflict`]).
+    fn lasting_overlap(&mut self, now: Instant, cycle: Cycle) -> Option<NodeId> {
+        let other = cycle
+            .across_hops
+            .then(|| self.unresolved_overlap(now, cycle))
+            .flatten();
+        let Some(other) = other else {
+            self.overlap_since = None;
+            return None;
+        };
+        let since = match self.overlap_since {
+            Some((node, since)) if node == other => since,
+            _ => {
+                self.overlap_since = Some((other, now));
+                now
+            }
+        };
+        let rotations = report_rotation(self.longest_hop_cycle(now));
+        let lasted = Duration::from_micros((UNANSWERED_CONFLICT + rotations) * cycle.us());
+        (now.saturating_duration_since(since) >= lasted).then_some(other)
     }
 
     /// Takes in `peer`'s reports on nodes this node does not hear itself (two hops away),

@@ -109,8 +109,13 @@ impl Team {
     /// Delivers `datagram` to every active node at true time `at`.
     pub fn broadcast(&mut self, at: u64, datagram: &[u8]) {
         for j in 0..self.nodes.len() {
-            self.in_flight.push((at, j, datagram.to_vec()));
+            self.send(at, j, datagram);
         }
+    }
+
+    /// Delivers `datagram` to node `to` alone, if active, at true time `at`.
+    pub fn send(&mut self, at: u64, to: usize, datagram: &[u8]) {
+        self.in_flight.push((at, to, datagram.to_vec()));
     }
 
     /// Runs until true time `until`: node i runs once `active(t, i)` and hears node j while
