@@ -329,15 +329,16 @@ fn a_robot_that_lost_its_place_is_refused_while_fake_ids_hold_the_table_and_retu
     let mut senders = [naive_node(a, 11, 0), naive_node(b, 41, 0)];
     let template = publish_at(&mut senders[1], 0, 0);
     let (silent, back, flood_ends, end) = (1_000_000u64, 3_000_000u64, 4_000_000, 6_000_000);
-    let (mut from_a, mut lost_a_at, mut refused_from) = (Vec::new(), None, 0);
+    let (mut from_a, mut lost_a_at, mut a_refused) = (Vec::new(), None, 0);
     for k in 0..end / PERIOD_US {
         let t = k * PERIOD_US;
         let now = Instant::from_micros(t);
-        if t == back.div_ceil(PERIOD_US) * PERIOD_US {
-            refused_from = drops(&receiver, DropReason::PeerTableFull);
-        }
         if !(silent..back).contains(&t) {
+            let full = drops(&receiver, DropReason::PeerTableFull);
             deliver(&mut receiver, now, &publish_at(&mut senders[0], t, k + 1));
+            if (back..flood_ends).contains(&t) {
+                a_refused += drops(&receiver, DropReason::PeerTableFull) - full;
+            }
         }
         deliver(
             &mut receiver,
@@ -379,8 +380,12 @@ fn a_robot_that_lost_its_place_is_refused_while_fake_ids_hold_the_table_and_retu
         .filter(|&&t| (back..flood_ends).contains(&t))
         .count();
     assert_eq!(refused, 0, "A's place is held by live fakes: {from_a:?}");
-    let refused_datagrams = drops(&receiver, DropReason::PeerTableFull) - refused_from;
-    assert!(refused_datagrams >= 5 * 15, "{refused_datagrams}");
+    // Every datagram of A's 15 embeddings in that second (five each, no parity).
+    assert_eq!(
+        a_refused,
+        5 * 15,
+        "A's datagrams are refused for the full table"
+    );
     let first_back = from_a.iter().copied().find(|&t| t >= back);
     let first_back = first_back.expect("A is let in again once the fakes are lost");
     assert!(

@@ -277,5 +277,6 @@ fn an_overlap_that_the_shorter_cycle_never_ends_is_taken_for_a_conflict() {
     assert_ne!(moved, slot, "{after:?}");
     assert!(!overlap((moved, after.cycle_slots), claim), "{after:?}");
     assert!(after.conflicts > before.conflicts);
+    assert!(after.slot_picks > before.slot_picks, "{after:?}");
     assert!(two_hop_conflicts(&statuses(&team), radius).is_empty());
 }

@@ -74,7 +74,7 @@ use crate::wire::{
 };
 use crate::{Instant, NodeId};
 use parity::{required_parity, Evidence, ParityControl, RAISE_AFTER_CYCLES};
-use two_hop::{overlaps, shortest_cycle, Claim, TwoHop};
+use two_hop::{gcd, overlaps, shortest_cycle, Claim, TwoHop};
 
 /// Reception reports carried per message (peers in conflict first, then rotating through
 /// all peers heard). Nine keep the default message at five data fragments: the 110-byte
@@ -393,9 +393,20 @@ pub(crate) struct Tdma {
     /// A conflict this node (the lower id) has seen since, and last, without the other
     /// side moving: see [`UNANSWERED_CONFLICT`].
     unanswered_since: Option<(Instant, Instant)>,
-    /// Across hops, the node whose claim has overlapped ours without holding our number
-    /// since when: see [`Tdma::unresolved_overlap`].
-    overlap_since: Option<(NodeId, Instant)>,
+    /// Across hops, an overlap of our slot with a claim that does not hold our number:
+    /// see [`Tdma::lasting_overlap`].
+    overlap: Option<Overlap>,
+}
+
+/// An overlap of our slot with `node`'s claim ([`Tdma::unresolved_overlap`]).
+#[derive(Clone, Copy, Debug)]
+struct Overlap {
+    node: NodeId,
+    /// Our slot number it overlaps: another slot, after a re-pick, is another overlap.
+    slot: u16,
+    since: Instant,
+    /// When it was last taken for a conflict (once a cycle at most).
+    taken: Option<Instant>,
 }
 
 impl Register for Tdma {
@@ -473,7 +484,7 @@ impl Register for Tdma {
             conflicts: 0,
             slot_picks: 0,
             unanswered_since: None,
-            overlap_since: None,
+            overlap: None,
         }
     }
 }
@@ -1319,45 +1330,63 @@ impl Tdma {
     }
 
     /// Across hops, a claim within two hops that overlaps ours in the cycle we use, though
-    /// not our number in the longest: the lowest such node id. The holder of the shorter
-    /// cycle ends such an overlap by growing, if it knows of us; it may not, since while
-    /// the two overlap it transmits in every instance of our slot and never hears us, and
-    /// the node between may hear only the stronger of the two.
-    fn unresolved_overlap(&self, now: Instant, cycle: Cycle) -> Option<NodeId> {
+    /// not our number in the longest, in a cycle some other number avoids (a cycle with no
+    /// factor in common with ours, 1 or a single-domain 5, meets every number): the lowest
+    /// such node id, with our longest cycle. The holder of the shorter cycle ends such an
+    /// overlap by growing, if it knows of us; it may not, since while the two overlap it
+    /// transmits in every instance of our slot and never hears us, and the node between may
+    /// hear only the stronger of the two.
+    fn unresolved_overlap(&self, now: Instant, cycle: Cycle) -> Option<(NodeId, u16)> {
         let mine = (self.slot()?, cycle.slots);
         let longest = self.longest_hop_cycle(now);
-        self.peers
+        let node = self
+            .peers
             .iter()
             .filter(|(_, p)| self.live(p, now))
             .map(|(&id, p)| (id, p.claim()))
             .chain(self.two_hop_claims(now))
-            .filter(|&(_, c)| overlaps(true, mine, c) && !same_number(mine.0, c, longest))
+            .filter(|&(_, c)| gcd(longest, c.1) > 1 && overlaps(true, mine, c))
+            .filter(|&(_, c)| !same_number(mine.0, c, longest))
             .map(|(id, _)| id)
-            .min()
+            .min()?;
+        Some((node, longest))
     }
 
-    /// The node of an [`Tdma::unresolved_overlap`] that has lasted [`UNANSWERED_CONFLICT`]
-    /// of our cycles and a report rotation of our longest (a holder told of us by a report
-    /// has grown by then): it is then a conflict ([`Tdma::conflict`]).
+    /// The node of an [`Tdma::unresolved_overlap`] of our slot that has lasted
+    /// [`UNANSWERED_CONFLICT`] of our cycles and a report rotation of our longest (a holder
+    /// told of us by a report has grown by then): it is then a conflict
+    /// ([`Tdma::conflict`]), taken once a cycle while it lasts.
     fn lasting_overlap(&mut self, now: Instant, cycle: Cycle) -> Option<NodeId> {
-        let other = cycle
+        let found = cycle
             .across_hops
             .then(|| self.unresolved_overlap(now, cycle))
-            .flatten();
-        let Some(other) = other else {
-            self.overlap_since = None;
+            .flatten()
+            .zip(self.slot());
+        let Some(((node, longest), slot)) = found else {
+            self.overlap = None;
             return None;
         };
-        let since = match self.overlap_since {
-            Some((node, since)) if node == other => since,
-            _ => {
-                self.overlap_since = Some((other, now));
-                now
-            }
+        let o = match self.overlap {
+            Some(o) if o.node == node && o.slot == slot => o,
+            _ => Overlap {
+                node,
+                slot,
+                since: now,
+                taken: None,
+            },
         };
-        let rotations = report_rotation(self.longest_hop_cycle(now));
-        let lasted = Duration::from_micros((UNANSWERED_CONFLICT + rotations) * cycle.us());
-        (now.saturating_duration_since(since) >= lasted).then_some(other)
+        let lasted = (UNANSWERED_CONFLICT + report_rotation(longest)) * cycle.us();
+        let due = o
+            .taken
+            .map_or(o.since + Duration::from_micros(lasted), |at| {
+                at + Duration::from_micros(cycle.us())
+            });
+        let take = now >= due;
+        self.overlap = Some(Overlap {
+            taken: if take { Some(now) } else { o.taken },
+            ..o
+        });
+        take.then_some(node)
     }
 
     /// Takes in `peer`'s reports on nodes this node does not hear itself (two hops away),

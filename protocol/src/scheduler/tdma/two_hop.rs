@@ -74,7 +74,8 @@ impl TwoHop {
     }
 }
 
-fn gcd(mut a: u16, mut b: u16) -> u16 {
+/// The greatest common divisor of `a` and `b` (`a` when `b` is 0).
+pub(crate) fn gcd(mut a: u16, mut b: u16) -> u16 {
     while b != 0 {
         (a, b) = (b, a % b);
     }
