@@ -240,8 +240,29 @@ fn an_overlap_that_the_shorter_cycle_never_ends_is_taken_for_a_conflict() {
     let half = (cycle / 2).max(1);
     let claim = (slot ^ half, half);
     assert!(overlap((slot, cycle), claim) && claim.0 % cycle != slot % cycle);
+    let mut report = forged_report(claim);
+    // Within a second: the overlap lasts four cycles and a report rotation (five cycles of
+    // 48 ms here), then node 0, the lower id, sees the conflict unanswered for four more.
+    team.run(
+        7 * S,
+        |_, _| true,
+        |_, i, j| i.abs_diff(j) <= radius,
+        &mut report,
+    );
+    let after = statuses(&team).remove(0);
+    let moved = after.slot.expect("node 0 holds a slot");
+    assert_ne!(moved, slot, "{after:?}");
+    assert!(!overlap((moved, after.cycle_slots), claim), "{after:?}");
+    assert!(after.conflicts > before.conflicts);
+    assert!(after.slot_picks > before.slot_picks, "{after:?}");
+    assert!(two_hop_conflicts(&statuses(&team), radius).is_empty());
+}
+
+/// Every 50 ms, a beacon from node 98 (forged, listening) to node 0 alone, reporting node 97
+/// holding `claim`.
+fn forged_report(claim: (u16, u16)) -> impl FnMut(&mut Team) {
     let mut counter = 0;
-    let mut report = |team: &mut Team| {
+    move |team: &mut Team| {
         if !team.t.is_multiple_of(50_000) {
             return;
         }
@@ -263,20 +284,26 @@ fn an_overlap_that_the_shorter_cycle_never_ends_is_taken_for_a_conflict() {
         counter += 1;
         let t = team.t;
         team.send(t + 100, 0, &beacon(98, counter, &block));
-    };
-    // Within a second: the overlap lasts four cycles and a report rotation (five cycles of
-    // 48 ms here), then node 0, the lower id, sees the conflict unanswered for four more.
+    }
+}
+
+#[test]
+fn a_claim_in_a_cycle_of_one_is_never_a_lasting_overlap() {
+    // A claim in a cycle of 1 meets every slot number: no pick ends the overlap, so taking
+    // it for a conflict would make node 0 re-pick again and again for as long as a key
+    // holder reports it (docs/security.md, "Two-hop reports").
+    let radius = 1;
+    let (mut team, _) = line(6, radius, 6, 7, |_, _, _| true);
+    let before = statuses(&team).remove(0);
+    let slot = before.slot.expect("node 0 holds a slot");
+    let claim = (slot + 1, 1);
     team.run(
-        7 * S,
+        10 * S,
         |_, _| true,
         |_, i, j| i.abs_diff(j) <= radius,
-        &mut report,
+        forged_report(claim),
     );
     let after = statuses(&team).remove(0);
-    let moved = after.slot.expect("node 0 holds a slot");
-    assert_ne!(moved, slot, "{after:?}");
-    assert!(!overlap((moved, after.cycle_slots), claim), "{after:?}");
-    assert!(after.conflicts > before.conflicts);
-    assert!(after.slot_picks > before.slot_picks, "{after:?}");
-    assert!(two_hop_conflicts(&statuses(&team), radius).is_empty());
+    assert_eq!(after.slot_picks, before.slot_picks, "{before:?} {after:?}");
+    assert_eq!(after.conflicts, before.conflicts, "{after:?}");
 }
