@@ -863,11 +863,16 @@ impl Tdma {
     /// The slot claims within two hops: every live peer's and those reported for nodes two
     /// hops away.
     fn claims(&self, now: Instant) -> impl Iterator<Item = Claim> + '_ {
+        self.claims_by_node(now).map(|(_, c)| c)
+    }
+
+    /// [`Tdma::claims`] with the node holding each.
+    fn claims_by_node(&self, now: Instant) -> impl Iterator<Item = (NodeId, Claim)> + '_ {
         self.peers
-            .values()
-            .filter(move |p| self.live(p, now))
-            .map(PeerSchedule::claim)
-            .chain(self.two_hop_claims(now).map(|(_, c)| c))
+            .iter()
+            .filter(move |(_, p)| self.live(p, now))
+            .map(|(&id, p)| (id, p.claim()))
+            .chain(self.two_hop_claims(now))
     }
 
     /// Across hops the shortest cycle any node uses ([`hop_floor`] of the slot sizing).
@@ -1340,11 +1345,7 @@ impl Tdma {
         let mine = (self.slot()?, cycle.slots);
         let longest = self.longest_hop_cycle(now);
         let node = self
-            .peers
-            .iter()
-            .filter(|(_, p)| self.live(p, now))
-            .map(|(&id, p)| (id, p.claim()))
-            .chain(self.two_hop_claims(now))
+            .claims_by_node(now)
             .filter(|&(_, c)| gcd(longest, c.1) > 1 && overlaps(true, mine, c))
             .filter(|&(_, c)| !same_number(mine.0, c, longest))
             .map(|(id, _)| id)
