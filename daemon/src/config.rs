@@ -22,7 +22,7 @@ use std::time::Duration;
 
 use covis_contract::keyfile::{self, KeyAccess, KeyFileIoError};
 use covis_inference::{ExecutionProvider, ProviderOptions};
-use covis_protocol::airtime::{Band, Phy, Rate};
+use covis_protocol::airtime::{Band, Phy, Rate, MAX_MSDU_UDP_PAYLOAD};
 use covis_protocol::{
     nominal_message_len, Dtype, ParitySetting, DEFAULT_MAX_ADAPTIVE_PARITY, MAX_PARITY,
 };
@@ -666,6 +666,13 @@ impl Config {
                     self.air_hub
                 )));
             }
+            let payload = self.protocol.max_datagram_payload;
+            if payload > MAX_MSDU_UDP_PAYLOAD {
+                return Err(err(format!(
+                    "protocol.max_datagram_payload = {payload}: the air hub carries at most \
+                     {MAX_MSDU_UDP_PAYLOAD} bytes in a datagram, what one 802.11 frame holds"
+                )));
+            }
         }
         let mut warnings = Vec::new();
         let (auth, key_path) = match (&self.key_file, self.insecure) {
@@ -1109,6 +1116,22 @@ mod tests {
             let e = air(bad).unwrap_err();
             assert!(e.problem.contains("`air_hub`"), "{bad}: {e}");
         }
+    }
+
+    #[test]
+    fn the_air_hub_takes_no_datagram_larger_than_one_frame() {
+        let air = |payload: usize| {
+            parse(&format!(
+                "transport = \"air\"\nnode_id = 1\ninsecure = true\n\
+                 [protocol]\nmax_datagram_payload = {payload}\n"
+            ))
+            .unwrap()
+            .resolve(Path::new("t"))
+        };
+        assert!(air(MAX_MSDU_UDP_PAYLOAD).is_ok());
+        let e = air(MAX_MSDU_UDP_PAYLOAD + 1).unwrap_err();
+        let limit = format!("the air hub carries at most {MAX_MSDU_UDP_PAYLOAD} bytes");
+        assert!(e.problem.contains(&limit), "{e}");
     }
 
     /// A fresh folder for one test, named after it.

@@ -29,6 +29,7 @@ use wl_nl80211::{
 
 use crate::config::{Config, TransportKind};
 use crate::sys::{self, InterfaceAddr};
+use crate::transport;
 
 /// The mode of a wireless interface (`NL80211_ATTR_IFTYPE`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -338,7 +339,7 @@ impl IbssConf {
             let Some((key, value)) = line.split_once('=') else {
                 return Err(at(n, format!("expected KEY=VALUE: {line}")));
             };
-            if value.is_empty() && ["BSSID", "REGDOM", "ADDRESS"].contains(&key) {
+            if value.is_empty() && ["BSSID", "REGDOM", "ADDRESS", "MTU"].contains(&key) {
                 continue; // set but empty is unset, as the join script reads it
             }
             if value.is_empty() || value.contains(|c: char| c.is_whitespace() || "\"'".contains(c))
@@ -369,7 +370,8 @@ impl IbssConf {
                 }
                 "MCAST_RATE" => rate = Some(number("Mbit/s, e.g. 6")?),
                 "BSSID" => bssid = Some(value.to_owned()),
-                "REGDOM" | "ADDRESS" => {}
+                // The MTU is checked against the kernel's (`mtu`), not the conf's.
+                "REGDOM" | "ADDRESS" | "MTU" => {}
                 other => return Err(at(n, format!("unknown key {other}"))),
             }
         }
@@ -456,6 +458,8 @@ pub struct Observed {
     pub wireless: Result<InterfaceState, NotWireless>,
     /// Its IPv4 address.
     pub address: Option<InterfaceAddr>,
+    /// Its MTU, if the kernel shows one.
+    pub mtu: Option<usize>,
     /// The UDP port.
     pub port: PortProbe,
 }
@@ -518,7 +522,7 @@ pub fn checks(setup: &Setup, seen: &Observed) -> Vec<Finding> {
                 "{iface} does not exist (`ip link` lists the interfaces; covisd.toml `interface`)"
             )),
         ));
-        for check in ["wireless", "mode", "channel", "time sync", "address"] {
+        for check in ["wireless", "mode", "channel", "time sync", "address", "mtu"] {
             out.push(finding(
                 check,
                 Outcome::Skip(format!("{iface} does not exist")),
@@ -549,8 +553,29 @@ pub fn checks(setup: &Setup, seen: &Observed) -> Vec<Finding> {
             )),
         },
     ));
+    out.push(mtu_check(setup, seen.mtu));
     out.push(port_check(setup, seen));
     out
+}
+
+/// Whether the interface carries `protocol.max_datagram_payload` unfragmented (covisd
+/// refuses to start otherwise).
+fn mtu_check(setup: &Setup, mtu: Option<usize>) -> Finding {
+    let (iface, payload) = (&setup.interface, setup.config.protocol.max_datagram_payload);
+    let outcome = match mtu {
+        None => Outcome::Fail(format!("the kernel shows no MTU for {iface}")),
+        Some(mtu) => match transport::mtu_refusal(iface, payload, mtu) {
+            Some(why) => Outcome::Fail(why),
+            None => Outcome::Ok(format!(
+                "{iface}'s MTU {mtu} carries datagrams of protocol.max_datagram_payload = \
+                 {payload} bytes whole"
+            )),
+        },
+    };
+    Finding {
+        check: "mtu",
+        outcome,
+    }
 }
 
 /// Wireless, mode, channel and time sync: what nl80211 says against the IBSS conf.
@@ -764,6 +789,7 @@ pub fn observe(setup: &Setup) -> Observed {
         ifindex,
         wireless,
         address: sys::interface_addr(&setup.interface).ok().flatten(),
+        mtu: sys::interface_mtu(&setup.interface),
         port: probe_port(setup.config.port, &setup.config.api.socket),
     }
 }

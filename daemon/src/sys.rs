@@ -1,7 +1,7 @@
 //! Thin wrappers over the Linux calls the daemon needs: the monotonic clock, randomness,
 //! precise waits (`ppoll` with nanosecond timeouts, a 1 ns timer slack, then a short spin),
-//! an eventfd to wake the network thread, batched receives (`recvmmsg`) and interface
-//! addresses.
+//! an eventfd to wake the network thread, batched receives (`recvmmsg`), interface
+//! addresses and MTUs, and the don't-fragment socket option.
 
 use std::io;
 use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4, SocketAddrV6};
@@ -316,6 +316,38 @@ pub fn interface_index(name: &str) -> Option<u32> {
 /// Whether the kernel knows a network interface called `name` (up or not).
 pub fn interface_exists(name: &str) -> bool {
     interface_index(name).is_some()
+}
+
+/// The MTU of the network interface called `name` (`/sys/class/net/NAME/mtu`), if the
+/// kernel shows one.
+pub fn interface_mtu(name: &str) -> Option<usize> {
+    if name.contains('/') {
+        return None;
+    }
+    let text = std::fs::read_to_string(format!("/sys/class/net/{name}/mtu")).ok()?;
+    text.trim().parse().ok()
+}
+
+/// Never fragments the socket's datagrams (IP_MTU_DISCOVER = IP_PMTUDISC_DO): one larger
+/// than the interface's MTU then fails to send with EMSGSIZE, where it would otherwise leave
+/// as IP fragments, each a frame of its own on the radio, the datagram lost with any one.
+pub fn set_dont_fragment(fd: RawFd) -> io::Result<()> {
+    let value: libc::c_int = libc::IP_PMTUDISC_DO;
+    // SAFETY: `value` outlives the call and its size is passed with it.
+    let rc = unsafe {
+        libc::setsockopt(
+            fd,
+            libc::IPPROTO_IP,
+            libc::IP_MTU_DISCOVER,
+            (&value as *const libc::c_int).cast(),
+            std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+        )
+    };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(io::Error::last_os_error())
+    }
 }
 
 /// The last four bytes of the interface's MAC address, as a default node id.

@@ -5,6 +5,11 @@
 //! unbound and a warning says why: the interface missing, or the capability), buffer sizes,
 //! optional IP TOS and SO_PRIORITY, non-blocking. Own looped-back datagrams arrive like any
 //! other and are dropped by the endpoint (`own_datagram`). On the air transport only DELIVERs from the hub's address (`air_hub`) are datagrams.
+//!
+//! Broadcast and multicast datagrams are never fragmented (IP_PMTUDISC_DO): a
+//! `protocol.max_datagram_payload` the interface's MTU cannot carry whole refuses the start,
+//! and a datagram that meets a smaller MTU later (the MTU lowered while running) fails to
+//! send, counted in `transport_errors.send`, with a warning naming the MTU.
 
 use std::io;
 use std::net::{IpAddr, Ipv4Addr, SocketAddr, SocketAddrV4, UdpSocket};
@@ -30,12 +35,31 @@ pub enum Received {
     BadEnvelope,
 }
 
+/// What IPv4 and UDP add to a datagram's payload on the interface, bytes.
+pub const IPV4_UDP_HEADERS: usize = 28;
+
+/// Why an interface with this `mtu` cannot carry datagrams of `max_payload` bytes whole, if
+/// it cannot.
+pub fn mtu_refusal(interface: &str, max_payload: usize, mtu: usize) -> Option<String> {
+    let needed = max_payload + IPV4_UDP_HEADERS;
+    (needed > mtu).then(|| {
+        format!(
+            "protocol.max_datagram_payload = {max_payload} needs an MTU of at least {needed} \
+             on {interface}, which has {mtu}: raise it (`ip link set dev {interface} mtu \
+             {needed}`, or MTU in the cell's conf; docs/deployment.md) or set \
+             max_datagram_payload to at most {}",
+            mtu.saturating_sub(IPV4_UDP_HEADERS)
+        )
+    })
+}
+
 /// The socket and where datagrams go.
 pub struct Transport {
     kind: TransportKind,
     socket: UdpSocket,
     dest: SocketAddr,
     interface: Option<String>,
+    max_payload: usize,
     node_id: u32,
     /// The interface's address as last seen (broadcast and multicast).
     pub interface_addr: Option<sys::InterfaceAddr>,
@@ -105,6 +129,16 @@ impl Transport {
     /// Opens the transport the configuration names; `node_id` tags air envelopes.
     pub fn open(config: &Config, node_id: u32) -> io::Result<Transport> {
         let (s, bind_warning) = setup_socket(config)?;
+        let max_payload = config.protocol.max_datagram_payload;
+        if config.transport != TransportKind::Air {
+            sys::set_dont_fragment(s.as_raw_fd())?;
+            let name = config.interface.as_deref().unwrap_or_default();
+            if let Some(why) =
+                sys::interface_mtu(name).and_then(|mtu| mtu_refusal(name, max_payload, mtu))
+            {
+                return Err(io::Error::new(io::ErrorKind::InvalidInput, why));
+            }
+        }
         let mut interface_addr = None;
         let dest = match config.transport {
             TransportKind::Broadcast => {
@@ -136,6 +170,7 @@ impl Transport {
             socket: s.into(),
             dest,
             interface: config.interface.clone(),
+            max_payload,
             node_id,
             interface_addr,
             bind_warning,
@@ -181,7 +216,24 @@ impl Transport {
                 .encode_into(&mut self.out);
                 self.socket.send_to(&self.out, self.dest).map(drop)
             }
-            _ => self.socket.send_to(datagram, self.dest).map(drop),
+            _ => self
+                .socket
+                .send_to(datagram, self.dest)
+                .map(drop)
+                .map_err(|e| self.explain_send_error(e)),
+        }
+    }
+
+    /// EMSGSIZE names the interface's MTU now (it was checked at the start). The text is
+    /// the same for every datagram, so that the caller warns once.
+    fn explain_send_error(&self, e: io::Error) -> io::Error {
+        let name = self.interface.as_deref().unwrap_or_default();
+        match (e.raw_os_error(), sys::interface_mtu(name)) {
+            (Some(libc::EMSGSIZE), Some(mtu)) => io::Error::other(format!(
+                "{e}: {name}'s MTU is now {mtu}; {}",
+                mtu_refusal(name, self.max_payload, mtu).unwrap_or_default()
+            )),
+            _ => e,
         }
     }
 

@@ -163,6 +163,7 @@ fn healthy() -> Observed {
             broadcast: Ipv4Addr::new(10, 77, 0, 255),
             running: true,
         }),
+        mtu: Some(1500),
         port: PortProbe::Free,
     }
 }
@@ -198,7 +199,7 @@ fn a_healthy_ibss_prints_what_the_docs_show() {
         ..healthy()
     };
     let all = checks(&s, &o);
-    assert_eq!(all.len(), 9, "{all:?}");
+    assert_eq!(all.len(), 10, "{all:?}");
     for f in &all {
         assert!(matches!(f.outcome, Outcome::Ok(_)), "{f}");
     }
@@ -222,6 +223,35 @@ fn a_healthy_ibss_prints_what_the_docs_show() {
 }
 
 #[test]
+fn an_mtu_too_small_for_the_datagrams_fails_and_says_what_to_set() {
+    let big = format!("{CONFIG_24}max_datagram_payload = 1600\n");
+    let s = setup(&big, CONF, Some(CONF));
+    fails_only(
+        &s,
+        &healthy(),
+        "mtu",
+        &[
+            "max_datagram_payload = 1600 needs an MTU of at least 1628 on wlan0, which has 1500",
+            "ip link set dev wlan0 mtu 1628",
+            "at most 1472",
+        ],
+    );
+    let raised = Observed {
+        mtu: Some(2304),
+        ..healthy()
+    };
+    assert!(failures(&s, &raised).is_empty());
+    // 1472 bytes fill a 1500-byte MTU exactly.
+    let edge = format!("{CONFIG_24}max_datagram_payload = 1472\n");
+    assert!(failures(&setup(&edge, CONF, Some(CONF)), &healthy()).is_empty());
+    let unknown = Observed {
+        mtu: None,
+        ..healthy()
+    };
+    fails_only(&s, &unknown, "mtu", &["no MTU for wlan0"]);
+}
+
+#[test]
 fn each_failure_is_its_own_line() {
     let s = setup(CONFIG_24, CONF, Some(CONF));
     let mut o = healthy();
@@ -232,7 +262,7 @@ fn each_failure_is_its_own_line() {
         f.iter()
             .filter(|f| matches!(f.outcome, Outcome::Skip(_)))
             .count()
-            == 5
+            == 6
     );
 
     // Not wireless: with radio_link = true, time sync fails as well.

@@ -222,6 +222,27 @@ ip addr replace 10.77.0.7/24 brd + dev wlan0
         "{}",
         stage.log()
     );
+    // With the MTU set in the conf: set while the interface is down, before the join.
+    let sized = Stage::new("ibss-mtu", PHY_INFO_IBSS, "unmanaged");
+    let conf = std::fs::read_to_string(shipped_conf())
+        .unwrap()
+        .replace("#MTU=1828", "MTU=1828");
+    let file = sized.dir.path("mtu.conf");
+    std::fs::write(&file, conf).unwrap();
+    let out = sized.run(&["join", "wlan0", file.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        sized.log().contains(
+            "iw dev wlan0 set type ibss\nip link set wlan0 mtu 1828\nip link set wlan0 up\n"
+        ),
+        "{}",
+        sized.log()
+    );
+    assert!(covisd::doctor::IbssConf::load(&file).is_ok());
     // An `iw` whose output lists no interface modes: warned, and the join goes ahead.
     let unlisted = Stage::new("ibss-unlisted", "Wiphy phy0\n", "unmanaged");
     let out = unlisted.run(&["join", "wlan0", &shipped_conf()]);
@@ -271,6 +292,10 @@ fn ibss_script_refuses_with_one_line() {
         ),
         ("CELL=\"covis\"\n", "line 1: expected KEY=VALUE"),
         ("FREQ=5180\nWIDTH=HT20\nMCAST_RATE=6\n", "CELL is required"),
+        (
+            "CELL=covis\nFREQ=5180\nWIDTH=HT20\nMCAST_RATE=6\nMTU=3000\n",
+            "MTU 3000: expected bytes from 576 to 2304",
+        ),
     ] {
         let file = ok.dir.path("bad.conf");
         std::fs::write(&file, bad).unwrap();

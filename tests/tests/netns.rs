@@ -7,6 +7,7 @@
 use std::collections::HashSet;
 use std::time::{Duration, Instant};
 
+use covis_contract::Client;
 use covis_tests::*;
 use serde_json::json;
 
@@ -239,4 +240,83 @@ fn run_waits_for_a_late_interface_when_told_to() {
     );
     assert!(log.contains("interface eth0 appeared after"), "{log}");
     assert_eq!(d.status()["interface"], "eth0");
+}
+
+#[test]
+fn datagrams_larger_than_the_mtu_refuse_the_start_and_a_lowered_mtu_is_counted() {
+    let _serial = serial();
+    if !is_root() {
+        eprintln!("SKIPPED: network namespaces need root (CAP_NET_ADMIN)");
+        return;
+    }
+    let (dir, key) = keyed_dir("mtu", 0x45);
+    let netns = build(2, "u");
+    let config = format!(
+        "interface = \"eth0\"\nkey_file = \"{}\"\n[protocol]\nradio_link = false\n\
+         max_datagram_payload = 1800\n",
+        key.display()
+    );
+    // On the veths' 1500 bytes: refused at the start, saying what to set.
+    let path = dir.path("refused.toml");
+    std::fs::write(&path, &config).unwrap();
+    let out = std::process::Command::new("ip")
+        .args(["netns", "exec", &netns.0[1]])
+        .arg(bin("covisd"))
+        .args(["run", "--config"])
+        .arg(&path)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains(
+            "max_datagram_payload = 1800 needs an MTU of at least 1828 on eth0, which has 1500"
+        ),
+        "{stderr}"
+    );
+    // Raised on every link of the bridge: datagrams of up to 1800 bytes arrive whole.
+    for i in 1..=2 {
+        ip(&["-n", &netns.0[i], "link", "set", "eth0", "mtu", "1828"]);
+        ip(&[
+            "-n",
+            &netns.0[0],
+            "link",
+            "set",
+            &format!("p{i}"),
+            "mtu",
+            "1828",
+        ]);
+    }
+    let daemons: Vec<Daemon> = (1..=2)
+        .map(|i| Daemon::start_in(&dir, &format!("u{i}"), &config, &[], Some(&netns.0[i])))
+        .collect();
+    let mut c1 = daemons[0].client();
+    let mut counter = 0;
+    let mut send = |c: &mut Client| {
+        counter += 1;
+        publish(c, &tensor(1, counter));
+    };
+    eventually(Duration::from_secs(10), || {
+        send(&mut c1);
+        let s = daemons[1].status();
+        (stat(&s, &["stats", "embeddings_received"]) >= 3).then_some(())
+    })
+    .expect("no embedding in 1800-byte datagrams");
+    let s = daemons[0].status();
+    assert_eq!(stat(&s, &["transport_errors", "send"]), 0, "{s:?}");
+    // The MTU lowered under a running daemon: each embedding's data datagrams (about 1600
+    // bytes each, over 1500) fail to send, counted and explained.
+    ip(&["-n", &netns.0[1], "link", "set", "eth0", "mtu", "1500"]);
+    let s = eventually(Duration::from_secs(10), || {
+        send(&mut c1);
+        let s = daemons[0].status();
+        (stat(&s, &["transport_errors", "send"]) >= 4).then_some(s)
+    })
+    .expect("no send error counted after the MTU fell");
+    let warnings = s["warnings"].to_string();
+    assert!(
+        warnings.contains("eth0's MTU is now 1500") && warnings.contains("at least 1828"),
+        "{warnings}"
+    );
+    drop(daemons);
 }

@@ -13,6 +13,7 @@ use std::time::Duration;
 
 use clap::{Args, Parser, Subcommand};
 use covis_cli::Error;
+use covis_protocol::airtime::MAX_MSDU_UDP_PAYLOAD;
 use covis_protocol::{
     nominal_message_len, Dtype, ParitySetting, SchedulerKind, DEFAULT_MAX_ADAPTIVE_PARITY,
     MAX_PARITY,
@@ -78,6 +79,12 @@ struct Sweep {
     /// TDMA slot guard, microseconds (the daemon's `protocol.guard_us`) [default: 300]
     #[arg(long, value_name = "US", value_parser = clap::value_parser!(u64).range(0..=10_000))]
     guard_us: Option<u64>,
+    /// The largest UDP payload of a datagram, bytes (the daemon's
+    /// `protocol.max_datagram_payload`; above 1472 the radio's MTU must be raised; at most
+    /// 2268, what one 802.11 frame holds) [default: 1400]
+    #[arg(long, value_name = "BYTES",
+          value_parser = clap::value_parser!(u64).range(1024..=MAX_MSDU_UDP_PAYLOAD as u64))]
+    max_payload: Option<u64>,
     /// Where the nodes stand: clique (one collision domain), line:M or grid:M (spacing,
     /// metres), random:SIDE (uniform in a SIDE x SIDE m square), clusters:K:GAP (K groups
     /// GAP m apart)
@@ -169,6 +176,9 @@ fn sweep_cmd(a: &Sweep) -> Result<(), Error> {
                 config.endpoint.slot_message_len = nominal_message_len(a.dtype);
                 if let Some(us) = a.guard_us {
                     config.endpoint.tdma.guard = Duration::from_micros(us);
+                }
+                if let Some(bytes) = a.max_payload {
+                    config.endpoint.max_datagram_payload = bytes as usize;
                 }
                 config.presence = presence(n, &a.join, &a.leave).map_err(Error::Usage)?;
                 config.background = a.background;
