@@ -789,7 +789,7 @@ pub fn observe(setup: &Setup) -> Observed {
         ifindex,
         wireless,
         address: sys::interface_addr(&setup.interface).ok().flatten(),
-        mtu: sys::interface_mtu(&setup.interface),
+        mtu: sys::interface_mtu(&setup.interface).ok().flatten(),
         port: probe_port(setup.config.port, &setup.config.api.socket),
     }
 }

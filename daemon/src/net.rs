@@ -104,7 +104,9 @@ struct Counters {
     recv_errors: u64,
     bad_envelopes: u64,
     publish_refused: u64,
-    last_send_error: Option<String>,
+    /// The last send error, and the length of the datagram it failed on: only a datagram
+    /// at least as long sent since clears it (a beacon slipping under a lowered MTU does not).
+    last_send_error: Option<(String, usize)>,
 }
 
 /// Starts the network thread around `endpoint` on `transport`.
@@ -201,7 +203,7 @@ const MAX_WAIT_NS: u64 = 100_000_000;
 impl Net {
     fn run(&mut self) {
         let max_payload = self.ep.config().max_datagram_payload;
-        let mut batch = sys::RecvBatch::new(self.transport.read_capacity(max_payload));
+        let mut batch = sys::RecvBatch::new(self.transport.read_capacity());
         let mut tbuf = vec![0u8; max_payload];
         let mut next_periodic = sys::monotonic_us() + 1_000_000;
         let spin_ns = self.facts.spin_us * 1000;
@@ -299,15 +301,25 @@ impl Net {
             let result = self.transport.send(&buf[..len]);
             self.send_time
                 .record(sys::monotonic_ns().saturating_sub(before) / 1000);
-            if let Err(e) = result {
-                self.counters.send_errors += 1;
-                let text = e.to_string();
-                if self.counters.last_send_error.as_deref() != Some(&text) {
-                    warn!("send to {}: {text}", self.transport.destination());
-                    self.counters.last_send_error = Some(text);
+            let last = &mut self.counters.last_send_error;
+            match result {
+                Err(e) => {
+                    self.counters.send_errors += 1;
+                    let text = e.to_string();
+                    let failed = match last {
+                        Some((same, shortest)) if *same == text => len.min(*shortest),
+                        _ => {
+                            warn!("send to {}: {text}", self.transport.destination());
+                            len
+                        }
+                    };
+                    *last = Some((text, failed));
                 }
-            } else if self.counters.last_send_error.take().is_some() {
-                info!("sending to {} again", self.transport.destination());
+                Ok(()) if last.as_ref().is_some_and(|&(_, failed)| len >= failed) => {
+                    *last = None;
+                    info!("sending to {} again", self.transport.destination());
+                }
+                Ok(()) => {}
             }
         }
     }
@@ -488,7 +500,7 @@ impl Net {
         if self.ep.scheduler_status(t).network_time_drifting {
             warnings.push(NETWORK_TIME_DRIFTING.into());
         }
-        if let Some(e) = &self.counters.last_send_error {
+        if let Some((e, _)) = &self.counters.last_send_error {
             warnings.push(format!("sending fails: {e}"));
         }
         let inference = self.inference.as_ref().map(|i| i.status());

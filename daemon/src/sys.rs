@@ -318,14 +318,37 @@ pub fn interface_exists(name: &str) -> bool {
     interface_index(name).is_some()
 }
 
-/// The MTU of the network interface called `name` (`/sys/class/net/NAME/mtu`), if the
-/// kernel shows one.
-pub fn interface_mtu(name: &str) -> Option<usize> {
-    if name.contains('/') {
-        return None;
+/// The MTU of the network interface called `name` in this process's network namespace
+/// (SIOCGIFMTU, asked on a throwaway socket); `None` if the kernel knows no such interface.
+pub fn interface_mtu(name: &str) -> io::Result<Option<usize>> {
+    // SAFETY: ifreq is integers, arrays and unions of them (and pointers, null when zero):
+    // all-zero bytes are a valid value.
+    let mut req: libc::ifreq = unsafe { std::mem::zeroed() };
+    let bytes = name.as_bytes();
+    if bytes.is_empty() || bytes.len() >= req.ifr_name.len() || bytes.contains(&0) {
+        return Ok(None);
     }
-    let text = std::fs::read_to_string(format!("/sys/class/net/{name}/mtu")).ok()?;
-    text.trim().parse().ok()
+    for (to, &from) in req.ifr_name.iter_mut().zip(bytes) {
+        *to = from as libc::c_char;
+    }
+    // SAFETY: a plain socket(2) call; the fd is owned below.
+    let fd = unsafe { libc::socket(libc::AF_INET, libc::SOCK_DGRAM | libc::SOCK_CLOEXEC, 0) };
+    if fd < 0 {
+        return Err(io::Error::last_os_error());
+    }
+    // SAFETY: `fd` is a fresh descriptor that nothing else owns.
+    let socket = unsafe { OwnedFd::from_raw_fd(fd) };
+    // SAFETY: SIOCGIFMTU reads ifr_name and writes ifr_mtu of `req`, which outlives the call.
+    if unsafe { libc::ioctl(socket.as_raw_fd(), libc::SIOCGIFMTU, &mut req) } != 0 {
+        let e = io::Error::last_os_error();
+        return match e.raw_os_error() {
+            Some(libc::ENODEV) => Ok(None),
+            _ => Err(e),
+        };
+    }
+    // SAFETY: SIOCGIFMTU succeeded, so the union holds the MTU.
+    let mtu = unsafe { req.ifr_ifru.ifru_mtu };
+    Ok(usize::try_from(mtu).ok())
 }
 
 /// Never fragments the socket's datagrams (IP_MTU_DISCOVER = IP_PMTUDISC_DO): one larger

@@ -20,6 +20,7 @@ use std::ops::Range;
 use covis_contract::air::{Deliver, Envelope, DELIVER_HEADER_LEN};
 use socket2::{Domain, Protocol, Socket, Type};
 
+use crate::config::range::MAX_DATAGRAM_PAYLOAD;
 use crate::config::{Config, TransportKind};
 use crate::sys;
 
@@ -36,21 +37,36 @@ pub enum Received {
 }
 
 /// What IPv4 and UDP add to a datagram's payload on the interface, bytes.
-pub const IPV4_UDP_HEADERS: usize = 28;
+const IPV4_UDP_HEADERS: usize = 20 + 8;
 
 /// Why an interface with this `mtu` cannot carry datagrams of `max_payload` bytes whole, if
-/// it cannot.
+/// it cannot: what to raise it to, or to set the payload to on every robot instead.
 pub fn mtu_refusal(interface: &str, max_payload: usize, mtu: usize) -> Option<String> {
     let needed = max_payload + IPV4_UDP_HEADERS;
+    let instead = match mtu.checked_sub(IPV4_UDP_HEADERS) {
+        Some(fits) if fits as u64 >= MAX_DATAGRAM_PAYLOAD.min => {
+            format!(" or set max_datagram_payload to at most {fits} on every robot")
+        }
+        _ => String::new(),
+    };
     (needed > mtu).then(|| {
         format!(
             "protocol.max_datagram_payload = {max_payload} needs an MTU of at least {needed} \
-             on {interface}, which has {mtu}: raise it (`ip link set dev {interface} mtu \
-             {needed}`, or MTU in the cell's conf; docs/deployment.md) or set \
-             max_datagram_payload to at most {}",
-            mtu.saturating_sub(IPV4_UDP_HEADERS)
+             on {interface:?}, which has {mtu}: raise it (`ip link set dev {interface} mtu \
+             {needed}`, or MTU in the cell's conf; docs/deployment.md){instead}"
         )
     })
+}
+
+/// Refuses a `max_payload` the interface's MTU cannot carry whole; fails if the MTU cannot
+/// be read.
+fn check_mtu(interface: &str, max_payload: usize) -> io::Result<()> {
+    let unknown = || io::Error::other(format!("interface {interface:?}: the kernel shows no MTU"));
+    let mtu = sys::interface_mtu(interface)?.ok_or_else(unknown)?;
+    match mtu_refusal(interface, max_payload, mtu) {
+        Some(why) => Err(io::Error::new(io::ErrorKind::InvalidInput, why)),
+        None => Ok(()),
+    }
 }
 
 /// The socket and where datagrams go.
@@ -130,21 +146,16 @@ impl Transport {
     pub fn open(config: &Config, node_id: u32) -> io::Result<Transport> {
         let (s, bind_warning) = setup_socket(config)?;
         let max_payload = config.protocol.max_datagram_payload;
+        let name = config.interface.as_deref().unwrap_or_default();
         if config.transport != TransportKind::Air {
             sys::set_dont_fragment(s.as_raw_fd())?;
-            let name = config.interface.as_deref().unwrap_or_default();
-            if let Some(why) =
-                sys::interface_mtu(name).and_then(|mtu| mtu_refusal(name, max_payload, mtu))
-            {
-                return Err(io::Error::new(io::ErrorKind::InvalidInput, why));
-            }
+            check_mtu(name, max_payload)?;
         }
         let mut interface_addr = None;
         let dest = match config.transport {
             TransportKind::Broadcast => {
                 s.set_broadcast(true)?;
                 s.bind(&SocketAddr::from((Ipv4Addr::UNSPECIFIED, config.port)).into())?;
-                let name = config.interface.as_deref().unwrap_or_default();
                 interface_addr = sys::interface_addr(name)?;
                 let bcast = interface_addr.map_or(Ipv4Addr::BROADCAST, |a| a.broadcast);
                 SocketAddr::from((bcast, config.port))
@@ -153,7 +164,6 @@ impl Transport {
                 s.set_multicast_ttl_v4(1)?;
                 s.set_multicast_loop_v4(true)?;
                 s.bind(&SocketAddr::from((Ipv4Addr::UNSPECIFIED, config.port)).into())?;
-                let name = config.interface.as_deref().unwrap_or_default();
                 interface_addr = sys::interface_addr(name)?;
                 let local = interface_addr.map_or(Ipv4Addr::UNSPECIFIED, |a| a.addr);
                 s.set_multicast_if_v4(&local)?;
@@ -224,25 +234,30 @@ impl Transport {
         }
     }
 
-    /// EMSGSIZE names the interface's MTU now (it was checked at the start). The text is
-    /// the same for every datagram, so that the caller warns once.
+    /// EMSGSIZE says what the interface's MTU is now (it was checked at the start), or that
+    /// a route's is smaller. The text does not depend on the datagram, so that the caller
+    /// warns once while it lasts.
     fn explain_send_error(&self, e: io::Error) -> io::Error {
-        let name = self.interface.as_deref().unwrap_or_default();
-        match (e.raw_os_error(), sys::interface_mtu(name)) {
-            (Some(libc::EMSGSIZE), Some(mtu)) => io::Error::other(format!(
-                "{e}: {name}'s MTU is now {mtu}; {}",
-                mtu_refusal(name, self.max_payload, mtu).unwrap_or_default()
-            )),
-            _ => e,
+        if e.raw_os_error() != Some(libc::EMSGSIZE) {
+            return e;
         }
+        let name = self.interface.as_deref().unwrap_or_default();
+        let why = match sys::interface_mtu(name) {
+            Ok(Some(mtu)) => mtu_refusal(name, self.max_payload, mtu).map_or_else(
+                || format!("{name:?}'s MTU {mtu} is enough, so a route's is smaller (`ip route get {}`)", self.dest.ip()),
+                |refusal| format!("{name:?}'s MTU is now {mtu}; {refusal}"),
+            ),
+            _ => format!("{name:?}'s MTU cannot be read"),
+        };
+        io::Error::other(format!("{e}: {why}"))
     }
 
-    /// The most bytes one read must hold for a covis datagram of `max_payload` bytes on
-    /// this transport (the air envelope's header included).
-    pub fn read_capacity(&self, max_payload: usize) -> usize {
+    /// The most bytes one read must hold for a covis datagram of the configured
+    /// `protocol.max_datagram_payload` on this transport (the air envelope's header included).
+    pub fn read_capacity(&self) -> usize {
         match self.kind {
-            TransportKind::Air => DELIVER_HEADER_LEN + max_payload,
-            _ => max_payload,
+            TransportKind::Air => DELIVER_HEADER_LEN + self.max_payload,
+            _ => self.max_payload,
         }
     }
 
@@ -338,5 +353,43 @@ mod tests {
             .map(|t| t.socket.local_addr().unwrap().port())
             .collect();
         assert_eq!(ports.len(), transports.len());
+    }
+
+    /// A broadcast transport on loopback (MTU 65536, which carries the largest payload): the
+    /// socket never fragments; and what a refusal says (tests/tests/netns.rs refuses for
+    /// real, on a veth).
+    #[test]
+    fn a_broadcast_socket_never_fragments_and_the_refusal_says_what_to_set() {
+        assert_eq!(sys::interface_mtu("lo").unwrap(), Some(65536));
+        assert_eq!(sys::interface_mtu("covis-none0").unwrap(), None);
+        assert_eq!(sys::interface_mtu("").unwrap(), None);
+        let config = Config::parse(
+            "interface = \"lo\"\nport = 0\ninsecure = true\n[socket]\nbind_to_device = false\n\
+             [protocol]\nmax_datagram_payload = 65507\n",
+            Path::new("t.toml"),
+        )
+        .unwrap();
+        let t = Transport::open(&config, 1).unwrap();
+        let mut mode: libc::c_int = -1;
+        let mut len = std::mem::size_of::<libc::c_int>() as libc::socklen_t;
+        // SAFETY: `mode` and `len` outlive the call, which writes at most `len` bytes.
+        let rc = unsafe {
+            libc::getsockopt(
+                t.raw_fd(),
+                libc::IPPROTO_IP,
+                libc::IP_MTU_DISCOVER,
+                (&mut mode as *mut libc::c_int).cast(),
+                &mut len,
+            )
+        };
+        assert_eq!((rc, mode), (0, libc::IP_PMTUDISC_DO));
+        // The refusal's arithmetic, at a radio's MTU:
+        let why = mtu_refusal("wlan0", 1800, 1500).unwrap();
+        assert!(why.contains("needs an MTU of at least 1828 on \"wlan0\", which has 1500"));
+        assert!(why.contains("at most 1472 on every robot"), "{why}");
+        assert!(mtu_refusal("wlan0", 1472, 1500).is_none());
+        // An MTU below what covis's smallest payload needs suggests no payload.
+        let why = mtu_refusal("wg0", 1400, 1040).unwrap();
+        assert!(!why.contains("at most"), "{why}");
     }
 }

@@ -153,6 +153,7 @@ impl Stage {
         let net = dir.path("sys/class/net/wlan0/phy80211");
         std::fs::create_dir_all(&net).unwrap();
         std::fs::write(net.join("name"), "phy0\n").unwrap();
+        std::fs::write(dir.path("sys/class/net/wlan0/mtu"), "1500\n").unwrap();
         std::fs::create_dir_all(dir.path("sys/class/net/eth0")).unwrap();
         Stage { dir }
     }
@@ -243,6 +244,21 @@ ip addr replace 10.77.0.7/24 brd + dev wlan0
         sized.log()
     );
     assert!(covisd::doctor::IbssConf::load(&file).is_ok());
+    // Joined again (the MTU already raised), then left: the MTU from before the first join.
+    std::fs::write(sized.dir.path("sys/class/net/wlan0/mtu"), "1828\n").unwrap();
+    assert!(sized
+        .run(&["join", "wlan0", file.to_str().unwrap()])
+        .status
+        .success());
+    assert!(sized.run(&["leave", "wlan0"]).status.success());
+    assert!(
+        sized
+            .log()
+            .ends_with("iw dev wlan0 ibss leave\nip link set wlan0 mtu 1500\n"),
+        "{}",
+        sized.log()
+    );
+    assert!(!sized.dir.path("run/mtu-before").exists());
     // An `iw` whose output lists no interface modes: warned, and the join goes ahead.
     let unlisted = Stage::new("ibss-unlisted", "Wiphy phy0\n", "unmanaged");
     let out = unlisted.run(&["join", "wlan0", &shipped_conf()]);
@@ -294,7 +310,19 @@ fn ibss_script_refuses_with_one_line() {
         ("FREQ=5180\nWIDTH=HT20\nMCAST_RATE=6\n", "CELL is required"),
         (
             "CELL=covis\nFREQ=5180\nWIDTH=HT20\nMCAST_RATE=6\nMTU=3000\n",
-            "MTU 3000: expected bytes from 576 to 2304",
+            "MTU 3000: expected bytes from 1052 to 2304",
+        ),
+        (
+            "CELL=covis\nFREQ=5180\nWIDTH=HT20\nMCAST_RATE=6\nMTU=0999\n",
+            "MTU 0999: expected bytes",
+        ),
+        (
+            "CELL=covis\nFREQ=5180\nWIDTH=HT20\nMCAST_RATE=6\nMTU=1000\n",
+            "MTU 1000: expected bytes",
+        ),
+        (
+            "CELL=covis\nFREQ=5180\nWIDTH=HT20\nMCAST_RATE=6\nMTU=abc\n",
+            "MTU abc: expected bytes",
         ),
     ] {
         let file = ok.dir.path("bad.conf");

@@ -256,11 +256,17 @@ fn datagrams_larger_than_the_mtu_refuse_the_start_and_a_lowered_mtu_is_counted()
          max_datagram_payload = 1800\n",
         key.display()
     );
-    // On the veths' 1500 bytes: refused at the start, saying what to set.
+    // On the veths' 1500 bytes: refused at the start, saying what to set (its API socket
+    // in the test's folder, and a deadline, should the refusal ever fail).
     let path = dir.path("refused.toml");
-    std::fs::write(&path, &config).unwrap();
-    let out = std::process::Command::new("ip")
-        .args(["netns", "exec", &netns.0[1]])
+    let socket = dir.path("refused.sock");
+    std::fs::write(
+        &path,
+        format!("{config}[api]\nsocket = \"{}\"\n", socket.display()),
+    )
+    .unwrap();
+    let out = std::process::Command::new("timeout")
+        .args(["20", "ip", "netns", "exec", &netns.0[1]])
         .arg(bin("covisd"))
         .args(["run", "--config"])
         .arg(&path)
@@ -270,7 +276,7 @@ fn datagrams_larger_than_the_mtu_refuse_the_start_and_a_lowered_mtu_is_counted()
     assert!(!out.status.success(), "{stderr}");
     assert!(
         stderr.contains(
-            "max_datagram_payload = 1800 needs an MTU of at least 1828 on eth0, which has 1500"
+            "max_datagram_payload = 1800 needs an MTU of at least 1828 on \"eth0\", which has 1500"
         ),
         "{stderr}"
     );
@@ -315,8 +321,18 @@ fn datagrams_larger_than_the_mtu_refuse_the_start_and_a_lowered_mtu_is_counted()
     .expect("no send error counted after the MTU fell");
     let warnings = s["warnings"].to_string();
     assert!(
-        warnings.contains("eth0's MTU is now 1500") && warnings.contains("at least 1828"),
+        warnings.contains("\\\"eth0\\\"'s MTU is now 1500") && warnings.contains("at least 1828"),
         "{warnings}"
     );
+    // Raised again: sending resumes and the warning goes (no beacon cleared it before).
+    ip(&["-n", &netns.0[1], "link", "set", "eth0", "mtu", "1828"]);
+    let received = stat(&daemons[1].status(), &["stats", "embeddings_received"]);
+    eventually(Duration::from_secs(10), || {
+        send(&mut c1);
+        let s = daemons[0].status();
+        let resumed = stat(&daemons[1].status(), &["stats", "embeddings_received"]) > received;
+        (resumed && !s["warnings"].to_string().contains("sending fails")).then_some(())
+    })
+    .expect("sending did not resume after the MTU was raised again");
     drop(daemons);
 }
