@@ -231,9 +231,9 @@ fn an_mtu_too_small_for_the_datagrams_fails_and_says_what_to_set() {
         &healthy(),
         "mtu",
         &[
-            "max_datagram_payload = 1600 needs an MTU of at least 1628 on wlan0, which has 1500",
+            "max_datagram_payload = 1600 needs an MTU of at least 1628 on \"wlan0\", which has 1500",
             "ip link set dev wlan0 mtu 1628",
-            "at most 1472",
+            "at most 1472 on every robot",
         ],
     );
     let raised = Observed {
