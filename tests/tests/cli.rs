@@ -158,6 +158,10 @@ fn a_sweep_names_what_it_is_missing_and_rates_are_the_modelled_ones() {
             ["--guard-us", "20000"],
             "'--guard-us <US>': 20000 is not in 0..=10000",
         ),
+        (
+            ["--max-payload", "2269"],
+            "'--max-payload <BYTES>': 2269 is not in 1024..=2268",
+        ),
     ] {
         let sweep = ["sweep", "--schedulers", "tdma", "--nodes", "2"];
         usage_error("covis-sim", &[&sweep[..], &args[..]].concat(), &[want]);
