@@ -18,6 +18,7 @@ use std::os::fd::{AsRawFd, RawFd};
 use std::ops::Range;
 
 use covis_contract::air::{Deliver, Envelope, DELIVER_HEADER_LEN};
+use covis_protocol::airtime::IPV4_UDP_HEADER_BYTES;
 use socket2::{Domain, Protocol, Socket, Type};
 
 use crate::config::range::MAX_DATAGRAM_PAYLOAD;
@@ -36,14 +37,11 @@ pub enum Received {
     BadEnvelope,
 }
 
-/// What IPv4 and UDP add to a datagram's payload on the interface, bytes.
-const IPV4_UDP_HEADERS: usize = 20 + 8;
-
 /// Why an interface with this `mtu` cannot carry datagrams of `max_payload` bytes whole, if
 /// it cannot: what to raise it to, or to set the payload to on every robot instead.
 pub fn mtu_refusal(interface: &str, max_payload: usize, mtu: usize) -> Option<String> {
-    let needed = max_payload + IPV4_UDP_HEADERS;
-    let instead = match mtu.checked_sub(IPV4_UDP_HEADERS) {
+    let needed = max_payload + IPV4_UDP_HEADER_BYTES;
+    let instead = match mtu.checked_sub(IPV4_UDP_HEADER_BYTES) {
         Some(fits) if fits as u64 >= MAX_DATAGRAM_PAYLOAD.min => {
             format!(" or set max_datagram_payload to at most {fits} on every robot")
         }

@@ -11,10 +11,14 @@ use core::fmt;
 /// UDP 8, FCS 4.
 pub const UDP_OVERHEAD_BYTES: usize = 64;
 
+/// What IPv4 (20) and UDP (8) add to a UDP payload: an interface's MTU must hold the payload
+/// plus this.
+pub const IPV4_UDP_HEADER_BYTES: usize = 20 + 8;
+
 /// Largest UDP payload one 802.11 frame carries: the 2304-byte MSDU limit less LLC/SNAP 8,
 /// IPv4 20 and UDP 8. The simulated medium and the `covis-air` hub refuse larger ones.
 /// (Not [`crate::endpoint::MAX_IPV4_UDP_PAYLOAD`], the largest any UDP datagram can carry.)
-pub const MAX_MSDU_UDP_PAYLOAD: usize = 2304 - 8 - 20 - 8;
+pub const MAX_MSDU_UDP_PAYLOAD: usize = 2304 - 8 - IPV4_UDP_HEADER_BYTES;
 
 /// The frequency band, which sets SIFS, the signal extension and thus DIFS and EIFS.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
