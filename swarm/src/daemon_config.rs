@@ -37,6 +37,8 @@ pub struct ProtocolSection<'a> {
     /// `--dtype`: what embeddings are sent in (None: as published, f16).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub wire_dtype: Option<&'a str>,
+    /// `--max-payload`: the largest UDP payload of a datagram.
+    pub max_datagram_payload: usize,
 }
 
 /// The `[api]` table.
@@ -87,6 +89,7 @@ mod tests {
                 scheduler: "tdma",
                 phy_rate_mbps: 24,
                 wire_dtype: Some("u8"),
+                max_datagram_payload: 1800,
             },
             api: ApiSection { socket: odd },
             inference: InferenceSection {
@@ -108,6 +111,10 @@ mod tests {
         assert_eq!(back["protocol"]["scheduler"].as_str(), Some("tdma"));
         assert_eq!(back["protocol"]["phy_rate_mbps"].as_integer(), Some(24));
         assert_eq!(back["protocol"]["wire_dtype"].as_str(), Some("u8"));
+        assert_eq!(
+            back["protocol"]["max_datagram_payload"].as_integer(),
+            Some(1800)
+        );
         assert_eq!(back["api"]["socket"].as_str(), odd.to_str());
         assert_eq!(
             back["inference"]["runtime"].as_str(),

@@ -4,8 +4,8 @@ use std::net::{Ipv4Addr, SocketAddrV4};
 use std::path::PathBuf;
 
 use clap::{Parser, Subcommand};
-use covis_protocol::airtime::Rate;
-use covis_protocol::{Dtype, SchedulerKind};
+use covis_protocol::airtime::{Rate, MAX_MSDU_UDP_PAYLOAD};
+use covis_protocol::{Dtype, EndpointConfig, SchedulerKind};
 use covis_sim_net::cli::LossArgs;
 
 use crate::camera::ErrorModel;
@@ -65,6 +65,11 @@ pub struct RunArgs {
     /// cameras publish f16 [default: f16]
     #[arg(long, value_name = "DTYPE")]
     pub dtype: Option<Dtype>,
+    /// Largest UDP payload of a datagram, bytes (the daemons' `protocol.max_datagram_payload`;
+    /// 1800 cuts an f16 embedding into four datagrams instead of five) [default: 1400]
+    #[arg(long, value_name = "BYTES",
+          value_parser = clap::value_parser!(u64).range(1024..=MAX_MSDU_UDP_PAYLOAD as u64))]
+    pub max_payload: Option<u64>,
     /// The leader's reference: figure8, rectangle or static [default: figure8]
     #[arg(long, value_name = "T", value_parser = parse_trajectory)]
     pub trajectory: Option<Trajectory>,
@@ -207,6 +212,8 @@ pub struct Options {
     pub scheduler: SchedulerKind,
     /// What the daemons send embeddings in.
     pub dtype: Dtype,
+    /// The daemons' `protocol.max_datagram_payload`, bytes.
+    pub max_datagram_payload: usize,
     /// The leader's reference.
     pub trajectory: Trajectory,
     /// The followers' places (in each formation, with `crossing`).
@@ -259,6 +266,7 @@ impl Default for Options {
             rate_mbps: 6,
             scheduler: SchedulerKind::default(),
             dtype: Dtype::F16,
+            max_datagram_payload: EndpointConfig::default().max_datagram_payload,
             trajectory: Trajectory::Figure8,
             formation: Formation::default_for(8),
             crossing: None,
@@ -382,6 +390,7 @@ impl Options {
             rate_mbps: rate.mbps(),
             scheduler: a.scheduler.unwrap_or(d.scheduler),
             dtype: a.dtype.unwrap_or(d.dtype),
+            max_datagram_payload: a.max_payload.map_or(d.max_datagram_payload, |b| b as usize),
             trajectory: a.trajectory.unwrap_or(d.trajectory),
             formation,
             crossing,
@@ -512,6 +521,9 @@ mod tests {
         assert_eq!(o.scheduler, SchedulerKind::Limeric);
         assert_eq!(o.dtype, Dtype::F32);
         assert_eq!(parse("--dtype u8").unwrap().dtype, Dtype::U8);
+        assert_eq!(parse("").unwrap().max_datagram_payload, 1400);
+        let big = parse("--max-payload 1800").unwrap();
+        assert_eq!(big.max_datagram_payload, 1800);
         assert_eq!(o.error_model.position_sigma_m, 0.0);
         assert_eq!(
             o.kill_at,
@@ -587,6 +599,7 @@ mod tests {
             ("--hub-listen x", "invalid value 'x' for '--hub-listen"),
             ("--dtype bf16", "unknown dtype (expected f16, f32 or u8)"),
             ("--dtype u8 --bev", "--dtype u8 with --bev"),
+            ("--max-payload 2269", "2269 is not in 1024..=2268"),
             ("--remote 2=hostb", "--remote needs --hub-listen"),
             ("--remote 2-9=hostb --hub-listen 10.0.0.1:0", "robots 1..=8"),
             ("--remote 2:hostb", "want ROBOTS=DEST"),

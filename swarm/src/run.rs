@@ -892,6 +892,7 @@ impl DaemonFiles<'_> {
                     scheduler: options.scheduler.as_str(),
                     phy_rate_mbps: options.rate_mbps,
                     wire_dtype: (options.dtype != Dtype::F16).then(|| options.dtype.name()),
+                    max_datagram_payload: options.max_datagram_payload,
                 },
                 api: ApiSection {
                     socket: &daemon_socket,
@@ -944,6 +945,7 @@ fn delivery_bound(options: &Options) -> Result<DeliveryBound, String> {
             covis_protocol::airtime::Band::Ghz5,
             covis_protocol::airtime::Rate::from_mbps(options.rate_mbps).ok_or("bad rate")?,
         ),
+        max_datagram_payload: options.max_datagram_payload,
         ..EndpointConfig::default()
     };
     DeliveryBound::new(&endpoint, options.robots, options.dtype).map_err(|e| e.to_string())
