@@ -31,6 +31,7 @@
 
 use std::collections::BTreeMap;
 
+use covis_protocol::airtime::MAX_MSDU_UDP_PAYLOAD;
 use covis_protocol::auth::write_datagram;
 use covis_protocol::fragment::layout;
 use covis_protocol::wire::{Header, Kind, ScheduleBlock, HEADER_LEN, NO_SLOT, TAG_LEN};
@@ -173,8 +174,14 @@ impl Insider {
             boot_epoch: own.epoch,
             auth: auth.clone(),
         };
-        // The daemon's defaults: the ear keeps time as a robot does.
-        let ear = Endpoint::new(EndpointConfig::default(), identity, seed, Instant::ZERO)
+        // The daemon's defaults, so that the ear keeps time as a robot does, but taking any
+        // datagram the air carries: it never sends, and a team with `--max-payload` above
+        // the default would otherwise be `oversized` to it, all but its beacons.
+        let config = EndpointConfig {
+            max_datagram_payload: MAX_MSDU_UDP_PAYLOAD,
+            ..EndpointConfig::default()
+        };
+        let ear = Endpoint::new(config, identity, seed, Instant::ZERO)
             .unwrap_or_else(|e| unreachable!("the default configuration is valid: {e}"));
         Insider {
             auth,
@@ -330,6 +337,8 @@ impl Insider {
         let counter = JUMPED_COUNTER.saturating_add(*used);
         *used = used.saturating_add(1);
         // The daemon's default datagram (1400 bytes, sealed, no schedule block), parity 1.
+        // A team cutting larger datagrams may refuse its layout (`fragment_conflict`), but
+        // only after the replay window has taken the counter: the jump lands all the same.
         let (data_fragments, shard_len) =
             layout(NOMINAL_MESSAGE_LEN, 1400 - HEADER_LEN - TAG_LEN, 1)?;
         let header = Header {
@@ -383,18 +392,27 @@ mod tests {
     }
 
     fn endpoint(node: u32, epoch: u64, auth: Auth) -> Endpoint {
+        endpoint_cutting(
+            node,
+            epoch,
+            auth,
+            EndpointConfig::default().max_datagram_payload,
+        )
+    }
+
+    /// [`endpoint`] with `max_datagram_payload` set to `payload`.
+    fn endpoint_cutting(node: u32, epoch: u64, auth: Auth, payload: usize) -> Endpoint {
         let identity = Identity {
             node_id: NodeId(node),
             boot_epoch: epoch,
             auth,
         };
-        Endpoint::new(
-            EndpointConfig::default(),
-            identity,
-            u64::from(node),
-            Instant::ZERO,
-        )
-        .unwrap_or_else(|e| panic!("{e}"))
+        let config = EndpointConfig {
+            max_datagram_payload: payload,
+            ..EndpointConfig::default()
+        };
+        Endpoint::new(config, identity, u64::from(node), Instant::ZERO)
+            .unwrap_or_else(|e| panic!("{e}"))
     }
 
     /// Embedding number `n`, captured at network time `capture_us`.
@@ -420,11 +438,24 @@ mod tests {
     /// Three real TDMA endpoints with the key for `seconds` of virtual time, every
     /// datagram heard by every other one and by the insider (on its own, later clock).
     fn team_heard_by(insider: &mut Insider, seconds: u64) -> (Vec<Endpoint>, u64) {
+        team_cutting_heard_by(
+            insider,
+            seconds,
+            EndpointConfig::default().max_datagram_payload,
+        )
+    }
+
+    /// [`team_heard_by`] with a team that cuts datagrams of up to `payload` bytes.
+    fn team_cutting_heard_by(
+        insider: &mut Insider,
+        seconds: u64,
+        payload: usize,
+    ) -> (Vec<Endpoint>, u64) {
         let mut team: Vec<Endpoint> = TEAM
             .iter()
-            .map(|&n| endpoint(n, 0x1000 + u64::from(n), Auth::SwarmKey(key())))
+            .map(|&n| endpoint_cutting(n, 0x1000 + u64::from(n), Auth::SwarmKey(key()), payload))
             .collect();
-        let mut buf = vec![0u8; 1400];
+        let mut buf = vec![0u8; payload];
         let step_us = 1_000;
         let end_us = seconds * 1_000_000;
         for t in (0..end_us).step_by(step_us as usize) {
@@ -470,6 +501,25 @@ mod tests {
             out.extend(datagrams.into_iter().map(|d| (attack, d)));
         }
         (out, team, now_us, insider)
+    }
+
+    /// A team cutting 1800-byte datagrams (`--max-payload 1800`): the ear takes its
+    /// embedding datagrams as it takes the default team's, not only its beacons.
+    #[test]
+    fn the_ear_hears_a_team_that_cuts_larger_datagrams() {
+        let mut default = Insider::new(key(), 1);
+        let _ = team_heard_by(&mut default, 2);
+        let mut larger = Insider::new(key(), 1);
+        let _ = team_cutting_heard_by(&mut larger, 2, 1800);
+        assert_eq!(larger.tracked_nodes(), TEAM.len());
+        // Five datagrams an embedding instead of six: about five sixths as many.
+        let ratio = larger.heard() as f64 / default.heard() as f64;
+        assert!(
+            (0.75..0.95).contains(&ratio),
+            "{} against {}",
+            larger.heard(),
+            default.heard()
+        );
     }
 
     #[test]

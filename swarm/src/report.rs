@@ -486,6 +486,8 @@ pub fn build(inputs: &Inputs) -> Value {
             "settle_s": o.settle_s,
             "rate_mbps": o.rate_mbps,
             "scheduler": o.scheduler.as_str(),
+            "dtype": o.dtype.name(),
+            "max_datagram_payload": o.max_datagram_payload,
             "trajectory": o.path_name(),
             "trajectory_scale": number(inputs.trajectory_scale, 3),
             "formation": o.formation.name(),
