@@ -410,6 +410,7 @@ fn covisd_accepts_the_config_the_swarm_writes() {
             scheduler: "limeric",
             phy_rate_mbps: 12,
             wire_dtype: Some("u8"),
+            max_datagram_payload: 1800,
         },
         api: ApiSection { socket: &socket },
         inference: InferenceSection {
