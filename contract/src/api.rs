@@ -362,6 +362,9 @@ pub struct Status {
     pub publish_refused: u64,
     /// The transmit path's timing.
     pub slot_timing: SlotTiming,
+    /// The receive path's reads.
+    #[serde(default)]
+    pub receive_path: ReceivePath,
     /// The inference worker's counters; `None` without models.
     pub inference: Option<InferenceStatus>,
     /// The swarm keys by id and the rotation's phase; `None` when insecure.
@@ -404,6 +407,20 @@ pub struct TransportErrors {
     pub recv: u64,
     /// Air envelopes received that are not a DELIVER.
     pub bad_envelopes: u64,
+}
+
+/// The receive path's reads in [`Status`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ReceivePath {
+    /// How long the socket is left unpolled after a read (`timing.receive_coalesce_us`).
+    pub coalesce_us: u64,
+    /// Socket reads (`recvmmsg` calls) that returned datagrams.
+    pub reads: u64,
+    /// Datagrams those reads returned.
+    pub datagrams: u64,
+    /// Datagrams without a believable kernel reception time, stamped with the read time
+    /// instead (0 on a kernel that stamps and a wall clock that is not stepped).
+    pub read_time_stamped: u64,
 }
 
 /// The transmit path's timing in [`Status`], microseconds.
@@ -864,6 +881,7 @@ mod tests {
             transport_errors: TransportErrors::default(),
             publish_refused: 0,
             slot_timing: SlotTiming::default(),
+            receive_path: ReceivePath::default(),
             inference: None,
             keys: Some(KeyStatus {
                 current: "6875284c".into(),

@@ -13,6 +13,11 @@
 //! seals the senders' datagrams with the daemon's current key (the default), its next key,
 //! or a key it does not hold (every datagram then fails authentication: the cost of
 //! forgeries, one trial per datagram with one key, two during a rotation).
+//!
+//! Arrivals: by default each embedding's datagrams are sent back to back (a burst, as
+//! loopback delivers them); `--paced 1` spaces every datagram evenly over the feed, as a
+//! radio does (one frame at a time, every peer in turn). `--coalesce-us N` sets the
+//! daemon's `timing.receive_coalesce_us` (its default otherwise).
 
 mod common;
 use common::arg;
@@ -70,7 +75,12 @@ fn main() {
         "other" => SwarmKey::from_bytes([0x77; 32]),
         other => panic!("--sender-key {other:?}: expected current, next or other"),
     };
-    let (mut daemon, dir, socket, port) = start_daemon(next_key);
+    let paced = arg(&args, "--paced", 0) == 1;
+    let coalesce_us = args
+        .iter()
+        .position(|a| a == "--coalesce-us")
+        .map(|_| arg(&args, "--coalesce-us", 0));
+    let (mut daemon, dir, socket, port) = start_daemon(next_key, coalesce_us);
     let out = UdpSocket::bind("127.0.0.1:0").expect("sender socket");
     let now = || Instant::from_micros(sys::monotonic_us());
     let mut senders: Vec<Endpoint> = (0..peers)
@@ -111,12 +121,23 @@ fn main() {
             )
             .expect("embedding");
             ep.publish(t, e).expect("publish");
+            let mut datagrams = Vec::new();
             while let Some(len) = ep.poll_transmit(t, &mut buf) {
-                let _ = out.send_to(&buf[..len], ("127.0.0.1", port));
+                datagrams.push(buf[..len].to_vec());
+            }
+            let n = datagrams.len().max(1) as u32;
+            for d in &datagrams {
+                let _ = out.send_to(d, ("127.0.0.1", port));
+                if paced {
+                    next += period / n;
+                    std::thread::sleep(next.saturating_duration_since(WallInstant::now()));
+                }
             }
             *k += 1;
-            next += period;
-            std::thread::sleep(next.saturating_duration_since(WallInstant::now()));
+            if !paced {
+                next += period;
+                std::thread::sleep(next.saturating_duration_since(WallInstant::now()));
+            }
         }
     };
     let mut k = 0;
@@ -126,7 +147,9 @@ fn main() {
         let n = |f: &str| s["stats"][f].as_u64().unwrap_or(0);
         (n("embeddings_received"), n("datagrams_received"))
     };
-    let (c0, (r0, d0)) = (cpu_seconds(pid), counts(&status(&socket)));
+    let reads = |s: &Value| s["receive_path"]["reads"].as_u64().unwrap_or(0);
+    let s0 = status(&socket);
+    let (c0, (r0, d0), reads0) = (cpu_seconds(pid), counts(&s0), reads(&s0));
     let t0 = WallInstant::now();
     feed(Duration::from_secs(secs), &mut k);
     let wall = t0.elapsed().as_secs_f64();
@@ -134,6 +157,22 @@ fn main() {
     let (c1, (r1, d1)) = (cpu_seconds(pid), counts(&s));
     let received = r1.saturating_sub(r0);
     let datagrams = d1.saturating_sub(d0);
+    let socket_reads = reads(&s).saturating_sub(reads0);
+    println!(
+        "arrivals {}, receive_coalesce_us {}: {:.2} datagrams per read ({:.0} reads/s), {} read-time stamped",
+        if paced { "paced" } else { "bursts" },
+        s["receive_path"]["coalesce_us"],
+        datagrams as f64 / socket_reads.max(1) as f64,
+        socket_reads as f64 / wall,
+        s["receive_path"]["read_time_stamped"]
+    );
+    println!(
+        "slot start error p50 {} us, p99 {} us, max {} us ({} slots)",
+        s["slot_timing"]["p50_us"],
+        s["slot_timing"]["p99_us"],
+        s["slot_timing"]["max_us"],
+        s["slot_timing"]["samples"]
+    );
     println!(
         "peers {} (live {}), fed {rate}/s, received {received} in {wall:.1} s ({:.0}/s), drops {}",
         peers,
@@ -154,9 +193,11 @@ fn main() {
 }
 
 /// Starts covisd on the loopback interface with the bench's key (and a next key if
-/// `next_key`); returns it, its folder, its API socket and its UDP port once it answers.
+/// `next_key`, and `timing.receive_coalesce_us` if given); returns it, its folder, its API
+/// socket and its UDP port once it answers.
 fn start_daemon(
     next_key: bool,
+    coalesce_us: Option<u64>,
 ) -> (
     std::process::Child,
     std::path::PathBuf,
@@ -180,10 +221,13 @@ fn start_daemon(
         .port();
     let socket = dir.join("covisd.sock");
     let config = dir.join("covisd.toml");
+    let timing = coalesce_us.map_or(String::new(), |us| {
+        format!("[timing]\nreceive_coalesce_us = {us}\n")
+    });
     std::fs::write(
         &config,
         format!(
-            "interface = \"lo\"\nnode_id = 1\nport = {port}\nkey_file = \"{}\"\n{next_line}[api]\nsocket = \"{}\"\n",
+            "interface = \"lo\"\nnode_id = 1\nport = {port}\nkey_file = \"{}\"\n{next_line}{timing}[api]\nsocket = \"{}\"\n",
             dir.join("swarm.key").display(),
             socket.display()
         ),

@@ -134,7 +134,16 @@ pub fn format_status(s: &Status) -> String {
             k.phase
         )
     });
-    let rows: [(&str, String); 32] = [
+    let path = &s.receive_path;
+    let per_read = match path.reads {
+        0 => "-".to_owned(),
+        reads => format!(
+            "{:.1} (quiet {} us after each)",
+            path.datagrams as f64 / reads as f64,
+            path.coalesce_us
+        ),
+    };
+    let rows: [(&str, String); 33] = [
         ("node id", s.node_id.to_string()),
         ("boot epoch", s.boot_epoch.clone()),
         ("uptime s", decimal(s.uptime_s)),
@@ -179,6 +188,7 @@ pub fn format_status(s: &Status) -> String {
         ("send errors", s.transport_errors.send.to_string()),
         ("slot start p50 us", s.slot_timing.p50_us.to_string()),
         ("slot start p99 us", s.slot_timing.p99_us.to_string()),
+        ("datagrams per read", per_read),
         ("API clients", api.clients.to_string()),
         ("API events lost", api.events_lost.to_string()),
         ("inference", inference),

@@ -248,6 +248,10 @@ impl ProtocolOptions {
 pub struct TimingOptions {
     /// The transmit thread sleeps until this long before a deadline, then spins.
     pub spin_us: u64,
+    /// After reading the socket, the network thread leaves it unpolled this long, so that
+    /// datagrams arriving meanwhile are read together with one wake-up (their reception
+    /// times are the kernel's, so time sync loses nothing; deliveries wait at most this).
+    pub receive_coalesce_us: u64,
     /// SCHED_FIFO priority for the network thread (1..=99; needs CAP_SYS_NICE).
     pub realtime_priority: Option<u8>,
 }
@@ -256,6 +260,7 @@ impl Default for TimingOptions {
     fn default() -> Self {
         TimingOptions {
             spin_us: 150,
+            receive_coalesce_us: 2_000,
             realtime_priority: None,
         }
     }
@@ -497,6 +502,9 @@ pub mod range {
     pub const MAX_PEERS: NumericRange = NumericRange::new("protocol.max_peers", 1, 1024);
     /// `timing.spin_us`.
     pub const SPIN_US: NumericRange = NumericRange::new("timing.spin_us", 0, 5_000);
+    /// `timing.receive_coalesce_us`: at most a fifth of a 15 Hz camera period.
+    pub const RECEIVE_COALESCE_US: NumericRange =
+        NumericRange::new("timing.receive_coalesce_us", 0, 13_000);
     /// `timing.realtime_priority` (SCHED_FIFO's priorities).
     pub const REALTIME_PRIORITY: NumericRange =
         NumericRange::new("timing.realtime_priority", 1, 99);
@@ -523,7 +531,7 @@ pub mod range {
 }
 
 /// Every numeric option's range.
-pub const NUMERIC_RANGES: [NumericRange; 27] = [
+pub const NUMERIC_RANGES: [NumericRange; 28] = [
     range::WAIT_FOR_INTERFACE,
     range::NODE_ID,
     range::PORT,
@@ -541,6 +549,7 @@ pub const NUMERIC_RANGES: [NumericRange; 27] = [
     range::PEER_TIMEOUT_MS,
     range::MAX_PEERS,
     range::SPIN_US,
+    range::RECEIVE_COALESCE_US,
     range::REALTIME_PRIORITY,
     range::MAX_CLIENTS,
     range::CLIENT_QUEUE,
@@ -602,6 +611,7 @@ impl Config {
             (range::PEER_TIMEOUT_MS, p.peer_timeout_ms),
             (range::MAX_PEERS, wide(p.max_peers)),
             (range::SPIN_US, self.timing.spin_us),
+            (range::RECEIVE_COALESCE_US, self.timing.receive_coalesce_us),
             (range::MAX_CLIENTS, wide(a.max_clients)),
             (range::CLIENT_QUEUE, wide(a.client_queue)),
         ];

@@ -7,6 +7,15 @@
 //! `handle_timeout` and sends what `poll_transmit` gives at once. The time from a deadline
 //! to the moment the datagram it released is handed to `send` is the slot start error,
 //! kept in a histogram (`status`: `slot_timing`), beside the duration of the send calls.
+//!
+//! Receiving: after a read that returned datagrams the socket is left out of the wait for
+//! `receive_coalesce_us`, so the datagrams that arrive meanwhile (on a radio one every few
+//! hundred microseconds, each otherwise a wake-up of its own) are read together by the next
+//! read. Every iteration still reads the socket before it runs a deadline or sends, so the
+//! schedule decides on everything that has arrived. Each datagram is handed to the
+//! endpoint at the kernel's reception time (`SO_TIMESTAMPNS`), never earlier than a time
+//! already handed to it (the endpoint's times never go back), so the wait moves no time
+//! that time sync or link quality counts.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, Sender};
@@ -14,8 +23,8 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use covis_contract::api::{
-    self, EmbeddingEvent, EndpointCounters, EventKind, KeyStatus, Peer, Publish, SchedulerState,
-    SlotTiming, Status, TransportErrors,
+    self, EmbeddingEvent, EndpointCounters, EventKind, KeyStatus, Peer, Publish, ReceivePath,
+    SchedulerState, SlotTiming, Status, TransportErrors,
 };
 use covis_protocol::link;
 use covis_protocol::wire::NO_SLOT;
@@ -92,6 +101,8 @@ pub struct Facts {
     pub interface: Option<String>,
     /// Spin margin of the transmit path.
     pub spin_us: u64,
+    /// How long the socket is left unpolled after a read (`timing.receive_coalesce_us`).
+    pub receive_coalesce_us: u64,
     /// Warnings to repeat in status (insecure mode, SO_BINDTODEVICE refused).
     pub warnings: Vec<String>,
     /// `[protocol] wire_dtype`: the element type embeddings are sent in (None: as published).
@@ -125,6 +136,7 @@ pub fn spawn(
         commands: tx,
         waker: Arc::clone(&waker),
     };
+    let coalesce_us = facts.receive_coalesce_us;
     let mut net = Net {
         started_us: sys::monotonic_us(),
         ep: endpoint,
@@ -138,6 +150,12 @@ pub fn spawn(
         slot_error: MicrosHistogram::new(HISTOGRAM_CEILING_US),
         send_time: MicrosHistogram::new(HISTOGRAM_CEILING_US),
         counters: Counters::default(),
+        receive_path: ReceivePath {
+            coalesce_us,
+            ..ReceivePath::default()
+        },
+        handed: Instant::from_micros(0),
+        quiet_until_ns: 0,
         interface_state: String::new(),
         rate: RateMeter::default(),
     };
@@ -186,6 +204,11 @@ struct Net {
     slot_error: MicrosHistogram,
     send_time: MicrosHistogram,
     counters: Counters,
+    receive_path: ReceivePath,
+    /// The latest time handed to the endpoint: datagrams are never handed an earlier one.
+    handed: Instant,
+    /// Monotonic ns until which the socket is left out of the wait.
+    quiet_until_ns: u64,
     interface_state: String,
     rate: RateMeter,
 }
@@ -232,20 +255,12 @@ impl Net {
                 next_periodic = t_us + 1_000_000;
                 self.periodic();
             }
-            // Wait for the socket, a command, or the next deadline.
+            // Wait for the socket (unless it is left quiet), a command, or the next deadline.
             let deadline = self.ep.poll_timeout().map(|d| d.as_micros());
             let wake_us = deadline.map_or(next_periodic, |d| d.min(next_periodic));
-            let now_ns = sys::monotonic_ns();
             let wake_ns = wake_us.saturating_mul(1000);
-            if wake_ns > now_ns + spin_ns {
-                let timeout = (wake_ns - now_ns - spin_ns).min(MAX_WAIT_NS);
-                let mask = sys::wait_readable([self.transport.raw_fd(), self.waker.raw()], timeout);
-                if mask & 2 != 0 {
-                    self.waker.drain();
-                }
-                if mask != 0 || sys::monotonic_ns() + spin_ns < wake_ns {
-                    continue;
-                }
+            if !self.wait(wake_ns, spin_ns) {
+                continue;
             }
             if deadline == Some(wake_us) {
                 sys::spin_until(wake_ns);
@@ -254,11 +269,43 @@ impl Net {
         }
     }
 
+    /// Waits until `spin_ns` before `wake_ns` for the socket or a command. While the
+    /// socket is left quiet it is not waited on, and the wait ends when the quiet does.
+    /// True when the wait has reached `wake_ns` less `spin_ns` with the socket just read
+    /// (the caller spins to a deadline); false when it ended otherwise: something to read,
+    /// a command, the quiet over, or the spin reached while quiet (the caller reads first,
+    /// so that what arrived meanwhile is not handled between the spin and the send).
+    fn wait(&mut self, wake_ns: u64, spin_ns: u64) -> bool {
+        let now_ns = sys::monotonic_ns();
+        let quiet = now_ns < self.quiet_until_ns;
+        let socket = if quiet { -1 } else { self.transport.raw_fd() };
+        let spin_from = wake_ns.saturating_sub(spin_ns);
+        let until = if quiet {
+            spin_from.min(self.quiet_until_ns)
+        } else {
+            spin_from
+        };
+        if until <= now_ns {
+            return true;
+        }
+        // poll ignores a negative fd: the quiet socket.
+        let mask = sys::wait_readable(
+            [socket, self.waker.raw()],
+            (until - now_ns).min(MAX_WAIT_NS),
+        );
+        if mask & 2 != 0 {
+            self.waker.drain();
+        }
+        mask == 0 && !quiet && sys::monotonic_ns() >= spin_from
+    }
+
     /// Reads and handles what the socket has waiting, up to [`RECV_ROUNDS`] batches, and
-    /// returns the time after handling them. Every datagram of a batch is handed over with
-    /// the time it was read at: they waited in the socket together, and the time is what
-    /// the endpoint's reception and time-sync bookkeeping count from.
+    /// returns the time after handling them. Each datagram is handed over at its kernel
+    /// reception time (the read time where there is none), but never before a time already
+    /// handed to the endpoint; a read that returned datagrams leaves the socket quiet for
+    /// `receive_coalesce_us`.
     fn receive(&mut self, batch: &mut sys::RecvBatch) -> Instant {
+        let floor = self.handed;
         for _ in 0..RECV_ROUNDS {
             let read = match self.transport.recv_batch(batch) {
                 Ok(0) => break,
@@ -268,10 +315,18 @@ impl Net {
                     break;
                 }
             };
-            let t = now();
-            for (bytes, from) in batch.datagrams() {
-                match self.transport.classify(bytes, from) {
-                    Received::Datagram(range) => self.ep.handle_datagram(t, &bytes[range]),
+            let path = &mut self.receive_path;
+            path.reads += 1;
+            path.datagrams += read as u64;
+            self.quiet_until_ns = batch.read_ns() + path.coalesce_us * 1000;
+            for d in batch.datagrams() {
+                let arrived_ns = d.arrived_ns.unwrap_or_else(|| {
+                    self.receive_path.read_time_stamped += 1;
+                    batch.read_ns()
+                });
+                let at = Instant::from_micros(arrived_ns / 1000).max(floor);
+                match self.transport.classify(d.bytes, d.from) {
+                    Received::Datagram(range) => self.ep.handle_datagram(at, &d.bytes[range]),
                     Received::BadEnvelope => self.counters.bad_envelopes += 1,
                 }
             }
@@ -279,7 +334,8 @@ impl Net {
                 break;
             }
         }
-        now()
+        self.handed = now();
+        self.handed
     }
 
     /// Sends everything the endpoint has now. `released_by`: the deadline (ns) this
@@ -292,6 +348,7 @@ impl Net {
     /// again; see the report to the protocol's maintainers.)
     fn transmit(&mut self, buf: &mut [u8], mut released_by: Option<u64>) {
         let t = now();
+        self.handed = t;
         while let Some(len) = self.ep.poll_transmit(t, buf) {
             let before = sys::monotonic_ns();
             if let Some(deadline) = released_by.take() {
@@ -349,6 +406,7 @@ impl Net {
 
     fn publish(&mut self, p: Publish, tensor: Vec<u8>) -> Result<u64, String> {
         let t = now();
+        self.handed = t;
         let network_now = self.ep.network_time(t);
         let capture = p.capture_time_us.unwrap_or(network_now);
         let model_id = ModelId::new(&p.model_id).map_err(|e| format!("model_id: {e}"))?;
@@ -552,6 +610,7 @@ impl Net {
                 send_call_p50_us: self.send_time.quantile(0.5),
                 send_call_p99_us: self.send_time.quantile(0.99),
             },
+            receive_path: self.receive_path,
             inference,
             keys: keys::status(&self.ep),
             api: None,

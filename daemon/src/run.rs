@@ -139,6 +139,7 @@ pub fn run(config_path: &Path) -> Result<(), String> {
         transport: transport_name(cfg.transport).into(),
         interface: cfg.interface.clone(),
         spin_us: cfg.timing.spin_us,
+        receive_coalesce_us: cfg.timing.receive_coalesce_us,
         warnings,
         wire_dtype: cfg.protocol.wire_dtype,
     };

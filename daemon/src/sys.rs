@@ -1,7 +1,8 @@
 //! Thin wrappers over the Linux calls the daemon needs: the monotonic clock, randomness,
 //! precise waits (`ppoll` with nanosecond timeouts, a 1 ns timer slack, then a short spin),
-//! an eventfd to wake the network thread, batched receives (`recvmmsg`), interface
-//! addresses and MTUs, and the don't-fragment socket option.
+//! an eventfd to wake the network thread, batched receives (`recvmmsg`) with the kernel's
+//! reception times (`SO_TIMESTAMPNS`), interface addresses and MTUs, and the
+//! don't-fragment socket option.
 
 use std::io;
 use std::net::{Ipv4Addr, SocketAddr, SocketAddrV4, SocketAddrV6};
@@ -60,15 +61,36 @@ pub fn wait_readable<const N: usize>(fds: [RawFd; N], timeout_ns: u64) -> u32 {
 /// Most datagrams one [`RecvBatch::recv`] reads.
 pub const RECV_BATCH: usize = 16;
 
+/// A kernel reception time further back than this from the read is not believed (the
+/// wall clock was stepped between the two): the datagram gets the read time instead.
+const MAX_RECEPTION_AGE_NS: u64 = 1_000_000_000;
+
+/// Room for one `SCM_TIMESTAMPNS` control message (a 16-byte header and a timespec), in
+/// u64s so that the header is aligned.
+const CONTROL_WORDS: usize = 8;
+
 /// Caller-owned buffers for up to [`RECV_BATCH`] datagrams read by one `recvmmsg` call,
-/// each up to a fixed capacity, with their sources. A datagram longer than the capacity
-/// is kept as its first capacity + 1 bytes (the extra byte zero): the caller's length
-/// check then refuses it as oversized instead of handing on a silently cut datagram.
+/// each up to a fixed capacity, with their sources and reception times. A datagram longer
+/// than the capacity is kept as its first capacity + 1 bytes (the extra byte zero): the
+/// caller's length check then refuses it as oversized instead of handing on a silently cut
+/// datagram.
+///
+/// Reception times are the kernel's (`SO_TIMESTAMPNS` on the socket, see
+/// [`enable_reception_times`]), taken when the datagram reached the socket, so a datagram
+/// read late still carries when it arrived. The kernel stamps CLOCK_REALTIME; each is moved
+/// onto CLOCK_MONOTONIC by the two clocks' difference at the read, which a wall-clock step
+/// between arrival and read would falsify: a time after the read, or more than a second
+/// before it, is not believed, and the datagram carries `None` (its reader uses the read
+/// time). The kernel turns stamping on in deferred work after the first socket asks for
+/// it: a datagram received in the first moments after is stamped when read.
 pub struct RecvBatch {
     data: Vec<u8>,
     slot_len: usize,
     lens: [usize; RECV_BATCH],
     sources: [Option<SocketAddr>; RECV_BATCH],
+    arrivals_ns: [Option<u64>; RECV_BATCH],
+    controls: [[u64; CONTROL_WORDS]; RECV_BATCH],
+    read_ns: u64,
     count: usize,
 }
 
@@ -81,6 +103,9 @@ impl RecvBatch {
             slot_len,
             lens: [0; RECV_BATCH],
             sources: [None; RECV_BATCH],
+            arrivals_ns: [None; RECV_BATCH],
+            controls: [[0; CONTROL_WORDS]; RECV_BATCH],
+            read_ns: 0,
             count: 0,
         }
     }
@@ -105,9 +130,12 @@ impl RecvBatch {
             h.msg_namelen = std::mem::size_of::<libc::sockaddr_storage>() as libc::socklen_t;
             h.msg_iov = &mut iovecs[i];
             h.msg_iovlen = 1;
+            h.msg_control = self.controls[i].as_mut_ptr().cast();
+            h.msg_controllen = std::mem::size_of::<[u64; CONTROL_WORDS]>() as _;
         }
-        // SAFETY: `headers` holds RECV_BATCH valid mmsghdrs whose name and iovec pointers
-        // point into `names`, `iovecs` and `self.data`, all alive and unaliased for the call.
+        // SAFETY: `headers` holds RECV_BATCH valid mmsghdrs whose name, iovec and control
+        // pointers point into `names`, `iovecs`, `self.data` and `self.controls`, all alive
+        // and unaliased for the call.
         let n = unsafe {
             libc::recvmmsg(
                 fd,
@@ -134,16 +162,115 @@ impl RecvBatch {
             };
             self.sources[i] = socket_addr(&names[i]);
         }
+        self.read_ns = monotonic_ns();
+        let wall_read_ns = realtime_ns();
+        for (i, h) in headers.iter().enumerate().take(n as usize) {
+            // SAFETY: the kernel wrote `msg_controllen` bytes of control messages into
+            // this header's own control buffer, which is still alive and unaliased.
+            let stamped = unsafe { reception_time(&h.msg_hdr) };
+            self.arrivals_ns[i] = stamped
+                .and_then(|wall| wall_read_ns.checked_sub(wall))
+                .filter(|&age| age <= MAX_RECEPTION_AGE_NS)
+                .and_then(|age| self.read_ns.checked_sub(age));
+        }
         self.count = n as usize;
         Ok(self.count)
     }
 
-    /// The datagrams of the last [`RecvBatch::recv`], in arrival order, with their sources.
-    pub fn datagrams(&self) -> impl Iterator<Item = (&[u8], Option<SocketAddr>)> + '_ {
+    /// CLOCK_MONOTONIC nanoseconds just after the last [`RecvBatch::recv`] returned.
+    pub fn read_ns(&self) -> u64 {
+        self.read_ns
+    }
+
+    /// The datagrams of the last [`RecvBatch::recv`], in arrival order, with their sources
+    /// and, where the kernel gave a believable one, their reception times (CLOCK_MONOTONIC
+    /// nanoseconds).
+    pub fn datagrams(&self) -> impl Iterator<Item = ReadDatagram<'_>> + '_ {
         (0..self.count).map(|i| {
             let start = i * self.slot_len;
-            (&self.data[start..start + self.lens[i]], self.sources[i])
+            ReadDatagram {
+                bytes: &self.data[start..start + self.lens[i]],
+                from: self.sources[i],
+                arrived_ns: self.arrivals_ns[i],
+            }
         })
+    }
+}
+
+/// One datagram of a [`RecvBatch`].
+#[derive(Clone, Copy, Debug)]
+pub struct ReadDatagram<'a> {
+    /// What was read (one byte over the capacity if the datagram was longer).
+    pub bytes: &'a [u8],
+    /// Its source, if IPv4 or IPv6.
+    pub from: Option<SocketAddr>,
+    /// When it reached the socket (CLOCK_MONOTONIC ns), if the kernel said believably.
+    pub arrived_ns: Option<u64>,
+}
+
+/// CLOCK_REALTIME in nanoseconds (the clock the kernel stamps receptions with).
+fn realtime_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; CLOCK_REALTIME always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_REALTIME, &mut ts) };
+    timespec_ns(&ts)
+}
+
+fn timespec_ns(ts: &libc::timespec) -> u64 {
+    (ts.tv_sec as u64)
+        .saturating_mul(1_000_000_000)
+        .saturating_add(ts.tv_nsec as u64)
+}
+
+/// The `SCM_TIMESTAMPNS` time among `msg`'s control messages, CLOCK_REALTIME ns.
+///
+/// # Safety
+/// `msg.msg_control` must point at `msg.msg_controllen` readable bytes written by the
+/// kernel (or `msg_controllen` be 0).
+unsafe fn reception_time(msg: &libc::msghdr) -> Option<u64> {
+    let wanted = std::mem::size_of::<libc::timespec>() as u32;
+    // SAFETY: the caller's promise: the control messages lie within the buffer, which the
+    // CMSG macros walk without leaving it; the data of a message this long is a timespec.
+    unsafe {
+        let mut cmsg = libc::CMSG_FIRSTHDR(msg);
+        while !cmsg.is_null() {
+            let c = &*cmsg;
+            if c.cmsg_level == libc::SOL_SOCKET
+                && c.cmsg_type == libc::SCM_TIMESTAMPNS
+                && c.cmsg_len as usize >= libc::CMSG_LEN(wanted) as usize
+            {
+                let ts = libc::CMSG_DATA(cmsg)
+                    .cast::<libc::timespec>()
+                    .read_unaligned();
+                return Some(timespec_ns(&ts));
+            }
+            cmsg = libc::CMSG_NXTHDR(msg, cmsg);
+        }
+    }
+    None
+}
+
+/// Asks the kernel to stamp every datagram `fd` receives with its reception time
+/// (`SO_TIMESTAMPNS`), which [`RecvBatch`] reads.
+pub fn enable_reception_times(fd: RawFd) -> io::Result<()> {
+    let on: libc::c_int = 1;
+    // SAFETY: `on` is a valid c_int for the option's length.
+    let rc = unsafe {
+        libc::setsockopt(
+            fd,
+            libc::SOL_SOCKET,
+            libc::SO_TIMESTAMPNS,
+            (&on as *const libc::c_int).cast(),
+            std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+        )
+    };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(io::Error::last_os_error())
     }
 }
 
@@ -428,6 +555,42 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_datagram_read_late_carries_when_it_arrived() {
+        let rx = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        rx.set_nonblocking(true).unwrap();
+        enable_reception_times(rx.as_raw_fd()).unwrap();
+        // The kernel turns stamping on in a deferred work item (until then a datagram is
+        // stamped when read): give it time, as a daemon's start does.
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        let tx = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let before = monotonic_ns();
+        tx.send_to(b"first", rx.local_addr().unwrap()).unwrap();
+        let after_first = monotonic_ns();
+        // The second arrives 30 ms after the first; both are read together 30 ms later.
+        std::thread::sleep(std::time::Duration::from_millis(30));
+        let before_second = monotonic_ns();
+        tx.send_to(b"second", rx.local_addr().unwrap()).unwrap();
+        let after_second = monotonic_ns();
+        std::thread::sleep(std::time::Duration::from_millis(30));
+        let mut batch = RecvBatch::new(64);
+        assert_eq!(batch.recv(rx.as_raw_fd()).unwrap(), 2);
+        let read: Vec<_> = batch.datagrams().collect();
+        assert_eq!(read[0].bytes, b"first");
+        assert_eq!(read[1].bytes, b"second");
+        // The two clocks' difference is read once per batch: allow a few microseconds.
+        let slack = 50_000;
+        let first = read[0].arrived_ns.expect("stamped");
+        let second = read[1].arrived_ns.expect("stamped");
+        assert!(
+            first + slack >= before && first <= after_first + slack,
+            "{before} {first} {after_first}"
+        );
+        assert!(second + slack >= before_second && second <= after_second + slack);
+        assert!(batch.read_ns() >= after_second + 30_000_000);
+        assert!(second - first >= 29_000_000, "{first} {second}");
+    }
+
+    #[test]
     fn a_batch_reads_every_datagram_once_in_order_and_marks_the_oversized() {
         let rx = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
         rx.set_nonblocking(true).unwrap();
@@ -445,9 +608,10 @@ mod tests {
         loop {
             let n = batch.recv(rx.as_raw_fd()).unwrap();
             reads.push(n);
-            for (bytes, from) in batch.datagrams() {
-                assert_eq!(from, Some(tx.local_addr().unwrap()));
-                seen.push(bytes.to_vec());
+            for d in batch.datagrams() {
+                assert_eq!(d.from, Some(tx.local_addr().unwrap()));
+                assert_eq!(d.arrived_ns, None, "reception times were not asked for");
+                seen.push(d.bytes.to_vec());
             }
             if n == 0 {
                 break;

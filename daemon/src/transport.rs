@@ -143,6 +143,7 @@ impl Transport {
     /// Opens the transport the configuration names; `node_id` tags air envelopes.
     pub fn open(config: &Config, node_id: u32) -> io::Result<Transport> {
         let (s, bind_warning) = setup_socket(config)?;
+        sys::enable_reception_times(s.as_raw_fd())?;
         let max_payload = config.protocol.max_datagram_payload;
         let name = config.interface.as_deref().unwrap_or_default();
         if config.transport != TransportKind::Air {

@@ -1,8 +1,8 @@
 //! Test inputs shared by the unit tests: a daemon's status as the local API types it.
 
 use covis_contract::api::{
-    EndpointCounters, SchedulerKind, SchedulerState, SchedulerStatus, SlotTiming, Status,
-    TransportErrors,
+    EndpointCounters, ReceivePath, SchedulerKind, SchedulerState, SchedulerStatus, SlotTiming,
+    Status, TransportErrors,
 };
 use covis_protocol::{DropCounts, DropReason};
 
@@ -54,6 +54,7 @@ pub(crate) fn status() -> Status {
         transport_errors: TransportErrors::default(),
         publish_refused: 0,
         slot_timing: SlotTiming::default(),
+        receive_path: ReceivePath::default(),
         inference: None,
         keys: None,
         api: None,

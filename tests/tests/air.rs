@@ -90,6 +90,19 @@ fn embeddings_arrive_intact_at_every_other_daemon() {
     assert_eq!(stat(&s, &["peers_live"]), 2, "{s:?}");
     assert_eq!(stat(&s, &["stats", "auth_failed"]), 0);
     assert_eq!(s["insecure"], false);
+    // Every datagram was read with the kernel's reception time, and reads were counted.
+    let path = &s["receive_path"];
+    assert_eq!(stat(&s, &["receive_path", "coalesce_us"]), 2_000, "{path}");
+    assert!(stat(&s, &["receive_path", "reads"]) > 0, "{path}");
+    assert!(
+        stat(&s, &["receive_path", "datagrams"]) >= stat(&s, &["receive_path", "reads"]),
+        "{path}"
+    );
+    assert_eq!(
+        stat(&s, &["receive_path", "read_time_stamped"]),
+        0,
+        "{path}"
+    );
     let p = daemons[1]
         .client()
         .request(&json!({"op": "peers"}), &[])
@@ -202,6 +215,56 @@ fn sd_notify_ready_watchdog_status_and_sigterm() {
     }
     assert!(stopping, "no STOPPING=1");
     assert!(!d.socket.exists(), "socket file left behind");
+}
+
+/// `timing.receive_coalesce_us`: datagrams arriving a millisecond apart are read several at
+/// a time with a 10 ms quiet window, and each still counted.
+#[test]
+fn datagrams_arriving_within_the_quiet_window_are_read_together() {
+    let _serial = serial();
+    let (dir, key) = keyed_dir("coalesce", 7);
+    let mut per_read = Vec::new();
+    for coalesce_us in [0, 10_000] {
+        let port = free_udp_port();
+        let d = Daemon::start(
+            &dir,
+            &format!("c{coalesce_us}"),
+            &format!(
+                "interface = \"lo\"\nnode_id = 3\nport = {port}\nkey_file = \"{}\"\n\
+                 [timing]\nreceive_coalesce_us = {coalesce_us}\n",
+                key.display()
+            ),
+        );
+        let before = d.status();
+        let s = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let sent = 300;
+        for _ in 0..sent {
+            s.send_to(b"not a covis datagram", ("127.0.0.1", port))
+                .unwrap();
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        let st = eventually(Duration::from_secs(10), || {
+            let st = d.status();
+            let got = stat(&st, &["receive_path", "datagrams"])
+                - stat(&before, &["receive_path", "datagrams"]);
+            (got >= sent).then_some(st)
+        })
+        .expect("datagrams not all read");
+        assert_eq!(stat(&st, &["receive_path", "coalesce_us"]), coalesce_us);
+        assert_eq!(
+            stat(&st, &["receive_path", "read_time_stamped"]),
+            0,
+            "{st:?}"
+        );
+        let reads =
+            stat(&st, &["receive_path", "reads"]) - stat(&before, &["receive_path", "reads"]);
+        let datagrams = stat(&st, &["receive_path", "datagrams"])
+            - stat(&before, &["receive_path", "datagrams"]);
+        per_read.push(datagrams as f64 / reads as f64);
+    }
+    eprintln!("datagrams per read without and with a 10 ms quiet window: {per_read:?}");
+    assert!(per_read[1] >= 3.0, "{per_read:?}");
+    assert!(per_read[1] >= 1.5 * per_read[0], "{per_read:?}");
 }
 
 #[test]
