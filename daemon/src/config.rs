@@ -260,7 +260,7 @@ impl Default for TimingOptions {
     fn default() -> Self {
         TimingOptions {
             spin_us: 150,
-            receive_coalesce_us: 2_000,
+            receive_coalesce_us: 5_000,
             realtime_priority: None,
         }
     }

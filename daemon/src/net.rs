@@ -241,8 +241,10 @@ impl Net {
             self.health
                 .heartbeat_us
                 .store(t.as_micros(), Ordering::Relaxed);
-            if self.ep.poll_timeout().is_some_and(|d| d <= t) {
+            if let Some(due) = self.ep.poll_timeout().filter(|&d| d <= t) {
                 self.ep.handle_timeout(t);
+                // A deadline met late (handling datagrams ran past it) still counts.
+                released_by.get_or_insert(due.as_micros() * 1000);
             }
             if let Some(inf) = &self.inference {
                 inf.set_network_time(self.ep.network_time(t), t.as_micros());
@@ -270,7 +272,8 @@ impl Net {
     }
 
     /// Waits until `spin_ns` before `wake_ns` for the socket or a command. While the
-    /// socket is left quiet it is not waited on, and the wait ends when the quiet does.
+    /// socket is left quiet it is not waited on, and the wait ends when the quiet does, or
+    /// two spins' length before `wake_ns`, for a read.
     /// True when the wait has reached `wake_ns` less `spin_ns` with the socket just read
     /// (the caller spins to a deadline); false when it ended otherwise: something to read,
     /// a command, the quiet over, or the spin reached while quiet (the caller reads first,
@@ -280,10 +283,13 @@ impl Net {
         let quiet = now_ns < self.quiet_until_ns;
         let socket = if quiet { -1 } else { self.transport.raw_fd() };
         let spin_from = wake_ns.saturating_sub(spin_ns);
-        let until = if quiet {
-            spin_from.min(self.quiet_until_ns)
-        } else {
-            spin_from
+        // A quiet socket is read a spin's length before the spin too, so that handling
+        // what piled up ends before the deadline rather than in its place.
+        let read_by = spin_from.saturating_sub(spin_ns);
+        let until = match quiet {
+            true if now_ns < read_by => read_by.min(self.quiet_until_ns),
+            true => spin_from.min(self.quiet_until_ns),
+            false => spin_from,
         };
         if until <= now_ns {
             return true;

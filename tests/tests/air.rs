@@ -92,7 +92,7 @@ fn embeddings_arrive_intact_at_every_other_daemon() {
     assert_eq!(s["insecure"], false);
     // Every datagram was read with the kernel's reception time, and reads were counted.
     let path = &s["receive_path"];
-    assert_eq!(stat(&s, &["receive_path", "coalesce_us"]), 2_000, "{path}");
+    assert_eq!(stat(&s, &["receive_path", "coalesce_us"]), 5_000, "{path}");
     assert!(stat(&s, &["receive_path", "reads"]) > 0, "{path}");
     assert!(
         stat(&s, &["receive_path", "datagrams"]) >= stat(&s, &["receive_path", "reads"]),
