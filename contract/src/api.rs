@@ -421,6 +421,11 @@ pub struct ReceivePath {
     /// Datagrams without a believable kernel reception time, stamped with the read time
     /// instead (0 on a kernel that stamps and a wall clock that is not stepped).
     pub read_time_stamped: u64,
+    /// Datagrams the kernel dropped before the daemon could read them, nearly always for a
+    /// full receive buffer (`socket.recv_buffer`), as of the latest datagram read
+    /// (`SO_RXQ_OVFL`).
+    #[serde(default)]
+    pub buffer_overflows: u64,
 }
 
 /// The transmit path's timing in [`Status`], microseconds.

@@ -187,6 +187,8 @@ struct RateMeter {
     drifting: bool,
     /// `bad_schedule` drops counted at the last periodic check.
     bad_schedule: u64,
+    /// `receive_path.buffer_overflows` at the last periodic check.
+    buffer_overflows: u64,
     send_hz: f64,
     receive_hz: f64,
 }
@@ -308,8 +310,9 @@ impl Net {
     /// Reads and handles what the socket has waiting, up to [`RECV_ROUNDS`] batches, and
     /// returns the time after handling them. Each datagram is handed over at its kernel
     /// reception time (the read time where there is none), but never before a time already
-    /// handed to the endpoint; a read that returned datagrams leaves the socket quiet for
-    /// `receive_coalesce_us`.
+    /// handed to the endpoint; a read that returned datagrams and emptied the socket leaves
+    /// it quiet for `receive_coalesce_us` (one that found more waiting than an iteration
+    /// reads does not: the quiet must never be what overflows the socket's buffer).
     fn receive(&mut self, batch: &mut sys::RecvBatch) -> Instant {
         let floor = self.handed;
         for _ in 0..RECV_ROUNDS {
@@ -339,7 +342,12 @@ impl Net {
             if read < sys::RECV_BATCH {
                 break;
             }
+            // A full batch: more may be waiting. Unless a later read of this iteration
+            // empties the socket, keep it polled: traffic heavier than one iteration reads
+            // would overflow the buffer of a quiet socket.
+            self.quiet_until_ns = 0;
         }
+        self.receive_path.buffer_overflows = u64::from(batch.kernel_drops());
         self.handed = now();
         self.handed
     }
@@ -505,6 +513,14 @@ impl Net {
             warn!("{line}");
         }
         self.rate.bad_schedule = bad_schedule;
+        let overflows = self.receive_path.buffer_overflows;
+        if overflows > self.rate.buffer_overflows {
+            warn!(
+                "the kernel dropped {} datagrams for a full receive buffer (socket.recv_buffer)",
+                overflows - self.rate.buffer_overflows
+            );
+        }
+        self.rate.buffer_overflows = overflows;
         self.rate.send_hz = (s.embeddings_sent - self.rate.last_sent) as f64;
         self.rate.receive_hz = (s.embeddings_received - self.rate.last_received) as f64;
         self.rate.last_sent = s.embeddings_sent;

@@ -65,9 +65,12 @@ pub const RECV_BATCH: usize = 16;
 /// wall clock was stepped between the two): the datagram gets the read time instead.
 const MAX_RECEPTION_AGE_NS: u64 = 1_000_000_000;
 
-/// Room for one `SCM_TIMESTAMPNS` control message (a 16-byte header and a timespec), in
-/// u64s so that the header is aligned.
+/// Room for an `SCM_TIMESTAMPNS` control message (a 16-byte header and a timespec) and an
+/// `SO_RXQ_OVFL` one (a header and a u32), in u64s so that the headers are aligned.
 const CONTROL_WORDS: usize = 8;
+
+/// `SO_RXQ_OVFL` (the same on x86_64 and aarch64; not exported by libc for glibc).
+const SO_RXQ_OVFL: libc::c_int = 40;
 
 /// Caller-owned buffers for up to [`RECV_BATCH`] datagrams read by one `recvmmsg` call,
 /// each up to a fixed capacity, with their sources and reception times. A datagram longer
@@ -91,6 +94,7 @@ pub struct RecvBatch {
     arrivals_ns: [Option<u64>; RECV_BATCH],
     controls: [[u64; CONTROL_WORDS]; RECV_BATCH],
     read_ns: u64,
+    kernel_drops: u32,
     count: usize,
 }
 
@@ -106,6 +110,7 @@ impl RecvBatch {
             arrivals_ns: [None; RECV_BATCH],
             controls: [[0; CONTROL_WORDS]; RECV_BATCH],
             read_ns: 0,
+            kernel_drops: 0,
             count: 0,
         }
     }
@@ -167,7 +172,8 @@ impl RecvBatch {
         for (i, h) in headers.iter().enumerate().take(n as usize) {
             // SAFETY: the kernel wrote `msg_controllen` bytes of control messages into
             // this header's own control buffer, which is still alive and unaliased.
-            let stamped = unsafe { reception_time(&h.msg_hdr) };
+            let (stamped, drops) = unsafe { control_messages(&h.msg_hdr) };
+            self.kernel_drops = self.kernel_drops.max(drops.unwrap_or(0));
             self.arrivals_ns[i] = stamped
                 .and_then(|wall| wall_read_ns.checked_sub(wall))
                 .filter(|&age| age <= MAX_RECEPTION_AGE_NS)
@@ -180,6 +186,12 @@ impl RecvBatch {
     /// CLOCK_MONOTONIC nanoseconds just after the last [`RecvBatch::recv`] returned.
     pub fn read_ns(&self) -> u64 {
         self.read_ns
+    }
+
+    /// Datagrams the kernel dropped because the socket's receive buffer was full, as of
+    /// the latest datagram read that said (`SO_RXQ_OVFL`; wraps at 2^32 like the kernel's).
+    pub fn kernel_drops(&self) -> u32 {
+        self.kernel_drops
     }
 
     /// The datagrams of the last [`RecvBatch::recv`], in arrival order, with their sources
@@ -225,53 +237,61 @@ fn timespec_ns(ts: &libc::timespec) -> u64 {
         .saturating_add(ts.tv_nsec as u64)
 }
 
-/// The `SCM_TIMESTAMPNS` time among `msg`'s control messages, CLOCK_REALTIME ns.
+/// The `SCM_TIMESTAMPNS` time (CLOCK_REALTIME ns) and the `SO_RXQ_OVFL` drop count among
+/// `msg`'s control messages.
 ///
 /// # Safety
 /// `msg.msg_control` must point at `msg.msg_controllen` readable bytes written by the
 /// kernel (or `msg_controllen` be 0).
-unsafe fn reception_time(msg: &libc::msghdr) -> Option<u64> {
-    let wanted = std::mem::size_of::<libc::timespec>() as u32;
+unsafe fn control_messages(msg: &libc::msghdr) -> (Option<u64>, Option<u32>) {
+    let (mut time, mut drops) = (None, None);
+    let timespec_len = std::mem::size_of::<libc::timespec>() as u32;
+    let u32_len = std::mem::size_of::<u32>() as u32;
     // SAFETY: the caller's promise: the control messages lie within the buffer, which the
-    // CMSG macros walk without leaving it; the data of a message this long is a timespec.
+    // CMSG macros walk without leaving it; each message's data is read only when the
+    // message is long enough for what its type carries.
     unsafe {
         let mut cmsg = libc::CMSG_FIRSTHDR(msg);
         while !cmsg.is_null() {
             let c = &*cmsg;
-            if c.cmsg_level == libc::SOL_SOCKET
-                && c.cmsg_type == libc::SCM_TIMESTAMPNS
-                && c.cmsg_len as usize >= libc::CMSG_LEN(wanted) as usize
-            {
-                let ts = libc::CMSG_DATA(cmsg)
-                    .cast::<libc::timespec>()
-                    .read_unaligned();
-                return Some(timespec_ns(&ts));
+            let holds = |len| c.cmsg_len as usize >= libc::CMSG_LEN(len) as usize;
+            let data = libc::CMSG_DATA(cmsg);
+            match (c.cmsg_level, c.cmsg_type) {
+                (libc::SOL_SOCKET, libc::SCM_TIMESTAMPNS) if holds(timespec_len) => {
+                    time = Some(timespec_ns(&data.cast::<libc::timespec>().read_unaligned()));
+                }
+                (libc::SOL_SOCKET, SO_RXQ_OVFL) if holds(u32_len) => {
+                    drops = Some(data.cast::<u32>().read_unaligned());
+                }
+                _ => {}
             }
             cmsg = libc::CMSG_NXTHDR(msg, cmsg);
         }
     }
-    None
+    (time, drops)
 }
 
 /// Asks the kernel to stamp every datagram `fd` receives with its reception time
-/// (`SO_TIMESTAMPNS`), which [`RecvBatch`] reads.
+/// (`SO_TIMESTAMPNS`) and with the count of datagrams it dropped for a full receive buffer
+/// (`SO_RXQ_OVFL`), which [`RecvBatch`] reads.
 pub fn enable_reception_times(fd: RawFd) -> io::Result<()> {
     let on: libc::c_int = 1;
-    // SAFETY: `on` is a valid c_int for the option's length.
-    let rc = unsafe {
-        libc::setsockopt(
-            fd,
-            libc::SOL_SOCKET,
-            libc::SO_TIMESTAMPNS,
-            (&on as *const libc::c_int).cast(),
-            std::mem::size_of::<libc::c_int>() as libc::socklen_t,
-        )
-    };
-    if rc == 0 {
-        Ok(())
-    } else {
-        Err(io::Error::last_os_error())
+    for option in [libc::SO_TIMESTAMPNS, SO_RXQ_OVFL] {
+        // SAFETY: `on` is a valid c_int for the option's length.
+        let rc = unsafe {
+            libc::setsockopt(
+                fd,
+                libc::SOL_SOCKET,
+                option,
+                (&on as *const libc::c_int).cast(),
+                std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+            )
+        };
+        if rc != 0 {
+            return Err(io::Error::last_os_error());
+        }
     }
+    Ok(())
 }
 
 /// A socket address the kernel wrote, if it is IPv4 or IPv6.

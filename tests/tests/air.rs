@@ -267,6 +267,51 @@ fn datagrams_arriving_within_the_quiet_window_are_read_together() {
     assert!(per_read[1] >= 1.5 * per_read[0], "{per_read:?}");
 }
 
+/// Datagrams the kernel drops for a full receive buffer are counted, never lost silently:
+/// a stopped daemon with the smallest buffer misses most of a burst, and every datagram is
+/// either read or in `receive_path.buffer_overflows`.
+#[test]
+fn datagrams_a_full_receive_buffer_drops_are_counted() {
+    let _serial = serial();
+    let (dir, key) = keyed_dir("overflow", 7);
+    let port = free_udp_port();
+    let d = Daemon::start(
+        &dir,
+        "o",
+        &format!(
+            "interface = \"lo\"\nnode_id = 3\nport = {port}\nkey_file = \"{}\"\n\
+             [socket]\nrecv_buffer = 4096\n",
+            key.display()
+        ),
+    );
+    let before = stat(&d.status(), &["stats", "datagrams_received"]);
+    let pid = d.child.id() as i32;
+    // SAFETY: kill has no memory preconditions; the pid is our child's.
+    unsafe { libc::kill(pid, libc::SIGSTOP) };
+    let s = UdpSocket::bind("127.0.0.1:0").unwrap();
+    let sent = 500;
+    for _ in 0..sent {
+        s.send_to(&[0u8; 1000], ("127.0.0.1", port)).unwrap();
+    }
+    // SAFETY: as above.
+    unsafe { libc::kill(pid, libc::SIGCONT) };
+    // The kernel tells the count with the next datagram queued after the drops.
+    let mut late = 0;
+    let st = eventually(Duration::from_secs(10), || {
+        s.send_to(&[0u8; 10], ("127.0.0.1", port)).unwrap();
+        late += 1;
+        let st = d.status();
+        (stat(&st, &["receive_path", "buffer_overflows"]) >= 400).then_some(st)
+    })
+    .expect("the drops were not counted");
+    let overflows = stat(&st, &["receive_path", "buffer_overflows"]);
+    let read = stat(&st, &["stats", "datagrams_received"]) - before;
+    assert!(
+        read + overflows >= sent + late - 1,
+        "read {read}, dropped {overflows}, sent {sent} + {late}"
+    );
+}
+
 #[test]
 fn hostile_bytes_are_counted_and_the_daemon_keeps_serving() {
     let _serial = serial();
