@@ -173,7 +173,10 @@ impl RecvBatch {
             // SAFETY: the kernel wrote `msg_controllen` bytes of control messages into
             // this header's own control buffer, which is still alive and unaliased.
             let (stamped, drops) = unsafe { control_messages(&h.msg_hdr) };
-            self.kernel_drops = self.kernel_drops.max(drops.unwrap_or(0));
+            // Counts come in queue order, so the latest is the newest (also across a wrap).
+            if let Some(drops) = drops {
+                self.kernel_drops = drops;
+            }
             self.arrivals_ns[i] = stamped
                 .and_then(|wall| wall_read_ns.checked_sub(wall))
                 .filter(|&age| age <= MAX_RECEPTION_AGE_NS)
