@@ -16,8 +16,9 @@
 //!
 //! Arrivals: by default each embedding's datagrams are sent back to back (a burst, as
 //! loopback delivers them); `--paced 1` spaces every datagram evenly over the feed, as a
-//! radio does (one frame at a time, every peer in turn). `--coalesce-us N` sets the
-//! daemon's `timing.receive_coalesce_us` (its default otherwise).
+//! radio does (one frame at a time, every peer in turn). `--coalesce-us N` and
+//! `--spin-us N` set the daemon's `timing.receive_coalesce_us` and `timing.spin_us` (their
+//! defaults otherwise).
 
 mod common;
 use common::arg;
@@ -76,11 +77,12 @@ fn main() {
         other => panic!("--sender-key {other:?}: expected current, next or other"),
     };
     let paced = arg(&args, "--paced", 0) == 1;
-    let coalesce_us = args
+    let timing: String = [("--coalesce-us", "receive_coalesce_us"), ("--spin-us", "spin_us")]
         .iter()
-        .position(|a| a == "--coalesce-us")
-        .map(|_| arg(&args, "--coalesce-us", 0));
-    let (mut daemon, dir, socket, port) = start_daemon(next_key, coalesce_us);
+        .filter(|(flag, _)| args.iter().any(|a| a == flag))
+        .map(|(flag, option)| format!("{option} = {}\n", arg(&args, flag, 0)))
+        .collect();
+    let (mut daemon, dir, socket, port) = start_daemon(next_key, &timing);
     let out = UdpSocket::bind("127.0.0.1:0").expect("sender socket");
     let now = || Instant::from_micros(sys::monotonic_us());
     let mut senders: Vec<Endpoint> = (0..peers)
@@ -193,11 +195,11 @@ fn main() {
 }
 
 /// Starts covisd on the loopback interface with the bench's key (and a next key if
-/// `next_key`, and `timing.receive_coalesce_us` if given); returns it, its folder, its API
+/// `next_key`, and the `[timing]` lines `timing` if any); returns it, its folder, its API
 /// socket and its UDP port once it answers.
 fn start_daemon(
     next_key: bool,
-    coalesce_us: Option<u64>,
+    timing: &str,
 ) -> (
     std::process::Child,
     std::path::PathBuf,
@@ -221,9 +223,11 @@ fn start_daemon(
         .port();
     let socket = dir.join("covisd.sock");
     let config = dir.join("covisd.toml");
-    let timing = coalesce_us.map_or(String::new(), |us| {
-        format!("[timing]\nreceive_coalesce_us = {us}\n")
-    });
+    let timing = if timing.is_empty() {
+        String::new()
+    } else {
+        format!("[timing]\n{timing}")
+    };
     std::fs::write(
         &config,
         format!(
