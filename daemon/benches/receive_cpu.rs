@@ -77,11 +77,14 @@ fn main() {
         other => panic!("--sender-key {other:?}: expected current, next or other"),
     };
     let paced = arg(&args, "--paced", 0) == 1;
-    let timing: String = [("--coalesce-us", "receive_coalesce_us"), ("--spin-us", "spin_us")]
-        .iter()
-        .filter(|(flag, _)| args.iter().any(|a| a == flag))
-        .map(|(flag, option)| format!("{option} = {}\n", arg(&args, flag, 0)))
-        .collect();
+    let timing: String = [
+        ("--coalesce-us", "receive_coalesce_us"),
+        ("--spin-us", "spin_us"),
+    ]
+    .iter()
+    .filter(|(flag, _)| args.iter().any(|a| a == flag))
+    .map(|(flag, option)| format!("{option} = {}\n", arg(&args, flag, 0)))
+    .collect();
     let (mut daemon, dir, socket, port) = start_daemon(next_key, &timing);
     let out = UdpSocket::bind("127.0.0.1:0").expect("sender socket");
     let now = || Instant::from_micros(sys::monotonic_us());
@@ -136,7 +139,7 @@ fn main() {
                 }
             }
             *k += 1;
-            if !paced {
+            if !paced || datagrams.is_empty() {
                 next += period;
                 std::thread::sleep(next.saturating_duration_since(WallInstant::now()));
             }

@@ -222,6 +222,10 @@ fn now() -> Instant {
 /// Most `recvmmsg` batches read per loop iteration before timers get a look in
 /// (64 datagrams).
 const RECV_ROUNDS: usize = 4;
+/// Before a deadline, a quiet socket is read at least this long before the spin starts:
+/// handling what piled up (at most a pass, 64 datagrams, tens of microseconds each on a
+/// slow core) then ends before the deadline.
+const QUIET_READ_LEAD_NS: u64 = 500_000;
 /// The loop wakes at least this often (heartbeat, periodic work).
 const MAX_WAIT_NS: u64 = 100_000_000;
 
@@ -234,12 +238,16 @@ impl Net {
         let spin_ns = self.facts.spin_us * 1000;
         let mut released_by: Option<u64> = None;
         loop {
+            // The socket first: a command's time (a publish's) must not become the floor
+            // of datagrams that arrived before it and waited in a quiet socket.
+            self.receive(&mut batch);
             while let Ok(cmd) = self.commands.try_recv() {
                 if !self.command(cmd) {
                     return;
                 }
             }
-            let t = self.receive(&mut batch);
+            let t = now();
+            self.handed = t;
             self.health
                 .heartbeat_us
                 .store(t.as_micros(), Ordering::Relaxed);
@@ -275,7 +283,7 @@ impl Net {
 
     /// Waits until `spin_ns` before `wake_ns` for the socket or a command. While the
     /// socket is left quiet it is not waited on, and the wait ends when the quiet does, or
-    /// two spins' length before `wake_ns`, for a read.
+    /// [`QUIET_READ_LEAD_NS`] (or a spin's length if longer) before the spin, for a read.
     /// True when the wait has reached `wake_ns` less `spin_ns` with the socket just read
     /// (the caller spins to a deadline); false when it ended otherwise: something to read,
     /// a command, the quiet over, or the spin reached while quiet (the caller reads first,
@@ -285,9 +293,9 @@ impl Net {
         let quiet = now_ns < self.quiet_until_ns;
         let socket = if quiet { -1 } else { self.transport.raw_fd() };
         let spin_from = wake_ns.saturating_sub(spin_ns);
-        // A quiet socket is read a spin's length before the spin too, so that handling
-        // what piled up ends before the deadline rather than in its place.
-        let read_by = spin_from.saturating_sub(spin_ns);
+        // A quiet socket is read well before the spin too, so that handling what piled up
+        // ends before the deadline rather than in its place.
+        let read_by = spin_from.saturating_sub(spin_ns.max(QUIET_READ_LEAD_NS));
         let until = match quiet {
             true if now_ns < read_by => read_by.min(self.quiet_until_ns),
             true => spin_from.min(self.quiet_until_ns),
@@ -307,49 +315,55 @@ impl Net {
         mask == 0 && !quiet && sys::monotonic_ns() >= spin_from
     }
 
-    /// Reads and handles what the socket has waiting, up to [`RECV_ROUNDS`] batches, and
-    /// returns the time after handling them. Each datagram is handed over at its kernel
-    /// reception time (the read time where there is none), but never before a time already
-    /// handed to the endpoint; a read that returned datagrams and emptied the socket leaves
-    /// it quiet for `receive_coalesce_us` (one that found more waiting than an iteration
-    /// reads does not: the quiet must never be what overflows the socket's buffer).
-    fn receive(&mut self, batch: &mut sys::RecvBatch) -> Instant {
-        let floor = self.handed;
+    /// Reads and handles what the socket has waiting, up to [`RECV_ROUNDS`] batches. Each
+    /// datagram is handed over at its kernel reception time (the read time where there is
+    /// none), but never before a time already handed to the endpoint; reads that returned
+    /// datagrams and emptied the socket leave it quiet for `receive_coalesce_us` (a pass
+    /// that found more waiting than it reads does not: the quiet must never be what
+    /// overflows the socket's buffer).
+    fn receive(&mut self, batch: &mut sys::RecvBatch) {
+        let (mut read_any, mut emptied) = (false, false);
         for _ in 0..RECV_ROUNDS {
             let read = match self.transport.recv_batch(batch) {
-                Ok(0) => break,
+                Ok(0) => {
+                    emptied = true;
+                    break;
+                }
                 Ok(read) => read,
                 Err(_) => {
                     self.counters.recv_errors += 1;
                     break;
                 }
             };
-            let path = &mut self.receive_path;
-            path.reads += 1;
-            path.datagrams += read as u64;
-            self.quiet_until_ns = batch.read_ns() + path.coalesce_us * 1000;
+            read_any = true;
+            self.receive_path.reads += 1;
+            self.receive_path.datagrams += read as u64;
             for d in batch.datagrams() {
                 let arrived_ns = d.arrived_ns.unwrap_or_else(|| {
                     self.receive_path.read_time_stamped += 1;
                     batch.read_ns()
                 });
-                let at = Instant::from_micros(arrived_ns / 1000).max(floor);
+                let at = Instant::from_micros(arrived_ns / 1000).max(self.handed);
+                self.handed = at;
                 match self.transport.classify(d.bytes, d.from) {
                     Received::Datagram(range) => self.ep.handle_datagram(at, &d.bytes[range]),
                     Received::BadEnvelope => self.counters.bad_envelopes += 1,
                 }
             }
             if read < sys::RECV_BATCH {
+                emptied = true;
                 break;
             }
-            // A full batch: more may be waiting. Unless a later read of this iteration
-            // empties the socket, keep it polled: traffic heavier than one iteration reads
-            // would overflow the buffer of a quiet socket.
-            self.quiet_until_ns = 0;
+        }
+        // Quiet only once the socket is empty: traffic heavier than one pass reads would
+        // overflow the buffer of a quiet socket.
+        if read_any {
+            self.quiet_until_ns = match emptied {
+                true => batch.read_ns() + self.receive_path.coalesce_us * 1000,
+                false => 0,
+            };
         }
         self.receive_path.buffer_overflows = u64::from(batch.kernel_drops());
-        self.handed = now();
-        self.handed
     }
 
     /// Sends everything the endpoint has now. `released_by`: the deadline (ns) this

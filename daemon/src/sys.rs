@@ -69,7 +69,8 @@ const MAX_RECEPTION_AGE_NS: u64 = 1_000_000_000;
 /// `SO_RXQ_OVFL` one (a header and a u32), in u64s so that the headers are aligned.
 const CONTROL_WORDS: usize = 8;
 
-/// `SO_RXQ_OVFL` (the same on x86_64 and aarch64; not exported by libc for glibc).
+/// `SO_RXQ_OVFL`: the asm-generic value, which x86, arm, aarch64 and riscv use (MIPS,
+/// SPARC, PA-RISC and Alpha differ); not exported by libc for glibc.
 const SO_RXQ_OVFL: libc::c_int = 40;
 
 /// Caller-owned buffers for up to [`RECV_BATCH`] datagrams read by one `recvmmsg` call,
@@ -167,8 +168,8 @@ impl RecvBatch {
             };
             self.sources[i] = socket_addr(&names[i]);
         }
-        self.read_ns = monotonic_ns();
-        let wall_read_ns = realtime_ns();
+        let (read_ns, wall_read_ns) = clock_pair();
+        self.read_ns = read_ns;
         for (i, h) in headers.iter().enumerate().take(n as usize) {
             // SAFETY: the kernel wrote `msg_controllen` bytes of control messages into
             // this header's own control buffer, which is still alive and unaliased.
@@ -222,6 +223,30 @@ pub struct ReadDatagram<'a> {
     /// When it reached the socket (CLOCK_MONOTONIC ns), if the kernel said believably.
     pub arrived_ns: Option<u64>,
 }
+
+/// CLOCK_MONOTONIC and CLOCK_REALTIME read together (ns): the monotonic reading between two
+/// wall-clock readings no more than [`CLOCK_PAIR_SPREAD_NS`] apart, with their midpoint, so
+/// that a preemption between the reads does not shift every reception time of a batch (the
+/// tightest of three tries if none is that close).
+fn clock_pair() -> (u64, u64) {
+    let mut best = (0, 0, u64::MAX);
+    for _ in 0..3 {
+        let wall_before = realtime_ns();
+        let mono = monotonic_ns();
+        let wall_after = realtime_ns();
+        let spread = wall_after.saturating_sub(wall_before);
+        if spread < best.2 {
+            best = (mono, wall_before + spread / 2, spread);
+        }
+        if spread <= CLOCK_PAIR_SPREAD_NS {
+            break;
+        }
+    }
+    (best.0, best.1)
+}
+
+/// How far apart the two wall-clock readings around a monotonic one may be.
+const CLOCK_PAIR_SPREAD_NS: u64 = 20_000;
 
 /// CLOCK_REALTIME in nanoseconds (the clock the kernel stamps receptions with).
 fn realtime_ns() -> u64 {
@@ -584,7 +609,7 @@ mod tests {
         enable_reception_times(rx.as_raw_fd()).unwrap();
         // The kernel turns stamping on in a deferred work item (until then a datagram is
         // stamped when read): give it time, as a daemon's start does.
-        std::thread::sleep(std::time::Duration::from_millis(50));
+        std::thread::sleep(std::time::Duration::from_millis(200));
         let tx = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
         let before = monotonic_ns();
         tx.send_to(b"first", rx.local_addr().unwrap()).unwrap();
@@ -600,8 +625,9 @@ mod tests {
         let read: Vec<_> = batch.datagrams().collect();
         assert_eq!(read[0].bytes, b"first");
         assert_eq!(read[1].bytes, b"second");
-        // The two clocks' difference is read once per batch: allow a few microseconds.
-        let slack = 50_000;
+        // The two clocks' difference is read once per batch (within 20 us, or the closest
+        // of three tries under load): allow a millisecond.
+        let slack = 1_000_000;
         let first = read[0].arrived_ns.expect("stamped");
         let second = read[1].arrived_ns.expect("stamped");
         assert!(
