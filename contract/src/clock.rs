@@ -9,15 +9,30 @@ pub fn monotonic_us() -> u64 {
 
 /// Nanoseconds on CLOCK_MONOTONIC.
 pub fn monotonic_ns() -> u64 {
+    clock_ns(libc::CLOCK_MONOTONIC)
+}
+
+/// Nanoseconds on CLOCK_REALTIME: never the daemon's clock, only what the kernel stamps
+/// receptions with, to move them onto CLOCK_MONOTONIC.
+pub fn realtime_ns() -> u64 {
+    clock_ns(libc::CLOCK_REALTIME)
+}
+
+/// A timespec in nanoseconds (saturating; a negative time counts as 0).
+pub fn timespec_ns(ts: &libc::timespec) -> u64 {
+    (ts.tv_sec.max(0) as u64)
+        .saturating_mul(1_000_000_000)
+        .saturating_add(ts.tv_nsec.max(0) as u64)
+}
+
+fn clock_ns(clock: libc::clockid_t) -> u64 {
     let mut ts = libc::timespec {
         tv_sec: 0,
         tv_nsec: 0,
     };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on Linux.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    (ts.tv_sec as u64)
-        .saturating_mul(1_000_000_000)
-        .saturating_add(ts.tv_nsec as u64)
+    // SAFETY: `ts` is a valid, writable timespec; both clocks used always exist on Linux.
+    unsafe { libc::clock_gettime(clock, &mut ts) };
+    timespec_ns(&ts)
 }
 
 #[cfg(test)]

@@ -8,10 +8,10 @@
 //! to the moment the datagram it released is handed to `send` is the slot start error,
 //! kept in a histogram (`status`: `slot_timing`), beside the duration of the send calls.
 //!
-//! Receiving: after a read that returned datagrams the socket is left out of the wait for
-//! `receive_coalesce_us`, so the datagrams that arrive meanwhile (on a radio one every few
-//! hundred microseconds, each otherwise a wake-up of its own) are read together by the next
-//! read. Every iteration still reads the socket before it runs a deadline or sends, so the
+//! Receiving: after reads that returned datagrams and emptied the socket it is left out of
+//! the wait for `receive_coalesce_us`, so the datagrams that arrive meanwhile (on a radio
+//! one every few hundred microseconds, each otherwise a wake-up of its own) are read
+//! together by the next read (never while more is waiting than one pass reads). Every iteration still reads the socket before it runs a deadline or sends, so the
 //! schedule decides on everything that has arrived. Each datagram is handed to the
 //! endpoint at the kernel's reception time (`SO_TIMESTAMPNS`), never earlier than a time
 //! already handed to it (the endpoint's times never go back), so the wait moves no time
@@ -230,6 +230,12 @@ const QUIET_READ_LEAD_NS: u64 = 500_000;
 const MAX_WAIT_NS: u64 = 100_000_000;
 
 impl Net {
+    /// The time now, for a call that changes the endpoint: recorded as handed to it.
+    fn clock(&mut self) -> Instant {
+        self.handed = now();
+        self.handed
+    }
+
     fn run(&mut self) {
         let max_payload = self.ep.config().max_datagram_payload;
         let mut batch = sys::RecvBatch::new(self.transport.read_capacity());
@@ -246,8 +252,7 @@ impl Net {
                     return;
                 }
             }
-            let t = now();
-            self.handed = t;
+            let t = self.clock();
             self.health
                 .heartbeat_us
                 .store(t.as_micros(), Ordering::Relaxed);
@@ -375,8 +380,7 @@ impl Net {
     /// the rest of the slot made TDMA refuse the remaining fragments and never send
     /// again; see the report to the protocol's maintainers.)
     fn transmit(&mut self, buf: &mut [u8], mut released_by: Option<u64>) {
-        let t = now();
-        self.handed = t;
+        let t = self.clock();
         while let Some(len) = self.ep.poll_transmit(t, buf) {
             let before = sys::monotonic_ns();
             if let Some(deadline) = released_by.take() {
@@ -433,8 +437,7 @@ impl Net {
     }
 
     fn publish(&mut self, p: Publish, tensor: Vec<u8>) -> Result<u64, String> {
-        let t = now();
-        self.handed = t;
+        let t = self.clock();
         let network_now = self.ep.network_time(t);
         let capture = p.capture_time_us.unwrap_or(network_now);
         let model_id = ModelId::new(&p.model_id).map_err(|e| format!("model_id: {e}"))?;

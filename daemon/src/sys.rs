@@ -11,6 +11,7 @@ use std::os::fd::{AsRawFd, FromRawFd, OwnedFd, RawFd};
 /// CLOCK_MONOTONIC: the clock every protocol [`covis_protocol::Instant`] of the daemon, and
 /// every `*_at_us` time of the local API, is on (the contract owns it).
 pub use covis_contract::clock::{monotonic_ns, monotonic_us};
+use covis_contract::clock::{realtime_ns, timespec_ns};
 /// The operating system's CSPRNG (boot epochs, seeds, keys).
 pub use covis_contract::keyfile::random_u64;
 
@@ -247,23 +248,6 @@ fn clock_pair() -> (u64, u64) {
 
 /// How far apart the two wall-clock readings around a monotonic one may be.
 const CLOCK_PAIR_SPREAD_NS: u64 = 20_000;
-
-/// CLOCK_REALTIME in nanoseconds (the clock the kernel stamps receptions with).
-fn realtime_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_REALTIME always exists on Linux.
-    unsafe { libc::clock_gettime(libc::CLOCK_REALTIME, &mut ts) };
-    timespec_ns(&ts)
-}
-
-fn timespec_ns(ts: &libc::timespec) -> u64 {
-    (ts.tv_sec as u64)
-        .saturating_mul(1_000_000_000)
-        .saturating_add(ts.tv_nsec as u64)
-}
 
 /// The `SCM_TIMESTAMPNS` time (CLOCK_REALTIME ns) and the `SO_RXQ_OVFL` drop count among
 /// `msg`'s control messages.

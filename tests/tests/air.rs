@@ -217,6 +217,16 @@ fn sd_notify_ready_watchdog_status_and_sigterm() {
     assert!(!d.socket.exists(), "socket file left behind");
 }
 
+/// A broadcast daemon's configuration on the loopback interface (node 3, `port`, `key`),
+/// then `extra`: lo has no broadcast address, so it sends to 127.0.0.1 and hears only
+/// itself and whatever the test sends it.
+fn lo_config(port: u16, key: &std::path::Path, extra: &str) -> String {
+    format!(
+        "interface = \"lo\"\nnode_id = 3\nport = {port}\nkey_file = \"{}\"\n{extra}",
+        key.display()
+    )
+}
+
 /// `timing.receive_coalesce_us`: datagrams arriving a millisecond apart are read several at
 /// a time with a 10 ms quiet window, and each still counted.
 #[test]
@@ -229,10 +239,10 @@ fn datagrams_arriving_within_the_quiet_window_are_read_together() {
         let d = Daemon::start(
             &dir,
             &format!("c{coalesce_us}"),
-            &format!(
-                "interface = \"lo\"\nnode_id = 3\nport = {port}\nkey_file = \"{}\"\n\
-                 [timing]\nreceive_coalesce_us = {coalesce_us}\n",
-                key.display()
+            &lo_config(
+                port,
+                &key,
+                &format!("[timing]\nreceive_coalesce_us = {coalesce_us}\n"),
             ),
         );
         let before = d.status();
@@ -278,11 +288,7 @@ fn datagrams_a_full_receive_buffer_drops_are_counted() {
     let d = Daemon::start(
         &dir,
         "o",
-        &format!(
-            "interface = \"lo\"\nnode_id = 3\nport = {port}\nkey_file = \"{}\"\n\
-             [socket]\nrecv_buffer = 4096\n",
-            key.display()
-        ),
+        &lo_config(port, &key, "[socket]\nrecv_buffer = 4096\n"),
     );
     let before = stat(&d.status(), &["stats", "datagrams_received"]);
     let pid = d.child.id() as i32;
@@ -319,14 +325,7 @@ fn hostile_bytes_are_counted_and_the_daemon_keeps_serving() {
     // A broadcast daemon on the loopback interface: lo has no broadcast address, so it
     // sends to 127.0.0.1 and hears only itself, and whatever the test throws at it.
     let port = free_udp_port();
-    let d = Daemon::start(
-        &dir,
-        "h",
-        &format!(
-            "interface = \"lo\"\nnode_id = 3\nport = {port}\nkey_file = \"{}\"\n",
-            key.display()
-        ),
-    );
+    let d = Daemon::start(&dir, "h", &lo_config(port, &key, ""));
     let s = UdpSocket::bind("127.0.0.1:0").unwrap();
     let mut x: u64 = 0x1234_5678_9abc_def1;
     let mut rand = move || {
