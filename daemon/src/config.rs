@@ -465,6 +465,7 @@ impl NumericRange {
 /// would exhaust memory, lie far below their types' limits).
 pub mod range {
     use super::NumericRange;
+    use covis_protocol::{MAX_IPV4_UDP_PAYLOAD, MIN_DATAGRAM_PAYLOAD};
 
     /// `wait_for_interface`, seconds (at most ten minutes).
     pub const WAIT_FOR_INTERFACE: NumericRange = NumericRange::new("wait_for_interface", 0, 600);
@@ -485,8 +486,11 @@ pub mod range {
     /// `protocol.camera_rate_hz`.
     pub const CAMERA_RATE_HZ: NumericRange = NumericRange::new("protocol.camera_rate_hz", 1, 120);
     /// `protocol.max_datagram_payload`, bytes (the largest IPv4 UDP payload at most).
-    pub const MAX_DATAGRAM_PAYLOAD: NumericRange =
-        NumericRange::new("protocol.max_datagram_payload", 1024, 65_507);
+    pub const MAX_DATAGRAM_PAYLOAD: NumericRange = NumericRange::new(
+        "protocol.max_datagram_payload",
+        MIN_DATAGRAM_PAYLOAD as u64,
+        MAX_IPV4_UDP_PAYLOAD as u64,
+    );
     /// `protocol.parity`, datagrams (when a count, not `"adaptive"`).
     pub const PARITY: NumericRange = NumericRange::new("protocol.parity", 0, 8);
     /// `protocol.max_parity`, datagrams.

@@ -70,10 +70,6 @@ const MAX_RECEPTION_AGE_NS: u64 = 1_000_000_000;
 /// `SO_RXQ_OVFL` one (a header and a u32), in u64s so that the headers are aligned.
 const CONTROL_WORDS: usize = 8;
 
-/// `SO_RXQ_OVFL`: the asm-generic value, which x86, arm, aarch64 and riscv use (MIPS,
-/// SPARC, PA-RISC and Alpha differ); not exported by libc for glibc.
-const SO_RXQ_OVFL: libc::c_int = 40;
-
 /// Caller-owned buffers for up to [`RECV_BATCH`] datagrams read by one `recvmmsg` call,
 /// each up to a fixed capacity, with their sources and reception times. A datagram longer
 /// than the capacity is kept as its first capacity + 1 bytes (the extra byte zero): the
@@ -272,7 +268,7 @@ unsafe fn control_messages(msg: &libc::msghdr) -> (Option<u64>, Option<u32>) {
                 (libc::SOL_SOCKET, libc::SCM_TIMESTAMPNS) if holds(timespec_len) => {
                     time = Some(timespec_ns(&data.cast::<libc::timespec>().read_unaligned()));
                 }
-                (libc::SOL_SOCKET, SO_RXQ_OVFL) if holds(u32_len) => {
+                (libc::SOL_SOCKET, libc::SO_RXQ_OVFL) if holds(u32_len) => {
                     drops = Some(data.cast::<u32>().read_unaligned());
                 }
                 _ => {}
@@ -288,7 +284,7 @@ unsafe fn control_messages(msg: &libc::msghdr) -> (Option<u64>, Option<u32>) {
 /// (`SO_RXQ_OVFL`), which [`RecvBatch`] reads.
 pub fn enable_reception_times(fd: RawFd) -> io::Result<()> {
     let on: libc::c_int = 1;
-    for option in [libc::SO_TIMESTAMPNS, SO_RXQ_OVFL] {
+    for option in [libc::SO_TIMESTAMPNS, libc::SO_RXQ_OVFL] {
         // SAFETY: `on` is a valid c_int for the option's length.
         let rc = unsafe {
             libc::setsockopt(

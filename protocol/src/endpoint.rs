@@ -41,6 +41,10 @@ pub use rotation::KeyChange;
 /// [`crate::airtime::MAX_MSDU_UDP_PAYLOAD`].
 pub const MAX_IPV4_UDP_PAYLOAD: usize = 65_507;
 
+/// The smallest `max_datagram_payload` the daemon and the tools accept: the largest
+/// embedding must fit the 192 fragments a message may have (`docs/deployment.md`).
+pub const MIN_DATAGRAM_PAYLOAD: usize = 1024;
+
 /// A robot's node id, unique within its team.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub struct NodeId(pub u32);

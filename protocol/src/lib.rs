@@ -30,7 +30,8 @@ pub use covis_tensor::EmbeddingShape;
 pub use endpoint::{
     nominal_message_len, BadParity, ConfigError, Endpoint, EndpointConfig, Event, Identity,
     KeyChange, NodeId, ParitySetting, PeerInfo, PublishError, ReceivedEmbedding,
-    DEFAULT_CAMERA_RATE_HZ, DEFAULT_MAX_ADAPTIVE_PARITY, MAX_PARITY, NOMINAL_MESSAGE_LEN,
+    DEFAULT_CAMERA_RATE_HZ, DEFAULT_MAX_ADAPTIVE_PARITY, MAX_IPV4_UDP_PAYLOAD, MAX_PARITY,
+    MIN_DATAGRAM_PAYLOAD, NOMINAL_MESSAGE_LEN,
 };
 pub use message::{Dtype, Embedding, EmbeddingError, ModelId, Quantization};
 pub use peer::{

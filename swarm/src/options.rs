@@ -5,6 +5,7 @@ use std::path::PathBuf;
 
 use clap::{Parser, Subcommand};
 use covis_protocol::airtime::{Rate, MAX_MSDU_UDP_PAYLOAD};
+use covis_protocol::MIN_DATAGRAM_PAYLOAD;
 use covis_protocol::{Dtype, EndpointConfig, SchedulerKind};
 use covis_sim_net::cli::LossArgs;
 
@@ -68,7 +69,7 @@ pub struct RunArgs {
     /// Largest UDP payload of a datagram, bytes (the daemons' `protocol.max_datagram_payload`;
     /// 1800 cuts an f16 embedding into four datagrams instead of five) [default: 1400]
     #[arg(long, value_name = "BYTES",
-          value_parser = clap::value_parser!(u64).range(1024..=MAX_MSDU_UDP_PAYLOAD as u64))]
+          value_parser = clap::value_parser!(u64).range(MIN_DATAGRAM_PAYLOAD as u64..=MAX_MSDU_UDP_PAYLOAD as u64))]
     pub max_payload: Option<u64>,
     /// The leader's reference: figure8, rectangle or static [default: figure8]
     #[arg(long, value_name = "T", value_parser = parse_trajectory)]

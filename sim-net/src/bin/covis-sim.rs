@@ -14,6 +14,7 @@ use std::time::Duration;
 use clap::{Args, Parser, Subcommand};
 use covis_cli::Error;
 use covis_protocol::airtime::MAX_MSDU_UDP_PAYLOAD;
+use covis_protocol::MIN_DATAGRAM_PAYLOAD;
 use covis_protocol::{
     nominal_message_len, Dtype, ParitySetting, SchedulerKind, DEFAULT_MAX_ADAPTIVE_PARITY,
     MAX_PARITY,
@@ -83,7 +84,7 @@ struct Sweep {
     /// `protocol.max_datagram_payload`; above 1472 the radio's MTU must be raised; at most
     /// 2268, what one 802.11 frame holds) [default: 1400]
     #[arg(long, value_name = "BYTES",
-          value_parser = clap::value_parser!(u64).range(1024..=MAX_MSDU_UDP_PAYLOAD as u64))]
+          value_parser = clap::value_parser!(u64).range(MIN_DATAGRAM_PAYLOAD as u64..=MAX_MSDU_UDP_PAYLOAD as u64))]
     max_payload: Option<u64>,
     /// Where the nodes stand: clique (one collision domain), line:M or grid:M (spacing,
     /// metres), random:SIDE (uniform in a SIDE x SIDE m square), clusters:K:GAP (K groups
