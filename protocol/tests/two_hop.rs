@@ -229,18 +229,9 @@ fn an_overlap_that_the_shorter_cycle_never_ends_is_taken_for_a_conflict() {
     // of them; seen in the simulator's 16-robot grid). A neighbour (node 98, forged) reports
     // it to node 0 alone from 6 s on. Node 0 moves to a slot that overlaps it no more.
     let radius = 1;
-    let (mut team, _) = line(6, radius, 6, 7, |_, _, _| true);
-    let before = statuses(&team).remove(0);
-    assert!(before.multi_hop, "{before:?}");
-    let (slot, cycle) = (
-        before.slot.expect("node 0 holds a slot"),
-        before.cycle_slots,
-    );
-    // The same slot number modulo a cycle of half as many slots, not modulo node 0's.
-    let half = (cycle / 2).max(1);
-    let claim = (slot ^ half, half);
-    assert!(overlap((slot, cycle), claim) && claim.0 % cycle != slot % cycle);
-    let mut report = forged_report(claim);
+    let (mut team, before, claim) = line_and_overlapping_claim(0);
+    let slot = before.slot.expect("node 0 holds a slot");
+    let mut report = forged_report(0, 97, |_| claim);
     // Within a second: the overlap lasts four cycles and a report rotation (five cycles of
     // 48 ms here), then node 0, the lower id, sees the conflict unanswered for four more.
     team.run(
@@ -258,32 +249,98 @@ fn an_overlap_that_the_shorter_cycle_never_ends_is_taken_for_a_conflict() {
     assert!(two_hop_conflicts(&statuses(&team), radius).is_empty());
 }
 
-/// Every 50 ms, a beacon from node 98 (forged, listening) to node 0 alone, reporting node 97
-/// holding `claim`.
-fn forged_report(claim: (u16, u16)) -> impl FnMut(&mut Team) {
+/// The line of six of `an_overlap_that_the_shorter_cycle_never_ends_is_taken_for_a_conflict`, settled, with the node at index `at`'s status and a
+/// claim that overlaps its slot in a cycle half as long (the same number modulo that
+/// cycle, not modulo its own).
+fn line_and_overlapping_claim(at: usize) -> (Team, SchedulerStatus, (u16, u16)) {
+    let (team, _) = line(6, 1, 6, 7, |_, _, _| true);
+    let status = statuses(&team).remove(at);
+    assert!(status.multi_hop, "{status:?}");
+    let (slot, cycle) = (
+        status.slot.expect("the node holds a slot"),
+        status.cycle_slots,
+    );
+    let half = (cycle / 2).max(1);
+    let claim = (slot ^ half, half);
+    assert!(overlap((slot, cycle), claim) && claim.0 % cycle != slot % cycle);
+    (team, status, claim)
+}
+
+#[test]
+fn the_higher_id_of_a_lasting_overlap_moves_at_its_first_conflict() {
+    // The overlap above seen by the line's last node (id 6) and held by id 3, which it
+    // hears of from no one else (three hops away). The higher id of the two moves as soon
+    // as the overlap is taken for a conflict; the lower id (node 0 above) keeps seeing the
+    // conflict for four more of its cycles, one conflict a cycle, before it moves.
+    let last = 5;
+    let (mut team, before, claim) = line_and_overlapping_claim(last);
+    team.run(
+        7 * S,
+        |_, _| true,
+        |_, i, j| i.abs_diff(j) <= 1,
+        forged_report(last, 3, |_| claim),
+    );
+    let after = statuses(&team).remove(last);
+    let moved = after.slot.expect("the node holds a slot");
+    assert!(!overlap((moved, after.cycle_slots), claim), "{after:?}");
+    assert_eq!(after.slot_picks, before.slot_picks + 1, "{after:?}");
+    assert_eq!(after.conflicts, before.conflicts + 1, "{after:?}");
+}
+
+#[test]
+fn a_holder_that_grows_out_of_an_overlap_in_time_raises_no_conflict() {
+    // The overlap that makes node 0 move in the test above ends after two of node 0's
+    // cycles: the holder grows to node 0's cycle, as one told of node 0 by a report does.
+    // That is before the overlap has lasted four cycles and a report rotation, so node 0
+    // takes no conflict and keeps its slot.
+    let (mut team, before, claim) = line_and_overlapping_claim(0);
+    let cycle_us = before.slot_us * u64::from(before.cycle_slots);
+    let grows_at = 6 * S + 2 * cycle_us;
+    let grown = (claim.0, before.cycle_slots);
+    assert!(!overlap((before.slot.unwrap(), before.cycle_slots), grown));
+    team.run(
+        8 * S,
+        |_, _| true,
+        |_, i, j| i.abs_diff(j) <= 1,
+        forged_report(0, 97, move |t| if t < grows_at { claim } else { grown }),
+    );
+    let after = statuses(&team).remove(0);
+    assert_eq!(after.slot, before.slot, "{after:?}");
+    assert_eq!(after.slot_picks, before.slot_picks, "{after:?}");
+    assert_eq!(after.conflicts, before.conflicts, "{after:?}");
+}
+
+/// Every 50 ms, a beacon from node 98 (forged, listening) to the node at index `to` alone,
+/// reporting node `holder` holding `claim(t)` at true time t.
+fn forged_report(
+    to: usize,
+    holder: u32,
+    claim: impl Fn(u64) -> (u16, u16),
+) -> impl FnMut(&mut Team) {
     let mut counter = 0;
     move |team: &mut Team| {
         if !team.t.is_multiple_of(50_000) {
             return;
         }
+        let (slot, cycle_slots) = claim(team.t);
         let block = ScheduleBlock {
-            network_time_us: team.nodes[0].network_time(team.t),
+            network_time_us: team.nodes[to].network_time(team.t),
             slot: NO_SLOT,
             cycle_in_use: 0,
             cycle_slots: 0,
             rate_centihertz: 0,
             flags: 0,
             reports: vec![ReceptionReport {
-                node_id: 97,
+                node_id: holder,
                 heard: 255,
                 flags: 0,
-                slot: claim.0,
-                cycle_slots: claim.1,
+                slot,
+                cycle_slots,
             }],
         };
         counter += 1;
         let t = team.t;
-        team.send(t + 100, 0, &beacon(98, counter, &block));
+        team.send(t + 100, to, &beacon(98, counter, &block));
     }
 }
 
@@ -301,7 +358,7 @@ fn a_claim_in_a_cycle_of_one_is_never_a_lasting_overlap() {
         10 * S,
         |_, _| true,
         |_, i, j| i.abs_diff(j) <= radius,
-        forged_report(claim),
+        forged_report(0, 97, |_| claim),
     );
     let after = statuses(&team).remove(0);
     assert_eq!(after.slot_picks, before.slot_picks, "{before:?} {after:?}");
