@@ -34,12 +34,12 @@
 //!   A node holding a slot takes no time from listening peers (they adopt the team's).
 //! - Announced network times beyond [`MAX_NETWORK_TIME_US`] are ignored, so network time
 //!   never saturates and every slot computation stays far from overflow.
-//! - The cycle counts a peer once it announces a slot. Listening peers that started with
-//!   this node add at most [`STAGGERED_LISTENERS_MAX`] slots, and only while they are about
-//!   to pick (newcomers to a running team none); a count announced by slot holders is taken
-//!   only when two of them announce it, and then adds at most [`announced_margin`]. So no
-//!   number of node ids and no single peer's count stretches a running node's cycle beyond
-//!   the slot holders it hears plus that margin.
+//! - The cycle counts a peer once it announces a slot. Listening peers add at most
+//!   [`listening_room`] slots (newcomers to a running team none),
+//!   and only while they are about to pick; a count announced by slot holders is taken only when two of them
+//!   announce it, and then adds at most [`announced_margin`]. So no number of node ids and no
+//!   single peer's count stretches the cycle beyond the slot holders a node hears plus
+//!   those margins.
 //! - No node keeps a slot that overlaps a slot it hears announced, or one its peers report
 //!   for a node two hops away: across hops the shorter cycle of the two grows until they
 //!   part, and where they hold the same number in the longest cycle (no growth parts them)
@@ -54,8 +54,7 @@
 //! - A node that has not listened for at least one cycle holds no slot. Its [`Phase`] is
 //!   `Listening` (no slot, presence beacons only) until its first pick and `Holding` a slot
 //!   from then on; a conflict or a shrunken cycle changes the slot, never the phase.
-//! - A first pick comes after the least listening time and a whole cycle of the slot
-//!   holders heard ([`Tdma::holders_cycle`]), plus the node's
+//! - A first pick comes after the least listening time and a whole cycle, plus the node's
 //!   stagger: its random fraction of a camera period or, if longer, of one minimal slot per
 //!   listening peer heard (at most [`STAGGERED_LISTENERS_MAX`]); a cold start then picks
 //!   about one node per slot ([`Tdma::stagger_wait`]).
@@ -129,6 +128,16 @@ const DRIFT_WINDOW: Duration = Duration::from_secs(5);
 /// time (a mixed `radio_link` setting, a peer pushing time) then runs at.
 pub(crate) const DRIFT_WARN_PPM: i64 = 500;
 
+/// Slots the cycle keeps beyond the slot holders a node hears (`held` of them, this node
+/// included) for listening peers about to pick that started with this node: a cold start of
+/// many nodes then picks without conflicts, and node ids that never pick add this much at
+/// most. Newcomers to a running team get no room: one that finds the cycle full counts
+/// itself and sees one slot more than the holders, picks that one, and its claim makes
+/// everyone count it; so node ids that never pick, a key holder's made-up ones, cost nothing.
+pub(crate) fn listening_room(held: u16) -> u16 {
+    (held / 4).max(8)
+}
+
 /// How many slots beyond its own count a node takes from the counts slot holders announce
 /// (they may hear a holder or two this node does not).
 pub(crate) fn announced_margin(counted: u16) -> u16 {
@@ -139,10 +148,8 @@ pub(crate) fn announced_margin(counted: u16) -> u16 {
 /// or within this long after it) is about to pick for this long after it was first heard, or
 /// two cycles if longer; one that listens on is not counted in the cycle. At a cold start of
 /// many nodes, presence beacons collide and whole cycles must be heard, so picks come late.
-/// A listening peer first heard later is a newcomer to a running team and not counted at all:
-/// one that finds the cycle full counts itself and sees one slot more than the holders,
-/// picks that one, and its claim makes everyone count it; so node ids that never pick, a
-/// key holder's made-up ones, cost a running team nothing.
+/// A listening peer first heard later is a newcomer to a running team and not counted at all
+/// (see [`listening_room`]).
 const LISTENING_COUNTS_FOR: Duration = Duration::from_secs(1);
 
 /// The most listening peers a cold start's first picks are spread for
@@ -348,7 +355,7 @@ pub(crate) struct Tdma {
     /// microseconds of one camera period ([`Tdma::stagger_wait`]).
     stagger_us: u64,
     /// When this node first picked a slot: listening peers first heard well after it are
-    /// newcomers ([`LISTENING_COUNTS_FOR`]).
+    /// newcomers ([`listening_room`]).
     first_pick: Option<Instant>,
     /// Local time of the latest publish: the camera's phase, for picking slots.
     last_publish: Option<Instant>,
@@ -675,11 +682,10 @@ impl Tdma {
     }
 
     /// Every live peer announcing a slot and us, plus the listening peers about to pick, at
-    /// most [`STAGGERED_LISTENERS_MAX`] of them (newcomers to a running team are not: node
-    /// ids which never hold a slot cannot stretch a running team's cycle); not yet raised to
-    /// S.
+    /// most [`listening_room`] of them (so that node ids which never hold a slot cannot
+    /// stretch the cycle); not yet raised to S.
     fn needed_slots(&self, now: Instant) -> u16 {
-        let about_to_pick = self.about_to_pick(now);
+        let about_to_pick = self.about_to_pick();
         let newcomer = |p: &PeerSchedule| {
             self.first_pick
                 .is_some_and(|at| p.first_heard > at + LISTENING_COUNTS_FOR)
@@ -696,15 +702,12 @@ impl Tdma {
         // made-up reports stretch the cycle by that much at most).
         let beyond = self.two_hop_claims(now).count().min(2 * usize::from(held));
         let held = held.saturating_add(beyond as u16);
-        held.saturating_add(listening.min(STAGGERED_LISTENERS_MAX))
+        held.saturating_add(listening.min(listening_room(held)))
     }
 
-    /// How long after it is first heard a listening peer counts as about to pick:
-    /// [`LISTENING_COUNTS_FOR`] or two cycles if longer, and the spread of a cold start's
-    /// first picks ([`Tdma::stagger_spread_us`]), over which the last of them picks.
-    fn about_to_pick(&self, now: Instant) -> Duration {
+    /// How long after it is first heard a listening peer counts as about to pick.
+    fn about_to_pick(&self) -> Duration {
         LISTENING_COUNTS_FOR.max(Duration::from_micros(2 * self.last_cycle_us))
-            + Duration::from_micros(self.stagger_spread_us(now))
     }
 
     /// The next time something the wake-up depends on changes with no datagram heard:
@@ -713,7 +716,7 @@ impl Tdma {
     /// Later than `now` (a live peer's lapse always is), or `None`. One pass over the
     /// peers: this runs for every schedule block heard.
     fn next_change(&self, now: Instant) -> Option<Instant> {
-        let about_to_pick = self.about_to_pick(now);
+        let about_to_pick = self.about_to_pick();
         let peers = self
             .peers
             .values()
@@ -1072,7 +1075,7 @@ impl Tdma {
     }
 
     /// Ends listening with a first pick once its time is up: the least listening time and
-    /// one whole cycle of the slot holders heard ([`Tdma::holders_cycle`]), then the stagger ([`Tdma::stagger_wait`]);
+    /// one whole cycle of what has been heard, then the stagger ([`Tdma::stagger_wait`]);
     /// else listens on until then.
     fn finish_listening(&mut self, now: Instant) {
         let Phase::Listening {
@@ -1086,8 +1089,8 @@ impl Tdma {
         if until > now {
             return;
         }
-        let needed =
-            started + self.listen_min.max(self.holders_cycle(now)) + self.stagger_wait(now);
+        let cycle = Duration::from_micros(self.cycle(now).us());
+        let needed = started + self.listen_min.max(cycle) + self.stagger_wait(now);
         if needed > now {
             self.phase = Phase::Listening {
                 started,
@@ -1099,22 +1102,6 @@ impl Tdma {
         }
     }
 
-    /// A whole cycle of the slot holders heard, in which each announces its claim once: the
-    /// longest cycle a live holder announces using, at most our own (which counts the
-    /// holders we hear, so one holder's announcement cannot make us listen longer); zero
-    /// with none. Not our own cycle alone: at a cold start that counts the listeners about
-    /// to pick, which announce nothing before they pick.
-    fn holders_cycle(&self, now: Instant) -> Duration {
-        let longest = self
-            .peers
-            .values()
-            .filter(|p| p.slot != NO_SLOT && self.live(p, now))
-            .map(|p| self.cycle_us(p.cycle_in_use))
-            .max()
-            .unwrap_or(0);
-        Duration::from_micros(longest.min(self.cycle(now).us()))
-    }
-
     /// The stagger: how long after its least listening time and a whole cycle this node
     /// picks. Its random fraction of a camera period or, at a crowded cold start, of one
     /// minimal slot (sized for the largest parity) per listening peer heard, at most
@@ -1122,23 +1109,16 @@ impl Tdma {
     /// before the next pick, so the cycle grows with the holders instead of everyone picking
     /// at once from a view of almost nobody.
     fn stagger_wait(&self, now: Instant) -> Duration {
-        let spread = self.stagger_spread_us(now);
-        let wait =
-            u128::from(self.stagger_us) * u128::from(spread) / u128::from(self.period_us.max(1));
-        Duration::from_micros(u64::try_from(wait).unwrap_or(u64::MAX))
-    }
-
-    /// The span over which a cold start's first picks are spread, microseconds: one camera
-    /// period, or one minimal slot per live listening peer if longer (at most
-    /// [`STAGGERED_LISTENERS_MAX`] of them).
-    fn stagger_spread_us(&self, now: Instant) -> u64 {
         let listening = self
             .peers
             .values()
             .filter(|p| p.slot == NO_SLOT && self.live(p, now))
             .count()
             .min(usize::from(STAGGERED_LISTENERS_MAX)) as u64;
-        self.period_us.max(listening * self.largest().min_slot_us)
+        let spread = self.period_us.max(listening * self.largest().min_slot_us);
+        let wait =
+            u128::from(self.stagger_us) * u128::from(spread) / u128::from(self.period_us.max(1));
+        Duration::from_micros(u64::try_from(wait).unwrap_or(u64::MAX))
     }
 
     /// Recomputes when `handle_timeout` is next needed: the end of listening, the next own
@@ -1159,7 +1139,7 @@ impl Tdma {
         };
         let mut cycle = self.cycle(now);
         if cycle.us() != self.last_cycle_us {
-            // Listening peers count for two cycles of ours and more (`about_to_pick`): with the new
+            // Listening peers count for two cycles of ours (`about_to_pick`): with the new
             // length the cycle may differ, and the polls until the next refresh compute it
             // with the new length, so the wake-up must too (`before_wakeup`).
             self.last_cycle_us = cycle.us();
