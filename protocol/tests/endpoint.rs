@@ -8,7 +8,7 @@ use covis_protocol::auth::write_datagram;
 use covis_protocol::wire::{Header, Kind, ScheduleBlock, HEADER_LEN};
 use covis_protocol::{
     message, Auth, ConfigError, DropReason, Embedding, EndpointConfig, Event, Instant, NodeId,
-    ReassemblyLimits,
+    ReassemblyLimits, SchedulerKind, MAX_PARITY, MIN_DATAGRAM_PAYLOAD,
 };
 
 fn drops(ep: &covis_protocol::Endpoint, reason: DropReason) -> u64 {
@@ -605,6 +605,32 @@ fn redundant_parity_after_completion_is_counted_not_delivered_twice() {
     deliver(&mut rx, at(0), &d);
     assert_eq!(received(&mut rx).len(), 1);
     assert_eq!(drops(&rx, DropReason::Redundant), 2);
+}
+
+#[test]
+fn the_smallest_datagram_payload_carries_the_largest_embedding_at_every_parity() {
+    // MIN_DATAGRAM_PAYLOAD is the floor covisd and the tools accept: at it, the largest
+    // embedding must still fit a message's fragments with the most parity and the largest
+    // schedule block, whatever the scheduler.
+    for scheduler in [
+        SchedulerKind::Tdma,
+        SchedulerKind::Limeric,
+        SchedulerKind::Naive,
+    ] {
+        for parity_fragments in 0..=MAX_PARITY {
+            let config = EndpointConfig {
+                max_datagram_payload: MIN_DATAGRAM_PAYLOAD,
+                parity_fragments,
+                scheduler,
+                ..EndpointConfig::default()
+            };
+            assert_eq!(
+                config.validate(),
+                Ok(()),
+                "{scheduler:?} m = {parity_fragments}"
+            );
+        }
+    }
 }
 
 #[test]
