@@ -11,7 +11,8 @@
 //! Receiving: after reads that returned datagrams and emptied the socket it is left out of
 //! the wait for `receive_coalesce_us`, so the datagrams that arrive meanwhile (on a radio
 //! one every few hundred microseconds, each otherwise a wake-up of its own) are read
-//! together by the next read (never while more is waiting than one pass reads). Every iteration still reads the socket before it runs a deadline or sends, so the
+//! together by the next read (never while more is waiting than one pass reads). Every
+//! iteration still reads the socket before it runs a deadline or sends, so the
 //! schedule decides on everything that has arrived. Each datagram is handed to the
 //! endpoint at the kernel's reception time (`SO_TIMESTAMPNS`), never earlier than a time
 //! already handed to it (the endpoint's times never go back), so the wait moves no time
@@ -301,10 +302,12 @@ impl Net {
         // A quiet socket is read well before the spin too, so that handling what piled up
         // ends before the deadline rather than in its place.
         let read_by = spin_from.saturating_sub(spin_ns.max(QUIET_READ_LEAD_NS));
-        let until = match quiet {
-            true if now_ns < read_by => read_by.min(self.quiet_until_ns),
-            true => spin_from.min(self.quiet_until_ns),
-            false => spin_from,
+        let until = if !quiet {
+            spin_from
+        } else if now_ns < read_by {
+            read_by.min(self.quiet_until_ns)
+        } else {
+            spin_from.min(self.quiet_until_ns)
         };
         if until <= now_ns {
             return true;
@@ -363,9 +366,10 @@ impl Net {
         // Quiet only once the socket is empty: traffic heavier than one pass reads would
         // overflow the buffer of a quiet socket.
         if read_any {
-            self.quiet_until_ns = match emptied {
-                true => batch.read_ns() + self.receive_path.coalesce_us * 1000,
-                false => 0,
+            self.quiet_until_ns = if emptied {
+                batch.read_ns() + self.receive_path.coalesce_us * 1000
+            } else {
+                0
             };
         }
         self.receive_path.buffer_overflows = u64::from(batch.kernel_drops());

@@ -322,8 +322,6 @@ fn datagrams_a_full_receive_buffer_drops_are_counted() {
 fn hostile_bytes_are_counted_and_the_daemon_keeps_serving() {
     let _serial = serial();
     let (dir, key) = keyed_dir("hostile", 7);
-    // A broadcast daemon on the loopback interface: lo has no broadcast address, so it
-    // sends to 127.0.0.1 and hears only itself, and whatever the test throws at it.
     let port = free_udp_port();
     let d = Daemon::start(&dir, "h", &lo_config(port, &key, ""));
     let s = UdpSocket::bind("127.0.0.1:0").unwrap();
