@@ -7,10 +7,11 @@
 mod common;
 
 use core::time::Duration;
+use std::collections::BTreeSet;
 
 use common::team::{beacon, tdma, Team};
 use covis_protocol::wire::{ReceptionReport, ScheduleBlock, NO_SLOT};
-use covis_protocol::{DropReason, EndpointConfig, TdmaConfig};
+use covis_protocol::{DropReason, EndpointConfig, SchedulerState, TdmaConfig};
 
 /// The attacker's node id; it announces a slot beyond every cycle (it holds one, so its
 /// fields are taken in, and it collides with no one).
@@ -403,4 +404,154 @@ fn reports_on_slot_numbers_past_the_largest_cycle_are_not_taken_in() {
             assert!(recent[i] > 0, "slot {slot}, node {i} stopped: {recent:?}");
         }
     }
+}
+
+/// Made-up listening ids a key holder announces: `FAKE_LISTENERS` of them, a presence beacon
+/// (no slot) from each every 100 ms.
+const FAKE_LISTENERS: u32 = 100;
+
+/// Broadcasts the made-up listeners' presence beacons when it is their time.
+fn fake_presence(team: &mut Team, counter: &mut u64) {
+    if team.t.is_multiple_of(100_000) {
+        *counter += 1;
+        let now = team.nodes[0].network_time(team.t);
+        for id in 1000..1000 + FAKE_LISTENERS {
+            team.broadcast(team.t + 100, &beacon(id, *counter, &block(now, NO_SLOT, 5)));
+        }
+    }
+}
+
+/// What a team of `n` did under made-up listeners: each node's cycle once a millisecond
+/// (true time in us, cycle slots), and when it first held a slot.
+struct ListenerTrace {
+    cycles: Vec<Vec<(u64, u16)>>,
+    first_pick: Vec<Option<u64>>,
+    /// The minimal slot, microseconds (the slot length of a cycle longer than S).
+    min_slot_us: u64,
+}
+
+fn trace_listeners(team: &mut Team, until: u64, each_ms: impl Fn(&mut Team)) -> ListenerTrace {
+    let n = team.nodes.len();
+    let mut trace = ListenerTrace {
+        cycles: vec![Vec::new(); n],
+        first_pick: vec![None; n],
+        min_slot_us: 0,
+    };
+    let mut counter = 0;
+    team.run(until, all, linked, |team| {
+        fake_presence(team, &mut counter);
+        each_ms(team);
+        for (i, node) in team.nodes.iter().enumerate() {
+            let st = node.ep.scheduler_status(node.local(team.t));
+            if st.state == SchedulerState::Active {
+                trace.first_pick[i].get_or_insert(team.t);
+                trace.cycles[i].push((team.t, st.cycle_slots));
+                if st.cycle_slots > 5 {
+                    trace.min_slot_us = st.slot_us;
+                }
+            }
+        }
+    });
+    trace
+}
+
+/// Asserts that every member of `team` holds a slot of its own.
+fn assert_own_slots(team: &Team) {
+    let t = team.t;
+    let slots: BTreeSet<_> = team
+        .nodes
+        .iter()
+        .map(|node| node.ep.scheduler_status(node.local(t)).slot)
+        .collect();
+    assert_eq!(slots.len(), team.nodes.len(), "{slots:?}");
+}
+
+impl ListenerTrace {
+    /// The longest cycle node `i` used at or after `from`.
+    fn longest_from(&self, i: usize, from: u64) -> u16 {
+        let cycles = self.cycles[i].iter().filter(|&&(t, _)| t >= from);
+        cycles.map(|&(_, c)| c).max().unwrap_or(0)
+    }
+
+    /// The shortest cycle node `i` used at or after `from`.
+    fn shortest_from(&self, i: usize, from: u64) -> u16 {
+        let cycles = self.cycles[i].iter().filter(|&&(t, _)| t >= from);
+        cycles.map(|&(_, c)| c).min().unwrap_or(u16::MAX)
+    }
+}
+
+#[test]
+fn made_up_listeners_at_a_cold_start_stretch_it_for_a_bounded_time() {
+    // Eight robots start together beside 100 made-up listening ids (presence beacons, never
+    // a slot) from a key holder. A cold start counts the listeners that started with it, so
+    // the fakes lengthen the robots' cycles and first picks, but only within the bounds of
+    // docs/scheduling.md: a first pick within the least listening time, a cycle of the
+    // holders and a stagger over one minimal slot per peer heard (108 slots in all); a cycle
+    // of at most the holders plus the fakes; and listeners that never pick stop counting
+    // once LISTENING_COUNTS_FOR and two such spreads are over, however long they beacon on.
+    let n = 8;
+    let mut team = Team::new(n, 31, |_| tdma());
+    team.boot_together(|_| tdma());
+    let trace = trace_listeners(&mut team, 8 * S, |_| {});
+    let peers = u64::from(FAKE_LISTENERS) + n as u64;
+    let spread = peers * trace.min_slot_us;
+    eprintln!(
+        "cold start beside {FAKE_LISTENERS} made-up listeners: first picks {:?} us, spread {spread} us",
+        trace.first_pick
+    );
+    for i in 0..n {
+        let first = trace.first_pick[i].expect("every robot picks");
+        assert!(
+            first <= 100_000 + 2 * spread + 100_000,
+            "node {i}: {first} us"
+        );
+        let longest = trace.longest_from(i, 0);
+        assert!(u64::from(longest) <= peers + 2, "node {i}: cycle {longest}");
+        // The fakes were first heard within 0.1 s; they beacon on to the end.
+        let settled = S + 2 * spread + 300_000;
+        assert_eq!(
+            trace.longest_from(i, settled),
+            n as u16,
+            "node {i} from {settled} us"
+        );
+        assert_eq!(
+            trace.shortest_from(i, settled),
+            n as u16,
+            "node {i} from {settled} us"
+        );
+    }
+    assert_own_slots(&team);
+}
+
+#[test]
+fn made_up_listeners_stretch_a_restarting_robots_cycle_by_its_room_at_most() {
+    // A team of eight has held its slots for seconds when 100 made-up listening ids start
+    // beaconing (at 2 s: newcomers, which the team does not count) and one robot restarts (at
+    // 3 s). The restarting robot hears slot holders at once: it joined a running team, so it
+    // counts at most listening_room (8) listeners, for a second and two camera periods, not
+    // every made-up id that it heard before its first pick (which stretched its cycle to
+    // 248 slots for about 7 s beside the team's 8 in a review's probe of a change, since
+    // reverted, that counted them all).
+    let n = 8;
+    let mut team = Team::new(n, 32, |_| tdma());
+    team.run(2 * S, all, linked, |_| {});
+    let trace = trace_listeners(&mut team, 7 * S, |team| {
+        if team.t == 3 * S {
+            team.restart(n - 1, tdma());
+        }
+    });
+    for i in 0..n - 1 {
+        assert_eq!(
+            trace.longest_from(i, 0),
+            n as u16,
+            "node {i}: newcomers add no room"
+        );
+    }
+    let restarted = n - 1;
+    let longest = trace.longest_from(restarted, 3 * S);
+    eprintln!("restarting beside {FAKE_LISTENERS} made-up listeners: cycle up to {longest}");
+    assert!(longest <= 2 * n as u16 + 1, "cycle {longest}");
+    let settled = 3 * S + S + 2 * 66_667 + 500_000;
+    assert_eq!(trace.longest_from(restarted, settled), n as u16);
+    assert_own_slots(&team);
 }

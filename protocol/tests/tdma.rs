@@ -310,6 +310,50 @@ fn a_cold_start_after_listening_gives_every_node_its_own_slot() {
 }
 
 #[test]
+fn a_cold_start_counts_every_listener_that_started_with_it() {
+    // 48 nodes that listen together and pick over the stagger's spread (48 minimal slots,
+    // about 0.6 s): each node's cycle has room for all 48 at its first pick, and keeps it
+    // until the last has picked, so no pick crowds a cycle sized for the holders so far.
+    // (With room for a quarter of the holders heard, at least 8, the first pickers counted
+    // themselves, the holders before them and 8 more: cycles of 9 to 20.)
+    let n = 48;
+    let mut team = Team::new(n, 5, |_| tdma());
+    team.boot_together(|_| tdma());
+    let mut at_pick: Vec<Option<u16>> = vec![None; n];
+    let mut least_until_all_picked = u16::MAX;
+    team.run(
+        2_000_000,
+        |_, _| true,
+        |_, _, _| true,
+        |team| {
+            let status: Vec<_> = team
+                .nodes
+                .iter()
+                .map(|node| node.ep.scheduler_status(node.local(team.t)))
+                .collect();
+            let all_picked = at_pick.iter().all(Option::is_some);
+            for (i, st) in status.iter().enumerate() {
+                if st.state == SchedulerState::Active {
+                    at_pick[i].get_or_insert(st.cycle_slots);
+                    if !all_picked {
+                        least_until_all_picked = least_until_all_picked.min(st.cycle_slots);
+                    }
+                }
+            }
+        },
+    );
+    let at_pick: Vec<u16> = at_pick.into_iter().map(|c| c.expect("picks")).collect();
+    assert!(at_pick.iter().all(|&c| c >= n as u16), "{at_pick:?}");
+    assert!(
+        least_until_all_picked >= n as u16,
+        "{least_until_all_picked}"
+    );
+    let s = slots(&team.nodes, 2_000_000, 0..n);
+    let unique: BTreeSet<_> = s.iter().flatten().collect();
+    assert_eq!(unique.len(), n, "{s:?}");
+}
+
+#[test]
 fn a_node_hearing_many_listeners_spreads_its_first_pick_over_a_slot_each() {
     // A node that hears 100 listening peers (a presence beacon from each every camera
     // period) at its cold start picks at its own random fraction of 100 minimal slots

@@ -34,12 +34,15 @@
 //!   A node holding a slot takes no time from listening peers (they adopt the team's).
 //! - Announced network times beyond [`MAX_NETWORK_TIME_US`] are ignored, so network time
 //!   never saturates and every slot computation stays far from overflow.
-//! - The cycle counts a peer once it announces a slot. Listening peers add at most
-//!   [`listening_room`] slots (newcomers to a running team none),
-//!   and only while they are about to pick; a count announced by slot holders is taken only when two of them
-//!   announce it, and then adds at most [`announced_margin`]. So no number of node ids and no
-//!   single peer's count stretches the cycle beyond the slot holders a node hears plus
-//!   those margins.
+//! - The cycle counts a peer once it announces a slot. Listening peers that started with
+//!   this node add slots only while they are about to pick ([`Tdma::about_to_pick`], at
+//!   most [`LISTENING_COUNTS_FOR`] and two spreads of [`STAGGERED_LISTENERS_MAX`] minimal
+//!   slots after they were first heard): at a cold start at most
+//!   [`STAGGERED_LISTENERS_MAX`], for a node that joined a running team at most
+//!   [`listening_room`], and newcomers to a running team none. A count announced by slot
+//!   holders is taken only when two of them announce it, and then adds at most
+//!   [`announced_margin`]. So no number of node ids and no single peer's count stretches a
+//!   running node's cycle beyond the slot holders it hears plus those margins.
 //! - No node keeps a slot that overlaps a slot it hears announced, or one its peers report
 //!   for a node two hops away: across hops the shorter cycle of the two grows until they
 //!   part, and where they hold the same number in the longest cycle (no growth parts them)
@@ -54,10 +57,11 @@
 //! - A node that has not listened for at least one cycle holds no slot. Its [`Phase`] is
 //!   `Listening` (no slot, presence beacons only) until its first pick and `Holding` a slot
 //!   from then on; a conflict or a shrunken cycle changes the slot, never the phase.
-//! - A first pick comes after the least listening time and a whole cycle, plus the node's
-//!   stagger: its random fraction of a camera period or, if longer, of one minimal slot per
-//!   listening peer heard (at most [`STAGGERED_LISTENERS_MAX`]); a cold start then picks
-//!   about one node per slot ([`Tdma::stagger_wait`]).
+//! - A first pick comes after the least listening time and a whole cycle of the slot
+//!   holders heard ([`Tdma::holders_cycle`]), plus the node's stagger: its random fraction
+//!   of a camera period or, if longer, of one minimal slot per listening peer heard (at
+//!   most [`STAGGERED_LISTENERS_MAX`]); a cold start then picks about one node per slot
+//!   ([`Tdma::stagger_wait`]).
 
 mod parity;
 mod two_hop;
@@ -128,12 +132,14 @@ const DRIFT_WINDOW: Duration = Duration::from_secs(5);
 /// time (a mixed `radio_link` setting, a peer pushing time) then runs at.
 pub(crate) const DRIFT_WARN_PPM: i64 = 500;
 
-/// Slots the cycle keeps beyond the slot holders a node hears (`held` of them, this node
-/// included) for listening peers about to pick that started with this node: a cold start of
-/// many nodes then picks without conflicts, and node ids that never pick add this much at
-/// most. Newcomers to a running team get no room: one that finds the cycle full counts
-/// itself and sees one slot more than the holders, picks that one, and its claim makes
-/// everyone count it; so node ids that never pick, a key holder's made-up ones, cost nothing.
+/// Slots the cycle of a node that joined a running team ([`Tdma::joined_running_team`])
+/// keeps beyond the slot holders it hears (`held` of them, this node included) for
+/// listening peers about to pick that started with it: a few robots started together
+/// beside a team then pick without conflicts, and node ids that never pick add this much at
+/// most to such a node's cycle. Newcomers to a running team get no room: one that finds the
+/// cycle full counts itself and sees one slot more than the holders, picks that one, and its
+/// claim makes everyone count it; so node ids that never pick, a key holder's made-up ones,
+/// cost a running team nothing.
 pub(crate) fn listening_room(held: u16) -> u16 {
     (held / 4).max(8)
 }
@@ -145,16 +151,18 @@ pub(crate) fn announced_margin(counted: u16) -> u16 {
 }
 
 /// A listening peer that started with this node (first heard before this node's first pick,
-/// or within this long after it) is about to pick for this long after it was first heard, or
-/// two cycles if longer; one that listens on is not counted in the cycle. At a cold start of
-/// many nodes, presence beacons collide and whole cycles must be heard, so picks come late.
-/// A listening peer first heard later is a newcomer to a running team and not counted at all
-/// (see [`listening_room`]).
+/// or within this long after it) is about to pick for this long after it was first heard
+/// and two spreads of the first picks ([`Tdma::about_to_pick`]); one that listens on is not
+/// counted in the cycle. At a cold start of many nodes, presence beacons collide and whole
+/// cycles must be heard, so picks come late. A listening peer first heard later is a
+/// newcomer to a running team and not counted at all (see [`listening_room`]).
 const LISTENING_COUNTS_FOR: Duration = Duration::from_secs(1);
 
-/// The most listening peers a cold start's first picks are spread for
-/// ([`Tdma::stagger_wait`]): made-up node ids delay a first pick by at most this many
-/// minimal slots (3 s at 6 Mbit/s).
+/// The most listening peers a cold start counts in its cycle, and the most peers its first
+/// picks are spread for ([`Tdma::stagger_wait`], [`Tdma::about_to_pick`]): made-up node ids
+/// stretch a cold start's cycle by at most this many slots, delay a first pick's stagger by
+/// at most this many minimal slots (3 s at 6 Mbit/s), and count for at most
+/// [`LISTENING_COUNTS_FOR`] and twice that.
 const STAGGERED_LISTENERS_MAX: u16 = 256;
 
 /// Cycles a node in a cycle of `cycle_slots` slots takes to name every peer in its
@@ -355,8 +363,13 @@ pub(crate) struct Tdma {
     /// microseconds of one camera period ([`Tdma::stagger_wait`]).
     stagger_us: u64,
     /// When this node first picked a slot: listening peers first heard well after it are
-    /// newcomers ([`listening_room`]).
+    /// newcomers ([`LISTENING_COUNTS_FOR`]).
     first_pick: Option<Instant>,
+    /// Whether this node heard a slot holder before its least listening time was over: it
+    /// joined a running team (a restart, or a robot added later), and so counts at most
+    /// [`listening_room`] listeners, where the team's holders count none of them (they are
+    /// newcomers to them). At a cold start nobody holds a slot that early.
+    joined_running_team: bool,
     /// Local time of the latest publish: the camera's phase, for picking slots.
     last_publish: Option<Instant>,
     /// When `handle_timeout` is next needed: never later than the next own slot instance
@@ -465,6 +478,7 @@ impl Register for Tdma {
             listen_min: setup.tdma.listen,
             stagger_us: stagger,
             first_pick: None,
+            joined_running_team: false,
             last_publish: None,
             wakeup: Some(presence_at.min(listen)),
             offset_us: 0,
@@ -681,20 +695,19 @@ impl Tdma {
         Duration::from_micros((RAISE_AFTER_CYCLES + 2 * rotation) * cycle.us())
     }
 
-    /// Every live peer announcing a slot and us, plus the listening peers about to pick, at
-    /// most [`listening_room`] of them (so that node ids which never hold a slot cannot
-    /// stretch the cycle); not yet raised to S.
+    /// Every live peer announcing a slot and us, plus the listening peers about to pick that
+    /// started with us, at most [`STAGGERED_LISTENERS_MAX`] of them at a cold start and
+    /// [`listening_room`] once this node has joined a running team (so that node ids which
+    /// never hold a slot cannot stretch a running team's cycle); not yet raised to S.
     fn needed_slots(&self, now: Instant) -> u16 {
-        let about_to_pick = self.about_to_pick();
-        let newcomer = |p: &PeerSchedule| {
-            self.first_pick
-                .is_some_and(|at| p.first_heard > at + LISTENING_COUNTS_FOR)
-        };
+        let about_to_pick = self.about_to_pick(now);
         let (mut held, mut listening) = (1u16, 0u16);
         for p in self.peers.values().filter(|p| self.live(p, now)) {
             if p.slot != NO_SLOT {
                 held = held.saturating_add(1);
-            } else if now.saturating_duration_since(p.first_heard) < about_to_pick && !newcomer(p) {
+            } else if now.saturating_duration_since(p.first_heard) < about_to_pick
+                && self.started_with_us(p)
+            {
                 listening = listening.saturating_add(1);
             }
         }
@@ -702,12 +715,43 @@ impl Tdma {
         // made-up reports stretch the cycle by that much at most).
         let beyond = self.two_hop_claims(now).count().min(2 * usize::from(held));
         let held = held.saturating_add(beyond as u16);
-        held.saturating_add(listening.min(listening_room(held)))
+        let room = if self.joined_running_team {
+            listening_room(held)
+        } else {
+            STAGGERED_LISTENERS_MAX
+        };
+        held.saturating_add(listening.min(room))
     }
 
-    /// How long after it is first heard a listening peer counts as about to pick.
-    fn about_to_pick(&self) -> Duration {
-        LISTENING_COUNTS_FOR.max(Duration::from_micros(2 * self.last_cycle_us))
+    /// Whether peer `p` started with this node: first heard before our first pick or within
+    /// [`LISTENING_COUNTS_FOR`] after it. Any other is a newcomer to a running team.
+    fn started_with_us(&self, p: &PeerSchedule) -> bool {
+        self.first_pick
+            .is_none_or(|at| p.first_heard <= at + LISTENING_COUNTS_FOR)
+    }
+
+    /// How long after it is first heard a listening peer that started with us counts as
+    /// about to pick: [`LISTENING_COUNTS_FOR`] and twice the spread of a cold start's first
+    /// picks: one camera period, or one minimal slot per live peer that started with us if
+    /// longer (at most [`STAGGERED_LISTENERS_MAX`]), over which such a peer listens for a
+    /// whole cycle of the holders and then its stagger. The same for a listening and a
+    /// holding node of one cold start (the peers that started with them); not longer when
+    /// the cycle grows; and never longer than [`LISTENING_COUNTS_FOR`] plus two spreads of
+    /// [`STAGGERED_LISTENERS_MAX`] minimal slots (7 s at 6 Mbit/s), whatever the listeners
+    /// send. A node that joined a running team counts its few co-joiners for
+    /// [`LISTENING_COUNTS_FOR`] and two camera periods.
+    fn about_to_pick(&self, now: Instant) -> Duration {
+        let cohort = if self.joined_running_team {
+            0
+        } else {
+            self.peers
+                .values()
+                .filter(|p| self.live(p, now) && self.started_with_us(p))
+                .count()
+                .min(usize::from(STAGGERED_LISTENERS_MAX)) as u64
+        };
+        let spread = self.period_us.max(cohort * self.largest().min_slot_us);
+        LISTENING_COUNTS_FOR + Duration::from_micros(2 * spread)
     }
 
     /// The next time something the wake-up depends on changes with no datagram heard:
@@ -716,7 +760,7 @@ impl Tdma {
     /// Later than `now` (a live peer's lapse always is), or `None`. One pass over the
     /// peers: this runs for every schedule block heard.
     fn next_change(&self, now: Instant) -> Option<Instant> {
-        let about_to_pick = self.about_to_pick();
+        let about_to_pick = self.about_to_pick(now);
         let peers = self
             .peers
             .values()
@@ -1075,8 +1119,8 @@ impl Tdma {
     }
 
     /// Ends listening with a first pick once its time is up: the least listening time and
-    /// one whole cycle of what has been heard, then the stagger ([`Tdma::stagger_wait`]);
-    /// else listens on until then.
+    /// one whole cycle of the slot holders heard ([`Tdma::holders_cycle`]), then the stagger
+    /// ([`Tdma::stagger_wait`]); else listens on until then.
     fn finish_listening(&mut self, now: Instant) {
         let Phase::Listening {
             started,
@@ -1089,8 +1133,8 @@ impl Tdma {
         if until > now {
             return;
         }
-        let cycle = Duration::from_micros(self.cycle(now).us());
-        let needed = started + self.listen_min.max(cycle) + self.stagger_wait(now);
+        let needed =
+            started + self.listen_min.max(self.holders_cycle(now)) + self.stagger_wait(now);
         if needed > now {
             self.phase = Phase::Listening {
                 started,
@@ -1100,6 +1144,23 @@ impl Tdma {
         } else {
             self.pick_slot(now);
         }
+    }
+
+    /// A whole cycle of the slot holders heard, in which each announces its claim once: the
+    /// longest cycle a live holder announces using, at most our own (which counts the
+    /// holders we hear, so one holder's announcement cannot make us listen longer); zero
+    /// with none. Not our own cycle alone: at a cold start that counts the listeners about
+    /// to pick, which announce nothing before they pick, and the first pickers would wait
+    /// a cycle of listeners for nothing.
+    fn holders_cycle(&self, now: Instant) -> Duration {
+        let longest = self
+            .peers
+            .values()
+            .filter(|p| p.slot != NO_SLOT && self.live(p, now))
+            .map(|p| self.cycle_us(p.cycle_in_use))
+            .max()
+            .unwrap_or(0);
+        Duration::from_micros(longest.min(self.cycle(now).us()))
     }
 
     /// The stagger: how long after its least listening time and a whole cycle this node
@@ -1137,14 +1198,8 @@ impl Tdma {
             }
             Phase::Holding(h) => h.repick_at,
         };
-        let mut cycle = self.cycle(now);
-        if cycle.us() != self.last_cycle_us {
-            // Listening peers count for two cycles of ours (`about_to_pick`): with the new
-            // length the cycle may differ, and the polls until the next refresh compute it
-            // with the new length, so the wake-up must too (`before_wakeup`).
-            self.last_cycle_us = cycle.us();
-            cycle = self.cycle(now);
-        }
+        let cycle = self.cycle(now);
+        self.last_cycle_us = cycle.us();
         if self.beyond(now, cycle) {
             // The cycle shrank under our slot without a lapse to wake us (reports of nodes
             // two hops away ran out, or the geometry changed): that slot never comes round,
@@ -1646,6 +1701,10 @@ impl Scheduler for Tdma {
         let was_two_hops = self.two_hop.remove(peer);
         if let Some(block) = schedule {
             self.use_schedule(now, peer, header, len, block);
+            if let Phase::Listening { started, .. } = self.phase {
+                let holds = self.peers.get(&peer).is_some_and(|p| p.slot != NO_SLOT);
+                self.joined_running_team |= holds && now < started + self.listen_min;
+            }
         } else if unchanged && !was_two_hops {
             // A live peer's datagram without a schedule block (five in six of a message's)
             // changes nothing the wake-up is computed from but that peer's lapse, which

@@ -95,15 +95,22 @@ impl Team {
     /// [`Team::new`] are created at local time 0, long before their clocks' origins, and
     /// pick at their first timeout).
     pub fn boot_together(&mut self, config: impl Fn(usize) -> EndpointConfig) {
-        for (i, node) in self.nodes.iter_mut().enumerate() {
-            let identity = Identity {
-                node_id: NodeId(i as u32 + 1),
-                boot_epoch: self.rng.next_u64(),
-                auth: key(TEAM_KEY),
-            };
-            let (now, seed) = (node.local(self.t), self.rng.next_u64());
-            node.ep = Endpoint::new(config(i), identity, seed, now).expect("valid config");
+        for i in 0..self.nodes.len() {
+            self.restart(i, config(i));
         }
+    }
+
+    /// Restarts member `i` at the current true time with `config`: a new endpoint (a new
+    /// boot epoch) created at its local time now, which listens before it picks.
+    pub fn restart(&mut self, i: usize, config: EndpointConfig) {
+        let identity = Identity {
+            node_id: NodeId(i as u32 + 1),
+            boot_epoch: self.rng.next_u64(),
+            auth: key(TEAM_KEY),
+        };
+        let node = &mut self.nodes[i];
+        let (now, seed) = (node.local(self.t), self.rng.next_u64());
+        node.ep = Endpoint::new(config, identity, seed, now).expect("valid config");
     }
 
     /// Delivers `datagram` to every active node at true time `at`.
