@@ -423,7 +423,7 @@ pub struct ReceivePath {
     pub read_time_stamped: u64,
     /// Datagrams the kernel dropped before the daemon could read them, nearly always for a
     /// full receive buffer (`socket.recv_buffer`), as of the latest datagram read
-    /// (`SO_RXQ_OVFL`).
+    /// (`SO_RXQ_OVFL`; never decreasing, across the kernel counter's 32-bit wrap).
     #[serde(default)]
     pub buffer_overflows: u64,
 }

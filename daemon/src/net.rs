@@ -372,7 +372,7 @@ impl Net {
                 0
             };
         }
-        self.receive_path.buffer_overflows = u64::from(batch.kernel_drops());
+        self.receive_path.buffer_overflows = batch.kernel_drops();
     }
 
     /// Sends everything the endpoint has now. `released_by`: the deadline (ns) this

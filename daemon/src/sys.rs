@@ -92,7 +92,10 @@ pub struct RecvBatch {
     arrivals_ns: [Option<u64>; RECV_BATCH],
     controls: [[u64; CONTROL_WORDS]; RECV_BATCH],
     read_ns: u64,
-    kernel_drops: u32,
+    /// The kernel's drop counter as last reported (it wraps at 2^32).
+    kernel_drops_reported: u32,
+    /// Drops counted from the reports since the batch was made, across wraps.
+    kernel_drops: u64,
     count: usize,
 }
 
@@ -108,6 +111,7 @@ impl RecvBatch {
             arrivals_ns: [None; RECV_BATCH],
             controls: [[0; CONTROL_WORDS]; RECV_BATCH],
             read_ns: 0,
+            kernel_drops_reported: 0,
             kernel_drops: 0,
             count: 0,
         }
@@ -171,14 +175,10 @@ impl RecvBatch {
             // SAFETY: the kernel wrote `msg_controllen` bytes of control messages into
             // this header's own control buffer, which is still alive and unaliased.
             let (stamped, drops) = unsafe { control_messages(&h.msg_hdr) };
-            // Counts come in queue order, so the latest is the newest (also across a wrap).
             if let Some(drops) = drops {
-                self.kernel_drops = drops;
+                self.note_kernel_drops(drops);
             }
-            self.arrivals_ns[i] = stamped
-                .and_then(|wall| wall_read_ns.checked_sub(wall))
-                .filter(|&age| age <= MAX_RECEPTION_AGE_NS)
-                .and_then(|age| self.read_ns.checked_sub(age));
+            self.arrivals_ns[i] = stamped.and_then(|wall| arrival_ns(wall, wall_read_ns, read_ns));
         }
         self.count = n as usize;
         Ok(self.count)
@@ -190,9 +190,19 @@ impl RecvBatch {
     }
 
     /// Datagrams the kernel dropped because the socket's receive buffer was full, as of
-    /// the latest datagram read that said (`SO_RXQ_OVFL`; wraps at 2^32 like the kernel's).
-    pub fn kernel_drops(&self) -> u32 {
+    /// the latest datagram read that said (`SO_RXQ_OVFL`), since this batch was made: one
+    /// batch reads one socket. Never decreases, also when the kernel's 32-bit counter wraps.
+    pub fn kernel_drops(&self) -> u64 {
         self.kernel_drops
+    }
+
+    /// Takes in the kernel's drop counter from a datagram's control message. Reports come in
+    /// queue order, each at least the one before modulo 2^32, so the difference counts the
+    /// drops between them (fewer than 2^32 between two datagrams read).
+    fn note_kernel_drops(&mut self, reported: u32) {
+        let new = reported.wrapping_sub(self.kernel_drops_reported);
+        self.kernel_drops += u64::from(new);
+        self.kernel_drops_reported = reported;
     }
 
     /// The datagrams of the last [`RecvBatch::recv`], in arrival order, with their sources
@@ -240,6 +250,19 @@ fn clock_pair() -> (u64, u64) {
         }
     }
     (best.0, best.1)
+}
+
+/// The CLOCK_MONOTONIC time of a datagram the kernel stamped `stamped_wall_ns`
+/// (CLOCK_REALTIME), read when the two clocks read `wall_read_ns` and `read_ns`: the read
+/// time less the datagram's age on the wall clock. `None` when that age is not believable:
+/// a stamp after the read (the wall clock was stepped back in between) or more than
+/// [`MAX_RECEPTION_AGE_NS`] before it (stepped forward, or a socket left unread that long);
+/// the caller then takes the read time.
+fn arrival_ns(stamped_wall_ns: u64, wall_read_ns: u64, read_ns: u64) -> Option<u64> {
+    wall_read_ns
+        .checked_sub(stamped_wall_ns)
+        .filter(|&age| age <= MAX_RECEPTION_AGE_NS)
+        .and_then(|age| read_ns.checked_sub(age))
 }
 
 /// How far apart the two wall-clock readings around a monotonic one may be.
@@ -617,6 +640,37 @@ mod tests {
         assert!(second + slack >= before_second && second <= after_second + slack);
         assert!(batch.read_ns() >= after_second + 30_000_000);
         assert!(second - first >= 29_000_000, "{first} {second}");
+    }
+
+    #[test]
+    fn kernel_drops_never_decrease_across_the_counters_wrap() {
+        let mut batch = RecvBatch::new(64);
+        for reported in [0, 5, 5, u32::MAX - 1, u32::MAX, 3] {
+            batch.note_kernel_drops(reported);
+        }
+        // 5, then up to 2^32 - 1, then 4 more across the wrap.
+        assert_eq!(batch.kernel_drops(), u64::from(u32::MAX) + 4);
+    }
+
+    #[test]
+    fn a_reception_time_across_a_wall_clock_step_is_not_believed() {
+        let (wall, mono) = (1_700_000_000_000_000_000, 5_000_000_000);
+        // 3 ms old on the wall clock: 3 ms before the monotonic read.
+        assert_eq!(
+            arrival_ns(wall - 3_000_000, wall, mono),
+            Some(mono - 3_000_000)
+        );
+        // A second old exactly: still believed; a nanosecond more is not.
+        let second = MAX_RECEPTION_AGE_NS;
+        assert_eq!(arrival_ns(wall - second, wall, mono), Some(mono - second));
+        assert_eq!(arrival_ns(wall - second - 1, wall, mono), None);
+        // The wall clock stepped back an hour between arrival and read: a stamp "after"
+        // the read. Stepped forward an hour: an arrival an hour old.
+        let hour = 3_600_000_000_000;
+        assert_eq!(arrival_ns(wall + hour, wall, mono), None);
+        assert_eq!(arrival_ns(wall - hour, wall, mono), None);
+        // A monotonic clock younger than the age (just booted) gives none, not a wrap.
+        assert_eq!(arrival_ns(wall - 3_000_000, wall, 1_000_000), None);
     }
 
     #[test]
