@@ -315,11 +315,15 @@ fn a_cold_start_counts_every_listener_that_started_with_it() {
     // about 0.6 s): each node's cycle has room for all 48 at its first pick, and keeps it
     // until the last has picked, so no pick crowds a cycle sized for the holders so far.
     // (With room for a quarter of the holders heard, at least 8, the first pickers counted
-    // themselves, the holders before them and 8 more: cycles of 9 to 20.)
+    // themselves, the holders before them and 8 more: cycles of 9 to 20.) The first pick
+    // comes after the least listening time and the stagger alone: before anyone holds a
+    // slot there is no cycle of holders to hear, and a cycle that counts the 48 listeners
+    // (0.58 s) would hold every pick back for nothing.
     let n = 48;
     let mut team = Team::new(n, 5, |_| tdma());
     team.boot_together(|_| tdma());
     let mut at_pick: Vec<Option<u16>> = vec![None; n];
+    let mut first_pick_at = None;
     let mut least_until_all_picked = u16::MAX;
     team.run(
         2_000_000,
@@ -335,6 +339,7 @@ fn a_cold_start_counts_every_listener_that_started_with_it() {
             for (i, st) in status.iter().enumerate() {
                 if st.state == SchedulerState::Active {
                     at_pick[i].get_or_insert(st.cycle_slots);
+                    first_pick_at.get_or_insert(team.t);
                     if !all_picked {
                         least_until_all_picked = least_until_all_picked.min(st.cycle_slots);
                     }
@@ -344,6 +349,10 @@ fn a_cold_start_counts_every_listener_that_started_with_it() {
     );
     let at_pick: Vec<u16> = at_pick.into_iter().map(|c| c.expect("picks")).collect();
     assert!(at_pick.iter().all(|&c| c >= n as u16), "{at_pick:?}");
+    assert!(
+        first_pick_at.is_some_and(|t| t < 300_000),
+        "{first_pick_at:?}"
+    );
     assert!(
         least_until_all_picked >= n as u16,
         "{least_until_all_picked}"
