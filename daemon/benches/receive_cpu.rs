@@ -35,13 +35,17 @@ use covis_protocol::{
 use covisd::sys;
 use serde_json::{json, Value};
 
+/// The CPU time of every thread of process `pid` so far, seconds: the sum of each task's
+/// time on a CPU from `/proc/PID/task/TID/schedstat` (nanoseconds), not the clock ticks of
+/// `/proc/PID/stat`, whose 10 ms resolution is a few per cent of the bench's figure.
 fn cpu_seconds(pid: u32) -> f64 {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).expect("/proc stat");
-    let rest = &stat[stat.rfind(')').expect("comm") + 2..];
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    let ticks: f64 = f[11].parse::<f64>().unwrap_or(0.0) + f[12].parse::<f64>().unwrap_or(0.0);
-    // SAFETY: sysconf has no preconditions.
-    ticks / unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64
+    let tasks = std::fs::read_dir(format!("/proc/{pid}/task")).expect("/proc tasks");
+    let ns: u64 = tasks
+        .flatten()
+        .filter_map(|task| std::fs::read_to_string(task.path().join("schedstat")).ok())
+        .filter_map(|line| line.split_whitespace().next()?.parse::<u64>().ok())
+        .sum();
+    ns as f64 / 1e9
 }
 
 fn rss_kib(pid: u32) -> u64 {
