@@ -700,12 +700,15 @@ impl Tdma {
     /// [`listening_room`] once this node has joined a running team (so that node ids which
     /// never hold a slot cannot stretch a running team's cycle); not yet raised to S.
     fn needed_slots(&self, now: Instant) -> u16 {
-        let about_to_pick = self.about_to_pick(now);
+        // A pass of its own over the peers, made only when a listening peer is live: a
+        // running team has none, and this runs for every cycle computed.
+        let mut about_to_pick = None;
         let (mut held, mut listening) = (1u16, 0u16);
         for p in self.peers.values().filter(|p| self.live(p, now)) {
             if p.slot != NO_SLOT {
                 held = held.saturating_add(1);
-            } else if now.saturating_duration_since(p.first_heard) < about_to_pick
+            } else if now.saturating_duration_since(p.first_heard)
+                < *about_to_pick.get_or_insert_with(|| self.about_to_pick(now))
                 && self.started_with_us(p)
             {
                 listening = listening.saturating_add(1);
@@ -760,7 +763,8 @@ impl Tdma {
     /// Later than `now` (a live peer's lapse always is), or `None`. One pass over the
     /// peers: this runs for every schedule block heard.
     fn next_change(&self, now: Instant) -> Option<Instant> {
-        let about_to_pick = self.about_to_pick(now);
+        // Computed only if a listening peer is live, as in `needed_slots`.
+        let mut about_to_pick = None;
         let peers = self
             .peers
             .values()
@@ -769,7 +773,10 @@ impl Tdma {
                 let timeout = self.reservation_timeout_us(p.longest_cycle());
                 let lapse = p.last_heard + Duration::from_micros(timeout);
                 let listening_ends = (p.slot == NO_SLOT)
-                    .then(|| p.first_heard + about_to_pick)
+                    .then(|| {
+                        p.first_heard
+                            + *about_to_pick.get_or_insert_with(|| self.about_to_pick(now))
+                    })
                     .filter(|&t| t > now);
                 [Some(lapse), listening_ends]
             });
