@@ -362,6 +362,68 @@ fn a_cold_start_counts_every_listener_that_started_with_it() {
     assert_eq!(unique.len(), n, "{s:?}");
 }
 
+/// What `count` listening peers (ids 1000 on) send: a presence beacon each, every camera
+/// period, with node 0's network time (run once a millisecond).
+fn fake_listeners(count: u32) -> impl FnMut(&mut Team) {
+    move |team: &mut Team| {
+        if team.t % PERIOD_US < 1000 {
+            let node = &team.nodes[0];
+            let block = ScheduleBlock {
+                network_time_us: node.network_time(team.t),
+                slot: NO_SLOT,
+                cycle_in_use: 5,
+                cycle_slots: 5,
+                rate_centihertz: 1500,
+                flags: 0,
+                reports: Vec::new(),
+            };
+            let counter = team.t / PERIOD_US + 1;
+            for id in 0..count {
+                team.broadcast(team.t + 100, &beacon(1000 + id, counter, &block));
+            }
+        }
+    }
+}
+
+#[test]
+fn a_crowded_cold_start_paces_its_presence_beacons() {
+    // One presence beacon a camera period from each of 200 listeners is more than the whole
+    // channel at 6 Mbit/s (about 420 us each with its access, 3000 a second). A listener
+    // hearing 100 others spaces its own so that 101 of them take a tenth of the channel:
+    // 0.5 to 1.5 of 101 x 420 us x 10, about 0.21 to 0.64 s (66.7 ms before); hearing
+    // four, it beacons once a camera period, as small teams always did.
+    let gaps = |count: u32, seed: u64| -> Vec<u64> {
+        let mut team = Team::new(1, seed, |_| tdma());
+        let mut sent = Vec::new();
+        let mut fakes = fake_listeners(count);
+        let mut last = 0;
+        first_picks(&mut team, 2, |team| {
+            fakes(team);
+            let node = &team.nodes[0];
+            let listening =
+                node.ep.scheduler_status(node.local(team.t)).state == SchedulerState::Listening;
+            let beacons = node.ep.stats().beacons_sent;
+            if listening && beacons > last {
+                sent.push(team.t / 1000);
+            }
+            last = beacons;
+        });
+        sent.windows(2).map(|w| w[1] - w[0]).collect()
+    };
+    // The first gap follows a beacon sent before the crowd was heard.
+    let crowded: Vec<u64> = (1..=12)
+        .flat_map(|seed| gaps(100, seed).into_iter().skip(1))
+        .collect();
+    assert!(crowded.len() >= 3, "{crowded:?}");
+    assert!(
+        crowded.iter().all(|&g| (200..=700).contains(&g)),
+        "{crowded:?}"
+    );
+    let few: Vec<u64> = (1..=4).flat_map(|seed| gaps(4, seed)).collect();
+    assert!(!few.is_empty(), "{few:?}");
+    assert!(few.iter().all(|&g| g.abs_diff(67) <= 1), "{few:?}");
+}
+
 #[test]
 fn a_node_hearing_many_listeners_spreads_its_first_pick_over_a_slot_each() {
     // A node that hears 100 listening peers (a presence beacon from each every camera
@@ -371,30 +433,15 @@ fn a_node_hearing_many_listeners_spreads_its_first_pick_over_a_slot_each() {
     // every pick came after the least listening time or a short cycle, whichever is longer,
     // plus a fraction of a camera period: 111-172 ms in these seeds.) With four listeners
     // the spread is the camera period, and made-up ids beyond 256 delay nothing more.
-    let listeners = |count: u32| {
-        move |team: &mut Team| {
-            // Once a camera period (this runs once a millisecond).
-            if team.t % PERIOD_US < 1000 {
-                let node = &team.nodes[0];
-                let block = ScheduleBlock {
-                    network_time_us: node.network_time(team.t),
-                    slot: NO_SLOT,
-                    cycle_in_use: 5,
-                    cycle_slots: 5,
-                    rate_centihertz: 1500,
-                    flags: 0,
-                    reports: Vec::new(),
-                };
-                let counter = team.t / PERIOD_US + 1;
-                for id in 0..count {
-                    team.broadcast(team.t + 100, &beacon(1000 + id, counter, &block));
-                }
-            }
-        }
-    };
     let picks = |count: u32, seeds: u64, secs: u64| -> Vec<u64> {
         (1..=seeds)
-            .map(|seed| first_picks(&mut Team::new(1, seed, |_| tdma()), secs, listeners(count))[0])
+            .map(|seed| {
+                first_picks(
+                    &mut Team::new(1, seed, |_| tdma()),
+                    secs,
+                    fake_listeners(count),
+                )[0]
+            })
             .collect()
     };
     let crowded = picks(100, 12, 2);

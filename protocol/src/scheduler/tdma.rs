@@ -57,6 +57,9 @@
 //! - A node that has not listened for at least one cycle holds no slot. Its [`Phase`] is
 //!   `Listening` (no slot, presence beacons only) until its first pick and `Holding` a slot
 //!   from then on; a conflict or a shrunken cycle changes the slot, never the phase.
+//! - Listeners' presence beacons take at most a tenth of the channel together, or one a
+//!   camera period each if that is less ([`Tdma::presence_interval`]), and come at least
+//!   four times in the reservation timeout a listener's announced count gives it.
 //! - A first pick comes after the least listening time and a whole cycle of the slot
 //!   holders heard ([`Tdma::holders_cycle`]), plus the node's stagger: its random fraction
 //!   of a camera period or, if longer, of one minimal slot per listening peer heard (at
@@ -73,8 +76,8 @@ use super::{Register, Scheduler, SchedulerKind, SchedulerState, SchedulerStatus,
 use crate::airtime::Phy;
 use crate::rng::Rng;
 use crate::wire::{
-    Header, Kind, ReceptionReport, ScheduleBlock, NO_SLOT, RECEPTION_REPORT_LEN,
-    REPORT_FLAG_CONFLICT, REPORT_FLAG_MISSED, SCHEDULE_FIXED_LEN, SCHEDULE_FLAG_MULTI_HOP,
+    Header, Kind, ReceptionReport, ScheduleBlock, HEADER_LEN, NO_SLOT, RECEPTION_REPORT_LEN,
+    REPORT_FLAG_CONFLICT, REPORT_FLAG_MISSED, SCHEDULE_FIXED_LEN, SCHEDULE_FLAG_MULTI_HOP, TAG_LEN,
 };
 use crate::{Instant, NodeId};
 use parity::{required_parity, Evidence, ParityControl, RAISE_AFTER_CYCLES};
@@ -165,6 +168,12 @@ const LISTENING_COUNTS_FOR: Duration = Duration::from_secs(1);
 /// [`LISTENING_COUNTS_FOR`] and twice that.
 const STAGGERED_LISTENERS_MAX: u16 = 256;
 
+/// The presence beacons of a cold start's listeners together take at most one part in this
+/// many of the channel's time ([`Tdma::presence_interval`]): one a camera period each from
+/// 200 robots would take more than all of it at 6 Mbit/s, and the claims of the first picks
+/// would be lost among them.
+const PRESENCE_SHARE_INVERSE: u64 = 10;
+
 /// Cycles a node in a cycle of `cycle_slots` slots takes to name every peer in its
 /// reception reports once (REPORTS_PER_BLOCK per message, one message per cycle); at
 /// least one.
@@ -224,6 +233,9 @@ struct PeerSchedule {
     cycle_slots: u16,
     /// The peer knows of a node two hops away that it does not hear.
     multi_hop: bool,
+    /// The peer was heard listening (a block with no slot): its picks came while we heard
+    /// it, each announced at once, so we need not listen a whole cycle of it.
+    seen_listening: bool,
     first_heard: Instant,
     last_heard: Instant,
     /// Least-delay estimates of (peer's network time - ours), current and previous bucket.
@@ -362,6 +374,9 @@ pub(crate) struct Tdma {
     /// This node's stagger: its random fraction of the spread of first picks, as
     /// microseconds of one camera period ([`Tdma::stagger_wait`]).
     stagger_us: u64,
+    /// A presence beacon's airtime with its channel access, at its longest
+    /// ([`Tdma::presence_interval`]).
+    presence_beacon_us: u64,
     /// When this node first picked a slot: listening peers first heard well after it are
     /// newcomers ([`LISTENING_COUNTS_FOR`]).
     first_pick: Option<Instant>,
@@ -451,6 +466,10 @@ impl Register for Tdma {
         let presence = rng.below_u64(crate::time::duration_micros(setup.tdma.listen) / 2 + 1);
         let listen = setup.now + setup.tdma.listen + Duration::from_micros(stagger);
         let presence_at = setup.now + Duration::from_micros(presence);
+        // A presence beacon at its longest: a datagram with a full schedule block and no
+        // payload, with its channel access.
+        let presence_beacon_us = phy.mean_access_us().ceil() as u64
+            + phy.udp_airtime_us(HEADER_LEN + SCHEDULE_BUDGET + TAG_LEN);
         Tdma {
             node_id: setup.node_id,
             rng,
@@ -477,6 +496,7 @@ impl Register for Tdma {
             },
             listen_min: setup.tdma.listen,
             stagger_us: stagger,
+            presence_beacon_us,
             first_pick: None,
             joined_running_team: false,
             last_publish: None,
@@ -753,8 +773,7 @@ impl Tdma {
                 .count()
                 .min(usize::from(STAGGERED_LISTENERS_MAX)) as u64
         };
-        let spread = self.period_us.max(cohort * self.largest().min_slot_us);
-        LISTENING_COUNTS_FOR + Duration::from_micros(2 * spread)
+        LISTENING_COUNTS_FOR + Duration::from_micros(2 * self.first_picks_spread_us(cohort))
     }
 
     /// The next time something the wake-up depends on changes with no datagram heard:
@@ -1158,12 +1177,14 @@ impl Tdma {
     /// holders we hear, so one holder's announcement cannot make us listen longer); zero
     /// with none. Not our own cycle alone: at a cold start that counts the listeners about
     /// to pick, which announce nothing before they pick, and the first pickers would wait
-    /// a cycle of listeners for nothing.
+    /// a cycle of listeners for nothing. Holders we heard listening count not: their
+    /// claims came while we listened (at a cold start, every holder, and waiting a cycle
+    /// of them, 2.4 s for 200 robots, only doubled the spread of the first picks).
     fn holders_cycle(&self, now: Instant) -> Duration {
         let longest = self
             .peers
             .values()
-            .filter(|p| p.slot != NO_SLOT && self.live(p, now))
+            .filter(|p| p.slot != NO_SLOT && !p.seen_listening && self.live(p, now))
             .map(|p| self.cycle_us(p.cycle_in_use))
             .max()
             .unwrap_or(0);
@@ -1177,16 +1198,45 @@ impl Tdma {
     /// before the next pick, so the cycle grows with the holders instead of everyone picking
     /// at once from a view of almost nobody.
     fn stagger_wait(&self, now: Instant) -> Duration {
-        let listening = self
-            .peers
-            .values()
-            .filter(|p| p.slot == NO_SLOT && self.live(p, now))
-            .count()
-            .min(usize::from(STAGGERED_LISTENERS_MAX)) as u64;
-        let spread = self.period_us.max(listening * self.largest().min_slot_us);
+        let listening = self.listening_heard(now);
+        let spread = self.first_picks_spread_us(listening);
         let wait =
             u128::from(self.stagger_us) * u128::from(spread) / u128::from(self.period_us.max(1));
         Duration::from_micros(u64::try_from(wait).unwrap_or(u64::MAX))
+    }
+
+    /// The time over which `listeners` nodes starting together spread their first picks:
+    /// one camera period, or one minimal slot (sized for the largest parity) per listener
+    /// if that is longer. (A quarter of a slot each, tried: a cold start of 200 collapsed
+    /// in one seed of three.)
+    fn first_picks_spread_us(&self, listeners: u64) -> u64 {
+        self.period_us.max(listeners * self.largest().min_slot_us)
+    }
+
+    /// The live listening peers heard, at most [`STAGGERED_LISTENERS_MAX`].
+    fn listening_heard(&self, now: Instant) -> u64 {
+        self.peers
+            .values()
+            .filter(|p| p.slot == NO_SLOT && self.live(p, now))
+            .count()
+            .min(usize::from(STAGGERED_LISTENERS_MAX)) as u64
+    }
+
+    /// How long after a presence beacon a listening node sends its next: one camera period,
+    /// or, with many listeners heard, long enough that the listeners' beacons (ours
+    /// included) take at most [`PRESENCE_SHARE_INVERSE`]'s part of the channel, drawn at
+    /// random in [0.5, 1.5) of that so that beacons sent together part. Never beyond a
+    /// quarter of the reservation timeout our announced count gives us at a peer, so that a
+    /// peer that misses one of our beacons still counts us.
+    fn presence_interval(&mut self, now: Instant) -> Duration {
+        let paced_us =
+            (self.listening_heard(now) + 1) * self.presence_beacon_us * PRESENCE_SHARE_INVERSE;
+        if paced_us <= self.period_us {
+            return Duration::from_micros(self.period_us);
+        }
+        let drawn = paced_us / 2 + self.rng.below_u64(paced_us);
+        let most = self.reservation_timeout_us(self.counted_slots(now)) / 4;
+        Duration::from_micros(drawn.min(most).max(self.period_us))
     }
 
     /// Recomputes when `handle_timeout` is next needed: the end of listening, the next own
@@ -1354,6 +1404,7 @@ impl Tdma {
             }
         };
         entry.slot = sane(block.slot);
+        entry.seen_listening |= entry.slot == NO_SLOT;
         entry.cycle_in_use = block.cycle_in_use.min(MAX_CYCLE_SLOTS);
         entry.cycle_slots = block.cycle_slots.min(MAX_CYCLE_SLOTS);
         entry.multi_hop = block.flags & SCHEDULE_FLAG_MULTI_HOP != 0;
@@ -1572,15 +1623,18 @@ impl Scheduler for Tdma {
     fn beacon_due(&mut self, now: Instant, has_message: bool) -> bool {
         // A message cut short by the end of its slot (the caller was late) is over.
         self.finish_instance(now);
-        let period = Duration::from_micros(self.period_us);
-        match &mut self.phase {
-            Phase::Listening { presence_at, .. } => {
-                if *presence_at <= now {
-                    *presence_at = now + period;
-                    return true;
-                }
+        if let Phase::Listening { presence_at, .. } = self.phase {
+            if presence_at > now {
                 return false;
             }
+            let next = now + self.presence_interval(now);
+            if let Phase::Listening { presence_at, .. } = &mut self.phase {
+                *presence_at = next;
+            }
+            return true;
+        }
+        match &mut self.phase {
+            Phase::Listening { .. } => return false,
             Phase::Holding(h) if h.claim_due => {
                 // A new slot is announced at once, not at its first use, so that nodes
                 // picking just after us see it.
@@ -1686,6 +1740,7 @@ impl Scheduler for Tdma {
             cycle_in_use: 0,
             cycle_slots: 0,
             multi_hop: false,
+            seen_listening: false,
             first_heard: now,
             last_heard: now,
             offset_buckets: [i64::MIN; 2],
