@@ -1207,8 +1207,8 @@ impl Tdma {
 
     /// The time over which `listeners` nodes starting together spread their first picks:
     /// one camera period, or one minimal slot (sized for the largest parity) per listener
-    /// if that is longer. (A quarter of a slot each, tried: a cold start of 200 collapsed
-    /// in one seed of three.)
+    /// if that is longer. (Half or a quarter of a slot each, tried: cold starts of 200
+    /// settled later, with collisions, or collapsed.)
     fn first_picks_spread_us(&self, listeners: u64) -> u64 {
         self.period_us.max(listeners * self.largest().min_slot_us)
     }
