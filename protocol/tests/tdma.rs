@@ -324,6 +324,7 @@ fn a_cold_start_counts_every_listener_that_started_with_it() {
     team.boot_together(|_| tdma());
     let mut at_pick: Vec<Option<u16>> = vec![None; n];
     let mut first_pick_at = None;
+    let mut last_pick_at = 0;
     let mut least_until_all_picked = u16::MAX;
     team.run(
         2_000_000,
@@ -338,6 +339,9 @@ fn a_cold_start_counts_every_listener_that_started_with_it() {
             let all_picked = at_pick.iter().all(Option::is_some);
             for (i, st) in status.iter().enumerate() {
                 if st.state == SchedulerState::Active {
+                    if at_pick[i].is_none() {
+                        last_pick_at = team.t;
+                    }
                     at_pick[i].get_or_insert(st.cycle_slots);
                     first_pick_at.get_or_insert(team.t);
                     if !all_picked {
@@ -353,6 +357,10 @@ fn a_cold_start_counts_every_listener_that_started_with_it() {
         first_pick_at.is_some_and(|t| t < 300_000),
         "{first_pick_at:?}"
     );
+    // Nor does any later pick wait a cycle of the holders: each was heard listening, so its
+    // claim came while the others listened. All picks end with the stagger's spread (48
+    // minimal slots, 0.58 s, after 0.1 s), not a cycle of 48 after that.
+    assert!(last_pick_at < 750_000, "{last_pick_at}");
     assert!(
         least_until_all_picked >= n as u16,
         "{least_until_all_picked}"
@@ -422,6 +430,80 @@ fn a_crowded_cold_start_paces_its_presence_beacons() {
     let few: Vec<u64> = (1..=4).flat_map(|seed| gaps(4, seed)).collect();
     assert!(!few.is_empty(), "{few:?}");
     assert!(few.iter().all(|&g| g.abs_diff(67) <= 1), "{few:?}");
+}
+
+#[test]
+fn listeners_paced_at_a_crowded_cold_start_lose_no_peer() {
+    // Eight robots start beside 200 listening ids, whose presence beacons each robot hears
+    // every camera period: the robots pace theirs to 0.4-1.3 s. A listener judges its
+    // peers' silence by its own cycle, which counts the listeners (2.4 s, so 9.6 s): none
+    // reports a live robot lost (with one camera period's four cycles, 1 s with the
+    // endpoint's floor, they did, 8-32 times a run).
+    for seed in [3, 4] {
+        let mut team = Team::new(8, seed, |_| tdma());
+        let fakes = fake_listeners(200);
+        first_picks(&mut team, 4, fakes);
+        let lost: Vec<u64> = team.nodes.iter().map(|n| n.peers_lost).collect();
+        assert!(lost.iter().all(|&l| l == 0), "seed {seed}: {lost:?}");
+    }
+}
+
+#[test]
+fn a_restarting_robot_paces_its_presence_beacons_within_its_reservation() {
+    // A robot restarting into a running team of six while 200 made-up listening ids beacon
+    // counts a room of eight of them (it joined a running team), a cycle of about 14 slots
+    // (0.17 s, a reservation of 0.68 s at its peers), yet hears 200 listeners, whose share
+    // of the channel alone would space its beacons 0.42-1.27 s: its peers would let it
+    // lapse. A quarter of its reservation is the most: every gap is at most 0.25 s.
+    let mut team = Team::new(6, 1, |_| tdma());
+    team.run(2_000_000, |_, _| true, |_, _, _| true, |_| {});
+    team.restart(0, tdma());
+    let mut fakes = fake_listeners(200);
+    let (mut sent, mut last) = (Vec::new(), 0);
+    team.run(
+        4_000_000,
+        |_, _| true,
+        |_, _, _| true,
+        |team| {
+            fakes(team);
+            let node = &team.nodes[0];
+            let st = node.ep.scheduler_status(node.local(team.t));
+            let beacons = node.ep.stats().beacons_sent;
+            if st.state == SchedulerState::Listening && beacons > last {
+                sent.push(team.t / 1000);
+            }
+            last = beacons;
+        },
+    );
+    let gaps: Vec<u64> = sent.windows(2).map(|w| w[1] - w[0]).collect();
+    assert!(gaps.len() >= 2, "{sent:?}");
+    assert!(gaps.iter().all(|&g| (66..=250).contains(&g)), "{gaps:?}");
+}
+
+#[test]
+fn a_newcomer_to_a_running_team_listens_a_whole_cycle_of_it() {
+    // Sixteen robots hold a cycle of 16 minimal slots (0.19 s); one restarts. It hears them
+    // all holding, none listening first, so it listens their whole cycle before it picks,
+    // not just the least listening time (0.1 s) and its stagger (under a camera period).
+    let n = 16;
+    let mut team = Team::new(n, 7, |_| tdma());
+    team.run(3_000_000, |_, _| true, |_, _, _| true, |_| {});
+    team.restart(n - 1, tdma());
+    let mut picked = None;
+    team.run(
+        4_000_000,
+        |_, _| true,
+        |_, _, _| true,
+        |team| {
+            let node = &team.nodes[n - 1];
+            let st = node.ep.scheduler_status(node.local(team.t));
+            if st.state == SchedulerState::Active {
+                picked.get_or_insert(team.t);
+            }
+        },
+    );
+    let waited = picked.expect("the newcomer picks") - 3_000_000;
+    assert!(waited >= 190_000, "{waited} us");
 }
 
 #[test]

@@ -1222,12 +1222,31 @@ impl Tdma {
             .min(usize::from(STAGGERED_LISTENERS_MAX)) as u64
     }
 
+    /// Whether a listening node's presence beacon is due at `now`; if so, when the next one
+    /// is. Each also refreshes the cycle its peers' silence is judged by
+    /// (`max_peer_silence`), which no slot instance refreshes while listening:
+    /// at a cold start it counts the listeners, whose presence beacons come that far apart.
+    fn presence_due(&mut self, now: Instant) -> bool {
+        let Phase::Listening { presence_at, .. } = self.phase else {
+            return false;
+        };
+        if presence_at > now {
+            return false;
+        }
+        self.last_cycle_us = self.cycle(now).us();
+        let next = now + self.presence_interval(now);
+        if let Phase::Listening { presence_at, .. } = &mut self.phase {
+            *presence_at = next;
+        }
+        true
+    }
+
     /// How long after a presence beacon a listening node sends its next: one camera period,
     /// or, with many listeners heard, long enough that the listeners' beacons (ours
     /// included) take at most [`PRESENCE_SHARE_INVERSE`]'s part of the channel, drawn at
     /// random in [0.5, 1.5) of that so that beacons sent together part. Never beyond a
     /// quarter of the reservation timeout our announced count gives us at a peer, so that a
-    /// peer that misses one of our beacons still counts us.
+    /// peer that misses a beacon or two of ours still counts us.
     fn presence_interval(&mut self, now: Instant) -> Duration {
         let paced_us =
             (self.listening_heard(now) + 1) * self.presence_beacon_us * PRESENCE_SHARE_INVERSE;
@@ -1404,7 +1423,6 @@ impl Tdma {
             }
         };
         entry.slot = sane(block.slot);
-        entry.seen_listening |= entry.slot == NO_SLOT;
         entry.cycle_in_use = block.cycle_in_use.min(MAX_CYCLE_SLOTS);
         entry.cycle_slots = block.cycle_slots.min(MAX_CYCLE_SLOTS);
         entry.multi_hop = block.flags & SCHEDULE_FLAG_MULTI_HOP != 0;
@@ -1623,18 +1641,10 @@ impl Scheduler for Tdma {
     fn beacon_due(&mut self, now: Instant, has_message: bool) -> bool {
         // A message cut short by the end of its slot (the caller was late) is over.
         self.finish_instance(now);
-        if let Phase::Listening { presence_at, .. } = self.phase {
-            if presence_at > now {
-                return false;
-            }
-            let next = now + self.presence_interval(now);
-            if let Phase::Listening { presence_at, .. } = &mut self.phase {
-                *presence_at = next;
-            }
-            return true;
+        if matches!(self.phase, Phase::Listening { .. }) {
+            return self.presence_due(now);
         }
         match &mut self.phase {
-            Phase::Listening { .. } => return false,
             Phase::Holding(h) if h.claim_due => {
                 // A new slot is announced at once, not at its first use, so that nodes
                 // picking just after us see it.
@@ -1642,7 +1652,7 @@ impl Scheduler for Tdma {
                 return true;
             }
             Phase::Holding(_) if has_message => return false,
-            Phase::Holding(_) => {}
+            _ => {}
         }
         if self.before_wakeup(now) {
             return false;
@@ -1759,6 +1769,12 @@ impl Scheduler for Tdma {
         }
         Self::track_reception(entry, header.counter);
         let unchanged = before == Some((true, entry.parity));
+        if let Some(block) = schedule {
+            // Heard listening since it was last live; one back from a lapse starts afresh
+            // (a claim made while we did not hear it is not one we heard).
+            let was_live = before.is_some_and(|(live, _)| live);
+            entry.seen_listening = (was_live && entry.seen_listening) || block.slot == NO_SLOT;
+        }
         // Heard directly now: what others report of it no longer counts as two hops away.
         let was_two_hops = self.two_hop.remove(peer);
         if let Some(block) = schedule {
