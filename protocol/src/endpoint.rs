@@ -479,6 +479,7 @@ impl Endpoint {
             tdma: config.tdma.clone(),
             data_datagrams,
             parity_datagram,
+            beacon_datagram: HEADER_LEN + budget + sealer.trailer_len(),
             max_parity: config.parity_fragments,
             adaptive_parity: config.adaptive_parity,
             seed,

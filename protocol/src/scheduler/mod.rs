@@ -247,6 +247,8 @@ pub(crate) struct Setup {
     pub(crate) data_datagrams: Vec<usize>,
     /// Bytes of each parity datagram of a nominal message.
     pub(crate) parity_datagram: usize,
+    /// Bytes of a beacon at its longest (a full schedule block).
+    pub(crate) beacon_datagram: usize,
     /// [`crate::EndpointConfig::parity_fragments`]: the fixed parity count, or the most the
     /// adaptive choice may use.
     pub(crate) max_parity: u8,

@@ -76,8 +76,8 @@ use super::{Register, Scheduler, SchedulerKind, SchedulerState, SchedulerStatus,
 use crate::airtime::Phy;
 use crate::rng::Rng;
 use crate::wire::{
-    Header, Kind, ReceptionReport, ScheduleBlock, HEADER_LEN, NO_SLOT, RECEPTION_REPORT_LEN,
-    REPORT_FLAG_CONFLICT, REPORT_FLAG_MISSED, SCHEDULE_FIXED_LEN, SCHEDULE_FLAG_MULTI_HOP, TAG_LEN,
+    Header, Kind, ReceptionReport, ScheduleBlock, NO_SLOT, RECEPTION_REPORT_LEN,
+    REPORT_FLAG_CONFLICT, REPORT_FLAG_MISSED, SCHEDULE_FIXED_LEN, SCHEDULE_FLAG_MULTI_HOP,
 };
 use crate::{Instant, NodeId};
 use parity::{required_parity, Evidence, ParityControl, RAISE_AFTER_CYCLES};
@@ -466,10 +466,8 @@ impl Register for Tdma {
         let presence = rng.below_u64(crate::time::duration_micros(setup.tdma.listen) / 2 + 1);
         let listen = setup.now + setup.tdma.listen + Duration::from_micros(stagger);
         let presence_at = setup.now + Duration::from_micros(presence);
-        // A presence beacon at its longest: a datagram with a full schedule block and no
-        // payload, with its channel access.
-        let presence_beacon_us = phy.mean_access_us().ceil() as u64
-            + phy.udp_airtime_us(HEADER_LEN + SCHEDULE_BUDGET + TAG_LEN);
+        let presence_beacon_us =
+            phy.mean_access_us().ceil() as u64 + phy.udp_airtime_us(setup.beacon_datagram);
         Tdma {
             node_id: setup.node_id,
             rng,
