@@ -536,3 +536,164 @@ fn a_node_hearing_many_listeners_spreads_its_first_pick_over_a_slot_each() {
     let sybil = picks(600, 4, 4);
     assert!(sybil.iter().all(|&p| p < 3_400), "{sybil:?}");
 }
+
+/// A beacon from `node_id` holding `slot` of a cycle of `cycle` slots, in node 0's network
+/// time now (run within `each_ms`).
+fn claim(team: &Team, node_id: u32, counter: u64, slot: u16, cycle: u16) -> Vec<u8> {
+    let block = ScheduleBlock {
+        network_time_us: team.nodes[0].network_time(team.t),
+        slot,
+        cycle_in_use: cycle,
+        cycle_slots: cycle,
+        rate_centihertz: 1500,
+        flags: 0,
+        reports: Vec::new(),
+    };
+    beacon(node_id, counter, &block)
+}
+
+#[test]
+fn a_holder_answers_a_claim_on_its_slot_at_once_once_a_camera_period() {
+    // A robot holds its slot when a higher id announces the same one (it missed our claim).
+    // The lower id keeps the slot and sends its claim at once, so that the other hears it
+    // and yields within milliseconds, not at our next slot instance. Claimed again 10 ms
+    // later it stays quiet (one answer a camera period, whatever a peer sends); claimed
+    // again 100 ms later it answers again.
+    let mut team = Team::new(1, 3, |_| tdma());
+    first_picks(&mut team, 1, |_| {});
+    let node = &team.nodes[0];
+    let st = node.ep.scheduler_status(node.local(team.t));
+    let (slot, cycle) = (st.slot.expect("holds a slot"), st.cycle_slots);
+    let start = team.t;
+    let mut answers = Vec::new();
+    let mut last = team.nodes[0].ep.stats().beacons_sent;
+    team.run(
+        start + 300_000,
+        |_, _| true,
+        |_, _, _| true,
+        |team| {
+            let at = (team.t - start) / 1000;
+            if [10, 20, 110].contains(&at) {
+                let claim = claim(team, 1000, at, slot, cycle);
+                team.broadcast(team.t + 100, &claim);
+            }
+            let beacons = team.nodes[0].ep.stats().beacons_sent;
+            if beacons > last {
+                answers.push(at);
+            }
+            last = beacons;
+        },
+    );
+    assert_eq!(answers, vec![11, 111], "beacons sent at (ms)");
+    let node = &team.nodes[0];
+    let st = node.ep.scheduler_status(node.local(team.t));
+    assert_eq!(st.slot, Some(slot), "the lower id keeps its slot");
+}
+
+#[test]
+fn holders_that_a_shrinking_cycle_moves_pick_about_one_a_slot() {
+    // Eight robots start beside 100 listening ids that never pick: while those are about to
+    // pick the robots' cycles count them (108 slots), and the robots pick among them. When
+    // they stop counting, the cycle shrinks to 8 in one moment, and every robot whose slot
+    // lies beyond it moves. Each draws its move over one minimal slot per holder beyond and
+    // itself: the moves come about one a slot, each claim heard before the next, instead of
+    // all in one instant among the same free slots. They end in slots of their own.
+    let n = 8;
+    let mut team = Team::new(n, 31, |_| tdma());
+    let mut fakes = fake_listeners(100);
+    let mut moves: Vec<u64> = Vec::new();
+    let mut picks = vec![0; n];
+    first_picks(&mut team, 6, |team| {
+        fakes(team);
+        for (i, node) in team.nodes.iter().enumerate() {
+            let st = node.ep.scheduler_status(node.local(team.t));
+            if st.slot_picks > picks[i] && picks[i] > 0 {
+                moves.push(team.t / 1000);
+            }
+            picks[i] = st.slot_picks;
+        }
+    });
+    let node = &team.nodes[0];
+    let st = node.ep.scheduler_status(node.local(team.t));
+    assert_eq!(st.cycle_slots, n as u16, "{st:?}");
+    assert!(moves.len() >= 3, "moves at (ms) {moves:?}");
+    let span = moves.iter().max().unwrap() - moves.iter().min().unwrap();
+    assert!(span >= 2 * st.slot_us / 1000, "moves at (ms) {moves:?}");
+    let s = slots(&team.nodes, team.t, 0..n);
+    let unique: BTreeSet<_> = s.iter().flatten().collect();
+    assert_eq!(unique.len(), n, "{s:?}");
+}
+
+#[test]
+fn a_holder_heard_only_in_its_slot_holds_no_cold_start_back_a_cycle() {
+    // A node starts beside 100 listening ids and a slot holder first heard at 105 ms, after
+    // its least listening time, announcing a cycle of 128 slots (1.5 s) and no listening
+    // before. At a cold start every holder picked while we listened and announced its claim
+    // at once (one lost in a collision is caught by waiting no likelier than after the
+    // wait), so the node picks at its stagger over the peers it heard, not after a cycle of
+    // the holder: over 12 seeds some pick within 0.6 s. (With the wait every pick after
+    // the holder was heard came after 1.3 s, the node's own count of 102 slots capping the
+    // holder's cycle.)
+    let picks: Vec<u64> = (1..=12)
+        .map(|seed| {
+            let mut team = Team::new(1, seed, |_| tdma());
+            let mut fakes = fake_listeners(100);
+            first_picks(&mut team, 3, |team| {
+                fakes(team);
+                if team.t == 105_000 {
+                    let claim = claim(team, 2000, 1, 7, 128);
+                    team.broadcast(team.t + 100, &claim);
+                }
+            })[0]
+        })
+        .collect();
+    let after_holder = picks.iter().filter(|&&p| p > 105);
+    assert!(after_holder.clone().count() >= 10, "{picks:?}");
+    assert!(after_holder.min().is_some_and(|&p| p < 600), "{picks:?}");
+}
+
+#[test]
+fn a_crowded_cold_start_fills_its_cycle_in_the_order_it_runs() {
+    // 48 robots start together; their cycle (48 minimal slots, 0.58 s) is longer than a
+    // camera period. Each picks among the eight free slots that start soonest after two
+    // slots from its pick, so its first message follows the pick soon, not anywhere up to
+    // a whole cycle later: the median wait is under 0.3 of the cycle (half of it with
+    // uniform picks; 0.24 here, the last picks finding their soonest free slots
+    // scattered). And the stagger spreads the picks over the whole cohort, holders and
+    // listeners, so that they do not crowd together as the listeners pick.
+    let n = 48;
+    let mut team = Team::new(n, 5, |_| tdma());
+    let mut picked: Vec<Option<u64>> = vec![None; n];
+    let mut first_sent: Vec<Option<u64>> = vec![None; n];
+    first_picks(&mut team, 2, |team| {
+        for (i, node) in team.nodes.iter().enumerate() {
+            let st = node.ep.scheduler_status(node.local(team.t));
+            if st.state == SchedulerState::Active {
+                picked[i].get_or_insert(team.t / 1000);
+            }
+            if node.ep.stats().embeddings_sent > 0 {
+                first_sent[i].get_or_insert(team.t / 1000);
+            }
+        }
+    });
+    let mut waits: Vec<u64> = picked
+        .iter()
+        .zip(&first_sent)
+        .map(|(p, s)| s.expect("sends") - p.expect("picks"))
+        .collect();
+    waits.sort_unstable();
+    let node = &team.nodes[0];
+    let cycle_ms = node.ep.scheduler_status(node.local(team.t)).slot_us * n as u64 / 1000;
+    assert!(
+        waits[n / 2] * 10 < cycle_ms * 3,
+        "{waits:?}, cycle {cycle_ms} ms"
+    );
+    // The picks run to the end of the spread, 0.1 s + 48 minimal slots (0.68 s): the last
+    // after 90 % of it. (Spread over the listeners left, which shrank as they picked, the
+    // last came at 0.52 s, the later picks crowding.)
+    let last = picked.iter().flatten().max().expect("picks");
+    assert!(*last >= 100 + cycle_ms * 9 / 10, "{picked:?}");
+    let s = slots(&team.nodes, team.t, 0..n);
+    let unique: BTreeSet<_> = s.iter().flatten().collect();
+    assert_eq!(unique.len(), n, "{s:?}");
+}

@@ -60,11 +60,15 @@
 //! - Listeners' presence beacons take at most a tenth of the channel together, or one a
 //!   camera period each if that is less ([`Tdma::presence_interval`]), and come at least
 //!   four times in the reservation timeout a listener's announced count gives it.
-//! - A first pick comes after the least listening time and a whole cycle of the slot
-//!   holders heard ([`Tdma::holders_cycle`]), plus the node's stagger: its random fraction
-//!   of a camera period or, if longer, of one minimal slot per listening peer heard (at
-//!   most [`STAGGERED_LISTENERS_MAX`]); a cold start then picks about one node per slot
-//!   ([`Tdma::stagger_wait`]).
+//! - A first pick comes after the least listening time and, for a node that joined a
+//!   running team, a whole cycle of the slot holders heard ([`Tdma::holders_cycle`]), plus
+//!   the node's stagger: its random fraction of a camera period or, if longer, of one
+//!   minimal slot per peer of its cold start heard (at most [`STAGGERED_LISTENERS_MAX`]);
+//!   a cold start then picks about one node per slot ([`Tdma::stagger_wait`]).
+//! - A slot beyond a shrunken cycle (one collision domain) is never transmitted in; its
+//!   holder moves after a random delay ([`Tdma::move_beyond`]).
+//! - A node keeping its slot in a conflict it heard directly answers with its claim at
+//!   once, at most once a camera period ([`Tdma::answer_conflict`]).
 
 mod parity;
 mod two_hop;
@@ -134,6 +138,15 @@ const DRIFT_WINDOW: Duration = Duration::from_secs(5);
 /// above honest clocks (40 ppm between two) and below the slew limit, which a runaway team
 /// time (a mixed `radio_link` setting, a peer pushing time) then runs at.
 pub(crate) const DRIFT_WARN_PPM: i64 = 500;
+
+/// In a cycle longer than one camera period, in one collision domain, a pick is among this
+/// many free slots, those that start soonest ([`Tdma::pick_slot`]): few enough that the
+/// first message follows soon, enough that two picks in one instant part seven times in
+/// eight.
+const SOONEST_FREE_SLOTS: usize = 8;
+/// Slots from now before the first a pick prefers: its claim is heard, and its message in
+/// hand, before the slot starts.
+const PICK_LEAD_SLOTS: u16 = 2;
 
 /// Slots the cycle of a node that joined a running team ([`Tdma::joined_running_team`])
 /// keeps beyond the slot holders it hears (`held` of them, this node included) for
@@ -341,7 +354,8 @@ fn same_number(slot: u16, claim: Claim, longest: u16) -> bool {
 }
 
 /// Slot number `slot` in `cycle`: across hops the number modulo the cycle; in one collision
-/// domain the number itself (one beyond a shrunken cycle is moved at once, never reused).
+/// domain the number itself (one beyond a shrunken cycle has no instance, and is moved:
+/// [`Tdma::move_beyond`]).
 fn slot_in(slot: u16, cycle: Cycle) -> u16 {
     if cycle.across_hops {
         slot % cycle.slots.max(1)
@@ -421,6 +435,8 @@ pub(crate) struct Tdma {
     /// A conflict this node (the lower id) has seen since, and last, without the other
     /// side moving: see [`UNANSWERED_CONFLICT`].
     unanswered_since: Option<(Instant, Instant)>,
+    /// When this node last answered a conflict with its claim ([`Tdma::answer_conflict`]).
+    conflict_answered: Option<Instant>,
     /// Across hops, an overlap of our slot with a claim that does not hold our number:
     /// see [`Tdma::lasting_overlap`].
     overlap: Option<Overlap>,
@@ -516,6 +532,7 @@ impl Register for Tdma {
             conflicts: 0,
             slot_picks: 0,
             unanswered_since: None,
+            conflict_answered: None,
             overlap: None,
         }
     }
@@ -762,16 +779,21 @@ impl Tdma {
     /// send. A node that joined a running team counts its few co-joiners for
     /// [`LISTENING_COUNTS_FOR`] and two camera periods.
     fn about_to_pick(&self, now: Instant) -> Duration {
-        let cohort = if self.joined_running_team {
-            0
-        } else {
-            self.peers
-                .values()
-                .filter(|p| self.live(p, now) && self.started_with_us(p))
-                .count()
-                .min(usize::from(STAGGERED_LISTENERS_MAX)) as u64
-        };
-        LISTENING_COUNTS_FOR + Duration::from_micros(2 * self.first_picks_spread_us(cohort))
+        LISTENING_COUNTS_FOR
+            + Duration::from_micros(2 * self.first_picks_spread_us(self.cohort(now)))
+    }
+
+    /// The live peers that started with this node, holding or listening, at most
+    /// [`STAGGERED_LISTENERS_MAX`]; none for a node that joined a running team.
+    fn cohort(&self, now: Instant) -> u64 {
+        if self.joined_running_team {
+            return 0;
+        }
+        self.peers
+            .values()
+            .filter(|p| self.live(p, now) && self.started_with_us(p))
+            .count()
+            .min(usize::from(STAGGERED_LISTENERS_MAX)) as u64
     }
 
     /// The next time something the wake-up depends on changes with no datagram heard:
@@ -909,10 +931,14 @@ impl Tdma {
     }
 
     /// Start (network time) of this node's slot instance that is current or next at `net`:
-    /// the current one while inside its first half, else the next.
+    /// the current one while inside its first half, else the next. None while listening,
+    /// and for a slot beyond a shrunken cycle (it waits to move).
     fn own_instance(&self, net: u64, cycle: Cycle) -> Option<u64> {
         let holding = self.holding()?;
         let slot = slot_in(holding.slot, cycle);
+        if slot >= cycle.slots {
+            return None;
+        }
         let slot_us = cycle.slot_us;
         let cycle_us = cycle.us();
         let start = (net / cycle_us) * cycle_us + u64::from(slot) * slot_us;
@@ -969,19 +995,23 @@ impl Tdma {
         // Freshness: while the cycle is one camera period, prefer the slots that start
         // soonest after our camera frames, so an embedding waits as little as possible;
         // pick at random among the best third of the free slots, so that nodes with similar
-        // camera phases still spread out. (In a longer cycle every slot follows some
-        // frame closely, and uniform picks converge faster.)
+        // camera phases still spread out. In a longer cycle of one collision domain every
+        // slot follows some frame closely: there pick among the SOONEST_FREE_SLOTS that
+        // start soonest after PICK_LEAD_SLOTS from now, so that the first message follows
+        // the pick within a few slots, not up to a whole cycle later, and a cold start's
+        // picks, about one a slot, fill the cycle in the order it runs.
         let one_period = !multi_hop && cycle_slots <= self.sizing(now, multi_hop).slots_per_period;
-        let capture = self.last_publish.map(|at| self.net(at));
-        if let Some(capture) = capture.filter(|_| one_period) {
-            let slot_us = cycle.slot_us;
-            let cycle_us = cycle.us();
-            let wait = |s: &u16| {
-                let start = u64::from(*s) * slot_us;
-                (start + cycle_us - capture % cycle_us) % cycle_us
-            };
-            free.sort_by_key(wait);
-            free.truncate(free.len().div_ceil(3));
+        let preferred = if one_period {
+            let keep = free.len().div_ceil(3);
+            self.last_publish.map(|at| (self.net(at), keep))
+        } else {
+            let lead = u64::from(PICK_LEAD_SLOTS) * cycle.slot_us;
+            (!multi_hop).then(|| (self.net(now) + lead, SOONEST_FREE_SLOTS))
+        };
+        if let Some((from, keep)) = preferred {
+            let (slot_us, cycle_us) = (cycle.slot_us, cycle.us());
+            free.sort_by_key(|&s| (u64::from(s) * slot_us + cycle_us - from % cycle_us) % cycle_us);
+            free.truncate(keep);
         }
         let slot = if free.is_empty() {
             self.rng.below_u64(u64::from(cycle_slots)) as u16
@@ -1069,6 +1099,48 @@ impl Tdma {
             if let Some(h) = self.holding_mut() {
                 h.repick_at = Some(now + Duration::from_micros(delay));
             }
+        }
+    }
+
+    /// Answers a conflict with a peer heard directly when this node keeps its slot: its
+    /// claim goes out at once, so that the peer, which missed it (a claim lost in a
+    /// collision), yields within milliseconds instead of at our next slot instance, up to a
+    /// whole cycle later. At most once a camera period, so that a peer claiming our slot
+    /// over and over draws at most one beacon a camera period from us.
+    fn answer_conflict(&mut self, now: Instant) {
+        let period = Duration::from_micros(self.period_us);
+        if self
+            .conflict_answered
+            .is_some_and(|at| now.saturating_duration_since(at) < period)
+        {
+            return;
+        }
+        let Some(h) = self.holding_mut().filter(|h| h.repick_at.is_none()) else {
+            return;
+        };
+        h.claim_due = true;
+        self.conflict_answered = Some(now);
+    }
+
+    /// When the cycle shrank under our slot (peers left, or listeners stopped counting),
+    /// draws when to move into a free slot: at random over one slot per holder beyond the
+    /// cycle, so that the holders one shrink moves pick about one a slot, each claim heard
+    /// before the next pick (all at once, they chose among the same free slots, and many
+    /// chose alike).
+    fn move_beyond(&mut self, now: Instant) {
+        let cycle = self.cycle(now);
+        if !self.beyond(now, cycle) || self.holding().is_some_and(|h| h.repick_at.is_some()) {
+            return;
+        }
+        let moving = self
+            .peers
+            .values()
+            .filter(|p| p.slot != NO_SLOT && p.slot >= cycle.slots && self.live(p, now))
+            .count() as u64;
+        // Ourselves too.
+        let delay = self.rng.below_u64((moving + 1) * cycle.slot_us);
+        if let Some(h) = self.holding_mut() {
+            h.repick_at = Some(now + Duration::from_micros(delay));
         }
     }
 
@@ -1176,9 +1248,18 @@ impl Tdma {
     /// with none. Not our own cycle alone: at a cold start that counts the listeners about
     /// to pick, which announce nothing before they pick, and the first pickers would wait
     /// a cycle of listeners for nothing. Holders we heard listening count not: their
-    /// claims came while we listened (at a cold start, every holder, and waiting a cycle
-    /// of them, 2.4 s for 200 robots, only doubled the spread of the first picks).
+    /// claims came while we listened. At a cold start (no holder heard within our least
+    /// listening time: [`Tdma::joined_running_team`]) zero: every holder picked while we
+    /// listened and announced its claim at once. The wait would catch only the claims lost
+    /// in collisions a cycle before our pick, never those of the picks just before it,
+    /// which a cold start has at every moment; the conflict rule ends either kind
+    /// ([`Tdma::answer_conflict`]). One early holder heard only in its slot made every
+    /// listener of a 200-robot cold start wait its cycle, 1.2 to 2.4 s, and the picks
+    /// bunched after it.
     fn holders_cycle(&self, now: Instant) -> Duration {
+        if !self.joined_running_team {
+            return Duration::ZERO;
+        }
         let longest = self
             .peers
             .values()
@@ -1191,13 +1272,20 @@ impl Tdma {
 
     /// The stagger: how long after its least listening time and a whole cycle this node
     /// picks. Its random fraction of a camera period or, at a crowded cold start, of one
-    /// minimal slot (sized for the largest parity) per listening peer heard, at most
-    /// [`STAGGERED_LISTENERS_MAX`]. Picks then come about one per slot, each claim heard
-    /// before the next pick, so the cycle grows with the holders instead of everyone picking
-    /// at once from a view of almost nobody.
+    /// minimal slot (sized for the largest parity) per peer of the cold start heard
+    /// ([`Tdma::cohort`]; after joining a running team, per listening peer heard: its
+    /// co-joiners). Picks then come about one per slot, each claim heard before the next
+    /// pick, so the cycle grows with the holders instead of everyone picking at once from a
+    /// view of almost nobody. Holders count with the listeners: a spread that shrank as
+    /// they picked crowded the last listeners of a 200-robot cold start into what was left
+    /// of it, several picks a slot.
     fn stagger_wait(&self, now: Instant) -> Duration {
-        let listening = self.listening_heard(now);
-        let spread = self.first_picks_spread_us(listening);
+        let starting = if self.joined_running_team {
+            self.listening_heard(now)
+        } else {
+            self.cohort(now)
+        };
+        let spread = self.first_picks_spread_us(starting);
         let wait =
             u128::from(self.stagger_us) * u128::from(spread) / u128::from(self.period_us.max(1));
         Duration::from_micros(u64::try_from(wait).unwrap_or(u64::MAX))
@@ -1277,8 +1365,9 @@ impl Tdma {
         if self.beyond(now, cycle) {
             // The cycle shrank under our slot without a lapse to wake us (reports of nodes
             // two hops away ran out, or the geometry changed): that slot never comes round,
-            // and a wake-up computed from it moves ahead with every datagram heard. Move now.
-            self.wakeup = Some(now);
+            // and a wake-up computed from it moves ahead with every datagram heard. Move
+            // when the move is due, or draw its time now.
+            self.wakeup = Some(repick_at.unwrap_or(now));
             return;
         }
         let next_slot = self
@@ -1454,6 +1543,7 @@ impl Tdma {
             && net < my_start + cycle.slot_us / 2;
         if announced || starts_in_mine {
             self.conflict(now, peer);
+            self.answer_conflict(now);
         }
         if let Some(other) = relayed_conflict {
             self.conflict(now, other);
@@ -1820,10 +1910,7 @@ impl Scheduler for Tdma {
         {
             self.pick_slot(now);
         }
-        if self.beyond(now, self.cycle(now)) {
-            // The cycle shrank (a peer left): move into a free slot.
-            self.pick_slot(now);
-        }
+        self.move_beyond(now);
         self.adapt_rate(now);
         self.watch_drift(now);
         self.refresh_wakeup(now);
