@@ -697,3 +697,44 @@ fn a_crowded_cold_start_fills_its_cycle_in_the_order_it_runs() {
     let unique: BTreeSet<_> = s.iter().flatten().collect();
     assert_eq!(unique.len(), n, "{s:?}");
 }
+
+#[test]
+fn a_move_out_of_a_shrunken_cycle_is_called_off_when_it_grows_back() {
+    // A node holds slot 20 beside 20 holders of slots 0-19 (made up: beacons every 50 ms).
+    // Ten of them fall silent until their reservations lapse and the cycle shrinks to 11:
+    // the node's slot lies beyond it, and it draws a move. The ten come back at once, the
+    // cycle grows back to 21 before the move is due, and the node stays in slot 20: no
+    // move, no conflict. (With the move carried out it took a held slot, as nothing was
+    // free, and conflicted about twenty times before it came back.)
+    for seed in 1..=3u64 {
+        let mut team = Team::new(1, seed, |_| tdma());
+        let (mut silent, mut shrunk, mut picks_then) = (false, false, 0);
+        first_picks(&mut team, 4, |team| {
+            let ms = team.t / 1000;
+            let node = &team.nodes[0];
+            let st = node.ep.scheduler_status(node.local(team.t));
+            if ms == 1500 {
+                assert_eq!(st.slot, Some(20), "seed {seed}: {st:?}");
+                silent = true;
+            }
+            let resume = silent && st.cycle_slots < 21;
+            if resume {
+                (silent, shrunk, picks_then) = (false, true, st.slot_picks);
+            }
+            if ms % 50 == 0 || resume {
+                for s in (0..20u16).filter(|&s| !silent || s >= 10) {
+                    let claim = claim(team, 2000 + u32::from(s), ms + 1, s, 21);
+                    team.broadcast(team.t + 100, &claim);
+                }
+            }
+        });
+        let node = &team.nodes[0];
+        let st = node.ep.scheduler_status(node.local(team.t));
+        assert!(shrunk, "seed {seed}: the cycle never shrank");
+        assert_eq!(
+            (st.slot, st.slot_picks, st.conflicts, st.cycle_slots),
+            (Some(20), picks_then, 0, 21),
+            "seed {seed}"
+        );
+    }
+}

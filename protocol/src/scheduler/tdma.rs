@@ -24,7 +24,9 @@
 //!
 //! Invariants:
 //! - A node transmits only in its own slot, at most one message (or beacon) per slot
-//!   instance, starting in the first half of the slot.
+//!   instance, starting in the first half of the slot; the only exceptions are claims, the
+//!   beacon announcing a pick and the answer to a conflict ([`Tdma::answer_conflict`]),
+//!   sent at once.
 //! - No single peer moves a node's network time by more than a bound: a node jumps forward
 //!   only to the second most advanced estimate of itself and its live peers (corroborated:
 //!   least-delay estimates, which never exceed the truth), slews beyond that towards the
@@ -214,10 +216,11 @@ pub struct TdmaConfig {
     /// backoff, to absorb transmit jitter and time sync error (default 300 us, the p99 slot
     /// start error the daemon's transmit path is held to).
     pub guard: Duration,
-    /// Quiet time before a node picks its first slot: at least this long and at least one
-    /// cycle as heard from peers, then the node's stagger (default 100 ms; the stagger, a
-    /// random fraction of a camera period or of one minimal slot per listening peer heard,
-    /// de-synchronises a cold start: docs/scheduling.md).
+    /// Quiet time before a node picks its first slot: at least this long (and, for a node
+    /// that hears a slot holder within it, one whole cycle of the holders), then the node's
+    /// stagger (default 100 ms; the stagger, a random fraction of a camera period or of one
+    /// minimal slot per peer of its cold start heard, de-synchronises a cold start:
+    /// docs/scheduling.md).
     pub listen: Duration,
     /// Whether the link is a radio (default): time sync then takes the frame's airtime at
     /// the configured PHY as the least delay from stamping to reception. On a
@@ -309,8 +312,12 @@ struct Holding {
     slot: u16,
     /// The slot was just picked: announce it with a beacon at once.
     claim_due: bool,
-    /// When to pick another slot after yielding in a conflict.
+    /// When to pick another slot: after yielding in a conflict, or to move out of a
+    /// shrunken cycle ([`Tdma::move_beyond`]).
     repick_at: Option<Instant>,
+    /// The pending re-pick is a move out of a shrunken cycle: called off if the cycle grows
+    /// back over the slot first.
+    moving: bool,
     /// Start (network time) of the slot instance already used or skipped.
     done_instance: Option<u64>,
     /// Start (network time) of the slot instance the current message started in.
@@ -771,8 +778,8 @@ impl Tdma {
     /// How long after it is first heard a listening peer that started with us counts as
     /// about to pick: [`LISTENING_COUNTS_FOR`] and twice the spread of a cold start's first
     /// picks: one camera period, or one minimal slot per live peer that started with us if
-    /// longer (at most [`STAGGERED_LISTENERS_MAX`]), over which such a peer listens for a
-    /// whole cycle of the holders and then its stagger. The same for a listening and a
+    /// longer (at most [`STAGGERED_LISTENERS_MAX`]), over which such a peer picks at its
+    /// stagger. The same for a listening and a
     /// holding node of one cold start (the peers that started with them); not longer when
     /// the cycle grows; and never longer than [`LISTENING_COUNTS_FOR`] plus two spreads of
     /// [`STAGGERED_LISTENERS_MAX`] minimal slots (7 s at 6 Mbit/s), whatever the listeners
@@ -1025,6 +1032,7 @@ impl Tdma {
             slot,
             claim_due: true,
             repick_at: None,
+            moving: false,
             done_instance: None,
             sending_instance,
         });
@@ -1123,24 +1131,35 @@ impl Tdma {
     }
 
     /// When the cycle shrank under our slot (peers left, or listeners stopped counting),
-    /// draws when to move into a free slot: at random over one slot per holder beyond the
-    /// cycle, so that the holders one shrink moves pick about one a slot, each claim heard
-    /// before the next pick (all at once, they chose among the same free slots, and many
-    /// chose alike).
+    /// draws when to move into a free slot: at random over one minimal slot per live holder
+    /// beyond the cycle and ourselves, so that the holders one shrink moves pick about one a
+    /// slot, each claim heard before the next pick (all at once, they chose among the same
+    /// free slots, and many chose alike). Every holder beyond is counted in the cycle, so the
+    /// delay stays under one cycle. A move still pending when the cycle has grown back over
+    /// our slot is called off: the slot comes round again.
     fn move_beyond(&mut self, now: Instant) {
-        let cycle = self.cycle(now);
-        if !self.beyond(now, cycle) || self.holding().is_some_and(|h| h.repick_at.is_some()) {
+        let Some(h) = self.holding() else {
             return;
-        }
-        let moving = self
-            .peers
-            .values()
-            .filter(|p| p.slot != NO_SLOT && p.slot >= cycle.slots && self.live(p, now))
-            .count() as u64;
-        // Ourselves too.
-        let delay = self.rng.below_u64((moving + 1) * cycle.slot_us);
-        if let Some(h) = self.holding_mut() {
-            h.repick_at = Some(now + Duration::from_micros(delay));
+        };
+        let (moving, pending) = (h.moving, h.repick_at.is_some());
+        let cycle = self.cycle(now);
+        let beyond = self.beyond(now, cycle);
+        if !beyond && moving {
+            if let Some(h) = self.holding_mut() {
+                h.moving = false;
+                h.repick_at = None;
+            }
+        } else if beyond && !pending {
+            let holders_beyond = self
+                .peers
+                .values()
+                .filter(|p| p.slot != NO_SLOT && p.slot >= cycle.slots && self.live(p, now))
+                .count() as u64;
+            let delay = self.rng.below_u64((holders_beyond + 1) * cycle.slot_us);
+            if let Some(h) = self.holding_mut() {
+                h.moving = true;
+                h.repick_at = Some(now + Duration::from_micros(delay));
+            }
         }
     }
 
@@ -1214,9 +1233,10 @@ impl Tdma {
         false
     }
 
-    /// Ends listening with a first pick once its time is up: the least listening time and
-    /// one whole cycle of the slot holders heard ([`Tdma::holders_cycle`]), then the stagger
-    /// ([`Tdma::stagger_wait`]); else listens on until then.
+    /// Ends listening with a first pick once its time is up: the least listening time and,
+    /// after joining a running team, one whole cycle of the slot holders heard
+    /// ([`Tdma::holders_cycle`]), then the stagger ([`Tdma::stagger_wait`]); else listens
+    /// on until then.
     fn finish_listening(&mut self, now: Instant) {
         let Phase::Listening {
             started,
@@ -1366,8 +1386,12 @@ impl Tdma {
             // The cycle shrank under our slot without a lapse to wake us (reports of nodes
             // two hops away ran out, or the geometry changed): that slot never comes round,
             // and a wake-up computed from it moves ahead with every datagram heard. Move
-            // when the move is due, or draw its time now.
-            self.wakeup = Some(repick_at.unwrap_or(now));
+            // when the move is due (or draw its time now), unless the cycle grows back first.
+            let change = self.next_change(now);
+            self.wakeup = [Some(repick_at.unwrap_or(now)), change]
+                .into_iter()
+                .flatten()
+                .min();
             return;
         }
         let next_slot = self
@@ -1903,6 +1927,7 @@ impl Scheduler for Tdma {
 
     fn handle_timeout(&mut self, now: Instant) {
         self.finish_listening(now);
+        self.move_beyond(now);
         if self
             .holding()
             .and_then(|h| h.repick_at)
@@ -1910,7 +1935,6 @@ impl Scheduler for Tdma {
         {
             self.pick_slot(now);
         }
-        self.move_beyond(now);
         self.adapt_rate(now);
         self.watch_drift(now);
         self.refresh_wakeup(now);
