@@ -738,3 +738,42 @@ fn a_move_out_of_a_shrunken_cycle_is_called_off_when_it_grows_back() {
         );
     }
 }
+
+#[test]
+fn a_node_that_yields_to_a_claim_does_not_answer_it() {
+    // A lower id announces our slot: we yield, and after our random delay (up to 20 ms) pick
+    // again and claim the new slot. We never answer the claim with our old one, which
+    // would only make the keeper, whose slot it is, see a conflict of its own.
+    for seed in 1..=3u64 {
+        let mut team = Team::new(1, seed, |_| tdma());
+        first_picks(&mut team, 1, |_| {});
+        let node = &team.nodes[0];
+        let st = node.ep.scheduler_status(node.local(team.t));
+        let (old, cycle) = (st.slot.expect("holds a slot"), st.cycle_slots);
+        let start = team.t;
+        let mut last = team.nodes[0].ep.stats().beacons_sent;
+        let mut beacons_in_old_slot = 0;
+        team.run(
+            start + 100_000,
+            |_, _| true,
+            |_, _, _| true,
+            |team| {
+                if team.t == start + 10_000 {
+                    let claim = claim(team, 0, 1, old, cycle);
+                    team.broadcast(team.t + 100, &claim);
+                }
+                let node = &team.nodes[0];
+                let beacons = node.ep.stats().beacons_sent;
+                let slot = node.ep.scheduler_status(node.local(team.t)).slot;
+                if beacons > last && slot == Some(old) {
+                    beacons_in_old_slot += 1;
+                }
+                last = beacons;
+            },
+        );
+        let node = &team.nodes[0];
+        let st = node.ep.scheduler_status(node.local(team.t));
+        assert_ne!(st.slot, Some(old), "seed {seed}: the higher id yields");
+        assert_eq!(beacons_in_old_slot, 0, "seed {seed}: answered");
+    }
+}
