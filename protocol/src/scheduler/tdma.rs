@@ -312,16 +312,22 @@ struct Holding {
     slot: u16,
     /// The slot was just picked: announce it with a beacon at once.
     claim_due: bool,
-    /// When to pick another slot: after yielding in a conflict, or to move out of a
-    /// shrunken cycle ([`Tdma::move_beyond`]).
-    repick_at: Option<Instant>,
-    /// The pending re-pick is a move out of a shrunken cycle: called off if the cycle grows
-    /// back over the slot first.
-    moving: bool,
+    /// A pick of another slot to come: after yielding in a conflict, or to move out of a
+    /// shrunken cycle.
+    repick: Option<Repick>,
     /// Start (network time) of the slot instance already used or skipped.
     done_instance: Option<u64>,
     /// Start (network time) of the slot instance the current message started in.
     sending_instance: Option<u64>,
+}
+
+/// A pending pick of another slot.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Repick {
+    at: Instant,
+    /// A move out of a shrunken cycle ([`Tdma::move_beyond`]), called off if the cycle grows
+    /// back over the slot first; else a yield in a conflict.
+    out_of_cycle: bool,
 }
 
 /// The cycle in use: how many slots, how long each is, and whether it is laid out across
@@ -1031,8 +1037,7 @@ impl Tdma {
         self.phase = Phase::Holding(Holding {
             slot,
             claim_due: true,
-            repick_at: None,
-            moving: false,
+            repick: None,
             done_instance: None,
             sending_instance,
         });
@@ -1097,7 +1102,7 @@ impl Tdma {
                 }
             };
         let yields = (self.node_id > peer || lower_gives_way)
-            && self.holding().is_some_and(|h| h.repick_at.is_none());
+            && self.holding().is_some_and(|h| h.repick.is_none());
         if yields {
             self.unanswered_since = None;
             // Claims make the new choice known at once, so a short random delay is enough
@@ -1105,7 +1110,10 @@ impl Tdma {
             let cycle = self.cycle(now).us();
             let delay = self.rng.below_u64(cycle.min(REPICK_DELAY_MAX_US));
             if let Some(h) = self.holding_mut() {
-                h.repick_at = Some(now + Duration::from_micros(delay));
+                h.repick = Some(Repick {
+                    at: now + Duration::from_micros(delay),
+                    out_of_cycle: false,
+                });
             }
         }
     }
@@ -1123,7 +1131,7 @@ impl Tdma {
         {
             return;
         }
-        let Some(h) = self.holding_mut().filter(|h| h.repick_at.is_none()) else {
+        let Some(h) = self.holding_mut().filter(|h| h.repick.is_none()) else {
             return;
         };
         h.claim_due = true;
@@ -1141,15 +1149,14 @@ impl Tdma {
         let Some(h) = self.holding() else {
             return;
         };
-        let (moving, pending) = (h.moving, h.repick_at.is_some());
+        let pending = h.repick;
         let cycle = self.cycle(now);
         let beyond = self.beyond(now, cycle);
-        if !beyond && moving {
+        if !beyond && pending.is_some_and(|r| r.out_of_cycle) {
             if let Some(h) = self.holding_mut() {
-                h.moving = false;
-                h.repick_at = None;
+                h.repick = None;
             }
-        } else if beyond && !pending {
+        } else if beyond && pending.is_none() {
             let holders_beyond = self
                 .peers
                 .values()
@@ -1157,8 +1164,10 @@ impl Tdma {
                 .count() as u64;
             let delay = self.rng.below_u64((holders_beyond + 1) * cycle.slot_us);
             if let Some(h) = self.holding_mut() {
-                h.moving = true;
-                h.repick_at = Some(now + Duration::from_micros(delay));
+                h.repick = Some(Repick {
+                    at: now + Duration::from_micros(delay),
+                    out_of_cycle: true,
+                });
             }
         }
     }
@@ -1378,7 +1387,7 @@ impl Tdma {
                 self.wakeup = Some(now);
                 return;
             }
-            Phase::Holding(h) => h.repick_at,
+            Phase::Holding(h) => h.repick.map(|r| r.at),
         };
         let cycle = self.cycle(now);
         self.last_cycle_us = cycle.us();
@@ -1930,8 +1939,8 @@ impl Scheduler for Tdma {
         self.move_beyond(now);
         if self
             .holding()
-            .and_then(|h| h.repick_at)
-            .is_some_and(|t| t <= now)
+            .and_then(|h| h.repick)
+            .is_some_and(|r| r.at <= now)
         {
             self.pick_slot(now);
         }
