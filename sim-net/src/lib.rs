@@ -7,7 +7,8 @@
 //! - [`validate`]: the validation checks (`covis-sim validate`) with synthetic traffic.
 //! - [`mobility`]: node movement (random waypoint, two halves crossing); [`oracle`]: the
 //!   link graph, the distance-2 colouring and the oracle's figures; [`spatial`]: what the
-//!   swarm driver tracks of them during a run.
+//!   swarm driver tracks of them during a run; [`played`]: the oracle's schedule played
+//!   through a medium of its own (`covis-sim sweep --play-oracle`).
 //! - [`swarm`]: the virtual-time driver: N `covis-protocol` endpoints over the medium, and the
 //!   metrics defined in `docs/simulator.md` ("Metrics"); [`sweep`] renders runs as a table,
 //!   JSON and SVG (`covis-sim sweep`).
@@ -30,6 +31,7 @@ pub mod medium;
 pub mod mobility;
 pub mod oracle;
 pub mod phy;
+pub mod played;
 pub mod rng;
 pub mod spatial;
 pub mod swarm;

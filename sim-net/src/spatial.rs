@@ -3,9 +3,12 @@
 //! oracle's figures averaged over the measured window, and the time from each merge of two
 //! components to the end of every two-hop slot conflict in the merged component.
 
+use covis_protocol::EndpointConfig;
+
 use crate::medium::{Medium, StationId};
 use crate::oracle::{complete_probability, oracle, Topology};
 use crate::phy::{FrameErrors, Phy, NOISE_FLOOR_DBM, UDP_OVERHEAD_BYTES};
+use crate::swarm::DeliveryBound;
 
 /// How links and embeddings are judged, fixed for a run.
 #[derive(Clone, Debug)]
@@ -25,6 +28,21 @@ pub struct LinkModel {
 }
 
 impl LinkModel {
+    /// The model of a run of endpoints configured as `config` (its PHY the medium's),
+    /// whose embeddings go out as datagrams of `sizes` (UDP payloads) under `bound`.
+    pub fn new(config: &EndpointConfig, bound: &DeliveryBound, sizes: &[usize]) -> LinkModel {
+        LinkModel {
+            phy: config.phy,
+            full_mac_bytes: mac_bytes(config.max_datagram_payload),
+            embedding_mac_bytes: sizes.iter().copied().map(mac_bytes).collect(),
+            needed: bound
+                .datagrams
+                .saturating_sub(usize::from(config.parity_fragments)),
+            t_emb_s: bound.t_emb_us / 1e6,
+            camera_hz: f64::from(config.camera_rate_hz),
+        }
+    }
+
     /// Error rate of a frame of `mac_bytes` from `i` to `j` without interference.
     fn per(&self, medium: &Medium, i: usize, j: usize, mac_bytes: usize) -> f64 {
         medium

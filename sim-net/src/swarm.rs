@@ -29,8 +29,9 @@ use crate::channel::{Position, Propagation};
 use crate::host::NodeClock;
 use crate::medium::{Medium, MediumConfig, MediumStats, StationId};
 use crate::mobility::{Area, Mobility, Motion, MOBILITY_STEP_US};
+use crate::played::{play_oracle, PlayedOracle};
 use crate::rng::{splitmix64, Rng};
-use crate::spatial::{mac_bytes, LinkModel, Spatial};
+use crate::spatial::{LinkModel, Spatial};
 
 /// Where the nodes stand.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -191,6 +192,9 @@ pub struct SwarmConfig {
     pub mobility: Mobility,
     /// Background traffic from stations that are not robots (none by default).
     pub background: Option<BackgroundSpec>,
+    /// Also play the oracle's schedule through the medium ([`crate::played`]; standing
+    /// layouts only, off by default: it costs about another run).
+    pub play_oracle: bool,
 }
 
 impl SwarmConfig {
@@ -208,6 +212,7 @@ impl SwarmConfig {
             dtype: Dtype::F16,
             mobility: Mobility::Static,
             background: None,
+            play_oracle: false,
         }
     }
 }
@@ -296,6 +301,9 @@ pub struct Report {
     pub oracle_aoi_mean_ms: f64,
     /// The scheme's mean age of information over in-range pairs (while in range), ms.
     pub local_aoi_mean_ms: f64,
+    /// What the oracle's schedule delivered played through the medium (with
+    /// [`SwarmConfig::play_oracle`] on a standing layout; None otherwise).
+    pub oracle_played: Option<PlayedOracle>,
     /// Unordered pairs of present nodes within two hops holding the same slot at the end.
     pub two_hop_slot_conflicts: u64,
     /// Per node: its frames that collided at one or more receivers, per second.
@@ -715,22 +723,38 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
         return Err(SwarmError::MobilityInClique);
     }
     let bound = DeliveryBound::new(&endpoint_config, config.nodes, config.dtype)?;
-    let model = LinkModel {
-        phy: config.medium.phy,
-        full_mac_bytes: mac_bytes(endpoint_config.max_datagram_payload),
-        embedding_mac_bytes: datagram_sizes(&endpoint_config, config.dtype)?
-            .into_iter()
-            .map(mac_bytes)
-            .collect(),
-        needed: bound
-            .datagrams
-            .saturating_sub(usize::from(endpoint_config.parity_fragments)),
-        t_emb_s: bound.t_emb_us / 1e6,
-        camera_hz: f64::from(endpoint_config.camera_rate_hz),
-    };
+    let sizes = datagram_sizes(&endpoint_config, config.dtype)?;
+    let model = LinkModel::new(&endpoint_config, &bound, &sizes);
+    let played = (config.play_oracle && config.mobility == Mobility::Static).then(|| {
+        let start = config.layout.positions(config.nodes, config.seed);
+        let warm = micros(config.warmup_s);
+        let window = (warm, warm + micros(config.duration_s));
+        play_oracle(
+            run_medium(config),
+            &start,
+            &model,
+            &sizes,
+            window,
+            config.seed,
+        )
+    });
     let mut sim = Sim::new(config, &endpoint_config, model)?;
     sim.run()?;
-    Ok(sim.report(config, &bound, started))
+    let mut report = sim.report(config, &bound, started);
+    report.oracle_played = played;
+    report.wall_s = started.elapsed().as_secs_f64();
+    Ok(report)
+}
+
+/// The medium a run uses: the configured one, with log-distance propagation for any layout
+/// but the clique where the configuration left it uniform.
+fn run_medium(config: &SwarmConfig) -> MediumConfig {
+    let mut medium = config.medium;
+    if config.layout != Layout::Clique && matches!(medium.propagation, Propagation::Uniform { .. })
+    {
+        medium.propagation = Propagation::indoor_5ghz();
+    }
+    medium
 }
 
 /// Under mobility the oracle is recomputed this often, microseconds (a multiple of
@@ -802,12 +826,7 @@ impl Sim {
         model: LinkModel,
     ) -> Result<Sim, SwarmError> {
         let n = config.nodes;
-        let mut medium_config = config.medium;
-        if config.layout != Layout::Clique
-            && matches!(medium_config.propagation, Propagation::Uniform { .. })
-        {
-            medium_config.propagation = Propagation::indoor_5ghz();
-        }
+        let medium_config = run_medium(config);
         let mut medium = Medium::new(medium_config, config.seed);
         let mut rng = Rng::new(splitmix64(config.seed ^ 0xC0_715));
         let key = SwarmKey::from_bytes(std::array::from_fn(|_| rng.next_u64() as u8));
@@ -1206,6 +1225,7 @@ impl Sim {
             },
             oracle_aoi_mean_ms: self.spatial.oracle_aoi_mean_ms(),
             local_aoi_mean_ms: self.local_ages.mean(),
+            oracle_played: None,
             two_hop_slot_conflicts,
             node_collisions_per_s,
             merges,
@@ -1502,8 +1522,13 @@ mod tests {
             exponent: 3.0,
             shadowing_sigma_db: 0.0,
         };
+        line.play_oracle = true;
         let r = run(&line).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(r.oracle_slots, 3.0);
+        // Played, nodes 0 and 3 share a slot, and 3 is 80 m from 1, which hears 0 from 40 m:
+        // 9 dB under it, enough to lose frames the analytic oracle counts as delivered.
+        let played = r.oracle_played.map_or(0.0, |p| p.goodput_per_s);
+        assert!(played > 0.0 && played < r.oracle_goodput_per_s, "{r:?}");
         assert!(r.oracle_goodput_per_s > 8.0 * 14.0 && r.oracle_goodput_per_s <= 8.0 * 15.0);
         assert!(
             r.local_goodput_per_s > 0.0 && r.local_efficiency <= 1.0,
@@ -1523,8 +1548,11 @@ mod tests {
             gap: 200.0,
         };
         c.mobility = Mobility::Cross { speed: 50.0 };
+        c.play_oracle = true;
         let r = run(&c).unwrap_or_else(|e| panic!("{e}"));
         assert!(r.merges >= 1, "{r:?}");
+        // The oracle is played on standing layouts only.
+        assert_eq!(r.oracle_played, None);
         // Naive holds no slot, so no merge ever has a conflict.
         assert_eq!(
             (r.merge_to_no_conflict_s, r.merges_unresolved),

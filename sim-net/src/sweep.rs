@@ -52,6 +52,10 @@ struct Record<'a> {
     local_efficiency: f64,
     oracle_aoi_mean_ms: f64,
     local_aoi_mean_ms: f64,
+    oracle_played_goodput_per_s: Option<f64>,
+    oracle_played_aoi_mean_ms: Option<f64>,
+    oracle_played_collisions_per_s: Option<f64>,
+    local_efficiency_played: Option<f64>,
     two_hop_slot_conflicts: u64,
     merges: u64,
     merge_to_no_conflict_s: Option<f64>,
@@ -102,6 +106,12 @@ impl<'a> Record<'a> {
             local_efficiency: r.local_efficiency,
             oracle_aoi_mean_ms: r.oracle_aoi_mean_ms,
             local_aoi_mean_ms: r.local_aoi_mean_ms,
+            oracle_played_goodput_per_s: r.oracle_played.map(|p| p.goodput_per_s),
+            oracle_played_aoi_mean_ms: r.oracle_played.map(|p| p.aoi_mean_ms),
+            oracle_played_collisions_per_s: r.oracle_played.map(|p| p.collisions_per_s),
+            local_efficiency_played: r
+                .oracle_played
+                .map(|p| r.local_goodput_per_s / p.goodput_per_s),
             two_hop_slot_conflicts: r.two_hop_slot_conflicts,
             merges: r.merges,
             merge_to_no_conflict_s: r.merge_to_no_conflict_s,
@@ -197,13 +207,13 @@ pub fn json(reports: &[Report]) -> Result<String, serde_json::Error> {
 /// One row per run, aligned for a terminal (and valid Markdown).
 pub fn table(reports: &[Report]) -> String {
     let mut out = String::from(
-        "| scheduler | N | seed | B(N)/s | G/s | E | B_phys/s | E_phys | complete | AoI mean ms | AoI p99 ms | AoI ref ms | Jain | coll/s | qdrop/s | conv s | oracle/s | local/s | E_local | oracle AoI ms | local AoI ms | 2-hop conflicts | parity |\n\
-         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| scheduler | N | seed | B(N)/s | G/s | E | B_phys/s | E_phys | complete | AoI mean ms | AoI p99 ms | AoI ref ms | Jain | coll/s | qdrop/s | conv s | oracle/s | played/s | local/s | E_local | oracle AoI ms | local AoI ms | 2-hop conflicts | parity |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in reports {
         let _ = writeln!(
             out,
-            "| {} | {} | {} | {:.1} | {:.1} | {:.3} | {:.1} | {:.3} | {:.3} | {:.1} | {:.1} | {:.1} | {:.3} | {:.1} | {:.1} | {} | {:.1} | {:.1} | {:.3} | {:.1} | {:.1} | {} | {:.2} |",
+            "| {} | {} | {} | {:.1} | {:.1} | {:.3} | {:.1} | {:.3} | {:.3} | {:.1} | {:.1} | {:.1} | {:.3} | {:.1} | {:.1} | {} | {:.1} | {} | {:.1} | {:.3} | {:.1} | {:.1} | {} | {:.2} |",
             r.scheduler,
             r.n,
             r.seed,
@@ -221,6 +231,8 @@ pub fn table(reports: &[Report]) -> String {
             r.queue_drops_per_s,
             r.convergence_s.map_or("-".into(), |c| format!("{c:.1}")),
             r.oracle_goodput_per_s,
+            r.oracle_played
+                .map_or("-".into(), |p| format!("{:.1}", p.goodput_per_s)),
             r.local_goodput_per_s,
             r.local_efficiency,
             r.oracle_aoi_mean_ms,
@@ -517,6 +529,7 @@ mod tests {
             local_efficiency: e,
             oracle_aoi_mean_ms: 70.0,
             local_aoi_mean_ms: 80.0,
+            oracle_played: None,
             two_hop_slot_conflicts: 0,
             node_collisions_per_s: vec![0.5; n],
             merges: 0,

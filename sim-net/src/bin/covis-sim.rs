@@ -106,6 +106,10 @@ struct Sweep {
     /// (defaults: 1 station, be, 1000 bytes)
     #[arg(long, value_name = "SPEC")]
     background: Option<BackgroundSpec>,
+    /// Also play the oracle's schedule through the medium (standing layouts; about one more
+    /// run's time): `oracle_played_*` and `local_efficiency_played` in the reports
+    #[arg(long)]
+    play_oracle: bool,
     /// Write the reports as JSON
     #[arg(long, value_name = "FILE")]
     json: Option<PathBuf>,
@@ -183,6 +187,7 @@ fn sweep_cmd(a: &Sweep) -> Result<(), Error> {
                 }
                 config.presence = presence(n, &a.join, &a.leave).map_err(Error::Usage)?;
                 config.background = a.background;
+                config.play_oracle = a.play_oracle;
                 let r = run(&config).map_err(|e| e.to_string())?;
                 simulated += warmup + duration;
                 wall += r.wall_s;
