@@ -625,6 +625,39 @@ fn holders_that_a_shrinking_cycle_moves_pick_about_one_a_slot() {
 }
 
 #[test]
+fn a_holder_beyond_a_shrunken_cycle_sends_nothing_until_it_moves() {
+    // The shrink above: a robot whose slot lies beyond the new cycle waits for its drawn
+    // move, and in that time sends nothing at all (its slot never comes round; sending in
+    // what it would wrap onto is another holder's slot). Every millisecond of every wait
+    // is checked, while the harness offers each node a transmit every step. (Two rules
+    // hold it, each alone: the waiting node's wake-up is its move, and its slot has no
+    // instance beyond the cycle; with both undone it sends 18 datagrams here.)
+    let n = 8;
+    let mut team = Team::new(n, 31, |_| tdma());
+    let mut fakes = fake_listeners(100);
+    // Per node: (slot picks, datagrams sent) at the last millisecond it was waiting.
+    let mut waiting: Vec<Option<(u64, u64)>> = vec![None; n];
+    let (mut waited_ms, mut sent_while_waiting) = (0, 0);
+    first_picks(&mut team, 6, |team| {
+        fakes(team);
+        for (i, node) in team.nodes.iter().enumerate() {
+            let st = node.ep.scheduler_status(node.local(team.t));
+            let sent = node.ep.stats().datagrams_sent;
+            if let Some((picks, before)) = waiting[i] {
+                if st.slot_picks == picks {
+                    sent_while_waiting += sent - before;
+                }
+            }
+            let beyond = st.slot.is_some_and(|s| s >= st.cycle_slots);
+            waiting[i] = beyond.then_some((st.slot_picks, sent));
+            waited_ms += u64::from(beyond);
+        }
+    });
+    assert!(waited_ms >= 10, "waited {waited_ms} ms");
+    assert_eq!(sent_while_waiting, 0);
+}
+
+#[test]
 fn a_holder_heard_only_in_its_slot_holds_no_cold_start_back_a_cycle() {
     // A node starts beside 100 listening ids and a slot holder first heard at 105 ms, after
     // its least listening time, announcing a cycle of 128 slots (1.5 s) and no listening
