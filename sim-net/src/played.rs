@@ -5,14 +5,16 @@
 //! The analytic oracle ([`crate::oracle::oracle`]) assumes that no receiver ever hears two
 //! senders at once and that every datagram is lost only to noise. Here the same colouring
 //! runs on a medium of its own, built like the run's (same positions, propagation,
-//! receiver, loss and channel access): every node hands its embedding's datagrams (the
-//! run's sizes) to its station at the start of its colour's minimal slot, once a cycle, with
-//! perfect clocks and no host jitter, and the medium decides what arrives: interference
-//! from nodes too far to decode, carrier sense and backoff that stretch a slot into the
-//! next, half duplex, random loss. The schedule is the oracle's exactly: no guard, no
-//! schedule block, no time sync; so the played figures bound what a distributed
-//! scheduler's slots could reach on that medium from above only as far as the oracle's own
-//! choices (the colouring, slots of mean length) are good ones.
+//! receiver, loss and channel access; no background stations, every node present
+//! throughout): every node hands its embedding's datagrams (the run's sizes) to its station
+//! at the start of its colour's slot, once a cycle, with perfect clocks and no host jitter,
+//! and the medium decides what arrives: interference from nodes too far to decode, carrier
+//! sense and backoff that stretch a slot into the next, half duplex, random loss. A slot is
+//! the minimal one, T_emb, unless the camera rate caps the cycle: then the K slots share
+//! the camera period evenly. The schedule is the oracle's exactly: no guard, no schedule
+//! block, no time sync; so the played figures bound what a distributed scheduler's slots
+//! could reach on that medium from above only as far as the oracle's own choices (the
+//! colouring, slots of mean length) are good ones.
 //!
 //! # Invariants
 //! - Deterministic: one seed, one result.
@@ -44,15 +46,20 @@ pub struct PlayedOracle {
     pub aoi_mean_ms: f64,
     /// Frames that collided at one or more receivers, per second of the window.
     pub collisions_per_s: f64,
+    /// Ordered in-range pairs that got no complete embedding in the window (each ages
+    /// from the run's start, so the mean age grows with the run's length).
+    pub pairs_without_embedding: usize,
 }
 
 /// Per ordered pair: the cycle whose datagrams are being counted, how many arrived, the
-/// slot start of the newest complete embedding, and the age integral so far.
+/// slot start of the newest complete embedding, whether one completed in the window, and
+/// the age integral so far.
 #[derive(Clone, Copy, Default)]
 struct PairState {
     cycle: Option<u64>,
     arrived: usize,
     held_slot_us: Option<u64>,
+    completed_in_window: bool,
     accounted_us: u64,
     age_us_s: f64,
 }
@@ -195,10 +202,9 @@ impl Play {
         let n = self.colours.len();
         while let Some(d) = self.medium.poll_delivery() {
             let (i, j) = (d.from.0 as usize, d.to.0 as usize);
-            let Some(cycle) = d.payload.get(..TAG_LEN).and_then(|b| b.try_into().ok()) else {
-                continue;
-            };
-            let cycle = u64::from_le_bytes(cycle);
+            // Every played datagram is at least TAG_LEN long (play_oracle).
+            let tag = d.payload.get(..TAG_LEN).and_then(|b| b.try_into().ok());
+            let cycle = u64::from_le_bytes(tag.unwrap_or_default());
             if !self.topology.linked(i, j) {
                 continue;
             }
@@ -214,7 +220,9 @@ impl Play {
             let at = d.at.as_micros();
             pair.account(at, self.window);
             pair.held_slot_us = Some(slot);
-            self.completed += u64::from(at >= self.window.0 && at < self.window.1);
+            let in_window = at >= self.window.0 && at < self.window.1;
+            pair.completed_in_window |= in_window;
+            self.completed += u64::from(in_window);
         }
     }
 
@@ -222,12 +230,13 @@ impl Play {
         let n = self.colours.len();
         let window = self.window;
         let secs = (window.1 - window.0) as f64 / 1e6;
-        let (mut age_us_s, mut pairs) = (0.0, 0usize);
+        let (mut age_us_s, mut pairs, mut without) = (0.0, 0usize, 0usize);
         for (k, pair) in self.pairs.iter_mut().enumerate() {
             if k / n != k % n && self.topology.linked(k / n, k % n) {
                 pair.account(window.1, window);
                 age_us_s += pair.age_us_s;
                 pairs += 1;
+                without += usize::from(!pair.completed_in_window);
             }
         }
         let collided = self.medium.stats().collided - self.collided_at_warm.unwrap_or(0);
@@ -239,6 +248,7 @@ impl Play {
                 0.0
             },
             collisions_per_s: collided as f64 / secs,
+            pairs_without_embedding: without,
         }
     }
 }
@@ -248,17 +258,16 @@ mod tests {
     use covis_protocol::{Dtype, EndpointConfig};
 
     use super::*;
-    use crate::channel::Propagation;
+    use crate::channel::{LossConfig, Propagation};
     use crate::medium::Receiver;
     use crate::spatial::Spatial;
     use crate::swarm::{datagram_sizes, DeliveryBound};
 
-    /// Plays `positions` for 1 s of warm-up and 3 s measured; returns the analytic oracle's
-    /// goodput and age beside what was played.
+    /// The analytic oracle's goodput and age over `window`, beside what was played.
     fn analytic_and_played(
         medium: MediumConfig,
         positions: &[Position],
-        seed: u64,
+        window: (u64, u64),
     ) -> (f64, f64, PlayedOracle) {
         let config = EndpointConfig {
             phy: medium.phy,
@@ -267,15 +276,14 @@ mod tests {
         let sizes = datagram_sizes(&config, Dtype::F16).unwrap_or_else(|e| panic!("{e}"));
         let bound = DeliveryBound::new(&config, positions.len(), Dtype::F16)
             .unwrap_or_else(|e| panic!("{e}"));
-        let model = LinkModel::new(&config, &bound, &sizes);
-        let window = (1_000_000, 4_000_000);
-        let mut stations = Medium::new(medium, seed);
+        let model = LinkModel::new(&config, &sizes, bound.t_emb_us / 1e6);
+        let mut stations = Medium::new(medium, 1);
         for &p in positions {
             stations.add_station(p);
         }
         let mut spatial = Spatial::new(model.clone(), &stations, window);
         spatial.oracle_span(&stations, 0, window.1);
-        let played = play_oracle(medium, positions, &model, &sizes, window, seed);
+        let played = play_oracle(medium, positions, &model, &sizes, window, 1);
         (
             spatial.oracle_goodput_per_s(),
             spatial.oracle_aoi_mean_ms(),
@@ -283,39 +291,71 @@ mod tests {
         )
     }
 
+    /// 1 s of warm-up, 3 s measured.
+    const WINDOW: (u64, u64) = (1_000_000, 4_000_000);
+
+    /// Robots `spacing` metres apart on a line, with log-distance propagation without
+    /// shadowing (so that which frames interfere follows from the distances alone).
+    fn line(n: u32, spacing: f64) -> (MediumConfig, Vec<Position>) {
+        let medium = MediumConfig {
+            propagation: Propagation::LogDistance {
+                tx_dbm: 16.0,
+                pl_1m_db: 46.7,
+                exponent: 3.0,
+                shadowing_sigma_db: 0.0,
+            },
+            ..MediumConfig::default()
+        };
+        let positions = (0..n)
+            .map(|i| Position::new(spacing * f64::from(i), 0.0))
+            .collect();
+        (medium, positions)
+    }
+
     #[test]
     fn in_one_collision_domain_the_played_oracle_is_the_analytic_one() {
         // Six robots in one room: a round robin of six slots, nothing in the way.
         let positions = vec![Position::default(); 6];
-        let (goodput, age, played) = analytic_and_played(MediumConfig::default(), &positions, 1);
-        assert!(
-            (played.goodput_per_s / goodput - 1.0).abs() < 0.01,
-            "{goodput} {played:?}"
-        );
+        let medium = MediumConfig::default();
+        let (goodput, age, played) = analytic_and_played(medium, &positions, WINDOW);
+        let close = (played.goodput_per_s / goodput - 1.0).abs() < 0.01;
+        assert!(close, "{goodput} {played:?}");
         assert!((played.aoi_mean_ms - age).abs() < 3.0, "{age} {played:?}");
-        assert_eq!(played.collisions_per_s, 0.0);
-        let (_, _, again) = analytic_and_played(MediumConfig::default(), &positions, 1);
+        assert_eq!(
+            (played.collisions_per_s, played.pairs_without_embedding),
+            (0.0, 0)
+        );
+        let (_, _, again) = analytic_and_played(medium, &positions, WINDOW);
         assert_eq!(again, played);
+        // The hosts are ideal whatever the run's: no jitter moves a slot.
+        let jittery = MediumConfig {
+            host: crate::host::HostConfig {
+                jitter_mean_us: 2000.0,
+                jitter_max_us: 10_000,
+                drift_ppm_max: 100.0,
+            },
+            ..medium
+        };
+        assert_eq!(analytic_and_played(jittery, &positions, WINDOW).2, played);
     }
 
     #[test]
     fn on_a_line_frames_nobody_decodes_take_what_the_analytic_oracle_counts() {
         // Sixteen robots 15 m apart: a slot number recurs every eight robots, and its next
         // holder is close enough to a receiver three robots away to corrupt what it hears.
-        let positions: Vec<Position> = (0..16)
-            .map(|i| Position::new(15.0 * f64::from(i), 0.0))
-            .collect();
+        let (_, positions) = line(16, 15.0);
         let every_frame = MediumConfig {
             propagation: Propagation::indoor_5ghz(),
             ..MediumConfig::default()
         };
-        let (goodput, _, played) = analytic_and_played(every_frame, &positions, 1);
+        let (goodput, _, played) = analytic_and_played(every_frame, &positions, WINDOW);
         assert!(
             played.goodput_per_s < 0.85 * goodput,
             "{goodput} {played:?}"
         );
         assert!(played.collisions_per_s > 0.0);
-        // Leave out the frames too weak to detect, and the schedule delivers what it counts.
+        // Leave out the frames too weak to detect, and the schedule delivers about what it
+        // counts, and never more: only receivers in range count.
         let detected = MediumConfig {
             receiver: Receiver {
                 interference_floor_dbm: Receiver::default().detect_dbm,
@@ -323,10 +363,48 @@ mod tests {
             },
             ..every_frame
         };
-        let (goodput, _, played) = analytic_and_played(detected, &positions, 1);
+        let (goodput, _, played) = analytic_and_played(detected, &positions, WINDOW);
+        let share = played.goodput_per_s / goodput;
+        assert!(share > 0.95 && share < 1.02, "{goodput} {played:?}");
+        // Collisions are a rate over the window: the same with no warm-up and with one
+        // three times as long (the schedule repeats).
+        let (_, _, early) = analytic_and_played(detected, &positions, (0, 3_000_000));
+        let (_, _, late) = analytic_and_played(detected, &positions, (3_000_000, 6_000_000));
+        let ratio = late.collisions_per_s / early.collisions_per_s;
+        assert!((ratio - 1.0).abs() < 0.15, "{early:?} {late:?}");
+    }
+
+    #[test]
+    fn a_camera_capped_cycle_spreads_its_slots_over_the_period() {
+        // Three robots 40 m apart: all within two hops, three colours, 29 ms of slots in a
+        // 67 ms camera period. The two ends cannot hear each other; packed at T_emb steps,
+        // one's backoff would run into the other's slot half the time and collide at the
+        // middle. Spread over the period, nothing collides and everything arrives.
+        let (medium, positions) = line(3, 40.0);
+        let (goodput, age, played) = analytic_and_played(medium, &positions, WINDOW);
+        assert_eq!(played.collisions_per_s, 0.0, "{played:?}");
         assert!(
-            played.goodput_per_s > 0.95 * goodput,
+            (played.goodput_per_s / goodput - 1.0).abs() < 0.02,
             "{goodput} {played:?}"
         );
+        assert!((played.aoi_mean_ms - age).abs() < 15.0, "{age} {played:?}");
+    }
+
+    #[test]
+    fn a_pair_that_never_gets_an_embedding_ages_from_the_start() {
+        // Two robots in range with every frame lost: the pair's age grows from 0 s, so its
+        // mean over 1-4 s is 2.5 s (plus the mean wait from a capture to a slot).
+        let (mut medium, positions) = line(2, 10.0);
+        medium.loss = LossConfig {
+            iid: 1.0,
+            ..LossConfig::default()
+        };
+        let (_, _, played) = analytic_and_played(medium, &positions, WINDOW);
+        assert_eq!(
+            (played.goodput_per_s, played.pairs_without_embedding),
+            (0.0, 2)
+        );
+        let expected = 2500.0 + 500.0 / 15.0;
+        assert!((played.aoi_mean_ms - expected).abs() < 1e-6, "{played:?}");
     }
 }

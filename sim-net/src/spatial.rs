@@ -8,7 +8,6 @@ use covis_protocol::EndpointConfig;
 use crate::medium::{Medium, StationId};
 use crate::oracle::{complete_probability, oracle, Topology};
 use crate::phy::{FrameErrors, Phy, NOISE_FLOOR_DBM, UDP_OVERHEAD_BYTES};
-use crate::swarm::DeliveryBound;
 
 /// How links and embeddings are judged, fixed for a run.
 #[derive(Clone, Debug)]
@@ -29,16 +28,17 @@ pub struct LinkModel {
 
 impl LinkModel {
     /// The model of a run of endpoints configured as `config` (its PHY the medium's),
-    /// whose embeddings go out as datagrams of `sizes` (UDP payloads) under `bound`.
-    pub fn new(config: &EndpointConfig, bound: &DeliveryBound, sizes: &[usize]) -> LinkModel {
+    /// whose embeddings go out as datagrams of `sizes` (UDP payloads, parity included),
+    /// `t_emb_s` of airtime with their channel access.
+    pub fn new(config: &EndpointConfig, sizes: &[usize], t_emb_s: f64) -> LinkModel {
         LinkModel {
             phy: config.phy,
             full_mac_bytes: mac_bytes(config.max_datagram_payload),
             embedding_mac_bytes: sizes.iter().copied().map(mac_bytes).collect(),
-            needed: bound
-                .datagrams
+            needed: sizes
+                .len()
                 .saturating_sub(usize::from(config.parity_fragments)),
-            t_emb_s: bound.t_emb_us / 1e6,
+            t_emb_s,
             camera_hz: f64::from(config.camera_rate_hz),
         }
     }
@@ -233,6 +233,6 @@ fn ratio(a: f64, b: f64) -> f64 {
 }
 
 /// The MAC bytes of a datagram with `payload` UDP payload bytes.
-pub fn mac_bytes(payload: usize) -> usize {
+fn mac_bytes(payload: usize) -> usize {
     payload + UDP_OVERHEAD_BYTES
 }

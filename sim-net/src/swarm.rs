@@ -724,7 +724,7 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
     }
     let bound = DeliveryBound::new(&endpoint_config, config.nodes, config.dtype)?;
     let sizes = datagram_sizes(&endpoint_config, config.dtype)?;
-    let model = LinkModel::new(&endpoint_config, &bound, &sizes);
+    let model = LinkModel::new(&endpoint_config, &sizes, bound.t_emb_us / 1e6);
     let played = (config.play_oracle && config.mobility == Mobility::Static).then(|| {
         let start = config.layout.positions(config.nodes, config.seed);
         let warm = micros(config.warmup_s);
@@ -740,7 +740,7 @@ pub fn run(config: &SwarmConfig) -> Result<Report, SwarmError> {
     });
     let mut sim = Sim::new(config, &endpoint_config, model)?;
     sim.run()?;
-    let mut report = sim.report(config, &bound, started);
+    let mut report = sim.report(config, &bound);
     report.oracle_played = played;
     report.wall_s = started.elapsed().as_secs_f64();
     Ok(report)
@@ -1128,13 +1128,9 @@ impl Sim {
         Ok(())
     }
 
-    /// The metrics of the finished run (see `docs/simulator.md`, "Metrics").
-    fn report(
-        &mut self,
-        config: &SwarmConfig,
-        bound: &DeliveryBound,
-        started: std::time::Instant,
-    ) -> Report {
+    /// The metrics of the finished run (see `docs/simulator.md`, "Metrics"); the caller adds
+    /// the played oracle and the wall time.
+    fn report(&mut self, config: &SwarmConfig, bound: &DeliveryBound) -> Report {
         let (slots, _) = self.slots(self.end);
         let n = self.nodes.len();
         let secs = config.duration_s;
@@ -1233,7 +1229,7 @@ impl Sim {
             merges_unresolved,
             parity_mean: parity.iter().map(|&m| f64::from(m)).sum::<f64>() / n as f64,
             parity_max: parity.iter().copied().max().unwrap_or(0),
-            wall_s: started.elapsed().as_secs_f64(),
+            wall_s: 0.0,
             background: background
                 .map(|b| b.report(&self.medium))
                 .unwrap_or_default(),

@@ -55,6 +55,7 @@ struct Record<'a> {
     oracle_played_goodput_per_s: Option<f64>,
     oracle_played_aoi_mean_ms: Option<f64>,
     oracle_played_collisions_per_s: Option<f64>,
+    oracle_played_pairs_without_embedding: Option<usize>,
     local_efficiency_played: Option<f64>,
     two_hop_slot_conflicts: u64,
     merges: u64,
@@ -109,8 +110,12 @@ impl<'a> Record<'a> {
             oracle_played_goodput_per_s: r.oracle_played.map(|p| p.goodput_per_s),
             oracle_played_aoi_mean_ms: r.oracle_played.map(|p| p.aoi_mean_ms),
             oracle_played_collisions_per_s: r.oracle_played.map(|p| p.collisions_per_s),
+            oracle_played_pairs_without_embedding: r
+                .oracle_played
+                .map(|p| p.pairs_without_embedding),
             local_efficiency_played: r
                 .oracle_played
+                .filter(|p| p.goodput_per_s > 0.0)
                 .map(|p| r.local_goodput_per_s / p.goodput_per_s),
             two_hop_slot_conflicts: r.two_hop_slot_conflicts,
             merges: r.merges,
@@ -578,5 +583,41 @@ mod tests {
         let means = series(&rs, |r| r.efficiency);
         assert_eq!(means, vec![("naive".to_string(), vec![(2, 0.5), (8, 0.5)])]);
         assert!(svg(&[]).contains("</svg>"));
+    }
+
+    #[test]
+    fn the_played_oracle_in_json_and_table() {
+        let mut played = report("tdma", 4, 0.5);
+        played.oracle_played = Some(crate::played::PlayedOracle {
+            goodput_per_s: 40.0,
+            aoi_mean_ms: 95.0,
+            collisions_per_s: 2.5,
+            pairs_without_embedding: 1,
+        });
+        let mut silent = played.clone();
+        silent.oracle_played = silent.oracle_played.map(|p| crate::played::PlayedOracle {
+            goodput_per_s: 0.0,
+            ..p
+        });
+        let rs = [report("tdma", 4, 0.5), played, silent];
+        let parsed: serde_json::Value =
+            serde_json::from_str(&json(&rs).unwrap_or_default()).unwrap_or_else(|e| panic!("{e}"));
+        assert!(parsed[0]["oracle_played_goodput_per_s"].is_null());
+        assert!(parsed[0]["local_efficiency_played"].is_null());
+        let p = &parsed[1];
+        assert_eq!(p["oracle_played_goodput_per_s"], 40.0);
+        assert_eq!(p["oracle_played_aoi_mean_ms"], 95.0);
+        assert_eq!(p["oracle_played_collisions_per_s"], 2.5);
+        assert_eq!(p["oracle_played_pairs_without_embedding"], 1);
+        // Local goodput 60 x 0.5 = 30 against 40 played.
+        assert_eq!(p["local_efficiency_played"], 0.75);
+        // Nothing played through: no ratio.
+        assert!(parsed[2]["local_efficiency_played"].is_null());
+        let t = table(&rs);
+        let column = |line: &str| line.split(" | ").nth(17).map(str::to_owned);
+        let lines: Vec<&str> = t.lines().collect();
+        assert_eq!(column(lines[0]).as_deref(), Some("played/s"));
+        assert_eq!(column(lines[2]).as_deref(), Some("-"));
+        assert_eq!(column(lines[3]).as_deref(), Some("40.0"));
     }
 }

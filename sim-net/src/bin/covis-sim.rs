@@ -106,8 +106,8 @@ struct Sweep {
     /// (defaults: 1 station, be, 1000 bytes)
     #[arg(long, value_name = "SPEC")]
     background: Option<BackgroundSpec>,
-    /// Also play the oracle's schedule through the medium (standing layouts; about one more
-    /// run's time): `oracle_played_*` and `local_efficiency_played` in the reports
+    /// Also play the oracle's schedule through the medium (standing layouts; it costs less
+    /// than the run itself): `oracle_played_*` and `local_efficiency_played` in the reports
     #[arg(long)]
     play_oracle: bool,
     /// Write the reports as JSON
