@@ -124,7 +124,8 @@ struct Play {
     medium: Medium,
     topology: Topology,
     colours: Vec<u16>,
-    /// Minimal slot and cycle, microseconds.
+    /// Slot (T_emb, or the camera period / K where the camera caps the cycle) and cycle,
+    /// microseconds.
     slot_us: f64,
     cycle_us: f64,
     needed: usize,
