@@ -68,12 +68,33 @@ impl LinkModel {
     }
 }
 
+/// How close the network times of a merged component's slot holders must be for them to
+/// share one time: far above time sync's precision (tens to a few hundred microseconds
+/// across hops, docs/scheduling.md), far below the gap between two teams' own times.
+pub const ONE_TIME_US: u64 = 1_000;
+
 /// A merge of components whose two-hop conflicts have not ended yet.
 #[derive(Clone, Copy, Debug)]
 struct Merge {
     at: u64,
     /// A node of the merged component.
     anchor: usize,
+    /// Whether its slot holders have shared one time yet.
+    one_time: bool,
+}
+
+/// The merges of a run: how many, how long until they ended, how many did not.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MergeFigures {
+    /// Merges of two or more components.
+    pub merges: u64,
+    /// The longest time from a merge to its end, s (None if none ended).
+    pub to_no_conflict_s: Option<f64>,
+    /// The longest time from a merge until its slot holders shared one time, s (None if
+    /// none did).
+    pub to_one_time_s: Option<f64>,
+    /// Merges not ended at the end of the run.
+    pub unresolved: u64,
 }
 
 /// The spatial figures of one run in progress. Times are true microseconds.
@@ -95,6 +116,7 @@ pub struct Spatial {
     pending: Vec<Merge>,
     merges: u64,
     resolved_s: Vec<f64>,
+    one_time_s: Vec<f64>,
 }
 
 impl Spatial {
@@ -117,6 +139,7 @@ impl Spatial {
             pending: Vec::new(),
             merges: 0,
             resolved_s: Vec::new(),
+            one_time_s: Vec::new(),
         }
     }
 
@@ -158,7 +181,11 @@ impl Spatial {
         }
         for (c, _) in merged.iter().enumerate().filter(|(_, m)| **m) {
             self.merges += 1;
-            self.pending.push(Merge { at: t, anchor: c });
+            self.pending.push(Merge {
+                at: t,
+                anchor: c,
+                one_time: false,
+            });
         }
         self.components = components;
         flipped
@@ -184,15 +211,28 @@ impl Spatial {
         self.seconds += secs;
     }
 
-    /// Ends every pending merge whose component has no two-hop conflict at `t` among its
-    /// nodes present now, given each node's slot and cycle.
-    pub fn check_merges(&mut self, t: u64, slots: &[Option<(u16, u16)>], present: &[bool]) {
+    /// Ends every pending merge whose component, among its nodes present now, has its
+    /// slot holders on one time and no two-hop conflict at `t`, given each node's slot
+    /// and cycle and its network time (us). Slot numbers held on two times say nothing
+    /// about whether their slots meet: two teams keep their own times until time sync
+    /// merges them, so a merge is not over before that, whatever their numbers.
+    pub fn check_merges(
+        &mut self,
+        t: u64,
+        slots: &[Option<(u16, u16)>],
+        times: &[u64],
+        present: &[bool],
+    ) {
         let (topology, components) = (&self.topology, &self.components);
-        let resolved = &mut self.resolved_s;
-        self.pending.retain(|m| {
+        let (resolved, one_time_s) = (&mut self.resolved_s, &mut self.one_time_s);
+        self.pending.retain_mut(|m| {
             let c = components[m.anchor];
-            let clear =
-                topology.two_hop_conflicts(slots, |i| present[i] && components[i] == c) == 0;
+            let member = |i: usize| present[i] && components[i] == c;
+            if !m.one_time && on_one_time(slots, times, member) {
+                m.one_time = true;
+                one_time_s.push((t - m.at) as f64 / 1e6);
+            }
+            let clear = m.one_time && topology.two_hop_conflicts(slots, member) == 0;
             if clear {
                 resolved.push((t - m.at) as f64 / 1e6);
             }
@@ -215,12 +255,30 @@ impl Spatial {
         ratio(self.slots_s, self.seconds)
     }
 
-    /// Merges seen, the longest time from a merge to no conflict among those that ended
-    /// (None if none did), and merges still in conflict.
-    pub fn merges(&self) -> (u64, Option<f64>, u64) {
-        let longest = self.resolved_s.iter().copied().reduce(f64::max);
-        (self.merges, longest, self.pending.len() as u64)
+    /// The merges so far.
+    pub fn merges(&self) -> MergeFigures {
+        let longest = |v: &[f64]| v.iter().copied().reduce(f64::max);
+        MergeFigures {
+            merges: self.merges,
+            to_no_conflict_s: longest(&self.resolved_s),
+            to_one_time_s: longest(&self.one_time_s),
+            unresolved: self.pending.len() as u64,
+        }
     }
+}
+
+/// Whether the slot holders among the `member` nodes share one network time: their times
+/// (us) within [`ONE_TIME_US`] of each other (true with fewer than two holders).
+fn on_one_time(
+    slots: &[Option<(u16, u16)>],
+    times: &[u64],
+    member: impl Fn(usize) -> bool,
+) -> bool {
+    let (low, high) = (0..slots.len())
+        .filter(|&i| member(i) && slots[i].is_some())
+        .map(|i| times[i])
+        .fold((u64::MAX, 0), |(l, h), x| (l.min(x), h.max(x)));
+    high.saturating_sub(low) <= ONE_TIME_US
 }
 
 /// `a / b`, 0 when `b` is 0.
@@ -235,4 +293,38 @@ fn ratio(a: f64, b: f64) -> f64 {
 /// The MAC bytes of a datagram with `payload` UDP payload bytes.
 fn mac_bytes(payload: usize) -> usize {
     payload + UDP_OVERHEAD_BYTES
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn slot_holders_on_two_times_are_not_on_one() {
+        let all = |_: usize| true;
+        let held = [Some((0, 8)), Some((1, 8)), None];
+        // Two teams' own times, 330.9 s apart: whatever their numbers, not one time.
+        assert!(!on_one_time(&held, &[5_000_000, 335_900_000, 0], all));
+        // Within the bound, on either side of it.
+        assert!(on_one_time(
+            &held,
+            &[5_000_000, 5_000_000 + ONE_TIME_US, 0],
+            all
+        ));
+        assert!(!on_one_time(
+            &held,
+            &[5_000_000, 5_000_001 + ONE_TIME_US, 0],
+            all
+        ));
+        // A node without a slot, or outside the component, does not count.
+        assert!(on_one_time(
+            &held,
+            &[5_000_000, 5_000_100, 9_999_999_999],
+            all
+        ));
+        assert!(on_one_time(&held, &[5_000_000, 335_900_000, 0], |i| i != 1));
+        // No holder, or one: one time.
+        assert!(on_one_time(&[None, None, None], &[0, 1 << 40, 7], all));
+        assert!(on_one_time(&held, &[5_000_000, 335_900_000, 0], |i| i == 0));
+    }
 }

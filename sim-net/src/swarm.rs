@@ -310,9 +310,14 @@ pub struct Report {
     pub node_collisions_per_s: Vec<f64>,
     /// Merges of two or more components (mobility only; 0 without).
     pub merges: u64,
-    /// The longest time from a merge to no two-hop conflict in the merged component, s
-    /// (None without a merge that ended so).
+    /// The longest time from a merge to its end: the merged component's slot holders on
+    /// one time, and no two-hop conflict among its nodes, s (None without a merge that
+    /// ended so).
     pub merge_to_no_conflict_s: Option<f64>,
+    /// The longest time from a merge until the merged component's slot holders shared
+    /// one network time (within [`ONE_TIME_US`](crate::spatial::ONE_TIME_US)), s (None
+    /// without a merge that did).
+    pub merge_to_one_time_s: Option<f64>,
     /// Merges whose component still had a two-hop conflict at the end.
     pub merges_unresolved: u64,
     /// Parity fragments of each node's latest message at the end, mean over the nodes
@@ -988,7 +993,8 @@ impl Sim {
                 .oracle_span(&self.medium, t, t + ORACLE_EPOCH_US);
         }
         let (slots, present) = self.slots(t);
-        self.spatial.check_merges(t, &slots, &present);
+        let times = self.network_times(t);
+        self.spatial.check_merges(t, &slots, &times, &present);
     }
 
     /// Every node's slot and cycle at `t` (from its scheduler's status) and whether it is
@@ -1003,6 +1009,17 @@ impl Sim {
                 (status.slot.map(|s| (s, status.cycle_slots)), present)
             })
             .unzip()
+    }
+
+    /// Each node's network time at `t`, us.
+    fn network_times(&mut self, t: u64) -> Vec<u64> {
+        self.nodes
+            .iter_mut()
+            .map(|node| {
+                let local = node.local(t);
+                node.endpoint.network_time(local)
+            })
+            .collect()
     }
 
     /// The counters [`AtWarm`] keeps, now.
@@ -1162,7 +1179,7 @@ impl Sim {
         let two_hop_slot_conflicts = self.spatial.topology().two_hop_conflicts(&slots, |i| {
             nodes[i].join <= ended && nodes[i].leave >= ended
         });
-        let (merges, merge_to_no_conflict_s, merges_unresolved) = self.spatial.merges();
+        let merge = self.spatial.merges();
         let oracle_goodput_per_s = self.spatial.oracle_goodput_per_s();
         let local_goodput_per_s = self.local_received as f64 / secs;
         let parity: Vec<u8> = self
@@ -1224,9 +1241,10 @@ impl Sim {
             oracle_played: None,
             two_hop_slot_conflicts,
             node_collisions_per_s,
-            merges,
-            merge_to_no_conflict_s,
-            merges_unresolved,
+            merges: merge.merges,
+            merge_to_no_conflict_s: merge.to_no_conflict_s,
+            merge_to_one_time_s: merge.to_one_time_s,
+            merges_unresolved: merge.unresolved,
             parity_mean: parity.iter().map(|&m| f64::from(m)).sum::<f64>() / n as f64,
             parity_max: parity.iter().copied().max().unwrap_or(0),
             wall_s: 0.0,
@@ -1549,12 +1567,36 @@ mod tests {
         assert!(r.merges >= 1, "{r:?}");
         // The oracle is played on standing layouts only.
         assert_eq!(r.oracle_played, None);
-        // Naive holds no slot, so no merge ever has a conflict.
+        // Naive holds no slot, so no merge ever has a conflict, or two times among holders.
         assert_eq!(
-            (r.merge_to_no_conflict_s, r.merges_unresolved),
-            (Some(0.0), 0)
+            (
+                r.merge_to_no_conflict_s,
+                r.merge_to_one_time_s,
+                r.merges_unresolved
+            ),
+            (Some(0.0), Some(0.0), 0)
         );
         assert_eq!(r.two_hop_slot_conflicts, 0);
+    }
+
+    #[test]
+    fn a_merge_of_two_tdma_teams_ends_only_on_one_time() {
+        // The same crossing with tdma: each group keeps its own time (random origins, up
+        // to 1000 s apart) until time sync merges them; a merge is not over before that.
+        let mut c = short(6, 5);
+        c.endpoint.scheduler = SchedulerKind::Tdma;
+        c.duration_s = 6.0;
+        c.layout = Layout::Clusters {
+            groups: 2,
+            gap: 200.0,
+        };
+        c.mobility = Mobility::Cross { speed: 50.0 };
+        let r = run(&c).unwrap_or_else(|e| panic!("{e}"));
+        assert!(r.merges >= 1, "{r:?}");
+        let one_time = r.merge_to_one_time_s.expect("the teams reach one time");
+        let ended = r.merge_to_no_conflict_s.expect("the merge ends");
+        assert!(one_time > 0.0 && ended >= one_time, "{one_time} {ended}");
+        assert_eq!(r.merges_unresolved, 0, "{r:?}");
     }
 
     #[test]
