@@ -79,7 +79,8 @@ struct Merge {
     at: u64,
     /// A node of the merged component.
     anchor: usize,
-    /// Whether its slot holders have shared one time yet.
+    /// Whether its slot holders have shared one time yet (for the figure: the merge ends
+    /// only while they do).
     one_time: bool,
 }
 
@@ -228,11 +229,13 @@ impl Spatial {
         self.pending.retain_mut(|m| {
             let c = components[m.anchor];
             let member = |i: usize| present[i] && components[i] == c;
-            if !m.one_time && on_one_time(slots, times, member) {
+            // Now, not once: a third team joining the component brings a time of its own.
+            let one = on_one_time(slots, times, member);
+            if one && !m.one_time {
                 m.one_time = true;
                 one_time_s.push((t - m.at) as f64 / 1e6);
             }
-            let clear = m.one_time && topology.two_hop_conflicts(slots, member) == 0;
+            let clear = one && topology.two_hop_conflicts(slots, member) == 0;
             if clear {
                 resolved.push((t - m.at) as f64 / 1e6);
             }
@@ -298,6 +301,85 @@ fn mac_bytes(payload: usize) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::channel::{Position, Propagation};
+    use crate::medium::MediumConfig;
+
+    /// Far beyond any link.
+    const AWAY_M: f64 = 2_000.0;
+
+    /// Three pairs of stations 2 km apart, each pair 10 m wide: three components.
+    fn three_pairs() -> (Medium, Spatial) {
+        let config = MediumConfig {
+            propagation: Propagation::indoor_5ghz(),
+            ..MediumConfig::default()
+        };
+        let mut medium = Medium::new(config, 1);
+        for pair in 0..3 {
+            for side in 0..2 {
+                medium.add_station(Position::new(
+                    AWAY_M * f64::from(pair),
+                    10.0 * f64::from(side),
+                ));
+            }
+        }
+        let config = EndpointConfig::default();
+        let model = LinkModel::new(&config, &[1282; 5], 0.010);
+        let spatial = Spatial::new(model, &medium, (0, 100_000_000));
+        (medium, spatial)
+    }
+
+    /// Moves the pairs `pairs` next to one another (in range) and relinks at `t`.
+    fn bring(medium: &mut Medium, spatial: &mut Spatial, pairs: &[usize], t: u64) {
+        let positions: Vec<Position> = (0..6)
+            .map(|i| {
+                let (pair, side) = (i / 2, i % 2);
+                let x = if pairs.contains(&pair) {
+                    20.0 * pair as f64
+                } else {
+                    AWAY_M * pair as f64
+                };
+                Position::new(x, 10.0 * side as f64)
+            })
+            .collect();
+        medium.set_positions(&positions);
+        spatial.relink(medium, t);
+    }
+
+    #[test]
+    fn a_merge_ends_only_while_its_holders_share_one_time() {
+        let (mut medium, mut spatial) = three_pairs();
+        let present = [true; 6];
+        // No two numbers alike: no conflict anywhere.
+        let distinct: Vec<Option<(u16, u16)>> = (0..6).map(|i| Some((i, 8))).collect();
+        let mut clashing = distinct.clone();
+        clashing[2] = clashing[0];
+        let team = |times: [u64; 3]| -> Vec<u64> { (0..6).map(|i| times[i / 2]).collect() };
+        assert_eq!(spatial.topology().components(), [0, 0, 2, 2, 4, 4]);
+        bring(&mut medium, &mut spatial, &[0, 1], 1_000_000);
+        assert_eq!(spatial.merges().merges, 1);
+        // Pairs 0 and 1 on their own times, 330.9 s apart: not over, whatever the numbers.
+        let apart = team([5_000_000, 335_900_000, 9_000_000]);
+        spatial.check_merges(1_100_000, &distinct, &apart, &present);
+        assert_eq!(spatial.merges().unresolved, 1);
+        assert_eq!(spatial.merges().to_one_time_s, None);
+        // On one time but in conflict: not over; one time reached 0.5 s in.
+        let two_on_one = team([7_000_000, 7_000_400, 9_000_000]);
+        spatial.check_merges(1_500_000, &clashing, &two_on_one, &present);
+        let m = spatial.merges();
+        assert_eq!((m.unresolved, m.to_one_time_s), (1, Some(0.5)));
+        // Pair 2 arrives on a time of its own, and the numbers clash no more: neither
+        // merge is over while pair 2's time is apart.
+        bring(&mut medium, &mut spatial, &[0, 1, 2], 2_000_000);
+        spatial.check_merges(2_000_000, &distinct, &two_on_one, &present);
+        let m = spatial.merges();
+        assert_eq!((m.merges, m.unresolved, m.to_no_conflict_s), (2, 2, None));
+        // All on one time: both end, the first 1.5 s after it began.
+        let one = team([8_000_000, 8_000_300, 8_000_900]);
+        spatial.check_merges(2_500_000, &distinct, &one, &present);
+        let m = spatial.merges();
+        assert_eq!((m.unresolved, m.to_no_conflict_s), (0, Some(1.5)));
+        assert_eq!(m.to_one_time_s, Some(0.5));
+    }
 
     #[test]
     fn slot_holders_on_two_times_are_not_on_one() {

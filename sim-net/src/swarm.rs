@@ -318,7 +318,7 @@ pub struct Report {
     /// one network time (within [`ONE_TIME_US`](crate::spatial::ONE_TIME_US)), s (None
     /// without a merge that did).
     pub merge_to_one_time_s: Option<f64>,
-    /// Merges whose component still had a two-hop conflict at the end.
+    /// Merges not over at the end (their component on two times, or in conflict).
     pub merges_unresolved: u64,
     /// Parity fragments of each node's latest message at the end, mean over the nodes
     /// (the configured count unless the parity is adaptive).
