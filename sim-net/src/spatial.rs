@@ -212,6 +212,12 @@ impl Spatial {
         self.seconds += secs;
     }
 
+    /// Whether a merge is pending: only then does [`Spatial::check_merges`] need the nodes'
+    /// slots and times.
+    pub fn merging(&self) -> bool {
+        !self.pending.is_empty()
+    }
+
     /// Ends every pending merge whose component, among its nodes present now, has its
     /// slot holders on one time and no two-hop conflict at `t`, given each node's slot
     /// and cycle and its network time (us). Slot numbers held on two times say nothing

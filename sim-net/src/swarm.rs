@@ -992,9 +992,11 @@ impl Sim {
             self.spatial
                 .oracle_span(&self.medium, t, t + ORACLE_EPOCH_US);
         }
-        let (slots, present) = self.slots(t);
-        let times = self.network_times(t);
-        self.spatial.check_merges(t, &slots, &times, &present);
+        if self.spatial.merging() {
+            let (slots, present) = self.slots(t);
+            let times = self.network_times(t);
+            self.spatial.check_merges(t, &slots, &times, &present);
+        }
     }
 
     /// Every node's slot and cycle at `t` (from its scheduler's status) and whether it is
@@ -1553,15 +1555,21 @@ mod tests {
         assert_eq!(run(&moving), Err(SwarmError::MobilityInClique));
     }
 
-    #[test]
-    fn crossing_groups_merge() {
-        // Two groups of 3, 200 m apart, crossing at 50 m/s: apart, then one component.
+    /// Two groups of 3, 200 m apart, crossing at 50 m/s: apart, then one component.
+    fn crossing(scheduler: SchedulerKind) -> SwarmConfig {
         let mut c = short(6, 5);
+        c.endpoint.scheduler = scheduler;
         c.layout = Layout::Clusters {
             groups: 2,
             gap: 200.0,
         };
         c.mobility = Mobility::Cross { speed: 50.0 };
+        c
+    }
+
+    #[test]
+    fn crossing_groups_merge() {
+        let mut c = crossing(SchedulerKind::Naive);
         c.play_oracle = true;
         let r = run(&c).unwrap_or_else(|e| panic!("{e}"));
         assert!(r.merges >= 1, "{r:?}");
@@ -1581,16 +1589,10 @@ mod tests {
 
     #[test]
     fn a_merge_of_two_tdma_teams_ends_only_on_one_time() {
-        // The same crossing with tdma: each group keeps its own time (random origins, up
-        // to 1000 s apart) until time sync merges them; a merge is not over before that.
-        let mut c = short(6, 5);
-        c.endpoint.scheduler = SchedulerKind::Tdma;
+        // With tdma each group keeps its own time (random origins, up to 1000 s apart)
+        // until time sync merges them; a merge is not over before that.
+        let mut c = crossing(SchedulerKind::Tdma);
         c.duration_s = 6.0;
-        c.layout = Layout::Clusters {
-            groups: 2,
-            gap: 200.0,
-        };
-        c.mobility = Mobility::Cross { speed: 50.0 };
         let r = run(&c).unwrap_or_else(|e| panic!("{e}"));
         assert!(r.merges >= 1, "{r:?}");
         let one_time = r.merge_to_one_time_s.expect("the teams reach one time");
