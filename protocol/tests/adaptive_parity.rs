@@ -45,7 +45,9 @@ fn lossy_link(lossy: impl Fn(u64) -> bool) -> impl Fn(u64, usize, usize) -> bool
 #[test]
 fn parity_is_none_on_a_clean_link_rises_with_loss_and_falls_after_the_quiet_intervals() {
     let mut team = Team::new(N, 5, |_| adaptive(2));
-    let window = 6_000_000..8_000_000;
+    // Long enough for a lone rise: node 0 hears its own peers perfectly, so it waits four
+    // raise intervals (4.8 s here).
+    let window = 6_000_000..13_000_000;
     let linked = lossy_link(|t| window.contains(&t));
     let mut slot_us = Vec::new();
     let mut check = |team: &mut Team| {
@@ -55,7 +57,7 @@ fn parity_is_none_on_a_clean_link_rises_with_loss_and_falls_after_the_quiet_inte
         // learns node 0's new parity only from the next message of node 0 it receives.
         if team.t.is_multiple_of(100_000) && team.t > 2_000_000 {
             let lens: Vec<u64> = s.iter().map(|s| s.slot_us).collect();
-            let learning = (6_000_000..8_500_000).contains(&team.t);
+            let learning = (6_000_000..13_500_000).contains(&team.t);
             assert!(
                 learning || lens.iter().all(|&l| l == lens[0]),
                 "t {}: {lens:?}",
@@ -71,17 +73,17 @@ fn parity_is_none_on_a_clean_link_rises_with_loss_and_falls_after_the_quiet_inte
     assert!(clean.iter().all(|s| s.slot_parity == clean[0].slot_parity));
     // Node 1 loses a third of node 0's messages: node 0 raises its parity once the schedule
     // has been quiet and the reports show it, and every node's slot grows with it.
-    team.run(7_900_000, |_, _| true, &linked, &mut check);
+    team.run(12_900_000, |_, _| true, &linked, &mut check);
     let raised = statuses(&team, 0..N);
     assert_eq!(raised[0].parity, 2, "{:?}", raised[0]);
     assert!(raised[1..].iter().all(|s| s.parity == 0), "{raised:?}");
     assert!(raised.iter().all(|s| s.slot_parity == 2), "{raised:?}");
     assert!(raised[0].slot_us > clean[0].slot_us);
-    // The loss ends at 8 s; the parity stays up for a quiet interval and then falls one
+    // The loss ends at 13 s; the parity stays up for a quiet interval and then falls one
     // step per interval.
-    team.run(9_000_000, |_, _| true, &linked, &mut check);
+    team.run(14_000_000, |_, _| true, &linked, &mut check);
     assert_eq!(statuses(&team, 0..1)[0].parity, 2);
-    team.run(16_000_000, |_, _| true, &linked, &mut check);
+    team.run(21_000_000, |_, _| true, &linked, &mut check);
     let after = statuses(&team, 0..N);
     assert_eq!(after[0].parity, 0, "{after:?}");
     assert!(after[0].slot_us < raised[0].slot_us);
@@ -137,9 +139,54 @@ fn losses_that_end_at_once_change_neither_the_parity_nor_the_slot() {
         seen.iter().all(|&(m, l)| m == 0 && l == settled[0].slot_us),
         "{seen:?}"
     );
-    // The reports were taken all along: the loss that goes on raises the parity.
-    team.run(17_000_000, |_, _| true, linked, |_| {});
+    // The reports were taken all along: the loss that goes on raises the parity (a lone
+    // rise: four raise intervals).
+    team.run(22_000_000, |_, _| true, linked, |_| {});
     assert_eq!(statuses(&team, 0..1)[0].parity, 2);
+}
+
+/// When node 0 first sends parity (microseconds of true time), once node 1 loses a third of
+/// node 0's messages from 6 s on ([`lossy_link`]); with `heard_around`, node 0 also loses
+/// one in sixteen of every peer's datagrams from then on (the channel around it is lossy).
+fn first_rise(heard_around: bool) -> Option<u64> {
+    let mut team = Team::new(N, 19, |_| adaptive(2));
+    let lasting = lossy_link(|t| t >= 6_000_000);
+    let linked = |t: u64, i: usize, j: usize| {
+        let around = heard_around
+            && j == 0
+            && t >= 6_000_000
+            && (t / 100).wrapping_mul(2_654_435_761) % 16 == 5;
+        !around && lasting(t, i, j)
+    };
+    team.run(6_000_000, |_, _| true, linked, |_| {});
+    assert_eq!(statuses(&team, 0..1)[0].parity, 0);
+    let mut rose = None;
+    team.run(
+        14_000_000,
+        |_, _| true,
+        linked,
+        |team| {
+            if rose.is_none() && statuses(team, 0..1)[0].parity > 0 {
+                rose = Some(team.t);
+            }
+        },
+    );
+    rose
+}
+
+#[test]
+fn a_lone_loss_raises_after_four_raise_intervals_one_heard_around_after_one() {
+    // The raise interval at N = 8, 6 Mbit/s: 13 cycles and two report rotations of one
+    // cycle each, 15 cycles of 8 minimal slots (10.07 ms): 1.21 s. Node 0 hears its peers
+    // perfectly: the loss is its datagrams' alone (in one collision domain every slot would
+    // grow with its parity), and it waits four intervals. Hearing loss around it, one.
+    let interval_us = 15 * 8 * 10_072;
+    let lone = first_rise(false).expect("a lone loss that goes on raises the parity");
+    let around = first_rise(true).expect("a loss heard around raises the parity");
+    let (lone, around) = (lone - 6_000_000, around - 6_000_000);
+    assert!(around < 2 * interval_us, "around: {around} us");
+    assert!(lone > 3 * interval_us, "lone: {lone} us");
+    assert!(lone < 6 * interval_us, "lone: {lone} us");
 }
 
 #[test]

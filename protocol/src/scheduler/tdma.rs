@@ -86,7 +86,9 @@ use crate::wire::{
     REPORT_FLAG_CONFLICT, REPORT_FLAG_MISSED, SCHEDULE_FIXED_LEN, SCHEDULE_FLAG_MULTI_HOP,
 };
 use crate::{Instant, NodeId};
-use parity::{required_parity, Evidence, ParityControl, RAISE_AFTER_CYCLES};
+use parity::{
+    required_parity, Evidence, ParityControl, LONE_RISE_FACTOR, NEARLY_PERFECT, RAISE_AFTER_CYCLES,
+};
 use two_hop::{gcd, overlaps, shortest_cycle, Claim, TwoHop};
 
 /// Reception reports carried per message (peers in conflict first, then rotating through
@@ -736,11 +738,33 @@ impl Tdma {
     /// and two report rotations, in this node's cycles. A reporter's latest report on us
     /// stands until its next, a rotation later, and for two if we miss the datagram that
     /// carries the next (reports stay fresh that long); this assumes the reporter's cycle is
-    /// ours, as in one collision domain, where adaptive parity sizes the slot.
+    /// ours, as in one collision domain, where adaptive parity sizes the slot. A lone rise
+    /// (this node hears its peers nearly perfectly) waits [`LONE_RISE_FACTOR`] times that.
     fn raise_after(&self, now: Instant) -> Duration {
         let cycle = self.cycle(now);
         let rotation = report_rotation(cycle.slots);
-        Duration::from_micros((RAISE_AFTER_CYCLES + 2 * rotation) * cycle.us())
+        let lone = if self.hears_peers_nearly_perfectly(now) {
+            LONE_RISE_FACTOR
+        } else {
+            1
+        };
+        Duration::from_micros((RAISE_AFTER_CYCLES + 2 * rotation) * cycle.us() * lone)
+    }
+
+    /// Whether this node hears its live peers nearly perfectly: the mean of what it would
+    /// report of them is at least [`NEARLY_PERFECT`]. Then the channel around it needs no
+    /// parity, and reports that require parity of it speak of its own datagrams (its slot
+    /// hit by a neighbour's overrun, a weak transmitter), which every holder's slot would
+    /// grow for ([`LONE_RISE_FACTOR`]).
+    fn hears_peers_nearly_perfectly(&self, now: Instant) -> bool {
+        let (sum, count) = self
+            .peers
+            .values()
+            .filter(|p| p.expected > 0.0 && self.live(p, now))
+            .fold((0u64, 0u64), |(sum, count), p| {
+                (sum + u64::from(p.heard()), count + 1)
+            });
+        count > 0 && sum >= u64::from(NEARLY_PERFECT) * count
     }
 
     /// Every live peer announcing a slot and us, plus the listening peers about to pick that

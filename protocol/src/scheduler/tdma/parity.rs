@@ -14,7 +14,8 @@
 //!
 //! Hysteresis: the parity in use rises once a higher count has been required without a break
 //! for the caller's raise interval (the Tdma scheduler's: [`RAISE_AFTER_CYCLES`] cycles and
-//! two report rotations), to the least count required in that interval, and falls by
+//! two report rotations, [`LONE_RISE_FACTOR`] times that for a sender that hears its own
+//! peers nearly perfectly), to the least count required in that interval, and falls by
 //! one only after the required count has stayed below it for [`LOWER_AFTER`]; each further
 //! step down needs another such quiet interval. A loss that ends (a collision while a
 //! schedule settles) leaves the reporters' windows before the raise interval ends, and costs
@@ -56,6 +57,15 @@ pub(crate) const LOWER_AFTER: Duration = Duration::from_secs(2);
 /// 60 datagrams: twelve messages of five, and one for the message under way. A loss that
 /// goes on outlasts it.
 pub(crate) const RAISE_AFTER_CYCLES: u64 = 13;
+
+/// How many raise intervals a lone rise waits: one required of a node that hears its own
+/// peers nearly perfectly. The loss is then its datagrams' alone (its slot hit now and then
+/// by a neighbour's overrun, or a weak transmitter), and in one collision domain every
+/// holder's slot grows with its parity; a run of chance hits lasting one raise interval
+/// rose a node of 64 twice in 10 s at 54 Mbit/s (each rise costing every slot a datagram for
+/// 3 s), one lasting four is not seen. A lossy channel is heard as lossy by the node too and
+/// rises after one.
+pub(crate) const LONE_RISE_FACTOR: u64 = 4;
 
 /// The probability that a message of `k` data and `m` parity fragments, each lost
 /// independently with probability `p`, cannot be decoded: more than `m` of its `k + m`
