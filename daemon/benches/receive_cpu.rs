@@ -14,6 +14,10 @@
 //! or a key it does not hold (every datagram then fails authentication: the cost of
 //! forgeries, one trial per datagram with one key, two during a rotation).
 //!
+//! Parity: `--parity M` has the senders add M parity datagrams to each embedding (default:
+//! the endpoint's, 1); `--parity 0` is what a team on adaptive parity sends over a clean
+//! channel.
+//!
 //! Arrivals: by default each embedding's datagrams are sent back to back (a burst, as
 //! loopback delivers them); `--paced 1` spaces every datagram evenly over the feed, as a
 //! radio does (one frame at a time, every peer in turn). `--coalesce-us N` and
@@ -81,6 +85,12 @@ fn main() {
         other => panic!("--sender-key {other:?}: expected current, next or other"),
     };
     let paced = arg(&args, "--paced", 0) == 1;
+    let parity = arg(
+        &args,
+        "--parity",
+        u64::from(EndpointConfig::default().parity_fragments),
+    );
+    let parity = u8::try_from(parity).expect("--parity: 0..=255");
     let timing: String = [
         ("--coalesce-us", "receive_coalesce_us"),
         ("--spin-us", "spin_us"),
@@ -96,6 +106,7 @@ fn main() {
         .map(|i| {
             let config = EndpointConfig {
                 scheduler: SchedulerKind::Naive,
+                parity_fragments: parity,
                 ..EndpointConfig::default()
             };
             let id = Identity {
@@ -168,7 +179,7 @@ fn main() {
     let datagrams = d1.saturating_sub(d0);
     let socket_reads = reads(&s).saturating_sub(reads0);
     println!(
-        "arrivals {}, receive_coalesce_us {}: {:.2} datagrams per read ({:.0} reads/s), {} read-time stamped",
+        "arrivals {}, parity {parity}, receive_coalesce_us {}: {:.2} datagrams per read ({:.0} reads/s), {} read-time stamped",
         if paced { "paced" } else { "bursts" },
         s["receive_path"]["coalesce_us"],
         datagrams as f64 / socket_reads.max(1) as f64,
