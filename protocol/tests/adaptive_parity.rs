@@ -57,7 +57,7 @@ fn parity_is_none_on_a_clean_link_rises_with_loss_and_falls_after_the_quiet_inte
         // learns node 0's new parity only from the next message of node 0 it receives.
         if team.t.is_multiple_of(100_000) && team.t > 2_000_000 {
             let lens: Vec<u64> = s.iter().map(|s| s.slot_us).collect();
-            let learning = (6_000_000..13_500_000).contains(&team.t);
+            let learning = (10_500_000..13_500_000).contains(&team.t);
             assert!(
                 learning || lens.iter().all(|&l| l == lens[0]),
                 "t {}: {lens:?}",
@@ -99,7 +99,9 @@ fn parity_is_none_on_a_clean_link_rises_with_loss_and_falls_after_the_quiet_inte
 fn losses_that_end_at_once_change_neither_the_parity_nor_the_slot() {
     // A collision while a schedule settles loses a message and is over: once the team has
     // settled, node 1 loses five datagrams of node 0 in a row (a message) at 6 s, and node 2
-    // five more at 9 s.
+    // five more at 9 s. (Node 0 hears its peers perfectly, so a rise of its would be lone,
+    // four raise intervals; the one interval of a node that hears loss itself is bounded
+    // below by `a_lone_loss_raises_after_four_raise_intervals_one_heard_around_after_one`.)
     let mut team = Team::new(N, 11, |_| adaptive(2));
     let dropped = [Cell::new(0u32), Cell::new(0u32)];
     // From 14 s on, node 1 loses a third of node 0's datagrams: a loss that goes on.
@@ -147,7 +149,8 @@ fn losses_that_end_at_once_change_neither_the_parity_nor_the_slot() {
 
 /// When node 0 first sends parity (microseconds of true time), once node 1 loses a third of
 /// node 0's messages from 6 s on ([`lossy_link`]); with `heard_around`, node 0 also loses
-/// one in sixteen of every peer's datagrams from then on (the channel around it is lossy).
+/// what every peer sends in one in sixteen of the 100 us ticks from then on (whole
+/// messages: the channel around it is lossy).
 fn first_rise(heard_around: bool) -> Option<u64> {
     let mut team = Team::new(N, 19, |_| adaptive(2));
     let lasting = lossy_link(|t| t >= 6_000_000);
@@ -184,7 +187,10 @@ fn a_lone_loss_raises_after_four_raise_intervals_one_heard_around_after_one() {
     let lone = first_rise(false).expect("a lone loss that goes on raises the parity");
     let around = first_rise(true).expect("a loss heard around raises the parity");
     let (lone, around) = (lone - 6_000_000, around - 6_000_000);
-    assert!(around < 2 * interval_us, "around: {around} us");
+    assert!(
+        around > interval_us && around < 2 * interval_us,
+        "around: {around} us"
+    );
     assert!(lone > 3 * interval_us, "lone: {lone} us");
     assert!(lone < 6 * interval_us, "lone: {lone} us");
 }
@@ -245,9 +251,10 @@ fn a_rise_that_moves_every_slot_suspends_the_others_raise_interval() {
     assert!(settled.iter().all(|s| s.parity == 0), "{settled:?}");
     // When node 0 and node 2 first sent parity, and the cycle once the first of them did
     // (either may be first: the reports reach them a rotation apart).
+    // Both hear their peers perfectly: each rise is lone, four raise intervals.
     let (mut rose, mut cycle_us) = ([None; 2], 0);
     team.run(
-        12_000_000,
+        14_000_000,
         |_, _| true,
         linked,
         |team| {

@@ -739,16 +739,18 @@ impl Tdma {
     /// stands until its next, a rotation later, and for two if we miss the datagram that
     /// carries the next (reports stay fresh that long); this assumes the reporter's cycle is
     /// ours, as in one collision domain, where adaptive parity sizes the slot. A lone rise
-    /// (this node hears its peers nearly perfectly) waits [`LONE_RISE_FACTOR`] times that.
-    fn raise_after(&self, now: Instant) -> Duration {
+    /// (this node hears its peers nearly perfectly, in one collision domain: across hops
+    /// every slot is sized for the maximum already) waits [`LONE_RISE_FACTOR`] times that,
+    /// but while the schedule settles the interval given is one, the most a rise under way
+    /// stays suspended: what bounds that is the reporters' memory, the same for every node.
+    fn raise_after(&self, now: Instant, evidence: Evidence) -> Duration {
         let cycle = self.cycle(now);
         let rotation = report_rotation(cycle.slots);
-        let lone = if self.hears_peers_nearly_perfectly(now) {
-            LONE_RISE_FACTOR
-        } else {
-            1
-        };
-        Duration::from_micros((RAISE_AFTER_CYCLES + 2 * rotation) * cycle.us() * lone)
+        let lone = evidence != Evidence::Settling
+            && !self.multi_hop(now)
+            && self.hears_peers_nearly_perfectly(now);
+        let factor = if lone { LONE_RISE_FACTOR } else { 1 };
+        Duration::from_micros((RAISE_AFTER_CYCLES + 2 * rotation) * cycle.us() * factor)
     }
 
     /// Whether this node hears its live peers nearly perfectly: the mean of what it would
@@ -1942,7 +1944,8 @@ impl Scheduler for Tdma {
     fn message_parity(&mut self, now: Instant, configured: u8) -> u8 {
         let m = if self.adaptive_parity {
             let evidence = self.parity_evidence(now);
-            self.parity.update(now, evidence, self.raise_after(now))
+            self.parity
+                .update(now, evidence, self.raise_after(now, evidence))
         } else {
             configured
         };

@@ -59,12 +59,13 @@ pub(crate) const LOWER_AFTER: Duration = Duration::from_secs(2);
 pub(crate) const RAISE_AFTER_CYCLES: u64 = 13;
 
 /// How many raise intervals a lone rise waits: one required of a node that hears its own
-/// peers nearly perfectly. The loss is then its datagrams' alone (its slot hit now and then
-/// by a neighbour's overrun, or a weak transmitter), and in one collision domain every
-/// holder's slot grows with its parity; a run of chance hits lasting one raise interval
-/// rose a node of 64 twice in 10 s at 54 Mbit/s (each rise costing every slot a datagram for
-/// 3 s), one lasting four is not seen. A lossy channel is heard as lossy by the node too and
-/// rises after one.
+/// peers nearly perfectly, in one collision domain (across hops every slot is sized for the
+/// maximum already, and a rise costs no other node anything). The loss is then its
+/// datagrams' alone (its slot hit now and then by a neighbour's overrun, a weak
+/// transmitter, one receiver behind an obstacle), and every holder's slot grows with its
+/// parity; a run of chance hits lasting one raise interval raised a node of 64 twice in
+/// 10 s at 54 Mbit/s (each rise costing every slot a datagram for 3 s), one lasting four is
+/// not seen. A lossy channel is heard as lossy by the node too, which then rises after one.
 pub(crate) const LONE_RISE_FACTOR: u64 = 4;
 
 /// The probability that a message of `k` data and `m` parity fragments, each lost
