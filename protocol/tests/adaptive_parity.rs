@@ -147,22 +147,41 @@ fn losses_that_end_at_once_change_neither_the_parity_nor_the_slot() {
     assert_eq!(statuses(&team, 0..1)[0].parity, 2);
 }
 
-/// When node 0 first sends parity (microseconds of true time), once node 1 loses a third of
-/// node 0's messages from 6 s on ([`lossy_link`]); with `heard_around`, node 0 also loses
-/// what every peer sends in one in sixteen of the 100 us ticks from then on (whole
-/// messages: the channel around it is lossy).
-fn first_rise(heard_around: bool) -> Option<u64> {
+/// What node 0 hears around it while node 1 loses a third of its messages.
+#[derive(Clone, Copy, PartialEq)]
+enum Around {
+    /// Every peer's datagrams.
+    Clean,
+    /// From 6 s on it loses what every peer sends in one in sixteen of the 100 us ticks
+    /// (whole messages): the channel around it is lossy.
+    Lossy,
+    /// Every peer's datagrams, but node 7 is heard by node 6 alone, and hears it alone: the
+    /// team spans two hops, and every slot is sized for the maximum parity.
+    TwoHops,
+}
+
+/// When node 0 first sends parity (microseconds of true time) once node 1 loses a third of
+/// its messages from 6 s on ([`lossy_link`]), and its raise interval at 6 s (13 cycles and
+/// two report rotations of its cycle then).
+fn first_rise(around: Around) -> (Option<u64>, u64) {
     let mut team = Team::new(N, 19, |_| adaptive(2));
     let lasting = lossy_link(|t| t >= 6_000_000);
     let linked = |t: u64, i: usize, j: usize| {
-        let around = heard_around
-            && j == 0
-            && t >= 6_000_000
-            && (t / 100).wrapping_mul(2_654_435_761) % 16 == 5;
-        !around && lasting(t, i, j)
+        let lost = match around {
+            Around::Clean => false,
+            Around::Lossy => {
+                j == 0 && t >= 6_000_000 && (t / 100).wrapping_mul(2_654_435_761) % 16 == 5
+            }
+            Around::TwoHops => (i == 7 && j < 6) || (j == 7 && i < 6),
+        };
+        !lost && lasting(t, i, j)
     };
     team.run(6_000_000, |_, _| true, linked, |_| {});
-    assert_eq!(statuses(&team, 0..1)[0].parity, 0);
+    let s = statuses(&team, 0..1).remove(0);
+    assert_eq!(s.parity, 0);
+    assert_eq!(s.multi_hop, around == Around::TwoHops, "{s:?}");
+    let cycle_us = u64::from(s.cycle_slots) * s.slot_us;
+    let interval_us = (13 + 2 * u64::from(s.cycle_slots).div_ceil(9)) * cycle_us;
     let mut rose = None;
     team.run(
         14_000_000,
@@ -174,7 +193,7 @@ fn first_rise(heard_around: bool) -> Option<u64> {
             }
         },
     );
-    rose
+    (rose.map(|t| t - 6_000_000), interval_us)
 }
 
 #[test]
@@ -183,16 +202,26 @@ fn a_lone_loss_raises_after_four_raise_intervals_one_heard_around_after_one() {
     // cycle each, 15 cycles of 8 minimal slots (10.07 ms): 1.21 s. Node 0 hears its peers
     // perfectly: the loss is its datagrams' alone (in one collision domain every slot would
     // grow with its parity), and it waits four intervals. Hearing loss around it, one.
-    let interval_us = 15 * 8 * 10_072;
-    let lone = first_rise(false).expect("a lone loss that goes on raises the parity");
-    let around = first_rise(true).expect("a loss heard around raises the parity");
-    let (lone, around) = (lone - 6_000_000, around - 6_000_000);
+    let (lone, interval_us) = first_rise(Around::Clean);
+    assert_eq!(interval_us, 15 * 8 * 10_072);
+    let lone = lone.expect("a lone loss that goes on raises the parity");
+    let around = first_rise(Around::Lossy)
+        .0
+        .expect("a loss heard around raises it");
     assert!(
         around > interval_us && around < 2 * interval_us,
         "around: {around} us"
     );
     assert!(lone > 3 * interval_us, "lone: {lone} us");
     assert!(lone < 6 * interval_us, "lone: {lone} us");
+    // Across hops every slot is already sized for the maximum: a rise costs no other node
+    // anything, and waits one interval, however well node 0 hears its peers.
+    let (two_hops, interval_us) = first_rise(Around::TwoHops);
+    let two_hops = two_hops.expect("a loss across hops raises the parity");
+    assert!(
+        two_hops < 2 * interval_us,
+        "two hops: {two_hops} us, interval {interval_us}"
+    );
 }
 
 #[test]
