@@ -740,15 +740,16 @@ impl Tdma {
     /// carries the next (reports stay fresh that long); this assumes the reporter's cycle is
     /// ours, as in one collision domain, where adaptive parity sizes the slot. A lone rise
     /// (this node hears its peers nearly perfectly, in one collision domain: across hops
-    /// every slot is sized for the maximum already) waits [`LONE_RISE_FACTOR`] times that,
-    /// but while the schedule settles the interval given is one, the most a rise under way
-    /// stays suspended: what bounds that is the reporters' memory, the same for every node.
+    /// every slot is sized for the maximum already) waits [`LONE_RISE_FACTOR`] times that.
+    /// Whether a rise is lone is judged only for `evidence` that counts towards a rise (a
+    /// count above the parity in use): otherwise the interval is not counted in, and while
+    /// the schedule settles the interval given is one, the most a rise under way stays
+    /// suspended: what bounds that is the reporters' memory, the same for every node.
     fn raise_after(&self, now: Instant, evidence: Evidence) -> Duration {
         let cycle = self.cycle(now);
         let rotation = report_rotation(cycle.slots);
-        let lone = evidence != Evidence::Settling
-            && !self.multi_hop(now)
-            && self.hears_peers_nearly_perfectly(now);
+        let rising = matches!(evidence, Evidence::Required(r) if r > self.parity.current());
+        let lone = rising && !self.multi_hop(now) && self.hears_peers_nearly_perfectly(now);
         let factor = if lone { LONE_RISE_FACTOR } else { 1 };
         Duration::from_micros((RAISE_AFTER_CYCLES + 2 * rotation) * cycle.us() * factor)
     }
