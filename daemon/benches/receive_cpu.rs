@@ -67,120 +67,179 @@ fn status(socket: &std::path::Path) -> Value {
     Value::Object(c.request(&json!({"op": "status"}), &[]).expect("status"))
 }
 
-fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    let peers = arg(&args, "--peers", 32) as u32;
-    let rate = arg(&args, "--rate", 960);
-    let secs = arg(&args, "--secs", 10);
-    let next_key = arg(&args, "--next-key", 0) == 1;
-    let sender_key = match args
-        .iter()
-        .position(|a| a == "--sender-key")
-        .and_then(|i| args.get(i + 1))
-        .map_or("current", String::as_str)
-    {
-        "current" => SwarmKey::from_bytes([0x5a; 32]),
-        "next" => SwarmKey::from_bytes([0x5b; 32]),
-        "other" => SwarmKey::from_bytes([0x77; 32]),
-        other => panic!("--sender-key {other:?}: expected current, next or other"),
-    };
-    let paced = arg(&args, "--paced", 0) == 1;
-    let parity = arg(
-        &args,
-        "--parity",
-        u64::from(EndpointConfig::default().parity_fragments),
-    );
-    let parity = u8::try_from(parity).expect("--parity: 0..=255");
-    let timing: String = [
-        ("--coalesce-us", "receive_coalesce_us"),
-        ("--spin-us", "spin_us"),
-    ]
-    .iter()
-    .filter(|(flag, _)| args.iter().any(|a| a == flag))
-    .map(|(flag, option)| format!("{option} = {}\n", arg(&args, flag, 0)))
-    .collect();
-    let (mut daemon, dir, socket, port) = start_daemon(next_key, &timing);
-    let out = UdpSocket::bind("127.0.0.1:0").expect("sender socket");
-    let now = || Instant::from_micros(sys::monotonic_us());
-    let mut senders: Vec<Endpoint> = (0..peers)
-        .map(|i| {
-            let config = EndpointConfig {
-                scheduler: SchedulerKind::Naive,
-                parity_fragments: parity,
-                ..EndpointConfig::default()
-            };
-            let id = Identity {
-                node_id: NodeId(100 + i),
-                boot_epoch: sys::random_u64().expect("random"),
-                auth: Auth::SwarmKey(sender_key.clone()),
-            };
-            Endpoint::new(config, id, u64::from(i), now()).expect("endpoint")
-        })
-        .collect();
-    let model = ModelId::new("oyu1brtpe18").expect("model id");
-    let tensor: Vec<u8> = (0..128 * 24 * 2)
-        .map(|i| if i % 2 == 1 { 0x3c } else { i as u8 })
-        .collect();
-    let mut buf = vec![0u8; 1400];
-    let period = Duration::from_secs_f64(1.0 / rate as f64);
-    let mut feed = |until: Duration, k: &mut u64| {
+/// What the command line asks for.
+struct Options {
+    peers: u32,
+    rate: u64,
+    secs: u64,
+    next_key: bool,
+    sender_key: SwarmKey,
+    paced: bool,
+    parity: u8,
+    /// `[timing]` lines for the daemon's configuration.
+    timing: String,
+}
+
+impl Options {
+    fn parse(args: &[String]) -> Options {
+        let sender_key = match args
+            .iter()
+            .position(|a| a == "--sender-key")
+            .and_then(|i| args.get(i + 1))
+            .map_or("current", String::as_str)
+        {
+            "current" => SwarmKey::from_bytes([0x5a; 32]),
+            "next" => SwarmKey::from_bytes([0x5b; 32]),
+            "other" => SwarmKey::from_bytes([0x77; 32]),
+            other => panic!("--sender-key {other:?}: expected current, next or other"),
+        };
+        let default_parity = u64::from(EndpointConfig::default().parity_fragments);
+        Options {
+            peers: arg(args, "--peers", 32) as u32,
+            rate: arg(args, "--rate", 960),
+            secs: arg(args, "--secs", 10),
+            next_key: arg(args, "--next-key", 0) == 1,
+            sender_key,
+            paced: arg(args, "--paced", 0) == 1,
+            parity: u8::try_from(arg(args, "--parity", default_parity)).expect("--parity: 0..=255"),
+            timing: [
+                ("--coalesce-us", "receive_coalesce_us"),
+                ("--spin-us", "spin_us"),
+            ]
+            .iter()
+            .filter(|(flag, _)| args.iter().any(|a| a == flag))
+            .map(|(flag, option)| format!("{option} = {}\n", arg(args, flag, 0)))
+            .collect(),
+        }
+    }
+}
+
+fn now() -> Instant {
+    Instant::from_micros(sys::monotonic_us())
+}
+
+/// The in-process senders and what they send: one embedding at a time, round robin.
+struct Feeder {
+    senders: Vec<Endpoint>,
+    out: UdpSocket,
+    port: u16,
+    paced: bool,
+    period: Duration,
+    tensor: Vec<u8>,
+    buf: Vec<u8>,
+    /// Embeddings published so far.
+    published: u64,
+}
+
+impl Feeder {
+    fn new(options: &Options, port: u16) -> Feeder {
+        let senders = (0..options.peers)
+            .map(|i| {
+                let config = EndpointConfig {
+                    scheduler: SchedulerKind::Naive,
+                    parity_fragments: options.parity,
+                    ..EndpointConfig::default()
+                };
+                let id = Identity {
+                    node_id: NodeId(100 + i),
+                    boot_epoch: sys::random_u64().expect("random"),
+                    auth: Auth::SwarmKey(options.sender_key.clone()),
+                };
+                Endpoint::new(config, id, u64::from(i), now()).expect("endpoint")
+            })
+            .collect();
+        Feeder {
+            senders,
+            out: UdpSocket::bind("127.0.0.1:0").expect("sender socket"),
+            port,
+            paced: options.paced,
+            period: Duration::from_secs_f64(1.0 / options.rate as f64),
+            tensor: (0..128 * 24 * 2)
+                .map(|i| if i % 2 == 1 { 0x3c } else { i as u8 })
+                .collect(),
+            buf: vec![0u8; 1400],
+            published: 0,
+        }
+    }
+
+    /// Sends for `until` of wall time at the rate asked: each embedding's datagrams back
+    /// to back, or, paced, spread evenly over its share of the time.
+    fn feed(&mut self, until: Duration) {
+        let model = ModelId::new("oyu1brtpe18").expect("model id");
         let begin = WallInstant::now();
         let mut next = begin;
         while begin.elapsed() < until {
-            let ep = &mut senders[(*k % u64::from(peers)) as usize];
+            let peers = self.senders.len() as u64;
+            let ep = &mut self.senders[(self.published % peers) as usize];
             let t = now();
+            let (rows, cols, tensor) = (128, 24, self.tensor.clone());
             let e = Embedding::new(
                 0,
                 t.as_micros(),
                 model,
                 Dtype::F16,
-                128,
-                24,
+                rows,
+                cols,
                 vec![],
-                tensor.clone(),
+                tensor,
             )
             .expect("embedding");
             ep.publish(t, e).expect("publish");
             let mut datagrams = Vec::new();
-            while let Some(len) = ep.poll_transmit(t, &mut buf) {
-                datagrams.push(buf[..len].to_vec());
+            while let Some(len) = ep.poll_transmit(t, &mut self.buf) {
+                datagrams.push(self.buf[..len].to_vec());
             }
             let n = datagrams.len().max(1) as u32;
             for d in &datagrams {
-                let _ = out.send_to(d, ("127.0.0.1", port));
-                if paced {
-                    next += period / n;
+                let _ = self.out.send_to(d, ("127.0.0.1", self.port));
+                if self.paced {
+                    next += self.period / n;
                     std::thread::sleep(next.saturating_duration_since(WallInstant::now()));
                 }
             }
-            *k += 1;
-            if !paced || datagrams.is_empty() {
-                next += period;
+            self.published += 1;
+            if !self.paced || datagrams.is_empty() {
+                next += self.period;
                 std::thread::sleep(next.saturating_duration_since(WallInstant::now()));
             }
         }
-    };
-    let mut k = 0;
-    feed(Duration::from_secs(2), &mut k); // every peer known, buffers warm
-    let pid = daemon.id();
-    let counts = |s: &Value| {
-        let n = |f: &str| s["stats"][f].as_u64().unwrap_or(0);
-        (n("embeddings_received"), n("datagrams_received"))
-    };
-    let reads = |s: &Value| s["receive_path"]["reads"].as_u64().unwrap_or(0);
-    let s0 = status(&socket);
-    let (c0, (r0, d0), reads0) = (cpu_seconds(pid), counts(&s0), reads(&s0));
-    let t0 = WallInstant::now();
-    feed(Duration::from_secs(secs), &mut k);
-    let wall = t0.elapsed().as_secs_f64();
-    let s = status(&socket);
-    let (c1, (r1, d1)) = (cpu_seconds(pid), counts(&s));
-    let received = r1.saturating_sub(r0);
-    let datagrams = d1.saturating_sub(d0);
-    let socket_reads = reads(&s).saturating_sub(reads0);
+    }
+}
+
+/// The daemon's counters and CPU time at one moment.
+struct Sample {
+    cpu_s: f64,
+    embeddings: u64,
+    datagrams: u64,
+    reads: u64,
+    status: Value,
+}
+
+impl Sample {
+    fn take(pid: u32, socket: &std::path::Path) -> Sample {
+        let status = status(socket);
+        let n = |f: &str| status["stats"][f].as_u64().unwrap_or(0);
+        Sample {
+            cpu_s: cpu_seconds(pid),
+            embeddings: n("embeddings_received"),
+            datagrams: n("datagrams_received"),
+            reads: status["receive_path"]["reads"].as_u64().unwrap_or(0),
+            status,
+        }
+    }
+}
+
+/// Prints what the daemon did between `before` and `after`, `wall` seconds apart.
+fn report(options: &Options, before: &Sample, after: &Sample, wall: f64, pid: u32) {
+    let s = &after.status;
+    let received = after.embeddings.saturating_sub(before.embeddings);
+    let datagrams = after.datagrams.saturating_sub(before.datagrams);
+    let socket_reads = after.reads.saturating_sub(before.reads);
+    let cpu = after.cpu_s - before.cpu_s;
     println!(
-        "arrivals {}, parity {parity}, receive_coalesce_us {}: {:.2} datagrams per read ({:.0} reads/s), {} read-time stamped",
-        if paced { "paced" } else { "bursts" },
+        "arrivals {}, parity {}, receive_coalesce_us {}: {:.2} datagrams per read ({:.0} reads/s), {} read-time stamped",
+        if options.paced { "paced" } else { "bursts" },
+        options.parity,
         s["receive_path"]["coalesce_us"],
         datagrams as f64 / socket_reads.max(1) as f64,
         socket_reads as f64 / wall,
@@ -194,19 +253,35 @@ fn main() {
         s["slot_timing"]["samples"]
     );
     println!(
-        "peers {} (live {}), fed {rate}/s, received {received} in {wall:.1} s ({:.0}/s), drops {}",
-        peers,
+        "peers {} (live {}), fed {}/s, received {received} in {wall:.1} s ({:.0}/s), drops {}",
+        options.peers,
         s["peers_live"],
+        options.rate,
         received as f64 / wall,
         s["stats"]["drops"]
     );
     println!(
         "daemon CPU {:.1} us per received embedding, {:.2} us per received datagram ({:.1} % of a core), VmRSS {} KiB",
-        (c1 - c0) * 1e6 / received.max(1) as f64,
-        (c1 - c0) * 1e6 / datagrams.max(1) as f64,
-        (c1 - c0) / wall * 100.0,
+        cpu * 1e6 / received.max(1) as f64,
+        cpu * 1e6 / datagrams.max(1) as f64,
+        cpu / wall * 100.0,
         rss_kib(pid)
     );
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let options = Options::parse(&args);
+    let (mut daemon, dir, socket, port) = start_daemon(options.next_key, &options.timing);
+    let mut feeder = Feeder::new(&options, port);
+    feeder.feed(Duration::from_secs(2)); // every peer known, buffers warm
+    let pid = daemon.id();
+    let before = Sample::take(pid, &socket);
+    let t0 = WallInstant::now();
+    feeder.feed(Duration::from_secs(options.secs));
+    let wall = t0.elapsed().as_secs_f64();
+    let after = Sample::take(pid, &socket);
+    report(&options, &before, &after, wall, pid);
     let _ = daemon.kill();
     let _ = daemon.wait();
     let _ = std::fs::remove_dir_all(&dir);

@@ -664,95 +664,10 @@ impl Config {
             problem,
         };
         self.check_ranges().map_err(err)?;
-        if self.transport != TransportKind::Air && self.interface.is_none() {
-            return Err(err(
-                "`interface` is required for the broadcast and multicast transports".into(),
-            ));
-        }
-        if self.transport == TransportKind::Air {
-            if self.node_id.is_none() {
-                return Err(err("`node_id` is required for the air transport".into()));
-            }
-            if !self.air_hub.is_ipv4() || self.air_hub.ip().is_unspecified() {
-                return Err(err(format!(
-                    "`air_hub` {} is not an IPv4 address a hub can listen on (for example \
-                     \"10.0.0.1:7400\")",
-                    self.air_hub
-                )));
-            }
-            let payload = self.protocol.max_datagram_payload;
-            if payload > MAX_MSDU_UDP_PAYLOAD {
-                return Err(err(format!(
-                    "protocol.max_datagram_payload = {payload}: the air hub carries at most \
-                     {MAX_MSDU_UDP_PAYLOAD} bytes in a datagram, what one 802.11 frame holds"
-                )));
-            }
-        }
+        self.check_transport().map_err(err)?;
         let mut warnings = Vec::new();
-        let (auth, key_path) = match (&self.key_file, self.insecure) {
-            (Some(_), true) => {
-                return Err(err(
-                    "`key_file` and `insecure = true` exclude each other; choose one".into(),
-                ))
-            }
-            (None, false) => {
-                return Err(err(
-                    "no `key_file`: set one (make it with `covisd keygen FILE`) or, only for \
-                     debugging, `insecure = true`"
-                        .into(),
-                ))
-            }
-            (None, true) => (Auth::Insecure, None),
-            (Some(k), false) => {
-                let (key, path) = self.read_swarm_key(file, k, &mut warnings)?;
-                (Auth::SwarmKey(key), Some(path))
-            }
-        };
-        let next_key = match (&self.next_key_file, &auth) {
-            (None, _) => None,
-            (Some(_), Auth::Insecure) => {
-                return Err(err("`next_key_file` needs a `key_file`".into()))
-            }
-            (Some(n), Auth::SwarmKey(current)) => {
-                let (next, path) = self.read_swarm_key(file, n, &mut warnings)?;
-                if next == *current {
-                    return Err(ConfigError {
-                        file: path,
-                        problem: format!(
-                            "next_key_file holds the same key as key_file (id {}): make a new \
-                             one with `covisd keygen FILE`",
-                            current.id()
-                        ),
-                    });
-                }
-                Some(next)
-            }
-        };
-        let p = &self.protocol;
-        let scheduler: SchedulerKind = p
-            .scheduler
-            .parse()
-            .map_err(|e| err(format!("protocol.scheduler: {e}")))?;
-        let mut endpoint = EndpointConfig {
-            camera_rate_hz: p.camera_rate_hz,
-            max_datagram_payload: p.max_datagram_payload,
-            peer_timeout: Duration::from_millis(p.peer_timeout_ms),
-            max_peers: p.max_peers,
-            scheduler,
-            phy: p.phy().map_err(err)?,
-            tdma: TdmaConfig {
-                guard: Duration::from_micros(p.guard_us),
-                listen: Duration::from_millis(p.listen_ms),
-                radio_link: p.radio_link,
-            },
-            // TDMA slots sized for what is sent (u8 halves them): the whole team sets the same.
-            slot_message_len: nominal_message_len(p.wire_dtype.unwrap_or(Dtype::F16)),
-            ..EndpointConfig::default()
-        };
-        p.parity.apply(&mut endpoint, p.max_parity);
-        endpoint
-            .validate()
-            .map_err(|e| err(format!("protocol: {e}")))?;
+        let (auth, key_path, next_key) = self.keys(file, &mut warnings)?;
+        let endpoint = self.endpoint_config().map_err(err)?;
         let socket_mode = u32::from_str_radix(self.api.socket_mode.trim_start_matches("0o"), 8)
             .ok()
             .filter(|m| *m <= 0o777)
@@ -777,6 +692,115 @@ impl Config {
             warnings,
             socket_group,
         })
+    }
+
+    /// What the transport needs: an interface for broadcast and multicast; for the air
+    /// transport a node id, a hub address and datagrams one 802.11 frame holds.
+    fn check_transport(&self) -> Result<(), String> {
+        if self.transport != TransportKind::Air && self.interface.is_none() {
+            return Err(
+                "`interface` is required for the broadcast and multicast transports".into(),
+            );
+        }
+        if self.transport != TransportKind::Air {
+            return Ok(());
+        }
+        if self.node_id.is_none() {
+            return Err("`node_id` is required for the air transport".into());
+        }
+        if !self.air_hub.is_ipv4() || self.air_hub.ip().is_unspecified() {
+            return Err(format!(
+                "`air_hub` {} is not an IPv4 address a hub can listen on (for example \
+                 \"10.0.0.1:7400\")",
+                self.air_hub
+            ));
+        }
+        let payload = self.protocol.max_datagram_payload;
+        if payload > MAX_MSDU_UDP_PAYLOAD {
+            return Err(format!(
+                "protocol.max_datagram_payload = {payload}: the air hub carries at most \
+                 {MAX_MSDU_UDP_PAYLOAD} bytes in a datagram, what one 802.11 frame holds"
+            ));
+        }
+        Ok(())
+    }
+
+    /// The authentication the key options ask for, the key file's path, and the next key
+    /// (read and checked: not the current one); `warnings` gets what reading them found.
+    fn keys(
+        &self,
+        file: &Path,
+        warnings: &mut Vec<String>,
+    ) -> Result<(Auth, Option<PathBuf>, Option<SwarmKey>), ConfigError> {
+        let err = |problem: &str| ConfigError {
+            file: file.to_path_buf(),
+            problem: problem.into(),
+        };
+        let (auth, key_path) = match (&self.key_file, self.insecure) {
+            (Some(_), true) => {
+                return Err(err(
+                    "`key_file` and `insecure = true` exclude each other; choose one",
+                ))
+            }
+            (None, false) => {
+                return Err(err(
+                    "no `key_file`: set one (make it with `covisd keygen FILE`) or, only for \
+                     debugging, `insecure = true`",
+                ))
+            }
+            (None, true) => (Auth::Insecure, None),
+            (Some(k), false) => {
+                let (key, path) = self.read_swarm_key(file, k, warnings)?;
+                (Auth::SwarmKey(key), Some(path))
+            }
+        };
+        let next_key = match (&self.next_key_file, &auth) {
+            (None, _) => None,
+            (Some(_), Auth::Insecure) => return Err(err("`next_key_file` needs a `key_file`")),
+            (Some(n), Auth::SwarmKey(current)) => {
+                let (next, path) = self.read_swarm_key(file, n, warnings)?;
+                if next == *current {
+                    return Err(ConfigError {
+                        file: path,
+                        problem: format!(
+                            "next_key_file holds the same key as key_file (id {}): make a new \
+                             one with `covisd keygen FILE`",
+                            current.id()
+                        ),
+                    });
+                }
+                Some(next)
+            }
+        };
+        Ok((auth, key_path, next_key))
+    }
+
+    /// The endpoint configuration the `[protocol]` options give, validated.
+    fn endpoint_config(&self) -> Result<EndpointConfig, String> {
+        let p = &self.protocol;
+        let scheduler: SchedulerKind = p
+            .scheduler
+            .parse()
+            .map_err(|e| format!("protocol.scheduler: {e}"))?;
+        let mut endpoint = EndpointConfig {
+            camera_rate_hz: p.camera_rate_hz,
+            max_datagram_payload: p.max_datagram_payload,
+            peer_timeout: Duration::from_millis(p.peer_timeout_ms),
+            max_peers: p.max_peers,
+            scheduler,
+            phy: p.phy()?,
+            tdma: TdmaConfig {
+                guard: Duration::from_micros(p.guard_us),
+                listen: Duration::from_millis(p.listen_ms),
+                radio_link: p.radio_link,
+            },
+            // TDMA slots sized for what is sent (u8 halves them): the whole team sets the same.
+            slot_message_len: nominal_message_len(p.wire_dtype.unwrap_or(Dtype::F16)),
+            ..EndpointConfig::default()
+        };
+        p.parity.apply(&mut endpoint, p.max_parity);
+        endpoint.validate().map_err(|e| format!("protocol: {e}"))?;
+        Ok(endpoint)
     }
 
     /// Reads the key a `key_file` or `next_key_file` value names; a file open to group or

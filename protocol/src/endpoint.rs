@@ -750,6 +750,21 @@ impl Endpoint {
     }
 
     fn receive(&mut self, now: Instant, datagram: &[u8]) -> Result<(), DropReason> {
+        // The scratch buffer leaves `self` for the call (a move of the Vec, no copy), so that
+        // the body opened into it may be held across `&mut self` calls.
+        let mut scratch = std::mem::take(&mut self.scratch);
+        let received = self.receive_into(now, datagram, &mut scratch);
+        self.scratch = scratch;
+        received
+    }
+
+    /// [`Endpoint::receive`], the datagram opened into `scratch`.
+    fn receive_into(
+        &mut self,
+        now: Instant,
+        datagram: &[u8],
+        scratch: &mut [u8],
+    ) -> Result<(), DropReason> {
         if datagram.len() > self.config.max_datagram_payload {
             return Err(DropReason::Oversized);
         }
@@ -762,9 +777,7 @@ impl Endpoint {
         let epoch_status = self.precheck(now, node, &header)?;
         let network_us = self.network_time(now);
         let hint = self.peers.get(node).and_then(|p| p.key);
-        let (body, key) = self
-            .sealer
-            .open(&header, datagram, &mut self.scratch, hint)?;
+        let (body, key) = self.sealer.open(&header, datagram, scratch, hint)?;
         let mut shard = body;
         let mut has_schedule = false;
         if header.has_schedule {
@@ -792,47 +805,7 @@ impl Endpoint {
             return Err(DropReason::UnprovenEpoch);
         }
         // Authentic, fresh and well-formed: the sender is alive.
-        let events = &mut self.events;
-        let stats = &mut self.stats;
-        let max_events = self.config.max_events;
-        let mut push = |e: Event| push_event(events, max_events, stats, e);
-        let peer = match epoch_status {
-            None => {
-                push(Event::PeerJoined { peer: node });
-                self.peers.insert(node, header.boot_epoch, now)
-            }
-            Some(status) => {
-                let peer = self.peers.get_mut(node).ok_or(DropReason::PeerTableFull)?;
-                if status == EpochStatus::New {
-                    peer.restart(header.boot_epoch);
-                    self.reassembler.drop_other_epochs(node, header.boot_epoch);
-                    push(Event::PeerRestarted { peer: node });
-                }
-                if peer.lost {
-                    peer.lost = false;
-                    push(Event::PeerJoined { peer: node });
-                }
-                peer
-            }
-        };
-        let missed = peer.datagrams_missed();
-        peer.window.mark(header.counter);
-        adjust(
-            &mut self.stats.datagrams_missed,
-            missed,
-            peer.datagrams_missed(),
-        );
-        if let Some(stamp) = stamp {
-            peer.note_stamp(stamp);
-        }
-        peer.accepted(now, key);
-        if has_schedule {
-            match &mut peer.schedule {
-                Some(kept) => kept.copy_from(&self.schedule_in),
-                none => *none = Some(self.schedule_in.clone()),
-            }
-        }
-        let done = PeerTable::already_done(peer, header.sequence);
+        let done = self.admit(now, &header, epoch_status, stamp, key)?;
         bump(&mut self.stats.datagrams_accepted);
         self.scheduler.on_datagram(
             now,
@@ -867,6 +840,62 @@ impl Endpoint {
             sequence: header.sequence,
         };
         self.finish(now, key, decoded, recovered)
+    }
+
+    /// Takes in what an authentic, fresh and well-formed datagram from `header`'s node says
+    /// of it: the peer table (a new peer, a restart, one back from lost), its counter window,
+    /// its time stamp and key, its schedule block (in `schedule_in`). Returns why the
+    /// datagram's message needs nothing more (already delivered or given up), if so.
+    fn admit(
+        &mut self,
+        now: Instant,
+        header: &Header,
+        epoch_status: Option<EpochStatus>,
+        stamp: Option<u64>,
+        key: Option<KeyId>,
+    ) -> Result<Option<DropReason>, DropReason> {
+        let node = NodeId(header.node_id);
+        let events = &mut self.events;
+        let stats = &mut self.stats;
+        let max_events = self.config.max_events;
+        let mut push = |e: Event| push_event(events, max_events, stats, e);
+        let peer = match epoch_status {
+            None => {
+                push(Event::PeerJoined { peer: node });
+                self.peers.insert(node, header.boot_epoch, now)
+            }
+            Some(status) => {
+                let peer = self.peers.get_mut(node).ok_or(DropReason::PeerTableFull)?;
+                if status == EpochStatus::New {
+                    peer.restart(header.boot_epoch);
+                    self.reassembler.drop_other_epochs(node, header.boot_epoch);
+                    push(Event::PeerRestarted { peer: node });
+                }
+                if peer.lost {
+                    peer.lost = false;
+                    push(Event::PeerJoined { peer: node });
+                }
+                peer
+            }
+        };
+        let missed = peer.datagrams_missed();
+        peer.window.mark(header.counter);
+        adjust(
+            &mut self.stats.datagrams_missed,
+            missed,
+            peer.datagrams_missed(),
+        );
+        if let Some(stamp) = stamp {
+            peer.note_stamp(stamp);
+        }
+        peer.accepted(now, key);
+        if stamp.is_some() {
+            match &mut peer.schedule {
+                Some(kept) => kept.copy_from(&self.schedule_in),
+                none => *none = Some(self.schedule_in.clone()),
+            }
+        }
+        Ok(PeerTable::already_done(peer, header.sequence))
     }
 
     /// Delivers the just completed message `key`, or records that it failed decoding.

@@ -1,7 +1,8 @@
 //! Adaptive parity over the ideal broadcast channel of `common::team`: none on a loss-free
 //! link, more when a receiver loses datagrams, back to none after the quiet intervals, never
-//! above the configured maximum whatever an insider reports, held by an insider's forged
-//! conflicts only while they come every five cycles, and the TDMA slot sized for the largest
+//! above the configured maximum whatever an insider reports, its lone wait swayed by none of
+//! an insider's listeners, held by an insider's forged conflicts only while they come every
+//! five cycles, and the TDMA slot sized for the largest
 //! parity in use, the same at every node.
 
 mod common;
@@ -160,12 +161,72 @@ enum Around {
     TwoHops,
 }
 
-/// When node 0 first sends parity (microseconds of true time) once node 1 loses a third of
-/// its messages from 6 s on ([`lossy_link`]), and its raise interval at 6 s (13 cycles and
-/// two report rotations of its cycle then).
-fn first_rise(around: Around) -> (Option<u64>, u64) {
+/// A key holder sending beacons with no slot every 20 ms from 6 s on (docs/security.md,
+/// "Adaptive parity": it sways whether a rise is lone).
+#[derive(Clone, Copy, PartialEq)]
+enum Insider {
+    /// None.
+    Absent,
+    /// As node 99, reporting that it hears nothing of node 0 (MISSED); its datagram counters
+    /// step by `stride`, so node 0 hears it at about 1 / `stride`.
+    Lying { stride: u64 },
+    /// As 24 made-up node ids, each heard cleanly by node 0 and reporting nothing.
+    MadeUpIds,
+}
+
+impl Insider {
+    /// Sends what it sends at the team's time, once every 20 ms from 6 s on.
+    fn act(self, team: &mut Team, sent: &mut u64) {
+        if team.t < 6_000_000 || !team.t.is_multiple_of(20_000) {
+            return;
+        }
+        *sent += 1;
+        let (ids, report) = match self {
+            Insider::Absent => return,
+            Insider::Lying { .. } => (99..100, Some(0)),
+            Insider::MadeUpIds => (100..124, None),
+        };
+        let counter = match self {
+            Insider::Lying { stride } => *sent * stride,
+            _ => *sent,
+        };
+        let block = ScheduleBlock {
+            slot: NO_SLOT,
+            reports: report
+                .map(|heard| ReceptionReport {
+                    node_id: 1,
+                    heard,
+                    flags: REPORT_FLAG_MISSED,
+                    slot: NO_SLOT,
+                    cycle_slots: 0,
+                })
+                .into_iter()
+                .collect(),
+            ..ScheduleBlock::default()
+        };
+        let t = team.t;
+        for id in ids {
+            team.broadcast(t, &beacon(id, counter, &block));
+        }
+    }
+}
+
+/// What [`first_rise`] saw of node 0.
+struct Rise {
+    /// When node 0 first sent parity, microseconds of true time after 6 s.
+    after_us: Option<u64>,
+    /// Its raise interval at 6 s: 13 cycles and two report rotations of its cycle then.
+    interval_us: u64,
+    /// Whether its cycle at the rise (or at the end) was its cycle at 6 s.
+    same_cycle: bool,
+}
+
+/// When node 0 first sends parity once, from 6 s on, node 1 loses a third of its messages
+/// ([`lossy_link`]) unless `lossy_link` is false, hearing `around` it, with `insider`
+/// acting.
+fn first_rise(around: Around, lossy: bool, insider: Insider) -> Rise {
     let mut team = Team::new(N, 19, |_| adaptive(2));
-    let lasting = lossy_link(|t| t >= 6_000_000);
+    let lasting = lossy_link(|t| lossy && t >= 6_000_000);
     let linked = |t: u64, i: usize, j: usize| {
         let lost = match around {
             Around::Clean => false,
@@ -180,20 +241,30 @@ fn first_rise(around: Around) -> (Option<u64>, u64) {
     let s = statuses(&team, 0..1).remove(0);
     assert_eq!(s.parity, 0);
     assert_eq!(s.multi_hop, around == Around::TwoHops, "{s:?}");
-    let cycle_us = u64::from(s.cycle_slots) * s.slot_us;
-    let interval_us = (13 + 2 * u64::from(s.cycle_slots).div_ceil(9)) * cycle_us;
-    let mut rose = None;
+    let cycle = s.cycle_slots;
+    let cycle_us = u64::from(cycle) * s.slot_us;
+    let interval_us = (13 + 2 * u64::from(cycle).div_ceil(9)) * cycle_us;
+    let (mut after_us, mut same_cycle, mut sent) = (None, true, 0);
     team.run(
         14_000_000,
         |_, _| true,
         linked,
         |team| {
-            if rose.is_none() && statuses(team, 0..1)[0].parity > 0 {
-                rose = Some(team.t);
+            insider.act(team, &mut sent);
+            let s = statuses(team, 0..1).remove(0);
+            if after_us.is_none() {
+                same_cycle = s.cycle_slots == cycle;
+                if s.parity > 0 {
+                    after_us = Some(team.t - 6_000_000);
+                }
             }
         },
     );
-    (rose.map(|t| t - 6_000_000), interval_us)
+    Rise {
+        after_us,
+        interval_us,
+        same_cycle,
+    }
 }
 
 #[test]
@@ -202,11 +273,14 @@ fn a_lone_loss_raises_after_four_raise_intervals_one_heard_around_after_one() {
     // cycle each, 15 cycles of 8 minimal slots (10.07 ms): 1.21 s. Node 0 hears its peers
     // perfectly: the loss is its datagrams' alone (in one collision domain every slot would
     // grow with its parity), and it waits four intervals. Hearing loss around it, one.
-    let (lone, interval_us) = first_rise(Around::Clean);
+    let lone = first_rise(Around::Clean, true, Insider::Absent);
+    let interval_us = lone.interval_us;
     assert_eq!(interval_us, 15 * 8 * 10_072);
-    let lone = lone.expect("a lone loss that goes on raises the parity");
-    let around = first_rise(Around::Lossy)
-        .0
+    let lone = lone
+        .after_us
+        .expect("a lone loss that goes on raises the parity");
+    let around = first_rise(Around::Lossy, true, Insider::Absent)
+        .after_us
         .expect("a loss heard around raises it");
     assert!(
         around > interval_us && around < 2 * interval_us,
@@ -216,11 +290,45 @@ fn a_lone_loss_raises_after_four_raise_intervals_one_heard_around_after_one() {
     assert!(lone < 6 * interval_us, "lone: {lone} us");
     // Across hops every slot is already sized for the maximum: a rise costs no other node
     // anything, and waits one interval, however well node 0 hears its peers.
-    let (two_hops, interval_us) = first_rise(Around::TwoHops);
+    let two_hops = first_rise(Around::TwoHops, true, Insider::Absent);
+    let (interval_us, two_hops) = (two_hops.interval_us, two_hops.after_us);
     let two_hops = two_hops.expect("a loss across hops raises the parity");
     assert!(
         two_hops < 2 * interval_us,
         "two hops: {two_hops} us, interval {interval_us}"
+    );
+}
+
+#[test]
+fn an_insiders_listeners_sway_neither_the_lone_rise_nor_the_reports_freshness() {
+    // docs/security.md, "Adaptive parity". A key holder's lying reports (node 0 heard at
+    // nothing) on a clean channel raise node 0's parity, after four raise intervals (node 0
+    // hears its peers perfectly: the rise is lone), whether the liar's counters run on or
+    // skip every other datagram: heard at half, a peer without a slot does not count in the
+    // judgement (counted, it pulled the mean of eight below the mark: one interval).
+    let lying = |stride| first_rise(Around::Clean, false, Insider::Lying { stride });
+    let (clean, uneven) = (lying(1), lying(2));
+    let interval_us = clean.interval_us;
+    for (rise, what) in [(clean, "heard cleanly"), (uneven, "heard at half")] {
+        let after = rise.after_us.expect("lying reports raise the parity");
+        assert!(
+            after > 3 * interval_us && after < 6 * interval_us,
+            "liar {what}: {after} us"
+        );
+    }
+    // On a channel lossy around node 0, 24 made-up node ids heard cleanly do not make the
+    // rise lone: it comes within two intervals, as without them (a little later: every
+    // reporter's rotation names them too, four cycles instead of one, and the raise
+    // interval counts two rotations, 21 cycles instead of 15). Counted in the judgement
+    // they made it wait four; and with a report's freshness counted from the cycle alone,
+    // node 1's report on node 0 lapsed between two of its own and broke the raise interval
+    // every time: no rise at all.
+    let swayed = first_rise(Around::Lossy, true, Insider::MadeUpIds);
+    assert!(swayed.same_cycle, "made-up listeners left the cycle alone");
+    let after = swayed.after_us.expect("made-up ids do not hold the rise");
+    assert!(
+        after > interval_us && after < 2 * interval_us,
+        "made-up ids: {after} us"
     );
 }
 

@@ -608,6 +608,22 @@ impl Tdma {
             < Duration::from_micros(self.reservation_timeout_us(p.longest_cycle()))
     }
 
+    /// How many peers this node names in its reports' rotation (every peer it has heard,
+    /// listeners and peers lost within the minute too). In one
+    /// collision domain a peer has heard about as many, so its rotation through them is
+    /// about `report_rotation` of this, where that exceeds its cycle (listening peers, a key
+    /// holder's made-up ids): its reports on us are that far apart.
+    fn peers_heard(&self) -> u16 {
+        let heard = self.peers.values().filter(|p| p.last_counter.is_some());
+        u16::try_from(heard.count()).unwrap_or(u16::MAX)
+    }
+
+    /// Whether a peer is live and announces a slot: how well this node hears those is what
+    /// judges whether a rise is lone.
+    fn is_live_holder(&self, p: &PeerSchedule, now: Instant) -> bool {
+        p.slot != NO_SLOT && self.live(p, now)
+    }
+
     /// Whether `node` is a peer heard directly within its reservation timeout.
     fn live_peer(&self, node: NodeId, now: Instant) -> bool {
         self.peers.get(&node).is_some_and(|p| self.live(p, now))
@@ -708,9 +724,10 @@ impl Tdma {
         if now.saturating_duration_since(self.last_schedule_change) < quiet {
             return Evidence::Settling;
         }
+        let heard = self.peers_heard();
         let fresh = |p: &PeerSchedule, at: Instant| {
             let cycle = p.longest_cycle();
-            let rotations = report_rotation(cycle);
+            let rotations = report_rotation(cycle.max(heard));
             let stale_us = (2 * rotations * self.cycle_us(cycle)).max(250_000);
             now.saturating_duration_since(at) < Duration::from_micros(stale_us)
         };
@@ -747,15 +764,16 @@ impl Tdma {
     /// suspended: what bounds that is the reporters' memory, the same for every node.
     fn raise_after(&self, now: Instant, evidence: Evidence) -> Duration {
         let cycle = self.cycle(now);
-        let rotation = report_rotation(cycle.slots);
+        let rotation = report_rotation(cycle.slots.max(self.peers_heard()));
         let rising = matches!(evidence, Evidence::Required(r) if r > self.parity.current());
         let lone = rising && !self.multi_hop(now) && self.hears_peers_nearly_perfectly(now);
         let factor = if lone { LONE_RISE_FACTOR } else { 1 };
         Duration::from_micros((RAISE_AFTER_CYCLES + 2 * rotation) * cycle.us() * factor)
     }
 
-    /// Whether this node hears its live peers nearly perfectly: the mean of what it would
-    /// report of them is at least [`NEARLY_PERFECT`]. Then the channel around it needs no
+    /// Whether this node hears its live slot holders nearly perfectly: the mean of what it
+    /// reports of them is at least [`NEARLY_PERFECT`] (listeners, a key holder's made-up ids
+    /// among them, do not count). Then the channel around it needs no
     /// parity, and reports that require parity of it speak of its own datagrams (its slot
     /// hit by a neighbour's overrun, a weak transmitter), which every holder's slot would
     /// grow for ([`LONE_RISE_FACTOR`]).
@@ -763,7 +781,7 @@ impl Tdma {
         let (sum, count) = self
             .peers
             .values()
-            .filter(|p| p.expected > 0.0 && self.live(p, now))
+            .filter(|p| p.expected > 0.0 && self.is_live_holder(p, now))
             .fold((0u64, 0u64), |(sum, count), p| {
                 (sum + u64::from(p.heard()), count + 1)
             });
