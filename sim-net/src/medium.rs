@@ -723,84 +723,90 @@ impl Medium {
             rx_mw,
         });
         let tx = self.active.len() - 1;
-        let rcv = self.config.receiver;
-        for r in 0..n {
-            if r == s {
-                continue;
-            }
-            let p_dbm = self.rx_dbm[s * n + r];
-            let detectable = p_dbm >= rcv.detect_dbm;
-            let energy = p_dbm >= rcv.energy_detect_dbm;
-            let transmitting = self.stations[r].access == Access::Transmitting;
-            // A frame this station can neither detect nor sense changes nothing here unless
-            // it interferes with a frame the station is locked onto: skip the rest.
-            if !detectable && !energy && (transmitting || self.stations[r].lock.is_none()) {
-                continue;
-            }
-            let p_mw = self.rx_mw[s * n + r];
-            let lost_to_overlap = if transmitting {
-                if detectable {
-                    self.stations[r].stats.lost.half_duplex += 1;
-                }
-                if energy {
-                    self.sense(r, tx);
-                }
-                detectable
-            } else if let Some(lock) = self.stations[r].lock {
-                let captures = now - lock.start <= rcv.capture_window_us
-                    && p_dbm >= mw_to_dbm(lock.power_mw) + rcv.capture_db;
-                if captures {
-                    let worst = self.interference_mw(r, p_mw);
-                    self.stations[r].lock = Some(Lock {
-                        tx: id,
-                        power_mw: p_mw,
-                        start: now,
-                        worst_interference_mw: worst,
-                    });
-                    self.stations[r].stats.lost.collision += 1;
-                    self.mark_collided(lock.tx);
-                    self.sense(r, tx);
-                    false
-                } else {
-                    let interference = self.interference_mw(r, lock.power_mw);
-                    if let Some(l) = self.stations[r].lock.as_mut() {
-                        l.worst_interference_mw = l.worst_interference_mw.max(interference);
-                    }
-                    if energy {
-                        self.sense(r, tx);
-                    }
-                    if detectable {
-                        self.stations[r].stats.lost.collision += 1;
-                    }
-                    detectable
-                }
-            } else {
-                let interference = self.interference_mw(r, p_mw);
-                let snr_db = mw_to_dbm(p_mw / (self.noise_mw + interference));
-                if detectable && snr_db >= rcv.detect_snr_db {
-                    self.stations[r].lock = Some(Lock {
-                        tx: id,
-                        power_mw: p_mw,
-                        start: now,
-                        worst_interference_mw: interference,
-                    });
-                    self.sense(r, tx);
-                    false
-                } else {
-                    if energy {
-                        self.sense(r, tx);
-                    }
-                    if detectable {
-                        self.stations[r].stats.lost.collision += 1;
-                    }
-                    detectable
-                }
-            };
-            if lost_to_overlap {
+        for r in (0..n).filter(|&r| r != s) {
+            if self.reach(s, r, tx) {
                 self.active[tx].collided = true;
             }
         }
         self.schedule(now + airtime, EventKind::TxEnd(id));
+    }
+
+    /// What active frame `tx`, sent by `s` and starting now, does at station `r`: half
+    /// duplex while `r` transmits, a capture or interference at a station locked onto
+    /// another frame, a lock or a loss at an idle one, and carrier sense wherever it is
+    /// strong enough. Whether `r` lost it to an overlap (it was detectable there, and not
+    /// received).
+    fn reach(&mut self, s: usize, r: usize, tx: usize) -> bool {
+        let (now, n, rcv) = (self.now, self.stations.len(), self.config.receiver);
+        let id = self.active[tx].id;
+        let p_dbm = self.rx_dbm[s * n + r];
+        let detectable = p_dbm >= rcv.detect_dbm;
+        let energy = p_dbm >= rcv.energy_detect_dbm;
+        let transmitting = self.stations[r].access == Access::Transmitting;
+        // A frame this station can neither detect nor sense changes nothing here unless
+        // it interferes with a frame the station is locked onto: skip the rest.
+        if !detectable && !energy && (transmitting || self.stations[r].lock.is_none()) {
+            return false;
+        }
+        let p_mw = self.rx_mw[s * n + r];
+        if transmitting {
+            if detectable {
+                self.stations[r].stats.lost.half_duplex += 1;
+            }
+            if energy {
+                self.sense(r, tx);
+            }
+            detectable
+        } else if let Some(lock) = self.stations[r].lock {
+            let captures = now - lock.start <= rcv.capture_window_us
+                && p_dbm >= mw_to_dbm(lock.power_mw) + rcv.capture_db;
+            if captures {
+                let worst = self.interference_mw(r, p_mw);
+                self.stations[r].lock = Some(Lock {
+                    tx: id,
+                    power_mw: p_mw,
+                    start: now,
+                    worst_interference_mw: worst,
+                });
+                self.stations[r].stats.lost.collision += 1;
+                self.mark_collided(lock.tx);
+                self.sense(r, tx);
+                false
+            } else {
+                let interference = self.interference_mw(r, lock.power_mw);
+                if let Some(l) = self.stations[r].lock.as_mut() {
+                    l.worst_interference_mw = l.worst_interference_mw.max(interference);
+                }
+                if energy {
+                    self.sense(r, tx);
+                }
+                if detectable {
+                    self.stations[r].stats.lost.collision += 1;
+                }
+                detectable
+            }
+        } else {
+            let interference = self.interference_mw(r, p_mw);
+            let snr_db = mw_to_dbm(p_mw / (self.noise_mw + interference));
+            if detectable && snr_db >= rcv.detect_snr_db {
+                self.stations[r].lock = Some(Lock {
+                    tx: id,
+                    power_mw: p_mw,
+                    start: now,
+                    worst_interference_mw: interference,
+                });
+                self.sense(r, tx);
+                false
+            } else {
+                if energy {
+                    self.sense(r, tx);
+                }
+                if detectable {
+                    self.stations[r].stats.lost.collision += 1;
+                }
+                detectable
+            }
+        }
     }
 
     fn end_transmission(&mut self, id: u64) {

@@ -265,20 +265,7 @@ pub fn periodic(
                 .as_micros();
         }
     }
-    let (mut emb_offered, mut emb_complete) = (0u64, 0u64);
-    for from in 0..n {
-        for (msg, &at) in offered_at[from].iter().enumerate() {
-            if at < warm {
-                continue;
-            }
-            for to in (0..n).filter(|&to| to != from) {
-                emb_offered += 1;
-                emb_complete += u64::from(
-                    usize::from(got[(to * n + from) * msgs + msg]) == DATAGRAMS_PER_EMBEDDING,
-                );
-            }
-        }
-    }
+    let (emb_offered, emb_complete) = embeddings_tally(&offered_at, &got, msgs, warm);
     let receivers = (n.max(2) - 1) as f64;
     Periodic {
         frame_delivery: frames_delivered as f64 / (frames_offered as f64 * receivers).max(1.0),
@@ -288,6 +275,25 @@ pub fn periodic(
             .map(|s| s.queue_drops)
             .sum(),
     }
+}
+
+/// Embeddings offered after the warm-up `warm` (us) to each other node, and those of them
+/// complete there: `offered_at[sender][message]` is when it was offered,
+/// `got[(receiver * n + sender) * msgs + message]` the datagrams that arrived of it.
+fn embeddings_tally(offered_at: &[Vec<u64>], got: &[u8], msgs: usize, warm: u64) -> (u64, u64) {
+    let n = offered_at.len();
+    let (mut offered, mut complete) = (0u64, 0u64);
+    for (from, times) in offered_at.iter().enumerate() {
+        for (msg, _) in times.iter().enumerate().filter(|(_, &at)| at >= warm) {
+            for to in (0..n).filter(|&to| to != from) {
+                offered += 1;
+                complete += u64::from(
+                    usize::from(got[(to * n + from) * msgs + msg]) == DATAGRAMS_PER_EMBEDDING,
+                );
+            }
+        }
+    }
+    (offered, complete)
 }
 
 /// Mean of [`periodic`] over `runs` seeds (`seed`, `seed + 1`, ...): each seed draws new

@@ -322,15 +322,7 @@ impl Options {
         if !(duration_s.is_finite() && duration_s > 0.0) {
             return Err("--duration must be a positive number of seconds".into());
         }
-        let rate = a.rate_mbps.unwrap_or(Rate::OFDM6);
-        // The daemons run at 5 GHz: OFDM rates only.
-        if !rate.is_ofdm() {
-            return Err(format!(
-                "--rate-mbps {}: the swarm's daemons run at 5 GHz, where the OFDM rates \
-                 (6, 9, 12, 18, 24, 36, 48, 54) are the ones there are",
-                rate.mbps()
-            ));
-        }
+        let rate = ofdm_rate(a)?;
         let crossing = a
             .crossing
             .map(|gap| check_crossing(gap, robots, a))
@@ -345,16 +337,7 @@ impl Options {
         if !(noise.is_finite() && noise >= 0.0) {
             return Err("--noise must be >= 0".into());
         }
-        let settle_s = match a.settle {
-            // A sixth of the run, as 10 s of the default 60 s, for runs shorter than that.
-            None => d.settle_s.min(duration_s / 6.0),
-            Some(s) if s.is_finite() && s >= 0.0 && s < duration_s => s,
-            Some(s) => {
-                return Err(format!(
-                    "--settle {s}: want 0 <= settle < duration ({duration_s})"
-                ))
-            }
-        };
+        let settle_s = settle_s(a, d.settle_s, duration_s)?;
         let kill_at = match &a.kill_at {
             None => None,
             Some(k) => Some(parse_kill_at(k, robots, duration_s)?),
@@ -368,12 +351,7 @@ impl Options {
                 .map_err(|e| format!("--insider-attacks: {e}"))?;
         }
         let hub_listen = a.hub_listen.unwrap_or(d.hub_listen);
-        if hub_listen.ip().is_unspecified() {
-            return Err(format!(
-                "--hub-listen {hub_listen}: give the address the daemons send to, not 0.0.0.0"
-            ));
-        }
-        crate::remote::check(&a.remote, robots, hub_listen)?;
+        check_hub_and_remote(a, robots, hub_listen)?;
         if a.bev && a.dtype == Some(Dtype::U8) {
             return Err(
                 "--dtype u8 with --bev: the oracle's view rows share the pose's \
@@ -420,6 +398,45 @@ impl Options {
             },
         })
     }
+}
+
+/// `--rate-mbps`: the daemons run at 5 GHz, so an OFDM rate (default 6 Mbit/s).
+fn ofdm_rate(a: &RunArgs) -> Result<Rate, String> {
+    let rate = a.rate_mbps.unwrap_or(Rate::OFDM6);
+    if rate.is_ofdm() {
+        return Ok(rate);
+    }
+    Err(format!(
+        "--rate-mbps {}: the swarm's daemons run at 5 GHz, where the OFDM rates \
+         (6, 9, 12, 18, 24, 36, 48, 54) are the ones there are",
+        rate.mbps()
+    ))
+}
+
+/// `--settle`: within the run; by default a sixth of it, as 10 s of the default 60 s, for
+/// runs shorter than that (`default_s` otherwise).
+fn settle_s(a: &RunArgs, default_s: f64, duration_s: f64) -> Result<f64, String> {
+    match a.settle {
+        None => Ok(default_s.min(duration_s / 6.0)),
+        Some(s) if s.is_finite() && s >= 0.0 && s < duration_s => Ok(s),
+        Some(s) => Err(format!(
+            "--settle {s}: want 0 <= settle < duration ({duration_s})"
+        )),
+    }
+}
+
+/// `--hub-listen` is an address the daemons can send to, and `--remote`'s hosts fit it.
+fn check_hub_and_remote(
+    a: &RunArgs,
+    robots: usize,
+    hub_listen: SocketAddrV4,
+) -> Result<(), String> {
+    if hub_listen.ip().is_unspecified() {
+        return Err(format!(
+            "--hub-listen {hub_listen}: give the address the daemons send to, not 0.0.0.0"
+        ));
+    }
+    crate::remote::check(&a.remote, robots, hub_listen)
 }
 
 /// `--crossing GAP_M`: an even team of at least two per formation, a sane gap, and none of

@@ -477,35 +477,7 @@ pub fn build(inputs: &Inputs) -> Value {
         }
     }
     let mut top = Map::new();
-    let m = &o.error_model;
-    top.insert(
-        "config".into(),
-        json!({
-            "robots": n,
-            "duration_s": o.duration_s,
-            "settle_s": o.settle_s,
-            "rate_mbps": o.rate_mbps,
-            "scheduler": o.scheduler.as_str(),
-            "dtype": o.dtype.name(),
-            "max_datagram_payload": o.max_datagram_payload,
-            "trajectory": o.path_name(),
-            "trajectory_scale": number(inputs.trajectory_scale, 3),
-            "formation": o.formation.name(),
-            "seed": o.seed,
-            "estimate_noise": {
-                "position_sigma_m": m.position_sigma_m,
-                "heading_sigma_deg": number(m.heading_sigma_rad.to_degrees(), 3),
-                "no_overlap_gain": m.no_overlap_gain,
-                "correlation_s": m.correlation_s,
-            },
-            "hostile": o.hostile,
-            "insider": o.insider,
-            "insider_attacks": o.insider_attacks,
-            "baseline": o.baseline.as_ref().map(|p| p.display().to_string()),
-            "kill_every": o.kill_every.map(|k| json!({"every_s": k.every_s, "down_s": k.down_s})),
-            "kill_at": o.kill_at.map(|k| json!({"robot": k.robot, "at_s": k.at_s, "down_s": k.down_s})),
-        }),
-    );
+    top.insert("config".into(), config_json(inputs));
     errors("tracking_error", "m", &pooled(|r| &r.tracking_m), &mut top);
     errors(
         "heading_error",
@@ -526,22 +498,7 @@ pub fn build(inputs: &Inputs) -> Value {
     );
     top.insert("median_age_ms".into(), number(median(&all_ages), 1));
     top.insert("p99_age_ms".into(), number(quantile(&all_ages, 0.99), 1));
-    top.insert("goodput_per_s".into(), number(goodput, 2));
-    top.insert("bound_per_s".into(), number(inputs.bound.bound, 2));
-    top.insert("capacity_per_s".into(), number(inputs.bound.capacity, 2));
-    top.insert("efficiency".into(), number(goodput / inputs.bound.bound, 3));
-    top.insert(
-        "bound_phys_per_s".into(),
-        number(inputs.bound.bound_phys, 2),
-    );
-    top.insert(
-        "capacity_phys_per_s".into(),
-        number(inputs.bound.capacity_phys, 2),
-    );
-    top.insert(
-        "efficiency_phys".into(),
-        number(goodput / inputs.bound.bound_phys, 3),
-    );
+    rates_json(goodput, &inputs.bound, &mut top);
     top.insert("measured_s".into(), number(inputs.window_s, 2));
     top.insert("ran_s".into(), number(inputs.duration_run_s, 2));
     top.insert("interrupted".into(), json!(inputs.interrupted));
@@ -572,6 +529,52 @@ pub fn build(inputs: &Inputs) -> Value {
     }
     top.insert("robots".into(), robots_json(inputs));
     Value::Object(top)
+}
+
+/// The run's settings, as the report's `config`.
+fn config_json(inputs: &Inputs) -> Value {
+    let o = inputs.options;
+    let m = &o.error_model;
+    json!({
+        "robots": o.robots,
+        "duration_s": o.duration_s,
+        "settle_s": o.settle_s,
+        "rate_mbps": o.rate_mbps,
+        "scheduler": o.scheduler.as_str(),
+        "dtype": o.dtype.name(),
+        "max_datagram_payload": o.max_datagram_payload,
+        "trajectory": o.path_name(),
+        "trajectory_scale": number(inputs.trajectory_scale, 3),
+        "formation": o.formation.name(),
+        "seed": o.seed,
+        "estimate_noise": {
+            "position_sigma_m": m.position_sigma_m,
+            "heading_sigma_deg": number(m.heading_sigma_rad.to_degrees(), 3),
+            "no_overlap_gain": m.no_overlap_gain,
+            "correlation_s": m.correlation_s,
+        },
+        "hostile": o.hostile,
+        "insider": o.insider,
+        "insider_attacks": o.insider_attacks,
+        "baseline": o.baseline.as_ref().map(|p| p.display().to_string()),
+        "kill_every": o.kill_every.map(|k| json!({"every_s": k.every_s, "down_s": k.down_s})),
+        "kill_at": o.kill_at.map(|k| json!({"robot": k.robot, "at_s": k.at_s, "down_s": k.down_s})),
+    })
+}
+
+/// The goodput per robot and what it is measured against: the bound and capacity of
+/// today's scheme and of the channel itself, and the efficiencies.
+fn rates_json(goodput: f64, bound: &DeliveryBound, top: &mut Map<String, Value>) {
+    top.insert("goodput_per_s".into(), number(goodput, 2));
+    top.insert("bound_per_s".into(), number(bound.bound, 2));
+    top.insert("capacity_per_s".into(), number(bound.capacity, 2));
+    top.insert("efficiency".into(), number(goodput / bound.bound, 3));
+    top.insert("bound_phys_per_s".into(), number(bound.bound_phys, 2));
+    top.insert("capacity_phys_per_s".into(), number(bound.capacity_phys, 2));
+    top.insert(
+        "efficiency_phys".into(),
+        number(goodput / bound.bound_phys, 3),
+    );
 }
 
 /// `robots`' frames on the medium in the window, pooled: transmitted, collided and the
