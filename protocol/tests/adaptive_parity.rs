@@ -170,8 +170,9 @@ enum Insider {
     /// As node 99, reporting that it hears nothing of node 0 (MISSED); its datagram counters
     /// step by `stride`, so node 0 hears it at about 1 / `stride`.
     Lying { stride: u64 },
-    /// As 24 made-up node ids, each heard cleanly by node 0 and reporting nothing.
-    MadeUpIds,
+    /// As 24 made-up node ids reporting nothing, heard cleanly by every node, or, with
+    /// `at_receiver_only`, by node 1 alone (the lossy receiver).
+    MadeUpIds { at_receiver_only: bool },
 }
 
 impl Insider {
@@ -184,7 +185,7 @@ impl Insider {
         let (ids, report) = match self {
             Insider::Absent => return,
             Insider::Lying { .. } => (99..100, Some(0)),
-            Insider::MadeUpIds => (100..124, None),
+            Insider::MadeUpIds { .. } => (100..124, None),
         };
         let counter = match self {
             Insider::Lying { stride } => *sent * stride,
@@ -206,7 +207,13 @@ impl Insider {
         };
         let t = team.t;
         for id in ids {
-            team.broadcast(t, &beacon(id, counter, &block));
+            let datagram = beacon(id, counter, &block);
+            match self {
+                Insider::MadeUpIds {
+                    at_receiver_only: true,
+                } => team.send(t, 1, &datagram),
+                _ => team.broadcast(t, &datagram),
+            }
         }
     }
 }
@@ -317,19 +324,25 @@ fn an_insiders_listeners_sway_neither_the_lone_rise_nor_the_reports_freshness() 
         );
     }
     // On a channel lossy around node 0, 24 made-up node ids heard cleanly do not make the
-    // rise lone: it comes within two intervals, as without them (a little later: every
-    // reporter's rotation names them too, four cycles instead of one, and the raise
-    // interval counts two rotations, 21 cycles instead of 15). Counted in the judgement
-    // they made it wait four; and with a report's freshness counted from the cycle alone,
-    // node 1's report on node 0 lapsed between two of its own and broke the raise interval
-    // every time: no rise at all.
-    let swayed = first_rise(Around::Lossy, true, Insider::MadeUpIds);
-    assert!(swayed.same_cycle, "made-up listeners left the cycle alone");
-    let after = swayed.after_us.expect("made-up ids do not hold the rise");
-    assert!(
-        after > interval_us && after < 2 * interval_us,
-        "made-up ids: {after} us"
-    );
+    // rise lone: it comes within two intervals, as without them, a little later. Every
+    // reporter names them too, so its rotation takes four cycles instead of one, and node
+    // 0 counts the raise interval with two rotations as long as its reports' gaps show (21
+    // cycles instead of 15: the rise comes at least 6 cycles later than without them). Counted in the judgement they made it wait four intervals;
+    // with a report's freshness counted from the cycle alone node 1's report on node 0
+    // lapsed between two of its own and broke the raise interval every time: no rise at all;
+    // and from the peers node 0 hears, the same when only node 1 hears the ids.
+    let cycle_us = interval_us / 15;
+    let plain = first_rise(Around::Lossy, true, Insider::Absent).after_us;
+    let plain = plain.expect("a loss heard around raises the parity");
+    for at_receiver_only in [false, true] {
+        let swayed = first_rise(Around::Lossy, true, Insider::MadeUpIds { at_receiver_only });
+        assert!(swayed.same_cycle, "made-up listeners left the cycle alone");
+        let after = swayed.after_us.expect("made-up ids do not hold the rise");
+        assert!(
+            after >= plain + 6 * cycle_us && after < 2 * interval_us,
+            "made-up ids, at the receiver only: {at_receiver_only}: {after} us, {plain} without"
+        );
+    }
 }
 
 #[test]

@@ -113,6 +113,14 @@ const RECOVER_ABOVE: f64 = 0.85;
 /// Cycles a conflict may last, seen by the lower id of the two, before it moves itself.
 const UNANSWERED_CONFLICT: u64 = 4;
 
+/// The longest gap between a peer's reports on us that is taken for its report rotation:
+/// the rotation through the about 490 peers a default peer table can have heard within a
+/// minute (256 at a time, those silent for a second replaced), 9 a message, in a cycle of 8
+/// minimal slots of 10 ms takes 4.4 s. A longer gap is taken as this long: it would hold
+/// a report on us fresh, and a raise interval long, for as long (and reports from a
+/// rotation longer than this lapse between two, as with none of this).
+const REPORT_GAP_MAX: Duration = Duration::from_secs(5);
+
 /// The adaptive backoff never sends in fewer than half of its own slots.
 const MIN_RATE_FRACTION: f64 = 0.5;
 
@@ -266,12 +274,23 @@ struct PeerSchedule {
     missed_recently: bool,
     /// The peer's latest report on us: (heard fraction 0..=255, MISSED, when).
     reports_us: Option<(u8, bool, Instant)>,
+    /// The last two gaps between its reports naming us, newest first, at most
+    /// [`REPORT_GAP_MAX`] each: how long its rotation through the peers it has heard takes.
+    report_gaps: [Option<Duration>; 2],
     /// Parity fragments of the peer's latest message (n - k of its fragments), at most our
     /// configured maximum.
     parity: Option<u8>,
 }
 
 impl PeerSchedule {
+    /// Its report rotation as seen here, microseconds: the shorter of the last two gaps
+    /// between its reports naming us (one report missed doubles a gap), if known.
+    fn observed_rotation_us(&self) -> Option<u64> {
+        let gaps = self.report_gaps.iter().flatten();
+        gaps.map(|g| u64::try_from(g.as_micros()).unwrap_or(u64::MAX))
+            .min()
+    }
+
     fn claim(&self) -> Claim {
         (self.slot, self.cycle_in_use)
     }
@@ -608,16 +627,6 @@ impl Tdma {
             < Duration::from_micros(self.reservation_timeout_us(p.longest_cycle()))
     }
 
-    /// How many peers this node names in its reports' rotation (every peer it has heard,
-    /// listeners and peers lost within the minute too). In one
-    /// collision domain a peer has heard about as many, so its rotation through them is
-    /// about `report_rotation` of this, where that exceeds its cycle (listening peers, a key
-    /// holder's made-up ids): its reports on us are that far apart.
-    fn peers_heard(&self) -> u16 {
-        let heard = self.peers.values().filter(|p| p.last_counter.is_some());
-        u16::try_from(heard.count()).unwrap_or(u16::MAX)
-    }
-
     /// Whether a peer is live and announces a slot: how well this node hears those is what
     /// judges whether a rise is lone.
     fn is_live_holder(&self, p: &PeerSchedule, now: Instant) -> bool {
@@ -724,12 +733,8 @@ impl Tdma {
         if now.saturating_duration_since(self.last_schedule_change) < quiet {
             return Evidence::Settling;
         }
-        let heard = self.peers_heard();
         let fresh = |p: &PeerSchedule, at: Instant| {
-            let cycle = p.longest_cycle();
-            let rotations = report_rotation(cycle.max(heard));
-            let stale_us = (2 * rotations * self.cycle_us(cycle)).max(250_000);
-            now.saturating_duration_since(at) < Duration::from_micros(stale_us)
+            now.saturating_duration_since(at) < self.report_fresh_for(p)
         };
         let Some((worst, missed)) = self
             .peers
@@ -752,11 +757,14 @@ impl Tdma {
     }
 
     /// How long a higher parity must be required before it is taken: [`RAISE_AFTER_CYCLES`]
-    /// and two report rotations, in this node's cycles. A reporter's latest report on us
+    /// of this node's cycles and two report rotations. A reporter's latest report on us
     /// stands until its next, a rotation later, and for two if we miss the datagram that
-    /// carries the next (reports stay fresh that long); this assumes the reporter's cycle is
-    /// ours, as in one collision domain, where adaptive parity sizes the slot. A lone rise
-    /// (this node hears its peers nearly perfectly, in one collision domain: across hops
+    /// carries the next (reports stay fresh that long, [`Tdma::report_fresh_for`]); a
+    /// rotation is ceil(F / 9) of our cycles, or, while a rise is counted, the longest a
+    /// live reporter's gaps show (listeners or made-up ids it has heard lengthen it). A
+    /// reporter whose cycle is longer than ours can still hold a report fresh for longer
+    /// (across hops, where adaptive parity does not size the slot). A lone rise
+    /// (this node hears its slot holders nearly perfectly, in one collision domain: across hops
     /// every slot is sized for the maximum already) waits [`LONE_RISE_FACTOR`] times that.
     /// Whether a rise is lone is judged only for `evidence` that counts towards a rise (a
     /// count above the parity in use): otherwise the interval is not counted in, and while
@@ -764,11 +772,37 @@ impl Tdma {
     /// suspended: what bounds that is the reporters' memory, the same for every node.
     fn raise_after(&self, now: Instant, evidence: Evidence) -> Duration {
         let cycle = self.cycle(now);
-        let rotation = report_rotation(cycle.slots.max(self.peers_heard()));
+        let mut rotation_us = report_rotation(cycle.slots) * cycle.us();
         let rising = matches!(evidence, Evidence::Required(r) if r > self.parity.current());
+        if rising {
+            // A reporter whose rotation is longer (it has heard more peers than our cycle
+            // has slots: listeners, a key holder's made-up ids) holds its reports that much
+            // longer, ended losses among them.
+            let observed = self
+                .peers
+                .values()
+                .filter(|p| self.live(p, now) && p.reports_us.is_some())
+                .filter_map(PeerSchedule::observed_rotation_us);
+            rotation_us = observed.fold(rotation_us, u64::max);
+        }
         let lone = rising && !self.multi_hop(now) && self.hears_peers_nearly_perfectly(now);
         let factor = if lone { LONE_RISE_FACTOR } else { 1 };
-        Duration::from_micros((RAISE_AFTER_CYCLES + 2 * rotation) * cycle.us() * factor)
+        let interval_us = RAISE_AFTER_CYCLES * cycle.us() + 2 * rotation_us;
+        Duration::from_micros(interval_us * factor)
+    }
+
+    /// How long `p`'s latest report on us stands: two of its report rotations, at least
+    /// 250 ms. A rotation is ceil(F / 9) of its cycles, F its longest cycle, or what its
+    /// reports' gaps show if longer: it names [`REPORTS_PER_BLOCK`] peers a message, all it
+    /// has heard in turn, listeners among them, which this node cannot count (made-up ids
+    /// that only the reporter hears lengthen its rotation as much as any).
+    fn report_fresh_for(&self, p: &PeerSchedule) -> Duration {
+        let cycle = p.longest_cycle();
+        let estimate = report_rotation(cycle) * self.cycle_us(cycle);
+        let rotation = p
+            .observed_rotation_us()
+            .map_or(estimate, |o| o.max(estimate));
+        Duration::from_micros((2 * rotation).max(250_000))
     }
 
     /// Whether this node hears its live slot holders nearly perfectly: the mean of what it
@@ -1592,6 +1626,10 @@ impl Tdma {
         entry.cycle_slots = block.cycle_slots.min(MAX_CYCLE_SLOTS);
         entry.multi_hop = block.flags & SCHEDULE_FLAG_MULTI_HOP != 0;
         if let Some(r) = block.reports.iter().find(|r| r.node_id == self.node_id.0) {
+            if let Some((_, _, before)) = entry.reports_us {
+                let gap = now.saturating_duration_since(before).min(REPORT_GAP_MAX);
+                entry.report_gaps = [Some(gap), entry.report_gaps[0]];
+            }
             entry.reports_us = Some((r.heard, r.flags & REPORT_FLAG_MISSED != 0, now));
         }
         self.time_sync(now, peer, len, block);
@@ -1926,6 +1964,7 @@ impl Scheduler for Tdma {
             received: 0.0,
             missed_recently: false,
             reports_us: None,
+            report_gaps: [None; 2],
             parity: None,
         });
         entry.last_heard = now;

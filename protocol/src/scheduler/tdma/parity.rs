@@ -15,7 +15,7 @@
 //! Hysteresis: the parity in use rises once a higher count has been required without a break
 //! for the caller's raise interval (the Tdma scheduler's: [`RAISE_AFTER_CYCLES`] cycles and
 //! two report rotations, [`LONE_RISE_FACTOR`] times that for a sender that hears its own
-//! peers nearly perfectly), to the least count required in that interval, and falls by
+//! slot holders nearly perfectly), to the least count required in that interval, and falls by
 //! one only after the required count has stayed below it for [`LOWER_AFTER`]; each further
 //! step down needs another such quiet interval. A loss that ends (a collision while a
 //! schedule settles) leaves the reporters' windows before the raise interval ends, and costs
@@ -59,7 +59,7 @@ pub(crate) const LOWER_AFTER: Duration = Duration::from_secs(2);
 pub(crate) const RAISE_AFTER_CYCLES: u64 = 13;
 
 /// How many raise intervals a lone rise waits: one required of a node that hears its own
-/// peers nearly perfectly, in one collision domain (across hops every slot is sized for the
+/// slot holders nearly perfectly, in one collision domain (across hops every slot is sized for the
 /// maximum already, and a rise costs no other node anything). The loss is then its
 /// datagrams' alone (its slot hit now and then by a neighbour's overrun, a weak
 /// transmitter, one receiver behind an obstacle), and every holder's slot grows with its
