@@ -324,13 +324,15 @@ fn an_insiders_listeners_sway_neither_the_lone_rise_nor_the_reports_freshness() 
         );
     }
     // On a channel lossy around node 0, 24 made-up node ids heard cleanly do not make the
-    // rise lone: it comes within two intervals, as without them, a little later. Every
-    // reporter names them too, so its rotation takes four cycles instead of one, and node
-    // 0 counts the raise interval with two rotations as long as its reports' gaps show (21
-    // cycles instead of 15: the rise comes at least 6 cycles later than without them). Counted in the judgement they made it wait four intervals;
-    // with a report's freshness counted from the cycle alone node 1's report on node 0
-    // lapsed between two of its own and broke the raise interval every time: no rise at all;
-    // and from the peers node 0 hears, the same when only node 1 hears the ids.
+    // rise lone: it comes within three intervals, not four. Every reporter names them too,
+    // so its rotation takes three or four cycles instead of one. Heard by node 0 too, they
+    // lengthen its raise interval as much (13 cycles and two rotations through the 31 peers
+    // it has heard: 21 cycles instead of 15), so the rise comes at least 6 cycles after the
+    // one without them (counted from the cycle alone, 5 cycles after). Counted in the
+    // judgement they made it wait four intervals; with a report's freshness counted from
+    // the cycle alone node 1's report on node 0 lapsed between two of its own and broke the
+    // raise interval every time: no rise at all, and the same from the peers node 0 hears
+    // when only node 1 hears the ids (a report stands two of the rotations its gaps show).
     let cycle_us = interval_us / 15;
     let plain = first_rise(Around::Lossy, true, Insider::Absent).after_us;
     let plain = plain.expect("a loss heard around raises the parity");
@@ -338,8 +340,9 @@ fn an_insiders_listeners_sway_neither_the_lone_rise_nor_the_reports_freshness() 
         let swayed = first_rise(Around::Lossy, true, Insider::MadeUpIds { at_receiver_only });
         assert!(swayed.same_cycle, "made-up listeners left the cycle alone");
         let after = swayed.after_us.expect("made-up ids do not hold the rise");
+        let longer_interval = at_receiver_only || after >= plain + 6 * cycle_us;
         assert!(
-            after >= plain + 6 * cycle_us && after < 2 * interval_us,
+            longer_interval && after > plain && after < 3 * interval_us,
             "made-up ids, at the receiver only: {at_receiver_only}: {after} us, {plain} without"
         );
     }

@@ -113,13 +113,12 @@ const RECOVER_ABOVE: f64 = 0.85;
 /// Cycles a conflict may last, seen by the lower id of the two, before it moves itself.
 const UNANSWERED_CONFLICT: u64 = 4;
 
-/// The longest gap between a peer's reports on us that is taken for its report rotation:
-/// the rotation through the about 490 peers a default peer table can have heard within a
-/// minute (256 at a time, those silent for a second replaced), 9 a message, in a cycle of 8
-/// minimal slots of 10 ms takes 4.4 s. A longer gap is taken as this long: it would hold
-/// a report on us fresh, and a raise interval long, for as long (and reports from a
-/// rotation longer than this lapse between two, as with none of this).
-const REPORT_GAP_MAX: Duration = Duration::from_secs(5);
+/// The longest report rotation taken from the gaps between a peer's reports on us, in our
+/// cycles: a rotation through 576 peers at 9 a message, more than the about 496 a default
+/// peer table can have heard within a minute (256 at a time, 4 new ids admitted a second).
+/// A longer gap is taken as this long: it would hold a report on us fresh for as long
+/// (reports from a longer rotation lapse between two, as with none of this).
+const REPORT_GAP_MAX_CYCLES: u64 = 64;
 
 /// The adaptive backoff never sends in fewer than half of its own slots.
 const MIN_RATE_FRACTION: f64 = 0.5;
@@ -274,8 +273,8 @@ struct PeerSchedule {
     missed_recently: bool,
     /// The peer's latest report on us: (heard fraction 0..=255, MISSED, when).
     reports_us: Option<(u8, bool, Instant)>,
-    /// The last two gaps between its reports naming us, newest first, at most
-    /// [`REPORT_GAP_MAX`] each: how long its rotation through the peers it has heard takes.
+    /// The last two gaps between its reports naming us, newest first: how long its
+    /// rotation through the peers it has heard takes.
     report_gaps: [Option<Duration>; 2],
     /// Parity fragments of the peer's latest message (n - k of its fragments), at most our
     /// configured maximum.
@@ -283,12 +282,21 @@ struct PeerSchedule {
 }
 
 impl PeerSchedule {
-    /// Its report rotation as seen here, microseconds: the shorter of the last two gaps
-    /// between its reports naming us (one report missed doubles a gap), if known.
+    /// Its report rotation as seen here, microseconds, from the last two gaps between its
+    /// reports naming us, if known. A rotation through P peers at 9 a message names us
+    /// every floor(P / 9) or ceil(P / 9) messages, so the longer of two gaps, unless it is
+    /// half as long again as the shorter or more: a report we missed, which adds a
+    /// rotation to its gap, and the shorter one is then the rotation.
     fn observed_rotation_us(&self) -> Option<u64> {
-        let gaps = self.report_gaps.iter().flatten();
-        gaps.map(|g| u64::try_from(g.as_micros()).unwrap_or(u64::MAX))
-            .min()
+        let us = |g: Duration| u64::try_from(g.as_micros()).unwrap_or(u64::MAX);
+        match self.report_gaps {
+            [Some(a), Some(b)] => {
+                let (short, long) = (us(a.min(b)), us(a.max(b)));
+                Some(if 2 * long >= 3 * short { short } else { long })
+            }
+            [Some(a), None] => Some(us(a)),
+            _ => None,
+        }
     }
 
     fn claim(&self) -> Claim {
@@ -627,6 +635,12 @@ impl Tdma {
             < Duration::from_micros(self.reservation_timeout_us(p.longest_cycle()))
     }
 
+    /// How many peers this node has heard within the minute (every one it names in its
+    /// reports' rotation, listeners too).
+    fn peers_heard(&self) -> u16 {
+        u16::try_from(self.peers.len()).unwrap_or(u16::MAX)
+    }
+
     /// Whether a peer is live and announces a slot: how well this node hears those is what
     /// judges whether a rise is lone.
     fn is_live_holder(&self, p: &PeerSchedule, now: Instant) -> bool {
@@ -734,7 +748,7 @@ impl Tdma {
             return Evidence::Settling;
         }
         let fresh = |p: &PeerSchedule, at: Instant| {
-            now.saturating_duration_since(at) < self.report_fresh_for(p)
+            now.saturating_duration_since(at) < self.report_fresh_for(p, now)
         };
         let Some((worst, missed)) = self
             .peers
@@ -760,10 +774,13 @@ impl Tdma {
     /// of this node's cycles and two report rotations. A reporter's latest report on us
     /// stands until its next, a rotation later, and for two if we miss the datagram that
     /// carries the next (reports stay fresh that long, [`Tdma::report_fresh_for`]); a
-    /// rotation is ceil(F / 9) of our cycles, or, while a rise is counted, the longest a
-    /// live reporter's gaps show (listeners or made-up ids it has heard lengthen it). A
-    /// reporter whose cycle is longer than ours can still hold a report fresh for longer
-    /// (across hops, where adaptive parity does not size the slot). A lone rise
+    /// rotation is ceil(H / 9) of our cycles, H the larger of our cycle's slots and the
+    /// peers we have heard, as a reporter in one collision domain has heard about as many.
+    /// (A reporter that has heard more, or whose cycle is longer than ours, across hops,
+    /// holds its reports fresh for longer: each report's own rotation, from the gaps
+    /// between its reports, keeps it from lapsing; a longest one over all reporters would
+    /// make the interval follow any reporter that misses two reports, or that a key
+    /// holder's rare reports make.) A lone rise
     /// (this node hears its slot holders nearly perfectly, in one collision domain: across hops
     /// every slot is sized for the maximum already) waits [`LONE_RISE_FACTOR`] times that.
     /// Whether a rise is lone is judged only for `evidence` that counts towards a rise (a
@@ -772,19 +789,11 @@ impl Tdma {
     /// suspended: what bounds that is the reporters' memory, the same for every node.
     fn raise_after(&self, now: Instant, evidence: Evidence) -> Duration {
         let cycle = self.cycle(now);
-        let mut rotation_us = report_rotation(cycle.slots) * cycle.us();
         let rising = matches!(evidence, Evidence::Required(r) if r > self.parity.current());
-        if rising {
-            // A reporter whose rotation is longer (it has heard more peers than our cycle
-            // has slots: listeners, a key holder's made-up ids) holds its reports that much
-            // longer, ended losses among them.
-            let observed = self
-                .peers
-                .values()
-                .filter(|p| self.live(p, now) && p.reports_us.is_some())
-                .filter_map(PeerSchedule::observed_rotation_us);
-            rotation_us = observed.fold(rotation_us, u64::max);
-        }
+        // A reporter rotates through every peer it has heard: in one collision domain about
+        // as many as this node has (listeners and a key holder's made-up ids among them),
+        // and its reports on us stand two such rotations.
+        let rotation_us = report_rotation(cycle.slots.max(self.peers_heard())) * cycle.us();
         let lone = rising && !self.multi_hop(now) && self.hears_peers_nearly_perfectly(now);
         let factor = if lone { LONE_RISE_FACTOR } else { 1 };
         let interval_us = RAISE_AFTER_CYCLES * cycle.us() + 2 * rotation_us;
@@ -796,13 +805,20 @@ impl Tdma {
     /// reports' gaps show if longer: it names [`REPORTS_PER_BLOCK`] peers a message, all it
     /// has heard in turn, listeners among them, which this node cannot count (made-up ids
     /// that only the reporter hears lengthen its rotation as much as any).
-    fn report_fresh_for(&self, p: &PeerSchedule) -> Duration {
+    fn report_fresh_for(&self, p: &PeerSchedule, now: Instant) -> Duration {
         let cycle = p.longest_cycle();
         let estimate = report_rotation(cycle) * self.cycle_us(cycle);
-        let rotation = p
-            .observed_rotation_us()
+        let rotation = self
+            .observed_rotation_us(p, now)
             .map_or(estimate, |o| o.max(estimate));
         Duration::from_micros((2 * rotation).max(250_000))
+    }
+
+    /// `p`'s report rotation as its gaps show it, at most [`REPORT_GAP_MAX_CYCLES`] of our
+    /// cycles.
+    fn observed_rotation_us(&self, p: &PeerSchedule, now: Instant) -> Option<u64> {
+        let most = REPORT_GAP_MAX_CYCLES * self.cycle(now).us();
+        p.observed_rotation_us().map(|o| o.min(most))
     }
 
     /// Whether this node hears its live slot holders nearly perfectly: the mean of what it
@@ -1627,7 +1643,7 @@ impl Tdma {
         entry.multi_hop = block.flags & SCHEDULE_FLAG_MULTI_HOP != 0;
         if let Some(r) = block.reports.iter().find(|r| r.node_id == self.node_id.0) {
             if let Some((_, _, before)) = entry.reports_us {
-                let gap = now.saturating_duration_since(before).min(REPORT_GAP_MAX);
+                let gap = now.saturating_duration_since(before).min(FORGET_AFTER);
                 entry.report_gaps = [Some(gap), entry.report_gaps[0]];
             }
             entry.reports_us = Some((r.heard, r.flags & REPORT_FLAG_MISSED != 0, now));
