@@ -229,7 +229,7 @@ struct Rise {
 }
 
 /// When node 0 first sends parity once, from 6 s on, node 1 loses a third of its messages
-/// ([`lossy_link`]) unless `lossy_link` is false, hearing `around` it, with `insider`
+/// ([`lossy_link`]) unless `lossy` is false, hearing `around` it, with `insider`
 /// acting.
 fn first_rise(around: Around, lossy: bool, insider: Insider) -> Rise {
     let mut team = Team::new(N, 19, |_| adaptive(2));

@@ -117,7 +117,8 @@ const UNANSWERED_CONFLICT: u64 = 4;
 /// cycles: a rotation through 576 peers at 9 a message, more than the about 496 a default
 /// peer table can have heard within a minute (256 at a time, 4 new ids admitted a second).
 /// A longer gap is taken as this long: it would hold a report on us fresh for as long
-/// (reports from a longer rotation lapse between two, as with none of this).
+/// (a report from a rotation longer than this stands two of these, and lapses when the
+/// next is missed).
 const REPORT_GAP_MAX_CYCLES: u64 = 64;
 
 /// The adaptive backoff never sends in fewer than half of its own slots.
@@ -282,19 +283,45 @@ struct PeerSchedule {
 }
 
 impl PeerSchedule {
+    /// A peer first heard at `now`: no slot, nothing counted yet.
+    fn new(now: Instant) -> PeerSchedule {
+        PeerSchedule {
+            slot: NO_SLOT,
+            cycle_in_use: 0,
+            cycle_slots: 0,
+            multi_hop: false,
+            seen_listening: false,
+            first_heard: now,
+            last_heard: now,
+            offset_buckets: [i64::MIN; 2],
+            bucket_started: now,
+            last_counter: None,
+            expected: 0.0,
+            received: 0.0,
+            missed_recently: false,
+            reports_us: None,
+            report_gaps: [None; 2],
+            parity: None,
+        }
+    }
+
     /// Its report rotation as seen here, microseconds, from the last two gaps between its
     /// reports naming us, if known. A rotation through P peers at 9 a message names us
     /// every floor(P / 9) or ceil(P / 9) messages, so the longer of two gaps, unless it is
-    /// half as long again as the shorter or more: a report we missed, which adds a
-    /// rotation to its gap, and the shorter one is then the rotation.
+    /// twice the shorter or more: a report we missed, which adds a rotation to its gap,
+    /// and the shorter one is then the rotation. (Natural gaps of 1 and 2 messages read
+    /// as a miss, and the rotation as 1: the cycle's own estimate, and the 250 ms a report
+    /// stands at least, cover most of that.)
     fn observed_rotation_us(&self) -> Option<u64> {
-        let us = |g: Duration| u64::try_from(g.as_micros()).unwrap_or(u64::MAX);
-        match self.report_gaps {
+        match self
+            .report_gaps
+            .map(|g| g.map(crate::time::duration_micros))
+        {
             [Some(a), Some(b)] => {
-                let (short, long) = (us(a.min(b)), us(a.max(b)));
-                Some(if 2 * long >= 3 * short { short } else { long })
+                let (short, long) = (a.min(b), a.max(b));
+                Some(if long >= 2 * short { short } else { long })
             }
-            [Some(a), None] => Some(us(a)),
+            [Some(a), None] => Some(a),
             _ => None,
         }
     }
@@ -742,13 +769,16 @@ impl Tdma {
     /// sooner, on a requirement that was there before the settling.)
     fn parity_evidence(&self, now: Instant) -> Evidence {
         // Reports lag the schedule by their window; a stale one, standing for one or two of
-        // its reporter's rotations, lasts less than the raise interval (Tdma::raise_after).
-        let quiet = Duration::from_micros(REPORT_LAG_CYCLES * self.cycle(now).us());
+        // its reporter's rotations, lasts less than the raise interval (Tdma::raise_after),
+        // unless made-up ids that only the reporter hears lengthen its rotation.
+        let cycle_us = self.cycle(now).us();
+        let quiet = Duration::from_micros(REPORT_LAG_CYCLES * cycle_us);
         if now.saturating_duration_since(self.last_schedule_change) < quiet {
             return Evidence::Settling;
         }
+        let most_us = REPORT_GAP_MAX_CYCLES * cycle_us;
         let fresh = |p: &PeerSchedule, at: Instant| {
-            now.saturating_duration_since(at) < self.report_fresh_for(p, now)
+            now.saturating_duration_since(at) < self.report_fresh_for(p, most_us)
         };
         let Some((worst, missed)) = self
             .peers
@@ -804,21 +834,13 @@ impl Tdma {
     /// 250 ms. A rotation is ceil(F / 9) of its cycles, F its longest cycle, or what its
     /// reports' gaps show if longer: it names [`REPORTS_PER_BLOCK`] peers a message, all it
     /// has heard in turn, listeners among them, which this node cannot count (made-up ids
-    /// that only the reporter hears lengthen its rotation as much as any).
-    fn report_fresh_for(&self, p: &PeerSchedule, now: Instant) -> Duration {
+    /// that only the reporter hears lengthen its rotation as much as any). What its gaps
+    /// show is taken as at most `most_us` ([`REPORT_GAP_MAX_CYCLES`] of our cycles).
+    fn report_fresh_for(&self, p: &PeerSchedule, most_us: u64) -> Duration {
         let cycle = p.longest_cycle();
         let estimate = report_rotation(cycle) * self.cycle_us(cycle);
-        let rotation = self
-            .observed_rotation_us(p, now)
-            .map_or(estimate, |o| o.max(estimate));
-        Duration::from_micros((2 * rotation).max(250_000))
-    }
-
-    /// `p`'s report rotation as its gaps show it, at most [`REPORT_GAP_MAX_CYCLES`] of our
-    /// cycles.
-    fn observed_rotation_us(&self, p: &PeerSchedule, now: Instant) -> Option<u64> {
-        let most = REPORT_GAP_MAX_CYCLES * self.cycle(now).us();
-        p.observed_rotation_us().map(|o| o.min(most))
+        let observed = p.observed_rotation_us().map_or(0, |o| o.min(most_us));
+        Duration::from_micros((2 * observed.max(estimate)).max(250_000))
     }
 
     /// Whether this node hears its live slot holders nearly perfectly: the mean of what it
@@ -1965,24 +1987,10 @@ impl Scheduler for Tdma {
     ) {
         let max_parity = self.parity_max();
         let before = self.peers.get(&peer).map(|p| (self.live(p, now), p.parity));
-        let entry = self.peers.entry(peer).or_insert_with(|| PeerSchedule {
-            slot: NO_SLOT,
-            cycle_in_use: 0,
-            cycle_slots: 0,
-            multi_hop: false,
-            seen_listening: false,
-            first_heard: now,
-            last_heard: now,
-            offset_buckets: [i64::MIN; 2],
-            bucket_started: now,
-            last_counter: None,
-            expected: 0.0,
-            received: 0.0,
-            missed_recently: false,
-            reports_us: None,
-            report_gaps: [None; 2],
-            parity: None,
-        });
+        let entry = self
+            .peers
+            .entry(peer)
+            .or_insert_with(|| PeerSchedule::new(now));
         entry.last_heard = now;
         if header.kind == Kind::EmbeddingFragment {
             let parity = header.total_fragments.saturating_sub(header.data_fragments);
@@ -2076,5 +2084,32 @@ impl Scheduler for Tdma {
     fn max_peer_silence(&self) -> Duration {
         // The reservation timeout: a live peer is never lost while its slot is reserved.
         Duration::from_micros(reservation_timeout_us(self.last_cycle_us))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A peer whose last two report gaps (newest first) are `gaps` milliseconds.
+    fn reporter(gaps: [Option<u64>; 2]) -> PeerSchedule {
+        let mut p = PeerSchedule::new(Instant::from_micros(0));
+        p.report_gaps = gaps.map(|g| g.map(Duration::from_millis));
+        p
+    }
+
+    #[test]
+    fn a_rotation_is_the_longer_gap_unless_a_report_was_missed() {
+        let rotation = |gaps| reporter(gaps).observed_rotation_us();
+        assert_eq!(rotation([None, None]), None);
+        assert_eq!(rotation([Some(300), None]), Some(300_000));
+        // A rotation through 31 peers at 9 a message: every 3 or 4 messages.
+        assert_eq!(rotation([Some(300), Some(400)]), Some(400_000));
+        assert_eq!(rotation([Some(400), Some(300)]), Some(400_000));
+        // Through 19 to 26: every 2 or 3, not a miss.
+        assert_eq!(rotation([Some(200), Some(300)]), Some(300_000));
+        // One report missed: its gap holds two rotations.
+        assert_eq!(rotation([Some(800), Some(400)]), Some(400_000));
+        assert_eq!(rotation([Some(300), Some(700)]), Some(300_000));
     }
 }
