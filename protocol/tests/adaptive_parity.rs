@@ -219,7 +219,7 @@ impl Insider {
 }
 
 /// What [`first_rise`] saw of node 0.
-struct Rise {
+struct FirstRise {
     /// When node 0 first sent parity, microseconds of true time after 6 s.
     after_us: Option<u64>,
     /// Its raise interval at 6 s: 13 cycles and two report rotations of its cycle then.
@@ -231,7 +231,7 @@ struct Rise {
 /// When node 0 first sends parity once, from 6 s on, node 1 loses a third of its messages
 /// ([`lossy_link`]) unless `lossy` is false, hearing `around` it, with `insider`
 /// acting.
-fn first_rise(around: Around, lossy: bool, insider: Insider) -> Rise {
+fn first_rise(around: Around, lossy: bool, insider: Insider) -> FirstRise {
     let mut team = Team::new(N, 19, |_| adaptive(2));
     let lasting = lossy_link(|t| lossy && t >= 6_000_000);
     let linked = |t: u64, i: usize, j: usize| {
@@ -267,7 +267,7 @@ fn first_rise(around: Around, lossy: bool, insider: Insider) -> Rise {
             }
         },
     );
-    Rise {
+    FirstRise {
         after_us,
         interval_us,
         same_cycle,

@@ -668,8 +668,7 @@ impl Tdma {
         u16::try_from(self.peers.len()).unwrap_or(u16::MAX)
     }
 
-    /// Whether a peer is live and announces a slot: how well this node hears those is what
-    /// judges whether a rise is lone.
+    /// Whether a peer is live and announces a slot.
     fn is_live_holder(&self, p: &PeerSchedule, now: Instant) -> bool {
         p.slot != NO_SLOT && self.live(p, now)
     }
@@ -744,7 +743,7 @@ impl Tdma {
         }
         self.peers
             .values()
-            .filter(|p| p.slot != NO_SLOT && self.live(p, now))
+            .filter(|p| self.is_live_holder(p, now))
             .filter_map(|p| p.parity)
             .chain(self.sent_parity)
             .max()
@@ -801,22 +800,17 @@ impl Tdma {
     }
 
     /// How long a higher parity must be required before it is taken: [`RAISE_AFTER_CYCLES`]
-    /// of this node's cycles and two report rotations. A reporter's latest report on us
-    /// stands until its next, a rotation later, and for two if we miss the datagram that
-    /// carries the next (reports stay fresh that long, [`Tdma::report_fresh_for`]); a
-    /// rotation is ceil(H / 9) of our cycles, H the larger of our cycle's slots and the
-    /// peers we have heard, as a reporter in one collision domain has heard about as many.
-    /// (A reporter that has heard more, or whose cycle is longer than ours, across hops,
-    /// holds its reports fresh for longer: each report's own rotation, from the gaps
-    /// between its reports, keeps it from lapsing; a longest one over all reporters would
-    /// make the interval follow any reporter that misses two reports, or that a key
-    /// holder's rare reports make.) A lone rise
-    /// (this node hears its slot holders nearly perfectly, in one collision domain: across hops
-    /// every slot is sized for the maximum already) waits [`LONE_RISE_FACTOR`] times that.
-    /// Whether a rise is lone is judged only for `evidence` that counts towards a rise (a
-    /// count above the parity in use): otherwise the interval is not counted in, and while
-    /// the schedule settles the interval given is one, the most a rise under way stays
-    /// suspended: what bounds that is the reporters' memory, the same for every node.
+    /// of this node's cycles and two report rotations of ceil(H / 9) cycles, H the larger
+    /// of our cycle's slots and the peers we have heard (a reporter names every peer it has
+    /// heard in turn, and in one collision domain has heard about as many). A reporter's
+    /// latest report stands until its next, a rotation later, or two if we miss the next
+    /// ([`Tdma::report_fresh_for`], which takes each reporter's own rotation from its
+    /// gaps). A lone rise (this node hears its slot holders nearly perfectly, in one
+    /// collision domain: across hops every slot is sized for the maximum already) waits
+    /// [`LONE_RISE_FACTOR`] times that; lone-ness is judged only for `evidence` that counts
+    /// towards a rise. While the schedule settles the interval given is the base one, the
+    /// most a rise under way stays suspended: the reporters' memory, the same for every
+    /// node.
     fn raise_after(&self, now: Instant, evidence: Evidence) -> Duration {
         let cycle = self.cycle(now);
         let rising = matches!(evidence, Evidence::Required(r) if r > self.parity.current());
@@ -997,7 +991,7 @@ impl Tdma {
         let heard = self
             .peers
             .values()
-            .filter(|p| p.slot != NO_SLOT && self.live(p, now))
+            .filter(|p| self.is_live_holder(p, now))
             .count();
         let share = u16::try_from(heard + 1)
             .unwrap_or(u16::MAX)
@@ -1277,7 +1271,7 @@ impl Tdma {
             let holders_beyond = self
                 .peers
                 .values()
-                .filter(|p| p.slot != NO_SLOT && p.slot >= cycle.slots && self.live(p, now))
+                .filter(|p| p.slot >= cycle.slots && self.is_live_holder(p, now))
                 .count() as u64;
             let delay = self.rng.below_u64((holders_beyond + 1) * cycle.slot_us);
             if let Some(h) = self.holding_mut() {
@@ -1409,7 +1403,7 @@ impl Tdma {
         let longest = self
             .peers
             .values()
-            .filter(|p| p.slot != NO_SLOT && !p.seen_listening && self.live(p, now))
+            .filter(|p| !p.seen_listening && self.is_live_holder(p, now))
             .map(|p| self.cycle_us(p.cycle_in_use))
             .max()
             .unwrap_or(0);
@@ -1813,7 +1807,7 @@ impl Tdma {
         let holders: Vec<(NodeId, Claim)> = self
             .peers
             .iter()
-            .filter(|(_, p)| p.slot != NO_SLOT && self.live(p, now))
+            .filter(|(_, p)| self.is_live_holder(p, now))
             .map(|(&id, p)| (id, p.claim()))
             .collect();
         holders
