@@ -266,6 +266,11 @@ pub const REPORT_FLAG_MISSED: u8 = 0b0000_0001;
 /// Reception report flag bit 1: another node the reporter hears holds a slot that overlaps
 /// this node's (a conflict only the reporter, in the middle, can see).
 pub const REPORT_FLAG_CONFLICT: u8 = 0b0000_0010;
+/// Reception report flag bit 2: the reporter no longer hears this node itself (it heard it
+/// within the last minute); the slot and cycle are what the reporter's peers report of it.
+/// Sent only with [`REPORT_FLAG_CONFLICT`]. A receiver keeps such a claim like any other,
+/// but never relays it again: claims relayed in turn would keep each other alive.
+pub const REPORT_FLAG_RELAYED: u8 = 0b0000_0100;
 
 /// One reception report: how well the reporting node hears another node, and the slot it
 /// hears that node hold.
@@ -275,10 +280,11 @@ pub struct ReceptionReport {
     pub node_id: u32,
     /// Fraction of that node's recent datagrams received, scaled to 0..=255.
     pub heard: u8,
-    /// Report flags: [`REPORT_FLAG_MISSED`], [`REPORT_FLAG_CONFLICT`]; other bits are
-    /// reserved, sent as zero and ignored.
+    /// Report flags: [`REPORT_FLAG_MISSED`], [`REPORT_FLAG_CONFLICT`],
+    /// [`REPORT_FLAG_RELAYED`]; other bits are reserved, sent as zero and ignored.
     pub flags: u8,
-    /// The slot that node announced, as the reporter last heard it, or [`NO_SLOT`].
+    /// The slot that node announced, as the reporter last heard it (with
+    /// [`REPORT_FLAG_RELAYED`]: as the reporter's peers report it), or [`NO_SLOT`].
     pub slot: u16,
     /// The cycle (in slots) that node announced using; zero when unknown.
     pub cycle_slots: u16,

@@ -7,7 +7,7 @@
 mod common;
 
 use common::team::{beacon, tdma, Team};
-use covis_protocol::wire::{ReceptionReport, ScheduleBlock, NO_SLOT};
+use covis_protocol::wire::{ReceptionReport, ScheduleBlock, NO_SLOT, REPORT_FLAG_RELAYED};
 use covis_protocol::{SchedulerState, SchedulerStatus};
 
 /// One second of true time.
@@ -317,27 +317,45 @@ fn forged_report(
     holder: u32,
     claim: impl Fn(u64) -> (u16, u16),
 ) -> impl FnMut(&mut Team) {
+    forged_report_with(50_000, 0, to, holder, claim)
+}
+
+/// A listening node's schedule block (no slot) carrying `reports`, stamped with the network
+/// time of the node at index `to` now.
+fn listening_block(team: &Team, to: usize, reports: Vec<ReceptionReport>) -> ScheduleBlock {
+    ScheduleBlock {
+        network_time_us: team.nodes[to].network_time(team.t),
+        slot: NO_SLOT,
+        cycle_in_use: 0,
+        cycle_slots: 0,
+        rate_centihertz: 0,
+        flags: 0,
+        reports,
+    }
+}
+
+/// [`forged_report`] once every `every_us` of true time, its report with `flags`.
+fn forged_report_with(
+    every_us: u64,
+    flags: u8,
+    to: usize,
+    holder: u32,
+    claim: impl Fn(u64) -> (u16, u16),
+) -> impl FnMut(&mut Team) {
     let mut counter = 0;
     move |team: &mut Team| {
-        if !team.t.is_multiple_of(50_000) {
+        if !team.t.is_multiple_of(every_us) {
             return;
         }
         let (slot, cycle_slots) = claim(team.t);
-        let block = ScheduleBlock {
-            network_time_us: team.nodes[to].network_time(team.t),
-            slot: NO_SLOT,
-            cycle_in_use: 0,
-            cycle_slots: 0,
-            rate_centihertz: 0,
-            flags: 0,
-            reports: vec![ReceptionReport {
-                node_id: holder,
-                heard: 255,
-                flags: 0,
-                slot,
-                cycle_slots,
-            }],
+        let report = ReceptionReport {
+            node_id: holder,
+            heard: 255,
+            flags,
+            slot,
+            cycle_slots,
         };
+        let block = listening_block(team, to, vec![report]);
         counter += 1;
         let t = team.t;
         team.send(t + 100, to, &beacon(98, counter, &block));
@@ -363,4 +381,80 @@ fn a_claim_in_a_cycle_of_one_is_never_a_lasting_overlap() {
     let after = statuses(&team).remove(0);
     assert_eq!(after.slot_picks, before.slot_picks, "{before:?} {after:?}");
     assert_eq!(after.conflicts, before.conflicts, "{after:?}");
+}
+
+#[test]
+fn a_conflict_the_lower_id_hears_of_seldom_still_moves_it() {
+    // Node 97, two hops from node 0, holds node 0's own slot number and does not know of
+    // node 0. A neighbour (node 98, forged) reports it to node 0 alone, once every 300 ms:
+    // six of node 0's cycles of 48 ms, more than the four a conflict may go unanswered
+    // between two sightings before the lower id counts it afresh. The claim is kept between
+    // the reports, so node 0, the lower id, keeps seeing the conflict and moves.
+    let radius = 1;
+    let (mut team, _) = line(6, radius, 6, 7, |_, _, _| true);
+    let before = statuses(&team).remove(0);
+    let claim = (
+        before.slot.expect("node 0 holds a slot"),
+        before.cycle_slots,
+    );
+    team.run(
+        9 * S,
+        |_, _| true,
+        |_, i, j| i.abs_diff(j) <= radius,
+        forged_report_with(300_000, 0, 0, 97, move |_| claim),
+    );
+    let after = statuses(&team).remove(0);
+    let moved = after.slot.expect("node 0 holds a slot");
+    assert!(!overlap((moved, after.cycle_slots), claim), "{after:?}");
+    assert!(after.slot_picks > before.slot_picks, "{after:?}");
+    assert!(two_hop_conflicts(&statuses(&team), radius).is_empty());
+}
+
+#[test]
+fn a_middle_node_reports_a_lost_neighbour_that_shares_a_neighbours_slot() {
+    // Node 90 and node 5 (index 4) hold one slot on either side of node 6 (the line's end),
+    // so node 6 decodes neither in it: it heard node 90 once (listening, at 6 s) and then
+    // lost it, and knows its claim only from a report (node 98's, forged, first hand). Node
+    // 5 hears nothing of node 90. Node 6 reports node 90 with that claim, flagged as a
+    // conflict, and node 5, the lower id, moves out of it.
+    let (before, after, claim) = lost_neighbour_reported(0);
+    let moved = after.slot.expect("node 5 holds a slot");
+    assert!(!overlap((moved, after.cycle_slots), claim), "{after:?}");
+    assert!(after.slot_picks > before.slot_picks, "{after:?}");
+}
+
+#[test]
+fn a_relayed_claim_is_not_relayed_again() {
+    // The same, but node 98 does not hear node 90 itself either: its report is flagged
+    // RELAYED. Node 6 keeps the claim but does not relay it: claims relayed in turn keep
+    // each other alive after their holder has gone (two robots that lost the same peer would
+    // report it to each other for the minute each remembers it). Node 5 keeps its slot.
+    let (before, after, _) = lost_neighbour_reported(REPORT_FLAG_RELAYED);
+    assert_eq!(after.slot, before.slot, "{after:?}");
+    assert_eq!(after.slot_picks, before.slot_picks, "{after:?}");
+}
+
+/// The line of six, radius 2, settled; node 6 (index 5) hears node 90 listening at 6 s and
+/// never again, and from then on node 98's reports (with `flags`) of node 90 holding node
+/// 5's claim. Node 5's status before and at 10 s, and the claim.
+fn lost_neighbour_reported(flags: u8) -> (SchedulerStatus, SchedulerStatus, (u16, u16)) {
+    let radius = 2;
+    let (mut team, _) = line(6, radius, 6, 7, |_, _, _| true);
+    let (middle, side) = (5, 4);
+    let before = statuses(&team).remove(side);
+    let claim = (
+        before.slot.expect("node 5 holds a slot"),
+        before.cycle_slots,
+    );
+    let listening = listening_block(&team, middle, Vec::new());
+    let t = team.t;
+    team.send(t + 100, middle, &beacon(90, 1, &listening));
+    team.run(
+        10 * S,
+        |_, _| true,
+        |_, i, j| i.abs_diff(j) <= radius,
+        forged_report_with(50_000, flags, middle, 90, move |_| claim),
+    );
+    assert!(two_hop_conflicts(&statuses(&team), radius).is_empty());
+    (before, statuses(&team).remove(side), claim)
 }

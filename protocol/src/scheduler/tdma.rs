@@ -52,8 +52,12 @@
 //!   a conflict for [`UNANSWERED_CONFLICT`] cycles yields too (the two may judge it
 //!   differently). An overlap that the shorter cycle has not ended after
 //!   [`UNANSWERED_CONFLICT`] cycles and a report rotation is a conflict too: its holder
-//!   may never hear of this node ([`Tdma::unresolved_overlap`]). A node that hears two
-//!   peers with overlapping slots reports both first, flagged [`REPORT_FLAG_CONFLICT`].
+//!   may never hear of this node ([`Tdma::unresolved_overlap`]), and so is the same
+//!   number kept from a report. A node that hears two peers with overlapping slots
+//!   reports both first, flagged [`REPORT_FLAG_CONFLICT`]; across hops so is a peer lost
+//!   at its pick whose claim a peer that hears it reports, with that claim and
+//!   [`REPORT_FLAG_RELAYED`] ([`Tdma::conflicting_peers`]). A claim that came relayed is
+//!   never relayed again.
 //! - Nodes two hops away add at most twice the slot holders heard directly to the count, and
 //!   [`two_hop::MAX_TWO_HOP`] are remembered: a key holder's made-up reports are bounded.
 //! - A node that has not listened for at least one cycle holds no slot. Its [`Phase`] is
@@ -83,7 +87,8 @@ use crate::airtime::Phy;
 use crate::rng::Rng;
 use crate::wire::{
     Header, Kind, ReceptionReport, ScheduleBlock, NO_SLOT, RECEPTION_REPORT_LEN,
-    REPORT_FLAG_CONFLICT, REPORT_FLAG_MISSED, SCHEDULE_FIXED_LEN, SCHEDULE_FLAG_MULTI_HOP,
+    REPORT_FLAG_CONFLICT, REPORT_FLAG_MISSED, REPORT_FLAG_RELAYED, SCHEDULE_FIXED_LEN,
+    SCHEDULE_FLAG_MULTI_HOP,
 };
 use crate::{Instant, NodeId};
 use parity::{
@@ -280,6 +285,9 @@ struct PeerSchedule {
     /// Parity fragments of the peer's latest message (n - k of its fragments), at most our
     /// configured maximum.
     parity: Option<u8>,
+    /// When we first heard it announce the slot it announced last (none while it
+    /// announces none): how long we heard it hold that slot ([`Tdma::lost_at_its_pick`]).
+    holding_since: Option<Instant>,
 }
 
 impl PeerSchedule {
@@ -302,6 +310,7 @@ impl PeerSchedule {
             reports_us: None,
             report_gaps: [None; 2],
             parity: None,
+            holding_since: None,
         }
     }
 
@@ -1653,7 +1662,13 @@ impl Tdma {
                 NO_SLOT
             }
         };
-        entry.slot = sane(block.slot);
+        let slot = sane(block.slot);
+        if slot == NO_SLOT {
+            entry.holding_since = None;
+        } else if slot != entry.slot || entry.holding_since.is_none() {
+            entry.holding_since = Some(now);
+        }
+        entry.slot = slot;
         entry.cycle_in_use = block.cycle_in_use.min(MAX_CYCLE_SLOTS);
         entry.cycle_slots = block.cycle_slots.min(MAX_CYCLE_SLOTS);
         entry.multi_hop = block.flags & SCHEDULE_FLAG_MULTI_HOP != 0;
@@ -1701,20 +1716,23 @@ impl Tdma {
         }
     }
 
-    /// Across hops, a claim within two hops that overlaps ours in the cycle we use, though
-    /// not our number in the longest, in a cycle some other number avoids (a cycle with no
-    /// factor in common with ours, 1 or a single-domain 5, meets every number): the lowest
-    /// such node id, with our longest cycle. The holder of the shorter cycle ends such an
-    /// overlap by growing, if it knows of us; it may not, since while the two overlap it
-    /// transmits in every instance of our slot and never hears us, and the node between may
-    /// hear only the stronger of the two.
+    /// Across hops, a claim within two hops that overlaps ours in the cycle we use, in a
+    /// cycle some other number avoids (a cycle with no factor in common with ours, 1 or a
+    /// single-domain 5, meets every number): the lowest such node id, with our longest
+    /// cycle. The holder of the shorter cycle ends an overlap of another number by growing,
+    /// if it knows of us; it may not, since while the two overlap it transmits in every
+    /// instance of our slot and never hears us, and the node between may hear only the
+    /// stronger of the two. The same number is a conflict when a report of it arrives,
+    /// which the higher id yields at once; but the higher id may not know of it, and the
+    /// lower id, which moves only after seeing the conflict for [`UNANSWERED_CONFLICT`]
+    /// cycles without a break, is told of it once a rotation of its reporter's, often less
+    /// often than that: the stored claim keeps that conflict in view.
     fn unresolved_overlap(&self, now: Instant, cycle: Cycle) -> Option<(NodeId, u16)> {
         let mine = (self.slot()?, cycle.slots);
         let longest = self.longest_hop_cycle(now);
         let node = self
             .claims_by_node(now)
             .filter(|&(_, c)| gcd(longest, c.1) > 1 && overlaps(true, mine, c))
-            .filter(|&(_, c)| !same_number(mine.0, c, longest))
             .map(|(id, _)| id)
             .min()?;
         Some((node, longest))
@@ -1778,7 +1796,7 @@ impl Tdma {
             }
             let cycle = self.cycle_us(r.cycle_slots.clamp(1, MAX_CYCLE_SLOTS));
             let until = now + Duration::from_micros(reservation_timeout_us(cycle) * rotations);
-            self.two_hop.insert(r, peer, until);
+            self.two_hop.insert(r, peer, now, until);
             relayed.push((node, (r.slot, r.cycle_slots)));
         }
         relayed
@@ -1800,16 +1818,41 @@ impl Tdma {
         }
     }
 
-    /// The live peers whose slot claims overlap another live peer's, in id order: they may
-    /// not hear each other, and only this node sees the conflict.
-    fn conflicting_peers(&self, now: Instant) -> Vec<NodeId> {
+    /// Whether we lost `p` (heard within the minute, its reservation lapsed) within its
+    /// reservation timeout of hearing it announce its slot, or never heard it hold one:
+    /// its slot has met another's here since about its first instance, as two neighbours
+    /// in one slot do. A robot that drove out of range was heard holding its slot longer,
+    /// and its claim, which its new neighbours still report, is no longer ours to relay.
+    fn lost_at_its_pick(&self, p: &PeerSchedule) -> bool {
+        let timeout = Duration::from_micros(self.reservation_timeout_us(p.longest_cycle()));
+        p.holding_since
+            .is_none_or(|since| p.last_heard.saturating_duration_since(since) < timeout)
+    }
+
+    /// The neighbours whose slot claims overlap another neighbour's, in id order, with
+    /// their claims: they may not hear each other, and only this node sees the conflict.
+    /// Neighbours are the live slot holders, and across hops also the peers lost but heard
+    /// within the minute whose claims peers that hear them still report (first hand): two
+    /// neighbours in one slot collide here in every instance of it, so this node hears
+    /// neither, and only the reports tell it what they hold.
+    fn conflicting_peers(&self, now: Instant) -> Vec<(NodeId, Claim)> {
         let multi_hop = self.multi_hop(now);
-        let holders: Vec<(NodeId, Claim)> = self
+        let mut holders: Vec<(NodeId, Claim)> = self
             .peers
             .iter()
             .filter(|(_, p)| self.is_live_holder(p, now))
             .map(|(&id, p)| (id, p.claim()))
             .collect();
+        if multi_hop {
+            let lost = self
+                .two_hop
+                .current(now)
+                .filter(|(id, r)| r.first_hand && !self.live_peer(*id, now))
+                .filter(|(id, _)| self.peers.get(id).is_some_and(|p| self.lost_at_its_pick(p)))
+                .map(|(id, r)| (id, r.claim));
+            holders.extend(lost);
+            holders.sort_unstable_by_key(|&(id, _)| id);
+        }
         holders
             .iter()
             .filter(|&&(id, claim)| {
@@ -1817,7 +1860,7 @@ impl Tdma {
                     .iter()
                     .any(|&(other, c)| other != id && overlaps(multi_hop, claim, c))
             })
-            .map(|&(id, _)| id)
+            .copied()
             .collect()
     }
 
@@ -1938,31 +1981,41 @@ impl Scheduler for Tdma {
         // Peers whose slots overlap first (the conflict only this node may see), then
         // rotate through the peers heard, REPORTS_PER_BLOCK at a time.
         let conflicting = self.conflicting_peers(now);
+        let in_conflict = |id: &NodeId| conflicting.iter().any(|(c, _)| c == id);
         let after: Vec<NodeId> = self
             .peers
             .range(self.report_cursor..)
             .chain(self.peers.range(..self.report_cursor))
-            .filter(|(id, p)| p.last_counter.is_some() && !conflicting.contains(id))
+            .filter(|(id, p)| p.last_counter.is_some() && !in_conflict(id))
             .map(|(&id, _)| id)
             .take(REPORTS_PER_BLOCK.saturating_sub(conflicting.len()))
             .collect();
-        for id in conflicting.iter().take(REPORTS_PER_BLOCK).chain(&after) {
-            let p = &self.peers[id];
+        let first = conflicting
+            .iter()
+            .take(REPORTS_PER_BLOCK)
+            .map(|&(id, c)| (id, Some(c)));
+        for (id, conflict) in first.chain(after.iter().map(|&id| (id, None))) {
+            let p = &self.peers[&id];
             let live = self.live(p, now);
             let mut flags = if p.missed_recently {
                 REPORT_FLAG_MISSED
             } else {
                 0
             };
-            if conflicting.contains(id) {
+            if conflict.is_some() {
                 flags |= REPORT_FLAG_CONFLICT;
+                if !live {
+                    flags |= REPORT_FLAG_RELAYED;
+                }
             }
+            let (slot, cycle_slots) =
+                conflict.unwrap_or(if live { p.claim() } else { (NO_SLOT, 0) });
             block.reports.push(ReceptionReport {
                 node_id: id.0,
                 heard: p.heard(),
                 flags,
-                slot: if live { p.slot } else { NO_SLOT },
-                cycle_slots: if live { p.cycle_in_use } else { 0 },
+                slot,
+                cycle_slots,
             });
         }
         if let Some(last) = after.last() {

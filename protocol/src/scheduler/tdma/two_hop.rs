@@ -8,7 +8,7 @@
 
 use std::collections::BTreeMap;
 
-use crate::wire::{ReceptionReport, NO_SLOT};
+use crate::wire::{ReceptionReport, NO_SLOT, REPORT_FLAG_RELAYED};
 use crate::{Instant, NodeId};
 
 /// The most two-hop-only nodes remembered: a key holder reporting made-up node ids fills
@@ -25,6 +25,9 @@ pub(crate) struct Relayed {
     pub(crate) claim: Claim,
     /// The peer that reported it last.
     pub(crate) via: NodeId,
+    /// That peer hears it itself (its report was not [`REPORT_FLAG_RELAYED`]): only such a
+    /// claim is relayed on.
+    pub(crate) first_hand: bool,
     /// Until when the report holds (the reporting peer's reports rotate: it names each
     /// node it hears every few messages, so this spans several of its rotations).
     pub(crate) until: Instant,
@@ -37,18 +40,30 @@ pub(crate) struct TwoHop {
 }
 
 impl TwoHop {
-    /// Takes in a peer's report on `report.node_id`, held until `until`. The caller has
-    /// checked that the node is neither this one nor a live peer.
-    pub(crate) fn insert(&mut self, report: &ReceptionReport, via: NodeId, until: Instant) {
+    /// Takes in a peer's report on `report.node_id` at `now`, held until `until`. The
+    /// caller has checked that the node is neither this one nor a live peer. A relayed
+    /// report does not replace a first-hand one that still holds: the first-hand claim is
+    /// the newer knowledge of the two.
+    pub(crate) fn insert(
+        &mut self,
+        report: &ReceptionReport,
+        via: NodeId,
+        now: Instant,
+        until: Instant,
+    ) {
         let node = NodeId(report.node_id);
-        if self.nodes.len() >= MAX_TWO_HOP && !self.nodes.contains_key(&node) {
-            return;
+        let first_hand = report.flags & REPORT_FLAG_RELAYED == 0;
+        match self.nodes.get(&node) {
+            Some(known) if !first_hand && known.first_hand && known.until > now => return,
+            None if self.nodes.len() >= MAX_TWO_HOP => return,
+            _ => {}
         }
         self.nodes.insert(
             node,
             Relayed {
                 claim: (report.slot, report.cycle_slots),
                 via,
+                first_hand,
                 until,
             },
         );
@@ -131,6 +146,34 @@ pub(crate) fn shortest_cycle(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::time::Duration;
+
+    #[test]
+    fn a_relayed_report_never_replaces_a_first_hand_one_that_holds() {
+        let at = |ms: u64| Instant::ZERO + Duration::from_millis(ms);
+        let report = |slot: u16, flags: u8| ReceptionReport {
+            node_id: 9,
+            heard: 255,
+            flags,
+            slot,
+            cycle_slots: 16,
+        };
+        let claim = |map: &TwoHop, ms: u64| {
+            map.current(at(ms))
+                .map(|(_, r)| (r.claim.0, r.via.0, r.first_hand))
+                .collect::<Vec<_>>()
+        };
+        let mut map = TwoHop::default();
+        map.insert(&report(3, 0), NodeId(1), at(0), at(100));
+        map.insert(&report(5, REPORT_FLAG_RELAYED), NodeId(2), at(10), at(200));
+        assert_eq!(claim(&map, 50), [(3, 1, true)]);
+        // Once the first-hand report has lapsed, the relayed one is what is known.
+        map.insert(&report(5, REPORT_FLAG_RELAYED), NodeId(2), at(150), at(300));
+        assert_eq!(claim(&map, 160), [(5, 2, false)]);
+        // A first-hand report replaces a relayed one at once.
+        map.insert(&report(7, 0), NodeId(3), at(170), at(400));
+        assert_eq!(claim(&map, 180), [(7, 3, true)]);
+    }
 
     #[test]
     fn a_slot_number_takes_the_shortest_cycle_in_which_it_overlaps_no_claim() {
@@ -180,7 +223,7 @@ mod tests {
         };
         let until = Instant::from_micros(1000);
         for id in 0..(MAX_TWO_HOP as u32 + 10) {
-            map.insert(&report(id), NodeId(5000), until);
+            map.insert(&report(id), NodeId(5000), Instant::ZERO, until);
         }
         assert_eq!(map.current(Instant::ZERO).count(), MAX_TWO_HOP);
         map.remove(NodeId(0));
