@@ -6,8 +6,11 @@
 
 mod common;
 
-use common::team::{beacon, tdma, Team};
-use covis_protocol::wire::{ReceptionReport, ScheduleBlock, NO_SLOT, REPORT_FLAG_RELAYED};
+use common::opened;
+use common::team::{beacon, tdma, Team, TEAM_KEY};
+use covis_protocol::wire::{
+    ReceptionReport, ScheduleBlock, NO_SLOT, REPORT_FLAG_CONFLICT, REPORT_FLAG_RELAYED,
+};
 use covis_protocol::{SchedulerState, SchedulerStatus};
 
 /// One second of true time.
@@ -21,6 +24,14 @@ fn overlap(a: (u16, u16), b: (u16, u16)) -> bool {
         (x, y) = (y, x % y);
     }
     a.0 % x == b.0 % x
+}
+
+/// The slot a node holds and the cycle it uses, as a claim.
+fn claim_of(status: &SchedulerStatus) -> (u16, u16) {
+    (
+        status.slot.expect("the node holds a slot"),
+        status.cycle_slots,
+    )
 }
 
 /// Each node's status at the team's current time.
@@ -317,8 +328,30 @@ fn forged_report(
     holder: u32,
     claim: impl Fn(u64) -> (u16, u16),
 ) -> impl FnMut(&mut Team) {
-    forged_report_with(50_000, 0, to, holder, claim)
+    forged_report_with(FORGED, to, holder, claim)
 }
+
+/// How a forged reporter sends: its node id, once every `every_us` of true time at
+/// `phase_us` into each such period, its report with `flags`, its block announcing a count
+/// of `count` slots (a report holds for four of the rotations that count implies, at least
+/// one: docs/scheduling.md).
+#[derive(Clone, Copy)]
+struct Forging {
+    reporter: u32,
+    every_us: u64,
+    phase_us: u64,
+    flags: u8,
+    count: u16,
+}
+
+/// [`forged_report`]'s reporter.
+const FORGED: Forging = Forging {
+    reporter: 98,
+    every_us: 50_000,
+    phase_us: 0,
+    flags: 0,
+    count: 0,
+};
 
 /// A listening node's schedule block (no slot) carrying `reports`, stamped with the network
 /// time of the node at index `to` now.
@@ -334,31 +367,31 @@ fn listening_block(team: &Team, to: usize, reports: Vec<ReceptionReport>) -> Sch
     }
 }
 
-/// [`forged_report`] once every `every_us` of true time, its report with `flags`.
+/// [`forged_report`] as `how` says.
 fn forged_report_with(
-    every_us: u64,
-    flags: u8,
+    how: Forging,
     to: usize,
     holder: u32,
     claim: impl Fn(u64) -> (u16, u16),
 ) -> impl FnMut(&mut Team) {
     let mut counter = 0;
     move |team: &mut Team| {
-        if !team.t.is_multiple_of(every_us) {
+        if team.t % how.every_us != how.phase_us {
             return;
         }
         let (slot, cycle_slots) = claim(team.t);
         let report = ReceptionReport {
             node_id: holder,
             heard: 255,
-            flags,
+            flags: how.flags,
             slot,
             cycle_slots,
         };
-        let block = listening_block(team, to, vec![report]);
+        let mut block = listening_block(team, to, vec![report]);
+        block.cycle_slots = how.count;
         counter += 1;
         let t = team.t;
-        team.send(t + 100, to, &beacon(98, counter, &block));
+        team.send(t + 100, to, &beacon(how.reporter, counter, &block));
     }
 }
 
@@ -388,20 +421,27 @@ fn a_conflict_the_lower_id_hears_of_seldom_still_moves_it() {
     // Node 97, two hops from node 0, holds node 0's own slot number and does not know of
     // node 0. A neighbour (node 98, forged) reports it to node 0 alone, once every 300 ms:
     // six of node 0's cycles of 48 ms, more than the four a conflict may go unanswered
-    // between two sightings before the lower id counts it afresh. The claim is kept between
-    // the reports, so node 0, the lower id, keeps seeing the conflict and moves.
+    // between two sightings before the lower id counts it afresh. The reporter counts 18
+    // slots (a rotation of two messages), so the claim is kept between its reports, and
+    // node 0, the lower id, keeps seeing the conflict and moves.
     let radius = 1;
     let (mut team, _) = line(6, radius, 6, 7, |_, _, _| true);
     let before = statuses(&team).remove(0);
-    let claim = (
-        before.slot.expect("node 0 holds a slot"),
-        before.cycle_slots,
-    );
+    let claim = claim_of(&before);
     team.run(
         9 * S,
         |_, _| true,
         |_, i, j| i.abs_diff(j) <= radius,
-        forged_report_with(300_000, 0, 0, 97, move |_| claim),
+        forged_report_with(
+            Forging {
+                every_us: 300_000,
+                count: 18,
+                ..FORGED
+            },
+            0,
+            97,
+            move |_| claim,
+        ),
     );
     let after = statuses(&team).remove(0);
     let moved = after.slot.expect("node 0 holds a slot");
@@ -442,10 +482,7 @@ fn lost_neighbour_reported(flags: u8) -> (SchedulerStatus, SchedulerStatus, (u16
     let (mut team, _) = line(6, radius, 6, 7, |_, _, _| true);
     let (middle, side) = (5, 4);
     let before = statuses(&team).remove(side);
-    let claim = (
-        before.slot.expect("node 5 holds a slot"),
-        before.cycle_slots,
-    );
+    let claim = claim_of(&before);
     let listening = listening_block(&team, middle, Vec::new());
     let t = team.t;
     team.send(t + 100, middle, &beacon(90, 1, &listening));
@@ -453,8 +490,148 @@ fn lost_neighbour_reported(flags: u8) -> (SchedulerStatus, SchedulerStatus, (u16
         10 * S,
         |_, _| true,
         |_, i, j| i.abs_diff(j) <= radius,
-        forged_report_with(50_000, flags, middle, 90, move |_| claim),
+        forged_report_with(Forging { flags, ..FORGED }, middle, 90, move |_| claim),
     );
     assert!(two_hop_conflicts(&statuses(&team), radius).is_empty());
     (before, statuses(&team).remove(side), claim)
+}
+
+#[test]
+fn a_peer_heard_holding_its_slot_for_longer_is_not_relayed() {
+    // As in lost_neighbour_reported, but node 6 hears node 90 hold a free slot for half a
+    // second (beyond its reservation timeout) before losing it: a robot that drove off. Its
+    // claim, reported first hand afterwards in node 5's slot by its new neighbours, is not
+    // node 6's to relay: node 5 keeps its slot.
+    let radius = 2;
+    let (mut team, _) = line(6, radius, 6, 7, |_, _, _| true);
+    let (middle, side) = (5, 4);
+    let status = statuses(&team);
+    let before = status[side].clone();
+    let cycle = before.cycle_slots;
+    let claim = claim_of(&before);
+    let heard: Vec<(u16, u16)> = status[3..]
+        .iter()
+        .map(|s| (s.slot.expect("holding"), s.cycle_slots))
+        .collect();
+    let free = (0..cycle)
+        .find(|&s| heard.iter().all(|&c| !overlap((s, cycle), c)))
+        .expect("a number node 6's neighbourhood leaves free");
+    let start = team.t;
+    let mut counter = 0;
+    let mut report = forged_report(middle, 90, move |_| claim);
+    team.run(
+        10 * S,
+        |_, _| true,
+        |_, i, j| i.abs_diff(j) <= radius,
+        move |team: &mut Team| {
+            let t = team.t;
+            if t < start + 500_000 && t.is_multiple_of(20_000) {
+                let mut block = listening_block(team, middle, Vec::new());
+                (block.slot, block.cycle_in_use, block.cycle_slots) = (free, cycle, cycle);
+                counter += 1;
+                team.send(t + 100, middle, &beacon(90, counter, &block));
+            } else if t >= start + 500_000 {
+                report(team);
+            }
+        },
+    );
+    let after = statuses(&team).remove(side);
+    assert_eq!(after.slot, before.slot, "{after:?}");
+    assert_eq!(after.slot_picks, before.slot_picks, "{after:?}");
+}
+
+#[test]
+fn a_relayed_claim_never_overrides_a_first_hand_one_that_holds() {
+    // Node 98 reports node 97 first hand at a slot clear of node 0's; node 99 reports it
+    // RELAYED in node 0's own slot, 10 ms after each of node 98's. Node 0 keeps the
+    // first-hand claim, takes no conflict from the relayed one, and keeps its slot.
+    let radius = 1;
+    let (mut team, _) = line(6, radius, 6, 7, |_, _, _| true);
+    let before = statuses(&team).remove(0);
+    let mine = claim_of(&before);
+    let clear = ((mine.0 + mine.1 / 2) % mine.1, mine.1);
+    assert!(!overlap(mine, clear));
+    let mut first_hand = forged_report(0, 97, move |_| clear);
+    let relayed = Forging {
+        reporter: 99,
+        phase_us: 10_000,
+        flags: REPORT_FLAG_RELAYED | REPORT_FLAG_CONFLICT,
+        ..FORGED
+    };
+    let mut relayed = forged_report_with(relayed, 0, 97, move |_| mine);
+    team.run(
+        9 * S,
+        |_, _| true,
+        |_, i, j| i.abs_diff(j) <= radius,
+        move |team: &mut Team| {
+            first_hand(team);
+            relayed(team);
+        },
+    );
+    let after = statuses(&team).remove(0);
+    assert_eq!(after.slot, before.slot, "{after:?}");
+    assert_eq!(after.slot_picks, before.slot_picks, "{after:?}");
+    assert_eq!(after.conflicts, before.conflicts, "{after:?}");
+}
+
+#[test]
+fn made_up_lost_peers_never_fill_a_middle_nodes_reports() {
+    // A key holder (node 98) shows node 6 twelve made-up ids once each, listening, and then
+    // reports them all in one slot, as peers that hear them would: to node 6 they are peers
+    // lost at their picks, in conflict with each other. Node 6 reports at most four of
+    // them a block (with RELAYED), and keeps naming its real peers, nodes 4 and 5, in
+    // the rest of its blocks.
+    let radius = 2;
+    let (mut team, _) = line(6, radius, 6, 7, |_, _, _| true);
+    let middle = 5;
+    let claim = (1, 8);
+    let t = team.t;
+    for (k, id) in (100..112).enumerate() {
+        let listening = listening_block(&team, middle, Vec::new());
+        team.send(
+            t + 100 + 1000 * k as u64,
+            middle,
+            &beacon(id, 1, &listening),
+        );
+    }
+    let mut reporters: Vec<_> = (0..12)
+        .map(|k| {
+            let how = Forging {
+                reporter: 200 + k as u32,
+                phase_us: 1000 * k,
+                ..FORGED
+            };
+            forged_report_with(how, middle, 100 + k as u32, move |_| claim)
+        })
+        .collect();
+    team.tap = Some(middle);
+    team.run(
+        t + 3 * S,
+        |_, _| true,
+        |_, i, j| i.abs_diff(j) <= radius,
+        |team: &mut Team| reporters.iter_mut().for_each(|r| r(team)),
+    );
+    let (mut relayed_most, mut blocks, mut named) = (0, 0, [false; 2]);
+    for (_, d) in team.tapped.iter().filter(|(at, _)| *at > t + S) {
+        let (header, body) = opened(d, TEAM_KEY);
+        if !header.has_schedule {
+            continue;
+        }
+        let mut block = ScheduleBlock::default();
+        ScheduleBlock::parse_into(&body, &mut block).expect("its block");
+        blocks += 1;
+        let relayed = block
+            .reports
+            .iter()
+            .filter(|r| r.flags & REPORT_FLAG_RELAYED != 0);
+        relayed_most = relayed_most.max(relayed.count());
+        for r in &block.reports {
+            if let Some(seen) = named.get_mut((r.node_id as usize).wrapping_sub(4)) {
+                *seen = true;
+            }
+        }
+    }
+    assert!(blocks >= 10, "{blocks} blocks in 2 s");
+    assert_eq!(relayed_most, 4, "the most lost peers one block relayed");
+    assert_eq!(named, [true; 2], "nodes 4 and 5 named in node 6's reports");
 }

@@ -52,8 +52,9 @@
 //!   a conflict for [`UNANSWERED_CONFLICT`] cycles yields too (the two may judge it
 //!   differently). An overlap that the shorter cycle has not ended after
 //!   [`UNANSWERED_CONFLICT`] cycles and a report rotation is a conflict too: its holder
-//!   may never hear of this node ([`Tdma::unresolved_overlap`]), and so is the same
-//!   number kept from a report. A node that hears two peers with overlapping slots
+//!   may never hear of this node ([`Tdma::unresolved_overlap`]), and so is one of the
+//!   same number (heard, or kept from a report: the lower id may be told of it too seldom
+//!   to see it every cycle otherwise). A node that hears two peers with overlapping slots
 //!   reports both first, flagged [`REPORT_FLAG_CONFLICT`]; across hops so is a peer lost
 //!   at its pick whose claim a peer that hears it reports, with that claim and
 //!   [`REPORT_FLAG_RELAYED`] ([`Tdma::conflicting_peers`]). A claim that came relayed is
@@ -114,6 +115,11 @@ const REPORT_LAG_CYCLES: u64 = 5;
 const BACKOFF_AFTER_CYCLES: u32 = 3;
 /// Mean heard fraction at or above which we send more again.
 const RECOVER_ABOVE: f64 = 0.85;
+
+/// The most peers lost at their picks one block reports in conflict ([`Tdma::conflicting_peers`]):
+/// the rest of the block keeps rotating through the peers heard, however many lost peers'
+/// claims a key holder makes up (each costs it one beacon a minute).
+const MAX_LOST_REPORTED: usize = REPORTS_PER_BLOCK / 2;
 
 /// Cycles a conflict may last, seen by the lower id of the two, before it moves itself.
 const UNANSWERED_CONFLICT: u64 = 4;
@@ -1776,7 +1782,8 @@ impl Tdma {
     }
 
     /// Takes in `peer`'s reports on nodes this node does not hear itself (two hops away),
-    /// and returns them with their claims.
+    /// and returns those to test for a conflict, with their claims (not a relayed one that
+    /// a first-hand report still overrides: [`TwoHop::insert`]).
     fn learn_two_hop(
         &mut self,
         now: Instant,
@@ -1796,8 +1803,9 @@ impl Tdma {
             }
             let cycle = self.cycle_us(r.cycle_slots.clamp(1, MAX_CYCLE_SLOTS));
             let until = now + Duration::from_micros(reservation_timeout_us(cycle) * rotations);
-            self.two_hop.insert(r, peer, now, until);
-            relayed.push((node, (r.slot, r.cycle_slots)));
+            if self.two_hop.insert(r, peer, now, until) {
+                relayed.push((node, (r.slot, r.cycle_slots)));
+            }
         }
         relayed
     }
@@ -1853,7 +1861,7 @@ impl Tdma {
             holders.extend(lost);
             holders.sort_unstable_by_key(|&(id, _)| id);
         }
-        holders
+        let mut conflicting: Vec<(NodeId, Claim)> = holders
             .iter()
             .filter(|&&(id, claim)| {
                 holders
@@ -1861,7 +1869,16 @@ impl Tdma {
                     .any(|&(other, c)| other != id && overlaps(multi_hop, claim, c))
             })
             .copied()
-            .collect()
+            .collect();
+        let mut lost_left = MAX_LOST_REPORTED;
+        conflicting.retain(|&(id, _)| {
+            let keep = self.live_peer(id, now) || lost_left > 0;
+            if !self.live_peer(id, now) {
+                lost_left = lost_left.saturating_sub(1);
+            }
+            keep
+        });
+        conflicting
     }
 
     fn track_reception(p: &mut PeerSchedule, counter: u64) {
@@ -2050,6 +2067,10 @@ impl Scheduler for Tdma {
             // (a claim made while we did not hear it is not one we heard).
             let was_live = before.is_some_and(|(live, _)| live);
             entry.seen_listening = (was_live && entry.seen_listening) || block.slot == NO_SLOT;
+            if !was_live {
+                // So does how long we have heard it hold its slot.
+                entry.holding_since = None;
+            }
         }
         // Heard directly now: what others report of it no longer counts as two hops away.
         let was_two_hops = self.two_hop.remove(peer);

@@ -129,7 +129,7 @@ pub fn u8_embedding(rows: u16, features: u16) -> Embedding {
 }
 
 /// The header and plaintext body of `datagram`, sealed under `key(key_byte)`.
-fn opened(datagram: &[u8], key_byte: u8) -> (covis_protocol::wire::Header, Vec<u8>) {
+pub fn opened(datagram: &[u8], key_byte: u8) -> (covis_protocol::wire::Header, Vec<u8>) {
     use chacha20poly1305::{AeadInOut, KeyInit, Tag, XChaCha20Poly1305};
     use covis_protocol::wire::{Header, HEADER_LEN, TAG_LEN};
     let header = Header::parse(datagram).expect("a valid header");

@@ -62,6 +62,10 @@ pub struct Team {
     in_flight: Vec<(u64, usize, Vec<u8>)>,
     /// True time in microseconds.
     pub t: u64,
+    /// The member whose datagrams are kept in [`Team::tapped`], if any.
+    pub tap: Option<usize>,
+    /// What the tapped member sent, with the true time it went out, in order.
+    pub tapped: Vec<(u64, Vec<u8>)>,
 }
 
 impl Team {
@@ -87,6 +91,8 @@ impl Team {
             rng,
             in_flight: Vec::new(),
             t: 0,
+            tap: None,
+            tapped: Vec::new(),
         }
     }
 
@@ -173,6 +179,9 @@ impl Team {
                         at += wait + phy.udp_airtime_us(len);
                     }
                     first = false;
+                    if self.tap == Some(i) {
+                        self.tapped.push((at, buf[..len].to_vec()));
+                    }
                     for j in (0..n).filter(|&j| j != i && active(t, j) && linked(t, i, j)) {
                         self.in_flight.push((at, j, buf[..len].to_vec()));
                     }

@@ -40,22 +40,25 @@ pub(crate) struct TwoHop {
 }
 
 impl TwoHop {
-    /// Takes in a peer's report on `report.node_id` at `now`, held until `until`. The
+    /// Takes in a peer's report on `report.node_id` at `now`, held until `until`, and
+    /// returns whether the caller is to act on its claim (test it for a conflict). The
     /// caller has checked that the node is neither this one nor a live peer. A relayed
-    /// report does not replace a first-hand one that still holds: the first-hand claim is
-    /// the newer knowledge of the two.
+    /// report does not replace a first-hand one that still holds (the first-hand claim is
+    /// the newer knowledge of the two), and is not acted on. A report that finds the map
+    /// full is acted on but not kept: made-up ids filling the map hide no real conflict.
+    #[must_use]
     pub(crate) fn insert(
         &mut self,
         report: &ReceptionReport,
         via: NodeId,
         now: Instant,
         until: Instant,
-    ) {
+    ) -> bool {
         let node = NodeId(report.node_id);
         let first_hand = report.flags & REPORT_FLAG_RELAYED == 0;
         match self.nodes.get(&node) {
-            Some(known) if !first_hand && known.first_hand && known.until > now => return,
-            None if self.nodes.len() >= MAX_TWO_HOP => return,
+            Some(known) if !first_hand && known.first_hand && known.until > now => return false,
+            None if self.nodes.len() >= MAX_TWO_HOP => return true,
             _ => {}
         }
         self.nodes.insert(
@@ -67,6 +70,7 @@ impl TwoHop {
                 until,
             },
         );
+        true
     }
 
     /// Forgets `node` (it is heard directly now).
@@ -164,14 +168,15 @@ mod tests {
                 .collect::<Vec<_>>()
         };
         let mut map = TwoHop::default();
-        map.insert(&report(3, 0), NodeId(1), at(0), at(100));
-        map.insert(&report(5, REPORT_FLAG_RELAYED), NodeId(2), at(10), at(200));
+        assert!(map.insert(&report(3, 0), NodeId(1), at(0), at(100)));
+        let relayed = report(5, REPORT_FLAG_RELAYED);
+        assert!(!map.insert(&relayed, NodeId(2), at(10), at(200)));
         assert_eq!(claim(&map, 50), [(3, 1, true)]);
         // Once the first-hand report has lapsed, the relayed one is what is known.
-        map.insert(&report(5, REPORT_FLAG_RELAYED), NodeId(2), at(150), at(300));
+        assert!(map.insert(&relayed, NodeId(2), at(150), at(300)));
         assert_eq!(claim(&map, 160), [(5, 2, false)]);
         // A first-hand report replaces a relayed one at once.
-        map.insert(&report(7, 0), NodeId(3), at(170), at(400));
+        assert!(map.insert(&report(7, 0), NodeId(3), at(170), at(400)));
         assert_eq!(claim(&map, 180), [(7, 3, true)]);
     }
 
@@ -223,7 +228,7 @@ mod tests {
         };
         let until = Instant::from_micros(1000);
         for id in 0..(MAX_TWO_HOP as u32 + 10) {
-            map.insert(&report(id), NodeId(5000), Instant::ZERO, until);
+            assert!(map.insert(&report(id), NodeId(5000), Instant::ZERO, until));
         }
         assert_eq!(map.current(Instant::ZERO).count(), MAX_TWO_HOP);
         map.remove(NodeId(0));
