@@ -268,8 +268,9 @@ pub const REPORT_FLAG_MISSED: u8 = 0b0000_0001;
 pub const REPORT_FLAG_CONFLICT: u8 = 0b0000_0010;
 /// Reception report flag bit 2: the reporter no longer hears this node itself (it heard it
 /// within the last minute); the slot and cycle are what the reporter's peers report of it.
-/// Sent only with [`REPORT_FLAG_CONFLICT`]. A receiver keeps such a claim like any other,
-/// but never relays it again: claims relayed in turn would keep each other alive.
+/// Sent only with [`REPORT_FLAG_CONFLICT`]. A receiver keeps such a claim like any other
+/// (unless a first-hand report that still holds says otherwise), but never relays it again:
+/// claims relayed in turn would keep each other alive.
 pub const REPORT_FLAG_RELAYED: u8 = 0b0000_0100;
 
 /// One reception report: how well the reporting node hears another node, and the slot it

@@ -502,6 +502,30 @@ fn a_peer_heard_holding_its_slot_for_longer_is_not_relayed() {
     // second (beyond its reservation timeout) before losing it: a robot that drove off. Its
     // claim, reported first hand afterwards in node 5's slot by its new neighbours, is not
     // node 6's to relay: node 5 keeps its slot.
+    let (before, after) = held_then_lost(false);
+    assert_eq!(after.slot, before.slot, "{after:?}");
+    assert_eq!(after.slot_picks, before.slot_picks, "{after:?}");
+}
+
+#[test]
+fn a_peer_back_from_a_lapse_counts_its_holding_afresh() {
+    // The same, but node 90 is heard once more after a lapse of 0.6 s, then lost again: to
+    // node 6 it was lost right after it was heard holding its slot again, so its claim is
+    // relayed, and node 5 moves out of it.
+    let (before, after) = held_then_lost(true);
+    let moved = after.slot.expect("node 5 holds a slot");
+    assert!(
+        !overlap((moved, after.cycle_slots), claim_of(&before)),
+        "{after:?}"
+    );
+    assert!(after.slot_picks > before.slot_picks, "{after:?}");
+}
+
+/// The settled line of six, radius 2: node 6 (index 5) hears node 90 hold a slot free in
+/// its neighbourhood for half a second, then (if `back`) once more after a lapse of 0.6 s;
+/// from 1.2 s on node 98 reports node 90 first hand in node 5's slot. Node 5's status before
+/// and at 10 s.
+fn held_then_lost(back: bool) -> (SchedulerStatus, SchedulerStatus) {
     let radius = 2;
     let (mut team, _) = line(6, radius, 6, 7, |_, _, _| true);
     let (middle, side) = (5, 4);
@@ -509,10 +533,7 @@ fn a_peer_heard_holding_its_slot_for_longer_is_not_relayed() {
     let before = status[side].clone();
     let cycle = before.cycle_slots;
     let claim = claim_of(&before);
-    let heard: Vec<(u16, u16)> = status[3..]
-        .iter()
-        .map(|s| (s.slot.expect("holding"), s.cycle_slots))
-        .collect();
+    let heard: Vec<(u16, u16)> = status[3..].iter().map(claim_of).collect();
     let free = (0..cycle)
         .find(|&s| heard.iter().all(|&c| !overlap((s, cycle), c)))
         .expect("a number node 6's neighbourhood leaves free");
@@ -525,19 +546,18 @@ fn a_peer_heard_holding_its_slot_for_longer_is_not_relayed() {
         |_, i, j| i.abs_diff(j) <= radius,
         move |team: &mut Team| {
             let t = team.t;
-            if t < start + 500_000 && t.is_multiple_of(20_000) {
+            let holding = t < start + 500_000 && t.is_multiple_of(20_000);
+            if holding || (back && t == start + 1_100_000) {
                 let mut block = listening_block(team, middle, Vec::new());
                 (block.slot, block.cycle_in_use, block.cycle_slots) = (free, cycle, cycle);
                 counter += 1;
                 team.send(t + 100, middle, &beacon(90, counter, &block));
-            } else if t >= start + 500_000 {
+            } else if t >= start + 1_200_000 {
                 report(team);
             }
         },
     );
-    let after = statuses(&team).remove(side);
-    assert_eq!(after.slot, before.slot, "{after:?}");
-    assert_eq!(after.slot_picks, before.slot_picks, "{after:?}");
+    (before, statuses(&team).remove(side))
 }
 
 #[test]
@@ -576,11 +596,11 @@ fn a_relayed_claim_never_overrides_a_first_hand_one_that_holds() {
 
 #[test]
 fn made_up_lost_peers_never_fill_a_middle_nodes_reports() {
-    // A key holder (node 98) shows node 6 twelve made-up ids once each, listening, and then
-    // reports them all in one slot, as peers that hear them would: to node 6 they are peers
+    // A key holder shows node 6 twelve made-up ids (100-111) once each, listening, and then
+    // reports them all in one slot from twelve more (200-211), as peers that hear them would: to node 6 they are peers
     // lost at their picks, in conflict with each other. Node 6 reports at most four of
-    // them a block (with RELAYED), and keeps naming its real peers, nodes 4 and 5, in
-    // the rest of its blocks.
+    // them a block (with RELAYED), each in turn, and keeps naming its real peers, nodes 4
+    // and 5, in the rest of its blocks.
     let radius = 2;
     let (mut team, _) = line(6, radius, 6, 7, |_, _, _| true);
     let middle = 5;
@@ -612,6 +632,7 @@ fn made_up_lost_peers_never_fill_a_middle_nodes_reports() {
         |team: &mut Team| reporters.iter_mut().for_each(|r| r(team)),
     );
     let (mut relayed_most, mut blocks, mut named) = (0, 0, [false; 2]);
+    let mut relayed_ids = std::collections::BTreeSet::new();
     for (_, d) in team.tapped.iter().filter(|(at, _)| *at > t + S) {
         let (header, body) = opened(d, TEAM_KEY);
         if !header.has_schedule {
@@ -620,11 +641,14 @@ fn made_up_lost_peers_never_fill_a_middle_nodes_reports() {
         let mut block = ScheduleBlock::default();
         ScheduleBlock::parse_into(&body, &mut block).expect("its block");
         blocks += 1;
-        let relayed = block
+        let relayed: Vec<u32> = block
             .reports
             .iter()
-            .filter(|r| r.flags & REPORT_FLAG_RELAYED != 0);
-        relayed_most = relayed_most.max(relayed.count());
+            .filter(|r| r.flags & REPORT_FLAG_RELAYED != 0)
+            .map(|r| r.node_id)
+            .collect();
+        relayed_most = relayed_most.max(relayed.len());
+        relayed_ids.extend(relayed);
         for r in &block.reports {
             if let Some(seen) = named.get_mut((r.node_id as usize).wrapping_sub(4)) {
                 *seen = true;
@@ -633,5 +657,7 @@ fn made_up_lost_peers_never_fill_a_middle_nodes_reports() {
     }
     assert!(blocks >= 10, "{blocks} blocks in 2 s");
     assert_eq!(relayed_most, 4, "the most lost peers one block relayed");
+    // In turn: the lowest ids do not hide the others.
+    assert_eq!(relayed_ids.len(), 12, "{relayed_ids:?}");
     assert_eq!(named, [true; 2], "nodes 4 and 5 named in node 6's reports");
 }

@@ -57,8 +57,8 @@
 //!   to see it every cycle otherwise). A node that hears two peers with overlapping slots
 //!   reports both first, flagged [`REPORT_FLAG_CONFLICT`]; across hops so is a peer lost
 //!   at its pick whose claim a peer that hears it reports, with that claim and
-//!   [`REPORT_FLAG_RELAYED`] ([`Tdma::conflicting_peers`]). A claim that came relayed is
-//!   never relayed again.
+//!   [`REPORT_FLAG_RELAYED`] ([`Tdma::conflicting_peers`]; at most [`MAX_LOST_REPORTED`] a
+//!   block, in turn: [`Tdma::reported_conflicts`]). A claim that came relayed is never relayed again.
 //! - Nodes two hops away add at most twice the slot holders heard directly to the count, and
 //!   [`two_hop::MAX_TWO_HOP`] are remembered: a key holder's made-up reports are bounded.
 //! - A node that has not listened for at least one cycle holds no slot. Its [`Phase`] is
@@ -116,9 +116,9 @@ const BACKOFF_AFTER_CYCLES: u32 = 3;
 /// Mean heard fraction at or above which we send more again.
 const RECOVER_ABOVE: f64 = 0.85;
 
-/// The most peers lost at their picks one block reports in conflict ([`Tdma::conflicting_peers`]):
-/// the rest of the block keeps rotating through the peers heard, however many lost peers'
-/// claims a key holder makes up (each costs it one beacon a minute).
+/// The most peers lost at their picks one block reports in conflict
+/// ([`Tdma::reported_conflicts`], taken in turn): the rest of the block keeps rotating through the peers heard, however
+/// many lost peers' claims a key holder makes up (each costs it one beacon a minute).
 const MAX_LOST_REPORTED: usize = REPORTS_PER_BLOCK / 2;
 
 /// Cycles a conflict may last, seen by the lower id of the two, before it moves itself.
@@ -505,6 +505,9 @@ pub(crate) struct Tdma {
     /// Nodes two hops away, from the peers' reports.
     two_hop: TwoHop,
     report_cursor: NodeId,
+    /// Where the next block's turn through peers lost at their picks starts
+    /// ([`Tdma::reported_conflicts`]).
+    lost_cursor: NodeId,
     /// Fraction of own slots used (adaptive backoff), and the credit that spends it.
     rate_fraction: f64,
     credit: f64,
@@ -608,6 +611,7 @@ impl Register for Tdma {
             peers: BTreeMap::new(),
             two_hop: TwoHop::default(),
             report_cursor: NodeId(0),
+            lost_cursor: NodeId(0),
             rate_fraction: 1.0,
             credit: 1.0,
             last_evaluated_cycle: 0,
@@ -1861,7 +1865,7 @@ impl Tdma {
             holders.extend(lost);
             holders.sort_unstable_by_key(|&(id, _)| id);
         }
-        let mut conflicting: Vec<(NodeId, Claim)> = holders
+        holders
             .iter()
             .filter(|&&(id, claim)| {
                 holders
@@ -1869,16 +1873,26 @@ impl Tdma {
                     .any(|&(other, c)| other != id && overlaps(multi_hop, claim, c))
             })
             .copied()
-            .collect();
-        let mut lost_left = MAX_LOST_REPORTED;
-        conflicting.retain(|&(id, _)| {
-            let keep = self.live_peer(id, now) || lost_left > 0;
-            if !self.live_peer(id, now) {
-                lost_left = lost_left.saturating_sub(1);
-            }
-            keep
-        });
-        conflicting
+            .collect()
+    }
+
+    /// The conflicts this block reports ([`Tdma::conflicting_peers`]): every live one, and
+    /// at most [`MAX_LOST_REPORTED`] peers lost at their picks, taken in turn from where
+    /// the last block's left off, so that no id, made up or not, hides another's. In id
+    /// order.
+    fn reported_conflicts(&mut self, now: Instant) -> Vec<(NodeId, Claim)> {
+        let (mut reported, mut lost): (Vec<_>, Vec<_>) = self
+            .conflicting_peers(now)
+            .into_iter()
+            .partition(|&(id, _)| self.live_peer(id, now));
+        lost.sort_unstable_by_key(|&(id, _)| (id < self.lost_cursor, id));
+        lost.truncate(MAX_LOST_REPORTED);
+        if let Some(&(last, _)) = lost.last() {
+            self.lost_cursor = NodeId(last.0.wrapping_add(1));
+        }
+        reported.extend(lost);
+        reported.sort_unstable_by_key(|&(id, _)| id);
+        reported
     }
 
     fn track_reception(p: &mut PeerSchedule, counter: u64) {
@@ -1997,7 +2011,7 @@ impl Scheduler for Tdma {
         block.reports.clear();
         // Peers whose slots overlap first (the conflict only this node may see), then
         // rotate through the peers heard, REPORTS_PER_BLOCK at a time.
-        let conflicting = self.conflicting_peers(now);
+        let conflicting = self.reported_conflicts(now);
         let in_conflict = |id: &NodeId| conflicting.iter().any(|(c, _)| c == id);
         let after: Vec<NodeId> = self
             .peers
@@ -2062,15 +2076,16 @@ impl Scheduler for Tdma {
         }
         Self::track_reception(entry, header.counter);
         let unchanged = before == Some((true, entry.parity));
+        let was_live = before.is_some_and(|(live, _)| live);
+        if !was_live {
+            // Back from a lapse, by whichever datagram: how long we have heard it hold its
+            // slot counts afresh (its next block sets it again).
+            entry.holding_since = None;
+        }
         if let Some(block) = schedule {
             // Heard listening since it was last live; one back from a lapse starts afresh
             // (a claim made while we did not hear it is not one we heard).
-            let was_live = before.is_some_and(|(live, _)| live);
             entry.seen_listening = (was_live && entry.seen_listening) || block.slot == NO_SLOT;
-            if !was_live {
-                // So does how long we have heard it hold its slot.
-                entry.holding_since = None;
-            }
         }
         // Heard directly now: what others report of it no longer counts as two hops away.
         let was_two_hops = self.two_hop.remove(peer);
