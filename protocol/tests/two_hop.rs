@@ -67,6 +67,12 @@ fn time_spread(team: &Team, radius: usize) -> (u64, u64) {
     (spread(&times), local)
 }
 
+/// Six nodes on a line, each hearing `radius` on either side, settled for 6 s (seed 7):
+/// where the tests of forged reports start.
+fn settled_line_of_six(radius: usize) -> Team {
+    line(6, radius, 6, 7, |_, _, _| true).0
+}
+
 /// Runs `n` nodes on a line where node i hears node j while `|i - j| <= radius` and
 /// `linked(t, i, j)`, until `secs`; returns the team and the worst time spreads (the
 /// line's, within two hops) over the last second.
@@ -264,7 +270,7 @@ fn an_overlap_that_the_shorter_cycle_never_ends_is_taken_for_a_conflict() {
 /// claim that overlaps its slot in a cycle half as long (the same number modulo that
 /// cycle, not modulo its own).
 fn line_and_overlapping_claim(at: usize) -> (Team, SchedulerStatus, (u16, u16)) {
-    let (team, _) = line(6, 1, 6, 7, |_, _, _| true);
+    let team = settled_line_of_six(1);
     let status = statuses(&team).remove(at);
     assert!(status.multi_hop, "{status:?}");
     let (slot, cycle) = (
@@ -401,7 +407,7 @@ fn a_claim_in_a_cycle_of_one_is_never_a_lasting_overlap() {
     // it for a conflict would make node 0 re-pick again and again for as long as a key
     // holder reports it (docs/security.md, "Two-hop reports").
     let radius = 1;
-    let (mut team, _) = line(6, radius, 6, 7, |_, _, _| true);
+    let mut team = settled_line_of_six(radius);
     let before = statuses(&team).remove(0);
     let slot = before.slot.expect("node 0 holds a slot");
     let claim = (slot + 1, 1);
@@ -425,7 +431,7 @@ fn a_conflict_the_lower_id_hears_of_seldom_still_moves_it() {
     // slots (a rotation of two messages), so the claim is kept between its reports, and
     // node 0, the lower id, keeps seeing the conflict and moves.
     let radius = 1;
-    let (mut team, _) = line(6, radius, 6, 7, |_, _, _| true);
+    let mut team = settled_line_of_six(radius);
     let before = statuses(&team).remove(0);
     let claim = claim_of(&before);
     team.run(
@@ -479,7 +485,7 @@ fn a_relayed_claim_is_not_relayed_again() {
 /// 5's claim. Node 5's status before and at 10 s, and the claim.
 fn lost_neighbour_reported(flags: u8) -> (SchedulerStatus, SchedulerStatus, (u16, u16)) {
     let radius = 2;
-    let (mut team, _) = line(6, radius, 6, 7, |_, _, _| true);
+    let mut team = settled_line_of_six(radius);
     let (middle, side) = (5, 4);
     let before = statuses(&team).remove(side);
     let claim = claim_of(&before);
@@ -527,7 +533,7 @@ fn a_peer_back_from_a_lapse_counts_its_holding_afresh() {
 /// and at 10 s.
 fn held_then_lost(back: bool) -> (SchedulerStatus, SchedulerStatus) {
     let radius = 2;
-    let (mut team, _) = line(6, radius, 6, 7, |_, _, _| true);
+    let mut team = settled_line_of_six(radius);
     let (middle, side) = (5, 4);
     let status = statuses(&team);
     let before = status[side].clone();
@@ -566,7 +572,7 @@ fn a_relayed_claim_never_overrides_a_first_hand_one_that_holds() {
     // RELAYED in node 0's own slot, 10 ms after each of node 98's. Node 0 keeps the
     // first-hand claim, takes no conflict from the relayed one, and keeps its slot.
     let radius = 1;
-    let (mut team, _) = line(6, radius, 6, 7, |_, _, _| true);
+    let mut team = settled_line_of_six(radius);
     let before = statuses(&team).remove(0);
     let mine = claim_of(&before);
     let clear = ((mine.0 + mine.1 / 2) % mine.1, mine.1);
@@ -597,12 +603,12 @@ fn a_relayed_claim_never_overrides_a_first_hand_one_that_holds() {
 #[test]
 fn made_up_lost_peers_never_fill_a_middle_nodes_reports() {
     // A key holder shows node 6 twelve made-up ids (100-111) once each, listening, and then
-    // reports them all in one slot from twelve more (200-211), as peers that hear them would: to node 6 they are peers
-    // lost at their picks, in conflict with each other. Node 6 reports at most four of
-    // them a block (with RELAYED), each in turn, and keeps naming its real peers, nodes 4
-    // and 5, in the rest of its blocks.
+    // reports them all in one slot from twelve more (200-211), as peers that hear them
+    // would: to node 6 they are peers lost at their picks, in conflict with each other.
+    // Node 6 reports at most four of them a block (with RELAYED), each in turn, and keeps
+    // naming its real peers, nodes 4 and 5, in the rest of its blocks.
     let radius = 2;
-    let (mut team, _) = line(6, radius, 6, 7, |_, _, _| true);
+    let mut team = settled_line_of_six(radius);
     let middle = 5;
     let claim = (1, 8);
     let t = team.t;

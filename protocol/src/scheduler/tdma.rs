@@ -58,7 +58,8 @@
 //!   reports both first, flagged [`REPORT_FLAG_CONFLICT`]; across hops so is a peer lost
 //!   at its pick whose claim a peer that hears it reports, with that claim and
 //!   [`REPORT_FLAG_RELAYED`] ([`Tdma::conflicting_peers`]; at most [`MAX_LOST_REPORTED`] a
-//!   block, in turn: [`Tdma::reported_conflicts`]). A claim that came relayed is never relayed again.
+//!   block, in turn: [`Tdma::reported_conflicts`]). A claim that came relayed is never
+//!   relayed again.
 //! - Nodes two hops away add at most twice the slot holders heard directly to the count, and
 //!   [`two_hop::MAX_TWO_HOP`] are remembered: a key holder's made-up reports are bounded.
 //! - A node that has not listened for at least one cycle holds no slot. Its [`Phase`] is
@@ -117,8 +118,9 @@ const BACKOFF_AFTER_CYCLES: u32 = 3;
 const RECOVER_ABOVE: f64 = 0.85;
 
 /// The most peers lost at their picks one block reports in conflict
-/// ([`Tdma::reported_conflicts`], taken in turn): the rest of the block keeps rotating through the peers heard, however
-/// many lost peers' claims a key holder makes up (each costs it one beacon a minute).
+/// ([`Tdma::reported_conflicts`], taken in turn): the rest of the block keeps rotating
+/// through the peers heard, however many lost peers' claims a key holder makes up (each
+/// costs it one beacon a minute).
 const MAX_LOST_REPORTED: usize = REPORTS_PER_BLOCK / 2;
 
 /// Cycles a conflict may last, seen by the lower id of the two, before it moves itself.
